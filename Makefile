@@ -1,0 +1,37 @@
+# Entry points. Every target installs what it needs on first use (./setup.sh).
+PRESET ?= paper
+OUT ?= data/$(PRESET)
+DATASET ?= data/paper
+MODEL ?= paper
+SET ?=
+VENV ?= .venv
+V2V = $(VENV)/bin/v2v
+SETS = $(foreach s,$(SET),--set $(s))
+
+.PHONY: setup render-dataset evaluate diagnose verify test bench clean
+
+setup:
+	@./setup.sh $(VENV)
+
+render-dataset: setup
+	$(V2V) render-dataset --preset $(PRESET) --out $(OUT) $(SETS)
+
+evaluate: setup
+	@if [ ! -f $(DATASET)/dataset.json ] && [ "$(DATASET)" = "data/paper" ]; then \
+		$(V2V) render-dataset --preset paper --out data/paper; fi
+	$(V2V) evaluate --dataset $(DATASET)
+
+diagnose: setup
+	$(V2V) diagnose --dataset $(DATASET) --model $(MODEL)
+
+verify: setup
+	$(V2V) verify $(DATASET)
+
+test: setup
+	$(VENV)/bin/python -m pytest -q tests
+
+bench: setup
+	$(V2V) bench
+
+clean:
+	rm -rf data results bench/out

@@ -1,0 +1,134 @@
+"""The effect protocol and registry.
+
+An effect is a subclass of :class:`Effect` in one file, registered with ``@register``. It
+declares its parameters (units, defaults, valid ranges, source of the default magnitude) and
+overrides only the hooks it needs. Effects compose: render and model apply them in the order
+listed. A user's own effect file is found through ``V2V_EFFECTS_PATH`` (a path list of .py
+files or folders) or ``{"name": ..., "file": "my_effect.py"}`` in a config; see load_effect.
+
+Render-side hooks (identity by default), called by render/dataset.py:
+  plan(cfg, track, plan) -> FramePlan     timing and motion of each row (render/plan.py)
+  optics() -> dict                        lens distortion k1, k2, p1, p2 for the sensor
+  emission() -> (freq_hz, duty, phase)    lamp PWM waveform, or None
+  image(rgb, meta, rng) -> rgb            what the sensor and optics do to the radiance image
+  logs(cfg, frame, row) -> row            what the estimating vehicle's sensors report
+  declared(meta_kwargs) -> meta_kwargs    what the camera's header declares (e.g. readout)
+Model-side hooks (used by the diagnose stage) are documented in diagnose/.
+"""
+from __future__ import annotations
+
+import importlib.util
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+
+class EffectError(ValueError):
+    """Unknown effect, unknown parameter or a parameter out of range."""
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    default: float
+    unit: str
+    lo: float
+    hi: float
+    doc: str = ""
+
+
+class Effect:
+    name: str = ""
+    summary: str = ""          # one line of physics
+    source: str = ""           # where the default magnitude comes from
+    params: tuple[Param, ...] = ()
+
+    def __init__(self, **values):
+        known = {p.name: p for p in self.params}
+        unknown = sorted(set(values) - set(known))
+        if unknown:
+            raise EffectError(f"effect {self.name!r}: unknown parameter(s) {', '.join(unknown)}; "
+                              f"expected some of: {', '.join(known) or 'none'}")
+        self.values = {}
+        for p in self.params:
+            v = values.get(p.name, p.default)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise EffectError(f"effect {self.name!r}: {p.name} = {v!r}: expected a finite number ({p.unit})")
+            if not p.lo <= v <= p.hi:
+                raise EffectError(f"effect {self.name!r}: {p.name} = {v!r} {p.unit}: expected "
+                                  f"{p.lo} <= {p.name} <= {p.hi}")
+            self.values[p.name] = float(v)
+
+    def __getitem__(self, k):
+        return self.values[k]
+
+    def describe(self) -> dict:
+        return {"name": self.name, "params": dict(self.values)}
+
+    # Render side: identity unless overridden.
+    def plan(self, cfg, track, plan):
+        return plan
+
+    def optics(self) -> dict:
+        return {}
+
+    def emission(self):
+        return None
+
+    def image(self, rgb, meta, rng):
+        return rgb
+
+    def logs(self, cfg, frame, row: dict) -> dict:
+        return row
+
+    def declared(self, meta_kwargs: dict) -> dict:
+        return meta_kwargs
+
+
+REGISTRY: dict[str, type[Effect]] = {}
+
+
+def register(cls: type[Effect]) -> type[Effect]:
+    if not cls.name:
+        raise EffectError(f"{cls.__name__}: an effect needs a name")
+    REGISTRY[cls.name] = cls
+    return cls
+
+
+def _import_file(path: Path) -> None:
+    spec = importlib.util.spec_from_file_location(f"v2v_user_effect_{abs(hash(str(path)))}", path)
+    if spec is None or spec.loader is None:
+        raise EffectError(f"{path}: cannot be imported as a Python effect file")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+
+
+def load_library() -> dict[str, type[Effect]]:
+    """Import the built-in library and every file on V2V_EFFECTS_PATH; return the registry."""
+    from . import library  # noqa: F401  (registers the built-in effects)
+    for entry in filter(None, os.environ.get("V2V_EFFECTS_PATH", "").split(os.pathsep)):
+        p = Path(entry)
+        files = sorted(p.glob("*.py")) if p.is_dir() else [p]
+        for f in files:
+            if not f.is_file():
+                raise EffectError(f"V2V_EFFECTS_PATH entry {f}: no such file")
+            _import_file(f)
+    return REGISTRY
+
+
+def load_effect(spec: dict) -> Effect:
+    """An Effect from {"name": ..., "params": {...}, "file": optional path to import first}."""
+    if "file" in spec:
+        f = Path(spec["file"])
+        if not f.is_file():
+            raise EffectError(f"effect {spec.get('name')!r}: file {f} not found")
+        _import_file(f)
+    reg = load_library()
+    name = spec.get("name")
+    if name not in reg:
+        raise EffectError(f"unknown effect {name!r}; expected one of: {', '.join(sorted(reg))}")
+    unknown = sorted(set(spec) - {"name", "params", "file"})
+    if unknown:
+        raise EffectError(f"effect {name!r}: unknown key(s) {', '.join(unknown)}; expected name, params, file")
+    return reg[name](**spec.get("params", {}))

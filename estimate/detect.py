@@ -1,0 +1,239 @@
+"""LED tail-lamp detection in one frame: image array in, two lamp blobs (or a status) out.
+
+Pure function of the pixels (no timing, no files). Image coordinates follow scenes.coordinates:
+pixel (row i, column j) has its centre at (u, v) = (j + 0.5, i + 0.5), origin at the top-left
+corner of the top-left pixel.
+
+Method:
+- background = median and noise = 1.4826 * MAD of the frame's finite pixels (a strided subsample
+  of at most ~250k pixels: the lamps cover a tiny fraction of the frame, so both statistics are
+  robust to them, and the subsample keeps a 3600 x 2400 frame cheap);
+- threshold = background + max(k_sigma * noise, peak_fraction * (peak - background)): the noise
+  term rejects noise, the peak term keeps a noise-free (night, rendered) frame from thresholding
+  at exactly the background;
+- 8-connected components of the thresholded image (cv2.connectedComponentsWithStats);
+- each component is grown by ``grow_px`` pixels so that partially covered edge pixels below
+  the threshold still count, and its centroid is intensity-weighted over background-subtracted
+  pixels (not clipped at 0: clipping would bias the centroid when noise is present);
+- per row of each blob: the weight and the intensity-weighted centroid u of that row, which the
+  continuous-time estimator uses at that row's own timestamp;
+- the left lamp (+y in the world) is the blob at the smaller u.
+
+A frame with zero or one blob, extra blobs, saturated or non-finite pixels gets a status and a
+reason, never an exception. ``usable`` says whether its two lamp centroids can be trusted.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+STATUSES = ("ok", "extra_blobs", "no_lamps", "one_lamp", "saturated", "nan_pixels", "unreadable",
+            "no_log_row", "missing_frame")
+
+MAD_TO_SIGMA = 1.4826  # MAD of a Gaussian is 0.6745 sigma
+
+
+@dataclass
+class Blob:
+    """One connected bright region. Coordinates in pixels (image frame, see module doc)."""
+    u: float                      # intensity-weighted centroid, px
+    v: float
+    flux: float                   # sum of background-subtracted signal over the blob
+    area_px: int                  # pixels above the threshold
+    peak: float                   # highest pixel value (raw)
+    bbox: tuple                   # (x0, y0, width, height) of the above-threshold pixels
+    rows: np.ndarray              # (n,) int image rows the grown blob spans with weight > 0
+    row_u: np.ndarray             # (n,) per-row intensity-weighted centroid u, px
+    row_w: np.ndarray             # (n,) per-row weight (sum of background-subtracted signal)
+    row_var_u: np.ndarray         # (n,) var(row_u) / sigma_pixel^2 for i.i.d. pixel noise, px^2
+    var_u: float                  # var(u) / sigma_pixel^2, px^2
+    var_v: float                  # var(v) / sigma_pixel^2, px^2
+    n_saturated: int = 0          # pixels at or above the saturation level (or +inf)
+    n_nonfinite: int = 0          # NaN / -inf pixels inside the grown blob
+
+    def summary(self) -> dict:
+        return {"u": self.u, "v": self.v, "flux": self.flux, "area_px": self.area_px,
+                "row_first": int(self.rows[0]) if self.rows.size else -1,
+                "row_last": int(self.rows[-1]) if self.rows.size else -1}
+
+
+@dataclass
+class Detection:
+    """What one frame shows: a status, a reason, and the left/right lamp blobs if found."""
+    status: str
+    reason: str
+    usable: bool                  # True: left and right are trustworthy lamp centroids
+    left: Blob | None = None
+    right: Blob | None = None
+    blobs: list = field(default_factory=list)   # every component found, brightest first
+    background: float = float("nan")
+    noise: float = float("nan")
+    threshold: float = float("nan")
+    n_nonfinite: int = 0
+    n_saturated: int = 0
+
+
+def _robust_background(img: np.ndarray, max_samples: int = 250_000) -> tuple[float, float]:
+    step = max(1, int(np.sqrt(img.size / max_samples)))
+    sub = img[::step, ::step].ravel()
+    sub = sub[np.isfinite(sub)]
+    if sub.size == 0:
+        return float("nan"), float("nan")
+    bg = float(np.median(sub))
+    noise = MAD_TO_SIGMA * float(np.median(np.abs(sub - bg)))
+    return bg, noise
+
+
+def _measure_blob(work: np.ndarray, labels: np.ndarray, label: int, stats_row, bg: float,
+                  grow_px: int, bad: np.ndarray | None, sat: np.ndarray | None) -> Blob | None:
+    x0, y0, w, h, area = (int(s) for s in stats_row)
+    H, W = work.shape
+    X0, Y0 = max(0, x0 - grow_px), max(0, y0 - grow_px)
+    X1, Y1 = min(W, x0 + w + grow_px), min(H, y0 + h + grow_px)
+    own = (labels[Y0:Y1, X0:X1] == label).astype(np.uint8)
+    if grow_px > 0:
+        k = 2 * grow_px + 1
+        own = cv2.dilate(own, np.ones((k, k), np.uint8))
+    sel = own.astype(bool)
+    patch = work[Y0:Y1, X0:X1].astype(np.float64)
+    wgt = np.where(sel, patch - bg, 0.0)
+    cols = np.arange(X0, X1, dtype=np.float64) + 0.5
+    rows_c = np.arange(Y0, Y1, dtype=np.float64) + 0.5
+    row_w_all = wgt.sum(axis=1)
+    total = row_w_all.sum()
+    if not total > 0:
+        return None
+    u = float((wgt.sum(axis=0) * cols).sum() / total)
+    v = float((row_w_all * rows_c).sum() / total)
+    # Variance factors for i.i.d. pixel noise of unit sigma: var(sum w x / sum w) = sum (x - c)^2 / W^2
+    du2 = (cols[None, :] - u) ** 2
+    dv2 = (rows_c[:, None] - v) ** 2
+    var_u = float((sel * du2).sum() / total**2)
+    var_v = float((sel * dv2).sum() / total**2)
+    keep = row_w_all > 0
+    rw = row_w_all[keep]
+    ru = (wgt[keep] * cols[None, :]).sum(axis=1) / rw
+    rvar = (sel[keep] * (cols[None, :] - ru[:, None]) ** 2).sum(axis=1) / rw**2
+    n_bad = int((bad[Y0:Y1, X0:X1] & sel).sum()) if bad is not None else 0
+    n_sat = int((sat[Y0:Y1, X0:X1] & sel).sum()) if sat is not None else 0
+    return Blob(u=u, v=v, flux=float(total), area_px=area, peak=float(patch[sel].max()),
+                bbox=(x0, y0, w, h), rows=np.arange(Y0, Y1)[keep], row_u=ru, row_w=rw,
+                row_var_u=rvar, var_u=var_u, var_v=var_v, n_saturated=n_sat, n_nonfinite=n_bad)
+
+
+def _pick_pair(blobs: list[Blob], max_candidates: int = 24) -> tuple[int, int] | None:
+    """Indices of the two lamps among more than two blobs, or None.
+
+    The target's lamps are side by side at the same height and equally bright, so a pair must
+    lie roughly on one image row (|dv| <= max(3 px, 0.25 |du|), i.e. up to ~14 deg of relative
+    roll) with a flux ratio <= 4; among such pairs the one whose dimmer member is brightest wins
+    (other lights - street lamps, reflections - rarely come as a matched level pair).
+    """
+    best, best_score = None, -np.inf
+    cand = blobs[:max_candidates]
+    for i in range(len(cand)):
+        for j in range(i + 1, len(cand)):
+            a, b = cand[i], cand[j]
+            du, dv = abs(a.u - b.u), abs(a.v - b.v)
+            ratio = max(a.flux, b.flux) / min(a.flux, b.flux)
+            if du <= 0 or dv > max(3.0, 0.25 * du) or ratio > 4.0:
+                continue
+            score = min(a.flux, b.flux)
+            if score > best_score:
+                best, best_score = (i, j), score
+    return best
+
+
+def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: float = 0.05,
+                 grow_px: int = 2, saturation_level: float | None = None) -> Detection:
+    """Find the two tail lamps in one frame's signal channel.
+
+    signal: (H, W) linear radiance (the R channel for red tail lamps), any float dtype.
+    k_sigma: threshold in units of the frame's MAD noise above the median background.
+    peak_fraction: threshold floor as a fraction of (peak - background).
+    grow_px: pixels added around each component for the centroid (partially covered edges).
+    saturation_level: pixel value at which the sensor clips (None: a float EXR does not clip;
+        +inf pixels always count as saturated).
+    Returns a Detection; never raises for bad pixels (they become a status and a reason).
+    """
+    img = np.asarray(signal)
+    if img.ndim != 2:
+        raise ValueError(f"detect_lamps: expected a 2-D image, got shape {img.shape}")
+    img = img.astype(np.float32, copy=False)
+    finite = np.isfinite(img)
+    n_nonfinite_all = int(img.size - np.count_nonzero(finite))
+    bg, noise = _robust_background(img)
+    if not np.isfinite(bg):
+        return Detection("nan_pixels", "no finite pixel in the frame", False,
+                         n_nonfinite=n_nonfinite_all)
+    bad = sat = None
+    work = img
+    if n_nonfinite_all:
+        posinf = img == np.inf
+        bad = ~finite & ~posinf
+        work = img.copy()
+        work[bad] = bg                     # NaN / -inf carry no light: treat as background
+        fin_max = float(work[finite].max()) if finite.any() else bg
+        work[posinf] = fin_max             # overflow: as bright as the brightest real pixel
+        sat = posinf
+    if saturation_level is not None:
+        s2 = work >= saturation_level
+        sat = s2 if sat is None else (sat | s2)
+    peak = float(work.max())
+    det = Detection("no_lamps", "", False, background=bg, noise=noise,
+                    n_nonfinite=n_nonfinite_all,
+                    n_saturated=int(sat.sum()) if sat is not None else 0)
+    if not peak > bg + k_sigma * noise or not peak > bg:
+        det.reason = (f"nothing above the background: peak {peak:.4g}, background {bg:.4g}, "
+                      f"noise {noise:.3g} (k = {k_sigma})")
+        return det
+    thr = bg + max(k_sigma * noise, peak_fraction * (peak - bg))
+    det.threshold = thr
+    mask = (work > thr).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    blobs = []
+    for c in range(1, n):
+        b = _measure_blob(work, labels, c, stats[c], bg, grow_px, bad, sat)
+        if b is not None:
+            blobs.append(b)
+    blobs.sort(key=lambda b: -b.flux)
+    det.blobs = blobs
+    if not blobs:
+        det.reason = f"no component above threshold {thr:.4g} with positive flux"
+        return det
+    if len(blobs) == 1:
+        det.status = "one_lamp"
+        det.reason = f"one blob at (u, v) = ({blobs[0].u:.1f}, {blobs[0].v:.1f}); two expected"
+        return det
+    notes = []
+    if len(blobs) == 2:
+        pair = (0, 1)
+    else:
+        pair = _pick_pair(blobs)
+        if pair is None:
+            det.status = "extra_blobs"
+            det.reason = (f"{len(blobs)} blobs and no pair of them looks like two level, equally "
+                          "bright lamps")
+            return det
+        notes.append(f"{len(blobs)} blobs; picked the brightest level pair of similar flux "
+                     f"(blobs {pair[0]} and {pair[1]} by flux rank)")
+    a, b = blobs[pair[0]], blobs[pair[1]]
+    det.left, det.right = (a, b) if a.u < b.u else (b, a)
+    lamp_bad = det.left.n_nonfinite + det.right.n_nonfinite
+    lamp_sat = det.left.n_saturated + det.right.n_saturated
+    det.usable = True
+    det.status = "extra_blobs" if len(blobs) > 2 else "ok"
+    if lamp_bad:
+        det.status, det.usable = "nan_pixels", False
+        notes.insert(0, f"{lamp_bad} NaN/-inf pixel(s) inside the lamp blobs: centroids unreliable")
+    elif lamp_sat:
+        det.status, det.usable = "saturated", False
+        notes.insert(0, f"{lamp_sat} saturated pixel(s) in the lamp blobs: clipped centroid weights")
+    elif n_nonfinite_all:
+        det.status = "nan_pixels"
+        notes.append(f"{n_nonfinite_all} non-finite pixel(s) away from the lamps, replaced by the "
+                     "background; centroids unaffected")
+    det.reason = "; ".join(notes)
+    return det

@@ -1,0 +1,219 @@
+"""One frame = one EXR file: linear radiance plus self-describing header attributes.
+
+Channels: R, G, B (float32, linear radiance, W m^-2 sr^-1 averaged over the row's exposure) or a
+single Y for a monochrome camera; optional ``row_start_s`` (float32, exposure start of the
+pixel's row relative to the frame timestamp, as rendered) and ``lamp_mask`` (half, fraction of a
+pixel's samples that hit a lamp). Header attributes: see FrameMeta and docs/dataset-layout.md.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_path
+from .errors import DatasetError
+
+SCHEMA = "v2v-frame/1"
+
+
+@dataclass(frozen=True)
+class FrameMeta:
+    """What an estimator needs to know about a frame, all from its header."""
+    frame_id: str
+    t_frame_s: float             # frame timestamp on the camera clock, s
+    width_px: int
+    height_px: int
+    fx_px: float                 # focal length / pixel pitch
+    fy_px: float
+    cx_px: float                 # principal point, image coords (origin: top-left pixel corner)
+    cy_px: float
+    shutter_mode: str            # "rolling" | "global"
+    readout_s: float             # declared first-row-start to last-row-start span
+    line_time_s: float           # declared time between consecutive rows' starts
+    line_time_convention: str    # "T/H" | "T/(H-1)"
+    readout_direction: str       # "top_to_bottom" | "bottom_to_top"
+    timestamp_ref: str           # which instant t_frame_s names (scenes.shutter)
+    exposure_s: float
+    band_rows: int = 1
+    track: int = -1              # -1: unknown (e.g. a real camera's frame)
+    frame_index: int = -1
+    focal_mm: float = math.nan
+    sensor_width_mm: float = math.nan
+    sensor_height_mm: float = math.nan
+    seed: int = -1
+    spp: int = -1
+    spp_background: int = -1
+    provenance: str = "{}"       # JSON: config hash, software versions, render time
+
+    def row_start_s(self) -> np.ndarray:
+        """Declared exposure start of each image row relative to t_frame_s, (H,) seconds."""
+        H = self.height_px
+        k = np.arange(H) if self.readout_direction == "top_to_bottom" else H - 1 - np.arange(H)
+        lt = self.line_time_s if self.shutter_mode == "rolling" else 0.0
+        last = (H - 1) * lt
+        off = {"first_row_start": 0.0, "mean_row_mid": last / 2 + self.exposure_s / 2,
+               "last_row_end": last + self.exposure_s}[self.timestamp_ref]
+        return k * lt - off
+
+
+_CHOICES = {"shutter_mode": ("rolling", "global"),
+            "line_time_convention": ("T/H", "T/(H-1)"),
+            "readout_direction": ("top_to_bottom", "bottom_to_top"),
+            "timestamp_ref": ("first_row_start", "mean_row_mid", "last_row_end")}
+_FROM_WINDOW = ("width_px", "height_px")
+
+
+@dataclass
+class Frame:
+    meta: FrameMeta
+    rgb: np.ndarray                      # (H, W, 3) float32; for a Y-only file Y is repeated
+    layers: dict = field(default_factory=dict)   # name -> (H, W) array
+    path: Path | None = None
+
+    @property
+    def signal(self) -> np.ndarray:
+        """The channel lamps are detected in: R (tail lamps are red), (H, W) float32."""
+        return self.rgb[..., 0]
+
+
+def _header_value(v):
+    """numpy-friendly header value: floats as 1-element float64 arrays keep double precision."""
+    if isinstance(v, bool):
+        return int(v)
+    if isinstance(v, float):
+        return np.array([v], dtype=np.float64)
+    return v
+
+
+def write_frame(path: Path, meta: FrameMeta, rgb: np.ndarray, layers: dict | None = None) -> None:
+    """Write a frame atomically (temporary file, fsync, rename). rgb: (H, W, 3) float32."""
+    import OpenEXR
+    rgb = np.ascontiguousarray(rgb, dtype=np.float32)
+    if rgb.shape != (meta.height_px, meta.width_px, 3):
+        raise ValueError(f"{path}: rgb shape {rgb.shape} does not match meta "
+                         f"{meta.height_px} x {meta.width_px}")
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
+              "v2v_schema": SCHEMA}
+    for f in dataclasses.fields(meta):
+        if f.name not in _FROM_WINDOW:
+            header[f.name] = _header_value(getattr(meta, f.name))
+    channels = {"RGB": rgb}
+    for name, arr in (layers or {}).items():
+        channels[name] = np.ascontiguousarray(arr)
+    with atomic_path(Path(path)) as tmp:
+        with OpenEXR.File(header, channels) as f:
+            f.write(str(tmp))
+
+
+def _coerce(name: str, tp, value, path):
+    if isinstance(value, np.ndarray):
+        if value.size != 1:
+            raise DatasetError(f"{path}: header attribute {name!r} = {value!r}: expected one value")
+        value = value.reshape(-1)[0].item()
+    try:
+        if tp in (int, "int"):
+            if isinstance(value, float) and value != int(value):
+                raise ValueError
+            return int(value)
+        if tp in (float, "float"):
+            out = float(value)
+            return out
+        if tp in (str, "str"):
+            if not isinstance(value, str):
+                raise ValueError
+            return value
+    except (TypeError, ValueError):
+        pass
+    raise DatasetError(f"{path}: header attribute {name!r} = {value!r}: expected {tp}")
+
+
+def meta_from_header(header: dict, path) -> FrameMeta:
+    """FrameMeta from an EXR header dict; DatasetError names the file and the attribute."""
+    try:
+        (x0, y0), (x1, y1) = header["dataWindow"]
+    except (KeyError, TypeError, ValueError):
+        raise DatasetError(f"{path}: no readable dataWindow in the EXR header") from None
+    kwargs = {"width_px": int(x1) - int(x0) + 1, "height_px": int(y1) - int(y0) + 1}
+    missing = []
+    for f in dataclasses.fields(FrameMeta):
+        if f.name in _FROM_WINDOW:
+            continue
+        if f.name not in header:
+            if f.default is dataclasses.MISSING:
+                missing.append(f.name)
+            continue
+        kwargs[f.name] = _coerce(f.name, f.type, header[f.name], path)
+    if missing:
+        raise DatasetError(f"{path}: EXR header lacks required attribute(s) {', '.join(missing)} "
+                           "(see docs/dataset-layout.md, 'Frame header')")
+    for name, choices in _CHOICES.items():
+        if kwargs[name] not in choices:
+            raise DatasetError(f"{path}: header attribute {name!r} = {kwargs[name]!r}: expected one "
+                               f"of {', '.join(choices)}")
+    for name in ("t_frame_s", "fx_px", "fy_px", "cx_px", "cy_px", "readout_s", "line_time_s",
+                 "exposure_s"):
+        v = kwargs[name]
+        if not math.isfinite(v) or (name in ("fx_px", "fy_px") and v <= 0) or \
+                (name in ("readout_s", "line_time_s", "exposure_s") and v < 0):
+            raise DatasetError(f"{path}: header attribute {name!r} = {v!r}: expected a finite "
+                               f"{'positive ' if name.startswith('f') else ''}number"
+                               f"{' >= 0' if name in ('readout_s', 'line_time_s', 'exposure_s') else ''}")
+    return FrameMeta(**kwargs)
+
+
+def read_header(path: Path) -> FrameMeta:
+    """Only the header (fast). Raises DatasetError for a missing, non-EXR or corrupt file."""
+    import OpenEXR
+    path = Path(path)
+    _check_file(path)
+    try:
+        with OpenEXR.File(str(path), header_only=True) as f:
+            header = f.header()
+    except Exception as e:  # OpenEXR raises plain RuntimeError/ValueError for corrupt files
+        raise DatasetError(f"{path}: not a readable OpenEXR file ({e})") from None
+    return meta_from_header(header, path)
+
+
+def _check_file(path: Path) -> None:
+    if not path.is_file():
+        raise DatasetError(f"{path}: no such frame file")
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    if magic != b"\x76\x2f\x31\x01":
+        kind = {b"\x89PNG": "a PNG", b"II*\x00": "a TIFF", b"MM\x00*": "a TIFF"}.get(magic[:4])
+        kind = kind or ("a JPEG" if magic[:2] == b"\xff\xd8" else "not an OpenEXR file")
+        raise DatasetError(f"{path}: {kind} file where an OpenEXR frame was expected")
+
+
+def read_frame(path: Path) -> Frame:
+    """Header and pixels. Raises DatasetError naming the file for anything unreadable."""
+    import OpenEXR
+    path = Path(path)
+    _check_file(path)
+    try:
+        with OpenEXR.File(str(path), separate_channels=True) as f:
+            header = f.header()
+            chans = {name: ch.pixels for name, ch in f.channels().items()}
+    except Exception as e:
+        raise DatasetError(f"{path}: not a readable OpenEXR file ({e})") from None
+    meta = meta_from_header(header, path)
+    if all(c in chans for c in "RGB"):
+        rgb = np.stack([chans.pop(c).astype(np.float32, copy=False) for c in "RGB"], axis=-1)
+    elif "Y" in chans:
+        y = chans.pop("Y").astype(np.float32, copy=False)
+        rgb = np.repeat(y[..., None], 3, axis=-1)
+    else:
+        raise DatasetError(f"{path}: no R, G, B (or Y) channels; found {', '.join(sorted(chans)) or 'none'}")
+    if rgb.shape[:2] != (meta.height_px, meta.width_px):
+        raise DatasetError(f"{path}: pixel data {rgb.shape[1]} x {rgb.shape[0]} does not match the "
+                           f"data window {meta.width_px} x {meta.height_px}")
+    return Frame(meta=meta, rgb=rgb, layers=chans, path=path)
+
+
+def provenance_json(**kw) -> str:
+    return json.dumps(kw, sort_keys=True, default=str)

@@ -1,0 +1,270 @@
+"""Render a whole dataset into the layout of docs/dataset-layout.md, resumably.
+
+Order of work: validate the config (and every frame's geometry) before anything is written;
+write dataset.json, logs.csv, truth.csv, truth.json (deterministic, atomic); then render each
+frame that is not already complete, writing it atomically and recording its checksum. A rerun
+on the same folder with the same config completes the dataset; one with another config stops
+with an error rather than mixing two datasets.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from frames import dataset as layout
+from frames.atomic import write_text_atomic
+from frames.errors import DatasetError
+from frames.exr import read_header, write_frame
+from frames.tables import write_logs, write_truth
+from scenes.config import DatasetConfig
+from scenes.track import FrameRef, check_geometry, frame_schedule
+
+from . import records
+from .plan import lamp_rows_cols, plan_frame, window_size
+
+
+@dataclass
+class RenderReport:
+    out: Path
+    rendered: list = field(default_factory=list)     # frame ids rendered now
+    skipped: list = field(default_factory=list)      # already complete
+    failed: dict = field(default_factory=dict)       # frame id -> reason
+    seconds: float = 0.0
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def read_checksums(root: Path) -> dict[str, str]:
+    """frame_id -> sha256 from checksums.sha256, ignoring malformed (e.g. half-written) lines."""
+    p = Path(root) / layout.CHECKSUMS
+    out = {}
+    if p.exists():
+        for line in p.read_text(errors="replace").splitlines():
+            parts = line.split()
+            if len(parts) == 2 and len(parts[0]) == 64 and parts[1].startswith(f"{layout.FRAMES_DIR}/"):
+                out[Path(parts[1]).stem] = parts[0]
+    return out
+
+
+def write_checksums(root: Path, sums: dict[str, str]) -> None:
+    text = "".join(f"{s}  {layout.FRAMES_DIR}/{fid}.exr\n" for fid, s in sorted(sums.items()))
+    write_text_atomic(Path(root) / layout.CHECKSUMS, text)
+
+
+def _append_checksum(root: Path, frame_id: str, sha: str) -> None:
+    import os
+    with open(Path(root) / layout.CHECKSUMS, "a") as f:
+        f.write(f"{sha}  {layout.FRAMES_DIR}/{frame_id}.exr\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+class Progress:
+    """Frames done, rate and time left on one stderr line; silent when quiet."""
+
+    def __init__(self, total: int, quiet: bool, log):
+        self.total, self.quiet, self.log = total, quiet, log
+        self.done = 0
+        self.t0 = time.perf_counter()
+
+    def step(self, frame_id: str, seconds: float) -> None:
+        self.done += 1
+        el = time.perf_counter() - self.t0
+        rate = self.done / el if el > 0 else 0.0
+        left = (self.total - self.done) / rate if rate > 0 else 0.0
+        self.log(f"frame {frame_id} rendered in {seconds:.2f} s ({self.done}/{self.total})")
+        if not self.quiet:
+            bar = "#" * int(30 * self.done / max(self.total, 1))
+            sys.stderr.write(f"\rrender [{bar:<30s}] {self.done}/{self.total} "
+                             f"{rate:.2f} frames/s, {left:5.0f} s left ")
+            if self.done == self.total:
+                sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def load_effects(cfg: DatasetConfig):
+    if not cfg.effects:
+        return []
+    from effects.base import load_effect
+    return [load_effect(dict(e)) for e in cfg.effects]
+
+
+def prepare(cfg: DatasetConfig, out: Path) -> tuple[list[FrameRef], list]:
+    """Validate, check out/ is this config's dataset (or new), write the deterministic files."""
+    check_geometry(cfg)
+    effects = load_effects(cfg)
+    frames = frame_schedule(cfg)
+    out = Path(out)
+    info_path = out / layout.DATASET_JSON
+    sha = records.config_sha256(cfg)
+    if info_path.exists():
+        try:
+            old = json.loads(info_path.read_text()).get("config_sha256")
+        except (OSError, json.JSONDecodeError) as e:
+            raise DatasetError(f"{info_path}: unreadable ({e}); move it away or choose another --out") from None
+        if old != sha:
+            raise DatasetError(f"{out}: holds a dataset made with another config (config_sha256 "
+                               f"{str(old)[:12]}, this one {sha[:12]}); choose another --out or "
+                               "delete that folder")
+    elif out.exists() and any(out.iterdir()):
+        raise DatasetError(f"{out}: exists, is not empty and holds no dataset.json; choose another --out")
+    (out / layout.FRAMES_DIR).mkdir(parents=True, exist_ok=True)
+    info = {"schema": layout.DATASET_SCHEMA, "name": cfg.name,
+            "lamps": {"separation_m": cfg.lamps.separation_m, "diameter_m": cfg.lamps.diameter_m,
+                      "height_m": cfg.lamps.height_m},
+            "config": cfg.to_dict(), "config_sha256": sha,
+            "frame_ids": [f.frame_id for f in frames], "software": records.software_versions()}
+    write_text_atomic(info_path, json.dumps(info, indent=1, sort_keys=True) + "\n")
+    logs = [records.log_row(cfg, f, effects) for f in frames]
+    write_logs(out / layout.LOGS_CSV, logs)
+    write_truth(out / layout.TRUTH_CSV, [records.truth_row(cfg, f) for f in frames])
+    write_text_atomic(out / layout.TRUTH_JSON,
+                      json.dumps(records.truth_json(cfg, effects), indent=1, sort_keys=True) + "\n")
+    return frames, effects
+
+
+def frame_is_complete(out: Path, frame_id: str, sums: dict) -> bool:
+    """A frame counts as done if its file exists and matches its checksum, or (killed between
+    rename and checksum) it has no checksum yet but its header reads back with its id."""
+    p = layout.frame_path(out, frame_id)
+    if not p.exists():
+        return False
+    if frame_id in sums:
+        return sha256_file(p) == sums[frame_id]
+    try:
+        return read_header(p).frame_id == frame_id
+    except DatasetError:
+        return False
+
+
+class DatasetRenderer:
+    """Renders frames of one config; one per process (it holds the Mitsuba scene)."""
+
+    def __init__(self, cfg: DatasetConfig, effects):
+        self.cfg, self.effects = cfg, effects
+        self.tracks = cfg.expanded_tracks()
+        frames = frame_schedule(cfg)
+        boxes = [lamp_rows_cols(cfg, self._plan(f)) for f in frames]
+        self.window = window_size(cfg, boxes)
+        self._renderer = None
+
+    def _plan(self, f: FrameRef):
+        tr = self.tracks[f.track]
+        plan = plan_frame(self.cfg, tr, f)
+        for e in self.effects:
+            plan = e.plan(self.cfg, tr, plan)
+        return plan
+
+    @property
+    def renderer(self):
+        if self._renderer is None:
+            from .renderer import FrameRenderer
+            self._renderer = FrameRenderer(self.cfg, self.window)
+            optics = {}
+            for e in self.effects:
+                optics.update(e.optics())
+                if e.emission() is not None:
+                    self._renderer.set_pwm(*e.emission())
+            if optics:
+                self._renderer.set_optics(**optics)
+        return self._renderer
+
+    def render_to(self, out: Path, f: FrameRef) -> tuple[str, float, dict]:
+        """Render frame f into out/frames atomically; returns (sha256, seconds, info)."""
+        t0 = time.perf_counter()
+        plan = self._plan(f)
+        rgb, mask, info = self.renderer.render(plan)
+        rng = np.random.default_rng(plan.seed)
+        log = records.log_row(self.cfg, f, self.effects)
+        meta = records.frame_meta(self.cfg, f, log, self.effects)
+        for e in self.effects:
+            rgb = e.image(rgb, meta, rng)
+        H, W = rgb.shape[:2]
+        layers = {"row_start_s": np.repeat(plan.row_start_s.astype(np.float32)[:, None], W, 1),
+                  "lamp_mask": mask.astype(np.float16)}
+        path = layout.frame_path(out, f.frame_id)
+        write_frame(path, meta, rgb, layers)
+        return sha256_file(path), time.perf_counter() - t0, info
+
+
+def render_dataset(cfg: DatasetConfig, out: Path, *, quiet: bool = False,
+                   scheduler: str | None = None, log=None) -> RenderReport:
+    """Render (or complete) the dataset of cfg into out. Returns what was done.
+
+    A frame that fails is reported (RenderReport.failed) and the others go on.
+    """
+    out = Path(out)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        frames, effects = prepare(cfg, out)
+    logfile = open(out / "render.log", "a")
+
+    def say(msg: str) -> None:
+        logfile.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S')} {msg}\n")
+        logfile.flush()
+        if log:
+            log(msg)
+
+    for w in caught:
+        say(f"WARNING: {w.message}")
+        print(f"WARNING: {w.message}", file=sys.stderr)
+    report = RenderReport(out=out)
+    sums = read_checksums(out)
+    todo = []
+    for f in frames:
+        if frame_is_complete(out, f.frame_id, sums):
+            report.skipped.append(f.frame_id)
+            if f.frame_id not in sums:
+                sums[f.frame_id] = sha256_file(layout.frame_path(out, f.frame_id))
+        else:
+            todo.append(f)
+    write_checksums(out, sums)
+    say(f"dataset {cfg.name}: {len(frames)} frames, {len(report.skipped)} already complete, "
+        f"{len(todo)} to render")
+    progress = Progress(len(todo), quiet, say)
+    if scheduler:
+        from .distributed import render_on_cluster
+        results = render_on_cluster(cfg, out, todo, scheduler)
+    else:
+        renderer = DatasetRenderer(cfg, effects)
+        results = _render_local(renderer, out, todo)
+    for fid, outcome in results:
+        if isinstance(outcome, Exception):
+            report.failed[fid] = f"{type(outcome).__name__}: {outcome}"
+            say(f"frame {fid} FAILED: {report.failed[fid]}")
+            continue
+        sha, seconds, _ = outcome
+        _append_checksum(out, fid, sha)
+        sums[fid] = sha
+        report.rendered.append(fid)
+        progress.step(fid, seconds)
+    write_checksums(out, sums)
+    report.seconds = time.perf_counter() - t0
+    say(f"done: {len(report.rendered)} rendered, {len(report.skipped)} already complete, "
+        f"{len(report.failed)} failed, {report.seconds:.1f} s")
+    logfile.close()
+    return report
+
+
+def _render_local(renderer: DatasetRenderer, out: Path, todo):
+    for f in todo:
+        try:
+            yield f.frame_id, renderer.render_to(out, f)
+        except (KeyboardInterrupt, SystemExit):
+            raise
+        except Exception as e:  # one bad frame must not end the batch; it is reported
+            yield f.frame_id, e

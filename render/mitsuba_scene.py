@@ -1,0 +1,213 @@
+"""The scene as Mitsuba sees it, and the two plugins that make it a rolling-shutter camera.
+
+Mitsuba 3 moves no shape during a shutter interval, so the motion lives in the sensor: the scene
+is built once in the target's frame (render/plan.py says why that is exact here) and the
+``rolling_shutter`` sensor gives every ray the camera pose of its own image row at its own time
+inside that row's exposure. All per-frame data (row tables, exposure, window offset) are Dr.Jit
+arrays or opaque scalars, never literals, so one compiled kernel serves every frame and every
+band layout (no per-band recompilation).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from scenes.config import DatasetConfig
+from scenes.track import lamp_offsets_target
+
+_REGISTERED = False
+
+
+def register_plugins() -> None:
+    """Register the sensor and integrator (call after render.variant.choose_variant)."""
+    global _REGISTERED
+    if _REGISTERED:
+        return
+    import drjit as dr
+    import mitsuba as mi
+
+    class RollingShutterSensor(mi.Sensor):
+        """Pinhole camera whose ray origin and attitude follow a per-row table.
+
+        Film coordinates map to full-frame pixels (u, v) = offset + sample * film size, so a
+        small film can render a window of the frame. Row i = floor(v). The ``time`` the
+        integrator passes in (uniform in [0, 1) over the shutter) picks the instant inside the
+        row's exposure: t = row_start[i] + time * exposure (seconds, relative to the frame
+        timestamp); origin = pos[i] + vel[i] * (t - row_start[i]); direction = R[i](t) d_cam.
+        Lens distortion (Brown: k1, k2, p1, p2 on normalized coordinates) is inverted here, in
+        ray generation, by fixed-point iteration; with zero coefficients it is the identity.
+        """
+
+        def __init__(self, props):
+            super().__init__(props)
+            self.full_w = props["full_width"]
+            self.full_h = props["full_height"]
+            self.fx = dr.opaque(mi.Float, props["fx"])
+            self.fy = dr.opaque(mi.Float, props["fy"])
+            self.cx = dr.opaque(mi.Float, props["cx"])
+            self.cy = dr.opaque(mi.Float, props["cy"])
+            size = self.film().size()
+            self.film_w, self.film_h = float(size[0]), float(size[1])
+            self.set_window(0, 0)
+            self.set_distortion(0.0, 0.0, 0.0, 0.0)
+            H = self.full_h
+            self.set_rows(np.zeros(H), np.zeros((H, 3)), np.zeros((H, 3)),
+                          np.broadcast_to(np.eye(3), (H, 3, 3)), np.zeros((H, 3, 3)), 1e-3)
+
+        def set_window(self, col: int, row: int) -> None:
+            self.win_c = dr.opaque(mi.Float, float(col))
+            self.win_r = dr.opaque(mi.Float, float(row))
+
+        def set_distortion(self, k1, k2, p1, p2) -> None:
+            self.k1, self.k2 = dr.opaque(mi.Float, k1), dr.opaque(mi.Float, k2)
+            self.p1, self.p2 = dr.opaque(mi.Float, p1), dr.opaque(mi.Float, p2)
+
+        def set_rows(self, row_start_s, pos, vel, R, R_rate, exposure_s) -> None:
+            """Per-row tables for one frame: (H,), (H,3), (H,3), (H,3,3), (H,3,3); seconds, m."""
+            f32 = lambda a: mi.Float(np.ascontiguousarray(a, dtype=np.float32).ravel())
+            self.row_start = f32(row_start_s)
+            self.pos, self.vel = f32(pos), f32(vel)
+            self.R, self.Rr = f32(R), f32(R_rate)
+            self.exposure = dr.opaque(mi.Float, float(exposure_s))
+
+        def _undistort(self, xd, yd):
+            x, y = mi.Float(xd), mi.Float(yd)
+            for _ in range(6):  # converges to < 1e-7 for |k1| < 0.1 across the frame
+                r2 = x * x + y * y
+                radial = 1.0 + self.k1 * r2 + self.k2 * r2 * r2
+                dx = 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x)
+                dy = self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y
+                x = (xd - dx) / radial
+                y = (yd - dy) / radial
+            return x, y
+
+        def sample_ray(self, time, sample1, sample2, sample3, active=True):
+            u = self.win_c + sample2.x * self.film_w
+            v = self.win_r + sample2.y * self.film_h
+            row = mi.UInt32(dr.clip(dr.floor(v), 0, self.full_h - 1))
+            dt = time * self.exposure
+            g = lambda buf, n, k: dr.gather(mi.Float, buf, row * n + k, active)
+            origin = mi.Point3f(*[g(self.pos, 3, k) + g(self.vel, 3, k) * dt for k in range(3)])
+            Rm = [g(self.R, 9, k) + g(self.Rr, 9, k) * dt for k in range(9)]
+            x, y = self._undistort((u - self.cx) / self.fx, (v - self.cy) / self.fy)
+            d = dr.normalize(mi.Vector3f(x, y, 1.0))
+            dw = mi.Vector3f(Rm[0] * d.x + Rm[1] * d.y + Rm[2] * d.z,
+                             Rm[3] * d.x + Rm[4] * d.y + Rm[5] * d.z,
+                             Rm[6] * d.x + Rm[7] * d.y + Rm[8] * d.z)
+            ray = mi.Ray3f(origin, dr.normalize(dw))
+            ray.time = g(self.row_start, 1, 0) + dt
+            return ray, mi.Spectrum(1.0)
+
+        def sample_ray_differential(self, time, sample1, sample2, sample3, active=True):
+            ray, w = self.sample_ray(time, sample1, sample2, sample3, active)
+            return mi.RayDifferential3f(ray), w
+
+        def to_string(self):
+            return f"RollingShutterSensor[{self.full_w}x{self.full_h}]"
+
+    class LampIntegrator(mi.SamplingIntegrator):
+        """Emission seen directly plus one light sample per surface hit, and a lamp mask AOV.
+
+        Lamp emission is multiplied by a time-dependent gain (1 unless an effect sets a PWM
+        waveform: on for a fraction ``duty`` of each period, gain 1/duty so the mean radiance
+        stays the lamps' nominal radiance). ray.time is seconds from the frame timestamp.
+        """
+
+        def __init__(self, props):
+            super().__init__(props)
+            self.set_pwm(0.0, 1.0, 0.0)
+
+        def set_pwm(self, freq_hz: float, duty: float, phase_cycles: float) -> None:
+            self.pwm_f = dr.opaque(mi.Float, float(freq_hz))
+            self.pwm_duty = dr.opaque(mi.Float, float(duty))
+            self.pwm_phase = dr.opaque(mi.Float, float(phase_cycles))
+
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            si = scene.ray_intersect(mi.Ray3f(ray), active)
+            valid = si.is_valid()
+            lamp = valid & (si.shape.emitter() != None)  # noqa: E711 (Dr.Jit pointer test)
+            emitter = si.emitter(scene)
+            L = mi.Spectrum(0.0)
+            L += dr.select(emitter != None, emitter.eval(si, active), 0.0)  # noqa: E711
+            cycles = ray.time * self.pwm_f + self.pwm_phase
+            on = (cycles - dr.floor(cycles)) < self.pwm_duty
+            gain = dr.select(self.pwm_f > 0, dr.select(on, 1.0 / self.pwm_duty, 0.0), 1.0)
+            L *= dr.select(lamp, gain, 1.0)
+            surf = active & valid & ~lamp
+            bsdf = si.bsdf(ray)
+            ds, em_w = scene.sample_emitter_direction(si, sampler.next_2d(surf), True, surf)
+            surf &= ds.pdf != 0.0
+            val = bsdf.eval(mi.BSDFContext(), si, si.to_local(ds.d), surf)
+            L += dr.select(surf, val * em_w, 0.0)
+            return L, active, [dr.select(lamp, mi.Float(1.0), mi.Float(0.0))]
+
+        def aov_names(self):
+            return ["lamp_mask"]
+
+        def to_string(self):
+            return "LampIntegrator"
+
+    mi.register_sensor("rolling_shutter", lambda p: RollingShutterSensor(p))
+    mi.register_integrator("v2v_lamps", lambda p: LampIntegrator(p))
+    _REGISTERED = True
+
+
+def _sensor_dict(cfg: DatasetConfig, film_w: int, film_h: int, spp: int) -> dict:
+    fx, fy = cfg.camera.focal_px
+    cx, cy = cfg.camera.principal_point_px
+    return {"type": "rolling_shutter", "full_width": cfg.camera.width_px,
+            "full_height": cfg.camera.height_px, "fx": fx, "fy": fy, "cx": cx, "cy": cy,
+            # time in [0, 1): the sensor scales it by each frame's exposure
+            "shutter_open": 0.0, "shutter_close": 1.0,
+            "film": {"type": "hdrfilm", "width": film_w, "height": film_h,
+                     "rfilter": {"type": "box"}, "pixel_format": "rgb",
+                     "component_format": "float32"},
+            "sampler": {"type": cfg.render.sampler, "sample_count": spp}}
+
+
+def scene_dict(cfg: DatasetConfig, window: tuple[int, int]) -> dict:
+    """Mitsuba scene in the target frame (x forward, y left, z up; origin on the road under the
+    centre of the target's rear face). Two sensors: the full frame at spp_background and the
+    lamp window at spp."""
+    import mitsuba as mi
+    T = mi.ScalarTransform4f
+    W, H = cfg.camera.width_px, cfg.camera.height_px
+    d = {"type": "scene",
+         "integrator": {"type": "v2v_lamps"},
+         "sensor_full": _sensor_dict(cfg, W, H, cfg.render.spp_background),
+         "sensor_window": _sensor_dict(cfg, window[0], window[1], cfg.render.spp)}
+    r = cfg.lamps.diameter_m / 2.0
+    for name, c in zip(("lamp_left", "lamp_right"), lamp_offsets_target(cfg)):
+        # Disk normal +z_local turned to -x: the lamps face backwards, towards the camera.
+        d[name] = {"type": "disk",
+                   "to_world": T().translate(c.tolist()).rotate([0, 1, 0], -90).scale(r),
+                   "emitter": {"type": "area",
+                               "radiance": {"type": "rgb", "value": list(cfg.lamps.radiance_rgb)}}}
+    if cfg.render.body:
+        d["body"] = _body_shape(cfg)
+    if cfg.render.road:
+        # 2 km square on z = 0: "infinite" for every gap the configs allow.
+        d["road"] = {"type": "rectangle", "to_world": T().scale([1000.0, 1000.0, 1.0]),
+                     "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.08}}}
+    if cfg.render.ambient_radiance > 0:
+        d["sky"] = {"type": "constant",
+                    "radiance": {"type": "rgb", "value": cfg.render.ambient_radiance}}
+    return d
+
+
+def _body_shape(cfg: DatasetConfig) -> dict:
+    """A dark box standing in for the target's body, just ahead of the lamps (trimesh)."""
+    import mitsuba as mi
+    import trimesh
+    length, width, height, clearance = 4.5, 1.8, 1.15, 0.25
+    box = trimesh.creation.box(extents=[length, width, height])
+    # Rear face 1 mm ahead of the lamps (x = +0.001) so the lamps sit on it, not inside it.
+    box.apply_translation([0.001 + length / 2, 0.0, clearance + height / 2])
+    mesh = mi.Mesh("body", vertex_count=len(box.vertices), face_count=len(box.faces),
+                   has_vertex_normals=False, has_vertex_texcoords=False)
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = mi.Float(np.asarray(box.vertices, np.float32).ravel())
+    params["faces"] = mi.UInt32(np.asarray(box.faces, np.uint32).ravel())
+    params.update()
+    mesh.set_bsdf(mi.load_dict({"type": "diffuse",
+                                "reflectance": {"type": "rgb", "value": [0.03, 0.03, 0.035]}}))
+    return mesh

@@ -1,0 +1,62 @@
+"""Render one frame from its plan: the full frame at low spp, the lamp window at high spp."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from scenes.config import DatasetConfig
+
+from .plan import FramePlan, lamp_rows_cols, place_window
+
+
+class FrameRenderer:
+    """Holds one loaded Mitsuba scene for a config; render() is called once per frame.
+
+    window: (width, height) of the high-spp lamp window, fixed for the whole dataset
+    (render.plan.window_size) so the same compiled kernels serve every frame.
+    """
+
+    def __init__(self, cfg: DatasetConfig, window: tuple[int, int]):
+        from .variant import choose_variant
+        self.variant = choose_variant(cfg.render.variant)
+        import mitsuba as mi
+        from .mitsuba_scene import register_plugins, scene_dict
+        register_plugins()
+        self.cfg = cfg
+        self.window = window
+        self._mi = mi
+        self.scene = mi.load_dict(scene_dict(cfg, window))
+        sensors = self.scene.sensors()
+        size = lambda s: tuple(int(x) for x in s.film().size())
+        full_size = (cfg.camera.width_px, cfg.camera.height_px)
+        self.full = next(s for s in sensors if size(s) == full_size)
+        self.win = next(s for s in sensors if s is not self.full) if len(sensors) > 1 else self.full
+
+    def set_optics(self, k1=0.0, k2=0.0, p1=0.0, p2=0.0) -> None:
+        for s in (self.full, self.win):
+            s.set_distortion(k1, k2, p1, p2)
+
+    def set_pwm(self, freq_hz: float, duty: float, phase_cycles: float) -> None:
+        self.scene.integrator().set_pwm(freq_hz, duty, phase_cycles)
+
+    def render(self, plan: FramePlan) -> tuple[np.ndarray, np.ndarray, dict]:
+        """Returns (rgb (H, W, 3) float32 radiance, lamp_mask (H, W) float32, info dict)."""
+        mi = self._mi
+        t0 = time.perf_counter()
+        for s in (self.full, self.win):
+            s.set_rows(plan.row_start_s, plan.cam_pos_target, plan.cam_vel_target,
+                       plan.R_target_cam, plan.R_rate, plan.exposure_s)
+        box = lamp_rows_cols(self.cfg, plan)
+        col, row = place_window(self.cfg, box, self.window)
+        self.win.set_window(col, row)
+        # Two seeds from one: the two passes must not reuse each other's sample sequences.
+        full = np.array(mi.render(self.scene, sensor=self.full, seed=(2 * plan.seed) & 0xFFFFFFFF))
+        win = np.array(mi.render(self.scene, sensor=self.win, seed=(2 * plan.seed + 1) & 0xFFFFFFFF))
+        w, h = self.window
+        full[row:row + h, col:col + w] = win
+        rgb = np.ascontiguousarray(full[..., :3], dtype=np.float32)
+        mask = np.ascontiguousarray(full[..., 3], dtype=np.float32)
+        info = {"render_s": time.perf_counter() - t0, "window": [col, row, w, h],
+                "lamp_box": list(box), "variant": self.variant}
+        return rgb, mask, info

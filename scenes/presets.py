@@ -1,0 +1,50 @@
+"""Named starting configs. Any key can be overridden (``--set key=value``).
+
+``paper`` is the seed paper's setup as published (Do & Yoo): LEDs 10 cm, 1 m apart; f = 35 mm,
+36 x 24 mm, 3600 x 2400 px, readout 0.1 s, 36 fps. WARNING, kept on purpose: a 0.1 s readout
+does not fit the 27.8 ms frame period of 36 fps; the preset allows the overrun and every render
+prints a loud warning. Real sensors read out in 10-35 ms (shared/PHYSICS.md): see ``realistic``.
+"""
+from __future__ import annotations
+
+import copy
+
+_PAPER = {
+    "name": "paper",
+    "camera": {"focal_mm": 35.0, "sensor_width_mm": 36.0, "sensor_height_mm": 24.0,
+               "width_px": 3600, "height_px": 2400, "mount_height_m": 0.8},
+    "shutter": {"mode": "rolling", "readout_s": 0.1, "frame_rate_hz": 36.0,
+                "exposure_s": 0.001, "allow_readout_overrun": True},
+    "lamps": {"diameter_m": 0.10, "separation_m": 1.0, "height_m": 0.8},
+    "render": {"spp": 64, "spp_background": 4, "seed": 0},
+    # Closing (ego faster), opening (target faster) and equal speeds, 0-30 m/s.
+    "sweep": {"ego_speeds_mps": [0.0, 15.0, 30.0], "target_speeds_mps": [0.0, 15.0, 30.0],
+              "gaps_m": [15.0], "lateral_offsets_m": [0.0], "n_frames": 6},
+}
+
+PRESETS: dict[str, dict] = {
+    "paper": _PAPER,
+    # The full sweep: every 5 m/s for both vehicles, three gaps, a neighbouring lane.
+    "paper-sweep": {**_PAPER, "name": "paper-sweep",
+                    "sweep": {"ego_speeds_mps": [0, 5, 10, 15, 20, 25, 30],
+                              "target_speeds_mps": [0, 5, 10, 15, 20, 25, 30],
+                              "gaps_m": [20.0, 35.0, 50.0], "lateral_offsets_m": [0.0, 3.0],
+                              "n_frames": 18}},
+    # The paper's optics with a real sensor's readout (16 ms, within the frame period).
+    "realistic": {**_PAPER, "name": "realistic",
+                  "shutter": {**_PAPER["shutter"], "readout_s": 0.016,
+                              "allow_readout_overrun": False}},
+    # Small frames for tests: same field of view at 1/10 the resolution (f = 350 px).
+    "small": {**_PAPER, "name": "small",
+              "camera": {**_PAPER["camera"], "width_px": 360, "height_px": 240},
+              "render": {"spp": 64, "spp_background": 4, "seed": 0},
+              "sweep": {"ego_speeds_mps": [0.0, 30.0], "target_speeds_mps": [0.0],
+                        "gaps_m": [8.0], "lateral_offsets_m": [0.0], "n_frames": 3}},
+}
+
+
+def preset(name: str) -> dict:
+    """A deep copy of a preset's dict; raises KeyError listing the known names."""
+    if name not in PRESETS:
+        raise KeyError(f"unknown preset {name!r}; expected one of: {', '.join(PRESETS)}")
+    return copy.deepcopy(PRESETS[name])

@@ -1,0 +1,64 @@
+"""Rolling-shutter row timing: when each image row starts integrating light.
+
+Conventions (written into every frame, see docs/dataset-layout.md):
+- Readout order index k: k = i for ``top_to_bottom`` (image row i, 0 = top), k = H-1-i for
+  ``bottom_to_top``.
+- Line time: T_r / H (``T/H``, the last row starts one line before the readout ends) or
+  T_r / (H-1) (``T/(H-1)``, the last row starts exactly T_r after the first).
+- Row k starts its exposure at t_frame + k * line_time - ref_offset and integrates for
+  exposure_s. ``timestamp_ref`` says which instant the frame timestamp t_frame names:
+  ``first_row_start`` (ref_offset = 0), ``mean_row_mid`` (the mean over rows of mid-exposure),
+  ``last_row_end`` (end of the last row's exposure).
+- Global shutter: every row starts at the same instant (k * line_time replaced by 0).
+- Bands: rows are rendered ``band_rows`` at a time; every row of a band is given its band's mean
+  start time, so band_rows = 1 is exact and the error is at most (band_rows - 1)/2 lines.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .config import ShutterConfig
+
+
+def line_time_s(shutter: ShutterConfig, height_px: int) -> float:
+    """Time between the starts of consecutive rows, seconds (0 for a global shutter)."""
+    if shutter.mode == "global":
+        return 0.0
+    n = height_px if shutter.line_time_convention == "T/H" else height_px - 1
+    return shutter.readout_s / n
+
+
+def readout_index(shutter: ShutterConfig, height_px: int) -> np.ndarray:
+    """k for each image row i, shape (H,)."""
+    i = np.arange(height_px)
+    return i if shutter.direction == "top_to_bottom" else height_px - 1 - i
+
+
+def ref_offset_s(shutter: ShutterConfig, height_px: int) -> float:
+    """Start of readout (k = 0) relative to the frame timestamp is -ref_offset_s."""
+    lt = line_time_s(shutter, height_px)
+    last_start = (height_px - 1) * lt
+    if shutter.timestamp_ref == "first_row_start":
+        return 0.0
+    if shutter.timestamp_ref == "mean_row_mid":
+        return last_start / 2.0 + shutter.exposure_s / 2.0
+    return last_start + shutter.exposure_s  # last_row_end
+
+
+def exact_row_start_s(shutter: ShutterConfig, height_px: int) -> np.ndarray:
+    """Exposure start of each image row relative to the frame timestamp, seconds, shape (H,)."""
+    k = readout_index(shutter, height_px).astype(np.float64)
+    return k * line_time_s(shutter, height_px) - ref_offset_s(shutter, height_px)
+
+
+def rendered_row_start_s(shutter: ShutterConfig, height_px: int) -> np.ndarray:
+    """Start times the renderer uses: exact ones averaged over each band of readout order."""
+    exact = exact_row_start_s(shutter, height_px)
+    b = shutter.band_rows
+    if b == 1 or shutter.mode == "global":
+        return exact
+    k = readout_index(shutter, height_px)
+    band = k // b
+    sums = np.bincount(band, weights=exact)
+    counts = np.bincount(band)
+    return (sums / counts)[band]

@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Installs everything the project needs on a fresh Debian 12 machine: the system LLVM that
+# drjit's LLVM backend can use, and a virtual environment with the Python packages.
+# Idempotent: a second run only checks. Usage: ./setup.sh [VENV_DIR]
+set -euo pipefail
+venv="${1:-.venv}"
+here="$(cd "$(dirname "$0")" && pwd)"
+
+# drjit's LLVM backend aborts with Debian 12's libLLVM 14/15 ("Cannot select ... fminimum");
+# Debian's libllvm19 works.
+if ! ls /usr/lib/*-linux-gnu/libLLVM-19.so* >/dev/null 2>&1 && ! ls /usr/lib/llvm-19/lib/libLLVM*.so* >/dev/null 2>&1; then
+    sudo_cmd=""
+    [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
+    if command -v apt-get >/dev/null 2>&1; then
+        echo "setup: installing libllvm19 (needed by drjit's LLVM backend)" >&2
+        $sudo_cmd apt-get update -qq
+        DEBIAN_FRONTEND=noninteractive $sudo_cmd apt-get install -y -qq libllvm19 >/dev/null
+    else
+        echo "setup: warning: no apt-get; install LLVM >= 16 yourself and set DRJIT_LIBLLVM_PATH" >&2
+    fi
+fi
+
+stamp="$venv/.installed-$(sha256sum "$here/pyproject.toml" | cut -c1-16)"
+if [ ! -f "$stamp" ]; then
+    [ -x "$venv/bin/python" ] || python3 -m venv "$venv"
+    "$venv/bin/python" -m pip install -q --upgrade pip >/dev/null
+    "$venv/bin/python" -m pip install -q -e "$here[test]"
+    rm -f "$venv"/.installed-*
+    touch "$stamp"
+fi
