@@ -90,10 +90,17 @@ def _header_value(v):
     return v
 
 
-def write_frame(path: Path, meta: FrameMeta, rgb: np.ndarray, layers: dict | None = None) -> None:
-    """Write a frame atomically (temporary file, fsync, rename). rgb: (H, W, 3) float32."""
+def write_frame(path: Path, meta: FrameMeta, rgb: np.ndarray, layers: dict | None = None,
+                pixel_type: str = "float") -> None:
+    """Write a frame atomically (temporary file, fsync, rename).
+
+    rgb: (H, W, 3) radiance; pixel_type "float" (32-bit) or "half" (16-bit: about half the
+    file, relative precision 2^-11, far below the Monte Carlo noise of a render).
+    """
     import OpenEXR
-    rgb = np.ascontiguousarray(rgb, dtype=np.float32)
+    if pixel_type not in ("float", "half"):
+        raise ValueError(f"pixel_type {pixel_type!r}: expected 'float' or 'half'")
+    rgb = np.ascontiguousarray(rgb, dtype=np.float32 if pixel_type == "float" else np.float16)
     if rgb.shape != (meta.height_px, meta.width_px, 3):
         raise ValueError(f"{path}: rgb shape {rgb.shape} does not match meta "
                          f"{meta.height_px} x {meta.width_px}")
@@ -166,6 +173,12 @@ def meta_from_header(header: dict, path) -> FrameMeta:
     return FrameMeta(**kwargs)
 
 
+def _copy_header(h) -> dict:
+    # OpenEXR empties the File's header dict when the file is closed.
+    return {k: (np.array(v) if isinstance(v, np.ndarray) else
+                tuple(np.array(x) for x in v) if isinstance(v, tuple) else v) for k, v in h.items()}
+
+
 def read_header(path: Path) -> FrameMeta:
     """Only the header (fast). Raises DatasetError for a missing, non-EXR or corrupt file."""
     import OpenEXR
@@ -173,7 +186,7 @@ def read_header(path: Path) -> FrameMeta:
     _check_file(path)
     try:
         with OpenEXR.File(str(path), header_only=True) as f:
-            header = f.header()
+            header = _copy_header(f.header())
     except Exception as e:  # OpenEXR raises plain RuntimeError/ValueError for corrupt files
         raise DatasetError(f"{path}: not a readable OpenEXR file ({e})") from None
     return meta_from_header(header, path)
@@ -197,8 +210,8 @@ def read_frame(path: Path) -> Frame:
     _check_file(path)
     try:
         with OpenEXR.File(str(path), separate_channels=True) as f:
-            header = f.header()
-            chans = {name: ch.pixels for name, ch in f.channels().items()}
+            header = _copy_header(f.header())
+            chans = {name: np.array(ch.pixels) for name, ch in f.channels().items()}
     except Exception as e:
         raise DatasetError(f"{path}: not a readable OpenEXR file ({e})") from None
     meta = meta_from_header(header, path)

@@ -8,6 +8,7 @@ with an error rather than mixing two datasets.
 """
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import sys
@@ -54,7 +55,9 @@ def read_checksums(root: Path) -> dict[str, str]:
     if p.exists():
         for line in p.read_text(errors="replace").splitlines():
             parts = line.split()
-            if len(parts) == 2 and len(parts[0]) == 64 and parts[1].startswith(f"{layout.FRAMES_DIR}/"):
+            # A line cut short by a kill must not yield a wrong id: require the full "<id>.exr".
+            if len(parts) == 2 and len(parts[0]) == 64 and parts[1].startswith(f"{layout.FRAMES_DIR}/") \
+                    and parts[1].endswith(".exr"):
                 out[Path(parts[1]).stem] = parts[0]
     return out
 
@@ -66,33 +69,52 @@ def write_checksums(root: Path, sums: dict[str, str]) -> None:
 
 def _append_checksum(root: Path, frame_id: str, sha: str) -> None:
     import os
-    with open(Path(root) / layout.CHECKSUMS, "a") as f:
-        f.write(f"{sha}  {layout.FRAMES_DIR}/{frame_id}.exr\n")
+    p = Path(root) / layout.CHECKSUMS
+    # After a kill mid-append the last line may lack its newline: start a fresh line then.
+    lead = ""
+    if p.exists() and p.stat().st_size:
+        with open(p, "rb") as f:
+            f.seek(-1, os.SEEK_END)
+            lead = "" if f.read(1) == b"\n" else "\n"
+    with open(p, "a") as f:
+        f.write(f"{lead}{sha}  {layout.FRAMES_DIR}/{frame_id}.exr\n")
         f.flush()
         os.fsync(f.fileno())
 
 
 class Progress:
-    """Frames done, rate and time left on one stderr line; silent when quiet."""
+    """Frames done, rate and time left on one stderr line (and in the log); silent when quiet."""
 
     def __init__(self, total: int, quiet: bool, log):
         self.total, self.quiet, self.log = total, quiet, log
         self.done = 0
+        self.failed = 0
         self.t0 = time.perf_counter()
+        self._drawn = False
 
-    def step(self, frame_id: str, seconds: float) -> None:
+    def step(self, frame_id: str, seconds: float, failed: bool = False) -> None:
         self.done += 1
+        self.failed += failed
         el = time.perf_counter() - self.t0
         rate = self.done / el if el > 0 else 0.0
         left = (self.total - self.done) / rate if rate > 0 else 0.0
-        self.log(f"frame {frame_id} rendered in {seconds:.2f} s ({self.done}/{self.total})")
+        if not failed:
+            self.log(f"frame {frame_id} rendered in {seconds:.2f} s ({self.done}/{self.total}, "
+                     f"{rate:.2f} frames/s, {left:.0f} s left)")
         if not self.quiet:
             bar = "#" * int(30 * self.done / max(self.total, 1))
-            sys.stderr.write(f"\rrender [{bar:<30s}] {self.done}/{self.total} "
+            fail = f", {self.failed} failed" if self.failed else ""
+            sys.stderr.write(f"\rrender [{bar:<30s}] {self.done}/{self.total}{fail} "
                              f"{rate:.2f} frames/s, {left:5.0f} s left ")
-            if self.done == self.total:
-                sys.stderr.write("\n")
             sys.stderr.flush()
+            self._drawn = True
+
+    def finish(self) -> None:
+        """End the progress line so that later messages start on their own line."""
+        if self._drawn:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+            self._drawn = False
 
 
 def load_effects(cfg: DatasetConfig):
@@ -119,7 +141,7 @@ def prepare(cfg: DatasetConfig, out: Path) -> tuple[list[FrameRef], list]:
             raise DatasetError(f"{out}: holds a dataset made with another config (config_sha256 "
                                f"{str(old)[:12]}, this one {sha[:12]}); choose another --out or "
                                "delete that folder")
-    elif out.exists() and any(out.iterdir()):
+    elif out.exists() and any(not _is_leftover(p) for p in out.iterdir()):
         raise DatasetError(f"{out}: exists, is not empty and holds no dataset.json; choose another --out")
     (out / layout.FRAMES_DIR).mkdir(parents=True, exist_ok=True)
     info = {"schema": layout.DATASET_SCHEMA, "name": cfg.name,
@@ -134,6 +156,36 @@ def prepare(cfg: DatasetConfig, out: Path) -> tuple[list[FrameRef], list]:
     write_text_atomic(out / layout.TRUTH_JSON,
                       json.dumps(records.truth_json(cfg, effects), indent=1, sort_keys=True) + "\n")
     return frames, effects
+
+
+def _is_leftover(p: Path) -> bool:
+    """What a run killed before dataset.json existed leaves: temporary files, an empty frames/."""
+    if p.name.startswith(".tmp-"):
+        return True
+    return p.name == layout.FRAMES_DIR and p.is_dir() and \
+        all(q.name.startswith(".tmp-") for q in p.iterdir())
+
+
+def remove_leftovers(out: Path) -> int:
+    """Delete the ``.tmp-*`` files that killed writes left in out/ and out/frames; return how many.
+
+    Only call this with no other render writing into out (concurrent runs are not supported).
+    """
+    n = 0
+    for d in (Path(out), Path(out) / layout.FRAMES_DIR):
+        if d.is_dir():
+            for p in d.glob(".tmp-*"):
+                try:
+                    p.unlink()
+                    n += 1
+                except FileNotFoundError:
+                    pass
+    return n
+
+
+# Errors of the file system that no other frame can avoid: stop the run instead of failing
+# every remaining frame one by one.
+FATAL_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS}
 
 
 def frame_is_complete(out: Path, frame_id: str, sums: dict) -> bool:
@@ -196,7 +248,7 @@ class DatasetRenderer:
         layers = {"row_start_s": np.repeat(plan.row_start_s.astype(np.float32)[:, None], W, 1),
                   "lamp_mask": mask.astype(np.float16)}
         path = layout.frame_path(out, f.frame_id)
-        write_frame(path, meta, rgb, layers)
+        write_frame(path, meta, rgb, layers, pixel_type=self.cfg.render.pixel_type)
         return sha256_file(path), time.perf_counter() - t0, info
 
 
@@ -223,7 +275,33 @@ def render_dataset(cfg: DatasetConfig, out: Path, *, quiet: bool = False,
         say(f"WARNING: {w.message}")
         print(f"WARNING: {w.message}", file=sys.stderr)
     report = RenderReport(out=out)
+    try:
+        _render_todo(cfg, out, frames, effects, report, quiet, scheduler, say)
+    except KeyboardInterrupt:
+        say(f"INTERRUPTED after {len(report.rendered)} frame(s) rendered now; every finished "
+            "frame is kept, rerun the same command to complete the dataset")
+        raise
+    except BaseException as e:
+        say(f"STOPPED: {type(e).__name__}: {e}")
+        raise
+    finally:
+        logfile.close()
+    return report
+
+
+def _render_todo(cfg, out, frames, effects, report, quiet, scheduler, say) -> None:
+    t0 = time.perf_counter()
+    n_tmp = remove_leftovers(out)
+    if n_tmp:
+        say(f"removed {n_tmp} temporary file(s) left by an interrupted run")
+    known = {f.frame_id for f in frames}
     sums = read_checksums(out)
+    stray = sorted(set(sums) - known)
+    if stray:  # e.g. a hand-edited file; never carry them into the rewritten checksums
+        say(f"WARNING: {layout.CHECKSUMS} lists {len(stray)} frame(s) not in this dataset, "
+            f"dropped: {', '.join(stray[:5])}")
+        for fid in stray:
+            del sums[fid]
     todo = []
     for f in frames:
         if frame_is_complete(out, f.frame_id, sums):
@@ -231,10 +309,13 @@ def render_dataset(cfg: DatasetConfig, out: Path, *, quiet: bool = False,
             if f.frame_id not in sums:
                 sums[f.frame_id] = sha256_file(layout.frame_path(out, f.frame_id))
         else:
+            if f.frame_id in sums:  # present but damaged (checksum mismatch): render it again
+                say(f"frame {f.frame_id}: file does not match its checksum, rendering it again")
+                del sums[f.frame_id]
             todo.append(f)
     write_checksums(out, sums)
     say(f"dataset {cfg.name}: {len(frames)} frames, {len(report.skipped)} already complete, "
-        f"{len(todo)} to render")
+        f"{len(todo)} to render" + (f" on the Dask cluster at {scheduler}" if scheduler else ""))
     progress = Progress(len(todo), quiet, say)
     if scheduler:
         from .distributed import render_on_cluster
@@ -242,22 +323,36 @@ def render_dataset(cfg: DatasetConfig, out: Path, *, quiet: bool = False,
     else:
         renderer = DatasetRenderer(cfg, effects)
         results = _render_local(renderer, out, todo)
-    for fid, outcome in results:
-        if isinstance(outcome, Exception):
-            report.failed[fid] = f"{type(outcome).__name__}: {outcome}"
-            say(f"frame {fid} FAILED: {report.failed[fid]}")
-            continue
-        sha, seconds, _ = outcome
-        _append_checksum(out, fid, sha)
-        sums[fid] = sha
-        report.rendered.append(fid)
-        progress.step(fid, seconds)
-    write_checksums(out, sums)
+    try:
+        for fid, outcome in results:
+            if isinstance(outcome, Exception):
+                if isinstance(outcome, OSError) and outcome.errno in FATAL_ERRNOS:
+                    raise DatasetError(
+                        f"{out}: cannot write frame {fid}: {outcome.strerror or outcome}; "
+                        f"{len(report.rendered)} frame(s) finished now are kept and nothing "
+                        "written before is damaged; free space and rerun to resume") from outcome
+                report.failed[fid] = f"{type(outcome).__name__}: {outcome}"
+                say(f"frame {fid} FAILED: {report.failed[fid]}")
+                progress.step(fid, 0.0, failed=True)
+                continue
+            sha, seconds, _ = outcome
+            _append_checksum(out, fid, sha)
+            sums[fid] = sha
+            report.rendered.append(fid)
+            progress.step(fid, seconds)
+    finally:
+        close = getattr(results, "close", None)
+        if close:  # stop a cluster run's generator: it cancels the frames still queued
+            close()
+        progress.finish()
+        try:
+            write_checksums(out, sums)
+        except OSError as e:  # disk full: the appended file is still valid, keep it
+            say(f"WARNING: could not rewrite {layout.CHECKSUMS} sorted ({e}); the appended "
+                "one is kept and is complete")
     report.seconds = time.perf_counter() - t0
     say(f"done: {len(report.rendered)} rendered, {len(report.skipped)} already complete, "
         f"{len(report.failed)} failed, {report.seconds:.1f} s")
-    logfile.close()
-    return report
 
 
 def _render_local(renderer: DatasetRenderer, out: Path, todo):

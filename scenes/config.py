@@ -114,6 +114,8 @@ class RenderConfig:
     ambient_radiance: float = field(default=0.0, metadata=_num(0, 1e6))
     # Pixels added around the lamps' predicted extent to form the high-spp window.
     lamp_window_margin_px: int = field(default=12, metadata=_num(0, 20000))
+    # EXR pixel type of R, G, B: "half" halves the files (precision 2^-11, below MC noise).
+    pixel_type: str = field(default="half", metadata={"choices": ("half", "float")})
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,344 @@
+"""Run detection and the estimators over a dataset; score against truth; write results.
+
+Per frame: status (estimate.detect.STATUSES), image coordinates, capture times, three estimates of
+the lamps' midpoint relative to the camera centre in world axes at the frame timestamp t_frame_s
+(uncompensated, the paper's compensated, continuous-time), their Cramér-Rao bounds, the truth and
+the errors. A bad frame is a status with a reason, never an exception; it is kept in the CSV and
+counted in the summary, and only ``usable`` frames enter the error statistics.
+
+Outputs (results/<dataset>/): frames.csv, summary.json, fig3_error_vs_speed.png,
+error_long_lat.png (estimate.plots). Every file is written atomically.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from frames.atomic import write_text_atomic
+from frames.dataset import Dataset, open_dataset
+from frames.errors import DatasetError
+from frames.exr import read_frame
+from frames.tables import write_table
+from scenes.coordinates import R_world_camera
+
+from . import crb
+from .detect import Detection, detect_lamps
+from .solver import capture_time_s, intrinsics
+from .track import FrameObs, continuous_track, group_tracks, paper_track
+
+METHODS = ("uncompensated", "compensated", "continuous")
+_KEY = {"uncompensated": "unc", "compensated": "comp", "continuous": "ct"}
+# |v_rel| bins centred on the multiples of 5 m/s that the sweeps use, m/s.
+SPEED_EDGES = (0.0, 2.5, 7.5, 12.5, 17.5, 22.5, 27.5, 32.5, math.inf)
+
+CSV_COLUMNS = [
+    "frame_id", "track", "frame_index", "t_frame_s", "status", "usable", "reason", "n_blobs",
+    "background", "noise", "threshold",
+    "u_left_px", "v_left_px", "u_right_px", "v_right_px",
+    "rows_left", "rows_right", "t_cap_left_s", "t_cap_right_s",
+    "speedometer_mps", "v_target_est_mps", "v_rel_est_mps", "v_rel_ct_mps", "v_target_source",
+    "unc_x_m", "unc_y_m", "unc_z_m", "comp_x_m", "comp_y_m", "comp_z_m",
+    "ct_x_m", "ct_y_m", "ct_z_m",
+    "crb_frame_x_m", "crb_frame_y_m", "crb_frame_pos_m", "crb_ct_x_m", "crb_ct_y_m", "crb_ct_pos_m",
+    "true_x_m", "true_y_m", "true_z_m", "true_v_rel_mps",
+    "err_unc_x_m", "err_unc_y_m", "err_unc_z_m", "err_unc_m",
+    "err_comp_x_m", "err_comp_y_m", "err_comp_z_m", "err_comp_m",
+    "err_ct_x_m", "err_ct_y_m", "err_ct_z_m", "err_ct_m",
+]
+
+NAN = float("nan")
+
+
+def _blank(fid: str) -> dict:
+    r = {c: NAN for c in CSV_COLUMNS}
+    r.update(frame_id=fid, track=-1, frame_index=-1, status="", usable=False, reason="",
+             n_blobs=0, rows_left="", rows_right="", v_target_source="")
+    return r
+
+
+def observe_frame(det: Detection, meta, log: dict, lamps: dict) -> FrameObs:
+    """A usable frame's detection + header timing + logs -> the estimators' input.
+
+    Capture times: the frame timestamp plus the weighted mean over each blob's rows of the
+    declared row start (FrameMeta.row_start_s(), header timing) plus half the exposure.
+    """
+    starts = meta.row_start_s()
+    rows = []
+    tcap = []
+    for b in (det.left, det.right):
+        tcap.append(meta.t_frame_s + capture_time_s(b.rows, b.row_w, starts, meta.exposure_s))
+        rows.append((meta.t_frame_s + starts[b.rows] + meta.exposure_s / 2.0, b.row_u,
+                     b.rows + 0.5, b.row_var_u))
+    return FrameObs(
+        frame_id=meta.frame_id, t_frame_s=meta.t_frame_s,
+        K=intrinsics(meta.fx_px, meta.fy_px, meta.cx_px, meta.cy_px),
+        R_world_cam=R_world_camera(log["imu_yaw_deg"], log["imu_pitch_deg"], log["imu_roll_deg"]),
+        lamp_offset_m=np.array([0.0, -float(lamps["separation_m"]), 0.0]),
+        v_ego_mps=float(log["speedometer_mps"]),
+        uv=np.array([[det.left.u, det.left.v], [det.right.u, det.right.v]]),
+        t_capture_s=np.array(tcap), var_u=np.array([det.left.var_u, det.right.var_u]),
+        var_v=np.array([det.left.var_v, det.right.var_v]), rows=rows)
+
+
+def estimate_dataset(ds: Dataset, *, saturation_level: float | None = None, window: int = 7,
+                     progress=None) -> tuple[list[dict], dict]:
+    """Detect and estimate every frame of an open dataset (truth is not used).
+
+    Returns (records, info): one dict per frame (CSV_COLUMNS; truth/error columns NaN) in frame
+    id order, and info with the measured centroid noise and notes.
+    """
+    records, obs_of = [], {}
+    has_track_col = "track" in ds.logs
+    ids = list(ds.frame_paths)
+    for n, fid in enumerate(ids):
+        rec = _blank(fid)
+        records.append(rec)
+        log = ds.log_row(fid)
+        if log is not None:
+            rec["speedometer_mps"] = log["speedometer_mps"]
+            rec["t_frame_s"] = log["t_frame_s"]
+            rec["track"] = log.get("track", -1)
+            rec["frame_index"] = log.get("frame_index", -1)
+        try:
+            frame = read_frame(ds.frame_paths[fid])
+        except DatasetError as e:
+            rec.update(status="unreadable", reason=str(e))
+            continue
+        meta = frame.meta
+        rec["t_frame_s"] = meta.t_frame_s
+        if rec["track"] == -1:
+            rec["track"], rec["frame_index"] = meta.track, meta.frame_index
+        det = detect_lamps(frame.signal, saturation_level=saturation_level)
+        del frame
+        rec.update(status=det.status, reason=det.reason, usable=det.usable, n_blobs=len(det.blobs),
+                   background=det.background, noise=det.noise, threshold=det.threshold)
+        if det.left is not None:
+            for side, b in (("left", det.left), ("right", det.right)):
+                rec[f"u_{side}_px"], rec[f"v_{side}_px"] = b.u, b.v
+                rec[f"rows_{side}"] = f"{b.rows[0]}-{b.rows[-1]}" if b.rows.size else ""
+        if log is None:
+            rec.update(status="no_log_row", usable=False,
+                       reason=f"logs.csv has no row for {fid}: no attitude or speed"
+                              + (f"; {det.reason}" if det.reason else ""))
+            continue
+        if det.usable:
+            o = observe_frame(det, meta, log, ds.lamps)
+            rec["t_cap_left_s"], rec["t_cap_right_s"] = o.t_capture_s - meta.t_frame_s
+            obs_of[fid] = o
+        if progress:
+            progress(n + 1, len(ids))
+    # Log rows without a frame file are reported, not dropped.
+    frame_set = set(ids)
+    for fid in ds.logs["frame_id"]:
+        if fid not in frame_set:
+            rec = _blank(str(fid))
+            rec.update(status="missing_frame", reason=f"logs.csv names {fid} but frames/{fid}.exr "
+                                                      "does not exist")
+            records.append(rec)
+    # Tracks of usable frames.
+    use = [r for r in records if r["frame_id"] in obs_of]
+    key = None
+    if use and (has_track_col or all(r["track"] >= 0 for r in use)):
+        key = [r["track"] for r in use]
+    groups = group_tracks([r["frame_id"] for r in use], [r["t_frame_s"] for r in use], key,
+                          [r["frame_index"] for r in use] if key is not None else None)
+    resid, facs, dofs, ct_of = [], [], 0, {}
+    notes = list(ds.notes)
+    for g in groups:
+        recs = [use[i] for i in g]
+        obs = [obs_of[r["frame_id"]] for r in recs]
+        for r, p in zip(recs, paper_track(obs, window=window)):
+            r.update(unc_x_m=p["unc"][0], unc_y_m=p["unc"][1], unc_z_m=p["unc"][2],
+                     comp_x_m=p["comp"][0], comp_y_m=p["comp"][1], comp_z_m=p["comp"][2],
+                     v_target_est_mps=p["v_target_mps"], v_rel_est_mps=p["v_rel_mps"],
+                     v_target_source=p["v_target_source"])
+            sol_left = np.array([p["comp"][0], p["comp"][1], p["comp"][2]]) \
+                - 0.5 * obs_of[r["frame_id"]].lamp_offset_m
+            r["_left"] = sol_left
+        try:
+            ct = continuous_track(obs)
+        except np.linalg.LinAlgError as e:
+            notes.append(f"continuous-time fit failed for track {recs[0]['track']}: {e}")
+            continue
+        for k, r in enumerate(recs):
+            r.update(ct_x_m=ct["mid"][k, 0], ct_y_m=ct["mid"][k, 1], ct_z_m=ct["mid"][k, 2],
+                     v_rel_ct_mps=float(ct["theta"][3]))
+            ct_of[r["frame_id"]] = (ct, k)
+        resid.append(ct["residual_px"])
+        facs.append(ct["var_factor"])
+        dofs += len(ct["residual_px"]) - ct["n_params"]
+    sigma = NAN
+    if dofs > 0:
+        r_all, f_all = np.concatenate(resid), np.concatenate(facs)
+        sigma = float(np.sqrt((r_all**2 / f_all).sum() / dofs))
+    for r in use:
+        o = obs_of[r["frame_id"]]
+        left = r.pop("_left", None)
+        if not np.isfinite(sigma) or left is None:
+            continue
+        cov = crb.frame_bound(o.uv, o.R_world_cam, o.K, left, o.lamp_offset_m, o.var_u, o.var_v,
+                              sigma)
+        r.update(crb_frame_x_m=math.sqrt(cov[0, 0]), crb_frame_y_m=math.sqrt(cov[1, 1]),
+                 crb_frame_pos_m=math.sqrt(np.trace(cov)))
+        if r["frame_id"] in ct_of:
+            ct, k = ct_of[r["frame_id"]]
+            cov = crb.bound_cov(ct["J1"] / sigma**2, ct["G"][k])
+            r.update(crb_ct_x_m=math.sqrt(cov[0, 0]), crb_ct_y_m=math.sqrt(cov[1, 1]),
+                     crb_ct_pos_m=math.sqrt(np.trace(cov)))
+    for r in records:
+        r.pop("_left", None)
+    info = {"sigma_px": sigma, "sigma_dof": dofs, "n_tracks": len(groups), "notes": notes}
+    return records, info
+
+
+def score_records(records: list[dict], ds: Dataset) -> bool:
+    """Fill truth and error columns from truth.csv; returns False if the dataset has no truth."""
+    if ds.truth is None:
+        return False
+    for r in records:
+        t = ds.truth_row(r["frame_id"])
+        if t is None:
+            continue
+        true = np.array([t["rel_x_m"], t["rel_y_m"], t["rel_z_m"]])
+        r.update(true_x_m=true[0], true_y_m=true[1], true_z_m=true[2],
+                 true_v_rel_mps=t["target_speed_mps"] - t["ego_speed_mps"])
+        for m in _KEY.values():
+            est = np.array([r[f"{m}_x_m"], r[f"{m}_y_m"], r[f"{m}_z_m"]])
+            e = est - true
+            r.update({f"err_{m}_x_m": e[0], f"err_{m}_y_m": e[1], f"err_{m}_z_m": e[2],
+                      f"err_{m}_m": float(np.linalg.norm(e))})
+    return True
+
+
+def speed_bin(v_abs: float) -> str | None:
+    if not np.isfinite(v_abs):
+        return None
+    for lo, hi in zip(SPEED_EDGES[:-1], SPEED_EDGES[1:]):
+        if lo <= v_abs < hi:
+            return f"{lo:g}-{hi:g}" if math.isfinite(hi) else f"{lo:g}+"
+    return None
+
+
+def _stats(x: np.ndarray) -> dict:
+    x = np.abs(np.asarray(x, dtype=np.float64))
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"rms": None, "median": None, "p95": None}
+    return {"rms": float(np.sqrt(np.mean(x**2))), "median": float(np.median(x)),
+            "p95": float(np.percentile(x, 95))}
+
+
+def _frame_speed(r: dict) -> float:
+    v = r["true_v_rel_mps"]
+    return abs(v) if np.isfinite(v) else abs(r["v_rel_est_mps"])
+
+
+def summarize(records: list[dict], info: dict, dataset_name: str, has_truth: bool) -> dict:
+    """summary.json content: status counts, measured noise, per method and speed bin stats."""
+    counts = {}
+    for r in records:
+        counts[r["status"]] = counts.get(r["status"], 0) + 1
+    usable = [r for r in records if r["usable"] and np.isfinite(r["unc_x_m"])]
+    bins = {}
+    for r in usable:
+        b = speed_bin(_frame_speed(r))
+        if b is not None:
+            bins.setdefault(b, []).append(r)
+    order = [speed_bin((lo + hi) / 2 if math.isfinite(hi) else lo + 1)
+             for lo, hi in zip(SPEED_EDGES[:-1], SPEED_EDGES[1:])]
+    bins = {b: bins[b] for b in order if b in bins}
+    bins["all"] = usable
+    methods = {}
+    for m in METHODS:
+        k = _KEY[m]
+        per = {}
+        for b, rs in bins.items():
+            ok = [r for r in rs if np.isfinite(r[f"{k}_x_m"])]
+            entry = {"count": len(ok)}
+            if has_truth:
+                entry["position"] = _stats([r[f"err_{k}_m"] for r in ok])
+                entry["longitudinal"] = _stats([r[f"err_{k}_x_m"] for r in ok])
+                entry["lateral"] = _stats([r[f"err_{k}_y_m"] for r in ok])
+            per[b] = entry
+        methods[m] = per
+    bound = {}
+    for b, rs in bins.items():
+        entry = {}
+        for name, col in (("frame", "crb_frame"), ("continuous", "crb_ct")):
+            for comp, suffix in (("position", "pos_m"), ("longitudinal", "x_m"), ("lateral", "y_m")):
+                v = np.array([r[f"{col}_{suffix}"] for r in rs], dtype=np.float64)
+                v = v[np.isfinite(v)]
+                entry.setdefault(name, {})[comp] = float(np.sqrt(np.mean(v**2))) if v.size else None
+        if has_truth:
+            ct_rms = methods["continuous"][b].get("position", {}).get("rms")
+            lim = entry["continuous"]["position"]
+            entry["continuous_rms_over_bound"] = (ct_rms / lim) if ct_rms is not None and lim else None
+        bound[b] = entry
+    goal = None
+    if has_truth:
+        ratios = [bound[b]["continuous_rms_over_bound"] for b in bins if b != "all"]
+        ratios = [x for x in ratios if x is not None]
+        goal = {"target": "continuous-time RMS position error <= 1.5 x its Cramér-Rao bound in "
+                          "every speed bin",
+                "worst_ratio": max(ratios) if ratios else None,
+                "met": bool(ratios) and max(ratios) <= 1.5}
+    return {
+        "schema": "v2v-results/1", "dataset": dataset_name,
+        "quantity": "lamps' midpoint minus camera optical centre, world axes (x longitudinal, "
+                    "y lateral, z up), metres, at each frame's timestamp t_frame_s",
+        "errors": "estimate minus truth.csv rel_*; position = 3-D norm, longitudinal = |x|, "
+                  "lateral = |y|; rms, median, p95 over usable frames",
+        "speed_bins": "|v_rel| = |v_target - v_ego| in m/s from truth (estimated if no truth)",
+        "n_frames": len(records), "n_usable": len(usable), "status_counts": counts,
+        "has_truth": has_truth,
+        "measured_centroid_noise": {
+            "sigma_px": info["sigma_px"], "dof": info["sigma_dof"],
+            "meaning": "pixel-noise scale from the continuous-time fit's weighted residuals; "
+                       "a centroid's sigma is sigma_px * sqrt(variance factor)"},
+        "methods": methods, "cramer_rao_bound": bound, "goal": goal,
+        "notes": info["notes"],
+        "method_descriptions": {
+            "uncompensated": "paper Eq. 1 linear least squares, lamps assumed seen at t_frame",
+            "compensated": "paper: each lamp at its capture time (rows + line timing), ego speed "
+                           "from the speedometer, target speed from a local linear LSQ fit over "
+                           "the track (window 7 frames), 3 iterations",
+            "continuous": "every row of each blob at its own timestamp, constant relative "
+                          "velocity over the whole track, weighted LSQ in pixel space",
+        },
+    }
+
+
+def evaluate(dataset_dir: Path, out_dir: Path | None = None, *, saturation_level=None,
+             window: int = 7, plots: bool = True, progress=None) -> tuple[dict, Path]:
+    """Estimate, score and write results/<dataset>/; returns (summary, out_dir).
+
+    Raises DatasetError if the dataset itself cannot be opened (missing folder, logs.csv, ...).
+    """
+    ds = open_dataset(Path(dataset_dir))
+    out = Path(out_dir) if out_dir is not None else Path("results") / ds.name
+    records, info = estimate_dataset(ds, saturation_level=saturation_level, window=window,
+                                     progress=progress)
+    has_truth = score_records(records, ds)
+    summary = summarize(records, info, ds.name, has_truth)
+    out.mkdir(parents=True, exist_ok=True)
+    write_table(out / "frames.csv", CSV_COLUMNS, records)
+    if plots:
+        from .plots import write_plots
+        summary["plots"] = write_plots(records, summary, out)
+    write_text_atomic(out / "summary.json", json.dumps(_jsonable(summary), indent=1) + "\n")
+    return summary, out
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x

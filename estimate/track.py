@@ -1,0 +1,205 @@
+"""Estimators over a track of frames: the paper's compensation with a target-speed filter, and a
+continuous-time constant-velocity estimator that uses every row of every lamp blob.
+
+Frames and units as in estimate.solver (world axes, metres, seconds). Both vehicles drive along
++x_W without yaw (scenes.coordinates), so the relative velocity is v_rel = (v_target - v_ego) e_x.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import crb
+from .solver import collinearity_rows, solve_position
+
+E_X = np.array([1.0, 0.0, 0.0])
+
+
+@dataclass
+class FrameObs:
+    """What one usable frame contributes: calibration, logs and its two detected lamps."""
+    frame_id: str
+    t_frame_s: float              # frame timestamp, s (the reference time of its estimates)
+    K: np.ndarray                 # (3, 3) px, from the frame header
+    R_world_cam: np.ndarray       # (3, 3) from the IMU log
+    lamp_offset_m: np.ndarray     # (3,) right minus left lamp, world, m
+    v_ego_mps: float              # speedometer at t_frame_s, m/s along +x_W
+    uv: np.ndarray                # (2, 2) blob centroids [left, right], px
+    t_capture_s: np.ndarray       # (2,) absolute instants the blobs were seen, s
+    var_u: np.ndarray             # (2,) centroid variance factors, px^2 (estimate.detect)
+    var_v: np.ndarray             # (2,)
+    # Per lamp [left, right]: (row_times_s (n,), row_u (n,), row_v (n,), row_var_u (n,))
+    rows: list = field(default_factory=list)
+
+
+def group_tracks(frame_ids, t_frame_s, track=None, frame_index=None,
+                 frame_period_s: float | None = None) -> list[list[int]]:
+    """Indices of frames per track, each sorted by time.
+
+    With a ``track`` column (logs) frames are grouped by it (order by frame_index if given, else
+    time). Without one, consecutive frames form a track until a time gap above 1.5 frame periods
+    (the period = median spacing of the timestamps, or frame_period_s).
+    """
+    t = np.asarray(t_frame_s, dtype=np.float64)
+    n = len(t)
+    if n == 0:
+        return []
+    if track is not None:
+        out = []
+        tr = np.asarray(track)
+        key = np.asarray(frame_index if frame_index is not None else t)
+        for value in sorted(set(tr.tolist())):
+            idx = np.nonzero(tr == value)[0]
+            out.append([int(i) for i in idx[np.lexsort((t[idx], key[idx]))]])
+        return out
+    order = np.argsort(t, kind="stable")
+    dt = np.diff(t[order])
+    period = frame_period_s or (float(np.median(dt)) if dt.size else 1.0)
+    out, cur = [], [int(order[0])]
+    for k in range(1, n):
+        if dt[k - 1] > 1.5 * period:
+            out.append(cur)
+            cur = []
+        cur.append(int(order[k]))
+    out.append(cur)
+    return out
+
+
+def local_velocity(t_s: np.ndarray, x_m: np.ndarray, window: int = 7) -> np.ndarray:
+    """Speed at each sample from a local linear least-squares fit over ``window`` samples.
+
+    Why this filter: over ~0.2 s (7 frames at 36 fps) a car's speed changes by < 0.5 m/s even
+    braking hard, so a straight line fits; least squares is the unbiased minimum-variance
+    estimate of the slope under white position noise (std sigma / dt * sqrt(12 / (N (N^2 - 1))),
+    ~7 sigma_x per second at N = 7), a centred window has no lag and no bias from a constant
+    acceleration, and unlike a recursive (alpha-beta / Kalman) filter it needs no tuning or
+    start-up. Near the ends of a track the window is shifted, not shrunk. Returns NaN for a track
+    of one sample (no speed can be measured).
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    x = np.asarray(x_m, dtype=np.float64)
+    n = t.size
+    if n < 2:
+        return np.full(n, np.nan)
+    w = min(window, n)
+    out = np.empty(n)
+    for k in range(n):
+        lo = min(max(0, k - w // 2), n - w)
+        tt, xx = t[lo:lo + w], x[lo:lo + w]
+        tm = tt.mean()
+        out[k] = ((tt - tm) * (xx - xx.mean())).sum() / ((tt - tm) ** 2).sum()
+    return out
+
+
+def ego_displacement(t_frame_s: np.ndarray, v_ego_mps: np.ndarray) -> np.ndarray:
+    """Ego position along x at each frame from the speedometer (trapezoid rule), m, first = 0."""
+    t = np.asarray(t_frame_s, dtype=np.float64)
+    v = np.asarray(v_ego_mps, dtype=np.float64)
+    out = np.zeros_like(t)
+    if t.size > 1:
+        out[1:] = np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))
+    return out
+
+
+def paper_track(obs: list[FrameObs], window: int = 7, n_iter: int = 3) -> list[dict]:
+    """The paper's method over one track (frames sorted by time).
+
+    1. uncompensated per-frame solve: the lamps where they were when seen (mean capture time);
+    2. target position in the world = ego displacement (speedometer) + relative position; its
+       local least-squares slope (local_velocity) is the target speed. Iteration 0 uses the
+       uncompensated positions at their capture times (they *are* positions at those instants);
+       later iterations use the compensated positions at the frame timestamps;
+    3. compensated per-frame solve with v_rel = v_target - v_ego at each lamp's capture time.
+    A one-frame track has no measurable target speed: it is assumed 0 (stationary target) and
+    the row says so in ``v_target_source``.
+    Returns per frame: unc (3,), comp (3,), v_target_mps, v_rel_mps, v_target_source.
+    """
+    n = len(obs)
+    t_f = np.array([o.t_frame_s for o in obs])
+    v_ego = np.array([o.v_ego_mps for o in obs])
+    ego_x = ego_displacement(t_f, v_ego)
+    unc = np.array([solve_position(o.uv, o.R_world_cam, o.K, o.lamp_offset_m).mid for o in obs])
+    t_cap = np.array([o.t_capture_s.mean() for o in obs])
+    if n < 2:
+        v_t = np.zeros(n)
+        source = "assumed 0 (one-frame track)"
+    else:
+        source = f"local LSQ fit, window {min(window, n)} frames, {n_iter} iterations"
+        ego_at_cap = ego_x + v_ego * (t_cap - t_f)
+        v_t = local_velocity(t_cap, ego_at_cap + unc[:, 0], window)
+    comp = unc
+    for it in range(n_iter if n >= 2 else 1):
+        v_rel = v_t - v_ego
+        comp = np.array([solve_position(o.uv, o.R_world_cam, o.K, o.lamp_offset_m,
+                                        o.t_capture_s, o.t_frame_s, v_rel[k] * E_X).mid
+                         for k, o in enumerate(obs)])
+        if n >= 2:
+            v_t = local_velocity(t_f, ego_x + comp[:, 0], window)
+    v_rel = v_t - v_ego
+    return [{"unc": unc[k], "comp": comp[k], "v_target_mps": float(v_t[k]),
+             "v_rel_mps": float(v_rel[k]), "v_target_source": source} for k in range(n)]
+
+
+def _ct_system(obs: list[FrameObs], t_c: float):
+    """Rows H (n, 4), rhs (n,), variance factors (n,), and the per-row (lamp offset, time)."""
+    H, rhs, fac, off, dt = [], [], [], [], []
+    for o in obs:
+        for i in range(2):
+            o_i = np.zeros(3) if i == 0 else o.lamp_offset_m
+            t_r, u_r, v_r, var_r = o.rows[i]
+            # One u equation per row, at that row's own mid-exposure instant.
+            uv = np.stack([u_r, v_r], axis=1)
+            a = collinearity_rows(uv, o.R_world_cam, o.K)[:, 0, :]
+            # One v equation per blob, at the blob's capture time.
+            b = collinearity_rows(o.uv[i:i + 1], o.R_world_cam, o.K)[:, 1, :]
+            rows = np.concatenate([a, b])
+            tt = np.concatenate([t_r, [o.t_capture_s[i]]]) - t_c
+            H.append(np.concatenate([rows, (rows[:, 0] * tt)[:, None]], axis=1))
+            rhs.append(-rows @ o_i)
+            fac.append(np.concatenate([var_r, [o.var_v[i]]]))
+            off.append(np.repeat(o_i[None, :], len(tt), axis=0))
+            dt.append(tt)
+    return (np.concatenate(H), np.concatenate(rhs), np.concatenate(fac), np.concatenate(off),
+            np.concatenate(dt))
+
+
+def continuous_track(obs: list[FrameObs], n_irls: int = 3) -> dict:
+    """Continuous-time constant-velocity estimate over a whole track, from every lamp row.
+
+    Model: the left lamp relative to the camera is P(t) = P0 + Vx (t - t_c) e_x (constant relative
+    velocity along the road, no lateral or vertical drift; t_c = mean frame time), the right one
+    P(t) + d. Observations: the centroid u of every row of every blob at that row's own
+    mid-exposure instant, and each blob's centroid v at its capture time. All are linear in
+    theta = (P0, Vx) once the collinearity denominators are multiplied out; rows are weighted by
+    1 / (Z^2 f) (Z depth, f the detector's variance factor) so that the solution is the
+    pixel-space weighted least squares (iterated, since Z depends on theta). No separate
+    target-speed estimate and no speedometer are needed: Vx comes out of the fit.
+
+    Returns theta (4,), t_c, per-frame midpoints at each t_frame (n, 3), the unit-sigma
+    information matrix J1 (4, 4) (information for sigma_px = 1), residuals (px), variance
+    factors and n_params; the caller scales J1 by the measured sigma (estimate.crb).
+    Raises numpy.linalg.LinAlgError for a degenerate track.
+    """
+    t_c = float(np.mean([o.t_frame_s for o in obs]))
+    H, rhs, fac, off, dt = _ct_system(obs, t_c)
+    # Depth per row uses the optical axis of its own frame's attitude.
+    axes = np.concatenate([np.repeat(o.R_world_cam[:, 2][None, :], sum(len(o.rows[i][0]) + 1
+                                                                          for i in range(2)), 0)
+                           for o in obs])
+    Z = np.ones(len(rhs))
+    theta = None
+    for _ in range(n_irls):
+        w = 1.0 / (Z**2 * fac)
+        sw = np.sqrt(w)
+        theta, *_ = np.linalg.lstsq(H * sw[:, None], rhs * sw, rcond=None)
+        P = theta[None, :3] + off + np.outer(dt, E_X) * theta[3]
+        Z = np.einsum("ij,ij->i", P, axes)
+    resid_px = (H @ theta - rhs) / Z
+    J1 = crb.information(H, Z, fac, 1.0)
+    d = obs[0].lamp_offset_m
+    mids = np.array([theta[:3] + 0.5 * d + E_X * theta[3] * (o.t_frame_s - t_c) for o in obs])
+    G = np.array([np.concatenate([np.eye(3), (E_X * (o.t_frame_s - t_c))[:, None]], axis=1)
+                  for o in obs])                                        # (n, 3, 4)
+    return {"theta": theta, "t_c": t_c, "mid": mids, "J1": J1, "G": G,
+            "residual_px": resid_px, "var_factor": fac, "n_params": 4}
