@@ -8,6 +8,7 @@ pixel's samples that hit a lamp). Header attributes: see FrameMeta and docs/data
 from __future__ import annotations
 
 import dataclasses
+import errno
 import json
 import math
 from dataclasses import dataclass, field
@@ -113,8 +114,17 @@ def write_frame(path: Path, meta: FrameMeta, rgb: np.ndarray, layers: dict | Non
     for name, arr in (layers or {}).items():
         channels[name] = np.ascontiguousarray(arr)
     with atomic_path(Path(path)) as tmp:
-        with OpenEXR.File(header, channels) as f:
-            f.write(str(tmp))
+        try:
+            with OpenEXR.File(header, channels) as f:
+                f.write(str(tmp))
+        except RuntimeError as e:
+            # OpenEXR reports a full disk as a RuntimeError naming the temporary file; make it
+            # the OSError it is so callers can tell "disk full" (stop) from a bad frame.
+            if "No space left on device" in str(e):
+                raise OSError(errno.ENOSPC, f"no space left on device while writing {path}") from None
+            if "Disk quota exceeded" in str(e):
+                raise OSError(errno.EDQUOT, f"disk quota exceeded while writing {path}") from None
+            raise
 
 
 def _coerce(name: str, tp, value, path):

@@ -54,6 +54,13 @@ def main(argv: list[str] | None = None) -> int:
         msg = e.args[0] if isinstance(e, KeyError) and e.args else e
         print(f"v2v render-dataset: error: {msg}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("v2v render-dataset: interrupted; finished frames are kept, rerun the same "
+              "command to complete the dataset", file=sys.stderr)
+        return 130
+    except OSError as e:  # disk full or unwritable --out while writing the dataset's files
+        print(f"v2v render-dataset: error: {e}", file=sys.stderr)
+        return 2
     except Exception as e:
         from effects.base import EffectError
         if isinstance(e, EffectError):

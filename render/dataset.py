@@ -256,7 +256,10 @@ def render_dataset(cfg: DatasetConfig, out: Path, *, quiet: bool = False,
                    scheduler: str | None = None, log=None) -> RenderReport:
     """Render (or complete) the dataset of cfg into out. Returns what was done.
 
-    A frame that fails is reported (RenderReport.failed) and the others go on.
+    A frame that fails is reported (RenderReport.failed) and the others go on. A full or
+    read-only disk stops the run with a DatasetError naming the folder (finished frames and
+    their checksums are kept). KeyboardInterrupt is logged and re-raised; a rerun resumes.
+    scheduler: address of a Dask scheduler (render.distributed), or None to render here.
     """
     out = Path(out)
     t0 = time.perf_counter()
@@ -276,7 +279,7 @@ def render_dataset(cfg: DatasetConfig, out: Path, *, quiet: bool = False,
         print(f"WARNING: {w.message}", file=sys.stderr)
     report = RenderReport(out=out)
     try:
-        _render_todo(cfg, out, frames, effects, report, quiet, scheduler, say)
+        _render_todo(cfg, out, frames, effects, report, quiet, scheduler, say, t0)
     except KeyboardInterrupt:
         say(f"INTERRUPTED after {len(report.rendered)} frame(s) rendered now; every finished "
             "frame is kept, rerun the same command to complete the dataset")
@@ -289,8 +292,7 @@ def render_dataset(cfg: DatasetConfig, out: Path, *, quiet: bool = False,
     return report
 
 
-def _render_todo(cfg, out, frames, effects, report, quiet, scheduler, say) -> None:
-    t0 = time.perf_counter()
+def _render_todo(cfg, out, frames, effects, report, quiet, scheduler, say, t0) -> None:
     n_tmp = remove_leftovers(out)
     if n_tmp:
         say(f"removed {n_tmp} temporary file(s) left by an interrupted run")

@@ -1,0 +1,108 @@
+"""``v2v bench``: rolling- vs global-shutter render time of a 3600 x 2400 frame, cold and warm.
+
+Cold = a fresh process with an empty Dr.Jit kernel cache (HOME pointed at an empty folder, as
+Dr.Jit keeps its cache in ~/.drjit); warm = a fresh process reusing the cache the cold run
+filled. Each run renders the same frame (paper preset, closing at 30 m/s) with the same samples
+per pixel; the time is for the frame alone (scene load and the first render, which compiles or
+loads the kernels), after imports. Ratios are taken within one bench run, as machines are noisy.
+Estimation figures (read vs detect + solve) come from estimate.bench when it is present.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+MODES = {"global": ['shutter.mode="global"'], "rolling": ["shutter.band_rows=1"]}
+BASE = ["sweep.ego_speeds_mps=[30]", "sweep.target_speeds_mps=[0]", "sweep.n_frames=2"]
+
+
+def _worker(mode: str) -> dict:
+    import warnings
+    warnings.simplefilter("ignore")
+    from scenes.config import apply_overrides, load_config
+    from scenes.presets import preset
+    from scenes.track import frame_schedule
+    from render.dataset import DatasetRenderer
+    cfg = load_config(apply_overrides(preset("paper"), BASE + MODES[mode]))
+    frames = frame_schedule(cfg)
+    t0 = time.perf_counter()
+    dr = DatasetRenderer(cfg, [])
+    plan0 = dr._plan(frames[0])
+    dr.renderer.render(plan0)
+    first = time.perf_counter() - t0
+    second = float("inf")
+    for _ in range(3):  # the least of three: the machine's noise only ever adds time
+        t1 = time.perf_counter()
+        dr.renderer.render(dr._plan(frames[1]))
+        second = min(second, time.perf_counter() - t1)
+    return {"mode": mode, "first_frame_s": first, "next_frame_s": second,
+            "variant": dr.renderer.variant, "spp": cfg.render.spp,
+            "spp_background": cfg.render.spp_background}
+
+
+def _run(mode: str, home: Path) -> dict:
+    env = dict(os.environ, HOME=str(home))
+    r = subprocess.run([sys.executable, "-m", "render.bench", "--worker", mode],
+                       capture_output=True, text=True, env=env,
+                       cwd=Path(__file__).resolve().parents[1])
+    if r.returncode != 0:
+        raise RuntimeError(f"bench worker {mode} failed:\n{r.stderr[-2000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def run_bench() -> dict:
+    out = {"machine": {"cpus": os.cpu_count()}, "render": {}}
+    for mode in MODES:
+        with tempfile.TemporaryDirectory() as home:
+            cold = _run(mode, Path(home))
+            warm = _run(mode, Path(home))
+        out["render"][mode] = {"cold_s": cold["first_frame_s"], "warm_s": warm["first_frame_s"],
+                               "in_process_next_frame_s": warm["next_frame_s"],
+                               "variant": cold["variant"]}
+    g, r = out["render"]["global"], out["render"]["rolling"]
+    out["render"]["ratio_rolling_over_global"] = {
+        "cold": r["cold_s"] / g["cold_s"], "warm": r["warm_s"] / g["warm_s"],
+        "next_frame": r["in_process_next_frame_s"] / g["in_process_next_frame_s"]}
+    try:
+        from estimate import bench as est_bench
+    except ImportError:
+        est_bench = None
+    if est_bench is not None and hasattr(est_bench, "run"):
+        out["estimate"] = est_bench.run()
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="v2v bench", description=__doc__.split("\n")[0])
+    p.add_argument("--worker", choices=list(MODES), help=argparse.SUPPRESS)
+    p.add_argument("--out", type=Path, default=Path("bench/out/bench.json"))
+    args = p.parse_args(argv)
+    if args.worker:
+        print(json.dumps(_worker(args.worker)))
+        return 0
+    res = run_bench()
+    from frames.atomic import write_text_atomic
+    write_text_atomic(args.out, json.dumps(res, indent=1) + "\n")
+    rr = res["render"]
+    print("render, 3600 x 2400, paper preset, one frame (s):")
+    print(f"  {'':10s} {'cold':>8s} {'warm':>8s} {'next frame':>11s}")
+    for m in MODES:
+        print(f"  {m:10s} {rr[m]['cold_s']:8.2f} {rr[m]['warm_s']:8.2f} "
+              f"{rr[m]['in_process_next_frame_s']:11.2f}")
+    q = rr["ratio_rolling_over_global"]
+    print(f"  rolling / global: cold {q['cold']:.2f}x, warm {q['warm']:.2f}x, "
+          f"next frame {q['next_frame']:.2f}x  (goal <= 1.2x)")
+    if "estimate" in res:
+        print("estimate:", json.dumps(res["estimate"], indent=1))
+    print(f"written: {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
