@@ -49,7 +49,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         out = args.out or Path("data") / cfg.name
         from .dataset import render_dataset
-        report = render_dataset(cfg, out, quiet=args.quiet, scheduler=args.scheduler)
+        report = render_dataset(cfg, out, quiet=args.quiet, scheduler=args.scheduler,
+                                notes=[str(w.message) for w in caught])
     except (ConfigError, DatasetError, KeyError) as e:
         msg = e.args[0] if isinstance(e, KeyError) and e.args else e
         print(f"v2v render-dataset: error: {msg}", file=sys.stderr)

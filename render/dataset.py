@@ -253,13 +253,14 @@ class DatasetRenderer:
 
 
 def render_dataset(cfg: DatasetConfig, out: Path, *, quiet: bool = False,
-                   scheduler: str | None = None, log=None) -> RenderReport:
+                   scheduler: str | None = None, log=None, notes=()) -> RenderReport:
     """Render (or complete) the dataset of cfg into out. Returns what was done.
 
     A frame that fails is reported (RenderReport.failed) and the others go on. A full or
     read-only disk stops the run with a DatasetError naming the folder (finished frames and
     their checksums are kept). KeyboardInterrupt is logged and re-raised; a rerun resumes.
     scheduler: address of a Dask scheduler (render.distributed), or None to render here.
+    notes: warnings the caller already showed (e.g. the config's), written to render.log too.
     """
     out = Path(out)
     t0 = time.perf_counter()
@@ -274,6 +275,8 @@ def render_dataset(cfg: DatasetConfig, out: Path, *, quiet: bool = False,
         if log:
             log(msg)
 
+    for n in notes:
+        say(f"WARNING: {n}")
     for w in caught:
         say(f"WARNING: {w.message}")
         print(f"WARNING: {w.message}", file=sys.stderr)

@@ -25,6 +25,10 @@ def register_plugins() -> None:
     import drjit as dr
     import mitsuba as mi
 
+    # The scalar variant traces one ray at a time with Python floats: tables stay numpy arrays.
+    scalar = not dr.is_array_v(mi.Float)
+    opaque = (lambda tp, v: v) if scalar else dr.opaque
+
     class RollingShutterSensor(mi.Sensor):
         """Pinhole camera whose ray origin and attitude follow a per-row table.
 
@@ -39,12 +43,13 @@ def register_plugins() -> None:
 
         def __init__(self, props):
             super().__init__(props)
+            self.role = props["role"]
             self.full_w = props["full_width"]
             self.full_h = props["full_height"]
-            self.fx = dr.opaque(mi.Float, props["fx"])
-            self.fy = dr.opaque(mi.Float, props["fy"])
-            self.cx = dr.opaque(mi.Float, props["cx"])
-            self.cy = dr.opaque(mi.Float, props["cy"])
+            self.fx = opaque(mi.Float, props["fx"])
+            self.fy = opaque(mi.Float, props["fy"])
+            self.cx = opaque(mi.Float, props["cx"])
+            self.cy = opaque(mi.Float, props["cy"])
             size = self.film().size()
             self.film_w, self.film_h = float(size[0]), float(size[1])
             self.set_window(0, 0)
@@ -54,20 +59,21 @@ def register_plugins() -> None:
                           np.broadcast_to(np.eye(3), (H, 3, 3)), np.zeros((H, 3, 3)), 1e-3)
 
         def set_window(self, col: int, row: int) -> None:
-            self.win_c = dr.opaque(mi.Float, float(col))
-            self.win_r = dr.opaque(mi.Float, float(row))
+            self.win_c = opaque(mi.Float, float(col))
+            self.win_r = opaque(mi.Float, float(row))
 
         def set_distortion(self, k1, k2, p1, p2) -> None:
-            self.k1, self.k2 = dr.opaque(mi.Float, k1), dr.opaque(mi.Float, k2)
-            self.p1, self.p2 = dr.opaque(mi.Float, p1), dr.opaque(mi.Float, p2)
+            self.k1, self.k2 = opaque(mi.Float, k1), opaque(mi.Float, k2)
+            self.p1, self.p2 = opaque(mi.Float, p1), opaque(mi.Float, p2)
 
         def set_rows(self, row_start_s, pos, vel, R, R_rate, exposure_s) -> None:
             """Per-row tables for one frame: (H,), (H,3), (H,3), (H,3,3), (H,3,3); seconds, m."""
-            f32 = lambda a: mi.Float(np.ascontiguousarray(a, dtype=np.float32).ravel())
+            f32 = lambda a: (np.ascontiguousarray(a, dtype=np.float32).ravel() if scalar else
+                             mi.Float(np.ascontiguousarray(a, dtype=np.float32).ravel()))
             self.row_start = f32(row_start_s)
             self.pos, self.vel = f32(pos), f32(vel)
             self.R, self.Rr = f32(R), f32(R_rate)
-            self.exposure = dr.opaque(mi.Float, float(exposure_s))
+            self.exposure = opaque(mi.Float, float(exposure_s))
 
         def _undistort(self, xd, yd):
             x, y = mi.Float(xd), mi.Float(yd)
@@ -85,7 +91,10 @@ def register_plugins() -> None:
             v = self.win_r + sample2.y * self.film_h
             row = mi.UInt32(dr.clip(dr.floor(v), 0, self.full_h - 1))
             dt = time * self.exposure
-            g = lambda buf, n, k: dr.gather(mi.Float, buf, row * n + k, active)
+            if scalar:
+                g = lambda buf, n, k: float(buf[int(row) * n + k])
+            else:
+                g = lambda buf, n, k: dr.gather(mi.Float, buf, row * n + k, active)
             origin = mi.Point3f(*[g(self.pos, 3, k) + g(self.vel, 3, k) * dt for k in range(3)])
             Rm = [g(self.R, 9, k) + g(self.Rr, 9, k) * dt for k in range(9)]
             x, y = self._undistort((u - self.cx) / self.fx, (v - self.cy) / self.fy)
@@ -117,21 +126,39 @@ def register_plugins() -> None:
             self.set_pwm(0.0, 1.0, 0.0)
 
         def set_pwm(self, freq_hz: float, duty: float, phase_cycles: float) -> None:
-            self.pwm_f = dr.opaque(mi.Float, float(freq_hz))
-            self.pwm_duty = dr.opaque(mi.Float, float(duty))
-            self.pwm_phase = dr.opaque(mi.Float, float(phase_cycles))
+            self.pwm_f = opaque(mi.Float, float(freq_hz))
+            self.pwm_duty = opaque(mi.Float, float(duty))
+            self.pwm_phase = opaque(mi.Float, float(phase_cycles))
+
+        def _gain(self, t):
+            cycles = t * self.pwm_f + self.pwm_phase
+            on = (cycles - dr.floor(cycles)) < self.pwm_duty
+            return dr.select(self.pwm_f > 0, dr.select(on, 1.0 / self.pwm_duty, 0.0), 1.0)
+
+        def _sample_scalar(self, scene, sampler, ray):
+            # One ray at a time with Python objects: a miss has no shape and no emitter.
+            si = scene.ray_intersect(mi.Ray3f(ray))
+            em = si.emitter(scene)
+            L = mi.Spectrum(0.0) if em is None else em.eval(si)
+            if not si.is_valid():
+                return L, True, [0.0]
+            if si.shape.emitter() is not None:
+                return L * self._gain(ray.time), True, [1.0]
+            ds, em_w = scene.sample_emitter_direction(si, sampler.next_2d(), True)
+            if ds.pdf != 0.0:
+                L += si.bsdf(ray).eval(mi.BSDFContext(), si, si.to_local(ds.d)) * em_w
+            return L, True, [0.0]
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
+            if scalar:
+                return self._sample_scalar(scene, sampler, ray)
             si = scene.ray_intersect(mi.Ray3f(ray), active)
             valid = si.is_valid()
             lamp = valid & (si.shape.emitter() != None)  # noqa: E711 (Dr.Jit pointer test)
             emitter = si.emitter(scene)
             L = mi.Spectrum(0.0)
             L += dr.select(emitter != None, emitter.eval(si, active), 0.0)  # noqa: E711
-            cycles = ray.time * self.pwm_f + self.pwm_phase
-            on = (cycles - dr.floor(cycles)) < self.pwm_duty
-            gain = dr.select(self.pwm_f > 0, dr.select(on, 1.0 / self.pwm_duty, 0.0), 1.0)
-            L *= dr.select(lamp, gain, 1.0)
+            L *= dr.select(lamp, self._gain(ray.time), 1.0)
             surf = active & valid & ~lamp
             bsdf = si.bsdf(ray)
             ds, em_w = scene.sample_emitter_direction(si, sampler.next_2d(surf), True, surf)
@@ -151,10 +178,11 @@ def register_plugins() -> None:
     _REGISTERED = True
 
 
-def _sensor_dict(cfg: DatasetConfig, film_w: int, film_h: int, spp: int) -> dict:
+def _sensor_dict(cfg: DatasetConfig, film_w: int, film_h: int, spp: int, role: str) -> dict:
     fx, fy = cfg.camera.focal_px
     cx, cy = cfg.camera.principal_point_px
-    return {"type": "rolling_shutter", "full_width": cfg.camera.width_px,
+    # "role" keeps the two sensors' dicts distinct: Mitsuba merges identical plugin dicts.
+    return {"type": "rolling_shutter", "role": role, "full_width": cfg.camera.width_px,
             "full_height": cfg.camera.height_px, "fx": fx, "fy": fy, "cx": cx, "cy": cy,
             # time in [0, 1): the sensor scales it by each frame's exposure
             "shutter_open": 0.0, "shutter_close": 1.0,
@@ -173,8 +201,8 @@ def scene_dict(cfg: DatasetConfig, window: tuple[int, int]) -> dict:
     W, H = cfg.camera.width_px, cfg.camera.height_px
     d = {"type": "scene",
          "integrator": {"type": "v2v_lamps"},
-         "sensor_full": _sensor_dict(cfg, W, H, cfg.render.spp_background),
-         "sensor_window": _sensor_dict(cfg, window[0], window[1], cfg.render.spp)}
+         "sensor_full": _sensor_dict(cfg, W, H, cfg.render.spp_background, "full"),
+         "sensor_window": _sensor_dict(cfg, window[0], window[1], cfg.render.spp, "window")}
     r = cfg.lamps.diameter_m / 2.0
     for name, c in zip(("lamp_left", "lamp_right"), lamp_offsets_target(cfg)):
         # Disk normal +z_local turned to -x: the lamps face backwards, towards the camera.
@@ -205,8 +233,9 @@ def _body_shape(cfg: DatasetConfig) -> dict:
     mesh = mi.Mesh("body", vertex_count=len(box.vertices), face_count=len(box.faces),
                    has_vertex_normals=False, has_vertex_texcoords=False)
     params = mi.traverse(mesh)
-    params["vertex_positions"] = mi.Float(np.asarray(box.vertices, np.float32).ravel())
-    params["faces"] = mi.UInt32(np.asarray(box.faces, np.uint32).ravel())
+    # Buffer types differ between variants (e.g. ArrayXf in scalar): build the same type.
+    params["vertex_positions"] = type(params["vertex_positions"])(np.asarray(box.vertices, np.float32).ravel())
+    params["faces"] = type(params["faces"])(np.asarray(box.faces, np.uint32).ravel())
     params.update()
     mesh.set_bsdf(mi.load_dict({"type": "diffuse",
                                 "reflectance": {"type": "rgb", "value": [0.03, 0.03, 0.035]}}))

@@ -27,11 +27,8 @@ class FrameRenderer:
         self.window = window
         self._mi = mi
         self.scene = mi.load_dict(scene_dict(cfg, window))
-        sensors = self.scene.sensors()
-        size = lambda s: tuple(int(x) for x in s.film().size())
-        full_size = (cfg.camera.width_px, cfg.camera.height_px)
-        self.full = next(s for s in sensors if size(s) == full_size)
-        self.win = next(s for s in sensors if s is not self.full) if len(sensors) > 1 else self.full
+        by_id = {s.id(): s for s in self.scene.sensors()}
+        self.full, self.win = by_id["sensor_full"], by_id["sensor_window"]
 
     def set_optics(self, k1=0.0, k2=0.0, p1=0.0, p2=0.0) -> None:
         for s in (self.full, self.win):
