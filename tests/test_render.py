@@ -186,3 +186,17 @@ def test_paper_preset_warns_loudly_about_its_readout(v2v_cmd, tmp_path):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "READOUT OVERRUN" in r.stderr and "0.1 s is longer than the frame period" in r.stderr
+
+
+def test_scalar_variant_is_a_working_last_resort(v2v_cmd, tmp_path):
+    # A separate process: Mitsuba cannot switch variants inside one.
+    import subprocess
+    r = subprocess.run(v2v_cmd + ["render-dataset", "--preset", "small", "--quiet",
+                                  "--out", str(tmp_path / "s"),
+                                  "--set", 'render.variant="scalar"', "--set", "camera.width_px=36",
+                                  "--set", "camera.height_px=24", "--set", "sweep.n_frames=1",
+                                  "--set", "sweep.ego_speeds_mps=[0]", "--set", "sweep.gaps_m=[3]"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    mask = read_frame(tmp_path / "s" / "frames" / "t000_f00000.exr").layers["lamp_mask"]
+    assert mask.astype(float).sum() == pytest.approx(2 * np.pi * (35 * 0.05 / 3) ** 2, rel=0.1)
