@@ -1,1 +1,1 @@
-"""Compare a model with measurements, find the missing effect (see docs/diagnose.md)."""
+"""Compare a model (camera + vehicles + effects) with measured frames; rank missing effects."""

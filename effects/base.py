@@ -13,7 +13,20 @@ Render-side hooks (identity by default), called by render/dataset.py:
   image(rgb, meta, rng) -> rgb            what the sensor and optics do to the radiance image
   logs(cfg, frame, row) -> row            what the estimating vehicle's sensors report
   declared(meta_kwargs) -> meta_kwargs    what the camera's header declares (e.g. readout)
-Model-side hooks (used by the diagnose stage) are documented in diagnose/.
+  truth(cfg, frame, row) -> row           the ground truth, where the effect changes the world
+Model-side hooks (identity by default), called by diagnose/ (diagnose.predict.FrameModel):
+  model(fm) -> None                       change in place what the estimator believes for every
+                                          frame: clock (t_claim_s), row timing (line_time_s),
+                                          exposure, camera attitude (pitch/roll/yaw_deg), ego
+                                          speed (v_ego_mps), lens distortion, target motion,
+                                          PSF and vignetting of the prediction
+  fittable: bool                          False for effects the least-squares fit cannot score
+                                          (e.g. noise: it changes variances, not means)
+  null() -> dict                          parameter values at which the model side is the
+                                          identity (the fit starts there; default: all 0)
+  fit_params: tuple[str, ...] | None      parameters diagnose fits (None: all)
+Model-side parameters are the same Param entries as the render side: what is rendered with
+params P is undone by the model side with the same P.
 """
 from __future__ import annotations
 
@@ -84,6 +97,23 @@ class Effect:
 
     def declared(self, meta_kwargs: dict) -> dict:
         return meta_kwargs
+
+    def truth(self, cfg, frame, row: dict) -> dict:
+        """The ground-truth row of a frame, for effects that change what really happened."""
+        return row
+
+    # Model side (diagnose/): identity unless overridden.
+    fittable: bool = True
+    fit_params: tuple | None = None
+
+    def model(self, fm) -> None:
+        return None
+
+    def null(self) -> dict:
+        return {p.name: 0.0 for p in self.params}
+
+    def fitted_names(self) -> tuple:
+        return tuple(self.fit_params) if self.fit_params is not None else tuple(p.name for p in self.params)
 
 
 REGISTRY: dict[str, type[Effect]] = {}

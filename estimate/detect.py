@@ -44,12 +44,13 @@ class Blob:
     area_px: int                  # pixels above the threshold
     peak: float                   # highest pixel value (raw)
     bbox: tuple                   # (x0, y0, width, height) of the above-threshold pixels
-    rows: np.ndarray              # (n,) int image rows the grown blob spans with weight > 0
+    rows: np.ndarray              # (n,) int image rows of the component (weight > 0)
     row_u: np.ndarray             # (n,) per-row intensity-weighted centroid u, px
     row_w: np.ndarray             # (n,) per-row weight (sum of background-subtracted signal)
     row_var_u: np.ndarray         # (n,) var(row_u) / sigma_pixel^2 for i.i.d. pixel noise, px^2
     var_u: float                  # var(u) / sigma_pixel^2, px^2
     var_v: float                  # var(v) / sigma_pixel^2, px^2
+    spread_v: float = 0.0         # intensity-weighted variance of v over the blob, px^2
     n_saturated: int = 0          # pixels at or above the saturation level (or +inf)
     n_nonfinite: int = 0          # NaN / -inf pixels inside the grown blob
 
@@ -112,15 +113,19 @@ def _measure_blob(work: np.ndarray, labels: np.ndarray, label: int, stats_row, b
     dv2 = (rows_c[:, None] - v) ** 2
     var_u = float((sel * du2).sum() / total**2)
     var_v = float((sel * dv2).sum() / total**2)
-    keep = row_w_all > 0
+    # Per-row centroids only on rows that cross the thresholded component: the grown margin's
+    # rows above and below hold (almost) pure noise, and a ratio of noises is heavy-tailed.
+    in_comp = (np.arange(Y0, Y1) >= y0) & (np.arange(Y0, Y1) < y0 + h)
+    keep = (row_w_all > 0) & in_comp
     rw = row_w_all[keep]
     ru = (wgt[keep] * cols[None, :]).sum(axis=1) / rw
     rvar = (sel[keep] * (cols[None, :] - ru[:, None]) ** 2).sum(axis=1) / rw**2
     n_bad = int((bad[Y0:Y1, X0:X1] & sel).sum()) if bad is not None else 0
     n_sat = int((sat[Y0:Y1, X0:X1] & sel).sum()) if sat is not None else 0
+    spread_v = float((row_w_all * (rows_c - v) ** 2).sum() / total)
     return Blob(u=u, v=v, flux=float(total), area_px=area, peak=float(patch[sel].max()),
                 bbox=(x0, y0, w, h), rows=np.arange(Y0, Y1)[keep], row_u=ru, row_w=rw,
-                row_var_u=rvar, var_u=var_u, var_v=var_v, n_saturated=n_sat, n_nonfinite=n_bad)
+                row_var_u=rvar, var_u=var_u, var_v=var_v, spread_v=spread_v, n_saturated=n_sat, n_nonfinite=n_bad)
 
 
 def _pick_pair(blobs: list[Blob], max_candidates: int = 24) -> tuple[int, int] | None:

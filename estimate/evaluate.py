@@ -80,7 +80,9 @@ def observe_frame(det: Detection, meta, log: dict, lamps: dict) -> FrameObs:
         v_ego_mps=float(log["speedometer_mps"]),
         uv=np.array([[det.left.u, det.left.v], [det.right.u, det.right.v]]),
         t_capture_s=np.array(tcap), var_u=np.array([det.left.var_u, det.right.var_u]),
-        var_v=np.array([det.left.var_v, det.right.var_v]), rows=rows)
+        var_v=np.array([det.left.var_v, det.right.var_v]), rows=rows,
+        line_dt_s=float(starts[1] - starts[0]) if starts.size > 1 else 0.0,
+        spread_v=np.array([det.left.spread_v, det.right.spread_v]))
 
 
 def estimate_dataset(ds: Dataset, *, saturation_level: float | None = None, window: int = 7,

@@ -31,6 +31,8 @@ class FrameObs:
     var_v: np.ndarray             # (2,)
     # Per lamp [left, right]: (row_times_s (n,), row_u (n,), row_v (n,), row_var_u (n,))
     rows: list = field(default_factory=list)
+    line_dt_s: float = 0.0        # signed time between consecutive image rows' starts, s
+    spread_v: np.ndarray = field(default_factory=lambda: np.zeros(2))  # blobs' var of v, px^2
 
 
 def group_tracks(frame_ids, t_frame_s, track=None, frame_index=None,
@@ -141,60 +143,98 @@ def paper_track(obs: list[FrameObs], window: int = 7, n_iter: int = 3) -> list[d
              "v_rel_mps": float(v_rel[k]), "v_target_source": source} for k in range(n)]
 
 
-def _ct_system(obs: list[FrameObs], t_c: float):
-    """Rows H (n, 4), rhs (n,), variance factors (n,), and the per-row (lamp offset, time)."""
-    H, rhs, fac, off, dt = [], [], [], [], []
-    for o in obs:
-        for i in range(2):
-            o_i = np.zeros(3) if i == 0 else o.lamp_offset_m
-            t_r, u_r, v_r, var_r = o.rows[i]
-            # One u equation per row, at that row's own mid-exposure instant.
-            uv = np.stack([u_r, v_r], axis=1)
-            a = collinearity_rows(uv, o.R_world_cam, o.K)[:, 0, :]
-            # One v equation per blob, at the blob's capture time.
-            b = collinearity_rows(o.uv[i:i + 1], o.R_world_cam, o.K)[:, 1, :]
-            rows = np.concatenate([a, b])
-            tt = np.concatenate([t_r, [o.t_capture_s[i]]]) - t_c
-            H.append(np.concatenate([rows, (rows[:, 0] * tt)[:, None]], axis=1))
-            rhs.append(-rows @ o_i)
-            fac.append(np.concatenate([var_r, [o.var_v[i]]]))
-            off.append(np.repeat(o_i[None, :], len(tt), axis=0))
-            dt.append(tt)
-    return (np.concatenate(H), np.concatenate(rhs), np.concatenate(fac), np.concatenate(off),
-            np.concatenate(dt))
+def looming_v_shift(P_m, V_mps, R_world_cam, fy_px, line_dt_s, spread_v_px2) -> float:
+    """How far a rolling shutter moves a blob's v-centroid off the lamp centre at the blob's
+    capture time when the lamp's image grows or shrinks during readout, px.
+
+    The image of an approaching lamp grows by the factor s = 1 + gamma y over rows y
+    (gamma = -(dZc/dt / Zc) * dt/drow); weighting rows by their (radiance-conserving) flux
+    moves the intensity-weighted centroid by delta = 4 gamma var_y (var_y: the blob's vertical
+    variance, measured, less the 1/12 px^2 of the pixel box), and the capture time by delta rows
+    too, over which the lamp itself moves alpha delta (alpha = dv/dt * dt/drow). Returns
+    (1 - alpha) delta, to subtract from the measured v. P_m, V_mps: (3,) world, relative to the
+    camera; line_dt_s: signed time per image row (negative for bottom_to_top).
+    """
+    Pc = R_world_cam.T @ P_m
+    Vc = R_world_cam.T @ V_mps
+    gamma = -(Vc[2] / Pc[2]) * line_dt_s
+    alpha = fy_px * (Vc[1] * Pc[2] - Pc[1] * Vc[2]) / Pc[2] ** 2 * line_dt_s
+    delta = 4.0 * gamma * max(spread_v_px2 - 1.0 / 12.0, 0.0)
+    return (1.0 - alpha) * delta
 
 
-def continuous_track(obs: list[FrameObs], n_irls: int = 3) -> dict:
+def continuous_track(obs: list[FrameObs], n_irls: int = 4, looming: bool = True) -> dict:
     """Continuous-time constant-velocity estimate over a whole track, from every lamp row.
 
     Model: the left lamp relative to the camera is P(t) = P0 + Vx (t - t_c) e_x (constant relative
     velocity along the road, no lateral or vertical drift; t_c = mean frame time), the right one
     P(t) + d. Observations: the centroid u of every row of every blob at that row's own
-    mid-exposure instant, and each blob's centroid v at its capture time. All are linear in
+    mid-exposure instant (a row is one instant, so its chord centre is the lamp centre's u
+    then), and each blob's centroid v at its capture time, corrected for the rolling-shutter
+    looming shift (looming_v_shift) from the current estimate. All are linear in
     theta = (P0, Vx) once the collinearity denominators are multiplied out; rows are weighted by
     1 / (Z^2 f) (Z depth, f the detector's variance factor) so that the solution is the
-    pixel-space weighted least squares (iterated, since Z depends on theta). No separate
-    target-speed estimate and no speedometer are needed: Vx comes out of the fit.
+    pixel-space weighted least squares (iterated, since Z and the correction depend on theta).
+    No separate target-speed estimate and no speedometer are needed: Vx comes out of the fit.
 
     Returns theta (4,), t_c, per-frame midpoints at each t_frame (n, 3), the unit-sigma
-    information matrix J1 (4, 4) (information for sigma_px = 1), residuals (px), variance
-    factors and n_params; the caller scales J1 by the measured sigma (estimate.crb).
+    information matrix J1 (4, 4) (information for sigma_px = 1), the per-frame gradient G
+    (n, 3, 4) of the midpoint in theta, residuals (px), variance factors and n_params; the
+    caller scales J1 by the measured sigma (estimate.crb).
     Raises numpy.linalg.LinAlgError for a degenerate track.
     """
     t_c = float(np.mean([o.t_frame_s for o in obs]))
-    H, rhs, fac, off, dt = _ct_system(obs, t_c)
-    # Depth per row uses the optical axis of its own frame's attitude.
-    axes = np.concatenate([np.repeat(o.R_world_cam[:, 2][None, :], sum(len(o.rows[i][0]) + 1
-                                                                          for i in range(2)), 0)
-                           for o in obs])
-    Z = np.ones(len(rhs))
-    theta = None
-    for _ in range(n_irls):
+    # Row (u) observations: fixed.
+    Hu, ru, fu, ou, du, au = [], [], [], [], [], []
+    blobs = []
+    for o in obs:
+        for i in range(2):
+            o_i = np.zeros(3) if i == 0 else o.lamp_offset_m
+            t_r, u_r, v_r, var_r = o.rows[i]
+            a = collinearity_rows(np.stack([u_r, v_r], axis=1), o.R_world_cam, o.K)[:, 0, :]
+            tt = t_r - t_c
+            Hu.append(np.concatenate([a, (a[:, 0] * tt)[:, None]], axis=1))
+            ru.append(-a @ o_i)
+            fu.append(var_r)
+            ou.append(np.repeat(o_i[None, :], len(tt), axis=0))
+            du.append(tt)
+            au.append(np.repeat(o.R_world_cam[:, 2][None, :], len(tt), axis=0))
+            blobs.append((o, i, o_i))
+    Hu, ru, fu = np.concatenate(Hu), np.concatenate(ru), np.concatenate(fu)
+    ou, du, au = np.concatenate(ou), np.concatenate(du), np.concatenate(au)
+    ob = np.array([b[2] for b in blobs])
+    db = np.array([b[0].t_capture_s[b[1]] - t_c for b in blobs])
+    ab = np.array([b[0].R_world_cam[:, 2] for b in blobs])
+    fb = np.array([b[0].var_v[b[1]] for b in blobs])
+    shift = np.zeros(len(blobs))
+
+    def v_rows():
+        rows = []
+        for k, (o, i, _) in enumerate(blobs):
+            uv = o.uv[i:i + 1].copy()
+            uv[0, 1] -= shift[k]
+            rows.append(collinearity_rows(uv, o.R_world_cam, o.K)[0, 1, :])
+        rows = np.array(rows)
+        return np.concatenate([rows, (rows[:, 0] * db)[:, None]], axis=1), -np.einsum(
+            "ij,ij->i", rows, ob)
+
+    off, dt, axes = np.concatenate([ou, ob]), np.concatenate([du, db]), np.concatenate([au, ab])
+    fac = np.concatenate([fu, fb])
+    Z = np.ones(len(fac))
+    theta = H = rhs = None
+    for it in range(n_irls):
+        Hv, rv = v_rows()
+        H, rhs = np.concatenate([Hu, Hv]), np.concatenate([ru, rv])
         w = 1.0 / (Z**2 * fac)
         sw = np.sqrt(w)
         theta, *_ = np.linalg.lstsq(H * sw[:, None], rhs * sw, rcond=None)
         P = theta[None, :3] + off + np.outer(dt, E_X) * theta[3]
         Z = np.einsum("ij,ij->i", P, axes)
+        if looming:
+            Pb = P[len(fu):]
+            for k, (o, i, _) in enumerate(blobs):
+                shift[k] = looming_v_shift(Pb[k], theta[3] * E_X, o.R_world_cam, o.K[1, 1],
+                                           o.line_dt_s, o.spread_v[i])
     resid_px = (H @ theta - rhs) / Z
     J1 = crb.information(H, Z, fac, 1.0)
     d = obs[0].lamp_offset_m

@@ -127,10 +127,19 @@ def write_frame(path: Path, meta: FrameMeta, rgb: np.ndarray, layers: dict | Non
             raise
 
 
+def _show(value) -> str:
+    """repr for an error message; a corrupt attribute's repr can itself fail (bad UTF-8)."""
+    try:
+        text = repr(value)
+    except Exception:
+        return f"<unprintable {type(value).__name__}>"
+    return text if len(text) <= 200 else text[:200] + "..."
+
+
 def _coerce(name: str, tp, value, path):
     if isinstance(value, np.ndarray):
         if value.size != 1:
-            raise DatasetError(f"{path}: header attribute {name!r} = {value!r}: expected one value")
+            raise DatasetError(f"{path}: header attribute {name!r} = {_show(value)}: expected one value")
         value = value.reshape(-1)[0].item()
     try:
         if tp in (int, "int"):
@@ -146,7 +155,7 @@ def _coerce(name: str, tp, value, path):
             return value
     except (TypeError, ValueError):
         pass
-    raise DatasetError(f"{path}: header attribute {name!r} = {value!r}: expected {tp}")
+    raise DatasetError(f"{path}: header attribute {name!r} = {_show(value)}: expected {tp}")
 
 
 def meta_from_header(header: dict, path) -> FrameMeta:
@@ -223,7 +232,14 @@ def read_frame(path: Path) -> Frame:
             header = _copy_header(f.header())
             chans = {name: np.array(ch.pixels) for name, ch in f.channels().items()}
     except Exception as e:
-        raise DatasetError(f"{path}: not a readable OpenEXR file ({e})") from None
+        # Say whether the header is fine and only the pixels are cut short or damaged.
+        try:
+            with OpenEXR.File(str(path), header_only=True) as f:
+                f.header()
+            what = "the header reads but the pixel data is truncated or corrupt"
+        except Exception:
+            what = "not a readable OpenEXR file"
+        raise DatasetError(f"{path}: {what} ({e})") from None
     meta = meta_from_header(header, path)
     if all(c in chans for c in "RGB"):
         rgb = np.stack([chans.pop(c).astype(np.float32, copy=False) for c in "RGB"], axis=-1)

@@ -37,7 +37,8 @@ class Problem:
 
     def __str__(self) -> str:
         tag = "" if self.severity == "error" else "warning: "
-        return f"{tag}{self.path}: {self.message}"
+        sep = "" if self.message.startswith(":") else ": "   # "file:LINE: ..." stays as is
+        return f"{tag}{self.path}{sep}{self.message}"
 
 
 @dataclass
@@ -113,7 +114,7 @@ def _check_table(path: Path, reader, expected: list, what: str, add) -> dict | N
     try:
         table = reader(path)
     except DatasetError as e:
-        add(path, str(e).removeprefix(f"{path}: ").removeprefix(f"{path}"))
+        add(path, _without_path(str(e), path))
         return None
     ids = [str(x) for x in table["frame_id"]]
     exp = set(expected)
@@ -124,6 +125,12 @@ def _check_table(path: Path, reader, expected: list, what: str, add) -> dict | N
     if extra:
         add(path, f"{len(extra)} row(s) for frame(s) not in the dataset: {_few(extra)}")
     return table
+
+
+def _without_path(msg: str, path: Path) -> str:
+    """A reader's message minus its leading file name (Problem prints the path itself)."""
+    msg = msg.removeprefix(str(path))
+    return msg.removeprefix(": ") if msg.startswith(": ") else msg
 
 
 def _few(items, n=5) -> str:
@@ -263,7 +270,7 @@ def verify_dataset(root: Path, *, read_pixels: bool = True) -> VerifyReport:
             else:
                 meta = read_header(p)
         except DatasetError as e:
-            add(p, str(e).removeprefix(f"{p}: "), frame_id=fid)
+            add(p, _without_path(str(e), p), frame_id=fid)
             continue
         headers[fid] = meta
         if meta.frame_id != fid:

@@ -1,6 +1,7 @@
 """``v2v bench``: rolling- vs global-shutter render time of a 3600 x 2400 frame, cold and warm.
 
-Cold = a fresh process with an empty Dr.Jit kernel cache (HOME pointed at an empty folder, as
+A third, reference run is the naive band loop (render/naive_bands.py) that the rolling_shutter
+sensor replaces. Cold = a fresh process with an empty Dr.Jit kernel cache (HOME pointed at an empty folder, as
 Dr.Jit keeps its cache in ~/.drjit); warm = a fresh process reusing the cache the cold run
 filled. Each run renders the same frame (paper preset, closing at 30 m/s) with the same samples
 per pixel; the time is for the frame alone (scene load and the first render, which compiles or
@@ -18,7 +19,10 @@ import tempfile
 import time
 from pathlib import Path
 
-MODES = {"global": ['shutter.mode="global"'], "rolling": ["shutter.band_rows=1"]}
+MODES = {"global": ['shutter.mode="global"'], "rolling": ["shutter.band_rows=1"],
+         # reference only: Mitsuba's perspective sensor, one film crop per 8-row band
+         "naive-8-row-bands": ["shutter.band_rows=8"]}
+NAIVE_BAND_ROWS = 8
 BASE = ["sweep.ego_speeds_mps=[30]", "sweep.target_speeds_mps=[0]", "sweep.n_frames=2"]
 
 
@@ -31,6 +35,18 @@ def _worker(mode: str) -> dict:
     from render.dataset import DatasetRenderer
     cfg = load_config(apply_overrides(preset("paper"), BASE + MODES[mode]))
     frames = frame_schedule(cfg)
+    if mode.startswith("naive"):
+        from render.naive_bands import render_naive
+        dr = DatasetRenderer(cfg, [])
+        plan = dr._plan(frames[0])
+        t0 = time.perf_counter()
+        render_naive(cfg, plan, NAIVE_BAND_ROWS, cfg.render.spp_background)
+        first = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        render_naive(cfg, plan, NAIVE_BAND_ROWS, cfg.render.spp_background)
+        return {"mode": mode, "first_frame_s": first, "next_frame_s": time.perf_counter() - t1,
+                "variant": "llvm/cuda (as chosen)", "spp": cfg.render.spp_background,
+                "spp_background": cfg.render.spp_background}
     t0 = time.perf_counter()
     dr = DatasetRenderer(cfg, [])
     plan0 = dr._plan(frames[0])
@@ -66,6 +82,9 @@ def run_bench() -> dict:
                                "in_process_next_frame_s": warm["next_frame_s"],
                                "variant": cold["variant"]}
     g, r = out["render"]["global"], out["render"]["rolling"]
+    n = out["render"]["naive-8-row-bands"]
+    out["render"]["ratio_naive_over_global"] = {"cold": n["cold_s"] / g["cold_s"],
+                                                "warm": n["warm_s"] / g["warm_s"]}
     out["render"]["ratio_rolling_over_global"] = {
         "cold": r["cold_s"] / g["cold_s"], "warm": r["warm_s"] / g["warm_s"],
         "next_frame": r["in_process_next_frame_s"] / g["in_process_next_frame_s"]}
@@ -98,6 +117,9 @@ def main(argv=None) -> int:
     q = rr["ratio_rolling_over_global"]
     print(f"  rolling / global: cold {q['cold']:.2f}x, warm {q['warm']:.2f}x, "
           f"next frame {q['next_frame']:.2f}x  (goal <= 1.2x)")
+    q = rr["ratio_naive_over_global"]
+    print(f"  naive 8-row band loop (spp_background everywhere) / global: cold {q['cold']:.2f}x, "
+          f"warm {q['warm']:.2f}x")
     if "estimate" in res:
         print("estimate:", json.dumps(res["estimate"], indent=1))
     print(f"written: {args.out}")

@@ -152,7 +152,7 @@ def prepare(cfg: DatasetConfig, out: Path) -> tuple[list[FrameRef], list]:
     write_text_atomic(info_path, json.dumps(info, indent=1, sort_keys=True) + "\n")
     logs = [records.log_row(cfg, f, effects) for f in frames]
     write_logs(out / layout.LOGS_CSV, logs)
-    write_truth(out / layout.TRUTH_CSV, [records.truth_row(cfg, f) for f in frames])
+    write_truth(out / layout.TRUTH_CSV, [records.truth_row(cfg, f, effects) for f in frames])
     write_text_atomic(out / layout.TRUTH_JSON,
                       json.dumps(records.truth_json(cfg, effects), indent=1, sort_keys=True) + "\n")
     return frames, effects
@@ -241,7 +241,7 @@ class DatasetRenderer:
         rgb, mask, info = self.renderer.render(plan)
         rng = np.random.default_rng(plan.seed)
         log = records.log_row(self.cfg, f, self.effects)
-        meta = records.frame_meta(self.cfg, f, log, self.effects)
+        meta = records.frame_meta(self.cfg, f, log, self.effects, variant=self.renderer.variant)
         for e in self.effects:
             rgb = e.image(rgb, meta, rng)
         H, W = rgb.shape[:2]

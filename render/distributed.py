@@ -58,6 +58,11 @@ def render_frame_task(cfg_dict: dict, cfg_sha: str, out: str, frame) -> tuple[st
     sha, seconds, info = _worker_renderer(cfg_dict, cfg_sha).render_to(out_p, frame)
     info = dict(info or {})
     info["host"] = socket.gethostname()
+    try:
+        from dask.distributed import get_worker
+        info["worker"] = get_worker().address
+    except ValueError:  # called outside a worker (e.g. directly in a test)
+        pass
     return sha, seconds, info
 
 
@@ -70,7 +75,7 @@ def render_on_cluster(cfg, out: Path, todo_frames, scheduler_address: str):
     the frames still queued.
 
     Raises:
-        OSError / TimeoutError: no scheduler answers at scheduler_address (within 30 s).
+        OSError: no scheduler answers at scheduler_address within 10 s.
     """
     from dask.distributed import Client, as_completed
 
@@ -79,7 +84,7 @@ def render_on_cluster(cfg, out: Path, todo_frames, scheduler_address: str):
     run_token = uuid.uuid4().hex[:8]  # fresh task keys: never reuse a result of an earlier run
     out = str(Path(out).resolve())
     try:
-        client = Client(scheduler_address, timeout="30s")
+        client = Client(scheduler_address, timeout="10s")
     except (OSError, TimeoutError) as e:
         raise OSError(f"cannot reach the Dask scheduler at {scheduler_address} ({e}); start one "
                       "with `dask scheduler` (docs/cluster.md)") from None

@@ -29,7 +29,7 @@ def software_versions() -> dict:
     return out
 
 
-def truth_row(cfg: DatasetConfig, f: FrameRef) -> dict:
+def truth_row(cfg: DatasetConfig, f: FrameRef, effects=()) -> dict:
     tr = cfg.expanded_tracks()[f.track]
     t = f.t_frame_s
     ex, ev = motion_x(tr.ego, t)
@@ -46,7 +46,10 @@ def truth_row(cfg: DatasetConfig, f: FrameRef) -> dict:
     for side, p in zip(("left", "right"), L):
         for k, axis in enumerate("xyz"):
             row[f"lamp_{side}_{axis}_m"] = p[k]
-    return {k: (float(v) if isinstance(v, (np.floating, float)) else v) for k, v in row.items()}
+    row = {k: (float(v) if isinstance(v, (np.floating, float)) else v) for k, v in row.items()}
+    for e in effects:
+        row = e.truth(cfg, f, row)
+    return row
 
 
 def log_row(cfg: DatasetConfig, f: FrameRef, effects=()) -> dict:
@@ -71,7 +74,7 @@ def truth_json(cfg: DatasetConfig, effects=()) -> dict:
             "effects": [e.describe() for e in effects]}
 
 
-def frame_meta(cfg: DatasetConfig, f: FrameRef, log: dict, effects=()) -> FrameMeta:
+def frame_meta(cfg: DatasetConfig, f: FrameRef, log: dict, effects=(), variant: str = "") -> FrameMeta:
     """The header a frame carries: what the camera declares (effects may make it differ from
     the truth, e.g. a wrong datasheet readout)."""
     cam, sh = cfg.camera, cfg.shutter
@@ -86,7 +89,7 @@ def frame_meta(cfg: DatasetConfig, f: FrameRef, log: dict, effects=()) -> FrameM
               track=f.track, frame_index=f.index, focal_mm=cam.focal_mm,
               sensor_width_mm=cam.sensor_width_mm, sensor_height_mm=cam.sensor_height_mm,
               seed=cfg.render.seed, spp=cfg.render.spp, spp_background=cfg.render.spp_background,
-              provenance=json.dumps({"config_sha256": config_sha256(cfg),
+              provenance=json.dumps({"config_sha256": config_sha256(cfg), "variant": variant,
                                      "software": software_versions()}, sort_keys=True))
     for e in effects:
         kw = e.declared(kw)

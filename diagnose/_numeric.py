@@ -1,0 +1,100 @@
+"""Small numerical tools (no scipy in the project's dependencies): bounded Levenberg-Marquardt
+with a forward-difference Jacobian, and the chi-square survival function."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class LSQ:
+    x: np.ndarray
+    fun: np.ndarray
+    jac: np.ndarray
+    cost: float          # 0.5 * sum(fun^2), as scipy
+
+
+def jacobian(fun, x, f0, step, hi=None):
+    J = np.empty((f0.size, x.size))
+    for i in range(x.size):
+        xi = x.copy()
+        h = step[i] if hi is None or x[i] + step[i] <= hi[i] else -step[i]
+        xi[i] += h
+        J[:, i] = (fun(xi) - f0) / h
+    return J
+
+
+def least_squares(fun, x0, lo, hi, scale, max_iter: int = 25) -> LSQ:
+    """Minimise 0.5 |fun(x)|^2 for lo <= x <= hi; `scale` is a typical parameter size (steps)."""
+    x = np.clip(np.asarray(x0, float), lo, hi)
+    f = fun(x)
+    step = np.maximum(np.abs(scale) * 1e-3, 1e-12)
+    lam = 1e-3
+    J = jacobian(fun, x, f, step, hi)
+    for _ in range(max_iter):
+        g = J.T @ f
+        A = J.T @ J
+        d = np.diag(A).copy()
+        d[d == 0] = 1.0
+        improved = False
+        for _ in range(8):
+            try:
+                dx = -np.linalg.solve(A + lam * np.diag(d), g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            xn = np.clip(x + dx, lo, hi)
+            fn = fun(xn)
+            if fn @ fn < f @ f:
+                rel = (f @ f - fn @ fn) / max(f @ f, 1e-300)
+                x, f = xn, fn
+                lam = max(lam / 5, 1e-9)
+                improved = True
+                break
+            lam *= 10
+        if not improved:
+            break
+        J = jacobian(fun, x, f, step, hi)
+        if rel < 1e-9:
+            break
+    return LSQ(x=x, fun=f, jac=J, cost=0.5 * float(f @ f))
+
+
+def _gammainc_upper_reg(a: float, x: float) -> float:
+    """Q(a, x) = Gamma(a, x) / Gamma(a)."""
+    if x <= 0:
+        return 1.0
+    if x < a + 1:  # series for P
+        term = s = 1.0 / a
+        n = a
+        for _ in range(1000):
+            n += 1
+            term *= x / n
+            s += term
+            if abs(term) < abs(s) * 1e-15:
+                break
+        return max(0.0, 1.0 - s * math.exp(-x + a * math.log(x) - math.lgamma(a)))
+    # continued fraction for Q (Lentz)
+    b = x + 1 - a
+    c = 1e300
+    d = 1 / b
+    h = d
+    for i in range(1, 1000):
+        an = -i * (i - a)
+        b += 2
+        d = an * d + b
+        d = 1e-300 if abs(d) < 1e-300 else d
+        c = b + an / c
+        c = 1e-300 if abs(c) < 1e-300 else c
+        d = 1 / d
+        de = d * c
+        h *= de
+        if abs(de - 1) < 1e-15:
+            break
+    return math.exp(-x + a * math.log(x) - math.lgamma(a)) * h
+
+
+def chi2_sf(x: float, k: int) -> float:
+    return _gammainc_upper_reg(k / 2.0, x / 2.0)

@@ -1,0 +1,283 @@
+"""Residuals of a model against measurements, fitting and scoring candidate effects.
+
+Residual vector (each block divided by its declared noise, so chi^2 ~ dof for a right model):
+  uv    centroid u, v of both lamps, px;   sigma^2 = floor_px^2 + noise^2 * var (estimate.detect)
+  pos   estimator position error, m;       sigma = the uv sigma propagated through the solver
+  size  sqrt(second moment) per axis, px;  sigma = size_floor_px
+  flux  log(measured / predicted flux);    sigma = flux_floor
+Floors calibrated on clean 360x240 renders (64 spp): centroid RMS 0.013-0.018 px, size 0.01 px,
+flux 1 % (diagnose/README in docs/diagnose.md). Significance of a candidate: chi^2 test (scaled by chi^2/dof when above 1) of its
+chi^2 reduction, calibrated by refitting it on noise-only simulations (the model's own
+prediction plus Gaussian noise of the declared sigma); an information criterion (BIC) guards
+against over-fitting; parameter errors from the Jacobian, (J^T J)^-1 scaled by chi^2/dof.
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from effects.base import load_effect, load_library
+
+from . import predict as P
+from ._numeric import chi2_sf, least_squares
+from .data import Observations
+
+
+@dataclass
+class Noise:
+    floor_px: float = 0.02
+    size_floor_px: float = 0.035
+    flux_floor: float = 0.03
+    blocks: tuple = ("uv", "pos", "size", "flux")
+
+
+def make_effect(name, values):
+    return load_effect({"name": name, "params": dict(values)})
+
+
+class Problem:
+    """Observations + noise model; residuals of any list of effects."""
+
+    def __init__(self, obs: Observations, noise: Noise | None = None, base_effects=()):
+        self.obs, self.noise = obs, noise or Noise()
+        nz = np.nan_to_num(obs.noise)[:, None, None]
+        self.sig_uv = np.sqrt(self.noise.floor_px**2 + nz**2 * obs.var_uv)
+        self.base = list(base_effects)
+        self.sig_pos = self._pos_sigma()
+        self.pos_offset = 0.0   # noise-only simulations subtract the model's own error here
+
+    def _pos_sigma(self):
+        fm = P.frame_model(self.obs, self.base)
+        e0 = P.estimate(self.obs, fm)["mid"]
+        var = np.zeros_like(e0)
+        for l in range(2):
+            for a in range(2):
+                uv = self.obs.uv.copy()
+                uv[:, l, a] += self.sig_uv[:, l, a]
+                var += (P.estimate(self.obs, fm, uv)["mid"] - e0) ** 2
+        return np.sqrt(var + (1e-4) ** 2)
+
+    def evaluate(self, effects) -> dict:
+        obs = self.obs
+        fm = P.frame_model(obs, effects)
+        pr = P.predict(obs, fm)
+        est = P.estimate(obs, fm)
+        out = {"pred": pr, "est": est, "fm": fm,
+               "uv": (obs.uv - pr["uv"]) / self.sig_uv,
+               "pos": (est["err"] - self.pos_offset) / self.sig_pos,
+               "size": (np.sqrt(obs.m2) - pr["size"]) / self.noise.size_floor_px,
+               "flux": np.log(np.maximum(obs.flux, 1e-30) / pr["flux"]) / self.noise.flux_floor}
+        out["r"] = np.concatenate([out[b].ravel() for b in self.noise.blocks])
+        out["chi2"] = float(out["r"] @ out["r"])
+        return out
+
+    def with_obs(self, obs):
+        q = copy.copy(self)
+        q.obs = obs
+        return q
+
+
+def _effect_vector(name, names, x, fixed):
+    vals = dict(fixed)
+    vals.update(dict(zip(names, x)))
+    return make_effect(name, vals)
+
+
+@dataclass
+class FitResult:
+    name: str
+    names: tuple
+    values: dict
+    errors: dict
+    corr: list
+    chi2_0: float
+    chi2_1: float
+    n: int
+    k: int
+    flags: list = field(default_factory=list)
+    p_F: float = 1.0
+    p_cal: float = 1.0
+    null_dchi2: list = field(default_factory=list)
+
+    @property
+    def dchi2(self):
+        return self.chi2_0 - self.chi2_1
+
+    @property
+    def dbic(self):
+        # scale-free BIC: n ln(RSS/n) + k ln n
+        return self.n * np.log(self.chi2_0 / self.n) - (self.n * np.log(max(self.chi2_1, 1e-12) / self.n)
+                                                          + self.k * np.log(self.n))
+
+    def row(self) -> dict:
+        return {"effect": self.name, "values": self.values, "errors": self.errors,
+                "corr": self.corr, "chi2_before": self.chi2_0, "chi2_after": self.chi2_1,
+                "delta_chi2": self.dchi2, "reduction": self.dchi2 / self.chi2_0 if self.chi2_0 else 0.0,
+                "delta_bic": float(self.dbic), "p_F": self.p_F, "p_calibrated": self.p_cal,
+                "null_delta_chi2": self.null_dchi2, "n": self.n, "k": self.k, "flags": self.flags}
+
+
+def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None) -> FitResult:
+    """Least-squares fit of one effect's parameters with `base` effects fixed."""
+    cls = load_library()[name]
+    proto = cls()
+    names = proto.fitted_names()
+    null = proto.null()
+    lo = np.array([next(p.lo for p in cls.params if p.name == n) for n in names])
+    hi = np.array([next(p.hi for p in cls.params if p.name == n) for n in names])
+    x0 = np.array([(start or null)[n] for n in names], dtype=float)
+    x0 = np.clip(x0, lo, hi)
+    fixed = {n: null[n] for n in null}
+    r0 = prob.evaluate(list(base))
+    chi2_0 = r0["chi2"]
+
+    def fun(x):
+        return prob.evaluate(list(base) + [_effect_vector(name, names, x, fixed)])["r"]
+
+    span = hi - lo
+    best = None
+    starts = [x0]
+    if name == "camera_vibration":
+        starts += [np.clip(x0 + np.array([0.05, ph]), lo, hi) for ph in (-2.0, 1.0)]
+    for xs in starts:
+        sol = least_squares(fun, xs, lo, hi, span / 1000.0)
+        if best is None or sol.cost < best.cost:
+            best = sol
+    x = best.x
+    chi2_1 = 2 * best.cost
+    n, k = len(best.fun), len(names)
+    J = best.jac
+    s2 = max(chi2_1 / max(n - k, 1), 1.0)
+    flags = []
+    try:
+        cov = np.linalg.pinv(J.T @ J) * s2
+        err = np.sqrt(np.maximum(np.diag(cov), 0))
+        d = np.where(err > 0, err, 1.0)
+        corr = cov / np.outer(d, d)
+    except np.linalg.LinAlgError:
+        err, corr = np.full(k, np.inf), np.eye(k)
+    for i, nm in enumerate(names):
+        if not np.isfinite(err[i]) or err[i] > 0.25 * span[i] or np.linalg.norm(J[:, i]) == 0:
+            flags.append(f"undetermined: {nm}")
+        for j in range(i + 1, k):
+            if abs(corr[i, j]) > 0.9:
+                flags.append(f"correlated: {nm} ~ {names[j]} (r = {corr[i, j]:+.2f})")
+    fr = FitResult(name=name, names=names, values={n_: float(v) for n_, v in zip(names, x)},
+                   errors={n_: float(e) for n_, e in zip(names, err)},
+                   corr=np.round(corr, 3).tolist(), chi2_0=chi2_0, chi2_1=chi2_1, n=n, k=k, flags=flags)
+    fr.p_F = chi2_sf(max(fr.dchi2, 0.0) / s2, k)
+    return fr
+
+
+def full_effect(fr: FitResult):
+    cls = load_library()[fr.name]
+    vals = cls().null()
+    vals.update(fr.values)
+    return make_effect(fr.name, vals)
+
+
+def simulate_null(prob: Problem, base, rng) -> Problem:
+    """A noise-only simulation: the base model's own prediction plus declared Gaussian noise."""
+    ev = prob.evaluate(list(base))
+    o = copy.copy(prob.obs)
+    pr = ev["pred"]
+    o.uv = pr["uv"] + rng.normal(size=pr["uv"].shape) * prob.sig_uv
+    o.m2 = (pr["size"] + rng.normal(size=pr["size"].shape) * prob.noise.size_floor_px) ** 2
+    o.flux = pr["flux"] * np.exp(rng.normal(size=pr["flux"].shape) * prob.noise.flux_floor)
+    q = prob.with_obs(o)
+    # Model-consistent logs: the estimator's error on the noise-free prediction is not noise.
+    q.pos_offset = P.estimate(prob.obs, ev["fm"], pr["uv"])["err"]
+    return q
+
+
+def candidates(model_names) -> list[str]:
+    reg = load_library()
+    return [n for n, c in sorted(reg.items()) if n not in model_names and c.fittable]
+
+
+def rank(prob: Problem, base, n_null: int = 4, seed: int = 0, names=None) -> list[FitResult]:
+    """Fit every candidate effect alone on top of `base`; calibrate with noise-only runs."""
+    names = names or candidates([e.name for e in base])
+    res = [fit_effect(prob, nm, base) for nm in names]
+    rng = np.random.default_rng(seed)
+    sims = [simulate_null(prob, base, rng) for _ in range(n_null)]
+    for fr in res:
+        for q in sims:
+            f0 = fit_effect(q, fr.name, base)
+            fr.null_dchi2.append(float(f0.dchi2))
+        # Calibration factor: how much a pure-noise refit reduces chi^2 compared with chi^2_k.
+        c = max(1.0, float(np.mean(fr.null_dchi2)) / fr.k) if fr.null_dchi2 else 1.0
+        s2 = max(fr.chi2_1 / max(fr.n - fr.k, 1), 1.0)
+        fr.p_cal = chi2_sf(max(fr.dchi2, 0.0) / (c * s2), fr.k)
+    res.sort(key=lambda f: -f.dbic)
+    return res
+
+
+SIGNIFICANT_P = 1e-6
+MIN_DBIC = 10.0
+
+
+def significant(fr: FitResult) -> bool:
+    return fr.p_cal < SIGNIFICANT_P and fr.dbic > MIN_DBIC and fr.dchi2 > 0.05 * fr.chi2_0
+
+
+def select(prob: Problem, base, max_effects: int = 3, n_null: int = 4) -> dict:
+    """Forward selection: add the best significant effect, re-rank the rest, until none is."""
+    chosen, steps = [], []
+    first = rank(prob, base, n_null=n_null)
+    table = first
+    cur = list(base)
+    for _ in range(max_effects):
+        if not table or not significant(table[0]):
+            break
+        best = table[0]
+        chosen.append(best)
+        cur = cur + [full_effect(best)]
+        steps.append(best.name)
+        rest = [f.name for f in table[1:]]
+        table = rank(prob, cur, n_null=max(1, n_null // 2), names=rest) if rest else []
+    # Joint refit of the chosen effects (one at a time, twice: block coordinate descent).
+    final = list(base)
+    if chosen:
+        eff = {fr.name: fr for fr in chosen}
+        for _ in range(2):
+            for nm in list(eff):
+                others = [full_effect(f) for k, f in eff.items() if k != nm]
+                eff[nm] = fit_effect(prob, nm, list(base) + others, start={**load_library()[nm]().null(), **eff[nm].values})
+        chosen = list(eff.values())
+        final = list(base) + [full_effect(f) for f in chosen]
+    return {"ranking": first, "chosen": chosen, "final_effects": final}
+
+
+CONTEXT = ("ego_speed_mps", "v_rel_mps", "distance_m", "lateral_m", "row_px", "col_px", "track_time_s")
+
+
+def context(prob: Problem, ev: dict) -> dict:
+    """Per-frame context (N,) of each frame for stratifying residuals."""
+    obs = prob.obs
+    _, _, vt, ve = P.world_state(obs, ev["fm"], ev["fm"].t_claim_s)
+    t0 = np.array([obs.tracks[t]["t0_s"] for t in obs.track])
+    return {"ego_speed_mps": ve, "v_rel_mps": vt - ve, "distance_m": ev["est"]["truth"][:, 0],
+            "lateral_m": ev["est"]["truth"][:, 1], "row_px": obs.uv[..., 1].mean(1),
+            "col_px": obs.uv[..., 0].mean(1), "track_time_s": obs.t_log_s - t0}
+
+
+def structure(prob: Problem, ev: dict) -> list[dict]:
+    """Which condition the residual follows: |Pearson r| of each residual component with each
+    context variable, strongest first."""
+    ctx = context(prob, ev)
+    comps = {"u_px": (prob.obs.uv - ev["pred"]["uv"])[..., 0].mean(1),
+             "v_px": (prob.obs.uv - ev["pred"]["uv"])[..., 1].mean(1),
+             "du_lr_px": np.diff((prob.obs.uv - ev["pred"]["uv"])[..., 0], axis=1)[:, 0],
+             "pos_x_m": ev["est"]["err"][:, 0], "pos_y_m": ev["est"]["err"][:, 1]}
+    out = []
+    for cn, c in comps.items():
+        for kn, k in ctx.items():
+            if np.std(k) > 0 and np.std(c) > 0:
+                r = float(np.corrcoef(c, k)[0, 1])
+                slope = float(np.polyfit(k, c, 1)[0])
+                out.append({"residual": cn, "condition": kn, "r": r, "slope": slope})
+    out.sort(key=lambda d: -abs(d["r"]))
+    return out

@@ -1,0 +1,211 @@
+"""What a model says each frame should show, and what its estimator makes of the measurement.
+
+A model = a list of effects (effects.base) with parameter values. Its model side edits a
+FrameModel (what the estimator believes about every frame) before:
+
+* predict: lamp centroids (u, v) px from the truth trajectories (truth.json) seen through the
+  believed clock, row timing, camera attitude and lens: each lamp is projected at the
+  mid-exposure instant of the row it lands on (fixed-point iteration, 4 passes), then distorted
+  (Brown); lamp sizes (per-axis second moments: disk r^2/4 + pixel 1/12 + PSF + motion smear)
+  and flux (radiance x disk area in px x vignetting gain);
+* estimate: the paper's per-frame linear collinearity solve (estimate.solver, batched here with
+  the same equations) of the measured, undistorted centroids, rolling-shutter compensated with
+  v_rel = v_target (truth, as the target would broadcast it) - v_ego (speedometer through the
+  model), reported at the claimed instant; its error against the truth at that instant (m).
+
+Frames and units: scenes.coordinates (world x forward, y left, z up; camera OpenCV; pixels with
+the origin at the top-left pixel corner). Times: seconds on the vehicle clock unless "log".
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from scenes.config import TrajectoryConfig
+from scenes.coordinates import R_world_camera
+from scenes.track import motion_x
+
+from .data import Observations
+
+
+@dataclass
+class FrameModel:
+    """What the estimator believes, per frame (arrays (N,)) or for the camera (scalars)."""
+    t_claim_s: np.ndarray         # vehicle-clock instant the frame timestamp names
+    line_time_s: np.ndarray
+    readout_s: np.ndarray         # declared readout (read-only reference for effects)
+    exposure_s: np.ndarray
+    yaw_deg: np.ndarray
+    pitch_deg: np.ndarray
+    roll_deg: np.ndarray
+    v_ego_mps: np.ndarray
+    k1: float = 0.0
+    k2: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+    target_accel_mps2: float = 0.0
+    psf_var_px2: float = 0.0
+    vignette_falloff: float = 0.0
+    pwm: tuple | None = None
+    pitch_fn: list = field(default_factory=list)   # callables t -> extra pitch, deg
+
+
+def frame_model(obs: Observations, effects=()) -> FrameModel:
+    fm = FrameModel(t_claim_s=obs.t_log_s.copy(), line_time_s=obs.line_time_s.copy(),
+                    readout_s=obs.readout_s.copy(), exposure_s=obs.exposure_s.copy(),
+                    yaw_deg=obs.att_deg[:, 0].copy(), pitch_deg=obs.att_deg[:, 1].copy(),
+                    roll_deg=obs.att_deg[:, 2].copy(), v_ego_mps=obs.v_meas_mps.copy())
+    for e in effects:
+        e.model(fm)
+    return fm
+
+
+def row_start(obs: Observations, fm: FrameModel, v_px) -> np.ndarray:
+    """Believed exposure start (s, relative to the frame instant) of the row at continuous image
+    coordinate v (row i covers [i, i+1)); v (N, ...)."""
+    v = np.asarray(v_px, dtype=float)
+    H = obs.H
+    ex = (slice(None),) + (None,) * (v.ndim - 1)
+    k = np.where(obs.down[ex], v - 0.5, H - 0.5 - v)
+    lt = fm.line_time_s[ex]
+    last = (H - 1) * lt
+    exp = fm.exposure_s[ex]
+    ref = obs.ts_ref[ex]
+    off = np.where(ref == 0, 0.0, np.where(ref == 1, last / 2 + obs.exposure_s[ex] / 2,
+                                           last + obs.exposure_s[ex]))
+    del exp
+    return k * lt - off
+
+
+def _traj(obs, kind):
+    return [TrajectoryConfig(**{k: tr[kind][k] for k in ("start_x_m", "lateral_m", "speed_mps", "accel_mps2")})
+            for tr in obs.tracks]
+
+
+def world_state(obs: Observations, fm: FrameModel, t):
+    """Truth seen through the model at vehicle-clock times t (N, ...): camera centre (.., 3),
+    lamp centres (.., 2, 3), target speed (..) and ego speed (..)."""
+    t = np.asarray(t, dtype=float)
+    ego, tgt = _traj(obs, "ego"), _traj(obs, "target")
+    cam = obs.cfg.camera
+    mount = np.array([cam.mount_forward_m, cam.mount_left_m, cam.mount_height_m])
+    C = np.empty(t.shape + (3,))
+    L = np.empty(t.shape + (2, 3))
+    vt = np.empty(t.shape)
+    ve = np.empty(t.shape)
+    for i in range(t.shape[0]):
+        tr = obs.track[i]
+        ex, ev = motion_x(ego[tr], t[i])
+        tx, tv = motion_x(tgt[tr], t[i])
+        tau = np.maximum(t[i] - obs.tracks[tr]["t0_s"], 0.0)
+        tx = tx + 0.5 * fm.target_accel_mps2 * tau**2
+        tv = tv + fm.target_accel_mps2 * tau
+        C[i] = np.stack([ex, np.full_like(ex, ego[tr].lateral_m), np.zeros_like(ex)], -1) + mount
+        T = np.stack([tx, np.full_like(tx, tgt[tr].lateral_m), np.zeros_like(tx)], -1)
+        L[i] = T[..., None, :] + obs.lamp_offsets
+        vt[i], ve[i] = tv, ev
+    return C, L, vt, ve
+
+
+def attitudes(fm: FrameModel, t_lamp=None) -> np.ndarray:
+    """R_world_cam per frame (N, 3, 3), or per frame and lamp (N, 2, 3, 3) when pitch varies."""
+    N = len(fm.pitch_deg)
+    if t_lamp is None or not fm.pitch_fn:
+        return np.stack([R_world_camera(fm.yaw_deg[i], fm.pitch_deg[i], fm.roll_deg[i]) for i in range(N)])
+    extra = sum(f(t_lamp) for f in fm.pitch_fn)
+    return np.stack([[R_world_camera(fm.yaw_deg[i], fm.pitch_deg[i] + extra[i, j], fm.roll_deg[i])
+                      for j in range(2)] for i in range(N)])
+
+
+def distort(fm: FrameModel, x, y):
+    r2 = x * x + y * y
+    rad = 1.0 + fm.k1 * r2 + fm.k2 * r2 * r2
+    return (x * rad + 2 * fm.p1 * x * y + fm.p2 * (r2 + 2 * x * x),
+            y * rad + fm.p1 * (r2 + 2 * y * y) + 2 * fm.p2 * x * y)
+
+
+def undistort(fm: FrameModel, xd, yd, n_iter: int = 8):
+    x, y = np.array(xd, dtype=float), np.array(yd, dtype=float)
+    for _ in range(n_iter):
+        r2 = x * x + y * y
+        rad = 1.0 + fm.k1 * r2 + fm.k2 * r2 * r2
+        dx = 2 * fm.p1 * x * y + fm.p2 * (r2 + 2 * x * x)
+        dy = fm.p1 * (r2 + 2 * y * y) + 2 * fm.p2 * x * y
+        x, y = (xd - dx) / rad, (yd - dy) / rad
+    return x, y
+
+
+def _project(obs, fm, t_lamp):
+    """Predicted (u, v) (N, 2, 2) and depth (N, 2) of both lamps, each at its own time (N, 2)."""
+    C, L, _, _ = world_state(obs, fm, t_lamp)          # L (N, 2 times, 2 lamps, 3)
+    L = np.stack([L[:, 0, 0], L[:, 1, 1]], axis=1)      # lamp j at its own time j
+    R = attitudes(fm, t_lamp)
+    if R.ndim == 3:
+        R = np.broadcast_to(R[:, None], (R.shape[0], 2, 3, 3))
+    Pc = np.einsum("nlji,nlj->nli", R, L - C)
+    x, y = Pc[..., 0] / Pc[..., 2], Pc[..., 1] / Pc[..., 2]
+    xd, yd = distort(fm, x, y)
+    fx, fy, cx, cy = (obs.K[:, k, None] for k in range(4))
+    return np.stack([fx * xd + cx, fy * yd + cy], -1), Pc[..., 2]
+
+
+def predict(obs: Observations, fm: FrameModel) -> dict:
+    """Predicted centroids uv (N, 2, 2), depth (N, 2), size sqrt(m2) (N, 2, 2), flux (N, 2),
+    lamp capture times t_lamp (N, 2, vehicle clock)."""
+    v = obs.uv[..., 1].copy()
+    for _ in range(4):
+        t_lamp = fm.t_claim_s[:, None] + row_start(obs, fm, v) + fm.exposure_s[:, None] / 2
+        uv, z = _project(obs, fm, t_lamp)
+        v = uv[..., 1]
+    fx = obs.K[:, 0, None]
+    r_px = fx * obs.cfg.lamps.diameter_m / 2 / z
+    # Smear along u during the exposure: du/dt by finite difference over the exposure.
+    uv2, _ = _project(obs, fm, t_lamp + 1e-3)
+    rate = (uv2 - uv) / 1e-3                                       # (N, 2, 2) px/s
+    smear = (rate * fm.exposure_s[:, None, None]) ** 2 / 12.0
+    m2 = r_px[..., None] ** 2 / 4 + 1.0 / 12 + fm.psf_var_px2 + smear
+    from effects.library.vignetting import gain
+    g = gain(uv[..., 0], uv[..., 1], obs.K[:, 2, None], obs.K[:, 3, None], obs.W, obs.H, fm.vignette_falloff)
+    flux = obs.radiance * np.pi * r_px**2 * g
+    return {"uv": uv, "depth": z, "size": np.sqrt(m2), "flux": flux, "t_lamp": t_lamp}
+
+
+def solve_batch(uv, R, K, d):
+    """Batched estimate.solver.solve_position: uv (N, 2, 2) px, R (N, 3, 3), K (N, 4),
+    d (N, 2, 3) per-lamp offsets added to the left lamp P1 (0 and right-left plus motion).
+    Returns P1 (N, 3), world axes relative to the camera centre, m."""
+    fx, fy, cx, cy = (K[:, k, None, None] for k in range(4))
+    r0, r1, r2 = R[:, None, :, 0], R[:, None, :, 1], R[:, None, :, 2]
+    a = fx * r0 - (uv[..., 0:1] - cx) * r2                          # (N, 2, 3)
+    b = fy * r1 - (uv[..., 1:2] - cy) * r2
+    A = np.concatenate([a, b], axis=1)                              # rows: a_l, a_r, b_l, b_r
+    shift = np.concatenate([d, d], axis=1)
+    rhs = -np.einsum("nkj,nkj->nk", A, shift)
+    AtA = np.einsum("nki,nkj->nij", A, A)
+    Atb = np.einsum("nki,nk->ni", A, rhs)
+    return np.linalg.solve(AtA, Atb[..., None])[..., 0]
+
+
+def estimate(obs: Observations, fm: FrameModel, uv=None) -> dict:
+    """The model's estimator on measured (or given) centroids: midpoint (N, 3) at the claimed
+    instant, the truth there (N, 3), and its error (N, 3), metres."""
+    uv = obs.uv if uv is None else uv
+    fx, fy, cx, cy = (obs.K[:, k, None] for k in range(4))
+    xu, yu = undistort(fm, (uv[..., 0] - cx) / fx, (uv[..., 1] - cy) / fy)
+    uvu = np.stack([fx * xu + cx, fy * yu + cy], -1)
+    t_cap = row_start(obs, fm, uv[..., 1]) + fm.exposure_s[:, None] / 2   # rel. to the frame
+    C, L, vt, ve = world_state(obs, fm, fm.t_claim_s)
+    v_rel = vt - fm.v_ego_mps
+    d_lr = obs.lamp_offsets[1] - obs.lamp_offsets[0]
+    shift = np.zeros((obs.n, 2, 3))
+    shift[..., 0] = v_rel[:, None] * t_cap
+    shift[:, 1] += d_lr
+    if fm.pitch_fn:
+        R = attitudes(fm, fm.t_claim_s[:, None] + t_cap).mean(axis=1)
+    else:
+        R = attitudes(fm)
+    P1 = solve_batch(uvu, R, obs.K, shift)
+    mid = P1 + d_lr / 2
+    truth = L.mean(axis=1) - C
+    return {"mid": mid, "truth": truth, "err": mid - truth, "v_rel": v_rel}

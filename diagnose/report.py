@@ -1,0 +1,113 @@
+"""Plots (PNG, matplotlib Agg), one HTML report and a JSON of the ranking, written atomically."""
+from __future__ import annotations
+
+import html
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from frames.atomic import atomic_path, write_text_atomic
+
+
+def _save(fig, path: Path):
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=80)
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+
+
+def plots(out: Path, prob, ev, ctx, worst) -> list[str]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    files = []
+    res = prob.obs.uv - ev["pred"]["uv"]
+    band = prob.sig_uv
+    fig, axs = plt.subplots(2, len(ctx), figsize=(3 * len(ctx), 5.5), squeeze=False)
+    for j, (k, x) in enumerate(ctx.items()):
+        for a, name in enumerate(("u", "v")):
+            ax = axs[a, j]
+            for l, c in ((0, "C0"), (1, "C3")):
+                ax.plot(x, res[:, l, a], ".", color=c, ms=4)
+            s = np.median(band[..., a])
+            ax.axhspan(-2 * s, 2 * s, color="0.85", zorder=0)
+            ax.set_xlabel(k, fontsize=8)
+            ax.set_ylabel(f"{name} residual, px", fontsize=8)
+    fig.suptitle("centroid residuals (measured - predicted); grey = +-2 sigma declared noise")
+    fig.tight_layout()
+    _save(fig, out / "residuals_vs_context.png")
+    files.append("residuals_vs_context.png")
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    r = ev["uv"].ravel()
+    ax.hist(r, bins=40, density=True, alpha=0.6, label="normalised uv residuals")
+    g = np.linspace(-4, 4, 200)
+    ax.plot(g, np.exp(-g**2 / 2) / np.sqrt(2 * np.pi), "k", label="noise model N(0, 1)")
+    ax.legend(fontsize=8)
+    ax.set_xlabel("residual / declared sigma")
+    fig.tight_layout()
+    _save(fig, out / "histogram.png")
+    files.append("histogram.png")
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    e = np.linalg.norm(ev["est"]["err"], axis=1)
+    ax.plot(ctx["distance_m"], e * 100, "o", ms=4)
+    ax.set_xlabel("distance, m")
+    ax.set_ylabel("position error, cm")
+    fig.tight_layout()
+    _save(fig, out / "position_error.png")
+    files.append("position_error.png")
+    return files
+
+
+def crops(out: Path, prob, ev, worst, predicted_images: dict) -> list[str]:
+    """Measured and predicted crops around the lamps of the worst frames (+ difference)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from frames.dataset import frame_path
+    from frames.exr import read_frame
+    files = []
+    for i in worst:
+        fid = prob.obs.frame_id[i]
+        img = read_frame(frame_path(prob.obs.root, fid)).signal
+        pu = ev["pred"]["uv"][i]
+        c0 = int(max(0, pu[:, 0].min() - 12))
+        c1 = int(min(img.shape[1], pu[:, 0].max() + 12))
+        r0 = int(max(0, pu[:, 1].min() - 10))
+        r1 = int(min(img.shape[0], pu[:, 1].max() + 10))
+        panels = [("measured", img[r0:r1, c0:c1])]
+        if fid in predicted_images:
+            p = predicted_images[fid][r0:r1, c0:c1]
+            panels += [("model prediction (rendered)", p), ("difference", panels[0][1] - p)]
+        fig, axs = plt.subplots(1, len(panels), figsize=(4 * len(panels), 2.6), squeeze=False)
+        for ax, (t, a) in zip(axs[0], panels):
+            ax.imshow(a, cmap="RdBu_r" if t == "difference" else "gray",
+                      extent=(c0, c1, r1, r0), interpolation="nearest")
+            ax.plot(prob.obs.uv[i, :, 0], prob.obs.uv[i, :, 1], "g+", label="measured")
+            ax.plot(pu[:, 0], pu[:, 1], "rx", label="predicted")
+            ax.set_title(f"{fid}: {t}", fontsize=8)
+        axs[0, 0].legend(fontsize=6)
+        fig.tight_layout()
+        name = f"worst_{fid}.png"
+        _save(fig, out / name)
+        files.append(name)
+    return files
+
+
+def _table(rows, cols):
+    h = "<tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in cols) + "</tr>"
+    for r in rows:
+        h += "<tr>" + "".join(f"<td>{html.escape(str(r.get(c, '')))}</td>" for c in cols) + "</tr>"
+    return f"<table border=1 cellspacing=0 cellpadding=3>{h}</table>"
+
+
+def write_html(out: Path, summary: dict, ranking_text: str, ladder_text: str, images: list[str]):
+    body = [f"<h1>v2v diagnose: {html.escape(summary['dataset'])} vs model {html.escape(summary['model'])}</h1>",
+            "<h2>Summary</h2><pre>" + html.escape(json.dumps(summary["summary"], indent=1)) + "</pre>",
+            "<h2>Which effect is missing</h2><pre>" + html.escape(ranking_text) + "</pre>",
+            "<h2>Ladder</h2><pre>" + html.escape(ladder_text) + "</pre>"]
+    body += [f'<h3>{html.escape(f)}</h3><img src="{html.escape(f)}">' for f in images]
+    write_text_atomic(out / "report.html", "<!doctype html><html><head><meta charset=utf-8>"
+                      "<title>v2v diagnose</title></head><body style='font-family:sans-serif'>"
+                      + "\n".join(body) + "</body></html>\n")

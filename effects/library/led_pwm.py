@@ -1,0 +1,48 @@
+"""LED pulse-width-modulation flicker.
+
+Physics: the lamps are on for a fraction `duty` of each period 1/freq_hz (mean radiance kept:
+gain 1/duty while on). A row integrating for exposure_s sees the mean of that waveform over its
+own window, so under a rolling shutter the lamp shows stripes with a period of
+1 / (freq_hz * line_time) rows; a short exposure makes them dark/bright bands that bias the
+centroid toward the lit rows. Rendered in the integrator (ray.time, render/mitsuba_scene.py).
+Model side: the predicted per-row intensity of each lamp is multiplied by the row's gain (see
+row_gain), which diagnose compares with the measured row profile.
+Default magnitude: automotive LED drivers run 150 Hz-20 kHz (TI LP8866-Q1); a bicycle lamp
+100 Hz at 10 % duty (shared/PHYSICS.md). Default 200 Hz, duty 0.5.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from effects.base import Effect, Param, register
+
+
+def row_gain(t_start, exposure_s, freq_hz, duty, phase_cycles, n=64):
+    """Mean PWM gain (1/duty while on) over [t_start, t_start + exposure_s], any shape."""
+    if freq_hz <= 0:
+        return np.ones_like(np.asarray(t_start, dtype=float))
+    s = (np.arange(n) + 0.5) / n
+    t = np.asarray(t_start, dtype=float)[..., None] + s * exposure_s
+    c = t * freq_hz + phase_cycles
+    on = (c - np.floor(c)) < duty
+    return on.mean(axis=-1) / duty
+
+
+@register
+class LedPwm(Effect):
+    name = "led_pwm"
+    summary = "lamps flicker at freq_hz with duty: stripes across the lamps under a rolling shutter"
+    source = "automotive LED PWM 150 Hz-20 kHz (TI LP8866-Q1); bicycle 100 Hz at 10 % (shared/PHYSICS.md)"
+    params = (Param("freq_hz", 200.0, "Hz", 0.0, 20000.0, "PWM frequency (0 = steady)"),
+              Param("duty", 0.5, "1", 0.01, 1.0, "on fraction of a period"),
+              Param("phase_cycles", 0.0, "cycles", 0.0, 1.0, "waveform phase at t = 0 (frame clock)"))
+    fittable = False  # fitting needs the per-row profile model (diagnose.predict.row_profile)
+
+    def null(self) -> dict:
+        return {"freq_hz": 0.0, "duty": 1.0, "phase_cycles": 0.0}
+
+    def emission(self):
+        return (self["freq_hz"], self["duty"], self["phase_cycles"])
+
+    def model(self, fm) -> None:
+        fm.pwm = (self["freq_hz"], self["duty"], self["phase_cycles"])

@@ -1,0 +1,65 @@
+"""Shared helpers for the dataset tests: run the real ``v2v`` CLI, cache clean reference renders."""
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+# 4 frames per track x 2 tracks of the 'small' preset (360 x 240): renders in about 1 s.
+SMALL_SETS = ("sweep.n_frames=4",)
+
+
+def v2v(*args: str, timeout: float = 120, check: bool = False) -> subprocess.CompletedProcess:
+    """Run ``python -m v2vcli ARGS`` as a user would (a fresh process), capturing its output."""
+    p = subprocess.run([sys.executable, "-m", "v2vcli", *args], cwd=ROOT, capture_output=True,
+                       text=True, timeout=timeout)
+    if check and p.returncode != 0:
+        raise AssertionError(f"v2v {' '.join(args)} exited {p.returncode}:\n{p.stdout}\n{p.stderr}")
+    return p
+
+
+def render_args(out: Path, sets=SMALL_SETS, quiet: bool = True) -> list[str]:
+    args = ["render-dataset", "--preset", "small", "--out", str(out)]
+    for s in sets:
+        args += ["--set", s]
+    return args + (["--quiet"] if quiet else [])
+
+
+_TMP = Path(tempfile.mkdtemp(prefix="v2v-ref-"))
+
+
+@functools.cache
+def reference(sets: tuple = SMALL_SETS) -> Path:
+    """A clean, uninterrupted render of the small preset with these overrides (read-only use)."""
+    out = _TMP / hashlib.sha256(repr(sets).encode()).hexdigest()[:12]
+    v2v(*render_args(out, sets), check=True)
+    return out
+
+
+def copy_dataset(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def frame_bytes(root: Path) -> dict[str, bytes]:
+    """frame file name -> bytes, for every final (non-temporary) file in frames/."""
+    return {p.name: p.read_bytes() for p in sorted((Path(root) / "frames").iterdir())
+            if not p.name.startswith(".tmp-")}
+
+
+def final_frames(root: Path) -> list[Path]:
+    d = Path(root) / "frames"
+    return sorted(p for p in d.iterdir() if p.suffix == ".exr" and not p.name.startswith(".tmp-")) \
+        if d.is_dir() else []
+
+
+def popen_render(out: Path, sets) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "v2vcli", *render_args(out, sets)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})

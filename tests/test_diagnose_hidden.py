@@ -1,0 +1,116 @@
+"""Hidden-effect tests: data rendered (360x240, small preset) with an effect the paper's model
+lacks; diagnose must rank it first, fit it within 20 %, and adding it must bring the position
+error to within 1.5 x the error on the same frames rendered without it."""
+import json
+import os
+import textwrap
+
+import numpy as np
+import pytest
+
+from scenes.config import apply_overrides, load_config
+from scenes.presets import preset
+
+BASE = ["sweep.ego_speeds_mps=[10,30]", "sweep.target_speeds_mps=[0]", "sweep.gaps_m=[8,14]",
+        "sweep.lateral_offsets_m=[0,1.0]", "sweep.n_frames=4", "camera.mount_height_m=1.2"]
+
+HIDDEN = {
+    "speedometer": {"bias_mps": 1.0, "scale": 0.05},
+    "clock_offset": {"offset_s": 0.005},
+    "readout_time": {"readout_error_s": 0.005},
+    "camera_attitude": {"pitch_error_deg": 0.5, "roll_error_deg": 0.0},
+}
+
+FOCAL = textwrap.dedent('''
+    import numpy as np
+    from effects.base import Effect, Param, register
+
+    @register
+    class FocalScale(Effect):
+        name = "focal_scale_test"
+        summary = "image magnified about the principal point (not in the library)"
+        source = "test"
+        params = (Param("scale", 1.01, "1", 0.9, 1.1, "magnification"),)
+        fittable = False
+
+        def image(self, rgb, meta, rng):
+            import cv2
+            s = self["scale"]
+            M = np.array([[s, 0, meta.cx_px * (1 - s) + 0.5 * (s - 1)],
+                          [0, s, meta.cy_px * (1 - s) + 0.5 * (s - 1)]])
+            return cv2.warpAffine(rgb, M, (rgb.shape[1], rgb.shape[0]), flags=cv2.INTER_LINEAR)
+''')
+
+
+def _render(root, name, effects):
+    import warnings
+    from render.dataset import render_dataset
+    sets = BASE + [f"effects={json.dumps(effects)}"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cfg = load_config(apply_overrides(preset("small"), sets))
+    rep = render_dataset(cfg, root / name, quiet=True)
+    assert not rep.failed
+    return root / name
+
+
+@pytest.fixture(scope="session")
+def results(tmp_path_factory):
+    from diagnose.cli import run
+    root = tmp_path_factory.mktemp("hidden")
+    user = root / "user"
+    user.mkdir()
+    (user / "focal_scale_test.py").write_text(FOCAL)
+    os.environ["V2V_EFFECTS_PATH"] = str(user)
+    sets = {"clean": []}
+    sets.update({n: [{"name": n, "params": p}] for n, p in HIDDEN.items()})
+    sets["two"] = [{"name": "speedometer", "params": HIDDEN["speedometer"]},
+                   {"name": "camera_attitude", "params": HIDDEN["camera_attitude"]}]
+    sets["outlib"] = [{"name": "focal_scale_test", "params": {"scale": 1.01}}]
+    out = {}
+    for name, eff in sets.items():
+        ds = _render(root, name, eff)
+        out[name] = run(ds, "paper", root / f"report_{name}", n_null=2, images=0, quiet=True)
+    return out
+
+
+@pytest.mark.parametrize("effect", sorted(HIDDEN))
+def test_hidden_effect_found_fitted_and_fixed(results, effect):
+    r = results[effect]
+    top = r["ranking"][0]
+    assert top["effect"] == effect
+    for k, true in HIDDEN[effect].items():
+        if true != 0:
+            assert abs(top["values"][k] - true) <= 0.2 * abs(true), (k, top["values"][k], true)
+    assert r["summary"]["verdict"]["attributed"] == [effect]
+    ladder = r["ladder"]
+    clean = results["clean"]["ladder"][0]["pos_rms_m"]
+    assert ladder[0]["pos_rms_m"] > 3 * clean           # the effect matters
+    assert ladder[-1]["pos_rms_m"] <= 1.5 * clean       # and adding it fixes it
+
+
+def test_no_hidden_effect_nothing_flagged(results):
+    v = results["clean"]["summary"]["verdict"]
+    assert not v["model_fails"] and v["attributed"] == [] and v["unexplained"] is None
+    assert results["clean"]["chosen"] == []
+
+
+def test_two_hidden_effects(results):
+    r = results["two"]
+    assert set(r["summary"]["verdict"]["attributed"]) == {"speedometer", "camera_attitude"}
+    vals = {c["effect"]: c["values"] for c in r["chosen"]}
+    assert abs(vals["camera_attitude"]["pitch_error_deg"] - 0.5) < 0.1
+    assert abs(vals["speedometer"]["bias_mps"] - 1.0) < 0.2
+    assert r["ladder"][-1]["pos_rms_m"] <= 1.5 * results["clean"]["ladder"][0]["pos_rms_m"]
+
+
+def test_out_of_library_effect_not_attributed(results):
+    v = results["outlib"]["summary"]["verdict"]
+    assert v["model_fails"]
+    assert v["attributed"] == []
+    assert v["unexplained"] and v["unexplained"]["follows"]
+
+
+def test_report_files_written(results, tmp_path_factory):
+    r = results["speedometer"]
+    assert r["schema"] == "v2v-diagnosis/1" and r["ranking"] and r["frames"]

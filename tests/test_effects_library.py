@@ -1,0 +1,113 @@
+"""Unit tests of the effects' render and model sides (no rendering)."""
+import sys
+
+import numpy as np
+import pytest
+
+from effects.base import EffectError, load_library
+
+LIB = load_library()
+
+
+def test_library_complete_and_documented():
+    want = {"readout_time", "motion_blur", "lens_distortion", "led_pwm", "sensor_noise", "optical_blur",
+            "vignetting", "speedometer", "target_acceleration", "camera_attitude", "camera_vibration",
+            "clock_offset"}
+    assert want <= set(LIB)
+    for n in want:
+        c = LIB[n]
+        assert c.summary and c.source and c.params and "Physics" in sys.modules[c.__module__].__doc__
+        e = c()
+        for p in c.params:
+            assert p.lo <= p.default <= p.hi and p.unit
+
+
+def test_range_checked():
+    with pytest.raises(EffectError):
+        LIB["speedometer"](bias_mps=99.0)
+
+
+def test_speedometer_logs_and_model_invert():
+    from diagnose.predict import FrameModel
+    e = LIB["speedometer"](bias_mps=1.0, scale=0.05)
+    row = e.logs(None, None, {"speedometer_mps": 20.0})
+    assert row["speedometer_mps"] == pytest.approx(22.0)
+    assert e.logs(None, None, {"speedometer_mps": 0.0})["speedometer_mps"] == 0.0
+    fm = FrameModel(*(np.zeros(1) for _ in range(7)), v_ego_mps=np.array([22.0]))
+    e.model(fm)
+    assert fm.v_ego_mps[0] == pytest.approx(20.0)
+
+
+def test_distortion_model_inverse():
+    from diagnose.predict import FrameModel, distort, undistort
+    fm = FrameModel(*(np.zeros(1) for _ in range(8)), k1=-0.05, p1=1e-3, p2=-5e-4)
+    x, y = np.array([0.3, -0.4]), np.array([0.2, 0.1])
+    xd, yd = distort(fm, x, y)
+    assert not np.allclose(xd, x)
+    xu, yu = undistort(fm, xd, yd)
+    assert np.allclose(xu, x, atol=1e-9) and np.allclose(yu, y, atol=1e-9)
+
+
+def test_noise_statistics():
+    from types import SimpleNamespace
+    e = LIB["sensor_noise"](read_noise_e=5.0, dark_current_e_per_s=0.0, adc_bits=12)
+    rng = np.random.default_rng(1)
+    img = np.full((200, 200, 3), 0.5, np.float32)
+    out = e.image(img, SimpleNamespace(exposure_s=1e-3), rng)
+    k = e["electrons_per_radiance"]
+    expect = np.sqrt(0.5 * k + 25 + (6000 / 4095) ** 2 / 12) / k
+    assert out.std() == pytest.approx(expect, rel=0.05)
+    sat = e.image(np.full((10, 10, 3), 10.0, np.float32), SimpleNamespace(exposure_s=1e-3), rng)
+    assert sat.max() <= 6000 / k + 1e-6
+
+
+def test_pwm_row_gain_mean_and_stripes():
+    from effects.library.led_pwm import row_gain
+    t = np.arange(240) * 0.1 / 240
+    g = row_gain(t, 1e-3, 200.0, 0.5, 0.0)
+    assert g.mean() == pytest.approx(1.0, abs=0.05) and g.max() > 1.5 and g.min() < 0.5
+
+
+def test_blur_and_vignetting_images():
+    from types import SimpleNamespace
+    img = np.zeros((41, 61, 3), np.float32)
+    img[20, 30] = 1.0
+    b = LIB["optical_blur"](sigma_px=1.5).image(img, None, None)
+    assert b[..., 0].sum() == pytest.approx(1.0, rel=1e-3)
+    v, u = np.mgrid[0:41, 0:61]
+    var = (b[..., 0] * (u - 30) ** 2).sum()
+    assert var == pytest.approx(1.5**2, rel=0.05)
+    ones = np.ones((40, 60, 3), np.float32)
+    g = LIB["vignetting"](falloff=0.5).image(ones, SimpleNamespace(cx_px=30.0, cy_px=20.0), None)
+    assert g[20, 30, 0] == pytest.approx(1.0, abs=0.01) and g[0, 0, 0] == pytest.approx(0.5, abs=0.03)
+
+
+def test_batched_solver_matches_estimate_solver():
+    from diagnose.predict import solve_batch
+    from estimate.solver import intrinsics, solve_position
+    from scenes.coordinates import R_world_camera
+    R = R_world_camera(1.0, -2.0, 0.5)
+    K = intrinsics(350, 350, 180, 120)
+    uv = np.array([[150.3, 131.2], [196.1, 130.4]])
+    s = solve_position(uv, R, K, np.array([0, -1.0, 0]), np.array([0.05, 0.052]), 0.0, np.array([-30.0, 0, 0]))
+    shift = np.array([[-30 * 0.05, 0, 0], [-30 * 0.052, -1.0, 0]])
+    P1 = solve_batch(uv[None], R[None], np.array([[350, 350, 180, 120.0]]), shift[None])[0]
+    assert np.allclose(P1, s.left, atol=1e-9)
+
+
+def test_target_acceleration_is_in_the_ground_truth(tmp_path):
+    # truth.csv must describe the braked motion the frames show, stopping at v = 0.
+    from frames.tables import read_truth
+    from render.dataset import render_dataset
+    from scenes.config import apply_overrides, load_config
+    from scenes.presets import preset
+    cfg = load_config(apply_overrides(preset("small"), [
+        "sweep.ego_speeds_mps=[0]", "sweep.target_speeds_mps=[1]", "sweep.n_frames=8",
+        'effects=[{"name": "target_acceleration", "params": {"accel_mps2": -6.0}}]']))
+    render_dataset(cfg, tmp_path / "d", quiet=True)
+    truth = read_truth(tmp_path / "d" / "truth.csv")
+    t = truth["t_true_s"] - truth["t_true_s"][0]
+    tau = np.minimum(t, 1 / 6.0)
+    np.testing.assert_allclose(truth["target_speed_mps"], 1 - 6.0 * tau, atol=1e-12)
+    x0 = truth["target_x_m"][0]
+    np.testing.assert_allclose(truth["target_x_m"], x0 + tau - 3.0 * tau**2, atol=1e-12)
