@@ -48,7 +48,8 @@ def bench_estimate(exr_path, repeats: int = 5, workers: int = 2, frame_rate_hz: 
     only), read_estimate_s, ratio_estimate_to_read = estimate_s / read_s (goal <= 1.5),
     ratio_total_to_read = read_estimate_s / read_s, fps_workers (frames per second read and
     estimated by ``workers`` processes), realtime_ratio = fps_workers / frame_rate_hz (goal
-    >= 1), and the frame size. Raises DatasetError for an unreadable frame.
+    >= 1, reading included), fps_estimate_only_workers / realtime_ratio_estimate_only (the same
+    for detection + solve alone, ``workers`` cores, frames already in memory), and the frame size. Raises DatasetError for an unreadable frame.
     """
     import cv2
     from frames.exr import read_frame
@@ -82,7 +83,10 @@ def bench_estimate(exr_path, repeats: int = 5, workers: int = 2, frame_rate_hz: 
             "ratio_estimate_to_read": est_s / read_s,
             "ratio_total_to_read": (read_s + est_s) / read_s,
             "workers": workers, "fps_workers": fps, "frame_rate_hz": frame_rate_hz,
-            "realtime_ratio": fps / frame_rate_hz, "cpu_count": os.cpu_count()}
+            "realtime_ratio": fps / frame_rate_hz,
+            "fps_estimate_only_workers": workers / est_s,
+            "realtime_ratio_estimate_only": workers / est_s / frame_rate_hz,
+            "cpu_count": os.cpu_count()}
 
 
 if __name__ == "__main__":

@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{'n/a':>14s}" if x is None else f"{x:14.4g}" for x in row))
         g = summary["goal"]
         if g and g["worst_ratio"] is not None:
-            print(f"continuous-time RMS / CRB, worst bin: {g['worst_ratio']:.3g} "
+            print(f"continuous-time RMS / CRB, worst bin: {g['worst_ratio']:.3f} "
                   f"(goal <= 1.5: {'met' if g['met'] else 'NOT met'})")
     print(f"results: {out}/summary.json, {out}/frames.csv"
           + "".join(f", {out}/{p}" for p in summary.get("plots", [])))

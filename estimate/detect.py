@@ -167,15 +167,21 @@ def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: flo
     if img.ndim != 2:
         raise ValueError(f"detect_lamps: expected a 2-D image, got shape {img.shape}")
     img = img.astype(np.float32, copy=False)
-    finite = np.isfinite(img)
-    n_nonfinite_all = int(img.size - np.count_nonzero(finite))
+    # Row sums and maxima are the only full-frame passes: a sum is non-finite iff its row holds
+    # a NaN or an inf, and the maxima give the peak and the rows that can hold a blob.
+    with np.errstate(invalid="ignore", over="ignore"):
+        rowsum = img.sum(axis=1, dtype=np.float64)
     bg, noise = _robust_background(img)
     if not np.isfinite(bg):
         return Detection("nan_pixels", "no finite pixel in the frame", False,
-                         n_nonfinite=n_nonfinite_all)
+                         n_nonfinite=int(img.size - np.count_nonzero(np.isfinite(img))))
     bad = sat = None
     work = img
-    if n_nonfinite_all:
+    n_nonfinite_all = 0
+    bad_rows = np.flatnonzero(~np.isfinite(rowsum))
+    if bad_rows.size:
+        finite = np.isfinite(img)
+        n_nonfinite_all = int(img.size - np.count_nonzero(finite))
         posinf = img == np.inf
         bad = ~finite & ~posinf
         work = img.copy()
@@ -183,10 +189,11 @@ def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: flo
         fin_max = float(work[finite].max()) if finite.any() else bg
         work[posinf] = fin_max             # overflow: as bright as the brightest real pixel
         sat = posinf
+    rowmax = work.max(axis=1)
     if saturation_level is not None:
         s2 = work >= saturation_level
         sat = s2 if sat is None else (sat | s2)
-    peak = float(work.max())
+    peak = float(rowmax.max())
     det = Detection("no_lamps", "", False, background=bg, noise=noise,
                     n_nonfinite=n_nonfinite_all,
                     n_saturated=int(sat.sum()) if sat is not None else 0)
@@ -196,12 +203,29 @@ def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: flo
         return det
     thr = bg + max(k_sigma * noise, peak_fraction * (peak - bg))
     det.threshold = thr
-    mask = (work > thr).astype(np.uint8)
+    # Work on the box around every above-threshold pixel (plus the growth margin): the same
+    # components as the whole frame, for a fraction of the cost at 3600 x 2400.
+    H, W = work.shape
+    hit_rows = np.flatnonzero(rowmax > thr)
+    m = grow_px + 1
+    Y0, Y1 = max(0, hit_rows[0] - m), min(H, hit_rows[-1] + 1 + m)
+    colmax = work[Y0:Y1].max(axis=0)
+    hit_cols = np.flatnonzero(colmax > thr)
+    X0, X1 = max(0, hit_cols[0] - m), min(W, hit_cols[-1] + 1 + m)
+    crop = np.ascontiguousarray(work[Y0:Y1, X0:X1])
+    bad_c = None if bad is None else bad[Y0:Y1, X0:X1]
+    sat_c = None if sat is None else sat[Y0:Y1, X0:X1]
+    mask = (crop > thr).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     blobs = []
     for c in range(1, n):
-        b = _measure_blob(work, labels, c, stats[c], bg, grow_px, bad, sat)
+        b = _measure_blob(crop, labels, c, stats[c], bg, grow_px, bad_c, sat_c)
         if b is not None:
+            b.u += X0
+            b.v += Y0
+            b.row_u = b.row_u + X0
+            b.rows = b.rows + Y0
+            b.bbox = (b.bbox[0] + X0, b.bbox[1] + Y0, b.bbox[2], b.bbox[3])
             blobs.append(b)
     blobs.sort(key=lambda b: -b.flux)
     det.blobs = blobs

@@ -50,6 +50,9 @@ CSV_COLUMNS = [
 ]
 
 NAN = float("nan")
+# A track's own residuals set its bound's noise when they have at least this many degrees of
+# freedom (sigma then known to ~15 %); otherwise the dataset's pooled value is used.
+MIN_TRACK_DOF = 20
 
 
 def _blank(fid: str) -> dict:
@@ -69,7 +72,7 @@ def observe_frame(det: Detection, meta, log: dict, lamps: dict) -> FrameObs:
     rows = []
     tcap = []
     for b in (det.left, det.right):
-        tcap.append(meta.t_frame_s + capture_time_s(b.rows, b.row_w, starts, meta.exposure_s))
+        tcap.append(meta.t_frame_s + capture_time_s(b.v, starts, meta.exposure_s))
         rows.append((meta.t_frame_s + starts[b.rows] + meta.exposure_s / 2.0, b.row_u,
                      b.rows + 0.5, b.row_var_u))
     return FrameObs(
@@ -96,6 +99,8 @@ def estimate_dataset(ds: Dataset, *, saturation_level: float | None = None, wind
     has_track_col = "track" in ds.logs
     ids = list(ds.frame_paths)
     for n, fid in enumerate(ids):
+        if progress:
+            progress(n + 1, len(ids))
         rec = _blank(fid)
         records.append(rec)
         log = ds.log_row(fid)
@@ -130,8 +135,6 @@ def estimate_dataset(ds: Dataset, *, saturation_level: float | None = None, wind
             o = observe_frame(det, meta, log, ds.lamps)
             rec["t_cap_left_s"], rec["t_cap_right_s"] = o.t_capture_s - meta.t_frame_s
             obs_of[fid] = o
-        if progress:
-            progress(n + 1, len(ids))
     # Log rows without a frame file are reported, not dropped.
     frame_set = set(ids)
     for fid in ds.logs["frame_id"]:
@@ -147,7 +150,7 @@ def estimate_dataset(ds: Dataset, *, saturation_level: float | None = None, wind
         key = [r["track"] for r in use]
     groups = group_tracks([r["frame_id"] for r in use], [r["t_frame_s"] for r in use], key,
                           [r["frame_index"] for r in use] if key is not None else None)
-    resid, facs, dofs, ct_of = [], [], 0, {}
+    resid, facs, dofs, ct_of, track_sigma = [], [], 0, {}, []
     notes = list(ds.notes)
     for g in groups:
         recs = [use[i] for i in g]
@@ -172,6 +175,10 @@ def estimate_dataset(ds: Dataset, *, saturation_level: float | None = None, wind
         resid.append(ct["residual_px"])
         facs.append(ct["var_factor"])
         dofs += len(ct["residual_px"]) - ct["n_params"]
+        sig_t, dof_t = crb.measured_sigma(ct["residual_px"], ct["var_factor"], ct["n_params"])
+        ct["sigma_px"] = sig_t if dof_t >= MIN_TRACK_DOF else None
+        track_sigma.append({"track": recs[0]["track"], "first_frame": recs[0]["frame_id"],
+                            "sigma_px": sig_t, "dof": dof_t})
     sigma = NAN
     if dofs > 0:
         r_all, f_all = np.concatenate(resid), np.concatenate(facs)
@@ -187,12 +194,14 @@ def estimate_dataset(ds: Dataset, *, saturation_level: float | None = None, wind
                  crb_frame_pos_m=math.sqrt(np.trace(cov)))
         if r["frame_id"] in ct_of:
             ct, k = ct_of[r["frame_id"]]
-            cov = crb.bound_cov(ct["J1"] / sigma**2, ct["G"][k])
+            s_t = ct["sigma_px"] or sigma
+            cov = crb.bound_cov(ct["J1"] / s_t**2, ct["G"][k])
             r.update(crb_ct_x_m=math.sqrt(cov[0, 0]), crb_ct_y_m=math.sqrt(cov[1, 1]),
                      crb_ct_pos_m=math.sqrt(np.trace(cov)))
     for r in records:
         r.pop("_left", None)
-    info = {"sigma_px": sigma, "sigma_dof": dofs, "n_tracks": len(groups), "notes": notes}
+    info = {"sigma_px": sigma, "sigma_dof": dofs, "n_tracks": len(groups), "notes": notes,
+            "track_sigma": track_sigma}
     return records, info
 
 
@@ -298,8 +307,11 @@ def summarize(records: list[dict], info: dict, dataset_name: str, has_truth: boo
         "has_truth": has_truth,
         "measured_centroid_noise": {
             "sigma_px": info["sigma_px"], "dof": info["sigma_dof"],
-            "meaning": "pixel-noise scale from the continuous-time fit's weighted residuals; "
-                       "a centroid's sigma is sigma_px * sqrt(variance factor)"},
+            "meaning": "pixel-noise scale from the continuous-time fits' weighted residuals, "
+                       "pooled over the dataset; a centroid's sigma is sigma_px * sqrt(variance "
+                       "factor). Each track's bound uses that track's own value (per_track) when "
+                       f"it has >= {MIN_TRACK_DOF} degrees of freedom, else the pooled one",
+            "per_track": info.get("track_sigma", [])},
         "methods": methods, "cramer_rao_bound": bound, "goal": goal,
         "notes": info["notes"],
         "method_descriptions": {

@@ -88,13 +88,14 @@ def solve_position(uv: np.ndarray, R_world_cam: np.ndarray, K: np.ndarray,
                     cond=float(np.linalg.cond(M)))
 
 
-def capture_time_s(rows: np.ndarray, weights: np.ndarray, row_start_s: np.ndarray,
-                   exposure_s: float) -> float:
+def capture_time_s(v_px: float, row_start_s: np.ndarray, exposure_s: float) -> float:
     """When a blob was seen, relative to the frame timestamp, s.
 
-    The weighted mean over the blob's rows of each row's mid-exposure instant,
-    row_start_s[row] + exposure_s / 2 (row_start_s from the frame header, FrameMeta.row_start_s()).
-    For linear row timing this equals the timing at the blob's fractional centroid row.
+    The mid-exposure instant of the blob's fractional centroid row: row i's centre is at
+    v = i + 0.5, so the row is v - 0.5, and the declared row starts (FrameMeta.row_start_s(),
+    from the header) are interpolated linearly there, plus exposure_s / 2. Since the centroid
+    row is the intensity-weighted mean row, for linear row timing this is the intensity-weighted
+    mean of the blob's rows' mid-exposure instants.
     """
-    w = np.asarray(weights, dtype=np.float64)
-    return float((w * row_start_s[np.asarray(rows)]).sum() / w.sum() + exposure_s / 2.0)
+    rows = np.arange(len(row_start_s), dtype=np.float64)
+    return float(np.interp(v_px - 0.5, rows, row_start_s) + exposure_s / 2.0)

@@ -72,6 +72,21 @@ def _run(mode: str, home: Path) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+def _bench_estimation() -> dict:
+    """Render one full-resolution frame (paper preset, closing at 30 m/s) and time reading it
+    against reading + detecting + solving it (estimate.bench)."""
+    import warnings
+    warnings.simplefilter("ignore")
+    from estimate.bench import bench_estimate
+    from scenes.config import apply_overrides, load_config
+    from scenes.presets import preset
+    from .dataset import render_dataset
+    with tempfile.TemporaryDirectory() as d:
+        cfg = load_config(apply_overrides(preset("paper"), BASE[:2] + ["sweep.n_frames=1"]))
+        render_dataset(cfg, Path(d) / "ds", quiet=True)
+        return bench_estimate(Path(d) / "ds" / "frames" / "t000_f00000.exr")
+
+
 def run_bench() -> dict:
     out = {"machine": {"cpus": os.cpu_count()}, "render": {}}
     for mode in MODES:
@@ -88,12 +103,7 @@ def run_bench() -> dict:
     out["render"]["ratio_rolling_over_global"] = {
         "cold": r["cold_s"] / g["cold_s"], "warm": r["warm_s"] / g["warm_s"],
         "next_frame": r["in_process_next_frame_s"] / g["in_process_next_frame_s"]}
-    try:
-        from estimate import bench as est_bench
-    except ImportError:
-        est_bench = None
-    if est_bench is not None and hasattr(est_bench, "run"):
-        out["estimate"] = est_bench.run()
+    out["estimate"] = _bench_estimation()
     return out
 
 
@@ -120,8 +130,14 @@ def main(argv=None) -> int:
     q = rr["ratio_naive_over_global"]
     print(f"  naive 8-row band loop (spp_background everywhere) / global: cold {q['cold']:.2f}x, "
           f"warm {q['warm']:.2f}x")
-    if "estimate" in res:
-        print("estimate:", json.dumps(res["estimate"], indent=1))
+    e = res["estimate"]
+    print("estimate, one 3600 x 2400 frame:")
+    print(f"  read EXR {e['read_s']:.3f} s, detect + solve {e['estimate_s']:.3f} s: "
+          f"estimate / read {e['ratio_estimate_to_read']:.2f}x (goal <= 1.5x), "
+          f"read + estimate / read {e['ratio_total_to_read']:.2f}x")
+    print(f"  2 workers: {e['fps_workers']:.1f} frames/s read + estimated "
+          f"({e['realtime_ratio']:.2f}x the 36 fps sensor); detect + solve alone "
+          f"{e['fps_estimate_only_workers']:.1f} frames/s ({e['realtime_ratio_estimate_only']:.2f}x)")
     print(f"written: {args.out}")
     return 0
 

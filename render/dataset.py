@@ -360,11 +360,40 @@ def _render_todo(cfg, out, frames, effects, report, quiet, scheduler, say, t0) -
         f"{len(report.failed)} failed, {report.seconds:.1f} s")
 
 
+class _SigintWatch:
+    """Remembers a SIGINT: Dr.Jit turns a KeyboardInterrupt raised inside mi.render into a
+    RuntimeError, which must not pass for one bad frame. Main thread only (else a no-op)."""
+
+    def __init__(self):
+        self.seen = False
+        self._old = None
+
+    def __enter__(self):
+        import signal
+        import threading
+        if threading.current_thread() is threading.main_thread():
+            def handler(signum, frame):
+                self.seen = True
+                raise KeyboardInterrupt
+            self._old = signal.signal(signal.SIGINT, handler)
+        return self
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            import signal
+            signal.signal(signal.SIGINT, self._old)
+        return False
+
+
 def _render_local(renderer: DatasetRenderer, out: Path, todo):
-    for f in todo:
-        try:
-            yield f.frame_id, renderer.render_to(out, f)
-        except (KeyboardInterrupt, SystemExit):
-            raise
-        except Exception as e:  # one bad frame must not end the batch; it is reported
-            yield f.frame_id, e
+    with _SigintWatch() as sigint:
+        for f in todo:
+            try:
+                result = renderer.render_to(out, f)
+            except (KeyboardInterrupt, SystemExit):
+                raise
+            except Exception as e:  # one bad frame must not end the batch; it is reported
+                if sigint.seen:
+                    raise KeyboardInterrupt from e
+                result = e
+            yield f.frame_id, result

@@ -1,15 +1,11 @@
 import os
 import sys
-import warnings
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-
-# The paper preset's readout overrun warning is expected in tests; it is tested on its own.
-warnings.filterwarnings("ignore", message="READOUT OVERRUN")
 
 
 @pytest.fixture(scope="session")

@@ -1,8 +1,6 @@
 """End-to-end estimation on analytic rolling-shutter datasets: the physics checks of issue 3,
 the per-frame statuses, the results files and the CLI."""
 import json
-import math
-import shutil
 import subprocess
 import sys
 
@@ -92,14 +90,22 @@ def test_compensated_error_is_flat_with_speed(noisy):
     assert unc["27.5-32.5"]["position"]["rms"] > 1.8 * unc["12.5-17.5"]["position"]["rms"]
 
 
-def test_continuous_time_is_within_1p5_of_its_bound_at_every_speed(noisy):
-    setup, summary, out, rows = noisy
+def test_continuous_time_is_within_1p5_of_its_bound_at_every_speed(tmp_path):
+    """Issue 3's goal, as a statistic: 20 independent tracks per speed (the error of a track's
+    frames is dominated by its one velocity estimate, so tracks, not frames, are the samples:
+    the per-bin RMS ratio then scatters by ~16 %, and 1.5 is 3 of those above 1)."""
+    setup = SynthSetup(noise_sigma=0.02, seed=0)
+    tracks = [centred(v, 0, n=4) for v in (0, 15, 30) for _ in range(20)]
+    summary, _, _ = _run(tmp_path, "many", setup, tracks, plots=False)
     ratios = {b: v["continuous_rms_over_bound"] for b, v in summary["cramer_rao_bound"].items()}
+    assert set(ratios) == {"0-2.5", "12.5-17.5", "27.5-32.5", "all"}
     assert all(x is not None and x <= 1.5 for x in ratios.values()), ratios
     assert summary["goal"]["met"] is True
-    # Measured pixel-noise scale: the injected 0.02 plus pixelisation, not less.
-    sig = summary["measured_centroid_noise"]["sigma_px"]
-    assert 0.015 < sig < 0.04
+    # The measured pixel-noise scale is the injected one (0.02), within 10 %.
+    assert summary["measured_centroid_noise"]["sigma_px"] == pytest.approx(0.02, rel=0.10)
+    # Beyond the paper: the continuous-time estimator beats the per-frame compensated one.
+    m = summary["methods"]
+    assert m["continuous"]["all"]["position"]["rms"] < m["compensated"]["all"]["position"]["rms"]
 
 
 def test_swapping_readout_direction_in_data_and_model_changes_nothing(tmp_path):
@@ -230,4 +236,23 @@ def test_camera_attitude_from_the_imu_and_lateral_offsets(tmp_path):
     assert summary["status_counts"] == {"ok": 15}
     for m in ("compensated", "continuous"):
         assert summary["methods"][m]["all"]["position"]["p95"] < 0.012
-    assert summary["methods"]["uncompensated"]["27.5-32.5"]["lateral"]["rms"] > 0.02
+    assert summary["methods"]["uncompensated"]["27.5-32.5"]["longitudinal"]["rms"] > 1.0
+
+
+def test_estimation_never_imports_the_renderer():
+    code = ("import sys, estimate.evaluate, estimate.plots, estimate.bench, estimate.cli\n"
+            "assert not any(m.split('.')[0] in ('mitsuba', 'drjit', 'render') for m in sys.modules)")
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+
+
+def test_dataset_without_truth_is_estimated_not_scored(tmp_path, capsys):
+    ds = tmp_path / "real"
+    write_synthetic_dataset(ds, SynthSetup(), [centred(30, 0, n=3)], name="real")
+    (ds / "truth.csv").unlink()
+    (ds / "dataset.json").unlink()                 # a real camera's folder: paper lamps assumed
+    assert cli.main(["--dataset", str(ds), "--out", str(tmp_path / "o")]) == 0
+    text = capsys.readouterr().out
+    assert "not scored" in text and "assuming the paper's lamps" in text
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["has_truth"] is False and s["status_counts"] == {"ok": 3}
+    assert s["methods"]["compensated"]["27.5-32.5"]["count"] == 3   # binned by estimated v_rel

@@ -46,3 +46,28 @@ def test_cli_headline_on_rendered_frames(rendered, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "ok 15" in out and "compensated" in out and "CRB" in out
     assert (tmp_path / "r" / "fig3_error_vs_speed.png").stat().st_size > 5000
+
+
+def test_swapping_readout_direction_in_rendered_data_and_model_changes_nothing(tmp_path):
+    """Rendered both ways with the camera pitched up 2 deg (lamps ~12 rows below the centre, so
+    the two directions see them ~10 ms apart): compensated estimates agree, raw ones do not."""
+    from estimate.evaluate import estimate_dataset, score_records
+    from frames.dataset import open_dataset
+    res = {}
+    for d in ("top_to_bottom", "bottom_to_top"):
+        sets = ["sweep.ego_speeds_mps=[0, 30]", "sweep.n_frames=4", "camera.pitch_deg=2",
+                f"shutter.direction={d}"]
+        out = tmp_path / d
+        render_dataset(load_config(apply_overrides(preset("small"), sets)), out, quiet=True)
+        ds = open_dataset(out)
+        recs, _ = estimate_dataset(ds)
+        score_records(recs, ds)
+        res[d] = recs
+    for a, b in zip(res["top_to_bottom"], res["bottom_to_top"]):
+        assert a["status"] == b["status"] == "ok"
+        for m in ("comp", "ct"):
+            assert a[f"err_{m}_m"] < 0.01 and b[f"err_{m}_m"] < 0.01
+            diff = math.dist([a[f"{m}_{c}_m"] for c in "xyz"], [b[f"{m}_{c}_m"] for c in "xyz"])
+            assert diff < 0.01
+        if a["frame_id"].startswith("t001"):                 # ego at 30 m/s
+            assert abs(a["unc_x_m"] - b["unc_x_m"]) > 0.15

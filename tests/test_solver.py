@@ -55,12 +55,13 @@ def test_compensation_recovers_reference_position_exactly(v, t1, t2, x):
 def test_capture_time_interpolates_the_header_timing():
     meta = FrameMeta("x", 0.0, 10, 100, 1.0, 1.0, 5.0, 50.0, "rolling", 0.1, 0.001, "T/H",
                      "top_to_bottom", "first_row_start", 0.002)
-    starts = meta.row_start_s()
-    rows = np.array([40, 41, 42])
-    w = np.array([1.0, 2.0, 1.0])
-    assert capture_time_s(rows, w, starts, 0.002) == pytest.approx(41 * 0.001 + 0.001)
+    # Centroid v = 41.75 px is fractional row 41.25 (row i's centre is at i + 0.5).
+    assert capture_time_s(41.75, meta.row_start_s(), 0.002) == pytest.approx(41.25e-3 + 1e-3)
     bu = FrameMeta(**{**meta.__dict__, "readout_direction": "bottom_to_top"})
-    assert capture_time_s(rows, w, bu.row_start_s(), 0.002) == pytest.approx(58 * 0.001 + 0.001)
+    assert capture_time_s(41.75, bu.row_start_s(), 0.002) == pytest.approx(57.75e-3 + 1e-3)
+    mid = FrameMeta(**{**meta.__dict__, "timestamp_ref": "mean_row_mid"})
+    assert capture_time_s(41.75, mid.row_start_s(), 0.002) == pytest.approx(
+        41.25e-3 - (99e-3 / 2 + 1e-3) + 1e-3)
 
 
 def test_local_velocity_is_exact_for_lines_and_unbiased_for_constant_acceleration():
