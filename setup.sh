@@ -22,9 +22,14 @@ fi
 
 stamp="$venv/.installed-$(sha256sum "$here/pyproject.toml" | cut -c1-16)"
 if [ ! -f "$stamp" ]; then
+    echo "setup: installing the Python packages into $venv (log: $venv/setup.log)" >&2
     [ -x "$venv/bin/python" ] || python3 -m venv "$venv"
-    "$venv/bin/python" -m pip install -q --upgrade pip >/dev/null
-    "$venv/bin/python" -m pip install -q -e "$here[test]"
+    if ! { "$venv/bin/python" -m pip install --upgrade pip &&
+           "$venv/bin/python" -m pip install -e "$here[test]"; } >"$venv/setup.log" 2>&1; then
+        tail -n 30 "$venv/setup.log" >&2
+        echo "setup: pip install failed; full log in $venv/setup.log" >&2
+        exit 1
+    fi
     rm -f "$venv"/.installed-*
     touch "$stamp"
 fi

@@ -23,6 +23,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--window", type=int, default=7,
                    help="frames in the target-speed local least-squares fit (default 7)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--scheduler", default=None,
+                   help="address of a Dask scheduler to spread the per-frame detection over "
+                        "(docs/cluster.md); default: run here")
     p.add_argument("-q", "--quiet", action="store_true", help="print only the headline")
     return p
 
@@ -48,8 +51,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         summary, out = evaluate(Path(args.dataset), None if args.out is None else Path(args.out),
                                 saturation_level=args.saturation_level, window=args.window,
-                                plots=not args.no_plots, progress=progress)
+                                plots=not args.no_plots, progress=progress,
+                                scheduler=args.scheduler)
     except DatasetError as e:
+        print(f"v2v evaluate: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # e.g. no Dask scheduler at --scheduler
         print(f"v2v evaluate: {e}", file=sys.stderr)
         return 2
     counts = ", ".join(f"{k} {v}" for k, v in sorted(summary["status_counts"].items()))

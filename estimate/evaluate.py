@@ -88,9 +88,68 @@ def observe_frame(det: Detection, meta, log: dict, lamps: dict) -> FrameObs:
         spread_v=np.array([det.left.spread_v, det.right.spread_v]))
 
 
+def measure_frame(fid: str, path, log: dict | None, lamps: dict,
+                  saturation_level: float | None = None) -> tuple[dict, FrameObs | None]:
+    """Read one frame, detect its lamps and turn them into an observation for the solvers.
+
+    Returns (record, obs): the frame's CSV record (status, reason, centroids, capture times) and
+    its FrameObs, or None when the frame is unusable (the record says why). Never raises for a
+    bad frame: an unreadable file is the status "unreadable". Pure per frame, so it can run on
+    a Dask worker (estimate_dataset(..., scheduler=...)).
+    """
+    rec = _blank(fid)
+    if log is not None:
+        rec["speedometer_mps"] = log["speedometer_mps"]
+        rec["t_frame_s"] = log["t_frame_s"]
+        rec["track"] = log.get("track", -1)
+        rec["frame_index"] = log.get("frame_index", -1)
+    try:
+        frame = read_frame(path)
+    except DatasetError as e:
+        rec.update(status="unreadable", reason=str(e))
+        return rec, None
+    meta = frame.meta
+    rec["t_frame_s"] = meta.t_frame_s
+    if rec["track"] == -1:
+        rec["track"], rec["frame_index"] = meta.track, meta.frame_index
+    det = detect_lamps(frame.signal, saturation_level=saturation_level)
+    del frame
+    rec.update(status=det.status, reason=det.reason, usable=det.usable, n_blobs=len(det.blobs),
+               background=det.background, noise=det.noise, threshold=det.threshold)
+    if det.left is not None:
+        for side, b in (("left", det.left), ("right", det.right)):
+            rec[f"u_{side}_px"], rec[f"v_{side}_px"] = b.u, b.v
+            rec[f"rows_{side}"] = f"{b.rows[0]}-{b.rows[-1]}" if b.rows.size else ""
+    if log is None:
+        rec.update(status="no_log_row", usable=False,
+                   reason=f"logs.csv has no row for {fid}: no attitude or speed"
+                          + (f"; {det.reason}" if det.reason else ""))
+        return rec, None
+    if not det.usable:
+        return rec, None
+    o = observe_frame(det, meta, log, lamps)
+    rec["t_cap_left_s"], rec["t_cap_right_s"] = o.t_capture_s - meta.t_frame_s
+    return rec, o
+
+
+def _measure_on_cluster(jobs, lamps, saturation_level, scheduler: str):
+    """measure_frame on a Dask cluster, results in job order. The workers read the frames
+    themselves: the dataset must be on a filesystem they share (docs/cluster.md)."""
+    from distributed import Client
+    with Client(scheduler, timeout="10s") as client:
+        futures = [client.submit(measure_frame, fid, str(path), log, lamps, saturation_level,
+                                 key=f"measure-{fid}", pure=False)
+                   for fid, path, log in jobs]
+        for fut in futures:
+            yield fut.result()
+
+
 def estimate_dataset(ds: Dataset, *, saturation_level: float | None = None, window: int = 7,
-                     progress=None) -> tuple[list[dict], dict]:
+                     progress=None, scheduler: str | None = None) -> tuple[list[dict], dict]:
     """Detect and estimate every frame of an open dataset (truth is not used).
+
+    scheduler: a Dask scheduler address to spread the per-frame work (measure_frame) over, or
+    None to run here; the track-level solves always run here.
 
     Returns (records, info): one dict per frame (CSV_COLUMNS; truth/error columns NaN) in frame
     id order, and info with the measured centroid noise and notes.
@@ -98,43 +157,18 @@ def estimate_dataset(ds: Dataset, *, saturation_level: float | None = None, wind
     records, obs_of = [], {}
     has_track_col = "track" in ds.logs
     ids = list(ds.frame_paths)
-    for n, fid in enumerate(ids):
+    jobs = [(fid, ds.frame_paths[fid], ds.log_row(fid)) for fid in ids]
+    if scheduler:
+        results = _measure_on_cluster(jobs, ds.lamps, saturation_level, scheduler)
+    else:
+        results = (measure_frame(fid, path, log, ds.lamps, saturation_level)
+                   for fid, path, log in jobs)
+    for n, (rec, o) in enumerate(results):
         if progress:
             progress(n + 1, len(ids))
-        rec = _blank(fid)
         records.append(rec)
-        log = ds.log_row(fid)
-        if log is not None:
-            rec["speedometer_mps"] = log["speedometer_mps"]
-            rec["t_frame_s"] = log["t_frame_s"]
-            rec["track"] = log.get("track", -1)
-            rec["frame_index"] = log.get("frame_index", -1)
-        try:
-            frame = read_frame(ds.frame_paths[fid])
-        except DatasetError as e:
-            rec.update(status="unreadable", reason=str(e))
-            continue
-        meta = frame.meta
-        rec["t_frame_s"] = meta.t_frame_s
-        if rec["track"] == -1:
-            rec["track"], rec["frame_index"] = meta.track, meta.frame_index
-        det = detect_lamps(frame.signal, saturation_level=saturation_level)
-        del frame
-        rec.update(status=det.status, reason=det.reason, usable=det.usable, n_blobs=len(det.blobs),
-                   background=det.background, noise=det.noise, threshold=det.threshold)
-        if det.left is not None:
-            for side, b in (("left", det.left), ("right", det.right)):
-                rec[f"u_{side}_px"], rec[f"v_{side}_px"] = b.u, b.v
-                rec[f"rows_{side}"] = f"{b.rows[0]}-{b.rows[-1]}" if b.rows.size else ""
-        if log is None:
-            rec.update(status="no_log_row", usable=False,
-                       reason=f"logs.csv has no row for {fid}: no attitude or speed"
-                              + (f"; {det.reason}" if det.reason else ""))
-            continue
-        if det.usable:
-            o = observe_frame(det, meta, log, ds.lamps)
-            rec["t_cap_left_s"], rec["t_cap_right_s"] = o.t_capture_s - meta.t_frame_s
-            obs_of[fid] = o
+        if o is not None:
+            obs_of[rec["frame_id"]] = o
     # Log rows without a frame file are reported, not dropped.
     frame_set = set(ids)
     for fid in ds.logs["frame_id"]:
@@ -326,7 +360,8 @@ def summarize(records: list[dict], info: dict, dataset_name: str, has_truth: boo
 
 
 def evaluate(dataset_dir: Path, out_dir: Path | None = None, *, saturation_level=None,
-             window: int = 7, plots: bool = True, progress=None) -> tuple[dict, Path]:
+             window: int = 7, plots: bool = True, progress=None,
+             scheduler: str | None = None) -> tuple[dict, Path]:
     """Estimate, score and write results/<dataset>/; returns (summary, out_dir).
 
     Raises DatasetError if the dataset itself cannot be opened (missing folder, logs.csv, ...).
@@ -334,7 +369,7 @@ def evaluate(dataset_dir: Path, out_dir: Path | None = None, *, saturation_level
     ds = open_dataset(Path(dataset_dir))
     out = Path(out_dir) if out_dir is not None else Path("results") / ds.name
     records, info = estimate_dataset(ds, saturation_level=saturation_level, window=window,
-                                     progress=progress)
+                                     progress=progress, scheduler=scheduler)
     has_truth = score_records(records, ds)
     summary = summarize(records, info, ds.name, has_truth)
     out.mkdir(parents=True, exist_ok=True)

@@ -69,3 +69,14 @@ def test_unreachable_scheduler_is_a_clear_error(tmp_path):
     res = v2v(*render_args(tmp_path / "ds"), "--scheduler", "tcp://127.0.0.1:1", timeout=120)
     assert res.returncode == 2
     assert "tcp://127.0.0.1:1" in res.stderr and "dask scheduler" in res.stderr.lower()
+
+
+def test_evaluation_on_the_cluster_matches_a_local_one(cluster, tmp_path):
+    """estimate.evaluate with --scheduler: the per-frame detection runs on the workers and the
+    results table is the same as a local run's."""
+    from estimate.evaluate import evaluate
+    ref = reference()
+    _, local = evaluate(ref, tmp_path / "local", plots=False)
+    _, remote = evaluate(ref, tmp_path / "remote", plots=False, scheduler=cluster.scheduler_address)
+    assert (local / "frames.csv").read_bytes() == (remote / "frames.csv").read_bytes()
+    assert "ok" in (local / "frames.csv").read_text()
