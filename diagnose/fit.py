@@ -212,7 +212,26 @@ def rank(prob: Problem, base, n_null: int = 4, seed: int = 0, names=None) -> lis
         s2 = max(fr.chi2_1 / max(fr.n - fr.k, 1), 1.0)
         fr.p_cal = chi2_sf(max(fr.dchi2, 0.0) / (c * s2), fr.k)
     res.sort(key=lambda f: -f.dbic)
+    flag_confounded(res)
     return res
+
+
+# Another effect that removes at least this share of the best one's chi^2 reduction explains
+# the data about as well: the data cannot tell them apart (e.g. a clock offset and a readout
+# error both shift every lamp's capture time when the lamps sit on the same rows).
+CONFOUND_FRACTION = 0.95
+
+
+def flag_confounded(ranked: list) -> None:
+    """Flag near-ties with the top-ranked effect on both sides, instead of hiding them."""
+    if not ranked or ranked[0].dchi2 <= 0:
+        return
+    best = ranked[0]
+    for fr in ranked[1:]:
+        share = fr.dchi2 / best.dchi2
+        if share >= CONFOUND_FRACTION:
+            fr.flags.append(f"confounded with {best.name} ({share:.1%} of its chi^2 reduction)")
+            best.flags.append(f"confounded with {fr.name} ({share:.1%} as much)")
 
 
 SIGNIFICANT_P = 1e-6

@@ -114,3 +114,11 @@ def test_out_of_library_effect_not_attributed(results):
 def test_report_files_written(results, tmp_path_factory):
     r = results["speedometer"]
     assert r["schema"] == "v2v-diagnosis/1" and r["ranking"] and r["frames"]
+
+
+def test_confounded_effects_are_flagged_not_hidden(results):
+    # All lamps sit on nearly the same rows: a clock offset and a readout error both shift every
+    # capture time, so the data can barely tell them apart and the ranking must say so.
+    top = results["clock_offset"]["ranking"][0]
+    assert top["effect"] == "clock_offset"
+    assert any(f.startswith("confounded with readout_time") for f in top["flags"]), top["flags"]
