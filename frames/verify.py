@@ -156,6 +156,7 @@ def verify_dataset(root: Path, *, read_pixels: bool = True) -> VerifyReport:
     import numpy as np
 
     from . import dataset as layout
+    from .checksums import sha256_file
     from .errors import DatasetError
     from .exr import read_frame, read_header
     from .tables import read_logs, read_truth
@@ -317,16 +318,6 @@ def verify_dataset(root: Path, *, read_pixels: bool = True) -> VerifyReport:
     report.frames_ok = [f for f in sorted(files) if f in exp_set and f not in bad_frames
                         and f in headers]
     return report
-
-
-def sha256_file(path: Path) -> str:
-    """Hex sha256 of a file, read in 1 MiB chunks (frames can be large)."""
-    import hashlib
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _channel_names(path: Path) -> set:

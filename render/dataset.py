@@ -9,7 +9,6 @@ with an error rather than mixing two datasets.
 from __future__ import annotations
 
 import errno
-import hashlib
 import json
 import sys
 import time
@@ -21,6 +20,7 @@ import numpy as np
 
 from frames import dataset as layout
 from frames.atomic import write_text_atomic
+from frames.checksums import append_checksum, read_checksums, sha256_file, write_checksums
 from frames.errors import DatasetError
 from frames.exr import read_header, write_frame
 from frames.tables import write_logs, write_truth
@@ -38,48 +38,6 @@ class RenderReport:
     skipped: list = field(default_factory=list)      # already complete
     failed: dict = field(default_factory=dict)       # frame id -> reason
     seconds: float = 0.0
-
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def read_checksums(root: Path) -> dict[str, str]:
-    """frame_id -> sha256 from checksums.sha256, ignoring malformed (e.g. half-written) lines."""
-    p = Path(root) / layout.CHECKSUMS
-    out = {}
-    if p.exists():
-        for line in p.read_text(errors="replace").splitlines():
-            parts = line.split()
-            # A line cut short by a kill must not yield a wrong id: require the full "<id>.exr".
-            if len(parts) == 2 and len(parts[0]) == 64 and parts[1].startswith(f"{layout.FRAMES_DIR}/") \
-                    and parts[1].endswith(".exr"):
-                out[Path(parts[1]).stem] = parts[0]
-    return out
-
-
-def write_checksums(root: Path, sums: dict[str, str]) -> None:
-    text = "".join(f"{s}  {layout.FRAMES_DIR}/{fid}.exr\n" for fid, s in sorted(sums.items()))
-    write_text_atomic(Path(root) / layout.CHECKSUMS, text)
-
-
-def _append_checksum(root: Path, frame_id: str, sha: str) -> None:
-    import os
-    p = Path(root) / layout.CHECKSUMS
-    # After a kill mid-append the last line may lack its newline: start a fresh line then.
-    lead = ""
-    if p.exists() and p.stat().st_size:
-        with open(p, "rb") as f:
-            f.seek(-1, os.SEEK_END)
-            lead = "" if f.read(1) == b"\n" else "\n"
-    with open(p, "a") as f:
-        f.write(f"{lead}{sha}  {layout.FRAMES_DIR}/{frame_id}.exr\n")
-        f.flush()
-        os.fsync(f.fileno())
 
 
 class Progress:
@@ -341,7 +299,7 @@ def _render_todo(cfg, out, frames, effects, report, quiet, scheduler, say, t0) -
                 progress.step(fid, 0.0, failed=True)
                 continue
             sha, seconds, _ = outcome
-            _append_checksum(out, fid, sha)
+            append_checksum(out, fid, sha)
             sums[fid] = sha
             report.rendered.append(fid)
             progress.step(fid, seconds)
