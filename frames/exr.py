@@ -113,6 +113,7 @@ def write_frame(path: Path, meta: FrameMeta, rgb: np.ndarray, layers: dict | Non
     channels = {"RGB": rgb}
     for name, arr in (layers or {}).items():
         channels[name] = np.ascontiguousarray(arr)
+    _use_all_cores(OpenEXR)
     with atomic_path(Path(path)) as tmp:
         try:
             with OpenEXR.File(header, channels) as f:
@@ -198,6 +199,18 @@ def _copy_header(h) -> dict:
                 tuple(np.array(x) for x in v) if isinstance(v, tuple) else v) for k, v in h.items()}
 
 
+_THREADS_SET = False
+
+
+def _use_all_cores(OpenEXR) -> None:
+    """OpenEXR (de)compresses on one thread unless told otherwise: 3-4x slower frames."""
+    global _THREADS_SET
+    if not _THREADS_SET:
+        import os
+        OpenEXR.set_global_thread_count(os.cpu_count() or 1)
+        _THREADS_SET = True
+
+
 def read_header(path: Path) -> FrameMeta:
     """Only the header (fast). Raises DatasetError for a missing, non-EXR or corrupt file."""
     import OpenEXR
@@ -228,7 +241,9 @@ def read_frame(path: Path) -> Frame:
     path = Path(path)
     _check_file(path)
     try:
-        with OpenEXR.File(str(path), separate_channels=True) as f:
+        _use_all_cores(OpenEXR)
+        # Grouped channels: R, G, B come back as one (H, W, 3) "RGB" array, no restacking.
+        with OpenEXR.File(str(path), separate_channels=False) as f:
             header = _copy_header(f.header())
             chans = {name: np.array(ch.pixels) for name, ch in f.channels().items()}
     except Exception as e:
@@ -241,7 +256,10 @@ def read_frame(path: Path) -> Frame:
             what = "not a readable OpenEXR file"
         raise DatasetError(f"{path}: {what} ({e})") from None
     meta = meta_from_header(header, path)
-    if all(c in chans for c in "RGB"):
+    grouped = next((k for k in ("RGB", "RGBA") if k in chans), None)
+    if grouped and chans[grouped].ndim == 3:
+        rgb = chans.pop(grouped)[..., :3].astype(np.float32)
+    elif all(c in chans for c in "RGB"):
         rgb = np.stack([chans.pop(c).astype(np.float32, copy=False) for c in "RGB"], axis=-1)
     elif "Y" in chans:
         y = chans.pop("Y").astype(np.float32, copy=False)
