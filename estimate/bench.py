@@ -6,6 +6,7 @@ both; ``v2v bench`` (render.bench) prints them next to the render figures.
 """
 from __future__ import annotations
 
+import multiprocessing
 import os
 import statistics
 import time
@@ -71,7 +72,9 @@ def bench_estimate(exr_path, repeats: int = 5, workers: int = 2, frame_rate_hz: 
     finally:
         cv2.setNumThreads(old)
     n_jobs = max(2 * workers, repeats)
-    with ProcessPoolExecutor(max_workers=workers) as ex:
+    # spawn, not fork: this process already runs OpenEXR's and Dr.Jit's thread pools, and a
+    # forked child inherits their locks but not their threads (it would hang).
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as ex:
         list(ex.map(_read_and_estimate, [str(path)] * workers))          # start-up
         t0 = time.perf_counter()
         list(ex.map(_read_and_estimate, [str(path)] * n_jobs))
