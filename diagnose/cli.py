@@ -17,16 +17,23 @@ from pathlib import Path
 MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
 
 
+class ModelError(ValueError):
+    """A model file is missing or malformed."""
+
+
 def load_model(spec: str) -> dict:
     p = Path(spec)
     if not p.is_file():
         p = MODELS_DIR / f"{spec}.json"
     if not p.is_file():
         names = sorted(f.stem for f in MODELS_DIR.glob("*.json"))
-        raise SystemExit(f"model {spec!r}: no such file and not one of models/: {', '.join(names)}")
-    m = json.loads(p.read_text())
-    if not isinstance(m.get("effects", []), list):
-        raise SystemExit(f"{p}: 'effects' must be a list of {{name, params}}")
+        raise ModelError(f"model {spec!r}: no such file and not one of models/: {', '.join(names)}")
+    try:
+        m = json.loads(p.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ModelError(f"{p}: not a readable JSON model ({e})") from None
+    if not isinstance(m, dict) or not isinstance(m.get("effects", []), list):
+        raise ModelError(f"{p}: expected {{\"name\": ..., \"effects\": [{{\"name\", \"params\"}}, ...]}}")
     return {"name": m.get("name", p.stem), "effects": m.get("effects", []), "path": str(p)}
 
 
@@ -221,7 +228,14 @@ def main(argv=None) -> int:
     ap.add_argument("--null-runs", type=int, default=4, help="noise-only simulations for calibration")
     ap.add_argument("--images", type=int, default=2, help="worst frames rendered at image level")
     a = ap.parse_args(argv)
-    run(a.dataset, a.model, a.out, a.add, a.null_runs, a.images)
+    from effects.base import EffectError
+    from frames.errors import DatasetError
+    from scenes.config import ConfigError
+    try:
+        run(a.dataset, a.model, a.out, a.add, a.null_runs, a.images)
+    except (ModelError, DatasetError, EffectError, ConfigError) as e:
+        print(f"v2v diagnose: error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -105,7 +105,10 @@ def prepare(cfg: DatasetConfig, out: Path) -> tuple[list[FrameRef], list]:
     info = {"schema": layout.DATASET_SCHEMA, "name": cfg.name,
             "lamps": {"separation_m": cfg.lamps.separation_m, "diameter_m": cfg.lamps.diameter_m,
                       "height_m": cfg.lamps.height_m},
-            "config": cfg.to_dict(), "config_sha256": sha,
+            # Render-side effects stay out of dataset.json (they are the truth, in truth.json),
+            # so that data made with a hidden effect does not announce it.
+            "config": {k: v for k, v in cfg.to_dict().items() if k != "effects"},
+            "config_sha256": sha,
             "frame_ids": [f.frame_id for f in frames], "software": records.software_versions()}
     write_text_atomic(info_path, json.dumps(info, indent=1, sort_keys=True) + "\n")
     logs = [records.log_row(cfg, f, effects) for f in frames]
