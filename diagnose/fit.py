@@ -145,6 +145,14 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None) -> 
         sol = least_squares(fun, xs, lo, hi, span / 1000.0)
         if best is None or sol.cost < best.cost:
             best = sol
+    if start is None and np.allclose(best.x, x0):
+        # Stuck where the residual is flat (e.g. a blur enters as sigma^2: zero slope at the
+        # null): try again from the effect's realistic default magnitude.
+        default = np.clip([next(p.default for p in cls.params if p.name == n) for n in names], lo, hi)
+        if not np.allclose(default, x0):
+            sol = least_squares(fun, default, lo, hi, span / 1000.0)
+            if sol.cost < best.cost:
+                best = sol
     x = best.x
     chi2_1 = 2 * best.cost
     n, k = len(best.fun), len(names)

@@ -21,6 +21,16 @@ HIDDEN = {
     "camera_attitude": {"pitch_error_deg": 0.5, "roll_error_deg": 0.0},
 }
 
+# Effects whose hidden-effect test checks the fit and the ladder but not "the error grew 3x":
+# target acceleration at a moderate 3 m/s^2 doubles the error, lens distortion at realistic k1
+# moves the centroids little, and an optical blur widens the lamps without moving them at all.
+HIDDEN_MILD = {
+    "target_acceleration": ({"accel_mps2": 3.0}, 1.5),
+    "lens_distortion": ({"k1": -0.05, "k2": 0.0, "p1": 0.0, "p2": 0.0}, 1.5),
+    "motion_blur": ({"extra_exposure_s": 0.009}, 3.0),
+    "optical_blur": ({"sigma_px": 1.0, "defocus_px": 0.0}, None),
+}
+
 FOCAL = textwrap.dedent('''
     import numpy as np
     from effects.base import Effect, Param, register
@@ -64,6 +74,7 @@ def results(tmp_path_factory):
     os.environ["V2V_EFFECTS_PATH"] = str(user)
     sets = {"clean": []}
     sets.update({n: [{"name": n, "params": p}] for n, p in HIDDEN.items()})
+    sets.update({n: [{"name": n, "params": p}] for n, (p, _) in HIDDEN_MILD.items()})
     sets["two"] = [{"name": "speedometer", "params": HIDDEN["speedometer"]},
                    {"name": "camera_attitude", "params": HIDDEN["camera_attitude"]}]
     sets["outlib"] = [{"name": "focal_scale_test", "params": {"scale": 1.01}}]
@@ -87,6 +98,22 @@ def test_hidden_effect_found_fitted_and_fixed(results, effect):
     clean = results["clean"]["ladder"][0]["pos_rms_m"]
     assert ladder[0]["pos_rms_m"] > 3 * clean           # the effect matters
     assert ladder[-1]["pos_rms_m"] <= 1.5 * clean       # and adding it fixes it
+
+
+@pytest.mark.parametrize("effect", sorted(HIDDEN_MILD))
+def test_more_hidden_effects_found_fitted_and_fixed(results, effect):
+    params, grows = HIDDEN_MILD[effect]
+    r = results[effect]
+    top = r["ranking"][0]
+    assert top["effect"] == effect
+    for k, true in params.items():
+        if true != 0 and k in top["values"]:
+            assert abs(top["values"][k] - true) <= 0.2 * abs(true), (k, top["values"][k], true)
+    assert r["summary"]["verdict"]["attributed"] == [effect]
+    clean = results["clean"]["ladder"][0]["pos_rms_m"]
+    if grows is not None:
+        assert r["ladder"][0]["pos_rms_m"] > grows * clean     # the effect matters
+    assert r["ladder"][-1]["pos_rms_m"] <= 1.5 * clean          # and adding it fixes it
 
 
 def test_no_hidden_effect_nothing_flagged(results):
