@@ -200,19 +200,30 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
 
 
 def render_predictions(obs, effects, frame_ids) -> dict:
-    """Render the model's prediction of some frames (the dataset's nominal config + the
-    model's effects) with the real renderer; returns frame_id -> detection-channel image."""
+    """Render the model's prediction of some frames with the real renderer: the dataset's
+    nominal config plus the model's effects, seen at the instant and with the camera attitude
+    the model believes (logs through the model), so that a timing or attitude error shows in
+    the difference image. Returns frame_id -> detection-channel image."""
     import dataclasses
     from render.dataset import DatasetRenderer
-    from scenes.track import frame_schedule
-    cfg = dataclasses.replace(obs.cfg, effects=tuple(e.describe() for e in effects))
-    r = DatasetRenderer(cfg, list(effects))
+    from scenes.track import FrameRef, frame_schedule
+    from . import predict as P
+    fm = P.frame_model(obs, effects)
+    sched = {f.frame_id: f for f in frame_schedule(obs.cfg)}
+    ids = [str(x) for x in obs.frame_id]
     out = {}
-    for f in frame_schedule(cfg):
-        if f.frame_id in frame_ids:
-            plan = r._plan(f)
-            rgb, _, _ = r.renderer.render(plan)
-            out[f.frame_id] = rgb[..., 0]
+    for fid in frame_ids:
+        fid = str(fid)
+        if fid not in sched:
+            continue
+        i = ids.index(fid)
+        cam = dataclasses.replace(obs.cfg.camera, yaw_deg=float(fm.yaw_deg[i]),
+                                  pitch_deg=float(fm.pitch_deg[i]), roll_deg=float(fm.roll_deg[i]))
+        cfg = dataclasses.replace(obs.cfg, camera=cam, effects=tuple(e.describe() for e in effects))
+        r = DatasetRenderer(cfg, list(effects))
+        f0 = sched[fid]
+        rgb, _, _ = r.renderer.render(r._plan(FrameRef(fid, f0.track, f0.index, float(fm.t_claim_s[i]))))
+        out[fid] = rgb[..., 0]
     return out
 
 

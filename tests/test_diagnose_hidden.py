@@ -149,3 +149,22 @@ def test_confounded_effects_are_flagged_not_hidden(results):
     top = results["clock_offset"]["ranking"][0]
     assert top["effect"] == "clock_offset"
     assert any(f.startswith("confounded with readout_time") for f in top["flags"]), top["flags"]
+
+
+def test_image_level_prediction_shows_a_timing_error(results):
+    # The model's rendered prediction of a frame: with the clock offset missing the lamps sit
+    # in the wrong place and the difference image shows it; with it, the difference vanishes.
+    from pathlib import Path
+    from diagnose.cli import render_predictions
+    from diagnose.data import load
+    from diagnose.fit import make_effect
+    from frames.exr import read_frame
+    ds = Path(results["clock_offset"]["dataset"])
+    fid = "t001_f00003"                       # ego at 30 m/s, last frame of its track
+    measured = read_frame(ds / "frames" / f"{fid}.exr").signal
+    obs = load(ds)
+    wrong = render_predictions(obs, [], [fid])[fid]
+    right = render_predictions(obs, [make_effect("clock_offset", {"offset_s": 0.005})], [fid])[fid]
+    d_wrong, d_right = np.abs(measured - wrong).sum(), np.abs(measured - right).sum()
+    assert d_wrong > 1.0                     # a real, visible difference
+    assert d_right < 0.1 * d_wrong, (d_right, d_wrong)
