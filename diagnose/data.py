@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from frames.errors import DatasetError
+
 from frames.dataset import open_dataset
 from frames.exr import read_frame
 
@@ -76,14 +78,22 @@ def load(root, frames: list | None = None) -> Observations:
     notes = list(ds.notes)
     cfgd = ds.info.get("config")
     if not cfgd:
-        raise SystemExit(f"{root}: dataset.json has no 'config': diagnose needs the nominal scene "
-                         "(tracks, camera mount, lamps) to predict the frames")
+        raise DatasetError(f"{root}: dataset.json has no 'config': diagnose needs the nominal scene "
+                           "(tracks, camera mount, lamps) to predict the frames")
     cfgd = dict(cfgd, effects=[])
     import warnings
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")   # the render already warned about a readout overrun
         cfg = load_config(cfgd)
-    tj = json.loads((root / "truth.json").read_text())
+    tj_path = root / "truth.json"
+    if not tj_path.is_file():
+        raise DatasetError(f"{tj_path}: not found; diagnose predicts what the camera should see "
+                           "from the ground truth (truth.json, truth.csv). Without it, run "
+                           "`v2v evaluate` (positions are estimated, not scored)")
+    try:
+        tj = json.loads(tj_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise DatasetError(f"{tj_path}: not valid JSON ({e})") from None
     ids = [f for f in ds.frame_paths if frames is None or f in frames]
     rec = {k: [] for k in ("fid", "track", "t", "v", "att", "K", "lt", "ro", "down", "ref", "exp",
                            "uv", "flux", "m2", "var", "noise", "rows")}
@@ -94,7 +104,11 @@ def load(root, frames: list | None = None) -> Observations:
         if log is None:
             dropped[fid] = "no log row"
             continue
-        fr = read_frame(ds.frame_paths[fid])
+        try:
+            fr = read_frame(ds.frame_paths[fid])
+        except DatasetError as e:  # one bad frame is reported as dropped, the rest go on
+            dropped[fid] = f"unreadable: {e}"
+            continue
         m = fr.meta
         W, H = m.width_px, m.height_px
         det = detect_lamps(fr.signal)
@@ -120,8 +134,8 @@ def load(root, frames: list | None = None) -> Observations:
         rec["noise"].append(det.noise)
         rec["rows"].append([(b.rows, b.row_w) for b in bl])
     if not rec["fid"]:
-        raise SystemExit(f"{root}: no usable frame ({len(dropped)} dropped: "
-                         f"{next(iter(dropped.values()), '')})")
+        raise DatasetError(f"{root}: no usable frame ({len(dropped)} dropped: "
+                           f"{next(iter(dropped.values()), '')})")
     a = lambda k, dt=float: np.asarray(rec[k], dtype=dt)
     return Observations(
         root=root, frame_id=np.asarray(rec["fid"]), track=a("track", int), t_log_s=a("t"),
