@@ -293,6 +293,14 @@ def _check_consistency(cfg: DatasetConfig) -> None:
     if cfg.render.spp_background > cfg.render.spp:
         raise ConfigError(f"render.spp_background = {cfg.render.spp_background}: expected at most "
                           f"render.spp = {cfg.render.spp}")
+    if cfg.render.sampler == "stratified":
+        # Mitsuba's stratified sampler rounds other counts up to a square: the header would lie.
+        for key in ("spp", "spp_background"):
+            n = getattr(cfg.render, key)
+            if math.isqrt(n) ** 2 != n:
+                raise ConfigError(f"render.{key} = {n}: the stratified sampler needs a perfect "
+                                  f"square (e.g. {math.isqrt(n) ** 2 or 1} or {(math.isqrt(n) + 1) ** 2}); "
+                                  "or set render.sampler=\"independent\"")
     if cfg.lamps.diameter_m >= cfg.lamps.separation_m:
         raise ConfigError(f"lamps.diameter_m = {cfg.lamps.diameter_m}: expected less than "
                           f"lamps.separation_m = {cfg.lamps.separation_m} (the disks would overlap)")

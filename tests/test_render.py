@@ -172,6 +172,7 @@ def test_frames_are_self_describing(tmp_path):
     ("sweep.lateral_offsets_m=[40]", "outside"),
     ("shutter.allow_readout_overrun=false", "frame period"),
     ("render.spp_background=128", "spp_background"),
+    ("render.spp=50", "perfect square"),
 ])
 def test_bad_configs_are_rejected_with_the_value_named(tmp_path, override, words):
     with pytest.raises(ConfigError, match=words):
