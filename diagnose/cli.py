@@ -222,7 +222,7 @@ def render_predictions(obs, effects, frame_ids) -> dict:
         cfg = dataclasses.replace(obs.cfg, camera=cam, effects=tuple(e.describe() for e in effects))
         r = DatasetRenderer(cfg, list(effects))
         f0 = sched[fid]
-        rgb, _, _ = r.renderer.render(r._plan(FrameRef(fid, f0.track, f0.index, float(fm.t_claim_s[i]))))
+        _, rgb, _, _ = r.render_radiance(FrameRef(fid, f0.track, f0.index, float(fm.t_claim_s[i])))
         out[fid] = rgb[..., 0]
     return out
 

@@ -189,17 +189,31 @@ class DatasetRenderer:
             optics = {}
             for e in self.effects:
                 optics.update(e.optics())
-                if e.emission() is not None:
-                    self._renderer.set_pwm(*e.emission())
             if optics:
                 self._renderer.set_optics(**optics)
         return self._renderer
 
+    def _set_emission(self, t_true_s: float) -> None:
+        """Lamp PWM for a frame: the waveform runs on the true clock, while the integrator's
+        ray.time counts from the frame timestamp, so the phase advances f * t each frame."""
+        for e in self.effects:
+            em = e.emission()
+            if em is not None:
+                freq, duty, phase = em
+                self.renderer.set_pwm(freq, duty, (phase + freq * t_true_s) % 1.0)
+
+    def render_radiance(self, f: FrameRef):
+        """Frame f's radiance without writing it: (plan, rgb (H, W, 3), lamp_mask (H, W), info).
+        f.t_frame_s may be any instant (diagnose renders what a model believes)."""
+        plan = self._plan(f)
+        self._set_emission(plan.t_true_s)
+        rgb, mask, info = self.renderer.render(plan)
+        return plan, rgb, mask, info
+
     def render_to(self, out: Path, f: FrameRef) -> tuple[str, float, dict]:
         """Render frame f into out/frames atomically; returns (sha256, seconds, info)."""
         t0 = time.perf_counter()
-        plan = self._plan(f)
-        rgb, mask, info = self.renderer.render(plan)
+        plan, rgb, mask, info = self.render_radiance(f)
         rng = np.random.default_rng(plan.seed)
         log = records.log_row(self.cfg, f, self.effects)
         meta = records.frame_meta(self.cfg, f, log, self.effects, variant=self.renderer.variant)

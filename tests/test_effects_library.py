@@ -111,3 +111,19 @@ def test_target_acceleration_is_in_the_ground_truth(tmp_path):
     np.testing.assert_allclose(truth["target_speed_mps"], 1 - 6.0 * tau, atol=1e-12)
     x0 = truth["target_x_m"][0]
     np.testing.assert_allclose(truth["target_x_m"], x0 + tau - 3.0 * tau**2, atol=1e-12)
+
+
+def test_pwm_phase_runs_on_the_true_clock_across_frames(tmp_path):
+    # 200 Hz against 36 fps: 5.56 periods per frame, so consecutive frames see the lamps at
+    # different PWM phases and their flux differs; a waveform restarted each frame would not.
+    from frames.exr import read_frame
+    from render.dataset import render_dataset
+    from scenes.config import apply_overrides, load_config
+    from scenes.presets import preset
+    cfg = load_config(apply_overrides(preset("small"), [
+        "sweep.ego_speeds_mps=[0]", "sweep.n_frames=3", "shutter.exposure_s=0.0005",
+        'effects=[{"name": "led_pwm", "params": {"freq_hz": 200.0, "duty": 0.3}}]']))
+    render_dataset(cfg, tmp_path / "d", quiet=True)
+    flux = [read_frame(p).signal.sum() for p in sorted((tmp_path / "d" / "frames").glob("*.exr"))]
+    assert len(flux) == 3
+    assert max(flux) - min(flux) > 0.2 * np.mean(flux), flux

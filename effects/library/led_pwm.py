@@ -4,7 +4,9 @@ Physics: the lamps are on for a fraction `duty` of each period 1/freq_hz (mean r
 gain 1/duty while on). A row integrating for exposure_s sees the mean of that waveform over its
 own window, so under a rolling shutter the lamp shows stripes with a period of
 1 / (freq_hz * line_time) rows; a short exposure makes them dark/bright bands that bias the
-centroid toward the lit rows. Rendered in the integrator (ray.time, render/mitsuba_scene.py).
+centroid toward the lit rows. Rendered in the integrator (ray.time, render/mitsuba_scene.py);
+the waveform runs continuously on the true clock, so its phase moves from frame to frame
+(render/dataset.py sets freq * t_frame + phase for each frame).
 Model side: the predicted per-row intensity of each lamp is multiplied by the row's gain (see
 row_gain), which diagnose compares with the measured row profile.
 Default magnitude: automotive LED drivers run 150 Hz-20 kHz (TI LP8866-Q1); a bicycle lamp
@@ -35,7 +37,7 @@ class LedPwm(Effect):
     source = "automotive LED PWM 150 Hz-20 kHz (TI LP8866-Q1); bicycle 100 Hz at 10 % (shared/PHYSICS.md)"
     params = (Param("freq_hz", 200.0, "Hz", 0.0, 20000.0, "PWM frequency (0 = steady)"),
               Param("duty", 0.5, "1", 0.01, 1.0, "on fraction of a period"),
-              Param("phase_cycles", 0.0, "cycles", 0.0, 1.0, "waveform phase at t = 0 (frame clock)"))
+              Param("phase_cycles", 0.0, "cycles", 0.0, 1.0, "waveform phase at t = 0 of the true clock"))
     fittable = False  # fitting needs the per-row profile model (diagnose.predict.row_profile)
 
     def null(self) -> dict:
