@@ -231,8 +231,9 @@ CONFOUND_FRACTION = 0.95
 
 
 def flag_confounded(ranked: list) -> None:
-    """Flag near-ties with the top-ranked effect on both sides, instead of hiding them."""
-    if not ranked or ranked[0].dchi2 <= 0:
+    """Flag near-ties with a significant top-ranked effect on both sides, instead of hiding
+    them (below significance there is nothing to attribute, so nothing to confound)."""
+    if not ranked or ranked[0].dchi2 <= 0 or not significant(ranked[0]):
         return
     best = ranked[0]
     for fr in ranked[1:]:

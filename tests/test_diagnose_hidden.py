@@ -29,6 +29,8 @@ HIDDEN_MILD = {
     "lens_distortion": ({"k1": -0.05, "k2": 0.0, "p1": 0.0, "p2": 0.0}, 1.5),
     "motion_blur": ({"extra_exposure_s": 0.009}, 3.0),
     "optical_blur": ({"sigma_px": 1.0, "defocus_px": 0.0}, None),
+    # 0.05 deg at 12 Hz: about 0.3 px of pitch jitter at f = 350 px
+    "camera_vibration": ({"amplitude_deg": 0.05, "freq_hz": 12.0, "phase_rad": 0.0}, 1.3),
 }
 
 FOCAL = textwrap.dedent('''
@@ -107,7 +109,7 @@ def test_more_hidden_effects_found_fitted_and_fixed(results, effect):
     top = r["ranking"][0]
     assert top["effect"] == effect
     for k, true in params.items():
-        if true != 0 and k in top["values"]:
+        if true != 0 and k in top["values"]:  # (vibration's frequency is given, not fitted)
             assert abs(top["values"][k] - true) <= 0.2 * abs(true), (k, top["values"][k], true)
     assert r["summary"]["verdict"]["attributed"] == [effect]
     clean = results["clean"]["ladder"][0]["pos_rms_m"]
