@@ -102,12 +102,55 @@ def _table(rows, cols):
     return f"<table border=1 cellspacing=0 cellpadding=3>{h}</table>"
 
 
+def _verdict(summary: dict) -> str:
+    v = summary["verdict"]
+    if v["attributed"]:
+        return (f"The model fails (chi2/dof {v['chi2_dof_before']:.2f}); adding "
+                f"{', '.join(v['attributed'])} brings it to {v['chi2_dof_after']:.2f}.")
+    if v["unexplained"]:
+        s = (v["unexplained"].get("follows") or [{}])[0]
+        return (f"The model fails (chi2/dof {v['chi2_dof_before']:.2f}) and no library effect "
+                f"explains it; the residual follows {s.get('condition')} ({s.get('residual')}, "
+                f"r = {s.get('r', 0):+.2f}).")
+    return f"Nothing flagged: the model is consistent with the measurements (chi2/dof {v['chi2_dof_before']:.2f})."
+
+
+def _fmt(x, nd=4):
+    return f"{x:.{nd}g}" if isinstance(x, float) else str(x)
+
+
 def write_html(out: Path, summary: dict, ranking_text: str, ladder_text: str, images: list[str]):
+    """One page a person reads in a browser: verdict, summary, ranking and ladder as tables,
+    then the plots; the plain-text tables the CLI printed are kept at the end."""
+    sm = summary["summary"]
+    keys = ("frames", "centroid_rms_px", "centroid_worst_px", "worst_frame", "outliers_3sigma",
+            "chi2_dof", "pos_rms_m", "pos_worst_m")
+    srows = [{"quantity": k, "value": _fmt(sm[k])} for k in keys if k in sm]
+    srows.append({"quantity": "dropped frames", "value": str(len(sm.get("dropped", {})))})
+    rrows = []
+    for i, r in enumerate(summary["ranking"], 1):
+        vals = ", ".join(f"{k} = {_fmt(v)} \u00b1 {_fmt(r['errors'].get(k, float('nan')), 2)}"
+                         for k, v in r["values"].items())
+        rrows.append({"rank": i, "effect": r["effect"], "chi2 reduction": f"{r['reduction']:.1%}",
+                      "dBIC": f"{r['delta_bic']:.1f}", "p (calibrated)": f"{r['p_calibrated']:.3g}",
+                      "fitted values": vals, "flags": "; ".join(r["flags"])})
+    lrows = [{"step": st["step"], "position RMS (cm)": f"{100 * st['pos_rms_m']:.2f}",
+              "centroid RMS (px)": f"{st['centroid_rms_px']:.3f}", "chi2/dof": f"{st['chi2_dof']:.2f}"}
+             for st in summary["ladder"]]
+    style = ("body{font-family:sans-serif;max-width:1400px;margin:1em auto}table{border-collapse:"
+             "collapse;margin-bottom:1em}td,th{border:1px solid #bbb;padding:2px 6px;font-size:90%}"
+             "th{background:#eee}img{max-width:100%}.v{font-size:120%;font-weight:bold}")
     body = [f"<h1>v2v diagnose: {html.escape(summary['dataset'])} vs model {html.escape(summary['model'])}</h1>",
-            "<h2>Summary</h2><pre>" + html.escape(json.dumps(summary["summary"], indent=1)) + "</pre>",
-            "<h2>Which effect is missing</h2><pre>" + html.escape(ranking_text) + "</pre>",
-            "<h2>Ladder</h2><pre>" + html.escape(ladder_text) + "</pre>"]
+            f"<p class=v>{html.escape(_verdict(sm))}</p>",
+            "<h2>Summary</h2>" + _table(srows, ["quantity", "value"]),
+            "<h2>Which effect is missing</h2><p>Each library effect not in the model, fitted alone; "
+            "significant = calibrated p &lt; 1e-6, dBIC &gt; 10 and &gt; 5 % of chi2.</p>"
+            + _table(rrows, ["rank", "effect", "chi2 reduction", "dBIC", "p (calibrated)",
+                             "fitted values", "flags"]),
+            "<h2>Ladder: the model, then each effect added at its fitted values</h2>"
+            + _table(lrows, ["step", "position RMS (cm)", "centroid RMS (px)", "chi2/dof"])]
     body += [f'<h3>{html.escape(f)}</h3><img src="{html.escape(f)}">' for f in images]
+    body += ["<h2>As printed</h2><pre>" + html.escape(ranking_text + "\n\n" + ladder_text) + "</pre>"]
     write_text_atomic(out / "report.html", "<!doctype html><html><head><meta charset=utf-8>"
-                      "<title>v2v diagnose</title></head><body style='font-family:sans-serif'>"
+                      f"<title>v2v diagnose</title><style>{style}</style></head><body>"
                       + "\n".join(body) + "</body></html>\n")
