@@ -99,6 +99,9 @@ class FitResult:
     flags: list = field(default_factory=list)
     p_F: float = 1.0
     p_cal: float = 1.0
+    # Independent trials of a grid search (look-elsewhere): a fit that picks the best of many
+    # frequencies finds structure in noise more often; BIC and p are penalised for it.
+    trials: int = 1
     null_dchi2: list = field(default_factory=list)
 
     @property
@@ -109,14 +112,44 @@ class FitResult:
     def dbic(self):
         # scale-free BIC: n ln(RSS/n) + k ln n
         return self.n * np.log(self.chi2_0 / self.n) - (self.n * np.log(max(self.chi2_1, 1e-12) / self.n)
-                                                          + self.k * np.log(self.n))
+                                                          + self.k * np.log(self.n)
+                                                          + 2.0 * np.log(self.trials))
 
     def row(self) -> dict:
         return {"effect": self.name, "values": self.values, "errors": self.errors,
                 "corr": self.corr, "chi2_before": self.chi2_0, "chi2_after": self.chi2_1,
                 "delta_chi2": self.dchi2, "reduction": self.dchi2 / self.chi2_0 if self.chi2_0 else 0.0,
                 "delta_bic": float(self.dbic), "p_F": self.p_F, "p_calibrated": self.p_cal,
-                "null_delta_chi2": self.null_dchi2, "n": self.n, "k": self.k, "flags": self.flags}
+                "null_delta_chi2": self.null_dchi2, "n": self.n, "k": self.k, "flags": self.flags,
+                "search_trials": self.trials}
+
+
+PWM_GRID_TRIALS = 240 * 8      # frequencies x phases scanned by _pwm_grid_starts
+
+
+def _pwm_grid_starts(prob, base, names, fixed, proto, n_best: int = 2) -> list:
+    """A flicker's chi^2 has a minimum every few Hz (frames sample the waveform's phase): scan
+    frequency (log grid, 50 Hz-5 kHz) and phase at the default duty on the flux residual alone
+    (the only thing PWM changes to first order), and start the full fit from the best."""
+    import dataclasses
+    ev = prob.evaluate(list(base))
+    fm, pr = ev["fm"], ev["pred"]
+    obs = prob.obs
+    r_px = obs.K[:, 0, None] * obs.cfg.lamps.diameter_m / 2 / pr["depth"]
+    resid = np.log(np.maximum(obs.flux, 1e-30) / pr["flux"])
+    i_f, i_d, i_p = (names.index(k) for k in ("freq_hz", "duty", "phase_cycles"))
+    cands = []
+    phases = (np.arange(8) / 8.0)[:, None, None, None]    # all phases at once, by broadcasting
+    for f in np.geomspace(50.0, 5000.0, 240):
+        fmx = dataclasses.replace(fm, pwm=(f, proto["duty"], phases))
+        g = P.pwm_flux_gain(obs, fmx, pr["uv"][..., 1], r_px)[0]       # (8, N, 2)
+        d = resid - np.log(np.maximum(g, 1e-6))
+        for ph, chi2 in zip(phases.ravel(), (d * d).sum(axis=(1, 2))):
+            x = np.zeros(len(names))
+            x[i_f], x[i_d], x[i_p] = f, proto["duty"], ph
+            cands.append((float(chi2), x))
+    cands.sort(key=lambda c: c[0])
+    return [c[1] for c in cands[:n_best]]
 
 
 def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None) -> FitResult:
@@ -141,6 +174,8 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None) -> 
     starts = [x0]
     if name == "camera_vibration":
         starts += [np.clip(x0 + np.array([0.05, ph]), lo, hi) for ph in (-2.0, 1.0)]
+    if name == "led_pwm" and start is None:
+        starts = _pwm_grid_starts(prob, base, names, fixed, proto)   # the null (f = 0) is flat
     for xs in starts:
         sol = least_squares(fun, xs, lo, hi, span / 1000.0)
         if best is None or sol.cost < best.cost:
@@ -175,7 +210,9 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None) -> 
     fr = FitResult(name=name, names=names, values={n_: float(v) for n_, v in zip(names, x)},
                    errors={n_: float(e) for n_, e in zip(names, err)},
                    corr=np.round(corr, 3).tolist(), chi2_0=chi2_0, chi2_1=chi2_1, n=n, k=k, flags=flags)
-    fr.p_F = chi2_sf(max(fr.dchi2, 0.0) / s2, k)
+    if name == "led_pwm" and start is None:
+        fr.trials = PWM_GRID_TRIALS
+    fr.p_F = min(1.0, fr.trials * chi2_sf(max(fr.dchi2, 0.0) / s2, k))
     return fr
 
 
@@ -218,7 +255,7 @@ def rank(prob: Problem, base, n_null: int = 4, seed: int = 0, names=None) -> lis
         # Calibration factor: how much a pure-noise refit reduces chi^2 compared with chi^2_k.
         c = max(1.0, float(np.mean(fr.null_dchi2)) / fr.k) if fr.null_dchi2 else 1.0
         s2 = max(fr.chi2_1 / max(fr.n - fr.k, 1), 1.0)
-        fr.p_cal = chi2_sf(max(fr.dchi2, 0.0) / (c * s2), fr.k)
+        fr.p_cal = min(1.0, fr.trials * chi2_sf(max(fr.dchi2, 0.0) / (c * s2), fr.k))
     res.sort(key=lambda f: -f.dbic)
     flag_confounded(res)
     return res
@@ -244,6 +281,9 @@ def flag_confounded(ranked: list) -> None:
 
 
 SIGNIFICANT_P = 1e-6
+# Below this chi^2/dof the model matches the data within the declared noise (the verdict's
+# "consistent" level); forward selection stops there instead of fitting noise.
+CONSISTENT_CHI2_DOF = 2.0
 MIN_DBIC = 10.0
 
 
@@ -266,6 +306,8 @@ def select(prob: Problem, base, max_effects: int = 3, n_null: int = 4) -> dict:
         steps.append(best.name)
         rest = [f.name for f in table[1:]]
         table = rank(prob, cur, n_null=max(1, n_null // 2), names=rest) if rest else []
+        if table and table[0].chi2_0 / max(table[0].n, 1) < CONSISTENT_CHI2_DOF:
+            break   # what is left is at the declared noise level: nothing more to explain
     # Joint refit of the chosen effects (one at a time, twice: block coordinate descent).
     final = list(base)
     if chosen:

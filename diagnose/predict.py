@@ -167,8 +167,57 @@ def predict(obs: Observations, fm: FrameModel) -> dict:
     m2 = r_px[..., None] ** 2 / 4 + 1.0 / 12 + fm.psf_var_px2 + smear
     from effects.library.vignetting import gain
     g = gain(uv[..., 0], uv[..., 1], obs.K[:, 2, None], obs.K[:, 3, None], obs.W, obs.H, fm.vignette_falloff)
-    flux = obs.radiance * np.pi * r_px**2 * g
+    pwm_gain, pwm_dv, pwm_dt = pwm_flux_gain(obs, fm, uv[..., 1], r_px)
+    flux = obs.radiance * np.pi * r_px**2 * g * pwm_gain
+    if fm.pwm is not None and fm.pwm[0] > 0:
+        # The lamps are seen at the lit rows' instants and imaged at the lit rows.
+        lt = row_start(obs, fm, uv[..., 1] + 1.0) - row_start(obs, fm, uv[..., 1])
+        uv_t, _ = _project(obs, fm, t_lamp + pwm_dv * lt + pwm_dt)
+        uv = np.stack([uv_t[..., 0], uv[..., 1] + pwm_dv], -1)
     return {"uv": uv, "depth": z, "size": np.sqrt(m2), "flux": flux, "t_lamp": t_lamp}
+
+
+def pwm_flux_gain(obs: Observations, fm: FrameModel, v_px, r_px, n_sub: int = 9):
+    """What LED PWM does to each lamp (N, 2): (flux gain, shift of the v centroid in px, shift of
+    the effective instant inside the exposure in s).
+
+    Every row integrates the waveform over its own exposure window (true clock); the lamp's
+    flux is the chord-weighted mean row gain, its v centroid moves toward the lit rows and the
+    instant it is seen moves toward the lit part of each row's exposure.
+    v_px: the lamp's centre row coordinate; r_px its image radius. (1, 0, 0) without PWM.
+    """
+    ones = np.ones_like(np.asarray(r_px, dtype=float))
+    if fm.pwm is None or fm.pwm[0] <= 0:
+        return ones, 0.0 * ones, 0.0 * ones
+    freq, duty, phase = fm.pwm
+    o = np.linspace(-1.0, 1.0, n_sub + 2)[1:-1]                    # across the disk, in radii
+    w = np.sqrt(1.0 - o**2)                                         # chord length weights
+    v = v_px[..., None] + o * r_px[..., None]                       # (N, 2, n_sub)
+    rows = np.floor(v) + 0.5                                        # the row each sub-line is in
+    t0 = fm.t_claim_s[:, None, None] + row_start(obs, fm, rows)     # row exposure starts, s
+    exp = fm.exposure_s[:, None, None]
+    # Exact on-time inside [t0, t0 + exp] (smooth in every parameter, unlike sampling): with
+    # c the waveform's phase in cycles, F(c) = on-cycles up to c and G(c) = their first moment.
+    def F(c):
+        n = np.floor(c)
+        return n * duty + np.minimum(c - n, duty)
+
+    def G(c):
+        n = np.floor(c)
+        m = np.minimum(c - n, duty)
+        return duty * n * (n - 1) / 2 + n * duty**2 / 2 + n * m + m**2 / 2
+
+    c0, c1 = t0 * freq + phase, (t0 + exp) * freq + phase
+    on_cycles = F(c1) - F(c0)
+    wg = w * on_cycles / (freq * exp * duty)                        # chord x row gain
+    c_mean = np.where(on_cycles > 0, (G(c1) - G(c0)) / np.maximum(on_cycles, 1e-300), (c0 + c1) / 2)
+    t_in = (c_mean - phase) / freq - t0                             # lit instant within exposure
+    tot = np.maximum(wg.sum(-1), 1e-12)
+    dv = (wg * (v - v_px[..., None])).sum(-1) / tot
+    dt = (wg * (t_in - exp / 2)).sum(-1) / tot
+    # A lamp wholly in the dark phase would be predicted at zero flux (an infinite log
+    # residual): floor it at a level no detection reaches.
+    return np.maximum(wg.sum(-1) / w.sum(), 1e-3), dv, dt
 
 
 def solve_batch(uv, R, K, d):
@@ -192,9 +241,23 @@ def estimate(obs: Observations, fm: FrameModel, uv=None) -> dict:
     instant, the truth there (N, 3), and its error (N, 3), metres."""
     uv = obs.uv if uv is None else uv
     fx, fy, cx, cy = (obs.K[:, k, None] for k in range(4))
+    # The intensity-weighted row is when the lamp was seen, flicker or not ...
+    t_cap = row_start(obs, fm, uv[..., 1]) + fm.exposure_s[:, None] / 2   # rel. to the frame
+    if fm.pwm is not None and fm.pwm[0] > 0:
+        # ... but under PWM it is not the lamp's centre: undo the shift toward the lit rows.
+        # Radius from the measured separation (lamp diameter / separation of it), not the truth.
+        lp = obs.cfg.lamps
+        r_meas = np.abs(uv[:, 1, 0] - uv[:, 0, 0])[:, None] * lp.diameter_m / 2 / lp.separation_m
+        r_meas = np.broadcast_to(r_meas, uv.shape[:2])
+        v0 = uv[..., 1].copy()
+        for _ in range(3):
+            _, dv, dt = pwm_flux_gain(obs, fm, v0, r_meas)
+            v0 = uv[..., 1] - dv
+        t_cap = t_cap + dt      # the lit part of the exposure, not its middle
+        uv = uv.copy()
+        uv[..., 1] = v0
     xu, yu = undistort(fm, (uv[..., 0] - cx) / fx, (uv[..., 1] - cy) / fy)
     uvu = np.stack([fx * xu + cx, fy * yu + cy], -1)
-    t_cap = row_start(obs, fm, uv[..., 1]) + fm.exposure_s[:, None] / 2   # rel. to the frame
     C, L, vt, ve = world_state(obs, fm, fm.t_claim_s)
     v_rel = vt - fm.v_ego_mps
     d_lr = obs.lamp_offsets[1] - obs.lamp_offsets[0]

@@ -33,6 +33,9 @@ HIDDEN_MILD = {
     "camera_vibration": ({"amplitude_deg": 0.05, "freq_hz": 12.0, "phase_rad": 0.0}, 1.3),
 }
 
+# 200 Hz at 50 % duty against 1 ms exposures: bright and dark bands across the lamps.
+HIDDEN_PWM = {"freq_hz": 200.0, "duty": 0.5, "phase_cycles": 0.3}
+
 FOCAL = textwrap.dedent('''
     import numpy as np
     from effects.base import Effect, Param, register
@@ -79,6 +82,7 @@ def results(tmp_path_factory):
     sets.update({n: [{"name": n, "params": p}] for n, (p, _) in HIDDEN_MILD.items()})
     sets["two"] = [{"name": "speedometer", "params": HIDDEN["speedometer"]},
                    {"name": "camera_attitude", "params": HIDDEN["camera_attitude"]}]
+    sets["led_pwm"] = [{"name": "led_pwm", "params": HIDDEN_PWM}]
     sets["outlib"] = [{"name": "focal_scale_test", "params": {"scale": 1.01}}]
     out = {}
     for name, eff in sets.items():
@@ -170,3 +174,17 @@ def test_image_level_prediction_shows_a_timing_error(results):
     d_wrong, d_right = np.abs(measured - wrong).sum(), np.abs(measured - right).sum()
     assert d_wrong > 1.0                     # a real, visible difference
     assert d_right < 0.1 * d_wrong, (d_right, d_wrong)
+
+
+def test_led_pwm_flicker_is_found_from_the_lamps_flux(results):
+    # Found, fitted and chosen; it explains most of chi^2. The position error does not return
+    # to the clean level on 360 x 240 frames: a lamp 2.5 px across with only one lit row has a
+    # pixelised, noisier centroid, which no model of the mean removes.
+    r = results["led_pwm"]
+    top = r["ranking"][0]
+    assert top["effect"] == "led_pwm"
+    assert abs(top["values"]["freq_hz"] - 200.0) <= 0.05 * 200.0, top["values"]
+    assert abs(top["values"]["duty"] - 0.5) <= 0.2 * 0.5, top["values"]
+    assert "led_pwm" in [c["effect"] for c in r["chosen"]]
+    assert r["ladder"][1]["chi2_dof"] < 0.2 * r["ladder"][0]["chi2_dof"]
+    assert r["ladder"][1]["pos_rms_m"] < r["ladder"][0]["pos_rms_m"]

@@ -7,8 +7,8 @@ own window, so under a rolling shutter the lamp shows stripes with a period of
 centroid toward the lit rows. Rendered in the integrator (ray.time, render/mitsuba_scene.py);
 the waveform runs continuously on the true clock, so its phase moves from frame to frame
 (render/dataset.py sets freq * t_frame + phase for each frame).
-Model side: the predicted per-row intensity of each lamp is multiplied by the row's gain (see
-row_gain), which diagnose compares with the measured row profile.
+Model side: each lamp's predicted flux is multiplied by the chord-weighted mean of its rows'
+gains (row_gain; diagnose.predict.pwm_flux_gain), which diagnose compares with the measured flux.
 Default magnitude: automotive LED drivers run 150 Hz-20 kHz (TI LP8866-Q1); a bicycle lamp
 100 Hz at 10 % duty (shared/PHYSICS.md). Default 200 Hz, duty 0.5.
 """
@@ -38,7 +38,8 @@ class LedPwm(Effect):
     params = (Param("freq_hz", 200.0, "Hz", 0.0, 20000.0, "PWM frequency (0 = steady)"),
               Param("duty", 0.5, "1", 0.01, 1.0, "on fraction of a period"),
               Param("phase_cycles", 0.0, "cycles", 0.0, 1.0, "waveform phase at t = 0 of the true clock"))
-    fittable = False  # fitting needs the per-row profile model (diagnose.predict.row_profile)
+    # diagnose fits it from each lamp's flux: the chord-weighted mean row gain over its rows
+    # (diagnose.predict.pwm_flux_gain), starting from a frequency x phase grid.
 
     def null(self) -> dict:
         return {"freq_hz": 0.0, "duty": 1.0, "phase_cycles": 0.0}
