@@ -196,22 +196,9 @@ def pwm_flux_gain(obs: Observations, fm: FrameModel, v_px, r_px, n_sub: int = 9)
     rows = np.floor(v) + 0.5                                        # the row each sub-line is in
     t0 = fm.t_claim_s[:, None, None] + row_start(obs, fm, rows)     # row exposure starts, s
     exp = fm.exposure_s[:, None, None]
-    # Exact on-time inside [t0, t0 + exp] (smooth in every parameter, unlike sampling): with
-    # c the waveform's phase in cycles, F(c) = on-cycles up to c and G(c) = their first moment.
-    def F(c):
-        n = np.floor(c)
-        return n * duty + np.minimum(c - n, duty)
-
-    def G(c):
-        n = np.floor(c)
-        m = np.minimum(c - n, duty)
-        return duty * n * (n - 1) / 2 + n * duty**2 / 2 + n * m + m**2 / 2
-
-    c0, c1 = t0 * freq + phase, (t0 + exp) * freq + phase
-    on_cycles = F(c1) - F(c0)
-    wg = w * on_cycles / (freq * exp * duty)                        # chord x row gain
-    c_mean = np.where(on_cycles > 0, (G(c1) - G(c0)) / np.maximum(on_cycles, 1e-300), (c0 + c1) / 2)
-    t_in = (c_mean - phase) / freq - t0                             # lit instant within exposure
+    from effects.library.led_pwm import lit_window
+    gain_row, t_in = lit_window(t0, exp, freq, duty, phase)          # exact, smooth to fit
+    wg = w * gain_row                                               # chord x row gain
     tot = np.maximum(wg.sum(-1), 1e-12)
     dv = (wg * (v - v_px[..., None])).sum(-1) / tot
     dt = (wg * (t_in - exp / 2)).sum(-1) / tot

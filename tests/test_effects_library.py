@@ -127,3 +127,19 @@ def test_pwm_phase_runs_on_the_true_clock_across_frames(tmp_path):
     flux = [read_frame(p).signal.sum() for p in sorted((tmp_path / "d" / "frames").glob("*.exr"))]
     assert len(flux) == 3
     assert max(flux) - min(flux) > 0.2 * np.mean(flux), flux
+
+
+def test_pwm_lit_window_matches_brute_force_sampling():
+    # The exact on-time model against the waveform sampled densely, as the integrator sees it.
+    from effects.library.led_pwm import lit_window
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        t0, exp = rng.uniform(-0.5, 0.5), rng.uniform(1e-4, 8e-3)
+        f, duty, ph = rng.uniform(50, 3000), rng.uniform(0.05, 1.0), rng.uniform(0, 1)
+        s = (np.arange(200000) + 0.5) / 200000 * exp
+        c = (t0 + s) * f + ph
+        on = (c - np.floor(c)) < duty
+        gain, t_lit = lit_window(t0, exp, f, duty, ph)
+        assert gain == pytest.approx(on.mean() / duty, abs=2e-3)
+        if on.any():
+            assert t_lit == pytest.approx(s[on].mean(), abs=2e-3 * exp)

@@ -19,15 +19,39 @@ import numpy as np
 from effects.base import Effect, Param, register
 
 
-def row_gain(t_start, exposure_s, freq_hz, duty, phase_cycles, n=64):
-    """Mean PWM gain (1/duty while on) over [t_start, t_start + exposure_s], any shape."""
+def lit_window(t_start, exposure_s, freq_hz, duty, phase_cycles):
+    """What a row exposed over [t_start, t_start + exposure_s] (true clock, s) sees of the
+    waveform: (gain, t_lit). gain = mean radiance over the window / nominal mean (1/duty while
+    on); t_lit = mean lit instant, s after t_start (mid-window when it saw no light). Exact, so
+    smooth in every parameter (diagnose fits them); arrays broadcast.
+
+    With c the waveform's phase in cycles, F(c) counts on-cycles up to c and G(c) is their
+    first moment; on-time = (F(c1) - F(c0)) / freq.
+    """
+    t0 = np.asarray(t_start, dtype=float)
     if freq_hz <= 0:
-        return np.ones_like(np.asarray(t_start, dtype=float))
-    s = (np.arange(n) + 0.5) / n
-    t = np.asarray(t_start, dtype=float)[..., None] + s * exposure_s
-    c = t * freq_hz + phase_cycles
-    on = (c - np.floor(c)) < duty
-    return on.mean(axis=-1) / duty
+        return np.ones_like(t0), np.broadcast_to(np.asarray(exposure_s) / 2.0, t0.shape)
+
+    def F(c):
+        n = np.floor(c)
+        return n * duty + np.minimum(c - n, duty)
+
+    def G(c):
+        n = np.floor(c)
+        m = np.minimum(c - n, duty)
+        return duty * n * (n - 1) / 2 + n * duty**2 / 2 + n * m + m**2 / 2
+
+    c0 = t0 * freq_hz + phase_cycles
+    c1 = (t0 + exposure_s) * freq_hz + phase_cycles
+    on = F(c1) - F(c0)
+    gain = on / (freq_hz * exposure_s * duty)
+    c_mean = np.where(on > 0, (G(c1) - G(c0)) / np.maximum(on, 1e-300), (c0 + c1) / 2)
+    return gain, (c_mean - phase_cycles) / freq_hz - t0
+
+
+def row_gain(t_start, exposure_s, freq_hz, duty, phase_cycles):
+    """Mean PWM gain over [t_start, t_start + exposure_s] (lit_window's gain)."""
+    return lit_window(t_start, exposure_s, freq_hz, duty, phase_cycles)[0]
 
 
 @register
