@@ -13,12 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from frames.errors import DatasetError
-
 from frames.dataset import open_dataset
+from frames.errors import DatasetError
 from frames.exr import read_frame
+from scenes.config import TIMESTAMP_REFS
 
-TS_REFS = ("first_row_start", "mean_row_mid", "last_row_end")
 
 
 @dataclass
@@ -35,7 +34,7 @@ class Observations:
     line_time_s: np.ndarray       # (N,) declared
     readout_s: np.ndarray
     down: np.ndarray              # (N,) bool: readout top_to_bottom
-    ts_ref: np.ndarray            # (N,) int index into TS_REFS
+    ts_ref: np.ndarray            # (N,) int index into scenes.config.TIMESTAMP_REFS
     exposure_s: np.ndarray
     uv: np.ndarray                # (N, 2, 2) measured [left, right] x (u, v), px
     flux: np.ndarray              # (N, 2)
@@ -124,7 +123,7 @@ def load(root, frames: list | None = None) -> Observations:
         rec["lt"].append(m.line_time_s if m.shutter_mode == "rolling" else 0.0)
         rec["ro"].append(m.readout_s)
         rec["down"].append(m.readout_direction == "top_to_bottom")
-        rec["ref"].append(TS_REFS.index(m.timestamp_ref))
+        rec["ref"].append(TIMESTAMP_REFS.index(m.timestamp_ref))
         rec["exp"].append(m.exposure_s)
         bl = (det.left, det.right)
         rec["uv"].append([[b.u, b.v] for b in bl])

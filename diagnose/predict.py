@@ -23,7 +23,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from scenes.config import TrajectoryConfig
+from scenes.config import TIMESTAMP_REFS
 from scenes.coordinates import R_world_camera
+from scenes.shutter import row_start_at
 from scenes.track import motion_x
 
 from .data import Observations
@@ -65,17 +67,10 @@ def row_start(obs: Observations, fm: FrameModel, v_px) -> np.ndarray:
     """Believed exposure start (s, relative to the frame instant) of the row at continuous image
     coordinate v (row i covers [i, i+1)); v (N, ...)."""
     v = np.asarray(v_px, dtype=float)
-    H = obs.H
     ex = (slice(None),) + (None,) * (v.ndim - 1)
-    k = np.where(obs.down[ex], v - 0.5, H - 0.5 - v)
-    lt = fm.line_time_s[ex]
-    last = (H - 1) * lt
-    exp = fm.exposure_s[ex]
-    ref = obs.ts_ref[ex]
-    off = np.where(ref == 0, 0.0, np.where(ref == 1, last / 2 + obs.exposure_s[ex] / 2,
-                                           last + obs.exposure_s[ex]))
-    del exp
-    return k * lt - off
+    # The model's line time; the timestamp reference is placed with the declared exposure.
+    return row_start_at(v - 0.5, obs.H, fm.line_time_s[ex], obs.exposure_s[ex], obs.down[ex],
+                        np.asarray(TIMESTAMP_REFS)[obs.ts_ref][ex])
 
 
 def _traj(obs, kind):

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from scenes.config import LINE_TIME_CONVENTIONS, READOUT_DIRECTIONS, SHUTTER_MODES, TIMESTAMP_REFS
+
 from .atomic import atomic_path
 from .errors import DatasetError
 
@@ -53,19 +55,16 @@ class FrameMeta:
 
     def row_start_s(self) -> np.ndarray:
         """Declared exposure start of each image row relative to t_frame_s, (H,) seconds."""
-        H = self.height_px
-        k = np.arange(H) if self.readout_direction == "top_to_bottom" else H - 1 - np.arange(H)
+        from scenes.shutter import row_start_at
         lt = self.line_time_s if self.shutter_mode == "rolling" else 0.0
-        last = (H - 1) * lt
-        off = {"first_row_start": 0.0, "mean_row_mid": last / 2 + self.exposure_s / 2,
-               "last_row_end": last + self.exposure_s}[self.timestamp_ref]
-        return k * lt - off
+        return row_start_at(np.arange(self.height_px), self.height_px, lt, self.exposure_s,
+                            self.readout_direction == "top_to_bottom", self.timestamp_ref)
 
 
-_CHOICES = {"shutter_mode": ("rolling", "global"),
-            "line_time_convention": ("T/H", "T/(H-1)"),
-            "readout_direction": ("top_to_bottom", "bottom_to_top"),
-            "timestamp_ref": ("first_row_start", "mean_row_mid", "last_row_end")}
+_CHOICES = {"shutter_mode": SHUTTER_MODES,
+            "line_time_convention": LINE_TIME_CONVENTIONS,
+            "readout_direction": READOUT_DIRECTIONS,
+            "timestamp_ref": TIMESTAMP_REFS}
 _FROM_WINDOW = ("width_px", "height_px")
 
 

@@ -28,27 +28,34 @@ def line_time_s(shutter: ShutterConfig, height_px: int) -> float:
     return shutter.readout_s / n
 
 
+def row_start_at(row, height_px: int, line_time_s, exposure_s, top_to_bottom, timestamp_ref):
+    """Exposure start of image row(s) relative to the frame timestamp, seconds; the one formula
+    behind the config's timing, a frame header's and a diagnosed model's.
+
+    row: image row index, 0 = top, possibly fractional (continuous v - 0.5); arrays broadcast,
+    timestamp_ref may be an array of names (one per frame). line_time_s is 0 for a global shutter.
+    """
+    row = np.asarray(row, dtype=np.float64)
+    k = np.where(top_to_bottom, row, height_px - 1 - row)            # readout order index
+    last_start = (height_px - 1) * np.asarray(line_time_s, dtype=np.float64)
+    ref = np.asarray(timestamp_ref)
+    offset = np.select([ref == "first_row_start", ref == "mean_row_mid", ref == "last_row_end"],
+                       [0.0 * last_start, last_start / 2 + np.asarray(exposure_s) / 2,
+                        last_start + exposure_s], np.nan)
+    return k * line_time_s - offset
+
+
 def readout_index(shutter: ShutterConfig, height_px: int) -> np.ndarray:
     """k for each image row i, shape (H,)."""
     i = np.arange(height_px)
     return i if shutter.direction == "top_to_bottom" else height_px - 1 - i
 
 
-def ref_offset_s(shutter: ShutterConfig, height_px: int) -> float:
-    """Start of readout (k = 0) relative to the frame timestamp is -ref_offset_s."""
-    lt = line_time_s(shutter, height_px)
-    last_start = (height_px - 1) * lt
-    if shutter.timestamp_ref == "first_row_start":
-        return 0.0
-    if shutter.timestamp_ref == "mean_row_mid":
-        return last_start / 2.0 + shutter.exposure_s / 2.0
-    return last_start + shutter.exposure_s  # last_row_end
-
-
 def exact_row_start_s(shutter: ShutterConfig, height_px: int) -> np.ndarray:
     """Exposure start of each image row relative to the frame timestamp, seconds, shape (H,)."""
-    k = readout_index(shutter, height_px).astype(np.float64)
-    return k * line_time_s(shutter, height_px) - ref_offset_s(shutter, height_px)
+    return row_start_at(np.arange(height_px), height_px, line_time_s(shutter, height_px),
+                        shutter.exposure_s, shutter.direction == "top_to_bottom",
+                        shutter.timestamp_ref)
 
 
 def rendered_row_start_s(shutter: ShutterConfig, height_px: int) -> np.ndarray:
