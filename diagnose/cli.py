@@ -111,7 +111,10 @@ def verdict(prob, sel, ev0, ev1) -> dict:
     out = {"model_fails": bool(fails), "chi2_dof_before": ev0["chi2"] / len(ev0["r"]),
            "chi2_dof_after": ev1["chi2"] / dof, "excess_explained": float(explained),
            "attributed": [], "unexplained": None}
-    if sel["chosen"] and ev1["chi2"] / dof < 2.0 and explained > 0.8:
+    # An effect chosen by the selection passed the significance tests (fit.worth_adding); on data
+    # the model already fits within the declared noise overall (a subtle effect, e.g. vignetting
+    # against a 3 % flux floor) that is enough, otherwise it must explain most of the excess.
+    if sel["chosen"] and ev1["chi2"] / dof < 2.0 and (explained > 0.8 or not fails):
         out["attributed"] = [f.name for f in sel["chosen"]]
     if fails and not out["attributed"]:
         st = structure(prob, ev1)[:3]
@@ -161,15 +164,19 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
                "outliers_3sigma": int((np.abs(ev0["uv"]) > 3).sum()),
                "chi2_dof": ev0["chi2"] / len(ev0["r"]),
                "chi2_dof_by_block": {b: float((ev0[b] ** 2).mean()) for b in prob.noise.blocks},
-               "pos_rms_m": steps[0]["pos_rms_m"], "pos_worst_m": float(e_norm.max()), "verdict": v}
+               "pos_rms_m": steps[0]["pos_rms_m"], "pos_worst_m": float(e_norm.max()), "verdict": v,
+               "notes": list(obs.notes)}
     rt, lt = ranking_text(sel), ladder_text(steps)
     pred_imgs = {}
-    if images > 0:
+    if images > 0 and not obs.renderable:
+        summary["image_prediction"] = ("not rendered: the truth is a sampled reference "
+                                       "(truth.csv), not a scene the renderer can replay")
+    elif images > 0:
         try:
             pred_imgs = render_predictions(obs, base + additions, [obs.frame_id[i] for i in worst[:images]])
         except Exception as e:  # the image-level view is optional (no renderer, real data)
             summary["image_prediction"] = f"not rendered: {type(e).__name__}: {e}"
-    files = report.plots(out, prob, ev0, ctx, worst)
+    files = report.plots(out, prob, ev0, ctx, worst, ev_final=prob.evaluate(base + additions))
     files += report.crops(out, prob, ev0, worst[:max(images, 1)], pred_imgs)
     per_frame = [{"frame_id": str(obs.frame_id[i]), **{k: float(c[i]) for k, c in ctx.items()},
                   "residual_px": (obs.uv[i] - ev0["pred"]["uv"][i]).tolist(),
@@ -182,6 +189,8 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
     report.write_html(out, result, rt, lt, files)
     if not quiet:
         print(f"dataset {dataset}: {obs.n} frames ({len(obs.dropped)} dropped); model {model['name']}")
+        for note in obs.notes:
+            print(f"note: {note}")
         print(f"centroid RMS {summary['centroid_rms_px']:.3f} px, worst {summary['centroid_worst_px']:.3f} px "
               f"({summary['worst_frame']}), chi2/dof {summary['chi2_dof']:.2f}, position RMS "
               f"{100 * summary['pos_rms_m']:.2f} cm")

@@ -1,7 +1,8 @@
 """Measurements of a dataset: every frame's lamp detection (estimate.detect) with its context.
 
 Per usable frame: both lamps' intensity-weighted centroids (u, v) px, flux, per-axis second
-moments (px^2) of the background-subtracted blob, the declared row timing from the header,
+moments (px^2) of the background-subtracted blob, photon-transfer points (pixel spread in the
+lamps' flat interiors and the dark background: what sensor noise changes), the declared row timing from the header,
 the logs, and the truth (continuous trajectories from truth.json, the nominal config from
 dataset.json without its render-side effects - those are what diagnose must find).
 """
@@ -42,11 +43,17 @@ class Observations:
     var_uv: np.ndarray            # (N, 2, 2) centroid variance factors (estimate.detect)
     noise: np.ndarray             # (N,) frame background noise (radiance units)
     rows: list                    # per frame, per lamp (rows, weights)
+    ptc_level: np.ndarray         # (N, 3) photon transfer [left, right interior, background]:
+    ptc_sd: np.ndarray            #   mean level and one pixel's sd (radiance units, nan if
+    ptc_n: np.ndarray             #   too few pairs) from ptc_n adjacent pixel pairs
     cfg: object                   # nominal scenes.config.DatasetConfig (no effects)
     tracks: list                  # truth.json tracks
     lamp_offsets: np.ndarray      # (2, 3) target frame, m
     R_true: np.ndarray            # (3, 3) truth.json R_world_cam
     radiance: float               # lamp radiance in the detection channel
+    # The nominal scene came from dataset.json with the trajectories of truth.json: the model's
+    # prediction can be rendered frame by frame (not for a measured reference in truth.csv).
+    renderable: bool = True
     notes: list = field(default_factory=list)
     dropped: dict = field(default_factory=dict)
 
@@ -68,6 +75,111 @@ def _moments(img, blob, bg, grow=3):
     return ((p.sum(0) * (cu - mu) ** 2).sum() / s, (p.sum(1) * (cv - mv) ** 2).sum() / s)
 
 
+def _pair_spread(img, mask):
+    """(mean level, sd of one pixel, pairs) from horizontally adjacent pixel pairs both in mask:
+    var(a - b) / 2 is one pixel's variance where both share a mean (same row: same exposure
+    window, so flicker stripes cancel)."""
+    both = mask[:, 1:] & mask[:, :-1]
+    n = int(both.sum())
+    if n < PTC_MIN_PAIRS:
+        return np.nan, np.nan, n
+    a = img[:, 1:][both].astype(np.float64)
+    b = img[:, :-1][both].astype(np.float64)
+    return float((a + b).mean() / 2), float(np.sqrt(((a - b) ** 2).mean() / 2)), n
+
+
+PTC_MIN_PAIRS = 4
+
+
+def photon_transfer(img, det, bg, lamps) -> tuple[list, list, list]:
+    """Photon-transfer points of one frame, [left lamp, right lamp, background]: each lamp's
+    flat interior (pixels wholly inside the disk after blur: radius from the measured lamp
+    separation, blur from the measured second moments beyond a sharp disk's r^2/4 + 1/12) and
+    the dark background (outside grown lamp boxes, below 5 % of the dimmer lamp's peak)."""
+    H, W = img.shape
+    r = abs(det.right.u - det.left.u) * lamps.diameter_m / 2 / lamps.separation_m
+    pts = []
+    bgmask = np.ones((H, W), dtype=bool)
+    for b in (det.left, det.right):
+        mu, mv = _moments(img, b, bg)
+        blur = np.sqrt(max(mu - r * r / 4 - 1 / 12, mv - r * r / 4 - 1 / 12, 0.0))
+        ri = max(r - 0.75 - 2 * blur, 0.0)
+        x0, y0, w, h = b.bbox
+        X0, Y0 = max(0, x0), max(0, y0)
+        vv, uu = np.mgrid[Y0:min(H, y0 + h), X0:min(W, x0 + w)] + 0.5
+        pts.append(_pair_spread(img[Y0:Y0 + vv.shape[0], X0:X0 + vv.shape[1]],
+                                (uu - b.u) ** 2 + (vv - b.v) ** 2 < ri * ri))
+        g = int(max(4, 2 * r))
+        bgmask[max(0, y0 - g):y0 + h + g, max(0, x0 - g):x0 + w + g] = False
+    bgmask &= img < bg + 0.05 * min(det.left.peak, det.right.peak)
+    pts.append(_pair_spread(img, bgmask))
+    return [p[0] for p in pts], [p[1] for p in pts], [p[2] for p in pts]
+
+
+def _fit_motion(t, x, v):
+    """x(t) = x0 + v0 t + a t^2 / 2 by least squares on positions (m) and speeds (m/s) together;
+    a constant speed when the samples cannot resolve an acceleration."""
+    A = np.concatenate([np.stack([np.ones_like(t), t, t * t / 2], 1),
+                        np.stack([np.zeros_like(t), np.ones_like(t), t], 1)])
+    b = np.concatenate([x, v])
+    if len(t) < 3:
+        A, b = A[:, :2], b
+    c = np.linalg.lstsq(A, b, rcond=None)[0]
+    x0, v0, a = (c[0], c[1], c[2] if len(c) > 2 else 0.0)
+    return {"start_x_m": float(x0), "speed_mps": float(v0), "accel_mps2": float(a)}, \
+        float(np.sqrt(((x0 + v0 * t + a * t * t / 2 - x) ** 2).mean()))
+
+
+def truth_from_samples(ds, ids, cfgd) -> tuple[dict, dict, str]:
+    """Continuous truth from truth.csv's per-frame samples (what a reference system on real
+    vehicles gives): per track, ego and target x(t) fitted as constant-acceleration motions,
+    lateral positions, the camera mount and the lamp offsets averaged. The nominal config is
+    dataset.json's, or the paper preset with the dataset's lamps. Returns (truth.json-like dict,
+    config dict, a note saying what was done)."""
+    from scenes.presets import preset
+    T = ds.truth
+    wanted = set(ids)
+    rows = [i for i, f in enumerate(T["frame_id"]) if f in wanted]
+    if not rows:
+        raise DatasetError(f"{ds.root / 'truth.csv'}: no row for any frame in frames/")
+    col = lambda k: np.asarray(T[k], dtype=float)[rows]
+    t, track = col("t_true_s"), np.asarray(T["track"])[rows]
+    ego_p = np.stack([col("ego_x_m"), col("ego_y_m"), np.zeros(len(rows))], 1)
+    tgt_p = np.stack([col("target_x_m"), col("target_y_m"), np.zeros(len(rows))], 1)
+    cam = np.stack([col("cam_x_m"), col("cam_y_m"), col("cam_z_m")], 1)
+    lamps = np.stack([np.stack([col(f"lamp_{s}_x_m"), col(f"lamp_{s}_y_m"), col(f"lamp_{s}_z_m")], 1)
+                      for s in ("left", "right")], 1)
+    mount = (cam - ego_p).mean(0)
+    offsets = (lamps - tgt_p[:, None]).mean(0)
+    tracks, worst = [], 0.0
+    n_tracks = int(track.max()) + 1
+    for k in range(n_tracks):
+        sel = track == k
+        if not sel.any():
+            tracks.append({"ego": {}, "target": {}, "t0_s": 0.0, "n_frames": 0})
+            continue
+        ego, r_e = _fit_motion(t[sel], ego_p[sel, 0], col("ego_speed_mps")[sel])
+        tgt, r_t = _fit_motion(t[sel], tgt_p[sel, 0], col("target_speed_mps")[sel])
+        ego["lateral_m"] = float(ego_p[sel, 1].mean())
+        tgt["lateral_m"] = float(tgt_p[sel, 1].mean())
+        worst = max(worst, r_e, r_t)
+        tracks.append({"ego": ego, "target": tgt, "t0_s": float(t[sel].min()), "n_frames": int(sel.sum())})
+    if cfgd:
+        cfgd = dict(cfgd, effects=[])
+        origin = "dataset.json's config"
+    else:
+        cfgd = preset("paper")
+        cfgd["lamps"] = {**cfgd["lamps"], **{k: v for k, v in ds.lamps.items() if k in cfgd["lamps"]}}
+        origin = "the paper preset with the dataset's lamps"
+    cfgd["camera"] = {**cfgd["camera"], "mount_forward_m": float(mount[0]),
+                      "mount_left_m": float(mount[1]), "mount_height_m": float(mount[2])}
+    tj = {"tracks": tracks, "lamp_offsets_target_m": offsets.tolist(), "R_world_cam": np.eye(3).tolist()}
+    note = (f"truth.json not found: trajectories fitted to truth.csv's {len(rows)} samples as "
+            f"constant-acceleration motions per track (worst position RMS residual {worst:.3g} m), "
+            f"camera mount and lamp offsets averaged; nominal scene from {origin}")
+    return tj, cfgd, note
+
+
 def load(root, frames: list | None = None) -> Observations:
     """Detect the lamps in every frame of a dataset (frames: restrict to these ids)."""
     from estimate.detect import detect_lamps
@@ -75,27 +187,35 @@ def load(root, frames: list | None = None) -> Observations:
     root = Path(root)
     ds = open_dataset(root)
     notes = list(ds.notes)
+    ids = [f for f in ds.frame_paths if frames is None or f in frames]
     cfgd = ds.info.get("config")
-    if not cfgd:
-        raise DatasetError(f"{root}: dataset.json has no 'config': diagnose needs the nominal scene "
-                           "(tracks, camera mount, lamps) to predict the frames")
-    cfgd = dict(cfgd, effects=[])
+    tj_path = root / "truth.json"
+    if tj_path.is_file():
+        if not cfgd:
+            raise DatasetError(f"{root}: dataset.json has no 'config' beside truth.json: the "
+                               "trajectories need the nominal scene (camera mount, lamps)")
+        try:
+            tj = json.loads(tj_path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise DatasetError(f"{tj_path}: not valid JSON ({e})") from None
+        cfgd = dict(cfgd, effects=[])
+        renderable = True
+    elif ds.truth is not None:
+        # A measured reference (e.g. RTK GNSS on both vehicles) sampled once per frame.
+        tj, cfgd, note = truth_from_samples(ds, ids, cfgd)
+        notes.append(note)
+        renderable = False
+    else:
+        raise DatasetError(f"{root}: neither truth.json nor truth.csv; diagnose predicts what the "
+                           "camera should see from a ground truth (a real camera's reference "
+                           "trajectory goes in truth.csv, docs/dataset-layout.md). Without one, "
+                           "run `v2v evaluate` (positions are estimated, not scored)")
     import warnings
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")   # the render already warned about a readout overrun
         cfg = load_config(cfgd)
-    tj_path = root / "truth.json"
-    if not tj_path.is_file():
-        raise DatasetError(f"{tj_path}: not found; diagnose predicts what the camera should see "
-                           "from the ground truth (truth.json, truth.csv). Without it, run "
-                           "`v2v evaluate` (positions are estimated, not scored)")
-    try:
-        tj = json.loads(tj_path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise DatasetError(f"{tj_path}: not valid JSON ({e})") from None
-    ids = [f for f in ds.frame_paths if frames is None or f in frames]
     rec = {k: [] for k in ("fid", "track", "t", "v", "att", "K", "lt", "ro", "down", "ref", "exp",
-                           "uv", "flux", "m2", "var", "noise", "rows")}
+                           "uv", "flux", "m2", "var", "noise", "rows", "ptc_level", "ptc_sd", "ptc_n")}
     dropped = {}
     W = H = None
     for fid in ids:
@@ -132,6 +252,10 @@ def load(root, frames: list | None = None) -> Observations:
         rec["var"].append([[b.var_u, b.var_v] for b in bl])
         rec["noise"].append(det.noise)
         rec["rows"].append([(b.rows, b.row_w) for b in bl])
+        lvl, sd, npair = photon_transfer(fr.signal, det, det.background, cfg.lamps)
+        rec["ptc_level"].append(lvl)
+        rec["ptc_sd"].append(sd)
+        rec["ptc_n"].append(npair)
     if not rec["fid"]:
         raise DatasetError(f"{root}: no usable frame ({len(dropped)} dropped: "
                            f"{next(iter(dropped.values()), '')})")
@@ -141,6 +265,6 @@ def load(root, frames: list | None = None) -> Observations:
         v_meas_mps=a("v"), att_deg=a("att"), K=a("K"), W=W, H=H, line_time_s=a("lt"),
         readout_s=a("ro"), down=a("down", bool), ts_ref=a("ref", int), exposure_s=a("exp"),
         uv=a("uv"), flux=a("flux"), m2=a("m2"), var_uv=a("var"), noise=a("noise"),
-        rows=rec["rows"], cfg=cfg, tracks=tj["tracks"],
+        rows=rec["rows"], ptc_level=a("ptc_level"), ptc_sd=a("ptc_sd"), ptc_n=a("ptc_n", int), cfg=cfg, tracks=tj["tracks"],
         lamp_offsets=np.asarray(tj["lamp_offsets_target_m"]), R_true=np.asarray(tj["R_world_cam"]),
-        radiance=float(cfg.lamps.radiance_rgb[0]), notes=notes, dropped=dropped)
+        radiance=float(cfg.lamps.radiance_rgb[0]), renderable=renderable, notes=notes, dropped=dropped)

@@ -4,7 +4,9 @@ Residual vector (each block divided by its declared noise, so chi^2 ~ dof for a 
   uv    centroid u, v of both lamps, px;   sigma^2 = floor_px^2 + noise^2 * var (estimate.detect)
   pos   estimator position error, m;       sigma = the uv sigma propagated through the solver
   size  sqrt(second moment) per axis, px;  sigma = size_floor_px
-  flux  log(measured / predicted flux);    sigma = flux_floor
+  flux  log(measured / predicted flux), the common scale profiled out;  sigma = flux_floor
+  pixel_sd  photon transfer: one pixel's sd in the lamps' flat interiors and the background,
+        radiance;                          sigma = sd / sqrt(2 pairs) (+) floor (+) 10 % of sd
 Floors calibrated on clean 360x240 renders (64 spp): centroid RMS 0.013-0.018 px, size 0.01 px,
 flux 1 % (diagnose/README in docs/diagnose.md). Significance of a candidate: chi^2 test (scaled by chi^2/dof when above 1) of its
 chi^2 reduction, calibrated by refitting it on noise-only simulations (the model's own
@@ -30,7 +32,14 @@ class Noise:
     floor_px: float = 0.02
     size_floor_px: float = 0.035
     flux_floor: float = 0.03
-    blocks: tuple = ("uv", "pos", "size", "flux")
+    # One pixel's spread, as a fraction of the lamp radiance: a noise-free render's flat lamp
+    # interior and dark background spread by < 1e-4 (glow gradients); 3e-4 leaves room for them.
+    pixel_sd_floor: float = 3e-4
+    # ... and relative to the spread itself: what else spreads the pixels of a "flat" interior
+    # (edge pixels a 2-4 px lamp lets in; a renderer's sampling of a flickering lamp, whose
+    # 64 time samples per pixel land on and off the pulses) is known to about 10 %.
+    pixel_sd_rel: float = 0.1
+    blocks: tuple = ("uv", "pos", "size", "flux", "pixel_sd")
 
 
 def make_effect(name, values):
@@ -68,10 +77,33 @@ class Problem:
                "uv": (obs.uv - pr["uv"]) / self.sig_uv,
                "pos": (est["err"] - self.pos_offset) / self.sig_pos,
                "size": (np.sqrt(obs.m2) - pr["size"]) / self.noise.size_floor_px,
-               "flux": np.log(np.maximum(obs.flux, 1e-30) / pr["flux"]) / self.noise.flux_floor}
+               "flux": self._flux_residual(obs.flux, pr["flux"]) / self.noise.flux_floor}
+        out["pixel_sd"] = self._pixel_sd_residual(obs, pr["pixel_sd"])
         out["r"] = np.concatenate([out[b].ravel() for b in self.noise.blocks])
         out["chi2"] = float(out["r"] @ out["r"])
         return out
+
+    @staticmethod
+    def _flux_residual(measured, predicted):
+        """log(measured / predicted flux) with the dataset's common log scale profiled out: no
+        model knows a lamp's brightness in a camera's units (radiance x exposure x gain, DN for a
+        real camera) to a percent, only how it changes from lamp to lamp and frame to frame."""
+        lf = np.log(np.maximum(measured, 1e-30) / predicted)
+        return lf - lf.mean()
+
+    def _pixel_sd_sigma(self, obs, sd_pred):
+        """sigma of a measured pixel sd: from n pairs (sd / sqrt(2 n)), the floor and the
+        relative uncertainty of what the spread measures."""
+        floor = self.noise.pixel_sd_floor * obs.radiance
+        sd = np.maximum(np.nan_to_num(obs.ptc_sd), sd_pred)
+        return np.sqrt(floor**2 + sd_pred**2 / (2.0 * np.maximum(obs.ptc_n, 1))
+                       + (self.noise.pixel_sd_rel * sd) ** 2)
+
+    def _pixel_sd_residual(self, obs, sd_pred):
+        """Photon transfer: measured minus predicted pixel sd; 0 where too few pairs."""
+        ok = np.isfinite(obs.ptc_sd)
+        r = (np.where(ok, obs.ptc_sd, 0.0) - sd_pred) / self._pixel_sd_sigma(obs, sd_pred)
+        return np.where(ok, r, 0.0)
 
     def with_obs(self, obs):
         q = copy.copy(self)
@@ -136,14 +168,15 @@ def _pwm_grid_starts(prob, base, names, fixed, proto, n_best: int = 2) -> list:
     fm, pr = ev["fm"], ev["pred"]
     obs = prob.obs
     r_px = obs.K[:, 0, None] * obs.cfg.lamps.diameter_m / 2 / pr["depth"]
-    resid = np.log(np.maximum(obs.flux, 1e-30) / pr["flux"])
+    resid = prob._flux_residual(obs.flux, pr["flux"])
     i_f, i_d, i_p = (names.index(k) for k in ("freq_hz", "duty", "phase_cycles"))
     cands = []
     phases = (np.arange(8) / 8.0)[:, None, None, None]    # all phases at once, by broadcasting
     for f in np.geomspace(50.0, 5000.0, 240):
         fmx = dataclasses.replace(fm, pwm=(f, proto["duty"], phases))
         g = P.pwm_flux_gain(obs, fmx, pr["uv"][..., 1], r_px)[0]       # (8, N, 2)
-        d = resid - np.log(np.maximum(g, 1e-6))
+        lg = np.log(np.maximum(g, 1e-6))
+        d = resid - (lg - lg.mean(axis=(1, 2), keepdims=True))
         for ph, chi2 in zip(phases.ravel(), (d * d).sum(axis=(1, 2))):
             x = np.zeros(len(names))
             x[i_f], x[i_d], x[i_p] = f, proto["duty"], ph
@@ -160,7 +193,8 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None) -> 
     null = proto.null()
     lo = np.array([next(p.lo for p in cls.params if p.name == n) for n in names])
     hi = np.array([next(p.hi for p in cls.params if p.name == n) for n in names])
-    x0 = np.array([(start or null)[n] for n in names], dtype=float)
+    first = start or (proto.values if proto.fit_from_default else null)
+    x0 = np.array([first[n] for n in names], dtype=float)
     x0 = np.clip(x0, lo, hi)
     fixed = {n: null[n] for n in null}
     r0 = prob.evaluate(list(base))
@@ -176,11 +210,21 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None) -> 
         starts += [np.clip(x0 + np.array([0.05, ph]), lo, hi) for ph in (-2.0, 1.0)]
     if name == "led_pwm" and start is None:
         starts = _pwm_grid_starts(prob, base, names, fixed, proto)   # the null (f = 0) is flat
+    if proto.fit_choices:
+        # A discrete fault (e.g. a reversed readout): score each allowed value, no slope to follow.
+        import itertools
+        from ._numeric import LSQ
+        grid = itertools.product(*(proto.fit_choices[n] for n in names))
+        for xs in (np.array(g, dtype=float) for g in grid):
+            f = fun(xs)
+            if best is None or 0.5 * f @ f < best.cost:
+                best = LSQ(x=xs, fun=f, jac=np.zeros((f.size, len(names))), cost=0.5 * float(f @ f))
+        starts = []
     for xs in starts:
         sol = least_squares(fun, xs, lo, hi, span / 1000.0)
         if best is None or sol.cost < best.cost:
             best = sol
-    if start is None and np.allclose(best.x, x0):
+    if start is None and not proto.fit_choices and np.allclose(best.x, x0):
         # Stuck where the residual is flat (e.g. a blur enters as sigma^2: zero slope at the
         # null): try again from the effect's realistic default magnitude.
         default = np.clip([next(p.default for p in cls.params if p.name == n) for n in names], lo, hi)
@@ -201,7 +245,11 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None) -> 
         corr = cov / np.outer(d, d)
     except np.linalg.LinAlgError:
         err, corr = np.full(k, np.inf), np.eye(k)
+    if proto.fit_choices:
+        err = np.zeros(k)       # chosen among values, not estimated: no standard error
     for i, nm in enumerate(names):
+        if proto.fit_choices:
+            break
         if not np.isfinite(err[i]) or err[i] > 0.25 * span[i] or np.linalg.norm(J[:, i]) == 0:
             flags.append(f"undetermined: {nm}")
         for j in range(i + 1, k):
@@ -231,6 +279,8 @@ def simulate_null(prob: Problem, base, rng) -> Problem:
     o.uv = pr["uv"] + rng.normal(size=pr["uv"].shape) * prob.sig_uv
     o.m2 = (pr["size"] + rng.normal(size=pr["size"].shape) * prob.noise.size_floor_px) ** 2
     o.flux = pr["flux"] * np.exp(rng.normal(size=pr["flux"].shape) * prob.noise.flux_floor)
+    o.ptc_sd = np.where(np.isfinite(o.ptc_sd), pr["pixel_sd"] + rng.normal(size=o.ptc_sd.shape)
+                        * prob._pixel_sd_sigma(o, pr["pixel_sd"]), np.nan)
     q = prob.with_obs(o)
     # Model-consistent logs: the estimator's error on the noise-free prediction is not noise.
     q.pos_offset = P.estimate(prob.obs, ev["fm"], pr["uv"])["err"]
@@ -291,6 +341,24 @@ def significant(fr: FitResult) -> bool:
     return fr.p_cal < SIGNIFICANT_P and fr.dbic > MIN_DBIC and fr.dchi2 > 0.05 * fr.chi2_0
 
 
+# On data the model already fits within the declared noise, an effect must also matter: at least
+# one fitted parameter at this share of its realistic default magnitude (a lens k1 of -0.0006
+# against -0.05 is statistics, not a lens).
+PRACTICAL_SHARE = 0.1
+
+
+def practically_significant(fr: FitResult) -> bool:
+    defaults = {p.name: p.default for p in load_library()[fr.name].params}
+    return any(abs(v) >= PRACTICAL_SHARE * abs(defaults[k])
+               for k, v in fr.values.items() if defaults.get(k, 0.0) != 0.0)
+
+
+def worth_adding(fr: FitResult) -> bool:
+    """Significant, and where the model was already consistent with the noise, large enough."""
+    consistent = fr.chi2_0 / max(fr.n, 1) < CONSISTENT_CHI2_DOF
+    return significant(fr) and (not consistent or practically_significant(fr))
+
+
 def select(prob: Problem, base, max_effects: int = 3, n_null: int = 4) -> dict:
     """Forward selection: add the best significant effect, re-rank the rest, until none is."""
     chosen, steps = [], []
@@ -298,7 +366,7 @@ def select(prob: Problem, base, max_effects: int = 3, n_null: int = 4) -> dict:
     table = first
     cur = list(base)
     for _ in range(max_effects):
-        if not table or not significant(table[0]):
+        if not table or not worth_adding(table[0]):
             break
         best = table[0]
         chosen.append(best)

@@ -7,7 +7,8 @@ FrameModel (what the estimator believes about every frame) before:
   believed clock, row timing, camera attitude and lens: each lamp is projected at the
   mid-exposure instant of the row it lands on (fixed-point iteration, 4 passes), then distorted
   (Brown); lamp sizes (per-axis second moments: disk r^2/4 + pixel 1/12 + PSF + motion smear)
-  and flux (radiance x disk area in px x vignetting gain);
+  and flux (radiance x disk area in px x vignetting gain); the pixel spread at the measured
+  photon-transfer levels (sensor noise);
 * estimate: the paper's per-frame linear collinearity solve (estimate.solver, batched here with
   the same equations) of the measured, undistorted centroids, rolling-shutter compensated with
   v_rel = v_target (truth, as the target would broadcast it) - v_ego (speedometer through the
@@ -49,8 +50,11 @@ class FrameModel:
     target_accel_mps2: float = 0.0
     psf_var_px2: float = 0.0
     vignette_falloff: float = 0.0
+    readout_reversed: float = 0.0  # weight of the opposite readout order (0 = as declared)
     pwm: tuple | None = None
     pitch_fn: list = field(default_factory=list)   # callables t -> extra pitch, deg
+    # (true level, exposure s) -> a stored pixel's (mean, sd), radiance; None: noise-free.
+    pixel_stats: object = None
 
 
 def frame_model(obs: Observations, effects=()) -> FrameModel:
@@ -69,8 +73,11 @@ def row_start(obs: Observations, fm: FrameModel, v_px) -> np.ndarray:
     v = np.asarray(v_px, dtype=float)
     ex = (slice(None),) + (None,) * (v.ndim - 1)
     # The model's line time; the timestamp reference is placed with the declared exposure.
-    return row_start_at(v - 0.5, obs.H, fm.line_time_s[ex], obs.exposure_s[ex], obs.down[ex],
-                        np.asarray(TIMESTAMP_REFS)[obs.ts_ref][ex])
+    args = (v - 0.5, obs.H, fm.line_time_s[ex], obs.exposure_s[ex])
+    ref = np.asarray(TIMESTAMP_REFS)[obs.ts_ref][ex]
+    t = row_start_at(*args, obs.down[ex], ref)
+    w = fm.readout_reversed
+    return t if w == 0 else (1 - w) * t + w * row_start_at(*args, ~obs.down[ex], ref)
 
 
 def _traj(obs, kind):
@@ -169,7 +176,23 @@ def predict(obs: Observations, fm: FrameModel) -> dict:
         lt = row_start(obs, fm, uv[..., 1] + 1.0) - row_start(obs, fm, uv[..., 1])
         uv_t, _ = _project(obs, fm, t_lamp + pwm_dv * lt + pwm_dt)
         uv = np.stack([uv_t[..., 0], uv[..., 1] + pwm_dv], -1)
-    return {"uv": uv, "depth": z, "size": np.sqrt(m2), "flux": flux, "t_lamp": t_lamp}
+    ptc = pixel_spread(obs, fm)
+    return {"uv": uv, "depth": z, "size": np.sqrt(m2), "flux": flux, "t_lamp": t_lamp,
+            "pixel_sd": ptc}
+
+
+def pixel_spread(obs: Observations, fm: FrameModel, n_iter: int = 4) -> np.ndarray:
+    """Predicted sd of one pixel (radiance) at each photon-transfer point (N, 3). The true level
+    is the one whose expected stored mean is the measured mean: near black, clipping at 0 lifts
+    the mean of the stored values (a read-noise-only background reads above 0)."""
+    if fm.pixel_stats is None:
+        return np.zeros_like(obs.ptc_level)
+    measured = np.nan_to_num(obs.ptc_level)
+    exp = fm.exposure_s[:, None]
+    level = measured.copy()
+    for _ in range(n_iter):
+        level = np.clip(level + measured - fm.pixel_stats(level, exp)[0], 0, None)
+    return fm.pixel_stats(level, exp)[1]
 
 
 def pwm_flux_gain(obs: Observations, fm: FrameModel, v_px, r_px, n_sub: int = 9):

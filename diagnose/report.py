@@ -18,7 +18,9 @@ def _save(fig, path: Path):
     plt.close(fig)
 
 
-def plots(out: Path, prob, ev, ctx, worst) -> list[str]:
+def plots(out: Path, prob, ev, ctx, worst, ev_final=None) -> list[str]:
+    """ev: the model's evaluation (residual plots); ev_final: with the chosen effects added
+    (its photon-transfer curve is drawn when it has one)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -49,6 +51,7 @@ def plots(out: Path, prob, ev, ctx, worst) -> list[str]:
     fig.tight_layout()
     _save(fig, out / "histogram.png")
     files.append("histogram.png")
+    files += _flux_and_noise(out, prob, ev, plt, ev_final or ev)
     fig, ax = plt.subplots(figsize=(5, 3.5))
     e = np.linalg.norm(ev["est"]["err"], axis=1)
     ax.plot(ctx["distance_m"], e * 100, "o", ms=4)
@@ -58,6 +61,42 @@ def plots(out: Path, prob, ev, ctx, worst) -> list[str]:
     _save(fig, out / "position_error.png")
     files.append("position_error.png")
     return files
+
+
+def _flux_and_noise(out: Path, prob, ev, plt, ev_final) -> list[str]:
+    """What the centroids do not show: the lamps' flux residual against the distance from the
+    principal point (vignetting falls off with it, flicker scatters it) and against the row, and
+    the photon-transfer curve (pixel spread against level: sensor noise)."""
+    obs = prob.obs
+    fig, axs = plt.subplots(1, 3, figsize=(13, 3.6))
+    r_rel = np.hypot(obs.uv[..., 0] - obs.K[:, 2, None], obs.uv[..., 1] - obs.K[:, 3, None]) / \
+        np.hypot(obs.W / 2, obs.H / 2)
+    fr = ev["flux"] * prob.noise.flux_floor              # log(measured / predicted), scale removed
+    for l, c in ((0, "C0"), (1, "C3")):
+        axs[0].plot(r_rel[:, l] ** 2, 100 * fr[:, l], ".", color=c, ms=4)
+        axs[1].plot(obs.uv[:, l, 1], 100 * fr[:, l], ".", color=c, ms=4)
+    for ax, xl in ((axs[0], "(r / r_corner)^2 of the lamp"), (axs[1], "image row v, px")):
+        ax.axhspan(-200 * prob.noise.flux_floor, 200 * prob.noise.flux_floor, color="0.85", zorder=0)
+        ax.set_xlabel(xl, fontsize=8)
+        ax.set_ylabel("flux residual, % (common scale removed)", fontsize=8)
+    ok = np.isfinite(obs.ptc_sd) & (np.nan_to_num(obs.ptc_level) > 0) & (np.nan_to_num(obs.ptc_sd) > 0)
+    if not ok.any():
+        axs[2].text(0.5, 0.5, "no pixel spread measured\n(noise-free frames)", ha="center",
+                    transform=axs[2].transAxes)
+    axs[2].loglog(obs.ptc_level[ok], obs.ptc_sd[ok], "o", ms=4, label="measured (pixel pairs)")
+    for e, style, label in ((ev, "k-", "model"), (ev_final, "g--", "model + chosen effects")):
+        pred = e["pred"]["pixel_sd"]
+        if np.any(pred[ok] > 0):
+            o = np.argsort(obs.ptc_level[ok])
+            axs[2].loglog(obs.ptc_level[ok][o], pred[ok][o], style, label=label)
+    axs[2].set_xlabel("pixel level (lamp interiors, background)", fontsize=8)
+    axs[2].set_ylabel("pixel sd", fontsize=8)
+    axs[2].legend(fontsize=7)
+    axs[2].set_title("photon transfer", fontsize=9)
+    fig.suptitle("lamp flux and pixel noise; grey = +-2 sigma declared flux noise", fontsize=9)
+    fig.tight_layout()
+    _save(fig, out / "flux_and_noise.png")
+    return ["flux_and_noise.png"]
 
 
 def crops(out: Path, prob, ev, worst, predicted_images: dict) -> list[str]:
@@ -104,6 +143,9 @@ def _table(rows, cols):
 
 def _verdict(summary: dict) -> str:
     v = summary["verdict"]
+    if v["attributed"] and not v["model_fails"]:
+        return (f"The model is within the declared noise overall (chi2/dof {v['chi2_dof_before']:.2f}), "
+                f"but {', '.join(v['attributed'])} is significant and brings it to {v['chi2_dof_after']:.2f}.")
     if v["attributed"]:
         return (f"The model fails (chi2/dof {v['chi2_dof_before']:.2f}); adding "
                 f"{', '.join(v['attributed'])} brings it to {v['chi2_dof_after']:.2f}.")

@@ -19,12 +19,14 @@ Model-side hooks (identity by default), called by diagnose/ (diagnose.predict.Fr
                                           frame: clock (t_claim_s), row timing (line_time_s),
                                           exposure, camera attitude (pitch/roll/yaw_deg), ego
                                           speed (v_ego_mps), lens distortion, target motion,
-                                          PSF and vignetting of the prediction
-  fittable: bool                          False for effects the least-squares fit cannot score
-                                          (e.g. noise: it changes variances, not means)
+                                          PSF, vignetting, readout order and pixel noise
+                                          (pixel_stats) of the prediction
+  fittable: bool                          False for effects diagnose cannot score
   null() -> dict                          parameter values at which the model side is the
                                           identity (the fit starts there; default: all 0)
   fit_params: tuple[str, ...] | None      parameters diagnose fits (None: all)
+  fit_from_default: bool                  start the fit at the defaults (a singular null)
+  fit_choices: dict | None                name -> allowed values: scored one by one (faults)
 Model-side parameters are the same Param entries as the render side: what is rendered with
 params P is undone by the model side with the same P.
 """
@@ -105,6 +107,8 @@ class Effect:
     # Model side (diagnose/): identity unless overridden.
     fittable: bool = True
     fit_params: tuple | None = None
+    fit_from_default: bool = False      # start fits at the defaults, not at the null
+    fit_choices: dict | None = None     # name -> allowed values, for discrete faults
 
     def model(self, fm) -> None:
         return None

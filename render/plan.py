@@ -34,6 +34,14 @@ class FramePlan:
     def with_(self, **kw) -> "FramePlan":
         return replace(self, **kw)
 
+    def retimed(self, row_start_s: np.ndarray) -> "FramePlan":
+        """The same motion with rows exposed at other start times (s, rel. to t_true_s): each
+        row's camera pose moves along its rates by the change (first order in time)."""
+        dt = (row_start_s - self.row_start_s)[:, None]
+        return replace(self, row_start_s=row_start_s,
+                       cam_pos_target=self.cam_pos_target + self.cam_vel_target * dt,
+                       R_target_cam=self.R_target_cam + self.R_rate * dt[:, :, None])
+
 
 def frame_seed(dataset_seed: int, frame_id: str) -> int:
     """A 31-bit seed from the dataset seed and the frame id: independent of rendering order."""

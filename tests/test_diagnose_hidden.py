@@ -19,6 +19,8 @@ HIDDEN = {
     "clock_offset": {"offset_s": 0.005},
     "readout_time": {"readout_error_s": 0.005},
     "camera_attitude": {"pitch_error_deg": 0.5, "roll_error_deg": 0.0},
+    # rows read bottom to top while the header says top to bottom
+    "readout_direction": {"reversed": 1.0},
 }
 
 # Effects whose hidden-effect test checks the fit and the ladder but not "the error grew 3x":
@@ -31,6 +33,16 @@ HIDDEN_MILD = {
     "optical_blur": ({"sigma_px": 1.0, "defocus_px": 0.0}, None),
     # 0.05 deg at 12 Hz: about 0.3 px of pitch jitter at f = 350 px
     "camera_vibration": ({"amplitude_deg": 0.05, "freq_hz": 12.0, "phase_rad": 0.0}, 1.3),
+}
+
+# Effects seen in other conditions than BASE's, each rendered with a clean twin:
+# vignetting needs lamps away from the centre (lateral +-1.6 m at 10-16 m: r / r_corner to 0.4);
+# sensor noise is measured in the lamps' flat interiors, which 360 x 240 lamps (2-4 px) lack.
+HIDDEN_OWN = {
+    "vignetting": ({"falloff": 0.5}, ["sweep.ego_speeds_mps=[10,20]", "sweep.gaps_m=[10,16]",
+                                      "sweep.lateral_offsets_m=[-1.6,0,1.6]"]),
+    "sensor_noise": ({"electrons_per_radiance": 4800.0, "read_noise_e": 5.0},
+                     ["camera.width_px=720", "camera.height_px=480"]),
 }
 
 # 200 Hz at 50 % duty against 1 ms exposures: bright and dark bands across the lamps.
@@ -57,10 +69,10 @@ FOCAL = textwrap.dedent('''
 ''')
 
 
-def _render(root, name, effects):
+def _render(root, name, effects, extra=()):
     import warnings
     from render.dataset import render_dataset
-    sets = BASE + [f"effects={json.dumps(effects)}"]
+    sets = BASE + list(extra) + [f"effects={json.dumps(effects)}"]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         cfg = load_config(apply_overrides(preset("small"), sets))
@@ -88,7 +100,19 @@ def results(tmp_path_factory):
     for name, eff in sets.items():
         ds = _render(root, name, eff)
         out[name] = run(ds, "paper", root / f"report_{name}", n_null=2, images=0, quiet=True)
+    for name, (params, extra) in HIDDEN_OWN.items():
+        ds = _render(root, name, [{"name": name, "params": params}], extra)
+        out[name] = run(ds, "paper", root / f"report_{name}", n_null=2, images=0, quiet=True)
+        out[name]["clean_twin_pos_rms_m"] = _model_pos_rms(_render(root, f"clean_{name}", [], extra))
     return out
+
+
+def _model_pos_rms(ds):
+    """The paper model's position RMS (m) on a dataset, as the ladder's first step reports it."""
+    from diagnose.cli import ladder
+    from diagnose.data import load
+    from diagnose.fit import Problem
+    return ladder(Problem(load(ds)), [], [])[0]["pos_rms_m"]
 
 
 @pytest.mark.parametrize("effect", sorted(HIDDEN))
@@ -120,6 +144,26 @@ def test_more_hidden_effects_found_fitted_and_fixed(results, effect):
     if grows is not None:
         assert r["ladder"][0]["pos_rms_m"] > grows * clean     # the effect matters
     assert r["ladder"][-1]["pos_rms_m"] <= 1.5 * clean          # and adding it fixes it
+
+
+@pytest.mark.parametrize("effect", sorted(HIDDEN_OWN))
+def test_hidden_effects_in_their_own_conditions(results, effect):
+    # Neither moves the centroids: the position error does not grow, and adding them keeps it.
+    params, _ = HIDDEN_OWN[effect]
+    r = results[effect]
+    top = r["ranking"][0]
+    assert top["effect"] == effect, [(x["effect"], x["delta_bic"]) for x in r["ranking"][:3]]
+    main = next(iter(params))           # vignetting's falloff, the sensor's conversion gain
+    assert abs(top["values"][main] - params[main]) <= 0.2 * params[main], top["values"]
+    assert r["summary"]["verdict"]["attributed"] == [effect]
+    assert r["ladder"][-1]["pos_rms_m"] <= 1.5 * r["clean_twin_pos_rms_m"]
+
+
+def test_sensor_noise_read_noise_from_the_dark_background(results):
+    # The background's spread at black (read noise through a 5.9 e-/DN ADC, clipped at 0) pins
+    # the read noise once the lamps' shot noise has fixed the conversion gain.
+    top = results["sensor_noise"]["ranking"][0]
+    assert abs(top["values"]["read_noise_e"] - 5.0) <= 0.3 * 5.0, top["values"]
 
 
 def test_no_hidden_effect_nothing_flagged(results):
@@ -188,3 +232,41 @@ def test_led_pwm_flicker_is_found_from_the_lamps_flux(results):
     assert "led_pwm" in [c["effect"] for c in r["chosen"]]
     assert r["ladder"][1]["chi2_dof"] < 0.2 * r["ladder"][0]["chi2_dof"]
     assert r["ladder"][1]["pos_rms_m"] < r["ladder"][0]["pos_rms_m"]
+
+
+def test_real_camera_layout_with_a_sampled_reference(results, tmp_path):
+    # What a real recording brings: frames, logs and a reference trajectory sampled per frame
+    # (truth.csv, e.g. RTK GNSS), no truth.json and no scene config. The hidden speedometer
+    # error is still found and fitted from the samples' fitted trajectories.
+    import shutil
+    from pathlib import Path
+    from diagnose.cli import run
+    src = Path(results["speedometer"]["dataset"])
+    ds = tmp_path / "recorded"
+    shutil.copytree(src, ds)
+    (ds / "truth.json").unlink()
+    info = json.loads((ds / "dataset.json").read_text())
+    (ds / "dataset.json").write_text(json.dumps({"schema": info["schema"], "lamps": info["lamps"]}))
+    r = run(ds, "paper", tmp_path / "report", n_null=2, images=1, quiet=True)
+    notes = r["summary"]["notes"]
+    assert any("truth.json not found: trajectories fitted to truth.csv" in n for n in notes), notes
+    assert "not rendered" in r["summary"]["image_prediction"]
+    top = r["ranking"][0]
+    assert top["effect"] == "speedometer"
+    for k, true in HIDDEN["speedometer"].items():
+        assert abs(top["values"][k] - true) <= 0.2 * abs(true), (k, top["values"][k], true)
+    assert r["summary"]["verdict"]["attributed"] == ["speedometer"]
+    assert r["ladder"][-1]["pos_rms_m"] <= 1.5 * results["clean"]["ladder"][0]["pos_rms_m"]
+
+
+def test_no_truth_at_all_is_a_clear_error(results, tmp_path):
+    import shutil
+    from pathlib import Path
+    from diagnose.data import load
+    from frames.errors import DatasetError
+    ds = tmp_path / "bare"
+    shutil.copytree(Path(results["clean"]["dataset"]), ds)
+    (ds / "truth.json").unlink()
+    (ds / "truth.csv").unlink()
+    with pytest.raises(DatasetError, match="neither truth.json nor truth.csv"):
+        load(ds)

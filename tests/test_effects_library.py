@@ -12,7 +12,7 @@ LIB = load_library()
 def test_library_complete_and_documented():
     want = {"readout_time", "motion_blur", "lens_distortion", "led_pwm", "sensor_noise", "optical_blur",
             "vignetting", "speedometer", "target_acceleration", "camera_attitude", "camera_vibration",
-            "clock_offset"}
+            "clock_offset", "readout_direction"}
     assert want <= set(LIB)
     for n in want:
         c = LIB[n]
@@ -59,6 +59,35 @@ def test_noise_statistics():
     assert out.std() == pytest.approx(expect, rel=0.05)
     sat = e.image(np.full((10, 10, 3), 10.0, np.float32), SimpleNamespace(exposure_s=1e-3), rng)
     assert sat.max() <= 6000 / k + 1e-6
+
+
+@pytest.mark.parametrize("level", [0.0, 0.0005, 0.05, 1.0])
+def test_pixel_stats_model_matches_the_rendered_noise(level):
+    # diagnose's photon-transfer model against the render side's own noise, near black (read
+    # noise through the ADC, clipped at 0) and mid-range.
+    from types import SimpleNamespace
+    from effects.library.sensor_noise import pixel_stats
+    e = LIB["sensor_noise"]()
+    out = e.image(np.full((300, 300, 3), level, np.float32), SimpleNamespace(exposure_s=1e-3),
+                  np.random.default_rng(2))[..., 0]
+    mean, sd = pixel_stats(level, 1e-3, **e.values)
+    assert float(sd) == pytest.approx(out.std(), rel=0.05, abs=2e-5)
+    assert float(mean) == pytest.approx(out.mean(), rel=0.01, abs=2e-5)
+
+
+def test_pixel_stats_past_the_full_well():
+    # 1.3 x radiance = 6240 e- > 6000 e-: almost every pixel clips to the top DN. The Gaussian
+    # stand-in for the Poisson tail 3 sigma out is 20 % off there; both spreads are < 2 % of the
+    # unclipped one, which is what a photon-transfer fit sees.
+    from types import SimpleNamespace
+    from effects.library.sensor_noise import pixel_stats
+    e = LIB["sensor_noise"]()
+    out = e.image(np.full((300, 300, 3), 1.3, np.float32), SimpleNamespace(exposure_s=1e-3),
+                  np.random.default_rng(2))[..., 0]
+    unclipped = np.sqrt(1.3 * 4800 + 25) / 4800
+    assert out.std() < 0.02 * unclipped
+    assert float(pixel_stats(1.3, 1e-3, **e.values)[1]) < 0.02 * unclipped
+    assert float(pixel_stats(1.3, 1e-3, **e.values)[0]) == pytest.approx(6000 / 4800, rel=1e-3)
 
 
 def test_pwm_row_gain_mean_and_stripes():

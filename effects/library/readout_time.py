@@ -31,10 +31,7 @@ class ReadoutTime(Effect):
         sh = cfg.shutter
         true_sh = replace(sh, readout_s=max(0.0, sh.readout_s + self["readout_error_s"]))
         starts = rendered_row_start_s(true_sh, cfg.camera.height_px)
-        dt = (starts - plan.row_start_s)[:, None]
-        return plan.with_(row_start_s=starts,
-                          cam_pos_target=plan.cam_pos_target + plan.cam_vel_target * dt,
-                          R_target_cam=plan.R_target_cam + plan.R_rate * dt[:, :, None])
+        return plan.retimed(starts)
 
     def model(self, fm) -> None:
         # line time scales with the readout; the timestamp reference offset follows from it.

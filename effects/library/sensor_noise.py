@@ -5,17 +5,66 @@ Physics: the radiance image L (W m^-2 sr^-1) becomes electrons e = L * electrons
 the well clips at full_well_e; the ADC maps e to DN = round(e / gain) with gain = full_well /
 (2^bits - 1) e-/DN, clipped to [0, 2^bits - 1]; the frame stores DN converted back to
 radiance units (so detection still sees radiance, now noisy, quantised and clipped).
-Model side: noise changes the variance of the centroids, not their mean; diagnose uses the
-measured background noise of each frame (estimate.detect) for its noise band, so this effect is
-not fitted (fittable = False).
+Model side: noise changes the spread of the pixels, not the mean of the centroids. Diagnose
+measures it as a photon-transfer curve (EMVA 1288 style): the spread of horizontally adjacent
+pixel pairs inside each lamp's flat interior and in the dark background (diagnose.data), against
+`pixel_stats` below; the conversion (electrons_per_radiance) and the read noise are fitted. Dark
+current (50 e-/s x 1 ms = 0.05 e-) is far below the read noise and is not separable from it;
+full well and ADC bits are taken as declared (they set the DN step near black only).
 Default magnitude: Sony IMX363 (ISETCam): 6000 e- full well, 5 e- read noise, 10-bit ADC;
 IMX490: 120 ke-, 1 e-, 12-bit (shared/PHYSICS.md). Lamp radiance 1 -> 80 % of full well.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from effects.base import Effect, Param, register
+
+# Beyond this many DN of spread the quantised distribution is summed as a Gaussian plus the
+# uniform rounding term (q^2 / 12); below it, DN level by DN level (exact near black and clip).
+_DN_SUM_LIMIT = 24.0
+
+
+def pixel_stats(level, exposure_s, electrons_per_radiance, read_noise_e, dark_current_e_per_s,
+                full_well_e, adc_bits):
+    """Expected mean and standard deviation of one stored pixel value (radiance units) whose
+    true value is `level` (radiance, array): Gaussian approximation of Poisson + read noise in
+    electrons, clipped to the well, rounded to DN, clipped to the ADC range, converted back as
+    image() does. (level, 0) where k <= 0 (no noise)."""
+    level = np.asarray(level, dtype=float)
+    k = float(electrons_per_radiance)
+    if k <= 0:
+        return level.copy(), np.zeros_like(level)
+    dark = dark_current_e_per_s * np.asarray(exposure_s, dtype=float)
+    mean_e = np.clip(level, 0, None) * k + dark
+    sd_e = np.sqrt(mean_e + read_noise_e**2)
+    dark = np.broadcast_to(dark, mean_e.shape)
+    levels = 2.0 ** int(adc_bits) - 1.0
+    gain = full_well_e / levels                                      # e- per DN
+    # Far from black and from the clip: a Gaussian plus the uniform rounding term, q^2 / 12.
+    mean = np.array(np.clip(level, 0, None), dtype=float)
+    sd = np.array(np.sqrt(sd_e**2 + gain**2 / 12.0) / k, dtype=float)
+    near = (sd_e / gain < _DN_SUM_LIMIT) | (mean_e - 6 * sd_e < 0) | (mean_e + 6 * sd_e > full_well_e)
+    mflat, sflat = mean.reshape(-1), sd.reshape(-1)
+    for i in np.flatnonzero(np.ravel(near)):
+        m, s = float(np.ravel(mean_e)[i]), max(float(np.ravel(sd_e)[i]), 1e-9)
+        lo = max(0, math.floor((m - 8 * s) / gain))
+        hi = int(min(levels, math.ceil(min(m + 8 * s, full_well_e) / gain)))
+        n = np.arange(lo, hi + 1, dtype=float)
+        # DN n collects electrons in [(n - 1/2) g, (n + 1/2) g); the lowest and highest DN also
+        # take the tails (clip at 0, the well and the ADC; beyond 8 sigma the mass is nil).
+        edges = ((n[1:] - 0.5) * gain - m) / (s * math.sqrt(2.0))
+        p = np.diff(np.concatenate([[0.0], 0.5 * (1.0 + _erf(edges)), [1.0]]))
+        mu = (p * n).sum()
+        mflat[i] = (mu * gain - float(np.ravel(dark)[i])) / k
+        sflat[i] = math.sqrt(max((p * (n - mu) ** 2).sum(), 0.0)) * gain / k
+    return mean, sd
+
+
+def _erf(x):
+    return np.array([math.erf(v) for v in np.ravel(x)]).reshape(np.shape(x))
 
 
 @register
@@ -29,7 +78,13 @@ class SensorNoise(Effect):
               Param("dark_current_e_per_s", 50.0, "e-/s", 0.0, 1e6, "dark current"),
               Param("full_well_e", 6000.0, "e-", 1.0, 1e7, "saturation"),
               Param("adc_bits", 10.0, "bit", 1.0, 16.0, "ADC resolution"))
-    fittable = False
+    fit_params = ("electrons_per_radiance", "read_noise_e")
+    fit_from_default = True     # k = 0 (the null) is "no noise", k -> 0+ infinite noise
+
+    def null(self) -> dict:
+        # No noise (k = 0); the ADC as declared by default.
+        return {"electrons_per_radiance": 0.0, "read_noise_e": 0.0, "dark_current_e_per_s": 0.0,
+                "full_well_e": 6000.0, "adc_bits": 10.0}
 
     def image(self, rgb, meta, rng):
         k = self["electrons_per_radiance"]
@@ -43,3 +98,7 @@ class SensorNoise(Effect):
         gain = fw / levels
         dn = np.clip(np.round(np.clip(e, 0, fw) / gain), 0, levels)
         return ((dn * gain - dark) / k).astype(np.float32)
+
+    def model(self, fm) -> None:
+        vals = {p.name: self[p.name] for p in self.params}
+        fm.pixel_stats = lambda level, exposure_s: pixel_stats(level, exposure_s, **vals)
