@@ -75,17 +75,23 @@ def _moments(img, blob, bg, grow=3):
     return ((p.sum(0) * (cu - mu) ** 2).sum() / s, (p.sum(1) * (cv - mv) ** 2).sum() / s)
 
 
-def _pair_spread(img, mask):
+def _pair_spread(img, mask, robust=False):
     """(mean level, sd of one pixel, pairs) from horizontally adjacent pixel pairs both in mask:
     var(a - b) / 2 is one pixel's variance where both share a mean (same row: same exposure
-    window, so flicker stripes cancel)."""
+    window, so flicker stripes cancel). robust: pairs whose difference is beyond 4 sd of the
+    median |a - b| (Gaussian: 0.6745 sd) are left out, so that the few pairs that straddle a
+    lamp's edge do not count (4 sd cuts 6e-5 of Gaussian pairs); not near black, where
+    quantisation makes most differences 0."""
     both = mask[:, 1:] & mask[:, :-1]
     n = int(both.sum())
     if n < PTC_MIN_PAIRS:
         return np.nan, np.nan, n
     a = img[:, 1:][both].astype(np.float64)
     b = img[:, :-1][both].astype(np.float64)
-    return float((a + b).mean() / 2), float(np.sqrt(((a - b) ** 2).mean() / 2)), n
+    d = a - b
+    if robust:
+        d = d[np.abs(d) <= 4 * np.median(np.abs(d)) / 0.6745]
+    return float((a + b).mean() / 2), float(np.sqrt((d * d).mean() / 2)), n
 
 
 PTC_MIN_PAIRS = 4
@@ -107,8 +113,10 @@ def photon_transfer(img, det, bg, lamps) -> tuple[list, list, list]:
         x0, y0, w, h = b.bbox
         X0, Y0 = max(0, x0), max(0, y0)
         vv, uu = np.mgrid[Y0:min(H, y0 + h), X0:min(W, x0 + w)] + 0.5
+        # (the centroid sits off the disk's centre under flicker: the robust spread ignores
+        # the edge pixels that lets in)
         pts.append(_pair_spread(img[Y0:Y0 + vv.shape[0], X0:X0 + vv.shape[1]],
-                                (uu - b.u) ** 2 + (vv - b.v) ** 2 < ri * ri))
+                                (uu - b.u) ** 2 + (vv - b.v) ** 2 < ri * ri, robust=True))
         g = int(max(4, 2 * r))
         bgmask[max(0, y0 - g):y0 + h + g, max(0, x0 - g):x0 + w + g] = False
     bgmask &= img < bg + 0.05 * min(det.left.peak, det.right.peak)

@@ -166,10 +166,11 @@ def predict(obs: Observations, fm: FrameModel) -> dict:
     uv2, _ = _project(obs, fm, t_lamp + 1e-3)
     rate = (uv2 - uv) / 1e-3                                       # (N, 2, 2) px/s
     smear = (rate * fm.exposure_s[:, None, None]) ** 2 / 12.0
-    m2 = r_px[..., None] ** 2 / 4 + 1.0 / 12 + fm.psf_var_px2 + smear
     from effects.library.vignetting import gain
     g = gain(uv[..., 0], uv[..., 1], obs.K[:, 2, None], obs.K[:, 3, None], obs.W, obs.H, fm.vignette_falloff)
-    pwm_gain, pwm_dv, pwm_dt = pwm_flux_gain(obs, fm, uv[..., 1], r_px)
+    pwm_gain, pwm_dv, pwm_dt, m2u, m2v = pwm_flux_gain(obs, fm, uv[..., 1], r_px, moments=True)
+    # Lit disk on pixels (r^2/4 + 1/12 per axis without flicker) + PSF + exposure smear.
+    m2 = np.stack([m2u, m2v], -1) + fm.psf_var_px2 + smear
     flux = obs.radiance * np.pi * r_px**2 * g * pwm_gain
     if fm.pwm is not None and fm.pwm[0] > 0:
         # The lamps are seen at the lit rows' instants and imaged at the lit rows.
@@ -195,19 +196,30 @@ def pixel_spread(obs: Observations, fm: FrameModel, n_iter: int = 4) -> np.ndarr
     return fm.pixel_stats(level, exp)[1]
 
 
-def pwm_flux_gain(obs: Observations, fm: FrameModel, v_px, r_px, n_sub: int = 9):
+def pwm_flux_gain(obs: Observations, fm: FrameModel, v_px, r_px, n_sub: int | None = None,
+                  moments: bool = False):
     """What LED PWM does to each lamp (N, 2): (flux gain, shift of the v centroid in px, shift of
-    the effective instant inside the exposure in s).
+    the effective instant inside the exposure in s) and with `moments` also the lit disk's
+    second moments along u and v as pixel-centre sums see them (px^2; without PWM a sharp
+    disk's r^2/4 + the pixel's 1/12 each).
+
+    The v centroid and moment are taken at the row centres, as a detector's pixel sums are: a
+    lamp with one lit row has its centroid at that row's centre whatever part of it is lit.
 
     Every row integrates the waveform over its own exposure window (true clock); the lamp's
     flux is the chord-weighted mean row gain, its v centroid moves toward the lit rows and the
     instant it is seen moves toward the lit part of each row's exposure.
     v_px: the lamp's centre row coordinate; r_px its image radius. (1, 0, 0) without PWM.
+    n_sub: sub-lines across the disk; default 4 per row of the largest lamp (a row's gain is a
+    step in v: fewer sub-lines alias it).
     """
     ones = np.ones_like(np.asarray(r_px, dtype=float))
     if fm.pwm is None or fm.pwm[0] <= 0:
-        return ones, 0.0 * ones, 0.0 * ones
+        m2 = np.asarray(r_px, dtype=float) ** 2 / 4 + 1.0 / 12
+        return (ones, 0.0 * ones, 0.0 * ones) + ((m2, m2) if moments else ())
     freq, duty, phase = fm.pwm
+    if n_sub is None:
+        n_sub = int(np.clip(8 * np.ceil(np.max(r_px)), 9, 257)) | 1
     o = np.linspace(-1.0, 1.0, n_sub + 2)[1:-1]                    # across the disk, in radii
     w = np.sqrt(1.0 - o**2)                                         # chord length weights
     v = v_px[..., None] + o * r_px[..., None]                       # (N, 2, n_sub)
@@ -218,11 +230,18 @@ def pwm_flux_gain(obs: Observations, fm: FrameModel, v_px, r_px, n_sub: int = 9)
     gain_row, t_in = lit_window(t0, exp, freq, duty, phase)          # exact, smooth to fit
     wg = w * gain_row                                               # chord x row gain
     tot = np.maximum(wg.sum(-1), 1e-12)
-    dv = (wg * (v - v_px[..., None])).sum(-1) / tot
+    dv = (wg * (rows - v_px[..., None])).sum(-1) / tot
     dt = (wg * (t_in - exp / 2)).sum(-1) / tot
     # A lamp wholly in the dark phase would be predicted at zero flux (an infinite log
     # residual): floor it at a level no detection reaches.
-    return np.maximum(wg.sum(-1) / w.sum(), 1e-3), dv, dt
+    out = (np.maximum(wg.sum(-1) / w.sum(), 1e-3), dv, dt)
+    if not moments:
+        return out
+    # A sub-line at o is a chord of length 2 r sqrt(1 - o^2): u variance r^2 (1 - o^2) / 3,
+    # + 1/12 for its pixels; along v the row centres already quantise.
+    m2u = (wg * r_px[..., None] ** 2 * (1 - o**2) / 3).sum(-1) / tot + 1.0 / 12
+    m2v = (wg * (rows - v_px[..., None] - dv[..., None]) ** 2).sum(-1) / tot
+    return out + (m2u, m2v)
 
 
 def solve_batch(uv, R, K, d):

@@ -39,6 +39,11 @@ def register_plugins() -> None:
         timestamp); origin = pos[i] + vel[i] * (t - row_start[i]); direction = R[i](t) d_cam.
         Lens distortion (Brown: k1, k2, p1, p2 on normalized coordinates) is inverted here, in
         ray generation, by fixed-point iteration; with zero coefficients it is the identity.
+        Under LED PWM (set_pwm) the instant is importance-sampled from the lit part of the row's
+        window instead (the inverse of the on-time count F below), so every lamp sample sees
+        the lamp lit and the row's lit fraction is applied exactly afterwards (FrameRenderer):
+        stripes without the noise of 64 samples landing on and off the pulses. Rows that see
+        no light keep uniform instants.
         """
 
         def __init__(self, props):
@@ -54,6 +59,7 @@ def register_plugins() -> None:
             self.film_w, self.film_h = float(size[0]), float(size[1])
             self.set_window(0, 0)
             self.set_distortion(0.0, 0.0, 0.0, 0.0)
+            self.set_pwm(0.0, 1.0, 0.0)
             H = self.full_h
             self.set_rows(np.zeros(H), np.zeros((H, 3)), np.zeros((H, 3)),
                           np.broadcast_to(np.eye(3), (H, 3, 3)), np.zeros((H, 3, 3)), 1e-3)
@@ -61,6 +67,26 @@ def register_plugins() -> None:
         def set_window(self, col: int, row: int) -> None:
             self.win_c = opaque(mi.Float, float(col))
             self.win_r = opaque(mi.Float, float(row))
+
+        def set_pwm(self, freq_hz: float, duty: float, phase_cycles: float) -> None:
+            """Waveform phase in cycles at the frame timestamp (t = 0 of ray.time)."""
+            self.pwm_f = opaque(mi.Float, float(freq_hz))
+            self.pwm_duty = opaque(mi.Float, float(duty))
+            self.pwm_phase = opaque(mi.Float, float(phase_cycles))
+
+        def _lit_instant(self, t0, time):
+            """An instant in [t0, t0 + exposure] (s) at fraction `time` of the window's on-time.
+            F(c) = on-cycles up to phase c (cycles); its inverse maps on-cycles back to phase."""
+            f, duty = self.pwm_f, self.pwm_duty
+            F = lambda c: dr.floor(c) * duty + dr.minimum(c - dr.floor(c), duty)
+            c0 = t0 * f + self.pwm_phase
+            y0, y1 = F(c0), F(c0 + self.exposure * f)
+            y = y0 + time * (y1 - y0)
+            n = dr.floor(y / duty)
+            c = n + dr.minimum(y - n * duty, duty)
+            lit = (f > 0) & (y1 - y0 > 1e-7)
+            return dr.select(lit, dr.clip((c - c0) / dr.maximum(f, 1e-30), 0.0, self.exposure),
+                             time * self.exposure)
 
         def set_distortion(self, k1, k2, p1, p2) -> None:
             self.k1, self.k2 = opaque(mi.Float, k1), opaque(mi.Float, k2)
@@ -90,11 +116,11 @@ def register_plugins() -> None:
             u = self.win_c + sample2.x * self.film_w
             v = self.win_r + sample2.y * self.film_h
             row = mi.UInt32(dr.clip(dr.floor(v), 0, self.full_h - 1))
-            dt = time * self.exposure
             if scalar:
                 g = lambda buf, n, k: float(buf[int(row) * n + k])
             else:
                 g = lambda buf, n, k: dr.gather(mi.Float, buf, row * n + k, active)
+            dt = self._lit_instant(g(self.row_start, 1, 0), time)
             origin = mi.Point3f(*[g(self.pos, 3, k) + g(self.vel, 3, k) * dt for k in range(3)])
             Rm = [g(self.R, 9, k) + g(self.Rr, 9, k) * dt for k in range(9)]
             x, y = self._undistort((u - self.cx) / self.fx, (v - self.cy) / self.fy)
@@ -116,9 +142,10 @@ def register_plugins() -> None:
     class LampIntegrator(mi.SamplingIntegrator):
         """Emission seen directly plus one light sample per surface hit, and a lamp mask AOV.
 
-        Lamp emission is multiplied by a time-dependent gain (1 unless an effect sets a PWM
-        waveform: on for a fraction ``duty`` of each period, gain 1/duty so the mean radiance
-        stays the lamps' nominal radiance). ray.time is seconds from the frame timestamp.
+        Lamp emission is multiplied by 1/duty under an LED PWM waveform (on for a fraction
+        ``duty`` of each period; the mean radiance stays the lamps' nominal radiance): the sensor
+        samples only lit instants, and FrameRenderer scales the lamp samples by each row's lit
+        fraction (the lamp_mask AOV counts them). ray.time is seconds from the frame timestamp.
         """
 
         def __init__(self, props):
@@ -131,9 +158,7 @@ def register_plugins() -> None:
             self.pwm_phase = opaque(mi.Float, float(phase_cycles))
 
         def _gain(self, t):
-            cycles = t * self.pwm_f + self.pwm_phase
-            on = (cycles - dr.floor(cycles)) < self.pwm_duty
-            return dr.select(self.pwm_f > 0, dr.select(on, 1.0 / self.pwm_duty, 0.0), 1.0)
+            return dr.select(self.pwm_f > 0, 1.0 / self.pwm_duty, 1.0)
 
         def _sample_scalar(self, scene, sampler, ray):
             # One ray at a time with Python objects: a miss has no shape and no emitter.

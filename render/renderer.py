@@ -29,13 +29,31 @@ class FrameRenderer:
         self.scene = mi.load_dict(scene_dict(cfg, window))
         by_id = {s.id(): s for s in self.scene.sensors()}
         self.full, self.win = by_id["sensor_full"], by_id["sensor_window"]
+        self.pwm = (0.0, 1.0, 0.0)
 
     def set_optics(self, k1=0.0, k2=0.0, p1=0.0, p2=0.0) -> None:
         for s in (self.full, self.win):
             s.set_distortion(k1, k2, p1, p2)
 
     def set_pwm(self, freq_hz: float, duty: float, phase_cycles: float) -> None:
+        """LED PWM for the next frames: phase in cycles at the frame timestamp."""
+        self.pwm = (float(freq_hz), float(duty), float(phase_cycles))
         self.scene.integrator().set_pwm(freq_hz, duty, phase_cycles)
+        for s in (self.full, self.win):
+            s.set_pwm(freq_hz, duty, phase_cycles)
+
+    def _apply_lit_fraction(self, rgb, mask, plan) -> None:
+        """Under PWM every lamp sample was taken lit (gain 1/duty); each row saw the lamp lit for
+        only part of its window: scale the lamp part, mask x radiance / duty, to the row's exact
+        mean gain (effects.library.led_pwm.lit_window)."""
+        freq, duty, phase = self.pwm
+        if freq <= 0:
+            return
+        from effects.library.led_pwm import lit_window
+        g_row = lit_window(plan.row_start_s, plan.exposure_s, freq, duty, phase)[0]   # (H,)
+        L = np.asarray(self.cfg.lamps.radiance_rgb, dtype=np.float64)
+        rgb += (mask[..., None] * L * (g_row[:, None, None] - 1.0 / duty)).astype(np.float32)
+        np.maximum(rgb, 0.0, out=rgb)       # a dark row's lamp part cancels to rounding
 
     def render(self, plan: FramePlan) -> tuple[np.ndarray, np.ndarray, dict]:
         """Returns (rgb (H, W, 3) float32 radiance, lamp_mask (H, W) float32, info dict)."""
@@ -54,6 +72,7 @@ class FrameRenderer:
         full[row:row + h, col:col + w] = win
         rgb = np.ascontiguousarray(full[..., :3], dtype=np.float32)
         mask = np.ascontiguousarray(full[..., 3], dtype=np.float32)
+        self._apply_lit_fraction(rgb, mask, plan)
         info = {"render_s": time.perf_counter() - t0, "window": [col, row, w, h],
                 "lamp_box": list(box), "variant": self.variant}
         return rgb, mask, info

@@ -221,9 +221,10 @@ def test_image_level_prediction_shows_a_timing_error(results):
 
 
 def test_led_pwm_flicker_is_found_from_the_lamps_flux(results):
-    # Found, fitted and chosen; it explains most of chi^2. The position error does not return
-    # to the clean level on 360 x 240 frames: a lamp 2.5 px across with only one lit row has a
-    # pixelised, noisier centroid, which no model of the mean removes.
+    # Found, fitted and chosen; it explains most of chi^2. The position error comes down to
+    # about 1.5 x the clean level on 360 x 240 frames (1.52 x measured): a lamp 2.5 px across
+    # with one or two lit rows has a coarser, pixelised centroid, which no model of the mean
+    # removes; the bound here is 2 x.
     r = results["led_pwm"]
     top = r["ranking"][0]
     assert top["effect"] == "led_pwm"
@@ -231,7 +232,8 @@ def test_led_pwm_flicker_is_found_from_the_lamps_flux(results):
     assert abs(top["values"]["duty"] - 0.5) <= 0.2 * 0.5, top["values"]
     assert "led_pwm" in [c["effect"] for c in r["chosen"]]
     assert r["ladder"][1]["chi2_dof"] < 0.2 * r["ladder"][0]["chi2_dof"]
-    assert r["ladder"][1]["pos_rms_m"] < r["ladder"][0]["pos_rms_m"]
+    assert r["ladder"][1]["pos_rms_m"] < 0.6 * r["ladder"][0]["pos_rms_m"]
+    assert r["ladder"][-1]["pos_rms_m"] <= 2.0 * results["clean"]["ladder"][0]["pos_rms_m"]
 
 
 def test_real_camera_layout_with_a_sampled_reference(results, tmp_path):

@@ -1,4 +1,5 @@
-"""Unit tests of the effects' render and model sides (no rendering)."""
+"""Unit tests of the effects' render and model sides (small renders where the render side is
+the point)."""
 import sys
 
 import numpy as np
@@ -156,6 +157,36 @@ def test_pwm_phase_runs_on_the_true_clock_across_frames(tmp_path):
     flux = [read_frame(p).signal.sum() for p in sorted((tmp_path / "d" / "frames").glob("*.exr"))]
     assert len(flux) == 3
     assert max(flux) - min(flux) > 0.2 * np.mean(flux), flux
+
+
+def test_pwm_stripes_are_exact_row_gains_without_sampling_noise(tmp_path):
+    # The renderer samples only lit instants and scales each row's lamp samples by its exact
+    # mean gain: inside a lamp every pixel of a row has the same value, lit_window's gain.
+    from effects.library.led_pwm import lit_window
+    from frames.exr import read_frame
+    from frames.tables import read_truth
+    from render.dataset import render_dataset
+    from scenes.config import apply_overrides, load_config
+    from scenes.presets import preset
+    from scenes.shutter import exact_row_start_s
+    cfg = load_config(apply_overrides(preset("small"), [
+        "sweep.ego_speeds_mps=[0]", "sweep.n_frames=1", "sweep.gaps_m=[3]", "camera.width_px=720",
+        "camera.height_px=480", "render.pixel_type=float",
+        'effects=[{"name": "led_pwm", "params": {"freq_hz": 1300.0, "duty": 0.4, "phase_cycles": 0.1}}]']))
+    render_dataset(cfg, tmp_path / "d", quiet=True)
+    fr = read_frame(next((tmp_path / "d" / "frames").glob("*.exr")))
+    img, mask = fr.signal, fr.layers["lamp_mask"]
+    t_true = float(read_truth(tmp_path / "d" / "truth.csv")["t_true_s"][0])
+    g = lit_window(exact_row_start_s(cfg.shutter, 480), cfg.shutter.exposure_s, 1300.0, 0.4,
+                   (0.1 + 1300.0 * t_true) % 1.0)[0]
+    full = mask > 0.999                         # wholly lamp pixels
+    rows = np.flatnonzero(full.sum(1) >= 4)
+    assert len(rows) >= 10
+    spread = [np.ptp(img[i][full[i]]) for i in rows]
+    assert max(spread) < 1e-5, spread
+    got = np.array([img[i][full[i]].mean() for i in rows])
+    np.testing.assert_allclose(got, g[rows] * cfg.lamps.radiance_rgb[0], atol=1e-5)
+    assert np.ptp(g[rows]) > 0.5            # the rows really are striped
 
 
 def test_pwm_lit_window_matches_brute_force_sampling():
