@@ -13,6 +13,7 @@ COMMANDS = {
     "evaluate": ("estimate.cli", "detect lamps, estimate positions, score against truth"),
     "diagnose": ("diagnose.cli", "compare a model with measurements and rank missing effects"),
     "verify": ("frames.verify", "check a dataset's frames, checksums, logs and truth"),
+    "import-frames": ("frames.importer", "bring a real camera's images and logs into a dataset"),
     "bench": ("render.bench", "time rolling vs global shutter rendering and estimation"),
 }
 

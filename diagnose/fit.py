@@ -232,6 +232,12 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None) -> 
             sol = least_squares(fun, default, lo, hi, span / 1000.0)
             if sol.cost < best.cost:
                 best = sol
+    if start is None and 2 * best.cost > chi2_0:
+        # Every start ended worse than leaving the effect out (a grid search need not contain
+        # the null, e.g. PWM at f = 0): the effect explains nothing, report it at its null.
+        from ._numeric import LSQ
+        xn = np.clip(np.array([null[n_] for n_ in names], dtype=float), lo, hi)
+        best = LSQ(x=xn, fun=r0["r"], jac=np.zeros((r0["r"].size, len(names))), cost=0.5 * chi2_0)
     x = best.x
     chi2_1 = 2 * best.cost
     n, k = len(best.fun), len(names)
