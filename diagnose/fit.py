@@ -23,7 +23,7 @@ import numpy as np
 from effects.base import load_effect, load_library
 
 from . import predict as P
-from ._numeric import chi2_sf, least_squares
+from ._numeric import LSQ, chi2_sf, least_squares
 from .data import Observations
 
 
@@ -36,8 +36,8 @@ class Noise:
     # interior and dark background spread by < 1e-4 (glow gradients); 3e-4 leaves room for them.
     pixel_sd_floor: float = 3e-4
     # ... and relative to the spread itself: what else spreads the pixels of a "flat" interior
-    # (edge pixels a 2-4 px lamp lets in; a renderer's sampling of a flickering lamp, whose
-    # 64 time samples per pixel land on and off the pulses) is known to about 10 %.
+    # (edge pixels that a 2-4 px lamp, or a centroid pulled toward lit rows by flicker, lets
+    # in) is known to about 10 %.
     pixel_sd_rel: float = 0.1
     blocks: tuple = ("uv", "pos", "size", "flux", "pixel_sd")
 
@@ -213,7 +213,6 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None) -> 
     if proto.fit_choices:
         # A discrete fault (e.g. a reversed readout): score each allowed value, no slope to follow.
         import itertools
-        from ._numeric import LSQ
         grid = itertools.product(*(proto.fit_choices[n] for n in names))
         for xs in (np.array(g, dtype=float) for g in grid):
             f = fun(xs)
@@ -235,7 +234,6 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None) -> 
     if start is None and 2 * best.cost > chi2_0:
         # Every start ended worse than leaving the effect out (a grid search need not contain
         # the null, e.g. PWM at f = 0): the effect explains nothing, report it at its null.
-        from ._numeric import LSQ
         xn = np.clip(np.array([null[n_] for n_ in names], dtype=float), lo, hi)
         best = LSQ(x=xn, fun=r0["r"], jac=np.zeros((r0["r"].size, len(names))), cost=0.5 * chi2_0)
     x = best.x
