@@ -15,6 +15,7 @@ COMMANDS = {
     "verify": ("frames.verify", "check a dataset's frames, checksums, logs and truth"),
     "import-frames": ("frames.importer", "bring a real camera's images and logs into a dataset"),
     "bench": ("render.bench", "time rolling vs global shutter rendering and estimation"),
+    "compare-variants": ("render.compare_variants", "same frames with two Mitsuba variants (e.g. CUDA vs LLVM)"),
 }
 
 
