@@ -150,14 +150,15 @@ def register_plugins() -> None:
 
         def __init__(self, props):
             super().__init__(props)
-            self.set_pwm(0.0, 1.0, 0.0)
+            self.set_pwm(0.0, 1.0)
 
-        def set_pwm(self, freq_hz: float, duty: float, phase_cycles: float) -> None:
+        def set_pwm(self, freq_hz: float, duty: float) -> None:
+            """The waveform's timing lives in the sensor; here only whether and how bright."""
             self.pwm_f = opaque(mi.Float, float(freq_hz))
             self.pwm_duty = opaque(mi.Float, float(duty))
-            self.pwm_phase = opaque(mi.Float, float(phase_cycles))
 
-        def _gain(self, t):
+        def _gain(self):
+            """Lamp emission factor: 1/duty while lit (the sensor samples lit instants only)."""
             return dr.select(self.pwm_f > 0, 1.0 / self.pwm_duty, 1.0)
 
         def _sample_scalar(self, scene, sampler, ray):
@@ -168,7 +169,7 @@ def register_plugins() -> None:
             if not si.is_valid():
                 return L, True, [0.0]
             if si.shape.emitter() is not None:
-                return L * self._gain(ray.time), True, [1.0]
+                return L * self._gain(), True, [1.0]
             ds, em_w = scene.sample_emitter_direction(si, sampler.next_2d(), True)
             if ds.pdf != 0.0:
                 L += si.bsdf(ray).eval(mi.BSDFContext(), si, si.to_local(ds.d)) * em_w
@@ -183,7 +184,7 @@ def register_plugins() -> None:
             emitter = si.emitter(scene)
             L = mi.Spectrum(0.0)
             L += dr.select(emitter != None, emitter.eval(si, active), 0.0)  # noqa: E711
-            L *= dr.select(lamp, self._gain(ray.time), 1.0)
+            L *= dr.select(lamp, self._gain(), 1.0)
             surf = active & valid & ~lamp
             bsdf = si.bsdf(ray)
             ds, em_w = scene.sample_emitter_direction(si, sampler.next_2d(surf), True, surf)

@@ -38,7 +38,7 @@ class FrameRenderer:
     def set_pwm(self, freq_hz: float, duty: float, phase_cycles: float) -> None:
         """LED PWM for the next frames: phase in cycles at the frame timestamp."""
         self.pwm = (float(freq_hz), float(duty), float(phase_cycles))
-        self.scene.integrator().set_pwm(freq_hz, duty, phase_cycles)
+        self.scene.integrator().set_pwm(freq_hz, duty)
         for s in (self.full, self.win):
             s.set_pwm(freq_hz, duty, phase_cycles)
 
