@@ -214,8 +214,10 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None) -> 
         # A discrete fault (e.g. a reversed readout): score each allowed value, no slope to follow.
         import itertools
         grid = itertools.product(*(proto.fit_choices[n] for n in names))
+        choice_chi2 = []
         for xs in (np.array(g, dtype=float) for g in grid):
             f = fun(xs)
+            choice_chi2.append(float(f @ f))
             if best is None or 0.5 * f @ f < best.cost:
                 best = LSQ(x=xs, fun=f, jac=np.zeros((f.size, len(names))), cost=0.5 * float(f @ f))
         starts = []
@@ -251,6 +253,8 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None) -> 
         err, corr = np.full(k, np.inf), np.eye(k)
     if proto.fit_choices:
         err = np.zeros(k)       # chosen among values, not estimated: no standard error
+        if np.ptp(choice_chi2) < 1.0:   # the choices fit alike: the data cannot tell
+            flags += [f"undetermined: {nm}" for nm in names]
     for i, nm in enumerate(names):
         if proto.fit_choices:
             break
