@@ -174,7 +174,7 @@ def _pwm_grid_starts(prob, base, names, fixed, proto, n_best: int = 2) -> list:
     phases = (np.arange(8) / 8.0)[:, None, None, None]    # all phases at once, by broadcasting
     for f in np.geomspace(50.0, 5000.0, 240):
         fmx = dataclasses.replace(fm, pwm=(f, proto["duty"], phases))
-        g = P.pwm_flux_gain(obs, fmx, pr["uv"][..., 1], r_px)[0]       # (8, N, 2)
+        g = P.lamp_image(obs, fmx, pr["uv"][..., 1], r_px, pr["motion"])[0]   # (8, N, 2)
         lg = np.log(np.maximum(g, 1e-6))
         d = resid - (lg - lg.mean(axis=(1, 2), keepdims=True))
         for ph, chi2 in zip(phases.ravel(), (d * d).sum(axis=(1, 2))):

@@ -7,8 +7,10 @@ FrameModel (what the estimator believes about every frame) before:
   believed clock, row timing, camera attitude and lens: each lamp is projected at the
   mid-exposure instant of the row it lands on (fixed-point iteration, 4 passes), then distorted
   (Brown); lamp sizes (per-axis second moments: disk r^2/4 + pixel 1/12 + PSF + motion smear)
-  and flux (radiance x disk area in px x vignetting gain); the pixel spread at the measured
-  photon-transfer levels (sensor noise);
+  and flux (radiance x disk area in px x vignetting gain), both through the rolling shutter's
+  deformation of a moving lamp (each row sees it when that row is read: stretched along v,
+  skewed, egg-shaped; lamp_image); the pixel spread at the measured photon-transfer levels
+  (sensor noise);
 * estimate: the paper's per-frame linear collinearity solve (estimate.solver, batched here with
   the same equations) of the measured, undistorted centroids, rolling-shutter compensated with
   v_rel = v_target (truth, as the target would broadcast it) - v_ego (speedometer through the
@@ -154,7 +156,8 @@ def _project(obs, fm, t_lamp):
 
 def predict(obs: Observations, fm: FrameModel) -> dict:
     """Predicted centroids uv (N, 2, 2), depth (N, 2), size sqrt(m2) (N, 2, 2), flux (N, 2),
-    lamp capture times t_lamp (N, 2, vehicle clock)."""
+    lamp capture times t_lamp (N, 2, vehicle clock) and the lamps' image motion (lamp_image's
+    `motion`)."""
     v = obs.uv[..., 1].copy()
     for _ in range(4):
         t_lamp = fm.t_claim_s[:, None] + row_start(obs, fm, v) + fm.exposure_s[:, None] / 2
@@ -162,24 +165,33 @@ def predict(obs: Observations, fm: FrameModel) -> dict:
         v = uv[..., 1]
     fx = obs.K[:, 0, None]
     r_px = fx * obs.cfg.lamps.diameter_m / 2 / z
-    # Smear along u during the exposure: du/dt by finite difference over the exposure.
-    uv2, _ = _project(obs, fm, t_lamp + 1e-3)
+    # Image motion of each lamp at its capture instant, by finite difference over 1 ms: centre
+    # (px/s along u and v) and radius (px/s); and the line time dt/dv (s per row, signed).
+    uv2, z2 = _project(obs, fm, t_lamp + 1e-3)
     rate = (uv2 - uv) / 1e-3                                       # (N, 2, 2) px/s
-    smear = (rate * fm.exposure_s[:, None, None]) ** 2 / 12.0
+    r_rate = (fx * obs.cfg.lamps.diameter_m / 2 / z2 - r_px) / 1e-3
+    lt = row_start(obs, fm, uv[..., 1] + 1.0) - row_start(obs, fm, uv[..., 1])
+    motion = (rate[..., 0], rate[..., 1], r_rate, lt)
     from effects.library.vignetting import gain
     g = gain(uv[..., 0], uv[..., 1], obs.K[:, 2, None], obs.K[:, 3, None], obs.W, obs.H, fm.vignette_falloff)
-    pwm_gain, pwm_dv, pwm_dt, m2u, m2v = pwm_flux_gain(obs, fm, uv[..., 1], r_px, moments=True)
-    # Lit disk on pixels (r^2/4 + 1/12 per axis without flicker) + PSF + exposure smear.
-    m2 = np.stack([m2u, m2v], -1) + fm.psf_var_px2 + smear
-    flux = obs.radiance * np.pi * r_px**2 * g * pwm_gain
-    if fm.pwm is not None and fm.pwm[0] > 0:
-        # The lamps are seen at the lit rows' instants and imaged at the lit rows.
-        lt = row_start(obs, fm, uv[..., 1] + 1.0) - row_start(obs, fm, uv[..., 1])
-        uv_t, _ = _project(obs, fm, t_lamp + pwm_dv * lt + pwm_dt)
-        uv = np.stack([uv_t[..., 0], uv[..., 1] + pwm_dv], -1)
+    shape_gain, dv, dt, m2u, m2v = lamp_image(obs, fm, uv[..., 1], r_px, motion, moments=True)
+    # The PSF and the exposure smear (the lamp moves rate * tau, tau uniform over the exposure)
+    # blur the instantaneous image; the rolling shutter then stretches and skews them like the
+    # disk: u' = u + k s v, v' = s v (see rolling_shape).
+    s, k, _ = rolling_shape(*motion)
+    var_tau = fm.exposure_s[:, None] ** 2 / 12.0
+    Suu = fm.psf_var_px2 + rate[..., 0] ** 2 * var_tau
+    Svv = fm.psf_var_px2 + rate[..., 1] ** 2 * var_tau
+    Suv = rate[..., 0] * rate[..., 1] * var_tau
+    m2 = np.stack([m2u + Suu + 2 * k * s * Suv + (k * s) ** 2 * Svv, m2v + s * s * Svv], -1)
+    flux = obs.radiance * np.pi * r_px**2 * g * shape_gain
+    # Rows read later (growing lamp) or lit rows (flicker) move the centroid off the lamp's
+    # centre row by dv; the lamp is seen at those rows' instants, dv * lt (+ dt) later.
+    uv_t, _ = _project(obs, fm, t_lamp + dv * lt + dt)
+    uv = np.stack([uv_t[..., 0], uv[..., 1] + dv], -1)
     ptc = pixel_spread(obs, fm)
     return {"uv": uv, "depth": z, "size": np.sqrt(m2), "flux": flux, "t_lamp": t_lamp,
-            "pixel_sd": ptc}
+            "pixel_sd": ptc, "motion": motion}
 
 
 def pixel_spread(obs: Observations, fm: FrameModel, n_iter: int = 4) -> np.ndarray:
@@ -196,51 +208,94 @@ def pixel_spread(obs: Observations, fm: FrameModel, n_iter: int = 4) -> np.ndarr
     return fm.pixel_stats(level, exp)[1]
 
 
-def pwm_flux_gain(obs: Observations, fm: FrameModel, v_px, r_px, n_sub: int | None = None,
-                  moments: bool = False):
-    """What LED PWM does to each lamp (N, 2): (flux gain, shift of the v centroid in px, shift of
-    the effective instant inside the exposure in s) and with `moments` also the lit disk's
-    second moments along u and v as pixel-centre sums see them (px^2; without PWM a sharp
-    disk's r^2/4 + the pixel's 1/12 each).
+def rolling_shape(u_rate, v_rate, r_rate, line_time):
+    """How the rolling shutter deforms a moving lamp's image, to first order in its motion.
 
-    The v centroid and moment are taken at the row centres, as a detector's pixel sums are: a
-    lamp with one lit row has its centroid at that row's centre whatever part of it is lit.
-
-    Every row integrates the waveform over its own exposure window (true clock); the lamp's
-    flux is the chord-weighted mean row gain, its v centroid moves toward the lit rows and the
-    instant it is seen moves toward the lit part of each row's exposure.
-    v_px: the lamp's centre row coordinate; r_px its image radius. (1, 0, 0) without PWM.
-    n_sub: sub-lines across the disk; default 4 per row of the largest lamp (a row's gain is a
-    step in v: fewer sub-lines alias it).
+    The row at apparent offset y' (px, from the lamp's centre row) is read line_time * y' later
+    than the centre row, when the lamp has moved and grown: a point at offset (x, y) of the
+    instantaneous image appears at v' = s y, u' = x + k v' and the radius is r + e y'.
+    Returns (s, k, e): stretch along v s = 1 / (1 - dv/dt * line_time) (> 1 when the lamp moves
+    with the readout), skew k = du/dt * line_time (px of u per row) and growth e = dr/dt *
+    line_time (px of radius per row). Rates in px/s, line_time in s per row (signed: < 0 when the
+    rows are read bottom to top).
     """
-    ones = np.ones_like(np.asarray(r_px, dtype=float))
-    if fm.pwm is None or fm.pwm[0] <= 0:
-        m2 = np.asarray(r_px, dtype=float) ** 2 / 4 + 1.0 / 12
+    # A lamp moving along v as fast as the readout would be stretched without bound; real ones
+    # are far slower (30 m/s at 3.9 m, 1.2 m below the camera: s = 1.5), so 1/s >= 0.1 is ample.
+    d = np.maximum(1.0 - v_rate * line_time, 0.1)
+    return 1.0 / d, u_rate * line_time, r_rate * line_time
+
+
+def lamp_image(obs: Observations, fm: FrameModel, v_px, r_px, motion=None, n_sub: int | None = None,
+               moments: bool = False):
+    """What the rolling shutter's geometry and LED PWM make of each lamp's image (N, 2):
+    (flux gain over a still disk's, shift of the v centroid off the centre row in px, shift of
+    the effective instant inside the exposure in s) and with `moments` also the lamp's second
+    moments along u and v as pixel-centre sums see them (px^2; a still sharp disk without
+    flicker: r^2/4 + the pixel's 1/12 each).
+
+    Sub-lines across the lamp, each a chord of the disk as it was when its row was read:
+    - motion = (du/dt, dv/dt, dr/dt px/s, line time s per row) of each lamp (predict): the
+      apparent lamp is stretched, skewed and egg-shaped (rolling_shape), its flux scales with its
+      apparent area (each row integrates its own exposure) and its v centroid moves toward the
+      rows read when it was larger. None: a still lamp (the estimator's PWM correction).
+    - PWM: every row integrates the waveform over its own exposure window (true clock); the
+      flux is the chord-weighted mean row gain, the v centroid moves toward the lit rows and the
+      instant the lamp is seen toward the lit part of each row's exposure. With flicker the v
+      centroid and moment are taken at the row centres, as a detector's pixel sums are: a lamp
+      with one lit row has its centroid at that row's centre whatever part of it is lit.
+    v_px: the lamp's centre row coordinate; r_px its image radius.
+    n_sub: sub-lines across the lamp; default about 6 per row of the largest lamp (a row's gain
+    is a step in v: fewer sub-lines alias it).
+    """
+    r = np.asarray(r_px, dtype=float)
+    flicker = fm.pwm is not None and fm.pwm[0] > 0
+    ones = np.ones_like(r)
+    if motion is None and not flicker:
+        m2 = r**2 / 4 + 1.0 / 12
         return (ones, 0.0 * ones, 0.0 * ones) + ((m2, m2) if moments else ())
-    freq, duty, phase = fm.pwm
+    s, k, e = (ones, 0.0, 0.0) if motion is None else rolling_shape(*motion)
+    s, k, e = (np.asarray(a, dtype=float)[..., None] for a in (s, k, e))
     if n_sub is None:
-        n_sub = int(np.clip(8 * np.ceil(np.max(r_px)), 9, 257)) | 1
-    o = np.linspace(-1.0, 1.0, n_sub + 2)[1:-1]                    # across the disk, in radii
-    w = np.sqrt(1.0 - o**2)                                         # chord length weights
-    v = v_px[..., None] + o * r_px[..., None]                       # (N, 2, n_sub)
-    rows = np.floor(v) + 0.5                                        # the row each sub-line is in
-    t0 = fm.t_claim_s[:, None, None] + row_start(obs, fm, rows)     # row exposure starts, s
-    exp = fm.exposure_s[:, None, None]
-    from effects.library.led_pwm import lit_window
-    gain_row, t_in = lit_window(t0, exp, freq, duty, phase)          # exact, smooth to fit
+        n_sub = int(np.clip(12 * np.ceil(np.max(r * s[..., 0])), 9, 385)) | 1
+    # Sub-lines at o = sin(theta), theta evenly spaced: the chord's square-root edges become
+    # smooth in theta, so the midpoint sums give a still disk's area and r^2/4 exactly.
+    theta = (np.arange(n_sub) + 0.5) * np.pi / n_sub - np.pi / 2
+    o, do = np.sin(theta), np.cos(theta)                            # do/dtheta
+    rr = r[..., None]
+    # Apparent offset y' of sub-line o: the top and bottom edges solve |y'| / s = r + e y'.
+    d = np.maximum(1.0 / s - e * np.sign(o), 0.05)
+    y = o * rr / d                                                  # (..., n_sub) px
+    half = np.sqrt(np.maximum((rr + e * y) ** 2 - (y / s) ** 2, 0.0))   # chord half-width, px
+    w = half * rr / d * do                                          # chord area: h dy'/dtheta
+    w_still = rr * np.sqrt(1.0 - o**2) * rr * do                    # the still disk's
+    v = v_px[..., None] + y
+    if flicker:
+        freq, duty, phase = fm.pwm
+        rows = np.floor(v) + 0.5                                    # the row each sub-line is in
+        t0 = fm.t_claim_s[:, None, None] + row_start(obs, fm, rows) # row exposure starts, s
+        exp = fm.exposure_s[:, None, None]
+        from effects.library.led_pwm import lit_window
+        gain_row, t_in = lit_window(t0, exp, freq, duty, phase)      # exact, smooth to fit
+        vv = rows - v_px[..., None]
+    else:
+        gain_row, t_in, exp = 1.0, 0.0, 0.0
+        vv = y
     wg = w * gain_row                                               # chord x row gain
     tot = np.maximum(wg.sum(-1), 1e-12)
-    dv = (wg * (rows - v_px[..., None])).sum(-1) / tot
+    dv = (wg * vv).sum(-1) / tot
     dt = (wg * (t_in - exp / 2)).sum(-1) / tot
     # A lamp wholly in the dark phase would be predicted at zero flux (an infinite log
     # residual): floor it at a level no detection reaches.
-    out = (np.maximum(wg.sum(-1) / w.sum(), 1e-3), dv, dt)
+    out = (np.maximum(wg.sum(-1) / w_still.sum(-1), 1e-3), dv, dt)
     if not moments:
         return out
-    # A sub-line at o is a chord of length 2 r sqrt(1 - o^2): u variance r^2 (1 - o^2) / 3,
-    # + 1/12 for its pixels; along v the row centres already quantise.
-    m2u = (wg * r_px[..., None] ** 2 * (1 - o**2) / 3).sum(-1) / tot + 1.0 / 12
-    m2v = (wg * (rows - v_px[..., None] - dv[..., None]) ** 2).sum(-1) / tot
+    # A chord of half-width h has u variance h^2 / 3 about its centre, which the skew moves by
+    # k y'; + 1/12 for its pixels. Along v: the sub-lines' spread (+ 1/12 for a pixel's extent),
+    # or with flicker the row centres, which already quantise.
+    cu = k * y
+    mu = (wg * cu).sum(-1) / tot
+    m2u = (wg * (half**2 / 3 + (cu - mu[..., None]) ** 2)).sum(-1) / tot + 1.0 / 12
+    m2v = (wg * (vv - dv[..., None]) ** 2).sum(-1) / tot + (0.0 if flicker else 1.0 / 12)
     return out + (m2u, m2v)
 
 
@@ -275,7 +330,7 @@ def estimate(obs: Observations, fm: FrameModel, uv=None) -> dict:
         r_meas = np.broadcast_to(r_meas, uv.shape[:2])
         v0 = uv[..., 1].copy()
         for _ in range(3):
-            _, dv, dt = pwm_flux_gain(obs, fm, v0, r_meas)
+            _, dv, dt = lamp_image(obs, fm, v0, r_meas)
             v0 = uv[..., 1] - dv
         t_cap = t_cap + dt      # the lit part of the exposure, not its middle
         uv = uv.copy()

@@ -222,7 +222,7 @@ def test_image_level_prediction_shows_a_timing_error(results):
 
 def test_led_pwm_flicker_is_found_from_the_lamps_flux(results):
     # Found, fitted and chosen; it explains most of chi^2. The position error comes down to
-    # about 1.5 x the clean level on 360 x 240 frames (1.52 x measured): a lamp 2.5 px across
+    # about 1.5 x the clean level on 360 x 240 frames (1.54 x measured): a lamp 2.5 px across
     # with one or two lit rows has a coarser, pixelised centroid, which no model of the mean
     # removes; the bound here is 2 x.
     r = results["led_pwm"]

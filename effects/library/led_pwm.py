@@ -8,7 +8,7 @@ centroid toward the lit rows. Rendered in the integrator (ray.time, render/mitsu
 the waveform runs continuously on the true clock, so its phase moves from frame to frame
 (render/dataset.py sets freq * t_frame + phase for each frame).
 Model side: each lamp's predicted flux is multiplied by the chord-weighted mean of its rows'
-gains (row_gain; diagnose.predict.pwm_flux_gain), which diagnose compares with the measured flux.
+gains (row_gain; diagnose.predict.lamp_image), which diagnose compares with the measured flux.
 Default magnitude: automotive LED drivers run 150 Hz-20 kHz (TI LP8866-Q1); a bicycle lamp
 100 Hz at 10 % duty (shared/PHYSICS.md). Default 200 Hz, duty 0.5.
 """
@@ -63,7 +63,7 @@ class LedPwm(Effect):
               Param("duty", 0.5, "1", 0.01, 1.0, "on fraction of a period"),
               Param("phase_cycles", 0.0, "cycles", 0.0, 1.0, "waveform phase at t = 0 of the true clock"))
     # diagnose fits it from each lamp's flux: the chord-weighted mean row gain over its rows
-    # (diagnose.predict.pwm_flux_gain), starting from a frequency x phase grid.
+    # (diagnose.predict.lamp_image), starting from a frequency x phase grid.
 
     def null(self) -> dict:
         return {"freq_hz": 0.0, "duty": 1.0, "phase_cycles": 0.0}

@@ -1,0 +1,74 @@
+"""The paper's model predicts what clean rendered frames show: lamp sizes and flux under a
+rolling shutter that stretches, skews and grows the lamps (a high camera closing fast), and
+nothing is flagged on such clean data."""
+import warnings
+
+import numpy as np
+import pytest
+
+from scenes.config import apply_overrides, load_config
+from scenes.presets import preset
+
+# Camera 1.2 m above the lamps, closing at 30 m/s on a stopped target from 10 m to 3.9 m: the
+# lamps move down the image at up to a third of the readout's speed (0.1 s over 240 rows).
+HIGH = ["sweep.ego_speeds_mps=[30]", "sweep.target_speeds_mps=[0]", "sweep.gaps_m=[8]",
+        "sweep.lateral_offsets_m=[0,1.0]", "sweep.n_frames=4", "camera.mount_height_m=2.0"]
+
+
+@pytest.fixture(scope="module")
+def high_camera(tmp_path_factory):
+    from diagnose.data import load
+    from render.dataset import render_dataset
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cfg = load_config(apply_overrides(preset("small"), HIGH))
+    root = tmp_path_factory.mktemp("high") / "ds"
+    assert not render_dataset(cfg, root, quiet=True).failed
+    return root, load(root)
+
+
+def test_rolling_shutter_stretch_skew_and_flux_are_predicted(high_camera):
+    from diagnose import predict as P
+    _, obs = high_camera
+    pr = P.predict(obs, P.frame_model(obs))
+    measured = np.sqrt(obs.m2)                                   # (N, 2 lamps, u/v) px
+    still = P.lamp_image(obs, P.frame_model(obs), pr["uv"][..., 1],
+                         obs.K[:, 0, None] * obs.cfg.lamps.diameter_m / 2 / pr["depth"],
+                         moments=True)
+    still_v = np.sqrt(still[4])
+    # The effect is large: the closest frame's lamps are > 40 % taller than a still disk ...
+    assert (measured[..., 1] / still_v).max() > 1.4
+    # ... and the prediction follows it in size (u: skew, v: stretch) and flux.
+    assert np.abs(measured - pr["size"]).max() < 0.04, np.abs(measured - pr["size"]).max()
+    lf = np.log(obs.flux / pr["flux"])
+    assert np.abs(lf - lf.mean()).max() < 0.03, lf
+    assert np.abs(obs.uv - pr["uv"]).max() < 0.1
+
+
+def test_still_lamp_moments_are_exact():
+    # Without motion or flicker the sub-line sums give a sharp disk's r^2/4 + 1/12 and area.
+    from diagnose import predict as P
+    from diagnose.predict import FrameModel
+    n = 1
+    fm = FrameModel(*(np.zeros(n) for _ in range(8)))
+    r = np.array([[1.3, 7.0]])
+    zero = np.zeros_like(r)
+    g, dv, dt, m2u, m2v = P.lamp_image(None, fm, np.full_like(r, 100.0), r,
+                                       motion=(zero, zero, zero, zero + 1e-5), moments=True)
+    assert np.allclose(g, 1.0, atol=1e-12) and np.allclose(dv, 0, atol=1e-12)
+    assert np.allclose(m2u, r**2 / 4 + 1 / 12, rtol=1e-9)
+    assert np.allclose(m2v, r**2 / 4 + 1 / 12, rtol=1e-9)
+    # Moving down with the readout at a third of its speed: 1.5 x taller, 1.5 x the light.
+    g, dv, _, m2u, m2v = P.lamp_image(None, fm, np.full_like(r, 100.0), r,
+                                      motion=(zero, zero + 1e5 / 3, zero, zero + 1e-5), moments=True)
+    assert np.allclose(g, 1.5) and np.allclose(m2v, 1.5**2 * r**2 / 4 + 1 / 12)
+    assert np.allclose(m2u, r**2 / 4 + 1 / 12)
+
+
+def test_clean_data_from_a_high_camera_flags_nothing(high_camera):
+    from diagnose.cli import run
+    root, _ = high_camera
+    r = run(root, "paper", root.parent / "report", n_null=2, images=0, quiet=True)
+    v = r["summary"]["verdict"]
+    assert r["summary"]["chi2_dof"] < 2.0, r["summary"]["chi2_dof_by_block"]
+    assert not v["model_fails"] and v["attributed"] == [] and r["chosen"] == []
