@@ -255,14 +255,14 @@ def load(root, frames: list | None = None) -> Observations:
             continue
         m = fr.meta
         W, H = m.width_px, m.height_px
-        det = detect_lamps(fr.signal)
+        det = detect_lamps(fr.signal, lamp_size_ratio=cfg.lamps.diameter_m / cfg.lamps.separation_m)
         if not det.usable:
             dropped[fid] = f"{det.status}: {det.reason}"
             continue
-        rec["fid"].append(fid)
         if segment_of is not None and fid not in segment_of:
             dropped[fid] = "no row in truth.csv"
             continue
+        rec["fid"].append(fid)
         # With a sampled reference a frame's "track" is the segment its motion was fitted on.
         rec["track"].append(segment_of[fid] if segment_of is not None else int(log.get("track", m.track)))
         rec["t"].append(float(log["t_frame_s"]))

@@ -19,8 +19,9 @@ Method:
   continuous-time estimator uses at that row's own timestamp;
 - the left lamp (+y in the world) is the blob at the smaller u.
 
-A frame with zero or one blob, extra blobs, saturated or non-finite pixels gets a status and a
-reason, never an exception. ``usable`` says whether its two lamp centroids can be trusted.
+A frame with zero or one blob, extra blobs, lamps cut to a sliver of rows (given the lamps'
+geometry), saturated or non-finite pixels gets a status and a reason, never an exception.
+``usable`` says whether its two lamp centroids can be trusted.
 """
 from __future__ import annotations
 
@@ -29,8 +30,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-STATUSES = ("ok", "extra_blobs", "no_lamps", "one_lamp", "saturated", "nan_pixels", "unreadable",
-            "no_log_row", "missing_frame")
+STATUSES = ("ok", "extra_blobs", "no_lamps", "one_lamp", "partial_lamps", "saturated", "nan_pixels",
+            "unreadable", "no_log_row", "missing_frame")
 
 MAD_TO_SIGMA = 1.4826  # MAD of a Gaussian is 0.6745 sigma
 
@@ -151,8 +152,21 @@ def _pick_pair(blobs: list[Blob], max_candidates: int = 24) -> tuple[int, int] |
     return best
 
 
+def _partial(left: Blob, right: Blob, lamp_size_ratio: float | None) -> str | None:
+    """Why the lamp pair is cut short (a reason), or None when both show their full height."""
+    if lamp_size_ratio is None:
+        return None
+    d_px = abs(right.u - left.u) * lamp_size_ratio         # expected lamp diameter, px
+    shown = min(left.bbox[3], right.bbox[3])                # rows above the threshold
+    if d_px < 2.0 or shown >= 0.5 * d_px:
+        return None
+    return (f"the lamps light {shown} row(s) of the ~{d_px:.1f} their separation implies "
+            "(flicker's dark phase or an occlusion): centroids of a sliver, not of the lamps")
+
+
 def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: float = 0.05,
-                 grow_px: int = 2, saturation_level: float | None = None) -> Detection:
+                 grow_px: int = 2, saturation_level: float | None = None,
+                 lamp_size_ratio: float | None = None) -> Detection:
     """Find the two tail lamps in one frame's signal channel.
 
     signal: (H, W) linear radiance (the R channel for red tail lamps), any float dtype.
@@ -161,6 +175,10 @@ def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: flo
     grow_px: pixels added around each component for the centroid (partially covered edges).
     saturation_level: pixel value at which the sensor clips (None: a float EXR does not clip;
         +inf pixels always count as saturated).
+    lamp_size_ratio: lamp diameter / lamp separation (the lamps' geometry, e.g. 0.1 m / 1 m).
+        With it, a lamp that lights fewer than half the rows its size implies (diameter from the
+        measured separation, judged from 2 px up) is "partial_lamps": the dark phase of LED
+        flicker or an occlusion cut it, and a sliver's centroid is not the lamp's.
     Returns a Detection; never raises for bad pixels (they become a status and a reason).
     """
     img = np.asarray(signal)
@@ -260,6 +278,9 @@ def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: flo
     elif lamp_sat:
         det.status, det.usable = "saturated", False
         notes.insert(0, f"{lamp_sat} saturated pixel(s) in the lamp blobs: clipped centroid weights")
+    elif (cut := _partial(det.left, det.right, lamp_size_ratio)) is not None:
+        det.status, det.usable = "partial_lamps", False
+        notes.insert(0, cut)
     elif n_nonfinite_all:
         det.status = "nan_pixels"
         notes.append(f"{n_nonfinite_all} non-finite pixel(s) away from the lamps, replaced by the "

@@ -112,7 +112,8 @@ def measure_frame(fid: str, path, log: dict | None, lamps: dict,
     rec["t_frame_s"] = meta.t_frame_s
     if rec["track"] == -1:
         rec["track"], rec["frame_index"] = meta.track, meta.frame_index
-    det = detect_lamps(frame.signal, saturation_level=saturation_level)
+    det = detect_lamps(frame.signal, saturation_level=saturation_level,
+                       lamp_size_ratio=float(lamps["diameter_m"]) / float(lamps["separation_m"]))
     del frame
     rec.update(status=det.status, reason=det.reason, usable=det.usable, n_blobs=len(det.blobs),
                background=det.background, noise=det.noise, threshold=det.threshold)

@@ -88,6 +88,26 @@ def test_nan_inside_lamp_is_unusable_outside_is_flagged_only():
     assert d.status == "nan_pixels" and not d.usable and "inside the lamp" in d.reason
 
 
+def test_lamps_cut_to_a_sliver_of_rows_are_partial():
+    # LED flicker's dark phase leaves one or two lit rows of a lamp ~9 rows tall: their
+    # centroids are a chord's, not the lamp's. Whole lamps pass; without the geometry nothing
+    # is judged.
+    setup = SynthSetup()
+    img = _frame(setup, SynthTrack(gap_m=8.0))
+    ratio = setup.diameter_m / setup.separation_m
+    whole = detect_lamps(img, lamp_size_ratio=ratio)
+    assert whole.status == "ok" and whole.usable, whole.reason
+    d_px = abs(whole.right.u - whole.left.u) * ratio
+    assert d_px > 4
+    cut = img.copy()
+    keep = int(whole.left.v)
+    cut[:keep - 1] = 0.0
+    cut[keep + 1:] = 0.0                        # two rows lit
+    d = detect_lamps(cut, lamp_size_ratio=ratio)
+    assert d.status == "partial_lamps" and not d.usable and "row(s)" in d.reason, d.reason
+    assert detect_lamps(cut).status == "ok"
+
+
 def test_saturation_level_and_inf():
     img = _frame()
     d = detect_lamps(img, saturation_level=0.9)

@@ -221,19 +221,22 @@ def test_image_level_prediction_shows_a_timing_error(results):
 
 
 def test_led_pwm_flicker_is_found_from_the_lamps_flux(results):
-    # Found, fitted and chosen; it explains most of chi^2. The position error comes down to
-    # about 1.5 x the clean level on 360 x 240 frames (1.54 x measured): a lamp 2.5 px across
-    # with one or two lit rows has a coarser, pixelised centroid, which no model of the mean
-    # removes; the bound here is 2 x.
+    # Found, fitted and chosen; it explains most of chi^2 and brings the position error back to
+    # the clean level. Frames whose lamps the dark phase cuts to a sliver of rows are dropped
+    # with a reason (a chord's centroid is not the lamp's: such frames took the error to 1.54 x
+    # clean before) and counted; most frames stay.
     r = results["led_pwm"]
     top = r["ranking"][0]
     assert top["effect"] == "led_pwm"
     assert abs(top["values"]["freq_hz"] - 200.0) <= 0.05 * 200.0, top["values"]
     assert abs(top["values"]["duty"] - 0.5) <= 0.2 * 0.5, top["values"]
     assert "led_pwm" in [c["effect"] for c in r["chosen"]]
+    dropped = r["summary"]["dropped"]
+    assert any(why.startswith("partial_lamps") for why in dropped.values()), dropped
+    assert r["summary"]["frames"] >= 16 and r["summary"]["frames"] + len(dropped) == 32
     assert r["ladder"][1]["chi2_dof"] < 0.2 * r["ladder"][0]["chi2_dof"]
     assert r["ladder"][1]["pos_rms_m"] < 0.6 * r["ladder"][0]["pos_rms_m"]
-    assert r["ladder"][-1]["pos_rms_m"] <= 2.0 * results["clean"]["ladder"][0]["pos_rms_m"]
+    assert r["ladder"][-1]["pos_rms_m"] <= 1.5 * results["clean"]["ladder"][0]["pos_rms_m"]
 
 
 def test_real_camera_layout_with_a_sampled_reference(results, tmp_path):
@@ -272,3 +275,19 @@ def test_no_truth_at_all_is_a_clear_error(results, tmp_path):
     (ds / "truth.csv").unlink()
     with pytest.raises(DatasetError, match="neither truth.json nor truth.csv"):
         load(ds)
+
+
+def test_a_frame_without_a_reference_row_is_dropped_and_the_rest_line_up(results, tmp_path):
+    import shutil
+    from pathlib import Path
+    from diagnose.data import load
+    ds = tmp_path / "gappy"
+    shutil.copytree(Path(results["clean"]["dataset"]), ds)
+    (ds / "truth.json").unlink()
+    lines = (ds / "truth.csv").read_text().splitlines(keepends=True)
+    gone = lines[5].split(",")[0]
+    (ds / "truth.csv").write_text("".join(lines[:5] + lines[6:]))
+    obs = load(ds)
+    assert obs.dropped == {gone: "no row in truth.csv"}
+    assert obs.n == 31 and gone not in obs.frame_id
+    assert len(obs.track) == len(obs.uv) == len(obs.t_log_s) == obs.n
