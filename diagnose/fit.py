@@ -72,7 +72,7 @@ class Problem:
         obs = self.obs
         fm = P.frame_model(obs, effects)
         pr = P.predict(obs, fm)
-        est = P.estimate(obs, fm)
+        est = P.estimate(obs, fm, motion=pr["motion"])
         out = {"pred": pr, "est": est, "fm": fm,
                "uv": (obs.uv - pr["uv"]) / self.sig_uv,
                "pos": (est["err"] - self.pos_offset) / self.sig_pos,
@@ -291,7 +291,7 @@ def simulate_null(prob: Problem, base, rng) -> Problem:
                         * prob._pixel_sd_sigma(o, pr["pixel_sd"]), np.nan)
     q = prob.with_obs(o)
     # Model-consistent logs: the estimator's error on the noise-free prediction is not noise.
-    q.pos_offset = P.estimate(prob.obs, ev["fm"], pr["uv"])["err"]
+    q.pos_offset = P.estimate(prob.obs, ev["fm"], pr["uv"], pr["motion"])["err"]
     return q
 
 

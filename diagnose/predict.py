@@ -315,9 +315,11 @@ def solve_batch(uv, R, K, d):
     return np.linalg.solve(AtA, Atb[..., None])[..., 0]
 
 
-def estimate(obs: Observations, fm: FrameModel, uv=None) -> dict:
+def estimate(obs: Observations, fm: FrameModel, uv=None, motion=None) -> dict:
     """The model's estimator on measured (or given) centroids: midpoint (N, 3) at the claimed
-    instant, the truth there (N, 3), and its error (N, 3), metres."""
+    instant, the truth there (N, 3), and its error (N, 3), metres. motion: the lamps' image
+    motion as predict believes it (its "motion"), for the flicker correction on a lamp the
+    rolling shutter stretched; None: still lamps."""
     uv = obs.uv if uv is None else uv
     fx, fy, cx, cy = (obs.K[:, k, None] for k in range(4))
     # The intensity-weighted row is when the lamp was seen, flicker or not ...
@@ -328,10 +330,22 @@ def estimate(obs: Observations, fm: FrameModel, uv=None) -> dict:
         lp = obs.cfg.lamps
         r_meas = np.abs(uv[:, 1, 0] - uv[:, 0, 0])[:, None] * lp.diameter_m / 2 / lp.separation_m
         r_meas = np.broadcast_to(r_meas, uv.shape[:2])
-        v0 = uv[..., 1].copy()
-        for _ in range(3):
-            _, dv, dt = lamp_image(obs, fm, v0, r_meas)
-            v0 = uv[..., 1] - dv
+        # Solve v0 + dv(v0) = measured v for the lamp's centre row v0. The lit rows stay where
+        # the readout put them as the lamp moves (d dv / d v0 down to -1): a fixed-point
+        # iteration stalls, but v0 + dv(v0) rises monotonically, so bisection converges.
+        lo = uv[..., 1] - 1.5 * r_meas - 1.0
+        hi = uv[..., 1] + 1.5 * r_meas + 1.0
+        for _ in range(24):
+            v0 = (lo + hi) / 2
+            _, dv, dt = lamp_image(obs, fm, v0, r_meas, motion)
+            above = v0 + dv > uv[..., 1]
+            hi, lo = np.where(above, v0, hi), np.where(above, lo, v0)
+        v0 = (lo + hi) / 2
+        _, dv, dt = lamp_image(obs, fm, v0, r_meas, motion)
+        # v0 is the centre when the centre row was read; the estimate's instant is the lit
+        # rows', dv * lt + dt later, by which time a lamp moving along v had moved on.
+        if motion is not None:
+            v0 = v0 + motion[1] * (dv * motion[3] + dt)
         t_cap = t_cap + dt      # the lit part of the exposure, not its middle
         uv = uv.copy()
         uv[..., 1] = v0
