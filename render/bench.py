@@ -2,7 +2,7 @@
 
 A third, reference run is the naive band loop (render/naive_bands.py) that the rolling_shutter
 sensor replaces. Cold = a fresh process with an empty Dr.Jit kernel cache (HOME pointed at an empty folder, as
-Dr.Jit keeps its cache in ~/.drjit); warm = a fresh process reusing the cache the cold run
+Dr.Jit keeps its cache in ~/.drjit); warm = the least of three fresh processes reusing the cache the cold run
 filled. Each run renders the same frame (paper preset, closing at 30 m/s) with the same samples
 per pixel; the time is for the frame alone (scene load and the first render, which compiles or
 loads the kernels), after imports. Ratios are taken within one bench run, as machines are noisy.
@@ -62,6 +62,37 @@ def _worker(mode: str) -> dict:
             "spp_background": cfg.render.spp_background}
 
 
+def _side_by_side(n: int = 4) -> dict:
+    """Global and rolling renderers in one process, the same next frame rendered alternately
+    (G R R G, n times): what separate processes run one after another on a noisy 2-core machine
+    cannot show, the two schemes' own cost on equal terms (s; least and median of 2n each)."""
+    import warnings
+    warnings.simplefilter("ignore")
+    from scenes.config import apply_overrides, load_config
+    from scenes.presets import preset
+    from scenes.track import frame_schedule
+    from render.dataset import DatasetRenderer
+    setups = {}
+    for mode in ("global", "rolling"):
+        cfg = load_config(apply_overrides(preset("paper"), BASE + MODES[mode]))
+        frames = frame_schedule(cfg)
+        dr = DatasetRenderer(cfg, [])
+        dr.renderer.render(dr._plan(frames[0]))          # compile / load the kernels
+        setups[mode] = (dr, dr._plan(frames[1]))
+    times = {"global": [], "rolling": []}
+    for _ in range(n):
+        for mode in ("global", "rolling", "rolling", "global"):
+            dr, plan = setups[mode]
+            t0 = time.perf_counter()
+            dr.renderer.render(plan)
+            times[mode].append(time.perf_counter() - t0)
+    least = {m: min(v) for m, v in times.items()}
+    median = {m: float(sorted(v)[len(v) // 2]) for m, v in times.items()}
+    return {"times_s": times, "least_s": least, "median_s": median,
+            "ratio_least": least["rolling"] / least["global"],
+            "ratio_median": median["rolling"] / median["global"]}
+
+
 def _run(mode: str, home: Path) -> dict:
     env = dict(os.environ, HOME=str(home))
     r = subprocess.run([sys.executable, "-m", "render.bench", "--worker", mode],
@@ -92,7 +123,9 @@ def run_bench() -> dict:
     for mode in MODES:
         with tempfile.TemporaryDirectory() as home:
             cold = _run(mode, Path(home))
-            warm = _run(mode, Path(home))
+            # Warm: the least of three fresh processes on the same cache (noise only adds time;
+            # one warm run varied by +-30 % on 2 cores). The cold run cannot be repeated.
+            warm = min((_run(mode, Path(home)) for _ in range(3)), key=lambda w: w["first_frame_s"])
         out["render"][mode] = {"cold_s": cold["first_frame_s"], "warm_s": warm["first_frame_s"],
                                "in_process_next_frame_s": warm["next_frame_s"],
                                "variant": cold["variant"]}
@@ -103,6 +136,7 @@ def run_bench() -> dict:
     out["render"]["ratio_rolling_over_global"] = {
         "cold": r["cold_s"] / g["cold_s"], "warm": r["warm_s"] / g["warm_s"],
         "next_frame": r["in_process_next_frame_s"] / g["in_process_next_frame_s"]}
+    out["render"]["side_by_side"] = _side_by_side()
     out["estimate"] = _bench_estimation()
     return out
 
@@ -127,6 +161,9 @@ def main(argv=None) -> int:
     q = rr["ratio_rolling_over_global"]
     print(f"  rolling / global: cold {q['cold']:.2f}x, warm {q['warm']:.2f}x, "
           f"next frame {q['next_frame']:.2f}x  (goal <= 1.2x)")
+    q = rr["side_by_side"]
+    print(f"  side by side in one process (next frame, alternating, {len(q['times_s']['global'])} each): "
+          f"rolling / global {q['ratio_least']:.2f}x least, {q['ratio_median']:.2f}x median")
     q = rr["ratio_naive_over_global"]
     print(f"  naive 8-row band loop (spp_background everywhere) / global: cold {q['cold']:.2f}x, "
           f"warm {q['warm']:.2f}x")
