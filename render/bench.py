@@ -1,11 +1,13 @@
 """``v2v bench``: rolling- vs global-shutter render time of a 3600 x 2400 frame, cold and warm.
 
 A third, reference run is the naive band loop (render/naive_bands.py) that the rolling_shutter
-sensor replaces. Cold = a fresh process with an empty Dr.Jit kernel cache (HOME pointed at an empty folder, as
-Dr.Jit keeps its cache in ~/.drjit); warm = the least of three fresh processes reusing the cache the cold run
-filled. Each run renders the same frame (paper preset, closing at 30 m/s) with the same samples
-per pixel; the time is for the frame alone (scene load and the first render, which compiles or
-loads the kernels), after imports. Ratios are taken within one bench run, as machines are noisy.
+sensor replaces. Cold = a fresh process with an empty Dr.Jit kernel cache (HOME pointed at an
+empty folder, as Dr.Jit keeps its cache in ~/.drjit); warm = the least of three fresh processes
+reusing the cache the cold run filled; side by side = both schemes in one process, the same
+next frame rendered alternately (process-to-process drift left out). Each run renders the same
+frame (paper preset, closing at 30 m/s) with the same samples per pixel; the time is for the
+frame alone (scene load and the first render, which compiles or loads the kernels), after
+imports. Ratios are taken within one bench run, as machines are noisy.
 Estimation figures (read vs detect + solve) come from estimate.bench when it is present.
 """
 from __future__ import annotations
@@ -26,15 +28,20 @@ NAIVE_BAND_ROWS = 8
 BASE = ["sweep.ego_speeds_mps=[30]", "sweep.target_speeds_mps=[0]", "sweep.n_frames=2"]
 
 
-def _worker(mode: str) -> dict:
+def _bench_config(mode: str):
+    """The bench's frame for one scheme: (config, frame schedule)."""
     import warnings
-    warnings.simplefilter("ignore")
+    warnings.simplefilter("ignore")   # the paper preset's readout overrun, warned at every load
     from scenes.config import apply_overrides, load_config
     from scenes.presets import preset
     from scenes.track import frame_schedule
-    from render.dataset import DatasetRenderer
     cfg = load_config(apply_overrides(preset("paper"), BASE + MODES[mode]))
-    frames = frame_schedule(cfg)
+    return cfg, frame_schedule(cfg)
+
+
+def _worker(mode: str) -> dict:
+    from render.dataset import DatasetRenderer
+    cfg, frames = _bench_config(mode)
     if mode.startswith("naive"):
         from render.naive_bands import render_naive
         dr = DatasetRenderer(cfg, [])
@@ -66,16 +73,10 @@ def _side_by_side(n: int = 4) -> dict:
     """Global and rolling renderers in one process, the same next frame rendered alternately
     (G R R G, n times): what separate processes run one after another on a noisy 2-core machine
     cannot show, the two schemes' own cost on equal terms (s; least and median of 2n each)."""
-    import warnings
-    warnings.simplefilter("ignore")
-    from scenes.config import apply_overrides, load_config
-    from scenes.presets import preset
-    from scenes.track import frame_schedule
     from render.dataset import DatasetRenderer
     setups = {}
     for mode in ("global", "rolling"):
-        cfg = load_config(apply_overrides(preset("paper"), BASE + MODES[mode]))
-        frames = frame_schedule(cfg)
+        cfg, frames = _bench_config(mode)
         dr = DatasetRenderer(cfg, [])
         dr.renderer.render(dr._plan(frames[0]))          # compile / load the kernels
         setups[mode] = (dr, dr._plan(frames[1]))
@@ -162,7 +163,8 @@ def main(argv=None) -> int:
     print(f"  rolling / global: cold {q['cold']:.2f}x, warm {q['warm']:.2f}x, "
           f"next frame {q['next_frame']:.2f}x  (goal <= 1.2x)")
     q = rr["side_by_side"]
-    print(f"  side by side in one process (next frame, alternating, {len(q['times_s']['global'])} each): "
+    n_each = len(q["times_s"]["global"])
+    print(f"  side by side in one process (next frame, alternating, {n_each} each): "
           f"rolling / global {q['ratio_least']:.2f}x least, {q['ratio_median']:.2f}x median")
     q = rr["ratio_naive_over_global"]
     print(f"  naive 8-row band loop (spp_background everywhere) / global: cold {q['cold']:.2f}x, "
