@@ -22,13 +22,12 @@ the origin at the top-left pixel corner). Times: seconds on the vehicle clock un
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
 from estimate.solver import solve_left_lamp
 from scenes.camera import intrinsics_matrix
-from scenes.config import TrajectoryConfig
 from scenes.config import TIMESTAMP_REFS
 from scenes.coordinates import R_world_camera
 from scenes.shutter import row_start_at
@@ -117,41 +116,47 @@ def row_start(obs: Observations, fm: FrameModel, v_px) -> np.ndarray:
     return fm.row_start(np.asarray(v_px, dtype=float))
 
 
-def _traj(obs, kind):
-    return [TrajectoryConfig(**{k: tr[kind][k] for k in ("start_x_m", "lateral_m", "speed_mps", "accel_mps2")})
-            for tr in obs.tracks]
+class FrameTrajectories(NamedTuple):
+    """One vehicle's trajectory (scenes.config.TrajectoryConfig's fields) for every frame, each
+    field a (N, 1, ...) array that broadcasts against times (N, ...): scenes.track's kinematics
+    take it in place of one TrajectoryConfig, so all frames move in one vectorised call."""
+    start_x_m: np.ndarray
+    lateral_m: np.ndarray
+    speed_mps: np.ndarray
+    accel_mps2: np.ndarray
+
+
+def frame_trajectories(obs: Observations, kind: str, ndim: int) -> FrameTrajectories:
+    """The `kind` ("ego" or "target") trajectory of each frame's track, shaped (N,) + (1,) *
+    (ndim - 1) to broadcast against times of ndim dimensions."""
+    ex = (slice(None),) + (None,) * (ndim - 1)
+    per_track = {k: np.array([tr[kind][k] for tr in obs.tracks], dtype=float) for k in FrameTrajectories._fields}
+    return FrameTrajectories(**{k: v[obs.track][ex] for k, v in per_track.items()})
 
 
 def world_state(obs: Observations, fm: FrameModel, t):
     """Truth seen through the model at vehicle-clock times t (N, ...): camera centre (.., 3),
     lamp centres (.., 2, 3), target speed (..) and ego speed (..)."""
     t = np.asarray(t, dtype=float)
-    ego, tgt = _traj(obs, "ego"), _traj(obs, "target")
+    ego, tgt = frame_trajectories(obs, "ego", t.ndim), frame_trajectories(obs, "target", t.ndim)
+    t0 = np.array([tr["t0_s"] for tr in obs.tracks], dtype=float)[obs.track][(slice(None),) + (None,) * (t.ndim - 1)]
     cam = obs.cfg.camera
     mount = np.array([cam.mount_forward_m, cam.mount_left_m, cam.mount_height_m])
-    C = np.empty(t.shape + (3,))
-    L = np.empty(t.shape + (2, 3))
-    vt = np.empty(t.shape)
-    ve = np.empty(t.shape)
-    for i in range(t.shape[0]):
-        tr = obs.track[i]
-        ex, ev = motion_x(ego[tr], t[i])
-        tx, tv = fm.target_motion(tgt[tr], t[i], obs.tracks[tr]["t0_s"])
-        C[i] = np.stack([ex, np.full_like(ex, ego[tr].lateral_m), np.zeros_like(ex)], -1) + mount
-        T = np.stack([tx, np.full_like(tx, tgt[tr].lateral_m), np.zeros_like(tx)], -1)
-        L[i] = T[..., None, :] + obs.lamp_offsets
-        vt[i], ve[i] = tv, ev
-    return C, L, vt, ve
+    ex, ve = motion_x(ego, t)
+    tx, vt = fm.target_motion(tgt, t, t0)
+    zero = np.zeros_like(t)
+    C = np.stack([ex, ego.lateral_m + zero, zero], -1) + mount
+    T = np.stack([tx, tgt.lateral_m + zero, zero], -1)
+    L = T[..., None, :] + obs.lamp_offsets
+    return C, L, np.broadcast_to(vt, t.shape), np.broadcast_to(ve, t.shape)
 
 
 def attitudes(fm: FrameModel, t_lamp=None) -> np.ndarray:
     """R_world_cam per frame (N, 3, 3), or per frame and lamp (N, 2, 3, 3) when pitch varies."""
-    N = len(fm.pitch_deg)
     if t_lamp is None or not fm.pitch_offsets_deg:
-        return np.stack([R_world_camera(fm.yaw_deg[i], fm.pitch_deg[i], fm.roll_deg[i]) for i in range(N)])
+        return R_world_camera(fm.yaw_deg, fm.pitch_deg, fm.roll_deg)
     extra = sum(f(t_lamp) for f in fm.pitch_offsets_deg)
-    return np.stack([[R_world_camera(fm.yaw_deg[i], fm.pitch_deg[i] + extra[i, j], fm.roll_deg[i])
-                      for j in range(2)] for i in range(N)])
+    return R_world_camera(fm.yaw_deg[:, None], fm.pitch_deg[:, None] + extra, fm.roll_deg[:, None])
 
 
 def _project(obs, fm, t_lamp):

@@ -28,23 +28,31 @@ R_VEHICLE_CAMERA_ZERO = np.array([[0.0, 0.0, 1.0],
                                   [0.0, -1.0, 0.0]])
 
 
-def rot_x(a: float) -> np.ndarray:
+def _rot(a, i: int, j: int) -> np.ndarray:
+    """Rotation by a (rad, scalar or array (...)) in the (i, j) plane: (..., 3, 3)."""
+    a = np.asarray(a, dtype=float)
     c, s = np.cos(a), np.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    R = np.zeros(a.shape + (3, 3))
+    R[..., 3 - i - j, 3 - i - j] = 1.0
+    R[..., i, i], R[..., i, j], R[..., j, i], R[..., j, j] = c, -s, s, c
+    return R
 
 
-def rot_y(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+def rot_x(a) -> np.ndarray:
+    return _rot(a, 1, 2)
 
 
-def rot_z(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+def rot_y(a) -> np.ndarray:
+    return _rot(a, 2, 0)
 
 
-def R_world_camera(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
-    """Camera attitude in the world frame, (3, 3).
+def rot_z(a) -> np.ndarray:
+    return _rot(a, 0, 1)
+
+
+def R_world_camera(yaw_deg, pitch_deg, roll_deg) -> np.ndarray:
+    """Camera attitude in the world frame, (3, 3); with array angles (broadcast together) one
+    matrix per element, (..., 3, 3).
 
     yaw_deg: positive turns the optical axis to the left (about +z_W).
     pitch_deg: positive tilts the optical axis up.
@@ -52,7 +60,7 @@ def R_world_camera(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.ndar
         from behind it (its right side down), so the scene appears rotated counter-clockwise on
         screen (v down): a point ahead and to the right of the axis moves up the image.
     """
-    y, p, r = np.radians([yaw_deg, pitch_deg, roll_deg])
+    y, p, r = np.broadcast_arrays(*np.radians(np.broadcast_arrays(yaw_deg, pitch_deg, roll_deg)))
     return rot_z(y) @ rot_y(-p) @ rot_x(r) @ R_VEHICLE_CAMERA_ZERO
 
 

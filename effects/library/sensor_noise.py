@@ -46,25 +46,36 @@ def pixel_stats(level, exposure_s, electrons_per_radiance, read_noise_e, dark_cu
     # Far from black and from the clip: a Gaussian plus the uniform rounding term, q^2 / 12.
     mean = np.array(np.clip(level, 0, None), dtype=float)
     sd = np.array(np.sqrt(sd_e**2 + gain**2 / 12.0) / k, dtype=float)
-    near = (sd_e / gain < _DN_SUM_LIMIT) | (mean_e - 6 * sd_e < 0) | (mean_e + 6 * sd_e > full_well_e)
-    mflat, sflat = mean.reshape(-1), sd.reshape(-1)
-    for i in np.flatnonzero(np.ravel(near)):
-        m, s = float(np.ravel(mean_e)[i]), max(float(np.ravel(sd_e)[i]), 1e-9)
-        lo = max(0, math.floor((m - 8 * s) / gain))
-        hi = int(min(levels, math.ceil(min(m + 8 * s, full_well_e) / gain)))
-        n = np.arange(lo, hi + 1, dtype=float)
+    near = np.ravel((sd_e / gain < _DN_SUM_LIMIT) | (mean_e - 6 * sd_e < 0) | (mean_e + 6 * sd_e > full_well_e))
+    if near.any():
+        mflat, sflat = mean.reshape(-1), sd.reshape(-1)
+        m = np.ravel(mean_e)[near]
+        s = np.maximum(np.ravel(sd_e)[near], 1e-9)
+        lo = np.maximum(0.0, np.floor((m - 8 * s) / gain))
+        hi = np.minimum(levels, np.ceil(np.minimum(m + 8 * s, full_well_e) / gain))
         # DN n collects electrons in [(n - 1/2) g, (n + 1/2) g); the lowest and highest DN also
-        # take the tails (clip at 0, the well and the ADC; beyond 8 sigma the mass is nil).
-        edges = ((n[1:] - 0.5) * gain - m) / (s * math.sqrt(2.0))
-        p = np.diff(np.concatenate([[0.0], 0.5 * (1.0 + _erf(edges)), [1.0]]))
-        mu = (p * n).sum()
-        mflat[i] = (mu * gain - float(np.ravel(dark)[i])) / k
-        sflat[i] = math.sqrt(max((p * (n - mu) ** 2).sum(), 0.0)) * gain / k
+        # take the tails (clip at 0, the well and the ADC; beyond 8 sigma the mass is nil). All
+        # near points at once: DN lo .. lo + width - 1 per row, the CDF held at 1 above hi.
+        n = lo[:, None] + np.arange(int((hi - lo).max()) + 1)
+        upper = ((n + 0.5) * gain - m[:, None]) / (s[:, None] * math.sqrt(2.0))
+        cdf = np.where(n < hi[:, None], 0.5 * (1.0 + _erf(upper)), 1.0)
+        p = np.diff(np.concatenate([np.zeros((len(m), 1)), cdf], axis=1), axis=1)
+        mu = (p * n).sum(axis=1)
+        mflat[near] = (mu * gain - np.ravel(dark)[near]) / k
+        sflat[near] = np.sqrt(np.maximum((p * (n - mu[:, None]) ** 2).sum(axis=1), 0.0)) * gain / k
     return mean, sd
 
 
 def _erf(x):
-    return np.array([math.erf(v) for v in np.ravel(x)]).reshape(np.shape(x))
+    """erf(x) for arrays, from erfc's Chebyshev-fitted form (Numerical Recipes' erfcc): relative
+    error of erfc below 1.2e-7 everywhere, so the DN probabilities' tails stay accurate."""
+    z = np.abs(x)
+    t = 1.0 / (1.0 + 0.5 * z)
+    poly = -z * z - 1.26551223 + t * (1.00002368 + t * (0.37409196 + t * (0.09678418 + t * (
+        -0.18628806 + t * (0.27886807 + t * (-1.13520398 + t * (1.48851587 + t * (
+            -0.82215223 + t * 0.17087277))))))))
+    erfc = t * np.exp(poly)
+    return np.where(x >= 0, 1.0 - erfc, erfc - 1.0)
 
 
 @register
