@@ -54,6 +54,10 @@ class Observations:
     # The nominal scene came from dataset.json with the trajectories of truth.json: the model's
     # prediction can be rendered frame by frame (not for a measured reference in truth.csv).
     renderable: bool = True
+    # "truth.json", "truth.csv" or "none": without one the trajectories are nuisance parameters
+    # (diagnose.reference_free; nuisance = its (Nuisance, start vector)).
+    reference: str = "truth.json"
+    nuisance: object = None
     notes: list = field(default_factory=list)
     dropped: dict = field(default_factory=dict)
 
@@ -205,8 +209,10 @@ def truth_from_samples(ds, ids, cfgd) -> tuple[dict, dict, dict, str]:
     return tj, cfgd, segment_of, note
 
 
-def load(root, frames: list | None = None) -> Observations:
-    """Detect the lamps in every frame of a dataset (frames: restrict to these ids)."""
+def load(root, frames: list | None = None, without_reference: bool = False) -> Observations:
+    """Detect the lamps in every frame of a dataset (frames: restrict to these ids).
+    without_reference: a dataset with neither truth.json nor truth.csv is loaded with the
+    trajectories to be fitted (diagnose.reference_free) instead of raising."""
     from estimate.detect import detect_lamps
     from scenes.config import load_config
     root = Path(root)
@@ -224,12 +230,17 @@ def load(root, frames: list | None = None) -> Observations:
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
             raise DatasetError(f"{tj_path}: not valid JSON ({e})") from None
         cfgd = dict(cfgd, effects=[])
-        renderable, segment_of = True, None
+        renderable, segment_of, reference = True, None, "truth.json"
     elif ds.truth is not None:
         # A measured reference (e.g. RTK GNSS on both vehicles) sampled once per frame.
         tj, cfgd, segment_of, note = truth_from_samples(ds, ids, cfgd)
         notes.append(note)
-        renderable = False
+        renderable, reference = False, "truth.csv"
+    elif without_reference:
+        from .reference_free import placeholder_truth
+        tj, cfgd, note = placeholder_truth(ds, cfgd)
+        notes.append(note)
+        renderable, segment_of, reference = False, None, "none"
     else:
         raise DatasetError(f"{root}: neither truth.json nor truth.csv; diagnose predicts what the "
                            "camera should see from a ground truth (a real camera's reference "
@@ -289,11 +300,16 @@ def load(root, frames: list | None = None) -> Observations:
         raise DatasetError(f"{root}: no usable frame ({len(dropped)} dropped: "
                            f"{next(iter(dropped.values()), '')})")
     a = lambda k, dt=float: np.asarray(rec[k], dtype=dt)
-    return Observations(
+    obs = Observations(
         root=root, frame_id=np.asarray(rec["fid"]), track=a("track", int), t_log_s=a("t"),
         v_meas_mps=a("v"), att_deg=a("att"), K=a("K"), W=W, H=H, line_time_s=a("lt"),
         readout_s=a("ro"), down=a("down", bool), ts_ref=a("ref", int), exposure_s=a("exp"),
         uv=a("uv"), flux=a("flux"), m2=a("m2"), var_uv=a("var"), noise=a("noise"),
         rows=rec["rows"], ptc_level=a("ptc_level"), ptc_sd=a("ptc_sd"), ptc_n=a("ptc_n", int), cfg=cfg, tracks=tj["tracks"],
         lamp_offsets=np.asarray(tj["lamp_offsets_target_m"]), R_true=np.asarray(tj["R_world_cam"]),
-        radiance=float(cfg.lamps.radiance_rgb[0]), renderable=renderable, notes=notes, dropped=dropped)
+        radiance=float(cfg.lamps.radiance_rgb[0]), renderable=renderable, notes=notes, dropped=dropped,
+        reference=reference)
+    if reference == "none":
+        from .reference_free import initial_tracks
+        initial_tracks(obs)
+    return obs

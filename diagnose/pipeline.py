@@ -226,8 +226,19 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
 
     base = [load_effect(dict(e)) for e in model["effects"]]
     stage(f"loading {dataset}")
-    obs = data.load(dataset)
-    prob = fit.Problem(obs, base_effects=base)
+    obs = data.load(dataset, without_reference=True)
+    observability = hidden = None
+    if obs.reference == "none":
+        # No reference: the trajectories are fitted with every effect; effects they absorb
+        # are listed, not ranked (diagnose.reference_free).
+        from . import reference_free
+        prob = reference_free.Problem(obs, base_effects=base)
+        names = candidates or fit.candidates([e.name for e in base])
+        observability = reference_free.observability(prob, names, base)
+        hidden = reference_free.unobservable_effects(observability)
+        candidates = [n for n in names if n not in hidden]
+    else:
+        prob = fit.Problem(obs, base_effects=base)
     out = Path(out or Path("results") / "diagnose" / Path(dataset).name)
     out.mkdir(parents=True, exist_ok=True)
     ev0 = prob.evaluate(base)
@@ -243,6 +254,8 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
     additions = rungs[-1] if rungs else []
     ev1 = prob.evaluate(sel["final_effects"] if rank else base + additions)
     v = verdict(prob, sel, ev0, ev1)
+    if hidden is not None:
+        v["not_observable_without_reference"] = hidden
     stage("scoring the ladder and writing the report")
     steps = ladder(prob, base, additions, rungs)
     ctx = fit.context(prob, ev0)
@@ -255,12 +268,16 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
                "chi2_dof": ev0["chi2"] / len(ev0["r"]),
                "chi2_dof_by_block": {b: float((ev0[b] ** 2).mean()) for b in prob.noise.blocks},
                "pos_rms_m": steps[0]["pos_rms_m"], "pos_worst_m": float(e_norm.max()), "verdict": v,
-               "notes": list(obs.notes)}
+               "notes": list(obs.notes), "reference": obs.reference}
+    if observability is not None:
+        summary["observability"] = observability
     rt, lt = ranking_text(sel), ladder_text(steps)
     pred_imgs = {}
     if images > 0 and not obs.renderable:
         summary["image_prediction"] = ("not rendered: the truth is a sampled reference "
-                                       "(truth.csv), not a scene the renderer can replay")
+                                       "(truth.csv), not a scene the renderer can replay"
+                                       if obs.reference == "truth.csv" else
+                                       "not rendered: no reference, the trajectories are fitted")
     elif images > 0:
         try:
             pred_imgs = render_predictions(obs, base + additions, [obs.frame_id[i] for i in worst[:images]])
@@ -291,6 +308,10 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
               f"({summary['worst_frame']}), chi2/dof {summary['chi2_dof']:.2f}, position RMS "
               f"{100 * summary['pos_rms_m']:.2f} cm")
         print(rt)
+        if observability is not None:
+            from .reference_free import NOT_OBSERVABLE, observability_text
+            print(observability_text(observability))
+            print(f"{NOT_OBSERVABLE} (listed, not ranked): " + (", ".join(hidden) or "none"))
         if v["ranking_skipped"]:
             print("no verdict without a ranking: the ladder below shows the effects given")
         elif v["attributed"]:

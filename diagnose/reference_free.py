@@ -1,0 +1,251 @@
+"""Diagnosis without a reference: frames and vehicle logs alone.
+
+With neither truth.json nor truth.csv nobody knows where the target was. Its motion becomes
+nuisance parameters, fitted jointly with every candidate effect:
+
+  per track k   rel_x_m      target lamp midpoint ahead of the camera at the track's first
+                             logged instant t0_k (m, world x along the road)
+                lateral_m    target lateral position (m, world y, left positive; the camera
+                             sits on the ego's centre line)
+                rel_speed_mps  target speed minus ego speed (m/s, constant over the track)
+  dataset       camera_height_m  camera centre above the road (m); the lamps' height is the
+                             declared one (lamps.json), only the difference is seen
+
+The ego drives at its track's mean logged speed (world frame, x forward); only the relative
+motion reaches the image. Starts: the model's own estimator on the measured centroids
+(diagnose.predict.estimate), a straight line through its positions per track.
+
+Every residual of the model (fit.Problem's blocks) is profiled over the nuisance: Problem.evaluate
+refits them by PROFILE_STEPS Gauss-Newton steps with the Jacobian of the base model's best fit,
+so an effect is scored on what the trajectory cannot absorb - what the frames themselves
+contradict - and its fitted errors are the marginal ones.
+
+Observability (observability()): for each library effect, the Jacobian of the whitened
+residuals in its parameters at its realistic default magnitude, J_e, and in the nuisance, J_n.
+The share of |J_e| that J_n cannot reproduce (|(1 - P_n) J_e| / |J_e|, P_n the projection on
+J_n's columns) and the marginal standard error (Fisher information J_e^T (1 - P_n) J_e) say
+whether the frames alone pin the parameter; a pure clock offset on constant-speed tracks moves
+every lamp exactly as a shifted start does (share ~ 0): "not observable without a reference".
+Such effects are listed, never fitted or attributed.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from . import fit
+from . import predict as P
+from ._numeric import jacobian, least_squares
+
+NOT_OBSERVABLE = "not observable without a reference"
+WEAK = "too weak on these frames"
+# Below this share of an effect's signature left over after the trajectory absorbed what it can,
+# or with a marginal error above this share of the effect's realistic magnitude, the frames alone
+# cannot tell the effect from the target's motion.
+MIN_UNABSORBED = 0.05
+MAX_SIGMA_SHARE = 0.5
+# Gauss-Newton steps of the nuisance per evaluation (the residual is nearly linear in it).
+PROFILE_STEPS = 2
+TRACK_PARAMS = ("rel_x_m", "lateral_m", "rel_speed_mps")
+
+
+def placeholder_truth(ds, cfgd) -> tuple[dict, dict, str]:
+    """The truth.json-like dict and config data.load starts from without a reference: no tracks
+    yet (initial_tracks fills them from the frames), the lamps' declared offsets, the camera
+    mount on the ego's centre line. The nominal scene is dataset.json's or the paper preset."""
+    from scenes.presets import preset
+    if cfgd:
+        cfgd, origin = dict(cfgd, effects=[]), "dataset.json's config"
+    else:
+        cfgd = preset("paper")
+        cfgd["lamps"] = {**cfgd["lamps"], **{k: v for k, v in ds.lamps.items() if k in cfgd["lamps"]}}
+        origin = "the paper preset with the dataset's lamps"
+    cfgd["camera"] = {**cfgd["camera"], "mount_forward_m": 0.0, "mount_left_m": 0.0}
+    sep, h = cfgd["lamps"]["separation_m"] / 2, cfgd["lamps"]["height_m"]
+    tj = {"tracks": [], "lamp_offsets_target_m": [[0.0, sep, h], [0.0, -sep, h]],
+          "R_world_cam": np.eye(3).tolist()}
+    note = ("no reference (neither truth.json nor truth.csv): the target's motion per track "
+            f"({', '.join(TRACK_PARAMS)}) and the camera height are fitted with every effect; "
+            f"effects the trajectory absorbs are listed as {NOT_OBSERVABLE}; nominal scene from {origin}")
+    return tj, cfgd, note
+
+
+@dataclasses.dataclass(frozen=True)
+class Nuisance:
+    """Where each nuisance parameter sits in the vector: [camera_height_m, then TRACK_PARAMS
+    per track]; t0_s (N tracks) and ego speeds (m/s) are fixed by the logs."""
+    t0_s: np.ndarray
+    ego_speed_mps: np.ndarray
+
+    @property
+    def names(self) -> list[str]:
+        return ["camera_height_m"] + [f"track{k}.{p}" for k in range(len(self.t0_s)) for p in TRACK_PARAMS]
+
+    def scale(self) -> np.ndarray:
+        return np.array([0.1] + [1.0, 0.5, 0.5] * len(self.t0_s))
+
+    def apply(self, obs, eta) -> None:
+        """Set obs.tracks and the camera height from the vector eta (new objects: copies of obs
+        made by fit.simulate_null keep their own)."""
+        eta = np.asarray(eta, dtype=float)
+        tracks = []
+        for k, (t0, ve) in enumerate(zip(self.t0_s, self.ego_speed_mps)):
+            d0, y, dv = eta[1 + 3 * k: 4 + 3 * k]
+            # x_target(t) = x_ego(t) + d0 + dv (t - t0), x_ego(t) = ve t
+            tracks.append({"ego": {"start_x_m": 0.0, "lateral_m": 0.0, "speed_mps": float(ve), "accel_mps2": 0.0},
+                           "target": {"start_x_m": float(d0 - dv * t0), "lateral_m": float(y),
+                                      "speed_mps": float(ve + dv), "accel_mps2": 0.0},
+                           "t0_s": float(t0)})
+        obs.tracks = tracks
+        obs.cfg = dataclasses.replace(obs.cfg, camera=dataclasses.replace(obs.cfg.camera,
+                                                                          mount_height_m=float(eta[0])))
+
+
+def initial_tracks(obs, base=()) -> tuple[object, Nuisance, np.ndarray]:
+    """Renumber obs's log tracks 0..K-1 and start the nuisance from the model's estimator:
+    per track a straight line through its positions over the claimed instants, the camera
+    height from the lamps' mean height below or above it. Returns (obs, Nuisance, eta)."""
+    ids, obs.track = np.unique(obs.track, return_inverse=True)
+    t0 = np.array([obs.t_log_s[obs.track == k].min() for k in range(len(ids))])
+    ve = np.array([obs.v_meas_mps[obs.track == k].mean() for k in range(len(ids))])
+    nu = Nuisance(t0_s=t0, ego_speed_mps=ve)
+    eta = np.zeros(len(nu.names))
+    eta[0] = obs.cfg.camera.mount_height_m
+    eta[1::3] = 10.0
+    for _ in range(2):   # the estimator's two-lamp time shift needs the relative speed
+        nu.apply(obs, eta)
+        fm = P.frame_model(obs, list(base))
+        mid = P.estimate(obs, fm)["mid"]
+        eta[0] = obs.cfg.lamps.height_m - float(np.median(mid[:, 2]))
+        for k in range(len(ids)):
+            sel = obs.track == k
+            tau = fm.t_claim_s[sel] - t0[k]
+            A = np.stack([np.ones_like(tau), tau], 1) if np.ptp(tau) > 0 else np.ones((sel.sum(), 1))
+            c = np.linalg.lstsq(A, mid[sel, 0], rcond=None)[0]
+            eta[1 + 3 * k] = c[0]
+            eta[2 + 3 * k] = float(np.mean(mid[sel, 1]))
+            eta[3 + 3 * k] = c[1] if len(c) > 1 else 0.0
+    nu.apply(obs, eta)
+    obs.nuisance = (nu, eta)
+    return obs, nu, eta
+
+
+class Problem(fit.Problem):
+    """fit.Problem whose residuals are profiled over the target's trajectory (module docstring)."""
+
+    def __init__(self, obs, noise=None, base_effects=()):
+        nu, eta = obs.nuisance
+        super().__init__(obs, noise, base_effects)
+        self.nu = nu
+        raw = lambda x: self.raw(list(base_effects), x)["r"]   # noqa: E731
+        lo, hi = np.full(eta.size, -np.inf), np.full(eta.size, np.inf)
+        lo[0], hi[0] = 0.05, 10.0       # the camera above the road
+        sol = least_squares(raw, eta, lo, hi, nu.scale() * 1e3, max_iter=40)
+        self.eta0 = sol.x
+        self.J_n = jacobian(raw, sol.x, sol.fun, nu.scale() * 1e-3)
+        self.J_n_pinv = np.linalg.pinv(self.J_n, rcond=1e-10)
+        self.raw(list(base_effects), self.eta0)
+
+    def raw(self, effects, eta) -> dict:
+        """The residuals with the nuisance at eta (not profiled)."""
+        self.nu.apply(self.obs, eta)
+        ev = super().evaluate(effects)
+        ev["nuisance"] = np.asarray(eta, dtype=float)
+        return ev
+
+    def evaluate(self, effects) -> dict:
+        eta = self.eta0
+        ev = self.raw(effects, eta)
+        for _ in range(PROFILE_STEPS):
+            eta_n = eta - self.J_n_pinv @ ev["r"]
+            ev_n = self.raw(effects, eta_n)
+            if ev_n["chi2"] > ev["chi2"]:
+                self.raw(effects, eta)
+                break
+            eta, ev = eta_n, ev_n
+        return ev
+
+
+def _signature(prob: Problem, name: str, base) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """(parameter names, Jacobian columns of the raw whitened residuals at the effect's default
+    magnitude with the nuisance at the base fit, realistic magnitude of each parameter). A
+    discrete fault (fit_choices) gets one column: its residual change, magnitude 1."""
+    from effects.base import load_library
+    cls = load_library()[name]
+    proto = cls()
+    names = list(proto.fitted_names())
+    null = proto.null()
+    default = {p.name: p.default for p in cls.params}
+    span = {p.name: p.hi - p.lo for p in cls.params}
+    vals = {**null, **default}
+    f = lambda x: prob.raw(list(base) + [fit._effect_vector(name, names, x, vals)], prob.eta0)["r"]  # noqa: E731
+    x0 = np.array([vals[n] for n in names], dtype=float)
+    if proto.fit_choices:
+        r0 = prob.raw(list(base) + [fit.make_effect(name, null)], prob.eta0)["r"]
+        return [", ".join(names)], (f(x0) - r0)[:, None], np.ones(1)
+    mag = np.array([abs(default[n] - null[n]) or 0.1 * span[n] for n in names])
+    step = 1e-3 * mag
+    lo = np.array([next(p.lo for p in cls.params if p.name == n) for n in names])
+    hi = np.array([next(p.hi for p in cls.params if p.name == n) for n in names])
+    x0 = np.clip(x0, lo + step, hi - step)
+    return names, jacobian(f, x0, f(x0), step), mag
+
+
+def observability(prob: Problem, names, base=()) -> list[dict]:
+    """One row per effect parameter: how strongly it moves the residuals (chi per realistic
+    magnitude), the share the trajectory leaves unabsorbed, the marginal 1-sigma without a
+    reference and the 1-sigma a reference would give (both in the parameter's unit, from the
+    Fisher information), and the verdict. A parameter is observable when at least
+    MIN_UNABSORBED of its signature is left and its marginal sigma is below MAX_SIGMA_SHARE of
+    its realistic magnitude; an effect is observable when all its parameters are."""
+    from effects.base import load_library
+    Q = prob.J_n @ prob.J_n_pinv
+    rows = []
+    for name in names:
+        pnames, J, mag = _signature(prob, name, base)
+        # (a residual the effect's default drives out of the model's domain, e.g. a blob
+        # narrower than a pixel, carries no information here)
+        J = np.nan_to_num(J, nan=0.0, posinf=0.0, neginf=0.0)
+        Jr = J - Q @ J
+        F_free, F_ref = Jr.T @ Jr, J.T @ J
+        s_free = np.sqrt(np.maximum(np.diag(np.linalg.pinv(F_free, rcond=1e-12)), 0))
+        s_ref_all = np.sqrt(np.maximum(np.diag(np.linalg.pinv(F_ref, rcond=1e-12)), 0))
+        unit = {p.name: p.unit for p in load_library()[name].params}
+        for i, pn in enumerate(pnames):
+            norm = float(np.linalg.norm(J[:, i]))
+            share = float(np.linalg.norm(Jr[:, i]) / norm) if norm > 0 else 0.0
+            sf = float(s_free[i]) if F_free[i, i] > 0 else float("inf")
+            s_ref = float(s_ref_all[i]) if F_ref[i, i] > 0 else float("inf")
+            if share >= MIN_UNABSORBED and sf <= MAX_SIGMA_SHARE * mag[i]:
+                verdict = "observable"
+            elif s_ref <= MAX_SIGMA_SHARE * mag[i]:
+                verdict = NOT_OBSERVABLE          # the trajectory hides what a reference shows
+            else:
+                verdict = WEAK                    # too weak here with or without a reference
+            rows.append({"effect": name, "parameter": pn, "unit": unit.get(pn, ""),
+                         "magnitude": float(mag[i]), "chi_per_magnitude": norm * float(mag[i]),
+                         "unabsorbed_share": share, "sigma_without_reference": sf,
+                         "sigma_with_reference": s_ref, "verdict": verdict,
+                         "observable": verdict == "observable"})
+    return rows
+
+
+def unobservable_effects(rows) -> list[str]:
+    """Effects with a parameter the trajectory hides (NOT_OBSERVABLE), in the table's order:
+    fitting them would attribute to them what is the target's unknown motion. Effects only
+    too weak here are still ranked (the significance tests speak for them, as with a reference)."""
+    return list(dict.fromkeys(r["effect"] for r in rows if r["verdict"] == NOT_OBSERVABLE))
+
+
+def observability_text(rows) -> str:
+    lines = [f"{'effect':20s} {'parameter':16s} {'unabsorbed':>10s} {'sigma (no ref)':>14s} "
+             f"{'sigma (ref)':>11s}  {'magnitude':>9s}  verdict"]
+    for r in rows:
+        lines.append(f"{r['effect']:20s} {r['parameter']:16s} {r['unabsorbed_share']:10.1%} "
+                     f"{r['sigma_without_reference']:14.3g} {r['sigma_with_reference']:11.3g}  "
+                     f"{r['magnitude']:9.3g}  {r['verdict']}")
+    lines.append("(unabsorbed: share of the parameter's effect on the residuals the target's fitted "
+                 "trajectory cannot reproduce; sigma (no ref): with the trajectory fitted too, "
+                 "(ref): with it known; in the parameter's unit; magnitude: its realistic size)")
+    return "\n".join(lines)
