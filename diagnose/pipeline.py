@@ -269,8 +269,6 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
                "chi2_dof_by_block": {b: float((ev0[b] ** 2).mean()) for b in prob.noise.blocks},
                "pos_rms_m": steps[0]["pos_rms_m"], "pos_worst_m": float(e_norm.max()), "verdict": v,
                "notes": list(obs.notes), "reference": obs.reference}
-    if observability is not None:
-        summary["observability"] = observability
     rt, lt = ranking_text(sel), ladder_text(steps)
     pred_imgs = {}
     if images > 0 and not obs.renderable:
@@ -296,6 +294,8 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
               "chosen": [f.row() for f in sel["chosen"]], "ladder": steps,
               "added": [f.row() for f in added_fits],
               "structure": fit.structure(prob, ev1)[:5], "frames": per_frame}
+    if observability is not None:      # (report.write_html shows it as a table)
+        result["observability"] = observability
     write_text_atomic(out / "diagnosis.json", json.dumps(result, indent=1, default=float) + "\n")
     write_diagnosis_tables(out, json.loads(json.dumps(result, default=float)))  # tidy Parquet
     report.write_html(out, result, rt, lt, files,

@@ -1,7 +1,7 @@
 """``v2v import-frames``: bring a real camera's recording into the dataset layout.
 
   v2v import-frames --images DIR --camera camera.json --logs logs.csv --out DATASET
-      [--truth truth.csv] [--lamps lamps.json] [--quiet]
+      [--truth truth.csv | --gnss gnss.csv --vehicle vehicle.json] [--lamps lamps.json] [--quiet]
 
 A camera gives images and knows its optics and shutter; the vehicle gives logs. This writes
 frames/<id>.exr with the header every stage reads (docs/dataset-layout.md), logs.csv,
@@ -20,6 +20,10 @@ camera.json (units as in the frame header):
   line_time_convention ("T/H"), black_level_dn (0), radiance_per_dn (1),
   focal_mm, sensor_width_mm, sensor_height_mm   optional
 lamps.json: {"separation_m", "diameter_m", "height_m"} (default: the paper's lamps).
+gnss.csv + vehicle.json: a reference as vehicles record it (GNSS/INS time, position, speed,
+heading per vehicle, and where camera and lamps sit on them), turned into truth.csv's rows
+(frames/reference.py documents both). Without any reference `v2v diagnose` fits the target's
+motion itself and says which effects that leaves unobservable (docs/diagnose.md).
 
 One bad image (unreadable, wrong size, no log row) is reported and skipped; the rest are
 imported. Exit status: 0 all imported, 1 some skipped, 2 nothing imported or bad arguments.
@@ -42,7 +46,7 @@ from .atomic import write_text_atomic
 from .checksums import sha256_file, write_checksums
 from .errors import DatasetError
 from .exr import FrameMeta, write_frame
-from .tables import read_logs, read_truth, write_logs, write_truth
+from .tables import TRUTH_COLUMNS, read_logs, read_truth, write_logs, write_truth
 from v2v.progress import Progress
 
 IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".exr")
@@ -161,7 +165,8 @@ def _rows(table: dict, keep: list[str]) -> list[dict]:
 
 
 def import_frames(images: Path, camera: Path, logs: Path, out: Path, truth: Path | None = None,
-                  lamps: Path | None = None, quiet: bool = False) -> dict:
+                  lamps: Path | None = None, quiet: bool = False, gnss: Path | None = None,
+                  vehicle: Path | None = None) -> dict:
     """Import a recording; returns {"imported": [ids], "skipped": {id: reason}}. Raises
     DatasetError for what stops the run (camera, logs, truth or lamps unreadable, no image)."""
     images, out = Path(images), Path(out)
@@ -174,6 +179,15 @@ def import_frames(images: Path, camera: Path, logs: Path, out: Path, truth: Path
             lamp_info.update(json.loads(Path(lamps).read_text()))
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
             raise DatasetError(f"{lamps}: not readable JSON ({e})") from None
+    ref_skipped = {}
+    if gnss is not None or vehicle is not None:
+        from .reference import read_gnss, read_geometry, truth_rows
+        if truth or gnss is None or vehicle is None:
+            raise DatasetError("a GNSS reference needs both --gnss and --vehicle, and no --truth")
+        rows, ref_skipped = truth_rows(read_gnss(Path(gnss)), read_geometry(Path(vehicle)),
+                                       lamp_info, log_table)
+        truth, truth_table = Path(gnss), {c: np.array([r[c] for r in rows], dtype=object if c == "frame_id" else None)
+                                          for c in TRUTH_COLUMNS}
     if not images.is_dir():
         raise DatasetError(f"{images}: not a folder of images")
     files = sorted(p for p in images.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
@@ -190,7 +204,7 @@ def import_frames(images: Path, camera: Path, logs: Path, out: Path, truth: Path
             skipped[fid] = f"{p}: no row in {logs} (frame_id {fid!r})"
             continue
         if truth_table is not None and fid not in truth_ids:
-            skipped[fid] = f"{p}: no row in {truth} (frame_id {fid!r})"
+            skipped[fid] = f"{p}: {ref_skipped.get(fid) or f'no row in {truth}'} (frame_id {fid!r})"
             continue
         try:
             dn = read_image(p)
@@ -236,11 +250,13 @@ def main(argv=None) -> int:
     ap.add_argument("--logs", required=True, help="logs.csv of the estimating vehicle")
     ap.add_argument("--out", required=True, help="dataset folder to write")
     ap.add_argument("--truth", default=None, help="truth.csv: a reference, one row per frame")
+    ap.add_argument("--gnss", default=None, help="gnss.csv: per-vehicle GNSS/INS samples (frames/reference.py)")
+    ap.add_argument("--vehicle", default=None, help="vehicle.json: camera and lamp positions on the vehicles")
     ap.add_argument("--lamps", default=None, help="lamps.json (default: the paper's lamps)")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
     try:
-        rep = import_frames(a.images, a.camera, a.logs, a.out, a.truth, a.lamps, a.quiet)
+        rep = import_frames(a.images, a.camera, a.logs, a.out, a.truth, a.lamps, a.quiet, a.gnss, a.vehicle)
     except DatasetError as e:
         print(f"v2v import-frames: {e}", file=sys.stderr)
         return 2

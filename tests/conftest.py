@@ -13,7 +13,7 @@ sys.path.insert(0, str(ROOT))
 # modules, then single tests (name without parameters), by file.
 SLOW_MODULES = {"test_diagnose_hidden", "test_diagnose_predict", "test_diagnose_braking", "test_dask",
                 "test_evaluate_rendered", "test_import", "test_resume",
-                "test_api_report", "test_montecarlo"}
+                "test_api_report", "test_montecarlo", "test_diagnose_no_reference"}
 SLOW_TESTS = {
     "test_compare_variants": {"test_two_llvm_processes_agree_exactly",
                               "test_a_reference_run_is_compared_against"},
@@ -30,7 +30,9 @@ SLOW_TESTS = {
     "test_bad_input": {"test_full_disk_stops_the_render_and_damages_nothing"},
 }
 # ... except the closed-form unit tests inside slow modules.
-FAST_IN_SLOW = {"test_diagnose_braking": {"test_kinematics_closed_form_stops_at_rest"}}
+FAST_IN_SLOW = {"test_diagnose_braking": {"test_kinematics_closed_form_stops_at_rest"},
+                "test_diagnose_no_reference": {"test_gnss_rows_follow_the_vehicle_geometry",
+                                               "test_bad_gnss_file_is_a_clear_error"}}
 
 
 def pytest_collection_modifyitems(config, items):

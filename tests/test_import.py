@@ -8,29 +8,7 @@ import subprocess
 import numpy as np
 import pytest
 
-DN_PER_RADIANCE = 40000.0
-
-
-def _export_as_camera(ds, rec):
-    """Write ds's frames as 16-bit PNGs plus camera.json, logs.csv, truth.csv, lamps.json."""
-    import cv2
-    from frames.exr import read_frame
-    (rec / "images").mkdir(parents=True)
-    meta = None
-    for p in sorted((ds / "frames").glob("*.exr")):
-        fr = read_frame(p)
-        meta = fr.meta
-        dn = np.clip(np.round(fr.rgb * DN_PER_RADIANCE), 0, 65535).astype(np.uint16)
-        assert cv2.imwrite(str(rec / "images" / f"{p.stem}.png"), dn[..., ::-1])
-    cam = {k: getattr(meta, k) for k in ("width_px", "height_px", "fx_px", "fy_px", "cx_px",
-                                          "cy_px", "shutter_mode", "readout_s", "exposure_s",
-                                          "readout_direction", "timestamp_ref", "line_time_convention")}
-    cam["radiance_per_dn"] = 1.0 / DN_PER_RADIANCE
-    (rec / "camera.json").write_text(json.dumps(cam))
-    for name in ("logs.csv", "truth.csv"):
-        shutil.copy(ds / name, rec / name)
-    (rec / "lamps.json").write_text(json.dumps(json.loads((ds / "dataset.json").read_text())["lamps"]))
-    return cam
+from _datasets import DN_PER_RADIANCE, export_as_camera as _export_as_camera
 
 
 @pytest.fixture(scope="module")
