@@ -40,13 +40,20 @@ from ._numeric import jacobian, least_squares
 
 NOT_OBSERVABLE = "not observable without a reference"
 WEAK = "too weak on these frames"
-# Below this share of an effect's signature left over after the trajectory absorbed what it can,
-# or with a marginal error above this share of the effect's realistic magnitude, the frames alone
-# cannot tell the effect from the target's motion.
-MIN_UNABSORBED = 0.05
+# A parameter is observable from the frames alone when at least MIN_UNABSORBED of its signature
+# is left after the trajectory absorbed what it can (below: degenerate, e.g. a clock offset on
+# constant-speed tracks, 5e-5 measured) and its marginal 1-sigma is at most MAX_SIGMA_SHARE of its
+# realistic magnitude. If not, and a reference would shrink its sigma more than REFERENCE_GAIN
+# times, the trajectory is what hides it: NOT_OBSERVABLE; else it is WEAK on these frames.
+MIN_UNABSORBED = 1e-3
 MAX_SIGMA_SHARE = 0.5
+REFERENCE_GAIN = 3.0
 # Gauss-Newton steps of the nuisance per evaluation (the residual is nearly linear in it).
 PROFILE_STEPS = 2
+# Finite-difference step of the observability Jacobian, a share of the realistic magnitude: large
+# enough that the predictions' iterative solvers (bisection, fixed points) do not add noise.
+STEP_SHARE = 0.05
+MAX_HALVINGS = 8
 TRACK_PARAMS = ("rel_x_m", "lateral_m", "rel_speed_mps")
 
 
@@ -167,10 +174,13 @@ class Problem(fit.Problem):
         return ev
 
 
-def _signature(prob: Problem, name: str, base) -> tuple[list[str], np.ndarray, np.ndarray]:
+def _signature(prob: Problem, name: str, base) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
     """(parameter names, Jacobian columns of the raw whitened residuals at the effect's default
-    magnitude with the nuisance at the base fit, realistic magnitude of each parameter). A
-    discrete fault (fit_choices) gets one column: its residual change, magnitude 1."""
+    magnitude with the nuisance at the base fit, the nuisance's Jacobian at that same point,
+    realistic magnitude of each parameter). Both at one point: the trajectory's Jacobian
+    changes with the effect (a clock offset moves the lamps, 1/distance is curved), and a
+    signature compared with another point's would look unabsorbed. A discrete fault
+    (fit_choices) gets one column: its residual change, magnitude 1."""
     from effects.base import load_library
     cls = load_library()[name]
     proto = cls()
@@ -181,29 +191,42 @@ def _signature(prob: Problem, name: str, base) -> tuple[list[str], np.ndarray, n
     vals = {**null, **default}
     f = lambda x: prob.raw(list(base) + [fit._effect_vector(name, names, x, vals)], prob.eta0)["r"]  # noqa: E731
     x0 = np.array([vals[n] for n in names], dtype=float)
+
+    def nuisance_jacobian(x):
+        present = list(base) + [fit._effect_vector(name, names, x, vals)]
+        r_n = lambda eta: prob.raw(present, eta)["r"]   # noqa: E731
+        return jacobian(r_n, prob.eta0, r_n(prob.eta0), prob.nu.scale() * 1e-3)
+
     if proto.fit_choices:
         r0 = prob.raw(list(base) + [fit.make_effect(name, null)], prob.eta0)["r"]
-        return [", ".join(names)], (f(x0) - r0)[:, None], np.ones(1)
-    mag = np.array([abs(default[n] - null[n]) or 0.1 * span[n] for n in names])
-    step = 1e-3 * mag
+        return [", ".join(names)], (f(x0) - r0)[:, None], nuisance_jacobian(x0), np.ones(1)
+    # The realistic magnitude, halved until the model's prediction stays finite (a target
+    # braking at the default 3.4 m/s^2 for 14 s would be behind the camera).
+    x_null = np.array([null[n] for n in names], dtype=float)
+    for _ in range(MAX_HALVINGS):
+        if np.isfinite(f(x0)).all():
+            break
+        x0 = x_null + (x0 - x_null) / 2
+    mag = np.array([abs(x0[i] - null[n]) or 0.1 * span[n] for i, n in enumerate(names)])
+    step = STEP_SHARE * mag
     lo = np.array([next(p.lo for p in cls.params if p.name == n) for n in names])
     hi = np.array([next(p.hi for p in cls.params if p.name == n) for n in names])
     x0 = np.clip(x0, lo + step, hi - step)
-    return names, jacobian(f, x0, f(x0), step), mag
+    return names, jacobian(f, x0, f(x0), step), nuisance_jacobian(x0), mag
 
 
 def observability(prob: Problem, names, base=()) -> list[dict]:
     """One row per effect parameter: how strongly it moves the residuals (chi per realistic
     magnitude), the share the trajectory leaves unabsorbed, the marginal 1-sigma without a
     reference and the 1-sigma a reference would give (both in the parameter's unit, from the
-    Fisher information), and the verdict. A parameter is observable when at least
-    MIN_UNABSORBED of its signature is left and its marginal sigma is below MAX_SIGMA_SHARE of
-    its realistic magnitude; an effect is observable when all its parameters are."""
+    Fisher information), and the verdict (observable, NOT_OBSERVABLE or WEAK: the constants
+    above)."""
     from effects.base import load_library
-    Q = prob.J_n @ prob.J_n_pinv
     rows = []
     for name in names:
-        pnames, J, mag = _signature(prob, name, base)
+        pnames, J, J_n, mag = _signature(prob, name, base)
+        J_n = np.nan_to_num(J_n, nan=0.0, posinf=0.0, neginf=0.0)
+        Q = J_n @ np.linalg.pinv(J_n, rcond=1e-10)
         # (a residual the effect's default drives out of the model's domain, e.g. a blob
         # narrower than a pixel, carries no information here)
         J = np.nan_to_num(J, nan=0.0, posinf=0.0, neginf=0.0)
@@ -219,10 +242,10 @@ def observability(prob: Problem, names, base=()) -> list[dict]:
             s_ref = float(s_ref_all[i]) if F_ref[i, i] > 0 else float("inf")
             if share >= MIN_UNABSORBED and sf <= MAX_SIGMA_SHARE * mag[i]:
                 verdict = "observable"
-            elif s_ref <= MAX_SIGMA_SHARE * mag[i]:
+            elif share < MIN_UNABSORBED or sf > REFERENCE_GAIN * s_ref:
                 verdict = NOT_OBSERVABLE          # the trajectory hides what a reference shows
             else:
-                verdict = WEAK                    # too weak here with or without a reference
+                verdict = WEAK                    # as weak here with a reference as without
             rows.append({"effect": name, "parameter": pn, "unit": unit.get(pn, ""),
                          "magnitude": float(mag[i]), "chi_per_magnitude": norm * float(mag[i]),
                          "unabsorbed_share": share, "sigma_without_reference": sf,

@@ -100,6 +100,11 @@ def test_clean_recording_without_a_reference_flags_nothing(recordings):
     out = Path(r["report_dir"])
     table = json.loads((out / "diagnosis.json").read_text())["observability"]
     assert {row["effect"] for row in table} >= {"clock_offset", "readout_time", "led_pwm"}
+    # On constant-speed tracks a readout error shifts each lamp's capture time by the nearly
+    # constant row it sits on: the fitted start absorbs it (a reference would pin it).
+    readout = next(row for row in table if row["effect"] == "readout_time")
+    assert readout["verdict"] == "not observable without a reference", readout
+    assert readout["sigma_without_reference"] > 10 * readout["sigma_with_reference"]
     html = (out / "report.html").read_text()
     assert "<h2>Observability</h2>" in html and "not observable without a reference" in html
 
