@@ -11,7 +11,10 @@ import sys
 from pathlib import Path
 
 
-def run_bench(parts=("render", "write", "evaluate")) -> dict:
+PARTS = ("render", "write", "evaluate", "diagnose")
+
+
+def run_bench(parts=PARTS) -> dict:
     out = {"machine": {"cpus": os.cpu_count()}}
     if "render" in parts:
         from .rendering import run_render_bench
@@ -23,6 +26,9 @@ def run_bench(parts=("render", "write", "evaluate")) -> dict:
     if "evaluate" in parts:
         from .pipeline import bench_evaluate
         out["evaluate"] = bench_evaluate()
+    if "diagnose" in parts:
+        from .pipeline import bench_diagnose
+        out["diagnose"] = bench_diagnose()
     return out
 
 
@@ -71,15 +77,20 @@ def _print(res: dict) -> None:
         if v.get("dataset_render_wall_s"):
             print(f"  (rendering that dataset: {v['dataset_render_wall_s']:.1f} s, "
                   f"{v['dataset_render_s_per_frame']:.2f} s/frame)")
+    if "diagnose" in res:
+        g = res["diagnose"]
+        print(f"diagnose, same dataset: --add {g['add']} (no ranking) {g['ladder_given_values_s']:.1f} s "
+              f"(goal <= {g['goal_ladder_s']:.0f} s); full ranking {g['full_ranking_s']:.1f} s "
+              f"(goal <= {g['goal_full_ranking_s']:.0f} s)")
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="v2v bench", description=__doc__.split("\n")[0])
     p.add_argument("--out", type=Path, default=Path("bench/out/bench.json"))
-    p.add_argument("--only", choices=("render", "write", "evaluate"), action="append",
+    p.add_argument("--only", choices=PARTS, action="append",
                    help="run only these parts (repeatable; default: all)")
     args = p.parse_args(argv)
-    res = run_bench(tuple(args.only) if args.only else ("render", "write", "evaluate"))
+    res = run_bench(tuple(args.only) if args.only else PARTS)
     from frames.atomic import write_text_atomic
     write_text_atomic(args.out, json.dumps(res, indent=1) + "\n")
     _print(res)

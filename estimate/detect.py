@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from frames.signal_stats import SignalStats, signal_stats
+
 # Moments of lamps above this radius are pixelisation-bias free to ~0.002 px (measured, see
 # docs/estimation.md): the lamp fit is for smaller ones.
 FIT_MAX_RADIUS_PX = 6.5
@@ -38,7 +40,6 @@ STATUSES = ("ok", "extra_blobs", "no_lamps", "one_lamp", "partial_lamps", "satur
             "saturated_fitted", "nan_pixels",
             "unreadable", "no_log_row", "missing_frame")
 
-MAD_TO_SIGMA = 1.4826  # MAD of a Gaussian is 0.6745 sigma
 
 
 @dataclass
@@ -83,17 +84,6 @@ class Detection:
     n_nonfinite: int = 0
     n_saturated: int = 0
     pixel_noise: object = None    # estimate.lampfit.PixelNoise the lamp fits used (None: no fit)
-
-
-def _robust_background(img: np.ndarray, max_samples: int = 250_000) -> tuple[float, float]:
-    step = max(1, int(np.sqrt(img.size / max_samples)))
-    sub = img[::step, ::step].ravel()
-    sub = sub[np.isfinite(sub)]
-    if sub.size == 0:
-        return float("nan"), float("nan")
-    bg = float(np.median(sub))
-    noise = MAD_TO_SIGMA * float(np.median(np.abs(sub - bg)))
-    return bg, noise
 
 
 def _measure_blob(work: np.ndarray, labels: np.ndarray, label: int, stats_row, bg: float,
@@ -175,7 +165,7 @@ def _partial(left: Blob, right: Blob, lamp_size_ratio: float | None) -> str | No
 def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: float = 0.05,
                  grow_px: int = 2, saturation_level: float | None = None,
                  lamp_size_ratio: float | None = None, pixel_noise=None,
-                 fit_max_radius_px: float = 0.0) -> Detection:
+                 fit_max_radius_px: float = 0.0, stats: SignalStats | None = None) -> Detection:
     """Find the two tail lamps in one frame's signal channel.
 
     signal: (H, W) linear radiance (the R channel for red tail lamps), any float dtype.
@@ -196,37 +186,45 @@ def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: flo
         as diagnose predicts them) turns the fit off; estimate.evaluate passes
         FIT_MAX_RADIUS_PX. Above it the moments' bias is below ~0.002 px and the fit is
         skipped for speed. With the fit on, clipped lamps are modelled ("saturated_fitted").
+    stats: the frame's frames.signal_stats.SignalStats (None: computed here). With them only
+        the rows rows_to_read names are looked at: the others may be left undecoded.
     Returns a Detection; never raises for bad pixels (they become a status and a reason).
     """
     img = np.asarray(signal)
     if img.ndim != 2:
         raise ValueError(f"detect_lamps: expected a 2-D image, got shape {img.shape}")
     img = img.astype(np.float32, copy=False)
-    # Row sums and maxima are the only full-frame passes: a sum is non-finite iff its row holds
-    # a NaN or an inf, and the maxima give the peak and the rows that can hold a blob.
-    with np.errstate(invalid="ignore", over="ignore"):
-        rowsum = img.sum(axis=1, dtype=np.float64)
-    bg, noise = _robust_background(img)
+    # The whole frame is used only through its statistics (frames.signal_stats: background,
+    # noise, per-row maxima and non-finite counts); every pixel access below is on the rows
+    # rows_to_read names, so a reader may decode only those (frames.exr.read_signal_rows).
+    st = signal_stats(img) if stats is None else stats
+    bg, noise = st.background, st.noise
     if not np.isfinite(bg):
         return Detection("nan_pixels", "no finite pixel in the frame", False,
-                         n_nonfinite=int(img.size - np.count_nonzero(np.isfinite(img))))
+                         n_nonfinite=st.n_nonfinite)
     bad = sat = None
     work = img
-    n_nonfinite_all = 0
-    bad_rows = np.flatnonzero(~np.isfinite(rowsum))
+    rowmax = st.row_max.copy()
+    n_nonfinite_all = st.n_nonfinite
+    bad_rows = np.flatnonzero(st.row_nonfinite)
     if bad_rows.size:
-        finite = np.isfinite(img)
-        n_nonfinite_all = int(img.size - np.count_nonzero(finite))
-        posinf = img == np.inf
-        bad = ~finite & ~posinf
+        sub = img[bad_rows]
+        finite = np.isfinite(sub)
+        posinf = sub == np.inf
+        fin_max = float(st.row_max.max())              # the brightest finite pixel
+        # NaN / -inf carry no light: background; overflow: as bright as the brightest real pixel.
+        fixed = np.where(finite, sub, np.where(posinf, np.float32(fin_max), np.float32(bg)))
         work = img.copy()
-        work[bad] = bg                     # NaN / -inf carry no light: treat as background
-        fin_max = float(work[finite].max()) if finite.any() else bg
-        work[posinf] = fin_max             # overflow: as bright as the brightest real pixel
-        sat = posinf
-    rowmax = work.max(axis=1)
+        work[bad_rows] = fixed
+        bad = np.zeros(img.shape, dtype=bool)
+        bad[bad_rows] = ~finite & ~posinf
+        sat = np.zeros(img.shape, dtype=bool)
+        sat[bad_rows] = posinf
+        rowmax[bad_rows] = fixed.max(axis=1)
     if saturation_level is not None:
-        s2 = work >= saturation_level
+        s2 = np.zeros(img.shape, dtype=bool)
+        sat_rows = np.flatnonzero(rowmax >= saturation_level)
+        s2[sat_rows] = work[sat_rows] >= saturation_level
         sat = s2 if sat is None else (sat | s2)
     peak = float(rowmax.max())
     det = Detection("no_lamps", "", False, background=bg, noise=noise,
@@ -316,3 +314,29 @@ def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: flo
                          "centres rest on the unclipped edge pixels")
     det.reason = "; ".join(notes)
     return det
+
+
+def rows_to_read(stats: SignalStats, *, k_sigma: float = 8.0, peak_fraction: float = 0.05,
+                 grow_px: int = 2, saturation_level: float | None = None) -> tuple[int, int]:
+    """The image rows [y0, y1) detect_lamps(..., stats=stats) with these parameters looks at:
+    the rows above its threshold, grown by the centroid margin and by the lamp fit's windows
+    (padded to the taller lamp: at most the hit rows' span more), and every row holding a
+    non-finite or saturated pixel. (0, 0) when no pixel rises above the threshold."""
+    from .lampfit import FIT_MARGIN_PX
+    H = stats.row_max.shape[0]
+    if not np.isfinite(stats.background):
+        return 0, 0
+    rowmax = stats.row_max
+    peak = float(rowmax.max())      # detect_lamps' peak: non-finite rows do not raise it
+    bg, noise = stats.background, stats.noise
+    need = stats.row_nonfinite > 0
+    if peak > bg + k_sigma * noise and peak > bg:
+        # A row with +inf counts as at the peak there: non-finite rows join the hit span.
+        hit = np.flatnonzero((rowmax > bg + max(k_sigma * noise, peak_fraction * (peak - bg))) | need)
+        pad = max(grow_px + 1, FIT_MARGIN_PX + int(hit[-1] - hit[0] + 1))
+        need = need.copy()
+        need[max(0, hit[0] - pad):min(H, hit[-1] + 1 + pad)] = True
+    if saturation_level is not None:
+        need |= rowmax >= saturation_level
+    rows = np.flatnonzero(need)
+    return (int(rows[0]), int(rows[-1]) + 1) if rows.size else (0, 0)

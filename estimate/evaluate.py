@@ -20,13 +20,13 @@ import numpy as np
 from frames.atomic import write_text_atomic
 from frames.dataset import Dataset, open_dataset
 from frames.errors import DatasetError
-from frames.exr import read_signal
+from frames.exr import read_signal_rows
 from frames.tables import write_table
 from scenes.coordinates import R_world_camera
 from v2v.tables import write_evaluation_tables
 
 from . import crb
-from .detect import FIT_MAX_RADIUS_PX, Detection, detect_lamps
+from .detect import FIT_MAX_RADIUS_PX, Detection, detect_lamps, rows_to_read
 from .solver import capture_time_s, intrinsics
 from .track import FrameObs, continuous_track, group_tracks, paper_track
 
@@ -126,7 +126,9 @@ def measure_frame(fid: str, path, log: dict | None, lamps: dict,
         rec["track"] = log.get("track", -1)
         rec["frame_index"] = log.get("frame_index", -1)
     try:
-        meta, signal = read_signal(path)
+        # Only the lamps' rows are decoded where the header carries the signal's statistics.
+        meta, signal, stats = read_signal_rows(
+            path, lambda st: rows_to_read(st, saturation_level=saturation_level))
     except DatasetError as e:
         rec.update(status="unreadable", reason=str(e))
         return rec, None
@@ -135,7 +137,7 @@ def measure_frame(fid: str, path, log: dict | None, lamps: dict,
         rec["track"], rec["frame_index"] = meta.track, meta.frame_index
     det = detect_lamps(signal, saturation_level=saturation_level,
                        lamp_size_ratio=float(lamps["diameter_m"]) / float(lamps["separation_m"]),
-                       pixel_noise=pixel_noise, fit_max_radius_px=FIT_MAX_RADIUS_PX)
+                       pixel_noise=pixel_noise, fit_max_radius_px=FIT_MAX_RADIUS_PX, stats=stats)
     del signal
     rec.update(status=det.status, reason=det.reason, usable=det.usable, n_blobs=len(det.blobs),
                background=det.background, noise=det.noise, threshold=det.threshold,

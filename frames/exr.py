@@ -25,6 +25,7 @@ import numpy as np
 
 from scenes.config import LINE_TIME_CONVENTIONS, READOUT_DIRECTIONS, SHUTTER_MODES, TIMESTAMP_REFS
 
+from . import signal_stats
 from .atomic import atomic_path
 from .errors import DatasetError
 
@@ -149,6 +150,9 @@ def write_frame(path: Path, meta: FrameMeta, rgb: np.ndarray, layers: dict | Non
             raise ValueError(f"{path}: rendered_row_start_s shape {starts.shape}, expected "
                              f"({meta.height_px},)")
         header[_ROW_STARTS] = starts          # a float vector attribute
+    # The detection channel's whole-frame statistics, of the values as stored: a reader can
+    # then decode only the lamps' rows (read_signal_rows).
+    header.update(signal_stats.to_header(signal_stats.signal_stats(rgb[..., 0])))
     channels = {"RGB": rgb}
     for name, arr in (layers or {}).items():
         channels[name] = np.ascontiguousarray(arr)
@@ -366,6 +370,49 @@ def read_signal(path: Path) -> tuple[FrameMeta, np.ndarray]:
     if sig.dtype == np.float16:          # exact; OpenCV's conversion is ~5x numpy's
         sig = cv2.add(sig, 0.0, dtype=cv2.CV_32F)
     return meta, np.ascontiguousarray(sig, dtype=np.float32)
+
+
+def read_signal_rows(path: Path, rows_for) -> tuple[FrameMeta, np.ndarray, "signal_stats.SignalStats | None"]:
+    """Like read_signal, but where the header carries the signal's statistics (write_frame)
+    only the rows [y0, y1) = rows_for(stats) are decoded (the others are 0: a detector given
+    the statistics never looks at them, estimate.detect.rows_to_read); a lamp window of a
+    3600 x 2400 frame costs a few 16-row blocks instead of 150. Without statistics: the whole
+    channel, and stats None. Returns (meta, signal (H, W) float32, stats). DatasetError as
+    read_frame."""
+    import Imath
+    import OpenEXR
+    path = Path(path)
+    _check_file(path)
+    try:
+        with OpenEXR.File(str(path), header_only=True) as f:
+            header = _copy_header(f.header())
+    except Exception as e:
+        raise DatasetError(f"{path}: not a readable OpenEXR file ({e})") from None
+    meta = meta_from_header(header, path)
+    stats = signal_stats.from_header(header, meta.height_px, meta.width_px)
+    if stats is None:
+        meta, sig = read_signal(path)
+        return meta, sig, None
+    y0, y1 = rows_for(stats)
+    sig = np.zeros((meta.height_px, meta.width_px), dtype=np.float32)
+    if y1 > y0:
+        failure = None
+        with _exr_chatter_captured() as said:
+            try:
+                _use_all_cores(OpenEXR)
+                f = OpenEXR.InputFile(str(path))
+                name = "R" if "R" in f.header()["channels"] else "Y"
+                top = int(header["dataWindow"][0][1])     # scanlines count from the window
+                buf = f.channel(name, Imath.PixelType(Imath.PixelType.FLOAT), top + y0, top + y1 - 1)
+                f.close()
+            except Exception as e:
+                failure = str(e)
+        if failure is not None:
+            detail = said[-1].split(": ", 1)[-1] if said else failure
+            raise DatasetError(f"{path}: the header reads but the pixel data is truncated or corrupt ({detail})")
+        said.replay()
+        sig[y0:y1] = np.frombuffer(buf, dtype=np.float32).reshape(y1 - y0, meta.width_px)
+    return meta, sig, stats
 
 
 def read_frame(path: Path) -> Frame:

@@ -28,6 +28,7 @@ SLOW_TESTS = {
                           "test_given_values_stay_fixed", "test_a_step_that_worsens_chi2_is_flagged"},
     "test_fuzz_readers": {"test_mutated_csv_raises_dataset_error_or_parses"},
     "test_bad_input": {"test_full_disk_stops_the_render_and_damages_nothing"},
+    "test_bench": {"test_diagnose_part_times_the_ladder_and_the_ranking"},
 }
 # ... except the closed-form unit tests inside slow modules.
 FAST_IN_SLOW = {"test_diagnose_braking": {"test_kinematics_closed_form_stops_at_rest"}}

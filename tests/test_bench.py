@@ -23,3 +23,10 @@ def test_write_path_and_evaluate_parts(tmp_path):
     assert v["frames"] == v["frames_rendered_now"] == n > 2 and v["marginal_frames_per_s"] > 0
     again = bench_evaluate(ds, preset_name="small")        # the dataset is reused, not re-rendered
     assert again["frames_rendered_now"] == 0 and again["dataset_render_wall_s"] is None
+
+
+def test_diagnose_part_times_the_ladder_and_the_ranking(tmp_path):
+    from bench.pipeline import bench_diagnose
+    g = bench_diagnose(tmp_path / "small", preset_name="small")
+    assert 0 < g["ladder_given_values_s"] and 0 < g["full_ranking_s"]
+    assert g["add"].startswith("clock_offset:")

@@ -167,3 +167,71 @@ def test_read_signal_detects_what_a_full_read_detects(tmp_path, pixel_type):
                {"Y": mono[..., 0].astype(np.float16)})
     np.testing.assert_array_equal(read_signal(tmp_path / "y.exr")[1],
                                   read_frame(tmp_path / "y.exr").signal)
+
+
+def _fit_fields(det) -> list:
+    return [None if b.fit is None else (b.fit.u, b.fit.v, b.fit.var_u, b.fit.var_v)
+            for b in (det.left, det.right) if b is not None]
+
+
+def _row_read_cases(h=240, w=360):
+    """Frames with two small lamps (lamp fits on) and what a real frame can also hold: a third
+    light on other rows, NaN / +inf / -inf pixels far from the lamps, clipped lamps."""
+    rng = np.random.default_rng(11)
+    yy, xx = np.mgrid[0:h, 0:w] + 0.5
+    base = rng.normal(0.02, 0.004, (h, w, 3)).astype(np.float32)
+    for cx in (150.3, 201.8):
+        base[..., 0] += 3.0 * np.exp(-((xx - cx) ** 2 + (yy - 120.6) ** 2) / 6.0)
+    third = base.copy()
+    third[..., 0] += 2.0 * np.exp(-((xx - 40.0) ** 2 + (yy - 20.0) ** 2) / 4.0)
+    bad = base.copy()
+    bad[3, 5, 0], bad[200, 80, 0], bad[230, 30, 0] = np.nan, np.inf, -np.inf
+    clipped = base.copy()
+    clipped[..., 0] = np.minimum(clipped[..., 0], 2.0)
+    dark = rng.normal(0.02, 0.004, (h, w, 3)).astype(np.float32)
+    return {"lamps": base, "third": third, "bad": bad, "clipped": clipped, "dark": dark}
+
+
+@pytest.mark.parametrize("saturation_level", [None, 1.999])
+def test_reading_the_lamp_rows_only_detects_what_a_full_read_detects(tmp_path, saturation_level):
+    """write_frame stores the signal's whole-frame statistics; read_signal_rows then decodes
+    only the rows rows_to_read names, and detect_lamps given the statistics says exactly what
+    it says on the whole frame (moments, lamp fits, statuses, counts), in far fewer rows."""
+    from estimate.detect import detect_lamps, rows_to_read
+    from frames.exr import read_signal, read_signal_rows
+    from frames.signal_stats import signal_stats
+    for name, img in _row_read_cases().items():
+        p = tmp_path / f"{name}.exr"
+        write_frame(p, _meta(*img.shape[:2]), img, pixel_type="half")
+        _, full = read_signal(p)
+        meta, rows, stats = read_signal_rows(p, lambda st: rows_to_read(st, saturation_level=saturation_level))
+        assert stats is not None
+        # The stored statistics are those of the values as stored (half), recomputed here.
+        again = signal_stats(full)
+        assert (stats.background, stats.noise) == (again.background, again.noise)
+        np.testing.assert_array_equal(stats.row_max, again.row_max)
+        np.testing.assert_array_equal(stats.row_nonfinite, again.row_nonfinite)
+        y0, y1 = rows_to_read(stats, saturation_level=saturation_level)
+        np.testing.assert_array_equal(rows[y0:y1], full[y0:y1])
+        assert not rows[:y0].any() and not rows[y1:].any()       # the rest was not decoded
+        kw = dict(lamp_size_ratio=0.1, fit_max_radius_px=6.5, saturation_level=saturation_level)
+        a, b = detect_lamps(full, **kw), detect_lamps(rows, stats=stats, **kw)
+        assert _fields(a) == _fields(b) and _fit_fields(a) == _fit_fields(b), name
+        if name == "lamps" and saturation_level is None:
+            assert a.status == "ok" and all(f is not None for f in _fit_fields(a))
+            assert y1 - y0 <= 40                                  # of 240 rows
+        if name == "dark":
+            assert (y0, y1) == (0, 0) and a.status == "no_lamps"
+        if name == "clipped" and saturation_level is not None:
+            assert a.n_saturated > 0 and a.status.startswith("saturated")
+
+
+def test_frames_without_stored_statistics_are_read_whole(tmp_path):
+    from estimate.detect import rows_to_read
+    from frames.exr import read_signal, read_signal_rows
+    img = _row_read_cases()["lamps"]
+    p = tmp_path / "v1.exr"
+    _write_raw(p, _v1_header(_meta(*img.shape[:2])), {"R": img[..., 0], "G": img[..., 1], "B": img[..., 2]})
+    _, sig, stats = read_signal_rows(p, rows_to_read)
+    assert stats is None
+    np.testing.assert_array_equal(sig, read_signal(p)[1])
