@@ -245,7 +245,8 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
         raise DatasetError(f"{root}: neither truth.json nor truth.csv; diagnose predicts what the "
                            "camera should see from a ground truth (a real camera's reference "
                            "trajectory goes in truth.csv, docs/dataset-layout.md). Without one, "
-                           "run `v2v evaluate` (positions are estimated, not scored)")
+                           "load(..., without_reference=True) fits the trajectories (as `v2v "
+                           "diagnose` does, diagnose/reference_free.py)")
     import warnings
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")   # the render already warned about a readout overrun

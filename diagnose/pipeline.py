@@ -258,6 +258,8 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
         v["not_observable_without_reference"] = hidden
     stage("scoring the ladder and writing the report")
     steps = ladder(prob, base, additions, rungs)
+    # (without a reference the trajectories are the model's: context() reads the last evaluated)
+    ev0 = prob.evaluate(base)
     ctx = fit.context(prob, ev0)
     e_norm = np.linalg.norm(ev0["est"]["err"], axis=1)
     res = np.linalg.norm(obs.uv - ev0["pred"]["uv"], axis=2).max(axis=1)

@@ -112,14 +112,14 @@ class Nuisance:
 def initial_tracks(obs, base=()) -> tuple[object, Nuisance, np.ndarray]:
     """Renumber obs's log tracks 0..K-1 and start the nuisance from the model's estimator:
     per track a straight line through its positions over the claimed instants, the camera
-    height from the lamps' mean height below or above it. Returns (obs, Nuisance, eta)."""
+    height from the lamps' median height below or above it. Returns (obs, Nuisance, eta)."""
     ids, obs.track = np.unique(obs.track, return_inverse=True)
     t0 = np.array([obs.t_log_s[obs.track == k].min() for k in range(len(ids))])
     ve = np.array([obs.v_meas_mps[obs.track == k].mean() for k in range(len(ids))])
     nu = Nuisance(t0_s=t0, ego_speed_mps=ve)
     eta = np.zeros(len(nu.names))
     eta[0] = obs.cfg.camera.mount_height_m
-    eta[1::3] = 10.0
+    eta[1::3] = 10.0     # (before the first estimate: enters only its two-lamp time shift)
     for _ in range(2):   # the estimator's two-lamp time shift needs the relative speed
         nu.apply(obs, eta)
         fm = P.frame_model(obs, list(base))
@@ -148,7 +148,7 @@ class Problem(fit.Problem):
         raw = lambda x: self.raw(list(base_effects), x)["r"]   # noqa: E731
         lo, hi = np.full(eta.size, -np.inf), np.full(eta.size, np.inf)
         lo[0], hi[0] = 0.05, 10.0       # the camera above the road
-        sol = least_squares(raw, eta, lo, hi, nu.scale() * 1e3, max_iter=40)
+        sol = least_squares(raw, eta, lo, hi, nu.scale(), max_iter=40)
         self.eta0 = sol.x
         self.J_n = jacobian(raw, sol.x, sol.fun, nu.scale() * 1e-3)
         self.J_n_pinv = np.linalg.pinv(self.J_n, rcond=1e-10)
