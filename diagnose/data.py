@@ -16,7 +16,7 @@ import numpy as np
 
 from frames.dataset import open_dataset
 from frames.errors import DatasetError
-from frames.exr import read_frame
+from frames.exr import read_signal
 from scenes.config import TIMESTAMP_REFS
 
 
@@ -209,11 +209,92 @@ def truth_from_samples(ds, ids, cfgd) -> tuple[dict, dict, dict, str]:
     return tj, cfgd, segment_of, note
 
 
+IMAGE_MEASUREMENTS = ("uv", "flux", "m2", "var", "noise", "rows", "ptc_level", "ptc_sd", "ptc_n")
+
+
+def measure_image(path: Path, lamps) -> dict:
+    """What diagnose measures in one frame file: its header ("meta") and, when both lamps are
+    usable, IMAGE_MEASUREMENTS (centroids, flux, second moments, centroid variance factors,
+    background noise, per-row weights, photon-transfer points); else {"dropped": reason}."""
+    from estimate.detect import detect_lamps
+    try:
+        meta, signal = read_signal(path)
+    except DatasetError as e:
+        return {"dropped": f"unreadable: {e}"}
+    det = detect_lamps(signal, lamp_size_ratio=lamps.diameter_m / lamps.separation_m)
+    if not det.usable:
+        return {"meta": meta, "dropped": f"{det.status}: {det.reason}"}
+    bl = (det.left, det.right)
+    lvl, sd, npair = photon_transfer(signal, det, det.background, lamps)
+    return {"meta": meta, "uv": [[b.u, b.v] for b in bl], "flux": [b.flux for b in bl],
+            "m2": [_moments(signal, b, det.background) for b in bl],
+            "var": [[b.var_u, b.var_v] for b in bl], "noise": det.noise,
+            "rows": [(b.rows, b.row_w) for b in bl], "ptc_level": lvl, "ptc_sd": sd, "ptc_n": npair}
+
+
+# The code measure_image runs: a change to any of these files makes every cached measurement stale.
+_MEASURING_MODULES = ("diagnose/data.py", "estimate/detect.py", "frames/exr.py", "frames/signal_stats.py")
+
+
+class MeasurementCache:
+    """measure_image's results per frame file, kept between diagnose runs on a dataset (the
+    loop "add an effect, rerun" then skips reading and measuring every frame). A frame is
+    measured again when its file's size or modification time, the lamps' geometry or the
+    measuring code changed. Stored atomically under $V2V_CACHE_DIR (default ~/.cache/v2v),
+    one pickle per dataset folder; V2V_CACHE_DIR=off turns it off."""
+
+    def __init__(self, root: Path, lamps):
+        import hashlib
+        import os
+        self.lamps = lamps
+        where = os.environ.get("V2V_CACHE_DIR", str(Path.home() / ".cache" / "v2v"))
+        self.path = None if where == "off" else \
+            Path(where) / "diagnose" / (hashlib.sha256(str(Path(root).resolve()).encode()).hexdigest()[:20] + ".pkl")
+        code = hashlib.sha256()
+        base = Path(__file__).resolve().parents[1]
+        for m in _MEASURING_MODULES:
+            code.update((base / m).read_bytes())
+        self.stamp = (code.hexdigest(), float(lamps.diameter_m), float(lamps.separation_m))
+        self.entries, self.changed = {}, False
+        if self.path is not None and self.path.is_file():
+            import pickle
+            try:
+                stored = pickle.loads(self.path.read_bytes())
+                if stored.get("stamp") == self.stamp:
+                    self.entries = stored["entries"]
+            except Exception:       # a damaged cache is only a slower run
+                self.entries = {}
+
+    def measure(self, fid: str, path: Path) -> dict:
+        try:
+            st = Path(path).stat()
+            key = (st.st_size, st.st_mtime_ns)
+        except OSError:
+            key = None
+        hit = self.entries.get(fid)
+        if key is not None and hit is not None and hit[0] == key:
+            return hit[1]
+        got = measure_image(path, self.lamps)
+        if key is not None:
+            self.entries[fid], self.changed = (key, got), True
+        return got
+
+    def save(self) -> None:
+        if self.path is None or not self.changed:
+            return
+        import pickle
+        from frames.atomic import atomic_path
+        try:
+            with atomic_path(self.path) as tmp:
+                tmp.write_bytes(pickle.dumps({"stamp": self.stamp, "entries": self.entries}))
+        except OSError:             # a read-only home: no cache, same results
+            pass
+
+
 def load(root, frames: list | None = None, without_reference: bool = False) -> Observations:
     """Detect the lamps in every frame of a dataset (frames: restrict to these ids).
     without_reference: a dataset with neither truth.json nor truth.csv is loaded with the
     trajectories to be fitted (diagnose.reference_free) instead of raising."""
-    from estimate.detect import detect_lamps
     from scenes.config import load_config
     root = Path(root)
     ds = open_dataset(root)
@@ -255,22 +336,18 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
                            "uv", "flux", "m2", "var", "noise", "rows", "ptc_level", "ptc_sd", "ptc_n")}
     dropped = {}
     W = H = None
+    cache = MeasurementCache(root, cfg.lamps)
     for fid in ids:
         log = ds.log_row(fid)
         if log is None:
             dropped[fid] = "no log row"
             continue
-        try:
-            fr = read_frame(ds.frame_paths[fid])
-        except DatasetError as e:  # one bad frame is reported as dropped, the rest go on
-            dropped[fid] = f"unreadable: {e}"
+        got = cache.measure(fid, ds.frame_paths[fid])
+        if "dropped" in got:  # one bad frame is reported as dropped, the rest go on
+            dropped[fid] = got["dropped"]
             continue
-        m = fr.meta
+        m = got["meta"]
         W, H = m.width_px, m.height_px
-        det = detect_lamps(fr.signal, lamp_size_ratio=cfg.lamps.diameter_m / cfg.lamps.separation_m)
-        if not det.usable:
-            dropped[fid] = f"{det.status}: {det.reason}"
-            continue
         if segment_of is not None and fid not in segment_of:
             dropped[fid] = "no row in truth.csv"
             continue
@@ -286,17 +363,9 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
         rec["down"].append(m.readout_direction == "top_to_bottom")
         rec["ref"].append(TIMESTAMP_REFS.index(m.timestamp_ref))
         rec["exp"].append(m.exposure_s)
-        bl = (det.left, det.right)
-        rec["uv"].append([[b.u, b.v] for b in bl])
-        rec["flux"].append([b.flux for b in bl])
-        rec["m2"].append([_moments(fr.signal, b, det.background) for b in bl])
-        rec["var"].append([[b.var_u, b.var_v] for b in bl])
-        rec["noise"].append(det.noise)
-        rec["rows"].append([(b.rows, b.row_w) for b in bl])
-        lvl, sd, npair = photon_transfer(fr.signal, det, det.background, cfg.lamps)
-        rec["ptc_level"].append(lvl)
-        rec["ptc_sd"].append(sd)
-        rec["ptc_n"].append(npair)
+        for k in IMAGE_MEASUREMENTS:
+            rec[k].append(got[k])
+    cache.save()
     if not rec["fid"]:
         raise DatasetError(f"{root}: no usable frame ({len(dropped)} dropped: "
                            f"{next(iter(dropped.values()), '')})")

@@ -146,7 +146,18 @@ def crops(out: Path, prob, ev, worst, predicted_images: dict, model_label: str) 
     return files
 
 
-def _crop_box(img: np.ndarray, u: float, v: float, search_px: int = 48, min_half_px: int = 8):
+CROP_SEARCH_PX = 48
+
+
+def crop_rows(v_px, height_px: int) -> tuple[int, int]:
+    """The rows [y0, y1) that _crop_box can look at for lamps at rows v_px: its search window
+    and margin (search + 4 px around the rounded v) with a row to spare."""
+    reach = CROP_SEARCH_PX + 6
+    v = np.asarray(v_px, dtype=float)
+    return max(0, int(v.min()) - reach), min(height_px, int(v.max()) + reach)
+
+
+def _crop_box(img: np.ndarray, u: float, v: float, search_px: int = CROP_SEARCH_PX, min_half_px: int = 8):
     """A square around one lamp at (u, v): as large as the pixels above a tenth of its peak
     within search_px, plus a margin. Returns (r0, r1, c0, c1), clipped to the image."""
     h, w = img.shape
@@ -180,11 +191,12 @@ def frame_views(prob, ev_model, ev_final, predicted_images: dict, labels: tuple)
     labels: (name of the model, name of the model with the added effects: what
     predicted_images were rendered with). Reads every frame once."""
     from frames.dataset import frame_path
-    from frames.exr import read_frame
+    from frames.exr import read_signal_rows
     obs = prob.obs
     frames = {}
     for i, fid in enumerate(map(str, obs.frame_id)):
-        img = read_frame(frame_path(obs.root, fid)).signal
+        img = read_signal_rows(frame_path(obs.root, fid),
+                               lambda st: crop_rows(obs.uv[i, :, 1], st.row_max.shape[0]))[1]
         pred = predicted_images.get(fid)
         lamps = []
         for lamp in range(2):

@@ -6,6 +6,11 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+# diagnose's measurement cache (diagnose.data.MeasurementCache) goes to a fresh folder per test
+# session, not the user's ~/.cache: runs stay independent (processes the tests start inherit it).
+if "V2V_CACHE_DIR" not in os.environ:
+    import tempfile
+    os.environ["V2V_CACHE_DIR"] = tempfile.mkdtemp(prefix="v2v-cache-")
 
 # Test tiers: `make test-fast` runs what is not marked slow (unit tests and a few tiny renders,
 # under 2 minutes on 2 cores); `make test` (CI) runs everything. Slow = renders datasets, runs

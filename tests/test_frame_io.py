@@ -235,3 +235,19 @@ def test_frames_without_stored_statistics_are_read_whole(tmp_path):
     _, sig, stats = read_signal_rows(p, rows_to_read)
     assert stats is None
     np.testing.assert_array_equal(sig, read_signal(p)[1])
+
+
+def test_report_crops_from_the_lamp_rows_equal_those_of_a_full_read(tmp_path):
+    from diagnose.report import _crop_box, crop_rows
+    from frames.exr import read_signal, read_signal_rows
+    img = _row_read_cases()["lamps"]
+    p = tmp_path / "lamps.exr"
+    write_frame(p, _meta(*img.shape[:2]), img, pixel_type="half")
+    full = read_signal(p)[1]
+    for uv in ([[150.3, 120.6], [201.8, 120.6]], [[3.2, 1.1], [40.0, 238.7]]):
+        v = np.array(uv)[:, 1]
+        rows = read_signal_rows(p, lambda st: crop_rows(v, st.row_max.shape[0]))[1]
+        for u_, v_ in uv:
+            b = _crop_box(full, u_, v_)
+            assert b == _crop_box(rows, u_, v_)
+            np.testing.assert_array_equal(full[b[0]:b[1], b[2]:b[3]], rows[b[0]:b[1], b[2]:b[3]])
