@@ -243,6 +243,14 @@ def rolling_shape(u_rate, v_rate, r_rate, line_time):
     return 1.0 / d, u_rate * line_time, r_rate * line_time
 
 
+def _by_row(per_row, centres, idx):
+    """Each sub-line's value from per-row values (..., R) (lit_window's, which may carry more
+    leading axes than the rows, e.g. trial waveforms) at its row index idx (..., n_sub)."""
+    lead = np.broadcast_shapes(np.shape(per_row)[:-1], centres.shape[:-1], idx.shape[:-1])
+    per_row = np.broadcast_to(per_row, lead + centres.shape[-1:])
+    return np.take_along_axis(per_row, np.broadcast_to(idx, lead + idx.shape[-1:]), axis=-1)
+
+
 def lamp_image(obs: Observations, fm: FrameModel, v_px, r_px, motion=None, n_sub: int | None = None,
                moments: bool = False):
     """What the rolling shutter's geometry and LED PWM make of each lamp's image (N, 2):
@@ -289,9 +297,16 @@ def lamp_image(obs: Observations, fm: FrameModel, v_px, r_px, motion=None, n_sub
     v = v_px[..., None] + y
     if flicker:
         rows = np.floor(v) + 0.5                                    # the row each sub-line is in
-        t0 = fm.t_claim_s[:, None, None] + row_start(obs, fm, rows) # row exposure starts, s
+        # The waveform is integrated once per image row the lamp covers (about a twelfth of
+        # the sub-lines), then looked up by each sub-line's row.
+        first = np.floor(v.min(axis=-1, keepdims=True))             # (..., 1) top row index
+        with np.errstate(invalid="ignore"):                         # (a NaN lamp stays NaN)
+            idx = np.where(np.isfinite(v), np.floor(v) - first, 0).astype(np.intp)
+        centres = first + np.arange(int(idx.max()) + 1) + 0.5      # (..., R) row centres
+        t0 = fm.t_claim_s[:, None, None] + row_start(obs, fm, centres)  # row exposure starts, s
         exp = fm.exposure_s[:, None, None]
-        gain_row, t_in = fm.lit_window(t0, exp)                     # exact, smooth to fit
+        gain_r, t_in_r = fm.lit_window(t0, exp)                     # exact, smooth to fit
+        gain_row, t_in = (_by_row(a, centres, idx) for a in (gain_r, t_in_r))
         vv = rows - v_px[..., None]
     else:
         gain_row, t_in, exp = 1.0, 0.0, 0.0
