@@ -17,6 +17,7 @@ import numpy as np
 from frames.dataset import open_dataset
 from frames.errors import DatasetError
 from frames.exr import read_frame
+from frames.sensor import saturation_threshold
 from scenes.config import TIMESTAMP_REFS
 
 
@@ -54,6 +55,9 @@ class Observations:
     # The nominal scene came from dataset.json with the trajectories of truth.json: the model's
     # prediction can be rendered frame by frame (not for a measured reference in truth.csv).
     renderable: bool = True
+    # The sensor the frames' headers declare (frames.sensor.Sensor: full well, ADC bits, gain,
+    # black and white level), None if they declare none: the sensor-noise model takes it as given.
+    sensor: object = None
     notes: list = field(default_factory=list)
     dropped: dict = field(default_factory=dict)
 
@@ -243,6 +247,7 @@ def load(root, frames: list | None = None) -> Observations:
                            "uv", "flux", "m2", "var", "noise", "rows", "ptc_level", "ptc_sd", "ptc_n")}
     dropped = {}
     W = H = None
+    sensors = {}                    # declared sensor -> frames declaring it
     for fid in ids:
         log = ds.log_row(fid)
         if log is None:
@@ -255,7 +260,10 @@ def load(root, frames: list | None = None) -> Observations:
             continue
         m = fr.meta
         W, H = m.width_px, m.height_px
-        det = detect_lamps(fr.signal, lamp_size_ratio=cfg.lamps.diameter_m / cfg.lamps.separation_m)
+        sensors.setdefault(m.sensor(), []).append(fid)
+        # Lamps at the declared white level are flagged ("saturated") and dropped, counted.
+        det = detect_lamps(fr.signal, lamp_size_ratio=cfg.lamps.diameter_m / cfg.lamps.separation_m,
+                           saturation_level=saturation_threshold(m.white_level))
         if not det.usable:
             dropped[fid] = f"{det.status}: {det.reason}"
             continue
@@ -285,6 +293,7 @@ def load(root, frames: list | None = None) -> Observations:
         rec["ptc_level"].append(lvl)
         rec["ptc_sd"].append(sd)
         rec["ptc_n"].append(npair)
+    sensor = _declared_sensor(sensors, notes)
     if not rec["fid"]:
         raise DatasetError(f"{root}: no usable frame ({len(dropped)} dropped: "
                            f"{next(iter(dropped.values()), '')})")
@@ -296,4 +305,17 @@ def load(root, frames: list | None = None) -> Observations:
         uv=a("uv"), flux=a("flux"), m2=a("m2"), var_uv=a("var"), noise=a("noise"),
         rows=rec["rows"], ptc_level=a("ptc_level"), ptc_sd=a("ptc_sd"), ptc_n=a("ptc_n", int), cfg=cfg, tracks=tj["tracks"],
         lamp_offsets=np.asarray(tj["lamp_offsets_target_m"]), R_true=np.asarray(tj["R_world_cam"]),
-        radiance=float(cfg.lamps.radiance_rgb[0]), renderable=renderable, notes=notes, dropped=dropped)
+        radiance=float(cfg.lamps.radiance_rgb[0]), renderable=renderable, sensor=sensor, notes=notes,
+        dropped=dropped)
+
+
+def _declared_sensor(sensors: dict, notes: list):
+    """The frames' declared sensor (the most frames' when they differ, said in a note), or None
+    when no frame declares one."""
+    if not sensors:
+        return None
+    best = max(sensors, key=lambda s: len(sensors[s]))
+    if len(sensors) > 1:
+        notes.append(f"the frames declare {len(sensors)} different sensors; the sensor-noise model "
+                     f"takes the one {len(sensors[best])} of them declare ({best})")
+    return best if best.declared else None

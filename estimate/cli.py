@@ -19,7 +19,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--dataset", required=True, help="dataset folder (docs/dataset-layout.md)")
     p.add_argument("--out", default=None, help="results folder (default results/<dataset name>)")
     p.add_argument("--saturation-level", type=float, default=None,
-                   help="pixel value at which the sensor clips (default: none for float EXR)")
+                   help="pixel value at which the sensor clips (default: the frame header's "
+                        "declared white_level; none for a float EXR that declares none)")
     p.add_argument("--window", type=int, default=7,
                    help="frames in the target-speed local least-squares fit (default 7)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")

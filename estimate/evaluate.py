@@ -21,6 +21,7 @@ from frames.atomic import write_text_atomic
 from frames.dataset import Dataset, open_dataset
 from frames.errors import DatasetError
 from frames.exr import read_signal
+from frames.sensor import saturation_threshold
 from frames.tables import write_table
 from scenes.coordinates import R_world_camera
 from v2v.tables import write_evaluation_tables
@@ -133,6 +134,8 @@ def measure_frame(fid: str, path, log: dict | None, lamps: dict,
     rec["t_frame_s"] = meta.t_frame_s
     if rec["track"] == -1:
         rec["track"], rec["frame_index"] = meta.track, meta.frame_index
+    if saturation_level is None:        # the header's declared white level, if any
+        saturation_level = saturation_threshold(meta.white_level)
     det = detect_lamps(signal, saturation_level=saturation_level,
                        lamp_size_ratio=float(lamps["diameter_m"]) / float(lamps["separation_m"]),
                        pixel_noise=pixel_noise, fit_max_radius_px=FIT_MAX_RADIUS_PX)

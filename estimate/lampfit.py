@@ -66,20 +66,22 @@ class PixelNoise:
 
 
 def pixel_noise_from_sensor(electrons_per_radiance: float, read_noise_e: float,
-                            full_well_e: float, adc_bits: float,
-                            source: str = "declared") -> PixelNoise:
+                            full_well_e: float, adc_bits: float, gain_e_per_dn: float = 0.0,
+                            black_level_dn: float = 0.0, source: str = "declared") -> PixelNoise:
     """PixelNoise of a sensor declared by its photon-transfer parameters (effects.library.
-    sensor_noise's: e- per unit radiance, read noise e-, full well e-, ADC bits).
+    sensor_noise's: e- per unit radiance, read noise e-, full well e-, ADC bits, gain e-/DN
+    (0: the full well over the ADC range), black level DN; frames.sensor).
 
     The white level is where the well or the ADC clips, in radiance units. Raises ValueError
     for a non-positive conversion (no noise model can be built from it)."""
+    from frames.sensor import adc_gain, clip_electrons
     k = float(electrons_per_radiance)
     if not k > 0:
         raise ValueError(f"electrons_per_radiance = {electrons_per_radiance!r}: expected > 0")
-    gain = float(full_well_e) / (2.0 ** int(adc_bits) - 1.0)              # e- per DN
+    gain = adc_gain(full_well_e, adc_bits, gain_e_per_dn)                 # e- per DN
     read_var = (float(read_noise_e) ** 2 + gain**2 / 12.0) / k**2
-    return PixelNoise(read_var=read_var, shot_per_unit=1.0 / k,
-                      white_level=float(full_well_e) / k, source=source)
+    return PixelNoise(read_var=read_var, shot_per_unit=1.0 / k, source=source,
+                      white_level=clip_electrons(full_well_e, adc_bits, gain_e_per_dn, black_level_dn) / k)
 
 
 def read_declared_noise(path: Path) -> PixelNoise | None:

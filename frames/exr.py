@@ -27,6 +27,7 @@ from scenes.config import LINE_TIME_CONVENTIONS, READOUT_DIRECTIONS, SHUTTER_MOD
 
 from .atomic import atomic_path
 from .errors import DatasetError
+from .sensor import undeclared
 
 SCHEMA = "v2v-frame/2"
 READABLE_SCHEMAS = ("v2v-frame/1", SCHEMA)
@@ -66,6 +67,17 @@ class FrameMeta:
     spp_background: int = -1
     provenance: str = "{}"       # JSON: config hash, software versions, render time
     radiance_unit: str = RADIANCE_UNIT   # unit of the R, G, B (Y) pixel values
+    # The declared sensor (frames.sensor: e-, bit, e-/DN, DN, stored units; nan / 0: undeclared).
+    full_well_e: float = math.nan
+    adc_bits: int = 0
+    gain_e_per_dn: float = math.nan
+    black_level_dn: float = 0.0
+    white_level: float = math.nan
+
+    def sensor(self):
+        """The declared sensor (frames.sensor.Sensor; its .declared is False if none is)."""
+        from .sensor import HEADER_FIELDS, Sensor
+        return Sensor(**{k: getattr(self, k) for k in HEADER_FIELDS})
 
     def row_start_s(self) -> np.ndarray:
         """Declared exposure start of each image row relative to t_frame_s, (H,) seconds."""
@@ -141,7 +153,7 @@ def write_frame(path: Path, meta: FrameMeta, rgb: np.ndarray, layers: dict | Non
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
               "v2v_schema": SCHEMA}
     for f in dataclasses.fields(meta):
-        if f.name not in _FROM_WINDOW:
+        if f.name not in _FROM_WINDOW and not undeclared(f.name, getattr(meta, f.name)):
             header[f.name] = _header_value(getattr(meta, f.name))
     if rendered_row_start_s is not None:
         starts = np.ascontiguousarray(rendered_row_start_s, dtype=np.float32)
@@ -217,7 +229,9 @@ def meta_from_header(header: dict, path) -> FrameMeta:
             if f.default is dataclasses.MISSING:
                 missing.append(f.name)
             continue
-        kwargs[f.name] = _coerce(f.name, f.type, header[f.name], path)
+        v = _coerce(f.name, f.type, header[f.name], path)
+        if not undeclared(f.name, v):       # (a sensor attribute at "not declared": default)
+            kwargs[f.name] = v
     if missing:
         raise DatasetError(f"{path}: EXR header lacks required attribute(s) {', '.join(missing)} "
                            "(see docs/dataset-layout.md, 'Frame header')")
@@ -233,6 +247,8 @@ def meta_from_header(header: dict, path) -> FrameMeta:
             raise DatasetError(f"{path}: header attribute {name!r} = {v!r}: expected a finite "
                                f"{'positive ' if name.startswith('f') else ''}number"
                                f"{' >= 0' if name in ('readout_s', 'line_time_s', 'exposure_s') else ''}")
+    from .sensor import check_declared
+    check_declared(kwargs, f"{path}: header attribute")
     return FrameMeta(**kwargs)
 
 

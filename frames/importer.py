@@ -19,6 +19,10 @@ camera.json (units as in the frame header):
   readout_direction (top_to_bottom), timestamp_ref (first_row_start),
   line_time_convention ("T/H"), black_level_dn (0), radiance_per_dn (1),
   focal_mm, sensor_width_mm, sensor_height_mm   optional
+  full_well_e (e-), adc_bits, gain_e_per_dn (e-/DN), white_level_dn (DN at which the ADC or
+  the well clips; default 2^adc_bits - 1 when adc_bits is given)   optional: the sensor
+  (frames.sensor), written to every header; diagnose's noise model takes them as given and
+  lamps reaching the white level are flagged saturated
 lamps.json: {"separation_m", "diameter_m", "height_m"} (default: the paper's lamps).
 
 One bad image (unreadable, wrong size, no log row) is reported and skipped; the rest are
@@ -42,6 +46,7 @@ from .atomic import write_text_atomic
 from .checksums import sha256_file, write_checksums
 from .errors import DatasetError
 from .exr import FrameMeta, write_frame
+from .sensor import adc_levels, check_declared
 from .tables import read_logs, read_truth, write_logs, write_truth
 from v2v.progress import Progress
 
@@ -52,7 +57,9 @@ _REQUIRED = {"width_px": int, "height_px": int, "fx_px": float, "fy_px": float, 
 _OPTIONAL = {"readout_direction": (str, "top_to_bottom"), "timestamp_ref": (str, "first_row_start"),
              "line_time_convention": (str, "T/H"), "black_level_dn": (float, 0.0),
              "radiance_per_dn": (float, 1.0), "focal_mm": (float, math.nan),
-             "sensor_width_mm": (float, math.nan), "sensor_height_mm": (float, math.nan)}
+             "sensor_width_mm": (float, math.nan), "sensor_height_mm": (float, math.nan),
+             "full_well_e": (float, math.nan), "adc_bits": (int, 0),
+             "gain_e_per_dn": (float, math.nan), "white_level_dn": (float, math.nan)}
 _CHOICES = {"shutter_mode": SHUTTER_MODES, "readout_direction": READOUT_DIRECTIONS,
             "timestamp_ref": TIMESTAMP_REFS, "line_time_convention": LINE_TIME_CONVENTIONS}
 
@@ -90,7 +97,19 @@ def load_camera(path: Path) -> dict:
     if cam["exposure_s"] <= 0 or cam["readout_s"] < 0:
         raise DatasetError(f"{path}: exposure_s must be > 0 and readout_s >= 0 "
                            f"(got {cam['exposure_s']!r}, {cam['readout_s']!r})")
+    check_declared(cam, str(path), white_key="white_level_dn")
+    if cam["adc_bits"] and not math.isfinite(cam["white_level_dn"]):
+        cam["white_level_dn"] = adc_levels(cam["adc_bits"])
     return cam
+
+
+def declared_sensor(cam: dict) -> dict:
+    """The header's sensor attributes (frames.sensor) from camera.json: the white level in
+    stored units, (white DN - black DN) x radiance per DN."""
+    white = (cam["white_level_dn"] - cam["black_level_dn"]) * cam["radiance_per_dn"]
+    return {"full_well_e": cam["full_well_e"], "adc_bits": cam["adc_bits"],
+            "gain_e_per_dn": cam["gain_e_per_dn"], "black_level_dn": cam["black_level_dn"],
+            "white_level": white}
 
 
 def line_time(cam: dict) -> float:
@@ -150,7 +169,7 @@ def frame_meta(cam: dict, frame_id: str, t_frame_s: float, track: int, index: in
         readout_direction=cam["readout_direction"], timestamp_ref=cam["timestamp_ref"],
         exposure_s=cam["exposure_s"], track=track, frame_index=index, focal_mm=cam["focal_mm"],
         sensor_width_mm=cam["sensor_width_mm"], sensor_height_mm=cam["sensor_height_mm"],
-        provenance=json.dumps({"imported": True}))
+        provenance=json.dumps({"imported": True}), **declared_sensor(cam))
 
 
 def _rows(table: dict, keep: list[str]) -> list[dict]:

@@ -28,6 +28,8 @@ SLOW_TESTS = {
                           "test_given_values_stay_fixed", "test_a_step_that_worsens_chi2_is_flagged"},
     "test_fuzz_readers": {"test_mutated_csv_raises_dataset_error_or_parses"},
     "test_bad_input": {"test_full_disk_stops_the_render_and_damages_nothing"},
+    "test_sensor_declared": {"test_noise_fit_uses_the_declared_sensor",
+                             "test_lamps_at_the_declared_white_level_are_flagged_saturated"},
 }
 # ... except the closed-form unit tests inside slow modules.
 FAST_IN_SLOW = {"test_diagnose_braking": {"test_kinematics_closed_form_stops_at_rest"}}
