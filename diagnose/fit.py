@@ -430,33 +430,5 @@ def select(prob: Problem, base, max_effects: int = 3, n_null: int = 4, names=Non
     return {"ranking": first, "chosen": chosen, "final_effects": final}
 
 
-CONTEXT = ("ego_speed_mps", "v_rel_mps", "distance_m", "lateral_m", "row_px", "col_px", "track_time_s")
-
-
-def context(prob: Problem, ev: dict) -> dict:
-    """Per-frame context (N,) of each frame for stratifying residuals."""
-    obs = prob.obs
-    _, _, vt, ve = P.world_state(obs, ev["fm"], ev["fm"].t_claim_s)
-    t0 = np.array([obs.tracks[t]["t0_s"] for t in obs.track])
-    return {"ego_speed_mps": ve, "v_rel_mps": vt - ve, "distance_m": ev["est"]["truth"][:, 0],
-            "lateral_m": ev["est"]["truth"][:, 1], "row_px": obs.uv[..., 1].mean(1),
-            "col_px": obs.uv[..., 0].mean(1), "track_time_s": obs.t_log_s - t0}
-
-
-def structure(prob: Problem, ev: dict) -> list[dict]:
-    """Which condition the residual follows: |Pearson r| of each residual component with each
-    context variable, strongest first."""
-    ctx = context(prob, ev)
-    comps = {"u_px": (prob.obs.uv - ev["pred"]["uv"])[..., 0].mean(1),
-             "v_px": (prob.obs.uv - ev["pred"]["uv"])[..., 1].mean(1),
-             "du_lr_px": np.diff((prob.obs.uv - ev["pred"]["uv"])[..., 0], axis=1)[:, 0],
-             "pos_x_m": ev["est"]["err"][:, 0], "pos_y_m": ev["est"]["err"][:, 1]}
-    out = []
-    for cn, c in comps.items():
-        for kn, k in ctx.items():
-            if np.std(k) > 0 and np.std(c) > 0:
-                r = float(np.corrcoef(c, k)[0, 1])
-                slope = float(np.polyfit(k, c, 1)[0])
-                out.append({"residual": cn, "condition": kn, "r": r, "slope": slope})
-    out.sort(key=lambda d: -abs(d["r"]))
-    return out
+# Conditions and residual structure live in diagnose.structure (what no library effect explains).
+from .structure import CONTEXT, context, structure  # noqa: E402,F401

@@ -178,7 +178,8 @@ def ranking_text(sel) -> str:
 
 
 def verdict(prob, sel, ev0, ev1) -> dict:
-    from .fit import structure
+    import math
+    from .structure import EXCESS_RATIO, noise_level, structure
     excess0 = ev0["chi2"] - len(ev0["r"])
     dof = len(ev1["r"])
     explained = (ev0["chi2"] - ev1["chi2"]) / excess0 if excess0 > 0 else 0.0
@@ -193,10 +194,18 @@ def verdict(prob, sel, ev0, ev1) -> dict:
     # against a 3 % flux floor) that is enough, otherwise it must explain most of the excess.
     if sel["chosen"] and ev1["chi2"] / dof < 2.0 and (explained > 0.8 or not fails):
         out["attributed"] = [f.name for f in sel["chosen"]]
-    if fails and not out["attributed"]:
-        st = structure(prob, ev1)[:3]
-        out["unexplained"] = {"message": "no library effect explains the residual structure",
-                              "follows": st,
+    # What is left after the chosen effects, against the data's own frame-to-frame noise
+    # level (diagnose.structure.noise_level), not a fixed chi2/dof.
+    left = noise_level(prob, ev1)
+    flagged = math.isfinite(left["ratio"]) and left["ratio"] > EXCESS_RATIO
+    out["excess_after"] = {**left, "flag_ratio": EXCESS_RATIO, "flagged": bool(flagged)}
+    if (fails and not out["attributed"]) or flagged:
+        after = f" after {', '.join(out['attributed'])}" if out["attributed"] else ""
+        out["unexplained"] = {"message": (f"an excess is left{after}: chi2/dof {left['chi2_dof']:.3g} is "
+                                          f"{left['ratio']:.3g} x the data's own frame-to-frame noise "
+                                          f"level ({left['noise_chi2_dof']:.3g})") if flagged else
+                              "no library effect explains the residual structure",
+                              "follows": structure(prob, ev1)[:3],
                               "candidates_tried": [f.name for f in sel["chosen"]]}
     return out
 
@@ -295,11 +304,13 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
             print("no verdict without a ranking: the ladder below shows the effects given")
         elif v["attributed"]:
             print("missing effect(s): " + ", ".join(v["attributed"]))
-        elif v["unexplained"]:
+        if v["unexplained"]:
             s = v["unexplained"]["follows"][0] if v["unexplained"]["follows"] else {}
-            print(f"NO library effect explains the residual (chi2/dof {v['chi2_dof_before']:.2f}); it follows "
-                  f"{s.get('condition')} ({s.get('residual')}, r = {s.get('r', 0):+.2f})")
-        else:
+            head = ("NO library effect explains the residual" if not v["attributed"] else
+                    "what is left is not noise")
+            print(f"{head} ({v['unexplained']['message']}; chi2/dof {v['chi2_dof_before']:.2f} before); "
+                  f"it follows {s.get('condition')} ({s.get('residual')}, r = {s.get('r', 0):+.2f})")
+        elif not v["ranking_skipped"] and not v["attributed"]:
             print("nothing flagged: the model is consistent with the measurements")
         print(lt)
         if any(st["worse_than_previous"] for st in steps):

@@ -219,20 +219,25 @@ def _table(rows, cols, table_id: str = "", sortable: bool = True):
 
 def _verdict(summary: dict) -> str:
     v = summary["verdict"]
+    left = ""
+    if v["attributed"] and v["unexplained"]:
+        s = (v["unexplained"].get("follows") or [{}])[0]
+        left = (f" Not all: {v['unexplained']['message']}; it follows {s.get('condition')} "
+                f"({s.get('residual')}, r = {s.get('r', 0):+.2f}).")
     if v["attributed"] and not v["model_fails"]:
         return (f"The model is within the declared noise overall (chi2/dof {v['chi2_dof_before']:.2f}), "
-                f"but {', '.join(v['attributed'])} is significant and brings it to {v['chi2_dof_after']:.2f}.")
+                f"but {', '.join(v['attributed'])} is significant and brings it to {v['chi2_dof_after']:.2f}." + left)
     if v["attributed"]:
         return (f"The model fails (chi2/dof {v['chi2_dof_before']:.2f}); adding "
-                f"{', '.join(v['attributed'])} brings it to {v['chi2_dof_after']:.2f}.")
+                f"{', '.join(v['attributed'])} brings it to {v['chi2_dof_after']:.2f}." + left)
     if v.get("ranking_skipped"):
         return (f"Ranking skipped (--add without --rank): chi2/dof {v['chi2_dof_before']:.2f} for the "
                 f"model, {v['chi2_dof_after']:.2f} with the effects added (see the ladder).")
     if v["unexplained"]:
         s = (v["unexplained"].get("follows") or [{}])[0]
-        return (f"The model fails (chi2/dof {v['chi2_dof_before']:.2f}) and no library effect "
-                f"explains it; the residual follows {s.get('condition')} ({s.get('residual')}, "
-                f"r = {s.get('r', 0):+.2f}).")
+        return (f"The model does not fit (chi2/dof {v['chi2_dof_before']:.2f}; "
+                f"{v['unexplained']['message']}) and no library effect explains it; the residual "
+                f"follows {s.get('condition')} ({s.get('residual')}, r = {s.get('r', 0):+.2f}).")
     return f"Nothing flagged: the model is consistent with the measurements (chi2/dof {v['chi2_dof_before']:.2f})."
 
 
@@ -244,7 +249,10 @@ def _fmt(x, nd=4):
 CONDITION_LABELS = {"ego_speed_mps": "ego speed, m/s", "v_rel_mps": "relative speed, m/s",
                     "distance_m": "distance, m", "lateral_m": "lateral offset, m",
                     "row_px": "image row v, px", "col_px": "image column u, px",
-                    "track_time_s": "time in track, s"}
+                    "track_time_s": "time in track, s", "inv_distance_1pm": "1 / distance, 1/m",
+                    "bearing_lateral_over_distance": "lateral / distance",
+                    "v_rel_over_distance_1ps": "relative speed / distance, 1/s",
+                    "recording_time_s": "time in the recording, s"}
 LAMP_COLOURS = ("#1f77b4", "#d62728")       # left, right lamp
 
 

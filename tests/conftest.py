@@ -11,7 +11,7 @@ sys.path.insert(0, str(ROOT))
 # under 2 minutes on 2 cores); `make test` (CI) runs everything. Slow = renders datasets, runs
 # diagnose end to end, starts processes or clusters, or searches long with Hypothesis. Whole
 # modules, then single tests (name without parameters), by file.
-SLOW_MODULES = {"test_diagnose_hidden", "test_diagnose_predict", "test_diagnose_braking", "test_dask",
+SLOW_MODULES = {"test_diagnose_hidden", "test_diagnose_structure", "test_diagnose_predict", "test_diagnose_braking", "test_dask",
                 "test_evaluate_rendered", "test_import", "test_resume",
                 "test_api_report", "test_montecarlo"}
 SLOW_TESTS = {
