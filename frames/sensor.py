@@ -108,9 +108,9 @@ def check_declared(values: dict, where: str, white_key: str = "white_level") -> 
     (the file), the field, its value and what was expected."""
     out = {}
     for name in ("full_well_e", "gain_e_per_dn", "black_level_dn", white_key):
-        if name in values and not (name != "black_level_dn" and isinstance(values[name], float)
-                                   and math.isnan(values[name])):      # nan: undeclared
-            out[name] = _number(values[name], name, where)
+        v = values.get(name)
+        if v is not None and not (isinstance(v, float) and math.isnan(v)):   # nan: undeclared
+            out[name] = _number(v, name, where)
     if values.get("adc_bits", 0) not in (0, None):
         out["adc_bits"] = int(_number(values["adc_bits"], "adc_bits", where, integer=True))
         if not 1 <= out["adc_bits"] <= MAX_ADC_BITS:
