@@ -20,14 +20,14 @@ import numpy as np
 from frames.atomic import write_text_atomic
 from frames.dataset import Dataset, open_dataset
 from frames.errors import DatasetError
-from frames.exr import read_signal
+from frames.exr import read_header, read_signal_rows
 from frames.sensor import saturation_threshold
 from frames.tables import write_table
 from scenes.coordinates import R_world_camera
 from v2v.tables import write_evaluation_tables
 
 from . import crb
-from .detect import FIT_MAX_RADIUS_PX, Detection, detect_lamps
+from .detect import FIT_MAX_RADIUS_PX, Detection, detect_lamps, rows_to_read
 from .solver import capture_time_s, intrinsics
 from .track import FrameObs, continuous_track, group_tracks, paper_track
 
@@ -127,18 +127,20 @@ def measure_frame(fid: str, path, log: dict | None, lamps: dict,
         rec["track"] = log.get("track", -1)
         rec["frame_index"] = log.get("frame_index", -1)
     try:
-        meta, signal = read_signal(path)
+        if saturation_level is None:        # the header's declared white level, if any
+            saturation_level = saturation_threshold(read_header(path).white_level)
+        # Only the lamps' rows are decoded where the header carries the signal's statistics.
+        meta, signal, stats = read_signal_rows(
+            path, lambda st: rows_to_read(st, saturation_level=saturation_level))
     except DatasetError as e:
         rec.update(status="unreadable", reason=str(e))
         return rec, None
     rec["t_frame_s"] = meta.t_frame_s
     if rec["track"] == -1:
         rec["track"], rec["frame_index"] = meta.track, meta.frame_index
-    if saturation_level is None:        # the header's declared white level, if any
-        saturation_level = saturation_threshold(meta.white_level)
     det = detect_lamps(signal, saturation_level=saturation_level,
                        lamp_size_ratio=float(lamps["diameter_m"]) / float(lamps["separation_m"]),
-                       pixel_noise=pixel_noise, fit_max_radius_px=FIT_MAX_RADIUS_PX)
+                       pixel_noise=pixel_noise, fit_max_radius_px=FIT_MAX_RADIUS_PX, stats=stats)
     del signal
     rec.update(status=det.status, reason=det.reason, usable=det.usable, n_blobs=len(det.blobs),
                background=det.background, noise=det.noise, threshold=det.threshold,

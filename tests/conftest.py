@@ -6,6 +6,11 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+# diagnose's measurement cache (diagnose.data.MeasurementCache) goes to a fresh folder per test
+# session, not the user's ~/.cache: runs stay independent (processes the tests start inherit it).
+if "V2V_CACHE_DIR" not in os.environ:
+    import tempfile
+    os.environ["V2V_CACHE_DIR"] = tempfile.mkdtemp(prefix="v2v-cache-")
 
 # Test tiers: `make test-fast` runs what is not marked slow (unit tests and a few tiny renders,
 # under 2 minutes on 2 cores); `make test` (CI) runs everything. Slow = renders datasets, runs
@@ -13,7 +18,7 @@ sys.path.insert(0, str(ROOT))
 # modules, then single tests (name without parameters), by file.
 SLOW_MODULES = {"test_diagnose_hidden", "test_diagnose_structure", "test_diagnose_predict", "test_diagnose_braking", "test_dask",
                 "test_evaluate_rendered", "test_import", "test_resume",
-                "test_api_report", "test_montecarlo"}
+                "test_api_report", "test_montecarlo", "test_diagnose_no_reference"}
 SLOW_TESTS = {
     "test_compare_variants": {"test_two_llvm_processes_agree_exactly",
                               "test_a_reference_run_is_compared_against"},
@@ -30,9 +35,12 @@ SLOW_TESTS = {
     "test_bad_input": {"test_full_disk_stops_the_render_and_damages_nothing"},
     "test_sensor_declared": {"test_noise_fit_uses_the_declared_sensor",
                              "test_lamps_at_the_declared_white_level_are_flagged_saturated"},
+    "test_bench": {"test_diagnose_part_times_the_ladder_and_the_ranking"},
 }
 # ... except the closed-form unit tests inside slow modules.
-FAST_IN_SLOW = {"test_diagnose_braking": {"test_kinematics_closed_form_stops_at_rest"}}
+FAST_IN_SLOW = {"test_diagnose_braking": {"test_kinematics_closed_form_stops_at_rest"},
+                "test_diagnose_no_reference": {"test_gnss_rows_follow_the_vehicle_geometry",
+                                               "test_bad_gnss_file_is_a_clear_error"}}
 
 
 def pytest_collection_modifyitems(config, items):
