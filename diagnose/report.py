@@ -261,9 +261,9 @@ def _fmt(x, nd=4):
 CONDITION_LABELS = {"ego_speed_mps": "ego speed, m/s", "v_rel_mps": "relative speed, m/s",
                     "distance_m": "distance, m", "lateral_m": "lateral offset, m",
                     "row_px": "image row v, px", "col_px": "image column u, px",
-                    "track_time_s": "time in track, s", "inv_distance_1pm": "1 / distance, 1/m",
-                    "bearing_lateral_over_distance": "lateral / distance",
-                    "v_rel_over_distance_1ps": "relative speed / distance, 1/s",
+                    "track_time_s": "time in track, s", "inv_distance_per_m": "1 / distance, 1/m",
+                    "lateral_over_distance": "lateral / distance",
+                    "v_rel_over_distance_per_s": "relative speed / distance, 1/s",
                     "recording_time_s": "time in the recording, s"}
 LAMP_COLOURS = ("#1f77b4", "#d62728")       # left, right lamp
 

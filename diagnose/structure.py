@@ -31,8 +31,8 @@ import numpy as np
 
 from . import predict as P
 
-CONTEXT = ("ego_speed_mps", "v_rel_mps", "distance_m", "inv_distance_1pm", "lateral_m",
-           "bearing_lateral_over_distance", "v_rel_over_distance_1ps", "row_px", "col_px",
+CONTEXT = ("ego_speed_mps", "v_rel_mps", "distance_m", "inv_distance_per_m", "lateral_m",
+           "lateral_over_distance", "v_rel_over_distance_per_s", "row_px", "col_px",
            "track_time_s", "recording_time_s")
 
 # A component's structure counts when its best condition removes at least this chi^2 (a 5 sigma
@@ -51,9 +51,9 @@ def context(prob, ev: dict) -> dict:
     t0 = np.array([obs.tracks[t]["t0_s"] for t in obs.track])
     d, lat = ev["est"]["truth"][:, 0], ev["est"]["truth"][:, 1]
     v_rel = vt - ve
-    return {"ego_speed_mps": ve, "v_rel_mps": v_rel, "distance_m": d, "inv_distance_1pm": 1.0 / d,
-            "lateral_m": lat, "bearing_lateral_over_distance": lat / d,
-            "v_rel_over_distance_1ps": v_rel / d, "row_px": obs.uv[..., 1].mean(1),
+    return {"ego_speed_mps": ve, "v_rel_mps": v_rel, "distance_m": d, "inv_distance_per_m": 1.0 / d,
+            "lateral_m": lat, "lateral_over_distance": lat / d,
+            "v_rel_over_distance_per_s": v_rel / d, "row_px": obs.uv[..., 1].mean(1),
             "col_px": obs.uv[..., 0].mean(1), "track_time_s": obs.t_log_s - t0,
             "recording_time_s": obs.t_log_s - obs.t_log_s.min()}
 

@@ -129,8 +129,8 @@ def test_position_error_proportional_to_distance_is_named_distance(evaluated):
     st = {r["residual"]: r for r in structure(prob, ev)}
     assert st["pos_x_m"]["condition"] == "distance_m"
     assert st["pos_x_m"]["slope"] == pytest.approx(-0.01 / 1.01, rel=0.15)
-    assert st["separation_px"]["condition"] in ("inv_distance_1pm", "row_px")
-    assert st["u_px"]["condition"] in ("col_px", "bearing_lateral_over_distance")
+    assert st["separation_px"]["condition"] in ("inv_distance_per_m", "row_px")
+    assert st["u_px"]["condition"] in ("col_px", "lateral_over_distance")
 
 
 def test_excess_flagged_against_the_datasets_own_noise_level(evaluated):
