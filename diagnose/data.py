@@ -17,6 +17,7 @@ import numpy as np
 from frames.dataset import open_dataset
 from frames.errors import DatasetError
 from frames.exr import read_signal
+from frames.sensor import saturation_threshold
 from scenes.config import TIMESTAMP_REFS
 
 
@@ -58,6 +59,9 @@ class Observations:
     # (diagnose.reference_free; nuisance = its (Nuisance, start vector)).
     reference: str = "truth.json"
     nuisance: object = None
+    # The sensor the frames' headers declare (frames.sensor.Sensor: full well, ADC bits, gain,
+    # black and white level), None if they declare none: the sensor-noise model takes it as given.
+    sensor: object = None
     notes: list = field(default_factory=list)
     dropped: dict = field(default_factory=dict)
 
@@ -221,7 +225,9 @@ def measure_image(path: Path, lamps) -> dict:
         meta, signal = read_signal(path)
     except DatasetError as e:
         return {"dropped": f"unreadable: {e}"}
-    det = detect_lamps(signal, lamp_size_ratio=lamps.diameter_m / lamps.separation_m)
+    # Lamps at the declared white level are flagged ("saturated") and dropped, counted.
+    det = detect_lamps(signal, lamp_size_ratio=lamps.diameter_m / lamps.separation_m,
+                       saturation_level=saturation_threshold(meta.white_level))
     if not det.usable:
         return {"meta": meta, "dropped": f"{det.status}: {det.reason}"}
     bl = (det.left, det.right)
@@ -233,7 +239,8 @@ def measure_image(path: Path, lamps) -> dict:
 
 
 # The code measure_image runs: a change to any of these files makes every cached measurement stale.
-_MEASURING_MODULES = ("diagnose/data.py", "estimate/detect.py", "frames/exr.py", "frames/signal_stats.py")
+_MEASURING_MODULES = ("diagnose/data.py", "estimate/detect.py", "frames/exr.py", "frames/signal_stats.py",
+                      "frames/sensor.py")
 
 
 class MeasurementCache:
@@ -337,12 +344,15 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
     dropped = {}
     W = H = None
     cache = MeasurementCache(root, cfg.lamps)
+    sensors = {}                    # declared sensor -> frames declaring it
     for fid in ids:
         log = ds.log_row(fid)
         if log is None:
             dropped[fid] = "no log row"
             continue
         got = cache.measure(fid, ds.frame_paths[fid])
+        if "meta" in got:
+            sensors.setdefault(got["meta"].sensor(), []).append(fid)
         if "dropped" in got:  # one bad frame is reported as dropped, the rest go on
             dropped[fid] = got["dropped"]
             continue
@@ -366,6 +376,7 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
         for k in IMAGE_MEASUREMENTS:
             rec[k].append(got[k])
     cache.save()
+    sensor = _declared_sensor(sensors, notes)
     if not rec["fid"]:
         raise DatasetError(f"{root}: no usable frame ({len(dropped)} dropped: "
                            f"{next(iter(dropped.values()), '')})")
@@ -378,8 +389,20 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
         rows=rec["rows"], ptc_level=a("ptc_level"), ptc_sd=a("ptc_sd"), ptc_n=a("ptc_n", int), cfg=cfg, tracks=tj["tracks"],
         lamp_offsets=np.asarray(tj["lamp_offsets_target_m"]), R_true=np.asarray(tj["R_world_cam"]),
         radiance=float(cfg.lamps.radiance_rgb[0]), renderable=renderable, notes=notes, dropped=dropped,
-        reference=reference)
+        reference=reference, sensor=sensor)
     if reference == "none":
         from .reference_free import initial_tracks
         initial_tracks(obs)
     return obs
+
+
+def _declared_sensor(sensors: dict, notes: list):
+    """The frames' declared sensor (the most frames' when they differ, said in a note), or None
+    when no frame declares one."""
+    if not sensors:
+        return None
+    best = max(sensors, key=lambda s: len(sensors[s]))
+    if len(sensors) > 1:
+        notes.append(f"the frames declare {len(sensors)} different sensors; the sensor-noise model "
+                     f"takes the one {len(sensors[best])} of them declare ({best})")
+    return best if best.declared else None

@@ -16,7 +16,7 @@ if "V2V_CACHE_DIR" not in os.environ:
 # under 2 minutes on 2 cores); `make test` (CI) runs everything. Slow = renders datasets, runs
 # diagnose end to end, starts processes or clusters, or searches long with Hypothesis. Whole
 # modules, then single tests (name without parameters), by file.
-SLOW_MODULES = {"test_diagnose_hidden", "test_diagnose_predict", "test_diagnose_braking", "test_dask",
+SLOW_MODULES = {"test_diagnose_hidden", "test_diagnose_structure", "test_diagnose_predict", "test_diagnose_braking", "test_dask",
                 "test_evaluate_rendered", "test_import", "test_resume",
                 "test_api_report", "test_montecarlo", "test_diagnose_no_reference"}
 SLOW_TESTS = {
@@ -33,6 +33,8 @@ SLOW_TESTS = {
                           "test_given_values_stay_fixed", "test_a_step_that_worsens_chi2_is_flagged"},
     "test_fuzz_readers": {"test_mutated_csv_raises_dataset_error_or_parses"},
     "test_bad_input": {"test_full_disk_stops_the_render_and_damages_nothing"},
+    "test_sensor_declared": {"test_noise_fit_uses_the_declared_sensor",
+                             "test_lamps_at_the_declared_white_level_are_flagged_saturated"},
     "test_bench": {"test_diagnose_part_times_the_ladder_and_the_ranking"},
 }
 # ... except the closed-form unit tests inside slow modules.
