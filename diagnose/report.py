@@ -196,7 +196,7 @@ def frame_views(prob, ev_model, ev_final, predicted_images: dict, labels: tuple)
     frames = {}
     for i, fid in enumerate(map(str, obs.frame_id)):
         img = read_signal_rows(frame_path(obs.root, fid),
-                               lambda st: crop_rows(obs.uv[i, :, 1], st.row_max.shape[0]))[1]
+                               lambda st, meta: crop_rows(obs.uv[i, :, 1], meta.height_px))[1]
         pred = predicted_images.get(fid)
         lamps = []
         for lamp in range(2):

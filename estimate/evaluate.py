@@ -20,7 +20,7 @@ import numpy as np
 from frames.atomic import write_text_atomic
 from frames.dataset import Dataset, open_dataset
 from frames.errors import DatasetError
-from frames.exr import read_header, read_signal_rows
+from frames.exr import read_signal_rows
 from frames.sensor import saturation_threshold
 from frames.tables import write_table
 from scenes.coordinates import R_world_camera
@@ -127,11 +127,13 @@ def measure_frame(fid: str, path, log: dict | None, lamps: dict,
         rec["track"] = log.get("track", -1)
         rec["frame_index"] = log.get("frame_index", -1)
     try:
-        if saturation_level is None:        # the header's declared white level, if any
-            saturation_level = saturation_threshold(read_header(path).white_level)
+        # Given, or the header's declared white level (if any).
+        level_of = lambda meta: saturation_level if saturation_level is not None \
+            else saturation_threshold(meta.white_level)  # noqa: E731
         # Only the lamps' rows are decoded where the header carries the signal's statistics.
         meta, signal, stats = read_signal_rows(
-            path, lambda st: rows_to_read(st, saturation_level=saturation_level))
+            path, lambda st, meta: rows_to_read(st, saturation_level=level_of(meta)))
+        saturation_level = level_of(meta)
     except DatasetError as e:
         rec.update(status="unreadable", reason=str(e))
         return rec, None

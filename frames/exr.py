@@ -390,7 +390,7 @@ def read_signal(path: Path) -> tuple[FrameMeta, np.ndarray]:
 
 def read_signal_rows(path: Path, rows_for) -> tuple[FrameMeta, np.ndarray, "signal_stats.SignalStats | None"]:
     """Like read_signal, but where the header carries the signal's statistics (write_frame)
-    only the rows [y0, y1) = rows_for(stats) are decoded (the others are 0: a detector given
+    only the rows [y0, y1) = rows_for(stats, meta) are decoded (the others are 0: a detector given
     the statistics never looks at them, estimate.detect.rows_to_read); a lamp window of a
     3600 x 2400 frame costs a few 16-row blocks instead of 150. Without statistics: the whole
     channel, and stats None. Returns (meta, signal (H, W) float32, stats). DatasetError as
@@ -409,7 +409,7 @@ def read_signal_rows(path: Path, rows_for) -> tuple[FrameMeta, np.ndarray, "sign
     if stats is None:
         meta, sig = read_signal(path)
         return meta, sig, None
-    y0, y1 = rows_for(stats)
+    y0, y1 = rows_for(stats, meta)
     sig = np.zeros((meta.height_px, meta.width_px), dtype=np.float32)
     if y1 > y0:
         failure = None

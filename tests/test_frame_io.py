@@ -204,7 +204,7 @@ def test_reading_the_lamp_rows_only_detects_what_a_full_read_detects(tmp_path, s
         p = tmp_path / f"{name}.exr"
         write_frame(p, _meta(*img.shape[:2]), img, pixel_type="half")
         _, full = read_signal(p)
-        meta, rows, stats = read_signal_rows(p, lambda st: rows_to_read(st, saturation_level=saturation_level))
+        meta, rows, stats = read_signal_rows(p, lambda st, meta: rows_to_read(st, saturation_level=saturation_level))
         assert stats is not None
         # The stored statistics are those of the values as stored (half), recomputed here.
         again = signal_stats(full)
@@ -232,7 +232,7 @@ def test_frames_without_stored_statistics_are_read_whole(tmp_path):
     img = _row_read_cases()["lamps"]
     p = tmp_path / "v1.exr"
     _write_raw(p, _v1_header(_meta(*img.shape[:2])), {"R": img[..., 0], "G": img[..., 1], "B": img[..., 2]})
-    _, sig, stats = read_signal_rows(p, rows_to_read)
+    _, sig, stats = read_signal_rows(p, lambda st, meta: rows_to_read(st))
     assert stats is None
     np.testing.assert_array_equal(sig, read_signal(p)[1])
 
@@ -246,7 +246,7 @@ def test_report_crops_from_the_lamp_rows_equal_those_of_a_full_read(tmp_path):
     full = read_signal(p)[1]
     for uv in ([[150.3, 120.6], [201.8, 120.6]], [[3.2, 1.1], [40.0, 238.7]]):
         v = np.array(uv)[:, 1]
-        rows = read_signal_rows(p, lambda st: crop_rows(v, st.row_max.shape[0]))[1]
+        rows = read_signal_rows(p, lambda st, meta: crop_rows(v, meta.height_px))[1]
         for u_, v_ in uv:
             b = _crop_box(full, u_, v_)
             assert b == _crop_box(rows, u_, v_)
