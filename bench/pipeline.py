@@ -107,19 +107,21 @@ def bench_evaluate(dataset: Path = Path("bench/out/paper"), preset_name: str = "
 
 
 def bench_diagnose(dataset: Path = Path("bench/out/paper"), add: str = "clock_offset:offset_s=0.002",
-                   preset_name: str = "paper") -> dict:
+                   preset_name: str = "paper", candidates=None) -> dict:
     """diagnose's wall time on the default 54-frame dataset (rendered by bench_evaluate, or
     here): the --add ladder with a given value (no ranking) and the full ranking (every library
     effect fitted, null runs, forward selection), both writing their report, without the
-    rendered image predictions (images=0; they add a render per image)."""
+    rendered image predictions (images=0; they add a render per image). candidates: rank only
+    these effects (default: the whole library, as diagnose does)."""
     from diagnose.pipeline import run
     from render.dataset import render_dataset
     render_dataset(_config([], preset_name), Path(dataset), quiet=True)
     out = {}
     with tempfile.TemporaryDirectory() as d:
-        for key, kw in (("ladder_given_values_s", {"add": [add]}), ("full_ranking_s", {})):
+        for key, kw in (("ladder_given_values_s", {"add": [add]}),
+                        ("full_ranking_s", {"candidates": candidates})):
             t0 = time.perf_counter()
             run(Path(dataset), "paper", Path(d) / key, images=0, quiet=True, **kw)
             out[key] = time.perf_counter() - t0
-    return {"dataset": str(dataset), "add": add, **out,
+    return {"dataset": str(dataset), "add": add, "candidates": candidates or "all", **out,
             "goal_ladder_s": 10.0, "goal_full_ranking_s": 30.0}

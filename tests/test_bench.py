@@ -27,6 +27,7 @@ def test_write_path_and_evaluate_parts(tmp_path):
 
 def test_diagnose_part_times_the_ladder_and_the_ranking(tmp_path):
     from bench.pipeline import bench_diagnose
-    g = bench_diagnose(tmp_path / "small", preset_name="small")
+    # (two candidates, not the library: the figures come from `make bench`)
+    g = bench_diagnose(tmp_path / "small", preset_name="small", candidates=["clock_offset", "readout_time"])
     assert 0 < g["ladder_given_values_s"] and 0 < g["full_ranking_s"]
-    assert g["add"].startswith("clock_offset:")
+    assert g["add"].startswith("clock_offset:") and g["candidates"] == ["clock_offset", "readout_time"]
