@@ -79,7 +79,8 @@ def _print(res: dict) -> None:
                   f"{v['dataset_render_s_per_frame']:.2f} s/frame)")
     if "diagnose" in res:
         g = res["diagnose"]
-        print(f"diagnose, same dataset: --add {g['add']} (no ranking) {g['ladder_given_values_s']:.1f} s "
+        print(f"diagnose, same dataset: first reading and measuring {g['first_measurement_s']:.1f} s; then "
+              f"--add {g['add']} (no ranking) {g['ladder_given_values_s']:.1f} s "
               f"(goal <= {g['goal_ladder_s']:.0f} s); full ranking {g['full_ranking_s']:.1f} s "
               f"(goal <= {g['goal_full_ranking_s']:.0f} s)")
 

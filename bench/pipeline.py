@@ -6,6 +6,8 @@ alone, ...), so that a busy machine slows both alike and the ratio stands.
 """
 from __future__ import annotations
 
+import contextlib
+import os
 import statistics
 import tempfile
 import time
@@ -106,18 +108,38 @@ def bench_evaluate(dataset: Path = Path("bench/out/paper"), preset_name: str = "
             "dataset_render_s_per_frame": t_render / n if rendered == n else None}
 
 
+@contextlib.contextmanager
+def _cache_dir(path: Path):
+    """diagnose's measurement cache in `path` while the bench runs (a cold start each run)."""
+    before = os.environ.get("V2V_CACHE_DIR")
+    os.environ["V2V_CACHE_DIR"] = str(path)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("V2V_CACHE_DIR")
+        else:
+            os.environ["V2V_CACHE_DIR"] = before
+
+
 def bench_diagnose(dataset: Path = Path("bench/out/paper"), add: str = "clock_offset:offset_s=0.002",
                    preset_name: str = "paper", candidates=None) -> dict:
     """diagnose's wall time on the default 54-frame dataset (rendered by bench_evaluate, or
-    here): the --add ladder with a given value (no ranking) and the full ranking (every library
-    effect fitted, null runs, forward selection), both writing their report, without the
+    here): reading and measuring every frame the first time, then with the measurements cached
+    (diagnose.data.MeasurementCache) the --add ladder with a given value (no ranking) and the
+    full ranking (every library effect fitted, null runs, forward selection), both writing their report, without the
     rendered image predictions (images=0; they add a render per image). candidates: rank only
     these effects (default: the whole library, as diagnose does)."""
+    from diagnose.data import load
     from diagnose.pipeline import run
     from render.dataset import render_dataset
     render_dataset(_config([], preset_name), Path(dataset), quiet=True)
     out = {}
-    with tempfile.TemporaryDirectory() as d:
+    with tempfile.TemporaryDirectory() as d, _cache_dir(Path(d) / "cache"):
+        # First contact: every frame read and measured (then cached, as a user's second run).
+        t0 = time.perf_counter()
+        load(Path(dataset))
+        out["first_measurement_s"] = time.perf_counter() - t0
         for key, kw in (("ladder_given_values_s", {"add": [add]}),
                         ("full_ranking_s", {"candidates": candidates})):
             t0 = time.perf_counter()
