@@ -41,7 +41,6 @@ STATUSES = ("ok", "extra_blobs", "no_lamps", "one_lamp", "partial_lamps", "satur
             "unreadable", "no_log_row", "missing_frame")
 
 
-
 @dataclass
 class Blob:
     """One connected bright region. Coordinates in pixels (image frame, see module doc)."""
