@@ -301,7 +301,7 @@ def lamp_image(obs: Observations, fm: FrameModel, v_px, r_px, motion=None, n_sub
         # the sub-lines), then looked up by each sub-line's row.
         first = np.floor(v.min(axis=-1, keepdims=True))             # (..., 1) top row index
         with np.errstate(invalid="ignore"):                         # (a NaN lamp stays NaN)
-            idx = np.where(np.isfinite(v), np.floor(v) - first, 0).astype(np.intp)
+            idx = np.where(np.isfinite(v) & np.isfinite(first), np.floor(v) - first, 0).astype(np.intp)
         centres = first + np.arange(int(idx.max()) + 1) + 0.5      # (..., R) row centres
         t0 = fm.t_claim_s[:, None, None] + row_start(obs, fm, centres)  # row exposure starts, s
         exp = fm.exposure_s[:, None, None]
