@@ -294,8 +294,9 @@ def _check_file(path: Path) -> None:
         magic = f.read(4)
     if magic != b"\x76\x2f\x31\x01":
         kind = {b"\x89PNG": "a PNG", b"II*\x00": "a TIFF", b"MM\x00*": "a TIFF"}.get(magic[:4])
-        kind = kind or ("a JPEG" if magic[:2] == b"\xff\xd8" else "not an OpenEXR file")
-        raise DatasetError(f"{path}: {kind} file where an OpenEXR frame was expected")
+        kind = kind or ("a JPEG" if magic[:2] == b"\xff\xd8" else None)
+        raise DatasetError(f"{path}: {kind} file where an OpenEXR frame was expected" if kind else
+                           f"{path}: not an OpenEXR file (no EXR magic number) where an OpenEXR frame was expected")
 
 
 _CAPTURE_LOCK = threading.Lock()
