@@ -34,3 +34,16 @@ def test_positive_pitch_tilts_the_axis_up_and_yaw_turns_it_left():
     assert _image(R_world_camera(0.0, 5.0, 0.0), [10, 0, 0])[1] > 0    # the road ahead drops
     assert _image(R_world_camera(5.0, 0.0, 0.0), [10, 0, 0])[0] > 0    # straight ahead is right
     assert attitude_from_R(R_world_camera(3.0, -2.0, 1.5)) == pytest.approx((3.0, -2.0, 1.5))
+
+
+def test_array_attitudes_are_one_matrix_per_element():
+    # diagnose passes per-frame (and per-lamp) angles at once; each matrix is an orthonormal
+    # rotation whose angles attitude_from_R (scalar closed form) gives back.
+    yaw = np.array([0.0, 3.0, -7.5])
+    pitch = np.array([[1.0], [-2.0]])
+    R = R_world_camera(yaw, pitch, 1.5)
+    assert R.shape == (2, 3, 3, 3)
+    for i in range(2):
+        for j in range(3):
+            np.testing.assert_allclose(R[i, j] @ R[i, j].T, np.eye(3), atol=1e-12)
+            assert attitude_from_R(R[i, j]) == pytest.approx((yaw[j], pitch[i, 0], 1.5))
