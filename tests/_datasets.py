@@ -92,3 +92,18 @@ def export_as_camera(ds, rec):
         shutil.copy(ds / name, rec / name)
     (rec / "lamps.json").write_text(json.dumps(json.loads((ds / "dataset.json").read_text())["lamps"]))
     return cam
+
+
+def render_small(out: Path, sets=(), effects=()) -> Path:
+    """Render the 'small' preset (360 x 240) with these config overrides and render-side effects
+    into `out`, in this process (the renderer's own warnings silenced); every frame must render."""
+    import json
+    import warnings
+    from render.dataset import render_dataset
+    from scenes.config import apply_overrides, load_config
+    from scenes.presets import preset
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cfg = load_config(apply_overrides(preset("small"), list(sets) + [f"effects={json.dumps(list(effects))}"]))
+    assert not render_dataset(cfg, Path(out), quiet=True).failed
+    return Path(out)

@@ -1,15 +1,13 @@
 """Braking and parked targets in one recording: render and model share one kinematics
 (scenes.track.kinematics_x), so a hidden braking is found, fitted and fixed without moving the
 parked targets (the model once rolled them backwards at the fitted deceleration)."""
-import warnings
 
 import numpy as np
 import pytest
 
-from scenes.config import apply_overrides, load_config
-from scenes.presets import preset
-from scenes.track import kinematics_x, motion_x_accelerated
+from _datasets import render_small
 from scenes.config import TrajectoryConfig
+from scenes.track import kinematics_x, motion_x_accelerated
 
 # Targets parked (0 m/s) and at 5 m/s ahead of an ego at 10 m/s, 4 frames at 3 fps (1 s):
 # braking at -6 m/s^2 the moving target stops 0.83 s into its track, inside the recording.
@@ -35,13 +33,7 @@ def test_kinematics_closed_form_stops_at_rest():
 
 
 def _render(root, name, effects):
-    import json
-    from render.dataset import render_dataset
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        cfg = load_config(apply_overrides(preset("small"), SETS + [f"effects={json.dumps(effects)}"]))
-    assert not render_dataset(cfg, root / name, quiet=True).failed
-    return root / name
+    return render_small(root / name, SETS, effects)
 
 
 @pytest.fixture(scope="module")

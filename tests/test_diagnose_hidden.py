@@ -8,8 +8,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from scenes.config import apply_overrides, load_config
-from scenes.presets import preset
+from _datasets import render_small
 
 BASE = ["sweep.ego_speeds_mps=[10,30]", "sweep.target_speeds_mps=[0]", "sweep.gaps_m=[8,14]",
         "sweep.lateral_offsets_m=[0,1.0]", "sweep.n_frames=4", "camera.mount_height_m=1.2"]
@@ -71,15 +70,7 @@ FOCAL = textwrap.dedent('''
 
 
 def _render(root, name, effects, extra=()):
-    import warnings
-    from render.dataset import render_dataset
-    sets = BASE + list(extra) + [f"effects={json.dumps(effects)}"]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        cfg = load_config(apply_overrides(preset("small"), sets))
-    rep = render_dataset(cfg, root / name, quiet=True)
-    assert not rep.failed
-    return root / name
+    return render_small(root / name, BASE + list(extra), effects)
 
 
 @pytest.fixture(scope="session")

@@ -11,7 +11,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from _datasets import export_as_camera
+from _datasets import export_as_camera, render_small
 
 TRACKS = [{"ego": {"speed_mps": 20.0}, "target": {"start_x_m": 20.0, "lateral_m": 0.0, "speed_mps": 19.0},
            "n_frames": 8},
@@ -23,15 +23,7 @@ CAMERA = {"forward_m": 0.0, "left_m": 0.0, "height_m": 1.2}
 
 
 def _render(root, name, effects):
-    import warnings
-    from render.dataset import render_dataset
-    from scenes.config import apply_overrides, load_config
-    from scenes.presets import preset
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        cfg = load_config(apply_overrides(preset("small"), SETS + [f"effects={json.dumps(effects)}"]))
-    assert not render_dataset(cfg, root / name, quiet=True).failed
-    return root / name
+    return render_small(root / name, SETS, effects)
 
 
 def gnss_samples(tracks, rate_hz=10.0, margin_s=1.0, frame_rate_hz=0.5):

@@ -4,9 +4,10 @@ different shapes, outside the library, rendered on 360 x 240 frames of six track
 flagged against the dataset's own frame-to-frame noise level."""
 import json
 import textwrap
-import warnings
 
 import pytest
+
+from _datasets import render_small
 from test_diagnose_hidden import FOCAL
 
 # A user's effect files (V2V_EFFECTS_PATH): the hidden-effect tests' magnification (FOCAL) and
@@ -64,16 +65,7 @@ def _tracks():
 
 
 def _render(root, name, effects):
-    from render.dataset import render_dataset
-    from scenes.config import apply_overrides, load_config
-    from scenes.presets import preset
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        cfg = load_config(apply_overrides(preset("small"), [
-            "camera.mount_height_m=1.2", f"tracks={json.dumps(_tracks())}",
-            f"effects={json.dumps(effects)}"]))
-    assert not render_dataset(cfg, root / name, quiet=True).failed
-    return root / name
+    return render_small(root / name, ["camera.mount_height_m=1.2", f"tracks={json.dumps(_tracks())}"], effects)
 
 
 @pytest.fixture(scope="module")

@@ -3,10 +3,11 @@ gain, black and white level; diagnose's photon-transfer fit takes them as given 
 detector flags lamps that reach the white level."""
 import json
 import math
-import warnings
 
 import numpy as np
 import pytest
+
+from _datasets import render_small
 
 from frames.errors import DatasetError
 
@@ -21,15 +22,7 @@ SETS = ["camera.width_px=720", "camera.height_px=480", "sweep.ego_speeds_mps=[10
 
 
 def _render(root, sensor, sets):
-    from render.dataset import render_dataset
-    from scenes.config import apply_overrides, load_config
-    from scenes.presets import preset
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        cfg = load_config(apply_overrides(preset("small"), sets + [
-            "effects=" + json.dumps([{"name": "sensor_noise", "params": sensor}])]))
-    assert not render_dataset(cfg, root, quiet=True).failed
-    return root
+    return render_small(root, sets, [{"name": "sensor_noise", "params": sensor}])
 
 
 def test_noise_fit_uses_the_declared_sensor(tmp_path):
