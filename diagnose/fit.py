@@ -181,6 +181,8 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
         return prob.evaluate(list(base) + [_effect_vector(name, names, x, fixed)])["r"]
 
     span = hi - lo
+    steps = proto.fit_steps(prob.obs, names)
+    scale = np.array([steps.get(n_, s_ / 1000.0) for n_, s_ in zip(names, span)])
     best = None
     # Where the fit starts: the effect may add starts or search a grid (fit_starts).
     search = start is None
@@ -204,7 +206,7 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
                 best = LSQ(x=xs, fun=f, jac=np.zeros((f.size, len(names))), cost=0.5 * float(f @ f))
         starts = []
     for xs in starts:
-        sol = least_squares(fun, xs, lo, hi, span / 1000.0)
+        sol = least_squares(fun, xs, lo, hi, scale)
         if best is None or sol.cost < best.cost:
             best = sol
     if start is None and not proto.fit_choices and np.allclose(best.x, x0):
@@ -212,7 +214,7 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
         # null): try again from the effect's realistic default magnitude.
         default = np.clip([next(p.default for p in cls.params if p.name == n) for n in names], lo, hi)
         if not np.allclose(default, x0):
-            sol = least_squares(fun, default, lo, hi, span / 1000.0)
+            sol = least_squares(fun, default, lo, hi, scale)
             if sol.cost < best.cost:
                 best = sol
     if start is None and 2 * best.cost > chi2_0:

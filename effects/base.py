@@ -32,7 +32,12 @@ Model-side hooks (identity by default), called by diagnose/:
   fit_starts(prob, base, names, x0, search) -> list of start vectors (default [x0]); search is
                                           True when ranking (no start given): a grid search
                                           goes here (e.g. a flicker's frequency x phase)
-  search_trials: int                      independent trials of that search (look-elsewhere)
+  search_trials: int                      independent trials of that search (look-elsewhere);
+                                          a search whose size follows the data sets it on
+                                          the instance fit_starts runs on
+  fit_steps(obs, names) -> dict           name -> typical step of a parameter for the least
+                                          squares (default: its range / 1000), where the data
+                                          set the scale (a frequency over a long recording)
 Model-side parameters are the same Param entries as the render side: what is rendered with
 params P is undone by the model side with the same P.
 """
@@ -123,6 +128,9 @@ class Effect:
 
     def fit_starts(self, prob, base, names, x0, search: bool) -> list:
         return [x0]
+
+    def fit_steps(self, obs, names) -> dict:
+        return {}
 
     def null(self) -> dict:
         return {p.name: 0.0 for p in self.params}

@@ -25,6 +25,7 @@ from frames.errors import DatasetError
 from frames.exr import read_header, write_frame
 from frames.tables import write_logs, write_truth
 from scenes.config import DatasetConfig
+from scenes.emission import phase_at
 from scenes.track import FrameRef, check_geometry, frame_schedule
 from v2v.progress import Progress as BarProgress
 
@@ -176,12 +177,15 @@ class DatasetRenderer:
 
     def _set_emission(self, t_true_s: float) -> None:
         """Lamp PWM for a frame: the waveform runs on the true clock, while the integrator's
-        ray.time counts from the frame timestamp, so the phase advances f * t each frame."""
+        ray.time counts from the frame timestamp, so the phase advances f * t each frame; a
+        drifting driver (emission()'s optional 4th value, Hz/s) is handed over at the frame's
+        own frequency f + drift * t, its phase at t (scenes.emission.phase_at) and the drift."""
         for e in self.effects:
             em = e.emission()
             if em is not None:
-                freq, duty, phase = em
-                self.renderer.set_pwm(freq, duty, (phase + freq * t_true_s) % 1.0)
+                freq, duty, phase, drift = (*em, 0.0)[:4]
+                self.renderer.set_pwm(freq + drift * t_true_s, duty,
+                                      float(phase_at(t_true_s, freq, phase, drift)) % 1.0, drift)
 
     def render_radiance(self, f: FrameRef):
         """Frame f's radiance without writing it: (plan, rgb (H, W, 3), lamp_mask (H, W), info).

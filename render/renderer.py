@@ -30,15 +30,18 @@ class FrameRenderer:
         self.scene = mi.load_dict(scene_dict(cfg, window))
         by_id = {s.id(): s for s in self.scene.sensors()}
         self.full, self.win = by_id["sensor_full"], by_id["sensor_window"]
-        self.pwm = (0.0, 1.0, 0.0)
+        self.pwm = (0.0, 1.0, 0.0, 0.0)
 
     def set_optics(self, k1=0.0, k2=0.0, p1=0.0, p2=0.0) -> None:
         for s in (self.full, self.win):
             s.set_distortion(k1, k2, p1, p2)
 
-    def set_pwm(self, freq_hz: float, duty: float, phase_cycles: float) -> None:
-        """LED PWM for the next frames: phase in cycles at the frame timestamp."""
-        self.pwm = (float(freq_hz), float(duty), float(phase_cycles))
+    def set_pwm(self, freq_hz: float, duty: float, phase_cycles: float, drift_hz_per_s: float = 0.0) -> None:
+        """LED PWM for the next frames: frequency and phase in cycles at the frame timestamp, and
+        its drift (Hz/s). The kernel samples lit instants at the timestamp's frequency (a drift of
+        0.1 Hz/s moves the phase 1e-4 cycles over a 0.1 s readout); the rows' lit fractions, which
+        make the stripes, are exact (_apply_lit_fraction)."""
+        self.pwm = (float(freq_hz), float(duty), float(phase_cycles), float(drift_hz_per_s))
         self.scene.integrator().set_pwm(freq_hz, duty)
         for s in (self.full, self.win):
             s.set_pwm(freq_hz, duty, phase_cycles)
@@ -47,10 +50,10 @@ class FrameRenderer:
         """Under PWM every lamp sample was taken lit (gain 1/duty); each row saw the lamp lit for
         only part of its window: scale the lamp part, mask x radiance / duty, to the row's exact
         mean gain (scenes.emission.lit_window)."""
-        freq, duty, phase = self.pwm
+        freq, duty, phase, drift = self.pwm
         if freq <= 0:
             return
-        g_row = lit_window(plan.row_start_s, plan.exposure_s, freq, duty, phase)[0]   # (H,)
+        g_row = lit_window(plan.row_start_s, plan.exposure_s, freq, duty, phase, drift)[0]   # (H,)
         L = np.asarray(self.cfg.lamps.radiance_rgb, dtype=np.float64)
         rgb += (mask[..., None] * L * (g_row[:, None, None] - 1.0 / duty)).astype(np.float32)
         np.maximum(rgb, 0.0, out=rgb)       # a dark row's lamp part cancels to rounding

@@ -196,6 +196,26 @@ def test_pwm_lit_window_matches_brute_force_sampling():
             assert t_lit == pytest.approx(s[on].mean(), abs=2e-3 * exp)
 
 
+def test_pwm_lit_window_with_drift_matches_brute_force_sampling():
+    # A drifting driver, f(t) = f0 + a t, sampled densely on its own phase f0 t + a t^2 / 2, late
+    # in a long recording (t ~ 60 s), where the drift has moved the phase by tens of cycles.
+    from scenes.emission import lit_window
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        t0, exp = rng.uniform(50.0, 70.0), rng.uniform(1e-4, 8e-3)
+        f, a, duty, ph = rng.uniform(150, 2000), rng.uniform(-0.5, 0.5), rng.uniform(0.05, 1.0), rng.uniform(0, 1)
+        s = (np.arange(200000) + 0.5) / 200000 * exp
+        t = t0 + s
+        c = ph + f * t + 0.5 * a * t * t
+        on = (c - np.floor(c)) < duty
+        gain, t_lit = lit_window(t0, exp, f, duty, ph, a)
+        assert gain == pytest.approx(on.mean() / duty, abs=2e-3)
+        if on.any():
+            assert t_lit == pytest.approx(s[on].mean(), abs=2e-3 * exp)
+    # the drift matters there: 650 Hz drifting by -0.04 Hz/s is 60.5 cycles behind at 55 s
+    assert abs(lit_window(55.0, 1e-3, 650.0, 0.5, 0.3, -0.04)[0] - lit_window(55.0, 1e-3, 650.0, 0.5, 0.3)[0]) > 0.3
+
+
 def test_renderer_kernel_math_matches_the_numpy_model():
     # The renderer's ray generation and lit-instant sampling run scenes.camera's Brown inverse
     # and scenes.emission's on-time count on Dr.Jit arrays (float32); the model runs them on

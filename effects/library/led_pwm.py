@@ -1,33 +1,44 @@
-"""LED pulse-width-modulation flicker.
+"""LED pulse-width-modulation flicker, from a driver whose frequency may drift slowly.
 
-Physics: the lamps are on for a fraction `duty` of each period 1/freq_hz (mean radiance kept:
-gain 1/duty while on). A row integrating for exposure_s sees the mean of that waveform over its
-own window, so under a rolling shutter the lamp shows stripes with a period of
-1 / (freq_hz * line_time) rows; a short exposure makes them dark/bright bands that bias the
-centroid toward the lit rows. Rendered in the integrator (ray.time, render/mitsuba_scene.py);
-the waveform runs continuously on the true clock, so its phase moves from frame to frame
-(render/dataset.py sets freq * t_frame + phase for each frame).
+Physics: the lamps are on for a fraction `duty` of each period 1/f (mean radiance kept: gain
+1/duty while on). The driver's frequency drifts linearly on the true clock, f(t) = freq_hz +
+drift_hz_per_s * t (t in s; thermal drift of a driver is slow: over one exposure it is
+constant), so its phase is c(t) = phase_cycles + freq_hz t + drift t^2 / 2 cycles
+(scenes.emission.phase_at). A row integrating for exposure_s sees the mean of that waveform over
+its own window, so under a rolling shutter the lamp shows stripes with a period of
+1 / (f * line_time) rows; a short exposure makes them dark/bright bands that bias the centroid
+toward the lit rows. Rendered in the integrator (ray.time, render/mitsuba_scene.py) with each
+frame's own frequency and phase (render/dataset.py) and each row's exact lit fraction.
 The waveform (on-time count, a row's lit fraction and lit instant) is scenes.emission's, shared
 by the renderer's kernel and this model side.
 Model side: the believed emission (FrameModel.lit_window); each lamp's predicted flux is the
 chord-weighted mean of its rows' gains (diagnose.predict.lamp_image), compared with the measured
-flux. The fit starts from a frequency x phase scan (fit_starts; look-elsewhere trials counted).
+flux. The fit starts from a search whose frequency resolution follows the recording's time
+span (fit_starts; look-elsewhere trials counted): see `find_flicker`.
 Default magnitude: automotive LED drivers run 150 Hz-20 kHz (TI LP8866-Q1); a bicycle lamp
-100 Hz at 10 % duty (shared/PHYSICS.md). Default 200 Hz, duty 0.5.
+100 Hz at 10 % duty (shared/PHYSICS.md). Default 200 Hz, duty 0.5, no drift.
 """
 from __future__ import annotations
 
 import copy
+from dataclasses import dataclass
 
 import numpy as np
 
 from effects.base import Effect, Param, register
 from scenes.emission import lit_window
 
-# Frequencies (log grid, 50 Hz-5 kHz) x phases the fit scans before its least squares: the
-# flicker's chi^2 has a minimum every few Hz (frames sample the waveform's phase).
-GRID_FREQS_HZ = np.geomspace(50.0, 5000.0, 240)
-GRID_PHASES = np.arange(8) / 8.0
+# The search (find_flicker). Band: the drivers above, down to mains-rate lamps, up to 5 kHz (above,
+# a 1 ms exposure averages the flicker to < 6 % of its fundamental).
+SEARCH_BAND_HZ = (50.0, 5000.0)
+# Grid steps per independent cell: frequency 1 / (4 T) over a span T, drift 1 / T^2 (its phase
+# drift^2 T^2 / 8 at the span's ends moves by 1/8 cycle per step).
+OVERSAMPLE = 4
+# Most grid points of one stage (2 cores: each costs about 2 us per lamp); beyond, the grid is
+# coarsened and the trials count says so.
+MAX_POINTS = 300_000
+N_CANDIDATES = 6      # peaks of the per-track scan followed up coherently
+MIN_TRACK_FRAMES = 6  # a track with its own phase and scale (3 numbers) needs more frames than that
 
 
 def row_gain(t_start, exposure_s, freq_hz, duty, phase_cycles):
@@ -35,51 +46,292 @@ def row_gain(t_start, exposure_s, freq_hz, duty, phase_cycles):
     return lit_window(t_start, exposure_s, freq_hz, duty, phase_cycles)[0]
 
 
+@dataclass
+class LampRows:
+    """Each detected lamp's flux as a weighted sum of its image rows' gains (one lamp per entry,
+    m = frame * 2 + lamp): weights W (M, R) summing to 1, row mid-exposure times t (M, R) on the
+    believed true clock (s), exposure (M,) s, the flux ratio measured / predicted-without-flicker
+    y (M,) (common scale free), its weight w (M,) = 1 / sigma^2 and the lamp's track (M,)."""
+    W: np.ndarray
+    t: np.ndarray
+    exposure: np.ndarray
+    y: np.ndarray
+    w: np.ndarray
+    track: np.ndarray
+
+    @property
+    def t_mean(self) -> np.ndarray:
+        return (self.W * self.t).sum(-1)
+
+    def take(self, sel) -> "LampRows":
+        return LampRows(self.W[sel], self.t[sel], self.exposure[sel], self.y[sel], self.w[sel], self.track[sel])
+
+
+def lamp_rows(prob, base) -> LampRows:
+    """LampRows of the base model's prediction. The weights are lamp_image's own: it is called
+    with a probe waveform whose gain is 1 + (row == j), so its flux gain is linear in the rows'."""
+    from diagnose.predict import lamp_image
+    ev = prob.evaluate(list(base))
+    fm, pr, obs = ev["fm"], ev["pred"], prob.obs
+    r_px = obs.K[:, 0, None] * obs.cfg.lamps.diameter_m / 2 / pr["depth"]
+    seen = {}
+
+    def probe(t0, exposure):
+        seen["t0"], seen["exposure"] = t0, exposure
+        n_rows = t0.shape[-1]
+        one_hot = np.concatenate([np.zeros((1, n_rows)), np.eye(n_rows)])
+        return 1.0 + one_hot.reshape((n_rows + 1,) + (1,) * (t0.ndim - 1) + (n_rows,)), np.zeros_like(t0)
+
+    fmx = copy.copy(fm)
+    fmx.lit_window = probe
+    g = lamp_image(obs, fmx, pr["uv"][..., 1], r_px, pr["motion"])[0]      # (R + 1, N, 2)
+    W = np.moveaxis(g[1:] - g[:1], 0, -1)                                  # (N, 2, R)
+    W = np.nan_to_num(W).reshape(-1, W.shape[-1])
+    tot = W.sum(-1)
+    ok = tot > 0
+    t = (seen["t0"] + seen["exposure"] / 2).reshape(-1, W.shape[-1])
+    resid = prob._flux_residual(obs.flux, pr["flux"]).ravel()
+    ok &= np.isfinite(resid) & np.isfinite(t).all(-1)
+    y = np.exp(np.where(ok, resid, 0.0))
+    w = 1.0 / (prob.noise.flux_floor * y) ** 2
+    return LampRows(W=W[ok] / tot[ok, None], t=np.nan_to_num(t)[ok],
+                    exposure=np.repeat(fm.exposure_s, 2)[ok], y=y[ok], w=w[ok],
+                    track=np.repeat(obs.track, 2)[ok])
+
+
+class Phasors:
+    """Each lamp's weighted mean of exp(2 pi i c(t)) over its rows' exposures, for trial waveforms
+    c(t) = f_ref (t - t_ref) + drift (t - t_ref)^2 / 2: exp(2 pi i c(t_m)) at the lamp's mean
+    time t_m times its shape H_m(f) = sum_r W_r sinc(f exposure) exp(2 pi i f (t_r - t_m)) at the
+    local frequency f (the exposure averages a row's phasor by the sinc). H varies over
+    1 / (the lamp's spread of row times, ms): tabulated once at steps of 1/32 of that and
+    interpolated, so a trial costs one complex exponential per lamp."""
+
+    def __init__(self, rows: LampRows, band):
+        self.t_m = rows.t_mean
+        spread = float(np.max(np.ptp(rows.t, axis=-1) + rows.exposure))
+        step = 1.0 / (32.0 * max(spread, 1e-4))
+        self.f0, self.step = band[0] / 2, step
+        f = np.arange(self.f0, 2 * band[1] + step, step)
+        dt = rows.t - self.t_m[:, None]
+        self.H = np.stack([(rows.W * np.sinc(fi * rows.exposure[:, None]) * np.exp(2j * np.pi * fi * dt)).sum(-1)
+                           for fi in f])                                   # (n_table, M)
+
+    def take(self, sel) -> "Phasors":
+        out = copy.copy(self)
+        out.t_m, out.H = self.t_m[sel], self.H[:, sel]
+        return out
+
+    def __call__(self, f_ref, drift, t_ref: float) -> np.ndarray:
+        f = np.asarray(f_ref, dtype=float)[:, None]
+        a = np.asarray(drift, dtype=float)[:, None]
+        tau = self.t_m[None] - t_ref
+        x = np.clip((f + a * tau - self.f0) / self.step, 0, len(self.H) - 1.000001)
+        i = x.astype(np.intp)
+        u = x - i
+        m = np.arange(self.H.shape[1])
+        H = self.H[i, m] * (1 - u) + self.H[i + 1, m] * u
+        return H * np.exp(2j * np.pi * (tau * (f + 0.5 * a * tau)))
+
+
+def fundamental_fit(rows: LampRows, z: np.ndarray, groups: np.ndarray):
+    """Weighted least squares of the flux ratio y = s_g + Re(B_g z) for each trial (rows of z)
+    and each group g of lamps (groups (M,) ints 0..G-1: one scale s and complex amplitude B per
+    group). Returns (chi^2 reduction over fitting s alone (F,), B (F, G), s (G,))."""
+    G = int(groups.max()) + 1
+    ind = np.zeros((len(groups), G))
+    ind[np.arange(len(groups)), groups] = 1.0
+    w = rows.w
+    sw = w @ ind
+    mean = lambda x: (x * w) @ ind / sw              # noqa: E731  (per group, weighted)
+    s = mean(rows.y)
+    yc = rows.y - s[groups]
+    X = np.stack([z.real, -z.imag])                   # (2, F, M): regressors of Re B, Im B
+    Xc = X - np.stack([mean(X[0]), mean(X[1])])[..., groups]
+    wx = Xc * w
+    A = np.moveaxis((wx[:, None] * Xc[None]) @ ind, (0, 1), (-2, -1))   # (F, G, 2, 2)
+    b = np.moveaxis((wx * yc) @ ind, 0, -1)                             # (F, G, 2)
+    A = A + 1e-12 * np.trace(A, axis1=-2, axis2=-1)[..., None, None] * np.eye(2)
+    coef = np.linalg.solve(A, b[..., None])[..., 0]
+    red = (coef * b).sum(-1)                          # (F, G)
+    return red.sum(-1), coef[..., 0] + 1j * coef[..., 1], s
+
+
+@dataclass
+class Candidate:
+    reduction: float
+    freq_hz: float        # at t = 0 of the true clock
+    drift_hz_per_s: float
+    duty: float
+    phase_cycles: float
+
+
+def _scan(ph: Phasors, rows, freqs, drifts, t_ref, groups, chunk: int = 200_000):
+    """fundamental_fit's reduction (and amplitude) over trial (f_ref, drift) pairs, in chunks
+    of about `chunk` lamp phasors."""
+    red = np.empty(len(freqs))
+    amp = np.empty((len(freqs), int(groups.max()) + 1), dtype=complex)
+    step = max(1, chunk // max(len(rows.y), 1))
+    for i in range(0, len(freqs), step):
+        z = ph(freqs[i:i + step], drifts[i:i + step], t_ref)
+        red[i:i + step], amp[i:i + step], s = fundamental_fit(rows, z, groups)
+    return red, amp, s
+
+
+def _grid(lo, hi, step, max_points):
+    n = int(np.ceil((hi - lo) / step)) + 1
+    n = min(max(n, 1), max_points)
+    return np.linspace(lo, hi, n) if n > 1 else np.array([(lo + hi) / 2])
+
+
+def _peaks(values, n):
+    """Indices of the n largest local maxima."""
+    v = np.concatenate([[-np.inf], values, [-np.inf]])
+    idx = np.flatnonzero((v[1:-1] >= v[:-2]) & (v[1:-1] > v[2:]))
+    return idx[np.argsort(values[idx])[::-1][:n]]
+
+
+def _local_frequency(ph, rows, f_c, half, t_ref):
+    """One track's best frequency near f_c (its own phase and scale free) and its 1-sigma from
+    the curvature of its chi^2 reduction (Delta chi^2 = 1), or None where it has no peak."""
+    f = np.linspace(f_c - half, f_c + half, 65)
+    red = _scan(ph, rows, f, np.zeros_like(f), t_ref, np.zeros(len(rows.y), dtype=int))[0]
+    i = int(np.argmax(red))
+    if i in (0, len(f) - 1):
+        return None
+    h = f[1] - f[0]
+    curv = red[i + 1] - 2 * red[i] + red[i - 1]
+    if not curv < 0:
+        return None
+    f_best = f[i] - 0.5 * (red[i + 1] - red[i - 1]) / curv * h       # the parabola's vertex
+    return f_best, float(np.sqrt(2.0 / -(curv / h**2)))
+
+
+def _span(rows) -> float:
+    return float(np.ptp(rows.t)) + float(rows.exposure.max())
+
+
+def find_flicker(rows: LampRows, band=SEARCH_BAND_HZ) -> tuple[list[Candidate], int]:
+    """Where the flicker may be: (the best coherent trial near each of the N_CANDIDATES peaks,
+    best first; independent trials of the search).
+
+    The flux ratio is linear in the waveform's Fourier series; its fundamental, with a free
+    complex amplitude, makes the chi^2 reduction of a trial waveform a closed form (a
+    periodogram, fundamental_fit). Two stages, each at the resolution its time span needs:
+    1. frequency steps 1/(4 T) over the band: coherently over the whole recording (span T)
+       where that costs at most MAX_POINTS trials x 48 lamps; else per track (phase and scale
+       free per track, the reductions summed; tracks of at least MIN_TRACK_FRAMES frames) with
+       T the longest track's span: a drifting driver keeps its per-track peaks (the drift
+       across one track is small);
+    2. around each of the N_CANDIDATES best peaks: with per-track peaks, each track's own
+       frequency and a straight line through them in time (frequency at the recording's mean
+       time and drift, with their errors); then one coherent phase over the whole recording,
+       scanned over +-4 sigma of both at steps of 1/(4 T) and 1/T^2 (T: the recording's span).
+    The best coherent trials give the starts: frequency and drift, phase from the amplitude's
+    argument, duty from its size (|B| / 2 s = sinc(duty) for the fundamental).
+    """
+    ph = Phasors(rows, band)
+    tracks = np.unique(rows.track, return_inverse=True)[1]
+    t = rows.t_mean
+    t_ref = float(np.average(t, weights=rows.w))
+    T = _span(rows)
+    one = np.zeros(len(t), dtype=int)
+    long_tracks = [k for k in range(tracks.max() + 1) if (tracks == k).sum() >= 2 * MIN_TRACK_FRAMES]
+    n_coherent = (band[1] - band[0]) * OVERSAMPLE * T
+    per_track = n_coherent * len(t) > MAX_POINTS * 48 and long_tracks
+    if per_track:
+        sel1 = np.isin(tracks, long_tracks)
+        groups1 = np.unique(tracks[sel1], return_inverse=True)[1]
+        T1 = max(_span(rows.take(tracks == k)) for k in long_tracks)
+    else:
+        sel1, groups1, T1 = np.ones(len(t), bool), one, T
+    f1 = _grid(band[0], band[1], 1.0 / (OVERSAMPLE * T1), MAX_POINTS)
+    red1 = _scan(ph.take(sel1), rows.take(sel1), f1, np.zeros_like(f1), t_ref, groups1)[0]
+    step1 = f1[1] - f1[0]
+    trials1 = max(1, int(round(len(f1) / OVERSAMPLE)))
+    cands, trials2 = [], 1
+    for i in _peaks(red1, N_CANDIDATES):
+        f_c, a_c, s_f, s_a = float(f1[i]), 0.0, step1, 0.0
+        loc = []
+        for k in (long_tracks if per_track else []):
+            sel = tracks == k
+            r = _local_frequency(ph.take(sel), rows.take(sel), f_c, 2 * step1, t_ref)
+            if r is not None:
+                loc.append((float(np.average(t[sel], weights=rows.w[sel])), *r))
+        if len(loc) >= 2:       # a line through the tracks' frequencies: f(t_ref) and drift
+            tk, fk, sk = map(np.array, zip(*loc))
+            A = np.stack([np.ones_like(tk), tk - t_ref], 1) / sk[:, None]
+            cov = np.linalg.pinv(A.T @ A)
+            f_c, a_c = cov @ A.T @ (fk / sk)
+            s_f, s_a = np.sqrt(np.maximum(np.diag(cov), 0))
+        fg = _grid(f_c - 4 * s_f, f_c + 4 * s_f, 1.0 / (OVERSAMPLE * T), 4 * int(np.sqrt(MAX_POINTS)))
+        ag = _grid(a_c - 4 * s_a, a_c + 4 * s_a, 1.0 / T**2, MAX_POINTS // len(fg)) if s_a > 0 else np.array([a_c])
+        ff, aa = (x.ravel() for x in np.meshgrid(fg, ag, indexing="ij"))
+        red2, amp, s = _scan(ph, rows, ff, aa, t_ref, one)
+        trials2 = max(trials2, int(np.ceil(8 * s_f * T)) * max(1, int(np.ceil(8 * s_a * T**2))))
+        for j in np.argsort(red2)[::-1][:1]:
+            B = amp[j, 0] / s[0]
+            duty = _duty_from_amplitude(abs(B) / 2)
+            phase_ref = np.angle(B) / (2 * np.pi) + duty / 2       # c(t_ref), cycles
+            f0 = ff[j] - aa[j] * t_ref
+            phase0 = (phase_ref - f0 * t_ref - 0.5 * aa[j] * t_ref**2) % 1.0
+            cands.append(Candidate(float(red2[j]), float(f0), float(aa[j]), duty, float(phase0)))
+    cands.sort(key=lambda c: -c.reduction)
+    return cands, trials1 * (N_CANDIDATES * trials2 if per_track else 1)
+
+
+def _duty_from_amplitude(a):
+    """The duty whose fundamental has relative amplitude a = sinc(duty) (decreasing on (0, 1))."""
+    d = np.linspace(0.05, 0.95, 91)
+    return float(d[np.argmin(np.abs(np.sinc(d) - a))])
+
+
 @register
 class LedPwm(Effect):
     name = "led_pwm"
     summary = "lamps flicker at freq_hz with duty: stripes across the lamps under a rolling shutter"
     source = "automotive LED PWM 150 Hz-20 kHz (TI LP8866-Q1); bicycle 100 Hz at 10 % (shared/PHYSICS.md)"
-    params = (Param("freq_hz", 200.0, "Hz", 0.0, 20000.0, "PWM frequency (0 = steady)"),
+    params = (Param("freq_hz", 200.0, "Hz", 0.0, 20000.0, "PWM frequency at t = 0 of the true clock (0 = steady)"),
               Param("duty", 0.5, "1", 0.01, 1.0, "on fraction of a period"),
-              Param("phase_cycles", 0.0, "cycles", 0.0, 1.0, "waveform phase at t = 0 of the true clock"))
-    search_trials = len(GRID_FREQS_HZ) * len(GRID_PHASES)
+              Param("phase_cycles", 0.0, "cycles", 0.0, 1.0, "waveform phase at t = 0 of the true clock"),
+              Param("drift_hz_per_s", 0.0, "Hz/s", -10.0, 10.0, "slow drift of the frequency on the true clock"))
+    # (the count of the last search; fit_starts sets it on the instance it searched with)
+    search_trials = 1
 
     def null(self) -> dict:
-        return {"freq_hz": 0.0, "duty": 1.0, "phase_cycles": 0.0}
+        return {"freq_hz": 0.0, "duty": 1.0, "phase_cycles": 0.0, "drift_hz_per_s": 0.0}
 
     def emission(self):
-        return (self["freq_hz"], self["duty"], self["phase_cycles"])
+        return (self["freq_hz"], self["duty"], self["phase_cycles"], self["drift_hz_per_s"])
 
     def model(self, fm) -> None:
-        f, duty, phase = self["freq_hz"], self["duty"], self["phase_cycles"]
+        f, duty, phase, drift = self.emission()
         if f > 0:
-            fm.lit_window = lambda t0, exposure: lit_window(t0, exposure, f, duty, phase)
+            fm.lit_window = lambda t0, exposure: lit_window(t0, exposure, f, duty, phase, drift)
+
+    def fit_steps(self, obs, names) -> dict:
+        """The phase at time t moves by t per Hz and t^2 / 2 per Hz/s: steps that move it by
+        a thousandth of a cycle at the recording's latest instant."""
+        t = max(float(np.max(np.abs(obs.t_log_s))), 1e-3)
+        return {"freq_hz": 1.0 / t, "drift_hz_per_s": 2.0 / t**2}
 
     def fit_starts(self, prob, base, names, x0, search: bool, n_best: int = 2) -> list:
-        """Scan frequency and phase at the default duty on the flux residual alone (the only
-        thing PWM changes to first order) and start the full fit from the best (the null,
-        f = 0, is flat: no slope to follow from there)."""
+        """The search (find_flicker) on the flux residual alone (the only thing PWM changes to
+        first order); its candidates scored on every residual block with the exact waveform
+        (the lamps' stripes, which the flux's fundamental does not see, tell frame-rate aliases
+        apart); the full fit starts from the n_best (the null, f = 0, is flat: no slope to
+        follow from there)."""
         if not search:
             return [x0]
-        from diagnose.predict import lamp_image
-        ev = prob.evaluate(list(base))
-        fm, pr, obs = ev["fm"], ev["pred"], prob.obs
-        r_px = obs.K[:, 0, None] * obs.cfg.lamps.diameter_m / 2 / pr["depth"]
-        resid = prob._flux_residual(obs.flux, pr["flux"])
-        i_f, i_d, i_p = (names.index(k) for k in ("freq_hz", "duty", "phase_cycles"))
-        duty = self["duty"]
-        phases = GRID_PHASES[:, None, None, None]          # all phases at once, by broadcasting
-        cands = []
-        fmx = copy.copy(fm)
-        for f in GRID_FREQS_HZ:
-            fmx.lit_window = lambda t0, exposure: lit_window(t0, exposure, f, duty, phases)
-            g = lamp_image(obs, fmx, pr["uv"][..., 1], r_px, pr["motion"])[0]   # (8, N, 2)
-            lg = np.log(np.maximum(g, 1e-6))
-            d = resid - (lg - lg.mean(axis=(1, 2), keepdims=True))
-            for ph, chi2 in zip(GRID_PHASES, (d * d).sum(axis=(1, 2))):
-                x = np.array(x0, dtype=float)
-                x[i_f], x[i_d], x[i_p] = f, duty, ph
-                cands.append((float(chi2), x))
-        cands.sort(key=lambda c: c[0])
-        return [c[1] for c in cands[:n_best]]
+        cands, self.search_trials = find_flicker(lamp_rows(prob, base))
+        scored = []
+        for c in cands:
+            x = np.array(x0, dtype=float)
+            vals = {p.name: float(np.clip(getattr(c, p.name), p.lo, p.hi)) for p in self.params}
+            for k, v in vals.items():
+                if k in names:
+                    x[names.index(k)] = v
+            chi2 = prob.evaluate(list(base) + [type(self)(**{**self.values, **vals})])["chi2"]
+            scored.append((chi2, x))
+        scored.sort(key=lambda c: c[0])
+        return [x for _, x in scored[:n_best]] or [x0]
