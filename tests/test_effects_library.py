@@ -152,7 +152,11 @@ def test_pwm_phase_runs_on_the_true_clock_across_frames(tmp_path):
 
 def test_pwm_stripes_are_exact_row_gains_without_sampling_noise(tmp_path):
     # The renderer samples only lit instants and scales each row's lamp samples by its exact
-    # mean gain: inside a lamp every pixel of a row has the same value, lit_window's gain.
+    # mean gain: inside a lamp every pixel of a row has the same value, lit_window's gain. The
+    # driver drifts (0.7031 Hz/s) and the frame is 40 s into the recording: the rows must show
+    # the waveform on the true clock from t = 0 (1328 Hz by then, 562.48 cycles behind a
+    # steady 1300 Hz), computed here at absolute row times, not as the renderer hands it over.
+    import json
     from effects.library.led_pwm import lit_window
     from frames.exr import read_frame
     from frames.tables import read_truth
@@ -160,16 +164,19 @@ def test_pwm_stripes_are_exact_row_gains_without_sampling_noise(tmp_path):
     from scenes.config import apply_overrides, load_config
     from scenes.presets import preset
     from scenes.shutter import exact_row_start_s
+    track = {"ego": {"speed_mps": 0.0}, "target": {"start_x_m": 3.0, "lateral_m": 0.0, "speed_mps": 0.0},
+             "n_frames": 1, "t0_s": 40.0}
+    pwm = {"freq_hz": 1300.0, "duty": 0.4, "phase_cycles": 0.1, "drift_hz_per_s": 0.7031}
     cfg = load_config(apply_overrides(preset("small"), [
-        "sweep.ego_speeds_mps=[0]", "sweep.n_frames=1", "sweep.gaps_m=[3]", "camera.width_px=720",
-        "camera.height_px=480", "render.pixel_type=float",
-        'effects=[{"name": "led_pwm", "params": {"freq_hz": 1300.0, "duty": 0.4, "phase_cycles": 0.1}}]']))
+        f"tracks={json.dumps([track])}", "camera.width_px=720", "camera.height_px=480",
+        "render.pixel_type=float", f'effects=[{json.dumps({"name": "led_pwm", "params": pwm})}]']))
     render_dataset(cfg, tmp_path / "d", quiet=True)
     fr = read_frame(next((tmp_path / "d" / "frames").glob("*.exr")))
     img, mask = fr.signal, fr.layers["lamp_mask"]
     t_true = float(read_truth(tmp_path / "d" / "truth.csv")["t_true_s"][0])
-    g = lit_window(exact_row_start_s(cfg.shutter, 480), cfg.shutter.exposure_s, 1300.0, 0.4,
-                   (0.1 + 1300.0 * t_true) % 1.0)[0]
+    assert t_true == pytest.approx(40.0)
+    t_rows = t_true + exact_row_start_s(cfg.shutter, 480)
+    g = lit_window(t_rows, cfg.shutter.exposure_s, 1300.0, 0.4, 0.1, 0.7031)[0]
     full = mask > 0.999                         # wholly lamp pixels
     rows = np.flatnonzero(full.sum(1) >= 4)
     assert len(rows) >= 10
@@ -178,6 +185,8 @@ def test_pwm_stripes_are_exact_row_gains_without_sampling_noise(tmp_path):
     got = np.array([img[i][full[i]].mean() for i in rows])
     np.testing.assert_allclose(got, g[rows] * cfg.lamps.radiance_rgb[0], atol=1e-5)
     assert np.ptp(g[rows]) > 0.5            # the rows really are striped
+    steady = lit_window(t_rows, cfg.shutter.exposure_s, 1300.0, 0.4, 0.1)[0]
+    assert np.abs(steady[rows] - g[rows]).max() > 0.3     # ... and not as a steady driver's
 
 
 def test_pwm_lit_window_matches_brute_force_sampling():
