@@ -36,8 +36,10 @@ SEARCH_BAND_HZ = (50.0, 5000.0)
 OVERSAMPLE = 4
 # Most grid points of one stage (2 cores: each costs about 2 us per lamp); beyond, the grid is
 # coarsened and the trials count says so.
-MAX_POINTS = 300_000
-N_CANDIDATES = 6      # peaks of the per-track scan followed up coherently
+MAX_POINTS = 1_000_000
+N_CANDIDATES = 12    # peaks of the first stage followed up coherently and scored on every block
+N_EXACT = 3000       # first-stage peaks scored with the rows' exact gains (exact_chi2) ...
+EXACT_DUTIES = (0.25, 0.5, 0.75)   # ... at these duties
 MIN_TRACK_FRAMES = 6  # a track with its own phase and scale (3 numbers) needs more frames than that
 
 
@@ -58,13 +60,16 @@ class LampRows:
     y: np.ndarray
     w: np.ndarray
     track: np.ndarray
+    vv: np.ndarray = None     # (M, R) row centre - lamp centre, px
+    rv: np.ndarray = None     # (M,) measured - predicted v centroid, px
+    sv: np.ndarray = None     # (M,) its sigma, px
 
     @property
     def t_mean(self) -> np.ndarray:
         return (self.W * self.t).sum(-1)
 
     def take(self, sel) -> "LampRows":
-        return LampRows(self.W[sel], self.t[sel], self.exposure[sel], self.y[sel], self.w[sel], self.track[sel])
+        return LampRows(*(getattr(self, k)[sel] for k in self.__dataclass_fields__))
 
 
 def lamp_rows(prob, base) -> LampRows:
@@ -84,9 +89,13 @@ def lamp_rows(prob, base) -> LampRows:
 
     fmx = copy.copy(fm)
     fmx.lit_window = probe
-    g = lamp_image(obs, fmx, pr["uv"][..., 1], r_px, pr["motion"])[0]      # (R + 1, N, 2)
+    g, dv = lamp_image(obs, fmx, pr["uv"][..., 1], r_px, pr["motion"])[:2]      # (R + 1, N, 2)
     W = np.moveaxis(g[1:] - g[:1], 0, -1)                                  # (N, 2, R)
+    # dv_j (A + W_j) = A dv_0 + W_j vv_j, A = g_0: each row's offset from the lamp's centre
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vv = np.moveaxis((dv[1:] * g[1:] - g[:1] * dv[:1]) / (g[1:] - g[:1]), 0, -1)
     W = np.nan_to_num(W).reshape(-1, W.shape[-1])
+    vv = np.nan_to_num(vv).reshape(W.shape)
     tot = W.sum(-1)
     ok = tot > 0
     t = (seen["t0"] + seen["exposure"] / 2).reshape(-1, W.shape[-1])
@@ -94,9 +103,26 @@ def lamp_rows(prob, base) -> LampRows:
     ok &= np.isfinite(resid) & np.isfinite(t).all(-1)
     y = np.exp(np.where(ok, resid, 0.0))
     w = 1.0 / (prob.noise.flux_floor * y) ** 2
+    rv = (obs.uv[..., 1] - pr["uv"][..., 1]).ravel()
+    ok &= np.isfinite(rv)
     return LampRows(W=W[ok] / tot[ok, None], t=np.nan_to_num(t)[ok],
                     exposure=np.repeat(fm.exposure_s, 2)[ok], y=y[ok], w=w[ok],
-                    track=np.repeat(obs.track, 2)[ok])
+                    track=np.repeat(obs.track, 2)[ok], vv=vv[ok], rv=rv[ok],
+                    sv=prob.sig_uv[..., 1].ravel()[ok])
+
+
+def exact_chi2(rows: LampRows, flux_floor: float, freq, duty, phase, drift) -> np.ndarray:
+    """chi^2 of trial waveforms (arrays (C,)) on the lamps' flux (common scale free) and v
+    centroid shift toward the lit rows, with the rows' exact lit_window gains (C,)."""
+    ex = (slice(None), None, None)
+    e = rows.exposure[:, None]
+    g = lit_window(rows.t - e / 2, e, np.asarray(freq)[ex], np.asarray(duty)[ex],
+                   np.asarray(phase)[ex], np.asarray(drift)[ex])[0]            # (C, M, R)
+    G = np.maximum((rows.W * g).sum(-1), 1e-3)
+    d = np.log(rows.y) - np.log(G)
+    d -= np.average(d, axis=-1, weights=rows.w)[:, None]
+    shift = (rows.W * rows.vv * g).sum(-1) / G - (rows.W * rows.vv).sum(-1)
+    return ((d / flux_floor) ** 2).sum(-1) + (((rows.rv - shift) / rows.sv) ** 2).sum(-1)
 
 
 class Phasors:
@@ -211,7 +237,7 @@ def _span(rows) -> float:
     return float(np.ptp(rows.t)) + float(rows.exposure.max())
 
 
-def find_flicker(rows: LampRows, band=SEARCH_BAND_HZ) -> tuple[list[Candidate], int]:
+def find_flicker(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ) -> tuple[list[Candidate], int]:
     """Where the flicker may be: (the best coherent trial near each of the N_CANDIDATES peaks,
     best first; independent trials of the search).
 
@@ -238,7 +264,7 @@ def find_flicker(rows: LampRows, band=SEARCH_BAND_HZ) -> tuple[list[Candidate], 
     one = np.zeros(len(t), dtype=int)
     long_tracks = [k for k in range(tracks.max() + 1) if (tracks == k).sum() >= 2 * MIN_TRACK_FRAMES]
     n_coherent = (band[1] - band[0]) * OVERSAMPLE * T
-    per_track = n_coherent * len(t) > MAX_POINTS * 48 and long_tracks
+    per_track = n_coherent * len(t) > MAX_POINTS * 32 and long_tracks
     if per_track:
         sel1 = np.isin(tracks, long_tracks)
         groups1 = np.unique(tracks[sel1], return_inverse=True)[1]
@@ -246,14 +272,19 @@ def find_flicker(rows: LampRows, band=SEARCH_BAND_HZ) -> tuple[list[Candidate], 
     else:
         sel1, groups1, T1 = np.ones(len(t), bool), one, T
     f1 = _grid(band[0], band[1], 1.0 / (OVERSAMPLE * T1), MAX_POINTS)
-    red1 = _scan(ph.take(sel1), rows.take(sel1), f1, np.zeros_like(f1), t_ref, groups1)[0]
+    red1, amp1, s1 = _scan(ph.take(sel1), rows.take(sel1), f1, np.zeros_like(f1), t_ref, groups1)
     step1 = f1[1] - f1[0]
     trials1 = max(1, int(round(len(f1) / OVERSAMPLE)))
-    cands, trials2 = [], 1
+    if not per_track:
+        # The flux's fundamental leaves frame-rate aliases nearly tied (a frame's two lamps give
+        # one flux): the N_EXACT best peaks go on to the exact rows, which see the stripes.
+        top = _peaks(red1, N_EXACT)
+        return _exact_rank(rows, flux_floor, f1[top], np.zeros(len(top)), amp1[top, 0] / s1[0], t_ref), trials1
+    trials2, trial_f, trial_a, trial_b = 1, [], [], []
     for i in _peaks(red1, N_CANDIDATES):
         f_c, a_c, s_f, s_a = float(f1[i]), 0.0, step1, 0.0
         loc = []
-        for k in (long_tracks if per_track else []):
+        for k in long_tracks:
             sel = tracks == k
             r = _local_frequency(ph.take(sel), rows.take(sel), f_c, 2 * step1, t_ref)
             if r is not None:
@@ -269,15 +300,31 @@ def find_flicker(rows: LampRows, band=SEARCH_BAND_HZ) -> tuple[list[Candidate], 
         ff, aa = (x.ravel() for x in np.meshgrid(fg, ag, indexing="ij"))
         red2, amp, s = _scan(ph, rows, ff, aa, t_ref, one)
         trials2 = max(trials2, int(np.ceil(8 * s_f * T)) * max(1, int(np.ceil(8 * s_a * T**2))))
-        for j in np.argsort(red2)[::-1][:1]:
-            B = amp[j, 0] / s[0]
-            duty = _duty_from_amplitude(abs(B) / 2)
-            phase_ref = np.angle(B) / (2 * np.pi) + duty / 2       # c(t_ref), cycles
-            f0 = ff[j] - aa[j] * t_ref
-            phase0 = (phase_ref - f0 * t_ref - 0.5 * aa[j] * t_ref**2) % 1.0
-            cands.append(Candidate(float(red2[j]), float(f0), float(aa[j]), duty, float(phase0)))
-    cands.sort(key=lambda c: -c.reduction)
-    return cands, trials1 * (N_CANDIDATES * trials2 if per_track else 1)
+        best = np.argsort(red2)[::-1][:N_EXACT // N_CANDIDATES]
+        trial_f += list(ff[best])
+        trial_a += list(aa[best])
+        trial_b += list(amp[best, 0] / s[0])
+    return (_exact_rank(rows, flux_floor, np.array(trial_f), np.array(trial_a), np.array(trial_b), t_ref),
+            trials1 * N_CANDIDATES * trials2)
+
+
+def _exact_rank(rows, flux_floor, f_ref, drift, B, t_ref) -> list[Candidate]:
+    """The N_CANDIDATES best of trial (f_ref, drift) with their fundamental's relative amplitude
+    B, by exact_chi2 at EXACT_DUTIES (the phase from B's argument for each duty)."""
+    duty = np.repeat(np.asarray(EXACT_DUTIES)[None], len(f_ref), 0).ravel()
+    f_ref, drift, B = (np.repeat(np.asarray(x)[:, None], len(EXACT_DUTIES), 1).ravel() for x in (f_ref, drift, B))
+    phase_ref = np.angle(B) / (2 * np.pi) + duty / 2           # c(t_ref), cycles
+    f0 = f_ref - drift * t_ref
+    phase0 = (phase_ref - f0 * t_ref - 0.5 * drift * t_ref**2) % 1.0
+    chi2 = np.concatenate([exact_chi2(rows, flux_floor, *(x[i:i + 2000] for x in (f0, duty, phase0, drift)))
+                           for i in range(0, len(f0), 2000)])
+    out = []
+    for j in np.argsort(chi2):
+        if len(out) == N_CANDIDATES:
+            break
+        if all(abs(f0[j] - c.freq_hz) > 1e-9 for c in out):
+            out.append(Candidate(-float(chi2[j]), float(f0[j]), float(drift[j]), float(duty[j]), float(phase0[j])))
+    return out
 
 
 def _duty_from_amplitude(a):
@@ -323,7 +370,7 @@ class LedPwm(Effect):
         follow from there)."""
         if not search:
             return [x0]
-        cands, self.search_trials = find_flicker(lamp_rows(prob, base))
+        cands, self.search_trials = find_flicker(lamp_rows(prob, base), prob.noise.flux_floor)
         scored = []
         for c in cands:
             x = np.array(x0, dtype=float)
