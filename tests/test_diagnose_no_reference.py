@@ -19,6 +19,9 @@ TRACKS = [{"ego": {"speed_mps": 20.0}, "target": {"start_x_m": 20.0, "lateral_m"
            "n_frames": 8, "t0_s": 30.0}]
 SETS = ["shutter.frame_rate_hz=0.5", "camera.mount_height_m=1.2", f"tracks={json.dumps(TRACKS)}"]
 CLOCK_OFFSET_S = 0.05      # 5 cm at the 1 m/s relative speed: well above the position noise
+# Hidden LED flicker (issue 10): its phase at frames 2 s apart repeats every 0.5 Hz, over the
+# 44 s the two tracks span every 0.006 Hz: found by led_pwm's span-following search.
+FLICKER = {"freq_hz": 200.0, "duty": 0.5, "phase_cycles": 0.3}
 CAMERA = {"forward_m": 0.0, "left_m": 0.0, "height_m": 1.2}
 
 
@@ -63,7 +66,8 @@ def recordings(tmp_path_factory, v2v_cmd):
     from concurrent.futures import ProcessPoolExecutor
     root = tmp_path_factory.mktemp("noref")
     rendered = {"clean": _render(root, "clean", []),
-                "clock": _render(root, "clock", [{"name": "clock_offset", "params": {"offset_s": CLOCK_OFFSET_S}}])}
+                "clock": _render(root, "clock", [{"name": "clock_offset", "params": {"offset_s": CLOCK_OFFSET_S}}]),
+                "flicker": _render(root, "flicker", [{"name": "led_pwm", "params": FLICKER}])}
     ds = {}
     for name, src in rendered.items():
         export_as_camera(src, root / f"rec_{name}")
@@ -111,6 +115,17 @@ def test_hidden_clock_offset_is_not_observable_and_not_attributed(recordings):
     assert row["unabsorbed_share"] < 0.05 and not row["observable"]
     # ... while a reference would pin it: its sigma with the trajectory known is small
     assert row["sigma_with_reference"] < 0.1 * CLOCK_OFFSET_S
+
+
+def test_hidden_flicker_on_a_sparse_long_recording_is_found_without_a_reference(recordings):
+    r = recordings["flicker"]
+    assert r["summary"]["reference"] == "none"
+    top = r["ranking"][0]
+    assert top["effect"] == "led_pwm", [(x["effect"], x["delta_bic"]) for x in r["ranking"][:3]]
+    assert abs(top["values"]["freq_hz"] - FLICKER["freq_hz"]) <= 0.2 * FLICKER["freq_hz"], top["values"]
+    assert top["search_trials"] > 1e5           # the search's own size, counted against it
+    assert "led_pwm" in r["summary"]["verdict"]["attributed"]
+    assert r["ladder"][1]["chi2_dof"] < 0.2 * r["ladder"][0]["chi2_dof"]
 
 
 def test_a_clock_offset_is_a_time_shift_no_frame_can_see(recordings):

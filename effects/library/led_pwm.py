@@ -37,6 +37,7 @@ OVERSAMPLE = 4
 # Most grid points of one stage (2 cores: each costs about 2 us per lamp); beyond, the grid is
 # coarsened and the trials count says so.
 MAX_POINTS = 1_000_000
+MAX_STAGE2 = 40_000  # (frequency, drift) trials around one peak of a per-track first stage
 N_CANDIDATES = 12    # peaks of the first stage followed up coherently and scored on every block
 N_EXACT = 3000       # first-stage peaks scored with the rows' exact gains (exact_chi2) ...
 EXACT_DUTIES = (0.25, 0.5, 0.75)   # ... at these duties
@@ -295,8 +296,8 @@ def find_flicker(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ) -> tupl
             cov = np.linalg.pinv(A.T @ A)
             f_c, a_c = cov @ A.T @ (fk / sk)
             s_f, s_a = np.sqrt(np.maximum(np.diag(cov), 0))
-        fg = _grid(f_c - 4 * s_f, f_c + 4 * s_f, 1.0 / (OVERSAMPLE * T), 4 * int(np.sqrt(MAX_POINTS)))
-        ag = _grid(a_c - 4 * s_a, a_c + 4 * s_a, 1.0 / T**2, MAX_POINTS // len(fg)) if s_a > 0 else np.array([a_c])
+        fg = _grid(f_c - 4 * s_f, f_c + 4 * s_f, 1.0 / (OVERSAMPLE * T), 4 * int(np.sqrt(MAX_STAGE2)))
+        ag = _grid(a_c - 4 * s_a, a_c + 4 * s_a, 1.0 / T**2, MAX_STAGE2 // len(fg)) if s_a > 0 else np.array([a_c])
         ff, aa = (x.ravel() for x in np.meshgrid(fg, ag, indexing="ij"))
         red2, amp, s = _scan(ph, rows, ff, aa, t_ref, one)
         trials2 = max(trials2, int(np.ceil(8 * s_f * T)) * max(1, int(np.ceil(8 * s_a * T**2))))
