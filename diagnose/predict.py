@@ -282,7 +282,9 @@ def lamp_image(obs: Observations, fm: FrameModel, v_px, r_px, motion=None, n_sub
     s, k, e = (ones, 0.0, 0.0) if motion is None else rolling_shape(*motion)
     s, k, e = (np.asarray(a, dtype=float)[..., None] for a in (s, k, e))
     if n_sub is None:
-        n_sub = int(np.clip(12 * np.ceil(np.max(r * s[..., 0])), 9, 385)) | 1
+        # (a lamp a trial model puts behind the camera is NaN: it sets nothing here)
+        big = np.nanmax(r * s[..., 0], initial=0.0)
+        n_sub = int(np.clip(12 * np.ceil(big), 9, 385)) | 1
     # Sub-lines at o = sin(theta), theta evenly spaced: the chord's square-root edges become
     # smooth in theta, so the midpoint sums give a still disk's area and r^2/4 exactly.
     theta = (np.arange(n_sub) + 0.5) * np.pi / n_sub - np.pi / 2
