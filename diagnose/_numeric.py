@@ -26,8 +26,11 @@ def jacobian(fun, x, f0, step, hi=None):
     return J
 
 
-def least_squares(fun, x0, lo, hi, scale, max_iter: int = 25) -> LSQ:
-    """Minimise 0.5 |fun(x)|^2 for lo <= x <= hi; `scale` is a typical parameter size (steps)."""
+def least_squares(fun, x0, lo, hi, scale, max_iter: int = 25, chi2_tol: float = 1e-3) -> LSQ:
+    """Minimise 0.5 |fun(x)|^2 for lo <= x <= hi; `scale` is a typical parameter size (steps).
+    fun returns whitened residuals (each divided by its sigma), so |fun|^2 is a chi^2: a step
+    that lowers it by less than chi2_tol ends the fit (a parameter then moves by ~0.03 sigma at
+    most, and a wandering fit on noise stops instead of creeping on for tens of evaluations)."""
     x = np.clip(np.asarray(x0, float), lo, hi)
     f = fun(x)
     step = np.maximum(np.abs(scale) * 1e-3, 1e-12)
@@ -48,7 +51,8 @@ def least_squares(fun, x0, lo, hi, scale, max_iter: int = 25) -> LSQ:
             xn = np.clip(x + dx, lo, hi)
             fn = fun(xn)
             if fn @ fn < f @ f:
-                rel = (f @ f - fn @ fn) / max(f @ f, 1e-300)
+                gain = f @ f - fn @ fn
+                small = gain < max(chi2_tol, 1e-9 * (f @ f))
                 x, f = xn, fn
                 lam = max(lam / 5, 1e-9)
                 improved = True
@@ -57,7 +61,7 @@ def least_squares(fun, x0, lo, hi, scale, max_iter: int = 25) -> LSQ:
         if not improved:
             break
         J = jacobian(fun, x, f, step, hi)
-        if rel < 1e-9:
+        if small:
             break
     return LSQ(x=x, fun=f, jac=J, cost=0.5 * float(f @ f))
 

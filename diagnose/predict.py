@@ -243,12 +243,124 @@ def rolling_shape(u_rate, v_rate, r_rate, line_time):
     return 1.0 / d, u_rate * line_time, r_rate * line_time
 
 
-def _by_row(per_row, centres, idx):
+def _by_row(per_row, idx, row_base):
     """Each sub-line's value from per-row values (..., R) (lit_window's, which may carry more
-    leading axes than the rows, e.g. trial waveforms) at its row index idx (..., n_sub)."""
-    lead = np.broadcast_shapes(np.shape(per_row)[:-1], centres.shape[:-1], idx.shape[:-1])
-    per_row = np.broadcast_to(per_row, lead + centres.shape[-1:])
-    return np.take_along_axis(per_row, np.broadcast_to(idx, lead + idx.shape[-1:]), axis=-1)
+    leading axes than the rows, e.g. trial waveforms) at its row index idx (..., n_sub);
+    row_base: each lamp's offset into its flattened rows (lamp index x R, shaped like idx)."""
+    per_row = np.asarray(per_row)
+    lead = idx.shape[:-1]
+    extra = per_row.ndim - 1 - len(lead)
+    if extra >= 0 and per_row.shape[extra:-1] == lead:
+        # One flat gather (take_along_axis would build and broadcast index grids).
+        return np.take(per_row.reshape(per_row.shape[:extra] + (-1,)), row_base + idx, axis=-1)
+    full = np.broadcast_shapes(per_row.shape[:-1], lead)
+    per_row = np.broadcast_to(per_row, full + per_row.shape[-1:])
+    return np.take_along_axis(per_row, np.broadcast_to(idx, full + idx.shape[-1:]), axis=-1)
+
+
+class _Sublines(NamedTuple):
+    """A lamp's apparent image cut into sub-lines (..., n_sub), independent of where it sits:
+    y offset from the centre row (px), chord half-width (px), chord area weight w, the still
+    disk's weight, and the skew's u shift k y (px)."""
+    y: np.ndarray
+    half: np.ndarray
+    w: np.ndarray
+    w_still: np.ndarray
+    cu: np.ndarray
+
+
+def _sublines(r, motion, n_sub):
+    """Sub-lines at o = sin(theta), theta evenly spaced: the chord's square-root edges become
+    smooth in theta, so the midpoint sums give a still disk's area and r^2/4 exactly."""
+    ones = np.ones_like(r)
+    s, k, e = (ones, 0.0, 0.0) if motion is None else rolling_shape(*motion)
+    s, k, e = (np.asarray(a, dtype=float)[..., None] for a in (s, k, e))
+    if n_sub is None:
+        n_sub = int(np.clip(12 * np.ceil(np.max(r * s[..., 0])), 9, 385)) | 1
+    theta = (np.arange(n_sub) + 0.5) * np.pi / n_sub - np.pi / 2
+    o, do = np.sin(theta), np.cos(theta)                            # do/dtheta
+    rr = r[..., None]
+    # Apparent offset y' of sub-line o: the top and bottom edges solve |y'| / s = r + e y'.
+    d = np.maximum(1.0 / s - e * np.sign(o), 0.05)
+    y = o * rr / d                                                  # (..., n_sub) px
+    half = np.sqrt(np.maximum((rr + e * y) ** 2 - (y / s) ** 2, 0.0))   # chord half-width, px
+    w = half * rr / d * do                                          # chord area: h dy'/dtheta
+    w_still = rr * np.sqrt(1.0 - o**2) * rr * do                    # the still disk's
+    return _Sublines(y, half, w, w_still, k * y)
+
+
+class LampImager:
+    """lamp_image for lamps of fixed radius and motion at any centre row in [v_lo, v_hi]
+    (N, 2): the sub-line geometry and, under PWM, each image row's exposure-window gain are
+    computed once; at(v_px) then only assigns sub-lines to rows (estimate's bisection moves the
+    centre row 25 times). Row values depend only on the row, so at(v) equals lamp_image's."""
+
+    def __init__(self, obs, fm, r_px, motion=None, n_sub=None, v_lo=None, v_hi=None):
+        self.r = np.asarray(r_px, dtype=float)
+        self.flicker = fm.lit_window is not None
+        self.still = motion is None and not self.flicker
+        if self.still:
+            return
+        self.sub = _sublines(self.r, motion, n_sub)
+        self.w_still_sum = self.sub.w_still.sum(-1)
+        if self.flicker:
+            self._row_waveform(obs, fm, np.asarray(v_lo, dtype=float), np.asarray(v_hi, dtype=float))
+
+    def _row_waveform(self, obs, fm, v_lo, v_hi):
+        """Each image row's PWM gain and mean lit instant over the rows any sub-line at a centre
+        in [v_lo, v_hi] can reach: the waveform integrated once per row (about a twelfth of
+        the sub-lines), looked up by each sub-line's row in at()."""
+        y = self.sub.y
+        top, bottom = v_lo[..., None] + y, v_hi[..., None] + y
+        self.first = np.floor(top.min(axis=-1, keepdims=True))      # (..., 1) top row index
+        with np.errstate(invalid="ignore"):                         # (a NaN lamp stays NaN)
+            last = np.where(np.isfinite(bottom) & np.isfinite(self.first),
+                            np.floor(bottom) - self.first, 0)
+        self.n_rows = int(last.max()) + 1
+        self.centres = self.first + np.arange(self.n_rows) + 0.5    # (..., R) row centres
+        t0 = fm.t_claim_s[:, None, None] + row_start(obs, fm, self.centres)  # row exposure starts, s
+        self.exp = fm.exposure_s[:, None, None]
+        self.gain_r, self.t_in_r = fm.lit_window(t0, self.exp)      # exact, smooth to fit
+        lead = self.first.shape[:-1]
+        self.row_base = (np.arange(int(np.prod(lead))) * self.n_rows).reshape(lead + (1,))
+
+    def at(self, v_px, moments: bool = False):
+        r, ones = self.r, np.ones_like(self.r)
+        if self.still:
+            m2 = r**2 / 4 + 1.0 / 12
+            return (ones, 0.0 * ones, 0.0 * ones) + ((m2, m2) if moments else ())
+        sub = self.sub
+        if self.flicker:
+            row = np.floor(v_px[..., None] + sub.y)                 # the row each sub-line is in
+            with np.errstate(invalid="ignore"):
+                idx = row - self.first
+                idx = np.where(np.isfinite(idx), idx, 0)            # (a NaN lamp stays NaN)
+            if idx.min() < 0 or idx.max() >= self.n_rows:
+                raise ValueError("LampImager.at: a centre row outside the [v_lo, v_hi] it was prepared for")
+            idx = idx.astype(np.intp)
+            gain_row, t_in = (_by_row(a, idx, self.row_base) for a in (self.gain_r, self.t_in_r))
+            vv = row + 0.5 - v_px[..., None]                        # to the sub-line's row centre
+            exp = self.exp
+        else:
+            gain_row, t_in, exp = 1.0, 0.0, 0.0
+            vv = sub.y
+        wg = sub.w * gain_row                                       # chord x row gain
+        tot = np.maximum(wg.sum(-1), 1e-12)
+        dv = (wg * vv).sum(-1) / tot
+        dt = (wg * (t_in - exp / 2)).sum(-1) / tot
+        # A lamp wholly in the dark phase would be predicted at zero flux (an infinite log
+        # residual): floor it at a level no detection reaches.
+        out = (np.maximum(wg.sum(-1) / self.w_still_sum, 1e-3), dv, dt)
+        if not moments:
+            return out
+        # A chord of half-width h has u variance h^2 / 3 about its centre, which the skew moves by
+        # k y'; + 1/12 for its pixels. Along v: the sub-lines' spread (+ 1/12 for a pixel's extent),
+        # or with flicker the row centres, which already quantise.
+        cu = sub.cu
+        mu = (wg * cu).sum(-1) / tot
+        m2u = (wg * (sub.half**2 / 3 + (cu - mu[..., None]) ** 2)).sum(-1) / tot + 1.0 / 12
+        m2v = (wg * (vv - dv[..., None]) ** 2).sum(-1) / tot + (0.0 if self.flicker else 1.0 / 12)
+        return out + (m2u, m2v)
 
 
 def lamp_image(obs: Observations, fm: FrameModel, v_px, r_px, motion=None, n_sub: int | None = None,
@@ -273,61 +385,8 @@ def lamp_image(obs: Observations, fm: FrameModel, v_px, r_px, motion=None, n_sub
     n_sub: sub-lines across the lamp; default about 6 per row of the largest lamp (a row's gain
     is a step in v: fewer sub-lines alias it).
     """
-    r = np.asarray(r_px, dtype=float)
-    flicker = fm.lit_window is not None
-    ones = np.ones_like(r)
-    if motion is None and not flicker:
-        m2 = r**2 / 4 + 1.0 / 12
-        return (ones, 0.0 * ones, 0.0 * ones) + ((m2, m2) if moments else ())
-    s, k, e = (ones, 0.0, 0.0) if motion is None else rolling_shape(*motion)
-    s, k, e = (np.asarray(a, dtype=float)[..., None] for a in (s, k, e))
-    if n_sub is None:
-        n_sub = int(np.clip(12 * np.ceil(np.max(r * s[..., 0])), 9, 385)) | 1
-    # Sub-lines at o = sin(theta), theta evenly spaced: the chord's square-root edges become
-    # smooth in theta, so the midpoint sums give a still disk's area and r^2/4 exactly.
-    theta = (np.arange(n_sub) + 0.5) * np.pi / n_sub - np.pi / 2
-    o, do = np.sin(theta), np.cos(theta)                            # do/dtheta
-    rr = r[..., None]
-    # Apparent offset y' of sub-line o: the top and bottom edges solve |y'| / s = r + e y'.
-    d = np.maximum(1.0 / s - e * np.sign(o), 0.05)
-    y = o * rr / d                                                  # (..., n_sub) px
-    half = np.sqrt(np.maximum((rr + e * y) ** 2 - (y / s) ** 2, 0.0))   # chord half-width, px
-    w = half * rr / d * do                                          # chord area: h dy'/dtheta
-    w_still = rr * np.sqrt(1.0 - o**2) * rr * do                    # the still disk's
-    v = v_px[..., None] + y
-    if flicker:
-        rows = np.floor(v) + 0.5                                    # the row each sub-line is in
-        # The waveform is integrated once per image row the lamp covers (about a twelfth of
-        # the sub-lines), then looked up by each sub-line's row.
-        first = np.floor(v.min(axis=-1, keepdims=True))             # (..., 1) top row index
-        with np.errstate(invalid="ignore"):                         # (a NaN lamp stays NaN)
-            idx = np.where(np.isfinite(v) & np.isfinite(first), np.floor(v) - first, 0).astype(np.intp)
-        centres = first + np.arange(int(idx.max()) + 1) + 0.5      # (..., R) row centres
-        t0 = fm.t_claim_s[:, None, None] + row_start(obs, fm, centres)  # row exposure starts, s
-        exp = fm.exposure_s[:, None, None]
-        gain_r, t_in_r = fm.lit_window(t0, exp)                     # exact, smooth to fit
-        gain_row, t_in = (_by_row(a, centres, idx) for a in (gain_r, t_in_r))
-        vv = rows - v_px[..., None]
-    else:
-        gain_row, t_in, exp = 1.0, 0.0, 0.0
-        vv = y
-    wg = w * gain_row                                               # chord x row gain
-    tot = np.maximum(wg.sum(-1), 1e-12)
-    dv = (wg * vv).sum(-1) / tot
-    dt = (wg * (t_in - exp / 2)).sum(-1) / tot
-    # A lamp wholly in the dark phase would be predicted at zero flux (an infinite log
-    # residual): floor it at a level no detection reaches.
-    out = (np.maximum(wg.sum(-1) / w_still.sum(-1), 1e-3), dv, dt)
-    if not moments:
-        return out
-    # A chord of half-width h has u variance h^2 / 3 about its centre, which the skew moves by
-    # k y'; + 1/12 for its pixels. Along v: the sub-lines' spread (+ 1/12 for a pixel's extent),
-    # or with flicker the row centres, which already quantise.
-    cu = k * y
-    mu = (wg * cu).sum(-1) / tot
-    m2u = (wg * (half**2 / 3 + (cu - mu[..., None]) ** 2)).sum(-1) / tot + 1.0 / 12
-    m2v = (wg * (vv - dv[..., None]) ** 2).sum(-1) / tot + (0.0 if flicker else 1.0 / 12)
-    return out + (m2u, m2v)
+    v_px = np.asarray(v_px, dtype=float)
+    return LampImager(obs, fm, r_px, motion, n_sub, v_px, v_px).at(v_px, moments)
 
 
 def estimate(obs: Observations, fm: FrameModel, uv=None, motion=None) -> dict:
@@ -350,13 +409,14 @@ def estimate(obs: Observations, fm: FrameModel, uv=None, motion=None) -> dict:
         # iteration stalls, but v0 + dv(v0) rises monotonically, so bisection converges.
         lo = uv[..., 1] - 1.5 * r_meas - 1.0
         hi = uv[..., 1] + 1.5 * r_meas + 1.0
+        imager = LampImager(obs, fm, r_meas, motion, v_lo=lo, v_hi=hi)
         for _ in range(24):
             v0 = (lo + hi) / 2
-            _, dv, dt = lamp_image(obs, fm, v0, r_meas, motion)
+            _, dv, dt = imager.at(v0)
             above = v0 + dv > uv[..., 1]
             hi, lo = np.where(above, v0, hi), np.where(above, lo, v0)
         v0 = (lo + hi) / 2
-        _, dv, dt = lamp_image(obs, fm, v0, r_meas, motion)
+        _, dv, dt = imager.at(v0)
         # v0 is the centre when the centre row was read; the estimate's instant is the lit
         # rows', dv * lt + dt later, by which time a lamp moving along v had moved on.
         if motion is not None:
