@@ -48,6 +48,11 @@ def least_squares(fun, x0, lo, hi, scale, max_iter: int = 25, chi2_tol: float = 
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
+            if not np.isfinite(dx).all():
+                # a residual the model cannot give near x (e.g. a lamp a trial puts behind
+                # the camera is NaN): no step to take from this Jacobian
+                lam *= 10
+                continue
             xn = np.clip(x + dx, lo, hi)
             fn = fun(xn)
             if fn @ fn < f @ f:
