@@ -186,7 +186,7 @@ def fundamental_fit(rows: LampRows, z: np.ndarray, groups: np.ndarray):
 
 @dataclass
 class Candidate:
-    reduction: float
+    chi2: float           # exact_chi2 on the flux and v-centroid shift
     freq_hz: float        # at t = 0 of the true clock
     drift_hz_per_s: float
     duty: float
@@ -239,23 +239,25 @@ def _span(rows) -> float:
 
 
 def find_flicker(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ) -> tuple[list[Candidate], int]:
-    """Where the flicker may be: (the best coherent trial near each of the N_CANDIDATES peaks,
-    best first; independent trials of the search).
+    """Where the flicker may be: (the N_CANDIDATES best trials by exact_chi2, best first;
+    independent trials of the search).
 
     The flux ratio is linear in the waveform's Fourier series; its fundamental, with a free
     complex amplitude, makes the chi^2 reduction of a trial waveform a closed form (a
-    periodogram, fundamental_fit). Two stages, each at the resolution its time span needs:
-    1. frequency steps 1/(4 T) over the band: coherently over the whole recording (span T)
-       where that costs at most MAX_POINTS trials x 48 lamps; else per track (phase and scale
-       free per track, the reductions summed; tracks of at least MIN_TRACK_FRAMES frames) with
-       T the longest track's span: a drifting driver keeps its per-track peaks (the drift
-       across one track is small);
-    2. around each of the N_CANDIDATES best peaks: with per-track peaks, each track's own
-       frequency and a straight line through them in time (frequency at the recording's mean
-       time and drift, with their errors); then one coherent phase over the whole recording,
-       scanned over +-4 sigma of both at steps of 1/(4 T) and 1/T^2 (T: the recording's span).
-    The best coherent trials give the starts: frequency and drift, phase from the amplitude's
-    argument, duty from its size (|B| / 2 s = sinc(duty) for the fundamental).
+    periodogram, fundamental_fit). Each stage at the resolution its time span needs:
+    1. frequency steps 1/(4 T) over the band, coherently over the whole recording (span T)
+       where that costs at most MAX_POINTS trials x 32 lamps: its N_EXACT best peaks go to 3.
+       Else per track (phase and scale free per track, the reductions summed; tracks of at
+       least MIN_TRACK_FRAMES frames), T the longest track's span: a drifting driver keeps its
+       per-track peaks (the drift across one track is small), and
+    2. around each of the N_CANDIDATES best peaks: each track's own frequency, a straight line
+       through them in time (frequency at the recording's mean time and drift, with their
+       errors), then one coherent phase over the whole recording, scanned over +-4 sigma of
+       both at steps of 1/(4 T) and 1/T^2 (T: the recording's span; at most MAX_STAGE2 trials).
+    3. The flux's fundamental leaves frame-rate aliases nearly tied (a frame's two lamps give
+       one flux): the best trials are ranked on the rows' exact gains, flux and v-centroid
+       shift (_exact_rank; the phase from the fundamental amplitude's argument at each of
+       EXACT_DUTIES).
     """
     ph = Phasors(rows, band)
     tracks = np.unique(rows.track, return_inverse=True)[1]
@@ -277,8 +279,6 @@ def find_flicker(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ) -> tupl
     step1 = f1[1] - f1[0]
     trials1 = max(1, int(round(len(f1) / OVERSAMPLE)))
     if not per_track:
-        # The flux's fundamental leaves frame-rate aliases nearly tied (a frame's two lamps give
-        # one flux): the N_EXACT best peaks go on to the exact rows, which see the stripes.
         top = _peaks(red1, N_EXACT)
         return _exact_rank(rows, flux_floor, f1[top], np.zeros(len(top)), amp1[top, 0] / s1[0], t_ref), trials1
     trials2, trial_f, trial_a, trial_b = 1, [], [], []
@@ -324,14 +324,8 @@ def _exact_rank(rows, flux_floor, f_ref, drift, B, t_ref) -> list[Candidate]:
         if len(out) == N_CANDIDATES:
             break
         if all(abs(f0[j] - c.freq_hz) > 1e-9 for c in out):
-            out.append(Candidate(-float(chi2[j]), float(f0[j]), float(drift[j]), float(duty[j]), float(phase0[j])))
+            out.append(Candidate(float(chi2[j]), float(f0[j]), float(drift[j]), float(duty[j]), float(phase0[j])))
     return out
-
-
-def _duty_from_amplitude(a):
-    """The duty whose fundamental has relative amplitude a = sinc(duty) (decreasing on (0, 1))."""
-    d = np.linspace(0.05, 0.95, 91)
-    return float(d[np.argmin(np.abs(np.sinc(d) - a))])
 
 
 @register
