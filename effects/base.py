@@ -9,7 +9,7 @@ files or folders) or ``{"name": ..., "file": "my_effect.py"}`` in a config; see 
 Render-side hooks (identity by default), called by render/dataset.py:
   plan(cfg, track, plan) -> FramePlan     timing and motion of each row (render/plan.py)
   optics() -> dict                        lens distortion k1, k2, p1, p2 for the sensor
-  emission() -> (freq_hz, duty, phase)    lamp PWM waveform, or None
+  emission() -> (freq_hz, duty, phase[, drift_hz_per_s])  lamp PWM waveform on the true clock, or None
   image(rgb, meta, rng) -> rgb            what the sensor and optics do to the radiance image
   logs(cfg, frame, row) -> row            what the estimating vehicle's sensors report
   declared(meta_kwargs) -> meta_kwargs    what the camera's header declares (e.g. readout)
