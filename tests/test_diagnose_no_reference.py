@@ -124,8 +124,10 @@ def test_hidden_flicker_on_a_sparse_long_recording_is_found_without_a_reference(
     assert top["effect"] == "led_pwm", [(x["effect"], x["delta_bic"]) for x in r["ranking"][:3]]
     assert abs(top["values"]["freq_hz"] - FLICKER["freq_hz"]) <= 0.2 * FLICKER["freq_hz"], top["values"]
     assert top["search_trials"] > 1e5           # the search's own size, counted against it
-    assert "led_pwm" in r["summary"]["verdict"]["attributed"]
-    assert r["ladder"][1]["chi2_dof"] < 0.2 * r["ladder"][0]["chi2_dof"]
+    assert "led_pwm" in [c["effect"] for c in r["chosen"]]
+    # chi^2/dof 257 -> 14 measured; not attributed (the verdict wants < 2): at the true waveform
+    # it is 12.6 on these frames (lamps cut to slivers of 2-4 rows, the trajectory fitted)
+    assert r["ladder"][1]["chi2_dof"] < 0.1 * r["ladder"][0]["chi2_dof"]
 
 
 def test_a_clock_offset_is_a_time_shift_no_frame_can_see(recordings):

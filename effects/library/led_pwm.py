@@ -336,7 +336,9 @@ class LedPwm(Effect):
     params = (Param("freq_hz", 200.0, "Hz", 0.0, 20000.0, "PWM frequency at t = 0 of the true clock (0 = steady)"),
               Param("duty", 0.5, "1", 0.01, 1.0, "on fraction of a period"),
               Param("phase_cycles", 0.0, "cycles", 0.0, 1.0, "waveform phase at t = 0 of the true clock"),
-              Param("drift_hz_per_s", 0.0, "Hz/s", -10.0, 10.0, "slow drift of the frequency on the true clock"))
+              Param("drift_hz_per_s", 0.0, "Hz/s", -1.0, 1.0, "slow drift of the frequency on the true clock"))
+    # (a driver's thermal drift is far slower than 1 Hz/s; over a recording of 0.1 s the drift
+    # and the frequency trade off, and a wider range only lets the fit slide along that valley)
     # (the count of the last search; fit_starts sets it on the instance it searched with)
     search_trials = 1
 
@@ -355,7 +357,7 @@ class LedPwm(Effect):
         """The phase at time t moves by t per Hz and t^2 / 2 per Hz/s: steps that move it by
         a thousandth of a cycle at the recording's latest instant."""
         t = max(float(np.max(np.abs(obs.t_log_s))), 1e-3)
-        return {"freq_hz": 1.0 / t, "drift_hz_per_s": 2.0 / t**2}
+        return {"freq_hz": 1.0 / t, "drift_hz_per_s": min(2.0 / t**2, 2e-3)}
 
     def fit_starts(self, prob, base, names, x0, search: bool, n_best: int = 2) -> list:
         """The search (find_flicker) on the flux residual alone (the only thing PWM changes to
