@@ -280,7 +280,8 @@ def find_flicker(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ) -> tupl
     trials1 = max(1, int(round(len(f1) / OVERSAMPLE)))
     if not per_track:
         top = _peaks(red1, N_EXACT)
-        return _exact_rank(rows, flux_floor, f1[top], np.zeros(len(top)), amp1[top, 0] / s1[0], t_ref), trials1
+        return _exact_rank(rows, flux_floor, f1[top], np.zeros(len(top)), amp1[top, 0] / s1[0], t_ref,
+                           step1), trials1
     trials2, trial_f, trial_a, trial_b = 1, [], [], []
     for i in _peaks(red1, N_CANDIDATES):
         f_c, a_c, s_f, s_a = float(f1[i]), 0.0, step1, 0.0
@@ -305,13 +306,15 @@ def find_flicker(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ) -> tupl
         trial_f += list(ff[best])
         trial_a += list(aa[best])
         trial_b += list(amp[best, 0] / s[0])
-    return (_exact_rank(rows, flux_floor, np.array(trial_f), np.array(trial_a), np.array(trial_b), t_ref),
+    return (_exact_rank(rows, flux_floor, np.array(trial_f), np.array(trial_a), np.array(trial_b), t_ref,
+                        1.0 / (OVERSAMPLE * T)),
             trials1 * N_CANDIDATES * trials2)
 
 
-def _exact_rank(rows, flux_floor, f_ref, drift, B, t_ref) -> list[Candidate]:
+def _exact_rank(rows, flux_floor, f_ref, drift, B, t_ref, df) -> list[Candidate]:
     """The N_CANDIDATES best of trial (f_ref, drift) with their fundamental's relative amplitude
-    B, by exact_chi2 at EXACT_DUTIES (the phase from B's argument for each duty)."""
+    B, by exact_chi2 at EXACT_DUTIES (the phase from B's argument for each duty), each polished
+    (frequency within +-df)."""
     duty = np.repeat(np.asarray(EXACT_DUTIES)[None], len(f_ref), 0).ravel()
     f_ref, drift, B = (np.repeat(np.asarray(x)[:, None], len(EXACT_DUTIES), 1).ravel() for x in (f_ref, drift, B))
     phase_ref = np.angle(B) / (2 * np.pi) + duty / 2           # c(t_ref), cycles
@@ -324,8 +327,31 @@ def _exact_rank(rows, flux_floor, f_ref, drift, B, t_ref) -> list[Candidate]:
         if len(out) == N_CANDIDATES:
             break
         if all(abs(f0[j] - c.freq_hz) > 1e-9 for c in out):
-            out.append(Candidate(float(chi2[j]), float(f0[j]), float(drift[j]), float(duty[j]), float(phase0[j])))
-    return out
+            out.append(_polish(rows, flux_floor, Candidate(float(chi2[j]), float(f0[j]), float(drift[j]),
+                                                           float(duty[j]), float(phase0[j])), df, t_ref))
+    return sorted(out, key=lambda c: c.chi2)
+
+
+def _polish(rows, flux_floor, c: Candidate, df: float, t_ref: float, rounds: int = 3) -> Candidate:
+    """exact_chi2 on a shrinking grid of frequency (+-df), phase at t_ref (+-1/4 cycle) and duty
+    (+-0.15) around c (the fundamental's phase is a start, not the exact waveform's)."""
+    a = c.drift_hz_per_s
+    f_ref = c.freq_hz + a * t_ref
+    ph_ref = c.phase_cycles + c.freq_hz * t_ref + 0.5 * a * t_ref**2
+    duty, best = c.duty, c.chi2
+    dp, dd = 0.25, 0.15
+    for _ in range(rounds):
+        F, P, D = np.meshgrid(f_ref + np.linspace(-df, df, 11), ph_ref + np.linspace(-dp, dp, 21),
+                              np.clip(duty + np.array([-dd, 0.0, dd]), 0.02, 0.98), indexing="ij")
+        F, P, D = F.ravel(), P.ravel(), D.ravel()
+        f0 = F - a * t_ref
+        chi2 = exact_chi2(rows, flux_floor, f0, D, (P - f0 * t_ref - 0.5 * a * t_ref**2) % 1.0, np.full(F.size, a))
+        j = int(np.argmin(chi2))
+        if chi2[j] < best:
+            best, f_ref, ph_ref, duty = float(chi2[j]), float(F[j]), float(P[j]), float(D[j])
+        df, dp, dd = df / 4, dp / 4, dd / 3
+    f0 = f_ref - a * t_ref
+    return Candidate(best, f0, a, duty, (ph_ref - f0 * t_ref - 0.5 * a * t_ref**2) % 1.0)
 
 
 @register
