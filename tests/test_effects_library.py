@@ -253,3 +253,26 @@ def test_renderer_kernel_math_matches_the_numpy_model():
     inv = np.array(phase_at_on_cycles(mi.Float(Fn), mi.Float(duty), dr.floor, dr.minimum))
     lit = (c - np.floor(c)) <= duty                   # a lit phase is its own first preimage
     assert np.allclose(inv[lit], c[lit], atol=1e-4)
+
+
+def test_pwm_search_periodogram_is_the_least_squares_reduction():
+    # led_pwm's closed-form chi^2 reduction of y = s_g + Re(B_g z) per group against a plain
+    # weighted least squares of the same model, solved here lamp by lamp with numpy's lstsq.
+    from effects.library.led_pwm import LampRows, fundamental_fit
+    rng = np.random.default_rng(0)
+    M, F = 40, 50
+    rows = LampRows(W=np.ones((M, 1)), t=rng.uniform(0, 10, (M, 1)), exposure=np.full(M, 1e-3),
+                    y=rng.uniform(0.5, 1.5, M), w=rng.uniform(1, 3, M), track=rng.integers(0, 3, M))
+    z = rng.normal(size=(F, M)) + 1j * rng.normal(size=(F, M))
+    red, B, s = fundamental_fit(rows, z, rows.track)
+    ref = np.zeros(F)
+    for g in range(3):
+        sel = rows.track == g
+        sw, y = np.sqrt(rows.w[sel]), rows.y[sel]
+        for f in range(F):
+            X = np.stack([np.ones(sel.sum()), z[f, sel].real, -z[f, sel].imag], 1)
+            one = np.linalg.lstsq(X[:, :1] * sw[:, None], y * sw, rcond=None)[1][0]
+            coef, full = np.linalg.lstsq(X * sw[:, None], y * sw, rcond=None)[:2]
+            ref[f] += one - full[0]
+            assert B[f, g] == pytest.approx(coef[1] + 1j * coef[2], rel=1e-9)
+    np.testing.assert_allclose(red, ref, rtol=1e-9, atol=1e-9)

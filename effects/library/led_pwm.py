@@ -38,9 +38,10 @@ OVERSAMPLE = 4
 # coarsened and the trials count says so.
 MAX_POINTS = 1_000_000
 MAX_STAGE2 = 40_000  # (frequency, drift) trials around one peak of a per-track first stage
-N_CANDIDATES = 12    # peaks of the first stage followed up coherently and scored on every block
+N_CANDIDATES = 12    # peaks of a per-track first stage followed up coherently
 N_EXACT = 3000       # first-stage peaks scored with the rows' exact gains (exact_chi2) ...
-EXACT_DUTIES = (0.25, 0.5, 0.75)   # ... at these duties
+EXACT_DUTIES = (0.25, 0.5, 0.75)   # ... at these duties; the best N_POLISHED are polished
+N_POLISHED = 4                     # (and scored on every residual block)
 MIN_TRACK_FRAMES = 6  # a track with its own phase and scale (3 numbers) needs more frames than that
 
 
@@ -164,24 +165,30 @@ class Phasors:
 def fundamental_fit(rows: LampRows, z: np.ndarray, groups: np.ndarray):
     """Weighted least squares of the flux ratio y = s_g + Re(B_g z) for each trial (rows of z)
     and each group g of lamps (groups (M,) ints 0..G-1: one scale s and complex amplitude B per
-    group). Returns (chi^2 reduction over fitting s alone (F,), B (F, G), s (G,))."""
+    group). Returns (chi^2 reduction over fitting s alone (F,), B (F, G), s (G,)).
+    With c = Re z, q = -Im z (the regressors of Re B, Im B): the normal equations from weighted
+    sums per group, centred by sum w x x' - (sum w x)(sum w x') / sum w."""
     G = int(groups.max()) + 1
     ind = np.zeros((len(groups), G))
     ind[np.arange(len(groups)), groups] = 1.0
-    w = rows.w
-    sw = w @ ind
-    mean = lambda x: (x * w) @ ind / sw              # noqa: E731  (per group, weighted)
-    s = mean(rows.y)
-    yc = rows.y - s[groups]
-    X = np.stack([z.real, -z.imag])                   # (2, F, M): regressors of Re B, Im B
-    Xc = X - np.stack([mean(X[0]), mean(X[1])])[..., groups]
-    wx = Xc * w
-    A = np.moveaxis((wx[:, None] * Xc[None]) @ ind, (0, 1), (-2, -1))   # (F, G, 2, 2)
-    b = np.moveaxis((wx * yc) @ ind, 0, -1)                             # (F, G, 2)
-    A = A + 1e-12 * np.trace(A, axis1=-2, axis2=-1)[..., None, None] * np.eye(2)
-    coef = np.linalg.solve(A, b[..., None])[..., 0]
-    red = (coef * b).sum(-1)                          # (F, G)
-    return red.sum(-1), coef[..., 0] + 1j * coef[..., 1], s
+    w_ind = rows.w[:, None] * ind                      # (M, G)
+    sw = w_ind.sum(0)
+    s = rows.y @ w_ind / sw
+    yc = rows.y - s[groups]                            # centred: the scale is fitted first
+    c, q = z.real, -z.imag
+    Sc, Sq = c @ w_ind, q @ w_ind                      # (F, G)
+    Acc = (c * c) @ w_ind - Sc * Sc / sw
+    Aqq = (q * q) @ w_ind - Sq * Sq / sw
+    Acq = (c * q) @ w_ind - Sc * Sq / sw
+    bc, bq = c @ (w_ind * yc[:, None]), q @ (w_ind * yc[:, None])
+    eps = 1e-12 * (Acc + Aqq)
+    Acc, Aqq = Acc + eps, Aqq + eps
+    det = Acc * Aqq - Acq * Acq
+    with np.errstate(invalid="ignore", divide="ignore"):
+        xc = np.where(det > 0, (Aqq * bc - Acq * bq) / det, 0.0)
+        xq = np.where(det > 0, (Acc * bq - Acq * bc) / det, 0.0)
+    red = xc * bc + xq * bq                            # (F, G)
+    return red.sum(-1), xc + 1j * xq, s
 
 
 @dataclass
@@ -239,7 +246,7 @@ def _span(rows) -> float:
 
 
 def find_flicker(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ) -> tuple[list[Candidate], int]:
-    """Where the flicker may be: (the N_CANDIDATES best trials by exact_chi2, best first;
+    """Where the flicker may be: (the N_POLISHED best trials by exact_chi2, best first;
     independent trials of the search).
 
     The flux ratio is linear in the waveform's Fourier series; its fundamental, with a free
@@ -312,7 +319,7 @@ def find_flicker(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ) -> tupl
 
 
 def _exact_rank(rows, flux_floor, f_ref, drift, B, t_ref, df) -> list[Candidate]:
-    """The N_CANDIDATES best of trial (f_ref, drift) with their fundamental's relative amplitude
+    """The N_POLISHED best of trial (f_ref, drift) with their fundamental's relative amplitude
     B, by exact_chi2 at EXACT_DUTIES (the phase from B's argument for each duty), each polished
     (frequency within +-df)."""
     duty = np.repeat(np.asarray(EXACT_DUTIES)[None], len(f_ref), 0).ravel()
@@ -324,7 +331,7 @@ def _exact_rank(rows, flux_floor, f_ref, drift, B, t_ref, df) -> list[Candidate]
                            for i in range(0, len(f0), 2000)])
     out = []
     for j in np.argsort(chi2):
-        if len(out) == N_CANDIDATES:
+        if len(out) == N_POLISHED:
             break
         if all(abs(f0[j] - c.freq_hz) > 1e-9 for c in out):
             out.append(_polish(rows, flux_floor, Candidate(float(chi2[j]), float(f0[j]), float(drift[j]),
@@ -332,7 +339,7 @@ def _exact_rank(rows, flux_floor, f_ref, drift, B, t_ref, df) -> list[Candidate]
     return sorted(out, key=lambda c: c.chi2)
 
 
-def _polish(rows, flux_floor, c: Candidate, df: float, t_ref: float, rounds: int = 3) -> Candidate:
+def _polish(rows, flux_floor, c: Candidate, df: float, t_ref: float, rounds: int = 4) -> Candidate:
     """exact_chi2 on a shrinking grid of frequency (+-df), phase at t_ref (+-1/4 cycle) and duty
     (+-0.15) around c (the fundamental's phase is a start, not the exact waveform's)."""
     a = c.drift_hz_per_s
@@ -341,7 +348,7 @@ def _polish(rows, flux_floor, c: Candidate, df: float, t_ref: float, rounds: int
     duty, best = c.duty, c.chi2
     dp, dd = 0.25, 0.15
     for _ in range(rounds):
-        F, P, D = np.meshgrid(f_ref + np.linspace(-df, df, 11), ph_ref + np.linspace(-dp, dp, 21),
+        F, P, D = np.meshgrid(f_ref + np.linspace(-df, df, 9), ph_ref + np.linspace(-dp, dp, 13),
                               np.clip(duty + np.array([-dd, 0.0, dd]), 0.02, 0.98), indexing="ij")
         F, P, D = F.ravel(), P.ravel(), D.ravel()
         f0 = F - a * t_ref
