@@ -32,10 +32,11 @@ from scenes.emission import lit_window
 # a 1 ms exposure averages the flicker to < 6 % of its fundamental).
 SEARCH_BAND_HZ = (50.0, 5000.0)
 # Grid steps per independent cell: frequency 1 / (4 T) over a span T, drift 1 / T^2 (its phase
-# drift^2 T^2 / 8 at the span's ends moves by 1/8 cycle per step).
+# drift T^2 / 8 at the span's ends moves by 1/8 cycle per step).
 OVERSAMPLE = 4
-# Most grid points of one stage (2 cores: each costs about 2 us per lamp); beyond, the grid is
-# coarsened and the trials count says so.
+# Most grid points of the first stage (measured 2026-12-16: the 870 000 trials x 28 lamps of a
+# 44 s sparse recording take 4.5 s on the shared 2-core machine); beyond, the grid is coarsened
+# and the trials count says so.
 MAX_POINTS = 1_000_000
 MAX_STAGE2 = 40_000  # (frequency, drift) trials around one peak of a per-track first stage
 N_CANDIDATES = 12    # peaks of a per-track first stage followed up coherently
@@ -266,6 +267,8 @@ def find_flicker(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ) -> tupl
        shift (_exact_rank; the phase from the fundamental amplitude's argument at each of
        EXACT_DUTIES).
     """
+    if len(rows.y) < 4:     # a scale and a complex amplitude: nothing left to search with
+        return [], 1
     ph = Phasors(rows, band)
     tracks = np.unique(rows.track, return_inverse=True)[1]
     t = rows.t_mean
