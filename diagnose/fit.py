@@ -22,7 +22,7 @@ import numpy as np
 
 from effects.base import load_effect, load_library
 
-from . import predict as P
+from . import parallel, predict as P
 from ._numeric import LSQ, chi2_sf, least_squares
 from .data import Observations
 
@@ -324,62 +324,18 @@ def candidates(model_names) -> list[str]:
     return [n for n, c in sorted(reg.items()) if n not in model_names and c.fittable]
 
 
-def diagnose_workers() -> int:
-    """Worker processes for candidate fits: $V2V_DIAGNOSE_WORKERS, else one per core."""
-    import os
-    env = os.environ.get("V2V_DIAGNOSE_WORKERS", "").strip()
-    if not env:
-        return os.cpu_count() or 1
-    if not env.isdigit() or int(env) < 1:
-        raise ValueError(f"V2V_DIAGNOSE_WORKERS={env!r}: expected a whole number >= 1")
-    return int(env)
-
-
-# The fits fit_all hands to forked workers: each inherits the problems, the noise-only
-# simulations and the effect registry (user effects too); only the results are pickled.
-_FORK_TASKS: list = []
-
-
-def _fit_task(i: int) -> FitResult:
-    return fit_effect(*_FORK_TASKS[i])
-
-
-def fit_all(tasks, workers: int, on_done=None) -> list[FitResult]:
-    """fit_effect(prob, name, base) for every (prob, name, base) task, in order, in up to
-    `workers` forked processes (one where fork is not available). Every fit is deterministic,
-    so the results are the same for any number of workers. on_done() after each fit."""
-    import multiprocessing
-    global _FORK_TASKS
-    done = on_done or (lambda: None)
-    if workers <= 1 or len(tasks) < 2 or "fork" not in multiprocessing.get_all_start_methods():
-        out = []
-        for t in tasks:
-            out.append(fit_effect(*t))
-            done()
-        return out
-    _FORK_TASKS = list(tasks)
-    try:
-        with multiprocessing.get_context("fork").Pool(min(workers, len(tasks))) as pool:
-            out = []
-            for fr in pool.imap(_fit_task, range(len(tasks))):
-                out.append(fr)
-                done()
-            return out
-    finally:
-        _FORK_TASKS = []
-
-
 def rank(prob: Problem, base, n_null: int = 4, seed: int = 0, names=None, progress=None,
          label: str = "ranking", workers: int | None = None) -> list[FitResult]:
     """Fit every candidate effect alone on top of `base`; calibrate with noise-only runs (all
-    these fits at once in `workers` processes, default diagnose_workers()).
+    these fits at once in `workers` processes, default diagnose.parallel.workers()).
     progress: a factory progress(label, total) of progress bars (open_bar)."""
     names = names or candidates([e.name for e in base])
     bar = open_bar(progress, f"{label} {len(names)} effects", len(names) * (1 + n_null))
     rng = np.random.default_rng(seed)
     sims = [simulate_null(prob, base, rng) for _ in range(n_null)]
     tasks = [(prob, nm, base) for nm in names] + [(q, nm, base) for nm in names for q in sims]
-    fits = fit_all(tasks, diagnose_workers() if workers is None else workers, bar.step)
+    fits = parallel.fork_map(fit_effect, tasks, parallel.workers() if workers is None else workers,
+                             bar.step)
     res = fits[:len(names)]
     for i, fr in enumerate(res):
         nulls = fits[len(names) + i * n_null: len(names) + (i + 1) * n_null]

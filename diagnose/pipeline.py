@@ -223,7 +223,7 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
     from effects.base import load_effect
     from frames.atomic import write_text_atomic
     from v2v.tables import write_diagnosis_tables
-    from . import data, fit, report
+    from . import data, fit, parallel, report
     from v2v.progress import Progress
     rank = not adds if rank is None else rank
     # One progress line per stage of fits (fit.open_bar), on stderr.
@@ -294,23 +294,26 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
             summary["image_prediction"] = f"not rendered: {type(e).__name__}: {e}"
     ev_final = prob.evaluate(base + additions)     # the model the rendered predictions show
     labels = (model["name"], " + ".join([model["name"]] + [e.name for e in additions]))
-    files = report.plots(out, prob, ev0, ctx, worst, ev_final=ev_final)
-    files += report.crops(out, prob, ev_final, worst[:max(images, 1)], pred_imgs, labels[1])
-    per_frame = [{"frame_id": str(obs.frame_id[i]), **{k: float(c[i]) for k, c in ctx.items()},
-                  "residual_px": (obs.uv[i] - ev0["pred"]["uv"][i]).tolist(),
-                  "pos_err_m": ev0["est"]["err"][i].tolist()} for i in range(obs.n)]
-    result = {"schema": "v2v-diagnosis/1", "dataset": str(dataset), "model": model["name"],
-              "summary": summary, "ranking_done": bool(rank),
-              "ranking": [f.row() for f in sel["ranking"]],
-              "chosen": [f.row() for f in sel["chosen"]], "ladder": steps,
-              "added": [f.row() for f in added_fits],
-              "structure": fit.structure(prob, ev1)[:5], "frames": per_frame}
-    if observability is not None:      # (report.write_html shows it as a table)
-        result["observability"] = observability
-    write_text_atomic(out / "diagnosis.json", json.dumps(result, indent=1, default=float) + "\n")
-    write_diagnosis_tables(out, json.loads(json.dumps(result, default=float)))  # tidy Parquet
-    report.write_html(out, result, rt, lt, files,
-                      views=report.frame_views(prob, ev0, ev_final, pred_imgs, labels))
+    # The static figures (matplotlib, seconds) draw in a forked process while this one writes
+    # the tables and frame views; the HTML then embeds them.
+    cropped = worst[:max(images, 1)]
+    with parallel.Background(report.static_figures, out, prob, ev0, ev_final, ctx, worst, cropped,
+                             pred_imgs, labels[1], report.crop_frames(prob, ev_final, cropped)) as plotting:
+        per_frame = [{"frame_id": str(obs.frame_id[i]), **{k: float(c[i]) for k, c in ctx.items()},
+                      "residual_px": (obs.uv[i] - ev0["pred"]["uv"][i]).tolist(),
+                      "pos_err_m": ev0["est"]["err"][i].tolist()} for i in range(obs.n)]
+        result = {"schema": "v2v-diagnosis/1", "dataset": str(dataset), "model": model["name"],
+                  "summary": summary, "ranking_done": bool(rank),
+                  "ranking": [f.row() for f in sel["ranking"]],
+                  "chosen": [f.row() for f in sel["chosen"]], "ladder": steps,
+                  "added": [f.row() for f in added_fits],
+                  "structure": fit.structure(prob, ev1)[:5], "frames": per_frame}
+        if observability is not None:      # (report.write_html shows it as a table)
+            result["observability"] = observability
+        write_text_atomic(out / "diagnosis.json", json.dumps(result, indent=1, default=float) + "\n")
+        write_diagnosis_tables(out, json.loads(json.dumps(result, default=float)))  # tidy Parquet
+        views = report.frame_views(prob, ev0, ev_final, pred_imgs, labels)
+        report.write_html(out, result, rt, lt, plotting.result(), views=views)
     if not quiet:
         print(f"dataset {dataset}: {obs.n} frames ({len(obs.dropped)} dropped); model {model['name']}")
         for note in obs.notes:

@@ -18,6 +18,14 @@ def _save(fig, path: Path):
     plt.close(fig)
 
 
+def static_figures(out: Path, prob, ev, ev_final, ctx, worst, cropped: list, predicted_images: dict,
+                   final_label: str, measured: dict) -> list[str]:
+    """Every PNG of the report (plots, then crops of the frames `cropped`, measured =
+    crop_frames(prob, ev_final, cropped)): their file names. Reads no file."""
+    return plots(out, prob, ev, ctx, worst, ev_final) + \
+        crops(out, prob, ev_final, cropped, predicted_images, final_label, measured)
+
+
 def plots(out: Path, prob, ev, ctx, worst, ev_final=None) -> list[str]:
     """ev: the model's evaluation (residual plots); ev_final: with the chosen effects added
     (its photon-transfer curve is drawn when it has one)."""
@@ -39,7 +47,10 @@ def plots(out: Path, prob, ev, ctx, worst, ev_final=None) -> list[str]:
             ax.set_ylabel(f"{name} residual, px", fontsize=8)
     axs[0, 0].legend(fontsize=7)
     fig.suptitle("centroid residuals (measured - predicted); grey = +-2 sigma declared noise")
-    fig.tight_layout()
+    # Fixed margins (inches, converted): tight_layout measures every tick label of the 2 x 11
+    # axes, as long as drawing them.
+    w = fig.get_figwidth()
+    fig.subplots_adjust(left=0.55 / w, right=1 - 0.15 / w, bottom=0.09, top=0.91, wspace=0.42, hspace=0.32)
     _save(fig, out / "residuals_vs_context.png")
     files.append("residuals_vs_context.png")
     fig, ax = plt.subplots(figsize=(5, 3.5))
@@ -101,25 +112,41 @@ def _flux_and_noise(out: Path, prob, ev, plt, ev_final) -> list[str]:
     return ["flux_and_noise.png"]
 
 
-def crops(out: Path, prob, ev, worst, predicted_images: dict, model_label: str) -> list[str]:
+def _worst_rows(pu, height_px: int) -> tuple[int, int]:
+    """The rows [r0, r1) of a worst-frame crop around both lamps predicted at pu (2, 2) px."""
+    return int(max(0, pu[:, 1].min() - 10)), int(min(height_px, pu[:, 1].max() + 10))
+
+
+def crop_frames(prob, ev, worst) -> dict:
+    """The measured frames crops() draws, {frame id: signal}, only its rows decoded. Read here,
+    not in the forked process that draws the figures: OpenEXR's thread pool does not survive
+    a fork (a read there waits forever)."""
+    from frames.dataset import frame_path
+    from frames.exr import read_signal_rows
+    return {prob.obs.frame_id[i]: read_signal_rows(
+        frame_path(prob.obs.root, prob.obs.frame_id[i]),
+        lambda st, meta, pu=ev["pred"]["uv"][i]: _worst_rows(pu, meta.height_px))[1] for i in worst}
+
+
+def crops(out: Path, prob, ev, worst, predicted_images: dict, model_label: str,
+          measured: dict | None = None) -> list[str]:
     """Measured and predicted crops around the lamps of the worst frames (+ difference), as PNGs.
 
     ev: the evaluation of the model that predicted_images were rendered with (model_label), so
-    the predicted centroids drawn are that model's, the same as the rendered prediction's."""
+    the predicted centroids drawn are that model's, the same as the rendered prediction's.
+    measured: crop_frames(prob, ev, worst), read now if not given."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from frames.dataset import frame_path
-    from frames.exr import read_frame
+    measured = crop_frames(prob, ev, worst) if measured is None else measured
     files = []
     for i in worst:
         fid = prob.obs.frame_id[i]
-        img = read_frame(frame_path(prob.obs.root, fid)).signal
+        img = measured[fid]
         pu = ev["pred"]["uv"][i]
         c0 = int(max(0, pu[:, 0].min() - 12))
         c1 = int(min(img.shape[1], pu[:, 0].max() + 12))
-        r0 = int(max(0, pu[:, 1].min() - 10))
-        r1 = int(min(img.shape[0], pu[:, 1].max() + 10))
+        r0, r1 = _worst_rows(pu, img.shape[0])
         panels = [("measured", img[r0:r1, c0:c1])]
         if fid in predicted_images:
             p = predicted_images[fid][r0:r1, c0:c1]
@@ -282,12 +309,17 @@ def residual_figure(result: dict, views: dict):
                         vertical_spacing=0.16)
     ids = [f["frame_id"] for f in frames]
     final = views["residual_final_px"]
+    # Traces and bands collected, then added in one call each: plotly's add_trace(row=, col=)
+    # re-validates the whole figure per call (seconds for the ~90 traces here).
+    traces, rows, cols, bands = [], [], [], []
     for a, axis in enumerate(("u", "v")):
         band = 2 * views["noise_band_px"][a]
         for j, c in enumerate(conds, 1):
             x = [f[c] for f in frames]
-            fig.add_hrect(y0=-band, y1=band, row=a + 1, col=j, fillcolor="#bbbbbb", opacity=0.35,
-                          line_width=0, layer="below")
+            k = (a * len(conds) + j)
+            bands.append(dict(type="rect", xref=f"x{k if k > 1 else ''} domain", yref=f"y{k if k > 1 else ''}",
+                              x0=0, x1=1, y0=-band, y1=band, fillcolor="#bbbbbb", opacity=0.35,
+                              line_width=0, layer="below"))
             for lamp, side in enumerate(("left", "right")):
                 for which, label, res, vis, sym in (
                         ("model", views["labels"]["model"], [f["residual_px"][lamp][a] for f in frames], True, "circle"),
@@ -295,18 +327,21 @@ def residual_figure(result: dict, views: dict):
                     if which == "final" and views["labels"]["final"] == views["labels"]["model"]:
                         continue
                     name = f"{side} lamp, {label}"
-                    fig.add_trace(go.Scattergl(
+                    traces.append(go.Scattergl(
                         x=x, y=res, mode="markers", name=name, legendgroup=name,
                         showlegend=(a == 0 and j == 1), visible=vis,
                         marker=dict(color=LAMP_COLOURS[lamp], size=6, symbol=sym),
                         customdata=[[fid] for fid in ids],
                         hovertemplate=(f"frame %{{customdata[0]}}<br>{CONDITION_LABELS.get(c, c)} = "
                                        f"%{{x:.4g}}<br>{axis} residual = %{{y:.4g}} px"
-                                       f"<extra>{html.escape(name)}</extra>")),
-                        row=a + 1, col=j)
+                                       f"<extra>{html.escape(name)}</extra>")))
+                    rows.append(a + 1)
+                    cols.append(j)
             fig.update_xaxes(title_text=CONDITION_LABELS.get(c, c), row=a + 1, col=j,
                              title_font_size=11)
         fig.update_yaxes(title_text=f"{axis} residual, px<br>(measured - predicted)", row=a + 1, col=1)
+    fig.add_traces(traces, rows=rows, cols=cols)
+    fig.update_layout(shapes=bands)
     fig.add_trace(go.Scatter(x=[None], y=[None], mode="markers", name="±2σ declared centroid noise",
                              marker=dict(symbol="square", size=12, color="#bbbbbb"), hoverinfo="skip"))
     fig.update_layout(height=560, margin=dict(l=70, r=20, t=30, b=60), template="plotly_white",

@@ -39,6 +39,7 @@ SLOW_TESTS = {
 }
 # ... except the closed-form unit tests inside slow modules.
 FAST_IN_SLOW = {"test_diagnose_braking": {"test_kinematics_closed_form_stops_at_rest"},
+                "test_diagnose_predict": {"test_bad_worker_count_is_a_clear_error"},
                 "test_diagnose_no_reference": {"test_gnss_rows_follow_the_vehicle_geometry",
                                                "test_bad_gnss_file_is_a_clear_error"}}
 

@@ -72,3 +72,26 @@ def test_clean_data_from_a_high_camera_flags_nothing(high_camera):
     v = r["summary"]["verdict"]
     assert r["summary"]["chi2_dof"] < 2.0, r["summary"]["chi2_dof_by_block"]
     assert not v["model_fails"] and v["attributed"] == [] and r["chosen"] == []
+
+
+def test_ranking_is_the_same_for_any_number_of_workers(high_camera):
+    # rank fits the candidates and their null runs in forked workers: every fit is
+    # deterministic, so one worker and two give the same table, flicker search included.
+    import multiprocessing
+    from diagnose import fit
+    assert "fork" in multiprocessing.get_all_start_methods()     # the pool path, not the fallback
+    _, obs = high_camera
+    prob = fit.Problem(obs)
+    names = ["clock_offset", "led_pwm", "readout_time"]
+    one, two = ([f.row() for f in fit.rank(prob, [], n_null=1, names=names, workers=w)] for w in (1, 2))
+    assert one == two
+
+
+def test_bad_worker_count_is_a_clear_error(monkeypatch):
+    from diagnose.parallel import workers as diagnose_workers
+    for bad in ("0", "two", "-1"):
+        monkeypatch.setenv("V2V_DIAGNOSE_WORKERS", bad)
+        with pytest.raises(ValueError, match=f"V2V_DIAGNOSE_WORKERS='{bad}': expected a whole number >= 1"):
+            diagnose_workers()
+    monkeypatch.setenv("V2V_DIAGNOSE_WORKERS", "3")
+    assert diagnose_workers() == 3

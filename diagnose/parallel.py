@@ -1,0 +1,96 @@
+"""Worker processes for diagnose: forked, so each inherits the problem, its noise-only
+simulations and the effect registry (user effects too) and only results travel back (pickled).
+Every task is deterministic, so any number of workers gives the same bytes. Where fork is not
+available (not Linux), everything runs in this process.
+
+A task must not read EXR files: OpenEXR's thread pool (frames.exr uses every core) is not
+copied by a fork, and a read in the child waits for its threads forever. Read in the parent
+first (the child inherits the arrays)."""
+from __future__ import annotations
+
+import multiprocessing
+import os
+
+# What the forked workers run: set just before the fork, read by index in the child.
+_TASKS: list = []
+
+
+def workers() -> int:
+    """Worker processes: $V2V_DIAGNOSE_WORKERS, else one per core."""
+    env = os.environ.get("V2V_DIAGNOSE_WORKERS", "").strip()
+    if not env:
+        return os.cpu_count() or 1
+    if not env.isdigit() or int(env) < 1:
+        raise ValueError(f"V2V_DIAGNOSE_WORKERS={env!r}: expected a whole number >= 1")
+    return int(env)
+
+
+def _can_fork() -> bool:
+    return "fork" in multiprocessing.get_all_start_methods()
+
+
+def _run(i: int):
+    fn, args = _TASKS[i]
+    return fn(*args)
+
+
+def fork_map(fn, arg_tuples, n_workers: int, on_done=None) -> list:
+    """[fn(*args) for args in arg_tuples], in order, in up to n_workers forked processes;
+    on_done() after each result (a progress bar's step)."""
+    global _TASKS
+    done = on_done or (lambda: None)
+    tasks = [(fn, tuple(a)) for a in arg_tuples]
+    if n_workers <= 1 or len(tasks) < 2 or not _can_fork():
+        out = []
+        for f, a in tasks:
+            out.append(f(*a))
+            done()
+        return out
+    _TASKS = tasks
+    try:
+        with multiprocessing.get_context("fork").Pool(min(n_workers, len(tasks))) as pool:
+            out = []
+            for r in pool.imap(_run, range(len(tasks))):
+                out.append(r)
+                done()
+            return out
+    finally:
+        _TASKS = []
+
+
+class Background:
+    """fn(*args) in one forked process while this one goes on; result() waits for it (and
+    raises what it raised); as a context manager, leaving early stops it. Runs at once, here,
+    where fork is not available or n_workers is 1."""
+
+    def __init__(self, fn, *args, n_workers: int | None = None):
+        global _TASKS
+        self._pool = None
+        if (workers() if n_workers is None else n_workers) <= 1 or not _can_fork():
+            self._value = fn(*args)
+            return
+        _TASKS = [(fn, args)]
+        try:
+            self._pool = multiprocessing.get_context("fork").Pool(1)
+            self._pending = self._pool.apply_async(_run, (0,))
+        finally:
+            _TASKS = []
+
+    def result(self):
+        if self._pool is not None:
+            try:
+                self._value = self._pending.get()
+            finally:
+                self._pool.close()
+                self._pool.join()
+                self._pool = None
+        return self._value
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self._pool is not None:      # left before result(): nothing waits for it
+            self._pool.terminate()
+            self._pool.join()
+            self._pool = None
