@@ -21,6 +21,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--saturation-level", type=float, default=None,
                    help="pixel value at which the sensor clips (default: the frame header's "
                         "declared white_level; none for a float EXR that declares none)")
+    p.add_argument("--pixel-noise", default=None, metavar="FILE",
+                   help="the camera's declared photon-transfer curve, a JSON file: "
+                        "{\"electrons_per_radiance\", \"read_noise_e\", \"full_well_e\", "
+                        "\"adc_bits\"} (or the same under \"sensor_noise\"); the lamp fits and the "
+                        "bounds use it (default: the noise measured on each frame)")
     p.add_argument("--window", type=int, default=7,
                    help="frames in the target-speed local least-squares fit (default 7)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
@@ -44,6 +49,18 @@ def main(argv: list[str] | None = None) -> int:
 
     from frames.errors import DatasetError
     from .evaluate import evaluate
+    from .lampfit import read_declared_noise
+
+    pixel_noise = None
+    if args.pixel_noise is not None:
+        try:
+            pixel_noise = read_declared_noise(Path(args.pixel_noise))
+        except (OSError, ValueError) as e:
+            print(f"v2v evaluate: --pixel-noise: {e}", file=sys.stderr)
+            return 2
+        if pixel_noise is None:
+            print(f"v2v evaluate: --pixel-noise: {args.pixel_noise}: no such file", file=sys.stderr)
+            return 2
 
     from v2v.progress import Progress
     bar = None
@@ -57,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         summary, out = evaluate(Path(args.dataset), None if args.out is None else Path(args.out),
                                 saturation_level=args.saturation_level, window=args.window,
                                 plots=not args.no_plots, progress=progress,
-                                scheduler=args.scheduler)
+                                scheduler=args.scheduler, pixel_noise=pixel_noise)
     except DatasetError as e:
         print(f"v2v evaluate: {e}", file=sys.stderr)
         return 2

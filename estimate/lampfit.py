@@ -97,12 +97,18 @@ def read_declared_noise(path: Path) -> PixelNoise | None:
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: not JSON ({e})") from None
     d = d.get("sensor_noise", d) if isinstance(d, dict) else d
-    fields = ("electrons_per_radiance", "read_noise_e", "full_well_e", "adc_bits")
+    # Each field and the least value that makes a noise model (a zero full well would clip
+    # every pixel; zero electrons per radiance has no shot noise to speak of).
+    fields = {"electrons_per_radiance": (0.0, False), "read_noise_e": (0.0, True),
+              "full_well_e": (0.0, False), "adc_bits": (1.0, True)}
     vals = {}
-    for f in fields:
+    for f, (least, inclusive) in fields.items():
         v = d.get(f) if isinstance(d, dict) else None
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-            raise ValueError(f"{path}: {f} = {v!r}: expected a finite number >= 0")
+        ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) \
+            and (v >= least if inclusive else v > least)
+        if not ok:
+            raise ValueError(f"{path}: {f} = {v!r}: expected a finite number "
+                             f"{'>=' if inclusive else '>'} {least:g}")
         vals[f] = float(v)
     return pixel_noise_from_sensor(**vals, source=f"declared ({path.name})")
 

@@ -295,3 +295,30 @@ def test_declared_pixel_noise_sets_the_bounds_and_matches_the_residuals(tmp_path
     assert b["source"] == "declared" and b["sigma_px"] == pytest.approx(0.02)
     assert b["measured_over_declared"] == pytest.approx(1.0, abs=0.25)
     assert summary["pixel_noise"]["frames_by_lamp_centres"] == {"fit": 12}
+
+
+def test_pixel_noise_flag_declares_the_camera_and_names_a_bad_file(tmp_path, capsys):
+    """`v2v evaluate --pixel-noise FILE`: the declared photon-transfer curve reaches the fits
+    and the summary (read variance = (read noise^2 + gain^2 / 12) / k^2, gain = full well /
+    (2^bits - 1)); a bad file stops the run before any frame is read, naming file and field."""
+    ds = tmp_path / "cam"
+    write_synthetic_dataset(ds, SynthSetup(noise_sigma=0.02, seed=5, lamp_height_m=0.5),
+                            [centred(15, 0, n=3)], name="cam")
+    bad = tmp_path / "bad_noise.json"
+    bad.write_text('{"electrons_per_radiance": 1000, "read_noise_e": 20, "full_well_e": 0, '
+                   '"adc_bits": 16}')
+    assert cli.main(["--dataset", str(ds), "--pixel-noise", str(bad), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "bad_noise.json" in err and "full_well_e = 0" in err, err
+    assert cli.main(["--dataset", str(ds), "--pixel-noise", str(tmp_path / "nope.json")]) == 2
+    assert "nope.json: no such file" in capsys.readouterr().err
+    good = tmp_path / "imx.json"
+    good.write_text('{"electrons_per_radiance": 1000, "read_noise_e": 20, "full_well_e": 60000, '
+                    '"adc_bits": 16}')
+    out = tmp_path / "o"
+    assert cli.main(["--dataset", str(ds), "--out", str(out), "--pixel-noise", str(good),
+                     "--no-plots", "-q"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    gain = 60000 / (2**16 - 1)
+    assert s["pixel_noise"]["read_var"] == pytest.approx((20**2 + gain**2 / 12) / 1000**2)
+    assert "imx.json" in s["pixel_noise"]["source"] and s["status_counts"] == {"ok": 3}
