@@ -53,3 +53,40 @@ def frame_bound(uv: np.ndarray, R_world_cam: np.ndarray, K: np.ndarray, left_m: 
     depth = np.repeat(pts @ R_world_cam[:, 2], 2)
     f = np.array([var_u[0], var_v[0], var_u[1], var_v[1]])
     return bound_cov(information(H, depth, f, sigma_px), np.eye(3))
+
+
+def compensated_cov(frame_cov: np.ndarray, t_frame_s: np.ndarray, t_capture_s: np.ndarray,
+                    window: int = 7, n_iter: int = 3) -> np.ndarray:
+    """Covariance (n, 3, 3), m^2, of the paper's compensated midpoints over one track
+    (estimate.track.paper_track) when each frame's solve attains its per-frame bound.
+
+    frame_cov: (n, 3, 3) per-frame bounds (frame_bound, v_rel known), m^2; t_frame_s (n,) the
+    frame timestamps, t_capture_s (n,) the lamps' mean capture times, s. The paper's method
+    does not know v_rel: it moves each frame's position from its capture time to t_frame with a
+    target speed fitted over the window, so (first order; frames' errors independent)
+        e_k = dp_k + e_x dt_k sum_j V[k, j] dp_j,x,     dt_k = t_frame_k - t_capture_k,
+    V the speed's weights on the frames' x errors after paper_track's iterations (the slope of
+    the uncompensated x over the capture times, then n_iter - 1 times the slope of the
+    compensated x over the frame times, which carries the previous speed error through dt).
+    Hence Cov e_k = C_k + dt_k V_kk (C_k e_x^T + e_x C_k^T) + e_x e_x^T dt_k^2 sum_j V_kj^2
+    C_j,xx: above the per-frame bound by the speed's error, below it where the frame's own
+    noise enters its slope with the opposite sign. With 3 frames at 36 fps and lamps read 0.05
+    s after t_frame the range's ratio is 2.1, 1.6, 0.9 (equal C); with the 7-frame window
+    0.85-1.22. A one-frame track (speed assumed 0) returns frame_cov."""
+    from .track import local_velocity_weights
+    C = np.asarray(frame_cov, dtype=np.float64)
+    n = C.shape[0]
+    if n < 2:
+        return C.copy()
+    dt = np.asarray(t_frame_s, dtype=np.float64) - np.asarray(t_capture_s, dtype=np.float64)
+    W_f = local_velocity_weights(t_frame_s, window)
+    V = local_velocity_weights(t_capture_s, window)
+    for _ in range(n_iter - 1):
+        V = W_f + W_f @ (dt[:, None] * V)
+    out = C.copy()
+    for k in range(n):
+        cross = dt[k] * V[k, k] * C[k, :, 0]
+        out[k, :, 0] += cross
+        out[k, 0, :] += cross
+        out[k, 0, 0] += dt[k] ** 2 * (V[k] ** 2 * C[:, 0, 0]).sum()
+    return out

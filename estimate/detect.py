@@ -164,7 +164,8 @@ def _partial(left: Blob, right: Blob, lamp_size_ratio: float | None) -> str | No
 def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: float = 0.05,
                  grow_px: int = 2, saturation_level: float | None = None,
                  lamp_size_ratio: float | None = None, pixel_noise=None,
-                 fit_max_radius_px: float = 0.0, stats: SignalStats | None = None) -> Detection:
+                 fit_max_radius_px: float = 0.0, stats: SignalStats | None = None,
+                 smear_per_skew: float = 0.0) -> Detection:
     """Find the two tail lamps in one frame's signal channel.
 
     signal: (H, W) linear radiance (the R channel for red tail lamps), any float dtype.
@@ -185,6 +186,8 @@ def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: flo
         as diagnose predicts them) turns the fit off; estimate.evaluate passes
         FIT_MAX_RADIUS_PX. Above it the moments' bias is below ~0.002 px and the fit is
         skipped for speed. With the fit on, clipped lamps are modelled ("saturated_fitted").
+    smear_per_skew: the frame's exposure / line time (estimate.lampfit.smear_per_skew_of): the
+        fit models the lamps' exposure smear along u from their rolling-shutter skew; 0: not.
     stats: the frame's frames.signal_stats.SignalStats (None: computed here). With them only
         the rows rows_to_read names are looked at: the others may be left undecoded.
     Returns a Detection; never raises for bad pixels (they become a status and a reason).
@@ -303,7 +306,8 @@ def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: flo
         from .lampfit import fit_frame_lamps
         radius = None if lamp_size_ratio is None else \
             0.5 * lamp_size_ratio * abs(det.right.u - det.left.u)
-        note = fit_frame_lamps(work, det, pixel_noise, fit_max_radius_px, sat, radius)
+        note = fit_frame_lamps(work, det, pixel_noise, fit_max_radius_px, sat, radius,
+                               smear_per_skew)
         if note:
             notes.append(note)
         if det.status == "saturated" and det.left.fit is not None and det.right.fit is not None:

@@ -29,6 +29,7 @@ from v2v.tables import write_evaluation_tables
 from . import crb
 from .detect import FIT_MAX_RADIUS_PX, Detection, detect_lamps, rows_to_read
 from .solver import capture_time_s, intrinsics
+from .lampfit import smear_per_skew_of
 from .track import FrameObs, continuous_track, group_tracks, paper_track
 
 METHODS = ("uncompensated", "compensated", "continuous")
@@ -142,7 +143,8 @@ def measure_frame(fid: str, path, log: dict | None, lamps: dict,
         rec["track"], rec["frame_index"] = meta.track, meta.frame_index
     det = detect_lamps(signal, saturation_level=saturation_level,
                        lamp_size_ratio=float(lamps["diameter_m"]) / float(lamps["separation_m"]),
-                       pixel_noise=pixel_noise, fit_max_radius_px=FIT_MAX_RADIUS_PX, stats=stats)
+                       pixel_noise=pixel_noise, fit_max_radius_px=FIT_MAX_RADIUS_PX, stats=stats,
+                       smear_per_skew=smear_per_skew_of(meta))
     del signal
     rec.update(status=det.status, reason=det.reason, usable=det.usable, n_blobs=len(det.blobs),
                background=det.background, noise=det.noise, threshold=det.threshold,

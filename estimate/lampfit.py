@@ -15,8 +15,10 @@ E the ellipse of centre (u0, v0) and semi-axes (a_u, a_v), px, aligned with the 
 a round lamp seen head-on is a disk; the rolling shutter stretches a lamp moving in v (or
 growing) along v, and the fit takes that stretch as a free a_v. |E n box| is the exact area
 (ellipse_box_area, closed form). The rows' skew of a lamp moving in u during the readout (u
-of the chords' centres = u0 + skew (v - v0)) is a seventh parameter, to first order in the
-skew (shear_area, closed form; a loose prior holds it near 0 on lamps of 2-3 rows). No PSF:
+of the chords' centres = u0 + skew (v - v0)) is a seventh parameter (_sheared_rows: each row
+exactly shifted, first order inside the row; a loose prior holds it near 0 on lamps of 2-3
+rows), and the same motion smears the lamp along u over the exposure (_exposure_smear, tied to
+the skew by the frame's exposure / line time). No PSF:
 the renders use a box pixel filter (optical blur is an effect of its own).
 
 Noise: a pixel of mean m (the frame's units, radiance) has variance
@@ -146,64 +148,138 @@ def ellipse_box_area(u0, v0, a_u, a_v, u_edges: np.ndarray, v_edges: np.ndarray)
     return box * (np.asarray(a_u) * np.asarray(a_v))[:, None, None]
 
 
-def shear_area(u0, v0, a_u, a_v, u_edges: np.ndarray, v_edges: np.ndarray) -> np.ndarray:
-    """d(area in each box)/d(skew) at skew 0, px^2 per (px/row), (n, h, w): shearing the ellipse
-    by u -> u + skew (v - v0) changes a box's area by -skew [T(u_{j+1}) - T(u_j)], T(u) the
-    first moment (v - v0) of the ellipse's chord at column edge u within the box's row
-    (closed form). The model's area is area + skew * this: first order in the skew (residual
-    ~ skew^2: 0.005 of a pixel's area at 0.08 px/row)."""
-    U = (u_edges - np.asarray(u0)[:, None]) / np.asarray(a_u)[:, None]              # (n, w+1)
-    half = np.sqrt(np.clip(1.0 - U * U, 0.0, None)) * np.asarray(a_v)[:, None]
-    c = np.asarray(v0)[:, None, None]
-    lo = np.maximum(v_edges[:, :-1, None], c - half[:, None, :])                   # (n, h, w+1)
-    hi = np.minimum(v_edges[:, 1:, None], c + half[:, None, :])
-    T = np.where(hi > lo, 0.5 * ((hi - c) ** 2 - (lo - c) ** 2), 0.0)
-    return -(T[:, :, 1:] - T[:, :, :-1])
+def _sheared_rows(p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray, jacobian: bool):
+    """Area (n, h, w) of the sheared ellipse of each lamp inside each pixel box, and with
+    jacobian its derivatives in p (n, h*w, N_PARAMS) for L = 1, B = 0 (else None).
 
+    The shear: the chord at height v is centred at u0 + skew (v - v0) (the rolling shutter reads
+    row v later by (v - v0) line times, while the lamp moves in u). Each pixel row i takes the
+    unsheared ellipse shifted by skew (vbar_i - v0), vbar_i its centre height (exact, as
+    ellipse_box_area), plus the shear about vbar_i inside the row to first order (|v - vbar_i|
+    <= 1/2, so the residual is ~ (skew / 2)^2 of the area's curvature): exact enough for any
+    lamp size, where a shear about v0 to first order leaves 0.06 of a pixel's area on a 6 px
+    lamp at 0.08 px/row. The first-order term: shearing by u -> u + skew (v - vbar) changes a
+    box's area by -skew [T(u_{j+1}) - T(u_j)], T(u) the first moment (v - vbar) of the chord
+    at column edge u within the row.
 
-def lamp_model(p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray) -> np.ndarray:
-    """Expected pixel values (n, h, w) of n lamps with parameters p (n, N_PARAMS)."""
-    av = p[:, 2] * p[:, 3]
-    cov = ellipse_box_area(p[:, 0], p[:, 1], p[:, 2], av, u_edges, v_edges) \
-        + p[:, 6, None, None] * shear_area(p[:, 0], p[:, 1], p[:, 2], av, u_edges, v_edges)
-    return p[:, 5, None, None] + p[:, 4, None, None] * cov
-
-
-def _model_and_jacobian(p: np.ndarray, u_edges, v_edges) -> tuple[np.ndarray, np.ndarray]:
-    """Model (n, h, w) and its derivatives in p (n, h*w, N_PARAMS), analytic.
-
-    With X = (u - u0) / a_u, Y = (v - v0) / (rho a_u) at the box corners, area = rho a_u^2
-    sum_corners +-A(X, Y), and dA/dX = sgn(Y) min(|Y|, sqrt(1 - X^2)) for |X| < 1 (0 beyond),
-    dA/dY likewise; the chain rule gives the centre, size and aspect columns. The skew term
-    (shear_area) enters the model and its own column; its small effect on the other columns
-    is left out (it changes the convergence, not the fixed point's model)."""
+    With X = (u - u0 - shift_i) / a_u, Y = (v - v0) / (rho a_u) at the box corners, area =
+    rho a_u^2 sum_corners +-A(X, Y), dA/dX = sgn(Y) min(|Y|, sqrt(1 - X^2)) for |X| < 1 (0
+    beyond), dA/dY likewise; the chain rule gives the columns (the first-order term enters the
+    skew column only: its effect on the others changes the convergence, not the fixed point)."""
     n = p.shape[0]
-    au, rho = p[:, 2], p[:, 3]
+    u0, v0, au, rho, skew = p[:, 0], p[:, 1], p[:, 2], p[:, 3], p[:, 6]
     av = au * rho
-    X = ((u_edges - p[:, 0:1]) / au[:, None])[:, None, :]             # (n, 1, w+1)
-    Y = ((v_edges - p[:, 1:2]) / av[:, None])[:, :, None]             # (n, h+1, 1)
-    A = _quadrant_area(X, Y)
-    sx = np.sqrt(np.clip(1.0 - X * X, 0.0, None))
-    sy = np.sqrt(np.clip(1.0 - Y * Y, 0.0, None))
-    AX = np.sign(Y) * np.minimum(np.abs(Y), sx)
-    AY = np.sign(X) * np.minimum(np.abs(X), sy)
+    vbar = 0.5 * (v_edges[:, 1:] + v_edges[:, :-1])                               # (n, h)
+    dv = vbar - v0[:, None]
+    X = (u_edges[:, None, :] - (u0[:, None] + skew[:, None] * dv)[:, :, None]) \
+        / au[:, None, None]                                                       # (n, h, w+1)
+    Yt = ((v_edges[:, :-1] - v0[:, None]) / av[:, None])[:, :, None]            # (n, h, 1)
+    Yb = ((v_edges[:, 1:] - v0[:, None]) / av[:, None])[:, :, None]
 
-    def box(F):
-        return F[:, 1:, 1:] - F[:, :-1, 1:] - F[:, 1:, :-1] + F[:, :-1, :-1]
+    def D(F):
+        """Sum over a box's corners: F(bottom, right) - F(bottom, left) - F(top, right) + ..."""
+        Fb, Ft = F(Yb), F(Yt)
+        return (Fb[..., 1:] - Fb[..., :-1]) - (Ft[..., 1:] - Ft[..., :-1])
 
     k = (au * av)[:, None, None]
-    area = k * box(A)
-    d_u0 = -av[:, None, None] * box(AX)
-    d_v0 = -au[:, None, None] * box(AY)
-    d_au = (av)[:, None, None] * box(2.0 * A - X * AX - Y * AY)
-    d_rho = (au * au)[:, None, None] * box(A - Y * AY)
+    area = k * D(lambda Y: _quadrant_area(X, Y))
+    # First-order shear inside each row, about vbar: the chord's v-range at each column edge.
+    half = np.sqrt(np.clip(1.0 - X * X, 0.0, None)) * av[:, None, None]         # (n, h, w+1)
+    c, m = v0[:, None, None], vbar[:, :, None]
+    lo = np.maximum(v_edges[:, :-1, None], c - half)
+    hi = np.minimum(v_edges[:, 1:, None], c + half)
+    T = np.where(hi > lo, 0.5 * ((hi - m) ** 2 - (lo - m) ** 2), 0.0)
+    shear = -(T[..., 1:] - T[..., :-1])
+    area = area + skew[:, None, None] * shear
+    if not jacobian:
+        return area, None
+    sx = np.sqrt(np.clip(1.0 - X * X, 0.0, None))
+    AX = lambda Y: np.sign(Y) * np.minimum(np.abs(Y), sx)                       # noqa: E731
+    AY = lambda Y: np.sign(X) * np.minimum(np.abs(X), np.sqrt(np.clip(1.0 - Y * Y, 0.0, None)))  # noqa: E731
+    dX = D(AX)
+    dY = D(AY)
+    d_u0 = -av[:, None, None] * dX
+    d_v0 = skew[:, None, None] * av[:, None, None] * dX - au[:, None, None] * dY
+    d_au = av[:, None, None] * D(lambda Y: 2.0 * _quadrant_area(X, Y) - X * AX(Y) - Y * AY(Y))
+    d_rho = (au * au)[:, None, None] * D(lambda Y: _quadrant_area(X, Y) - Y * AY(Y))
+    d_skew = -av[:, None, None] * dv[:, :, None] * dX + shear
+    zero = np.zeros_like(area)
+    G = np.stack([d_u0, d_v0, d_au, d_rho, zero, zero, d_skew], axis=-1)
+    return area, G.reshape(n, -1, N_PARAMS)
+
+
+def lamp_model(p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray,
+               smear_per_skew=0.0) -> np.ndarray:
+    """Expected pixel values (n, h, w) of n lamps with parameters p (n, N_PARAMS), smeared
+    along u over the exposure (smear_per_skew, (n,) or one value: _exposure_smear)."""
+    return _exposure_smear(p, u_edges, v_edges, smear_per_skew, jacobian=False)[0]
+
+
+def _model_and_jacobian(p: np.ndarray, u_edges, v_edges, jacobian: bool = True):
+    """Model (n, h, w) of the lamps at one instant and its derivatives in p (n, h*w,
+    N_PARAMS) (None without jacobian), analytic (_sheared_rows)."""
+    area, G = _sheared_rows(p, u_edges, v_edges, jacobian)
     L = p[:, 4, None, None]
-    shear = shear_area(p[:, 0], p[:, 1], au, av, u_edges, v_edges)
-    area = area + p[:, 6, None, None] * shear
     model = p[:, 5, None, None] + L * area
-    G = np.stack([L * d_u0, L * d_v0, L * d_au, L * d_rho, area, np.ones_like(area), L * shear],
-                 axis=-1)
-    return model, G.reshape(n, -1, N_PARAMS)
+    if G is None:
+        return model, None
+    n = p.shape[0]
+    G = G * p[:, 4, None, None]
+    G[:, :, 4] = area.reshape(n, -1)
+    G[:, :, 5] = 1.0
+    return model, G
+
+
+# Exposure smear. A lamp moving in u at du/dt (px/s) moves s = du/dt * exposure during a row's
+# exposure, and its rows' chord centres shift by skew = du/dt * line_time per row: s = skew *
+# exposure / line_time, so the smear costs no parameter (smear_per_skew = exposure / line
+# time, from the frame header; 0 for a global shutter or unknown timing). The image is the
+# instantaneous one averaged over the shift t in [-s/2, s/2] (centre = the mid-exposure
+# position), by Gauss-Legendre quadrature; a lamp whose smear is below SMEAR_MIN_PX keeps the
+# instantaneous image (the smear changes its pixels by ~ s^2 / 24 of the area's curvature).
+SMEAR_NODES = 4
+SMEAR_MIN_PX = 0.1
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(SMEAR_NODES)
+
+
+def smear_per_skew_of(meta) -> float:
+    """exposure / line time of a frame (frames.exr.FrameMeta: its declared row starts and
+    exposure): the lamps' exposure smear along u per unit of skew, px per (px/row). 0 for a
+    global shutter (no skew to tie the smear to) or a frame of one row."""
+    starts = meta.row_start_s()
+    line = abs(float(starts[1] - starts[0])) if starts.size > 1 else 0.0
+    return float(meta.exposure_s) / line if line > 0 else 0.0
+
+
+def _exposure_smear(p: np.ndarray, u_edges, v_edges, smear_per_skew, jacobian: bool):
+    """(model (n, h, w), Jacobian (n, h*w, N_PARAMS) or None) of lamps smeared along u by
+    s = smear_per_skew * skew px over the exposure (see above). d/d(skew) takes the smear's
+    dependence on the skew too: d m / d skew = <shear> + smear_per_skew <xi d m / d u0>."""
+    n = p.shape[0]
+    c = np.broadcast_to(np.asarray(smear_per_skew, dtype=np.float64), (n,))
+    sharp = lambda q, ue, ve: _model_and_jacobian(q, ue, ve, jacobian)             # noqa: E731
+    model, G = sharp(p, u_edges, v_edges)
+    k = np.flatnonzero(np.abs(c * p[:, 6]) >= SMEAR_MIN_PX)
+    if k.size == 0:
+        return model, G
+    pk, ck = p[k], c[k]
+    mk = 0.0
+    Gk = 0.0
+    for x, w in zip(0.5 * _GL_X, 0.5 * _GL_W):            # nodes on [-1/2, 1/2], weights sum 1
+        q = pk.copy()
+        q[:, 0] += ck * pk[:, 6] * x
+        m, g = sharp(q, u_edges[k], v_edges[k])
+        mk = mk + w * m
+        if jacobian:
+            g = g.copy()
+            g[:, :, 6] += (ck * x)[:, None] * g[:, :, 0]
+            Gk = Gk + w * g
+    model = model.copy()
+    model[k] = mk
+    if jacobian:
+        G = G.copy()
+        G[k] = Gk
+    return model, G
 
 
 # ---------------------------------------------------------------------------------------------
@@ -260,7 +336,7 @@ def fit_lamps(windows: np.ndarray, origins: np.ndarray, noise: PixelNoise,
               start: np.ndarray | None = None, valid: np.ndarray | None = None,
               radius_px: float | None = None, censored: np.ndarray | None = None,
               censor_level: np.ndarray | None = None, n_iter: int = 40,
-              tol_px: float = 1e-4) -> list[LampFit]:
+              tol_px: float = 1e-4, smear_per_skew=0.0) -> list[LampFit]:
     """Maximum-likelihood fit of n lamp windows at once.
 
     windows: (n, h, w) pixel values (the frame's units); origins: (n, 2) image (u, v) of each
@@ -280,6 +356,8 @@ def fit_lamps(windows: np.ndarray, origins: np.ndarray, noise: PixelNoise,
     A lamp under SMALL_LAMP_PX is fitted from several starts and the best likelihood kept: its
     edge touches neighbouring pixels by slivers only, and a pixel the model does not touch
     gives no gradient, so a single start can stop in a local minimum (a smaller disk, shifted).
+    smear_per_skew: exposure / line time of the frame (one value or (n,)): the lamps' exposure
+    smear along u follows from their skew (_exposure_smear); 0: not modelled.
     Returns one LampFit per window. Never raises for a bad window: a fit that cannot proceed
     (no signal, singular information) comes back with converged=False and NaN covariance.
     """
@@ -309,9 +387,10 @@ def fit_lamps(windows: np.ndarray, origins: np.ndarray, noise: PixelNoise,
     known = np.isfinite(rad) & (rad > 0)
     prior = np.where(known[:, None], np.stack([rad, RADIUS_PRIOR_REL * rad], 1),
                      np.stack([start[:, 2], RADIUS_PRIOR_LOOSE * start[:, 2]], 1))
+    smear = np.broadcast_to(np.asarray(smear_per_skew, dtype=np.float64), (n,))
     small = np.flatnonzero(start[:, 2] < SMALL_LAMP_PX)
     if small.size == 0:
-        return _fit_from(win, org, use, cens, cl, noise, start, prior, n_iter, tol_px)
+        return _fit_from(win, org, use, cens, cl, noise, start, prior, n_iter, tol_px, smear)
     # Extra starts for the small lamps: pushed away from the nearest pixel centre (the moments
     # are pulled towards it), and smaller or larger.
     extra, owner = [], []
@@ -325,7 +404,7 @@ def fit_lamps(windows: np.ndarray, origins: np.ndarray, noise: PixelNoise,
         owner.append(small)
     owner = np.concatenate([np.arange(n)] + owner)
     fits = _fit_from(win[owner], org[owner], use[owner], cens[owner], cl[owner], noise,
-                     np.concatenate([start] + extra), prior[owner], n_iter, tol_px)
+                     np.concatenate([start] + extra), prior[owner], n_iter, tol_px, smear[owner])
     best = list(fits[:n])
     for f, i in zip(fits[n:], owner[n:]):
         if f.converged and (not best[i].converged or f.chi2 < best[i].chi2):
@@ -333,10 +412,11 @@ def fit_lamps(windows: np.ndarray, origins: np.ndarray, noise: PixelNoise,
     return best
 
 
-def _fit_from(win, org, use, cens, level, noise, start, prior, n_iter, tol_px) -> list[LampFit]:
+def _fit_from(win, org, use, cens, level, noise, start, prior, n_iter, tol_px,
+              smear) -> list[LampFit]:
     """The fit of fit_lamps from given starts: win (n, h, w) with unused pixels zeroed, use
     (n, h, w) bool, cens (n, h, w) bool censored pixels at or above level (n,), start (n, N_PARAMS), prior (n, 2) the
-    size prior's mean and sd, px."""
+    size prior's mean and sd, px; smear (n,) exposure / line time (_exposure_smear)."""
     n, h, w = win.shape
     u_edges = org[:, 0:1] + np.arange(w + 1)[None, :]
     v_edges = org[:, 1:2] + np.arange(h + 1)[None, :]
@@ -374,7 +454,7 @@ def _fit_from(win, org, use, cens, level, noise, start, prior, n_iter, tol_px) -
     for it in range(1, n_iter + 1):
         k = np.flatnonzero(~conv)                 # only the lamps still moving
         pk, ue, ve = p[k], u_edges[k], v_edges[k]
-        m0, G = _model_and_jacobian(pk, ue, ve)
+        m0, G = _exposure_smear(pk, ue, ve, smear[k], jacobian=True)
         G = G * free[k, None, :]                                        # fixed columns zeroed
         r, W = residual(m0.reshape(k.size, -1), k)
         JtW = G.transpose(0, 2, 1) * W[:, None, :]
@@ -403,7 +483,7 @@ def _fit_from(win, org, use, cens, level, noise, start, prior, n_iter, tol_px) -
         q = pk + dp
         q[:, 2] = np.maximum(q[:, 2], MIN_SEMI_AXIS_PX)
         q[:, 3] = np.maximum(q[:, 3], 0.2)
-        rq, Wq = residual(lamp_model(q, ue, ve).reshape(k.size, -1), k)
+        rq, Wq = residual(lamp_model(q, ue, ve, smear[k]).reshape(k.size, -1), k)
         chi = (rq * rq * Wq).sum(axis=1) + prior_chi2(q, k)
         accepted = ~bad & (chi <= chi0 * (1 + 1e-12))
         step = np.where(accepted[:, None], q - pk, 0.0)
@@ -417,7 +497,7 @@ def _fit_from(win, org, use, cens, level, noise, start, prior, n_iter, tol_px) -
         conv[k] = ~bad & (geo < tol_px)
         if conv.all():
             break
-    m0, G = _model_and_jacobian(p, u_edges, v_edges)
+    m0, G = _exposure_smear(p, u_edges, v_edges, smear, jacobian=True)
     every = np.arange(n)
     r, W = residual(m0.reshape(n, -1), every)
     J = (G.transpose(0, 2, 1) * W[:, None, :]) @ G + prior_info
@@ -474,7 +554,7 @@ MIN_UNCLIPPED_PX = 8              # a clipped lamp needs this many unclipped lit
 
 
 def measured_noise(read_var: float, fits: list[LampFit], windows: np.ndarray,
-                   origins: np.ndarray, valid: np.ndarray) -> float:
+                   origins: np.ndarray, valid: np.ndarray, smear_per_skew: float = 0.0) -> float:
     """Shot-noise slope (variance per unit signal) from the residuals of fits made with
     variance read_var: least squares of (r^2 - read_var) = slope * s over the lamps' lit pixels
     (s = fitted signal above the background), clipped at 0. The photon-transfer curve measured
@@ -485,7 +565,7 @@ def measured_noise(read_var: float, fits: list[LampFit], windows: np.ndarray,
         p = np.array([[f.u, f.v, f.a_u, f.a_v / f.a_u, f.amplitude, f.background, f.skew]])
         u_e = origins[i:i + 1, 0:1] + np.arange(w + 1)[None, :]
         v_e = origins[i:i + 1, 1:2] + np.arange(h + 1)[None, :]
-        m = lamp_model(p, u_e, v_e)[0]
+        m = lamp_model(p, u_e, v_e, smear_per_skew)[0]
         s = (m - f.background)[valid[i]]
         r2 = (windows[i] - m)[valid[i]] ** 2
         lit = s > 0
@@ -495,14 +575,16 @@ def measured_noise(read_var: float, fits: list[LampFit], windows: np.ndarray,
 
 
 def fit_frame_lamps(img: np.ndarray, det, noise: PixelNoise | None, max_radius_px: float,
-                    censor: np.ndarray | None = None, radius_px: float | None = None) -> str:
+                    censor: np.ndarray | None = None, radius_px: float | None = None,
+                    smear_per_skew: float = 0.0) -> str:
     """Fit the detection's two lamps (det.left, det.right: estimate.detect.Blob) in place:
     each gets .fit (a converged LampFit) or keeps None; det.pixel_noise is set.
 
     img: (H, W) the frame (non-finite pixels already replaced); noise: declared PixelNoise, or
     None to measure it (read variance from the frame's background noise, shot slope from the
     lamps' residuals, measured_noise); censor: (H, W) bool of clipped pixels, left out of the
-    likelihood; radius_px: the lamps' expected radius (fit_lamps). Lamps larger than max_radius_px (half their box's larger side) are left to the
+    likelihood; radius_px: the lamps' expected radius (fit_lamps); smear_per_skew: the frame's
+    exposure / line time (fit_lamps). Lamps larger than max_radius_px (half their box's larger side) are left to the
     moments. Returns a note for the detection's reason ("" when there is nothing to say)."""
     lamps = [det.left, det.right]
     radius = [0.5 * max(b.bbox[2], b.bbox[3]) for b in lamps]
@@ -526,10 +608,10 @@ def fit_frame_lamps(img: np.ndarray, det, noise: PixelNoise | None, max_radius_p
         else:
             noise = PixelNoise(1.0, source="unit weights (no background noise measured)")
         fits = fit_lamps(wins, org, noise, valid=valid, radius_px=radius_px, censored=cens,
-                         censor_level=level)
+                         censor_level=level, smear_per_skew=smear_per_skew)
         if read_var > 0 and all(f.converged for f in fits):
             slope = measured_noise(read_var, fits, wins, org,
-                                   valid if cens is None else valid & ~cens)
+                                   valid if cens is None else valid & ~cens, smear_per_skew)
             if slope > 0:
                 noise = PixelNoise(read_var, slope, source="measured (background spread, "
                                                            "lamps' residuals)")
@@ -537,10 +619,10 @@ def fit_frame_lamps(img: np.ndarray, det, noise: PixelNoise | None, max_radius_p
                                    f.skew]
                                   for f in fits])
                 fits = fit_lamps(wins, org, noise, start=start, valid=valid, radius_px=radius_px,
-                                 censored=cens, censor_level=level)
+                                 censored=cens, censor_level=level, smear_per_skew=smear_per_skew)
     else:
         fits = fit_lamps(wins, org, noise, valid=valid, radius_px=radius_px, censored=cens,
-                         censor_level=level)
+                         censor_level=level, smear_per_skew=smear_per_skew)
     det.pixel_noise = noise
     notes = []
     for k, (side, b, f) in enumerate(zip(("left", "right"), lamps, fits)):
@@ -559,12 +641,12 @@ def fit_frame_lamps(img: np.ndarray, det, noise: PixelNoise | None, max_radius_p
 
 
 def fit_detections(images: list[np.ndarray], dets: list, noise: PixelNoise,
-                   radius_px: list[float | None]) -> None:
+                   radius_px: list[float | None], smear_per_skew: float = 0.0) -> None:
     """Fit the two lamps of many detections (e.g. noise draws of one frame) in one batch, in
     place (Blob.fit, Detection.pixel_noise): what fit_frame_lamps does for one frame with a
     declared noise model, with the per-call overhead shared. images: the frames (H, W); dets:
     their estimate.detect.Detection (usable, no clipped pixels); radius_px: expected lamp
-    radius per detection (None: unknown)."""
+    radius per detection (None: unknown); smear_per_skew: the frames' exposure / line time."""
     boxes = [[d.left.bbox, d.right.bbox] for d in dets]
     hh = max(b[3] for bb in boxes for b in bb) + 2 * FIT_MARGIN_PX
     ww = max(b[2] for bb in boxes for b in bb) + 2 * FIT_MARGIN_PX
@@ -573,7 +655,7 @@ def fit_detections(images: list[np.ndarray], dets: list, noise: PixelNoise,
     org = np.concatenate([c[1] for c in cut])
     valid = np.concatenate([c[2] for c in cut])
     rad = np.repeat([np.nan if r is None else r for r in radius_px], 2)
-    fits = fit_lamps(wins, org, noise, valid=valid, radius_px=rad)
+    fits = fit_lamps(wins, org, noise, valid=valid, radius_px=rad, smear_per_skew=smear_per_skew)
     for k, d in enumerate(dets):
         d.pixel_noise = noise
         for b, f in zip((d.left, d.right), fits[2 * k:2 * k + 2]):

@@ -21,7 +21,7 @@ import numpy as np
 from . import crb
 from .detect import detect_lamps
 from .evaluate import observe_frame
-from .lampfit import fit_detections
+from .lampfit import fit_detections, smear_per_skew_of
 from .track import continuous_track, paper_track
 
 
@@ -46,6 +46,7 @@ def noise_draws(frames, logs, lamps: dict, truth_mid_m: np.ndarray, add_noise, p
     ratio = float(lamps["diameter_m"]) / float(lamps["separation_m"])
     err = {"compensated": [], "continuous": []}
     bound = {"compensated": [], "continuous": []}
+    t_cap = []
     reasons: dict[str, int] = {}
     # Detection per draw; the lamp fits of one frame's draws in one batch (same fits as
     # detect_lamps makes with a declared noise model, the per-call overhead shared).
@@ -60,7 +61,8 @@ def noise_draws(frames, logs, lamps: dict, truth_mid_m: np.ndarray, add_noise, p
         row = [detect_lamps(im, lamp_size_ratio=ratio, fit_max_radius_px=0) for im in imgs]
         ok = [k for k, d in enumerate(row) if d.usable]
         fit_detections([imgs[k] for k in ok], [row[k] for k in ok], pixel_noise,
-                       [0.5 * ratio * abs(row[k].right.u - row[k].left.u) for k in ok])
+                       [0.5 * ratio * abs(row[k].right.u - row[k].left.u) for k in ok],
+                       smear_per_skew_of(meta))
         for d in row:
             _shift(d, x0, y0)
             if d.usable:
@@ -79,6 +81,7 @@ def noise_draws(frames, logs, lamps: dict, truth_mid_m: np.ndarray, add_noise, p
         paper = paper_track(obs, window=window)
         ct = continuous_track(obs)
         comp = np.array([p["comp"] for p in paper])
+        t_cap.append([o.t_capture_s.mean() for o in obs])
         err["compensated"].append(comp - truth_mid_m)
         err["continuous"].append(ct["mid"] - truth_mid_m)
         bound["compensated"].append(np.array([
@@ -92,6 +95,12 @@ def noise_draws(frames, logs, lamps: dict, truth_mid_m: np.ndarray, add_noise, p
     for m in err:
         e = np.array(err[m])
         out[m] = {"error": e, "bound_cov": np.mean(bound[m], axis=0) if bound[m] else None}
+    if bound["compensated"]:
+        # What the paper's method attains when every frame is efficient (its speed's error
+        # through the capture-to-frame shift): crb.compensated_cov.
+        out["compensated"]["paper_cov"] = crb.compensated_cov(
+            out["compensated"]["bound_cov"], np.array([m.t_frame_s for m, _ in frames]),
+            np.mean(t_cap, axis=0), window)
     return out
 
 
@@ -137,6 +146,9 @@ def check(result: dict) -> dict:
         out[m] = {"spread_over_bound": spread / lim, "spread_m": spread, "bound_m": lim,
                   "bias_over_sigma": e.mean(axis=0) / sd, "bias_m": e.mean(axis=0),
                   "bias_se_over_sigma": 1.0 / math.sqrt(n), "n": n}
+        if "paper_cov" in result[m]:
+            out[m]["spread_over_paper_cov"] = spread / np.sqrt(
+                np.trace(result[m]["paper_cov"], axis1=1, axis2=2))
     return out
 
 

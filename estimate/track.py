@@ -80,17 +80,24 @@ def local_velocity(t_s: np.ndarray, x_m: np.ndarray, window: int = 7) -> np.ndar
     of one sample (no speed can be measured).
     """
     t = np.asarray(t_s, dtype=np.float64)
-    x = np.asarray(x_m, dtype=np.float64)
+    if t.size < 2:
+        return np.full(t.size, np.nan)
+    return local_velocity_weights(t, window) @ np.asarray(x_m, dtype=np.float64)
+
+
+def local_velocity_weights(t_s: np.ndarray, window: int = 7) -> np.ndarray:
+    """(n, n) weights W of local_velocity: the speed at sample k is sum_j W[k, j] x_j (the
+    least-squares slope over the window of k, shifted, not shrunk, near the track's ends:
+    W[k, j] = (t_j - mean t) / sum (t - mean t)^2 inside it, 0 outside). n >= 2."""
+    t = np.asarray(t_s, dtype=np.float64)
     n = t.size
-    if n < 2:
-        return np.full(n, np.nan)
     w = min(window, n)
-    out = np.empty(n)
+    out = np.zeros((n, n))
     for k in range(n):
         lo = min(max(0, k - w // 2), n - w)
-        tt, xx = t[lo:lo + w], x[lo:lo + w]
-        tm = tt.mean()
-        out[k] = ((tt - tm) * (xx - xx.mean())).sum() / ((tt - tm) ** 2).sum()
+        tt = t[lo:lo + w]
+        d = tt - tt.mean()
+        out[k, lo:lo + w] = d / (d * d).sum()
     return out
 
 
