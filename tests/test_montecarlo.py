@@ -66,12 +66,14 @@ def test_continuous_time_is_unbiased_in_range_and_lateral(results, track):
 
 
 @pytest.mark.parametrize("track", list(TRACKS))
-def test_compensated_is_never_far_from_the_per_frame_bound(results, track):
-    """The paper's compensated estimator against the per-frame bound (its two centroids): its
-    target-speed filter adds the speed estimate's error (a 3-frame slope here), so it sits
-    above the bound at the track's ends; it is never far below it, and no frame is off by
-    more than a few bounds."""
+def test_compensated_spread_is_the_papers_closed_form(results, track):
+    """The paper's compensated estimator is not held to the per-frame bound (v_rel known): its
+    target speed, a 3-frame slope here, adds the speed's error through the capture-to-frame
+    shift (crb.compensated_cov: 2.1x, 1.6x, 0.9x the bound for equal frames). Its spread is
+    that closed form's within 15 % plus two Monte Carlo standard errors, at every frame, and its
+    range and lateral bias within 0.6 sigma."""
     c = results[track]["compensated"]
-    assert np.all(c["spread_over_bound"] >= 0.6) and np.all(c["spread_over_bound"] <= 2.5), \
-        c["spread_over_bound"]
+    lim = 0.15 + 2.0 / np.sqrt(2 * c["n"])
+    assert np.all(np.abs(c["spread_over_paper_cov"] - 1.0) <= lim), \
+        (c["spread_over_paper_cov"], c["spread_over_bound"])
     assert np.all(np.abs(c["bias_over_sigma"][:, :2]) <= 0.6), c["bias_over_sigma"]
