@@ -15,9 +15,8 @@ E the ellipse of centre (u0, v0) and semi-axes (a_u, a_v), px, aligned with the 
 a round lamp seen head-on is a disk; the rolling shutter stretches a lamp moving in v (or
 growing) along v, and the fit takes that stretch as a free a_v. |E n box| is the exact area
 (ellipse_box_area, closed form). The rows' skew of a lamp moving in u during the readout (u
-of the chords' centres = u0 + skew (v - v0)) is a seventh parameter (_sheared_rows: each row
-exactly shifted, first order inside the row; a loose prior holds it near 0 on lamps of 2-3
-rows), and the same motion smears the lamp along u over the exposure (_exposure_smear, tied to
+of the chords' centres = u0 + skew (v - v0)) is a seventh parameter (_rolling_rows: each pixel row, read at one
+instant, exactly shifted; a loose prior holds it near 0 on lamps of 2-3 rows), and the same motion smears the lamp along u over the exposure (_exposure_smear, tied to
 the skew by the frame's exposure / line time). No PSF:
 the renders use a box pixel filter (optical blur is an effect of its own).
 
@@ -148,29 +147,23 @@ def ellipse_box_area(u0, v0, a_u, a_v, u_edges: np.ndarray, v_edges: np.ndarray)
     return box * (np.asarray(a_u) * np.asarray(a_v))[:, None, None]
 
 
-def _sheared_rows(p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray, jacobian: bool):
-    """Area (n, h, w) of the sheared ellipse of each lamp inside each pixel box, and with
-    jacobian its derivatives in p (n, h*w, N_PARAMS) for L = 1, B = 0 (else None).
+def _rolling_rows(p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray, jacobian: bool):
+    """Area (n, h, w) of each lamp's ellipse inside each pixel box under the rolling shutter,
+    and with jacobian its derivatives in p (n, h*w, N_PARAMS) for L = 1, B = 0 (else None).
 
-    The shear: the chord at height v is centred at u0 + skew (v - v0) (the rolling shutter reads
-    row v later by (v - v0) line times, while the lamp moves in u). Each pixel row i takes the
-    unsheared ellipse shifted by skew (vbar_i - v0), vbar_i its centre height (exact, as
-    ellipse_box_area), plus the shear about vbar_i inside the row to first order (|v - vbar_i|
-    <= 1/2, so the residual is ~ (skew / 2)^2 of the area's curvature): exact enough for any
-    lamp size, where a shear about v0 to first order leaves 0.06 of a pixel's area on a 6 px
-    lamp at 0.08 px/row. The first-order term: shearing by u -> u + skew (v - vbar) changes a
-    box's area by -skew [T(u_{j+1}) - T(u_j)], T(u) the first moment (v - vbar) of the chord
-    at column edge u within the row.
+    A pixel row is exposed at one instant for all its height, so a lamp moving in u while the
+    rows are read is a staircase, not a shear: row i shows the ellipse shifted in u by skew
+    (vbar_i - v0), vbar_i the row's centre height (skew: px of u per row), exactly
+    (ellipse_box_area's closed form per row). A shear about v0 taken to first order instead
+    misses 0.06 of a pixel's area on a 6 px lamp at 0.08 px/row.
 
-    With X = (u - u0 - shift_i) / a_u, Y = (v - v0) / (rho a_u) at the box corners, area =
-    rho a_u^2 sum_corners +-A(X, Y), dA/dX = sgn(Y) min(|Y|, sqrt(1 - X^2)) for |X| < 1 (0
-    beyond), dA/dY likewise; the chain rule gives the columns (the first-order term enters the
-    skew column only: its effect on the others changes the convergence, not the fixed point)."""
+    With X = (u - u0 - skew (vbar_i - v0)) / a_u, Y = (v - v0) / (rho a_u) at the box corners,
+    area = rho a_u^2 sum_corners +-A(X, Y), dA/dX = sgn(Y) min(|Y|, sqrt(1 - X^2)) for |X| < 1
+    (0 beyond), dA/dY likewise; the chain rule gives the columns."""
     n = p.shape[0]
     u0, v0, au, rho, skew = p[:, 0], p[:, 1], p[:, 2], p[:, 3], p[:, 6]
     av = au * rho
-    vbar = 0.5 * (v_edges[:, 1:] + v_edges[:, :-1])                               # (n, h)
-    dv = vbar - v0[:, None]
+    dv = 0.5 * (v_edges[:, 1:] + v_edges[:, :-1]) - v0[:, None]                   # (n, h)
     X = (u_edges[:, None, :] - (u0[:, None] + skew[:, None] * dv)[:, :, None]) \
         / au[:, None, None]                                                       # (n, h, w+1)
     Yt = ((v_edges[:, :-1] - v0[:, None]) / av[:, None])[:, :, None]            # (n, h, 1)
@@ -181,28 +174,18 @@ def _sheared_rows(p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray, jacob
         Fb, Ft = F(Yb), F(Yt)
         return (Fb[..., 1:] - Fb[..., :-1]) - (Ft[..., 1:] - Ft[..., :-1])
 
-    k = (au * av)[:, None, None]
-    area = k * D(lambda Y: _quadrant_area(X, Y))
-    # First-order shear inside each row, about vbar: the chord's v-range at each column edge.
-    half = np.sqrt(np.clip(1.0 - X * X, 0.0, None)) * av[:, None, None]         # (n, h, w+1)
-    c, m = v0[:, None, None], vbar[:, :, None]
-    lo = np.maximum(v_edges[:, :-1, None], c - half)
-    hi = np.minimum(v_edges[:, 1:, None], c + half)
-    T = np.where(hi > lo, 0.5 * ((hi - m) ** 2 - (lo - m) ** 2), 0.0)
-    shear = -(T[..., 1:] - T[..., :-1])
-    area = area + skew[:, None, None] * shear
+    area = (au * av)[:, None, None] * D(lambda Y: _quadrant_area(X, Y))
     if not jacobian:
         return area, None
     sx = np.sqrt(np.clip(1.0 - X * X, 0.0, None))
     AX = lambda Y: np.sign(Y) * np.minimum(np.abs(Y), sx)                       # noqa: E731
     AY = lambda Y: np.sign(X) * np.minimum(np.abs(X), np.sqrt(np.clip(1.0 - Y * Y, 0.0, None)))  # noqa: E731
     dX = D(AX)
-    dY = D(AY)
     d_u0 = -av[:, None, None] * dX
-    d_v0 = skew[:, None, None] * av[:, None, None] * dX - au[:, None, None] * dY
+    d_v0 = skew[:, None, None] * av[:, None, None] * dX - au[:, None, None] * D(AY)
     d_au = av[:, None, None] * D(lambda Y: 2.0 * _quadrant_area(X, Y) - X * AX(Y) - Y * AY(Y))
     d_rho = (au * au)[:, None, None] * D(lambda Y: _quadrant_area(X, Y) - Y * AY(Y))
-    d_skew = -av[:, None, None] * dv[:, :, None] * dX + shear
+    d_skew = d_u0 * dv[:, :, None]
     zero = np.zeros_like(area)
     G = np.stack([d_u0, d_v0, d_au, d_rho, zero, zero, d_skew], axis=-1)
     return area, G.reshape(n, -1, N_PARAMS)
@@ -217,8 +200,8 @@ def lamp_model(p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray,
 
 def _model_and_jacobian(p: np.ndarray, u_edges, v_edges, jacobian: bool = True):
     """Model (n, h, w) of the lamps at one instant and its derivatives in p (n, h*w,
-    N_PARAMS) (None without jacobian), analytic (_sheared_rows)."""
-    area, G = _sheared_rows(p, u_edges, v_edges, jacobian)
+    N_PARAMS) (None without jacobian), analytic (_rolling_rows)."""
+    area, G = _rolling_rows(p, u_edges, v_edges, jacobian)
     L = p[:, 4, None, None]
     model = p[:, 5, None, None] + L * area
     if G is None:
@@ -235,8 +218,9 @@ def _model_and_jacobian(p: np.ndarray, u_edges, v_edges, jacobian: bool = True):
 # exposure / line_time, so the smear costs no parameter (smear_per_skew = exposure / line
 # time, from the frame header; 0 for a global shutter or unknown timing). The image is the
 # instantaneous one averaged over the shift t in [-s/2, s/2] (centre = the mid-exposure
-# position), by Gauss-Legendre quadrature; a lamp whose smear is below SMEAR_MIN_PX keeps the
-# instantaneous image (the smear changes its pixels by ~ s^2 / 24 of the area's curvature).
+# position), by Gauss-Legendre quadrature. fit_lamps models it for lamps whose sharp fit's
+# skew implies SMEAR_MIN_PX or more (below, the smear changes the pixels by ~ s^2 / 24 of the
+# area's curvature, and four model evaluations per step would be wasted).
 SMEAR_NODES = 4
 SMEAR_MIN_PX = 0.1
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(SMEAR_NODES)
@@ -259,7 +243,7 @@ def _exposure_smear(p: np.ndarray, u_edges, v_edges, smear_per_skew, jacobian: b
     c = np.broadcast_to(np.asarray(smear_per_skew, dtype=np.float64), (n,))
     sharp = lambda q, ue, ve: _model_and_jacobian(q, ue, ve, jacobian)             # noqa: E731
     model, G = sharp(p, u_edges, v_edges)
-    k = np.flatnonzero(np.abs(c * p[:, 6]) >= SMEAR_MIN_PX)
+    k = np.flatnonzero(c != 0)
     if k.size == 0:
         return model, G
     pk, ck = p[k], c[k]
@@ -296,13 +280,14 @@ class LampFit:
     a_v: float
     amplitude: float
     background: float
-    skew: float                   # px of u per px of v (rolling shutter's shear)
+    skew: float                   # px of u per row (rolling shutter's staircase)
     cov: np.ndarray               # (6, 6)
     chi2: float                   # sum of squared normalised residuals over the used pixels
     n_pixels: int                 # pixels in the likelihood (censored ones left out)
     n_censored: int               # pixels at or above the white level, left out
     converged: bool
     iterations: int
+    smear_per_skew: float = 0.0   # exposure / line time the model used (0: no smear modelled)
 
     @property
     def var_u(self) -> float:
@@ -387,7 +372,33 @@ def fit_lamps(windows: np.ndarray, origins: np.ndarray, noise: PixelNoise,
     known = np.isfinite(rad) & (rad > 0)
     prior = np.where(known[:, None], np.stack([rad, RADIUS_PRIOR_REL * rad], 1),
                      np.stack([start[:, 2], RADIUS_PRIOR_LOOSE * start[:, 2]], 1))
+    fits = _fit_sharp(win, org, use, cens, cl, noise, start, prior, n_iter, tol_px)
+    # Lamps whose skew implies a smear of SMEAR_MIN_PX or more: fitted again, from the sharp
+    # fit, with the smear on throughout (a model switched on and off by the skew inside one fit
+    # would be discontinuous there, and the fit could hop across the switch).
     smear = np.broadcast_to(np.asarray(smear_per_skew, dtype=np.float64), (n,))
+    redo = np.array([i for i, f in enumerate(fits)
+                     if f.converged and smear[i] > 0 and abs(smear[i] * f.skew) >= SMEAR_MIN_PX],
+                    dtype=int)
+    if redo.size:
+        again = _fit_from(win[redo], org[redo], use[redo], cens[redo], cl[redo], noise,
+                          np.array([_params(fits[i]) for i in redo]), prior[redo], n_iter,
+                          tol_px, smear[redo])
+        for i, f in zip(redo, again):
+            if f.converged:
+                fits[i] = f
+    return fits
+
+
+def _params(f: LampFit) -> np.ndarray:
+    """A fit's parameter vector (N_PARAMS,), in lamp_model's order."""
+    return np.array([f.u, f.v, f.a_u, f.a_v / f.a_u, f.amplitude, f.background, f.skew])
+
+
+def _fit_sharp(win, org, use, cens, cl, noise, start, prior, n_iter, tol_px) -> list[LampFit]:
+    """fit_lamps without the exposure smear: small lamps from several starts, the best kept."""
+    n = win.shape[0]
+    smear = np.zeros(n)
     small = np.flatnonzero(start[:, 2] < SMALL_LAMP_PX)
     if small.size == 0:
         return _fit_from(win, org, use, cens, cl, noise, start, prior, n_iter, tol_px, smear)
@@ -515,7 +526,8 @@ def _fit_from(win, org, use, cens, level, noise, start, prior, n_iter, tol_px,
                            a_v=float(p[i, 2] * p[i, 3]), amplitude=float(p[i, 4]),
                            background=float(p[i, 5]), skew=float(p[i, 6]), cov=cov,
                            chi2=float((r[i] ** 2 * W[i]).sum() + pchi[i]), n_pixels=int(wmask[i].sum()),
-                           n_censored=int(n_cens[i]), converged=ok, iterations=it))
+                           n_censored=int(n_cens[i]), converged=ok, iterations=it,
+                           smear_per_skew=float(smear[i])))
     return out
 
 
@@ -554,7 +566,7 @@ MIN_UNCLIPPED_PX = 8              # a clipped lamp needs this many unclipped lit
 
 
 def measured_noise(read_var: float, fits: list[LampFit], windows: np.ndarray,
-                   origins: np.ndarray, valid: np.ndarray, smear_per_skew: float = 0.0) -> float:
+                   origins: np.ndarray, valid: np.ndarray) -> float:
     """Shot-noise slope (variance per unit signal) from the residuals of fits made with
     variance read_var: least squares of (r^2 - read_var) = slope * s over the lamps' lit pixels
     (s = fitted signal above the background), clipped at 0. The photon-transfer curve measured
@@ -562,10 +574,10 @@ def measured_noise(read_var: float, fits: list[LampFit], windows: np.ndarray,
     n, h, w = windows.shape
     num = den = 0.0
     for i, f in enumerate(fits):
-        p = np.array([[f.u, f.v, f.a_u, f.a_v / f.a_u, f.amplitude, f.background, f.skew]])
+        p = _params(f)[None]
         u_e = origins[i:i + 1, 0:1] + np.arange(w + 1)[None, :]
         v_e = origins[i:i + 1, 1:2] + np.arange(h + 1)[None, :]
-        m = lamp_model(p, u_e, v_e, smear_per_skew)[0]
+        m = lamp_model(p, u_e, v_e, f.smear_per_skew)[0]
         s = (m - f.background)[valid[i]]
         r2 = (windows[i] - m)[valid[i]] ** 2
         lit = s > 0
@@ -611,13 +623,11 @@ def fit_frame_lamps(img: np.ndarray, det, noise: PixelNoise | None, max_radius_p
                          censor_level=level, smear_per_skew=smear_per_skew)
         if read_var > 0 and all(f.converged for f in fits):
             slope = measured_noise(read_var, fits, wins, org,
-                                   valid if cens is None else valid & ~cens, smear_per_skew)
+                                   valid if cens is None else valid & ~cens)
             if slope > 0:
                 noise = PixelNoise(read_var, slope, source="measured (background spread, "
                                                            "lamps' residuals)")
-                start = np.array([[f.u, f.v, f.a_u, f.a_v / f.a_u, f.amplitude, f.background,
-                                   f.skew]
-                                  for f in fits])
+                start = np.array([_params(f) for f in fits])
                 fits = fit_lamps(wins, org, noise, start=start, valid=valid, radius_px=radius_px,
                                  censored=cens, censor_level=level, smear_per_skew=smear_per_skew)
     else:

@@ -64,28 +64,29 @@ def test_noise_free_centres_have_no_pixelisation_bias(radius):
 
 def moving_lamp_image(u0, v0, a, skew, smear, h, w, n_rows=300, n_time=24):
     """Independent of lampfit: a round lamp of radius a read by a rolling shutter while it moves
-    in u. Each pixel row is sampled on n_rows sub-rows; at sub-row v the chord, half-width
-    a sqrt(1 - ((v - v0) / a)^2), is centred at u0 + skew (v - v0) + smear t for n_time instants
-    t evenly over the exposure [-1/2, 1/2] (midpoint rule), and clipped to each pixel column
-    exactly. (h, w) pixel areas covered (time-averaged), px^2."""
+    in u. Pixel row i is read at one instant (rows later by one line time each): its chords sit
+    at u0 + skew (i + 1/2 - v0) + smear t, for n_time instants t evenly over the exposure
+    [-1/2, 1/2] (midpoint rule); the row is sampled on n_rows sub-rows, the chord at sub-row v of
+    half-width a sqrt(1 - ((v - v0) / a)^2), clipped to each pixel column exactly. (h, w) pixel
+    areas covered (time-averaged), px^2."""
     img = np.zeros((h, w))
     t = (np.arange(n_time) + 0.5) / n_time - 0.5
     cols = np.arange(w)[:, None, None]
     for i in range(h):
         v = i + (np.arange(n_rows) + 0.5) / n_rows
         half = a * np.sqrt(np.clip(1.0 - ((v - v0) / a) ** 2, 0.0, None))[:, None]
-        c = u0 + skew * (v - v0)[:, None] + smear * t[None, :]                # (n_rows, n_time)
+        c = np.broadcast_to(u0 + skew * (i + 0.5 - v0) + smear * t, (n_rows, n_time))
         lo, hi = np.maximum(cols, c - half), np.minimum(cols + 1.0, c + half)
         img[i] = np.clip(hi - lo, 0.0, None).mean(axis=(1, 2))
     return img
 
 
-@pytest.mark.parametrize("radius,skew", [(2.5, 0.06), (5.7, 0.12)])
+@pytest.mark.parametrize("radius,skew", [(2.5, 0.06), (5.3, 0.1)])
 def test_rolling_shutter_shear_and_exposure_smear_of_a_moving_lamp(radius, skew):
-    """A lamp moving in u (a side-lane lamp at 12 m on a 1200 x 800 camera: 5.7 px, 0.12 px per
-    row; exposure 8 line times, so it smears ~1 px): the noise-free fit's centre within 0.002
-    px and its skew within 0.003 px/row, its model within 0.002 of a pixel's area; without the
-    smear (smear_per_skew 0) the model misses by many times that."""
+    """A lamp moving in u (a side-lane lamp at 11 m on a 1200 x 800 camera: 5.3 px, 0.1 px per
+    row; exposure 8 line times, so it smears ~1 px): the noise-free fit's centre and skew within
+    0.0005 (px, px/row; measured 2026-12-16: < 0.00006), its model within 0.001 of a pixel's
+    area; without the smear (smear_per_skew 0) the model misses by many times that."""
     h = w = int(2 * radius) + 8
     u0, v0 = w / 2 + 0.37, h / 2 + 0.21
     img = moving_lamp_image(u0, v0, radius, skew, 8.0 * skew, h, w)
@@ -93,12 +94,12 @@ def test_rolling_shutter_shear_and_exposure_smear_of_a_moving_lamp(radius, skew)
     fit = fit_lamps(img[None], np.zeros((1, 2)), PixelNoise(read_var=1e-4), smear_per_skew=8.0,
                     **kw)[0]
     assert fit.converged
-    assert abs(fit.u - u0) <= 0.002 and abs(fit.v - v0) <= 0.002, (fit.u - u0, fit.v - v0)
-    assert fit.skew == pytest.approx(skew, abs=0.003)
+    assert abs(fit.u - u0) <= 5e-4 and abs(fit.v - v0) <= 5e-4, (fit.u - u0, fit.v - v0)
+    assert fit.skew == pytest.approx(skew, abs=5e-4)
     rms = np.sqrt(fit.chi2 * 1e-4 / fit.n_pixels)          # residual rms, px^2 per pixel
     sharp = fit_lamps(img[None], np.zeros((1, 2)), PixelNoise(read_var=1e-4), **kw)[0]
     rms_sharp = np.sqrt(sharp.chi2 * 1e-4 / sharp.n_pixels)
-    assert rms <= 0.002 and rms_sharp >= 4 * rms, (rms, rms_sharp)
+    assert rms <= 0.001 and rms_sharp >= 4 * rms, (rms, rms_sharp)
 
 
 @pytest.mark.parametrize("radius,electrons", [(0.8, 20000.0), (1.46, 3000.0), (4.0, 800.0)])
