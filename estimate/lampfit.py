@@ -14,10 +14,11 @@ Image frame (scenes.coordinates): pixel (row i, column j) is the box [j, j+1] x 
 E the ellipse of centre (u0, v0) and semi-axes (a_u, a_v), px, aligned with the image axes:
 a round lamp seen head-on is a disk; the rolling shutter stretches a lamp moving in v (or
 growing) along v, and the fit takes that stretch as a free a_v. |E n box| is the exact area
-(ellipse_box_area, closed form). The rows' skew of a lamp moving in u during the readout (u
-of the chords' centres = u0 + skew (v - v0)) is a seventh parameter (_rolling_rows: each pixel row, read at one
-instant, exactly shifted; a loose prior holds it near 0 on lamps of 2-3 rows), and the same motion smears the lamp along u over the exposure (_exposure_smear, tied to
-the skew by the frame's exposure / line time). No PSF:
+(ellipse_box_area, closed form). The skew of a lamp moving in u during the readout is a
+seventh parameter: a pixel row is read at one instant, so row i shows the ellipse shifted by
+skew (v_i - v0), px (_rolling_rows, exact per row; a loose prior holds it near 0 on lamps of
+2-3 rows); the same motion smears the lamp along u over the exposure (_exposure_smear, tied
+to the skew by the frame's exposure / line time). No PSF:
 the renders use a box pixel filter (optical blur is an effect of its own).
 
 Noise: a pixel of mean m (the frame's units, radiance) has variance
@@ -40,7 +41,7 @@ import numpy as np
 
 # Parameters of one lamp, in this order: u0, v0 (px), a_u (px), aspect = a_v / a_u, L (signal
 # per unit covered area), B (background), skew (px of u per px of v: the rolling shutter's
-# shear of a lamp moving in u while its rows are read).
+# staircase of a lamp moving in u while its rows are read).
 N_PARAMS = 7
 SKEW_PRIOR_SD = 0.1               # px/row: a loose prior (a lamp of 2-3 rows shows little skew)
 MIN_SEMI_AXIS_PX = 0.25
@@ -238,7 +239,8 @@ def smear_per_skew_of(meta) -> float:
 def _exposure_smear(p: np.ndarray, u_edges, v_edges, smear_per_skew, jacobian: bool):
     """(model (n, h, w), Jacobian (n, h*w, N_PARAMS) or None) of lamps smeared along u by
     s = smear_per_skew * skew px over the exposure (see above). d/d(skew) takes the smear's
-    dependence on the skew too: d m / d skew = <shear> + smear_per_skew <xi d m / d u0>."""
+    dependence on the skew too: d m / d skew = <d m_i / d skew> + smear_per_skew <xi d m / d u0>
+(<.> the average over the quadrature's nodes xi)."""
     n = p.shape[0]
     c = np.broadcast_to(np.asarray(smear_per_skew, dtype=np.float64), (n,))
     sharp = lambda q, ue, ve: _model_and_jacobian(q, ue, ve, jacobian)             # noqa: E731
