@@ -16,6 +16,7 @@ against over-fitting; parameter errors from the Jacobian, (J^T J)^-1 scaled by c
 from __future__ import annotations
 
 import copy
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -148,6 +149,13 @@ class FitResult:
                                                           + self.k * np.log(self.n)
                                                           + 2.0 * np.log(self.trials))
 
+    def rescored(self) -> "FitResult":
+        """p_F for the current chi^2 values (the chi^2 test of dchi2, scaled by chi^2/dof when
+        above 1, look-elsewhere trials counted)."""
+        s2 = max(self.chi2_1 / max(self.n - self.k, 1), 1.0)
+        self.p_F = min(1.0, self.trials * chi2_sf(max(self.dchi2, 0.0) / s2, max(self.k, 1)))
+        return self
+
     def row(self) -> dict:
         return {"effect": self.name, "values": self.values, "errors": self.errors,
                 "corr": self.corr, "chi2_before": self.chi2_0, "chi2_after": self.chi2_1,
@@ -224,15 +232,8 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
     chi2_1 = 2 * best.cost
     n, k = len(best.fun), len(names)
     J = best.jac
-    s2 = max(chi2_1 / max(n - k, 1), 1.0)
     flags = []
-    try:
-        cov = np.linalg.pinv(J.T @ J) * s2
-        err = np.sqrt(np.maximum(np.diag(cov), 0))
-        d = np.where(err > 0, err, 1.0)
-        corr = cov / np.outer(d, d)
-    except np.linalg.LinAlgError:
-        err, corr = np.full(k, np.inf), np.eye(k)
+    err, corr = _covariance(J, chi2_1, k)
     if proto.fit_choices:
         err = np.zeros(k)       # chosen among values, not estimated: no standard error
         if np.ptp(choice_chi2) < 1.0:   # the choices fit alike: the data cannot tell
@@ -250,8 +251,7 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
                    corr=np.round(corr, 3).tolist(), chi2_0=chi2_0, chi2_1=chi2_1, n=n, k=k, flags=flags)
     if search:
         fr.trials = proto.search_trials
-    fr.p_F = min(1.0, fr.trials * chi2_sf(max(fr.dchi2, 0.0) / s2, k))
-    return fr
+    return fr.rescored()
 
 
 def _held_result(prob: Problem, name: str, base, hold: dict) -> FitResult:
@@ -270,18 +270,83 @@ def full_effect(fr: FitResult):
     return make_effect(fr.name, vals)
 
 
-def refit_jointly(prob: Problem, base, fits: list, rounds: int = 2, progress=None) -> list:
-    """Refit each of `fits` with the others at their current values (block coordinate descent,
-    `rounds` times), each from where it is; held values stay. Returns the refitted list."""
-    eff = {fr.name: fr for fr in fits}
-    for _ in range(rounds):
-        for nm in list(eff):
-            others = [full_effect(f) for k, f in eff.items() if k != nm]
-            cur = eff[nm]
-            eff[nm] = fit_effect(prob, nm, list(base) + others, hold=cur.held,
-                                 start={**load_library()[nm]().null(), **cur.values})
-            _step(progress)
-    return list(eff.values())
+def _covariance(J, chi2: float, k: int):
+    """Parameter covariance (J^T J)^-1 scaled by chi^2/dof (at least 1), its standard errors and
+    correlation matrix."""
+    s2 = max(chi2 / max(J.shape[0] - k, 1), 1.0)
+    try:
+        cov = np.linalg.pinv(J.T @ J) * s2
+        err = np.sqrt(np.maximum(np.diag(cov), 0))
+        d = np.where(err > 0, err, 1.0)
+        return err, cov / np.outer(d, d)
+    except np.linalg.LinAlgError:
+        return np.full(k, np.inf), np.eye(k)
+
+
+def refit_jointly(prob: Problem, base, fits: list, progress=None) -> list:
+    """One least-squares fit of the fitted parameters of all `fits` together, from where they
+    are (given values and discrete choices stay). Correlated effects (a braking target and a
+    late clock both move the lamps along the road) reach their joint optimum at once, which
+    refitting them one at a time approaches only slowly. Returns new FitResults: values, errors
+    and correlations from the joint fit, chi2_1 the joint chi^2, chi2_0 the chi^2 without that
+    effect (the others at their joint values); correlations across effects are flagged."""
+    reg = load_library()
+    slots, lo, hi = [], [], []
+    for fr in fits:
+        cls = reg[fr.name]
+        names = tuple(n for n in fr.names if n not in (cls.fit_choices or {}))
+        slots.append(names)
+        lo += [next(p.lo for p in cls.params if p.name == n) for n in names]
+        hi += [next(p.hi for p in cls.params if p.name == n) for n in names]
+    lo, hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
+    if not lo.size:
+        return list(fits)
+    x0 = np.clip([fr.values[n] for fr, names in zip(fits, slots) for n in names], lo, hi)
+
+    def effects_at(x, skip=None):
+        out, i = [], 0
+        for j, (fr, names) in enumerate(zip(fits, slots)):
+            vals = {**reg[fr.name]().null(), **fr.held, **fr.values, **dict(zip(names, x[i:i + len(names)]))}
+            i += len(names)
+            if j != skip:
+                out.append(make_effect(fr.name, vals))
+        return out
+
+    sol = least_squares(lambda x: prob.evaluate(list(base) + effects_at(x))["r"], x0, lo, hi,
+                        (hi - lo) / 1000.0)
+    _step(progress)
+    chi2, n, k = 2 * sol.cost, len(sol.fun), len(x0)
+    err, corr = _covariance(sol.jac, chi2, k)
+    label = [f"{fr.name}.{nm}" for fr, names in zip(fits, slots) for nm in names]
+    out, i = [], 0
+    for j, (fr, names) in enumerate(zip(fits, slots)):
+        sl = slice(i, i + len(names))
+        i += len(names)
+        flags = [f for f in fr.flags if not f.startswith(("undetermined", "correlated"))]
+        for a in range(sl.start, sl.stop):
+            if not np.isfinite(err[a]) or err[a] > 0.25 * (hi[a] - lo[a]) or not np.any(sol.jac[:, a]):
+                flags.append(f"undetermined: {label[a].split('.', 1)[1]}")
+            flags += [f"correlated: {label[a]} ~ {label[b]} (r = {corr[a, b]:+.2f})"
+                      for b in range(k) if b != a and abs(corr[a, b]) > 0.9 and (b >= sl.stop or b > a)]
+        values = {**fr.values, **{nm: float(v) for nm, v in zip(names, sol.x[sl])}}
+        errors = {**fr.errors, **{nm: float(e) for nm, e in zip(names, err[sl])}}
+        chi2_0 = prob.evaluate(list(base) + effects_at(sol.x, skip=j))["chi2"]
+        out.append(dataclasses.replace(fr, values=values, errors=errors,
+                                       corr=np.round(corr[sl, sl], 3).tolist(), chi2_0=chi2_0,
+                                       chi2_1=chi2, n=n, flags=flags).rescored())
+    return out
+
+
+def fit_candidate(prob: Problem, name: str, base, along=()) -> FitResult:
+    """`name` fitted on base + the chosen effects `along` (FitResults) at their values, then
+    refitted jointly with them: the chi^2 it removes when the chosen effects may move too
+    (a conditional fit alone undersells an effect correlated with one already chosen).
+    chi2_0: the model so far, base + along."""
+    fr = fit_effect(prob, name, list(base) + [full_effect(f) for f in along])
+    if not along:
+        return fr
+    joint = refit_jointly(prob, base, list(along) + [fr])[-1]
+    return dataclasses.replace(joint, chi2_0=fr.chi2_0).rescored()
 
 
 def _step(bar) -> None:
@@ -325,21 +390,22 @@ def candidates(model_names) -> list[str]:
 
 
 def rank(prob: Problem, base, n_null: int = 4, seed: int = 0, names=None, progress=None,
-         label: str = "ranking", workers: int | None = None) -> list[FitResult]:
-    """Fit every candidate effect alone on top of `base`; calibrate with noise-only runs (all
+         label: str = "ranking", workers: int | None = None, along=()) -> list[FitResult]:
+    """Fit every candidate effect on top of `base` and the chosen effects `along` (FitResults,
+    refitted jointly with each candidate: fit_candidate); calibrate with noise-only runs (all
     these fits at once in `workers` processes, default diagnose.parallel.workers()).
     progress: a factory progress(label, total) of progress bars (open_bar)."""
-    names = names or candidates([e.name for e in base])
+    model = list(base) + [full_effect(f) for f in along]
+    names = names or candidates([e.name for e in model])
     bar = open_bar(progress, f"{label} {len(names)} effects", len(names) * (1 + n_null))
     rng = np.random.default_rng(seed)
-    sims = [simulate_null(prob, base, rng) for _ in range(n_null)]
-    tasks = [(prob, nm, base) for nm in names] + [(q, nm, base) for nm in names for q in sims]
-    fits = parallel.fork_map(fit_effect, tasks, parallel.workers() if workers is None else workers,
+    sims = [simulate_null(prob, model, rng) for _ in range(n_null)]
+    tasks = [(q, nm, base, tuple(along)) for q in [prob] + sims for nm in names]
+    fits = parallel.fork_map(fit_candidate, tasks, parallel.workers() if workers is None else workers,
                              bar.step)
     res = fits[:len(names)]
     for i, fr in enumerate(res):
-        nulls = fits[len(names) + i * n_null: len(names) + (i + 1) * n_null]
-        fr.null_dchi2 = [float(f0.dchi2) for f0 in nulls]
+        fr.null_dchi2 = [float(fits[(1 + s) * len(names) + i].dchi2) for s in range(n_null)]
         # Calibration factor: how much a pure-noise refit reduces chi^2 compared with chi^2_k.
         c = max(1.0, float(np.mean(fr.null_dchi2)) / fr.k) if fr.null_dchi2 else 1.0
         s2 = max(fr.chi2_1 / max(fr.n - fr.k, 1), 1.0)
@@ -411,21 +477,15 @@ def select(prob: Problem, base, max_effects: int = 3, n_null: int = 4, names=Non
         if not table or not worth_adding(table[0]):
             break
         best = table[0]
-        chosen.append(best)
-        cur = cur + [full_effect(best)]
+        # The chosen effects at their joint fit with this one (fit_candidate's own values).
+        chosen = refit_jointly(prob, base, chosen + [best]) if chosen else [best]
         steps.append(best.name)
         rest = [f.name for f in table[1:]]
-        table = rank(prob, cur, n_null=max(1, n_null // 2), names=rest, progress=progress,
-                     label=f"re-ranking after {best.name}:") if rest else []
+        table = rank(prob, base, n_null=max(1, n_null // 2), names=rest, progress=progress,
+                     label=f"re-ranking after {best.name}:", along=chosen) if rest else []
         if table and table[0].chi2_0 / max(table[0].n, 1) < CONSISTENT_CHI2_DOF:
             break   # what is left is at the declared noise level: nothing more to explain
-    # Joint refit of the chosen effects (one at a time, twice: block coordinate descent).
-    final = list(base)
-    if chosen:
-        bar = open_bar(progress, f"joint refit of {len(chosen)} effects", 2 * len(chosen))
-        chosen = refit_jointly(prob, base, chosen, progress=bar)
-        bar.finish()
-        final = list(base) + [full_effect(f) for f in chosen]
+    final = list(base) + [full_effect(f) for f in chosen]
     return {"ranking": first, "chosen": chosen, "final_effects": final}
 
 

@@ -89,13 +89,13 @@ def parse_adds(specs, model_names=()) -> list[tuple[str, dict]]:
 def add_ladder(prob, base, adds, progress=None):
     """The --add ladder: at each step the added effect is fitted on the model so far (base and
     the previous additions at their current values), then every addition is refitted jointly
-    (fit.refit_jointly, as the automatic selection does); given values stay as given.
+    (fit.refit_jointly: one least-squares fit of them all, as the automatic selection does);
+    given values stay as given.
     adds: parse_adds' list. Returns (the additions at each step, their final fits)."""
     from . import fit
     fits, rungs = [], []
     for k, (name, given) in enumerate(adds):
-        bar = fit.open_bar(progress, f"--add step {k + 1}/{len(adds)} ({name})",
-                           1 + (2 * (k + 1) if k else 0))
+        bar = fit.open_bar(progress, f"--add step {k + 1}/{len(adds)} ({name})", 2 if k else 1)
         fits.append(fit.fit_effect(prob, name, list(base) + [fit.full_effect(f) for f in fits],
                                    hold=given))
         bar.step()

@@ -16,7 +16,7 @@ if "V2V_CACHE_DIR" not in os.environ:
 # under 2 minutes on 2 cores); `make test` (CI) runs everything. Slow = renders datasets, runs
 # diagnose end to end, starts processes or clusters, or searches long with Hypothesis. Whole
 # modules, then single tests (name without parameters), by file.
-SLOW_MODULES = {"test_diagnose_hidden", "test_diagnose_structure", "test_diagnose_predict", "test_diagnose_braking", "test_dask",
+SLOW_MODULES = {"test_diagnose_hidden", "test_diagnose_mixed", "test_diagnose_structure", "test_diagnose_predict", "test_diagnose_braking", "test_dask",
                 "test_evaluate_rendered", "test_import", "test_resume",
                 "test_api_report", "test_montecarlo", "test_diagnose_no_reference"}
 SLOW_TESTS = {

@@ -10,6 +10,8 @@ Default magnitude: a night exposure of 10 ms where 1 ms is declared (auto-exposu
 """
 from __future__ import annotations
 
+import numpy as np
+
 from effects.base import Effect, Param, register
 
 
@@ -24,4 +26,6 @@ class MotionBlur(Effect):
         return plan.with_(exposure_s=max(1e-6, plan.exposure_s + self["extra_exposure_s"]))
 
     def model(self, fm) -> None:
-        fm.exposure_s = fm.exposure_s + self["extra_exposure_s"]
+        # As plan(): an exposure cannot be shorter than nothing (a fit would otherwise buy a
+        # free shift of the capture instant with a negative one).
+        fm.exposure_s = np.maximum(1e-6, fm.exposure_s + self["extra_exposure_s"])
