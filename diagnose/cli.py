@@ -50,10 +50,12 @@ def main(argv=None) -> int:
                     help="worst frames rendered at image level (>= 0, default 2)")
     a = ap.parse_args(argv)
     from effects.base import EffectError
+    from .parallel import WorkersError, workers
     from .pipeline import AddError, ModelError, load_model, parse_adds, run
-    try:    # bad --add values and models fail before any heavy import or work
+    try:    # bad --add values, models and worker counts fail before any heavy import or work
         parse_adds(a.add, [e.get("name") for e in load_model(a.model)["effects"]])
-    except (AddError, ModelError, EffectError) as e:
+        workers()
+    except (AddError, ModelError, EffectError, WorkersError) as e:
         print(f"v2v diagnose: error: {e}", file=sys.stderr)
         return 2
     from frames.errors import DatasetError

@@ -466,13 +466,13 @@ def worth_adding(fr: FitResult) -> bool:
 
 def select(prob: Problem, base, max_effects: int = 3, n_null: int = 4, names=None,
            progress=None) -> dict:
-    """Forward selection: add the best significant effect, re-rank the rest, until none is.
+    """Forward selection: add the best significant effect, refit the chosen ones jointly,
+    re-rank the rest jointly with them, until none is significant.
     names: the candidates (default: every fittable library effect not in base); progress: as
     for rank."""
     chosen, steps = [], []
     first = rank(prob, base, n_null=n_null, names=names, progress=progress)
     table = first
-    cur = list(base)
     for _ in range(max_effects):
         if not table or not worth_adding(table[0]):
             break

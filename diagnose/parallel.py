@@ -15,13 +15,17 @@ import os
 _TASKS: list = []
 
 
+class WorkersError(ValueError):
+    """$V2V_DIAGNOSE_WORKERS is not a whole number >= 1."""
+
+
 def workers() -> int:
-    """Worker processes: $V2V_DIAGNOSE_WORKERS, else one per core."""
+    """Worker processes: $V2V_DIAGNOSE_WORKERS, else one per core (WorkersError if bad)."""
     env = os.environ.get("V2V_DIAGNOSE_WORKERS", "").strip()
     if not env:
         return os.cpu_count() or 1
     if not env.isdigit() or int(env) < 1:
-        raise ValueError(f"V2V_DIAGNOSE_WORKERS={env!r}: expected a whole number >= 1")
+        raise WorkersError(f"V2V_DIAGNOSE_WORKERS={env!r}: expected a whole number >= 1")
     return int(env)
 
 

@@ -218,12 +218,14 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
     the ranking (default: only when nothing is added). Progress on stderr unless quiet."""
     model = load_model(model_spec)      # bad input fails here, before any heavy import
     adds = parse_adds(add, [e.get("name") for e in model["effects"]])
+    from . import parallel
+    parallel.workers()                  # a bad $V2V_DIAGNOSE_WORKERS fails here too (WorkersError)
     import sys
     import numpy as np
     from effects.base import load_effect
     from frames.atomic import write_text_atomic
     from v2v.tables import write_diagnosis_tables
-    from . import data, fit, parallel, report
+    from . import data, fit, report
     from v2v.progress import Progress
     rank = not adds if rank is None else rank
     # One progress line per stage of fits (fit.open_bar), on stderr.

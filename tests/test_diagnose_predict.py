@@ -87,11 +87,18 @@ def test_ranking_is_the_same_for_any_number_of_workers(high_camera):
     assert one == two
 
 
-def test_bad_worker_count_is_a_clear_error(monkeypatch):
-    from diagnose.parallel import workers as diagnose_workers
+def test_bad_worker_count_is_a_clear_error(monkeypatch, tmp_path):
+    import subprocess
+    import sys
+    from diagnose.parallel import WorkersError, workers
     for bad in ("0", "two", "-1"):
         monkeypatch.setenv("V2V_DIAGNOSE_WORKERS", bad)
-        with pytest.raises(ValueError, match=f"V2V_DIAGNOSE_WORKERS='{bad}': expected a whole number >= 1"):
-            diagnose_workers()
+        with pytest.raises(WorkersError, match=f"V2V_DIAGNOSE_WORKERS='{bad}': expected a whole number >= 1"):
+            workers()
+    # the CLI says so in one line, exit 2, before reading anything (the dataset does not exist)
+    p = subprocess.run([sys.executable, "-m", "v2vcli", "diagnose", "--dataset", str(tmp_path / "none")],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and p.stderr.strip() == \
+        "v2v diagnose: error: V2V_DIAGNOSE_WORKERS='-1': expected a whole number >= 1", p.stderr
     monkeypatch.setenv("V2V_DIAGNOSE_WORKERS", "3")
-    assert diagnose_workers() == 3
+    assert workers() == 3
