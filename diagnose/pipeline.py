@@ -89,13 +89,13 @@ def parse_adds(specs, model_names=()) -> list[tuple[str, dict]]:
 def add_ladder(prob, base, adds, progress=None):
     """The --add ladder: at each step the added effect is fitted on the model so far (base and
     the previous additions at their current values), then every addition is refitted jointly
-    (fit.refit_jointly, as the automatic selection does); given values stay as given.
+    (fit.refit_jointly: one least-squares fit of them all, as the automatic selection does);
+    given values stay as given.
     adds: parse_adds' list. Returns (the additions at each step, their final fits)."""
     from . import fit
     fits, rungs = [], []
     for k, (name, given) in enumerate(adds):
-        bar = fit.open_bar(progress, f"--add step {k + 1}/{len(adds)} ({name})",
-                           1 + (2 * (k + 1) if k else 0))
+        bar = fit.open_bar(progress, f"--add step {k + 1}/{len(adds)} ({name})", 2 if k else 1)
         fits.append(fit.fit_effect(prob, name, list(base) + [fit.full_effect(f) for f in fits],
                                    hold=given))
         bar.step()
@@ -218,6 +218,8 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
     the ranking (default: only when nothing is added). Progress on stderr unless quiet."""
     model = load_model(model_spec)      # bad input fails here, before any heavy import
     adds = parse_adds(add, [e.get("name") for e in model["effects"]])
+    from . import parallel
+    parallel.workers()                  # a bad $V2V_DIAGNOSE_WORKERS fails here too (WorkersError)
     import sys
     import numpy as np
     from effects.base import load_effect
@@ -294,23 +296,26 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
             summary["image_prediction"] = f"not rendered: {type(e).__name__}: {e}"
     ev_final = prob.evaluate(base + additions)     # the model the rendered predictions show
     labels = (model["name"], " + ".join([model["name"]] + [e.name for e in additions]))
-    files = report.plots(out, prob, ev0, ctx, worst, ev_final=ev_final)
-    files += report.crops(out, prob, ev_final, worst[:max(images, 1)], pred_imgs, labels[1])
-    per_frame = [{"frame_id": str(obs.frame_id[i]), **{k: float(c[i]) for k, c in ctx.items()},
-                  "residual_px": (obs.uv[i] - ev0["pred"]["uv"][i]).tolist(),
-                  "pos_err_m": ev0["est"]["err"][i].tolist()} for i in range(obs.n)]
-    result = {"schema": "v2v-diagnosis/1", "dataset": str(dataset), "model": model["name"],
-              "summary": summary, "ranking_done": bool(rank),
-              "ranking": [f.row() for f in sel["ranking"]],
-              "chosen": [f.row() for f in sel["chosen"]], "ladder": steps,
-              "added": [f.row() for f in added_fits],
-              "structure": fit.structure(prob, ev1)[:5], "frames": per_frame}
-    if observability is not None:      # (report.write_html shows it as a table)
-        result["observability"] = observability
-    write_text_atomic(out / "diagnosis.json", json.dumps(result, indent=1, default=float) + "\n")
-    write_diagnosis_tables(out, json.loads(json.dumps(result, default=float)))  # tidy Parquet
-    report.write_html(out, result, rt, lt, files,
-                      views=report.frame_views(prob, ev0, ev_final, pred_imgs, labels))
+    # The static figures (matplotlib, seconds) draw in a forked process while this one writes
+    # the tables and frame views; the HTML then embeds them.
+    cropped = worst[:max(images, 1)]
+    with parallel.Background(report.static_figures, out, prob, ev0, ev_final, ctx, worst, cropped,
+                             pred_imgs, labels[1], report.crop_frames(prob, ev_final, cropped)) as plotting:
+        per_frame = [{"frame_id": str(obs.frame_id[i]), **{k: float(c[i]) for k, c in ctx.items()},
+                      "residual_px": (obs.uv[i] - ev0["pred"]["uv"][i]).tolist(),
+                      "pos_err_m": ev0["est"]["err"][i].tolist()} for i in range(obs.n)]
+        result = {"schema": "v2v-diagnosis/1", "dataset": str(dataset), "model": model["name"],
+                  "summary": summary, "ranking_done": bool(rank),
+                  "ranking": [f.row() for f in sel["ranking"]],
+                  "chosen": [f.row() for f in sel["chosen"]], "ladder": steps,
+                  "added": [f.row() for f in added_fits],
+                  "structure": fit.structure(prob, ev1)[:5], "frames": per_frame}
+        if observability is not None:      # (report.write_html shows it as a table)
+            result["observability"] = observability
+        write_text_atomic(out / "diagnosis.json", json.dumps(result, indent=1, default=float) + "\n")
+        write_diagnosis_tables(out, json.loads(json.dumps(result, default=float)))  # tidy Parquet
+        views = report.frame_views(prob, ev0, ev_final, pred_imgs, labels)
+        report.write_html(out, result, rt, lt, plotting.result(), views=views)
     if not quiet:
         print(f"dataset {dataset}: {obs.n} frames ({len(obs.dropped)} dropped); model {model['name']}")
         for note in obs.notes:

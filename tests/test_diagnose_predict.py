@@ -72,3 +72,33 @@ def test_clean_data_from_a_high_camera_flags_nothing(high_camera):
     v = r["summary"]["verdict"]
     assert r["summary"]["chi2_dof"] < 2.0, r["summary"]["chi2_dof_by_block"]
     assert not v["model_fails"] and v["attributed"] == [] and r["chosen"] == []
+
+
+def test_ranking_is_the_same_for_any_number_of_workers(high_camera):
+    # rank fits the candidates and their null runs in forked workers: every fit is
+    # deterministic, so one worker and two give the same table, flicker search included.
+    import multiprocessing
+    from diagnose import fit
+    assert "fork" in multiprocessing.get_all_start_methods()     # the pool path, not the fallback
+    _, obs = high_camera
+    prob = fit.Problem(obs)
+    names = ["clock_offset", "led_pwm", "readout_time"]
+    one, two = ([f.row() for f in fit.rank(prob, [], n_null=1, names=names, workers=w)] for w in (1, 2))
+    assert one == two
+
+
+def test_bad_worker_count_is_a_clear_error(monkeypatch, tmp_path):
+    import subprocess
+    import sys
+    from diagnose.parallel import WorkersError, workers
+    for bad in ("0", "two", "-1"):
+        monkeypatch.setenv("V2V_DIAGNOSE_WORKERS", bad)
+        with pytest.raises(WorkersError, match=f"V2V_DIAGNOSE_WORKERS='{bad}': expected a whole number >= 1"):
+            workers()
+    # the CLI says so in one line, exit 2, before reading anything (the dataset does not exist)
+    p = subprocess.run([sys.executable, "-m", "v2vcli", "diagnose", "--dataset", str(tmp_path / "none")],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and p.stderr.strip() == \
+        "v2v diagnose: error: V2V_DIAGNOSE_WORKERS='-1': expected a whole number >= 1", p.stderr
+    monkeypatch.setenv("V2V_DIAGNOSE_WORKERS", "3")
+    assert workers() == 3
