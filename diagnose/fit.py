@@ -165,6 +165,13 @@ class FitResult:
                 "search_trials": self.trials, "held": self.held}
 
 
+def lsq_scale(effect, obs, names, lo, hi) -> np.ndarray:
+    """Typical size of each parameter for the least squares (its finite-difference steps): the
+    effect's data-dependent fit_steps where it has them, else a thousandth of the range."""
+    steps = effect.fit_steps(obs, names)
+    return np.array([steps.get(n, (h - l) / 1000.0) for n, l, h in zip(names, lo, hi)], dtype=float)
+
+
 def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
                hold: dict | None = None) -> FitResult:
     """Least-squares fit of one effect's parameters with `base` effects fixed; hold: parameter
@@ -189,8 +196,7 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
         return prob.evaluate(list(base) + [_effect_vector(name, names, x, fixed)])["r"]
 
     span = hi - lo
-    steps = proto.fit_steps(prob.obs, names)
-    scale = np.array([steps.get(n_, s_ / 1000.0) for n_, s_ in zip(names, span)])
+    scale = lsq_scale(proto, prob.obs, names, lo, hi)
     best = None
     # Where the fit starts: the effect may add starts or search a grid (fit_starts).
     search = start is None
@@ -293,13 +299,15 @@ def refit_jointly(prob: Problem, base, fits: list, progress=None) -> list:
     and correlations from the joint fit, chi2_1 the joint chi^2, chi2_0 the chi^2 without that
     effect (the others at their joint values); correlations across effects are flagged."""
     reg = load_library()
-    slots, lo, hi = [], [], []
+    slots, lo, hi, scale = [], [], [], []
     for fr in fits:
         cls = reg[fr.name]
         names = tuple(n for n in fr.names if n not in (cls.fit_choices or {}))
         slots.append(names)
-        lo += [next(p.lo for p in cls.params if p.name == n) for n in names]
-        hi += [next(p.hi for p in cls.params if p.name == n) for n in names]
+        lo_e = [next(p.lo for p in cls.params if p.name == n) for n in names]
+        hi_e = [next(p.hi for p in cls.params if p.name == n) for n in names]
+        lo, hi = lo + lo_e, hi + hi_e
+        scale += list(lsq_scale(cls(), prob.obs, names, lo_e, hi_e))
     lo, hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
     if not lo.size:
         return list(fits)
@@ -315,7 +323,7 @@ def refit_jointly(prob: Problem, base, fits: list, progress=None) -> list:
         return out
 
     sol = least_squares(lambda x: prob.evaluate(list(base) + effects_at(x))["r"], x0, lo, hi,
-                        (hi - lo) / 1000.0)
+                        np.array(scale))
     _step(progress)
     chi2, n, k = 2 * sol.cost, len(sol.fun), len(x0)
     err, corr = _covariance(sol.jac, chi2, k)
