@@ -284,7 +284,10 @@ def find_flicker(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ) -> tupl
         T1 = max(_span(rows.take(tracks == k)) for k in long_tracks)
     else:
         sel1, groups1, T1 = np.ones(len(t), bool), one, T
-    f1 = _grid(band[0], band[1], 1.0 / (OVERSAMPLE * T1), MAX_POINTS)
+    # (a coherent scan over a span too long for MAX_POINTS, with no track long enough for its
+    # own phase, cannot resolve the comb: it is kept to a fifth of the cost, its trials counted)
+    resolved = (band[1] - band[0]) * OVERSAMPLE * T1 <= MAX_POINTS
+    f1 = _grid(band[0], band[1], 1.0 / (OVERSAMPLE * T1), MAX_POINTS if resolved else MAX_POINTS // 5)
     red1, amp1, s1 = _scan(ph.take(sel1), rows.take(sel1), f1, np.zeros_like(f1), t_ref, groups1)
     step1 = f1[1] - f1[0]
     trials1 = max(1, int(round(len(f1) / OVERSAMPLE)))
