@@ -82,7 +82,8 @@ def _print(res: dict) -> None:
         print(f"diagnose, same dataset: first reading and measuring {g['first_measurement_s']:.1f} s; then "
               f"--add {g['add']} (no ranking) {g['ladder_given_values_s']:.1f} s "
               f"(goal <= {g['goal_ladder_s']:.0f} s); full ranking {g['full_ranking_s']:.1f} s "
-              f"(goal <= {g['goal_full_ranking_s']:.0f} s)")
+              f"(goal <= {g['goal_full_ranking_s']:.0f} s) in {g['workers']} worker processes, "
+              f"{g['full_ranking_one_worker_s']:.1f} s in one ({g['ranking_speedup_of_workers']:.2f}x)")
 
 
 def main(argv=None) -> int:

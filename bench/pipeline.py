@@ -109,17 +109,18 @@ def bench_evaluate(dataset: Path = Path("bench/out/paper"), preset_name: str = "
 
 
 @contextlib.contextmanager
-def _cache_dir(path: Path):
-    """diagnose's measurement cache in `path` while the bench runs (a cold start each run)."""
-    before = os.environ.get("V2V_CACHE_DIR")
-    os.environ["V2V_CACHE_DIR"] = str(path)
+def _env(name: str, value: str):
+    """Environment variable `name` set to `value` while the bench runs (e.g. diagnose's
+    measurement cache in a fresh folder: a cold start each run)."""
+    before = os.environ.get(name)
+    os.environ[name] = value
     try:
         yield
     finally:
         if before is None:
-            os.environ.pop("V2V_CACHE_DIR")
+            os.environ.pop(name)
         else:
-            os.environ["V2V_CACHE_DIR"] = before
+            os.environ[name] = before
 
 
 def bench_diagnose(dataset: Path = Path("bench/out/paper"), add: str = "clock_offset:offset_s=0.002",
@@ -127,23 +128,28 @@ def bench_diagnose(dataset: Path = Path("bench/out/paper"), add: str = "clock_of
     """diagnose's wall time on the default 54-frame dataset (rendered by bench_evaluate, or
     here): reading and measuring every frame the first time, then with the measurements cached
     (diagnose.data.MeasurementCache) the --add ladder with a given value (no ranking) and the
-    full ranking (every library effect fitted, null runs, forward selection), both writing their report, without the
+    full ranking (every library effect fitted, null runs, forward selection; in diagnose's worker
+    processes and, for the ratio, in one), each writing its report, without the
     rendered image predictions (images=0; they add a render per image). candidates: rank only
     these effects (default: the whole library, as diagnose does)."""
     from diagnose.data import load
+    from diagnose.parallel import workers
     from diagnose.pipeline import run
     from render.dataset import render_dataset
     render_dataset(_config([], preset_name), Path(dataset), quiet=True)
     out = {}
-    with tempfile.TemporaryDirectory() as d, _cache_dir(Path(d) / "cache"):
+    with tempfile.TemporaryDirectory() as d, _env("V2V_CACHE_DIR", str(Path(d) / "cache")):
         # First contact: every frame read and measured (then cached, as a user's second run).
         t0 = time.perf_counter()
         load(Path(dataset))
         out["first_measurement_s"] = time.perf_counter() - t0
-        for key, kw in (("ladder_given_values_s", {"add": [add]}),
-                        ("full_ranking_s", {"candidates": candidates})):
-            t0 = time.perf_counter()
-            run(Path(dataset), "paper", Path(d) / key, images=0, quiet=True, **kw)
-            out[key] = time.perf_counter() - t0
+        for key, kw, n_workers in (("ladder_given_values_s", {"add": [add]}, None),
+                                   ("full_ranking_s", {"candidates": candidates}, None),
+                                   ("full_ranking_one_worker_s", {"candidates": candidates}, "1")):
+            with _env("V2V_DIAGNOSE_WORKERS", n_workers or str(workers())):
+                t0 = time.perf_counter()
+                run(Path(dataset), "paper", Path(d) / key, images=0, quiet=True, **kw)
+                out[key] = time.perf_counter() - t0
     return {"dataset": str(dataset), "add": add, "candidates": candidates or "all", **out,
+            "workers": workers(), "ranking_speedup_of_workers": out["full_ranking_one_worker_s"] / out["full_ranking_s"],
             "goal_ladder_s": 10.0, "goal_full_ranking_s": 30.0}

@@ -30,4 +30,5 @@ def test_diagnose_part_times_the_ladder_and_the_ranking(tmp_path):
     # (two candidates, not the library: the figures come from `make bench`)
     g = bench_diagnose(tmp_path / "small", preset_name="small", candidates=["clock_offset", "readout_time"])
     assert 0 < g["ladder_given_values_s"] and 0 < g["full_ranking_s"] and 0 < g["first_measurement_s"]
+    assert g["workers"] >= 1 and g["ranking_speedup_of_workers"] > 0
     assert g["add"].startswith("clock_offset:") and g["candidates"] == ["clock_offset", "readout_time"]
