@@ -65,12 +65,12 @@ def fork_map(fn, arg_tuples, n_workers: int, on_done=None) -> list:
 class Background:
     """fn(*args) in one forked process while this one goes on; result() waits for it (and
     raises what it raised); as a context manager, leaving early stops it. Runs at once, here,
-    where fork is not available or n_workers is 1."""
+    where fork is not available or workers() is 1."""
 
-    def __init__(self, fn, *args, n_workers: int | None = None):
+    def __init__(self, fn, *args):
         global _TASKS
         self._pool = None
-        if (workers() if n_workers is None else n_workers) <= 1 or not _can_fork():
+        if workers() <= 1 or not _can_fork():
             self._value = fn(*args)
             return
         _TASKS = [(fn, args)]

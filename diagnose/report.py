@@ -129,16 +129,15 @@ def crop_frames(prob, ev, worst) -> dict:
 
 
 def crops(out: Path, prob, ev, worst, predicted_images: dict, model_label: str,
-          measured: dict | None = None) -> list[str]:
+          measured: dict) -> list[str]:
     """Measured and predicted crops around the lamps of the worst frames (+ difference), as PNGs.
 
     ev: the evaluation of the model that predicted_images were rendered with (model_label), so
     the predicted centroids drawn are that model's, the same as the rendered prediction's.
-    measured: crop_frames(prob, ev, worst), read now if not given."""
+    measured: crop_frames(prob, ev, worst) (read by the caller: crops may run in a fork)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    measured = crop_frames(prob, ev, worst) if measured is None else measured
     files = []
     for i in worst:
         fid = prob.obs.frame_id[i]
