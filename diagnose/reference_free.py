@@ -43,10 +43,14 @@ WEAK = "too weak on these frames"
 # A parameter is observable from the frames alone when at least MIN_UNABSORBED of its signature
 # is left after the trajectory absorbed what it can (below: degenerate, e.g. a clock offset on
 # constant-speed tracks, 5e-5 measured) and its marginal 1-sigma is at most MAX_SIGMA_SHARE of its
-# realistic magnitude. If not, and a reference would shrink its sigma more than REFERENCE_GAIN
-# times, the trajectory is what hides it: NOT_OBSERVABLE; else it is WEAK on these frames.
+# realistic magnitude. It is NOT_OBSERVABLE when degenerate, or when even the largest value its
+# range allows stays below DETECT_SIGMAS marginal sigmas while a reference would shrink that sigma
+# more than REFERENCE_GAIN times (the trajectory is what hides it). Else it is WEAK on these
+# frames: too weak at its realistic magnitude, seen above DETECT_SIGMAS sigma (a 15 ms readout
+# error where 2 ms is typical), and still ranked.
 MIN_UNABSORBED = 1e-3
 MAX_SIGMA_SHARE = 0.5
+DETECT_SIGMAS = 3.0
 REFERENCE_GAIN = 3.0
 # Gauss-Newton steps of the nuisance per evaluation (the residual is nearly linear in it).
 PROFILE_STEPS = 2
@@ -174,10 +178,11 @@ class Problem(fit.Problem):
         return ev
 
 
-def _signature(prob: Problem, name: str, base) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
+def _signature(prob: Problem, name: str, base) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(parameter names, Jacobian columns of the raw whitened residuals at the effect's default
     magnitude with the nuisance at the base fit, the nuisance's Jacobian at that same point,
-    realistic magnitude of each parameter). Both at one point: the trajectory's Jacobian
+    realistic magnitude of each parameter, its reach: the largest |value - null| its range
+    allows). Both at one point: the trajectory's Jacobian
     changes with the effect (a clock offset moves the lamps, 1/distance is curved), and a
     signature compared with another point's would look unabsorbed. A discrete fault
     (fit_choices) gets one column: its residual change, magnitude 1."""
@@ -199,7 +204,7 @@ def _signature(prob: Problem, name: str, base) -> tuple[list[str], np.ndarray, n
 
     if proto.fit_choices:
         r0 = prob.raw(list(base) + [fit.make_effect(name, null)], prob.eta0)["r"]
-        return [", ".join(names)], (f(x0) - r0)[:, None], nuisance_jacobian(x0), np.ones(1)
+        return [", ".join(names)], (f(x0) - r0)[:, None], nuisance_jacobian(x0), np.ones(1), np.ones(1)
     # The realistic magnitude, halved until the model's prediction stays finite (a target
     # braking at the default 3.4 m/s^2 for 14 s would be behind the camera).
     x_null = np.array([null[n] for n in names], dtype=float)
@@ -212,7 +217,8 @@ def _signature(prob: Problem, name: str, base) -> tuple[list[str], np.ndarray, n
     lo = np.array([next(p.lo for p in cls.params if p.name == n) for n in names])
     hi = np.array([next(p.hi for p in cls.params if p.name == n) for n in names])
     x0 = np.clip(x0, lo + step, hi - step)
-    return names, jacobian(f, x0, f(x0), step), nuisance_jacobian(x0), mag
+    reach = np.maximum(np.abs(hi - x_null), np.abs(lo - x_null))
+    return names, jacobian(f, x0, f(x0), step), nuisance_jacobian(x0), mag, reach
 
 
 def observability(prob: Problem, names, base=()) -> list[dict]:
@@ -224,7 +230,7 @@ def observability(prob: Problem, names, base=()) -> list[dict]:
     from effects.base import load_library
     rows = []
     for name in names:
-        pnames, J, J_n, mag = _signature(prob, name, base)
+        pnames, J, J_n, mag, reach = _signature(prob, name, base)
         J_n = np.nan_to_num(J_n, nan=0.0, posinf=0.0, neginf=0.0)
         Q = J_n @ np.linalg.pinv(J_n, rcond=1e-10)
         # (a residual the effect's default drives out of the model's domain, e.g. a blob
@@ -242,14 +248,15 @@ def observability(prob: Problem, names, base=()) -> list[dict]:
             s_ref = float(s_ref_all[i]) if F_ref[i, i] > 0 else float("inf")
             if share >= MIN_UNABSORBED and sf <= MAX_SIGMA_SHARE * mag[i]:
                 verdict = "observable"
-            elif share < MIN_UNABSORBED or sf > REFERENCE_GAIN * s_ref:
+            elif share < MIN_UNABSORBED or (DETECT_SIGMAS * sf > reach[i] and sf > REFERENCE_GAIN * s_ref):
                 verdict = NOT_OBSERVABLE          # the trajectory hides what a reference shows
             else:
-                verdict = WEAK                    # as weak here with a reference as without
+                verdict = WEAK                    # seen above DETECT_SIGMAS sigma, or as weak with a reference
             rows.append({"effect": name, "parameter": pn, "unit": unit.get(pn, ""),
                          "magnitude": float(mag[i]), "chi_per_magnitude": norm * float(mag[i]),
                          "unabsorbed_share": share, "sigma_without_reference": sf,
-                         "sigma_with_reference": s_ref, "verdict": verdict,
+                         "sigma_with_reference": s_ref, "detectable_above": DETECT_SIGMAS * sf,
+                         "verdict": verdict,
                          "observable": verdict == "observable"})
     return rows
 
@@ -263,12 +270,13 @@ def unobservable_effects(rows) -> list[str]:
 
 def observability_text(rows) -> str:
     lines = [f"{'effect':20s} {'parameter':16s} {'unabsorbed':>10s} {'sigma (no ref)':>14s} "
-             f"{'sigma (ref)':>11s}  {'magnitude':>9s}  verdict"]
+             f"{'sigma (ref)':>11s} {'seen above':>10s}  {'magnitude':>9s}  verdict"]
     for r in rows:
         lines.append(f"{r['effect']:20s} {r['parameter']:16s} {r['unabsorbed_share']:10.1%} "
-                     f"{r['sigma_without_reference']:14.3g} {r['sigma_with_reference']:11.3g}  "
+                     f"{r['sigma_without_reference']:14.3g} {r['sigma_with_reference']:11.3g} {r['detectable_above']:10.3g}  "
                      f"{r['magnitude']:9.3g}  {r['verdict']}")
     lines.append("(unabsorbed: share of the parameter's effect on the residuals the target's fitted "
                  "trajectory cannot reproduce; sigma (no ref): with the trajectory fitted too, "
-                 "(ref): with it known; in the parameter's unit; magnitude: its realistic size)")
+                 "(ref): with it known; seen above: 3 sigma (no ref); in the parameter's unit; magnitude: "
+                 "its realistic size)")
     return "\n".join(lines)
