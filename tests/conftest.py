@@ -18,7 +18,8 @@ if "V2V_CACHE_DIR" not in os.environ:
 # modules, then single tests (name without parameters), by file.
 SLOW_MODULES = {"test_diagnose_hidden", "test_diagnose_mixed", "test_diagnose_structure", "test_diagnose_predict", "test_diagnose_braking", "test_dask",
                 "test_evaluate_rendered", "test_import", "test_resume",
-                "test_api_report", "test_montecarlo", "test_diagnose_no_reference"}
+                "test_api_report", "test_montecarlo", "test_diagnose_no_reference",
+                "test_diagnose_readout_no_reference"}
 SLOW_TESTS = {
     "test_compare_variants": {"test_two_llvm_processes_agree_exactly",
                               "test_a_reference_run_is_compared_against"},
