@@ -27,6 +27,28 @@ J_n's columns) and the marginal standard error (Fisher information J_e^T (1 - P_
 whether the frames alone pin the parameter; a pure clock offset on constant-speed tracks moves
 every lamp exactly as a shifted start does (share ~ 0): "not observable without a reference".
 Such effects are listed, never fitted or attributed.
+
+What makes a readout error observable without a reference. A rolling shutter starts row v at
+t_frame + v * line_time (s; line_time = readout / H, v in px from the top), so a readout error dT
+(s) delays a lamp on row v by dT * v / H. The lamps' row is v = cy + f (h_cam - h_lamp) / X (f px,
+heights m, X the range m, pitch 0), so the delay is dT (cy + f dh / X) / H, and the target is seen
+where it was v_rel * delay later (m along the road, v_rel m/s the relative speed). Its constant
+part is a shifted start (absorbed, like a clock offset); what is left is
+    delta_X(t) = v_rel dT f dh / (H X(t))     (m),
+a 1 / range curve in time that the constant-speed trajectory (start + speed * t) cannot follow
+once the range changes by a large factor over a track; in the image it moves each lamp by
+d(u, v)/dt * delay with d(u, v)/dt = f (Y, -dh) v_rel / X^2 px/s (Y its lateral position), so it
+is strongest at close range, for fast closing or opening tracks, a large camera-lamp height
+difference and lamps off the image centre. The lamp's own rows, read at different instants, are
+skewed by du/dt * line_time px per row and stretched by 1 / (1 - dv/dt * line_time) (predict.
+rolling_shape): a second, weaker signature (0.1 px per row at 10 m/s, 5 m, 1.7 m aside; a 15 %
+readout error changes it by 0.015 px per row).
+Measured (2026-12-17, tests/test_diagnose_readout_no_reference.py): with 10 m/s closing and
+opening tracks 21 -> 5 m, dh = 1.2 m, 360 x 240, 18 frames, sigma 0.93 ms without a reference
+(0.030 ms with one); on 1 m/s tracks 20 -> 6 m, dh = 0.4 m, 16 frames, 0.19 s: not observable.
+The ego's speed is logged and its pitch (IMU) enters the rows through the camera attitude; the
+trajectory model has no acceleration (an accelerating target is the candidate effect
+target_acceleration, fitted and ranked against the readout like any other).
 """
 from __future__ import annotations
 
