@@ -63,11 +63,11 @@ def least_squares(fun, x0, lo, hi, scale, max_iter: int = 25, chi2_tol: float = 
                 improved = True
                 break
             lam *= 10
-        if not improved:
+        if not improved or small:
+            # (after a step that gained < chi2_tol the parameters moved by ~0.03 sigma at most:
+            # the Jacobian from before it serves the covariance, and saves one per fit)
             break
         J = jacobian(fun, x, f, step, hi)
-        if small:
-            break
     return LSQ(x=x, fun=f, jac=J, cost=0.5 * float(f @ f))
 
 

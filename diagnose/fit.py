@@ -137,6 +137,9 @@ class FitResult:
     trials: int = 1
     null_dchi2: list = field(default_factory=list)
     held: dict = field(default_factory=dict)   # parameters given, not fitted
+    # fit_candidate's joint fit with the effects chosen so far (those first, this one last):
+    # what choosing it makes of them (select)
+    joint: list = field(default_factory=list, repr=False)
 
     @property
     def dchi2(self):
@@ -278,6 +281,11 @@ def full_effect(fr: FitResult):
     return make_effect(fr.name, vals)
 
 
+def chi2_without(prob: Problem, base, fits: list, j: int) -> float:
+    """chi^2 of base + the effects of `fits` (FitResults) at their values, fits[j] left out."""
+    return prob.evaluate(list(base) + [full_effect(f) for i, f in enumerate(fits) if i != j])["chi2"]
+
+
 def _covariance(J, chi2: float, k: int):
     """Parameter covariance (J^T J)^-1 scaled by chi^2/dof (at least 1), its standard errors and
     correlation matrix."""
@@ -291,13 +299,14 @@ def _covariance(J, chi2: float, k: int):
         return np.full(k, np.inf), np.eye(k)
 
 
-def refit_jointly(prob: Problem, base, fits: list, progress=None) -> list:
+def refit_jointly(prob: Problem, base, fits: list, progress=None, chi2_0=True) -> list:
     """One least-squares fit of the fitted parameters of all `fits` together, from where they
     are (given values and discrete choices stay). Correlated effects (a braking target and a
     late clock both move the lamps along the road) reach their joint optimum at once, which
     refitting them one at a time approaches only slowly. Returns new FitResults: values, errors
     and correlations from the joint fit, chi2_1 the joint chi^2, chi2_0 the chi^2 without that
-    effect (the others at their joint values); correlations across effects are flagged."""
+    effect (the others at their joint values; chi2_0=False: not evaluated, left as they were);
+    correlations across effects are flagged."""
     reg = load_library()
     slots, lo, hi, scale = [], [], [], []
     for fr in fits:
@@ -313,13 +322,12 @@ def refit_jointly(prob: Problem, base, fits: list, progress=None) -> list:
         return list(fits)
     x0 = np.clip([fr.values[n] for fr, names in zip(fits, slots) for n in names], lo, hi)
 
-    def effects_at(x, skip=None):
+    def effects_at(x):
         out, i = [], 0
-        for j, (fr, names) in enumerate(zip(fits, slots)):
+        for fr, names in zip(fits, slots):
             vals = {**reg[fr.name]().null(), **fr.held, **fr.values, **dict(zip(names, x[i:i + len(names)]))}
             i += len(names)
-            if j != skip:
-                out.append(make_effect(fr.name, vals))
+            out.append(make_effect(fr.name, vals))
         return out
 
     sol = least_squares(lambda x: prob.evaluate(list(base) + effects_at(x))["r"], x0, lo, hi,
@@ -340,10 +348,13 @@ def refit_jointly(prob: Problem, base, fits: list, progress=None) -> list:
                       for b in range(k) if b != a and abs(corr[a, b]) > 0.9 and (b >= sl.stop or b > a)]
         values = {**fr.values, **{nm: float(v) for nm, v in zip(names, sol.x[sl])}}
         errors = {**fr.errors, **{nm: float(e) for nm, e in zip(names, err[sl])}}
-        chi2_0 = prob.evaluate(list(base) + effects_at(sol.x, skip=j))["chi2"]
         out.append(dataclasses.replace(fr, values=values, errors=errors,
-                                       corr=np.round(corr[sl, sl], 3).tolist(), chi2_0=chi2_0,
-                                       chi2_1=chi2, n=n, flags=flags).rescored())
+                                       corr=np.round(corr[sl, sl], 3).tolist(),
+                                       chi2_1=chi2, n=n, flags=flags))
+    for j, fr in enumerate(out):
+        if chi2_0:
+            fr.chi2_0 = chi2_without(prob, base, out, j)
+        fr.rescored()
     return out
 
 
@@ -355,8 +366,9 @@ def fit_candidate(prob: Problem, name: str, base, along=()) -> FitResult:
     fr = fit_effect(prob, name, list(base) + [full_effect(f) for f in along])
     if not along:
         return fr
-    joint = refit_jointly(prob, base, list(along) + [fr])[-1]
-    return dataclasses.replace(joint, chi2_0=fr.chi2_0).rescored()
+    # (chi2_0 stays the conditional fit's: the model so far)
+    joint = refit_jointly(prob, base, list(along) + [fr], chi2_0=False)
+    return dataclasses.replace(joint[-1], joint=joint)
 
 
 def _step(bar) -> None:
@@ -487,8 +499,14 @@ def select(prob: Problem, base, max_effects: int = 3, n_null: int = 4, names=Non
         if not table or not worth_adding(table[0]):
             break
         best = table[0]
-        # The chosen effects at their joint fit with this one (fit_candidate's own values).
-        chosen = refit_jointly(prob, base, chosen + [best]) if chosen else [best]
+        # The chosen effects at the joint fit with this one that scored it (fit_candidate's),
+        # each effect's chi2_0 there (the others at their joint values).
+        if chosen:      # (best itself, not its joint[-1]: it carries the ranking's calibration)
+            joint = best.joint[:-1] + [best]
+            chosen = [dataclasses.replace(fr, chi2_0=chi2_without(prob, base, joint, j), joint=[]).rescored()
+                      for j, fr in enumerate(joint)]
+        else:
+            chosen = [best]
         steps.append(best.name)
         rest = [f.name for f in table[1:]]
         table = rank(prob, base, n_null=max(1, n_null // 2), names=rest, progress=progress,

@@ -325,6 +325,24 @@ class LampImager:
         lead = self.first.shape[:-1]
         self.row_base = (np.arange(int(np.prod(lead))) * self.n_rows).reshape(lead + (1,))
 
+    def _rows(self, v_px):
+        """Under PWM, for lamps centred at rows v_px: the row each sub-line is in and its index
+        into the prepared rows."""
+        row = np.floor(v_px[..., None] + self.sub.y)
+        with np.errstate(invalid="ignore"):
+            idx = row - self.first
+            idx = np.where(np.isfinite(idx), idx, 0)                # (a NaN lamp stays NaN)
+        if idx.min() < 0 or idx.max() >= self.n_rows:
+            raise ValueError("LampImager: a centre row outside the [v_lo, v_hi] it was prepared for")
+        return row, idx.astype(np.intp)
+
+    def dv_at(self, v_px):
+        """Under PWM, only at(v_px)'s v centroid shift (px), the same numbers: what the
+        estimator's bisection needs, at a third of at()'s cost."""
+        row, idx = self._rows(v_px)
+        wg = self.sub.w * _by_row(self.gain_r, idx, self.row_base)
+        return (wg * (row + 0.5 - v_px[..., None])).sum(-1) / np.maximum(wg.sum(-1), 1e-12)
+
     def at(self, v_px, moments: bool = False):
         r, ones = self.r, np.ones_like(self.r)
         if self.still:
@@ -332,13 +350,7 @@ class LampImager:
             return (ones, 0.0 * ones, 0.0 * ones) + ((m2, m2) if moments else ())
         sub = self.sub
         if self.flicker:
-            row = np.floor(v_px[..., None] + sub.y)                 # the row each sub-line is in
-            with np.errstate(invalid="ignore"):
-                idx = row - self.first
-                idx = np.where(np.isfinite(idx), idx, 0)            # (a NaN lamp stays NaN)
-            if idx.min() < 0 or idx.max() >= self.n_rows:
-                raise ValueError("LampImager.at: a centre row outside the [v_lo, v_hi] it was prepared for")
-            idx = idx.astype(np.intp)
+            row, idx = self._rows(v_px)
             gain_row, t_in = (_by_row(a, idx, self.row_base) for a in (self.gain_r, self.t_in_r))
             vv = row + 0.5 - v_px[..., None]                        # to the sub-line's row centre
             exp = self.exp
@@ -413,8 +425,7 @@ def estimate(obs: Observations, fm: FrameModel, uv=None, motion=None) -> dict:
         imager = LampImager(obs, fm, r_meas, motion, v_lo=lo, v_hi=hi)
         for _ in range(24):
             v0 = (lo + hi) / 2
-            _, dv, dt = imager.at(v0)
-            above = v0 + dv > uv[..., 1]
+            above = v0 + imager.dv_at(v0) > uv[..., 1]
             hi, lo = np.where(above, v0, hi), np.where(above, lo, v0)
         v0 = (lo + hi) / 2
         _, dv, dt = imager.at(v0)

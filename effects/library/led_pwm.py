@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from effects.base import Effect, Param, register
-from scenes.emission import lit_window
+from scenes.emission import lit_gain, lit_window
 
 # The search (find_flicker). Band: the drivers above, down to mains-rate lamps, up to 5 kHz (above,
 # a 1 ms exposure averages the flicker to < 6 % of its fundamental).
@@ -119,8 +119,8 @@ def exact_chi2(rows: LampRows, flux_floor: float, freq, duty, phase, drift) -> n
     centroid shift toward the lit rows, with the rows' exact lit_window gains (C,)."""
     ex = (slice(None), None, None)
     e = rows.exposure[:, None]
-    g = lit_window(rows.t - e / 2, e, np.asarray(freq)[ex], np.asarray(duty)[ex],
-                   np.asarray(phase)[ex], np.asarray(drift)[ex])[0]            # (C, M, R)
+    g = lit_gain(rows.t - e / 2, e, np.asarray(freq)[ex], np.asarray(duty)[ex],
+                 np.asarray(phase)[ex], np.asarray(drift)[ex])                 # (C, M, R)
     G = np.maximum((rows.W * g).sum(-1), 1e-3)
     d = np.log(rows.y) - np.log(G)
     d -= np.average(d, axis=-1, weights=rows.w)[:, None]
