@@ -26,17 +26,21 @@ def jacobian(fun, x, f0, step, hi=None):
     return J
 
 
-def least_squares(fun, x0, lo, hi, scale, max_iter: int = 25, chi2_tol: float = 1e-3) -> LSQ:
+def least_squares(fun, x0, lo, hi, scale, max_iter: int = 25, chi2_tol: float = 1e-3,
+                  must_beat: float | None = None) -> LSQ:
     """Minimise 0.5 |fun(x)|^2 for lo <= x <= hi; `scale` is a typical parameter size (steps).
     fun returns whitened residuals (each divided by its sigma), so |fun|^2 is a chi^2: a step
     that lowers it by less than chi2_tol ends the fit (a parameter then moves by ~0.03 sigma at
-    most, and a wandering fit on noise stops instead of creeping on for tens of evaluations)."""
+    most, and a wandering fit on noise stops instead of creeping on for tens of evaluations).
+    must_beat: a chi^2 the caller discards any result above (e.g. leaving the effect out): a
+    fit still above it by more than twice what its last step gained times the steps left
+    stops there (a search start far from any minimum below it crawls for tens of steps)."""
     x = np.clip(np.asarray(x0, float), lo, hi)
     f = fun(x)
     step = np.maximum(np.abs(scale) * 1e-3, 1e-12)
     lam = 1e-3
     J = jacobian(fun, x, f, step, hi)
-    for _ in range(max_iter):
+    for it in range(max_iter):
         g = J.T @ f
         A = J.T @ J
         d = np.diag(A).copy()
@@ -63,7 +67,9 @@ def least_squares(fun, x0, lo, hi, scale, max_iter: int = 25, chi2_tol: float = 
                 improved = True
                 break
             lam *= 10
-        if not improved or small:
+        if not improved:
+            break
+        if small or (must_beat is not None and f @ f - must_beat > 2 * gain * (max_iter - it - 1)):
             # (after a step that gained < chi2_tol the parameters moved by ~0.03 sigma at most:
             # the Jacobian from before it serves the covariance, and saves one per fit)
             break

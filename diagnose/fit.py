@@ -222,8 +222,13 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
             if best is None or 0.5 * f @ f < best.cost:
                 best = LSQ(x=xs, fun=f, jac=np.zeros((f.size, len(names))), cost=0.5 * float(f @ f))
         starts = []
+    # A searched fit that ends above chi2_0 is reported at the null, one above the best start's
+    # is not kept: least_squares may stop a start that cannot get below them.
+    def must_beat():
+        return min(chi2_0, 2 * best.cost if best is not None else np.inf) if search else None
+
     for xs in starts:
-        sol = least_squares(fun, xs, lo, hi, scale)
+        sol = least_squares(fun, xs, lo, hi, scale, must_beat=must_beat())
         if best is None or sol.cost < best.cost:
             best = sol
     if start is None and not proto.fit_choices and np.allclose(best.x, x0):
@@ -231,7 +236,7 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
         # null): try again from the effect's realistic default magnitude.
         default = np.clip([next(p.default for p in cls.params if p.name == n) for n in names], lo, hi)
         if not np.allclose(default, x0):
-            sol = least_squares(fun, default, lo, hi, scale)
+            sol = least_squares(fun, default, lo, hi, scale, must_beat=must_beat())
             if sol.cost < best.cost:
                 best = sol
     if start is None and 2 * best.cost > chi2_0:

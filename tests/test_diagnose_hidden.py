@@ -108,9 +108,13 @@ def _hidden_results(root):
     jobs["led_pwm"] = ([{"name": "led_pwm", "params": HIDDEN_PWM}], (), False)
     jobs["outlib"] = ([{"name": "focal_scale_test", "params": {"scale": 1.01}}], (), False)
     jobs.update({n: ([{"name": n, "params": p}], tuple(extra), True) for n, (p, extra) in HIDDEN_OWN.items()})
+    # The longest jobs first (a flicker model in every re-rank evaluation, two effects chosen,
+    # a clean twin to render): none is left running alone at the end.
+    longest = ("led_pwm", "two", "sensor_noise", "vignetting")
+    order = [n for n in longest if n in jobs] + [n for n in jobs if n not in longest]
     with ProcessPoolExecutor(max_workers=os.cpu_count() or 1,
                              mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {n: pool.submit(_diagnose_hidden, root, n, *job) for n, job in jobs.items()}
+        futures = {n: pool.submit(_diagnose_hidden, root, n, *jobs[n]) for n in order}
         return {n: f.result() for n, f in futures.items()}
 
 
