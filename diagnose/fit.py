@@ -2,8 +2,7 @@
 
 Residual vector (each block divided by its declared noise, so chi^2 ~ dof for a right model):
   uv    centroid u, v of both lamps, px;   sigma^2 = floor_px^2 + noise^2 * var (estimate.detect)
-  pos   estimator position error minus its error on the model's own prediction, m;
-                                           sigma = the uv sigma propagated through the solver
+  pos   estimator position error, m;       sigma = the uv sigma propagated through the solver
   size  sqrt(second moment) per axis, px;  sigma = size_floor_px
   flux  log(measured / predicted flux), the common scale profiled out;  sigma = flux_floor
   pixel_sd  photon transfer: one pixel's sd in the lamps' flat interiors and the background,
