@@ -56,6 +56,7 @@ class Problem:
         self.sig_uv = np.sqrt(self.noise.floor_px**2 + nz**2 * obs.var_uv)
         self.base = list(base_effects)
         self.sig_pos = self._pos_sigma()
+        self.pos_offset = 0.0   # noise-only simulations subtract the model's own error here
 
     def _pos_sigma(self):
         fm = P.frame_model(self.obs, self.base)
@@ -73,13 +74,9 @@ class Problem:
         fm = P.frame_model(obs, effects)
         pr = P.predict(obs, fm)
         est = P.estimate(obs, fm, motion=pr["motion"])
-        # The estimator's error on the model's own noise-free prediction is the model's, not
-        # the data's (e.g. a flickering lamp lit on one row: its centre row is anywhere within
-        # it, the height ambiguous by cm): the residual is what the measured centroids add.
-        own = P.estimate(obs, fm, pr["uv"], pr["motion"])["err"]
         out = {"pred": pr, "est": est, "fm": fm,
                "uv": (obs.uv - pr["uv"]) / self.sig_uv,
-               "pos": (est["err"] - own) / self.sig_pos,
+               "pos": (est["err"] - self.pos_offset) / self.sig_pos,
                "size": (np.sqrt(obs.m2) - pr["size"]) / self.noise.size_floor_px,
                "flux": self._flux_residual(obs.flux, pr["flux"]) / self.noise.flux_floor}
         out["pixel_sd"] = self._pixel_sd_residual(obs, pr["pixel_sd"])
@@ -408,7 +405,10 @@ def simulate_null(prob: Problem, base, rng) -> Problem:
     o.flux = pr["flux"] * np.exp(rng.normal(size=pr["flux"].shape) * prob.noise.flux_floor)
     o.ptc_sd = np.where(np.isfinite(o.ptc_sd), pr["pixel_sd"] + rng.normal(size=o.ptc_sd.shape)
                         * prob._pixel_sd_sigma(o, pr["pixel_sd"]), np.nan)
-    return prob.with_obs(o)
+    q = prob.with_obs(o)
+    # Model-consistent logs: the estimator's error on the noise-free prediction is not noise.
+    q.pos_offset = P.estimate(prob.obs, ev["fm"], pr["uv"], pr["motion"])["err"]
+    return q
 
 
 def candidates(model_names) -> list[str]:
