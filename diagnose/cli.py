@@ -1,7 +1,7 @@
 """``v2v diagnose``: compare a model with a dataset, rank the missing effects, show the ladder.
 
   v2v diagnose --dataset DIR --model NAME|PATH [--out DIR] [--add EFFECT[:p=v,...]] ...
-      [--rank] [--null-runs N] [--images N] [--quiet]
+      [--rank] [--null-runs N] [--images N] [--noise-floors measured|constant] [--quiet]
 
 Without --add it ranks every library effect the model lacks and walks the ladder of those it
 selects. With --add it walks the ladder of the effects given, in that order: each step fits
@@ -48,6 +48,9 @@ def main(argv=None) -> int:
                     help="noise-only simulations for calibrating p-values (>= 0, default 4)")
     ap.add_argument("--images", type=_count, default=2, metavar="N",
                     help="worst frames rendered at image level (>= 0, default 2)")
+    ap.add_argument("--noise-floors", choices=("measured", "constant"), default="measured",
+                    help="the residuals' noise floors: measured on the dataset (default; "
+                         "diagnose/noise.py) or the constants calibrated on 360 x 240 renders")
     a = ap.parse_args(argv)
     from effects.base import EffectError
     from .parallel import WorkersError, workers
@@ -62,7 +65,7 @@ def main(argv=None) -> int:
     from scenes.config import ConfigError
     try:
         run(a.dataset, a.model, a.out, a.add, a.null_runs, a.images, quiet=a.quiet,
-            rank=True if a.rank or not a.add else False)
+            rank=True if a.rank or not a.add else False, noise_floors=a.noise_floors)
     except (AddError, ModelError, DatasetError, EffectError, ConfigError) as e:
         print(f"v2v diagnose: error: {e}", file=sys.stderr)
         return 2

@@ -7,8 +7,9 @@ Residual vector (each block divided by its declared noise, so chi^2 ~ dof for a 
   flux  log(measured / predicted flux), the common scale profiled out;  sigma = flux_floor
   pixel_sd  photon transfer: one pixel's sd in the lamps' flat interiors and the background,
         radiance;                          sigma = sd / sqrt(2 pairs) (+) floor (+) 10 % of sd
-Floors calibrated on clean 360x240 renders (64 spp): centroid RMS 0.013-0.018 px, size 0.01 px,
-flux 1 % (diagnose/README in docs/diagnose.md). Significance of a candidate: chi^2 test (scaled by chi^2/dof when above 1) of its
+Floors measured on the dataset itself (diagnose.noise.measured_noise: frame-to-frame scatter no
+effect can make, times a model margin, within the constants calibrated on clean 360x240 renders
+(64 spp, Noise(): centroid RMS 0.013-0.018 px, size 0.01 px, flux 1 %), docs/diagnose.md). Significance of a candidate: chi^2 test (scaled by chi^2/dof when above 1) of its
 chi^2 reduction, calibrated by refitting it on noise-only simulations (the model's own
 prediction plus Gaussian noise of the declared sigma); an information criterion (BIC) guards
 against over-fitting; parameter errors from the Jacobian, (J^T J)^-1 scaled by chi^2/dof.
@@ -26,21 +27,7 @@ from effects.base import load_effect, load_library
 from . import parallel, predict as P
 from ._numeric import LSQ, chi2_sf, least_squares
 from .data import Observations
-
-
-@dataclass
-class Noise:
-    floor_px: float = 0.02
-    size_floor_px: float = 0.035
-    flux_floor: float = 0.03
-    # One pixel's spread, as a fraction of the lamp radiance: a noise-free render's flat lamp
-    # interior and dark background spread by < 1e-4 (glow gradients); 3e-4 leaves room for them.
-    pixel_sd_floor: float = 3e-4
-    # ... and relative to the spread itself: what else spreads the pixels of a "flat" interior
-    # (edge pixels that a 2-4 px lamp, or a centroid pulled toward lit rows by flicker, lets
-    # in) is known to about 10 %.
-    pixel_sd_rel: float = 0.1
-    blocks: tuple = ("uv", "pos", "size", "flux", "pixel_sd")
+from .noise import CONSTANT, Noise, measured_noise  # noqa: F401  (fit.Noise: one place, diagnose.noise)
 
 
 def make_effect(name, values):
@@ -48,10 +35,13 @@ def make_effect(name, values):
 
 
 class Problem:
-    """Observations + noise model; residuals of any list of effects."""
+    """Observations + noise model; residuals of any list of effects. noise: the floors, by
+    default measured on obs about the base model (diagnose.noise.measured_noise); Noise() for
+    the constants calibrated at 360 x 240."""
 
     def __init__(self, obs: Observations, noise: Noise | None = None, base_effects=()):
-        self.obs, self.noise = obs, noise or Noise()
+        self.obs = obs
+        self.noise = noise if noise is not None else measured_noise(obs, base_effects)
         nz = np.nan_to_num(obs.noise)[:, None, None]
         self.sig_uv = np.sqrt(self.noise.floor_px**2 + nz**2 * obs.var_uv)
         self.base = list(base_effects)

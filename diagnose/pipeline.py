@@ -210,12 +210,19 @@ def verdict(prob, sel, ev0, ev1) -> dict:
     return out
 
 
+NOISE_FLOORS = ("measured", "constant")
+
+
 def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2, quiet=False,
-        candidates=None, rank=None) -> dict:
+        candidates=None, rank=None, noise_floors: str = "measured") -> dict:
     """Diagnose a dataset against a model (see the module docstring); candidates: the effect
     names ranked (default: every fittable library effect the model lacks); add: the --add
     ladder's EFFECT[:param=value,...] strings (checked before any work, AddError); rank: run
-    the ranking (default: only when nothing is added). Progress on stderr unless quiet."""
+    the ranking (default: only when nothing is added); noise_floors: "measured" on the dataset
+    (diagnose.noise.measured_noise) or "constant" (the floors calibrated at 360 x 240).
+    Progress on stderr unless quiet."""
+    if noise_floors not in NOISE_FLOORS:
+        raise ValueError(f"noise_floors = {noise_floors!r}: expected one of {', '.join(NOISE_FLOORS)}")
     model = load_model(model_spec)      # bad input fails here, before any heavy import
     adds = parse_adds(add, [e.get("name") for e in model["effects"]])
     from . import parallel
@@ -239,17 +246,19 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
     stage(f"loading {dataset}")
     obs = data.load(dataset, without_reference=True)
     observability = hidden = None
+    noise = fit.Noise() if noise_floors == "constant" else None     # None: measured (fit.Problem)
     if obs.reference == "none":
         # No reference: the trajectories are fitted with every effect; effects they absorb
         # are listed, not ranked (diagnose.reference_free).
         from . import reference_free
-        prob = reference_free.Problem(obs, base_effects=base)
+        prob = reference_free.Problem(obs, noise, base_effects=base)
         names = candidates or fit.candidates([e.name for e in base])
         observability = reference_free.observability(prob, names, base)
         hidden = reference_free.unobservable_effects(observability)
         candidates = [n for n in names if n not in hidden]
     else:
-        prob = fit.Problem(obs, base_effects=base)
+        prob = fit.Problem(obs, noise, base_effects=base)
+    stage(prob.noise.text())
     out = Path(out or Path("results") / "diagnose" / Path(dataset).name)
     out.mkdir(parents=True, exist_ok=True)
     ev0 = prob.evaluate(base)
@@ -281,7 +290,8 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
                "chi2_dof": ev0["chi2"] / len(ev0["r"]),
                "chi2_dof_by_block": {b: float((ev0[b] ** 2).mean()) for b in prob.noise.blocks},
                "pos_rms_m": steps[0]["pos_rms_m"], "pos_worst_m": float(e_norm.max()), "verdict": v,
-               "notes": list(obs.notes), "reference": obs.reference}
+               "notes": list(obs.notes), "reference": obs.reference,
+               "noise_floors": prob.noise.describe()}
     rt, lt = ranking_text(sel), ladder_text(steps)
     pred_imgs = {}
     if images > 0 and not obs.renderable:
@@ -320,6 +330,7 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
         print(f"dataset {dataset}: {obs.n} frames ({len(obs.dropped)} dropped); model {model['name']}")
         for note in obs.notes:
             print(f"note: {note}")
+        print(prob.noise.text())
         print(f"centroid RMS {summary['centroid_rms_px']:.3f} px, worst {summary['centroid_worst_px']:.3f} px "
               f"({summary['worst_frame']}), chi2/dof {summary['chi2_dof']:.2f}, position RMS "
               f"{100 * summary['pos_rms_m']:.2f} cm")

@@ -173,6 +173,20 @@ def _project(obs, fm, t_lamp):
     return np.stack([fx * xd + cx, fy * yd + cy], -1), Pc[..., 2]
 
 
+def lens_scale(obs: Observations, fm: FrameModel, uv, h: float = 1e-6):
+    """The believed lens's local magnification (d x_d / d x, d y_d / d y; (N, 2) each) at the
+    lamps' distorted image positions uv (N, 2, 2), by central differences of fm.distort about
+    the undistorted point (the cross terms, 2 k1 x y and the tangential ones, are below 1e-3
+    for lamps near the horizon and are left out); (None, None) for a pinhole."""
+    if fm.distort is _identity2:
+        return None, None
+    fx, fy, cx, cy = (obs.K[:, k, None] for k in range(4))
+    x, y = fm.undistort((uv[..., 0] - cx) / fx, (uv[..., 1] - cy) / fy)
+    ju = (fm.distort(x + h, y)[0] - fm.distort(x - h, y)[0]) / (2 * h)
+    jv = (fm.distort(x, y + h)[1] - fm.distort(x, y - h)[1]) / (2 * h)
+    return ju, jv
+
+
 def predict(obs: Observations, fm: FrameModel) -> dict:
     """Predicted centroids uv (N, 2, 2), depth (N, 2), size sqrt(m2) (N, 2, 2), flux (N, 2),
     lamp capture times t_lamp (N, 2, vehicle clock) and the lamps' image motion (lamp_image's
@@ -193,6 +207,14 @@ def predict(obs: Observations, fm: FrameModel) -> dict:
     motion = (rate[..., 0], rate[..., 1], r_rate, lt)
     g = fm.flux_gain(uv[..., 0], uv[..., 1])
     shape_gain, dv, dt, m2u, m2v = lamp_image(obs, fm, uv[..., 1], r_px, motion, moments=True)
+    # A lens magnifies the lamp's image locally (its Jacobian at the lamp): the lamp's own
+    # extent scales per axis (not the pixel's 1/12), its area, hence its flux, by both.
+    ju, jv = lens_scale(obs, fm, uv)
+    if ju is not None:
+        pix_v = 0.0 if fm.lit_window is not None else 1.0 / 12
+        m2u = ju**2 * (m2u - 1.0 / 12) + 1.0 / 12
+        m2v = jv**2 * (m2v - pix_v) + pix_v
+        shape_gain = shape_gain * ju * jv
     # The PSF and the exposure smear (the lamp moves rate * tau, tau uniform over the exposure)
     # blur the instantaneous image; the rolling shutter then stretches and skews them like the
     # disk: u' = u + k s v, v' = s v (see rolling_shape).

@@ -388,6 +388,11 @@ def write_html(out: Path, summary: dict, ranking_text: str, ladder_text: str, im
             "chi2_dof", "pos_rms_m", "pos_worst_m")
     srows = [{"quantity": k, "value": _fmt(sm[k])} for k in keys if k in sm]
     srows.append({"quantity": "dropped frames", "value": str(len(sm.get("dropped", {})))})
+    nf = sm.get("noise_floors")
+    if nf:      # the sigmas every chi^2 above is measured against, and where they came from
+        srows.append({"quantity": "noise floors (centroid px, size px, flux log)",
+                      "value": f"{_fmt(nf['centroid_px'])}, {_fmt(nf['size_px'])}, {_fmt(nf['flux_log'])}"})
+        srows.append({"quantity": "noise floors from", "value": nf["source"]})
     rrows = []
     for i, r in enumerate(summary["ranking"], 1):
         vals = ", ".join(f"{k} = {_fmt(v)} \u00b1 {_fmt(r['errors'].get(k, float('nan')), 2)}"
