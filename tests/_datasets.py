@@ -94,9 +94,9 @@ def export_as_camera(ds, rec):
     return cam
 
 
-def render_small(out: Path, sets=(), effects=()) -> Path:
-    """Render the 'small' preset (360 x 240) with these config overrides and render-side effects
-    into `out`, in this process (the renderer's own warnings silenced); every frame must render."""
+def render_preset(out: Path, name: str, sets=(), effects=()) -> Path:
+    """Render preset `name` with these config overrides and render-side effects into `out`, in
+    this process (the renderer's own warnings silenced); every frame must render."""
     import json
     import warnings
     from render.dataset import render_dataset
@@ -104,6 +104,11 @@ def render_small(out: Path, sets=(), effects=()) -> Path:
     from scenes.presets import preset
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        cfg = load_config(apply_overrides(preset("small"), list(sets) + [f"effects={json.dumps(list(effects))}"]))
+        cfg = load_config(apply_overrides(preset(name), list(sets) + [f"effects={json.dumps(list(effects))}"]))
     assert not render_dataset(cfg, Path(out), quiet=True).failed
     return Path(out)
+
+
+def render_small(out: Path, sets=(), effects=()) -> Path:
+    """The 'small' preset (360 x 240): render_preset."""
+    return render_preset(out, "small", sets, effects)
