@@ -52,6 +52,12 @@ def test_add_ladder_falls_monotonically_to_the_clean_error(datasets):
     # progress on stderr (v2v.progress), one line per stage step (not a terminal: no CR)
     assert re.search(r"diagnose: --add step 2/2 \(lens_distortion\) \[#+\] 2/2 .* fits/s", p.stderr), p.stderr
     assert "\r" not in p.stderr
+    # the noise floors every chi^2 used, measured on these frames, and where they came from
+    nf = d["summary"]["noise_floors"]
+    assert nf["source"].startswith("measured") and nf["measured"]["combinations"]["centroid"] >= 4, nf
+    assert 0 < nf["centroid_px"] <= 0.02 and 0 < nf["size_px"] <= 0.035 and 0 < nf["flux_log"] <= 0.03
+    assert f"noise floors: centroid {nf['centroid_px']:.3g} px" in p.stdout
+    assert "noise floors from" in html and "measured: 2.5 x the robust scatter" in html
 
 
 def test_given_values_stay_fixed(datasets):

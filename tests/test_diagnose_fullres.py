@@ -15,10 +15,7 @@ from _datasets import render_preset
 pytestmark = pytest.mark.fullres
 
 SETS = ["sweep.ego_speeds_mps=[30]", "sweep.target_speeds_mps=[0]", "sweep.gaps_m=[8,40]",
-        "sweep.lateral_offsets_m=[1.0]", "sweep.n_frames=4", "camera.mount_height_m=1.2",
-        # 36 samples per lamp pixel, 1 per background pixel: 0.6 x the preset's render time
-        # (the floors are measured on whatever the render gives)
-        "render.spp=36", "render.spp_background=1"]
+        "sweep.lateral_offsets_m=[1.0]", "sweep.n_frames=4", "camera.mount_height_m=1.2"]
 LENS = {"k1": -0.05, "k2": 0.0, "p1": 0.0, "p2": 0.0}
 CLOCK = {"offset_s": 1e-3}
 # 12 us: the lamps at 8 m cross the image at up to 6000 px/s; RMS displacement ~0.031 px.
