@@ -20,7 +20,7 @@ LENS = {"k1": -0.05, "k2": 0.0, "p1": 0.0, "p2": 0.0}
 CLOCK = {"offset_s": 1e-3}
 # 12 us: the lamps at 8 m cross the image at up to 6000 px/s; RMS displacement ~0.031 px.
 SMALL_CLOCK = {"offset_s": 1.2e-5}
-CANDIDATES = ["clock_offset", "readout_time", "lens_distortion", "camera_attitude", "principal_point"]
+CANDIDATES = ["clock_offset", "readout_time", "lens_distortion", "camera_attitude"]
 DATASETS = {"clean": [], "small_clock": [{"name": "clock_offset", "params": SMALL_CLOCK}],
             "lens_clock": [{"name": "lens_distortion", "params": LENS},
                            {"name": "clock_offset", "params": CLOCK}]}
