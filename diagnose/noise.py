@@ -14,8 +14,8 @@ Measured (measured_noise) from scatter no physical effect of the library can mak
     timing error, camera vibration, flicker bands on the rows both lamps share) cancels; each
     lamp's own scatter (its sub-pixel phase, its sampling noise) does not.
   The scatter is the MAD of those combinations (each scaled to unit variance for independent
-  noise, 1.4826 MAD = sd for a normal) over every track, lamp axis and frame triple, divided by
-  sqrt(2) for one lamp; the centroid's share that the detector's pixel noise already accounts
+  noise, 1.4826 MAD = sd for a normal) over the tracks, lamp axes and the frame triples whose
+  lamps move least in the image (lamp_difference_scatter), divided by sqrt(2) for one lamp; the centroid's share that the detector's pixel noise already accounts
   for is taken out (quadrature).
 The floor is MARGIN x that scatter (a MAD of 4-32 combinations is uncertain by 15-40 %: a
 floor read low makes a clean dataset fail, one read high only costs sensitivity), and for the
@@ -23,7 +23,7 @@ centroid PREDICTOR_PX in quadrature on top: a clean render's centroid residual a
 smooth part, the predictor's own approximations against the renderer (a fast lamp's
 rolling-shutter skew and exposure smear), which the differences cancel as they cancel an
 effect. Measured on clean renders (docs/diagnose.md, 2026-12-17): the centroid residual's RMS is
-0.012 px at both 360 x 240 (scatter 0.0079 px) and 3600 x 2400 (scatter 0.0018 px), ego at
+0.012 px at both 360 x 240 (scatter 0.0090 px) and 3600 x 2400 (scatter 0.0012 px), ego at
 30 m/s, 8 m; the size residual's 0.0043 px at 3600 x 2400 (scatter 0.0022 px): PREDICTOR_SIZE_PX;
 the flux residual's RMS is at its scatter.
 Units: centroid and size floors in px (size: sqrt of the second moment per axis), flux floor in
@@ -75,7 +75,7 @@ class Noise:
 
 CONSTANT = Noise()
 # Lower bounds: the predictor's rolling-shutter fixed point and undistortion converge to
-# < 1e-4 px; a clean 3600 x 2400 render scatters by ~2e-3 px (docs/diagnose.md).
+# < 1e-4 px; a clean 3600 x 2400 render scatters by ~1e-3 px (docs/diagnose.md).
 FLOOR_MIN_PX = 5e-4
 SIZE_FLOOR_MIN_PX = 5e-4
 FLUX_FLOOR_MIN = 1e-3
