@@ -35,7 +35,10 @@ def plots(out: Path, prob, ev, ctx, worst, ev_final=None) -> list[str]:
     files = []
     res = prob.obs.uv - ev["pred"]["uv"]
     band = prob.sig_uv
-    fig, axs = plt.subplots(2, len(ctx), figsize=(3 * len(ctx), 5.5), squeeze=False)
+    from matplotlib.ticker import MaxNLocator
+    # One residual scale per row (the conditions compare at a glance) and a few ticks per axis:
+    # the 2 x 11 axes' tick labels are most of this figure's drawing time.
+    fig, axs = plt.subplots(2, len(ctx), figsize=(3 * len(ctx), 5.5), squeeze=False, sharey="row")
     for j, (k, x) in enumerate(ctx.items()):
         for a, name in enumerate(("u", "v")):
             ax = axs[a, j]
@@ -44,13 +47,16 @@ def plots(out: Path, prob, ev, ctx, worst, ev_final=None) -> list[str]:
             s = np.median(band[..., a])
             ax.axhspan(-2 * s, 2 * s, color="0.85", zorder=0, label="+-2 sigma noise")
             ax.set_xlabel(k, fontsize=8)
-            ax.set_ylabel(f"{name} residual, px", fontsize=8)
+            ax.xaxis.set_major_locator(MaxNLocator(4))
+            ax.tick_params(labelsize=7)
+            if j == 0:
+                ax.set_ylabel(f"{name} residual, px", fontsize=8)
     axs[0, 0].legend(fontsize=7)
     fig.suptitle("centroid residuals (measured - predicted); grey = +-2 sigma declared noise")
     # Fixed margins (inches, converted): tight_layout measures every tick label of the 2 x 11
     # axes, as long as drawing them.
     w = fig.get_figwidth()
-    fig.subplots_adjust(left=0.55 / w, right=1 - 0.15 / w, bottom=0.09, top=0.91, wspace=0.42, hspace=0.32)
+    fig.subplots_adjust(left=0.75 / w, right=1 - 0.15 / w, bottom=0.09, top=0.91, wspace=0.3, hspace=0.32)
     _save(fig, out / "residuals_vs_context.png")
     files.append("residuals_vs_context.png")
     fig, ax = plt.subplots(figsize=(5, 3.5))
