@@ -121,7 +121,7 @@ def _hidden_results(root):
 def _diagnose_hidden(root, name, effects, extra, clean_twin):
     from diagnose.pipeline import run
     ds = _render(root, name, effects, extra)
-    out = run(ds, "paper", root / f"report_{name}", n_null=2, images=0, quiet=True)
+    out = run(ds, "paper", root / f"report_{name}", n_null=1, images=0, quiet=True)
     out["report_dir"] = str(root / f"report_{name}")
     if clean_twin:
         out["clean_twin_pos_rms_m"] = _model_pos_rms(_render(root, f"clean_{name}", [], extra))

@@ -78,7 +78,9 @@ def recordings(tmp_path_factory, v2v_cmd):
     ds["gnss"] = _import(v2v_cmd, rec, root / "gnss_imported", "--gnss", str(rec / "gnss.csv"),
                          "--vehicle", str(rec / "vehicle.json"))
     with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {n: pool.submit(_diagnose, d, root / f"report_{n}") for n, d in ds.items()}
+        # the flicker recording (its per-track search) is the longest: first, not left alone last
+        order = ["flicker"] + [n for n in ds if n != "flicker"]
+        futures = {n: pool.submit(_diagnose, ds[n], root / f"report_{n}") for n in order}
         out = {n: f.result() for n, f in futures.items()}
     out["rendered"] = rendered
     return out
