@@ -37,7 +37,7 @@ def plots(out: Path, prob, ev, ctx, worst, ev_final=None) -> list[str]:
     band = prob.sig_uv
     from matplotlib.ticker import MaxNLocator
     # One residual scale per row (the conditions compare at a glance) and a few ticks per axis:
-    # the 2 x 11 axes' tick labels are most of this figure's drawing time.
+    # the 2 x (conditions) axes' tick labels are most of this figure's drawing time.
     fig, axs = plt.subplots(2, len(ctx), figsize=(3 * len(ctx), 5.5), squeeze=False, sharey="row")
     for j, (k, x) in enumerate(ctx.items()):
         for a, name in enumerate(("u", "v")):
@@ -53,7 +53,7 @@ def plots(out: Path, prob, ev, ctx, worst, ev_final=None) -> list[str]:
                 ax.set_ylabel(f"{name} residual, px", fontsize=8)
     axs[0, 0].legend(fontsize=7)
     fig.suptitle("centroid residuals (measured - predicted); grey = +-2 sigma declared noise")
-    # Fixed margins (inches, converted): tight_layout measures every tick label of the 2 x 11
+    # Fixed margins (inches, converted): tight_layout measures every tick label of the 2 x N
     # axes, as long as drawing them.
     w = fig.get_figwidth()
     fig.subplots_adjust(left=0.75 / w, right=1 - 0.15 / w, bottom=0.09, top=0.91, wspace=0.3, hspace=0.32)
