@@ -102,10 +102,16 @@ class Problem:
         return q
 
 
-def _effect_vector(name, names, x, fixed):
+def _effect_vector(template, names, x, fixed, obs):
+    """The template effect at Param values `fixed` updated by names = x, its profiled values
+    held as the data see them (Effect.with_values)."""
     vals = dict(fixed)
     vals.update(dict(zip(names, x)))
-    return make_effect(name, vals)
+    return template.with_values(vals, obs)
+
+
+# Rounds of (re-fit the profiled values, least squares again) after a start's least squares.
+PROFILE_ROUNDS = 2
 
 
 @dataclass
@@ -130,6 +136,9 @@ class FitResult:
     # fit_candidate's joint fit with the effects chosen so far (those first, this one last):
     # what choosing it makes of them (select)
     joint: list = field(default_factory=list, repr=False)
+    # values the effect fitted beyond its Params (Effect.profiled: e.g. a phase per track);
+    # counted in k
+    profiled: dict = field(default_factory=dict)
 
     @property
     def dchi2(self):
@@ -155,7 +164,7 @@ class FitResult:
                 "delta_chi2": self.dchi2, "reduction": self.dchi2 / self.chi2_0 if self.chi2_0 else 0.0,
                 "delta_bic": float(self.dbic), "p_F": self.p_F, "p_calibrated": self.p_cal,
                 "null_delta_chi2": self.null_dchi2, "n": self.n, "k": self.k, "flags": self.flags,
-                "search_trials": self.trials, "held": self.held}
+                "search_trials": self.trials, "held": self.held, "profiled": self.profiled}
 
 
 def lsq_scale(effect, obs, names, lo, hi) -> np.ndarray:
@@ -185,11 +194,11 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
     r0 = prob.evaluate(list(base))
     chi2_0 = r0["chi2"]
 
-    def fun(x):
-        return prob.evaluate(list(base) + [_effect_vector(name, names, x, fixed)])["r"]
+    template = proto
 
-    span = hi - lo
-    scale = lsq_scale(proto, prob.obs, names, lo, hi)
+    def fun(x):
+        return prob.evaluate(list(base) + [_effect_vector(template, names, x, fixed, prob.obs)])["r"]
+
     best = None
     # Where the fit starts: the effect may add starts or search a grid (fit_starts).
     search = start is None
@@ -201,6 +210,14 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
     x0_all[free] = x0
     starts = [np.clip(np.asarray(xs, dtype=float)[free], lo, hi)
               for xs in proto.fit_starts(prob, base, all_names, x0_all, search)]
+    # (the search may have chosen a form with fewer Params, e.g. a phase per track instead of
+    # one: its starts are cut to those)
+    kept = [i for i, n in enumerate(names) if n in proto.fitted_names()]
+    if len(kept) < len(names):
+        names, lo, hi, x0 = tuple(names[i] for i in kept), lo[kept], hi[kept], x0[kept]
+        starts = [xs[kept] for xs in starts]
+    span = hi - lo
+    scale = lsq_scale(proto, prob.obs, names, lo, hi)     # (steps may follow the chosen form)
     if proto.fit_choices:
         # A discrete fault (e.g. a reversed readout): score each allowed value, no slope to follow.
         import itertools
@@ -217,10 +234,26 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
     def must_beat():
         return min(chi2_0, 2 * best.cost if best is not None else np.inf) if search else None
 
+    best_template = proto
     for xs in starts:
+        template = proto
         sol = least_squares(fun, xs, lo, hi, scale, must_beat=must_beat())
+        for _ in range(PROFILE_ROUNDS):
+            # the values held in this least squares re-fitted where it ended, then again
+            moved = _effect_vector(template, names, sol.x, fixed, prob.obs).profile(prob, base)
+            if moved is None:
+                break
+            held_by, template = template, moved
+            again = least_squares(fun, sol.x, lo, hi, scale, must_beat=must_beat())
+            if again.cost >= sol.cost:
+                template = held_by
+                break
+            gain, sol = 2 * (sol.cost - again.cost), again
+            if gain < 1.0:
+                break
         if best is None or sol.cost < best.cost:
-            best = sol
+            best, best_template = sol, template
+    template = best_template
     if start is None and not proto.fit_choices and np.allclose(best.x, x0):
         # Stuck where the residual is flat (e.g. a blur enters as sigma^2: zero slope at the
         # null): try again from the effect's realistic default magnitude.
@@ -236,12 +269,13 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
         best = LSQ(x=xn, fun=r0["r"], jac=np.zeros((r0["r"].size, len(names))), cost=0.5 * chi2_0)
     x = best.x
     chi2_1 = 2 * best.cost
-    n, k = len(best.fun), len(names)
+    profiled = _effect_vector(template, names, x, fixed, prob.obs).profiled() if 2 * best.cost < chi2_0 else {}
+    n, k = len(best.fun), len(names) + _n_values(profiled)
     J = best.jac
     flags = []
-    err, corr = _covariance(J, chi2_1, k)
+    err, corr = _covariance(J, chi2_1, len(names))
     if proto.fit_choices:
-        err = np.zeros(k)       # chosen among values, not estimated: no standard error
+        err = np.zeros(len(names))      # chosen among values, not estimated: no standard error
         if np.ptp(choice_chi2) < 1.0:   # the choices fit alike: the data cannot tell
             flags += [f"undetermined: {nm}" for nm in names]
     for i, nm in enumerate(names):
@@ -249,15 +283,20 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
             break
         if not np.isfinite(err[i]) or err[i] > 0.25 * span[i] or np.linalg.norm(J[:, i]) == 0:
             flags.append(f"undetermined: {nm}")
-        for j in range(i + 1, k):
+        for j in range(i + 1, len(names)):
             if abs(corr[i, j]) > 0.9:
                 flags.append(f"correlated: {nm} ~ {names[j]} (r = {corr[i, j]:+.2f})")
     fr = FitResult(name=name, names=names, values={n_: float(v) for n_, v in zip(names, x)}, held=hold,
                    errors={n_: float(e) for n_, e in zip(names, err)},
-                   corr=np.round(corr, 3).tolist(), chi2_0=chi2_0, chi2_1=chi2_1, n=n, k=k, flags=flags)
+                   corr=np.round(corr, 3).tolist(), chi2_0=chi2_0, chi2_1=chi2_1, n=n, k=k, flags=flags,
+                   profiled=profiled)
     if search:
         fr.trials = proto.search_trials
     return fr.rescored()
+
+
+def _n_values(profiled: dict) -> int:
+    return int(sum(np.size(v) for v in profiled.values()))
 
 
 def _held_result(prob: Problem, name: str, base, hold: dict) -> FitResult:
@@ -273,6 +312,7 @@ def full_effect(fr: FitResult):
     vals = cls().null()
     vals.update(fr.held)
     vals.update(fr.values)
+    vals.update(fr.profiled)
     return make_effect(fr.name, vals)
 
 
@@ -311,18 +351,19 @@ def refit_jointly(prob: Problem, base, fits: list, progress=None, chi2_0=True) -
         lo_e = [next(p.lo for p in cls.params if p.name == n) for n in names]
         hi_e = [next(p.hi for p in cls.params if p.name == n) for n in names]
         lo, hi = lo + lo_e, hi + hi_e
-        scale += list(lsq_scale(cls(), prob.obs, names, lo_e, hi_e))
+        scale += list(lsq_scale(full_effect(fr), prob.obs, names, lo_e, hi_e))
     lo, hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
     if not lo.size:
         return list(fits)
     x0 = np.clip([fr.values[n] for fr, names in zip(fits, slots) for n in names], lo, hi)
+    templates = [full_effect(fr) for fr in fits]     # (their profiled values held: with_values)
 
     def effects_at(x):
         out, i = [], 0
-        for fr, names in zip(fits, slots):
+        for fr, names, tpl in zip(fits, slots, templates):
             vals = {**reg[fr.name]().null(), **fr.held, **fr.values, **dict(zip(names, x[i:i + len(names)]))}
             i += len(names)
-            out.append(make_effect(fr.name, vals))
+            out.append(tpl.with_values(vals, prob.obs))
         return out
 
     sol = least_squares(lambda x: prob.evaluate(list(base) + effects_at(x))["r"], x0, lo, hi,
@@ -332,6 +373,7 @@ def refit_jointly(prob: Problem, base, fits: list, progress=None, chi2_0=True) -
     err, corr = _covariance(sol.jac, chi2, k)
     label = [f"{fr.name}.{nm}" for fr, names in zip(fits, slots) for nm in names]
     out, i = [], 0
+    at_best = effects_at(sol.x)
     for j, (fr, names) in enumerate(zip(fits, slots)):
         sl = slice(i, i + len(names))
         i += len(names)
@@ -345,7 +387,7 @@ def refit_jointly(prob: Problem, base, fits: list, progress=None, chi2_0=True) -
         errors = {**fr.errors, **{nm: float(e) for nm, e in zip(names, err[sl])}}
         out.append(dataclasses.replace(fr, values=values, errors=errors,
                                        corr=np.round(corr[sl, sl], 3).tolist(),
-                                       chi2_1=chi2, n=n, flags=flags))
+                                       chi2_1=chi2, n=n, flags=flags, profiled=at_best[j].profiled()))
     for j, fr in enumerate(out):
         if chi2_0:
             fr.chi2_0 = chi2_without(prob, base, out, j)

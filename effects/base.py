@@ -9,7 +9,8 @@ files or folders) or ``{"name": ..., "file": "my_effect.py"}`` in a config; see 
 Render-side hooks (identity by default), called by render/dataset.py:
   plan(cfg, track, plan) -> FramePlan     timing and motion of each row (render/plan.py)
   optics() -> dict                        lens distortion k1, k2, p1, p2 for the sensor
-  emission() -> (freq_hz, duty, phase[, drift_hz_per_s])  lamp PWM waveform on the true clock, or None
+  emission(track) -> (freq_hz, duty, phase[, drift_hz_per_s])  lamp PWM waveform on the true clock
+                                          for a frame of track `track` (index), or None
   image(rgb, meta, rng) -> rgb            what the sensor and optics do to the radiance image
   logs(cfg, frame, row) -> row            what the estimating vehicle's sensors report
   declared(meta_kwargs) -> meta_kwargs    what the camera's header declares (e.g. readout)
@@ -38,6 +39,15 @@ Model-side hooks (identity by default), called by diagnose/:
   fit_steps(obs, names) -> dict           name -> typical step of a parameter for the least
                                           squares (default: its range / 1000), where the data
                                           set the scale (a frequency over a long recording)
+  profiled() -> dict                      values beyond the Params, one per part of the data
+                                          (e.g. a lamp driver's phase per track), as the
+                                          effect's constructor takes them (default: none)
+  with_values(values, obs) -> Effect      this effect at other Param values, its profiled
+                                          values held as the data see them (e.g. a phase
+                                          where the track's frames are, not at t = 0)
+  profile(prob, base) -> Effect | None    a copy with the profiled values re-fitted at these
+                                          Param values (fit_effect alternates it with the
+                                          least squares); None: nothing profiled
 Model-side parameters are the same Param entries as the render side: what is rendered with
 params P is undone by the model side with the same P.
 """
@@ -99,7 +109,7 @@ class Effect:
     def optics(self) -> dict:
         return {}
 
-    def emission(self):
+    def emission(self, track: int | None = None):
         return None
 
     def image(self, rgb, meta, rng):
@@ -134,6 +144,15 @@ class Effect:
 
     def null(self) -> dict:
         return {p.name: 0.0 for p in self.params}
+
+    def profiled(self) -> dict:
+        return {}
+
+    def with_values(self, values: dict, obs=None) -> "Effect":
+        return type(self)(**values, **self.profiled())
+
+    def profile(self, prob, base) -> "Effect | None":
+        return None
 
     def fitted_names(self) -> tuple:
         return tuple(self.fit_params) if self.fit_params is not None else tuple(p.name for p in self.params)

@@ -175,13 +175,14 @@ class DatasetRenderer:
                 self._renderer.set_optics(**optics)
         return self._renderer
 
-    def _set_emission(self, t_true_s: float) -> None:
+    def _set_emission(self, t_true_s: float, track: int) -> None:
         """Lamp PWM for a frame: the waveform runs on the true clock, while the integrator's
         ray.time counts from the frame timestamp, so the phase advances f * t each frame; a
         drifting driver (emission()'s optional 4th value, Hz/s) is handed over at the frame's
-        own frequency f + drift * t, its phase at t (scenes.emission.phase_at) and the drift."""
+        own frequency f + drift * t, its phase at t (scenes.emission.phase_at) and the drift.
+        The waveform may differ per track (each vehicle its own driver): emission(track)."""
         for e in self.effects:
-            em = e.emission()
+            em = e.emission(track)
             if em is not None:
                 freq, duty, phase, drift = (*em, 0.0)[:4]
                 self.renderer.set_pwm(freq + drift * t_true_s, duty,
@@ -191,7 +192,7 @@ class DatasetRenderer:
         """Frame f's radiance without writing it: (plan, rgb (H, W, 3), lamp_mask (H, W), info).
         f.t_frame_s may be any instant (diagnose renders what a model believes)."""
         plan = self._plan(f)
-        self._set_emission(plan.t_true_s)
+        self._set_emission(plan.t_true_s, f.track)
         rgb, mask, info = self.renderer.render(plan)
         return plan, rgb, mask, info
 

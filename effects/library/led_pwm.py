@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from effects.base import Effect, Param, register
-from scenes.emission import lit_gain, lit_window
+from effects.base import Effect, EffectError, Param, register
+from scenes.emission import lit_gain, lit_window, phase_at
 
 # The search (find_flicker). Band: the drivers above, down to mains-rate lamps, up to 5 kHz (above,
 # a 1 ms exposure averages the flicker to < 6 % of its fundamental).
@@ -44,6 +44,7 @@ N_EXACT = 3000       # first-stage peaks scored with the rows' exact gains (exac
 EXACT_DUTIES = (0.25, 0.5, 0.75)   # ... at these duties; the best N_POLISHED are polished
 N_POLISHED = 4                     # (and scored on every residual block)
 MIN_TRACK_FRAMES = 6  # a track with its own phase and scale (3 numbers) needs more frames than that
+TRACKS_SPREAD = 4.0   # a recording longer than this many times its longest track: a phase per track is tried
 
 
 def row_gain(t_start, exposure_s, freq_hz, duty, phase_cycles):
@@ -114,18 +115,66 @@ def lamp_rows(prob, base) -> LampRows:
                     sv=prob.sig_uv[..., 1].ravel()[ok])
 
 
-def exact_chi2(rows: LampRows, flux_floor: float, freq, duty, phase, drift) -> np.ndarray:
-    """chi^2 of trial waveforms (arrays (C,)) on the lamps' flux (common scale free) and v
-    centroid shift toward the lit rows, with the rows' exact lit_window gains (C,)."""
+def _lamp_misfit(rows: LampRows, freq, duty, phase, drift):
+    """For trial waveforms (arrays (C,); phase (C,) or one per lamp (C, M)): each lamp's
+    log flux misfit log(y / G) (C, M) and v-centroid misfit in sigmas (C, M), with the rows'
+    exact lit_window gains."""
     ex = (slice(None), None, None)
+    phase = np.asarray(phase, dtype=float)
     e = rows.exposure[:, None]
     g = lit_gain(rows.t - e / 2, e, np.asarray(freq)[ex], np.asarray(duty)[ex],
-                 np.asarray(phase)[ex], np.asarray(drift)[ex])                 # (C, M, R)
+                 phase[ex] if phase.ndim == 1 else phase[..., None], np.asarray(drift)[ex])  # (C, M, R)
     G = np.maximum((rows.W * g).sum(-1), 1e-3)
-    d = np.log(rows.y) - np.log(G)
-    d -= np.average(d, axis=-1, weights=rows.w)[:, None]
     shift = (rows.W * rows.vv * g).sum(-1) / G - (rows.W * rows.vv).sum(-1)
-    return ((d / flux_floor) ** 2).sum(-1) + (((rows.rv - shift) / rows.sv) ** 2).sum(-1)
+    return np.log(rows.y) - np.log(G), (rows.rv - shift) / rows.sv
+
+
+def exact_chi2(rows: LampRows, flux_floor: float, freq, duty, phase, drift) -> np.ndarray:
+    """chi^2 of trial waveforms (arrays (C,); phase may be one per lamp, (C, M)) on the lamps'
+    flux (common scale free) and v centroid shift toward the lit rows, with the rows' exact
+    lit_window gains (C,)."""
+    d, v = _lamp_misfit(rows, freq, duty, phase, drift)
+    d -= np.average(d, axis=-1, weights=rows.w)[:, None]
+    return ((d / flux_floor) ** 2).sum(-1) + (v ** 2).sum(-1)
+
+
+def profile_phases(rows: LampRows, flux_floor: float, freq, duty, drift, n_grid: int = 24):
+    """Each track's best phase (cycles at t = 0 of the true clock) for waveforms (C,) of
+    frequency, duty and drift shared by every track: the phase of track k moves only its own
+    lamps' chi^2 terms, so one grid of n_grid phases scores all tracks at once, then two
+    parabola steps refine each (a continuous function of the shared values). The common flux
+    scale (each track's lamps share it) is taken where the grid's best leaves it. Returns
+    (phases (C, n_tracks), indexed by track id; exact_chi2 at them (C,))."""
+    freq, duty, drift = (np.asarray(x, dtype=float) for x in (freq, duty, drift))
+    tid = rows.track
+    K = int(tid.max()) + 1
+    onehot = np.zeros((len(tid), K))
+    onehot[np.arange(len(tid)), tid] = 1.0
+    C = len(freq)
+    rep = lambda x, n: np.repeat(x, n)
+
+    def per_track(trial, dbar=None):                   # trial (C, n, K) -> chi^2 terms (C, n, K)
+        n = trial.shape[1]
+        ph = trial[..., tid].reshape(C * n, -1)
+        d, v = (x.reshape(C, n, -1) for x in _lamp_misfit(rows, rep(freq, n), rep(duty, n), ph, rep(drift, n)))
+        if dbar is None:        # (the grid: the scale where the phases average the gains out)
+            dbar = np.average(d.mean(1), axis=-1, weights=rows.w)
+        return (((d - dbar[:, None, None]) / flux_floor) ** 2 + v ** 2) @ onehot
+
+    grid = np.broadcast_to((np.arange(n_grid) / n_grid)[None, :, None], (C, n_grid, K))
+    best = np.take_along_axis(grid, per_track(grid).argmin(1)[:, None], 1)[:, 0]   # (C, K)
+    h = 1.0 / n_grid
+    for _ in range(2):
+        d, _ = _lamp_misfit(rows, freq, duty, best[:, tid], drift)
+        dbar = np.average(d, axis=-1, weights=rows.w)
+        c = per_track(best[:, None] + np.array([-h, 0.0, h])[None, :, None], dbar)
+        curv = c[:, 0] - 2 * c[:, 1] + c[:, 2]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            step = np.where(curv > 0, 0.5 * (c[:, 0] - c[:, 2]) / curv, np.where(c[:, 0] < c[:, 2], -1.0, 1.0))
+        best = best + np.clip(step, -1.0, 1.0) * h
+        h /= 6
+    best %= 1.0
+    return best, exact_chi2(rows, flux_floor, freq, duty, best[:, tid], drift)
 
 
 class Phasors:
@@ -163,24 +212,28 @@ class Phasors:
         return H * np.exp(2j * np.pi * (tau * (f + 0.5 * a * tau)))
 
 
-def fundamental_fit(rows: LampRows, z: np.ndarray, groups: np.ndarray):
+def fundamental_fit(rows: LampRows, z: np.ndarray, groups: np.ndarray, shared_scale: bool = False):
     """Weighted least squares of the flux ratio y = s_g + Re(B_g z) for each trial (rows of z)
     and each group g of lamps (groups (M,) ints 0..G-1: one scale s and complex amplitude B per
     group). Returns (chi^2 reduction over fitting s alone (F,), B (F, G), s (G,)).
     With c = Re z, q = -Im z (the regressors of Re B, Im B): the normal equations from weighted
-    sums per group, centred by sum w x x' - (sum w x)(sum w x') / sum w."""
+    sums per group, centred by sum w x x' - (sum w x)(sum w x') / sum w.
+    shared_scale: one s for every group (tracks of a few frames, whose flux a scale of their
+    own would nearly use up), the recording's weighted mean; the B_g then from uncentred sums
+    (the fundamental averages out over the groups' independent phases)."""
     G = int(groups.max()) + 1
     ind = np.zeros((len(groups), G))
     ind[np.arange(len(groups)), groups] = 1.0
     w_ind = rows.w[:, None] * ind                      # (M, G)
     sw = w_ind.sum(0)
-    s = rows.y @ w_ind / sw
+    s = np.full(G, np.average(rows.y, weights=rows.w)) if shared_scale else rows.y @ w_ind / sw
     yc = rows.y - s[groups]                            # centred: the scale is fitted first
     c, q = z.real, -z.imag
     Sc, Sq = c @ w_ind, q @ w_ind                      # (F, G)
-    Acc = (c * c) @ w_ind - Sc * Sc / sw
-    Aqq = (q * q) @ w_ind - Sq * Sq / sw
-    Acq = (c * q) @ w_ind - Sc * Sq / sw
+    k = 0.0 if shared_scale else 1.0
+    Acc = (c * c) @ w_ind - k * Sc * Sc / sw
+    Aqq = (q * q) @ w_ind - k * Sq * Sq / sw
+    Acq = (c * q) @ w_ind - k * Sc * Sq / sw
     bc, bq = c @ (w_ind * yc[:, None]), q @ (w_ind * yc[:, None])
     eps = 1e-12 * (Acc + Aqq)
     Acc, Aqq = Acc + eps, Aqq + eps
@@ -199,9 +252,10 @@ class Candidate:
     drift_hz_per_s: float
     duty: float
     phase_cycles: float
+    track_phases: np.ndarray | None = None   # one phase per track (by track id), cycles at t = 0
 
 
-def _scan(ph: Phasors, rows, freqs, drifts, t_ref, groups, chunk: int = 200_000):
+def _scan(ph: Phasors, rows, freqs, drifts, t_ref, groups, chunk: int = 200_000, shared_scale=False):
     """fundamental_fit's reduction (and amplitude) over trial (f_ref, drift) pairs, in chunks
     of about `chunk` lamp phasors."""
     red = np.empty(len(freqs))
@@ -209,7 +263,7 @@ def _scan(ph: Phasors, rows, freqs, drifts, t_ref, groups, chunk: int = 200_000)
     step = max(1, chunk // max(len(rows.y), 1))
     for i in range(0, len(freqs), step):
         z = ph(freqs[i:i + step], drifts[i:i + step], t_ref)
-        red[i:i + step], amp[i:i + step], s = fundamental_fit(rows, z, groups)
+        red[i:i + step], amp[i:i + step], s = fundamental_fit(rows, z, groups, shared_scale)
     return red, amp, s
 
 
@@ -367,6 +421,101 @@ def _polish(rows, flux_floor, c: Candidate, df: float, t_ref: float, rounds: int
     return Candidate(best, f0, a, duty, (ph_ref - f0 * t_ref - 0.5 * a * t_ref**2) % 1.0)
 
 
+def spread_in_time(rows: LampRows) -> bool:
+    """Tracks far apart in time (the recording spans more than TRACKS_SPREAD times its longest
+    track): where a phase of each track's own is worth trying."""
+    ids = np.unique(rows.track)
+    if len(ids) < 2:
+        return False
+    return _span(rows) > TRACKS_SPREAD * max(_span(rows.take(rows.track == k)) for k in ids)
+
+
+def find_flicker_tracks(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ,
+                        drift_max: float = 1.0) -> tuple[list[Candidate], int]:
+    """find_flicker for a driver whose phase is each track's own (its frequency, drift and duty
+    shared): (the N_POLISHED best trials, each with a phase per track; independent trials).
+    1. The fundamental's periodogram with a complex amplitude per track and one flux scale,
+       summed over the tracks, on a grid of frequency at the recording's mean time (steps
+       1/(4 T1), T1 the longest track's span: no phase links the tracks) x drift (steps that
+       move the frequency at the recording's ends by 1/(8 T1); |drift| <= drift_max Hz/s), at
+       most MAX_POINTS trials (the drift grid coarsened first); the N_EXACT best frequencies
+       (each at its best drift) go to 2.
+    2. The exact gains rank them at EXACT_DUTIES (each track's phase from its amplitude's
+       argument); the N_POLISHED best are polished with each track's phase profiled
+       (profile_phases) on a shrinking grid of frequency, drift and duty."""
+    ids = np.unique(rows.track)
+    groups = np.unique(rows.track, return_inverse=True)[1]
+    if len(rows.y) < 2 * len(ids) + 2:      # a complex amplitude per track and a scale
+        return [], 1
+    ph = Phasors(rows, band)
+    t_ref = float(np.average(rows.t_mean, weights=rows.w))
+    T = _span(rows)
+    T1 = max(_span(rows.take(rows.track == k)) for k in ids)
+    f1 = _grid(band[0], band[1], 1.0 / (OVERSAMPLE * T1), MAX_POINTS)
+    a1 = _grid(-drift_max, drift_max, 1.0 / (2 * OVERSAMPLE * T1 * T), max(1, MAX_POINTS // len(f1)))
+    ff, aa = (x.ravel() for x in np.meshgrid(f1, a1, indexing="ij"))
+    red, amp, s = _scan(ph, rows, ff, aa, t_ref, groups, shared_scale=True)
+    red, amp = red.reshape(len(f1), len(a1)), amp.reshape(len(f1), len(a1), -1)
+    best_a = red.argmax(1)
+    top = _peaks(red[np.arange(len(f1)), best_a], N_EXACT)
+    trials = max(1, int(round(len(f1) / OVERSAMPLE * max(1.0, 2 * drift_max * T1 * T))))
+    f_ref, drift = f1[top], a1[best_a[top]]
+    B = amp[top, best_a[top]] / s[0]                                        # (C, G)
+    duty = np.repeat(np.asarray(EXACT_DUTIES)[None], len(top), 0).ravel()
+    n_d = len(EXACT_DUTIES)
+    f_ref, drift, B = np.repeat(f_ref, n_d), np.repeat(drift, n_d), np.repeat(B, n_d, 0)
+    f0 = f_ref - drift * t_ref
+    phase = (np.angle(B) / (2 * np.pi) + duty[:, None] / 2 - (f0 * t_ref + 0.5 * drift * t_ref**2)[:, None]) % 1.0
+    chi2 = np.concatenate([exact_chi2(rows, flux_floor, f0[i:i + 500], duty[i:i + 500], phase[i:i + 500][:, groups],
+                                      drift[i:i + 500]) for i in range(0, len(f0), 500)])
+    out = []
+    for j in np.argsort(chi2):
+        if len(out) == N_POLISHED:
+            break
+        if all(abs(f0[j] - c.freq_hz) > 1e-9 for c in out):
+            out.append(_polish_tracks(rows, flux_floor, f_ref[j], drift[j], duty[j], t_ref,
+                                      1.0 / (OVERSAMPLE * T1), a1[1] - a1[0] if len(a1) > 1 else 0.0))
+    return sorted(out, key=lambda c: c.chi2), trials
+
+
+def _polish_tracks(rows, flux_floor, f_ref, drift, duty, t_ref, df, da, rounds: int = 4) -> Candidate:
+    """exact_chi2 with each track's phase profiled (profile_phases) on a shrinking grid of the
+    frequency at t_ref (+-df), drift (+-da) and duty (+-0.15)."""
+    best, dd = None, 0.15
+    for _ in range(rounds):
+        F, A, D = (x.ravel() for x in np.meshgrid(f_ref + np.linspace(-df, df, 7), drift + np.linspace(-da, da, 3),
+                                                   np.clip(duty + np.array([-dd, 0.0, dd]), 0.02, 0.98), indexing="ij"))
+        phases, chi2 = profile_phases(rows, flux_floor, F - A * t_ref, D, A)
+        j = int(np.argmin(chi2))
+        if best is None or chi2[j] < best.chi2:
+            best = Candidate(float(chi2[j]), float(F[j] - A[j] * t_ref), float(A[j]), float(D[j]), 0.0, phases[j])
+            f_ref, drift, duty = float(F[j]), float(A[j]), float(D[j])
+        df, da, dd = df / 3, da / 3, dd / 3
+    return best
+
+
+_ROWS_CACHE: dict = {}
+
+
+def cached_lamp_rows(prob, base) -> LampRows:
+    """lamp_rows of (prob, base), kept for the few (data, base model) pairs a fit profiles on."""
+    key = (id(prob), id(prob.obs), tuple((e.name, tuple(sorted(e.values.items()))) for e in base))
+    if key not in _ROWS_CACHE:
+        if len(_ROWS_CACHE) >= 4:
+            _ROWS_CACHE.pop(next(iter(_ROWS_CACHE)))
+        _ROWS_CACHE[key] = (prob, lamp_rows(prob, base))     # (prob kept: its id stays its own)
+    return _ROWS_CACHE[key][1]
+
+
+def track_anchors(obs) -> np.ndarray:
+    """Each track's mean frame time (s, the vehicle's clock, by track id): where a phase of the
+    track's own is held while its frequency moves (with_values)."""
+    tid = np.asarray(obs.track, dtype=int)
+    n = int(tid.max()) + 1 if tid.size else 0
+    cnt = np.bincount(tid, minlength=n)
+    return np.bincount(tid, weights=obs.t_log_s, minlength=n) / np.maximum(cnt, 1)
+
+
 @register
 class LedPwm(Effect):
     name = "led_pwm"
@@ -381,40 +530,134 @@ class LedPwm(Effect):
     # (the count of the last search; fit_starts sets it on the instance it searched with)
     search_trials = 1
 
+    def __init__(self, track_phase_cycles=None, **values):
+        """track_phase_cycles: a phase per track (a list indexed by track id, cycles at t = 0 of
+        the true clock: track k's waveform is phase_k + freq_hz t + drift t^2 / 2), in place of
+        phase_cycles; None: one phase for the whole recording."""
+        super().__init__(**values)
+        self.track_phases = None
+        if track_phase_cycles is not None:
+            ph = np.asarray(track_phase_cycles, dtype=float) if isinstance(track_phase_cycles, (list, tuple, np.ndarray)) else None
+            if ph is None or ph.ndim != 1 or ph.size == 0 or not np.isfinite(ph).all():
+                raise EffectError(f"effect 'led_pwm': track_phase_cycles = {track_phase_cycles!r}: expected a "
+                                  f"list of finite numbers, one phase (cycles) per track id")
+            self.track_phases = ph % 1.0
+
+    def describe(self) -> dict:
+        return {"name": self.name, "params": {**self.values, **self.profiled()}}
+
+    def profiled(self) -> dict:
+        return {} if self.track_phases is None else {"track_phase_cycles": [float(p) for p in self.track_phases]}
+
+    def fitted_names(self) -> tuple:
+        names = super().fitted_names()
+        return names if self.track_phases is None else tuple(n for n in names if n != "phase_cycles")
+
     def null(self) -> dict:
         return {"freq_hz": 0.0, "duty": 1.0, "phase_cycles": 0.0, "drift_hz_per_s": 0.0}
 
-    def emission(self):
-        return (self["freq_hz"], self["duty"], self["phase_cycles"], self["drift_hz_per_s"])
+    def _phase(self, track):
+        if self.track_phases is None or track is None:
+            return self["phase_cycles"] if self.track_phases is None else None
+        track = np.asarray(track, dtype=int)
+        bad = (track < 0) | (track >= len(self.track_phases))
+        if np.any(bad):
+            raise EffectError(f"effect 'led_pwm': track {int(track[bad].flat[0])} has no phase in track_phase_cycles "
+                              f"(ids 0..{len(self.track_phases) - 1})")
+        return self.track_phases[track]
+
+    def emission(self, track=None):
+        phase = self._phase(track)
+        if phase is None:
+            raise EffectError("effect 'led_pwm': a phase per track needs the frame's track")
+        return (self["freq_hz"], self["duty"], float(phase), self["drift_hz_per_s"])
 
     def model(self, fm) -> None:
-        f, duty, phase, drift = self.emission()
-        if f > 0:
-            fm.lit_window = lambda t0, exposure: lit_window(t0, exposure, f, duty, phase, drift)
+        f, duty, drift = self["freq_hz"], self["duty"], self["drift_hz_per_s"]
+        if f <= 0:
+            return
+        phase = self._phase(fm.obs.track)           # (N,) per frame, or one number
+
+        def window(t0, exposure):
+            ph = phase if np.ndim(phase) == 0 else np.reshape(phase, (-1,) + (1,) * (np.ndim(t0) - 1))
+            return lit_window(t0, exposure, f, duty, ph, drift)
+        fm.lit_window = window
+
+    def with_values(self, values: dict, obs=None) -> "LedPwm":
+        """At other Param values, each track's phase held where its frames are (track_anchors):
+        a step of the frequency then moves a track's phase by (t - its mean time) per Hz, not
+        by t (tens of cycles per Hz at t = 60 s)."""
+        out = type(self)(**values)
+        if self.track_phases is not None:
+            t_k = np.zeros(len(self.track_phases))
+            if obs is not None:
+                a = track_anchors(obs)[:len(t_k)]
+                t_k[:len(a)] = a
+            at_k = self.track_phases + phase_at(t_k, self["freq_hz"], 0.0, self["drift_hz_per_s"])
+            out.track_phases = (at_k - phase_at(t_k, out["freq_hz"], 0.0, out["drift_hz_per_s"])) % 1.0
+        return out
+
+    def profile(self, prob, base):
+        """Each track's phase re-fitted (profile_phases on the base model's LampRows) at this
+        frequency, drift and duty; None for one phase over the recording."""
+        if self.track_phases is None or self["freq_hz"] <= 0:
+            return None
+        rows = cached_lamp_rows(prob, base)
+        phases = profile_phases(rows, prob.noise.flux_floor, [self["freq_hz"]], [self["duty"]],
+                                [self["drift_hz_per_s"]])[0][0]
+        out = type(self)(**self.values)
+        out.track_phases = self.track_phases.copy()
+        seen = np.unique(rows.track)
+        out.track_phases[seen] = phases[seen]
+        return out
 
     def fit_steps(self, obs, names) -> dict:
         """The phase at time t moves by t per Hz and t^2 / 2 per Hz/s: steps that move it by
-        a thousandth of a cycle at the recording's latest instant."""
+        a thousandth of a cycle at the recording's latest instant; with a phase per track, held
+        at the track's mean time (with_values), at the longest track's ends."""
         t = max(float(np.max(np.abs(obs.t_log_s))), 1e-3)
-        return {"freq_hz": 1.0 / t, "drift_hz_per_s": min(2.0 / t**2, 2e-3)}
+        if self.track_phases is None:
+            return {"freq_hz": 1.0 / t, "drift_hz_per_s": min(2.0 / t**2, 2e-3)}
+        tid = np.asarray(obs.track, dtype=int)
+        half = max(max(float(np.ptp(obs.t_log_s[tid == k])) for k in np.unique(tid)) / 2, 1e-3)
+        return {"freq_hz": 1.0 / half, "drift_hz_per_s": min(1.0 / (half * t), 2e-3)}
 
     def fit_starts(self, prob, base, names, x0, search: bool, n_best: int = 2) -> list:
         """The search (find_flicker) on the flux residual alone (the only thing PWM changes to
-        first order); its candidates scored on every residual block with the exact waveform
-        (the lamps' stripes, which the flux's fundamental does not see, tell frame-rate aliases
-        apart); the full fit starts from the n_best (the null, f = 0, is flat: no slope to
-        follow from there)."""
+        first order); where the tracks lie far apart in time (spread_in_time) also with a phase
+        per track (find_flicker_tracks). The candidates are scored on every residual block with
+        the exact waveform (the lamps' stripes, which the flux's fundamental does not see, tell
+        frame-rate aliases apart), a phase per track counted against its extra numbers (BIC,
+        ln n each); the full fit starts from the n_best of the better form (the null, f = 0, is
+        flat: no slope to follow from there). With freq_hz held, the search keeps to it."""
         if not search:
             return [x0]
-        cands, self.search_trials = find_flicker(lamp_rows(prob, base), prob.noise.flux_floor)
+        rows = cached_lamp_rows(prob, base)
+        floor = prob.noise.flux_floor
+        held_f = x0[names.index("freq_hz")] if "freq_hz" in names else 0.0
+        # (a held frequency, freq_hz at t = 0: the search keeps to where the drift may take it)
+        band = SEARCH_BAND_HZ if held_f <= 0 else (max(held_f - 1.0 - _span(rows), 1.0), held_f + 1.0 + _span(rows))
+        forms = [("one", *find_flicker(rows, floor, band))]
+        if spread_in_time(rows):
+            forms.append(("tracks", *find_flicker_tracks(rows, floor, band)))
         scored = []
-        for c in cands:
-            x = np.array(x0, dtype=float)
-            vals = {p.name: float(np.clip(getattr(c, p.name), p.lo, p.hi)) for p in self.params}
-            for k, v in vals.items():
-                if k in names:
-                    x[names.index(k)] = v
-            chi2 = prob.evaluate(list(base) + [type(self)(**{**self.values, **vals})])["chi2"]
-            scored.append((chi2, x))
+        for form, cands, trials in forms:
+            for c in cands:
+                x = np.array(x0, dtype=float)
+                vals = {p.name: float(np.clip(getattr(c, p.name), p.lo, p.hi)) for p in self.params}
+                for k, v in vals.items():
+                    if k in names:
+                        x[names.index(k)] = v
+                e = type(self)(**{**self.values, **vals}, track_phase_cycles=c.track_phases)
+                ev = prob.evaluate(list(base) + [e])
+                extra = 0 if c.track_phases is None else len(np.unique(rows.track)) - 1
+                scored.append((ev["chi2"] + extra * np.log(len(ev["r"])), form, x, e, trials))
         scored.sort(key=lambda c: c[0])
-        return [x for _, x in scored[:n_best]] or [x0]
+        if not scored:
+            return [x0]
+        form, best = scored[0][1], scored[0][3]
+        # (this instance is the fit's template: its phases per track are held where its own
+        # frequency puts them, with_values)
+        self.search_trials = scored[0][4]
+        self.values, self.track_phases = dict(best.values), best.track_phases
+        return [x for _, fm, x, _, _ in scored if fm == form][:n_best if form == "one" else 1]
