@@ -38,6 +38,8 @@ OVERSAMPLE = 4
 # 44 s sparse recording take 4.5 s on the shared 2-core machine); beyond, the grid is coarsened
 # and the trials count says so.
 MAX_POINTS = 1_000_000
+MAX_POINTS_TRACKS = 200_000  # (frequency, drift) trials of find_flicker_tracks (measured 2026-12-17: 133 000 trials x
+                             # 84 lamps of 12 four-frame tracks take 8 s on the shared 2-core machine)
 MAX_STAGE2 = 40_000  # (frequency, drift) trials around one peak of a per-track first stage
 N_CANDIDATES = 12    # peaks of a per-track first stage followed up coherently
 N_EXACT = 3000       # first-stage peaks scored with the rows' exact gains (exact_chi2) ...
@@ -438,7 +440,7 @@ def find_flicker_tracks(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ,
        summed over the tracks, on a grid of frequency at the recording's mean time (steps
        1/(4 T1), T1 the longest track's span: no phase links the tracks) x drift (steps that
        move the frequency at the recording's ends by 1/(8 T1); |drift| <= drift_max Hz/s), at
-       most MAX_POINTS trials (the drift grid coarsened first); the N_EXACT best frequencies
+       most MAX_POINTS_TRACKS trials (the drift grid coarsened first); the N_EXACT best frequencies
        (each at its best drift) go to 2.
     2. The exact gains rank them at EXACT_DUTIES (each track's phase from its amplitude's
        argument); the N_POLISHED best are polished with each track's phase profiled
@@ -452,7 +454,7 @@ def find_flicker_tracks(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ,
     T = _span(rows)
     T1 = max(_span(rows.take(rows.track == k)) for k in ids)
     f1 = _grid(band[0], band[1], 1.0 / (OVERSAMPLE * T1), MAX_POINTS)
-    a1 = _grid(-drift_max, drift_max, 1.0 / (2 * OVERSAMPLE * T1 * T), max(1, MAX_POINTS // len(f1)))
+    a1 = _grid(-drift_max, drift_max, 1.0 / (2 * OVERSAMPLE * T1 * T), max(1, MAX_POINTS_TRACKS // len(f1)))
     ff, aa = (x.ravel() for x in np.meshgrid(f1, a1, indexing="ij"))
     red, amp, s = _scan(ph, rows, ff, aa, t_ref, groups, shared_scale=True)
     red, amp = red.reshape(len(f1), len(a1)), amp.reshape(len(f1), len(a1), -1)
@@ -468,14 +470,31 @@ def find_flicker_tracks(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ,
     phase = (np.angle(B) / (2 * np.pi) + duty[:, None] / 2 - (f0 * t_ref + 0.5 * drift * t_ref**2)[:, None]) % 1.0
     chi2 = np.concatenate([exact_chi2(rows, flux_floor, f0[i:i + 500], duty[i:i + 500], phase[i:i + 500][:, groups],
                                       drift[i:i + 500]) for i in range(0, len(f0), 500)])
+    df, da = 1.0 / (OVERSAMPLE * T1), (a1[1] - a1[0] if len(a1) > 1 else 0.0)
     out = []
     for j in np.argsort(chi2):
         if len(out) == N_POLISHED:
             break
-        if all(abs(f0[j] - c.freq_hz) > 1e-9 for c in out):
-            out.append(_polish_tracks(rows, flux_floor, f_ref[j], drift[j], duty[j], t_ref,
-                                      1.0 / (OVERSAMPLE * T1), a1[1] - a1[0] if len(a1) > 1 else 0.0))
+        if all(abs(f0[j] - c.freq_hz) > 2 * df for c in out):
+            out.append(_polish_tracks(rows, flux_floor, f_ref[j], drift[j], duty[j], t_ref, df, da))
+    # Frames of a track 1/fps apart see the same phase at f and f +- fps: only the stripes across
+    # a lamp (a few rows, ms) tell these aliases apart, which the flux ranks poorly; each is
+    # polished and left to the full residual (fit_starts).
+    best = min(out, key=lambda c: c.chi2)
+    fps = 1.0 / _frame_period(rows)
+    for k in (-2, -1, 1, 2):
+        f_alias = best.freq_hz + best.drift_hz_per_s * t_ref + k * fps
+        if band[0] < f_alias < band[1] and all(abs(f_alias - c.freq_hz - c.drift_hz_per_s * t_ref) > 2 * df for c in out):
+            out.append(_polish_tracks(rows, flux_floor, f_alias, best.drift_hz_per_s, best.duty, t_ref, df, da))
     return sorted(out, key=lambda c: c.chi2), trials
+
+
+def _frame_period(rows: LampRows) -> float:
+    """The median time between a track's consecutive frames, s."""
+    gaps = [np.diff(np.unique(np.round(rows.t_mean[rows.track == k], 6))) for k in np.unique(rows.track)]
+    gaps = np.concatenate(gaps) if gaps else np.array([])
+    gaps = gaps[gaps > 1e-5]
+    return float(np.median(gaps)) if gaps.size else np.inf
 
 
 def _polish_tracks(rows, flux_floor, f_ref, drift, duty, t_ref, df, da, rounds: int = 4) -> Candidate:
