@@ -15,6 +15,19 @@ Model side: the believed emission (FrameModel.lit_window); each lamp's predicted
 chord-weighted mean of its rows' gains (diagnose.predict.lamp_image), compared with the measured
 flux. The fit starts from a search whose frequency resolution follows the recording's time
 span (fit_starts; look-elsewhere trials counted): see `find_flicker`.
+A phase per track: on a road each vehicle has its own driver, and over tens of seconds no
+oscillator keeps its phase. Given track_phase_cycles (a list by track id, in place of
+phase_cycles), track k's waveform is c_k(t) = phase_k + freq_hz t + drift t^2 / 2 cycles, t in s
+on the true clock (phase_k: cycles at t = 0, so renderer and model need no track start); the
+frequency, drift and duty stay shared (one kind of driver, its thermal drift). The renderer
+takes each frame's track (emission(track)), the model each frame's obs.track. Where the tracks
+lie far apart in time (spread_in_time) the search also tries this form (find_flicker_tracks)
+and keeps it when it beats one phase by more than ln n per extra phase (BIC); the fit then
+holds each phase where its track's frames are (with_values: a frequency step moves a track's
+phase by (t - its mean time) per Hz, not t) and re-fits the phases between least-squares rounds
+in closed form per track (profile, profile_phases: a track's phase moves only its own lamps'
+residuals), counted in the fit's k. The fitted phases are reported at t = 0 (FitResult.profiled);
+what the data fix is each track's phase at its own frames.
 Default magnitude: automotive LED drivers run 150 Hz-20 kHz (TI LP8866-Q1); a bicycle lamp
 100 Hz at 10 % duty (shared/PHYSICS.md). Default 200 Hz, duty 0.5, no drift.
 """
