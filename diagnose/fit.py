@@ -126,6 +126,7 @@ class FitResult:
     # frequencies finds structure in noise more often; BIC and p are penalised for it.
     trials: int = 1
     null_dchi2: list = field(default_factory=list)
+    calibrated: bool = False        # p_cal from noise-only runs (else a lower bound: rank)
     held: dict = field(default_factory=dict)   # parameters given, not fitted
     # fit_candidate's joint fit with the effects chosen so far (those first, this one last):
     # what choosing it makes of them (select)
@@ -154,7 +155,8 @@ class FitResult:
                 "corr": self.corr, "chi2_before": self.chi2_0, "chi2_after": self.chi2_1,
                 "delta_chi2": self.dchi2, "reduction": self.dchi2 / self.chi2_0 if self.chi2_0 else 0.0,
                 "delta_bic": float(self.dbic), "p_F": self.p_F, "p_calibrated": self.p_cal,
-                "null_delta_chi2": self.null_dchi2, "n": self.n, "k": self.k, "flags": self.flags,
+                "null_delta_chi2": self.null_dchi2, "p_calibrated_is_lower_bound": not self.calibrated,
+                "n": self.n, "k": self.k, "flags": self.flags,
                 "search_trials": self.trials, "held": self.held}
 
 
@@ -409,28 +411,50 @@ def candidates(model_names) -> list[str]:
 def rank(prob: Problem, base, n_null: int = 4, seed: int = 0, names=None, progress=None,
          label: str = "ranking", workers: int | None = None, along=()) -> list[FitResult]:
     """Fit every candidate effect on top of `base` and the chosen effects `along` (FitResults,
-    refitted jointly with each candidate: fit_candidate); calibrate with noise-only runs (all
-    these fits at once in `workers` processes, default diagnose.parallel.workers()).
-    progress: a factory progress(label, total) of progress bars (open_bar)."""
+    refitted jointly with each candidate: fit_candidate); calibrate with noise-only runs (the
+    fits of each stage at once in `workers` processes, default diagnose.parallel.workers()).
+    progress: a factory progress(label, total) of progress bars (open_bar).
+
+    Only candidates significant before calibration get the noise-only runs: calibration can
+    only raise p (its factor is >= 1), so for the others p before it is a lower bound that is
+    already not significant (FitResult.calibrated False; the tables print it as ">=")."""
     model = list(base) + [full_effect(f) for f in along]
     names = names or candidates([e.name for e in model])
-    bar = open_bar(progress, f"{label} {len(names)} effects", len(names) * (1 + n_null))
-    rng = np.random.default_rng(seed)
-    sims = [simulate_null(prob, model, rng) for _ in range(n_null)]
-    tasks = [(q, nm, base, tuple(along)) for q in [prob] + sims for nm in names]
-    fits = parallel.fork_map(fit_candidate, tasks, parallel.workers() if workers is None else workers,
-                             bar.step)
-    res = fits[:len(names)]
-    for i, fr in enumerate(res):
-        fr.null_dchi2 = [float(fits[(1 + s) * len(names) + i].dchi2) for s in range(n_null)]
-        # Calibration factor: how much a pure-noise refit reduces chi^2 compared with chi^2_k.
-        c = max(1.0, float(np.mean(fr.null_dchi2)) / fr.k) if fr.null_dchi2 else 1.0
-        s2 = max(fr.chi2_1 / max(fr.n - fr.k, 1), 1.0)
-        fr.p_cal = min(1.0, fr.trials * chi2_sf(max(fr.dchi2, 0.0) / (c * s2), fr.k))
+    n_workers = parallel.workers() if workers is None else workers
+    bar = open_bar(progress, f"{label} {len(names)} effects", len(names))
+    res = parallel.fork_map(fit_candidate, [(prob, nm, base, tuple(along)) for nm in names],
+                            n_workers, bar.step)
     bar.finish()
+    for fr in res:
+        calibrate(fr, [])
+    need = [fr for fr in res if significant(fr)] if n_null > 0 else []
+    if need:
+        rng = np.random.default_rng(seed)
+        sims = [simulate_null(prob, model, rng) for _ in range(n_null)]
+        bar = open_bar(progress, f"{label} noise-only calibration of {len(need)}", len(need) * n_null)
+        nulls = parallel.fork_map(fit_candidate, [(q, fr.name, base, tuple(along))
+                                                  for q in sims for fr in need], n_workers, bar.step)
+        bar.finish()
+        for i, fr in enumerate(need):
+            calibrate(fr, [float(nulls[s * len(need) + i].dchi2) for s in range(n_null)])
     res.sort(key=lambda f: -f.dbic)
     flag_confounded(res)
     return res
+
+
+def p_text(p: float, calibrated: bool) -> str:
+    """A ranking's p for the tables: ">= p" where it is a lower bound (no noise-only runs)."""
+    return f"{p:.3g}" if calibrated else f">= {p:.3g}"
+
+
+def calibrate(fr: FitResult, null_dchi2: list) -> None:
+    """fr.p_cal from its chi^2 reduction against what pure-noise refits of the same effect
+    reduce chi^2 by (null_dchi2; none: factor 1, and p_cal is a lower bound)."""
+    fr.null_dchi2, fr.calibrated = list(null_dchi2), bool(null_dchi2)
+    # Calibration factor: how much a pure-noise refit reduces chi^2 compared with chi^2_k.
+    c = max(1.0, float(np.mean(null_dchi2)) / fr.k) if null_dchi2 else 1.0
+    s2 = max(fr.chi2_1 / max(fr.n - fr.k, 1), 1.0)
+    fr.p_cal = min(1.0, fr.trials * chi2_sf(max(fr.dchi2, 0.0) / (c * s2), fr.k))
 
 
 # Another effect that removes at least this share of the best one's chi^2 reduction explains

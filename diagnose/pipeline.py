@@ -165,15 +165,16 @@ RANKING_SKIPPED = "ranking skipped (--add without --rank)"
 
 
 def ranking_text(sel) -> str:
-    from .fit import significant
+    from .fit import p_text, significant
     if sel.get("skipped"):
         return RANKING_SKIPPED
     lines = [f"{'rank':4s} {'effect':20s} {'reduction':>9s} {'dBIC':>9s} {'p (calibrated)':>14s}  fitted values +- 1 sigma   flags"]
     for i, f in enumerate(sel["ranking"], 1):
         vals = ", ".join(f"{k}={v:.4g}+-{f.errors[k]:.2g}" for k, v in f.values.items())
         mark = " *" if significant(f) else "  "
-        lines.append(f"{i:<4d} {f.name:20s} {f.dchi2 / f.chi2_0:9.1%} {f.dbic:9.1f} {f.p_cal:14.3g}{mark} {vals}   {'; '.join(f.flags)}")
-    lines.append("* = significant (p < 1e-6 after calibration on noise-only runs, dBIC > 10, > 5 % of chi^2)")
+        lines.append(f"{i:<4d} {f.name:20s} {f.dchi2 / f.chi2_0:9.1%} {f.dbic:9.1f} {p_text(f.p_cal, f.calibrated):>14s}{mark} {vals}   {'; '.join(f.flags)}")
+    lines.append("* = significant (p < 1e-6 after calibration on noise-only runs, dBIC > 10, > 5 % of chi^2); "
+                 ">= p: not significant before calibration, which can only raise p (no noise-only runs)")
     return "\n".join(lines)
 
 

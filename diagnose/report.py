@@ -18,6 +18,14 @@ def _save(fig, path: Path):
     plt.close(fig)
 
 
+def _margins(fig, left=0.75, right=0.15, bottom=0.55, top=0.3, wspace=0.3, hspace=0.32):
+    """Fixed margins, in inches: tight_layout measures every tick label, which costs as much
+    as drawing them (a quarter of the report's plotting time)."""
+    w, h = fig.get_figwidth(), fig.get_figheight()
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h,
+                        wspace=wspace, hspace=hspace)
+
+
 def static_figures(out: Path, prob, ev, ev_final, ctx, worst, cropped: list, predicted_images: dict,
                    final_label: str, measured: dict) -> list[str]:
     """Every PNG of the report (plots, then crops of the frames `cropped`, measured =
@@ -53,10 +61,7 @@ def plots(out: Path, prob, ev, ctx, worst, ev_final=None) -> list[str]:
                 ax.set_ylabel(f"{name} residual, px", fontsize=8)
     axs[0, 0].legend(fontsize=7)
     fig.suptitle("centroid residuals (measured - predicted); grey = +-2 sigma declared noise")
-    # Fixed margins (inches, converted): tight_layout measures every tick label of the 2 x N
-    # axes, as long as drawing them.
-    w = fig.get_figwidth()
-    fig.subplots_adjust(left=0.75 / w, right=1 - 0.15 / w, bottom=0.09, top=0.91, wspace=0.3, hspace=0.32)
+    _margins(fig, bottom=0.5, top=0.5)
     _save(fig, out / "residuals_vs_context.png")
     files.append("residuals_vs_context.png")
     fig, ax = plt.subplots(figsize=(5, 3.5))
@@ -66,7 +71,7 @@ def plots(out: Path, prob, ev, ctx, worst, ev_final=None) -> list[str]:
     ax.plot(g, np.exp(-g**2 / 2) / np.sqrt(2 * np.pi), "k", label="noise model N(0, 1)")
     ax.legend(fontsize=8)
     ax.set_xlabel("residual / declared sigma")
-    fig.tight_layout()
+    _margins(fig, left=0.6, top=0.15)
     _save(fig, out / "histogram.png")
     files.append("histogram.png")
     files += _flux_and_noise(out, prob, ev, plt, ev_final or ev)
@@ -75,7 +80,7 @@ def plots(out: Path, prob, ev, ctx, worst, ev_final=None) -> list[str]:
     ax.plot(ctx["distance_m"], e * 100, "o", ms=4)
     ax.set_xlabel("distance, m")
     ax.set_ylabel("position error, cm")
-    fig.tight_layout()
+    _margins(fig, left=0.6, top=0.15)
     _save(fig, out / "position_error.png")
     files.append("position_error.png")
     return files
@@ -108,12 +113,14 @@ def _flux_and_noise(out: Path, prob, ev, plt, ev_final) -> list[str]:
         if np.any(pred[ok] > 0):
             o = np.argsort(obs.ptc_level[ok])
             axs[2].loglog(obs.ptc_level[ok][o], pred[ok][o], style, label=label)
+    from matplotlib.ticker import NullFormatter
+    axs[2].xaxis.set_minor_formatter(NullFormatter())       # (labelled minor ticks overlap)
     axs[2].set_xlabel("pixel level (lamp interiors, background)", fontsize=8)
     axs[2].set_ylabel("pixel sd", fontsize=8)
     axs[2].legend(fontsize=7)
     axs[2].set_title("photon transfer", fontsize=9)
     fig.suptitle("lamp flux and pixel noise; grey = +-2 sigma declared flux noise", fontsize=9)
-    fig.tight_layout()
+    _margins(fig, left=0.6, top=0.45)
     _save(fig, out / "flux_and_noise.png")
     return ["flux_and_noise.png"]
 
@@ -171,7 +178,7 @@ def crops(out: Path, prob, ev, worst, predicted_images: dict, model_label: str,
             ax.plot(pu[:, 0], pu[:, 1], "cx", ms=7, label=f"predicted: {model_label}")
             ax.set_title(f"{fid}: {t}", fontsize=8)
         axs[0, 0].legend(fontsize=6, loc="lower left")
-        fig.tight_layout()
+        _margins(fig, left=0.55, right=0.9, bottom=0.4, top=0.3, wspace=0.6)
         name = f"worst_{fid}.png"
         _save(fig, out / name)
         files.append(name)
@@ -207,11 +214,16 @@ def _crop_box(img: np.ndarray, u: float, v: float, search_px: int = CROP_SEARCH_
 def _rounded(a: np.ndarray) -> list:
     """A crop as nested lists with 4 significant digits (keeps the page small)."""
     a = np.asarray(a, dtype=np.float64)
-    scale = float(np.nanmax(np.abs(a))) if a.size and np.isfinite(a).any() else 0.0
+    finite = np.isfinite(a)
+    scale = float(np.abs(a[finite]).max()) if finite.any() else 0.0
     if scale > 0:
-        q = 10.0 ** (np.floor(np.log10(scale)) - 3)
-        a = np.round(a / q) * q
-    return [[None if not np.isfinite(x) else float(f"{x:.4g}") for x in row] for row in a]
+        # k x 10^e with integer k (|k| <= 10^4): dividing by the exact 10^-e (or multiplying
+        # by 10^e) is correctly rounded, so each value is the double nearest its short decimal.
+        e = int(np.floor(np.log10(scale))) - 3
+        a = np.round(a * 10.0 ** -e) / 10.0 ** -e if e < 0 else np.round(a / 10.0 ** e) * 10.0 ** e
+    if finite.all():
+        return a.tolist()
+    return np.where(finite, a, None).tolist()
 
 
 def frame_views(prob, ev_model, ev_final, predicted_images: dict, labels: tuple) -> dict:
@@ -389,6 +401,7 @@ def write_html(out: Path, summary: dict, ranking_text: str, ladder_text: str, im
     (when the result has one) as sortable tables, the static plots, the printed tables."""
     import plotly.io as pio
     from plotly.offline import get_plotlyjs
+    from .fit import p_text
     sm = summary["summary"]
     keys = ("frames", "centroid_rms_px", "centroid_worst_px", "worst_frame", "outliers_3sigma",
             "chi2_dof", "pos_rms_m", "pos_worst_m")
@@ -404,7 +417,7 @@ def write_html(out: Path, summary: dict, ranking_text: str, ladder_text: str, im
         vals = ", ".join(f"{k} = {_fmt(v)} \u00b1 {_fmt(r['errors'].get(k, float('nan')), 2)}"
                          for k, v in r["values"].items())
         rrows.append({"rank": i, "effect": r["effect"], "chi2 reduction (%)": f"{100 * r['reduction']:.1f}",
-                      "dBIC": f"{r['delta_bic']:.1f}", "p (calibrated)": f"{r['p_calibrated']:.3g}",
+                      "dBIC": f"{r['delta_bic']:.1f}", "p (calibrated)": p_text(r["p_calibrated"], not r.get("p_calibrated_is_lower_bound")),
                       "fitted values ± 1σ": vals, "flags": "; ".join(r["flags"])})
     lrows = [{"step": st["step"], "position RMS (cm)": f"{100 * st['pos_rms_m']:.2f}",
               "centroid RMS (px)": f"{st['centroid_rms_px']:.3f}", "chi2/dof": f"{st['chi2_dof']:.2f}",

@@ -22,7 +22,7 @@ from _datasets import ROOT
 # Columns that are counts, labels or ratios (no unit); every other numeric column names its unit.
 UNITLESS = {"track", "frame_index", "n_blobs", "n_saturated", "usable", "background", "noise", "threshold",
             "rank", "step_index", "chi2_reduction", "delta_bic", "p_calibrated", "value",
-            "sigma", "chi2_dof", "row_first", "row_last", "chosen",
+            "sigma", "chi2_dof", "row_first", "row_last", "chosen", "p_is_lower_bound",
             "lateral_over_distance"}   # m / m (diagnose.structure: the lamps' bearing)
 UNIT_SUFFIXES = ("_px", "_m", "_s", "_mps")
 

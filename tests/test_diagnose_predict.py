@@ -87,6 +87,26 @@ def test_ranking_is_the_same_for_any_number_of_workers(high_camera):
     assert one == two
 
 
+def test_noise_only_runs_only_for_effects_significant_before_them(high_camera):
+    # Calibration divides dchi2 by a factor >= 1, so it can only raise p: an effect that is not
+    # significant before it is reported with a lower bound and no noise-only fits; running them
+    # anyway raises its p (never lowers it) and leaves it not significant.
+    from diagnose import fit
+    _, obs = high_camera
+    rng = np.random.default_rng(3)
+    clock = fit.make_effect("clock_offset", {"offset_s": 0.004})
+    q = fit.simulate_null(fit.Problem(obs), [clock], rng)          # data with a clock offset
+    ranked = {f.name: f for f in fit.rank(q, [], n_null=1, names=["clock_offset", "vignetting"])}
+    co, vig = ranked["clock_offset"], ranked["vignetting"]
+    assert fit.significant(co) and co.calibrated and len(co.null_dchi2) == 1
+    assert not fit.significant(vig) and not vig.calibrated and vig.null_dchi2 == []
+    assert vig.row()["p_calibrated_is_lower_bound"] and not co.row()["p_calibrated_is_lower_bound"]
+    sim = fit.simulate_null(q, [], np.random.default_rng(0))
+    lower = vig.p_cal
+    fit.calibrate(vig, [fit.fit_candidate(sim, "vignetting", [], ()).dchi2])
+    assert vig.p_cal >= lower and not fit.significant(vig)
+
+
 def test_bad_worker_count_is_a_clear_error(monkeypatch, tmp_path):
     import subprocess
     import sys

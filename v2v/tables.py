@@ -84,7 +84,9 @@ def diagnosis_tables(result: dict) -> dict:
         for p, value in (r["values"] or {"": math.nan}).items():
             ranking.append({"rank": rank, "effect": r["effect"], "chosen": r["effect"] in chosen,
                             "chi2_reduction": r["reduction"], "delta_bic": r["delta_bic"],
-                            "p_calibrated": r["p_calibrated"], "parameter": p, "value": value,
+                            "p_calibrated": r["p_calibrated"],
+                            "p_is_lower_bound": bool(r.get("p_calibrated_is_lower_bound", False)),
+                            "parameter": p, "value": value,
                             "sigma": r["errors"].get(p, math.nan),
                             "flags": "; ".join(r["flags"])})
     ladder, strata = [], []
@@ -98,7 +100,7 @@ def diagnosis_tables(result: dict) -> dict:
             strata.append({"step_index": i, "step": s["step"], "condition": cond,
                            "value": float(val), "pos_rms_m": v})
     cols = ["rank", "effect", "chosen", "chi2_reduction", "delta_bic", "p_calibrated",
-            "parameter", "value", "sigma", "flags"]
+            "p_is_lower_bound", "parameter", "value", "sigma", "flags"]
     return {"residuals": pd.DataFrame(residuals), "diagnose_frames": pd.DataFrame(frames),
             "ranking": pd.DataFrame(ranking, columns=cols), "ladder": pd.DataFrame(ladder),
             "ladder_strata": pd.DataFrame(strata)}
