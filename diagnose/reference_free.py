@@ -216,11 +216,11 @@ def _signature(prob: Problem, name: str, base) -> tuple[list[str], np.ndarray, n
     default = {p.name: p.default for p in cls.params}
     span = {p.name: p.hi - p.lo for p in cls.params}
     vals = {**null, **default}
-    f = lambda x: prob.raw(list(base) + [fit._effect_vector(name, names, x, vals)], prob.eta0)["r"]  # noqa: E731
+    f = lambda x: prob.raw(list(base) + [fit._effect_vector(proto, names, x, vals, prob.obs)], prob.eta0)["r"]  # noqa: E731
     x0 = np.array([vals[n] for n in names], dtype=float)
 
     def nuisance_jacobian(x):
-        present = list(base) + [fit._effect_vector(name, names, x, vals)]
+        present = list(base) + [fit._effect_vector(proto, names, x, vals, prob.obs)]
         r_n = lambda eta: prob.raw(present, eta)["r"]   # noqa: E731
         return jacobian(r_n, prob.eta0, r_n(prob.eta0), prob.nu.scale() * 1e-3)
 

@@ -276,3 +276,29 @@ def test_pwm_search_periodogram_is_the_least_squares_reduction():
             ref[f] += one - full[0]
             assert B[f, g] == pytest.approx(coef[1] + 1j * coef[2], rel=1e-9)
     np.testing.assert_allclose(red, ref, rtol=1e-9, atol=1e-9)
+
+
+def test_pwm_phase_per_track_is_profiled_to_the_truth():
+    # led_pwm's profile_phases (one grid for every track, parabola steps) on lamps whose flux and
+    # v shift are written here by sampling a rectangular wave over each row's window (not the
+    # closed-form on-time count): five tracks of 4 frames 10 s apart, each with its own phase.
+    from effects.library.led_pwm import LampRows, profile_phases
+    rng = np.random.default_rng(1)
+    f0, duty, drift, exposure, line = 610.0, 0.5, -0.05, 1e-3, 4e-4
+    phases = rng.uniform(0, 1, 5)
+    track = np.repeat(np.arange(5), 8)                       # 4 frames x 2 lamps per track
+    t_frame = 10.0 * track + np.tile(np.repeat(np.arange(4) / 36.0, 2), 5)
+    offsets = np.arange(5) - 2.0                             # the lamp's 5 rows, px from its centre
+    t = t_frame[:, None] + (rng.uniform(50, 150, 40)[:, None] + offsets) * line + exposure / 2
+    s = (np.arange(4000) + 0.5) / 4000 * exposure - exposure / 2          # instants in a window
+    tt = t[..., None] + s
+    c = phases[track][:, None, None] + f0 * tt + 0.5 * drift * tt**2
+    g = ((c % 1.0) < duty).mean(-1) / duty                   # (M, R) each row's mean gain
+    W = np.full((40, 5), 0.2)
+    y = (W * g).sum(-1)
+    rv = (W * offsets * g).sum(-1) / y - (W * offsets).sum(-1)
+    rows = LampRows(W=W, t=t, exposure=np.full(40, exposure), y=y * 1.3, w=np.ones(40), track=track,
+                    vv=np.broadcast_to(offsets, (40, 5)).copy(), rv=rv, sv=np.full(40, 0.01))
+    got, chi2 = profile_phases(rows, 0.01, [f0], [duty], [drift])
+    assert np.abs((got[0] - phases + 0.5) % 1.0 - 0.5).max() < 2e-3, (got, phases)
+    assert chi2[0] < 1.0

@@ -452,7 +452,7 @@ def find_flicker_tracks(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ,
     1. The fundamental's periodogram with a complex amplitude per track and one flux scale,
        summed over the tracks, on a grid of frequency at the recording's mean time (steps
        1/(4 T1), T1 the longest track's span: no phase links the tracks) x drift (steps that
-       move the frequency at the recording's ends by 1/(8 T1); |drift| <= drift_max Hz/s), at
+       move the frequency at the recording's ends, +-T/2, by 1/(4 T1) too; |drift| <= drift_max Hz/s), at
        most MAX_POINTS_TRACKS trials (the drift grid coarsened first); the N_EXACT best frequencies
        (each at its best drift) go to 2.
     2. The exact gains rank them at EXACT_DUTIES (each track's phase from its amplitude's
@@ -467,7 +467,7 @@ def find_flicker_tracks(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ,
     T = _span(rows)
     T1 = max(_span(rows.take(rows.track == k)) for k in ids)
     f1 = _grid(band[0], band[1], 1.0 / (OVERSAMPLE * T1), MAX_POINTS)
-    a1 = _grid(-drift_max, drift_max, 1.0 / (2 * OVERSAMPLE * T1 * T), max(1, MAX_POINTS_TRACKS // len(f1)))
+    a1 = _grid(-drift_max, drift_max, 2.0 / (OVERSAMPLE * T1 * T), max(1, MAX_POINTS_TRACKS // len(f1)))
     ff, aa = (x.ravel() for x in np.meshgrid(f1, a1, indexing="ij"))
     red, amp, s = _scan(ph, rows, ff, aa, t_ref, groups, shared_scale=True)
     red, amp = red.reshape(len(f1), len(a1)), amp.reshape(len(f1), len(a1), -1)
