@@ -58,6 +58,7 @@ N_CANDIDATES = 12    # peaks of a per-track first stage followed up coherently
 N_EXACT = 3000       # first-stage peaks scored with the rows' exact gains (exact_chi2) ...
 EXACT_DUTIES = (0.25, 0.5, 0.75)   # ... at these duties; the best N_POLISHED are polished
 N_POLISHED = 4                     # (and scored on every residual block)
+N_POLISHED_TRACKS = 2   # find_flicker_tracks: its best, each with its frame-rate aliases polished too
 MIN_TRACK_FRAMES = 6  # a track with its own phase and scale (3 numbers) needs more frames than that
 TRACKS_SPREAD = 4.0   # a recording longer than this many times its longest track: a phase per track is tried
 
@@ -153,13 +154,15 @@ def exact_chi2(rows: LampRows, flux_floor: float, freq, duty, phase, drift) -> n
     return ((d / flux_floor) ** 2).sum(-1) + (v ** 2).sum(-1)
 
 
-def profile_phases(rows: LampRows, flux_floor: float, freq, duty, drift, n_grid: int = 24):
+def profile_phases(rows: LampRows, flux_floor: float, freq, duty, drift, n_grid: int = 24, start=None):
     """Each track's best phase (cycles at t = 0 of the true clock) for waveforms (C,) of
     frequency, duty and drift shared by every track: the phase of track k moves only its own
     lamps' chi^2 terms, so one grid of n_grid phases scores all tracks at once, then two
     parabola steps refine each (a continuous function of the shared values). The common flux
-    scale (each track's lamps share it) is taken where the grid's best leaves it. Returns
-    (phases (C, n_tracks), indexed by track id; exact_chi2 at them (C,))."""
+    scale (each track's lamps share it) is taken where the grid's best leaves it. start
+    (C, n_tracks): phases near the optimum (a neighbouring trial's): the grid is skipped and a
+    third parabola step taken. Returns (phases (C, n_tracks), indexed by track id; exact_chi2
+    at them (C,))."""
     freq, duty, drift = (np.asarray(x, dtype=float) for x in (freq, duty, drift))
     tid = rows.track
     K = int(tid.max()) + 1
@@ -176,10 +179,13 @@ def profile_phases(rows: LampRows, flux_floor: float, freq, duty, drift, n_grid:
             dbar = np.average(d.mean(1), axis=-1, weights=rows.w)
         return (((d - dbar[:, None, None]) / flux_floor) ** 2 + v ** 2) @ onehot
 
-    grid = np.broadcast_to((np.arange(n_grid) / n_grid)[None, :, None], (C, n_grid, K))
-    best = np.take_along_axis(grid, per_track(grid).argmin(1)[:, None], 1)[:, 0]   # (C, K)
+    if start is None:
+        grid = np.broadcast_to((np.arange(n_grid) / n_grid)[None, :, None], (C, n_grid, K))
+        best = np.take_along_axis(grid, per_track(grid).argmin(1)[:, None], 1)[:, 0]   # (C, K)
+    else:
+        best = np.asarray(start, dtype=float).reshape(C, K)
     h = 1.0 / n_grid
-    for _ in range(2):
+    for _ in range(2 if start is None else 3):
         d, _ = _lamp_misfit(rows, freq, duty, best[:, tid], drift)
         dbar = np.average(d, axis=-1, weights=rows.w)
         c = per_track(best[:, None] + np.array([-h, 0.0, h])[None, :, None], dbar)
@@ -315,6 +321,19 @@ def _span(rows) -> float:
     return float(np.ptp(rows.t)) + float(rows.exposure.max())
 
 
+def _stage1_plan(rows: LampRows, band):
+    """find_flicker's first stage: (per track?, the tracks long enough for it (indices into
+    the sorted track ids), its span T1 (s), whether its grid resolves the comb). A coherent
+    scan over a span too long for MAX_POINTS, with no track long enough for its own phase,
+    cannot resolve the comb: it is kept to a fifth of the cost, its trials counted."""
+    tracks = np.unique(rows.track, return_inverse=True)[1]
+    T = _span(rows)
+    long_tracks = [k for k in range(tracks.max() + 1) if (tracks == k).sum() >= 2 * MIN_TRACK_FRAMES]
+    per_track = bool((band[1] - band[0]) * OVERSAMPLE * T * len(rows.y) > MAX_POINTS * 32 and long_tracks)
+    T1 = max(_span(rows.take(tracks == k)) for k in long_tracks) if per_track else T
+    return per_track, long_tracks, T1, (band[1] - band[0]) * OVERSAMPLE * T1 <= MAX_POINTS
+
+
 def find_flicker(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ) -> tuple[list[Candidate], int]:
     """Where the flicker may be: (the N_POLISHED best trials by exact_chi2, best first;
     independent trials of the search).
@@ -344,18 +363,12 @@ def find_flicker(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ) -> tupl
     t_ref = float(np.average(t, weights=rows.w))
     T = _span(rows)
     one = np.zeros(len(t), dtype=int)
-    long_tracks = [k for k in range(tracks.max() + 1) if (tracks == k).sum() >= 2 * MIN_TRACK_FRAMES]
-    n_coherent = (band[1] - band[0]) * OVERSAMPLE * T
-    per_track = n_coherent * len(t) > MAX_POINTS * 32 and long_tracks
+    per_track, long_tracks, T1, resolved = _stage1_plan(rows, band)
     if per_track:
         sel1 = np.isin(tracks, long_tracks)
         groups1 = np.unique(tracks[sel1], return_inverse=True)[1]
-        T1 = max(_span(rows.take(tracks == k)) for k in long_tracks)
     else:
-        sel1, groups1, T1 = np.ones(len(t), bool), one, T
-    # (a coherent scan over a span too long for MAX_POINTS, with no track long enough for its
-    # own phase, cannot resolve the comb: it is kept to a fifth of the cost, its trials counted)
-    resolved = (band[1] - band[0]) * OVERSAMPLE * T1 <= MAX_POINTS
+        sel1, groups1 = np.ones(len(t), bool), one
     f1 = _grid(band[0], band[1], 1.0 / (OVERSAMPLE * T1), MAX_POINTS if resolved else MAX_POINTS // 5)
     red1, amp1, s1 = _scan(ph.take(sel1), rows.take(sel1), f1, np.zeros_like(f1), t_ref, groups1)
     step1 = f1[1] - f1[0]
@@ -456,8 +469,9 @@ def find_flicker_tracks(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ,
        most MAX_POINTS_TRACKS trials (the drift grid coarsened first); the N_EXACT best frequencies
        (each at its best drift) go to 2.
     2. The exact gains rank them at EXACT_DUTIES (each track's phase from its amplitude's
-       argument); the N_POLISHED best are polished with each track's phase profiled
-       (profile_phases) on a shrinking grid of frequency, drift and duty."""
+       argument); the N_POLISHED_TRACKS best, and the +-1, +-2 frame-rate aliases of the best,
+       are polished with each track's phase profiled (profile_phases) on a shrinking grid of
+       frequency, drift and duty."""
     ids = np.unique(rows.track)
     groups = np.unique(rows.track, return_inverse=True)[1]
     if len(rows.y) < 2 * len(ids) + 2:      # a complex amplitude per track and a scale
@@ -486,7 +500,7 @@ def find_flicker_tracks(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ,
     df, da = 1.0 / (OVERSAMPLE * T1), (a1[1] - a1[0] if len(a1) > 1 else 0.0)
     out = []
     for j in np.argsort(chi2):
-        if len(out) == N_POLISHED:
+        if len(out) == N_POLISHED_TRACKS:
             break
         if all(abs(f0[j] - c.freq_hz) > 2 * df for c in out):
             out.append(_polish_tracks(rows, flux_floor, f_ref[j], drift[j], duty[j], t_ref, df, da))
@@ -502,6 +516,12 @@ def find_flicker_tracks(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ,
     return sorted(out, key=lambda c: c.chi2), trials
 
 
+def track_means(rows: LampRows) -> np.ndarray:
+    """Each track's weighted mean lamp time (s, by track id; 0 for an id without lamps)."""
+    n = int(rows.track.max()) + 1
+    return (np.bincount(rows.track, rows.w * rows.t_mean, n) / np.maximum(np.bincount(rows.track, rows.w, n), 1e-300))
+
+
 def _frame_period(rows: LampRows) -> float:
     """The median time between a track's consecutive frames, s."""
     gaps = [np.diff(np.unique(np.round(rows.t_mean[rows.track == k], 6))) for k in np.unique(rows.track)]
@@ -514,10 +534,15 @@ def _polish_tracks(rows, flux_floor, f_ref, drift, duty, t_ref, df, da, rounds: 
     """exact_chi2 with each track's phase profiled (profile_phases) on a shrinking grid of the
     frequency at t_ref (+-df), drift (+-da) and duty (+-0.15)."""
     best, dd = None, 0.15
+    t_k = track_means(rows)
     for _ in range(rounds):
         F, A, D = (x.ravel() for x in np.meshgrid(f_ref + np.linspace(-df, df, 7), drift + np.linspace(-da, da, 3),
                                                    np.clip(duty + np.array([-dd, 0.0, dd]), 0.02, 0.98), indexing="ij"))
-        phases, chi2 = profile_phases(rows, flux_floor, F - A * t_ref, D, A)
+        # each track's phase where its frames are from the grid's centre, then refined per trial
+        centre = profile_phases(rows, flux_floor, [f_ref - drift * t_ref], [duty], [drift])[0]
+        at_k = centre + phase_at(t_k, f_ref - drift * t_ref, 0.0, drift)
+        start = at_k - phase_at(t_k[None], (F - A * t_ref)[:, None], 0.0, A[:, None])
+        phases, chi2 = profile_phases(rows, flux_floor, F - A * t_ref, D, A, start=start)
         j = int(np.argmin(chi2))
         if best is None or chi2[j] < best.chi2:
             best = Candidate(float(chi2[j]), float(F[j] - A[j] * t_ref), float(A[j]), float(D[j]), 0.0, phases[j])
@@ -669,8 +694,11 @@ class LedPwm(Effect):
         held_f = x0[names.index("freq_hz")] if "freq_hz" in names else 0.0
         # (a held frequency, freq_hz at t = 0: the search keeps to where the drift may take it)
         band = SEARCH_BAND_HZ if held_f <= 0 else (max(held_f - 1.0 - _span(rows), 1.0), held_f + 1.0 + _span(rows))
-        forms = [("one", *find_flicker(rows, floor, band))]
-        if spread_in_time(rows):
+        spread = spread_in_time(rows)
+        # (one phase is not searched where its scan cannot resolve the comb and a phase per
+        # track is tried: tracks of a few frames spread over a long recording)
+        forms = [] if spread and not _stage1_plan(rows, band)[3] else [("one", *find_flicker(rows, floor, band))]
+        if spread:
             forms.append(("tracks", *find_flicker_tracks(rows, floor, band)))
         scored = []
         for form, cands, trials in forms:
