@@ -176,8 +176,7 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
     hold = dict(hold or {})
     names = tuple(n for n in proto.fitted_names() if n not in hold)
     null = {**proto.null(), **hold}
-    lo = np.array([next(p.lo for p in cls.params if p.name == n) for n in names])
-    hi = np.array([next(p.hi for p in cls.params if p.name == n) for n in names])
+    lo, hi = cls.param_column("lo", names), cls.param_column("hi", names)
     if not names:
         return _held_result(prob, name, base, hold)
     first = {**(start or (proto.values if proto.fit_from_default else null)), **hold}
@@ -226,7 +225,7 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
     if start is None and not proto.fit_choices and np.allclose(best.x, x0):
         # Stuck where the residual is flat (e.g. a blur enters as sigma^2: zero slope at the
         # null): try again from the effect's realistic default magnitude.
-        default = np.clip([next(p.default for p in cls.params if p.name == n) for n in names], lo, hi)
+        default = np.clip(cls.param_column("default", names), lo, hi)
         if not np.allclose(default, x0):
             sol = least_squares(fun, default, lo, hi, scale, must_beat=must_beat())
             if sol.cost < best.cost:
@@ -310,9 +309,8 @@ def refit_jointly(prob: Problem, base, fits: list, progress=None, chi2_0=True) -
         cls = reg[fr.name]
         names = tuple(n for n in fr.names if n not in (cls.fit_choices or {}))
         slots.append(names)
-        lo_e = [next(p.lo for p in cls.params if p.name == n) for n in names]
-        hi_e = [next(p.hi for p in cls.params if p.name == n) for n in names]
-        lo, hi = lo + lo_e, hi + hi_e
+        lo_e, hi_e = cls.param_column("lo", names), cls.param_column("hi", names)
+        lo, hi = lo + list(lo_e), hi + list(hi_e)
         scale += list(lsq_scale(cls(), prob.obs, names, lo_e, hi_e))
     lo, hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
     if not lo.size:

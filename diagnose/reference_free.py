@@ -236,8 +236,7 @@ def _signature(prob: Problem, name: str, base) -> tuple[list[str], np.ndarray, n
         x0 = x_null + (x0 - x_null) / 2
     mag = np.array([abs(x0[i] - null[n]) or 0.1 * span[n] for i, n in enumerate(names)])
     step = STEP_SHARE * mag
-    lo = np.array([next(p.lo for p in cls.params if p.name == n) for n in names])
-    hi = np.array([next(p.hi for p in cls.params if p.name == n) for n in names])
+    lo, hi = cls.param_column("lo", names), cls.param_column("hi", names)
     x0 = np.clip(x0, lo + step, hi - step)
     reach = np.maximum(np.abs(hi - x_null), np.abs(lo - x_null))
     return names, jacobian(f, x0, f(x0), step), nuisance_jacobian(x0), mag, reach

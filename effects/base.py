@@ -89,6 +89,13 @@ class Effect:
     def __getitem__(self, k):
         return self.values[k]
 
+    @classmethod
+    def param_column(cls, field: str, names) -> "np.ndarray":
+        """One Param field (lo, hi, default) for the parameters `names`, in that order."""
+        import numpy as np
+        by_name = {p.name: p for p in cls.params}
+        return np.array([getattr(by_name[n], field) for n in names], dtype=float)
+
     def describe(self) -> dict:
         return {"name": self.name, "params": dict(self.values)}
 
