@@ -158,8 +158,9 @@ def profile_phases(rows: LampRows, flux_floor: float, freq, duty, drift, n_grid:
     """Each track's best phase (cycles at t = 0 of the true clock) for waveforms (C,) of
     frequency, duty and drift shared by every track: the phase of track k moves only its own
     lamps' chi^2 terms, so one grid of n_grid phases scores all tracks at once, then two
-    parabola steps refine each (a continuous function of the shared values). The common flux
-    scale (each track's lamps share it) is taken where the grid's best leaves it. start
+    parabola steps refine each (continuous in the shared values, but where the grid's best
+    switches). The common flux scale (every track's lamps share it): on the grid, where the
+    grid's phases average the gains out; in the steps, where the current phases leave it. start
     (C, n_tracks): phases near the optimum (a neighbouring trial's): the grid is skipped and a
     third parabola step taken. Returns (phases (C, n_tracks), indexed by track id; exact_chi2
     at them (C,))."""
