@@ -38,8 +38,11 @@ def noise_draws(frames, logs, lamps: dict, truth_mid_m: np.ndarray, add_noise, p
     draw would cost seconds); the estimates are in frame coordinates all the same.
     Returns {"compensated": {...}, "continuous": {...}, "n_draws", "n_failed", "reasons"}: per
     estimator "error" (n_ok, n_frames, 3) m and "bound_cov" (n_frames, 3, 3) m^2 (mean over
-    draws). A draw in which a frame is unusable is counted in n_failed with its reason, and left
-    out (never silently).
+    draws), and "clean_error" (n_frames, 3) m: the same pipeline on the noise-free frames (the
+    declared noise model still weights the fits; None if a clean frame is unusable): what the
+    frames' content (a render's own sampling noise, the lamp model's limits) alone gives. A draw
+    in which a frame is unusable is counted in n_failed with its reason, and left out (never
+    silently).
     """
     rng = np.random.default_rng(seed)
     sigma = math.sqrt(pixel_noise.read_var)
@@ -57,7 +60,7 @@ def noise_draws(frames, logs, lamps: dict, truth_mid_m: np.ndarray, add_noise, p
     for meta, clean in frames:
         y0, y1, x0, x1 = _lamp_box(clean, ratio, crop_margin_px)
         crop = np.ascontiguousarray(clean[y0:y1, x0:x1])
-        imgs = [add_noise(crop, meta, rng) for _ in range(n_draws)]
+        imgs = [add_noise(crop, meta, rng) for _ in range(n_draws)] + [crop]
         row = [detect_lamps(im, lamp_size_ratio=ratio, fit_max_radius_px=0) for im in imgs]
         ok = [k for k, d in enumerate(row) if d.usable]
         fit_detections([imgs[k] for k in ok], [row[k] for k in ok], pixel_noise,
@@ -65,15 +68,16 @@ def noise_draws(frames, logs, lamps: dict, truth_mid_m: np.ndarray, add_noise, p
                        smear_per_skew_of(meta))
         for d in row:
             _shift(d, x0, y0)
-            if d.usable:
-                n_moments += sum(b.fit is None for b in (d.left, d.right))
+        n_moments += sum(b.fit is None for d in row[:n_draws] if d.usable for b in (d.left, d.right))
         dets.append(row)
-    for j in range(n_draws):
+    clean_err = None
+    for j in range(n_draws + 1):               # the last "draw" is the noise-free frame itself
         obs = []
         for (meta, _), log, row in zip(frames, logs, dets):
             det = row[j]
             if not det.usable:
-                reasons[det.status] = reasons.get(det.status, 0) + 1
+                if j < n_draws:
+                    reasons[det.status] = reasons.get(det.status, 0) + 1
                 break
             obs.append(observe_frame(det, meta, log, lamps))
         if len(obs) < len(frames):
@@ -81,6 +85,9 @@ def noise_draws(frames, logs, lamps: dict, truth_mid_m: np.ndarray, add_noise, p
         paper = paper_track(obs, window=window)
         ct = continuous_track(obs)
         comp = np.array([p["comp"] for p in paper])
+        if j == n_draws:
+            clean_err = {"compensated": comp - truth_mid_m, "continuous": ct["mid"] - truth_mid_m}
+            continue
         t_cap.append([o.t_capture_s.mean() for o in obs])
         err["compensated"].append(comp - truth_mid_m)
         err["continuous"].append(ct["mid"] - truth_mid_m)
@@ -94,7 +101,8 @@ def noise_draws(frames, logs, lamps: dict, truth_mid_m: np.ndarray, add_noise, p
            "n_lamps_on_moments": n_moments}
     for m in err:
         e = np.array(err[m])
-        out[m] = {"error": e, "bound_cov": np.mean(bound[m], axis=0) if bound[m] else None}
+        out[m] = {"error": e, "bound_cov": np.mean(bound[m], axis=0) if bound[m] else None,
+                  "clean_error": None if clean_err is None else clean_err[m]}
     if bound["compensated"]:
         # What the paper's method attains when every frame is efficient (its speed's error
         # through the capture-to-frame shift): crb.compensated_cov.
@@ -152,11 +160,34 @@ def check(result: dict) -> dict:
     return out
 
 
+def track_bias(result: dict) -> dict:
+    """Per estimator: the track's mean error per axis (x, y) over all its frames and draws -
+    what averaging frames cannot remove - against its per-frame bound (RMS over the frames of
+    crb.frame_bound, the compensated result's bound_cov; the same yardstick for both estimators,
+    as estimate.evaluate.track_bias uses), with the Monte Carlo standard error of that ratio
+    (the spread over draws of each draw's track mean / sqrt(n)). Plain numbers for a report or
+    a test: {"compensated": {"ratio": (2,), "se": (2,), "bias_m": (2,), "frame_bound_m": (2,),
+    "clean_ratio": (2,) the noise-free frames' track mean over the same bound (no Monte Carlo
+    error: the frames' content alone)}, "continuous": {...}}."""
+    B = result["compensated"]["bound_cov"]
+    frame_bound = np.sqrt(np.mean(np.diagonal(B, axis1=1, axis2=2)[:, :2], axis=0))    # (2,)
+    out = {}
+    for m in ("compensated", "continuous"):
+        per_draw = result[m]["error"][:, :, :2].mean(axis=1)                  # (n, 2), m
+        n = per_draw.shape[0]
+        bias = per_draw.mean(axis=0)
+        clean = result[m].get("clean_error")
+        out[m] = {"ratio": bias / frame_bound, "bias_m": bias, "frame_bound_m": frame_bound,
+                  "se": per_draw.std(axis=0, ddof=1) / math.sqrt(n) / frame_bound, "n": n,
+                  "clean_ratio": None if clean is None else clean[:, :2].mean(axis=0) / frame_bound}
+    return out
+
+
 def dataset_noise_draws(dataset_dir, add_noise, pixel_noise, n_draws: int = 200,
                         seed: int = 0, window: int = 7) -> list[dict]:
     """noise_draws + check for every track of a noise-free dataset (rendered once, e.g. by
     `v2v render-dataset` without sensor_noise): per track its first frame id, range (m), lateral
-    offset (m), true v_rel (m/s) and check()'s numbers. Needs truth.csv. Raises
+    offset (m), true v_rel (m/s), check()'s numbers and track_bias(). Needs truth.csv. Raises
     frames.errors.DatasetError for a dataset that cannot be opened, ValueError without truth."""
     from pathlib import Path
 
@@ -187,5 +218,6 @@ def dataset_noise_draws(dataset_dir, add_noise, pixel_noise, n_draws: int = 200,
                     "range_m": float(np.mean(truth[:, 0])), "lateral_m": float(truth[0, 1]),
                     "v_rel_mps": float(t0["target_speed_mps"] - t0["ego_speed_mps"]),
                     "n_failed": res["n_failed"], "reasons": res["reasons"],
-                    **(check(res) if res["n_failed"] < n_draws - 2 else {})})
+                    **({**check(res), "track_bias": track_bias(res)}
+                       if res["n_failed"] < n_draws - 2 else {})})
     return out

@@ -1,0 +1,96 @@
+"""Issue 13 on Mitsuba renders: the bounds checked by Monte Carlo and every track's bias
+against its per-frame bound, at 1200 x 800 (f = 1166.7 px, the paper's optics), with the
+sensor_noise effect's chain (10 000 e- per unit radiance, 5 e- read noise, 16 bit) drawn over
+one noise-free render per track (estimate.montecarlo.dataset_noise_draws): 60 m in the own
+lane and in the side lane (+3.5 m), lamps 1.0 px in radius, closing at 20 m/s, 6 frames each
+(the paper's 7-frame speed window then holds its estimator within 1.30x of the per-frame
+bound: crb.compensated_cov; 2.1x on 3 frames).
+
+The renders use 4096 samples per lamp pixel (render.spp): the render's own sampling noise is
+fixed per frame, the draws cannot average it out, and it counts as bias. Measured 2026-12-17
+(the same frames at two seeds, 12, 40 and 60 m, both lanes): the RMS shift of the fitted lamp
+centres is 5.3x the sensor's sigma at the default 64 spp, 0.82x at 1024, 0.39x at 4096 (0.16x
+at 60 m, 0.31x at 40 m, 0.58x at 12 m). Through the paper's speed slope a track's mean error
+carries it at ~0.7x, so a 0.3x bias goal is testable at 60 m with 4096 spp; at 40 m and nearer
+it needs more samples than a test can afford (docs/estimation.md).
+"""
+import numpy as np
+import pytest
+
+from effects.library.sensor_noise import SensorNoise
+from estimate.lampfit import pixel_noise_from_sensor
+from estimate.montecarlo import dataset_noise_draws
+
+from _datasets import render_preset
+
+pytestmark = pytest.mark.slow     # renders (module-level mark: tests/conftest.py is left alone)
+
+SENSOR = dict(electrons_per_radiance=10000.0, read_noise_e=5.0, dark_current_e_per_s=0.0,
+              full_well_e=60000.0, adc_bits=16.0)
+N_FRAMES, N_DRAWS, SPP = 6, 30, 4096
+GOAL = 0.3                        # issue 13: every track's mean error <= 0.3 x per-frame bound
+
+
+def _track(gap_m, lateral_m):
+    """Ego at 20 m/s behind a parked target, gap_m at the track's middle frame."""
+    t_mid = (N_FRAMES - 1) / 2 / 36.0
+    return {"ego": {"speed_mps": 20.0},
+            "target": {"start_x_m": gap_m + 20.0 * t_mid, "lateral_m": lateral_m},
+            "n_frames": N_FRAMES}
+
+
+@pytest.fixture(scope="module")
+def tracks(tmp_path_factory):
+    import json
+    out = tmp_path_factory.mktemp("mc_rendered") / "ds"
+    sets = ["camera.width_px=1200", "camera.height_px=800", f"render.spp={SPP}",
+            "render.spp_background=1", "render.pixel_type=float", "render.lamp_window_margin_px=6",
+            "tracks=" + json.dumps([_track(60.0, 0.0), _track(60.0, 3.5)])]
+    render_preset(out, "paper", sets)                    # noise-free, rendered once
+    effect = SensorNoise(**SENSOR)
+    declared = pixel_noise_from_sensor(SENSOR["electrons_per_radiance"], SENSOR["read_noise_e"],
+                                       SENSOR["full_well_e"], SENSOR["adc_bits"])
+    res = dataset_noise_draws(out, lambda s, m, rng: effect.image(s, m, rng), declared,
+                              n_draws=N_DRAWS, seed=0)
+    return {(round(r["range_m"]), r["lateral_m"]): r for r in res}
+
+
+def test_both_tracks_every_draw_usable(tracks):
+    assert sorted(tracks) == [(60, 0.0), (60, 3.5)]
+    for r in tracks.values():
+        assert r["n_failed"] == 0, r["reasons"]
+
+
+@pytest.mark.parametrize("key", [(60, 0.0), (60, 3.5)])
+def test_continuous_time_spread_is_its_bound(tracks, key):
+    """Within 15 % at every frame, plus two Monte Carlo standard errors of a spread from n
+    draws (1 / sqrt(2 n): 13 % at 30)."""
+    c = tracks[key]["continuous"]
+    lim = 0.15 + 2.0 / np.sqrt(2 * c["n"])
+    assert np.all(np.abs(c["spread_over_bound"] - 1.0) <= lim), c["spread_over_bound"]
+
+
+@pytest.mark.parametrize("key", [(60, 0.0), (60, 3.5)])
+def test_compensated_spread_is_its_closed_form_within_1p5_of_the_frame_bound(tracks, key):
+    """The paper's estimator: its spread is crb.compensated_cov's (15 % + two Monte Carlo
+    standard errors) and that is within 1.5x the per-frame bound at every frame of a 6-frame
+    track (1.30x at the first frame for equal frames; on 3-frame tracks it is 2.1x, inherent)."""
+    c = tracks[key]["compensated"]
+    lim = 0.15 + 2.0 / np.sqrt(2 * c["n"])
+    assert np.all(np.abs(c["spread_over_paper_cov"] - 1.0) <= lim), c["spread_over_paper_cov"]
+    closed_over_frame = c["spread_over_bound"] / c["spread_over_paper_cov"]
+    assert np.all(closed_over_frame <= 1.5), closed_over_frame
+    assert np.all(c["spread_over_bound"] <= 1.5 * (1 + 2.0 / np.sqrt(2 * c["n"]))), \
+        c["spread_over_bound"]
+
+
+@pytest.mark.parametrize("method", ["compensated", "continuous"])
+@pytest.mark.parametrize("key", [(60, 0.0), (60, 3.5)])
+def test_every_tracks_mean_error_is_within_0p3_of_its_per_frame_bound(tracks, key, method):
+    """The bias (x and y) against the per-frame bound: on the noise-free frames (no Monte Carlo
+    error; what is left is the render's own sampling noise and the lamp model's limits) within
+    0.3x, and over the draws within 0.3x plus 2.5 Monte Carlo standard errors (the spread over
+    draws of a track's mean / sqrt(n): 0.06-0.13 of the bound at 30 draws)."""
+    b = tracks[key]["track_bias"][method]
+    assert np.all(np.abs(b["clean_ratio"]) <= GOAL), b
+    assert np.all(np.abs(b["ratio"]) <= GOAL + 2.5 * b["se"]), b
