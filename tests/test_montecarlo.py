@@ -77,3 +77,23 @@ def test_compensated_spread_is_the_papers_closed_form(results, track):
     assert np.all(np.abs(c["spread_over_paper_cov"] - 1.0) <= lim), \
         (c["spread_over_paper_cov"], c["spread_over_bound"])
     assert np.all(np.abs(c["bias_over_sigma"][:, :2]) <= 0.6), c["bias_over_sigma"]
+
+
+def test_track_bias_is_the_track_mean_over_the_per_frame_bound():
+    """track_bias on made-up draws: a known bias per axis, frames' errors independent with the
+    bound's own sigma, so a track mean's spread is sigma / sqrt(n_frames)."""
+    from estimate.montecarlo import track_bias
+    rng = np.random.default_rng(3)
+    n, F = 400, 6
+    sig = np.array([0.002, 0.0003, 0.0005])                    # m, x y z
+    bias = np.array([0.0004, -0.0001, 0.0])
+    e = bias + sig * rng.standard_normal((n, F, 3))
+    B = np.tile(np.diag(sig**2), (F, 1, 1))
+    res = {m: {"error": e, "bound_cov": B, "clean_error": np.tile(bias, (F, 1))}
+           for m in ("compensated", "continuous")}
+    tb = track_bias(res)["continuous"]
+    want = bias[:2] / sig[:2]                                  # 0.2, -0.333
+    se = 1.0 / np.sqrt(F * n)
+    assert np.allclose(tb["se"], se, rtol=0.1)
+    assert np.all(np.abs(tb["ratio"] - want) <= 3 * se), (tb["ratio"], want)
+    assert np.allclose(tb["clean_ratio"], want)
