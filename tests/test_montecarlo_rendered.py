@@ -72,16 +72,21 @@ def test_continuous_time_spread_is_its_bound(tracks, key):
 
 @pytest.mark.parametrize("key", [(60, 0.0), (60, 3.5)])
 def test_compensated_spread_is_its_closed_form_within_1p5_of_the_frame_bound(tracks, key):
-    """The paper's estimator: its spread is crb.compensated_cov's (15 % + two Monte Carlo
-    standard errors) and that is within 1.5x the per-frame bound at every frame of a 6-frame
-    track (1.30x at the first frame for equal frames; on 3-frame tracks it is 2.1x, inherent)."""
+    """The paper's estimator: its spread is crb.compensated_cov's, pooled over the track's
+    frames within 15 % plus two Monte Carlo standard errors of one frame's (1 / sqrt(2 n): 13 %
+    at 30 draws; the pooled one is smaller), each frame within 15 % plus three; that closed form
+    is within 1.5x the per-frame bound at every frame of a 6-frame track (1.30x at the first
+    frame for equal frames; on 3-frame tracks it is 2.1x, inherent), and so is the measured
+    spread, plus two standard errors."""
     c = tracks[key]["compensated"]
-    lim = 0.15 + 2.0 / np.sqrt(2 * c["n"])
-    assert np.all(np.abs(c["spread_over_paper_cov"] - 1.0) <= lim), c["spread_over_paper_cov"]
-    closed_over_frame = c["spread_over_bound"] / c["spread_over_paper_cov"]
+    se = 1.0 / np.sqrt(2 * c["n"])
+    closed_m = c["spread_m"] / c["spread_over_paper_cov"]
+    pooled = np.sqrt(np.sum(c["spread_m"] ** 2) / np.sum(closed_m ** 2))
+    assert abs(pooled - 1.0) <= 0.15 + 2 * se, (pooled, c["spread_over_paper_cov"])
+    assert np.all(np.abs(c["spread_over_paper_cov"] - 1.0) <= 0.15 + 3 * se), c["spread_over_paper_cov"]
+    closed_over_frame = closed_m / c["bound_m"]
     assert np.all(closed_over_frame <= 1.5), closed_over_frame
-    assert np.all(c["spread_over_bound"] <= 1.5 * (1 + 2.0 / np.sqrt(2 * c["n"]))), \
-        c["spread_over_bound"]
+    assert np.all(c["spread_over_bound"] <= 1.5 * (1 + 2 * se)), c["spread_over_bound"]
 
 
 @pytest.mark.parametrize("method", ["compensated", "continuous"])
