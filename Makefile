@@ -27,12 +27,16 @@ diagnose: setup
 verify: setup
 	$(V2V) verify --dataset $(DATASET)
 
+# Whole test files go to TEST_WORKERS processes (pytest-xdist), longest first (tests/conftest.py).
+TEST_WORKERS ?= auto
+XDIST = -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
+
 test: setup
-	$(VENV)/bin/python -m pytest -q tests
+	$(VENV)/bin/python -m pytest -q $(XDIST) tests
 
 # Unit tests and a few tiny renders (no dataset renders, no end-to-end diagnose): < 2 min.
 test-fast: setup
-	$(VENV)/bin/python -m pytest -q -m "not slow" tests
+	$(VENV)/bin/python -m pytest -q $(XDIST) -m "not slow" tests
 
 bench: setup
 	$(V2V) bench

@@ -45,7 +45,15 @@ FAST_IN_SLOW = {"test_diagnose_braking": {"test_kinematics_closed_form_stops_at_
                                                "test_bad_gnss_file_is_a_clear_error"}}
 
 
+# The longest modules first (measured in the suite, 2 cores): with `make test`'s two xdist
+# workers taking whole files in this order, no long module starts last and runs alone.
+LONGEST_FIRST = ("test_diagnose_hidden", "test_diagnose_no_reference", "test_diagnose_fullres",
+                 "test_resume", "test_diagnose_mixed", "test_led_pwm_long_recording")
+
+
 def pytest_collection_modifyitems(config, items):
+    rank = {m: i for i, m in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda it: rank.get(Path(str(it.fspath)).stem, len(rank)))     # (stable)
     seen = set()
     for item in items:
         mod = Path(str(item.fspath)).stem
