@@ -18,7 +18,7 @@ if "V2V_CACHE_DIR" not in os.environ:
 # modules, then single tests (name without parameters), by file.
 SLOW_MODULES = {"test_diagnose_hidden", "test_diagnose_mixed", "test_diagnose_structure", "test_diagnose_predict", "test_diagnose_braking", "test_dask",
                 "test_evaluate_rendered", "test_import", "test_resume",
-                "test_api_report", "test_montecarlo", "test_diagnose_no_reference",
+                "test_api_report", "test_montecarlo", "test_montecarlo_rendered", "test_diagnose_no_reference",
                 "test_diagnose_readout_no_reference"}
 SLOW_TESTS = {
     "test_compare_variants": {"test_two_llvm_processes_agree_exactly",
@@ -48,7 +48,8 @@ FAST_IN_SLOW = {"test_diagnose_braking": {"test_kinematics_closed_form_stops_at_
 # The longest modules first (measured in the suite, 2 cores): with `make test`'s two xdist
 # workers taking whole files in this order, no long module starts last and runs alone.
 LONGEST_FIRST = ("test_diagnose_hidden", "test_diagnose_no_reference", "test_diagnose_fullres",
-                 "test_resume", "test_diagnose_mixed", "test_led_pwm_long_recording")
+                 "test_resume", "test_diagnose_mixed", "test_montecarlo_rendered",
+                 "test_led_pwm_long_recording")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -23,8 +23,6 @@ from estimate.montecarlo import dataset_noise_draws
 
 from _datasets import render_preset
 
-pytestmark = pytest.mark.slow     # renders (module-level mark: tests/conftest.py is left alone)
-
 SENSOR = dict(electrons_per_radiance=10000.0, read_noise_e=5.0, dark_current_e_per_s=0.0,
               full_well_e=60000.0, adc_bits=16.0)
 N_FRAMES, N_DRAWS, SPP = 6, 30, 4096
