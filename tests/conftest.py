@@ -19,7 +19,8 @@ if "V2V_CACHE_DIR" not in os.environ:
 SLOW_MODULES = {"test_diagnose_hidden", "test_diagnose_mixed", "test_diagnose_structure", "test_diagnose_predict", "test_diagnose_braking", "test_dask",
                 "test_evaluate_rendered", "test_import", "test_resume",
                 "test_api_report", "test_montecarlo", "test_montecarlo_rendered", "test_diagnose_no_reference",
-                "test_diagnose_readout_no_reference"}
+                "test_diagnose_readout_no_reference", "test_led_pwm_long_recording",
+                "test_led_pwm_short_tracks"}
 SLOW_TESTS = {
     "test_compare_variants": {"test_two_llvm_processes_agree_exactly",
                               "test_a_reference_run_is_compared_against"},
@@ -49,7 +50,7 @@ FAST_IN_SLOW = {"test_diagnose_braking": {"test_kinematics_closed_form_stops_at_
 # workers taking whole files in this order, no long module starts last and runs alone.
 LONGEST_FIRST = ("test_diagnose_hidden", "test_diagnose_no_reference", "test_diagnose_fullres",
                  "test_resume", "test_diagnose_mixed", "test_montecarlo_rendered",
-                 "test_led_pwm_long_recording")
+                 "test_led_pwm_long_recording", "test_led_pwm_short_tracks")
 
 
 def pytest_collection_modifyitems(config, items):
