@@ -545,15 +545,48 @@ def worth_adding(fr: FitResult) -> bool:
     return significant(fr) and (not consistent or practically_significant(fr))
 
 
+# Forward selection cannot undo its first step: first choices whose dBIC is within this share
+# of the best one's (at most MAX_FIRST_CHOICES) are each followed to the end, and the path with
+# the best final BIC is kept. (Flicker beside a longer exposure: fitted first and alone, the
+# flicker takes a 1 %-duty form that mimics the exposure's time shift; after the exposure it
+# is found at its true frequency.)
+FIRST_CHOICE_SHARE = 0.9
+MAX_FIRST_CHOICES = 3
+
+
 def select(prob: Problem, base, max_effects: int = 3, n_null: int = 4, names=None,
            progress=None) -> dict:
     """Forward selection: add the best significant effect, refit the chosen ones jointly,
-    re-rank the rest jointly with them, until none is significant.
+    re-rank the rest jointly with them, until none is significant; from each near-tied first
+    choice (FIRST_CHOICE_SHARE), keeping the path whose final model has the lowest BIC
+    ("alternatives": the other paths' effects and BIC).
     names: the candidates (default: every fittable library effect not in base); progress: as
     for rank."""
-    chosen, steps = [], []
     first = rank(prob, base, n_null=n_null, names=names, progress=progress)
-    table = first
+    starts = [f for f in first[:MAX_FIRST_CHOICES]
+              if worth_adding(f) and f.dbic >= FIRST_CHOICE_SHARE * first[0].dbic] or first[:1] or [None]
+    paths = [_forward(prob, base, first, start, max_effects, n_null, progress) for start in starts]
+    scored = [(path_bic(prob, base, chosen), chosen) for chosen in paths]
+    bic, chosen = min(scored, key=lambda sc: sc[0])
+    final = list(base) + [full_effect(f) for f in chosen]
+    others = [{"effects": [f.name for f in c], "bic": b} for b, c in scored if c is not chosen]
+    return {"ranking": first, "chosen": chosen, "final_effects": final, "alternatives": others}
+
+
+def path_bic(prob: Problem, base, chosen) -> float:
+    """BIC of base + chosen (scale-free, as FitResult.dbic): n ln(chi2 / n) + k ln n, k the
+    fitted values, plus each searched effect's look-elsewhere 2 ln(trials)."""
+    ev = prob.evaluate(list(base) + [full_effect(f) for f in chosen])
+    n = len(ev["r"])
+    k = sum(len(f.names) + _n_values(f.profiled) for f in chosen)
+    return float(n * np.log(max(ev["chi2"], 1e-12) / n) + k * np.log(n)
+                 + sum(2.0 * np.log(f.trials) for f in chosen))
+
+
+def _forward(prob: Problem, base, first: list, start, max_effects: int, n_null: int, progress) -> list:
+    """The effects forward selection chooses when its first step is `start` (a FitResult of
+    the first ranking `first`, or None: nothing worth adding)."""
+    chosen, table = [], ([start] if start is not None else []) + [f for f in first if f is not start]
     for _ in range(max_effects):
         if not table or not worth_adding(table[0]):
             break
@@ -566,14 +599,12 @@ def select(prob: Problem, base, max_effects: int = 3, n_null: int = 4, names=Non
                       for j, fr in enumerate(joint)]
         else:
             chosen = [best]
-        steps.append(best.name)
         rest = [f.name for f in table[1:]]
         table = rank(prob, base, n_null=max(1, n_null // 2), names=rest, progress=progress,
                      label=f"re-ranking after {best.name}:", along=chosen) if rest else []
         if table and table[0].chi2_0 / max(table[0].n, 1) < CONSISTENT_CHI2_DOF:
             break   # what is left is at the declared noise level: nothing more to explain
-    final = list(base) + [full_effect(f) for f in chosen]
-    return {"ranking": first, "chosen": chosen, "final_effects": final}
+    return chosen
 
 
 # Conditions and residual structure live in diagnose.structure (what no library effect explains).

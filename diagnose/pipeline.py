@@ -319,6 +319,7 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
                   "summary": summary, "ranking_done": bool(rank),
                   "ranking": [f.row() for f in sel["ranking"]],
                   "chosen": [f.row() for f in sel["chosen"]], "ladder": steps,
+                  "selection_alternatives": sel.get("alternatives", []),
                   "added": [f.row() for f in added_fits],
                   "structure": fit.structure(prob, ev1)[:5], "frames": per_frame}
         if observability is not None:      # (report.write_html shows it as a table)

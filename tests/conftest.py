@@ -20,7 +20,7 @@ SLOW_MODULES = {"test_diagnose_hidden", "test_diagnose_mixed", "test_diagnose_st
                 "test_evaluate_rendered", "test_import", "test_resume",
                 "test_api_report", "test_montecarlo", "test_montecarlo_rendered", "test_diagnose_no_reference",
                 "test_diagnose_readout_no_reference", "test_led_pwm_long_recording",
-                "test_led_pwm_short_tracks"}
+                "test_led_pwm_short_tracks", "test_diagnose_selection"}
 SLOW_TESTS = {
     "test_compare_variants": {"test_two_llvm_processes_agree_exactly",
                               "test_a_reference_run_is_compared_against"},

@@ -1,0 +1,47 @@
+"""Forward selection from near-tied first choices (diagnose.fit.select): LED flicker hidden
+together with a longer exposure than the model believes. Fitted first and alone, the flicker
+takes a 1 %-duty form whose lit instant inside each row's window mimics the exposure's time
+shift; the exposure first, then the flicker jointly with it, explains both. Data: the small
+preset (360 x 240), 32 frames, 400 Hz at 50 % duty and 3 ms of extra exposure, and a clean twin.
+"""
+import pytest
+
+from _datasets import render_small
+
+BASE = ["sweep.ego_speeds_mps=[10,30]", "sweep.target_speeds_mps=[0]", "sweep.gaps_m=[8,14]",
+        "sweep.lateral_offsets_m=[0,1.0]", "sweep.n_frames=4", "camera.mount_height_m=1.2"]
+PWM = {"freq_hz": 400.0, "duty": 0.5, "phase_cycles": 0.3}
+EXPOSURE = {"extra_exposure_s": 0.003}
+
+
+@pytest.fixture(scope="module")
+def diagnosed(tmp_path_factory):
+    from diagnose.fit import Problem
+    from diagnose.data import load
+    from diagnose.pipeline import ladder, run
+    root = tmp_path_factory.mktemp("selection")
+    ds = render_small(root / "both", BASE, [{"name": "led_pwm", "params": PWM},
+                                            {"name": "motion_blur", "params": EXPOSURE}])
+    clean = ladder(Problem(load(render_small(root / "clean", BASE, []))), [], [])[0]["pos_rms_m"]
+    return run(ds, "paper", root / "report", n_null=1, images=0, quiet=True), clean
+
+
+def test_flicker_beside_a_longer_exposure_is_found_from_a_near_tied_first_choice(diagnosed):
+    r, clean = diagnosed
+    first = r["ranking"][:2]
+    # the flicker alone looks best at first, the exposure nearly as good: both paths followed
+    assert {f["effect"] for f in first} == {"led_pwm", "motion_blur"}, [(f["effect"], f["delta_bic"]) for f in r["ranking"][:4]]
+    assert any(a["effects"][:1] == ["led_pwm"] for a in r["selection_alternatives"]), r["selection_alternatives"]
+    chosen = {c["effect"]: c["values"] for c in r["chosen"]}
+    assert set(chosen) == {"led_pwm", "motion_blur"}, chosen
+    assert abs(chosen["led_pwm"]["freq_hz"] - PWM["freq_hz"]) <= 0.01 * PWM["freq_hz"], chosen
+    assert abs(chosen["led_pwm"]["duty"] - PWM["duty"]) <= 0.1 * PWM["duty"], chosen
+    assert abs(chosen["motion_blur"]["extra_exposure_s"] - EXPOSURE["extra_exposure_s"]) \
+        <= 0.2 * EXPOSURE["extra_exposure_s"], chosen
+    assert set(r["summary"]["verdict"]["attributed"]) == {"led_pwm", "motion_blur"}
+    steps = r["ladder"]
+    assert steps[0]["pos_rms_m"] > 3 * clean
+    assert steps[-1]["pos_rms_m"] <= 1.5 * clean, (steps[-1]["pos_rms_m"], clean)
+    assert steps[-1]["chi2_dof"] < 2.0
+    # kept: the path that started from the exposure, not the one from the flicker alone
+    assert r["chosen"][0]["effect"] == "motion_blur", [c["effect"] for c in r["chosen"]]
