@@ -112,3 +112,18 @@ def render_preset(out: Path, name: str, sets=(), effects=()) -> Path:
 def render_small(out: Path, sets=(), effects=()) -> Path:
     """The 'small' preset (360 x 240): render_preset."""
     return render_preset(out, "small", sets, effects)
+
+
+def flicker_fit_and_ladders(root: Path, sets, pwm: dict):
+    """A small-preset recording rendered with LED PWM `pwm` (led_pwm's params) and its clean
+    twin: (the Problem, led_pwm fitted from its search, the ladder [model, + the fit, + the true
+    waveform], the clean data's model step)."""
+    from diagnose.data import load
+    from diagnose.fit import Problem, fit_effect, full_effect, make_effect
+    from diagnose.pipeline import ladder
+    prob = Problem(load(render_small(root / "flicker", sets, [{"name": "led_pwm", "params": pwm}])))
+    fr = fit_effect(prob, "led_pwm")
+    steps = ladder(prob, [], [full_effect(fr)])
+    steps.append(ladder(prob, [], [make_effect("led_pwm", pwm)])[1])       # at the truth
+    clean = ladder(Problem(load(render_small(root / "clean", sets))), [], [])[0]
+    return prob, fr, steps, clean

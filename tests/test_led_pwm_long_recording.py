@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from _datasets import render_small
+from _datasets import flicker_fit_and_ladders
 
 T0 = [0.0, 29.3, 60.0]
 GEOMETRY = [(10.0, 12.0, 0.0), (20.0, 14.0, 1.0), (10.0, 10.0, 1.0)]   # ego m/s, gap m, lateral m
@@ -20,15 +20,7 @@ PWM = {"freq_hz": 650.0, "duty": 0.5, "phase_cycles": 0.3, "drift_hz_per_s": -0.
 
 @pytest.fixture(scope="module")
 def fitted(tmp_path_factory):
-    from diagnose.data import load
-    from diagnose.fit import Problem, fit_effect, full_effect, make_effect
-    from diagnose.pipeline import ladder
-    root = tmp_path_factory.mktemp("pwm_long")
-    prob = Problem(load(render_small(root / "drift", SETS, [{"name": "led_pwm", "params": PWM}])))
-    fr = fit_effect(prob, "led_pwm")
-    steps = ladder(prob, [], [full_effect(fr)])
-    steps.append(ladder(prob, [], [make_effect("led_pwm", PWM)])[1])       # at the truth
-    clean = ladder(Problem(load(render_small(root / "clean", SETS))), [], [])[0]
+    _, fr, steps, clean = flicker_fit_and_ladders(tmp_path_factory.mktemp("pwm_long"), SETS, PWM)
     return fr, steps, clean
 
 

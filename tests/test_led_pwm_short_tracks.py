@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from _datasets import render_small
+from _datasets import flicker_fit_and_ladders
 
 FPS = 36.0
 T0 = [round(6.7 * k, 2) for k in range(10)]
@@ -30,15 +30,8 @@ def phase_mid_track(freq_hz, drift, phases):
 
 @pytest.fixture(scope="module")
 def fitted(tmp_path_factory):
-    from diagnose.data import load
-    from diagnose.fit import Problem, fit_effect, full_effect, make_effect
-    from diagnose.pipeline import ladder
-    root = tmp_path_factory.mktemp("pwm_short")
-    prob = Problem(load(render_small(root / "tracks", SETS, [{"name": "led_pwm", "params": PWM}])))
-    fr = fit_effect(prob, "led_pwm")
-    steps = ladder(prob, [], [full_effect(fr)])
-    steps.append(ladder(prob, [], [make_effect("led_pwm", PWM)])[1])       # at the truth
-    clean = ladder(Problem(load(render_small(root / "clean", SETS))), [], [])[0]
+    from diagnose.fit import fit_effect
+    prob, fr, steps, clean = flicker_fit_and_ladders(tmp_path_factory.mktemp("pwm_short"), SETS, PWM)
     held = fit_effect(prob, "led_pwm", hold={"freq_hz": PWM["freq_hz"]})     # --add led_pwm:freq_hz=610
     return fr, steps, clean, held
 
