@@ -63,27 +63,29 @@ def fork_map(fn, arg_tuples, n_workers: int, on_done=None) -> list:
 
 
 class Background:
-    """fn(*args) in one forked process while this one goes on; result() waits for it (and
-    raises what it raised); as a context manager, leaving early stops it. Runs at once, here,
-    where fork is not available or workers() is 1."""
+    """Independent tasks [(fn, args)] in forked processes (up to workers(), one per task) while
+    this one goes on; result() waits for them and returns their results in order (raising what
+    one raised); as a context manager, leaving early stops them. Runs them at once, here, where
+    fork is not available or workers() is 1."""
 
-    def __init__(self, fn, *args):
+    def __init__(self, tasks):
         global _TASKS
+        tasks = [(fn, tuple(args)) for fn, args in tasks]
         self._pool = None
         if workers() <= 1 or not _can_fork():
-            self._value = fn(*args)
+            self._value = [fn(*args) for fn, args in tasks]
             return
-        _TASKS = [(fn, args)]
+        _TASKS = tasks
         try:
-            self._pool = multiprocessing.get_context("fork").Pool(1)
-            self._pending = self._pool.apply_async(_run, (0,))
+            self._pool = multiprocessing.get_context("fork").Pool(min(workers(), len(tasks)))
+            self._pending = [self._pool.apply_async(_run, (i,)) for i in range(len(tasks))]
         finally:
             _TASKS = []
 
-    def result(self):
+    def result(self) -> list:
         if self._pool is not None:
             try:
-                self._value = self._pending.get()
+                self._value = [p.get() for p in self._pending]
             finally:
                 self._pool.close()
                 self._pool.join()

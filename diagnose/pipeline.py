@@ -307,11 +307,11 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
             summary["image_prediction"] = f"not rendered: {type(e).__name__}: {e}"
     ev_final = prob.evaluate(base + additions)     # the model the rendered predictions show
     labels = (model["name"], " + ".join([model["name"]] + [e.name for e in additions]))
-    # The static figures (matplotlib, seconds) draw in a forked process while this one writes
+    # The static figures (matplotlib, seconds) draw in forked processes while this one writes
     # the tables and frame views; the HTML then embeds them.
     cropped = worst[:max(images, 1)]
-    with parallel.Background(report.static_figures, out, prob, ev0, ev_final, ctx, worst, cropped,
-                             pred_imgs, labels[1], report.crop_frames(prob, ev_final, cropped)) as plotting:
+    with parallel.Background(report.static_figures(out, prob, ev0, ev_final, ctx, cropped, pred_imgs, labels[1],
+                                                   report.crop_frames(prob, ev_final, cropped))) as plotting:
         per_frame = [{"frame_id": str(obs.frame_id[i]), **{k: float(c[i]) for k, c in ctx.items()},
                       "residual_px": (obs.uv[i] - ev0["pred"]["uv"][i]).tolist(),
                       "pos_err_m": ev0["est"]["err"][i].tolist()} for i in range(obs.n)]
@@ -327,7 +327,8 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
         write_text_atomic(out / "diagnosis.json", json.dumps(result, indent=1, default=float) + "\n")
         write_diagnosis_tables(out, json.loads(json.dumps(result, default=float)))  # tidy Parquet
         views = report.frame_views(prob, ev0, ev_final, pred_imgs, labels)
-        report.write_html(out, result, rt, lt, plotting.result(), views=views)
+        report.write_html(out, result, rt, lt, [f for names in plotting.result() for f in names],
+                          views=views)
     if not quiet:
         print(f"dataset {dataset}: {obs.n} frames ({len(obs.dropped)} dropped); model {model['name']}")
         for note in obs.notes:

@@ -4,6 +4,7 @@ from __future__ import annotations
 import html
 import io
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -26,26 +27,34 @@ def _margins(fig, left=0.75, right=0.15, bottom=0.55, top=0.3, wspace=0.3, hspac
                         wspace=wspace, hspace=hspace)
 
 
-def static_figures(out: Path, prob, ev, ev_final, ctx, worst, cropped: list, predicted_images: dict,
-                   final_label: str, measured: dict) -> list[str]:
-    """Every PNG of the report (plots, then crops of the frames `cropped`, measured =
-    crop_frames(prob, ev_final, cropped)): their file names. Reads no file."""
-    return plots(out, prob, ev, ctx, worst, ev_final) + \
-        crops(out, prob, ev_final, cropped, predicted_images, final_label, measured)
+def static_figures(out: Path, prob, ev, ev_final, ctx, cropped: list, predicted_images: dict,
+                   final_label: str, measured: dict) -> list[tuple]:
+    """Every PNG of the report as independent drawing tasks [(fn, args)], each returning its
+    file names, in the order the page shows them (plots, then crops of the frames `cropped`,
+    measured = crop_frames(prob, ev_final, cropped)). The residual grid alone costs about what
+    all the others do, so two processes can draw them side by side. Reads no file."""
+    return [(residual_grid, (out, prob, ev, ctx)),
+            (plots, (out, prob, ev, ctx, ev_final)),
+            (crops, (out, prob, ev_final, cropped, predicted_images, final_label, measured))]
 
 
-def plots(out: Path, prob, ev, ctx, worst, ev_final=None) -> list[str]:
-    """ev: the model's evaluation (residual plots); ev_final: with the chosen effects added
-    (its photon-transfer curve is drawn when it has one)."""
+def _pyplot():
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    files = []
+    return plt
+
+
+def residual_grid(out: Path, prob, ev, ctx) -> list[str]:
+    """The centroid residuals (u row, v row; measured - predicted, px) against every condition
+    of ctx (diagnose.fit.context), with the +-2 sigma declared noise band."""
+    plt = _pyplot()
+    from matplotlib.ticker import MaxNLocator
     res = prob.obs.uv - ev["pred"]["uv"]
     band = prob.sig_uv
-    from matplotlib.ticker import MaxNLocator
     # One residual scale per row (the conditions compare at a glance) and a few ticks per axis:
-    # the 2 x (conditions) axes' tick labels are most of this figure's drawing time.
+    # tick labels are most of this figure's drawing time, so the shared y axes beside the
+    # first column draw none (their scale is the first column's).
     fig, axs = plt.subplots(2, len(ctx), figsize=(3 * len(ctx), 5.5), squeeze=False, sharey="row")
     for j, (k, x) in enumerate(ctx.items()):
         for a, name in enumerate(("u", "v")):
@@ -59,11 +68,21 @@ def plots(out: Path, prob, ev, ctx, worst, ev_final=None) -> list[str]:
             ax.tick_params(labelsize=7)
             if j == 0:
                 ax.set_ylabel(f"{name} residual, px", fontsize=8)
+            else:
+                ax.tick_params(axis="y", which="both", left=False, labelleft=False)
     axs[0, 0].legend(fontsize=7)
     fig.suptitle("centroid residuals (measured - predicted); grey = +-2 sigma declared noise")
     _margins(fig, bottom=0.5, top=0.5)
     _save(fig, out / "residuals_vs_context.png")
-    files.append("residuals_vs_context.png")
+    return ["residuals_vs_context.png"]
+
+
+def plots(out: Path, prob, ev, ctx, ev_final=None) -> list[str]:
+    """ev: the model's evaluation (the histogram of its normalised residuals, the flux residuals,
+    the position error); ev_final: with the chosen effects added (its photon-transfer curve is
+    drawn when it has one)."""
+    plt = _pyplot()
+    files = []
     fig, ax = plt.subplots(figsize=(5, 3.5))
     r = ev["uv"].ravel()
     ax.hist(r, bins=40, density=True, alpha=0.6, label="normalised uv residuals")
@@ -148,9 +167,7 @@ def crops(out: Path, prob, ev, worst, predicted_images: dict, model_label: str,
     ev: the evaluation of the model that predicted_images were rendered with (model_label), so
     the predicted centroids drawn are that model's, the same as the rendered prediction's.
     measured: crop_frames(prob, ev, worst) (read by the caller: crops may run in a fork)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     files = []
     for i in worst:
         fid = prob.obs.frame_id[i]
@@ -312,31 +329,62 @@ CONDITION_LABELS = {"ego_speed_mps": "ego speed, m/s", "v_rel_mps": "relative sp
 LAMP_COLOURS = ("#1f77b4", "#d62728")       # left, right lamp
 
 
-def residual_figure(result: dict, views: dict):
-    """Plotly figure: centroid residual (u top row, v bottom row) against every condition, one
-    trace per lamp (and the same after the added effects, hidden until chosen in the legend),
-    the +-2 sigma declared noise band; hover names the frame, click opens its crops."""
-    from plotly.subplots import make_subplots
-    import plotly.graph_objects as go
+def subplot_grid(rows: int, cols: int, h_spacing: float, v_spacing: float) -> dict:
+    """Plotly layout axes of a rows x cols grid with the y axes shared along each row: what
+    plotly.subplots.make_subplots(shared_yaxes="rows") lays out (tests compare the two), built
+    as plain dicts because plotly's figure objects validate every property on every update
+    (seconds for the residual figure's ~90 traces, most of a --add ladder's wall time)."""
+    w = (1.0 - h_spacing * (cols - 1)) / cols
+    h = (1.0 - v_spacing * (rows - 1)) / rows
+    lay = {}
+    for r in range(rows):                     # r = 0: the top row; plotly counts from the bottom
+        y0 = sum([h] * (rows - 1 - r)) + (rows - 1 - r) * v_spacing
+        for c in range(cols):
+            k = r * cols + c + 1
+            s = "" if k == 1 else str(k)
+            x0 = sum([w] * c) + c * h_spacing
+            lay[f"xaxis{s}"] = {"anchor": f"y{s}", "domain": [x0, min(x0 + w, 1.0)]}
+            lay[f"yaxis{s}"] = {"anchor": f"x{s}", "domain": [y0, min(y0 + h, 1.0)]}
+            if c > 0:
+                first = r * cols + 1
+                lay[f"yaxis{s}"].update(matches=f"y{'' if first == 1 else first}", showticklabels=False)
+    return lay
+
+
+def _nulls(values) -> list:
+    """Numbers for a figure's JSON, NaN and +-inf as null (a gap, as plotly's own encoder
+    writes them; the page's JSON allows no NaN)."""
+    return [v if v is None or math.isfinite(v) else None for v in values]
+
+
+def _template(name: str = "plotly_white") -> dict:
+    import plotly.io as pio
+    return pio.templates[name].to_plotly_json()
+
+
+def residual_figure(result: dict, views: dict) -> dict:
+    """Plotly figure (a dict: data, layout): centroid residual (u top row, v bottom row) against
+    every condition, one trace per lamp (and the same after the added effects, hidden until
+    chosen in the legend), the +-2 sigma declared noise band; hover names the frame, click opens
+    its crops."""
     frames = result["frames"]
     conds = [k for k in CONDITION_LABELS if frames and k in frames[0]]
     conds += [k for k in (frames[0] if frames else {}) if k not in conds and
               k not in ("frame_id", "residual_px", "pos_err_m")]
-    fig = make_subplots(rows=2, cols=len(conds), shared_yaxes="rows", horizontal_spacing=0.012,
-                        vertical_spacing=0.16)
+    layout = subplot_grid(2, len(conds), 0.012, 0.16)
     ids = [f["frame_id"] for f in frames]
     final = views["residual_final_px"]
-    # Traces and bands collected, then added in one call each: plotly's add_trace(row=, col=)
-    # re-validates the whole figure per call (seconds for the ~90 traces here).
-    traces, rows, cols, bands = [], [], [], []
+    custom = [[fid] for fid in ids]
+    traces, bands = [], []
     for a, axis in enumerate(("u", "v")):
         band = 2 * views["noise_band_px"][a]
         for j, c in enumerate(conds, 1):
-            x = [f[c] for f in frames]
-            k = (a * len(conds) + j)
-            bands.append(dict(type="rect", xref=f"x{k if k > 1 else ''} domain", yref=f"y{k if k > 1 else ''}",
+            x = _nulls([f[c] for f in frames])
+            k = a * len(conds) + j
+            sx = "" if k == 1 else str(k)
+            bands.append(dict(type="rect", xref=f"x{sx} domain", yref=f"y{sx}",
                               x0=0, x1=1, y0=-band, y1=band, fillcolor="#bbbbbb", opacity=0.35,
-                              line_width=0, layer="below"))
+                              line={"width": 0}, layer="below"))
             for lamp, side in enumerate(("left", "right")):
                 for which, label, res, vis, sym in (
                         ("model", views["labels"]["model"], [f["residual_px"][lamp][a] for f in frames], True, "circle"),
@@ -344,43 +392,41 @@ def residual_figure(result: dict, views: dict):
                     if which == "final" and views["labels"]["final"] == views["labels"]["model"]:
                         continue
                     name = f"{side} lamp, {label}"
-                    traces.append(go.Scattergl(
-                        x=x, y=res, mode="markers", name=name, legendgroup=name,
-                        showlegend=(a == 0 and j == 1), visible=vis,
-                        marker=dict(color=LAMP_COLOURS[lamp], size=6, symbol=sym),
-                        customdata=[[fid] for fid in ids],
-                        hovertemplate=(f"frame %{{customdata[0]}}<br>{CONDITION_LABELS.get(c, c)} = "
-                                       f"%{{x:.4g}}<br>{axis} residual = %{{y:.4g}} px"
-                                       f"<extra>{html.escape(name)}</extra>")))
-                    rows.append(a + 1)
-                    cols.append(j)
-            fig.update_xaxes(title_text=CONDITION_LABELS.get(c, c), row=a + 1, col=j,
-                             title_font_size=11)
-        fig.update_yaxes(title_text=f"{axis} residual, px<br>(measured - predicted)", row=a + 1, col=1)
-    fig.add_traces(traces, rows=rows, cols=cols)
-    fig.update_layout(shapes=bands)
-    fig.add_trace(go.Scatter(x=[None], y=[None], mode="markers", name="±2σ declared centroid noise",
-                             marker=dict(symbol="square", size=12, color="#bbbbbb"), hoverinfo="skip"))
-    fig.update_layout(height=560, margin=dict(l=70, r=20, t=30, b=60), template="plotly_white",
-                      legend=dict(orientation="h", y=1.08, x=0), clickmode="event")
-    return fig
+                    traces.append({
+                        "type": "scattergl", "x": x, "y": _nulls(res), "mode": "markers", "name": name,
+                        "legendgroup": name, "showlegend": a == 0 and j == 1, "visible": vis,
+                        "marker": {"color": LAMP_COLOURS[lamp], "size": 6, "symbol": sym},
+                        "customdata": custom, "xaxis": f"x{sx}", "yaxis": f"y{sx}",
+                        "hovertemplate": (f"frame %{{customdata[0]}}<br>{CONDITION_LABELS.get(c, c)} = "
+                                          f"%{{x:.4g}}<br>{axis} residual = %{{y:.4g}} px"
+                                          f"<extra>{html.escape(name)}</extra>")})
+            layout[f"xaxis{sx}"]["title"] = {"text": CONDITION_LABELS.get(c, c), "font": {"size": 11}}
+        first = a * len(conds) + 1
+        layout[f"yaxis{'' if first == 1 else first}"]["title"] = {
+            "text": f"{axis} residual, px<br>(measured - predicted)"}
+    traces.append({"type": "scatter", "x": [None], "y": [None], "mode": "markers",
+                   "name": "±2σ declared centroid noise", "hoverinfo": "skip",
+                   "marker": {"symbol": "square", "size": 12, "color": "#bbbbbb"}})
+    layout.update(shapes=bands, height=560, margin=dict(l=70, r=20, t=30, b=60),
+                  template=_template(), legend=dict(orientation="h", y=1.08, x=0),
+                  clickmode="event")
+    return {"data": traces, "layout": layout}
 
 
-def position_figure(result: dict):
-    """Plotly figure: the model's position error per frame against distance, hover = frame."""
-    import plotly.graph_objects as go
+def position_figure(result: dict) -> dict:
+    """Plotly figure (a dict): the model's position error per frame against distance, hover =
+    frame."""
     frames = result["frames"]
     err = [100 * float(np.linalg.norm(f["pos_err_m"])) for f in frames]
-    fig = go.Figure(go.Scattergl(
-        x=[f.get("distance_m") for f in frames], y=err, mode="markers",
-        name=f"model {result['model']}", customdata=[[f["frame_id"]] for f in frames],
-        marker=dict(size=7, color="#444"),
-        hovertemplate="frame %{customdata[0]}<br>distance = %{x:.3g} m<br>position error = "
-                      "%{y:.3g} cm<extra></extra>"))
-    fig.update_layout(height=320, template="plotly_white", showlegend=True,
-                      xaxis_title="distance, m", yaxis_title="position error, cm",
-                      margin=dict(l=70, r=20, t=20, b=50), clickmode="event")
-    return fig
+    trace = {"type": "scattergl", "x": _nulls([f.get("distance_m") for f in frames]), "y": _nulls(err),
+             "mode": "markers", "name": f"model {result['model']}",
+             "customdata": [[f["frame_id"]] for f in frames], "marker": {"size": 7, "color": "#444"},
+             "hovertemplate": ("frame %{customdata[0]}<br>distance = %{x:.3g} m<br>position error = "
+                               "%{y:.3g} cm<extra></extra>")}
+    layout = {"height": 320, "template": _template(), "showlegend": True,
+              "xaxis": {"title": {"text": "distance, m"}}, "yaxis": {"title": {"text": "position error, cm"}},
+              "margin": dict(l=70, r=20, t=20, b=50), "clickmode": "event"}
+    return {"data": [trace], "layout": layout}
 
 
 def _img_data_uri(path: Path) -> str:
@@ -399,7 +445,6 @@ def write_html(out: Path, summary: dict, ranking_text: str, ladder_text: str, im
     verdict, summary, interactive residual and position plots (hover: frame and values; click:
     the frame's measured / predicted / difference crops), the ranking, ladder and observability
     (when the result has one) as sortable tables, the static plots, the printed tables."""
-    import plotly.io as pio
     from plotly.offline import get_plotlyjs
     from .fit import p_text
     sm = summary["summary"]
@@ -465,7 +510,7 @@ def write_html(out: Path, summary: dict, ranking_text: str, ladder_text: str, im
     body += [f'<h3>{html.escape(f)}</h3><img alt="{html.escape(f)}" src="{_img_data_uri(out / f)}">'
              for f in images if (out / f).is_file() and f not in shown_above]
     body += ["<h2>As printed</h2><pre>" + html.escape(ranking_text + "\n\n" + ladder_text) + "</pre>"]
-    data = {"figures": {k: json.loads(pio.to_json(f, validate=False)) for k, f in figs.items()},
+    data = {"figures": figs,
             "views": views, "worst_frame": sm.get("worst_frame")}
     script = (Path(__file__).with_name("report.js")).read_text()
     page = ("<!doctype html><html><head><meta charset=utf-8>"

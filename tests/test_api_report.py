@@ -111,6 +111,32 @@ def test_diagnosis_parquet_is_tidy_and_agrees_with_the_json(example):
         _numeric_columns_have_units(t)
 
 
+@pytest.mark.parametrize("rows, cols", [(1, 1), (2, 3), (2, 11), (3, 7)])
+def test_subplot_grid_is_the_layout_plotly_lays_out(rows, cols):
+    """The report builds its figures as plain dicts (plotly's figure objects cost seconds):
+    the grid must be make_subplots' own, axis for axis, to the last bit."""
+    from plotly.subplots import make_subplots
+    import plotly.io as pio
+    from diagnose.report import subplot_grid
+    ref = make_subplots(rows=rows, cols=cols, shared_yaxes="rows", horizontal_spacing=0.012,
+                        vertical_spacing=0.16)
+    layout = json.loads(pio.to_json(ref, validate=False))["layout"]
+    layout.pop("template")                  # (plotly's default one; the report sets its own)
+    assert subplot_grid(rows, cols, 0.012, 0.16) == layout
+
+
+def test_report_figures_pass_plotlys_own_validation(example):
+    """Every figure embedded in the report, rebuilt with plotly's validating figure object:
+    an unknown or misspelt property raises there."""
+    import plotly.graph_objects as go
+    page = example["dg"].report.read_text()
+    data = json.loads(re.search(r'id="v2v-data">(.*?)</script>', page, re.S).group(1).replace("<\\/", "</"))
+    assert set(data["figures"]) == {"residual-plot", "position-plot"}
+    for name, fig in data["figures"].items():
+        checked = go.Figure(data=fig["data"], layout=fig["layout"])
+        assert len(checked.data) == len(fig["data"]) > 0, name
+
+
 def _browser():
     chromium, driver = shutil.which("chromium"), shutil.which("chromedriver")
     if not (chromium and driver):
