@@ -28,6 +28,13 @@ def test_range_checked():
         LIB["speedometer"](bias_mps=99.0)
 
 
+def test_led_pwm_one_phase_or_a_phase_per_track_not_both():
+    pwm = LIB["led_pwm"]
+    assert list(pwm(freq_hz=200.0, track_phase_cycles=[0.1, 0.7]).track_phases) == [0.1, 0.7]
+    with pytest.raises(EffectError, match="phase_cycles = 0.25 and track_phase_cycles"):
+        pwm(freq_hz=200.0, phase_cycles=0.25, track_phase_cycles=[0.1, 0.7])
+
+
 def test_speedometer_logs_and_model_invert():
     from diagnose.predict import FrameModel
     e = LIB["speedometer"](bias_mps=1.0, scale=0.05)

@@ -594,6 +594,11 @@ class LedPwm(Effect):
         phase_cycles; None: one phase for the whole recording."""
         super().__init__(**values)
         self.track_phases = None
+        if track_phase_cycles is not None and self["phase_cycles"] != 0.0:
+            # (one phase would be silently ignored: the tracks' own phases replace it)
+            raise EffectError(f"effect 'led_pwm': phase_cycles = {values['phase_cycles']!r} and "
+                              f"track_phase_cycles given together: expected one of them (track "
+                              f"phases replace the recording's phase)")
         if track_phase_cycles is not None:
             ph = np.asarray(track_phase_cycles, dtype=float) if isinstance(track_phase_cycles, (list, tuple, np.ndarray)) else None
             if ph is None or ph.ndim != 1 or ph.size == 0 or not np.isfinite(ph).all():
