@@ -12,6 +12,9 @@ from pathlib import Path
 
 
 PARTS = ("render", "write", "evaluate", "diagnose")
+# The top-level keys of bench.json each part writes.
+PART_KEYS = {"render": ("render", "estimate"), "write": ("write", "end_to_end_over_render"),
+             "evaluate": ("evaluate",), "diagnose": ("diagnose",)}
 
 
 def run_bench(parts=PARTS) -> dict:
@@ -86,15 +89,54 @@ def _print(res: dict) -> None:
               f"{g['full_ranking_one_worker_s']:.1f} s in one ({g['ranking_speedup_of_workers']:.2f}x)")
 
 
+def _commit() -> str | None:
+    import subprocess
+    try:
+        r = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                           timeout=10, cwd=Path(__file__).resolve().parent)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return r.stdout.strip() or None
+
+
+def merged(previous: dict | None, res: dict, parts, run: dict) -> dict:
+    """bench.json after a run of `parts`: those parts' keys from res, every other part's kept
+    from previous (a `--only` run does not erase what it did not measure), and under
+    "measured" each part's run (UTC start, commit, the parts run together), so a reader
+    compares only figures from one run."""
+    out = dict(previous or {})
+    for part in parts:
+        for k in PART_KEYS[part]:
+            out.pop(k, None)
+    out.update(res)
+    measured = {p: r for p, r in (out.get("measured") or {}).items() if p in PART_KEYS and p not in parts}
+    measured.update({p: {**run, "parts_in_that_run": list(parts)} for p in parts})
+    out["measured"] = {p: measured[p] for p in PARTS if p in measured}
+    return out
+
+
+def _previous(path: Path) -> dict | None:
+    try:
+        prev = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None                     # none yet, or unreadable: this run's parts only
+    return prev if isinstance(prev, dict) else None
+
+
 def main(argv=None) -> int:
+    import datetime
     p = argparse.ArgumentParser(prog="v2v bench", description=__doc__.split("\n")[0])
     p.add_argument("--out", type=Path, default=Path("bench/out/bench.json"))
     p.add_argument("--only", choices=PARTS, action="append",
-                   help="run only these parts (repeatable; default: all)")
+                   help="run only these parts (repeatable; default: all); the other parts' "
+                        "figures already in --out are kept, marked with their own run")
     args = p.parse_args(argv)
-    res = run_bench(tuple(args.only) if args.only else PARTS)
+    parts = tuple(p for p in PARTS if p in args.only) if args.only else PARTS
+    run = {"utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+           "commit": _commit()}
+    res = run_bench(parts)
     from frames.atomic import write_text_atomic
-    write_text_atomic(args.out, json.dumps(res, indent=1) + "\n")
+    write_text_atomic(args.out, json.dumps(merged(_previous(args.out), res, parts, run), indent=1) + "\n")
     _print(res)
     print(f"written: {args.out}")
     return 0
