@@ -72,7 +72,7 @@ class Background:
         global _TASKS
         tasks = [(fn, tuple(args)) for fn, args in tasks]
         self._pool = None
-        if workers() <= 1 or not _can_fork():
+        if not tasks or workers() <= 1 or not _can_fork():
             self._value = [fn(*args) for fn, args in tasks]
             return
         _TASKS = tasks

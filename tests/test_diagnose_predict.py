@@ -107,6 +107,19 @@ def test_noise_only_runs_only_for_effects_significant_before_them(high_camera):
     assert vig.p_cal >= lower and not fit.significant(vig)
 
 
+def test_background_tasks_run_in_other_processes_and_return_in_order(monkeypatch):
+    import os
+    from diagnose.parallel import Background
+    monkeypatch.setenv("V2V_DIAGNOSE_WORKERS", "2")
+    with Background([(pow, (2, 10)), (os.getpid, ()), (divmod, (7, 2))]) as b:
+        out = b.result()
+    assert out[0] == 1024 and out[2] == (3, 1) and out[1] != os.getpid()
+    with pytest.raises(ValueError, match="invalid literal"):       # a task's error reaches here
+        Background([(pow, (2, 3)), (int, ("x",))]).result()
+    monkeypatch.setenv("V2V_DIAGNOSE_WORKERS", "1")                 # one worker: here, at once
+    assert Background([(os.getpid, ())]).result() == [os.getpid()]
+
+
 def test_bad_worker_count_is_a_clear_error(monkeypatch, tmp_path):
     import subprocess
     import sys
