@@ -8,7 +8,7 @@ VENV ?= .venv
 V2V = $(VENV)/bin/v2v
 SETS = $(foreach s,$(SET),--set $(s))
 
-.PHONY: setup render-dataset evaluate diagnose verify test test-fast bench clean
+.PHONY: setup render-dataset evaluate diagnose verify montecarlo test test-fast bench clean
 
 setup:
 	@./setup.sh $(VENV)
@@ -26,6 +26,13 @@ diagnose: setup
 
 verify: setup
 	$(V2V) verify --dataset $(DATASET)
+
+# The estimators' bounds checked by Monte Carlo (README: Estimation): the bound-check preset
+# rendered noise-free (4096 spp at 1200 x 800; minutes), then DRAWS sensor-noise draws per track.
+DRAWS ?= 30
+montecarlo: setup
+	$(V2V) render-dataset --preset bound-check --out data/bound-check
+	$(V2V) montecarlo --dataset data/bound-check --draws $(DRAWS)
 
 # Whole test files go to TEST_WORKERS processes (pytest-xdist), longest first (tests/conftest.py).
 TEST_WORKERS ?= auto

@@ -13,6 +13,7 @@ import sys
 COMMANDS = {
     "render-dataset": ("render.cli", "render a dataset of rolling-shutter EXR frames"),
     "evaluate": ("estimate.cli", "detect lamps, estimate positions, score against truth"),
+    "montecarlo": ("estimate.montecarlo_cli", "check the estimators' bounds by Monte Carlo over sensor-noise draws"),
     "diagnose": ("diagnose.cli", "compare a model with measurements and rank missing effects"),
     "verify": ("frames.verify", "check a dataset's frames, checksums, logs and truth"),
     "import-frames": ("frames.importer", "bring a real camera's images and logs into a dataset"),

@@ -49,17 +49,15 @@ def main(argv: list[str] | None = None) -> int:
 
     from frames.errors import DatasetError
     from .evaluate import evaluate
-    from .lampfit import read_declared_noise
+    from .lampfit import pixel_noise_from_sensor, read_sensor_option
 
     pixel_noise = None
     if args.pixel_noise is not None:
+        path = Path(args.pixel_noise)
         try:
-            pixel_noise = read_declared_noise(Path(args.pixel_noise))
+            pixel_noise = pixel_noise_from_sensor(**read_sensor_option(path), source=f"declared ({path.name})")
         except (OSError, ValueError) as e:
             print(f"v2v evaluate: --pixel-noise: {e}", file=sys.stderr)
-            return 2
-        if pixel_noise is None:
-            print(f"v2v evaluate: --pixel-noise: {args.pixel_noise}: no such file", file=sys.stderr)
             return 2
 
     from v2v.progress import Progress

@@ -86,11 +86,11 @@ def pixel_noise_from_sensor(electrons_per_radiance: float, read_noise_e: float,
                       white_level=clip_electrons(full_well_e, adc_bits, gain_e_per_dn, black_level_dn) / k)
 
 
-def read_declared_noise(path: Path) -> PixelNoise | None:
-    """A camera's declared photon-transfer curve from a JSON file (a datasheet's numbers):
+def read_declared_sensor(path: Path) -> dict | None:
+    """A camera's declared photon-transfer parameters from a JSON file (a datasheet's numbers):
     {"electrons_per_radiance", "read_noise_e", "full_well_e", "adc_bits"}, or the same under a
-    "sensor_noise" key. Returns None if the file does not exist; raises ValueError naming the
-    file and the field for a bad one."""
+    "sensor_noise" key, as {field: float}. Returns None if the file does not exist; raises
+    ValueError naming the file and the field for a bad one."""
     path = Path(path)
     if not path.exists():
         return None
@@ -112,7 +112,23 @@ def read_declared_noise(path: Path) -> PixelNoise | None:
             raise ValueError(f"{path}: {f} = {v!r}: expected a finite number "
                              f"{'>=' if inclusive else '>'} {least:g}")
         vals[f] = float(v)
-    return pixel_noise_from_sensor(**vals, source=f"declared ({path.name})")
+    return vals
+
+
+def read_sensor_option(path: Path) -> dict:
+    """read_declared_sensor for a file a user named on the command line: a missing file is a
+    ValueError too ("PATH: no such file")."""
+    vals = read_declared_sensor(path)
+    if vals is None:
+        raise ValueError(f"{path}: no such file")
+    return vals
+
+
+def read_declared_noise(path: Path) -> PixelNoise | None:
+    """PixelNoise of the sensor a JSON file declares (read_declared_sensor; None if there is no
+    such file)."""
+    vals = read_declared_sensor(path)
+    return None if vals is None else pixel_noise_from_sensor(**vals, source=f"declared ({Path(path).name})")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -22,6 +22,16 @@ _PAPER = {
               "gaps_m": [15.0], "lateral_offsets_m": [0.0], "n_frames": 6},
 }
 
+
+
+def closing_track(gap_m: float, lateral_m: float, n_frames: int = 6, ego_mps: float = 20.0) -> dict:
+    """A track of the ego closing on a parked target, gap_m at the track's middle frame (36 fps)."""
+    t_mid = (n_frames - 1) / 2 / 36.0
+    return {"ego": {"speed_mps": ego_mps},
+            "target": {"start_x_m": gap_m + ego_mps * t_mid, "lateral_m": lateral_m},
+            "n_frames": n_frames}
+
+
 PRESETS: dict[str, dict] = {
     "paper": _PAPER,
     # The full sweep: every 5 m/s for both vehicles, three gaps, a neighbouring lane.
@@ -34,6 +44,15 @@ PRESETS: dict[str, dict] = {
     "realistic": {**_PAPER, "name": "realistic",
                   "shutter": {**_PAPER["shutter"], "readout_s": 0.016,
                               "allow_readout_overrun": False}},
+    # The estimators' bounds checked by Monte Carlo (`make montecarlo`, README: Estimation): the
+    # paper's optics at 1200 x 800 (f = 1166.7 px), far lamps in the own and the side lane,
+    # rendered noise-free with 4096 samples per lamp pixel (the render's own sampling noise is
+    # fixed per frame and counts as bias: at 64 spp it is several times the sensor's).
+    "bound-check": {**_PAPER, "name": "bound-check",
+                    "camera": {**_PAPER["camera"], "width_px": 1200, "height_px": 800},
+                    "render": {"spp": 4096, "spp_background": 1, "seed": 0, "pixel_type": "float",
+                               "lamp_window_margin_px": 6},
+                    "tracks": [closing_track(g, y) for g in (40.0, 60.0) for y in (0.0, 3.5)]},
     # Small frames for tests: same field of view at 1/10 the resolution (f = 350 px).
     "small": {**_PAPER, "name": "small",
               "camera": {**_PAPER["camera"], "width_px": 360, "height_px": 240},

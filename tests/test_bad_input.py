@@ -257,3 +257,36 @@ def test_full_disk_during_an_atomic_table_write_keeps_the_old_file(tiny_fs):
     assert ei.value.errno == errno.ENOSPC
     assert logs.read_bytes() == old
     assert not list(tiny_fs.glob(".tmp-*"))
+
+
+def test_montecarlo_runs_and_refuses_what_it_cannot_check(ds, tmp_path):
+    """v2v montecarlo on the small reference render (3 draws: the numbers come from
+    tests/test_montecarlo*.py), then each thing that stops it: a clear line, exit 2, nothing
+    written."""
+    import json
+    out = tmp_path / "mc"
+    p = v2v("montecarlo", "--dataset", str(ds), "--draws", "3", "--out", str(out), timeout=300)
+    assert p.returncode == 0, p.stderr
+    res = json.loads((out / "montecarlo.json").read_text())
+    assert res["schema"] == "v2v-montecarlo/1" and res["draws"] == 3 and len(res["tracks"]) == 2
+    assert all(t["n_ok"] + t["n_failed"] == 3 for t in res["tracks"])
+    assert "continuous" in p.stdout and "compensated" in p.stdout
+    bad = tmp_path / "sensor.json"
+    bad.write_text('{"electrons_per_radiance": 10000, "read_noise_e": -1, "full_well_e": 6e4, "adc_bits": 16}')
+    for args, says in (
+            (["--draws", "1"], "--draws = 1: expected at least 3"),
+            (["--sensor", str(bad)], f"--sensor: {bad}: read_noise_e = -1: expected a finite number >= 0"),
+            (["--sensor", str(tmp_path / "none.json")], "no such file")):
+        p = v2v("montecarlo", "--dataset", str(ds), "--out", str(tmp_path / "x"), *args)
+        assert p.returncode == 2 and says in p.stderr, p.stderr
+    info = json.loads((ds / "dataset.json").read_text())
+    info["config"]["effects"] = [{"name": "sensor_noise", "params": {}}]
+    (ds / "dataset.json").write_text(json.dumps(info))
+    p = v2v("montecarlo", "--dataset", str(ds), "--out", str(tmp_path / "x"))
+    assert p.returncode == 2 and "rendered with sensor_noise" in p.stderr, p.stderr
+    (ds / "truth.csv").unlink()
+    info["config"]["effects"] = []
+    (ds / "dataset.json").write_text(json.dumps(info))
+    p = v2v("montecarlo", "--dataset", str(ds), "--out", str(tmp_path / "x"))
+    assert p.returncode == 2 and "no truth.csv" in p.stderr, p.stderr
+    assert not (tmp_path / "x").exists()

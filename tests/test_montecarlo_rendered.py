@@ -17,11 +17,8 @@ it needs more samples than a test can afford (docs/estimation.md).
 import numpy as np
 import pytest
 
-from effects.library.sensor_noise import SensorNoise
-from estimate.lampfit import pixel_noise_from_sensor
-from estimate.montecarlo import dataset_noise_draws
-
 from _datasets import render_preset
+from scenes.presets import closing_track
 
 SENSOR = dict(electrons_per_radiance=10000.0, read_noise_e=5.0, dark_current_e_per_s=0.0,
               full_well_e=60000.0, adc_bits=16.0)
@@ -31,26 +28,34 @@ GOAL = 0.3                        # issue 13: every track's mean error <= 0.3 x 
 
 def _track(gap_m, lateral_m):
     """Ego at 20 m/s behind a parked target, gap_m at the track's middle frame."""
-    t_mid = (N_FRAMES - 1) / 2 / 36.0
-    return {"ego": {"speed_mps": 20.0},
-            "target": {"start_x_m": gap_m + 20.0 * t_mid, "lateral_m": lateral_m},
-            "n_frames": N_FRAMES}
+    return closing_track(gap_m, lateral_m, N_FRAMES, 20.0)
+
+
+def _arrays(x):
+    """montecarlo.json's lists of numbers back to arrays (the checks below do arithmetic)."""
+    if isinstance(x, dict):
+        return {k: _arrays(v) for k, v in x.items()}
+    if isinstance(x, list) and x and not isinstance(x[0], (dict, str)):
+        return np.array(x, dtype=float)
+    return x
 
 
 @pytest.fixture(scope="module")
 def tracks(tmp_path_factory):
+    """The tracks rendered once, noise-free, then checked by `v2v montecarlo` (as a user runs
+    it; its default sensor is SENSOR, checked here) over N_DRAWS draws."""
     import json
-    out = tmp_path_factory.mktemp("mc_rendered") / "ds"
+    from estimate.montecarlo_cli import DEFAULT_SENSOR, main
+    assert DEFAULT_SENSOR == {k: v for k, v in SENSOR.items() if k != "dark_current_e_per_s"}
+    where = tmp_path_factory.mktemp("mc_rendered")
     sets = ["camera.width_px=1200", "camera.height_px=800", f"render.spp={SPP}",
             "render.spp_background=1", "render.pixel_type=float", "render.lamp_window_margin_px=6",
             "tracks=" + json.dumps([_track(60.0, 0.0), _track(60.0, 3.5)])]
-    render_preset(out, "paper", sets)                    # noise-free, rendered once
-    effect = SensorNoise(**SENSOR)
-    declared = pixel_noise_from_sensor(SENSOR["electrons_per_radiance"], SENSOR["read_noise_e"],
-                                       SENSOR["full_well_e"], SENSOR["adc_bits"])
-    res = dataset_noise_draws(out, lambda s, m, rng: effect.image(s, m, rng), declared,
-                              n_draws=N_DRAWS, seed=0)
-    return {(round(r["range_m"]), r["lateral_m"]): r for r in res}
+    render_preset(where / "ds", "paper", sets)                    # noise-free, rendered once
+    assert main(["--dataset", str(where / "ds"), "--draws", str(N_DRAWS), "--seed", "0",
+                 "--out", str(where / "mc")]) == 0
+    res = json.loads((where / "mc" / "montecarlo.json").read_text())["tracks"]
+    return {(round(r["range_m"]), r["lateral_m"]): _arrays(r) for r in res}
 
 
 def test_both_tracks_every_draw_usable(tracks):
