@@ -191,18 +191,38 @@ def predict(obs: Observations, fm: FrameModel) -> dict:
     """Predicted centroids uv (N, 2, 2), depth (N, 2), size sqrt(m2) (N, 2, 2), flux (N, 2),
     lamp capture times t_lamp (N, 2, vehicle clock) and the lamps' image motion (lamp_image's
     `motion`)."""
-    v = obs.uv[..., 1].copy()
-    for _ in range(4):
+    # The row v each lamp's centre is on when that row is exposed: v = g(v), the centre's row at
+    # the row's mid-exposure. Plain iteration contracts by g' = dv/dt * line time (a third per
+    # pass for a lamp moving down at a third of the readout's speed); secant steps on g(v) - v
+    # converge in a few passes whatever the speed.
+    v, prev = obs.uv[..., 1].copy(), None
+    for _ in range(5):
         t_lamp = fm.t_claim_s[:, None] + row_start(obs, fm, v) + fm.exposure_s[:, None] / 2
         uv, z = _project(obs, fm, t_lamp)
-        v = uv[..., 1]
+        g = uv[..., 1]
+        step = g - v
+        if prev is not None:
+            dv_ = v - prev[0]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                slope = np.where(np.abs(dv_) > 1e-12, (g - prev[1]) / dv_, 0.0)
+            step = step / np.maximum(1.0 - np.nan_to_num(slope), 0.1)
+        prev, v = (v, g), v + step
     fx = obs.K[:, 0, None]
     r_px = fx * obs.cfg.lamps.diameter_m / 2 / z
-    # Image motion of each lamp at its capture instant, by finite difference over 1 ms: centre
-    # (px/s along u and v) and radius (px/s); and the line time dt/dv (s per row, signed).
-    uv2, z2 = _project(obs, fm, t_lamp + 1e-3)
-    rate = (uv2 - uv) / 1e-3                                       # (N, 2, 2) px/s
-    r_rate = (fx * obs.cfg.lamps.diameter_m / 2 / z2 - r_px) / 1e-3
+    # Image motion of each lamp about its capture instant, by central differences (5 points,
+    # +-TRACK_STEP_S and twice that): centre (px/s along u and v) and radius (px/s), their
+    # second and third derivatives (px/s^2, px/s^3: the 1/Z perspective accelerates a lamp the
+    # camera closes on); and the line time dt/dv (s per row, signed).
+    h = TRACK_STEP_S
+    rad = lambda zz: fx * obs.cfg.lamps.diameter_m / 2 / zz
+    (uv_p, z_p), (uv_m, z_m), (uv_pp, z_pp), (uv_mm, z_mm) = (
+        _project(obs, fm, t_lamp + d * h) for d in (1, -1, 2, -2))
+    f0, fp, fm_, fpp, fmm = (np.concatenate([a, rad(zz)[..., None]], -1) for a, zz in
+                             ((uv, z), (uv_p, z_p), (uv_m, z_m), (uv_pp, z_pp), (uv_mm, z_mm)))
+    d1 = (8 * (fp - fm_) - (fpp - fmm)) / (12 * h)                    # (N, 2, 3): u, v, r
+    d2 = (16 * (fp + fm_) - (fpp + fmm) - 30 * f0) / (12 * h**2)
+    d3 = ((fpp - fmm) - 2 * (fp - fm_)) / (2 * h**3)
+    rate, r_rate = d1[..., :2], d1[..., 2]
     lt = row_start(obs, fm, uv[..., 1] + 1.0) - row_start(obs, fm, uv[..., 1])
     motion = (rate[..., 0], rate[..., 1], r_rate, lt)
     g = fm.flux_gain(uv[..., 0], uv[..., 1])
@@ -215,23 +235,113 @@ def predict(obs: Observations, fm: FrameModel) -> dict:
         m2u = ju**2 * (m2u - 1.0 / 12) + 1.0 / 12
         m2v = jv**2 * (m2v - pix_v) + pix_v
         shape_gain = shape_gain * ju * jv
-    # The PSF and the exposure smear (the lamp moves rate * tau, tau uniform over the exposure)
-    # blur the instantaneous image; the rolling shutter then stretches and skews them like the
-    # disk: u' = u + k s v, v' = s v (see rolling_shape).
+    # The PSF blurs the instantaneous image; the rolling shutter then stretches and skews it like
+    # the disk: u' = u + k s v, v' = s v (see rolling_shape).
     s, k, _ = rolling_shape(*motion)
-    var_tau = fm.exposure_s[:, None] ** 2 / 12.0
-    Suu = fm.psf_var_px2 + rate[..., 0] ** 2 * var_tau
-    Svv = fm.psf_var_px2 + rate[..., 1] ** 2 * var_tau
-    Suv = rate[..., 0] * rate[..., 1] * var_tau
-    m2 = np.stack([m2u + Suu + 2 * k * s * Suv + (k * s) ** 2 * Svv, m2v + s * s * Svv], -1)
+    S = fm.psf_var_px2
+    m2 = np.stack([m2u + S + (k * s) ** 2 * S, m2v + s * s * S], -1)
     flux = obs.radiance * np.pi * r_px**2 * g * shape_gain
     # Rows read later (growing lamp) or lit rows (flicker) move the centroid off the lamp's
     # centre row by dv; the lamp is seen at those rows' instants, dv * lt (+ dt) later.
     uv_t, _ = _project(obs, fm, t_lamp + dv * lt + dt)
     uv = np.stack([uv_t[..., 0], uv[..., 1] + dv], -1)
+    # What that first-order, instantaneous picture leaves out (track_moments): the exposure
+    # (its smear, and the later instant a lamp growing while exposed is seen at) and the
+    # track's curvature over the rows and the exposure the lamp is seen in.
+    first, higher = np.moveaxis(d1, -1, 0), np.moveaxis(np.stack([d2, d3], -1), -2, 0)
+    exp = np.broadcast_to(fm.exposure_s[:, None], r_px.shape)
+    extra = track_moments(r_px, first, higher, lt, exp) - track_moments(r_px, first, None, lt, 0.0 * exp)
+    uv = uv + extra[..., :2]
+    m2 = m2 + extra[..., 2:]
     ptc = pixel_spread(obs, fm)
     return {"uv": uv, "depth": z, "size": np.sqrt(m2), "flux": flux, "t_lamp": t_lamp,
             "pixel_sd": ptc, "motion": motion}
+
+
+# Step of the central differences for a lamp's image motion, s: the 5-point stencils' errors
+# (h^4 f^(5), h^2 f^(5) for the third derivative) are negligible over it; roundoff in the third
+# difference of ~1000 px positions is ~1e-13 * 1000 / h^3 = 1 px/s^3.
+TRACK_STEP_S = 5e-4
+# Gauss-Legendre nodes (on [-1/2, 1/2] of the exposure, equal weights) for the exposure's
+# instants: the centroid's first moments are smooth in the instant, 2 nodes integrate a cubic.
+_EXPOSURE_NODES = np.array([-0.5, 0.5]) / np.sqrt(3.0)
+
+
+def track_moments(r_px, first, higher, line_time, exposure_s, n_sub: int = 12, n_newton: int = 3):
+    """Centroid offset (du, dv) px of a lamp's rolling-shutter image from the lamp's centre at
+    the mid-exposure instant of its centre row, and the image's second moments about that
+    centroid (m2u, m2v) px^2 (continuous: without a pixel's 1/12), stacked (..., 4), by
+    quadrature of the exact image along a quadratic image track (no flicker, a sharp disk,
+    continuous rows).
+
+    The sub-line at offset y (px, rows from the centre row) is exposed from y * line_time -
+    exposure/2 to y * line_time + exposure/2 (s, about that instant): at its instants dt the
+    disk's centre (a, b) (px, u and v, from the centre) and radius r + rho (px) follow their
+    Taylor series in dt (first: the rates, higher: the 2nd, 3rd, ... derivatives), and the
+    sub-line holds a chord of half-width sqrt((r + rho)^2 - (y - b)^2) centred at u = a. Per
+    exposure instant (Gauss-Legendre), the top and bottom edges solve y - b(dt) = -+(r +
+    rho(dt)) (Newton from +-r); sub-lines at y = centre + half-span * sin(theta) make the chord's
+    square-root ends smooth in theta, so a dozen midpoints suffice.
+    The first-order model (LampImager with `motion`) is this with higher = None and no
+    exposure: the difference is the exposure smear, the later instant a lamp that grows during
+    its exposure is seen at (2 r'/r * exposure^2 / 12 s, ~1 us at 5 m closing at 30 m/s) and the
+    perspective's acceleration (u'' = -2 u' (dZ/dt) / Z: 12 /s x u' at 5 m, 30 m/s) over the
+    1-3 ms of rows a 25-70 px lamp of the paper camera spans (0.1 s readout): up to 0.045 px
+    (u) and 0.024 px (v) at 6700 px/s (tests/test_diagnose_predict.py, docs/diagnose.md); the
+    third derivative matters for the tallest, closest lamps (0.01 px at 3.9 m, 90 px).
+    r_px (...); first: (du/dt, dv/dt, dr/dt) px/s, each (...); higher: the same three, each
+    (..., k) with the 2nd to (k+1)-th derivatives (px/s^2, px/s^3, ...), or None (a straight
+    track); line_time s per row (signed); exposure_s s; all broadcast to r_px.
+    """
+    r = np.asarray(r_px, dtype=float)
+    ex = (Ellipsis, None, None)
+    a1, b1, g1 = (np.asarray(x, dtype=float)[ex] for x in first)
+    if higher is None:
+        a2 = b2 = g2 = np.zeros((1,) + r.shape + (1, 1))
+    else:
+        a2, b2, g2 = (np.moveaxis(np.asarray(x, dtype=float), -1, 0)[ex] for x in higher)
+    lt = np.asarray(line_time, dtype=float)[..., None, None]
+    rr = r[..., None, None]
+    tau = np.asarray(exposure_s, dtype=float)[..., None, None] * _EXPOSURE_NODES[:, None]  # (..., 2, 1)
+    def path(c1, cn, dt):
+        # Taylor series: c1 dt + c2 dt^2 / 2 + c3 dt^3 / 6 (cn: c2, c3, ... on the first axis)
+        out, term = c1 * dt, dt
+        for k, c in enumerate(cn, start=2):
+            term = term * dt / k
+            out = out + c * term
+        return out
+
+    def slope(c1, cn, dt):
+        out, term = c1 + 0.0 * dt, 1.0 + 0.0 * dt
+        for k, c in enumerate(cn, start=1):
+            term = term * dt / k
+            out = out + c * term
+        return out
+
+    edges = []
+    for sign in (-1.0, 1.0):                    # top (y < 0), bottom
+        y = sign * rr + 0.0 * tau
+        for _ in range(n_newton):
+            dt = y * lt + tau
+            f = y - path(b1, b2, dt) - sign * (rr + path(g1, g2, dt))
+            # (a lamp as fast as the readout: the same bound as rolling_shape's 1/s >= 0.1)
+            df = np.maximum(1.0 - lt * (slope(b1, b2, dt) + sign * slope(g1, g2, dt)), 0.1)
+            y = y - f / df
+        edges.append(y)
+    centre, span = (edges[0] + edges[1]) / 2, (edges[1] - edges[0]) / 2
+    theta = (np.arange(n_sub) + 0.5) * np.pi / n_sub - np.pi / 2
+    y = centre + span * np.sin(theta)                              # (..., 2 instants, n_sub)
+    dt = y * lt + tau
+    half = np.sqrt(np.maximum((rr + path(g1, g2, dt)) ** 2 - (y - path(b1, b2, dt)) ** 2, 0.0))
+    w = half * span * np.cos(theta)                                # chord area per d theta
+    tot = np.maximum(w.sum(axis=(-2, -1)), 1e-300)
+    mean = lambda x: (w * x).sum(axis=(-2, -1)) / tot
+    a = path(a1, a2, dt)
+    du, dv = mean(a), mean(y)
+    # A chord of half-width h has u variance h^2 / 3 about its centre a.
+    m2u = mean(half**2 / 3 + (a - du[..., None, None]) ** 2)
+    m2v = mean((y - dv[..., None, None]) ** 2)
+    return np.stack([du, dv, m2u, m2v], -1)
 
 
 def pixel_spread(obs: Observations, fm: FrameModel, n_iter: int = 4) -> np.ndarray:

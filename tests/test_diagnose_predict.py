@@ -45,6 +45,61 @@ def test_rolling_shutter_stretch_skew_and_flux_are_predicted(high_camera):
     assert np.abs(obs.uv - pr["uv"]).max() < 0.1
 
 
+def _exact_lamp_moments(obs, n, lamp, scale=1, n_sub=32, n_exp=32):
+    """Independent reference: the lamp's image as the renderer exposes it, each image row i
+    from t_frame + i * readout / H for the exposure (top to bottom, first-row-start stamps,
+    asserted), the disk projected at each instant from the truth trajectories (pinhole, zero
+    attitude: an exact circle). Returns the continuous centroid (u, v) and the second moments
+    + a pixel's 1/12 (px, px^2) of the frame at `scale` x the rendered resolution."""
+    cam, sh, lp = obs.cfg.camera, obs.cfg.shutter, obs.cfg.lamps
+    assert (sh.direction, sh.line_time_convention, sh.timestamp_ref) == ("top_to_bottom", "T/H", "first_row_start")
+    f = scale * cam.focal_mm / (cam.sensor_width_mm / cam.width_px)
+    cx, cy, H = scale * cam.width_px / 2, scale * cam.height_px / 2, scale * cam.height_px
+    ego, tgt = obs.tracks[obs.track[n]]["ego"], obs.tracks[obs.track[n]]["target"]
+
+    def disk(t):
+        Z = tgt["start_x_m"] - ego["start_x_m"] + (tgt["speed_mps"] - ego["speed_mps"]) * t
+        X = -(tgt["lateral_m"] + obs.lamp_offsets[lamp, 1] - cam.mount_left_m)
+        Y = cam.mount_height_m - lp.height_m
+        return cx + f * X / Z, cy + f * Y / Z, f * lp.diameter_m / 2 / Z
+
+    v = obs.uv[n, lamp, 1]                              # (where to look: the rows about it)
+    r = disk(obs.t_log_s[n] + v * sh.readout_s / H)[2]
+    m = np.zeros(5)                                     # area, u, v, u^2 + chord, v^2 sums
+    for i in range(int(v - 2.5 * r) - 2, int(v + 2.5 * r) + 3):
+        uc, vc, rad = disk(obs.t_log_s[n] + i * sh.readout_s / H + (np.arange(n_exp) + 0.5) / n_exp * sh.exposure_s)
+        y = i + (np.arange(n_sub) + 0.5) / n_sub
+        half = np.sqrt(np.clip(rad[:, None] ** 2 - (y - vc[:, None]) ** 2, 0, None))
+        w = 2 * half
+        m += [w.sum(), (w * uc[:, None]).sum(), (w * y).sum(),
+              (w * (uc[:, None] ** 2 + half**2 / 3)).sum(), (w * y**2).sum()]
+    u_c, v_c = m[1] / m[0], m[2] / m[0]
+    return np.array([u_c, v_c]), np.array([m[3] / m[0] - u_c**2, m[4] / m[0] - v_c**2]) + 1 / 12
+
+
+@pytest.mark.parametrize("scale", [1, 10])
+def test_fast_lamp_centroid_and_size_match_the_exact_rolling_image(high_camera, scale):
+    # The lamps closing at 30 m/s accelerate in the image (1/Z perspective) over the rows and
+    # the exposure they are seen in, and grow while exposed. The first-order model (straight
+    # track, instantaneous exposure apart from a smear) was off by 0.063 px (v) here and by
+    # 0.045 px (u) on the paper camera's 3600 x 2400 (scale 10: this frame model, no render).
+    from dataclasses import replace
+    from diagnose import predict as P
+    _, obs = high_camera
+    if scale != 1:
+        obs = replace(obs, K=obs.K * scale, W=obs.W * scale, H=obs.H * scale, uv=obs.uv * scale,
+                      line_time_s=obs.line_time_s / scale)
+    pr = P.predict(obs, P.frame_model(obs))
+    ref = [[_exact_lamp_moments(obs, n, lamp, scale) for lamp in (0, 1)] for n in range(obs.n)]
+    uv = np.array([[c for c, _ in row] for row in ref])
+    size = np.sqrt(np.array([[m2 for _, m2 in row] for row in ref]))
+    # (360 x 240: each row's pixels at one instant, against the predictor's continuous rows:
+    # 0.005 px in v; the paper camera: 3e-4 px, sizes 2e-3 px of 34 at the closest lamp.)
+    tol_uv, tol_size = (0.008, 0.01) if scale == 1 else (0.001, 0.003)
+    assert np.abs(pr["uv"] - uv).max() < tol_uv, pr["uv"] - uv
+    assert np.abs(pr["size"] - size).max() < tol_size, pr["size"] - size
+
+
 def test_still_lamp_moments_are_exact():
     # Without motion or flicker the sub-line sums give a sharp disk's r^2/4 + 1/12 and area.
     from diagnose import predict as P
