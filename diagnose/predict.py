@@ -196,7 +196,7 @@ def predict(obs: Observations, fm: FrameModel) -> dict:
     # pass for a lamp moving down at a third of the readout's speed); secant steps on g(v) - v
     # converge in a few passes whatever the speed.
     v, prev = obs.uv[..., 1].copy(), None
-    for _ in range(5):
+    for _ in range(4):
         t_lamp = fm.t_claim_s[:, None] + row_start(obs, fm, v) + fm.exposure_s[:, None] / 2
         uv, z = _project(obs, fm, t_lamp)
         g = uv[..., 1]
@@ -209,19 +209,17 @@ def predict(obs: Observations, fm: FrameModel) -> dict:
         prev, v = (v, g), v + step
     fx = obs.K[:, 0, None]
     r_px = fx * obs.cfg.lamps.diameter_m / 2 / z
-    # Image motion of each lamp about its capture instant, by central differences (5 points,
-    # +-TRACK_STEP_S and twice that): centre (px/s along u and v) and radius (px/s), their
-    # second and third derivatives (px/s^2, px/s^3: the 1/Z perspective accelerates a lamp the
-    # camera closes on); and the line time dt/dv (s per row, signed).
+    # Image motion of each lamp about its capture instant: the cubic through it and three more
+    # instants (-h, +h, +2h; h = TRACK_STEP_S) gives the centre's (u, v) and the radius's rates
+    # (px/s), second and third derivatives (px/s^2, px/s^3: the 1/Z perspective accelerates a
+    # lamp the camera closes on); and the line time dt/dv (s per row, signed).
     h = TRACK_STEP_S
     rad = lambda zz: fx * obs.cfg.lamps.diameter_m / 2 / zz
-    (uv_p, z_p), (uv_m, z_m), (uv_pp, z_pp), (uv_mm, z_mm) = (
-        _project(obs, fm, t_lamp + d * h) for d in (1, -1, 2, -2))
-    f0, fp, fm_, fpp, fmm = (np.concatenate([a, rad(zz)[..., None]], -1) for a, zz in
-                             ((uv, z), (uv_p, z_p), (uv_m, z_m), (uv_pp, z_pp), (uv_mm, z_mm)))
-    d1 = (8 * (fp - fm_) - (fpp - fmm)) / (12 * h)                    # (N, 2, 3): u, v, r
-    d2 = (16 * (fp + fm_) - (fpp + fmm) - 30 * f0) / (12 * h**2)
-    d3 = ((fpp - fmm) - 2 * (fp - fm_)) / (2 * h**3)
+    f0, fm1, fp1, fp2 = (np.concatenate([a, rad(zz)[..., None]], -1) for a, zz in
+                         [(uv, z)] + [_project(obs, fm, t_lamp + d * h) for d in (-1, 1, 2)])
+    d1 = (6 * fp1 - 2 * fm1 - 3 * f0 - fp2) / (6 * h)               # (N, 2, 3): u, v, r
+    d2 = (fm1 - 2 * f0 + fp1) / h**2
+    d3 = (fp2 - 3 * fp1 + 3 * f0 - fm1) / h**3
     rate, r_rate = d1[..., :2], d1[..., 2]
     lt = row_start(obs, fm, uv[..., 1] + 1.0) - row_start(obs, fm, uv[..., 1])
     motion = (rate[..., 0], rate[..., 1], r_rate, lt)
@@ -248,9 +246,13 @@ def predict(obs: Observations, fm: FrameModel) -> dict:
     # What that first-order, instantaneous picture leaves out (track_moments): the exposure
     # (its smear, and the later instant a lamp growing while exposed is seen at) and the
     # track's curvature over the rows and the exposure the lamp is seen in.
-    first, higher = np.moveaxis(d1, -1, 0), np.moveaxis(np.stack([d2, d3], -1), -2, 0)
-    exp = np.broadcast_to(fm.exposure_s[:, None], r_px.shape)
-    extra = track_moments(r_px, first, higher, lt, exp) - track_moments(r_px, first, None, lt, 0.0 * exp)
+    # (both in one call: [the full picture, the first-order one] on a leading axis)
+    both = lambda a, b: np.stack(np.broadcast_arrays(a, b))
+    first = np.moveaxis(both(d1, d1), -1, 0)                          # (3, 2, N, 2)
+    higher = np.moveaxis(both(np.stack([d2, d3], -1), 0.0), -2, 0)    # (3, 2, N, 2, 2)
+    exp = both(fm.exposure_s[:, None] + 0 * r_px, 0.0)
+    full, first_order = track_moments(both(r_px, r_px), first, higher, both(lt, lt), exp)
+    extra = full - first_order
     uv = uv + extra[..., :2]
     m2 = m2 + extra[..., 2:]
     ptc = pixel_spread(obs, fm)
@@ -258,9 +260,9 @@ def predict(obs: Observations, fm: FrameModel) -> dict:
             "pixel_sd": ptc, "motion": motion}
 
 
-# Step of the central differences for a lamp's image motion, s: the 5-point stencils' errors
-# (h^4 f^(5), h^2 f^(5) for the third derivative) are negligible over it; roundoff in the third
-# difference of ~1000 px positions is ~1e-13 * 1000 / h^3 = 1 px/s^3.
+# Step of the finite differences for a lamp's image motion, s: the cubic's errors (h^3 f^(4)
+# in the rates) are negligible over it; roundoff in the third difference of ~1000 px positions
+# is ~1e-13 * 1000 / h^3 = 1 px/s^3.
 TRACK_STEP_S = 5e-4
 # Gauss-Legendre nodes (on [-1/2, 1/2] of the exposure, equal weights) for the exposure's
 # instants: the centroid's first moments are smooth in the instant, 2 nodes integrate a cubic.

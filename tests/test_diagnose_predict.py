@@ -65,14 +65,13 @@ def _exact_lamp_moments(obs, n, lamp, scale=1, n_sub=32, n_exp=32):
 
     v = obs.uv[n, lamp, 1]                              # (where to look: the rows about it)
     r = disk(obs.t_log_s[n] + v * sh.readout_s / H)[2]
-    m = np.zeros(5)                                     # area, u, v, u^2 + chord, v^2 sums
-    for i in range(int(v - 2.5 * r) - 2, int(v + 2.5 * r) + 3):
-        uc, vc, rad = disk(obs.t_log_s[n] + i * sh.readout_s / H + (np.arange(n_exp) + 0.5) / n_exp * sh.exposure_s)
-        y = i + (np.arange(n_sub) + 0.5) / n_sub
-        half = np.sqrt(np.clip(rad[:, None] ** 2 - (y - vc[:, None]) ** 2, 0, None))
-        w = 2 * half
-        m += [w.sum(), (w * uc[:, None]).sum(), (w * y).sum(),
-              (w * (uc[:, None] ** 2 + half**2 / 3)).sum(), (w * y**2).sum()]
+    rows = np.arange(int(v - 2.5 * r) - 2, int(v + 2.5 * r) + 3)[:, None, None]
+    t = obs.t_log_s[n] + rows * sh.readout_s / H + (np.arange(n_exp)[:, None] + 0.5) / n_exp * sh.exposure_s
+    uc, vc, rad = disk(t)                                          # (rows, n_exp, 1)
+    y = rows + (np.arange(n_sub) + 0.5) / n_sub                    # (rows, 1, n_sub)
+    half = np.sqrt(np.clip(rad**2 - (y - vc) ** 2, 0, None))
+    w = 2 * half
+    m = [w.sum(), (w * uc).sum(), (w * y).sum(), (w * (uc**2 + half**2 / 3)).sum(), (w * y**2).sum()]
     u_c, v_c = m[1] / m[0], m[2] / m[0]
     return np.array([u_c, v_c]), np.array([m[3] / m[0] - u_c**2, m[4] / m[0] - v_c**2]) + 1 / 12
 
