@@ -19,13 +19,15 @@ Measured (measured_noise) from scatter no physical effect of the library can mak
   for is taken out (quadrature).
 The floor is MARGIN x that scatter (a MAD of 4-32 combinations is uncertain by 15-40 %: a
 floor read low makes a clean dataset fail, one read high only costs sensitivity), and for the
-centroid PREDICTOR_PX in quadrature on top: a clean render's centroid residual also holds a
-smooth part, the predictor's own approximations against the renderer (a fast lamp's
-rolling-shutter skew and exposure smear), which the differences cancel as they cancel an
-effect. Measured on clean renders (docs/diagnose.md, 2026-12-17): the centroid residual's RMS is
-0.012 px at both 360 x 240 (scatter 0.0090 px) and 3600 x 2400 (scatter 0.0012 px), ego at
-30 m/s, 8 m; the size residual's 0.0043 px at 3600 x 2400 (scatter 0.0022 px): PREDICTOR_SIZE_PX;
-the flux residual's RMS is at its scatter.
+centroid PREDICTOR_PX in quadrature on top. It was the predictor's own smooth error against
+the renderer on fast lamps (0.012 px RMS at 3600 x 2400, to 0.045 px), which the differences
+cancel as they cancel an effect; that is fixed (diagnose.predict.track_moments: 3e-4 px centroid,
+1e-3 px size against the exact rolling-shutter image, docs/diagnose.md, 2026-12-17). What is
+left of a clean 3600 x 2400 residual is the render's sampling noise, 0.0059 px (u) and
+0.0036 px (v) per lamp and frame at 64 spp against that reference, which the scatter of a few
+frames reads low (0.0014 and 0.0038 px for two seeds of one 4-frame track): the two terms stay
+as the floors' allowance for that, until the scatter is better conditioned. The flux residual's
+RMS is at its scatter.
 Units: centroid and size floors in px (size: sqrt of the second moment per axis), flux floor in
 natural-log units (0.01 = 1 %). Each floor is at least its lower bound (*_MIN: below what the
 model's prediction is computed to, so a noise-free render does not give zero floors and
@@ -82,9 +84,11 @@ FLUX_FLOOR_MIN = 1e-3
 # Combinations a floor needs (MAD of 4 normal samples: about +-40 %); fewer: the constant.
 MIN_SAMPLES = 4
 MARGIN = 2.5
+# (module docstring: no longer the predictor's error but the sampling noise a few frames'
+# scatter under-reads: 0.005 px per frame at 3600 x 2400, 64 spp)
 PREDICTOR_PX = 0.01
-# ... and its size (sqrt second moment) to this: a clean 3600 x 2400 render's size residual
-# RMS is 0.0043 px at a scatter of 0.0022 px (fast lamps at 8 m to -0.01 px).
+# ... and for the size (sqrt second moment): a clean 3600 x 2400 render's size residual RMS is
+# 0.0017 px (8 m track; 0.0046 px before the predictor's fix), its scatter 0.0011-0.0052 px.
 PREDICTOR_SIZE_PX = 0.005
 
 

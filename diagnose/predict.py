@@ -5,12 +5,13 @@ FrameModel (what the estimator believes about every frame) before:
 
 * predict: lamp centroids (u, v) px from the truth trajectories (truth.json) seen through the
   believed clock, row timing, camera attitude and lens: each lamp is projected at the
-  mid-exposure instant of the row it lands on (fixed-point iteration, 4 passes), then distorted
-  (Brown); lamp sizes (per-axis second moments: disk r^2/4 + pixel 1/12 + PSF + motion smear)
-  and flux (radiance x disk area in px x the believed flux gain), both through the rolling shutter's
-  deformation of a moving lamp (each row sees it when that row is read: stretched along v,
-  skewed, egg-shaped; lamp_image); the pixel spread at the measured photon-transfer levels
-  (sensor noise);
+  mid-exposure instant of the row it lands on (fixed point, 4 passes with secant steps), then
+  distorted (Brown); lamp sizes (per-axis second moments: disk r^2/4 + pixel 1/12 + PSF + motion
+  smear) and flux (radiance x disk area in px x the believed flux gain), both through the rolling
+  shutter's deformation of a moving lamp (each row sees it when that row is read: stretched
+  along v, skewed, egg-shaped; lamp_image, first order in the motion), the centroid and sizes
+  with what the image track's curvature over the rows and the exposure adds (track_moments);
+  the pixel spread at the measured photon-transfer levels (sensor noise);
 * estimate: the paper's per-frame linear collinearity solve (estimate.solver.solve_left_lamp,
   all frames at once) of the measured, undistorted centroids, rolling-shutter compensated with
   v_rel = v_target (truth, as the target would broadcast it) - v_ego (the logged ego speed through the
