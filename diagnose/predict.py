@@ -153,28 +153,24 @@ def world_state(obs: Observations, fm: FrameModel, t):
 
 
 def attitudes(fm: FrameModel, t_lamp=None) -> np.ndarray:
-    """R_world_cam per frame (N, 3, 3), or per frame and lamp (N, 2, ..., 3, 3: t_lamp's shape)
-    when pitch varies."""
+    """R_world_cam per frame (N, 3, 3), or per frame and lamp (N, 2, 3, 3) when pitch varies."""
     if t_lamp is None or not fm.pitch_offsets_deg:
         return R_world_camera(fm.yaw_deg, fm.pitch_deg, fm.roll_deg)
-    t_lamp = np.asarray(t_lamp)
     extra = sum(f(t_lamp) for f in fm.pitch_offsets_deg)
-    ex = (slice(None),) + (None,) * (t_lamp.ndim - 1)
-    return R_world_camera(fm.yaw_deg[ex], fm.pitch_deg[ex] + extra, fm.roll_deg[ex])
+    return R_world_camera(fm.yaw_deg[:, None], fm.pitch_deg[:, None] + extra, fm.roll_deg[:, None])
 
 
 def _project(obs, fm, t_lamp):
-    """Predicted (u, v) (N, 2, ..., 2) and depth (N, 2, ...) of both lamps, each at its own
-    times t_lamp (N, 2, ...: lamp j at t_lamp[:, j], any trailing axes of instants)."""
-    C, L, _, _ = world_state(obs, fm, t_lamp)          # L (N, 2 times, ..., 2 lamps, 3)
-    L = np.stack([L[:, 0, ..., 0, :], L[:, 1, ..., 1, :]], axis=1)      # lamp j at its own times
+    """Predicted (u, v) (N, 2, 2) and depth (N, 2) of both lamps, each at its own time (N, 2)."""
+    C, L, _, _ = world_state(obs, fm, t_lamp)          # L (N, 2 times, 2 lamps, 3)
+    L = np.stack([L[:, 0, 0], L[:, 1, 1]], axis=1)      # lamp j at its own time j
     R = attitudes(fm, t_lamp)
     if R.ndim == 3:
-        R = R.reshape((R.shape[0],) + (1,) * (t_lamp.ndim - 1) + (3, 3))
-    Pc = np.einsum("...ji,...j->...i", R, L - C)
+        R = np.broadcast_to(R[:, None], (R.shape[0], 2, 3, 3))
+    Pc = np.einsum("nlji,nlj->nli", R, L - C)
     x, y = Pc[..., 0] / Pc[..., 2], Pc[..., 1] / Pc[..., 2]
     xd, yd = fm.distort(x, y)
-    fx, fy, cx, cy = (obs.K[(slice(None), k) + (None,) * (t_lamp.ndim - 1)] for k in range(4))
+    fx, fy, cx, cy = (obs.K[:, k, None] for k in range(4))
     return np.stack([fx * xd + cx, fy * yd + cy], -1), Pc[..., 2]
 
 
@@ -220,9 +216,9 @@ def predict(obs: Observations, fm: FrameModel) -> dict:
     # lamp the camera closes on); and the line time dt/dv (s per row, signed).
     h = TRACK_STEP_S
     rad = lambda zz: fx * obs.cfg.lamps.diameter_m / 2 / zz
-    uv_k, z_k = _project(obs, fm, t_lamp[..., None] + h * np.array([-1.0, 1.0, 2.0]))
+    # (one projection per instant: effects' hooks, e.g. fm.distort, take (N, 2) arrays)
     f0, fm1, fp1, fp2 = (np.concatenate([a, rad(zz)[..., None]], -1) for a, zz in
-                         [(uv, z)] + [(uv_k[:, :, k], z_k[:, :, k]) for k in range(3)])
+                         [(uv, z)] + [_project(obs, fm, t_lamp + d * h) for d in (-1, 1, 2)])
     d1 = (6 * fp1 - 2 * fm1 - 3 * f0 - fp2) / (6 * h)               # (N, 2, 3): u, v, r
     d2 = (fm1 - 2 * f0 + fp1) / h**2
     d3 = (fp2 - 3 * fp1 + 3 * f0 - fm1) / h**3

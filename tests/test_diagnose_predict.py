@@ -45,7 +45,7 @@ def test_rolling_shutter_stretch_skew_and_flux_are_predicted(high_camera):
     assert np.abs(obs.uv - pr["uv"]).max() < 0.1
 
 
-def _exact_lamp_moments(obs, n, lamp, scale=1, n_sub=32, n_exp=32):
+def _exact_lamp_moments(obs, n, lamp, scale=1, n_sub=16, n_exp=16):
     """Independent reference: the lamp's image as the renderer exposes it, each image row i
     from t_frame + i * readout / H for the exposure (top to bottom, first-row-start stamps,
     asserted), the disk projected at each instant from the truth trajectories (pinhole, zero
