@@ -76,7 +76,7 @@ def observe_frame(det: Detection, meta, log: dict, lamps: dict) -> FrameObs:
     declared row start (FrameMeta.row_start_s(), header timing) plus half the exposure.
     """
     starts = meta.row_start_s()
-    rows, tcap, uv, var_u, var_v, spread_v = [], [], [], [], [], []
+    rows, tcap, uv, var_u, var_v, spread_v, v_resp = [], [], [], [], [], [], []
     for b in (det.left, det.right):
         f = b.fit
         c = (f.u, f.v) if f is not None else (b.u, b.v)
@@ -92,12 +92,14 @@ def observe_frame(det: Detection, meta, log: dict, lamps: dict) -> FrameObs:
             var_v.append(f.var_v / ref)
             rows.append((np.array([t]), np.array([f.u]), np.array([f.v]), np.array([f.var_u / ref])))
             spread_v.append(f.a_v**2 / 4.0 + 1.0 / 12.0)   # a uniform ellipse's var of v, + box
+            v_resp.append(f.row_response)
         else:
             var_u.append(b.var_u)
             var_v.append(b.var_v)
             rows.append((meta.t_frame_s + starts[b.rows] + meta.exposure_s / 2.0, b.row_u,
                          b.rows + 0.5, b.row_var_u))
             spread_v.append(b.spread_v)
+            v_resp.append(None)
     return FrameObs(
         frame_id=meta.frame_id, t_frame_s=meta.t_frame_s,
         K=intrinsics(meta.fx_px, meta.fy_px, meta.cx_px, meta.cy_px),
@@ -107,7 +109,7 @@ def observe_frame(det: Detection, meta, log: dict, lamps: dict) -> FrameObs:
         uv=np.array(uv), t_capture_s=np.array(tcap), var_u=np.array(var_u),
         var_v=np.array(var_v), rows=rows,
         line_dt_s=float(starts[1] - starts[0]) if starts.size > 1 else 0.0,
-        spread_v=np.array(spread_v))
+        spread_v=np.array(spread_v), v_response=v_resp)
 
 
 def measure_frame(fid: str, path, log: dict | None, lamps: dict,

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -148,7 +148,8 @@ def ellipse_box_area(u0, v0, a_u, a_v, u_edges: np.ndarray, v_edges: np.ndarray)
     return box * (np.asarray(a_u) * np.asarray(a_v))[:, None, None]
 
 
-def _rolling_rows(p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray, jacobian: bool):
+def _rolling_rows(p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray, jacobian: bool,
+                  rows=None):
     """Area (n, h, w) of each lamp's ellipse inside each pixel box under the rolling shutter,
     and with jacobian its derivatives in p (n, h*w, N_PARAMS) for L = 1, B = 0 (else None).
 
@@ -156,7 +157,9 @@ def _rolling_rows(p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray, jacob
     rows are read is a staircase, not a shear: row i shows the ellipse shifted in u by skew
     (vbar_i - v0), vbar_i the row's centre height (skew: px of u per row), exactly
     (ellipse_box_area's closed form per row). A shear about v0 taken to first order instead
-    misses 0.06 of a pixel's area on a 6 px lamp at 0.08 px/row.
+    misses 0.06 of a pixel's area on a 6 px lamp at 0.08 px/row. rows: None, or per row
+    (shift_u, shift_v, scale_u, scale_v), each (n, h): row i's ellipse moved by shift_u, shift_v
+    and its semi-axes scaled (no jacobian then; row_time_shift).
 
     With X = (u - u0 - skew (vbar_i - v0)) / a_u, Y = (v - v0) / (rho a_u) at the box corners,
     area = rho a_u^2 sum_corners +-A(X, Y), dA/dX = sgn(Y) min(|Y|, sqrt(1 - X^2)) for |X| < 1
@@ -165,17 +168,22 @@ def _rolling_rows(p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray, jacob
     u0, v0, au, rho, skew = p[:, 0], p[:, 1], p[:, 2], p[:, 3], p[:, 6]
     av = au * rho
     dv = 0.5 * (v_edges[:, 1:] + v_edges[:, :-1]) - v0[:, None]                   # (n, h)
-    X = (u_edges[:, None, :] - (u0[:, None] + skew[:, None] * dv)[:, :, None]) \
-        / au[:, None, None]                                                       # (n, h, w+1)
-    Yt = ((v_edges[:, :-1] - v0[:, None]) / av[:, None])[:, :, None]            # (n, h, 1)
-    Yb = ((v_edges[:, 1:] - v0[:, None]) / av[:, None])[:, :, None]
+    shift_u, shift_v, su, sv = (0.0, 0.0, 1.0, 1.0) if rows is None else rows
+    if rows is not None and jacobian:
+        raise ValueError("_rolling_rows: no jacobian for per-row shifts and scales")
+    au_r, av_r = au[:, None] * su, av[:, None] * sv                               # (n, h)
+    vc_r = v0[:, None] + shift_v
+    X = (u_edges[:, None, :] - (u0[:, None] + skew[:, None] * dv + shift_u)[:, :, None]) \
+        / au_r[:, :, None]                                                        # (n, h, w+1)
+    Yt = ((v_edges[:, :-1] - vc_r) / av_r)[:, :, None]                           # (n, h, 1)
+    Yb = ((v_edges[:, 1:] - vc_r) / av_r)[:, :, None]
 
     def D(F):
         """Sum over a box's corners: F(bottom, right) - F(bottom, left) - F(top, right) + ..."""
         Fb, Ft = F(Yb), F(Yt)
         return (Fb[..., 1:] - Fb[..., :-1]) - (Ft[..., 1:] - Ft[..., :-1])
 
-    area = (au * av)[:, None, None] * D(lambda Y: _quadrant_area(X, Y))
+    area = (au_r * av_r)[:, :, None] * D(lambda Y: _quadrant_area(X, Y))
     if not jacobian:
         return area, None
     sx = np.sqrt(np.clip(1.0 - X * X, 0.0, None))
@@ -199,10 +207,10 @@ def lamp_model(p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray,
     return _exposure_smear(p, u_edges, v_edges, smear_per_skew, jacobian=False)[0]
 
 
-def _model_and_jacobian(p: np.ndarray, u_edges, v_edges, jacobian: bool = True):
+def _model_and_jacobian(p: np.ndarray, u_edges, v_edges, jacobian: bool = True, rows=None):
     """Model (n, h, w) of the lamps at one instant and its derivatives in p (n, h*w,
-    N_PARAMS) (None without jacobian), analytic (_rolling_rows)."""
-    area, G = _rolling_rows(p, u_edges, v_edges, jacobian)
+    N_PARAMS) (None without jacobian), analytic (_rolling_rows, rows likewise)."""
+    area, G = _rolling_rows(p, u_edges, v_edges, jacobian, rows)
     L = p[:, 4, None, None]
     model = p[:, 5, None, None] + L * area
     if G is None:
@@ -236,14 +244,15 @@ def smear_per_skew_of(meta) -> float:
     return float(meta.exposure_s) / line if line > 0 else 0.0
 
 
-def _exposure_smear(p: np.ndarray, u_edges, v_edges, smear_per_skew, jacobian: bool):
+def _exposure_smear(p: np.ndarray, u_edges, v_edges, smear_per_skew, jacobian: bool,
+                    rows=None):
     """(model (n, h, w), Jacobian (n, h*w, N_PARAMS) or None) of lamps smeared along u by
     s = smear_per_skew * skew px over the exposure (see above). d/d(skew) takes the smear's
     dependence on the skew too: d m / d skew = <d m_i / d skew> + smear_per_skew <xi d m / d u0>
 (<.> the average over the quadrature's nodes xi)."""
     n = p.shape[0]
     c = np.broadcast_to(np.asarray(smear_per_skew, dtype=np.float64), (n,))
-    sharp = lambda q, ue, ve: _model_and_jacobian(q, ue, ve, jacobian)             # noqa: E731
+    sharp = lambda q, ue, ve, rw=rows: _model_and_jacobian(q, ue, ve, jacobian, rw)  # noqa: E731
     model, G = sharp(p, u_edges, v_edges)
     k = np.flatnonzero(c != 0)
     if k.size == 0:
@@ -254,7 +263,7 @@ def _exposure_smear(p: np.ndarray, u_edges, v_edges, smear_per_skew, jacobian: b
     for x, w in zip(0.5 * _GL_X, 0.5 * _GL_W):            # nodes on [-1/2, 1/2], weights sum 1
         q = pk.copy()
         q[:, 0] += ck * pk[:, 6] * x
-        m, g = sharp(q, u_edges[k], v_edges[k])
+        m, g = sharp(q, u_edges[k], v_edges[k], None if rows is None else [r[k] for r in rows])
         mk = mk + w * m
         if jacobian:
             g = g.copy()
@@ -290,6 +299,9 @@ class LampFit:
     converged: bool
     iterations: int
     smear_per_skew: float = 0.0   # exposure / line time the model used (0: no smear modelled)
+    # What row_time_shift needs (how the fitted centre answers each row showing the lamp where
+    # and as large as it was when that row was read); None without an information matrix.
+    row_response: "RowResponse | None" = None
 
     @property
     def var_u(self) -> float:
@@ -389,6 +401,9 @@ def fit_lamps(windows: np.ndarray, origins: np.ndarray, noise: PixelNoise,
         for i, f in zip(redo, again):
             if f.converged:
                 fits[i] = f
+    for f, e in zip(fits, smear):          # the exposure in line times, for row_time_shift
+        if f.row_response is not None:
+            f.row_response = replace(f.row_response, exposure_rows=float(e))
     return fits
 
 
@@ -515,21 +530,132 @@ def _fit_from(win, org, use, cens, level, noise, start, prior, n_iter, tol_px,
     r, W = residual(m0.reshape(n, -1), every)
     J = (G.transpose(0, 2, 1) * W[:, None, :]) @ G + prior_info
     pchi = prior_chi2(p, every)
-    out = []
+    covs = np.full((n, N_PARAMS, N_PARAMS), np.nan)
     for i in range(n):
         f = free[i]
-        cov = np.full((N_PARAMS, N_PARAMS), np.nan)
         try:
-            cov[np.ix_(f, f)] = np.linalg.inv(J[i][np.ix_(f, f)])
+            covs[i][np.ix_(f, f)] = np.linalg.inv(J[i][np.ix_(f, f)])
         except np.linalg.LinAlgError:
             pass
+    out = []
+    for i in range(n):
+        cov = covs[i]
+        f = free[i]
+        rr = None
+        if np.isfinite(cov[np.ix_(f, f)]).all():
+            influence = cov[0:2][:, f] @ (G[i][:, f].T * W[i][None, :])     # d (u0, v0) / d pixel
+            rr = RowResponse(p[i].copy(), org[i].copy(), m0[i].copy(),
+                             influence.reshape(2, h, w), bool(f[3]))
         ok = bool(conv[i]) and np.isfinite(cov[0, 0]) and cov[0, 0] > 0 and cov[1, 1] > 0
         out.append(LampFit(u=float(p[i, 0]), v=float(p[i, 1]), a_u=float(p[i, 2]),
                            a_v=float(p[i, 2] * p[i, 3]), amplitude=float(p[i, 4]),
                            background=float(p[i, 5]), skew=float(p[i, 6]), cov=cov,
                            chi2=float((r[i] ** 2 * W[i]).sum() + pchi[i]), n_pixels=int(wmask[i].sum()),
                            n_censored=int(n_cens[i]), converged=ok, iterations=it,
-                           smear_per_skew=float(smear[i])))
+                           smear_per_skew=float(smear[i]), row_response=rr))
+    return out
+
+
+# Each image row shows the lamp at the instant it was read. A lamp at constant velocity
+# relative to the camera, its image moving in v at alpha px of v per row (alpha = dv/dt x
+# line time) and growing by gamma per row (gamma = -(dZ/dt / Z) x line time, Z its depth;
+# camera frame), shows in row i (centre vbar_i, d_i = vbar_i - y0, y0 the row read while the
+# lamp's centre is on it) at the instant s rows after the row's mid-exposure its
+# instantaneous image: centre (u_y0 + skew D, y0 + alpha D), semi-axes scaled by 1 / (1 -
+# gamma (d_i + s)), D = (d_i + s) / (1 - gamma (d_i + s)) (u = f X / Z, v = f Y / Z with X, Y,
+# Z linear in time are (U + beta d) / (1 - gamma d) over rows: alpha = beta_v + gamma V, skew
+# = beta_u + gamma U), averaged over the exposure (s within +-exposure / line time / 2). The
+# model's rows instead all show one ellipse, each in u at its own instant to first order (the
+# skew's staircase) and smeared along u only. Rows of zero height and a short exposure would
+# build an exact ellipse, stretched by 1 / (1 - alpha) in v, which the free aspect absorbs,
+# and moved by gamma a_v^2 (the looming shift of estimate.track); rows one pixel high and an
+# exposure of 1.6 rows (the tests' frames) differ from it by up to 0.003 px in v and 0.001 px
+# in u on 2-3 px lamps at 0.03 px/row (the rows' shifts reach 0.1 px at the top and bottom,
+# where the rows cut the lamp at a sub-pixel phase of their own), and the fit's centre
+# answers. row_time_shift gives that answer: the fit's linear response (one Gauss-Newton step
+# from its optimum, where the residual is orthogonal to its Jacobian) to the exact change of
+# the pixels, the fitted ellipse made the instantaneous one (its v semi-axis times 1 - alpha
+# where the aspect is free, as the fitted one is stretched), moved and scaled per row and
+# instant as above.
+ROW_EXPOSURE_NODES = 4            # Gauss-Legendre instants over a row's exposure
+
+
+def _rows_at_their_instants(p, aspect_free, v_edges, y0, alpha, gamma, s) -> list:
+    """(shift_u, shift_v, scale_u, scale_v), each (n, h), of _rolling_rows for fitted lamps p
+    (n, N_PARAMS) whose rows show them at their own instants (see above), s rows after each
+    row's mid-exposure, about the rows y0 (n,) px; alpha, gamma, s: (n,); aspect_free: (n,)
+    bool."""
+    dv = 0.5 * (v_edges[:, 1:] + v_edges[:, :-1]) - p[:, 1:2]                    # (n, h)
+    d = dv + (p[:, 1] - y0)[:, None]
+    dd = d + s[:, None]
+    grow = 1.0 / (1.0 - gamma[:, None] * dd)
+    unstretch = np.where(aspect_free, 1.0 - alpha, 1.0)[:, None]
+    return [p[:, 6:7] * (dd * grow - d), (y0 - p[:, 1])[:, None] + alpha[:, None] * dd * grow,
+            grow, grow * unstretch]
+
+
+@dataclass(frozen=True)
+class RowResponse:
+    """What a fit's answer to its rows showing the lamp at their own instants needs: the
+    fitted parameters p (N_PARAMS,) and window (origin (2,) px, shape) in the fit's own
+    coordinates, its model m0 (h, w), the influence of each pixel on u0 and v0 (2, h, w;
+    Gauss-Newton: rows u0, v0 of the inverse information times G^T W), aspect_free, and the
+    exposure in line times (exposure_rows)."""
+    p: np.ndarray
+    origin: np.ndarray
+    m0: np.ndarray
+    influence: np.ndarray
+    aspect_free: bool
+    exposure_rows: float = 0.0
+
+
+def row_time_shift(resp: list[RowResponse], alpha, gamma, n_newton: int = 2) -> np.ndarray:
+    """How far each fitted lamp's centre (u0, v0) sits off the lamp's centre at the instant row
+    v0 was read (mid-exposure), px (n, 2), for images moving at alpha px of v per row and
+    growing by gamma per row ((n,) each; see above and estimate.track.rolling_rates).
+
+    The fixed row y0 is where rows shown at their instants about it make the fit answer its own
+    v0: F(y0) = the fit's response to them = 0, by Newton's method (dF/dy0 = 1: moving y0 moves
+    every row's centre by 1 - alpha, the image they make, stretched by 1 / (1 - alpha), by 1),
+    from y0 = v0. Near the root the rows reproduce the fitted image up to their staircase,
+    small enough for the linear response (at y0 = v0 the response, gamma a_v^2 ~ 0.02 px, is 3 %
+    off on 3 px lamps: it moves the whole image). The lamp's centre when row v0 is read is then
+    y0 + alpha d / (1 - gamma d), d = v0 - y0, and in u the fit's u0 less its response there.
+    With rows of zero height and no exposure the v shift is (1 - alpha) gamma a_v^2,
+    estimate.track.looming_v_shift's: the rows' exact ellipse is (1 - alpha)^2 (v - y0)^2 +
+    u^2 < b^2 (1 + gamma (v - y0))^2 (b the instantaneous semi-axis, a_v = b / (1 - alpha)),
+    centre y0 + gamma a_v^2, to first order in gamma."""
+    alpha = np.asarray(alpha, dtype=np.float64)
+    gamma = np.asarray(gamma, dtype=np.float64)
+    out = np.zeros((len(resp), 2))
+    shapes = {}
+    for k, r in enumerate(resp):
+        shapes.setdefault(r.m0.shape, []).append(k)
+    gx, gw = np.polynomial.legendre.leggauss(ROW_EXPOSURE_NODES)
+    for (h, w), idx in shapes.items():        # one batch per window shape
+        p = np.array([resp[k].p for k in idx])
+        org = np.array([resp[k].origin for k in idx])
+        u_edges = org[:, 0:1] + np.arange(w + 1)[None, :]
+        v_edges = org[:, 1:2] + np.arange(h + 1)[None, :]
+        free = np.array([resp[k].aspect_free for k in idx])
+        expo = np.array([resp[k].exposure_rows for k in idx])
+        m0 = np.array([resp[k].m0 for k in idx])
+        influence = np.array([resp[k].influence for k in idx])               # (n, 2, h, w)
+        a, g = alpha[idx], gamma[idx]
+
+        def answer(y0):
+            m = 0.0
+            for x, wt in zip(gx, gw):
+                rows = _rows_at_their_instants(p, free, v_edges, y0, a, g, 0.5 * x * expo)
+                m = m + 0.5 * wt * _model_and_jacobian(p, u_edges, v_edges, False, rows)[0]
+            return np.einsum("nkij,nij->nk", influence, m - m0)
+
+        y0 = p[:, 1].copy()
+        for _ in range(n_newton + 1):
+            y0 -= answer(y0)[:, 1]
+        d = p[:, 1] - y0
+        out[idx, 0] = answer(y0)[:, 0]
+        out[idx, 1] = d - a * d / (1.0 - g * d)
     return out
 
 

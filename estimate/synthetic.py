@@ -1,10 +1,14 @@
 """Analytic rolling-shutter frames of two round lamps, for tests and checks without Mitsuba.
 
 Each image row i is exposed over [t_frame + row_start_s[i], ... + exposure_s] (FrameMeta's
-declared timing); at ``n_time`` instants inside that interval the lamps (flat disks facing -x_W,
-i.e. facing the camera behind them) are intersected with rays through ``supersample`` x
-``supersample`` points of every pixel of the row. The pixel value is background + radiance x the
-fraction of (time, sub-pixel) samples that hit a lamp, plus optional Gaussian pixel noise.
+declared timing); the lamps are flat disks facing -x_W (facing the camera behind them). The
+pixel value is background + radiance x the area of the pixel the lamps cover, averaged over the
+row's exposure, plus optional Gaussian pixel noise. The area is exact at each instant (the
+disk's image is an ellipse: its chords are integrated in closed form along u and by
+Gauss-Legendre quadrature between the chord ends' pixel-edge crossings along v, _row_coverage)
+and the exposure is integrated by ``n_time`` Gauss-Legendre instants: converged to round-off in
+space and to ~1e-9 px of a lamp's centre in time on the tests' tracks (tests/test_synthetic.py),
+where a grid of sub-pixel samples leaves ~1e-4 px (32 x 32 points).
 Frames and units: scenes.coordinates (world x forward, y left, z up; camera OpenCV).
 
 The datasets written follow docs/dataset-layout.md (frames/*.exr, logs.csv, truth.csv,
@@ -23,6 +27,8 @@ from frames.exr import FrameMeta, write_frame
 from frames.tables import write_logs, write_truth
 from scenes.coordinates import R_world_camera
 from scenes.shutter import line_time_from
+
+QUAD_NODES = 6                    # Gauss-Legendre nodes per smooth piece of a row (theta)
 
 
 @dataclass(frozen=True)
@@ -58,8 +64,8 @@ class SynthSetup:
     radiance: float = 1.0
     background: float = 0.0
     noise_sigma: float = 0.0
-    supersample: int = 8
-    n_time: int = 3
+    n_time: int = 3               # Gauss-Legendre instants over each row's exposure
+    quad_nodes: int = QUAD_NODES  # Gauss-Legendre nodes per smooth piece of a row (_row_coverage)
     seed: int = 0
 
     @property
@@ -91,6 +97,72 @@ def track_state(setup: SynthSetup, tr: SynthTrack, t):
     return C, lamps
 
 
+# Exact lamp images. For one instant, the disk (centre p relative to the camera, radius r, in
+# the plane x_W = p_x) is seen by pixel point (u, v) iff the ray d = T [u - uc, v - vc, 1]^T
+# (world axes; T from R_world_cam and the intrinsics, (uc, vc) the disk centre's projection, a
+# local origin that keeps the coefficients well conditioned) meets the plane inside the disk:
+# with n1 = (-p_y, p_x, 0), n2 = (-p_z, 0, p_x), (n1.d)^2 + (n2.d)^2 < r^2 d_x^2, a quadratic
+# form [x y 1] Q [x y 1]^T < 0 in the local pixel offsets (x, y): the image is an ellipse
+# (conic). At a height y its chord in x is exact, x = (-b(y) +- sqrt(disc(y))) / Q00, with
+# disc(y) = -k (y - y_top)(y - y_bot); y = m - h cos(theta) makes sqrt(disc) = sqrt(k) h
+# sin(theta) and the chord ends analytic in theta. A pixel's covered area, the integral over y
+# of its column's share of the chord, is then smooth in theta between the heights where a chord
+# end crosses a column edge (roots of Q(x = edge, y) = 0) or y a row edge; Gauss-Legendre on
+# each such piece is exact to round-off. Time: Gauss-Legendre over each row's exposure.
+def _lamp_conic(rel_m, R_world_cam, fx, fy, cx, cy, r_m):
+    """(Q (3, 3) in local pixel offsets from the centre's projection, (uc, vc) px) of a disk of
+    radius r_m facing -x_W at rel_m (3,) from the camera, world axes, m; None if it is not in
+    front of the camera."""
+    Pc = R_world_cam.T @ rel_m
+    if Pc[2] <= 0 or rel_m[0] <= 0:
+        return None
+    uc, vc = fx * Pc[0] / Pc[2] + cx, fy * Pc[1] / Pc[2] + cy
+    Du, Dv = R_world_cam[:, 0] / fx, R_world_cam[:, 1] / fy
+    T = np.stack([Du, Dv, R_world_cam[:, 2] + (uc - cx) * Du + (vc - cy) * Dv], axis=1)
+    px, py, pz = rel_m
+    n1, n2, ex = np.array([-py, px, 0.0]), np.array([-pz, 0.0, px]), np.array([1.0, 0.0, 0.0])
+    M = np.outer(n1, n1) + np.outer(n2, n2) - r_m * r_m * np.outer(ex, ex)
+    return T.T @ M @ T, uc, vc
+
+
+def _row_coverage(Q, uc, vc, row, j0, j1, nodes):
+    """Exact area (px^2) of the conic's inside [x y 1] Q [x y 1]^T < 0 (local offsets from
+    (uc, vc), px) within pixels (row, j0..j1-1), (j1 - j0,). Raises ValueError if it is not an
+    ellipse."""
+    A, b1, b0 = Q[0, 0], Q[0, 1], Q[0, 2]                 # x-coefficient a(y) = b1 y + b0
+    qa, qb, qc = b1 * b1 - A * Q[1, 1], b1 * b0 - A * Q[1, 2], b0 * b0 - A * Q[2, 2]
+    if not (A > 0 and qa < 0):
+        raise ValueError("a lamp's image is not an ellipse (lamp too close or beside the camera)")
+    root = np.sqrt(max(qb * qb - qa * qc, 0.0))
+    y_top, y_bot = (-qb + root) / qa, (-qb - root) / qa   # qa < 0: y_top < y_bot
+    m, h, sk = 0.5 * (y_top + y_bot), 0.5 * (y_bot - y_top), np.sqrt(-qa)
+    lo, hi = max(row - vc, y_top), min(row + 1 - vc, y_bot)
+    out = np.zeros(j1 - j0)
+    if hi <= lo or h <= 0:
+        return out
+    theta = lambda y: np.arccos(np.clip((m - y) / h, -1.0, 1.0))              # noqa: E731
+    # Heights where the ellipse crosses a column edge x = e: Q11 y^2 + 2 (b1 e + Q12) y + (A e^2
+    # + 2 b0 e + Q22) = 0.
+    e = np.arange(j0, j1 + 1) - uc
+    c1, c0 = b1 * e + Q[1, 2], A * e * e + 2 * b0 * e + Q[2, 2]
+    dsc = c1 * c1 - Q[1, 1] * c0
+    ok = dsc > 0
+    ys = np.concatenate([(-c1[ok] + s * np.sqrt(dsc[ok])) / Q[1, 1] for s in (-1.0, 1.0)])
+    ys = ys[(ys > lo) & (ys < hi)]
+    breaks = np.unique(np.concatenate([[theta(lo), theta(hi)], theta(ys)]))
+    gx, gw = np.polynomial.legendre.leggauss(nodes)
+    a, bb = breaks[:-1, None], breaks[1:, None]
+    th = (0.5 * (a + bb) + 0.5 * (bb - a) * gx).ravel()
+    w = (0.5 * (bb - a) * gw).ravel() * h * np.sin(th)   # dy = h sin(theta) dtheta
+    y = m - h * np.cos(th)
+    half = sk * h * np.sin(th) / A
+    xc = -(b1 * y + b0) / A
+    left, right = xc - half, xc + half                    # (n,) chord ends, local px
+    cl = np.clip(np.minimum(right[:, None], e[None, 1:]) - np.maximum(left[:, None], e[None, :-1]),
+                 0.0, None)                               # (n, j1 - j0) chord share per column
+    return w @ cl
+
+
 def render_signal(setup: SynthSetup, meta: FrameMeta, tr: SynthTrack,
                   rng: np.random.Generator | None = None) -> np.ndarray:
     """(H, W) float32 lamp image of one frame under the rolling shutter (see module doc)."""
@@ -98,44 +170,26 @@ def render_signal(setup: SynthSetup, meta: FrameMeta, tr: SynthTrack,
     R = setup.R_world_cam
     fx, fy, cx, cy = meta.fx_px, meta.fy_px, meta.cx_px, meta.cy_px
     r = setup.diameter_m / 2.0
-    S, nt = setup.supersample, setup.n_time
     starts = meta.t_frame_s + meta.row_start_s()                            # (H,)
-    frac = (np.arange(nt) + 0.5) / nt
-    times = starts[:, None] + meta.exposure_s * frac[None, :]               # (H, nt)
+    tx, tw = np.polynomial.legendre.leggauss(setup.n_time)
+    times = starts[:, None] + meta.exposure_s * 0.5 * (1.0 + tx[None, :])   # (H, nt)
     C, L = track_state(setup, tr, times)                                    # (H,nt,3), (H,nt,2,3)
     rel = L - C[..., None, :]                                               # (H, nt, 2, 3)
     Pc = rel @ R                                                            # camera coords
-    uc = fx * Pc[..., 0] / Pc[..., 2] + cx
-    vc = fy * Pc[..., 1] / Pc[..., 2] + cy
-    rad = 1.5 * max(fx, fy) * r / Pc[..., 2] + 2.0                          # generous, px
-    img = np.full((H, W), setup.background, dtype=np.float64)
-    sub = (np.arange(S) + 0.5) / S
-    for i in range(H):
-        near = np.abs(vc[i] - (i + 0.5)) < rad[i]                           # (nt, 2)
-        if not near.any():
+    vcen = fy * Pc[..., 1] / Pc[..., 2] + cy
+    ucen = fx * Pc[..., 0] / Pc[..., 2] + cx
+    rad = 1.5 * max(fx, fy) * r / np.where(Pc[..., 2] > 0, Pc[..., 2], np.inf) + 2.0   # px
+    img = np.zeros((H, W))
+    rows = np.arange(H)[:, None, None] + 0.5
+    for i, k, lamp in zip(*np.nonzero(np.abs(vcen - rows) < rad)):
+        conic = _lamp_conic(rel[i, k, lamp], R, fx, fy, cx, cy, r)
+        if conic is None:
             continue
-        hits = np.zeros(W)
-        for k in range(nt):
-            for lamp in range(2):
-                if not near[k, lamp]:
-                    continue
-                j0 = max(0, int(np.floor(uc[i, k, lamp] - rad[i, k, lamp])))
-                j1 = min(W, int(np.ceil(uc[i, k, lamp] + rad[i, k, lamp])) + 1)
-                if j1 <= j0:
-                    continue
-                uu = (np.arange(j0, j1)[:, None] + sub[None, :]).reshape(-1)   # (m*S,)
-                vv = i + sub
-                U, V = np.meshgrid(uu, vv, indexing="ij")                       # (m*S, S)
-                d_cam = np.stack([(U - cx) / fx, (V - cy) / fy, np.ones_like(U)], axis=-1)
-                d_w = d_cam @ R.T
-                p = rel[i, k, lamp]
-                s = p[0] / d_w[..., 0]                      # ray meets the disk plane x = p_x
-                hy = s * d_w[..., 1] - p[1]
-                hz = s * d_w[..., 2] - p[2]
-                inside = (hy**2 + hz**2 < r * r) & (s > 0)
-                cov = inside.reshape(j1 - j0, S, S).sum(axis=(1, 2))
-                hits[j0:j1] += cov
-        img[i] += setup.radiance * hits / (S * S * nt)
+        j0 = max(0, int(np.floor(ucen[i, k, lamp] - rad[i, k, lamp])))
+        j1 = min(W, int(np.ceil(ucen[i, k, lamp] + rad[i, k, lamp])) + 1)
+        if j1 > j0:
+            img[i, j0:j1] += 0.5 * tw[k] * _row_coverage(*conic, i, j0, j1, setup.quad_nodes)
+    img = setup.background + setup.radiance * img
     if setup.noise_sigma > 0:
         rng = rng or np.random.default_rng(setup.seed)
         img += rng.normal(0.0, setup.noise_sigma, img.shape)

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import crb
+from .lampfit import row_time_shift
 from .solver import collinearity_rows, solve_position
 
 E_X = np.array([1.0, 0.0, 0.0])
@@ -33,6 +34,9 @@ class FrameObs:
     rows: list = field(default_factory=list)
     line_dt_s: float = 0.0        # signed time between consecutive image rows' starts, s
     spread_v: np.ndarray = field(default_factory=lambda: np.zeros(2))  # blobs' var of v, px^2
+    # Per lamp [left, right]: its lamp fit's LampFit.row_response (lampfit.row_time_shift), or
+    # None for a centroid from moments (looming_v_shift, spread_v).
+    v_response: list = field(default_factory=lambda: [None, None])
 
 
 def group_tracks(frame_ids, t_frame_s, track=None, frame_index=None,
@@ -150,22 +154,29 @@ def paper_track(obs: list[FrameObs], window: int = 7, n_iter: int = 3) -> list[d
              "v_rel_mps": float(v_rel[k]), "v_target_source": source} for k in range(n)]
 
 
-def looming_v_shift(P_m, V_mps, R_world_cam, fy_px, line_dt_s, spread_v_px2) -> float:
-    """How far a rolling shutter moves a blob's v-centroid off the lamp centre at the blob's
-    capture time when the lamp's image grows or shrinks during readout, px.
-
-    The image of an approaching lamp grows by the factor s = 1 + gamma y over rows y
-    (gamma = -(dZc/dt / Zc) * dt/drow); weighting rows by their (radiance-conserving) flux
-    moves the intensity-weighted centroid by delta = 4 gamma var_y (var_y: the blob's vertical
-    variance, measured, less the 1/12 px^2 of the pixel box), and the capture time by delta rows
-    too, over which the lamp itself moves alpha delta (alpha = dv/dt * dt/drow). Returns
-    (1 - alpha) delta, to subtract from the measured v. P_m, V_mps: (3,) world, relative to the
-    camera; line_dt_s: signed time per image row (negative for bottom_to_top).
-    """
+def rolling_rates(P_m, V_mps, R_world_cam, fy_px, line_dt_s) -> tuple[float, float]:
+    """(alpha, gamma): how far a lamp's image moves in v per image row read, px of v per row
+    (alpha = dv/dt * dt/drow), and how much it grows per row, 1/row (gamma = -(dZc/dt / Zc) *
+    dt/drow). P_m, V_mps: (3,) the lamp's position and velocity relative to the camera, world
+    axes, m and m/s; fy_px: focal length, px; line_dt_s: signed time per image row, s
+    (negative for bottom_to_top)."""
     Pc = R_world_cam.T @ P_m
     Vc = R_world_cam.T @ V_mps
     gamma = -(Vc[2] / Pc[2]) * line_dt_s
     alpha = fy_px * (Vc[1] * Pc[2] - Pc[1] * Vc[2]) / Pc[2] ** 2 * line_dt_s
+    return float(alpha), float(gamma)
+
+
+def looming_v_shift(alpha, gamma, spread_v_px2) -> float:
+    """How far a rolling shutter moves a blob's v-centroid (pixel-centre moments) off the lamp
+    centre at the blob's capture time when the lamp's image grows or shrinks during readout,
+    px (alpha, gamma: rolling_rates).
+
+    The image of an approaching lamp grows by the factor s = 1 + gamma y over rows y; weighting
+    rows by their (radiance-conserving) flux moves the intensity-weighted centroid by delta =
+    4 gamma var_y (var_y: the blob's vertical variance, measured, less the 1/12 px^2 of the
+    pixel box), and the capture time by delta rows too, over which the lamp itself moves alpha
+    delta. Returns (1 - alpha) delta, to subtract from the measured v."""
     delta = 4.0 * gamma * max(spread_v_px2 - 1.0 / 12.0, 0.0)
     return (1.0 - alpha) * delta
 
@@ -178,7 +189,9 @@ def continuous_track(obs: list[FrameObs], n_irls: int = 4, looming: bool = True)
     P(t) + d. Observations: the centroid u of every row of every blob at that row's own
     mid-exposure instant (a row is one instant, so its chord centre is the lamp centre's u
     then), and each blob's centroid v at its capture time, corrected for the rolling-shutter
-    looming shift (looming_v_shift) from the current estimate. All are linear in
+    looming shift from the current estimate (looming_v_shift for moments; for fitted lamps,
+    one u and v observation each, lampfit.row_time_shift: the fit's answer to each row showing
+    the lamp at its own instant, in u and v). All are linear in
     theta = (P0, Vx) once the collinearity denominators are multiplied out; rows are weighted by
     1 / (Z^2 f) (Z depth, f the detector's variance factor) so that the solution is the
     pixel-space weighted least squares (iterated, since Z and the correction depend on theta).
@@ -191,13 +204,14 @@ def continuous_track(obs: list[FrameObs], n_irls: int = 4, looming: bool = True)
     Raises numpy.linalg.LinAlgError for a degenerate track.
     """
     t_c = float(np.mean([o.t_frame_s for o in obs]))
-    # Row (u) observations: fixed.
+    # Row (u) observations: fixed, but for fitted lamps' (one each), moved by their shift.
     Hu, ru, fu, ou, du, au = [], [], [], [], [], []
-    blobs = []
+    blobs, first_row = [], [0]
     for o in obs:
         for i in range(2):
             o_i = np.zeros(3) if i == 0 else o.lamp_offset_m
             t_r, u_r, v_r, var_r = o.rows[i]
+            first_row.append(first_row[-1] + len(t_r))
             a = collinearity_rows(np.stack([u_r, v_r], axis=1), o.R_world_cam, o.K)[:, 0, :]
             tt = t_r - t_c
             Hu.append(np.concatenate([a, (a[:, 0] * tt)[:, None]], axis=1))
@@ -213,13 +227,24 @@ def continuous_track(obs: list[FrameObs], n_irls: int = 4, looming: bool = True)
     db = np.array([b[0].t_capture_s[b[1]] - t_c for b in blobs])
     ab = np.array([b[0].R_world_cam[:, 2] for b in blobs])
     fb = np.array([b[0].var_v[b[1]] for b in blobs])
-    shift = np.zeros(len(blobs))
+    shift = np.zeros((len(blobs), 2))                 # (u, v) px to subtract per blob
+    blobs_resp = [o.v_response[i] for (o, i, _) in blobs]
+    fitted = np.array([k for k, r in enumerate(blobs_resp) if r is not None], dtype=int)
+
+    def move_fitted_u_rows():
+        for k in fitted:
+            o, i, o_i = blobs[k]
+            t_r, u_r, v_r, _ = o.rows[i]
+            a = collinearity_rows(np.stack([u_r - shift[k, 0], v_r], axis=1), o.R_world_cam,
+                                  o.K)[:, 0, :]
+            j = slice(first_row[k], first_row[k + 1])
+            Hu[j, :3], Hu[j, 3], ru[j] = a, a[:, 0] * (t_r - t_c), -a @ o_i
 
     def v_rows():
         rows = []
         for k, (o, i, _) in enumerate(blobs):
             uv = o.uv[i:i + 1].copy()
-            uv[0, 1] -= shift[k]
+            uv[0, 1] -= shift[k, 1]
             rows.append(collinearity_rows(uv, o.R_world_cam, o.K)[0, 1, :])
         rows = np.array(rows)
         return np.concatenate([rows, (rows[:, 0] * db)[:, None]], axis=1), -np.einsum(
@@ -237,11 +262,16 @@ def continuous_track(obs: list[FrameObs], n_irls: int = 4, looming: bool = True)
         theta, *_ = np.linalg.lstsq(H * sw[:, None], rhs * sw, rcond=None)
         P = theta[None, :3] + off + np.outer(dt, E_X) * theta[3]
         Z = np.einsum("ij,ij->i", P, axes)
-        if looming:
+        if looming and it < n_irls - 1:
             Pb = P[len(fu):]
+            rates = np.array([rolling_rates(Pb[k], theta[3] * E_X, o.R_world_cam, o.K[1, 1],
+                                            o.line_dt_s) for k, (o, _, _) in enumerate(blobs)])
             for k, (o, i, _) in enumerate(blobs):
-                shift[k] = looming_v_shift(Pb[k], theta[3] * E_X, o.R_world_cam, o.K[1, 1],
-                                           o.line_dt_s, o.spread_v[i])
+                shift[k, 1] = looming_v_shift(*rates[k], o.spread_v[i])
+            if fitted.size:
+                shift[fitted] = row_time_shift([blobs_resp[k] for k in fitted],
+                                               rates[fitted, 0], rates[fitted, 1])
+                move_fitted_u_rows()
     resid_px = (H @ theta - rhs) / Z
     J1 = crb.information(H, Z, fac, 1.0)
     d = obs[0].lamp_offset_m
