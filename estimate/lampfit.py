@@ -577,7 +577,7 @@ def _fit_from(win, org, use, cens, level, noise, start, prior, n_iter, tol_px,
 # the pixels, the fitted ellipse made the instantaneous one (its v semi-axis times 1 - alpha
 # where the aspect is free, as the fitted one is stretched), moved and scaled per row and
 # instant as above.
-ROW_EXPOSURE_NODES = 4            # Gauss-Legendre instants over a row's exposure
+ROW_EXPOSURE_NODES = 3            # Gauss-Legendre instants over a row's exposure (1e-5 px)
 
 
 def _rows_at_their_instants(p, aspect_free, v_edges, y0, alpha, gamma, s) -> list:
@@ -627,36 +627,39 @@ def row_time_shift(resp: list[RowResponse], alpha, gamma, n_newton: int = 2) -> 
     centre y0 + gamma a_v^2, to first order in gamma."""
     alpha = np.asarray(alpha, dtype=np.float64)
     gamma = np.asarray(gamma, dtype=np.float64)
-    out = np.zeros((len(resp), 2))
-    shapes = {}
-    for k, r in enumerate(resp):
-        shapes.setdefault(r.m0.shape, []).append(k)
+    if not resp:
+        return np.zeros((0, 2))
+    # One batch: windows padded to the largest (a padded pixel has no influence).
+    h = max(r.m0.shape[0] for r in resp)
+    w = max(r.m0.shape[1] for r in resp)
+
+    def padded(x):
+        return np.pad(x, [(0, 0)] * (x.ndim - 2) + [(0, h - x.shape[-2]), (0, w - x.shape[-1])])
+
+    p = np.array([r.p for r in resp])
+    org = np.array([r.origin for r in resp])
+    u_edges = org[:, 0:1] + np.arange(w + 1)[None, :]
+    v_edges = org[:, 1:2] + np.arange(h + 1)[None, :]
+    free = np.array([r.aspect_free for r in resp])
+    expo = np.array([r.exposure_rows for r in resp])
+    m0 = np.array([padded(r.m0) for r in resp])
+    influence = np.array([padded(r.influence) for r in resp])                 # (n, 2, h, w)
     gx, gw = np.polynomial.legendre.leggauss(ROW_EXPOSURE_NODES)
-    for (h, w), idx in shapes.items():        # one batch per window shape
-        p = np.array([resp[k].p for k in idx])
-        org = np.array([resp[k].origin for k in idx])
-        u_edges = org[:, 0:1] + np.arange(w + 1)[None, :]
-        v_edges = org[:, 1:2] + np.arange(h + 1)[None, :]
-        free = np.array([resp[k].aspect_free for k in idx])
-        expo = np.array([resp[k].exposure_rows for k in idx])
-        m0 = np.array([resp[k].m0 for k in idx])
-        influence = np.array([resp[k].influence for k in idx])               # (n, 2, h, w)
-        a, g = alpha[idx], gamma[idx]
 
-        def answer(y0):
-            m = 0.0
-            for x, wt in zip(gx, gw):
-                rows = _rows_at_their_instants(p, free, v_edges, y0, a, g, 0.5 * x * expo)
-                m = m + 0.5 * wt * _model_and_jacobian(p, u_edges, v_edges, False, rows)[0]
-            return np.einsum("nkij,nij->nk", influence, m - m0)
+    def answer(y0):
+        m = 0.0
+        for x, wt in zip(gx, gw):
+            rows = _rows_at_their_instants(p, free, v_edges, y0, alpha, gamma, 0.5 * x * expo)
+            m = m + 0.5 * wt * _model_and_jacobian(p, u_edges, v_edges, False, rows)[0]
+        return np.einsum("nkij,nij->nk", influence, m - m0)
 
-        y0 = p[:, 1].copy()
-        for _ in range(n_newton + 1):
-            y0 -= answer(y0)[:, 1]
-        d = p[:, 1] - y0
-        out[idx, 0] = answer(y0)[:, 0]
-        out[idx, 1] = d - a * d / (1.0 - g * d)
-    return out
+    y0 = p[:, 1].copy()
+    ans = answer(y0)
+    for _ in range(n_newton):
+        y0 -= ans[:, 1]
+        ans = answer(y0)
+    d = p[:, 1] - y0
+    return np.stack([ans[:, 0], d - alpha * d / (1.0 - gamma * d)], axis=1)
 
 
 def cut_windows(img: np.ndarray, boxes: list[tuple[int, int, int, int]], margin_px: int,

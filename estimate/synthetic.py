@@ -6,9 +6,10 @@ pixel value is background + radiance x the area of the pixel the lamps cover, av
 row's exposure, plus optional Gaussian pixel noise. The area is exact at each instant (the
 disk's image is an ellipse: its chords are integrated in closed form along u and by
 Gauss-Legendre quadrature between the chord ends' pixel-edge crossings along v, _row_coverage)
-and the exposure is integrated by ``n_time`` Gauss-Legendre instants: converged to round-off in
-space and to ~1e-9 px of a lamp's centre in time on the tests' tracks (tests/test_synthetic.py),
-where a grid of sub-pixel samples leaves ~1e-4 px (32 x 32 points).
+and the exposure is integrated by ``n_time`` Gauss-Legendre instants: a lamp's centroid is
+converged to ~1e-9 px in space and ~3e-6 px in time (3 instants against 8) on a 2 px lamp
+closing at 15 m/s from 9 m, where 32 x 32 sub-pixel samples and 3 instants leave 3e-4 px
+(tests/test_synthetic.py; measured 2026-12-17).
 Frames and units: scenes.coordinates (world x forward, y left, z up; camera OpenCV).
 
 The datasets written follow docs/dataset-layout.md (frames/*.exr, logs.csv, truth.csv,
@@ -17,6 +18,7 @@ dataset.json) so that estimate.evaluate reads them exactly like rendered ones.
 from __future__ import annotations
 
 import json
+from functools import lru_cache
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -109,6 +111,11 @@ def track_state(setup: SynthSetup, tr: SynthTrack, t):
 # of its column's share of the chord, is then smooth in theta between the heights where a chord
 # end crosses a column edge (roots of Q(x = edge, y) = 0) or y a row edge; Gauss-Legendre on
 # each such piece is exact to round-off. Time: Gauss-Legendre over each row's exposure.
+@lru_cache(maxsize=8)
+def _gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.polynomial.legendre.leggauss(n)
+
+
 def _lamp_conic(rel_m, R_world_cam, fx, fy, cx, cy, r_m):
     """(Q (3, 3) in local pixel offsets from the centre's projection, (uc, vc) px) of a disk of
     radius r_m facing -x_W at rel_m (3,) from the camera, world axes, m; None if it is not in
@@ -120,8 +127,10 @@ def _lamp_conic(rel_m, R_world_cam, fx, fy, cx, cy, r_m):
     Du, Dv = R_world_cam[:, 0] / fx, R_world_cam[:, 1] / fy
     T = np.stack([Du, Dv, R_world_cam[:, 2] + (uc - cx) * Du + (vc - cy) * Dv], axis=1)
     px, py, pz = rel_m
-    n1, n2, ex = np.array([-py, px, 0.0]), np.array([-pz, 0.0, px]), np.array([1.0, 0.0, 0.0])
-    M = np.outer(n1, n1) + np.outer(n2, n2) - r_m * r_m * np.outer(ex, ex)
+    # n1 n1^T + n2 n2^T - r^2 e_x e_x^T, n1 = (-p_y, p_x, 0), n2 = (-p_z, 0, p_x)
+    M = np.array([[py * py + pz * pz - r_m * r_m, -py * px, -pz * px],
+                  [-py * px, px * px, 0.0],
+                  [-pz * px, 0.0, px * px]])
     return T.T @ M @ T, uc, vc
 
 
@@ -149,8 +158,8 @@ def _row_coverage(Q, uc, vc, row, j0, j1, nodes):
     ok = dsc > 0
     ys = np.concatenate([(-c1[ok] + s * np.sqrt(dsc[ok])) / Q[1, 1] for s in (-1.0, 1.0)])
     ys = ys[(ys > lo) & (ys < hi)]
-    breaks = np.unique(np.concatenate([[theta(lo), theta(hi)], theta(ys)]))
-    gx, gw = np.polynomial.legendre.leggauss(nodes)
+    breaks = np.sort(np.concatenate([[theta(lo), theta(hi)], theta(ys)]))   # repeats: 0 width
+    gx, gw = _gauss_legendre(nodes)
     a, bb = breaks[:-1, None], breaks[1:, None]
     th = (0.5 * (a + bb) + 0.5 * (bb - a) * gx).ravel()
     w = (0.5 * (bb - a) * gw).ravel() * h * np.sin(th)   # dy = h sin(theta) dtheta
@@ -171,14 +180,16 @@ def render_signal(setup: SynthSetup, meta: FrameMeta, tr: SynthTrack,
     fx, fy, cx, cy = meta.fx_px, meta.fy_px, meta.cx_px, meta.cy_px
     r = setup.diameter_m / 2.0
     starts = meta.t_frame_s + meta.row_start_s()                            # (H,)
-    tx, tw = np.polynomial.legendre.leggauss(setup.n_time)
+    tx, tw = _gauss_legendre(setup.n_time)
     times = starts[:, None] + meta.exposure_s * 0.5 * (1.0 + tx[None, :])   # (H, nt)
     C, L = track_state(setup, tr, times)                                    # (H,nt,3), (H,nt,2,3)
     rel = L - C[..., None, :]                                               # (H, nt, 2, 3)
     Pc = rel @ R                                                            # camera coords
     vcen = fy * Pc[..., 1] / Pc[..., 2] + cy
     ucen = fx * Pc[..., 0] / Pc[..., 2] + cx
-    rad = 1.5 * max(fx, fy) * r / np.where(Pc[..., 2] > 0, Pc[..., 2], np.inf) + 2.0   # px
+    # The rows and columns a lamp can reach: its radius (an oblique view makes the ellipse's
+    # semi-axes differ from it by ~1e-3 at the tests' attitudes) plus a pixel.
+    rad = 1.1 * max(fx, fy) * r / np.where(Pc[..., 2] > 0, Pc[..., 2], np.inf) + 1.0   # px
     img = np.zeros((H, W))
     rows = np.arange(H)[:, None, None] + 0.5
     for i, k, lamp in zip(*np.nonzero(np.abs(vcen - rows) < rad)):

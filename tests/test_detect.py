@@ -22,7 +22,7 @@ def _analytic_uv(setup, gap, lateral=0.0):
 
 
 def test_static_centroids_match_projection_and_left_is_smaller_u():
-    setup = SynthSetup(supersample=16)
+    setup = SynthSetup()
     det = detect_lamps(_frame(setup, SynthTrack(gap_m=8.0, lateral_m=0.3)))
     assert det.status == "ok" and det.usable, det.reason
     uv = _analytic_uv(setup, 8.0, 0.3)
@@ -34,12 +34,17 @@ def test_static_centroids_match_projection_and_left_is_smaller_u():
 
 def test_rows_span_the_disk_and_row_weights_add_up():
     setup = SynthSetup(lamp_height_m=0.5)
-    det = detect_lamps(_frame(setup, SynthTrack(gap_m=8.0)))
+    img = _frame(setup, SynthTrack(gap_m=8.0))
+    det = detect_lamps(img)
     v = _analytic_uv(setup, 8.0)[0, 1]
     r_px = setup.f_px * setup.diameter_m / 2 / 8.0
-    for b in (det.left, det.right):
+    half = img.shape[1] // 2
+    for b, cols in ((det.left, slice(0, half)), (det.right, slice(half, None))):
         assert b.rows[0] <= np.floor(v - r_px) + 1 and b.rows[-1] >= np.floor(v + r_px) - 1
-        assert np.isclose(b.row_w.sum(), b.flux, rtol=1e-9)
+        # The rows' weights are the flux of the rows crossing the thresholded component (a
+        # sliver of the disk in a row beyond it is in the flux, not in a row).
+        assert np.isclose(b.row_w.sum(), img[b.rows, cols].astype(np.float64).sum(), rtol=1e-6)
+        assert b.row_w.sum() <= b.flux * (1 + 1e-9)
         # Each row's centroid is the disk centre's u for a static symmetric disk.
         assert np.all(np.abs(b.row_u - b.u) < 0.1)
 

@@ -1,6 +1,8 @@
 """The Cramér-Rao bound checked by Monte Carlo (estimate.montecarlo): 200 draws of the
 sensor_noise effect's Poisson-Gaussian chain on one noise-free track each (near, far, side
 lane), through detection, the lamp fits and both estimators."""
+from functools import lru_cache
+
 import numpy as np
 import pytest
 
@@ -13,37 +15,43 @@ FPS = 36.0
 # IMX-like chain (the issue's): 10 000 e- per unit radiance, 5 e- read noise, 16 bit.
 SENSOR = dict(electrons_per_radiance=10000.0, read_noise_e=5.0, dark_current_e_per_s=0.0,
               full_well_e=60000.0, adc_bits=16.0)
-SETUP = SynthSetup(supersample=32, radiance=0.3, lamp_height_m=0.5, width_px=240, height_px=160)
+SETUP = SynthSetup(radiance=0.3, lamp_height_m=0.5, width_px=240, height_px=160)
 TRACKS = {  # lamps ~1.9-2.4 px (near), 0.8 px (far), 1.3 px at +3.5 m (side)
     "near": SynthTrack(ego_speed_mps=15.0, target_speed_mps=0.0, gap_m=9.0, n_frames=3),
     "far": SynthTrack(ego_speed_mps=20.0, target_speed_mps=20.0, gap_m=22.0, n_frames=3),
     "side": SynthTrack(ego_speed_mps=20.0, target_speed_mps=10.0, gap_m=14.0, lateral_m=3.5,
                        n_frames=3),
 }
+EFFECT = SensorNoise(**SENSOR)
+DECLARED = pixel_noise_from_sensor(SENSOR["electrons_per_radiance"], SENSOR["read_noise_e"],
+                                   SENSOR["full_well_e"], SENSOR["adc_bits"])
+LAMPS = {"separation_m": SETUP.separation_m, "diameter_m": SETUP.diameter_m}
+
+
+@lru_cache(maxsize=None)
+def _frame(name: str, k: int):
+    """Frame k of a track, noise-free (rendered once for every test), and its true midpoint."""
+    tr = TRACKS[name]
+    t = tr.t0_s + k / FPS
+    meta = SETUP.meta(f"f{k}", t)
+    C, L = track_state(SETUP, tr, t)
+    return meta, render_signal(SETUP, meta, tr), L.mean(axis=0) - C
+
+
+def _draws(name: str, n_frames: int, n_draws: int, seed: int) -> dict:
+    frames = [_frame(name, k) for k in range(n_frames)]
+    logs = [{"imu_yaw_deg": 0.0, "imu_pitch_deg": 0.0, "imu_roll_deg": 0.0,
+             "speedometer_mps": TRACKS[name].ego_speed_mps}] * n_frames
+    res = noise_draws([f[:2] for f in frames], logs, LAMPS, np.array([f[2] for f in frames]),
+                      lambda s, m, rng: EFFECT.image(s, m, rng), DECLARED, n_draws=n_draws,
+                      seed=seed)
+    assert res["n_failed"] == 0, res["reasons"]
+    return res
 
 
 @pytest.fixture(scope="module")
 def results():
-    effect = SensorNoise(**SENSOR)
-    declared = pixel_noise_from_sensor(SENSOR["electrons_per_radiance"], SENSOR["read_noise_e"],
-                                       SENSOR["full_well_e"], SENSOR["adc_bits"])
-    lamps = {"separation_m": SETUP.separation_m, "diameter_m": SETUP.diameter_m}
-    out = {}
-    for name, tr in TRACKS.items():
-        frames, logs, truth = [], [], []
-        for k in range(tr.n_frames):
-            t = tr.t0_s + k / FPS
-            meta = SETUP.meta(f"f{k}", t)
-            frames.append((meta, render_signal(SETUP, meta, tr)))     # rendered once
-            logs.append({"imu_yaw_deg": 0.0, "imu_pitch_deg": 0.0, "imu_roll_deg": 0.0,
-                         "speedometer_mps": tr.ego_speed_mps})
-            C, L = track_state(SETUP, tr, t)
-            truth.append(L.mean(axis=0) - C)
-        res = noise_draws(frames, logs, lamps, np.array(truth),
-                          lambda s, m, rng: effect.image(s, m, rng), declared, n_draws=200, seed=7)
-        assert res["n_failed"] == 0, res["reasons"]
-        out[name] = check(res)
-    return out
+    return {name: check(_draws(name, tr.n_frames, 200, 7)) for name, tr in TRACKS.items()}
 
 
 @pytest.mark.parametrize("track", list(TRACKS))
@@ -77,6 +85,21 @@ def test_compensated_spread_is_the_papers_closed_form(results, track):
     assert np.all(np.abs(c["spread_over_paper_cov"] - 1.0) <= lim), \
         (c["spread_over_paper_cov"], c["spread_over_bound"])
     assert np.all(np.abs(c["bias_over_sigma"][:, :2]) <= 0.6), c["bias_over_sigma"]
+
+
+def test_continuous_time_is_unbiased_on_noise_free_frames_of_a_7_frame_near_track():
+    """The frames' content alone (exact images, no noise; the near track's first 3 frames are
+    the fixture's): closing at 15 m/s from 9 m to 6.5 m, lamps 0.3 m below the camera, 2.2-3.3
+    px, the rolling shutter moves each lamp's image 0.015-0.032 px in v per row and grows it
+    0.1-0.17 % per row; the lamp fit's centres sit up to 0.021 px (v) and 0.001 px (u) off the
+    lamp at its capture instant, which the continuous-time fit takes from each fit's answer to
+    rows that show the lamp at their own instants (lampfit.row_time_shift). Its error at every
+    frame, x, y and z, is within 0.1 of its bound (measured 2026-12-17: x 0.05-0.08, z 0.04;
+    with the centroid's looming formula x 0.28-0.79, z -1.10). Two draws give the bound."""
+    res = _draws("near", 7, 2, 1)
+    sigma = np.sqrt(np.diagonal(res["continuous"]["bound_cov"], axis1=1, axis2=2))
+    ratio = res["continuous"]["clean_error"] / sigma
+    assert np.abs(ratio).max() <= 0.1, ratio
 
 
 def test_track_bias_is_the_track_mean_over_the_per_frame_bound():
