@@ -544,8 +544,13 @@ def _fit_from(win, org, use, cens, level, noise, start, prior, n_iter, tol_px,
         rr = None
         if np.isfinite(cov[np.ix_(f, f)]).all():
             influence = cov[0:2][:, f] @ (G[i][:, f].T * W[i][None, :])     # d (u0, v0) / d pixel
-            rr = RowResponse(p[i].copy(), org[i].copy(), m0[i].copy(),
-                             influence.reshape(2, h, w), bool(f[3]))
+            # Only pixels the lamp's rows can change are kept (its box + ROW_MARGIN_PX).
+            rv = p[i, 2] * p[i, 3] + ROW_MARGIN_PX
+            ru = p[i, 2] + abs(p[i, 6]) * rv + abs(smear[i] * p[i, 6]) + ROW_MARGIN_PX
+            i0, i1 = (int(np.clip(np.floor(p[i, 1] + s - org[i, 1]), 0, h)) for s in (-rv, rv + 1))
+            j0, j1 = (int(np.clip(np.floor(p[i, 0] + s - org[i, 0]), 0, w)) for s in (-ru, ru + 1))
+            rr = RowResponse(p[i].copy(), org[i] + np.array([j0, i0]), m0[i, i0:i1, j0:j1].copy(),
+                             influence.reshape(2, h, w)[:, i0:i1, j0:j1].copy(), bool(f[3]))
         ok = bool(conv[i]) and np.isfinite(cov[0, 0]) and cov[0, 0] > 0 and cov[1, 1] > 0
         out.append(LampFit(u=float(p[i, 0]), v=float(p[i, 1]), a_u=float(p[i, 2]),
                            a_v=float(p[i, 2] * p[i, 3]), amplitude=float(p[i, 4]),
@@ -577,6 +582,7 @@ def _fit_from(win, org, use, cens, level, noise, start, prior, n_iter, tol_px,
 # the pixels, the fitted ellipse made the instantaneous one (its v semi-axis times 1 - alpha
 # where the aspect is free, as the fitted one is stretched), moved and scaled per row and
 # instant as above.
+ROW_MARGIN_PX = 1.5               # beyond a lamp's semi-axes, where its rows can change pixels
 ROW_EXPOSURE_NODES = 3            # Gauss-Legendre instants over a row's exposure (1e-5 px)
 
 
@@ -609,10 +615,39 @@ class RowResponse:
     exposure_rows: float = 0.0
 
 
-def row_time_shift(resp: list[RowResponse], alpha, gamma, n_newton: int = 2) -> np.ndarray:
+@dataclass(frozen=True)
+class RowBatch:
+    """RowResponses stacked for row_time_shift (windows padded to the largest: a padded pixel
+    has no influence), made once per track."""
+    p: np.ndarray                 # (n, N_PARAMS)
+    u_edges: np.ndarray           # (n, w + 1) px
+    v_edges: np.ndarray           # (n, h + 1) px
+    aspect_free: np.ndarray       # (n,) bool
+    exposure_rows: np.ndarray     # (n,)
+    m0: np.ndarray                # (n, h, w)
+    influence: np.ndarray         # (n, 2, h, w)
+
+    @classmethod
+    def of(cls, resp: list[RowResponse]) -> "RowBatch":
+        h = max(r.m0.shape[0] for r in resp)
+        w = max(r.m0.shape[1] for r in resp)
+        m0 = np.zeros((len(resp), h, w))
+        influence = np.zeros((len(resp), 2, h, w))
+        for k, r in enumerate(resp):
+            hh, ww = r.m0.shape
+            m0[k, :hh, :ww], influence[k, :, :hh, :ww] = r.m0, r.influence
+        org = np.array([r.origin for r in resp])
+        return cls(np.array([r.p for r in resp]), org[:, 0:1] + np.arange(w + 1)[None, :],
+                   org[:, 1:2] + np.arange(h + 1)[None, :],
+                   np.array([r.aspect_free for r in resp]),
+                   np.array([r.exposure_rows for r in resp]), m0, influence)
+
+
+def row_time_shift(batch: RowBatch, alpha, gamma, n_newton: int = 2) -> np.ndarray:
     """How far each fitted lamp's centre (u0, v0) sits off the lamp's centre at the instant row
     v0 was read (mid-exposure), px (n, 2), for images moving at alpha px of v per row and
-    growing by gamma per row ((n,) each; see above and estimate.track.rolling_rates).
+    growing by gamma per row ((n,) each; see above and estimate.track.rolling_rates); batch:
+    RowBatch.of(the fits' LampFit.row_response).
 
     The fixed row y0 is where rows shown at their instants about it make the fit answer its own
     v0: F(y0) = the fit's response to them = 0, by Newton's method (dF/dy0 = 1: moving y0 moves
@@ -627,23 +662,8 @@ def row_time_shift(resp: list[RowResponse], alpha, gamma, n_newton: int = 2) -> 
     centre y0 + gamma a_v^2, to first order in gamma."""
     alpha = np.asarray(alpha, dtype=np.float64)
     gamma = np.asarray(gamma, dtype=np.float64)
-    if not resp:
-        return np.zeros((0, 2))
-    # One batch: windows padded to the largest (a padded pixel has no influence).
-    h = max(r.m0.shape[0] for r in resp)
-    w = max(r.m0.shape[1] for r in resp)
-
-    def padded(x):
-        return np.pad(x, [(0, 0)] * (x.ndim - 2) + [(0, h - x.shape[-2]), (0, w - x.shape[-1])])
-
-    p = np.array([r.p for r in resp])
-    org = np.array([r.origin for r in resp])
-    u_edges = org[:, 0:1] + np.arange(w + 1)[None, :]
-    v_edges = org[:, 1:2] + np.arange(h + 1)[None, :]
-    free = np.array([r.aspect_free for r in resp])
-    expo = np.array([r.exposure_rows for r in resp])
-    m0 = np.array([padded(r.m0) for r in resp])
-    influence = np.array([padded(r.influence) for r in resp])                 # (n, 2, h, w)
+    p, u_edges, v_edges, free = batch.p, batch.u_edges, batch.v_edges, batch.aspect_free
+    expo, m0, influence = batch.exposure_rows, batch.m0, batch.influence
     gx, gw = np.polynomial.legendre.leggauss(ROW_EXPOSURE_NODES)
 
     def answer(y0):

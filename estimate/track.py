@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import crb
-from .lampfit import row_time_shift
+from .lampfit import RowBatch, row_time_shift
 from .solver import collinearity_rows, solve_position
 
 E_X = np.array([1.0, 0.0, 0.0])
@@ -230,6 +230,7 @@ def continuous_track(obs: list[FrameObs], n_irls: int = 4, looming: bool = True)
     shift = np.zeros((len(blobs), 2))                 # (u, v) px to subtract per blob
     blobs_resp = [o.v_response[i] for (o, i, _) in blobs]
     fitted = np.array([k for k, r in enumerate(blobs_resp) if r is not None], dtype=int)
+    batch = RowBatch.of([blobs_resp[k] for k in fitted]) if fitted.size else None
 
     def move_fitted_u_rows():
         for k in fitted:
@@ -267,10 +268,10 @@ def continuous_track(obs: list[FrameObs], n_irls: int = 4, looming: bool = True)
             rates = np.array([rolling_rates(Pb[k], theta[3] * E_X, o.R_world_cam, o.K[1, 1],
                                             o.line_dt_s) for k, (o, _, _) in enumerate(blobs)])
             for k, (o, i, _) in enumerate(blobs):
-                shift[k, 1] = looming_v_shift(*rates[k], o.spread_v[i])
-            if fitted.size:
-                shift[fitted] = row_time_shift([blobs_resp[k] for k in fitted],
-                                               rates[fitted, 0], rates[fitted, 1])
+                if blobs_resp[k] is None:
+                    shift[k, 1] = looming_v_shift(*rates[k], o.spread_v[i])
+            if batch is not None and it < 2:   # later estimates move alpha, gamma by ~1e-3
+                shift[fitted] = row_time_shift(batch, rates[fitted, 0], rates[fitted, 1])
                 move_fitted_u_rows()
     resid_px = (H @ theta - rhs) / Z
     J1 = crb.information(H, Z, fac, 1.0)
