@@ -537,20 +537,25 @@ def _fit_from(win, org, use, cens, level, noise, start, prior, n_iter, tol_px,
             covs[i][np.ix_(f, f)] = np.linalg.inv(J[i][np.ix_(f, f)])
         except np.linalg.LinAlgError:
             pass
+    # Each pixel's influence on (u0, v0), Gauss-Newton (rows u0, v0 of the inverse information
+    # times G^T W; a held parameter's NaN row and column are zeros here), and the pixels the
+    # lamp's rows can change (its box + ROW_MARGIN_PX), for row_time_shift.
+    has_cov = np.array([np.isfinite(covs[i][np.ix_(free[i], free[i])]).all() for i in range(n)])
+    influence = np.einsum("nkp,nxp,nx->nkx", np.nan_to_num(covs[:, 0:2, :]), G, W)
+    influence = influence.reshape(n, 2, h, w)
+    rv = p[:, 2] * p[:, 3] + ROW_MARGIN_PX
+    ru = p[:, 2] + np.abs(p[:, 6]) * rv + np.abs(smear * p[:, 6]) + ROW_MARGIN_PX
+    box = np.stack([np.floor(p[:, 1] - rv - org[:, 1]), np.floor(p[:, 1] + rv + 1 - org[:, 1]),
+                    np.floor(p[:, 0] - ru - org[:, 0]), np.floor(p[:, 0] + ru + 1 - org[:, 0])], 1)
+    box = np.clip(box, 0, [h, h, w, w]).astype(int)
     out = []
     for i in range(n):
         cov = covs[i]
-        f = free[i]
         rr = None
-        if np.isfinite(cov[np.ix_(f, f)]).all():
-            influence = cov[0:2][:, f] @ (G[i][:, f].T * W[i][None, :])     # d (u0, v0) / d pixel
-            # Only pixels the lamp's rows can change are kept (its box + ROW_MARGIN_PX).
-            rv = p[i, 2] * p[i, 3] + ROW_MARGIN_PX
-            ru = p[i, 2] + abs(p[i, 6]) * rv + abs(smear[i] * p[i, 6]) + ROW_MARGIN_PX
-            i0, i1 = (int(np.clip(np.floor(p[i, 1] + s - org[i, 1]), 0, h)) for s in (-rv, rv + 1))
-            j0, j1 = (int(np.clip(np.floor(p[i, 0] + s - org[i, 0]), 0, w)) for s in (-ru, ru + 1))
+        if has_cov[i]:
+            i0, i1, j0, j1 = box[i]
             rr = RowResponse(p[i].copy(), org[i] + np.array([j0, i0]), m0[i, i0:i1, j0:j1].copy(),
-                             influence.reshape(2, h, w)[:, i0:i1, j0:j1].copy(), bool(f[3]))
+                             influence[i, :, i0:i1, j0:j1].copy(), bool(free[i, 3]))
         ok = bool(conv[i]) and np.isfinite(cov[0, 0]) and cov[0, 0] > 0 and cov[1, 1] > 0
         out.append(LampFit(u=float(p[i, 0]), v=float(p[i, 1]), a_u=float(p[i, 2]),
                            a_v=float(p[i, 2] * p[i, 3]), amplitude=float(p[i, 4]),
@@ -652,9 +657,11 @@ def row_time_shift(batch: RowBatch, alpha, gamma, n_newton: int = 2) -> np.ndarr
     The fixed row y0 is where rows shown at their instants about it make the fit answer its own
     v0: F(y0) = the fit's response to them = 0, by Newton's method (dF/dy0 = 1: moving y0 moves
     every row's centre by 1 - alpha, the image they make, stretched by 1 / (1 - alpha), by 1),
-    from y0 = v0. Near the root the rows reproduce the fitted image up to their staircase,
-    small enough for the linear response (at y0 = v0 the response, gamma a_v^2 ~ 0.02 px, is 3 %
-    off on 3 px lamps: it moves the whole image). The lamp's centre when row v0 is read is then
+    from rows of zero height's y0 = v0 - gamma a_v^2. Near the root the rows reproduce the
+    fitted image up to their staircase, small enough for the linear response (at y0 = v0 the
+    response, gamma a_v^2 ~ 0.02 px, is 3 % off on 3 px lamps: it moves the whole image; two
+    steps from v0 - gamma a_v^2 are within 3e-6 px of the root on the tests' near track, one
+    within 1.2e-4). The lamp's centre when row v0 is read is then
     y0 + alpha d / (1 - gamma d), d = v0 - y0, and in u the fit's u0 less its response there.
     With rows of zero height and no exposure the v shift is (1 - alpha) gamma a_v^2,
     estimate.track.looming_v_shift's: the rows' exact ellipse is (1 - alpha)^2 (v - y0)^2 +
@@ -673,7 +680,7 @@ def row_time_shift(batch: RowBatch, alpha, gamma, n_newton: int = 2) -> np.ndarr
             m = m + 0.5 * wt * _model_and_jacobian(p, u_edges, v_edges, False, rows)[0]
         return np.einsum("nkij,nij->nk", influence, m - m0)
 
-    y0 = p[:, 1].copy()
+    y0 = p[:, 1] - gamma * (p[:, 2] * p[:, 3]) ** 2       # the rows of zero height's y0
     ans = answer(y0)
     for _ in range(n_newton):
         y0 -= ans[:, 1]

@@ -267,10 +267,12 @@ def continuous_track(obs: list[FrameObs], n_irls: int = 4, looming: bool = True)
             Pb = P[len(fu):]
             rates = np.array([rolling_rates(Pb[k], theta[3] * E_X, o.R_world_cam, o.K[1, 1],
                                             o.line_dt_s) for k, (o, _, _) in enumerate(blobs)])
+            # The fitted lamps' row-time shift once, from the estimate the centroid's closed
+            # form gives (later estimates move alpha and gamma by ~1e-3 of themselves).
             for k, (o, i, _) in enumerate(blobs):
-                if blobs_resp[k] is None:
+                if blobs_resp[k] is None or it == 0:
                     shift[k, 1] = looming_v_shift(*rates[k], o.spread_v[i])
-            if batch is not None and it < 2:   # later estimates move alpha, gamma by ~1e-3
+            if batch is not None and it == 1:
                 shift[fitted] = row_time_shift(batch, rates[fitted, 0], rates[fitted, 1])
                 move_fitted_u_rows()
     resid_px = (H @ theta - rhs) / Z
