@@ -27,12 +27,15 @@ diagnose: setup
 verify: setup
 	$(V2V) verify --dataset $(DATASET)
 
-# The estimators' bounds checked by Monte Carlo (README: Estimation): the bound-check preset
-# rendered noise-free (4096 spp at 1200 x 800; minutes), then DRAWS sensor-noise draws per track.
+# The estimators' bounds checked by Monte Carlo (README: Estimation): the bound-check presets
+# rendered noise-free (40-60 m at 4096 spp, 20 m at 16384, 1200 x 800; minutes), then DRAWS
+# sensor-noise draws per track.
 DRAWS ?= 30
 montecarlo: setup
 	$(V2V) render-dataset --preset bound-check --out data/bound-check
 	$(V2V) montecarlo --dataset data/bound-check --draws $(DRAWS)
+	$(V2V) render-dataset --preset bound-check-near --out data/bound-check-near
+	$(V2V) montecarlo --dataset data/bound-check-near --draws $(DRAWS)
 
 # Whole test files go to TEST_WORKERS processes (pytest-xdist), longest first (tests/conftest.py).
 TEST_WORKERS ?= auto

@@ -53,6 +53,15 @@ PRESETS: dict[str, dict] = {
                     "render": {"spp": 4096, "spp_background": 1, "seed": 0, "pixel_type": "float",
                                "lamp_window_margin_px": 6},
                     "tracks": [closing_track(g, y) for g in (40.0, 60.0) for y in (0.0, 3.5)]},
+    # The same nearer (20 m, 2.9 px lamps): the render's sampling noise, in units of the
+    # sensor's sigma, grows as lamps grow (more photons, more edge pixels) and falls as
+    # spp^-0.6, so 20 m needs 16384 spp for its track means to show the estimators' own bias
+    # (at 4096 it moved a track mean by up to 0.74x the per-frame bound).
+    "bound-check-near": {**_PAPER, "name": "bound-check-near",
+                         "camera": {**_PAPER["camera"], "width_px": 1200, "height_px": 800},
+                         "render": {"spp": 16384, "spp_background": 1, "seed": 0,
+                                    "pixel_type": "float", "lamp_window_margin_px": 6},
+                         "tracks": [closing_track(20.0, y) for y in (0.0, 3.5)]},
     # Small frames for tests: same field of view at 1/10 the resolution (f = 350 px).
     "small": {**_PAPER, "name": "small",
               "camera": {**_PAPER["camera"], "width_px": 360, "height_px": 240},
