@@ -1,7 +1,8 @@
 """``v2v bench``: render timing (rolling vs global shutter, cold and warm), the write path
-(a dataset frame end to end over the render alone), estimation on one frame and evaluate's
-rate over the 54-frame default dataset; all at 3600 x 2400, written to bench/out/bench.json.
-Ratios are taken within one run, as machines are noisy."""
+(a dataset frame end to end over the render alone), estimation on one frame, evaluate's rate
+and diagnose's wall times on the 54-frame default dataset, and the paper sweep's scale here and
+on a 2-worker Dask cluster (extrapolated from a few frames); all at 3600 x 2400, written to
+bench/out/bench.json. Ratios are taken within one run, as machines are noisy."""
 from __future__ import annotations
 
 import argparse
@@ -11,10 +12,12 @@ import sys
 from pathlib import Path
 
 
-PARTS = ("render", "write", "evaluate", "diagnose")
+PARTS = ("render", "write", "evaluate", "diagnose", "scale")
 # The top-level keys of bench.json each part writes.
 PART_KEYS = {"render": ("render", "estimate"), "write": ("write", "end_to_end_over_render"),
-             "evaluate": ("evaluate",), "diagnose": ("diagnose",)}
+             "evaluate": ("evaluate",), "diagnose": ("diagnose",), "scale": ("scale",)}
+# Frames of the paper sweep the scale part renders (here and on a 2-worker Dask cluster).
+SCALE_FRAMES = 6
 
 
 def run_bench(parts=PARTS) -> dict:
@@ -32,6 +35,11 @@ def run_bench(parts=PARTS) -> dict:
     if "diagnose" in parts:
         from .pipeline import bench_diagnose
         out["diagnose"] = bench_diagnose()
+    if "scale" in parts:
+        # The paper sweep (5 292 frames) takes hours: its wall time is extrapolated from
+        # SCALE_FRAMES frames spread over it, and says so.
+        from .scale import scale
+        out["scale"] = scale("paper-sweep", SCALE_FRAMES)
     return out
 
 
@@ -87,6 +95,11 @@ def _print(res: dict) -> None:
               f"(goal <= {g['goal_ladder_s']:.0f} s); full ranking {g['full_ranking_s']:.1f} s "
               f"(goal <= {g['goal_full_ranking_s']:.0f} s) in {g['workers']} worker processes, "
               f"{g['full_ranking_one_worker_s']:.1f} s in one ({g['ranking_speedup_of_workers']:.2f}x)")
+    if "scale" in res:
+        from .scale import summary_lines
+        print(f"scale, the {res['scale']['preset']} preset ({res['scale']['frames_in_preset']} frames), "
+              f"wall time extrapolated:")
+        print("\n".join(summary_lines(res["scale"])))
 
 
 def _commit() -> str | None:

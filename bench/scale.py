@@ -39,14 +39,19 @@ def _worker_peak_rss_bytes() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
-def scale(preset_name: str = "paper-sweep", n: int = 8, workers: int = 2) -> dict:
+def scale(preset_name: str = "paper-sweep", n: int = 8, workers: int = 2, scheduler: str | None = None) -> dict:
+    """Seconds per frame over n frames spread over the preset (after a warm-up), here and on a
+    Dask cluster: a local one of `workers` processes (one thread each), or the one at
+    `scheduler`; the whole preset's wall time extrapolated from them (labelled so), and the peak
+    memory of this process and of each worker."""
     import warnings
     warnings.simplefilter("ignore")
     from render.dataset import DatasetRenderer, _render_local, prepare
     from scenes.config import load_config
     from scenes.presets import preset
     cfg = load_config(preset(preset_name))
-    res = {"preset": preset_name, "width_px": cfg.camera.width_px, "height_px": cfg.camera.height_px}
+    res = {"preset": preset_name, "width_px": cfg.camera.width_px, "height_px": cfg.camera.height_px,
+           "wall_time": "extrapolated: frames in the preset x seconds per frame over the subset"}
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "local"
         frames, effects = prepare(cfg, out)
@@ -62,22 +67,40 @@ def scale(preset_name: str = "paper-sweep", n: int = 8, workers: int = 2) -> dic
                         "extrapolated_hours": per * len(frames) / 3600,
                         "peak_rss_bytes": _worker_peak_rss_bytes()}
         del dr
+        from contextlib import ExitStack
         from dask.distributed import Client, LocalCluster
         from render.distributed import render_on_cluster
         out_c = Path(d) / "cluster"
         prepare(cfg, out_c)
-        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                          dashboard_address=None) as cluster, Client(cluster) as client:
-            _drain(render_on_cluster(cfg, out_c, subset[:workers], cluster.scheduler_address),
-                   out_c)                                           # warm-up: one frame each
+        with ExitStack() as stack:
+            if scheduler is None:
+                scheduler = stack.enter_context(LocalCluster(
+                    n_workers=workers, threads_per_worker=1, processes=True,
+                    dashboard_address=None)).scheduler_address
+            client = stack.enter_context(Client(scheduler))
+            n_workers = len(client.scheduler_info()["workers"])
+            _drain(render_on_cluster(cfg, out_c, subset[:n_workers], scheduler), out_c)  # warm-up
             t0 = time.perf_counter()
-            _drain(render_on_cluster(cfg, out_c, subset[1:], cluster.scheduler_address), out_c)
+            _drain(render_on_cluster(cfg, out_c, subset[1:], scheduler), out_c)
             per_c = (time.perf_counter() - t0) / n
             rss = client.run(_worker_peak_rss_bytes)
-        res["dask"] = {"workers": workers, "threads_per_worker": 1, "s_per_frame": per_c,
+        res["dask"] = {"workers": n_workers, "threads_per_worker": 1, "s_per_frame": per_c,
                        "frames": n, "extrapolated_hours": per_c * len(frames) / 3600,
                        "peak_rss_bytes_per_worker": sorted(rss.values())}
     return res
+
+
+def summary_lines(res: dict) -> list[str]:
+    """The scale result as printed (`python -m bench.scale`, `v2v bench`)."""
+    lines = []
+    for side in ("local", "dask"):
+        r = res[side]
+        mem = r.get("peak_rss_bytes") or max(r["peak_rss_bytes_per_worker"])
+        where = "here" if side == "local" else f"Dask, {r['workers']} workers"
+        lines.append(f"  {where:18s} {r['s_per_frame']:.2f} s/frame over {r['frames']} frames -> "
+                     f"{res['frames_in_preset']} frames in {r['extrapolated_hours']:.2f} h "
+                     f"(extrapolated); peak memory {mem / 2**30:.2f} GiB per process")
+    return lines
 
 
 def main(argv=None) -> int:
@@ -89,12 +112,8 @@ def main(argv=None) -> int:
     res = scale(args.preset, args.frames)
     from frames.atomic import write_text_atomic
     write_text_atomic(args.out, json.dumps(res, indent=1) + "\n")
-    for side in ("local", "dask"):
-        r = res[side]
-        mem = r.get("peak_rss_bytes") or max(r["peak_rss_bytes_per_worker"])
-        print(f"{side:6s} {r['s_per_frame']:.2f} s/frame over {r['frames']} frames -> "
-              f"{res['frames_in_preset']} frames in {r['extrapolated_hours']:.2f} h "
-              f"(extrapolated); peak memory {mem / 2**30:.2f} GiB per process")
+    print(f"{res['preset']}:")
+    print("\n".join(summary_lines(res)))
     print(f"written: {args.out}")
     return 0
 

@@ -80,3 +80,25 @@ def test_evaluation_on_the_cluster_matches_a_local_one(cluster, tmp_path):
     _, remote = evaluate(ref, tmp_path / "remote", plots=False, scheduler=cluster.scheduler_address)
     assert (local / "frames.csv").read_bytes() == (remote / "frames.csv").read_bytes()
     assert "ok" in (local / "frames.csv").read_text()
+
+
+def test_bench_scale_part_times_frames_here_and_on_the_cluster(cluster):
+    """`v2v bench`'s scale part on the small preset (its figures come from `make bench` on the
+    paper sweep): a rate for each side, the extrapolation that rate implies, memory per worker."""
+    from bench.scale import scale, summary_lines
+    from scenes.presets import preset
+    from scenes.track import frame_schedule
+    from scenes.config import load_config
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        n_frames = len(frame_schedule(load_config(preset("small"))))
+    res = scale("small", n=2, scheduler=cluster.scheduler_address)
+    assert res["frames_in_preset"] == n_frames and res["wall_time"].startswith("extrapolated")
+    assert res["dask"]["workers"] == 2 and len(res["dask"]["peak_rss_bytes_per_worker"]) == 2
+    for side in ("local", "dask"):
+        r = res[side]
+        assert r["frames"] == 2 and r["s_per_frame"] > 0
+        assert r["extrapolated_hours"] == r["s_per_frame"] * n_frames / 3600
+    assert res["local"]["peak_rss_bytes"] > 50 * 2**20
+    assert all(b > 50 * 2**20 for b in res["dask"]["peak_rss_bytes_per_worker"])
+    assert len(summary_lines(res)) == 2
