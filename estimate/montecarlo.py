@@ -184,11 +184,12 @@ def track_bias(result: dict) -> dict:
 
 
 def dataset_noise_draws(dataset_dir, add_noise, pixel_noise, n_draws: int = 200,
-                        seed: int = 0, window: int = 7) -> list[dict]:
+                        seed: int = 0, window: int = 7, on_track=None) -> list[dict]:
     """noise_draws + check for every track of a noise-free dataset (rendered once, e.g. by
     `v2v render-dataset` without sensor_noise): per track its first frame id, range (m), lateral
-    offset (m), true v_rel (m/s), check()'s numbers and track_bias(). Needs truth.csv. Raises
-    frames.errors.DatasetError for a dataset that cannot be opened, ValueError without truth."""
+    offset (m), true v_rel (m/s), check()'s numbers and track_bias(); on_track(done, total)
+    before the first track and after each (a progress bar). Needs truth.csv. Raises frames.errors.DatasetError for a
+    dataset that cannot be opened, ValueError without truth."""
     from pathlib import Path
 
     from frames.dataset import open_dataset
@@ -206,6 +207,8 @@ def dataset_noise_draws(dataset_dir, add_noise, pixel_noise, n_draws: int = 200,
         by_track.setdefault(log.get("track", frame.meta.track), []).append(
             (frame.meta.t_frame_s, frame.meta, frame.signal, log, truth))
     out = []
+    if on_track is not None:
+        on_track(0, len(by_track))
     for k, (track, items) in enumerate(sorted(by_track.items(), key=lambda kv: float(kv[0]))):
         items.sort(key=lambda it: it[0])
         frames = [(it[1], it[2]) for it in items]
@@ -220,4 +223,6 @@ def dataset_noise_draws(dataset_dir, add_noise, pixel_noise, n_draws: int = 200,
                     "n_failed": res["n_failed"], "reasons": res["reasons"],
                     **({**check(res), "track_bias": track_bias(res)}
                        if res["n_failed"] < n_draws - 2 else {})})
+        if on_track is not None:
+            on_track(k + 1, len(by_track))
     return out

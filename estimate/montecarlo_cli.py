@@ -35,6 +35,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--window", type=int, default=7,
                    help="frames in the paper estimator's target-speed fit (default 7)")
     p.add_argument("--out", default=None, help="results folder (default results/montecarlo/<dataset name>)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     return p
 
 
@@ -128,12 +129,25 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     effect = SensorNoise(**sensor, dark_current_e_per_s=0.0)
     declared = pixel_noise_from_sensor(**sensor, source="declared (montecarlo)")
+    from v2v.progress import Progress
+    bar = None
+
+    def on_track(done, total):
+        nonlocal bar
+        bar = bar or Progress("montecarlo", total, quiet=args.quiet, unit="tracks")
+        if done:
+            bar.step()
+
     try:
         tracks = dataset_noise_draws(root, lambda s, m, rng: effect.image(s, m, rng), declared,
-                                     n_draws=args.draws, seed=args.seed, window=args.window)
+                                     n_draws=args.draws, seed=args.seed, window=args.window,
+                                     on_track=on_track)
     except (DatasetError, ValueError) as e:
         print(f"v2v montecarlo: {e}", file=sys.stderr)
         return 2
+    finally:
+        if bar is not None:
+            bar.finish()
     for r in tracks:
         r["n_draws"], r["n_ok"] = args.draws, args.draws - r["n_failed"]
     out = Path(args.out) if args.out else Path("results") / "montecarlo" / ds.name
