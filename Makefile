@@ -27,15 +27,15 @@ diagnose: setup
 verify: setup
 	$(V2V) verify --dataset $(DATASET)
 
-# The estimators' bounds checked by Monte Carlo (README: Estimation): the bound-check presets
-# rendered noise-free (40-60 m at 4096 spp, 20 m at 16384, 1200 x 800; minutes), then DRAWS
-# sensor-noise draws per track.
+# The estimators' bounds checked by Monte Carlo (README: Estimation): each preset rendered
+# noise-free (bound-check: 40-60 m at 4096 spp, -near: 20 m at 16384, 1200 x 800; minutes;
+# bound-check-fullres: 40-60 m at 3600 x 2400, longer), then DRAWS sensor-noise draws per track.
 DRAWS ?= 30
+MC_PRESETS ?= bound-check bound-check-near
 montecarlo: setup
-	$(V2V) render-dataset --preset bound-check --out data/bound-check
-	$(V2V) montecarlo --dataset data/bound-check --draws $(DRAWS)
-	$(V2V) render-dataset --preset bound-check-near --out data/bound-check-near
-	$(V2V) montecarlo --dataset data/bound-check-near --draws $(DRAWS)
+	@for p in $(MC_PRESETS); do \
+		$(V2V) render-dataset --preset $$p --out data/$$p && \
+		$(V2V) montecarlo --dataset data/$$p --draws $(DRAWS) || exit 1; done
 
 # Whole test files go to TEST_WORKERS processes (pytest-xdist), longest first (tests/conftest.py).
 TEST_WORKERS ?= auto

@@ -62,6 +62,12 @@ PRESETS: dict[str, dict] = {
                          "render": {"spp": 16384, "spp_background": 1, "seed": 0,
                                     "pixel_type": "float", "lamp_window_margin_px": 6},
                          "tracks": [closing_track(20.0, y) for y in (0.0, 3.5)]},
+    # The 40 and 60 m tracks at the paper camera's full resolution (lamps 2.9-4.4 px; a frame
+    # costs ~30 s at 4096 spp here: `make montecarlo MC_PRESETS=bound-check-fullres`).
+    "bound-check-fullres": {**_PAPER, "name": "bound-check-fullres",
+                            "render": {"spp": 4096, "spp_background": 1, "seed": 0,
+                                       "pixel_type": "float", "lamp_window_margin_px": 6},
+                            "tracks": [closing_track(g, y) for g in (40.0, 60.0) for y in (0.0, 3.5)]},
     # Small frames for tests: same field of view at 1/10 the resolution (f = 350 px).
     "small": {**_PAPER, "name": "small",
               "camera": {**_PAPER["camera"], "width_px": 360, "height_px": 240},
