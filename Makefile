@@ -8,7 +8,7 @@ VENV ?= .venv
 V2V = $(VENV)/bin/v2v
 SETS = $(foreach s,$(SET),--set $(s))
 
-.PHONY: setup render-dataset evaluate diagnose verify test test-fast bench clean
+.PHONY: setup render-dataset evaluate diagnose verify montecarlo test test-fast bench clean
 
 setup:
 	@./setup.sh $(VENV)
@@ -26,6 +26,16 @@ diagnose: setup
 
 verify: setup
 	$(V2V) verify --dataset $(DATASET)
+
+# The estimators' bounds checked by Monte Carlo (README: Estimation): each preset rendered
+# noise-free (bound-check: 40-60 m at 4096 spp, -near: 20 m at 16384, 1200 x 800; minutes;
+# bound-check-fullres: 40-60 m at 3600 x 2400, longer), then DRAWS sensor-noise draws per track.
+DRAWS ?= 30
+MC_PRESETS ?= bound-check bound-check-near
+montecarlo: setup
+	@for p in $(MC_PRESETS); do \
+		$(V2V) render-dataset --preset $$p --out data/$$p && \
+		$(V2V) montecarlo --dataset data/$$p --draws $(DRAWS) || exit 1; done
 
 # Whole test files go to TEST_WORKERS processes (pytest-xdist), longest first (tests/conftest.py).
 TEST_WORKERS ?= auto

@@ -1,7 +1,8 @@
 """``v2v bench``: render timing (rolling vs global shutter, cold and warm), the write path
-(a dataset frame end to end over the render alone), estimation on one frame and evaluate's
-rate over the 54-frame default dataset; all at 3600 x 2400, written to bench/out/bench.json.
-Ratios are taken within one run, as machines are noisy."""
+(a dataset frame end to end over the render alone), estimation on one frame, evaluate's rate
+and diagnose's wall times on the 54-frame default dataset, and the paper sweep's scale here and
+on a 2-worker Dask cluster (extrapolated from a few frames); all at 3600 x 2400, written to
+bench/out/bench.json. Ratios are taken within one run, as machines are noisy."""
 from __future__ import annotations
 
 import argparse
@@ -11,7 +12,12 @@ import sys
 from pathlib import Path
 
 
-PARTS = ("render", "write", "evaluate", "diagnose")
+PARTS = ("render", "write", "evaluate", "diagnose", "scale")
+# The top-level keys of bench.json each part writes.
+PART_KEYS = {"render": ("render", "estimate"), "write": ("write", "end_to_end_over_render"),
+             "evaluate": ("evaluate",), "diagnose": ("diagnose",), "scale": ("scale",)}
+# Frames of the paper sweep the scale part renders (here and on a 2-worker Dask cluster).
+SCALE_FRAMES = 6
 
 
 def run_bench(parts=PARTS) -> dict:
@@ -29,6 +35,11 @@ def run_bench(parts=PARTS) -> dict:
     if "diagnose" in parts:
         from .pipeline import bench_diagnose
         out["diagnose"] = bench_diagnose()
+    if "scale" in parts:
+        # The paper sweep (5 292 frames) takes hours: its wall time is extrapolated from
+        # SCALE_FRAMES frames spread over it, and says so.
+        from .scale import scale
+        out["scale"] = scale("paper-sweep", SCALE_FRAMES)
     return out
 
 
@@ -84,17 +95,61 @@ def _print(res: dict) -> None:
               f"(goal <= {g['goal_ladder_s']:.0f} s); full ranking {g['full_ranking_s']:.1f} s "
               f"(goal <= {g['goal_full_ranking_s']:.0f} s) in {g['workers']} worker processes, "
               f"{g['full_ranking_one_worker_s']:.1f} s in one ({g['ranking_speedup_of_workers']:.2f}x)")
+    if "scale" in res:
+        from .scale import summary_lines
+        print(f"scale, the {res['scale']['preset']} preset ({res['scale']['frames_in_preset']} frames), "
+              f"wall time extrapolated:")
+        print("\n".join(summary_lines(res["scale"])))
+
+
+def _commit() -> str | None:
+    import subprocess
+    try:
+        r = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                           timeout=10, cwd=Path(__file__).resolve().parent)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return r.stdout.strip() or None
+
+
+def merged(previous: dict | None, res: dict, parts, run: dict) -> dict:
+    """bench.json after a run of `parts`: those parts' keys from res, every other part's kept
+    from previous (a `--only` run does not erase what it did not measure), and under
+    "measured" each part's run (UTC start, commit, the parts run together), so a reader
+    compares only figures from one run."""
+    out = dict(previous or {})
+    for part in parts:
+        for k in PART_KEYS[part]:
+            out.pop(k, None)
+    out.update(res)
+    measured = {p: r for p, r in (out.get("measured") or {}).items() if p in PART_KEYS and p not in parts}
+    measured.update({p: {**run, "parts_in_that_run": list(parts)} for p in parts})
+    out["measured"] = {p: measured[p] for p in PARTS if p in measured}
+    return out
+
+
+def _previous(path: Path) -> dict | None:
+    try:
+        prev = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None                     # none yet, or unreadable: this run's parts only
+    return prev if isinstance(prev, dict) else None
 
 
 def main(argv=None) -> int:
+    import datetime
     p = argparse.ArgumentParser(prog="v2v bench", description=__doc__.split("\n")[0])
     p.add_argument("--out", type=Path, default=Path("bench/out/bench.json"))
     p.add_argument("--only", choices=PARTS, action="append",
-                   help="run only these parts (repeatable; default: all)")
+                   help="run only these parts (repeatable; default: all); the other parts' "
+                        "figures already in --out are kept, marked with their own run")
     args = p.parse_args(argv)
-    res = run_bench(tuple(args.only) if args.only else PARTS)
+    parts = tuple(p for p in PARTS if p in args.only) if args.only else PARTS
+    run = {"utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+           "commit": _commit()}
+    res = run_bench(parts)
     from frames.atomic import write_text_atomic
-    write_text_atomic(args.out, json.dumps(res, indent=1) + "\n")
+    write_text_atomic(args.out, json.dumps(merged(_previous(args.out), res, parts, run), indent=1) + "\n")
     _print(res)
     print(f"written: {args.out}")
     return 0
