@@ -688,12 +688,16 @@ def row_time_shift(batch: RowBatch, alpha, gamma, n_newton: int = 2) -> np.ndarr
     p, u_edges, v_edges, free = batch.p, batch.u_edges, batch.v_edges, batch.aspect_free
     expo, m0, influence = batch.exposure_rows, batch.m0, batch.influence
     gx, gw = np.polynomial.legendre.leggauss(ROW_EXPOSURE_NODES)
+    nodes = len(gx)
+    tile = lambda x: np.concatenate([x] * nodes)                               # noqa: E731
+    s = np.concatenate([0.5 * x * expo for x in gx])        # (nodes * n,) rows after mid-exposure
+    P, U, V = tile(p), tile(u_edges), tile(v_edges)
 
     def answer(y0):
-        m = 0.0
-        for x, wt in zip(gx, gw):
-            rows = _rows_at_their_instants(p, free, v_edges, y0, alpha, gamma, 0.5 * x * expo)
-            m = m + 0.5 * wt * _model_and_jacobian(p, u_edges, v_edges, False, rows)[0]
+        # All exposure instants in one model evaluation (lamps repeated per instant).
+        rows = _rows_at_their_instants(P, tile(free), V, tile(y0), tile(alpha), tile(gamma), s)
+        m = _model_and_jacobian(P, U, V, False, rows)[0].reshape(nodes, len(p), *m0.shape[1:])
+        m = np.tensordot(0.5 * gw, m, axes=1)
         return np.einsum("nkij,nij->nk", influence, m - m0)
 
     y0 = p[:, 1] - gamma * (p[:, 2] * p[:, 3]) ** 2       # the rows of zero height's y0
