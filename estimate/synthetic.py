@@ -6,10 +6,11 @@ pixel value is background + radiance x the area of the pixel the lamps cover, av
 row's exposure, plus optional Gaussian pixel noise. The area is exact at each instant (the
 disk's image is an ellipse: its chords are integrated in closed form along u and by
 Gauss-Legendre quadrature between the chord ends' pixel-edge crossings along v, _row_coverage)
-and the exposure is integrated by ``n_time`` Gauss-Legendre instants: a lamp's centroid is
-converged to ~1e-9 px in space and ~3e-6 px in time (3 instants against 8) on a 2 px lamp
-closing at 15 m/s from 9 m, where 32 x 32 sub-pixel samples and 3 instants leave 3e-4 px
-(tests/test_synthetic.py; measured 2026-12-17).
+and the exposure is integrated by ``n_time`` Gauss-Legendre instants. On a 2 px lamp closing
+at 15 m/s from 9 m the frame is converged in space to its float32 pixels (6 and 12 nodes per
+piece give the same bytes) and a lamp's centroid to ~3e-6 px in time (3 instants against 8),
+where 32 x 32 sub-pixel samples and 3 instants leave 3e-4 px (tests/test_synthetic.py;
+measured 2026-12-17).
 Frames and units: scenes.coordinates (world x forward, y left, z up; camera OpenCV).
 
 The datasets written follow docs/dataset-layout.md (frames/*.exr, logs.csv, truth.csv,
