@@ -69,12 +69,12 @@ def test_an_effect_of_three_times_the_centroid_floor_is_flagged(obs):
     assert 2.0 < rms / prob.noise.floor_px < 4.0, (rms, prob.noise.floor_px)
     ranked = fit.rank(prob, [], n_null=2, names=CANDIDATES)
     assert fit.significant(ranked[0]), ranked[0].row()
-    # The clock offset is among the significant effects, fitted within the predictor's own
-    # timing bias at this resolution (the clean data's residual reads as a -4.4 us offset,
-    # docs/diagnose.md); the top one may be a lens that takes that bias too.
+    # The clock offset is among the significant effects (the top one may be a lens), fitted
+    # without the predictor's old timing bias (its first-order rolling-shutter model read the
+    # clean data as a -4.4 us offset, and this one as 7.6 us; now 12.36 us, docs/diagnose.md).
     clock = next(f for f in ranked if f.name == "clock_offset")
     assert fit.significant(clock), clock.row()
-    assert abs(clock.values["offset_s"] - SMALL_CLOCK["offset_s"]) < 6e-6, clock.values
+    assert abs(clock.values["offset_s"] - SMALL_CLOCK["offset_s"]) < 2e-6, clock.values
     # The constants calibrated at 360 x 240 do not see it.
     const = fit.rank(Problem(o, Noise()), [], n_null=2, names=CANDIDATES)[0]
     assert not fit.significant(const), const.row()
