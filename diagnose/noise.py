@@ -165,7 +165,7 @@ def measured_noise(obs, base_effects=(), default: Noise = CONSTANT) -> Noise:
             floors[key] = float(np.clip(np.hypot(MARGIN * sd, model), lo, hi))
     source = (f"measured: {MARGIN:g} x the robust scatter of second differences along "
               f"{len(np.unique(obs.track))} track(s) of the right-left lamp residual (centroid: "
-              f"(+) {PREDICTOR_PX:g} px, size (+) {PREDICTOR_SIZE_PX:g} px: the predictor's own accuracy), within "
+              f"(+) {PREDICTOR_PX:g} px, size (+) {PREDICTOR_SIZE_PX:g} px: for noise a few frames' scatter under-reads), within "
               f"[{FLOOR_MIN_PX:g}, {default.floor_px:g}] px (centroid), [{SIZE_FLOOR_MIN_PX:g}, "
               f"{default.size_floor_px:g}] px (size), [{FLUX_FLOOR_MIN:g}, {default.flux_floor:g}] (flux)")
     if kept:

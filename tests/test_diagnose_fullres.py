@@ -43,7 +43,7 @@ def test_floors_are_measured_below_the_360x240_constants_and_not_widened_by_effe
     floors = {n: Problem(o).noise for n, o in obs.items()}
     clean = floors["clean"]
     assert clean.source.startswith("measured")
-    # The centroid floor is the predictor's 0.01 px (+) 2.5 x a scatter of ~0.002 px: half the
+    # The centroid floor is the 0.01 px allowance (+) 2.5 x a scatter of ~0.002 px: half the
     # constant; the size floor a sixth of it.
     assert 0.01 <= clean.floor_px < 0.6 * 0.02, clean.describe()
     assert clean.size_floor_px < 0.3 * 0.035, clean.describe()
