@@ -6,7 +6,7 @@ extrapolated from an evenly spread subset of its frames (the whole sweep takes h
 Each side renders the same subset into its own folder after one warm-up frame (kernels compiled
 or loaded from Dr.Jit's cache), so the rate is the steady one; the extrapolation is
 frames x seconds per frame and says so. Memory: the peak resident size of this process
-(local) and of each worker process (Dask), after rendering.
+(local) and of each worker process (Dask) while rendering (the high-water mark reset first).
 """
 from __future__ import annotations
 
@@ -35,7 +35,28 @@ def _drain(results, out: Path) -> int:
     return n
 
 
+def _reset_peak_rss() -> bool:
+    """Start this process's peak resident size afresh (Linux: writing 5 to clear_refs resets
+    VmHWM), so the peak read after rendering is the rendering's, not that of whatever ran
+    before in the process (`v2v bench`'s other parts) or of a parent it was forked from (a
+    child inherits the parent's high-water mark). False where it cannot be reset."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
 def _worker_peak_rss_bytes() -> int:
+    """Peak resident size since _reset_peak_rss (VmHWM), else the process's whole-life peak."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
@@ -58,6 +79,7 @@ def scale(preset_name: str = "paper-sweep", n: int = 8, workers: int = 2, schedu
         subset = _subset(frames, n + 1)
         res["frames_in_preset"] = len(frames)
         res["subset"] = [f.frame_id for f in subset]
+        res["peak_since_reset"] = _reset_peak_rss()
         dr = DatasetRenderer(cfg, effects)
         _drain(_render_local(dr, out, subset[:1]), out)          # warm-up
         t0 = time.perf_counter()
@@ -79,6 +101,7 @@ def scale(preset_name: str = "paper-sweep", n: int = 8, workers: int = 2, schedu
                     dashboard_address=None)).scheduler_address
             client = stack.enter_context(Client(scheduler))
             n_workers = len(client.scheduler_info()["workers"])
+            client.run(_reset_peak_rss)
             _drain(render_on_cluster(cfg, out_c, subset[:n_workers], scheduler), out_c)  # warm-up
             t0 = time.perf_counter()
             _drain(render_on_cluster(cfg, out_c, subset[1:], scheduler), out_c)

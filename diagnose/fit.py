@@ -71,7 +71,8 @@ class Problem:
                "flux": self._flux_residual(obs.flux, pr["flux"]) / self.noise.flux_floor}
         out["pixel_sd"] = self._pixel_sd_residual(obs, pr["pixel_sd"])
         out["r"] = np.concatenate([out[b].ravel() for b in self.noise.blocks])
-        out["chi2"] = float(out["r"] @ out["r"])
+        with np.errstate(over="ignore"):       # (an absurd trial's chi^2 is inf: rejected)
+            out["chi2"] = float(out["r"] @ out["r"])
         return out
 
     @staticmethod

@@ -253,12 +253,16 @@ def predict(obs: Observations, fm: FrameModel) -> dict:
     first = np.moveaxis(both(d1, d1), -1, 0)                          # (3, 2, N, 2)
     higher = np.moveaxis(both(np.stack([d2, d3], -1), 0.0), -2, 0)    # (3, 2, N, 2, 2)
     exp = both(fm.exposure_s[:, None] + 0 * r_px, 0.0)
-    full, first_order = track_moments(both(r_px, r_px), first, higher, both(lt, lt), exp)
-    extra = full - first_order
-    uv = uv + extra[..., :2]
-    m2 = m2 + extra[..., 2:]
+    # (a trial model that puts a lamp behind the camera or moves it absurdly fast gives inf or
+    # NaN here, which the fits reject: no warning for it)
+    with np.errstate(over="ignore", invalid="ignore"):
+        full, first_order = track_moments(both(r_px, r_px), first, higher, both(lt, lt), exp)
+        extra = full - first_order
+        uv = uv + extra[..., :2]
+        m2 = m2 + extra[..., 2:]
+        size = np.sqrt(m2)
     ptc = pixel_spread(obs, fm)
-    return {"uv": uv, "depth": z, "size": np.sqrt(m2), "flux": flux, "t_lamp": t_lamp,
+    return {"uv": uv, "depth": z, "size": size, "flux": flux, "t_lamp": t_lamp,
             "pixel_sd": ptc, "motion": motion}
 
 
