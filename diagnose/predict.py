@@ -279,8 +279,8 @@ def track_moments(r_px, first, higher, line_time, exposure_s, n_sub: int = 12, n
     """Centroid offset (du, dv) px of a lamp's rolling-shutter image from the lamp's centre at
     the mid-exposure instant of its centre row, and the image's second moments about that
     centroid (m2u, m2v) px^2 (continuous: without a pixel's 1/12), stacked (..., 4), by
-    quadrature of the exact image along a quadratic image track (no flicker, a sharp disk,
-    continuous rows).
+    quadrature of the exact image along the image track's Taylor series (to the third
+    derivative as predict passes it; no flicker, a sharp disk, continuous rows).
 
     The sub-line at offset y (px, rows from the centre row) is exposed from y * line_time -
     exposure/2 to y * line_time + exposure/2 (s, about that instant): at its instants dt the

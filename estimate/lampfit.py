@@ -260,15 +260,14 @@ def smear_per_skew_of(meta) -> float:
     return float(meta.exposure_s) / line if line > 0 else 0.0
 
 
-def _exposure_smear(p: np.ndarray, u_edges, v_edges, smear_per_skew, jacobian: bool,
-                    rows=None):
+def _exposure_smear(p: np.ndarray, u_edges, v_edges, smear_per_skew, jacobian: bool):
     """(model (n, h, w), Jacobian (n, h*w, N_PARAMS) or None) of lamps smeared along u by
     s = smear_per_skew * skew px over the exposure (see above). d/d(skew) takes the smear's
     dependence on the skew too: d m / d skew = <d m_i / d skew> + smear_per_skew <xi d m / d u0>
 (<.> the average over the quadrature's nodes xi)."""
     n = p.shape[0]
     c = np.broadcast_to(np.asarray(smear_per_skew, dtype=np.float64), (n,))
-    sharp = lambda q, ue, ve, rw=rows: _model_and_jacobian(q, ue, ve, jacobian, rw)  # noqa: E731
+    sharp = lambda q, ue, ve: _model_and_jacobian(q, ue, ve, jacobian)             # noqa: E731
     model, G = sharp(p, u_edges, v_edges)
     k = np.flatnonzero(c != 0)
     if k.size == 0:
@@ -279,7 +278,7 @@ def _exposure_smear(p: np.ndarray, u_edges, v_edges, smear_per_skew, jacobian: b
     for x, w in zip(0.5 * _GL_X, 0.5 * _GL_W):            # nodes on [-1/2, 1/2], weights sum 1
         q = pk.copy()
         q[:, 0] += ck * pk[:, 6] * x
-        m, g = sharp(q, u_edges[k], v_edges[k], None if rows is None else [r[k] for r in rows])
+        m, g = sharp(q, u_edges[k], v_edges[k])
         mk = mk + w * m
         if jacobian:
             g = g.copy()
