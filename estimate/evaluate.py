@@ -531,15 +531,19 @@ def evaluate(dataset_dir: Path, out_dir: Path | None = None, *, saturation_level
     if plots:
         from .plots import write_plots
         summary["plots"] = write_plots(records, summary, out)
-    write_text_atomic(out / "summary.json", json.dumps(_jsonable(summary), indent=1) + "\n")
+    write_text_atomic(out / "summary.json", json.dumps(jsonable(summary), indent=1) + "\n")
     return summary, out
 
 
-def _jsonable(x):
+def jsonable(x):
+    """x for json.dumps: numpy arrays and scalars as lists and numbers, NaN and +-inf as null
+    (JSON has no NaN)."""
     if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
+        return {k: jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return jsonable(x.tolist())
     if isinstance(x, (float, np.floating)):
         return float(x) if math.isfinite(x) else None
     if isinstance(x, np.integer):

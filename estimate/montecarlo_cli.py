@@ -39,20 +39,6 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _plain(x):
-    """numpy arrays and scalars -> lists and floats, for JSON."""
-    import numpy as np
-    if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
-
-
 def _span(a) -> str:
     import numpy as np
     a = np.asarray(a, dtype=float)
@@ -60,10 +46,12 @@ def _span(a) -> str:
 
 
 def _pair(v, se=None) -> str:
+    """x, y as printed (montecarlo.json's null, a NaN, as nan)."""
+    import numpy as np
     if v is None:
         return "n/a"
-    s = ", ".join(f"{x:+.2f}" for x in v)
-    return s if se is None else f"{s} (se {max(se):.2f})"
+    s = ", ".join(f"{x:+.2f}" for x in np.asarray(v, dtype=float))
+    return s if se is None else f"{s} (se {np.nanmax(np.asarray(se, dtype=float)):.2f})"
 
 
 def table(tracks: list[dict]) -> str:
@@ -78,10 +66,10 @@ def table(tracks: list[dict]) -> str:
         if "compensated" not in r:
             lines.append(f"{head} too few usable draws: {r['reasons']}")
             continue
-        for m, bound in (("continuous", "spread_over_bound"), ("compensated", "spread_over_bound")):
+        for m in ("continuous", "compensated"):
             c, b = r[m], r["track_bias"][m]
-            bias = np.nanmax(np.abs(np.asarray(c["bias_over_sigma"])), axis=0)
-            lines.append(f"{head} {m:>12s} {_span(c[bound]):>13s} "
+            bias = np.nanmax(np.abs(np.asarray(c["bias_over_sigma"], dtype=float)), axis=0)
+            lines.append(f"{head} {m:>12s} {_span(c['spread_over_bound']):>13s} "
                          f"{', '.join(f'{x:.2f}' for x in bias):>14s} "
                          f"{_pair(b['ratio'], b['se']):>32s} {_pair(b['clean_ratio']):>14s}")
             head = " " * len(head)
@@ -107,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     from frames.dataset import open_dataset
     from frames.errors import DatasetError
     from .lampfit import pixel_noise_from_sensor, read_sensor_option
+    from .evaluate import jsonable
     from .montecarlo import dataset_noise_draws
 
     sensor = dict(DEFAULT_SENSOR)
@@ -153,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out) if args.out else Path("results") / "montecarlo" / ds.name
     out.mkdir(parents=True, exist_ok=True)
     result = {"schema": "v2v-montecarlo/1", "dataset": str(root), "sensor": sensor, "draws": args.draws,
-              "seed": args.seed, "window": args.window, "tracks": _plain(tracks)}
+              "seed": args.seed, "window": args.window, "tracks": jsonable(tracks)}
     write_text_atomic(out / "montecarlo.json", json.dumps(result, indent=1) + "\n")
     print(f"dataset {root}: {len(tracks)} tracks, {args.draws} draws each; sensor "
           + ", ".join(f"{k} {v:g}" for k, v in sensor.items()))
