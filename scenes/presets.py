@@ -32,6 +32,17 @@ def closing_track(gap_m: float, lateral_m: float, n_frames: int = 6, ego_mps: fl
             "n_frames": n_frames}
 
 
+def _bound_check(name: str, spp: int, gaps_m, width_px: int) -> dict:
+    """A noise-free render for `v2v montecarlo`: the paper's optics at width_px (3:2), tracks
+    closing on a parked target at each gap in the own and the side lane (+3.5 m), spp samples
+    per lamp pixel, one elsewhere, float pixels, a tight lamp window."""
+    return {**_PAPER, "name": name,
+            "camera": {**_PAPER["camera"], "width_px": width_px, "height_px": width_px * 2 // 3},
+            "render": {"spp": spp, "spp_background": 1, "seed": 0, "pixel_type": "float",
+                       "lamp_window_margin_px": 6},
+            "tracks": [closing_track(g, y) for g in gaps_m for y in (0.0, 3.5)]}
+
+
 PRESETS: dict[str, dict] = {
     "paper": _PAPER,
     # The full sweep: every 5 m/s for both vehicles, three gaps, a neighbouring lane.
@@ -48,26 +59,15 @@ PRESETS: dict[str, dict] = {
     # paper's optics at 1200 x 800 (f = 1166.7 px), far lamps in the own and the side lane,
     # rendered noise-free with 4096 samples per lamp pixel (the render's own sampling noise is
     # fixed per frame and counts as bias: at 64 spp it is several times the sensor's).
-    "bound-check": {**_PAPER, "name": "bound-check",
-                    "camera": {**_PAPER["camera"], "width_px": 1200, "height_px": 800},
-                    "render": {"spp": 4096, "spp_background": 1, "seed": 0, "pixel_type": "float",
-                               "lamp_window_margin_px": 6},
-                    "tracks": [closing_track(g, y) for g in (40.0, 60.0) for y in (0.0, 3.5)]},
+    "bound-check": _bound_check("bound-check", 4096, (40.0, 60.0), 1200),
     # The same nearer (20 m, 2.9 px lamps): the render's sampling noise, in units of the
     # sensor's sigma, grows as lamps grow (more photons, more edge pixels) and falls as
     # spp^-0.6, so 20 m needs 16384 spp for its track means to show the estimators' own bias
     # (at 4096 it moved a track mean by up to 0.74x the per-frame bound).
-    "bound-check-near": {**_PAPER, "name": "bound-check-near",
-                         "camera": {**_PAPER["camera"], "width_px": 1200, "height_px": 800},
-                         "render": {"spp": 16384, "spp_background": 1, "seed": 0,
-                                    "pixel_type": "float", "lamp_window_margin_px": 6},
-                         "tracks": [closing_track(20.0, y) for y in (0.0, 3.5)]},
+    "bound-check-near": _bound_check("bound-check-near", 16384, (20.0,), 1200),
     # The 40 and 60 m tracks at the paper camera's full resolution (lamps 2.9-4.4 px; a frame
     # costs ~30 s at 4096 spp here: `make montecarlo MC_PRESETS=bound-check-fullres`).
-    "bound-check-fullres": {**_PAPER, "name": "bound-check-fullres",
-                            "render": {"spp": 4096, "spp_background": 1, "seed": 0,
-                                       "pixel_type": "float", "lamp_window_margin_px": 6},
-                            "tracks": [closing_track(g, y) for g in (40.0, 60.0) for y in (0.0, 3.5)]},
+    "bound-check-fullres": _bound_check("bound-check-fullres", 4096, (40.0, 60.0), 3600),
     # Small frames for tests: same field of view at 1/10 the resolution (f = 350 px).
     "small": {**_PAPER, "name": "small",
               "camera": {**_PAPER["camera"], "width_px": 360, "height_px": 240},
