@@ -187,26 +187,37 @@ def dataset_noise_draws(dataset_dir, add_noise, pixel_noise, n_draws: int = 200,
                         seed: int = 0, window: int = 7, on_track=None) -> list[dict]:
     """noise_draws + check for every track of a noise-free dataset (rendered once, e.g. by
     `v2v render-dataset` without sensor_noise): per track its first frame id, range (m), lateral
-    offset (m), true v_rel (m/s), check()'s numbers and track_bias(); on_track(done, total)
-    before the first track and after each (a progress bar). Needs truth.csv. Raises frames.errors.DatasetError for a
+    offset (m), true v_rel (m/s), check()'s numbers and track_bias(), and frames_left_out
+    ({frame id: why}: no log or truth row, an unreadable frame; a track with none left is
+    listed with only that); on_track(done, total) before the first track and after each (a
+    progress bar). Needs truth.csv. Raises frames.errors.DatasetError for a
     dataset that cannot be opened, ValueError without truth."""
     from pathlib import Path
 
     from frames.dataset import open_dataset
+    from frames.errors import DatasetError
     from frames.exr import read_frame
     ds = open_dataset(Path(dataset_dir))
     if ds.truth is None:
         raise ValueError(f"{dataset_dir}: no truth.csv: the Monte Carlo check needs the truth")
     by_track: dict = {}
+    left_out: dict = {}              # track (None: not known) -> {frame id: why}, never silent
     for fid, path in ds.frame_paths.items():
         log = ds.log_row(fid)
         truth = ds.truth_row(fid)
+        track = None if log is None else log.get("track")
         if log is None or truth is None:
+            left_out.setdefault(track, {})[fid] = f"no row in {'logs.csv' if log is None else 'truth.csv'}"
             continue
-        frame = read_frame(path)
-        by_track.setdefault(log.get("track", frame.meta.track), []).append(
+        try:
+            frame = read_frame(path)
+        except DatasetError as e:     # one bad frame leaves its track shorter, not the run dead
+            left_out.setdefault(track, {})[fid] = str(e)
+            continue
+        by_track.setdefault(track if track is not None else frame.meta.track, []).append(
             (frame.meta.t_frame_s, frame.meta, frame.signal, log, truth))
-    out = []
+    out = [{"track": t, "n_failed": n_draws, "reasons": {"no usable frame": n_draws},
+            "frames_left_out": why} for t, why in left_out.items() if t not in by_track]
     if on_track is not None:
         on_track(0, len(by_track))
     for k, (track, items) in enumerate(sorted(by_track.items(), key=lambda kv: float(kv[0]))):
@@ -221,6 +232,7 @@ def dataset_noise_draws(dataset_dir, add_noise, pixel_noise, n_draws: int = 200,
                     "range_m": float(np.mean(truth[:, 0])), "lateral_m": float(truth[0, 1]),
                     "v_rel_mps": float(t0["target_speed_mps"] - t0["ego_speed_mps"]),
                     "n_failed": res["n_failed"], "reasons": res["reasons"],
+                    "frames_left_out": left_out.get(track, {}),
                     **({**check(res), "track_bias": track_bias(res)}
                        if res["n_failed"] < n_draws - 2 else {})})
         if on_track is not None:

@@ -61,8 +61,13 @@ def table(tracks: list[dict]) -> str:
              f"{'spread/bound':>13s} {'|bias|/sd max':>14s} {'track mean / frame bound: x, y':>32s} "
              f"{'noise-free':>14s}"]
     for r in tracks:
+        if "range_m" not in r:
+            lines.append(f"{str(r['track']):>6s} every frame left out: {r['frames_left_out']}")
+            continue
         head = (f"{str(r['track']):>6s} {r['range_m']:8.1f} {r['lateral_m']:6.1f} {r['v_rel_mps']:6.1f} "
                 f"{r['n_ok']:>4d}/{r['n_draws']:<4d}")
+        for fid, why in r["frames_left_out"].items():
+            lines.append(f"{head} frame {fid} left out: {why}")
         if "compensated" not in r:
             lines.append(f"{head} too few usable draws: {r['reasons']}")
             continue
@@ -144,8 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     result = {"schema": "v2v-montecarlo/1", "dataset": str(root), "sensor": sensor, "draws": args.draws,
               "seed": args.seed, "window": args.window, "tracks": jsonable(tracks)}
     write_text_atomic(out / "montecarlo.json", json.dumps(result, indent=1) + "\n")
-    print(f"dataset {root}: {len(tracks)} tracks, {args.draws} draws each; sensor "
-          + ", ".join(f"{k} {v:g}" for k, v in sensor.items()))
+    n_out = sum(len(r["frames_left_out"]) for r in tracks)
+    print(f"dataset {root}: {len(tracks)} tracks, {args.draws} draws each; {n_out} frame(s) left "
+          f"out; sensor " + ", ".join(f"{k} {v:g}" for k, v in sensor.items()))
     print(table(result["tracks"]))
     print(f"results: {out / 'montecarlo.json'}")
     return 0

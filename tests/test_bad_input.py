@@ -271,6 +271,15 @@ def test_montecarlo_runs_and_refuses_what_it_cannot_check(ds, tmp_path):
     assert res["schema"] == "v2v-montecarlo/1" and res["draws"] == 3 and len(res["tracks"]) == 2
     assert all(t["n_ok"] + t["n_failed"] == 3 for t in res["tracks"])
     assert "continuous" in p.stdout and "compensated" in p.stdout
+    # One truncated frame: its track goes on without it, and says so (run and file).
+    victim = final_frames(ds)[0]
+    victim.write_bytes(victim.read_bytes()[:2000])
+    p = v2v("montecarlo", "--dataset", str(ds), "--draws", "3", "--out", str(out), timeout=300)
+    assert p.returncode == 0 and "1 frame(s) left out" in p.stdout, p.stderr
+    assert f"frame {victim.stem} left out: {victim}" in p.stdout, p.stdout
+    res = json.loads((out / "montecarlo.json").read_text())
+    left = {f: why for t in res["tracks"] for f, why in t["frames_left_out"].items()}
+    assert list(left) == [victim.stem] and left[victim.stem].startswith(f"{victim}: not a readable OpenEXR file")
     bad = tmp_path / "sensor.json"
     bad.write_text('{"electrons_per_radiance": 10000, "read_noise_e": -1, "full_well_e": 6e4, "adc_bits": 16}')
     for args, says in (
