@@ -30,7 +30,7 @@ from scenes.track import FrameRef, check_geometry, frame_schedule
 from v2v.progress import Progress as BarProgress
 
 from . import records
-from .plan import lamp_rows_cols, plan_frame, window_size
+from .plan import lamp_boxes, plan_frame, window_size
 
 
 @dataclass
@@ -152,8 +152,8 @@ class DatasetRenderer:
         self.cfg, self.effects = cfg, effects
         self.tracks = cfg.expanded_tracks()
         frames = frame_schedule(cfg)
-        boxes = [lamp_rows_cols(cfg, self._plan(f)) for f in frames]
-        self.window = window_size(cfg, boxes)
+        # (width, height) of every lamp window: the largest lamp's box over all frames + margins
+        self.window = window_size(cfg, [b for f in frames for b in lamp_boxes(cfg, self._plan(f))])
         self._renderer = None
 
     def _plan(self, f: FrameRef):
@@ -207,7 +207,8 @@ class DatasetRenderer:
         plan, rgb, mask, info = self.render_radiance(f)
         rng = np.random.default_rng(plan.seed)
         log = records.log_row(self.cfg, f, self.effects)
-        meta = records.frame_meta(self.cfg, f, log, self.effects, variant=self.renderer.variant)
+        meta = records.frame_meta(self.cfg, f, log, self.effects, variant=self.renderer.variant,
+                                  lamp_windows=info["windows"])
         for e in self.effects:
             rgb = e.image(rgb, meta, rng)
         from .renderer import half_pixels
@@ -315,6 +316,9 @@ def _render_todo(cfg, out, frames, effects, report, quiet, scheduler, say, t0) -
         results = render_on_cluster(cfg, out, todo, scheduler)
     else:
         renderer = DatasetRenderer(cfg, effects)
+        w, h = renderer.window
+        say(f"lamp windows {w} x {h} px at {cfg.render.spp} spp, one around each lamp; "
+            f"{cfg.render.spp_background} spp elsewhere")
         results = _render_local(renderer, out, todo)
     try:
         for fid, outcome in results:

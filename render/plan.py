@@ -62,50 +62,92 @@ def plan_frame(cfg: DatasetConfig, track: TrackConfig, frame: FrameRef) -> Frame
                      seed=frame_seed(cfg.render.seed, frame.frame_id))
 
 
-def lamp_rows_cols(cfg: DatasetConfig, plan: FramePlan) -> tuple[int, int, int, int]:
-    """Bounding box (col0, row0, col1, row1), end-exclusive, of the pixels the lamps can touch,
-    from each row's own camera pose at the start and end of its exposure. Not clipped."""
+Box = tuple[int, int, int, int]     # (col0, row0, col1, row1), end-exclusive, full-frame px
+
+# The order of scenes.track.lamp_offsets_target, and of every per-lamp list below.
+LAMP_SIDES = ("left", "right")
+
+# Seed stride between a frame's render passes: odd, so k * stride differs mod 2**32 for every
+# k < 2**32 (the frame's passes never share a seed, hence never a sample sequence).
+_PASS_SEED_STRIDE = 0x9E3779B9
+
+
+def pass_seed(frame_seed: int, k: int) -> int:
+    """The 32-bit Mitsuba seed of a frame's k-th render pass (0: the full frame; 1, 2, ...:
+    the lamp windows in render order). Distinct for every k of one frame."""
+    return (frame_seed + k * _PASS_SEED_STRIDE) & 0xFFFFFFFF
+
+
+def lamp_boxes(cfg: DatasetConfig, plan: FramePlan) -> list[Box | None]:
+    """Per lamp (LAMP_SIDES order) the box of the pixels it can touch, from each row's own
+    camera pose at the start and end of its exposure (the motion is linear in between), clipped
+    to the image; None for a lamp that touches no pixel of it (e.g. out of the side of the frame).
+    Rows count as touched within the lamp's image radius + 1 px of its centre."""
     fx, fy = cfg.camera.focal_px
     cx, cy = cfg.camera.principal_point_px
+    W, H = cfg.camera.width_px, cfg.camera.height_px
     lamps = lamp_offsets_target(cfg)                       # (2, 3)
     r = cfg.lamps.diameter_m / 2.0
-    rows = np.arange(cfg.camera.height_px) + 0.5
-    lo_u, hi_u, lo_v, hi_v = np.inf, -np.inf, np.inf, -np.inf
+    rows = np.arange(H) + 0.5
+    lo_u = np.full(len(lamps), np.inf)
+    hi_u, lo_v, hi_v = -lo_u, lo_u.copy(), -lo_u
     for dt in (0.0, plan.exposure_s):
         C = plan.cam_pos_target + plan.cam_vel_target * dt      # (H, 3)
         R = plan.R_target_cam + plan.R_rate * dt
         Pc = np.einsum("hji,hlj->hli", R, lamps[None, :, :] - C[:, None, :])  # (H, 2, 3)
         z = np.maximum(Pc[..., 2], 1e-6)
-        u = fx * Pc[..., 0] / z + cx
+        u = fx * Pc[..., 0] / z + cx                            # (H, 2) px
         v = fy * Pc[..., 1] / z + cy
         rad = max(fx, fy) * r / z
-        hit = np.abs(v - rows[:, None]) <= rad + 1.0            # rows that cross a lamp
-        if hit.any():
-            lo_u = min(lo_u, float((u - rad)[hit].min()))
-            hi_u = max(hi_u, float((u + rad)[hit].max()))
-            ih = np.nonzero(hit.any(axis=1))[0]
-            lo_v, hi_v = min(lo_v, float(ih.min())), max(hi_v, float(ih.max() + 1))
-    if not np.isfinite(lo_u):
-        return (0, 0, 0, 0)
-    return (int(np.floor(lo_u)), int(np.floor(lo_v)), int(np.ceil(hi_u)), int(np.ceil(hi_v)))
+        hit = np.abs(v - rows[:, None]) <= rad + 1.0            # (H, 2): rows that cross a lamp
+        for k in range(len(lamps)):
+            h = hit[:, k]
+            if h.any():
+                lo_u[k] = min(lo_u[k], float((u[h, k] - rad[h, k]).min()))
+                hi_u[k] = max(hi_u[k], float((u[h, k] + rad[h, k]).max()))
+                ih = np.nonzero(h)[0]
+                lo_v[k], hi_v[k] = min(lo_v[k], float(ih.min())), max(hi_v[k], float(ih.max() + 1))
+    boxes: list[Box | None] = []
+    for k in range(len(lamps)):
+        if not np.isfinite(lo_u[k]):
+            boxes.append(None)
+            continue
+        c0, c1 = max(int(np.floor(lo_u[k])), 0), min(int(np.ceil(hi_u[k])), W)
+        r0, r1 = max(int(np.floor(lo_v[k])), 0), min(int(np.ceil(hi_v[k])), H)
+        boxes.append((c0, r0, c1, r1) if c1 > c0 and r1 > r0 else None)
+    return boxes
 
 
-def window_size(cfg: DatasetConfig, boxes: list[tuple[int, int, int, int]]) -> tuple[int, int]:
-    """One (width, height) for the high-spp lamp window of every frame of a dataset, so that
-    one compiled kernel serves them all: the largest box plus margins, rounded up to 16 px."""
+def window_size(cfg: DatasetConfig, boxes: list[Box | None]) -> tuple[int, int]:
+    """One (width, height) for every lamp window of a dataset (lamp_boxes of all its frames, any
+    lamp), so that one compiled kernel serves them all: the largest box plus
+    render.lamp_window_margin_px on each side, at most the image. Not rounded up: the size is
+    fixed per dataset anyway, and rounding to 16 px made a 23 px window 32 px (1.9x its area)."""
     m = cfg.render.lamp_window_margin_px
     W, H = cfg.camera.width_px, cfg.camera.height_px
+    boxes = [b for b in boxes if b is not None]
     w = max((c1 - c0 for c0, _, c1, _ in boxes), default=0) + 2 * m
     h = max((r1 - r0 for _, r0, _, r1 in boxes), default=0) + 2 * m
-    rnd = lambda x, lim: int(min(lim, -(-max(x, 16) // 16) * 16))
-    return rnd(w, W), rnd(h, H)
+    return int(min(W, max(w, 1))), int(min(H, max(h, 1)))
 
 
-def place_window(cfg: DatasetConfig, box, size) -> tuple[int, int]:
-    """Top-left (col, row) of a window of `size` centred on `box`, kept inside the image."""
+def _axis_starts(b0: int, b1: int, size: int, n_px: int) -> list[int]:
+    """Starts of windows of `size` px covering [b0, b1) on an axis of n_px, inside [0, n_px):
+    one centred window when it fits, else side by side (the last flush with b1)."""
+    if b1 - b0 <= size:
+        return [min(max(int(round((b0 + b1) / 2 - size / 2)), 0), n_px - size)]
+    starts = list(range(b0, b1 - size, size)) + [b1 - size]
+    return [min(max(s, 0), n_px - size) for s in starts]
+
+
+def place_windows(cfg: DatasetConfig, box: Box, size: tuple[int, int]) -> list[tuple[int, int]]:
+    """Top-left (col, row) of the windows of `size` that cover `box` (clipped to the image) and
+    its margin, kept inside the image: one window centred on it for every frame of the dataset
+    (window_size is their largest box plus margins); several side by side only for a box larger
+    than that (a frame at another instant, e.g. one diagnose renders), so a lamp is never cut."""
     W, H = cfg.camera.width_px, cfg.camera.height_px
+    m = cfg.render.lamp_window_margin_px
     c0, r0, c1, r1 = box
+    c0, r0, c1, r1 = max(c0 - m, 0), max(r0 - m, 0), min(c1 + m, W), min(r1 + m, H)
     w, h = size
-    col = int(round((c0 + c1) / 2 - w / 2))
-    row = int(round((r0 + r1) / 2 - h / 2))
-    return min(max(col, 0), W - w), min(max(row, 0), H - h)
+    return [(col, row) for row in _axis_starts(r0, r1, h, H) for col in _axis_starts(c0, c1, w, W)]

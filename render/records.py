@@ -74,9 +74,12 @@ def truth_json(cfg: DatasetConfig, effects=()) -> dict:
             "effects": [e.describe() for e in effects]}
 
 
-def frame_meta(cfg: DatasetConfig, f: FrameRef, log: dict, effects=(), variant: str = "") -> FrameMeta:
+def frame_meta(cfg: DatasetConfig, f: FrameRef, log: dict, effects=(), variant: str = "",
+               lamp_windows: list | None = None) -> FrameMeta:
     """The header a frame carries: what the camera declares (effects may make it differ from
-    the truth, e.g. a wrong datasheet readout)."""
+    the truth, e.g. a wrong datasheet readout). lamp_windows: the windows rendered at
+    render.spp (FrameRenderer.render's info["windows"]), kept in the provenance JSON so that a
+    frame says which of its pixels had spp samples and which spp_background."""
     cam, sh = cfg.camera, cfg.shutter
     fx, fy = cam.focal_px
     cx, cy = cam.principal_point_px
@@ -90,7 +93,9 @@ def frame_meta(cfg: DatasetConfig, f: FrameRef, log: dict, effects=(), variant: 
               sensor_width_mm=cam.sensor_width_mm, sensor_height_mm=cam.sensor_height_mm,
               seed=cfg.render.seed, spp=cfg.render.spp, spp_background=cfg.render.spp_background,
               provenance=json.dumps({"config_sha256": config_sha256(cfg), "variant": variant,
-                                     "software": software_versions()}, sort_keys=True))
+                                     "software": software_versions(),
+                                     **({} if lamp_windows is None else
+                                        {"lamp_windows": lamp_windows})}, sort_keys=True))
     for e in effects:
         kw = e.declared(kw)
     return FrameMeta(**kw)

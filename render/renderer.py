@@ -1,4 +1,4 @@
-"""Render one frame from its plan: the full frame at low spp, the lamp window at high spp."""
+"""Render one frame from its plan: the full frame at low spp, a window around each lamp at high spp."""
 from __future__ import annotations
 
 import time
@@ -8,14 +8,15 @@ import numpy as np
 from scenes.config import DatasetConfig
 from scenes.emission import lit_window
 
-from .plan import FramePlan, lamp_rows_cols, place_window
+from .plan import LAMP_SIDES, FramePlan, lamp_boxes, pass_seed, place_windows
 
 
 class FrameRenderer:
     """Holds one loaded Mitsuba scene for a config; render() is called once per frame.
 
-    window: (width, height) of the high-spp lamp window, fixed for the whole dataset
-    (render.plan.window_size) so the same compiled kernels serve every frame.
+    window: (width, height) of the high-spp window rendered around each lamp, fixed for the
+    whole dataset (render.plan.window_size) so the same compiled kernels serve every frame and
+    both lamps.
     """
 
     def __init__(self, cfg: DatasetConfig, window: tuple[int, int]):
@@ -59,25 +60,39 @@ class FrameRenderer:
         np.maximum(rgb, 0.0, out=rgb)       # a dark row's lamp part cancels to rounding
 
     def render(self, plan: FramePlan) -> tuple[np.ndarray, np.ndarray, dict]:
-        """Returns (rgb (H, W, 3) float32 radiance, lamp_mask (H, W) float32, info dict)."""
+        """Returns (rgb (H, W, 3) float32 radiance, lamp_mask (H, W) float32, info dict).
+
+        info: render_s; windows, the high-spp windows in render order, each {"lamp": "left" or
+        "right", "window": [col, row, width, height]} (full-frame px; none for a lamp outside
+        the image); lamp_boxes, per lamp (left, right) [col0, row0, col1, row1] end-exclusive
+        or None (render.plan.lamp_boxes); variant."""
         mi = self._mi
         t0 = time.perf_counter()
         for s in (self.full, self.win):
             s.set_rows(plan.row_start_s, plan.cam_pos_target, plan.cam_vel_target,
                        plan.R_target_cam, plan.R_rate, plan.exposure_s)
-        box = lamp_rows_cols(self.cfg, plan)
-        col, row = place_window(self.cfg, box, self.window)
-        self.win.set_window(col, row)
-        # Two seeds from one: the two passes must not reuse each other's sample sequences.
-        full = np.array(mi.render(self.scene, sensor=self.full, seed=(2 * plan.seed) & 0xFFFFFFFF))
-        win = np.array(mi.render(self.scene, sensor=self.win, seed=(2 * plan.seed + 1) & 0xFFFFFFFF))
+        # One pass per window, each with its own seed (render.plan.pass_seed): the windows'
+        # films have the same size, so equal seeds would repeat their sample sequences.
+        full = np.array(mi.render(self.scene, sensor=self.full, seed=pass_seed(plan.seed, 0)))
         w, h = self.window
-        full[row:row + h, col:col + w] = win
+        boxes = lamp_boxes(self.cfg, plan)
+        windows = []
+        for side, box in zip(LAMP_SIDES, boxes):
+            if box is None:         # the lamp touches no pixel of this frame
+                continue
+            for col, row in place_windows(self.cfg, box, self.window):
+                self.win.set_window(col, row)
+                seed = pass_seed(plan.seed, len(windows) + 1)
+                # Windows may overlap (lamps close in the image): both are at full spp, so the
+                # later one pasted over the earlier is as good.
+                full[row:row + h, col:col + w] = np.array(mi.render(self.scene, sensor=self.win, seed=seed))
+                windows.append({"lamp": side, "window": [col, row, w, h]})
         rgb = np.ascontiguousarray(full[..., :3], dtype=np.float32)
         mask = np.ascontiguousarray(full[..., 3], dtype=np.float32)
         self._apply_lit_fraction(rgb, mask, plan)
-        info = {"render_s": time.perf_counter() - t0, "window": [col, row, w, h],
-                "lamp_box": list(box), "variant": self.variant}
+        info = {"render_s": time.perf_counter() - t0, "windows": windows,
+                "lamp_boxes": [None if b is None else list(b) for b in boxes],
+                "variant": self.variant}
         return rgb, mask, info
 
 
