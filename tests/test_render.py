@@ -201,3 +201,84 @@ def test_scalar_variant_is_a_working_last_resort(v2v_cmd, tmp_path):
     assert r.returncode == 0, r.stderr
     mask = read_frame(tmp_path / "s" / "frames" / "t000_f00000.exr").layers["lamp_mask"]
     assert mask.astype(float).sum() == pytest.approx(2 * np.pi * (35 * 0.05 / 3) ** 2, rel=0.1)
+
+
+def _touched_pixels(cfg, track, t_frame, side, n_exp=4):
+    """Pixels (row, col) of the image that lamp `side` (+1 left, -1 right) covers in some row's
+    exposure, re-derived here as in analytic_centroids; also whether it crosses the image's edge
+    (covers pixels both inside and outside it)."""
+    cam, sh, lp = cfg.camera, cfg.shutter, cfg.lamps
+    f = cam.focal_mm / (cam.sensor_width_mm / cam.width_px)
+    cx, cy, W, H = cam.width_px / 2, cam.height_px / 2, cam.width_px, cam.height_px
+    px, out = set(), False
+    for i in range(H):
+        for e in range(n_exp + 1):
+            t = t_frame + i * sh.readout_s / H + e / n_exp * sh.exposure_s
+            Z = (track.target.start_x_m + track.target.speed_mps * t
+                 - track.ego.start_x_m - track.ego.speed_mps * t - cam.mount_forward_m)
+            X = -(track.target.lateral_m + side * lp.separation_m / 2 - cam.mount_left_m)
+            uc, vc = cx + f * X / Z, cy - f * (lp.height_m - cam.mount_height_m) / Z
+            r = f * lp.diameter_m / 2 / Z
+            dy = max(abs(vc - (i + 0.5)) - 0.5, 0.0)        # nearest point of row i to the centre
+            if dy >= r:
+                continue
+            half = np.sqrt(r**2 - dy**2)
+            cols = range(int(np.floor(uc - half)), int(np.ceil(uc + half)))
+            out |= cols.start < 0 or cols.stop > W
+            px |= {(i, c) for c in cols if 0 <= c < W}
+    return px, out and bool(px)
+
+
+def test_each_lamp_lies_inside_its_own_high_spp_window():
+    # Three frames on one 360 x 240 dataset (f = 350 px): lamps 5.8 px apart at 60 m, closing
+    # at 30 m/s (their windows overlap), a side lane at 8 m whose left lamp crosses the image's
+    # left edge, and one whose left lamp is out of the image (no window for it). Rendered without the dataset
+    # writer, as diagnose renders, since a dataset refuses lamps out of view.
+    from render.dataset import DatasetRenderer
+    from render.plan import place_windows
+    from scenes.presets import closing_track
+    d = preset("small")
+    d["render"] = {**d["render"], "spp": 16, "spp_background": 1, "lamp_window_margin_px": 2}
+    d["tracks"] = [closing_track(60.0, 0.0, n_frames=1, ego_mps=30.0),
+                   closing_track(8.0, 3.6, n_frames=1, ego_mps=0.0),
+                   closing_track(8.0, 4.2, n_frames=1, ego_mps=0.0)]
+    cfg = load_config(d)
+    m = cfg.render.lamp_window_margin_px
+    W, H = cfg.camera.width_px, cfg.camera.height_px
+    r = DatasetRenderer(cfg, [])
+    from scenes.track import frame_schedule
+    cuts, n_windows = [], []
+    for f in frame_schedule(cfg):
+        _, rgb, mask, info = r.render_radiance(f)
+        wins = info["windows"]
+        n_windows.append(len(wins))
+        assert all(w["window"][2:] == list(r.window) for w in wins)
+        in_window = np.zeros((H, W), bool)
+        for w in wins:
+            c, rw, ww, hh = w["window"]
+            assert 0 <= c and c + ww <= W and 0 <= rw and rw + hh <= H
+            in_window[rw:rw + hh, c:c + ww] = True
+        # What the renderer shows: no lamp sample outside a high-spp window.
+        assert mask[~in_window].max() == 0.0, f.frame_id
+        track = cfg.expanded_tracks()[f.track]
+        for k, side in enumerate((+1, -1)):
+            px, cut = _touched_pixels(cfg, track, f.t_frame_s, side)
+            cuts.append(cut)
+            own = [w["window"] for w in wins if w["lamp"] == ("left", "right")[k]]
+            if not px:
+                assert own == [] and info["lamp_boxes"][k] is None
+                continue
+            rows, cols = np.array(sorted(px)).T
+            assert len(own) == 1, (f.frame_id, own)
+            c, rw, ww, hh = own[0]
+            # Every pixel it covers inside its own window, with the margin where the image allows.
+            assert c + min(m, cols.min()) <= cols.min() and cols.max() < c + ww - min(m, W - 1 - cols.max())
+            assert rw + min(m, rows.min()) <= rows.min() and rows.max() < rw + hh - min(m, H - 1 - rows.max())
+            assert mask[rows, cols].max() > 0.0          # and the render saw the lamp there
+    assert n_windows == [2, 2, 1] and cuts == [False, False, True, False, False, False], cuts
+    # A box larger than the window (a frame at another instant than the dataset's) is tiled.
+    tiles = place_windows(cfg, (100, 50, 150, 60), (20, 18))
+    cover = np.zeros((H, W), bool)
+    for c, rw in tiles:
+        cover[rw:rw + 18, c:c + 20] = True
+    assert cover[50 - m:60 + m, 100 - m:150 + m].all() and len(tiles) == 3
