@@ -93,7 +93,9 @@ def test_verify_finds_damaged_frames_and_rerun_repairs_them(tmp_path):
     b = bytearray(flipped.read_bytes())
     b[len(b) // 2] ^= 0xFF          # one flipped byte in the pixel data: only the checksum sees it
     flipped.write_bytes(bytes(b))
-    truncated.write_bytes(truncated.read_bytes()[: truncated.stat().st_size // 3])
+    # the last 1 kB cut off: inside the pixel data, past the header (row starts, statistics,
+    # provenance: 4.5 kB of these 7-9 kB frames), so that the file still opens
+    truncated.write_bytes(truncated.read_bytes()[: truncated.stat().st_size - 1024])
 
     res = v2v("verify", str(out))
     assert res.returncode == 1, res.stdout
