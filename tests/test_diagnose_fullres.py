@@ -43,11 +43,14 @@ def test_floors_are_measured_below_the_360x240_constants_and_not_widened_by_effe
     floors = {n: Problem(o).noise for n, o in obs.items()}
     clean = floors["clean"]
     assert clean.source.startswith("measured")
-    # The centroid floor is the 0.01 px allowance (+) 2.5 x a scatter of ~0.002 px: half the
-    # constant; the size floor a sixth of it.
-    assert 0.01 <= clean.floor_px < 0.6 * 0.02, clean.describe()
-    assert clean.size_floor_px < 0.3 * 0.035, clean.describe()
-    assert 0 < clean.measured["centroid_px"] < 0.004, clean.measured
+    # The centroid floor is the 0.01 px allowance (+) 2.5 x a scatter of 0.001-0.006 px, the
+    # size floor 0.15-0.55 x its constant: the spread over render seeds of these 8 frames
+    # (2026-12-17, seeds 0-2 with one lamp window for both lamps and with one per lamp: floors
+    # 0.0104-0.0185 px, size floors 0.0054-0.0194 px, scatter 0.0012-0.0062 px). Measured, not
+    # the constant: below it whatever the seed.
+    assert 0.01 <= clean.floor_px < 0.95 * 0.02, clean.describe()
+    assert clean.size_floor_px < 0.6 * 0.035, clean.describe()
+    assert 0 < clean.measured["centroid_px"] < 0.007, clean.measured
     # A lens moving the lamps by 2.4 px and a 1 ms clock offset leave the floors where the clean
     # data put them (the slowest frame triples, right minus left, second differences).
     for n in ("small_clock", "lens_clock"):
