@@ -215,8 +215,8 @@ def _sensor_dict(cfg: DatasetConfig, film_w: int, film_h: int, spp: int, role: s
 
 def scene_dict(cfg: DatasetConfig, window: tuple[int, int]) -> dict:
     """Mitsuba scene in the target frame (x forward, y left, z up; origin on the road under the
-    centre of the target's rear face). Two sensors: the full frame at spp_background and the
-    lamp window at spp."""
+    centre of the target's rear face). Two sensors: the full frame at spp_background and a
+    window of `window` (width, height) px at spp, which FrameRenderer moves to each lamp."""
     import mitsuba as mi
     T = mi.ScalarTransform4f
     W, H = cfg.camera.width_px, cfg.camera.height_px

@@ -66,7 +66,7 @@ PRESETS: dict[str, dict] = {
     # (at 4096 it moved a track mean by up to 0.74x the per-frame bound).
     "bound-check-near": _bound_check("bound-check-near", 16384, (20.0,), 1200),
     # The 40 and 60 m tracks at the paper camera's full resolution (lamps 2.9-4.4 px; a frame
-    # costs ~30 s at 4096 spp here: `make montecarlo MC_PRESETS=bound-check-fullres`).
+    # renders in 2.6 s at 4096 spp here, 2026-12-17: `make montecarlo MC_PRESETS=bound-check-fullres`).
     "bound-check-fullres": _bound_check("bound-check-fullres", 4096, (40.0, 60.0), 3600),
     # Small frames for tests: same field of view at 1/10 the resolution (f = 350 px).
     "small": {**_PAPER, "name": "small",
