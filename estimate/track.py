@@ -115,7 +115,8 @@ def ego_displacement(t_frame_s: np.ndarray, v_ego_mps: np.ndarray) -> np.ndarray
     return out
 
 
-def paper_track(obs: list[FrameObs], window: int = 7, n_iter: int = 3) -> list[dict]:
+def paper_track(obs: list[FrameObs], window: int = 7, n_iter: int = 3,
+                row_times: bool = True) -> list[dict]:
     """The paper's method over one track (frames sorted by time).
 
     1. uncompensated per-frame solve: the lamps where they were when seen (mean capture time);
@@ -126,6 +127,16 @@ def paper_track(obs: list[FrameObs], window: int = 7, n_iter: int = 3) -> list[d
     3. compensated per-frame solve with v_rel = v_target - v_ego at each lamp's capture time.
     A one-frame track has no measurable target speed: it is assumed 0 (stationary target) and
     the row says so in ``v_target_source``.
+
+    The solver takes each lamp's image point as the lamp's centre when the point's row was
+    read. A detected centre is not quite that on a rolling shutter: each row shows the lamp at
+    its own instant, so a lamp that moves and grows while read is imaged stretched, skewed and
+    with its rows at sub-pixel phases of their own, and the centroid or fit lands up to a few
+    hundredths of a pixel off (most in v: the looming shift). With ``row_times`` the centres
+    are moved there once, after the first compensated solve, from that solve's positions and
+    relative speed (row_shifts: the same correction as continuous_track's); the paper's
+    equations are unchanged, they get the point they assume. ``row_times=False`` solves with
+    the detected centres as they are (the paper as published; its z bias is the looming).
     Returns per frame: unc (3,), comp (3,), v_target_mps, v_rel_mps, v_target_source.
     """
     n = len(obs)
@@ -142,13 +153,25 @@ def paper_track(obs: list[FrameObs], window: int = 7, n_iter: int = 3) -> list[d
         ego_at_cap = ego_x + v_ego * (t_cap - t_f)
         v_t = local_velocity(t_cap, ego_at_cap + unc[:, 0], window)
     comp = unc
-    for it in range(n_iter if n >= 2 else 1):
+    uv = uv0 = np.array([o.uv for o in obs])                         # (n, 2 lamps, 2) px
+    n_solves = n_iter if n >= 2 else 1
+    for it in range(max(n_solves, 2) if row_times else n_solves):
         v_rel = v_t - v_ego
-        comp = np.array([solve_position(o.uv, o.R_world_cam, o.K, o.lamp_offset_m,
+        comp = np.array([solve_position(uv[k], o.R_world_cam, o.K, o.lamp_offset_m,
                                         o.t_capture_s, o.t_frame_s, v_rel[k] * E_X).mid
                          for k, o in enumerate(obs)])
         if n >= 2:
             v_t = local_velocity(t_f, ego_x + comp[:, 0], window)
+        if row_times and it == 0:
+            # Each lamp where it was when seen (its rates change with its range: 8 % over the
+            # 0.75 m a 15 m/s approach covers in half a 0.1 s readout at 9 m).
+            lamps = [(o, i, comp[k] + (i - 0.5) * o.lamp_offset_m
+                      + v_rel[k] * (o.t_capture_s[i] - o.t_frame_s) * E_X, v_rel[k])
+                     for k, o in enumerate(obs) for i in range(2)]
+            rates = np.array([rolling_rates(P, v * E_X, o.R_world_cam, o.K[1, 1], o.line_dt_s)
+                              for o, _, P, v in lamps])
+            uv = uv0 - row_shifts([o.v_response[i] for o, i, _, _ in lamps],
+                                 [o.spread_v[i] for o, i, _, _ in lamps], rates).reshape(n, 2, 2)
     v_rel = v_t - v_ego
     return [{"unc": unc[k], "comp": comp[k], "v_target_mps": float(v_t[k]),
              "v_rel_mps": float(v_rel[k]), "v_target_source": source} for k in range(n)]
@@ -179,6 +202,23 @@ def looming_v_shift(alpha, gamma, spread_v_px2) -> float:
     delta. Returns (1 - alpha) delta, to subtract from the measured v."""
     delta = 4.0 * gamma * max(spread_v_px2 - 1.0 / 12.0, 0.0)
     return (1.0 - alpha) * delta
+
+
+def row_shifts(responses: list, spread_v, rates: np.ndarray) -> np.ndarray:
+    """How far each detected lamp centre sits off the lamp's centre when the centre's row was
+    read, (u, v) px (m, 2), to subtract: for a fitted lamp (its LampFit.row_response) the fit's
+    answer to rows that each show the lamp at their own instant (lampfit.row_time_shift), for
+    a centroid from moments (response None) the looming formula in v (looming_v_shift, from its
+    measured spread_v, px^2). rates (m, 2): each lamp's (alpha, gamma), rolling_rates."""
+    out = np.zeros((len(responses), 2))
+    for k, r in enumerate(responses):
+        if r is None:
+            out[k, 1] = looming_v_shift(*rates[k], spread_v[k])
+    fitted = [k for k, r in enumerate(responses) if r is not None]
+    if fitted:
+        out[fitted] = row_time_shift(RowBatch.of([responses[k] for k in fitted]),
+                                     rates[fitted, 0], rates[fitted, 1])
+    return out
 
 
 def continuous_track(obs: list[FrameObs], n_irls: int = 4, looming: bool = True) -> dict:
@@ -230,7 +270,7 @@ def continuous_track(obs: list[FrameObs], n_irls: int = 4, looming: bool = True)
     shift = np.zeros((len(blobs), 2))                 # (u, v) px to subtract per blob
     blobs_resp = [o.v_response[i] for (o, i, _) in blobs]
     fitted = np.array([k for k, r in enumerate(blobs_resp) if r is not None], dtype=int)
-    batch = RowBatch.of([blobs_resp[k] for k in fitted]) if fitted.size else None
+    spread = [o.spread_v[i] for (o, i, _) in blobs]
 
     def move_fitted_u_rows():
         for k in fitted:
@@ -269,12 +309,12 @@ def continuous_track(obs: list[FrameObs], n_irls: int = 4, looming: bool = True)
                                             o.line_dt_s) for k, (o, _, _) in enumerate(blobs)])
             # The fitted lamps' row-time shift once, from the estimate the centroid's closed
             # form gives (later estimates move alpha and gamma by ~1e-3 of themselves).
-            for k, (o, i, _) in enumerate(blobs):
-                if blobs_resp[k] is None or it == 0:
-                    shift[k, 1] = looming_v_shift(*rates[k], o.spread_v[i])
-            if batch is not None and it == 1:
-                shift[fitted] = row_time_shift(batch, rates[fitted, 0], rates[fitted, 1])
+            if it == 1:
+                shift[:] = row_shifts(blobs_resp, spread, rates)
                 move_fitted_u_rows()
+            for k in range(len(blobs)):
+                if blobs_resp[k] is None or it == 0:
+                    shift[k, 1] = looming_v_shift(*rates[k], spread[k])
     resid_px = (H @ theta - rhs) / Z
     J1 = crb.information(H, Z, fac, 1.0)
     d = obs[0].lamp_offset_m

@@ -64,13 +64,17 @@ def test_continuous_time_spread_is_its_bound(results, track):
     assert np.all(np.abs(c["spread_over_bound"] - 1.0) <= lim), c["spread_over_bound"]
 
 
+@pytest.mark.parametrize("method", ["continuous", "compensated"])
 @pytest.mark.parametrize("track", list(TRACKS))
-def test_continuous_time_is_unbiased_in_range_and_lateral(results, track):
-    """Mean error of x (range) and y (lateral) within 0.1 sigma, plus 2.5 Monte Carlo standard
-    errors (0.07 sigma each at 200 draws)."""
-    c = results[track]["continuous"]
+def test_both_estimators_are_unbiased(results, track, method):
+    """Mean error of x (range), y (lateral) and z (height) within 0.1 sigma, plus 2.5 Monte
+    Carlo standard errors (0.07 sigma each at 200 draws). The compensated estimator's z bias
+    was the rolling shutter's looming shift of v until it took the lamp centres at their rows'
+    instants (track.row_shifts; measured 2026-12-17: near 2.45 -> 0.13 sigma, side 0.58 ->
+    0.12)."""
+    c = results[track][method]
     lim = 0.1 + 2.5 * c["bias_se_over_sigma"]
-    assert np.all(np.abs(c["bias_over_sigma"][:, :2]) <= lim), c["bias_over_sigma"]
+    assert np.all(np.abs(c["bias_over_sigma"]) <= lim), c["bias_over_sigma"]
 
 
 @pytest.mark.parametrize("track", list(TRACKS))
@@ -78,16 +82,14 @@ def test_compensated_spread_is_the_papers_closed_form(results, track):
     """The paper's compensated estimator is not held to the per-frame bound (v_rel known): its
     target speed, a 3-frame slope here, adds the speed's error through the capture-to-frame
     shift (crb.compensated_cov: 2.1x, 1.6x, 0.9x the bound for equal frames). Its spread is
-    that closed form's within 15 % plus two Monte Carlo standard errors, at every frame, and its
-    range and lateral bias within 0.6 sigma."""
+    that closed form's within 15 % plus two Monte Carlo standard errors, at every frame."""
     c = results[track]["compensated"]
     lim = 0.15 + 2.0 / np.sqrt(2 * c["n"])
     assert np.all(np.abs(c["spread_over_paper_cov"] - 1.0) <= lim), \
         (c["spread_over_paper_cov"], c["spread_over_bound"])
-    assert np.all(np.abs(c["bias_over_sigma"][:, :2]) <= 0.6), c["bias_over_sigma"]
 
 
-def test_continuous_time_is_unbiased_on_noise_free_frames_of_a_7_frame_near_track():
+def test_both_estimators_are_unbiased_on_noise_free_frames_of_a_7_frame_near_track():
     """The frames' content alone (exact images, no noise; the near track's first 3 frames are
     the fixture's): closing at 15 m/s from 9 m to 6.5 m, lamps 0.3 m below the camera, 2.2-3.3
     px, the rolling shutter moves each lamp's image 0.015-0.032 px in v per row and grows it
@@ -95,11 +97,16 @@ def test_continuous_time_is_unbiased_on_noise_free_frames_of_a_7_frame_near_trac
     lamp at its capture instant, which the continuous-time fit takes from each fit's answer to
     rows that show the lamp at their own instants (lampfit.row_time_shift). Its error at every
     frame, x, y and z, is within 0.1 of its bound (measured 2026-12-17: x 0.05-0.08, z 0.04;
-    with the centroid's looming formula x 0.28-0.79, z -1.10). Two draws give the bound."""
+    with the centroid's looming formula x 0.28-0.79, z -1.10). Two draws give the bound.
+    The paper's compensated estimator, given the same centres moved to their rows' instants
+    (track.row_shifts), within 0.2 (measured: z -0.04..0.08, x 0.15 at one frame, whose
+    per-frame bound is the track's smallest: 5e-4 px of lamp separation; with the centres as
+    detected z reached -7.0)."""
     res = _draws("near", 7, 2, 1)
-    sigma = np.sqrt(np.diagonal(res["continuous"]["bound_cov"], axis1=1, axis2=2))
-    ratio = res["continuous"]["clean_error"] / sigma
-    assert np.abs(ratio).max() <= 0.1, ratio
+    for method, lim in (("continuous", 0.1), ("compensated", 0.2)):
+        sigma = np.sqrt(np.diagonal(res[method]["bound_cov"], axis1=1, axis2=2))
+        ratio = res[method]["clean_error"] / sigma
+        assert np.abs(ratio).max() <= lim, (method, ratio)
 
 
 def test_track_bias_is_the_track_mean_over_the_per_frame_bound():
