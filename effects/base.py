@@ -14,6 +14,9 @@ Render-side hooks (identity by default), called by render/dataset.py:
   image(rgb, meta, rng) -> rgb            what the sensor and optics do to the radiance image
   logs(cfg, frame, row) -> row            what the estimating vehicle's sensors report
   declared(meta_kwargs) -> meta_kwargs    what the camera's header declares (e.g. readout)
+  pixel_noise: bool                       True for an effect that draws random pixel noise
+                                          into the frames (a Monte Carlo over noise draws,
+                                          `v2v montecarlo`, needs frames without it)
   truth(cfg, frame, row) -> row           the ground truth, where the effect changes the world
 Model-side hooks (identity by default), called by diagnose/:
   model(fm) -> None                       change or wrap what the estimator believes for every
@@ -131,6 +134,8 @@ class Effect:
     def truth(self, cfg, frame, row: dict) -> dict:
         """The ground-truth row of a frame, for effects that change what really happened."""
         return row
+
+    pixel_noise: bool = False
 
     # Model side (diagnose/): identity unless overridden.
     fittable: bool = True

@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         if v < least:
             print(f"v2v montecarlo: {name} = {v}: expected at least {least}", file=sys.stderr)
             return 2
-    from effects.library.sensor_noise import SensorNoise
+    from effects.base import load_effect, load_library
     from frames.atomic import write_text_atomic
     from frames.dataset import open_dataset
     from frames.errors import DatasetError
@@ -116,12 +116,16 @@ def main(argv: list[str] | None = None) -> int:
     except DatasetError as e:
         print(f"v2v montecarlo: {e}", file=sys.stderr)
         return 2
-    rendered_with = [e.get("name") for e in (ds.info.get("config", {}).get("effects") or [])]
-    if "sensor_noise" in rendered_with:
-        print(f"v2v montecarlo: {root}: rendered with sensor_noise; the check draws the noise itself "
-              f"over noise-free frames (render the dataset without it)", file=sys.stderr)
+    registry = load_library()
+    noisy = [n for n in (e.get("name") for e in (ds.info.get("config", {}).get("effects") or []))
+             if getattr(registry.get(n), "pixel_noise", False)]
+    if noisy:
+        print(f"v2v montecarlo: {root}: rendered with {', '.join(noisy)} (pixel noise); the check "
+              f"draws the noise itself over noise-free frames (render the dataset without it)",
+              file=sys.stderr)
         return 2
-    effect = SensorNoise(**sensor, dark_current_e_per_s=0.0)
+    # The chain drawn is the sensor_noise effect's (its parameters are --sensor's fields).
+    effect = load_effect({"name": "sensor_noise", "params": {**sensor, "dark_current_e_per_s": 0.0}})
     declared = pixel_noise_from_sensor(**sensor, source="declared (montecarlo)")
     from v2v.progress import Progress
     bar = None

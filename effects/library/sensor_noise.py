@@ -94,6 +94,7 @@ class SensorNoise(Effect):
     name = "sensor_noise"
     summary = "shot + read noise, dark current, gain, ADC bits and saturation"
     source = "ISETCam IMX363: 6000 e- full well, 5 e- read, 10 bit (shared/PHYSICS.md)"
+    pixel_noise = True
     params = (Param("electrons_per_radiance", 4800.0, "e-/(W m^-2 sr^-1)", 0.0, 1e7,
                     "electrons collected per unit radiance over the exposure"),
               Param("read_noise_e", 5.0, "e-", 0.0, 1000.0, "read noise std"),
