@@ -1,18 +1,20 @@
 """Issue 13 on Mitsuba renders: the bounds checked by Monte Carlo and every track's bias
-against its per-frame bound, at 1200 x 800 (f = 1166.7 px, the paper's optics), with the
-sensor_noise effect's chain (10 000 e- per unit radiance, 5 e- read noise, 16 bit) drawn over
-one noise-free render per track (estimate.montecarlo.dataset_noise_draws): 60 m in the own
-lane and in the side lane (+3.5 m), lamps 1.0 px in radius, closing at 20 m/s, 6 frames each
-(the paper's 7-frame speed window then holds its estimator within 1.30x of the per-frame
-bound: crb.compensated_cov; 2.1x on 3 frames).
+against its per-frame bound, with the sensor_noise effect's chain (10 000 e- per unit radiance,
+5 e- read noise, 16 bit) drawn over one noise-free render per track
+(estimate.montecarlo.dataset_noise_draws), through `v2v montecarlo` as a user runs it. Two
+cameras with the paper's optics: 1200 x 800 (f = 1166.7 px) at 60 m, lamps 1.0 px in radius,
+and the paper's 3600 x 2400 (f = 3500 px) at 40 m, lamps 4.4 px; each in the own lane and in the
+side lane (+3.5 m), closing at 20 m/s, 6 frames per track (the paper's 7-frame speed window then
+holds its estimator within 1.30x of the per-frame bound: crb.compensated_cov; 2.1x on 3
+frames).
 
 The renders use 4096 samples per lamp pixel (render.spp): the render's own sampling noise is
 fixed per frame, the draws cannot average it out, and it counts as bias. Measured 2026-12-17
-(the same frames at two seeds, 12, 40 and 60 m, both lanes): the RMS shift of the fitted lamp
-centres is 5.3x the sensor's sigma at the default 64 spp, 0.82x at 1024, 0.39x at 4096 (0.16x
-at 60 m, 0.31x at 40 m, 0.58x at 12 m). Through the paper's speed slope a track's mean error
-carries it at ~0.7x, so a 0.3x bias goal is testable at 60 m with 4096 spp; at 40 m and nearer
-it needs more samples than a test can afford (docs/estimation.md).
+(the same frames at two seeds, 12, 40 and 60 m, both lanes, 1200 x 800): the RMS shift of the
+fitted lamp centres is 5.3x the sensor's sigma at the default 64 spp, 0.82x at 1024, 0.39x at
+4096 (0.16x at 60 m, 0.31x at 40 m, 0.58x at 12 m). Through the paper's speed slope a track's
+mean error carries it at ~0.7x, so a 0.3x bias goal is testable with 4096 spp at 60 m at 1200 x
+800 and at 40 m at 3600 x 2400 (`make montecarlo` runs 20-60 m at both: README, Estimation).
 """
 import numpy as np
 import pytest
@@ -24,6 +26,11 @@ SENSOR = dict(electrons_per_radiance=10000.0, read_noise_e=5.0, dark_current_e_p
               full_well_e=60000.0, adc_bits=16.0)
 N_FRAMES, N_DRAWS, SPP = 6, 30, 4096
 GOAL = 0.3                        # issue 13: every track's mean error <= 0.3 x per-frame bound
+
+
+# camera width (3:2) -> the gap of its two tracks, m
+CAMERAS = {1200: 60.0, 3600: 40.0}
+KEYS = [(w, lat) for w in CAMERAS for lat in (0.0, 3.5)]
 
 
 def _track(gap_m, lateral_m):
@@ -42,29 +49,34 @@ def _arrays(x):
 
 @pytest.fixture(scope="module")
 def tracks(tmp_path_factory):
-    """The tracks rendered once, noise-free, then checked by `v2v montecarlo` (as a user runs
-    it; its default sensor is SENSOR, checked here) over N_DRAWS draws."""
+    """Each camera's two tracks rendered once, noise-free, then checked by `v2v montecarlo`
+    (its default sensor is SENSOR, checked here) over N_DRAWS draws; keyed (width, lateral)."""
     import json
     from estimate.montecarlo_cli import DEFAULT_SENSOR, main
     assert DEFAULT_SENSOR == {k: v for k, v in SENSOR.items() if k != "dark_current_e_per_s"}
-    where = tmp_path_factory.mktemp("mc_rendered")
-    sets = ["camera.width_px=1200", "camera.height_px=800", f"render.spp={SPP}",
-            "render.spp_background=1", "render.pixel_type=float", "render.lamp_window_margin_px=6",
-            "tracks=" + json.dumps([_track(60.0, 0.0), _track(60.0, 3.5)])]
-    render_preset(where / "ds", "paper", sets)                    # noise-free, rendered once
-    assert main(["--dataset", str(where / "ds"), "--draws", str(N_DRAWS), "--seed", "0",
-                 "--out", str(where / "mc")]) == 0
-    res = json.loads((where / "mc" / "montecarlo.json").read_text())["tracks"]
-    return {(round(r["range_m"]), r["lateral_m"]): _arrays(r) for r in res}
+    out = {}
+    for width, gap in CAMERAS.items():
+        where = tmp_path_factory.mktemp(f"mc_rendered_{width}")
+        sets = [f"camera.width_px={width}", f"camera.height_px={width * 2 // 3}",
+                f"render.spp={SPP}", "render.spp_background=1", "render.pixel_type=float",
+                "render.lamp_window_margin_px=6",
+                "tracks=" + json.dumps([_track(gap, 0.0), _track(gap, 3.5)])]
+        render_preset(where / "ds", "paper", sets)                # noise-free, rendered once
+        assert main(["--dataset", str(where / "ds"), "--draws", str(N_DRAWS), "--seed", "0",
+                     "--out", str(where / "mc"), "-q"]) == 0
+        res = json.loads((where / "mc" / "montecarlo.json").read_text())["tracks"]
+        assert sorted((round(r["range_m"]), r["lateral_m"]) for r in res) == [(gap, 0.0), (gap, 3.5)]
+        out.update({(width, r["lateral_m"]): _arrays(r) for r in res})
+    return out
 
 
-def test_both_tracks_every_draw_usable(tracks):
-    assert sorted(tracks) == [(60, 0.0), (60, 3.5)]
+def test_every_track_every_draw_usable(tracks):
+    assert sorted(tracks) == sorted(KEYS)
     for r in tracks.values():
         assert r["n_failed"] == 0, r["reasons"]
 
 
-@pytest.mark.parametrize("key", [(60, 0.0), (60, 3.5)])
+@pytest.mark.parametrize("key", KEYS)
 def test_continuous_time_spread_is_its_bound(tracks, key):
     """Within 15 % at every frame, plus two Monte Carlo standard errors of a spread from n
     draws (1 / sqrt(2 n): 13 % at 30)."""
@@ -73,7 +85,7 @@ def test_continuous_time_spread_is_its_bound(tracks, key):
     assert np.all(np.abs(c["spread_over_bound"] - 1.0) <= lim), c["spread_over_bound"]
 
 
-@pytest.mark.parametrize("key", [(60, 0.0), (60, 3.5)])
+@pytest.mark.parametrize("key", KEYS)
 def test_compensated_spread_is_its_closed_form_within_1p5_of_the_frame_bound(tracks, key):
     """The paper's estimator: its spread is crb.compensated_cov's, pooled over the track's
     frames within 15 % plus two Monte Carlo standard errors of one frame's (1 / sqrt(2 n): 13 %
@@ -93,7 +105,7 @@ def test_compensated_spread_is_its_closed_form_within_1p5_of_the_frame_bound(tra
 
 
 @pytest.mark.parametrize("method", ["compensated", "continuous"])
-@pytest.mark.parametrize("key", [(60, 0.0), (60, 3.5)])
+@pytest.mark.parametrize("key", KEYS)
 def test_every_tracks_mean_error_is_within_0p3_of_its_per_frame_bound(tracks, key, method):
     """The bias (x and y) against the per-frame bound: on the noise-free frames (no Monte Carlo
     error; what is left is the render's own sampling noise and the lamp model's limits) within
