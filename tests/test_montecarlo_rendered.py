@@ -8,13 +8,18 @@ side lane (+3.5 m), closing at 20 m/s, 6 frames per track (the paper's 7-frame s
 holds its estimator within 1.30x of the per-frame bound: crb.compensated_cov; 2.1x on 3
 frames).
 
-The renders use 4096 samples per lamp pixel (render.spp): the render's own sampling noise is
-fixed per frame, the draws cannot average it out, and it counts as bias. Measured 2026-12-17
-(the same frames at two seeds, 12, 40 and 60 m, both lanes, 1200 x 800): the RMS shift of the
-fitted lamp centres is 5.3x the sensor's sigma at the default 64 spp, 0.82x at 1024, 0.39x at
-4096 (0.16x at 60 m, 0.31x at 40 m, 0.58x at 12 m). Through the paper's speed slope a track's
-mean error carries it at ~0.7x, so a 0.3x bias goal is testable with 4096 spp at 60 m at 1200 x
-800 and at 40 m at 3600 x 2400 (`make montecarlo` runs 20-60 m at both: README, Estimation).
+The renders use 4096 samples per lamp pixel (render.spp) at 1200 x 800 and 16384 at 3600 x
+2400: the render's own sampling noise is fixed per frame, the draws cannot average it out, and
+it counts as bias. Measured 2026-12-17 (the same frames at two seeds, 12, 40 and 60 m, both
+lanes, 1200 x 800): the RMS shift of the fitted lamp centres is 5.3x the sensor's sigma at the
+default 64 spp, 0.82x at 1024, 0.39x at 4096 (0.16x at 60 m, 0.31x at 40 m, 0.58x at 12 m).
+Through the paper's speed slope a track's mean error carries it at ~0.7x, so a 0.3x bias goal
+is testable with 4096 spp at 60 m at 1200 x 800. At 3600 x 2400 (bigger lamps, more sampling
+noise in units of the sensor's sigma) 4096 spp is not enough at 40 m: over render seeds 0-1,
+with one lamp window for both lamps and with one per lamp, a noise-free track mean reached
+0.33-0.50x in 3 of 4 renders (one passed); at 16384 spp, seeds 0-2, at most 0.16x noise-free
+and 0.30x over the draws (2026-12-17). `make montecarlo` runs 20-60 m at both: README,
+Estimation.
 """
 import numpy as np
 import pytest
@@ -24,12 +29,12 @@ from scenes.presets import closing_track
 
 SENSOR = dict(electrons_per_radiance=10000.0, read_noise_e=5.0, dark_current_e_per_s=0.0,
               full_well_e=60000.0, adc_bits=16.0)
-N_FRAMES, N_DRAWS, SPP = 6, 30, 4096
+N_FRAMES, N_DRAWS = 6, 30
 GOAL = 0.3                        # issue 13: every track's mean error <= 0.3 x per-frame bound
 
 
-# camera width (3:2) -> the gap of its two tracks, m
-CAMERAS = {1200: 60.0, 3600: 40.0}
+# camera width (3:2) -> the gap of its two tracks, m, and the samples per lamp pixel
+CAMERAS = {1200: (60.0, 4096), 3600: (40.0, 16384)}
 KEYS = [(w, lat) for w in CAMERAS for lat in (0.0, 3.5)]
 
 
@@ -55,10 +60,10 @@ def tracks(tmp_path_factory):
     from estimate.montecarlo_cli import DEFAULT_SENSOR, main
     assert DEFAULT_SENSOR == {k: v for k, v in SENSOR.items() if k != "dark_current_e_per_s"}
     out = {}
-    for width, gap in CAMERAS.items():
+    for width, (gap, spp) in CAMERAS.items():
         where = tmp_path_factory.mktemp(f"mc_rendered_{width}")
         sets = [f"camera.width_px={width}", f"camera.height_px={width * 2 // 3}",
-                f"render.spp={SPP}", "render.spp_background=1", "render.pixel_type=float",
+                f"render.spp={spp}", "render.spp_background=1", "render.pixel_type=float",
                 "render.lamp_window_margin_px=6",
                 "tracks=" + json.dumps([_track(gap, 0.0), _track(gap, 3.5)])]
         render_preset(where / "ds", "paper", sets)                # noise-free, rendered once
