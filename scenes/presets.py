@@ -65,9 +65,10 @@ PRESETS: dict[str, dict] = {
     # spp^-0.6, so 20 m needs 16384 spp for its track means to show the estimators' own bias
     # (at 4096 it moved a track mean by up to 0.74x the per-frame bound).
     "bound-check-near": _bound_check("bound-check-near", 16384, (20.0,), 1200),
-    # The 40 and 60 m tracks at the paper camera's full resolution (lamps 2.9-4.4 px; a frame
-    # renders in 2.6 s at 4096 spp here, 2026-12-17: `make montecarlo MC_PRESETS=bound-check-fullres`).
-    "bound-check-fullres": _bound_check("bound-check-fullres", 4096, (40.0, 60.0), 3600),
+    # The 40 and 60 m tracks at the paper camera's full resolution (lamps 2.9-4.4 px): 16384
+    # spp, as at 20 m (4096 left noise-free 40 m track means at 0.33-0.50x the per-frame bound in
+    # 3 of 4 renders, 16384 at most 0.16x over three seeds; tests/test_montecarlo_rendered.py).
+    "bound-check-fullres": _bound_check("bound-check-fullres", 16384, (40.0, 60.0), 3600),
     # Small frames for tests: same field of view at 1/10 the resolution (f = 350 px).
     "small": {**_PAPER, "name": "small",
               "camera": {**_PAPER["camera"], "width_px": 360, "height_px": 240},

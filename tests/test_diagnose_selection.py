@@ -1,12 +1,14 @@
 """Forward selection from near-tied first choices (diagnose.fit.select): LED flicker hidden
-together with a longer exposure than the model believes. Fitted first and alone, the flicker
-takes a 1 %-duty form whose lit instant inside each row's window mimics the exposure's time
-shift; the exposure first, then the flicker jointly with it, explains both. Data: the small
+together with a longer exposure than the model believes. The exposure's time shift is nearly
+mimicked by other effects alone (a 1 %-duty flicker whose lit instant inside each row's window
+moves the row's instant, a clock offset, a readout-time error), so the first ranking is a
+near tie; the path from the exposure, then the flicker jointly with it, explains both. Data: the small
 preset (360 x 240), 32 frames, 400 Hz at 50 % duty and 3 ms of extra exposure, and a clean twin.
 """
 import pytest
 
 from _datasets import render_small
+from diagnose.fit import FIRST_CHOICE_SHARE, MAX_FIRST_CHOICES
 
 BASE = ["sweep.ego_speeds_mps=[10,30]", "sweep.target_speeds_mps=[0]", "sweep.gaps_m=[8,14]",
         "sweep.lateral_offsets_m=[0,1.0]", "sweep.n_frames=4", "camera.mount_height_m=1.2"]
@@ -28,10 +30,16 @@ def diagnosed(tmp_path_factory):
 
 def test_flicker_beside_a_longer_exposure_is_found_from_a_near_tied_first_choice(diagnosed):
     r, clean = diagnosed
-    first = r["ranking"][:2]
-    # the flicker alone looks best at first, the exposure nearly as good: both paths followed
-    assert {f["effect"] for f in first} == {"led_pwm", "motion_blur"}, [(f["effect"], f["delta_bic"]) for f in r["ranking"][:4]]
-    assert any(a["effects"][:1] == ["led_pwm"] for a in r["selection_alternatives"]), r["selection_alternatives"]
+    ranking = r["ranking"]
+    # Near-tied first choices: the exposure and, depending on the render's own sampling noise
+    # (2026-12-17: seed 0 of the one-window render, of the per-lamp windows, seed 1), the
+    # flicker alone or the clock offset and readout time (both shift each row's instant, as
+    # the exposure does). Every one of them starts a path of its own.
+    tied = [f["effect"] for f in ranking[:MAX_FIRST_CHOICES]
+            if f["delta_bic"] >= FIRST_CHOICE_SHARE * ranking[0]["delta_bic"]]
+    assert len(tied) >= 2 and "motion_blur" in tied, [(f["effect"], f["delta_bic"]) for f in ranking[:4]]
+    starts = [a["effects"][0] for a in r["selection_alternatives"]] + [r["chosen"][0]["effect"]]
+    assert sorted(starts) == sorted(tied), (starts, tied)
     chosen = {c["effect"]: c["values"] for c in r["chosen"]}
     assert set(chosen) == {"led_pwm", "motion_blur"}, chosen
     assert abs(chosen["led_pwm"]["freq_hz"] - PWM["freq_hz"]) <= 0.01 * PWM["freq_hz"], chosen

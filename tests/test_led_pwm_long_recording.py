@@ -29,9 +29,11 @@ def test_drifting_flicker_over_60_s_is_found_and_fitted(fitted):
     assert fr.values["freq_hz"] == pytest.approx(PWM["freq_hz"], abs=0.5), fr.values
     assert fr.values["drift_hz_per_s"] == pytest.approx(PWM["drift_hz_per_s"], abs=0.01), fr.values
     assert fr.values["duty"] == pytest.approx(PWM["duty"], abs=0.1), fr.values
-    # the search's size, counted against it: frequency cells over the band x (frequency,
-    # drift) cells around each followed-up peak
-    assert fr.trials > 1e5
+    # the search's size, counted against it: frequency cells over the band (50-5000 Hz at
+    # the 1 / T of a 10-frame track, T = 9 / 36 s) x the 12 peaks followed up x (frequency,
+    # drift) cells around each (at least one; how many follows the data: 2.6 to 8 000 over
+    # render seeds, 2026-12-17)
+    assert fr.trials >= (5000.0 - 50.0) * (9 / 36.0) * 12, fr.trials
 
 
 def test_drifting_flicker_fit_brings_the_errors_to_the_clean_level(fitted):
