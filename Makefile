@@ -28,7 +28,7 @@ verify: setup
 	$(V2V) verify --dataset $(DATASET)
 
 # The estimators' bounds checked by Monte Carlo (README: Estimation): each preset rendered
-# noise-free (bound-check: 40-60 m at 4096 spp, -near: 20 m at 16384, 1200 x 800;
+# noise-free (bound-check: 40-60 m at 4096 spp, -near: 20 m at 65536, 1200 x 800;
 # bound-check-fullres: 40-60 m at 3600 x 2400, 16384 spp; minutes in all), then DRAWS
 # sensor-noise draws per track.
 DRAWS ?= 30

@@ -62,9 +62,10 @@ PRESETS: dict[str, dict] = {
     "bound-check": _bound_check("bound-check", 4096, (40.0, 60.0), 1200),
     # The same nearer (20 m, 2.9 px lamps): the render's sampling noise, in units of the
     # sensor's sigma, grows as lamps grow (more photons, more edge pixels) and falls as
-    # spp^-0.6, so 20 m needs 16384 spp for its track means to show the estimators' own bias
-    # (at 4096 it moved a track mean by up to 0.74x the per-frame bound).
-    "bound-check-near": _bound_check("bound-check-near", 16384, (20.0,), 1200),
+    # spp^-0.6, so 20 m needs 65536 spp for its track means to show the estimators' own bias
+    # (at 4096 it moved a track mean by up to 0.74x the per-frame bound; at 16384 by -0.33x,
+    # -0.14x and +0.17x at seeds 0-2, at 65536 +0.12x at seed 0; 2026-12-17).
+    "bound-check-near": _bound_check("bound-check-near", 65536, (20.0,), 1200),
     # The 40 and 60 m tracks at the paper camera's full resolution (lamps 2.9-4.4 px): 16384
     # spp, as at 20 m (4096 left noise-free 40 m track means at 0.33-0.50x the per-frame bound in
     # 3 of 4 renders, 16384 at most 0.16x over three seeds; tests/test_montecarlo_rendered.py).
