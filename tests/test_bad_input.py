@@ -279,7 +279,14 @@ def test_montecarlo_runs_and_refuses_what_it_cannot_check(ds, tmp_path):
     assert f"frame {victim.stem} left out: {victim}" in p.stdout, p.stdout
     res = json.loads((out / "montecarlo.json").read_text())
     left = {f: why for t in res["tracks"] for f, why in t["frames_left_out"].items()}
-    assert list(left) == [victim.stem] and left[victim.stem].startswith(f"{victim}: not a readable OpenEXR file")
+    # the reason is the reader's own message for that file (which part of a cut file fails to
+    # read depends on how long its header is: the frames' provenance grew with the lamp windows)
+    from frames.errors import DatasetError
+    from frames.exr import read_frame
+    with pytest.raises(DatasetError) as why:
+        read_frame(victim)
+    assert list(left) == [victim.stem] and left[victim.stem] == str(why.value), (left, str(why.value))
+    assert str(why.value).startswith(f"{victim}: ")
     bad = tmp_path / "sensor.json"
     bad.write_text('{"electrons_per_radiance": 10000, "read_noise_e": -1, "full_well_e": 6e4, "adc_bits": 16}')
     for args, says in (
