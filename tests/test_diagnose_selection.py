@@ -31,9 +31,9 @@ def diagnosed(tmp_path_factory):
 def test_flicker_beside_a_longer_exposure_is_found_from_a_near_tied_first_choice(diagnosed):
     r, clean = diagnosed
     ranking = r["ranking"]
-    # Near-tied first choices: the exposure and, depending on the render's own sampling noise
-    # (2026-12-17: seed 0 of the one-window render, of the per-lamp windows, seed 1), the
-    # flicker alone or the clock offset and readout time (both shift each row's instant, as
+    # Near-tied first choices: the exposure and, depending on the render's own sampling noise,
+    # the flicker alone (2026-12-17, one lamp window for both lamps, seed 0) or the clock
+    # offset and readout time (one window per lamp, seed 0: both shift each row's instant, as
     # the exposure does). Every one of them starts a path of its own.
     tied = [f["effect"] for f in ranking[:MAX_FIRST_CHOICES]
             if f["delta_bic"] >= FIRST_CHOICE_SHARE * ranking[0]["delta_bic"]]
