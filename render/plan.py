@@ -16,7 +16,8 @@ import numpy as np
 
 from scenes.config import DatasetConfig, TrackConfig
 from scenes.shutter import rendered_row_start_s
-from scenes.track import FrameRef, R_world_cam, camera_centre, lamp_offsets_target, vehicle_origin
+from scenes.track import (LAMP_SIDES, FrameRef, R_world_cam, camera_centre, lamp_offsets_target,
+                          vehicle_origin)
 
 
 @dataclass(frozen=True)
@@ -63,9 +64,6 @@ def plan_frame(cfg: DatasetConfig, track: TrackConfig, frame: FrameRef) -> Frame
 
 
 Box = tuple[int, int, int, int]     # (col0, row0, col1, row1), end-exclusive, full-frame px
-
-# The order of scenes.track.lamp_offsets_target, and of every per-lamp list below.
-LAMP_SIDES = ("left", "right")
 
 # Seed stride between a frame's render passes: odd, so k * stride differs mod 2**32 for every
 # k < 2**32 (the frame's passes never share a seed, hence never a sample sequence).

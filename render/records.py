@@ -10,8 +10,8 @@ from frames.exr import FrameMeta
 from scenes.config import DatasetConfig
 from scenes.coordinates import attitude_from_R
 from scenes.shutter import line_time_s
-from scenes.track import (FrameRef, R_world_cam, camera_centre, lamp_centres, lamp_offsets_target,
-                          motion_x)
+from scenes.track import (LAMP_SIDES, FrameRef, R_world_cam, camera_centre, lamp_centres,
+                          lamp_offsets_target, motion_x)
 
 
 def config_sha256(cfg: DatasetConfig) -> str:
@@ -43,7 +43,7 @@ def truth_row(cfg: DatasetConfig, f: FrameRef, effects=()) -> dict:
            "target_speed_mps": float(tv),
            "cam_x_m": C[0], "cam_y_m": C[1], "cam_z_m": C[2],
            "rel_x_m": rel[0], "rel_y_m": rel[1], "rel_z_m": rel[2]}
-    for side, p in zip(("left", "right"), L):
+    for side, p in zip(LAMP_SIDES, L):
         for k, axis in enumerate("xyz"):
             row[f"lamp_{side}_{axis}_m"] = p[k]
     row = {k: (float(v) if isinstance(v, (np.floating, float)) else v) for k, v in row.items()}

@@ -7,8 +7,9 @@ import numpy as np
 
 from scenes.config import DatasetConfig
 from scenes.emission import lit_window
+from scenes.track import LAMP_SIDES
 
-from .plan import LAMP_SIDES, FramePlan, lamp_boxes, pass_seed, place_windows
+from .plan import FramePlan, lamp_boxes, pass_seed, place_windows
 
 
 class FrameRenderer:

@@ -64,8 +64,12 @@ def R_world_cam(cfg: DatasetConfig) -> np.ndarray:
     return R_world_camera(c.yaw_deg, c.pitch_deg, c.roll_deg)
 
 
+# The lamps' names in the order of lamp_offsets_target, and of every per-lamp list and column.
+LAMP_SIDES = ("left", "right")
+
+
 def lamp_offsets_target(cfg: DatasetConfig) -> np.ndarray:
-    """Lamp centres in the target frame, (2, 3): row 0 left (+y), row 1 right."""
+    """Lamp centres in the target frame, (2, 3): row 0 left (+y), row 1 right (LAMP_SIDES)."""
     s, h = cfg.lamps.separation_m / 2.0, cfg.lamps.height_m
     return np.array([[0.0, s, h], [0.0, -s, h]])
 

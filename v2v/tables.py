@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-LAMPS = ("left", "right")
+from scenes.track import LAMP_SIDES as LAMPS
 METHOD_KEYS = {"uncompensated": "unc", "compensated": "comp", "continuous": "ct"}
 # Frame-level columns of evaluate's records kept in frames.parquet (units in the names).
 FRAME_COLUMNS = ("frame_id", "track", "frame_index", "t_frame_s", "status", "usable", "reason",
