@@ -39,6 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
+from frames.sensor import erf
+
 # Parameters of one lamp, in this order: u0, v0 (px), a_u (px), aspect = a_v / a_u, L (signal
 # per unit covered area), B (background), skew (px of u per px of v: the rolling shutter's
 # staircase of a lamp moving in u while its rows are read).
@@ -57,14 +59,44 @@ RADIUS_PRIOR_LOOSE = 0.5          # sd / start radius otherwise
 class PixelNoise:
     """Poisson-Gaussian pixel noise in the frame's units (radiance): var = read_var +
     shot_per_unit * max(mean, 0). white_level: stored value at which pixels clip (None: no
-    clip). source: where the numbers come from (declared / measured)."""
+    clip). floor: stored value of the ADC's lowest code (None: none), below which the noise
+    of a dark pixel is clipped (a sensor without a black-level pedestal; see observed).
+    source: where the numbers come from (declared / measured)."""
     read_var: float
     shot_per_unit: float = 0.0
     white_level: float | None = None
     source: str = "declared"
+    floor: float | None = None
 
     def variance(self, mean: np.ndarray) -> np.ndarray:
         return self.read_var + self.shot_per_unit * np.clip(mean, 0.0, None)
+
+    def observed(self, mean: np.ndarray, floor=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(expected stored value, its variance, d expected / d mean) of pixels whose light
+        gives `mean`; floor: self.floor, or one per pixel (broadcast; NaN: none there).
+        Without a floor: (mean, variance(mean), 1). With one, a stored value is
+        max(floor, Y), Y ~ N(mean, variance(mean)): with D = Y - floor ~ N(mu, s^2), z = mu / s,
+        E max(0, D) = mu Phi(z) + s phi(z), E max(0, D)^2 = (mu^2 + s^2) Phi(z) + mu s phi(z),
+        and d E / d mean = Phi(z) (s held). Why: clipped noise raises a dark pixel's mean by up
+        to 0.4 s (2 e- at 5 e- read noise): a lamp's faint edge rows read brighter than its
+        light. A 0.8 px lamp at 3000 e- whose disk pokes 0.02 px into a third row (the tests'
+        far track) had its v centre 0.16 sigma off with the clip left out, 0.07 with it
+        modelled, 0.04 on a sensor with a pedestal (4000 draws each, 2026-12-24)."""
+        var = self.variance(mean)
+        floor = self.floor if floor is None else floor
+        if floor is None:
+            return mean, var, np.ones_like(mean)
+        clip = np.isfinite(floor)
+        c = np.where(clip, floor, 0.0)
+        s = np.sqrt(var)
+        mu = mean - c
+        z = np.where(clip, mu / s, np.inf)
+        cdf = 0.5 * (1.0 + erf(z / math.sqrt(2.0)))
+        pdf = np.exp(-0.5 * np.minimum(z * z, 1e4)) / math.sqrt(2.0 * math.pi)
+        e1 = mu * cdf + s * pdf
+        e2 = (mu * mu + var) * cdf + mu * s * pdf
+        return (np.where(clip, c + e1, mean),
+                np.where(clip, np.maximum(e2 - e1 * e1, 1e-6 * self.read_var), var), cdf)
 
 
 def pixel_noise_from_sensor(electrons_per_radiance: float, read_noise_e: float,
@@ -74,8 +106,10 @@ def pixel_noise_from_sensor(electrons_per_radiance: float, read_noise_e: float,
     sensor_noise's: e- per unit radiance, read noise e-, full well e-, ADC bits, gain e-/DN
     (0: the full well over the ADC range), black level DN; frames.sensor).
 
-    The white level is where the well or the ADC clips, in radiance units. Raises ValueError
-    for a non-positive conversion (no noise model can be built from it)."""
+    The white level is where the well or the ADC clips, in radiance units; the floor is DN 0,
+    -black_level_dn * gain / electrons_per_radiance (0 without a pedestal: the dark pixels'
+    noise is clipped there). Raises ValueError for a non-positive conversion (no noise model
+    can be built from it)."""
     from frames.sensor import adc_gain, clip_electrons
     k = float(electrons_per_radiance)
     if not k > 0:
@@ -83,14 +117,17 @@ def pixel_noise_from_sensor(electrons_per_radiance: float, read_noise_e: float,
     gain = adc_gain(full_well_e, adc_bits, gain_e_per_dn)                 # e- per DN
     read_var = (float(read_noise_e) ** 2 + gain**2 / 12.0) / k**2
     return PixelNoise(read_var=read_var, shot_per_unit=1.0 / k, source=source,
-                      white_level=clip_electrons(full_well_e, adc_bits, gain_e_per_dn, black_level_dn) / k)
+                      white_level=clip_electrons(full_well_e, adc_bits, gain_e_per_dn, black_level_dn) / k,
+                      floor=-float(black_level_dn) * gain / k)
 
 
 def read_declared_sensor(path: Path) -> dict | None:
     """A camera's declared photon-transfer parameters from a JSON file (a datasheet's numbers):
-    {"electrons_per_radiance", "read_noise_e", "full_well_e", "adc_bits"}, or the same under a
-    "sensor_noise" key, as {field: float}. Returns None if the file does not exist; raises
-    ValueError naming the file and the field for a bad one."""
+    {"electrons_per_radiance", "read_noise_e", "full_well_e", "adc_bits"} and optionally
+    "gain_e_per_dn" (0: the full well over the ADC range) and "black_level_dn" (the pedestal,
+    0: the dark pixels' noise clips at 0), or the same under a "sensor_noise" key, as
+    {field: float}. Returns None if the file does not exist; raises ValueError naming the file
+    and the field for a bad one."""
     path = Path(path)
     if not path.exists():
         return None
@@ -102,9 +139,13 @@ def read_declared_sensor(path: Path) -> dict | None:
     # Each field and the least value that makes a noise model (a zero full well would clip
     # every pixel; zero electrons per radiance has no shot noise to speak of).
     fields = {"electrons_per_radiance": (0.0, False), "read_noise_e": (0.0, True),
-              "full_well_e": (0.0, False), "adc_bits": (1.0, True)}
+              "full_well_e": (0.0, False), "adc_bits": (1.0, True),
+              "gain_e_per_dn": (0.0, True), "black_level_dn": (0.0, True)}
+    optional = ("gain_e_per_dn", "black_level_dn")
     vals = {}
     for f, (least, inclusive) in fields.items():
+        if f in optional and not (isinstance(d, dict) and f in d):
+            continue
         v = d.get(f) if isinstance(d, dict) else None
         ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) \
             and (v >= least if inclusive else v > least)
@@ -350,7 +391,8 @@ def fit_lamps(windows: np.ndarray, origins: np.ndarray, noise: PixelNoise,
               start: np.ndarray | None = None, valid: np.ndarray | None = None,
               radius_px: float | None = None, censored: np.ndarray | None = None,
               censor_level: np.ndarray | None = None, n_iter: int = 40,
-              tol_px: float = 1e-4, smear_per_skew=0.0) -> list[LampFit]:
+              tol_px: float = 1e-4, smear_per_skew=0.0,
+              same_size_as: np.ndarray | None = None) -> list[LampFit]:
     """Maximum-likelihood fit of n lamp windows at once.
 
     windows: (n, h, w) pixel values (the frame's units); origins: (n, 2) image (u, v) of each
@@ -372,6 +414,11 @@ def fit_lamps(windows: np.ndarray, origins: np.ndarray, noise: PixelNoise,
     gives no gradient, so a single start can stop in a local minimum (a smaller disk, shifted).
     smear_per_skew: exposure / line time of the frame (one value or (n,)): the lamps' exposure
     smear along u follows from their skew (_exposure_smear); 0: not modelled.
+    noise.floor: the dark pixels' clipped noise is modelled (PixelNoise.observed) in every
+    window with no used pixel below the floor (_window_floors).
+    same_size_as: (n,) int, the window of a lamp whose image has this one's size (-1: none),
+    e.g. the other tail lamp of the same frame: lamps under MIN_FREE_ASPECT_PX then borrow
+    its size (_shared_size_prior).
     Returns one LampFit per window. Never raises for a bad window: a fit that cannot proceed
     (no signal, singular information) comes back with converged=False and NaN covariance.
     """
@@ -389,6 +436,7 @@ def fit_lamps(windows: np.ndarray, origins: np.ndarray, noise: PixelNoise,
     use &= ~cens
     win = np.where(use, win, 0.0)
     cl = np.where(np.isfinite(level), level, 0.0)
+    floor = _window_floors(win, use, noise)
     if start is None:
         u_edges = org[:, 0:1] + np.arange(w + 1)[None, :]
         v_edges = org[:, 1:2] + np.arange(h + 1)[None, :]
@@ -401,7 +449,7 @@ def fit_lamps(windows: np.ndarray, origins: np.ndarray, noise: PixelNoise,
     known = np.isfinite(rad) & (rad > 0)
     prior = np.where(known[:, None], np.stack([rad, RADIUS_PRIOR_REL * rad], 1),
                      np.stack([start[:, 2], RADIUS_PRIOR_LOOSE * start[:, 2]], 1))
-    fits = _fit_sharp(win, org, use, cens, cl, noise, start, prior, n_iter, tol_px)
+    fits = _fit_sharp(win, org, use, cens, cl, floor, noise, start, prior, n_iter, tol_px)
     # Lamps whose skew implies a smear of SMEAR_MIN_PX or more: fitted again, from the sharp
     # fit, with the smear on throughout (a model switched on and off by the skew inside one fit
     # would be discontinuous there, and the fit could hop across the switch).
@@ -410,16 +458,103 @@ def fit_lamps(windows: np.ndarray, origins: np.ndarray, noise: PixelNoise,
                      if f.converged and smear[i] > 0 and abs(smear[i] * f.skew) >= SMEAR_MIN_PX],
                     dtype=int)
     if redo.size:
-        again = _fit_from(win[redo], org[redo], use[redo], cens[redo], cl[redo], noise,
+        again = _fit_from(win[redo], org[redo], use[redo], cens[redo], cl[redo], floor[redo], noise,
                           np.array([_params(fits[i]) for i in redo]), prior[redo], n_iter,
                           tol_px, smear[redo])
         for i, f in zip(redo, again):
             if f.converged:
                 fits[i] = f
+    if same_size_as is not None:
+        fits = _refit_with_shared_size(fits, np.asarray(same_size_as, dtype=int), win, org, use,
+                                       cens, cl, floor, noise, prior, n_iter, tol_px)
     for f, e in zip(fits, smear):          # the exposure in line times, for row_time_shift
         if f.row_response is not None:
             f.row_response = replace(f.row_response, exposure_rows=float(e))
     return fits
+
+
+# Two lamps of one frame have one image size: a disk parallel to the image plane projects to
+# a circle of radius f r / Z, and the tail lamps share their depth Z and their rows' instant
+# (to 0.1 % at a 5 degree yaw beyond 20 m). A lamp under ~1 px that lies within 2 x 2 pixels
+# shows its flux and its row and column splits, not its size; its v centre follows the split
+# only given the size, and the size prior alone leaves it free to grow until the disk touches
+# a third row, which noise there favours: 0.44 sigma of v bias at 0.8 px, 3000 e- (the v
+# centre 0.1 px from a row edge, u on a column edge). The other lamp, at another column
+# phase, usually shows the size to ~1 %. Each lamp's size prior is combined with what the
+# other lamp's pixels alone say of its size, and the lamp refitted. That is one block step of
+# the fit with a shared size, exact for the Gaussian approximation: a prior on one parameter
+# adds its precision to that parameter's marginal precision, so the data's share of the
+# posterior is 1 / var_post - 1 / var_prior, at mean (a_post / var_post - a_prior /
+# var_prior) / that. A lamp borrows only from a partner whose pixels know the size better
+# than all the lamp has (prior included): the approximation is wrong where a likelihood is
+# flat and two-moded (the grown disk's mode looks precise), and such a lamp must not lend its
+# size; two lamps both within 2 x 2 pixels borrow nothing. A lamp whose pixels refuse the
+# shared size (chi^2, priors included, up by more than SHARED_SIZE_MAX_CHI2: a lamp occluded
+# in part, a different lamp) keeps its own fit.
+SHARED_SIZE_MAX_CHI2 = 25.0
+
+
+def _size_from_data(f: LampFit, prior: np.ndarray) -> tuple[float, float]:
+    """(mean, precision) of a fit's size a_u from its pixels alone, px and 1/px^2: its
+    posterior marginal with the size prior (prior = (mean, sd)) taken out."""
+    var = float(f.cov[2, 2])
+    if not (f.converged and np.isfinite(var) and var > 0):
+        return float("nan"), 0.0
+    prec = max(1.0 / var - 1.0 / prior[1] ** 2, 0.0)
+    if prec == 0.0:
+        return float("nan"), 0.0
+    return (f.a_u / var - prior[0] / prior[1] ** 2) / prec, prec
+
+
+def _shared_size_prior(fits: list[LampFit], partner: np.ndarray, prior: np.ndarray):
+    """The lamps that borrow their partner's size (indices) and their new size priors
+    ((k, 2) mean, sd, px); see above."""
+    data = [_size_from_data(f, pr) for f, pr in zip(fits, prior)]
+    idx, new = [], []
+    for i, j in enumerate(partner):
+        if j < 0 or j == i or not fits[i].converged \
+                or min(fits[i].a_u, fits[i].a_v) >= MIN_FREE_ASPECT_PX:
+            continue
+        aj, pj = data[j]
+        if not pj > 1.0 / fits[i].cov[2, 2]:
+            continue
+        p0 = 1.0 / prior[i, 1] ** 2
+        prec = p0 + pj
+        idx.append(i)
+        new.append(((prior[i, 0] * p0 + aj * pj) / prec, 1.0 / math.sqrt(prec)))
+    return np.array(idx, dtype=int), np.array(new).reshape(-1, 2)
+
+
+def _refit_with_shared_size(fits, partner, win, org, use, cens, cl, floor, noise, prior, n_iter,
+                            tol_px) -> list[LampFit]:
+    """fits with each small lamp refitted under its partner's size (_shared_size_prior), from
+    its own fit at that size; a refit that does not converge, or that its pixels refuse,
+    keeps the first."""
+    idx, new_prior = _shared_size_prior(fits, partner, prior)
+    if idx.size == 0:
+        return fits
+    start = np.array([_params(fits[i]) for i in idx])
+    start[:, 2] = new_prior[:, 0]            # the size the pair agrees on, flux kept
+    start[:, 4] *= (np.array([fits[i].a_u for i in idx]) / new_prior[:, 0]) ** 2
+    again = _fit_from(win[idx], org[idx], use[idx], cens[idx], cl[idx], floor[idx], noise, start, new_prior,
+                      n_iter, tol_px, np.array([fits[i].smear_per_skew for i in idx]))
+    fits = list(fits)
+    for i, f in zip(idx, again):
+        if f.converged and f.chi2 <= fits[i].chi2 + SHARED_SIZE_MAX_CHI2:
+            fits[i] = f
+    return fits
+
+
+def _window_floors(win: np.ndarray, use: np.ndarray, noise: PixelNoise) -> np.ndarray:
+    """The noise's floor for each window (n,), NaN where there is none or where a used pixel
+    lies below it (the frame cannot come from that ADC: a float render with its noise
+    unclipped, say, judged by its own pixels rather than by what was declared)."""
+    n = win.shape[0]
+    if noise.floor is None:
+        return np.full(n, np.nan)
+    tol = 1e-3 * math.sqrt(noise.read_var) + 1e-9 * abs(noise.floor)
+    below = (use & (win < noise.floor - tol)).any(axis=(1, 2))
+    return np.where(below, np.nan, float(noise.floor))
 
 
 def _params(f: LampFit) -> np.ndarray:
@@ -427,13 +562,13 @@ def _params(f: LampFit) -> np.ndarray:
     return np.array([f.u, f.v, f.a_u, f.a_v / f.a_u, f.amplitude, f.background, f.skew])
 
 
-def _fit_sharp(win, org, use, cens, cl, noise, start, prior, n_iter, tol_px) -> list[LampFit]:
+def _fit_sharp(win, org, use, cens, cl, floor, noise, start, prior, n_iter, tol_px) -> list[LampFit]:
     """fit_lamps without the exposure smear: small lamps from several starts, the best kept."""
     n = win.shape[0]
     smear = np.zeros(n)
     small = np.flatnonzero(start[:, 2] < SMALL_LAMP_PX)
     if small.size == 0:
-        return _fit_from(win, org, use, cens, cl, noise, start, prior, n_iter, tol_px, smear)
+        return _fit_from(win, org, use, cens, cl, floor, noise, start, prior, n_iter, tol_px, smear)
     # Extra starts for the small lamps: pushed away from the nearest pixel centre (the moments
     # are pulled towards it), and smaller or larger.
     extra, owner = [], []
@@ -446,7 +581,7 @@ def _fit_sharp(win, org, use, cens, cl, noise, start, prior, n_iter, tol_px) -> 
         extra.append(q)
         owner.append(small)
     owner = np.concatenate([np.arange(n)] + owner)
-    fits = _fit_from(win[owner], org[owner], use[owner], cens[owner], cl[owner], noise,
+    fits = _fit_from(win[owner], org[owner], use[owner], cens[owner], cl[owner], floor[owner], noise,
                      np.concatenate([start] + extra), prior[owner], n_iter, tol_px, smear[owner])
     best = list(fits[:n])
     for f, i in zip(fits[n:], owner[n:]):
@@ -455,11 +590,13 @@ def _fit_sharp(win, org, use, cens, cl, noise, start, prior, n_iter, tol_px) -> 
     return best
 
 
-def _fit_from(win, org, use, cens, level, noise, start, prior, n_iter, tol_px,
+def _fit_from(win, org, use, cens, level, floor, noise, start, prior, n_iter, tol_px,
               smear) -> list[LampFit]:
     """The fit of fit_lamps from given starts: win (n, h, w) with unused pixels zeroed, use
-    (n, h, w) bool, cens (n, h, w) bool censored pixels at or above level (n,), start (n, N_PARAMS), prior (n, 2) the
-    size prior's mean and sd, px; smear (n,) exposure / line time (_exposure_smear)."""
+    (n, h, w) bool, cens (n, h, w) bool censored pixels at or above level (n,), floor (n,)
+    the noise's floor per window (NaN: none; PixelNoise.observed), start (n, N_PARAMS), prior
+    (n, 2) the size prior's mean and sd, px; smear (n,) exposure / line time
+    (_exposure_smear)."""
     n, h, w = win.shape
     u_edges = org[:, 0:1] + np.arange(w + 1)[None, :]
     v_edges = org[:, 1:2] + np.arange(h + 1)[None, :]
@@ -475,11 +612,13 @@ def _fit_from(win, org, use, cens, level, noise, start, prior, n_iter, tol_px,
     lam = np.full(n, 1e-3)
 
     def residual(m, k):
-        """Residuals and weights (len(k), h*w) of lamps k: a censored pixel counts only while
-        the model is below its level."""
+        """Residuals, weights and d(expected stored value)/d(model) (len(k), h*w) of lamps k
+        (the noise's floor: PixelNoise.observed): a censored pixel counts only while the
+        model is below its level."""
+        expected, var, slope = noise.observed(m, floor[k, None])
         below = cmask[k] & (m < level[k, None])
-        r = np.where(cmask[k], np.where(below, level[k, None] - m, 0.0), x[k] - m)
-        return r, (wmask[k] + below) / noise.variance(m)
+        r = np.where(cmask[k], np.where(below, level[k, None] - m, 0.0), x[k] - expected)
+        return r, (wmask[k] + below) / var, np.where(cmask[k], 1.0, slope)
 
     # Gaussian priors: the size (prior (n, 2)) and the skew (0 +- SKEW_PRIOR_SD).
     prior_mean = np.zeros((n, N_PARAMS))
@@ -498,8 +637,8 @@ def _fit_from(win, org, use, cens, level, noise, start, prior, n_iter, tol_px,
         k = np.flatnonzero(~conv)                 # only the lamps still moving
         pk, ue, ve = p[k], u_edges[k], v_edges[k]
         m0, G = _exposure_smear(pk, ue, ve, smear[k], jacobian=True)
-        G = G * free[k, None, :]                                        # fixed columns zeroed
-        r, W = residual(m0.reshape(k.size, -1), k)
+        r, W, slope = residual(m0.reshape(k.size, -1), k)
+        G = G * free[k, None, :] * slope[:, :, None]                    # fixed columns zeroed
         JtW = G.transpose(0, 2, 1) * W[:, None, :]
         # The priors: information on a_u and the skew, pulling towards their means.
         J = JtW @ G + prior_info[k]                                     # (k, 7, 7)
@@ -526,8 +665,13 @@ def _fit_from(win, org, use, cens, level, noise, start, prior, n_iter, tol_px,
         q = pk + dp
         q[:, 2] = np.maximum(q[:, 2], MIN_SEMI_AXIS_PX)
         q[:, 3] = np.maximum(q[:, 3], 0.2)
-        rq, Wq = residual(lamp_model(q, ue, ve, smear[k]).reshape(k.size, -1), k)
-        chi = (rq * rq * Wq).sum(axis=1) + prior_chi2(q, k)
+        rq, Wq, _ = residual(lamp_model(q, ue, ve, smear[k]).reshape(k.size, -1), k)
+        # The step is judged with this iteration's weights (iteratively reweighted least
+        # squares): chi^2 with the proposal's own weights is another objective, whose minimum
+        # is not the likelihood equations' root where the variance changes fast with the
+        # model (the floor's clipped dark pixels: 8.6 e-^2 at 0, 25 above), and the fit
+        # crawled there. A censored pixel's weight switches with its own residual.
+        chi = (rq * rq * np.where(cmask[k], Wq, W)).sum(axis=1) + prior_chi2(q, k)
         accepted = ~bad & (chi <= chi0 * (1 + 1e-12))
         step = np.where(accepted[:, None], q - pk, 0.0)
         lam[k] = np.where(accepted, np.maximum(lam[k] / 10.0, 1e-9), lam[k] * 10.0)
@@ -542,7 +686,8 @@ def _fit_from(win, org, use, cens, level, noise, start, prior, n_iter, tol_px,
             break
     m0, G = _exposure_smear(p, u_edges, v_edges, smear, jacobian=True)
     every = np.arange(n)
-    r, W = residual(m0.reshape(n, -1), every)
+    r, W, slope = residual(m0.reshape(n, -1), every)
+    G = G * slope[:, :, None]
     J = (G.transpose(0, 2, 1) * W[:, None, :]) @ G + prior_info
     pchi = prior_chi2(p, every)
     covs = np.full((n, N_PARAMS, N_PARAMS), np.nan)
@@ -553,10 +698,11 @@ def _fit_from(win, org, use, cens, level, noise, start, prior, n_iter, tol_px,
         except np.linalg.LinAlgError:
             pass
     # Each pixel's influence on (u0, v0), Gauss-Newton (rows u0, v0 of the inverse information
-    # times G^T W; a held parameter's NaN row and column are zeros here), and the pixels the
-    # lamp's rows can change (its box + ROW_MARGIN_PX), for row_time_shift.
+    # times G^T W; a held parameter's NaN row and column are zeros here), per unit change of
+    # the model's pixel (times the floor's slope), and the pixels the lamp's rows can change
+    # (its box + ROW_MARGIN_PX), for row_time_shift.
     has_cov = np.array([np.isfinite(covs[i][np.ix_(free[i], free[i])]).all() for i in range(n)])
-    influence = np.einsum("nkp,nxp,nx->nkx", np.nan_to_num(covs[:, 0:2, :]), G, W)
+    influence = np.einsum("nkp,nxp,nx->nkx", np.nan_to_num(covs[:, 0:2, :]), G, W * slope)
     influence = influence.reshape(n, 2, h, w)
     rv = p[:, 2] * p[:, 3] + ROW_MARGIN_PX
     ru = p[:, 2] + np.abs(p[:, 6]) * rv + np.abs(smear * p[:, 6]) + ROW_MARGIN_PX
@@ -739,6 +885,7 @@ def cut_windows(img: np.ndarray, boxes: list[tuple[int, int, int, int]], margin_
 # One frame's two lamps (called by estimate.detect.detect_lamps).
 
 FIT_MARGIN_PX = 3                 # pixels around a lamp's above-threshold box in its window
+PAIR = np.array([1, 0])           # a frame's two lamps have one size (_shared_size_prior)
 MIN_UNCLIPPED_PX = 8              # a clipped lamp needs this many unclipped lit pixels to fit
 
 
@@ -797,7 +944,8 @@ def fit_frame_lamps(img: np.ndarray, det, noise: PixelNoise | None, max_radius_p
         else:
             noise = PixelNoise(1.0, source="unit weights (no background noise measured)")
         fits = fit_lamps(wins, org, noise, valid=valid, radius_px=radius_px, censored=cens,
-                         censor_level=level, smear_per_skew=smear_per_skew)
+                         censor_level=level, smear_per_skew=smear_per_skew,
+                         same_size_as=PAIR)
         if read_var > 0 and all(f.converged for f in fits):
             slope = measured_noise(read_var, fits, wins, org,
                                    valid if cens is None else valid & ~cens)
@@ -806,10 +954,12 @@ def fit_frame_lamps(img: np.ndarray, det, noise: PixelNoise | None, max_radius_p
                                                            "lamps' residuals)")
                 start = np.array([_params(f) for f in fits])
                 fits = fit_lamps(wins, org, noise, start=start, valid=valid, radius_px=radius_px,
-                                 censored=cens, censor_level=level, smear_per_skew=smear_per_skew)
+                                 censored=cens, censor_level=level, smear_per_skew=smear_per_skew,
+                                 same_size_as=PAIR)
     else:
         fits = fit_lamps(wins, org, noise, valid=valid, radius_px=radius_px, censored=cens,
-                         censor_level=level, smear_per_skew=smear_per_skew)
+                         censor_level=level, smear_per_skew=smear_per_skew,
+                         same_size_as=PAIR)
     det.pixel_noise = noise
     notes = []
     for k, (side, b, f) in enumerate(zip(("left", "right"), lamps, fits)):
@@ -842,7 +992,9 @@ def fit_detections(images: list[np.ndarray], dets: list, noise: PixelNoise,
     org = np.concatenate([c[1] for c in cut])
     valid = np.concatenate([c[2] for c in cut])
     rad = np.repeat([np.nan if r is None else r for r in radius_px], 2)
-    fits = fit_lamps(wins, org, noise, valid=valid, radius_px=rad, smear_per_skew=smear_per_skew)
+    pairs = np.arange(len(rad)) ^ 1              # lamps 2k and 2k + 1 are one frame's
+    fits = fit_lamps(wins, org, noise, valid=valid, radius_px=rad, smear_per_skew=smear_per_skew,
+                     same_size_as=pairs)
     for k, d in enumerate(dets):
         d.pixel_noise = noise
         for b, f in zip((d.left, d.right), fits[2 * k:2 * k + 2]):

@@ -15,6 +15,7 @@ Quantity: the lamps' midpoint minus the camera centre, world axes, m, at each t_
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -39,10 +40,10 @@ def noise_draws(frames, logs, lamps: dict, truth_mid_m: np.ndarray, add_noise, p
     Returns {"compensated": {...}, "continuous": {...}, "n_draws", "n_failed", "reasons"}: per
     estimator "error" (n_ok, n_frames, 3) m and "bound_cov" (n_frames, 3, 3) m^2 (mean over
     draws), and "clean_error" (n_frames, 3) m: the same pipeline on the noise-free frames (the
-    declared noise model still weights the fits; None if a clean frame is unusable): what the
-    frames' content (a render's own sampling noise, the lamp model's limits) alone gives. A draw
-    in which a frame is unusable is counted in n_failed with its reason, and left out (never
-    silently).
+    declared noise model still weights the fits, without its floor; None if a clean frame is
+    unusable): what the frames' content (a render's own sampling noise, the lamp model's
+    limits) alone gives. A draw in which a frame is unusable is counted in n_failed with its
+    reason, and left out (never silently).
     """
     rng = np.random.default_rng(seed)
     sigma = math.sqrt(pixel_noise.read_var)
@@ -63,9 +64,14 @@ def noise_draws(frames, logs, lamps: dict, truth_mid_m: np.ndarray, add_noise, p
         imgs = [add_noise(crop, meta, rng) for _ in range(n_draws)] + [crop]
         row = [detect_lamps(im, lamp_size_ratio=ratio, fit_max_radius_px=0) for im in imgs]
         ok = [k for k, d in enumerate(row) if d.usable]
-        fit_detections([imgs[k] for k in ok], [row[k] for k in ok], pixel_noise,
-                       [0.5 * ratio * abs(row[k].right.u - row[k].left.u) for k in ok],
-                       smear_per_skew_of(meta))
+        # The noise-free frame (last) is fitted without the noise's floor: it has no noise
+        # for the ADC to clip, and a dark pixel exactly at the floor is not the floor's mean.
+        for sel, noise in (([k for k in ok if k < n_draws], pixel_noise),
+                           ([k for k in ok if k == n_draws], replace(pixel_noise, floor=None))):
+            if sel:
+                fit_detections([imgs[k] for k in sel], [row[k] for k in sel], noise,
+                               [0.5 * ratio * abs(row[k].right.u - row[k].left.u) for k in sel],
+                               smear_per_skew_of(meta))
         for d in row:
             _shift(d, x0, y0)
         n_moments += sum(b.fit is None for d in row[:n_draws] if d.usable for b in (d.left, d.right))

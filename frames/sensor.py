@@ -21,6 +21,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from .errors import DatasetError
 
 # The header attributes (FrameMeta fields) a sensor declaration is made of, with "undeclared".
@@ -56,6 +58,19 @@ def clip_electrons(full_well_e, adc_bits, gain_e_per_dn=0.0, black_level_dn=0.0)
     whichever clips first."""
     g = adc_gain(full_well_e, adc_bits, gain_e_per_dn)
     return min(float(full_well_e), (adc_levels(adc_bits) - float(black_level_dn)) * g)
+
+
+def erf(x):
+    """erf(x) for arrays (numpy has none; scipy is not a dependency), from erfc's
+    Chebyshev-fitted form (Numerical Recipes' erfcc): relative error of erfc below 1.2e-7
+    everywhere, so the DN probabilities' tails stay accurate."""
+    z = np.abs(x)
+    t = 1.0 / (1.0 + 0.5 * z)
+    poly = -z * z - 1.26551223 + t * (1.00002368 + t * (0.37409196 + t * (0.09678418 + t * (
+        -0.18628806 + t * (0.27886807 + t * (-1.13520398 + t * (1.48851587 + t * (
+            -0.82215223 + t * 0.17087277))))))))
+    erfc = t * np.exp(poly)
+    return np.where(x >= 0, 1.0 - erfc, erfc - 1.0)
 
 
 def saturation_threshold(white_level) -> float | None:

@@ -59,6 +59,18 @@ def final_frames(root: Path) -> list[Path]:
         if d.is_dir() else []
 
 
+def exr_header_bytes(data: bytes) -> int:
+    """Length of a scanline EXR file's header (magic, version, attributes, the terminating
+    null), parsed here from the format's layout (name\\0 type\\0 int32 size, value) so that a
+    test can cut a file inside its pixel data, wherever its header ends."""
+    at = 8
+    while data[at] != 0:
+        for _ in range(2):                       # the attribute's name, then its type
+            at = data.index(b"\0", at) + 1
+        at += 4 + int.from_bytes(data[at:at + 4], "little")
+    return at + 1
+
+
 def popen_render(out: Path, sets) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "v2vcli", *render_args(out, sets)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

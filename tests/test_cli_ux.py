@@ -6,7 +6,7 @@ import io
 import subprocess
 import sys
 
-from _datasets import ROOT, copy_dataset, final_frames, reference, render_args, v2v
+from _datasets import ROOT, copy_dataset, exr_header_bytes, final_frames, reference, render_args, v2v
 from v2v.progress import Progress
 
 
@@ -47,7 +47,9 @@ def test_unknown_config_key_names_its_level_and_suggests_the_right_one(tmp_path)
 def test_truncated_exr_gives_one_clean_message_and_nothing_from_openexr(tmp_path):
     p = final_frames(reference())[0]
     bad = tmp_path / p.name
-    bad.write_bytes(p.read_bytes()[:3000])
+    data = p.read_bytes()
+    head = exr_header_bytes(data)                  # cut halfway into the pixel data
+    bad.write_bytes(data[:head + (len(data) - head) // 2])
     code = ("import sys; from frames.exr import read_frame\n"
             "try:\n    read_frame(sys.argv[1])\nexcept Exception as e:\n    print('ERR', e)\n")
     r = subprocess.run([sys.executable, "-c", code, str(bad)], cwd=ROOT, capture_output=True,

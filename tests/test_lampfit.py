@@ -125,6 +125,71 @@ def test_noisy_centres_are_unbiased_and_efficient(radius, electrons):
         assert sd == pytest.approx(sd_fisher, rel=0.15), (ph, sd, sd_fisher)
 
 
+def clipped_sensor_draws(clean, electrons, n_draws, rng, read_e=5.0, gain=60000.0 / 65535.0):
+    """Independent of lampfit and of the sensor_noise effect: Poisson electrons plus Gaussian
+    read noise, rounded to DN of `gain` e- and clipped at DN 0 (a 16-bit ADC on a 60 000 e-
+    well, no black-level pedestal), back in units of the signal (clean: covered area)."""
+    e = rng.poisson(clean[None] * electrons, (n_draws,) + clean.shape) \
+        + rng.normal(0.0, read_e, (n_draws,) + clean.shape)
+    return np.clip(np.round(e / gain), 0, None) * gain / electrons
+
+
+@pytest.mark.parametrize("bits,well", [(16, 60000.0), (14, 60000.0), (10, 6000.0)])
+def test_clipped_dark_noise_moments_match_the_sensor_chain(bits, well):
+    """The fit's model of a dark pixel's clipped noise (PixelNoise.observed, a continuous
+    Gaussian clipped at the floor) against the sensor_noise effect's DN-by-DN sum of the same
+    chain: within 0.05 sigma in the mean and 5 % in the spread from 0 to 40 e- (measured
+    2026-12-24: 0.001 / 0.1 % at 16 bit, 0.017 / 1.9 % at 14, 0.044 / 4.5 % at 10: the DN
+    step, 5.9 e- there, is what the continuous model leaves out)."""
+    from effects.library.sensor_noise import pixel_stats
+    k = 3000.0
+    noise = pixel_noise_from_sensor(k, 5.0, well, bits)
+    assert noise.floor == 0.0
+    level = np.linspace(0.0, 40.0, 41) / k
+    mean, sd = pixel_stats(level, 0.001, k, 5.0, 0.0, well, bits)
+    expected, var, slope = noise.observed(level)
+    assert np.abs(expected - mean).max() <= 0.05 * np.sqrt(noise.read_var)
+    assert np.abs(np.sqrt(var) / sd - 1.0).max() <= 0.05
+    assert expected[0] > 0.3 * np.sqrt(noise.read_var)          # the clip raises the dark mean
+    assert np.all(np.diff(slope) > 0) and 0.4 < slope[0] < 0.6
+
+
+@pytest.mark.parametrize("v_phase", [0.3, 0.4, 0.6, 0.7])
+def test_a_small_lamp_pair_under_clipped_noise_is_unbiased_across_row_phases(v_phase):
+    """Two 0.8 px lamps of one frame at 3000 e- per unit signal, the dark pixels' noise clipped
+    at DN 0: one lamp on a column edge (it lies in two columns: its pixels show its flux and
+    its splits, not its size), the other a quarter pixel off one (its columns show the size).
+    v phases where the disk lights exactly two rows (0.4, 0.6: its v centre then follows the
+    row split only given the size) or touches a third (0.3, 0.7). Mean error of u and v of
+    both lamps within 0.1 sigma + 2.5 standard errors; spread within 15 % of the fit's Fisher
+    sd; the background's mean within 0.05 read sigma. Measured 2026-12-24 (600 draws): the lone
+    column-edge lamp's v bias -0.38 / +0.36 sigma at 0.4 / 0.6 without the shared size; B
+    +2 e- (0.4 read sigma) without the clip modelled."""
+    electrons, radius, n_draws = 3000.0, 0.8, 400
+    noise = pixel_noise_from_sensor(electrons, 5.0, 60000.0, 16)
+    h = w = 9
+    rng = np.random.default_rng(int(v_phase * 10))
+    centres = [(5.0, 4.5 + v_phase), (4.75, 4.5 + v_phase)]
+    draws = [clipped_sensor_draws(reference_image(u0, v0, radius, radius, h, w), electrons,
+                                  n_draws, rng) for u0, v0 in centres]
+    partner = np.concatenate([np.arange(n_draws) + n_draws, np.arange(n_draws)])
+    fits = fit_lamps(np.concatenate(draws), np.zeros((2 * n_draws, 2)), noise,
+                     radius_px=radius, same_size_as=partner)
+    for k, (u0, v0) in enumerate(centres):
+        mine = [f for f in fits[k * n_draws:(k + 1) * n_draws] if f.converged]
+        assert len(mine) >= 0.98 * n_draws
+        for name, truth, var in (("u", u0, "var_u"), ("v", v0, "var_v")):
+            x = np.array([getattr(f, name) for f in mine])
+            sd = x.std()
+            assert abs(x.mean() - truth) <= (0.1 + 2.5 / np.sqrt(x.size)) * sd, (k, name, x.mean() - truth, sd)
+            fisher = np.sqrt(np.median([getattr(f, var) for f in mine]))
+            assert sd == pytest.approx(fisher, rel=0.15 + 2.0 / np.sqrt(2 * x.size)), (k, name, sd, fisher)
+        # The true background is 0: the clipped dark pixels' mean (+0.4 read sigma) is the
+        # floor's, not the background's.
+        bg = np.array([f.background for f in mine])
+        assert abs(bg.mean()) <= 0.05 * np.sqrt(noise.read_var) + 2.5 * bg.std() / np.sqrt(bg.size), bg.mean()
+
+
 def test_declared_sensor_noise_is_its_photon_transfer_curve():
     n = pixel_noise_from_sensor(4800.0, 5.0, 6000.0, 10)
     gain = 6000.0 / 1023.0

@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from effects.base import Effect, Param, register
-from frames.sensor import adc_gain, adc_levels, clip_electrons
+from frames.sensor import adc_gain, adc_levels, clip_electrons, erf
 
 # Beyond this many DN of spread the quantised distribution is summed as a Gaussian plus the
 # uniform rounding term (q^2 / 12); below it, DN level by DN level (exact near black and clip).
@@ -69,24 +69,12 @@ def pixel_stats(level, exposure_s, electrons_per_radiance, read_noise_e, dark_cu
         # near points at once: DN lo .. lo + width - 1 per row, the CDF held at 1 above hi.
         n = lo[:, None] + np.arange(int((hi - lo).max()) + 1)
         upper = ((n + 0.5) * gain - m[:, None]) / (s[:, None] * math.sqrt(2.0))
-        cdf = np.where(n < hi[:, None], 0.5 * (1.0 + _erf(upper)), 1.0)
+        cdf = np.where(n < hi[:, None], 0.5 * (1.0 + erf(upper)), 1.0)
         p = np.diff(np.concatenate([np.zeros((len(m), 1)), cdf], axis=1), axis=1)
         mu = (p * n).sum(axis=1)
         mflat[near] = (mu * gain - np.ravel(dark)[near]) / k
         sflat[near] = np.sqrt(np.maximum((p * (n - mu[:, None]) ** 2).sum(axis=1), 0.0)) * gain / k
     return mean, sd
-
-
-def _erf(x):
-    """erf(x) for arrays, from erfc's Chebyshev-fitted form (Numerical Recipes' erfcc): relative
-    error of erfc below 1.2e-7 everywhere, so the DN probabilities' tails stay accurate."""
-    z = np.abs(x)
-    t = 1.0 / (1.0 + 0.5 * z)
-    poly = -z * z - 1.26551223 + t * (1.00002368 + t * (0.37409196 + t * (0.09678418 + t * (
-        -0.18628806 + t * (0.27886807 + t * (-1.13520398 + t * (1.48851587 + t * (
-            -0.82215223 + t * 0.17087277))))))))
-    erfc = t * np.exp(poly)
-    return np.where(x >= 0, 1.0 - erfc, erfc - 1.0)
 
 
 @register
