@@ -485,10 +485,14 @@ def fit_lamps(windows: np.ndarray, origins: np.ndarray, noise: PixelNoise,
 # the fit with a shared size, exact for the Gaussian approximation: a prior on one parameter
 # adds its precision to that parameter's marginal precision, so the data's share of the
 # posterior is 1 / var_post - 1 / var_prior, at mean (a_post / var_post - a_prior /
-# var_prior) / that. A lamp borrows only from a partner whose pixels know the size better
-# than all the lamp has (prior included): the approximation is wrong where a likelihood is
-# flat and two-moded (the grown disk's mode looks precise), and such a lamp must not lend its
-# size; two lamps both within 2 x 2 pixels borrow nothing. A lamp whose pixels refuse the
+# var_prior) / that. Only a lamp that lies within 2 x 2 pixels borrows, and only from a
+# partner that does not (both judged at the expected radius): elsewhere a lamp's own pixels
+# show its size (a disk 0.02 px into a third row: to 1 %), and two well-sized lamps' fitted
+# sizes differ by what the model leaves out for each (a side-lane pair's skews and exposure
+# smears differ with the lamps' lateral offsets), so that sharing between those moved the
+# paper's compensated side-lane 7-frame track 0.07 -> 0.19 sigma and the far track's z 0.03 ->
+# 0.15 sigma (1000 draws). (The Gaussian back-out cannot judge this: at the grown disk's mode
+# a flat likelihood looks precise.) A lamp whose pixels refuse the
 # shared size (chi^2, priors included, up by more than SHARED_SIZE_MAX_CHI2: a lamp occluded
 # in part, a different lamp) keeps its own fit.
 SHARED_SIZE_MAX_CHI2 = 25.0
@@ -506,17 +510,24 @@ def _size_from_data(f: LampFit, prior: np.ndarray) -> tuple[float, float]:
     return (f.a_u / var - prior[0] / prior[1] ** 2) / prec, prec
 
 
+def _within_2x2(u: float, v: float, r: float) -> bool:
+    """A disk of radius r px centred at (u, v) lies within two columns and two rows."""
+    return math.floor(u + r) - math.floor(u - r) <= 1 and math.floor(v + r) - math.floor(v - r) <= 1
+
+
 def _shared_size_prior(fits: list[LampFit], partner: np.ndarray, prior: np.ndarray):
     """The lamps that borrow their partner's size (indices) and their new size priors
     ((k, 2) mean, sd, px); see above."""
     data = [_size_from_data(f, pr) for f, pr in zip(fits, prior)]
     idx, new = [], []
     for i, j in enumerate(partner):
-        if j < 0 or j == i or not fits[i].converged \
-                or min(fits[i].a_u, fits[i].a_v) >= MIN_FREE_ASPECT_PX:
+        if j < 0 or j == i or not (fits[i].converged and fits[j].converged):
+            continue
+        r = prior[i, 0]                       # both judged at the expected size
+        if not _within_2x2(fits[i].u, fits[i].v, r) or _within_2x2(fits[j].u, fits[j].v, r):
             continue
         aj, pj = data[j]
-        if not pj > 1.0 / fits[i].cov[2, 2]:
+        if not pj > 0.0:
             continue
         p0 = 1.0 / prior[i, 1] ** 2
         prec = p0 + pj
