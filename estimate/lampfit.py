@@ -490,8 +490,8 @@ def fit_lamps(windows: np.ndarray, origins: np.ndarray, noise: PixelNoise,
 # show its size (a disk 0.02 px into a third row: to 1 %), and two well-sized lamps' fitted
 # sizes differ by what the model leaves out for each (a side-lane pair's skews and exposure
 # smears differ with the lamps' lateral offsets), so that sharing between those moved the
-# paper's compensated side-lane 7-frame track 0.07 -> 0.19 sigma and the far track's z 0.03 ->
-# 0.15 sigma (1000 draws). (The Gaussian back-out cannot judge this: at the grown disk's mode
+# paper's compensated side-lane 7-frame track 0.07 -> 0.19 sigma and the far one's z from
+# +0.08 to -0.15 sigma (1000 draws, 2026-12-24). (The Gaussian back-out cannot judge this: at the grown disk's mode
 # a flat likelihood looks precise.) A lamp whose pixels refuse the
 # shared size (chi^2, priors included, up by more than SHARED_SIZE_MAX_CHI2: a lamp occluded
 # in part, a different lamp) keeps its own fit.

@@ -209,10 +209,20 @@ def test_declared_noise_file_and_its_errors(tmp_path):
                     '"full_well_e": 6000, "adc_bits": 10}}')
     n = read_declared_noise(good)
     assert n.shot_per_unit == pytest.approx(1 / 4800) and "camera_noise.json" in n.source
+    assert n.floor == 0.0                                   # no pedestal: DN 0 is radiance 0
+    good.write_text('{"electrons_per_radiance": 4800, "read_noise_e": 5, "full_well_e": 6000, '
+                    '"adc_bits": 10, "gain_e_per_dn": 6, "black_level_dn": 64}')
+    n = read_declared_noise(good)
+    assert n.floor == pytest.approx(-64 * 6 / 4800)         # DN 0 sits 64 DN below black
+    assert n.white_level == pytest.approx((1023 - 64) * 6 / 4800)
     bad = tmp_path / "bad.json"
     bad.write_text('{"electrons_per_radiance": 4800, "read_noise_e": -1, "full_well_e": 6000, '
                    '"adc_bits": 10}')
     with pytest.raises(ValueError, match="bad.json: read_noise_e = -1"):
+        read_declared_noise(bad)
+    bad.write_text('{"electrons_per_radiance": 4800, "read_noise_e": 5, "full_well_e": 6000, '
+                   '"adc_bits": 10, "black_level_dn": "64"}')
+    with pytest.raises(ValueError, match="bad.json: black_level_dn = '64': expected a finite number >= 0"):
         read_declared_noise(bad)
     bad.write_text("{not json")
     with pytest.raises(ValueError, match="not JSON"):
