@@ -190,6 +190,23 @@ def test_a_small_lamp_pair_under_clipped_noise_is_unbiased_across_row_phases(v_p
         assert abs(bg.mean()) <= 0.05 * np.sqrt(noise.read_var) + 2.5 * bg.std() / np.sqrt(bg.size), bg.mean()
 
 
+def test_a_frame_whose_noise_goes_below_the_floor_is_fitted_without_it():
+    """A declared floor is the ADC's; a window with pixels below it (a float frame whose noise
+    was never clipped) cannot come from that ADC, and its dark pixels' mean is the
+    background's own: fitted as clipped it would read the background 0.4 read sigma low."""
+    electrons, radius, n_draws, read_e = 3000.0, 1.46, 300, 5.0
+    noise = pixel_noise_from_sensor(electrons, read_e, 60000.0, 16)
+    clean = reference_image(6.3, 6.6, radius, radius, 12, 12)
+    rng = np.random.default_rng(11)
+    e = rng.poisson(clean[None] * electrons, (n_draws, 12, 12)) + rng.normal(0.0, read_e, (n_draws, 12, 12))
+    fits = fit_lamps(e / electrons, np.zeros((n_draws, 2)), noise, radius_px=radius)
+    bg = np.array([f.background for f in fits if f.converged])
+    assert bg.size >= 0.98 * n_draws
+    assert abs(bg.mean()) <= 0.05 * read_e / electrons + 2.5 * bg.std() / np.sqrt(bg.size), bg.mean()
+    v = np.array([f.v for f in fits if f.converged])
+    assert abs(v.mean() - 6.6) <= (0.1 + 2.5 / np.sqrt(v.size)) * v.std()
+
+
 def test_declared_sensor_noise_is_its_photon_transfer_curve():
     n = pixel_noise_from_sensor(4800.0, 5.0, 6000.0, 10)
     gain = 6000.0 / 1023.0
