@@ -458,9 +458,9 @@ def fit_lamps(windows: np.ndarray, origins: np.ndarray, noise: PixelNoise,
                      if f.converged and smear[i] > 0 and abs(smear[i] * f.skew) >= SMEAR_MIN_PX],
                     dtype=int)
     if redo.size:
-        again = _fit_from(win[redo], org[redo], use[redo], cens[redo], cl[redo], floor[redo], noise,
-                          np.array([_params(fits[i]) for i in redo]), prior[redo], n_iter,
-                          tol_px, smear[redo])
+        again = _fit_from(win[redo], org[redo], use[redo], cens[redo], cl[redo], floor[redo],
+                          noise, np.array([_params(fits[i]) for i in redo]), prior[redo],
+                          n_iter, tol_px, smear[redo])
         for i, f in zip(redo, again):
             if f.converged:
                 fits[i] = f
@@ -479,22 +479,21 @@ def fit_lamps(windows: np.ndarray, origins: np.ndarray, noise: PixelNoise,
 # shows its flux and its row and column splits, not its size; its v centre follows the split
 # only given the size, and the size prior alone leaves it free to grow until the disk touches
 # a third row, which noise there favours: 0.44 sigma of v bias at 0.8 px, 3000 e- (the v
-# centre 0.1 px from a row edge, u on a column edge). The other lamp, at another column
-# phase, usually shows the size to ~1 %. Each lamp's size prior is combined with what the
-# other lamp's pixels alone say of its size, and the lamp refitted. That is one block step of
-# the fit with a shared size, exact for the Gaussian approximation: a prior on one parameter
-# adds its precision to that parameter's marginal precision, so the data's share of the
-# posterior is 1 / var_post - 1 / var_prior, at mean (a_post / var_post - a_prior /
-# var_prior) / that. Only a lamp that lies within 2 x 2 pixels borrows, and only from a
-# partner that does not (both judged at the expected radius): elsewhere a lamp's own pixels
-# show its size (a disk 0.02 px into a third row: to 1 %), and two well-sized lamps' fitted
-# sizes differ by what the model leaves out for each (a side-lane pair's skews and exposure
-# smears differ with the lamps' lateral offsets), so that sharing between those moved the
-# paper's compensated side-lane 7-frame track 0.07 -> 0.19 sigma and the far one's z from
-# +0.08 to -0.15 sigma (1000 draws, 2026-12-24). (The Gaussian back-out cannot judge this: at the grown disk's mode
-# a flat likelihood looks precise.) A lamp whose pixels refuse the
-# shared size (chi^2, priors included, up by more than SHARED_SIZE_MAX_CHI2: a lamp occluded
-# in part, a different lamp) keeps its own fit.
+# centre 0.1 px from a row edge, u on a column edge). Such a lamp takes as its size prior its
+# own prior combined with what the other lamp's pixels alone say of the size, and is refitted:
+# one block step of the fit with a shared size, exact for the Gaussian approximation (a prior
+# on one parameter adds its precision to that parameter's marginal precision, so the data's
+# share of the posterior is 1 / var_post - 1 / var_prior, at mean (a_post / var_post -
+# a_prior / var_prior) / that). Only a lamp within 2 x 2 pixels borrows, and only from a
+# partner that is not (both judged at the expected radius). Elsewhere a lamp's own pixels show
+# its size (a disk 0.02 px into a third row: to 1 %), and two well-sized lamps' fitted sizes
+# differ by what the model leaves out for each (side-lane lamps' skews and exposure smears
+# differ with their lateral offsets): sharing between those moved the paper's compensated
+# side-lane 7-frame track 0.07 -> 0.19 sigma and the far one's z from +0.08 to -0.15 sigma
+# (1000 draws, 2026-12-24). A precision test cannot tell the cases apart: at the grown disk's
+# mode a flat likelihood looks precise. A lamp whose pixels refuse the shared size (chi^2,
+# priors included, up by more than SHARED_SIZE_MAX_CHI2: a lamp occluded in part, a different
+# lamp) keeps its own fit.
 SHARED_SIZE_MAX_CHI2 = 25.0
 
 
@@ -512,7 +511,8 @@ def _size_from_data(f: LampFit, prior: np.ndarray) -> tuple[float, float]:
 
 def _within_2x2(u: float, v: float, r: float) -> bool:
     """A disk of radius r px centred at (u, v) lies within two columns and two rows."""
-    return math.floor(u + r) - math.floor(u - r) <= 1 and math.floor(v + r) - math.floor(v - r) <= 1
+    return (math.floor(u + r) - math.floor(u - r) <= 1
+            and math.floor(v + r) - math.floor(v - r) <= 1)
 
 
 def _shared_size_prior(fits: list[LampFit], partner: np.ndarray, prior: np.ndarray):
@@ -547,8 +547,8 @@ def _refit_with_shared_size(fits, partner, win, org, use, cens, cl, floor, noise
     start = np.array([_params(fits[i]) for i in idx])
     start[:, 2] = new_prior[:, 0]            # the size the pair agrees on, flux kept
     start[:, 4] *= (np.array([fits[i].a_u for i in idx]) / new_prior[:, 0]) ** 2
-    again = _fit_from(win[idx], org[idx], use[idx], cens[idx], cl[idx], floor[idx], noise, start, new_prior,
-                      n_iter, tol_px, np.array([fits[i].smear_per_skew for i in idx]))
+    again = _fit_from(win[idx], org[idx], use[idx], cens[idx], cl[idx], floor[idx], noise, start,
+                      new_prior, n_iter, tol_px, np.array([fits[i].smear_per_skew for i in idx]))
     fits = list(fits)
     for i, f in zip(idx, again):
         if f.converged and f.chi2 <= fits[i].chi2 + SHARED_SIZE_MAX_CHI2:
@@ -573,7 +573,8 @@ def _params(f: LampFit) -> np.ndarray:
     return np.array([f.u, f.v, f.a_u, f.a_v / f.a_u, f.amplitude, f.background, f.skew])
 
 
-def _fit_sharp(win, org, use, cens, cl, floor, noise, start, prior, n_iter, tol_px) -> list[LampFit]:
+def _fit_sharp(win, org, use, cens, cl, floor, noise, start, prior, n_iter,
+               tol_px) -> list[LampFit]:
     """fit_lamps without the exposure smear: small lamps from several starts, the best kept."""
     n = win.shape[0]
     smear = np.zeros(n)
@@ -592,8 +593,9 @@ def _fit_sharp(win, org, use, cens, cl, floor, noise, start, prior, n_iter, tol_
         extra.append(q)
         owner.append(small)
     owner = np.concatenate([np.arange(n)] + owner)
-    fits = _fit_from(win[owner], org[owner], use[owner], cens[owner], cl[owner], floor[owner], noise,
-                     np.concatenate([start] + extra), prior[owner], n_iter, tol_px, smear[owner])
+    fits = _fit_from(win[owner], org[owner], use[owner], cens[owner], cl[owner], floor[owner],
+                     noise, np.concatenate([start] + extra), prior[owner], n_iter, tol_px,
+                     smear[owner])
     best = list(fits[:n])
     for f, i in zip(fits[n:], owner[n:]):
         if f.converged and (not best[i].converged or f.chi2 < best[i].chi2):
