@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from frames.sensor import erf
+from frames.sensor import adc_gain, clip_electrons, erf
 
 # Parameters of one lamp, in this order: u0, v0 (px), a_u (px), aspect = a_v / a_u, L (signal
 # per unit covered area), B (background), skew (px of u per px of v: the rolling shutter's
@@ -110,7 +110,6 @@ def pixel_noise_from_sensor(electrons_per_radiance: float, read_noise_e: float,
     -black_level_dn * gain / electrons_per_radiance (0 without a pedestal: the dark pixels'
     noise is clipped there). Raises ValueError for a non-positive conversion (no noise model
     can be built from it)."""
-    from frames.sensor import adc_gain, clip_electrons
     k = float(electrons_per_radiance)
     if not k > 0:
         raise ValueError(f"electrons_per_radiance = {electrons_per_radiance!r}: expected > 0")
@@ -518,7 +517,6 @@ def _within_2x2(u: float, v: float, r: float) -> bool:
 def _shared_size_prior(fits: list[LampFit], partner: np.ndarray, prior: np.ndarray):
     """The lamps that borrow their partner's size (indices) and their new size priors
     ((k, 2) mean, sd, px); see above."""
-    data = [_size_from_data(f, pr) for f, pr in zip(fits, prior)]
     idx, new = [], []
     for i, j in enumerate(partner):
         if j < 0 or j == i or not (fits[i].converged and fits[j].converged):
@@ -526,7 +524,7 @@ def _shared_size_prior(fits: list[LampFit], partner: np.ndarray, prior: np.ndarr
         r = prior[i, 0]                       # both judged at the expected size
         if not _within_2x2(fits[i].u, fits[i].v, r) or _within_2x2(fits[j].u, fits[j].v, r):
             continue
-        aj, pj = data[j]
+        aj, pj = _size_from_data(fits[j], prior[j])
         if not pj > 0.0:
             continue
         p0 = 1.0 / prior[i, 1] ** 2
@@ -898,8 +896,13 @@ def cut_windows(img: np.ndarray, boxes: list[tuple[int, int, int, int]], margin_
 # One frame's two lamps (called by estimate.detect.detect_lamps).
 
 FIT_MARGIN_PX = 3                 # pixels around a lamp's above-threshold box in its window
-PAIR = np.array([1, 0])           # a frame's two lamps have one size (_shared_size_prior)
 MIN_UNCLIPPED_PX = 8              # a clipped lamp needs this many unclipped lit pixels to fit
+
+
+def frame_partners(n_lamps: int) -> np.ndarray:
+    """fit_lamps' same_size_as for windows that come two per frame (lamps 2k and 2k + 1: a
+    frame's two lamps have one size, _shared_size_prior)."""
+    return np.arange(n_lamps) ^ 1
 
 
 def measured_noise(read_var: float, fits: list[LampFit], windows: np.ndarray,
@@ -958,7 +961,7 @@ def fit_frame_lamps(img: np.ndarray, det, noise: PixelNoise | None, max_radius_p
             noise = PixelNoise(1.0, source="unit weights (no background noise measured)")
         fits = fit_lamps(wins, org, noise, valid=valid, radius_px=radius_px, censored=cens,
                          censor_level=level, smear_per_skew=smear_per_skew,
-                         same_size_as=PAIR)
+                         same_size_as=frame_partners(2))
         if read_var > 0 and all(f.converged for f in fits):
             slope = measured_noise(read_var, fits, wins, org,
                                    valid if cens is None else valid & ~cens)
@@ -968,11 +971,11 @@ def fit_frame_lamps(img: np.ndarray, det, noise: PixelNoise | None, max_radius_p
                 start = np.array([_params(f) for f in fits])
                 fits = fit_lamps(wins, org, noise, start=start, valid=valid, radius_px=radius_px,
                                  censored=cens, censor_level=level, smear_per_skew=smear_per_skew,
-                                 same_size_as=PAIR)
+                                 same_size_as=frame_partners(2))
     else:
         fits = fit_lamps(wins, org, noise, valid=valid, radius_px=radius_px, censored=cens,
                          censor_level=level, smear_per_skew=smear_per_skew,
-                         same_size_as=PAIR)
+                         same_size_as=frame_partners(2))
     det.pixel_noise = noise
     notes = []
     for k, (side, b, f) in enumerate(zip(("left", "right"), lamps, fits)):
@@ -1005,9 +1008,8 @@ def fit_detections(images: list[np.ndarray], dets: list, noise: PixelNoise,
     org = np.concatenate([c[1] for c in cut])
     valid = np.concatenate([c[2] for c in cut])
     rad = np.repeat([np.nan if r is None else r for r in radius_px], 2)
-    pairs = np.arange(len(rad)) ^ 1              # lamps 2k and 2k + 1 are one frame's
     fits = fit_lamps(wins, org, noise, valid=valid, radius_px=rad, smear_per_skew=smear_per_skew,
-                     same_size_as=pairs)
+                     same_size_as=frame_partners(len(rad)))
     for k, d in enumerate(dets):
         d.pixel_noise = noise
         for b, f in zip((d.left, d.right), fits[2 * k:2 * k + 2]):
