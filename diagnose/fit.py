@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from effects.base import load_effect, load_library
+from effects.loading import load_effect, load_library
 
 from . import parallel, predict as P
 from ._numeric import LSQ, chi2_sf, least_squares
@@ -424,7 +424,7 @@ class _NoBar:
 
 def open_bar(progress, label: str, total: int):
     """A progress bar for one stage of `total` fits from the caller's factory
-    progress(label, total) (a v2v.progress.Progress), or one that draws nothing."""
+    progress(label, total) (a frames.progress.Progress), or one that draws nothing."""
     return progress(label, total) if progress is not None else _NoBar()
 
 

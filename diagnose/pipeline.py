@@ -42,7 +42,7 @@ def parse_adds(specs, model_names=()) -> list[tuple[str, dict]]:
     returns [(effect name, {given parameter: value})]; raises AddError naming what is wrong."""
     import difflib
     import math
-    from effects.base import load_library
+    from effects.loading import load_library
     reg = load_library()
     out, seen = [], set()
     for spec in specs:
@@ -230,11 +230,11 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
     parallel.workers()                  # a bad $V2V_DIAGNOSE_WORKERS fails here too (WorkersError)
     import sys
     import numpy as np
-    from effects.base import load_effect
+    from effects.loading import load_effect
     from frames.atomic import write_text_atomic
-    from v2v.tables import write_diagnosis_tables
+    from .tables import write_diagnosis_tables
     from . import data, fit, report
-    from v2v.progress import Progress
+    from frames.progress import Progress
     rank = not adds if rank is None else rank
     # One progress line per stage of fits (fit.open_bar), on stderr.
     bars = lambda label, total: Progress(f"diagnose: {label}", total, quiet=quiet, unit="fits")  # noqa: E731

@@ -208,7 +208,7 @@ def _signature(prob: Problem, name: str, base) -> tuple[list[str], np.ndarray, n
     changes with the effect (a clock offset moves the lamps, 1/distance is curved), and a
     signature compared with another point's would look unabsorbed. A discrete fault
     (fit_choices) gets one column: its residual change, magnitude 1."""
-    from effects.base import load_library
+    from effects.loading import load_library
     cls = load_library()[name]
     proto = cls()
     names = list(proto.fitted_names())
@@ -248,7 +248,7 @@ def observability(prob: Problem, names, base=()) -> list[dict]:
     reference and the 1-sigma a reference would give (both in the parameter's unit, from the
     Fisher information), and the verdict (observable, NOT_OBSERVABLE or WEAK: the constants
     above)."""
-    from effects.base import load_library
+    from effects.loading import load_library
     rows = []
     for name in names:
         pnames, J, J_n, mag, reach = _signature(prob, name, base)

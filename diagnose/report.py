@@ -473,7 +473,7 @@ def write_html(out: Path, summary: dict, ranking_text: str, ladder_text: str, im
             '<p class=files>Data: <a href="diagnosis.json">diagnosis.json</a>, '
             + ", ".join(f'<a href="{n}.parquet">{n}.parquet</a>' for n in
                         ("residuals", "diagnose_frames", "ranking", "ladder", "ladder_strata"))
-            + " (tidy tables, v2v/tables.py)</p>",
+            + " (tidy tables, estimate/tables.py, diagnose/tables.py)</p>",
             "<h2>Summary</h2>" + _table(srows, ["quantity", "value"], "summary", sortable=False)]
     figs = {}
     if views is not None:

@@ -4,7 +4,8 @@ An effect is a subclass of :class:`Effect` in one file, registered with ``@regis
 declares its parameters (units, defaults, valid ranges, source of the default magnitude) and
 overrides only the hooks it needs. Effects compose: render and model apply them in the order
 listed. A user's own effect file is found through ``V2V_EFFECTS_PATH`` (a path list of .py
-files or folders) or ``{"name": ..., "file": "my_effect.py"}`` in a config; see load_effect.
+files or folders) or ``{"name": ..., "file": "my_effect.py"}`` in a config; see
+effects.loading.load_effect.
 
 Render-side hooks (identity by default), called by render/dataset.py:
   plan(cfg, track, plan) -> FramePlan     timing and motion of each row (render/plan.py)
@@ -56,11 +57,8 @@ params P is undone by the model side with the same P.
 """
 from __future__ import annotations
 
-import importlib.util
 import math
-import os
 from dataclasses import dataclass
-from pathlib import Path
 
 
 class EffectError(ValueError):
@@ -178,41 +176,3 @@ def register(cls: type[Effect]) -> type[Effect]:
         raise EffectError(f"{cls.__name__}: an effect needs a name")
     REGISTRY[cls.name] = cls
     return cls
-
-
-def _import_file(path: Path) -> None:
-    spec = importlib.util.spec_from_file_location(f"v2v_user_effect_{abs(hash(str(path)))}", path)
-    if spec is None or spec.loader is None:
-        raise EffectError(f"{path}: cannot be imported as a Python effect file")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-
-
-def load_library() -> dict[str, type[Effect]]:
-    """Import the built-in library and every file on V2V_EFFECTS_PATH; return the registry."""
-    from . import library  # noqa: F401  (registers the built-in effects)
-    for entry in filter(None, os.environ.get("V2V_EFFECTS_PATH", "").split(os.pathsep)):
-        p = Path(entry)
-        files = sorted(p.glob("*.py")) if p.is_dir() else [p]
-        for f in files:
-            if not f.is_file():
-                raise EffectError(f"V2V_EFFECTS_PATH entry {f}: no such file")
-            _import_file(f)
-    return REGISTRY
-
-
-def load_effect(spec: dict) -> Effect:
-    """An Effect from {"name": ..., "params": {...}, "file": optional path to import first}."""
-    if "file" in spec:
-        f = Path(spec["file"])
-        if not f.is_file():
-            raise EffectError(f"effect {spec.get('name')!r}: file {f} not found")
-        _import_file(f)
-    reg = load_library()
-    name = spec.get("name")
-    if name not in reg:
-        raise EffectError(f"unknown effect {name!r}; expected one of: {', '.join(sorted(reg))}")
-    unknown = sorted(set(spec) - {"name", "params", "file"})
-    if unknown:
-        raise EffectError(f"effect {name!r}: unknown key(s) {', '.join(unknown)}; expected name, params, file")
-    return reg[name](**spec.get("params", {}))

@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"v2v evaluate: --pixel-noise: {e}", file=sys.stderr)
             return 2
 
-    from v2v.progress import Progress
+    from frames.progress import Progress
     bar = None
 
     def progress(i, n):

@@ -6,7 +6,7 @@ the lamps' midpoint relative to the camera centre in world axes at the frame tim
 the errors. A bad frame is a status with a reason, never an exception; it is kept in the CSV and
 counted in the summary, and only ``usable`` frames enter the error statistics.
 
-Outputs (results/<dataset>/): frames.csv, tidy Parquet tables (v2v.tables), summary.json, fig3_error_vs_speed.png,
+Outputs (results/<dataset>/): frames.csv, tidy Parquet tables (estimate.tables), summary.json, fig3_error_vs_speed.png,
 error_long_lat.png (estimate.plots). Every file is written atomically.
 """
 from __future__ import annotations
@@ -24,7 +24,7 @@ from frames.exr import read_signal_rows
 from frames.sensor import saturation_threshold
 from frames.tables import write_table
 from scenes.coordinates import R_world_camera
-from v2v.tables import write_evaluation_tables
+from .tables import write_evaluation_tables
 
 from . import crb
 from .detect import FIT_MAX_RADIUS_PX, Detection, detect_lamps, rows_to_read

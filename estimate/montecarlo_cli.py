@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         if v < least:
             print(f"v2v montecarlo: {name} = {v}: expected at least {least}", file=sys.stderr)
             return 2
-    from effects.base import load_effect, load_library
+    from effects.loading import load_effect, load_library
     from frames.atomic import write_text_atomic
     from frames.dataset import open_dataset
     from frames.errors import DatasetError
@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     # The chain drawn is the sensor_noise effect's (its parameters are --sensor's fields).
     effect = load_effect({"name": "sensor_noise", "params": {**sensor, "dark_current_e_per_s": 0.0}})
     declared = pixel_noise_from_sensor(**sensor, source="declared (montecarlo)")
-    from v2v.progress import Progress
+    from frames.progress import Progress
     bar = None
 
     def on_track(done, total):

@@ -52,7 +52,7 @@ from .errors import DatasetError
 from .exr import FrameMeta, write_frame
 from .sensor import adc_levels, check_declared
 from .tables import TRUTH_COLUMNS, read_logs, read_truth, write_logs, write_truth
-from v2v.progress import Progress
+from frames.progress import Progress
 
 IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".exr")
 

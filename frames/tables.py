@@ -138,3 +138,16 @@ def write_truth(path: Path, rows: list[dict]) -> None:
 
 def read_truth(path: Path) -> dict[str, np.ndarray]:
     return read_table(path, TRUTH_COLUMNS)
+
+
+def write_parquet(out: Path, tables: dict) -> list[str]:
+    """Write each DataFrame as OUT/<name>.parquet (atomically); returns the file names."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from .atomic import atomic_path
+    names = []
+    for name, df in tables.items():
+        with atomic_path(Path(out) / f"{name}.parquet") as tmp:
+            pq.write_table(pa.Table.from_pandas(df, preserve_index=False), str(tmp))
+        names.append(f"{name}.parquet")
+    return names

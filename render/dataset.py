@@ -27,7 +27,7 @@ from frames.tables import write_logs, write_truth
 from scenes.config import DatasetConfig
 from scenes.emission import phase_at
 from scenes.track import FrameRef, check_geometry, frame_schedule
-from v2v.progress import Progress as BarProgress
+from frames.progress import Progress as BarProgress
 
 from . import records
 from .plan import lamp_boxes, plan_frame, window_size
@@ -43,7 +43,7 @@ class RenderReport:
 
 
 class Progress(BarProgress):
-    """Frames done, rate and time left on stderr (v2v.progress) and in the log."""
+    """Frames done, rate and time left on stderr (frames.progress) and in the log."""
 
     def __init__(self, total: int, quiet: bool, log):
         super().__init__("render", total, quiet=quiet)
@@ -60,7 +60,7 @@ class Progress(BarProgress):
 def load_effects(cfg: DatasetConfig):
     if not cfg.effects:
         return []
-    from effects.base import load_effect
+    from effects.loading import load_effect
     return [load_effect(dict(e)) for e in cfg.effects]
 
 

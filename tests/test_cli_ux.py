@@ -7,7 +7,7 @@ import subprocess
 import sys
 
 from _datasets import ROOT, copy_dataset, exr_header_bytes, final_frames, reference, render_args, v2v
-from v2v.progress import Progress
+from frames.progress import Progress
 
 
 def test_bare_v2v_is_a_usage_error_on_stderr_and_help_is_output():

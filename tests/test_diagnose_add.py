@@ -49,7 +49,7 @@ def test_add_ladder_falls_monotonically_to_the_clean_error(datasets):
     assert d["summary"]["verdict"]["ranking_skipped"]
     assert "ranking skipped" in p.stdout and "Ranking skipped" in html
     assert "diagnose: ranking" not in p.stderr
-    # progress on stderr (v2v.progress), one line per stage step (not a terminal: no CR)
+    # progress on stderr (frames.progress), one line per stage step (not a terminal: no CR)
     assert re.search(r"diagnose: --add step 2/2 \(lens_distortion\) \[#+\] 2/2 .* fits/s", p.stderr), p.stderr
     assert "\r" not in p.stderr
     # the noise floors every chi^2 used, measured on these frames, and where they came from

@@ -74,7 +74,8 @@ def evaluated(tmp_path_factory):
     against the paper model."""
     from diagnose.data import load
     from diagnose.fit import Problem
-    from effects.base import REGISTRY, load_library
+    from effects.base import REGISTRY
+    from effects.loading import load_library
     load_library()      # the library registered before the snapshot the user's effects leave
     root = tmp_path_factory.mktemp("structure")
     (root / "user").mkdir()

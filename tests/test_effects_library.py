@@ -5,7 +5,8 @@ import sys
 import numpy as np
 import pytest
 
-from effects.base import EffectError, load_library
+from effects.base import EffectError
+from effects.loading import load_library
 
 LIB = load_library()
 

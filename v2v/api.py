@@ -1,5 +1,5 @@
 """The pipeline from Python (notebooks, scripts): the same stages as the ``v2v`` command, with
-results as tidy pandas DataFrames (v2v.tables) instead of printed text.
+results as tidy pandas DataFrames (estimate.tables, diagnose.tables) instead of printed text.
 
     import v2v
     root = v2v.render_dataset("data/small", preset="small", overrides=["sweep.n_frames=4"])
@@ -108,7 +108,7 @@ def diagnose(dataset, model: str = "paper", out=None, *, add=(), null_runs: int 
     results/diagnose/<dataset name>) and returns a Diagnosis."""
     import json
     from diagnose.pipeline import run
-    from .tables import diagnosis_tables
+    from diagnose.tables import diagnosis_tables
     result = run(str(dataset), model, out, list(add), null_runs, images, quiet=True, rank=rank)
     result = json.loads(json.dumps(result, default=float))   # as diagnosis.json holds it
     out = Path(out) if out is not None else Path("results") / "diagnose" / Path(dataset).name

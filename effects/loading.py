@@ -1,0 +1,48 @@
+"""Finding effects: the built-in library, a user's files on ``V2V_EFFECTS_PATH`` and a config's
+``{"name": ..., "params": {...}, "file": ...}`` entry, resolved to registered Effect instances
+(effects.base.REGISTRY)."""
+from __future__ import annotations
+
+import importlib.util
+import os
+from pathlib import Path
+
+from .base import REGISTRY, Effect, EffectError
+
+
+def _import_file(path: Path) -> None:
+    spec = importlib.util.spec_from_file_location(f"v2v_user_effect_{abs(hash(str(path)))}", path)
+    if spec is None or spec.loader is None:
+        raise EffectError(f"{path}: cannot be imported as a Python effect file")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+
+
+def load_library() -> dict[str, type[Effect]]:
+    """Import the built-in library and every file on V2V_EFFECTS_PATH; return the registry."""
+    from . import library  # noqa: F401  (registers the built-in effects)
+    for entry in filter(None, os.environ.get("V2V_EFFECTS_PATH", "").split(os.pathsep)):
+        p = Path(entry)
+        files = sorted(p.glob("*.py")) if p.is_dir() else [p]
+        for f in files:
+            if not f.is_file():
+                raise EffectError(f"V2V_EFFECTS_PATH entry {f}: no such file")
+            _import_file(f)
+    return REGISTRY
+
+
+def load_effect(spec: dict) -> Effect:
+    """An Effect from {"name": ..., "params": {...}, "file": optional path to import first}."""
+    if "file" in spec:
+        f = Path(spec["file"])
+        if not f.is_file():
+            raise EffectError(f"effect {spec.get('name')!r}: file {f} not found")
+        _import_file(f)
+    reg = load_library()
+    name = spec.get("name")
+    if name not in reg:
+        raise EffectError(f"unknown effect {name!r}; expected one of: {', '.join(sorted(reg))}")
+    unknown = sorted(set(spec) - {"name", "params", "file"})
+    if unknown:
+        raise EffectError(f"effect {name!r}: unknown key(s) {', '.join(unknown)}; expected name, params, file")
+    return reg[name](**spec.get("params", {}))
