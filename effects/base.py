@@ -176,3 +176,18 @@ def register(cls: type[Effect]) -> type[Effect]:
         raise EffectError(f"{cls.__name__}: an effect needs a name")
     REGISTRY[cls.name] = cls
     return cls
+
+
+def traverse(effects) -> list[dict]:
+    """Every parameter of `effects` as one flat row each, in the effects' order (as Mitsuba's
+    ``mi.traverse`` lists a scene's parameters): effect, parameter, value, unit, lo, hi, doc and
+    whether diagnose fits it ("fitted") or keeps it at its value ("held": not in fit_params, or
+    the effect cannot be scored). The CLI, the report and the API print these rows."""
+    rows = []
+    for e in effects:
+        fitted = set(e.fitted_names()) if e.fittable else set()
+        for p in e.params:
+            rows.append({"effect": e.name, "parameter": p.name, "value": e.values[p.name],
+                         "unit": p.unit, "lo": p.lo, "hi": p.hi,
+                         "role": "fitted" if p.name in fitted else "held", "doc": p.doc})
+    return rows

@@ -5,7 +5,7 @@ import sys
 import numpy as np
 import pytest
 
-from effects.base import EffectError
+from effects.base import EffectError, traverse
 from effects.loading import load_library
 
 LIB = load_library()
@@ -22,6 +22,22 @@ def test_library_complete_and_documented():
         e = c()
         for p in c.params:
             assert p.lo <= p.default <= p.hi and p.unit
+
+
+def test_traverse_lists_every_parameter_once_with_its_role():
+    effects = [LIB["camera_vibration"](freq_hz=22.0), LIB["readout_time"](), LIB["sensor_noise"]()]
+    rows = traverse(effects)
+    assert [(r["effect"], r["parameter"]) for r in rows] == \
+        [(e.name, p.name) for e in effects for p in e.params]
+    by = {(r["effect"], r["parameter"]): r for r in rows}
+    # camera_vibration fits amplitude and phase, holds its frequency at the given 22 Hz
+    assert by["camera_vibration", "freq_hz"]["role"] == "held"
+    assert by["camera_vibration", "freq_hz"]["value"] == 22.0
+    assert by["camera_vibration", "amplitude_deg"]["role"] == "fitted"
+    # an effect diagnose cannot score has every parameter held
+    unscored = type("Unscored", (LIB["readout_time"],), {"fittable": False})()
+    assert {r["role"] for r in traverse([unscored])} == {"held"}
+    assert all(r["lo"] <= r["value"] <= r["hi"] and r["unit"] for r in rows)
 
 
 def test_range_checked():
