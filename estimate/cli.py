@@ -7,6 +7,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
+
+from frames.errors import DatasetError
+from frames.progress import Progress
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -45,11 +49,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.window < 2:
         print("v2v evaluate: --window must be at least 2 frames", file=sys.stderr)
         return 2
-    from pathlib import Path
-
-    from frames.errors import DatasetError
+    # The stage (numpy, OpenCV) only after the arguments are parsed: --help stays instant.
     from .evaluate import evaluate
-    from .lampfit import pixel_noise_from_sensor, read_sensor_option
+    from .pixel_noise import pixel_noise_from_sensor, read_sensor_option
 
     pixel_noise = None
     if args.pixel_noise is not None:
@@ -60,7 +62,6 @@ def main(argv: list[str] | None = None) -> int:
             print(f"v2v evaluate: --pixel-noise: {e}", file=sys.stderr)
             return 2
 
-    from frames.progress import Progress
     bar = None
 
     def progress(i, n):

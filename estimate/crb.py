@@ -15,6 +15,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from .solver import collinearity_rows
+from .velocity import local_velocity_weights
+
+# A track's own residuals set its bound's noise when they have at least this many degrees of
+# freedom (sigma then known to ~15 %); otherwise the dataset's pooled value is used.
+MIN_TRACK_DOF = 20
+
 
 def information(H: np.ndarray, depth_m: np.ndarray, var_factor: np.ndarray,
                 sigma_px: float = 1.0) -> np.ndarray:
@@ -47,7 +54,6 @@ def frame_bound(uv: np.ndarray, R_world_cam: np.ndarray, K: np.ndarray, left_m: 
     uv: (2, 2) px; left_m: (3,) left lamp relative to the camera (the estimate), world, m;
     var_u, var_v: (2,) variance factors of the left and right blob centroids, px^2.
     """
-    from .solver import collinearity_rows
     H = collinearity_rows(uv, R_world_cam, K).reshape(4, 3)
     pts = np.stack([left_m, left_m + lamp_offset_m])
     depth = np.repeat(pts @ R_world_cam[:, 2], 2)
@@ -73,7 +79,6 @@ def compensated_cov(frame_cov: np.ndarray, t_frame_s: np.ndarray, t_capture_s: n
     noise enters its slope with the opposite sign. With 3 frames at 36 fps and lamps read 0.05
     s after t_frame the range's ratio is 2.1, 1.6, 0.9 (equal C); with the 7-frame window
     0.85-1.22. A one-frame track (speed assumed 0) returns frame_cov."""
-    from .track import local_velocity_weights
     C = np.asarray(frame_cov, dtype=np.float64)
     n = C.shape[0]
     if n < 2:

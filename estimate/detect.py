@@ -32,6 +32,8 @@ import numpy as np
 
 from frames.signal_stats import SignalStats, signal_stats
 
+from .frame_fit import FIT_MARGIN_PX, fit_frame_lamps
+
 # Moments of lamps above this radius are pixelisation-bias free to ~0.002 px (measured, see
 # docs/estimation.md): the lamp fit is for smaller ones.
 FIT_MAX_RADIUS_PX = 6.5
@@ -82,7 +84,7 @@ class Detection:
     threshold: float = float("nan")
     n_nonfinite: int = 0
     n_saturated: int = 0
-    pixel_noise: object = None    # estimate.lampfit.PixelNoise the lamp fits used (None: no fit)
+    pixel_noise: object = None    # estimate.pixel_noise.PixelNoise of the lamp fits (None: no fit)
 
 
 def _measure_blob(work: np.ndarray, labels: np.ndarray, label: int, stats_row, bg: float,
@@ -178,15 +180,15 @@ def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: flo
         With it, a lamp that lights fewer than half the rows its size implies (diameter from the
         measured separation, judged from 2 px up) is "partial_lamps": the dark phase of LED
         flicker or an occlusion cut it, and a sliver's centroid is not the lamp's.
-    pixel_noise: estimate.lampfit.PixelNoise, the camera's declared photon-transfer curve, or
-        None to measure it from the frame (lampfit.measured_noise).
+    pixel_noise: estimate.pixel_noise.PixelNoise, the camera's declared photon-transfer curve, or
+        None to measure it from the frame (estimate.frame_fit.measured_noise).
     fit_max_radius_px: lamps up to this radius (from the blob's size) also get the
         maximum-likelihood fit of their pixel-integrated image (Blob.fit, estimate.lampfit),
         whose centre is free of the moments' pixelisation bias; 0 (the default: moments only,
         as diagnose predicts them) turns the fit off; estimate.evaluate passes
         FIT_MAX_RADIUS_PX. Above it the moments' bias is below ~0.002 px and the fit is
         skipped for speed. With the fit on, clipped lamps are modelled ("saturated_fitted").
-    smear_per_skew: the frame's exposure / line time (estimate.lampfit.smear_per_skew_of): the
+    smear_per_skew: the frame's exposure / line time (estimate.lamp_model.smear_per_skew_of): the
         fit models the lamps' exposure smear along u from their rolling-shutter skew; 0: not.
     stats: the frame's frames.signal_stats.SignalStats (None: computed here). With them only
         the rows rows_to_read names are looked at: the others may be left undecoded.
@@ -303,7 +305,6 @@ def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: flo
         notes.append(f"{n_nonfinite_all} non-finite pixel(s) away from the lamps, replaced by the "
                      "background; centroids unaffected")
     if fit_max_radius_px > 0 and det.status not in ("nan_pixels", "partial_lamps"):
-        from .lampfit import fit_frame_lamps
         radius = None if lamp_size_ratio is None else \
             0.5 * lamp_size_ratio * abs(det.right.u - det.left.u)
         note = fit_frame_lamps(work, det, pixel_noise, fit_max_radius_px, sat, radius,
@@ -325,7 +326,6 @@ def rows_to_read(stats: SignalStats, *, k_sigma: float = 8.0, peak_fraction: flo
     the rows above its threshold, grown by the centroid margin and by the lamp fit's windows
     (padded to the taller lamp: at most the hit rows' span more), and every row holding a
     non-finite or saturated pixel. (0, 0) when no pixel rises above the threshold."""
-    from .lampfit import FIT_MARGIN_PX
     H = stats.row_max.shape[0]
     if not np.isfinite(stats.background):
         return 0, 0

@@ -16,13 +16,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
+
+from frames.dataset import open_dataset
+from frames.errors import DatasetError
+from frames.exr import read_frame
 
 from . import crb
 from .detect import detect_lamps
 from .evaluate import observe_frame
-from .lampfit import fit_detections, smear_per_skew_of
+from .frame_fit import fit_detections
+from .lamp_model import smear_per_skew_of
 from .track import continuous_track, paper_track
 
 
@@ -34,7 +40,7 @@ def noise_draws(frames, logs, lamps: dict, truth_mid_m: np.ndarray, add_noise, p
     frames: list of (FrameMeta, clean signal (H, W)) of one track, in time order; logs: one
     dict per frame (imu_*_deg, speedometer_mps); lamps: {"separation_m", "diameter_m"};
     truth_mid_m: (n_frames, 3) true midpoints, m; add_noise(signal, meta, rng) -> noisy signal;
-    pixel_noise: estimate.lampfit.PixelNoise the detector is told (declared). crop_margin_px:
+    pixel_noise: estimate.pixel_noise.PixelNoise the detector is told (declared). crop_margin_px:
     the draws cover the clean frame's lamps plus this margin (a full 3600 x 2400 frame per
     draw would cost seconds); the estimates are in frame coordinates all the same.
     Returns {"compensated": {...}, "continuous": {...}, "n_draws", "n_failed", "reasons"}: per
@@ -170,7 +176,7 @@ def track_bias(result: dict) -> dict:
     """Per estimator: the track's mean error per axis (x, y) over all its frames and draws -
     what averaging frames cannot remove - against its per-frame bound (RMS over the frames of
     crb.frame_bound, the compensated result's bound_cov; the same yardstick for both estimators,
-    as estimate.evaluate.track_bias uses), with the Monte Carlo standard error of that ratio
+    as estimate.scoring.track_bias uses), with the Monte Carlo standard error of that ratio
     (the spread over draws of each draw's track mean / sqrt(n)). Plain numbers for a report or
     a test: {"compensated": {"ratio": (2,), "se": (2,), "bias_m": (2,), "frame_bound_m": (2,),
     "clean_ratio": (2,) the noise-free frames' track mean over the same bound (no Monte Carlo
@@ -198,11 +204,6 @@ def dataset_noise_draws(dataset_dir, add_noise, pixel_noise, n_draws: int = 200,
     listed with only that); on_track(done, total) before the first track and after each (a
     progress bar). Needs truth.csv. Raises frames.errors.DatasetError for a
     dataset that cannot be opened, ValueError without truth."""
-    from pathlib import Path
-
-    from frames.dataset import open_dataset
-    from frames.errors import DatasetError
-    from frames.exr import read_frame
     ds = open_dataset(Path(dataset_dir))
     if ds.truth is None:
         raise ValueError(f"{dataset_dir}: no truth.csv: the Monte Carlo check needs the truth")

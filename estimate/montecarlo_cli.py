@@ -8,6 +8,9 @@ bound, its mean error (bias) in sigma, and the track's mean error against the pe
 
 Exit status: 0 when the check ran (tracks whose draws failed are listed with their reasons),
 2 for what stops it (no dataset, no truth, a dataset rendered with sensor noise, bad arguments).
+
+numpy and the stage are imported inside the functions, after the arguments are parsed, so
+that --help and argument errors are instant (v2vcli).
 """
 from __future__ import annotations
 
@@ -15,6 +18,11 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+from effects.loading import load_effect, load_library
+from frames.atomic import write_text_atomic
+from frames.errors import DatasetError
+from frames.progress import Progress
 
 # The IMX-like chain the README's estimation tables use: 10 000 e- per unit radiance, 5 e- read
 # noise, a 60 000 e- well on a 16-bit ADC (dark current off: 1 ms exposures).
@@ -95,12 +103,9 @@ def main(argv: list[str] | None = None) -> int:
         if v < least:
             print(f"v2v montecarlo: {name} = {v}: expected at least {least}", file=sys.stderr)
             return 2
-    from effects.loading import load_effect, load_library
-    from frames.atomic import write_text_atomic
     from frames.dataset import open_dataset
-    from frames.errors import DatasetError
-    from .lampfit import pixel_noise_from_sensor, read_sensor_option
-    from .evaluate import jsonable
+    from .pixel_noise import pixel_noise_from_sensor, read_sensor_option
+    from .scoring import jsonable
     from .montecarlo import dataset_noise_draws
 
     sensor = dict(DEFAULT_SENSOR)
@@ -127,7 +132,6 @@ def main(argv: list[str] | None = None) -> int:
     # The chain drawn is the sensor_noise effect's (its parameters are --sensor's fields).
     effect = load_effect({"name": "sensor_noise", "params": {**sensor, "dark_current_e_per_s": 0.0}})
     declared = pixel_noise_from_sensor(**sensor, source="declared (montecarlo)")
-    from frames.progress import Progress
     bar = None
 
     def on_track(done, total):

@@ -13,6 +13,8 @@ import numpy as np
 
 from frames.atomic import atomic_path
 
+from .scoring import DISTANCE_EDGES, SPEED_EDGES
+
 STYLE = {"unc": ("uncompensated (paper Eq. 1)", "tab:red", "o"),
          "comp": ("compensated (paper)", "tab:blue", "s"),
          "ct": ("continuous-time (all rows)", "tab:green", "^")}
@@ -25,9 +27,8 @@ def _speed(records):
 
 
 def _binned(speed, values, edges=None, mean=False):
-    """(bin centres, RMS) over the evaluate.SPEED_EDGES bins (or edges) that have data;
+    """(bin centres, RMS) over the estimate.scoring.SPEED_EDGES bins (or edges) that have data;
     mean=True: |mean| instead of the RMS (a bias)."""
-    from .evaluate import SPEED_EDGES
     edges = SPEED_EDGES if edges is None else edges
     cs, out = [], []
     for lo, hi in zip(edges[:-1], edges[1:]):
@@ -104,7 +105,6 @@ def write_plots(records: list[dict], summary: dict, out: Path) -> list[str]:
     plt.close(fig)
     names.append("error_long_lat.png")
 
-    from .evaluate import DISTANCE_EDGES
     dist = np.abs(np.array([r["true_x_m"] for r in rs], dtype=np.float64))
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for k in ("comp", "ct"):

@@ -11,8 +11,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import crb
-from .lampfit import RowBatch, row_time_shift
+from .row_response import RowBatch, row_time_shift
 from .solver import collinearity_rows, solve_position
+from .velocity import local_velocity
 
 E_X = np.array([1.0, 0.0, 0.0])
 
@@ -34,7 +35,7 @@ class FrameObs:
     rows: list = field(default_factory=list)
     line_dt_s: float = 0.0        # signed time between consecutive image rows' starts, s
     spread_v: np.ndarray = field(default_factory=lambda: np.zeros(2))  # blobs' var of v, px^2
-    # Per lamp [left, right]: its lamp fit's LampFit.row_response (lampfit.row_time_shift), or
+    # Per lamp [left, right]: its lamp fit's LampFit.row_response (estimate.row_response), or
     # None for a centroid from moments (looming_v_shift, spread_v).
     v_response: list = field(default_factory=lambda: [None, None])
 
@@ -69,39 +70,6 @@ def group_tracks(frame_ids, t_frame_s, track=None, frame_index=None,
             cur = []
         cur.append(int(order[k]))
     out.append(cur)
-    return out
-
-
-def local_velocity(t_s: np.ndarray, x_m: np.ndarray, window: int = 7) -> np.ndarray:
-    """Speed at each sample from a local linear least-squares fit over ``window`` samples.
-
-    Why this filter: over ~0.2 s (7 frames at 36 fps) a car's speed changes by < 0.5 m/s even
-    braking hard, so a straight line fits; least squares is the unbiased minimum-variance
-    estimate of the slope under white position noise (std sigma / dt * sqrt(12 / (N (N^2 - 1))),
-    ~7 sigma_x per second at N = 7), a centred window has no lag and no bias from a constant
-    acceleration, and unlike a recursive (alpha-beta / Kalman) filter it needs no tuning or
-    start-up. Near the ends of a track the window is shifted, not shrunk. Returns NaN for a track
-    of one sample (no speed can be measured).
-    """
-    t = np.asarray(t_s, dtype=np.float64)
-    if t.size < 2:
-        return np.full(t.size, np.nan)
-    return local_velocity_weights(t, window) @ np.asarray(x_m, dtype=np.float64)
-
-
-def local_velocity_weights(t_s: np.ndarray, window: int = 7) -> np.ndarray:
-    """(n, n) weights W of local_velocity: the speed at sample k is sum_j W[k, j] x_j (the
-    least-squares slope over the window of k, shifted, not shrunk, near the track's ends:
-    W[k, j] = (t_j - mean t) / sum (t - mean t)^2 inside it, 0 outside). n >= 2."""
-    t = np.asarray(t_s, dtype=np.float64)
-    n = t.size
-    w = min(window, n)
-    out = np.zeros((n, n))
-    for k in range(n):
-        lo = min(max(0, k - w // 2), n - w)
-        tt = t[lo:lo + w]
-        d = tt - tt.mean()
-        out[k, lo:lo + w] = d / (d * d).sum()
     return out
 
 
@@ -207,7 +175,7 @@ def looming_v_shift(alpha, gamma, spread_v_px2) -> float:
 def row_shifts(responses: list, spread_v, rates: np.ndarray) -> np.ndarray:
     """How far each detected lamp centre sits off the lamp's centre when the centre's row was
     read, (u, v) px (m, 2), to subtract: for a fitted lamp (its LampFit.row_response) the fit's
-    answer to rows that each show the lamp at their own instant (lampfit.row_time_shift), for
+    answer to rows that each show the lamp at their own instant (row_response.row_time_shift), for
     a centroid from moments (response None) the looming formula in v (looming_v_shift, from its
     measured spread_v, px^2). rates (m, 2): each lamp's (alpha, gamma), rolling_rates."""
     out = np.zeros((len(responses), 2))
@@ -230,7 +198,7 @@ def continuous_track(obs: list[FrameObs], n_irls: int = 4, looming: bool = True)
     mid-exposure instant (a row is one instant, so its chord centre is the lamp centre's u
     then), and each blob's centroid v at its capture time, corrected for the rolling-shutter
     looming shift from the current estimate (looming_v_shift for moments; for fitted lamps,
-    one u and v observation each, lampfit.row_time_shift: the fit's answer to each row showing
+    one u and v observation each, row_response.row_time_shift: the fit's answer to each row showing
     the lamp at its own instant, in u and v). All are linear in
     theta = (P0, Vx) once the collinearity denominators are multiplied out; rows are weighted by
     1 / (Z^2 f) (Z depth, f the detector's variance factor) so that the solution is the

@@ -287,7 +287,7 @@ def test_declared_pixel_noise_sets_the_bounds_and_matches_the_residuals(tmp_path
     """With the camera's noise declared (here the synthetic frames' Gaussian 0.02), the bounds
     use it, and the continuous fits' residual scale measured beside it agrees (the fitted
     centres' variances are right)."""
-    from estimate.lampfit import PixelNoise
+    from estimate.pixel_noise import PixelNoise
     setup = SynthSetup(noise_sigma=0.02, seed=3, lamp_height_m=0.5)
     summary, out, rows = _run(tmp_path, "declared", setup, [centred(15, 0, n=6), centred(0, 0, n=6)],
                               pixel_noise=PixelNoise(read_var=0.02**2), plots=False)

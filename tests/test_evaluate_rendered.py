@@ -51,7 +51,8 @@ def test_cli_headline_on_rendered_frames(rendered, tmp_path, capsys):
 def test_swapping_readout_direction_in_rendered_data_and_model_changes_nothing(tmp_path):
     """Rendered both ways with the camera pitched up 2 deg (lamps ~12 rows below the centre, so
     the two directions see them ~10 ms apart): compensated estimates agree, raw ones do not."""
-    from estimate.evaluate import estimate_dataset, score_records
+    from estimate.evaluate import estimate_dataset
+    from estimate.scoring import score_records
     from frames.dataset import open_dataset
     res = {}
     for d in ("top_to_bottom", "bottom_to_top"):

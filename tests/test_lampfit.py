@@ -5,7 +5,9 @@ import itertools
 import numpy as np
 import pytest
 
-from estimate.lampfit import PixelNoise, ellipse_box_area, fit_lamps, pixel_noise_from_sensor
+from estimate.lamp_model import ellipse_box_area
+from estimate.lampfit import fit_lamps
+from estimate.pixel_noise import PixelNoise, pixel_noise_from_sensor
 
 
 def reference_image(u0, v0, a_u, a_v, h, w, n=2000):
@@ -219,7 +221,7 @@ def test_declared_sensor_noise_is_its_photon_transfer_curve():
 
 
 def test_declared_noise_file_and_its_errors(tmp_path):
-    from estimate.lampfit import read_declared_noise
+    from estimate.pixel_noise import read_declared_noise
     assert read_declared_noise(tmp_path / "none.json") is None
     good = tmp_path / "camera_noise.json"
     good.write_text('{"sensor_noise": {"electrons_per_radiance": 4800, "read_noise_e": 5, '

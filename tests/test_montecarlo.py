@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from effects.library.sensor_noise import SensorNoise
-from estimate.lampfit import pixel_noise_from_sensor
+from estimate.pixel_noise import pixel_noise_from_sensor
 from estimate.montecarlo import check, noise_draws
 from estimate.synthetic import SynthSetup, SynthTrack, render_signal, track_state
 
@@ -95,7 +95,7 @@ def test_both_estimators_are_unbiased_on_noise_free_frames_of_a_7_frame_near_tra
     px, the rolling shutter moves each lamp's image 0.015-0.032 px in v per row and grows it
     0.1-0.17 % per row; the lamp fit's centres sit up to 0.021 px (v) and 0.001 px (u) off the
     lamp at its capture instant, which the continuous-time fit takes from each fit's answer to
-    rows that show the lamp at their own instants (lampfit.row_time_shift). Its error at every
+    rows that show the lamp at their own instants (row_response.row_time_shift). Its error at every
     frame, x, y and z, is within 0.1 of its bound (measured 2026-12-17: x 0.05-0.08, z 0.04;
     with the centroid's looming formula x 0.28-0.79, z -1.10). Two draws give the bound.
     The paper's compensated estimator, given the same centres moved to their rows' instants

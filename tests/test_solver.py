@@ -4,7 +4,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from estimate.solver import capture_time_s, intrinsics, solve_position
-from estimate.track import ego_displacement, group_tracks, local_velocity
+from estimate.track import ego_displacement, group_tracks
+from estimate.velocity import local_velocity
 from frames.exr import FrameMeta
 from scenes.coordinates import R_world_camera
 

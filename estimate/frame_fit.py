@@ -1,0 +1,158 @@
+"""One frame's two lamps fitted (called by estimate.detect.detect_lamps and, for many noise
+draws at once, estimate.montecarlo): windows cut around the detected blobs, the pixel noise
+declared or measured on the frame, estimate.lampfit.fit_lamps on the pair."""
+from __future__ import annotations
+
+import numpy as np
+
+from .lamp_model import lamp_model
+from .lampfit import LampFit, fit_lamps, lamp_params
+from .pixel_noise import PixelNoise
+
+FIT_MARGIN_PX = 3                 # pixels around a lamp's above-threshold box in its window
+MIN_UNCLIPPED_PX = 8              # a clipped lamp needs this many unclipped lit pixels to fit
+
+
+def frame_partners(n_lamps: int) -> np.ndarray:
+    """fit_lamps' same_size_as for windows that come two per frame (lamps 2k and 2k + 1: a
+    frame's two lamps have one size: estimate.lampfit, the shared size)."""
+    return np.arange(n_lamps) ^ 1
+
+
+def measured_noise(read_var: float, fits: list[LampFit], windows: np.ndarray,
+                   origins: np.ndarray, valid: np.ndarray) -> float:
+    """Shot-noise slope (variance per unit signal) from the residuals of fits made with
+    variance read_var: least squares of (r^2 - read_var) = slope * s over the lamps' lit pixels
+    (s = fitted signal above the background), clipped at 0. The photon-transfer curve measured
+    on the lamps themselves, one frame at a time."""
+    n, h, w = windows.shape
+    num = den = 0.0
+    for i, f in enumerate(fits):
+        p = lamp_params(f)[None]
+        u_e = origins[i:i + 1, 0:1] + np.arange(w + 1)[None, :]
+        v_e = origins[i:i + 1, 1:2] + np.arange(h + 1)[None, :]
+        m = lamp_model(p, u_e, v_e, f.smear_per_skew)[0]
+        s = (m - f.background)[valid[i]]
+        r2 = (windows[i] - m)[valid[i]] ** 2
+        lit = s > 0
+        num += float((s[lit] * (r2[lit] - read_var)).sum())
+        den += float((s[lit] ** 2).sum())
+    return max(num / den, 0.0) if den > 0 else 0.0
+
+
+def fit_frame_lamps(img: np.ndarray, det, noise: PixelNoise | None, max_radius_px: float,
+                    censor: np.ndarray | None = None, radius_px: float | None = None,
+                    smear_per_skew: float = 0.0) -> str:
+    """Fit the detection's two lamps (det.left, det.right: estimate.detect.Blob) in place:
+    each gets .fit (a converged LampFit) or keeps None; det.pixel_noise is set.
+
+    img: (H, W) the frame (non-finite pixels already replaced); noise: declared PixelNoise, or
+    None to measure it (read variance from the frame's background noise, shot slope from the
+    lamps' residuals, measured_noise); censor: (H, W) bool of clipped pixels, left out of the
+    likelihood; radius_px: the lamps' expected radius (fit_lamps); smear_per_skew: the frame's
+    exposure / line time (fit_lamps). Lamps larger than max_radius_px (half their box's larger side) are left to the
+    moments. Returns a note for the detection's reason ("" when there is nothing to say)."""
+    lamps = [det.left, det.right]
+    radius = [0.5 * max(b.bbox[2], b.bbox[3]) for b in lamps]
+    if max(radius) > max_radius_px:
+        return ""
+    boxes = [b.bbox for b in lamps]
+    wins, org, valid = cut_windows(img, boxes, FIT_MARGIN_PX)
+    cens = level = None
+    if censor is not None:
+        cw, _, _ = cut_windows(censor.astype(np.float64), boxes, FIT_MARGIN_PX)
+        cens = (cw > 0.5) & valid
+        # A clipped pixel lies at or above the lowest clipped value in its window.
+        level = np.array([wins[k][cens[k]].min() if cens[k].any() else np.inf
+                          for k in range(len(boxes))])
+    start = None
+    if noise is None:
+        sigma = det.noise
+        read_var = sigma**2 if np.isfinite(sigma) and sigma > 0 else 0.0
+        if read_var > 0:
+            noise = PixelNoise(read_var, source="measured (background spread)")
+        else:
+            noise = PixelNoise(1.0, source="unit weights (no background noise measured)")
+        fits = fit_lamps(wins, org, noise, valid=valid, radius_px=radius_px, censored=cens,
+                         censor_level=level, smear_per_skew=smear_per_skew,
+                         same_size_as=frame_partners(2))
+        if read_var > 0 and all(f.converged for f in fits):
+            slope = measured_noise(read_var, fits, wins, org,
+                                   valid if cens is None else valid & ~cens)
+            if slope > 0:
+                noise = PixelNoise(read_var, slope, source="measured (background spread, "
+                                                           "lamps' residuals)")
+                start = np.array([lamp_params(f) for f in fits])
+                fits = fit_lamps(wins, org, noise, start=start, valid=valid, radius_px=radius_px,
+                                 censored=cens, censor_level=level, smear_per_skew=smear_per_skew,
+                                 same_size_as=frame_partners(2))
+    else:
+        fits = fit_lamps(wins, org, noise, valid=valid, radius_px=radius_px, censored=cens,
+                         censor_level=level, smear_per_skew=smear_per_skew,
+                         same_size_as=frame_partners(2))
+    det.pixel_noise = noise
+    notes = []
+    for k, (side, b, f) in enumerate(zip(("left", "right"), lamps, fits)):
+        unclipped = valid[k] if cens is None else valid[k] & ~cens[k]
+        lit = int(((wins[k] > det.threshold) & unclipped).sum()) \
+            if np.isfinite(det.threshold) else f.n_pixels
+        if not f.converged:
+            notes.append(f"{side} lamp fit did not converge in {f.iterations} iterations: "
+                         "moments used")
+        elif b.n_saturated and lit < MIN_UNCLIPPED_PX:
+            notes.append(f"{side} lamp: {lit} unclipped lit pixel(s) (< {MIN_UNCLIPPED_PX}): "
+                         "too few to fit")
+        else:
+            b.fit = f
+    return "; ".join(notes)
+
+
+def fit_detections(images: list[np.ndarray], dets: list, noise: PixelNoise,
+                   radius_px: list[float | None], smear_per_skew: float = 0.0) -> None:
+    """Fit the two lamps of many detections (e.g. noise draws of one frame) in one batch, in
+    place (Blob.fit, Detection.pixel_noise): what fit_frame_lamps does for one frame with a
+    declared noise model, with the per-call overhead shared. images: the frames (H, W); dets:
+    their estimate.detect.Detection (usable, no clipped pixels); radius_px: expected lamp
+    radius per detection (None: unknown); smear_per_skew: the frames' exposure / line time."""
+    boxes = [[d.left.bbox, d.right.bbox] for d in dets]
+    hh = max(b[3] for bb in boxes for b in bb) + 2 * FIT_MARGIN_PX
+    ww = max(b[2] for bb in boxes for b in bb) + 2 * FIT_MARGIN_PX
+    cut = [cut_windows(img, bb, FIT_MARGIN_PX, (hh, ww)) for img, bb in zip(images, boxes)]
+    wins = np.concatenate([c[0] for c in cut])
+    org = np.concatenate([c[1] for c in cut])
+    valid = np.concatenate([c[2] for c in cut])
+    rad = np.repeat([np.nan if r is None else r for r in radius_px], 2)
+    fits = fit_lamps(wins, org, noise, valid=valid, radius_px=rad, smear_per_skew=smear_per_skew,
+                     same_size_as=frame_partners(len(rad)))
+    for k, d in enumerate(dets):
+        d.pixel_noise = noise
+        for b, f in zip((d.left, d.right), fits[2 * k:2 * k + 2]):
+            b.fit = f if f.converged else None
+
+
+def cut_windows(img: np.ndarray, boxes: list[tuple[int, int, int, int]], margin_px: int,
+                size: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Equal-sized windows around boxes (x0, y0, w, h) of an image, for fit_lamps.
+
+    Each window is the box grown by margin_px, all padded to the largest (or to size = (h, w)
+    px); pixels outside the image are marked invalid. Returns (windows (n, H, W), origins
+    (n, 2) px, valid (n, H, W))."""
+    Himg, Wimg = img.shape
+    hh = max(b[3] for b in boxes) + 2 * margin_px
+    ww = max(b[2] for b in boxes) + 2 * margin_px
+    if size is not None:
+        hh, ww = max(hh, size[0]), max(ww, size[1])
+    wins = np.zeros((len(boxes), hh, ww))
+    valid = np.zeros((len(boxes), hh, ww), dtype=bool)
+    origins = np.zeros((len(boxes), 2))
+    for k, (x0, y0, w, h) in enumerate(boxes):
+        # Centre the padded window on the box.
+        X0 = x0 - margin_px - (ww - w - 2 * margin_px) // 2
+        Y0 = y0 - margin_px - (hh - h - 2 * margin_px) // 2
+        xs, ys = max(0, X0), max(0, Y0)
+        xe, ye = min(Wimg, X0 + ww), min(Himg, Y0 + hh)
+        wins[k, ys - Y0:ye - Y0, xs - X0:xe - X0] = img[ys:ye, xs:xe]
+        valid[k, ys - Y0:ye - Y0, xs - X0:xe - X0] = True
+        origins[k] = (X0, Y0)
+    return wins, origins, valid
+
