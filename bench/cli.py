@@ -6,10 +6,14 @@ bench/out/bench.json. Ratios are taken within one run, as machines are noisy."""
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import os
+import subprocess
 import sys
 from pathlib import Path
+
+from frames.atomic import write_text_atomic
 
 
 PARTS = ("render", "write", "evaluate", "diagnose", "scale")
@@ -21,6 +25,8 @@ SCALE_FRAMES = 6
 
 
 def run_bench(parts=PARTS) -> dict:
+    # Each part's module (the renderer, the estimators, diagnose) only when that part runs, so
+    # that `v2v bench --help` is instant.
     out = {"machine": {"cpus": os.cpu_count()}}
     if "render" in parts:
         from .rendering import run_render_bench
@@ -103,7 +109,6 @@ def _print(res: dict) -> None:
 
 
 def _commit() -> str | None:
-    import subprocess
     try:
         r = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                            timeout=10, cwd=Path(__file__).resolve().parent)
@@ -137,7 +142,6 @@ def _previous(path: Path) -> dict | None:
 
 
 def main(argv=None) -> int:
-    import datetime
     p = argparse.ArgumentParser(prog="v2v bench", description=__doc__.split("\n")[0])
     p.add_argument("--out", type=Path, default=Path("bench/out/bench.json"))
     p.add_argument("--only", choices=PARTS, action="append",
@@ -148,7 +152,6 @@ def main(argv=None) -> int:
     run = {"utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
            "commit": _commit()}
     res = run_bench(parts)
-    from frames.atomic import write_text_atomic
     write_text_atomic(args.out, json.dumps(merged(_previous(args.out), res, parts, run), indent=1) + "\n")
     _print(res)
     print(f"written: {args.out}")

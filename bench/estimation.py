@@ -13,15 +13,18 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+import cv2                          # loaded by estimate.detect in any case
 import numpy as np
+
+from estimate.detect import detect_lamps
+from estimate.evaluate import observe_frame
+from estimate.solver import solve_position
+from frames.exr import read_frame
 
 
 def _estimate_one(frame) -> np.ndarray:
     """Detection + capture times + the paper's uncompensated and compensated solves of one frame
     (zero IMU attitude, v_rel = -30 m/s: the cost does not depend on the values)."""
-    from estimate.detect import detect_lamps
-    from estimate.evaluate import observe_frame
-    from estimate.solver import solve_position
     det = detect_lamps(frame.signal)
     if not det.usable:
         return np.full(3, np.nan)
@@ -33,9 +36,7 @@ def _estimate_one(frame) -> np.ndarray:
 
 
 def _read_and_estimate(path: str) -> float:
-    import cv2
     cv2.setNumThreads(1)            # one core per worker: the 2-core budget is 2 workers
-    from frames.exr import read_frame
     t0 = time.perf_counter()
     _estimate_one(read_frame(Path(path)))
     return time.perf_counter() - t0
@@ -52,8 +53,6 @@ def bench_estimate(exr_path, repeats: int = 5, workers: int = 2, frame_rate_hz: 
     >= 1, reading included), fps_estimate_only_workers / realtime_ratio_estimate_only (the same
     for detection + solve alone, ``workers`` cores, frames already in memory), and the frame size. Raises DatasetError for an unreadable frame.
     """
-    import cv2
-    from frames.exr import read_frame
     path = Path(exr_path)
     old = cv2.getNumThreads()
     cv2.setNumThreads(1)

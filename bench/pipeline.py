@@ -11,17 +11,26 @@ import os
 import statistics
 import tempfile
 import time
+import warnings
 from pathlib import Path
+
+from diagnose.data import load
+from diagnose.parallel import workers
+from diagnose.pipeline import run
+from estimate.evaluate import estimate_dataset
+from frames.checksums import append_checksum
+from frames.dataset import open_dataset
+from render.dataset import prepare, render_dataset
+from render.dataset_renderer import DatasetRenderer, render_frames
+from scenes.config import apply_overrides, load_config
+from scenes.presets import preset
 
 # The bench frames: paper preset at 3600 x 2400, closing at 30 m/s (as render timing uses).
 BASE = ["sweep.ego_speeds_mps=[30]", "sweep.target_speeds_mps=[0]"]
 
 
 def _config(overrides, preset_name: str = "paper"):
-    import warnings
     warnings.simplefilter("ignore")   # the paper preset's readout overrun, warned at every load
-    from scenes.config import apply_overrides, load_config
-    from scenes.presets import preset
     return load_config(apply_overrides(preset(preset_name), list(overrides)))
 
 
@@ -30,8 +39,6 @@ def bench_write_path(frames_per_block: int = 3, rounds: int = 2, preset_name: st
     end to end as render_dataset makes it (render, effects, half conversion, EXR written on the
     writer thread while the next frame renders, sha256, checksum appended). Blocks of
     frames_per_block frames, in the order A E E A per round; medians over blocks."""
-    from frames.checksums import append_checksum
-    from render.dataset import DatasetRenderer, _render_local, prepare
     cfg = _config(BASE + [f"sweep.n_frames={frames_per_block}"], preset_name)
     alone, end_to_end, cpu = [], [], {"alone": [], "end_to_end": []}
     with tempfile.TemporaryDirectory() as d:
@@ -49,7 +56,7 @@ def bench_write_path(frames_per_block: int = 3, rounds: int = 2, preset_name: st
 
         def run_end_to_end():
             t0, c0 = time.perf_counter(), time.process_time()
-            for fid, outcome in _render_local(dr, out, frames):
+            for fid, outcome in render_frames(dr, out, frames):
                 if isinstance(outcome, Exception):
                     raise outcome
                 append_checksum(out, fid, outcome[0])
@@ -87,9 +94,6 @@ def bench_evaluate(dataset: Path = Path("bench/out/paper"), preset_name: str = "
     `dataset` (completed or reused by a later run, as render_dataset resumes): frames per
     second between the first and the last frame's result, so that start-up and the track solves
     after the loop are left out; decoding included."""
-    from estimate.evaluate import estimate_dataset
-    from frames.dataset import open_dataset
-    from render.dataset import render_dataset
     t0 = time.perf_counter()
     report = render_dataset(_config([], preset_name), Path(dataset), quiet=True)
     t_render = time.perf_counter() - t0
@@ -132,10 +136,6 @@ def bench_diagnose(dataset: Path = Path("bench/out/paper"), add: str = "clock_of
     processes and, for the ratio, in one), each writing its report, without the
     rendered image predictions (images=0; they add a render per image). candidates: rank only
     these effects (default: the whole library, as diagnose does)."""
-    from diagnose.data import load
-    from diagnose.parallel import workers
-    from diagnose.pipeline import run
-    from render.dataset import render_dataset
     render_dataset(_config([], preset_name), Path(dataset), quiet=True)
     out = {}
     with tempfile.TemporaryDirectory() as d, _env("V2V_CACHE_DIR", str(Path(d) / "cache")):

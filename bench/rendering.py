@@ -18,7 +18,15 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
+
+from render.dataset import render_dataset
+from render.dataset_renderer import DatasetRenderer
+from render.naive_bands import render_naive
+from scenes.config import apply_overrides, load_config
+from scenes.presets import preset
+from scenes.track import frame_schedule
 
 MODES = {"global": ['shutter.mode="global"'], "rolling": ["shutter.band_rows=1"],
          # reference only: Mitsuba's perspective sensor, one film crop per 8-row band
@@ -29,20 +37,14 @@ BASE = ["sweep.ego_speeds_mps=[30]", "sweep.target_speeds_mps=[0]", "sweep.n_fra
 
 def _bench_config(mode: str):
     """The bench's frame for one scheme: (config, frame schedule)."""
-    import warnings
     warnings.simplefilter("ignore")   # the paper preset's readout overrun, warned at every load
-    from scenes.config import apply_overrides, load_config
-    from scenes.presets import preset
-    from scenes.track import frame_schedule
     cfg = load_config(apply_overrides(preset("paper"), BASE + MODES[mode]))
     return cfg, frame_schedule(cfg)
 
 
 def _worker(mode: str) -> dict:
-    from render.dataset import DatasetRenderer
     cfg, frames = _bench_config(mode)
     if mode.startswith("naive"):
-        from render.naive_bands import render_naive
         dr = DatasetRenderer(cfg, [])
         plan = dr._plan(frames[0])
         t0 = time.perf_counter()
@@ -72,7 +74,6 @@ def _side_by_side(n: int = 4) -> dict:
     """Global and rolling renderers in one process, the same next frame rendered alternately
     (G R R G, n times): what separate processes run one after another on a noisy 2-core machine
     cannot show, the two schemes' own cost on equal terms (s; least and median of 2n each)."""
-    from render.dataset import DatasetRenderer
     setups = {}
     for mode in ("global", "rolling"):
         cfg, frames = _bench_config(mode)
@@ -106,13 +107,8 @@ def _run(mode: str, home: Path) -> dict:
 def _bench_estimation() -> dict:
     """Render one full-resolution frame (paper preset, closing at 30 m/s) and time reading it
     against reading + detecting + solving it (bench.estimation)."""
-    import warnings
     warnings.simplefilter("ignore")
-    from render.dataset import render_dataset
-    from scenes.config import apply_overrides, load_config
-    from scenes.presets import preset
-
-    from .estimation import bench_estimate
+    from .estimation import bench_estimate     # OpenCV: loaded for this part only
     with tempfile.TemporaryDirectory() as d:
         cfg = load_config(apply_overrides(preset("paper"), BASE[:2] + ["sweep.n_frames=1"]))
         render_dataset(cfg, Path(d) / "ds", quiet=True)

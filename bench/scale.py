@@ -16,7 +16,17 @@ import resource
 import sys
 import tempfile
 import time
+import warnings
+from contextlib import ExitStack
 from pathlib import Path
+
+from frames.atomic import write_text_atomic
+from frames.checksums import append_checksum
+from render.dataset import prepare
+from render.dataset_renderer import DatasetRenderer, render_frames
+from render.distributed import render_on_cluster
+from scenes.config import load_config
+from scenes.presets import preset
 
 
 def _subset(frames, n: int):
@@ -25,7 +35,6 @@ def _subset(frames, n: int):
 
 
 def _drain(results, out: Path) -> int:
-    from frames.checksums import append_checksum
     n = 0
     for fid, outcome in results:
         if isinstance(outcome, Exception):
@@ -65,11 +74,7 @@ def scale(preset_name: str = "paper-sweep", n: int = 8, workers: int = 2, schedu
     Dask cluster: a local one of `workers` processes (one thread each), or the one at
     `scheduler`; the whole preset's wall time extrapolated from them (labelled so), and the peak
     memory of this process and of each worker."""
-    import warnings
     warnings.simplefilter("ignore")
-    from render.dataset import DatasetRenderer, _render_local, prepare
-    from scenes.config import load_config
-    from scenes.presets import preset
     cfg = load_config(preset(preset_name))
     res = {"preset": preset_name, "width_px": cfg.camera.width_px, "height_px": cfg.camera.height_px,
            "wall_time": "extrapolated: frames in the preset x seconds per frame over the subset"}
@@ -81,17 +86,15 @@ def scale(preset_name: str = "paper-sweep", n: int = 8, workers: int = 2, schedu
         res["subset"] = [f.frame_id for f in subset]
         res["peak_since_reset"] = _reset_peak_rss()
         dr = DatasetRenderer(cfg, effects)
-        _drain(_render_local(dr, out, subset[:1]), out)          # warm-up
+        _drain(render_frames(dr, out, subset[:1]), out)          # warm-up
         t0 = time.perf_counter()
-        _drain(_render_local(dr, out, subset[1:]), out)
+        _drain(render_frames(dr, out, subset[1:]), out)
         per = (time.perf_counter() - t0) / n
         res["local"] = {"s_per_frame": per, "frames": n,
                         "extrapolated_hours": per * len(frames) / 3600,
                         "peak_rss_bytes": _worker_peak_rss_bytes()}
         del dr
-        from contextlib import ExitStack
         from dask.distributed import Client, LocalCluster
-        from render.distributed import render_on_cluster
         out_c = Path(d) / "cluster"
         prepare(cfg, out_c)
         with ExitStack() as stack:
@@ -133,7 +136,6 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=Path("bench/out/scale.json"))
     args = p.parse_args(argv)
     res = scale(args.preset, args.frames)
-    from frames.atomic import write_text_atomic
     write_text_atomic(args.out, json.dumps(res, indent=1) + "\n")
     print(f"{res['preset']}:")
     print("\n".join(summary_lines(res)))

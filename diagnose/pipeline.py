@@ -368,7 +368,7 @@ def render_predictions(obs, effects, frame_ids) -> dict:
     the model believes (logs through the model), so that a timing or attitude error shows in
     the difference image. Returns frame_id -> detection-channel image."""
     import dataclasses
-    from render.dataset import DatasetRenderer
+    from render.dataset_renderer import DatasetRenderer
     from scenes.track import FrameRef, frame_schedule
     from . import predict as P
     fm = P.frame_model(obs, effects)

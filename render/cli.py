@@ -7,6 +7,11 @@ import sys
 import warnings
 from pathlib import Path
 
+from effects.base import EffectError
+from frames.errors import DatasetError
+from scenes.config import ConfigError, ReadoutOverrunWarning, apply_overrides, load_config
+from scenes.presets import preset
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="v2v render-dataset", description=(
@@ -27,9 +32,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from frames.errors import DatasetError
-    from scenes.config import ConfigError, ReadoutOverrunWarning, apply_overrides, load_config
-    from scenes.presets import preset
     try:
         if args.config:
             try:
@@ -48,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(cfg.to_dict(), indent=1))
             return 0
         out = args.out or Path("data") / cfg.name
+        # The renderer (numpy, Mitsuba) only after the arguments are parsed: --help stays instant.
         from .dataset import render_dataset
         report = render_dataset(cfg, out, quiet=args.quiet, scheduler=args.scheduler,
                                 notes=[str(w.message) for w in caught])
@@ -63,7 +66,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"v2v render-dataset: error: {e}", file=sys.stderr)
         return 2
     except Exception as e:
-        from effects.base import EffectError
         if isinstance(e, EffectError):
             print(f"v2v render-dataset: error: {e}", file=sys.stderr)
             return 2

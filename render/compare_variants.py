@@ -25,6 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
+from frames.atomic import write_text_atomic
+from scenes.config import ConfigError, apply_overrides, load_config
+from scenes.presets import preset
+from scenes.track import frame_schedule
+
+from .dataset_renderer import DatasetRenderer
+
 
 def lamp_centroids(signal: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """[[u, v], [u, v]] px (image origin at the top-left pixel corner) of the left and right
@@ -42,7 +49,6 @@ def lamp_centroids(signal: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 def _frames(cfg, n):
     """The first n frames of the track with the largest closing speed."""
-    from scenes.track import frame_schedule
     tracks = cfg.expanded_tracks()
     rel = [t.ego.speed_mps - t.target.speed_mps for t in tracks]
     best = int(np.argmax(rel))
@@ -51,8 +57,6 @@ def _frames(cfg, n):
 
 def worker(variant: str, cfg_dict: dict, n: int) -> dict:
     """Render n frames with one variant (this process); centroids and timings."""
-    from render.dataset import DatasetRenderer
-    from scenes.config import load_config
     cfg = load_config({**cfg_dict, "render": {**cfg_dict["render"], "variant": variant}})
     r = DatasetRenderer(cfg, [])
     out = {"variant": None, "frames": [], "seconds": []}
@@ -93,8 +97,6 @@ def main(argv=None) -> int:
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--worker-json", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
-    from scenes.config import ConfigError, apply_overrides, load_config
-    from scenes.presets import preset
     try:
         cfg = load_config(apply_overrides(preset(a.preset), a.set))
     except (KeyError, ConfigError) as e:
@@ -133,7 +135,6 @@ def main(argv=None) -> int:
         results.append(json.loads(part.read_text()))
         part.unlink()
     rep = {**compare(results, a.tolerance_px), "preset": a.preset, "overrides": a.set, "results": results}
-    from frames.atomic import write_text_atomic
     write_text_atomic(out / "compare_variants.json", json.dumps(rep, indent=1) + "\n")
     for pair in rep["pairs"]:
         print(f"{pair['variants'][0]} vs {pair['variants'][1]}: max centroid difference "

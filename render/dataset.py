@@ -4,7 +4,8 @@ Order of work: validate the config (and every frame's geometry) before anything 
 write dataset.json, logs.csv, truth.csv, truth.json (deterministic, atomic); then render each
 frame that is not already complete, writing it atomically and recording its checksum. A rerun
 on the same folder with the same config completes the dataset; one with another config stops
-with an error rather than mixing two datasets.
+with an error rather than mixing two datasets. The frames themselves are made by
+render.dataset_renderer (here) or render.distributed (on a Dask cluster).
 """
 from __future__ import annotations
 
@@ -16,21 +17,19 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from frames import dataset as layout
 from frames.atomic import write_text_atomic
 from frames.checksums import append_checksum, read_checksums, sha256_file, write_checksums
 from frames.errors import DatasetError
-from frames.exr import read_header, write_frame
+from frames.exr import read_header
+from frames.progress import Progress as BarProgress
 from frames.tables import write_logs, write_truth
 from scenes.config import DatasetConfig
-from scenes.emission import phase_at
 from scenes.track import FrameRef, check_geometry, frame_schedule
-from frames.progress import Progress as BarProgress
 
 from . import records
-from .plan import lamp_boxes, plan_frame, window_size
+from .dataset_renderer import DatasetRenderer, load_effects, render_frames
+from .distributed import render_on_cluster
 
 
 @dataclass
@@ -55,13 +54,6 @@ class Progress(BarProgress):
             rate, left = self.rate_and_left()
             self.log(f"frame {frame_id} rendered in {seconds:.2f} s ({self.done}/{self.total}, "
                      f"{rate:.2f} frames/s, {left:.0f} s left)")
-
-
-def load_effects(cfg: DatasetConfig):
-    if not cfg.effects:
-        return []
-    from effects.loading import load_effect
-    return [load_effect(dict(e)) for e in cfg.effects]
 
 
 def prepare(cfg: DatasetConfig, out: Path) -> tuple[list[FrameRef], list]:
@@ -145,102 +137,6 @@ def frame_is_complete(out: Path, frame_id: str, sums: dict) -> bool:
         return False
 
 
-class DatasetRenderer:
-    """Renders frames of one config; one per process (it holds the Mitsuba scene)."""
-
-    def __init__(self, cfg: DatasetConfig, effects):
-        self.cfg, self.effects = cfg, effects
-        self.tracks = cfg.expanded_tracks()
-        frames = frame_schedule(cfg)
-        # (width, height) of every lamp window: the largest lamp's box over all frames + margins
-        self.window = window_size(cfg, [b for f in frames for b in lamp_boxes(cfg, self._plan(f))])
-        self._renderer = None
-
-    def _plan(self, f: FrameRef):
-        tr = self.tracks[f.track]
-        plan = plan_frame(self.cfg, tr, f)
-        for e in self.effects:
-            plan = e.plan(self.cfg, tr, plan)
-        return plan
-
-    @property
-    def renderer(self):
-        if self._renderer is None:
-            from .renderer import FrameRenderer
-            self._renderer = FrameRenderer(self.cfg, self.window)
-            optics = {}
-            for e in self.effects:
-                optics.update(e.optics())
-            if optics:
-                self._renderer.set_optics(**optics)
-        return self._renderer
-
-    def _set_emission(self, t_true_s: float, track: int) -> None:
-        """Lamp PWM for a frame: the waveform runs on the true clock, while the integrator's
-        ray.time counts from the frame timestamp, so the phase advances f * t each frame; a
-        drifting driver (emission()'s optional 4th value, Hz/s) is handed over at the frame's
-        own frequency f + drift * t, its phase at t (scenes.emission.phase_at) and the drift.
-        The waveform may differ per track (each vehicle its own driver): emission(track)."""
-        for e in self.effects:
-            em = e.emission(track)
-            if em is not None:
-                freq, duty, phase, drift = (*em, 0.0)[:4]
-                self.renderer.set_pwm(freq + drift * t_true_s, duty,
-                                      float(phase_at(t_true_s, freq, phase, drift)) % 1.0, drift)
-
-    def render_radiance(self, f: FrameRef):
-        """Frame f's radiance without writing it: (plan, rgb (H, W, 3), lamp_mask (H, W), info).
-        f.t_frame_s may be any instant (diagnose renders what a model believes)."""
-        plan = self._plan(f)
-        self._set_emission(plan.t_true_s, f.track)
-        rgb, mask, info = self.renderer.render(plan)
-        return plan, rgb, mask, info
-
-    def render_to(self, out: Path, f: FrameRef) -> tuple[str, float, dict]:
-        """Render frame f into out/frames atomically; returns (sha256, seconds, info)."""
-        return self.prepare(out, f).write()
-
-    def prepare(self, out: Path, f: FrameRef) -> "PendingFrame":
-        """Render frame f and make its pixels what the file holds (effects, half conversion);
-        PendingFrame.write() then writes it, e.g. on a writer thread while the next renders."""
-        t0 = time.perf_counter()
-        plan, rgb, mask, info = self.render_radiance(f)
-        rng = np.random.default_rng(plan.seed)
-        log = records.log_row(self.cfg, f, self.effects)
-        meta = records.frame_meta(self.cfg, f, log, self.effects, variant=self.renderer.variant,
-                                  lamp_windows=info["windows"])
-        for e in self.effects:
-            rgb = e.image(rgb, meta, rng)
-        from .renderer import half_pixels
-        if self.cfg.render.pixel_type == "half":
-            rgb = half_pixels(rgb)
-        return PendingFrame(path=layout.frame_path(out, f.frame_id), meta=meta, rgb=rgb,
-                            layers={"lamp_mask": half_pixels(mask)},
-                            row_start_s=plan.row_start_s, pixel_type=self.cfg.render.pixel_type,
-                            info=info, seconds=time.perf_counter() - t0)
-
-
-@dataclass
-class PendingFrame:
-    """A rendered frame not yet on disk: everything its file will hold."""
-    path: Path
-    meta: object                 # frames.exr.FrameMeta
-    rgb: np.ndarray              # (H, W, 3), float16 for pixel_type "half"
-    layers: dict
-    row_start_s: np.ndarray      # (H,) exposure start of each row as rendered, s
-    pixel_type: str
-    info: dict
-    seconds: float               # rendering and conversion so far
-
-    def write(self) -> tuple[str, float, dict]:
-        """Write atomically and checksum; returns (sha256, seconds in all, info)."""
-        t0 = time.perf_counter()
-        write_frame(self.path, self.meta, self.rgb, self.layers, pixel_type=self.pixel_type,
-                    rendered_row_start_s=self.row_start_s)
-        sha = sha256_file(self.path)
-        return sha, self.seconds + time.perf_counter() - t0, self.info
-
-
 def render_dataset(cfg: DatasetConfig, out: Path, *, quiet: bool = False,
                    scheduler: str | None = None, log=None, notes=()) -> RenderReport:
     """Render (or complete) the dataset of cfg into out. Returns what was done.
@@ -312,14 +208,13 @@ def _render_todo(cfg, out, frames, effects, report, quiet, scheduler, say, t0) -
         f"{len(todo)} to render" + (f" on the Dask cluster at {scheduler}" if scheduler else ""))
     progress = Progress(len(todo), quiet, say)
     if scheduler:
-        from .distributed import render_on_cluster
         results = render_on_cluster(cfg, out, todo, scheduler)
     else:
         renderer = DatasetRenderer(cfg, effects)
         w, h = renderer.window
         say(f"lamp windows {w} x {h} px at {cfg.render.spp} spp, one around each lamp; "
             f"{cfg.render.spp_background} spp elsewhere")
-        results = _render_local(renderer, out, todo)
+        results = render_frames(renderer, out, todo)
     try:
         for fid, outcome in results:
             if isinstance(outcome, Exception):
@@ -350,60 +245,3 @@ def _render_todo(cfg, out, frames, effects, report, quiet, scheduler, say, t0) -
     report.seconds = time.perf_counter() - t0
     say(f"done: {len(report.rendered)} rendered, {len(report.skipped)} already complete, "
         f"{len(report.failed)} failed, {report.seconds:.1f} s")
-
-
-class _SigintWatch:
-    """Remembers a SIGINT: Dr.Jit turns a KeyboardInterrupt raised inside mi.render into a
-    RuntimeError, which must not pass for one bad frame. Main thread only (else a no-op)."""
-
-    def __init__(self):
-        self.seen = False
-        self._old = None
-
-    def __enter__(self):
-        import signal
-        import threading
-        if threading.current_thread() is threading.main_thread():
-            def handler(signum, frame):
-                self.seen = True
-                raise KeyboardInterrupt
-            self._old = signal.signal(signal.SIGINT, handler)
-        return self
-
-    def __exit__(self, *exc):
-        if self._old is not None:
-            import signal
-            signal.signal(signal.SIGINT, self._old)
-        return False
-
-
-def _render_local(renderer: DatasetRenderer, out: Path, todo):
-    """Yield (frame_id, (sha256, seconds, info) or the Exception) in todo's order. Frame n is
-    written and checksummed on a writer thread while frame n + 1 renders (OpenEXR's compression
-    and Dr.Jit's kernels run outside the GIL); each file's bytes depend on its frame alone."""
-    from concurrent.futures import ThreadPoolExecutor
-    with _SigintWatch() as sigint, ThreadPoolExecutor(1, thread_name_prefix="frame-writer") as writer:
-        pending = None                      # (frame_id, Future or Exception)
-        for f in todo:
-            try:
-                job = writer.submit(renderer.prepare(out, f).write)
-            except (KeyboardInterrupt, SystemExit):
-                raise                       # leaving the with block lets the writer finish
-            except Exception as e:  # one bad frame must not end the batch; it is reported
-                if sigint.seen:
-                    raise KeyboardInterrupt from e
-                job = e
-            if pending is not None:
-                yield _outcome(*pending)
-            pending = (f.frame_id, job)
-        if pending is not None:
-            yield _outcome(*pending)
-
-
-def _outcome(frame_id: str, job):
-    if isinstance(job, Exception):
-        return frame_id, job
-    try:
-        return frame_id, job.result()
-    except Exception as e:  # noqa: BLE001 - reported per frame (a full disk stops the caller)
-        return frame_id, e

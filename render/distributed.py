@@ -16,9 +16,14 @@ LLVM/CUDA backend already uses all of that machine's cores (or its GPU) for one 
 from __future__ import annotations
 
 import os
-import uuid
 import socket
+import uuid
 from pathlib import Path
+
+from scenes.config import load_config
+
+from . import records
+from .dataset_renderer import DatasetRenderer, load_effects, render_frames
 
 # config sha256 -> DatasetRenderer, in each worker process (built on its first frame).
 _RENDERERS: dict = {}
@@ -28,10 +33,6 @@ def _worker_renderer(cfg_dict: dict, cfg_sha: str):
     """The worker's DatasetRenderer for this config, built once per process."""
     r = _RENDERERS.get(cfg_sha)
     if r is None:
-        from scenes.config import load_config
-
-        from . import records
-        from .dataset import DatasetRenderer, load_effects
         cfg = load_config(cfg_dict)
         got = records.config_sha256(cfg)
         if got != cfg_sha:  # a worker with other code would silently render something else
@@ -47,7 +48,8 @@ def _worker_renderer(cfg_dict: dict, cfg_sha: str):
 def render_frame_task(cfg_dict: dict, cfg_sha: str, out: str, frame) -> tuple[str, float, dict]:
     """Worker side: render one frame into out/frames atomically; returns (sha256, seconds, info).
 
-    Raises whatever the render raises (the driver reports it for this frame only), or
+    The frame is made as a local run makes it (render.dataset_renderer.render_frames). Raises
+    whatever the render raises (the driver reports it for this frame only), or
     FileNotFoundError naming the host when out is not visible on the worker's machine.
     """
     out_p = Path(out)
@@ -55,7 +57,10 @@ def render_frame_task(cfg_dict: dict, cfg_sha: str, out: str, frame) -> tuple[st
         raise FileNotFoundError(f"worker {socket.gethostname()} (pid {os.getpid()}): {out_p} "
                                 "holds no dataset.json here; the dataset folder must be on a "
                                 "file system shared by all machines, at the same path")
-    sha, seconds, info = _worker_renderer(cfg_dict, cfg_sha).render_to(out_p, frame)
+    [(_, outcome)] = render_frames(_worker_renderer(cfg_dict, cfg_sha), out_p, [frame])
+    if isinstance(outcome, Exception):
+        raise outcome
+    sha, seconds, info = outcome
     info = dict(info or {})
     info["host"] = socket.gethostname()
     try:
@@ -69,7 +74,7 @@ def render_frame_task(cfg_dict: dict, cfg_sha: str, out: str, frame) -> tuple[st
 def render_on_cluster(cfg, out: Path, todo_frames, scheduler_address: str):
     """Render todo_frames on the cluster at scheduler_address; yield (frame_id, outcome).
 
-    outcome is (sha256, seconds, info) as DatasetRenderer.render_to returns, or the Exception
+    outcome is (sha256, seconds, info) as render_frames yields it, or the Exception
     that frame's task raised (a worker that died twice on a frame gives KilledWorker), in
     completion order. Closing the generator (e.g. KeyboardInterrupt on the driver) cancels
     the frames still queued.
@@ -78,8 +83,6 @@ def render_on_cluster(cfg, out: Path, todo_frames, scheduler_address: str):
         OSError: no scheduler answers at scheduler_address within 10 s.
     """
     from dask.distributed import Client, as_completed
-
-    from . import records
     cfg_dict, cfg_sha = cfg.to_dict(), records.config_sha256(cfg)
     run_token = uuid.uuid4().hex[:8]  # fresh task keys: never reuse a result of an earlier run
     out = str(Path(out).resolve())

@@ -246,7 +246,7 @@ def scene_dict(cfg: DatasetConfig, window: tuple[int, int]) -> dict:
 def _body_shape(cfg: DatasetConfig) -> dict:
     """A dark box standing in for the target's body, just ahead of the lamps (trimesh)."""
     import mitsuba as mi
-    import trimesh
+    import trimesh                  # ~0.3 s to import, only for a config with a body
     length, width, height, clearance = 4.5, 1.8, 1.15, 0.25
     box = trimesh.creation.box(extents=[length, width, height])
     # Rear face 1 mm ahead of the lamps (x = +0.001) so the lamps sit on it, not inside it.

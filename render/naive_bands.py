@@ -12,7 +12,9 @@ import numpy as np
 
 from scenes.config import DatasetConfig
 
+from .mitsuba_scene import register_plugins, scene_dict
 from .plan import FramePlan
+from .variant import choose_variant
 
 
 def render_naive(cfg: DatasetConfig, plan: FramePlan, band_rows: int, spp: int) -> np.ndarray:
@@ -22,9 +24,6 @@ def render_naive(cfg: DatasetConfig, plan: FramePlan, band_rows: int, spp: int) 
     sampler and samples per pixel everywhere (spp).
     """
     import mitsuba as mi
-
-    from .mitsuba_scene import register_plugins, scene_dict
-    from .variant import choose_variant
     choose_variant(cfg.render.variant)
     register_plugins()
     W, H = cfg.camera.width_px, cfg.camera.height_px

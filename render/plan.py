@@ -16,7 +16,7 @@ import numpy as np
 
 from scenes.config import DatasetConfig, TrackConfig
 from scenes.shutter import rendered_row_start_s
-from scenes.track import (LAMP_SIDES, FrameRef, R_world_cam, camera_centre, lamp_offsets_target,
+from scenes.track import (FrameRef, R_world_cam, camera_centre, lamp_offsets_target,
                           vehicle_origin)
 
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata as md
 import json
 
 import numpy as np
@@ -19,7 +20,6 @@ def config_sha256(cfg: DatasetConfig) -> str:
 
 
 def software_versions() -> dict:
-    import importlib.metadata as md
     out = {}
     for pkg in ("mitsuba", "drjit", "numpy", "OpenEXR", "opencv-python-headless", "trimesh"):
         try:

@@ -5,11 +5,14 @@ import time
 
 import numpy as np
 
+from frames.exr import HALF_MIN_NORMAL, to_half
 from scenes.config import DatasetConfig
 from scenes.emission import lit_window
 from scenes.track import LAMP_SIDES
 
+from .mitsuba_scene import register_plugins, scene_dict
 from .plan import FramePlan, lamp_boxes, pass_seed, place_windows
+from .variant import choose_variant
 
 
 class FrameRenderer:
@@ -21,10 +24,8 @@ class FrameRenderer:
     """
 
     def __init__(self, cfg: DatasetConfig, window: tuple[int, int]):
-        from .variant import choose_variant
         self.variant = choose_variant(cfg.render.variant)
         import mitsuba as mi
-        from .mitsuba_scene import register_plugins, scene_dict
         register_plugins()
         self.cfg = cfg
         self.window = window
@@ -102,7 +103,6 @@ def half_pixels(x: np.ndarray) -> np.ndarray:
     bit-identical to it (tests/test_frame_io.py) and about 6x faster on a 3600 x 2400 frame,
     whose faint road glow numpy's cast handles slowly. numpy's conversion without LLVM."""
     import drjit as dr
-    from frames.exr import HALF_MIN_NORMAL, to_half
     if not dr.has_backend(dr.JitBackend.LLVM):
         return to_half(x)
     flat = dr.llvm.Float(np.ascontiguousarray(x, dtype=np.float32).reshape(-1))

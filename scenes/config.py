@@ -7,6 +7,7 @@ value and what was expected. Units are in the field names (``_m``, ``_s``, ``_mp
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import math
 import typing
@@ -257,7 +258,6 @@ def _from_dict(cls, d: dict, path: str):
     names = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(d) - set(names))
     if unknown:
-        import difflib
         guesses = [f"{k!r} -> did you mean {m[0]!r}?" for k in unknown
                    if (m := difflib.get_close_matches(k, names, n=1))]
         where = f"{path}: " if path else "config: "   # the top level has no dotted path

@@ -234,7 +234,7 @@ def test_each_lamp_lies_inside_its_own_high_spp_window():
     # at 30 m/s (their windows overlap), a side lane at 8 m whose left lamp crosses the image's
     # left edge, and one whose left lamp is out of the image (no window for it). Rendered without the dataset
     # writer, as diagnose renders, since a dataset refuses lamps out of view.
-    from render.dataset import DatasetRenderer
+    from render.dataset_renderer import DatasetRenderer
     from render.plan import place_windows
     from scenes.presets import closing_track
     d = preset("small")
