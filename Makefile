@@ -8,7 +8,7 @@ VENV ?= .venv
 V2V = $(VENV)/bin/v2v
 SETS = $(foreach s,$(SET),--set $(s))
 
-.PHONY: setup render-dataset evaluate diagnose verify montecarlo test test-fast bench clean
+.PHONY: setup render-dataset evaluate diagnose verify montecarlo lint test test-fast bench clean
 
 setup:
 	@./setup.sh $(VENV)
@@ -27,7 +27,7 @@ diagnose: setup
 verify: setup
 	$(V2V) verify --dataset $(DATASET)
 
-# The estimators' bounds checked by Monte Carlo (README: Estimation): each preset rendered
+# The estimators' bounds checked by Monte Carlo (docs/estimation-results.md): each preset rendered
 # noise-free (bound-check: 40-60 m at 4096 spp, -near: 20 m at 65536, 1200 x 800;
 # bound-check-fullres: 40-60 m at 3600 x 2400, 16384 spp; minutes in all), then DRAWS
 # sensor-noise draws per track.
@@ -42,11 +42,16 @@ montecarlo: setup
 TEST_WORKERS ?= auto
 XDIST = -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
-test: setup
+# ruff's lint and format check (pyproject.toml); the import contracts are a test (tests/test_layers.py).
+lint: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+test: lint
 	$(VENV)/bin/python -m pytest -q $(XDIST) tests
 
 # Unit tests and a few tiny renders (no dataset renders, no end-to-end diagnose): < 2 min.
-test-fast: setup
+test-fast: lint
 	$(VENV)/bin/python -m pytest -q $(XDIST) -m "not slow" tests
 
 bench: setup

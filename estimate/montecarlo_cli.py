@@ -24,7 +24,7 @@ from frames.atomic import write_text_atomic
 from frames.errors import DatasetError
 from frames.progress import Progress
 
-# The IMX-like chain the README's estimation tables use: 10 000 e- per unit radiance, 5 e- read
+# The IMX-like chain docs/estimation-results.md's tables use: 10 000 e- per unit radiance, 5 e- read
 # noise, a 60 000 e- well on a 16-bit ADC (dark current off: 1 ms exposures).
 DEFAULT_SENSOR = {"electrons_per_radiance": 10000.0, "read_noise_e": 5.0, "full_well_e": 60000.0,
                   "adc_bits": 16.0}

@@ -55,7 +55,7 @@ PRESETS: dict[str, dict] = {
     "realistic": {**_PAPER, "name": "realistic",
                   "shutter": {**_PAPER["shutter"], "readout_s": 0.016,
                               "allow_readout_overrun": False}},
-    # The estimators' bounds checked by Monte Carlo (`make montecarlo`, README: Estimation): the
+    # The estimators' bounds checked by Monte Carlo (`make montecarlo`, docs/estimation-results.md): the
     # paper's optics at 1200 x 800 (f = 1166.7 px), far lamps in the own and the side lane,
     # rendered noise-free with 4096 samples per lamp pixel (the render's own sampling noise is
     # fixed per frame and counts as bias: at 64 spp it is several times the sensor's).

@@ -18,8 +18,8 @@ is testable with 4096 spp at 60 m at 1200 x 800. At 3600 x 2400 (bigger lamps, m
 noise in units of the sensor's sigma) 4096 spp is not enough at 40 m: over render seeds 0-1,
 with one lamp window for both lamps and with one per lamp, a noise-free track mean reached
 0.33-0.50x in 3 of 4 renders (one passed); at 16384 spp, seeds 0-2, at most 0.16x noise-free
-and 0.30x over the draws (2026-12-17). `make montecarlo` runs 20-60 m at both: README,
-Estimation.
+and 0.30x over the draws (2026-12-17). `make montecarlo` runs 20-60 m at both:
+docs/estimation-results.md.
 """
 import numpy as np
 import pytest
