@@ -19,7 +19,7 @@ COMMANDS = {
     "import-frames": ("frames.importer", "bring a real camera's images and logs into a dataset"),
     "bench": ("bench.cli", "time rendering, writing, reading and estimating frames"),
     "compare-variants": ("render.compare_variants", "same frames with two Mitsuba variants (e.g. CUDA vs LLVM)"),
-    "show": ("frames.preview", "preview a frame as PNG (tone-mapped, lamps marked), or a dataset's contact sheet"),
+    "show": ("v2v.show", "preview a frame as PNG (tone-mapped, lamps marked), or a dataset's contact sheet"),
 }
 
 

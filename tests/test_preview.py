@@ -9,7 +9,9 @@ import numpy as np
 
 from _datasets import copy_dataset, final_frames, reference, v2v
 from frames.exr import read_frame
-from frames.preview import HEADER_H, LAMP_BGR, lamp_marks, tone_map
+from estimate.detect import detect_lamps
+from frames.preview import tone_map
+from v2v.show import HEADER_H, LAMP_BGR, lamp_marks
 
 
 def _mask_lamps(frame):
@@ -60,7 +62,7 @@ def test_show_frame_marks_lamps_at_the_renderers_mask_and_annotates_row_timing(t
     # (rows read top to bottom, start = row * readout / H after the first row's start).
     meta = frame.meta
     assert meta.readout_direction == "top_to_bottom" and meta.timestamp_ref == "first_row_start"
-    marks, _ = lamp_marks(frame)
+    marks, _ = lamp_marks(frame, detect_lamps)
     for mk, (_, _, rows) in zip(sorted(marks, key=lambda k: k.u_px), truth):
         expect = rows.mean() * meta.readout_s / meta.height_px
         assert abs(mk.t_rows_s - expect) < 1.5 * meta.line_time_s

@@ -126,6 +126,8 @@ def ladder(dataset, model: str = "paper", add=(), *, out=None, null_runs: int = 
 
 
 def show(frame, out) -> Path:
-    """``v2v show``: write a frame's annotated preview PNG to ``out``; returns the path."""
-    from frames.preview import show_frame
-    return Path(show_frame(Path(frame), Path(out))["out"])
+    """``v2v show``: write a frame's annotated preview PNG to ``out``, the lamps marked where
+    ``evaluate``'s detector (estimate.detect.detect_lamps) finds them; returns the path."""
+    from estimate.detect import detect_lamps
+    from .show import show_frame
+    return Path(show_frame(Path(frame), Path(out), detect_lamps)["out"])
