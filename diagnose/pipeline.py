@@ -233,7 +233,8 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
     from effects.loading import load_effect
     from frames.atomic import write_text_atomic
     from .tables import write_diagnosis_tables
-    from . import data, fit, report
+    from . import data, fit
+    from .report import crops, page
     from frames.progress import Progress
     rank = not adds if rank is None else rank
     # One progress line per stage of fits (fit.open_bar), on stderr.
@@ -310,8 +311,8 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
     # The static figures (matplotlib, seconds) draw in forked processes while this one writes
     # the tables and frame views; the HTML then embeds them.
     cropped = worst[:max(images, 1)]
-    with parallel.Background(report.static_figures(out, prob, ev0, ev_final, ctx, cropped, pred_imgs, labels[1],
-                                                   report.crop_frames(prob, ev_final, cropped))) as plotting:
+    with parallel.Background(page.static_figures(out, prob, ev0, ev_final, ctx, cropped, pred_imgs, labels[1],
+                                                   crops.crop_frames(prob, ev_final, cropped))) as plotting:
         per_frame = [{"frame_id": str(obs.frame_id[i]), **{k: float(c[i]) for k, c in ctx.items()},
                       "residual_px": (obs.uv[i] - ev0["pred"]["uv"][i]).tolist(),
                       "pos_err_m": ev0["est"]["err"][i].tolist()} for i in range(obs.n)]
@@ -322,12 +323,12 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
                   "selection_alternatives": sel.get("alternatives", []),
                   "added": [f.row() for f in added_fits],
                   "structure": fit.structure(prob, ev1)[:5], "frames": per_frame}
-        if observability is not None:      # (report.write_html shows it as a table)
+        if observability is not None:      # (page.write_html shows it as a table)
             result["observability"] = observability
         write_text_atomic(out / "diagnosis.json", json.dumps(result, indent=1, default=float) + "\n")
         write_diagnosis_tables(out, json.loads(json.dumps(result, default=float)))  # tidy Parquet
-        views = report.frame_views(prob, ev0, ev_final, pred_imgs, labels)
-        report.write_html(out, result, rt, lt, [f for names in plotting.result() for f in names],
+        views = crops.frame_views(prob, ev0, ev_final, pred_imgs, labels)
+        page.write_html(out, result, rt, lt, [f for names in plotting.result() for f in names],
                           views=views)
     if not quiet:
         print(f"dataset {dataset}: {obs.n} frames ({len(obs.dropped)} dropped); model {model['name']}")

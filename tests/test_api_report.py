@@ -117,7 +117,7 @@ def test_subplot_grid_is_the_layout_plotly_lays_out(rows, cols):
     the grid must be make_subplots' own, axis for axis, to the last bit."""
     from plotly.subplots import make_subplots
     import plotly.io as pio
-    from diagnose.report import subplot_grid
+    from diagnose.report.figures import subplot_grid
     ref = make_subplots(rows=rows, cols=cols, shared_yaxes="rows", horizontal_spacing=0.012,
                         vertical_spacing=0.16)
     layout = json.loads(pio.to_json(ref, validate=False))["layout"]
@@ -217,14 +217,65 @@ def test_report_in_a_headless_browser(example):
 
 
 def test_observability_table_is_shown_when_the_result_has_one(example, tmp_path):
-    from diagnose import report
+    from diagnose.report import page
     result = dict(example["dg"].result)
     assert "observability" not in result
-    report.write_html(tmp_path, result, "", "", [])
+    page.write_html(tmp_path, result, "", "", [])
     assert 'id="observability"' not in (tmp_path / "report.html").read_text()
     result["observability"] = {"clock_offset": {"sigma_s": 2.6e-05, "confounded_with": "readout_time"}}
-    report.write_html(tmp_path, result, "", "", [])
+    page.write_html(tmp_path, result, "", "", [])
     page = (tmp_path / "report.html").read_text()
     table = page.split('<table id="observability" class="sortable">', 1)[1].split("</table>")[0]
     assert "<th>name</th><th>sigma_s</th><th>confounded_with</th>" in table
     assert "<td>clock_offset</td><td>2.6e-05</td><td>readout_time</td>" in table
+
+
+def _report_files(folder: Path) -> dict:
+    """What diagnose draws into its folder: the page and the PNGs (not the browser test's shot)."""
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())
+            if p.suffix in (".html", ".png") and p.name != "report_1400px.png"}
+
+
+def test_report_is_redrawn_from_diagnosis_json_alone(example, tmp_path):
+    """``v2v report DIR``: the page and every figure back from diagnosis.json and the dataset
+    it names, byte for byte what diagnose wrote (nothing fitted again; the worst frame
+    re-rendered as ``images=1`` rendered it)."""
+    import subprocess
+    import sys
+    drawn = _report_files(example["dg"].out)
+    assert {"report.html", "residuals_vs_context.png", "histogram.png"} <= set(drawn)
+    assert any(n.startswith("worst_") for n in drawn)
+    copy = shutil.copytree(example["dg"].out, tmp_path / "co")
+    for p in copy.iterdir():
+        if p.suffix in (".html", ".png"):
+            p.unlink()
+    # From the folder diagnose ran in: diagnosis.json names the dataset as given ("data/co").
+    p = subprocess.run([sys.executable, "-m", "v2vcli", "report", str(copy), "--images", "1"],
+                       cwd=example["where"], env={**os.environ, "PYTHONPATH": str(ROOT)},
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == f"report: {copy / 'report.html'}"
+    redrawn = _report_files(copy)
+    assert sorted(redrawn) == sorted(drawn)
+    for name, content in drawn.items():
+        assert redrawn[name] == content, f"{name} differs from diagnose's"
+
+
+def test_parameters_as_a_dataframe_and_in_the_report_when_the_result_has_them(example, tmp_path):
+    import v2v
+    from diagnose.report import page
+    final = example["dg"].result["ladder"][-1]["effects"]          # paper + clock_offset, fitted
+    table = v2v.parameters(final)
+    assert list(table.columns) == ["effect", "parameter", "value", "unit", "lo", "hi", "role", "doc"]
+    row = table.query("effect == 'clock_offset' and parameter == 'offset_s'").iloc[0]
+    assert row["role"] == "fitted" and row["unit"] == "s" and abs(row["value"] - 0.005) < 0.0005
+    assert len(v2v.parameters("paper")) == len(v2v.parameters(example["dg"].result["ladder"][0]["effects"]))
+    result = {k: v for k, v in example["dg"].result.items() if k != "parameters"}
+    page.write_html(tmp_path, result, "", "", [])
+    assert 'id="parameters"' not in (tmp_path / "report.html").read_text()
+    result["parameters"] = table.to_dict("records")
+    page.write_html(tmp_path, result, "", "", [])
+    html_table = (tmp_path / "report.html").read_text().split(
+        '<table id="parameters" class="sortable">', 1)[1].split("</table>")[0]
+    assert "<th>effect</th><th>parameter</th><th>value</th><th>unit</th><th>lo</th>" in html_table
+    assert "<td>clock_offset</td><td>offset_s</td>" in html_table and "<td>fitted</td>" in html_table

@@ -113,3 +113,13 @@ def test_verify_takes_dataset_like_every_stage(tmp_path):
     both = v2v("verify", str(ds), "--dataset", str(ds))
     assert both.returncode == 2 and "give the dataset folder once" in both.stderr
     assert v2v("verify").returncode == 2
+
+
+def test_report_needs_a_diagnose_folder(tmp_path):
+    r = v2v("report", str(tmp_path))
+    assert r.returncode == 2 and r.stdout == ""
+    assert f"v2v report: error: {tmp_path / 'diagnosis.json'}: no readable diagnosis.json" in r.stderr
+    r = v2v("report", str(tmp_path), "--images", "-1")
+    assert r.returncode == 2 and "argument --images: expected a whole number >= 0" in r.stderr
+    h = v2v("report", "--help")
+    assert h.returncode == 0 and "``" not in h.stdout and "diagnosis.json" in h.stdout

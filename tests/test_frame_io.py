@@ -238,7 +238,7 @@ def test_frames_without_stored_statistics_are_read_whole(tmp_path):
 
 
 def test_report_crops_from_the_lamp_rows_equal_those_of_a_full_read(tmp_path):
-    from diagnose.report import _crop_box, crop_rows
+    from diagnose.report.crops import _crop_box, crop_rows
     from frames.exr import read_signal, read_signal_rows
     img = _row_read_cases()["lamps"]
     p = tmp_path / "lamps.exr"

@@ -5,9 +5,12 @@ results as tidy pandas DataFrames (estimate.tables, diagnose.tables) instead of 
     root = v2v.render_dataset("data/small", preset="small", overrides=["sweep.n_frames=4"])
     ev = v2v.evaluate(root)                      # ev.estimates: one row per frame x method
     dg = v2v.diagnose(root, model="paper")       # dg.residuals, dg.ranking, dg.ladder
+    v2v.report(dg.out)                           # the report redrawn from diagnosis.json alone
+    v2v.parameters("paper")                      # every effect parameter of a model, one row each
 
 Every function writes what its command writes (the dataset folder, results/...), so a notebook
-and the command line see the same files. Errors are the stages' own: DatasetError (frames),
+and the command line see the same files. Each function imports its stage when called, on
+purpose: ``import v2v`` stays cheap (no numpy, pandas, Mitsuba or OpenCV until a stage runs). Errors are the stages' own: DatasetError (frames),
 ConfigError (scenes.config), EffectError (effects.base), ModelError (diagnose.pipeline).
 """
 from __future__ import annotations
@@ -119,10 +122,43 @@ def diagnose(dataset, model: str = "paper", out=None, *, add=(), null_runs: int 
                                                      ("residuals", "ranking", "ladder", "ladder_strata")})
 
 
+def report(out, dataset=None, *, images: int | None = None) -> Path:
+    """``v2v report``: redraw the report in ``out`` (a diagnose folder) from its diagnosis.json
+    and the dataset it names (or ``dataset``), fitting nothing; returns report.html's path.
+    images: worst frames re-rendered (default: as diagnosis.json says, else 2)."""
+    from .report import rebuild
+    return rebuild(Path(out), dataset, images)
+
+
 def ladder(dataset, model: str = "paper", add=(), *, out=None, null_runs: int = 4):
     """The ladder alone: position and centroid errors for the model, then with each effect of
     ``add`` added in turn (fitted values unless given), one row per step (a DataFrame)."""
     return diagnose(dataset, model, out, add=add, null_runs=null_runs).ladder
+
+
+def parameters(model_or_effects="paper"):
+    """Every parameter of a model's effects as a DataFrame, one row each (effects.base.traverse):
+    effect, parameter, value, unit, lo, hi, role ("fitted" by diagnose or "held"), doc.
+
+    model_or_effects: a model's name or path (models/, as ``--model`` takes it), a model dict
+    {"effects": [...]}, or a list of effects (effects.base.Effect objects or their
+    {"name", "params"} dicts, e.g. a ladder step's "effects" in diagnosis.json). Raises
+    ModelError for a model that cannot be read, EffectError for an unknown effect."""
+    import pandas as pd
+    from diagnose.pipeline import load_model
+    from effects.base import Effect, traverse
+    from effects.loading import load_effect
+    spec = model_or_effects
+    if isinstance(spec, (str, Path)):
+        spec = load_model(str(spec))
+    if isinstance(spec, dict):
+        spec = spec.get("effects", [])
+    effects = [e if isinstance(e, Effect) else load_effect(dict(e)) for e in spec]
+    return pd.DataFrame(traverse(effects), columns=PARAMETER_COLUMNS)
+
+
+# effects.base.traverse's row keys, the columns of parameters()' DataFrame.
+PARAMETER_COLUMNS = ["effect", "parameter", "value", "unit", "lo", "hi", "role", "doc"]
 
 
 def show(frame, out) -> Path:

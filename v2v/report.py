@@ -1,0 +1,126 @@
+"""``v2v report DIR``: redraw a diagnose report (report.html and its PNGs) from DIR/diagnosis.json
+and the dataset it names, without fitting anything again.
+
+  v2v report DIR [--dataset PATH] [--images N]
+
+As mrcal keeps its solver's inputs beside the solution, diagnosis.json keeps what the report is
+drawn from: the model and every ladder step's effects at their fitted values, the noise floors
+the residuals are measured against, the ranking and ladder rows. The report re-evaluates the
+model (the ladder's first step) and the model with the added effects (its last step) on the
+dataset's frames, as ``diagnose`` does after its fits, and draws the same page and figures.
+
+DIR: a ``diagnose --out`` folder. --dataset: the dataset when it has moved (default: the path
+diagnosis.json names, relative to the current folder if it is relative). --images N: the worst
+frames re-rendered at image level, as ``diagnose --images`` (default: diagnosis.json's "images"
+when it has one, else diagnose's default, 2). Exit status: 0 written, 2 bad arguments or a
+folder without a readable diagnosis.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+from types import SimpleNamespace
+
+from diagnose.cli import _count    # (diagnose --images' argument type: the same message)
+
+# diagnose --images' default, used when diagnosis.json does not say how many were rendered.
+DEFAULT_IMAGES = 2
+
+
+class ReportError(ValueError):
+    """DIR holds no readable diagnosis.json."""
+
+
+def read_diagnosis(out: Path) -> dict:
+    """DIR/diagnosis.json; ReportError naming the file when it is missing or not JSON."""
+    path = Path(out) / "diagnosis.json"
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ReportError(f"{path}: no readable diagnosis.json ({e}); expected a diagnose --out "
+                          "folder") from None
+
+
+def noise_from(floors: dict):
+    """diagnose.noise.Noise back from diagnosis.json's summary.noise_floors (Noise.describe)."""
+    from diagnose.noise import Noise
+    return replace(Noise(), floor_px=floors["centroid_px"], size_floor_px=floors["size_px"],
+                   flux_floor=floors["flux_log"], pixel_sd_floor=floors["pixel_sd_per_radiance"],
+                   source=floors["source"], measured=dict(floors["measured"]))
+
+
+def ranking_rows_as_fits(result: dict) -> dict:
+    """The selection diagnose.pipeline.ranking_text prints, from diagnosis.json's ranking rows
+    (FitResult.row): the attributes it and fit.significant read, under the same names."""
+    fits = [SimpleNamespace(name=r["effect"], values=r["values"], errors=r["errors"],
+                            dchi2=r["delta_chi2"], chi2_0=r["chi2_before"], dbic=r["delta_bic"],
+                            p_cal=r["p_calibrated"], calibrated=not r["p_calibrated_is_lower_bound"],
+                            flags=r["flags"]) for r in result["ranking"]]
+    return {"ranking": fits, "skipped": not result.get("ranking_done", True)}
+
+
+def rebuild(out, dataset=None, images: int | None = None) -> Path:
+    """Redraw OUT's report from OUT/diagnosis.json (module docstring); returns report.html's
+    path. Raises ReportError for a folder without diagnosis.json, DatasetError (frames) for a
+    dataset that cannot be read."""
+    # The stages are imported here, after the arguments parse: `v2v report --help` stays instant.
+    import numpy as np
+    from diagnose import data, fit, reference_free
+    from diagnose.pipeline import ladder_text, ranking_text, render_predictions
+    from diagnose.report import crops, page
+    from effects.loading import load_effect
+    out = Path(out)
+    result = read_diagnosis(out)
+    images = result.get("images", DEFAULT_IMAGES) if images is None else images
+    steps, summary = result["ladder"], result["summary"]
+    base = [load_effect(dict(e)) for e in steps[0]["effects"]]
+    final = [load_effect(dict(e)) for e in steps[-1]["effects"]]
+    obs = data.load(Path(dataset or result["dataset"]), without_reference=True)
+    noise = noise_from(summary["noise_floors"])
+    problem = reference_free.Problem if obs.reference == "none" else fit.Problem
+    prob = problem(obs, noise, base_effects=base)
+    # The order diagnose.pipeline.run evaluates in: the model, its context, then the final model.
+    ev0 = prob.evaluate(base)
+    ctx = fit.context(prob, ev0)
+    res = np.linalg.norm(obs.uv - ev0["pred"]["uv"], axis=2).max(axis=1)
+    worst = list(np.argsort(-res)[:max(images, 2)])
+    pred_imgs = {}
+    if images > 0 and obs.renderable and "image_prediction" not in summary:
+        pred_imgs = render_predictions(obs, final, [obs.frame_id[i] for i in worst[:images]])
+    ev_final = prob.evaluate(final)
+    model = result["model"]
+    labels = (model, " + ".join([model] + [e.name for e in final[len(base):]]))
+    cropped = worst[:max(images, 1)]
+    tasks = page.static_figures(out, prob, ev0, ev_final, ctx, cropped, pred_imgs, labels[1],
+                                crops.crop_frames(prob, ev_final, cropped))
+    drawn = [f for fn, args in tasks for f in fn(*args)]
+    views = crops.frame_views(prob, ev0, ev_final, pred_imgs, labels)
+    page.write_html(out, result, ranking_text(ranking_rows_as_fits(result)), ladder_text(steps),
+                    drawn, views=views)
+    return out / "report.html"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="v2v report", description=__doc__.replace("``", ""),
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("dir", type=Path, metavar="DIR", help="a diagnose --out folder (diagnosis.json)")
+    ap.add_argument("--dataset", type=Path, default=None, metavar="PATH",
+                    help="the dataset (default: the one diagnosis.json names)")
+    ap.add_argument("--images", type=_count, default=None, metavar="N",
+                    help=f"worst frames re-rendered (default: as diagnosis.json says, else {DEFAULT_IMAGES})")
+    a = ap.parse_args(argv)
+    from frames.errors import DatasetError
+    try:
+        path = rebuild(a.dir, a.dataset, a.images)
+    except (ReportError, DatasetError) as e:
+        print(f"v2v report: error: {e}", file=sys.stderr)
+        return 2
+    print(f"report: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
