@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from frames.atomic import write_text_atomic
-from frames.exr import FrameMeta, write_frame
+from frames.exr import write_frame
+from frames.header import FrameMeta
 from frames.tables import write_logs, write_truth
 from scenes.coordinates import R_world_camera
 from scenes.shutter import line_time_from

@@ -6,93 +6,34 @@ fraction of a pixel's samples that hit a lamp). Header attributes: see FrameMeta
 docs/dataset-layout.md; rendered frames also carry ``rendered_row_start_s`` (float vector, one
 value per image row: the exposure start the renderer used, relative to the frame timestamp).
 
+The header itself (FrameMeta, its attributes and their checks) is frames.header; this module
+reads and writes the files: pixels, layers and header together.
+
 Schema ``v2v-frame/2``. Frames of ``v2v-frame/1`` (the rendered row starts as a per-pixel float
 channel ``row_start_s``) still read: the channel's first column becomes rendered_row_start_s.
 """
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import errno
-import json
-import math
+import os
 import sys
+import tempfile
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from scenes.config import LINE_TIME_CONVENTIONS, READOUT_DIRECTIONS, SHUTTER_MODES, TIMESTAMP_REFS
-
 from . import signal_stats
 from .atomic import atomic_path
 from .errors import DatasetError
-from .sensor import undeclared
+from .header import FrameMeta, header_attributes, meta_from_header
 
-SCHEMA = "v2v-frame/2"
-READABLE_SCHEMAS = ("v2v-frame/1", SCHEMA)
-RADIANCE_UNIT = "W m^-2 sr^-1"
 # The half float's smallest normal, 2^-14: the half conversion stores smaller magnitudes as 0.
 HALF_MIN_NORMAL = 2.0 ** -14
 _ROW_STARTS = "rendered_row_start_s"      # header attribute (v2v-frame/2)
 _ROW_STARTS_V1 = "row_start_s"            # per-pixel channel (v2v-frame/1)
-
-
-@dataclass(frozen=True)
-class FrameMeta:
-    """What an estimator needs to know about a frame, all from its header."""
-    frame_id: str
-    t_frame_s: float             # frame timestamp on the camera clock, s
-    width_px: int
-    height_px: int
-    fx_px: float                 # focal length / pixel pitch
-    fy_px: float
-    cx_px: float                 # principal point, image coords (origin: top-left pixel corner)
-    cy_px: float
-    shutter_mode: str            # "rolling" | "global"
-    readout_s: float             # declared first-row-start to last-row-start span
-    line_time_s: float           # declared time between consecutive rows' starts
-    line_time_convention: str    # "T/H" | "T/(H-1)"
-    readout_direction: str       # "top_to_bottom" | "bottom_to_top"
-    timestamp_ref: str           # which instant t_frame_s names (scenes.shutter)
-    exposure_s: float
-    band_rows: int = 1
-    track: int = -1              # -1: unknown (e.g. a real camera's frame)
-    frame_index: int = -1
-    focal_mm: float = math.nan
-    sensor_width_mm: float = math.nan
-    sensor_height_mm: float = math.nan
-    seed: int = -1
-    spp: int = -1
-    spp_background: int = -1
-    provenance: str = "{}"       # JSON: config hash, software versions, render time
-    radiance_unit: str = RADIANCE_UNIT   # unit of the R, G, B (Y) pixel values
-    # The declared sensor (frames.sensor: e-, bit, e-/DN, DN, stored units; nan / 0: undeclared).
-    full_well_e: float = math.nan
-    adc_bits: int = 0
-    gain_e_per_dn: float = math.nan
-    black_level_dn: float = 0.0
-    white_level: float = math.nan
-
-    def sensor(self):
-        """The declared sensor (frames.sensor.Sensor; its .declared is False if none is)."""
-        from .sensor import HEADER_FIELDS, Sensor
-        return Sensor(**{k: getattr(self, k) for k in HEADER_FIELDS})
-
-    def row_start_s(self) -> np.ndarray:
-        """Declared exposure start of each image row relative to t_frame_s, (H,) seconds."""
-        from scenes.shutter import row_start_at
-        lt = self.line_time_s if self.shutter_mode == "rolling" else 0.0
-        return row_start_at(np.arange(self.height_px), self.height_px, lt, self.exposure_s,
-                            self.readout_direction == "top_to_bottom", self.timestamp_ref)
-
-
-_CHOICES = {"shutter_mode": SHUTTER_MODES,
-            "line_time_convention": LINE_TIME_CONVENTIONS,
-            "readout_direction": READOUT_DIRECTIONS,
-            "timestamp_ref": TIMESTAMP_REFS}
-_FROM_WINDOW = ("width_px", "height_px")
 
 
 @dataclass
@@ -108,15 +49,6 @@ class Frame:
     def signal(self) -> np.ndarray:
         """The channel lamps are detected in: R (tail lamps are red), (H, W) float32."""
         return self.rgb[..., 0]
-
-
-def _header_value(v):
-    """numpy-friendly header value: floats as 1-element float64 arrays keep double precision."""
-    if isinstance(v, bool):
-        return int(v)
-    if isinstance(v, float):
-        return np.array([v], dtype=np.float64)
-    return v
 
 
 def to_half(x: np.ndarray) -> np.ndarray:
@@ -152,10 +84,7 @@ def write_frame(path: Path, meta: FrameMeta, rgb: np.ndarray, layers: dict | Non
         raise ValueError(f"{path}: rgb shape {rgb.shape} does not match meta "
                          f"{meta.height_px} x {meta.width_px}")
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
-              "v2v_schema": SCHEMA}
-    for f in dataclasses.fields(meta):
-        if f.name not in _FROM_WINDOW and not undeclared(f.name, getattr(meta, f.name)):
-            header[f.name] = _header_value(getattr(meta, f.name))
+              **header_attributes(meta)}
     if rendered_row_start_s is not None:
         starts = np.ascontiguousarray(rendered_row_start_s, dtype=np.float32)
         if starts.shape != (meta.height_px,):
@@ -183,79 +112,6 @@ def write_frame(path: Path, meta: FrameMeta, rgb: np.ndarray, layers: dict | Non
             raise
 
 
-def _show(value) -> str:
-    """repr for an error message; a corrupt attribute's repr can itself fail (bad UTF-8)."""
-    try:
-        text = repr(value)
-    except Exception:
-        return f"<unprintable {type(value).__name__}>"
-    return text if len(text) <= 200 else text[:200] + "..."
-
-
-def _coerce(name: str, tp, value, path):
-    if isinstance(value, np.ndarray):
-        if value.size != 1:
-            raise DatasetError(f"{path}: header attribute {name!r} = {_show(value)}: expected one value")
-        value = value.reshape(-1)[0].item()
-    try:
-        if tp in (int, "int"):
-            if isinstance(value, float) and value != int(value):
-                raise ValueError
-            return int(value)
-        if tp in (float, "float"):
-            out = float(value)
-            return out
-        if tp in (str, "str"):
-            if not isinstance(value, str):
-                raise ValueError
-            return value
-    except (TypeError, ValueError):
-        pass
-    raise DatasetError(f"{path}: header attribute {name!r} = {_show(value)}: expected {tp}")
-
-
-def meta_from_header(header: dict, path) -> FrameMeta:
-    """FrameMeta from an EXR header dict; DatasetError names the file and the attribute."""
-    try:
-        (x0, y0), (x1, y1) = header["dataWindow"]
-    except (KeyError, TypeError, ValueError):
-        raise DatasetError(f"{path}: no readable dataWindow in the EXR header") from None
-    schema = header.get("v2v_schema")
-    if schema is not None and schema not in READABLE_SCHEMAS:
-        raise DatasetError(f"{path}: frame schema {_show(schema)}: this version reads "
-                           f"{', '.join(READABLE_SCHEMAS)} (a newer v2v wrote it? upgrade)")
-    kwargs = {"width_px": int(x1) - int(x0) + 1, "height_px": int(y1) - int(y0) + 1}
-    missing = []
-    for f in dataclasses.fields(FrameMeta):
-        if f.name in _FROM_WINDOW:
-            continue
-        if f.name not in header:
-            if f.default is dataclasses.MISSING:
-                missing.append(f.name)
-            continue
-        v = _coerce(f.name, f.type, header[f.name], path)
-        if not undeclared(f.name, v):       # (a sensor attribute at "not declared": default)
-            kwargs[f.name] = v
-    if missing:
-        raise DatasetError(f"{path}: EXR header lacks required attribute(s) {', '.join(missing)} "
-                           "(see docs/dataset-layout.md, 'Frame header')")
-    for name, choices in _CHOICES.items():
-        if kwargs[name] not in choices:
-            raise DatasetError(f"{path}: header attribute {name!r} = {kwargs[name]!r}: expected one "
-                               f"of {', '.join(choices)}")
-    for name in ("t_frame_s", "fx_px", "fy_px", "cx_px", "cy_px", "readout_s", "line_time_s",
-                 "exposure_s"):
-        v = kwargs[name]
-        if not math.isfinite(v) or (name in ("fx_px", "fy_px") and v <= 0) or \
-                (name in ("readout_s", "line_time_s", "exposure_s") and v < 0):
-            raise DatasetError(f"{path}: header attribute {name!r} = {v!r}: expected a finite "
-                               f"{'positive ' if name.startswith('f') else ''}number"
-                               f"{' >= 0' if name in ('readout_s', 'line_time_s', 'exposure_s') else ''}")
-    from .sensor import check_declared
-    check_declared(kwargs, f"{path}: header attribute")
-    return FrameMeta(**kwargs)
-
-
 def _copy_header(h) -> dict:
     # OpenEXR empties the File's header dict when the file is closed.
     return {k: (np.array(v) if isinstance(v, np.ndarray) else
@@ -269,7 +125,6 @@ def _use_all_cores(OpenEXR) -> None:
     """OpenEXR (de)compresses on one thread unless told otherwise: 3-4x slower frames."""
     global _THREADS_SET
     if not _THREADS_SET:
-        import os
         OpenEXR.set_global_thread_count(os.cpu_count() or 1)
         _THREADS_SET = True
 
@@ -309,9 +164,6 @@ def _exr_chatter_captured():
     and 2 so that the caller's one clean message is all the user sees. Yields a list that holds
     the captured lines once the block has run; ``said.replay()`` passes them on unchanged (for
     when they were not about a failure)."""
-    import os
-    import tempfile
-
     class Said(list):
         raw: dict = {}
 
@@ -468,5 +320,3 @@ def _rendered_row_starts(header: dict, chans: dict, meta: FrameMeta, path) -> np
     return v
 
 
-def provenance_json(**kw) -> str:
-    return json.dumps(kw, sort_keys=True, default=str)

@@ -49,7 +49,9 @@ from . import dataset as layout
 from .atomic import write_text_atomic
 from .checksums import sha256_file, write_checksums
 from .errors import DatasetError
-from .exr import FrameMeta, write_frame
+from .exr import write_frame
+from .header import FrameMeta
+from .reference import read_geometry, read_gnss, truth_rows
 from .sensor import adc_levels, check_declared
 from .tables import TRUTH_COLUMNS, read_logs, read_truth, write_logs, write_truth
 from frames.progress import Progress
@@ -200,7 +202,6 @@ def import_frames(images: Path, camera: Path, logs: Path, out: Path, truth: Path
             raise DatasetError(f"{lamps}: not readable JSON ({e})") from None
     ref_skipped = {}
     if gnss is not None or vehicle is not None:
-        from .reference import read_gnss, read_geometry, truth_rows
         if truth or gnss is None or vehicle is None:
             raise DatasetError("a GNSS reference needs both --gnss and --vehicle, and no --truth")
         rows, ref_skipped = truth_rows(read_gnss(Path(gnss)), read_geometry(Path(vehicle)),

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import write_text_atomic
+from .atomic import atomic_path, write_text_atomic
 from .errors import DatasetError
 
 # name -> (type, unit / meaning). Order is the file's column order.
@@ -144,7 +144,6 @@ def write_parquet(out: Path, tables: dict) -> list[str]:
     """Write each DataFrame as OUT/<name>.parquet (atomically); returns the file names."""
     import pyarrow as pa
     import pyarrow.parquet as pq
-    from .atomic import atomic_path
     names = []
     for name, df in tables.items():
         with atomic_path(Path(out) / f"{name}.parquet") as tmp:

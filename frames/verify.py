@@ -17,9 +17,18 @@ Exit status: 0 clean (warnings allowed), 1 problems found, 2 the folder is not a
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
+
+from . import dataset as layout
+from .checksums import sha256_file
+from .errors import DatasetError
+from .exr import read_frame, read_header
+from .tables import read_logs, read_truth
 
 # Relative tolerance for the logs' t_frame_s against the header's: both are written from the
 # same double (repr in CSV, double attribute in EXR), so anything but rounding noise is an error.
@@ -77,7 +86,6 @@ class NotADataset(Exception):
 
 def _read_checksum_file(path: Path, add) -> dict:
     """frame_id -> sha256; every malformed or conflicting line is reported, none silently dropped."""
-    from .dataset import FRAMES_DIR
     sums: dict = {}
     try:
         text = path.read_text()
@@ -90,10 +98,10 @@ def _read_checksum_file(path: Path, add) -> dict:
         parts = line.split()
         ok = (len(parts) == 2 and len(parts[0]) == 64
               and all(c in "0123456789abcdef" for c in parts[0])
-              and parts[1].startswith(f"{FRAMES_DIR}/") and parts[1].endswith(".exr")
-              and "/" not in parts[1][len(FRAMES_DIR) + 1:])
+              and parts[1].startswith(f"{layout.FRAMES_DIR}/") and parts[1].endswith(".exr")
+              and "/" not in parts[1][len(layout.FRAMES_DIR) + 1:])
         if not ok:
-            add(path, f"line {lineno}: malformed, expected '<64 hex digits>  {FRAMES_DIR}/<id>.exr', "
+            add(path, f"line {lineno}: malformed, expected '<64 hex digits>  {layout.FRAMES_DIR}/<id>.exr', "
                       f"got {line[:100]!r}")
             continue
         fid = Path(parts[1]).stem
@@ -107,7 +115,6 @@ def _read_checksum_file(path: Path, add) -> dict:
 
 def _check_table(path: Path, reader, expected: list, what: str, add) -> dict | None:
     """Read logs.csv or truth.csv and compare its frame ids with the expected ones."""
-    from .errors import DatasetError
     if not path.exists():
         add(path, f"missing: expected the {what} of {len(expected)} frame(s)")
         return None
@@ -151,16 +158,6 @@ def verify_dataset(root: Path, *, read_pixels: bool = True) -> VerifyReport:
     Raises:
         NotADataset: root is not a folder or has neither dataset.json nor frames/.
     """
-    import json
-
-    import numpy as np
-
-    from . import dataset as layout
-    from .checksums import sha256_file
-    from .errors import DatasetError
-    from .exr import read_frame, read_header
-    from .tables import read_logs, read_truth
-
     root = Path(root)
     if not root.is_dir():
         raise NotADataset(f"{root}: no such folder")

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from frames.exr import FrameMeta
+from frames.header import FrameMeta
 from scenes.config import DatasetConfig
 from scenes.coordinates import attitude_from_R
 from scenes.shutter import line_time_s

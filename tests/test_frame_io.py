@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from frames.errors import DatasetError
-from frames.exr import HALF_MIN_NORMAL, RADIANCE_UNIT, FrameMeta, read_frame, read_header, to_half, \
-    write_frame
+from frames.exr import HALF_MIN_NORMAL, read_frame, read_header, to_half, write_frame
+from frames.header import RADIANCE_UNIT, FrameMeta
 
 
 def _values() -> np.ndarray:

@@ -96,7 +96,8 @@ def test_bad_sensor_values_in_camera_json_name_the_field(tmp_path, change, messa
 
 def test_header_round_trip_and_a_bad_declared_value(tmp_path):
     import dataclasses
-    from frames.exr import FrameMeta, meta_from_header, read_frame, write_frame
+    from frames.exr import read_frame, write_frame
+    from frames.header import FrameMeta, meta_from_header
     meta = FrameMeta(frame_id="a", t_frame_s=0.0, width_px=8, height_px=4, fx_px=10.0, fy_px=10.0,
                      cx_px=4.0, cy_px=2.0, shutter_mode="rolling", readout_s=0.01,
                      line_time_s=0.0025, line_time_convention="T/H", readout_direction="top_to_bottom",

@@ -5,7 +5,7 @@ from hypothesis import given, settings, strategies as st
 
 from estimate.solver import capture_time_s, intrinsics, solve_position
 from estimate.track import ego_displacement, group_tracks, local_velocity
-from frames.exr import FrameMeta
+from frames.header import FrameMeta
 from scenes.coordinates import R_world_camera
 
 K = intrinsics(3500.0, 3500.0, 1800.0, 1200.0)   # the paper's camera
