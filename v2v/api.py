@@ -15,6 +15,7 @@ ConfigError (scenes.config), EffectError (effects.base), ModelError (diagnose.pi
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -109,7 +110,6 @@ def diagnose(dataset, model: str = "paper", out=None, *, add=(), null_runs: int 
     ``add``, as on the command line). images: worst frames re-rendered at image level for the
     report (0 by default here: it costs a render each). Writes the report folder (default
     results/diagnose/<dataset name>) and returns a Diagnosis."""
-    import json
     from diagnose.pipeline import run
     from diagnose.tables import diagnosis_tables
     result = run(str(dataset), model, out, list(add), null_runs, images, quiet=True, rank=rank)

@@ -25,6 +25,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from diagnose.cli import _count    # (diagnose --images' argument type: the same message)
+from frames.errors import DatasetError
 
 # diagnose --images' default, used when diagnosis.json does not say how many were rendered.
 DEFAULT_IMAGES = 2
@@ -112,7 +113,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--images", type=_count, default=None, metavar="N",
                     help=f"worst frames re-rendered (default: as diagnosis.json says, else {DEFAULT_IMAGES})")
     a = ap.parse_args(argv)
-    from frames.errors import DatasetError
     try:
         path = rebuild(a.dir, a.dataset, a.images)
     except (ReportError, DatasetError) as e:
