@@ -16,12 +16,12 @@ COMMANDS = {
     "evaluate": ("estimate.cli", "detect lamps, estimate positions, score against truth"),
     "montecarlo": ("estimate.montecarlo_cli", "check the estimators' bounds by Monte Carlo over sensor-noise draws"),
     "diagnose": ("diagnose.cli", "compare a model with measurements and rank missing effects"),
-    "report": ("v2v.report", "redraw a diagnose report from its diagnosis.json and the dataset"),
+    "report": ("v2v.redraw", "redraw a diagnose report from its diagnosis.json and the dataset"),
     "verify": ("frames.verify", "check a dataset's frames, checksums, logs and truth"),
     "import-frames": ("frames.importer", "bring a real camera's images and logs into a dataset"),
     "bench": ("bench.cli", "time rendering, writing, reading and estimating frames"),
     "compare-variants": ("render.compare_variants", "same frames with two Mitsuba variants (e.g. CUDA vs LLVM)"),
-    "show": ("v2v.show", "preview a frame as PNG (tone-mapped, lamps marked), or a dataset's contact sheet"),
+    "show": ("v2v.preview", "preview a frame as PNG (tone-mapped, lamps marked), or a dataset's contact sheet"),
 }
 
 

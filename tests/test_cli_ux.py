@@ -123,3 +123,13 @@ def test_report_needs_a_diagnose_folder(tmp_path):
     assert r.returncode == 2 and "argument --images: expected a whole number >= 0" in r.stderr
     h = v2v("report", "--help")
     assert h.returncode == 0 and "``" not in h.stdout and "diagnosis.json" in h.stdout
+
+
+def test_api_functions_stay_functions_once_their_commands_are_imported():
+    """v2v.show and v2v.report name functions; the commands' modules (v2v.preview, v2v.redraw)
+    must not take those names, or importing them would replace the functions on the package."""
+    code = ("import v2v, v2v.preview, v2v.redraw, v2vcli, importlib\n"
+            "for name, (mod, _) in v2vcli.COMMANDS.items(): importlib.import_module(mod)\n"
+            "assert all(callable(getattr(v2v, n)) for n in v2v.__all__), v2v.__all__\n")
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr

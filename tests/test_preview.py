@@ -10,8 +10,8 @@ import numpy as np
 from _datasets import copy_dataset, final_frames, reference, v2v
 from frames.exr import read_frame
 from estimate.detect import detect_lamps
-from frames.preview import tone_map
-from v2v.show import HEADER_H, LAMP_BGR, lamp_marks
+from frames.display import tone_map
+from v2v.preview import HEADER_H, LAMP_BGR, lamp_marks
 
 
 def _mask_lamps(frame):

@@ -126,7 +126,7 @@ def report(out, dataset=None, *, images: int | None = None) -> Path:
     """``v2v report``: redraw the report in ``out`` (a diagnose folder) from its diagnosis.json
     and the dataset it names (or ``dataset``), fitting nothing; returns report.html's path.
     images: worst frames re-rendered (default: as diagnosis.json says, else 2)."""
-    from .report import rebuild
+    from .redraw import rebuild
     return rebuild(Path(out), dataset, images)
 
 
@@ -165,5 +165,5 @@ def show(frame, out) -> Path:
     """``v2v show``: write a frame's annotated preview PNG to ``out``, the lamps marked where
     ``evaluate``'s detector (estimate.detect.detect_lamps) finds them; returns the path."""
     from estimate.detect import detect_lamps
-    from .show import show_frame
+    from .preview import show_frame
     return Path(show_frame(Path(frame), Path(out), detect_lamps)["out"])

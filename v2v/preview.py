@@ -6,7 +6,7 @@
 The frame is linear radiance (W m^-2 sr^-1, docs/dataset-layout.md). The preview maps it with a
 logarithm so that three decades below the brightest pixel stay visible and nothing clips
 (tail lamps stay red instead of white); the same map is used for every tile of a contact sheet,
-so tiles compare (frames.preview). Detected lamps are marked with a cross at the centroid and
+so tiles compare (frames.display). Detected lamps are marked with a cross at the centroid and
 their bounding box: the drawing takes the detector as an argument, and the command passes the
 one ``evaluate`` uses (estimate.detect.detect_lamps); the strip on the right is the row timing
 from the header: each row's exposure start relative to the frame timestamp, with the rows each
@@ -14,6 +14,9 @@ lamp spans and their mean capture time.
 
 Exit status: 0 written, 1 some frames of a contact sheet unreadable (shown as such, counted),
 2 bad arguments or an unreadable single frame.
+
+(The module is v2v.preview, not v2v.show: importing a submodule named show would replace
+the function v2v.show on the package.)
 """
 from __future__ import annotations
 
@@ -28,7 +31,7 @@ import numpy as np
 from frames.dataset import open_dataset
 from frames.errors import DatasetError
 from frames.exr import read_frame
-from frames.preview import DECADES, tone_map, write_png
+from frames.display import DECADES, tone_map, write_png
 
 LAMP_BGR = (255, 255, 0)        # cyan: cross and box of a detected lamp (not a colour lamps have)
 TEXT_BGR = (235, 235, 235)

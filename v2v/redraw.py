@@ -14,6 +14,9 @@ diagnosis.json names, relative to the current folder if it is relative). --image
 frames re-rendered at image level, as ``diagnose --images`` (default: diagnosis.json's "images"
 when it has one, else diagnose's default, 2). Exit status: 0 written, 2 bad arguments or a
 folder without a readable diagnosis.json.
+
+(The module is v2v.redraw, not v2v.report: importing a submodule named report would replace
+the function v2v.report on the package.)
 """
 from __future__ import annotations
 

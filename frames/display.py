@@ -1,6 +1,6 @@
 """A frame for the eye: linear radiance (W m^-2 sr^-1, docs/dataset-layout.md) mapped to display
 sRGB, and PNGs written atomically. The log map shows three decades below the brightest pixel
-without clipping (tail lamps stay red instead of white); ``v2v show`` (v2v/show.py) draws its
+without clipping (tail lamps stay red instead of white); ``v2v show`` (v2v/preview.py) draws its
 annotated previews and contact sheets with it.
 """
 from __future__ import annotations
