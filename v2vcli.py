@@ -7,6 +7,7 @@ usage error (exit 2), as for any other missing argument.
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 
 # subcommand -> (module with main(argv) -> int, one-line help)
@@ -15,11 +16,12 @@ COMMANDS = {
     "evaluate": ("estimate.cli", "detect lamps, estimate positions, score against truth"),
     "montecarlo": ("estimate.montecarlo_cli", "check the estimators' bounds by Monte Carlo over sensor-noise draws"),
     "diagnose": ("diagnose.cli", "compare a model with measurements and rank missing effects"),
+    "report": ("v2v.redraw", "redraw a diagnose report from its diagnosis.json and the dataset"),
     "verify": ("frames.verify", "check a dataset's frames, checksums, logs and truth"),
     "import-frames": ("frames.importer", "bring a real camera's images and logs into a dataset"),
     "bench": ("bench.cli", "time rendering, writing, reading and estimating frames"),
     "compare-variants": ("render.compare_variants", "same frames with two Mitsuba variants (e.g. CUDA vs LLVM)"),
-    "show": ("frames.preview", "preview a frame as PNG (tone-mapped, lamps marked), or a dataset's contact sheet"),
+    "show": ("v2v.preview", "preview a frame as PNG (tone-mapped, lamps marked), or a dataset's contact sheet"),
 }
 
 
@@ -48,7 +50,6 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(module.main(rest) or 0)
     except BrokenPipeError:  # e.g. `v2v evaluate ... | head`: the reader left, not an error
-        import os
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
 

@@ -113,3 +113,23 @@ def test_verify_takes_dataset_like_every_stage(tmp_path):
     both = v2v("verify", str(ds), "--dataset", str(ds))
     assert both.returncode == 2 and "give the dataset folder once" in both.stderr
     assert v2v("verify").returncode == 2
+
+
+def test_report_needs_a_diagnose_folder(tmp_path):
+    r = v2v("report", str(tmp_path))
+    assert r.returncode == 2 and r.stdout == ""
+    assert f"v2v report: error: {tmp_path / 'diagnosis.json'}: no readable diagnosis.json" in r.stderr
+    r = v2v("report", str(tmp_path), "--images", "-1")
+    assert r.returncode == 2 and "argument --images: expected a whole number >= 0" in r.stderr
+    h = v2v("report", "--help")
+    assert h.returncode == 0 and "``" not in h.stdout and "diagnosis.json" in h.stdout
+
+
+def test_api_functions_stay_functions_once_their_commands_are_imported():
+    """v2v.show and v2v.report name functions; the commands' modules (v2v.preview, v2v.redraw)
+    must not take those names, or importing them would replace the functions on the package."""
+    code = ("import v2v, v2v.preview, v2v.redraw, v2vcli, importlib\n"
+            "for name, (mod, _) in v2vcli.COMMANDS.items(): importlib.import_module(mod)\n"
+            "assert all(callable(getattr(v2v, n)) for n in v2v.__all__), v2v.__all__\n")
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr

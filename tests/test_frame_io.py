@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from frames.errors import DatasetError
-from frames.exr import HALF_MIN_NORMAL, RADIANCE_UNIT, FrameMeta, read_frame, read_header, to_half, \
-    write_frame
+from frames.exr import HALF_MIN_NORMAL, read_frame, read_header, to_half, write_frame
+from frames.header import RADIANCE_UNIT, FrameMeta
 
 
 def _values() -> np.ndarray:
@@ -238,7 +238,7 @@ def test_frames_without_stored_statistics_are_read_whole(tmp_path):
 
 
 def test_report_crops_from_the_lamp_rows_equal_those_of_a_full_read(tmp_path):
-    from diagnose.report import _crop_box, crop_rows
+    from diagnose.report.crops import _crop_box, crop_rows
     from frames.exr import read_signal, read_signal_rows
     img = _row_read_cases()["lamps"]
     p = tmp_path / "lamps.exr"

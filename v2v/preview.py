@@ -6,13 +6,17 @@
 The frame is linear radiance (W m^-2 sr^-1, docs/dataset-layout.md). The preview maps it with a
 logarithm so that three decades below the brightest pixel stay visible and nothing clips
 (tail lamps stay red instead of white); the same map is used for every tile of a contact sheet,
-so tiles compare. Detected lamps (estimate.detect, the detector ``evaluate`` uses) are marked
-with a cross at the centroid and their bounding box; the strip on the right is the row timing
+so tiles compare (frames.display). Detected lamps are marked with a cross at the centroid and
+their bounding box: the drawing takes the detector as an argument, and the command passes the
+one ``evaluate`` uses (estimate.detect.detect_lamps); the strip on the right is the row timing
 from the header: each row's exposure start relative to the frame timestamp, with the rows each
 lamp spans and their mean capture time.
 
 Exit status: 0 written, 1 some frames of a contact sheet unreadable (shown as such, counted),
 2 bad arguments or an unreadable single frame.
+
+(The module is v2v.preview, not v2v.show: importing a submodule named show would replace
+the function v2v.show on the package.)
 """
 from __future__ import annotations
 
@@ -24,33 +28,17 @@ from pathlib import Path
 
 import numpy as np
 
-DECADES = 3.0                   # the log map shows this many decades below its white point
+from frames.dataset import open_dataset
+from frames.errors import DatasetError
+from frames.exr import read_frame
+from frames.display import DECADES, tone_map, write_png
+
 LAMP_BGR = (255, 255, 0)        # cyan: cross and box of a detected lamp (not a colour lamps have)
 TEXT_BGR = (235, 235, 235)
 PANEL_BGR = (40, 40, 40)
 STRIP_W = 230                   # row-timing strip width, display px
 HEADER_H = 66
 FONT = 0                        # cv2.FONT_HERSHEY_SIMPLEX
-
-
-def tone_map(rgb: np.ndarray, white: float | None = None) -> np.ndarray:
-    """Linear radiance (H, W, 3) -> display sRGB uint8 (H, W, 3), RGB order.
-
-    y = log(1 + x / s) / log(1 + white / s) with s = white / 10^DECADES, the same for the three
-    channels (hues kept), white = the brightest finite value unless given. Non-finite pixels
-    show as magenta so that they are seen, not hidden.
-    """
-    x = np.asarray(rgb, dtype=np.float64)
-    finite = np.isfinite(x).all(axis=-1)
-    if white is None:
-        white = float(x[finite].max()) if finite.any() else 1.0
-    white = white if white > 0 else 1.0
-    s = white / 10.0**DECADES
-    y = np.log1p(np.clip(np.nan_to_num(x, nan=0.0, posinf=white, neginf=0.0), 0, None) / s) \
-        / math.log1p(white / s)
-    out = np.round(255 * np.clip(y, 0, 1)).astype(np.uint8)
-    out[~finite] = (255, 0, 255)
-    return out
 
 
 @dataclass
@@ -65,10 +53,11 @@ class LampMark:
     t_rows_s: float
 
 
-def lamp_marks(frame) -> tuple[list[LampMark], str]:
-    """Detect the lamps the way ``evaluate`` does; returns (marks, status)."""
-    from estimate.detect import detect_lamps
-    det = detect_lamps(frame.signal)
+def lamp_marks(frame, detect) -> tuple[list[LampMark], str]:
+    """The lamps `detect` finds in the frame's detection channel, as drawn; returns (marks,
+    status). detect: signal (H, W) -> a detection with .left, .right (or None), .blobs (each
+    with .u, .v, .bbox, .rows) and .status, as estimate.detect.detect_lamps returns."""
+    det = detect(frame.signal)
     starts = frame.meta.row_start_s()
     marks = []
     for b in (det.left, det.right) if det.left is not None else det.blobs[:2]:
@@ -177,26 +166,24 @@ def _row_strip(canvas, meta, marks, x0: int, y0: int, h: int, scale: float):
              LAMP_BGR)
 
 
-def show_frame(path: Path, out: Path) -> dict:
-    """Write one frame's preview PNG; returns what was drawn (frame id, status, lamps, scale).
-    Raises DatasetError for an unreadable frame."""
-    from .exr import read_frame
+def show_frame(path: Path, out: Path, detect) -> dict:
+    """Write one frame's preview PNG, the lamps `detect` finds marked (lamp_marks); returns
+    what was drawn (frame id, status, lamps, scale). Raises DatasetError for an unreadable
+    frame."""
     frame = read_frame(Path(path))
-    marks, status = lamp_marks(frame)
+    marks, status = lamp_marks(frame, detect)
     img, scale = frame_preview(frame, marks, status)
-    _write_png(out, img)
+    write_png(out, img)
     return {"frame_id": frame.meta.frame_id, "status": status, "scale": scale,
             "lamps": [(mk.u_px, mk.v_px) for mk in marks], "out": str(out)}
 
 
-def contact_sheet(dataset: Path, out: Path, columns: int = 6, tile_w: int = 300) -> dict:
+def contact_sheet(dataset: Path, out: Path, detect, columns: int = 6, tile_w: int = 300) -> dict:
     """Every frame of a dataset as a labelled thumbnail, one shared tone map (white = the
-    brightest pixel of the dataset). An unreadable frame is a tile saying so, counted in the
-    result: {"frames", "unreadable": {frame_id: reason}, "out"}."""
+    brightest pixel of the dataset), the lamps `detect` finds circled (lamp_marks). An
+    unreadable frame is a tile saying so, counted in the result: {"frames", "unreadable":
+    {frame_id: reason}, "out"}."""
     import cv2
-    from .dataset import open_dataset
-    from .errors import DatasetError
-    from .exr import read_frame
     ds = open_dataset(Path(dataset))
     tiles, whites, unreadable = {}, [], {}
     for fid, p in ds.frame_paths.items():
@@ -205,7 +192,7 @@ def contact_sheet(dataset: Path, out: Path, columns: int = 6, tile_w: int = 300)
         except DatasetError as e:
             unreadable[fid] = str(e)
             continue
-        marks, status = lamp_marks(fr)
+        marks, status = lamp_marks(fr, detect)
         tiles[fid] = (fr, marks, status)
         fin = np.isfinite(fr.rgb)
         if fin.any():
@@ -236,20 +223,8 @@ def contact_sheet(dataset: Path, out: Path, columns: int = 6, tile_w: int = 300)
         _put(sheet, f"{fid}  {status}", (x + 4, y + 13), 0.42, color)
     _put(sheet, f"{ds.name}: {len(ids)} frames, {len(unreadable)} unreadable; log display, white = "
                 f"{white:.3g} W m^-2 sr^-1; cyan circles = detected lamps", (6, sheet.shape[0] - 7), 0.42)
-    _write_png(out, sheet)
+    write_png(out, sheet)
     return {"frames": len(ids), "unreadable": unreadable, "out": str(out), "white": white}
-
-
-def _write_png(out: Path, img: np.ndarray) -> None:
-    import cv2
-    from .atomic import atomic_path
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    ok, data = cv2.imencode(".png", img)
-    if not ok:
-        raise OSError(f"{out}: PNG encoding failed")
-    with atomic_path(out) as tmp:
-        Path(tmp).write_bytes(data.tobytes())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -263,15 +238,15 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if (a.frame is None) == (a.dataset is None):
         ap.error("give either FRAME.exr or --dataset DIR")
-    from .errors import DatasetError
+    from estimate.detect import detect_lamps      # (cv2: imported after the arguments parse)
     try:
         if a.frame is not None:
-            r = show_frame(a.frame, a.out or Path(f"{a.frame.stem}.png"))
+            r = show_frame(a.frame, a.out or Path(f"{a.frame.stem}.png"), detect_lamps)
             print(f"{r['out']}: {r['frame_id']}, detection {r['status']}, "
                   f"{len(r['lamps'])} lamp(s) marked")
             return 0
         r = contact_sheet(a.dataset, a.out or Path(f"{a.dataset.resolve().name}_contact.png"),
-                          columns=max(1, a.columns))
+                          detect_lamps, columns=max(1, a.columns))
     except DatasetError as e:
         print(f"v2v show: error: {e}", file=sys.stderr)
         return 2
