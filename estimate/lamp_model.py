@@ -145,7 +145,7 @@ _GL_X, _GL_W = np.polynomial.legendre.leggauss(SMEAR_NODES)
 
 
 def smear_per_skew_of(meta) -> float:
-    """exposure / line time of a frame (frames.exr.FrameMeta: its declared row starts and
+    """exposure / line time of a frame (frames.header.FrameMeta: its declared row starts and
     exposure): the lamps' exposure smear along u per unit of skew, px per (px/row). 0 for a
     global shutter (no skew to tie the smear to) or a frame of one row."""
     starts = meta.row_start_s()

@@ -109,7 +109,7 @@ class DatasetRenderer:
 class PendingFrame:
     """A rendered frame not yet on disk: everything its file will hold."""
     path: Path
-    meta: object                 # frames.exr.FrameMeta
+    meta: object                 # frames.header.FrameMeta
     rgb: np.ndarray              # (H, W, 3), float16 for pixel_type "half"
     layers: dict
     row_start_s: np.ndarray      # (H,) exposure start of each row as rendered, s
