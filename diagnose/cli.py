@@ -2,6 +2,7 @@
 
   v2v diagnose --dataset DIR --model NAME|PATH [--out DIR] [--add EFFECT[:p=v,...]] ...
       [--rank] [--null-runs N] [--images N] [--noise-floors measured|constant] [--quiet]
+  v2v diagnose --params [--model NAME|PATH]
 
 Without --add it ranks every library effect the model lacks and walks the ladder of those it
 selects. With --add it walks the ladder of the effects given, in that order: each step fits
@@ -10,7 +11,9 @@ EFFECT:p=v stay fixed. --add skips the ranking unless --rank is given. Progress 
 
 A model is a JSON file {"name", "effects": [{"name", "params", "file"?}]} in models/ (by name) or
 at a path. Writes OUT/report.html, OUT/*.png, OUT/diagnosis.json (ranking, fitted values and
-errors, per-frame residuals with context, the ladder).
+errors, per-frame residuals with context, the ladder, every parameter of the final model).
+--params lists every effect's parameters, one line each (the model's effects at its values,
+then the rest of the library at its defaults: value, unit, range, fitted or held) and exits.
 """
 from __future__ import annotations
 
@@ -33,7 +36,7 @@ def main(argv=None) -> int:
     # The module docstring without its reStructuredText markup is the command's description.
     ap = argparse.ArgumentParser(prog="v2v diagnose", description=__doc__.replace("``", ""),
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--dataset", required=True, metavar="DIR",
+    ap.add_argument("--dataset", metavar="DIR",
                     help="dataset folder to diagnose (docs/dataset-layout.md), with truth.json "
                          "(rendered) or a sampled reference in truth.csv (real recordings)")
     ap.add_argument("--model", default="paper", help="name in models/ or a path (default paper)")
@@ -51,10 +54,23 @@ def main(argv=None) -> int:
     ap.add_argument("--noise-floors", choices=("measured", "constant"), default="measured",
                     help="the residuals' noise floors: measured on the dataset (default; "
                          "diagnose/noise.py) or the constants calibrated on 360 x 240 renders")
+    ap.add_argument("--params", action="store_true",
+                    help="list every effect's parameters (name, value, unit, range, fitted or "
+                         "held), the model's first, and exit")
     a = ap.parse_args(argv)
+    if not a.params and a.dataset is None:
+        ap.error("the following arguments are required: --dataset")
+    # (after the arguments: `v2v diagnose --help` and a usage error stay instant)
     from effects.base import EffectError
     from .parallel import WorkersError, workers
-    from .pipeline import AddError, ModelError, load_model, parse_adds, run
+    from .pipeline import AddError, ModelError, load_model, parameters_text, parse_adds, run
+    if a.params:
+        try:
+            print(parameters_text(load_model(a.model)))
+        except (ModelError, EffectError) as e:
+            print(f"v2v diagnose: error: {e}", file=sys.stderr)
+            return 2
+        return 0
     try:    # bad --add values, models and worker counts fail before any heavy import or work
         parse_adds(a.add, [e.get("name") for e in load_model(a.model)["effects"]])
         workers()

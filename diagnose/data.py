@@ -8,18 +8,25 @@ dataset.json without its render-side effects - those are what diagnose must find
 """
 from __future__ import annotations
 
+import hashlib
 import json
+import os
+import pickle
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from frames.atomic import atomic_path
 from frames.dataset import open_dataset
 from frames.errors import DatasetError
 from frames.exr import read_signal
 from frames.sensor import saturation_threshold
-from scenes.config import TIMESTAMP_REFS
+from scenes.config import TIMESTAMP_REFS, load_config
+from scenes.presets import preset
 
+from .nuisance import placeholder_truth
 
 
 @dataclass
@@ -56,7 +63,8 @@ class Observations:
     # prediction can be rendered frame by frame (not for a measured reference in truth.csv).
     renderable: bool = True
     # "truth.json", "truth.csv" or "none": without one the trajectories are nuisance parameters
-    # (diagnose.reference_free; nuisance = its (Nuisance, start vector)).
+    # (diagnose.nuisance; nuisance = its (Nuisance, start vector), set by diagnose.reference_free's
+    # Problem: loading leaves it None).
     reference: str = "truth.json"
     nuisance: object = None
     # The sensor the frames' headers declare (frames.sensor.Sensor: full well, ADC bits, gain,
@@ -163,7 +171,6 @@ def truth_from_samples(ds, ids, cfgd) -> tuple[dict, dict, dict, str]:
     the lamp offsets averaged. The nominal config is dataset.json's, or the paper preset with
     the dataset's lamps. Returns (truth.json-like dict whose "tracks" are the segments, config
     dict, frame_id -> segment index, a note saying what was done)."""
-    from scenes.presets import preset
     T = ds.truth
     wanted = set(ids)
     rows = [i for i, f in enumerate(T["frame_id"]) if f in wanted]
@@ -220,7 +227,7 @@ def measure_image(path: Path, lamps) -> dict:
     """What diagnose measures in one frame file: its header ("meta") and, when both lamps are
     usable, IMAGE_MEASUREMENTS (centroids, flux, second moments, centroid variance factors,
     background noise, per-row weights, photon-transfer points); else {"dropped": reason}."""
-    from estimate.detect import detect_lamps
+    from estimate.detect import detect_lamps     # (imports cv2: only where frames are measured)
     try:
         meta, signal = read_signal(path)
     except DatasetError as e:
@@ -251,8 +258,6 @@ class MeasurementCache:
     one pickle per dataset folder; V2V_CACHE_DIR=off turns it off."""
 
     def __init__(self, root: Path, lamps):
-        import hashlib
-        import os
         self.lamps = lamps
         where = os.environ.get("V2V_CACHE_DIR", str(Path.home() / ".cache" / "v2v"))
         self.path = None if where == "off" else \
@@ -264,7 +269,6 @@ class MeasurementCache:
         self.stamp = (code.hexdigest(), float(lamps.diameter_m), float(lamps.separation_m))
         self.entries, self.changed = {}, False
         if self.path is not None and self.path.is_file():
-            import pickle
             try:
                 stored = pickle.loads(self.path.read_bytes())
                 if stored.get("stamp") == self.stamp:
@@ -289,8 +293,6 @@ class MeasurementCache:
     def save(self) -> None:
         if self.path is None or not self.changed:
             return
-        import pickle
-        from frames.atomic import atomic_path
         try:
             with atomic_path(self.path) as tmp:
                 tmp.write_bytes(pickle.dumps({"stamp": self.stamp, "entries": self.entries}))
@@ -301,8 +303,8 @@ class MeasurementCache:
 def load(root, frames: list | None = None, without_reference: bool = False) -> Observations:
     """Detect the lamps in every frame of a dataset (frames: restrict to these ids).
     without_reference: a dataset with neither truth.json nor truth.csv is loaded with the
-    trajectories to be fitted (diagnose.reference_free) instead of raising."""
-    from scenes.config import load_config
+    trajectories to be fitted (diagnose.reference_free) instead of raising: obs.tracks empty,
+    the nuisance not yet started (diagnose.reference_free.Problem starts it)."""
     root = Path(root)
     ds = open_dataset(root)
     notes = list(ds.notes)
@@ -325,7 +327,6 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
         notes.append(note)
         renderable, reference = False, "truth.csv"
     elif without_reference:
-        from .reference_free import placeholder_truth
         tj, cfgd, note = placeholder_truth(ds, cfgd)
         notes.append(note)
         renderable, segment_of, reference = False, None, "none"
@@ -335,7 +336,6 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
                            "trajectory goes in truth.csv, docs/dataset-layout.md). Without one, "
                            "load(..., without_reference=True) fits the trajectories (as `v2v "
                            "diagnose` does, diagnose/reference_free.py)")
-    import warnings
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")   # the render already warned about a readout overrun
         cfg = load_config(cfgd)
@@ -390,9 +390,6 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
         lamp_offsets=np.asarray(tj["lamp_offsets_target_m"]), R_true=np.asarray(tj["R_world_cam"]),
         radiance=float(cfg.lamps.radiance_rgb[0]), renderable=renderable, notes=notes, dropped=dropped,
         reference=reference, sensor=sensor)
-    if reference == "none":
-        from .reference_free import initial_tracks
-        initial_tracks(obs)
     return obs
 
 

@@ -46,6 +46,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from . import predict as P
+from .frame_model import frame_model
+
 
 @dataclass
 class Noise:
@@ -140,8 +143,7 @@ def lamp_difference_scatter(obs, residual: np.ndarray) -> tuple[float, int]:
 def measured_noise(obs, base_effects=(), default: Noise = CONSTANT) -> Noise:
     """Noise with the centroid, size and flux floors measured from obs (module docstring),
     the residuals taken about the base model's prediction (its smooth errors cancel anyway)."""
-    from . import predict as P
-    fm = P.frame_model(obs, list(base_effects))
+    fm = frame_model(obs, list(base_effects))
     pr = P.predict(obs, fm)
     # Centroid: less the detector's own propagated pixel noise (already in the sigma).
     sd_uv, n_uv = lamp_difference_scatter(obs, obs.uv - pr["uv"])

@@ -7,8 +7,33 @@ errors, per-frame residuals with context, the ladder).
 """
 from __future__ import annotations
 
+import dataclasses
+import difflib
 import json
+import math
+import sys
 from pathlib import Path
+
+import numpy as np
+
+from effects.base import traverse
+from effects.loading import load_effect, load_library
+from frames.atomic import write_text_atomic
+from frames.progress import Progress
+from render.dataset import DatasetRenderer
+from scenes.track import FrameRef, frame_schedule
+
+from . import data, parallel, report
+from .fit import fit_effect, full_effect, open_bar, refit_jointly
+from .frame_model import frame_model
+from .noise import Noise
+from .nuisance import NOT_OBSERVABLE
+from .problem import Problem
+from .reference_free import Problem as ReferenceFreeProblem, observability as effect_observability, \
+    observability_text, unobservable_effects
+from .select import CONSISTENT_CHI2_DOF, candidates as library_candidates, p_text, select, significant
+from .structure import EXCESS_RATIO, context, noise_level, structure
+from .tables import write_diagnosis_tables
 
 MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
 
@@ -40,9 +65,6 @@ class AddError(ValueError):
 def parse_adds(specs, model_names=()) -> list[tuple[str, dict]]:
     """Check every ``EFFECT[:param=value,...]`` against the effect library before any work:
     returns [(effect name, {given parameter: value})]; raises AddError naming what is wrong."""
-    import difflib
-    import math
-    from effects.loading import load_library
     reg = load_library()
     out, seen = [], set()
     for spec in specs:
@@ -89,25 +111,22 @@ def parse_adds(specs, model_names=()) -> list[tuple[str, dict]]:
 def add_ladder(prob, base, adds, progress=None):
     """The --add ladder: at each step the added effect is fitted on the model so far (base and
     the previous additions at their current values), then every addition is refitted jointly
-    (fit.refit_jointly: one least-squares fit of them all, as the automatic selection does);
-    given values stay as given.
+    (diagnose.fit.refit_jointly: one least-squares fit of them all, as the automatic selection
+    does); given values stay as given.
     adds: parse_adds' list. Returns (the additions at each step, their final fits)."""
-    from . import fit
     fits, rungs = [], []
     for k, (name, given) in enumerate(adds):
-        bar = fit.open_bar(progress, f"--add step {k + 1}/{len(adds)} ({name})", 2 if k else 1)
-        fits.append(fit.fit_effect(prob, name, list(base) + [fit.full_effect(f) for f in fits],
-                                   hold=given))
+        bar = open_bar(progress, f"--add step {k + 1}/{len(adds)} ({name})", 2 if k else 1)
+        fits.append(fit_effect(prob, name, list(base) + [full_effect(f) for f in fits], hold=given))
         bar.step()
         if k:   # (one effect alone: its conditional fit is already its joint fit)
-            fits = fit.refit_jointly(prob, base, fits, progress=bar)
+            fits = refit_jointly(prob, base, fits, progress=bar)
         bar.finish()
-        rungs.append([fit.full_effect(f) for f in fits])
+        rungs.append([full_effect(f) for f in fits])
     return rungs, fits
 
 
 def _strata(ctx, err):
-    import numpy as np
     e = np.linalg.norm(err, axis=1)
     out = {}
     for key, bins in (("ego_speed_mps", None), ("distance_m", None), ("lateral_m", None)):
@@ -126,8 +145,6 @@ def ladder(prob, base, additions, rungs=None):
     """Errors for model, model + a1, model + a1 + a2, ... on the same frames. rungs: the
     additions at each step instead (add_ladder refits earlier ones at every step). A step that
     raises chi2/dof is flagged (worse_than_previous)."""
-    import numpy as np
-    from .fit import context
     rungs = rungs if rungs is not None else [additions[:i + 1] for i in range(len(additions))]
     steps, ctx = [], None
     seq = [("model", [])] + [(f"+ {r[-1].name}", list(r)) for r in rungs]
@@ -161,11 +178,25 @@ def ladder_text(steps) -> str:
     return "\n".join(lines)
 
 
+def parameters_text(model: dict) -> str:
+    """Every effect's parameters, one line each (effects.base.traverse): the model's effects at
+    its values, then every other library effect at its defaults; `v2v diagnose --params`."""
+    mine = [load_effect(dict(e)) for e in model["effects"]]
+    have = {e.name for e in mine}
+    rest = [cls() for name, cls in sorted(load_library().items()) if name not in have]
+    lines = [f"{'effect':20s} {'parameter':22s} {'value':>12s} {'unit':8s} {'range':>24s}  role    from"]
+    for rows, origin in ((traverse(mine), f"model {model['name']}"), (traverse(rest), "library default")):
+        for r in rows:
+            span = f"[{r['lo']:g}, {r['hi']:g}]"
+            lines.append(f"{r['effect']:20s} {r['parameter']:22s} {r['value']:12.6g} {r['unit']:8s} "
+                         f"{span:>24s}  {r['role']:6s}  {origin}")
+    return "\n".join(lines)
+
+
 RANKING_SKIPPED = "ranking skipped (--add without --rank)"
 
 
 def ranking_text(sel) -> str:
-    from .fit import p_text, significant
     if sel.get("skipped"):
         return RANKING_SKIPPED
     lines = [f"{'rank':4s} {'effect':20s} {'reduction':>9s} {'dBIC':>9s} {'p (calibrated)':>14s}  fitted values +- 1 sigma   flags"]
@@ -178,22 +209,25 @@ def ranking_text(sel) -> str:
     return "\n".join(lines)
 
 
+# A failing model's chosen effects are attributed when they explain more than this share of its
+# excess chi^2 (chi^2 - dof): most of what was wrong, not a part of it.
+MOSTLY_EXPLAINED = 0.8
+
+
 def verdict(prob, sel, ev0, ev1) -> dict:
-    import math
-    from .structure import EXCESS_RATIO, noise_level, structure
     excess0 = ev0["chi2"] - len(ev0["r"])
     dof = len(ev1["r"])
     explained = (ev0["chi2"] - ev1["chi2"]) / excess0 if excess0 > 0 else 0.0
-    fails = ev0["chi2"] / len(ev0["r"]) > 2.0
+    fails = ev0["chi2"] / len(ev0["r"]) > CONSISTENT_CHI2_DOF
     out = {"model_fails": bool(fails), "chi2_dof_before": ev0["chi2"] / len(ev0["r"]),
            "chi2_dof_after": ev1["chi2"] / dof, "excess_explained": float(explained),
            "attributed": [], "unexplained": None, "ranking_skipped": bool(sel.get("skipped"))}
     if sel.get("skipped"):
         return out      # nothing ranked, nothing to attribute: the ladder tells
-    # An effect chosen by the selection passed the significance tests (fit.worth_adding); on data
+    # An effect chosen by the selection passed the significance tests (select.worth_adding); on data
     # the model already fits within the declared noise overall (a subtle effect, e.g. a flux falloff
     # against a 3 % flux floor) that is enough, otherwise it must explain most of the excess.
-    if sel["chosen"] and ev1["chi2"] / dof < 2.0 and (explained > 0.8 or not fails):
+    if sel["chosen"] and ev1["chi2"] / dof < CONSISTENT_CHI2_DOF and (explained > MOSTLY_EXPLAINED or not fails):
         out["attributed"] = [f.name for f in sel["chosen"]]
     # What is left after the chosen effects, against the data's own frame-to-frame noise
     # level (diagnose.structure.noise_level), not a fixed chi2/dof.
@@ -226,17 +260,9 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
         raise ValueError(f"noise_floors = {noise_floors!r}: expected one of {', '.join(NOISE_FLOORS)}")
     model = load_model(model_spec)      # bad input fails here, before any heavy import
     adds = parse_adds(add, [e.get("name") for e in model["effects"]])
-    from . import parallel
     parallel.workers()                  # a bad $V2V_DIAGNOSE_WORKERS fails here too (WorkersError)
-    import sys
-    import numpy as np
-    from effects.loading import load_effect
-    from frames.atomic import write_text_atomic
-    from .tables import write_diagnosis_tables
-    from . import data, fit, report
-    from frames.progress import Progress
     rank = not adds if rank is None else rank
-    # One progress line per stage of fits (fit.open_bar), on stderr.
+    # One progress line per stage of fits (diagnose.fit.open_bar), on stderr.
     bars = lambda label, total: Progress(f"diagnose: {label}", total, quiet=quiet, unit="fits")  # noqa: E731
 
     def stage(text):
@@ -247,24 +273,23 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
     stage(f"loading {dataset}")
     obs = data.load(dataset, without_reference=True)
     observability = hidden = None
-    noise = fit.Noise() if noise_floors == "constant" else None     # None: measured (fit.Problem)
+    noise = Noise() if noise_floors == "constant" else None     # None: measured (Problem)
     if obs.reference == "none":
         # No reference: the trajectories are fitted with every effect; effects they absorb
         # are listed, not ranked (diagnose.reference_free).
-        from . import reference_free
-        prob = reference_free.Problem(obs, noise, base_effects=base)
-        names = candidates or fit.candidates([e.name for e in base])
-        observability = reference_free.observability(prob, names, base)
-        hidden = reference_free.unobservable_effects(observability)
+        prob = ReferenceFreeProblem(obs, noise, base_effects=base)
+        names = candidates or library_candidates([e.name for e in base])
+        observability = effect_observability(prob, names, base)
+        hidden = unobservable_effects(observability)
         candidates = [n for n in names if n not in hidden]
     else:
-        prob = fit.Problem(obs, noise, base_effects=base)
+        prob = Problem(obs, noise, base_effects=base)
     stage(prob.noise.text())
     out = Path(out or Path("results") / "diagnose" / Path(dataset).name)
     out.mkdir(parents=True, exist_ok=True)
     ev0 = prob.evaluate(base)
     if rank:
-        sel = fit.select(prob, base, n_null=n_null, names=candidates, progress=bars)
+        sel = select(prob, base, n_null=n_null, names=candidates, progress=bars)
     else:
         sel = {"ranking": [], "chosen": [], "final_effects": list(base), "skipped": True}
     if adds:
@@ -281,7 +306,7 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
     steps = ladder(prob, base, additions, rungs)
     # (without a reference the trajectories are the model's: context() reads the last evaluated)
     ev0 = prob.evaluate(base)
-    ctx = fit.context(prob, ev0)
+    ctx = context(prob, ev0)
     e_norm = np.linalg.norm(ev0["est"]["err"], axis=1)
     res = np.linalg.norm(obs.uv - ev0["pred"]["uv"], axis=2).max(axis=1)
     worst = list(np.argsort(-res)[:max(images, 2)])
@@ -321,9 +346,11 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
                   "chosen": [f.row() for f in sel["chosen"]], "ladder": steps,
                   "selection_alternatives": sel.get("alternatives", []),
                   "added": [f.row() for f in added_fits],
-                  "structure": fit.structure(prob, ev1)[:5], "frames": per_frame}
+                  "structure": structure(prob, ev1)[:5], "frames": per_frame}
         if observability is not None:      # (report.write_html shows it as a table)
             result["observability"] = observability
+        # Every parameter of the final model (effects.base.traverse): value, unit, range, fitted or held.
+        result["parameters"] = traverse(sel["final_effects"] if rank else base + additions)
         write_text_atomic(out / "diagnosis.json", json.dumps(result, indent=1, default=float) + "\n")
         write_diagnosis_tables(out, json.loads(json.dumps(result, default=float)))  # tidy Parquet
         views = report.frame_views(prob, ev0, ev_final, pred_imgs, labels)
@@ -339,7 +366,6 @@ def run(dataset, model_spec, out=None, add=(), n_null: int = 4, images: int = 2,
               f"{100 * summary['pos_rms_m']:.2f} cm")
         print(rt)
         if observability is not None:
-            from .reference_free import NOT_OBSERVABLE, observability_text
             print(observability_text(observability))
             print(f"{NOT_OBSERVABLE} (listed, not ranked): " + (", ".join(hidden) or "none"))
         if v["ranking_skipped"]:
@@ -367,11 +393,7 @@ def render_predictions(obs, effects, frame_ids) -> dict:
     nominal config plus the model's effects, seen at the instant and with the camera attitude
     the model believes (logs through the model), so that a timing or attitude error shows in
     the difference image. Returns frame_id -> detection-channel image."""
-    import dataclasses
-    from render.dataset import DatasetRenderer
-    from scenes.track import FrameRef, frame_schedule
-    from . import predict as P
-    fm = P.frame_model(obs, effects)
+    fm = frame_model(obs, effects)
     sched = {f.frame_id: f for f in frame_schedule(obs.cfg)}
     ids = [str(x) for x in obs.frame_id]
     out = {}

@@ -22,142 +22,18 @@ the origin at the top-left pixel corner). Times: seconds on the vehicle clock un
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Callable, NamedTuple
-
 import numpy as np
 
 from estimate.solver import solve_left_lamp
 from scenes.camera import intrinsics_matrix
-from scenes.config import TIMESTAMP_REFS
-from scenes.coordinates import R_world_camera
-from scenes.shutter import row_start_at
-from scenes.track import motion_x
 
 from .data import Observations
+from .frame_model import FrameModel, attitudes, no_distortion, row_start, world_state
+from .lamp_image import LampImager, lamp_image, rolling_shape
 
-
-def _identity2(x, y):
-    return x, y
-
-
-@dataclass
-class FrameModel:
-    """What the estimator believes about every frame: a few quantities that effects' model hooks
-    (effects.base.Effect.model) change or wrap, composing in the order the effects are listed.
-    Per-frame arrays are (N,); the callables take arrays whose first axis is the frame (N, ...).
-
-    claimed time   t_claim_s: the vehicle-clock instant each frame timestamp names, s
-    row timing     line_time_s, exposure_s (s) and row_start(v) -> exposure start of the row at
-                   image coordinate v, s relative to the frame instant (declared_row_start)
-    camera pose    yaw/pitch/roll_deg (the IMU's), pitch_offsets_deg: callables t -> extra
-                   pitch (deg) at vehicle-clock times t; v_ego_mps: the ego's believed speed
-    target motion  target_motion(traj, t, t0_s) -> (x m, vx m/s) along the road (scenes.track)
-    projection     distort(x, y) / undistort(xd, yd) on normalised pinhole coordinates
-    flux gain      flux_gain(u, v) -> relative illumination at image points (px)
-    PSF variance   psf_var_px2: per-axis variance a blur adds to the lamps' second moments, px^2
-    emission       lit_window(t_start, exposure) -> (gain, mean lit instant after t_start) of a
-                   row's exposure window (scenes.emission), None for steady lamps
-    extra noise    pixel_stats(level, exposure) -> a stored pixel's (mean, sd), None: noise-free
-    obs gives the context an effect may need (intrinsics K, image size W x H, declared timing).
-    """
-    obs: Observations
-    t_claim_s: np.ndarray
-    line_time_s: np.ndarray
-    readout_s: np.ndarray          # declared readout (a read-only reference for effects)
-    exposure_s: np.ndarray
-    yaw_deg: np.ndarray
-    pitch_deg: np.ndarray
-    roll_deg: np.ndarray
-    v_ego_mps: np.ndarray
-    row_start: Callable = None
-    pitch_offsets_deg: list = field(default_factory=list)
-    target_motion: Callable = None
-    distort: Callable = _identity2
-    undistort: Callable = _identity2
-    flux_gain: Callable = None
-    psf_var_px2: float = 0.0
-    lit_window: Callable | None = None
-    pixel_stats: Callable | None = None
-
-    def __post_init__(self):
-        if self.row_start is None:
-            self.row_start = self.declared_row_start
-        if self.target_motion is None:
-            self.target_motion = lambda traj, t, t0_s: motion_x(traj, t)
-        if self.flux_gain is None:
-            self.flux_gain = lambda u, v: np.ones(np.shape(u))
-
-    def declared_row_start(self, v_px, reversed_order: bool = False) -> np.ndarray:
-        """Exposure start (s, relative to the frame instant) of the row at continuous image
-        coordinate v (row i covers [i, i+1)), v (N, ...): the header's readout order (or the
-        opposite one), this model's line time, the timestamp reference placed with the
-        declared exposure (scenes.shutter.row_start_at)."""
-        obs = self.obs
-        v = np.asarray(v_px, dtype=float)
-        ex = (slice(None),) + (None,) * (v.ndim - 1)
-        ref = np.asarray(TIMESTAMP_REFS)[obs.ts_ref][ex]
-        down = obs.down[ex] != reversed_order
-        return row_start_at(v - 0.5, obs.H, self.line_time_s[ex], obs.exposure_s[ex], down, ref)
-
-
-def frame_model(obs: Observations, effects=()) -> FrameModel:
-    fm = FrameModel(obs=obs, t_claim_s=obs.t_log_s.copy(), line_time_s=obs.line_time_s.copy(),
-                    readout_s=obs.readout_s.copy(), exposure_s=obs.exposure_s.copy(),
-                    yaw_deg=obs.att_deg[:, 0].copy(), pitch_deg=obs.att_deg[:, 1].copy(),
-                    roll_deg=obs.att_deg[:, 2].copy(), v_ego_mps=obs.v_meas_mps.copy())
-    for e in effects:
-        e.model(fm)
-    return fm
-
-
-def row_start(obs: Observations, fm: FrameModel, v_px) -> np.ndarray:
-    """Believed exposure start (s, relative to the frame instant) of the row at image
-    coordinate v (N, ...)."""
-    return fm.row_start(np.asarray(v_px, dtype=float))
-
-
-class FrameTrajectories(NamedTuple):
-    """One vehicle's trajectory (scenes.config.TrajectoryConfig's fields) for every frame, each
-    field a (N, 1, ...) array that broadcasts against times (N, ...): scenes.track's kinematics
-    take it in place of one TrajectoryConfig, so all frames move in one vectorised call."""
-    start_x_m: np.ndarray
-    lateral_m: np.ndarray
-    speed_mps: np.ndarray
-    accel_mps2: np.ndarray
-
-
-def frame_trajectories(obs: Observations, kind: str, ndim: int) -> FrameTrajectories:
-    """The `kind` ("ego" or "target") trajectory of each frame's track, shaped (N,) + (1,) *
-    (ndim - 1) to broadcast against times of ndim dimensions."""
-    ex = (slice(None),) + (None,) * (ndim - 1)
-    per_track = {k: np.array([tr[kind][k] for tr in obs.tracks], dtype=float) for k in FrameTrajectories._fields}
-    return FrameTrajectories(**{k: v[obs.track][ex] for k, v in per_track.items()})
-
-
-def world_state(obs: Observations, fm: FrameModel, t):
-    """Truth seen through the model at vehicle-clock times t (N, ...): camera centre (.., 3),
-    lamp centres (.., 2, 3), target speed (..) and ego speed (..)."""
-    t = np.asarray(t, dtype=float)
-    ego, tgt = frame_trajectories(obs, "ego", t.ndim), frame_trajectories(obs, "target", t.ndim)
-    t0 = np.array([tr["t0_s"] for tr in obs.tracks], dtype=float)[obs.track][(slice(None),) + (None,) * (t.ndim - 1)]
-    cam = obs.cfg.camera
-    mount = np.array([cam.mount_forward_m, cam.mount_left_m, cam.mount_height_m])
-    ex, ve = motion_x(ego, t)
-    tx, vt = fm.target_motion(tgt, t, t0)
-    zero = np.zeros_like(t)
-    C = np.stack([ex, ego.lateral_m + zero, zero], -1) + mount
-    T = np.stack([tx, tgt.lateral_m + zero, zero], -1)
-    L = T[..., None, :] + obs.lamp_offsets
-    return C, L, np.broadcast_to(vt, t.shape), np.broadcast_to(ve, t.shape)
-
-
-def attitudes(fm: FrameModel, t_lamp=None) -> np.ndarray:
-    """R_world_cam per frame (N, 3, 3), or per frame and lamp (N, 2, 3, 3) when pitch varies."""
-    if t_lamp is None or not fm.pitch_offsets_deg:
-        return R_world_camera(fm.yaw_deg, fm.pitch_deg, fm.roll_deg)
-    extra = sum(f(t_lamp) for f in fm.pitch_offsets_deg)
-    return R_world_camera(fm.yaw_deg[:, None], fm.pitch_deg[:, None] + extra, fm.roll_deg[:, None])
+# The estimator's bisection for a flickering lamp's centre row (estimate): its bracket,
+# 3 radii + 2 rows wide, halves this many times to 6e-8 of its width (1e-5 px for a 90 px lamp).
+BISECTION_STEPS = 24
 
 
 def _project(obs, fm, t_lamp):
@@ -179,7 +55,7 @@ def lens_scale(obs: Observations, fm: FrameModel, uv, h: float = 1e-6):
     lamps' distorted image positions uv (N, 2, 2), by central differences of fm.distort about
     the undistorted point (the cross terms, 2 k1 x y and the tangential ones, are below 1e-3
     for lamps near the horizon and are left out); (None, None) for a pinhole."""
-    if fm.distort is _identity2:
+    if fm.distort is no_distortion:
         return None, None
     fx, fy, cx, cy = (obs.K[:, k, None] for k in range(4))
     x, y = fm.undistort((uv[..., 0] - cx) / fx, (uv[..., 1] - cy) / fy)
@@ -364,182 +240,6 @@ def pixel_spread(obs: Observations, fm: FrameModel, n_iter: int = 4) -> np.ndarr
     return fm.pixel_stats(level, exp)[1]
 
 
-def rolling_shape(u_rate, v_rate, r_rate, line_time):
-    """How the rolling shutter deforms a moving lamp's image, to first order in its motion.
-
-    The row at apparent offset y' (px, from the lamp's centre row) is read line_time * y' later
-    than the centre row, when the lamp has moved and grown: a point at offset (x, y) of the
-    instantaneous image appears at v' = s y, u' = x + k v' and the radius is r + e y'.
-    Returns (s, k, e): stretch along v s = 1 / (1 - dv/dt * line_time) (> 1 when the lamp moves
-    with the readout), skew k = du/dt * line_time (px of u per row) and growth e = dr/dt *
-    line_time (px of radius per row). Rates in px/s, line_time in s per row (signed: < 0 when the
-    rows are read bottom to top).
-    """
-    # A lamp moving along v as fast as the readout would be stretched without bound; real ones
-    # are far slower (30 m/s at 3.9 m, 1.2 m below the camera: s = 1.5), so 1/s >= 0.1 is ample.
-    d = np.maximum(1.0 - v_rate * line_time, 0.1)
-    return 1.0 / d, u_rate * line_time, r_rate * line_time
-
-
-def _by_row(per_row, idx, row_base):
-    """Each sub-line's value from per-row values (..., R) (lit_window's, which may carry more
-    leading axes than the rows, e.g. trial waveforms) at its row index idx (..., n_sub);
-    row_base: each lamp's offset into its flattened rows (lamp index x R, shaped like idx)."""
-    per_row = np.asarray(per_row)
-    lead = idx.shape[:-1]
-    extra = per_row.ndim - 1 - len(lead)
-    if extra >= 0 and per_row.shape[extra:-1] == lead:
-        # One flat gather (take_along_axis would build and broadcast index grids).
-        return np.take(per_row.reshape(per_row.shape[:extra] + (-1,)), row_base + idx, axis=-1)
-    full = np.broadcast_shapes(per_row.shape[:-1], lead)
-    per_row = np.broadcast_to(per_row, full + per_row.shape[-1:])
-    return np.take_along_axis(per_row, np.broadcast_to(idx, full + idx.shape[-1:]), axis=-1)
-
-
-class _Sublines(NamedTuple):
-    """A lamp's apparent image cut into sub-lines (..., n_sub), independent of where it sits:
-    y offset from the centre row (px), chord half-width (px), chord area weight w, the still
-    disk's weight, and the skew's u shift k y (px)."""
-    y: np.ndarray
-    half: np.ndarray
-    w: np.ndarray
-    w_still: np.ndarray
-    cu: np.ndarray
-
-
-def _sublines(r, motion, n_sub):
-    """Sub-lines at o = sin(theta), theta evenly spaced: the chord's square-root edges become
-    smooth in theta, so the midpoint sums give a still disk's area and r^2/4 exactly."""
-    ones = np.ones_like(r)
-    s, k, e = (ones, 0.0, 0.0) if motion is None else rolling_shape(*motion)
-    s, k, e = (np.asarray(a, dtype=float)[..., None] for a in (s, k, e))
-    if n_sub is None:
-        # (a lamp a trial model puts behind the camera is NaN: it sets nothing here)
-        n_sub = int(np.clip(12 * np.ceil(np.nanmax(r * s[..., 0], initial=0.0)), 9, 385)) | 1
-    theta = (np.arange(n_sub) + 0.5) * np.pi / n_sub - np.pi / 2
-    o, do = np.sin(theta), np.cos(theta)                            # do/dtheta
-    rr = r[..., None]
-    # Apparent offset y' of sub-line o: the top and bottom edges solve |y'| / s = r + e y'.
-    d = np.maximum(1.0 / s - e * np.sign(o), 0.05)
-    y = o * rr / d                                                  # (..., n_sub) px
-    half = np.sqrt(np.maximum((rr + e * y) ** 2 - (y / s) ** 2, 0.0))   # chord half-width, px
-    w = half * rr / d * do                                          # chord area: h dy'/dtheta
-    w_still = rr * np.sqrt(1.0 - o**2) * rr * do                    # the still disk's
-    return _Sublines(y, half, w, w_still, k * y)
-
-
-class LampImager:
-    """lamp_image for lamps of fixed radius and motion at any centre row in [v_lo, v_hi]
-    (N, 2): the sub-line geometry and, under PWM, each image row's exposure-window gain are
-    computed once; at(v_px) then only assigns sub-lines to rows (estimate's bisection moves the
-    centre row 25 times). Row values depend only on the row, so at(v) equals lamp_image's."""
-
-    def __init__(self, obs, fm, r_px, motion=None, n_sub=None, v_lo=None, v_hi=None):
-        self.r = np.asarray(r_px, dtype=float)
-        self.flicker = fm.lit_window is not None
-        self.still = motion is None and not self.flicker
-        if self.still:
-            return
-        self.sub = _sublines(self.r, motion, n_sub)
-        self.w_still_sum = self.sub.w_still.sum(-1)
-        if self.flicker:
-            self._row_waveform(obs, fm, np.asarray(v_lo, dtype=float), np.asarray(v_hi, dtype=float))
-
-    def _row_waveform(self, obs, fm, v_lo, v_hi):
-        """Each image row's PWM gain and mean lit instant over the rows any sub-line at a centre
-        in [v_lo, v_hi] can reach: the waveform integrated once per row (about a twelfth of
-        the sub-lines), looked up by each sub-line's row in at()."""
-        y = self.sub.y
-        top, bottom = v_lo[..., None] + y, v_hi[..., None] + y
-        self.first = np.floor(top.min(axis=-1, keepdims=True))      # (..., 1) top row index
-        with np.errstate(invalid="ignore"):                         # (a NaN lamp stays NaN)
-            last = np.where(np.isfinite(bottom) & np.isfinite(self.first),
-                            np.floor(bottom) - self.first, 0)
-        self.n_rows = int(last.max()) + 1
-        self.centres = self.first + np.arange(self.n_rows) + 0.5    # (..., R) row centres
-        t0 = fm.t_claim_s[:, None, None] + row_start(obs, fm, self.centres)  # row exposure starts, s
-        self.exp = fm.exposure_s[:, None, None]
-        self.gain_r, self.t_in_r = fm.lit_window(t0, self.exp)      # exact, smooth to fit
-        lead = self.first.shape[:-1]
-        self.row_base = (np.arange(int(np.prod(lead))) * self.n_rows).reshape(lead + (1,))
-
-    def _rows(self, v_px):
-        """Under PWM, for lamps centred at rows v_px: the row each sub-line is in and its index
-        into the prepared rows."""
-        row = np.floor(v_px[..., None] + self.sub.y)
-        with np.errstate(invalid="ignore"):
-            idx = row - self.first
-            idx = np.where(np.isfinite(idx), idx, 0)                # (a NaN lamp stays NaN)
-        if idx.min() < 0 or idx.max() >= self.n_rows:
-            raise ValueError("LampImager: a centre row outside the [v_lo, v_hi] it was prepared for")
-        return row, idx.astype(np.intp)
-
-    def dv_at(self, v_px):
-        """Under PWM, only at(v_px)'s v centroid shift (px), the same numbers: what the
-        estimator's bisection needs, at a third of at()'s cost."""
-        row, idx = self._rows(v_px)
-        wg = self.sub.w * _by_row(self.gain_r, idx, self.row_base)
-        return (wg * (row + 0.5 - v_px[..., None])).sum(-1) / np.maximum(wg.sum(-1), 1e-12)
-
-    def at(self, v_px, moments: bool = False):
-        r, ones = self.r, np.ones_like(self.r)
-        if self.still:
-            m2 = r**2 / 4 + 1.0 / 12
-            return (ones, 0.0 * ones, 0.0 * ones) + ((m2, m2) if moments else ())
-        sub = self.sub
-        if self.flicker:
-            row, idx = self._rows(v_px)
-            gain_row, t_in = (_by_row(a, idx, self.row_base) for a in (self.gain_r, self.t_in_r))
-            vv = row + 0.5 - v_px[..., None]                        # to the sub-line's row centre
-            exp = self.exp
-        else:
-            gain_row, t_in, exp = 1.0, 0.0, 0.0
-            vv = sub.y
-        wg = sub.w * gain_row                                       # chord x row gain
-        tot = np.maximum(wg.sum(-1), 1e-12)
-        dv = (wg * vv).sum(-1) / tot
-        dt = (wg * (t_in - exp / 2)).sum(-1) / tot
-        # A lamp wholly in the dark phase would be predicted at zero flux (an infinite log
-        # residual): floor it at a level no detection reaches.
-        out = (np.maximum(wg.sum(-1) / self.w_still_sum, 1e-3), dv, dt)
-        if not moments:
-            return out
-        # A chord of half-width h has u variance h^2 / 3 about its centre, which the skew moves by
-        # k y'; + 1/12 for its pixels. Along v: the sub-lines' spread (+ 1/12 for a pixel's extent),
-        # or with flicker the row centres, which already quantise.
-        cu = sub.cu
-        mu = (wg * cu).sum(-1) / tot
-        m2u = (wg * (sub.half**2 / 3 + (cu - mu[..., None]) ** 2)).sum(-1) / tot + 1.0 / 12
-        m2v = (wg * (vv - dv[..., None]) ** 2).sum(-1) / tot + (0.0 if self.flicker else 1.0 / 12)
-        return out + (m2u, m2v)
-
-
-def lamp_image(obs: Observations, fm: FrameModel, v_px, r_px, motion=None, n_sub: int | None = None,
-               moments: bool = False):
-    """What the rolling shutter's geometry and LED PWM make of each lamp's image (N, 2):
-    (flux gain over a still disk's, shift of the v centroid off the centre row in px, shift of
-    the effective instant inside the exposure in s) and with `moments` also the lamp's second
-    moments along u and v as pixel-centre sums see them (px^2; a still sharp disk without
-    flicker: r^2/4 + the pixel's 1/12 each).
-
-    Sub-lines across the lamp, each a chord of the disk as it was when its row was read:
-    - motion = (du/dt, dv/dt, dr/dt px/s, line time s per row) of each lamp (predict): the
-      apparent lamp is stretched, skewed and egg-shaped (rolling_shape), its flux scales with its
-      apparent area (each row integrates its own exposure) and its v centroid moves toward the
-      rows read when it was larger. None: a still lamp (the estimator's PWM correction).
-    - PWM: every row integrates the waveform over its own exposure window (true clock); the
-      flux is the chord-weighted mean row gain, the v centroid moves toward the lit rows and the
-      instant the lamp is seen toward the lit part of each row's exposure. With flicker the v
-      centroid and moment are taken at the row centres, as a detector's pixel sums are: a lamp
-      with one lit row has its centroid at that row's centre whatever part of it is lit.
-    v_px: the lamp's centre row coordinate; r_px its image radius.
-    n_sub: sub-lines across the lamp; default about 6 per row of the largest lamp (a row's gain
-    is a step in v: fewer sub-lines alias it).
-    """
-    v_px = np.asarray(v_px, dtype=float)
-    return LampImager(obs, fm, r_px, motion, n_sub, v_px, v_px).at(v_px, moments)
-
-
 def estimate(obs: Observations, fm: FrameModel, uv=None, motion=None) -> dict:
     """The model's estimator on measured (or given) centroids: midpoint (N, 3) at the claimed
     instant, the truth there (N, 3), and its error (N, 3), metres. motion: the lamps' image
@@ -561,7 +261,7 @@ def estimate(obs: Observations, fm: FrameModel, uv=None, motion=None) -> dict:
         lo = uv[..., 1] - 1.5 * r_meas - 1.0
         hi = uv[..., 1] + 1.5 * r_meas + 1.0
         imager = LampImager(obs, fm, r_meas, motion, v_lo=lo, v_hi=hi)
-        for _ in range(24):
+        for _ in range(BISECTION_STEPS):
             v0 = (lo + hi) / 2
             above = v0 + imager.dv_at(v0) > uv[..., 1]
             hi, lo = np.where(above, v0, hi), np.where(above, lo, v0)

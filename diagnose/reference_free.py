@@ -15,7 +15,7 @@ The ego drives at its track's mean logged speed (world frame, x forward); only t
 motion reaches the image. Starts: the model's own estimator on the measured centroids
 (diagnose.predict.estimate), a straight line through its positions per track.
 
-Every residual of the model (fit.Problem's blocks) is profiled over the nuisance: Problem.evaluate
+Every residual of the model (diagnose.problem.Problem's blocks) is profiled over the nuisance: Problem.evaluate
 refits them by PROFILE_STEPS Gauss-Newton steps with the Jacobian of the base model's best fit,
 so an effect is scored on what the trajectory cannot absorb - what the frames themselves
 contradict - and its fitted errors are the marginal ones.
@@ -52,15 +52,17 @@ target_acceleration, fitted and ranked against the readout like any other).
 """
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
-from . import fit
+from effects.loading import load_library
+
 from . import predict as P
 from ._numeric import jacobian, least_squares
+from .fit import effect_at, make_effect
+from .frame_model import frame_model
+from .nuisance import NOT_OBSERVABLE, Nuisance
+from .problem import Problem as ReferenceProblem
 
-NOT_OBSERVABLE = "not observable without a reference"
 WEAK = "too weak on these frames"
 # A parameter is observable from the frames alone when at least MIN_UNABSORBED of its signature
 # is left after the trajectory absorbed what it can (below: degenerate, e.g. a clock offset on
@@ -80,59 +82,6 @@ PROFILE_STEPS = 2
 # enough that the predictions' iterative solvers (bisection, fixed points) do not add noise.
 STEP_SHARE = 0.05
 MAX_HALVINGS = 8
-TRACK_PARAMS = ("rel_x_m", "lateral_m", "rel_speed_mps")
-
-
-def placeholder_truth(ds, cfgd) -> tuple[dict, dict, str]:
-    """The truth.json-like dict and config data.load starts from without a reference: no tracks
-    yet (initial_tracks fills them from the frames), the lamps' declared offsets, the camera
-    mount on the ego's centre line. The nominal scene is dataset.json's or the paper preset."""
-    from scenes.presets import preset
-    if cfgd:
-        cfgd, origin = dict(cfgd, effects=[]), "dataset.json's config"
-    else:
-        cfgd = preset("paper")
-        cfgd["lamps"] = {**cfgd["lamps"], **{k: v for k, v in ds.lamps.items() if k in cfgd["lamps"]}}
-        origin = "the paper preset with the dataset's lamps"
-    cfgd["camera"] = {**cfgd["camera"], "mount_forward_m": 0.0, "mount_left_m": 0.0}
-    sep, h = cfgd["lamps"]["separation_m"] / 2, cfgd["lamps"]["height_m"]
-    tj = {"tracks": [], "lamp_offsets_target_m": [[0.0, sep, h], [0.0, -sep, h]],
-          "R_world_cam": np.eye(3).tolist()}
-    note = ("no reference (neither truth.json nor truth.csv): the target's motion per track "
-            f"({', '.join(TRACK_PARAMS)}) and the camera height are fitted with every effect; "
-            f"effects the trajectory absorbs are listed as {NOT_OBSERVABLE}; nominal scene from {origin}")
-    return tj, cfgd, note
-
-
-@dataclasses.dataclass(frozen=True)
-class Nuisance:
-    """Where each nuisance parameter sits in the vector: [camera_height_m, then TRACK_PARAMS
-    per track]; t0_s (N tracks) and ego speeds (m/s) are fixed by the logs."""
-    t0_s: np.ndarray
-    ego_speed_mps: np.ndarray
-
-    @property
-    def names(self) -> list[str]:
-        return ["camera_height_m"] + [f"track{k}.{p}" for k in range(len(self.t0_s)) for p in TRACK_PARAMS]
-
-    def scale(self) -> np.ndarray:
-        return np.array([0.1] + [1.0, 0.5, 0.5] * len(self.t0_s))
-
-    def apply(self, obs, eta) -> None:
-        """Set obs.tracks and the camera height from the vector eta (new objects: copies of obs
-        made by fit.simulate_null keep their own)."""
-        eta = np.asarray(eta, dtype=float)
-        tracks = []
-        for k, (t0, ve) in enumerate(zip(self.t0_s, self.ego_speed_mps)):
-            d0, y, dv = eta[1 + 3 * k: 4 + 3 * k]
-            # x_target(t) = x_ego(t) + d0 + dv (t - t0), x_ego(t) = ve t
-            tracks.append({"ego": {"start_x_m": 0.0, "lateral_m": 0.0, "speed_mps": float(ve), "accel_mps2": 0.0},
-                           "target": {"start_x_m": float(d0 - dv * t0), "lateral_m": float(y),
-                                      "speed_mps": float(ve + dv), "accel_mps2": 0.0},
-                           "t0_s": float(t0)})
-        obs.tracks = tracks
-        obs.cfg = dataclasses.replace(obs.cfg, camera=dataclasses.replace(obs.cfg.camera,
-                                                                          mount_height_m=float(eta[0])))
 
 
 def initial_tracks(obs, base=()) -> tuple[object, Nuisance, np.ndarray]:
@@ -148,7 +97,7 @@ def initial_tracks(obs, base=()) -> tuple[object, Nuisance, np.ndarray]:
     eta[1::3] = 10.0     # (before the first estimate: enters only its two-lamp time shift)
     for _ in range(2):   # the estimator's two-lamp time shift needs the relative speed
         nu.apply(obs, eta)
-        fm = P.frame_model(obs, list(base))
+        fm = frame_model(obs, list(base))
         mid = P.estimate(obs, fm)["mid"]
         eta[0] = obs.cfg.lamps.height_m - float(np.median(mid[:, 2]))
         for k in range(len(ids)):
@@ -164,10 +113,14 @@ def initial_tracks(obs, base=()) -> tuple[object, Nuisance, np.ndarray]:
     return obs, nu, eta
 
 
-class Problem(fit.Problem):
-    """fit.Problem whose residuals are profiled over the target's trajectory (module docstring)."""
+class Problem(ReferenceProblem):
+    """diagnose.problem.Problem whose residuals are profiled over the target's trajectory
+    (module docstring). obs: loaded without a reference (data.load(..., without_reference=True));
+    its tracks are renumbered and started here (initial_tracks) unless they were already."""
 
     def __init__(self, obs, noise=None, base_effects=()):
+        if obs.nuisance is None:
+            initial_tracks(obs)
         nu, eta = obs.nuisance
         super().__init__(obs, noise, base_effects)
         self.nu = nu
@@ -208,7 +161,6 @@ def _signature(prob: Problem, name: str, base) -> tuple[list[str], np.ndarray, n
     changes with the effect (a clock offset moves the lamps, 1/distance is curved), and a
     signature compared with another point's would look unabsorbed. A discrete fault
     (fit_choices) gets one column: its residual change, magnitude 1."""
-    from effects.loading import load_library
     cls = load_library()[name]
     proto = cls()
     names = list(proto.fitted_names())
@@ -216,16 +168,16 @@ def _signature(prob: Problem, name: str, base) -> tuple[list[str], np.ndarray, n
     default = {p.name: p.default for p in cls.params}
     span = {p.name: p.hi - p.lo for p in cls.params}
     vals = {**null, **default}
-    f = lambda x: prob.raw(list(base) + [fit._effect_vector(proto, names, x, vals, prob.obs)], prob.eta0)["r"]  # noqa: E731
+    f = lambda x: prob.raw(list(base) + [effect_at(proto, names, x, vals, prob)], prob.eta0)["r"]  # noqa: E731
     x0 = np.array([vals[n] for n in names], dtype=float)
 
     def nuisance_jacobian(x):
-        present = list(base) + [fit._effect_vector(proto, names, x, vals, prob.obs)]
+        present = list(base) + [effect_at(proto, names, x, vals, prob)]
         r_n = lambda eta: prob.raw(present, eta)["r"]   # noqa: E731
         return jacobian(r_n, prob.eta0, r_n(prob.eta0), prob.nu.scale() * 1e-3)
 
     if proto.fit_choices:
-        r0 = prob.raw(list(base) + [fit.make_effect(name, null)], prob.eta0)["r"]
+        r0 = prob.raw(list(base) + [make_effect(name, null)], prob.eta0)["r"]
         return [", ".join(names)], (f(x0) - r0)[:, None], nuisance_jacobian(x0), np.ones(1), np.ones(1)
     # The realistic magnitude, halved until the model's prediction stays finite (a target
     # braking at the default 3.4 m/s^2 for 14 s would be behind the camera).
@@ -248,7 +200,6 @@ def observability(prob: Problem, names, base=()) -> list[dict]:
     reference and the 1-sigma a reference would give (both in the parameter's unit, from the
     Fisher information), and the verdict (observable, NOT_OBSERVABLE or WEAK: the constants
     above)."""
-    from effects.loading import load_library
     rows = []
     for name in names:
         pnames, J, J_n, mag, reach = _signature(prob, name, base)

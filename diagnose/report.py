@@ -446,7 +446,7 @@ def write_html(out: Path, summary: dict, ranking_text: str, ladder_text: str, im
     the frame's measured / predicted / difference crops), the ranking, ladder and observability
     (when the result has one) as sortable tables, the static plots, the printed tables."""
     from plotly.offline import get_plotlyjs
-    from .fit import p_text
+    from .select import p_text
     sm = summary["summary"]
     keys = ("frames", "centroid_rms_px", "centroid_worst_px", "worst_frame", "outliers_3sigma",
             "chi2_dof", "pos_rms_m", "pos_worst_m")

@@ -7,7 +7,7 @@ also speeds, lateral offset and times x d (RANGE_SCALED: an angular or timing fa
 estimate by range x fault).
 
 Residual components (per frame, COMPONENTS), one or more from every block of the residual
-(fit.Problem: centroid, position, size, shape, flux, pixel spread), each in its own unit with
+(diagnose.problem.Problem: centroid, position, size, shape, flux, pixel spread), each in its own unit with
 its declared sigma: the lamps' mean u and v, their separation, the position error x, y, z, the
 mean size per axis, the shape (v size - u size), the mean log flux and its right-left
 difference, the pixel spread in the lamps and in the background.
@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import predict as P
+from .frame_model import world_state
 
 CONTEXT = ("ego_speed_mps", "v_rel_mps", "distance_m", "inv_distance_per_m", "lateral_m",
            "lateral_over_distance", "v_rel_over_distance_per_s", "row_px", "col_px",
@@ -47,7 +47,7 @@ EXCESS_RATIO = 4.0
 def context(prob, ev: dict) -> dict:
     """Per-frame conditions (N,) of each frame for stratifying residuals (CONTEXT)."""
     obs = prob.obs
-    _, _, vt, ve = P.world_state(obs, ev["fm"], ev["fm"].t_claim_s)
+    _, _, vt, ve = world_state(obs, ev["fm"], ev["fm"].t_claim_s)
     t0 = np.array([obs.tracks[t]["t0_s"] for t in obs.track])
     d, lat = ev["est"]["truth"][:, 0], ev["est"]["truth"][:, 1]
     v_rel = vt - ve

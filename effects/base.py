@@ -19,9 +19,11 @@ Render-side hooks (identity by default), called by render/dataset.py:
                                           into the frames (a Monte Carlo over noise draws,
                                           `v2v montecarlo`, needs frames without it)
   truth(cfg, frame, row) -> row           the ground truth, where the effect changes the world
-Model-side hooks (identity by default), called by diagnose/:
+Model-side hooks (identity by default), called by diagnose/. The fit hooks receive a
+FitContext (effects.fitting: the observations, the model's evaluation and the residual
+functions diagnose offers; nothing else of diagnose):
   model(fm) -> None                       change or wrap what the estimator believes for every
-                                          frame (diagnose.predict.FrameModel): claimed time,
+                                          frame (diagnose.frame_model.FrameModel): claimed time,
                                           row start, exposure, camera pose (attitude, pitch
                                           offsets in time), ego speed, target motion(t),
                                           projection (distort / undistort), flux gain, PSF
@@ -34,24 +36,33 @@ Model-side hooks (identity by default), called by diagnose/:
   fit_params: tuple[str, ...] | None      parameters diagnose fits (None: all)
   fit_from_default: bool                  start the fit at the defaults (a singular null)
   fit_choices: dict | None                name -> allowed values: scored one by one (faults)
-  fit_starts(prob, base, names, x0, search) -> list of start vectors (default [x0]); search is
+  fitted_names() -> tuple                 the parameters fitted now (default: fit_params, or
+                                          all); an effect whose form changes with its values
+                                          (a phase per track replacing one phase) says so
+  fit_starts(ctx, base, names, x0, search) -> effects.fitting.Starts: the start vectors over
+                                          `names` (default (x0,)), the independent trials of
+                                          a search that chose them (look-elsewhere, default
+                                          1) and the template the fit moves from (with_values;
+                                          default: the effect at its defaults); search is
                                           True when ranking (no start given): a grid search
-                                          goes here (e.g. a flicker's frequency x phase)
-  search_trials: int                      independent trials of that search (look-elsewhere);
-                                          a search whose size follows the data sets it on
-                                          the instance fit_starts runs on
-  fit_steps(obs, names) -> dict           name -> typical step of a parameter for the least
+                                          goes here (e.g. a flicker's frequency x phase,
+                                          effects.periodic_search)
+  fit_steps(ctx, names) -> dict           name -> typical step of a parameter for the least
                                           squares (default: its range / 1000), where the data
                                           set the scale (a frequency over a long recording)
   profiled() -> dict                      values beyond the Params, one per part of the data
                                           (e.g. a lamp driver's phase per track), as the
-                                          effect's constructor takes them (default: none)
-  with_values(values, obs) -> Effect      this effect at other Param values, its profiled
+                                          effect's constructor takes them (default: none);
+                                          reported with the fit and counted in its k
+  with_values(values, ctx) -> Effect      this effect at other Param values, its profiled
                                           values held as the data see them (e.g. a phase
-                                          where the track's frames are, not at t = 0)
-  profile(prob, base) -> Effect | None    a copy with the profiled values re-fitted at these
-                                          Param values (fit_effect alternates it with the
-                                          least squares); None: nothing profiled
+                                          where the track's frames are, not at t = 0);
+                                          default: the constructor with the profiled values
+  profile(ctx, base) -> Effect | None     a copy with the profiled values re-fitted at these
+                                          Param values (the fit alternates it with the least
+                                          squares); None (default): nothing profiled
+  describe() -> dict                      name and values as diagnosis.json lists them
+                                          (default: the Params; add profiled values)
 Model-side parameters are the same Param entries as the render side: what is rendered with
 params P is undone by the model side with the same P.
 """
@@ -59,6 +70,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+import numpy as np
+
+from .fitting import FitContext, Starts
 
 
 class EffectError(ValueError):
@@ -101,9 +116,8 @@ class Effect:
         return self.values[k]
 
     @classmethod
-    def param_column(cls, field: str, names) -> "np.ndarray":
+    def param_column(cls, field: str, names) -> np.ndarray:
         """One Param field (lo, hi, default) for the parameters `names`, in that order."""
-        import numpy as np
         by_name = {p.name: p for p in cls.params}
         return np.array([getattr(by_name[n], field) for n in names], dtype=float)
 
@@ -141,15 +155,13 @@ class Effect:
     fit_from_default: bool = False      # start fits at the defaults, not at the null
     fit_choices: dict | None = None     # name -> allowed values, for discrete faults
 
-    search_trials: int = 1
-
     def model(self, fm) -> None:
         return None
 
-    def fit_starts(self, prob, base, names, x0, search: bool) -> list:
-        return [x0]
+    def fit_starts(self, ctx: FitContext, base, names, x0, search: bool) -> Starts:
+        return Starts((x0,))
 
-    def fit_steps(self, obs, names) -> dict:
+    def fit_steps(self, ctx: FitContext, names) -> dict:
         return {}
 
     def null(self) -> dict:
@@ -158,10 +170,10 @@ class Effect:
     def profiled(self) -> dict:
         return {}
 
-    def with_values(self, values: dict, obs=None) -> "Effect":
+    def with_values(self, values: dict, ctx: FitContext | None = None) -> "Effect":
         return type(self)(**values, **self.profiled())
 
-    def profile(self, prob, base) -> "Effect | None":
+    def profile(self, ctx: FitContext, base) -> "Effect | None":
         return None
 
     def fitted_names(self) -> tuple:

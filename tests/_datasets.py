@@ -131,7 +131,8 @@ def flicker_fit_and_ladders(root: Path, sets, pwm: dict):
     twin: (the Problem, led_pwm fitted from its search, the ladder [model, + the fit, + the true
     waveform], the clean data's model step)."""
     from diagnose.data import load
-    from diagnose.fit import Problem, fit_effect, full_effect, make_effect
+    from diagnose.fit import fit_effect, full_effect, make_effect
+    from diagnose.problem import Problem
     from diagnose.pipeline import ladder
     prob = Problem(load(render_small(root / "flicker", sets, [{"name": "led_pwm", "params": pwm}])))
     fr = fit_effect(prob, "led_pwm")

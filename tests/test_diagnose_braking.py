@@ -66,7 +66,8 @@ def test_parked_targets_stay_put_in_the_fitted_model(braking):
     # Per target speed: the fitted model's error on the parked tracks and on the braking ones,
     # each against the same tracks rendered clean.
     from diagnose.data import load
-    from diagnose.fit import Problem, make_effect
+    from diagnose.fit import make_effect
+    from diagnose.problem import Problem
     _, hidden, ds_clean, ds = braking
     fitted = make_effect("target_acceleration", hidden["chosen"][0]["values"])
     errs = {}

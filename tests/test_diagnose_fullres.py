@@ -39,7 +39,7 @@ def _pos_rms(prob, effects=()):
 
 
 def test_floors_are_measured_below_the_360x240_constants_and_not_widened_by_effects(obs):
-    from diagnose.fit import Problem
+    from diagnose.problem import Problem
     floors = {n: Problem(o).noise for n, o in obs.items()}
     clean = floors["clean"]
     assert clean.source.startswith("measured")
@@ -61,35 +61,38 @@ def test_floors_are_measured_below_the_360x240_constants_and_not_widened_by_effe
 
 
 def test_an_effect_of_three_times_the_centroid_floor_is_flagged(obs):
-    from diagnose import fit, predict as P
-    from diagnose.fit import Noise, Problem, make_effect
+    from diagnose import predict as P, select
+    from diagnose.fit import make_effect
+    from diagnose.frame_model import frame_model
+    from diagnose.noise import Noise
+    from diagnose.problem import Problem
     o = obs["small_clock"]
     prob = Problem(o)
     # What the hidden offset moves the lamps by, from the model (RMS over lamps and frames).
-    move = (P.predict(o, P.frame_model(o, [make_effect("clock_offset", SMALL_CLOCK)]))["uv"]
-            - P.predict(o, P.frame_model(o, []))["uv"])
+    move = (P.predict(o, frame_model(o, [make_effect("clock_offset", SMALL_CLOCK)]))["uv"]
+            - P.predict(o, frame_model(o, []))["uv"])
     rms = float(np.sqrt((np.linalg.norm(move, axis=-1) ** 2).mean()))
     assert 2.0 < rms / prob.noise.floor_px < 4.0, (rms, prob.noise.floor_px)
-    ranked = fit.rank(prob, [], n_null=2, names=CANDIDATES)
-    assert fit.significant(ranked[0]), ranked[0].row()
+    ranked = select.rank(prob, [], n_null=2, names=CANDIDATES)
+    assert select.significant(ranked[0]), ranked[0].row()
     # The clock offset is among the significant effects (the top one may be a lens), fitted
     # without the predictor's old timing bias (its first-order rolling-shutter model read the
     # clean data as a -4.4 us offset, and this one as 7.6 us; now 12.36 us, docs/diagnose.md).
     clock = next(f for f in ranked if f.name == "clock_offset")
-    assert fit.significant(clock), clock.row()
+    assert select.significant(clock), clock.row()
     assert abs(clock.values["offset_s"] - SMALL_CLOCK["offset_s"]) < 2e-6, clock.values
     # The constants calibrated at 360 x 240 do not see it.
-    const = fit.rank(Problem(o, Noise()), [], n_null=2, names=CANDIDATES)[0]
-    assert not fit.significant(const), const.row()
+    const = select.rank(Problem(o, Noise()), [], n_null=2, names=CANDIDATES)[0]
+    assert not select.significant(const), const.row()
     # ... and the clean data, with the measured floors, flag nothing.
-    assert not fit.significant(fit.rank(Problem(obs["clean"]), [], n_null=2, names=CANDIDATES)[0])
+    assert not select.significant(select.rank(Problem(obs["clean"]), [], n_null=2, names=CANDIDATES)[0])
 
 
 def test_lens_distortion_and_clock_offset_found_and_fixed_at_full_resolution(obs):
-    from diagnose import fit
-    from diagnose.fit import Problem
+    from diagnose.problem import Problem
+    from diagnose.select import select
     prob = Problem(obs["lens_clock"])
-    sel = fit.select(prob, [], max_effects=2, n_null=2, names=CANDIDATES)
+    sel = select(prob, [], max_effects=2, n_null=2, names=CANDIDATES)
     vals = {c.name: c.values for c in sel["chosen"]}
     assert {"lens_distortion", "clock_offset"} <= set(vals), list(vals)
     assert abs(vals["lens_distortion"]["k1"] - LENS["k1"]) < 0.05 * abs(LENS["k1"]), vals

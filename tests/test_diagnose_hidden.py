@@ -132,7 +132,7 @@ def _model_pos_rms(ds):
     """The paper model's position RMS (m) on a dataset, as the ladder's first step reports it."""
     from diagnose.pipeline import ladder
     from diagnose.data import load
-    from diagnose.fit import Problem
+    from diagnose.problem import Problem
     return ladder(Problem(load(ds)), [], [])[0]["pos_rms_m"]
 
 

@@ -29,12 +29,14 @@ def high_camera(tmp_path_factory):
 
 def test_rolling_shutter_stretch_skew_and_flux_are_predicted(high_camera):
     from diagnose import predict as P
+    from diagnose.frame_model import frame_model
+    from diagnose.lamp_image import lamp_image
     _, obs = high_camera
-    pr = P.predict(obs, P.frame_model(obs))
+    pr = P.predict(obs, frame_model(obs))
     measured = np.sqrt(obs.m2)                                   # (N, 2 lamps, u/v) px
-    still = P.lamp_image(obs, P.frame_model(obs), pr["uv"][..., 1],
-                         obs.K[:, 0, None] * obs.cfg.lamps.diameter_m / 2 / pr["depth"],
-                         moments=True)
+    still = lamp_image(obs, frame_model(obs), pr["uv"][..., 1],
+                       obs.K[:, 0, None] * obs.cfg.lamps.diameter_m / 2 / pr["depth"],
+                       moments=True)
     still_v = np.sqrt(still[4])
     # The effect is large: the closest frame's lamps are > 40 % taller than a still disk ...
     assert (measured[..., 1] / still_v).max() > 1.4
@@ -84,11 +86,12 @@ def test_fast_lamp_centroid_and_size_match_the_exact_rolling_image(high_camera, 
     # 0.045 px (u) on the paper camera's 3600 x 2400 (scale 10: this frame model, no render).
     from dataclasses import replace
     from diagnose import predict as P
+    from diagnose.frame_model import frame_model
     _, obs = high_camera
     if scale != 1:
         obs = replace(obs, K=obs.K * scale, W=obs.W * scale, H=obs.H * scale, uv=obs.uv * scale,
                       line_time_s=obs.line_time_s / scale)
-    pr = P.predict(obs, P.frame_model(obs))
+    pr = P.predict(obs, frame_model(obs))
     ref = [[_exact_lamp_moments(obs, n, lamp, scale) for lamp in (0, 1)] for n in range(obs.n)]
     uv = np.array([[c for c, _ in row] for row in ref])
     size = np.sqrt(np.array([[m2 for _, m2 in row] for row in ref]))
@@ -101,20 +104,20 @@ def test_fast_lamp_centroid_and_size_match_the_exact_rolling_image(high_camera, 
 
 def test_still_lamp_moments_are_exact():
     # Without motion or flicker the sub-line sums give a sharp disk's r^2/4 + 1/12 and area.
-    from diagnose import predict as P
-    from diagnose.predict import FrameModel
+    from diagnose.frame_model import FrameModel
+    from diagnose.lamp_image import lamp_image
     n = 1
     fm = FrameModel(None, *(np.zeros(n) for _ in range(8)))
     r = np.array([[1.3, 7.0]])
     zero = np.zeros_like(r)
-    g, dv, dt, m2u, m2v = P.lamp_image(None, fm, np.full_like(r, 100.0), r,
-                                       motion=(zero, zero, zero, zero + 1e-5), moments=True)
+    g, dv, dt, m2u, m2v = lamp_image(None, fm, np.full_like(r, 100.0), r,
+                                     motion=(zero, zero, zero, zero + 1e-5), moments=True)
     assert np.allclose(g, 1.0, atol=1e-12) and np.allclose(dv, 0, atol=1e-12)
     assert np.allclose(m2u, r**2 / 4 + 1 / 12, rtol=1e-9)
     assert np.allclose(m2v, r**2 / 4 + 1 / 12, rtol=1e-9)
     # Moving down with the readout at a third of its speed: 1.5 x taller, 1.5 x the light.
-    g, dv, _, m2u, m2v = P.lamp_image(None, fm, np.full_like(r, 100.0), r,
-                                      motion=(zero, zero + 1e5 / 3, zero, zero + 1e-5), moments=True)
+    g, dv, _, m2u, m2v = lamp_image(None, fm, np.full_like(r, 100.0), r,
+                                    motion=(zero, zero + 1e5 / 3, zero, zero + 1e-5), moments=True)
     assert np.allclose(g, 1.5) and np.allclose(m2v, 1.5**2 * r**2 / 4 + 1 / 12)
     assert np.allclose(m2u, r**2 / 4 + 1 / 12)
 
@@ -132,12 +135,13 @@ def test_ranking_is_the_same_for_any_number_of_workers(high_camera):
     # rank fits the candidates and their null runs in forked workers: every fit is
     # deterministic, so one worker and two give the same table, flicker search included.
     import multiprocessing
-    from diagnose import fit
+    from diagnose.problem import Problem
+    from diagnose.select import rank
     assert "fork" in multiprocessing.get_all_start_methods()     # the pool path, not the fallback
     _, obs = high_camera
-    prob = fit.Problem(obs)
+    prob = Problem(obs)
     names = ["clock_offset", "led_pwm", "readout_time"]
-    one, two = ([f.row() for f in fit.rank(prob, [], n_null=1, names=names, workers=w)] for w in (1, 2))
+    one, two = ([f.row() for f in rank(prob, [], n_null=1, names=names, workers=w)] for w in (1, 2))
     assert one == two
 
 
@@ -145,20 +149,22 @@ def test_noise_only_runs_only_for_effects_significant_before_them(high_camera):
     # Calibration divides dchi2 by a factor >= 1, so it can only raise p: an effect that is not
     # significant before it is reported with a lower bound and no noise-only fits; running them
     # anyway raises its p (never lowers it) and leaves it not significant.
-    from diagnose import fit
+    from diagnose import select
+    from diagnose.fit import fit_candidate, make_effect
+    from diagnose.problem import Problem
     _, obs = high_camera
     rng = np.random.default_rng(3)
-    clock = fit.make_effect("clock_offset", {"offset_s": 0.004})
-    q = fit.simulate_null(fit.Problem(obs), [clock], rng)          # data with a clock offset
-    ranked = {f.name: f for f in fit.rank(q, [], n_null=1, names=["clock_offset", "vignetting"])}
+    clock = make_effect("clock_offset", {"offset_s": 0.004})
+    q = select.simulate_null(Problem(obs), [clock], rng)          # data with a clock offset
+    ranked = {f.name: f for f in select.rank(q, [], n_null=1, names=["clock_offset", "vignetting"])}
     co, vig = ranked["clock_offset"], ranked["vignetting"]
-    assert fit.significant(co) and co.calibrated and len(co.null_dchi2) == 1
-    assert not fit.significant(vig) and not vig.calibrated and vig.null_dchi2 == []
+    assert select.significant(co) and co.calibrated and len(co.null_dchi2) == 1
+    assert not select.significant(vig) and not vig.calibrated and vig.null_dchi2 == []
     assert vig.row()["p_calibrated_is_lower_bound"] and not co.row()["p_calibrated_is_lower_bound"]
-    sim = fit.simulate_null(q, [], np.random.default_rng(0))
+    sim = select.simulate_null(q, [], np.random.default_rng(0))
     lower = vig.p_cal
-    fit.calibrate(vig, [fit.fit_candidate(sim, "vignetting", [], ()).dchi2])
-    assert vig.p_cal >= lower and not fit.significant(vig)
+    select.calibrate(vig, [fit_candidate(sim, "vignetting", [], ()).dchi2])
+    assert vig.p_cal >= lower and not select.significant(vig)
 
 
 def test_background_tasks_run_in_other_processes_and_return_in_order(monkeypatch):

@@ -1,4 +1,4 @@
-"""Forward selection from near-tied first choices (diagnose.fit.select): LED flicker hidden
+"""Forward selection from near-tied first choices (diagnose.select.select): LED flicker hidden
 together with a longer exposure than the model believes. The exposure's time shift is nearly
 mimicked by other effects alone (a 1 %-duty flicker whose lit instant inside each row's window
 moves the row's instant, a clock offset, a readout-time error), so the first ranking is a
@@ -8,7 +8,7 @@ preset (360 x 240), 32 frames, 400 Hz at 50 % duty and 3 ms of extra exposure, a
 import pytest
 
 from _datasets import render_small
-from diagnose.fit import FIRST_CHOICE_SHARE, MAX_FIRST_CHOICES
+from diagnose.select import FIRST_CHOICE_SHARE, MAX_FIRST_CHOICES
 
 BASE = ["sweep.ego_speeds_mps=[10,30]", "sweep.target_speeds_mps=[0]", "sweep.gaps_m=[8,14]",
         "sweep.lateral_offsets_m=[0,1.0]", "sweep.n_frames=4", "camera.mount_height_m=1.2"]
@@ -18,7 +18,7 @@ EXPOSURE = {"extra_exposure_s": 0.003}
 
 @pytest.fixture(scope="module")
 def diagnosed(tmp_path_factory):
-    from diagnose.fit import Problem
+    from diagnose.problem import Problem
     from diagnose.data import load
     from diagnose.pipeline import ladder, run
     root = tmp_path_factory.mktemp("selection")

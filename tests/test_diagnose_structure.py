@@ -73,7 +73,7 @@ def evaluated(tmp_path_factory):
     """Each dataset (and a clean one, and the faint drift) rendered once, loaded and scored
     against the paper model."""
     from diagnose.data import load
-    from diagnose.fit import Problem
+    from diagnose.problem import Problem
     from effects.base import REGISTRY
     from effects.loading import load_library
     load_library()      # the library registered before the snapshot the user's effects leave
@@ -129,16 +129,68 @@ def test_position_error_proportional_to_distance_is_named_distance(evaluated):
 def test_excess_flagged_against_the_datasets_own_noise_level(evaluated):
     """The faint drift sits below chi2/dof 2 (the old fixed level) and is flagged by the
     selection's verdict against the data's own frame-to-frame scatter; the clean data are not."""
-    from diagnose import fit
+    from diagnose import select
     from diagnose.pipeline import verdict
     from diagnose.structure import EXCESS_RATIO
     flags = {}
     for name in ("clean", "faint"):
         prob, ev0 = evaluated[name]
-        sel = fit.select(prob, [], n_null=1, names=["camera_attitude", "clock_offset"])
+        sel = select.select(prob, [], n_null=1, names=["camera_attitude", "clock_offset"])
         v = verdict(prob, sel, ev0, prob.evaluate(sel["final_effects"]))
         flags[name] = v
     clean, faint = flags["clean"], flags["faint"]
     assert clean["excess_after"]["ratio"] < EXCESS_RATIO and clean["unexplained"] is None, clean
     assert faint["chi2_dof_after"] < 2.0 and faint["excess_after"]["flagged"], faint
     assert faint["unexplained"]["follows"][0]["condition"].startswith("recording_time_s"), faint
+
+
+# A newcomer's effect (issue 26): a file on V2V_EFFECTS_PATH that imports nothing of diagnose/,
+# only effects.base and effects.fitting, with a fit_starts hook that uses the FitContext alone:
+# the model side of the focal dataset's magnification, started where the lamps' measured
+# separation over the predicted one puts it.
+NEWCOMER = textwrap.dedent('''
+    import numpy as np
+    from effects.base import Effect, Param, register
+    from effects.fitting import FitContext, Starts
+
+    @register
+    class FocalFit(Effect):
+        name = "focal_fit_newcomer"
+        summary = "image magnified about the principal point (the model side of focal_scale_test)"
+        source = "test"
+        params = (Param("scale", 1.0, "1", 0.9, 1.1, "magnification"),)
+
+        def null(self):
+            return {"scale": 1.0}
+
+        def model(self, fm):
+            s, distort, undistort = self["scale"], fm.distort, fm.undistort
+            fm.distort = lambda x, y: tuple(s * c for c in distort(x, y))
+            fm.undistort = lambda xd, yd: undistort(xd / s, yd / s)
+
+        def fit_starts(self, ctx: FitContext, base, names, x0, search):
+            if not search:
+                return Starts((x0,))
+            sep = lambda uv: np.abs(uv[:, 1, 0] - uv[:, 0, 0])
+            predicted = ctx.evaluate(list(base))["pred"]["uv"]
+            start = float(np.median(sep(ctx.obs.uv) / sep(predicted)))
+            return Starts((np.array([start]),), trials=1)
+''')
+
+
+def test_a_newcomers_effect_needs_only_the_fit_context(evaluated, tmp_path):
+    from diagnose.fit import fit_effect
+    from effects.base import REGISTRY
+    (tmp_path / "focal_fit_newcomer.py").write_text(NEWCOMER)
+    assert "diagnose" not in NEWCOMER
+    prob, _ = evaluated["focal"]
+    before = dict(REGISTRY)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("V2V_EFFECTS_PATH", str(tmp_path))
+        try:
+            fr = fit_effect(prob, "focal_fit_newcomer")
+        finally:
+            REGISTRY.clear()
+            REGISTRY.update(before)
+    assert abs(fr.values["scale"] - 1.01) < 0.002, fr.row()
+    assert fr.dchi2 > 0.5 * fr.chi2_0 and fr.trials == 1, fr.row()

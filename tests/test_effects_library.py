@@ -40,6 +40,22 @@ def test_traverse_lists_every_parameter_once_with_its_role():
     assert all(r["lo"] <= r["value"] <= r["hi"] and r["unit"] for r in rows)
 
 
+def test_diagnose_params_lists_every_effects_parameters_one_line_each(capsys):
+    """`v2v diagnose --params`: traverse's rows for the model's effects and the rest of the
+    library, one line each (effect, parameter, value, unit, range, fitted or held); exit 0."""
+    from diagnose.cli import main
+    assert main(["--params", "--model", "paper"]) == 0
+    lines = capsys.readouterr().out.splitlines()[1:]
+    rows = traverse([cls() for _, cls in sorted(LIB.items())])
+    assert len(lines) == len(rows)
+    for line, r in zip(lines, rows):
+        effect, parameter, value = line.split()[:3]
+        assert (effect, parameter, float(value)) == (r["effect"], r["parameter"], r["value"])
+        assert f" {r['unit']} " in line
+        assert f"[{r['lo']:g}, {r['hi']:g}]" in line and r["role"] in line.split()
+    assert main(["--params", "--model", "no_such_model"]) == 2
+
+
 def test_range_checked():
     with pytest.raises(EffectError):
         LIB["speedometer"](bias_mps=99.0)
@@ -53,7 +69,7 @@ def test_led_pwm_one_phase_or_a_phase_per_track_not_both():
 
 
 def test_speedometer_logs_and_model_invert():
-    from diagnose.predict import FrameModel
+    from diagnose.frame_model import FrameModel
     e = LIB["speedometer"](bias_mps=1.0, scale=0.05)
     row = e.logs(None, None, {"speedometer_mps": 20.0})
     assert row["speedometer_mps"] == pytest.approx(22.0)
@@ -64,7 +80,7 @@ def test_speedometer_logs_and_model_invert():
 
 
 def test_distortion_model_inverse():
-    from diagnose.predict import FrameModel
+    from diagnose.frame_model import FrameModel
     fm = FrameModel(None, *(np.zeros(1) for _ in range(8)))
     LIB["lens_distortion"](k1=-0.05, k2=0.0, p1=1e-3, p2=-5e-4).model(fm)
     x, y = np.array([0.3, -0.4]), np.array([0.2, 0.1])
@@ -181,7 +197,7 @@ def test_pwm_stripes_are_exact_row_gains_without_sampling_noise(tmp_path):
     # the waveform on the true clock from t = 0 (1328 Hz by then, 562.48 cycles behind a
     # steady 1300 Hz), computed here at absolute row times, not as the renderer hands it over.
     import json
-    from effects.library.led_pwm import lit_window
+    from scenes.emission import lit_window
     from frames.exr import read_frame
     from frames.tables import read_truth
     from render.dataset import render_dataset
@@ -215,7 +231,7 @@ def test_pwm_stripes_are_exact_row_gains_without_sampling_noise(tmp_path):
 
 def test_pwm_lit_window_matches_brute_force_sampling():
     # The exact on-time model against the waveform sampled densely, as the integrator sees it.
-    from effects.library.led_pwm import lit_window
+    from scenes.emission import lit_window
     rng = np.random.default_rng(1)
     for _ in range(20):
         t0, exp = rng.uniform(-0.5, 0.5), rng.uniform(1e-4, 8e-3)
@@ -282,7 +298,8 @@ def test_renderer_kernel_math_matches_the_numpy_model():
 def test_pwm_search_periodogram_is_the_least_squares_reduction():
     # led_pwm's closed-form chi^2 reduction of y = s_g + Re(B_g z) per group against a plain
     # weighted least squares of the same model, solved here lamp by lamp with numpy's lstsq.
-    from effects.library.led_pwm import LampRows, fundamental_fit
+    from effects.flicker_waveform import LampRows
+    from effects.periodic_search import fundamental_fit
     rng = np.random.default_rng(0)
     M, F = 40, 50
     rows = LampRows(W=np.ones((M, 1)), t=rng.uniform(0, 10, (M, 1)), exposure=np.full(M, 1e-3),
@@ -306,7 +323,7 @@ def test_pwm_phase_per_track_is_profiled_to_the_truth():
     # led_pwm's profile_phases (one grid for every track, parabola steps) on lamps whose flux and
     # v shift are written here by sampling a rectangular wave over each row's window (not the
     # closed-form on-time count): five tracks of 4 frames 10 s apart, each with its own phase.
-    from effects.library.led_pwm import LampRows, profile_phases
+    from effects.flicker_waveform import LampRows, profile_phases
     rng = np.random.default_rng(1)
     f0, duty, drift, exposure, line = 610.0, 0.5, -0.05, 1e-3, 4e-4
     phases = rng.uniform(0, 1, 5)

@@ -27,7 +27,8 @@ def _render(root, sensor, sets):
 
 def test_noise_fit_uses_the_declared_sensor(tmp_path):
     from diagnose.data import load
-    from diagnose.fit import Problem, fit_effect
+    from diagnose.fit import fit_effect
+    from diagnose.problem import Problem
     from frames.exr import read_header
     ds = _render(tmp_path / "ds", SENSOR, SETS)
     meta = read_header(next((ds / "frames").glob("*.exr")))

@@ -13,6 +13,8 @@ import math
 import numpy as np
 
 from effects.base import Effect, Param, register
+from effects.fitting import FitContext, Starts
+from scenes.coordinates import R_world_camera, attitude_from_R
 
 
 @register
@@ -32,7 +34,6 @@ class CameraVibration(Effect):
         return self["amplitude_deg"] * np.sin(2 * math.pi * self["freq_hz"] * np.asarray(t) + self["phase_rad"])
 
     def plan(self, cfg, track, plan):
-        from scenes.coordinates import R_world_camera, attitude_from_R
         t = plan.t_true_s + plan.row_start_s
         w = 2 * math.pi * self["freq_hz"]
         d = self.delta_deg(t)
@@ -49,6 +50,6 @@ class CameraVibration(Effect):
     def model(self, fm) -> None:
         fm.pitch_offsets_deg.append(self.delta_deg)
 
-    def fit_starts(self, prob, base, names, x0, search: bool) -> list:
+    def fit_starts(self, ctx: FitContext, base, names, x0, search: bool) -> Starts:
         # The phase has a minimum every 2 pi: start at three phases with some amplitude too.
-        return [x0] + [x0 + np.array([0.05, ph]) for ph in (-2.0, 1.0)]
+        return Starts((x0,) + tuple(x0 + np.array([0.05, ph]) for ph in (-2.0, 1.0)))

@@ -1,0 +1,108 @@
+"""The residuals of a model against measurements: Problem, diagnose's FitContext (effects.fitting).
+
+Residual vector (each block divided by its declared noise, so chi^2 ~ dof for a right model):
+  uv    centroid u, v of both lamps, px;   sigma^2 = floor_px^2 + noise^2 * var (estimate.detect)
+  pos   estimator position error, m;       sigma = the uv sigma propagated through the solver
+  size  sqrt(second moment) per axis, px;  sigma = size_floor_px
+  flux  log(measured / predicted flux), the common scale profiled out;  sigma = flux_floor
+  pixel_sd  photon transfer: one pixel's sd in the lamps' flat interiors and the background,
+        radiance;                          sigma = sd / sqrt(2 pairs) (+) floor (+) 10 % of sd
+Floors measured on the dataset itself (diagnose.noise.measured_noise: frame-to-frame scatter no
+effect can make, times a model margin, within the constants calibrated on clean 360x240 renders
+(64 spp, Noise(): centroid RMS 0.013-0.018 px, size 0.01 px, flux 1 %), docs/diagnose.md).
+Fitting and scoring candidate effects on a Problem: diagnose.fit, diagnose.select.
+"""
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+
+from . import predict as P
+from .data import Observations
+from .frame_model import frame_model
+from .lamp_image import lamp_image
+from .noise import Noise, measured_noise
+
+# The position sigma's floor, m (added in quadrature): a frame whose lamps' centroid sigmas do
+# not move the estimate (a degenerate solve) still gets a finite weight; 0.1 mm is far below any
+# position error a model misses.
+POS_SIGMA_FLOOR_M = 1e-4
+
+
+class Problem:
+    """Observations + noise model; residuals of any list of effects (effects.fitting.FitContext:
+    what an effect's fit hooks may use). noise: the floors, by default measured on obs about the
+    base model (diagnose.noise.measured_noise); Noise() for the constants calibrated at 360 x 240."""
+
+    def __init__(self, obs: Observations, noise: Noise | None = None, base_effects=()):
+        self.obs = obs
+        self.noise = noise if noise is not None else measured_noise(obs, base_effects)
+        nz = np.nan_to_num(obs.noise)[:, None, None]
+        self.sig_uv = np.sqrt(self.noise.floor_px**2 + nz**2 * obs.var_uv)
+        self.base = list(base_effects)
+        self.sig_pos = self._pos_sigma()
+        self.pos_offset = 0.0   # noise-only simulations subtract the model's own error here
+
+    def _pos_sigma(self):
+        fm = frame_model(self.obs, self.base)
+        e0 = P.estimate(self.obs, fm)["mid"]
+        var = np.zeros_like(e0)
+        for l in range(2):
+            for a in range(2):
+                uv = self.obs.uv.copy()
+                uv[:, l, a] += self.sig_uv[:, l, a]
+                var += (P.estimate(self.obs, fm, uv)["mid"] - e0) ** 2
+        return np.sqrt(var + POS_SIGMA_FLOOR_M ** 2)
+
+    def evaluate(self, effects) -> dict:
+        obs = self.obs
+        fm = frame_model(obs, effects)
+        pr = P.predict(obs, fm)
+        est = P.estimate(obs, fm, motion=pr["motion"])
+        out = {"pred": pr, "est": est, "fm": fm,
+               "uv": (obs.uv - pr["uv"]) / self.sig_uv,
+               "pos": (est["err"] - self.pos_offset) / self.sig_pos,
+               "size": (np.sqrt(obs.m2) - pr["size"]) / self.noise.size_floor_px,
+               "flux": self.flux_residual(obs.flux, pr["flux"]) / self.noise.flux_floor}
+        out["pixel_sd"] = self._pixel_sd_residual(obs, pr["pixel_sd"])
+        out["r"] = np.concatenate([out[b].ravel() for b in self.noise.blocks])
+        with np.errstate(over="ignore"):       # (an absurd trial's chi^2 is inf: rejected)
+            out["chi2"] = float(out["r"] @ out["r"])
+        return out
+
+    @staticmethod
+    def flux_residual(measured, predicted):
+        """log(measured / predicted flux) with the dataset's common log scale profiled out: no
+        model knows a lamp's brightness in a camera's units (radiance x exposure x gain, DN for a
+        real camera) to a percent, only how it changes from lamp to lamp and frame to frame."""
+        lf = np.log(np.maximum(measured, 1e-30) / predicted)
+        return lf - lf.mean()
+
+    def lamp_image(self, fm, v_px, r_px, motion=None, n_sub=None, moments: bool = False):
+        """diagnose.lamp_image.lamp_image on these observations (FitContext.lamp_image)."""
+        return lamp_image(self.obs, fm, v_px, r_px, motion, n_sub, moments)
+
+    def time_span_s(self, track: int | None = None) -> float:
+        """Last minus first frame time (s, vehicle clock), of the recording or of one track."""
+        t = self.obs.t_log_s if track is None else self.obs.t_log_s[np.asarray(self.obs.track) == track]
+        return float(np.ptp(t))
+
+    def pixel_sd_sigma(self, obs, sd_pred):
+        """sigma of a measured pixel sd: from n pairs (sd / sqrt(2 n)), the floor and the
+        relative uncertainty of what the spread measures."""
+        floor = self.noise.pixel_sd_floor * obs.radiance
+        sd = np.maximum(np.nan_to_num(obs.ptc_sd), sd_pred)
+        return np.sqrt(floor**2 + sd_pred**2 / (2.0 * np.maximum(obs.ptc_n, 1))
+                       + (self.noise.pixel_sd_rel * sd) ** 2)
+
+    def _pixel_sd_residual(self, obs, sd_pred):
+        """Photon transfer: measured minus predicted pixel sd; 0 where too few pairs."""
+        ok = np.isfinite(obs.ptc_sd)
+        r = (np.where(ok, obs.ptc_sd, 0.0) - sd_pred) / self.pixel_sd_sigma(obs, sd_pred)
+        return np.where(ok, r, 0.0)
+
+    def with_obs(self, obs):
+        q = copy.copy(self)
+        q.obs = obs
+        return q

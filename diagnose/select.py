@@ -1,0 +1,206 @@
+"""Ranking candidate effects, calibrating their significance, forward selection.
+
+Significance of a candidate: chi^2 test (scaled by chi^2/dof when above 1) of its chi^2
+reduction, calibrated by refitting it on noise-only simulations (the model's own prediction
+plus Gaussian noise of the declared sigma); an information criterion (BIC) guards against
+over-fitting. Fitting one effect: diagnose.fit.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+
+from effects.loading import load_library
+
+from . import parallel, predict as P
+from ._numeric import chi2_sf
+from .fit import FitResult, chi2_without, fit_candidate, full_effect, n_values, open_bar
+from .problem import Problem
+
+
+def simulate_null(prob: Problem, base, rng) -> Problem:
+    """A noise-only simulation: the base model's own prediction plus declared Gaussian noise."""
+    ev = prob.evaluate(list(base))
+    o = copy.copy(prob.obs)
+    pr = ev["pred"]
+    o.uv = pr["uv"] + rng.normal(size=pr["uv"].shape) * prob.sig_uv
+    o.m2 = (pr["size"] + rng.normal(size=pr["size"].shape) * prob.noise.size_floor_px) ** 2
+    o.flux = pr["flux"] * np.exp(rng.normal(size=pr["flux"].shape) * prob.noise.flux_floor)
+    o.ptc_sd = np.where(np.isfinite(o.ptc_sd), pr["pixel_sd"] + rng.normal(size=o.ptc_sd.shape)
+                        * prob.pixel_sd_sigma(o, pr["pixel_sd"]), np.nan)
+    q = prob.with_obs(o)
+    # Model-consistent logs: the estimator's error on the noise-free prediction is not noise.
+    q.pos_offset = P.estimate(prob.obs, ev["fm"], pr["uv"], pr["motion"])["err"]
+    return q
+
+
+def candidates(model_names) -> list[str]:
+    reg = load_library()
+    return [n for n, c in sorted(reg.items()) if n not in model_names and c.fittable]
+
+
+def rank(prob: Problem, base, n_null: int = 4, seed: int = 0, names=None, progress=None,
+         label: str = "ranking", workers: int | None = None, along=()) -> list[FitResult]:
+    """Fit every candidate effect on top of `base` and the chosen effects `along` (FitResults,
+    refitted jointly with each candidate: fit_candidate); calibrate with noise-only runs (the
+    fits of each stage at once in `workers` processes, default diagnose.parallel.workers()).
+    progress: a factory progress(label, total) of progress bars (open_bar).
+
+    Only candidates significant before calibration get the noise-only runs: calibration can
+    only raise p (its factor is >= 1), so for the others p before it is a lower bound that is
+    already not significant (FitResult.calibrated False; the tables print it as ">=")."""
+    model = list(base) + [full_effect(f) for f in along]
+    names = names or candidates([e.name for e in model])
+    n_workers = parallel.workers() if workers is None else workers
+    bar = open_bar(progress, f"{label} {len(names)} effects", len(names))
+    res = parallel.fork_map(fit_candidate, [(prob, nm, base, tuple(along)) for nm in names],
+                            n_workers, bar.step)
+    bar.finish()
+    for fr in res:
+        calibrate(fr, [])
+    need = [fr for fr in res if significant(fr)] if n_null > 0 else []
+    if need:
+        rng = np.random.default_rng(seed)
+        sims = [simulate_null(prob, model, rng) for _ in range(n_null)]
+        bar = open_bar(progress, f"{label} noise-only calibration of {len(need)}", len(need) * n_null)
+        nulls = parallel.fork_map(fit_candidate, [(q, fr.name, base, tuple(along))
+                                                  for q in sims for fr in need], n_workers, bar.step)
+        bar.finish()
+        for i, fr in enumerate(need):
+            calibrate(fr, [float(nulls[s * len(need) + i].dchi2) for s in range(n_null)])
+    res.sort(key=lambda f: -f.dbic)
+    flag_confounded(res)
+    return res
+
+
+def p_text(p: float, calibrated: bool) -> str:
+    """A ranking's p for the tables: ">= p" where it is a lower bound (no noise-only runs)."""
+    return f"{p:.3g}" if calibrated else f">= {p:.3g}"
+
+
+def calibrate(fr: FitResult, null_dchi2: list) -> None:
+    """fr.p_cal from its chi^2 reduction against what pure-noise refits of the same effect
+    reduce chi^2 by (null_dchi2; none: factor 1, and p_cal is a lower bound)."""
+    fr.null_dchi2, fr.calibrated = list(null_dchi2), bool(null_dchi2)
+    # Calibration factor: how much a pure-noise refit reduces chi^2 compared with chi^2_k.
+    c = max(1.0, float(np.mean(null_dchi2)) / fr.k) if null_dchi2 else 1.0
+    s2 = max(fr.chi2_1 / max(fr.n - fr.k, 1), 1.0)
+    fr.p_cal = min(1.0, fr.trials * chi2_sf(max(fr.dchi2, 0.0) / (c * s2), fr.k))
+
+
+# Another effect that removes at least this share of the best one's chi^2 reduction explains
+# the data about as well: the data cannot tell them apart (e.g. a clock offset and a readout
+# error both shift every lamp's capture time when the lamps sit on the same rows).
+CONFOUND_FRACTION = 0.95
+
+
+def flag_confounded(ranked: list) -> None:
+    """Flag near-ties with a significant top-ranked effect on both sides, instead of hiding
+    them (below significance there is nothing to attribute, so nothing to confound)."""
+    if not ranked or ranked[0].dchi2 <= 0 or not significant(ranked[0]):
+        return
+    best = ranked[0]
+    for fr in ranked[1:]:
+        share = fr.dchi2 / best.dchi2
+        if share >= CONFOUND_FRACTION:
+            fr.flags.append(f"confounded with {best.name} ({share:.1%} of its chi^2 reduction)")
+            best.flags.append(f"confounded with {fr.name} ({share:.1%} as much)")
+
+
+SIGNIFICANT_P = 1e-6
+# Below this chi^2/dof the model matches the data within the declared noise (the verdict's
+# "consistent" level); forward selection stops there instead of fitting noise.
+CONSISTENT_CHI2_DOF = 2.0
+MIN_DBIC = 10.0
+
+
+# ... and it must remove at least this share of the model's chi^2: on many frames p and dBIC pass
+# for a sliver of a large misfit, which no model change is worth (the tables' "> 5 % of chi^2").
+MIN_REDUCTION_SHARE = 0.05
+
+
+def significant(fr: FitResult) -> bool:
+    return fr.p_cal < SIGNIFICANT_P and fr.dbic > MIN_DBIC and fr.dchi2 > MIN_REDUCTION_SHARE * fr.chi2_0
+
+
+# On data the model already fits within the declared noise, an effect must also matter: at least
+# one fitted parameter at this share of its realistic default magnitude (a lens k1 of -0.0006
+# against -0.05 is statistics, not a lens).
+PRACTICAL_SHARE = 0.1
+
+
+def practically_significant(fr: FitResult) -> bool:
+    defaults = {p.name: p.default for p in load_library()[fr.name].params}
+    return any(abs(v) >= PRACTICAL_SHARE * abs(defaults[k])
+               for k, v in fr.values.items() if defaults.get(k, 0.0) != 0.0)
+
+
+def worth_adding(fr: FitResult) -> bool:
+    """Significant, and where the model was already consistent with the noise, large enough."""
+    consistent = fr.chi2_0 / max(fr.n, 1) < CONSISTENT_CHI2_DOF
+    return significant(fr) and (not consistent or practically_significant(fr))
+
+
+# Forward selection cannot undo its first step: first choices whose dBIC is within this share
+# of the best one's (at most MAX_FIRST_CHOICES) are each followed to the end, and the path with
+# the best final BIC is kept. (Flicker beside a longer exposure: fitted first and alone, the
+# flicker takes a 1 %-duty form that mimics the exposure's time shift; after the exposure it
+# is found at its true frequency.)
+FIRST_CHOICE_SHARE = 0.9
+MAX_FIRST_CHOICES = 3
+
+
+def select(prob: Problem, base, max_effects: int = 3, n_null: int = 4, names=None,
+           progress=None) -> dict:
+    """Forward selection: add the best significant effect, refit the chosen ones jointly,
+    re-rank the rest jointly with them, until none is significant; from each near-tied first
+    choice (FIRST_CHOICE_SHARE), keeping the path whose final model has the lowest BIC
+    ("alternatives": the other paths' effects and BIC).
+    names: the candidates (default: every fittable library effect not in base); progress: as
+    for rank."""
+    first = rank(prob, base, n_null=n_null, names=names, progress=progress)
+    starts = [f for f in first[:MAX_FIRST_CHOICES]
+              if worth_adding(f) and f.dbic >= FIRST_CHOICE_SHARE * first[0].dbic] or first[:1] or [None]
+    paths = [_forward(prob, base, first, start, max_effects, n_null, progress) for start in starts]
+    scored = [(path_bic(prob, base, chosen), chosen) for chosen in paths]
+    bic, chosen = min(scored, key=lambda sc: sc[0])
+    final = list(base) + [full_effect(f) for f in chosen]
+    others = [{"effects": [f.name for f in c], "bic": b} for b, c in scored if c is not chosen]
+    return {"ranking": first, "chosen": chosen, "final_effects": final, "alternatives": others}
+
+
+def path_bic(prob: Problem, base, chosen) -> float:
+    """BIC of base + chosen (scale-free, as FitResult.dbic): n ln(chi2 / n) + k ln n, k the
+    fitted values, plus each searched effect's look-elsewhere 2 ln(trials)."""
+    ev = prob.evaluate(list(base) + [full_effect(f) for f in chosen])
+    n = len(ev["r"])
+    k = sum(len(f.names) + n_values(f.profiled) for f in chosen)
+    return float(n * np.log(max(ev["chi2"], 1e-12) / n) + k * np.log(n)
+                 + sum(2.0 * np.log(f.trials) for f in chosen))
+
+
+def _forward(prob: Problem, base, first: list, start, max_effects: int, n_null: int, progress) -> list:
+    """The effects forward selection chooses when its first step is `start` (a FitResult of
+    the first ranking `first`, or None: nothing worth adding)."""
+    chosen, table = [], ([start] if start is not None else []) + [f for f in first if f is not start]
+    for _ in range(max_effects):
+        if not table or not worth_adding(table[0]):
+            break
+        best = table[0]
+        # The chosen effects at the joint fit with this one that scored it (fit_candidate's),
+        # each effect's chi2_0 there (the others at their joint values).
+        if chosen:      # (best itself, not its joint[-1]: it carries the ranking's calibration)
+            joint = best.joint[:-1] + [best]
+            chosen = [dataclasses.replace(fr, chi2_0=chi2_without(prob, base, joint, j), joint=[]).rescored()
+                      for j, fr in enumerate(joint)]
+        else:
+            chosen = [best]
+        rest = [f.name for f in table[1:]]
+        table = rank(prob, base, n_null=max(1, n_null // 2), names=rest, progress=progress,
+                     label=f"re-ranking after {best.name}:", along=chosen) if rest else []
+        if table and table[0].chi2_0 / max(table[0].n, 1) < CONSISTENT_CHI2_DOF:
+            break   # what is left is at the declared noise level: nothing more to explain
+    return chosen
+

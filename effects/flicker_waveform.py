@@ -1,0 +1,184 @@
+"""The exact flicker waveform on the lamps' rows: each lamp's flux as a weighted sum of its rows'
+gains (LampRows), the chi^2 of trial waveforms with the rows' exact lit_window gains
+(exact_chi2), each track's phase profiled in closed form (profile_phases) and the polishing of a
+search's candidates (polish, polish_tracks). The search that proposes them: effects.periodic_search;
+the effect: effects.library.led_pwm.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from scenes.emission import lit_gain, phase_at
+
+# profile_phases' first grid: each track's phase tried at this many evenly spaced values (1/24
+# cycle apart) before the parabola steps refine the best (their first step is that spacing).
+PHASE_GRID = 24
+# Rounds of a candidate's polishing grid, each shrinking its steps 3 to 4 fold: the last is at
+# 1/27 to 1/64 of the first step, below what the full fit, which starts there, resolves.
+POLISH_ROUNDS = 4
+# polish's grid: frequencies x phases (at t_ref) x duties per round, over +-df, +-POLISH_PHASE
+# cycles (the fundamental's phase is a start within a quarter cycle of the exact waveform's)
+# and +-POLISH_DUTY; polish_tracks' grid: frequencies x drifts x duties (the phases profiled).
+POLISH_GRID = (9, 13, 3)
+POLISH_TRACKS_GRID = (7, 3, 3)
+POLISH_PHASE = 0.25
+POLISH_DUTY = 0.15
+# A polished duty stays inside these bounds: a duty of 0 or 1 is a steady lamp, no waveform.
+DUTY_BOUNDS = (0.02, 0.98)
+
+
+
+@dataclass
+class LampRows:
+    """Each detected lamp's flux as a weighted sum of its image rows' gains (one lamp per entry,
+    m = frame * 2 + lamp): weights W (M, R) summing to 1, row mid-exposure times t (M, R) on the
+    believed true clock (s), exposure (M,) s, the flux ratio measured / predicted-without-flicker
+    y (M,) (common scale free), its weight w (M,) = 1 / sigma^2 and the lamp's track (M,)."""
+    W: np.ndarray
+    t: np.ndarray
+    exposure: np.ndarray
+    y: np.ndarray
+    w: np.ndarray
+    track: np.ndarray
+    vv: np.ndarray = None     # (M, R) row centre - lamp centre, px
+    rv: np.ndarray = None     # (M,) measured - predicted v centroid, px
+    sv: np.ndarray = None     # (M,) its sigma, px
+
+    @property
+    def t_mean(self) -> np.ndarray:
+        return (self.W * self.t).sum(-1)
+
+    def take(self, sel) -> "LampRows":
+        return LampRows(*(getattr(self, k)[sel] for k in self.__dataclass_fields__))
+
+
+@dataclass
+class Candidate:
+    chi2: float           # exact_chi2 on the flux and v-centroid shift
+    freq_hz: float        # at t = 0 of the true clock
+    drift_hz_per_s: float
+    duty: float
+    phase_cycles: float
+    track_phases: np.ndarray | None = None   # one phase per track (by track id), cycles at t = 0
+
+
+def lamp_misfit(rows: LampRows, freq, duty, phase, drift):
+    """For trial waveforms (arrays (C,); phase (C,) or one per lamp (C, M)): each lamp's
+    log flux misfit log(y / G) (C, M) and v-centroid misfit in sigmas (C, M), with the rows'
+    exact lit_window gains."""
+    ex = (slice(None), None, None)
+    phase = np.asarray(phase, dtype=float)
+    e = rows.exposure[:, None]
+    g = lit_gain(rows.t - e / 2, e, np.asarray(freq)[ex], np.asarray(duty)[ex],
+                 phase[ex] if phase.ndim == 1 else phase[..., None], np.asarray(drift)[ex])  # (C, M, R)
+    G = np.maximum((rows.W * g).sum(-1), 1e-3)
+    shift = (rows.W * rows.vv * g).sum(-1) / G - (rows.W * rows.vv).sum(-1)
+    return np.log(rows.y) - np.log(G), (rows.rv - shift) / rows.sv
+
+
+def exact_chi2(rows: LampRows, flux_floor: float, freq, duty, phase, drift) -> np.ndarray:
+    """chi^2 of trial waveforms (arrays (C,); phase may be one per lamp, (C, M)) on the lamps'
+    flux (common scale free) and v centroid shift toward the lit rows, with the rows' exact
+    lit_window gains (C,)."""
+    d, v = lamp_misfit(rows, freq, duty, phase, drift)
+    d -= np.average(d, axis=-1, weights=rows.w)[:, None]
+    return ((d / flux_floor) ** 2).sum(-1) + (v ** 2).sum(-1)
+
+
+def profile_phases(rows: LampRows, flux_floor: float, freq, duty, drift, n_grid: int = PHASE_GRID, start=None):
+    """Each track's best phase (cycles at t = 0 of the true clock) for waveforms (C,) of
+    frequency, duty and drift shared by every track: the phase of track k moves only its own
+    lamps' chi^2 terms, so one grid of n_grid phases scores all tracks at once, then two
+    parabola steps refine each (continuous in the shared values, but where the grid's best
+    switches). The common flux scale (every track's lamps share it): on the grid, where the
+    grid's phases average the gains out; in the steps, where the current phases leave it. start
+    (C, n_tracks): phases near the optimum (a neighbouring trial's): the grid is skipped and a
+    third parabola step taken. Returns (phases (C, n_tracks), indexed by track id; exact_chi2
+    at them (C,))."""
+    freq, duty, drift = (np.asarray(x, dtype=float) for x in (freq, duty, drift))
+    tid = rows.track
+    K = int(tid.max()) + 1
+    onehot = np.zeros((len(tid), K))
+    onehot[np.arange(len(tid)), tid] = 1.0
+    C = len(freq)
+    rep = lambda x, n: np.repeat(x, n)
+
+    def per_track(trial, dbar=None):                   # trial (C, n, K) -> chi^2 terms (C, n, K)
+        n = trial.shape[1]
+        ph = trial[..., tid].reshape(C * n, -1)
+        d, v = (x.reshape(C, n, -1) for x in lamp_misfit(rows, rep(freq, n), rep(duty, n), ph, rep(drift, n)))
+        if dbar is None:        # (the grid: the scale where the phases average the gains out)
+            dbar = np.average(d.mean(1), axis=-1, weights=rows.w)
+        return (((d - dbar[:, None, None]) / flux_floor) ** 2 + v ** 2) @ onehot
+
+    if start is None:
+        grid = np.broadcast_to((np.arange(n_grid) / n_grid)[None, :, None], (C, n_grid, K))
+        best = np.take_along_axis(grid, per_track(grid).argmin(1)[:, None], 1)[:, 0]   # (C, K)
+    else:
+        best = np.asarray(start, dtype=float).reshape(C, K)
+    h = 1.0 / n_grid
+    for _ in range(2 if start is None else 3):
+        d, _ = lamp_misfit(rows, freq, duty, best[:, tid], drift)
+        dbar = np.average(d, axis=-1, weights=rows.w)
+        c = per_track(best[:, None] + np.array([-h, 0.0, h])[None, :, None], dbar)
+        curv = c[:, 0] - 2 * c[:, 1] + c[:, 2]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            step = np.where(curv > 0, 0.5 * (c[:, 0] - c[:, 2]) / curv, np.where(c[:, 0] < c[:, 2], -1.0, 1.0))
+        best = best + np.clip(step, -1.0, 1.0) * h
+        h /= 6
+    best %= 1.0
+    return best, exact_chi2(rows, flux_floor, freq, duty, best[:, tid], drift)
+
+
+def track_means(rows: LampRows) -> np.ndarray:
+    """Each track's weighted mean lamp time (s, by track id; 0 for an id without lamps)."""
+    n = int(rows.track.max()) + 1
+    return (np.bincount(rows.track, rows.w * rows.t_mean, n) / np.maximum(np.bincount(rows.track, rows.w, n), 1e-300))
+
+
+def polish(rows, flux_floor, c: Candidate, df: float, t_ref: float, rounds: int = POLISH_ROUNDS) -> Candidate:
+    """exact_chi2 on a shrinking grid of frequency (+-df), phase at t_ref (+-POLISH_PHASE) and duty
+    (+-POLISH_DUTY) around c (the fundamental's phase is a start, not the exact waveform's)."""
+    a = c.drift_hz_per_s
+    f_ref = c.freq_hz + a * t_ref
+    ph_ref = c.phase_cycles + c.freq_hz * t_ref + 0.5 * a * t_ref**2
+    duty, best = c.duty, c.chi2
+    dp, dd = POLISH_PHASE, POLISH_DUTY
+    n_f, n_p, n_d = POLISH_GRID
+    for _ in range(rounds):
+        F, P, D = np.meshgrid(f_ref + np.linspace(-df, df, n_f), ph_ref + np.linspace(-dp, dp, n_p),
+                              np.clip(duty + np.linspace(-dd, dd, n_d), *DUTY_BOUNDS), indexing="ij")
+        F, P, D = F.ravel(), P.ravel(), D.ravel()
+        f0 = F - a * t_ref
+        chi2 = exact_chi2(rows, flux_floor, f0, D, (P - f0 * t_ref - 0.5 * a * t_ref**2) % 1.0, np.full(F.size, a))
+        j = int(np.argmin(chi2))
+        if chi2[j] < best:
+            best, f_ref, ph_ref, duty = float(chi2[j]), float(F[j]), float(P[j]), float(D[j])
+        df, dp, dd = df / 4, dp / 4, dd / 3
+    f0 = f_ref - a * t_ref
+    return Candidate(best, f0, a, duty, (ph_ref - f0 * t_ref - 0.5 * a * t_ref**2) % 1.0)
+
+
+def polish_tracks(rows, flux_floor, f_ref, drift, duty, t_ref, df, da, rounds: int = POLISH_ROUNDS) -> Candidate:
+    """exact_chi2 with each track's phase profiled (profile_phases) on a shrinking grid of the
+    frequency at t_ref (+-df), drift (+-da) and duty (+-POLISH_DUTY)."""
+    best, dd = None, POLISH_DUTY
+    n_f, n_a, n_d = POLISH_TRACKS_GRID
+    t_k = track_means(rows)
+    for _ in range(rounds):
+        F, A, D = (x.ravel() for x in np.meshgrid(f_ref + np.linspace(-df, df, n_f), drift + np.linspace(-da, da, n_a),
+                                                   np.clip(duty + np.linspace(-dd, dd, n_d), *DUTY_BOUNDS), indexing="ij"))
+        # each track's phase where its frames are from the grid's centre, then refined per trial
+        centre = profile_phases(rows, flux_floor, [f_ref - drift * t_ref], [duty], [drift])[0]
+        at_k = centre + phase_at(t_k, f_ref - drift * t_ref, 0.0, drift)
+        start = at_k - phase_at(t_k[None], (F - A * t_ref)[:, None], 0.0, A[:, None])
+        phases, chi2 = profile_phases(rows, flux_floor, F - A * t_ref, D, A, start=start)
+        j = int(np.argmin(chi2))
+        if best is None or chi2[j] < best.chi2:
+            best = Candidate(float(chi2[j]), float(F[j] - A[j] * t_ref), float(A[j]), float(D[j]), 0.0, phases[j])
+            f_ref, drift, duty = float(F[j]), float(A[j]), float(D[j])
+        df, da, dd = df / 3, da / 3, dd / 3
+    return best
+
