@@ -1,15 +1,9 @@
 """Diagnosis without a reference: frames and vehicle logs alone.
 
 With neither truth.json nor truth.csv nobody knows where the target was. Its motion becomes
-nuisance parameters, fitted jointly with every candidate effect:
-
-  per track k   rel_x_m      target lamp midpoint ahead of the camera at the track's first
-                             logged instant t0_k (m, world x along the road)
-                lateral_m    target lateral position (m, world y, left positive; the camera
-                             sits on the ego's centre line)
-                rel_speed_mps  target speed minus ego speed (m/s, constant over the track)
-  dataset       camera_height_m  camera centre above the road (m); the lamps' height is the
-                             declared one (lamps.json), only the difference is seen
+nuisance parameters, fitted jointly with every candidate effect (diagnose.nuisance: per track
+the target's start ahead of the camera, lateral position and speed relative to the ego; the
+camera height above the road).
 
 The ego drives at its track's mean logged speed (world frame, x forward); only the relative
 motion reaches the image. Starts: the model's own estimator on the measured centroids
@@ -40,7 +34,7 @@ once the range changes by a large factor over a track; in the image it moves eac
 d(u, v)/dt * delay with d(u, v)/dt = f (Y, -dh) v_rel / X^2 px/s (Y its lateral position), so it
 is strongest at close range, for fast closing or opening tracks, a large camera-lamp height
 difference and lamps off the image centre. The lamp's own rows, read at different instants, are
-skewed by du/dt * line_time px per row and stretched by 1 / (1 - dv/dt * line_time) (predict.
+skewed by du/dt * line_time px per row and stretched by 1 / (1 - dv/dt * line_time) (lamp_image.
 rolling_shape): a second, weaker signature (0.1 px per row at 10 m/s, 5 m, 1.7 m aside; a 15 %
 readout error changes it by 0.015 px per row).
 Measured (2026-12-17, tests/test_diagnose_readout_no_reference.py): with 10 m/s closing and

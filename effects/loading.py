@@ -7,6 +7,7 @@ import importlib.util
 import os
 from pathlib import Path
 
+from . import library  # noqa: F401  (registers the built-in effects)
 from .base import REGISTRY, Effect, EffectError
 
 
@@ -20,7 +21,6 @@ def _import_file(path: Path) -> None:
 
 def load_library() -> dict[str, type[Effect]]:
     """Import the built-in library and every file on V2V_EFFECTS_PATH; return the registry."""
-    from . import library  # noqa: F401  (registers the built-in effects)
     for entry in filter(None, os.environ.get("V2V_EFFECTS_PATH", "").split(os.pathsep)):
         p = Path(entry)
         files = sorted(p.glob("*.py")) if p.is_dir() else [p]

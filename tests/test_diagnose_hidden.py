@@ -232,6 +232,20 @@ def test_report_files_written(results):
         assert base64.b64decode(b64) == data, name
 
 
+def test_diagnosis_json_lists_the_final_models_parameters(results):
+    """diagnosis.json's "parameters" (effects.base.traverse of the final model): one row per
+    parameter of every chosen effect, fitted ones at their fitted values."""
+    import json
+    from pathlib import Path
+    r = results["two"]
+    chosen = {c["effect"]: c["values"] for c in r["chosen"]}
+    rows = r["parameters"]
+    assert chosen and {row["effect"] for row in rows} == set(chosen)
+    assert all(row["value"] == chosen[row["effect"]][row["parameter"]] for row in rows if row["role"] == "fitted")
+    assert {"effect", "parameter", "value", "unit", "lo", "hi", "role"} <= set(rows[0])
+    written = json.loads((Path(r["report_dir"]) / "diagnosis.json").read_text())
+    assert written["parameters"] == json.loads(json.dumps(rows))
+
 def test_confounded_effects_are_flagged_not_hidden(results):
     # All lamps sit on nearly the same rows: a clock offset and a readout error both shift every
     # capture time, so the data can barely tell them apart and the ranking must say so.

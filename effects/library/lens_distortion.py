@@ -12,6 +12,7 @@ shared/PHYSICS.md): k1 = -0.05; k2 = 0; tangential p ~ 1e-4 for a decentred elem
 from __future__ import annotations
 
 from effects.base import Effect, Param, register
+from scenes.camera import brown_distort, brown_undistort
 
 
 @register
@@ -31,7 +32,6 @@ class LensDistortion(Effect):
     def model(self, fm) -> None:
         # The believed projection: pinhole, then this lens (scenes.camera's Brown model, the
         # same code the renderer inverts per ray); measured centroids are undistorted back.
-        from scenes.camera import brown_distort, brown_undistort
         k = (self["k1"], self["k2"], self["p1"], self["p2"])
         dist, undist = fm.distort, fm.undistort
         fm.distort = lambda x, y: brown_distort(*dist(x, y), *k)

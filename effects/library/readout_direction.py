@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from effects.base import Effect, Param, register
+from scenes.shutter import rendered_row_start_s
 
 
 @register
@@ -31,7 +32,6 @@ class ReadoutDirection(Effect):
     fit_choices = {"reversed": (0.0, 1.0)}
 
     def plan(self, cfg, track, plan):
-        from scenes.shutter import rendered_row_start_s
         if self["reversed"] < 0.5:
             return plan
         sh = cfg.shutter

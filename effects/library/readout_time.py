@@ -16,6 +16,7 @@ from dataclasses import replace
 import numpy as np
 
 from effects.base import Effect, Param, register
+from scenes.shutter import rendered_row_start_s
 
 
 @register
@@ -27,7 +28,6 @@ class ReadoutTime(Effect):
                     "true readout (first to last row start) minus the declared one"),)
 
     def plan(self, cfg, track, plan):
-        from scenes.shutter import rendered_row_start_s
         sh = cfg.shutter
         true_sh = replace(sh, readout_s=max(0.0, sh.readout_s + self["readout_error_s"]))
         starts = rendered_row_start_s(true_sh, cfg.camera.height_px)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from effects.base import Effect, Param, register
+from scenes.track import motion_x, motion_x_accelerated
 
 
 @register
@@ -27,7 +28,6 @@ class TargetAcceleration(Effect):
     def _extra(self, traj, t, t0_s):
         """Added displacement (m) and speed (m/s) at times t of a target on trajectory traj
         accelerating from t0_s, over the trajectory's own motion (scenes.track)."""
-        from scenes.track import motion_x, motion_x_accelerated
         x1, v1 = motion_x_accelerated(traj, t, t0_s, self["accel_mps2"])
         x0, v0 = motion_x(traj, t)
         return x1 - x0, v1 - v0
