@@ -24,6 +24,12 @@ UNDETERMINED_SHARE = 0.25
 # Two fitted parameters are flagged "correlated" above this |r| (their errors then mostly
 # trade one against the other: 1 - r^2 < 0.2 of the variance is their own).
 CORRELATED_R = 0.9
+# A parameter's least-squares step without an effect's fit_steps: its range over this (finite
+# differences well inside the range, well above the residuals' roundoff).
+STEPS_PER_RANGE = 1000.0
+# Delta chi^2 of one (a 1-sigma change): below it a profiling round stops, and discrete choices
+# that fit within it are "undetermined".
+CHI2_ONE_SIGMA = 1.0
 
 
 def make_effect(name, values):
@@ -101,7 +107,7 @@ def lsq_scale(effect, ctx, names, lo, hi) -> np.ndarray:
     """Typical size of each parameter for the least squares (its finite-difference steps): the
     effect's data-dependent fit_steps where it has them, else a thousandth of the range."""
     steps = effect.fit_steps(ctx, names)
-    return np.array([steps.get(n, (h - l) / 1000.0) for n, l, h in zip(names, lo, hi)], dtype=float)
+    return np.array([steps.get(n, (h - l) / STEPS_PER_RANGE) for n, l, h in zip(names, lo, hi)], dtype=float)
 
 
 def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
@@ -181,7 +187,7 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
                 template = held_by
                 break
             gain, sol = 2 * (sol.cost - again.cost), again
-            if gain < 1.0:
+            if gain < CHI2_ONE_SIGMA:
                 break
         if best is None or sol.cost < best.cost:
             best, best_template = sol, template
@@ -208,7 +214,7 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
     err, corr = _covariance(J, chi2_1, len(names))
     if proto.fit_choices:
         err = np.zeros(len(names))      # chosen among values, not estimated: no standard error
-        if np.ptp(choice_chi2) < 1.0:   # the choices fit alike: the data cannot tell
+        if np.ptp(choice_chi2) < CHI2_ONE_SIGMA:   # the choices fit alike: the data cannot tell
             flags += [f"undetermined: {nm}" for nm in names]
     for i, nm in enumerate(names):
         if proto.fit_choices:

@@ -198,6 +198,8 @@ def _forward(prob: Problem, base, first: list, start, max_effects: int, n_null: 
         else:
             chosen = [best]
         rest = [f.name for f in table[1:]]
+        # (each re-ranking calibrates on half the noise-only runs, at least one: it repeats for
+        # every step, and only orders the rest)
         table = rank(prob, base, n_null=max(1, n_null // 2), names=rest, progress=progress,
                      label=f"re-ranking after {best.name}:", along=chosen) if rest else []
         if table and table[0].chi2_0 / max(table[0].n, 1) < CONSISTENT_CHI2_DOF:

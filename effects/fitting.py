@@ -8,11 +8,12 @@ needs nothing from diagnose/ beyond this module; diagnose.problem.Problem implem
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Protocol, Sequence
+from typing import Any, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
 
+@runtime_checkable
 class FitContext(Protocol):
     """The data an effect is fitted to, and the model's prediction of them.
 

@@ -181,9 +181,11 @@ NEWCOMER = textwrap.dedent('''
 def test_a_newcomers_effect_needs_only_the_fit_context(evaluated, tmp_path):
     from diagnose.fit import fit_effect
     from effects.base import REGISTRY
+    from effects.fitting import FitContext
     (tmp_path / "focal_fit_newcomer.py").write_text(NEWCOMER)
     assert "diagnose" not in NEWCOMER
     prob, _ = evaluated["focal"]
+    assert isinstance(prob, FitContext)     # diagnose's Problem offers every member of the protocol
     before = dict(REGISTRY)
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("V2V_EFFECTS_PATH", str(tmp_path))
