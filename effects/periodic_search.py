@@ -3,9 +3,10 @@ fundamental on samples that each average it over their rows' exposures (Phasors,
 fundamental_fit), scanned on grids whose steps follow the samples' time span, coherently over
 the recording or per track, with the look-elsewhere trials counted (find_flicker,
 find_flicker_tracks). The samples are LampRows (effects.flicker_waveform: a lamp's flux as its
-rows' gains); a periodic effect that fits such samples (led_pwm's flicker; camera vibration's
-frequency, given its rows) searches with it. The exact waveform's scoring and polishing of the
-candidates: effects.flicker_waveform.
+rows' gains): led_pwm's flicker searches with it, and any periodic effect whose samples it can
+write as LampRows (weights W over rows at times t, a ratio y with weights w; e.g. a vibration's
+frequency, not yet) can reuse the scan, grids and trial counting unchanged. The exact
+waveform's scoring and polishing of the candidates: effects.flicker_waveform.
 """
 from __future__ import annotations
 
