@@ -27,7 +27,7 @@ from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
-from diagnose.cli import _count    # (diagnose --images' argument type: the same message)
+from diagnose.cli import count_arg    # (diagnose --images' argument type: the same message)
 from frames.errors import DatasetError
 
 # diagnose --images' default, used when diagnosis.json does not say how many were rendered.
@@ -58,7 +58,7 @@ def noise_from(floors: dict):
 
 def ranking_rows_as_fits(result: dict) -> dict:
     """The selection diagnose.pipeline.ranking_text prints, from diagnosis.json's ranking rows
-    (FitResult.row): the attributes it and fit.significant read, under the same names."""
+    (FitResult.row): the attributes it and select.significant read, under the same names."""
     fits = [SimpleNamespace(name=r["effect"], values=r["values"], errors=r["errors"],
                             dchi2=r["delta_chi2"], chi2_0=r["chi2_before"], dbic=r["delta_bic"],
                             p_cal=r["p_calibrated"], calibrated=not r["p_calibrated_is_lower_bound"],
@@ -71,9 +71,10 @@ def rebuild(out, dataset=None, images: int | None = None) -> Path:
     path. Raises ReportError for a folder without diagnosis.json, DatasetError (frames) for a
     dataset that cannot be read."""
     # The stages are imported here, after the arguments parse: `v2v report --help` stays instant.
-    import numpy as np
-    from diagnose import data, fit, reference_free
-    from diagnose.pipeline import ladder_text, ranking_text, render_predictions
+    from diagnose import data
+    from diagnose.pipeline import ladder_text, make_problem, ranking_text, render_predictions, \
+        worst_frames
+    from diagnose.structure import context
     from diagnose.report import crops, page
     from effects.loading import load_effect
     out = Path(out)
@@ -84,13 +85,11 @@ def rebuild(out, dataset=None, images: int | None = None) -> Path:
     final = [load_effect(dict(e)) for e in steps[-1]["effects"]]
     obs = data.load(Path(dataset or result["dataset"]), without_reference=True)
     noise = noise_from(summary["noise_floors"])
-    problem = reference_free.Problem if obs.reference == "none" else fit.Problem
-    prob = problem(obs, noise, base_effects=base)
+    prob = make_problem(obs, noise, base)
     # The order diagnose.pipeline.run evaluates in: the model, its context, then the final model.
     ev0 = prob.evaluate(base)
-    ctx = fit.context(prob, ev0)
-    res = np.linalg.norm(obs.uv - ev0["pred"]["uv"], axis=2).max(axis=1)
-    worst = list(np.argsort(-res)[:max(images, 2)])
+    ctx = context(prob, ev0)
+    _, worst = worst_frames(obs, ev0, images)
     pred_imgs = {}
     if images > 0 and obs.renderable and "image_prediction" not in summary:
         pred_imgs = render_predictions(obs, final, [obs.frame_id[i] for i in worst[:images]])
@@ -113,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("dir", type=Path, metavar="DIR", help="a diagnose --out folder (diagnosis.json)")
     ap.add_argument("--dataset", type=Path, default=None, metavar="PATH",
                     help="the dataset (default: the one diagnosis.json names)")
-    ap.add_argument("--images", type=_count, default=None, metavar="N",
+    ap.add_argument("--images", type=count_arg, default=None, metavar="N",
                     help=f"worst frames re-rendered (default: as diagnosis.json says, else {DEFAULT_IMAGES})")
     a = ap.parse_args(argv)
     try:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from frames.atomic import write_text_atomic
 
-from ..fit import p_text
+from ..select import p_text
 from .crops import crops
 from .figures import plots, position_figure, residual_figure, residual_grid
 
