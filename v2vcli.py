@@ -4,6 +4,7 @@ Subcommands import their stage lazily, so ``v2v --help`` and argument errors are
 ``v2v --help`` lists the commands on stdout (exit 0); a bare ``v2v`` lists them on stderr as a
 usage error (exit 2), as for any other missing argument.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -14,14 +15,23 @@ import sys
 COMMANDS = {
     "render-dataset": ("render.cli", "render a dataset of rolling-shutter EXR frames"),
     "evaluate": ("estimate.cli", "detect lamps, estimate positions, score against truth"),
-    "montecarlo": ("estimate.montecarlo_cli", "check the estimators' bounds by Monte Carlo over sensor-noise draws"),
+    "montecarlo": (
+        "estimate.montecarlo_cli",
+        "check the estimators' bounds by Monte Carlo over sensor-noise draws",
+    ),
     "diagnose": ("diagnose.cli", "compare a model with measurements and rank missing effects"),
     "report": ("v2v.redraw", "redraw a diagnose report from its diagnosis.json and the dataset"),
     "verify": ("frames.verify", "check a dataset's frames, checksums, logs and truth"),
     "import-frames": ("frames.importer", "bring a real camera's images and logs into a dataset"),
     "bench": ("bench.cli", "time rendering, writing, reading and estimating frames"),
-    "compare-variants": ("render.compare_variants", "same frames with two Mitsuba variants (e.g. CUDA vs LLVM)"),
-    "show": ("v2v.preview", "preview a frame as PNG (tone-mapped, lamps marked), or a dataset's contact sheet"),
+    "compare-variants": (
+        "render.compare_variants",
+        "same frames with two Mitsuba variants (e.g. CUDA vs LLVM)",
+    ),
+    "show": (
+        "v2v.preview",
+        "preview a frame as PNG (tone-mapped, lamps marked), or a dataset's contact sheet",
+    ),
 }
 
 
@@ -43,8 +53,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if argv else 2
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:
-        print(f"v2v: unknown command {name!r}; expected one of: {', '.join(COMMANDS)}",
-              file=sys.stderr)
+        print(
+            f"v2v: unknown command {name!r}; expected one of: {', '.join(COMMANDS)}",
+            file=sys.stderr,
+        )
         return 2
     module = importlib.import_module(COMMANDS[name][0])
     try:

@@ -3,6 +3,7 @@
 and diagnose's wall times on the 54-frame default dataset, and the paper sweep's scale here and
 on a 2-worker Dask cluster (extrapolated from a few frames); all at 3600 x 2400, written to
 bench/out/bench.json. Ratios are taken within one run, as machines are noisy."""
+
 from __future__ import annotations
 
 import argparse
@@ -18,8 +19,13 @@ from frames.atomic import write_text_atomic
 
 PARTS = ("render", "write", "evaluate", "diagnose", "scale")
 # The top-level keys of bench.json each part writes.
-PART_KEYS = {"render": ("render", "estimate"), "write": ("write", "end_to_end_over_render"),
-             "evaluate": ("evaluate",), "diagnose": ("diagnose",), "scale": ("scale",)}
+PART_KEYS = {
+    "render": ("render", "estimate"),
+    "write": ("write", "end_to_end_over_render"),
+    "evaluate": ("evaluate",),
+    "diagnose": ("diagnose",),
+    "scale": ("scale",),
+}
 # Frames of the paper sweep the scale part renders (here and on a 2-worker Dask cluster).
 SCALE_FRAMES = 6
 
@@ -30,21 +36,26 @@ def run_bench(parts=PARTS) -> dict:
     out = {"machine": {"cpus": os.cpu_count()}}
     if "render" in parts:
         from .rendering import run_render_bench
+
         out.update(run_render_bench())
     if "write" in parts:
         from .pipeline import bench_write_path
+
         out["write"] = bench_write_path()
         out["end_to_end_over_render"] = out["write"]["end_to_end_over_render"]
     if "evaluate" in parts:
         from .pipeline import bench_evaluate
+
         out["evaluate"] = bench_evaluate()
     if "diagnose" in parts:
         from .pipeline import bench_diagnose
+
         out["diagnose"] = bench_diagnose()
     if "scale" in parts:
         # The paper sweep (5 292 frames) takes hours: its wall time is extrapolated from
         # SCALE_FRAMES frames spread over it, and says so.
         from .scale import scale
+
         out["scale"] = scale("paper-sweep", SCALE_FRAMES)
     return out
 
@@ -52,66 +63,97 @@ def run_bench(parts=PARTS) -> dict:
 def _print(res: dict) -> None:
     if "render" in res:
         from .rendering import MODES
+
         rr = res["render"]
         print("render, 3600 x 2400, paper preset, one frame (s):")
         print(f"  {'':10s} {'cold':>8s} {'warm':>8s} {'next frame':>11s}")
         for m in MODES:
-            print(f"  {m:10s} {rr[m]['cold_s']:8.2f} {rr[m]['warm_s']:8.2f} "
-                  f"{rr[m]['in_process_next_frame_s']:11.2f}")
+            print(
+                f"  {m:10s} {rr[m]['cold_s']:8.2f} {rr[m]['warm_s']:8.2f} "
+                f"{rr[m]['in_process_next_frame_s']:11.2f}"
+            )
         q = rr["ratio_rolling_over_global"]
-        print(f"  rolling / global: cold {q['cold']:.2f}x, warm {q['warm']:.2f}x, "
-              f"next frame {q['next_frame']:.2f}x  (goal <= 1.2x)")
+        print(
+            f"  rolling / global: cold {q['cold']:.2f}x, warm {q['warm']:.2f}x, "
+            f"next frame {q['next_frame']:.2f}x  (goal <= 1.2x)"
+        )
         q = rr["side_by_side"]
         n_each = len(q["times_s"]["global"])
-        print(f"  side by side in one process (next frame, alternating, {n_each} each): "
-              f"rolling / global {q['ratio_least']:.2f}x least, {q['ratio_median']:.2f}x median")
+        print(
+            f"  side by side in one process (next frame, alternating, {n_each} each): "
+            f"rolling / global {q['ratio_least']:.2f}x least, {q['ratio_median']:.2f}x median"
+        )
         q = rr["ratio_naive_over_global"]
-        print(f"  naive 8-row band loop (spp_background everywhere) / global: cold {q['cold']:.2f}x, "
-              f"warm {q['warm']:.2f}x")
+        print(
+            f"  naive 8-row band loop (spp_background everywhere) / global: cold {q['cold']:.2f}x, "
+            f"warm {q['warm']:.2f}x"
+        )
         e = res["estimate"]
         print("estimate, one 3600 x 2400 frame:")
-        print(f"  read EXR {e['read_s']:.3f} s, detect + solve {e['estimate_s']:.3f} s: "
-              f"estimate / read {e['ratio_estimate_to_read']:.2f}x (goal <= 1.5x), "
-              f"read + estimate / read {e['ratio_total_to_read']:.2f}x")
-        print(f"  2 workers: {e['fps_workers']:.1f} frames/s read + estimated "
-              f"({e['realtime_ratio']:.2f}x the 36 fps sensor); detect + solve alone "
-              f"{e['fps_estimate_only_workers']:.1f} frames/s ({e['realtime_ratio_estimate_only']:.2f}x)")
+        print(
+            f"  read EXR {e['read_s']:.3f} s, detect + solve {e['estimate_s']:.3f} s: "
+            f"estimate / read {e['ratio_estimate_to_read']:.2f}x (goal <= 1.5x), "
+            f"read + estimate / read {e['ratio_total_to_read']:.2f}x"
+        )
+        print(
+            f"  2 workers: {e['fps_workers']:.1f} frames/s read + estimated "
+            f"({e['realtime_ratio']:.2f}x the 36 fps sensor); detect + solve alone "
+            f"{e['fps_estimate_only_workers']:.1f} frames/s ({e['realtime_ratio_estimate_only']:.2f}x)"
+        )
     if "write" in res:
         w = res["write"]
         s = w["one_frame_sequential"]
         print("dataset frame, 3600 x 2400 (render + convert + EXR + checksum, writer thread):")
-        print(f"  render alone {w['render_alone_median_s']:.2f} s/frame, end to end "
-              f"{w['end_to_end_median_s']:.2f} s/frame: end_to_end_over_render "
-              f"{w['end_to_end_over_render']:.2f}x (goal <= 1.2x); CPU time "
-              f"{w['cpu_end_to_end_over_render']:.2f}x")
-        print(f"  one frame sequentially: render + convert {s['render_and_convert_s']:.2f} s, "
-              f"write + checksum {s['write_and_checksum_s']:.2f} s, {s['file_bytes'] / 1e6:.2f} MB")
+        print(
+            f"  render alone {w['render_alone_median_s']:.2f} s/frame, end to end "
+            f"{w['end_to_end_median_s']:.2f} s/frame: end_to_end_over_render "
+            f"{w['end_to_end_over_render']:.2f}x (goal <= 1.2x); CPU time "
+            f"{w['cpu_end_to_end_over_render']:.2f}x"
+        )
+        print(
+            f"  one frame sequentially: render + convert {s['render_and_convert_s']:.2f} s, "
+            f"write + checksum {s['write_and_checksum_s']:.2f} s, {s['file_bytes'] / 1e6:.2f} MB"
+        )
     if "evaluate" in res:
         v = res["evaluate"]
-        print(f"evaluate, {v['frames']} frames of 3600 x 2400: {v['marginal_frames_per_s']:.1f} "
-              f"frames/s marginal, decoding included ({v['realtime_ratio']:.2f}x the 36 fps "
-              f"sensor, goal >= 1x); {v['evaluate_wall_s']:.1f} s in all")
+        print(
+            f"evaluate, {v['frames']} frames of 3600 x 2400: {v['marginal_frames_per_s']:.1f} "
+            f"frames/s marginal, decoding included ({v['realtime_ratio']:.2f}x the 36 fps "
+            f"sensor, goal >= 1x); {v['evaluate_wall_s']:.1f} s in all"
+        )
         if v.get("dataset_render_wall_s"):
-            print(f"  (rendering that dataset: {v['dataset_render_wall_s']:.1f} s, "
-                  f"{v['dataset_render_s_per_frame']:.2f} s/frame)")
+            print(
+                f"  (rendering that dataset: {v['dataset_render_wall_s']:.1f} s, "
+                f"{v['dataset_render_s_per_frame']:.2f} s/frame)"
+            )
     if "diagnose" in res:
         g = res["diagnose"]
-        print(f"diagnose, same dataset: first reading and measuring {g['first_measurement_s']:.1f} s; then "
-              f"--add {g['add']} (no ranking) {g['ladder_given_values_s']:.1f} s "
-              f"(goal <= {g['goal_ladder_s']:.0f} s); full ranking {g['full_ranking_s']:.1f} s "
-              f"(goal <= {g['goal_full_ranking_s']:.0f} s) in {g['workers']} worker processes, "
-              f"{g['full_ranking_one_worker_s']:.1f} s in one ({g['ranking_speedup_of_workers']:.2f}x)")
+        print(
+            f"diagnose, same dataset: first reading and measuring {g['first_measurement_s']:.1f} s; then "
+            f"--add {g['add']} (no ranking) {g['ladder_given_values_s']:.1f} s "
+            f"(goal <= {g['goal_ladder_s']:.0f} s); full ranking {g['full_ranking_s']:.1f} s "
+            f"(goal <= {g['goal_full_ranking_s']:.0f} s) in {g['workers']} worker processes, "
+            f"{g['full_ranking_one_worker_s']:.1f} s in one ({g['ranking_speedup_of_workers']:.2f}x)"
+        )
     if "scale" in res:
         from .scale import summary_lines
-        print(f"scale, the {res['scale']['preset']} preset ({res['scale']['frames_in_preset']} frames), "
-              f"wall time extrapolated:")
+
+        print(
+            f"scale, the {res['scale']['preset']} preset ({res['scale']['frames_in_preset']} frames), "
+            f"wall time extrapolated:"
+        )
         print("\n".join(summary_lines(res["scale"])))
 
 
 def _commit() -> str | None:
     try:
-        r = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                           timeout=10, cwd=Path(__file__).resolve().parent)
+        r = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            cwd=Path(__file__).resolve().parent,
+        )
     except (OSError, subprocess.SubprocessError):
         return None
     return r.stdout.strip() or None
@@ -127,7 +169,9 @@ def merged(previous: dict | None, res: dict, parts, run: dict) -> dict:
         for k in PART_KEYS[part]:
             out.pop(k, None)
     out.update(res)
-    measured = {p: r for p, r in (out.get("measured") or {}).items() if p in PART_KEYS and p not in parts}
+    measured = {
+        p: r for p, r in (out.get("measured") or {}).items() if p in PART_KEYS and p not in parts
+    }
     measured.update({p: {**run, "parts_in_that_run": list(parts)} for p in parts})
     out["measured"] = {p: measured[p] for p in PARTS if p in measured}
     return out
@@ -137,22 +181,30 @@ def _previous(path: Path) -> dict | None:
     try:
         prev = json.loads(path.read_text())
     except (OSError, ValueError):
-        return None                     # none yet, or unreadable: this run's parts only
+        return None  # none yet, or unreadable: this run's parts only
     return prev if isinstance(prev, dict) else None
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="v2v bench", description=__doc__.split("\n")[0])
     p.add_argument("--out", type=Path, default=Path("bench/out/bench.json"))
-    p.add_argument("--only", choices=PARTS, action="append",
-                   help="run only these parts (repeatable; default: all); the other parts' "
-                        "figures already in --out are kept, marked with their own run")
+    p.add_argument(
+        "--only",
+        choices=PARTS,
+        action="append",
+        help="run only these parts (repeatable; default: all); the other parts' "
+        "figures already in --out are kept, marked with their own run",
+    )
     args = p.parse_args(argv)
     parts = tuple(p for p in PARTS if p in args.only) if args.only else PARTS
-    run = {"utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-           "commit": _commit()}
+    run = {
+        "utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "commit": _commit(),
+    }
     res = run_bench(parts)
-    write_text_atomic(args.out, json.dumps(merged(_previous(args.out), res, parts, run), indent=1) + "\n")
+    write_text_atomic(
+        args.out, json.dumps(merged(_previous(args.out), res, parts, run), indent=1) + "\n"
+    )
     _print(res)
     print(f"written: {args.out}")
     return 0

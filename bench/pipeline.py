@@ -4,6 +4,7 @@ render alone, and evaluate's rate over a rendered dataset (decoding included).
 Both are measured in one process, the two sides interleaved (alone, end to end, end to end,
 alone, ...), so that a busy machine slows both alike and the ratio stands.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -30,11 +31,13 @@ BASE = ["sweep.ego_speeds_mps=[30]", "sweep.target_speeds_mps=[0]"]
 
 
 def _config(overrides, preset_name: str = "paper"):
-    warnings.simplefilter("ignore")   # the paper preset's readout overrun, warned at every load
+    warnings.simplefilter("ignore")  # the paper preset's readout overrun, warned at every load
     return load_config(apply_overrides(preset(preset_name), list(overrides)))
 
 
-def bench_write_path(frames_per_block: int = 3, rounds: int = 2, preset_name: str = "paper") -> dict:
+def bench_write_path(
+    frames_per_block: int = 3, rounds: int = 2, preset_name: str = "paper"
+) -> dict:
     """Seconds per frame: the render alone (DatasetRenderer.render_radiance) and a dataset frame
     end to end as render_dataset makes it (render, effects, half conversion, EXR written on the
     writer thread while the next frame renders, sha256, checksum appended). Blocks of
@@ -45,7 +48,7 @@ def bench_write_path(frames_per_block: int = 3, rounds: int = 2, preset_name: st
         out = Path(d) / "ds"
         frames, effects = prepare(cfg, out)
         dr = DatasetRenderer(cfg, effects)
-        dr.render_radiance(frames[0])                 # compile / load the kernels
+        dr.render_radiance(frames[0])  # compile / load the kernels
 
         def run_alone():
             t0, c0 = time.perf_counter(), time.process_time()
@@ -76,17 +79,27 @@ def bench_write_path(frames_per_block: int = 3, rounds: int = 2, preset_name: st
         t2 = time.perf_counter()
         size = pending.path.stat().st_size
     a, e = statistics.median(alone), statistics.median(end_to_end)
-    return {"frames_per_block": frames_per_block, "rounds": rounds,
-            "render_alone_s": alone, "end_to_end_s": end_to_end,
-            "render_alone_median_s": a, "end_to_end_median_s": e,
-            "end_to_end_over_render": e / a,
-            # CPU seconds of this process (all threads) per frame: what the write path adds in
-            # work, whatever the machine's other load does to the wall times.
-            "cpu_s": cpu, "cpu_end_to_end_over_render":
-                statistics.median(cpu["end_to_end"]) / statistics.median(cpu["alone"]),
-            "one_frame_sequential": {"render_and_convert_s": t1 - t0, "write_and_checksum_s": t2 - t1,
-                                     "file_bytes": size},
-            "width_px": cfg.camera.width_px, "height_px": cfg.camera.height_px}
+    return {
+        "frames_per_block": frames_per_block,
+        "rounds": rounds,
+        "render_alone_s": alone,
+        "end_to_end_s": end_to_end,
+        "render_alone_median_s": a,
+        "end_to_end_median_s": e,
+        "end_to_end_over_render": e / a,
+        # CPU seconds of this process (all threads) per frame: what the write path adds in
+        # work, whatever the machine's other load does to the wall times.
+        "cpu_s": cpu,
+        "cpu_end_to_end_over_render": statistics.median(cpu["end_to_end"])
+        / statistics.median(cpu["alone"]),
+        "one_frame_sequential": {
+            "render_and_convert_s": t1 - t0,
+            "write_and_checksum_s": t2 - t1,
+            "file_bytes": size,
+        },
+        "width_px": cfg.camera.width_px,
+        "height_px": cfg.camera.height_px,
+    }
 
 
 def bench_evaluate(dataset: Path = Path("bench/out/paper"), preset_name: str = "paper") -> dict:
@@ -105,11 +118,17 @@ def bench_evaluate(dataset: Path = Path("bench/out/paper"), preset_name: str = "
     n = len(stamps)
     rate = (n - 1) / (stamps[-1] - stamps[0]) if n > 1 else float("nan")
     rendered = len(report.rendered)
-    return {"dataset": str(dataset), "frames": n, "marginal_frames_per_s": rate,
-            "evaluate_wall_s": wall, "sensor_frame_rate_hz": 36.0, "realtime_ratio": rate / 36.0,
-            "frames_rendered_now": rendered,
-            "dataset_render_wall_s": t_render if rendered == n else None,
-            "dataset_render_s_per_frame": t_render / n if rendered == n else None}
+    return {
+        "dataset": str(dataset),
+        "frames": n,
+        "marginal_frames_per_s": rate,
+        "evaluate_wall_s": wall,
+        "sensor_frame_rate_hz": 36.0,
+        "realtime_ratio": rate / 36.0,
+        "frames_rendered_now": rendered,
+        "dataset_render_wall_s": t_render if rendered == n else None,
+        "dataset_render_s_per_frame": t_render / n if rendered == n else None,
+    }
 
 
 @contextlib.contextmanager
@@ -127,8 +146,12 @@ def _env(name: str, value: str):
             os.environ[name] = before
 
 
-def bench_diagnose(dataset: Path = Path("bench/out/paper"), add: str = "clock_offset:offset_s=0.002",
-                   preset_name: str = "paper", candidates=None) -> dict:
+def bench_diagnose(
+    dataset: Path = Path("bench/out/paper"),
+    add: str = "clock_offset:offset_s=0.002",
+    preset_name: str = "paper",
+    candidates=None,
+) -> dict:
     """diagnose's wall time on the default 54-frame dataset (rendered by bench_evaluate, or
     here): reading and measuring every frame the first time, then with the measurements cached
     (diagnose.data.MeasurementCache) the --add ladder with a given value (no ranking) and the
@@ -143,13 +166,22 @@ def bench_diagnose(dataset: Path = Path("bench/out/paper"), add: str = "clock_of
         t0 = time.perf_counter()
         load(Path(dataset))
         out["first_measurement_s"] = time.perf_counter() - t0
-        for key, kw, n_workers in (("ladder_given_values_s", {"add": [add]}, None),
-                                   ("full_ranking_s", {"candidates": candidates}, None),
-                                   ("full_ranking_one_worker_s", {"candidates": candidates}, "1")):
+        for key, kw, n_workers in (
+            ("ladder_given_values_s", {"add": [add]}, None),
+            ("full_ranking_s", {"candidates": candidates}, None),
+            ("full_ranking_one_worker_s", {"candidates": candidates}, "1"),
+        ):
             with _env("V2V_DIAGNOSE_WORKERS", n_workers or str(workers())):
                 t0 = time.perf_counter()
                 run(Path(dataset), "paper", Path(d) / key, images=0, quiet=True, **kw)
                 out[key] = time.perf_counter() - t0
-    return {"dataset": str(dataset), "add": add, "candidates": candidates or "all", **out,
-            "workers": workers(), "ranking_speedup_of_workers": out["full_ranking_one_worker_s"] / out["full_ranking_s"],
-            "goal_ladder_s": 10.0, "goal_full_ranking_s": 30.0}
+    return {
+        "dataset": str(dataset),
+        "add": add,
+        "candidates": candidates or "all",
+        **out,
+        "workers": workers(),
+        "ranking_speedup_of_workers": out["full_ranking_one_worker_s"] / out["full_ranking_s"],
+        "goal_ladder_s": 10.0,
+        "goal_full_ranking_s": 30.0,
+    }

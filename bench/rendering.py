@@ -9,6 +9,7 @@ frame (paper preset, closing at 30 m/s) with the same samples per pixel; the tim
 frame alone (scene load and the first render, which compiles or loads the kernels), after
 imports. Ratios are taken within one bench run, as machines are noisy.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -28,16 +29,19 @@ from scenes.config import apply_overrides, load_config
 from scenes.presets import preset
 from scenes.track import frame_schedule
 
-MODES = {"global": ['shutter.mode="global"'], "rolling": ["shutter.band_rows=1"],
-         # reference only: Mitsuba's perspective sensor, one film crop per 8-row band
-         "naive-8-row-bands": ["shutter.band_rows=8"]}
+MODES = {
+    "global": ['shutter.mode="global"'],
+    "rolling": ["shutter.band_rows=1"],
+    # reference only: Mitsuba's perspective sensor, one film crop per 8-row band
+    "naive-8-row-bands": ["shutter.band_rows=8"],
+}
 NAIVE_BAND_ROWS = 8
 BASE = ["sweep.ego_speeds_mps=[30]", "sweep.target_speeds_mps=[0]", "sweep.n_frames=2"]
 
 
 def _bench_config(mode: str):
     """The bench's frame for one scheme: (config, frame schedule)."""
-    warnings.simplefilter("ignore")   # the paper preset's readout overrun, warned at every load
+    warnings.simplefilter("ignore")  # the paper preset's readout overrun, warned at every load
     cfg = load_config(apply_overrides(preset("paper"), BASE + MODES[mode]))
     return cfg, frame_schedule(cfg)
 
@@ -52,9 +56,14 @@ def _worker(mode: str) -> dict:
         first = time.perf_counter() - t0
         t1 = time.perf_counter()
         render_naive(cfg, plan, NAIVE_BAND_ROWS, cfg.render.spp_background)
-        return {"mode": mode, "first_frame_s": first, "next_frame_s": time.perf_counter() - t1,
-                "variant": "llvm/cuda (as chosen)", "spp": cfg.render.spp_background,
-                "spp_background": cfg.render.spp_background}
+        return {
+            "mode": mode,
+            "first_frame_s": first,
+            "next_frame_s": time.perf_counter() - t1,
+            "variant": "llvm/cuda (as chosen)",
+            "spp": cfg.render.spp_background,
+            "spp_background": cfg.render.spp_background,
+        }
     t0 = time.perf_counter()
     dr = DatasetRenderer(cfg, [])
     plan0 = dr._plan(frames[0])
@@ -65,9 +74,14 @@ def _worker(mode: str) -> dict:
         t1 = time.perf_counter()
         dr.renderer.render(dr._plan(frames[1]))
         second = min(second, time.perf_counter() - t1)
-    return {"mode": mode, "first_frame_s": first, "next_frame_s": second,
-            "variant": dr.renderer.variant, "spp": cfg.render.spp,
-            "spp_background": cfg.render.spp_background}
+    return {
+        "mode": mode,
+        "first_frame_s": first,
+        "next_frame_s": second,
+        "variant": dr.renderer.variant,
+        "spp": cfg.render.spp,
+        "spp_background": cfg.render.spp_background,
+    }
 
 
 def _side_by_side(n: int = 4) -> dict:
@@ -78,7 +92,7 @@ def _side_by_side(n: int = 4) -> dict:
     for mode in ("global", "rolling"):
         cfg, frames = _bench_config(mode)
         dr = DatasetRenderer(cfg, [])
-        dr.renderer.render(dr._plan(frames[0]))          # compile / load the kernels
+        dr.renderer.render(dr._plan(frames[0]))  # compile / load the kernels
         setups[mode] = (dr, dr._plan(frames[1]))
     times = {"global": [], "rolling": []}
     for _ in range(n):
@@ -89,16 +103,24 @@ def _side_by_side(n: int = 4) -> dict:
             times[mode].append(time.perf_counter() - t0)
     least = {m: min(v) for m, v in times.items()}
     median = {m: float(sorted(v)[len(v) // 2]) for m, v in times.items()}
-    return {"times_s": times, "least_s": least, "median_s": median,
-            "ratio_least": least["rolling"] / least["global"],
-            "ratio_median": median["rolling"] / median["global"]}
+    return {
+        "times_s": times,
+        "least_s": least,
+        "median_s": median,
+        "ratio_least": least["rolling"] / least["global"],
+        "ratio_median": median["rolling"] / median["global"],
+    }
 
 
 def _run(mode: str, home: Path) -> dict:
     env = dict(os.environ, HOME=str(home))
-    r = subprocess.run([sys.executable, "-m", "bench.rendering", "--worker", mode],
-                       capture_output=True, text=True, env=env,
-                       cwd=Path(__file__).resolve().parents[1])
+    r = subprocess.run(
+        [sys.executable, "-m", "bench.rendering", "--worker", mode],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=Path(__file__).resolve().parents[1],
+    )
     if r.returncode != 0:
         raise RuntimeError(f"bench worker {mode} failed:\n{r.stderr[-2000:]}")
     return json.loads(r.stdout.strip().splitlines()[-1])
@@ -108,7 +130,8 @@ def _bench_estimation() -> dict:
     """Render one full-resolution frame (paper preset, closing at 30 m/s) and time reading it
     against reading + detecting + solving it (bench.estimation)."""
     warnings.simplefilter("ignore")
-    from .estimation import bench_estimate     # OpenCV: loaded for this part only
+    from .estimation import bench_estimate  # OpenCV: loaded for this part only
+
     with tempfile.TemporaryDirectory() as d:
         cfg = load_config(apply_overrides(preset("paper"), BASE[:2] + ["sweep.n_frames=1"]))
         render_dataset(cfg, Path(d) / "ds", quiet=True)
@@ -123,16 +146,23 @@ def run_render_bench() -> dict:
             # Warm: the least of three fresh processes on the same cache (noise only adds time;
             # one warm run varied by +-30 % on 2 cores). The cold run cannot be repeated.
             warm = min((_run(mode, Path(home)) for _ in range(3)), key=lambda w: w["first_frame_s"])
-        out["render"][mode] = {"cold_s": cold["first_frame_s"], "warm_s": warm["first_frame_s"],
-                               "in_process_next_frame_s": warm["next_frame_s"],
-                               "variant": cold["variant"]}
+        out["render"][mode] = {
+            "cold_s": cold["first_frame_s"],
+            "warm_s": warm["first_frame_s"],
+            "in_process_next_frame_s": warm["next_frame_s"],
+            "variant": cold["variant"],
+        }
     g, r = out["render"]["global"], out["render"]["rolling"]
     n = out["render"]["naive-8-row-bands"]
-    out["render"]["ratio_naive_over_global"] = {"cold": n["cold_s"] / g["cold_s"],
-                                                "warm": n["warm_s"] / g["warm_s"]}
+    out["render"]["ratio_naive_over_global"] = {
+        "cold": n["cold_s"] / g["cold_s"],
+        "warm": n["warm_s"] / g["warm_s"],
+    }
     out["render"]["ratio_rolling_over_global"] = {
-        "cold": r["cold_s"] / g["cold_s"], "warm": r["warm_s"] / g["warm_s"],
-        "next_frame": r["in_process_next_frame_s"] / g["in_process_next_frame_s"]}
+        "cold": r["cold_s"] / g["cold_s"],
+        "warm": r["warm_s"] / g["warm_s"],
+        "next_frame": r["in_process_next_frame_s"] / g["in_process_next_frame_s"],
+    }
     out["render"]["side_by_side"] = _side_by_side()
     out["estimate"] = _bench_estimation()
     return out

@@ -8,6 +8,7 @@ or loaded from Dr.Jit's cache), so the rate is the steady one; the extrapolation
 frames x seconds per frame and says so. Memory: the peak resident size of this process
 (local) and of each worker process (Dask) while rendering (the high-water mark reset first).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -69,15 +70,21 @@ def _worker_peak_rss_bytes() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
-def scale(preset_name: str = "paper-sweep", n: int = 8, workers: int = 2, scheduler: str | None = None) -> dict:
+def scale(
+    preset_name: str = "paper-sweep", n: int = 8, workers: int = 2, scheduler: str | None = None
+) -> dict:
     """Seconds per frame over n frames spread over the preset (after a warm-up), here and on a
     Dask cluster: a local one of `workers` processes (one thread each), or the one at
     `scheduler`; the whole preset's wall time extrapolated from them (labelled so), and the peak
     memory of this process and of each worker."""
     warnings.simplefilter("ignore")
     cfg = load_config(preset(preset_name))
-    res = {"preset": preset_name, "width_px": cfg.camera.width_px, "height_px": cfg.camera.height_px,
-           "wall_time": "extrapolated: frames in the preset x seconds per frame over the subset"}
+    res = {
+        "preset": preset_name,
+        "width_px": cfg.camera.width_px,
+        "height_px": cfg.camera.height_px,
+        "wall_time": "extrapolated: frames in the preset x seconds per frame over the subset",
+    }
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "local"
         frames, effects = prepare(cfg, out)
@@ -86,22 +93,31 @@ def scale(preset_name: str = "paper-sweep", n: int = 8, workers: int = 2, schedu
         res["subset"] = [f.frame_id for f in subset]
         res["peak_since_reset"] = _reset_peak_rss()
         dr = DatasetRenderer(cfg, effects)
-        _drain(render_frames(dr, out, subset[:1]), out)          # warm-up
+        _drain(render_frames(dr, out, subset[:1]), out)  # warm-up
         t0 = time.perf_counter()
         _drain(render_frames(dr, out, subset[1:]), out)
         per = (time.perf_counter() - t0) / n
-        res["local"] = {"s_per_frame": per, "frames": n,
-                        "extrapolated_hours": per * len(frames) / 3600,
-                        "peak_rss_bytes": _worker_peak_rss_bytes()}
+        res["local"] = {
+            "s_per_frame": per,
+            "frames": n,
+            "extrapolated_hours": per * len(frames) / 3600,
+            "peak_rss_bytes": _worker_peak_rss_bytes(),
+        }
         del dr
         from dask.distributed import Client, LocalCluster
+
         out_c = Path(d) / "cluster"
         prepare(cfg, out_c)
         with ExitStack() as stack:
             if scheduler is None:
-                scheduler = stack.enter_context(LocalCluster(
-                    n_workers=workers, threads_per_worker=1, processes=True,
-                    dashboard_address=None)).scheduler_address
+                scheduler = stack.enter_context(
+                    LocalCluster(
+                        n_workers=workers,
+                        threads_per_worker=1,
+                        processes=True,
+                        dashboard_address=None,
+                    )
+                ).scheduler_address
             client = stack.enter_context(Client(scheduler))
             n_workers = len(client.scheduler_info()["workers"])
             client.run(_reset_peak_rss)
@@ -110,9 +126,14 @@ def scale(preset_name: str = "paper-sweep", n: int = 8, workers: int = 2, schedu
             _drain(render_on_cluster(cfg, out_c, subset[1:], scheduler), out_c)
             per_c = (time.perf_counter() - t0) / n
             rss = client.run(_worker_peak_rss_bytes)
-        res["dask"] = {"workers": n_workers, "threads_per_worker": 1, "s_per_frame": per_c,
-                       "frames": n, "extrapolated_hours": per_c * len(frames) / 3600,
-                       "peak_rss_bytes_per_worker": sorted(rss.values())}
+        res["dask"] = {
+            "workers": n_workers,
+            "threads_per_worker": 1,
+            "s_per_frame": per_c,
+            "frames": n,
+            "extrapolated_hours": per_c * len(frames) / 3600,
+            "peak_rss_bytes_per_worker": sorted(rss.values()),
+        }
     return res
 
 
@@ -123,9 +144,11 @@ def summary_lines(res: dict) -> list[str]:
         r = res[side]
         mem = r.get("peak_rss_bytes") or max(r["peak_rss_bytes_per_worker"])
         where = "here" if side == "local" else f"Dask, {r['workers']} workers"
-        lines.append(f"  {where:18s} {r['s_per_frame']:.2f} s/frame over {r['frames']} frames -> "
-                     f"{res['frames_in_preset']} frames in {r['extrapolated_hours']:.2f} h "
-                     f"(extrapolated); peak memory {mem / 2**30:.2f} GiB per process")
+        lines.append(
+            f"  {where:18s} {r['s_per_frame']:.2f} s/frame over {r['frames']} frames -> "
+            f"{res['frames_in_preset']} frames in {r['extrapolated_hours']:.2f} h "
+            f"(extrapolated); peak memory {mem / 2**30:.2f} GiB per process"
+        )
     return lines
 
 

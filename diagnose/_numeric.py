@@ -1,5 +1,6 @@
 """Small numerical tools (no scipy in the project's dependencies): bounded Levenberg-Marquardt
 with a forward-difference Jacobian, and the chi-square survival function."""
+
 from __future__ import annotations
 
 import math
@@ -13,7 +14,7 @@ class LSQ:
     x: np.ndarray
     fun: np.ndarray
     jac: np.ndarray
-    cost: float          # 0.5 * sum(fun^2), as scipy
+    cost: float  # 0.5 * sum(fun^2), as scipy
 
 
 def jacobian(fun, x, f0, step, hi=None):
@@ -26,8 +27,16 @@ def jacobian(fun, x, f0, step, hi=None):
     return J
 
 
-def least_squares(fun, x0, lo, hi, scale, max_iter: int = 25, chi2_tol: float = 1e-3,
-                  must_beat: float | None = None) -> LSQ:
+def least_squares(
+    fun,
+    x0,
+    lo,
+    hi,
+    scale,
+    max_iter: int = 25,
+    chi2_tol: float = 1e-3,
+    must_beat: float | None = None,
+) -> LSQ:
     """Minimise 0.5 |fun(x)|^2 for lo <= x <= hi; `scale` is a typical parameter size (steps).
     fun returns whitened residuals (each divided by its sigma), so |fun|^2 is a chi^2: a step
     that lowers it by less than chi2_tol ends the fit (a parameter then moves by ~0.03 sigma at

@@ -15,6 +15,7 @@ errors, per-frame residuals with context, the ladder, every parameter of the fin
 --params lists every effect's parameters, one line each (the model's effects at its values,
 then the rest of the library at its defaults: value, unit, range, fitted or held) and exits.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -34,29 +35,63 @@ def count_arg(text: str) -> int:
 
 def main(argv=None) -> int:
     # The module docstring without its reStructuredText markup is the command's description.
-    ap = argparse.ArgumentParser(prog="v2v diagnose", description=__doc__.replace("``", ""),
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--dataset", metavar="DIR",
-                    help="dataset folder to diagnose (docs/dataset-layout.md), with truth.json "
-                         "(rendered) or a sampled reference in truth.csv (real recordings)")
+    ap = argparse.ArgumentParser(
+        prog="v2v diagnose",
+        description=__doc__.replace("``", ""),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument(
+        "--dataset",
+        metavar="DIR",
+        help="dataset folder to diagnose (docs/dataset-layout.md), with truth.json "
+        "(rendered) or a sampled reference in truth.csv (real recordings)",
+    )
     ap.add_argument("--model", default="paper", help="name in models/ or a path (default paper)")
-    ap.add_argument("--out", default=None, help="report folder (default results/diagnose/<dataset>)")
-    ap.add_argument("--add", action="append", default=[],
-                    help="EFFECT or EFFECT:param=value,...: re-evaluate with it added (fitted values "
-                         "when none are given); repeat for a ladder")
-    ap.add_argument("--rank", action="store_true",
-                    help="rank the library's effects too when --add is given (always without --add)")
-    ap.add_argument("--quiet", action="store_true", help="no progress on stderr, no summary on stdout")
-    ap.add_argument("--null-runs", type=count_arg, default=4, metavar="N",
-                    help="noise-only simulations for calibrating p-values (>= 0, default 4)")
-    ap.add_argument("--images", type=count_arg, default=2, metavar="N",
-                    help="worst frames rendered at image level (>= 0, default 2)")
-    ap.add_argument("--noise-floors", choices=("measured", "constant"), default="measured",
-                    help="the residuals' noise floors: measured on the dataset (default; "
-                         "diagnose/noise.py) or the constants calibrated on 360 x 240 renders")
-    ap.add_argument("--params", action="store_true",
-                    help="list every effect's parameters (name, value, unit, range, fitted or "
-                         "held), the model's first, and exit")
+    ap.add_argument(
+        "--out", default=None, help="report folder (default results/diagnose/<dataset>)"
+    )
+    ap.add_argument(
+        "--add",
+        action="append",
+        default=[],
+        help="EFFECT or EFFECT:param=value,...: re-evaluate with it added (fitted values "
+        "when none are given); repeat for a ladder",
+    )
+    ap.add_argument(
+        "--rank",
+        action="store_true",
+        help="rank the library's effects too when --add is given (always without --add)",
+    )
+    ap.add_argument(
+        "--quiet", action="store_true", help="no progress on stderr, no summary on stdout"
+    )
+    ap.add_argument(
+        "--null-runs",
+        type=count_arg,
+        default=4,
+        metavar="N",
+        help="noise-only simulations for calibrating p-values (>= 0, default 4)",
+    )
+    ap.add_argument(
+        "--images",
+        type=count_arg,
+        default=2,
+        metavar="N",
+        help="worst frames rendered at image level (>= 0, default 2)",
+    )
+    ap.add_argument(
+        "--noise-floors",
+        choices=("measured", "constant"),
+        default="measured",
+        help="the residuals' noise floors: measured on the dataset (default; "
+        "diagnose/noise.py) or the constants calibrated on 360 x 240 renders",
+    )
+    ap.add_argument(
+        "--params",
+        action="store_true",
+        help="list every effect's parameters (name, value, unit, range, fitted or "
+        "held), the model's first, and exit",
+    )
     a = ap.parse_args(argv)
     if not a.params and a.dataset is None:
         ap.error("the following arguments are required: --dataset")
@@ -64,6 +99,7 @@ def main(argv=None) -> int:
     from effects.base import EffectError
     from .parallel import WorkersError, workers
     from .pipeline import AddError, ModelError, load_model, parameters_text, parse_adds, run
+
     if a.params:
         try:
             print(parameters_text(load_model(a.model)))
@@ -71,7 +107,7 @@ def main(argv=None) -> int:
             print(f"v2v diagnose: error: {e}", file=sys.stderr)
             return 2
         return 0
-    try:    # bad --add values, models and worker counts fail before any heavy import or work
+    try:  # bad --add values, models and worker counts fail before any heavy import or work
         parse_adds(a.add, [e.get("name") for e in load_model(a.model)["effects"]])
         workers()
     except (AddError, ModelError, EffectError, WorkersError) as e:
@@ -79,9 +115,19 @@ def main(argv=None) -> int:
         return 2
     from frames.errors import DatasetError
     from scenes.config import ConfigError
+
     try:
-        run(a.dataset, a.model, a.out, a.add, a.null_runs, a.images, quiet=a.quiet,
-            rank=True if a.rank or not a.add else False, noise_floors=a.noise_floors)
+        run(
+            a.dataset,
+            a.model,
+            a.out,
+            a.add,
+            a.null_runs,
+            a.images,
+            quiet=a.quiet,
+            rank=True if a.rank or not a.add else False,
+            noise_floors=a.noise_floors,
+        )
     except (AddError, ModelError, DatasetError, EffectError, ConfigError) as e:
         print(f"v2v diagnose: error: {e}", file=sys.stderr)
         return 2

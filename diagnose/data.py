@@ -6,6 +6,7 @@ lamps' flat interiors and the dark background: what sensor noise changes), the d
 the logs, and the truth (continuous trajectories from truth.json, the nominal config from
 dataset.json without its render-side effects - those are what diagnose must find).
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -32,33 +33,33 @@ from .nuisance import placeholder_truth
 @dataclass
 class Observations:
     root: Path
-    frame_id: np.ndarray          # (N,) str
-    track: np.ndarray             # (N,) int
-    t_log_s: np.ndarray           # (N,) frame timestamp from the logs (camera clock)
-    v_meas_mps: np.ndarray        # (N,) ego speed from the logs (speedometer_mps)
-    att_deg: np.ndarray           # (N, 3) IMU yaw, pitch, roll
-    K: np.ndarray                 # (N, 4) fx, fy, cx, cy
+    frame_id: np.ndarray  # (N,) str
+    track: np.ndarray  # (N,) int
+    t_log_s: np.ndarray  # (N,) frame timestamp from the logs (camera clock)
+    v_meas_mps: np.ndarray  # (N,) ego speed from the logs (speedometer_mps)
+    att_deg: np.ndarray  # (N, 3) IMU yaw, pitch, roll
+    K: np.ndarray  # (N, 4) fx, fy, cx, cy
     W: int
     H: int
-    line_time_s: np.ndarray       # (N,) declared
+    line_time_s: np.ndarray  # (N,) declared
     readout_s: np.ndarray
-    down: np.ndarray              # (N,) bool: readout top_to_bottom
-    ts_ref: np.ndarray            # (N,) int index into scenes.config.TIMESTAMP_REFS
+    down: np.ndarray  # (N,) bool: readout top_to_bottom
+    ts_ref: np.ndarray  # (N,) int index into scenes.config.TIMESTAMP_REFS
     exposure_s: np.ndarray
-    uv: np.ndarray                # (N, 2, 2) measured [left, right] x (u, v), px
-    flux: np.ndarray              # (N, 2)
-    m2: np.ndarray                # (N, 2, 2) per-axis second moments, px^2
-    var_uv: np.ndarray            # (N, 2, 2) centroid variance factors (estimate.detect)
-    noise: np.ndarray             # (N,) frame background noise (radiance units)
-    rows: list                    # per frame, per lamp (rows, weights)
-    ptc_level: np.ndarray         # (N, 3) photon transfer [left, right interior, background]:
-    ptc_sd: np.ndarray            #   mean level and one pixel's sd (radiance units, nan if
-    ptc_n: np.ndarray             #   too few pairs) from ptc_n adjacent pixel pairs
-    cfg: object                   # nominal scenes.config.DatasetConfig (no effects)
-    tracks: list                  # truth.json tracks
-    lamp_offsets: np.ndarray      # (2, 3) target frame, m
-    R_true: np.ndarray            # (3, 3) truth.json R_world_cam
-    radiance: float               # lamp radiance in the detection channel
+    uv: np.ndarray  # (N, 2, 2) measured [left, right] x (u, v), px
+    flux: np.ndarray  # (N, 2)
+    m2: np.ndarray  # (N, 2, 2) per-axis second moments, px^2
+    var_uv: np.ndarray  # (N, 2, 2) centroid variance factors (estimate.detect)
+    noise: np.ndarray  # (N,) frame background noise (radiance units)
+    rows: list  # per frame, per lamp (rows, weights)
+    ptc_level: np.ndarray  # (N, 3) photon transfer [left, right interior, background]:
+    ptc_sd: np.ndarray  #   mean level and one pixel's sd (radiance units, nan if
+    ptc_n: np.ndarray  #   too few pairs) from ptc_n adjacent pixel pairs
+    cfg: object  # nominal scenes.config.DatasetConfig (no effects)
+    tracks: list  # truth.json tracks
+    lamp_offsets: np.ndarray  # (2, 3) target frame, m
+    R_true: np.ndarray  # (3, 3) truth.json R_world_cam
+    radiance: float  # lamp radiance in the detection channel
     # The nominal scene came from dataset.json with the trajectories of truth.json: the model's
     # prediction can be rendered frame by frame (not for a measured reference in truth.csv).
     renderable: bool = True
@@ -81,7 +82,12 @@ class Observations:
 def _moments(img, blob, bg, grow=3):
     x0, y0, w, h = blob.bbox
     Hh, Ww = img.shape
-    X0, Y0, X1, Y1 = max(0, x0 - grow), max(0, y0 - grow), min(Ww, x0 + w + grow), min(Hh, y0 + h + grow)
+    X0, Y0, X1, Y1 = (
+        max(0, x0 - grow),
+        max(0, y0 - grow),
+        min(Ww, x0 + w + grow),
+        min(Hh, y0 + h + grow),
+    )
     p = np.clip(img[Y0:Y1, X0:X1].astype(np.float64) - bg, 0, None)
     s = p.sum()
     cu = np.arange(X0, X1) + 0.5
@@ -128,13 +134,18 @@ def photon_transfer(img, det, bg, lamps) -> tuple[list, list, list]:
         ri = max(r - 0.75 - 2 * blur, 0.0)
         x0, y0, w, h = b.bbox
         X0, Y0 = max(0, x0), max(0, y0)
-        vv, uu = np.mgrid[Y0:min(H, y0 + h), X0:min(W, x0 + w)] + 0.5
+        vv, uu = np.mgrid[Y0 : min(H, y0 + h), X0 : min(W, x0 + w)] + 0.5
         # (the centroid sits off the disk's centre under flicker: the robust spread ignores
         # the edge pixels that lets in)
-        pts.append(_pair_spread(img[Y0:Y0 + vv.shape[0], X0:X0 + vv.shape[1]],
-                                (uu - b.u) ** 2 + (vv - b.v) ** 2 < ri * ri, robust=True))
+        pts.append(
+            _pair_spread(
+                img[Y0 : Y0 + vv.shape[0], X0 : X0 + vv.shape[1]],
+                (uu - b.u) ** 2 + (vv - b.v) ** 2 < ri * ri,
+                robust=True,
+            )
+        )
         g = int(max(4, 2 * r))
-        bgmask[max(0, y0 - g):y0 + h + g, max(0, x0 - g):x0 + w + g] = False
+        bgmask[max(0, y0 - g) : y0 + h + g, max(0, x0 - g) : x0 + w + g] = False
     bgmask &= img < bg + 0.05 * min(det.left.peak, det.right.peak)
     pts.append(_pair_spread(img, bgmask))
     return [p[0] for p in pts], [p[1] for p in pts], [p[2] for p in pts]
@@ -151,8 +162,12 @@ def _fit_motion(t, x, v):
     from a single sample. Returns (scenes TrajectoryConfig fields, position RMS residual m)."""
     ts = float(t.min())
     tau = t - ts
-    A = np.concatenate([np.stack([np.ones_like(tau), tau, tau * tau / 2], 1),
-                        np.stack([np.zeros_like(tau), np.ones_like(tau), tau], 1)])
+    A = np.concatenate(
+        [
+            np.stack([np.ones_like(tau), tau, tau * tau / 2], 1),
+            np.stack([np.zeros_like(tau), np.ones_like(tau), tau], 1),
+        ]
+    )
     if len(t) < 2:
         A = A[:, :2]
     c = np.linalg.lstsq(A, np.concatenate([x, v]), rcond=None)[0]
@@ -160,8 +175,11 @@ def _fit_motion(t, x, v):
     rms = float(np.sqrt(((x1 + v1 * tau + a * tau * tau / 2 - x) ** 2).mean()))
     # The same motion written from t = 0 (scenes.track.motion_x): a braking vehicle's stop
     # instant v(0) / -a is then the absolute one.
-    return {"start_x_m": float(x1 - v1 * ts + a * ts * ts / 2), "speed_mps": float(v1 - a * ts),
-            "accel_mps2": float(a)}, rms
+    return {
+        "start_x_m": float(x1 - v1 * ts + a * ts * ts / 2),
+        "speed_mps": float(v1 - a * ts),
+        "accel_mps2": float(a),
+    }, rms
 
 
 def truth_from_samples(ds, ids, cfgd) -> tuple[dict, dict, dict, str]:
@@ -176,24 +194,32 @@ def truth_from_samples(ds, ids, cfgd) -> tuple[dict, dict, dict, str]:
     rows = [i for i, f in enumerate(T["frame_id"]) if f in wanted]
     if not rows:
         raise DatasetError(f"{ds.root / 'truth.csv'}: no row for any frame in frames/")
-    col = lambda k: np.asarray(T[k], dtype=float)[rows]
+
+    def col(k):
+        return np.asarray(T[k], dtype=float)[rows]
+
     fids = np.asarray(T["frame_id"])[rows]
     t, track = col("t_true_s"), np.asarray(T["track"], dtype=int)[rows]
     ego_p = np.stack([col("ego_x_m"), col("ego_y_m"), np.zeros(len(rows))], 1)
     tgt_p = np.stack([col("target_x_m"), col("target_y_m"), np.zeros(len(rows))], 1)
     cam = np.stack([col("cam_x_m"), col("cam_y_m"), col("cam_z_m")], 1)
-    lamps = np.stack([np.stack([col(f"lamp_{s}_x_m"), col(f"lamp_{s}_y_m"), col(f"lamp_{s}_z_m")], 1)
-                      for s in ("left", "right")], 1)
+    lamps = np.stack(
+        [
+            np.stack([col(f"lamp_{s}_x_m"), col(f"lamp_{s}_y_m"), col(f"lamp_{s}_z_m")], 1)
+            for s in ("left", "right")
+        ],
+        1,
+    )
     mount = (cam - ego_p).mean(0)
     offsets = (lamps - tgt_p[:, None]).mean(0)
     segments, segment_of, worst = [], {}, 0.0
-    for k in sorted(set(track.tolist())):          # -1 (unknown) is one track like any other
+    for k in sorted(set(track.tolist())):  # -1 (unknown) is one track like any other
         idx = np.flatnonzero(track == k)
         idx = idx[np.argsort(t[idx])]
         t_track = float(t[idx[0]])
         while idx.size:
             sel = idx[t[idx] - t[idx[0]] <= SEGMENT_S]
-            idx = idx[sel.size:]
+            idx = idx[sel.size :]
             ego, r_e = _fit_motion(t[sel], ego_p[sel, 0], col("ego_speed_mps")[sel])
             tgt, r_t = _fit_motion(t[sel], tgt_p[sel, 0], col("target_speed_mps")[sel])
             ego["lateral_m"] = float(ego_p[sel, 1].mean())
@@ -201,22 +227,42 @@ def truth_from_samples(ds, ids, cfgd) -> tuple[dict, dict, dict, str]:
             worst = max(worst, r_e, r_t)
             segment_of.update({str(f): len(segments) for f in fids[sel]})
             # t0_s: the track's start, so that "time along the track" keeps its meaning.
-            segments.append({"ego": ego, "target": tgt, "t0_s": t_track, "n_frames": int(sel.size),
-                             "track": int(k)})
+            segments.append(
+                {
+                    "ego": ego,
+                    "target": tgt,
+                    "t0_s": t_track,
+                    "n_frames": int(sel.size),
+                    "track": int(k),
+                }
+            )
     if cfgd:
         cfgd = dict(cfgd, effects=[])
         origin = "dataset.json's config"
     else:
         cfgd = preset("paper")
-        cfgd["lamps"] = {**cfgd["lamps"], **{k: v for k, v in ds.lamps.items() if k in cfgd["lamps"]}}
+        cfgd["lamps"] = {
+            **cfgd["lamps"],
+            **{k: v for k, v in ds.lamps.items() if k in cfgd["lamps"]},
+        }
         origin = "the paper preset with the dataset's lamps"
-    cfgd["camera"] = {**cfgd["camera"], "mount_forward_m": float(mount[0]),
-                      "mount_left_m": float(mount[1]), "mount_height_m": float(mount[2])}
-    tj = {"tracks": segments, "lamp_offsets_target_m": offsets.tolist(), "R_world_cam": np.eye(3).tolist()}
-    note = (f"truth.json not found: trajectories fitted to truth.csv's {len(rows)} samples as "
-            f"constant-acceleration motions over {len(segments)} segment(s) of at most {SEGMENT_S:g} s "
-            f"(worst position RMS residual {worst:.3g} m), camera mount and lamp offsets averaged; "
-            f"nominal scene from {origin}")
+    cfgd["camera"] = {
+        **cfgd["camera"],
+        "mount_forward_m": float(mount[0]),
+        "mount_left_m": float(mount[1]),
+        "mount_height_m": float(mount[2]),
+    }
+    tj = {
+        "tracks": segments,
+        "lamp_offsets_target_m": offsets.tolist(),
+        "R_world_cam": np.eye(3).tolist(),
+    }
+    note = (
+        f"truth.json not found: trajectories fitted to truth.csv's {len(rows)} samples as "
+        f"constant-acceleration motions over {len(segments)} segment(s) of at most {SEGMENT_S:g} s "
+        f"(worst position RMS residual {worst:.3g} m), camera mount and lamp offsets averaged; "
+        f"nominal scene from {origin}"
+    )
     return tj, cfgd, segment_of, note
 
 
@@ -227,27 +273,44 @@ def measure_image(path: Path, lamps) -> dict:
     """What diagnose measures in one frame file: its header ("meta") and, when both lamps are
     usable, IMAGE_MEASUREMENTS (centroids, flux, second moments, centroid variance factors,
     background noise, per-row weights, photon-transfer points); else {"dropped": reason}."""
-    from estimate.detect import detect_lamps     # (imports cv2: only where frames are measured)
+    from estimate.detect import detect_lamps  # (imports cv2: only where frames are measured)
+
     try:
         meta, signal = read_signal(path)
     except DatasetError as e:
         return {"dropped": f"unreadable: {e}"}
     # Lamps at the declared white level are flagged ("saturated") and dropped, counted.
-    det = detect_lamps(signal, lamp_size_ratio=lamps.diameter_m / lamps.separation_m,
-                       saturation_level=saturation_threshold(meta.white_level))
+    det = detect_lamps(
+        signal,
+        lamp_size_ratio=lamps.diameter_m / lamps.separation_m,
+        saturation_level=saturation_threshold(meta.white_level),
+    )
     if not det.usable:
         return {"meta": meta, "dropped": f"{det.status}: {det.reason}"}
     bl = (det.left, det.right)
     lvl, sd, npair = photon_transfer(signal, det, det.background, lamps)
-    return {"meta": meta, "uv": [[b.u, b.v] for b in bl], "flux": [b.flux for b in bl],
-            "m2": [_moments(signal, b, det.background) for b in bl],
-            "var": [[b.var_u, b.var_v] for b in bl], "noise": det.noise,
-            "rows": [(b.rows, b.row_w) for b in bl], "ptc_level": lvl, "ptc_sd": sd, "ptc_n": npair}
+    return {
+        "meta": meta,
+        "uv": [[b.u, b.v] for b in bl],
+        "flux": [b.flux for b in bl],
+        "m2": [_moments(signal, b, det.background) for b in bl],
+        "var": [[b.var_u, b.var_v] for b in bl],
+        "noise": det.noise,
+        "rows": [(b.rows, b.row_w) for b in bl],
+        "ptc_level": lvl,
+        "ptc_sd": sd,
+        "ptc_n": npair,
+    }
 
 
 # The code measure_image runs: a change to any of these files makes every cached measurement stale.
-_MEASURING_MODULES = ("diagnose/data.py", "estimate/detect.py", "frames/exr.py", "frames/signal_stats.py",
-                      "frames/sensor.py")
+_MEASURING_MODULES = (
+    "diagnose/data.py",
+    "estimate/detect.py",
+    "frames/exr.py",
+    "frames/signal_stats.py",
+    "frames/sensor.py",
+)
 
 
 class MeasurementCache:
@@ -260,8 +323,13 @@ class MeasurementCache:
     def __init__(self, root: Path, lamps):
         self.lamps = lamps
         where = os.environ.get("V2V_CACHE_DIR", str(Path.home() / ".cache" / "v2v"))
-        self.path = None if where == "off" else \
-            Path(where) / "diagnose" / (hashlib.sha256(str(Path(root).resolve()).encode()).hexdigest()[:20] + ".pkl")
+        self.path = (
+            None
+            if where == "off"
+            else Path(where)
+            / "diagnose"
+            / (hashlib.sha256(str(Path(root).resolve()).encode()).hexdigest()[:20] + ".pkl")
+        )
         code = hashlib.sha256()
         base = Path(__file__).resolve().parents[1]
         for m in _MEASURING_MODULES:
@@ -273,7 +341,7 @@ class MeasurementCache:
                 stored = pickle.loads(self.path.read_bytes())
                 if stored.get("stamp") == self.stamp:
                     self.entries = stored["entries"]
-            except Exception:       # a damaged cache is only a slower run
+            except Exception:  # a damaged cache is only a slower run
                 self.entries = {}
 
     def measure(self, fid: str, path: Path) -> dict:
@@ -296,7 +364,7 @@ class MeasurementCache:
         try:
             with atomic_path(self.path) as tmp:
                 tmp.write_bytes(pickle.dumps({"stamp": self.stamp, "entries": self.entries}))
-        except OSError:             # a read-only home: no cache, same results
+        except OSError:  # a read-only home: no cache, same results
             pass
 
 
@@ -313,8 +381,10 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
     tj_path = root / "truth.json"
     if tj_path.is_file():
         if not cfgd:
-            raise DatasetError(f"{root}: dataset.json has no 'config' beside truth.json: the "
-                               "trajectories need the nominal scene (camera mount, lamps)")
+            raise DatasetError(
+                f"{root}: dataset.json has no 'config' beside truth.json: the "
+                "trajectories need the nominal scene (camera mount, lamps)"
+            )
         try:
             tj = json.loads(tj_path.read_text())
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
@@ -331,20 +401,45 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
         notes.append(note)
         renderable, segment_of, reference = False, None, "none"
     else:
-        raise DatasetError(f"{root}: neither truth.json nor truth.csv; diagnose predicts what the "
-                           "camera should see from a ground truth (a real camera's reference "
-                           "trajectory goes in truth.csv, docs/dataset-layout.md). Without one, "
-                           "load(..., without_reference=True) fits the trajectories (as `v2v "
-                           "diagnose` does, diagnose/reference_free.py)")
+        raise DatasetError(
+            f"{root}: neither truth.json nor truth.csv; diagnose predicts what the "
+            "camera should see from a ground truth (a real camera's reference "
+            "trajectory goes in truth.csv, docs/dataset-layout.md). Without one, "
+            "load(..., without_reference=True) fits the trajectories (as `v2v "
+            "diagnose` does, diagnose/reference_free.py)"
+        )
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")   # the render already warned about a readout overrun
+        warnings.simplefilter("ignore")  # the render already warned about a readout overrun
         cfg = load_config(cfgd)
-    rec = {k: [] for k in ("fid", "track", "t", "v", "att", "K", "lt", "ro", "down", "ref", "exp",
-                           "uv", "flux", "m2", "var", "noise", "rows", "ptc_level", "ptc_sd", "ptc_n")}
+    rec = {
+        k: []
+        for k in (
+            "fid",
+            "track",
+            "t",
+            "v",
+            "att",
+            "K",
+            "lt",
+            "ro",
+            "down",
+            "ref",
+            "exp",
+            "uv",
+            "flux",
+            "m2",
+            "var",
+            "noise",
+            "rows",
+            "ptc_level",
+            "ptc_sd",
+            "ptc_n",
+        )
+    }
     dropped = {}
     W = H = None
     cache = MeasurementCache(root, cfg.lamps)
-    sensors = {}                    # declared sensor -> frames declaring it
+    sensors = {}  # declared sensor -> frames declaring it
     for fid in ids:
         log = ds.log_row(fid)
         if log is None:
@@ -363,7 +458,9 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
             continue
         rec["fid"].append(fid)
         # With a sampled reference a frame's "track" is the segment its motion was fitted on.
-        rec["track"].append(segment_of[fid] if segment_of is not None else int(log.get("track", m.track)))
+        rec["track"].append(
+            segment_of[fid] if segment_of is not None else int(log.get("track", m.track))
+        )
         rec["t"].append(float(log["t_frame_s"]))
         rec["v"].append(float(log["speedometer_mps"]))
         rec["att"].append([log["imu_yaw_deg"], log["imu_pitch_deg"], log["imu_roll_deg"]])
@@ -378,18 +475,48 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
     cache.save()
     sensor = _declared_sensor(sensors, notes)
     if not rec["fid"]:
-        raise DatasetError(f"{root}: no usable frame ({len(dropped)} dropped: "
-                           f"{next(iter(dropped.values()), '')})")
-    a = lambda k, dt=float: np.asarray(rec[k], dtype=dt)
+        raise DatasetError(
+            f"{root}: no usable frame ({len(dropped)} dropped: {next(iter(dropped.values()), '')})"
+        )
+
+    def a(k, dt=float):
+        return np.asarray(rec[k], dtype=dt)
+
     obs = Observations(
-        root=root, frame_id=np.asarray(rec["fid"]), track=a("track", int), t_log_s=a("t"),
-        v_meas_mps=a("v"), att_deg=a("att"), K=a("K"), W=W, H=H, line_time_s=a("lt"),
-        readout_s=a("ro"), down=a("down", bool), ts_ref=a("ref", int), exposure_s=a("exp"),
-        uv=a("uv"), flux=a("flux"), m2=a("m2"), var_uv=a("var"), noise=a("noise"),
-        rows=rec["rows"], ptc_level=a("ptc_level"), ptc_sd=a("ptc_sd"), ptc_n=a("ptc_n", int), cfg=cfg, tracks=tj["tracks"],
-        lamp_offsets=np.asarray(tj["lamp_offsets_target_m"]), R_true=np.asarray(tj["R_world_cam"]),
-        radiance=float(cfg.lamps.radiance_rgb[0]), renderable=renderable, notes=notes, dropped=dropped,
-        reference=reference, sensor=sensor)
+        root=root,
+        frame_id=np.asarray(rec["fid"]),
+        track=a("track", int),
+        t_log_s=a("t"),
+        v_meas_mps=a("v"),
+        att_deg=a("att"),
+        K=a("K"),
+        W=W,
+        H=H,
+        line_time_s=a("lt"),
+        readout_s=a("ro"),
+        down=a("down", bool),
+        ts_ref=a("ref", int),
+        exposure_s=a("exp"),
+        uv=a("uv"),
+        flux=a("flux"),
+        m2=a("m2"),
+        var_uv=a("var"),
+        noise=a("noise"),
+        rows=rec["rows"],
+        ptc_level=a("ptc_level"),
+        ptc_sd=a("ptc_sd"),
+        ptc_n=a("ptc_n", int),
+        cfg=cfg,
+        tracks=tj["tracks"],
+        lamp_offsets=np.asarray(tj["lamp_offsets_target_m"]),
+        R_true=np.asarray(tj["R_world_cam"]),
+        radiance=float(cfg.lamps.radiance_rgb[0]),
+        renderable=renderable,
+        notes=notes,
+        dropped=dropped,
+        reference=reference,
+        sensor=sensor,
+    )
     return obs
 
 
@@ -400,6 +527,8 @@ def _declared_sensor(sensors: dict, notes: list):
         return None
     best = max(sensors, key=lambda s: len(sensors[s]))
     if len(sensors) > 1:
-        notes.append(f"the frames declare {len(sensors)} different sensors; the sensor-noise model "
-                     f"takes the one {len(sensors[best])} of them declare ({best})")
+        notes.append(
+            f"the frames declare {len(sensors)} different sensors; the sensor-noise model "
+            f"takes the one {len(sensors[best])} of them declare ({best})"
+        )
     return best if best.declared else None

@@ -5,6 +5,7 @@ chi^2 reduction: the chi^2 test (scaled by chi^2/dof when above 1) with the look
 trials of a search counted (FitResult.rescored). Ranking, noise-only calibration and forward
 selection: diagnose.select.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -66,8 +67,8 @@ class FitResult:
     # frequencies finds structure in noise more often; BIC and p are penalised for it.
     trials: int = 1
     null_dchi2: list = field(default_factory=list)
-    calibrated: bool = False        # p_cal from noise-only runs (else a lower bound: rank)
-    held: dict = field(default_factory=dict)   # parameters given, not fitted
+    calibrated: bool = False  # p_cal from noise-only runs (else a lower bound: rank)
+    held: dict = field(default_factory=dict)  # parameters given, not fitted
     # fit_candidate's joint fit with the effects chosen so far (those first, this one last):
     # what choosing it makes of them (select)
     joint: list = field(default_factory=list, repr=False)
@@ -82,9 +83,11 @@ class FitResult:
     @property
     def dbic(self):
         # scale-free BIC: n ln(RSS/n) + k ln n
-        return self.n * np.log(self.chi2_0 / self.n) - (self.n * np.log(max(self.chi2_1, 1e-12) / self.n)
-                                                          + self.k * np.log(self.n)
-                                                          + 2.0 * np.log(self.trials))
+        return self.n * np.log(self.chi2_0 / self.n) - (
+            self.n * np.log(max(self.chi2_1, 1e-12) / self.n)
+            + self.k * np.log(self.n)
+            + 2.0 * np.log(self.trials)
+        )
 
     def rescored(self) -> "FitResult":
         """p_F for the current chi^2 values (the chi^2 test of dchi2, scaled by chi^2/dof when
@@ -94,24 +97,42 @@ class FitResult:
         return self
 
     def row(self) -> dict:
-        return {"effect": self.name, "values": self.values, "errors": self.errors,
-                "corr": self.corr, "chi2_before": self.chi2_0, "chi2_after": self.chi2_1,
-                "delta_chi2": self.dchi2, "reduction": self.dchi2 / self.chi2_0 if self.chi2_0 else 0.0,
-                "delta_bic": float(self.dbic), "p_F": self.p_F, "p_calibrated": self.p_cal,
-                "null_delta_chi2": self.null_dchi2, "p_calibrated_is_lower_bound": not self.calibrated,
-                "n": self.n, "k": self.k, "flags": self.flags,
-                "search_trials": self.trials, "held": self.held, "profiled": self.profiled}
+        return {
+            "effect": self.name,
+            "values": self.values,
+            "errors": self.errors,
+            "corr": self.corr,
+            "chi2_before": self.chi2_0,
+            "chi2_after": self.chi2_1,
+            "delta_chi2": self.dchi2,
+            "reduction": self.dchi2 / self.chi2_0 if self.chi2_0 else 0.0,
+            "delta_bic": float(self.dbic),
+            "p_F": self.p_F,
+            "p_calibrated": self.p_cal,
+            "null_delta_chi2": self.null_dchi2,
+            "p_calibrated_is_lower_bound": not self.calibrated,
+            "n": self.n,
+            "k": self.k,
+            "flags": self.flags,
+            "search_trials": self.trials,
+            "held": self.held,
+            "profiled": self.profiled,
+        }
 
 
 def lsq_scale(effect, ctx, names, lo, hi) -> np.ndarray:
     """Typical size of each parameter for the least squares (its finite-difference steps): the
     effect's data-dependent fit_steps where it has them, else a thousandth of the range."""
     steps = effect.fit_steps(ctx, names)
-    return np.array([steps.get(n, (h - l) / STEPS_PER_RANGE) for n, l, h in zip(names, lo, hi)], dtype=float)
+    return np.array(
+        [steps.get(n, (high - low) / STEPS_PER_RANGE) for n, low, high in zip(names, lo, hi)],
+        dtype=float,
+    )
 
 
-def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
-               hold: dict | None = None) -> FitResult:
+def fit_effect(
+    prob: Problem, name: str, base=(), start: dict | None = None, hold: dict | None = None
+) -> FitResult:
     """Least-squares fit of one effect's parameters with `base` effects fixed; hold: parameter
     values given by the user, kept as they are (not fitted)."""
     cls = load_library()[name]
@@ -156,7 +177,7 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
         names, lo, hi, x0 = tuple(names[i] for i in kept), lo[kept], hi[kept], x0[kept]
         starts = [xs[kept] for xs in starts]
     span = hi - lo
-    scale = lsq_scale(proto, prob, names, lo, hi)     # (steps may follow the chosen form)
+    scale = lsq_scale(proto, prob, names, lo, hi)  # (steps may follow the chosen form)
     if proto.fit_choices:
         # A discrete fault (e.g. a reversed readout): score each allowed value, no slope to follow.
         grid = itertools.product(*(proto.fit_choices[n] for n in names))
@@ -167,6 +188,7 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
             if best is None or 0.5 * f @ f < best.cost:
                 best = LSQ(x=xs, fun=f, jac=np.zeros((f.size, len(names))), cost=0.5 * float(f @ f))
         starts = []
+
     # A searched fit that ends above chi2_0 is reported at the null, one above the best start's
     # is not kept: least_squares may stop a start that cannot get below them.
     def must_beat():
@@ -207,27 +229,43 @@ def fit_effect(prob: Problem, name: str, base=(), start: dict | None = None,
         best = LSQ(x=xn, fun=r0["r"], jac=np.zeros((r0["r"].size, len(names))), cost=0.5 * chi2_0)
     x = best.x
     chi2_1 = 2 * best.cost
-    profiled = effect_at(template, names, x, fixed, prob).profiled() if 2 * best.cost < chi2_0 else {}
+    profiled = (
+        effect_at(template, names, x, fixed, prob).profiled() if 2 * best.cost < chi2_0 else {}
+    )
     n, k = len(best.fun), len(names) + n_values(profiled)
     J = best.jac
     flags = []
     err, corr = _covariance(J, chi2_1, len(names))
     if proto.fit_choices:
-        err = np.zeros(len(names))      # chosen among values, not estimated: no standard error
-        if np.ptp(choice_chi2) < CHI2_ONE_SIGMA:   # the choices fit alike: the data cannot tell
+        err = np.zeros(len(names))  # chosen among values, not estimated: no standard error
+        if np.ptp(choice_chi2) < CHI2_ONE_SIGMA:  # the choices fit alike: the data cannot tell
             flags += [f"undetermined: {nm}" for nm in names]
     for i, nm in enumerate(names):
         if proto.fit_choices:
             break
-        if not np.isfinite(err[i]) or err[i] > UNDETERMINED_SHARE * span[i] or np.linalg.norm(J[:, i]) == 0:
+        if (
+            not np.isfinite(err[i])
+            or err[i] > UNDETERMINED_SHARE * span[i]
+            or np.linalg.norm(J[:, i]) == 0
+        ):
             flags.append(f"undetermined: {nm}")
         for j in range(i + 1, len(names)):
             if abs(corr[i, j]) > CORRELATED_R:
                 flags.append(f"correlated: {nm} ~ {names[j]} (r = {corr[i, j]:+.2f})")
-    fr = FitResult(name=name, names=names, values={n_: float(v) for n_, v in zip(names, x)}, held=hold,
-                   errors={n_: float(e) for n_, e in zip(names, err)},
-                   corr=np.round(corr, 3).tolist(), chi2_0=chi2_0, chi2_1=chi2_1, n=n, k=k, flags=flags,
-                   profiled=profiled)
+    fr = FitResult(
+        name=name,
+        names=names,
+        values={n_: float(v) for n_, v in zip(names, x)},
+        held=hold,
+        errors={n_: float(e) for n_, e in zip(names, err)},
+        corr=np.round(corr, 3).tolist(),
+        chi2_0=chi2_0,
+        chi2_1=chi2_1,
+        n=n,
+        k=k,
+        flags=flags,
+        profiled=profiled,
+    )
     if search:
         fr.trials = chosen.trials
     return fr.rescored()
@@ -241,8 +279,18 @@ def _held_result(prob: Problem, name: str, base, hold: dict) -> FitResult:
     """Every fitted parameter given: nothing to fit, the effect scored at the given values."""
     chi2_0 = prob.evaluate(list(base))["chi2"]
     ev = prob.evaluate(list(base) + [make_effect(name, {**load_library()[name]().null(), **hold})])
-    return FitResult(name=name, names=(), values={}, errors={}, corr=[], chi2_0=chi2_0,
-                     chi2_1=ev["chi2"], n=len(ev["r"]), k=0, held=dict(hold))
+    return FitResult(
+        name=name,
+        names=(),
+        values={},
+        errors={},
+        corr=[],
+        chi2_0=chi2_0,
+        chi2_1=ev["chi2"],
+        n=len(ev["r"]),
+        k=0,
+        held=dict(hold),
+    )
 
 
 def full_effect(fr: FitResult):
@@ -256,7 +304,9 @@ def full_effect(fr: FitResult):
 
 def chi2_without(prob: Problem, base, fits: list, j: int) -> float:
     """chi^2 of base + the effects of `fits` (FitResults) at their values, fits[j] left out."""
-    return prob.evaluate(list(base) + [full_effect(f) for i, f in enumerate(fits) if i != j])["chi2"]
+    return prob.evaluate(list(base) + [full_effect(f) for i, f in enumerate(fits) if i != j])[
+        "chi2"
+    ]
 
 
 def _covariance(J, chi2: float, k: int):
@@ -293,18 +343,24 @@ def refit_jointly(prob: Problem, base, fits: list, progress=None, chi2_0=True) -
     if not lo.size:
         return list(fits)
     x0 = np.clip([fr.values[n] for fr, names in zip(fits, slots) for n in names], lo, hi)
-    templates = [full_effect(fr) for fr in fits]     # (their profiled values held: with_values)
+    templates = [full_effect(fr) for fr in fits]  # (their profiled values held: with_values)
 
     def effects_at(x):
         out, i = [], 0
         for fr, names, tpl in zip(fits, slots, templates):
-            vals = {**reg[fr.name]().null(), **fr.held, **fr.values, **dict(zip(names, x[i:i + len(names)]))}
+            vals = {
+                **reg[fr.name]().null(),
+                **fr.held,
+                **fr.values,
+                **dict(zip(names, x[i : i + len(names)])),
+            }
             i += len(names)
             out.append(tpl.with_values(vals, prob))
         return out
 
-    sol = least_squares(lambda x: prob.evaluate(list(base) + effects_at(x))["r"], x0, lo, hi,
-                        np.array(scale))
+    sol = least_squares(
+        lambda x: prob.evaluate(list(base) + effects_at(x))["r"], x0, lo, hi, np.array(scale)
+    )
     _step(progress)
     chi2, n, k = 2 * sol.cost, len(sol.fun), len(x0)
     err, corr = _covariance(sol.jac, chi2, k)
@@ -316,15 +372,31 @@ def refit_jointly(prob: Problem, base, fits: list, progress=None, chi2_0=True) -
         i += len(names)
         flags = [f for f in fr.flags if not f.startswith(("undetermined", "correlated"))]
         for a in range(sl.start, sl.stop):
-            if not np.isfinite(err[a]) or err[a] > UNDETERMINED_SHARE * (hi[a] - lo[a]) or not np.any(sol.jac[:, a]):
+            if (
+                not np.isfinite(err[a])
+                or err[a] > UNDETERMINED_SHARE * (hi[a] - lo[a])
+                or not np.any(sol.jac[:, a])
+            ):
                 flags.append(f"undetermined: {label[a].split('.', 1)[1]}")
-            flags += [f"correlated: {label[a]} ~ {label[b]} (r = {corr[a, b]:+.2f})"
-                      for b in range(k) if b != a and abs(corr[a, b]) > CORRELATED_R and (b >= sl.stop or b > a)]
+            flags += [
+                f"correlated: {label[a]} ~ {label[b]} (r = {corr[a, b]:+.2f})"
+                for b in range(k)
+                if b != a and abs(corr[a, b]) > CORRELATED_R and (b >= sl.stop or b > a)
+            ]
         values = {**fr.values, **{nm: float(v) for nm, v in zip(names, sol.x[sl])}}
         errors = {**fr.errors, **{nm: float(e) for nm, e in zip(names, err[sl])}}
-        out.append(dataclasses.replace(fr, values=values, errors=errors,
-                                       corr=np.round(corr[sl, sl], 3).tolist(),
-                                       chi2_1=chi2, n=n, flags=flags, profiled=at_best[j].profiled()))
+        out.append(
+            dataclasses.replace(
+                fr,
+                values=values,
+                errors=errors,
+                corr=np.round(corr[sl, sl], 3).tolist(),
+                chi2_1=chi2,
+                n=n,
+                flags=flags,
+                profiled=at_best[j].profiled(),
+            )
+        )
     for j, fr in enumerate(out):
         if chi2_0:
             fr.chi2_0 = chi2_without(prob, base, out, j)

@@ -9,6 +9,7 @@ through that model at any vehicle-clock instants.
 Frames and units: scenes.coordinates (world x forward, y left, z up; camera OpenCV; pixels with
 the origin at the top-left pixel corner). Times: seconds on the vehicle clock unless "log".
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -49,10 +50,11 @@ class FrameModel:
     extra noise    pixel_stats(level, exposure) -> a stored pixel's (mean, sd), None: noise-free
     obs gives the context an effect may need (intrinsics K, image size W x H, declared timing).
     """
+
     obs: Observations
     t_claim_s: np.ndarray
     line_time_s: np.ndarray
-    readout_s: np.ndarray          # declared readout (a read-only reference for effects)
+    readout_s: np.ndarray  # declared readout (a read-only reference for effects)
     exposure_s: np.ndarray
     yaw_deg: np.ndarray
     pitch_deg: np.ndarray
@@ -90,10 +92,17 @@ class FrameModel:
 
 
 def frame_model(obs: Observations, effects=()) -> FrameModel:
-    fm = FrameModel(obs=obs, t_claim_s=obs.t_log_s.copy(), line_time_s=obs.line_time_s.copy(),
-                    readout_s=obs.readout_s.copy(), exposure_s=obs.exposure_s.copy(),
-                    yaw_deg=obs.att_deg[:, 0].copy(), pitch_deg=obs.att_deg[:, 1].copy(),
-                    roll_deg=obs.att_deg[:, 2].copy(), v_ego_mps=obs.v_meas_mps.copy())
+    fm = FrameModel(
+        obs=obs,
+        t_claim_s=obs.t_log_s.copy(),
+        line_time_s=obs.line_time_s.copy(),
+        readout_s=obs.readout_s.copy(),
+        exposure_s=obs.exposure_s.copy(),
+        yaw_deg=obs.att_deg[:, 0].copy(),
+        pitch_deg=obs.att_deg[:, 1].copy(),
+        roll_deg=obs.att_deg[:, 2].copy(),
+        v_ego_mps=obs.v_meas_mps.copy(),
+    )
     for e in effects:
         e.model(fm)
     return fm
@@ -109,6 +118,7 @@ class FrameTrajectories(NamedTuple):
     """One vehicle's trajectory (scenes.config.TrajectoryConfig's fields) for every frame, each
     field a (N, 1, ...) array that broadcasts against times (N, ...): scenes.track's kinematics
     take it in place of one TrajectoryConfig, so all frames move in one vectorised call."""
+
     start_x_m: np.ndarray
     lateral_m: np.ndarray
     speed_mps: np.ndarray
@@ -119,7 +129,10 @@ def frame_trajectories(obs: Observations, kind: str, ndim: int) -> FrameTrajecto
     """The `kind` ("ego" or "target") trajectory of each frame's track, shaped (N,) + (1,) *
     (ndim - 1) to broadcast against times of ndim dimensions."""
     ex = (slice(None),) + (None,) * (ndim - 1)
-    per_track = {k: np.array([tr[kind][k] for tr in obs.tracks], dtype=float) for k in FrameTrajectories._fields}
+    per_track = {
+        k: np.array([tr[kind][k] for tr in obs.tracks], dtype=float)
+        for k in FrameTrajectories._fields
+    }
     return FrameTrajectories(**{k: v[obs.track][ex] for k, v in per_track.items()})
 
 
@@ -128,7 +141,9 @@ def world_state(obs: Observations, fm: FrameModel, t):
     lamp centres (.., 2, 3), target speed (..) and ego speed (..)."""
     t = np.asarray(t, dtype=float)
     ego, tgt = frame_trajectories(obs, "ego", t.ndim), frame_trajectories(obs, "target", t.ndim)
-    t0 = np.array([tr["t0_s"] for tr in obs.tracks], dtype=float)[obs.track][(slice(None),) + (None,) * (t.ndim - 1)]
+    t0 = np.array([tr["t0_s"] for tr in obs.tracks], dtype=float)[obs.track][
+        (slice(None),) + (None,) * (t.ndim - 1)
+    ]
     cam = obs.cfg.camera
     mount = np.array([cam.mount_forward_m, cam.mount_left_m, cam.mount_height_m])
     ex, ve = motion_x(ego, t)

@@ -3,6 +3,7 @@ the lamp, each a chord of the disk as it was when its row was read (rolling_shap
 lamp_image). diagnose.predict and the estimator's flicker correction call it; an effect reaches
 it through its FitContext (diagnose.problem.Problem.lamp_image).
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -55,6 +56,7 @@ class _Sublines(NamedTuple):
     """A lamp's apparent image cut into sub-lines (..., n_sub), independent of where it sits:
     y offset from the centre row (px), chord half-width (px), chord area weight w, the still
     disk's weight, and the skew's u shift k y (px)."""
+
     y: np.ndarray
     half: np.ndarray
     w: np.ndarray
@@ -70,17 +72,25 @@ def _sublines(r, motion, n_sub):
     s, k, e = (np.asarray(a, dtype=float)[..., None] for a in (s, k, e))
     if n_sub is None:
         # (a lamp a trial model puts behind the camera is NaN: it sets nothing here)
-        n_sub = int(np.clip(SUBLINES_PER_ROW * np.ceil(np.nanmax(r * s[..., 0], initial=0.0)),
-                            MIN_SUBLINES, MAX_SUBLINES)) | 1
+        n_sub = (
+            int(
+                np.clip(
+                    SUBLINES_PER_ROW * np.ceil(np.nanmax(r * s[..., 0], initial=0.0)),
+                    MIN_SUBLINES,
+                    MAX_SUBLINES,
+                )
+            )
+            | 1
+        )
     theta = (np.arange(n_sub) + 0.5) * np.pi / n_sub - np.pi / 2
-    o, do = np.sin(theta), np.cos(theta)                            # do/dtheta
+    o, do = np.sin(theta), np.cos(theta)  # do/dtheta
     rr = r[..., None]
     # Apparent offset y' of sub-line o: the top and bottom edges solve |y'| / s = r + e y'.
     d = np.maximum(1.0 / s - e * np.sign(o), 0.05)
-    y = o * rr / d                                                  # (..., n_sub) px
-    half = np.sqrt(np.maximum((rr + e * y) ** 2 - (y / s) ** 2, 0.0))   # chord half-width, px
-    w = half * rr / d * do                                          # chord area: h dy'/dtheta
-    w_still = rr * np.sqrt(1.0 - o**2) * rr * do                    # the still disk's
+    y = o * rr / d  # (..., n_sub) px
+    half = np.sqrt(np.maximum((rr + e * y) ** 2 - (y / s) ** 2, 0.0))  # chord half-width, px
+    w = half * rr / d * do  # chord area: h dy'/dtheta
+    w_still = rr * np.sqrt(1.0 - o**2) * rr * do  # the still disk's
     return _Sublines(y, half, w, w_still, k * y)
 
 
@@ -100,7 +110,9 @@ class LampImager:
         self.sub = _sublines(self.r, motion, n_sub)
         self.w_still_sum = self.sub.w_still.sum(-1)
         if self.flicker:
-            self._row_waveform(obs, fm, np.asarray(v_lo, dtype=float), np.asarray(v_hi, dtype=float))
+            self._row_waveform(
+                obs, fm, np.asarray(v_lo, dtype=float), np.asarray(v_hi, dtype=float)
+            )
 
     def _row_waveform(self, obs, fm, v_lo, v_hi):
         """Each image row's PWM gain and mean lit instant over the rows any sub-line at a centre
@@ -108,15 +120,18 @@ class LampImager:
         the sub-lines), looked up by each sub-line's row in at()."""
         y = self.sub.y
         top, bottom = v_lo[..., None] + y, v_hi[..., None] + y
-        self.first = np.floor(top.min(axis=-1, keepdims=True))      # (..., 1) top row index
-        with np.errstate(invalid="ignore"):                         # (a NaN lamp stays NaN)
-            last = np.where(np.isfinite(bottom) & np.isfinite(self.first),
-                            np.floor(bottom) - self.first, 0)
+        self.first = np.floor(top.min(axis=-1, keepdims=True))  # (..., 1) top row index
+        with np.errstate(invalid="ignore"):  # (a NaN lamp stays NaN)
+            last = np.where(
+                np.isfinite(bottom) & np.isfinite(self.first), np.floor(bottom) - self.first, 0
+            )
         self.n_rows = int(last.max()) + 1
-        self.centres = self.first + np.arange(self.n_rows) + 0.5    # (..., R) row centres
-        t0 = fm.t_claim_s[:, None, None] + row_start(obs, fm, self.centres)  # row exposure starts, s
+        self.centres = self.first + np.arange(self.n_rows) + 0.5  # (..., R) row centres
+        t0 = fm.t_claim_s[:, None, None] + row_start(
+            obs, fm, self.centres
+        )  # row exposure starts, s
         self.exp = fm.exposure_s[:, None, None]
-        self.gain_r, self.t_in_r = fm.lit_window(t0, self.exp)      # exact, smooth to fit
+        self.gain_r, self.t_in_r = fm.lit_window(t0, self.exp)  # exact, smooth to fit
         lead = self.first.shape[:-1]
         self.row_base = (np.arange(int(np.prod(lead))) * self.n_rows).reshape(lead + (1,))
 
@@ -126,9 +141,11 @@ class LampImager:
         row = np.floor(v_px[..., None] + self.sub.y)
         with np.errstate(invalid="ignore"):
             idx = row - self.first
-            idx = np.where(np.isfinite(idx), idx, 0)                # (a NaN lamp stays NaN)
+            idx = np.where(np.isfinite(idx), idx, 0)  # (a NaN lamp stays NaN)
         if idx.min() < 0 or idx.max() >= self.n_rows:
-            raise ValueError("LampImager: a centre row outside the [v_lo, v_hi] it was prepared for")
+            raise ValueError(
+                "LampImager: a centre row outside the [v_lo, v_hi] it was prepared for"
+            )
         return row, idx.astype(np.intp)
 
     def dv_at(self, v_px):
@@ -147,12 +164,12 @@ class LampImager:
         if self.flicker:
             row, idx = self._rows(v_px)
             gain_row, t_in = (_by_row(a, idx, self.row_base) for a in (self.gain_r, self.t_in_r))
-            vv = row + 0.5 - v_px[..., None]                        # to the sub-line's row centre
+            vv = row + 0.5 - v_px[..., None]  # to the sub-line's row centre
             exp = self.exp
         else:
             gain_row, t_in, exp = 1.0, 0.0, 0.0
             vv = sub.y
-        wg = sub.w * gain_row                                       # chord x row gain
+        wg = sub.w * gain_row  # chord x row gain
         tot = np.maximum(wg.sum(-1), 1e-12)
         dv = (wg * vv).sum(-1) / tot
         dt = (wg * (t_in - exp / 2)).sum(-1) / tot
@@ -171,8 +188,15 @@ class LampImager:
         return out + (m2u, m2v)
 
 
-def lamp_image(obs: Observations, fm: FrameModel, v_px, r_px, motion=None, n_sub: int | None = None,
-               moments: bool = False):
+def lamp_image(
+    obs: Observations,
+    fm: FrameModel,
+    v_px,
+    r_px,
+    motion=None,
+    n_sub: int | None = None,
+    moments: bool = False,
+):
     """What the rolling shutter's geometry and LED PWM make of each lamp's image (N, 2):
     (flux gain over a still disk's, shift of the v centroid off the centre row in px, shift of
     the effective instant inside the exposure in s) and with `moments` also the lamp's second

@@ -15,8 +15,9 @@ Measured (measured_noise) from scatter no physical effect of the library can mak
     lamp's own scatter (its sub-pixel phase, its sampling noise) does not.
   The scatter is the MAD of those combinations (each scaled to unit variance for independent
   noise, 1.4826 MAD = sd for a normal) over the tracks, lamp axes and the frame triples whose
-  lamps move least in the image (lamp_difference_scatter), divided by sqrt(2) for one lamp; the centroid's share that the detector's pixel noise already accounts
-  for is taken out (quadrature).
+  lamps move least in the image (lamp_difference_scatter), divided by sqrt(2) for one lamp; the
+  centroid's share that the detector's pixel noise already accounts for is taken out
+  (quadrature).
 The floor is MARGIN x that scatter (a MAD of 4-32 combinations is uncertain by 15-40 %: a
 floor read low makes a clean dataset fail, one read high only costs sensitivity), and for the
 centroid PREDICTOR_PX in quadrature on top. It was the predictor's own smooth error against
@@ -40,6 +41,7 @@ The pixel-spread floor (photon transfer) stays a constant: it bounds a noise-fre
 spread in a "flat" lamp interior (glow gradients), and measuring it from the spread would
 absorb the sensor noise it is there to find.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
@@ -69,13 +71,20 @@ class Noise:
 
     def describe(self) -> dict:
         """The floors, their units and origin (diagnosis.json's summary.noise_floors)."""
-        return {"centroid_px": self.floor_px, "size_px": self.size_floor_px,
-                "flux_log": self.flux_floor, "pixel_sd_per_radiance": self.pixel_sd_floor,
-                "source": self.source, "measured": dict(self.measured)}
+        return {
+            "centroid_px": self.floor_px,
+            "size_px": self.size_floor_px,
+            "flux_log": self.flux_floor,
+            "pixel_sd_per_radiance": self.pixel_sd_floor,
+            "source": self.source,
+            "measured": dict(self.measured),
+        }
 
     def text(self) -> str:
-        return (f"noise floors: centroid {self.floor_px:.3g} px, size {self.size_floor_px:.3g} px, "
-                f"flux {100 * self.flux_floor:.3g} % ({self.source})")
+        return (
+            f"noise floors: centroid {self.floor_px:.3g} px, size {self.size_floor_px:.3g} px, "
+            f"flux {100 * self.flux_floor:.3g} % ({self.source})"
+        )
 
 
 CONSTANT = Noise()
@@ -100,7 +109,7 @@ def second_differences(t: np.ndarray, x: np.ndarray) -> np.ndarray:
     each consecutive triple, c0 x0 + c1 x1 + c2 x2 with c = (t2 - t1, -(t2 - t0), t1 - t0) (zero
     on a constant and on a straight line in t) divided by |c|. Returns (n - 2, ...)."""
     a, b = t[2:] - t[1:-1], t[1:-1] - t[:-2]
-    c = np.stack([a, -(a + b), b])                      # (3, n - 2)
+    c = np.stack([a, -(a + b), b])  # (3, n - 2)
     c = c / np.linalg.norm(c, axis=0)
     c = c.reshape(c.shape + (1,) * (x.ndim - 1))
     return c[0] * x[:-2] + c[1] * x[1:-1] + c[2] * x[2:]
@@ -136,7 +145,7 @@ def lamp_difference_scatter(obs, residual: np.ndarray) -> tuple[float, int]:
     D, S = D[ok], S[ok]
     if not D.size:
         return float("nan"), 0
-    keep = np.argsort(S, kind="stable")[:max(MIN_SAMPLES, int(np.sum(S <= np.median(S))))]
+    keep = np.argsort(S, kind="stable")[: max(MIN_SAMPLES, int(np.sum(S <= np.median(S))))]
     return robust_sd(D[keep]) / np.sqrt(2.0), int(keep.size)
 
 
@@ -147,30 +156,47 @@ def measured_noise(obs, base_effects=(), default: Noise = CONSTANT) -> Noise:
     pr = P.predict(obs, fm)
     # Centroid: less the detector's own propagated pixel noise (already in the sigma).
     sd_uv, n_uv = lamp_difference_scatter(obs, obs.uv - pr["uv"])
-    pix = float(np.median(np.nan_to_num(obs.noise)[:, None, None] ** 2 * obs.var_uv)) if obs.n else 0.0
+    pix = (
+        float(np.median(np.nan_to_num(obs.noise)[:, None, None] ** 2 * obs.var_uv))
+        if obs.n
+        else 0.0
+    )
     sd_uv = float(np.sqrt(max(sd_uv**2 - pix, 0.0))) if np.isfinite(sd_uv) else sd_uv
     sd_size, n_size = lamp_difference_scatter(obs, np.sqrt(obs.m2) - pr["size"])
     sd_flux, n_flux = lamp_difference_scatter(obs, np.log(np.maximum(obs.flux, 1e-30) / pr["flux"]))
-    measured = {"centroid_px": sd_uv, "size_px": sd_size, "flux_log": sd_flux,
-                "pixel_noise_centroid_px": float(np.sqrt(pix)),
-                "combinations": {"centroid": n_uv, "size": n_size, "flux": n_flux},
-                "margin": MARGIN, "predictor_px": PREDICTOR_PX, "predictor_size_px": PREDICTOR_SIZE_PX}
+    measured = {
+        "centroid_px": sd_uv,
+        "size_px": sd_size,
+        "flux_log": sd_flux,
+        "pixel_noise_centroid_px": float(np.sqrt(pix)),
+        "combinations": {"centroid": n_uv, "size": n_size, "flux": n_flux},
+        "margin": MARGIN,
+        "predictor_px": PREDICTOR_PX,
+        "predictor_size_px": PREDICTOR_SIZE_PX,
+    }
     floors, kept = {}, []
-    for key, sd, n, lo, model, name in (("floor_px", sd_uv, n_uv, FLOOR_MIN_PX, PREDICTOR_PX, "centroid"),
-                                        ("size_floor_px", sd_size, n_size, SIZE_FLOOR_MIN_PX, PREDICTOR_SIZE_PX, "size"),
-                                        ("flux_floor", sd_flux, n_flux, FLUX_FLOOR_MIN, 0.0, "flux")):
+    for key, sd, n, lo, model, name in (
+        ("floor_px", sd_uv, n_uv, FLOOR_MIN_PX, PREDICTOR_PX, "centroid"),
+        ("size_floor_px", sd_size, n_size, SIZE_FLOOR_MIN_PX, PREDICTOR_SIZE_PX, "size"),
+        ("flux_floor", sd_flux, n_flux, FLUX_FLOOR_MIN, 0.0, "flux"),
+    ):
         hi = getattr(default, key)
         if n < MIN_SAMPLES or not np.isfinite(sd):
             floors[key] = hi
             kept.append(name)
         else:
             floors[key] = float(np.clip(np.hypot(MARGIN * sd, model), lo, hi))
-    source = (f"measured: {MARGIN:g} x the robust scatter of second differences along "
-              f"{len(np.unique(obs.track))} track(s) of the right-left lamp residual (centroid: "
-              f"(+) {PREDICTOR_PX:g} px, size (+) {PREDICTOR_SIZE_PX:g} px: for noise a few frames' scatter under-reads), within "
-              f"[{FLOOR_MIN_PX:g}, {default.floor_px:g}] px (centroid), [{SIZE_FLOOR_MIN_PX:g}, "
-              f"{default.size_floor_px:g}] px (size), [{FLUX_FLOOR_MIN:g}, {default.flux_floor:g}] (flux)")
+    source = (
+        f"measured: {MARGIN:g} x the robust scatter of second differences along "
+        f"{len(np.unique(obs.track))} track(s) of the right-left lamp residual (centroid: "
+        f"(+) {PREDICTOR_PX:g} px, size (+) {PREDICTOR_SIZE_PX:g} px: for noise a few frames' "
+        f"scatter under-reads), within "
+        f"[{FLOOR_MIN_PX:g}, {default.floor_px:g}] px (centroid), [{SIZE_FLOOR_MIN_PX:g}, "
+        f"{default.size_floor_px:g}] px (size), [{FLUX_FLOOR_MIN:g}, {default.flux_floor:g}] (flux)"
+    )
     if kept:
-        source += (f"; {', '.join(kept)}: constant, too few frame triples along the tracks "
-                   f"(< {MIN_SAMPLES} combinations)")
+        source += (
+            f"; {', '.join(kept)}: constant, too few frame triples along the tracks "
+            f"(< {MIN_SAMPLES} combinations)"
+        )
     return replace(default, **floors, measured=measured, source=source)

@@ -6,6 +6,7 @@ available (not Linux), everything runs in this process.
 A task must not read EXR files: OpenEXR's thread pool (frames.exr uses every core) is not
 copied by a fork, and a read in the child waits for its threads forever. Read in the parent
 first (the child inherits the arrays)."""
+
 from __future__ import annotations
 
 import multiprocessing
@@ -96,7 +97,7 @@ class Background:
         return self
 
     def __exit__(self, *exc):
-        if self._pool is not None:      # left before result(): nothing waits for it
+        if self._pool is not None:  # left before result(): nothing waits for it
             self._pool.terminate()
             self._pool.join()
             self._pool = None

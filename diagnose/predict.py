@@ -20,6 +20,7 @@ FrameModel (what the estimator believes about every frame) before:
 Frames and units: scenes.coordinates (world x forward, y left, z up; camera OpenCV; pixels with
 the origin at the top-left pixel corner). Times: seconds on the vehicle clock unless "log".
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -38,8 +39,8 @@ BISECTION_STEPS = 24
 
 def _project(obs, fm, t_lamp):
     """Predicted (u, v) (N, 2, 2) and depth (N, 2) of both lamps, each at its own time (N, 2)."""
-    C, L, _, _ = world_state(obs, fm, t_lamp)          # L (N, 2 times, 2 lamps, 3)
-    L = np.stack([L[:, 0, 0], L[:, 1, 1]], axis=1)      # lamp j at its own time j
+    C, L, _, _ = world_state(obs, fm, t_lamp)  # L (N, 2 times, 2 lamps, 3)
+    L = np.stack([L[:, 0, 0], L[:, 1, 1]], axis=1)  # lamp j at its own time j
     R = attitudes(fm, t_lamp)
     if R.ndim == 3:
         R = np.broadcast_to(R[:, None], (R.shape[0], 2, 3, 3))
@@ -91,11 +92,16 @@ def predict(obs: Observations, fm: FrameModel) -> dict:
     # (px/s), second and third derivatives (px/s^2, px/s^3: the 1/Z perspective accelerates a
     # lamp the camera closes on); and the line time dt/dv (s per row, signed).
     h = TRACK_STEP_S
-    rad = lambda zz: fx * obs.cfg.lamps.diameter_m / 2 / zz
+
+    def rad(zz):
+        return fx * obs.cfg.lamps.diameter_m / 2 / zz
+
     # (one projection per instant: effects' hooks, e.g. fm.distort, take (N, 2) arrays)
-    f0, fm1, fp1, fp2 = (np.concatenate([a, rad(zz)[..., None]], -1) for a, zz in
-                         [(uv, z)] + [_project(obs, fm, t_lamp + d * h) for d in (-1, 1, 2)])
-    d1 = (6 * fp1 - 2 * fm1 - 3 * f0 - fp2) / (6 * h)               # (N, 2, 3): u, v, r
+    f0, fm1, fp1, fp2 = (
+        np.concatenate([a, rad(zz)[..., None]], -1)
+        for a, zz in [(uv, z)] + [_project(obs, fm, t_lamp + d * h) for d in (-1, 1, 2)]
+    )
+    d1 = (6 * fp1 - 2 * fm1 - 3 * f0 - fp2) / (6 * h)  # (N, 2, 3): u, v, r
     d2 = (fm1 - 2 * f0 + fp1) / h**2
     d3 = (fp2 - 3 * fp1 + 3 * f0 - fm1) / h**3
     rate, r_rate = d1[..., :2], d1[..., 2]
@@ -121,13 +127,16 @@ def predict(obs: Observations, fm: FrameModel) -> dict:
     # centre row by dv; the lamp is seen at those rows' instants, dv * lt (+ dt) later.
     uv_t, _ = _project(obs, fm, t_lamp + dv * lt + dt)
     uv = np.stack([uv_t[..., 0], uv[..., 1] + dv], -1)
+
     # What that first-order, instantaneous picture leaves out (track_moments): the exposure
     # (its smear, and the later instant a lamp growing while exposed is seen at) and the
     # track's curvature over the rows and the exposure the lamp is seen in.
     # (both in one call: [the full picture, the first-order one] on a leading axis)
-    both = lambda a, b: np.stack(np.broadcast_arrays(a, b))
-    first = np.moveaxis(both(d1, d1), -1, 0)                          # (3, 2, N, 2)
-    higher = np.moveaxis(both(np.stack([d2, d3], -1), 0.0), -2, 0)    # (3, 2, N, 2, 2)
+    def both(a, b):
+        return np.stack(np.broadcast_arrays(a, b))
+
+    first = np.moveaxis(both(d1, d1), -1, 0)  # (3, 2, N, 2)
+    higher = np.moveaxis(both(np.stack([d2, d3], -1), 0.0), -2, 0)  # (3, 2, N, 2, 2)
     exp = both(fm.exposure_s[:, None] + 0 * r_px, 0.0)
     # (a trial model that puts a lamp behind the camera or moves it absurdly fast gives inf or
     # NaN here, which the fits reject: no warning for it)
@@ -138,8 +147,15 @@ def predict(obs: Observations, fm: FrameModel) -> dict:
         m2 = m2 + extra[..., 2:]
         size = np.sqrt(m2)
     ptc = pixel_spread(obs, fm)
-    return {"uv": uv, "depth": z, "size": size, "flux": flux, "t_lamp": t_lamp,
-            "pixel_sd": ptc, "motion": motion}
+    return {
+        "uv": uv,
+        "depth": z,
+        "size": size,
+        "flux": flux,
+        "t_lamp": t_lamp,
+        "pixel_sd": ptc,
+        "motion": motion,
+    }
 
 
 # Step of the finite differences for a lamp's image motion, s: the cubic's errors (h^3 f^(4)
@@ -186,7 +202,10 @@ def track_moments(r_px, first, higher, line_time, exposure_s, n_sub: int = 12, n
         a2, b2, g2 = (np.moveaxis(np.asarray(x, dtype=float), -1, 0)[ex] for x in higher)
     lt = np.asarray(line_time, dtype=float)[..., None, None]
     rr = r[..., None, None]
-    tau = np.asarray(exposure_s, dtype=float)[..., None, None] * _EXPOSURE_NODES[:, None]  # (..., 2, 1)
+    tau = (
+        np.asarray(exposure_s, dtype=float)[..., None, None] * _EXPOSURE_NODES[:, None]
+    )  # (..., 2, 1)
+
     def path(c1, cn, dt):
         # Taylor series: c1 dt + c2 dt^2 / 2 + c3 dt^3 / 6 (cn: c2, c3, ... on the first axis)
         out, term = c1 * dt, dt
@@ -202,7 +221,7 @@ def track_moments(r_px, first, higher, line_time, exposure_s, n_sub: int = 12, n
             out = out + c * term
         return out
 
-    sign = np.array([-1.0, 1.0])                # the top (y < 0) and bottom edges, last axis
+    sign = np.array([-1.0, 1.0])  # the top (y < 0) and bottom edges, last axis
     y = sign * rr + 0.0 * tau
     for _ in range(n_newton):
         dt = y * lt + tau
@@ -212,12 +231,15 @@ def track_moments(r_px, first, higher, line_time, exposure_s, n_sub: int = 12, n
         y = y - f / df
     centre, span = (y[..., :1] + y[..., 1:]) / 2, (y[..., 1:] - y[..., :1]) / 2
     theta = (np.arange(n_sub) + 0.5) * np.pi / n_sub - np.pi / 2
-    y = centre + span * np.sin(theta)                              # (..., 2 instants, n_sub)
+    y = centre + span * np.sin(theta)  # (..., 2 instants, n_sub)
     dt = y * lt + tau
     half = np.sqrt(np.maximum((rr + path(g1, g2, dt)) ** 2 - (y - path(b1, b2, dt)) ** 2, 0.0))
-    w = half * span * np.cos(theta)                                # chord area per d theta
+    w = half * span * np.cos(theta)  # chord area per d theta
     tot = np.maximum(w.sum(axis=(-2, -1)), 1e-300)
-    mean = lambda x: (w * x).sum(axis=(-2, -1)) / tot
+
+    def mean(x):
+        return (w * x).sum(axis=(-2, -1)) / tot
+
     a = path(a1, a2, dt)
     du, dv = mean(a), mean(y)
     # A chord of half-width h has u variance h^2 / 3 about its centre a.
@@ -248,7 +270,7 @@ def estimate(obs: Observations, fm: FrameModel, uv=None, motion=None) -> dict:
     uv = obs.uv if uv is None else uv
     fx, fy, cx, cy = (obs.K[:, k, None] for k in range(4))
     # The intensity-weighted row is when the lamp was seen, flicker or not ...
-    t_cap = row_start(obs, fm, uv[..., 1]) + fm.exposure_s[:, None] / 2   # rel. to the frame
+    t_cap = row_start(obs, fm, uv[..., 1]) + fm.exposure_s[:, None] / 2  # rel. to the frame
     if fm.lit_window is not None:
         # ... but under PWM it is not the lamp's centre: undo the shift toward the lit rows.
         # Radius from the measured separation (lamp diameter / separation of it), not the truth.
@@ -271,7 +293,7 @@ def estimate(obs: Observations, fm: FrameModel, uv=None, motion=None) -> dict:
         # rows', dv * lt + dt later, by which time a lamp moving along v had moved on.
         if motion is not None:
             v0 = v0 + motion[1] * (dv * motion[3] + dt)
-        t_cap = t_cap + dt      # the lit part of the exposure, not its middle
+        t_cap = t_cap + dt  # the lit part of the exposure, not its middle
         uv = uv.copy()
         uv[..., 1] = v0
     xu, yu = fm.undistort((uv[..., 0] - cx) / fx, (uv[..., 1] - cy) / fy)

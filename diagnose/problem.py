@@ -12,6 +12,7 @@ effect can make, times a model margin, within the constants calibrated on clean 
 (64 spp, Noise(): centroid RMS 0.013-0.018 px, size 0.01 px, flux 1 %), docs/diagnose.md).
 Fitting and scoring candidate effects on a Problem: diagnose.fit, diagnose.select.
 """
+
 from __future__ import annotations
 
 import copy
@@ -42,32 +43,36 @@ class Problem:
         self.sig_uv = np.sqrt(self.noise.floor_px**2 + nz**2 * obs.var_uv)
         self.base = list(base_effects)
         self.sig_pos = self._pos_sigma()
-        self.pos_offset = 0.0   # noise-only simulations subtract the model's own error here
+        self.pos_offset = 0.0  # noise-only simulations subtract the model's own error here
 
     def _pos_sigma(self):
         fm = frame_model(self.obs, self.base)
         e0 = P.estimate(self.obs, fm)["mid"]
         var = np.zeros_like(e0)
-        for l in range(2):
+        for lamp in range(2):
             for a in range(2):
                 uv = self.obs.uv.copy()
-                uv[:, l, a] += self.sig_uv[:, l, a]
+                uv[:, lamp, a] += self.sig_uv[:, lamp, a]
                 var += (P.estimate(self.obs, fm, uv)["mid"] - e0) ** 2
-        return np.sqrt(var + POS_SIGMA_FLOOR_M ** 2)
+        return np.sqrt(var + POS_SIGMA_FLOOR_M**2)
 
     def evaluate(self, effects) -> dict:
         obs = self.obs
         fm = frame_model(obs, effects)
         pr = P.predict(obs, fm)
         est = P.estimate(obs, fm, motion=pr["motion"])
-        out = {"pred": pr, "est": est, "fm": fm,
-               "uv": (obs.uv - pr["uv"]) / self.sig_uv,
-               "pos": (est["err"] - self.pos_offset) / self.sig_pos,
-               "size": (np.sqrt(obs.m2) - pr["size"]) / self.noise.size_floor_px,
-               "flux": self.flux_residual(obs.flux, pr["flux"]) / self.noise.flux_floor}
+        out = {
+            "pred": pr,
+            "est": est,
+            "fm": fm,
+            "uv": (obs.uv - pr["uv"]) / self.sig_uv,
+            "pos": (est["err"] - self.pos_offset) / self.sig_pos,
+            "size": (np.sqrt(obs.m2) - pr["size"]) / self.noise.size_floor_px,
+            "flux": self.flux_residual(obs.flux, pr["flux"]) / self.noise.flux_floor,
+        }
         out["pixel_sd"] = self._pixel_sd_residual(obs, pr["pixel_sd"])
         out["r"] = np.concatenate([out[b].ravel() for b in self.noise.blocks])
-        with np.errstate(over="ignore"):       # (an absurd trial's chi^2 is inf: rejected)
+        with np.errstate(over="ignore"):  # (an absurd trial's chi^2 is inf: rejected)
             out["chi2"] = float(out["r"] @ out["r"])
         return out
 
@@ -85,7 +90,11 @@ class Problem:
 
     def time_span_s(self, track: int | None = None) -> float:
         """Last minus first frame time (s, vehicle clock), of the recording or of one track."""
-        t = self.obs.t_log_s if track is None else self.obs.t_log_s[np.asarray(self.obs.track) == track]
+        t = (
+            self.obs.t_log_s
+            if track is None
+            else self.obs.t_log_s[np.asarray(self.obs.track) == track]
+        )
         return float(np.ptp(t))
 
     def pixel_sd_sigma(self, obs, sd_pred):
@@ -93,8 +102,11 @@ class Problem:
         relative uncertainty of what the spread measures."""
         floor = self.noise.pixel_sd_floor * obs.radiance
         sd = np.maximum(np.nan_to_num(obs.ptc_sd), sd_pred)
-        return np.sqrt(floor**2 + sd_pred**2 / (2.0 * np.maximum(obs.ptc_n, 1))
-                       + (self.noise.pixel_sd_rel * sd) ** 2)
+        return np.sqrt(
+            floor**2
+            + sd_pred**2 / (2.0 * np.maximum(obs.ptc_n, 1))
+            + (self.noise.pixel_sd_rel * sd) ** 2
+        )
 
     def _pixel_sd_residual(self, obs, sd_pred):
         """Photon transfer: measured minus predicted pixel sd; 0 where too few pairs."""

@@ -44,6 +44,7 @@ The ego's speed is logged and its pitch (IMU) enters the rows through the camera
 trajectory model has no acceleration (an accelerating target is the candidate effect
 target_acceleration, fitted and ranked against the readout like any other).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -88,8 +89,8 @@ def initial_tracks(obs, base=()) -> tuple[object, Nuisance, np.ndarray]:
     nu = Nuisance(t0_s=t0, ego_speed_mps=ve)
     eta = np.zeros(len(nu.names))
     eta[0] = obs.cfg.camera.mount_height_m
-    eta[1::3] = 10.0     # (before the first estimate: enters only its two-lamp time shift)
-    for _ in range(2):   # the estimator's two-lamp time shift needs the relative speed
+    eta[1::3] = 10.0  # (before the first estimate: enters only its two-lamp time shift)
+    for _ in range(2):  # the estimator's two-lamp time shift needs the relative speed
         nu.apply(obs, eta)
         fm = frame_model(obs, list(base))
         mid = P.estimate(obs, fm)["mid"]
@@ -97,7 +98,11 @@ def initial_tracks(obs, base=()) -> tuple[object, Nuisance, np.ndarray]:
         for k in range(len(ids)):
             sel = obs.track == k
             tau = fm.t_claim_s[sel] - t0[k]
-            A = np.stack([np.ones_like(tau), tau], 1) if np.ptp(tau) > 0 else np.ones((sel.sum(), 1))
+            A = (
+                np.stack([np.ones_like(tau), tau], 1)
+                if np.ptp(tau) > 0
+                else np.ones((sel.sum(), 1))
+            )
             c = np.linalg.lstsq(A, mid[sel, 0], rcond=None)[0]
             eta[1 + 3 * k] = c[0]
             eta[2 + 3 * k] = float(np.mean(mid[sel, 1]))
@@ -118,9 +123,9 @@ class Problem(ReferenceProblem):
         nu, eta = obs.nuisance
         super().__init__(obs, noise, base_effects)
         self.nu = nu
-        raw = lambda x: self.raw(list(base_effects), x)["r"]   # noqa: E731
+        raw = lambda x: self.raw(list(base_effects), x)["r"]  # noqa: E731
         lo, hi = np.full(eta.size, -np.inf), np.full(eta.size, np.inf)
-        lo[0], hi[0] = 0.05, 10.0       # the camera above the road
+        lo[0], hi[0] = 0.05, 10.0  # the camera above the road
         sol = least_squares(raw, eta, lo, hi, nu.scale(), max_iter=40)
         self.eta0 = sol.x
         self.J_n = jacobian(raw, sol.x, sol.fun, nu.scale() * 1e-3)
@@ -147,7 +152,9 @@ class Problem(ReferenceProblem):
         return ev
 
 
-def _signature(prob: Problem, name: str, base) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _signature(
+    prob: Problem, name: str, base
+) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(parameter names, Jacobian columns of the raw whitened residuals at the effect's default
     magnitude with the nuisance at the base fit, the nuisance's Jacobian at that same point,
     realistic magnitude of each parameter, its reach: the largest |value - null| its range
@@ -167,12 +174,18 @@ def _signature(prob: Problem, name: str, base) -> tuple[list[str], np.ndarray, n
 
     def nuisance_jacobian(x):
         present = list(base) + [effect_at(proto, names, x, vals, prob)]
-        r_n = lambda eta: prob.raw(present, eta)["r"]   # noqa: E731
+        r_n = lambda eta: prob.raw(present, eta)["r"]  # noqa: E731
         return jacobian(r_n, prob.eta0, r_n(prob.eta0), prob.nu.scale() * 1e-3)
 
     if proto.fit_choices:
         r0 = prob.raw(list(base) + [make_effect(name, null)], prob.eta0)["r"]
-        return [", ".join(names)], (f(x0) - r0)[:, None], nuisance_jacobian(x0), np.ones(1), np.ones(1)
+        return (
+            [", ".join(names)],
+            (f(x0) - r0)[:, None],
+            nuisance_jacobian(x0),
+            np.ones(1),
+            np.ones(1),
+        )
     # The realistic magnitude, halved until the model's prediction stays finite (a target
     # braking at the default 3.4 m/s^2 for 14 s would be behind the camera).
     x_null = np.array([null[n] for n in names], dtype=float)
@@ -214,16 +227,27 @@ def observability(prob: Problem, names, base=()) -> list[dict]:
             s_ref = float(s_ref_all[i]) if F_ref[i, i] > 0 else float("inf")
             if share >= MIN_UNABSORBED and sf <= MAX_SIGMA_SHARE * mag[i]:
                 verdict = "observable"
-            elif share < MIN_UNABSORBED or (DETECT_SIGMAS * sf > reach[i] and sf > REFERENCE_GAIN * s_ref):
-                verdict = NOT_OBSERVABLE          # the trajectory hides what a reference shows
+            elif share < MIN_UNABSORBED or (
+                DETECT_SIGMAS * sf > reach[i] and sf > REFERENCE_GAIN * s_ref
+            ):
+                verdict = NOT_OBSERVABLE  # the trajectory hides what a reference shows
             else:
-                verdict = WEAK                    # seen above DETECT_SIGMAS sigma, or as weak with a reference
-            rows.append({"effect": name, "parameter": pn, "unit": unit.get(pn, ""),
-                         "magnitude": float(mag[i]), "chi_per_magnitude": norm * float(mag[i]),
-                         "unabsorbed_share": share, "sigma_without_reference": sf,
-                         "sigma_with_reference": s_ref, "detectable_above": DETECT_SIGMAS * sf,
-                         "verdict": verdict,
-                         "observable": verdict == "observable"})
+                verdict = WEAK  # seen above DETECT_SIGMAS sigma, or as weak with a reference
+            rows.append(
+                {
+                    "effect": name,
+                    "parameter": pn,
+                    "unit": unit.get(pn, ""),
+                    "magnitude": float(mag[i]),
+                    "chi_per_magnitude": norm * float(mag[i]),
+                    "unabsorbed_share": share,
+                    "sigma_without_reference": sf,
+                    "sigma_with_reference": s_ref,
+                    "detectable_above": DETECT_SIGMAS * sf,
+                    "verdict": verdict,
+                    "observable": verdict == "observable",
+                }
+            )
     return rows
 
 
@@ -235,14 +259,20 @@ def unobservable_effects(rows) -> list[str]:
 
 
 def observability_text(rows) -> str:
-    lines = [f"{'effect':20s} {'parameter':16s} {'unabsorbed':>10s} {'sigma (no ref)':>14s} "
-             f"{'sigma (ref)':>11s} {'seen above':>10s}  {'magnitude':>9s}  verdict"]
+    lines = [
+        f"{'effect':20s} {'parameter':16s} {'unabsorbed':>10s} {'sigma (no ref)':>14s} "
+        f"{'sigma (ref)':>11s} {'seen above':>10s}  {'magnitude':>9s}  verdict"
+    ]
     for r in rows:
-        lines.append(f"{r['effect']:20s} {r['parameter']:16s} {r['unabsorbed_share']:10.1%} "
-                     f"{r['sigma_without_reference']:14.3g} {r['sigma_with_reference']:11.3g} {r['detectable_above']:10.3g}  "
-                     f"{r['magnitude']:9.3g}  {r['verdict']}")
-    lines.append("(unabsorbed: share of the parameter's effect on the residuals the target's fitted "
-                 "trajectory cannot reproduce; sigma (no ref): with the trajectory fitted too, "
-                 "(ref): with it known; seen above: 3 sigma (no ref); in the parameter's unit; magnitude: "
-                 "its realistic size)")
+        lines.append(
+            f"{r['effect']:20s} {r['parameter']:16s} {r['unabsorbed_share']:10.1%} "
+            f"{r['sigma_without_reference']:14.3g} {r['sigma_with_reference']:11.3g} {r['detectable_above']:10.3g}  "
+            f"{r['magnitude']:9.3g}  {r['verdict']}"
+        )
+    lines.append(
+        "(unabsorbed: share of the parameter's effect on the residuals the target's fitted "
+        "trajectory cannot reproduce; sigma (no ref): with the trajectory fitted too, "
+        "(ref): with it known; seen above: 3 sigma (no ref); in the parameter's unit; magnitude: "
+        "its realistic size)"
+    )
     return "\n".join(lines)

@@ -5,6 +5,7 @@ reduction, calibrated by refitting it on noise-only simulations (the model's own
 plus Gaussian noise of the declared sigma); an information criterion (BIC) guards against
 over-fitting. Fitting one effect: diagnose.fit.
 """
+
 from __future__ import annotations
 
 import copy
@@ -28,8 +29,11 @@ def simulate_null(prob: Problem, base, rng) -> Problem:
     o.uv = pr["uv"] + rng.normal(size=pr["uv"].shape) * prob.sig_uv
     o.m2 = (pr["size"] + rng.normal(size=pr["size"].shape) * prob.noise.size_floor_px) ** 2
     o.flux = pr["flux"] * np.exp(rng.normal(size=pr["flux"].shape) * prob.noise.flux_floor)
-    o.ptc_sd = np.where(np.isfinite(o.ptc_sd), pr["pixel_sd"] + rng.normal(size=o.ptc_sd.shape)
-                        * prob.pixel_sd_sigma(o, pr["pixel_sd"]), np.nan)
+    o.ptc_sd = np.where(
+        np.isfinite(o.ptc_sd),
+        pr["pixel_sd"] + rng.normal(size=o.ptc_sd.shape) * prob.pixel_sd_sigma(o, pr["pixel_sd"]),
+        np.nan,
+    )
     q = prob.with_obs(o)
     # Model-consistent logs: the estimator's error on the noise-free prediction is not noise.
     q.pos_offset = P.estimate(prob.obs, ev["fm"], pr["uv"], pr["motion"])["err"]
@@ -41,8 +45,17 @@ def candidates(model_names) -> list[str]:
     return [n for n, c in sorted(reg.items()) if n not in model_names and c.fittable]
 
 
-def rank(prob: Problem, base, n_null: int = 4, seed: int = 0, names=None, progress=None,
-         label: str = "ranking", workers: int | None = None, along=()) -> list[FitResult]:
+def rank(
+    prob: Problem,
+    base,
+    n_null: int = 4,
+    seed: int = 0,
+    names=None,
+    progress=None,
+    label: str = "ranking",
+    workers: int | None = None,
+    along=(),
+) -> list[FitResult]:
     """Fit every candidate effect on top of `base` and the chosen effects `along` (FitResults,
     refitted jointly with each candidate: fit_candidate); calibrate with noise-only runs (the
     fits of each stage at once in `workers` processes, default diagnose.parallel.workers()).
@@ -55,8 +68,9 @@ def rank(prob: Problem, base, n_null: int = 4, seed: int = 0, names=None, progre
     names = names or candidates([e.name for e in model])
     n_workers = parallel.workers() if workers is None else workers
     bar = open_bar(progress, f"{label} {len(names)} effects", len(names))
-    res = parallel.fork_map(fit_candidate, [(prob, nm, base, tuple(along)) for nm in names],
-                            n_workers, bar.step)
+    res = parallel.fork_map(
+        fit_candidate, [(prob, nm, base, tuple(along)) for nm in names], n_workers, bar.step
+    )
     bar.finish()
     for fr in res:
         calibrate(fr, [])
@@ -64,9 +78,15 @@ def rank(prob: Problem, base, n_null: int = 4, seed: int = 0, names=None, progre
     if need:
         rng = np.random.default_rng(seed)
         sims = [simulate_null(prob, model, rng) for _ in range(n_null)]
-        bar = open_bar(progress, f"{label} noise-only calibration of {len(need)}", len(need) * n_null)
-        nulls = parallel.fork_map(fit_candidate, [(q, fr.name, base, tuple(along))
-                                                  for q in sims for fr in need], n_workers, bar.step)
+        bar = open_bar(
+            progress, f"{label} noise-only calibration of {len(need)}", len(need) * n_null
+        )
+        nulls = parallel.fork_map(
+            fit_candidate,
+            [(q, fr.name, base, tuple(along)) for q in sims for fr in need],
+            n_workers,
+            bar.step,
+        )
         bar.finish()
         for i, fr in enumerate(need):
             calibrate(fr, [float(nulls[s * len(need) + i].dchi2) for s in range(n_null)])
@@ -122,7 +142,11 @@ MIN_REDUCTION_SHARE = 0.05
 
 
 def significant(fr: FitResult) -> bool:
-    return fr.p_cal < SIGNIFICANT_P and fr.dbic > MIN_DBIC and fr.dchi2 > MIN_REDUCTION_SHARE * fr.chi2_0
+    return (
+        fr.p_cal < SIGNIFICANT_P
+        and fr.dbic > MIN_DBIC
+        and fr.dchi2 > MIN_REDUCTION_SHARE * fr.chi2_0
+    )
 
 
 # On data the model already fits within the declared noise, an effect must also matter: at least
@@ -133,8 +157,11 @@ PRACTICAL_SHARE = 0.1
 
 def practically_significant(fr: FitResult) -> bool:
     defaults = {p.name: p.default for p in load_library()[fr.name].params}
-    return any(abs(v) >= PRACTICAL_SHARE * abs(defaults[k])
-               for k, v in fr.values.items() if defaults.get(k, 0.0) != 0.0)
+    return any(
+        abs(v) >= PRACTICAL_SHARE * abs(defaults[k])
+        for k, v in fr.values.items()
+        if defaults.get(k, 0.0) != 0.0
+    )
 
 
 def worth_adding(fr: FitResult) -> bool:
@@ -152,8 +179,9 @@ FIRST_CHOICE_SHARE = 0.9
 MAX_FIRST_CHOICES = 3
 
 
-def select(prob: Problem, base, max_effects: int = 3, n_null: int = 4, names=None,
-           progress=None) -> dict:
+def select(
+    prob: Problem, base, max_effects: int = 3, n_null: int = 4, names=None, progress=None
+) -> dict:
     """Forward selection: add the best significant effect, refit the chosen ones jointly,
     re-rank the rest jointly with them, until none is significant; from each near-tied first
     choice (FIRST_CHOICE_SHARE), keeping the path whose final model has the lowest BIC
@@ -161,8 +189,15 @@ def select(prob: Problem, base, max_effects: int = 3, n_null: int = 4, names=Non
     names: the candidates (default: every fittable library effect not in base); progress: as
     for rank."""
     first = rank(prob, base, n_null=n_null, names=names, progress=progress)
-    starts = [f for f in first[:MAX_FIRST_CHOICES]
-              if worth_adding(f) and f.dbic >= FIRST_CHOICE_SHARE * first[0].dbic] or first[:1] or [None]
+    starts = (
+        [
+            f
+            for f in first[:MAX_FIRST_CHOICES]
+            if worth_adding(f) and f.dbic >= FIRST_CHOICE_SHARE * first[0].dbic
+        ]
+        or first[:1]
+        or [None]
+    )
     paths = [_forward(prob, base, first, start, max_effects, n_null, progress) for start in starts]
     scored = [(path_bic(prob, base, chosen), chosen) for chosen in paths]
     bic, chosen = min(scored, key=lambda sc: sc[0])
@@ -177,32 +212,54 @@ def path_bic(prob: Problem, base, chosen) -> float:
     ev = prob.evaluate(list(base) + [full_effect(f) for f in chosen])
     n = len(ev["r"])
     k = sum(len(f.names) + n_values(f.profiled) for f in chosen)
-    return float(n * np.log(max(ev["chi2"], 1e-12) / n) + k * np.log(n)
-                 + sum(2.0 * np.log(f.trials) for f in chosen))
+    return float(
+        n * np.log(max(ev["chi2"], 1e-12) / n)
+        + k * np.log(n)
+        + sum(2.0 * np.log(f.trials) for f in chosen)
+    )
 
 
-def _forward(prob: Problem, base, first: list, start, max_effects: int, n_null: int, progress) -> list:
+def _forward(
+    prob: Problem, base, first: list, start, max_effects: int, n_null: int, progress
+) -> list:
     """The effects forward selection chooses when its first step is `start` (a FitResult of
     the first ranking `first`, or None: nothing worth adding)."""
-    chosen, table = [], ([start] if start is not None else []) + [f for f in first if f is not start]
+    chosen, table = (
+        [],
+        ([start] if start is not None else []) + [f for f in first if f is not start],
+    )
     for _ in range(max_effects):
         if not table or not worth_adding(table[0]):
             break
         best = table[0]
         # The chosen effects at the joint fit with this one that scored it (fit_candidate's),
         # each effect's chi2_0 there (the others at their joint values).
-        if chosen:      # (best itself, not its joint[-1]: it carries the ranking's calibration)
+        if chosen:  # (best itself, not its joint[-1]: it carries the ranking's calibration)
             joint = best.joint[:-1] + [best]
-            chosen = [dataclasses.replace(fr, chi2_0=chi2_without(prob, base, joint, j), joint=[]).rescored()
-                      for j, fr in enumerate(joint)]
+            chosen = [
+                dataclasses.replace(
+                    fr, chi2_0=chi2_without(prob, base, joint, j), joint=[]
+                ).rescored()
+                for j, fr in enumerate(joint)
+            ]
         else:
             chosen = [best]
         rest = [f.name for f in table[1:]]
         # (each re-ranking calibrates on half the noise-only runs, at least one: it repeats for
         # every step, and only orders the rest)
-        table = rank(prob, base, n_null=max(1, n_null // 2), names=rest, progress=progress,
-                     label=f"re-ranking after {best.name}:", along=chosen) if rest else []
+        table = (
+            rank(
+                prob,
+                base,
+                n_null=max(1, n_null // 2),
+                names=rest,
+                progress=progress,
+                label=f"re-ranking after {best.name}:",
+                along=chosen,
+            )
+            if rest
+            else []
+        )
         if table and table[0].chi2_0 / max(table[0].n, 1) < CONSISTENT_CHI2_DOF:
-            break   # what is left is at the declared noise level: nothing more to explain
+            break  # what is left is at the declared noise level: nothing more to explain
     return chosen
-

@@ -25,15 +25,26 @@ Excess: the residual's chi^2/dof against the dataset's own noise level, measured
 residual itself: half the mean square difference of consecutive frames of a track (a smooth
 structure cancels in the differences, frame-to-frame noise does not; the von Neumann ratio).
 """
+
 from __future__ import annotations
 
 import numpy as np
 
 from .frame_model import world_state
 
-CONTEXT = ("ego_speed_mps", "v_rel_mps", "distance_m", "inv_distance_per_m", "lateral_m",
-           "lateral_over_distance", "v_rel_over_distance_per_s", "row_px", "col_px",
-           "track_time_s", "recording_time_s")
+CONTEXT = (
+    "ego_speed_mps",
+    "v_rel_mps",
+    "distance_m",
+    "inv_distance_per_m",
+    "lateral_m",
+    "lateral_over_distance",
+    "v_rel_over_distance_per_s",
+    "row_px",
+    "col_px",
+    "track_time_s",
+    "recording_time_s",
+)
 
 # A component's structure counts when its best condition removes at least this chi^2 (a 5 sigma
 # slope for one degree of freedom).
@@ -51,11 +62,19 @@ def context(prob, ev: dict) -> dict:
     t0 = np.array([obs.tracks[t]["t0_s"] for t in obs.track])
     d, lat = ev["est"]["truth"][:, 0], ev["est"]["truth"][:, 1]
     v_rel = vt - ve
-    return {"ego_speed_mps": ve, "v_rel_mps": v_rel, "distance_m": d, "inv_distance_per_m": 1.0 / d,
-            "lateral_m": lat, "lateral_over_distance": lat / d,
-            "v_rel_over_distance_per_s": v_rel / d, "row_px": obs.uv[..., 1].mean(1),
-            "col_px": obs.uv[..., 0].mean(1), "track_time_s": obs.t_log_s - t0,
-            "recording_time_s": obs.t_log_s - obs.t_log_s.min()}
+    return {
+        "ego_speed_mps": ve,
+        "v_rel_mps": v_rel,
+        "distance_m": d,
+        "inv_distance_per_m": 1.0 / d,
+        "lateral_m": lat,
+        "lateral_over_distance": lat / d,
+        "v_rel_over_distance_per_s": v_rel / d,
+        "row_px": obs.uv[..., 1].mean(1),
+        "col_px": obs.uv[..., 0].mean(1),
+        "track_time_s": obs.t_log_s - t0,
+        "recording_time_s": obs.t_log_s - obs.t_log_s.min(),
+    }
 
 
 # Faults in timing or attitude move the estimate by (range x fault): for the position error,
@@ -66,9 +85,9 @@ RANGE_SCALED = ("ego_speed_mps", "v_rel_mps", "lateral_m", "track_time_s", "reco
 def components(prob, ev: dict) -> dict:
     """name -> (block, z (N,) residual / sigma, sigma (N,) in the component's unit)."""
     obs, nz = prob.obs, prob.noise
-    uv = ev["uv"] * prob.sig_uv                      # px
+    uv = ev["uv"] * prob.sig_uv  # px
     su = prob.sig_uv
-    pair = lambda s: np.sqrt(s[:, 0] ** 2 + s[:, 1] ** 2)      # noqa: E731  sigma of a sum
+    pair = lambda s: np.sqrt(s[:, 0] ** 2 + s[:, 1] ** 2)  # noqa: E731  sigma of a sum
     out = {}
     for a, ax in enumerate("uv"):
         s = pair(su[..., a])
@@ -78,14 +97,26 @@ def components(prob, ev: dict) -> dict:
     pos = ev["pos"]
     for a, ax in enumerate("xyz"):
         out[f"pos_{ax}_m"] = ("pos", pos[:, a], prob.sig_pos[:, a])
-    size = ev["size"]                                # (N, 2 lamps, 2 axes) / size floor
+    size = ev["size"]  # (N, 2 lamps, 2 axes) / size floor
     for a, ax in enumerate("uv"):
-        out[f"size_{ax}_px"] = ("size", size[:, :, a].sum(1) / np.sqrt(2), np.full(obs.n, nz.size_floor_px / np.sqrt(2)))
-    out["shape_v_minus_u_px"] = ("size", (size[..., 1] - size[..., 0]).sum(1) / 2, np.full(obs.n, nz.size_floor_px))
+        out[f"size_{ax}_px"] = (
+            "size",
+            size[:, :, a].sum(1) / np.sqrt(2),
+            np.full(obs.n, nz.size_floor_px / np.sqrt(2)),
+        )
+    out["shape_v_minus_u_px"] = (
+        "size",
+        (size[..., 1] - size[..., 0]).sum(1) / 2,
+        np.full(obs.n, nz.size_floor_px),
+    )
     fl = ev["flux"]
     out["flux_log"] = ("flux", fl.sum(1) / np.sqrt(2), np.full(obs.n, nz.flux_floor / np.sqrt(2)))
-    out["flux_right_minus_left_log"] = ("flux", (fl[:, 1] - fl[:, 0]) / np.sqrt(2), np.full(obs.n, nz.flux_floor * np.sqrt(2)))
-    ps = ev["pixel_sd"]                              # (N, 3) already per sigma
+    out["flux_right_minus_left_log"] = (
+        "flux",
+        (fl[:, 1] - fl[:, 0]) / np.sqrt(2),
+        np.full(obs.n, nz.flux_floor * np.sqrt(2)),
+    )
+    ps = ev["pixel_sd"]  # (N, 3) already per sigma
     out["pixel_sd_lamps"] = ("pixel_sd", ps[:, :2].sum(1) / np.sqrt(2), np.ones(obs.n))
     out["pixel_sd_background"] = ("pixel_sd", ps[:, 2], np.ones(obs.n))
     return {k: v for k, v in out.items() if v[0] in nz.blocks}
@@ -118,7 +149,9 @@ def structure(prob, ev: dict) -> list[dict]:
         fits = []
         conds = dict(ctx)
         if block == "pos" and "distance_m" in ctx:
-            conds.update({f"{k}_x_distance": ctx[k] * ctx["distance_m"] for k in RANGE_SCALED if k in ctx})
+            conds.update(
+                {f"{k}_x_distance": ctx[k] * ctx["distance_m"] for k in RANGE_SCALED if k in ctx}
+            )
         for cn, c in conds.items():
             c0, c1, slope = _line_fit(z, s, c)
             if c0 <= 0:
@@ -128,11 +161,19 @@ def structure(prob, ev: dict) -> list[dict]:
             continue
         fits.sort(key=lambda f: -f[0])
         d, cn, c0, slope = fits[0]
-        rows.append({"residual": name, "block": block, "condition": cn,
-                     "r": float(np.sign(slope) * np.sqrt(max(d, 0.0) / c0)), "slope": slope,
-                     "delta_chi2": float(d), "share": float(d / c0),
-                     "runner_up": fits[1][1] if len(fits) > 1 else None,
-                     "runner_up_delta_chi2": float(fits[1][0]) if len(fits) > 1 else 0.0})
+        rows.append(
+            {
+                "residual": name,
+                "block": block,
+                "condition": cn,
+                "r": float(np.sign(slope) * np.sqrt(max(d, 0.0) / c0)),
+                "slope": slope,
+                "delta_chi2": float(d),
+                "share": float(d / c0),
+                "runner_up": fits[1][1] if len(fits) > 1 else None,
+                "runner_up_delta_chi2": float(fits[1][0]) if len(fits) > 1 else 0.0,
+            }
+        )
     rows.sort(key=lambda r: -r["delta_chi2"])
     strong = [r for r in rows if r["delta_chi2"] >= MIN_DELTA_CHI2] or rows
     lead = [r for r in strong if r["block"] == "pos"][:1]
@@ -152,10 +193,19 @@ def noise_level(prob, ev: dict) -> dict:
         idx = idx[np.argsort(obs.t_log_s[idx])]
         if idx.size > 1:
             diffs.append(np.diff(Z[idx], axis=0))
-    chi2_dof = float((Z ** 2).mean())
+    chi2_dof = float((Z**2).mean())
     if not diffs:
-        return {"chi2_dof": chi2_dof, "noise_chi2_dof": float("nan"), "ratio": float("nan"), "pairs": 0}
+        return {
+            "chi2_dof": chi2_dof,
+            "noise_chi2_dof": float("nan"),
+            "ratio": float("nan"),
+            "pairs": 0,
+        }
     D = np.concatenate(diffs)
-    level = float((D ** 2).mean() / 2)
-    return {"chi2_dof": chi2_dof, "noise_chi2_dof": level,
-            "ratio": chi2_dof / level if level > 0 else float("inf"), "pairs": int(D.shape[0])}
+    level = float((D**2).mean() / 2)
+    return {
+        "chi2_dof": chi2_dof,
+        "noise_chi2_dof": level,
+        "ratio": chi2_dof / level if level > 0 else float("inf"),
+        "pairs": int(D.shape[0]),
+    }

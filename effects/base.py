@@ -66,6 +66,7 @@ functions diagnose offers; nothing else of diagnose):
 Model-side parameters are the same Param entries as the render side: what is rendered with
 params P is undone by the model side with the same P.
 """
+
 from __future__ import annotations
 
 import math
@@ -92,24 +93,30 @@ class Param:
 
 class Effect:
     name: str = ""
-    summary: str = ""          # one line of physics
-    source: str = ""           # where the default magnitude comes from
+    summary: str = ""  # one line of physics
+    source: str = ""  # where the default magnitude comes from
     params: tuple[Param, ...] = ()
 
     def __init__(self, **values):
         known = {p.name: p for p in self.params}
         unknown = sorted(set(values) - set(known))
         if unknown:
-            raise EffectError(f"effect {self.name!r}: unknown parameter(s) {', '.join(unknown)}; "
-                              f"expected some of: {', '.join(known) or 'none'}")
+            raise EffectError(
+                f"effect {self.name!r}: unknown parameter(s) {', '.join(unknown)}; "
+                f"expected some of: {', '.join(known) or 'none'}"
+            )
         self.values = {}
         for p in self.params:
             v = values.get(p.name, p.default)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise EffectError(f"effect {self.name!r}: {p.name} = {v!r}: expected a finite number ({p.unit})")
+                raise EffectError(
+                    f"effect {self.name!r}: {p.name} = {v!r}: expected a finite number ({p.unit})"
+                )
             if not p.lo <= v <= p.hi:
-                raise EffectError(f"effect {self.name!r}: {p.name} = {v!r} {p.unit}: expected "
-                                  f"{p.lo} <= {p.name} <= {p.hi}")
+                raise EffectError(
+                    f"effect {self.name!r}: {p.name} = {v!r} {p.unit}: expected "
+                    f"{p.lo} <= {p.name} <= {p.hi}"
+                )
             self.values[p.name] = float(v)
 
     def __getitem__(self, k):
@@ -152,8 +159,8 @@ class Effect:
     # Model side (diagnose/): identity unless overridden.
     fittable: bool = True
     fit_params: tuple | None = None
-    fit_from_default: bool = False      # start fits at the defaults, not at the null
-    fit_choices: dict | None = None     # name -> allowed values, for discrete faults
+    fit_from_default: bool = False  # start fits at the defaults, not at the null
+    fit_choices: dict | None = None  # name -> allowed values, for discrete faults
 
     def model(self, fm) -> None:
         return None
@@ -177,7 +184,11 @@ class Effect:
         return None
 
     def fitted_names(self) -> tuple:
-        return tuple(self.fit_params) if self.fit_params is not None else tuple(p.name for p in self.params)
+        return (
+            tuple(self.fit_params)
+            if self.fit_params is not None
+            else tuple(p.name for p in self.params)
+        )
 
 
 REGISTRY: dict[str, type[Effect]] = {}
@@ -199,7 +210,16 @@ def traverse(effects) -> list[dict]:
     for e in effects:
         fitted = set(e.fitted_names()) if e.fittable else set()
         for p in e.params:
-            rows.append({"effect": e.name, "parameter": p.name, "value": e.values[p.name],
-                         "unit": p.unit, "lo": p.lo, "hi": p.hi,
-                         "role": "fitted" if p.name in fitted else "held", "doc": p.doc})
+            rows.append(
+                {
+                    "effect": e.name,
+                    "parameter": p.name,
+                    "value": e.values[p.name],
+                    "unit": p.unit,
+                    "lo": p.lo,
+                    "hi": p.hi,
+                    "role": "fitted" if p.name in fitted else "held",
+                    "doc": p.doc,
+                }
+            )
     return rows

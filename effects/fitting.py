@@ -5,6 +5,7 @@ given a FitContext: the observations and the model evaluated on them, through th
 interface only. An effect file (in effects/library or a user's file on V2V_EFFECTS_PATH)
 needs nothing from diagnose/ beyond this module; diagnose.problem.Problem implements it.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -27,6 +28,7 @@ class FitContext(Protocol):
     sig_uv     (N, 2, 2) each measured centroid's sigma, px
     sig_pos    (N, 3) each frame's position-error sigma, m
     """
+
     obs: Any
     noise: Any
     sig_uv: np.ndarray
@@ -46,8 +48,9 @@ class FitContext(Protocol):
         divided by the floor)."""
         ...
 
-    def lamp_image(self, fm, v_px, r_px, motion=None, n_sub: int | None = None,
-                   moments: bool = False) -> tuple:
+    def lamp_image(
+        self, fm, v_px, r_px, motion=None, n_sub: int | None = None, moments: bool = False
+    ) -> tuple:
         """The model's image of each lamp (N, 2) under frame model fm (a copy of an evaluated
         "fm" whose hooks an effect may replace, e.g. its lit_window): (flux gain over a still
         disk's, v-centroid shift px, effective instant's shift s[, m2u, m2v px^2])."""
@@ -70,6 +73,7 @@ class Starts:
               values beyond its Params (e.g. a phase per track); None: the effect as the fit
               made it (its defaults)
     """
+
     vectors: tuple
     trials: int = 1
     template: Any = None

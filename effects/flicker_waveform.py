@@ -4,6 +4,7 @@ gains (LampRows), the chi^2 of trial waveforms with the rows' exact lit_window g
 search's candidates (polish, polish_tracks). The search that proposes them: effects.periodic_search;
 the effect: effects.library.led_pwm.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -29,22 +30,22 @@ POLISH_DUTY = 0.15
 DUTY_BOUNDS = (0.02, 0.98)
 
 
-
 @dataclass
 class LampRows:
     """Each detected lamp's flux as a weighted sum of its image rows' gains (one lamp per entry,
     m = frame * 2 + lamp): weights W (M, R) summing to 1, row mid-exposure times t (M, R) on the
     believed true clock (s), exposure (M,) s, the flux ratio measured / predicted-without-flicker
     y (M,) (common scale free), its weight w (M,) = 1 / sigma^2 and the lamp's track (M,)."""
+
     W: np.ndarray
     t: np.ndarray
     exposure: np.ndarray
     y: np.ndarray
     w: np.ndarray
     track: np.ndarray
-    vv: np.ndarray = None     # (M, R) row centre - lamp centre, px
-    rv: np.ndarray = None     # (M,) measured - predicted v centroid, px
-    sv: np.ndarray = None     # (M,) its sigma, px
+    vv: np.ndarray = None  # (M, R) row centre - lamp centre, px
+    rv: np.ndarray = None  # (M,) measured - predicted v centroid, px
+    sv: np.ndarray = None  # (M,) its sigma, px
 
     @property
     def t_mean(self) -> np.ndarray:
@@ -56,12 +57,12 @@ class LampRows:
 
 @dataclass
 class Candidate:
-    chi2: float           # exact_chi2 on the flux and v-centroid shift
-    freq_hz: float        # at t = 0 of the true clock
+    chi2: float  # exact_chi2 on the flux and v-centroid shift
+    freq_hz: float  # at t = 0 of the true clock
     drift_hz_per_s: float
     duty: float
     phase_cycles: float
-    track_phases: np.ndarray | None = None   # one phase per track (by track id), cycles at t = 0
+    track_phases: np.ndarray | None = None  # one phase per track (by track id), cycles at t = 0
 
 
 def lamp_misfit(rows: LampRows, freq, duty, phase, drift):
@@ -71,8 +72,14 @@ def lamp_misfit(rows: LampRows, freq, duty, phase, drift):
     ex = (slice(None), None, None)
     phase = np.asarray(phase, dtype=float)
     e = rows.exposure[:, None]
-    g = lit_gain(rows.t - e / 2, e, np.asarray(freq)[ex], np.asarray(duty)[ex],
-                 phase[ex] if phase.ndim == 1 else phase[..., None], np.asarray(drift)[ex])  # (C, M, R)
+    g = lit_gain(
+        rows.t - e / 2,
+        e,
+        np.asarray(freq)[ex],
+        np.asarray(duty)[ex],
+        phase[ex] if phase.ndim == 1 else phase[..., None],
+        np.asarray(drift)[ex],
+    )  # (C, M, R)
     G = np.maximum((rows.W * g).sum(-1), 1e-3)
     shift = (rows.W * rows.vv * g).sum(-1) / G - (rows.W * rows.vv).sum(-1)
     return np.log(rows.y) - np.log(G), (rows.rv - shift) / rows.sv
@@ -84,10 +91,12 @@ def exact_chi2(rows: LampRows, flux_floor: float, freq, duty, phase, drift) -> n
     lit_window gains (C,)."""
     d, v = lamp_misfit(rows, freq, duty, phase, drift)
     d -= np.average(d, axis=-1, weights=rows.w)[:, None]
-    return ((d / flux_floor) ** 2).sum(-1) + (v ** 2).sum(-1)
+    return ((d / flux_floor) ** 2).sum(-1) + (v**2).sum(-1)
 
 
-def profile_phases(rows: LampRows, flux_floor: float, freq, duty, drift, n_grid: int = PHASE_GRID, start=None):
+def profile_phases(
+    rows: LampRows, flux_floor: float, freq, duty, drift, n_grid: int = PHASE_GRID, start=None
+):
     """Each track's best phase (cycles at t = 0 of the true clock) for waveforms (C,) of
     frequency, duty and drift shared by every track: the phase of track k moves only its own
     lamps' chi^2 terms, so one grid of n_grid phases scores all tracks at once, then two
@@ -103,19 +112,24 @@ def profile_phases(rows: LampRows, flux_floor: float, freq, duty, drift, n_grid:
     onehot = np.zeros((len(tid), K))
     onehot[np.arange(len(tid)), tid] = 1.0
     C = len(freq)
-    rep = lambda x, n: np.repeat(x, n)
 
-    def per_track(trial, dbar=None):                   # trial (C, n, K) -> chi^2 terms (C, n, K)
+    def rep(x, n):
+        return np.repeat(x, n)
+
+    def per_track(trial, dbar=None):  # trial (C, n, K) -> chi^2 terms (C, n, K)
         n = trial.shape[1]
         ph = trial[..., tid].reshape(C * n, -1)
-        d, v = (x.reshape(C, n, -1) for x in lamp_misfit(rows, rep(freq, n), rep(duty, n), ph, rep(drift, n)))
-        if dbar is None:        # (the grid: the scale where the phases average the gains out)
+        d, v = (
+            x.reshape(C, n, -1)
+            for x in lamp_misfit(rows, rep(freq, n), rep(duty, n), ph, rep(drift, n))
+        )
+        if dbar is None:  # (the grid: the scale where the phases average the gains out)
             dbar = np.average(d.mean(1), axis=-1, weights=rows.w)
-        return (((d - dbar[:, None, None]) / flux_floor) ** 2 + v ** 2) @ onehot
+        return (((d - dbar[:, None, None]) / flux_floor) ** 2 + v**2) @ onehot
 
     if start is None:
         grid = np.broadcast_to((np.arange(n_grid) / n_grid)[None, :, None], (C, n_grid, K))
-        best = np.take_along_axis(grid, per_track(grid).argmin(1)[:, None], 1)[:, 0]   # (C, K)
+        best = np.take_along_axis(grid, per_track(grid).argmin(1)[:, None], 1)[:, 0]  # (C, K)
     else:
         best = np.asarray(start, dtype=float).reshape(C, K)
     h = 1.0 / n_grid
@@ -125,7 +139,9 @@ def profile_phases(rows: LampRows, flux_floor: float, freq, duty, drift, n_grid:
         c = per_track(best[:, None] + np.array([-h, 0.0, h])[None, :, None], dbar)
         curv = c[:, 0] - 2 * c[:, 1] + c[:, 2]
         with np.errstate(invalid="ignore", divide="ignore"):
-            step = np.where(curv > 0, 0.5 * (c[:, 0] - c[:, 2]) / curv, np.where(c[:, 0] < c[:, 2], -1.0, 1.0))
+            step = np.where(
+                curv > 0, 0.5 * (c[:, 0] - c[:, 2]) / curv, np.where(c[:, 0] < c[:, 2], -1.0, 1.0)
+            )
         best = best + np.clip(step, -1.0, 1.0) * h
         h /= 6
     best %= 1.0
@@ -135,10 +151,14 @@ def profile_phases(rows: LampRows, flux_floor: float, freq, duty, drift, n_grid:
 def track_means(rows: LampRows) -> np.ndarray:
     """Each track's weighted mean lamp time (s, by track id; 0 for an id without lamps)."""
     n = int(rows.track.max()) + 1
-    return (np.bincount(rows.track, rows.w * rows.t_mean, n) / np.maximum(np.bincount(rows.track, rows.w, n), 1e-300))
+    return np.bincount(rows.track, rows.w * rows.t_mean, n) / np.maximum(
+        np.bincount(rows.track, rows.w, n), 1e-300
+    )
 
 
-def polish(rows, flux_floor, c: Candidate, df: float, t_ref: float, rounds: int = POLISH_ROUNDS) -> Candidate:
+def polish(
+    rows, flux_floor, c: Candidate, df: float, t_ref: float, rounds: int = POLISH_ROUNDS
+) -> Candidate:
     """exact_chi2 on a shrinking grid of frequency (+-df), phase at t_ref (+-POLISH_PHASE) and duty
     (+-POLISH_DUTY) around c (the fundamental's phase is a start, not the exact waveform's)."""
     a = c.drift_hz_per_s
@@ -148,11 +168,17 @@ def polish(rows, flux_floor, c: Candidate, df: float, t_ref: float, rounds: int 
     dp, dd = POLISH_PHASE, POLISH_DUTY
     n_f, n_p, n_d = POLISH_GRID
     for _ in range(rounds):
-        F, P, D = np.meshgrid(f_ref + np.linspace(-df, df, n_f), ph_ref + np.linspace(-dp, dp, n_p),
-                              np.clip(duty + np.linspace(-dd, dd, n_d), *DUTY_BOUNDS), indexing="ij")
+        F, P, D = np.meshgrid(
+            f_ref + np.linspace(-df, df, n_f),
+            ph_ref + np.linspace(-dp, dp, n_p),
+            np.clip(duty + np.linspace(-dd, dd, n_d), *DUTY_BOUNDS),
+            indexing="ij",
+        )
         F, P, D = F.ravel(), P.ravel(), D.ravel()
         f0 = F - a * t_ref
-        chi2 = exact_chi2(rows, flux_floor, f0, D, (P - f0 * t_ref - 0.5 * a * t_ref**2) % 1.0, np.full(F.size, a))
+        chi2 = exact_chi2(
+            rows, flux_floor, f0, D, (P - f0 * t_ref - 0.5 * a * t_ref**2) % 1.0, np.full(F.size, a)
+        )
         j = int(np.argmin(chi2))
         if chi2[j] < best:
             best, f_ref, ph_ref, duty = float(chi2[j]), float(F[j]), float(P[j]), float(D[j])
@@ -161,15 +187,24 @@ def polish(rows, flux_floor, c: Candidate, df: float, t_ref: float, rounds: int 
     return Candidate(best, f0, a, duty, (ph_ref - f0 * t_ref - 0.5 * a * t_ref**2) % 1.0)
 
 
-def polish_tracks(rows, flux_floor, f_ref, drift, duty, t_ref, df, da, rounds: int = POLISH_ROUNDS) -> Candidate:
+def polish_tracks(
+    rows, flux_floor, f_ref, drift, duty, t_ref, df, da, rounds: int = POLISH_ROUNDS
+) -> Candidate:
     """exact_chi2 with each track's phase profiled (profile_phases) on a shrinking grid of the
     frequency at t_ref (+-df), drift (+-da) and duty (+-POLISH_DUTY)."""
     best, dd = None, POLISH_DUTY
     n_f, n_a, n_d = POLISH_TRACKS_GRID
     t_k = track_means(rows)
     for _ in range(rounds):
-        F, A, D = (x.ravel() for x in np.meshgrid(f_ref + np.linspace(-df, df, n_f), drift + np.linspace(-da, da, n_a),
-                                                   np.clip(duty + np.linspace(-dd, dd, n_d), *DUTY_BOUNDS), indexing="ij"))
+        F, A, D = (
+            x.ravel()
+            for x in np.meshgrid(
+                f_ref + np.linspace(-df, df, n_f),
+                drift + np.linspace(-da, da, n_a),
+                np.clip(duty + np.linspace(-dd, dd, n_d), *DUTY_BOUNDS),
+                indexing="ij",
+            )
+        )
         # each track's phase where its frames are from the grid's centre, then refined per trial
         centre = profile_phases(rows, flux_floor, [f_ref - drift * t_ref], [duty], [drift])[0]
         at_k = centre + phase_at(t_k, f_ref - drift * t_ref, 0.0, drift)
@@ -177,8 +212,9 @@ def polish_tracks(rows, flux_floor, f_ref, drift, duty, t_ref, df, da, rounds: i
         phases, chi2 = profile_phases(rows, flux_floor, F - A * t_ref, D, A, start=start)
         j = int(np.argmin(chi2))
         if best is None or chi2[j] < best.chi2:
-            best = Candidate(float(chi2[j]), float(F[j] - A[j] * t_ref), float(A[j]), float(D[j]), 0.0, phases[j])
+            best = Candidate(
+                float(chi2[j]), float(F[j] - A[j] * t_ref), float(A[j]), float(D[j]), 0.0, phases[j]
+            )
             f_ref, drift, duty = float(F[j]), float(A[j]), float(D[j])
         df, da, dd = df / 3, da / 3, dd / 3
     return best
-

@@ -1,6 +1,7 @@
 """Finding effects: the built-in library, a user's files on ``V2V_EFFECTS_PATH`` and a config's
 ``{"name": ..., "params": {...}, "file": ...}`` entry, resolved to registered Effect instances
 (effects.base.REGISTRY)."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -44,5 +45,7 @@ def load_effect(spec: dict) -> Effect:
         raise EffectError(f"unknown effect {name!r}; expected one of: {', '.join(sorted(reg))}")
     unknown = sorted(set(spec) - {"name", "params", "file"})
     if unknown:
-        raise EffectError(f"effect {name!r}: unknown key(s) {', '.join(unknown)}; expected name, params, file")
+        raise EffectError(
+            f"effect {name!r}: unknown key(s) {', '.join(unknown)}; expected name, params, file"
+        )
     return reg[name](**spec.get("params", {}))

@@ -8,6 +8,7 @@ write as LampRows (weights W over rows at times t, a ratio y with weights w; e.g
 frequency, not yet) can reuse the scan, grids and trial counting unchanged. The exact
 waveform's scoring and polishing of the candidates: effects.flicker_waveform.
 """
+
 from __future__ import annotations
 
 import copy
@@ -26,15 +27,19 @@ OVERSAMPLE = 4
 # and the trials count says so.
 MAX_POINTS = 1_000_000
 MAX_POINTS_TRACKS = 200_000  # (frequency, drift) trials of find_flicker_tracks (measured 2026-12-17: 133 000 trials x
-                             # 84 lamps of 12 four-frame tracks take 8 s on the shared 2-core machine)
+# 84 lamps of 12 four-frame tracks take 8 s on the shared 2-core machine)
 MAX_STAGE2 = 40_000  # (frequency, drift) trials around one peak of a per-track first stage
-N_CANDIDATES = 12    # peaks of a per-track first stage followed up coherently
-N_EXACT = 3000       # first-stage peaks scored with the rows' exact gains (exact_chi2) ...
-EXACT_DUTIES = (0.25, 0.5, 0.75)   # ... at these duties; the best N_POLISHED are polished
-N_POLISHED = 4                     # (and scored on every residual block)
-N_POLISHED_TRACKS = 2   # find_flicker_tracks: its best, each with its frame-rate aliases polished too
+N_CANDIDATES = 12  # peaks of a per-track first stage followed up coherently
+N_EXACT = 3000  # first-stage peaks scored with the rows' exact gains (exact_chi2) ...
+EXACT_DUTIES = (0.25, 0.5, 0.75)  # ... at these duties; the best N_POLISHED are polished
+N_POLISHED = 4  # (and scored on every residual block)
+N_POLISHED_TRACKS = (
+    2  # find_flicker_tracks: its best, each with its frame-rate aliases polished too
+)
 MIN_TRACK_FRAMES = 6  # a track with its own phase and scale (3 numbers) needs more frames than that
-TRACKS_SPREAD = 4.0   # a recording longer than this many times its longest track: a phase per track is tried
+TRACKS_SPREAD = (
+    4.0  # a recording longer than this many times its longest track: a phase per track is tried
+)
 # A lamp's phasor shape is tabulated at 1/TABLE_STEPS of the frequency over which it varies (1 /
 # its rows' time spread): linear interpolation is then good to ~(pi / 32)^2 / 8 = 0.1 %.
 TABLE_STEPS = 32
@@ -65,8 +70,14 @@ class Phasors:
         self.f0, self.step = band[0] / 2, step
         f = np.arange(self.f0, 2 * band[1] + step, step)
         dt = rows.t - self.t_m[:, None]
-        self.H = np.stack([(rows.W * np.sinc(fi * rows.exposure[:, None]) * np.exp(2j * np.pi * fi * dt)).sum(-1)
-                           for fi in f])                                   # (n_table, M)
+        self.H = np.stack(
+            [
+                (rows.W * np.sinc(fi * rows.exposure[:, None]) * np.exp(2j * np.pi * fi * dt)).sum(
+                    -1
+                )
+                for fi in f
+            ]
+        )  # (n_table, M)
 
     def take(self, sel) -> "Phasors":
         out = copy.copy(self)
@@ -97,12 +108,12 @@ def fundamental_fit(rows: LampRows, z: np.ndarray, groups: np.ndarray, shared_sc
     G = int(groups.max()) + 1
     ind = np.zeros((len(groups), G))
     ind[np.arange(len(groups)), groups] = 1.0
-    w_ind = rows.w[:, None] * ind                      # (M, G)
+    w_ind = rows.w[:, None] * ind  # (M, G)
     sw = w_ind.sum(0)
     s = np.full(G, np.average(rows.y, weights=rows.w)) if shared_scale else rows.y @ w_ind / sw
-    yc = rows.y - s[groups]                            # centred: the scale is fitted first
+    yc = rows.y - s[groups]  # centred: the scale is fitted first
     c, q = z.real, -z.imag
-    Sc, Sq = c @ w_ind, q @ w_ind                      # (F, G)
+    Sc, Sq = c @ w_ind, q @ w_ind  # (F, G)
     k = 0.0 if shared_scale else 1.0
     Acc = (c * c) @ w_ind - k * Sc * Sc / sw
     Aqq = (q * q) @ w_ind - k * Sq * Sq / sw
@@ -114,19 +125,21 @@ def fundamental_fit(rows: LampRows, z: np.ndarray, groups: np.ndarray, shared_sc
     with np.errstate(invalid="ignore", divide="ignore"):
         xc = np.where(det > 0, (Aqq * bc - Acq * bq) / det, 0.0)
         xq = np.where(det > 0, (Acc * bq - Acq * bc) / det, 0.0)
-    red = xc * bc + xq * bq                            # (F, G)
+    red = xc * bc + xq * bq  # (F, G)
     return red.sum(-1), xc + 1j * xq, s
 
 
-def _scan(ph: Phasors, rows, freqs, drifts, t_ref, groups, chunk: int = 200_000, shared_scale=False):
+def _scan(
+    ph: Phasors, rows, freqs, drifts, t_ref, groups, chunk: int = 200_000, shared_scale=False
+):
     """fundamental_fit's reduction (and amplitude) over trial (f_ref, drift) pairs, in chunks
     of about `chunk` lamp phasors."""
     red = np.empty(len(freqs))
     amp = np.empty((len(freqs), int(groups.max()) + 1), dtype=complex)
     step = max(1, chunk // max(len(rows.y), 1))
     for i in range(0, len(freqs), step):
-        z = ph(freqs[i:i + step], drifts[i:i + step], t_ref)
-        red[i:i + step], amp[i:i + step], s = fundamental_fit(rows, z, groups, shared_scale)
+        z = ph(freqs[i : i + step], drifts[i : i + step], t_ref)
+        red[i : i + step], amp[i : i + step], s = fundamental_fit(rows, z, groups, shared_scale)
     return red, amp, s
 
 
@@ -155,7 +168,7 @@ def _local_frequency(ph, rows, f_c, half, t_ref):
     curv = red[i + 1] - 2 * red[i] + red[i - 1]
     if not curv < 0:
         return None
-    f_best = f[i] - 0.5 * (red[i + 1] - red[i - 1]) / curv * h       # the parabola's vertex
+    f_best = f[i] - 0.5 * (red[i + 1] - red[i - 1]) / curv * h  # the parabola's vertex
     return f_best, float(np.sqrt(2.0 / -(curv / h**2)))
 
 
@@ -170,13 +183,20 @@ def stage1_plan(rows: LampRows, band):
     cannot resolve the comb: it is kept to a fifth of the cost, its trials counted."""
     tracks = np.unique(rows.track, return_inverse=True)[1]
     T = span(rows)
-    long_tracks = [k for k in range(tracks.max() + 1) if (tracks == k).sum() >= 2 * MIN_TRACK_FRAMES]
-    per_track = bool((band[1] - band[0]) * OVERSAMPLE * T * len(rows.y) > MAX_POINTS * COHERENT_LAMPS and long_tracks)
+    long_tracks = [
+        k for k in range(tracks.max() + 1) if (tracks == k).sum() >= 2 * MIN_TRACK_FRAMES
+    ]
+    per_track = bool(
+        (band[1] - band[0]) * OVERSAMPLE * T * len(rows.y) > MAX_POINTS * COHERENT_LAMPS
+        and long_tracks
+    )
     T1 = max(span(rows.take(tracks == k)) for k in long_tracks) if per_track else T
     return per_track, long_tracks, T1, (band[1] - band[0]) * OVERSAMPLE * T1 <= MAX_POINTS
 
 
-def find_flicker(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ) -> tuple[list[Candidate], int]:
+def find_flicker(
+    rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ
+) -> tuple[list[Candidate], int]:
     """Where the flicker may be: (the N_POLISHED best trials by exact_chi2, best first;
     independent trials of the search).
 
@@ -197,7 +217,7 @@ def find_flicker(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ) -> tupl
        shift (_exact_rank; the phase from the fundamental amplitude's argument at each of
        EXACT_DUTIES).
     """
-    if len(rows.y) < 4:     # a scale and a complex amplitude: nothing left to search with
+    if len(rows.y) < 4:  # a scale and a complex amplitude: nothing left to search with
         return [], 1
     ph = Phasors(rows, band)
     tracks = np.unique(rows.track, return_inverse=True)[1]
@@ -211,14 +231,17 @@ def find_flicker(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ) -> tupl
         groups1 = np.unique(tracks[sel1], return_inverse=True)[1]
     else:
         sel1, groups1 = np.ones(len(t), bool), one
-    f1 = _grid(band[0], band[1], 1.0 / (OVERSAMPLE * T1), MAX_POINTS if resolved else MAX_POINTS // 5)
+    f1 = _grid(
+        band[0], band[1], 1.0 / (OVERSAMPLE * T1), MAX_POINTS if resolved else MAX_POINTS // 5
+    )
     red1, amp1, s1 = _scan(ph.take(sel1), rows.take(sel1), f1, np.zeros_like(f1), t_ref, groups1)
     step1 = f1[1] - f1[0]
     trials1 = max(1, int(round(len(f1) / OVERSAMPLE)))
     if not per_track:
         top = _peaks(red1, N_EXACT)
-        return _exact_rank(rows, flux_floor, f1[top], np.zeros(len(top)), amp1[top, 0] / s1[0], t_ref,
-                           step1), trials1
+        return _exact_rank(
+            rows, flux_floor, f1[top], np.zeros(len(top)), amp1[top, 0] / s1[0], t_ref, step1
+        ), trials1
     trials2, trial_f, trial_a, trial_b = 1, [], [], []
     for i in _peaks(red1, N_CANDIDATES):
         f_c, a_c, s_f, s_a = float(f1[i]), 0.0, step1, 0.0
@@ -228,26 +251,51 @@ def find_flicker(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ) -> tupl
             r = _local_frequency(ph.take(sel), rows.take(sel), f_c, 2 * step1, t_ref)
             if r is not None:
                 loc.append((float(np.average(t[sel], weights=rows.w[sel])), *r))
-        if len(loc) >= 2:       # a line through the tracks' frequencies: f(t_ref) and drift
+        if len(loc) >= 2:  # a line through the tracks' frequencies: f(t_ref) and drift
             tk, fk, sk = map(np.array, zip(*loc))
             A = np.stack([np.ones_like(tk), tk - t_ref], 1) / sk[:, None]
             cov = np.linalg.pinv(A.T @ A)
             f_c, a_c = cov @ A.T @ (fk / sk)
             s_f, s_a = np.sqrt(np.maximum(np.diag(cov), 0))
-        fg = _grid(f_c - STAGE2_SIGMAS * s_f, f_c + STAGE2_SIGMAS * s_f, 1.0 / (OVERSAMPLE * T),
-                   4 * int(np.sqrt(MAX_STAGE2)))
-        ag = _grid(a_c - STAGE2_SIGMAS * s_a, a_c + STAGE2_SIGMAS * s_a, 1.0 / T**2, MAX_STAGE2 // len(fg)) if s_a > 0 else np.array([a_c])
+        fg = _grid(
+            f_c - STAGE2_SIGMAS * s_f,
+            f_c + STAGE2_SIGMAS * s_f,
+            1.0 / (OVERSAMPLE * T),
+            4 * int(np.sqrt(MAX_STAGE2)),
+        )
+        ag = (
+            _grid(
+                a_c - STAGE2_SIGMAS * s_a,
+                a_c + STAGE2_SIGMAS * s_a,
+                1.0 / T**2,
+                MAX_STAGE2 // len(fg),
+            )
+            if s_a > 0
+            else np.array([a_c])
+        )
         ff, aa = (x.ravel() for x in np.meshgrid(fg, ag, indexing="ij"))
         red2, amp, s = _scan(ph, rows, ff, aa, t_ref, one)
-        trials2 = max(trials2, int(np.ceil(2 * STAGE2_SIGMAS * s_f * T))
-                      * max(1, int(np.ceil(2 * STAGE2_SIGMAS * s_a * T**2))))
-        best = np.argsort(red2)[::-1][:N_EXACT // N_CANDIDATES]
+        trials2 = max(
+            trials2,
+            int(np.ceil(2 * STAGE2_SIGMAS * s_f * T))
+            * max(1, int(np.ceil(2 * STAGE2_SIGMAS * s_a * T**2))),
+        )
+        best = np.argsort(red2)[::-1][: N_EXACT // N_CANDIDATES]
         trial_f += list(ff[best])
         trial_a += list(aa[best])
         trial_b += list(amp[best, 0] / s[0])
-    return (_exact_rank(rows, flux_floor, np.array(trial_f), np.array(trial_a), np.array(trial_b), t_ref,
-                        1.0 / (OVERSAMPLE * T)),
-            trials1 * N_CANDIDATES * trials2)
+    return (
+        _exact_rank(
+            rows,
+            flux_floor,
+            np.array(trial_f),
+            np.array(trial_a),
+            np.array(trial_b),
+            t_ref,
+            1.0 / (OVERSAMPLE * T),
+        ),
+        trials1 * N_CANDIDATES * trials2,
+    )
 
 
 def _exact_rank(rows, flux_floor, f_ref, drift, B, t_ref, df) -> list[Candidate]:
@@ -255,19 +303,38 @@ def _exact_rank(rows, flux_floor, f_ref, drift, B, t_ref, df) -> list[Candidate]
     B, by exact_chi2 at EXACT_DUTIES (the phase from B's argument for each duty), each polished
     (frequency within +-df)."""
     duty = np.repeat(np.asarray(EXACT_DUTIES)[None], len(f_ref), 0).ravel()
-    f_ref, drift, B = (np.repeat(np.asarray(x)[:, None], len(EXACT_DUTIES), 1).ravel() for x in (f_ref, drift, B))
-    phase_ref = np.angle(B) / (2 * np.pi) + duty / 2           # c(t_ref), cycles
+    f_ref, drift, B = (
+        np.repeat(np.asarray(x)[:, None], len(EXACT_DUTIES), 1).ravel() for x in (f_ref, drift, B)
+    )
+    phase_ref = np.angle(B) / (2 * np.pi) + duty / 2  # c(t_ref), cycles
     f0 = f_ref - drift * t_ref
     phase0 = (phase_ref - f0 * t_ref - 0.5 * drift * t_ref**2) % 1.0
-    chi2 = np.concatenate([exact_chi2(rows, flux_floor, *(x[i:i + 2000] for x in (f0, duty, phase0, drift)))
-                           for i in range(0, len(f0), 2000)])
+    chi2 = np.concatenate(
+        [
+            exact_chi2(rows, flux_floor, *(x[i : i + 2000] for x in (f0, duty, phase0, drift)))
+            for i in range(0, len(f0), 2000)
+        ]
+    )
     out = []
     for j in np.argsort(chi2):
         if len(out) == N_POLISHED:
             break
         if all(abs(f0[j] - c.freq_hz) > 1e-9 for c in out):
-            out.append(polish(rows, flux_floor, Candidate(float(chi2[j]), float(f0[j]), float(drift[j]),
-                                                           float(duty[j]), float(phase0[j])), df, t_ref))
+            out.append(
+                polish(
+                    rows,
+                    flux_floor,
+                    Candidate(
+                        float(chi2[j]),
+                        float(f0[j]),
+                        float(drift[j]),
+                        float(duty[j]),
+                        float(phase0[j]),
+                    ),
+                    df,
+                    t_ref,
+                )
+            )
     return sorted(out, key=lambda c: c.chi2)
 
 
@@ -280,8 +347,9 @@ def spread_in_time(rows: LampRows) -> bool:
     return span(rows) > TRACKS_SPREAD * max(span(rows.take(rows.track == k)) for k in ids)
 
 
-def find_flicker_tracks(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ,
-                        drift_max: float = 1.0) -> tuple[list[Candidate], int]:
+def find_flicker_tracks(
+    rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ, drift_max: float = 1.0
+) -> tuple[list[Candidate], int]:
     """find_flicker for a driver whose phase is each track's own (its frequency, drift and duty
     shared): (the N_POLISHED best trials, each with a phase per track; independent trials).
     1. The fundamental's periodogram with a complex amplitude per track and one flux scale,
@@ -296,14 +364,16 @@ def find_flicker_tracks(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ,
        frequency, drift and duty."""
     ids = np.unique(rows.track)
     groups = np.unique(rows.track, return_inverse=True)[1]
-    if len(rows.y) < 2 * len(ids) + 2:      # a complex amplitude per track and a scale
+    if len(rows.y) < 2 * len(ids) + 2:  # a complex amplitude per track and a scale
         return [], 1
     ph = Phasors(rows, band)
     t_ref = float(np.average(rows.t_mean, weights=rows.w))
     T = span(rows)
     T1 = max(span(rows.take(rows.track == k)) for k in ids)
     f1 = _grid(band[0], band[1], 1.0 / (OVERSAMPLE * T1), MAX_POINTS)
-    a1 = _grid(-drift_max, drift_max, 2.0 / (OVERSAMPLE * T1 * T), max(1, MAX_POINTS_TRACKS // len(f1)))
+    a1 = _grid(
+        -drift_max, drift_max, 2.0 / (OVERSAMPLE * T1 * T), max(1, MAX_POINTS_TRACKS // len(f1))
+    )
     ff, aa = (x.ravel() for x in np.meshgrid(f1, a1, indexing="ij"))
     red, amp, s = _scan(ph, rows, ff, aa, t_ref, groups, shared_scale=True)
     red, amp = red.reshape(len(f1), len(a1)), amp.reshape(len(f1), len(a1), -1)
@@ -311,14 +381,29 @@ def find_flicker_tracks(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ,
     top = _peaks(red[np.arange(len(f1)), best_a], N_EXACT)
     trials = max(1, int(round(len(f1) / OVERSAMPLE * max(1.0, 2 * drift_max * T1 * T))))
     f_ref, drift = f1[top], a1[best_a[top]]
-    B = amp[top, best_a[top]] / s[0]                                        # (C, G)
+    B = amp[top, best_a[top]] / s[0]  # (C, G)
     duty = np.repeat(np.asarray(EXACT_DUTIES)[None], len(top), 0).ravel()
     n_d = len(EXACT_DUTIES)
     f_ref, drift, B = np.repeat(f_ref, n_d), np.repeat(drift, n_d), np.repeat(B, n_d, 0)
     f0 = f_ref - drift * t_ref
-    phase = (np.angle(B) / (2 * np.pi) + duty[:, None] / 2 - (f0 * t_ref + 0.5 * drift * t_ref**2)[:, None]) % 1.0
-    chi2 = np.concatenate([exact_chi2(rows, flux_floor, f0[i:i + 500], duty[i:i + 500], phase[i:i + 500][:, groups],
-                                      drift[i:i + 500]) for i in range(0, len(f0), 500)])
+    phase = (
+        np.angle(B) / (2 * np.pi)
+        + duty[:, None] / 2
+        - (f0 * t_ref + 0.5 * drift * t_ref**2)[:, None]
+    ) % 1.0
+    chi2 = np.concatenate(
+        [
+            exact_chi2(
+                rows,
+                flux_floor,
+                f0[i : i + 500],
+                duty[i : i + 500],
+                phase[i : i + 500][:, groups],
+                drift[i : i + 500],
+            )
+            for i in range(0, len(f0), 500)
+        ]
+    )
     df, da = 1.0 / (OVERSAMPLE * T1), (a1[1] - a1[0] if len(a1) > 1 else 0.0)
     out = []
     for j in np.argsort(chi2):
@@ -333,14 +418,22 @@ def find_flicker_tracks(rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ,
     fps = 1.0 / frame_period(rows)
     for k in FRAME_ALIASES:
         f_alias = best.freq_hz + best.drift_hz_per_s * t_ref + k * fps
-        if band[0] < f_alias < band[1] and all(abs(f_alias - c.freq_hz - c.drift_hz_per_s * t_ref) > 2 * df for c in out):
-            out.append(polish_tracks(rows, flux_floor, f_alias, best.drift_hz_per_s, best.duty, t_ref, df, da))
+        if band[0] < f_alias < band[1] and all(
+            abs(f_alias - c.freq_hz - c.drift_hz_per_s * t_ref) > 2 * df for c in out
+        ):
+            out.append(
+                polish_tracks(
+                    rows, flux_floor, f_alias, best.drift_hz_per_s, best.duty, t_ref, df, da
+                )
+            )
     return sorted(out, key=lambda c: c.chi2), trials
 
 
 def frame_period(rows: LampRows) -> float:
     """The median time between a track's consecutive frames, s."""
-    gaps = [np.diff(np.unique(np.round(rows.t_mean[rows.track == k], 6))) for k in np.unique(rows.track)]
+    gaps = [
+        np.diff(np.unique(np.round(rows.t_mean[rows.track == k], 6))) for k in np.unique(rows.track)
+    ]
     gaps = np.concatenate(gaps) if gaps else np.array([])
     gaps = gaps[gaps > 1e-5]
     return float(np.median(gaps)) if gaps.size else np.inf

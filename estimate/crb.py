@@ -11,6 +11,7 @@ package that weight rows by 1 / (Z^2 f) attain it to first order.
 
 sigma is *measured*: the weighted residuals of a fit give sigma^2 = sum r^2 / f / (n - p).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -23,8 +24,9 @@ from .velocity import local_velocity_weights
 MIN_TRACK_DOF = 20
 
 
-def information(H: np.ndarray, depth_m: np.ndarray, var_factor: np.ndarray,
-                sigma_px: float = 1.0) -> np.ndarray:
+def information(
+    H: np.ndarray, depth_m: np.ndarray, var_factor: np.ndarray, sigma_px: float = 1.0
+) -> np.ndarray:
     """Fisher information (p, p) for observations with rows H (n, p) px, depths (n,) m,
     variance factors (n,) px^2 and pixel-noise scale sigma_px."""
     w = 1.0 / (np.asarray(depth_m) ** 2 * np.asarray(var_factor) * sigma_px**2)
@@ -36,7 +38,9 @@ def bound_cov(J: np.ndarray, G: np.ndarray) -> np.ndarray:
     return G @ np.linalg.solve(J, G.T)
 
 
-def measured_sigma(residual_px: np.ndarray, var_factor: np.ndarray, n_params: int) -> tuple[float, int]:
+def measured_sigma(
+    residual_px: np.ndarray, var_factor: np.ndarray, n_params: int
+) -> tuple[float, int]:
     """(sigma_px, degrees of freedom) from fit residuals (n,) px and variance factors (n,)."""
     r = np.asarray(residual_px, dtype=np.float64)
     dof = r.size - n_params
@@ -45,9 +49,16 @@ def measured_sigma(residual_px: np.ndarray, var_factor: np.ndarray, n_params: in
     return float(np.sqrt((r**2 / np.asarray(var_factor)).sum() / dof)), dof
 
 
-def frame_bound(uv: np.ndarray, R_world_cam: np.ndarray, K: np.ndarray, left_m: np.ndarray,
-                lamp_offset_m: np.ndarray, var_u: np.ndarray, var_v: np.ndarray,
-                sigma_px: float) -> np.ndarray:
+def frame_bound(
+    uv: np.ndarray,
+    R_world_cam: np.ndarray,
+    K: np.ndarray,
+    left_m: np.ndarray,
+    lamp_offset_m: np.ndarray,
+    var_u: np.ndarray,
+    var_v: np.ndarray,
+    sigma_px: float,
+) -> np.ndarray:
     """Bound (3, 3), m^2, on the covariance of one frame's lamp-midpoint estimate from its two
     blob centroids (the paper's per-frame problem, three unknowns).
 
@@ -61,8 +72,13 @@ def frame_bound(uv: np.ndarray, R_world_cam: np.ndarray, K: np.ndarray, left_m: 
     return bound_cov(information(H, depth, f, sigma_px), np.eye(3))
 
 
-def compensated_cov(frame_cov: np.ndarray, t_frame_s: np.ndarray, t_capture_s: np.ndarray,
-                    window: int = 7, n_iter: int = 3) -> np.ndarray:
+def compensated_cov(
+    frame_cov: np.ndarray,
+    t_frame_s: np.ndarray,
+    t_capture_s: np.ndarray,
+    window: int = 7,
+    n_iter: int = 3,
+) -> np.ndarray:
     """Covariance (n, 3, 3), m^2, of the paper's compensated midpoints over one track
     (estimate.track.paper_track) when each frame's solve attains its per-frame bound.
 

@@ -23,6 +23,7 @@ A frame with zero or one blob, extra blobs, lamps cut to a sliver of rows (given
 geometry), saturated or non-finite pixels gets a status and a reason, never an exception.
 ``usable`` says whether its two lamp centroids can be trusted.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -38,57 +39,82 @@ from .frame_fit import FIT_MARGIN_PX, fit_frame_lamps
 # docs/estimation.md): the lamp fit is for smaller ones.
 FIT_MAX_RADIUS_PX = 6.5
 
-STATUSES = ("ok", "extra_blobs", "no_lamps", "one_lamp", "partial_lamps", "saturated",
-            "saturated_fitted", "nan_pixels",
-            "unreadable", "no_log_row", "missing_frame")
+STATUSES = (
+    "ok",
+    "extra_blobs",
+    "no_lamps",
+    "one_lamp",
+    "partial_lamps",
+    "saturated",
+    "saturated_fitted",
+    "nan_pixels",
+    "unreadable",
+    "no_log_row",
+    "missing_frame",
+)
 
 
 @dataclass
 class Blob:
     """One connected bright region. Coordinates in pixels (image frame, see module doc)."""
-    u: float                      # intensity-weighted centroid, px
+
+    u: float  # intensity-weighted centroid, px
     v: float
-    flux: float                   # sum of background-subtracted signal over the blob
-    area_px: int                  # pixels above the threshold
-    peak: float                   # highest pixel value (raw)
-    bbox: tuple                   # (x0, y0, width, height) of the above-threshold pixels
-    rows: np.ndarray              # (n,) int image rows of the component (weight > 0)
-    row_u: np.ndarray             # (n,) per-row intensity-weighted centroid u, px
-    row_w: np.ndarray             # (n,) per-row weight (sum of background-subtracted signal)
-    row_var_u: np.ndarray         # (n,) var(row_u) / sigma_pixel^2 for i.i.d. pixel noise, px^2
-    var_u: float                  # var(u) / sigma_pixel^2, px^2
-    var_v: float                  # var(v) / sigma_pixel^2, px^2
-    spread_v: float = 0.0         # intensity-weighted variance of v over the blob, px^2
-    n_saturated: int = 0          # pixels at or above the saturation level (or +inf)
-    n_nonfinite: int = 0          # NaN / -inf pixels inside the grown blob
-    fit: object = None            # estimate.lampfit.LampFit: the centre without pixelisation
-                                  # bias (lamps up to fit_max_radius_px), or None: moments only
+    flux: float  # sum of background-subtracted signal over the blob
+    area_px: int  # pixels above the threshold
+    peak: float  # highest pixel value (raw)
+    bbox: tuple  # (x0, y0, width, height) of the above-threshold pixels
+    rows: np.ndarray  # (n,) int image rows of the component (weight > 0)
+    row_u: np.ndarray  # (n,) per-row intensity-weighted centroid u, px
+    row_w: np.ndarray  # (n,) per-row weight (sum of background-subtracted signal)
+    row_var_u: np.ndarray  # (n,) var(row_u) / sigma_pixel^2 for i.i.d. pixel noise, px^2
+    var_u: float  # var(u) / sigma_pixel^2, px^2
+    var_v: float  # var(v) / sigma_pixel^2, px^2
+    spread_v: float = 0.0  # intensity-weighted variance of v over the blob, px^2
+    n_saturated: int = 0  # pixels at or above the saturation level (or +inf)
+    n_nonfinite: int = 0  # NaN / -inf pixels inside the grown blob
+    fit: object = None  # estimate.lampfit.LampFit: the centre without pixelisation
+    # bias (lamps up to fit_max_radius_px), or None: moments only
 
     def summary(self) -> dict:
-        return {"u": self.u, "v": self.v, "flux": self.flux, "area_px": self.area_px,
-                "row_first": int(self.rows[0]) if self.rows.size else -1,
-                "row_last": int(self.rows[-1]) if self.rows.size else -1}
+        return {
+            "u": self.u,
+            "v": self.v,
+            "flux": self.flux,
+            "area_px": self.area_px,
+            "row_first": int(self.rows[0]) if self.rows.size else -1,
+            "row_last": int(self.rows[-1]) if self.rows.size else -1,
+        }
 
 
 @dataclass
 class Detection:
     """What one frame shows: a status, a reason, and the left/right lamp blobs if found."""
+
     status: str
     reason: str
-    usable: bool                  # True: left and right are trustworthy lamp centroids
+    usable: bool  # True: left and right are trustworthy lamp centroids
     left: Blob | None = None
     right: Blob | None = None
-    blobs: list = field(default_factory=list)   # every component found, brightest first
+    blobs: list = field(default_factory=list)  # every component found, brightest first
     background: float = float("nan")
     noise: float = float("nan")
     threshold: float = float("nan")
     n_nonfinite: int = 0
     n_saturated: int = 0
-    pixel_noise: object = None    # estimate.pixel_noise.PixelNoise of the lamp fits (None: no fit)
+    pixel_noise: object = None  # estimate.pixel_noise.PixelNoise of the lamp fits (None: no fit)
 
 
-def _measure_blob(work: np.ndarray, labels: np.ndarray, label: int, stats_row, bg: float,
-                  grow_px: int, bad: np.ndarray | None, sat: np.ndarray | None) -> Blob | None:
+def _measure_blob(
+    work: np.ndarray,
+    labels: np.ndarray,
+    label: int,
+    stats_row,
+    bg: float,
+    grow_px: int,
+    bad: np.ndarray | None,
+    sat: np.ndarray | None,
+) -> Blob | None:
     x0, y0, w, h, area = (int(s) for s in stats_row)
     H, W = work.shape
     X0, Y0 = max(0, x0 - grow_px), max(0, y0 - grow_px)
@@ -123,9 +149,23 @@ def _measure_blob(work: np.ndarray, labels: np.ndarray, label: int, stats_row, b
     n_bad = int((bad[Y0:Y1, X0:X1] & sel).sum()) if bad is not None else 0
     n_sat = int((sat[Y0:Y1, X0:X1] & sel).sum()) if sat is not None else 0
     spread_v = float((row_w_all * (rows_c - v) ** 2).sum() / total)
-    return Blob(u=u, v=v, flux=float(total), area_px=area, peak=float(patch[sel].max()),
-                bbox=(x0, y0, w, h), rows=np.arange(Y0, Y1)[keep], row_u=ru, row_w=rw,
-                row_var_u=rvar, var_u=var_u, var_v=var_v, spread_v=spread_v, n_saturated=n_sat, n_nonfinite=n_bad)
+    return Blob(
+        u=u,
+        v=v,
+        flux=float(total),
+        area_px=area,
+        peak=float(patch[sel].max()),
+        bbox=(x0, y0, w, h),
+        rows=np.arange(Y0, Y1)[keep],
+        row_u=ru,
+        row_w=rw,
+        row_var_u=rvar,
+        var_u=var_u,
+        var_v=var_v,
+        spread_v=spread_v,
+        n_saturated=n_sat,
+        n_nonfinite=n_bad,
+    )
 
 
 def _pick_pair(blobs: list[Blob], max_candidates: int = 24) -> tuple[int, int] | None:
@@ -155,19 +195,29 @@ def _partial(left: Blob, right: Blob, lamp_size_ratio: float | None) -> str | No
     """Why the lamp pair is cut short (a reason), or None when both show their full height."""
     if lamp_size_ratio is None:
         return None
-    d_px = abs(right.u - left.u) * lamp_size_ratio         # expected lamp diameter, px
-    shown = min(left.bbox[3], right.bbox[3])                # rows above the threshold
+    d_px = abs(right.u - left.u) * lamp_size_ratio  # expected lamp diameter, px
+    shown = min(left.bbox[3], right.bbox[3])  # rows above the threshold
     if d_px < 2.0 or shown >= 0.5 * d_px:
         return None
-    return (f"the lamps light {shown} row(s) of the ~{d_px:.1f} their separation implies "
-            "(flicker's dark phase or an occlusion): centroids of a sliver, not of the lamps")
+    return (
+        f"the lamps light {shown} row(s) of the ~{d_px:.1f} their separation implies "
+        "(flicker's dark phase or an occlusion): centroids of a sliver, not of the lamps"
+    )
 
 
-def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: float = 0.05,
-                 grow_px: int = 2, saturation_level: float | None = None,
-                 lamp_size_ratio: float | None = None, pixel_noise=None,
-                 fit_max_radius_px: float = 0.0, stats: SignalStats | None = None,
-                 smear_per_skew: float = 0.0) -> Detection:
+def detect_lamps(
+    signal: np.ndarray,
+    *,
+    k_sigma: float = 8.0,
+    peak_fraction: float = 0.05,
+    grow_px: int = 2,
+    saturation_level: float | None = None,
+    lamp_size_ratio: float | None = None,
+    pixel_noise=None,
+    fit_max_radius_px: float = 0.0,
+    stats: SignalStats | None = None,
+    smear_per_skew: float = 0.0,
+) -> Detection:
     """Find the two tail lamps in one frame's signal channel.
 
     signal: (H, W) linear radiance (the R channel for red tail lamps), any float dtype.
@@ -204,8 +254,9 @@ def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: flo
     st = signal_stats(img) if stats is None else stats
     bg, noise = st.background, st.noise
     if not np.isfinite(bg):
-        return Detection("nan_pixels", "no finite pixel in the frame", False,
-                         n_nonfinite=st.n_nonfinite)
+        return Detection(
+            "nan_pixels", "no finite pixel in the frame", False, n_nonfinite=st.n_nonfinite
+        )
     bad = sat = None
     work = img
     rowmax = st.row_max.copy()
@@ -215,7 +266,7 @@ def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: flo
         sub = img[bad_rows]
         finite = np.isfinite(sub)
         posinf = sub == np.inf
-        fin_max = float(st.row_max.max())              # the brightest finite pixel
+        fin_max = float(st.row_max.max())  # the brightest finite pixel
         # NaN / -inf carry no light: background; overflow: as bright as the brightest real pixel.
         fixed = np.where(finite, sub, np.where(posinf, np.float32(fin_max), np.float32(bg)))
         work = img.copy()
@@ -231,12 +282,20 @@ def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: flo
         s2[sat_rows] = work[sat_rows] >= saturation_level
         sat = s2 if sat is None else (sat | s2)
     peak = float(rowmax.max())
-    det = Detection("no_lamps", "", False, background=bg, noise=noise,
-                    n_nonfinite=n_nonfinite_all,
-                    n_saturated=int(sat.sum()) if sat is not None else 0)
+    det = Detection(
+        "no_lamps",
+        "",
+        False,
+        background=bg,
+        noise=noise,
+        n_nonfinite=n_nonfinite_all,
+        n_saturated=int(sat.sum()) if sat is not None else 0,
+    )
     if not peak > bg + k_sigma * noise or not peak > bg:
-        det.reason = (f"nothing above the background: peak {peak:.4g}, background {bg:.4g}, "
-                      f"noise {noise:.3g} (k = {k_sigma})")
+        det.reason = (
+            f"nothing above the background: peak {peak:.4g}, background {bg:.4g}, "
+            f"noise {noise:.3g} (k = {k_sigma})"
+        )
         return det
     thr = bg + max(k_sigma * noise, peak_fraction * (peak - bg))
     det.threshold = thr
@@ -280,11 +339,14 @@ def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: flo
         pair = _pick_pair(blobs)
         if pair is None:
             det.status = "extra_blobs"
-            det.reason = (f"{len(blobs)} blobs and no pair of them looks like two level, equally "
-                          "bright lamps")
+            det.reason = (
+                f"{len(blobs)} blobs and no pair of them looks like two level, equally bright lamps"
+            )
             return det
-        notes.append(f"{len(blobs)} blobs; picked the brightest level pair of similar flux "
-                     f"(blobs {pair[0]} and {pair[1]} by flux rank)")
+        notes.append(
+            f"{len(blobs)} blobs; picked the brightest level pair of similar flux "
+            f"(blobs {pair[0]} and {pair[1]} by flux rank)"
+        )
     a, b = blobs[pair[0]], blobs[pair[1]]
     det.left, det.right = (a, b) if a.u < b.u else (b, a)
     lamp_bad = det.left.n_nonfinite + det.right.n_nonfinite
@@ -296,32 +358,48 @@ def detect_lamps(signal: np.ndarray, *, k_sigma: float = 8.0, peak_fraction: flo
         notes.insert(0, f"{lamp_bad} NaN/-inf pixel(s) inside the lamp blobs: centroids unreliable")
     elif lamp_sat:
         det.status, det.usable = "saturated", False
-        notes.insert(0, f"{lamp_sat} saturated pixel(s) in the lamp blobs: clipped centroid weights")
+        notes.insert(
+            0, f"{lamp_sat} saturated pixel(s) in the lamp blobs: clipped centroid weights"
+        )
     elif (cut := _partial(det.left, det.right, lamp_size_ratio)) is not None:
         det.status, det.usable = "partial_lamps", False
         notes.insert(0, cut)
     elif n_nonfinite_all:
         det.status = "nan_pixels"
-        notes.append(f"{n_nonfinite_all} non-finite pixel(s) away from the lamps, replaced by the "
-                     "background; centroids unaffected")
+        notes.append(
+            f"{n_nonfinite_all} non-finite pixel(s) away from the lamps, replaced by the "
+            "background; centroids unaffected"
+        )
     if fit_max_radius_px > 0 and det.status not in ("nan_pixels", "partial_lamps"):
-        radius = None if lamp_size_ratio is None else \
-            0.5 * lamp_size_ratio * abs(det.right.u - det.left.u)
-        note = fit_frame_lamps(work, det, pixel_noise, fit_max_radius_px, sat, radius,
-                               smear_per_skew)
+        radius = (
+            None
+            if lamp_size_ratio is None
+            else 0.5 * lamp_size_ratio * abs(det.right.u - det.left.u)
+        )
+        note = fit_frame_lamps(
+            work, det, pixel_noise, fit_max_radius_px, sat, radius, smear_per_skew
+        )
         if note:
             notes.append(note)
         if det.status == "saturated" and det.left.fit is not None and det.right.fit is not None:
             # Clipped pixels are censored in the fit; its centres stand on the unclipped edge.
             det.status, det.usable = "saturated_fitted", True
-            notes[0] += ("; modelled: the clipped pixels are left out of the lamp fits, whose "
-                         "centres rest on the unclipped edge pixels")
+            notes[0] += (
+                "; modelled: the clipped pixels are left out of the lamp fits, whose "
+                "centres rest on the unclipped edge pixels"
+            )
     det.reason = "; ".join(notes)
     return det
 
 
-def rows_to_read(stats: SignalStats, *, k_sigma: float = 8.0, peak_fraction: float = 0.05,
-                 grow_px: int = 2, saturation_level: float | None = None) -> tuple[int, int]:
+def rows_to_read(
+    stats: SignalStats,
+    *,
+    k_sigma: float = 8.0,
+    peak_fraction: float = 0.05,
+    grow_px: int = 2,
+    saturation_level: float | None = None,
+) -> tuple[int, int]:
     """The image rows [y0, y1) detect_lamps(..., stats=stats) with these parameters looks at:
     the rows above its threshold, grown by the centroid margin and by the lamp fit's windows
     (padded to the taller lamp: at most the hit rows' span more), and every row holding a
@@ -330,15 +408,17 @@ def rows_to_read(stats: SignalStats, *, k_sigma: float = 8.0, peak_fraction: flo
     if not np.isfinite(stats.background):
         return 0, 0
     rowmax = stats.row_max
-    peak = float(rowmax.max())      # detect_lamps' peak: non-finite rows do not raise it
+    peak = float(rowmax.max())  # detect_lamps' peak: non-finite rows do not raise it
     bg, noise = stats.background, stats.noise
     need = stats.row_nonfinite > 0
     if peak > bg + k_sigma * noise and peak > bg:
         # A row with +inf counts as at the peak there: non-finite rows join the hit span.
-        hit = np.flatnonzero((rowmax > bg + max(k_sigma * noise, peak_fraction * (peak - bg))) | need)
+        hit = np.flatnonzero(
+            (rowmax > bg + max(k_sigma * noise, peak_fraction * (peak - bg))) | need
+        )
         pad = max(grow_px + 1, FIT_MARGIN_PX + int(hit[-1] - hit[0] + 1))
         need = need.copy()
-        need[max(0, hit[0] - pad):min(H, hit[-1] + 1 + pad)] = True
+        need[max(0, hit[0] - pad) : min(H, hit[-1] + 1 + pad)] = True
     if saturation_level is not None:
         need |= rowmax >= saturation_level
     rows = np.flatnonzero(need)

@@ -1,6 +1,7 @@
 """One frame's two lamps fitted (called by estimate.detect.detect_lamps and, for many noise
 draws at once, estimate.montecarlo): windows cut around the detected blobs, the pixel noise
 declared or measured on the frame, estimate.lampfit.fit_lamps on the pair."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -9,8 +10,8 @@ from .lamp_model import lamp_model
 from .lampfit import LampFit, fit_lamps, lamp_params
 from .pixel_noise import PixelNoise
 
-FIT_MARGIN_PX = 3                 # pixels around a lamp's above-threshold box in its window
-MIN_UNCLIPPED_PX = 8              # a clipped lamp needs this many unclipped lit pixels to fit
+FIT_MARGIN_PX = 3  # pixels around a lamp's above-threshold box in its window
+MIN_UNCLIPPED_PX = 8  # a clipped lamp needs this many unclipped lit pixels to fit
 
 
 def frame_partners(n_lamps: int) -> np.ndarray:
@@ -19,8 +20,13 @@ def frame_partners(n_lamps: int) -> np.ndarray:
     return np.arange(n_lamps) ^ 1
 
 
-def measured_noise(read_var: float, fits: list[LampFit], windows: np.ndarray,
-                   origins: np.ndarray, valid: np.ndarray) -> float:
+def measured_noise(
+    read_var: float,
+    fits: list[LampFit],
+    windows: np.ndarray,
+    origins: np.ndarray,
+    valid: np.ndarray,
+) -> float:
     """Shot-noise slope (variance per unit signal) from the residuals of fits made with
     variance read_var: least squares of (r^2 - read_var) = slope * s over the lamps' lit pixels
     (s = fitted signal above the background), clipped at 0. The photon-transfer curve measured
@@ -29,8 +35,8 @@ def measured_noise(read_var: float, fits: list[LampFit], windows: np.ndarray,
     num = den = 0.0
     for i, f in enumerate(fits):
         p = lamp_params(f)[None]
-        u_e = origins[i:i + 1, 0:1] + np.arange(w + 1)[None, :]
-        v_e = origins[i:i + 1, 1:2] + np.arange(h + 1)[None, :]
+        u_e = origins[i : i + 1, 0:1] + np.arange(w + 1)[None, :]
+        v_e = origins[i : i + 1, 1:2] + np.arange(h + 1)[None, :]
         m = lamp_model(p, u_e, v_e, f.smear_per_skew)[0]
         s = (m - f.background)[valid[i]]
         r2 = (windows[i] - m)[valid[i]] ** 2
@@ -40,9 +46,15 @@ def measured_noise(read_var: float, fits: list[LampFit], windows: np.ndarray,
     return max(num / den, 0.0) if den > 0 else 0.0
 
 
-def fit_frame_lamps(img: np.ndarray, det, noise: PixelNoise | None, max_radius_px: float,
-                    censor: np.ndarray | None = None, radius_px: float | None = None,
-                    smear_per_skew: float = 0.0) -> str:
+def fit_frame_lamps(
+    img: np.ndarray,
+    det,
+    noise: PixelNoise | None,
+    max_radius_px: float,
+    censor: np.ndarray | None = None,
+    radius_px: float | None = None,
+    smear_per_skew: float = 0.0,
+) -> str:
     """Fit the detection's two lamps (det.left, det.right: estimate.detect.Blob) in place:
     each gets .fit (a converged LampFit) or keeps None; det.pixel_noise is set.
 
@@ -63,8 +75,9 @@ def fit_frame_lamps(img: np.ndarray, det, noise: PixelNoise | None, max_radius_p
         cw, _, _ = cut_windows(censor.astype(np.float64), boxes, FIT_MARGIN_PX)
         cens = (cw > 0.5) & valid
         # A clipped pixel lies at or above the lowest clipped value in its window.
-        level = np.array([wins[k][cens[k]].min() if cens[k].any() else np.inf
-                          for k in range(len(boxes))])
+        level = np.array(
+            [wins[k][cens[k]].min() if cens[k].any() else np.inf for k in range(len(boxes))]
+        )
     start = None
     if noise is None:
         sigma = det.noise
@@ -73,42 +86,79 @@ def fit_frame_lamps(img: np.ndarray, det, noise: PixelNoise | None, max_radius_p
             noise = PixelNoise(read_var, source="measured (background spread)")
         else:
             noise = PixelNoise(1.0, source="unit weights (no background noise measured)")
-        fits = fit_lamps(wins, org, noise, valid=valid, radius_px=radius_px, censored=cens,
-                         censor_level=level, smear_per_skew=smear_per_skew,
-                         same_size_as=frame_partners(2))
+        fits = fit_lamps(
+            wins,
+            org,
+            noise,
+            valid=valid,
+            radius_px=radius_px,
+            censored=cens,
+            censor_level=level,
+            smear_per_skew=smear_per_skew,
+            same_size_as=frame_partners(2),
+        )
         if read_var > 0 and all(f.converged for f in fits):
-            slope = measured_noise(read_var, fits, wins, org,
-                                   valid if cens is None else valid & ~cens)
+            slope = measured_noise(
+                read_var, fits, wins, org, valid if cens is None else valid & ~cens
+            )
             if slope > 0:
-                noise = PixelNoise(read_var, slope, source="measured (background spread, "
-                                                           "lamps' residuals)")
+                noise = PixelNoise(
+                    read_var, slope, source="measured (background spread, lamps' residuals)"
+                )
                 start = np.array([lamp_params(f) for f in fits])
-                fits = fit_lamps(wins, org, noise, start=start, valid=valid, radius_px=radius_px,
-                                 censored=cens, censor_level=level, smear_per_skew=smear_per_skew,
-                                 same_size_as=frame_partners(2))
+                fits = fit_lamps(
+                    wins,
+                    org,
+                    noise,
+                    start=start,
+                    valid=valid,
+                    radius_px=radius_px,
+                    censored=cens,
+                    censor_level=level,
+                    smear_per_skew=smear_per_skew,
+                    same_size_as=frame_partners(2),
+                )
     else:
-        fits = fit_lamps(wins, org, noise, valid=valid, radius_px=radius_px, censored=cens,
-                         censor_level=level, smear_per_skew=smear_per_skew,
-                         same_size_as=frame_partners(2))
+        fits = fit_lamps(
+            wins,
+            org,
+            noise,
+            valid=valid,
+            radius_px=radius_px,
+            censored=cens,
+            censor_level=level,
+            smear_per_skew=smear_per_skew,
+            same_size_as=frame_partners(2),
+        )
     det.pixel_noise = noise
     notes = []
     for k, (side, b, f) in enumerate(zip(("left", "right"), lamps, fits)):
         unclipped = valid[k] if cens is None else valid[k] & ~cens[k]
-        lit = int(((wins[k] > det.threshold) & unclipped).sum()) \
-            if np.isfinite(det.threshold) else f.n_pixels
+        lit = (
+            int(((wins[k] > det.threshold) & unclipped).sum())
+            if np.isfinite(det.threshold)
+            else f.n_pixels
+        )
         if not f.converged:
-            notes.append(f"{side} lamp fit did not converge in {f.iterations} iterations: "
-                         "moments used")
+            notes.append(
+                f"{side} lamp fit did not converge in {f.iterations} iterations: moments used"
+            )
         elif b.n_saturated and lit < MIN_UNCLIPPED_PX:
-            notes.append(f"{side} lamp: {lit} unclipped lit pixel(s) (< {MIN_UNCLIPPED_PX}): "
-                         "too few to fit")
+            notes.append(
+                f"{side} lamp: {lit} unclipped lit pixel(s) (< {MIN_UNCLIPPED_PX}): too few to fit"
+            )
         else:
             b.fit = f
     return "; ".join(notes)
 
 
-def fit_detections(images: list[np.ndarray], dets: list, noise: PixelNoise,
-                   radius_px: list[float | None], smear_per_skew: float = 0.0) -> None:
+def fit_detections(
+    images: list[np.ndarray],
+    dets: list,
+    noise: PixelNoise,
+    radius_px: list[float | None],
+    smear_per_skew: float = 0.0,
+) -> None:
     """Fit the two lamps of many detections (e.g. noise draws of one frame) in one batch, in
     place (Blob.fit, Detection.pixel_noise): what fit_frame_lamps does for one frame with a
     declared noise model, with the per-call overhead shared. images: the frames (H, W); dets:
@@ -122,16 +172,27 @@ def fit_detections(images: list[np.ndarray], dets: list, noise: PixelNoise,
     org = np.concatenate([c[1] for c in cut])
     valid = np.concatenate([c[2] for c in cut])
     rad = np.repeat([np.nan if r is None else r for r in radius_px], 2)
-    fits = fit_lamps(wins, org, noise, valid=valid, radius_px=rad, smear_per_skew=smear_per_skew,
-                     same_size_as=frame_partners(len(rad)))
+    fits = fit_lamps(
+        wins,
+        org,
+        noise,
+        valid=valid,
+        radius_px=rad,
+        smear_per_skew=smear_per_skew,
+        same_size_as=frame_partners(len(rad)),
+    )
     for k, d in enumerate(dets):
         d.pixel_noise = noise
-        for b, f in zip((d.left, d.right), fits[2 * k:2 * k + 2]):
+        for b, f in zip((d.left, d.right), fits[2 * k : 2 * k + 2]):
             b.fit = f if f.converged else None
 
 
-def cut_windows(img: np.ndarray, boxes: list[tuple[int, int, int, int]], margin_px: int,
-                size: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def cut_windows(
+    img: np.ndarray,
+    boxes: list[tuple[int, int, int, int]],
+    margin_px: int,
+    size: tuple[int, int] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Equal-sized windows around boxes (x0, y0, w, h) of an image, for fit_lamps.
 
     Each window is the box grown by margin_px, all padded to the largest (or to size = (h, w)
@@ -151,8 +212,7 @@ def cut_windows(img: np.ndarray, boxes: list[tuple[int, int, int, int]], margin_
         Y0 = y0 - margin_px - (hh - h - 2 * margin_px) // 2
         xs, ys = max(0, X0), max(0, Y0)
         xe, ye = min(Wimg, X0 + ww), min(Himg, Y0 + hh)
-        wins[k, ys - Y0:ye - Y0, xs - X0:xe - X0] = img[ys:ye, xs:xe]
-        valid[k, ys - Y0:ye - Y0, xs - X0:xe - X0] = True
+        wins[k, ys - Y0 : ye - Y0, xs - X0 : xe - X0] = img[ys:ye, xs:xe]
+        valid[k, ys - Y0 : ye - Y0, xs - X0 : xe - X0] = True
         origins[k] = (X0, Y0)
     return wins, origins, valid
-

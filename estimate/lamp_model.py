@@ -17,6 +17,7 @@ skew (v_i - v0), px (_rolling_rows, exact per row; a loose prior holds it near 0
 to the skew by the frame's exposure / line time). No PSF:
 the renders use a box pixel filter (optical blur is an effect of its own).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -50,15 +51,16 @@ def ellipse_box_area(u0, v0, a_u, a_v, u_edges: np.ndarray, v_edges: np.ndarray)
     u0, v0, a_u, a_v: (n,) for n lamps; u_edges: (n, w + 1), v_edges: (n, h + 1) px.
     Returns (n, h, w). Scaling u by 1/a_u and v by 1/a_v maps the ellipse to the unit disk and
     multiplies areas by 1 / (a_u a_v)."""
-    X = (u_edges - np.asarray(u0)[:, None]) / np.asarray(a_u)[:, None]     # (n, w+1)
-    Y = (v_edges - np.asarray(v0)[:, None]) / np.asarray(a_v)[:, None]     # (n, h+1)
-    A = _quadrant_area(X[:, None, :], Y[:, :, None])                       # (n, h+1, w+1)
+    X = (u_edges - np.asarray(u0)[:, None]) / np.asarray(a_u)[:, None]  # (n, w+1)
+    Y = (v_edges - np.asarray(v0)[:, None]) / np.asarray(a_v)[:, None]  # (n, h+1)
+    A = _quadrant_area(X[:, None, :], Y[:, :, None])  # (n, h+1, w+1)
     box = A[:, 1:, 1:] - A[:, :-1, 1:] - A[:, 1:, :-1] + A[:, :-1, :-1]
     return box * (np.asarray(a_u) * np.asarray(a_v))[:, None, None]
 
 
-def _rolling_rows(p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray, jacobian: bool,
-                  rows=None):
+def _rolling_rows(
+    p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray, jacobian: bool, rows=None
+):
     """Area (n, h, w) of each lamp's ellipse inside each pixel box under the rolling shutter,
     and with jacobian its derivatives in p (n, h*w, N_PARAMS) for L = 1, B = 0 (else None).
 
@@ -76,15 +78,16 @@ def _rolling_rows(p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray, jacob
     n = p.shape[0]
     u0, v0, au, rho, skew = p[:, 0], p[:, 1], p[:, 2], p[:, 3], p[:, 6]
     av = au * rho
-    dv = 0.5 * (v_edges[:, 1:] + v_edges[:, :-1]) - v0[:, None]                   # (n, h)
+    dv = 0.5 * (v_edges[:, 1:] + v_edges[:, :-1]) - v0[:, None]  # (n, h)
     shift_u, shift_v, su, sv = (0.0, 0.0, 1.0, 1.0) if rows is None else rows
     if rows is not None and jacobian:
         raise ValueError("_rolling_rows: no jacobian for per-row shifts and scales")
-    au_r, av_r = au[:, None] * su, av[:, None] * sv                               # (n, h)
+    au_r, av_r = au[:, None] * su, av[:, None] * sv  # (n, h)
     vc_r = v0[:, None] + shift_v
-    X = (u_edges[:, None, :] - (u0[:, None] + skew[:, None] * dv + shift_u)[:, :, None]) \
-        / au_r[:, :, None]                                                        # (n, h, w+1)
-    Yt = ((v_edges[:, :-1] - vc_r) / av_r)[:, :, None]                           # (n, h, 1)
+    X = (u_edges[:, None, :] - (u0[:, None] + skew[:, None] * dv + shift_u)[:, :, None]) / au_r[
+        :, :, None
+    ]  # (n, h, w+1)
+    Yt = ((v_edges[:, :-1] - vc_r) / av_r)[:, :, None]  # (n, h, 1)
     Yb = ((v_edges[:, 1:] - vc_r) / av_r)[:, :, None]
 
     def D(F):
@@ -96,7 +99,7 @@ def _rolling_rows(p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray, jacob
     if not jacobian:
         return area, None
     sx = np.sqrt(np.clip(1.0 - X * X, 0.0, None))
-    AX = lambda Y: np.sign(Y) * np.minimum(np.abs(Y), sx)                       # noqa: E731
+    AX = lambda Y: np.sign(Y) * np.minimum(np.abs(Y), sx)  # noqa: E731
     AY = lambda Y: np.sign(X) * np.minimum(np.abs(X), np.sqrt(np.clip(1.0 - Y * Y, 0.0, None)))  # noqa: E731
     dX = D(AX)
     d_u0 = -av[:, None, None] * dX
@@ -109,8 +112,9 @@ def _rolling_rows(p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray, jacob
     return area, G.reshape(n, -1, N_PARAMS)
 
 
-def lamp_model(p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray,
-               smear_per_skew=0.0) -> np.ndarray:
+def lamp_model(
+    p: np.ndarray, u_edges: np.ndarray, v_edges: np.ndarray, smear_per_skew=0.0
+) -> np.ndarray:
     """Expected pixel values (n, h, w) of n lamps with parameters p (n, N_PARAMS), smeared
     along u over the exposure (smear_per_skew, (n,) or one value: exposure_smear)."""
     return exposure_smear(p, u_edges, v_edges, smear_per_skew, jacobian=False)[0]
@@ -155,12 +159,12 @@ def smear_per_skew_of(meta) -> float:
 
 def exposure_smear(p: np.ndarray, u_edges, v_edges, smear_per_skew, jacobian: bool):
     """(model (n, h, w), Jacobian (n, h*w, N_PARAMS) or None) of lamps smeared along u by
-    s = smear_per_skew * skew px over the exposure (see above). d/d(skew) takes the smear's
-    dependence on the skew too: d m / d skew = <d m_i / d skew> + smear_per_skew <xi d m / d u0>
-(<.> the average over the quadrature's nodes xi)."""
+        s = smear_per_skew * skew px over the exposure (see above). d/d(skew) takes the smear's
+        dependence on the skew too: d m / d skew = <d m_i / d skew> + smear_per_skew <xi d m / d u0>
+    (<.> the average over the quadrature's nodes xi)."""
     n = p.shape[0]
     c = np.broadcast_to(np.asarray(smear_per_skew, dtype=np.float64), (n,))
-    sharp = lambda q, ue, ve: model_and_jacobian(q, ue, ve, jacobian)             # noqa: E731
+    sharp = lambda q, ue, ve: model_and_jacobian(q, ue, ve, jacobian)  # noqa: E731
     model, G = sharp(p, u_edges, v_edges)
     k = np.flatnonzero(c != 0)
     if k.size == 0:
@@ -168,7 +172,7 @@ def exposure_smear(p: np.ndarray, u_edges, v_edges, smear_per_skew, jacobian: bo
     pk, ck = p[k], c[k]
     mk = 0.0
     Gk = 0.0
-    for x, w in zip(0.5 * _GL_X, 0.5 * _GL_W):            # nodes on [-1/2, 1/2], weights sum 1
+    for x, w in zip(0.5 * _GL_X, 0.5 * _GL_W):  # nodes on [-1/2, 1/2], weights sum 1
         q = pk.copy()
         q[:, 0] += ck * pk[:, 6] * x
         m, g = sharp(q, u_edges[k], v_edges[k])
@@ -183,4 +187,3 @@ def exposure_smear(p: np.ndarray, u_edges, v_edges, smear_per_skew, jacobian: bo
         G = G.copy()
         G[k] = Gk
     return model, G
-

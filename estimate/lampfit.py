@@ -18,6 +18,7 @@ estimate.frame_fit.
 Over 400 lines on purpose: one fit, the Levenberg-Marquardt core (_fit_from) and the passes
 that call it with its private arguments (several starts, the exposure smear, the shared size).
 """
+
 from __future__ import annotations
 
 import math
@@ -29,14 +30,14 @@ from .lamp_model import N_PARAMS, SMEAR_MIN_PX, exposure_smear, lamp_model
 from .pixel_noise import PixelNoise, window_floors
 from .row_response import ROW_MARGIN_PX, RowResponse
 
-SKEW_PRIOR_SD = 0.1               # px/row: a loose prior (a lamp of 2-3 rows shows little skew)
+SKEW_PRIOR_SD = 0.1  # px/row: a loose prior (a lamp of 2-3 rows shows little skew)
 MIN_SEMI_AXIS_PX = 0.25
 # Below this semi-axis a lamp spans two or three rows, and its row split fixes one combination
 # of v0 and a_v only: the aspect is then held at its start (1 for a round lamp), else fitted.
 MIN_FREE_ASPECT_PX = 2.0
-SMALL_LAMP_PX = 1.6               # fitted from several starts below this semi-axis
-RADIUS_PRIOR_REL = 0.15           # sd of the size prior / expected radius, when it is known
-RADIUS_PRIOR_LOOSE = 0.5          # sd / start radius otherwise
+SMALL_LAMP_PX = 1.6  # fitted from several starts below this semi-axis
+RADIUS_PRIOR_REL = 0.15  # sd of the size prior / expected radius, when it is known
+RADIUS_PRIOR_LOOSE = 0.5  # sd / start radius otherwise
 
 
 @dataclass
@@ -44,20 +45,21 @@ class LampFit:
     """One lamp's fitted image. Coordinates px, image frame; cov is the inverse Fisher
     information of (u0, v0, a_u, aspect, L, B, skew) under the noise model and the priors (absolute: px^2 for the
     centre; NaN rows for a parameter held fixed)."""
+
     u: float
     v: float
     a_u: float
     a_v: float
     amplitude: float
     background: float
-    skew: float                   # px of u per row (rolling shutter's staircase)
-    cov: np.ndarray               # (6, 6)
-    chi2: float                   # sum of squared normalised residuals over the used pixels
-    n_pixels: int                 # pixels in the likelihood (censored ones left out)
-    n_censored: int               # pixels at or above the white level, left out
+    skew: float  # px of u per row (rolling shutter's staircase)
+    cov: np.ndarray  # (6, 6)
+    chi2: float  # sum of squared normalised residuals over the used pixels
+    n_pixels: int  # pixels in the likelihood (censored ones left out)
+    n_censored: int  # pixels at or above the white level, left out
     converged: bool
     iterations: int
-    smear_per_skew: float = 0.0   # exposure / line time the model used (0: no smear modelled)
+    smear_per_skew: float = 0.0  # exposure / line time the model used (0: no smear modelled)
     # What estimate.row_response.row_time_shift needs (how the fitted centre answers each row
     # showing the lamp where and as large as it was when that row was read); None without an
     # information matrix.
@@ -76,8 +78,8 @@ def _start(win: np.ndarray, use: np.ndarray, u_edges, v_edges, bg0: np.ndarray) 
     """Moments of each window as the fit's start (n, N_PARAMS): centroid, size from the second
     moments (a uniform disk of radius r has variance r^2 / 4 + 1/12 per axis, the 1/12 being
     the pixel box), amplitude from the flux over the ellipse's area."""
-    uc = 0.5 * (u_edges[:, 1:] + u_edges[:, :-1])             # (n, w)
-    vc = 0.5 * (v_edges[:, 1:] + v_edges[:, :-1])             # (n, h)
+    uc = 0.5 * (u_edges[:, 1:] + u_edges[:, :-1])  # (n, w)
+    vc = 0.5 * (v_edges[:, 1:] + v_edges[:, :-1])  # (n, h)
     s = np.clip(win - bg0[:, None, None], 0.0, None) * use
     flux = s.sum(axis=(1, 2))
     flux = np.where(flux > 0, flux, 1.0)
@@ -91,12 +93,20 @@ def _start(win: np.ndarray, use: np.ndarray, u_edges, v_edges, bg0: np.ndarray) 
     return np.stack([u, v, au, av / au, amp, bg0, np.zeros_like(u)], axis=1)
 
 
-def fit_lamps(windows: np.ndarray, origins: np.ndarray, noise: PixelNoise,
-              start: np.ndarray | None = None, valid: np.ndarray | None = None,
-              radius_px: float | None = None, censored: np.ndarray | None = None,
-              censor_level: np.ndarray | None = None, n_iter: int = 40,
-              tol_px: float = 1e-4, smear_per_skew=0.0,
-              same_size_as: np.ndarray | None = None) -> list[LampFit]:
+def fit_lamps(
+    windows: np.ndarray,
+    origins: np.ndarray,
+    noise: PixelNoise,
+    start: np.ndarray | None = None,
+    valid: np.ndarray | None = None,
+    radius_px: float | None = None,
+    censored: np.ndarray | None = None,
+    censor_level: np.ndarray | None = None,
+    n_iter: int = 40,
+    tol_px: float = 1e-4,
+    smear_per_skew=0.0,
+    same_size_as: np.ndarray | None = None,
+) -> list[LampFit]:
     """Maximum-likelihood fit of n lamp windows at once.
 
     windows: (n, h, w) pixel values (the frame's units); origins: (n, 2) image (u, v) of each
@@ -148,30 +158,64 @@ def fit_lamps(windows: np.ndarray, origins: np.ndarray, noise: PixelNoise,
         border = np.concatenate([win[:, 0, :], win[:, -1, :], win[:, :, 0], win[:, :, -1]], axis=1)
         start = _start(win, use, u_edges, v_edges, np.median(border, axis=1))
     start = np.array(start, dtype=np.float64)
-    rad = np.full(n, np.nan) if radius_px is None else \
-        np.broadcast_to(np.asarray(radius_px, dtype=np.float64), (n,))
+    rad = (
+        np.full(n, np.nan)
+        if radius_px is None
+        else np.broadcast_to(np.asarray(radius_px, dtype=np.float64), (n,))
+    )
     known = np.isfinite(rad) & (rad > 0)
-    prior = np.where(known[:, None], np.stack([rad, RADIUS_PRIOR_REL * rad], 1),
-                     np.stack([start[:, 2], RADIUS_PRIOR_LOOSE * start[:, 2]], 1))
+    prior = np.where(
+        known[:, None],
+        np.stack([rad, RADIUS_PRIOR_REL * rad], 1),
+        np.stack([start[:, 2], RADIUS_PRIOR_LOOSE * start[:, 2]], 1),
+    )
     fits = _fit_sharp(win, org, use, cens, cl, floor, noise, start, prior, n_iter, tol_px)
     # Lamps whose skew implies a smear of SMEAR_MIN_PX or more: fitted again, from the sharp
     # fit, with the smear on throughout (a model switched on and off by the skew inside one fit
     # would be discontinuous there, and the fit could hop across the switch).
     smear = np.broadcast_to(np.asarray(smear_per_skew, dtype=np.float64), (n,))
-    redo = np.array([i for i, f in enumerate(fits)
-                     if f.converged and smear[i] > 0 and abs(smear[i] * f.skew) >= SMEAR_MIN_PX],
-                    dtype=int)
+    redo = np.array(
+        [
+            i
+            for i, f in enumerate(fits)
+            if f.converged and smear[i] > 0 and abs(smear[i] * f.skew) >= SMEAR_MIN_PX
+        ],
+        dtype=int,
+    )
     if redo.size:
-        again = _fit_from(win[redo], org[redo], use[redo], cens[redo], cl[redo], floor[redo],
-                          noise, np.array([lamp_params(fits[i]) for i in redo]), prior[redo],
-                          n_iter, tol_px, smear[redo])
+        again = _fit_from(
+            win[redo],
+            org[redo],
+            use[redo],
+            cens[redo],
+            cl[redo],
+            floor[redo],
+            noise,
+            np.array([lamp_params(fits[i]) for i in redo]),
+            prior[redo],
+            n_iter,
+            tol_px,
+            smear[redo],
+        )
         for i, f in zip(redo, again):
             if f.converged:
                 fits[i] = f
     if same_size_as is not None:
-        fits = _refit_with_shared_size(fits, np.asarray(same_size_as, dtype=int), win, org, use,
-                                       cens, cl, floor, noise, prior, n_iter, tol_px)
-    for f, e in zip(fits, smear):          # the exposure in line times, for row_time_shift
+        fits = _refit_with_shared_size(
+            fits,
+            np.asarray(same_size_as, dtype=int),
+            win,
+            org,
+            use,
+            cens,
+            cl,
+            floor,
+            noise,
+            prior,
+            n_iter,
+            tol_px,
+        )
+    for f, e in zip(fits, smear):  # the exposure in line times, for row_time_shift
         if f.row_response is not None:
             f.row_response = replace(f.row_response, exposure_rows=float(e))
     return fits
@@ -215,8 +259,7 @@ def _size_from_data(f: LampFit, prior: np.ndarray) -> tuple[float, float]:
 
 def _within_2x2(u: float, v: float, r: float) -> bool:
     """A disk of radius r px centred at (u, v) lies within two columns and two rows."""
-    return (math.floor(u + r) - math.floor(u - r) <= 1
-            and math.floor(v + r) - math.floor(v - r) <= 1)
+    return math.floor(u + r) - math.floor(u - r) <= 1 and math.floor(v + r) - math.floor(v - r) <= 1
 
 
 def _shared_size_prior(fits: list[LampFit], partner: np.ndarray, prior: np.ndarray):
@@ -226,7 +269,7 @@ def _shared_size_prior(fits: list[LampFit], partner: np.ndarray, prior: np.ndarr
     for i, j in enumerate(partner):
         if j < 0 or j == i or not (fits[i].converged and fits[j].converged):
             continue
-        r = prior[i, 0]                       # both judged at the expected size
+        r = prior[i, 0]  # both judged at the expected size
         if not _within_2x2(fits[i].u, fits[i].v, r) or _within_2x2(fits[j].u, fits[j].v, r):
             continue
         aj, pj = _size_from_data(fits[j], prior[j])
@@ -239,8 +282,9 @@ def _shared_size_prior(fits: list[LampFit], partner: np.ndarray, prior: np.ndarr
     return np.array(idx, dtype=int), np.array(new).reshape(-1, 2)
 
 
-def _refit_with_shared_size(fits, partner, win, org, use, cens, cl, floor, noise, prior, n_iter,
-                            tol_px) -> list[LampFit]:
+def _refit_with_shared_size(
+    fits, partner, win, org, use, cens, cl, floor, noise, prior, n_iter, tol_px
+) -> list[LampFit]:
     """fits with each small lamp refitted under its partner's size (_shared_size_prior), from
     its own fit at that size; a refit that does not converge, or that its pixels refuse,
     keeps the first."""
@@ -248,10 +292,22 @@ def _refit_with_shared_size(fits, partner, win, org, use, cens, cl, floor, noise
     if idx.size == 0:
         return fits
     start = np.array([lamp_params(fits[i]) for i in idx])
-    start[:, 2] = new_prior[:, 0]            # the size the pair agrees on, flux kept
+    start[:, 2] = new_prior[:, 0]  # the size the pair agrees on, flux kept
     start[:, 4] *= (np.array([fits[i].a_u for i in idx]) / new_prior[:, 0]) ** 2
-    again = _fit_from(win[idx], org[idx], use[idx], cens[idx], cl[idx], floor[idx], noise, start,
-                      new_prior, n_iter, tol_px, np.array([fits[i].smear_per_skew for i in idx]))
+    again = _fit_from(
+        win[idx],
+        org[idx],
+        use[idx],
+        cens[idx],
+        cl[idx],
+        floor[idx],
+        noise,
+        start,
+        new_prior,
+        n_iter,
+        tol_px,
+        np.array([fits[i].smear_per_skew for i in idx]),
+    )
     fits = list(fits)
     for i, f in zip(idx, again):
         if f.converged and f.chi2 <= fits[i].chi2 + SHARED_SIZE_MAX_CHI2:
@@ -264,8 +320,9 @@ def lamp_params(f: LampFit) -> np.ndarray:
     return np.array([f.u, f.v, f.a_u, f.a_v / f.a_u, f.amplitude, f.background, f.skew])
 
 
-def _fit_sharp(win, org, use, cens, cl, floor, noise, start, prior, n_iter,
-               tol_px) -> list[LampFit]:
+def _fit_sharp(
+    win, org, use, cens, cl, floor, noise, start, prior, n_iter, tol_px
+) -> list[LampFit]:
     """fit_lamps without the exposure smear: small lamps from several starts, the best kept."""
     n = win.shape[0]
     smear = np.zeros(n)
@@ -284,9 +341,20 @@ def _fit_sharp(win, org, use, cens, cl, floor, noise, start, prior, n_iter,
         extra.append(q)
         owner.append(small)
     owner = np.concatenate([np.arange(n)] + owner)
-    fits = _fit_from(win[owner], org[owner], use[owner], cens[owner], cl[owner], floor[owner],
-                     noise, np.concatenate([start] + extra), prior[owner], n_iter, tol_px,
-                     smear[owner])
+    fits = _fit_from(
+        win[owner],
+        org[owner],
+        use[owner],
+        cens[owner],
+        cl[owner],
+        floor[owner],
+        noise,
+        np.concatenate([start] + extra),
+        prior[owner],
+        n_iter,
+        tol_px,
+        smear[owner],
+    )
     best = list(fits[:n])
     for f, i in zip(fits[n:], owner[n:]):
         if f.converged and (not best[i].converged or f.chi2 < best[i].chi2):
@@ -294,8 +362,9 @@ def _fit_sharp(win, org, use, cens, cl, floor, noise, start, prior, n_iter,
     return best
 
 
-def _fit_from(win, org, use, cens, level, floor, noise, start, prior, n_iter, tol_px,
-              smear) -> list[LampFit]:
+def _fit_from(
+    win, org, use, cens, level, floor, noise, start, prior, n_iter, tol_px, smear
+) -> list[LampFit]:
     """The fit of fit_lamps from given starts: win (n, h, w) with unused pixels zeroed, use
     (n, h, w) bool, cens (n, h, w) bool censored pixels at or above level (n,), floor (n,)
     the noise's floor per window (NaN: none; PixelNoise.observed), start (n, N_PARAMS), prior
@@ -338,14 +407,14 @@ def _fit_from(win, org, use, cens, level, floor, noise, start, prior, n_iter, to
     eye = np.eye(N_PARAMS)[None]
     it = 0
     for it in range(1, n_iter + 1):
-        k = np.flatnonzero(~conv)                 # only the lamps still moving
+        k = np.flatnonzero(~conv)  # only the lamps still moving
         pk, ue, ve = p[k], u_edges[k], v_edges[k]
         m0, G = exposure_smear(pk, ue, ve, smear[k], jacobian=True)
         r, W, slope = residual(m0.reshape(k.size, -1), k)
-        G = G * free[k, None, :] * slope[:, :, None]                    # fixed columns zeroed
+        G = G * free[k, None, :] * slope[:, :, None]  # fixed columns zeroed
         JtW = G.transpose(0, 2, 1) * W[:, None, :]
         # The priors: information on a_u and the skew, pulling towards their means.
-        J = JtW @ G + prior_info[k]                                     # (k, 7, 7)
+        J = JtW @ G + prior_info[k]  # (k, 7, 7)
         g = np.einsum("npk,nk->np", JtW, r) + prior_prec[k] * (prior_mean[k] - pk)
         chi0 = (r * r * W).sum(axis=1) + prior_chi2(pk, k)
         # Levenberg-Marquardt, all lamps at once: damp the diagonal (a fixed parameter's is
@@ -410,8 +479,15 @@ def _fit_from(win, org, use, cens, level, floor, noise, start, prior, n_iter, to
     influence = influence.reshape(n, 2, h, w)
     rv = p[:, 2] * p[:, 3] + ROW_MARGIN_PX
     ru = p[:, 2] + np.abs(p[:, 6]) * rv + np.abs(smear * p[:, 6]) + ROW_MARGIN_PX
-    box = np.stack([np.floor(p[:, 1] - rv - org[:, 1]), np.floor(p[:, 1] + rv + 1 - org[:, 1]),
-                    np.floor(p[:, 0] - ru - org[:, 0]), np.floor(p[:, 0] + ru + 1 - org[:, 0])], 1)
+    box = np.stack(
+        [
+            np.floor(p[:, 1] - rv - org[:, 1]),
+            np.floor(p[:, 1] + rv + 1 - org[:, 1]),
+            np.floor(p[:, 0] - ru - org[:, 0]),
+            np.floor(p[:, 0] + ru + 1 - org[:, 0]),
+        ],
+        1,
+    )
     box = np.clip(box, 0, [h, h, w, w]).astype(int)
     out = []
     for i in range(n):
@@ -419,15 +495,31 @@ def _fit_from(win, org, use, cens, level, floor, noise, start, prior, n_iter, to
         rr = None
         if has_cov[i]:
             i0, i1, j0, j1 = box[i]
-            rr = RowResponse(p[i].copy(), org[i] + np.array([j0, i0]), m0[i, i0:i1, j0:j1].copy(),
-                             influence[i, :, i0:i1, j0:j1].copy(), bool(free[i, 3]))
+            rr = RowResponse(
+                p[i].copy(),
+                org[i] + np.array([j0, i0]),
+                m0[i, i0:i1, j0:j1].copy(),
+                influence[i, :, i0:i1, j0:j1].copy(),
+                bool(free[i, 3]),
+            )
         ok = bool(conv[i]) and np.isfinite(cov[0, 0]) and cov[0, 0] > 0 and cov[1, 1] > 0
-        out.append(LampFit(u=float(p[i, 0]), v=float(p[i, 1]), a_u=float(p[i, 2]),
-                           a_v=float(p[i, 2] * p[i, 3]), amplitude=float(p[i, 4]),
-                           background=float(p[i, 5]), skew=float(p[i, 6]), cov=cov,
-                           chi2=float((r[i] ** 2 * W[i]).sum() + pchi[i]), n_pixels=int(wmask[i].sum()),
-                           n_censored=int(n_cens[i]), converged=ok, iterations=it,
-                           smear_per_skew=float(smear[i]), row_response=rr))
+        out.append(
+            LampFit(
+                u=float(p[i, 0]),
+                v=float(p[i, 1]),
+                a_u=float(p[i, 2]),
+                a_v=float(p[i, 2] * p[i, 3]),
+                amplitude=float(p[i, 4]),
+                background=float(p[i, 5]),
+                skew=float(p[i, 6]),
+                cov=cov,
+                chi2=float((r[i] ** 2 * W[i]).sum() + pchi[i]),
+                n_pixels=int(wmask[i].sum()),
+                n_censored=int(n_cens[i]),
+                converged=ok,
+                iterations=it,
+                smear_per_skew=float(smear[i]),
+                row_response=rr,
+            )
+        )
     return out
-
-

@@ -8,6 +8,7 @@ A pixel of mean m has variance
 level are censored by the fit; below the ADC's lowest code (the floor) a dark pixel's noise is
 clipped, which PixelNoise.observed models.
 """
+
 from __future__ import annotations
 
 import json
@@ -19,6 +20,7 @@ import numpy as np
 
 from frames.sensor import adc_gain, clip_electrons, erf
 
+
 @dataclass(frozen=True)
 class PixelNoise:
     """Poisson-Gaussian pixel noise in the frame's units (radiance): var = read_var +
@@ -26,6 +28,7 @@ class PixelNoise:
     clip). floor: stored value of the ADC's lowest code (None: none), below which the noise
     of a dark pixel is clipped (a sensor without a black-level pedestal; see observed).
     source: where the numbers come from (declared / measured)."""
+
     read_var: float
     shot_per_unit: float = 0.0
     white_level: float | None = None
@@ -59,13 +62,22 @@ class PixelNoise:
         pdf = np.exp(-0.5 * np.minimum(z * z, 1e4)) / math.sqrt(2.0 * math.pi)
         e1 = mu * cdf + s * pdf
         e2 = (mu * mu + var) * cdf + mu * s * pdf
-        return (np.where(clip, c + e1, mean),
-                np.where(clip, np.maximum(e2 - e1 * e1, 1e-6 * self.read_var), var), cdf)
+        return (
+            np.where(clip, c + e1, mean),
+            np.where(clip, np.maximum(e2 - e1 * e1, 1e-6 * self.read_var), var),
+            cdf,
+        )
 
 
-def pixel_noise_from_sensor(electrons_per_radiance: float, read_noise_e: float,
-                            full_well_e: float, adc_bits: float, gain_e_per_dn: float = 0.0,
-                            black_level_dn: float = 0.0, source: str = "declared") -> PixelNoise:
+def pixel_noise_from_sensor(
+    electrons_per_radiance: float,
+    read_noise_e: float,
+    full_well_e: float,
+    adc_bits: float,
+    gain_e_per_dn: float = 0.0,
+    black_level_dn: float = 0.0,
+    source: str = "declared",
+) -> PixelNoise:
     """PixelNoise of a sensor declared by its photon-transfer parameters (effects.library.
     sensor_noise's: e- per unit radiance, read noise e-, full well e-, ADC bits, gain e-/DN
     (0: the full well over the ADC range), black level DN; frames.sensor).
@@ -77,11 +89,15 @@ def pixel_noise_from_sensor(electrons_per_radiance: float, read_noise_e: float,
     k = float(electrons_per_radiance)
     if not k > 0:
         raise ValueError(f"electrons_per_radiance = {electrons_per_radiance!r}: expected > 0")
-    gain = adc_gain(full_well_e, adc_bits, gain_e_per_dn)                 # e- per DN
+    gain = adc_gain(full_well_e, adc_bits, gain_e_per_dn)  # e- per DN
     read_var = (float(read_noise_e) ** 2 + gain**2 / 12.0) / k**2
-    return PixelNoise(read_var=read_var, shot_per_unit=1.0 / k, source=source,
-                      white_level=clip_electrons(full_well_e, adc_bits, gain_e_per_dn, black_level_dn) / k,
-                      floor=-float(black_level_dn) * gain / k)
+    return PixelNoise(
+        read_var=read_var,
+        shot_per_unit=1.0 / k,
+        source=source,
+        white_level=clip_electrons(full_well_e, adc_bits, gain_e_per_dn, black_level_dn) / k,
+        floor=-float(black_level_dn) * gain / k,
+    )
 
 
 def read_declared_sensor(path: Path) -> dict | None:
@@ -101,20 +117,31 @@ def read_declared_sensor(path: Path) -> dict | None:
     d = d.get("sensor_noise", d) if isinstance(d, dict) else d
     # Each field and the least value that makes a noise model (a zero full well would clip
     # every pixel; zero electrons per radiance has no shot noise to speak of).
-    fields = {"electrons_per_radiance": (0.0, False), "read_noise_e": (0.0, True),
-              "full_well_e": (0.0, False), "adc_bits": (1.0, True),
-              "gain_e_per_dn": (0.0, True), "black_level_dn": (0.0, True)}
+    fields = {
+        "electrons_per_radiance": (0.0, False),
+        "read_noise_e": (0.0, True),
+        "full_well_e": (0.0, False),
+        "adc_bits": (1.0, True),
+        "gain_e_per_dn": (0.0, True),
+        "black_level_dn": (0.0, True),
+    }
     optional = ("gain_e_per_dn", "black_level_dn")
     vals = {}
     for f, (least, inclusive) in fields.items():
         if f in optional and not (isinstance(d, dict) and f in d):
             continue
         v = d.get(f) if isinstance(d, dict) else None
-        ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) \
+        ok = (
+            not isinstance(v, bool)
+            and isinstance(v, (int, float))
+            and math.isfinite(v)
             and (v >= least if inclusive else v > least)
+        )
         if not ok:
-            raise ValueError(f"{path}: {f} = {v!r}: expected a finite number "
-                             f"{'>=' if inclusive else '>'} {least:g}")
+            raise ValueError(
+                f"{path}: {f} = {v!r}: expected a finite number "
+                f"{'>=' if inclusive else '>'} {least:g}"
+            )
         vals[f] = float(v)
     return vals
 
@@ -132,7 +159,11 @@ def read_declared_noise(path: Path) -> PixelNoise | None:
     """PixelNoise of the sensor a JSON file declares (read_declared_sensor; None if there is no
     such file)."""
     vals = read_declared_sensor(path)
-    return None if vals is None else pixel_noise_from_sensor(**vals, source=f"declared ({Path(path).name})")
+    return (
+        None
+        if vals is None
+        else pixel_noise_from_sensor(**vals, source=f"declared ({Path(path).name})")
+    )
 
 
 def window_floors(win: np.ndarray, use: np.ndarray, noise: PixelNoise) -> np.ndarray:
@@ -145,4 +176,3 @@ def window_floors(win: np.ndarray, use: np.ndarray, noise: PixelNoise) -> np.nda
     tol = 1e-3 * math.sqrt(noise.read_var) + 1e-9 * abs(noise.floor)
     below = (use & (win < noise.floor - tol)).any(axis=(1, 2))
     return np.where(below, np.nan, float(noise.floor))
-

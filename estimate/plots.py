@@ -5,6 +5,7 @@ without rolling-shutter compensation, plus the continuous-time estimator and its
 bound. error_long_lat.png: longitudinal and lateral errors separately. error_vs_distance.png:
 RMS and bias (|mean error|) of the range error by distance bin, with both Cramér-Rao bounds.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -15,9 +16,11 @@ from frames.atomic import atomic_path
 
 from .scoring import DISTANCE_EDGES, SPEED_EDGES
 
-STYLE = {"unc": ("uncompensated (paper Eq. 1)", "tab:red", "o"),
-         "comp": ("compensated (paper)", "tab:blue", "s"),
-         "ct": ("continuous-time (all rows)", "tab:green", "^")}
+STYLE = {
+    "unc": ("uncompensated (paper Eq. 1)", "tab:red", "o"),
+    "comp": ("compensated (paper)", "tab:blue", "s"),
+    "ct": ("continuous-time (all rows)", "tab:green", "^"),
+}
 
 
 def _speed(records):
@@ -35,8 +38,9 @@ def _binned(speed, values, edges=None, mean=False):
         m = (speed >= lo) & (speed < hi) & np.isfinite(values)
         if m.any():
             cs.append(float(np.mean(speed[m])))
-            out.append(abs(float(np.mean(values[m]))) if mean
-                       else float(np.sqrt(np.mean(values[m] ** 2))))
+            out.append(
+                abs(float(np.mean(values[m]))) if mean else float(np.sqrt(np.mean(values[m] ** 2)))
+            )
     return np.array(cs), np.array(out)
 
 
@@ -57,8 +61,10 @@ def _save(fig, path: Path):
 def write_plots(records: list[dict], summary: dict, out: Path) -> list[str]:
     """Write the PNGs into out; returns their file names. Nothing is written without truth."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     rs = [r for r in records if r["usable"] and np.isfinite(r["true_x_m"])]
     if not rs:
         return []
@@ -75,17 +81,23 @@ def write_plots(records: list[dict], summary: dict, out: Path) -> list[str]:
     if c.size:
         ax.plot(c, np.maximum(rms, 1e-6), "k--", label="Cramér-Rao bound (continuous-time)")
     sig = summary.get("measured_centroid_noise", {}).get("sigma_px")
-    _finish(ax, "|v_rel| = |v_target - v_ego|  [m/s]", "position error at t_frame  [m]",
-            f"{summary['dataset']}: error vs speed (cf. Do & Yoo Fig. 3)"
-            + (f"\nmeasured pixel-noise scale {sig:.3g}" if sig else ""))
+    _finish(
+        ax,
+        "|v_rel| = |v_target - v_ego|  [m/s]",
+        "position error at t_frame  [m]",
+        f"{summary['dataset']}: error vs speed (cf. Do & Yoo Fig. 3)"
+        + (f"\nmeasured pixel-noise scale {sig:.3g}" if sig else ""),
+    )
     fig.tight_layout()
     _save(fig, out / "fig3_error_vs_speed.png")
     plt.close(fig)
     names.append("fig3_error_vs_speed.png")
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
-    for ax, comp, title in ((axes[0], "x", "longitudinal |x error|"),
-                            (axes[1], "y", "lateral |y error|")):
+    for ax, comp, title in (
+        (axes[0], "x", "longitudinal |x error|"),
+        (axes[1], "y", "lateral |y error|"),
+    ):
         for k, (label, color, marker) in STYLE.items():
             err = np.abs(np.array([r[f"err_{k}_{comp}_m"] for r in rs], dtype=np.float64))
             c, rms = _binned(speed, err)
@@ -113,15 +125,28 @@ def write_plots(records: list[dict], summary: dict, out: Path) -> list[str]:
         c, rms = _binned(dist, err, DISTANCE_EDGES)
         ax.plot(c, np.maximum(rms, 1e-7), color=color, marker=marker, label=f"{label}, RMS")
         c, bias = _binned(dist, err, DISTANCE_EDGES, mean=True)
-        ax.plot(c, np.maximum(bias, 1e-7), color=color, marker=marker, ls=":", mfc="none",
-                label=f"{label}, |bias|")
-    for col, style, label in (("crb_frame_x_m", "k--", "bound, per frame"),
-                              ("crb_ct_x_m", "k-.", "bound, continuous-time")):
+        ax.plot(
+            c,
+            np.maximum(bias, 1e-7),
+            color=color,
+            marker=marker,
+            ls=":",
+            mfc="none",
+            label=f"{label}, |bias|",
+        )
+    for col, style, label in (
+        ("crb_frame_x_m", "k--", "bound, per frame"),
+        ("crb_ct_x_m", "k-.", "bound, continuous-time"),
+    ):
         c, b = _binned(dist, np.array([r[col] for r in rs], dtype=np.float64), DISTANCE_EDGES)
         if c.size:
             ax.plot(c, np.maximum(b, 1e-7), style, label=label)
-    _finish(ax, "distance |x|  [m]", "range (x) error at t_frame  [m]",
-            f"{summary['dataset']}: range error vs distance, with the Cramér-Rao bounds")
+    _finish(
+        ax,
+        "distance |x|  [m]",
+        "range (x) error at t_frame  [m]",
+        f"{summary['dataset']}: range error vs distance, with the Cramér-Rao bounds",
+    )
     fig.tight_layout()
     _save(fig, out / "error_vs_distance.png")
     plt.close(fig)

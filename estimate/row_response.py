@@ -1,6 +1,7 @@
 """How a fitted lamp's centre answers its rows showing the lamp at their own instants (a lamp
 moving and growing while the rolling shutter reads it): row_time_shift, for the continuous-time
 estimator (estimate.track.row_shifts)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -30,8 +31,8 @@ from .lamp_model import model_and_jacobian
 # the pixels, the fitted ellipse made the instantaneous one (its v semi-axis times 1 - alpha
 # where the aspect is free, as the fitted one is stretched), moved and scaled per row and
 # instant as above.
-ROW_MARGIN_PX = 1.5               # beyond a lamp's semi-axes, where its rows can change pixels
-ROW_EXPOSURE_NODES = 3            # Gauss-Legendre instants over a row's exposure (1e-5 px)
+ROW_MARGIN_PX = 1.5  # beyond a lamp's semi-axes, where its rows can change pixels
+ROW_EXPOSURE_NODES = 3  # Gauss-Legendre instants over a row's exposure (1e-5 px)
 
 
 def _rows_at_their_instants(p, aspect_free, v_edges, y0, alpha, gamma, s) -> list:
@@ -39,13 +40,17 @@ def _rows_at_their_instants(p, aspect_free, v_edges, y0, alpha, gamma, s) -> lis
     (n, N_PARAMS) whose rows show them at their own instants (see above), s rows after each
     row's mid-exposure, about the rows y0 (n,) px; alpha, gamma, s: (n,); aspect_free: (n,)
     bool."""
-    dv = 0.5 * (v_edges[:, 1:] + v_edges[:, :-1]) - p[:, 1:2]                    # (n, h)
+    dv = 0.5 * (v_edges[:, 1:] + v_edges[:, :-1]) - p[:, 1:2]  # (n, h)
     d = dv + (p[:, 1] - y0)[:, None]
     dd = d + s[:, None]
     grow = 1.0 / (1.0 - gamma[:, None] * dd)
     unstretch = np.where(aspect_free, 1.0 - alpha, 1.0)[:, None]
-    return [p[:, 6:7] * (dd * grow - d), (y0 - p[:, 1])[:, None] + alpha[:, None] * dd * grow,
-            grow, grow * unstretch]
+    return [
+        p[:, 6:7] * (dd * grow - d),
+        (y0 - p[:, 1])[:, None] + alpha[:, None] * dd * grow,
+        grow,
+        grow * unstretch,
+    ]
 
 
 @dataclass(frozen=True)
@@ -55,6 +60,7 @@ class RowResponse:
     coordinates, its model m0 (h, w), the influence of each pixel on u0 and v0 (2, h, w;
     Gauss-Newton: rows u0, v0 of the inverse information times G^T W), aspect_free, and the
     exposure in line times (exposure_rows)."""
+
     p: np.ndarray
     origin: np.ndarray
     m0: np.ndarray
@@ -67,13 +73,14 @@ class RowResponse:
 class RowBatch:
     """RowResponses stacked for row_time_shift (windows padded to the largest: a padded pixel
     has no influence), made once per track."""
-    p: np.ndarray                 # (n, N_PARAMS)
-    u_edges: np.ndarray           # (n, w + 1) px
-    v_edges: np.ndarray           # (n, h + 1) px
-    aspect_free: np.ndarray       # (n,) bool
-    exposure_rows: np.ndarray     # (n,)
-    m0: np.ndarray                # (n, h, w)
-    influence: np.ndarray         # (n, 2, h, w)
+
+    p: np.ndarray  # (n, N_PARAMS)
+    u_edges: np.ndarray  # (n, w + 1) px
+    v_edges: np.ndarray  # (n, h + 1) px
+    aspect_free: np.ndarray  # (n,) bool
+    exposure_rows: np.ndarray  # (n,)
+    m0: np.ndarray  # (n, h, w)
+    influence: np.ndarray  # (n, 2, h, w)
 
     @classmethod
     def of(cls, resp: list[RowResponse]) -> "RowBatch":
@@ -85,10 +92,15 @@ class RowBatch:
             hh, ww = r.m0.shape
             m0[k, :hh, :ww], influence[k, :, :hh, :ww] = r.m0, r.influence
         org = np.array([r.origin for r in resp])
-        return cls(np.array([r.p for r in resp]), org[:, 0:1] + np.arange(w + 1)[None, :],
-                   org[:, 1:2] + np.arange(h + 1)[None, :],
-                   np.array([r.aspect_free for r in resp]),
-                   np.array([r.exposure_rows for r in resp]), m0, influence)
+        return cls(
+            np.array([r.p for r in resp]),
+            org[:, 0:1] + np.arange(w + 1)[None, :],
+            org[:, 1:2] + np.arange(h + 1)[None, :],
+            np.array([r.aspect_free for r in resp]),
+            np.array([r.exposure_rows for r in resp]),
+            m0,
+            influence,
+        )
 
 
 def row_time_shift(batch: RowBatch, alpha, gamma, n_newton: int = 2) -> np.ndarray:
@@ -116,8 +128,8 @@ def row_time_shift(batch: RowBatch, alpha, gamma, n_newton: int = 2) -> np.ndarr
     expo, m0, influence = batch.exposure_rows, batch.m0, batch.influence
     gx, gw = np.polynomial.legendre.leggauss(ROW_EXPOSURE_NODES)
     nodes = len(gx)
-    tile = lambda x: np.concatenate([x] * nodes)                               # noqa: E731
-    s = np.concatenate([0.5 * x * expo for x in gx])        # (nodes * n,) rows after mid-exposure
+    tile = lambda x: np.concatenate([x] * nodes)  # noqa: E731
+    s = np.concatenate([0.5 * x * expo for x in gx])  # (nodes * n,) rows after mid-exposure
     P, U, V = tile(p), tile(u_edges), tile(v_edges)
 
     def answer(y0):
@@ -127,11 +139,10 @@ def row_time_shift(batch: RowBatch, alpha, gamma, n_newton: int = 2) -> np.ndarr
         m = np.tensordot(0.5 * gw, m, axes=1)
         return np.einsum("nkij,nij->nk", influence, m - m0)
 
-    y0 = p[:, 1] - gamma * (p[:, 2] * p[:, 3]) ** 2       # the rows of zero height's y0
+    y0 = p[:, 1] - gamma * (p[:, 2] * p[:, 3]) ** 2  # the rows of zero height's y0
     ans = answer(y0)
     for _ in range(n_newton):
         y0 -= ans[:, 1]
         ans = answer(y0)
     d = p[:, 1] - y0
     return np.stack([ans[:, 0], d - alpha * d / (1.0 - gamma * d)], axis=1)
-

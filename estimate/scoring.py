@@ -5,6 +5,7 @@ the Cramér-Rao bounds beside them, each track's mean error against its bound (s
 Pure functions of the records (estimate.evaluate makes them); the bin edges live here, where
 both the summary and the plots (estimate.plots) take them from.
 """
+
 from __future__ import annotations
 
 import math
@@ -35,13 +36,23 @@ def score_records(records: list[dict], ds: Dataset) -> bool:
         if t is None:
             continue
         true = np.array([t["rel_x_m"], t["rel_y_m"], t["rel_z_m"]])
-        r.update(true_x_m=true[0], true_y_m=true[1], true_z_m=true[2],
-                 true_v_rel_mps=t["target_speed_mps"] - t["ego_speed_mps"])
+        r.update(
+            true_x_m=true[0],
+            true_y_m=true[1],
+            true_z_m=true[2],
+            true_v_rel_mps=t["target_speed_mps"] - t["ego_speed_mps"],
+        )
         for m in _KEY.values():
             est = np.array([r[f"{m}_x_m"], r[f"{m}_y_m"], r[f"{m}_z_m"]])
             e = est - true
-            r.update({f"err_{m}_x_m": e[0], f"err_{m}_y_m": e[1], f"err_{m}_z_m": e[2],
-                      f"err_{m}_m": float(np.linalg.norm(e))})
+            r.update(
+                {
+                    f"err_{m}_x_m": e[0],
+                    f"err_{m}_y_m": e[1],
+                    f"err_{m}_z_m": e[2],
+                    f"err_{m}_m": float(np.linalg.norm(e)),
+                }
+            )
     return True
 
 
@@ -54,8 +65,11 @@ def _stats(x: np.ndarray) -> dict:
     x = x[np.isfinite(x)]
     if x.size == 0:
         return {"rms": None, "median": None, "p95": None}
-    return {"rms": float(np.sqrt(np.mean(x**2))), "median": float(np.median(x)),
-            "p95": float(np.percentile(x, 95))}
+    return {
+        "rms": float(np.sqrt(np.mean(x**2))),
+        "median": float(np.median(x)),
+        "p95": float(np.percentile(x, 95)),
+    }
 
 
 def _frame_speed(r: dict) -> float:
@@ -88,8 +102,10 @@ def _binned_records(usable: list[dict], key, edges) -> dict:
         b = _bin_label(key(r), edges)
         if b is not None:
             bins.setdefault(b, []).append(r)
-    order = [_bin_label((lo + hi) / 2 if math.isfinite(hi) else lo + 1, edges)
-             for lo, hi in zip(edges[:-1], edges[1:])]
+    order = [
+        _bin_label((lo + hi) / 2 if math.isfinite(hi) else lo + 1, edges)
+        for lo, hi in zip(edges[:-1], edges[1:])
+    ]
     out = {b: bins[b] for b in order if b in bins}
     out["all"] = usable
     return out
@@ -126,18 +142,25 @@ def _bound_stats(bins: dict, methods: dict, has_truth: bool) -> dict:
     for b, rs in bins.items():
         entry = {}
         for name, col in (("frame", "crb_frame"), ("continuous", "crb_ct")):
-            for comp, suffix in (("position", "pos_m"), ("longitudinal", "x_m"), ("lateral", "y_m")):
+            for comp, suffix in (
+                ("position", "pos_m"),
+                ("longitudinal", "x_m"),
+                ("lateral", "y_m"),
+            ):
                 v = np.array([r[f"{col}_{suffix}"] for r in rs], dtype=np.float64)
                 v = v[np.isfinite(v)]
                 entry.setdefault(name, {})[comp] = float(np.sqrt(np.mean(v**2))) if v.size else None
         if has_truth:
             ct_rms = methods["continuous"][b].get("position", {}).get("rms")
             lim = entry["continuous"]["position"]
-            entry["continuous_rms_over_bound"] = (ct_rms / lim) if ct_rms is not None and lim else None
+            entry["continuous_rms_over_bound"] = (
+                (ct_rms / lim) if ct_rms is not None and lim else None
+            )
             comp_rms = methods["compensated"][b].get("position", {}).get("rms")
             lim_f = entry["frame"]["position"]
-            entry["compensated_rms_over_frame_bound"] = \
+            entry["compensated_rms_over_frame_bound"] = (
                 (comp_rms / lim_f) if comp_rms is not None and lim_f else None
+            )
         bound[b] = entry
     return bound
 
@@ -181,52 +204,67 @@ def summarize(records: list[dict], info: dict, dataset_name: str, has_truth: boo
     bound = _bound_stats(bins, methods, has_truth)
     dbins = _binned_records(usable, _frame_range, DISTANCE_EDGES)
     d_methods = _method_stats(dbins, has_truth)
-    by_distance = {"bins": "longitudinal distance |x| in m from truth (estimated if no truth)",
-                   "methods": d_methods, "cramer_rao_bound": _bound_stats(dbins, d_methods,
-                                                                          has_truth)}
+    by_distance = {
+        "bins": "longitudinal distance |x| in m from truth (estimated if no truth)",
+        "methods": d_methods,
+        "cramer_rao_bound": _bound_stats(dbins, d_methods, has_truth),
+    }
     goal = tracks = track_goal = None
     if has_truth:
         ratios = [bound[b]["continuous_rms_over_bound"] for b in bins if b != "all"]
         ratios = [x for x in ratios if x is not None]
-        goal = {"target": "continuous-time RMS position error <= 1.5 x its Cramér-Rao bound in "
-                          "every speed bin",
-                "worst_ratio": max(ratios) if ratios else None,
-                "met": bool(ratios) and max(ratios) <= 1.5}
+        goal = {
+            "target": "continuous-time RMS position error <= 1.5 x its Cramér-Rao bound in "
+            "every speed bin",
+            "worst_ratio": max(ratios) if ratios else None,
+            "met": bool(ratios) and max(ratios) <= 1.5,
+        }
         tracks = track_bias(usable)
         worst = [t["worst_ratio"] for t in tracks if t["worst_ratio"] is not None]
-        track_goal = {"target": f"every track's mean error (x, y; compensated and continuous) "
-                                f"<= {TRACK_BIAS_GOAL} x its per-frame bound",
-                      "worst_ratio": max(worst) if worst else None,
-                      "met": bool(worst) and max(worst) <= TRACK_BIAS_GOAL}
+        track_goal = {
+            "target": f"every track's mean error (x, y; compensated and continuous) "
+            f"<= {TRACK_BIAS_GOAL} x its per-frame bound",
+            "worst_ratio": max(worst) if worst else None,
+            "met": bool(worst) and max(worst) <= TRACK_BIAS_GOAL,
+        }
     return {
-        "schema": "v2v-results/1", "dataset": dataset_name,
+        "schema": "v2v-results/1",
+        "dataset": dataset_name,
         "quantity": "lamps' midpoint minus camera optical centre, world axes (x longitudinal, "
-                    "y lateral, z up), metres, at each frame's timestamp t_frame_s",
+        "y lateral, z up), metres, at each frame's timestamp t_frame_s",
         "errors": "estimate minus truth.csv rel_*; position = 3-D norm, longitudinal = |x|, "
-                  "lateral = |y|; rms, median, p95 over usable frames; bias_m = mean signed "
-                  "error per axis",
+        "lateral = |y|; rms, median, p95 over usable frames; bias_m = mean signed "
+        "error per axis",
         "speed_bins": "|v_rel| = |v_target - v_ego| in m/s from truth (estimated if no truth)",
-        "n_frames": len(records), "n_usable": len(usable), "status_counts": counts,
+        "n_frames": len(records),
+        "n_usable": len(usable),
+        "status_counts": counts,
         "has_truth": has_truth,
         "measured_centroid_noise": {
-            "sigma_px": info["sigma_px"], "dof": info["sigma_dof"],
+            "sigma_px": info["sigma_px"],
+            "dof": info["sigma_dof"],
             "meaning": "pixel-noise scale from the continuous-time fits' weighted residuals, "
-                       "pooled over the dataset; a centroid's sigma is sigma_px * sqrt(variance "
-                       "factor). Each track's bound uses that track's own value (per_track) when "
-                       f"it has >= {MIN_TRACK_DOF} degrees of freedom, else the pooled one",
-            "per_track": info.get("track_sigma", [])},
+            "pooled over the dataset; a centroid's sigma is sigma_px * sqrt(variance "
+            "factor). Each track's bound uses that track's own value (per_track) when "
+            f"it has >= {MIN_TRACK_DOF} degrees of freedom, else the pooled one",
+            "per_track": info.get("track_sigma", []),
+        },
         "bound_noise": info.get("bound_noise"),
-        "methods": methods, "cramer_rao_bound": bound, "goal": goal,
-        "by_distance": by_distance, "per_track_bias": tracks, "track_bias_goal": track_goal,
+        "methods": methods,
+        "cramer_rao_bound": bound,
+        "goal": goal,
+        "by_distance": by_distance,
+        "per_track_bias": tracks,
+        "track_bias_goal": track_goal,
         "pixel_noise": info.get("pixel_noise"),
         "notes": info["notes"],
         "method_descriptions": {
             "uncompensated": "paper Eq. 1 linear least squares, lamps assumed seen at t_frame",
             "compensated": "paper: each lamp at its capture time (rows + line timing), ego speed "
-                           "from the speedometer, target speed from a local linear LSQ fit over "
-                           "the track (window 7 frames), 3 iterations",
+            "from the speedometer, target speed from a local linear LSQ fit over "
+            "the track (window 7 frames), 3 iterations",
             "continuous": "every row of each blob at its own timestamp, constant relative "
-                          "velocity over the whole track, weighted LSQ in pixel space",
+            "velocity over the whole track, weighted LSQ in pixel space",
         },
     }
 

@@ -22,6 +22,7 @@ readout), which keeps the system linear in P1(t_ref):
 Uncompensated = the same with v_rel = 0: the answer is then where the lamps were when they were
 seen, labelled with the frame timestamp.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -46,14 +47,15 @@ def collinearity_rows(uv: np.ndarray, R_world_cam: np.ndarray, K: np.ndarray) ->
         uv = uv.reshape(-1, 2)
     fx, fy = K[..., 0, 0, None, None], K[..., 1, 1, None, None]
     cx, cy = K[..., 0, 2, None, None], K[..., 1, 2, None, None]
-    r0, r1, r2 = (R[..., None, :, k] for k in range(3))            # (..., 1, 3)
+    r0, r1, r2 = (R[..., None, :, k] for k in range(3))  # (..., 1, 3)
     a = fx * r0 - (uv[..., 0:1] - cx) * r2
     b = fy * r1 - (uv[..., 1:2] - cy) * r2
     return np.stack([a, b], axis=-2)
 
 
-def solve_left_lamp(uv: np.ndarray, R_world_cam: np.ndarray, K: np.ndarray,
-                    shift: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def solve_left_lamp(
+    uv: np.ndarray, R_world_cam: np.ndarray, K: np.ndarray, shift: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The left lamp P1 of N frames at once (world axes relative to the camera centre, m) from
     the four collinearity equations A_i (P1 + shift_i) = 0, by least squares (QR, batched).
 
@@ -61,7 +63,7 @@ def solve_left_lamp(uv: np.ndarray, R_world_cam: np.ndarray, K: np.ndarray,
     what is added to P1 to get each lamp where it was seen (0 and the right-minus-left offset,
     plus any motion between the capture times and the reference instant). Returns
     (P1 (N, 3), the rows A (N, 2, 2, 3), the system M (N, 4, 3))."""
-    A = collinearity_rows(uv, R_world_cam, K)                   # (N, 2 lamps, 2 rows, 3)
+    A = collinearity_rows(uv, R_world_cam, K)  # (N, 2 lamps, 2 rows, 3)
     N = A.shape[0]
     M = A.reshape(N, 4, 3)
     rhs = -np.einsum("nikj,nij->nik", A, shift).reshape(N, 4)
@@ -73,16 +75,23 @@ def solve_left_lamp(uv: np.ndarray, R_world_cam: np.ndarray, K: np.ndarray,
 @dataclass
 class Solution:
     """Lamp positions relative to the camera centre at t_ref, world axes, metres."""
-    left: np.ndarray              # (3,)
-    right: np.ndarray             # (3,)
-    mid: np.ndarray               # (3,) the reported quantity: lamps' midpoint - camera centre
-    residual_px: np.ndarray       # (4,) reprojection residuals (u1, v1, u2, v2) at the solution
-    cond: float                   # condition number of the 4 x 3 system
+
+    left: np.ndarray  # (3,)
+    right: np.ndarray  # (3,)
+    mid: np.ndarray  # (3,) the reported quantity: lamps' midpoint - camera centre
+    residual_px: np.ndarray  # (4,) reprojection residuals (u1, v1, u2, v2) at the solution
+    cond: float  # condition number of the 4 x 3 system
 
 
-def solve_position(uv: np.ndarray, R_world_cam: np.ndarray, K: np.ndarray,
-                   lamp_offset_m: np.ndarray, t_capture_s=None, t_ref_s: float = 0.0,
-                   v_rel_mps=None) -> Solution:
+def solve_position(
+    uv: np.ndarray,
+    R_world_cam: np.ndarray,
+    K: np.ndarray,
+    lamp_offset_m: np.ndarray,
+    t_capture_s=None,
+    t_ref_s: float = 0.0,
+    v_rel_mps=None,
+) -> Solution:
     """Paper's Eq. 1 as linear least squares for the left lamp, reported at t_ref.
 
     uv: (2, 2) image points [[u_left, v_left], [u_right, v_right]], px.
@@ -96,16 +105,25 @@ def solve_position(uv: np.ndarray, R_world_cam: np.ndarray, K: np.ndarray,
     d = np.asarray(lamp_offset_m, dtype=np.float64)
     v = np.zeros(3) if v_rel_mps is None else np.asarray(v_rel_mps, dtype=np.float64)
     tc = np.full(2, t_ref_s) if t_capture_s is None else np.asarray(t_capture_s, np.float64)
-    shift = np.stack([v * (tc[0] - t_ref_s), d + v * (tc[1] - t_ref_s)])   # (2, 3)
-    P1, A, M = solve_left_lamp(np.asarray(uv, dtype=np.float64)[None], np.asarray(R_world_cam)[None],
-                               np.asarray(K)[None], shift[None])
+    shift = np.stack([v * (tc[0] - t_ref_s), d + v * (tc[1] - t_ref_s)])  # (2, 3)
+    P1, A, M = solve_left_lamp(
+        np.asarray(uv, dtype=np.float64)[None],
+        np.asarray(R_world_cam)[None],
+        np.asarray(K)[None],
+        shift[None],
+    )
     P1, A, M = P1[0], A[0], M[0]
-    pts = P1[None, :] + shift                                  # lamps at their capture times
+    pts = P1[None, :] + shift  # lamps at their capture times
     depth = pts @ R_world_cam[:, 2]
     res = (np.einsum("ikj,ij->ik", A, pts) / depth[:, None]).reshape(4)
     left, right = P1, P1 + d
-    return Solution(left=left, right=right, mid=0.5 * (left + right), residual_px=res,
-                    cond=float(np.linalg.cond(M)))
+    return Solution(
+        left=left,
+        right=right,
+        mid=0.5 * (left + right),
+        residual_px=res,
+        cond=float(np.linalg.cond(M)),
+    )
 
 
 def capture_time_s(v_px: float, row_start_s: np.ndarray, exposure_s: float) -> float:

@@ -16,6 +16,7 @@ Frames and units: scenes.coordinates (world x forward, y left, z up; camera Open
 The datasets written follow docs/dataset-layout.md (frames/*.exr, logs.csv, truth.csv,
 dataset.json) so that estimate.evaluate reads them exactly like rendered ones.
 """
+
 from __future__ import annotations
 
 import json
@@ -32,16 +33,17 @@ from frames.tables import write_logs, write_truth
 from scenes.coordinates import R_world_camera
 from scenes.shutter import line_time_from
 
-QUAD_NODES = 6                    # Gauss-Legendre nodes per smooth piece of a row (theta)
+QUAD_NODES = 6  # Gauss-Legendre nodes per smooth piece of a row (theta)
 
 
 @dataclass(frozen=True)
 class SynthTrack:
     """Straight-line constant-speed motion of both vehicles along +x_W (m, m/s, s)."""
+
     ego_speed_mps: float = 0.0
     target_speed_mps: float = 0.0
-    gap_m: float = 8.0            # target rear face minus camera, x, at t0
-    lateral_m: float = 0.0        # target centre y
+    gap_m: float = 8.0  # target rear face minus camera, x, at t0
+    lateral_m: float = 0.0  # target centre y
     n_frames: int = 3
     t0_s: float = 0.0
 
@@ -68,7 +70,7 @@ class SynthSetup:
     radiance: float = 1.0
     background: float = 0.0
     noise_sigma: float = 0.0
-    n_time: int = 3               # Gauss-Legendre instants over each row's exposure
+    n_time: int = 3  # Gauss-Legendre instants over each row's exposure
     quad_nodes: int = QUAD_NODES  # Gauss-Legendre nodes per smooth piece of a row (_row_coverage)
     seed: int = 0
 
@@ -79,13 +81,25 @@ class SynthSetup:
     def meta(self, frame_id: str, t_frame_s: float, track: int = -1, index: int = -1) -> FrameMeta:
         H = self.height_px
         lt = line_time_from(self.readout_s, H, self.line_time_convention, self.shutter_mode)
-        return FrameMeta(frame_id=frame_id, t_frame_s=t_frame_s, width_px=self.width_px,
-                         height_px=H, fx_px=self.f_px, fy_px=self.f_px,
-                         cx_px=self.width_px / 2.0, cy_px=H / 2.0, shutter_mode=self.shutter_mode,
-                         readout_s=self.readout_s, line_time_s=lt,
-                         line_time_convention=self.line_time_convention,
-                         readout_direction=self.direction, timestamp_ref=self.timestamp_ref,
-                         exposure_s=self.exposure_s, track=track, frame_index=index)
+        return FrameMeta(
+            frame_id=frame_id,
+            t_frame_s=t_frame_s,
+            width_px=self.width_px,
+            height_px=H,
+            fx_px=self.f_px,
+            fy_px=self.f_px,
+            cx_px=self.width_px / 2.0,
+            cy_px=H / 2.0,
+            shutter_mode=self.shutter_mode,
+            readout_s=self.readout_s,
+            line_time_s=lt,
+            line_time_convention=self.line_time_convention,
+            readout_direction=self.direction,
+            timestamp_ref=self.timestamp_ref,
+            exposure_s=self.exposure_s,
+            track=track,
+            frame_index=index,
+        )
 
 
 def track_state(setup: SynthSetup, tr: SynthTrack, t):
@@ -130,9 +144,13 @@ def _lamp_conic(rel_m, R_world_cam, fx, fy, cx, cy, r_m):
     T = np.stack([Du, Dv, R_world_cam[:, 2] + (uc - cx) * Du + (vc - cy) * Dv], axis=1)
     px, py, pz = rel_m
     # n1 n1^T + n2 n2^T - r^2 e_x e_x^T, n1 = (-p_y, p_x, 0), n2 = (-p_z, 0, p_x)
-    M = np.array([[py * py + pz * pz - r_m * r_m, -py * px, -pz * px],
-                  [-py * px, px * px, 0.0],
-                  [-pz * px, 0.0, px * px]])
+    M = np.array(
+        [
+            [py * py + pz * pz - r_m * r_m, -py * px, -pz * px],
+            [-py * px, px * px, 0.0],
+            [-pz * px, 0.0, px * px],
+        ]
+    )
     return T.T @ M @ T, uc, vc
 
 
@@ -140,18 +158,18 @@ def _row_coverage(Q, uc, vc, row, j0, j1, nodes):
     """Exact area (px^2) of the conic's inside [x y 1] Q [x y 1]^T < 0 (local offsets from
     (uc, vc), px) within pixels (row, j0..j1-1), (j1 - j0,). Raises ValueError if it is not an
     ellipse."""
-    A, b1, b0 = Q[0, 0], Q[0, 1], Q[0, 2]                 # x-coefficient a(y) = b1 y + b0
+    A, b1, b0 = Q[0, 0], Q[0, 1], Q[0, 2]  # x-coefficient a(y) = b1 y + b0
     qa, qb, qc = b1 * b1 - A * Q[1, 1], b1 * b0 - A * Q[1, 2], b0 * b0 - A * Q[2, 2]
     if not (A > 0 and qa < 0):
         raise ValueError("a lamp's image is not an ellipse (lamp too close or beside the camera)")
     root = np.sqrt(max(qb * qb - qa * qc, 0.0))
-    y_top, y_bot = (-qb + root) / qa, (-qb - root) / qa   # qa < 0: y_top < y_bot
+    y_top, y_bot = (-qb + root) / qa, (-qb - root) / qa  # qa < 0: y_top < y_bot
     m, h, sk = 0.5 * (y_top + y_bot), 0.5 * (y_bot - y_top), np.sqrt(-qa)
     lo, hi = max(row - vc, y_top), min(row + 1 - vc, y_bot)
     out = np.zeros(j1 - j0)
     if hi <= lo or h <= 0:
         return out
-    theta = lambda y: np.arccos(np.clip((m - y) / h, -1.0, 1.0))              # noqa: E731
+    theta = lambda y: np.arccos(np.clip((m - y) / h, -1.0, 1.0))  # noqa: E731
     # Heights where the ellipse crosses a column edge x = e: Q11 y^2 + 2 (b1 e + Q12) y + (A e^2
     # + 2 b0 e + Q22) = 0.
     e = np.arange(j0, j1 + 1) - uc
@@ -160,38 +178,40 @@ def _row_coverage(Q, uc, vc, row, j0, j1, nodes):
     ok = dsc > 0
     ys = np.concatenate([(-c1[ok] + s * np.sqrt(dsc[ok])) / Q[1, 1] for s in (-1.0, 1.0)])
     ys = ys[(ys > lo) & (ys < hi)]
-    breaks = np.sort(np.concatenate([[theta(lo), theta(hi)], theta(ys)]))   # repeats: 0 width
+    breaks = np.sort(np.concatenate([[theta(lo), theta(hi)], theta(ys)]))  # repeats: 0 width
     gx, gw = _gauss_legendre(nodes)
     a, bb = breaks[:-1, None], breaks[1:, None]
     th = (0.5 * (a + bb) + 0.5 * (bb - a) * gx).ravel()
-    w = (0.5 * (bb - a) * gw).ravel() * h * np.sin(th)   # dy = h sin(theta) dtheta
+    w = (0.5 * (bb - a) * gw).ravel() * h * np.sin(th)  # dy = h sin(theta) dtheta
     y = m - h * np.cos(th)
     half = sk * h * np.sin(th) / A
     xc = -(b1 * y + b0) / A
-    left, right = xc - half, xc + half                    # (n,) chord ends, local px
-    cl = np.clip(np.minimum(right[:, None], e[None, 1:]) - np.maximum(left[:, None], e[None, :-1]),
-                 0.0, None)                               # (n, j1 - j0) chord share per column
+    left, right = xc - half, xc + half  # (n,) chord ends, local px
+    cl = np.clip(
+        np.minimum(right[:, None], e[None, 1:]) - np.maximum(left[:, None], e[None, :-1]), 0.0, None
+    )  # (n, j1 - j0) chord share per column
     return w @ cl
 
 
-def render_signal(setup: SynthSetup, meta: FrameMeta, tr: SynthTrack,
-                  rng: np.random.Generator | None = None) -> np.ndarray:
+def render_signal(
+    setup: SynthSetup, meta: FrameMeta, tr: SynthTrack, rng: np.random.Generator | None = None
+) -> np.ndarray:
     """(H, W) float32 lamp image of one frame under the rolling shutter (see module doc)."""
     H, W = meta.height_px, meta.width_px
     R = setup.R_world_cam
     fx, fy, cx, cy = meta.fx_px, meta.fy_px, meta.cx_px, meta.cy_px
     r = setup.diameter_m / 2.0
-    starts = meta.t_frame_s + meta.row_start_s()                            # (H,)
+    starts = meta.t_frame_s + meta.row_start_s()  # (H,)
     tx, tw = _gauss_legendre(setup.n_time)
-    times = starts[:, None] + meta.exposure_s * 0.5 * (1.0 + tx[None, :])   # (H, nt)
-    C, L = track_state(setup, tr, times)                                    # (H,nt,3), (H,nt,2,3)
-    rel = L - C[..., None, :]                                               # (H, nt, 2, 3)
-    Pc = rel @ R                                                            # camera coords
+    times = starts[:, None] + meta.exposure_s * 0.5 * (1.0 + tx[None, :])  # (H, nt)
+    C, L = track_state(setup, tr, times)  # (H,nt,3), (H,nt,2,3)
+    rel = L - C[..., None, :]  # (H, nt, 2, 3)
+    Pc = rel @ R  # camera coords
     vcen = fy * Pc[..., 1] / Pc[..., 2] + cy
     ucen = fx * Pc[..., 0] / Pc[..., 2] + cx
     # The rows and columns a lamp can reach: its radius (an oblique view makes the ellipse's
     # semi-axes differ from it by ~1e-3 at the tests' attitudes) plus a pixel.
-    rad = 1.1 * max(fx, fy) * r / np.where(Pc[..., 2] > 0, Pc[..., 2], np.inf) + 1.0   # px
+    rad = 1.1 * max(fx, fy) * r / np.where(Pc[..., 2] > 0, Pc[..., 2], np.inf) + 1.0  # px
     img = np.zeros((H, W))
     rows = np.arange(H)[:, None, None] + 0.5
     for i, k, lamp in zip(*np.nonzero(np.abs(vcen - rows) < rad)):
@@ -209,8 +229,13 @@ def render_signal(setup: SynthSetup, meta: FrameMeta, tr: SynthTrack,
     return img.astype(np.float32)
 
 
-def write_synthetic_dataset(out: Path, setup: SynthSetup, tracks: list[SynthTrack],
-                            name: str = "synthetic", log_overrides: dict | None = None) -> list[str]:
+def write_synthetic_dataset(
+    out: Path,
+    setup: SynthSetup,
+    tracks: list[SynthTrack],
+    name: str = "synthetic",
+    log_overrides: dict | None = None,
+) -> list[str]:
     """Write a dataset in the layout (frames, logs, truth, dataset.json); returns frame ids.
 
     log_overrides: frame_id -> dict of log columns to replace (e.g. to test no_log_row, drop it
@@ -230,29 +255,59 @@ def write_synthetic_dataset(out: Path, setup: SynthSetup, tracks: list[SynthTrac
             write_frame(out / "frames" / f"{fid}.exr", meta, rgb)
             C, L = track_state(setup, tr, t)
             mid = L.mean(axis=0)
-            row = {"frame_id": fid, "t_frame_s": t, "speedometer_mps": tr.ego_speed_mps,
-                   "imu_yaw_deg": setup.yaw_deg, "imu_pitch_deg": setup.pitch_deg,
-                   "imu_roll_deg": setup.roll_deg, "track": ti, "frame_index": k}
+            row = {
+                "frame_id": fid,
+                "t_frame_s": t,
+                "speedometer_mps": tr.ego_speed_mps,
+                "imu_yaw_deg": setup.yaw_deg,
+                "imu_pitch_deg": setup.pitch_deg,
+                "imu_roll_deg": setup.roll_deg,
+                "track": ti,
+                "frame_index": k,
+            }
             row.update((log_overrides or {}).get(fid, {}))
             if not row.pop("__drop__", False):
                 logs.append(row)
-            truth.append({"frame_id": fid, "track": ti, "frame_index": k, "t_true_s": t,
-                          "ego_x_m": C[0], "ego_y_m": 0.0, "ego_speed_mps": tr.ego_speed_mps,
-                          "target_x_m": mid[0], "target_y_m": mid[1],
-                          "target_speed_mps": tr.target_speed_mps,
-                          "cam_x_m": C[0], "cam_y_m": C[1], "cam_z_m": C[2],
-                          "lamp_left_x_m": L[0, 0], "lamp_left_y_m": L[0, 1], "lamp_left_z_m": L[0, 2],
-                          "lamp_right_x_m": L[1, 0], "lamp_right_y_m": L[1, 1],
-                          "lamp_right_z_m": L[1, 2],
-                          "rel_x_m": mid[0] - C[0], "rel_y_m": mid[1] - C[1], "rel_z_m": mid[2] - C[2]})
+            truth.append(
+                {
+                    "frame_id": fid,
+                    "track": ti,
+                    "frame_index": k,
+                    "t_true_s": t,
+                    "ego_x_m": C[0],
+                    "ego_y_m": 0.0,
+                    "ego_speed_mps": tr.ego_speed_mps,
+                    "target_x_m": mid[0],
+                    "target_y_m": mid[1],
+                    "target_speed_mps": tr.target_speed_mps,
+                    "cam_x_m": C[0],
+                    "cam_y_m": C[1],
+                    "cam_z_m": C[2],
+                    "lamp_left_x_m": L[0, 0],
+                    "lamp_left_y_m": L[0, 1],
+                    "lamp_left_z_m": L[0, 2],
+                    "lamp_right_x_m": L[1, 0],
+                    "lamp_right_y_m": L[1, 1],
+                    "lamp_right_z_m": L[1, 2],
+                    "rel_x_m": mid[0] - C[0],
+                    "rel_y_m": mid[1] - C[1],
+                    "rel_z_m": mid[2] - C[2],
+                }
+            )
             ids.append(fid)
     write_logs(out / "logs.csv", logs)
     write_truth(out / "truth.csv", truth)
-    info = {"schema": "v2v-dataset/1", "name": name,
-            "lamps": {"separation_m": setup.separation_m, "diameter_m": setup.diameter_m,
-                      "height_m": setup.lamp_height_m},
-            "config": {"synthetic": {k: getattr(setup, k) for k in setup.__dataclass_fields__}},
-            "frame_ids": ids}
+    info = {
+        "schema": "v2v-dataset/1",
+        "name": name,
+        "lamps": {
+            "separation_m": setup.separation_m,
+            "diameter_m": setup.diameter_m,
+            "height_m": setup.lamp_height_m,
+        },
+        "config": {"synthetic": {k: getattr(setup, k) for k in setup.__dataclass_fields__}},
+        "frame_ids": ids,
+    }
     write_text_atomic(out / "dataset.json", json.dumps(info, indent=1))
     return ids
 

@@ -11,6 +11,7 @@ Positions are the lamps' midpoint relative to the camera, world axes (x longitud
 lateral, z up), metres (estimate.evaluate); pixel coordinates are image coordinates with the
 origin at the top-left pixel corner (frames.exr).
 """
+
 from __future__ import annotations
 
 import math
@@ -21,11 +22,30 @@ from scenes.track import LAMP_SIDES as LAMPS
 
 METHOD_KEYS = {"uncompensated": "unc", "compensated": "comp", "continuous": "ct"}
 # Frame-level columns of evaluate's records kept in frames.parquet (units in the names).
-FRAME_COLUMNS = ("frame_id", "track", "frame_index", "t_frame_s", "status", "usable", "reason",
-                 "n_blobs", "background", "noise", "threshold", "lamp_centres", "n_saturated",
-                 "speedometer_mps",
-                 "v_target_est_mps", "v_rel_est_mps", "v_rel_ct_mps", "v_target_source",
-                 "true_x_m", "true_y_m", "true_z_m", "true_v_rel_mps")
+FRAME_COLUMNS = (
+    "frame_id",
+    "track",
+    "frame_index",
+    "t_frame_s",
+    "status",
+    "usable",
+    "reason",
+    "n_blobs",
+    "background",
+    "noise",
+    "threshold",
+    "lamp_centres",
+    "n_saturated",
+    "speedometer_mps",
+    "v_target_est_mps",
+    "v_rel_est_mps",
+    "v_rel_ct_mps",
+    "v_target_source",
+    "true_x_m",
+    "true_y_m",
+    "true_z_m",
+    "true_v_rel_mps",
+)
 
 
 def _rows_span(text) -> tuple[float, float]:
@@ -39,25 +59,48 @@ def _rows_span(text) -> tuple[float, float]:
 def evaluation_tables(records: list[dict]) -> dict:
     """evaluate's per-frame records (estimate.evaluate.CSV_COLUMNS) -> {name: DataFrame}."""
     import pandas as pd
-    frames = pd.DataFrame([{c: r[c] for c in FRAME_COLUMNS} for r in records],
-                          columns=list(FRAME_COLUMNS))
+
+    frames = pd.DataFrame(
+        [{c: r[c] for c in FRAME_COLUMNS} for r in records], columns=list(FRAME_COLUMNS)
+    )
     lamps, estimates = [], []
     for r in records:
         for side in LAMPS:
             first, last = _rows_span(r[f"rows_{side}"])
-            lamps.append({"frame_id": r["frame_id"], "lamp": side, "u_px": r[f"u_{side}_px"],
-                          "v_px": r[f"v_{side}_px"], "row_first": first, "row_last": last,
-                          "t_capture_minus_t_frame_s": r[f"t_cap_{side}_s"]})
+            lamps.append(
+                {
+                    "frame_id": r["frame_id"],
+                    "lamp": side,
+                    "u_px": r[f"u_{side}_px"],
+                    "v_px": r[f"v_{side}_px"],
+                    "row_first": first,
+                    "row_last": last,
+                    "t_capture_minus_t_frame_s": r[f"t_cap_{side}_s"],
+                }
+            )
         for method, k in METHOD_KEYS.items():
             bound = "crb_ct" if k == "ct" else "crb_frame"
-            estimates.append({"frame_id": r["frame_id"], "method": method,
-                              "x_m": r[f"{k}_x_m"], "y_m": r[f"{k}_y_m"], "z_m": r[f"{k}_z_m"],
-                              "err_x_m": r[f"err_{k}_x_m"], "err_y_m": r[f"err_{k}_y_m"],
-                              "err_z_m": r[f"err_{k}_z_m"], "err_m": r[f"err_{k}_m"],
-                              "crb_x_m": r[f"{bound}_x_m"], "crb_y_m": r[f"{bound}_y_m"],
-                              "crb_pos_m": r[f"{bound}_pos_m"]})
-    return {"frames": frames.astype({"usable": bool}), "lamps": pd.DataFrame(lamps),
-            "estimates": pd.DataFrame(estimates)}
+            estimates.append(
+                {
+                    "frame_id": r["frame_id"],
+                    "method": method,
+                    "x_m": r[f"{k}_x_m"],
+                    "y_m": r[f"{k}_y_m"],
+                    "z_m": r[f"{k}_z_m"],
+                    "err_x_m": r[f"err_{k}_x_m"],
+                    "err_y_m": r[f"err_{k}_y_m"],
+                    "err_z_m": r[f"err_{k}_z_m"],
+                    "err_m": r[f"err_{k}_m"],
+                    "crb_x_m": r[f"{bound}_x_m"],
+                    "crb_y_m": r[f"{bound}_y_m"],
+                    "crb_pos_m": r[f"{bound}_pos_m"],
+                }
+            )
+    return {
+        "frames": frames.astype({"usable": bool}),
+        "lamps": pd.DataFrame(lamps),
+        "estimates": pd.DataFrame(estimates),
+    }
 
 
 def write_evaluation_tables(out: Path, records: list[dict]) -> list[str]:

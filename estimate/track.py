@@ -4,6 +4,7 @@ continuous-time constant-velocity estimator that uses every row of every lamp bl
 Frames and units as in estimate.solver (world axes, metres, seconds). Both vehicles drive along
 +x_W without yaw (scenes.coordinates), so the relative velocity is v_rel = (v_target - v_ego) e_x.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -21,27 +22,29 @@ E_X = np.array([1.0, 0.0, 0.0])
 @dataclass
 class FrameObs:
     """What one usable frame contributes: calibration, logs and its two detected lamps."""
+
     frame_id: str
-    t_frame_s: float              # frame timestamp, s (the reference time of its estimates)
-    K: np.ndarray                 # (3, 3) px, from the frame header
-    R_world_cam: np.ndarray       # (3, 3) from the IMU log
-    lamp_offset_m: np.ndarray     # (3,) right minus left lamp, world, m
-    v_ego_mps: float              # speedometer at t_frame_s, m/s along +x_W
-    uv: np.ndarray                # (2, 2) blob centroids [left, right], px
-    t_capture_s: np.ndarray       # (2,) absolute instants the blobs were seen, s
-    var_u: np.ndarray             # (2,) centroid variance factors, px^2 (estimate.detect)
-    var_v: np.ndarray             # (2,)
+    t_frame_s: float  # frame timestamp, s (the reference time of its estimates)
+    K: np.ndarray  # (3, 3) px, from the frame header
+    R_world_cam: np.ndarray  # (3, 3) from the IMU log
+    lamp_offset_m: np.ndarray  # (3,) right minus left lamp, world, m
+    v_ego_mps: float  # speedometer at t_frame_s, m/s along +x_W
+    uv: np.ndarray  # (2, 2) blob centroids [left, right], px
+    t_capture_s: np.ndarray  # (2,) absolute instants the blobs were seen, s
+    var_u: np.ndarray  # (2,) centroid variance factors, px^2 (estimate.detect)
+    var_v: np.ndarray  # (2,)
     # Per lamp [left, right]: (row_times_s (n,), row_u (n,), row_v (n,), row_var_u (n,))
     rows: list = field(default_factory=list)
-    line_dt_s: float = 0.0        # signed time between consecutive image rows' starts, s
+    line_dt_s: float = 0.0  # signed time between consecutive image rows' starts, s
     spread_v: np.ndarray = field(default_factory=lambda: np.zeros(2))  # blobs' var of v, px^2
     # Per lamp [left, right]: its lamp fit's LampFit.row_response (estimate.row_response), or
     # None for a centroid from moments (looming_v_shift, spread_v).
     v_response: list = field(default_factory=lambda: [None, None])
 
 
-def group_tracks(frame_ids, t_frame_s, track=None, frame_index=None,
-                 frame_period_s: float | None = None) -> list[list[int]]:
+def group_tracks(
+    frame_ids, t_frame_s, track=None, frame_index=None, frame_period_s: float | None = None
+) -> list[list[int]]:
     """Indices of frames per track, each sorted by time.
 
     With a ``track`` column (logs) frames are grouped by it (order by frame_index if given, else
@@ -83,8 +86,9 @@ def ego_displacement(t_frame_s: np.ndarray, v_ego_mps: np.ndarray) -> np.ndarray
     return out
 
 
-def paper_track(obs: list[FrameObs], window: int = 7, n_iter: int = 3,
-                row_times: bool = True) -> list[dict]:
+def paper_track(
+    obs: list[FrameObs], window: int = 7, n_iter: int = 3, row_times: bool = True
+) -> list[dict]:
     """The paper's method over one track (frames sorted by time).
 
     1. uncompensated per-frame solve: the lamps where they were when seen (mean capture time);
@@ -121,28 +125,63 @@ def paper_track(obs: list[FrameObs], window: int = 7, n_iter: int = 3,
         ego_at_cap = ego_x + v_ego * (t_cap - t_f)
         v_t = local_velocity(t_cap, ego_at_cap + unc[:, 0], window)
     comp = unc
-    uv = uv0 = np.array([o.uv for o in obs])                         # (n, 2 lamps, 2) px
+    uv = uv0 = np.array([o.uv for o in obs])  # (n, 2 lamps, 2) px
     n_solves = n_iter if n >= 2 else 1
     for it in range(max(n_solves, 2) if row_times else n_solves):
         v_rel = v_t - v_ego
-        comp = np.array([solve_position(uv[k], o.R_world_cam, o.K, o.lamp_offset_m,
-                                        o.t_capture_s, o.t_frame_s, v_rel[k] * E_X).mid
-                         for k, o in enumerate(obs)])
+        comp = np.array(
+            [
+                solve_position(
+                    uv[k],
+                    o.R_world_cam,
+                    o.K,
+                    o.lamp_offset_m,
+                    o.t_capture_s,
+                    o.t_frame_s,
+                    v_rel[k] * E_X,
+                ).mid
+                for k, o in enumerate(obs)
+            ]
+        )
         if n >= 2:
             v_t = local_velocity(t_f, ego_x + comp[:, 0], window)
         if row_times and it == 0:
             # Each lamp where it was when seen (its rates change with its range: 8 % over the
             # 0.75 m a 15 m/s approach covers in half a 0.1 s readout at 9 m).
-            lamps = [(o, i, comp[k] + (i - 0.5) * o.lamp_offset_m
-                      + v_rel[k] * (o.t_capture_s[i] - o.t_frame_s) * E_X, v_rel[k])
-                     for k, o in enumerate(obs) for i in range(2)]
-            rates = np.array([rolling_rates(P, v * E_X, o.R_world_cam, o.K[1, 1], o.line_dt_s)
-                              for o, _, P, v in lamps])
-            uv = uv0 - row_shifts([o.v_response[i] for o, i, _, _ in lamps],
-                                 [o.spread_v[i] for o, i, _, _ in lamps], rates).reshape(n, 2, 2)
+            lamps = [
+                (
+                    o,
+                    i,
+                    comp[k]
+                    + (i - 0.5) * o.lamp_offset_m
+                    + v_rel[k] * (o.t_capture_s[i] - o.t_frame_s) * E_X,
+                    v_rel[k],
+                )
+                for k, o in enumerate(obs)
+                for i in range(2)
+            ]
+            rates = np.array(
+                [
+                    rolling_rates(P, v * E_X, o.R_world_cam, o.K[1, 1], o.line_dt_s)
+                    for o, _, P, v in lamps
+                ]
+            )
+            uv = uv0 - row_shifts(
+                [o.v_response[i] for o, i, _, _ in lamps],
+                [o.spread_v[i] for o, i, _, _ in lamps],
+                rates,
+            ).reshape(n, 2, 2)
     v_rel = v_t - v_ego
-    return [{"unc": unc[k], "comp": comp[k], "v_target_mps": float(v_t[k]),
-             "v_rel_mps": float(v_rel[k]), "v_target_source": source} for k in range(n)]
+    return [
+        {
+            "unc": unc[k],
+            "comp": comp[k],
+            "v_target_mps": float(v_t[k]),
+            "v_rel_mps": float(v_rel[k]),
+            "v_target_source": source,
+        }
+        for k in range(n)
+    ]
 
 
 def rolling_rates(P_m, V_mps, R_world_cam, fy_px, line_dt_s) -> tuple[float, float]:
@@ -184,8 +223,9 @@ def row_shifts(responses: list, spread_v, rates: np.ndarray) -> np.ndarray:
             out[k, 1] = looming_v_shift(*rates[k], spread_v[k])
     fitted = [k for k, r in enumerate(responses) if r is not None]
     if fitted:
-        out[fitted] = row_time_shift(RowBatch.of([responses[k] for k in fitted]),
-                                     rates[fitted, 0], rates[fitted, 1])
+        out[fitted] = row_time_shift(
+            RowBatch.of([responses[k] for k in fitted]), rates[fitted, 0], rates[fitted, 1]
+        )
     return out
 
 
@@ -235,7 +275,7 @@ def continuous_track(obs: list[FrameObs], n_irls: int = 4, looming: bool = True)
     db = np.array([b[0].t_capture_s[b[1]] - t_c for b in blobs])
     ab = np.array([b[0].R_world_cam[:, 2] for b in blobs])
     fb = np.array([b[0].var_v[b[1]] for b in blobs])
-    shift = np.zeros((len(blobs), 2))                 # (u, v) px to subtract per blob
+    shift = np.zeros((len(blobs), 2))  # (u, v) px to subtract per blob
     blobs_resp = [o.v_response[i] for (o, i, _) in blobs]
     fitted = np.array([k for k, r in enumerate(blobs_resp) if r is not None], dtype=int)
     spread = [o.spread_v[i] for (o, i, _) in blobs]
@@ -244,20 +284,22 @@ def continuous_track(obs: list[FrameObs], n_irls: int = 4, looming: bool = True)
         for k in fitted:
             o, i, o_i = blobs[k]
             t_r, u_r, v_r, _ = o.rows[i]
-            a = collinearity_rows(np.stack([u_r - shift[k, 0], v_r], axis=1), o.R_world_cam,
-                                  o.K)[:, 0, :]
+            a = collinearity_rows(np.stack([u_r - shift[k, 0], v_r], axis=1), o.R_world_cam, o.K)[
+                :, 0, :
+            ]
             j = slice(first_row[k], first_row[k + 1])
             Hu[j, :3], Hu[j, 3], ru[j] = a, a[:, 0] * (t_r - t_c), -a @ o_i
 
     def v_rows():
         rows = []
         for k, (o, i, _) in enumerate(blobs):
-            uv = o.uv[i:i + 1].copy()
+            uv = o.uv[i : i + 1].copy()
             uv[0, 1] -= shift[k, 1]
             rows.append(collinearity_rows(uv, o.R_world_cam, o.K)[0, 1, :])
         rows = np.array(rows)
         return np.concatenate([rows, (rows[:, 0] * db)[:, None]], axis=1), -np.einsum(
-            "ij,ij->i", rows, ob)
+            "ij,ij->i", rows, ob
+        )
 
     off, dt, axes = np.concatenate([ou, ob]), np.concatenate([du, db]), np.concatenate([au, ab])
     fac = np.concatenate([fu, fb])
@@ -272,9 +314,13 @@ def continuous_track(obs: list[FrameObs], n_irls: int = 4, looming: bool = True)
         P = theta[None, :3] + off + np.outer(dt, E_X) * theta[3]
         Z = np.einsum("ij,ij->i", P, axes)
         if looming and it < n_irls - 1:
-            Pb = P[len(fu):]
-            rates = np.array([rolling_rates(Pb[k], theta[3] * E_X, o.R_world_cam, o.K[1, 1],
-                                            o.line_dt_s) for k, (o, _, _) in enumerate(blobs)])
+            Pb = P[len(fu) :]
+            rates = np.array(
+                [
+                    rolling_rates(Pb[k], theta[3] * E_X, o.R_world_cam, o.K[1, 1], o.line_dt_s)
+                    for k, (o, _, _) in enumerate(blobs)
+                ]
+            )
             # The fitted lamps' row-time shift once, from the estimate the centroid's closed
             # form gives (later estimates move alpha and gamma by ~1e-3 of themselves).
             if it == 1:
@@ -287,7 +333,16 @@ def continuous_track(obs: list[FrameObs], n_irls: int = 4, looming: bool = True)
     J1 = crb.information(H, Z, fac, 1.0)
     d = obs[0].lamp_offset_m
     mids = np.array([theta[:3] + 0.5 * d + E_X * theta[3] * (o.t_frame_s - t_c) for o in obs])
-    G = np.array([np.concatenate([np.eye(3), (E_X * (o.t_frame_s - t_c))[:, None]], axis=1)
-                  for o in obs])                                        # (n, 3, 4)
-    return {"theta": theta, "t_c": t_c, "mid": mids, "J1": J1, "G": G,
-            "residual_px": resid_px, "var_factor": fac, "n_params": 4}
+    G = np.array(
+        [np.concatenate([np.eye(3), (E_X * (o.t_frame_s - t_c))[:, None]], axis=1) for o in obs]
+    )  # (n, 3, 4)
+    return {
+        "theta": theta,
+        "t_c": t_c,
+        "mid": mids,
+        "J1": J1,
+        "G": G,
+        "residual_px": resid_px,
+        "var_factor": fac,
+        "n_params": 4,
+    }

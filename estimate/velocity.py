@@ -1,6 +1,7 @@
 """The target-speed filter of the paper's compensation: a local linear least-squares slope
 over a window of samples, and its weights (which estimate.crb propagates into the compensated
 estimate's covariance)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -33,7 +34,7 @@ def local_velocity_weights(t_s: np.ndarray, window: int = 7) -> np.ndarray:
     out = np.zeros((n, n))
     for k in range(n):
         lo = min(max(0, k - w // 2), n - w)
-        tt = t[lo:lo + w]
+        tt = t[lo : lo + w]
         d = tt - tt.mean()
-        out[k, lo:lo + w] = d / (d * d).sum()
+        out[k, lo : lo + w] = d / (d * d).sum()
     return out

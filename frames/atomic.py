@@ -1,4 +1,5 @@
 """Write files so that a reader never sees a half-written one under its final name."""
+
 from __future__ import annotations
 
 import contextlib

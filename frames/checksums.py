@@ -1,4 +1,5 @@
 """checksums.sha256: the sha256 of every finished frame, in ``sha256sum -c`` format."""
+
 from __future__ import annotations
 
 import hashlib
@@ -26,8 +27,12 @@ def read_checksums(root: Path) -> dict[str, str]:
         for line in p.read_text(errors="replace").splitlines():
             parts = line.split()
             # A line cut short by a kill must not yield a wrong id: require the full "<id>.exr".
-            if len(parts) == 2 and len(parts[0]) == 64 and parts[1].startswith(f"{layout.FRAMES_DIR}/") \
-                    and parts[1].endswith(".exr"):
+            if (
+                len(parts) == 2
+                and len(parts[0]) == 64
+                and parts[1].startswith(f"{layout.FRAMES_DIR}/")
+                and parts[1].endswith(".exr")
+            ):
                 out[Path(parts[1]).stem] = parts[0]
     return out
 

@@ -1,12 +1,13 @@
 """A dataset folder: where each file lives and how to open one (docs/dataset-layout.md).
 
-    <dataset>/dataset.json   what the dataset is: lamps, camera, config used (optional keys)
-    <dataset>/frames/*.exr   one EXR per frame, named <frame_id>.exr
-    <dataset>/logs.csv       the estimating vehicle's sensor logs, one row per frame
-    <dataset>/truth.csv      ground truth per frame (absent for real data)
-    <dataset>/truth.json     continuous ground truth: trajectories, render-side effects
-    <dataset>/checksums.sha256  sha256 of each finished frame (``sha256sum -c`` format)
+<dataset>/dataset.json   what the dataset is: lamps, camera, config used (optional keys)
+<dataset>/frames/*.exr   one EXR per frame, named <frame_id>.exr
+<dataset>/logs.csv       the estimating vehicle's sensor logs, one row per frame
+<dataset>/truth.csv      ground truth per frame (absent for real data)
+<dataset>/truth.json     continuous ground truth: trajectories, render-side effects
+<dataset>/checksums.sha256  sha256 of each finished frame (``sha256sum -c`` format)
 """
+
 from __future__ import annotations
 
 import json
@@ -37,11 +38,11 @@ def frame_path(root: Path, frame_id: str) -> Path:
 @dataclass
 class Dataset:
     root: Path
-    info: dict                      # dataset.json (or {} for a bare folder)
-    frame_paths: dict               # frame_id -> Path, sorted by id
-    logs: dict                      # column -> array (tables.LOG_COLUMNS)
-    truth: dict | None = None       # column -> array, or None without ground truth
-    notes: list = field(default_factory=list)   # what was assumed while opening
+    info: dict  # dataset.json (or {} for a bare folder)
+    frame_paths: dict  # frame_id -> Path, sorted by id
+    logs: dict  # column -> array (tables.LOG_COLUMNS)
+    truth: dict | None = None  # column -> array, or None without ground truth
+    notes: list = field(default_factory=list)  # what was assumed while opening
 
     @property
     def name(self) -> str:
@@ -89,23 +90,31 @@ def open_dataset(root: Path) -> Dataset:
             raise DatasetError(f"{jpath}: expected a JSON object")
         lamps = info.get("lamps", {})
         if not isinstance(lamps, dict) or not all(
-                isinstance(lamps.get(k, 1.0), (int, float)) and lamps.get(k, 1.0) > 0
-                for k in DEFAULT_LAMPS):
-            raise DatasetError(f"{jpath}: 'lamps' must map separation_m, diameter_m, height_m to "
-                               f"positive numbers; got {lamps!r}")
+            isinstance(lamps.get(k, 1.0), (int, float)) and lamps.get(k, 1.0) > 0
+            for k in DEFAULT_LAMPS
+        ):
+            raise DatasetError(
+                f"{jpath}: 'lamps' must map separation_m, diameter_m, height_m to "
+                f"positive numbers; got {lamps!r}"
+            )
     else:
         notes.append(f"{jpath} not found: assuming the paper's lamps {DEFAULT_LAMPS}")
     fdir = root / FRAMES_DIR
     if not fdir.is_dir():
         raise DatasetError(f"{fdir}: no frames folder")
-    frame_paths = {p.stem: p for p in sorted(fdir.iterdir())
-                   if p.is_file() and not p.name.startswith(".tmp-")}
+    frame_paths = {
+        p.stem: p for p in sorted(fdir.iterdir()) if p.is_file() and not p.name.startswith(".tmp-")
+    }
     non_exr = [p.name for p in frame_paths.values() if p.suffix.lower() != ".exr"]
     if non_exr:
-        notes.append(f"{fdir}: {len(non_exr)} file(s) without the .exr suffix are read as frames "
-                     f"and will be reported if unreadable: {', '.join(non_exr[:5])}")
+        notes.append(
+            f"{fdir}: {len(non_exr)} file(s) without the .exr suffix are read as frames "
+            f"and will be reported if unreadable: {', '.join(non_exr[:5])}"
+        )
     logs = read_logs(root / LOGS_CSV)
     truth = read_truth(root / TRUTH_CSV) if (root / TRUTH_CSV).exists() else None
     if truth is None:
         notes.append(f"{root / TRUTH_CSV} not found: positions are estimated but not scored")
-    return Dataset(root=root, info=info, frame_paths=frame_paths, logs=logs, truth=truth, notes=notes)
+    return Dataset(
+        root=root, info=info, frame_paths=frame_paths, logs=logs, truth=truth, notes=notes
+    )

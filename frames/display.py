@@ -3,6 +3,7 @@ sRGB, and PNGs written atomically. The log map shows three decades below the bri
 without clipping (tail lamps stay red instead of white); ``v2v show`` (v2v/preview.py) draws its
 annotated previews and contact sheets with it.
 """
+
 from __future__ import annotations
 
 import math
@@ -12,7 +13,7 @@ import numpy as np
 
 from .atomic import atomic_path
 
-DECADES = 3.0                   # the log map shows this many decades below its white point
+DECADES = 3.0  # the log map shows this many decades below its white point
 
 
 def tone_map(rgb: np.ndarray, white: float | None = None) -> np.ndarray:
@@ -28,8 +29,9 @@ def tone_map(rgb: np.ndarray, white: float | None = None) -> np.ndarray:
         white = float(x[finite].max()) if finite.any() else 1.0
     white = white if white > 0 else 1.0
     s = white / 10.0**DECADES
-    y = np.log1p(np.clip(np.nan_to_num(x, nan=0.0, posinf=white, neginf=0.0), 0, None) / s) \
-        / math.log1p(white / s)
+    y = np.log1p(
+        np.clip(np.nan_to_num(x, nan=0.0, posinf=white, neginf=0.0), 0, None) / s
+    ) / math.log1p(white / s)
     out = np.round(255 * np.clip(y, 0, 1)).astype(np.uint8)
     out[~finite] = (255, 0, 255)
     return out
@@ -38,6 +40,7 @@ def tone_map(rgb: np.ndarray, white: float | None = None) -> np.ndarray:
 def write_png(out: Path, img: np.ndarray) -> None:
     """Encode a BGR uint8 image as PNG and write it atomically (frames.atomic)."""
     import cv2
+
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     ok, data = cv2.imencode(".png", img)

@@ -12,6 +12,7 @@ reads and writes the files: pixels, layers and header together.
 Schema ``v2v-frame/2``. Frames of ``v2v-frame/1`` (the rendered row starts as a per-pixel float
 channel ``row_start_s``) still read: the channel's first column becomes rendered_row_start_s.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -31,16 +32,16 @@ from .errors import DatasetError
 from .header import FrameMeta, header_attributes, meta_from_header
 
 # The half float's smallest normal, 2^-14: the half conversion stores smaller magnitudes as 0.
-HALF_MIN_NORMAL = 2.0 ** -14
-_ROW_STARTS = "rendered_row_start_s"      # header attribute (v2v-frame/2)
-_ROW_STARTS_V1 = "row_start_s"            # per-pixel channel (v2v-frame/1)
+HALF_MIN_NORMAL = 2.0**-14
+_ROW_STARTS = "rendered_row_start_s"  # header attribute (v2v-frame/2)
+_ROW_STARTS_V1 = "row_start_s"  # per-pixel channel (v2v-frame/1)
 
 
 @dataclass
 class Frame:
     meta: FrameMeta
-    rgb: np.ndarray                      # (H, W, 3) float32; for a Y-only file Y is repeated
-    layers: dict = field(default_factory=dict)   # name -> (H, W) array
+    rgb: np.ndarray  # (H, W, 3) float32; for a Y-only file Y is repeated
+    layers: dict = field(default_factory=dict)  # name -> (H, W) array
     path: Path | None = None
     # Exposure start of each row as rendered, relative to t_frame_s, (H,) s; None if not stored.
     rendered_row_start_s: np.ndarray | None = None
@@ -62,12 +63,18 @@ def to_half(x: np.ndarray) -> np.ndarray:
     if x.dtype == np.float16:
         return x
     x = np.asarray(x, dtype=np.float32)
-    with np.errstate(over="ignore"):           # above 65504: inf, as the format says
+    with np.errstate(over="ignore"):  # above 65504: inf, as the format says
         return np.where(np.abs(x) < HALF_MIN_NORMAL, np.float32(0.0), x).astype(np.float16)
 
 
-def write_frame(path: Path, meta: FrameMeta, rgb: np.ndarray, layers: dict | None = None,
-                pixel_type: str = "float", rendered_row_start_s: np.ndarray | None = None) -> None:
+def write_frame(
+    path: Path,
+    meta: FrameMeta,
+    rgb: np.ndarray,
+    layers: dict | None = None,
+    pixel_type: str = "float",
+    rendered_row_start_s: np.ndarray | None = None,
+) -> None:
     """Write a frame atomically (temporary file, fsync, rename).
 
     rgb: (H, W, 3) radiance; pixel_type "float" (32-bit) or "half" (16-bit: about half the
@@ -76,21 +83,30 @@ def write_frame(path: Path, meta: FrameMeta, rgb: np.ndarray, layers: dict | Non
     rendered_row_start_s: (H,) exposure start of each row as rendered, s (header attribute).
     """
     import OpenEXR
+
     if pixel_type not in ("float", "half"):
         raise ValueError(f"pixel_type {pixel_type!r}: expected 'float' or 'half'")
-    rgb = np.ascontiguousarray(rgb, dtype=np.float32) if pixel_type == "float" else \
-        np.ascontiguousarray(to_half(rgb))
+    rgb = (
+        np.ascontiguousarray(rgb, dtype=np.float32)
+        if pixel_type == "float"
+        else np.ascontiguousarray(to_half(rgb))
+    )
     if rgb.shape != (meta.height_px, meta.width_px, 3):
-        raise ValueError(f"{path}: rgb shape {rgb.shape} does not match meta "
-                         f"{meta.height_px} x {meta.width_px}")
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
-              **header_attributes(meta)}
+        raise ValueError(
+            f"{path}: rgb shape {rgb.shape} does not match meta {meta.height_px} x {meta.width_px}"
+        )
+    header = {
+        "compression": OpenEXR.ZIP_COMPRESSION,
+        "type": OpenEXR.scanlineimage,
+        **header_attributes(meta),
+    }
     if rendered_row_start_s is not None:
         starts = np.ascontiguousarray(rendered_row_start_s, dtype=np.float32)
         if starts.shape != (meta.height_px,):
-            raise ValueError(f"{path}: rendered_row_start_s shape {starts.shape}, expected "
-                             f"({meta.height_px},)")
-        header[_ROW_STARTS] = starts          # a float vector attribute
+            raise ValueError(
+                f"{path}: rendered_row_start_s shape {starts.shape}, expected ({meta.height_px},)"
+            )
+        header[_ROW_STARTS] = starts  # a float vector attribute
     # The detection channel's whole-frame statistics, of the values as stored: a reader can
     # then decode only the lamps' rows (read_signal_rows).
     header.update(signal_stats.to_header(signal_stats.signal_stats(rgb[..., 0])))
@@ -106,7 +122,9 @@ def write_frame(path: Path, meta: FrameMeta, rgb: np.ndarray, layers: dict | Non
             # OpenEXR reports a full disk as a RuntimeError naming the temporary file; make it
             # the OSError it is so callers can tell "disk full" (stop) from a bad frame.
             if "No space left on device" in str(e):
-                raise OSError(errno.ENOSPC, f"no space left on device while writing {path}") from None
+                raise OSError(
+                    errno.ENOSPC, f"no space left on device while writing {path}"
+                ) from None
             if "Disk quota exceeded" in str(e):
                 raise OSError(errno.EDQUOT, f"disk quota exceeded while writing {path}") from None
             raise
@@ -114,8 +132,16 @@ def write_frame(path: Path, meta: FrameMeta, rgb: np.ndarray, layers: dict | Non
 
 def _copy_header(h) -> dict:
     # OpenEXR empties the File's header dict when the file is closed.
-    return {k: (np.array(v) if isinstance(v, np.ndarray) else
-                tuple(np.array(x) for x in v) if isinstance(v, tuple) else v) for k, v in h.items()}
+    return {
+        k: (
+            np.array(v)
+            if isinstance(v, np.ndarray)
+            else tuple(np.array(x) for x in v)
+            if isinstance(v, tuple)
+            else v
+        )
+        for k, v in h.items()
+    }
 
 
 _THREADS_SET = False
@@ -132,6 +158,7 @@ def _use_all_cores(OpenEXR) -> None:
 def read_header(path: Path) -> FrameMeta:
     """Only the header (fast). Raises DatasetError for a missing, non-EXR or corrupt file."""
     import OpenEXR
+
     path = Path(path)
     _check_file(path)
     try:
@@ -150,8 +177,11 @@ def _check_file(path: Path) -> None:
     if magic != b"\x76\x2f\x31\x01":
         kind = {b"\x89PNG": "a PNG", b"II*\x00": "a TIFF", b"MM\x00*": "a TIFF"}.get(magic[:4])
         kind = kind or ("a JPEG" if magic[:2] == b"\xff\xd8" else None)
-        raise DatasetError(f"{path}: {kind} file where an OpenEXR frame was expected" if kind else
-                           f"{path}: not an OpenEXR file (no EXR magic number) where an OpenEXR frame was expected")
+        raise DatasetError(
+            f"{path}: {kind} file where an OpenEXR frame was expected"
+            if kind
+            else f"{path}: not an OpenEXR file (no EXR magic number) where an OpenEXR frame was expected"
+        )
 
 
 _CAPTURE_LOCK = threading.Lock()
@@ -164,6 +194,7 @@ def _exr_chatter_captured():
     and 2 so that the caller's one clean message is all the user sees. Yields a list that holds
     the captured lines once the block has run; ``said.replay()`` passes them on unchanged (for
     when they were not about a failure)."""
+
     class Said(list):
         raw: dict = {}
 
@@ -190,13 +221,17 @@ def _exr_chatter_captured():
                 tmp.seek(0)
                 if data := tmp.read():
                     said.raw[fd] = data
-                    said += [ln.strip() for ln in data.decode("utf-8", "replace").splitlines()
-                             if ln.strip()]
+                    said += [
+                        ln.strip()
+                        for ln in data.decode("utf-8", "replace").splitlines()
+                        if ln.strip()
+                    ]
 
 
 def _read_pixels(path: Path, separate_channels: bool) -> tuple[dict, dict]:
     """(header, channel name -> array); DatasetError naming the file for anything unreadable."""
     import OpenEXR
+
     _check_file(path)
     failure = None
     with _exr_chatter_captured() as said:
@@ -226,22 +261,29 @@ def read_signal(path: Path) -> tuple[FrameMeta, np.ndarray]:
     contiguous (H, W) float32 array, equal to read_frame(path).signal, for about half the
     cost: no (H, W, 3) float copy of R, G, B. DatasetError as read_frame."""
     import cv2
+
     path = Path(path)
     header, chans = _read_pixels(path, separate_channels=True)
     meta = meta_from_header(header, path)
     name = "R" if all(c in chans for c in "RGB") else "Y" if "Y" in chans else None
     if name is None:
-        raise DatasetError(f"{path}: no R, G, B (or Y) channels; found {', '.join(sorted(chans)) or 'none'}")
+        raise DatasetError(
+            f"{path}: no R, G, B (or Y) channels; found {', '.join(sorted(chans)) or 'none'}"
+        )
     sig = chans[name]
     if sig.shape != (meta.height_px, meta.width_px):
-        raise DatasetError(f"{path}: pixel data {sig.shape[1]} x {sig.shape[0]} does not match the "
-                           f"data window {meta.width_px} x {meta.height_px}")
-    if sig.dtype == np.float16:          # exact; OpenCV's conversion is ~5x numpy's
+        raise DatasetError(
+            f"{path}: pixel data {sig.shape[1]} x {sig.shape[0]} does not match the "
+            f"data window {meta.width_px} x {meta.height_px}"
+        )
+    if sig.dtype == np.float16:  # exact; OpenCV's conversion is ~5x numpy's
         sig = cv2.add(sig, 0.0, dtype=cv2.CV_32F)
     return meta, np.ascontiguousarray(sig, dtype=np.float32)
 
 
-def read_signal_rows(path: Path, rows_for) -> tuple[FrameMeta, np.ndarray, "signal_stats.SignalStats | None"]:
+def read_signal_rows(
+    path: Path, rows_for
+) -> tuple[FrameMeta, np.ndarray, "signal_stats.SignalStats | None"]:
     """Like read_signal, but where the header carries the signal's statistics (write_frame)
     only the rows [y0, y1) = rows_for(stats, meta) are decoded (the others are 0: a detector given
     the statistics never looks at them, estimate.detect.rows_to_read); a lamp window of a
@@ -250,6 +292,7 @@ def read_signal_rows(path: Path, rows_for) -> tuple[FrameMeta, np.ndarray, "sign
     read_frame."""
     import Imath
     import OpenEXR
+
     path = Path(path)
     _check_file(path)
     try:
@@ -271,14 +314,18 @@ def read_signal_rows(path: Path, rows_for) -> tuple[FrameMeta, np.ndarray, "sign
                 _use_all_cores(OpenEXR)
                 f = OpenEXR.InputFile(str(path))
                 name = "R" if "R" in f.header()["channels"] else "Y"
-                top = int(header["dataWindow"][0][1])     # scanlines count from the window
-                buf = f.channel(name, Imath.PixelType(Imath.PixelType.FLOAT), top + y0, top + y1 - 1)
+                top = int(header["dataWindow"][0][1])  # scanlines count from the window
+                buf = f.channel(
+                    name, Imath.PixelType(Imath.PixelType.FLOAT), top + y0, top + y1 - 1
+                )
                 f.close()
             except Exception as e:
                 failure = str(e)
         if failure is not None:
             detail = said[-1].split(": ", 1)[-1] if said else failure
-            raise DatasetError(f"{path}: the header reads but the pixel data is truncated or corrupt ({detail})")
+            raise DatasetError(
+                f"{path}: the header reads but the pixel data is truncated or corrupt ({detail})"
+            )
         said.replay()
         sig[y0:y1] = np.frombuffer(buf, dtype=np.float32).reshape(y1 - y0, meta.width_px)
     return meta, sig, stats
@@ -299,12 +346,21 @@ def read_frame(path: Path) -> Frame:
         y = chans.pop("Y").astype(np.float32, copy=False)
         rgb = np.repeat(y[..., None], 3, axis=-1)
     else:
-        raise DatasetError(f"{path}: no R, G, B (or Y) channels; found {', '.join(sorted(chans)) or 'none'}")
+        raise DatasetError(
+            f"{path}: no R, G, B (or Y) channels; found {', '.join(sorted(chans)) or 'none'}"
+        )
     if rgb.shape[:2] != (meta.height_px, meta.width_px):
-        raise DatasetError(f"{path}: pixel data {rgb.shape[1]} x {rgb.shape[0]} does not match the "
-                           f"data window {meta.width_px} x {meta.height_px}")
-    return Frame(meta=meta, rgb=rgb, layers=chans, path=path,
-                 rendered_row_start_s=_rendered_row_starts(header, chans, meta, path))
+        raise DatasetError(
+            f"{path}: pixel data {rgb.shape[1]} x {rgb.shape[0]} does not match the "
+            f"data window {meta.width_px} x {meta.height_px}"
+        )
+    return Frame(
+        meta=meta,
+        rgb=rgb,
+        layers=chans,
+        path=path,
+        rendered_row_start_s=_rendered_row_starts(header, chans, meta, path),
+    )
 
 
 def _rendered_row_starts(header: dict, chans: dict, meta: FrameMeta, path) -> np.ndarray | None:
@@ -318,5 +374,3 @@ def _rendered_row_starts(header: dict, chans: dict, meta: FrameMeta, path) -> np
     if v.shape != (meta.height_px,):
         raise DatasetError(f"{path}: {_ROW_STARTS} has {v.size} values for {meta.height_px} rows")
     return v
-
-

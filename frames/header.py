@@ -2,6 +2,7 @@
 header attributes (the frame's schema, units, camera, shutter and declared sensor;
 docs/dataset-layout.md, 'Frame header'). frames.exr reads and writes them with the pixels.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -25,23 +26,24 @@ RADIANCE_UNIT = "W m^-2 sr^-1"
 @dataclass(frozen=True)
 class FrameMeta:
     """What an estimator needs to know about a frame, all from its header."""
+
     frame_id: str
-    t_frame_s: float             # frame timestamp on the camera clock, s
+    t_frame_s: float  # frame timestamp on the camera clock, s
     width_px: int
     height_px: int
-    fx_px: float                 # focal length / pixel pitch
+    fx_px: float  # focal length / pixel pitch
     fy_px: float
-    cx_px: float                 # principal point, image coords (origin: top-left pixel corner)
+    cx_px: float  # principal point, image coords (origin: top-left pixel corner)
     cy_px: float
-    shutter_mode: str            # "rolling" | "global"
-    readout_s: float             # declared first-row-start to last-row-start span
-    line_time_s: float           # declared time between consecutive rows' starts
-    line_time_convention: str    # "T/H" | "T/(H-1)"
-    readout_direction: str       # "top_to_bottom" | "bottom_to_top"
-    timestamp_ref: str           # which instant t_frame_s names (scenes.shutter)
+    shutter_mode: str  # "rolling" | "global"
+    readout_s: float  # declared first-row-start to last-row-start span
+    line_time_s: float  # declared time between consecutive rows' starts
+    line_time_convention: str  # "T/H" | "T/(H-1)"
+    readout_direction: str  # "top_to_bottom" | "bottom_to_top"
+    timestamp_ref: str  # which instant t_frame_s names (scenes.shutter)
     exposure_s: float
     band_rows: int = 1
-    track: int = -1              # -1: unknown (e.g. a real camera's frame)
+    track: int = -1  # -1: unknown (e.g. a real camera's frame)
     frame_index: int = -1
     focal_mm: float = math.nan
     sensor_width_mm: float = math.nan
@@ -49,8 +51,8 @@ class FrameMeta:
     seed: int = -1
     spp: int = -1
     spp_background: int = -1
-    provenance: str = "{}"       # JSON: config hash, software versions, render time
-    radiance_unit: str = RADIANCE_UNIT   # unit of the R, G, B (Y) pixel values
+    provenance: str = "{}"  # JSON: config hash, software versions, render time
+    radiance_unit: str = RADIANCE_UNIT  # unit of the R, G, B (Y) pixel values
     # The declared sensor (frames.sensor: e-, bit, e-/DN, DN, stored units; nan / 0: undeclared).
     full_well_e: float = math.nan
     adc_bits: int = 0
@@ -65,14 +67,22 @@ class FrameMeta:
     def row_start_s(self) -> np.ndarray:
         """Declared exposure start of each image row relative to t_frame_s, (H,) seconds."""
         lt = self.line_time_s if self.shutter_mode == "rolling" else 0.0
-        return row_start_at(np.arange(self.height_px), self.height_px, lt, self.exposure_s,
-                            self.readout_direction == "top_to_bottom", self.timestamp_ref)
+        return row_start_at(
+            np.arange(self.height_px),
+            self.height_px,
+            lt,
+            self.exposure_s,
+            self.readout_direction == "top_to_bottom",
+            self.timestamp_ref,
+        )
 
 
-_CHOICES = {"shutter_mode": SHUTTER_MODES,
-            "line_time_convention": LINE_TIME_CONVENTIONS,
-            "readout_direction": READOUT_DIRECTIONS,
-            "timestamp_ref": TIMESTAMP_REFS}
+_CHOICES = {
+    "shutter_mode": SHUTTER_MODES,
+    "line_time_convention": LINE_TIME_CONVENTIONS,
+    "readout_direction": READOUT_DIRECTIONS,
+    "timestamp_ref": TIMESTAMP_REFS,
+}
 _FROM_WINDOW = ("width_px", "height_px")
 
 
@@ -107,7 +117,9 @@ def _show(value) -> str:
 def _coerce(name: str, tp, value, path):
     if isinstance(value, np.ndarray):
         if value.size != 1:
-            raise DatasetError(f"{path}: header attribute {name!r} = {_show(value)}: expected one value")
+            raise DatasetError(
+                f"{path}: header attribute {name!r} = {_show(value)}: expected one value"
+            )
         value = value.reshape(-1)[0].item()
     try:
         if tp in (int, "int"):
@@ -134,8 +146,10 @@ def meta_from_header(header: dict, path) -> FrameMeta:
         raise DatasetError(f"{path}: no readable dataWindow in the EXR header") from None
     schema = header.get("v2v_schema")
     if schema is not None and schema not in READABLE_SCHEMAS:
-        raise DatasetError(f"{path}: frame schema {_show(schema)}: this version reads "
-                           f"{', '.join(READABLE_SCHEMAS)} (a newer v2v wrote it? upgrade)")
+        raise DatasetError(
+            f"{path}: frame schema {_show(schema)}: this version reads "
+            f"{', '.join(READABLE_SCHEMAS)} (a newer v2v wrote it? upgrade)"
+        )
     kwargs = {"width_px": int(x1) - int(x0) + 1, "height_px": int(y1) - int(y0) + 1}
     missing = []
     for f in dataclasses.fields(FrameMeta):
@@ -146,26 +160,43 @@ def meta_from_header(header: dict, path) -> FrameMeta:
                 missing.append(f.name)
             continue
         v = _coerce(f.name, f.type, header[f.name], path)
-        if not undeclared(f.name, v):       # (a sensor attribute at "not declared": default)
+        if not undeclared(f.name, v):  # (a sensor attribute at "not declared": default)
             kwargs[f.name] = v
     if missing:
-        raise DatasetError(f"{path}: EXR header lacks required attribute(s) {', '.join(missing)} "
-                           "(see docs/dataset-layout.md, 'Frame header')")
+        raise DatasetError(
+            f"{path}: EXR header lacks required attribute(s) {', '.join(missing)} "
+            "(see docs/dataset-layout.md, 'Frame header')"
+        )
     for name, choices in _CHOICES.items():
         if kwargs[name] not in choices:
-            raise DatasetError(f"{path}: header attribute {name!r} = {kwargs[name]!r}: expected one "
-                               f"of {', '.join(choices)}")
-    for name in ("t_frame_s", "fx_px", "fy_px", "cx_px", "cy_px", "readout_s", "line_time_s",
-                 "exposure_s"):
+            raise DatasetError(
+                f"{path}: header attribute {name!r} = {kwargs[name]!r}: expected one "
+                f"of {', '.join(choices)}"
+            )
+    for name in (
+        "t_frame_s",
+        "fx_px",
+        "fy_px",
+        "cx_px",
+        "cy_px",
+        "readout_s",
+        "line_time_s",
+        "exposure_s",
+    ):
         v = kwargs[name]
-        if not math.isfinite(v) or (name in ("fx_px", "fy_px") and v <= 0) or \
-                (name in ("readout_s", "line_time_s", "exposure_s") and v < 0):
-            raise DatasetError(f"{path}: header attribute {name!r} = {v!r}: expected a finite "
-                               f"{'positive ' if name.startswith('f') else ''}number"
-                               f"{' >= 0' if name in ('readout_s', 'line_time_s', 'exposure_s') else ''}")
+        if (
+            not math.isfinite(v)
+            or (name in ("fx_px", "fy_px") and v <= 0)
+            or (name in ("readout_s", "line_time_s", "exposure_s") and v < 0)
+        ):
+            raise DatasetError(
+                f"{path}: header attribute {name!r} = {v!r}: expected a finite "
+                f"{'positive ' if name.startswith('f') else ''}number"
+                f"{' >= 0' if name in ('readout_s', 'line_time_s', 'exposure_s') else ''}"
+            )
     check_declared(kwargs, f"{path}: header attribute")
     return FrameMeta(**kwargs)
 
 
 def provenance_json(**kw) -> str:
-        return json.dumps(kw, sort_keys=True, default=str)
+    return json.dumps(kw, sort_keys=True, default=str)

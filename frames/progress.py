@@ -4,6 +4,7 @@ On a terminal the line is redrawn in place (carriage return); when stderr is red
 file or a pipe (a log, CI) it is written as plain lines, at most one per tenth of the work plus
 the last, so that a log holds no carriage-return clutter.
 """
+
 from __future__ import annotations
 
 import sys
@@ -15,7 +16,7 @@ BAR_WIDTH = 30
 def is_terminal(stream) -> bool:
     try:
         return bool(stream.isatty())
-    except (AttributeError, ValueError):   # closed or replaced streams (pytest's capture)
+    except (AttributeError, ValueError):  # closed or replaced streams (pytest's capture)
         return False
 
 
@@ -25,8 +26,9 @@ class Progress:
     quiet: draw nothing. stream: where to draw (default sys.stderr, looked up at each call).
     """
 
-    def __init__(self, label: str, total: int, *, quiet: bool = False, stream=None,
-                 unit: str = "frames"):
+    def __init__(
+        self, label: str, total: int, *, quiet: bool = False, stream=None, unit: str = "frames"
+    ):
         self.label, self.total, self.quiet, self.unit = label, int(total), quiet, unit
         self._stream = stream
         self.done = self.failed = 0
@@ -48,8 +50,10 @@ class Progress:
         rate, left = self.rate_and_left()
         bar = "#" * int(BAR_WIDTH * self.done / max(self.total, 1))
         fail = f", {self.failed} failed" if self.failed else ""
-        return (f"{self.label} [{bar:<{BAR_WIDTH}s}] {self.done}/{self.total}{fail} "
-                f"{rate:.2f} {self.unit}/s, {left:5.0f} s left")
+        return (
+            f"{self.label} [{bar:<{BAR_WIDTH}s}] {self.done}/{self.total}{fail} "
+            f"{rate:.2f} {self.unit}/s, {left:5.0f} s left"
+        )
 
     def step(self, failed: bool = False) -> None:
         self.done += 1

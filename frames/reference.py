@@ -22,6 +22,7 @@ extrapolation). t_true_s of the row is that instant on the reference clock: the 
 diagnose fits through the rows are then the reference's, and a camera clock offset shows as
 the camera's frames disagreeing with them.
 """
+
 from __future__ import annotations
 
 import csv
@@ -51,8 +52,9 @@ def read_gnss(path: Path) -> dict[str, dict[str, np.ndarray]]:
     header = [h.strip() for h in rows[0]]
     missing = [c for c in GNSS_COLUMNS if c not in header]
     if missing:
-        raise DatasetError(f"{path}: missing column(s) {', '.join(missing)}; expected "
-                           f"{','.join(GNSS_COLUMNS)}")
+        raise DatasetError(
+            f"{path}: missing column(s) {', '.join(missing)}; expected {','.join(GNSS_COLUMNS)}"
+        )
     idx = {c: header.index(c) for c in GNSS_COLUMNS}
     out = {v: {c: [] for c in GNSS_COLUMNS[1:]} for v in VEHICLES}
     for lineno, row in enumerate(rows[1:], start=2):
@@ -62,7 +64,9 @@ def read_gnss(path: Path) -> dict[str, dict[str, np.ndarray]]:
             raise DatasetError(f"{path}:{lineno}: {len(row)} fields, expected {len(header)}")
         veh = row[idx["vehicle"]].strip()
         if veh not in VEHICLES:
-            raise DatasetError(f"{path}:{lineno}: vehicle = {veh!r}: expected one of {', '.join(VEHICLES)}")
+            raise DatasetError(
+                f"{path}:{lineno}: vehicle = {veh!r}: expected one of {', '.join(VEHICLES)}"
+            )
         for c in GNSS_COLUMNS[1:]:
             raw = row[idx[c]].strip()
             try:
@@ -70,12 +74,16 @@ def read_gnss(path: Path) -> dict[str, dict[str, np.ndarray]]:
             except ValueError:
                 v = math.nan
             if not math.isfinite(v):
-                raise DatasetError(f"{path}:{lineno}: column {c} = {raw!r}: expected a finite number")
+                raise DatasetError(
+                    f"{path}:{lineno}: column {c} = {raw!r}: expected a finite number"
+                )
             out[veh][c].append(v)
     tables = {}
     for veh, cols in out.items():
         if len(cols["t_s"]) < 2:
-            raise DatasetError(f"{path}: {len(cols['t_s'])} sample(s) of vehicle {veh!r}; expected at least 2")
+            raise DatasetError(
+                f"{path}: {len(cols['t_s'])} sample(s) of vehicle {veh!r}; expected at least 2"
+            )
         order = np.argsort(cols["t_s"])
         tables[veh] = {c: np.asarray(v, dtype=float)[order] for c, v in cols.items()}
         if np.any(np.diff(tables[veh]["t_s"]) <= 0):
@@ -125,8 +133,9 @@ def truth_rows(gnss: dict, geometry: dict, lamps: dict, logs: dict) -> tuple[lis
         t = float(logs["t_frame_s"][i])
         outside = [v for v in VEHICLES if not gnss[v]["t_s"][0] <= t <= gnss[v]["t_s"][-1]]
         if outside:
-            skipped[fid] = (f"t_frame_s = {t:g} s is outside the reference samples of "
-                            f"{' and '.join(outside)}")
+            skipped[fid] = (
+                f"t_frame_s = {t:g} s is outside the reference samples of {' and '.join(outside)}"
+            )
             continue
         pe, ve, he = _at(gnss["ego"], t)
         pt, vt, ht = _at(gnss["target"], t)
@@ -135,13 +144,32 @@ def truth_rows(gnss: dict, geometry: dict, lamps: dict, logs: dict) -> tuple[lis
         half = _rotate(ht, 0.0, lamps["separation_m"] / 2)
         left, right = mid + half, mid - half
         z_cam, z_lamp = cam["height_m"], lamps["height_m"]
-        rows.append({
-            "frame_id": fid, "track": int(logs["track"][i]) if "track" in logs else -1,
-            "frame_index": int(logs["frame_index"][i]) if "frame_index" in logs else -1,
-            "t_true_s": t, "ego_x_m": pe[0], "ego_y_m": pe[1], "ego_speed_mps": ve,
-            "target_x_m": pt[0], "target_y_m": pt[1], "target_speed_mps": vt,
-            "cam_x_m": c_xy[0], "cam_y_m": c_xy[1], "cam_z_m": z_cam,
-            "lamp_left_x_m": left[0], "lamp_left_y_m": left[1], "lamp_left_z_m": z_lamp,
-            "lamp_right_x_m": right[0], "lamp_right_y_m": right[1], "lamp_right_z_m": z_lamp,
-            "rel_x_m": mid[0] - c_xy[0], "rel_y_m": mid[1] - c_xy[1], "rel_z_m": z_lamp - z_cam})
-    return [{k: (float(v) if isinstance(v, np.floating) else v) for k, v in r.items()} for r in rows], skipped
+        rows.append(
+            {
+                "frame_id": fid,
+                "track": int(logs["track"][i]) if "track" in logs else -1,
+                "frame_index": int(logs["frame_index"][i]) if "frame_index" in logs else -1,
+                "t_true_s": t,
+                "ego_x_m": pe[0],
+                "ego_y_m": pe[1],
+                "ego_speed_mps": ve,
+                "target_x_m": pt[0],
+                "target_y_m": pt[1],
+                "target_speed_mps": vt,
+                "cam_x_m": c_xy[0],
+                "cam_y_m": c_xy[1],
+                "cam_z_m": z_cam,
+                "lamp_left_x_m": left[0],
+                "lamp_left_y_m": left[1],
+                "lamp_left_z_m": z_lamp,
+                "lamp_right_x_m": right[0],
+                "lamp_right_y_m": right[1],
+                "lamp_right_z_m": z_lamp,
+                "rel_x_m": mid[0] - c_xy[0],
+                "rel_y_m": mid[1] - c_xy[1],
+                "rel_z_m": z_lamp - z_cam,
+            }
+        )
+    return [
+        {k: (float(v) if isinstance(v, np.floating) else v) for k, v in r.items()} for r in rows
+    ], skipped

@@ -16,6 +16,7 @@ Rendered frames declare what the sensor_noise effect rendered with (effects.libr
 sensor_noise.declared); imported frames what camera.json says (frames.importer); a frame without
 a sensor declares nothing (nan / 0) and a float EXR does not clip.
 """
+
 from __future__ import annotations
 
 import math
@@ -26,12 +27,17 @@ import numpy as np
 from .errors import DatasetError
 
 # The header attributes (FrameMeta fields) a sensor declaration is made of, with "undeclared".
-HEADER_FIELDS = {"full_well_e": math.nan, "adc_bits": 0, "gain_e_per_dn": math.nan,
-                 "black_level_dn": 0.0, "white_level": math.nan}
+HEADER_FIELDS = {
+    "full_well_e": math.nan,
+    "adc_bits": 0,
+    "gain_e_per_dn": math.nan,
+    "black_level_dn": 0.0,
+    "white_level": math.nan,
+}
 MAX_ADC_BITS = 32
 # A half-float frame stores the clip value rounded by up to 2^-11 relatively: pixels within
 # twice that of the declared white level count as clipped.
-WHITE_LEVEL_TOLERANCE = 2.0 ** -10
+WHITE_LEVEL_TOLERANCE = 2.0**-10
 
 
 def undeclared(name: str, value) -> bool:
@@ -66,9 +72,32 @@ def erf(x):
     everywhere, so the DN probabilities' tails stay accurate."""
     z = np.abs(x)
     t = 1.0 / (1.0 + 0.5 * z)
-    poly = -z * z - 1.26551223 + t * (1.00002368 + t * (0.37409196 + t * (0.09678418 + t * (
-        -0.18628806 + t * (0.27886807 + t * (-1.13520398 + t * (1.48851587 + t * (
-            -0.82215223 + t * 0.17087277))))))))
+    poly = (
+        -z * z
+        - 1.26551223
+        + t
+        * (
+            1.00002368
+            + t
+            * (
+                0.37409196
+                + t
+                * (
+                    0.09678418
+                    + t
+                    * (
+                        -0.18628806
+                        + t
+                        * (
+                            0.27886807
+                            + t
+                            * (-1.13520398 + t * (1.48851587 + t * (-0.82215223 + t * 0.17087277)))
+                        )
+                    )
+                )
+            )
+        )
+    )
     erfc = t * np.exp(poly)
     return np.where(x >= 0, 1.0 - erfc, erfc - 1.0)
 
@@ -83,6 +112,7 @@ def saturation_threshold(white_level) -> float | None:
 @dataclass(frozen=True)
 class Sensor:
     """A frame's declared sensor (HEADER_FIELDS; nan / 0 where not declared)."""
+
     full_well_e: float = math.nan
     adc_bits: int = 0
     gain_e_per_dn: float = math.nan
@@ -91,8 +121,12 @@ class Sensor:
 
     @property
     def declared(self) -> bool:
-        return math.isfinite(self.full_well_e) or self.adc_bits > 0 or \
-            math.isfinite(self.gain_e_per_dn) or math.isfinite(self.white_level)
+        return (
+            math.isfinite(self.full_well_e)
+            or self.adc_bits > 0
+            or math.isfinite(self.gain_e_per_dn)
+            or math.isfinite(self.white_level)
+        )
 
     def model_values(self) -> dict:
         """The declared values among sensor_noise's parameters (full well, ADC bits, gain, black
@@ -110,10 +144,15 @@ class Sensor:
 
 
 def _number(v, name: str, where: str, integer: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-            or (integer and v != int(v)):
-        raise DatasetError(f"{where}: {name} = {v!r}: expected a finite "
-                           f"{'integer' if integer else 'number'}")
+    if (
+        isinstance(v, bool)
+        or not isinstance(v, (int, float))
+        or not math.isfinite(v)
+        or (integer and v != int(v))
+    ):
+        raise DatasetError(
+            f"{where}: {name} = {v!r}: expected a finite {'integer' if integer else 'number'}"
+        )
     return float(v)
 
 
@@ -124,26 +163,33 @@ def check_declared(values: dict, where: str, white_key: str = "white_level") -> 
     out = {}
     for name in ("full_well_e", "gain_e_per_dn", "black_level_dn", white_key):
         v = values.get(name)
-        if v is not None and not (isinstance(v, float) and math.isnan(v)):   # nan: undeclared
+        if v is not None and not (isinstance(v, float) and math.isnan(v)):  # nan: undeclared
             out[name] = _number(v, name, where)
     if values.get("adc_bits", 0) not in (0, None):
         out["adc_bits"] = int(_number(values["adc_bits"], "adc_bits", where, integer=True))
         if not 1 <= out["adc_bits"] <= MAX_ADC_BITS:
-            raise DatasetError(f"{where}: adc_bits = {out['adc_bits']}: expected 1 <= adc_bits "
-                               f"<= {MAX_ADC_BITS}")
+            raise DatasetError(
+                f"{where}: adc_bits = {out['adc_bits']}: expected 1 <= adc_bits <= {MAX_ADC_BITS}"
+            )
     for name in ("full_well_e", "gain_e_per_dn"):
         if name in out and out[name] <= 0:
-            raise DatasetError(f"{where}: {name} = {out[name]!r}: expected > 0 "
-                               f"({'e-' if name == 'full_well_e' else 'e-/DN'})")
+            raise DatasetError(
+                f"{where}: {name} = {out[name]!r}: expected > 0 "
+                f"({'e-' if name == 'full_well_e' else 'e-/DN'})"
+            )
     top = adc_levels(out["adc_bits"]) if "adc_bits" in out else math.inf
     black = out.get("black_level_dn", 0.0)
     if not 0 <= black < top:
-        raise DatasetError(f"{where}: black_level_dn = {black!r}: expected 0 <= black_level_dn < "
-                           f"{'2^adc_bits - 1 = %g' % top if math.isfinite(top) else 'the ADC top'}")
+        raise DatasetError(
+            f"{where}: black_level_dn = {black!r}: expected 0 <= black_level_dn < "
+            f"{'2^adc_bits - 1 = %g' % top if math.isfinite(top) else 'the ADC top'}"
+        )
     if white_key in out and white_key.endswith("_dn") and not black < out[white_key] <= top:
-        raise DatasetError(f"{where}: {white_key} = {out[white_key]!r}: expected black_level_dn "
-                           f"({black:g}) < {white_key} <= 2^adc_bits - 1"
-                           + (f" = {top:g}" if math.isfinite(top) else ""))
+        raise DatasetError(
+            f"{where}: {white_key} = {out[white_key]!r}: expected black_level_dn "
+            f"({black:g}) < {white_key} <= 2^adc_bits - 1"
+            + (f" = {top:g}" if math.isfinite(top) else "")
+        )
     if white_key in out and not white_key.endswith("_dn") and out[white_key] <= 0:
         raise DatasetError(f"{where}: {white_key} = {out[white_key]!r}: expected > 0")
     return out

@@ -10,14 +10,15 @@ files, a different subsample rule) are read whole.
 
 Units: the signal's own (radiance, W m^-2 sr^-1, for rendered frames).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-MAD_TO_SIGMA = 1.4826        # MAD of a Gaussian is 0.6745 sigma
-MAX_SAMPLES = 250_000        # the background's subsample: at most about this many pixels
+MAD_TO_SIGMA = 1.4826  # MAD of a Gaussian is 0.6745 sigma
+MAX_SAMPLES = 250_000  # the background's subsample: at most about this many pixels
 
 
 def subsample_step(height_px: int, width_px: int) -> int:
@@ -28,11 +29,12 @@ def subsample_step(height_px: int, width_px: int) -> int:
 @dataclass(frozen=True)
 class SignalStats:
     """What the detector needs of a whole frame's signal (H rows)."""
-    background: float            # median of the subsample's finite pixels (nan: none finite)
-    noise: float                 # 1.4826 x their median absolute deviation
-    row_max: np.ndarray          # (H,) float32: each row's largest finite value (-inf: none)
-    row_nonfinite: np.ndarray    # (H,) int64: each row's NaN / +-inf pixels
-    step: int                    # the subsample's stride (subsample_step)
+
+    background: float  # median of the subsample's finite pixels (nan: none finite)
+    noise: float  # 1.4826 x their median absolute deviation
+    row_max: np.ndarray  # (H,) float32: each row's largest finite value (-inf: none)
+    row_nonfinite: np.ndarray  # (H,) int64: each row's NaN / +-inf pixels
+    step: int  # the subsample's stride (subsample_step)
 
     @property
     def n_nonfinite(self) -> int:
@@ -73,17 +75,24 @@ def signal_stats(img: np.ndarray) -> SignalStats:
 
 
 # Header attributes (write_frame / read_signal_rows).
-HEADER_KEYS = ("v2v_signal_background", "v2v_signal_noise", "v2v_signal_row_max",
-               "v2v_signal_row_nonfinite", "v2v_signal_step")
+HEADER_KEYS = (
+    "v2v_signal_background",
+    "v2v_signal_noise",
+    "v2v_signal_row_max",
+    "v2v_signal_row_nonfinite",
+    "v2v_signal_step",
+)
 
 
 def to_header(s: SignalStats) -> dict:
-    return {"v2v_signal_background": np.array([s.background], dtype=np.float64),
-            "v2v_signal_noise": np.array([s.noise], dtype=np.float64),
-            "v2v_signal_row_max": s.row_max.astype(np.float32),
-            # counts as a float vector (the attribute types a reader knows): exact below 2^24
-            "v2v_signal_row_nonfinite": s.row_nonfinite.astype(np.float32),
-            "v2v_signal_step": int(s.step)}
+    return {
+        "v2v_signal_background": np.array([s.background], dtype=np.float64),
+        "v2v_signal_noise": np.array([s.noise], dtype=np.float64),
+        "v2v_signal_row_max": s.row_max.astype(np.float32),
+        # counts as a float vector (the attribute types a reader knows): exact below 2^24
+        "v2v_signal_row_nonfinite": s.row_nonfinite.astype(np.float32),
+        "v2v_signal_step": int(s.step),
+    }
 
 
 def from_header(header: dict, height_px: int, width_px: int) -> SignalStats | None:
@@ -94,9 +103,17 @@ def from_header(header: dict, height_px: int, width_px: int) -> SignalStats | No
     row_max = np.asarray(header["v2v_signal_row_max"], dtype=np.float32).reshape(-1)
     nonfinite = np.asarray(header["v2v_signal_row_nonfinite"], dtype=np.float64).reshape(-1)
     step = int(np.asarray(header["v2v_signal_step"]).reshape(-1)[0])
-    if row_max.shape != (height_px,) or nonfinite.shape != (height_px,) or \
-            step != subsample_step(height_px, width_px):
+    if (
+        row_max.shape != (height_px,)
+        or nonfinite.shape != (height_px,)
+        or step != subsample_step(height_px, width_px)
+    ):
         return None
     scalar = lambda k: float(np.asarray(header[k], dtype=np.float64).reshape(-1)[0])  # noqa: E731
-    return SignalStats(scalar("v2v_signal_background"), scalar("v2v_signal_noise"), row_max,
-                       nonfinite.astype(np.int64), step)
+    return SignalStats(
+        scalar("v2v_signal_background"),
+        scalar("v2v_signal_noise"),
+        row_max,
+        nonfinite.astype(np.int64),
+        step,
+    )

@@ -4,6 +4,7 @@ Both are keyed by ``frame_id``. Logs hold only what the estimating vehicle measu
 holds what an estimator must never need. Columns and units are listed in LOG_COLUMNS and
 TRUTH_COLUMNS (and docs/dataset-layout.md).
 """
+
 from __future__ import annotations
 
 import csv
@@ -85,14 +86,17 @@ def read_table(path: Path, columns: dict, optional: dict | None = None) -> dict[
     try:
         header = next(reader)
     except StopIteration:
-        raise DatasetError(f"{path}: empty file; expected a header row {','.join(columns)}") from None
+        raise DatasetError(
+            f"{path}: empty file; expected a header row {','.join(columns)}"
+        ) from None
     except csv.Error as e:
         raise DatasetError(f"{path}: not valid CSV ({e})") from None
     header = [h.strip() for h in header]
     missing = [c for c in columns if c not in header]
     if missing:
-        raise DatasetError(f"{path}: missing column(s) {', '.join(missing)}; the header is "
-                           f"{','.join(header)}")
+        raise DatasetError(
+            f"{path}: missing column(s) {', '.join(missing)}; the header is {','.join(header)}"
+        )
     types = {c: t for c, (t, _) in columns.items()}
     types.update({c: t for c, t in (optional or {}).items() if c in header})
     idx = {c: header.index(c) for c in types}
@@ -109,10 +113,14 @@ def read_table(path: Path, columns: dict, optional: dict | None = None) -> dict[
                 try:
                     v = t(raw) if t is not float else float(raw)
                 except ValueError:
-                    raise DatasetError(f"{path}:{lineno}: column {c} = {raw!r}: expected "
-                                       f"{'a number' if t is float else 'an integer' if t is int else 'text'}") from None
+                    raise DatasetError(
+                        f"{path}:{lineno}: column {c} = {raw!r}: expected "
+                        f"{'a number' if t is float else 'an integer' if t is int else 'text'}"
+                    ) from None
                 if t is float and not math.isfinite(v):
-                    raise DatasetError(f"{path}:{lineno}: column {c} = {raw!r}: expected a finite number")
+                    raise DatasetError(
+                        f"{path}:{lineno}: column {c} = {raw!r}: expected a finite number"
+                    )
                 data[c].append(v)
             fid = row[idx["frame_id"]].strip()
             if fid in seen:
@@ -144,6 +152,7 @@ def write_parquet(out: Path, tables: dict) -> list[str]:
     """Write each DataFrame as OUT/<name>.parquet (atomically); returns the file names."""
     import pyarrow as pa
     import pyarrow.parquet as pq
+
     names = []
     for name, df in tables.items():
         with atomic_path(Path(out) / f"{name}.parquet") as tmp:

@@ -14,6 +14,7 @@ Leftover ``.tmp-*`` files (a write that was killed) are reported as warnings: th
 no reader looks at them, and the next ``render-dataset`` run removes them.
 Exit status: 0 clean (warnings allowed), 1 problems found, 2 the folder is not a dataset.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,23 +40,24 @@ T_FRAME_ATOL_S = 1e-12
 @dataclass(frozen=True)
 class Problem:
     """One thing wrong with a dataset: the file it is in and what is wrong."""
+
     path: Path
     message: str
-    severity: str = "error"      # "error" (verify fails) or "warning" (reported, harmless)
+    severity: str = "error"  # "error" (verify fails) or "warning" (reported, harmless)
     frame_id: str | None = None
 
     def __str__(self) -> str:
         tag = "" if self.severity == "error" else "warning: "
-        sep = "" if self.message.startswith(":") else ": "   # "file:LINE: ..." stays as is
+        sep = "" if self.message.startswith(":") else ": "  # "file:LINE: ..." stays as is
         return f"{tag}{self.path}{sep}{self.message}"
 
 
 @dataclass
 class VerifyReport:
     root: Path
-    expected_frames: list = field(default_factory=list)   # frame ids the dataset should hold
-    frames_ok: list = field(default_factory=list)          # frames with no problem at all
-    problems: list = field(default_factory=list)           # Problem, errors and warnings
+    expected_frames: list = field(default_factory=list)  # frame ids the dataset should hold
+    frames_ok: list = field(default_factory=list)  # frames with no problem at all
+    problems: list = field(default_factory=list)  # Problem, errors and warnings
 
     @property
     def errors(self) -> list:
@@ -71,8 +73,10 @@ class VerifyReport:
 
     def summary(self) -> str:
         n_err = len(self.errors)
-        head = (f"{self.root}: {len(self.frames_ok)} frames OK, {n_err} problem"
-                f"{'' if n_err == 1 else 's'}")
+        head = (
+            f"{self.root}: {len(self.frames_ok)} frames OK, {n_err} problem"
+            f"{'' if n_err == 1 else 's'}"
+        )
         if self.warnings:
             head += f", {len(self.warnings)} warning{'' if len(self.warnings) == 1 else 's'}"
         lines = [head + (":" if self.problems else "")]
@@ -96,13 +100,20 @@ def _read_checksum_file(path: Path, add) -> dict:
         if not line.strip():
             continue
         parts = line.split()
-        ok = (len(parts) == 2 and len(parts[0]) == 64
-              and all(c in "0123456789abcdef" for c in parts[0])
-              and parts[1].startswith(f"{layout.FRAMES_DIR}/") and parts[1].endswith(".exr")
-              and "/" not in parts[1][len(layout.FRAMES_DIR) + 1:])
+        ok = (
+            len(parts) == 2
+            and len(parts[0]) == 64
+            and all(c in "0123456789abcdef" for c in parts[0])
+            and parts[1].startswith(f"{layout.FRAMES_DIR}/")
+            and parts[1].endswith(".exr")
+            and "/" not in parts[1][len(layout.FRAMES_DIR) + 1 :]
+        )
         if not ok:
-            add(path, f"line {lineno}: malformed, expected '<64 hex digits>  {layout.FRAMES_DIR}/<id>.exr', "
-                      f"got {line[:100]!r}")
+            add(
+                path,
+                f"line {lineno}: malformed, expected '<64 hex digits>  {layout.FRAMES_DIR}/<id>.exr', "
+                f"got {line[:100]!r}",
+            )
             continue
         fid = Path(parts[1]).stem
         if fid in sums and sums[fid] != parts[0]:
@@ -163,8 +174,10 @@ def verify_dataset(root: Path, *, read_pixels: bool = True) -> VerifyReport:
         raise NotADataset(f"{root}: no such folder")
     info_path, fdir = root / layout.DATASET_JSON, root / layout.FRAMES_DIR
     if not info_path.exists() and not fdir.is_dir():
-        raise NotADataset(f"{root}: not a dataset (neither {layout.DATASET_JSON} nor "
-                          f"{layout.FRAMES_DIR}/; see docs/dataset-layout.md)")
+        raise NotADataset(
+            f"{root}: not a dataset (neither {layout.DATASET_JSON} nor "
+            f"{layout.FRAMES_DIR}/; see docs/dataset-layout.md)"
+        )
     report = VerifyReport(root=root)
     bad_frames: set = set()
 
@@ -183,10 +196,11 @@ def verify_dataset(root: Path, *, read_pixels: bool = True) -> VerifyReport:
         except (OSError, UnicodeDecodeError, ValueError) as e:
             add(info_path, f"not valid JSON ({e})")
             info = {}
-    rendered = "config" in info               # written by render-dataset (not a real camera's)
+    rendered = "config" in info  # written by render-dataset (not a real camera's)
     expected = info.get("frame_ids")
-    if expected is not None and not (isinstance(expected, list)
-                                     and all(isinstance(f, str) for f in expected)):
+    if expected is not None and not (
+        isinstance(expected, list) and all(isinstance(f, str) for f in expected)
+    ):
         add(info_path, f"'frame_ids' must be a list of strings, got {str(expected)[:80]}")
         expected = None
     if expected is not None and len(set(expected)) != len(expected):
@@ -205,8 +219,12 @@ def verify_dataset(root: Path, *, read_pixels: bool = True) -> VerifyReport:
     else:
         for p in sorted(fdir.iterdir()):
             if p.name.startswith(".tmp-"):
-                add(p, "leftover temporary file of an interrupted write (harmless; the next "
-                       "render-dataset run removes it)", "warning")
+                add(
+                    p,
+                    "leftover temporary file of an interrupted write (harmless; the next "
+                    "render-dataset run removes it)",
+                    "warning",
+                )
             elif not p.is_file():
                 add(p, "unexpected entry in the frames folder (not a file)")
             elif p.suffix != ".exr":
@@ -219,18 +237,27 @@ def verify_dataset(root: Path, *, read_pixels: bool = True) -> VerifyReport:
         # A real camera's dataset: the frames are whatever is there (and the logs must match).
         expected = sorted(files)
         if not info_path.exists():
-            add(info_path, "not found: frames are taken to be the files in frames/ (real data)",
-                "warning")
+            add(
+                info_path,
+                "not found: frames are taken to be the files in frames/ (real data)",
+                "warning",
+            )
     report.expected_frames = list(expected)
     exp_set = set(expected)
     for fid in expected:
         if fid not in files:
-            add(layout.frame_path(root, fid), f"missing: frame {fid} is listed in "
-                                              f"{layout.DATASET_JSON} but has no file", frame_id=fid)
+            add(
+                layout.frame_path(root, fid),
+                f"missing: frame {fid} is listed in {layout.DATASET_JSON} but has no file",
+                frame_id=fid,
+            )
     for fid, p in files.items():
         if fid not in exp_set:
-            add(p, f"unexpected frame: {fid} is not in {layout.DATASET_JSON}'s frame_ids",
-                frame_id=fid)
+            add(
+                p,
+                f"unexpected frame: {fid} is not in {layout.DATASET_JSON}'s frame_ids",
+                frame_id=fid,
+            )
 
     # --- checksums ----------------------------------------------------------------------------
     sum_path = root / layout.CHECKSUMS
@@ -239,7 +266,10 @@ def verify_dataset(root: Path, *, read_pixels: bool = True) -> VerifyReport:
         sums = _read_checksum_file(sum_path, add)
         unknown = sorted(set(sums) - exp_set - set(files))
         if unknown:
-            add(sum_path, f"checksum(s) for {len(unknown)} frame(s) not in the dataset: {_few(unknown)}")
+            add(
+                sum_path,
+                f"checksum(s) for {len(unknown)} frame(s) not in the dataset: {_few(unknown)}",
+            )
     elif rendered:
         add(sum_path, "missing: a rendered dataset records every frame's sha256 there")
 
@@ -249,8 +279,12 @@ def verify_dataset(root: Path, *, read_pixels: bool = True) -> VerifyReport:
         p = files[fid]
         if sums is not None:
             if fid not in sums:
-                add(p, f"no checksum in {layout.CHECKSUMS} (the render may have been killed "
-                       "right after writing it; rerun render-dataset)", frame_id=fid)
+                add(
+                    p,
+                    f"no checksum in {layout.CHECKSUMS} (the render may have been killed "
+                    "right after writing it; rerun render-dataset)",
+                    frame_id=fid,
+                )
             else:
                 try:
                     actual = sha256_file(p)
@@ -258,9 +292,12 @@ def verify_dataset(root: Path, *, read_pixels: bool = True) -> VerifyReport:
                     add(p, f"cannot be read ({e})", frame_id=fid)
                     continue
                 if actual != sums[fid]:
-                    add(p, f"sha256 {actual[:16]}... does not match {layout.CHECKSUMS} "
-                           f"({sums[fid][:16]}...): the file changed after it was written",
-                        frame_id=fid)
+                    add(
+                        p,
+                        f"sha256 {actual[:16]}... does not match {layout.CHECKSUMS} "
+                        f"({sums[fid][:16]}...): the file changed after it was written",
+                        frame_id=fid,
+                    )
         try:
             if read_pixels:
                 fr = read_frame(p)
@@ -272,12 +309,22 @@ def verify_dataset(root: Path, *, read_pixels: bool = True) -> VerifyReport:
             continue
         headers[fid] = meta
         if meta.frame_id != fid:
-            add(p, f"header frame_id {meta.frame_id!r} does not match the file name {fid!r}",
-                frame_id=fid)
-        if width is not None and height is not None and \
-                (meta.width_px, meta.height_px) != (width, height):
-            add(p, f"resolution {meta.width_px} x {meta.height_px}, expected {width} x {height} "
-                   f"(dataset.json config.camera)", frame_id=fid)
+            add(
+                p,
+                f"header frame_id {meta.frame_id!r} does not match the file name {fid!r}",
+                frame_id=fid,
+            )
+        if (
+            width is not None
+            and height is not None
+            and (meta.width_px, meta.height_px) != (width, height)
+        ):
+            add(
+                p,
+                f"resolution {meta.width_px} x {meta.height_px}, expected {width} x {height} "
+                f"(dataset.json config.camera)",
+                frame_id=fid,
+            )
         if config_sha:
             try:
                 prov = json.loads(meta.provenance)
@@ -285,21 +332,33 @@ def verify_dataset(root: Path, *, read_pixels: bool = True) -> VerifyReport:
                 prov = {}
             got = prov.get("config_sha256") if isinstance(prov, dict) else None
             if got is not None and got != config_sha:
-                add(p, f"rendered with config {str(got)[:12]}, dataset.json says {config_sha[:12]} "
-                       "(a frame from another dataset)", frame_id=fid)
+                add(
+                    p,
+                    f"rendered with config {str(got)[:12]}, dataset.json says {config_sha[:12]} "
+                    "(a frame from another dataset)",
+                    frame_id=fid,
+                )
         if read_pixels:
             chans = _channel_names(p)
             if rendered and not {"R", "G", "B"} <= chans:
-                add(p, f"missing channel(s) {', '.join(sorted({'R', 'G', 'B'} - chans))}; "
-                       f"found {', '.join(sorted(chans)) or 'none'}", frame_id=fid)
+                add(
+                    p,
+                    f"missing channel(s) {', '.join(sorted({'R', 'G', 'B'} - chans))}; "
+                    f"found {', '.join(sorted(chans)) or 'none'}",
+                    frame_id=fid,
+                )
             for name, arr in [("RGB", fr.rgb)] + sorted(fr.layers.items()):
                 a = np.asarray(arr)
                 if a.dtype.kind == "f":
                     n_bad = int(a.size - np.count_nonzero(np.isfinite(a)))
                     if n_bad:
                         n_nan = int(np.count_nonzero(np.isnan(a)))
-                        add(p, f"channel {name}: {n_bad} non-finite value(s) ({n_nan} NaN, "
-                               f"{n_bad - n_nan} inf)", frame_id=fid)
+                        add(
+                            p,
+                            f"channel {name}: {n_bad} non-finite value(s) ({n_nan} NaN, "
+                            f"{n_bad - n_nan} inf)",
+                            frame_id=fid,
+                        )
 
     # --- logs and truth ------------------------------------------------------------------------
     logs = _check_table(root / layout.LOGS_CSV, read_logs, expected, "sensor logs", add)
@@ -308,17 +367,24 @@ def verify_dataset(root: Path, *, read_pixels: bool = True) -> VerifyReport:
     if logs is not None:
         for fid, t_log in zip(logs["frame_id"], logs["t_frame_s"]):
             meta = headers.get(str(fid))
-            if meta is not None and abs(meta.t_frame_s - float(t_log)) > \
-                    T_FRAME_ATOL_S + T_FRAME_RTOL * abs(meta.t_frame_s):
-                add(root / layout.LOGS_CSV, f"frame {fid}: t_frame_s = {float(t_log)!r} but the "
-                    f"frame header says {meta.t_frame_s!r}", frame_id=str(fid))
-    report.frames_ok = [f for f in sorted(files) if f in exp_set and f not in bad_frames
-                        and f in headers]
+            if meta is not None and abs(
+                meta.t_frame_s - float(t_log)
+            ) > T_FRAME_ATOL_S + T_FRAME_RTOL * abs(meta.t_frame_s):
+                add(
+                    root / layout.LOGS_CSV,
+                    f"frame {fid}: t_frame_s = {float(t_log)!r} but the "
+                    f"frame header says {meta.t_frame_s!r}",
+                    frame_id=str(fid),
+                )
+    report.frames_ok = [
+        f for f in sorted(files) if f in exp_set and f not in bad_frames and f in headers
+    ]
     return report
 
 
 def _channel_names(path: Path) -> set:
     import OpenEXR
+
     try:
         with OpenEXR.File(str(path), header_only=True) as f:
             return {c.name for c in f.header().get("channels", [])}
@@ -327,15 +393,27 @@ def _channel_names(path: Path) -> set:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="v2v verify", description=(
-        "Check a dataset: every frame present once, readable, matching its checksum and header, "
-        "logs and truth complete. Exit 0 clean, 1 problems, 2 not a dataset."))
+    p = argparse.ArgumentParser(
+        prog="v2v verify",
+        description=(
+            "Check a dataset: every frame present once, readable, matching its checksum and header, "
+            "logs and truth complete. Exit 0 clean, 1 problems, 2 not a dataset."
+        ),
+    )
     # --dataset DIR as in every other stage; the positional form is kept for existing scripts.
     p.add_argument("dataset", type=Path, nargs="?", help="dataset folder (same as --dataset)")
-    p.add_argument("--dataset", type=Path, dest="dataset_opt", metavar="DIR",
-                   help="dataset folder (docs/dataset-layout.md)")
-    p.add_argument("--headers-only", action="store_true",
-                   help="read headers and checksums only, not pixels (faster)")
+    p.add_argument(
+        "--dataset",
+        type=Path,
+        dest="dataset_opt",
+        metavar="DIR",
+        help="dataset folder (docs/dataset-layout.md)",
+    )
+    p.add_argument(
+        "--headers-only",
+        action="store_true",
+        help="read headers and checksums only, not pixels (faster)",
+    )
     p.add_argument("--quiet", action="store_true", help="print only the problems")
     return p
 

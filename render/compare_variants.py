@@ -13,6 +13,7 @@ frame count) as the first variants: a GPU machine without LLVM compares its CUDA
 LLVM frames rendered here (docs/gpu.md). Exit status: 0 centroids agree within the tolerance, 1 they do not, 2 a
 variant could not run.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -65,7 +66,9 @@ def worker(variant: str, cfg_dict: dict, n: int) -> dict:
         _, rgb, mask, info = r.render_radiance(f)
         out["seconds"].append(time.perf_counter() - t0)
         out["variant"] = info["variant"]
-        out["frames"].append({"frame_id": f.frame_id, "centroids_px": lamp_centroids(rgb[..., 0], mask).tolist()})
+        out["frames"].append(
+            {"frame_id": f.frame_id, "centroids_px": lamp_centroids(rgb[..., 0], mask).tolist()}
+        )
     return out
 
 
@@ -75,18 +78,29 @@ def compare(results: list[dict], tolerance_px: float) -> dict:
     for other in results[1:]:
         a = np.array([f["centroids_px"] for f in ref["frames"]])
         b = np.array([f["centroids_px"] for f in other["frames"]])
-        rows.append({"variants": [ref["variant"], other["variant"]],
-                     "max_centroid_diff_px": float(np.nanmax(np.abs(a - b))),
-                     "agree": bool(np.nanmax(np.abs(a - b)) <= tolerance_px)})
-    timing = {r["variant"]: {"first_frame_s": r["seconds"][0],
-                             "next_frame_s": float(np.mean(r["seconds"][1:])) if len(r["seconds"]) > 1 else None}
-              for r in results}
+        rows.append(
+            {
+                "variants": [ref["variant"], other["variant"]],
+                "max_centroid_diff_px": float(np.nanmax(np.abs(a - b))),
+                "agree": bool(np.nanmax(np.abs(a - b)) <= tolerance_px),
+            }
+        )
+    timing = {
+        r["variant"]: {
+            "first_frame_s": r["seconds"][0],
+            "next_frame_s": float(np.mean(r["seconds"][1:])) if len(r["seconds"]) > 1 else None,
+        }
+        for r in results
+    }
     return {"tolerance_px": tolerance_px, "pairs": rows, "timing": timing}
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="v2v compare-variants", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="v2v compare-variants",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--variants", default="cuda,llvm", help="comma-separated: cuda, llvm, scalar")
     ap.add_argument("--preset", default="paper")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
@@ -116,32 +130,67 @@ def main(argv=None) -> int:
             print(f"v2v compare-variants: {a.reference}: not readable ({e})", file=sys.stderr)
             return 2
         mine = {"preset": a.preset, "overrides": a.set, "frames": a.frames}
-        theirs = {"preset": ref.get("preset"), "overrides": ref.get("overrides"),
-                  "frames": len(ref.get("results", [{}])[0].get("frames", []))}
+        theirs = {
+            "preset": ref.get("preset"),
+            "overrides": ref.get("overrides"),
+            "frames": len(ref.get("results", [{}])[0].get("frames", [])),
+        }
         if mine != theirs:
-            print(f"v2v compare-variants: {a.reference} was made with {theirs}, this run is {mine}",
-                  file=sys.stderr)
+            print(
+                f"v2v compare-variants: {a.reference} was made with {theirs}, this run is {mine}",
+                file=sys.stderr,
+            )
             return 2
         results += ref["results"]
     for v in a.variants.split(","):
         part = out / f".compare_variants_{v}.json"
-        cmd = [sys.executable, "-m", "render.compare_variants", "--worker", v, "--worker-json", str(part),
-               "--preset", a.preset, "--frames", str(a.frames)] + sum((["--set", s] for s in a.set), [])
-        p = subprocess.run(cmd, capture_output=True, text=True, cwd=Path(__file__).resolve().parent.parent,
-                           env={**os.environ, "PYTHONWARNINGS": "ignore"})
+        cmd = [
+            sys.executable,
+            "-m",
+            "render.compare_variants",
+            "--worker",
+            v,
+            "--worker-json",
+            str(part),
+            "--preset",
+            a.preset,
+            "--frames",
+            str(a.frames),
+        ] + sum((["--set", s] for s in a.set), [])
+        p = subprocess.run(
+            cmd,
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).resolve().parent.parent,
+            env={**os.environ, "PYTHONWARNINGS": "ignore"},
+        )
         if p.returncode != 0 or not part.exists():
-            print(f"v2v compare-variants: variant {v!r} failed:\n{(p.stdout + p.stderr)[-2000:]}", file=sys.stderr)
+            print(
+                f"v2v compare-variants: variant {v!r} failed:\n{(p.stdout + p.stderr)[-2000:]}",
+                file=sys.stderr,
+            )
             return 2
         results.append(json.loads(part.read_text()))
         part.unlink()
-    rep = {**compare(results, a.tolerance_px), "preset": a.preset, "overrides": a.set, "results": results}
+    rep = {
+        **compare(results, a.tolerance_px),
+        "preset": a.preset,
+        "overrides": a.set,
+        "results": results,
+    }
     write_text_atomic(out / "compare_variants.json", json.dumps(rep, indent=1) + "\n")
     for pair in rep["pairs"]:
-        print(f"{pair['variants'][0]} vs {pair['variants'][1]}: max centroid difference "
-              f"{pair['max_centroid_diff_px']:.2e} px ({'within' if pair['agree'] else 'OUTSIDE'} "
-              f"{a.tolerance_px} px)")
+        print(
+            f"{pair['variants'][0]} vs {pair['variants'][1]}: max centroid difference "
+            f"{pair['max_centroid_diff_px']:.2e} px ({'within' if pair['agree'] else 'OUTSIDE'} "
+            f"{a.tolerance_px} px)"
+        )
     for v, t in rep["timing"].items():
-        nxt = f"{t['next_frame_s']:.3f} s ({1 / t['next_frame_s']:.2f} frames/s)" if t["next_frame_s"] else "-"
+        nxt = (
+            f"{t['next_frame_s']:.3f} s ({1 / t['next_frame_s']:.2f} frames/s)"
+            if t["next_frame_s"]
+            else "-"
+        )
         print(f"{v}: first frame {t['first_frame_s']:.2f} s, next frames {nxt}")
     print(f"written: {out / 'compare_variants.json'}")
     return 0 if all(p["agree"] for p in rep["pairs"]) else 1

@@ -7,6 +7,7 @@ on the same folder with the same config completes the dataset; one with another 
 with an error rather than mixing two datasets. The frames themselves are made by
 render.dataset_renderer (here) or render.distributed (on a Dask cluster).
 """
+
 from __future__ import annotations
 
 import errno
@@ -35,9 +36,9 @@ from .distributed import render_on_cluster
 @dataclass
 class RenderReport:
     out: Path
-    rendered: list = field(default_factory=list)     # frame ids rendered now
-    skipped: list = field(default_factory=list)      # already complete
-    failed: dict = field(default_factory=dict)       # frame id -> reason
+    rendered: list = field(default_factory=list)  # frame ids rendered now
+    skipped: list = field(default_factory=list)  # already complete
+    failed: dict = field(default_factory=dict)  # frame id -> reason
     seconds: float = 0.0
 
 
@@ -52,8 +53,10 @@ class Progress(BarProgress):
         super().step(failed)
         if not failed:
             rate, left = self.rate_and_left()
-            self.log(f"frame {frame_id} rendered in {seconds:.2f} s ({self.done}/{self.total}, "
-                     f"{rate:.2f} frames/s, {left:.0f} s left)")
+            self.log(
+                f"frame {frame_id} rendered in {seconds:.2f} s ({self.done}/{self.total}, "
+                f"{rate:.2f} frames/s, {left:.0f} s left)"
+            )
 
 
 def prepare(cfg: DatasetConfig, out: Path) -> tuple[list[FrameRef], list]:
@@ -68,28 +71,43 @@ def prepare(cfg: DatasetConfig, out: Path) -> tuple[list[FrameRef], list]:
         try:
             old = json.loads(info_path.read_text()).get("config_sha256")
         except (OSError, json.JSONDecodeError) as e:
-            raise DatasetError(f"{info_path}: unreadable ({e}); move it away or choose another --out") from None
+            raise DatasetError(
+                f"{info_path}: unreadable ({e}); move it away or choose another --out"
+            ) from None
         if old != sha:
-            raise DatasetError(f"{out}: holds a dataset made with another config (config_sha256 "
-                               f"{str(old)[:12]}, this one {sha[:12]}); choose another --out or "
-                               "delete that folder")
+            raise DatasetError(
+                f"{out}: holds a dataset made with another config (config_sha256 "
+                f"{str(old)[:12]}, this one {sha[:12]}); choose another --out or "
+                "delete that folder"
+            )
     elif out.exists() and any(not _is_leftover(p) for p in out.iterdir()):
-        raise DatasetError(f"{out}: exists, is not empty and holds no dataset.json; choose another --out")
+        raise DatasetError(
+            f"{out}: exists, is not empty and holds no dataset.json; choose another --out"
+        )
     (out / layout.FRAMES_DIR).mkdir(parents=True, exist_ok=True)
-    info = {"schema": layout.DATASET_SCHEMA, "name": cfg.name,
-            "lamps": {"separation_m": cfg.lamps.separation_m, "diameter_m": cfg.lamps.diameter_m,
-                      "height_m": cfg.lamps.height_m},
-            # Render-side effects stay out of dataset.json (they are the truth, in truth.json),
-            # so that data made with a hidden effect does not announce it.
-            "config": {k: v for k, v in cfg.to_dict().items() if k != "effects"},
-            "config_sha256": sha,
-            "frame_ids": [f.frame_id for f in frames], "software": records.software_versions()}
+    info = {
+        "schema": layout.DATASET_SCHEMA,
+        "name": cfg.name,
+        "lamps": {
+            "separation_m": cfg.lamps.separation_m,
+            "diameter_m": cfg.lamps.diameter_m,
+            "height_m": cfg.lamps.height_m,
+        },
+        # Render-side effects stay out of dataset.json (they are the truth, in truth.json),
+        # so that data made with a hidden effect does not announce it.
+        "config": {k: v for k, v in cfg.to_dict().items() if k != "effects"},
+        "config_sha256": sha,
+        "frame_ids": [f.frame_id for f in frames],
+        "software": records.software_versions(),
+    }
     write_text_atomic(info_path, json.dumps(info, indent=1, sort_keys=True) + "\n")
     logs = [records.log_row(cfg, f, effects) for f in frames]
     write_logs(out / layout.LOGS_CSV, logs)
     write_truth(out / layout.TRUTH_CSV, [records.truth_row(cfg, f, effects) for f in frames])
-    write_text_atomic(out / layout.TRUTH_JSON,
-                      json.dumps(records.truth_json(cfg, effects), indent=1, sort_keys=True) + "\n")
+    write_text_atomic(
+        out / layout.TRUTH_JSON,
+        json.dumps(records.truth_json(cfg, effects), indent=1, sort_keys=True) + "\n",
+    )
     return frames, effects
 
 
@@ -97,8 +115,11 @@ def _is_leftover(p: Path) -> bool:
     """What a run killed before dataset.json existed leaves: temporary files, an empty frames/."""
     if p.name.startswith(".tmp-"):
         return True
-    return p.name == layout.FRAMES_DIR and p.is_dir() and \
-        all(q.name.startswith(".tmp-") for q in p.iterdir())
+    return (
+        p.name == layout.FRAMES_DIR
+        and p.is_dir()
+        and all(q.name.startswith(".tmp-") for q in p.iterdir())
+    )
 
 
 def remove_leftovers(out: Path) -> int:
@@ -137,8 +158,15 @@ def frame_is_complete(out: Path, frame_id: str, sums: dict) -> bool:
         return False
 
 
-def render_dataset(cfg: DatasetConfig, out: Path, *, quiet: bool = False,
-                   scheduler: str | None = None, log=None, notes=()) -> RenderReport:
+def render_dataset(
+    cfg: DatasetConfig,
+    out: Path,
+    *,
+    quiet: bool = False,
+    scheduler: str | None = None,
+    log=None,
+    notes=(),
+) -> RenderReport:
     """Render (or complete) the dataset of cfg into out. Returns what was done.
 
     A frame that fails is reported (RenderReport.failed) and the others go on. A full or
@@ -169,8 +197,10 @@ def render_dataset(cfg: DatasetConfig, out: Path, *, quiet: bool = False,
     try:
         _render_todo(cfg, out, frames, effects, report, quiet, scheduler, say, t0)
     except KeyboardInterrupt:
-        say(f"INTERRUPTED after {len(report.rendered)} frame(s) rendered now; every finished "
-            "frame is kept, rerun the same command to complete the dataset")
+        say(
+            f"INTERRUPTED after {len(report.rendered)} frame(s) rendered now; every finished "
+            "frame is kept, rerun the same command to complete the dataset"
+        )
         raise
     except BaseException as e:
         say(f"STOPPED: {type(e).__name__}: {e}")
@@ -188,8 +218,10 @@ def _render_todo(cfg, out, frames, effects, report, quiet, scheduler, say, t0) -
     sums = read_checksums(out)
     stray = sorted(set(sums) - known)
     if stray:  # e.g. a hand-edited file; never carry them into the rewritten checksums
-        say(f"WARNING: {layout.CHECKSUMS} lists {len(stray)} frame(s) not in this dataset, "
-            f"dropped: {', '.join(stray[:5])}")
+        say(
+            f"WARNING: {layout.CHECKSUMS} lists {len(stray)} frame(s) not in this dataset, "
+            f"dropped: {', '.join(stray[:5])}"
+        )
         for fid in stray:
             del sums[fid]
     todo = []
@@ -204,16 +236,20 @@ def _render_todo(cfg, out, frames, effects, report, quiet, scheduler, say, t0) -
                 del sums[f.frame_id]
             todo.append(f)
     write_checksums(out, sums)
-    say(f"dataset {cfg.name}: {len(frames)} frames, {len(report.skipped)} already complete, "
-        f"{len(todo)} to render" + (f" on the Dask cluster at {scheduler}" if scheduler else ""))
+    say(
+        f"dataset {cfg.name}: {len(frames)} frames, {len(report.skipped)} already complete, "
+        f"{len(todo)} to render" + (f" on the Dask cluster at {scheduler}" if scheduler else "")
+    )
     progress = Progress(len(todo), quiet, say)
     if scheduler:
         results = render_on_cluster(cfg, out, todo, scheduler)
     else:
         renderer = DatasetRenderer(cfg, effects)
         w, h = renderer.window
-        say(f"lamp windows {w} x {h} px at {cfg.render.spp} spp, one around each lamp; "
-            f"{cfg.render.spp_background} spp elsewhere")
+        say(
+            f"lamp windows {w} x {h} px at {cfg.render.spp} spp, one around each lamp; "
+            f"{cfg.render.spp_background} spp elsewhere"
+        )
         results = render_frames(renderer, out, todo)
     try:
         for fid, outcome in results:
@@ -222,7 +258,8 @@ def _render_todo(cfg, out, frames, effects, report, quiet, scheduler, say, t0) -
                     raise DatasetError(
                         f"{out}: cannot write frame {fid}: {outcome.strerror or outcome}; "
                         f"{len(report.rendered)} frame(s) finished now are kept and nothing "
-                        "written before is damaged; free space and rerun to resume") from outcome
+                        "written before is damaged; free space and rerun to resume"
+                    ) from outcome
                 report.failed[fid] = f"{type(outcome).__name__}: {outcome}"
                 say(f"frame {fid} FAILED: {report.failed[fid]}")
                 progress.step(fid, 0.0, failed=True)
@@ -240,8 +277,12 @@ def _render_todo(cfg, out, frames, effects, report, quiet, scheduler, say, t0) -
         try:
             write_checksums(out, sums)
         except OSError as e:  # disk full: the appended file is still valid, keep it
-            say(f"WARNING: could not rewrite {layout.CHECKSUMS} sorted ({e}); the appended "
-                "one is kept and is complete")
+            say(
+                f"WARNING: could not rewrite {layout.CHECKSUMS} sorted ({e}); the appended "
+                "one is kept and is complete"
+            )
     report.seconds = time.perf_counter() - t0
-    say(f"done: {len(report.rendered)} rendered, {len(report.skipped)} already complete, "
-        f"{len(report.failed)} failed, {report.seconds:.1f} s")
+    say(
+        f"done: {len(report.rendered)} rendered, {len(report.skipped)} already complete, "
+        f"{len(report.failed)} failed, {report.seconds:.1f} s"
+    )

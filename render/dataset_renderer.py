@@ -5,6 +5,7 @@ runs it on Dask workers).
 DatasetRenderer holds one config's plans and its Mitsuba scene (one per process); render_frames
 renders a list of frames here, writing each atomically with its checksum computed.
 """
+
 from __future__ import annotations
 
 import signal
@@ -75,8 +76,12 @@ class DatasetRenderer:
             em = e.emission(track)
             if em is not None:
                 freq, duty, phase, drift = (*em, 0.0)[:4]
-                self.renderer.set_pwm(freq + drift * t_true_s, duty,
-                                      float(phase_at(t_true_s, freq, phase, drift)) % 1.0, drift)
+                self.renderer.set_pwm(
+                    freq + drift * t_true_s,
+                    duty,
+                    float(phase_at(t_true_s, freq, phase, drift)) % 1.0,
+                    drift,
+                )
 
     def render_radiance(self, f: FrameRef):
         """Frame f's radiance without writing it: (plan, rgb (H, W, 3), lamp_mask (H, W), info).
@@ -93,35 +98,54 @@ class DatasetRenderer:
         plan, rgb, mask, info = self.render_radiance(f)
         rng = np.random.default_rng(plan.seed)
         log = records.log_row(self.cfg, f, self.effects)
-        meta = records.frame_meta(self.cfg, f, log, self.effects, variant=self.renderer.variant,
-                                  lamp_windows=info["windows"])
+        meta = records.frame_meta(
+            self.cfg,
+            f,
+            log,
+            self.effects,
+            variant=self.renderer.variant,
+            lamp_windows=info["windows"],
+        )
         for e in self.effects:
             rgb = e.image(rgb, meta, rng)
         if self.cfg.render.pixel_type == "half":
             rgb = half_pixels(rgb)
-        return PendingFrame(path=layout.frame_path(out, f.frame_id), meta=meta, rgb=rgb,
-                            layers={"lamp_mask": half_pixels(mask)},
-                            row_start_s=plan.row_start_s, pixel_type=self.cfg.render.pixel_type,
-                            info=info, seconds=time.perf_counter() - t0)
+        return PendingFrame(
+            path=layout.frame_path(out, f.frame_id),
+            meta=meta,
+            rgb=rgb,
+            layers={"lamp_mask": half_pixels(mask)},
+            row_start_s=plan.row_start_s,
+            pixel_type=self.cfg.render.pixel_type,
+            info=info,
+            seconds=time.perf_counter() - t0,
+        )
 
 
 @dataclass
 class PendingFrame:
     """A rendered frame not yet on disk: everything its file will hold."""
+
     path: Path
-    meta: object                 # frames.header.FrameMeta
-    rgb: np.ndarray              # (H, W, 3), float16 for pixel_type "half"
+    meta: object  # frames.header.FrameMeta
+    rgb: np.ndarray  # (H, W, 3), float16 for pixel_type "half"
     layers: dict
-    row_start_s: np.ndarray      # (H,) exposure start of each row as rendered, s
+    row_start_s: np.ndarray  # (H,) exposure start of each row as rendered, s
     pixel_type: str
     info: dict
-    seconds: float               # rendering and conversion so far
+    seconds: float  # rendering and conversion so far
 
     def write(self) -> tuple[str, float, dict]:
         """Write atomically and checksum; returns (sha256, seconds in all, info)."""
         t0 = time.perf_counter()
-        write_frame(self.path, self.meta, self.rgb, self.layers, pixel_type=self.pixel_type,
-                    rendered_row_start_s=self.row_start_s)
+        write_frame(
+            self.path,
+            self.meta,
+            self.rgb,
+            self.layers,
+            pixel_type=self.pixel_type,
+            rendered_row_start_s=self.row_start_s,
+        )
         sha = sha256_file(self.path)
         return sha, self.seconds + time.perf_counter() - t0, self.info
 
@@ -136,9 +160,11 @@ class _SigintWatch:
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
+
             def handler(signum, frame):
                 self.seen = True
                 raise KeyboardInterrupt
+
             self._old = signal.signal(signal.SIGINT, handler)
         return self
 
@@ -158,13 +184,16 @@ def render_frames(renderer: DatasetRenderer, out: Path, todo):
     (render.distributed) and the benches call it. One bad frame is yielded as its Exception and
     the others go on; KeyboardInterrupt (also one Dr.Jit turned into a RuntimeError, main
     thread only) and SystemExit end the run."""
-    with _SigintWatch() as sigint, ThreadPoolExecutor(1, thread_name_prefix="frame-writer") as writer:
-        pending = None                      # (frame_id, Future or Exception)
+    with (
+        _SigintWatch() as sigint,
+        ThreadPoolExecutor(1, thread_name_prefix="frame-writer") as writer,
+    ):
+        pending = None  # (frame_id, Future or Exception)
         for f in todo:
             try:
                 job = writer.submit(renderer.prepare(out, f).write)
             except (KeyboardInterrupt, SystemExit):
-                raise                       # leaving the with block lets the writer finish
+                raise  # leaving the with block lets the writer finish
             except Exception as e:  # one bad frame must not end the batch; it is reported
                 if sigint.seen:
                     raise KeyboardInterrupt from e

@@ -13,6 +13,7 @@ which order they are made.
 Run one worker process per machine (``dask worker --nworkers 1 --nthreads 1``): Mitsuba's
 LLVM/CUDA backend already uses all of that machine's cores (or its GPU) for one frame.
 """
+
 from __future__ import annotations
 
 import os
@@ -36,9 +37,11 @@ def _worker_renderer(cfg_dict: dict, cfg_sha: str):
         cfg = load_config(cfg_dict)
         got = records.config_sha256(cfg)
         if got != cfg_sha:  # a worker with other code would silently render something else
-            raise RuntimeError(f"worker {socket.gethostname()}: config rebuilt from its dict hashes "
-                               f"to {got[:12]}, the driver's is {cfg_sha[:12]} (different "
-                               "software versions on driver and worker?)")
+            raise RuntimeError(
+                f"worker {socket.gethostname()}: config rebuilt from its dict hashes "
+                f"to {got[:12]}, the driver's is {cfg_sha[:12]} (different "
+                "software versions on driver and worker?)"
+            )
         r = DatasetRenderer(cfg, load_effects(cfg))
         _RENDERERS.clear()  # one dataset at a time per worker: free the previous scene
         _RENDERERS[cfg_sha] = r
@@ -54,9 +57,11 @@ def render_frame_task(cfg_dict: dict, cfg_sha: str, out: str, frame) -> tuple[st
     """
     out_p = Path(out)
     if not (out_p / "dataset.json").is_file():
-        raise FileNotFoundError(f"worker {socket.gethostname()} (pid {os.getpid()}): {out_p} "
-                                "holds no dataset.json here; the dataset folder must be on a "
-                                "file system shared by all machines, at the same path")
+        raise FileNotFoundError(
+            f"worker {socket.gethostname()} (pid {os.getpid()}): {out_p} "
+            "holds no dataset.json here; the dataset folder must be on a "
+            "file system shared by all machines, at the same path"
+        )
     [(_, outcome)] = render_frames(_worker_renderer(cfg_dict, cfg_sha), out_p, [frame])
     if isinstance(outcome, Exception):
         raise outcome
@@ -65,6 +70,7 @@ def render_frame_task(cfg_dict: dict, cfg_sha: str, out: str, frame) -> tuple[st
     info["host"] = socket.gethostname()
     try:
         from dask.distributed import get_worker
+
         info["worker"] = get_worker().address
     except ValueError:  # called outside a worker (e.g. directly in a test)
         pass
@@ -83,21 +89,31 @@ def render_on_cluster(cfg, out: Path, todo_frames, scheduler_address: str):
         OSError: no scheduler answers at scheduler_address within 10 s.
     """
     from dask.distributed import Client, as_completed
+
     cfg_dict, cfg_sha = cfg.to_dict(), records.config_sha256(cfg)
     run_token = uuid.uuid4().hex[:8]  # fresh task keys: never reuse a result of an earlier run
     out = str(Path(out).resolve())
     try:
         client = Client(scheduler_address, timeout="10s")
     except (OSError, TimeoutError) as e:
-        raise OSError(f"cannot reach the Dask scheduler at {scheduler_address} ({e}); start one "
-                      "with `dask scheduler` (docs/cluster.md)") from None
+        raise OSError(
+            f"cannot reach the Dask scheduler at {scheduler_address} ({e}); start one "
+            "with `dask scheduler` (docs/cluster.md)"
+        ) from None
     futures = {}
     try:
         cfg_future = client.scatter(cfg_dict, broadcast=True)
         for f in todo_frames:
-            fut = client.submit(render_frame_task, cfg_future, cfg_sha, out, f,
-                                key=f"render-{f.frame_id}-{run_token}", pure=False,
-                                retries=0)
+            fut = client.submit(
+                render_frame_task,
+                cfg_future,
+                cfg_sha,
+                out,
+                f,
+                key=f"render-{f.frame_id}-{run_token}",
+                pure=False,
+                retries=0,
+            )
             futures[fut] = f.frame_id
         for fut in as_completed(list(futures)):
             fid = futures[fut]

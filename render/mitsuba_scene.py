@@ -7,6 +7,7 @@ inside that row's exposure. All per-frame data (row tables, exposure, window off
 arrays or opaque scalars, never literals, so one compiled kernel serves every frame and every
 band layout (no per-band recompilation).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -63,8 +64,14 @@ def register_plugins() -> None:
             self.set_distortion(0.0, 0.0, 0.0, 0.0)
             self.set_pwm(0.0, 1.0, 0.0)
             H = self.full_h
-            self.set_rows(np.zeros(H), np.zeros((H, 3)), np.zeros((H, 3)),
-                          np.broadcast_to(np.eye(3), (H, 3, 3)), np.zeros((H, 3, 3)), 1e-3)
+            self.set_rows(
+                np.zeros(H),
+                np.zeros((H, 3)),
+                np.zeros((H, 3)),
+                np.broadcast_to(np.eye(3), (H, 3, 3)),
+                np.zeros((H, 3, 3)),
+                1e-3,
+            )
 
         def set_window(self, col: int, row: int) -> None:
             self.win_c = opaque(mi.Float, float(col))
@@ -80,14 +87,20 @@ def register_plugins() -> None:
             """An instant in [t0, t0 + exposure] (s) at fraction `time` of the window's on-time.
             F(c) = on-cycles up to phase c (cycles); its inverse maps on-cycles back to phase."""
             f, duty = self.pwm_f, self.pwm_duty
-            F = lambda c: on_cycles(c, duty, dr.floor, dr.minimum)      # scenes.emission
+
+            def F(c):
+                return on_cycles(c, duty, dr.floor, dr.minimum)  # scenes.emission
+
             c0 = t0 * f + self.pwm_phase
             y0, y1 = F(c0), F(c0 + self.exposure * f)
             y = y0 + time * (y1 - y0)
             c = phase_at_on_cycles(y, duty, dr.floor, dr.minimum)
             lit = (f > 0) & (y1 - y0 > 1e-7)
-            return dr.select(lit, dr.clip((c - c0) / dr.maximum(f, 1e-30), 0.0, self.exposure),
-                             time * self.exposure)
+            return dr.select(
+                lit,
+                dr.clip((c - c0) / dr.maximum(f, 1e-30), 0.0, self.exposure),
+                time * self.exposure,
+            )
 
         def set_distortion(self, k1, k2, p1, p2) -> None:
             self.k1, self.k2 = opaque(mi.Float, k1), opaque(mi.Float, k2)
@@ -95,8 +108,14 @@ def register_plugins() -> None:
 
         def set_rows(self, row_start_s, pos, vel, R, R_rate, exposure_s) -> None:
             """Per-row tables for one frame: (H,), (H,3), (H,3), (H,3,3), (H,3,3); seconds, m."""
-            f32 = lambda a: (np.ascontiguousarray(a, dtype=np.float32).ravel() if scalar else
-                             mi.Float(np.ascontiguousarray(a, dtype=np.float32).ravel()))
+
+            def f32(a):
+                return (
+                    np.ascontiguousarray(a, dtype=np.float32).ravel()
+                    if scalar
+                    else mi.Float(np.ascontiguousarray(a, dtype=np.float32).ravel())
+                )
+
             self.row_start = f32(row_start_s)
             self.pos, self.vel = f32(pos), f32(vel)
             self.R, self.Rr = f32(R), f32(R_rate)
@@ -104,25 +123,33 @@ def register_plugins() -> None:
 
         def _undistort(self, xd, yd):
             # scenes.camera's Brown inverse, traced into the kernel (6 passes: < 1e-7 in x, y)
-            return brown_undistort(mi.Float(xd), mi.Float(yd), self.k1, self.k2, self.p1, self.p2,
-                                   n_iter=6)
+            return brown_undistort(
+                mi.Float(xd), mi.Float(yd), self.k1, self.k2, self.p1, self.p2, n_iter=6
+            )
 
         def sample_ray(self, time, sample1, sample2, sample3, active=True):
             u = self.win_c + sample2.x * self.film_w
             v = self.win_r + sample2.y * self.film_h
             row = mi.UInt32(dr.clip(dr.floor(v), 0, self.full_h - 1))
             if scalar:
-                g = lambda buf, n, k: float(buf[int(row) * n + k])
+
+                def g(buf, n, k):
+                    return float(buf[int(row) * n + k])
             else:
-                g = lambda buf, n, k: dr.gather(mi.Float, buf, row * n + k, active)
+
+                def g(buf, n, k):
+                    return dr.gather(mi.Float, buf, row * n + k, active)
+
             dt = self._lit_instant(g(self.row_start, 1, 0), time)
             origin = mi.Point3f(*[g(self.pos, 3, k) + g(self.vel, 3, k) * dt for k in range(3)])
             Rm = [g(self.R, 9, k) + g(self.Rr, 9, k) * dt for k in range(9)]
             x, y = self._undistort((u - self.cx) / self.fx, (v - self.cy) / self.fy)
             d = dr.normalize(mi.Vector3f(x, y, 1.0))
-            dw = mi.Vector3f(Rm[0] * d.x + Rm[1] * d.y + Rm[2] * d.z,
-                             Rm[3] * d.x + Rm[4] * d.y + Rm[5] * d.z,
-                             Rm[6] * d.x + Rm[7] * d.y + Rm[8] * d.z)
+            dw = mi.Vector3f(
+                Rm[0] * d.x + Rm[1] * d.y + Rm[2] * d.z,
+                Rm[3] * d.x + Rm[4] * d.y + Rm[5] * d.z,
+                Rm[6] * d.x + Rm[7] * d.y + Rm[8] * d.z,
+            )
             ray = mi.Ray3f(origin, dr.normalize(dw))
             ray.time = g(self.row_start, 1, 0) + dt
             return ray, mi.Spectrum(1.0)
@@ -203,14 +230,28 @@ def _sensor_dict(cfg: DatasetConfig, film_w: int, film_h: int, spp: int, role: s
     fx, fy = cfg.camera.focal_px
     cx, cy = cfg.camera.principal_point_px
     # "role" keeps the two sensors' dicts distinct: Mitsuba merges identical plugin dicts.
-    return {"type": "rolling_shutter", "role": role, "full_width": cfg.camera.width_px,
-            "full_height": cfg.camera.height_px, "fx": fx, "fy": fy, "cx": cx, "cy": cy,
-            # time in [0, 1): the sensor scales it by each frame's exposure
-            "shutter_open": 0.0, "shutter_close": 1.0,
-            "film": {"type": "hdrfilm", "width": film_w, "height": film_h,
-                     "rfilter": {"type": "box"}, "pixel_format": "rgb",
-                     "component_format": "float32"},
-            "sampler": {"type": cfg.render.sampler, "sample_count": spp}}
+    return {
+        "type": "rolling_shutter",
+        "role": role,
+        "full_width": cfg.camera.width_px,
+        "full_height": cfg.camera.height_px,
+        "fx": fx,
+        "fy": fy,
+        "cx": cx,
+        "cy": cy,
+        # time in [0, 1): the sensor scales it by each frame's exposure
+        "shutter_open": 0.0,
+        "shutter_close": 1.0,
+        "film": {
+            "type": "hdrfilm",
+            "width": film_w,
+            "height": film_h,
+            "rfilter": {"type": "box"},
+            "pixel_format": "rgb",
+            "component_format": "float32",
+        },
+        "sampler": {"type": cfg.render.sampler, "sample_count": spp},
+    }
 
 
 def scene_dict(cfg: DatasetConfig, window: tuple[int, int]) -> dict:
@@ -218,46 +259,69 @@ def scene_dict(cfg: DatasetConfig, window: tuple[int, int]) -> dict:
     centre of the target's rear face). Two sensors: the full frame at spp_background and a
     window of `window` (width, height) px at spp, which FrameRenderer moves to each lamp."""
     import mitsuba as mi
+
     T = mi.ScalarTransform4f
     W, H = cfg.camera.width_px, cfg.camera.height_px
-    d = {"type": "scene",
-         "integrator": {"type": "v2v_lamps"},
-         "sensor_full": _sensor_dict(cfg, W, H, cfg.render.spp_background, "full"),
-         "sensor_window": _sensor_dict(cfg, window[0], window[1], cfg.render.spp, "window")}
+    d = {
+        "type": "scene",
+        "integrator": {"type": "v2v_lamps"},
+        "sensor_full": _sensor_dict(cfg, W, H, cfg.render.spp_background, "full"),
+        "sensor_window": _sensor_dict(cfg, window[0], window[1], cfg.render.spp, "window"),
+    }
     r = cfg.lamps.diameter_m / 2.0
     for name, c in zip(("lamp_left", "lamp_right"), lamp_offsets_target(cfg)):
         # Disk normal +z_local turned to -x: the lamps face backwards, towards the camera.
-        d[name] = {"type": "disk",
-                   "to_world": T().translate(c.tolist()).rotate([0, 1, 0], -90).scale(r),
-                   "emitter": {"type": "area",
-                               "radiance": {"type": "rgb", "value": list(cfg.lamps.radiance_rgb)}}}
+        d[name] = {
+            "type": "disk",
+            "to_world": T().translate(c.tolist()).rotate([0, 1, 0], -90).scale(r),
+            "emitter": {
+                "type": "area",
+                "radiance": {"type": "rgb", "value": list(cfg.lamps.radiance_rgb)},
+            },
+        }
     if cfg.render.body:
         d["body"] = _body_shape(cfg)
     if cfg.render.road:
         # 2 km square on z = 0: "infinite" for every gap the configs allow.
-        d["road"] = {"type": "rectangle", "to_world": T().scale([1000.0, 1000.0, 1.0]),
-                     "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.08}}}
+        d["road"] = {
+            "type": "rectangle",
+            "to_world": T().scale([1000.0, 1000.0, 1.0]),
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.08}},
+        }
     if cfg.render.ambient_radiance > 0:
-        d["sky"] = {"type": "constant",
-                    "radiance": {"type": "rgb", "value": cfg.render.ambient_radiance}}
+        d["sky"] = {
+            "type": "constant",
+            "radiance": {"type": "rgb", "value": cfg.render.ambient_radiance},
+        }
     return d
 
 
 def _body_shape(cfg: DatasetConfig) -> dict:
     """A dark box standing in for the target's body, just ahead of the lamps (trimesh)."""
     import mitsuba as mi
-    import trimesh                  # ~0.3 s to import, only for a config with a body
+    import trimesh  # ~0.3 s to import, only for a config with a body
+
     length, width, height, clearance = 4.5, 1.8, 1.15, 0.25
     box = trimesh.creation.box(extents=[length, width, height])
     # Rear face 1 mm ahead of the lamps (x = +0.001) so the lamps sit on it, not inside it.
     box.apply_translation([0.001 + length / 2, 0.0, clearance + height / 2])
-    mesh = mi.Mesh("body", vertex_count=len(box.vertices), face_count=len(box.faces),
-                   has_vertex_normals=False, has_vertex_texcoords=False)
+    mesh = mi.Mesh(
+        "body",
+        vertex_count=len(box.vertices),
+        face_count=len(box.faces),
+        has_vertex_normals=False,
+        has_vertex_texcoords=False,
+    )
     params = mi.traverse(mesh)
     # Buffer types differ between variants (e.g. ArrayXf in scalar): build the same type.
-    params["vertex_positions"] = type(params["vertex_positions"])(np.asarray(box.vertices, np.float32).ravel())
+    params["vertex_positions"] = type(params["vertex_positions"])(
+        np.asarray(box.vertices, np.float32).ravel()
+    )
     params["faces"] = type(params["faces"])(np.asarray(box.faces, np.uint32).ravel())
     params.update()
-    mesh.set_bsdf(mi.load_dict({"type": "diffuse",
-                                "reflectance": {"type": "rgb", "value": [0.03, 0.03, 0.035]}}))
+    mesh.set_bsdf(
+        mi.load_dict(
+            {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.03, 0.03, 0.035]}}
+        )
+    )
     return mesh

@@ -6,6 +6,7 @@ sensor pose) into the kernel, so every distinct band costs a compilation on a co
 cache; render/mitsuba_scene.py's rolling_shutter sensor avoids that by reading per-row poses
 from arrays inside one kernel.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -24,6 +25,7 @@ def render_naive(cfg: DatasetConfig, plan: FramePlan, band_rows: int, spp: int) 
     sampler and samples per pixel everywhere (spp).
     """
     import mitsuba as mi
+
     choose_variant(cfg.render.variant)
     register_plugins()
     W, H = cfg.camera.width_px, cfg.camera.height_px
@@ -39,13 +41,29 @@ def render_naive(cfg: DatasetConfig, plan: FramePlan, band_rows: int, spp: int) 
         C = plan.cam_pos_target[r0]
         R = plan.R_target_cam[r0]
         # Mitsuba's camera looks along +z with +y up in the image, ours has +y down: flip x, y.
-        to_world = mi.ScalarTransform4f(np.block([[R @ np.diag([-1.0, -1.0, 1.0]), C[:, None]],
-                                                  [np.zeros((1, 3)), np.ones((1, 1))]]))
-        d["sensor"] = {"type": "perspective", "fov": fov_x, "fov_axis": "x", "to_world": to_world,
-                       "film": {"type": "hdrfilm", "width": W, "height": H, "crop_offset_x": 0,
-                                "crop_offset_y": r0, "crop_width": W, "crop_height": h,
-                                "rfilter": {"type": "box"}, "pixel_format": "rgb"},
-                       "sampler": {"type": cfg.render.sampler, "sample_count": spp}}
+        to_world = mi.ScalarTransform4f(
+            np.block(
+                [[R @ np.diag([-1.0, -1.0, 1.0]), C[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]]
+            )
+        )
+        d["sensor"] = {
+            "type": "perspective",
+            "fov": fov_x,
+            "fov_axis": "x",
+            "to_world": to_world,
+            "film": {
+                "type": "hdrfilm",
+                "width": W,
+                "height": H,
+                "crop_offset_x": 0,
+                "crop_offset_y": r0,
+                "crop_width": W,
+                "crop_height": h,
+                "rfilter": {"type": "box"},
+                "pixel_format": "rgb",
+            },
+            "sampler": {"type": cfg.render.sampler, "sample_count": spp},
+        }
         scene = mi.load_dict(d)
-        img[r0:r0 + h] = np.array(mi.render(scene, seed=r0))[..., :3]
+        img[r0 : r0 + h] = np.array(mi.render(scene, seed=r0))[..., :3]
     return img

@@ -7,6 +7,7 @@ road). Each image row gets the camera pose at its own rendered start time
 (scenes.shutter.rendered_row_start_s), plus the pose's rate of change so that samples spread
 over the row's exposure window see the motion (exposure motion blur).
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -16,21 +17,20 @@ import numpy as np
 
 from scenes.config import DatasetConfig, TrackConfig
 from scenes.shutter import rendered_row_start_s
-from scenes.track import (FrameRef, R_world_cam, camera_centre, lamp_offsets_target,
-                          vehicle_origin)
+from scenes.track import FrameRef, R_world_cam, camera_centre, lamp_offsets_target, vehicle_origin
 
 
 @dataclass(frozen=True)
 class FramePlan:
     frame: FrameRef
-    t_true_s: float                 # true time of the instant the frame timestamp names
-    row_start_s: np.ndarray         # (H,) rendered exposure start per image row, rel. to t_true_s
-    cam_pos_target: np.ndarray      # (H, 3) camera centre in the target frame at row start, m
-    cam_vel_target: np.ndarray      # (H, 3) its rate of change, m/s
-    R_target_cam: np.ndarray        # (H, 3, 3) camera attitude per row (target axes = world axes)
-    R_rate: np.ndarray              # (H, 3, 3) d/dt of R_target_cam, 1/s (first order in time)
+    t_true_s: float  # true time of the instant the frame timestamp names
+    row_start_s: np.ndarray  # (H,) rendered exposure start per image row, rel. to t_true_s
+    cam_pos_target: np.ndarray  # (H, 3) camera centre in the target frame at row start, m
+    cam_vel_target: np.ndarray  # (H, 3) its rate of change, m/s
+    R_target_cam: np.ndarray  # (H, 3, 3) camera attitude per row (target axes = world axes)
+    R_rate: np.ndarray  # (H, 3, 3) d/dt of R_target_cam, 1/s (first order in time)
     exposure_s: float
-    seed: int                       # per-frame Monte Carlo seed
+    seed: int  # per-frame Monte Carlo seed
 
     def with_(self, **kw) -> "FramePlan":
         return replace(self, **kw)
@@ -39,9 +39,12 @@ class FramePlan:
         """The same motion with rows exposed at other start times (s, rel. to t_true_s): each
         row's camera pose moves along its rates by the change (first order in time)."""
         dt = (row_start_s - self.row_start_s)[:, None]
-        return replace(self, row_start_s=row_start_s,
-                       cam_pos_target=self.cam_pos_target + self.cam_vel_target * dt,
-                       R_target_cam=self.R_target_cam + self.R_rate * dt[:, :, None])
+        return replace(
+            self,
+            row_start_s=row_start_s,
+            cam_pos_target=self.cam_pos_target + self.cam_vel_target * dt,
+            R_target_cam=self.R_target_cam + self.R_rate * dt[:, :, None],
+        )
 
 
 def frame_seed(dataset_seed: int, frame_id: str) -> int:
@@ -57,13 +60,20 @@ def plan_frame(cfg: DatasetConfig, track: TrackConfig, frame: FrameRef) -> Frame
     C, Cv = camera_centre(cfg, track, t)
     T, Tv = vehicle_origin(track.target, t)
     R = np.broadcast_to(R_world_cam(cfg), (H, 3, 3)).copy()
-    return FramePlan(frame=frame, t_true_s=frame.t_frame_s, row_start_s=starts,
-                     cam_pos_target=C - T, cam_vel_target=Cv - Tv, R_target_cam=R,
-                     R_rate=np.zeros_like(R), exposure_s=cfg.shutter.exposure_s,
-                     seed=frame_seed(cfg.render.seed, frame.frame_id))
+    return FramePlan(
+        frame=frame,
+        t_true_s=frame.t_frame_s,
+        row_start_s=starts,
+        cam_pos_target=C - T,
+        cam_vel_target=Cv - Tv,
+        R_target_cam=R,
+        R_rate=np.zeros_like(R),
+        exposure_s=cfg.shutter.exposure_s,
+        seed=frame_seed(cfg.render.seed, frame.frame_id),
+    )
 
 
-Box = tuple[int, int, int, int]     # (col0, row0, col1, row1), end-exclusive, full-frame px
+Box = tuple[int, int, int, int]  # (col0, row0, col1, row1), end-exclusive, full-frame px
 
 # Seed stride between a frame's render passes: odd, so k * stride differs mod 2**32 for every
 # k < 2**32 (the frame's passes never share a seed, hence never a sample sequence).
@@ -84,20 +94,20 @@ def lamp_boxes(cfg: DatasetConfig, plan: FramePlan) -> list[Box | None]:
     fx, fy = cfg.camera.focal_px
     cx, cy = cfg.camera.principal_point_px
     W, H = cfg.camera.width_px, cfg.camera.height_px
-    lamps = lamp_offsets_target(cfg)                       # (2, 3)
+    lamps = lamp_offsets_target(cfg)  # (2, 3)
     r = cfg.lamps.diameter_m / 2.0
     rows = np.arange(H) + 0.5
     lo_u = np.full(len(lamps), np.inf)
     hi_u, lo_v, hi_v = -lo_u, lo_u.copy(), -lo_u
     for dt in (0.0, plan.exposure_s):
-        C = plan.cam_pos_target + plan.cam_vel_target * dt      # (H, 3)
+        C = plan.cam_pos_target + plan.cam_vel_target * dt  # (H, 3)
         R = plan.R_target_cam + plan.R_rate * dt
         Pc = np.einsum("hji,hlj->hli", R, lamps[None, :, :] - C[:, None, :])  # (H, 2, 3)
         z = np.maximum(Pc[..., 2], 1e-6)
-        u = fx * Pc[..., 0] / z + cx                            # (H, 2) px
+        u = fx * Pc[..., 0] / z + cx  # (H, 2) px
         v = fy * Pc[..., 1] / z + cy
         rad = max(fx, fy) * r / z
-        hit = np.abs(v - rows[:, None]) <= rad + 1.0            # (H, 2): rows that cross a lamp
+        hit = np.abs(v - rows[:, None]) <= rad + 1.0  # (H, 2): rows that cross a lamp
         for k in range(len(lamps)):
             h = hit[:, k]
             if h.any():

@@ -1,4 +1,5 @@
 """Render one frame from its plan: the full frame at low spp, a window around each lamp at high spp."""
+
 from __future__ import annotations
 
 import time
@@ -26,6 +27,7 @@ class FrameRenderer:
     def __init__(self, cfg: DatasetConfig, window: tuple[int, int]):
         self.variant = choose_variant(cfg.render.variant)
         import mitsuba as mi
+
         register_plugins()
         self.cfg = cfg
         self.window = window
@@ -39,7 +41,9 @@ class FrameRenderer:
         for s in (self.full, self.win):
             s.set_distortion(k1, k2, p1, p2)
 
-    def set_pwm(self, freq_hz: float, duty: float, phase_cycles: float, drift_hz_per_s: float = 0.0) -> None:
+    def set_pwm(
+        self, freq_hz: float, duty: float, phase_cycles: float, drift_hz_per_s: float = 0.0
+    ) -> None:
         """LED PWM for the next frames: frequency and phase in cycles at the frame timestamp, and
         its drift (Hz/s). The kernel samples lit instants at the timestamp's frequency (a drift of
         0.1 Hz/s moves the phase 1e-4 cycles over a 0.1 s readout); the rows' lit fractions, which
@@ -56,10 +60,10 @@ class FrameRenderer:
         freq, duty, phase, drift = self.pwm
         if freq <= 0:
             return
-        g_row = lit_window(plan.row_start_s, plan.exposure_s, freq, duty, phase, drift)[0]   # (H,)
+        g_row = lit_window(plan.row_start_s, plan.exposure_s, freq, duty, phase, drift)[0]  # (H,)
         L = np.asarray(self.cfg.lamps.radiance_rgb, dtype=np.float64)
         rgb += (mask[..., None] * L * (g_row[:, None, None] - 1.0 / duty)).astype(np.float32)
-        np.maximum(rgb, 0.0, out=rgb)       # a dark row's lamp part cancels to rounding
+        np.maximum(rgb, 0.0, out=rgb)  # a dark row's lamp part cancels to rounding
 
     def render(self, plan: FramePlan) -> tuple[np.ndarray, np.ndarray, dict]:
         """Returns (rgb (H, W, 3) float32 radiance, lamp_mask (H, W) float32, info dict).
@@ -71,8 +75,14 @@ class FrameRenderer:
         mi = self._mi
         t0 = time.perf_counter()
         for s in (self.full, self.win):
-            s.set_rows(plan.row_start_s, plan.cam_pos_target, plan.cam_vel_target,
-                       plan.R_target_cam, plan.R_rate, plan.exposure_s)
+            s.set_rows(
+                plan.row_start_s,
+                plan.cam_pos_target,
+                plan.cam_vel_target,
+                plan.R_target_cam,
+                plan.R_rate,
+                plan.exposure_s,
+            )
         # One pass per window, each with its own seed (render.plan.pass_seed): the windows'
         # films have the same size, so equal seeds would repeat their sample sequences.
         full = np.array(mi.render(self.scene, sensor=self.full, seed=pass_seed(plan.seed, 0)))
@@ -80,21 +90,26 @@ class FrameRenderer:
         boxes = lamp_boxes(self.cfg, plan)
         windows = []
         for side, box in zip(LAMP_SIDES, boxes):
-            if box is None:         # the lamp touches no pixel of this frame
+            if box is None:  # the lamp touches no pixel of this frame
                 continue
             for col, row in place_windows(self.cfg, box, self.window):
                 self.win.set_window(col, row)
                 seed = pass_seed(plan.seed, len(windows) + 1)
                 # Windows may overlap (lamps close in the image): both are at full spp, so the
                 # later one pasted over the earlier is as good.
-                full[row:row + h, col:col + w] = np.array(mi.render(self.scene, sensor=self.win, seed=seed))
+                full[row : row + h, col : col + w] = np.array(
+                    mi.render(self.scene, sensor=self.win, seed=seed)
+                )
                 windows.append({"lamp": side, "window": [col, row, w, h]})
         rgb = np.ascontiguousarray(full[..., :3], dtype=np.float32)
         mask = np.ascontiguousarray(full[..., 3], dtype=np.float32)
         self._apply_lit_fraction(rgb, mask, plan)
-        info = {"render_s": time.perf_counter() - t0, "windows": windows,
-                "lamp_boxes": [None if b is None else list(b) for b in boxes],
-                "variant": self.variant}
+        info = {
+            "render_s": time.perf_counter() - t0,
+            "windows": windows,
+            "lamp_boxes": [None if b is None else list(b) for b in boxes],
+            "variant": self.variant,
+        }
         return rgb, mask, info
 
 
@@ -103,6 +118,7 @@ def half_pixels(x: np.ndarray) -> np.ndarray:
     bit-identical to it (tests/test_frame_io.py) and about 6x faster on a 3600 x 2400 frame,
     whose faint road glow numpy's cast handles slowly. numpy's conversion without LLVM."""
     import drjit as dr
+
     if not dr.has_backend(dr.JitBackend.LLVM):
         return to_half(x)
     flat = dr.llvm.Float(np.ascontiguousarray(x, dtype=np.float32).reshape(-1))

@@ -1,4 +1,5 @@
 """Pinhole projection in the project's frames (scenes.coordinates): the model, pure numpy."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -9,7 +10,9 @@ from .config import CameraConfig
 def intrinsics_matrix(fx, fy, cx, cy) -> np.ndarray:
     """K (..., 3, 3), pixels, from focal lengths and principal point (scalars or arrays (...,));
     u = fx Xc/Zc + cx, v = fy Yc/Zc + cy. The one intrinsics matrix of the project."""
-    fx, fy, cx, cy = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (fx, fy, cx, cy)))
+    fx, fy, cx, cy = np.broadcast_arrays(
+        *(np.asarray(a, dtype=np.float64) for a in (fx, fy, cx, cy))
+    )
     K = np.zeros(fx.shape + (3, 3))
     K[..., 0, 0], K[..., 1, 1], K[..., 0, 2], K[..., 1, 2], K[..., 2, 2] = fx, fy, cx, cy, 1.0
     return K
@@ -25,11 +28,14 @@ def intrinsics(cam: CameraConfig) -> np.ndarray:
 # Plain arithmetic only, so the same code runs on numpy arrays (diagnose's model) and on Dr.Jit
 # arrays inside the renderer's ray generation (render/mitsuba_scene.py).
 
+
 def brown_distort(x, y, k1, k2, p1, p2):
     r2 = x * x + y * y
     radial = 1.0 + k1 * r2 + k2 * r2 * r2
-    return (x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
-            y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y)
+    return (
+        x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
+        y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y,
+    )
 
 
 def brown_undistort(xd, yd, k1, k2, p1, p2, n_iter: int = 8):
@@ -46,8 +52,9 @@ def brown_undistort(xd, yd, k1, k2, p1, p2, n_iter: int = 8):
     return x, y
 
 
-def project(P_world: np.ndarray, C_world: np.ndarray, R_world_cam: np.ndarray,
-            cam: CameraConfig) -> tuple[np.ndarray, np.ndarray]:
+def project(
+    P_world: np.ndarray, C_world: np.ndarray, R_world_cam: np.ndarray, cam: CameraConfig
+) -> tuple[np.ndarray, np.ndarray]:
     """Image coordinates of world points.
 
     P_world: (..., 3) points, metres. C_world: (..., 3) camera centre(s), broadcastable.

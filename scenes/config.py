@@ -4,6 +4,7 @@ A config is a JSON-compatible dict; :func:`load_config` turns it into frozen dat
 rejects anything unexpected with a :class:`ConfigError` that names the offending key path, the
 value and what was expected. Units are in the field names (``_m``, ``_s``, ``_mps``, ``_deg``).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -32,6 +33,7 @@ def _num(lo=None, hi=None, lo_open=False, doc=""):
 @dataclass(frozen=True)
 class CameraConfig:
     """Pinhole camera on the estimating vehicle. Frames: see scenes.coordinates."""
+
     focal_mm: float = field(default=35.0, metadata=_num(0, None, True, "lens focal length"))
     sensor_width_mm: float = field(default=36.0, metadata=_num(0, None, True))
     sensor_height_mm: float = field(default=24.0, metadata=_num(0, None, True))
@@ -70,8 +72,11 @@ TIMESTAMP_REFS = ("first_row_start", "mean_row_mid", "last_row_end")
 @dataclass(frozen=True)
 class ShutterConfig:
     """Sensor readout and exposure. Row timing itself lives in scenes.shutter."""
+
     mode: str = field(default="rolling", metadata={"choices": SHUTTER_MODES})
-    readout_s: float = field(default=0.1, metadata=_num(0, 10, doc="first row start to last row start"))
+    readout_s: float = field(
+        default=0.1, metadata=_num(0, 10, doc="first row start to last row start")
+    )
     frame_rate_hz: float = field(default=36.0, metadata=_num(0, 10000, True))
     exposure_s: float = field(default=0.001, metadata=_num(0, 10, True, "per-row integration time"))
     direction: str = field(default="top_to_bottom", metadata={"choices": READOUT_DIRECTIONS})
@@ -90,6 +95,7 @@ class ShutterConfig:
 @dataclass(frozen=True)
 class LampsConfig:
     """The target's two LED tail lamps: round emissive disks facing backwards (-x)."""
+
     diameter_m: float = field(default=0.10, metadata=_num(0, 2, True))
     separation_m: float = field(default=1.0, metadata=_num(0, 5, True, "centre to centre"))
     height_m: float = field(default=0.8, metadata=_num(0, 5, True, "centre above the road"))
@@ -104,6 +110,7 @@ VARIANTS = ("auto", "cuda", "llvm", "scalar")
 @dataclass(frozen=True)
 class RenderConfig:
     """How frames are rendered (Monte Carlo settings and the scene's extras)."""
+
     spp: int = field(default=64, metadata=_num(1, 65536, doc="samples per pixel near the lamps"))
     spp_background: int = field(default=4, metadata=_num(1, 65536))
     sampler: str = field(default="stratified", metadata={"choices": SAMPLERS})
@@ -125,6 +132,7 @@ class TrajectoryConfig:
 
     A decelerating vehicle stops at v = 0 and stays there.
     """
+
     start_x_m: float = field(default=0.0, metadata=_num(-1e5, 1e5))
     lateral_m: float = field(default=0.0, metadata=_num(-50, 50, doc="y, positive to the left"))
     speed_mps: float = field(default=0.0, metadata=_num(0, 100))
@@ -134,6 +142,7 @@ class TrajectoryConfig:
 @dataclass(frozen=True)
 class TrackConfig:
     """Consecutive frames of one ego/target pair, starting at t0_s."""
+
     ego: TrajectoryConfig = TrajectoryConfig()
     target: TrajectoryConfig = TrajectoryConfig(start_x_m=15.0)
     n_frames: int = field(default=6, metadata=_num(1, 1_000_000))
@@ -147,6 +156,7 @@ class SweepConfig:
     A gap is the target's lead over the ego vehicle at the track's middle frame, so closing and
     opening tracks stay centred on it.
     """
+
     ego_speeds_mps: tuple[float, ...] = (0.0, 15.0, 30.0)
     target_speeds_mps: tuple[float, ...] = (0.0, 15.0, 30.0)
     gaps_m: tuple[float, ...] = (15.0,)
@@ -177,10 +187,13 @@ class DatasetConfig:
             for lat in s.lateral_offsets_m:
                 for ve in s.ego_speeds_mps:
                     for vt in s.target_speeds_mps:
-                        out.append(TrackConfig(
-                            ego=TrajectoryConfig(0.0, 0.0, ve, 0.0),
-                            target=TrajectoryConfig(gap - (vt - ve) * t_mid, lat, vt, 0.0),
-                            n_frames=s.n_frames))
+                        out.append(
+                            TrackConfig(
+                                ego=TrajectoryConfig(0.0, 0.0, ve, 0.0),
+                                target=TrajectoryConfig(gap - (vt - ve) * t_mid, lat, vt, 0.0),
+                                n_frames=s.n_frames,
+                            )
+                        )
         return tuple(out)
 
     def to_dict(self) -> dict:
@@ -198,21 +211,27 @@ def _to_jsonable(x):
 # --------------------------------------------------------------------------------------------
 # Strict conversion from plain dicts.
 
+
 def _convert(tp, value, path: str):
     origin = typing.get_origin(tp)
     if dataclasses.is_dataclass(tp):
         if isinstance(value, tp):
             return value
         if not isinstance(value, dict):
-            raise ConfigError(f"{path}: expected an object with keys of {tp.__name__}, got {value!r}")
+            raise ConfigError(
+                f"{path}: expected an object with keys of {tp.__name__}, got {value!r}"
+            )
         return _from_dict(tp, value, path)
     if tp is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"{path}: expected true or false, got {value!r}")
         return value
     if tp is int:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or \
-                (isinstance(value, float) and (not math.isfinite(value) or value != int(value))):
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or (isinstance(value, float) and (not math.isfinite(value) or value != int(value)))
+        ):
             raise ConfigError(f"{path}: expected an integer, got {value!r}")
         return int(value)
     if tp is float:
@@ -258,12 +277,17 @@ def _from_dict(cls, d: dict, path: str):
     names = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(d) - set(names))
     if unknown:
-        guesses = [f"{k!r} -> did you mean {m[0]!r}?" for k in unknown
-                   if (m := difflib.get_close_matches(k, names, n=1))]
-        where = f"{path}: " if path else "config: "   # the top level has no dotted path
-        raise ConfigError(f"{where}unknown key(s) {', '.join(map(repr, unknown))}"
-                          + (f" ({'; '.join(guesses)})" if guesses else "")
-                          + f"; expected some of: {', '.join(names)}")
+        guesses = [
+            f"{k!r} -> did you mean {m[0]!r}?"
+            for k in unknown
+            if (m := difflib.get_close_matches(k, names, n=1))
+        ]
+        where = f"{path}: " if path else "config: "  # the top level has no dotted path
+        raise ConfigError(
+            f"{where}unknown key(s) {', '.join(map(repr, unknown))}"
+            + (f" ({'; '.join(guesses)})" if guesses else "")
+            + f"; expected some of: {', '.join(names)}"
+        )
     kwargs = {}
     for name, value in d.items():
         sub = f"{path}.{name}" if path else name
@@ -285,30 +309,43 @@ def load_config(d: dict) -> DatasetConfig:
 def _check_consistency(cfg: DatasetConfig) -> None:
     sh = cfg.shutter
     if sh.mode == "rolling" and sh.readout_s > sh.frame_period_s:
-        msg = (f"shutter.readout_s = {sh.readout_s} s is longer than the frame period "
-               f"1/shutter.frame_rate_hz = {sh.frame_period_s:.4f} s: a real sensor cannot read "
-               f"{cfg.camera.height_px} rows in that time (expected readout_s <= frame period)")
+        msg = (
+            f"shutter.readout_s = {sh.readout_s} s is longer than the frame period "
+            f"1/shutter.frame_rate_hz = {sh.frame_period_s:.4f} s: a real sensor cannot read "
+            f"{cfg.camera.height_px} rows in that time (expected readout_s <= frame period)"
+        )
         if not sh.allow_readout_overrun:
             raise ConfigError(msg + "; set shutter.allow_readout_overrun=true to render it anyway")
-        warnings.warn("READOUT OVERRUN (kept as asked, not fixed): " + msg,
-                      ReadoutOverrunWarning, stacklevel=3)
+        warnings.warn(
+            "READOUT OVERRUN (kept as asked, not fixed): " + msg,
+            ReadoutOverrunWarning,
+            stacklevel=3,
+        )
     if sh.band_rows > cfg.camera.height_px:
-        raise ConfigError(f"shutter.band_rows = {sh.band_rows}: expected at most "
-                          f"camera.height_px = {cfg.camera.height_px}")
+        raise ConfigError(
+            f"shutter.band_rows = {sh.band_rows}: expected at most "
+            f"camera.height_px = {cfg.camera.height_px}"
+        )
     if cfg.render.spp_background > cfg.render.spp:
-        raise ConfigError(f"render.spp_background = {cfg.render.spp_background}: expected at most "
-                          f"render.spp = {cfg.render.spp}")
+        raise ConfigError(
+            f"render.spp_background = {cfg.render.spp_background}: expected at most "
+            f"render.spp = {cfg.render.spp}"
+        )
     if cfg.render.sampler == "stratified":
         # Mitsuba's stratified sampler rounds other counts up to a square: the header would lie.
         for key in ("spp", "spp_background"):
             n = getattr(cfg.render, key)
             if math.isqrt(n) ** 2 != n:
-                raise ConfigError(f"render.{key} = {n}: the stratified sampler needs a perfect "
-                                  f"square (e.g. {math.isqrt(n) ** 2 or 1} or {(math.isqrt(n) + 1) ** 2}); "
-                                  "or set render.sampler=\"independent\"")
+                raise ConfigError(
+                    f"render.{key} = {n}: the stratified sampler needs a perfect "
+                    f"square (e.g. {math.isqrt(n) ** 2 or 1} or {(math.isqrt(n) + 1) ** 2}); "
+                    'or set render.sampler="independent"'
+                )
     if cfg.lamps.diameter_m >= cfg.lamps.separation_m:
-        raise ConfigError(f"lamps.diameter_m = {cfg.lamps.diameter_m}: expected less than "
-                          f"lamps.separation_m = {cfg.lamps.separation_m} (the disks would overlap)")
+        raise ConfigError(
+            f"lamps.diameter_m = {cfg.lamps.diameter_m}: expected less than "
+            f"lamps.separation_m = {cfg.lamps.separation_m} (the disks would overlap)"
+        )
     if any(v < 0 for v in cfg.lamps.radiance_rgb):
         raise ConfigError(f"lamps.radiance_rgb = {cfg.lamps.radiance_rgb}: expected values >= 0")
     for i, e in enumerate(cfg.effects):

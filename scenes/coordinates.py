@@ -18,14 +18,13 @@ its centre is (j + 0.5, i + 0.5). The principal point is the image centre (W/2, 
 
 ``R_a_b`` maps vectors from frame b into frame a (``x_a = R_a_b @ x_b``, mrcal's convention).
 """
+
 from __future__ import annotations
 
 import numpy as np
 
 # Columns are the camera axes (x right, y down, z forward) written in vehicle axes.
-R_VEHICLE_CAMERA_ZERO = np.array([[0.0, 0.0, 1.0],
-                                  [-1.0, 0.0, 0.0],
-                                  [0.0, -1.0, 0.0]])
+R_VEHICLE_CAMERA_ZERO = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
 def _rot(a, i: int, j: int) -> np.ndarray:

@@ -11,6 +11,7 @@ which samples lit instants) and the numpy model (lit_window: a row's mean gain a
 instant, used by the renderer's exact lit fraction and by the LED-flicker effect's model) run
 the same formula.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -54,16 +55,20 @@ def lit_window(t_start, exposure_s, freq_hz, duty, phase_cycles, drift_hz_per_s=
         return np.ones_like(t0), np.broadcast_to(np.asarray(exposure_s) / 2.0, t0.shape)
     c0, c1, on = _window_cycles(t0, exposure_s, freq_hz, duty, phase_cycles, drift_hz_per_s)
     gain = on / ((c1 - c0) * duty)
-    c_mean = np.where(on > 0, (_on_cycles_moment(c1, duty) - _on_cycles_moment(c0, duty))
-                      / np.maximum(on, 1e-300), (c0 + c1) / 2)
+    c_mean = np.where(
+        on > 0,
+        (_on_cycles_moment(c1, duty) - _on_cycles_moment(c0, duty)) / np.maximum(on, 1e-300),
+        (c0 + c1) / 2,
+    )
     return gain, (c_mean - c0) * exposure_s / (c1 - c0)
 
 
 def lit_gain(t_start, exposure_s, freq_hz, duty, phase_cycles, drift_hz_per_s=0.0):
     """lit_window's gain alone (the same numbers, without the lit instant's moments): for
     scoring many trial waveforms. freq_hz > 0."""
-    c0, c1, on = _window_cycles(np.asarray(t_start, dtype=float), exposure_s, freq_hz, duty,
-                                phase_cycles, drift_hz_per_s)
+    c0, c1, on = _window_cycles(
+        np.asarray(t_start, dtype=float), exposure_s, freq_hz, duty, phase_cycles, drift_hz_per_s
+    )
     return on / ((c1 - c0) * duty)
 
 

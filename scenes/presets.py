@@ -5,56 +5,90 @@
 does not fit the 27.8 ms frame period of 36 fps; the preset allows the overrun and every render
 prints a loud warning. Real sensors read out in 10-35 ms (shared/PHYSICS.md): see ``realistic``.
 """
+
 from __future__ import annotations
 
 import copy
 
 _PAPER = {
     "name": "paper",
-    "camera": {"focal_mm": 35.0, "sensor_width_mm": 36.0, "sensor_height_mm": 24.0,
-               "width_px": 3600, "height_px": 2400, "mount_height_m": 0.8},
-    "shutter": {"mode": "rolling", "readout_s": 0.1, "frame_rate_hz": 36.0,
-                "exposure_s": 0.001, "allow_readout_overrun": True},
+    "camera": {
+        "focal_mm": 35.0,
+        "sensor_width_mm": 36.0,
+        "sensor_height_mm": 24.0,
+        "width_px": 3600,
+        "height_px": 2400,
+        "mount_height_m": 0.8,
+    },
+    "shutter": {
+        "mode": "rolling",
+        "readout_s": 0.1,
+        "frame_rate_hz": 36.0,
+        "exposure_s": 0.001,
+        "allow_readout_overrun": True,
+    },
     "lamps": {"diameter_m": 0.10, "separation_m": 1.0, "height_m": 0.8},
     "render": {"spp": 64, "spp_background": 4, "seed": 0},
     # Closing (ego faster), opening (target faster) and equal speeds, 0-30 m/s.
-    "sweep": {"ego_speeds_mps": [0.0, 15.0, 30.0], "target_speeds_mps": [0.0, 15.0, 30.0],
-              "gaps_m": [15.0], "lateral_offsets_m": [0.0], "n_frames": 6},
+    "sweep": {
+        "ego_speeds_mps": [0.0, 15.0, 30.0],
+        "target_speeds_mps": [0.0, 15.0, 30.0],
+        "gaps_m": [15.0],
+        "lateral_offsets_m": [0.0],
+        "n_frames": 6,
+    },
 }
-
 
 
 def closing_track(gap_m: float, lateral_m: float, n_frames: int = 6, ego_mps: float = 20.0) -> dict:
     """A track of the ego closing on a parked target, gap_m at the track's middle frame (36 fps)."""
     t_mid = (n_frames - 1) / 2 / 36.0
-    return {"ego": {"speed_mps": ego_mps},
-            "target": {"start_x_m": gap_m + ego_mps * t_mid, "lateral_m": lateral_m},
-            "n_frames": n_frames}
+    return {
+        "ego": {"speed_mps": ego_mps},
+        "target": {"start_x_m": gap_m + ego_mps * t_mid, "lateral_m": lateral_m},
+        "n_frames": n_frames,
+    }
 
 
 def _bound_check(name: str, spp: int, gaps_m, width_px: int) -> dict:
     """A noise-free render for `v2v montecarlo`: the paper's optics at width_px (3:2), tracks
     closing on a parked target at each gap in the own and the side lane (+3.5 m), spp samples
     per lamp pixel, one elsewhere, float pixels, a tight lamp window."""
-    return {**_PAPER, "name": name,
-            "camera": {**_PAPER["camera"], "width_px": width_px, "height_px": width_px * 2 // 3},
-            "render": {"spp": spp, "spp_background": 1, "seed": 0, "pixel_type": "float",
-                       "lamp_window_margin_px": 6},
-            "tracks": [closing_track(g, y) for g in gaps_m for y in (0.0, 3.5)]}
+    return {
+        **_PAPER,
+        "name": name,
+        "camera": {**_PAPER["camera"], "width_px": width_px, "height_px": width_px * 2 // 3},
+        "render": {
+            "spp": spp,
+            "spp_background": 1,
+            "seed": 0,
+            "pixel_type": "float",
+            "lamp_window_margin_px": 6,
+        },
+        "tracks": [closing_track(g, y) for g in gaps_m for y in (0.0, 3.5)],
+    }
 
 
 PRESETS: dict[str, dict] = {
     "paper": _PAPER,
     # The full sweep: every 5 m/s for both vehicles, three gaps, a neighbouring lane.
-    "paper-sweep": {**_PAPER, "name": "paper-sweep",
-                    "sweep": {"ego_speeds_mps": [0, 5, 10, 15, 20, 25, 30],
-                              "target_speeds_mps": [0, 5, 10, 15, 20, 25, 30],
-                              "gaps_m": [20.0, 35.0, 50.0], "lateral_offsets_m": [0.0, 3.0],
-                              "n_frames": 18}},
+    "paper-sweep": {
+        **_PAPER,
+        "name": "paper-sweep",
+        "sweep": {
+            "ego_speeds_mps": [0, 5, 10, 15, 20, 25, 30],
+            "target_speeds_mps": [0, 5, 10, 15, 20, 25, 30],
+            "gaps_m": [20.0, 35.0, 50.0],
+            "lateral_offsets_m": [0.0, 3.0],
+            "n_frames": 18,
+        },
+    },
     # The paper's optics with a real sensor's readout (16 ms, within the frame period).
-    "realistic": {**_PAPER, "name": "realistic",
-                  "shutter": {**_PAPER["shutter"], "readout_s": 0.016,
-                              "allow_readout_overrun": False}},
+    "realistic": {
+        **_PAPER,
+        "name": "realistic",
+        "shutter": {**_PAPER["shutter"], "readout_s": 0.016, "allow_readout_overrun": False},
+    },
     # The estimators' bounds checked by Monte Carlo (`make montecarlo`, docs/estimation-results.md): the
     # paper's optics at 1200 x 800 (f = 1166.7 px), far lamps in the own and the side lane,
     # rendered noise-free with 4096 samples per lamp pixel (the render's own sampling noise is
@@ -71,11 +105,19 @@ PRESETS: dict[str, dict] = {
     # 3 of 4 renders, 16384 at most 0.16x over three seeds; tests/test_montecarlo_rendered.py).
     "bound-check-fullres": _bound_check("bound-check-fullres", 16384, (40.0, 60.0), 3600),
     # Small frames for tests: same field of view at 1/10 the resolution (f = 350 px).
-    "small": {**_PAPER, "name": "small",
-              "camera": {**_PAPER["camera"], "width_px": 360, "height_px": 240},
-              "render": {"spp": 64, "spp_background": 4, "seed": 0},
-              "sweep": {"ego_speeds_mps": [0.0, 30.0], "target_speeds_mps": [0.0],
-                        "gaps_m": [8.0], "lateral_offsets_m": [0.0], "n_frames": 3}},
+    "small": {
+        **_PAPER,
+        "name": "small",
+        "camera": {**_PAPER["camera"], "width_px": 360, "height_px": 240},
+        "render": {"spp": 64, "spp_background": 4, "seed": 0},
+        "sweep": {
+            "ego_speeds_mps": [0.0, 30.0],
+            "target_speeds_mps": [0.0],
+            "gaps_m": [8.0],
+            "lateral_offsets_m": [0.0],
+            "n_frames": 3,
+        },
+    },
 }
 
 

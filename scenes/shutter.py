@@ -13,6 +13,7 @@ Conventions (written into every frame, see docs/dataset-layout.md):
 - Bands: rows are rendered ``band_rows`` at a time; every row of a band is given its band's mean
   start time, so band_rows = 1 is exact and the error is at most (band_rows - 1)/2 lines.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -20,7 +21,9 @@ import numpy as np
 from .config import ShutterConfig
 
 
-def line_time_from(readout_s: float, height_px: int, convention: str, mode: str = "rolling") -> float:
+def line_time_from(
+    readout_s: float, height_px: int, convention: str, mode: str = "rolling"
+) -> float:
     """Time between the starts of consecutive rows, seconds: readout / H (``T/H``) or
     readout / (H - 1) (``T/(H-1)``); 0 for a global shutter. The one line-time formula (config,
     synthetic frames and imported cameras)."""
@@ -43,12 +46,14 @@ def row_start_at(row, height_px: int, line_time_s, exposure_s, top_to_bottom, ti
     timestamp_ref may be an array of names (one per frame). line_time_s is 0 for a global shutter.
     """
     row = np.asarray(row, dtype=np.float64)
-    k = np.where(top_to_bottom, row, height_px - 1 - row)            # readout order index
+    k = np.where(top_to_bottom, row, height_px - 1 - row)  # readout order index
     last_start = (height_px - 1) * np.asarray(line_time_s, dtype=np.float64)
     ref = np.asarray(timestamp_ref)
-    offset = np.select([ref == "first_row_start", ref == "mean_row_mid", ref == "last_row_end"],
-                       [0.0 * last_start, last_start / 2 + np.asarray(exposure_s) / 2,
-                        last_start + exposure_s], np.nan)
+    offset = np.select(
+        [ref == "first_row_start", ref == "mean_row_mid", ref == "last_row_end"],
+        [0.0 * last_start, last_start / 2 + np.asarray(exposure_s) / 2, last_start + exposure_s],
+        np.nan,
+    )
     return k * line_time_s - offset
 
 
@@ -60,9 +65,14 @@ def readout_index(shutter: ShutterConfig, height_px: int) -> np.ndarray:
 
 def exact_row_start_s(shutter: ShutterConfig, height_px: int) -> np.ndarray:
     """Exposure start of each image row relative to the frame timestamp, seconds, shape (H,)."""
-    return row_start_at(np.arange(height_px), height_px, line_time_s(shutter, height_px),
-                        shutter.exposure_s, shutter.direction == "top_to_bottom",
-                        shutter.timestamp_ref)
+    return row_start_at(
+        np.arange(height_px),
+        height_px,
+        line_time_s(shutter, height_px),
+        shutter.exposure_s,
+        shutter.direction == "top_to_bottom",
+        shutter.timestamp_ref,
+    )
 
 
 def rendered_row_start_s(shutter: ShutterConfig, height_px: int) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 Everything is a pure function of the config and time. Times are seconds on the true clock.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -23,7 +24,7 @@ def kinematics_x(x0_m, v0_mps, accel_mps2, tau_s) -> tuple[np.ndarray, np.ndarra
     v0, a = np.asarray(v0_mps, dtype=np.float64), np.asarray(accel_mps2, dtype=np.float64)
     t_stop = np.maximum(v0, 0.0) / np.maximum(-a, 1e-300)
     tt = np.where(a < 0, np.minimum(tau, t_stop), tau)
-    return x0_m + v0 * tt + 0.5 * a * tt**2, v0 + a * tt   # v = 0 once stopped
+    return x0_m + v0 * tt + 0.5 * a * tt**2, v0 + a * tt  # v = 0 once stopped
 
 
 def motion_x(traj: TrajectoryConfig, t) -> tuple[np.ndarray, np.ndarray]:
@@ -31,7 +32,9 @@ def motion_x(traj: TrajectoryConfig, t) -> tuple[np.ndarray, np.ndarray]:
     return kinematics_x(traj.start_x_m, traj.speed_mps, traj.accel_mps2, t)
 
 
-def motion_x_accelerated(traj: TrajectoryConfig, t, t0_s: float, extra_accel_mps2) -> tuple[np.ndarray, np.ndarray]:
+def motion_x_accelerated(
+    traj: TrajectoryConfig, t, t0_s: float, extra_accel_mps2
+) -> tuple[np.ndarray, np.ndarray]:
     """(x_m, vx_mps) at times t of a vehicle that follows traj until t0_s and from then on
     accelerates by extra_accel_mps2 more (braking to a stop, never reversing): what a target
     that brakes or accelerates from the start of its track (t0_s) really does."""
@@ -83,6 +86,7 @@ def lamp_centres(cfg: DatasetConfig, track: TrackConfig, t) -> np.ndarray:
 @dataclass(frozen=True)
 class FrameRef:
     """One frame of the dataset: its id, track and index, and true timestamp t_frame_s."""
+
     frame_id: str
     track: int
     index: int
@@ -122,13 +126,17 @@ def check_geometry(cfg: DatasetConfig) -> None:
         uv, z = project_lamps_at(cfg, tr, f.t_frame_s + offsets)
         where = f"frame {f.frame_id} (track {f.track}, t = {f.t_frame_s:.4f} s)"
         if np.any(z <= 0.05):
-            raise ConfigError(f"{where}: a lamp is {z.min():.3f} m from the camera plane, behind "
-                              "or at the camera; expected the target ahead (tracks[].target.start_x_m)")
+            raise ConfigError(
+                f"{where}: a lamp is {z.min():.3f} m from the camera plane, behind "
+                "or at the camera; expected the target ahead (tracks[].target.start_x_m)"
+            )
         fx = cfg.camera.focal_px[0]
         r_px = fx * cfg.lamps.diameter_m / 2.0 / z
         lo = (uv - r_px[..., None]).min(axis=(0, 1))
         hi = (uv + r_px[..., None]).max(axis=(0, 1))
         if lo[0] < 0 or lo[1] < 0 or hi[0] > W or hi[1] > H:
-            raise ConfigError(f"{where}: the lamps span u {lo[0]:.1f}..{hi[0]:.1f}, v {lo[1]:.1f}.."
-                              f"{hi[1]:.1f} px, outside the {W} x {H} image; expected them in view "
-                              "(check the gap, lateral offset and camera attitude)")
+            raise ConfigError(
+                f"{where}: the lamps span u {lo[0]:.1f}..{hi[0]:.1f}, v {lo[1]:.1f}.."
+                f"{hi[1]:.1f} px, outside the {W} x {H} image; expected them in view "
+                "(check the gap, lateral offset and camera attitude)"
+            )

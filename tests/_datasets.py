@@ -1,4 +1,5 @@
 """Shared helpers for the dataset tests: run the real ``v2v`` CLI, cache clean reference renders."""
+
 from __future__ import annotations
 
 import functools
@@ -17,8 +18,13 @@ SMALL_SETS = ("sweep.n_frames=4",)
 
 def v2v(*args: str, timeout: float = 120, check: bool = False) -> subprocess.CompletedProcess:
     """Run ``python -m v2vcli ARGS`` as a user would (a fresh process), capturing its output."""
-    p = subprocess.run([sys.executable, "-m", "v2vcli", *args], cwd=ROOT, capture_output=True,
-                       text=True, timeout=timeout)
+    p = subprocess.run(
+        [sys.executable, "-m", "v2vcli", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
     if check and p.returncode != 0:
         raise AssertionError(f"v2v {' '.join(args)} exited {p.returncode}:\n{p.stdout}\n{p.stderr}")
     return p
@@ -49,14 +55,20 @@ def copy_dataset(src: Path, dst: Path) -> Path:
 
 def frame_bytes(root: Path) -> dict[str, bytes]:
     """frame file name -> bytes, for every final (non-temporary) file in frames/."""
-    return {p.name: p.read_bytes() for p in sorted((Path(root) / "frames").iterdir())
-            if not p.name.startswith(".tmp-")}
+    return {
+        p.name: p.read_bytes()
+        for p in sorted((Path(root) / "frames").iterdir())
+        if not p.name.startswith(".tmp-")
+    }
 
 
 def final_frames(root: Path) -> list[Path]:
     d = Path(root) / "frames"
-    return sorted(p for p in d.iterdir() if p.suffix == ".exr" and not p.name.startswith(".tmp-")) \
-        if d.is_dir() else []
+    return (
+        sorted(p for p in d.iterdir() if p.suffix == ".exr" and not p.name.startswith(".tmp-"))
+        if d.is_dir()
+        else []
+    )
 
 
 def exr_header_bytes(data: bytes) -> int:
@@ -65,16 +77,21 @@ def exr_header_bytes(data: bytes) -> int:
     test can cut a file inside its pixel data, wherever its header ends."""
     at = 8
     while data[at] != 0:
-        for _ in range(2):                       # the attribute's name, then its type
+        for _ in range(2):  # the attribute's name, then its type
             at = data.index(b"\0", at) + 1
-        at += 4 + int.from_bytes(data[at:at + 4], "little")
+        at += 4 + int.from_bytes(data[at : at + 4], "little")
     return at + 1
 
 
 def popen_render(out: Path, sets) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "v2vcli", *render_args(out, sets)], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    return subprocess.Popen(
+        [sys.executable, "-m", "v2vcli", *render_args(out, sets)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
 
 
 DN_PER_RADIANCE = 40000.0
@@ -88,6 +105,7 @@ def export_as_camera(ds, rec):
     import cv2
     import numpy as np
     from frames.exr import read_frame
+
     (rec / "images").mkdir(parents=True)
     meta = None
     for p in sorted((ds / "frames").glob("*.exr")):
@@ -95,14 +113,30 @@ def export_as_camera(ds, rec):
         meta = fr.meta
         dn = np.clip(np.round(fr.rgb * DN_PER_RADIANCE), 0, 65535).astype(np.uint16)
         assert cv2.imwrite(str(rec / "images" / f"{p.stem}.png"), dn[..., ::-1])
-    cam = {k: getattr(meta, k) for k in ("width_px", "height_px", "fx_px", "fy_px", "cx_px",
-                                          "cy_px", "shutter_mode", "readout_s", "exposure_s",
-                                          "readout_direction", "timestamp_ref", "line_time_convention")}
+    cam = {
+        k: getattr(meta, k)
+        for k in (
+            "width_px",
+            "height_px",
+            "fx_px",
+            "fy_px",
+            "cx_px",
+            "cy_px",
+            "shutter_mode",
+            "readout_s",
+            "exposure_s",
+            "readout_direction",
+            "timestamp_ref",
+            "line_time_convention",
+        )
+    }
     cam["radiance_per_dn"] = 1.0 / DN_PER_RADIANCE
     (rec / "camera.json").write_text(json.dumps(cam))
     for name in ("logs.csv", "truth.csv"):
         shutil.copy(ds / name, rec / name)
-    (rec / "lamps.json").write_text(json.dumps(json.loads((ds / "dataset.json").read_text())["lamps"]))
+    (rec / "lamps.json").write_text(
+        json.dumps(json.loads((ds / "dataset.json").read_text())["lamps"])
+    )
     return cam
 
 
@@ -114,9 +148,12 @@ def render_preset(out: Path, name: str, sets=(), effects=()) -> Path:
     from render.dataset import render_dataset
     from scenes.config import apply_overrides, load_config
     from scenes.presets import preset
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        cfg = load_config(apply_overrides(preset(name), list(sets) + [f"effects={json.dumps(list(effects))}"]))
+        cfg = load_config(
+            apply_overrides(preset(name), list(sets) + [f"effects={json.dumps(list(effects))}"])
+        )
     assert not render_dataset(cfg, Path(out), quiet=True).failed
     return Path(out)
 
@@ -134,9 +171,10 @@ def flicker_fit_and_ladders(root: Path, sets, pwm: dict):
     from diagnose.fit import fit_effect, full_effect, make_effect
     from diagnose.problem import Problem
     from diagnose.pipeline import ladder
+
     prob = Problem(load(render_small(root / "flicker", sets, [{"name": "led_pwm", "params": pwm}])))
     fr = fit_effect(prob, "led_pwm")
     steps = ladder(prob, [], [full_effect(fr)])
-    steps.append(ladder(prob, [], [make_effect("led_pwm", pwm)])[1])       # at the truth
+    steps.append(ladder(prob, [], [make_effect("led_pwm", pwm)])[1])  # at the truth
     clean = ladder(Problem(load(render_small(root / "clean", sets))), [], [])[0]
     return prob, fr, steps, clean

@@ -3,6 +3,7 @@ against the CSV, truth.csv and diagnosis.json; the interactive report it makes, 
 headless Chromium (Debian's chromium + chromium-driver, through Selenium).
 
 One module-scoped run of the example (a real render, evaluate and diagnose) feeds every test."""
+
 from __future__ import annotations
 
 import csv
@@ -20,10 +21,29 @@ import pytest
 from _datasets import ROOT
 
 # Columns that are counts, labels or ratios (no unit); every other numeric column names its unit.
-UNITLESS = {"track", "frame_index", "n_blobs", "n_saturated", "usable", "background", "noise", "threshold",
-            "rank", "step_index", "chi2_reduction", "delta_bic", "p_calibrated", "value",
-            "sigma", "chi2_dof", "row_first", "row_last", "chosen", "p_is_lower_bound",
-            "lateral_over_distance"}   # m / m (diagnose.structure: the lamps' bearing)
+UNITLESS = {
+    "track",
+    "frame_index",
+    "n_blobs",
+    "n_saturated",
+    "usable",
+    "background",
+    "noise",
+    "threshold",
+    "rank",
+    "step_index",
+    "chi2_reduction",
+    "delta_bic",
+    "p_calibrated",
+    "value",
+    "sigma",
+    "chi2_dof",
+    "row_first",
+    "row_last",
+    "chosen",
+    "p_is_lower_bound",
+    "lateral_over_distance",
+}  # m / m (diagnose.structure: the lamps' bearing)
 UNIT_SUFFIXES = ("_px", "_m", "_s", "_mps")
 
 
@@ -53,12 +73,14 @@ def test_readme_example_finds_the_hidden_clock_offset(example):
     dg, ev = example["dg"], example["ev"]
     assert dg.attributed == ["clock_offset"]
     fitted = dg.ranking.query("effect == 'clock_offset' and parameter == 'offset_s'")["value"]
-    assert abs(float(fitted.iloc[0]) - 0.005) < 0.0005            # hidden: 5 ms
+    assert abs(float(fitted.iloc[0]) - 0.005) < 0.0005  # hidden: 5 ms
     assert list(dg.ladder["step"]) == ["model", "+ clock_offset"]
     assert dg.ladder["pos_rms_m"].iloc[1] < 0.2 * dg.ladder["pos_rms_m"].iloc[0]
     rms = ev.rms_by_method()
     assert rms["compensated"] < 0.1 * rms["uncompensated"]
-    assert len(example["worst"]) == 3 and (example["where"] / "t000_f00000.png").stat().st_size > 5000
+    assert (
+        len(example["worst"]) == 3 and (example["where"] / "t000_f00000.png").stat().st_size > 5000
+    )
     assert dg.report == example["where"].resolve() / "results" / "diagnose" / "co" / "report.html"
     # evaluate names its folder after the dataset's name (the preset's, here), as the CLI does.
     assert dg.report.is_file() and ev.out == example["where"].resolve() / "results" / "small"
@@ -76,7 +98,9 @@ def test_evaluation_parquet_is_tidy_and_agrees_with_csv_and_truth(example):
         rows = {r["frame_id"]: r for r in csv.DictReader(f)}
     with open(example["where"] / "data" / "co" / "truth.csv", newline="") as f:
         truth = {r["frame_id"]: r for r in csv.DictReader(f)}
-    frames, lamps, est = (pd.read_parquet(res / f"{n}.parquet") for n in ("frames", "lamps", "estimates"))
+    frames, lamps, est = (
+        pd.read_parquet(res / f"{n}.parquet") for n in ("frames", "lamps", "estimates")
+    )
     assert len(frames) == len(rows) == 16 and frames["frame_id"].is_unique
     assert len(lamps) == 2 * len(rows) and set(lamps["lamp"]) == {"left", "right"}
     assert len(est) == 3 * len(rows) and not est.duplicated(["frame_id", "method"]).any()
@@ -118,10 +142,12 @@ def test_subplot_grid_is_the_layout_plotly_lays_out(rows, cols):
     from plotly.subplots import make_subplots
     import plotly.io as pio
     from diagnose.report.figures import subplot_grid
-    ref = make_subplots(rows=rows, cols=cols, shared_yaxes="rows", horizontal_spacing=0.012,
-                        vertical_spacing=0.16)
+
+    ref = make_subplots(
+        rows=rows, cols=cols, shared_yaxes="rows", horizontal_spacing=0.012, vertical_spacing=0.16
+    )
     layout = json.loads(pio.to_json(ref, validate=False))["layout"]
-    layout.pop("template")                  # (plotly's default one; the report sets its own)
+    layout.pop("template")  # (plotly's default one; the report sets its own)
     assert subplot_grid(rows, cols, 0.012, 0.16) == layout
 
 
@@ -129,8 +155,11 @@ def test_report_figures_pass_plotlys_own_validation(example):
     """Every figure embedded in the report, rebuilt with plotly's validating figure object:
     an unknown or misspelt property raises there."""
     import plotly.graph_objects as go
+
     page = example["dg"].report.read_text()
-    data = json.loads(re.search(r'id="v2v-data">(.*?)</script>', page, re.S).group(1).replace("<\\/", "</"))
+    data = json.loads(
+        re.search(r'id="v2v-data">(.*?)</script>', page, re.S).group(1).replace("<\\/", "</")
+    )
     assert set(data["figures"]) == {"residual-plot", "position-plot"}
     for name, fig in data["figures"].items():
         checked = go.Figure(data=fig["data"], layout=fig["layout"])
@@ -140,15 +169,24 @@ def test_report_figures_pass_plotlys_own_validation(example):
 def _browser():
     chromium, driver = shutil.which("chromium"), shutil.which("chromedriver")
     if not (chromium and driver):
-        pytest.fail("the report's browser test needs Debian's chromium and chromium-driver "
-                    "(./setup.sh installs them with apt)")
-    os.environ.setdefault("SE_OFFLINE", "true")           # Selenium Manager must not download
+        pytest.fail(
+            "the report's browser test needs Debian's chromium and chromium-driver "
+            "(./setup.sh installs them with apt)"
+        )
+    os.environ.setdefault("SE_OFFLINE", "true")  # Selenium Manager must not download
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
+
     opts = webdriver.ChromeOptions()
     opts.binary_location = chromium
-    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-              "--window-size=1400,1000", "--allow-file-access-from-files"):
+    for a in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-dev-shm-usage",
+        "--window-size=1400,1000",
+        "--allow-file-access-from-files",
+    ):
         opts.add_argument(a)
     opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
     return webdriver.Chrome(service=Service(driver), options=opts)
@@ -157,6 +195,7 @@ def _browser():
 def test_report_in_a_headless_browser(example):
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
+
     report = example["dg"].report
     page = report.read_text()
     # Self-contained: no script, stylesheet or image fetched from anywhere.
@@ -166,13 +205,19 @@ def test_report_in_a_headless_browser(example):
         b.get(report.as_uri())
         wait = WebDriverWait(b, 60)
         wait.until(lambda d: d.find_elements(By.CSS_SELECTOR, "#residual-plot .legend"))
-        wait.until(lambda d: len(d.find_elements(By.CSS_SELECTOR, "#frame-view .panel .colorbar")) == 6)
+        wait.until(
+            lambda d: len(d.find_elements(By.CSS_SELECTOR, "#frame-view .panel .colorbar")) == 6
+        )
         severe = [e for e in b.get_log("browser") if e["level"] == "SEVERE"]
         assert severe == [], severe
         assert "adding clock_offset brings it to" in b.find_element(By.ID, "verdict").text
         legend = b.find_element(By.CSS_SELECTOR, "#residual-plot .legend").text
-        for name in ("left lamp, paper", "right lamp, paper", "right lamp, paper + clock_offset",
-                     "±2σ declared centroid noise"):
+        for name in (
+            "left lamp, paper",
+            "right lamp, paper",
+            "right lamp, paper + clock_offset",
+            "±2σ declared centroid noise",
+        ):
             assert name in legend
         titles = [t.text for t in b.find_elements(By.CSS_SELECTOR, "#frame-view .gtitle")]
         worst = example["dg"].result["summary"]["worst_frame"]
@@ -188,17 +233,23 @@ def test_report_in_a_headless_browser(example):
         ids = b.execute_script("return document.getElementById('residual-plot').data[0].customdata")
         assert {i[0] for i in ids} == {f["frame_id"] for f in example["dg"].result["frames"]}
         # A frame without a rendered prediction says so instead of showing nothing.
-        other = next(f["frame_id"] for f in example["dg"].result["frames"] if f["frame_id"] != worst)
+        other = next(
+            f["frame_id"] for f in example["dg"].result["frames"] if f["frame_id"] != worst
+        )
         b.execute_script("window.v2vShowFrame(arguments[0])", other)
         assert b.find_elements(By.CSS_SELECTOR, "#frame-view .missing")
         assert other in b.find_element(By.ID, "frame-title").text
         # Sortable tables: clicking a header orders the rows by it, numbers as numbers.
         table = b.find_element(By.ID, "ranking")
-        header = [th for th in table.find_elements(By.TAG_NAME, "th") if th.text.startswith("dBIC")][0]
+        header = [
+            th for th in table.find_elements(By.TAG_NAME, "th") if th.text.startswith("dBIC")
+        ][0]
         col = [th.text for th in table.find_elements(By.TAG_NAME, "th")].index(header.text)
         header.click()
-        vals = [float(tr.find_elements(By.TAG_NAME, "td")[col].text)
-                for tr in table.find_elements(By.CSS_SELECTOR, "tbody tr")]
+        vals = [
+            float(tr.find_elements(By.TAG_NAME, "td")[col].text)
+            for tr in table.find_elements(By.CSS_SELECTOR, "tbody tr")
+        ]
         assert vals == sorted(vals) and len(vals) > 3
         assert [e for e in b.get_log("browser") if e["level"] == "SEVERE"] == []
         # The 1400 px wide screenshot a person looks at (kept beside the report).
@@ -218,11 +269,14 @@ def test_report_in_a_headless_browser(example):
 
 def test_observability_table_is_shown_when_the_result_has_one(example, tmp_path):
     from diagnose.report import page
+
     result = dict(example["dg"].result)
     assert "observability" not in result
     page.write_html(tmp_path, result, "", "", [])
     assert 'id="observability"' not in (tmp_path / "report.html").read_text()
-    result["observability"] = {"clock_offset": {"sigma_s": 2.6e-05, "confounded_with": "readout_time"}}
+    result["observability"] = {
+        "clock_offset": {"sigma_s": 2.6e-05, "confounded_with": "readout_time"}
+    }
     page.write_html(tmp_path, result, "", "", [])
     page = (tmp_path / "report.html").read_text()
     table = page.split('<table id="observability" class="sortable">', 1)[1].split("</table>")[0]
@@ -232,8 +286,11 @@ def test_observability_table_is_shown_when_the_result_has_one(example, tmp_path)
 
 def _report_files(folder: Path) -> dict:
     """What diagnose draws into its folder: the page and the PNGs (not the browser test's shot)."""
-    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())
-            if p.suffix in (".html", ".png") and p.name != "report_1400px.png"}
+    return {
+        p.name: p.read_bytes()
+        for p in sorted(folder.iterdir())
+        if p.suffix in (".html", ".png") and p.name != "report_1400px.png"
+    }
 
 
 def test_report_is_redrawn_from_diagnosis_json_alone(example, tmp_path):
@@ -242,6 +299,7 @@ def test_report_is_redrawn_from_diagnosis_json_alone(example, tmp_path):
     re-rendered as ``images=1`` rendered it)."""
     import subprocess
     import sys
+
     drawn = _report_files(example["dg"].out)
     assert {"report.html", "residuals_vs_context.png", "histogram.png"} <= set(drawn)
     assert any(n.startswith("worst_") for n in drawn)
@@ -250,9 +308,14 @@ def test_report_is_redrawn_from_diagnosis_json_alone(example, tmp_path):
         if p.suffix in (".html", ".png"):
             p.unlink()
     # From the folder diagnose ran in: diagnosis.json names the dataset as given ("data/co").
-    p = subprocess.run([sys.executable, "-m", "v2vcli", "report", str(copy), "--images", "1"],
-                       cwd=example["where"], env={**os.environ, "PYTHONPATH": str(ROOT)},
-                       capture_output=True, text=True, timeout=600)
+    p = subprocess.run(
+        [sys.executable, "-m", "v2vcli", "report", str(copy), "--images", "1"],
+        cwd=example["where"],
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == f"report: {copy / 'report.html'}"
     redrawn = _report_files(copy)
@@ -264,18 +327,36 @@ def test_report_is_redrawn_from_diagnosis_json_alone(example, tmp_path):
 def test_parameters_as_a_dataframe_and_in_the_report_when_the_result_has_them(example, tmp_path):
     import v2v
     from diagnose.report import page
-    final = example["dg"].result["ladder"][-1]["effects"]          # paper + clock_offset, fitted
+
+    final = example["dg"].result["ladder"][-1]["effects"]  # paper + clock_offset, fitted
     table = v2v.parameters(final)
-    assert list(table.columns) == ["effect", "parameter", "value", "unit", "lo", "hi", "role", "doc"]
+    assert list(table.columns) == [
+        "effect",
+        "parameter",
+        "value",
+        "unit",
+        "lo",
+        "hi",
+        "role",
+        "doc",
+    ]
     row = table.query("effect == 'clock_offset' and parameter == 'offset_s'").iloc[0]
     assert row["role"] == "fitted" and row["unit"] == "s" and abs(row["value"] - 0.005) < 0.0005
-    assert len(v2v.parameters("paper")) == len(v2v.parameters(example["dg"].result["ladder"][0]["effects"]))
+    assert len(v2v.parameters("paper")) == len(
+        v2v.parameters(example["dg"].result["ladder"][0]["effects"])
+    )
     result = {k: v for k, v in example["dg"].result.items() if k != "parameters"}
     page.write_html(tmp_path, result, "", "", [])
     assert 'id="parameters"' not in (tmp_path / "report.html").read_text()
     result["parameters"] = table.to_dict("records")
     page.write_html(tmp_path, result, "", "", [])
-    html_table = (tmp_path / "report.html").read_text().split(
-        '<table id="parameters" class="sortable">', 1)[1].split("</table>")[0]
+    html_table = (
+        (tmp_path / "report.html")
+        .read_text()
+        .split('<table id="parameters" class="sortable">', 1)[1]
+        .split("</table>")[0]
+    )
     assert "<th>effect</th><th>parameter</th><th>value</th><th>unit</th><th>lo</th>" in html_table
-    assert "<td>clock_offset</td><td>offset_s</td>" in html_table and "<td>fitted</td>" in html_table
+    assert (
+        "<td>clock_offset</td><td>offset_s</td>" in html_table and "<td>fitted</td>" in html_table
+    )

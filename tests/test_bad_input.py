@@ -1,5 +1,6 @@
 """Bad input everywhere: a clear error naming the file and the problem, the right exit status,
 and nothing already written damaged."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -46,11 +47,14 @@ def _rewrite_frame(path: Path, meta_changes=None, rgb_fn=None, size=None):
 
 # --- frames ------------------------------------------------------------------------------------
 
+
 def test_truncated_exr(ds):
     p = final_frames(ds)[0]
     data = p.read_bytes()
-    p.write_bytes(data[:len(data) - 500])          # the last pixel blocks cut off
-    with pytest.raises(DatasetError, match=rf"{p}: the header reads but the pixel data is truncated"):
+    p.write_bytes(data[: len(data) - 500])  # the last pixel blocks cut off
+    with pytest.raises(
+        DatasetError, match=rf"{p}: the header reads but the pixel data is truncated"
+    ):
         read_frame(p)
     p.write_bytes(p.read_bytes()[:40])
     with pytest.raises(DatasetError, match=rf"{p}: not a readable OpenEXR file"):
@@ -64,7 +68,9 @@ def test_png_or_tiff_where_an_exr_was_expected(ds, ext, kind):
     assert ok
     p.write_bytes(buf.tobytes())
     for reader in (read_frame, read_header):
-        with pytest.raises(DatasetError, match=rf"{p}: {kind} file where an OpenEXR frame was expected"):
+        with pytest.raises(
+            DatasetError, match=rf"{p}: {kind} file where an OpenEXR frame was expected"
+        ):
             reader(p)
     assert f"{p}: {kind} file where an OpenEXR frame was expected" in _messages(ds)
 
@@ -76,11 +82,12 @@ def test_wrong_resolution_and_wrong_frame_id(ds):
     msgs = _messages(ds)
     assert f"{a}: resolution 180 x 120, expected 360 x 240" in msgs
     assert f"{b}: header frame_id 't007_f00007' does not match the file name '{b.stem}'" in msgs
-    assert f"{a}: sha256" in msgs and f"{b}: sha256" in msgs   # both changed after rendering
+    assert f"{a}: sha256" in msgs and f"{b}: sha256" in msgs  # both changed after rendering
 
 
 def test_missing_channels(ds):
     import OpenEXR
+
     p = final_frames(ds)[0]
     fr = read_frame(p)
     with OpenEXR.File(str(p), header_only=True) as f:
@@ -102,10 +109,13 @@ def test_nan_and_inf_pixels_are_reported_per_frame(ds):
         rgb[20, 20, 1] = np.inf
         rgb[30, 30, 2] = -np.inf
         return rgb
+
     _rewrite_frame(p, rgb_fn=poison)
-    read_frame(p)     # readable: the reader does not judge pixel values, verify does
+    read_frame(p)  # readable: the reader does not judge pixel values, verify does
     rep = verify_dataset(ds)
-    assert f"{p}: channel RGB: 3 non-finite value(s) (1 NaN, 2 inf)" in "\n".join(map(str, rep.errors))
+    assert f"{p}: channel RGB: 3 non-finite value(s) (1 NaN, 2 inf)" in "\n".join(
+        map(str, rep.errors)
+    )
     assert p.stem not in rep.frames_ok and len(rep.frames_ok) == 7
     assert v2v("verify", str(ds)).returncode == 1
 
@@ -122,21 +132,24 @@ def test_missing_and_unexpected_frame_files_and_temporaries(ds):
     assert "t099_f00000.exr: unexpected frame: t099_f00000 is not in dataset.json" in msgs
     assert "notes.txt: unexpected file in the frames folder" in msgs
     assert any(".tmp-t000_f00001" in str(w) for w in rep.warnings)
-    assert not any(".tmp-" in str(e) for e in rep.errors)   # a temporary alone is harmless
+    assert not any(".tmp-" in str(e) for e in rep.errors)  # a temporary alone is harmless
 
 
 # --- logs and truth ----------------------------------------------------------------------------
 
+
 def test_missing_duplicated_and_foreign_log_rows(ds):
     logs = ds / "logs.csv"
     lines = logs.read_text().splitlines(keepends=True)
-    logs.write_text("".join(lines[:2] + lines[3:]))           # frame 2's row missing
+    logs.write_text("".join(lines[:2] + lines[3:]))  # frame 2's row missing
     assert f"{logs}: no row for 1 frame(s): {lines[2].split(',')[0]}" in _messages(ds)
-    logs.write_text("".join(lines + [lines[4]]))              # one row twice
-    with pytest.raises(DatasetError, match=rf"{logs}:{len(lines) + 1}: frame_id '.*' duplicates line 5"):
+    logs.write_text("".join(lines + [lines[4]]))  # one row twice
+    with pytest.raises(
+        DatasetError, match=rf"{logs}:{len(lines) + 1}: frame_id '.*' duplicates line 5"
+    ):
         read_logs(logs)
     assert f"{logs}:{len(lines) + 1}: frame_id" in _messages(ds)
-    logs.write_text("".join(lines + ["t042_f00000" + lines[1][lines[1].index(","):]]))
+    logs.write_text("".join(lines + ["t042_f00000" + lines[1][lines[1].index(",") :]]))
     assert f"{logs}: 1 row(s) for frame(s) not in the dataset: t042_f00000" in _messages(ds)
 
 
@@ -149,9 +162,9 @@ def test_log_timestamp_that_disagrees_with_the_header(ds):
 
 
 def test_truth_file_of_other_frames(ds):
-    other = reference(("sweep.n_frames=3",))      # a different dataset's truth
+    other = reference(("sweep.n_frames=3",))  # a different dataset's truth
     (ds / "truth.csv").write_bytes((other / "truth.csv").read_bytes())
-    read_truth(ds / "truth.csv")                  # well-formed on its own
+    read_truth(ds / "truth.csv")  # well-formed on its own
     msgs = _messages(ds)
     assert f"{ds / 'truth.csv'}: no row for 2 frame(s): t000_f00003, t001_f00003" in msgs
 
@@ -171,6 +184,7 @@ def test_unreadable_tables_and_dataset_json(ds):
 
 
 # --- the render command ------------------------------------------------------------------------
+
 
 def test_unknown_preset_and_effect_stop_before_writing(tmp_path):
     out = tmp_path / "ds"
@@ -196,16 +210,22 @@ def test_another_config_on_an_existing_dataset_is_refused_untouched(ds):
 
 # --- a full disk (a real, tiny tmpfs) ----------------------------------------------------------
 
+
 @pytest.fixture
 def tiny_fs(tmp_path):
     """A real 60 KiB file system: the small dataset's 8 frames (5-8 KiB each, 8 KiB in pages)
     and its tables (about 24 KiB in pages) do not fit."""
     mnt = tmp_path / "tiny"
     mnt.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=60k", "tmpfs", str(mnt)],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=60k", "tmpfs", str(mnt)],
+        capture_output=True,
+        text=True,
+    )
     if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs to fill up (needs root / CAP_SYS_ADMIN): {r.stderr.strip()}")
+        pytest.skip(
+            f"cannot mount a tmpfs to fill up (needs root / CAP_SYS_ADMIN): {r.stderr.strip()}"
+        )
     try:
         yield mnt
     finally:
@@ -221,27 +241,38 @@ def test_full_disk_stops_the_render_and_damages_nothing(tiny_fs):
     assert 0 < len(done) < 8
     assert not list(out.rglob(".tmp-*")), "a failed write left its temporary file"
     for p in done:
-        read_frame(p)                                   # every visible frame is complete
+        read_frame(p)  # every visible frame is complete
     written = {p: p.read_bytes() for p in out.rglob("*") if p.is_file() and p.name != "render.log"}
     # A rerun on the still-full disk fails the same way and changes nothing already written.
     r = v2v(*render_args(out))
     assert r.returncode == 2 and "no space left on device" in r.stderr
-    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file() and p.name != "render.log"} == written
+    assert {
+        p: p.read_bytes() for p in out.rglob("*") if p.is_file() and p.name != "render.log"
+    } == written
     assert "STOPPED" in (out / "render.log").read_text()
     rep = verify_dataset(out)
-    assert not rep.ok and all("missing" in str(e) for e in rep.errors)   # only frames missing
+    assert not rep.ok and all("missing" in str(e) for e in rep.errors)  # only frames missing
     ref = reference()
     assert all(frame_bytes(out)[p.name] == (ref / "frames" / p.name).read_bytes() for p in done)
 
 
 def test_full_disk_during_an_atomic_table_write_keeps_the_old_file(tiny_fs):
     logs = tiny_fs / "logs.csv"
-    rows = [{"frame_id": f"t000_f{i:05d}", "t_frame_s": i / 36, "speedometer_mps": 1.0,
-             "imu_yaw_deg": 0.0, "imu_pitch_deg": 0.0, "imu_roll_deg": 0.0} for i in range(10)]
+    rows = [
+        {
+            "frame_id": f"t000_f{i:05d}",
+            "t_frame_s": i / 36,
+            "speedometer_mps": 1.0,
+            "imu_yaw_deg": 0.0,
+            "imu_pitch_deg": 0.0,
+            "imu_roll_deg": 0.0,
+        }
+        for i in range(10)
+    ]
     write_logs(logs, rows)
     old = logs.read_bytes()
     filler = tiny_fs / "filler"
-    fd = os.open(filler, os.O_WRONLY | os.O_CREAT)   # fill the file system to the last block
+    fd = os.open(filler, os.O_WRONLY | os.O_CREAT)  # fill the file system to the last block
     try:
         while True:
             os.write(fd, b"\0" * 4096)
@@ -264,6 +295,7 @@ def test_montecarlo_runs_and_refuses_what_it_cannot_check(ds, tmp_path):
     tests/test_montecarlo*.py), then each thing that stops it: a clear line, exit 2, nothing
     written."""
     import json
+
     out = tmp_path / "mc"
     p = v2v("montecarlo", "--dataset", str(ds), "--draws", "3", "--out", str(out), timeout=300)
     assert p.returncode == 0, p.stderr
@@ -283,16 +315,26 @@ def test_montecarlo_runs_and_refuses_what_it_cannot_check(ds, tmp_path):
     # read depends on how long its header is: the frames' provenance grew with the lamp windows)
     from frames.errors import DatasetError
     from frames.exr import read_frame
+
     with pytest.raises(DatasetError) as why:
         read_frame(victim)
-    assert list(left) == [victim.stem] and left[victim.stem] == str(why.value), (left, str(why.value))
+    assert list(left) == [victim.stem] and left[victim.stem] == str(why.value), (
+        left,
+        str(why.value),
+    )
     assert str(why.value).startswith(f"{victim}: ")
     bad = tmp_path / "sensor.json"
-    bad.write_text('{"electrons_per_radiance": 10000, "read_noise_e": -1, "full_well_e": 6e4, "adc_bits": 16}')
+    bad.write_text(
+        '{"electrons_per_radiance": 10000, "read_noise_e": -1, "full_well_e": 6e4, "adc_bits": 16}'
+    )
     for args, says in (
-            (["--draws", "1"], "--draws = 1: expected at least 3"),
-            (["--sensor", str(bad)], f"--sensor: {bad}: read_noise_e = -1: expected a finite number >= 0"),
-            (["--sensor", str(tmp_path / "none.json")], "no such file")):
+        (["--draws", "1"], "--draws = 1: expected at least 3"),
+        (
+            ["--sensor", str(bad)],
+            f"--sensor: {bad}: read_noise_e = -1: expected a finite number >= 0",
+        ),
+        (["--sensor", str(tmp_path / "none.json")], "no such file"),
+    ):
         p = v2v("montecarlo", "--dataset", str(ds), "--out", str(tmp_path / "x"), *args)
         assert p.returncode == 2 and says in p.stderr, p.stderr
     info = json.loads((ds / "dataset.json").read_text())

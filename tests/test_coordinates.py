@@ -1,4 +1,5 @@
 """The frames of scenes/coordinates.py, checked against what their docstrings say."""
+
 import math
 
 import numpy as np
@@ -15,8 +16,8 @@ def _image(R, P):
 
 def test_level_camera_axes():
     R = R_world_camera(0.0, 0.0, 0.0)
-    assert _image(R, [10, -1, 0]) == pytest.approx((0.1, 0.0))     # right of the road: +u
-    assert _image(R, [10, 0, 1]) == pytest.approx((0.0, -0.1))     # above: -v (v is down)
+    assert _image(R, [10, -1, 0]) == pytest.approx((0.1, 0.0))  # right of the road: +u
+    assert _image(R, [10, 0, 1]) == pytest.approx((0.0, -0.1))  # above: -v (v is down)
 
 
 @pytest.mark.parametrize("roll", [4.0, 10.0])
@@ -31,8 +32,8 @@ def test_positive_roll_turns_the_scene_counter_clockwise_on_screen(roll):
 
 
 def test_positive_pitch_tilts_the_axis_up_and_yaw_turns_it_left():
-    assert _image(R_world_camera(0.0, 5.0, 0.0), [10, 0, 0])[1] > 0    # the road ahead drops
-    assert _image(R_world_camera(5.0, 0.0, 0.0), [10, 0, 0])[0] > 0    # straight ahead is right
+    assert _image(R_world_camera(0.0, 5.0, 0.0), [10, 0, 0])[1] > 0  # the road ahead drops
+    assert _image(R_world_camera(5.0, 0.0, 0.0), [10, 0, 0])[0] > 0  # straight ahead is right
     assert attitude_from_R(R_world_camera(3.0, -2.0, 1.5)) == pytest.approx((3.0, -2.0, 1.5))
 
 

@@ -1,4 +1,5 @@
 """render-dataset over a real Dask cluster (two worker processes) gives the local run's bytes."""
+
 from __future__ import annotations
 
 import warnings
@@ -12,14 +13,17 @@ from frames.verify import verify_dataset
 @pytest.fixture(scope="module")
 def cluster():
     from dask.distributed import LocalCluster
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as c:
+
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as c:
         yield c
 
 
 def _small_cfg():
     from scenes.config import apply_overrides, load_config
     from scenes.presets import preset
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the small preset keeps the paper's readout overrun
         return load_config(apply_overrides(preset("small"), list(SMALL_SETS)))
@@ -27,6 +31,7 @@ def _small_cfg():
 
 def test_cluster_render_is_byte_identical_to_a_local_one(cluster, tmp_path):
     from render.dataset import render_dataset
+
     out = tmp_path / "ds"
     rep = render_dataset(_small_cfg(), out, quiet=True, scheduler=cluster.scheduler_address)
     assert not rep.failed and len(rep.rendered) == 8
@@ -42,13 +47,14 @@ def test_frames_are_spread_over_both_workers_and_failures_stay_per_frame(cluster
     from render.dataset import prepare
     from render.distributed import render_on_cluster
     from scenes.track import FrameRef
+
     cfg = _small_cfg()
     out = tmp_path / "ds"
     frames, _ = prepare(cfg, out)
-    bogus = FrameRef("t099_f00000", 99, 0, 0.0)   # a track the config does not have
+    bogus = FrameRef("t099_f00000", 99, 0, 0.0)  # a track the config does not have
     results = dict(render_on_cluster(cfg, out, frames + [bogus], cluster.scheduler_address))
     assert set(results) == {f.frame_id for f in frames} | {"t099_f00000"}
-    assert isinstance(results.pop("t099_f00000"), Exception)   # reported, not raised
+    assert isinstance(results.pop("t099_f00000"), Exception)  # reported, not raised
     workers = {info["worker"] for _, _, info in results.values()}
     assert workers == set(cluster.scheduler_info["workers"]) and len(workers) == 2
 
@@ -56,6 +62,7 @@ def test_frames_are_spread_over_both_workers_and_failures_stay_per_frame(cluster
 def test_cli_scheduler_option_resumes_on_the_cluster(cluster, tmp_path):
     """The CLI path: a dataset with two frames missing is completed by the cluster."""
     from render.dataset import render_dataset
+
     out = tmp_path / "ds"
     render_dataset(_small_cfg(), out, quiet=True)
     for p in sorted((out / "frames").iterdir())[2:4]:
@@ -75,6 +82,7 @@ def test_evaluation_on_the_cluster_matches_a_local_one(cluster, tmp_path):
     """estimate.evaluate with --scheduler: the per-frame detection runs on the workers and the
     results table is the same as a local run's."""
     from estimate.evaluate import evaluate
+
     ref = reference()
     _, local = evaluate(ref, tmp_path / "local", plots=False)
     _, remote = evaluate(ref, tmp_path / "remote", plots=False, scheduler=cluster.scheduler_address)
@@ -89,6 +97,7 @@ def test_bench_scale_part_times_frames_here_and_on_the_cluster(cluster):
     from scenes.presets import preset
     from scenes.track import frame_schedule
     from scenes.config import load_config
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         n_frames = len(frame_schedule(load_config(preset("small"))))

@@ -1,4 +1,5 @@
 """Lamp detection on analytic frames (estimate.synthetic): centroids, rows, statuses."""
+
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -17,8 +18,12 @@ def _analytic_uv(setup, gap, lateral=0.0):
     dz = setup.lamp_height_m - setup.camera_height_m
     cx, cy = setup.width_px / 2, setup.height_px / 2
     f = setup.f_px
-    return np.array([[cx - f * (lateral + s) / gap, cy - f * dz / gap],
-                     [cx - f * (lateral - s) / gap, cy - f * dz / gap]])
+    return np.array(
+        [
+            [cx - f * (lateral + s) / gap, cy - f * dz / gap],
+            [cx - f * (lateral - s) / gap, cy - f * dz / gap],
+        ]
+    )
 
 
 def test_static_centroids_match_projection_and_left_is_smaller_u():
@@ -63,7 +68,7 @@ def test_no_lamps_and_one_lamp():
     det = detect_lamps(blank)
     assert det.status == "no_lamps" and not det.usable and det.reason
     img = _frame()
-    img[:, 180:] = 0.0                          # hide the right lamp
+    img[:, 180:] = 0.0  # hide the right lamp
     det = detect_lamps(img)
     assert det.status == "one_lamp" and not det.usable and det.left is None
 
@@ -106,8 +111,8 @@ def test_lamps_cut_to_a_sliver_of_rows_are_partial():
     assert d_px > 4
     cut = img.copy()
     keep = int(whole.left.v)
-    cut[:keep - 1] = 0.0
-    cut[keep + 1:] = 0.0                        # two rows lit
+    cut[: keep - 1] = 0.0
+    cut[keep + 1 :] = 0.0  # two rows lit
     d = detect_lamps(cut, lamp_size_ratio=ratio)
     assert d.status == "partial_lamps" and not d.usable and "row(s)" in d.reason, d.reason
     assert detect_lamps(cut).status == "ok"

@@ -1,5 +1,6 @@
 """diagnose's per-frame measurement cache: a rerun on the same dataset reuses the measurements
 (same Observations), and a frame whose file changed is measured again."""
+
 import os
 import shutil
 
@@ -9,13 +10,25 @@ from _datasets import reference
 
 
 def _same(a, b):
-    for k in ("frame_id", "uv", "flux", "m2", "var_uv", "noise", "ptc_level", "ptc_sd", "ptc_n", "t_log_s"):
+    for k in (
+        "frame_id",
+        "uv",
+        "flux",
+        "m2",
+        "var_uv",
+        "noise",
+        "ptc_level",
+        "ptc_sd",
+        "ptc_n",
+        "t_log_s",
+    ):
         np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)
     assert a.dropped == b.dropped
 
 
 def test_rerun_reuses_measurements_and_a_changed_frame_is_measured_again(tmp_path, monkeypatch):
     from diagnose.data import load
+
     monkeypatch.setenv("V2V_CACHE_DIR", str(tmp_path / "cache"))
     ds = shutil.copytree(reference(), tmp_path / "ds")
     first = load(ds)

@@ -7,6 +7,7 @@ Three datasets of 8 frames (two tracks of four frames: 8 m and 40 m ahead, 1 m t
 ego at 30 m/s toward a parked target), rendered once for the module; the ranking is over the
 effects that move the lamps like these (the full library ranking adds nothing at this size but
 time)."""
+
 import numpy as np
 import pytest
 
@@ -14,32 +15,46 @@ from _datasets import render_preset
 
 pytestmark = pytest.mark.fullres
 
-SETS = ["sweep.ego_speeds_mps=[30]", "sweep.target_speeds_mps=[0]", "sweep.gaps_m=[8,40]",
-        "sweep.lateral_offsets_m=[1.0]", "sweep.n_frames=4", "camera.mount_height_m=1.2"]
+SETS = [
+    "sweep.ego_speeds_mps=[30]",
+    "sweep.target_speeds_mps=[0]",
+    "sweep.gaps_m=[8,40]",
+    "sweep.lateral_offsets_m=[1.0]",
+    "sweep.n_frames=4",
+    "camera.mount_height_m=1.2",
+]
 LENS = {"k1": -0.05, "k2": 0.0, "p1": 0.0, "p2": 0.0}
 CLOCK = {"offset_s": 1e-3}
 # 12 us: the lamps at 8 m cross the image at up to 6000 px/s; RMS displacement ~0.031 px.
 SMALL_CLOCK = {"offset_s": 1.2e-5}
 CANDIDATES = ["clock_offset", "readout_time", "lens_distortion", "camera_attitude"]
-DATASETS = {"clean": [], "small_clock": [{"name": "clock_offset", "params": SMALL_CLOCK}],
-            "lens_clock": [{"name": "lens_distortion", "params": LENS},
-                           {"name": "clock_offset", "params": CLOCK}]}
+DATASETS = {
+    "clean": [],
+    "small_clock": [{"name": "clock_offset", "params": SMALL_CLOCK}],
+    "lens_clock": [
+        {"name": "lens_distortion", "params": LENS},
+        {"name": "clock_offset", "params": CLOCK},
+    ],
+}
 
 
 @pytest.fixture(scope="module")
 def obs(tmp_path_factory):
     from diagnose.data import load
+
     root = tmp_path_factory.mktemp("fullres")
     return {n: load(render_preset(root / n, "paper", SETS, eff)) for n, eff in DATASETS.items()}
 
 
 def _pos_rms(prob, effects=()):
     from diagnose.pipeline import ladder
+
     return ladder(prob, [], list(effects))[-1]["pos_rms_m"]
 
 
 def test_floors_are_measured_below_the_360x240_constants_and_not_widened_by_effects(obs):
     from diagnose.problem import Problem
+
     floors = {n: Problem(o).noise for n, o in obs.items()}
     clean = floors["clean"]
     assert clean.source.startswith("measured")
@@ -66,11 +81,14 @@ def test_an_effect_of_three_times_the_centroid_floor_is_flagged(obs):
     from diagnose.frame_model import frame_model
     from diagnose.noise import Noise
     from diagnose.problem import Problem
+
     o = obs["small_clock"]
     prob = Problem(o)
     # What the hidden offset moves the lamps by, from the model (RMS over lamps and frames).
-    move = (P.predict(o, frame_model(o, [make_effect("clock_offset", SMALL_CLOCK)]))["uv"]
-            - P.predict(o, frame_model(o, []))["uv"])
+    move = (
+        P.predict(o, frame_model(o, [make_effect("clock_offset", SMALL_CLOCK)]))["uv"]
+        - P.predict(o, frame_model(o, []))["uv"]
+    )
     rms = float(np.sqrt((np.linalg.norm(move, axis=-1) ** 2).mean()))
     assert 2.0 < rms / prob.noise.floor_px < 4.0, (rms, prob.noise.floor_px)
     ranked = select.rank(prob, [], n_null=2, names=CANDIDATES)
@@ -85,12 +103,15 @@ def test_an_effect_of_three_times_the_centroid_floor_is_flagged(obs):
     const = select.rank(Problem(o, Noise()), [], n_null=2, names=CANDIDATES)[0]
     assert not select.significant(const), const.row()
     # ... and the clean data, with the measured floors, flag nothing.
-    assert not select.significant(select.rank(Problem(obs["clean"]), [], n_null=2, names=CANDIDATES)[0])
+    assert not select.significant(
+        select.rank(Problem(obs["clean"]), [], n_null=2, names=CANDIDATES)[0]
+    )
 
 
 def test_lens_distortion_and_clock_offset_found_and_fixed_at_full_resolution(obs):
     from diagnose.problem import Problem
     from diagnose.select import select
+
     prob = Problem(obs["lens_clock"])
     sel = select(prob, [], max_effects=2, n_null=2, names=CANDIDATES)
     vals = {c.name: c.values for c in sel["chosen"]}

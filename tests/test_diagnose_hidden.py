@@ -1,6 +1,7 @@
 """Hidden-effect tests: data rendered (360x240, small preset) with an effect the paper's model
 lacks; diagnose must rank it first, fit it within 20 %, and adding it must bring the position
 error to within 1.5 x the error on the same frames rendered without it."""
+
 import json
 import os
 import textwrap
@@ -10,8 +11,14 @@ import pytest
 
 from _datasets import render_small
 
-BASE = ["sweep.ego_speeds_mps=[10,30]", "sweep.target_speeds_mps=[0]", "sweep.gaps_m=[8,14]",
-        "sweep.lateral_offsets_m=[0,1.0]", "sweep.n_frames=4", "camera.mount_height_m=1.2"]
+BASE = [
+    "sweep.ego_speeds_mps=[10,30]",
+    "sweep.target_speeds_mps=[0]",
+    "sweep.gaps_m=[8,14]",
+    "sweep.lateral_offsets_m=[0,1.0]",
+    "sweep.n_frames=4",
+    "camera.mount_height_m=1.2",
+]
 
 HIDDEN = {
     "speedometer": {"bias_mps": 1.0, "scale": 0.05},
@@ -39,16 +46,24 @@ HIDDEN_MILD = {
 # vignetting needs lamps away from the centre (lateral +-1.6 m at 10-16 m: r / r_corner to 0.4);
 # sensor noise is measured in the lamps' flat interiors, which 360 x 240 lamps (2-4 px) lack.
 HIDDEN_OWN = {
-    "vignetting": ({"falloff": 0.5}, ["sweep.ego_speeds_mps=[10,20]", "sweep.gaps_m=[10,16]",
-                                      "sweep.lateral_offsets_m=[-1.6,0,1.6]"]),
-    "sensor_noise": ({"electrons_per_radiance": 4800.0, "read_noise_e": 5.0},
-                     ["camera.width_px=720", "camera.height_px=480"]),
+    "vignetting": (
+        {"falloff": 0.5},
+        [
+            "sweep.ego_speeds_mps=[10,20]",
+            "sweep.gaps_m=[10,16]",
+            "sweep.lateral_offsets_m=[-1.6,0,1.6]",
+        ],
+    ),
+    "sensor_noise": (
+        {"electrons_per_radiance": 4800.0, "read_noise_e": 5.0},
+        ["camera.width_px=720", "camera.height_px=480"],
+    ),
 }
 
 # 200 Hz at 50 % duty against 1 ms exposures: bright and dark bands across the lamps.
 HIDDEN_PWM = {"freq_hz": 200.0, "duty": 0.5, "phase_cycles": 0.3}
 
-FOCAL = textwrap.dedent('''
+FOCAL = textwrap.dedent("""
     import numpy as np
     from effects.base import Effect, Param, register
 
@@ -66,7 +81,7 @@ FOCAL = textwrap.dedent('''
             M = np.array([[s, 0, meta.cx_px * (1 - s) + 0.5 * (s - 1)],
                           [0, s, meta.cy_px * (1 - s) + 0.5 * (s - 1)]])
             return cv2.warpAffine(rgb, M, (rgb.shape[1], rgb.shape[0]), flags=cv2.INTER_LINEAR)
-''')
+""")
 
 
 def _render(root, name, effects, extra=()):
@@ -78,6 +93,7 @@ def results(tmp_path_factory):
     # The user's effect file is on V2V_EFFECTS_PATH only while these datasets are made and
     # diagnosed: neither the variable nor the registered effect outlives the fixture.
     from effects.base import REGISTRY
+
     root = tmp_path_factory.mktemp("hidden")
     user = root / "user"
     user.mkdir()
@@ -100,26 +116,40 @@ def _hidden_results(root):
     inherited). The same seeds give the same results as one after another."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
+
     jobs = {"clean": ([], (), False)}
     jobs.update({n: ([{"name": n, "params": p}], (), False) for n, p in HIDDEN.items()})
     jobs.update({n: ([{"name": n, "params": p}], (), False) for n, (p, _) in HIDDEN_MILD.items()})
-    jobs["two"] = ([{"name": "speedometer", "params": HIDDEN["speedometer"]},
-                    {"name": "camera_attitude", "params": HIDDEN["camera_attitude"]}], (), False)
+    jobs["two"] = (
+        [
+            {"name": "speedometer", "params": HIDDEN["speedometer"]},
+            {"name": "camera_attitude", "params": HIDDEN["camera_attitude"]},
+        ],
+        (),
+        False,
+    )
     jobs["led_pwm"] = ([{"name": "led_pwm", "params": HIDDEN_PWM}], (), False)
     jobs["outlib"] = ([{"name": "focal_scale_test", "params": {"scale": 1.01}}], (), False)
-    jobs.update({n: ([{"name": n, "params": p}], tuple(extra), True) for n, (p, extra) in HIDDEN_OWN.items()})
+    jobs.update(
+        {
+            n: ([{"name": n, "params": p}], tuple(extra), True)
+            for n, (p, extra) in HIDDEN_OWN.items()
+        }
+    )
     # The longest jobs first (a flicker model in every re-rank evaluation, two effects chosen,
     # a clean twin to render): none is left running alone at the end.
     longest = ("led_pwm", "two", "sensor_noise", "vignetting")
     order = [n for n in longest if n in jobs] + [n for n in jobs if n not in longest]
-    with ProcessPoolExecutor(max_workers=os.cpu_count() or 1,
-                             mp_context=multiprocessing.get_context("spawn")) as pool:
+    with ProcessPoolExecutor(
+        max_workers=os.cpu_count() or 1, mp_context=multiprocessing.get_context("spawn")
+    ) as pool:
         futures = {n: pool.submit(_diagnose_hidden, root, n, *jobs[n]) for n in order}
         return {n: f.result() for n, f in futures.items()}
 
 
 def _diagnose_hidden(root, name, effects, extra, clean_twin):
     from diagnose.pipeline import run
+
     ds = _render(root, name, effects, extra)
     out = run(ds, "paper", root / f"report_{name}", n_null=1, images=0, quiet=True)
     out["report_dir"] = str(root / f"report_{name}")
@@ -133,6 +163,7 @@ def _model_pos_rms(ds):
     from diagnose.pipeline import ladder
     from diagnose.data import load
     from diagnose.problem import Problem
+
     return ladder(Problem(load(ds)), [], [])[0]["pos_rms_m"]
 
 
@@ -147,8 +178,8 @@ def test_hidden_effect_found_fitted_and_fixed(results, effect):
     assert r["summary"]["verdict"]["attributed"] == [effect]
     ladder = r["ladder"]
     clean = results["clean"]["ladder"][0]["pos_rms_m"]
-    assert ladder[0]["pos_rms_m"] > 3 * clean           # the effect matters
-    assert ladder[-1]["pos_rms_m"] <= 1.5 * clean       # and adding it fixes it
+    assert ladder[0]["pos_rms_m"] > 3 * clean  # the effect matters
+    assert ladder[-1]["pos_rms_m"] <= 1.5 * clean  # and adding it fixes it
 
 
 @pytest.mark.parametrize("effect", sorted(HIDDEN_MILD))
@@ -163,8 +194,8 @@ def test_more_hidden_effects_found_fitted_and_fixed(results, effect):
     assert r["summary"]["verdict"]["attributed"] == [effect]
     clean = results["clean"]["ladder"][0]["pos_rms_m"]
     if grows is not None:
-        assert r["ladder"][0]["pos_rms_m"] > grows * clean     # the effect matters
-    assert r["ladder"][-1]["pos_rms_m"] <= 1.5 * clean          # and adding it fixes it
+        assert r["ladder"][0]["pos_rms_m"] > grows * clean  # the effect matters
+    assert r["ladder"][-1]["pos_rms_m"] <= 1.5 * clean  # and adding it fixes it
 
 
 @pytest.mark.parametrize("effect", sorted(HIDDEN_OWN))
@@ -174,7 +205,7 @@ def test_hidden_effects_in_their_own_conditions(results, effect):
     r = results[effect]
     top = r["ranking"][0]
     assert top["effect"] == effect, [(x["effect"], x["delta_bic"]) for x in r["ranking"][:3]]
-    main = next(iter(params))           # vignetting's falloff, the sensor's conversion gain
+    main = next(iter(params))  # vignetting's falloff, the sensor's conversion gain
     assert abs(top["values"][main] - params[main]) <= 0.2 * params[main], top["values"]
     assert r["summary"]["verdict"]["attributed"] == [effect]
     assert r["ladder"][-1]["pos_rms_m"] <= 1.5 * r["clean_twin_pos_rms_m"]
@@ -212,6 +243,7 @@ def test_out_of_library_effect_not_attributed(results):
 def test_report_files_written(results):
     import json
     from pathlib import Path
+
     r = results["speedometer"]
     out = Path(r["report_dir"])
     written = json.loads((out / "diagnosis.json").read_text())
@@ -224,7 +256,10 @@ def test_report_files_written(results):
     # PNG of the same name beside it
     import base64
     import re
-    shown = re.findall(r'<img alt="([^"]+\.png)" src="data:image/png;base64,([A-Za-z0-9+/=]+)"', html)
+
+    shown = re.findall(
+        r'<img alt="([^"]+\.png)" src="data:image/png;base64,([A-Za-z0-9+/=]+)"', html
+    )
     assert shown, html[:500]
     for name, b64 in shown:
         data = (out / name).read_bytes()
@@ -237,14 +272,20 @@ def test_diagnosis_json_lists_the_final_models_parameters(results):
     parameter of every chosen effect, fitted ones at their fitted values."""
     import json
     from pathlib import Path
+
     r = results["two"]
     chosen = {c["effect"]: c["values"] for c in r["chosen"]}
     rows = r["parameters"]
     assert chosen and {row["effect"] for row in rows} == set(chosen)
-    assert all(row["value"] == chosen[row["effect"]][row["parameter"]] for row in rows if row["role"] == "fitted")
+    assert all(
+        row["value"] == chosen[row["effect"]][row["parameter"]]
+        for row in rows
+        if row["role"] == "fitted"
+    )
     assert {"effect", "parameter", "value", "unit", "lo", "hi", "role"} <= set(rows[0])
     written = json.loads((Path(r["report_dir"]) / "diagnosis.json").read_text())
     assert written["parameters"] == json.loads(json.dumps(rows))
+
 
 def test_confounded_effects_are_flagged_not_hidden(results):
     # All lamps sit on nearly the same rows: a clock offset and a readout error both shift every
@@ -262,14 +303,15 @@ def test_image_level_prediction_shows_a_timing_error(results):
     from diagnose.data import load
     from diagnose.fit import make_effect
     from frames.exr import read_frame
+
     ds = Path(results["clock_offset"]["dataset"])
-    fid = "t001_f00003"                       # ego at 30 m/s, last frame of its track
+    fid = "t001_f00003"  # ego at 30 m/s, last frame of its track
     measured = read_frame(ds / "frames" / f"{fid}.exr").signal
     obs = load(ds)
     wrong = render_predictions(obs, [], [fid])[fid]
     right = render_predictions(obs, [make_effect("clock_offset", {"offset_s": 0.005})], [fid])[fid]
     d_wrong, d_right = np.abs(measured - wrong).sum(), np.abs(measured - right).sum()
-    assert d_wrong > 1.0                     # a real, visible difference
+    assert d_wrong > 1.0  # a real, visible difference
     assert d_right < 0.1 * d_wrong, (d_right, d_wrong)
 
 
@@ -299,6 +341,7 @@ def test_real_camera_layout_with_a_sampled_reference(results, tmp_path):
     import shutil
     from pathlib import Path
     from diagnose.pipeline import run
+
     src = Path(results["speedometer"]["dataset"])
     ds = tmp_path / "recorded"
     shutil.copytree(src, ds)
@@ -322,6 +365,7 @@ def test_no_truth_at_all_is_a_clear_error(results, tmp_path):
     from pathlib import Path
     from diagnose.data import load
     from frames.errors import DatasetError
+
     ds = tmp_path / "bare"
     shutil.copytree(Path(results["clean"]["dataset"]), ds)
     (ds / "truth.json").unlink()
@@ -334,6 +378,7 @@ def test_a_frame_without_a_reference_row_is_dropped_and_the_rest_line_up(results
     import shutil
     from pathlib import Path
     from diagnose.data import load
+
     ds = tmp_path / "gappy"
     shutil.copytree(Path(results["clean"]["dataset"]), ds)
     (ds / "truth.json").unlink()

@@ -1,5 +1,6 @@
 """Noise floors measured from a dataset (diagnose.noise): closed-form and Monte Carlo checks of
 the scatter estimator, no rendering (the full-resolution renders: test_diagnose_fullres.py)."""
+
 from types import SimpleNamespace
 
 import numpy as np
@@ -10,7 +11,7 @@ from diagnose.noise import CONSTANT, lamp_difference_scatter, second_differences
 
 def test_second_differences_cancel_a_line_and_have_unit_gain_on_white_noise():
     rng = np.random.default_rng(1)
-    t = np.cumsum(rng.uniform(0.01, 0.05, 400))            # uneven spacing (dropped frames)
+    t = np.cumsum(rng.uniform(0.01, 0.05, 400))  # uneven spacing (dropped frames)
     assert np.allclose(second_differences(t, 3.0 - 7.0 * t), 0.0, atol=1e-12)
     x = rng.normal(size=(400, 2000))
     d = second_differences(t, x)
@@ -31,7 +32,11 @@ def _tracks(rng, n_tracks, n_frames, sigma, smooth, common, lens=0.0):
     a = rng.uniform(-1, 1, (n_tracks, 2, 2))[track]
     drift = smooth * (a + a[..., ::-1] * tt / 0.1)
     jitter = common * rng.normal(size=(track.size, 1, 2))
-    u = 1800.0 + np.array([-500.0, 300.0])[None, :] - (np.where(track == 0, 3.0, 150.0 * track) * f)[:, None]
+    u = (
+        1800.0
+        + np.array([-500.0, 300.0])[None, :]
+        - (np.where(track == 0, 3.0, 150.0 * track) * f)[:, None]
+    )
     uv = np.stack([u, np.full_like(u, 1300.0)], -1)
     r = sigma * rng.normal(size=(track.size, 2, 2)) + drift + jitter
     r[..., 0] += lens * ((u - 1800.0) / 1000.0) ** 3
@@ -44,10 +49,12 @@ def test_scatter_is_the_lamps_own_noise_not_a_smooth_or_shared_effect(sigma):
     # rate's worth of phase per frame) leave the measured scatter where the noise alone puts
     # it, draw by draw (a curvature in time would leak as curvature x frame interval^2).
     for seed in range(50):
-        obs, r = _tracks(np.random.default_rng(seed), 2, 4, sigma, smooth=25 * sigma, common=25 * sigma)
+        obs, r = _tracks(
+            np.random.default_rng(seed), 2, 4, sigma, smooth=25 * sigma, common=25 * sigma
+        )
         _, r0 = _tracks(np.random.default_rng(seed), 2, 4, sigma, smooth=0.0, common=0.0)
         (sd, n), (sd0, _) = lamp_difference_scatter(obs, r), lamp_difference_scatter(obs, r0)
-        assert n == 4                                   # the slow track's 2 triples x 2 axes
+        assert n == 4  # the slow track's 2 triples x 2 axes
         assert abs(sd / sd0 - 1.0) < 1e-6, (seed, sd, sd0)
     # Without the cancellations (each lamp's raw second differences) the same data read large.
     raw = second_differences(obs.t_log_s[:4], r[:4, 0]).std()
@@ -71,15 +78,15 @@ def test_an_error_fixed_to_the_image_does_not_leak_through_fast_tracks():
     # stay below the 360 x 240 constants.)
     rng = np.random.default_rng(3)
     sigma = 0.002
-    est, every = [], []     # every: the fast track's own |second differences|
+    est, every = [], []  # every: the fast track's own |second differences|
     for _ in range(200):
         obs, r = _tracks(rng, 2, 4, sigma, smooth=0.0, common=0.0, lens=0.5)
         est.append(lamp_difference_scatter(obs, r)[0])
         d = r[:, 1] - r[:, 0]
         fast = obs.track == 1
         every.append(np.median(np.abs(second_differences(obs.t_log_s[fast], d[fast]))))
-    assert 0.6 < np.median(est) / sigma < 1.1, np.median(est) / sigma    # (4 values: reads low)
-    assert np.median(every) > 4 * sigma           # what the fast track's triples read (5.8 x)
+    assert 0.6 < np.median(est) / sigma < 1.1, np.median(est) / sigma  # (4 values: reads low)
+    assert np.median(every) > 4 * sigma  # what the fast track's triples read (5.8 x)
 
 
 def test_too_few_frames_is_nan_and_counted_zero():

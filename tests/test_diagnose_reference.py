@@ -1,5 +1,6 @@
 """A sampled reference trajectory (truth.csv, e.g. RTK GNSS) turned into the continuous motion
 diagnose predicts with: piecewise constant-acceleration fits (diagnose.data.truth_from_samples)."""
+
 from types import SimpleNamespace
 
 import numpy as np
@@ -12,14 +13,31 @@ from scenes.track import motion_x
 def _reference(t, ego_x, ego_v, tgt_x, tgt_v, track):
     n = len(t)
     z = np.zeros(n)
-    cols = {"frame_id": np.array([f"f{i:04d}" for i in range(n)], dtype=object), "track": track,
-            "t_true_s": t, "ego_x_m": ego_x, "ego_y_m": z, "ego_speed_mps": ego_v,
-            "target_x_m": tgt_x, "target_y_m": z + 0.5, "target_speed_mps": tgt_v,
-            "cam_x_m": ego_x + 1.5, "cam_y_m": z, "cam_z_m": z + 1.2}
+    cols = {
+        "frame_id": np.array([f"f{i:04d}" for i in range(n)], dtype=object),
+        "track": track,
+        "t_true_s": t,
+        "ego_x_m": ego_x,
+        "ego_y_m": z,
+        "ego_speed_mps": ego_v,
+        "target_x_m": tgt_x,
+        "target_y_m": z + 0.5,
+        "target_speed_mps": tgt_v,
+        "cam_x_m": ego_x + 1.5,
+        "cam_y_m": z,
+        "cam_z_m": z + 1.2,
+    }
     for side, y in (("left", 0.5), ("right", -0.5)):
-        cols.update({f"lamp_{side}_x_m": tgt_x, f"lamp_{side}_y_m": z + 0.5 + y, f"lamp_{side}_z_m": z + 0.8})
-    return SimpleNamespace(truth=cols, root="rec", lamps={"separation_m": 1.0, "diameter_m": 0.1,
-                                                          "height_m": 0.8})
+        cols.update(
+            {
+                f"lamp_{side}_x_m": tgt_x,
+                f"lamp_{side}_y_m": z + 0.5 + y,
+                f"lamp_{side}_z_m": z + 0.8,
+            }
+        )
+    return SimpleNamespace(
+        truth=cols, root="rec", lamps={"separation_m": 1.0, "diameter_m": 0.1, "height_m": 0.8}
+    )
 
 
 def test_a_long_recording_with_changing_speed_is_fitted_piecewise():
@@ -37,11 +55,21 @@ def test_a_long_recording_with_changing_speed_is_fitted_piecewise():
     err = []
     for i, fid in enumerate(ds.truth["frame_id"]):
         seg = tj["tracks"][segment_of[fid]]
-        x, v = motion_x(TrajectoryConfig(**{k: seg["target"][k] for k in
-                                            ("start_x_m", "lateral_m", "speed_mps", "accel_mps2")}), t[i])
+        x, v = motion_x(
+            TrajectoryConfig(
+                **{
+                    k: seg["target"][k]
+                    for k in ("start_x_m", "lateral_m", "speed_mps", "accel_mps2")
+                }
+            ),
+            t[i],
+        )
         err.append(x - tgt_x[i])
-    assert np.max(np.abs(err)) < 0.005           # 5 mm; one quadratic over 20 s is metres off
-    assert cfg["camera"]["mount_forward_m"] == 1.5 and abs(cfg["camera"]["mount_height_m"] - 1.2) < 1e-12
+    assert np.max(np.abs(err)) < 0.005  # 5 mm; one quadratic over 20 s is metres off
+    assert (
+        cfg["camera"]["mount_forward_m"] == 1.5
+        and abs(cfg["camera"]["mount_height_m"] - 1.2) < 1e-12
+    )
     assert np.allclose(tj["lamp_offsets_target_m"], [[0, 0.5, 0.8], [0, -0.5, 0.8]])
 
 
@@ -56,6 +84,10 @@ def test_unknown_track_is_one_track_and_braking_is_exact():
     assert len(tj["tracks"]) == 1 and tj["tracks"][0]["track"] == -1
     seg = tj["tracks"][0]["target"]
     assert abs(seg["accel_mps2"] + 3.0) < 1e-9
-    x, v = motion_x(TrajectoryConfig(**{k: seg[k] for k in ("start_x_m", "lateral_m", "speed_mps",
-                                                             "accel_mps2")}), t)
+    x, v = motion_x(
+        TrajectoryConfig(
+            **{k: seg[k] for k in ("start_x_m", "lateral_m", "speed_mps", "accel_mps2")}
+        ),
+        t,
+    )
     assert np.allclose(x, tgt_x, atol=1e-9) and np.allclose(v, tgt_v, atol=1e-9)

@@ -5,13 +5,20 @@ moves the row's instant, a clock offset, a readout-time error), so the first ran
 near tie; the path from the exposure, then the flicker jointly with it, explains both. Data: the small
 preset (360 x 240), 32 frames, 400 Hz at 50 % duty and 3 ms of extra exposure, and a clean twin.
 """
+
 import pytest
 
 from _datasets import render_small
 from diagnose.select import FIRST_CHOICE_SHARE, MAX_FIRST_CHOICES
 
-BASE = ["sweep.ego_speeds_mps=[10,30]", "sweep.target_speeds_mps=[0]", "sweep.gaps_m=[8,14]",
-        "sweep.lateral_offsets_m=[0,1.0]", "sweep.n_frames=4", "camera.mount_height_m=1.2"]
+BASE = [
+    "sweep.ego_speeds_mps=[10,30]",
+    "sweep.target_speeds_mps=[0]",
+    "sweep.gaps_m=[8,14]",
+    "sweep.lateral_offsets_m=[0,1.0]",
+    "sweep.n_frames=4",
+    "camera.mount_height_m=1.2",
+]
 PWM = {"freq_hz": 400.0, "duty": 0.5, "phase_cycles": 0.3}
 EXPOSURE = {"extra_exposure_s": 0.003}
 
@@ -21,9 +28,13 @@ def diagnosed(tmp_path_factory):
     from diagnose.problem import Problem
     from diagnose.data import load
     from diagnose.pipeline import ladder, run
+
     root = tmp_path_factory.mktemp("selection")
-    ds = render_small(root / "both", BASE, [{"name": "led_pwm", "params": PWM},
-                                            {"name": "motion_blur", "params": EXPOSURE}])
+    ds = render_small(
+        root / "both",
+        BASE,
+        [{"name": "led_pwm", "params": PWM}, {"name": "motion_blur", "params": EXPOSURE}],
+    )
     clean = ladder(Problem(load(render_small(root / "clean", BASE, []))), [], [])[0]["pos_rms_m"]
     return run(ds, "paper", root / "report", n_null=1, images=0, quiet=True), clean
 
@@ -35,17 +46,24 @@ def test_flicker_beside_a_longer_exposure_is_found_from_a_near_tied_first_choice
     # the flicker alone (2026-12-17, one lamp window for both lamps, seed 0) or the clock
     # offset and readout time (one window per lamp, seed 0: both shift each row's instant, as
     # the exposure does). Every one of them starts a path of its own.
-    tied = [f["effect"] for f in ranking[:MAX_FIRST_CHOICES]
-            if f["delta_bic"] >= FIRST_CHOICE_SHARE * ranking[0]["delta_bic"]]
-    assert len(tied) >= 2 and "motion_blur" in tied, [(f["effect"], f["delta_bic"]) for f in ranking[:4]]
+    tied = [
+        f["effect"]
+        for f in ranking[:MAX_FIRST_CHOICES]
+        if f["delta_bic"] >= FIRST_CHOICE_SHARE * ranking[0]["delta_bic"]
+    ]
+    assert len(tied) >= 2 and "motion_blur" in tied, [
+        (f["effect"], f["delta_bic"]) for f in ranking[:4]
+    ]
     starts = [a["effects"][0] for a in r["selection_alternatives"]] + [r["chosen"][0]["effect"]]
     assert sorted(starts) == sorted(tied), (starts, tied)
     chosen = {c["effect"]: c["values"] for c in r["chosen"]}
     assert set(chosen) == {"led_pwm", "motion_blur"}, chosen
     assert abs(chosen["led_pwm"]["freq_hz"] - PWM["freq_hz"]) <= 0.01 * PWM["freq_hz"], chosen
     assert abs(chosen["led_pwm"]["duty"] - PWM["duty"]) <= 0.1 * PWM["duty"], chosen
-    assert abs(chosen["motion_blur"]["extra_exposure_s"] - EXPOSURE["extra_exposure_s"]) \
-        <= 0.2 * EXPOSURE["extra_exposure_s"], chosen
+    assert (
+        abs(chosen["motion_blur"]["extra_exposure_s"] - EXPOSURE["extra_exposure_s"])
+        <= 0.2 * EXPOSURE["extra_exposure_s"]
+    ), chosen
     assert set(r["summary"]["verdict"]["attributed"]) == {"led_pwm", "motion_blur"}
     steps = r["ladder"]
     assert steps[0]["pos_rms_m"] > 3 * clean

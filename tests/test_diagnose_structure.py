@@ -2,6 +2,7 @@
 different shapes, outside the library, rendered on 360 x 240 frames of six tracks spread over
 3 s of recording; the condition each residual follows is named correctly, and an excess is
 flagged against the dataset's own frame-to-frame noise level."""
+
 import json
 import textwrap
 
@@ -13,7 +14,7 @@ from test_diagnose_hidden import FOCAL
 # A user's effect files (V2V_EFFECTS_PATH): the hidden-effect tests' magnification (FOCAL) and
 # three IMU pitch faults of different shapes in time and speed. None is in the library; none is
 # fittable.
-USER_EFFECTS = textwrap.dedent('''
+USER_EFFECTS = textwrap.dedent("""
     from effects.base import Effect, Param, register
 
     class _PitchLog(Effect):
@@ -40,13 +41,18 @@ USER_EFFECTS = textwrap.dedent('''
         name = "pitch_with_speed"            # the body squats with speed, deg per m/s
         def unit(self, cfg, frame, row):
             return row["speedometer_mps"]
-''')
+""")
 
 # Six tracks, 4 frames each, 0.6 s apart in the recording: distance, lateral offset, ego and
 # target speed varied independently of time and of each other.
 TRACKS = [  # t0 s, ego m/s, target m/s, gap m, lateral m
-    (0.0, 10.0, 0.0, 6.0, 0.0), (0.6, 20.0, 5.0, 15.0, 1.0), (1.2, 15.0, 15.0, 18.0, -1.0),
-    (1.8, 25.0, 10.0, 9.0, 0.5), (2.4, 10.0, 5.0, 16.0, -0.5), (3.0, 20.0, 0.0, 12.0, 1.0)]
+    (0.0, 10.0, 0.0, 6.0, 0.0),
+    (0.6, 20.0, 5.0, 15.0, 1.0),
+    (1.2, 15.0, 15.0, 18.0, -1.0),
+    (1.8, 25.0, 10.0, 9.0, 0.5),
+    (2.4, 10.0, 5.0, 16.0, -0.5),
+    (3.0, 20.0, 0.0, 12.0, 1.0),
+]
 
 EFFECTS = {  # dataset -> (effects, the condition its residual must be named by)
     "focal": ([{"name": "focal_scale_test", "params": {"scale": 1.01}}], "distance_m"),
@@ -59,13 +65,21 @@ FAINT = [{"name": "pitch_drift_recording", "params": {"rate": 0.0045}}]
 
 
 def _tracks():
-    return [{"t0_s": t0, "n_frames": 4, "ego": {"start_x_m": 0.0, "speed_mps": ve},
-             "target": {"start_x_m": gap + (ve - vt) * t0, "speed_mps": vt, "lateral_m": lat}}
-            for t0, ve, vt, gap, lat in TRACKS]
+    return [
+        {
+            "t0_s": t0,
+            "n_frames": 4,
+            "ego": {"start_x_m": 0.0, "speed_mps": ve},
+            "target": {"start_x_m": gap + (ve - vt) * t0, "speed_mps": vt, "lateral_m": lat},
+        }
+        for t0, ve, vt, gap, lat in TRACKS
+    ]
 
 
 def _render(root, name, effects):
-    return render_small(root / name, ["camera.mount_height_m=1.2", f"tracks={json.dumps(_tracks())}"], effects)
+    return render_small(
+        root / name, ["camera.mount_height_m=1.2", f"tracks={json.dumps(_tracks())}"], effects
+    )
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +90,8 @@ def evaluated(tmp_path_factory):
     from diagnose.problem import Problem
     from effects.base import REGISTRY
     from effects.loading import load_library
-    load_library()      # the library registered before the snapshot the user's effects leave
+
+    load_library()  # the library registered before the snapshot the user's effects leave
     root = tmp_path_factory.mktemp("structure")
     (root / "user").mkdir()
     (root / "user" / "structure_effects.py").write_text(USER_EFFECTS)
@@ -102,6 +117,7 @@ def test_out_of_library_effect_named_by_its_condition(evaluated, name):
     fault range-scaled: the height error is distance x pitch error); the image residual of a
     pitch fault, v, follows the plain condition."""
     from diagnose.structure import structure
+
     prob, ev = evaluated[name]
     want = EFFECTS[name][1]
     st = structure(prob, ev)
@@ -118,6 +134,7 @@ def test_position_error_proportional_to_distance_is_named_distance(evaluated):
     as 1 / distance (the lamps' row is 1 / distance here too: all lamps at one height), their
     u error as the image column (or the bearing, the same here)."""
     from diagnose.structure import structure
+
     prob, ev = evaluated["focal"]
     st = {r["residual"]: r for r in structure(prob, ev)}
     assert st["pos_x_m"]["condition"] == "distance_m"
@@ -132,6 +149,7 @@ def test_excess_flagged_against_the_datasets_own_noise_level(evaluated):
     from diagnose import select
     from diagnose.pipeline import verdict
     from diagnose.structure import EXCESS_RATIO
+
     flags = {}
     for name in ("clean", "faint"):
         prob, ev0 = evaluated[name]
@@ -148,7 +166,7 @@ def test_excess_flagged_against_the_datasets_own_noise_level(evaluated):
 # only effects.base and effects.fitting, with a fit_starts hook that uses the FitContext alone:
 # the model side of the focal dataset's magnification, started where the lamps' measured
 # separation over the predicted one puts it.
-NEWCOMER = textwrap.dedent('''
+NEWCOMER = textwrap.dedent("""
     import numpy as np
     from effects.base import Effect, Param, register
     from effects.fitting import FitContext, Starts
@@ -175,17 +193,18 @@ NEWCOMER = textwrap.dedent('''
             predicted = ctx.evaluate(list(base))["pred"]["uv"]
             start = float(np.median(sep(ctx.obs.uv) / sep(predicted)))
             return Starts((np.array([start]),), trials=1)
-''')
+""")
 
 
 def test_a_newcomers_effect_needs_only_the_fit_context(evaluated, tmp_path):
     from diagnose.fit import fit_effect
     from effects.base import REGISTRY
     from effects.fitting import FitContext
+
     (tmp_path / "focal_fit_newcomer.py").write_text(NEWCOMER)
     assert "diagnose" not in NEWCOMER
     prob, _ = evaluated["focal"]
-    assert isinstance(prob, FitContext)     # diagnose's Problem offers every member of the protocol
+    assert isinstance(prob, FitContext)  # diagnose's Problem offers every member of the protocol
     before = dict(REGISTRY)
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("V2V_EFFECTS_PATH", str(tmp_path))

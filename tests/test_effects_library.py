@@ -1,5 +1,6 @@
 """Unit tests of the effects' render and model sides (small renders where the render side is
 the point)."""
+
 import sys
 
 import numpy as np
@@ -12,14 +13,28 @@ LIB = load_library()
 
 
 def test_library_complete_and_documented():
-    want = {"readout_time", "motion_blur", "lens_distortion", "led_pwm", "sensor_noise", "optical_blur",
-            "vignetting", "speedometer", "target_acceleration", "camera_attitude", "camera_vibration",
-            "clock_offset", "readout_direction"}
+    want = {
+        "readout_time",
+        "motion_blur",
+        "lens_distortion",
+        "led_pwm",
+        "sensor_noise",
+        "optical_blur",
+        "vignetting",
+        "speedometer",
+        "target_acceleration",
+        "camera_attitude",
+        "camera_vibration",
+        "clock_offset",
+        "readout_direction",
+    }
     assert want <= set(LIB)
     # every library file, a newly added one included, is documented and range-checked
     for c in (c for c in LIB.values() if c.__module__.startswith("effects.library.")):
-        assert c.summary and c.source and c.params and "Physics" in sys.modules[c.__module__].__doc__
-        e = c()
+        assert (
+            c.summary and c.source and c.params and "Physics" in sys.modules[c.__module__].__doc__
+        )
+        c()  # constructible at its defaults
         for p in c.params:
             assert p.lo <= p.default <= p.hi and p.unit
 
@@ -27,8 +42,9 @@ def test_library_complete_and_documented():
 def test_traverse_lists_every_parameter_once_with_its_role():
     effects = [LIB["camera_vibration"](freq_hz=22.0), LIB["readout_time"](), LIB["sensor_noise"]()]
     rows = traverse(effects)
-    assert [(r["effect"], r["parameter"]) for r in rows] == \
-        [(e.name, p.name) for e in effects for p in e.params]
+    assert [(r["effect"], r["parameter"]) for r in rows] == [
+        (e.name, p.name) for e in effects for p in e.params
+    ]
     by = {(r["effect"], r["parameter"]): r for r in rows}
     # camera_vibration fits amplitude and phase, holds its frequency at the given 22 Hz
     assert by["camera_vibration", "freq_hz"]["role"] == "held"
@@ -44,6 +60,7 @@ def test_diagnose_params_lists_every_effects_parameters_one_line_each(capsys):
     """`v2v diagnose --params`: traverse's rows for the model's effects and the rest of the
     library, one line each (effect, parameter, value, unit, range, fitted or held); exit 0."""
     from diagnose.cli import main
+
     assert main(["--params", "--model", "paper"]) == 0
     lines = capsys.readouterr().out.splitlines()[1:]
     rows = traverse([cls() for _, cls in sorted(LIB.items())])
@@ -70,6 +87,7 @@ def test_led_pwm_one_phase_or_a_phase_per_track_not_both():
 
 def test_speedometer_logs_and_model_invert():
     from diagnose.frame_model import FrameModel
+
     e = LIB["speedometer"](bias_mps=1.0, scale=0.05)
     row = e.logs(None, None, {"speedometer_mps": 20.0})
     assert row["speedometer_mps"] == pytest.approx(22.0)
@@ -81,6 +99,7 @@ def test_speedometer_logs_and_model_invert():
 
 def test_distortion_model_inverse():
     from diagnose.frame_model import FrameModel
+
     fm = FrameModel(None, *(np.zeros(1) for _ in range(8)))
     LIB["lens_distortion"](k1=-0.05, k2=0.0, p1=1e-3, p2=-5e-4).model(fm)
     x, y = np.array([0.3, -0.4]), np.array([0.2, 0.1])
@@ -95,6 +114,7 @@ def test_distortion_model_inverse():
 
 def test_noise_statistics():
     from types import SimpleNamespace
+
     e = LIB["sensor_noise"](read_noise_e=5.0, dark_current_e_per_s=0.0, adc_bits=12)
     rng = np.random.default_rng(1)
     img = np.full((200, 200, 3), 0.5, np.float32)
@@ -112,9 +132,13 @@ def test_pixel_stats_model_matches_the_rendered_noise(level):
     # noise through the ADC, clipped at 0) and mid-range.
     from types import SimpleNamespace
     from effects.library.sensor_noise import pixel_stats
+
     e = LIB["sensor_noise"]()
-    out = e.image(np.full((300, 300, 3), level, np.float32), SimpleNamespace(exposure_s=1e-3),
-                  np.random.default_rng(2))[..., 0]
+    out = e.image(
+        np.full((300, 300, 3), level, np.float32),
+        SimpleNamespace(exposure_s=1e-3),
+        np.random.default_rng(2),
+    )[..., 0]
     mean, sd = pixel_stats(level, 1e-3, **e.values)
     assert float(sd) == pytest.approx(out.std(), rel=0.05, abs=2e-5)
     assert float(mean) == pytest.approx(out.mean(), rel=0.01, abs=2e-5)
@@ -126,9 +150,13 @@ def test_pixel_stats_past_the_full_well():
     # unclipped one, which is what a photon-transfer fit sees.
     from types import SimpleNamespace
     from effects.library.sensor_noise import pixel_stats
+
     e = LIB["sensor_noise"]()
-    out = e.image(np.full((300, 300, 3), 1.3, np.float32), SimpleNamespace(exposure_s=1e-3),
-                  np.random.default_rng(2))[..., 0]
+    out = e.image(
+        np.full((300, 300, 3), 1.3, np.float32),
+        SimpleNamespace(exposure_s=1e-3),
+        np.random.default_rng(2),
+    )[..., 0]
     unclipped = np.sqrt(1.3 * 4800 + 25) / 4800
     assert out.std() < 0.02 * unclipped
     assert float(pixel_stats(1.3, 1e-3, **e.values)[1]) < 0.02 * unclipped
@@ -137,6 +165,7 @@ def test_pixel_stats_past_the_full_well():
 
 def test_pwm_row_gain_mean_and_stripes():
     from effects.library.led_pwm import row_gain
+
     t = np.arange(240) * 0.1 / 240
     g = row_gain(t, 1e-3, 200.0, 0.5, 0.0)
     assert g.mean() == pytest.approx(1.0, abs=0.05) and g.max() > 1.5 and g.min() < 0.5
@@ -144,6 +173,7 @@ def test_pwm_row_gain_mean_and_stripes():
 
 def test_blur_and_vignetting_images():
     from types import SimpleNamespace
+
     img = np.zeros((41, 61, 3), np.float32)
     img[20, 30] = 1.0
     b = LIB["optical_blur"](sigma_px=1.5).image(img, None, None)
@@ -153,7 +183,9 @@ def test_blur_and_vignetting_images():
     assert var == pytest.approx(1.5**2, rel=0.05)
     ones = np.ones((40, 60, 3), np.float32)
     g = LIB["vignetting"](falloff=0.5).image(ones, SimpleNamespace(cx_px=30.0, cy_px=20.0), None)
-    assert g[20, 30, 0] == pytest.approx(1.0, abs=0.01) and g[0, 0, 0] == pytest.approx(0.5, abs=0.03)
+    assert g[20, 30, 0] == pytest.approx(1.0, abs=0.01) and g[0, 0, 0] == pytest.approx(
+        0.5, abs=0.03
+    )
 
 
 def test_target_acceleration_is_in_the_ground_truth(tmp_path):
@@ -162,9 +194,18 @@ def test_target_acceleration_is_in_the_ground_truth(tmp_path):
     from render.dataset import render_dataset
     from scenes.config import apply_overrides, load_config
     from scenes.presets import preset
-    cfg = load_config(apply_overrides(preset("small"), [
-        "sweep.ego_speeds_mps=[0]", "sweep.target_speeds_mps=[1]", "sweep.n_frames=8",
-        'effects=[{"name": "target_acceleration", "params": {"accel_mps2": -6.0}}]']))
+
+    cfg = load_config(
+        apply_overrides(
+            preset("small"),
+            [
+                "sweep.ego_speeds_mps=[0]",
+                "sweep.target_speeds_mps=[1]",
+                "sweep.n_frames=8",
+                'effects=[{"name": "target_acceleration", "params": {"accel_mps2": -6.0}}]',
+            ],
+        )
+    )
     render_dataset(cfg, tmp_path / "d", quiet=True)
     truth = read_truth(tmp_path / "d" / "truth.csv")
     t = truth["t_true_s"] - truth["t_true_s"][0]
@@ -181,9 +222,18 @@ def test_pwm_phase_runs_on_the_true_clock_across_frames(tmp_path):
     from render.dataset import render_dataset
     from scenes.config import apply_overrides, load_config
     from scenes.presets import preset
-    cfg = load_config(apply_overrides(preset("small"), [
-        "sweep.ego_speeds_mps=[0]", "sweep.n_frames=3", "shutter.exposure_s=0.0005",
-        'effects=[{"name": "led_pwm", "params": {"freq_hz": 200.0, "duty": 0.3}}]']))
+
+    cfg = load_config(
+        apply_overrides(
+            preset("small"),
+            [
+                "sweep.ego_speeds_mps=[0]",
+                "sweep.n_frames=3",
+                "shutter.exposure_s=0.0005",
+                'effects=[{"name": "led_pwm", "params": {"freq_hz": 200.0, "duty": 0.3}}]',
+            ],
+        )
+    )
     render_dataset(cfg, tmp_path / "d", quiet=True)
     flux = [read_frame(p).signal.sum() for p in sorted((tmp_path / "d" / "frames").glob("*.exr"))]
     assert len(flux) == 3
@@ -204,12 +254,26 @@ def test_pwm_stripes_are_exact_row_gains_without_sampling_noise(tmp_path):
     from scenes.config import apply_overrides, load_config
     from scenes.presets import preset
     from scenes.shutter import exact_row_start_s
-    track = {"ego": {"speed_mps": 0.0}, "target": {"start_x_m": 3.0, "lateral_m": 0.0, "speed_mps": 0.0},
-             "n_frames": 1, "t0_s": 40.0}
+
+    track = {
+        "ego": {"speed_mps": 0.0},
+        "target": {"start_x_m": 3.0, "lateral_m": 0.0, "speed_mps": 0.0},
+        "n_frames": 1,
+        "t0_s": 40.0,
+    }
     pwm = {"freq_hz": 1300.0, "duty": 0.4, "phase_cycles": 0.1, "drift_hz_per_s": 0.7031}
-    cfg = load_config(apply_overrides(preset("small"), [
-        f"tracks={json.dumps([track])}", "camera.width_px=720", "camera.height_px=480",
-        "render.pixel_type=float", f'effects=[{json.dumps({"name": "led_pwm", "params": pwm})}]']))
+    cfg = load_config(
+        apply_overrides(
+            preset("small"),
+            [
+                f"tracks={json.dumps([track])}",
+                "camera.width_px=720",
+                "camera.height_px=480",
+                "render.pixel_type=float",
+                f"effects=[{json.dumps({'name': 'led_pwm', 'params': pwm})}]",
+            ],
+        )
+    )
     render_dataset(cfg, tmp_path / "d", quiet=True)
     fr = read_frame(next((tmp_path / "d" / "frames").glob("*.exr")))
     img, mask = fr.signal, fr.layers["lamp_mask"]
@@ -217,21 +281,22 @@ def test_pwm_stripes_are_exact_row_gains_without_sampling_noise(tmp_path):
     assert t_true == pytest.approx(40.0)
     t_rows = t_true + exact_row_start_s(cfg.shutter, 480)
     g = lit_window(t_rows, cfg.shutter.exposure_s, 1300.0, 0.4, 0.1, 0.7031)[0]
-    full = mask > 0.999                         # wholly lamp pixels
+    full = mask > 0.999  # wholly lamp pixels
     rows = np.flatnonzero(full.sum(1) >= 4)
     assert len(rows) >= 10
     spread = [np.ptp(img[i][full[i]]) for i in rows]
     assert max(spread) < 1e-5, spread
     got = np.array([img[i][full[i]].mean() for i in rows])
     np.testing.assert_allclose(got, g[rows] * cfg.lamps.radiance_rgb[0], atol=1e-5)
-    assert np.ptp(g[rows]) > 0.5            # the rows really are striped
+    assert np.ptp(g[rows]) > 0.5  # the rows really are striped
     steady = lit_window(t_rows, cfg.shutter.exposure_s, 1300.0, 0.4, 0.1)[0]
-    assert np.abs(steady[rows] - g[rows]).max() > 0.3     # ... and not as a steady driver's
+    assert np.abs(steady[rows] - g[rows]).max() > 0.3  # ... and not as a steady driver's
 
 
 def test_pwm_lit_window_matches_brute_force_sampling():
     # The exact on-time model against the waveform sampled densely, as the integrator sees it.
     from scenes.emission import lit_window
+
     rng = np.random.default_rng(1)
     for _ in range(20):
         t0, exp = rng.uniform(-0.5, 0.5), rng.uniform(1e-4, 8e-3)
@@ -249,10 +314,16 @@ def test_pwm_lit_window_with_drift_matches_brute_force_sampling():
     # A drifting driver, f(t) = f0 + a t, sampled densely on its own phase f0 t + a t^2 / 2, late
     # in a long recording (t ~ 60 s), where the drift has moved the phase by tens of cycles.
     from scenes.emission import lit_window
+
     rng = np.random.default_rng(2)
     for _ in range(20):
         t0, exp = rng.uniform(50.0, 70.0), rng.uniform(1e-4, 8e-3)
-        f, a, duty, ph = rng.uniform(150, 2000), rng.uniform(-0.5, 0.5), rng.uniform(0.05, 1.0), rng.uniform(0, 1)
+        f, a, duty, ph = (
+            rng.uniform(150, 2000),
+            rng.uniform(-0.5, 0.5),
+            rng.uniform(0.05, 1.0),
+            rng.uniform(0, 1),
+        )
         s = (np.arange(200000) + 0.5) / 200000 * exp
         t = t0 + s
         c = ph + f * t + 0.5 * a * t * t
@@ -262,7 +333,13 @@ def test_pwm_lit_window_with_drift_matches_brute_force_sampling():
         if on.any():
             assert t_lit == pytest.approx(s[on].mean(), abs=2e-3 * exp)
     # the drift matters there: 650 Hz drifting by -0.04 Hz/s is 60.5 cycles behind at 55 s
-    assert abs(lit_window(55.0, 1e-3, 650.0, 0.5, 0.3, -0.04)[0] - lit_window(55.0, 1e-3, 650.0, 0.5, 0.3)[0]) > 0.3
+    assert (
+        abs(
+            lit_window(55.0, 1e-3, 650.0, 0.5, 0.3, -0.04)[0]
+            - lit_window(55.0, 1e-3, 650.0, 0.5, 0.3)[0]
+        )
+        > 0.3
+    )
 
 
 def test_renderer_kernel_math_matches_the_numpy_model():
@@ -276,6 +353,7 @@ def test_renderer_kernel_math_matches_the_numpy_model():
     from render.variant import choose_variant
     from scenes.camera import brown_distort, brown_undistort
     from scenes.emission import on_cycles, phase_at_on_cycles
+
     choose_variant("auto")
     rng = np.random.default_rng(5)
     xd, yd = rng.uniform(-0.5, 0.5, 64), rng.uniform(-0.35, 0.35, 64)
@@ -291,7 +369,7 @@ def test_renderer_kernel_math_matches_the_numpy_model():
     assert np.allclose(Fj, Fn, atol=1e-4)
     assert np.allclose(Fn, np.floor(c) * duty + np.clip(c - np.floor(c), 0, duty))
     inv = np.array(phase_at_on_cycles(mi.Float(Fn), mi.Float(duty), dr.floor, dr.minimum))
-    lit = (c - np.floor(c)) <= duty                   # a lit phase is its own first preimage
+    lit = (c - np.floor(c)) <= duty  # a lit phase is its own first preimage
     assert np.allclose(inv[lit], c[lit], atol=1e-4)
 
 
@@ -300,10 +378,17 @@ def test_pwm_search_periodogram_is_the_least_squares_reduction():
     # weighted least squares of the same model, solved here lamp by lamp with numpy's lstsq.
     from effects.flicker_waveform import LampRows
     from effects.periodic_search import fundamental_fit
+
     rng = np.random.default_rng(0)
     M, F = 40, 50
-    rows = LampRows(W=np.ones((M, 1)), t=rng.uniform(0, 10, (M, 1)), exposure=np.full(M, 1e-3),
-                    y=rng.uniform(0.5, 1.5, M), w=rng.uniform(1, 3, M), track=rng.integers(0, 3, M))
+    rows = LampRows(
+        W=np.ones((M, 1)),
+        t=rng.uniform(0, 10, (M, 1)),
+        exposure=np.full(M, 1e-3),
+        y=rng.uniform(0.5, 1.5, M),
+        w=rng.uniform(1, 3, M),
+        track=rng.integers(0, 3, M),
+    )
     z = rng.normal(size=(F, M)) + 1j * rng.normal(size=(F, M))
     red, B, s = fundamental_fit(rows, z, rows.track)
     ref = np.zeros(F)
@@ -324,22 +409,32 @@ def test_pwm_phase_per_track_is_profiled_to_the_truth():
     # v shift are written here by sampling a rectangular wave over each row's window (not the
     # closed-form on-time count): five tracks of 4 frames 10 s apart, each with its own phase.
     from effects.flicker_waveform import LampRows, profile_phases
+
     rng = np.random.default_rng(1)
     f0, duty, drift, exposure, line = 610.0, 0.5, -0.05, 1e-3, 4e-4
     phases = rng.uniform(0, 1, 5)
-    track = np.repeat(np.arange(5), 8)                       # 4 frames x 2 lamps per track
+    track = np.repeat(np.arange(5), 8)  # 4 frames x 2 lamps per track
     t_frame = 10.0 * track + np.tile(np.repeat(np.arange(4) / 36.0, 2), 5)
-    offsets = np.arange(5) - 2.0                             # the lamp's 5 rows, px from its centre
+    offsets = np.arange(5) - 2.0  # the lamp's 5 rows, px from its centre
     t = t_frame[:, None] + (rng.uniform(50, 150, 40)[:, None] + offsets) * line + exposure / 2
-    s = (np.arange(4000) + 0.5) / 4000 * exposure - exposure / 2          # instants in a window
+    s = (np.arange(4000) + 0.5) / 4000 * exposure - exposure / 2  # instants in a window
     tt = t[..., None] + s
     c = phases[track][:, None, None] + f0 * tt + 0.5 * drift * tt**2
-    g = ((c % 1.0) < duty).mean(-1) / duty                   # (M, R) each row's mean gain
+    g = ((c % 1.0) < duty).mean(-1) / duty  # (M, R) each row's mean gain
     W = np.full((40, 5), 0.2)
     y = (W * g).sum(-1)
     rv = (W * offsets * g).sum(-1) / y - (W * offsets).sum(-1)
-    rows = LampRows(W=W, t=t, exposure=np.full(40, exposure), y=y * 1.3, w=np.ones(40), track=track,
-                    vv=np.broadcast_to(offsets, (40, 5)).copy(), rv=rv, sv=np.full(40, 0.01))
+    rows = LampRows(
+        W=W,
+        t=t,
+        exposure=np.full(40, exposure),
+        y=y * 1.3,
+        w=np.ones(40),
+        track=track,
+        vv=np.broadcast_to(offsets, (40, 5)).copy(),
+        rv=rv,
+        sv=np.full(40, 0.01),
+    )
     got, chi2 = profile_phases(rows, 0.01, [f0], [duty], [drift])
     assert np.abs((got[0] - phases + 0.5) % 1.0 - 0.5).max() < 2e-3, (got, phases)
     assert chi2[0] < 1.0

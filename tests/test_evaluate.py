@@ -1,5 +1,6 @@
 """End-to-end estimation on analytic rolling-shutter datasets: the physics checks of issue 3,
 the per-frame statuses, the results files and the CLI."""
+
 import json
 import subprocess
 import sys
@@ -30,6 +31,7 @@ def _run(tmp_path, name, setup, tracks, **kw):
     write_synthetic_dataset(ds, setup, tracks, name=name)
     summary, out = evaluate(ds, tmp_path / f"res-{name}", **kw)
     import csv
+
     with open(out / "frames.csv") as f:
         rows = list(csv.DictReader(f))
     return summary, out, rows
@@ -48,7 +50,9 @@ def _analytic_capture_offset(setup, gap_fn, t_frame, readout_dir):
     lt = setup.readout_s / H
     dt = 0.0
     for _ in range(5):
-        v = H / 2 - setup.f_px * (setup.lamp_height_m - setup.camera_height_m) / gap_fn(t_frame + dt)
+        v = H / 2 - setup.f_px * (setup.lamp_height_m - setup.camera_height_m) / gap_fn(
+            t_frame + dt
+        )
         row = v - 0.5
         k = row if readout_dir == "top_to_bottom" else H - 1 - row
         dt = k * lt + setup.exposure_s / 2
@@ -71,7 +75,10 @@ def test_uncompensated_error_is_v_rel_times_capture_delay(noisy):
         v_rel = tr.target_speed_mps - tr.ego_speed_mps
         if abs(v_rel) < 10:
             continue
-        gap = lambda t: tr.gap_m + v_rel * (t - tr.t0_s)
+
+        def gap(t):
+            return tr.gap_m + v_rel * (t - tr.t0_s)
+
         dt = _analytic_capture_offset(setup, gap, _f(r, "t_frame_s"), "top_to_bottom")
         predicted = abs(v_rel) * dt
         assert abs(_f(r, "err_unc_x_m")) == pytest.approx(predicted, rel=0.10)
@@ -86,7 +93,7 @@ def test_compensated_error_is_flat_with_speed(noisy):
     e30 = comp["27.5-32.5"]["position"]["rms"]
     assert e30 <= 1.5 * e0
     unc = summary["methods"]["uncompensated"]
-    assert unc["27.5-32.5"]["position"]["rms"] > 20 * e30     # the paper's finding
+    assert unc["27.5-32.5"]["position"]["rms"] > 20 * e30  # the paper's finding
     assert unc["27.5-32.5"]["position"]["rms"] > 1.8 * unc["12.5-17.5"]["position"]["rms"]
 
 
@@ -112,8 +119,9 @@ def test_swapping_readout_direction_in_data_and_model_changes_nothing(tmp_path):
     base = SynthSetup(lamp_height_m=0.5)
     tracks = [centred(0, 0), centred(30, 0)]
     _, _, a = _run(tmp_path, "t2b", base, tracks)
-    _, _, b = _run(tmp_path, "b2t", SynthSetup(lamp_height_m=0.5, direction="bottom_to_top"),
-                   tracks)
+    _, _, b = _run(
+        tmp_path, "b2t", SynthSetup(lamp_height_m=0.5, direction="bottom_to_top"), tracks
+    )
     for ra, rb in zip(a, b):
         assert ra["frame_id"] == rb["frame_id"]
         for m in ("comp", "ct"):
@@ -134,6 +142,7 @@ def test_swapping_direction_in_the_data_only_is_detected_as_error(tmp_path):
     write_synthetic_dataset(ds, setup_data, [tr], name="lie")
     from frames.exr import read_frame, write_frame
     import dataclasses
+
     for p in sorted((ds / "frames").glob("*.exr")):
         f = read_frame(p)
         write_frame(p, dataclasses.replace(f.meta, readout_direction="top_to_bottom"), f.rgb)
@@ -159,6 +168,7 @@ def test_crb_matches_monte_carlo_scatter_of_the_continuous_estimator():
             obs.append(observe_frame(det, meta, log, lamps))
         ct = continuous_track(obs)
         from estimate.crb import measured_sigma, bound_cov
+
         sig, _ = measured_sigma(ct["residual_px"], ct["var_factor"], ct["n_params"])
         est.append(ct["mid"][1])
         bounds.append(bound_cov(ct["J1"] / sig**2, ct["G"][1]))
@@ -172,20 +182,32 @@ def test_crb_matches_monte_carlo_scatter_of_the_continuous_estimator():
 def test_bad_frames_get_statuses_and_the_run_goes_on(tmp_path):
     setup = SynthSetup()
     ds = tmp_path / "bad"
-    ids = write_synthetic_dataset(ds, setup, [centred(0, 0, n=6)], name="bad",
-                                  log_overrides={"t000_f00003": {"__drop__": True}})
+    write_synthetic_dataset(
+        ds,
+        setup,
+        [centred(0, 0, n=6)],
+        name="bad",
+        log_overrides={"t000_f00003": {"__drop__": True}},
+    )
     (ds / "frames" / "t000_f00001.exr").write_bytes(b"not an exr at all")
     from frames.exr import read_frame, write_frame
+
     f = read_frame(ds / "frames" / "t000_f00002.exr")
     rgb = f.rgb.copy()
-    rgb[120, 158, 0] = np.nan                       # inside the left lamp
+    rgb[120, 158, 0] = np.nan  # inside the left lamp
     write_frame(ds / "frames" / "t000_f00002.exr", f.meta, rgb)
     f = read_frame(ds / "frames" / "t000_f00004.exr")
     write_frame(ds / "frames" / "t000_f00004.exr", f.meta, np.zeros_like(f.rgb))
     (ds / "frames" / "t000_f00005.exr").unlink()
     summary, out = evaluate(ds, tmp_path / "res-bad")
-    assert summary["status_counts"] == {"ok": 1, "unreadable": 1, "nan_pixels": 1,
-                                        "no_log_row": 1, "no_lamps": 1, "missing_frame": 1}
+    assert summary["status_counts"] == {
+        "ok": 1,
+        "unreadable": 1,
+        "nan_pixels": 1,
+        "no_log_row": 1,
+        "no_lamps": 1,
+        "missing_frame": 1,
+    }
     assert summary["n_frames"] == 6 and summary["n_usable"] == 1
     text = (out / "frames.csv").read_text()
     assert text.count("\n") == 7
@@ -214,20 +236,22 @@ def test_summary_by_distance_with_bias_and_per_track_bias(noisy):
     setup, summary, out, rows = noisy
     s = json.loads((out / "summary.json").read_text())
     use = [r for r in rows if r["usable"] == "True"]
-    assert all(r["lamp_centres"] == "fit" for r in use)       # 2.2 px lamps: fitted
+    assert all(r["lamp_centres"] == "fit" for r in use)  # 2.2 px lamps: fitted
     d = s["by_distance"]["methods"]["continuous"]
     near = [r for r in use if abs(float(r["true_x_m"])) < 10.0]
     assert d["0-10"]["count"] == len(near) > 0
     assert d["0-10"]["bias_m"]["x"] == pytest.approx(np.mean([_f(r, "err_ct_x_m") for r in near]))
     assert s["methods"]["compensated"]["all"]["bias_m"]["y"] == pytest.approx(
-        np.mean([_f(r, "err_comp_y_m") for r in use]))
+        np.mean([_f(r, "err_comp_y_m") for r in use])
+    )
     assert s["by_distance"]["cramer_rao_bound"]["0-10"]["frame"]["longitudinal"] > 0
     tracks = s["per_track_bias"]
     assert len(tracks) == len(SPEEDS)
     t0 = [r for r in use if r["track"] == "0"]
     b = np.sqrt(np.mean([_f(r, "crb_frame_x_m") ** 2 for r in t0]))
     assert tracks[0]["mean_err_ct_x_over_bound"] == pytest.approx(
-        abs(np.mean([_f(r, "err_ct_x_m") for r in t0])) / b)
+        abs(np.mean([_f(r, "err_ct_x_m") for r in t0])) / b
+    )
     assert s["track_bias_goal"]["worst_ratio"] == max(t["worst_ratio"] for t in tracks)
     data = (out / "error_vs_distance.png").read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
@@ -245,9 +269,11 @@ def test_cli_prints_headline_and_exits_2_for_a_missing_dataset(tmp_path, capsys,
 
 
 def test_cli_help_does_not_import_numpy():
-    code = ("import sys; from estimate import cli\n"
-            "try:\n    cli.main(['--help'])\nexcept SystemExit:\n    pass\n"
-            "assert 'numpy' not in sys.modules and 'cv2' not in sys.modules")
+    code = (
+        "import sys; from estimate import cli\n"
+        "try:\n    cli.main(['--help'])\nexcept SystemExit:\n    pass\n"
+        "assert 'numpy' not in sys.modules and 'cv2' not in sys.modules"
+    )
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
 
 
@@ -255,8 +281,11 @@ def test_camera_attitude_from_the_imu_and_lateral_offsets(tmp_path):
     """Yaw, pitch and roll from the IMU log and a target off-centre: still compensated."""
     setup = SynthSetup(yaw_deg=2.0, pitch_deg=-1.5, roll_deg=3.0, noise_sigma=0.01)
     tmid = 2 / FPS
-    tracks = [SynthTrack(0, 0, 8.0, 0.5, 5), SynthTrack(30, 0, 8.0 + 30 * tmid, -0.4, 5),
-              SynthTrack(10, 25, 8.0 - 15 * tmid, 0.3, 5)]
+    tracks = [
+        SynthTrack(0, 0, 8.0, 0.5, 5),
+        SynthTrack(30, 0, 8.0 + 30 * tmid, -0.4, 5),
+        SynthTrack(10, 25, 8.0 - 15 * tmid, 0.3, 5),
+    ]
     summary, _, rows = _run(tmp_path, "att", setup, tracks, plots=False)
     assert summary["status_counts"] == {"ok": 15}
     for m in ("compensated", "continuous"):
@@ -265,8 +294,10 @@ def test_camera_attitude_from_the_imu_and_lateral_offsets(tmp_path):
 
 
 def test_estimation_never_imports_the_renderer():
-    code = ("import sys, estimate.evaluate, estimate.plots, bench.estimation, estimate.cli\n"
-            "assert not any(m.split('.')[0] in ('mitsuba', 'drjit', 'render') for m in sys.modules)")
+    code = (
+        "import sys, estimate.evaluate, estimate.plots, bench.estimation, estimate.cli\n"
+        "assert not any(m.split('.')[0] in ('mitsuba', 'drjit', 'render') for m in sys.modules)"
+    )
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
 
 
@@ -274,13 +305,13 @@ def test_dataset_without_truth_is_estimated_not_scored(tmp_path, capsys):
     ds = tmp_path / "real"
     write_synthetic_dataset(ds, SynthSetup(), [centred(30, 0, n=3)], name="real")
     (ds / "truth.csv").unlink()
-    (ds / "dataset.json").unlink()                 # a real camera's folder: paper lamps assumed
+    (ds / "dataset.json").unlink()  # a real camera's folder: paper lamps assumed
     assert cli.main(["--dataset", str(ds), "--out", str(tmp_path / "o")]) == 0
     text = capsys.readouterr().out
     assert "not scored" in text and "assuming the paper's lamps" in text
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert s["has_truth"] is False and s["status_counts"] == {"ok": 3}
-    assert s["methods"]["compensated"]["27.5-32.5"]["count"] == 3   # binned by estimated v_rel
+    assert s["methods"]["compensated"]["27.5-32.5"]["count"] == 3  # binned by estimated v_rel
 
 
 def test_declared_pixel_noise_sets_the_bounds_and_matches_the_residuals(tmp_path):
@@ -288,9 +319,16 @@ def test_declared_pixel_noise_sets_the_bounds_and_matches_the_residuals(tmp_path
     use it, and the continuous fits' residual scale measured beside it agrees (the fitted
     centres' variances are right)."""
     from estimate.pixel_noise import PixelNoise
+
     setup = SynthSetup(noise_sigma=0.02, seed=3, lamp_height_m=0.5)
-    summary, out, rows = _run(tmp_path, "declared", setup, [centred(15, 0, n=6), centred(0, 0, n=6)],
-                              pixel_noise=PixelNoise(read_var=0.02**2), plots=False)
+    summary, out, rows = _run(
+        tmp_path,
+        "declared",
+        setup,
+        [centred(15, 0, n=6), centred(0, 0, n=6)],
+        pixel_noise=PixelNoise(read_var=0.02**2),
+        plots=False,
+    )
     b = summary["bound_noise"]
     assert b["source"] == "declared" and b["sigma_px"] == pytest.approx(0.02)
     assert b["measured_over_declared"] == pytest.approx(1.0, abs=0.25)
@@ -302,22 +340,41 @@ def test_pixel_noise_flag_declares_the_camera_and_names_a_bad_file(tmp_path, cap
     and the summary (read variance = (read noise^2 + gain^2 / 12) / k^2, gain = full well /
     (2^bits - 1)); a bad file stops the run before any frame is read, naming file and field."""
     ds = tmp_path / "cam"
-    write_synthetic_dataset(ds, SynthSetup(noise_sigma=0.02, seed=5, lamp_height_m=0.5),
-                            [centred(15, 0, n=3)], name="cam")
+    write_synthetic_dataset(
+        ds,
+        SynthSetup(noise_sigma=0.02, seed=5, lamp_height_m=0.5),
+        [centred(15, 0, n=3)],
+        name="cam",
+    )
     bad = tmp_path / "bad_noise.json"
-    bad.write_text('{"electrons_per_radiance": 1000, "read_noise_e": 20, "full_well_e": 0, '
-                   '"adc_bits": 16}')
+    bad.write_text(
+        '{"electrons_per_radiance": 1000, "read_noise_e": 20, "full_well_e": 0, "adc_bits": 16}'
+    )
     assert cli.main(["--dataset", str(ds), "--pixel-noise", str(bad), "-q"]) == 2
     err = capsys.readouterr().err
     assert "bad_noise.json" in err and "full_well_e = 0" in err, err
     assert cli.main(["--dataset", str(ds), "--pixel-noise", str(tmp_path / "nope.json")]) == 2
     assert "nope.json: no such file" in capsys.readouterr().err
     good = tmp_path / "imx.json"
-    good.write_text('{"electrons_per_radiance": 1000, "read_noise_e": 20, "full_well_e": 60000, '
-                    '"adc_bits": 16}')
+    good.write_text(
+        '{"electrons_per_radiance": 1000, "read_noise_e": 20, "full_well_e": 60000, "adc_bits": 16}'
+    )
     out = tmp_path / "o"
-    assert cli.main(["--dataset", str(ds), "--out", str(out), "--pixel-noise", str(good),
-                     "--no-plots", "-q"]) == 0
+    assert (
+        cli.main(
+            [
+                "--dataset",
+                str(ds),
+                "--out",
+                str(out),
+                "--pixel-noise",
+                str(good),
+                "--no-plots",
+                "-q",
+            ]
+        )
+        == 0
+    )
     s = json.loads((out / "summary.json").read_text())
     gain = 60000 / (2**16 - 1)
     assert s["pixel_noise"]["read_var"] == pytest.approx((20**2 + gain**2 / 12) / 1000**2)

@@ -1,5 +1,6 @@
 """The paper's finding on frames rendered by this project (small preset, Mitsuba): error grows
 with speed without compensation and stays flat with it; the CLI's headline shows it."""
+
 import math
 
 import pytest
@@ -17,6 +18,7 @@ def rendered(tmp_path_factory):
     out = tmp_path_factory.mktemp("rendered") / "small"
     render_dataset(load_config(apply_overrides(preset("small"), SETS)), out, quiet=True)
     from estimate.evaluate import evaluate
+
     summary, res = evaluate(out, out.parent / "results")
     return out, summary, res
 
@@ -41,6 +43,7 @@ def test_paper_finding_on_rendered_frames(rendered):
 
 def test_cli_headline_on_rendered_frames(rendered, tmp_path, capsys):
     from estimate import cli
+
     ds, _, _ = rendered
     assert cli.main(["--dataset", str(ds), "--out", str(tmp_path / "r"), "-q"]) == 0
     out = capsys.readouterr().out
@@ -54,10 +57,15 @@ def test_swapping_readout_direction_in_rendered_data_and_model_changes_nothing(t
     from estimate.evaluate import estimate_dataset
     from estimate.scoring import score_records
     from frames.dataset import open_dataset
+
     res = {}
     for d in ("top_to_bottom", "bottom_to_top"):
-        sets = ["sweep.ego_speeds_mps=[0, 30]", "sweep.n_frames=4", "camera.pitch_deg=2",
-                f"shutter.direction={d}"]
+        sets = [
+            "sweep.ego_speeds_mps=[0, 30]",
+            "sweep.n_frames=4",
+            "camera.pitch_deg=2",
+            f"shutter.direction={d}",
+        ]
         out = tmp_path / d
         render_dataset(load_config(apply_overrides(preset("small"), sets)), out, quiet=True)
         ds = open_dataset(out)
@@ -70,5 +78,5 @@ def test_swapping_readout_direction_in_rendered_data_and_model_changes_nothing(t
             assert a[f"err_{m}_m"] < 0.01 and b[f"err_{m}_m"] < 0.01
             diff = math.dist([a[f"{m}_{c}_m"] for c in "xyz"], [b[f"{m}_{c}_m"] for c in "xyz"])
             assert diff < 0.01
-        if a["frame_id"].startswith("t001"):                 # ego at 30 m/s
+        if a["frame_id"].startswith("t001"):  # ego at 30 m/s
             assert abs(a["unc_x_m"] - b["unc_x_m"]) > 0.15

@@ -1,5 +1,6 @@
 """Property-based tests: every reader, fed arbitrary or mutated input, raises its own error
 type naming the file (DatasetError / ConfigError) or parses; nothing else escapes, nothing crashes."""
+
 from __future__ import annotations
 
 import json
@@ -22,8 +23,11 @@ from scenes.config import ConfigError, apply_overrides, load_config
 from scenes.presets import preset
 
 # Modest by default so the suite stays fast; V2V_FUZZ_EXAMPLES=2000 for a longer hunt.
-FUZZ = settings(max_examples=int(os.environ.get("V2V_FUZZ_EXAMPLES", 60)), deadline=None,
-                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+FUZZ = settings(
+    max_examples=int(os.environ.get("V2V_FUZZ_EXAMPLES", 60)),
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +58,7 @@ def _mutate(data: bytes, draw) -> bytes:
         elif kind == "insert":
             b[i:i] = draw(st.binary(min_size=1, max_size=16))
         else:
-            del b[i:i + draw(st.integers(1, 64))]
+            del b[i : i + draw(st.integers(1, 64))]
     return bytes(b)
 
 
@@ -82,10 +86,14 @@ def test_mutated_exr_raises_dataset_error_or_reads(data, exr_bytes, tmp_path_fac
 
 
 @FUZZ
-@given(blob=st.one_of(st.binary(max_size=300),
-                      st.binary(max_size=300).map(lambda b: b"v/1\x01" + b),
-                      st.binary(max_size=300).map(lambda b: b"\x89PNG\r\n\x1a\n" + b),
-                      st.binary(max_size=300).map(lambda b: b"II*\x00" + b)))
+@given(
+    blob=st.one_of(
+        st.binary(max_size=300),
+        st.binary(max_size=300).map(lambda b: b"v/1\x01" + b),
+        st.binary(max_size=300).map(lambda b: b"\x89PNG\r\n\x1a\n" + b),
+        st.binary(max_size=300).map(lambda b: b"II*\x00" + b),
+    )
+)
 def test_arbitrary_bytes_as_exr(blob, tmp_path_factory):
     p = tmp_path_factory.mktemp("raw") / "x.exr"
     p.write_bytes(blob)
@@ -109,12 +117,27 @@ def _mutate_text(text: str, draw) -> str:
         elif kind == "edit":
             fields = lines[i].rstrip("\n").split(",")
             j = draw(st.integers(0, len(fields) - 1))
-            fields[j] = draw(st.sampled_from(["", "nan", "inf", "-inf", "1e999", "x", '"', "1,2",
-                                              "t999_f00000", "\x00", " 1 "]))
+            fields[j] = draw(
+                st.sampled_from(
+                    [
+                        "",
+                        "nan",
+                        "inf",
+                        "-inf",
+                        "1e999",
+                        "x",
+                        '"',
+                        "1,2",
+                        "t999_f00000",
+                        "\x00",
+                        " 1 ",
+                    ]
+                )
+            )
             lines[i] = ",".join(fields) + "\n"
         elif kind == "cut":
             lines[i] = lines[i][: draw(st.integers(0, len(lines[i])))]
-            del lines[i + 1:]
+            del lines[i + 1 :]
         elif kind == "junk":
             lines.insert(i, draw(st.text(max_size=40)) + "\n")
         else:
@@ -147,9 +170,16 @@ def test_csv_readers_on_arbitrary_bytes(blob, tmp_path_factory):
 
 
 json_values = st.recursive(
-    st.none() | st.booleans() | st.integers(-10**6, 10**6) | st.floats(allow_nan=True) | st.text(max_size=8),
-    lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=8), kids, max_size=4),
-    max_leaves=12)
+    st.none()
+    | st.booleans()
+    | st.integers(-(10**6), 10**6)
+    | st.floats(allow_nan=True)
+    | st.text(max_size=8),
+    lambda kids: (
+        st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=8), kids, max_size=4)
+    ),
+    max_leaves=12,
+)
 
 
 @FUZZ
@@ -157,26 +187,43 @@ json_values = st.recursive(
 def test_open_dataset_with_any_dataset_json(data, ref, tmp_path_factory):
     root = tmp_path_factory.mktemp("ds") / "ds"
     shutil.copytree(ref, root, ignore=shutil.ignore_patterns("*.exr"))
-    raw = data.draw(st.one_of(st.binary(max_size=100),
-                              json_values.map(lambda v: json.dumps(v).encode()),
-                              st.dictionaries(st.sampled_from(["lamps", "frame_ids", "config", "name"]),
-                                              json_values).map(lambda v: json.dumps(v).encode())))
+    raw = data.draw(
+        st.one_of(
+            st.binary(max_size=100),
+            json_values.map(lambda v: json.dumps(v).encode()),
+            st.dictionaries(
+                st.sampled_from(["lamps", "frame_ids", "config", "name"]), json_values
+            ).map(lambda v: json.dumps(v).encode()),
+        )
+    )
     (root / "dataset.json").write_bytes(raw)
     try:
         open_dataset(root)
     except DatasetError as e:
         assert str(root) in str(e)
-    rep = verify_dataset(root)          # never raises for a folder that is a dataset
+    rep = verify_dataset(root)  # never raises for a folder that is a dataset
     assert all(str(root) in str(p) for p in rep.problems)
 
 
 def _config_mutations():
     base = preset("small")
-    keys = [("camera", "width_px"), ("shutter", "readout_s"), ("shutter", "mode"), ("render", "spp"),
-            ("lamps", "separation_m"), ("sweep", "n_frames"), ("render", "pixel_type"), ("nope",),
-            ("camera", "nope"), ("effects",), ("tracks",), ("sweep", "gaps_m")]
+    keys = [
+        ("camera", "width_px"),
+        ("shutter", "readout_s"),
+        ("shutter", "mode"),
+        ("render", "spp"),
+        ("lamps", "separation_m"),
+        ("sweep", "n_frames"),
+        ("render", "pixel_type"),
+        ("nope",),
+        ("camera", "nope"),
+        ("effects",),
+        ("tracks",),
+        ("sweep", "gaps_m"),
+    ]
     return st.lists(st.tuples(st.sampled_from(keys), json_values), max_size=3).map(
-        lambda muts: _apply(base, muts))
+        lambda muts: _apply(base, muts)
+    )
 
 
 def _apply(base, muts):
@@ -193,6 +240,7 @@ def _apply(base, muts):
 @given(cfg=_config_mutations())
 def test_load_config_raises_config_error_or_loads(cfg):
     import warnings
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:

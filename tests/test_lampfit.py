@@ -1,5 +1,6 @@
 """The lamp-image fit (estimate.lampfit) against an independent re-implementation of a disk's
 pixel-integrated image, over sub-pixel phase, radius and SNR."""
+
 import itertools
 
 import numpy as np
@@ -35,8 +36,14 @@ def test_ellipse_box_area_matches_quadrature_and_sums_to_the_ellipse():
         u0, v0 = rng.uniform(5, 6, 2)
         a_u, a_v = rng.uniform(0.6, 3.5, 2)
         ref = reference_image(u0, v0, a_u, a_v, 12, 12)
-        got = ellipse_box_area(np.array([u0]), np.array([v0]), np.array([a_u]), np.array([a_v]),
-                               np.arange(13.0)[None], np.arange(13.0)[None])[0]
+        got = ellipse_box_area(
+            np.array([u0]),
+            np.array([v0]),
+            np.array([a_u]),
+            np.array([a_v]),
+            np.arange(13.0)[None],
+            np.arange(13.0)[None],
+        )[0]
         assert np.abs(got - ref).max() < 2e-5
         assert got.sum() == pytest.approx(np.pi * a_u * a_v, rel=1e-12)
 
@@ -54,14 +61,15 @@ def test_noise_free_centres_have_no_pixelisation_bias(radius):
         truth.append((u0, v0))
     truth = np.array(truth)
     # The lamps' size is known from their separation (detect passes it): a prior on it.
-    fits = fit_lamps(np.array(imgs), np.zeros((len(imgs), 2)), PixelNoise(read_var=1e-4),
-                     radius_px=radius)
+    fits = fit_lamps(
+        np.array(imgs), np.zeros((len(imgs), 2)), PixelNoise(read_var=1e-4), radius_px=radius
+    )
     assert all(f.converged for f in fits)
     err = np.array([[f.u, f.v] for f in fits]) - truth
     assert np.abs(err).max() <= 0.002, err
     m_err = np.array([moment_u(im) for im in imgs]) - truth[:, 0]
     if radius < 2:
-        assert np.abs(m_err).max() > 0.01          # the bias the fit removes is there
+        assert np.abs(m_err).max() > 0.01  # the bias the fit removes is there
 
 
 def moving_lamp_image(u0, v0, a, skew, smear, h, w, n_rows=300, n_time=24):
@@ -93,12 +101,13 @@ def test_rolling_shutter_shear_and_exposure_smear_of_a_moving_lamp(radius, skew)
     u0, v0 = w / 2 + 0.37, h / 2 + 0.21
     img = moving_lamp_image(u0, v0, radius, skew, 8.0 * skew, h, w)
     kw = dict(radius_px=radius, start=None)
-    fit = fit_lamps(img[None], np.zeros((1, 2)), PixelNoise(read_var=1e-4), smear_per_skew=8.0,
-                    **kw)[0]
+    fit = fit_lamps(
+        img[None], np.zeros((1, 2)), PixelNoise(read_var=1e-4), smear_per_skew=8.0, **kw
+    )[0]
     assert fit.converged
     assert abs(fit.u - u0) <= 5e-4 and abs(fit.v - v0) <= 5e-4, (fit.u - u0, fit.v - v0)
     assert fit.skew == pytest.approx(skew, abs=5e-4)
-    rms = np.sqrt(fit.chi2 * 1e-4 / fit.n_pixels)          # residual rms, px^2 per pixel
+    rms = np.sqrt(fit.chi2 * 1e-4 / fit.n_pixels)  # residual rms, px^2 per pixel
     sharp = fit_lamps(img[None], np.zeros((1, 2)), PixelNoise(read_var=1e-4), **kw)[0]
     rms_sharp = np.sqrt(sharp.chi2 * 1e-4 / sharp.n_pixels)
     assert rms <= 0.001 and rms_sharp >= 4 * rms, (rms, rms_sharp)
@@ -116,8 +125,9 @@ def test_noisy_centres_are_unbiased_and_efficient(radius, electrons):
     for ph in (0.25, 0.6):
         u0, v0 = w / 2 + ph, h / 2 + 0.2
         clean = reference_image(u0, v0, radius, radius, h, w)
-        e = rng.poisson(clean[None] * electrons, (n_draws, h, w)) \
-            + rng.normal(0.0, read_e, (n_draws, h, w))
+        e = rng.poisson(clean[None] * electrons, (n_draws, h, w)) + rng.normal(
+            0.0, read_e, (n_draws, h, w)
+        )
         fits = fit_lamps(e / electrons, np.zeros((n_draws, 2)), noise, radius_px=radius)
         assert np.mean([f.converged for f in fits]) > 0.98
         u = np.array([f.u for f in fits if f.converged])
@@ -131,8 +141,9 @@ def clipped_sensor_draws(clean, electrons, n_draws, rng, read_e=5.0, gain=60000.
     """Independent of lampfit and of the sensor_noise effect: Poisson electrons plus Gaussian
     read noise, rounded to DN of `gain` e- and clipped at DN 0 (a 16-bit ADC on a 60 000 e-
     well, no black-level pedestal), back in units of the signal (clean: covered area)."""
-    e = rng.poisson(clean[None] * electrons, (n_draws,) + clean.shape) \
-        + rng.normal(0.0, read_e, (n_draws,) + clean.shape)
+    e = rng.poisson(clean[None] * electrons, (n_draws,) + clean.shape) + rng.normal(
+        0.0, read_e, (n_draws,) + clean.shape
+    )
     return np.clip(np.round(e / gain), 0, None) * gain / electrons
 
 
@@ -144,6 +155,7 @@ def test_clipped_dark_noise_moments_match_the_sensor_chain(bits, well):
     2026-12-24: 0.001 / 0.1 % at 16 bit, 0.017 / 1.9 % at 14, 0.044 / 4.5 % at 10: the DN
     step, 5.9 e- there, is what the continuous model leaves out)."""
     from effects.library.sensor_noise import pixel_stats
+
     k = 3000.0
     noise = pixel_noise_from_sensor(k, 5.0, well, bits)
     assert noise.floor == 0.0
@@ -152,7 +164,7 @@ def test_clipped_dark_noise_moments_match_the_sensor_chain(bits, well):
     expected, var, slope = noise.observed(level)
     assert np.abs(expected - mean).max() <= 0.05 * np.sqrt(noise.read_var)
     assert np.abs(np.sqrt(var) / sd - 1.0).max() <= 0.05
-    assert expected[0] > 0.3 * np.sqrt(noise.read_var)          # the clip raises the dark mean
+    assert expected[0] > 0.3 * np.sqrt(noise.read_var)  # the clip raises the dark mean
     assert np.all(np.diff(slope) > 0) and 0.4 < slope[0] < 0.6
 
 
@@ -172,24 +184,43 @@ def test_a_small_lamp_pair_under_clipped_noise_is_unbiased_across_row_phases(v_p
     h = w = 9
     rng = np.random.default_rng(int(v_phase * 10))
     centres = [(5.0, 4.5 + v_phase), (4.75, 4.5 + v_phase)]
-    draws = [clipped_sensor_draws(reference_image(u0, v0, radius, radius, h, w), electrons,
-                                  n_draws, rng) for u0, v0 in centres]
+    draws = [
+        clipped_sensor_draws(reference_image(u0, v0, radius, radius, h, w), electrons, n_draws, rng)
+        for u0, v0 in centres
+    ]
     partner = np.concatenate([np.arange(n_draws) + n_draws, np.arange(n_draws)])
-    fits = fit_lamps(np.concatenate(draws), np.zeros((2 * n_draws, 2)), noise,
-                     radius_px=radius, same_size_as=partner)
+    fits = fit_lamps(
+        np.concatenate(draws),
+        np.zeros((2 * n_draws, 2)),
+        noise,
+        radius_px=radius,
+        same_size_as=partner,
+    )
     for k, (u0, v0) in enumerate(centres):
-        mine = [f for f in fits[k * n_draws:(k + 1) * n_draws] if f.converged]
+        mine = [f for f in fits[k * n_draws : (k + 1) * n_draws] if f.converged]
         assert len(mine) >= 0.98 * n_draws
         for name, truth, var in (("u", u0, "var_u"), ("v", v0, "var_v")):
             x = np.array([getattr(f, name) for f in mine])
             sd = x.std()
-            assert abs(x.mean() - truth) <= (0.1 + 2.5 / np.sqrt(x.size)) * sd, (k, name, x.mean() - truth, sd)
+            assert abs(x.mean() - truth) <= (0.1 + 2.5 / np.sqrt(x.size)) * sd, (
+                k,
+                name,
+                x.mean() - truth,
+                sd,
+            )
             fisher = np.sqrt(np.median([getattr(f, var) for f in mine]))
-            assert sd == pytest.approx(fisher, rel=0.15 + 2.0 / np.sqrt(2 * x.size)), (k, name, sd, fisher)
+            assert sd == pytest.approx(fisher, rel=0.15 + 2.0 / np.sqrt(2 * x.size)), (
+                k,
+                name,
+                sd,
+                fisher,
+            )
         # The true background is 0: the clipped dark pixels' mean (+0.4 read sigma) is the
         # floor's, not the background's.
         bg = np.array([f.background for f in mine])
-        assert abs(bg.mean()) <= 0.05 * np.sqrt(noise.read_var) + 2.5 * bg.std() / np.sqrt(bg.size), bg.mean()
+        assert abs(bg.mean()) <= 0.05 * np.sqrt(noise.read_var) + 2.5 * bg.std() / np.sqrt(
+            bg.size
+        ), bg.mean()
 
 
 def test_a_frame_whose_noise_goes_below_the_floor_is_fitted_without_it():
@@ -200,11 +231,15 @@ def test_a_frame_whose_noise_goes_below_the_floor_is_fitted_without_it():
     noise = pixel_noise_from_sensor(electrons, read_e, 60000.0, 16)
     clean = reference_image(6.3, 6.6, radius, radius, 12, 12)
     rng = np.random.default_rng(11)
-    e = rng.poisson(clean[None] * electrons, (n_draws, 12, 12)) + rng.normal(0.0, read_e, (n_draws, 12, 12))
+    e = rng.poisson(clean[None] * electrons, (n_draws, 12, 12)) + rng.normal(
+        0.0, read_e, (n_draws, 12, 12)
+    )
     fits = fit_lamps(e / electrons, np.zeros((n_draws, 2)), noise, radius_px=radius)
     bg = np.array([f.background for f in fits if f.converged])
     assert bg.size >= 0.98 * n_draws
-    assert abs(bg.mean()) <= 0.05 * read_e / electrons + 2.5 * bg.std() / np.sqrt(bg.size), bg.mean()
+    assert abs(bg.mean()) <= 0.05 * read_e / electrons + 2.5 * bg.std() / np.sqrt(bg.size), (
+        bg.mean()
+    )
     v = np.array([f.v for f in fits if f.converged])
     assert abs(v.mean() - 6.6) <= (0.1 + 2.5 / np.sqrt(v.size)) * v.std()
 
@@ -213,8 +248,9 @@ def test_declared_sensor_noise_is_its_photon_transfer_curve():
     n = pixel_noise_from_sensor(4800.0, 5.0, 6000.0, 10)
     gain = 6000.0 / 1023.0
     assert n.variance(np.array([0.0]))[0] == pytest.approx((25 + gain**2 / 12) / 4800.0**2)
-    assert n.variance(np.array([0.5]))[0] - n.variance(np.array([0.0]))[0] == \
-        pytest.approx(0.5 / 4800.0)
+    assert n.variance(np.array([0.5]))[0] - n.variance(np.array([0.0]))[0] == pytest.approx(
+        0.5 / 4800.0
+    )
     assert n.white_level == pytest.approx(6000.0 / 4800.0)
     with pytest.raises(ValueError, match="electrons_per_radiance"):
         pixel_noise_from_sensor(0.0, 5.0, 6000.0, 10)
@@ -222,26 +258,36 @@ def test_declared_sensor_noise_is_its_photon_transfer_curve():
 
 def test_declared_noise_file_and_its_errors(tmp_path):
     from estimate.pixel_noise import read_declared_noise
+
     assert read_declared_noise(tmp_path / "none.json") is None
     good = tmp_path / "camera_noise.json"
-    good.write_text('{"sensor_noise": {"electrons_per_radiance": 4800, "read_noise_e": 5, '
-                    '"full_well_e": 6000, "adc_bits": 10}}')
+    good.write_text(
+        '{"sensor_noise": {"electrons_per_radiance": 4800, "read_noise_e": 5, '
+        '"full_well_e": 6000, "adc_bits": 10}}'
+    )
     n = read_declared_noise(good)
     assert n.shot_per_unit == pytest.approx(1 / 4800) and "camera_noise.json" in n.source
-    assert n.floor == 0.0                                   # no pedestal: DN 0 is radiance 0
-    good.write_text('{"electrons_per_radiance": 4800, "read_noise_e": 5, "full_well_e": 6000, '
-                    '"adc_bits": 10, "gain_e_per_dn": 6, "black_level_dn": 64}')
+    assert n.floor == 0.0  # no pedestal: DN 0 is radiance 0
+    good.write_text(
+        '{"electrons_per_radiance": 4800, "read_noise_e": 5, "full_well_e": 6000, '
+        '"adc_bits": 10, "gain_e_per_dn": 6, "black_level_dn": 64}'
+    )
     n = read_declared_noise(good)
-    assert n.floor == pytest.approx(-64 * 6 / 4800)         # DN 0 sits 64 DN below black
+    assert n.floor == pytest.approx(-64 * 6 / 4800)  # DN 0 sits 64 DN below black
     assert n.white_level == pytest.approx((1023 - 64) * 6 / 4800)
     bad = tmp_path / "bad.json"
-    bad.write_text('{"electrons_per_radiance": 4800, "read_noise_e": -1, "full_well_e": 6000, '
-                   '"adc_bits": 10}')
+    bad.write_text(
+        '{"electrons_per_radiance": 4800, "read_noise_e": -1, "full_well_e": 6000, "adc_bits": 10}'
+    )
     with pytest.raises(ValueError, match="bad.json: read_noise_e = -1"):
         read_declared_noise(bad)
-    bad.write_text('{"electrons_per_radiance": 4800, "read_noise_e": 5, "full_well_e": 6000, '
-                   '"adc_bits": 10, "black_level_dn": "64"}')
-    with pytest.raises(ValueError, match="bad.json: black_level_dn = '64': expected a finite number >= 0"):
+    bad.write_text(
+        '{"electrons_per_radiance": 4800, "read_noise_e": 5, "full_well_e": 6000, '
+        '"adc_bits": 10, "black_level_dn": "64"}'
+    )
+    with pytest.raises(
+        ValueError, match="bad.json: black_level_dn = '64': expected a finite number >= 0"
+    ):
         read_declared_noise(bad)
     bad.write_text("{not json")
     with pytest.raises(ValueError, match="not JSON"):

@@ -1,6 +1,7 @@
 """The Cramér-Rao bound checked by Monte Carlo (estimate.montecarlo): 200 draws of the
 sensor_noise effect's Poisson-Gaussian chain on one noise-free track each (near, far, side
 lane), through detection, the lamp fits and both estimators."""
+
 from functools import lru_cache
 
 import numpy as np
@@ -13,18 +14,28 @@ from estimate.synthetic import SynthSetup, SynthTrack, render_signal, track_stat
 
 FPS = 36.0
 # IMX-like chain (the issue's): 10 000 e- per unit radiance, 5 e- read noise, 16 bit.
-SENSOR = dict(electrons_per_radiance=10000.0, read_noise_e=5.0, dark_current_e_per_s=0.0,
-              full_well_e=60000.0, adc_bits=16.0)
+SENSOR = dict(
+    electrons_per_radiance=10000.0,
+    read_noise_e=5.0,
+    dark_current_e_per_s=0.0,
+    full_well_e=60000.0,
+    adc_bits=16.0,
+)
 SETUP = SynthSetup(radiance=0.3, lamp_height_m=0.5, width_px=240, height_px=160)
 TRACKS = {  # lamps ~1.9-2.4 px (near), 0.8 px (far), 1.3 px at +3.5 m (side)
     "near": SynthTrack(ego_speed_mps=15.0, target_speed_mps=0.0, gap_m=9.0, n_frames=3),
     "far": SynthTrack(ego_speed_mps=20.0, target_speed_mps=20.0, gap_m=22.0, n_frames=3),
-    "side": SynthTrack(ego_speed_mps=20.0, target_speed_mps=10.0, gap_m=14.0, lateral_m=3.5,
-                       n_frames=3),
+    "side": SynthTrack(
+        ego_speed_mps=20.0, target_speed_mps=10.0, gap_m=14.0, lateral_m=3.5, n_frames=3
+    ),
 }
 EFFECT = SensorNoise(**SENSOR)
-DECLARED = pixel_noise_from_sensor(SENSOR["electrons_per_radiance"], SENSOR["read_noise_e"],
-                                   SENSOR["full_well_e"], SENSOR["adc_bits"])
+DECLARED = pixel_noise_from_sensor(
+    SENSOR["electrons_per_radiance"],
+    SENSOR["read_noise_e"],
+    SENSOR["full_well_e"],
+    SENSOR["adc_bits"],
+)
 LAMPS = {"separation_m": SETUP.separation_m, "diameter_m": SETUP.diameter_m}
 
 
@@ -40,11 +51,24 @@ def _frame(name: str, k: int):
 
 def _draws(name: str, n_frames: int, n_draws: int, seed: int) -> dict:
     frames = [_frame(name, k) for k in range(n_frames)]
-    logs = [{"imu_yaw_deg": 0.0, "imu_pitch_deg": 0.0, "imu_roll_deg": 0.0,
-             "speedometer_mps": TRACKS[name].ego_speed_mps}] * n_frames
-    res = noise_draws([f[:2] for f in frames], logs, LAMPS, np.array([f[2] for f in frames]),
-                      lambda s, m, rng: EFFECT.image(s, m, rng), DECLARED, n_draws=n_draws,
-                      seed=seed)
+    logs = [
+        {
+            "imu_yaw_deg": 0.0,
+            "imu_pitch_deg": 0.0,
+            "imu_roll_deg": 0.0,
+            "speedometer_mps": TRACKS[name].ego_speed_mps,
+        }
+    ] * n_frames
+    res = noise_draws(
+        [f[:2] for f in frames],
+        logs,
+        LAMPS,
+        np.array([f[2] for f in frames]),
+        lambda s, m, rng: EFFECT.image(s, m, rng),
+        DECLARED,
+        n_draws=n_draws,
+        seed=seed,
+    )
     assert res["n_failed"] == 0, res["reasons"]
     return res
 
@@ -85,8 +109,10 @@ def test_compensated_spread_is_the_papers_closed_form(results, track):
     that closed form's within 15 % plus two Monte Carlo standard errors, at every frame."""
     c = results[track]["compensated"]
     lim = 0.15 + 2.0 / np.sqrt(2 * c["n"])
-    assert np.all(np.abs(c["spread_over_paper_cov"] - 1.0) <= lim), \
-        (c["spread_over_paper_cov"], c["spread_over_bound"])
+    assert np.all(np.abs(c["spread_over_paper_cov"] - 1.0) <= lim), (
+        c["spread_over_paper_cov"],
+        c["spread_over_bound"],
+    )
 
 
 def test_both_estimators_are_unbiased_on_noise_free_frames_of_a_7_frame_near_track():
@@ -113,16 +139,19 @@ def test_track_bias_is_the_track_mean_over_the_per_frame_bound():
     """track_bias on made-up draws: a known bias per axis, frames' errors independent with the
     bound's own sigma, so a track mean's spread is sigma / sqrt(n_frames)."""
     from estimate.montecarlo import track_bias
+
     rng = np.random.default_rng(3)
     n, F = 400, 6
-    sig = np.array([0.002, 0.0003, 0.0005])                    # m, x y z
+    sig = np.array([0.002, 0.0003, 0.0005])  # m, x y z
     bias = np.array([0.0004, -0.0001, 0.0])
     e = bias + sig * rng.standard_normal((n, F, 3))
     B = np.tile(np.diag(sig**2), (F, 1, 1))
-    res = {m: {"error": e, "bound_cov": B, "clean_error": np.tile(bias, (F, 1))}
-           for m in ("compensated", "continuous")}
+    res = {
+        m: {"error": e, "bound_cov": B, "clean_error": np.tile(bias, (F, 1))}
+        for m in ("compensated", "continuous")
+    }
     tb = track_bias(res)["continuous"]
-    want = bias[:2] / sig[:2]                                  # 0.2, -0.333
+    want = bias[:2] / sig[:2]  # 0.2, -0.333
     se = 1.0 / np.sqrt(F * n)
     assert np.allclose(tb["se"], se, rtol=0.1)
     assert np.all(np.abs(tb["ratio"] - want) <= 3 * se), (tb["ratio"], want)

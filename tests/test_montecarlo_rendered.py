@@ -21,16 +21,22 @@ with one lamp window for both lamps and with one per lamp, a noise-free track me
 and 0.30x over the draws (2026-12-17). `make montecarlo` runs 20-60 m at both:
 docs/estimation-results.md.
 """
+
 import numpy as np
 import pytest
 
 from _datasets import render_preset
 from scenes.presets import closing_track
 
-SENSOR = dict(electrons_per_radiance=10000.0, read_noise_e=5.0, dark_current_e_per_s=0.0,
-              full_well_e=60000.0, adc_bits=16.0)
+SENSOR = dict(
+    electrons_per_radiance=10000.0,
+    read_noise_e=5.0,
+    dark_current_e_per_s=0.0,
+    full_well_e=60000.0,
+    adc_bits=16.0,
+)
 N_FRAMES, N_DRAWS = 6, 30
-GOAL = 0.3                        # issue 13: every track's mean error <= 0.3 x per-frame bound
+GOAL = 0.3  # issue 13: every track's mean error <= 0.3 x per-frame bound
 
 
 # camera width (3:2) -> the gap of its two tracks, m, and the samples per lamp pixel
@@ -58,19 +64,42 @@ def tracks(tmp_path_factory):
     (its default sensor is SENSOR, checked here) over N_DRAWS draws; keyed (width, lateral)."""
     import json
     from estimate.montecarlo_cli import DEFAULT_SENSOR, main
+
     assert DEFAULT_SENSOR == {k: v for k, v in SENSOR.items() if k != "dark_current_e_per_s"}
     out = {}
     for width, (gap, spp) in CAMERAS.items():
         where = tmp_path_factory.mktemp(f"mc_rendered_{width}")
-        sets = [f"camera.width_px={width}", f"camera.height_px={width * 2 // 3}",
-                f"render.spp={spp}", "render.spp_background=1", "render.pixel_type=float",
-                "render.lamp_window_margin_px=6",
-                "tracks=" + json.dumps([_track(gap, 0.0), _track(gap, 3.5)])]
-        render_preset(where / "ds", "paper", sets)                # noise-free, rendered once
-        assert main(["--dataset", str(where / "ds"), "--draws", str(N_DRAWS), "--seed", "0",
-                     "--out", str(where / "mc"), "-q"]) == 0
+        sets = [
+            f"camera.width_px={width}",
+            f"camera.height_px={width * 2 // 3}",
+            f"render.spp={spp}",
+            "render.spp_background=1",
+            "render.pixel_type=float",
+            "render.lamp_window_margin_px=6",
+            "tracks=" + json.dumps([_track(gap, 0.0), _track(gap, 3.5)]),
+        ]
+        render_preset(where / "ds", "paper", sets)  # noise-free, rendered once
+        assert (
+            main(
+                [
+                    "--dataset",
+                    str(where / "ds"),
+                    "--draws",
+                    str(N_DRAWS),
+                    "--seed",
+                    "0",
+                    "--out",
+                    str(where / "mc"),
+                    "-q",
+                ]
+            )
+            == 0
+        )
         res = json.loads((where / "mc" / "montecarlo.json").read_text())["tracks"]
-        assert sorted((round(r["range_m"]), r["lateral_m"]) for r in res) == [(gap, 0.0), (gap, 3.5)]
+        assert sorted((round(r["range_m"]), r["lateral_m"]) for r in res) == [
+            (gap, 0.0),
+            (gap, 3.5),
+        ]
         out.update({(width, r["lateral_m"]): _arrays(r) for r in res})
     return out
 
@@ -101,9 +130,11 @@ def test_compensated_spread_is_its_closed_form_within_1p5_of_the_frame_bound(tra
     c = tracks[key]["compensated"]
     se = 1.0 / np.sqrt(2 * c["n"])
     closed_m = c["spread_m"] / c["spread_over_paper_cov"]
-    pooled = np.sqrt(np.sum(c["spread_m"] ** 2) / np.sum(closed_m ** 2))
+    pooled = np.sqrt(np.sum(c["spread_m"] ** 2) / np.sum(closed_m**2))
     assert abs(pooled - 1.0) <= 0.15 + 2 * se, (pooled, c["spread_over_paper_cov"])
-    assert np.all(np.abs(c["spread_over_paper_cov"] - 1.0) <= 0.15 + 3 * se), c["spread_over_paper_cov"]
+    assert np.all(np.abs(c["spread_over_paper_cov"] - 1.0) <= 0.15 + 3 * se), c[
+        "spread_over_paper_cov"
+    ]
     closed_over_frame = closed_m / c["bound_m"]
     assert np.all(closed_over_frame <= 1.5), closed_over_frame
     assert np.all(c["spread_over_bound"] <= 1.5 * (1 + 2 * se)), c["spread_over_bound"]

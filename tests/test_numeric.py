@@ -1,5 +1,6 @@
 """diagnose._numeric.least_squares against closed forms: the linear least-squares solution, the
 Rosenbrock valley's minimum, and what must_beat may and may not cut short."""
+
 import numpy as np
 
 from diagnose._numeric import least_squares
@@ -11,13 +12,16 @@ def _counted(fun):
     def f(x):
         calls.append(1)
         return fun(x)
+
     return f, calls
 
 
 def test_a_linear_problem_ends_at_the_normal_equations_solution():
     rng = np.random.default_rng(3)
     A, b = rng.normal(size=(30, 3)), rng.normal(size=30)
-    sol = least_squares(lambda x: A @ x - b, np.zeros(3), np.full(3, -10.0), np.full(3, 10.0), np.ones(3))
+    sol = least_squares(
+        lambda x: A @ x - b, np.zeros(3), np.full(3, -10.0), np.full(3, 10.0), np.ones(3)
+    )
     ref = np.linalg.lstsq(A, b, rcond=None)[0]
     np.testing.assert_allclose(sol.x, ref, atol=1e-4)
     # the Jacobian it returns is the problem's (for the covariance), even after a final small step

@@ -1,5 +1,6 @@
 """``v2v show``: a frame's preview marks the lamps where the renderer put them, keeps their hue,
 annotates row timing from the header; a contact sheet survives a bad frame and counts it."""
+
 from __future__ import annotations
 
 import math
@@ -33,7 +34,7 @@ def test_tone_map_is_the_stated_log_map_and_keeps_hue():
     y = tone_map(x, white)
     assert y[0, 0, 0] == 255 and y[0, 0, 2] == 0
     assert y[0, 0, 1] == round(255 * math.log(2) / math.log(1001))
-    assert len(set(y[0, 1])) == 1                      # grey stays grey
+    assert len(set(y[0, 1])) == 1  # grey stays grey
     nan = tone_map(np.full((1, 1, 3), np.nan), 1.0)
     assert tuple(nan[0, 0]) == (255, 0, 255)
 
@@ -44,13 +45,13 @@ def test_show_frame_marks_lamps_at_the_renderers_mask_and_annotates_row_timing(t
     assert "2 lamp(s) marked" in r.stdout and "detection ok" in r.stdout
     img = cv2.imread(str(tmp_path / "f.png"))
     frame = read_frame(path)
-    scale = math.ceil(720 / frame.meta.width_px)           # small frames are enlarged to >= 720
+    scale = math.ceil(720 / frame.meta.width_px)  # small frames are enlarged to >= 720
     assert img.shape[1] == frame.meta.width_px * scale + 230
     truth = _mask_lamps(frame)
     assert len(truth) == 2
     for u, v, _ in truth:
         x, y = u * scale, HEADER_H + v * scale
-        win = img[int(y) - 2:int(y) + 3, int(x) - 2:int(x) + 3].reshape(-1, 3)
+        win = img[int(y) - 2 : int(y) + 3, int(x) - 2 : int(x) + 3].reshape(-1, 3)
         assert any(tuple(p) == LAMP_BGR for p in win), (u, v)
     # The lamps' interior keeps its red hue: R at the white point, G and B well below (not white).
     m = frame.layers["lamp_mask"] >= 1
@@ -78,8 +79,10 @@ def test_contact_sheet_shows_every_frame_and_counts_a_bad_one(tmp_path):
     sheet = cv2.imread(str(tmp_path / "sheet.png"))
     assert sheet.shape[1] == 4 * 300 and sheet.shape[0] > 2 * 200
     # One tile per readable frame carries lamp circles; the bad frame's tile has none.
-    tiles = [sheet[18 + (k // 4) * 218:(k // 4) * 218 + 218, (k % 4) * 300:(k % 4 + 1) * 300]
-             for k in range(len(frames))]
+    tiles = [
+        sheet[18 + (k // 4) * 218 : (k // 4) * 218 + 218, (k % 4) * 300 : (k % 4 + 1) * 300]
+        for k in range(len(frames))
+    ]
     has_marks = [bool((t == LAMP_BGR).all(axis=2).any()) for t in tiles]
     assert has_marks == [k != 2 for k in range(len(frames))]
 

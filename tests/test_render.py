@@ -5,6 +5,7 @@ scenes/ or render/): camera at the ego's mount, lamps on the target's rear face,
 from t_frame + i * readout / H (top to bottom, T/H convention) for exposure_s. With zero camera
 attitude the lamp disks are parallel to the image plane, so each projects to an exact circle.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -38,9 +39,9 @@ def analytic_centroids(cfg, track, t_frame, n_sub=64, n_exp=8):
                 t = t_frame + i * sh.readout_s / H + (e + 0.5) / n_exp * sh.exposure_s
                 ego_x = track.ego.start_x_m + track.ego.speed_mps * t
                 tgt_x = track.target.start_x_m + track.target.speed_mps * t
-                Z = tgt_x - (ego_x + cam.mount_forward_m)          # forward distance
+                Z = tgt_x - (ego_x + cam.mount_forward_m)  # forward distance
                 X = -(track.target.lateral_m + side * lp.separation_m / 2 - cam.mount_left_m)
-                Y = -(lp.height_m - cam.mount_height_m)             # image y is down
+                Y = -(lp.height_m - cam.mount_height_m)  # image y is down
                 uc, vc, r = cx + f * X / Z, cy + f * Y / Z, f * lp.diameter_m / 2 / Z
                 if abs(i + 0.5 - vc) > r + 1:
                     continue
@@ -61,7 +62,7 @@ def measured_centroids(rgb, expected, half=None):
     for u, v in expected:
         h = half or 40
         r0, c0 = int(v) - h, int(u) - h
-        win = R[r0:r0 + 2 * h, c0:c0 + 2 * h]
+        win = R[r0 : r0 + 2 * h, c0 : c0 + 2 * h]
         jj, ii = np.meshgrid(np.arange(win.shape[1]) + c0 + 0.5, np.arange(win.shape[0]) + r0 + 0.5)
         s = win.sum()
         out.append(((win * jj).sum() / s, (win * ii).sum() / s))
@@ -77,8 +78,14 @@ def _render_one(tmp_path, name, *overrides):
 @pytest.mark.fullres
 def test_full_resolution_centroids_match_analytic_rolling_shutter(tmp_path):
     # Closing at 30 m/s: lamps 15 m ahead shift by ~12 px between global and rolling shutter.
-    cfg, ds = _render_one(tmp_path, "paper", "sweep.ego_speeds_mps=[30]", "sweep.target_speeds_mps=[0]",
-                          "sweep.n_frames=1", "sweep.gaps_m=[15]")
+    cfg, ds = _render_one(
+        tmp_path,
+        "paper",
+        "sweep.ego_speeds_mps=[30]",
+        "sweep.target_speeds_mps=[0]",
+        "sweep.n_frames=1",
+        "sweep.gaps_m=[15]",
+    )
     track = cfg.expanded_tracks()[0]
     frame = read_frame(ds / "frames" / "t000_f00000.exr")
     expected = analytic_centroids(cfg, track, 0.0)
@@ -93,8 +100,13 @@ def test_full_resolution_centroids_match_analytic_rolling_shutter(tmp_path):
 
 @pytest.mark.parametrize("direction", ["top_to_bottom", "bottom_to_top"])
 def test_small_frame_rows_follow_readout_direction(tmp_path, direction):
-    cfg, ds = _render_one(tmp_path, "small", "sweep.ego_speeds_mps=[30]", "sweep.n_frames=1",
-                          f"shutter.direction=\"{direction}\"")
+    cfg, ds = _render_one(
+        tmp_path,
+        "small",
+        "sweep.ego_speeds_mps=[30]",
+        "sweep.n_frames=1",
+        f'shutter.direction="{direction}"',
+    )
     frame = read_frame(ds / "frames" / "t000_f00000.exr")
     t_rows = frame.rendered_row_start_s
     H = cfg.camera.height_px
@@ -104,10 +116,15 @@ def test_small_frame_rows_follow_readout_direction(tmp_path, direction):
 
 
 def _band_error(tmp_path, band):
-    cfg, ds = _render_one(tmp_path / f"b{band}", "small", "sweep.ego_speeds_mps=[30]",
-                          "sweep.n_frames=1", f"shutter.band_rows={band}",
-                          # lamps on rows far from a band's centre make the band error visible
-                          "camera.mount_height_m=1.4")
+    cfg, ds = _render_one(
+        tmp_path / f"b{band}",
+        "small",
+        "sweep.ego_speeds_mps=[30]",
+        "sweep.n_frames=1",
+        f"shutter.band_rows={band}",
+        # lamps on rows far from a band's centre make the band error visible
+        "camera.mount_height_m=1.4",
+    )
     frame = read_frame(ds / "frames" / "t000_f00000.exr")
     expected = analytic_centroids(cfg, cfg.expanded_tracks()[0], 0.0, n_sub=16, n_exp=4)
     return np.abs(measured_centroids(frame.rgb, expected, half=10) - expected).max()
@@ -122,8 +139,13 @@ def test_coarser_bands_converge_to_one_row_bands(tmp_path):
 
 def test_static_scene_is_the_same_with_rolling_and_global_shutter(tmp_path):
     _, a = _render_one(tmp_path / "r", "small", "sweep.ego_speeds_mps=[0]", "sweep.n_frames=1")
-    _, b = _render_one(tmp_path / "g", "small", "sweep.ego_speeds_mps=[0]", "sweep.n_frames=1",
-                       "shutter.mode=\"global\"")
+    _, b = _render_one(
+        tmp_path / "g",
+        "small",
+        "sweep.ego_speeds_mps=[0]",
+        "sweep.n_frames=1",
+        'shutter.mode="global"',
+    )
     fa, fb = (read_frame(d / "frames" / "t000_f00000.exr") for d in (a, b))
     assert fa.meta.shutter_mode == "rolling" and fb.meta.shutter_mode == "global"
     # Nothing moves, so every row sees the same scene: identical sample sequences, same image.
@@ -132,8 +154,10 @@ def test_static_scene_is_the_same_with_rolling_and_global_shutter(tmp_path):
 
 
 def _digests(folder):
-    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted((folder / "frames").glob("*.exr"))}
+    return {
+        p.name: hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted((folder / "frames").glob("*.exr"))
+    }
 
 
 def test_same_seed_gives_identical_bytes_and_another_seed_does_not(tmp_path):
@@ -164,16 +188,19 @@ def test_frames_are_self_describing(tmp_path):
     assert info["frame_ids"] == ["t000_f00000", "t001_f00000"]
 
 
-@pytest.mark.parametrize("override, words", [
-    ("shutter.readout_s=-0.1", "shutter.readout_s"),
-    ("shutter.exposure_s=\"fast\"", "expected a number"),
-    ("camera.zoom=2", "unknown key"),
-    ("sweep.gaps_m=[-3]", "behind"),
-    ("sweep.lateral_offsets_m=[40]", "outside"),
-    ("shutter.allow_readout_overrun=false", "frame period"),
-    ("render.spp_background=128", "spp_background"),
-    ("render.spp=50", "perfect square"),
-])
+@pytest.mark.parametrize(
+    "override, words",
+    [
+        ("shutter.readout_s=-0.1", "shutter.readout_s"),
+        ('shutter.exposure_s="fast"', "expected a number"),
+        ("camera.zoom=2", "unknown key"),
+        ("sweep.gaps_m=[-3]", "behind"),
+        ("sweep.lateral_offsets_m=[40]", "outside"),
+        ("shutter.allow_readout_overrun=false", "frame period"),
+        ("render.spp_background=128", "spp_background"),
+        ("render.spp=50", "perfect square"),
+    ],
+)
 def test_bad_configs_are_rejected_with_the_value_named(tmp_path, override, words):
     with pytest.raises(ConfigError, match=words):
         render_dataset(_cfg("small", override), tmp_path / "x", quiet=True)
@@ -182,9 +209,23 @@ def test_bad_configs_are_rejected_with_the_value_named(tmp_path, override, words
 
 def test_paper_preset_warns_loudly_about_its_readout(v2v_cmd, tmp_path):
     import subprocess
-    r = subprocess.run(v2v_cmd + ["render-dataset", "--preset", "small", "--out", str(tmp_path / "d"),
-                                  "--quiet", "--set", "sweep.n_frames=1"],
-                       capture_output=True, text=True, timeout=300)
+
+    r = subprocess.run(
+        v2v_cmd
+        + [
+            "render-dataset",
+            "--preset",
+            "small",
+            "--out",
+            str(tmp_path / "d"),
+            "--quiet",
+            "--set",
+            "sweep.n_frames=1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     assert "READOUT OVERRUN" in r.stderr and "0.1 s is longer than the frame period" in r.stderr
 
@@ -192,12 +233,33 @@ def test_paper_preset_warns_loudly_about_its_readout(v2v_cmd, tmp_path):
 def test_scalar_variant_is_a_working_last_resort(v2v_cmd, tmp_path):
     # A separate process: Mitsuba cannot switch variants inside one.
     import subprocess
-    r = subprocess.run(v2v_cmd + ["render-dataset", "--preset", "small", "--quiet",
-                                  "--out", str(tmp_path / "s"),
-                                  "--set", 'render.variant="scalar"', "--set", "camera.width_px=36",
-                                  "--set", "camera.height_px=24", "--set", "sweep.n_frames=1",
-                                  "--set", "sweep.ego_speeds_mps=[0]", "--set", "sweep.gaps_m=[3]"],
-                       capture_output=True, text=True, timeout=600)
+
+    r = subprocess.run(
+        v2v_cmd
+        + [
+            "render-dataset",
+            "--preset",
+            "small",
+            "--quiet",
+            "--out",
+            str(tmp_path / "s"),
+            "--set",
+            'render.variant="scalar"',
+            "--set",
+            "camera.width_px=36",
+            "--set",
+            "camera.height_px=24",
+            "--set",
+            "sweep.n_frames=1",
+            "--set",
+            "sweep.ego_speeds_mps=[0]",
+            "--set",
+            "sweep.gaps_m=[3]",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr
     mask = read_frame(tmp_path / "s" / "frames" / "t000_f00000.exr").layers["lamp_mask"]
     assert mask.astype(float).sum() == pytest.approx(2 * np.pi * (35 * 0.05 / 3) ** 2, rel=0.1)
@@ -214,12 +276,17 @@ def _touched_pixels(cfg, track, t_frame, side, n_exp=4):
     for i in range(H):
         for e in range(n_exp + 1):
             t = t_frame + i * sh.readout_s / H + e / n_exp * sh.exposure_s
-            Z = (track.target.start_x_m + track.target.speed_mps * t
-                 - track.ego.start_x_m - track.ego.speed_mps * t - cam.mount_forward_m)
+            Z = (
+                track.target.start_x_m
+                + track.target.speed_mps * t
+                - track.ego.start_x_m
+                - track.ego.speed_mps * t
+                - cam.mount_forward_m
+            )
             X = -(track.target.lateral_m + side * lp.separation_m / 2 - cam.mount_left_m)
             uc, vc = cx + f * X / Z, cy - f * (lp.height_m - cam.mount_height_m) / Z
             r = f * lp.diameter_m / 2 / Z
-            dy = max(abs(vc - (i + 0.5)) - 0.5, 0.0)        # nearest point of row i to the centre
+            dy = max(abs(vc - (i + 0.5)) - 0.5, 0.0)  # nearest point of row i to the centre
             if dy >= r:
                 continue
             half = np.sqrt(r**2 - dy**2)
@@ -237,16 +304,20 @@ def test_each_lamp_lies_inside_its_own_high_spp_window():
     from render.dataset_renderer import DatasetRenderer
     from render.plan import place_windows
     from scenes.presets import closing_track
+
     d = preset("small")
     d["render"] = {**d["render"], "spp": 16, "spp_background": 1, "lamp_window_margin_px": 2}
-    d["tracks"] = [closing_track(60.0, 0.0, n_frames=1, ego_mps=30.0),
-                   closing_track(8.0, 3.6, n_frames=1, ego_mps=0.0),
-                   closing_track(8.0, 4.2, n_frames=1, ego_mps=0.0)]
+    d["tracks"] = [
+        closing_track(60.0, 0.0, n_frames=1, ego_mps=30.0),
+        closing_track(8.0, 3.6, n_frames=1, ego_mps=0.0),
+        closing_track(8.0, 4.2, n_frames=1, ego_mps=0.0),
+    ]
     cfg = load_config(d)
     m = cfg.render.lamp_window_margin_px
     W, H = cfg.camera.width_px, cfg.camera.height_px
     r = DatasetRenderer(cfg, [])
     from scenes.track import frame_schedule
+
     cuts, n_windows = [], []
     for f in frame_schedule(cfg):
         _, rgb, mask, info = r.render_radiance(f)
@@ -257,7 +328,7 @@ def test_each_lamp_lies_inside_its_own_high_spp_window():
         for w in wins:
             c, rw, ww, hh = w["window"]
             assert 0 <= c and c + ww <= W and 0 <= rw and rw + hh <= H
-            in_window[rw:rw + hh, c:c + ww] = True
+            in_window[rw : rw + hh, c : c + ww] = True
         # What the renderer shows: no lamp sample outside a high-spp window.
         assert mask[~in_window].max() == 0.0, f.frame_id
         track = cfg.expanded_tracks()[f.track]
@@ -272,13 +343,17 @@ def test_each_lamp_lies_inside_its_own_high_spp_window():
             assert len(own) == 1, (f.frame_id, own)
             c, rw, ww, hh = own[0]
             # Every pixel it covers inside its own window, with the margin where the image allows.
-            assert c + min(m, cols.min()) <= cols.min() and cols.max() < c + ww - min(m, W - 1 - cols.max())
-            assert rw + min(m, rows.min()) <= rows.min() and rows.max() < rw + hh - min(m, H - 1 - rows.max())
-            assert mask[rows, cols].max() > 0.0          # and the render saw the lamp there
+            assert c + min(m, cols.min()) <= cols.min() and cols.max() < c + ww - min(
+                m, W - 1 - cols.max()
+            )
+            assert rw + min(m, rows.min()) <= rows.min() and rows.max() < rw + hh - min(
+                m, H - 1 - rows.max()
+            )
+            assert mask[rows, cols].max() > 0.0  # and the render saw the lamp there
     assert n_windows == [2, 2, 1] and cuts == [False, False, True, False, False, False], cuts
     # A box larger than the window (a frame at another instant than the dataset's) is tiled.
     tiles = place_windows(cfg, (100, 50, 150, 60), (20, 18))
     cover = np.zeros((H, W), bool)
     for c, rw in tiles:
-        cover[rw:rw + 18, c:c + 20] = True
-    assert cover[50 - m:60 + m, 100 - m:150 + m].all() and len(tiles) == 3
+        cover[rw : rw + 18, c : c + 20] = True
+    assert cover[50 - m : 60 + m, 100 - m : 150 + m].all() and len(tiles) == 3

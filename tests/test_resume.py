@@ -1,4 +1,5 @@
 """Killing a real render (SIGKILL, SIGINT) and rerunning it completes the dataset exactly."""
+
 from __future__ import annotations
 
 import json
@@ -7,10 +8,16 @@ import signal
 import time
 from pathlib import Path
 
-import pytest
 
-from _datasets import (SMALL_SETS, copy_dataset, final_frames, frame_bytes, popen_render,
-                       reference, render_args, v2v)
+from _datasets import (
+    copy_dataset,
+    final_frames,
+    frame_bytes,
+    popen_render,
+    reference,
+    render_args,
+    v2v,
+)
 from frames.exr import read_frame
 from frames.verify import verify_dataset
 
@@ -26,8 +33,10 @@ def _kill_after(out: Path, n_frames: int, sig: int, timeout: float = 60) -> int:
     try:
         while len(final_frames(out)) < n_frames:
             if p.poll() is not None:
-                raise AssertionError(f"render ended (rc {p.returncode}) before it could be "
-                                     f"interrupted:\n{p.stderr.read()}")
+                raise AssertionError(
+                    f"render ended (rc {p.returncode}) before it could be "
+                    f"interrupted:\n{p.stderr.read()}"
+                )
             assert time.monotonic() - t0 < timeout, "render made no progress"
             time.sleep(0.005)
         p.send_signal(sig)
@@ -62,7 +71,7 @@ def test_sigkill_then_sigint_then_resume_gives_the_clean_render(tmp_path):
     assert n2 < N_KILL, "the render finished before SIGINT: the test did not interrupt it"
     _assert_no_partial_frame(out)
     log = (out / "render.log").read_text()
-    assert "INTERRUPTED" in log   # SIGINT is logged; SIGKILL cannot be
+    assert "INTERRUPTED" in log  # SIGINT is logged; SIGKILL cannot be
     # Each rerun skipped what the killed run had finished (at least the frames counted at the kill).
     starts = [int(m) for m in re.findall(r"frames, (\d+) already complete", log)]
     assert len(starts) == 2 and starts[0] == 0 and starts[1] >= n1, starts
@@ -73,8 +82,9 @@ def test_sigkill_then_sigint_then_resume_gives_the_clean_render(tmp_path):
     assert sorted(names) == sorted(f"{i}.exr" for i in ids) and len(ids) == N_KILL
     assert not list(out.rglob(".tmp-*")), "temporary files left after completion"
     sums = (out / "checksums.sha256").read_text().splitlines()
-    assert len(sums) == N_KILL and sums == sorted(sums, key=lambda ln: ln.split()[1]), \
+    assert len(sums) == N_KILL and sums == sorted(sums, key=lambda ln: ln.split()[1]), (
         "one checksum line per frame, sorted by frame id"
+    )
     rep = verify_dataset(out)
     assert rep.ok and not rep.problems, rep.summary()
     assert len(rep.frames_ok) == N_KILL
@@ -91,7 +101,7 @@ def test_verify_finds_damaged_frames_and_rerun_repairs_them(tmp_path):
     frames = final_frames(out)
     flipped, truncated = frames[1], frames[4]
     b = bytearray(flipped.read_bytes())
-    b[len(b) // 2] ^= 0xFF          # one flipped byte in the pixel data: only the checksum sees it
+    b[len(b) // 2] ^= 0xFF  # one flipped byte in the pixel data: only the checksum sees it
     flipped.write_bytes(bytes(b))
     # the last 1 kB cut off: inside the pixel data, past the header (row starts, statistics,
     # provenance: 4.5 kB of these 7-9 kB frames), so that the file still opens
@@ -103,10 +113,14 @@ def test_verify_finds_damaged_frames_and_rerun_repairs_them(tmp_path):
     lines = res.stdout.splitlines()
     assert any(str(flipped) in ln and "sha256" in ln for ln in lines), res.stdout
     assert any(str(truncated) in ln and "sha256" in ln for ln in lines), res.stdout
-    assert any(str(truncated) in ln and "pixel data is truncated or corrupt" in ln for ln in lines), res.stdout
+    assert any(
+        str(truncated) in ln and "pixel data is truncated or corrupt" in ln for ln in lines
+    ), res.stdout
 
     again = v2v(*render_args(out), check=True)
-    assert "2 rendered now" in again.stdout and f"{len(frames) - 2} already complete" in again.stdout
+    assert (
+        "2 rendered now" in again.stdout and f"{len(frames) - 2} already complete" in again.stdout
+    )
     assert v2v("verify", str(out)).returncode == 0
     assert frame_bytes(out) == frame_bytes(ref)
     assert (out / "checksums.sha256").read_bytes() == (ref / "checksums.sha256").read_bytes()
@@ -125,7 +139,7 @@ def test_frame_without_checksum_is_kept_and_a_cut_checksum_line_is_ignored(tmp_p
     msgs = "\n".join(map(str, rep.errors))
     assert "no checksum" in msgs and "malformed" in msgs
     again = v2v(*render_args(out), check=True)
-    assert "0 rendered now" in again.stdout     # both frames were complete: nothing redone
+    assert "0 rendered now" in again.stdout  # both frames were complete: nothing redone
     assert (out / "checksums.sha256").read_bytes() == (ref / "checksums.sha256").read_bytes()
     assert verify_dataset(out).ok
 
@@ -149,7 +163,9 @@ def test_a_folder_with_other_files_is_refused(tmp_path):
     res = v2v(*render_args(out))
     assert res.returncode == 2
     assert str(out) in res.stderr and "not empty" in res.stderr
-    assert (out / "notes.txt").read_text() == "mine" and sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    assert (out / "notes.txt").read_text() == "mine" and sorted(p.name for p in out.iterdir()) == [
+        "notes.txt"
+    ]
 
 
 def test_progress_on_stderr_unless_quiet_and_a_readable_log(tmp_path):
@@ -158,7 +174,9 @@ def test_progress_on_stderr_unless_quiet_and_a_readable_log(tmp_path):
     quiet = v2v(*render_args(tmp_path / "b", quiet=True), check=True)
     assert "frames/s" not in quiet.stderr and "render [" not in quiet.stderr
     # What is left on stderr with --quiet is only the preset's readout-overrun warning.
-    assert all("READOUT OVERRUN" in ln or set(ln) <= {"!"} for ln in quiet.stderr.splitlines() if ln)
+    assert all(
+        "READOUT OVERRUN" in ln or set(ln) <= {"!"} for ln in quiet.stderr.splitlines() if ln
+    )
     log = (tmp_path / "b" / "render.log").read_text().splitlines()
     assert any("8 frames, 0 already complete, 8 to render" in ln for ln in log)
     assert sum(" rendered in " in ln and "frames/s" in ln and "s left" in ln for ln in log) == 8

@@ -1,4 +1,5 @@
 """tools/slim_mitsuba_wheel.py on a wheel laid out like Mitsuba's (synthetic: no download)."""
+
 import subprocess
 import sys
 import zipfile
@@ -8,10 +9,23 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _fake_wheel(path):
-    variants = [f"{b}_{k}" for b in ("scalar", "llvm_ad", "cuda_ad") for k in ("rgb", "mono", "spectral_polarized")]
+    variants = [
+        f"{b}_{k}"
+        for b in ("scalar", "llvm_ad", "cuda_ad")
+        for k in ("rgb", "mono", "spectral_polarized")
+    ]
     files = {f"mitsuba/{v}.cpython-312-x86_64-linux-gnu.so": b"x" * 1000 for v in variants}
-    files.update({"mitsuba/__init__.py": b"", "mitsuba/libmitsuba.so": b"lib", "mitsuba/plugins/path.so": b"p"})
-    record = "".join(f"{n},sha256=abc,{len(d)}\n" for n, d in files.items()) + "mitsuba-3.9.1.dist-info/RECORD,,\n"
+    files.update(
+        {
+            "mitsuba/__init__.py": b"",
+            "mitsuba/libmitsuba.so": b"lib",
+            "mitsuba/plugins/path.so": b"p",
+        }
+    )
+    record = (
+        "".join(f"{n},sha256=abc,{len(d)}\n" for n, d in files.items())
+        + "mitsuba-3.9.1.dist-info/RECORD,,\n"
+    )
     with zipfile.ZipFile(path, "w") as z:
         for n, d in files.items():
             z.writestr(n, d)
@@ -21,8 +35,18 @@ def _fake_wheel(path):
 def test_keeps_only_the_named_variants_and_their_record_lines(tmp_path):
     w = tmp_path / "mitsuba-3.9.1-cp312-cp312-manylinux_2_17_x86_64.whl"
     _fake_wheel(w)
-    p = subprocess.run([sys.executable, str(ROOT / "tools" / "slim_mitsuba_wheel.py"), str(w),
-                        str(tmp_path / "slim"), "--keep", "cuda_ad_rgb,llvm_ad_rgb"], capture_output=True, text=True)
+    p = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "tools" / "slim_mitsuba_wheel.py"),
+            str(w),
+            str(tmp_path / "slim"),
+            "--keep",
+            "cuda_ad_rgb,llvm_ad_rgb",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert p.returncode == 0, p.stderr
     with zipfile.ZipFile(tmp_path / "slim" / w.name) as z:
         names = set(z.namelist())
@@ -37,6 +61,16 @@ def test_keeps_only_the_named_variants_and_their_record_lines(tmp_path):
 def test_asking_for_a_variant_the_wheel_lacks_is_an_error(tmp_path):
     w = tmp_path / "m.whl"
     _fake_wheel(w)
-    p = subprocess.run([sys.executable, str(ROOT / "tools" / "slim_mitsuba_wheel.py"), str(w),
-                        str(tmp_path / "slim"), "--keep", "cuda_ad_rgb,metal_rgb"], capture_output=True, text=True)
+    p = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "tools" / "slim_mitsuba_wheel.py"),
+            str(w),
+            str(tmp_path / "slim"),
+            "--keep",
+            "cuda_ad_rgb,metal_rgb",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert p.returncode == 2 and "no variant module for metal_rgb" in p.stderr

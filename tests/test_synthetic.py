@@ -1,5 +1,6 @@
 """estimate.synthetic's exact lamp images against closed forms and an independent brute-force
 sampler (rays through a grid of points in each pixel, intersected with the disk)."""
+
 import numpy as np
 import pytest
 
@@ -20,7 +21,7 @@ def sampled_image(setup, meta, tr, rows, cols, n_sub=64, n_time=4):
         v = i + sub
         for t in starts[i] + meta.exposure_s * (np.arange(n_time) + 0.5) / n_time:
             C, L = track_state(setup, tr, t)
-            for p in L - C:                    # camera axes: x = -y_W, y = -z_W, z = x_W
+            for p in L - C:  # camera axes: x = -y_W, y = -z_W, z = x_W
                 # the ray (x_c, y_c, 1) meets the plane x_W = p_x at depth p_x
                 hy = -(u[:, None] - cx) / f * p[0] - p[1]
                 hz = -(v[None, :] - cy) / f * p[0] - p[2]
@@ -36,7 +37,7 @@ def test_a_still_lamp_head_on_covers_its_projected_disk():
     img = render_signal(setup, setup.meta("f", 0.0), tr).astype(np.float64)
     R = setup.f_px * setup.diameter_m / 2 / 7.3
     for half in (img[:, :180], img[:, 180:]):
-        assert half.sum() == pytest.approx(np.pi * R * R, rel=2e-6)   # float32 pixels
+        assert half.sum() == pytest.approx(np.pi * R * R, rel=2e-6)  # float32 pixels
 
 
 def test_a_moving_growing_lamp_matches_a_brute_force_sampler():
@@ -48,7 +49,7 @@ def test_a_moving_growing_lamp_matches_a_brute_force_sampler():
     tr = SynthTrack(ego_speed_mps=15.0, gap_m=9.0)
     meta = setup.meta("f", 1.0 / 36)
     img = render_signal(setup, meta, tr).astype(np.float64)
-    rows, cols = slice(86, 97), slice(90, 108)                        # the left lamp
+    rows, cols = slice(86, 97), slice(90, 108)  # the left lamp
     ref = sampled_image(setup, meta, tr, rows, cols)
     got = img[rows, cols]
     assert got.sum() > 10 and img[rows, :120].sum() == pytest.approx(got.sum(), rel=1e-9)

@@ -7,6 +7,7 @@ A wheel is a zip: every variant's extension module (<variant>.cpython-*.so, ~3.4
 of them) is dropped unless kept, with its RECORD line; the shared library and the plugins (one
 build serves every variant) stay. Prints the sizes. See docs/gpu.md for the device run.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -35,8 +36,10 @@ def slim(wheel: Path, out_dir: Path, keep: set[str]) -> Path:
         found = {VARIANT_MODULE.match(n).group(1) for n in names if VARIANT_MODULE.match(n)}
         missing = keep - found
         if missing:
-            raise ValueError(f"{wheel}: no variant module for {', '.join(sorted(missing))}; "
-                             f"it has {', '.join(sorted(found))}")
+            raise ValueError(
+                f"{wheel}: no variant module for {', '.join(sorted(missing))}; "
+                f"it has {', '.join(sorted(found))}"
+            )
         tmp = dest.with_name(dest.name + ".tmp")
         with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zout:
             for info in zin.infolist():
@@ -45,14 +48,18 @@ def slim(wheel: Path, out_dir: Path, keep: set[str]) -> Path:
                 data = zin.read(info)
                 if info.filename.endswith(".dist-info/RECORD"):
                     lines = data.decode().splitlines(keepends=True)
-                    data = "".join(l for l in lines if l.split(",", 1)[0] not in dropped).encode()
+                    data = "".join(
+                        line for line in lines if line.split(",", 1)[0] not in dropped
+                    ).encode()
                 zout.writestr(info, data)
         tmp.replace(dest)
     return dest
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("wheel")
     ap.add_argument("out_dir")
     ap.add_argument("--keep", default="cuda_ad_rgb,llvm_ad_rgb")
@@ -62,7 +69,9 @@ def main(argv=None) -> int:
     except (OSError, ValueError, zipfile.BadZipFile) as e:
         print(f"slim_mitsuba_wheel: {e}", file=sys.stderr)
         return 2
-    print(f"{a.wheel}: {Path(a.wheel).stat().st_size / 1e6:.1f} MB -> {dest}: {dest.stat().st_size / 1e6:.1f} MB")
+    print(
+        f"{a.wheel}: {Path(a.wheel).stat().st_size / 1e6:.1f} MB -> {dest}: {dest.stat().st_size / 1e6:.1f} MB"
+    )
     return 0
 
 

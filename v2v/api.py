@@ -10,9 +10,11 @@ results as tidy pandas DataFrames (estimate.tables, diagnose.tables) instead of 
 
 Every function writes what its command writes (the dataset folder, results/...), so a notebook
 and the command line see the same files. Each function imports its stage when called, on
-purpose: ``import v2v`` stays cheap (no numpy, pandas, Mitsuba or OpenCV until a stage runs). Errors are the stages' own: DatasetError (frames),
-ConfigError (scenes.config), EffectError (effects.base), ModelError (diagnose.pipeline).
+purpose: ``import v2v`` stays cheap (no numpy, pandas, Mitsuba or OpenCV until a stage runs).
+Errors are the stages' own: DatasetError (frames), ConfigError (scenes.config), EffectError
+(effects.base), ModelError (diagnose.pipeline).
 """
+
 from __future__ import annotations
 
 import json
@@ -23,39 +25,45 @@ from pathlib import Path
 @dataclass
 class Evaluation:
     """What ``evaluate`` found: summary.json's content, the tidy tables, the results folder."""
+
     summary: dict
-    frames: object          # pandas.DataFrame, one row per frame
-    lamps: object           # one row per frame x lamp
-    estimates: object       # one row per frame x method
+    frames: object  # pandas.DataFrame, one row per frame
+    lamps: object  # one row per frame x lamp
+    estimates: object  # one row per frame x method
     out: Path
 
     def rms_by_method(self):
         """RMS position error per method over usable frames with truth, metres (a Series)."""
         e = self.estimates.merge(self.frames[["frame_id", "usable"]], on="frame_id")
         e = e[e["usable"] & e["err_m"].notna()]
-        return (e.groupby("method")["err_m"].apply(lambda x: float((x**2).mean() ** 0.5))
-                .rename("rms_err_m"))
+        return (
+            e.groupby("method")["err_m"]
+            .apply(lambda x: float((x**2).mean() ** 0.5))
+            .rename("rms_err_m")
+        )
 
 
 @dataclass
 class Diagnosis:
     """What ``diagnose`` found: diagnosis.json's content, the tidy tables, the report folder."""
+
     result: dict
-    residuals: object       # pandas.DataFrame, one row per frame x lamp
-    frames: object          # one row per frame
-    ranking: object         # one row per candidate effect x fitted parameter
-    ladder: object          # one row per ladder step
-    ladder_strata: object   # one row per ladder step x stratum
+    residuals: object  # pandas.DataFrame, one row per frame x lamp
+    frames: object  # one row per frame
+    ranking: object  # one row per candidate effect x fitted parameter
+    ladder: object  # one row per ladder step
+    ladder_strata: object  # one row per ladder step x stratum
     out: Path
-    attributed: list = field(default_factory=list)   # the effects found missing
+    attributed: list = field(default_factory=list)  # the effects found missing
 
     @property
     def report(self) -> Path:
         return self.out / "report.html"
 
 
-def render_dataset(out, preset: str = "small", overrides=(), *, config: dict | None = None,
-                   quiet: bool = True) -> Path:
+def render_dataset(
+    out, preset: str = "small", overrides=(), *, config: dict | None = None, quiet: bool = True
+) -> Path:
     """Render (or complete) a dataset into folder ``out``; returns its path.
 
     preset: a name from scenes.presets (paper, paper-sweep, realistic, small); config: a config
@@ -67,18 +75,23 @@ def render_dataset(out, preset: str = "small", overrides=(), *, config: dict | N
     from render.dataset import render_dataset as _render
     from scenes.config import apply_overrides, load_config
     from scenes.presets import preset as _preset
-    cfg = load_config(apply_overrides(config if config is not None else _preset(preset),
-                                      list(overrides)))
+
+    cfg = load_config(
+        apply_overrides(config if config is not None else _preset(preset), list(overrides))
+    )
     report = _render(cfg, Path(out), quiet=quiet)
     if report.failed:
-        raise DatasetError(f"{out}: {len(report.failed)} frame(s) failed: "
-                           + "; ".join(f"{k}: {v}" for k, v in report.failed.items()))
+        raise DatasetError(
+            f"{out}: {len(report.failed)} frame(s) failed: "
+            + "; ".join(f"{k}: {v}" for k, v in report.failed.items())
+        )
     return Path(out)
 
 
 def open_dataset(root):
     """frames.dataset.open_dataset: the dataset's info, frame paths, logs and truth tables."""
     from frames.dataset import open_dataset as _open
+
     return _open(Path(root))
 
 
@@ -86,24 +99,45 @@ def read_frame(path):
     """frames.exr.read_frame: header (FrameMeta) and pixels (rgb: (H, W, 3) linear radiance,
     W m^-2 sr^-1; layers: lamp_mask, row_start_s)."""
     from frames.exr import read_frame as _read
+
     return _read(Path(path))
 
 
-def evaluate(dataset, out=None, *, saturation_level: float | None = None, window: int = 7,
-             plots: bool = False) -> Evaluation:
+def evaluate(
+    dataset,
+    out=None,
+    *,
+    saturation_level: float | None = None,
+    window: int = 7,
+    plots: bool = False,
+) -> Evaluation:
     """Detect, estimate and score every frame (``v2v evaluate``); returns an Evaluation.
     Writes out (default results/<dataset name>/): frames.csv, summary.json, *.parquet; the
     tables returned are those Parquet files read back."""
     import pandas as pd
     from estimate.evaluate import evaluate as _evaluate
-    summary, out = _evaluate(Path(dataset), None if out is None else Path(out),
-                             saturation_level=saturation_level, window=window, plots=plots)
+
+    summary, out = _evaluate(
+        Path(dataset),
+        None if out is None else Path(out),
+        saturation_level=saturation_level,
+        window=window,
+        plots=plots,
+    )
     t = {n: pd.read_parquet(Path(out) / f"{n}.parquet") for n in ("frames", "lamps", "estimates")}
     return Evaluation(summary=summary, out=Path(out).resolve(), **t)
 
 
-def diagnose(dataset, model: str = "paper", out=None, *, add=(), null_runs: int = 4,
-             images: int = 0, rank: bool | None = None) -> Diagnosis:
+def diagnose(
+    dataset,
+    model: str = "paper",
+    out=None,
+    *,
+    add=(),
+    null_runs: int = 4,
+    images: int = 0,
+    rank: bool | None = None,
+) -> Diagnosis:
     """Compare a model with a dataset (``v2v diagnose``): rank the missing effects, run the
     ladder (model, then each effect of ``add`` -- names or "name:param=value" -- or, without
     ``add``, the chosen effects). rank: rank too when ``add`` is given (default: only without
@@ -112,14 +146,19 @@ def diagnose(dataset, model: str = "paper", out=None, *, add=(), null_runs: int 
     results/diagnose/<dataset name>) and returns a Diagnosis."""
     from diagnose.pipeline import run
     from diagnose.tables import diagnosis_tables
+
     result = run(str(dataset), model, out, list(add), null_runs, images, quiet=True, rank=rank)
-    result = json.loads(json.dumps(result, default=float))   # as diagnosis.json holds it
+    result = json.loads(json.dumps(result, default=float))  # as diagnosis.json holds it
     out = Path(out) if out is not None else Path("results") / "diagnose" / Path(dataset).name
     out = out.resolve()
     t = diagnosis_tables(result)
-    return Diagnosis(result=result, out=out, attributed=result["summary"]["verdict"]["attributed"],
-                     frames=t["diagnose_frames"], **{k: t[k] for k in
-                                                     ("residuals", "ranking", "ladder", "ladder_strata")})
+    return Diagnosis(
+        result=result,
+        out=out,
+        attributed=result["summary"]["verdict"]["attributed"],
+        frames=t["diagnose_frames"],
+        **{k: t[k] for k in ("residuals", "ranking", "ladder", "ladder_strata")},
+    )
 
 
 def report(out, dataset=None, *, images: int | None = None) -> Path:
@@ -127,6 +166,7 @@ def report(out, dataset=None, *, images: int | None = None) -> Path:
     and the dataset it names (or ``dataset``), fitting nothing; returns report.html's path.
     images: worst frames re-rendered (default: as diagnosis.json says, else 2)."""
     from .redraw import rebuild
+
     return rebuild(Path(out), dataset, images)
 
 
@@ -148,6 +188,7 @@ def parameters(model_or_effects="paper"):
     from diagnose.pipeline import load_model
     from effects.base import Effect, traverse
     from effects.loading import load_effect
+
     spec = model_or_effects
     if isinstance(spec, (str, Path)):
         spec = load_model(str(spec))
@@ -166,4 +207,5 @@ def show(frame, out) -> Path:
     ``evaluate``'s detector (estimate.detect.detect_lamps) finds them; returns the path."""
     from estimate.detect import detect_lamps
     from .preview import show_frame
+
     return Path(show_frame(Path(frame), Path(out), detect_lamps)["out"])

@@ -18,6 +18,7 @@ folder without a readable diagnosis.json.
 (The module is v2v.redraw, not v2v.report: importing a submodule named report would replace
 the function v2v.report on the package.)
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,7 +28,7 @@ from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
-from diagnose.cli import count_arg    # (diagnose --images' argument type: the same message)
+from diagnose.cli import count_arg  # (diagnose --images' argument type: the same message)
 from frames.errors import DatasetError
 
 # diagnose --images' default, used when diagnosis.json does not say how many were rendered.
@@ -44,25 +45,43 @@ def read_diagnosis(out: Path) -> dict:
     try:
         return json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ReportError(f"{path}: no readable diagnosis.json ({e}); expected a diagnose --out "
-                          "folder") from None
+        raise ReportError(
+            f"{path}: no readable diagnosis.json ({e}); expected a diagnose --out folder"
+        ) from None
 
 
 def noise_from(floors: dict):
     """diagnose.noise.Noise back from diagnosis.json's summary.noise_floors (Noise.describe)."""
     from diagnose.noise import Noise
-    return replace(Noise(), floor_px=floors["centroid_px"], size_floor_px=floors["size_px"],
-                   flux_floor=floors["flux_log"], pixel_sd_floor=floors["pixel_sd_per_radiance"],
-                   source=floors["source"], measured=dict(floors["measured"]))
+
+    return replace(
+        Noise(),
+        floor_px=floors["centroid_px"],
+        size_floor_px=floors["size_px"],
+        flux_floor=floors["flux_log"],
+        pixel_sd_floor=floors["pixel_sd_per_radiance"],
+        source=floors["source"],
+        measured=dict(floors["measured"]),
+    )
 
 
 def ranking_rows_as_fits(result: dict) -> dict:
     """The selection diagnose.pipeline.ranking_text prints, from diagnosis.json's ranking rows
     (FitResult.row): the attributes it and select.significant read, under the same names."""
-    fits = [SimpleNamespace(name=r["effect"], values=r["values"], errors=r["errors"],
-                            dchi2=r["delta_chi2"], chi2_0=r["chi2_before"], dbic=r["delta_bic"],
-                            p_cal=r["p_calibrated"], calibrated=not r["p_calibrated_is_lower_bound"],
-                            flags=r["flags"]) for r in result["ranking"]]
+    fits = [
+        SimpleNamespace(
+            name=r["effect"],
+            values=r["values"],
+            errors=r["errors"],
+            dchi2=r["delta_chi2"],
+            chi2_0=r["chi2_before"],
+            dbic=r["delta_bic"],
+            p_cal=r["p_calibrated"],
+            calibrated=not r["p_calibrated_is_lower_bound"],
+            flags=r["flags"],
+        )
+        for r in result["ranking"]
+    ]
     return {"ranking": fits, "skipped": not result.get("ranking_done", True)}
 
 
@@ -72,11 +91,17 @@ def rebuild(out, dataset=None, images: int | None = None) -> Path:
     dataset that cannot be read."""
     # The stages are imported here, after the arguments parse: `v2v report --help` stays instant.
     from diagnose import data
-    from diagnose.pipeline import ladder_text, make_problem, ranking_text, render_predictions, \
-        worst_frames
+    from diagnose.pipeline import (
+        ladder_text,
+        make_problem,
+        ranking_text,
+        render_predictions,
+        worst_frames,
+    )
     from diagnose.structure import context
     from diagnose.report import crops, page
     from effects.loading import load_effect
+
     out = Path(out)
     result = read_diagnosis(out)
     images = result.get("images", DEFAULT_IMAGES) if images is None else images
@@ -95,25 +120,55 @@ def rebuild(out, dataset=None, images: int | None = None) -> Path:
         pred_imgs = render_predictions(obs, final, [obs.frame_id[i] for i in worst[:images]])
     ev_final = prob.evaluate(final)
     model = result["model"]
-    labels = (model, " + ".join([model] + [e.name for e in final[len(base):]]))
-    cropped = worst[:max(images, 1)]
-    tasks = page.static_figures(out, prob, ev0, ev_final, ctx, cropped, pred_imgs, labels[1],
-                                crops.crop_frames(prob, ev_final, cropped))
+    labels = (model, " + ".join([model] + [e.name for e in final[len(base) :]]))
+    cropped = worst[: max(images, 1)]
+    tasks = page.static_figures(
+        out,
+        prob,
+        ev0,
+        ev_final,
+        ctx,
+        cropped,
+        pred_imgs,
+        labels[1],
+        crops.crop_frames(prob, ev_final, cropped),
+    )
     drawn = [f for fn, args in tasks for f in fn(*args)]
     views = crops.frame_views(prob, ev0, ev_final, pred_imgs, labels)
-    page.write_html(out, result, ranking_text(ranking_rows_as_fits(result)), ladder_text(steps),
-                    drawn, views=views)
+    page.write_html(
+        out,
+        result,
+        ranking_text(ranking_rows_as_fits(result)),
+        ladder_text(steps),
+        drawn,
+        views=views,
+    )
     return out / "report.html"
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="v2v report", description=__doc__.replace("``", ""),
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("dir", type=Path, metavar="DIR", help="a diagnose --out folder (diagnosis.json)")
-    ap.add_argument("--dataset", type=Path, default=None, metavar="PATH",
-                    help="the dataset (default: the one diagnosis.json names)")
-    ap.add_argument("--images", type=count_arg, default=None, metavar="N",
-                    help=f"worst frames re-rendered (default: as diagnosis.json says, else {DEFAULT_IMAGES})")
+    ap = argparse.ArgumentParser(
+        prog="v2v report",
+        description=__doc__.replace("``", ""),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument(
+        "dir", type=Path, metavar="DIR", help="a diagnose --out folder (diagnosis.json)"
+    )
+    ap.add_argument(
+        "--dataset",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="the dataset (default: the one diagnosis.json names)",
+    )
+    ap.add_argument(
+        "--images",
+        type=count_arg,
+        default=None,
+        metavar="N",
+        help=f"worst frames re-rendered (default: as diagnosis.json says, else {DEFAULT_IMAGES})",
+    )
     a = ap.parse_args(argv)
     try:
         path = rebuild(a.dir, a.dataset, a.images)

@@ -3,6 +3,7 @@ with the verdict, the summary, the interactive residual and position plots, the 
 ranking, ladder, parameters and observability tables and the static plots; static_figures lists
 the PNGs it embeds, in the order it shows them. report.js (beside this file) runs the page.
 """
+
 from __future__ import annotations
 
 import base64
@@ -17,17 +18,26 @@ from .crops import crops
 from .figures import plots, position_figure, residual_figure, residual_grid
 
 
-def static_figures(out: Path, prob, ev, ev_final, ctx, cropped: list, predicted_images: dict,
-                   final_label: str, measured: dict) -> list[tuple]:
+def static_figures(
+    out: Path,
+    prob,
+    ev,
+    ev_final,
+    ctx,
+    cropped: list,
+    predicted_images: dict,
+    final_label: str,
+    measured: dict,
+) -> list[tuple]:
     """Every PNG of the report as independent drawing tasks [(fn, args)], each returning its
     file names, in the order the page shows them (plots, then crops of the frames `cropped`,
     measured = crop_frames(prob, ev_final, cropped)). The residual grid alone costs about what
     all the others do, so two processes can draw them side by side. Reads no file."""
-    return [(residual_grid, (out, prob, ev, ctx)),
-            (plots, (out, prob, ev, ctx, ev_final)),
-            (crops, (out, prob, ev_final, cropped, predicted_images, final_label, measured))]
-
-
+    return [
+        (residual_grid, (out, prob, ev, ctx)),
+        (plots, (out, prob, ev, ctx, ev_final)),
+        (crops, (out, prob, ev_final, cropped, predicted_images, final_label, measured)),
+    ]
 
 
 def _table(rows, cols, table_id: str = "", sortable: bool = True):
@@ -44,22 +54,33 @@ def _verdict(summary: dict) -> str:
     left = ""
     if v["attributed"] and v["unexplained"]:
         s = (v["unexplained"].get("follows") or [{}])[0]
-        left = (f" Not all: {v['unexplained']['message']}; it follows {s.get('condition')} "
-                f"({s.get('residual')}, r = {s.get('r', 0):+.2f}).")
+        left = (
+            f" Not all: {v['unexplained']['message']}; it follows {s.get('condition')} "
+            f"({s.get('residual')}, r = {s.get('r', 0):+.2f})."
+        )
     if v["attributed"] and not v["model_fails"]:
-        return (f"The model is within the declared noise overall (chi2/dof {v['chi2_dof_before']:.2f}), "
-                f"but {', '.join(v['attributed'])} is significant and brings it to {v['chi2_dof_after']:.2f}." + left)
+        return (
+            f"The model is within the declared noise overall (chi2/dof {v['chi2_dof_before']:.2f}), "
+            f"but {', '.join(v['attributed'])} is significant and brings it to {v['chi2_dof_after']:.2f}."
+            + left
+        )
     if v["attributed"]:
-        return (f"The model fails (chi2/dof {v['chi2_dof_before']:.2f}); adding "
-                f"{', '.join(v['attributed'])} brings it to {v['chi2_dof_after']:.2f}." + left)
+        return (
+            f"The model fails (chi2/dof {v['chi2_dof_before']:.2f}); adding "
+            f"{', '.join(v['attributed'])} brings it to {v['chi2_dof_after']:.2f}." + left
+        )
     if v.get("ranking_skipped"):
-        return (f"Ranking skipped (--add without --rank): chi2/dof {v['chi2_dof_before']:.2f} for the "
-                f"model, {v['chi2_dof_after']:.2f} with the effects added (see the ladder).")
+        return (
+            f"Ranking skipped (--add without --rank): chi2/dof {v['chi2_dof_before']:.2f} for the "
+            f"model, {v['chi2_dof_after']:.2f} with the effects added (see the ladder)."
+        )
     if v["unexplained"]:
         s = (v["unexplained"].get("follows") or [{}])[0]
-        return (f"The model does not fit (chi2/dof {v['chi2_dof_before']:.2f}; "
-                f"{v['unexplained']['message']}) and no library effect explains it; the residual "
-                f"follows {s.get('condition')} ({s.get('residual')}, r = {s.get('r', 0):+.2f}).")
+        return (
+            f"The model does not fit (chi2/dof {v['chi2_dof_before']:.2f}; "
+            f"{v['unexplained']['message']}) and no library effect explains it; the residual "
+            f"follows {s.get('condition')} ({s.get('residual')}, r = {s.get('r', 0):+.2f})."
+        )
     return f"Nothing flagged: the model is consistent with the measurements (chi2/dof {v['chi2_dof_before']:.2f})."
 
 
@@ -75,15 +96,19 @@ def _parameters_section(parameters) -> str:
     """The chosen model's parameters (diagnosis.json's "parameters": effects.base.traverse's
     rows, or {label: rows} for several models) as sortable tables, one per model."""
     groups = parameters.items() if isinstance(parameters, dict) else [("", parameters)]
-    h = "<h2>Parameters of the chosen model</h2><p>Every parameter of its effects: fitted ones " \
+    h = (
+        "<h2>Parameters of the chosen model</h2><p>Every parameter of its effects: fitted ones "
         "at their fitted values, held ones as given.</p>"
+    )
     for k, (label, rows) in enumerate(groups):
         rows = [r for r in rows if isinstance(r, dict)]
         cols = [c for c in PARAMETER_COLUMNS if any(c in r for r in rows)]
         cols += [c for c in dict.fromkeys(c for r in rows for c in r) if c not in cols]
         h += (f"<h3>{html.escape(str(label))}</h3>" if label else "") + _table(
-            [{c: _fmt(v) for c, v in r.items()} for r in rows], cols,
-            "parameters" if k == 0 else f"parameters-{k}")
+            [{c: _fmt(v) for c, v in r.items()} for r in rows],
+            cols,
+            "parameters" if k == 0 else f"parameters-{k}",
+        )
     return h
 
 
@@ -96,94 +121,171 @@ def _json_for_script(x) -> str:
     return json.dumps(x, default=float, allow_nan=False).replace("</", "<\\/")
 
 
-def write_html(out: Path, summary: dict, ranking_text: str, ladder_text: str, images: list[str],
-               views: dict | None = None):
+def write_html(
+    out: Path,
+    summary: dict,
+    ranking_text: str,
+    ladder_text: str,
+    images: list[str],
+    views: dict | None = None,
+):
     """One self-contained page (plotly.js and every image embedded; no server, no network):
     verdict, summary, interactive residual and position plots (hover: frame and values; click:
     the frame's measured / predicted / difference crops), the ranking, ladder, the chosen
     model's parameters and observability (those two when the result has them) as sortable
     tables, the static plots, the printed tables."""
     from plotly.offline import get_plotlyjs
+
     sm = summary["summary"]
-    keys = ("frames", "centroid_rms_px", "centroid_worst_px", "worst_frame", "outliers_3sigma",
-            "chi2_dof", "pos_rms_m", "pos_worst_m")
+    keys = (
+        "frames",
+        "centroid_rms_px",
+        "centroid_worst_px",
+        "worst_frame",
+        "outliers_3sigma",
+        "chi2_dof",
+        "pos_rms_m",
+        "pos_worst_m",
+    )
     srows = [{"quantity": k, "value": _fmt(sm[k])} for k in keys if k in sm]
     srows.append({"quantity": "dropped frames", "value": str(len(sm.get("dropped", {})))})
     nf = sm.get("noise_floors")
-    if nf:      # the sigmas every chi^2 above is measured against, and where they came from
-        srows.append({"quantity": "noise floors (centroid px, size px, flux log)",
-                      "value": f"{_fmt(nf['centroid_px'])}, {_fmt(nf['size_px'])}, {_fmt(nf['flux_log'])}"})
+    if nf:  # the sigmas every chi^2 above is measured against, and where they came from
+        srows.append(
+            {
+                "quantity": "noise floors (centroid px, size px, flux log)",
+                "value": f"{_fmt(nf['centroid_px'])}, {_fmt(nf['size_px'])}, {_fmt(nf['flux_log'])}",
+            }
+        )
         srows.append({"quantity": "noise floors from", "value": nf["source"]})
     rrows = []
     for i, r in enumerate(summary["ranking"], 1):
-        vals = ", ".join(f"{k} = {_fmt(v)} \u00b1 {_fmt(r['errors'].get(k, float('nan')), 2)}"
-                         for k, v in r["values"].items())
-        rrows.append({"rank": i, "effect": r["effect"], "chi2 reduction (%)": f"{100 * r['reduction']:.1f}",
-                      "dBIC": f"{r['delta_bic']:.1f}", "p (calibrated)": p_text(r["p_calibrated"], not r.get("p_calibrated_is_lower_bound")),
-                      "fitted values ± 1σ": vals, "flags": "; ".join(r["flags"])})
-    lrows = [{"step": st["step"], "position RMS (cm)": f"{100 * st['pos_rms_m']:.2f}",
-              "centroid RMS (px)": f"{st['centroid_rms_px']:.3f}", "chi2/dof": f"{st['chi2_dof']:.2f}",
-              "flag": "WORSE: chi2/dof rose at this step" if st.get("worse_than_previous") else ""}
-             for st in summary["ladder"]]
-    body = [f"<h1>v2v diagnose: {html.escape(summary['dataset'])} vs model {html.escape(summary['model'])}</h1>",
-            f"<p class=v id=verdict>{html.escape(_verdict(sm))}</p>",
-            '<p class=files>Data: <a href="diagnosis.json">diagnosis.json</a>, '
-            + ", ".join(f'<a href="{n}.parquet">{n}.parquet</a>' for n in
-                        ("residuals", "diagnose_frames", "ranking", "ladder", "ladder_strata"))
-            + " (tidy tables, estimate/tables.py, diagnose/tables.py)</p>",
-            "<h2>Summary</h2>" + _table(srows, ["quantity", "value"], "summary", sortable=False)]
+        vals = ", ".join(
+            f"{k} = {_fmt(v)} \u00b1 {_fmt(r['errors'].get(k, float('nan')), 2)}"
+            for k, v in r["values"].items()
+        )
+        rrows.append(
+            {
+                "rank": i,
+                "effect": r["effect"],
+                "chi2 reduction (%)": f"{100 * r['reduction']:.1f}",
+                "dBIC": f"{r['delta_bic']:.1f}",
+                "p (calibrated)": p_text(
+                    r["p_calibrated"], not r.get("p_calibrated_is_lower_bound")
+                ),
+                "fitted values ± 1σ": vals,
+                "flags": "; ".join(r["flags"]),
+            }
+        )
+    lrows = [
+        {
+            "step": st["step"],
+            "position RMS (cm)": f"{100 * st['pos_rms_m']:.2f}",
+            "centroid RMS (px)": f"{st['centroid_rms_px']:.3f}",
+            "chi2/dof": f"{st['chi2_dof']:.2f}",
+            "flag": "WORSE: chi2/dof rose at this step" if st.get("worse_than_previous") else "",
+        }
+        for st in summary["ladder"]
+    ]
+    body = [
+        f"<h1>v2v diagnose: {html.escape(summary['dataset'])} vs model {html.escape(summary['model'])}</h1>",
+        f"<p class=v id=verdict>{html.escape(_verdict(sm))}</p>",
+        '<p class=files>Data: <a href="diagnosis.json">diagnosis.json</a>, '
+        + ", ".join(
+            f'<a href="{n}.parquet">{n}.parquet</a>'
+            for n in ("residuals", "diagnose_frames", "ranking", "ladder", "ladder_strata")
+        )
+        + " (tidy tables, estimate/tables.py, diagnose/tables.py)</p>",
+        "<h2>Summary</h2>" + _table(srows, ["quantity", "value"], "summary", sortable=False),
+    ]
     figs = {}
     if views is not None:
-        figs = {"residual-plot": residual_figure(summary, views), "position-plot": position_figure(summary)}
-        body += ["<h2>Centroid residuals against every condition</h2><p>Hover a point for its "
-                 "frame and values; click it to see that frame's crops below. Grey band: ±2σ "
-                 "of the declared centroid noise. Legend entries switch traces on and off.</p>"
-                 '<div id="residual-plot" class=plot></div>',
-                 '<h2>Frame view</h2><p id="frame-title"></p><div id="frame-view"></div>',
-                 "<h2>Position error of the model's estimate</h2>"
-                 '<div id="position-plot" class=plot></div>']
+        figs = {
+            "residual-plot": residual_figure(summary, views),
+            "position-plot": position_figure(summary),
+        }
+        body += [
+            "<h2>Centroid residuals against every condition</h2><p>Hover a point for its "
+            "frame and values; click it to see that frame's crops below. Grey band: ±2σ "
+            "of the declared centroid noise. Legend entries switch traces on and off.</p>"
+            '<div id="residual-plot" class=plot></div>',
+            '<h2>Frame view</h2><p id="frame-title"></p><div id="frame-view"></div>',
+            "<h2>Position error of the model's estimate</h2>"
+            '<div id="position-plot" class=plot></div>',
+        ]
     if summary.get("ranking_done", True):
-        body += ["<h2>Which effect is missing</h2><p>Each library effect not in the model, fitted "
-                 "alone; significant = calibrated p &lt; 1e-6, dBIC &gt; 10 and &gt; 5 % of chi2. "
-                 "Click a column header to sort.</p>"
-                 + _table(rrows, ["rank", "effect", "chi2 reduction (%)", "dBIC", "p (calibrated)",
-                                  "fitted values ± 1σ", "flags"], "ranking")]
+        body += [
+            "<h2>Which effect is missing</h2><p>Each library effect not in the model, fitted "
+            "alone; significant = calibrated p &lt; 1e-6, dBIC &gt; 10 and &gt; 5 % of chi2. "
+            "Click a column header to sort.</p>"
+            + _table(
+                rrows,
+                [
+                    "rank",
+                    "effect",
+                    "chi2 reduction (%)",
+                    "dBIC",
+                    "p (calibrated)",
+                    "fitted values ± 1σ",
+                    "flags",
+                ],
+                "ranking",
+            )
+        ]
     else:
-        body += ["<h2>Which effect is missing</h2><p>Ranking skipped (--add without --rank): "
-                 "the ladder shows the effects given.</p>"]
-    body += ["<h2>Ladder: the model, then each effect added at its fitted values</h2>"
-             + _table(lrows, ["step", "position RMS (cm)", "centroid RMS (px)", "chi2/dof", "flag"],
-                      "ladder")]
+        body += [
+            "<h2>Which effect is missing</h2><p>Ranking skipped (--add without --rank): "
+            "the ladder shows the effects given.</p>"
+        ]
+    body += [
+        "<h2>Ladder: the model, then each effect added at its fitted values</h2>"
+        + _table(
+            lrows, ["step", "position RMS (cm)", "centroid RMS (px)", "chi2/dof", "flag"], "ladder"
+        )
+    ]
     if summary.get("parameters"):
         body.append(_parameters_section(summary["parameters"]))
     obs_table = summary.get("observability")
-    if isinstance(obs_table, dict):          # {name: {column: value}} -> rows
-        obs_table = [{"name": k, **v} if isinstance(v, dict) else {"name": k, "value": v}
-                     for k, v in obs_table.items()]
+    if isinstance(obs_table, dict):  # {name: {column: value}} -> rows
+        obs_table = [
+            {"name": k, **v} if isinstance(v, dict) else {"name": k, "value": v}
+            for k, v in obs_table.items()
+        ]
     if isinstance(obs_table, list) and obs_table and isinstance(obs_table[0], dict):
         cols = list(dict.fromkeys(k for r in obs_table for k in r))
-        body.append("<h2>Observability</h2>"
-                    + _table([{k: _fmt(v) for k, v in r.items()} for r in obs_table], cols, "observability"))
+        body.append(
+            "<h2>Observability</h2>"
+            + _table([{k: _fmt(v) for k, v in r.items()} for r in obs_table], cols, "observability")
+        )
     body += ["<h2>More plots</h2>"]
     shown_above = {"residuals_vs_context.png", "position_error.png"} if views is not None else set()
-    body += [f'<h3>{html.escape(f)}</h3><img alt="{html.escape(f)}" src="{_img_data_uri(out / f)}">'
-             for f in images if (out / f).is_file() and f not in shown_above]
-    body += ["<h2>As printed</h2><pre>" + html.escape(ranking_text + "\n\n" + ladder_text) + "</pre>"]
-    data = {"figures": figs,
-            "views": views, "worst_frame": sm.get("worst_frame")}
+    body += [
+        f'<h3>{html.escape(f)}</h3><img alt="{html.escape(f)}" src="{_img_data_uri(out / f)}">'
+        for f in images
+        if (out / f).is_file() and f not in shown_above
+    ]
+    body += [
+        "<h2>As printed</h2><pre>" + html.escape(ranking_text + "\n\n" + ladder_text) + "</pre>"
+    ]
+    data = {"figures": figs, "views": views, "worst_frame": sm.get("worst_frame")}
     script = (Path(__file__).with_name("report.js")).read_text()
-    page = ("<!doctype html><html><head><meta charset=utf-8>"
-            f"<title>v2v diagnose: {html.escape(summary['dataset'])}</title><style>{STYLE}</style>"
-            f"<script>{get_plotlyjs()}</script></head><body>" + "\n".join(body)
-            + f'<script type="application/json" id="v2v-data">{_json_for_script(data)}</script>'
-            + f"<script>{script}</script></body></html>\n")
+    page = (
+        "<!doctype html><html><head><meta charset=utf-8>"
+        f"<title>v2v diagnose: {html.escape(summary['dataset'])}</title><style>{STYLE}</style>"
+        f"<script>{get_plotlyjs()}</script></head><body>"
+        + "\n".join(body)
+        + f'<script type="application/json" id="v2v-data">{_json_for_script(data)}</script>'
+        + f"<script>{script}</script></body></html>\n"
+    )
     write_text_atomic(out / "report.html", page)
 
 
-STYLE = ("body{font-family:sans-serif;max-width:1400px;margin:1em auto;padding:0 1em}"
-         "table{border-collapse:collapse;margin-bottom:1em}td,th{border:1px solid #bbb;"
-         "padding:2px 6px;font-size:90%}th{background:#eee}table.sortable th{cursor:pointer}pre{overflow-x:auto}"
-         "table.sortable th:after{content:' \\2195';color:#999}img{max-width:100%}"
-         ".v{font-size:120%;font-weight:bold}#frame-view{display:grid;grid-template-columns:"
-         "repeat(3,1fr);gap:4px}.panel{height:270px}.missing{display:flex;align-items:center;"
-         "justify-content:center;color:#777;border:1px dashed #bbb;height:250px;padding:1em}")
+STYLE = (
+    "body{font-family:sans-serif;max-width:1400px;margin:1em auto;padding:0 1em}"
+    "table{border-collapse:collapse;margin-bottom:1em}td,th{border:1px solid #bbb;"
+    "padding:2px 6px;font-size:90%}th{background:#eee}table.sortable th{cursor:pointer}pre{overflow-x:auto}"
+    "table.sortable th:after{content:' \\2195';color:#999}img{max-width:100%}"
+    ".v{font-size:120%;font-weight:bold}#frame-view{display:grid;grid-template-columns:"
+    "repeat(3,1fr);gap:4px}.panel{height:270px}.missing{display:flex;align-items:center;"
+    "justify-content:center;color:#777;border:1px dashed #bbb;height:250px;padding:1em}"
+)

@@ -1,4 +1,5 @@
 """The built-in effects; importing this package registers them (effects.base.REGISTRY)."""
+
 import importlib
 import pkgutil
 

@@ -6,6 +6,7 @@ rate A 2 pi f shears them during readout; exposure smears them by fy * A 2 pi f 
 Default magnitude: 0.05 deg at 12 Hz (body/seat resonance 1-2 Hz and mount/engine 10-30 Hz;
 a 5 deg/s pitch rate over 10 ms smears 3.1 px at f = 3500 px, shared/PHYSICS.md).
 """
+
 from __future__ import annotations
 
 import math
@@ -22,16 +23,20 @@ class CameraVibration(Effect):
     name = "camera_vibration"
     summary = "pitch oscillates A sin(2 pi f t + phase) about the logged attitude"
     source = "mount vibration 10-30 Hz; 5 deg/s smears 3.1 px in 10 ms (shared/PHYSICS.md)"
-    params = (Param("amplitude_deg", 0.05, "deg", 0.0, 2.0, "pitch amplitude"),
-              Param("freq_hz", 12.0, "Hz", 0.1, 200.0, "vibration frequency"),
-              Param("phase_rad", 0.0, "rad", -math.pi, math.pi, "phase at t = 0"))
+    params = (
+        Param("amplitude_deg", 0.05, "deg", 0.0, 2.0, "pitch amplitude"),
+        Param("freq_hz", 12.0, "Hz", 0.1, 200.0, "vibration frequency"),
+        Param("phase_rad", 0.0, "rad", -math.pi, math.pi, "phase at t = 0"),
+    )
     fit_params = ("amplitude_deg", "phase_rad")
 
     def null(self) -> dict:
         return {"amplitude_deg": 0.0, "freq_hz": self["freq_hz"], "phase_rad": 0.0}
 
     def delta_deg(self, t):
-        return self["amplitude_deg"] * np.sin(2 * math.pi * self["freq_hz"] * np.asarray(t) + self["phase_rad"])
+        return self["amplitude_deg"] * np.sin(
+            2 * math.pi * self["freq_hz"] * np.asarray(t) + self["phase_rad"]
+        )
 
     def plan(self, cfg, track, plan):
         t = plan.t_true_s + plan.row_start_s

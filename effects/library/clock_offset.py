@@ -8,6 +8,7 @@ Default magnitude: camera-IMU offsets of a few ms are common (Kalibr calibrates 
 Confounding: with every lamp on the same rows, a clock offset and a readout error shift the
 capture times alike; diagnose flags the correlation.
 """
+
 from __future__ import annotations
 
 from effects.base import Effect, Param, register
@@ -18,7 +19,9 @@ class ClockOffset(Effect):
     name = "clock_offset"
     summary = "frame timestamps on the camera clock run offset_s ahead of the vehicle clock"
     source = "camera-IMU offsets a few ms (Kalibr +-2 ms), 0.2 s on a consumer camera (shared/PHYSICS.md)"
-    params = (Param("offset_s", 0.005, "s", -0.5, 0.5, "camera timestamp minus vehicle-clock time"),)
+    params = (
+        Param("offset_s", 0.005, "s", -0.5, 0.5, "camera timestamp minus vehicle-clock time"),
+    )
 
     def logs(self, cfg, frame, row: dict) -> dict:
         # frame_meta copies the log's t_frame_s into the header, so both carry the offset.

@@ -32,6 +32,7 @@ what the data fix is each track's phase at its own frames.
 Default magnitude: automotive LED drivers run 150 Hz-20 kHz (TI LP8866-Q1); a bicycle lamp
 100 Hz at 10 % duty (shared/PHYSICS.md). Default 200 Hz, duty 0.5, no drift.
 """
+
 from __future__ import annotations
 
 import copy
@@ -41,8 +42,14 @@ import numpy as np
 from effects.base import Effect, EffectError, Param, register
 from effects.fitting import FitContext, Starts
 from effects.flicker_waveform import LampRows, profile_phases
-from effects.periodic_search import (SEARCH_BAND_HZ, find_flicker, find_flicker_tracks, span, spread_in_time,
-                                     stage1_plan)
+from effects.periodic_search import (
+    SEARCH_BAND_HZ,
+    find_flicker,
+    find_flicker_tracks,
+    span,
+    spread_in_time,
+    stage1_plan,
+)
 from scenes.emission import lit_window, phase_at
 
 # lamp_rows kept for this many (data, base model) pairs: a fit profiles on one or two.
@@ -50,6 +57,7 @@ ROWS_CACHE_SIZE = 4
 # The search's candidates the full fit starts from, with one phase for the recording (with a
 # phase per track: its best alone, each start a profiled fit).
 N_STARTS = 2
+
 
 def row_gain(t_start, exposure_s, freq_hz, duty, phase_cycles):
     """Mean PWM gain over [t_start, t_start + exposure_s] (lit_window's gain)."""
@@ -68,12 +76,14 @@ def lamp_rows(prob: FitContext, base) -> LampRows:
         seen["t0"], seen["exposure"] = t0, exposure
         n_rows = t0.shape[-1]
         one_hot = np.concatenate([np.zeros((1, n_rows)), np.eye(n_rows)])
-        return 1.0 + one_hot.reshape((n_rows + 1,) + (1,) * (t0.ndim - 1) + (n_rows,)), np.zeros_like(t0)
+        return 1.0 + one_hot.reshape(
+            (n_rows + 1,) + (1,) * (t0.ndim - 1) + (n_rows,)
+        ), np.zeros_like(t0)
 
     fmx = copy.copy(fm)
     fmx.lit_window = probe
-    g, dv = prob.lamp_image(fmx, pr["uv"][..., 1], r_px, pr["motion"])[:2]      # (R + 1, N, 2)
-    W = np.moveaxis(g[1:] - g[:1], 0, -1)                                  # (N, 2, R)
+    g, dv = prob.lamp_image(fmx, pr["uv"][..., 1], r_px, pr["motion"])[:2]  # (R + 1, N, 2)
+    W = np.moveaxis(g[1:] - g[:1], 0, -1)  # (N, 2, R)
     # dv_j (A + W_j) = A dv_0 + W_j vv_j, A = g_0: each row's offset from the lamp's centre
     with np.errstate(invalid="ignore", divide="ignore"):
         vv = np.moveaxis((dv[1:] * g[1:] - g[:1] * dv[:1]) / (g[1:] - g[:1]), 0, -1)
@@ -88,10 +98,17 @@ def lamp_rows(prob: FitContext, base) -> LampRows:
     w = 1.0 / (prob.noise.flux_floor * y) ** 2
     rv = (obs.uv[..., 1] - pr["uv"][..., 1]).ravel()
     ok &= np.isfinite(rv)
-    return LampRows(W=W[ok] / tot[ok, None], t=np.nan_to_num(t)[ok],
-                    exposure=np.repeat(fm.exposure_s, 2)[ok], y=y[ok], w=w[ok],
-                    track=np.repeat(obs.track, 2)[ok], vv=vv[ok], rv=rv[ok],
-                    sv=prob.sig_uv[..., 1].ravel()[ok])
+    return LampRows(
+        W=W[ok] / tot[ok, None],
+        t=np.nan_to_num(t)[ok],
+        exposure=np.repeat(fm.exposure_s, 2)[ok],
+        y=y[ok],
+        w=w[ok],
+        track=np.repeat(obs.track, 2)[ok],
+        vv=vv[ok],
+        rv=rv[ok],
+        sv=prob.sig_uv[..., 1].ravel()[ok],
+    )
 
 
 _ROWS_CACHE: dict = {}
@@ -103,7 +120,7 @@ def cached_lamp_rows(prob: FitContext, base) -> LampRows:
     if key not in _ROWS_CACHE:
         if len(_ROWS_CACHE) >= ROWS_CACHE_SIZE:
             _ROWS_CACHE.pop(next(iter(_ROWS_CACHE)))
-        _ROWS_CACHE[key] = (prob, lamp_rows(prob, base))     # (prob kept: its id stays its own)
+        _ROWS_CACHE[key] = (prob, lamp_rows(prob, base))  # (prob kept: its id stays its own)
     return _ROWS_CACHE[key][1]
 
 
@@ -121,10 +138,26 @@ class LedPwm(Effect):
     name = "led_pwm"
     summary = "lamps flicker at freq_hz with duty: stripes across the lamps under a rolling shutter"
     source = "automotive LED PWM 150 Hz-20 kHz (TI LP8866-Q1); bicycle 100 Hz at 10 % (shared/PHYSICS.md)"
-    params = (Param("freq_hz", 200.0, "Hz", 0.0, 20000.0, "PWM frequency at t = 0 of the true clock (0 = steady)"),
-              Param("duty", 0.5, "1", 0.01, 1.0, "on fraction of a period"),
-              Param("phase_cycles", 0.0, "cycles", 0.0, 1.0, "waveform phase at t = 0 of the true clock"),
-              Param("drift_hz_per_s", 0.0, "Hz/s", -1.0, 1.0, "slow drift of the frequency on the true clock"))
+    params = (
+        Param(
+            "freq_hz",
+            200.0,
+            "Hz",
+            0.0,
+            20000.0,
+            "PWM frequency at t = 0 of the true clock (0 = steady)",
+        ),
+        Param("duty", 0.5, "1", 0.01, 1.0, "on fraction of a period"),
+        Param("phase_cycles", 0.0, "cycles", 0.0, 1.0, "waveform phase at t = 0 of the true clock"),
+        Param(
+            "drift_hz_per_s",
+            0.0,
+            "Hz/s",
+            -1.0,
+            1.0,
+            "slow drift of the frequency on the true clock",
+        ),
+    )
     # (a driver's thermal drift is far slower than 1 Hz/s; over a recording of 0.1 s the drift
     # and the frequency trade off, and a wider range only lets the fit slide along that valley)
 
@@ -136,25 +169,39 @@ class LedPwm(Effect):
         self.track_phases = None
         if track_phase_cycles is not None and self["phase_cycles"] != 0.0:
             # (one phase would be silently ignored: the tracks' own phases replace it)
-            raise EffectError(f"effect 'led_pwm': phase_cycles = {values['phase_cycles']!r} and "
-                              f"track_phase_cycles given together: expected one of them (track "
-                              f"phases replace the recording's phase)")
+            raise EffectError(
+                f"effect 'led_pwm': phase_cycles = {values['phase_cycles']!r} and "
+                f"track_phase_cycles given together: expected one of them (track "
+                f"phases replace the recording's phase)"
+            )
         if track_phase_cycles is not None:
-            ph = np.asarray(track_phase_cycles, dtype=float) if isinstance(track_phase_cycles, (list, tuple, np.ndarray)) else None
+            ph = (
+                np.asarray(track_phase_cycles, dtype=float)
+                if isinstance(track_phase_cycles, (list, tuple, np.ndarray))
+                else None
+            )
             if ph is None or ph.ndim != 1 or ph.size == 0 or not np.isfinite(ph).all():
-                raise EffectError(f"effect 'led_pwm': track_phase_cycles = {track_phase_cycles!r}: expected a "
-                                  f"list of finite numbers, one phase (cycles) per track id")
+                raise EffectError(
+                    f"effect 'led_pwm': track_phase_cycles = {track_phase_cycles!r}: expected a "
+                    f"list of finite numbers, one phase (cycles) per track id"
+                )
             self.track_phases = ph % 1.0
 
     def describe(self) -> dict:
         return {"name": self.name, "params": {**self.values, **self.profiled()}}
 
     def profiled(self) -> dict:
-        return {} if self.track_phases is None else {"track_phase_cycles": [float(p) for p in self.track_phases]}
+        return (
+            {}
+            if self.track_phases is None
+            else {"track_phase_cycles": [float(p) for p in self.track_phases]}
+        )
 
     def fitted_names(self) -> tuple:
         names = super().fitted_names()
-        return names if self.track_phases is None else tuple(n for n in names if n != "phase_cycles")
+        return (
+            names if self.track_phases is None else tuple(n for n in names if n != "phase_cycles")
+        )
 
     def null(self) -> dict:
         return {"freq_hz": 0.0, "duty": 1.0, "phase_cycles": 0.0, "drift_hz_per_s": 0.0}
@@ -165,8 +212,10 @@ class LedPwm(Effect):
         track = np.asarray(track, dtype=int)
         bad = (track < 0) | (track >= len(self.track_phases))
         if np.any(bad):
-            raise EffectError(f"effect 'led_pwm': track {int(track[bad].flat[0])} has no phase in track_phase_cycles "
-                              f"(ids 0..{len(self.track_phases) - 1})")
+            raise EffectError(
+                f"effect 'led_pwm': track {int(track[bad].flat[0])} has no phase in track_phase_cycles "
+                f"(ids 0..{len(self.track_phases) - 1})"
+            )
         return self.track_phases[track]
 
     def emission(self, track=None):
@@ -179,11 +228,16 @@ class LedPwm(Effect):
         f, duty, drift = self["freq_hz"], self["duty"], self["drift_hz_per_s"]
         if f <= 0:
             return
-        phase = self._phase(fm.obs.track)           # (N,) per frame, or one number
+        phase = self._phase(fm.obs.track)  # (N,) per frame, or one number
 
         def window(t0, exposure):
-            ph = phase if np.ndim(phase) == 0 else np.reshape(phase, (-1,) + (1,) * (np.ndim(t0) - 1))
+            ph = (
+                phase
+                if np.ndim(phase) == 0
+                else np.reshape(phase, (-1,) + (1,) * (np.ndim(t0) - 1))
+            )
             return lit_window(t0, exposure, f, duty, ph, drift)
+
         fm.lit_window = window
 
     def with_values(self, values: dict, ctx: FitContext | None = None) -> "LedPwm":
@@ -194,10 +248,12 @@ class LedPwm(Effect):
         if self.track_phases is not None:
             t_k = np.zeros(len(self.track_phases))
             if ctx is not None:
-                a = track_anchors(ctx.obs)[:len(t_k)]
-                t_k[:len(a)] = a
+                a = track_anchors(ctx.obs)[: len(t_k)]
+                t_k[: len(a)] = a
             at_k = self.track_phases + phase_at(t_k, self["freq_hz"], 0.0, self["drift_hz_per_s"])
-            out.track_phases = (at_k - phase_at(t_k, out["freq_hz"], 0.0, out["drift_hz_per_s"])) % 1.0
+            out.track_phases = (
+                at_k - phase_at(t_k, out["freq_hz"], 0.0, out["drift_hz_per_s"])
+            ) % 1.0
         return out
 
     def profile(self, prob: FitContext, base):
@@ -206,8 +262,9 @@ class LedPwm(Effect):
         if self.track_phases is None or self["freq_hz"] <= 0:
             return None
         rows = cached_lamp_rows(prob, base)
-        phases = profile_phases(rows, prob.noise.flux_floor, [self["freq_hz"]], [self["duty"]],
-                                [self["drift_hz_per_s"]])[0][0]
+        phases = profile_phases(
+            rows, prob.noise.flux_floor, [self["freq_hz"]], [self["duty"]], [self["drift_hz_per_s"]]
+        )[0][0]
         out = type(self)(**self.values)
         out.track_phases = self.track_phases.copy()
         seen = np.unique(rows.track)
@@ -221,7 +278,10 @@ class LedPwm(Effect):
         t = max(float(np.max(np.abs(ctx.obs.t_log_s))), 1e-3)
         if self.track_phases is None:
             return {"freq_hz": 1.0 / t, "drift_hz_per_s": min(2.0 / t**2, 2e-3)}
-        half = max(max(ctx.time_span_s(k) for k in np.unique(np.asarray(ctx.obs.track, dtype=int))) / 2, 1e-3)
+        half = max(
+            max(ctx.time_span_s(k) for k in np.unique(np.asarray(ctx.obs.track, dtype=int))) / 2,
+            1e-3,
+        )
         return {"freq_hz": 1.0 / half, "drift_hz_per_s": min(1.0 / (half * t), 2e-3)}
 
     def fit_starts(self, prob: FitContext, base, names, x0, search: bool) -> Starts:
@@ -240,11 +300,19 @@ class LedPwm(Effect):
         floor = prob.noise.flux_floor
         held_f = x0[names.index("freq_hz")] if "freq_hz" in names else 0.0
         # (a held frequency, freq_hz at t = 0: the search keeps to where the drift may take it)
-        band = SEARCH_BAND_HZ if held_f <= 0 else (max(held_f - 1.0 - span(rows), 1.0), held_f + 1.0 + span(rows))
+        band = (
+            SEARCH_BAND_HZ
+            if held_f <= 0
+            else (max(held_f - 1.0 - span(rows), 1.0), held_f + 1.0 + span(rows))
+        )
         spread = spread_in_time(rows)
         # (one phase is not searched where its scan cannot resolve the comb and a phase per
         # track is tried: tracks of a few frames spread over a long recording)
-        forms = [] if spread and not stage1_plan(rows, band)[3] else [("one", *find_flicker(rows, floor, band))]
+        forms = (
+            []
+            if spread and not stage1_plan(rows, band)[3]
+            else [("one", *find_flicker(rows, floor, band))]
+        )
         if spread:
             forms.append(("tracks", *find_flicker_tracks(rows, floor, band)))
         scored = []
@@ -263,5 +331,5 @@ class LedPwm(Effect):
         if not scored:
             return Starts((x0,))
         form, best, trials = scored[0][1], scored[0][3], scored[0][4]
-        vectors = [x for _, fm, x, _, _ in scored if fm == form][:N_STARTS if form == "one" else 1]
+        vectors = [x for _, fm, x, _, _ in scored if fm == form][: N_STARTS if form == "one" else 1]
         return Starts(tuple(vectors), trials=trials, template=best)

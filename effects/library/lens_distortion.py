@@ -9,6 +9,7 @@ measured ones before the solver.
 Default magnitude: 35 mm lenses on full frame have k1 from -0.07 to +0.06 (lensfun database,
 shared/PHYSICS.md): k1 = -0.05; k2 = 0; tangential p ~ 1e-4 for a decentred element, default 0.
 """
+
 from __future__ import annotations
 
 from effects.base import Effect, Param, register
@@ -20,10 +21,12 @@ class LensDistortion(Effect):
     name = "lens_distortion"
     summary = "Brown radial k1, k2 and tangential p1, p2 distortion in ray generation"
     source = "lensfun: 35 mm full-frame k1 in [-0.07, +0.06] (shared/PHYSICS.md)"
-    params = (Param("k1", -0.05, "1", -0.5, 0.5, "r^2 radial coefficient"),
-              Param("k2", 0.0, "1", -0.5, 0.5, "r^4 radial coefficient"),
-              Param("p1", 0.0, "1", -0.01, 0.01, "tangential"),
-              Param("p2", 0.0, "1", -0.01, 0.01, "tangential"))
+    params = (
+        Param("k1", -0.05, "1", -0.5, 0.5, "r^2 radial coefficient"),
+        Param("k2", 0.0, "1", -0.5, 0.5, "r^4 radial coefficient"),
+        Param("p1", 0.0, "1", -0.01, 0.01, "tangential"),
+        Param("p2", 0.0, "1", -0.01, 0.01, "tangential"),
+    )
     fit_params = ("k1", "p1", "p2")  # k2 is not determined by lamps within |r| < 0.5
 
     def optics(self) -> dict:

@@ -8,6 +8,7 @@ includes the smear.
 Default magnitude: a night exposure of 10 ms where 1 ms is declared (auto-exposure at night);
 5 deg/s pitch rate over 10 ms smears 3.1 px at f = 3500 px (shared/PHYSICS.md).
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -16,6 +16,7 @@ preset's 0.1 mm pixels, 10 um on the paper's sensor). An assumption, not a measu
 calibrations (OpenCV calibrateCamera, which fits cx, cy unless CALIB_FIX_PRINCIPAL_POINT) commonly
 return principal points a few pixels off the image centre from lens and sensor misalignment.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -28,15 +29,23 @@ class PrincipalPoint(Effect):
     name = "principal_point"
     summary = "true principal point = declared (cx, cy) + (offset_u_px, offset_v_px)"
     source = "lens/sensor misalignment; cx, cy fitted by calibration (OpenCV calibrateCamera); 1 px assumed"
-    params = (Param("offset_u_px", 1.0, "px", -50.0, 50.0, "true minus declared cx"),
-              Param("offset_v_px", 0.0, "px", -50.0, 50.0, "true minus declared cy"))
+    params = (
+        Param("offset_u_px", 1.0, "px", -50.0, 50.0, "true minus declared cx"),
+        Param("offset_v_px", 0.0, "px", -50.0, 50.0, "true minus declared cy"),
+    )
     fit_params = ("offset_u_px",)
 
     def image(self, rgb, meta, rng):
         import cv2
+
         M = np.array([[1.0, 0.0, self["offset_u_px"]], [0.0, 1.0, self["offset_v_px"]]])
-        return cv2.warpAffine(rgb, M, (rgb.shape[1], rgb.shape[0]), flags=cv2.INTER_LINEAR,
-                              borderMode=cv2.BORDER_REPLICATE)
+        return cv2.warpAffine(
+            rgb,
+            M,
+            (rgb.shape[1], rgb.shape[0]),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
 
     def model(self, fm) -> None:
         # Normalised coordinates: an offset of du px is du / fx of x (per frame).

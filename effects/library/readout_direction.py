@@ -13,6 +13,7 @@ offset, which shifts every row alike, and has no physical meaning). A spread of 
 what tells a reversed readout from a clock offset or a readout-time error.
 Default magnitude: 1, the error itself (a binary fault, not a drift).
 """
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -26,8 +27,16 @@ class ReadoutDirection(Effect):
     name = "readout_direction"
     summary = "rows read in the opposite order to the declared readout direction"
     source = "sensor vertical-flip read modes; cameras mounted upside down (a binary fault)"
-    params = (Param("reversed", 1.0, "1", 0.0, 1.0,
-                    "1 = true readout order opposite to the declared one (render: >= 0.5)"),)
+    params = (
+        Param(
+            "reversed",
+            1.0,
+            "1",
+            0.0,
+            1.0,
+            "1 = true readout order opposite to the declared one (render: >= 0.5)",
+        ),
+    )
 
     fit_choices = {"reversed": (0.0, 1.0)}
 
@@ -43,4 +52,6 @@ class ReadoutDirection(Effect):
         # Believed row start: a weight w of the opposite readout order (scored at 0 and 1 only).
         w, inner = self["reversed"], fm.row_start
         if w > 0:
-            fm.row_start = lambda v: (1 - w) * inner(v) + w * fm.declared_row_start(v, reversed_order=True)
+            fm.row_start = lambda v: (
+                (1 - w) * inner(v) + w * fm.declared_row_start(v, reversed_order=True)
+            )

@@ -9,6 +9,7 @@ Default magnitude: real sensors read out in 10-35 ms, 5-20 us per row (shared/PH
 datasheet that quotes the frame period instead of the readout, or the wrong binning mode, is
 wrong by a few ms: dT = 2 ms.
 """
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -24,8 +25,16 @@ class ReadoutTime(Effect):
     name = "readout_time"
     summary = "true rolling-shutter readout = declared + readout_error_s (rows start k*T/n)"
     source = "sensor readout 10-35 ms, 5-20 us/row (shared/PHYSICS.md); default error 2 ms"
-    params = (Param("readout_error_s", 0.002, "s", -0.05, 0.05,
-                    "true readout (first to last row start) minus the declared one"),)
+    params = (
+        Param(
+            "readout_error_s",
+            0.002,
+            "s",
+            -0.05,
+            0.05,
+            "true readout (first to last row start) minus the declared one",
+        ),
+    )
 
     def plan(self, cfg, track, plan):
         sh = cfg.shutter

@@ -8,6 +8,7 @@ Default magnitude: UN ECE R39 allows 0 <= indicated - true <= 0.1 * true + 4 km/
 3.9 m/s over at 100 km/h); manufacturers aim low in that band: bias 1 m/s, scale +0.05
 (shared/PHYSICS.md).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -20,8 +21,10 @@ class Speedometer(Effect):
     name = "speedometer"
     summary = "speedometer reads (1 + scale) v + bias while moving"
     source = "UN ECE R39: 0 <= indicated - true <= 0.1 true + 4 km/h (shared/PHYSICS.md)"
-    params = (Param("bias_mps", 1.0, "m/s", -5.0, 5.0, "offset of the reading while moving"),
-              Param("scale", 0.05, "1", -0.2, 0.2, "relative scale error of the reading"))
+    params = (
+        Param("bias_mps", 1.0, "m/s", -5.0, 5.0, "offset of the reading while moving"),
+        Param("scale", 0.05, "1", -0.2, 0.2, "relative scale error of the reading"),
+    )
 
     def logs(self, cfg, frame, row: dict) -> dict:
         v = float(row["speedometer_mps"])

@@ -3,13 +3,15 @@
 Physics: from t0 = the first frame of its track (vehicle clock) the target accelerates by a
 more than its track's own motion: position + a (t - t0)^2 / 2 along the road, speed + a (t - t0),
 until a braking target reaches v = 0, where it stays (a parked one does not move at all;
-scenes.track.motion_x_accelerated, the one formula render, truth and model share). The paper's compensation uses v_rel over the
-readout and a constant-speed target, so both the image and the compensated position drift.
+scenes.track.motion_x_accelerated, the one formula render, truth and model share). The paper's
+compensation uses v_rel over the readout and a constant-speed target, so both the image and the
+compensated position drift.
 Default magnitude: -3.4 m/s^2 (design braking deceleration, AASHTO); emergency braking is
 0.6-1.1 g (shared/PHYSICS.md).
 truth.csv carries the braked motion (truth hook); truth.json keeps the config's trajectories
 and lists this effect; the model side moves the targets of those trajectories the same way.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -37,8 +39,9 @@ class TargetAcceleration(Effect):
         dv = np.zeros_like(plan.cam_vel_target)
         dx[:, 0], dv[:, 0] = self._extra(track.target, plan.t_true_s + plan.row_start_s, track.t0_s)
         # The scene is in the target frame: the camera moves by minus the target's displacement.
-        return plan.with_(cam_pos_target=plan.cam_pos_target - dx,
-                          cam_vel_target=plan.cam_vel_target - dv)
+        return plan.with_(
+            cam_pos_target=plan.cam_pos_target - dx, cam_vel_target=plan.cam_vel_target - dv
+        )
 
     def truth(self, cfg, frame, row: dict) -> dict:
         track = cfg.expanded_tracks()[frame.track]
@@ -57,4 +60,5 @@ class TargetAcceleration(Effect):
             x, v = inner(traj, t, t0_s)
             dx, dv = self._extra(traj, t, t0_s)
             return x + dx, v + dv
+
         fm.target_motion = motion

@@ -7,6 +7,7 @@ Model side: the predicted lamp flux is multiplied by g at the lamp's image posit
 Default magnitude: corner illumination 0.19-0.54 of the centre at f/2.8 and 0.67-0.81 from
 f/5.6 (lensfun, shared/PHYSICS.md): falloff 0.5 (corner at 0.5).
 """
+
 from __future__ import annotations
 
 import numpy as np
