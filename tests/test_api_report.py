@@ -20,6 +20,8 @@ import pytest
 
 from _datasets import ROOT
 
+pytestmark = pytest.mark.slow
+
 # Columns that are counts, labels or ratios (no unit); every other numeric column names its unit.
 UNITLESS = {
     "track",

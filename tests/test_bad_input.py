@@ -232,6 +232,7 @@ def tiny_fs(tmp_path):
         subprocess.run(["umount", str(mnt)], check=True)
 
 
+@pytest.mark.slow
 def test_full_disk_stops_the_render_and_damages_nothing(tiny_fs):
     out = tiny_fs / "ds"
     r = v2v(*render_args(out))

@@ -3,6 +3,7 @@ themselves come from `make bench` at full resolution)."""
 
 from __future__ import annotations
 
+import pytest
 import math
 
 from bench.pipeline import bench_evaluate, bench_write_path
@@ -27,6 +28,7 @@ def test_write_path_and_evaluate_parts(tmp_path):
     assert again["frames_rendered_now"] == 0 and again["dataset_render_wall_s"] is None
 
 
+@pytest.mark.slow
 def test_diagnose_part_times_the_ladder_and_the_ranking(tmp_path):
     from bench.pipeline import bench_diagnose
 

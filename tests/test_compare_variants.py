@@ -1,6 +1,7 @@
 """v2v compare-variants: the check a GPU session runs (CUDA against LLVM), exercised here with
 two LLVM processes, which must agree exactly (same config, same seeds)."""
 
+import pytest
 import json
 import subprocess
 
@@ -18,6 +19,7 @@ def test_lamp_centroids_of_two_disks():
     np.testing.assert_allclose(c, [[20.3, 18.4], [61.7, 18.4]], atol=0.1)  # binary r = 4 px disks
 
 
+@pytest.mark.slow
 def test_two_llvm_processes_agree_exactly(v2v_cmd, tmp_path):
     p = subprocess.run(
         v2v_cmd
@@ -45,6 +47,7 @@ def test_two_llvm_processes_agree_exactly(v2v_cmd, tmp_path):
     assert "frames/s" in p.stdout
 
 
+@pytest.mark.slow
 def test_a_reference_run_is_compared_against(v2v_cmd, tmp_path):
     # What a GPU machine without LLVM does: compare its frames with LLVM results made here.
     base = ["compare-variants", "--preset", "small", "--frames", "2", "--tolerance-px", "0"]

@@ -10,6 +10,9 @@ from _datasets import SMALL_SETS, frame_bytes, reference, render_args, v2v
 from frames.verify import verify_dataset
 
 
+pytestmark = pytest.mark.slow
+
+
 @pytest.fixture(scope="module")
 def cluster():
     from dask.distributed import LocalCluster

@@ -41,6 +41,7 @@ def _diagnose(datasets, name, *args):
     return p, json.loads((out / "diagnosis.json").read_text()), (out / "report.html").read_text()
 
 
+@pytest.mark.slow
 def test_add_ladder_falls_monotonically_to_the_clean_error(datasets):
     p, d, html = _diagnose(datasets, "add", "--add", "clock_offset", "--add", "lens_distortion")
     steps = d["ladder"]
@@ -79,6 +80,7 @@ def test_add_ladder_falls_monotonically_to_the_clean_error(datasets):
     assert "noise floors from" in html and "measured: 2.5 x the robust scatter" in html
 
 
+@pytest.mark.slow
 def test_given_values_stay_fixed(datasets):
     # 4 ms given where the data hold 5 ms: the value stays at 4 ms through every step, the
     # lens is fitted around it, and nothing is printed (--quiet).
@@ -104,6 +106,7 @@ def test_given_values_stay_fixed(datasets):
     assert pos[0] > pos[1] > pos[2], pos
 
 
+@pytest.mark.slow
 def test_a_step_that_worsens_chi2_is_flagged(datasets):
     # Every value given (nothing fitted): a strong lens on data without one makes it worse.
     p, d, html = _diagnose(

@@ -67,6 +67,7 @@ def braking(tmp_path_factory):
     return clean, hidden, ds_clean, ds
 
 
+@pytest.mark.slow
 def test_parked_and_braking_targets_diagnosed_together(braking):
     clean, hidden, _, _ = braking
     top = hidden["ranking"][0]
@@ -81,6 +82,7 @@ def test_parked_and_braking_targets_diagnosed_together(braking):
     assert clean["summary"]["verdict"]["attributed"] == []
 
 
+@pytest.mark.slow
 def test_parked_targets_stay_put_in_the_fitted_model(braking):
     # Per target speed: the fitted model's error on the parked tracks and on the braking ones,
     # each against the same tracks rendered clean.

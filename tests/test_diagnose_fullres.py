@@ -13,7 +13,7 @@ import pytest
 
 from _datasets import render_preset
 
-pytestmark = pytest.mark.fullres
+pytestmark = [pytest.mark.slow, pytest.mark.fullres]
 
 SETS = [
     "sweep.ego_speeds_mps=[30]",

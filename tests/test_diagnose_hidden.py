@@ -11,6 +11,8 @@ import pytest
 
 from _datasets import render_small
 
+pytestmark = pytest.mark.slow
+
 BASE = [
     "sweep.ego_speeds_mps=[10,30]",
     "sweep.target_speeds_mps=[0]",

@@ -10,6 +10,8 @@ import pytest
 from _datasets import render_small
 from test_diagnose_hidden import _model_pos_rms
 
+pytestmark = pytest.mark.slow
+
 FPS = 3.0  # frames 1/3 s apart: 4 frames span a second, 6 tracks a minute
 N_FRAMES = 4
 # (ego m/s, target m/s, gap at the track's middle frame m, lateral m, track start s)

@@ -131,6 +131,7 @@ def recordings(tmp_path_factory, v2v_cmd):
     return out
 
 
+@pytest.mark.slow
 def test_clean_recording_without_a_reference_flags_nothing(recordings):
     r = recordings["clean"]
     assert r["summary"]["reference"] == "none"
@@ -153,6 +154,7 @@ def test_clean_recording_without_a_reference_flags_nothing(recordings):
     assert "<h2>Observability</h2>" in html and "not observable without a reference" in html
 
 
+@pytest.mark.slow
 def test_hidden_clock_offset_is_not_observable_and_not_attributed(recordings):
     r = recordings["clock"]
     v = r["summary"]["verdict"]
@@ -165,6 +167,7 @@ def test_hidden_clock_offset_is_not_observable_and_not_attributed(recordings):
     assert row["sigma_with_reference"] < 0.1 * CLOCK_OFFSET_S
 
 
+@pytest.mark.slow
 def test_hidden_flicker_on_a_sparse_long_recording_is_found_without_a_reference(recordings):
     r = recordings["flicker"]
     assert r["summary"]["reference"] == "none"
@@ -180,6 +183,7 @@ def test_hidden_flicker_on_a_sparse_long_recording_is_found_without_a_reference(
     assert r["ladder"][1]["chi2_dof"] < 0.1 * r["ladder"][0]["chi2_dof"]
 
 
+@pytest.mark.slow
 def test_a_clock_offset_is_a_time_shift_no_frame_can_see(recordings):
     # Closed form: the camera's frames are the same images (same seed), its logs are the clean
     # ones shifted by the offset; on constant-speed tracks x(t - d) = (x0 - v d) + v t, so the
@@ -196,6 +200,7 @@ def test_a_clock_offset_is_a_time_shift_no_frame_can_see(recordings):
     assert abs(ca - cb) <= 1e-6 * ca, (ca, cb)
 
 
+@pytest.mark.slow
 def test_a_gnss_reference_finds_the_clock_offset_again(recordings):
     r = recordings["gnss"]
     assert r["summary"]["reference"] == "truth.csv"

@@ -35,6 +35,7 @@ def high_camera(tmp_path_factory):
     return root, load(root)
 
 
+@pytest.mark.slow
 def test_rolling_shutter_stretch_skew_and_flux_are_predicted(high_camera):
     from diagnose import predict as P
     from diagnose.frame_model import frame_model
@@ -105,6 +106,7 @@ def _exact_lamp_moments(obs, n, lamp, scale=1, n_sub=16, n_exp=16):
     return np.array([u_c, v_c]), np.array([m[3] / m[0] - u_c**2, m[4] / m[0] - v_c**2]) + 1 / 12
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scale", [1, 10])
 def test_fast_lamp_centroid_and_size_match_the_exact_rolling_image(high_camera, scale):
     # The lamps closing at 30 m/s accelerate in the image (1/Z perspective) over the rows and
@@ -136,6 +138,7 @@ def test_fast_lamp_centroid_and_size_match_the_exact_rolling_image(high_camera, 
     assert np.abs(pr["size"] - size).max() < tol_size, pr["size"] - size
 
 
+@pytest.mark.slow
 def test_still_lamp_moments_are_exact():
     # Without motion or flicker the sub-line sums give a sharp disk's r^2/4 + 1/12 and area.
     from diagnose.frame_model import FrameModel
@@ -164,6 +167,7 @@ def test_still_lamp_moments_are_exact():
     assert np.allclose(m2u, r**2 / 4 + 1 / 12)
 
 
+@pytest.mark.slow
 def test_clean_data_from_a_high_camera_flags_nothing(high_camera):
     from diagnose.pipeline import run
 
@@ -174,6 +178,7 @@ def test_clean_data_from_a_high_camera_flags_nothing(high_camera):
     assert not v["model_fails"] and v["attributed"] == [] and r["chosen"] == []
 
 
+@pytest.mark.slow
 def test_ranking_is_the_same_for_any_number_of_workers(high_camera):
     # rank fits the candidates and their null runs in forked workers: every fit is
     # deterministic, so one worker and two give the same table, flicker search included.
@@ -189,6 +194,7 @@ def test_ranking_is_the_same_for_any_number_of_workers(high_camera):
     assert one == two
 
 
+@pytest.mark.slow
 def test_noise_only_runs_only_for_effects_significant_before_them(high_camera):
     # Calibration divides dchi2 by a factor >= 1, so it can only raise p: an effect that is not
     # significant before it is reported with a lower bound and no noise-only fits; running them
@@ -212,6 +218,7 @@ def test_noise_only_runs_only_for_effects_significant_before_them(high_camera):
     assert vig.p_cal >= lower and not select.significant(vig)
 
 
+@pytest.mark.slow
 def test_background_tasks_run_in_other_processes_and_return_in_order(monkeypatch):
     import os
     from diagnose.parallel import Background

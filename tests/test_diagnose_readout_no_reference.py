@@ -20,6 +20,8 @@ import pytest
 
 from _datasets import export_as_camera, render_small
 
+pytestmark = pytest.mark.slow
+
 TRACKS = [
     {
         "ego": {"speed_mps": 22.0},

@@ -11,6 +11,8 @@ import pytest
 from _datasets import render_small
 from test_diagnose_hidden import FOCAL
 
+pytestmark = pytest.mark.slow
+
 # A user's effect files (V2V_EFFECTS_PATH): the hidden-effect tests' magnification (FOCAL) and
 # three IMU pitch faults of different shapes in time and speed. None is in the library; none is
 # fittable.

@@ -97,6 +97,7 @@ def test_compensated_error_is_flat_with_speed(noisy):
     assert unc["27.5-32.5"]["position"]["rms"] > 1.8 * unc["12.5-17.5"]["position"]["rms"]
 
 
+@pytest.mark.slow
 def test_continuous_time_is_within_1p5_of_its_bound_at_every_speed(tmp_path):
     """Issue 3's goal, as a statistic: 20 independent tracks per speed (the error of a track's
     frames is dominated by its one velocity estimate, so tracks, not frames, are the samples:
@@ -115,6 +116,7 @@ def test_continuous_time_is_within_1p5_of_its_bound_at_every_speed(tmp_path):
     assert m["continuous"]["all"]["position"]["rms"] < m["compensated"]["all"]["position"]["rms"]
 
 
+@pytest.mark.slow
 def test_swapping_readout_direction_in_data_and_model_changes_nothing(tmp_path):
     base = SynthSetup(lamp_height_m=0.5)
     tracks = [centred(0, 0), centred(30, 0)]
@@ -150,6 +152,7 @@ def test_swapping_direction_in_the_data_only_is_detected_as_error(tmp_path):
     assert summary["methods"]["compensated"]["all"]["position"]["rms"] > 0.1
 
 
+@pytest.mark.slow
 def test_crb_matches_monte_carlo_scatter_of_the_continuous_estimator():
     """Over independent noise draws the estimator's scatter is close to its bound (efficient),
     and never far below it (the bound is a bound)."""

@@ -8,6 +8,8 @@ import pytest
 from scenes.config import apply_overrides, load_config
 from scenes.presets import preset
 
+pytestmark = pytest.mark.slow
+
 render_dataset = pytest.importorskip("render.dataset").render_dataset
 
 SETS = ["sweep.ego_speeds_mps=[0, 15, 30]", "sweep.n_frames=5"]

@@ -146,6 +146,7 @@ def _mutate_text(text: str, draw) -> str:
     return "".join(lines)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(data=st.data(), which=st.sampled_from(["logs.csv", "truth.csv"]))
 def test_mutated_csv_raises_dataset_error_or_parses(data, which, ref, tmp_path_factory):

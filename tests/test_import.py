@@ -12,6 +12,9 @@ import pytest
 from _datasets import DN_PER_RADIANCE, export_as_camera as _export_as_camera
 
 
+pytestmark = pytest.mark.slow
+
+
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
     from render.dataset import render_dataset

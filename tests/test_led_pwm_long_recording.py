@@ -11,6 +11,8 @@ import pytest
 
 from _datasets import flicker_fit_and_ladders
 
+pytestmark = pytest.mark.slow
+
 T0 = [0.0, 29.3, 60.0]
 GEOMETRY = [(10.0, 12.0, 0.0), (20.0, 14.0, 1.0), (10.0, 10.0, 1.0)]  # ego m/s, gap m, lateral m
 TRACKS = [

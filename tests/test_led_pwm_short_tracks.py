@@ -12,6 +12,8 @@ import pytest
 
 from _datasets import flicker_fit_and_ladders
 
+pytestmark = pytest.mark.slow
+
 FPS = 36.0
 T0 = [round(6.7 * k, 2) for k in range(10)]
 GEOMETRY = [

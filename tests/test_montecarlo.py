@@ -12,6 +12,8 @@ from estimate.pixel_noise import pixel_noise_from_sensor
 from estimate.montecarlo import check, noise_draws
 from estimate.synthetic import SynthSetup, SynthTrack, render_signal, track_state
 
+pytestmark = pytest.mark.slow
+
 FPS = 36.0
 # IMX-like chain (the issue's): 10 000 e- per unit radiance, 5 e- read noise, 16 bit.
 SENSOR = dict(

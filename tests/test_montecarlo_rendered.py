@@ -28,6 +28,8 @@ import pytest
 from _datasets import render_preset
 from scenes.presets import closing_track
 
+pytestmark = pytest.mark.slow
+
 SENSOR = dict(
     electrons_per_radiance=10000.0,
     read_noise_e=5.0,

@@ -75,6 +75,7 @@ def _render_one(tmp_path, name, *overrides):
     return cfg, tmp_path / "ds"
 
 
+@pytest.mark.slow
 @pytest.mark.fullres
 def test_full_resolution_centroids_match_analytic_rolling_shutter(tmp_path):
     # Closing at 30 m/s: lamps 15 m ahead shift by ~12 px between global and rolling shutter.
@@ -130,6 +131,7 @@ def _band_error(tmp_path, band):
     return np.abs(measured_centroids(frame.rgb, expected, half=10) - expected).max()
 
 
+@pytest.mark.slow
 def test_coarser_bands_converge_to_one_row_bands(tmp_path):
     errs = {b: _band_error(tmp_path, b) for b in (120, 30, 8, 1)}
     assert errs[1] < 0.05, errs
@@ -160,6 +162,7 @@ def _digests(folder):
     }
 
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_bytes_and_another_seed_does_not(tmp_path):
     cfg = _cfg("small", "sweep.n_frames=2")
     render_dataset(cfg, tmp_path / "a", quiet=True)
@@ -207,6 +210,7 @@ def test_bad_configs_are_rejected_with_the_value_named(tmp_path, override, words
     assert not (tmp_path / "x").exists()  # nothing written for a config that cannot be rendered
 
 
+@pytest.mark.slow
 def test_paper_preset_warns_loudly_about_its_readout(v2v_cmd, tmp_path):
     import subprocess
 
@@ -230,6 +234,7 @@ def test_paper_preset_warns_loudly_about_its_readout(v2v_cmd, tmp_path):
     assert "READOUT OVERRUN" in r.stderr and "0.1 s is longer than the frame period" in r.stderr
 
 
+@pytest.mark.slow
 def test_scalar_variant_is_a_working_last_resort(v2v_cmd, tmp_path):
     # A separate process: Mitsuba cannot switch variants inside one.
     import subprocess

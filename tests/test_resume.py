@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import json
 import re
 import signal
@@ -20,6 +21,8 @@ from _datasets import (
 )
 from frames.exr import read_frame
 from frames.verify import verify_dataset
+
+pytestmark = pytest.mark.slow
 
 # 2 tracks x 10 frames at spp 1024: about 0.15 s a frame, slow enough to be killed mid-way.
 KILL_SETS = ("sweep.n_frames=10", "render.spp=1024")

@@ -37,6 +37,7 @@ def _render(root, sensor, sets):
     return render_small(root, sets, [{"name": "sensor_noise", "params": sensor}])
 
 
+@pytest.mark.slow
 def test_noise_fit_uses_the_declared_sensor(tmp_path):
     from diagnose.data import load
     from diagnose.fit import fit_effect
@@ -60,6 +61,7 @@ def test_noise_fit_uses_the_declared_sensor(tmp_path):
     assert abs(k_default / SENSOR["electrons_per_radiance"] - 1) > 0.3, k_default
 
 
+@pytest.mark.slow
 def test_lamps_at_the_declared_white_level_are_flagged_saturated(tmp_path):
     from diagnose.data import load
     from estimate.evaluate import estimate_dataset
