@@ -7,7 +7,7 @@ listed. A user's own effect file is found through ``V2V_EFFECTS_PATH`` (a path l
 files or folders) or ``{"name": ..., "file": "my_effect.py"}`` in a config; see
 effects.loading.load_effect.
 
-Render-side hooks (identity by default), called by render/dataset.py:
+Render-side hooks (identity by default), called by render/dataset_renderer.py:
   plan(cfg, track, plan) -> FramePlan     timing and motion of each row (render/plan.py)
   optics() -> dict                        lens distortion k1, k2, p1, p2 for the sensor
   emission(track) -> (freq_hz, duty, phase[, drift_hz_per_s])  lamp PWM waveform on the true clock

@@ -8,7 +8,7 @@ constant), so its phase is c(t) = phase_cycles + freq_hz t + drift t^2 / 2 cycle
 its own window, so under a rolling shutter the lamp shows stripes with a period of
 1 / (f * line_time) rows; a short exposure makes them dark/bright bands that bias the centroid
 toward the lit rows. Rendered in the integrator (ray.time, render/mitsuba_scene.py) with each
-frame's own frequency and phase (render/dataset.py) and each row's exact lit fraction.
+frame's own frequency and phase (render/dataset_renderer.py) and each row's exact lit fraction.
 The waveform (on-time count, a row's lit fraction and lit instant) is scenes.emission's, shared
 by the renderer's kernel and this model side.
 Model side: the believed emission (FrameModel.lit_window); each lamp's predicted flux is the
