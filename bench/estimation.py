@@ -18,7 +18,7 @@ import cv2  # loaded by estimate.detect in any case
 import numpy as np
 
 from estimate.detect import detect_lamps
-from estimate.evaluate import observe_frame
+from estimate.measure import observe_frame
 from estimate.solver import solve_position
 from frames.exr import read_frame
 

@@ -27,9 +27,9 @@ from frames.exr import read_frame
 
 from . import crb
 from .detect import detect_lamps
-from .evaluate import observe_frame
 from .frame_fit import fit_detections
 from .lamp_model import smear_per_skew_of
+from .measure import observe_frame
 from .track import continuous_track, paper_track
 
 

@@ -57,7 +57,7 @@ def _rows_span(text) -> tuple[float, float]:
 
 
 def evaluation_tables(records: list[dict]) -> dict:
-    """evaluate's per-frame records (estimate.evaluate.CSV_COLUMNS) -> {name: DataFrame}."""
+    """evaluate's per-frame records (estimate.measure.CSV_COLUMNS) -> {name: DataFrame}."""
     import pandas as pd
 
     frames = pd.DataFrame(

@@ -10,7 +10,8 @@ import pytest
 
 from estimate import cli
 from estimate.detect import detect_lamps
-from estimate.evaluate import evaluate, observe_frame
+from estimate.evaluate import evaluate
+from estimate.measure import observe_frame
 from estimate.synthetic import SynthSetup, SynthTrack, render_signal, write_synthetic_dataset
 from estimate.track import continuous_track
 

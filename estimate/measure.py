@@ -1,0 +1,247 @@
+"""One frame measured: read it, detect its lamps, and make its record and observation.
+
+The record is one row of frames.csv (CSV_COLUMNS): status (estimate.detect.STATUSES), reason,
+image coordinates, capture times; the dataset driver (estimate.evaluate) fills in the
+estimates, bounds, truth and errors. The observation (estimate.track.FrameObs) is what the
+solvers take from a usable frame: its lamp centres, their capture times and variances, the
+camera's intrinsics and attitude. A bad frame is a status with a reason, never an exception.
+Pure per frame, so measure_frame can run on a Dask worker.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from frames.errors import DatasetError
+from frames.exr import read_signal_rows
+from frames.sensor import saturation_threshold
+from scenes.coordinates import R_world_camera
+
+from .detect import FIT_MAX_RADIUS_PX, Detection, detect_lamps, rows_to_read
+from .lamp_model import smear_per_skew_of
+from .solver import capture_time_s, intrinsics
+from .track import FrameObs
+
+NAN = float("nan")
+
+CSV_COLUMNS = [
+    "frame_id",
+    "track",
+    "frame_index",
+    "t_frame_s",
+    "status",
+    "usable",
+    "reason",
+    "n_blobs",
+    "background",
+    "noise",
+    "threshold",
+    "lamp_centres",
+    "n_saturated",
+    "u_left_px",
+    "v_left_px",
+    "u_right_px",
+    "v_right_px",
+    "rows_left",
+    "rows_right",
+    "t_cap_left_s",
+    "t_cap_right_s",
+    "speedometer_mps",
+    "v_target_est_mps",
+    "v_rel_est_mps",
+    "v_rel_ct_mps",
+    "v_target_source",
+    "unc_x_m",
+    "unc_y_m",
+    "unc_z_m",
+    "comp_x_m",
+    "comp_y_m",
+    "comp_z_m",
+    "ct_x_m",
+    "ct_y_m",
+    "ct_z_m",
+    "crb_frame_x_m",
+    "crb_frame_y_m",
+    "crb_frame_pos_m",
+    "crb_ct_x_m",
+    "crb_ct_y_m",
+    "crb_ct_pos_m",
+    "true_x_m",
+    "true_y_m",
+    "true_z_m",
+    "true_v_rel_mps",
+    "err_unc_x_m",
+    "err_unc_y_m",
+    "err_unc_z_m",
+    "err_unc_m",
+    "err_comp_x_m",
+    "err_comp_y_m",
+    "err_comp_z_m",
+    "err_comp_m",
+    "err_ct_x_m",
+    "err_ct_y_m",
+    "err_ct_z_m",
+    "err_ct_m",
+]
+
+
+def blank_record(fid: str) -> dict:
+    """A frame's record before anything is known of it: NaN numbers, empty text, unusable."""
+    r = {c: NAN for c in CSV_COLUMNS}
+    r.update(
+        frame_id=fid,
+        track=-1,
+        frame_index=-1,
+        status="",
+        usable=False,
+        reason="",
+        n_blobs=0,
+        rows_left="",
+        rows_right="",
+        v_target_source="",
+        lamp_centres="",
+        n_saturated=0,
+    )
+    return r
+
+
+def observe_frame(det: Detection, meta, log: dict, lamps: dict) -> FrameObs:
+    """A usable frame's detection + header timing + logs -> the estimators' input.
+
+    Capture times: the frame timestamp plus the weighted mean over each blob's rows of the
+    declared row start (FrameMeta.row_start_s(), header timing) plus half the exposure.
+    """
+    starts = meta.row_start_s()
+    rows, tcap, uv, var_u, var_v, spread_v, v_resp = [], [], [], [], [], [], []
+    for b in (det.left, det.right):
+        f = b.fit
+        c = (f.u, f.v) if f is not None else (b.u, b.v)
+        t = meta.t_frame_s + capture_time_s(c[1], starts, meta.exposure_s)
+        tcap.append(t)
+        uv.append(c)
+        if f is not None:
+            # A fitted lamp is one observation: its centre at the instant its centre row was
+            # read (the fitted ellipse is symmetric about it); variances relative to the noise
+            # model's zero-signal pixel variance, so that sigma_px keeps its meaning.
+            ref = det.pixel_noise.read_var
+            var_u.append(f.var_u / ref)
+            var_v.append(f.var_v / ref)
+            rows.append(
+                (np.array([t]), np.array([f.u]), np.array([f.v]), np.array([f.var_u / ref]))
+            )
+            spread_v.append(f.a_v**2 / 4.0 + 1.0 / 12.0)  # a uniform ellipse's var of v, + box
+            v_resp.append(f.row_response)
+        else:
+            var_u.append(b.var_u)
+            var_v.append(b.var_v)
+            rows.append(
+                (
+                    meta.t_frame_s + starts[b.rows] + meta.exposure_s / 2.0,
+                    b.row_u,
+                    b.rows + 0.5,
+                    b.row_var_u,
+                )
+            )
+            spread_v.append(b.spread_v)
+            v_resp.append(None)
+    return FrameObs(
+        frame_id=meta.frame_id,
+        t_frame_s=meta.t_frame_s,
+        K=intrinsics(meta.fx_px, meta.fy_px, meta.cx_px, meta.cy_px),
+        R_world_cam=R_world_camera(log["imu_yaw_deg"], log["imu_pitch_deg"], log["imu_roll_deg"]),
+        lamp_offset_m=np.array([0.0, -float(lamps["separation_m"]), 0.0]),
+        v_ego_mps=float(log["speedometer_mps"]),
+        uv=np.array(uv),
+        t_capture_s=np.array(tcap),
+        var_u=np.array(var_u),
+        var_v=np.array(var_v),
+        rows=rows,
+        line_dt_s=float(starts[1] - starts[0]) if starts.size > 1 else 0.0,
+        spread_v=np.array(spread_v),
+        v_response=v_resp,
+    )
+
+
+def measure_frame(
+    fid: str,
+    path,
+    log: dict | None,
+    lamps: dict,
+    saturation_level: float | None = None,
+    pixel_noise=None,
+) -> tuple[dict, FrameObs | None]:
+    """Read one frame, detect its lamps and turn them into an observation for the solvers.
+
+    Returns (record, obs): the frame's CSV record (status, reason, centroids, capture times) and
+    its FrameObs, or None when the frame is unusable (the record says why). Never raises for a
+    bad frame: an unreadable file is the status "unreadable". Pure per frame, so it can run on
+    a Dask worker (estimate.evaluate.estimate_dataset(..., scheduler=...)). pixel_noise: the
+    camera's declared estimate.pixel_noise.PixelNoise, or None to measure it per frame.
+    """
+    rec = blank_record(fid)
+    if log is not None:
+        rec["speedometer_mps"] = log["speedometer_mps"]
+        rec["t_frame_s"] = log["t_frame_s"]
+        rec["track"] = log.get("track", -1)
+        rec["frame_index"] = log.get("frame_index", -1)
+    try:
+        # Given, or the header's declared white level (if any).
+        def level_of(meta):
+            return (
+                saturation_level
+                if saturation_level is not None
+                else saturation_threshold(meta.white_level)
+            )  # noqa: E731
+
+        # Only the lamps' rows are decoded where the header carries the signal's statistics.
+        meta, signal, stats = read_signal_rows(
+            path, lambda st, meta: rows_to_read(st, saturation_level=level_of(meta))
+        )
+        saturation_level = level_of(meta)
+    except DatasetError as e:
+        rec.update(status="unreadable", reason=str(e))
+        return rec, None
+    rec["t_frame_s"] = meta.t_frame_s
+    if rec["track"] == -1:
+        rec["track"], rec["frame_index"] = meta.track, meta.frame_index
+    det = detect_lamps(
+        signal,
+        saturation_level=saturation_level,
+        lamp_size_ratio=float(lamps["diameter_m"]) / float(lamps["separation_m"]),
+        pixel_noise=pixel_noise,
+        fit_max_radius_px=FIT_MAX_RADIUS_PX,
+        stats=stats,
+        smear_per_skew=smear_per_skew_of(meta),
+    )
+    del signal
+    rec.update(
+        status=det.status,
+        reason=det.reason,
+        usable=det.usable,
+        n_blobs=len(det.blobs),
+        background=det.background,
+        noise=det.noise,
+        threshold=det.threshold,
+        n_saturated=det.n_saturated,
+    )
+    if det.left is not None:
+        for side, b in (("left", det.left), ("right", det.right)):
+            rec[f"u_{side}_px"], rec[f"v_{side}_px"] = b.u, b.v
+            rec[f"rows_{side}"] = f"{b.rows[0]}-{b.rows[-1]}" if b.rows.size else ""
+        fitted = [b.fit is not None for b in (det.left, det.right)]
+        rec["lamp_centres"] = (
+            "fit" if all(fitted) else ("fit+moments" if any(fitted) else "moments")
+        )
+    if log is None:
+        rec.update(
+            status="no_log_row",
+            usable=False,
+            reason=f"logs.csv has no row for {fid}: no attitude or speed"
+            + (f"; {det.reason}" if det.reason else ""),
+        )
+        return rec, None
+    if not det.usable:
+        return rec, None
+    o = observe_frame(det, meta, log, lamps)
+    rec["t_cap_left_s"], rec["t_cap_right_s"] = o.t_capture_s - meta.t_frame_s
+    return rec, o
