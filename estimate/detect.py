@@ -16,7 +16,8 @@ Method:
   the threshold still count, and its centroid is intensity-weighted over background-subtracted
   pixels (not clipped at 0: clipping would bias the centroid when noise is present);
 - per row of each blob: the weight and the intensity-weighted centroid u of that row, which the
-  continuous-time estimator uses at that row's own timestamp;
+  continuous-time estimator uses at that row's own timestamp (one blob's measurement:
+  estimate.blob);
 - the left lamp (+y in the world) is the blob at the smaller u.
 
 A frame with zero or one blob, extra blobs, lamps cut to a sliver of rows (given the lamps'
@@ -33,6 +34,7 @@ import numpy as np
 
 from frames.signal_stats import SignalStats, signal_stats
 
+from .blob import Blob, measure_blob
 from .frame_fit import FIT_MARGIN_PX, fit_frame_lamps
 
 # Moments of lamps above this radius are pixelisation-bias free to ~0.002 px (measured, see
@@ -55,39 +57,6 @@ STATUSES = (
 
 
 @dataclass
-class Blob:
-    """One connected bright region. Coordinates in pixels (image frame, see module doc)."""
-
-    u: float  # intensity-weighted centroid, px
-    v: float
-    flux: float  # sum of background-subtracted signal over the blob
-    area_px: int  # pixels above the threshold
-    peak: float  # highest pixel value (raw)
-    bbox: tuple  # (x0, y0, width, height) of the above-threshold pixels
-    rows: np.ndarray  # (n,) int image rows of the component (weight > 0)
-    row_u: np.ndarray  # (n,) per-row intensity-weighted centroid u, px
-    row_w: np.ndarray  # (n,) per-row weight (sum of background-subtracted signal)
-    row_var_u: np.ndarray  # (n,) var(row_u) / sigma_pixel^2 for i.i.d. pixel noise, px^2
-    var_u: float  # var(u) / sigma_pixel^2, px^2
-    var_v: float  # var(v) / sigma_pixel^2, px^2
-    spread_v: float = 0.0  # intensity-weighted variance of v over the blob, px^2
-    n_saturated: int = 0  # pixels at or above the saturation level (or +inf)
-    n_nonfinite: int = 0  # NaN / -inf pixels inside the grown blob
-    fit: object = None  # estimate.lampfit.LampFit: the centre without pixelisation
-    # bias (lamps up to fit_max_radius_px), or None: moments only
-
-    def summary(self) -> dict:
-        return {
-            "u": self.u,
-            "v": self.v,
-            "flux": self.flux,
-            "area_px": self.area_px,
-            "row_first": int(self.rows[0]) if self.rows.size else -1,
-            "row_last": int(self.rows[-1]) if self.rows.size else -1,
-        }
-
-
-@dataclass
 class Detection:
     """What one frame shows: a status, a reason, and the left/right lamp blobs if found."""
 
@@ -103,69 +72,6 @@ class Detection:
     n_nonfinite: int = 0
     n_saturated: int = 0
     pixel_noise: object = None  # estimate.pixel_noise.PixelNoise of the lamp fits (None: no fit)
-
-
-def _measure_blob(
-    work: np.ndarray,
-    labels: np.ndarray,
-    label: int,
-    stats_row,
-    bg: float,
-    grow_px: int,
-    bad: np.ndarray | None,
-    sat: np.ndarray | None,
-) -> Blob | None:
-    x0, y0, w, h, area = (int(s) for s in stats_row)
-    H, W = work.shape
-    X0, Y0 = max(0, x0 - grow_px), max(0, y0 - grow_px)
-    X1, Y1 = min(W, x0 + w + grow_px), min(H, y0 + h + grow_px)
-    own = (labels[Y0:Y1, X0:X1] == label).astype(np.uint8)
-    if grow_px > 0:
-        k = 2 * grow_px + 1
-        own = cv2.dilate(own, np.ones((k, k), np.uint8))
-    sel = own.astype(bool)
-    patch = work[Y0:Y1, X0:X1].astype(np.float64)
-    wgt = np.where(sel, patch - bg, 0.0)
-    cols = np.arange(X0, X1, dtype=np.float64) + 0.5
-    rows_c = np.arange(Y0, Y1, dtype=np.float64) + 0.5
-    row_w_all = wgt.sum(axis=1)
-    total = row_w_all.sum()
-    if not total > 0:
-        return None
-    u = float((wgt.sum(axis=0) * cols).sum() / total)
-    v = float((row_w_all * rows_c).sum() / total)
-    # Variance factors for i.i.d. pixel noise of unit sigma: var(sum w x / sum w) = sum (x - c)^2 / W^2
-    du2 = (cols[None, :] - u) ** 2
-    dv2 = (rows_c[:, None] - v) ** 2
-    var_u = float((sel * du2).sum() / total**2)
-    var_v = float((sel * dv2).sum() / total**2)
-    # Per-row centroids only on rows that cross the thresholded component: the grown margin's
-    # rows above and below hold (almost) pure noise, and a ratio of noises is heavy-tailed.
-    in_comp = (np.arange(Y0, Y1) >= y0) & (np.arange(Y0, Y1) < y0 + h)
-    keep = (row_w_all > 0) & in_comp
-    rw = row_w_all[keep]
-    ru = (wgt[keep] * cols[None, :]).sum(axis=1) / rw
-    rvar = (sel[keep] * (cols[None, :] - ru[:, None]) ** 2).sum(axis=1) / rw**2
-    n_bad = int((bad[Y0:Y1, X0:X1] & sel).sum()) if bad is not None else 0
-    n_sat = int((sat[Y0:Y1, X0:X1] & sel).sum()) if sat is not None else 0
-    spread_v = float((row_w_all * (rows_c - v) ** 2).sum() / total)
-    return Blob(
-        u=u,
-        v=v,
-        flux=float(total),
-        area_px=area,
-        peak=float(patch[sel].max()),
-        bbox=(x0, y0, w, h),
-        rows=np.arange(Y0, Y1)[keep],
-        row_u=ru,
-        row_w=rw,
-        row_var_u=rvar,
-        var_u=var_u,
-        var_v=var_v,
-        spread_v=spread_v,
-        n_saturated=n_sat,
-        n_nonfinite=n_bad,
-    )
 
 
 def _pick_pair(blobs: list[Blob], max_candidates: int = 24) -> tuple[int, int] | None:
@@ -315,7 +221,7 @@ def detect_lamps(
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     blobs = []
     for c in range(1, n):
-        b = _measure_blob(crop, labels, c, stats[c], bg, grow_px, bad_c, sat_c)
+        b = measure_blob(crop, labels, c, stats[c], bg, grow_px, bad_c, sat_c)
         if b is not None:
             b.u += X0
             b.v += Y0

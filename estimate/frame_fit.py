@@ -55,7 +55,7 @@ def fit_frame_lamps(
     radius_px: float | None = None,
     smear_per_skew: float = 0.0,
 ) -> str:
-    """Fit the detection's two lamps (det.left, det.right: estimate.detect.Blob) in place:
+    """Fit the detection's two lamps (det.left, det.right: estimate.blob.Blob) in place:
     each gets .fit (a converged LampFit) or keeps None; det.pixel_noise is set.
 
     img: (H, W) the frame (non-finite pixels already replaced); noise: declared PixelNoise, or
