@@ -35,7 +35,7 @@ class Blob:
     spread_v: float = 0.0  # intensity-weighted variance of v over the blob, px^2
     n_saturated: int = 0  # pixels at or above the saturation level (or +inf)
     n_nonfinite: int = 0  # NaN / -inf pixels inside the grown blob
-    fit: object = None  # estimate.lampfit.LampFit: the centre without pixelisation
+    fit: object = None  # estimate.lampfit_core.LampFit: the centre without pixelisation
     # bias (lamps up to fit_max_radius_px), or None: moments only
 
     def summary(self) -> dict:

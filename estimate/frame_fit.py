@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 
 from .lamp_model import lamp_model
-from .lampfit import LampFit, fit_lamps, lamp_params
+from .lampfit import fit_lamps
+from .lampfit_core import LampFit, lamp_params
 from .pixel_noise import PixelNoise
 
 FIT_MARGIN_PX = 3  # pixels around a lamp's above-threshold box in its window
