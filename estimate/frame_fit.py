@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 
 from .lamp_model import lamp_model
-from .lampfit import LampFit, fit_lamps, lamp_params
+from .lampfit import fit_lamps
+from .lampfit_core import LampFit, lamp_params
 from .pixel_noise import PixelNoise
 
 FIT_MARGIN_PX = 3  # pixels around a lamp's above-threshold box in its window
@@ -55,7 +56,7 @@ def fit_frame_lamps(
     radius_px: float | None = None,
     smear_per_skew: float = 0.0,
 ) -> str:
-    """Fit the detection's two lamps (det.left, det.right: estimate.detect.Blob) in place:
+    """Fit the detection's two lamps (det.left, det.right: estimate.blob.Blob) in place:
     each gets .fit (a converged LampFit) or keeps None; det.pixel_noise is set.
 
     img: (H, W) the frame (non-finite pixels already replaced); noise: declared PixelNoise, or
