@@ -21,7 +21,7 @@ COMMANDS = {
     ),
     "diagnose": ("diagnose.cli", "compare a model with measurements and rank missing effects"),
     "report": ("v2v.redraw", "redraw a diagnose report from its diagnosis.json and the dataset"),
-    "verify": ("frames.verify", "check a dataset's frames, checksums, logs and truth"),
+    "verify": ("frames.verify_cli", "check a dataset's frames, checksums, logs and truth"),
     "import-frames": ("frames.importer", "bring a real camera's images and logs into a dataset"),
     "bench": ("bench.cli", "time rendering, writing, reading and estimating frames"),
     "compare-variants": (

@@ -1,4 +1,5 @@
-"""``v2v verify --dataset DIR`` (or ``v2v verify DIR``): check that a dataset folder is complete and self-consistent.
+"""Check that a dataset folder is complete and self-consistent (verify_dataset): the checks and
+the report they fill; the command over them, ``v2v verify``, is frames.verify_cli.
 
 What is checked (docs/dataset-layout.md):
 
@@ -12,14 +13,11 @@ What is checked (docs/dataset-layout.md):
 
 Leftover ``.tmp-*`` files (a write that was killed) are reported as warnings: they are harmless,
 no reader looks at them, and the next ``render-dataset`` run removes them.
-Exit status: 0 clean (warnings allowed), 1 problems found, 2 the folder is not a dataset.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -390,48 +388,3 @@ def _channel_names(path: Path) -> set:
             return {c.name for c in f.header().get("channels", [])}
     except Exception:  # already read once successfully; a failure here is reported by the caller
         return set()
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="v2v verify",
-        description=(
-            "Check a dataset: every frame present once, readable, matching its checksum and header, "
-            "logs and truth complete. Exit 0 clean, 1 problems, 2 not a dataset."
-        ),
-    )
-    # --dataset DIR as in every other stage; the positional form is kept for existing scripts.
-    p.add_argument("dataset", type=Path, nargs="?", help="dataset folder (same as --dataset)")
-    p.add_argument(
-        "--dataset",
-        type=Path,
-        dest="dataset_opt",
-        metavar="DIR",
-        help="dataset folder (docs/dataset-layout.md)",
-    )
-    p.add_argument(
-        "--headers-only",
-        action="store_true",
-        help="read headers and checksums only, not pixels (faster)",
-    )
-    p.add_argument("--quiet", action="store_true", help="print only the problems")
-    return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if (args.dataset is None) == (args.dataset_opt is None):
-        parser.error("give the dataset folder once: --dataset DIR (or as the only argument)")
-    args.dataset = args.dataset or args.dataset_opt
-    try:
-        report = verify_dataset(args.dataset, read_pixels=not args.headers_only)
-    except NotADataset as e:
-        print(f"v2v verify: error: {e}", file=sys.stderr)
-        return 2
-    if args.quiet:
-        for p in report.problems:
-            print(p)
-    else:
-        print(report.summary())
-    return 0 if report.ok else 1
