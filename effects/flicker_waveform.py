@@ -1,8 +1,8 @@
 """The exact flicker waveform on the lamps' rows: each lamp's flux as a weighted sum of its rows'
 gains (LampRows), the chi^2 of trial waveforms with the rows' exact lit_window gains
 (exact_chi2), each track's phase profiled in closed form (profile_phases) and the polishing of a
-search's candidates (polish, polish_tracks). The search that proposes them: effects.periodic_search;
-the effect: effects.library.led_pwm.
+search's candidates (polish, polish_tracks). The search that proposes them: effects.periodic_search
+(over effects.periodogram); the effect: effects.library.led_pwm.
 """
 
 from __future__ import annotations

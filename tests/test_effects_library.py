@@ -377,7 +377,7 @@ def test_pwm_search_periodogram_is_the_least_squares_reduction():
     # led_pwm's closed-form chi^2 reduction of y = s_g + Re(B_g z) per group against a plain
     # weighted least squares of the same model, solved here lamp by lamp with numpy's lstsq.
     from effects.flicker_waveform import LampRows
-    from effects.periodic_search import fundamental_fit
+    from effects.periodogram import fundamental_fit
 
     rng = np.random.default_rng(0)
     M, F = 40, 50
