@@ -72,8 +72,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from .fitting import FitContext, Starts
 
 
@@ -123,9 +121,11 @@ class Effect:
         return self.values[k]
 
     @classmethod
-    def param_column(cls, field: str, names) -> np.ndarray:
+    def param_column(cls, field: str, names) -> "np.ndarray":  # noqa: F821
         """One Param field (lo, hi, default) for the parameters `names`, in that order."""
         by_name = {p.name: p for p in cls.params}
+        import numpy as np  # (here: the CLIs import effects.base for EffectError, --help stays instant)
+
         return np.array([getattr(by_name[n], field) for n in names], dtype=float)
 
     def describe(self) -> dict:

@@ -9,9 +9,10 @@ needs nothing from diagnose/ beyond this module; diagnose.problem.Problem implem
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Protocol, Sequence, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, Sequence, runtime_checkable
 
-import numpy as np
+if TYPE_CHECKING:  # annotations only: the CLIs import effects for EffectError, --help stays instant
+    import numpy as np
 
 
 @runtime_checkable

@@ -9,8 +9,6 @@ import argparse
 import sys
 from pathlib import Path
 
-from .verify import NotADataset, verify_dataset
-
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -44,6 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     if (args.dataset is None) == (args.dataset_opt is None):
         parser.error("give the dataset folder once: --dataset DIR (or as the only argument)")
     args.dataset = args.dataset or args.dataset_opt
+    from .verify import NotADataset, verify_dataset  # (after parsing: --help without numpy)
+
     try:
         report = verify_dataset(args.dataset, read_pixels=not args.headers_only)
     except NotADataset as e:
