@@ -154,7 +154,7 @@ def bench_diagnose(
 ) -> dict:
     """diagnose's wall time on the default 54-frame dataset (rendered by bench_evaluate, or
     here): reading and measuring every frame the first time, then with the measurements cached
-    (diagnose.data.MeasurementCache) the --add ladder with a given value (no ranking) and the
+    (diagnose.measure.MeasurementCache) the --add ladder with a given value (no ranking) and the
     full ranking (every library effect fitted, null runs, forward selection; in diagnose's worker
     processes and, for the ratio, in one), each writing its report, without the
     rendered image predictions (images=0; they add a render per image). candidates: rank only

@@ -5,7 +5,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from diagnose.data import SEGMENT_S, truth_from_samples
+from diagnose.sampled_truth import SEGMENT_S, truth_from_samples
 from scenes.config import TrajectoryConfig
 from scenes.track import motion_x
 

@@ -9,7 +9,7 @@ now noisy, quantised and clipped). The header declares the sensor (full well, bi
 and the stored white level: frames.sensor), as a camera's datasheet does.
 Model side: noise changes the spread of the pixels, not the mean of the centroids. Diagnose
 measures it as a photon-transfer curve (EMVA 1288 style): the spread of horizontally adjacent
-pixel pairs inside each lamp's flat interior and in the dark background (diagnose.data), against
+pixel pairs inside each lamp's flat interior and in the dark background (diagnose.measure), against
 `pixel_stats` below; the conversion (electrons_per_radiance) and the read noise are fitted. Dark
 current (50 e-/s x 1 ms = 0.05 e-) is far below the read noise and is not separable from it;
 full well, ADC bits, gain and black level are taken as the frames' headers declare them

@@ -1,0 +1,197 @@
+"""What diagnose measures in one frame file, and the cache that keeps it between runs.
+
+measure_image: both lamps' detection (estimate.detect) with intensity-weighted centroids (u, v)
+px, flux, per-axis second moments (px^2) of the background-subtracted blob, centroid variance
+factors, background noise, per-row weights and photon-transfer points (pixel spread in the lamps'
+flat interiors and the dark background: what sensor noise changes). MeasurementCache keeps those
+per frame file, so that rerunning diagnose on a dataset skips reading and measuring its frames.
+Gathering them into a dataset's Observations: diagnose.data.load.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import pickle
+from pathlib import Path
+
+import numpy as np
+
+from frames.atomic import atomic_path
+from frames.errors import DatasetError
+from frames.exr import read_signal
+from frames.sensor import saturation_threshold
+
+
+def _moments(img, blob, bg, grow=3):
+    x0, y0, w, h = blob.bbox
+    Hh, Ww = img.shape
+    X0, Y0, X1, Y1 = (
+        max(0, x0 - grow),
+        max(0, y0 - grow),
+        min(Ww, x0 + w + grow),
+        min(Hh, y0 + h + grow),
+    )
+    p = np.clip(img[Y0:Y1, X0:X1].astype(np.float64) - bg, 0, None)
+    s = p.sum()
+    cu = np.arange(X0, X1) + 0.5
+    cv = np.arange(Y0, Y1) + 0.5
+    mu = (p.sum(0) * cu).sum() / s
+    mv = (p.sum(1) * cv).sum() / s
+    return ((p.sum(0) * (cu - mu) ** 2).sum() / s, (p.sum(1) * (cv - mv) ** 2).sum() / s)
+
+
+def _pair_spread(img, mask, robust=False):
+    """(mean level, sd of one pixel, pairs) from horizontally adjacent pixel pairs both in mask:
+    var(a - b) / 2 is one pixel's variance where both share a mean (same row: same exposure
+    window, so flicker stripes cancel). robust: pairs whose difference is beyond 4 sd of the
+    median |a - b| (Gaussian: 0.6745 sd) are left out, so that the few pairs that straddle a
+    lamp's edge do not count (4 sd cuts 6e-5 of Gaussian pairs); not near black, where
+    quantisation makes most differences 0."""
+    both = mask[:, 1:] & mask[:, :-1]
+    n = int(both.sum())
+    if n < PTC_MIN_PAIRS:
+        return np.nan, np.nan, n
+    a = img[:, 1:][both].astype(np.float64)
+    b = img[:, :-1][both].astype(np.float64)
+    d = a - b
+    if robust:
+        d = d[np.abs(d) <= 4 * np.median(np.abs(d)) / 0.6745]
+    return float((a + b).mean() / 2), float(np.sqrt((d * d).mean() / 2)), n
+
+
+PTC_MIN_PAIRS = 4
+
+
+def photon_transfer(img, det, bg, lamps) -> tuple[list, list, list]:
+    """Photon-transfer points of one frame, [left lamp, right lamp, background]: each lamp's
+    flat interior (pixels wholly inside the disk after blur: radius from the measured lamp
+    separation, blur from the measured second moments beyond a sharp disk's r^2/4 + 1/12) and
+    the dark background (outside grown lamp boxes, below 5 % of the dimmer lamp's peak)."""
+    H, W = img.shape
+    r = abs(det.right.u - det.left.u) * lamps.diameter_m / 2 / lamps.separation_m
+    pts = []
+    bgmask = np.ones((H, W), dtype=bool)
+    for b in (det.left, det.right):
+        mu, mv = _moments(img, b, bg)
+        blur = np.sqrt(max(mu - r * r / 4 - 1 / 12, mv - r * r / 4 - 1 / 12, 0.0))
+        ri = max(r - 0.75 - 2 * blur, 0.0)
+        x0, y0, w, h = b.bbox
+        X0, Y0 = max(0, x0), max(0, y0)
+        vv, uu = np.mgrid[Y0 : min(H, y0 + h), X0 : min(W, x0 + w)] + 0.5
+        # (the centroid sits off the disk's centre under flicker: the robust spread ignores
+        # the edge pixels that lets in)
+        pts.append(
+            _pair_spread(
+                img[Y0 : Y0 + vv.shape[0], X0 : X0 + vv.shape[1]],
+                (uu - b.u) ** 2 + (vv - b.v) ** 2 < ri * ri,
+                robust=True,
+            )
+        )
+        g = int(max(4, 2 * r))
+        bgmask[max(0, y0 - g) : y0 + h + g, max(0, x0 - g) : x0 + w + g] = False
+    bgmask &= img < bg + 0.05 * min(det.left.peak, det.right.peak)
+    pts.append(_pair_spread(img, bgmask))
+    return [p[0] for p in pts], [p[1] for p in pts], [p[2] for p in pts]
+
+
+IMAGE_MEASUREMENTS = ("uv", "flux", "m2", "var", "noise", "rows", "ptc_level", "ptc_sd", "ptc_n")
+
+
+def measure_image(path: Path, lamps) -> dict:
+    """What diagnose measures in one frame file: its header ("meta") and, when both lamps are
+    usable, IMAGE_MEASUREMENTS (centroids, flux, second moments, centroid variance factors,
+    background noise, per-row weights, photon-transfer points); else {"dropped": reason}."""
+    from estimate.detect import detect_lamps  # (imports cv2: only where frames are measured)
+
+    try:
+        meta, signal = read_signal(path)
+    except DatasetError as e:
+        return {"dropped": f"unreadable: {e}"}
+    # Lamps at the declared white level are flagged ("saturated") and dropped, counted.
+    det = detect_lamps(
+        signal,
+        lamp_size_ratio=lamps.diameter_m / lamps.separation_m,
+        saturation_level=saturation_threshold(meta.white_level),
+    )
+    if not det.usable:
+        return {"meta": meta, "dropped": f"{det.status}: {det.reason}"}
+    bl = (det.left, det.right)
+    lvl, sd, npair = photon_transfer(signal, det, det.background, lamps)
+    return {
+        "meta": meta,
+        "uv": [[b.u, b.v] for b in bl],
+        "flux": [b.flux for b in bl],
+        "m2": [_moments(signal, b, det.background) for b in bl],
+        "var": [[b.var_u, b.var_v] for b in bl],
+        "noise": det.noise,
+        "rows": [(b.rows, b.row_w) for b in bl],
+        "ptc_level": lvl,
+        "ptc_sd": sd,
+        "ptc_n": npair,
+    }
+
+
+# The code measure_image runs: a change to any of these files makes every cached measurement stale.
+_MEASURING_MODULES = (
+    "diagnose/measure.py",
+    "estimate/detect.py",
+    "frames/exr.py",
+    "frames/signal_stats.py",
+    "frames/sensor.py",
+)
+
+
+class MeasurementCache:
+    """measure_image's results per frame file, kept between diagnose runs on a dataset (the
+    loop "add an effect, rerun" then skips reading and measuring every frame). A frame is
+    measured again when its file's size or modification time, the lamps' geometry or the
+    measuring code changed. Stored atomically under $V2V_CACHE_DIR (default ~/.cache/v2v),
+    one pickle per dataset folder; V2V_CACHE_DIR=off turns it off."""
+
+    def __init__(self, root: Path, lamps):
+        self.lamps = lamps
+        where = os.environ.get("V2V_CACHE_DIR", str(Path.home() / ".cache" / "v2v"))
+        self.path = (
+            None
+            if where == "off"
+            else Path(where)
+            / "diagnose"
+            / (hashlib.sha256(str(Path(root).resolve()).encode()).hexdigest()[:20] + ".pkl")
+        )
+        code = hashlib.sha256()
+        base = Path(__file__).resolve().parents[1]
+        for m in _MEASURING_MODULES:
+            code.update((base / m).read_bytes())
+        self.stamp = (code.hexdigest(), float(lamps.diameter_m), float(lamps.separation_m))
+        self.entries, self.changed = {}, False
+        if self.path is not None and self.path.is_file():
+            try:
+                stored = pickle.loads(self.path.read_bytes())
+                if stored.get("stamp") == self.stamp:
+                    self.entries = stored["entries"]
+            except Exception:  # a damaged cache is only a slower run
+                self.entries = {}
+
+    def measure(self, fid: str, path: Path) -> dict:
+        try:
+            st = Path(path).stat()
+            key = (st.st_size, st.st_mtime_ns)
+        except OSError:
+            key = None
+        hit = self.entries.get(fid)
+        if key is not None and hit is not None and hit[0] == key:
+            return hit[1]
+        got = measure_image(path, self.lamps)
+        if key is not None:
+            self.entries[fid], self.changed = (key, got), True
+        return got
+
+    def save(self) -> None:
+        if self.path is None or not self.changed:
+            return
+        try:
+            with atomic_path(self.path) as tmp:
+                tmp.write_bytes(pickle.dumps({"stamp": self.stamp, "entries": self.entries}))
+        except OSError:  # a read-only home: no cache, same results
+            pass
