@@ -97,8 +97,9 @@ def main(argv=None) -> int:
         ap.error("the following arguments are required: --dataset")
     # (after the arguments: `v2v diagnose --help` and a usage error stay instant)
     from effects.base import EffectError
+    from .model_spec import AddError, ModelError, load_model, parse_adds
     from .parallel import WorkersError, workers
-    from .pipeline import AddError, ModelError, load_model, parameters_text, parse_adds, run
+    from .text import parameters_text
 
     if a.params:
         try:
@@ -115,6 +116,8 @@ def main(argv=None) -> int:
         return 2
     from frames.errors import DatasetError
     from scenes.config import ConfigError
+
+    from .pipeline import run
 
     try:
         run(

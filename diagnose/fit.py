@@ -1,14 +1,13 @@
-"""Fitting one candidate effect on a Problem, and refitting chosen effects jointly.
+"""Fitting one candidate effect on a Problem (fit_effect) and what a fit reports (FitResult).
 
 Parameter errors from the Jacobian, (J^T J)^-1 scaled by chi^2/dof; significance of a fit's
 chi^2 reduction: the chi^2 test (scaled by chi^2/dof when above 1) with the look-elsewhere
-trials of a search counted (FitResult.rescored). Ranking, noise-only calibration and forward
-selection: diagnose.select.
+trials of a search counted (FitResult.rescored). Refitting chosen effects jointly:
+diagnose.joint_fit. Ranking, noise-only calibration and forward selection: diagnose.select.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 from dataclasses import dataclass, field
 
@@ -235,7 +234,7 @@ def fit_effect(
     n, k = len(best.fun), len(names) + n_values(profiled)
     J = best.jac
     flags = []
-    err, corr = _covariance(J, chi2_1, len(names))
+    err, corr = covariance(J, chi2_1, len(names))
     if proto.fit_choices:
         err = np.zeros(len(names))  # chosen among values, not estimated: no standard error
         if np.ptp(choice_chi2) < CHI2_ONE_SIGMA:  # the choices fit alike: the data cannot tell
@@ -302,14 +301,7 @@ def full_effect(fr: FitResult):
     return make_effect(fr.name, vals)
 
 
-def chi2_without(prob: Problem, base, fits: list, j: int) -> float:
-    """chi^2 of base + the effects of `fits` (FitResults) at their values, fits[j] left out."""
-    return prob.evaluate(list(base) + [full_effect(f) for i, f in enumerate(fits) if i != j])[
-        "chi2"
-    ]
-
-
-def _covariance(J, chi2: float, k: int):
+def covariance(J, chi2: float, k: int):
     """Parameter covariance (J^T J)^-1 scaled by chi^2/dof (at least 1), its standard errors and
     correlation matrix."""
     s2 = max(chi2 / max(J.shape[0] - k, 1), 1.0)
@@ -320,106 +312,6 @@ def _covariance(J, chi2: float, k: int):
         return err, cov / np.outer(d, d)
     except np.linalg.LinAlgError:
         return np.full(k, np.inf), np.eye(k)
-
-
-def refit_jointly(prob: Problem, base, fits: list, progress=None, chi2_0=True) -> list:
-    """One least-squares fit of the fitted parameters of all `fits` together, from where they
-    are (given values and discrete choices stay). Correlated effects (a braking target and a
-    late clock both move the lamps along the road) reach their joint optimum at once, which
-    refitting them one at a time approaches only slowly. Returns new FitResults: values, errors
-    and correlations from the joint fit, chi2_1 the joint chi^2, chi2_0 the chi^2 without that
-    effect (the others at their joint values; chi2_0=False: not evaluated, left as they were);
-    correlations across effects are flagged."""
-    reg = load_library()
-    slots, lo, hi, scale = [], [], [], []
-    for fr in fits:
-        cls = reg[fr.name]
-        names = tuple(n for n in fr.names if n not in (cls.fit_choices or {}))
-        slots.append(names)
-        lo_e, hi_e = cls.param_column("lo", names), cls.param_column("hi", names)
-        lo, hi = lo + list(lo_e), hi + list(hi_e)
-        scale += list(lsq_scale(full_effect(fr), prob, names, lo_e, hi_e))
-    lo, hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
-    if not lo.size:
-        return list(fits)
-    x0 = np.clip([fr.values[n] for fr, names in zip(fits, slots) for n in names], lo, hi)
-    templates = [full_effect(fr) for fr in fits]  # (their profiled values held: with_values)
-
-    def effects_at(x):
-        out, i = [], 0
-        for fr, names, tpl in zip(fits, slots, templates):
-            vals = {
-                **reg[fr.name]().null(),
-                **fr.held,
-                **fr.values,
-                **dict(zip(names, x[i : i + len(names)])),
-            }
-            i += len(names)
-            out.append(tpl.with_values(vals, prob))
-        return out
-
-    sol = least_squares(
-        lambda x: prob.evaluate(list(base) + effects_at(x))["r"], x0, lo, hi, np.array(scale)
-    )
-    _step(progress)
-    chi2, n, k = 2 * sol.cost, len(sol.fun), len(x0)
-    err, corr = _covariance(sol.jac, chi2, k)
-    label = [f"{fr.name}.{nm}" for fr, names in zip(fits, slots) for nm in names]
-    out, i = [], 0
-    at_best = effects_at(sol.x)
-    for j, (fr, names) in enumerate(zip(fits, slots)):
-        sl = slice(i, i + len(names))
-        i += len(names)
-        flags = [f for f in fr.flags if not f.startswith(("undetermined", "correlated"))]
-        for a in range(sl.start, sl.stop):
-            if (
-                not np.isfinite(err[a])
-                or err[a] > UNDETERMINED_SHARE * (hi[a] - lo[a])
-                or not np.any(sol.jac[:, a])
-            ):
-                flags.append(f"undetermined: {label[a].split('.', 1)[1]}")
-            flags += [
-                f"correlated: {label[a]} ~ {label[b]} (r = {corr[a, b]:+.2f})"
-                for b in range(k)
-                if b != a and abs(corr[a, b]) > CORRELATED_R and (b >= sl.stop or b > a)
-            ]
-        values = {**fr.values, **{nm: float(v) for nm, v in zip(names, sol.x[sl])}}
-        errors = {**fr.errors, **{nm: float(e) for nm, e in zip(names, err[sl])}}
-        out.append(
-            dataclasses.replace(
-                fr,
-                values=values,
-                errors=errors,
-                corr=np.round(corr[sl, sl], 3).tolist(),
-                chi2_1=chi2,
-                n=n,
-                flags=flags,
-                profiled=at_best[j].profiled(),
-            )
-        )
-    for j, fr in enumerate(out):
-        if chi2_0:
-            fr.chi2_0 = chi2_without(prob, base, out, j)
-        fr.rescored()
-    return out
-
-
-def fit_candidate(prob: Problem, name: str, base, along=()) -> FitResult:
-    """`name` fitted on base + the chosen effects `along` (FitResults) at their values, then
-    refitted jointly with them: the chi^2 it removes when the chosen effects may move too
-    (a conditional fit alone undersells an effect correlated with one already chosen).
-    chi2_0: the model so far, base + along."""
-    fr = fit_effect(prob, name, list(base) + [full_effect(f) for f in along])
-    if not along:
-        return fr
-    # (chi2_0 stays the conditional fit's: the model so far)
-    joint = refit_jointly(prob, base, list(along) + [fr], chi2_0=False)
-    return dataclasses.replace(joint[-1], joint=joint)
-
-
-def _step(bar) -> None:
-    if bar is not None:
-        bar.step()
 
 
 class _NoBar:

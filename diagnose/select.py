@@ -3,7 +3,7 @@
 Significance of a candidate: chi^2 test (scaled by chi^2/dof when above 1) of its chi^2
 reduction, calibrated by refitting it on noise-only simulations (the model's own prediction
 plus Gaussian noise of the declared sigma); an information criterion (BIC) guards against
-over-fitting. Fitting one effect: diagnose.fit.
+over-fitting. Fitting one effect: diagnose.fit; along the chosen ones: diagnose.joint_fit.
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ from effects.loading import load_library
 
 from . import parallel, predict as P
 from ._numeric import chi2_sf
-from .fit import FitResult, chi2_without, fit_candidate, full_effect, n_values, open_bar
+from .fit import FitResult, full_effect, n_values, open_bar
+from .joint_fit import chi2_without, fit_candidate
 from .problem import Problem
 
 

@@ -170,7 +170,7 @@ def flicker_fit_and_ladders(root: Path, sets, pwm: dict):
     from diagnose.data import load
     from diagnose.fit import fit_effect, full_effect, make_effect
     from diagnose.problem import Problem
-    from diagnose.pipeline import ladder
+    from diagnose.ladder import ladder
 
     prob = Problem(load(render_small(root / "flicker", sets, [{"name": "led_pwm", "params": pwm}])))
     fr = fit_effect(prob, "led_pwm")

@@ -47,7 +47,7 @@ def obs(tmp_path_factory):
 
 
 def _pos_rms(prob, effects=()):
-    from diagnose.pipeline import ladder
+    from diagnose.ladder import ladder
 
     return ladder(prob, [], list(effects))[-1]["pos_rms_m"]
 

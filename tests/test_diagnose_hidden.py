@@ -160,7 +160,7 @@ def _diagnose_hidden(root, name, effects, extra, clean_twin):
 
 def _model_pos_rms(ds):
     """The paper model's position RMS (m) on a dataset, as the ladder's first step reports it."""
-    from diagnose.pipeline import ladder
+    from diagnose.ladder import ladder
     from diagnose.data import load
     from diagnose.problem import Problem
 

@@ -194,7 +194,8 @@ def test_noise_only_runs_only_for_effects_significant_before_them(high_camera):
     # significant before it is reported with a lower bound and no noise-only fits; running them
     # anyway raises its p (never lowers it) and leaves it not significant.
     from diagnose import select
-    from diagnose.fit import fit_candidate, make_effect
+    from diagnose.fit import make_effect
+    from diagnose.joint_fit import fit_candidate
     from diagnose.problem import Problem
 
     _, obs = high_camera

@@ -27,7 +27,8 @@ EXPOSURE = {"extra_exposure_s": 0.003}
 def diagnosed(tmp_path_factory):
     from diagnose.problem import Problem
     from diagnose.data import load
-    from diagnose.pipeline import ladder, run
+    from diagnose.ladder import ladder
+    from diagnose.pipeline import run
 
     root = tmp_path_factory.mktemp("selection")
     ds = render_small(

@@ -147,7 +147,7 @@ def test_excess_flagged_against_the_datasets_own_noise_level(evaluated):
     """The faint drift sits below chi2/dof 2 (the old fixed level) and is flagged by the
     selection's verdict against the data's own frame-to-frame scatter; the clean data are not."""
     from diagnose import select
-    from diagnose.pipeline import verdict
+    from diagnose.verdict import verdict
     from diagnose.structure import EXCESS_RATIO
 
     flags = {}

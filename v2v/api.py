@@ -12,7 +12,7 @@ Every function writes what its command writes (the dataset folder, results/...),
 and the command line see the same files. Each function imports its stage when called, on
 purpose: ``import v2v`` stays cheap (no numpy, pandas, Mitsuba or OpenCV until a stage runs).
 Errors are the stages' own: DatasetError (frames), ConfigError (scenes.config), EffectError
-(effects.base), ModelError (diagnose.pipeline).
+(effects.base), ModelError (diagnose.model_spec).
 """
 
 from __future__ import annotations
@@ -185,7 +185,7 @@ def parameters(model_or_effects="paper"):
     {"name", "params"} dicts, e.g. a ladder step's "effects" in diagnosis.json). Raises
     ModelError for a model that cannot be read, EffectError for an unknown effect."""
     import pandas as pd
-    from diagnose.pipeline import load_model
+    from diagnose.model_spec import load_model
     from effects.base import Effect, traverse
     from effects.loading import load_effect
 

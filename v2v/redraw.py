@@ -66,7 +66,7 @@ def noise_from(floors: dict):
 
 
 def ranking_rows_as_fits(result: dict) -> dict:
-    """The selection diagnose.pipeline.ranking_text prints, from diagnosis.json's ranking rows
+    """The selection diagnose.text.ranking_text prints, from diagnosis.json's ranking rows
     (FitResult.row): the attributes it and select.significant read, under the same names."""
     fits = [
         SimpleNamespace(
@@ -91,13 +91,8 @@ def rebuild(out, dataset=None, images: int | None = None) -> Path:
     dataset that cannot be read."""
     # The stages are imported here, after the arguments parse: `v2v report --help` stays instant.
     from diagnose import data
-    from diagnose.pipeline import (
-        ladder_text,
-        make_problem,
-        ranking_text,
-        render_predictions,
-        worst_frames,
-    )
+    from diagnose.pipeline import make_problem, render_predictions, worst_frames
+    from diagnose.text import ladder_text, ranking_text
     from diagnose.structure import context
     from diagnose.report import crops, page
     from effects.loading import load_effect

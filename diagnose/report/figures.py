@@ -49,7 +49,7 @@ def pyplot():
 
 def residual_grid(out: Path, prob, ev, ctx) -> list[str]:
     """The centroid residuals (u row, v row; measured - predicted, px) against every condition
-    of ctx (diagnose.fit.context), with the +-2 sigma declared noise band."""
+    of ctx (diagnose.structure.context), with the +-2 sigma declared noise band."""
     plt = pyplot()
     from matplotlib.ticker import MaxNLocator
 
@@ -169,7 +169,7 @@ def _flux_and_noise(out: Path, prob, ev, plt, ev_final) -> list[str]:
     return ["flux_and_noise.png"]
 
 
-# What each condition of the residual plots is, with its unit (diagnose.fit.context).
+# What each condition of the residual plots is, with its unit (diagnose.structure.context).
 CONDITION_LABELS = {
     "ego_speed_mps": "ego speed, m/s",
     "v_rel_mps": "relative speed, m/s",

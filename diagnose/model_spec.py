@@ -1,0 +1,96 @@
+"""What a user names for diagnose, checked before any work: the model (a models/ name or a JSON
+path, load_model) and the --add ladder's EFFECT[:param=value,...] specs (parse_adds).
+
+A model is a JSON file {"name", "effects": [{"name", "params", "file"?}]} in models/ (by name) or
+at a path.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import math
+from pathlib import Path
+
+from effects.loading import load_library
+
+
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+
+
+class ModelError(ValueError):
+    """A model file is missing or malformed."""
+
+
+def load_model(spec: str) -> dict:
+    p = Path(spec)
+    if not p.is_file():
+        p = MODELS_DIR / f"{spec}.json"
+    if not p.is_file():
+        names = sorted(f.stem for f in MODELS_DIR.glob("*.json"))
+        raise ModelError(f"model {spec!r}: no such file and not one of models/: {', '.join(names)}")
+    try:
+        m = json.loads(p.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ModelError(f"{p}: not a readable JSON model ({e})") from None
+    if not isinstance(m, dict) or not isinstance(m.get("effects", []), list):
+        raise ModelError(f'{p}: expected {{"name": ..., "effects": [{{"name", "params"}}, ...]}}')
+    return {"name": m.get("name", p.stem), "effects": m.get("effects", []), "path": str(p)}
+
+
+class AddError(ValueError):
+    """An --add value names no effect or parameter, or a value out of range."""
+
+
+def parse_adds(specs, model_names=()) -> list[tuple[str, dict]]:
+    """Check every ``EFFECT[:param=value,...]`` against the effect library before any work:
+    returns [(effect name, {given parameter: value})]; raises AddError naming what is wrong."""
+    reg = load_library()
+    out, seen = [], set()
+    for spec in specs:
+        name, _, rest = spec.partition(":")
+        name = name.strip()
+        if name not in reg:
+            close = difflib.get_close_matches(name, reg, n=1)
+            hint = f"did you mean {close[0]!r}? " if close else ""
+            raise AddError(
+                f"--add {spec!r}: unknown effect {name!r}; {hint}"
+                f"expected one of: {', '.join(sorted(reg))}"
+            )
+        if name in seen or name in model_names:
+            where = "the model has it" if name in model_names else "given twice"
+            raise AddError(f"--add {spec!r}: effect {name!r} is already in the ladder ({where})")
+        seen.add(name)
+        params = {p.name: p for p in reg[name].params}
+        given = {}
+        for kv in filter(None, (x.strip() for x in rest.split(","))):
+            k, eq, v = (t.strip() for t in kv.partition("="))
+            if k not in params:
+                close = difflib.get_close_matches(k, params, n=1)
+                hint = f"did you mean {close[0]!r}? " if close else ""
+                raise AddError(
+                    f"--add {spec!r}: effect {name!r} has no parameter {k!r}; {hint}"
+                    f"expected some of: {', '.join(params)}"
+                )
+            p = params[k]
+            unit = f" {p.unit}" if p.unit not in ("", "1") else ""
+            try:
+                x = float(v) if eq else math.nan
+            except ValueError:
+                x = math.nan
+            if not math.isfinite(x):
+                raise AddError(f"--add {spec!r}: {name}.{k} = {v!r}: expected {k}=NUMBER{unit}")
+            if not p.lo <= x <= p.hi:
+                raise AddError(
+                    f"--add {spec!r}: {name}.{k} = {x:g}{unit} is out of range: "
+                    f"expected {p.lo:g} <= {k} <= {p.hi:g}"
+                )
+            given[k] = x
+        free = [n for n in reg[name]().fitted_names() if n not in given]
+        if free and not reg[name].fittable:
+            raise AddError(
+                f"--add {spec!r}: diagnose cannot fit effect {name!r}; give every "
+                f"parameter ({', '.join(f'{n}=...' for n in free)})"
+            )
+        out.append((name, given))
+    return out
