@@ -42,6 +42,12 @@ class AddError(ValueError):
     """An --add value names no effect or parameter, or a value out of range."""
 
 
+def _did_you_mean(word: str, choices) -> str:
+    """'did you mean X? ' for the closest of choices to word, or '' when none is close."""
+    close = difflib.get_close_matches(word, choices, n=1)
+    return f"did you mean {close[0]!r}? " if close else ""
+
+
 def parse_adds(specs, model_names=()) -> list[tuple[str, dict]]:
     """Check every ``EFFECT[:param=value,...]`` against the effect library before any work:
     returns [(effect name, {given parameter: value})]; raises AddError naming what is wrong."""
@@ -51,8 +57,7 @@ def parse_adds(specs, model_names=()) -> list[tuple[str, dict]]:
         name, _, rest = spec.partition(":")
         name = name.strip()
         if name not in reg:
-            close = difflib.get_close_matches(name, reg, n=1)
-            hint = f"did you mean {close[0]!r}? " if close else ""
+            hint = _did_you_mean(name, reg)
             raise AddError(
                 f"--add {spec!r}: unknown effect {name!r}; {hint}"
                 f"expected one of: {', '.join(sorted(reg))}"
@@ -66,8 +71,7 @@ def parse_adds(specs, model_names=()) -> list[tuple[str, dict]]:
         for kv in filter(None, (x.strip() for x in rest.split(","))):
             k, eq, v = (t.strip() for t in kv.partition("="))
             if k not in params:
-                close = difflib.get_close_matches(k, params, n=1)
-                hint = f"did you mean {close[0]!r}? " if close else ""
+                hint = _did_you_mean(k, params)
                 raise AddError(
                     f"--add {spec!r}: effect {name!r} has no parameter {k!r}; {hint}"
                     f"expected some of: {', '.join(params)}"
