@@ -6,7 +6,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-# diagnose's measurement cache (diagnose.data.MeasurementCache) goes to a fresh folder per test
+# diagnose's measurement cache (diagnose.measure.MeasurementCache) goes to a fresh folder per test
 # session, not the user's ~/.cache: runs stay independent (processes the tests start inherit it).
 if "V2V_CACHE_DIR" not in os.environ:
     import tempfile

@@ -1,11 +1,11 @@
 """A sampled reference trajectory (truth.csv, e.g. RTK GNSS) turned into the continuous motion
-diagnose predicts with: piecewise constant-acceleration fits (diagnose.data.truth_from_samples)."""
+diagnose predicts with: piecewise constant-acceleration fits (diagnose.sampled_truth.truth_from_samples)."""
 
 from types import SimpleNamespace
 
 import numpy as np
 
-from diagnose.data import SEGMENT_S, truth_from_samples
+from diagnose.sampled_truth import SEGMENT_S, truth_from_samples
 from scenes.config import TrajectoryConfig
 from scenes.track import motion_x
 
