@@ -366,7 +366,13 @@ def read_frame(path: Path) -> Frame:
 def _rendered_row_starts(header: dict, chans: dict, meta: FrameMeta, path) -> np.ndarray | None:
     """(H,) float64 from the v2 header attribute, or the first column of a v1 frame's channel."""
     if _ROW_STARTS in header:
-        v = np.asarray(header[_ROW_STARTS], dtype=np.float64).reshape(-1)
+        try:  # (a damaged attribute type reads back as OpenEXR's opaque attribute)
+            v = np.asarray(header[_ROW_STARTS], dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise DatasetError(
+                f"{path}: header attribute {_ROW_STARTS} is a "
+                f"{type(header[_ROW_STARTS]).__name__}, expected a float vector of row starts (s)"
+            ) from None
     elif _ROW_STARTS_V1 in chans:
         v = np.asarray(chans[_ROW_STARTS_V1], dtype=np.float64)[:, 0]
     else:

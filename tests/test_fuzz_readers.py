@@ -70,6 +70,18 @@ def _reads_or_dataset_error(fn, path: Path):
         return None
 
 
+def test_a_row_starts_attribute_of_an_unknown_type_is_a_dataset_error(exr_bytes, tmp_path):
+    # A bit flip in the attribute's type name (found by the fuzz test below): OpenEXR reads the
+    # attribute back as opaque bytes, which the reader must refuse with the file's name.
+    key = b"rendered_row_start_s\x00floatvector\x00"
+    assert exr_bytes.count(key) == 1
+    p = tmp_path / "t000_f00000.exr"
+    p.write_bytes(exr_bytes.replace(key, b"rendered_row_start_s\x00floatvectos\x00"))
+    with pytest.raises(DatasetError, match="rendered_row_start_s") as e:
+        read_frame(p)
+    assert str(p) in str(e.value)
+
+
 @FUZZ
 @given(data=st.data())
 def test_mutated_exr_raises_dataset_error_or_reads(data, exr_bytes, tmp_path_factory):
