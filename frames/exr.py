@@ -29,11 +29,11 @@ import numpy as np
 from . import signal_stats
 from .atomic import atomic_path
 from .errors import DatasetError
-from .header import FrameMeta, header_attributes, meta_from_header
+from .header import ROW_STARTS_ATTR, FrameMeta, header_attributes, meta_from_header
 
 # The half float's smallest normal, 2^-14: the half conversion stores smaller magnitudes as 0.
 HALF_MIN_NORMAL = 2.0**-14
-_ROW_STARTS = "rendered_row_start_s"  # header attribute (v2v-frame/2)
+_ROW_STARTS = ROW_STARTS_ATTR  # header attribute (v2v-frame/2)
 _ROW_STARTS_V1 = "row_start_s"  # per-pixel channel (v2v-frame/1)
 
 
@@ -366,13 +366,7 @@ def read_frame(path: Path) -> Frame:
 def _rendered_row_starts(header: dict, chans: dict, meta: FrameMeta, path) -> np.ndarray | None:
     """(H,) float64 from the v2 header attribute, or the first column of a v1 frame's channel."""
     if _ROW_STARTS in header:
-        try:  # (a damaged attribute type reads back as OpenEXR's opaque attribute)
-            v = np.asarray(header[_ROW_STARTS], dtype=np.float64).reshape(-1)
-        except (TypeError, ValueError):
-            raise DatasetError(
-                f"{path}: header attribute {_ROW_STARTS} is a "
-                f"{type(header[_ROW_STARTS]).__name__}, expected a float vector of row starts (s)"
-            ) from None
+        v = np.asarray(header[_ROW_STARTS], dtype=np.float64).reshape(-1)
     elif _ROW_STARTS_V1 in chans:
         v = np.asarray(chans[_ROW_STARTS_V1], dtype=np.float64)[:, 0]
     else:

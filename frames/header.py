@@ -18,6 +18,10 @@ from scenes.shutter import row_start_at
 from .errors import DatasetError
 from .sensor import HEADER_FIELDS, Sensor, check_declared, undeclared
 
+# The rendered rows' exposure starts (s from the frame timestamp, one per row), a float-vector
+# header attribute of v2v-frame/2 (frames.exr writes and reads it).
+ROW_STARTS_ATTR = "rendered_row_start_s"
+
 SCHEMA = "v2v-frame/2"
 READABLE_SCHEMAS = ("v2v-frame/1", SCHEMA)
 RADIANCE_UNIT = "W m^-2 sr^-1"
@@ -138,6 +142,20 @@ def _coerce(name: str, tp, value, path):
     raise DatasetError(f"{path}: header attribute {name!r} = {_show(value)}: expected {tp}")
 
 
+def _check_row_starts(header: dict, path) -> None:
+    """The row starts attribute, where present, is numbers (a damaged attribute type reads back
+    as OpenEXR's opaque bytes): every reader of the frame refuses it alike."""
+    if ROW_STARTS_ATTR not in header:
+        return
+    try:
+        np.asarray(header[ROW_STARTS_ATTR], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise DatasetError(
+            f"{path}: header attribute {ROW_STARTS_ATTR!r} is a "
+            f"{type(header[ROW_STARTS_ATTR]).__name__}: expected a float vector of row starts, s"
+        ) from None
+
+
 def meta_from_header(header: dict, path) -> FrameMeta:
     """FrameMeta from an EXR header dict; DatasetError names the file and the attribute."""
     try:
@@ -151,6 +169,7 @@ def meta_from_header(header: dict, path) -> FrameMeta:
             f"{', '.join(READABLE_SCHEMAS)} (a newer v2v wrote it? upgrade)"
         )
     kwargs = {"width_px": int(x1) - int(x0) + 1, "height_px": int(y1) - int(y0) + 1}
+    _check_row_starts(header, path)
     missing = []
     for f in dataclasses.fields(FrameMeta):
         if f.name in _FROM_WINDOW:

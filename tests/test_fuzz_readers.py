@@ -77,9 +77,10 @@ def test_a_row_starts_attribute_of_an_unknown_type_is_a_dataset_error(exr_bytes,
     assert exr_bytes.count(key) == 1
     p = tmp_path / "t000_f00000.exr"
     p.write_bytes(exr_bytes.replace(key, b"rendered_row_start_s\x00floatvectos\x00"))
-    with pytest.raises(DatasetError, match="rendered_row_start_s") as e:
-        read_frame(p)
-    assert str(p) in str(e.value)
+    for reader in (read_header, read_signal, read_frame):  # every reader alike
+        with pytest.raises(DatasetError, match="rendered_row_start_s") as e:
+            reader(p)
+        assert str(p) in str(e.value)
 
 
 @FUZZ
