@@ -2,17 +2,17 @@
 path, load_model) and the --add ladder's EFFECT[:param=value,...] specs (parse_adds).
 
 A model is a JSON file {"name", "effects": [{"name", "params", "file"?}]} in models/ (by name) or
-at a path.
+at a path; a relative "file" (a user's effect file) is read from the model file's folder.
 """
 
 from __future__ import annotations
 
-import difflib
 import json
 import math
+import os
 from pathlib import Path
 
-from effects.loading import load_library
+from effects.loading import did_you_mean, load_library, unknown_effect_text
 
 
 MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
@@ -35,17 +35,29 @@ def load_model(spec: str) -> dict:
         raise ModelError(f"{p}: not a readable JSON model ({e})") from None
     if not isinstance(m, dict) or not isinstance(m.get("effects", []), list):
         raise ModelError(f'{p}: expected {{"name": ..., "effects": [{{"name", "params"}}, ...]}}')
-    return {"name": m.get("name", p.stem), "effects": m.get("effects", []), "path": str(p)}
+    effects = [_with_file_resolved(e, p) for e in m.get("effects", [])]
+    return {"name": m.get("name", p.stem), "effects": effects, "path": str(p)}
+
+
+def _with_file_resolved(entry, model_path: Path):
+    """A model's effect entry with a relative "file" taken from the model file's folder (so a
+    model and its effect files travel together, whatever the current directory); an absolute
+    path is kept as given."""
+    if not isinstance(entry, dict) or "file" not in entry:
+        return entry
+    given = Path(str(entry["file"])).expanduser()
+    f = given if given.is_absolute() else Path(os.path.abspath(model_path.parent / given))
+    if not f.is_file():
+        where = "" if given.is_absolute() else ", relative to the model file's folder"
+        raise ModelError(
+            f"{model_path}: effect {entry.get('name')!r}: file {str(entry['file'])!r} not found "
+            f"(looked for {f}{where})"
+        )
+    return {**entry, "file": str(f)}
 
 
 class AddError(ValueError):
     """An --add value names no effect or parameter, or a value out of range."""
-
-
-def _did_you_mean(word: str, choices) -> str:
-    """'did you mean X? ' for the closest of choices to word, or '' when none is close."""
-    close = difflib.get_close_matches(word, choices, n=1)
-    return f"did you mean {close[0]!r}? " if close else ""
 
 
 def parse_adds(specs, model_names=()) -> list[tuple[str, dict]]:
@@ -57,11 +69,7 @@ def parse_adds(specs, model_names=()) -> list[tuple[str, dict]]:
         name, _, rest = spec.partition(":")
         name = name.strip()
         if name not in reg:
-            hint = _did_you_mean(name, reg)
-            raise AddError(
-                f"--add {spec!r}: unknown effect {name!r}; {hint}"
-                f"expected one of: {', '.join(sorted(reg))}"
-            )
+            raise AddError(f"--add {spec!r}: {unknown_effect_text(name, reg)}")
         if name in seen or name in model_names:
             where = "the model has it" if name in model_names else "given twice"
             raise AddError(f"--add {spec!r}: effect {name!r} is already in the ladder ({where})")
@@ -71,7 +79,7 @@ def parse_adds(specs, model_names=()) -> list[tuple[str, dict]]:
         for kv in filter(None, (x.strip() for x in rest.split(","))):
             k, eq, v = (t.strip() for t in kv.partition("="))
             if k not in params:
-                hint = _did_you_mean(k, params)
+                hint = did_you_mean(k, params)
                 raise AddError(
                     f"--add {spec!r}: effect {name!r} has no parameter {k!r}; {hint}"
                     f"expected some of: {', '.join(params)}"

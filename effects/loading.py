@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import difflib
 import importlib.util
 import os
 from pathlib import Path
@@ -18,6 +19,28 @@ def _import_file(path: Path) -> None:
         raise EffectError(f"{path}: cannot be imported as a Python effect file")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
+
+
+# Said wherever an effect name is not found: a newcomer's own effect is found only these ways.
+WHERE_EFFECTS_ARE_FOUND = (
+    "an effect of your own is found through V2V_EFFECTS_PATH (a path list of .py files or "
+    'folders of them) or through "file" in its model entry ({"name": ..., "file": "my_effect.py"})'
+)
+
+
+def did_you_mean(word: str, choices) -> str:
+    """'did you mean X? ' for the closest of choices to word, or '' when none is close."""
+    close = difflib.get_close_matches(word, choices, n=1)
+    return f"did you mean {close[0]!r}? " if close else ""
+
+
+def unknown_effect_text(name, registry) -> str:
+    """Why an effect name is refused: the closest known name, every known name, and how an
+    effect outside the library is found."""
+    return (
+        f"unknown effect {name!r}; {did_you_mean(str(name), registry)}"
+        f"expected one of: {', '.join(sorted(registry))}; {WHERE_EFFECTS_ARE_FOUND}"
+    )
 
 
 def load_library() -> dict[str, type[Effect]]:
@@ -42,7 +65,7 @@ def load_effect(spec: dict) -> Effect:
     reg = load_library()
     name = spec.get("name")
     if name not in reg:
-        raise EffectError(f"unknown effect {name!r}; expected one of: {', '.join(sorted(reg))}")
+        raise EffectError(unknown_effect_text(name, reg))
     unknown = sorted(set(spec) - {"name", "params", "file"})
     if unknown:
         raise EffectError(

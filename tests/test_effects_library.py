@@ -1,7 +1,9 @@
 """Unit tests of the effects' render and model sides (small renders where the render side is
 the point)."""
 
+import json
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -438,3 +440,68 @@ def test_pwm_phase_per_track_is_profiled_to_the_truth():
     got, chi2 = profile_phases(rows, 0.01, [f0], [duty], [drift])
     assert np.abs((got[0] - phases + 0.5) % 1.0 - 0.5).max() < 2e-3, (got, phases)
     assert chi2[0] < 1.0
+
+
+def test_an_unknown_effect_says_how_a_users_own_effect_file_is_found():
+    # --add and a model's entry alike: the closest name, and where an effect of one's own is
+    # looked for (V2V_EFFECTS_PATH or the entry's "file").
+    from diagnose.model_spec import AddError, parse_adds
+    from effects.loading import load_effect
+
+    with pytest.raises(AddError) as add:
+        parse_adds(["clock_ofset"])
+    with pytest.raises(EffectError) as entry:
+        load_effect({"name": "clock_ofset", "params": {}})
+    for message in (str(add.value), str(entry.value)):
+        assert "unknown effect 'clock_ofset'; did you mean 'clock_offset'?" in message
+        assert "V2V_EFFECTS_PATH (a path list of .py files or folders of them)" in message
+        assert '"file" in its model entry' in message
+
+
+# A user's effect file beside their model file: a flux gain nobody else registers.
+USER_EFFECT = """
+from effects.base import Effect, Param, register
+
+@register
+class UserGain(Effect):
+    name = "user_gain_beside_model"
+    summary = "a flux gain (test)"
+    source = "test"
+    params = (Param("gain", 1.0, "1", 0.5, 2.0, "flux gain"),)
+"""
+
+
+def test_a_model_files_effect_file_is_read_from_the_model_files_folder(tmp_path, monkeypatch):
+    from diagnose.model_spec import ModelError, load_model
+    from effects.base import REGISTRY
+    from effects.loading import load_effect
+
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    (folder / "my_effect.py").write_text(USER_EFFECT)
+    entry = {"name": "user_gain_beside_model", "params": {"gain": 1.5}, "file": "my_effect.py"}
+    model = folder / "model.json"
+    model.write_text(json.dumps({"name": "mine", "effects": [entry]}))
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)  # the current directory holds no my_effect.py
+    m = load_model("../mine/model.json")
+    assert Path(m["effects"][0]["file"]) == (folder / "my_effect.py").absolute()
+    before = dict(REGISTRY)
+    try:
+        assert load_effect(m["effects"][0])["gain"] == 1.5
+    finally:
+        REGISTRY.clear()
+        REGISTRY.update(before)
+    # An absolute path is kept as given.
+    absolute = {**entry, "file": str(folder / "my_effect.py")}
+    model.write_text(json.dumps({"name": "mine", "effects": [absolute]}))
+    assert load_model(str(model))["effects"] == [absolute]
+    # A missing file: the path given and where it was looked for.
+    model.write_text(json.dumps({"name": "mine", "effects": [{**entry, "file": "nothere.py"}]}))
+    with pytest.raises(ModelError) as e:
+        load_model(str(model))
+    assert "file 'nothere.py' not found" in str(e.value)
+    assert f"looked for {(folder / 'nothere.py').absolute()}" in str(e.value)
+    # The built-in models are found as before.
+    assert load_model("paper")["effects"] == []
