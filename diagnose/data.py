@@ -10,8 +10,9 @@ those are what diagnose must find).
 from __future__ import annotations
 
 import json
+import math
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import astuple, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -145,7 +146,7 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
     dropped = {}
     W = H = None
     cache = MeasurementCache(root, cfg.lamps)
-    sensors = {}  # declared sensor -> frames declaring it
+    sensors = []  # every frame's declared sensor
     for fid in ids:
         log = ds.log_row(fid)
         if log is None:
@@ -153,7 +154,7 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
             continue
         got = cache.measure(fid, ds.frame_paths[fid])
         if "meta" in got:
-            sensors.setdefault(got["meta"].sensor(), []).append(fid)
+            sensors.append(got["meta"].sensor())
         if "dropped" in got:  # one bad frame is reported as dropped, the rest go on
             dropped[fid] = got["dropped"]
             continue
@@ -226,15 +227,25 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
     return obs
 
 
-def _declared_sensor(sensors: dict, notes: list):
-    """The frames' declared sensor (the most frames' when they differ, said in a note), or None
-    when no frame declares one."""
+def _sensor_key(sensor) -> tuple:
+    """A sensor's fields with NaN (not declared) as None: NaN != NaN, so the Sensors themselves
+    never compare equal once a field is undeclared."""
+    return tuple(None if isinstance(v, float) and math.isnan(v) else v for v in astuple(sensor))
+
+
+def _declared_sensor(sensors: list, notes: list):
+    """The frames' declared sensor, from each frame's (the most frames' when they differ, said in
+    a note), or None when no frame declares one."""
     if not sensors:
         return None
-    best = max(sensors, key=lambda s: len(sensors[s]))
-    if len(sensors) > 1:
+    groups = {}  # sensor key -> the sensors of the frames declaring it
+    for sensor in sensors:
+        groups.setdefault(_sensor_key(sensor), []).append(sensor)
+    most = max(groups.values(), key=len)
+    best = most[0]
+    if len(groups) > 1:
         notes.append(
-            f"the frames declare {len(sensors)} different sensors; the sensor-noise model "
-            f"takes the one {len(sensors[best])} of them declare ({best})"
+            f"the frames declare {len(groups)} different sensors; the sensor-noise model "
+            f"takes the one {len(most)} of them declare ({best})"
         )
     return best if best.declared else None

@@ -230,3 +230,24 @@ def test_pixel_stats_with_a_black_level_match_monte_carlo():
         )
         assert abs(img.mean() - m[0]) <= 0.01 * max(img.std(), 1e-4) + 1e-6, level
         assert abs(img.std() - s[0]) <= 0.01 * img.std() + 1e-6, level
+
+
+def test_frames_declaring_one_sensor_with_undeclared_fields_declare_one_sensor():
+    # A header read back (from the measurement cache: the second run on) holds a new NaN float
+    # per frame; NaN != NaN, yet the frames declare one and the same sensor.
+    from diagnose.data import _declared_sensor
+    from frames.sensor import Sensor
+
+    frames = [
+        Sensor(full_well_e=float("nan"), adc_bits=12, white_level=float("nan")) for _ in range(96)
+    ]
+    notes = []
+    assert _declared_sensor(frames, notes) is frames[0] and notes == []
+    # Sensors that really differ are still told apart, NaN fields and all.
+    other = Sensor(full_well_e=float("nan"), adc_bits=14, white_level=float("nan"))
+    assert _declared_sensor(frames + [other], notes) is frames[0]
+    assert notes == [
+        "the frames declare 2 different sensors; the sensor-noise model takes the one 96 of "
+        f"them declare ({frames[0]})"
+    ]
+    assert _declared_sensor([Sensor(full_well_e=float("nan")) for _ in range(3)], []) is None
