@@ -112,6 +112,30 @@ def _parameters_section(parameters) -> str:
     return h
 
 
+def rendering_text(result: dict, views: dict) -> tuple[str, str]:
+    """What the frame view shows of rendered predictions, said as it was done: (the line under
+    its heading, the text of an unrendered frame's prediction panels). Counts the frames views
+    holds a rendering of; with none, gives the summary's "image_prediction" reason or --images 0.
+    """
+    n = sum(bool(f.get("rendered")) for f in views.get("frames", {}).values())
+    markers = "the markers on the measured crops show the predicted centroids"
+    if n:
+        done = f"diagnose rendered the prediction of the {n} worst frame{'s' if n > 1 else ''} only"
+        return (
+            f"Rendered predictions: {done} (--images N); for the other frames {markers}.",
+            f"No rendered prediction for this frame: {done} (--images N); {markers}.",
+        )
+    reason = result.get("summary", {}).get("image_prediction")
+    if reason:
+        why = reason.removeprefix("not rendered: ")
+    elif result.get("images") == 0:
+        why = "none was asked for (--images 0)"
+    else:
+        why = "none of the frames could be rendered"
+    line = f"No frame's prediction was rendered: {why}; {markers}."
+    return line, line
+
+
 def _img_data_uri(path: Path) -> str:
     return "data:image/png;base64," + base64.b64encode(Path(path).read_bytes()).decode("ascii")
 
@@ -198,8 +222,9 @@ def write_html(
         + " (tidy tables, estimate/tables.py, diagnose/tables.py)</p>",
         "<h2>Summary</h2>" + _table(srows, ["quantity", "value"], "summary", sortable=False),
     ]
-    figs = {}
+    figs, no_prediction = {}, ""
     if views is not None:
+        rendered, no_prediction = rendering_text(summary, views)
         figs = {
             "residual-plot": residual_figure(summary, views),
             "position-plot": position_figure(summary),
@@ -209,7 +234,8 @@ def write_html(
             "frame and values; click it to see that frame's crops below. Grey band: ±2σ "
             "of the declared centroid noise. Legend entries switch traces on and off.</p>"
             '<div id="residual-plot" class=plot></div>',
-            '<h2>Frame view</h2><p id="frame-title"></p><div id="frame-view"></div>',
+            f'<h2>Frame view</h2><p id="frame-rendering">{html.escape(rendered)}</p>'
+            '<p id="frame-title"></p><div id="frame-view"></div>',
             "<h2>Position error of the model's estimate</h2>"
             '<div id="position-plot" class=plot></div>',
         ]
@@ -267,7 +293,12 @@ def write_html(
     body += [
         "<h2>As printed</h2><pre>" + html.escape(ranking_text + "\n\n" + ladder_text) + "</pre>"
     ]
-    data = {"figures": figs, "views": views, "worst_frame": sm.get("worst_frame")}
+    data = {
+        "figures": figs,
+        "views": views,
+        "worst_frame": sm.get("worst_frame"),
+        "no_prediction": no_prediction,
+    }
     script = (Path(__file__).with_name("report.js")).read_text()
     page = (
         "<!doctype html><html><head><meta charset=utf-8>"

@@ -69,8 +69,9 @@
     const labels = views.labels;
     const title = document.getElementById("frame-title");
     title.textContent =
-      "Frame " + fid + ": measured, rendered prediction of model " + labels.final +
-      " and their difference, around each lamp (false colour: linear radiance). " +
+      "Frame " + fid + ": " + (f.rendered ? "measured, rendered prediction of model " +
+      labels.final + " and their difference" : "measured (no rendered prediction)") +
+      ", around each lamp (false colour: linear radiance). " +
       "Click a point in the plots above to show another frame. ";
     const legend = document.createElement("div");
     legend.id = "frame-legend";
@@ -103,8 +104,7 @@
               [heatmap(lamp.difference, lamp, "RdBu", "measured − predicted, W m⁻² sr⁻¹", true,
                        maxAbs(lamp.difference))].concat(markers(lamp, labels)), false);
       } else {
-        const why = "No rendered prediction for this frame: diagnose renders the worst frames " +
-                    "only (--images N). The markers on the measured crop show the predicted centroids.";
+        const why = data.no_prediction;  // what diagnose did (page.rendering_text)
         missing(view, why);
         missing(view, why);
       }
