@@ -168,19 +168,8 @@ def run(
     labels = (model["name"], " + ".join([model["name"]] + [e.name for e in additions]))
     # The static figures (matplotlib, seconds) draw in forked processes while this one writes
     # the tables and frame views; the HTML then embeds them.
-    cropped = worst[: max(images, 1)]
     with parallel.Background(
-        page.static_figures(
-            out,
-            prob,
-            ev0,
-            ev_final,
-            ctx,
-            cropped,
-            pred_imgs,
-            labels[1],
-            crops.crop_frames(prob, ev_final, cropped),
-        )
+        page.static_figures(out, prob, ev0, ev_final, ctx, worst, images, pred_imgs, labels[1])
     ) as plotting:
         per_frame = [
             {

@@ -116,18 +116,7 @@ def rebuild(out, dataset=None, images: int | None = None) -> Path:
     ev_final = prob.evaluate(final)
     model = result["model"]
     labels = (model, " + ".join([model] + [e.name for e in final[len(base) :]]))
-    cropped = worst[: max(images, 1)]
-    tasks = page.static_figures(
-        out,
-        prob,
-        ev0,
-        ev_final,
-        ctx,
-        cropped,
-        pred_imgs,
-        labels[1],
-        crops.crop_frames(prob, ev_final, cropped),
-    )
+    tasks = page.static_figures(out, prob, ev0, ev_final, ctx, worst, images, pred_imgs, labels[1])
     drawn = [f for fn, args in tasks for f in fn(*args)]
     views = crops.frame_views(prob, ev0, ev_final, pred_imgs, labels)
     page.write_html(

@@ -14,7 +14,7 @@ from pathlib import Path
 from frames.atomic import write_text_atomic
 
 from ..select import p_text
-from .crops import crops
+from .crops import crop_frames, crops
 from .figures import plots, position_figure, residual_figure, residual_grid
 
 
@@ -24,15 +24,19 @@ def static_figures(
     ev,
     ev_final,
     ctx,
-    cropped: list,
+    worst: list,
+    images: int,
     predicted_images: dict,
     final_label: str,
-    measured: dict,
 ) -> list[tuple]:
     """Every PNG of the report as independent drawing tasks [(fn, args)], each returning its
-    file names, in the order the page shows them (plots, then crops of the frames `cropped`,
-    measured = crop_frames(prob, ev_final, cropped)). The residual grid alone costs about what
-    all the others do, so two processes can draw them side by side. Reads no file."""
+    file names, in the order the page shows them (plots, then crops of the `images` worst
+    frames, at least one: `worst` lists frame indices worst first). The residual grid alone
+    costs about what all the others do, so two processes can draw them side by side. The
+    cropped frames' rows are read here, in the calling process (crop_frames: why); the tasks
+    read no file."""
+    cropped = worst[: max(images, 1)]
+    measured = crop_frames(prob, ev_final, cropped)
     return [
         (residual_grid, (out, prob, ev, ctx)),
         (plots, (out, prob, ev, ctx, ev_final)),
