@@ -30,6 +30,12 @@ STEPS_PER_RANGE = 1000.0
 # Delta chi^2 of one (a 1-sigma change): below it a profiling round stops, and discrete choices
 # that fit within it are "undetermined".
 CHI2_ONE_SIGMA = 1.0
+# A fitted parameter is "at bound" within this share of its range (Param lo..hi) of a limit: the
+# least squares, pressed against a bound, stops about one finite-difference step (range /
+# STEPS_PER_RANGE) short of it; the data then want a value the range does not allow.
+AT_BOUND_SHARE = 1.0 / STEPS_PER_RANGE
+# Units of a phase whose range is one period: its limits are one point of a circle, not a bound.
+PERIODS = {"rad": 2.0 * np.pi, "cycles": 1.0}
 
 
 def make_effect(name, values):
@@ -251,6 +257,8 @@ def fit_effect(
         for j in range(i + 1, len(names)):
             if abs(corr[i, j]) > CORRELATED_R:
                 flags.append(f"correlated: {nm} ~ {names[j]} (r = {corr[i, j]:+.2f})")
+    if not proto.fit_choices:  # (a discrete fault's choices are its limits: chosen, not pinned)
+        flags += bound_flags(cls, dict(zip(names, x)), null)
     fr = FitResult(
         name=name,
         names=names,
@@ -268,6 +276,23 @@ def fit_effect(
     if search:
         fr.trials = chosen.trials
     return fr.rescored()
+
+
+def bound_flags(cls, values: dict, null: dict) -> list[str]:
+    """Flags for fitted values within AT_BOUND_SHARE of their range of a Param limit ("at
+    bound: bias_mps = -5 (its lower limit)"); cls: the effect's class. Not flagged: a limit that is the parameter's
+    null (a blur of sigma 0 is the effect absent, not pinned) and a phase's (PERIODS)."""
+    flags = []
+    for p in cls.params:
+        if p.name not in values:
+            continue
+        v, span = float(values[p.name]), p.hi - p.lo
+        if np.isclose(span, PERIODS.get(p.unit, np.nan)):
+            continue
+        for limit, side in ((p.lo, "lower"), (p.hi, "upper")):
+            if abs(v - limit) <= AT_BOUND_SHARE * span and limit != null.get(p.name):
+                flags.append(f"at bound: {p.name} = {v:.4g} (its {side} limit)")
+    return flags
 
 
 def n_values(profiled: dict) -> int:

@@ -16,6 +16,7 @@ from .fit import (
     CORRELATED_R,
     UNDETERMINED_SHARE,
     FitResult,
+    bound_flags,
     covariance,
     fit_effect,
     full_effect,
@@ -79,7 +80,9 @@ def refit_jointly(prob: Problem, base, fits: list, progress=None, chi2_0=True) -
     for j, (fr, names) in enumerate(zip(fits, slots)):
         sl = slice(i, i + len(names))
         i += len(names)
-        flags = [f for f in fr.flags if not f.startswith(("undetermined", "correlated"))]
+        flags = [
+            f for f in fr.flags if not f.startswith(("undetermined", "correlated", "at bound"))
+        ]
         for a in range(sl.start, sl.stop):
             if (
                 not np.isfinite(err[a])
@@ -92,6 +95,9 @@ def refit_jointly(prob: Problem, base, fits: list, progress=None, chi2_0=True) -
                 for b in range(k)
                 if b != a and abs(corr[a, b]) > CORRELATED_R and (b >= sl.stop or b > a)
             ]
+        flags += bound_flags(
+            reg[fr.name], dict(zip(names, sol.x[sl])), {**reg[fr.name]().null(), **fr.held}
+        )
         values = {**fr.values, **{nm: float(v) for nm, v in zip(names, sol.x[sl])}}
         errors = {**fr.errors, **{nm: float(e) for nm, e in zip(names, err[sl])}}
         out.append(

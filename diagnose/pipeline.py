@@ -201,11 +201,24 @@ def run(
             "chosen": [f.row() for f in sel["chosen"]],
             "ladder": steps,
             "selection_alternatives": sel.get("alternatives", []),
+            "selection_rounds": sel.get("rounds", []),  # (select.selection_round)
             "added": [f.row() for f in added_fits],
             "structure": structure(prob, ev1)[:5],
             "frames": per_frame,
             "images": images,
         }
+        if additions:  # the final model on the same frames (diagnose.tables: its rows too)
+            result["frames_final"] = {
+                "model": labels[1],
+                "frames": [
+                    {
+                        "frame_id": str(obs.frame_id[i]),
+                        "residual_px": (obs.uv[i] - ev_final["pred"]["uv"][i]).tolist(),
+                        "pos_err_m": ev_final["est"]["err"][i].tolist(),
+                    }
+                    for i in range(obs.n)
+                ],
+            }
         if observability is not None:  # (page.write_html shows it as a table)
             result["observability"] = observability
         # Every parameter of the final model (effects.base.traverse): value, unit, range, fitted or held.

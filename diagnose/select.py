@@ -186,7 +186,8 @@ def select(
     """Forward selection: add the best significant effect, refit the chosen ones jointly,
     re-rank the rest jointly with them, until none is significant; from each near-tied first
     choice (FIRST_CHOICE_SHARE), keeping the path whose final model has the lowest BIC
-    ("alternatives": the other paths' effects and BIC).
+    ("alternatives": the other paths' effects, BIC and rounds; "rounds": the kept path's, each
+    what was ranked with which effects in, and what was chosen: selection_round).
     names: the candidates (default: every fittable library effect not in base); progress: as
     for rank."""
     first = rank(prob, base, n_null=n_null, names=names, progress=progress)
@@ -200,11 +201,21 @@ def select(
         or [None]
     )
     paths = [_forward(prob, base, first, start, max_effects, n_null, progress) for start in starts]
-    scored = [(path_bic(prob, base, chosen), chosen) for chosen in paths]
-    bic, chosen = min(scored, key=lambda sc: sc[0])
+    scored = [(path_bic(prob, base, chosen), chosen, rounds) for chosen, rounds in paths]
+    bic, chosen, rounds = min(scored, key=lambda sc: sc[0])
     final = list(base) + [full_effect(f) for f in chosen]
-    others = [{"effects": [f.name for f in c], "bic": b} for b, c in scored if c is not chosen]
-    return {"ranking": first, "chosen": chosen, "final_effects": final, "alternatives": others}
+    others = [
+        {"effects": [f.name for f in c], "bic": b, "rounds": r}
+        for b, c, r in scored
+        if c is not chosen
+    ]
+    return {
+        "ranking": first,
+        "chosen": chosen,
+        "final_effects": final,
+        "alternatives": others,
+        "rounds": rounds,
+    }
 
 
 def path_bic(prob: Problem, base, chosen) -> float:
@@ -220,19 +231,50 @@ def path_bic(prob: Problem, base, chosen) -> float:
     )
 
 
+# Candidates a selection round reports (selection_round): the leaders, what it chose among.
+ROUND_TOP = 3
+
+
+def selection_round(chosen: list, table: list, pick, stop: str | None = None) -> dict:
+    """One round of forward selection as diagnosis.json lists it: the effects in the model
+    (chosen so far), the ranking's top ROUND_TOP candidates (their chi^2 reduction, dBIC,
+    calibrated p, whether worth adding) and the one chosen (None: stop, why)."""
+    return {
+        "model_effects": [f.name for f in chosen],
+        "candidates": [
+            {
+                "effect": f.name,
+                "delta_chi2": float(f.dchi2),
+                "delta_bic": float(f.dbic),
+                "p_calibrated": float(f.p_cal),
+                "p_calibrated_is_lower_bound": not f.calibrated,
+                "worth_adding": bool(worth_adding(f)),
+            }
+            for f in table[:ROUND_TOP]
+        ],
+        "chosen": pick.name if pick is not None else None,
+        "stop": stop,
+    }
+
+
 def _forward(
     prob: Problem, base, first: list, start, max_effects: int, n_null: int, progress
-) -> list:
+) -> tuple[list, list]:
     """The effects forward selection chooses when its first step is `start` (a FitResult of
-    the first ranking `first`, or None: nothing worth adding)."""
+    the first ranking `first`, or None: nothing worth adding), and its rounds
+    (selection_round)."""
     chosen, table = (
         [],
         ([start] if start is not None else []) + [f for f in first if f is not start],
     )
+    rounds = []
     for _ in range(max_effects):
         if not table or not worth_adding(table[0]):
+            stop = "no candidate left" if not table else "none worth adding"
+            rounds.append(selection_round(chosen, table, None, stop))
             break
         best = table[0]
+        rounds.append(selection_round(chosen, table, best))
         # The chosen effects at the joint fit with this one that scored it (fit_candidate's),
         # each effect's chi2_0 there (the others at their joint values).
         if chosen:  # (best itself, not its joint[-1]: it carries the ranking's calibration)
@@ -262,5 +304,10 @@ def _forward(
             else []
         )
         if table and table[0].chi2_0 / max(table[0].n, 1) < CONSISTENT_CHI2_DOF:
-            break  # what is left is at the declared noise level: nothing more to explain
-    return chosen
+            # what is left is at the declared noise level: nothing more to explain
+            rounds.append(selection_round(chosen, table, None, "at the declared noise level"))
+            break
+    else:
+        if table:  # (the last re-ranking, not followed: max_effects reached)
+            rounds.append(selection_round(chosen, table, None, f"{max_effects} effects chosen"))
+    return chosen, rounds

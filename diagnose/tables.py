@@ -1,9 +1,12 @@
 """diagnose's result as tidy tables: one row per observation, one column per variable, units in
 the column names (pandas DataFrames for the Python API, Parquet files in diagnose's --out folder).
 
-  residuals.parquet  one row per frame x lamp: centroid residual (measured - model) and the
-                     frame's conditions (speeds, distance, lateral offset, row, column, time)
-  diagnose_frames.parquet  one row per frame: position error of the model's estimate
+  residuals.parquet  one row per model x frame x lamp: centroid residual (measured - model) and
+                     the frame's conditions (speeds, distance, lateral offset, row, column, time)
+  diagnose_frames.parquet  one row per model x frame: position error of the model's estimate
+                     ("model": the model's name, then, where effects were added, the final
+                     model's label, e.g. "paper + clock_offset", on the same frames with the
+                     same conditions: the model's own, as the ladder's strata)
   ranking.parquet    one row per candidate effect x fitted parameter
   ladder.parquet     one row per ladder step; ladder_strata.parquet: step x stratum
 
@@ -25,29 +28,38 @@ def diagnosis_tables(result: dict) -> dict:
     import pandas as pd
 
     residuals, frames = [], []
+    conditions = {}  # frame_id -> the frame's conditions under the model (its base rows)
     for f in result["frames"]:
-        ctx = {k: v for k, v in f.items() if k not in ("frame_id", "residual_px", "pos_err_m")}
-        for side, (du, dv) in zip(LAMPS, f["residual_px"]):
-            residuals.append(
+        conditions[f["frame_id"]] = {
+            k: v for k, v in f.items() if k not in ("frame_id", "residual_px", "pos_err_m")
+        }
+    final = result.get("frames_final") or {"frames": []}
+    for model, rows in ((result["model"], result["frames"]), (final.get("model"), final["frames"])):
+        for f in rows:
+            ctx = conditions[f["frame_id"]]
+            for side, (du, dv) in zip(LAMPS, f["residual_px"]):
+                residuals.append(
+                    {
+                        "frame_id": f["frame_id"],
+                        "model": model,
+                        "lamp": side,
+                        "residual_u_px": du,
+                        "residual_v_px": dv,
+                        **ctx,
+                    }
+                )
+            ex, ey, ez = f["pos_err_m"]
+            frames.append(
                 {
                     "frame_id": f["frame_id"],
-                    "lamp": side,
-                    "residual_u_px": du,
-                    "residual_v_px": dv,
+                    "model": model,
                     **ctx,
+                    "pos_err_x_m": ex,
+                    "pos_err_y_m": ey,
+                    "pos_err_z_m": ez,
+                    "pos_err_m": math.sqrt(ex * ex + ey * ey + ez * ez),
                 }
             )
-        ex, ey, ez = f["pos_err_m"]
-        frames.append(
-            {
-                "frame_id": f["frame_id"],
-                **ctx,
-                "pos_err_x_m": ex,
-                "pos_err_y_m": ey,
-                "pos_err_z_m": ez,
-                "pos_err_m": math.sqrt(ex * ex + ey * ey + ez * ez),
-            }
-        )
     chosen = {r["effect"] for r in result.get("chosen", [])}
     ranking = []
     for rank, r in enumerate(result["ranking"], 1):

@@ -11,6 +11,7 @@ from effects.loading import load_effect, load_library
 from .nuisance import NOT_OBSERVABLE
 from .reference_free import observability_text
 from .select import p_text, significant
+from .verdict import follows_text
 
 
 def ladder_text(steps) -> str:
@@ -76,6 +77,26 @@ def ranking_text(sel) -> str:
     return "\n".join(lines)
 
 
+def rounds_text(rounds: list) -> str:
+    """The forward selection's rounds (diagnosis.json's "selection_rounds",
+    select.selection_round), one line each: the effects in, the leading candidates (dBIC, p; * =
+    worth adding) and what was chosen. Empty where there was one round (the ranking says it)."""
+    if len(rounds) < 2:
+        return ""
+    lines = ["selection rounds (each ranks the rest with the effects chosen so far fitted in):"]
+    for i, r in enumerate(rounds, 1):
+        top = "; ".join(
+            f"{c['effect']} dBIC {c['delta_bic']:.1f} p "
+            f"{p_text(c['p_calibrated'], not c['p_calibrated_is_lower_bound'])}"
+            + (" *" if c["worth_adding"] else "")
+            for c in r["candidates"]
+        )
+        inside = ", ".join(r["model_effects"]) or "the model alone"
+        choice = f"chose {r['chosen']}" if r["chosen"] else f"stop: {r['stop']}"
+        lines.append(f"  round {i} (with {inside}): {top or 'no candidates'} -> {choice}")
+    return "\n".join(lines)
+
+
 def summary_text(result: dict, noise_text: str, ranking: str, ladder: str, out) -> str:
     """What ``v2v diagnose`` prints at the end: the dataset, the noise floors, the errors, the
     ranking, the verdict, the ladder and where the report went. result: diagnose.pipeline.run's
@@ -95,6 +116,8 @@ def summary_text(result: dict, noise_text: str, ranking: str, ladder: str, out) 
         f"{100 * summary['pos_rms_m']:.2f} cm"
     )
     lines.append(ranking)
+    rounds = rounds_text(result.get("selection_rounds", []))
+    lines += [rounds] if rounds else []
     if "observability" in result:
         hidden = v["not_observable_without_reference"]
         lines.append(observability_text(result["observability"]))
@@ -104,7 +127,6 @@ def summary_text(result: dict, noise_text: str, ranking: str, ladder: str, out) 
     elif v["attributed"]:
         lines.append("missing effect(s): " + ", ".join(v["attributed"]))
     if v["unexplained"]:
-        s = v["unexplained"]["follows"][0] if v["unexplained"]["follows"] else {}
         head = (
             "NO library effect explains the residual"
             if not v["attributed"]
@@ -112,7 +134,7 @@ def summary_text(result: dict, noise_text: str, ranking: str, ladder: str, out) 
         )
         lines.append(
             f"{head} ({v['unexplained']['message']}; chi2/dof {v['chi2_dof_before']:.2f} before); "
-            f"it follows {s.get('condition')} ({s.get('residual')}, r = {s.get('r', 0):+.2f})"
+            f"it {follows_text(v['unexplained'])}"
         )
     elif not v["ranking_skipped"] and not v["attributed"]:
         lines.append("nothing flagged: the model is consistent with the measurements")

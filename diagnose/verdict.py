@@ -57,5 +57,19 @@ def verdict(prob, sel, ev0, ev1) -> dict:
             else "no library effect explains the residual structure",
             "follows": structure(prob, ev1)[:3],
             "candidates_tried": [f.name for f in sel["chosen"]],
+            # the residual "follows" describes is the final model's: after these too
+            "after_unattributed": [
+                f.name for f in sel["chosen"] if f.name not in out["attributed"]
+            ],
         }
     return out
+
+
+def follows_text(unexplained: dict) -> str:
+    """What the residual left follows, as the verdict lines print it ("follows C (R, r = +0.83)"),
+    and where the model it is left by holds effects fitted but not attributed, that it is the
+    residual after them (verdict's "after_unattributed")."""
+    s = (unexplained.get("follows") or [{}])[0]
+    text = f"follows {s.get('condition')} ({s.get('residual')}, r = {s.get('r', 0):+.2f})"
+    after = unexplained.get("after_unattributed") or []
+    return text + (f", after fitting {', '.join(after)} (not attributed)" if after else "")

@@ -120,13 +120,21 @@ def test_evaluation_parquet_is_tidy_and_agrees_with_csv_and_truth(example):
 def test_diagnosis_parquet_is_tidy_and_agrees_with_the_json(example):
     out = example["where"] / "results" / "diagnose" / "co"
     result = json.loads((out / "diagnosis.json").read_text())
-    res = pd.read_parquet(out / "residuals.parquet")
+    everything = pd.read_parquet(out / "residuals.parquet")
+    # the model's rows, then the final model's on the same frames (where effects were added)
+    final = result.get("frames_final", {"model": None, "frames": []})
+    assert len(everything) == 2 * (len(result["frames"]) + len(final["frames"]))
+    res = everything[everything["model"] == result["model"]]
     assert len(res) == 2 * len(result["frames"])
     for f in result["frames"]:
         mine = res[res["frame_id"] == f["frame_id"]].set_index("lamp")
         assert mine.loc["left", "residual_u_px"] == f["residual_px"][0][0]
         assert mine.loc["right", "residual_v_px"] == f["residual_px"][1][1]
         assert mine.loc["left", "distance_m"] == f["distance_m"]
+    after = everything[everything["model"] == final["model"]]
+    for f in final["frames"]:
+        mine = after[after["frame_id"] == f["frame_id"]].set_index("lamp")
+        assert mine.loc["right", "residual_u_px"] == f["residual_px"][1][0]
     ladder = pd.read_parquet(out / "ladder.parquet")
     assert list(ladder["pos_rms_m"]) == [s["pos_rms_m"] for s in result["ladder"]]
     strata = pd.read_parquet(out / "ladder_strata.parquet")

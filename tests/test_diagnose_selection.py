@@ -74,3 +74,17 @@ def test_flicker_beside_a_longer_exposure_is_found_from_a_near_tied_first_choice
     assert steps[-1]["chi2_dof"] < 2.0
     # kept: the path that started from the exposure, not the one from the flicker alone
     assert r["chosen"][0]["effect"] == "motion_blur", [c["effect"] for c in r["chosen"]]
+
+
+def test_the_selections_rounds_are_in_the_json_and_the_printed_text(diagnosed):
+    """diagnosis.json's "selection_rounds": the kept path round by round (the effects in, the
+    leading candidates, the one chosen); the printed block shows the rounds after the first."""
+    from diagnose.text import rounds_text
+
+    r, _ = diagnosed
+    rounds = r["selection_rounds"]
+    chosen = [c["effect"] for c in r["chosen"]]
+    assert [x["chosen"] for x in rounds if x["chosen"]] == chosen, rounds
+    assert rounds[1]["model_effects"] == chosen[:1], rounds
+    assert rounds[1]["candidates"][0]["effect"] == chosen[1], rounds
+    assert f"round 2 (with {chosen[0]}): {chosen[1]} dBIC" in rounds_text(rounds)

@@ -14,6 +14,7 @@ from pathlib import Path
 from frames.atomic import write_text_atomic
 
 from ..select import p_text
+from ..verdict import follows_text
 from .crops import crops
 from .figures import plots, position_figure, residual_figure, residual_grid
 
@@ -53,11 +54,7 @@ def _verdict(summary: dict) -> str:
     v = summary["verdict"]
     left = ""
     if v["attributed"] and v["unexplained"]:
-        s = (v["unexplained"].get("follows") or [{}])[0]
-        left = (
-            f" Not all: {v['unexplained']['message']}; it follows {s.get('condition')} "
-            f"({s.get('residual')}, r = {s.get('r', 0):+.2f})."
-        )
+        left = f" Not all: {v['unexplained']['message']}; it {follows_text(v['unexplained'])}."
     if v["attributed"] and not v["model_fails"]:
         return (
             f"The model is within the declared noise overall (chi2/dof {v['chi2_dof_before']:.2f}), "
@@ -75,11 +72,10 @@ def _verdict(summary: dict) -> str:
             f"model, {v['chi2_dof_after']:.2f} with the effects added (see the ladder)."
         )
     if v["unexplained"]:
-        s = (v["unexplained"].get("follows") or [{}])[0]
         return (
             f"The model does not fit (chi2/dof {v['chi2_dof_before']:.2f}; "
             f"{v['unexplained']['message']}) and no library effect explains it; the residual "
-            f"follows {s.get('condition')} ({s.get('residual')}, r = {s.get('r', 0):+.2f})."
+            f"{follows_text(v['unexplained'])}."
         )
     return f"Nothing flagged: the model is consistent with the measurements (chi2/dof {v['chi2_dof_before']:.2f})."
 
