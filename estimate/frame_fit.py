@@ -79,18 +79,13 @@ def fit_frame_lamps(
         level = np.array(
             [wins[k][cens[k]].min() if cens[k].any() else np.inf for k in range(len(boxes))]
         )
-    start = None
-    if noise is None:
-        sigma = det.noise
-        read_var = sigma**2 if np.isfinite(sigma) and sigma > 0 else 0.0
-        if read_var > 0:
-            noise = PixelNoise(read_var, source="measured (background spread)")
-        else:
-            noise = PixelNoise(1.0, source="unit weights (no background noise measured)")
-        fits = fit_lamps(
+
+    def fit(noise, start=None):  # the frame's two lamps under `noise`, each its partner's pair
+        return fit_lamps(
             wins,
             org,
             noise,
+            start=start,
             valid=valid,
             radius_px=radius_px,
             censored=cens,
@@ -98,6 +93,15 @@ def fit_frame_lamps(
             smear_per_skew=smear_per_skew,
             same_size_as=frame_partners(2),
         )
+
+    if noise is None:
+        sigma = det.noise
+        read_var = sigma**2 if np.isfinite(sigma) and sigma > 0 else 0.0
+        if read_var > 0:
+            noise = PixelNoise(read_var, source="measured (background spread)")
+        else:
+            noise = PixelNoise(1.0, source="unit weights (no background noise measured)")
+        fits = fit(noise)
         if read_var > 0 and all(f.converged for f in fits):
             slope = measured_noise(
                 read_var, fits, wins, org, valid if cens is None else valid & ~cens
@@ -107,30 +111,9 @@ def fit_frame_lamps(
                     read_var, slope, source="measured (background spread, lamps' residuals)"
                 )
                 start = np.array([lamp_params(f) for f in fits])
-                fits = fit_lamps(
-                    wins,
-                    org,
-                    noise,
-                    start=start,
-                    valid=valid,
-                    radius_px=radius_px,
-                    censored=cens,
-                    censor_level=level,
-                    smear_per_skew=smear_per_skew,
-                    same_size_as=frame_partners(2),
-                )
+                fits = fit(noise, start)
     else:
-        fits = fit_lamps(
-            wins,
-            org,
-            noise,
-            valid=valid,
-            radius_px=radius_px,
-            censored=cens,
-            censor_level=level,
-            smear_per_skew=smear_per_skew,
-            same_size_as=frame_partners(2),
-        )
+        fits = fit(noise)
     det.pixel_noise = noise
     notes = []
     for k, (side, b, f) in enumerate(zip(("left", "right"), lamps, fits)):
