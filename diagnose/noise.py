@@ -80,6 +80,20 @@ class Noise:
             "measured": dict(self.measured),
         }
 
+    @classmethod
+    def described(cls, floors: dict) -> "Noise":
+        """The Noise that describe() wrote (diagnosis.json's summary.noise_floors), back: the
+        floors and their origin; what describe() does not write keeps its default."""
+        return replace(
+            cls(),
+            floor_px=floors["centroid_px"],
+            size_floor_px=floors["size_px"],
+            flux_floor=floors["flux_log"],
+            pixel_sd_floor=floors["pixel_sd_per_radiance"],
+            source=floors["source"],
+            measured=dict(floors["measured"]),
+        )
+
     def text(self) -> str:
         return (
             f"noise floors: centroid {self.floor_px:.3g} px, size {self.size_floor_px:.3g} px, "

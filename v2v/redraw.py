@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -48,21 +47,6 @@ def read_diagnosis(out: Path) -> dict:
         raise ReportError(
             f"{path}: no readable diagnosis.json ({e}); expected a diagnose --out folder"
         ) from None
-
-
-def noise_from(floors: dict):
-    """diagnose.noise.Noise back from diagnosis.json's summary.noise_floors (Noise.describe)."""
-    from diagnose.noise import Noise
-
-    return replace(
-        Noise(),
-        floor_px=floors["centroid_px"],
-        size_floor_px=floors["size_px"],
-        flux_floor=floors["flux_log"],
-        pixel_sd_floor=floors["pixel_sd_per_radiance"],
-        source=floors["source"],
-        measured=dict(floors["measured"]),
-    )
 
 
 def ranking_rows_as_fits(result: dict) -> dict:
@@ -91,6 +75,7 @@ def rebuild(out, dataset=None, images: int | None = None) -> Path:
     dataset that cannot be read."""
     # The stages are imported here, after the arguments parse: `v2v report --help` stays instant.
     from diagnose import data
+    from diagnose.noise import Noise
     from diagnose.pipeline import make_problem, render_predictions, worst_frames
     from diagnose.text import ladder_text, ranking_text
     from diagnose.structure import context
@@ -104,7 +89,7 @@ def rebuild(out, dataset=None, images: int | None = None) -> Path:
     base = [load_effect(dict(e)) for e in steps[0]["effects"]]
     final = [load_effect(dict(e)) for e in steps[-1]["effects"]]
     obs = data.load(Path(dataset or result["dataset"]), without_reference=True)
-    noise = noise_from(summary["noise_floors"])
+    noise = Noise.described(summary["noise_floors"])
     prob = make_problem(obs, noise, base)
     # The order diagnose.pipeline.run evaluates in: the model, its context, then the final model.
     ev0 = prob.evaluate(base)
