@@ -161,6 +161,10 @@ def test_report_needs_a_diagnose_folder(tmp_path):
     assert (
         f"v2v report: error: {tmp_path / 'diagnosis.json'}: no readable diagnosis.json" in r.stderr
     )
+    (tmp_path / "diagnosis.json").write_text('{"model": "paper", "ladder": []}')
+    r = v2v("report", str(tmp_path))
+    assert r.returncode == 2 and "lacks dataset, summary, ranking: expected" in r.stderr
+    assert "Traceback" not in r.stderr
     r = v2v("report", str(tmp_path), "--images", "-1")
     assert r.returncode == 2 and "argument --images: expected a whole number >= 0" in r.stderr
     h = v2v("report", "--help")

@@ -38,15 +38,27 @@ class ReportError(ValueError):
     """DIR holds no readable diagnosis.json."""
 
 
+# What rebuild() reads of a diagnosis.json (diagnose.pipeline.run writes them all).
+REQUIRED_KEYS = ("dataset", "model", "summary", "ranking", "ladder")
+
+
 def read_diagnosis(out: Path) -> dict:
-    """DIR/diagnosis.json; ReportError naming the file when it is missing or not JSON."""
+    """DIR/diagnosis.json; ReportError naming the file when it is missing, not JSON, or lacks
+    what the report is drawn from."""
     path = Path(out) / "diagnosis.json"
     try:
-        return json.loads(path.read_text())
+        result = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ReportError(
             f"{path}: no readable diagnosis.json ({e}); expected a diagnose --out folder"
         ) from None
+    missing = [k for k in REQUIRED_KEYS if not isinstance(result, dict) or k not in result]
+    if missing or not result["ladder"]:
+        raise ReportError(
+            f"{path}: lacks {', '.join(missing) or 'ladder steps'}: expected the diagnosis.json "
+            "that v2v diagnose writes"
+        )
+    return result
 
 
 def ranking_rows_as_fits(result: dict) -> dict:
