@@ -26,6 +26,30 @@ SCHEMA = "v2v-frame/2"
 READABLE_SCHEMAS = ("v2v-frame/1", SCHEMA)
 RADIANCE_UNIT = "W m^-2 sr^-1"
 
+# How the stored pixels relate to the light (docs/dataset-layout.md, 'Pixels as recorded').
+# A colour mosaic stays a mosaic: one plane (Y) whose pixel (row i, column j) is the site of
+# colour CFA_PATTERNS[p][2 * (i % 2) + (j % 2)]. "none": every pixel sees the same grey light.
+CFA_PATTERNS = ("none", "RGGB", "BGGR", "GRBG", "GBRG")
+# The transfer from light to stored value: "linear" (value = (light in stored units)),
+# "srgb" (IEC 61966-2-1 encoding of value / white level), "gamma:G" (value = light^(1/G),
+# G > 0, a number), "unknown" (monotone, not declared). Encoded values are kept as recorded.
+PIXEL_RESPONSES = ("linear", "srgb", "gamma:G", "unknown")
+# Written only when they differ from these (frames before 2026-12-25 lack them; same bytes).
+PIXEL_FORMAT_DEFAULTS = {"cfa_pattern": "none", "pixel_response": "linear", "time_clock": ""}
+
+
+def pixel_response_ok(value: str) -> bool:
+    """One of PIXEL_RESPONSES, "gamma:G" with G a finite positive number."""
+    if value in ("linear", "srgb", "unknown"):
+        return True
+    if not value.startswith("gamma:"):
+        return False
+    try:
+        g = float(value[len("gamma:") :])
+    except ValueError:
+        return False
+    return math.isfinite(g) and g > 0
+
 
 @dataclass(frozen=True)
 class FrameMeta:
@@ -63,6 +87,10 @@ class FrameMeta:
     gain_e_per_dn: float = math.nan
     black_level_dn: float = 0.0
     white_level: float = math.nan
+    # Pixels as recorded (PIXEL_FORMAT_DEFAULTS; frames.importer carries them from the source).
+    cfa_pattern: str = "none"  # CFA_PATTERNS
+    pixel_response: str = "linear"  # PIXEL_RESPONSES
+    time_clock: str = ""  # which clock t_frame_s is on, e.g. "camera header stamp"; "": unnamed
 
     def sensor(self):
         """The declared sensor (frames.sensor.Sensor; its .declared is False if none is)."""
@@ -104,8 +132,12 @@ def header_attributes(meta: FrameMeta) -> dict:
     (the size is the EXR data window's; undeclared sensor fields are left out)."""
     header = {"v2v_schema": SCHEMA}
     for f in dataclasses.fields(meta):
-        if f.name not in _FROM_WINDOW and not undeclared(f.name, getattr(meta, f.name)):
-            header[f.name] = _header_value(getattr(meta, f.name))
+        value = getattr(meta, f.name)
+        if f.name in _FROM_WINDOW or undeclared(f.name, value):
+            continue
+        if PIXEL_FORMAT_DEFAULTS.get(f.name, object()) == value:
+            continue
+        header[f.name] = _header_value(value)
     return header
 
 
@@ -192,6 +224,16 @@ def meta_from_header(header: dict, path) -> FrameMeta:
                 f"{path}: header attribute {name!r} = {kwargs[name]!r}: expected one "
                 f"of {', '.join(choices)}"
             )
+    if kwargs.get("cfa_pattern", "none") not in CFA_PATTERNS:
+        raise DatasetError(
+            f"{path}: header attribute 'cfa_pattern' = {_show(kwargs['cfa_pattern'])}: expected "
+            f"one of {', '.join(CFA_PATTERNS)}"
+        )
+    if not pixel_response_ok(kwargs.get("pixel_response", "linear")):
+        raise DatasetError(
+            f"{path}: header attribute 'pixel_response' = {_show(kwargs['pixel_response'])}: "
+            f"expected one of {', '.join(PIXEL_RESPONSES)} (G a positive number)"
+        )
     for name in (
         "t_frame_s",
         "fx_px",

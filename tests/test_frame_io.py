@@ -117,6 +117,33 @@ def test_v2_header_carries_row_starts_and_radiance_unit(tmp_path):
         assert 'radiance_unit (type string): "W m^-2 sr^-1"' in out
 
 
+def test_pixel_format_fields_round_trip_and_stay_out_of_default_headers(tmp_path):
+    """A mosaic's pattern, the declared response and the stamps' clock survive a write and a
+    read; a frame at the defaults carries none of them (frames written before keep their bytes);
+    a value outside the vocabulary is refused naming the attribute."""
+    rgb = np.ones((24, 32, 3), np.float32)
+    plain, marked = tmp_path / "plain.exr", tmp_path / "marked.exr"
+    write_frame(plain, _meta(), rgb)
+    assert not {"cfa_pattern", "pixel_response", "time_clock"} & set(read_raw_header(plain))
+    meta = dataclasses.replace(
+        _meta(), cfa_pattern="GRBG", pixel_response="gamma:2.2", time_clock="bag receive time"
+    )
+    write_frame(marked, meta, rgb)
+    assert read_header(marked) == meta
+    for field, bad in (("cfa_pattern", "RGBG"), ("pixel_response", "gamma:-1")):
+        p = tmp_path / f"bad_{field}.exr"
+        write_frame(p, dataclasses.replace(_meta(), **{field: bad}), rgb)
+        with pytest.raises(DatasetError, match=rf"bad_{field}.exr: header attribute '{field}'"):
+            read_header(p)
+
+
+def read_raw_header(path) -> dict:
+    import OpenEXR
+
+    with OpenEXR.File(str(path), header_only=True) as f:
+        return dict(f.header())
+
+
 def _write_raw(path, header: dict, channels: dict) -> None:
     import OpenEXR
 

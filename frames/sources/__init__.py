@@ -1,0 +1,1 @@
+"""Readers of recordings (base.py: the Source protocol)."""
