@@ -18,7 +18,10 @@ Method:
 - per row of each blob: the weight and the intensity-weighted centroid u of that row, which the
   continuous-time estimator uses at that row's own timestamp (one blob's measurement:
   estimate.blob);
-- the left lamp (+y in the world) is the blob at the smaller u.
+- the left lamp (+y in the world) is the blob at the smaller u;
+- with more than two blobs (street lamps, reflections, other vehicles), the pair is chosen by
+  the lamps' geometry and track continuity when a PairGeometry is given (estimate.pairing),
+  else as the brightest level pair of similar flux.
 
 A frame with zero or one blob, extra blobs, lamps cut to a sliver of rows (given the lamps'
 geometry), saturated or non-finite pixels gets a status and a reason, never an exception.
@@ -36,6 +39,7 @@ from frames.signal_stats import SignalStats, signal_stats
 
 from .blob import Blob, measure_blob
 from .frame_fit import FIT_MARGIN_PX, fit_frame_lamps
+from .pairing import choose_pair
 
 # Moments of lamps above this radius are pixelisation-bias free to ~0.002 px (measured, see
 # docs/estimation.md): the lamp fit is for smaller ones.
@@ -44,6 +48,7 @@ FIT_MAX_RADIUS_PX = 6.5
 STATUSES = (
     "ok",
     "extra_blobs",
+    "ambiguous",
     "no_lamps",
     "one_lamp",
     "partial_lamps",
@@ -123,6 +128,8 @@ def detect_lamps(
     fit_max_radius_px: float = 0.0,
     stats: SignalStats | None = None,
     smear_per_skew: float = 0.0,
+    geometry=None,
+    previous=None,
 ) -> Detection:
     """Find the two tail lamps in one frame's signal channel.
 
@@ -148,6 +155,11 @@ def detect_lamps(
         fit models the lamps' exposure smear along u from their rolling-shutter skew; 0: not.
     stats: the frame's frames.signal_stats.SignalStats (None: computed here). With them only
         the rows rows_to_read names are looked at: the others may be left undecoded.
+    geometry: estimate.pairing.PairGeometry: with more than two blobs, the target's pair is
+        chosen by the lamps' geometry, one pair per vehicle and continuity (estimate.pairing;
+        "ambiguous" when two do equally well); None: the brightest level pair (_pick_pair).
+    previous: ((u, v) left, (u, v) right) px of the previous frame's pair in the same track
+        (with geometry only), or None.
     Returns a Detection; never raises for bad pixels (they become a status and a reason).
     """
     img = np.asarray(signal)
@@ -241,6 +253,14 @@ def detect_lamps(
     notes = []
     if len(blobs) == 2:
         pair = (0, 1)
+    elif geometry is not None:
+        choice = choose_pair(geometry, blobs, previous)
+        if choice.pair is None:
+            det.status = "ambiguous" if choice.status == "ambiguous" else "extra_blobs"
+            det.reason = choice.reason
+            return det
+        pair = choice.pair
+        notes.append(choice.reason)
     else:
         pair = _pick_pair(blobs)
         if pair is None:

@@ -28,7 +28,7 @@ from frames.tables import write_table
 from . import crb
 from .crb import MIN_TRACK_DOF
 from .detect import FIT_MAX_RADIUS_PX
-from .measure import CSV_COLUMNS, blank_record, measure_frame
+from .measure import CSV_COLUMNS, blank_record, measure_frame, previous_pair
 from .plots import write_plots
 from .scoring import jsonable, score_records, summarize
 from .tables import write_evaluation_tables
@@ -59,6 +59,16 @@ def _measure_on_cluster(jobs, lamps, saturation_level, pixel_noise, scheduler: s
             yield fut.result()
 
 
+def _measure_in_order(jobs, lamps, saturation_level, pixel_noise):
+    """measure_frame frame by frame here, each handed its predecessor's lamp pair when that is
+    the previous frame of the same track (track continuity among other lights)."""
+    rec = None
+    for fid, path, log in jobs:
+        prev = previous_pair(rec, log)
+        rec, o = measure_frame(fid, path, log, lamps, saturation_level, pixel_noise, prev)
+        yield rec, o
+
+
 def estimate_dataset(
     ds: Dataset,
     *,
@@ -85,10 +95,7 @@ def estimate_dataset(
     if scheduler:
         results = _measure_on_cluster(jobs, ds.lamps, saturation_level, pixel_noise, scheduler)
     else:
-        results = (
-            measure_frame(fid, path, log, ds.lamps, saturation_level, pixel_noise)
-            for fid, path, log in jobs
-        )
+        results = _measure_in_order(jobs, ds.lamps, saturation_level, pixel_noise)
     for n, (rec, o) in enumerate(results):
         if progress:
             progress(n + 1, len(ids))

@@ -19,6 +19,7 @@ from scenes.coordinates import R_world_camera
 
 from .detect import FIT_MAX_RADIUS_PX, Detection, detect_lamps, rows_to_read
 from .lamp_model import smear_per_skew_of
+from .pairing import geometry_of
 from .solver import capture_time_s, intrinsics
 from .track import FrameObs
 
@@ -162,6 +163,24 @@ def observe_frame(det: Detection, meta, log: dict, lamps: dict) -> FrameObs:
     )
 
 
+def _attitude(log: dict | None) -> np.ndarray:
+    """The camera attitude the logs' IMU angles say (level without a log row)."""
+    if log is None:
+        return R_world_camera(0.0, 0.0, 0.0)
+    return R_world_camera(log["imu_yaw_deg"], log["imu_pitch_deg"], log["imu_roll_deg"])
+
+
+def previous_pair(rec: dict | None, log: dict | None):
+    """The lamp pair of rec, the previous frame's record, for the frame whose log row is log:
+    ((u, v) left, (u, v) right) px when rec is that frame's predecessor in the same track and
+    holds a pair; else None (track continuity, estimate.pairing)."""
+    if rec is None or log is None or not np.isfinite(rec["u_left_px"]):
+        return None
+    if rec["track"] != log.get("track", -2) or log.get("frame_index", -2) != rec["frame_index"] + 1:
+        return None
+    return ((rec["u_left_px"], rec["v_left_px"]), (rec["u_right_px"], rec["v_right_px"]))
+
+
 def measure_frame(
     fid: str,
     path,
@@ -169,6 +188,7 @@ def measure_frame(
     lamps: dict,
     saturation_level: float | None = None,
     pixel_noise=None,
+    previous=None,
 ) -> tuple[dict, FrameObs | None]:
     """Read one frame, detect its lamps and turn them into an observation for the solvers.
 
@@ -177,6 +197,8 @@ def measure_frame(
     bad frame: an unreadable file is the status "unreadable". Pure per frame, so it can run on
     a Dask worker (estimate.evaluate.estimate_dataset(..., scheduler=...)). pixel_noise: the
     camera's declared estimate.pixel_noise.PixelNoise, or None to measure it per frame.
+    previous: the previous frame's lamp pair in the same track, ((u, v) left, (u, v) right) px,
+    for choosing the target among other lights (estimate.pairing), or None.
     """
     rec = blank_record(fid)
     if log is not None:
@@ -212,6 +234,8 @@ def measure_frame(
         fit_max_radius_px=FIT_MAX_RADIUS_PX,
         stats=stats,
         smear_per_skew=smear_per_skew_of(meta),
+        geometry=geometry_of(meta, _attitude(log), lamps),
+        previous=previous,
     )
     del signal
     rec.update(

@@ -325,3 +325,37 @@ def _body_shape(cfg: DatasetConfig) -> dict:
         )
     )
     return mesh
+
+
+def lights_scene_dict(cfg: DatasetConfig, window: tuple[int, int], lights) -> dict:
+    """A Mitsuba scene of other lights fixed in one frame of reference (scenes.other_lights.Light,
+    centres in that frame), with the same two sensors and integrator as scene_dict and nothing
+    else: no road (a wet road's images lie below its plane, where the road would hide them; the
+    road's diffuse glow from these lights is left out), no body, no sky (scene_dict has them)."""
+    import mitsuba as mi
+
+    T = mi.ScalarTransform4f
+    W, H = cfg.camera.width_px, cfg.camera.height_px
+    d = {
+        "type": "scene",
+        "integrator": {"type": "v2v_lamps"},
+        "sensor_full": _sensor_dict(cfg, W, H, cfg.render.spp_background, "full"),
+        "sensor_window": _sensor_dict(cfg, window[0], window[1], cfg.render.spp, "window"),
+    }
+    for light in lights:
+        emitter = {"type": "area", "radiance": {"type": "rgb", "value": list(light.radiance_rgb)}}
+        c = [float(x) for x in light.centre_m]
+        if light.shape == "sphere":
+            d[light.name] = {
+                "type": "sphere",
+                "center": c,
+                "radius": light.radius_m,
+                "emitter": emitter,
+            }
+        else:  # a disk facing -x, back towards the camera, as the target's lamps
+            d[light.name] = {
+                "type": "disk",
+                "to_world": T().translate(c).rotate([0, 1, 0], -90).scale(light.radius_m),
+                "emitter": emitter,
+            }
+    return d

@@ -91,23 +91,33 @@ def lamp_boxes(cfg: DatasetConfig, plan: FramePlan) -> list[Box | None]:
     camera pose at the start and end of its exposure (the motion is linear in between), clipped
     to the image; None for a lamp that touches no pixel of it (e.g. out of the side of the frame).
     Rows count as touched within the lamp's image radius + 1 px of its centre."""
+    lamps = lamp_offsets_target(cfg)  # (2, 3)
+    return light_boxes(cfg, plan, lamps, np.full(len(lamps), cfg.lamps.diameter_m / 2.0))
+
+
+def light_boxes(
+    cfg: DatasetConfig, plan: FramePlan, centres_m: np.ndarray, radii_m: np.ndarray
+) -> list[Box | None]:
+    """lamp_boxes for any round lights: centres_m (N, 3) in the frame of reference the plan's
+    camera rows are in (plan_in_frame), radii_m (N,); a light behind the camera touches none."""
     fx, fy = cfg.camera.focal_px
     cx, cy = cfg.camera.principal_point_px
     W, H = cfg.camera.width_px, cfg.camera.height_px
-    lamps = lamp_offsets_target(cfg)  # (2, 3)
-    r = cfg.lamps.diameter_m / 2.0
+    lamps = np.asarray(centres_m, dtype=float)
+    r = np.asarray(radii_m, dtype=float)[None, :]
     rows = np.arange(H) + 0.5
     lo_u = np.full(len(lamps), np.inf)
     hi_u, lo_v, hi_v = -lo_u, lo_u.copy(), -lo_u
     for dt in (0.0, plan.exposure_s):
         C = plan.cam_pos_target + plan.cam_vel_target * dt  # (H, 3)
         R = plan.R_target_cam + plan.R_rate * dt
-        Pc = np.einsum("hji,hlj->hli", R, lamps[None, :, :] - C[:, None, :])  # (H, 2, 3)
+        Pc = np.einsum("hji,hlj->hli", R, lamps[None, :, :] - C[:, None, :])  # (H, N, 3)
+        ahead = Pc[..., 2] > 1e-6
         z = np.maximum(Pc[..., 2], 1e-6)
-        u = fx * Pc[..., 0] / z + cx  # (H, 2) px
+        u = fx * Pc[..., 0] / z + cx  # (H, N) px
         v = fy * Pc[..., 1] / z + cy
         rad = max(fx, fy) * r / z
-        hit = np.abs(v - rows[:, None]) <= rad + 1.0  # (H, 2): rows that cross a lamp
+        hit = (np.abs(v - rows[:, None]) <= rad + 1.0) & ahead  # (H, N): rows that cross a lamp
         for k in range(len(lamps)):
             h = hit[:, k]
             if h.any():
@@ -124,6 +134,17 @@ def lamp_boxes(cfg: DatasetConfig, plan: FramePlan) -> list[Box | None]:
         r0, r1 = max(int(np.floor(lo_v[k])), 0), min(int(np.ceil(hi_v[k])), H)
         boxes.append((c0, r0, c1, r1) if c1 > c0 and r1 > r0 else None)
     return boxes
+
+
+def plan_in_frame(plan: FramePlan, shift_m: np.ndarray, shift_mps: np.ndarray) -> FramePlan:
+    """The plan's camera rows in another frame of reference (same axes): cam_pos_target and
+    cam_vel_target become the camera's position and velocity relative to that frame's origin,
+    given shift_m (H, 3) = target origin - that origin at each row's start, and its rate
+    shift_mps (H, 3). The names keep "target"; the rows now hold the other frame."""
+    return plan.with_(
+        cam_pos_target=plan.cam_pos_target + shift_m,
+        cam_vel_target=plan.cam_vel_target + shift_mps,
+    )
 
 
 def window_size(cfg: DatasetConfig, boxes: list[Box | None]) -> tuple[int, int]:

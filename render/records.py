@@ -11,6 +11,7 @@ import numpy as np
 from frames.header import FrameMeta
 from scenes.config import DatasetConfig
 from scenes.coordinates import attitude_from_R
+from scenes.other_lights import other_lights, vehicle_trajectory
 from scenes.shutter import line_time_s
 from scenes.track import (
     LAMP_SIDES,
@@ -92,7 +93,25 @@ def log_row(cfg: DatasetConfig, f: FrameRef, effects=()) -> dict:
     return row
 
 
+def other_lights_truth(cfg: DatasetConfig) -> dict:
+    """truth.json's "other_lights": every light beside the target's lamps (scenes.other_lights:
+    name, kind, frame of reference, shape, centre in that frame, radius, radiance) and, per
+    track, the other vehicles' trajectories in W, so that a test knows where each one is."""
+    return {
+        "lights": [dict(vars(lt)) for lt in other_lights(cfg)],
+        "vehicle_tracks": [
+            [vars(vehicle_trajectory(cfg, t, k)) for k in range(len(cfg.other_lights.vehicles))]
+            for t in cfg.expanded_tracks()
+        ],
+        "wet_road_reflection": cfg.other_lights.wet_road_reflection,
+        "reflection_blur_m": cfg.other_lights.reflection_blur_m,
+        "frames": "centre_m is in the light's frame: world (W), target (the target's frame) or "
+        "vehicle_<k> (origin: vehicle_tracks[track][k] at time t, axes of W)",
+    }
+
+
 def truth_json(cfg: DatasetConfig, effects=()) -> dict:
+    extra = {"other_lights": other_lights_truth(cfg)} if cfg.other_lights.any else {}
     return {
         "schema": "v2v-truth/1",
         "tracks": [
@@ -102,6 +121,7 @@ def truth_json(cfg: DatasetConfig, effects=()) -> dict:
         "lamp_offsets_target_m": lamp_offsets_target(cfg).tolist(),
         "R_world_cam": R_world_cam(cfg).tolist(),
         "effects": [e.describe() for e in effects],
+        **extra,
     }
 
 

@@ -12,6 +12,7 @@ from scenes.emission import lit_window
 from scenes.track import LAMP_SIDES
 
 from .mitsuba_scene import register_plugins, scene_dict
+from .other_lights import OtherLightsRenderer
 from .plan import FramePlan, lamp_boxes, pass_seed, place_windows
 from .variant import choose_variant
 
@@ -36,10 +37,14 @@ class FrameRenderer:
         by_id = {s.id(): s for s in self.scene.sensors()}
         self.full, self.win = by_id["sensor_full"], by_id["sensor_window"]
         self.pwm = (0.0, 1.0, 0.0, 0.0)
+        # Street lamps, reflections, other vehicles: their own scenes (render.other_lights).
+        self.others = OtherLightsRenderer(cfg, window) if cfg.other_lights.any else None
 
     def set_optics(self, k1=0.0, k2=0.0, p1=0.0, p2=0.0) -> None:
         for s in (self.full, self.win):
             s.set_distortion(k1, k2, p1, p2)
+        if self.others is not None:
+            self.others.set_optics(k1, k2, p1, p2)
 
     def set_pwm(
         self, freq_hz: float, duty: float, phase_cycles: float, drift_hz_per_s: float = 0.0
@@ -104,12 +109,15 @@ class FrameRenderer:
         rgb = np.ascontiguousarray(full[..., :3], dtype=np.float32)
         mask = np.ascontiguousarray(full[..., 3], dtype=np.float32)
         self._apply_lit_fraction(rgb, mask, plan)
+        others = None if self.others is None else self.others.add(rgb, plan)
         info = {
             "render_s": time.perf_counter() - t0,
             "windows": windows,
             "lamp_boxes": [None if b is None else list(b) for b in boxes],
             "variant": self.variant,
         }
+        if others is not None:
+            info["other_windows"] = others
         return rgb, mask, info
 
 

@@ -16,6 +16,8 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
+from .lights_config import OtherLightsConfig, consistency_errors
+
 
 class ConfigError(ValueError):
     """A configuration value is missing, unknown, of the wrong type or out of range."""
@@ -175,6 +177,8 @@ class DatasetConfig:
     tracks: tuple[TrackConfig, ...] = ()
     # Effects applied when frames are made: [{"name": ..., "params": {...}}, ...] (see effects/).
     effects: tuple[dict, ...] = ()
+    # Street lamps, reflections, other vehicles (scenes.lights_config): off by default.
+    other_lights: OtherLightsConfig = OtherLightsConfig()
 
     def expanded_tracks(self) -> tuple[TrackConfig, ...]:
         """The explicit tracks, or the sweep's product when none are given."""
@@ -197,7 +201,10 @@ class DatasetConfig:
         return tuple(out)
 
     def to_dict(self) -> dict:
-        return _to_jsonable(dataclasses.asdict(self))
+        d = _to_jsonable(dataclasses.asdict(self))
+        if not self.other_lights.any:  # absent when off: a dataset keeps its config_sha256
+            d.pop("other_lights")
+        return d
 
 
 def _to_jsonable(x):
@@ -348,6 +355,8 @@ def _check_consistency(cfg: DatasetConfig) -> None:
         )
     if any(v < 0 for v in cfg.lamps.radiance_rgb):
         raise ConfigError(f"lamps.radiance_rgb = {cfg.lamps.radiance_rgb}: expected values >= 0")
+    if errs := consistency_errors(cfg.other_lights):
+        raise ConfigError("; ".join(errs))
     for i, e in enumerate(cfg.effects):
         if not isinstance(e, dict) or "name" not in e:
             raise ConfigError(f"effects[{i}]: expected an object with a 'name', got {e!r}")
