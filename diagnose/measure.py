@@ -21,6 +21,7 @@ from frames.atomic import atomic_path
 from frames.errors import DatasetError
 from frames.exr import read_signal
 from frames.sensor import saturation_threshold
+from scenes.coordinates import R_world_camera
 
 
 def _moments(img, blob, bg, grow=3):
@@ -103,16 +104,20 @@ def measure_image(path: Path, lamps) -> dict:
     usable, IMAGE_MEASUREMENTS (centroids, flux, second moments, centroid variance factors,
     background noise, per-row weights, photon-transfer points); else {"dropped": reason}."""
     from estimate.detect import detect_lamps  # (imports cv2: only where frames are measured)
+    from estimate.pairing import geometry_of
 
     try:
         meta, signal = read_signal(path)
     except DatasetError as e:
         return {"dropped": f"unreadable: {e}"}
-    # Lamps at the declared white level are flagged ("saturated") and dropped, counted.
+    # Lamps at the declared white level are flagged ("saturated") and dropped, counted. Among
+    # other lights the pair is chosen by its geometry for a level camera (the attitude is not
+    # part of a cached measurement), an "ambiguous" frame dropped, counted.
     det = detect_lamps(
         signal,
         lamp_size_ratio=lamps.diameter_m / lamps.separation_m,
         saturation_level=saturation_threshold(meta.white_level),
+        geometry=geometry_of(meta, R_world_camera(0.0, 0.0, 0.0), lamps),
     )
     if not det.usable:
         return {"meta": meta, "dropped": f"{det.status}: {det.reason}"}
@@ -136,6 +141,7 @@ def measure_image(path: Path, lamps) -> dict:
 _MEASURING_MODULES = (
     "diagnose/measure.py",
     "estimate/detect.py",
+    "estimate/pairing.py",
     "frames/exr.py",
     "frames/signal_stats.py",
     "frames/sensor.py",

@@ -54,8 +54,11 @@ class PairGeometry:
     height_tol_m: |dz - (lamp_height_m - camera_height_m)| allowed (m): a camera mount between
         0.3 and 1.3 m passes for lamps at 0.8 m; their mirror images (1.6 m lower) do not.
     level_tol_m: |X (z_a - z_b)| allowed (m), plus level_tol_px at the range (centroid noise).
-    size_ratio: a blob's equivalent diameter within [1/size_ratio, size_ratio] x the lamp's
-        expected f D / X, judged only where that is at least 3 px (smaller: pixelisation).
+    size_ratio, size_slack_px, size_min_px: each blob's diameter (seen_diameter_px) within
+        [d / size_ratio, d size_ratio + size_slack_px] of the lamps' expected d = f D / X,
+        judged where d >= size_min_px (the measured diameter of rendered lamps is within 5 %
+        of d there; the slack leaves room for optical blur). Two street lamps that happen to
+        lie on one row imply a short range, where lamps would look several times larger.
     """
 
     fx_px: float
@@ -71,7 +74,9 @@ class PairGeometry:
     level_tol_m: float = 0.15
     level_tol_px: float = 1.5
     max_flux_ratio: float = 4.0
-    size_ratio: float = 3.0
+    size_ratio: float = 1.6
+    size_slack_px: float = 2.0
+    size_min_px: float = 2.5
 
 
 @dataclass(frozen=True)
@@ -108,6 +113,14 @@ def forward_rays(g: PairGeometry, uv: np.ndarray) -> np.ndarray:
         return np.where(d[:, :1] > 1e-9, d / d[:, :1], np.nan)
 
 
+def seen_diameter_px(blob) -> float:
+    """A blob's diameter from its intensity-weighted row variance (px): a uniform disk of
+    diameter d box-sampled by pixel rows has var(v) = d^2 / 16 + 1 / 12. Rows, not columns: the
+    rolling shutter's skew and the exposure smear of a moving lamp act mostly along u. Unlike
+    the area above the threshold, it hardly depends on the threshold."""
+    return 4.0 * math.sqrt(max(float(blob.spread_v) - 1.0 / 12.0, 0.0))
+
+
 def pair_candidate(g: PairGeometry, blobs, i: int, j: int) -> PairCandidate | None:
     """Blobs i and j as one vehicle's lamps, or None when the geometry rules them out."""
     a, b = blobs[i], blobs[j]
@@ -128,11 +141,11 @@ def pair_candidate(g: PairGeometry, blobs, i: int, j: int) -> PairCandidate | No
     dz_expected = g.lamp_height_m - g.camera_height_m
     if abs(level) > level_tol or abs(dz - dz_expected) > g.height_tol_m:
         return None
-    d_px = g.fx_px * g.diameter_m / X  # the lamps' expected image diameter
-    if d_px >= 3.0:
+    d_px = g.fy_px * g.diameter_m / X  # the lamps' expected image diameter
+    if d_px >= g.size_min_px:
         for blob in (a, b):
-            seen = math.sqrt(4.0 * blob.area_px / math.pi)
-            if not (d_px / g.size_ratio <= seen <= d_px * g.size_ratio):
+            seen = seen_diameter_px(blob)
+            if not (d_px / g.size_ratio <= seen <= d_px * g.size_ratio + g.size_slack_px):
                 return None
     misfit = (level / level_tol) ** 2 + ((dz - dz_expected) / g.height_tol_m) ** 2
     return PairCandidate(i, j, float(X), float(X * (ra[1] + rb[1]) / 2.0), float(dz), misfit)
@@ -248,9 +261,12 @@ def choose_pair(g: PairGeometry, blobs, previous=None) -> PairChoice:
     )
 
 
-def geometry_of(meta, R_world_cam: np.ndarray, lamps: dict, **kw) -> PairGeometry:
+def geometry_of(meta, R_world_cam: np.ndarray, lamps, **kw) -> PairGeometry:
     """PairGeometry from a frame header (frames.header.FrameMeta: fx_px, fy_px, cx_px, cy_px),
-    the camera attitude and lamps.json's geometry (separation_m, height_m, diameter_m)."""
+    the camera attitude and the lamps' geometry (lamps.json's dict, or an object with
+    separation_m, height_m, diameter_m such as scenes.config.LampsConfig)."""
+    if not isinstance(lamps, dict):
+        lamps = {k: getattr(lamps, k) for k in ("separation_m", "height_m", "diameter_m")}
     return PairGeometry(
         fx_px=float(meta.fx_px),
         fy_px=float(meta.fy_px),
