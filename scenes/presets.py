@@ -120,6 +120,22 @@ PRESETS: dict[str, dict] = {
     },
 }
 
+# The small preset at night among other lights (docs/rendering.md, "Other lights"): two street
+# lamps, a wet road mirroring every lamp, a second vehicle 8 m beyond the target in the next lane.
+PRESETS["small-other-lights"] = {
+    **PRESETS["small"],
+    "name": "small-other-lights",
+    "other_lights": {
+        "street_lamps": [
+            {"x_m": 30.0, "y_m": 5.0, "height_m": 6.0},
+            {"x_m": 45.0, "y_m": -5.0, "height_m": 6.0},
+        ],
+        "vehicles": [{"gap_to_target_m": 8.0, "lateral_m": 3.5, "speed_mps": 5.0}],
+        "wet_road_reflection": 0.3,
+        "reflection_blur_m": 0.02,
+    },
+}
+
 
 def preset(name: str) -> dict:
     """A deep copy of a preset's dict; raises KeyError listing the known names."""

@@ -127,6 +127,8 @@ def test_mirror_image_point_and_flux():
 def test_config_keys_default_off_and_checked():
     cfg = load_config(preset("small"))
     assert not cfg.other_lights.any and "other_lights" not in cfg.to_dict()
+    lit = load_config(preset("small-other-lights"))
+    assert lit.other_lights.any and load_config(lit.to_dict()) == lit
     bad = apply_overrides(preset("small"), ['other_lights.vehicles=[{"diameter_m": 2.0}]'])
     with pytest.raises(ConfigError, match=r"other_lights\.vehicles\[0\]\.diameter_m"):
         load_config(bad)
