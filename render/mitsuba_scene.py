@@ -254,6 +254,17 @@ def _sensor_dict(cfg: DatasetConfig, film_w: int, film_h: int, spp: int, role: s
     }
 
 
+def _scene_base(cfg: DatasetConfig, window: tuple[int, int]) -> dict:
+    """What every scene of a config holds: the integrator and the two sensors."""
+    W, H = cfg.camera.width_px, cfg.camera.height_px
+    return {
+        "type": "scene",
+        "integrator": {"type": "v2v_lamps"},
+        "sensor_full": _sensor_dict(cfg, W, H, cfg.render.spp_background, "full"),
+        "sensor_window": _sensor_dict(cfg, window[0], window[1], cfg.render.spp, "window"),
+    }
+
+
 def scene_dict(cfg: DatasetConfig, window: tuple[int, int]) -> dict:
     """Mitsuba scene in the target frame (x forward, y left, z up; origin on the road under the
     centre of the target's rear face). Two sensors: the full frame at spp_background and a
@@ -261,13 +272,7 @@ def scene_dict(cfg: DatasetConfig, window: tuple[int, int]) -> dict:
     import mitsuba as mi
 
     T = mi.ScalarTransform4f
-    W, H = cfg.camera.width_px, cfg.camera.height_px
-    d = {
-        "type": "scene",
-        "integrator": {"type": "v2v_lamps"},
-        "sensor_full": _sensor_dict(cfg, W, H, cfg.render.spp_background, "full"),
-        "sensor_window": _sensor_dict(cfg, window[0], window[1], cfg.render.spp, "window"),
-    }
+    d = _scene_base(cfg, window)
     r = cfg.lamps.diameter_m / 2.0
     for name, c in zip(("lamp_left", "lamp_right"), lamp_offsets_target(cfg)):
         # Disk normal +z_local turned to -x: the lamps face backwards, towards the camera.
@@ -335,13 +340,7 @@ def lights_scene_dict(cfg: DatasetConfig, window: tuple[int, int], lights) -> di
     import mitsuba as mi
 
     T = mi.ScalarTransform4f
-    W, H = cfg.camera.width_px, cfg.camera.height_px
-    d = {
-        "type": "scene",
-        "integrator": {"type": "v2v_lamps"},
-        "sensor_full": _sensor_dict(cfg, W, H, cfg.render.spp_background, "full"),
-        "sensor_window": _sensor_dict(cfg, window[0], window[1], cfg.render.spp, "window"),
-    }
+    d = _scene_base(cfg, window)
     for light in lights:
         emitter = {"type": "area", "radiance": {"type": "rgb", "value": list(light.radiance_rgb)}}
         c = [float(x) for x in light.centre_m]
