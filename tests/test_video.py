@@ -1,0 +1,210 @@
+"""Video files as a Source (frames/sources/video.py) and the video export (video_export.py).
+
+The videos read here are written directly with PyAV in the test (not through the exporter), and
+the expected frame times and pixels are closed forms of what was written: PTS x time base,
+MKV's 1 ms rounding, a marker square at a known column in each frame.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from frames.errors import DatasetError
+from frames.sources.base import CLOCK_PTS, BadFrame, SourceFrame
+from frames.sources.video import CLOCK_PTS_STARTED, open_video
+
+av = pytest.importorskip("av")
+
+W, H = 64, 48
+FUZZ = settings(
+    max_examples=int(os.environ.get("V2V_FUZZ_EXAMPLES", 25)),
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+
+
+def marker_image(i: int, rng=None) -> np.ndarray:
+    """(H, W, 3) uint8: dark grey, a white 6 x 6 square whose left edge is at column 4 i (mod)."""
+    img = np.full((H, W, 3), 40, np.uint8)
+    if rng is not None:  # texture, so that the encoded frames are not tiny
+        img += rng.integers(0, 60, (H, W, 3), dtype=np.uint8)
+    x = (4 * i) % (W - 6)
+    img[20:26, x : x + 6] = 255
+    return img
+
+
+def marker_column(rgb: np.ndarray) -> int:
+    """Left edge of the marker square in a decoded frame (columns whose rows 21-24 are bright)."""
+    return int(np.nonzero(rgb[21:25, :, 1].mean(axis=0) > 200)[0][0])
+
+
+def write_video(path, times_s, *, codec="libx264", pix_fmt="yuv420p", tb=Fraction(1, 90000),
+                options=None, container_options=None, images=None, rate=36):  # fmt: skip
+    """Write frames with PTS = round(t / tb) (rgb24 or grey input as the images say)."""
+    images = images if images is not None else [marker_image(i) for i in range(len(times_s))]
+    with av.open(str(path), "w", options=container_options or {}) as c:
+        s = c.add_stream(codec, rate=rate, options=options or {})
+        s.width, s.height, s.pix_fmt = W, H, pix_fmt
+        s.time_base = s.codec_context.time_base = tb
+        for t, img in zip(times_s, images):
+            fmt = "rgb24" if img.ndim == 3 else ("gray16le" if img.dtype == np.uint16 else "gray")
+            f = av.VideoFrame.from_ndarray(img, format=fmt)
+            f.pts, f.time_base = round(t / tb), tb
+            for p in s.encode(f):
+                c.mux(p)
+        for p in s.encode():
+            c.mux(p)
+    return Path(path)
+
+
+def read_all(path, **kw):
+    src = open_video(path, **kw)
+    items = list(src.frames())
+    good = [f for f in items if isinstance(f, SourceFrame)]
+    return src, good, [f for f in items if isinstance(f, BadFrame)]
+
+
+def test_constant_rate_mp4_with_b_frames_in_presentation_order(tmp_path):
+    n = 12
+    path = write_video(tmp_path / "cfr.mp4", [i / 36 for i in range(n)], options={"bf": "3"})
+    src, good, bad = read_all(path)
+    assert not bad and len(good) == n
+    # B-frames are stored out of order; the frames must come out in presentation order.
+    assert [marker_column(f.pixels) for f in good] == [(4 * i) % (W - 6) for i in range(n)]
+    # PTS = round(i / 36 x 90000) = 2500 i ticks of 1/90000 s: exactly i / 36 s.
+    assert [f.t_s for f in good] == pytest.approx([i / 36 for i in range(n)], abs=1e-12)
+    assert {f.clock for f in good} == {CLOCK_PTS}
+    assert {(f.layout, f.pixels.dtype.name, f.response) for f in good} == {("rgb", "uint8", "srgb")}
+    assert any("relative to PTS 0" in note for note in src.notes)
+    (info,) = src.streams()
+    assert (info.type, info.encoding, info.count, info.clock) == ("h264", "yuv420p", n, CLOCK_PTS)
+    assert info.rate_hz == pytest.approx(36, rel=1e-9)
+    assert info.max_gap_s == pytest.approx(1 / 36)
+    assert any(note.startswith("constant frame rate 36 fps") for note in info.notes)
+    assert src.camera_info() == {"width_px": W, "height_px": H}
+    with pytest.raises(DatasetError, match="no signal streams"):
+        src.signal("speed")
+    # --video-start: the camera-clock time of PTS 0, on its own named clock.
+    _, started, _ = read_all(path, video_start_s=1000.0)
+    assert [f.t_s for f in started] == pytest.approx([1000 + i / 36 for i in range(n)])
+    assert {f.clock for f in started} == {CLOCK_PTS_STARTED}
+
+
+def test_vfr_mkv_reports_its_1ms_rounding(tmp_path):
+    times = [0.0, 1 / 30, 2 / 30, 0.1, 0.25, 0.25 + 1 / 30]  # a 150 ms gap: variable rate
+    path = write_video(tmp_path / "vfr.mkv", times)
+    src, good, bad = read_all(path)
+    assert not bad
+    # Matroska keeps 1 ms ticks: each time comes back rounded to the ms, no finer.
+    assert [f.t_s for f in good] == pytest.approx([round(t * 1000) / 1000 for t in times], abs=1e-12)
+    assert [marker_column(f.pixels) for f in good] == [4 * i for i in range(len(times))]
+    (info,) = src.streams()
+    assert any("1 ms" in note for note in info.notes), info.notes
+    assert any(note.startswith("variable frame rate") for note in info.notes), info.notes
+    assert info.max_gap_s == pytest.approx(0.15, abs=1e-12)
+
+
+def test_grey_ramp_decodes_to_its_values(tmp_path):
+    ramp8 = np.tile(np.linspace(16, 235, W).round().astype(np.uint8), (H, 1))  # limited range
+    path = write_video(tmp_path / "ramp.mp4", [0, 1 / 36], pix_fmt="gray", images=[ramp8] * 2,
+                       options={"crf": "4"})  # fmt: skip
+    _, good, bad = read_all(path)
+    assert not bad and len(good) == 2
+    f = good[0]
+    # FFmpeg's H.264 decoder gives a monochrome stream as 4:2:0 with neutral chroma: RGB, R = G = B.
+    assert (f.layout, f.pixels.shape, f.pixels.dtype.name) == ("rgb", (H, W, 3), "uint8")
+    assert f.response == "srgb"  # 8-bit consumer video: declared sRGB-like
+    # The stored luma is video range (Y 16..235 is black..white), RGB full range.
+    expected = (ramp8.astype(float) - 16) * 255 / 219
+    assert np.abs(f.pixels - expected[..., None]).max() <= 2.5  # H.264 at crf 4, rounding
+    # 16-bit grey (FFV1, lossless) stays 16-bit and exact; its response is not guessed.
+    ramp16 = np.tile(np.linspace(0, 65535, W).round().astype(np.uint16), (H, 1))
+    path = write_video(tmp_path / "ramp16.mkv", [0], codec="ffv1", pix_fmt="gray16le",
+                       images=[ramp16])  # fmt: skip
+    _, (g,), _ = read_all(path)
+    assert (g.layout, g.pixels.dtype.name, g.response) == ("grey", "uint16", "unknown")
+    np.testing.assert_array_equal(g.pixels, ramp16)
+
+
+def _textured(n):
+    rng = np.random.default_rng(7)
+    return [marker_image(i, rng) for i in range(n)]
+
+
+@pytest.mark.parametrize("name,opts", [("cut.mkv", {}), ("cut.mp4", {"movflags": "faststart"})])
+def test_truncated_file_keeps_the_good_frames(tmp_path, name, opts):
+    n = 30
+    full = write_video(tmp_path / f"full-{name}", [i / 36 for i in range(n)], images=_textured(n),
+                       container_options=opts, options={"bf": "0"})  # fmt: skip
+    data = full.read_bytes()
+    cut = tmp_path / name
+    cut.write_bytes(data[: len(data) * 6 // 10])
+    _, good, bad = read_all(cut)
+    assert 0 < len(good) < n
+    # Every frame that did decode is the one written at that time, in order.
+    for f in good:
+        i = round(f.t_s * 36)
+        assert marker_column(f.pixels) == (4 * i) % (W - 6)
+    assert bad and "truncated" in bad[-1].reason, [b.reason for b in bad]
+
+
+def test_mp4_cut_before_its_index_is_one_clear_error(tmp_path):
+    full = write_video(tmp_path / "full.mp4", [i / 36 for i in range(10)])
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(full.read_bytes()[: full.stat().st_size // 2])  # the moov box is at the end
+    with pytest.raises(DatasetError, match="cut.mp4.*truncated"):
+        open_video(cut)
+    with pytest.raises(DatasetError, match="not a readable video"):
+        open_video(tmp_path / "missing.mkv")
+
+
+def _mutate(data: bytes, draw) -> bytes:
+    b = bytearray(data)
+    for _ in range(draw(st.integers(1, 8))):
+        kind = draw(st.sampled_from(["flip", "set", "cut", "insert"]))
+        i = draw(st.integers(0, len(b) - 1))
+        if kind == "flip":
+            b[i] ^= 1 << draw(st.integers(0, 7))
+        elif kind == "set":
+            b[i] = draw(st.integers(0, 255))
+        elif kind == "cut":
+            del b[max(i, 1) :]
+        else:
+            b[i:i] = draw(st.binary(min_size=1, max_size=16))
+    return bytes(b)
+
+
+@pytest.fixture(scope="module")
+def small_videos(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fuzzsrc")
+    return {
+        ext: write_video(d / f"v.{ext}", [i / 36 for i in range(6)]).read_bytes()
+        for ext in ("mkv", "mp4")
+    }
+
+
+@FUZZ
+@given(data=st.data())
+def test_mutated_videos_never_raise_anything_else(tmp_path, small_videos, data):
+    ext = data.draw(st.sampled_from(sorted(small_videos)))
+    path = tmp_path / f"fuzz.{ext}"
+    path.write_bytes(_mutate(small_videos[ext], data.draw))
+    try:
+        src = open_video(path)
+    except DatasetError as e:
+        assert "fuzz" in str(e)  # names the file
+        return
+    src.streams()
+    for item in src.frames():
+        assert isinstance(item, (SourceFrame, BadFrame))
+        if isinstance(item, SourceFrame):
+            assert item.pixels.shape[:2] and np.isfinite(item.t_s)
