@@ -105,7 +105,9 @@ def test_vfr_mkv_reports_its_1ms_rounding(tmp_path):
     src, good, bad = read_all(path)
     assert not bad
     # Matroska keeps 1 ms ticks: each time comes back rounded to the ms, no finer.
-    assert [f.t_s for f in good] == pytest.approx([round(t * 1000) / 1000 for t in times], abs=1e-12)
+    assert [f.t_s for f in good] == pytest.approx(
+        [round(t * 1000) / 1000 for t in times], abs=1e-12
+    )
     assert [marker_column(f.pixels) for f in good] == [4 * i for i in range(len(times))]
     (info,) = src.streams()
     assert any("1 ms" in note for note in info.notes), info.notes
@@ -208,3 +210,136 @@ def test_mutated_videos_never_raise_anything_else(tmp_path, small_videos, data):
         assert isinstance(item, (SourceFrame, BadFrame))
         if isinstance(item, SourceFrame):
             assert item.pixels.shape[:2] and np.isfinite(item.t_s)
+
+
+# --- Round trips: a tiny render -> export_video -> open_video (slow: renders the dataset) ---
+
+
+@pytest.fixture(scope="module")
+def rendered():
+    from _datasets import reference
+
+    return reference()  # the small preset, 2 tracks x 4 frames, 360 x 240, times restart at 0
+
+
+def _originals(root):
+    from frames.dataset import open_dataset
+    from frames.exr import read_frame
+
+    ds = open_dataset(root)
+    return {fid: read_frame(p) for fid, p in ds.frame_paths.items()}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("codec,bits", [("ffv1", 16), ("h264rgb", 8)])
+def test_lossless_export_round_trip(tmp_path, rendered, codec, bits):
+    from frames.importer import load_camera
+    from frames.sources.video import export_video, from_codes
+
+    out = tmp_path / ("v.mkv" if codec == "ffv1" else "v.mp4")
+    summary = export_video(rendered, out, codec)
+    orig = _originals(rendered)
+    assert summary["frames"] == len(orig) and not summary["skipped"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([out.name, out.name + ".json"])
+    src, good, bad = read_all(out)
+    assert not bad and [f.frame_id for f in good] == list(orig)  # ids back from the sidecar
+    white = summary["white_radiance"]
+    # The largest radiance of all frames is full code (the default white).
+    assert white == max(float(f.rgb.max()) for f in orig.values())
+    for f in good:
+        o = orig[f.frame_id]
+        assert f.t_s == o.meta.t_frame_s  # exact: the sidecar's times
+        assert f.pixels.dtype == (np.uint16 if bits == 16 else np.uint8)
+        # Linear codes: the only loss is rounding to the code step white / (2^bits - 1).
+        err = np.abs(from_codes(f.pixels, src.sidecar) - o.rgb).max()
+        assert err <= 0.5 * white / (2**bits - 1) * (1 + 1e-9)
+    # The sidecar's camera is a valid camera.json (frames.importer reads it).
+    cam_json = tmp_path / "camera.json"
+    cam_json.write_text(json.dumps(src.sidecar["camera"]))
+    cam = load_camera(cam_json)
+    assert cam["radiance_per_dn"] == pytest.approx(white / (2**bits - 1))
+    assert src.camera_info()["fx_px"] == next(iter(orig.values())).meta.fx_px
+
+
+@pytest.mark.slow
+def test_video_without_sidecar_reads_on_its_pts(tmp_path, rendered):
+    from frames.sources.video import export_video
+
+    out = tmp_path / "v.mkv"
+    export_video(rendered, out, "ffv1", track_gap_s=0.5)
+    bare = tmp_path / "bare" / "v.mkv"
+    bare.parent.mkdir()
+    shutil.copy(out, bare)
+    src, good, bad = read_all(bare)
+    orig = _originals(rendered)
+    # Track 1 restarts at t = 0: it is placed 0.5 s after track 0's last frame; MKV: 1 ms ticks.
+    t0 = [o.meta.t_frame_s for o in orig.values() if o.meta.track == 0]
+    t1 = [o.meta.t_frame_s for o in orig.values() if o.meta.track == 1]
+    expected = t0 + [t0[-1] + 0.5 + t for t in t1]
+    assert [f.t_s for f in good] == pytest.approx(
+        [round(t * 1e3) / 1e3 for t in expected], abs=1e-12
+    )
+    assert [f.frame_id for f in good] == [f"f{i:06d}" for i in range(len(orig))]
+    assert {f.response for f in good} == {"unknown"}  # 16-bit without a sidecar: not guessed
+    (info,) = src.streams()
+    assert info.max_gap_s == pytest.approx(0.5, abs=1e-3)
+    assert any("variable frame rate" in n for n in info.notes)
+
+
+@pytest.mark.slow
+def test_lossy_h264_centroid_cost(tmp_path, rendered):
+    """8-bit sRGB H.264 (crf 18, 4:2:0): the lamp centroids move by a measured fraction of a
+    pixel (docs/recordings-video.md states it)."""
+    from estimate.detect import detect_lamps
+    from frames.sources.video import export_video, from_codes
+
+    out = tmp_path / "v.mp4"
+    summary = export_video(rendered, out, "h264")
+    assert (summary["response"], summary["bits"]) == ("srgb", 8)
+    src, good, bad = read_all(out)
+    orig = _originals(rendered)
+    assert not bad and len(good) == len(orig)
+    shifts = []
+    for f in good:
+        a = detect_lamps(orig[f.frame_id].signal)
+        b = detect_lamps(from_codes(f.pixels, src.sidecar)[..., 0])
+        assert a.usable and b.usable, (a.reason, b.reason)
+        for la, lb in ((a.left, b.left), (a.right, b.right)):
+            shifts.append(float(np.hypot(la.u - lb.u, la.v - lb.v)))
+    print(f"lossy H.264 centroid shift: mean {np.mean(shifts):.3f} px, max {np.max(shifts):.3f} px")
+    assert np.max(shifts) < 0.25  # measured 0.048 mean, 0.076 max at 360 x 240
+
+
+@pytest.mark.slow
+def test_export_bad_options_leave_nothing(tmp_path, rendered):
+    from frames.sources.video import export_video
+
+    out = tmp_path / "v.mp4"
+    with pytest.raises(DatasetError, match="--codec 'vp9'"):
+        export_video(rendered, out, "vp9")
+    with pytest.raises(DatasetError, match="--bits 16"):
+        export_video(rendered, out, "h264", bits=16)
+    with pytest.raises(DatasetError, match="could not write"):
+        export_video(rendered, out, "h264", pix_fmt="no-such-format")
+    assert list(tmp_path.iterdir()) == []  # no video, no sidecar, no temporary file
+
+
+@pytest.mark.slow
+def test_export_skips_and_lists_an_unreadable_frame(tmp_path, rendered):
+    from _datasets import copy_dataset, final_frames
+    from frames.sources.video import export_video
+
+    ds = copy_dataset(rendered, tmp_path / "ds")
+    victim = final_frames(ds)[2]
+    victim.write_bytes(victim.read_bytes()[:-4000])  # cut inside its pixel data
+    out = tmp_path / "v.mkv"
+    summary = export_video(ds, out, "ffv1", bits=8)
+    assert [fid for fid, _ in summary["skipped"]] == [victim.stem]
+    side = json.loads((tmp_path / "v.mkv.json").read_text())
+    assert [r["frame_id"] for r in side["skipped"]] == [victim.stem]
+    src, good, bad = read_all(out)
+    assert len(good) == len(final_frames(ds)) - 1 and victim.stem not in {f.frame_id for f in good}
+    # A damaged sidecar is one clear error naming it (not silently ignored).
+    (tmp_path / "v.mkv.json").write_text('{"schema": "v2v-video/1", "frames": 3}')
+    with pytest.raises(DatasetError, match=r"v\.mkv\.json: expected a v2v-video/1 sidecar"):
+        open_video(out)

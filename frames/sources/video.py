@@ -8,8 +8,7 @@ other clock), or PTS x time_base + video_start_s on CLOCK_PTS_STARTED when `--vi
 says which camera-clock time PTS 0 is. Nothing else is guessed: no start time from file
 metadata (a phone's creation_time is rounded to 1 s and often the file's close time).
 MKV (Matroska) stores times in 1 ms ticks: 36 fps comes back as 27 / 28 ms steps; that is
-reported (StreamInfo.notes), never smoothed away. The rate is measured from the PTS: constant
-(CFR, steps within a tick) or variable (VFR), with the largest gap.
+reported, never smoothed away. The rate is measured from the PTS (CFR or VFR, largest gap).
 
 Pixels come out as decoded, converted only from the codec's YUV to RGB (FFmpeg swscale, the
 stream's tagged matrix) or kept grey: 8-bit streams as uint8, 9-16-bit streams as uint16 (a
@@ -30,6 +29,7 @@ from __future__ import annotations
 import math
 from fractions import Fraction
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Iterator
 
 import numpy as np
@@ -55,6 +55,8 @@ CLOCK_PTS_STARTED = "video PTS + --video-start"  # PTS x time base + the camera 
 CLOCK_SIDECAR = "exported dataset clock (v2v export sidecar)"  # the dataset's own t_frame_s
 _HDR_TRANSFERS = ("smpte2084", "arib-std-b67")  # PQ and HLG: not an sRGB-like curve
 _COARSE_TICK_S = 0.5e-3  # a time base this coarse (MKV: 1 ms) quantises frame times visibly
+# A stream whose codec FFmpeg does not know (a damaged header): what streams() shows for it.
+_NO_CODEC = SimpleNamespace(name="unknown codec", pix_fmt=None, width=0, height=0, color_trc=None)
 _MAX_DECODE_ERRORS = 50  # consecutive undecodable packets before the rest is given up
 
 
@@ -158,7 +160,7 @@ class VideoSource:
     def _video_info(self, c, s, v: int, pts: np.ndarray, error: str) -> StreamInfo:
         tb = s.time_base or Fraction(1, 1)
         t = self._times(pts, tb)
-        cc = s.codec_context
+        cc = s.codec_context or _NO_CODEC
         self._promised[v] = max(int(s.frames or 0), int(pts.size))
         notes = list(timing_notes(np.diff(pts.astype(np.float64)) * float(tb), float(tb)))
         if c.format.name.startswith("matroska") and float(tb) >= _COARSE_TICK_S:
@@ -211,7 +213,7 @@ class VideoSource:
         carries no intrinsics: camera.json gives them)."""
         i = self._stream_index(stream)
         with self._open() as c:
-            cc = c.streams.video[i].codec_context
+            cc = c.streams.video[i].codec_context or _NO_CODEC
             info = {"width_px": int(cc.width), "height_px": int(cc.height)}
         cam = (self.sidecar or {}).get("camera", {})
         info.update({k: cam[k] for k in ("fx_px", "fy_px", "cx_px", "cy_px") if k in cam})
@@ -233,6 +235,9 @@ class VideoSource:
         promised = self._promised[i]
         with self._open() as c:
             vs = c.streams.video[i]
+            if vs.codec_context is None:
+                yield BadFrame("f000000+", str(self.path), "no decoder for this video's codec")
+                return
             vs.thread_type = "AUTO"  # frame threads: decoding is the import's bottleneck
             tb = vs.time_base or Fraction(1, 1)
             end_s = _end_of_stream_s(c, vs)

@@ -151,11 +151,7 @@ def export_video(
     pts = np.rint(rel / float(tb)).astype(np.int64)
     if np.any(np.diff(pts) <= 0):
         raise DatasetError(f"two frames closer than the {tb} s time base of {fmt}: use fps=")
-    options = {"qp": str(qp if qp is not None else 0)} if encoder == "libx264rgb" else {}
-    if encoder == "libx264":
-        options = (
-            {"qp": str(qp)} if qp is not None else {"crf": str(crf if crf is not None else 18)}
-        )
+    options = _encoder_options(encoder, crf, qp)
     if (s_fmt := pix_fmt or pix_fmts[bits]).startswith("yuv420") and (
         m0.width_px % 2 or m0.height_px % 2
     ):
@@ -207,6 +203,15 @@ def export_video(
         "white_radiance": white,
         "notes": notes,
     }
+
+
+def _encoder_options(encoder: str, crf: int | None, qp: int | None) -> dict:
+    """libx264rgb: qp 0 (lossless) unless qp is given; libx264: crf 18 unless crf or qp is."""
+    if encoder == "libx264rgb":
+        return {"qp": str(qp if qp is not None else 0)}
+    if encoder == "libx264":
+        return {"qp": str(qp)} if qp is not None else {"crf": str(crf if crf is not None else 18)}
+    return {}
 
 
 def _encode(c, s, ds, metas, pts, white, bits, response, skipped):
