@@ -137,6 +137,16 @@ def test_grey_ramp_decodes_to_its_values(tmp_path):
     np.testing.assert_array_equal(g.pixels, ramp16)
 
 
+def test_10_bit_video_comes_in_as_16_bit(tmp_path):
+    path = write_video(tmp_path / "deep.mkv", [0, 1 / 36], pix_fmt="yuv420p10le")
+    _, good, bad = read_all(path)
+    assert not bad and len(good) == 2
+    f = good[0]
+    assert (f.layout, f.pixels.dtype.name, f.response) == ("rgb", "uint16", "unknown")
+    # 8-bit 40 -> 10-bit video range -> RGB 16 bit: about 40 x 257 (swscale's expansion).
+    assert np.median(f.pixels) == pytest.approx(40 * 257, rel=0.02)
+
+
 def _textured(n):
     rng = np.random.default_rng(7)
     return [marker_image(i, rng) for i in range(n)]
@@ -284,6 +294,11 @@ def test_video_without_sidecar_reads_on_its_pts(tmp_path, rendered):
     (info,) = src.streams()
     assert info.max_gap_s == pytest.approx(0.5, abs=1e-3)
     assert any("variable frame rate" in n for n in info.notes)
+    # A sidecar beside a different file (another encode of the same frames) is not trusted.
+    export_video(rendered, tmp_path / "other.mkv", "ffv1", bits=8)
+    shutil.copy(tmp_path / "other.mkv.json", bare.parent / "v.mkv.json")
+    stale = open_video(bare)
+    assert stale.sidecar is None and any("describes another file" in n for n in stale.notes)
 
 
 @pytest.mark.slow

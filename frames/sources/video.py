@@ -70,25 +70,26 @@ def open_video(path, video_start_s: float | None = None) -> "VideoSource":
 
 class VideoSource:
     """A video file; reads lazily (streams() demuxes without decoding, frames() decodes one
-    frame at a time). Extra attributes: notes (what was assumed), sidecar (dict or None),
-    radiance_per_code (stored radiance units per code value from the sidecar, else nan)."""
+    frame at a time). Extra attributes: notes (what was assumed), sidecar (dict or None: the
+    export sidecar; from_codes(pixels, sidecar) gives the linear radiance back)."""
 
     kind = "video"
 
     def __init__(self, path: Path, video_start_s: float | None = None):
         self.path = path
         self.video_start_s = video_start_s
-        self.sidecar = read_sidecar(path)
-        self.radiance_per_code = float(
-            (self.sidecar or {}).get("camera", {}).get("radiance_per_dn", math.nan)
-        )
         self._streams: list[StreamInfo] | None = None
         with self._open() as c:
             if not c.streams.video:
                 kinds = ", ".join(s.type for s in c.streams) or "none"
                 raise DatasetError(f"{path}: no video stream (streams: {kinds}){self._hint()}")
             self._n_video = len(c.streams.video)
-        self.notes = [self._time_note()]
+        self.sidecar, self.notes = read_sidecar(path), []
+        if self.sidecar is not None and self.sidecar.get("video_bytes") != path.stat().st_size:
+            self.notes.append(f"{sidecar_path(path)} describes another file (size): ignored")
+            self.sidecar = None
+        self._table = sidecar_times(self.sidecar) if self.sidecar is not None else {}
+        self.notes.append(self._time_note())
 
     def _open(self):
         import av
@@ -101,12 +102,9 @@ class VideoSource:
             ) from None
 
     def _hint(self) -> str:
-        if self.path.suffix.lower() not in (".mp4", ".mov", ".m4v") or not self.path.is_file():
-            return ""
-        return (
-            "; an MP4/MOV cut before its index (the 'moov' box, written when the recording "
-            "is closed) cannot be read: truncated?"
-        )
+        cut = "; an MP4/MOV cut before its index (the 'moov' box, written on closing) is unreadable"
+        mov = self.path.suffix.lower() in (".mp4", ".mov", ".m4v") and self.path.is_file()
+        return cut + ": truncated?" if mov else ""
 
     def _time_note(self) -> str:
         if self.sidecar is not None and self.video_start_s is None:
@@ -165,6 +163,8 @@ class VideoSource:
         notes = list(timing_notes(np.diff(pts.astype(np.float64)) * float(tb), float(tb)))
         if c.format.name.startswith("matroska") and float(tb) >= _COARSE_TICK_S:
             notes.append("MKV stores times in 1 ms ticks: frame times are quantised to 1 ms")
+        if pts.size and pts[0] != 0:
+            notes.append(f"first frame at PTS {pts[0]} ({float(pts[0] * tb):.6g} s), not 0")
         if s.frames and s.frames != pts.size:
             notes.append(f"container index lists {s.frames} frames, {pts.size} packets found")
         if error:
@@ -197,8 +197,7 @@ class VideoSource:
         if self.video_start_s is not None:
             return t + self.video_start_s
         if self.sidecar is not None:
-            table = sidecar_times(self.sidecar)
-            return np.array([table.get(int(p), (None, x))[1] for p, x in zip(pts, t)])
+            return np.array([self._table.get(int(p), (None, x))[1] for p, x in zip(pts, t)])
         return t
 
     def _response(self, pix_fmt: str | None, color_trc) -> str:
@@ -273,11 +272,10 @@ class _DecodeState:
         self.errors_in_row = 0
         self.last_raw_t = -math.inf  # PTS x time base of the last good frame, s
         self.steps: list[float] = []  # PTS steps between good frames, s
-        self.table = sidecar_times(src.sidecar) if src.sidecar is not None else {}
 
     def _next_id(self, pts) -> str:
         self.n += 1
-        hit = self.table.get(pts) if pts is not None else None
+        hit = self.src._table.get(pts) if pts is not None else None
         return hit[0] if hit else f"f{self.n - 1:06d}"
 
     def bad(self, reason: str, pts=None) -> BadFrame:

@@ -188,6 +188,7 @@ def export_video(
         except (av.error.FFmpegError, ValueError) as e:
             raise DatasetError(f"{out}: {encoder} ({s_fmt}) could not write it: {e}") from None
         side["skipped"] = [{"frame_id": f, "reason": r} for f, r in skipped]
+        side["video_bytes"] = tmp.stat().st_size  # a re-encoded file is not this sidecar's
         write_text_atomic(sidecar_path(out), json.dumps(side, indent=1) + "\n")
     notes = [] if lossless else [f"{codec} is lossy: pixels differ from the frames' (crf/qp)"]
     if response == "srgb":
@@ -280,16 +281,35 @@ def read_sidecar(video: Path) -> dict | None:
         data = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise DatasetError(f"{path}: not a readable export sidecar ({e})") from None
-    ok = isinstance(data, dict) and data.get("schema") == SIDECAR_SCHEMA
-    frames = data.get("frames") if ok else None
-    if not isinstance(frames, list) or not all(
-        isinstance(r, dict) and isinstance(r.get("pts"), int) and "frame_id" in r for r in frames
-    ):
+    if not _sidecar_ok(data):
         raise DatasetError(
-            f"{path}: expected a {SIDECAR_SCHEMA} sidecar with frames [{{frame_id, pts, "
-            "t_frame_s}}] (remove it to read the video on its PTS alone)"
+            f"{path}: expected a {SIDECAR_SCHEMA} sidecar (bits, pixel_response, white_radiance, "
+            "frames [{frame_id, pts, t_frame_s}]); remove it to read the video on its PTS alone"
         )
     return data
+
+
+def _sidecar_ok(data) -> bool:
+    def number(v) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+    if not isinstance(data, dict) or data.get("schema") != SIDECAR_SCHEMA:
+        return False
+    frames = data.get("frames")
+    return (
+        data.get("bits") in (8, 16)
+        and data.get("pixel_response") in ("linear", "srgb")
+        and number(data.get("white_radiance"))
+        and isinstance(data.get("camera", {}), dict)
+        and isinstance(frames, list)
+        and all(
+            isinstance(r, dict)
+            and isinstance(r.get("pts"), int)
+            and isinstance(r.get("frame_id"), str)
+            and number(r.get("t_frame_s"))
+            for r in frames
+        )
+    )
 
 
 def sidecar_times(sidecar: dict) -> dict:
