@@ -244,7 +244,7 @@ def _originals(root):
 @pytest.mark.parametrize("codec,bits", [("ffv1", 16), ("h264rgb", 8)])
 def test_lossless_export_round_trip(tmp_path, rendered, codec, bits):
     from frames.importer import load_camera
-    from frames.sources.video import export_video, from_codes
+    from frames.sources.video_export import export_video, from_codes
 
     out = tmp_path / ("v.mkv" if codec == "ffv1" else "v.mp4")
     summary = export_video(rendered, out, codec)
@@ -273,7 +273,7 @@ def test_lossless_export_round_trip(tmp_path, rendered, codec, bits):
 
 @pytest.mark.slow
 def test_video_without_sidecar_reads_on_its_pts(tmp_path, rendered):
-    from frames.sources.video import export_video
+    from frames.sources.video_export import export_video
 
     out = tmp_path / "v.mkv"
     export_video(rendered, out, "ffv1", track_gap_s=0.5)
@@ -306,7 +306,7 @@ def test_lossy_h264_centroid_cost(tmp_path, rendered):
     """8-bit sRGB H.264 (crf 18, 4:2:0): the lamp centroids move by a measured fraction of a
     pixel (docs/recordings-video.md states it)."""
     from estimate.detect import detect_lamps
-    from frames.sources.video import export_video, from_codes
+    from frames.sources.video_export import export_video, from_codes
 
     out = tmp_path / "v.mp4"
     summary = export_video(rendered, out, "h264")
@@ -327,7 +327,7 @@ def test_lossy_h264_centroid_cost(tmp_path, rendered):
 
 @pytest.mark.slow
 def test_export_bad_options_leave_nothing(tmp_path, rendered):
-    from frames.sources.video import export_video
+    from frames.sources.video_export import export_video
 
     out = tmp_path / "v.mp4"
     with pytest.raises(DatasetError, match="--codec 'vp9'"):
@@ -342,7 +342,7 @@ def test_export_bad_options_leave_nothing(tmp_path, rendered):
 @pytest.mark.slow
 def test_export_skips_and_lists_an_unreadable_frame(tmp_path, rendered):
     from _datasets import copy_dataset, final_frames
-    from frames.sources.video import export_video
+    from frames.sources.video_export import export_video
 
     ds = copy_dataset(rendered, tmp_path / "ds")
     victim = final_frames(ds)[2]

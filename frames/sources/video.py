@@ -46,9 +46,9 @@ from .base import (
     SourceFrame,
     StreamInfo,
 )
-from .video_export import export_video, from_codes, read_sidecar, sidecar_path, sidecar_times
+from .video_export import read_sidecar, sidecar_path, sidecar_times
 
-__all__ = ["open_video", "VideoSource", "export_video", "from_codes", "VIDEO_SUFFIXES"]
+__all__ = ["open_video", "VideoSource", "VIDEO_SUFFIXES"]
 
 VIDEO_SUFFIXES = (".mp4", ".mkv", ".mov", ".avi", ".m4v", ".webm")
 CLOCK_PTS_STARTED = "video PTS + --video-start"  # PTS x time base + the camera time of PTS 0
@@ -71,7 +71,7 @@ def open_video(path, video_start_s: float | None = None) -> "VideoSource":
 class VideoSource:
     """A video file; reads lazily (streams() demuxes without decoding, frames() decodes one
     frame at a time). Extra attributes: notes (what was assumed), sidecar (dict or None: the
-    export sidecar; from_codes(pixels, sidecar) gives the linear radiance back)."""
+    export sidecar; video_export.from_codes(pixels, sidecar) gives the linear radiance back)."""
 
     kind = "video"
 
