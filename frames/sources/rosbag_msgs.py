@@ -1,0 +1,205 @@
+"""ROS messages to this project's values: pure functions, no bag I/O (frames/sources/rosbag.py
+reads the bags with rosbags and calls these on each deserialised message).
+
+Pixels are carried as recorded (frames/sources/base.py): a mosaic stays one plane whose layout is
+its pattern, named by the ROS encoding (``bayer_rggb8``: row 0 is R G R G ..., row 1 G B G B);
+no OpenCV Bayer conversion is used for the layout (OpenCV's ``COLOR_BayerRG2RGB`` names the
+pattern one pixel shifted and turns a red-only RGGB mosaic blue). BGR is reordered to RGB.
+
+Attitude: sensor_msgs/Imu ``orientation`` is the rotation of the IMU body frame in its world
+frame (REP-103/REP-145: body x forward, y left, z up; world ENU-like, z up). Assumed here: the
+IMU body axes are the vehicle axes (scenes.coordinates: x forward, y left, z up) and the camera
+is mounted at zero attitude on them, so the IMU's attitude is the camera's attitude, and the
+IMU world's x axis is the road direction (yaw 0 = along the road). Then
+R_world_camera = R_world_imu @ R_VEHICLE_CAMERA_ZERO and yaw / pitch / roll follow
+scenes.coordinates.attitude_from_R: yaw = the ROS yaw, pitch = minus the ROS pitch (ROS:
+positive pitch about +y left = nose down; here positive = optical axis up), roll = the ROS roll.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from scenes.coordinates import R_VEHICLE_CAMERA_ZERO, attitude_from_R
+
+from .base import LAYOUT_GREY, LAYOUT_RGB
+
+# ROS image encoding -> (numpy dtype (little-endian form), channels, layout, reorder BGR).
+IMAGE_ENCODINGS = {
+    "mono8": ("u1", 1, LAYOUT_GREY, False),
+    "mono16": ("u2", 1, LAYOUT_GREY, False),
+    "8UC1": ("u1", 1, LAYOUT_GREY, False),
+    "16UC1": ("u2", 1, LAYOUT_GREY, False),
+    "32FC1": ("f4", 1, LAYOUT_GREY, False),
+    "64FC1": ("f8", 1, LAYOUT_GREY, False),
+    "rgb8": ("u1", 3, LAYOUT_RGB, False),
+    "bgr8": ("u1", 3, LAYOUT_RGB, True),
+    "rgb16": ("u2", 3, LAYOUT_RGB, False),
+    "bgr16": ("u2", 3, LAYOUT_RGB, True),
+    **{
+        f"bayer_{p.lower()}{bits}": ("u1" if bits == 8 else "u2", 1, p, False)
+        for p in ("RGGB", "BGGR", "GRBG", "GBRG")
+        for bits in (8, 16)
+    },
+}
+FLOAT_ENCODINGS = ("32FC1", "64FC1")
+# CameraInfo distortion models whose first five coefficients are k1 k2 p1 p2 k3 (OpenCV order).
+TAKEN_DISTORTION = ("plumb_bob", "rational_polynomial")
+DISTORTION_NAMES = ("k1", "k2", "p1", "p2", "k3")
+
+SPEED_TYPES = ("nav_msgs/Odometry", "geometry_msgs/TwistStamped")
+FLOAT_TYPES = ("std_msgs/Float32", "std_msgs/Float64")
+
+
+class BadImage(ValueError):
+    """An image message that cannot be turned into pixels (the reason is the message)."""
+
+
+def short_type(msgtype: str) -> str:
+    """'sensor_msgs/msg/Image' -> 'sensor_msgs/Image' (ROS 1 and ROS 2 spell types alike)."""
+    return msgtype.replace("/msg/", "/")
+
+
+def stamp_s(header) -> float:
+    """A std_msgs/Header stamp in seconds (float64: ~0.2 us resolution at Unix times)."""
+    return header.stamp.sec + header.stamp.nanosec * 1e-9
+
+
+def decode_image(encoding: str, height: int, width: int, step: int, bigendian: int, data):
+    """A sensor_msgs/Image's pixels, (H, W) or (H, W, 3), a fresh writable copy (the bag's data
+    is a read-only view into the bag's buffer); row padding (step) removed, a big-endian 16-bit
+    or float image swapped to native order, BGR reordered to RGB. Returns (pixels, layout).
+    BadImage names what is wrong (unknown encoding, too few bytes, a step shorter than a row)."""
+    if encoding not in IMAGE_ENCODINGS:
+        raise BadImage(
+            f"image encoding {encoding!r} is not read (read: {', '.join(IMAGE_ENCODINGS)})"
+        )
+    code, channels, layout, reorder = IMAGE_ENCODINGS[encoding]
+    dtype = np.dtype((">" if bigendian else "<") + code)
+    row_bytes = width * channels * dtype.itemsize
+    raw = np.frombuffer(data, dtype=np.uint8)
+    if height <= 0 or width <= 0:
+        raise BadImage(f"image size {width} x {height}: expected a positive width and height")
+    if step < row_bytes:
+        raise BadImage(
+            f"step {step} B is shorter than a row of {width} x {encoding} ({row_bytes} B)"
+        )
+    if raw.size < step * height:
+        raise BadImage(
+            f"data has {raw.size} B, expected step x height = {step} x {height} = {step * height} B"
+        )
+    rows = raw[: step * height].reshape(height, step)[:, :row_bytes]
+    pixels = np.ascontiguousarray(rows).view(dtype).astype(dtype.newbyteorder("="), copy=False)
+    pixels = pixels.reshape((height, width, channels) if channels > 1 else (height, width))
+    if reorder:
+        pixels = pixels[..., ::-1]
+    return np.array(pixels, copy=True, order="C"), layout
+
+
+def decode_compressed(fmt: str, data):
+    """A sensor_msgs/CompressedImage's pixels via OpenCV (png or jpeg): (pixels, layout).
+
+    ``format`` is "png", "jpeg", or image_transport's "ENC; png compressed ..." form; a colour
+    image comes back from OpenCV as BGR and is reordered to RGB; a one-plane image whose ENC is
+    a Bayer encoding keeps that pattern as its layout. BadImage for another format or bytes that
+    do not decode."""
+    import cv2
+
+    lowered = fmt.lower()
+    if not any(k in lowered for k in ("png", "jpeg", "jpg")):
+        raise BadImage(f"CompressedImage format {fmt!r} is not read (read: png, jpeg)")
+    raw = np.frombuffer(data, dtype=np.uint8)
+    img = cv2.imdecode(raw, cv2.IMREAD_UNCHANGED) if raw.size else None
+    if img is None:
+        raise BadImage(f"CompressedImage format {fmt!r}: OpenCV cannot decode its {raw.size} B")
+    if img.ndim == 3:
+        img = img[..., 2::-1] if img.shape[2] in (3, 4) else img[..., 0]
+    if img.ndim == 3:
+        return np.ascontiguousarray(img), LAYOUT_RGB
+    source_encoding = lowered.split(";")[0].strip()
+    layout = IMAGE_ENCODINGS.get(source_encoding, (0, 0, LAYOUT_GREY))[2]
+    return np.ascontiguousarray(img), layout if layout != LAYOUT_RGB else LAYOUT_GREY
+
+
+def camera_info_fields(msg) -> dict:
+    """camera.json intrinsics from a sensor_msgs/CameraInfo (ROS 1 spells K, D; ROS 2 k, d).
+
+    ROS's K puts pixel centres at integer coordinates; this project's image origin is the
+    top-left pixel's corner (scenes.coordinates), so cx_px = K[0,2] + 0.5, cy_px = K[1,2] + 0.5.
+    Distortion: plumb_bob and rational_polynomial give k1 k2 p1 p2 k3 (the first five of D;
+    rational_polynomial's k4 k5 k6 are reported, not taken); other models are reported as
+    recorded ("distortion_model", "distortion") and not taken."""
+    K = np.asarray(getattr(msg, "k", None) if hasattr(msg, "k") else msg.K, dtype=float)
+    D = np.asarray(getattr(msg, "d", None) if hasattr(msg, "d") else msg.D, dtype=float)
+    model = str(msg.distortion_model)
+    out = {
+        "width_px": int(msg.width),
+        "height_px": int(msg.height),
+        "fx_px": float(K[0]),
+        "fy_px": float(K[4]),
+        "cx_px": float(K[2]) + 0.5,
+        "cy_px": float(K[5]) + 0.5,
+        "distortion_model": model,
+        "distortion": [float(x) for x in D],
+    }
+    notes = []
+    if model in TAKEN_DISTORTION and D.size >= 5:
+        out.update({n: float(v) for n, v in zip(DISTORTION_NAMES, D[:5])})
+        if D.size > 5 and np.any(D[5:] != 0):
+            notes.append(f"distortion {model}: coefficients beyond k3 ({D[5:].tolist()}) not taken")
+    elif D.size and np.any(D != 0):
+        notes.append(
+            f"distortion model {model!r} is reported, not taken (taken: "
+            f"{', '.join(TAKEN_DISTORTION)} -> {' '.join(DISTORTION_NAMES)})"
+        )
+    if not (K[0] > 0 and K[4] > 0):
+        notes.append(f"CameraInfo K has fx = {K[0]}, fy = {K[4]}: the camera is not calibrated")
+    out["notes"] = notes
+    return out
+
+
+def quaternion_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
+    """The rotation matrix (3, 3) of a unit quaternion (x, y, z, w), normalised first."""
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not n > 0:
+        raise ValueError(f"quaternion ({x}, {y}, {z}, {w}) has no length")
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def imu_attitude_deg(x: float, y: float, z: float, w: float) -> tuple[float, float, float]:
+    """(imu_yaw_deg, imu_pitch_deg, imu_roll_deg) of the camera from an Imu orientation, under
+    the mount assumption in this module's docstring."""
+    return attitude_from_R(quaternion_matrix(x, y, z, w) @ R_VEHICLE_CAMERA_ZERO)
+
+
+def attitude_quaternion(yaw_deg: float, pitch_deg: float, roll_deg: float) -> tuple:
+    """Inverse of imu_attitude_deg: the Imu orientation (x, y, z, w) of a camera attitude,
+    q = q_z(yaw) q_y(-pitch) q_x(roll) (R_world_imu = Rz(yaw) Ry(-pitch) Rx(roll))."""
+    hy, hp, hr = (math.radians(a) / 2 for a in (yaw_deg, -pitch_deg, roll_deg))
+    cy, sy, cp, sp, cr, sr = (f(a) for a in (hy, hp, hr) for f in (math.cos, math.sin))
+    return (
+        cy * cp * sr - sy * sp * cr,
+        cy * sp * cr + sy * cp * sr,
+        sy * cp * cr - cy * sp * sr,
+        cy * cp * cr + sy * sp * sr,
+    )
+
+
+def speed_values(msg, msgtype: str) -> tuple[float, float]:
+    """(forward speed, speed norm) in m/s: Odometry twist.twist.linear (in its child frame, x
+    forward) or TwistStamped twist.linear (in header.frame_id) x and |v|; a Float32 / Float64
+    speed topic's data (taken as m/s) for both."""
+    t = short_type(msgtype)
+    if t in FLOAT_TYPES:
+        return float(msg.data), abs(float(msg.data))
+    lin = msg.twist.twist.linear if t == "nav_msgs/Odometry" else msg.twist.linear
+    return float(lin.x), math.sqrt(lin.x**2 + lin.y**2 + lin.z**2)
