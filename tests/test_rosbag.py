@@ -382,3 +382,158 @@ def test_mutated_bags_raise_dataset_error_or_read(fuzz_bags, kind, data, tmp_pat
         bag.camera_info()
     except DatasetError as e:
         assert str(dst) in str(e)
+
+
+# --- the other way: a dataset exported, read back through open_bag ------------------------------
+def tiny_dataset(root: Path) -> Path:
+    """Two tracks of three 12 x 16 frames written with frames.exr (no render), logs with a known
+    attitude and speed, truth with known relative positions."""
+    from frames.exr import write_frame
+    from frames.header import FrameMeta
+    from frames.tables import TRUTH_COLUMNS, write_logs, write_truth
+
+    logs, truth = [], []
+    rng = np.random.default_rng(7)
+    for track in (0, 1):
+        for i in range(3):
+            fid, t = f"t{track:03d}_f{i:05d}", i / 36
+            meta = FrameMeta(
+                frame_id=fid, t_frame_s=t, width_px=16, height_px=12, fx_px=20.0, fy_px=21.0,
+                cx_px=8.0, cy_px=6.0, shutter_mode="rolling", readout_s=0.01,
+                line_time_s=0.01 / 12, line_time_convention="T/H",
+                readout_direction="top_to_bottom", timestamp_ref="first_row_start",
+                exposure_s=0.001, track=track, frame_index=i,
+            )  # fmt: skip
+            rgb = rng.uniform(0, 3.0, (12, 16, 3)).astype(np.float32)
+            write_frame(root / "frames" / f"{fid}.exr", meta, rgb)
+            att = {"imu_yaw_deg": 2.0 + i, "imu_pitch_deg": -1.5, "imu_roll_deg": 0.5 * track}
+            logs.append({"frame_id": fid, "t_frame_s": t, "speedometer_mps": 20.0 + i,
+                         **att, "track": track, "frame_index": i})  # fmt: skip
+            row = dict.fromkeys(TRUTH_COLUMNS, 0.0)
+            row.update(frame_id=fid, track=track, frame_index=i, t_true_s=t)
+            row.update(rel_x_m=30.0 - i, rel_y_m=0.25 * track, rel_z_m=-0.1, target_speed_mps=18.0)
+            truth.append(row)
+    write_logs(root / "logs.csv", logs)
+    write_truth(root / "truth.csv", truth)
+    return root
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    return tiny_dataset(tmp_path_factory.mktemp("tiny"))
+
+
+def dataset_listing(path: Path) -> dict:
+    """The exporter's /v2v/dataset JSON, read here with rosbags directly."""
+    import json
+
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as r:
+        conns = [c for c in r.connections if c.topic == "/v2v/dataset"]
+        (_, _, raw), *_ = r.messages(connections=conns)
+        return json.loads(r.deserialize(raw, conns[0].msgtype).data)
+
+
+EXPORTS = [("bag", "out-bag", "ros2"), ("mcap", "out.mcap", "mcap"), ("ros1", "out.bag", "ros1")]
+
+
+@pytest.mark.parametrize("to, name, kind", EXPORTS)
+def test_an_exported_dataset_reads_back_the_same(tiny, tmp_path, to, name, kind):
+    from frames.dataset import open_dataset
+    from frames.exr import read_signal
+    from frames.export import main
+    from frames.importer import load_camera
+
+    out = tmp_path / name
+    assert main([str(tiny), "--to", to, str(out), "--start-s", "100", "--quiet"]) == 0
+    bag = open_bag(out)
+    assert bag.kind == kind
+    ds = open_dataset(tiny)
+    # Bag times: 100 s + t_frame_s; track 1 begins 1 s (--track-gap-s) after track 0's last frame.
+    want_t = {f"t000_f{i:05d}": 100 + i / 36 for i in range(3)}
+    want_t.update({f"t001_f{i:05d}": 100 + 2 / 36 + 1.0 + i / 36 for i in range(3)})
+    listing = dataset_listing(out)
+    ids = [row[0] for row in listing["frames"]]
+    assert ids == sorted(want_t)
+    frames = list(bag.frames())
+    assert all(isinstance(f, SourceFrame) for f in frames) and len(frames) == 6
+    for fid, f in zip(ids, frames):
+        assert f.t_s == pytest.approx(want_t[fid], abs=1e-9) and f.clock == CLOCK_HEADER
+        np.testing.assert_array_equal(f.pixels, read_signal(ds.frame_paths[fid])[1])  # exact
+        assert f.response == "linear"
+    cam = bag.camera_info()
+    assert [cam[k] for k in ("fx_px", "fy_px", "cx_px", "cy_px", "width_px")] == [20, 21, 8, 6, 16]
+    cam_json = load_camera(out.with_name(out.name + ".camera.json"))  # import's own check
+    assert cam_json["radiance_per_dn"] == 1.0 and cam_json["readout_s"] == 0.01
+    streams = {s.name: s.kind for s in bag.streams()}
+    assert [n for n, k in streams.items() if k == "speed"] == ["/vehicle/twist"]
+    speed, imu = bag.signal("/vehicle/twist"), bag.signal("/imu/data")
+    np.testing.assert_allclose(speed.t_s, [want_t[f] for f in ids], atol=1e-9)
+    np.testing.assert_allclose(speed.columns["speedometer_mps"], [20, 21, 22] * 2)
+    np.testing.assert_allclose(imu.columns["imu_yaw_deg"], [2, 3, 4] * 2, atol=1e-9)
+    np.testing.assert_allclose(imu.columns["imu_pitch_deg"], -1.5, atol=1e-9)
+    np.testing.assert_allclose(imu.columns["imu_roll_deg"], [0] * 3 + [0.5] * 3, atol=1e-9)
+    ref = bag.signal("/v2v/reference")
+    np.testing.assert_allclose(ref.columns["rel_x_m"], [30, 29, 28] * 2)
+    np.testing.assert_allclose(ref.columns["rel_y_m"], [0] * 3 + [0.25] * 3)
+    np.testing.assert_allclose(ref.columns["target_speed_mps"], 18.0)
+
+
+def test_mono16_export_declares_its_scale(tiny, tmp_path):
+    from frames.dataset import open_dataset
+    from frames.exr import read_signal
+    from frames.export import export_bag
+
+    out = tmp_path / "m16"
+    summary = export_bag(tiny, "bag", out, encoding="mono16", quiet=True)
+    ds = open_dataset(tiny)
+    values = {f: read_signal(p)[1] for f, p in ds.frame_paths.items()}
+    peak = max(float(v.max()) for v in values.values())
+    K = summary["dn_per_unit"]  # a power of two: the largest with peak x K <= 65535
+    assert math.log2(K) == int(math.log2(K)) and 32767 < peak * K <= 65535
+    assert summary["camera"]["radiance_per_dn"] == 1.0 / K and summary["clipped_px"] == 0
+    ids = [row[0] for row in dataset_listing(out)["frames"]]
+    for fid, f in zip(ids, open_bag(out).frames()):
+        assert f.pixels.dtype == np.uint16
+        np.testing.assert_allclose(f.pixels / K, values[fid], atol=0.5 / K, rtol=0)
+
+
+def test_export_refuses_an_existing_out_and_a_missing_video_writer(tiny, tmp_path, capsys):
+    from frames.export import main
+
+    (tmp_path / "taken").mkdir()
+    assert main([str(tiny), "--to", "bag", str(tmp_path / "taken"), "--quiet"]) == 2
+    assert "exists already" in capsys.readouterr().err
+    assert not list(tmp_path.glob(".tmp-*"))
+    try:
+        import frames.sources.video as video
+    except ImportError:
+        video = None
+    if video is None or not hasattr(video, "export_video"):
+        assert main([str(tiny), "--to", "video", str(tmp_path / "v.mp4"), "--quiet"]) == 2
+        assert "--to video" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_rendered_dataset_round_trips_through_every_bag_kind(tmp_path):
+    from _datasets import reference
+    from frames.dataset import open_dataset
+    from frames.exr import read_signal
+    from frames.export import export_bag
+
+    ds_root = reference()
+    ds = open_dataset(ds_root)
+    for to, name, kind in EXPORTS:
+        out = tmp_path / name
+        summary = export_bag(ds_root, to, out, quiet=True)
+        assert summary["written"] == len(ds.frame_paths) and not summary["skipped"]
+        ids = [row[0] for row in dataset_listing(out)["frames"]]
+        bag = open_bag(out)
+        for fid, f in zip(ids, bag.frames(), strict=True):
+            meta, signal = read_signal(ds.frame_paths[fid])
+            np.testing.assert_array_equal(f.pixels, signal)
+        rel = bag.signal("/v2v/reference").columns["rel_x_m"]
+        np.testing.assert_array_equal(rel, [ds.truth_row(f)["rel_x_m"] for f in ids])
+        assert bag.camera_info()["cx_px"] == meta.cx_px

@@ -64,11 +64,17 @@ _REPAIR = {
 }
 
 
+# `v2v export`'s reference: an Odometry of the target relative to the camera, not ego speed.
+REFERENCE_TOPIC = "/v2v/reference"
+
+
 def stream_kind(topic: str, msgtype: str) -> str:
     """What a topic carries (base.KINDS), from its message type (and a Float's name)."""
     t = rm.short_type(msgtype)
     if t in rm.FLOAT_TYPES and "speed" in topic.lower():
         return KIND_SPEED
+    if topic == REFERENCE_TOPIC:
+        return KIND_OTHER
     return _KIND_OF_TYPE.get(t, KIND_OTHER)
 
 
@@ -97,27 +103,6 @@ def open_bag(path) -> "RosBag":
     with bag._reader():  # fail here, not at the first use
         pass
     return bag
-
-
-def _order_notes(name: str, t: np.ndarray, clock: str) -> list[str]:
-    back = np.nonzero(np.diff(t) <= 0)[0]
-    if back.size == 0:
-        return []
-    return [
-        f"{name}: {clock} does not increase at {back.size} message(s) (first at message "
-        f"#{back[0] + 1}: {t[back[0]]!r} -> {t[back[0] + 1]!r} s)"
-    ]
-
-
-def increasing(t: np.ndarray) -> np.ndarray:
-    """Mask of the samples kept so that t is strictly increasing: each sample later than every
-    one kept before it (a stamp that goes backwards, or repeats, is dropped)."""
-    keep = np.zeros(t.size, dtype=bool)
-    last = -math.inf
-    for i, v in enumerate(t):
-        if v > last:
-            keep[i], last = True, v
-    return keep
 
 
 class RosBag:
@@ -266,22 +251,22 @@ class RosBag:
                 yield BadFrame(frame_id="(end of bag)", origin=f"{self.path}: {topic}", reason=note)
 
     def signal(self, stream: str) -> Signal:
-        """One speed / imu / gnss topic as arrays on its header clock (receive time for a
-        Float speed), receive times as the column ``receive_t_s``. Samples whose time does not
-        increase are dropped and counted in ``notes``, as are messages that do not
-        deserialise and NavSatFix samples without a fix."""
+        """One speed / imu / gnss topic (or `v2v export`'s reference) as arrays on its header
+        clock (receive time for a Float speed), receive times as the column ``receive_t_s``.
+        Samples whose time does not increase, messages that do not deserialise and NavSatFix
+        samples without a fix are dropped and counted in ``notes``."""
         with self._reader() as reader:
             topic = self._topic(reader, (KIND_SPEED, KIND_IMU, KIND_GNSS), stream, "signal")
             msgtype = next(c.msgtype for c in reader.connections if c.topic == topic)
-            kind = stream_kind(topic, msgtype)
-            if kind not in (KIND_SPEED, KIND_IMU, KIND_GNSS):
+            kind = "reference" if topic == REFERENCE_TOPIC else stream_kind(topic, msgtype)
+            if kind not in (KIND_SPEED, KIND_IMU, KIND_GNSS, "reference"):
                 raise DatasetError(
                     f"{self.path}: topic {topic} is a {msgtype}: not a speed, imu or gnss signal"
                 )
             start = len(self.notes)
             rows, skipped = [], {"undecodable": 0, "no fix": 0}
             for _conn, t_ns, msg, _i in self._messages(reader, [topic]):
-                row = None if isinstance(msg, Exception) else _signal_row(msg, msgtype, kind)
+                row = None if isinstance(msg, Exception) else rm.signal_row(msg, msgtype, kind)
                 if row is None:
                     skipped["undecodable" if isinstance(msg, Exception) else "no fix"] += 1
                     continue
@@ -290,11 +275,11 @@ class RosBag:
                     (rm.stamp_s(header) if header is not None else t_ns * 1e-9, t_ns * 1e-9, row)
                 )
             notes = self.notes[start:]
-        return _signal(topic, msgtype, rows, skipped, notes)
+        return rm.make_signal(topic, msgtype, rows, skipped, notes)
 
 
 class _Opened:
-    """AnyReader as a context manager that closes it (it was opened in RosBag._reader)."""
+    """Closes the AnyReader opened in RosBag._reader."""
 
     def __init__(self, reader):
         self.reader = reader
@@ -307,15 +292,14 @@ class _Opened:
             self.reader.close()
         except Exception:  # closing a damaged bag may fail too; the reading said what was wrong
             pass
-        return False
 
 
 def _stream_info(topic, msgtype, recv, stamp, encoding, n_bad) -> StreamInfo:
     has_header = bool(np.all(np.isfinite(stamp)))
     t, clock = (stamp, CLOCK_HEADER) if has_header else (recv, CLOCK_RECEIVE)
-    notes = _order_notes(topic, t, clock)
+    notes = rm.order_notes(topic, t, clock)
     if has_header:
-        notes += _order_notes(topic, recv, CLOCK_RECEIVE)
+        notes += rm.order_notes(topic, recv, CLOCK_RECEIVE)
     if n_bad:
         notes.append(f"{topic}: {n_bad} message(s) do not deserialise")
     lat = stamp - recv if has_header else np.array([])
@@ -364,43 +348,3 @@ def _frame(msg, msgtype: str, topic: str, i: int, receive_s: float):
         origin=origin,
         receive_t_s=receive_s,
     )
-
-
-def _signal_row(msg, msgtype: str, kind: str) -> dict | None:
-    if kind == KIND_SPEED:
-        fwd, norm = rm.speed_values(msg, msgtype)
-        return {"speedometer_mps": fwd, "speed_norm_mps": norm}
-    if kind == KIND_IMU:
-        q = msg.orientation
-        try:
-            yaw, pitch, roll = rm.imu_attitude_deg(q.x, q.y, q.z, q.w)
-        except ValueError:  # an all-zero quaternion: "no orientation" (REP-145 uses cov[0] = -1)
-            return None
-        return {"imu_yaw_deg": yaw, "imu_pitch_deg": pitch, "imu_roll_deg": roll}
-    if msg.status.status < 0 or not (math.isfinite(msg.latitude) and math.isfinite(msg.longitude)):
-        return None
-    return {"lat_deg": msg.latitude, "lon_deg": msg.longitude, "alt_m": msg.altitude}
-
-
-def _signal(topic: str, msgtype: str, rows: list, skipped: dict, notes: list) -> Signal:
-    has_header = rm.short_type(msgtype) not in rm.FLOAT_TYPES
-    clock = CLOCK_HEADER if has_header else CLOCK_RECEIVE
-    t = np.array([r[0] for r in rows], dtype=float)
-    keep = increasing(t)
-    notes = list(notes) + _order_notes(topic, t, clock)
-    if not keep.all():
-        notes.append(
-            f"{topic}: {int((~keep).sum())} sample(s) whose {clock} went backwards dropped"
-        )
-    for why, n in skipped.items():
-        if n:
-            what = "do not deserialise" if why == "undecodable" else "have no fix or no value"
-            notes.append(f"{topic}: {n} message(s) {what}: dropped")
-    if not has_header:
-        notes.append(
-            f"{topic}: {msgtype} has no header: timed by the bag's receive time; taken as m/s"
-        )
-    names = list(rows[0][2]) if rows else []
-    columns = {n: np.array([r[2][n] for r in rows], dtype=float)[keep] for n in names}
-    columns["receive_t_s"] = np.array([r[1] for r in rows], dtype=float)[keep]
-    return Signal(name=topic, t_s=t[keep], clock=clock, columns=columns, notes=tuple(notes))

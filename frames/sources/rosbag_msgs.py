@@ -24,7 +24,7 @@ import numpy as np
 
 from scenes.coordinates import R_VEHICLE_CAMERA_ZERO, attitude_from_R
 
-from .base import LAYOUT_GREY, LAYOUT_RGB
+from .base import CLOCK_HEADER, CLOCK_RECEIVE, KIND_IMU, KIND_SPEED, LAYOUT_GREY, LAYOUT_RGB, Signal
 
 # ROS image encoding -> (numpy dtype (little-endian form), channels, layout, reorder BGR).
 IMAGE_ENCODINGS = {
@@ -203,3 +203,68 @@ def speed_values(msg, msgtype: str) -> tuple[float, float]:
         return float(msg.data), abs(float(msg.data))
     lin = msg.twist.twist.linear if t == "nav_msgs/Odometry" else msg.twist.linear
     return float(lin.x), math.sqrt(lin.x**2 + lin.y**2 + lin.z**2)
+
+
+def order_notes(name: str, t: np.ndarray, clock: str) -> list[str]:
+    back = np.nonzero(np.diff(t) <= 0)[0]
+    if back.size == 0:
+        return []
+    return [
+        f"{name}: {clock} does not increase at {back.size} message(s) (first at message "
+        f"#{back[0] + 1}: {t[back[0]]!r} -> {t[back[0] + 1]!r} s)"
+    ]
+
+
+def increasing(t: np.ndarray) -> np.ndarray:
+    """Mask of the samples kept so that t is strictly increasing: each sample later than every
+    one kept before it (a stamp that goes backwards, or repeats, is dropped)."""
+    keep = np.zeros(t.size, dtype=bool)
+    last = -math.inf
+    for i, v in enumerate(t):
+        if v > last:
+            keep[i], last = True, v
+    return keep
+
+
+def signal_row(msg, msgtype: str, kind: str) -> dict | None:
+    if kind == "reference":  # frames/export.py: position in world axes, target speed
+        p = msg.pose.pose.position
+        return {"rel_x_m": p.x, "rel_y_m": p.y, "rel_z_m": p.z,
+                "target_speed_mps": msg.twist.twist.linear.x}  # fmt: skip
+    if kind == KIND_SPEED:
+        fwd, norm = speed_values(msg, msgtype)
+        return {"speedometer_mps": fwd, "speed_norm_mps": norm}
+    if kind == KIND_IMU:
+        q = msg.orientation
+        try:
+            yaw, pitch, roll = imu_attitude_deg(q.x, q.y, q.z, q.w)
+        except ValueError:  # an all-zero quaternion: "no orientation" (REP-145 uses cov[0] = -1)
+            return None
+        return {"imu_yaw_deg": yaw, "imu_pitch_deg": pitch, "imu_roll_deg": roll}
+    if msg.status.status < 0 or not (math.isfinite(msg.latitude) and math.isfinite(msg.longitude)):
+        return None
+    return {"lat_deg": msg.latitude, "lon_deg": msg.longitude, "alt_m": msg.altitude}
+
+
+def make_signal(topic: str, msgtype: str, rows: list, skipped: dict, notes: list) -> Signal:
+    has_header = short_type(msgtype) not in FLOAT_TYPES
+    clock = CLOCK_HEADER if has_header else CLOCK_RECEIVE
+    t = np.array([r[0] for r in rows], dtype=float)
+    keep = increasing(t)
+    notes = list(notes) + order_notes(topic, t, clock)
+    if not keep.all():
+        notes.append(
+            f"{topic}: {int((~keep).sum())} sample(s) whose {clock} went backwards dropped"
+        )
+    for why, n in skipped.items():
+        if n:
+            what = "do not deserialise" if why == "undecodable" else "have no fix or no value"
+            notes.append(f"{topic}: {n} message(s) {what}: dropped")
+    if not has_header:
+        notes.append(
+            f"{topic}: {msgtype} has no header: timed by the bag's receive time; taken as m/s"
+        )
+    names = list(rows[0][2]) if rows else []
+    columns = {n: np.array([r[2][n] for r in rows], dtype=float)[keep] for n in names}
+    columns["receive_t_s"] = np.array([r[1] for r in rows], dtype=float)[keep]
+    return Signal(name=topic, t_s=t[keep], clock=clock, columns=columns, notes=tuple(notes))

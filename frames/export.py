@@ -1,0 +1,380 @@
+"""``v2v export``: a dataset (frames/<id>.exr, logs.csv, truth.csv) as a ROS bag or a video.
+
+  v2v export DATASET --to bag|mcap|ros1|video OUT [--encoding 32FC1|mono16] [--dn-per-unit K]
+      [--start-s T] [--track-gap-s G] [--quiet]
+
+--to bag: a ROS 2 bag folder (sqlite3); mcap: a ROS 2 bag folder with one .mcap file (or, for an
+OUT ending in .mcap, that file alone); ros1: a ROS 1 .bag; video: frames.sources.video.
+export_video. Written with rosbags' writers under a temporary name and renamed when complete;
+an existing OUT is refused.
+
+Topics (one message of each per frame, all stamped with the frame's bag time):
+  /camera/image        sensor_msgs/Image, the detection channel (frames.exr Frame.signal: R,
+                       or Y), frame_id "camera". 32FC1 (default): the stored linear radiance
+                       (W m^-2 sr^-1) exactly. mono16: DN = round(value x K), clipped to
+                       0..65535 (counted), K = --dn-per-unit or the largest power of two that
+                       keeps the brightest pixel of the dataset below 65535; value = DN / K.
+  /camera/camera_info  sensor_msgs/CameraInfo: K with ROS's pixel-centre origin (cx - 0.5,
+                       cy - 0.5 of this project's corner origin), plumb_bob, D = 0.
+  /vehicle/twist       geometry_msgs/TwistStamped: linear.x = logs.csv speedometer_mps (m/s).
+  /imu/data            sensor_msgs/Imu: orientation from imu_yaw/pitch/roll_deg
+                       (frames.sources.rosbag_msgs.attitude_quaternion; IMU axes = vehicle axes,
+                       camera at zero mount attitude); angular velocity and acceleration not
+                       given (their covariance[0] = -1, as sensor_msgs/Imu says).
+  /v2v/reference       nav_msgs/Odometry, where truth.csv has the frame: pose.position =
+                       truth rel_x_m, rel_y_m, rel_z_m (the lamps' midpoint minus the camera
+                       centre, world axes: x along the road, y left, z up; frame_id
+                       "camera_centre_world_axes", child "target_lamps_midpoint"),
+                       twist.linear.x = target_speed_mps.
+  /v2v/dataset         std_msgs/String, once: JSON with the camera description (camera.json
+                       fields, radiance_per_dn = 1 / K), the encoding, and each frame's
+                       frame_id, track, frame_index, t_frame_s and bag time.
+Beside OUT, OUT.camera.json: the same camera description, for `v2v import --camera`.
+
+Time: bag time = START + track offset + t_frame_s (s; receive time = header stamp). Tracks of a
+rendered dataset each start at t = 0; track k is placed --track-gap-s after track k-1's last
+frame. Exit status: 0 written, 1 written with frames skipped (no log row, unreadable),
+2 nothing written or bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import write_text_atomic
+from .dataset import open_dataset
+from .errors import DatasetError
+from .progress import Progress
+from .sources.rosbag import REFERENCE_TOPIC
+
+BAG_KINDS = ("bag", "mcap", "ros1")
+ENCODINGS = ("32FC1", "mono16")
+CAMERA_FIELDS = (
+    "width_px", "height_px", "fx_px", "fy_px", "cx_px", "cy_px", "shutter_mode", "readout_s",
+    "exposure_s", "readout_direction", "timestamp_ref", "line_time_convention",
+)  # fmt: skip
+OPTICS_FIELDS = ("focal_mm", "sensor_width_mm", "sensor_height_mm")
+TOPICS = {
+    "image": "/camera/image",
+    "camera_info": "/camera/camera_info",
+    "speed": "/vehicle/twist",
+    "imu": "/imu/data",
+    "reference": REFERENCE_TOPIC,
+    "dataset": "/v2v/dataset",
+}
+
+
+def bag_times(tracks: np.ndarray, t_frame_s: np.ndarray, start_s: float, gap_s: float):
+    """Each frame's bag time (s), (N,): track by track in order of first appearance, each
+    shifted to begin gap_s after the previous track's last frame; the first at start_s + its
+    own t_frame_s."""
+    out = np.empty(len(t_frame_s))
+    offset, previous_end = start_s, None
+    for track in dict.fromkeys(tracks.tolist()):
+        sel = tracks == track
+        if previous_end is not None:
+            offset = previous_end + gap_s - t_frame_s[sel].min()
+        out[sel] = offset + t_frame_s[sel]
+        previous_end = out[sel].max()
+    return out
+
+
+def mono16_scale(peak: float) -> float:
+    """The largest power of two K with peak x K <= 65535 (exact in binary: value = DN / K)."""
+    if not (math.isfinite(peak) and peak > 0):
+        return 1.0
+    return 2.0 ** math.floor(math.log2(65535.0 / peak))
+
+
+def to_mono16(signal: np.ndarray, dn_per_unit: float) -> tuple[np.ndarray, int]:
+    """(DN (H, W) uint16, number of pixels clipped to 0 or 65535 or not finite)."""
+    dn = np.rint(np.asarray(signal, dtype=np.float64) * dn_per_unit)
+    bad = ~np.isfinite(dn) | (dn < 0) | (dn > 65535)
+    return np.clip(np.nan_to_num(dn, nan=0.0), 0, 65535).astype(np.uint16), int(bad.sum())
+
+
+def camera_description(meta, radiance_per_dn: float) -> dict:
+    """camera.json (frames.importer.load_camera's fields) of a frame header."""
+    cam = {k: getattr(meta, k) for k in CAMERA_FIELDS}
+    cam.update({k: getattr(meta, k) for k in OPTICS_FIELDS if math.isfinite(getattr(meta, k))})
+    return {**cam, "radiance_per_dn": radiance_per_dn, "black_level_dn": 0.0}
+
+
+class _Messages:
+    """The exported message types, built from one typestore (ROS 1 Noetic or ROS 2 Humble)."""
+
+    def __init__(self, ros1: bool):
+        from rosbags.typesys import Stores, get_typestore
+
+        self.ros1 = ros1
+        self.ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+        self.T = self.ts.types
+        self.serialize = self.ts.serialize_ros1 if ros1 else self.ts.serialize_cdr
+
+    def _header(self, t_ns: int, frame_id: str):
+        stamp = self.T["builtin_interfaces/msg/Time"](sec=t_ns // 10**9, nanosec=t_ns % 10**9)
+        seq = {"seq": 0} if self.ros1 else {}
+        return self.T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id, **seq)
+
+    def _vector(self, x=0.0, y=0.0, z=0.0, name="geometry_msgs/msg/Vector3"):
+        return self.T[name](x=float(x), y=float(y), z=float(z))
+
+    def image(self, t_ns: int, pixels: np.ndarray, encoding: str):
+        h, w = pixels.shape
+        return self.T["sensor_msgs/msg/Image"](
+            header=self._header(t_ns, "camera"), height=h, width=w, encoding=encoding,
+            is_bigendian=0, step=w * pixels.itemsize,
+            data=np.ascontiguousarray(pixels.astype(pixels.dtype.newbyteorder("<"))).view(np.uint8).ravel(),
+        )  # fmt: skip
+
+    def camera_info(self, t_ns: int, meta):
+        fx, fy = meta.fx_px, meta.fy_px
+        cx, cy = meta.cx_px - 0.5, meta.cy_px - 0.5  # ROS: pixel centres at integers
+        arrays = {
+            "d": np.zeros(5),
+            "k": np.array([fx, 0, cx, 0, fy, cy, 0, 0, 1], float),
+            "r": np.eye(3).ravel(),
+            "p": np.array([fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0], float),
+        }
+        if self.ros1:
+            arrays = {k.upper(): v for k, v in arrays.items()}
+        roi = self.T["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        )
+        return self.T["sensor_msgs/msg/CameraInfo"](
+            header=self._header(t_ns, "camera"), height=meta.height_px, width=meta.width_px,
+            distortion_model="plumb_bob", binning_x=0, binning_y=0, roi=roi, **arrays,
+        )  # fmt: skip
+
+    def _twist(self, vx: float):
+        return self.T["geometry_msgs/msg/Twist"](linear=self._vector(vx), angular=self._vector())
+
+    def speed(self, t_ns: int, speed_mps: float):
+        return self.T["geometry_msgs/msg/TwistStamped"](
+            header=self._header(t_ns, "base_link"), twist=self._twist(speed_mps)
+        )
+
+    def imu(self, t_ns: int, yaw_deg: float, pitch_deg: float, roll_deg: float):
+        from .sources.rosbag_msgs import attitude_quaternion
+
+        x, y, z, w = attitude_quaternion(yaw_deg, pitch_deg, roll_deg)
+        unknown = np.zeros(9)
+        unknown[0] = -1.0  # sensor_msgs/Imu: "no estimate" of this quantity
+        return self.T["sensor_msgs/msg/Imu"](
+            header=self._header(t_ns, "imu"),
+            orientation=self.T["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w),
+            orientation_covariance=np.zeros(9),
+            angular_velocity=self._vector(), angular_velocity_covariance=unknown,
+            linear_acceleration=self._vector(), linear_acceleration_covariance=unknown.copy(),
+        )  # fmt: skip
+
+    def reference(self, t_ns: int, rel_m, target_speed_mps: float):
+        pose = self.T["geometry_msgs/msg/Pose"](
+            position=self._vector(*rel_m, name="geometry_msgs/msg/Point"),
+            orientation=self.T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+        )
+        return self.T["nav_msgs/msg/Odometry"](
+            header=self._header(t_ns, "camera_centre_world_axes"),
+            child_frame_id="target_lamps_midpoint",
+            pose=self.T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
+            twist=self.T["geometry_msgs/msg/TwistWithCovariance"](
+                twist=self._twist(target_speed_mps), covariance=np.zeros(36)
+            ),
+        )
+
+    def text(self, text: str):
+        return self.T["std_msgs/msg/String"](data=text)
+
+
+def _open_writer(kind: str, path: Path):
+    from rosbags.rosbag1 import Writer as Writer1
+    from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
+
+    if kind == "ros1":
+        return Writer1(path)
+    plugin = StoragePlugin.MCAP if kind == "mcap" else StoragePlugin.SQLITE3
+    return Writer2(path, version=9, storage_plugin=plugin)
+
+
+def _frame_order(ds) -> list[str]:
+    """The frames with a log row, in bag order (track by track, then by time)."""
+    logs = ds.logs
+    ids = [str(f) for f in logs["frame_id"] if str(f) in ds.frame_paths]
+    row = {str(f): i for i, f in enumerate(logs["frame_id"])}
+    tracks = logs.get("track", np.zeros(len(logs["frame_id"]), int))
+    first = {t: i for i, t in reversed(list(enumerate(tracks.tolist())))}
+    return sorted(ids, key=lambda f: (first[tracks[row[f]]], logs["t_frame_s"][row[f]]))
+
+
+def export_bag(dataset: Path, kind: str, out: Path, *, encoding="32FC1", dn_per_unit=None,
+               start_s=0.0, track_gap_s=1.0, quiet=False) -> dict:  # fmt: skip
+    """Write the dataset as a bag of `kind` (BAG_KINDS) at out; returns a summary dict
+    (frames written, skipped with reasons, clipped pixels, the scale and the camera
+    description). DatasetError for a bad dataset or an out that exists; nothing is left at
+    out unless the whole bag was written."""
+    from .exr import read_header, read_signal
+
+    if kind not in BAG_KINDS or encoding not in ENCODINGS:
+        raise ValueError(
+            f"kind {kind!r} / encoding {encoding!r}: expected {BAG_KINDS} / {ENCODINGS}"
+        )
+    out = Path(out)
+    if out.exists():
+        raise DatasetError(f"{out}: exists already; the export writes a new bag (remove it first)")
+    ds = open_dataset(Path(dataset))
+    order = _frame_order(ds)
+    missing = sorted(set(ds.frame_paths) - set(order))
+    if not order:
+        raise DatasetError(f"{dataset}: no frame has a row in logs.csv: nothing to export")
+    rows = {fid: ds.log_row(fid) for fid in order}
+    tracks = np.array([rows[f].get("track", 0) for f in order])
+    times = bag_times(tracks, np.array([rows[f]["t_frame_s"] for f in order]), start_s, track_gap_s)
+    if times.min() < 0:
+        raise DatasetError(f"{dataset}: bag times start at {times.min()!r} s: give --start-s >= 0")
+    if encoding == "mono16" and dn_per_unit is None:
+        dn_per_unit = mono16_scale(
+            max(float(np.nanmax(read_signal(ds.frame_paths[f])[1])) for f in order)
+        )
+    scale = 1.0 if encoding == "32FC1" else float(dn_per_unit)
+    camera = camera_description(read_header(ds.frame_paths[order[0]]), 1.0 / scale)
+    summary = {
+        "written": 0,
+        "skipped": [f"{f}: no row in logs.csv" for f in missing],
+        "clipped_px": 0,
+    }
+    msgs = _Messages(ros1=kind == "ros1")
+    staging = Path(tempfile.mkdtemp(prefix=f".tmp-{out.name}.", dir=out.parent))
+    bag_path = staging / (out.stem if kind == "mcap" and out.suffix == ".mcap" else out.name)
+    progress = Progress(f"export {kind}", len(order), quiet=quiet)
+    try:
+        with _open_writer(kind, bag_path) as writer:
+            conns = {}
+
+            def put(topic_key, msgtype, t_ns, msg):
+                if topic_key not in conns:
+                    conns[topic_key] = writer.add_connection(
+                        TOPICS[topic_key], msgtype, typestore=msgs.ts
+                    )
+                writer.write(conns[topic_key], t_ns, msgs.serialize(msg, msgtype))
+
+            listing = []
+            for fid, t_s in zip(order, times):
+                t_ns = round(t_s * 1e9)
+                try:
+                    meta, signal = read_signal(ds.frame_paths[fid])
+                except DatasetError as e:
+                    summary["skipped"].append(str(e))
+                    progress.step(failed=True)
+                    continue
+                if encoding == "mono16":
+                    signal, clipped = to_mono16(signal, scale)
+                    summary["clipped_px"] += clipped
+                put("image", "sensor_msgs/msg/Image", t_ns, msgs.image(t_ns, signal, encoding))
+                put("camera_info", "sensor_msgs/msg/CameraInfo", t_ns, msgs.camera_info(t_ns, meta))
+                log = rows[fid]
+                put(
+                    "speed",
+                    "geometry_msgs/msg/TwistStamped",
+                    t_ns,
+                    msgs.speed(t_ns, log["speedometer_mps"]),
+                )
+                att = (log["imu_yaw_deg"], log["imu_pitch_deg"], log["imu_roll_deg"])
+                put("imu", "sensor_msgs/msg/Imu", t_ns, msgs.imu(t_ns, *att))
+                truth = ds.truth_row(fid)
+                if truth is not None:
+                    rel = (truth["rel_x_m"], truth["rel_y_m"], truth["rel_z_m"])
+                    put("reference", "nav_msgs/msg/Odometry", t_ns,
+                        msgs.reference(t_ns, rel, truth["target_speed_mps"]))  # fmt: skip
+                listing.append([fid, int(log.get("track", -1)), int(log.get("frame_index", -1)),
+                                float(log["t_frame_s"]), t_ns * 1e-9])  # fmt: skip
+                summary["written"] += 1
+                progress.step()
+            if not listing:
+                raise DatasetError(f"{dataset}: no frame could be read: nothing exported")
+            about = {"camera": camera, "encoding": encoding, "dn_per_unit": scale,
+                     "source": str(Path(dataset).resolve()), "topics": TOPICS,
+                     "frames_columns": ["frame_id", "track", "frame_index", "t_frame_s", "bag_t_s"],
+                     "frames": listing}  # fmt: skip
+            put(
+                "dataset",
+                "std_msgs/msg/String",
+                round(times[0] * 1e9),
+                msgs.text(json.dumps(about)),
+            )
+        final = bag_path
+        if kind == "mcap" and out.suffix == ".mcap":
+            final = next(bag_path.glob("*.mcap"))
+        os.rename(final, out)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+        progress.finish()
+    write_text_atomic(out.with_name(out.name + ".camera.json"), json.dumps(camera, indent=1) + "\n")
+    return {**summary, "dn_per_unit": scale, "camera": camera}
+
+
+def export_video(dataset: Path, out: Path, **options) -> dict:
+    """--to video: frames.sources.video.export_video (the video reader's module)."""
+    try:
+        from .sources import video
+    except ImportError as e:
+        raise DatasetError(f"--to video: the video writer is not available ({e})") from None
+    if not hasattr(video, "export_video"):
+        raise DatasetError("--to video: frames.sources.video has no export_video in this version")
+    return video.export_video(Path(dataset), Path(out), **options)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="v2v export", description=__doc__.split("\n\n")[0])
+    p.add_argument("dataset", type=Path, help="a dataset folder (frames/, logs.csv[, truth.csv])")
+    p.add_argument("--to", required=True, choices=BAG_KINDS + ("video",))
+    p.add_argument("out", type=Path, help="the bag (folder, .mcap or .bag) or video to write")
+    p.add_argument("--encoding", choices=ENCODINGS, default="32FC1",
+                   help="image encoding (32FC1: radiance exactly; mono16: DN = value x K)")  # fmt: skip
+    p.add_argument(
+        "--dn-per-unit", type=float, default=None, help="mono16's K (default: see above)"
+    )
+    p.add_argument("--start-s", type=float, default=0.0, help="bag time of t_frame_s = 0, s")
+    p.add_argument("--track-gap-s", type=float, default=1.0, help="time between tracks, s")
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    if args.dn_per_unit is not None and not (
+        math.isfinite(args.dn_per_unit) and args.dn_per_unit > 0
+    ):
+        print(f"v2v export: --dn-per-unit {args.dn_per_unit!r}: expected > 0", file=sys.stderr)
+        return 2
+    try:
+        if args.to == "video":
+            summary = export_video(args.dataset, args.out, quiet=args.quiet)
+        else:
+            summary = export_bag(args.dataset, args.to, args.out, encoding=args.encoding,
+                                 dn_per_unit=args.dn_per_unit, start_s=args.start_s,
+                                 track_gap_s=args.track_gap_s, quiet=args.quiet)  # fmt: skip
+    except DatasetError as e:
+        print(f"v2v export: {e}", file=sys.stderr)
+        return 2
+    skipped = summary.get("skipped", [])
+    for line in skipped:
+        print(f"v2v export: skipped {line}", file=sys.stderr)
+    if summary.get("clipped_px"):
+        print(
+            f"v2v export: {summary['clipped_px']} pixel(s) clipped to mono16's 0..65535",
+            file=sys.stderr,
+        )
+    if not args.quiet:
+        print(f"{args.out}: {summary.get('written', '?')} frames ({args.to}"
+              + (f", {args.encoding}, {summary['dn_per_unit']!r} DN per unit" if args.to != "video" else "")
+              + f"); {len(skipped)} skipped")  # fmt: skip
+    return 1 if skipped else 0
