@@ -130,10 +130,10 @@ class _Messages:
 
     def image(self, t_ns: int, pixels: np.ndarray, encoding: str):
         h, w = pixels.shape
+        little = np.ascontiguousarray(pixels.astype(pixels.dtype.newbyteorder("<")))
         return self.T["sensor_msgs/msg/Image"](
             header=self._header(t_ns, "camera"), height=h, width=w, encoding=encoding,
-            is_bigendian=0, step=w * pixels.itemsize,
-            data=np.ascontiguousarray(pixels.astype(pixels.dtype.newbyteorder("<"))).view(np.uint8).ravel(),
+            is_bigendian=0, step=w * pixels.itemsize, data=little.view(np.uint8).ravel(),
         )  # fmt: skip
 
     def camera_info(self, t_ns: int, meta):
@@ -205,23 +205,62 @@ def _open_writer(kind: str, path: Path):
     return Writer2(path, version=9, storage_plugin=plugin)
 
 
-def _frame_order(ds) -> list[str]:
-    """The frames with a log row, in bag order (track by track, then by time)."""
-    logs = ds.logs
-    ids = [str(f) for f in logs["frame_id"] if str(f) in ds.frame_paths]
-    row = {str(f): i for i, f in enumerate(logs["frame_id"])}
-    tracks = logs.get("track", np.zeros(len(logs["frame_id"]), int))
-    first = {t: i for i, t in reversed(list(enumerate(tracks.tolist())))}
-    return sorted(ids, key=lambda f: (first[tracks[row[f]]], logs["t_frame_s"][row[f]]))
+def _rows_by_id(table: dict | None) -> dict[str, dict]:
+    """frame_id -> the row as a dict (one pass: Dataset.log_row searches per call)."""
+    if table is None:
+        return {}
+    names = list(table)
+    return {
+        str(values[0]): dict(zip(names, (v.item() if hasattr(v, "item") else v for v in values)))
+        for values in zip(*(table[n] for n in names))
+    }
+
+
+def _frame_order(frame_paths: dict, rows: dict) -> list[str]:
+    """The frames with a log row, in bag order (track by track as they first appear in the
+    log, then by t_frame_s)."""
+    first = {}
+    for r in rows.values():
+        first.setdefault(r.get("track", 0), len(first))
+    ids = [f for f in rows if f in frame_paths]
+    return sorted(ids, key=lambda f: (first[rows[f].get("track", 0)], rows[f]["t_frame_s"]))
+
+
+def _peak(frame_paths, ids) -> float:
+    """The brightest finite signal value over these frames (unreadable ones skipped here and
+    reported by the export loop)."""
+    from .exr import read_signal
+
+    peak = 0.0
+    for fid in ids:
+        try:
+            sig = read_signal(frame_paths[fid])[1]
+        except DatasetError:
+            continue
+        finite = sig[np.isfinite(sig)]
+        peak = max(peak, float(finite.max()) if finite.size else 0.0)
+    return peak
+
+
+def _put_frame(put, msgs: _Messages, t_ns: int, meta, pixels, encoding, log: dict, truth):
+    """One frame's messages: image, camera info, speed, IMU, and the reference if known."""
+    put("image", t_ns, msgs.image(t_ns, pixels, encoding))
+    put("camera_info", t_ns, msgs.camera_info(t_ns, meta))
+    put("speed", t_ns, msgs.speed(t_ns, log["speedometer_mps"]))
+    att = (log["imu_yaw_deg"], log["imu_pitch_deg"], log["imu_roll_deg"])
+    put("imu", t_ns, msgs.imu(t_ns, *att))
+    if truth is not None:
+        rel = (truth["rel_x_m"], truth["rel_y_m"], truth["rel_z_m"])
+        put("reference", t_ns, msgs.reference(t_ns, rel, truth["target_speed_mps"]))
 
 
 def export_bag(dataset: Path, kind: str, out: Path, *, encoding="32FC1", dn_per_unit=None,
                start_s=0.0, track_gap_s=1.0, quiet=False) -> dict:  # fmt: skip
     """Write the dataset as a bag of `kind` (BAG_KINDS) at out; returns a summary dict
     (frames written, skipped with reasons, clipped pixels, the scale and the camera
-    description). DatasetError for a bad dataset or an out that exists; nothing is left at
-    out unless the whole bag was written."""
-    from .exr import read_header, read_signal
+    description). DatasetError for a bad dataset or an out that exists; an unreadable frame
+    is skipped and listed; nothing is left at out unless the whole bag was written."""
+    from .exr import read_signal
 
     if kind not in BAG_KINDS or encoding not in ENCODINGS:
         raise ValueError(
@@ -230,73 +269,53 @@ def export_bag(dataset: Path, kind: str, out: Path, *, encoding="32FC1", dn_per_
     out = Path(out)
     if out.exists():
         raise DatasetError(f"{out}: exists already; the export writes a new bag (remove it first)")
+    if (kind == "ros1") != (out.suffix == ".bag"):
+        raise DatasetError(f"{out}: a ROS 1 bag is a .bag file, and only a ROS 1 bag is (--to)")
     ds = open_dataset(Path(dataset))
-    order = _frame_order(ds)
-    missing = sorted(set(ds.frame_paths) - set(order))
+    rows, truth = _rows_by_id(ds.logs), _rows_by_id(ds.truth)
+    order = _frame_order(ds.frame_paths, rows)
     if not order:
         raise DatasetError(f"{dataset}: no frame has a row in logs.csv: nothing to export")
-    rows = {fid: ds.log_row(fid) for fid in order}
     tracks = np.array([rows[f].get("track", 0) for f in order])
     times = bag_times(tracks, np.array([rows[f]["t_frame_s"] for f in order]), start_s, track_gap_s)
     if times.min() < 0:
         raise DatasetError(f"{dataset}: bag times start at {times.min()!r} s: give --start-s >= 0")
     if encoding == "mono16" and dn_per_unit is None:
-        dn_per_unit = mono16_scale(
-            max(float(np.nanmax(read_signal(ds.frame_paths[f])[1])) for f in order)
-        )
+        dn_per_unit = mono16_scale(_peak(ds.frame_paths, order))
     scale = 1.0 if encoding == "32FC1" else float(dn_per_unit)
-    camera = camera_description(read_header(ds.frame_paths[order[0]]), 1.0 / scale)
-    summary = {
-        "written": 0,
-        "skipped": [f"{f}: no row in logs.csv" for f in missing],
-        "clipped_px": 0,
-    }
+    skipped = [f"{f}: no row in logs.csv" for f in sorted(set(ds.frame_paths) - set(order))]
     msgs = _Messages(ros1=kind == "ros1")
     staging = Path(tempfile.mkdtemp(prefix=f".tmp-{out.name}.", dir=out.parent))
     bag_path = staging / (out.stem if kind == "mcap" and out.suffix == ".mcap" else out.name)
     progress = Progress(f"export {kind}", len(order), quiet=quiet)
+    listing, camera, clipped_px = [], None, 0
     try:
         with _open_writer(kind, bag_path) as writer:
             conns = {}
 
-            def put(topic_key, msgtype, t_ns, msg):
+            def put(topic_key, t_ns, msg):
                 if topic_key not in conns:
                     conns[topic_key] = writer.add_connection(
-                        TOPICS[topic_key], msgtype, typestore=msgs.ts
+                        TOPICS[topic_key], msg.__msgtype__, typestore=msgs.ts
                     )
-                writer.write(conns[topic_key], t_ns, msgs.serialize(msg, msgtype))
+                writer.write(conns[topic_key], t_ns, msgs.serialize(msg, msg.__msgtype__))
 
-            listing = []
             for fid, t_s in zip(order, times):
                 t_ns = round(t_s * 1e9)
                 try:
-                    meta, signal = read_signal(ds.frame_paths[fid])
+                    meta, pixels = read_signal(ds.frame_paths[fid])
                 except DatasetError as e:
-                    summary["skipped"].append(str(e))
+                    skipped.append(str(e))
                     progress.step(failed=True)
                     continue
                 if encoding == "mono16":
-                    signal, clipped = to_mono16(signal, scale)
-                    summary["clipped_px"] += clipped
-                put("image", "sensor_msgs/msg/Image", t_ns, msgs.image(t_ns, signal, encoding))
-                put("camera_info", "sensor_msgs/msg/CameraInfo", t_ns, msgs.camera_info(t_ns, meta))
+                    pixels, clipped = to_mono16(pixels, scale)
+                    clipped_px += clipped
+                camera = camera or camera_description(meta, 1.0 / scale)
                 log = rows[fid]
-                put(
-                    "speed",
-                    "geometry_msgs/msg/TwistStamped",
-                    t_ns,
-                    msgs.speed(t_ns, log["speedometer_mps"]),
-                )
-                att = (log["imu_yaw_deg"], log["imu_pitch_deg"], log["imu_roll_deg"])
-                put("imu", "sensor_msgs/msg/Imu", t_ns, msgs.imu(t_ns, *att))
-                truth = ds.truth_row(fid)
-                if truth is not None:
-                    rel = (truth["rel_x_m"], truth["rel_y_m"], truth["rel_z_m"])
-                    put("reference", "nav_msgs/msg/Odometry", t_ns,
-                        msgs.reference(t_ns, rel, truth["target_speed_mps"]))  # fmt: skip
+                _put_frame(put, msgs, t_ns, meta, pixels, encoding, log, truth.get(fid))
                 listing.append([fid, int(log.get("track", -1)), int(log.get("frame_index", -1)),
                                 float(log["t_frame_s"]), t_ns * 1e-9])  # fmt: skip
-                summary["written"] += 1
                 progress.step()
             if not listing:
                 raise DatasetError(f"{dataset}: no frame could be read: nothing exported")
@@ -304,21 +323,15 @@ def export_bag(dataset: Path, kind: str, out: Path, *, encoding="32FC1", dn_per_
                      "source": str(Path(dataset).resolve()), "topics": TOPICS,
                      "frames_columns": ["frame_id", "track", "frame_index", "t_frame_s", "bag_t_s"],
                      "frames": listing}  # fmt: skip
-            put(
-                "dataset",
-                "std_msgs/msg/String",
-                round(times[0] * 1e9),
-                msgs.text(json.dumps(about)),
-            )
-        final = bag_path
-        if kind == "mcap" and out.suffix == ".mcap":
-            final = next(bag_path.glob("*.mcap"))
+            put("dataset", round(times[0] * 1e9), msgs.text(json.dumps(about)))
+        final = next(bag_path.glob("*.mcap")) if bag_path.name != out.name else bag_path
         os.rename(final, out)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
         progress.finish()
     write_text_atomic(out.with_name(out.name + ".camera.json"), json.dumps(camera, indent=1) + "\n")
-    return {**summary, "dn_per_unit": scale, "camera": camera}
+    return {"written": len(listing), "skipped": skipped, "clipped_px": clipped_px,
+            "dn_per_unit": scale, "camera": camera}  # fmt: skip
 
 
 def export_video(dataset: Path, out: Path, **options) -> dict:
@@ -337,8 +350,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("dataset", type=Path, help="a dataset folder (frames/, logs.csv[, truth.csv])")
     p.add_argument("--to", required=True, choices=BAG_KINDS + ("video",))
     p.add_argument("out", type=Path, help="the bag (folder, .mcap or .bag) or video to write")
-    p.add_argument("--encoding", choices=ENCODINGS, default="32FC1",
-                   help="image encoding (32FC1: radiance exactly; mono16: DN = value x K)")  # fmt: skip
+    p.add_argument(
+        "--encoding", choices=ENCODINGS, default="32FC1",
+        help="image encoding (32FC1: radiance exactly; mono16: DN = value x K)",
+    )  # fmt: skip
     p.add_argument(
         "--dn-per-unit", type=float, default=None, help="mono16's K (default: see above)"
     )
@@ -374,7 +389,9 @@ def main(argv=None) -> int:
             file=sys.stderr,
         )
     if not args.quiet:
-        print(f"{args.out}: {summary.get('written', '?')} frames ({args.to}"
-              + (f", {args.encoding}, {summary['dn_per_unit']!r} DN per unit" if args.to != "video" else "")
-              + f"); {len(skipped)} skipped")  # fmt: skip
+        how = f", {args.encoding}, {summary['dn_per_unit']!r} DN per unit" * (args.to != "video")
+        print(
+            f"{args.out}: {summary.get('written', '?')} frames ({args.to}{how}); "
+            f"{len(skipped)} skipped"
+        )
     return 1 if skipped else 0

@@ -112,7 +112,8 @@ class Msgs:
         return self.T("nav_msgs/msg/Odometry")(
             header=self.header(t_s, "odom"), child_frame_id="base_link",
             pose=self.T("geometry_msgs/msg/PoseWithCovariance")(pose=pose, covariance=np.zeros(36)),
-            twist=self.T("geometry_msgs/msg/TwistWithCovariance")(twist=twist, covariance=np.zeros(36)),
+            twist=self.T("geometry_msgs/msg/TwistWithCovariance")(
+                twist=twist, covariance=np.zeros(36)),
         )  # fmt: skip
 
     def imu(self, t_s, q):
@@ -537,3 +538,38 @@ def test_a_rendered_dataset_round_trips_through_every_bag_kind(tmp_path):
         rel = bag.signal("/v2v/reference").columns["rel_x_m"]
         np.testing.assert_array_equal(rel, [ds.truth_row(f)["rel_x_m"] for f in ids])
         assert bag.camera_info()["cx_px"] == meta.cx_px
+
+
+@pytest.mark.parametrize("pattern", ["rggb", "bggr", "grbg", "gbrg"])
+@pytest.mark.parametrize("bits", [8, 16])
+def test_every_bayer_order_keeps_its_pattern_and_values(pattern, bits):
+    from frames.sources.rosbag_msgs import decode_image
+
+    # The site colours of the pattern, written here: row 0 = letters 0 1, row 1 = letters 2 3.
+    sites = np.array(list(pattern.upper())).reshape(2, 2)
+    red = np.tile(sites == "R", (H // 2, W // 2))
+    dtype = np.uint8 if bits == 8 else np.uint16
+    mosaic = np.where(red, 200 if bits == 8 else 60000, 5).astype(dtype)
+    big = bits == 16  # 16-bit as a big-endian camera sends it
+    data = (mosaic.astype(">u2") if big else mosaic).tobytes()
+    pixels, layout = decode_image(f"bayer_{pattern}{bits}", H, W, W * bits // 8, int(big), data)
+    assert layout == pattern.upper() and pixels.dtype == dtype
+    np.testing.assert_array_equal(pixels, mosaic)
+
+
+def test_mono8_rgb8_and_jpeg():
+    import cv2
+
+    from frames.sources.rosbag_msgs import decode_compressed, decode_image
+
+    grey = np.arange(H * W, dtype=np.uint8).reshape(H, W)
+    px, layout = decode_image("mono8", H, W, W, 0, grey.tobytes())
+    assert layout == "grey" and (px == grey).all()
+    rgb = np.dstack([grey, grey // 2, 255 - grey])
+    px, layout = decode_image("rgb8", H, W, W * 3, 0, rgb.tobytes())
+    assert layout == "rgb" and (px == rgb).all()
+    flat = np.zeros((16, 16, 3), np.uint8)
+    flat[...] = (40, 90, 220)  # B, G, R for OpenCV
+    ok, jpg = cv2.imencode(".jpg", flat, [cv2.IMWRITE_JPEG_QUALITY, 100])
+    px, layout = decode_compressed("jpeg", jpg.tobytes())
+    assert layout == "rgb" and np.abs(px[8, 8].astype(int) - (220, 90, 40)).max() <= 3

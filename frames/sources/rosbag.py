@@ -172,7 +172,8 @@ class RosBag:
         if stream is not None:
             if stream not in found:
                 raise DatasetError(
-                    f"{self.path}: no topic {stream!r}; topics: {', '.join(sorted(found)) or 'none'}"
+                    f"{self.path}: no topic {stream!r}; topics: "
+                    + (", ".join(sorted(found)) or "none")
                 )
             return stream
         hits = sorted(t for t, m in found.items() if stream_kind(t, m) in kinds)
