@@ -23,10 +23,7 @@ COMMANDS = {
     "report": ("v2v.redraw", "redraw a diagnose report from its diagnosis.json and the dataset"),
     "verify": ("frames.verify_cli", "check a dataset's frames, checksums, logs and truth"),
     "import-frames": ("frames.importer", "bring a real camera's images and logs into a dataset"),
-    "export": (
-        "frames.export",
-        "write a dataset as a ROS 2 / ROS 1 bag (sqlite3, MCAP) or a video",
-    ),
+    "export": ("frames.export", "write a dataset as a ROS 1 / ROS 2 bag (sqlite3, MCAP) or video"),
     "bench": ("bench.cli", "time rendering, writing, reading and estimating frames"),
     "compare-variants": (
         "render.compare_variants",
