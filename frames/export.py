@@ -54,7 +54,7 @@ from .atomic import write_text_atomic
 from .dataset import open_dataset
 from .errors import DatasetError
 from .progress import Progress
-from .sources.rosbag import REFERENCE_TOPIC
+from .sources.rosbag import LISTING_TOPIC, REFERENCE_TOPIC
 
 BAG_KINDS = ("bag", "mcap", "ros1")
 ENCODINGS = ("32FC1", "mono16")
@@ -69,7 +69,7 @@ TOPICS = {
     "speed": "/vehicle/twist",
     "imu": "/imu/data",
     "reference": REFERENCE_TOPIC,
-    "dataset": "/v2v/dataset",
+    "dataset": LISTING_TOPIC,
 }
 
 

@@ -460,6 +460,7 @@ def test_an_exported_dataset_reads_back_the_same(tiny, tmp_path, to, name, kind)
     assert ids == sorted(want_t)
     frames = list(bag.frames())
     assert all(isinstance(f, SourceFrame) for f in frames) and len(frames) == 6
+    assert [f.frame_id for f in frames] == ids  # the dataset's ids, from the listing
     for fid, f in zip(ids, frames):
         assert f.t_s == pytest.approx(want_t[fid], abs=1e-9) and f.clock == CLOCK_HEADER
         np.testing.assert_array_equal(f.pixels, read_signal(ds.frame_paths[fid])[1])  # exact

@@ -10,7 +10,9 @@ sensor_msgs/NavSatFix -> gnss; anything else -> other.
 Clocks: a message with a std_msgs/Header is timed by its header stamp (CLOCK_HEADER, the
 driver's clock); the bag's receive time (CLOCK_RECEIVE, the recorder's) rides beside it
 (SourceFrame.receive_t_s, the signal column ``receive_t_s``). A message without a header (a
-Float speed) is timed by its receive time. Pixel decoding, intrinsics, attitude and their
+Float speed) is timed by its receive time. Frames are named f000000, f000001, ... by their index
+on the topic; a bag written by `v2v export` gives them their dataset ids (its /v2v/dataset
+listing). Pixel decoding, intrinsics, attitude and their
 conventions: frames/sources/rosbag_msgs.py.
 
 Bad input: a bag that does not open is a DatasetError naming the file; a message that does not
@@ -23,6 +25,7 @@ DatasetError naming the file and the tool that repairs it (`rosbag reindex`, `mc
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import Iterator
@@ -66,6 +69,8 @@ _REPAIR = {
 
 # `v2v export`'s reference: an Odometry of the target relative to the camera, not ego speed.
 REFERENCE_TOPIC = "/v2v/reference"
+# ... and its listing (std_msgs/String JSON): a bag it wrote gives its frames their dataset ids.
+LISTING_TOPIC = "/v2v/dataset"
 
 
 def stream_kind(topic: str, msgtype: str) -> str:
@@ -245,11 +250,29 @@ class RosBag:
         naming the encoding; a bag that ends early ends with a BadFrame saying where."""
         with self._reader() as reader:
             topic = self._topic(reader, (KIND_IMAGE,), stream, "image")
+            ids = self._exported_ids(reader, topic)
             start = len(self.notes)
             for conn, t_ns, msg, i in self._messages(reader, [topic]):
-                yield _frame(msg, conn.msgtype, topic, i, t_ns * 1e-9)
+                fid = ids[i] if i < len(ids) else f"f{i:06d}"
+                yield _frame(msg, conn.msgtype, topic, fid, i, t_ns * 1e-9)
             for note in self.notes[start:]:
                 yield BadFrame(frame_id="(end of bag)", origin=f"{self.path}: {topic}", reason=note)
+
+    def _exported_ids(self, reader, topic: str) -> list[str]:
+        """The frame ids `v2v export` listed for this image topic, in message order; [] for
+        any other bag (frames are then named f000000, f000001, ... by message index)."""
+        if not any(c.topic == LISTING_TOPIC for c in reader.connections):
+            return []
+        for _conn, _t, msg, _i in self._messages(reader, [LISTING_TOPIC]):
+            try:
+                about = json.loads(msg.data)
+                if about["topics"]["image"] != topic:
+                    return []
+                return [str(row[0]) for row in about["frames"]]
+            except Exception as e:  # not the exporter's JSON after all: index names
+                self.notes.append(f"{self.path}: {LISTING_TOPIC} is not v2v export's listing ({e})")
+                return []
+        return []
 
     def signal(self, stream: str) -> Signal:
         """One speed / imu / gnss topic (or `v2v export`'s reference) as arrays on its header
@@ -323,8 +346,8 @@ def _stream_info(topic, msgtype, recv, stamp, encoding, n_bad) -> StreamInfo:
     )
 
 
-def _frame(msg, msgtype: str, topic: str, i: int, receive_s: float):
-    frame_id, origin = f"f{i:06d}", f"topic {topic} #{i}"
+def _frame(msg, msgtype: str, topic: str, frame_id: str, i: int, receive_s: float):
+    origin = f"topic {topic} #{i}"
     if isinstance(msg, Exception):
         return BadFrame(frame_id, origin, f"message does not deserialise ({msg})")
     try:
