@@ -189,6 +189,9 @@ def rich_bag(tmp_path: Path, kind: str) -> Path:
     q = qmul(qmul(axis_quat(2, 30.0), axis_quat(1, 10.0)), axis_quat(0, -5.0))
     for i in range(5):
         msgs.append(("/imu", ns(10.0 + i / 100), m.imu(10.0 + i / 100, q)))
+    no_orientation = m.imu(10.05, q)
+    no_orientation.orientation_covariance[0] = -1.0  # sensor_msgs/Imu: "no estimate"
+    msgs.append(("/imu", ns(10.05), no_orientation))
     for i, t in enumerate((10.0, 10.1, 10.05, 10.2)):  # the third goes backwards
         msgs.append(
             ("/gps/fix", ns(10.0 + i / 10), m.navsat(t, 48.1 + i, 11.5, 520.0))
@@ -284,6 +287,7 @@ def test_signals_at_their_own_rates(rich):
     imu = bag.signal("/imu")
     for col, want in (("imu_yaw_deg", 30.0), ("imu_pitch_deg", -10.0), ("imu_roll_deg", -5.0)):
         np.testing.assert_allclose(imu.columns[col], want, atol=1e-9)
+    assert imu.t_s.size == 5 and any("1 message(s) carry no value" in n for n in imu.notes)
     gnss = bag.signal("/gps/fix")
     np.testing.assert_allclose(gnss.t_s, [10.0, 10.1, 10.2])  # the backward sample dropped
     np.testing.assert_allclose(gnss.columns["lat_deg"], [48.1, 49.1, 51.1])

@@ -236,9 +236,11 @@ def signal_row(msg, msgtype: str, kind: str) -> dict | None:
         return {"speedometer_mps": fwd, "speed_norm_mps": norm}
     if kind == KIND_IMU:
         q = msg.orientation
+        if msg.orientation_covariance[0] == -1:  # sensor_msgs/Imu: no orientation estimate
+            return None
         try:
             yaw, pitch, roll = imu_attitude_deg(q.x, q.y, q.z, q.w)
-        except ValueError:  # an all-zero quaternion: "no orientation" (REP-145 uses cov[0] = -1)
+        except ValueError:  # an all-zero quaternion: no orientation either
             return None
         return {"imu_yaw_deg": yaw, "imu_pitch_deg": pitch, "imu_roll_deg": roll}
     if msg.status.status < 0 or not (math.isfinite(msg.latitude) and math.isfinite(msg.longitude)):
@@ -258,7 +260,11 @@ def make_signal(topic: str, msgtype: str, rows: list, skipped: dict, notes: list
         )
     for why, n in skipped.items():
         if n:
-            what = "do not deserialise" if why == "undecodable" else "have no fix or no value"
+            what = (
+                "do not deserialise"
+                if why == "undecodable"
+                else "carry no value (no fix, no orientation)"
+            )
             notes.append(f"{topic}: {n} message(s) {what}: dropped")
     if not has_header:
         notes.append(
