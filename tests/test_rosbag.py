@@ -307,6 +307,31 @@ def test_a_can_speed_float_topic_on_receive_time(tmp_path):
     np.testing.assert_allclose(sig.columns["speedometer_mps"], 2.0 * np.arange(5))
 
 
+def test_unstamped_messages_and_an_uncalibrated_camera(tmp_path, kind="ros1"):
+    m = Msgs(kind)
+    twist = m.T("geometry_msgs/msg/TwistStamped")
+    msgs = [
+        (
+            "/twist",
+            ns(5 + i / 20),
+            twist(header=m.header(0.0), twist=m.odometry(0, 3.0).twist.twist),
+        )
+        for i in range(4)
+    ]  # a driver that leaves header stamps at 0
+    msgs.append(("/cam/image", ns(5), m.image(0.0, np.zeros((H, W), np.uint8), "mono8")))
+    msgs.append(("/cam/camera_info", ns(5), m.camera_info(0.0, np.zeros(9), [], model="")))
+    bag = open_bag(write_bag(tmp_path / "unstamped", kind, msgs))
+    info = {s.name: s for s in bag.streams()}
+    assert info["/twist"].clock == CLOCK_RECEIVE and info["/twist"].rate_hz == pytest.approx(20)
+    sig = bag.signal("/twist")
+    assert sig.clock == CLOCK_RECEIVE and any("every header stamp is 0" in n for n in sig.notes)
+    np.testing.assert_allclose(sig.t_s, 5 + np.arange(4) / 20)
+    (frame,) = bag.frames()
+    assert (frame.t_s, frame.clock) == (pytest.approx(5.0), CLOCK_RECEIVE)
+    cam = bag.camera_info()  # K = 0: the size only, so that camera.json gives the rest
+    assert "fx_px" not in cam and cam["width_px"] == W and "not calibrated" in cam["notes"][0]
+
+
 def test_no_image_topic_is_one_clear_error(tmp_path):
     m = Msgs("mcap")
     path = write_bag(tmp_path / "noimg", "mcap", [("/imu", 1, m.imu(0, (0, 0, 0, 1)))])

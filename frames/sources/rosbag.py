@@ -319,9 +319,10 @@ class _Opened:
 
 
 def _stream_info(topic, msgtype, recv, stamp, encoding, n_bad) -> StreamInfo:
-    has_header = bool(np.all(np.isfinite(stamp)))
+    has_header = bool(np.all(np.isfinite(stamp))) and bool(stamp.any())
     t, clock = (stamp, CLOCK_HEADER) if has_header else (recv, CLOCK_RECEIVE)
-    notes = rm.order_notes(topic, t, clock)
+    notes = [f"{topic}: every header stamp is 0: timed by receive time"] * bool(np.all(stamp == 0))
+    notes += rm.order_notes(topic, t, clock)
     if has_header:
         notes += rm.order_notes(topic, recv, CLOCK_RECEIVE)
     if n_bad:
@@ -361,10 +362,11 @@ def _frame(msg, msgtype: str, topic: str, frame_id: str, i: int, receive_s: floa
             )
     except rm.BadImage as e:
         return BadFrame(frame_id, origin, str(e))
+    stamp = rm.stamp_s(msg.header)  # 0: the driver did not stamp it (then its receive time)
     return SourceFrame(
         frame_id=frame_id,
-        t_s=rm.stamp_s(msg.header),
-        clock=CLOCK_HEADER,
+        t_s=stamp if stamp else receive_s,
+        clock=CLOCK_HEADER if stamp else CLOCK_RECEIVE,
         pixels=pixels,
         layout=layout,
         # A ROS image declares no transfer function; float images are linear by convention.

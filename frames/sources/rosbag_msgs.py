@@ -131,8 +131,8 @@ def camera_info_fields(msg) -> dict:
     Distortion: plumb_bob and rational_polynomial give k1 k2 p1 p2 k3 (the first five of D;
     rational_polynomial's k4 k5 k6 are reported, not taken); other models are reported as
     recorded ("distortion_model", "distortion") and not taken."""
-    K = np.asarray(getattr(msg, "k", None) if hasattr(msg, "k") else msg.K, dtype=float)
-    D = np.asarray(getattr(msg, "d", None) if hasattr(msg, "d") else msg.D, dtype=float)
+    K = np.asarray(msg.k if hasattr(msg, "k") else msg.K, dtype=float)  # (9,) row-major 3 x 3
+    D = np.asarray(msg.d if hasattr(msg, "d") else msg.D, dtype=float)
     model = str(msg.distortion_model)
     out = {
         "width_px": int(msg.width),
@@ -154,8 +154,10 @@ def camera_info_fields(msg) -> dict:
             f"distortion model {model!r} is reported, not taken (taken: "
             f"{', '.join(TAKEN_DISTORTION)} -> {' '.join(DISTORTION_NAMES)})"
         )
-    if not (K[0] > 0 and K[4] > 0):
-        notes.append(f"CameraInfo K has fx = {K[0]}, fy = {K[4]}: the camera is not calibrated")
+    if not (K[0] > 0 and K[4] > 0):  # an uncalibrated camera publishes K = 0
+        for name in ("fx_px", "fy_px", "cx_px", "cy_px"):
+            del out[name]
+        notes.append(f"CameraInfo K = {K.tolist()}: not calibrated; intrinsics not taken")
     out["notes"] = notes
     return out
 
@@ -250,10 +252,18 @@ def signal_row(msg, msgtype: str, kind: str) -> dict | None:
 
 def make_signal(topic: str, msgtype: str, rows: list, skipped: dict, notes: list) -> Signal:
     has_header = short_type(msgtype) not in FLOAT_TYPES
-    clock = CLOCK_HEADER if has_header else CLOCK_RECEIVE
     t = np.array([r[0] for r in rows], dtype=float)
+    notes = list(notes)
+    if has_header and t.size and not t.any():  # a driver that leaves its stamps at 0
+        has_header, t = False, np.array([r[1] for r in rows], dtype=float)
+        notes.append(f"{topic}: every header stamp is 0: timed by the bag's receive time")
+    elif not has_header:
+        notes.append(
+            f"{topic}: {msgtype} has no header: timed by the bag's receive time; taken as m/s"
+        )
+    clock = CLOCK_HEADER if has_header else CLOCK_RECEIVE
     keep = increasing(t)
-    notes = list(notes) + order_notes(topic, t, clock)
+    notes += order_notes(topic, t, clock)
     if not keep.all():
         notes.append(
             f"{topic}: {int((~keep).sum())} sample(s) whose {clock} went backwards dropped"
@@ -266,10 +276,6 @@ def make_signal(topic: str, msgtype: str, rows: list, skipped: dict, notes: list
                 else "carry no value (no fix, no orientation)"
             )
             notes.append(f"{topic}: {n} message(s) {what}: dropped")
-    if not has_header:
-        notes.append(
-            f"{topic}: {msgtype} has no header: timed by the bag's receive time; taken as m/s"
-        )
     names = list(rows[0][2]) if rows else []
     columns = {n: np.array([r[2][n] for r in rows], dtype=float)[keep] for n in names}
     columns["receive_t_s"] = np.array([r[1] for r in rows], dtype=float)[keep]
