@@ -29,7 +29,9 @@ Topics (one message of each per frame, all stamped with the frame's bag time):
   /v2v/dataset         std_msgs/String, once: JSON with the camera description (camera.json
                        fields, radiance_per_dn = 1 / K), the encoding, and each frame's
                        frame_id, track, frame_index, t_frame_s and bag time.
-Beside OUT, OUT.camera.json: the same camera description, for `v2v import --camera`.
+Beside OUT: OUT.camera.json (the same camera description), OUT.lamps.json (dataset.json's
+lamps) and OUT.truth.csv (truth.csv on the bag's clock: t_true_s + the frame's track offset),
+for `v2v import OUT --camera OUT.camera.json --lamps OUT.lamps.json --truth OUT.truth.csv`.
 
 Time: bag time = START + track offset + t_frame_s (s; receive time = header stamp). Tracks of a
 rendered dataset each start at t = 0; track k is placed --track-gap-s after track k-1's last
@@ -54,7 +56,9 @@ from .atomic import write_text_atomic
 from .dataset import open_dataset
 from .errors import DatasetError
 from .progress import Progress
+from .tables import write_truth
 from .sources.rosbag import LISTING_TOPIC, REFERENCE_TOPIC
+from .sources.rosbag_msgs import MessageBuilder
 
 BAG_KINDS = ("bag", "mcap", "ros1")
 ENCODINGS = ("32FC1", "mono16")
@@ -109,92 +113,6 @@ def camera_description(meta, radiance_per_dn: float) -> dict:
     return {**cam, "radiance_per_dn": radiance_per_dn, "black_level_dn": 0.0}
 
 
-class _Messages:
-    """The exported message types, built from one typestore (ROS 1 Noetic or ROS 2 Humble)."""
-
-    def __init__(self, ros1: bool):
-        from rosbags.typesys import Stores, get_typestore
-
-        self.ros1 = ros1
-        self.ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-        self.T = self.ts.types
-        self.serialize = self.ts.serialize_ros1 if ros1 else self.ts.serialize_cdr
-
-    def _header(self, t_ns: int, frame_id: str):
-        stamp = self.T["builtin_interfaces/msg/Time"](sec=t_ns // 10**9, nanosec=t_ns % 10**9)
-        seq = {"seq": 0} if self.ros1 else {}
-        return self.T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id, **seq)
-
-    def _vector(self, x=0.0, y=0.0, z=0.0, name="geometry_msgs/msg/Vector3"):
-        return self.T[name](x=float(x), y=float(y), z=float(z))
-
-    def image(self, t_ns: int, pixels: np.ndarray, encoding: str):
-        h, w = pixels.shape
-        little = np.ascontiguousarray(pixels.astype(pixels.dtype.newbyteorder("<")))
-        return self.T["sensor_msgs/msg/Image"](
-            header=self._header(t_ns, "camera"), height=h, width=w, encoding=encoding,
-            is_bigendian=0, step=w * pixels.itemsize, data=little.view(np.uint8).ravel(),
-        )  # fmt: skip
-
-    def camera_info(self, t_ns: int, meta):
-        fx, fy = meta.fx_px, meta.fy_px
-        cx, cy = meta.cx_px - 0.5, meta.cy_px - 0.5  # ROS: pixel centres at integers
-        arrays = {
-            "d": np.zeros(5),
-            "k": np.array([fx, 0, cx, 0, fy, cy, 0, 0, 1], float),
-            "r": np.eye(3).ravel(),
-            "p": np.array([fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0], float),
-        }
-        if self.ros1:
-            arrays = {k.upper(): v for k, v in arrays.items()}
-        roi = self.T["sensor_msgs/msg/RegionOfInterest"](
-            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
-        )
-        return self.T["sensor_msgs/msg/CameraInfo"](
-            header=self._header(t_ns, "camera"), height=meta.height_px, width=meta.width_px,
-            distortion_model="plumb_bob", binning_x=0, binning_y=0, roi=roi, **arrays,
-        )  # fmt: skip
-
-    def _twist(self, vx: float):
-        return self.T["geometry_msgs/msg/Twist"](linear=self._vector(vx), angular=self._vector())
-
-    def speed(self, t_ns: int, speed_mps: float):
-        return self.T["geometry_msgs/msg/TwistStamped"](
-            header=self._header(t_ns, "base_link"), twist=self._twist(speed_mps)
-        )
-
-    def imu(self, t_ns: int, yaw_deg: float, pitch_deg: float, roll_deg: float):
-        from .sources.rosbag_msgs import attitude_quaternion
-
-        x, y, z, w = attitude_quaternion(yaw_deg, pitch_deg, roll_deg)
-        unknown = np.zeros(9)
-        unknown[0] = -1.0  # sensor_msgs/Imu: "no estimate" of this quantity
-        return self.T["sensor_msgs/msg/Imu"](
-            header=self._header(t_ns, "imu"),
-            orientation=self.T["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w),
-            orientation_covariance=np.zeros(9),
-            angular_velocity=self._vector(), angular_velocity_covariance=unknown,
-            linear_acceleration=self._vector(), linear_acceleration_covariance=unknown.copy(),
-        )  # fmt: skip
-
-    def reference(self, t_ns: int, rel_m, target_speed_mps: float):
-        pose = self.T["geometry_msgs/msg/Pose"](
-            position=self._vector(*rel_m, name="geometry_msgs/msg/Point"),
-            orientation=self.T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
-        )
-        return self.T["nav_msgs/msg/Odometry"](
-            header=self._header(t_ns, "camera_centre_world_axes"),
-            child_frame_id="target_lamps_midpoint",
-            pose=self.T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
-            twist=self.T["geometry_msgs/msg/TwistWithCovariance"](
-                twist=self._twist(target_speed_mps), covariance=np.zeros(36)
-            ),
-        )
-
-    def text(self, text: str):
-        return self.T["std_msgs/msg/String"](data=text)
-
-
 def _open_writer(kind: str, path: Path):
     from rosbags.rosbag1 import Writer as Writer1
     from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
@@ -242,7 +160,7 @@ def _peak(frame_paths, ids) -> float:
     return peak
 
 
-def _put_frame(put, msgs: _Messages, t_ns: int, meta, pixels, encoding, log: dict, truth):
+def _put_frame(put, msgs: MessageBuilder, t_ns: int, meta, pixels, encoding, log: dict, truth):
     """One frame's messages: image, camera info, speed, IMU, and the reference if known."""
     put("image", t_ns, msgs.image(t_ns, pixels, encoding))
     put("camera_info", t_ns, msgs.camera_info(t_ns, meta))
@@ -252,6 +170,25 @@ def _put_frame(put, msgs: _Messages, t_ns: int, meta, pixels, encoding, log: dic
     if truth is not None:
         rel = (truth["rel_x_m"], truth["rel_y_m"], truth["rel_z_m"])
         put("reference", t_ns, msgs.reference(t_ns, rel, truth["target_speed_mps"]))
+
+
+def _write_sidecars(out: Path, camera: dict, lamps: dict, truth: dict, listing: list) -> None:
+    """OUT.camera.json, OUT.lamps.json and (with a truth) OUT.truth.csv, its t_true_s moved by
+    each frame's track offset onto the bag's clock (t_true_s + bag_t_s - t_frame_s), so that
+    `v2v import OUT --camera ... --lamps ... --truth ...` gets the dataset's reference back."""
+
+    def side(suffix: str) -> Path:
+        return out.with_name(out.name + suffix)
+
+    write_text_atomic(side(".camera.json"), json.dumps(camera, indent=1) + "\n")
+    write_text_atomic(side(".lamps.json"), json.dumps(lamps, indent=1) + "\n")
+    rows = [
+        {**truth[fid], "t_true_s": truth[fid]["t_true_s"] + bag_t - t_frame}
+        for fid, _track, _index, t_frame, bag_t in listing
+        if fid in truth
+    ]
+    if rows:
+        write_truth(side(".truth.csv"), rows)
 
 
 def export_bag(dataset: Path, kind: str, out: Path, *, encoding="32FC1", dn_per_unit=None,
@@ -284,7 +221,7 @@ def export_bag(dataset: Path, kind: str, out: Path, *, encoding="32FC1", dn_per_
         dn_per_unit = mono16_scale(_peak(ds.frame_paths, order))
     scale = 1.0 if encoding == "32FC1" else float(dn_per_unit)
     skipped = [f"{f}: no row in logs.csv" for f in sorted(set(ds.frame_paths) - set(order))]
-    msgs = _Messages(ros1=kind == "ros1")
+    msgs = MessageBuilder(ros1=kind == "ros1")
     staging = Path(tempfile.mkdtemp(prefix=f".tmp-{out.name}.", dir=out.parent))
     bag_path = staging / (out.stem if kind == "mcap" and out.suffix == ".mcap" else out.name)
     progress = Progress(f"export {kind}", len(order), quiet=quiet)
@@ -325,11 +262,11 @@ def export_bag(dataset: Path, kind: str, out: Path, *, encoding="32FC1", dn_per_
                      "frames": listing}  # fmt: skip
             put("dataset", round(times[0] * 1e9), msgs.text(json.dumps(about)))
         final = next(bag_path.glob("*.mcap")) if bag_path.name != out.name else bag_path
-        os.rename(final, out)
+        _write_sidecars(out, camera, ds.lamps, truth, listing)
+        os.rename(final, out)  # last: a bag at OUT is a complete one
     finally:
         shutil.rmtree(staging, ignore_errors=True)
         progress.finish()
-    write_text_atomic(out.with_name(out.name + ".camera.json"), json.dumps(camera, indent=1) + "\n")
     return {"written": len(listing), "skipped": skipped, "clipped_px": clipped_px,
             "dn_per_unit": scale, "camera": camera}  # fmt: skip
 

@@ -8,6 +8,7 @@ quaternion q_z(yaw) q_y(pitch) q_x(roll) built here by quaternion products.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import shutil
@@ -455,8 +456,6 @@ def tiny(tmp_path_factory):
 
 def dataset_listing(path: Path) -> dict:
     """The exporter's /v2v/dataset JSON, read here with rosbags directly."""
-    import json
-
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
@@ -475,6 +474,7 @@ def test_an_exported_dataset_reads_back_the_same(tiny, tmp_path, to, name, kind)
     from frames.exr import read_signal
     from frames.export import main
     from frames.importer import load_camera
+    from frames.tables import read_truth
 
     out = tmp_path / name
     assert main([str(tiny), "--to", to, str(out), "--start-s", "100", "--quiet"]) == 0
@@ -490,6 +490,7 @@ def test_an_exported_dataset_reads_back_the_same(tiny, tmp_path, to, name, kind)
     frames = list(bag.frames())
     assert all(isinstance(f, SourceFrame) for f in frames) and len(frames) == 6
     assert [f.frame_id for f in frames] == ids  # the dataset's ids, from the listing
+    assert [(f.track, f.frame_index) for f in frames] == [(k, i) for k in (0, 1) for i in range(3)]
     for fid, f in zip(ids, frames):
         assert f.t_s == pytest.approx(want_t[fid], abs=1e-9) and f.clock == CLOCK_HEADER
         np.testing.assert_array_equal(f.pixels, read_signal(ds.frame_paths[fid])[1])  # exact
@@ -497,6 +498,12 @@ def test_an_exported_dataset_reads_back_the_same(tiny, tmp_path, to, name, kind)
     cam = bag.camera_info()
     assert [cam[k] for k in ("fx_px", "fy_px", "cx_px", "cy_px", "width_px")] == [20, 21, 8, 6, 16]
     cam_json = load_camera(out.with_name(out.name + ".camera.json"))  # import's own check
+    truth = read_truth(out.with_name(out.name + ".truth.csv"))  # on the bag's clock
+    assert list(truth["frame_id"]) == ids
+    np.testing.assert_allclose(truth["t_true_s"], [want_t[f] for f in ids], atol=1e-9)
+    np.testing.assert_array_equal(truth["rel_x_m"], ds.truth["rel_x_m"])
+    lamps = json.loads(out.with_name(out.name + ".lamps.json").read_text())
+    assert lamps == ds.lamps
     assert cam_json["radiance_per_dn"] == 1.0 and cam_json["readout_s"] == 0.01
     streams = {s.name: s.kind for s in bag.streams()}
     assert [n for n, k in streams.items() if k == "speed"] == ["/vehicle/twist"]

@@ -83,6 +83,10 @@ class SourceFrame:
     gain: float = math.nan  # analog gain (x) where the source has it
     origin: str = ""  # where it came from, for messages: "topic /cam/image #17", a file path
     receive_t_s: float = math.nan  # the recorder's receive time where there is one
+    # The recording segment and the frame's index in it where the source says (a bag written
+    # by `v2v export` lists each frame's track and frame_index); -1: unknown.
+    track: int = -1
+    frame_index: int = -1
 
 
 @dataclass

@@ -11,8 +11,8 @@ Clocks: a message with a std_msgs/Header is timed by its header stamp (CLOCK_HEA
 driver's clock); the bag's receive time (CLOCK_RECEIVE, the recorder's) rides beside it
 (SourceFrame.receive_t_s, the signal column ``receive_t_s``). A message without a header (a
 Float speed) is timed by its receive time. Frames are named f000000, f000001, ... by their index
-on the topic; a bag written by `v2v export` gives them their dataset ids (its /v2v/dataset
-listing). Pixel decoding, intrinsics, attitude and their
+on the topic; a bag written by `v2v export` gives them their dataset ids, tracks and frame
+indices (its /v2v/dataset listing). Pixel decoding, intrinsics, attitude and their
 conventions: frames/sources/rosbag_msgs.py.
 
 Bad input: a bag that does not open is a DatasetError naming the file; a message that does not
@@ -250,17 +250,20 @@ class RosBag:
         naming the encoding; a bag that ends early ends with a BadFrame saying where."""
         with self._reader() as reader:
             topic = self._topic(reader, (KIND_IMAGE,), stream, "image")
-            ids = self._exported_ids(reader, topic)
+            listed = self._exported_listing(reader, topic)
             start = len(self.notes)
             for conn, t_ns, msg, i in self._messages(reader, [topic]):
-                fid = ids[i] if i < len(ids) else f"f{i:06d}"
-                yield _frame(msg, conn.msgtype, topic, fid, i, t_ns * 1e-9)
+                fid, track, index = listed[i] if i < len(listed) else (f"f{i:06d}", -1, -1)
+                frame = _frame(msg, conn.msgtype, topic, fid, i, t_ns * 1e-9)
+                if isinstance(frame, SourceFrame):
+                    frame.track, frame.frame_index = track, index
+                yield frame
             for note in self.notes[start:]:
                 yield BadFrame(frame_id="(end of bag)", origin=f"{self.path}: {topic}", reason=note)
 
-    def _exported_ids(self, reader, topic: str) -> list[str]:
-        """The frame ids `v2v export` listed for this image topic, in message order; [] for
-        any other bag (frames are then named f000000, f000001, ... by message index)."""
+    def _exported_listing(self, reader, topic: str) -> list[tuple[str, int, int]]:
+        """(frame_id, track, frame_index) as `v2v export` listed them for this image topic, in
+        message order; [] for any other bag (frames are then f000000, f000001, ...)."""
         if not any(c.topic == LISTING_TOPIC for c in reader.connections):
             return []
         for _conn, _t, msg, _i in self._messages(reader, [LISTING_TOPIC]):
@@ -268,7 +271,7 @@ class RosBag:
                 about = json.loads(msg.data)
                 if about["topics"]["image"] != topic:
                     return []
-                return [str(row[0]) for row in about["frames"]]
+                return [(str(r[0]), int(r[1]), int(r[2])) for r in about["frames"]]
             except Exception as e:  # not the exporter's JSON after all: index names
                 self.notes.append(f"{self.path}: {LISTING_TOPIC} is not v2v export's listing ({e})")
                 return []

@@ -1,5 +1,6 @@
-"""ROS messages to this project's values: pure functions, no bag I/O (frames/sources/rosbag.py
-reads the bags with rosbags and calls these on each deserialised message).
+"""ROS messages to this project's values and back: pure functions, no bag I/O
+(frames/sources/rosbag.py reads the bags with rosbags and calls these on each deserialised
+message; frames/export.py writes the messages MessageBuilder makes).
 
 Pixels are carried as recorded (frames/sources/base.py): a mosaic stays one plane whose layout is
 its pattern, named by the ROS encoding (``bayer_rggb8``: row 0 is R G R G ..., row 1 G B G B);
@@ -280,3 +281,88 @@ def make_signal(topic: str, msgtype: str, rows: list, skipped: dict, notes: list
     columns = {n: np.array([r[2][n] for r in rows], dtype=float)[keep] for n in names}
     columns["receive_t_s"] = np.array([r[1] for r in rows], dtype=float)[keep]
     return Signal(name=topic, t_s=t[keep], clock=clock, columns=columns, notes=tuple(notes))
+
+
+class MessageBuilder:
+    """The messages `v2v export` writes (frames/export.py documents their content), built
+    from one typestore (ROS 1 Noetic or ROS 2 Humble): the inverse of the readers above."""
+
+    def __init__(self, ros1: bool):
+        from rosbags.typesys import Stores, get_typestore
+
+        self.ros1 = ros1
+        self.ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+        self.T = self.ts.types
+        self.serialize = self.ts.serialize_ros1 if ros1 else self.ts.serialize_cdr
+
+    def _header(self, t_ns: int, frame_id: str):
+        stamp = self.T["builtin_interfaces/msg/Time"](sec=t_ns // 10**9, nanosec=t_ns % 10**9)
+        seq = {"seq": 0} if self.ros1 else {}
+        return self.T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id, **seq)
+
+    def _vector(self, x=0.0, y=0.0, z=0.0, name="geometry_msgs/msg/Vector3"):
+        return self.T[name](x=float(x), y=float(y), z=float(z))
+
+    def image(self, t_ns: int, pixels: np.ndarray, encoding: str):
+        h, w = pixels.shape
+        little = np.ascontiguousarray(pixels.astype(pixels.dtype.newbyteorder("<")))
+        return self.T["sensor_msgs/msg/Image"](
+            header=self._header(t_ns, "camera"), height=h, width=w, encoding=encoding,
+            is_bigendian=0, step=w * pixels.itemsize, data=little.view(np.uint8).ravel(),
+        )  # fmt: skip
+
+    def camera_info(self, t_ns: int, meta):
+        fx, fy = meta.fx_px, meta.fy_px
+        cx, cy = meta.cx_px - 0.5, meta.cy_px - 0.5  # ROS: pixel centres at integers
+        arrays = {
+            "d": np.zeros(5),
+            "k": np.array([fx, 0, cx, 0, fy, cy, 0, 0, 1], float),
+            "r": np.eye(3).ravel(),
+            "p": np.array([fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0], float),
+        }
+        if self.ros1:
+            arrays = {k.upper(): v for k, v in arrays.items()}
+        roi = self.T["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        )
+        return self.T["sensor_msgs/msg/CameraInfo"](
+            header=self._header(t_ns, "camera"), height=meta.height_px, width=meta.width_px,
+            distortion_model="plumb_bob", binning_x=0, binning_y=0, roi=roi, **arrays,
+        )  # fmt: skip
+
+    def _twist(self, vx: float):
+        return self.T["geometry_msgs/msg/Twist"](linear=self._vector(vx), angular=self._vector())
+
+    def speed(self, t_ns: int, speed_mps: float):
+        return self.T["geometry_msgs/msg/TwistStamped"](
+            header=self._header(t_ns, "base_link"), twist=self._twist(speed_mps)
+        )
+
+    def imu(self, t_ns: int, yaw_deg: float, pitch_deg: float, roll_deg: float):
+        x, y, z, w = attitude_quaternion(yaw_deg, pitch_deg, roll_deg)
+        unknown = np.zeros(9)
+        unknown[0] = -1.0  # sensor_msgs/Imu: "no estimate" of this quantity
+        return self.T["sensor_msgs/msg/Imu"](
+            header=self._header(t_ns, "imu"),
+            orientation=self.T["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w),
+            orientation_covariance=np.zeros(9),
+            angular_velocity=self._vector(), angular_velocity_covariance=unknown,
+            linear_acceleration=self._vector(), linear_acceleration_covariance=unknown.copy(),
+        )  # fmt: skip
+
+    def reference(self, t_ns: int, rel_m, target_speed_mps: float):
+        pose = self.T["geometry_msgs/msg/Pose"](
+            position=self._vector(*rel_m, name="geometry_msgs/msg/Point"),
+            orientation=self.T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+        )
+        return self.T["nav_msgs/msg/Odometry"](
+            header=self._header(t_ns, "camera_centre_world_axes"),
+            child_frame_id="target_lamps_midpoint",
+            pose=self.T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
+            twist=self.T["geometry_msgs/msg/TwistWithCovariance"](
+                twist=self._twist(target_speed_mps), covariance=np.zeros(36)
+            ),
+        )
+
+    def text(self, text: str):
+        return self.T["std_msgs/msg/String"](data=text)
