@@ -4,7 +4,7 @@
       [--start-s T] [--track-gap-s G] [--quiet]
 
 --to bag: a ROS 2 bag folder (sqlite3); mcap: a ROS 2 bag folder with one .mcap file (or, for an
-OUT ending in .mcap, that file alone); ros1: a ROS 1 .bag; video: frames.sources.video.
+OUT ending in .mcap, that file alone); ros1: a ROS 1 .bag; video: frames.sources.video_export.
 export_video. Written with rosbags' writers under a temporary name and renamed when complete;
 an existing OUT is refused.
 
@@ -272,14 +272,10 @@ def export_bag(dataset: Path, kind: str, out: Path, *, encoding="32FC1", dn_per_
 
 
 def export_video(dataset: Path, out: Path, **options) -> dict:
-    """--to video: frames.sources.video.export_video (the video reader's module)."""
-    try:
-        from .sources import video
-    except ImportError as e:
-        raise DatasetError(f"--to video: the video writer is not available ({e})") from None
-    if not hasattr(video, "export_video"):
-        raise DatasetError("--to video: frames.sources.video has no export_video in this version")
-    return video.export_video(Path(dataset), Path(out), **options)
+    """--to video: frames.sources.video_export.export_video (PyAV, imported when asked for)."""
+    from .sources.video_export import export_video as write_video
+
+    return write_video(Path(dataset), Path(out), **options)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -296,6 +292,15 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--start-s", type=float, default=0.0, help="bag time of t_frame_s = 0, s")
     p.add_argument("--track-gap-s", type=float, default=1.0, help="time between tracks, s")
+    p.add_argument(
+        "--codec", default="ffv1", choices=("ffv1", "h264rgb", "h264"),
+        help="--to video: ffv1 (lossless 16-bit MKV), h264rgb (lossless 8-bit MP4), h264 (lossy)",
+    )  # fmt: skip
+    p.add_argument("--crf", type=int, default=None, help="--to video, h264: quality (18)")
+    p.add_argument(
+        "--response", default=None, choices=("linear", "srgb"),
+        help="--to video: the codes' transfer (default: the codec's, docs/recordings.md)",
+    )  # fmt: skip
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -309,7 +314,10 @@ def main(argv=None) -> int:
         return 2
     try:
         if args.to == "video":
-            summary = export_video(args.dataset, args.out, quiet=args.quiet)
+            summary = export_video(
+                args.dataset, args.out, codec=args.codec, crf=args.crf,
+                response=args.response, track_gap_s=args.track_gap_s,
+            )  # fmt: skip
         else:
             summary = export_bag(args.dataset, args.to, args.out, encoding=args.encoding,
                                  dn_per_unit=args.dn_per_unit, start_s=args.start_s,
@@ -318,17 +326,23 @@ def main(argv=None) -> int:
         print(f"v2v export: {e}", file=sys.stderr)
         return 2
     skipped = summary.get("skipped", [])
-    for line in skipped:
-        print(f"v2v export: skipped {line}", file=sys.stderr)
+    for line in skipped:  # bags: "id: reason" lines; video: (id, reason) pairs
+        print(
+            f"v2v export: skipped {line if isinstance(line, str) else ': '.join(line)}",
+            file=sys.stderr,
+        )
     if summary.get("clipped_px"):
         print(
             f"v2v export: {summary['clipped_px']} pixel(s) clipped to mono16's 0..65535",
             file=sys.stderr,
         )
     if not args.quiet:
-        how = f", {args.encoding}, {summary['dn_per_unit']!r} DN per unit" * (args.to != "video")
-        print(
-            f"{args.out}: {summary.get('written', '?')} frames ({args.to}{how}); "
-            f"{len(skipped)} skipped"
-        )
+        if args.to == "video":
+            how, written = f", {summary['codec']}, {summary['response']}", summary["frames"]
+        else:
+            how, written = (
+                f", {args.encoding}, {summary['dn_per_unit']!r} DN per unit",
+                summary["written"],
+            )
+        print(f"{args.out}: {written} frames ({args.to}{how}); {len(skipped)} skipped")
     return 1 if skipped else 0
