@@ -22,7 +22,13 @@ COMMANDS = {
     "diagnose": ("diagnose.cli", "compare a model with measurements and rank missing effects"),
     "report": ("v2v.redraw", "redraw a diagnose report from its diagnosis.json and the dataset"),
     "verify": ("frames.verify_cli", "check a dataset's frames, checksums, logs and truth"),
+    "import": (
+        "frames.import_cli",
+        "bring a recording (image folder, raw frames, ROS bag, video) and logs into a dataset",
+    ),
     "import-frames": ("frames.importer", "bring a real camera's images and logs into a dataset"),
+    "inspect": ("frames.inspect_cli", "list a recording's streams and what import would take"),
+    "export": ("frames.export", "write a dataset as a ROS bag (ROS 2, MCAP, ROS 1) or a video"),
     "bench": ("bench.cli", "time rendering, writing, reading and estimating frames"),
     "compare-variants": (
         "render.compare_variants",

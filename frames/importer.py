@@ -1,391 +1,376 @@
-"""``v2v import-frames``: bring a real camera's recording into the dataset layout.
+"""``v2v import`` / ``v2v import-frames``: bring a real recording into the dataset layout.
 
-  v2v import-frames --images DIR --camera camera.json --logs logs.csv --out DATASET
-      [--truth truth.csv | --gnss gnss.csv --vehicle vehicle.json] [--lamps lamps.json] [--quiet]
+import_recording streams a Source (frames/sources: a folder of images or raw frames, a ROS bag,
+a video file) frame by frame into frames/<id>.exr with the header every stage reads
+(docs/dataset-layout.md), logs.csv (the vehicle's signals at each frame's time,
+frames/resample.py), truth.csv when a reference is given, dataset.json (with each stream's
+clock, the timestamp reference and the resampling stated) and checksums.sha256, so that
+`v2v verify`, `evaluate` and `diagnose` work on it. The camera: frames/camera_desc.py. The
+command line: frames/import_cli.py.
 
-A camera gives images and knows its optics and shutter; the vehicle gives logs. This writes
-frames/<id>.exr with the header every stage reads (docs/dataset-layout.md), logs.csv,
-truth.csv when a reference is given (e.g. RTK GNSS samples, one row per frame), dataset.json
-and checksums.sha256, so that `v2v verify`, `v2v evaluate` and `v2v diagnose` work on it.
+Pixels as recorded: stored value = (value - black_level_dn) x radiance_per_dn, nothing else; a
+mosaic stays one plane (written to R, G and B alike, its pattern in the header's cfa_pattern),
+encoded values stay encoded (the header's pixel_response says how). A linear grey folder imports
+byte for byte as `import-frames` always did.
 
-Images: PNG or TIFF, 8 or 16 bit, grey or colour (OpenCV), or an EXR without this project's
-header (R, G, B or Y). The file stem is the frame id and must have a row in the logs. Pixel
-values must be linear in the light (raw or linear TIFF; a gamma-encoded JPEG or phone PNG is
-not): radiance units = (value - black_level_dn) * radiance_per_dn.
-
-camera.json (units as in the frame header):
-  width_px, height_px, fx_px, fy_px, cx_px, cy_px   required
-  shutter_mode ("rolling" | "global"), readout_s, exposure_s   required
-  readout_direction (top_to_bottom), timestamp_ref (first_row_start),
-  line_time_convention ("T/H"), black_level_dn (0), radiance_per_dn (1),
-  focal_mm, sensor_width_mm, sensor_height_mm   optional
-  full_well_e (e-), adc_bits, gain_e_per_dn (e-/DN), white_level_dn (DN at which the ADC or
-  the well clips; default 2^adc_bits - 1 when adc_bits is given)   optional: the sensor
-  (frames.sensor), written to every header; diagnose's noise model takes them as given and
-  lamps reaching the white level are flagged saturated
-lamps.json: {"separation_m", "diameter_m", "height_m"} (default: the paper's lamps).
-gnss.csv + vehicle.json: a reference as vehicles record it (GNSS/INS time, position, speed,
-heading per vehicle, and where camera and lamps sit on them), turned into truth.csv's rows
-(frames/reference.py documents both). Without any reference `v2v diagnose` fits the target's
-motion itself and says which effects that leaves unobservable (docs/diagnose.md).
-
-One bad image (unreadable, wrong size, no log row) is reported and skipped; the rest are
-imported. Exit status: 0 all imported, 1 some skipped, 2 nothing imported or bad arguments.
+One bad frame (unreadable, wrong size, no log row, no log coverage, a stamp going backwards, no
+reference) is reported and skipped; the rest are imported. Exit status: 0 all imported, 1 some
+skipped, 2 nothing imported or bad arguments.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 
-from scenes.config import LINE_TIME_CONVENTIONS, READOUT_DIRECTIONS, SHUTTER_MODES, TIMESTAMP_REFS
-from scenes.shutter import line_time_from
-
 from . import dataset as layout
 from .atomic import write_text_atomic
+from .camera_desc import (
+    check_camera,
+    declared_sensor,
+    frame_meta,
+    line_time,
+    load_camera,
+    read_camera_json,
+)
 from .checksums import sha256_file, write_checksums
 from .errors import DatasetError
 from .exr import write_frame
-from .header import FrameMeta
+from .progress import Progress
 from .reference import read_geometry, read_gnss, truth_rows
-from .sensor import adc_levels, check_declared
-from .tables import TRUTH_COLUMNS, read_logs, read_truth, write_logs, write_truth
-from frames.progress import Progress
+from .resample import (
+    DEFAULT_MAX_GAP_S,
+    SIGNAL_COLUMNS,
+    coverage,
+    signal_clocks,
+    signal_plan,
+    signals_at,
+)
+from .sources import choose_streams, open_source
+from .sources.base import LAYOUT_GREY, LAYOUT_RGB, BadFrame
+from .tables import read_truth, write_logs, write_truth
 
-IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".exr")
-
-_REQUIRED = {
-    "width_px": int,
-    "height_px": int,
-    "fx_px": float,
-    "fy_px": float,
-    "cx_px": float,
-    "cy_px": float,
-    "shutter_mode": str,
-    "readout_s": float,
-    "exposure_s": float,
-}
-_OPTIONAL = {
-    "readout_direction": (str, "top_to_bottom"),
-    "timestamp_ref": (str, "first_row_start"),
-    "line_time_convention": (str, "T/H"),
-    "black_level_dn": (float, 0.0),
-    "radiance_per_dn": (float, 1.0),
-    "focal_mm": (float, math.nan),
-    "sensor_width_mm": (float, math.nan),
-    "sensor_height_mm": (float, math.nan),
-    "full_well_e": (float, math.nan),
-    "adc_bits": (int, 0),
-    "gain_e_per_dn": (float, math.nan),
-    "white_level_dn": (float, math.nan),
-}
-_CHOICES = {
-    "shutter_mode": SHUTTER_MODES,
-    "readout_direction": READOUT_DIRECTIONS,
-    "timestamp_ref": TIMESTAMP_REFS,
-    "line_time_convention": LINE_TIME_CONVENTIONS,
-}
+__all__ = ["declared_sensor", "import_frames", "import_recording", "line_time", "load_camera"]
+TIMESTAMP_REF_DEFAULT = "first_row_start"
+_LEGACY_CLOCK = "logs.csv t_frame_s (camera clock)"
 
 
-def load_camera(path: Path) -> dict:
-    """camera.json, checked field by field (DatasetError naming the file and the field)."""
-    try:
-        raw = json.loads(Path(path).read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise DatasetError(f"{path}: not a readable JSON camera description ({e})") from None
-    if not isinstance(raw, dict):
-        raise DatasetError(f"{path}: expected a JSON object with {', '.join(_REQUIRED)}")
-    unknown = sorted(set(raw) - set(_REQUIRED) - set(_OPTIONAL))
-    if unknown:
-        raise DatasetError(
-            f"{path}: unknown field(s) {', '.join(unknown)}; expected some of: "
-            f"{', '.join(list(_REQUIRED) + list(_OPTIONAL))}"
-        )
-    cam = {}
-    for name, (tp, default) in {
-        **{k: (t, None) for k, t in _REQUIRED.items()},
-        **_OPTIONAL,
-    }.items():
-        if name not in raw:
-            if default is None:
-                raise DatasetError(f"{path}: missing field {name!r} ({tp.__name__})")
-            cam[name] = default
-            continue
-        v = raw[name]
-        if tp is str:
-            if v not in _CHOICES[name]:
-                raise DatasetError(
-                    f"{path}: {name} = {v!r}: expected one of {', '.join(_CHOICES[name])}"
-                )
-        elif (
-            isinstance(v, bool)
-            or not isinstance(v, (int, float))
-            or not math.isfinite(v)
-            or (tp is int and v != int(v))
-        ):
-            raise DatasetError(f"{path}: {name} = {v!r}: expected a finite {tp.__name__}")
-        cam[name] = tp(v)
-    for name in ("width_px", "height_px", "fx_px", "fy_px", "radiance_per_dn"):
-        if cam[name] <= 0:
-            raise DatasetError(f"{path}: {name} = {cam[name]!r}: expected > 0")
-    if cam["exposure_s"] <= 0 or cam["readout_s"] < 0:
-        raise DatasetError(
-            f"{path}: exposure_s must be > 0 and readout_s >= 0 "
-            f"(got {cam['exposure_s']!r}, {cam['readout_s']!r})"
-        )
-    check_declared(cam, str(path), white_key="white_level_dn")
-    if cam["adc_bits"] and not math.isfinite(cam["white_level_dn"]):
-        cam["white_level_dn"] = adc_levels(cam["adc_bits"])
-    return cam
+def to_radiance(dn: np.ndarray, black_dn: float, radiance_per_dn: float) -> np.ndarray:
+    """Stored values: (value - black level) x radiance per DN, (H, W, 3) float32; one plane
+    (grey or a mosaic) repeated in R, G, B."""
+    x = np.asarray(dn, dtype=np.float64)
+    if x.ndim == 2:
+        x = np.repeat(x[..., None], 3, axis=2)
+    return ((x - black_dn) * radiance_per_dn).astype(np.float32)
 
 
-def declared_sensor(cam: dict) -> dict:
-    """The header's sensor attributes (frames.sensor) from camera.json: the white level in
-    stored units, (white DN - black DN) x radiance per DN."""
-    white = (cam["white_level_dn"] - cam["black_level_dn"]) * cam["radiance_per_dn"]
-    return {
-        "full_well_e": cam["full_well_e"],
-        "adc_bits": cam["adc_bits"],
-        "gain_e_per_dn": cam["gain_e_per_dn"],
-        "black_level_dn": cam["black_level_dn"],
-        "white_level": white,
-    }
-
-
-def line_time(cam: dict) -> float:
-    """Declared time between row starts, s (scenes.shutter conventions)."""
-    return line_time_from(
-        cam["readout_s"], cam["height_px"], cam["line_time_convention"], cam["shutter_mode"]
-    )
-
-
-def read_image(path: Path) -> np.ndarray:
-    """(H, W, 3) float64 pixel values (DN) of a PNG/TIFF/EXR; RGB order; grey repeated."""
-    path = Path(path)
-    if path.suffix.lower() == ".exr":
-        import OpenEXR
-
-        try:
-            with OpenEXR.File(str(path)) as f:
-                ch = f.channels()
-                if "RGB" in ch:
-                    img = np.asarray(ch["RGB"].pixels, dtype=np.float64)
-                elif all(c in ch for c in "RGB"):
-                    img = np.stack([np.asarray(ch[c].pixels, dtype=np.float64) for c in "RGB"], -1)
-                elif "Y" in ch:
-                    img = np.asarray(ch["Y"].pixels, dtype=np.float64)
-                else:
-                    raise DatasetError(f"{path}: no R, G, B or Y channel (has {', '.join(ch)})")
-        except DatasetError:
-            raise
-        except Exception as e:  # OpenEXR raises plain exceptions for corrupt files
-            raise DatasetError(f"{path}: not a readable OpenEXR file ({e})") from None
-    else:
-        import cv2
-
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
-        if img is None:
-            raise DatasetError(f"{path}: not a readable PNG/TIFF image")
-        img = img.astype(np.float64)
-        if img.ndim == 3:
-            img = img[..., 2::-1] if img.shape[2] >= 3 else img[..., :1]  # BGR(A) -> RGB
-    if img.ndim == 2:
-        img = img[..., None]
-    if img.shape[2] == 1:
-        img = np.repeat(img, 3, axis=2)
-    if not np.isfinite(img).all():
-        raise DatasetError(f"{path}: NaN or infinite pixel values")
-    return img
-
-
-def to_radiance(dn: np.ndarray, cam: dict) -> np.ndarray:
-    """Linear radiance units from pixel values: (DN - black level) * radiance per DN."""
-    return ((dn - cam["black_level_dn"]) * cam["radiance_per_dn"]).astype(np.float32)
-
-
-def frame_meta(cam: dict, frame_id: str, t_frame_s: float, track: int, index: int) -> FrameMeta:
-    return FrameMeta(
-        frame_id=frame_id,
-        t_frame_s=float(t_frame_s),
-        width_px=cam["width_px"],
-        height_px=cam["height_px"],
-        fx_px=cam["fx_px"],
-        fy_px=cam["fy_px"],
-        cx_px=cam["cx_px"],
-        cy_px=cam["cy_px"],
-        shutter_mode=cam["shutter_mode"],
-        readout_s=cam["readout_s"],
-        line_time_s=line_time(cam),
-        line_time_convention=cam["line_time_convention"],
-        readout_direction=cam["readout_direction"],
-        timestamp_ref=cam["timestamp_ref"],
-        exposure_s=cam["exposure_s"],
-        track=track,
-        frame_index=index,
-        focal_mm=cam["focal_mm"],
-        sensor_width_mm=cam["sensor_width_mm"],
-        sensor_height_mm=cam["sensor_height_mm"],
-        provenance=json.dumps({"imported": True}),
-        **declared_sensor(cam),
-    )
-
-
-def _rows(table: dict, keep: list[str]) -> list[dict]:
-    """Rows of a column table for the given frame ids, in that order."""
-    index = {str(f): i for i, f in enumerate(table["frame_id"])}
-    return [
-        {
-            c: (v[index[f]].item() if hasattr(v[index[f]], "item") else v[index[f]])
-            for c, v in table.items()
-        }
-        for f in keep
-    ]
-
-
-def import_frames(
-    images: Path,
-    camera: Path,
-    logs: Path,
-    out: Path,
-    truth: Path | None = None,
-    lamps: Path | None = None,
-    quiet: bool = False,
-    gnss: Path | None = None,
-    vehicle: Path | None = None,
-) -> dict:
-    """Import a recording; returns {"imported": [ids], "skipped": {id: reason}}. Raises
-    DatasetError for what stops the run (camera, logs, truth or lamps unreadable, no image)."""
-    images, out = Path(images), Path(out)
-    cam = load_camera(camera)
-    log_table = read_logs(Path(logs))
-    truth_table = read_truth(Path(truth)) if truth else None
-    lamp_info = dict(layout.DEFAULT_LAMPS)
+def _read_lamps(lamps) -> dict:
+    info = dict(layout.DEFAULT_LAMPS)
     if lamps:
         try:
-            lamp_info.update(json.loads(Path(lamps).read_text()))
+            info.update(json.loads(Path(lamps).read_text()))
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
             raise DatasetError(f"{lamps}: not readable JSON ({e})") from None
-    ref_skipped = {}
-    if gnss is not None or vehicle is not None:
-        if truth or gnss is None or vehicle is None:
-            raise DatasetError("a GNSS reference needs both --gnss and --vehicle, and no --truth")
-        rows, ref_skipped = truth_rows(
-            read_gnss(Path(gnss)), read_geometry(Path(vehicle)), lamp_info, log_table
-        )
-        truth, truth_table = (
-            Path(gnss),
-            {
-                c: np.array([r[c] for r in rows], dtype=object if c == "frame_id" else None)
-                for c in TRUTH_COLUMNS
-            },
-        )
-    if not images.is_dir():
-        raise DatasetError(f"{images}: not a folder of images")
-    files = sorted(p for p in images.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-    if not files:
-        raise DatasetError(f"{images}: no {'/'.join(IMAGE_SUFFIXES)} image")
+    return info
+
+
+def import_recording(
+    source_path,
+    out,
+    *,
+    camera=None,
+    logs=None,
+    logs_offset_s: float = 0.0,
+    max_gap_s: float = DEFAULT_MAX_GAP_S,
+    truth=None,
+    gnss=None,
+    vehicle=None,
+    lamps=None,
+    camera_fields: dict | None = None,
+    topics: dict | None = None,
+    attitude_deg=None,
+    source_options: dict | None = None,
+    quiet: bool = False,
+) -> dict:
+    """Import a recording; returns {"imported": [ids], "skipped": {id: reason}, "notes": [...]}.
+    camera_fields: command-line camera fields (camera_desc.FIELDS names) over camera.json;
+    topics: role -> stream name (sources.ROLES); source_options: open_source's. Raises
+    DatasetError for what stops the run (camera, logs, truth or lamps unreadable, no frame)."""
+    out = Path(out)
+    cam_json = read_camera_json(camera) if camera else None
+    cli = {k: v for k, v in (camera_fields or {}).items() if v is not None}
+    options = dict(source_options or {})
+    declared_cfa = cli.get("cfa_pattern") or (cam_json or {}).get("cfa_pattern")
+    source = open_source(source_path, **options, **_folder_cfa(source_path, declared_cfa))
+    streams = source.streams()
+    roles, notes = choose_streams(streams, topics)
+    if not roles["images"]:
+        raise DatasetError(f"{source_path}: no image stream (streams: {_names(streams)})")
+    info = source.camera_info(roles["camera_info"]) if roles["camera_info"] else {}
+    layers = [("the source's CameraInfo", info)] if info else []
+    layers += [(str(camera), cam_json)] if camera else []
+    layers += [("the command line", cli)] if cli else []
+    cam = check_camera(layers or [("camera.json (none given)", {})], size_known=True)
+    origin = cam.pop("_origin")
+    declared = frozenset(origin)
+    ts_ref_from = origin.get("timestamp_ref", "default")
+    notes.append(f"timestamps mark {cam['timestamp_ref']} ({ts_ref_from})")
+    lamp_info = _read_lamps(lamps)
+    plan, log_table = signal_plan(source, roles, logs, logs_offset_s, attitude_deg)
+    for p in {id(p): p for p in plan.values() if hasattr(p, "notes")}.values():
+        notes.extend(p.notes)
+    reference = _reference(truth, gnss, vehicle)
+    image_stream = next(s for s in streams if s.name == roles["images"])
     (out / layout.FRAMES_DIR).mkdir(parents=True, exist_ok=True)
-    log_ids = {str(f): i for i, f in enumerate(log_table["frame_id"])}
-    truth_ids = set(map(str, truth_table["frame_id"])) if truth_table is not None else set()
-    done, skipped, sums = [], {}, {}
-    bar = Progress("import", len(files), quiet=quiet, unit="images")
-    for p in files:
-        fid = p.stem
-        if fid not in log_ids:
-            skipped[fid] = f"{p}: no row in {logs} (frame_id {fid!r})"
-            continue
-        if truth_table is not None and fid not in truth_ids:
-            skipped[fid] = f"{p}: {ref_skipped.get(fid) or f'no row in {truth}'} (frame_id {fid!r})"
-            continue
-        try:
-            dn = read_image(p)
-        except DatasetError as e:
-            skipped[fid] = str(e)
-            continue
-        if dn.shape[:2] != (cam["height_px"], cam["width_px"]):
-            skipped[fid] = (
-                f"{p}: {dn.shape[1]} x {dn.shape[0]} px, expected "
-                f"{cam['width_px']} x {cam['height_px']} ({camera})"
+    log_ids = {str(f): i for i, f in enumerate(log_table["frame_id"])} if log_table else {}
+    state = {"done": [], "skipped": {}, "sums": {}, "log_rows": [], "truth_rows": []}
+    state.update(last_t=-math.inf, clock=None)
+    bar = Progress("import", image_stream.count, quiet=quiet, unit="frames")
+    for item in source.frames(roles["images"]):
+        fid = item.frame_id
+        if isinstance(item, BadFrame):
+            said = item.reason.startswith(item.origin)  # (a reader's message may name it)
+            state["skipped"][fid] = item.reason if said else f"{item.origin}: {item.reason}"
+        elif fid in state["sums"] or fid in state["skipped"]:
+            state["skipped"][f"{fid} ({item.origin})"] = (
+                f"{item.origin}: duplicate frame id {fid!r}"
             )
-            continue
-        i = log_ids[fid]
-        track = int(log_table["track"][i]) if "track" in log_table else -1
-        index = int(log_table["frame_index"][i]) if "frame_index" in log_table else -1
-        meta = frame_meta(cam, fid, log_table["t_frame_s"][i], track, index)
-        dest = layout.frame_path(out, fid)
-        write_frame(dest, meta, to_radiance(dn, cam))
-        sums[fid] = sha256_file(dest)
-        done.append(fid)
-        bar.step()
+        else:
+            why = _import_one(
+                item,
+                cam,
+                declared,
+                out,
+                (log_table, log_ids, logs),
+                plan,
+                max_gap_s,
+                reference,
+                lamp_info,
+                state,
+            )
+            if why:
+                state["skipped"][fid] = why
+        bar.step(failed=fid in state["skipped"])
     bar.finish()
+    done, skipped = state["done"], state["skipped"]
     if not done:
         raise DatasetError(
-            f"{images}: no image imported ({len(skipped)} skipped: "
+            f"{source_path}: no frame imported ({len(skipped)} skipped: "
             f"{next(iter(skipped.values()), '')})"
         )
-    write_logs(out / layout.LOGS_CSV, _rows(log_table, done))
-    if truth_table is not None:
-        write_truth(out / layout.TRUTH_CSV, _rows(truth_table, done))
-    write_checksums(out, sums)
-    info = {
+    write_logs(out / layout.LOGS_CSV, state["log_rows"])
+    if reference:
+        write_truth(out / layout.TRUTH_CSV, state["truth_rows"])
+    write_checksums(out, state["sums"])
+    frame_clock = _LEGACY_CLOCK if log_table is not None else state["clock"]
+    clocks = signal_clocks(frame_clock, plan, logs, logs_offset_s)
+    if log_table is not None:
+        clocks.update({c: "logs.csv (one row per frame)" for c in SIGNAL_COLUMNS})
+    if reference:
+        clocks["reference"] = reference["clock"]
+    dataset_info = {
         "schema": layout.DATASET_SCHEMA,
         "name": out.name,
         "lamps": lamp_info,
         "frame_ids": done,
-        "source": {"images": str(images), "camera": cam},
+        "clocks": clocks,
+        "timestamp_ref": {"value": cam["timestamp_ref"], "from": ts_ref_from},
+        "resampling": {
+            "method": "linear interpolation between the bracketing samples (numpy.interp)",
+            "max_gap_s": max_gap_s,
+            "logs_offset_s": logs_offset_s,
+            "signals": {
+                p.name: coverage(p)
+                for p in {id(p): p for p in plan.values() if hasattr(p, "t_s")}.values()
+            },
+        },
+        "source": {
+            "kind": source.kind,
+            "path": str(source_path),
+            "images": str(source_path),
+            "streams": roles,
+            "camera": cam,
+            "camera_from": origin,
+            "camera_info": info,
+        },
+        "import": {"imported": len(done), "skipped": len(skipped), "notes": notes},
     }
     write_text_atomic(
-        out / "dataset.json", json.dumps(info, indent=1, sort_keys=True, default=str) + "\n"
+        out / "dataset.json", json.dumps(dataset_info, indent=1, sort_keys=True, default=str) + "\n"
     )
-    report = {"imported": done, "skipped": skipped}
     write_text_atomic(
         out / "import.log",
         "".join(
-            [f"imported {len(done)} frames from {images}, skipped {len(skipped)}\n"]
+            [f"imported {len(done)} frames from {source_path}, skipped {len(skipped)}\n"]
+            + [f"note: {n}\n" for n in notes]
             + [f"skipped {k}: {v}\n" for k, v in skipped.items()]
         ),
     )
-    return report
+    return {"imported": done, "skipped": skipped, "notes": notes}
+
+
+def _names(streams) -> str:
+    return ", ".join(f"{s.name} ({s.kind})" for s in streams) or "none"
+
+
+def _folder_cfa(source_path, declared_cfa) -> dict:
+    """The declared mosaic for a folder source (its one-plane files are read as that pattern)."""
+    from .sources import source_kind
+
+    return {"cfa_pattern": declared_cfa} if source_kind(Path(source_path)) == "folder" else {}
+
+
+def _reference(truth, gnss, vehicle) -> dict | None:
+    """The reference: {"truth": table} or {"gnss", "geometry"}, with its clock; None."""
+    if gnss is not None or vehicle is not None:
+        if truth or gnss is None or vehicle is None:
+            raise DatasetError("a GNSS reference needs both --gnss and --vehicle, and no --truth")
+        return {
+            "gnss": read_gnss(Path(gnss)),
+            "geometry": read_geometry(Path(vehicle)),
+            "path": str(gnss),
+            "clock": f"reference clock ({gnss} t_s)",
+        }
+    if truth:
+        table = read_truth(Path(truth))
+        ids = {str(f): i for i, f in enumerate(table["frame_id"])}
+        return {"truth": table, "ids": ids, "path": str(truth), "clock": f"{truth} t_true_s"}
+    return None
+
+
+def _row_of(table: dict, i: int) -> dict:
+    return {c: (v[i].item() if hasattr(v[i], "item") else v[i]) for c, v in table.items()}
+
+
+def _import_one(frame, cam, declared, out, logs_in, plan, max_gap_s, ref, lamps, state):
+    """Write one frame and its rows into state; returns "" or the reason it is skipped.
+    logs_in: (per-frame log table or None, its frame_id -> row index, its path)."""
+    log_table, log_ids, logs = logs_in
+    fid, where = frame.frame_id, frame.origin or frame.frame_id
+    if log_table is not None:
+        if fid not in log_ids:
+            return f"{where}: no row in {logs} (frame_id {fid!r})"
+        log_row = _row_of(log_table, log_ids[fid])
+        t = float(log_row["t_frame_s"])
+    else:
+        t = frame.t_s
+        if not math.isfinite(t):
+            return (
+                f"{where}: no time stamp (give the frames' t_s in a sidecar, or a logs.csv "
+                "with frame_id and t_frame_s)"
+            )
+        if t <= state["last_t"]:
+            return (
+                f"{where}: stamp {t:.6f} s is not after the previous frame's "
+                f"{state['last_t']:.6f} s (goes backwards)"
+            )
+        signals, why = signals_at(plan, t, max_gap_s)
+        if signals is None:
+            return f"{where}: {why}"
+        log_row = {"frame_id": fid, "t_frame_s": t, **signals}
+    truth_row = None
+    if ref and "truth" in ref:
+        if fid not in ref["ids"]:
+            return f"{where}: no row in {ref['path']} (frame_id {fid!r})"
+        truth_row = _row_of(ref["truth"], ref["ids"][fid])
+    elif ref:
+        one = {k: np.array([v]) for k, v in log_row.items()}
+        rows, why = truth_rows(ref["gnss"], ref["geometry"], lamps, one)
+        if not rows:
+            return f"{where}: {why.get(fid, 'no reference')} (frame_id {fid!r})"
+        truth_row = rows[0]
+    h, w = frame.pixels.shape[:2]
+    if cam["width_px"] is None:  # the size from the first frame, when nothing declared it
+        cam["width_px"], cam["height_px"] = w, h
+    if (h, w) != (cam["height_px"], cam["width_px"]):
+        return f"{where}: {w} x {h} px, expected {cam['width_px']} x {cam['height_px']}"
+    meta, black = _header(frame, cam, declared, fid, t, log_row, log_table is not None)
+    if isinstance(meta, str):
+        return f"{where}: {meta}"
+    dest = layout.frame_path(out, fid)
+    write_frame(dest, meta, to_radiance(frame.pixels, black, cam["radiance_per_dn"]))
+    state["sums"][fid] = sha256_file(dest)
+    state["done"].append(fid)
+    state["log_rows"].append(log_row)
+    if truth_row is not None:
+        state["truth_rows"].append(truth_row)
+    state["last_t"], state["clock"] = t, state["clock"] or frame.clock
+    return ""
+
+
+def _header(frame, cam, declared, fid, t, log_row, legacy_time):
+    """(FrameMeta, black level DN) of a frame as recorded, or (reason, None). declared: the
+    camera fields someone gave (a raw file's own levels count where they are not)."""
+    pattern = cam["cfa_pattern"] or (
+        frame.layout if frame.layout not in (LAYOUT_GREY, LAYOUT_RGB) else "none"
+    )
+    if pattern != "none" and frame.pixels.ndim != 2:
+        n = frame.pixels.shape[2]
+        return f"{n} colour channels where a {pattern} mosaic was declared", None
+    response = cam["pixel_response"] or frame.response
+    black, white = cam["black_level_dn"], cam["white_level_dn"]
+    if "black_level_dn" not in declared and math.isfinite(frame.black_level_dn):
+        black = frame.black_level_dn
+    if "white_level_dn" not in declared and "adc_bits" not in declared:
+        if math.isfinite(frame.white_level_dn):
+            white = frame.white_level_dn
+        elif response not in ("linear", "unknown") and frame.pixels.dtype.kind == "u":
+            white = float(np.iinfo(frame.pixels.dtype).max)  # an encoded value's top code
+    extra = {}
+    exposure = frame.exposure_s if math.isfinite(frame.exposure_s) else cam["exposure_s"]
+    sensor = declared_sensor(cam, black, white)
+    if math.isfinite(frame.gain):
+        # e-/DN at the frame's analog gain: camera.json's (gain 1) divided by it
+        sensor["gain_e_per_dn"] = cam["gain_e_per_dn"] / frame.gain
+        extra["gain"] = frame.gain
+    provenance = {"imported": True, **extra}
+    if frame.origin and not legacy_time:
+        provenance["origin"] = frame.origin
+    meta = frame_meta(
+        cam,
+        fid,
+        t,
+        int(log_row.get("track", -1)),
+        int(log_row.get("frame_index", -1)),
+        exposure_s=exposure,
+        cfa_pattern=pattern,
+        pixel_response=response,
+        time_clock="" if legacy_time else frame.clock,
+        provenance=json.dumps(provenance),
+        **sensor,
+    )
+    return meta, black
+
+
+def import_frames(
+    images,
+    camera,
+    logs,
+    out,
+    truth=None,
+    lamps=None,
+    quiet: bool = False,
+    gnss=None,
+    vehicle=None,
+) -> dict:
+    """`v2v import-frames`: a folder of images with camera.json and logs (import_recording)."""
+    return import_recording(
+        images,
+        out,
+        camera=camera,
+        logs=logs,
+        truth=truth,
+        lamps=lamps,
+        quiet=quiet,
+        gnss=gnss,
+        vehicle=vehicle,
+    )
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="v2v import-frames",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    ap.add_argument(
-        "--images", required=True, help="folder of PNG/TIFF/EXR images, stem = frame id"
-    )
-    ap.add_argument("--camera", required=True, help="camera.json (intrinsics, shutter, DN scale)")
-    ap.add_argument("--logs", required=True, help="logs.csv of the estimating vehicle")
-    ap.add_argument("--out", required=True, help="dataset folder to write")
-    ap.add_argument("--truth", default=None, help="truth.csv: a reference, one row per frame")
-    ap.add_argument(
-        "--gnss", default=None, help="gnss.csv: per-vehicle GNSS/INS samples (frames/reference.py)"
-    )
-    ap.add_argument(
-        "--vehicle", default=None, help="vehicle.json: camera and lamp positions on the vehicles"
-    )
-    ap.add_argument("--lamps", default=None, help="lamps.json (default: the paper's lamps)")
-    ap.add_argument("--quiet", action="store_true")
-    a = ap.parse_args(argv)
-    try:
-        rep = import_frames(
-            a.images, a.camera, a.logs, a.out, a.truth, a.lamps, a.quiet, a.gnss, a.vehicle
-        )
-    except DatasetError as e:
-        print(f"v2v import-frames: {e}", file=sys.stderr)
-        return 2
-    for reason in rep["skipped"].values():
-        print(f"skipped: {reason}", file=sys.stderr)
-    print(
-        f"{a.out}: imported {len(rep['imported'])} frames, skipped {len(rep['skipped'])}"
-        f"; log: {Path(a.out) / 'import.log'}"
-    )
-    return 1 if rep["skipped"] else 0
+    from .import_cli import main_import_frames
+
+    return main_import_frames(argv)

@@ -83,6 +83,10 @@ class SourceFrame:
     gain: float = math.nan  # analog gain (x) where the source has it
     origin: str = ""  # where it came from, for messages: "topic /cam/image #17", a file path
     receive_t_s: float = math.nan  # the recorder's receive time where there is one
+    # The raw file's own levels where it states them (a DNG's BlackLevel / WhiteLevel, DN);
+    # camera.json's black_level_dn / white_level_dn override them.
+    black_level_dn: float = math.nan
+    white_level_dn: float = math.nan
 
 
 @dataclass
