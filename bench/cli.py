@@ -1,8 +1,9 @@
 """``v2v bench``: render timing (rolling vs global shutter, cold and warm), the write path
 (a dataset frame end to end over the render alone), estimation on one frame, evaluate's rate
 and diagnose's wall times on the 54-frame default dataset, and the paper sweep's scale here and
-on a 2-worker Dask cluster (extrapolated from a few frames); all at 3600 x 2400, written to
-bench/out/bench.json. Ratios are taken within one run, as machines are noisy."""
+on a 2-worker Dask cluster (extrapolated from a few frames); all at 3600 x 2400; and `v2v import`
+frames/s per source kind at 1200 x 800 beside the sensor's 36 fps (bench/importing.py); written
+to bench/out/bench.json. Ratios are taken within one run, as machines are noisy."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from pathlib import Path
 from frames.atomic import write_text_atomic
 
 
-PARTS = ("render", "write", "evaluate", "diagnose", "scale")
+PARTS = ("render", "write", "evaluate", "diagnose", "scale", "import")
 # The top-level keys of bench.json each part writes.
 PART_KEYS = {
     "render": ("render", "estimate"),
@@ -25,6 +26,7 @@ PART_KEYS = {
     "evaluate": ("evaluate",),
     "diagnose": ("diagnose",),
     "scale": ("scale",),
+    "import": ("import",),
 }
 # Frames of the paper sweep the scale part renders (here and on a 2-worker Dask cluster).
 SCALE_FRAMES = 6
@@ -57,6 +59,10 @@ def run_bench(parts=PARTS) -> dict:
         from .scale import scale
 
         out["scale"] = scale("paper-sweep", SCALE_FRAMES)
+    if "import" in parts:
+        from .importing import bench_import
+
+        out["import"] = bench_import()
     return out
 
 
@@ -143,6 +149,11 @@ def _print(res: dict) -> None:
             f"wall time extrapolated:"
         )
         print("\n".join(summary_lines(res["scale"])))
+    if "import" in res:
+        from .importing import summary_lines as import_lines
+
+        print("import (v2v import), frames/s per source kind at 1200 x 800:")
+        print("\n".join(import_lines(res["import"])))
 
 
 def _commit() -> str | None:

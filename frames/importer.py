@@ -60,11 +60,10 @@ _LEGACY_CLOCK = "logs.csv t_frame_s (camera clock)"
 
 def to_radiance(dn: np.ndarray, black_dn: float, radiance_per_dn: float) -> np.ndarray:
     """Stored values: (value - black level) x radiance per DN, (H, W, 3) float32; one plane
-    (grey or a mosaic) repeated in R, G, B."""
-    x = np.asarray(dn, dtype=np.float64)
-    if x.ndim == 2:
-        x = np.repeat(x[..., None], 3, axis=2)
-    return ((x - black_dn) * radiance_per_dn).astype(np.float32)
+    (grey or a mosaic) repeated in R, G, B (after the arithmetic: the same values, a third of
+    the work)."""
+    x = ((np.asarray(dn, dtype=np.float64) - black_dn) * radiance_per_dn).astype(np.float32)
+    return np.repeat(x[..., None], 3, axis=2) if x.ndim == 2 else x
 
 
 def _read_lamps(lamps) -> dict:
