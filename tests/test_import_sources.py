@@ -458,3 +458,68 @@ def test_inspect_lists_the_folder_and_what_import_takes(tmp_path):
     p = v2v("inspect", tmp_path / "img", "--json")
     assert p.returncode == 0 and json.loads(p.stdout)["streams"][0]["count"] == 5
     assert math.isclose(json.loads(p.stdout)["streams"][0]["rate_hz"], FPS, rel_tol=1e-5)
+
+
+def test_gnss_reference_with_absolute_times_for_a_timed_source(tmp_path):
+    """Ego at 10 m/s, target 20 m ahead at 10 m/s, both heading +x: each frame's truth row is the
+    closed form at its camera stamp; a frame after the reference's last sample is left out."""
+    t_cam = timed_folder(tmp_path, 6)
+    (tmp_path / "camera.json").write_text(json.dumps(camera()))
+    (tmp_path / "logs.csv").write_text(f"t_s,speedometer_mps\n{T0 - 1!r},10\n{T0 + 1!r},10\n")
+    rows = ["vehicle,t_s,x_m,y_m,speed_mps,heading_deg"]
+    for veh, x0 in (("ego", 0.0), ("target", 20.0)):
+        rows += [f"{veh},{T0 + dt!r},{x0 + 10 * dt!r},0.5,10,0" for dt in (-0.5, 0.0, 0.1)]
+    (tmp_path / "gnss.csv").write_text("\n".join(rows) + "\n")
+    geometry = {
+        "camera": {"forward_m": 1.5, "left_m": 0.0, "height_m": 1.2},
+        "lamps": {"forward_m": -2.0, "left_m": 0.0},
+    }
+    (tmp_path / "vehicle.json").write_text(json.dumps(geometry))
+    rep = run_import(
+        tmp_path / "img",
+        tmp_path / "ds",
+        camera=tmp_path / "camera.json",
+        logs=tmp_path / "logs.csv",
+        attitude_deg=(0, 0, 0),
+        max_gap_s=2.0,
+        gnss=tmp_path / "gnss.csv",
+        vehicle=tmp_path / "vehicle.json",
+    )
+    inside = [i for i, t in enumerate(t_cam) if t <= T0 + 0.1]
+    assert rep["imported"] == [f"f{i:05d}" for i in inside] and len(inside) == 4
+    assert all("outside the reference samples" in r for r in rep["skipped"].values())
+    from frames.tables import read_truth
+
+    truth = read_truth(tmp_path / "ds" / "truth.csv")
+    dt = truth["t_true_s"] - T0
+    assert truth["t_true_s"].tolist() == [t_cam[i] for i in inside]
+    np.testing.assert_allclose(truth["ego_x_m"], 10 * dt, atol=1e-6)
+    np.testing.assert_allclose(truth["rel_x_m"], (20 - 2.0) - 1.5, atol=1e-6)
+    np.testing.assert_allclose(truth["lamp_left_y_m"] - truth["lamp_right_y_m"], 1.0, atol=1e-9)
+    info = json.loads((tmp_path / "ds" / "dataset.json").read_text())
+    assert "gnss.csv" in info["clocks"]["reference"]
+
+
+def test_mutated_dng_files_are_skipped_with_a_reason_never_a_traceback(tmp_path):
+    """Truncations and flipped bytes of a valid DNG: each is a frame or a BadFrame."""
+    from frames.sources.base import BadFrame, SourceFrame
+    from frames.sources.folder import open_folder
+
+    rng = np.random.default_rng(9)
+    good = tmp_path / "good.dng"
+    write_dng(good, rng.integers(0, 4096, (H, W)).astype(np.uint16), "RGGB", 0, 4095)
+    data = good.read_bytes()
+    (tmp_path / "m").mkdir()
+    for k in range(24):
+        b = bytearray(data)
+        if k < 8:
+            b = b[: int(len(b) * k / 8)]
+        else:
+            for at in rng.integers(0, 400, 3):  # the header and IFD
+                b[at] ^= int(rng.integers(1, 256))
+        (tmp_path / "m" / f"x{k:02d}.dng").write_bytes(bytes(b))
+    got = list(open_folder(tmp_path / "m").frames())
+    assert len(got) == 24 and all(isinstance(g, (SourceFrame, BadFrame)) for g in got)
+    bad = [g for g in got if isinstance(g, BadFrame)]
+    assert len(bad) >= 8 and all("x" in g.frame_id and g.reason for g in bad)
+    assert all(g.pixels.ndim == 2 for g in got if isinstance(g, SourceFrame))

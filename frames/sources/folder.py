@@ -23,10 +23,14 @@ the gain at which camera.json's gain_e_per_dn holds). A frame missing from the s
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import math
+import os
+import sys
+import tempfile
 from pathlib import Path
 from typing import Iterator
 
@@ -115,20 +119,48 @@ def mosaic_pattern(colour_index: np.ndarray, colour_desc: bytes) -> str:
     return pattern if pattern in BAYER_PATTERNS else ""
 
 
+@contextlib.contextmanager
+def _stderr_captured():
+    """LibRaw writes its own complaint about a damaged file ("Unexpected end of file", "data
+    corrupted at N") to file descriptor 2 and may still return pixels: capture it, so that the
+    caller turns it into one clear reason instead of importing a damaged frame. Yields a list
+    holding the captured text once the block has run."""
+    said: list[str] = []
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield said
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            said.append(tmp.read().decode("utf-8", "replace").strip())
+
+
 def read_raw(path: Path) -> tuple[np.ndarray, str, float, float]:
     """A DNG (or other raw) file's visible mosaic as recorded (H, W) uint16, its pattern, black
-    and white levels (DN). DatasetError: unreadable, or not a 2 x 2 Bayer mosaic."""
+    and white levels (DN). DatasetError: unreadable, damaged (LibRaw complained), or not a 2 x 2
+    Bayer mosaic."""
     import rawpy
 
-    try:
-        with rawpy.imread(str(path)) as raw:
-            plane = np.array(raw.raw_image_visible)  # a copy: rawpy frees its buffer on close
-            pattern = mosaic_pattern(raw.raw_colors_visible, raw.color_desc)
-            blacks = list(raw.black_level_per_channel)
-            white = float(raw.white_level)
-            desc = raw.color_desc.decode("ascii", "replace")
-    except (rawpy.LibRawError, OSError, ValueError) as e:
-        raise DatasetError(f"{path}: not a readable raw file ({type(e).__name__}: {e})") from None
+    error = None
+    with _stderr_captured() as said:
+        try:
+            with rawpy.imread(str(path)) as raw:
+                plane = np.array(raw.raw_image_visible)  # a copy: rawpy frees it on close
+                pattern = mosaic_pattern(raw.raw_colors_visible, raw.color_desc)
+                blacks = list(raw.black_level_per_channel)
+                white = float(raw.white_level)
+                desc = raw.color_desc.decode("ascii", "replace")
+        except (rawpy.LibRawError, OSError, ValueError) as e:
+            error = f"{type(e).__name__}: {e}"
+    complaint = said[0].replace(f"{path}: ", "").replace("\n", "; ") if said[0] else ""
+    if error or complaint:
+        raise DatasetError(
+            f"{path}: not a readable raw file ({'; '.join(x for x in (error, complaint) if x)})"
+        )
     if not pattern:
         raise DatasetError(
             f"{path}: colour sites {desc!r} in no 2 x 2 Bayer pattern; expected one of "
