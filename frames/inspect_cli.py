@@ -59,6 +59,18 @@ def _num(v, fmt: str = ".3f") -> str:
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
 
 
+def _logs_give(logs: dict, role: str) -> bool:
+    """Whether the logs CSV carries the signal of a role (speed, attitude)."""
+    cols = logs["columns"]
+    if isinstance(cols, str):  # one row per frame: every signal column
+        return role in ("speed", "attitude")
+    want = {
+        "speed": ("speedometer_mps",),
+        "attitude": ("imu_yaw_deg", "imu_pitch_deg", "imu_roll_deg"),
+    }
+    return any(c in cols for c in want.get(role, ()))
+
+
 def format_inspection(d: dict) -> str:
     """The human-readable listing of inspect_source's result."""
     head = ("stream", "kind", "type", "encoding", "count", "rate Hz", "first s", "last s")
@@ -88,7 +100,7 @@ def format_inspection(d: dict) -> str:
         lines += [f"  {s['name']}: {n}" for n in s["notes"]]
     lines += ["", "import would take:"]
     for role, name in d["takes"].items():
-        if not name and d["logs"] and role in ("speed", "attitude"):
+        if not name and d["logs"] and _logs_give(d["logs"], role):
             name = f"(from --logs {d['logs']['path']})"
         lines.append(f"  {role:12s} {name or '(none: ' + _WITHOUT[role] + ')'}")
     if d["logs"]:
