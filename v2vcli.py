@@ -26,9 +26,8 @@ COMMANDS = {
         "frames.import_cli",
         "bring a recording (image folder, raw frames, ROS bag, video) and logs into a dataset",
     ),
-    "import-frames": ("frames.importer", "bring a real camera's images and logs into a dataset"),
+    "import-frames": ("frames.import_frames", "v2v import's older spelling for a folder of images"),
     "inspect": ("frames.inspect_cli", "list a recording's streams and what import would take"),
-    "export": ("frames.export", "write a dataset as a ROS bag (ROS 2, MCAP, ROS 1) or a video"),
     "bench": ("bench.cli", "time rendering, writing, reading and estimating frames"),
     "compare-variants": (
         "render.compare_variants",

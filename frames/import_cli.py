@@ -100,7 +100,7 @@ def _parser(prog: str, legacy: bool) -> argparse.ArgumentParser:
         "--max-gap",
         type=_finite,
         default=DEFAULT_MAX_GAP_S,
-        help=f"largest distance from a frame to its signal samples, s (default {DEFAULT_MAX_GAP_S})",
+        help=f"largest distance from a frame to its signals' samples, s ({DEFAULT_MAX_GAP_S})",
     )
     g.add_argument("--timestamp-ref", choices=TIMESTAMP_REFS, default=None)
     g.add_argument("--video-start", type=_finite, default=None, help="camera time of PTS 0, s")

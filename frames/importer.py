@@ -6,7 +6,8 @@ a video file) frame by frame into frames/<id>.exr with the header every stage re
 frames/resample.py), truth.csv when a reference is given, dataset.json (with each stream's
 clock, the timestamp reference and the resampling stated) and checksums.sha256, so that
 `v2v verify`, `evaluate` and `diagnose` work on it. The camera: frames/camera_desc.py. The
-command line: frames/import_cli.py.
+command line: frames/import_cli.py (`v2v import`) and frames/import_frames.py
+(`v2v import-frames`).
 
 Pixels as recorded: stored value = (value - black_level_dn) x radiance_per_dn, nothing else; a
 mosaic stays one plane (written to R, G and B alike, its pattern in the header's cfa_pattern),
@@ -99,6 +100,8 @@ def import_recording(
     topics: role -> stream name (sources.ROLES); source_options: open_source's. Raises
     DatasetError for what stops the run (camera, logs, truth or lamps unreadable, no frame)."""
     out = Path(out)
+    if not max_gap_s >= 0:
+        raise DatasetError(f"--max-gap {max_gap_s!r}: expected a time >= 0 s")
     cam_json = read_camera_json(camera) if camera else None
     cli = {k: v for k, v in (camera_fields or {}).items() if v is not None}
     options = dict(source_options or {})
@@ -122,6 +125,11 @@ def import_recording(
     for p in {id(p): p for p in plan.values() if hasattr(p, "notes")}.values():
         notes.extend(p.notes)
     reference = _reference(truth, gnss, vehicle)
+    if roles["reference"] and not reference:
+        notes.append(
+            f"{roles['reference']} (GNSS) not used: a reference needs both vehicles' motion "
+            "(--gnss gnss.csv --vehicle vehicle.json, or --truth)"
+        )
     image_stream = next(s for s in streams if s.name == roles["images"])
     (out / layout.FRAMES_DIR).mkdir(parents=True, exist_ok=True)
     log_ids = {str(f): i for i, f in enumerate(log_table["frame_id"])} if log_table else {}
@@ -367,9 +375,3 @@ def import_frames(
         gnss=gnss,
         vehicle=vehicle,
     )
-
-
-def main(argv=None) -> int:
-    from .import_cli import main_import_frames
-
-    return main_import_frames(argv)

@@ -379,52 +379,15 @@ def test_bad_input_is_one_clear_line(tmp_path):
     side = tmp_path / "img" / "frame_metadata.csv"
     side.write_text(side.read_text().replace(f"{T0 + 2 / FPS!r}", f"{T0 - 5!r}"))
     (tmp_path / "logs.csv").write_text(f"t_s,speedometer_mps\n{T0 - 9!r},1\n{T0 + 1!r},1\n")
-    p = v2v(
-        "import",
-        tmp_path / "img",
-        "--out",
-        tmp_path / "ds",
-        "--logs",
-        tmp_path / "logs.csv",
-        "--attitude",
-        "0,0,0",
-        "--max-gap",
-        "20",
-        "--shutter",
-        "global",
-        "--readout-s",
-        "0",
-        "--exposure-s",
-        "0.001",
-        "--camera",
-        tmp_path / "cam2.json",
-        "--quiet",
-    )
+    args = ["import", tmp_path / "img", "--out", tmp_path / "ds", "--logs", tmp_path / "logs.csv"]
+    args += ["--attitude", "0,0,0", "--max-gap", "20", "--shutter", "global", "--readout-s", "0"]
+    args += ["--exposure-s", "0.001", "--camera", tmp_path / "cam2.json", "--quiet"]
+    p = v2v(*args)
     assert p.returncode == 2 and "cam2.json: not a readable JSON" in p.stderr
     (tmp_path / "cam2.json").write_text(
         json.dumps({k: v for k, v in camera().items() if "px" in k})
     )
-    p = v2v(
-        "import",
-        tmp_path / "img",
-        "--out",
-        tmp_path / "ds",
-        "--logs",
-        tmp_path / "logs.csv",
-        "--attitude",
-        "0,0,0",
-        "--max-gap",
-        "20",
-        "--shutter",
-        "global",
-        "--readout-s",
-        "0",
-        "--exposure-s",
-        "0.001",
-        "--camera",
-        tmp_path / "cam2.json",
-        "--quiet",
-    )
+    p = v2v(*args)
     assert p.returncode == 1, p.stderr
     assert "imported 2 frames, skipped 1" in p.stdout
     assert "f00002.png: stamp" in p.stderr and "goes backwards" in p.stderr

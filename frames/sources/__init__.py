@@ -132,7 +132,8 @@ def choose_streams(streams, chosen: dict | None = None) -> tuple[dict, list[str]
         out[role] = best.name
         if len(candidates) > 1:
             notes.append(
-                f"{role}: {len(candidates)} candidate streams ({', '.join(s.name for s in candidates)}); "
-                f"took {best.name} (most messages); choose with {option}"
+                f"{role}: {len(candidates)} candidate streams "
+                f"({', '.join(s.name for s in candidates)}); took {best.name} (most messages); "
+                f"choose with {option}"
             )
     return out, notes
