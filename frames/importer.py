@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import math
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -134,33 +135,15 @@ def import_recording(
     (out / layout.FRAMES_DIR).mkdir(parents=True, exist_ok=True)
     log_ids = {str(f): i for i, f in enumerate(log_table["frame_id"])} if log_table else {}
     state = {"done": [], "skipped": {}, "sums": {}, "log_rows": [], "truth_rows": []}
-    state.update(last_t=-math.inf, clock=None)
+    state.update(last_t=-math.inf, clock=None, seen=set(), pending=None)
     bar = Progress("import", image_stream.count, quiet=quiet, unit="frames")
-    for item in source.frames(roles["images"]):
-        fid = item.frame_id
-        if isinstance(item, BadFrame):
-            said = item.reason.startswith(item.origin)  # (a reader's message may name it)
-            state["skipped"][fid] = item.reason if said else f"{item.origin}: {item.reason}"
-        elif fid in state["sums"] or fid in state["skipped"]:
-            state["skipped"][f"{fid} ({item.origin})"] = (
-                f"{item.origin}: duplicate frame id {fid!r}"
-            )
-        else:
-            why = _import_one(
-                item,
-                cam,
-                declared,
-                out,
-                (log_table, log_ids, logs),
-                plan,
-                max_gap_s,
-                reference,
-                lamp_info,
-                state,
-            )
-            if why:
-                state["skipped"][fid] = why
-        bar.step(failed=fid in state["skipped"])
+    # Frame n is written and checksummed on a writer thread while frame n + 1 is read (OpenEXR
+    # compresses outside the GIL): two frames' pixels in memory at most.
+    with ThreadPoolExecutor(1, thread_name_prefix="frame-writer") as writer:
+        state["writer"] = writer
+        args = (cam, declared, out, (log_table, log_ids, logs), plan, max_gap_s, reference)
+        _import_all(source.frames(roles["images"]), state, bar, args + (lamp_info,))
+        _settle(state)
     bar.finish()
     done, skipped = state["done"], state["skipped"]
     if not done:
@@ -252,6 +235,25 @@ def _row_of(table: dict, i: int) -> dict:
     return {c: (v[i].item() if hasattr(v[i], "item") else v[i]) for c, v in table.items()}
 
 
+def _import_all(frames, state, bar, args) -> None:
+    """Every frame of the stream through _import_one (args: its arguments after the frame);
+    a bad frame, a duplicate id or a refused one is recorded in state["skipped"]."""
+    for item in frames:
+        fid = item.frame_id
+        if isinstance(item, BadFrame):
+            said = item.reason.startswith(item.origin)  # (a reader's message may name it)
+            state["skipped"][fid] = item.reason if said else f"{item.origin}: {item.reason}"
+        elif fid in state["seen"] or fid in state["skipped"]:
+            state["skipped"][f"{fid} ({item.origin})"] = (
+                f"{item.origin}: duplicate frame id {fid!r}"
+            )
+        else:
+            why = _import_one(item, *args, state)
+            if why:
+                state["skipped"][fid] = why
+        bar.step(failed=fid in state["skipped"])
+
+
 def _import_one(frame, cam, declared, out, logs_in, plan, max_gap_s, ref, lamps, state):
     """Write one frame and its rows into state; returns "" or the reason it is skipped.
     logs_in: (per-frame log table or None, its frame_id -> row index, its path)."""
@@ -298,14 +300,33 @@ def _import_one(frame, cam, declared, out, logs_in, plan, max_gap_s, ref, lamps,
     if isinstance(meta, str):
         return f"{where}: {meta}"
     dest = layout.frame_path(out, fid)
-    write_frame(dest, meta, to_radiance(frame.pixels, black, cam["radiance_per_dn"]))
-    state["sums"][fid] = sha256_file(dest)
+    stored = to_radiance(frame.pixels, black, cam["radiance_per_dn"])
+    job = state["writer"].submit(_write, dest, meta, stored)
+    _settle(state)
+    state["pending"] = (fid, job, log_row, truth_row)
+    state["seen"].add(fid)
+    state["last_t"], state["clock"] = t, state["clock"] or frame.clock
+    return ""
+
+
+def _write(dest: Path, meta, stored) -> str:
+    """One frame file, written atomically; its sha256."""
+    write_frame(dest, meta, stored)
+    return sha256_file(dest)
+
+
+def _settle(state) -> None:
+    """The pending frame's write done (an OSError, e.g. a full disk, stops the run): its
+    checksum and rows recorded."""
+    if state["pending"] is None:
+        return
+    fid, job, log_row, truth_row = state.pop("pending")
+    state["pending"] = None
+    state["sums"][fid] = job.result()
     state["done"].append(fid)
     state["log_rows"].append(log_row)
     if truth_row is not None:
         state["truth_rows"].append(truth_row)
-    state["last_t"], state["clock"] = t, state["clock"] or frame.clock
-    return ""
 
 
 def _header(frame, cam, declared, fid, t, log_row, legacy_time):
