@@ -39,6 +39,7 @@ from .errors import DatasetError
 from .header import CFA_PATTERNS
 from .resample import DEFAULT_MAX_GAP_S
 
+MAX_SKIPPED_SHOWN = 20  # skipped frames named on stderr; import.log names all
 TOPIC_OPTIONS = {
     "images": "--image-topic",
     "speed": "--speed-topic",
@@ -120,8 +121,15 @@ def _parser(prog: str, legacy: bool) -> argparse.ArgumentParser:
 def _report(prog: str, out, rep: dict) -> int:
     for note in rep.get("notes", ()):
         print(f"note: {note}", file=sys.stderr)
-    for reason in rep["skipped"].values():
+    reasons = list(rep["skipped"].values())
+    for reason in reasons[:MAX_SKIPPED_SHOWN]:
         print(f"skipped: {reason}", file=sys.stderr)
+    if len(reasons) > MAX_SKIPPED_SHOWN:  # an hour's recording outside its logs: not 100 k lines
+        print(
+            f"skipped: ... and {len(reasons) - MAX_SKIPPED_SHOWN} more frames "
+            f"({Path(out) / 'import.log'} lists every one)",
+            file=sys.stderr,
+        )
     print(
         f"{out}: imported {len(rep['imported'])} frames, skipped {len(rep['skipped'])}"
         f"; log: {Path(out) / 'import.log'}"

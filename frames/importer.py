@@ -113,7 +113,7 @@ def import_recording(
     if not roles["images"]:
         raise DatasetError(f"{source_path}: no image stream (streams: {_names(streams)})")
     info = source.camera_info(roles["camera_info"]) if roles["camera_info"] else {}
-    layers = [("the source's CameraInfo", info)] if info else []
+    layers = [(info.get("source", "the source's CameraInfo"), info)] if info else []
     layers += [(str(camera), cam_json)] if camera else []
     layers += [("the command line", cli)] if cli else []
     cam = check_camera(layers or [("camera.json (none given)", {})], size_known=True)
