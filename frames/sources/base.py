@@ -87,6 +87,10 @@ class SourceFrame:
     # by `v2v export` lists each frame's track and frame_index); -1: unknown.
     track: int = -1
     frame_index: int = -1
+    # The raw file's own levels where it states them (a DNG's BlackLevel / WhiteLevel, DN);
+    # camera.json's black_level_dn / white_level_dn override them.
+    black_level_dn: float = math.nan
+    white_level_dn: float = math.nan
 
 
 @dataclass
