@@ -34,8 +34,6 @@ from .camera_desc import (
     check_camera,
     declared_sensor,
     frame_meta,
-    line_time,
-    load_camera,
     read_camera_json,
 )
 from .checksums import sha256_file, write_checksums
@@ -55,7 +53,7 @@ from .sources import choose_streams, open_source
 from .sources.base import LAYOUT_GREY, LAYOUT_RGB, BadFrame
 from .tables import read_truth, write_logs, write_truth
 
-__all__ = ["declared_sensor", "import_frames", "import_recording", "line_time", "load_camera"]
+__all__ = ["import_frames", "import_recording"]
 TIMESTAMP_REF_DEFAULT = "first_row_start"
 _LEGACY_CLOCK = "logs.csv t_frame_s (camera clock)"
 
@@ -280,6 +278,8 @@ def _import_one(frame, cam, declared, out, logs_in, plan, max_gap_s, ref, lamps,
         if signals is None:
             return f"{where}: {why}"
         log_row = {"frame_id": fid, "t_frame_s": t, **signals}
+        if frame.track >= 0:  # a bag written by `v2v export` names each frame's track
+            log_row.update(track=frame.track, frame_index=frame.frame_index)
     truth_row = None
     if ref and "truth" in ref:
         if fid not in ref["ids"]:

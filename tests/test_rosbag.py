@@ -473,7 +473,7 @@ def test_an_exported_dataset_reads_back_the_same(tiny, tmp_path, to, name, kind)
     from frames.dataset import open_dataset
     from frames.exr import read_signal
     from frames.export import main
-    from frames.importer import load_camera
+    from frames.camera_desc import load_camera
     from frames.tables import read_truth
 
     out = tmp_path / name

@@ -103,7 +103,7 @@ def _camera(**extra):
 
 
 def test_camera_json_declares_the_sensor(tmp_path):
-    from frames.importer import declared_sensor, load_camera
+    from frames.camera_desc import declared_sensor, load_camera
 
     p = tmp_path / "camera.json"
     p.write_text(
@@ -147,7 +147,7 @@ def test_camera_json_declares_the_sensor(tmp_path):
     ],
 )
 def test_bad_sensor_values_in_camera_json_name_the_field(tmp_path, change, message):
-    from frames.importer import load_camera
+    from frames.camera_desc import load_camera
 
     p = tmp_path / "camera.json"
     p.write_text(json.dumps(_camera(**change)))

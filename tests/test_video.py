@@ -243,7 +243,7 @@ def _originals(root):
 @pytest.mark.slow
 @pytest.mark.parametrize("codec,bits", [("ffv1", 16), ("h264rgb", 8)])
 def test_lossless_export_round_trip(tmp_path, rendered, codec, bits):
-    from frames.importer import load_camera
+    from frames.camera_desc import load_camera
     from frames.sources.video_export import export_video, from_codes
 
     out = tmp_path / ("v.mkv" if codec == "ffv1" else "v.mp4")

@@ -171,7 +171,7 @@ def export_video(
         "bits": bits,
         "white_radiance": white,
         "radiance_unit": m0.radiance_unit,
-        "camera": _camera(m0, white, bits, response),
+        "camera": _camera(m0, white, bits, response, clips=white_radiance is not None),
         "time_clock": m0.time_clock,
         "time_base": str(tb),
         "t0_s": float(t[0]),
@@ -263,12 +263,17 @@ def _largest_radiance(ds, metas) -> float:
     return top
 
 
-def _camera(m, white: float, bits: int, response: str) -> dict:
+def _camera(m, white: float, bits: int, response: str, clips: bool) -> dict:
     """camera.json fields (frames/importer.py) from a frame header; radiance_per_dn is white /
-    code_max, the radiance of one code step for a linear video (an sRGB one: decode first)."""
+    code_max, the radiance of one code step for a linear video (an sRGB one: decode first).
+    The full code is declared the white level only where it clips (a white_radiance given):
+    with the default white, the largest pixel, full code is reached but nothing is clipped, and
+    declaring it would flag the brightest lamp pixels saturated."""
     cam = {k: getattr(m, k) for k in _CAMERA_FIELDS}
     code_max = 2**bits - 1
-    cam.update(radiance_per_dn=white / code_max, white_level_dn=float(code_max))
+    cam.update(radiance_per_dn=white / code_max)
+    if clips:
+        cam.update(white_level_dn=float(code_max))
     return cam
 
 
