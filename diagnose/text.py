@@ -126,6 +126,8 @@ def summary_text(result: dict, noise_text: str, ranking: str, ladder: str, out) 
         lines.append("no verdict without a ranking: the ladder below shows the effects given")
     elif v["attributed"]:
         lines.append("missing effect(s): " + ", ".join(v["attributed"]))
+    if v.get("timestamp_convention"):
+        lines.append("clock offset in the camera's terms: " + v["timestamp_convention"]["message"])
     if v["unexplained"]:
         head = (
             "NO library effect explains the residual"

@@ -56,6 +56,14 @@ def _table(rows, cols, table_id: str = "", sortable: bool = True):
 
 def _verdict(summary: dict) -> str:
     v = summary["verdict"]
+    stamps = v.get("timestamp_convention")
+    if stamps:
+        return _verdict_only(summary) + f" Clock offset in the camera's terms: {stamps['message']}."
+    return _verdict_only(summary)
+
+
+def _verdict_only(summary: dict) -> str:
+    v = summary["verdict"]
     left = ""
     if v["attributed"] and v["unexplained"]:
         left = f" Not all: {v['unexplained']['message']}; it {follows_text(v['unexplained'])}."
