@@ -1,0 +1,85 @@
+"""Auto exposure: the exposure and the gain change frame to frame, in segments.
+
+Stage (ISETCam): sensor (exposure, analog gain), before the noise and the well.
+Physics: an auto-exposure loop holds the exposure for segment_frames frames, then steps it:
+frame n of a track (segment k = n // segment_frames) is exposed for
+    T_n = T_0 * 2^(ev_step * (k mod 2))
+(T_0 the configured exposure: alternate segments one ev_step brighter), which changes each
+row's motion blur (du/dt * T_n) and how a PWM lamp's stripes average (the lit share of T_n).
+The stored value is the collected signal times the gain: radiance * (T_n / T_0) * g_n with
+g_n = (T_n / T_0)^-compensate (compensate 1: the loop's gain holds the stored brightness, 0:
+the stored brightness follows the exposure). With declared = 1 the header carries each frame's
+T_n (a camera's per-frame metadata: the estimator uses it as given); with declared = 0 it
+carries T_0 and the exposure is to be fitted per segment.
+Model side: with declared = 0, the believed exposure of each frame is T_n from ev_step (fitted)
+and the frame's index (from its id, scenes.track.frame_id); with declared = 1 the header
+already says it (nothing to change).
+Default magnitude: a one-EV step every 10 frames (night driving: street lamps passing),
+uncompensated (the gain held, a common dashcam setting); declared, as most cameras' metadata do.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from effects.base import Effect, Param, register
+
+
+def exposure_scale(frame_index, ev_step: float, segment_frames: float) -> np.ndarray:
+    """T_n / T_0 of frames with these indices within their track (module docstring)."""
+    k = np.asarray(frame_index, dtype=np.int64) // max(int(round(segment_frames)), 1)
+    return np.exp2(ev_step * (k % 2))
+
+
+def frame_indices(frame_ids) -> np.ndarray:
+    """Each frame's index in its track from its id ("t000_f00012" -> 12, scenes.track.frame_id);
+    ValueError naming an id of another form."""
+    out = []
+    for fid in frame_ids:
+        try:
+            out.append(int(str(fid).rsplit("_f", 1)[1]))
+        except (IndexError, ValueError):
+            raise ValueError(
+                f"auto_exposure: frame id {fid!r}: expected tTTT_fNNNNN (scenes.track.frame_id)"
+            ) from None
+    return np.array(out, dtype=np.int64)
+
+
+@register
+class AutoExposure(Effect):
+    name = "auto_exposure"
+    summary = "exposure steps by ev_step every segment_frames frames; gain compensates a share"
+    source = "night auto exposure: one EV every 10 frames (street lamps passing)"
+    params = (
+        Param("ev_step", 1.0, "EV", -4.0, 4.0, "exposure step of alternate segments (log2)"),
+        Param("segment_frames", 10.0, "frames", 1.0, 1e6, "frames the loop holds an exposure"),
+        Param(
+            "compensate", 0.0, "1", 0.0, 1.0, "share of the exposure's brightness the gain undoes"
+        ),
+        Param("declared", 1.0, "1", 0.0, 1.0, "1: the header carries each frame's exposure"),
+    )
+    fit_params = ("ev_step",)
+
+    def null(self) -> dict:
+        return {"ev_step": 0.0, "segment_frames": 10.0, "compensate": 0.0, "declared": 0.0}
+
+    def _scale(self, index) -> np.ndarray:
+        return exposure_scale(index, self["ev_step"], self["segment_frames"])
+
+    def plan(self, cfg, track, plan):
+        return plan.with_(exposure_s=plan.exposure_s * float(self._scale(plan.frame.index)))
+
+    def image(self, rgb, meta, rng):
+        gain = float(self._scale(meta.frame_index)) ** (1.0 - self["compensate"])
+        return (np.asarray(rgb, np.float32) * np.float32(gain)).astype(np.float32)
+
+    def declared(self, meta_kwargs: dict) -> dict:
+        if self["declared"] < 0.5:
+            return meta_kwargs
+        s = float(self._scale(meta_kwargs["frame_index"]))
+        return {**meta_kwargs, "exposure_s": float(meta_kwargs["exposure_s"]) * s}
+
+    def model(self, fm) -> None:
+        if self["declared"] >= 0.5:
+            return  # the header's per-frame exposure is already the model's
+        fm.exposure_s = fm.exposure_s * self._scale(frame_indices(fm.obs.frame_id))

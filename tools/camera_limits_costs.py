@@ -1,0 +1,106 @@
+"""What saturation and JPEG compression cost in position error: each present and ignored vs
+present and modelled, against the same frames rendered clean (README's issue-25 item 6 lines).
+
+    .venv/bin/python tools/camera_limits_costs.py [--preset small] [--gap 8] [--frames 4]
+
+Renders (Mitsuba, in this process) the preset at one gap with sensor noise on, then with
+saturation (well 0.5, lamps at 2x: bloom off, then on) and with JPEG q=75; estimates each
+(estimate.evaluate.estimate_dataset) and prints the compensated position RMS over usable
+frames as a multiple of the clean one. "ignored": the white level overridden (fitted as
+linear) / the codec's noise not in the bound; "modelled": the declared white level censoring
+the clipped pixels / the bound with the codec's centroid noise (effects.library.compression).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+# Shot and read noise (4800 e- per unit radiance, 5 e-) on a sensor that does not clip the
+# lamps itself (a 16-bit ADC at 1 e-/DN over a 100 DN pedestal): the saturation effect does.
+NOISE = {
+    "name": "sensor_noise",
+    "params": {"full_well_e": 1e6, "adc_bits": 16.0, "gain_e_per_dn": 1.0, "black_level_dn": 100.0},
+}
+
+
+def render(out: Path, preset: str, sets, effects) -> Path:
+    from render.dataset import render_dataset
+    from scenes.config import apply_overrides, load_config
+    from scenes.presets import preset as get_preset
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cfg = load_config(
+            apply_overrides(get_preset(preset), list(sets) + [f"effects={json.dumps(effects)}"])
+        )
+    if render_dataset(cfg, out, quiet=True).failed:
+        raise SystemExit(f"{out}: frames failed to render")
+    return out
+
+
+def position_errors(root: Path, saturation_level=None) -> tuple[np.ndarray, list]:
+    """Compensated position error norms (m) of the usable frames, and every frame's status."""
+    from estimate.evaluate import estimate_dataset
+    from estimate.scoring import score_records
+    from frames.dataset import open_dataset
+
+    ds = open_dataset(root)
+    records, _ = estimate_dataset(ds, saturation_level=saturation_level)
+    score_records(records, ds)
+    err = np.array([r["err_comp_m"] for r in records if r["usable"]], dtype=float)
+    return err[np.isfinite(err)], [r["status"] for r in records]
+
+
+def rms(x) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else float("nan")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--preset", default="small")
+    ap.add_argument("--gap", type=float, default=8.0, help="target gap, m")
+    ap.add_argument("--frames", type=int, default=4, help="frames per track")
+    a = ap.parse_args(argv)
+    sets = [
+        f"sweep.gaps_m=[{a.gap}]",
+        "sweep.lateral_offsets_m=[0]",
+        "sweep.ego_speeds_mps=[0,20]",
+        f"sweep.n_frames={a.frames}",
+    ]
+    from effects.library.compression import Compression
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t = Path(tmp)
+        clean = rms(position_errors(render(t / "clean", a.preset, sets, [NOISE]))[0])
+        print(f"clean ({a.preset}, {a.gap:g} m, sensor noise): position RMS {100 * clean:.2f} cm")
+        for bloom in (0.0, 1.0):
+            sat = {"name": "saturation", "params": {"well_level": 0.5, "bloom": bloom}}
+            root = render(t / f"sat{bloom:g}", a.preset, sets, [NOISE, sat])
+            linear, st = position_errors(root, saturation_level=1e30)
+            censored, st2 = position_errors(root)
+            print(
+                f"saturation at {a.gap:g} m (2x the well, bloom {'on' if bloom else 'off'}) "
+                f"ignored: {rms(linear) / clean:.2f} x the clean error; modelled (clipped "
+                f"pixels censored): {rms(censored) / clean:.2f} x; statuses "
+                f"{sorted(set(st2))}"
+            )
+        jpeg = Compression(quality=75.0)
+        root = render(t / "jpeg", a.preset, sets, [NOISE, {"name": "compression", "params": {}}])
+        err, st = position_errors(root)
+        print(
+            f"JPEG q=75 ignored: {rms(err) / clean:.2f} x the clean error "
+            f"(statuses {sorted(set(st))}); the codec's centroid noise at r = 2.2 px: "
+            f"{jpeg.noise(2.2, 1.0)['centroid_sd_px']:.3f} px"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
