@@ -59,6 +59,10 @@ class AutoExposure(Effect):
         Param("declared", 1.0, "1", 0.0, 1.0, "1: the header carries each frame's exposure"),
     )
     fit_params = ("ev_step",)
+    # Not a ranked candidate (yet): with segment_frames held, ev_step moves nothing on
+    # recordings shorter than two segments (the test datasets' 3-10 frames per track), a flat
+    # direction in every ranking. Given with --add, or declared (the usual case).
+    fittable = False
 
     def null(self) -> dict:
         return {"ev_step": 0.0, "segment_frames": 10.0, "compensate": 0.0, "declared": 0.0}
