@@ -58,8 +58,30 @@ def position_errors(root: Path, saturation_level=None) -> tuple[np.ndarray, list
     return err[np.isfinite(err)], [r["status"] for r in records]
 
 
+def centroids(root: Path) -> np.ndarray:
+    """Both lamps' detected centroids (u, v) px of every frame, in frame order (NaN where a
+    frame is unusable)."""
+    from estimate.evaluate import estimate_dataset
+    from frames.dataset import open_dataset
+
+    records, _ = estimate_dataset(open_dataset(root))
+    keys = ("u_left_px", "v_left_px", "u_right_px", "v_right_px")
+    return np.array([[r[k] if r["usable"] else np.nan for k in keys] for r in records], float)
+
+
+def lamp_radius_px(root: Path, gap_m: float) -> float:
+    """The lamps' image radius at gap_m, px: f x diameter / 2 / gap (first frame's header)."""
+    from frames.dataset import open_dataset
+    from frames.exr import read_frame
+
+    fx = read_frame(sorted((root / "frames").glob("*.exr"))[0]).meta.fx_px
+    return 0.5 * float(open_dataset(root).lamps["diameter_m"]) * fx / gap_m
+
+
 def rms(x) -> float:
-    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else float("nan")
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(np.square(x)))) if x.size else float("nan")
 
 
 def main(argv=None) -> int:
@@ -94,10 +116,16 @@ def main(argv=None) -> int:
         jpeg = Compression(quality=75.0)
         root = render(t / "jpeg", a.preset, sets, [NOISE, {"name": "compression", "params": {}}])
         err, st = position_errors(root)
+        # The codec's centroid shifts on these frames (against the clean twin's centroids) and
+        # what the model face says for lamps of this radius and level.
+        shift = centroids(root) - centroids(t / "clean")
+        r_px = lamp_radius_px(root, a.gap)
+        model = jpeg.noise(r_px, 1.0)["centroid_sd_px"]
         print(
             f"JPEG q=75 ignored: {rms(err) / clean:.2f} x the clean error "
-            f"(statuses {sorted(set(st))}); the codec's centroid noise at r = 2.2 px: "
-            f"{jpeg.noise(2.2, 1.0)['centroid_sd_px']:.3f} px"
+            f"(statuses {sorted(set(st))}); centroid shifts against the clean frames "
+            f"{rms(shift):.3f} px rms, the model face's codec noise {model:.3f} px "
+            f"(r = {r_px:.2f} px)"
         )
     return 0
 
