@@ -4,11 +4,13 @@ present and modelled, against the same frames rendered clean (README's issue-25 
     .venv/bin/python tools/camera_limits_costs.py [--preset small] [--gap 8] [--frames 4]
 
 Renders (Mitsuba, in this process) the preset at one gap with sensor noise on, then with
-saturation (well 0.5, lamps at 2x: bloom off, then on) and with JPEG q=75; estimates each
+saturation (well 0.5, lamps at 2x: bloom off, then on), with JPEG q=75 and with H.264 crf 23
+(intra); estimates each
 (estimate.evaluate.estimate_dataset) and prints the compensated position RMS over usable
 frames as a multiple of the clean one. "ignored": the white level overridden (fitted as
-linear) / the codec's noise not in the bound; "modelled": the declared white level censoring
-the clipped pixels / the bound with the codec's centroid noise (effects.library.compression).
+linear); "modelled": the declared white level censoring the clipped pixels (and the bloom fit,
+estimate.lampfit_bloom). For the codecs, the centroid shifts they cause against the clean
+frames beside the model face's codec noise (effects.library.compression.codec_noise).
 """
 
 from __future__ import annotations
@@ -113,20 +115,23 @@ def main(argv=None) -> int:
                 f"pixels censored): {rms(censored) / clean:.2f} x; statuses "
                 f"{sorted(set(st2))}"
             )
-        jpeg = Compression(quality=75.0)
-        root = render(t / "jpeg", a.preset, sets, [NOISE, {"name": "compression", "params": {}}])
-        err, st = position_errors(root)
-        # The codec's centroid shifts on these frames (against the clean twin's centroids) and
-        # what the model face says for lamps of this radius and level.
-        shift = centroids(root) - centroids(t / "clean")
-        r_px = lamp_radius_px(root, a.gap)
-        model = jpeg.noise(r_px, 1.0)["centroid_sd_px"]
-        print(
-            f"JPEG q=75 ignored: {rms(err) / clean:.2f} x the clean error "
-            f"(statuses {sorted(set(st))}); centroid shifts against the clean frames "
-            f"{rms(shift):.3f} px rms, the model face's codec noise {model:.3f} px "
-            f"(r = {r_px:.2f} px)"
-        )
+        for label, params in (("JPEG q=75", {}), ("H.264 crf 23", {"codec": 1, "quality": 23})):
+            codec = Compression(**params)
+            root = render(
+                t / label[:4], a.preset, sets, [NOISE, {"name": "compression", "params": params}]
+            )
+            err, st = position_errors(root)
+            # The codec's centroid shifts on these frames (against the clean twin's centroids)
+            # and what the model face says for lamps of this radius and level.
+            shift = centroids(root) - centroids(t / "clean")
+            r_px = lamp_radius_px(root, a.gap)
+            model = codec.noise(r_px, 1.0)["centroid_sd_px"]
+            print(
+                f"{label} ignored: {rms(err) / clean:.2f} x the clean error "
+                f"(statuses {sorted(set(st))}); centroid shifts against the clean frames "
+                f"{rms(shift):.3f} px rms, the model face's codec noise {model:.3f} px "
+                f"(r = {r_px:.2f} px)"
+            )
     return 0
 
 
