@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from effects.library.saturation import bloom
+from frames.sensor import bloom
 
 from .lamp_model import ellipse_box_area
 

@@ -193,3 +193,38 @@ def check_declared(values: dict, where: str, white_key: str = "white_level") -> 
     if white_key in out and not white_key.endswith("_dn") and out[white_key] <= 0:
         raise DatasetError(f"{where}: {white_key} = {out[white_key]!r}: expected > 0")
     return out
+
+
+# Blooming (effects/library/saturation.py has the physics and its source): the charge above a
+# full well spills along the column and to the row neighbours. Here because both the effect
+# (its render and model faces) and the lamp fit (estimate/lampfit_bloom.py) use it.
+def _sweep(e: np.ndarray, give: np.ndarray, well: float, rows) -> None:
+    """Carry `give` (charge each pixel passes on, (H, W)) along the columns through rows (in
+    order), each pixel taking up to its room below the well; in place on e."""
+    carry = np.zeros(e.shape[1])
+    for i in rows:
+        take = np.minimum(carry, well - e[i])
+        e[i] += take
+        carry = carry - take + give[i]
+
+
+def bloom(signal: np.ndarray, well: float, row_share: float = 0.1) -> np.ndarray:
+    """One channel (H, W) after its well clips at `well` (stored units) and the charge above
+    it spills: row_share of it to the row neighbours (half each), the rest along the column
+    (half up, half down), each pixel reached filled up to the well (module docstring).
+    Returns a new float64 (H, W) array, every value <= well."""
+    e = np.array(signal, dtype=np.float64)
+    x = np.clip(e - well, 0.0, None)
+    if not x.any():
+        return e
+    e = np.minimum(e, well)
+    side = 0.5 * row_share * x
+    e[:, 1:] += side[:, :-1]
+    e[:, :-1] += side[:, 1:]
+    x2 = np.clip(e - well, 0.0, None)  # a row neighbour filled past the well spills too
+    e = np.minimum(e, well)
+    col = 0.5 * ((1.0 - row_share) * x + x2)  # per direction
+    H = e.shape[0]
+    _sweep(e, col, well, range(H))
+    _sweep(e, col, well, range(H - 1, -1, -1))
+    return e

@@ -88,7 +88,7 @@ def test_the_convention_is_said_in_text_html_and_json(tmp_path):
 
 
 def test_bloom_spills_along_the_column_and_a_share_sideways():
-    from effects.library.saturation import bloom
+    from frames.sensor import bloom
 
     img = np.zeros((9, 5))
     img[4, 2] = 5.0  # 4 above a well of 1
@@ -215,7 +215,7 @@ def _position_rms(root, saturation_level=None) -> tuple[float, list]:
 
 @pytest.mark.slow
 def test_lamps_saturated_at_short_range_are_flagged_and_fitted_on_their_edge(tmp_path):
-    from effects.library.saturation import bloom
+    from frames.sensor import bloom
     from frames.exr import read_frame
 
     clean = render_small(tmp_path / "clean", NEAR, [NOISE])

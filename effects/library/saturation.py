@@ -8,11 +8,11 @@ charge x = max(e - well, 0) above it is not lost: a share row_share goes to the 
 neighbours (left and right, half each), the rest runs along the column (up and down, half
 each; the vertical CCD / CMOS bloom path), filling each pixel it reaches up to the well and
 passing the remainder on; charge reaching the frame edge is drained. Charge is conserved
-inside the frame (bloom()). With bloom = 0 the pixel clips (an anti-blooming drain). The
+inside the frame (frames.sensor.bloom()). With bloom = 0 the pixel clips (an anti-blooming drain). The
 header declares the white level = well_level (frames.sensor): detection then flags the lamps
 "saturated" and the lamp fit leaves the clipped core and its column out (estimate.lampfit).
 Model side: a stored pixel's mean is min(level, well) and its spread vanishes at the well
-(pixel_stats); bloom() is the prediction of a clipped, bloomed lamp's pixels (the tests
+(pixel_stats); frames.sensor.bloom() is the prediction of a clipped, bloomed lamp's pixels (the tests
 compare rendered lamps with it). Diagnose drops saturated lamps (flagged, counted), so the
 well is not fitted from the remaining frames (fittable = False): it has no say in them.
 Default magnitude: the small preset's lamps (radiance 1.0 in R) at twice the well (0.5):
@@ -25,39 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from effects.base import Effect, Param, register
-from frames.sensor import erf
-
-
-def _sweep(e: np.ndarray, give: np.ndarray, well: float, rows) -> None:
-    """Carry `give` (charge each pixel passes on, (H, W)) along the columns through rows (in
-    order), each pixel taking up to its room below the well; in place on e."""
-    carry = np.zeros(e.shape[1])
-    for i in rows:
-        take = np.minimum(carry, well - e[i])
-        e[i] += take
-        carry = carry - take + give[i]
-
-
-def bloom(signal: np.ndarray, well: float, row_share: float = 0.1) -> np.ndarray:
-    """One channel (H, W) after its well clips at `well` (stored units) and the charge above
-    it spills: row_share of it to the row neighbours (half each), the rest along the column
-    (half up, half down), each pixel reached filled up to the well (module docstring).
-    Returns a new float64 (H, W) array, every value <= well."""
-    e = np.array(signal, dtype=np.float64)
-    x = np.clip(e - well, 0.0, None)
-    if not x.any():
-        return e
-    e = np.minimum(e, well)
-    side = 0.5 * row_share * x
-    e[:, 1:] += side[:, :-1]
-    e[:, :-1] += side[:, 1:]
-    x2 = np.clip(e - well, 0.0, None)  # a row neighbour filled past the well spills too
-    e = np.minimum(e, well)
-    col = 0.5 * ((1.0 - row_share) * x + x2)  # per direction
-    H = e.shape[0]
-    _sweep(e, col, well, range(H))
-    _sweep(e, col, well, range(H - 1, -1, -1))
-    return e
+from frames.sensor import bloom, erf
 
 
 def clip_stats(mean, sd, well: float):
