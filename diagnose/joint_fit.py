@@ -32,6 +32,48 @@ def chi2_without(prob: Problem, base, fits: list, j: int) -> float:
     ]
 
 
+
+class JointParams:
+    """The fitted parameters of several FitResults stacked into one vector: slots (each fit's
+    names, discrete choices left out), lo, hi, scale (least-squares steps), x0 (their values),
+    labels ("effect.param") and at(x): the effects at x (given values and profiled values held,
+    Effect.with_values). Shared by refit_jointly and diagnose.identifiability."""
+
+    def __init__(self, prob: Problem, fits: list):
+        reg = load_library()
+        self.prob, self.fits = prob, list(fits)
+        self.slots, lo, hi, scale = [], [], [], []
+        for fr in self.fits:
+            cls = reg[fr.name]
+            names = tuple(n for n in fr.names if n not in (cls.fit_choices or {}))
+            self.slots.append(names)
+            lo_e, hi_e = cls.param_column("lo", names), cls.param_column("hi", names)
+            lo, hi = lo + list(lo_e), hi + list(hi_e)
+            scale += list(lsq_scale(full_effect(fr), prob, names, lo_e, hi_e))
+        self.lo, self.hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
+        self.scale = np.array(scale, dtype=float)
+        self.x0 = np.clip(
+            [fr.values[n] for fr, names in zip(self.fits, self.slots) for n in names],
+            self.lo,
+            self.hi,
+        )
+        self.labels = [f"{fr.name}.{n}" for fr, names in zip(self.fits, self.slots) for n in names]
+        self.templates = [full_effect(fr) for fr in self.fits]  # (profiled values held)
+
+    def at(self, x) -> list:
+        reg, out, i = load_library(), [], 0
+        for fr, names, tpl in zip(self.fits, self.slots, self.templates):
+            vals = {
+                **reg[fr.name]().null(),
+                **fr.held,
+                **fr.values,
+                **dict(zip(names, x[i : i + len(names)])),
+            }
+            i += len(names)
+            out.append(tpl.with_values(vals, self.prob))
+        return out
+
+
 def refit_jointly(prob: Problem, base, fits: list, progress=None, chi2_0=True) -> list:
     """One least-squares fit of the fitted parameters of all `fits` together, from where they
     are (given values and discrete choices stay). Correlated effects (a braking target and a
@@ -41,40 +83,18 @@ def refit_jointly(prob: Problem, base, fits: list, progress=None, chi2_0=True) -
     effect (the others at their joint values; chi2_0=False: not evaluated, left as they were);
     correlations across effects are flagged."""
     reg = load_library()
-    slots, lo, hi, scale = [], [], [], []
-    for fr in fits:
-        cls = reg[fr.name]
-        names = tuple(n for n in fr.names if n not in (cls.fit_choices or {}))
-        slots.append(names)
-        lo_e, hi_e = cls.param_column("lo", names), cls.param_column("hi", names)
-        lo, hi = lo + list(lo_e), hi + list(hi_e)
-        scale += list(lsq_scale(full_effect(fr), prob, names, lo_e, hi_e))
-    lo, hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
+    stack = JointParams(prob, fits)
+    slots, lo, hi, scale, effects_at = stack.slots, stack.lo, stack.hi, stack.scale, stack.at
     if not lo.size:
         return list(fits)
-    x0 = np.clip([fr.values[n] for fr, names in zip(fits, slots) for n in names], lo, hi)
-    templates = [full_effect(fr) for fr in fits]  # (their profiled values held: with_values)
-
-    def effects_at(x):
-        out, i = [], 0
-        for fr, names, tpl in zip(fits, slots, templates):
-            vals = {
-                **reg[fr.name]().null(),
-                **fr.held,
-                **fr.values,
-                **dict(zip(names, x[i : i + len(names)])),
-            }
-            i += len(names)
-            out.append(tpl.with_values(vals, prob))
-        return out
-
+    x0 = stack.x0
     sol = least_squares(
-        lambda x: prob.evaluate(list(base) + effects_at(x))["r"], x0, lo, hi, np.array(scale)
+        lambda x: prob.evaluate(list(base) + effects_at(x))["r"], x0, lo, hi, scale
     )
     _step(progress)
     chi2, n, k = 2 * sol.cost, len(sol.fun), len(x0)
     err, corr = covariance(sol.jac, chi2, k)
-    label = [f"{fr.name}.{nm}" for fr, names in zip(fits, slots) for nm in names]
+    label = stack.labels
     out, i = [], 0
     at_best = effects_at(sol.x)
     for j, (fr, names) in enumerate(zip(fits, slots)):

@@ -26,6 +26,12 @@ from scenes.track import FrameRef, frame_schedule
 
 from . import data, parallel
 from .frame_model import frame_model
+from .identifiability import (
+    identifiability,
+    identifiability_text,
+    ranking_identifiability,
+    with_alternatives,
+)
 from .ladder import add_ladder, ladder
 from .model_spec import load_model, parse_adds
 from .noise import Noise
@@ -36,7 +42,7 @@ from .reference_free import (
     observability as effect_observability,
     unobservable_effects,
 )
-from .select import candidates as library_candidates, select
+from .select import candidates as library_candidates, select, significant
 from .structure import context, structure
 from .tables import write_diagnosis_tables
 from .text import ladder_text, ranking_text, summary_text
@@ -123,6 +129,12 @@ def run(
     additions = rungs[-1] if rungs else []
     ev1 = prob.evaluate(sel["final_effects"] if rank else base + additions)
     v = verdict(prob, sel, ev0, ev1)
+    # How sure, and could it be something else: the chosen (or added) model jointly with the
+    # scene unknowns, and each ranking row's correlations and observability against it.
+    model_fits = sel["chosen"] if rank else added_fits
+    ident = identifiability(prob, base, model_fits)
+    rank_ident = ranking_identifiability(prob, base, model_fits, sel["ranking"])
+    ident = with_alternatives(ident, sel["ranking"], rank_ident, significant)
     if hidden is not None:
         v["not_observable_without_reference"] = hidden
     stage("scoring the ladder and writing the report")
@@ -148,7 +160,8 @@ def run(
         "reference": obs.reference,
         "noise_floors": prob.noise.describe(),
     }
-    rt, lt = ranking_text(sel), ladder_text(steps)
+    rt, lt = ranking_text(sel, rank_ident), ladder_text(steps)
+    it = identifiability_text(ident)
     pred_imgs = {}
     if images > 0 and not obs.renderable:
         summary["image_prediction"] = (
@@ -186,12 +199,13 @@ def run(
             "model": model["name"],
             "summary": summary,
             "ranking_done": bool(rank),
-            "ranking": [f.row() for f in sel["ranking"]],
+            "ranking": [{**f.row(), **ri} for f, ri in zip(sel["ranking"], rank_ident)],
             "chosen": [f.row() for f in sel["chosen"]],
             "ladder": steps,
             "selection_alternatives": sel.get("alternatives", []),
             "selection_rounds": sel.get("rounds", []),  # (select.selection_round)
             "added": [f.row() for f in added_fits],
+            "identifiability": ident,  # (diagnose.identifiability)
             "structure": structure(prob, ev1)[:5],
             "frames": per_frame,
             "images": images,
@@ -221,7 +235,7 @@ def run(
             out, result, rt, lt, [f for names in plotting.result() for f in names], views=views
         )
     if not quiet:
-        print(summary_text(result, prob.noise.text(), rt, lt, out))
+        print(summary_text(result, prob.noise.text(), rt, lt, out, it))
     return result
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 from effects.base import traverse
 from effects.loading import load_effect, load_library
 
+from .identifiability import CONFOUNDED_R
 from .nuisance import NOT_OBSERVABLE
 from .reference_free import observability_text
 from .select import p_text, significant
@@ -56,7 +57,10 @@ def parameters_text(model: dict) -> str:
 RANKING_SKIPPED = "ranking skipped (--add without --rank)"
 
 
-def ranking_text(sel) -> str:
+def ranking_text(sel, rank_ident=None) -> str:
+    """The ranking table; rank_ident (diagnose.identifiability.ranking_identifiability, one per
+    row): each row's |r| > 0.9 with other effects' or the scene's parameters among its flags,
+    and the track its first parameter is mostly observable from."""
     if sel.get("skipped"):
         return RANKING_SKIPPED
     lines = [
@@ -66,15 +70,32 @@ def ranking_text(sel) -> str:
     for i, f in enumerate(sel["ranking"], 1):
         vals = ", ".join(f"{k}={v:.4g}+-{f.errors[k]:.2g}" for k, v in f.values.items())
         mark = " *" if significant(f) else "  "
+        flags = list(f.flags) + (cross_flags(f.name, rank_ident[i - 1]) if rank_ident else [])
         lines.append(
             f"{i:<4d} {f.name:20s} {f.dchi2 / f.chi2_0:9.1%} {f.dbic:9.1f} "
-            f"{p_text(f.p_cal, f.calibrated):>14s}{mark} {vals}   {'; '.join(f.flags)}"
+            f"{p_text(f.p_cal, f.calibrated):>14s}{mark} {vals}   {'; '.join(flags)}"
         )
     lines.append(
         "* = significant (p < 1e-6 after calibration on noise-only runs, dBIC > 10, > 5 % of chi^2); "
         ">= p: not significant before calibration, which can only raise p (no noise-only runs)"
     )
     return "\n".join(lines)
+
+
+def cross_flags(name: str, ri: dict) -> list[str]:
+    """A ranking row's correlations above CONFOUNDED_R with another effect's or the scene's
+    parameters ("r = -0.97 with clock_offset.offset_s"; its own are diagnose.fit's "correlated"
+    flags) and where its first parameter is seen most ("seen in track 3 (41 %)")."""
+    out = [
+        f"{p}: r = {r:+.2f} with {other}"
+        for p, row in ri.get("correlations", {}).items()
+        for other, r in row.items()
+        if abs(r) > CONFOUNDED_R and not other.startswith(name + ".")
+    ]
+    seen = next(iter(ri.get("observability", {}).values()), [])
+    if seen:
+        out.append(f"seen in track {seen[0]['track']} ({100 * seen[0]['share']:.0f} %)")
+    return out
 
 
 def rounds_text(rounds: list) -> str:
@@ -97,11 +118,14 @@ def rounds_text(rounds: list) -> str:
     return "\n".join(lines)
 
 
-def summary_text(result: dict, noise_text: str, ranking: str, ladder: str, out) -> str:
+def summary_text(
+    result: dict, noise_text: str, ranking: str, ladder: str, out, identifiability: str = ""
+) -> str:
     """What ``v2v diagnose`` prints at the end: the dataset, the noise floors, the errors, the
     ranking, the verdict, the ladder and where the report went. result: diagnose.pipeline.run's
     (diagnosis.json's content); noise_text: the Problem's Noise.text(); ranking, ladder: the
-    ranking_text and ladder_text tables; out: the report folder."""
+    ranking_text and ladder_text tables; out: the report folder; identifiability: the chosen
+    model's (diagnose.identifiability.identifiability_text), after the rounds."""
     summary = result["summary"]
     v, steps = summary["verdict"], result["ladder"]
     lines = [
@@ -118,6 +142,7 @@ def summary_text(result: dict, noise_text: str, ranking: str, ladder: str, out) 
     lines.append(ranking)
     rounds = rounds_text(result.get("selection_rounds", []))
     lines += [rounds] if rounds else []
+    lines += [identifiability] if identifiability else []
     if "observability" in result:
         hidden = v["not_observable_without_reference"]
         lines.append(observability_text(result["observability"]))

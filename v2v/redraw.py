@@ -119,7 +119,7 @@ def rebuild(out, dataset=None, images: int | None = None) -> Path:
     page.write_html(
         out,
         result,
-        ranking_text(ranking_rows_as_fits(result)),
+        ranking_text(ranking_rows_as_fits(result), result["ranking"]),
         ladder_text(steps),
         drawn,
         views=views,

@@ -17,6 +17,7 @@ from ..select import p_text
 from ..verdict import follows_text
 from .crops import crop_frames, crops
 from .figures import plots, position_figure, residual_figure, residual_grid
+from .trust import identifiability_section, ranking_cells
 
 
 def static_figures(
@@ -199,6 +200,7 @@ def write_html(
                 ),
                 "fitted values ± 1σ": vals,
                 "flags": "; ".join(r["flags"]),
+                **ranking_cells(r),
             }
         )
     lrows = [
@@ -254,10 +256,12 @@ def write_html(
                     "p (calibrated)",
                     "fitted values ± 1σ",
                     "flags",
+                    *ranking_cells({}),
                 ],
                 "ranking",
             )
         ]
+        body.append(identifiability_section(summary, _table))
     else:
         body += [
             "<h2>Which effect is missing</h2><p>Ranking skipped (--add without --rank): "

@@ -1,0 +1,109 @@
+"""How sure, and could it be something else (diagnose.identifiability), and held parameters
+searched (a Param marked searchable: camera_vibration's frequency). Data: the small preset
+(360 x 240, 32 frames, noise on as rendered), with a 5 ms clock offset and a 5 ms readout error
+hidden together (both delay each lamp's capture: nearly one effect on lamps that sit on a few
+rows), and with a pitch vibration at 22 Hz (the library default is 12 Hz)."""
+
+import numpy as np
+import pytest
+
+from _datasets import render_small
+
+pytestmark = pytest.mark.slow
+
+BASE = [
+    "sweep.ego_speeds_mps=[10,30]",
+    "sweep.target_speeds_mps=[0]",
+    "sweep.gaps_m=[8,14]",
+    "sweep.lateral_offsets_m=[0,1.0]",
+    "sweep.n_frames=4",
+    "camera.mount_height_m=1.2",
+]
+TIMING = [
+    {"name": "clock_offset", "params": {"offset_s": 0.005}},
+    {"name": "readout_time", "params": {"readout_error_s": 0.005}},
+]
+
+
+@pytest.fixture(scope="module")
+def timing(tmp_path_factory):
+    from diagnose.data import load
+    from diagnose.problem import Problem
+
+    root = tmp_path_factory.mktemp("trust")
+    return Problem(load(render_small(root / "timing", BASE, TIMING)))
+
+
+def _independent_correlation(prob, values: dict) -> float:
+    """r between the clock offset and the readout error from this test's own forward-difference
+    Jacobian of the whitened residuals and (J^T J)^-1 (no code of diagnose.identifiability)."""
+    from diagnose.fit import make_effect
+
+    def r_at(off, ro):
+        effects = [
+            make_effect("clock_offset", {"offset_s": off}),
+            make_effect("readout_time", {"readout_error_s": ro}),
+        ]
+        return prob.evaluate(effects)["r"]
+
+    x = np.array([values["clock_offset.offset_s"], values["readout_time.readout_error_s"]])
+    h = np.array([2e-6, 2e-6])
+    r0 = r_at(*x)
+    J = np.stack([(r_at(*(x + h * e)) - r0) / h[i] for i, e in enumerate(np.eye(2))], 1)
+    cov = np.linalg.inv(J.T @ J)
+    return float(cov[0, 1] / np.sqrt(cov[0, 0] * cov[1, 1]))
+
+
+def test_a_confounded_pair_is_named_with_what_would_separate_it(timing):
+    from diagnose.fit import fit_effect
+    from diagnose.identifiability import identifiability, identifiability_text
+    from diagnose.joint_fit import refit_jointly
+
+    prob = timing
+    fits = refit_jointly(
+        prob, [], [fit_effect(prob, "clock_offset"), fit_effect(prob, "readout_time")]
+    )
+    ident = identifiability(prob, [], fits)
+    labels = ident["labels"]
+    assert labels == ["clock_offset.offset_s", "readout_time.readout_error_s"]
+    assert ident["scene_unknowns"] == []  # a reference: the scene is known
+    r = ident["correlation"][0][1]
+    values = dict(zip(labels, ident["values"]))
+    assert r == pytest.approx(_independent_correlation(prob, values), abs=0.02)
+    assert abs(r) > 0.9
+    (group,) = ident["confounded"]
+    assert set(group["parameters"]) == set(labels)
+    # the lamps all sit near the same rows: other rows would separate the two
+    assert group["pairs"][0]["separated_by"]["condition"] is not None
+    assert "would separate them" in group["text"]
+    for p in ident["parameters"]:
+        assert p["inflation"] > 3  # the confounding costs the sigma
+        assert p["observable_from"] and p["observable_from"][0]["share"] > 0
+    text = identifiability_text(ident)
+    assert "clock_offset.offset_s and readout_time.readout_error_s: r = " in text
+
+
+def test_every_ranking_row_carries_its_correlations_and_observability(timing):
+    from diagnose.fit import fit_effect
+    from diagnose.identifiability import ranking_identifiability, with_alternatives
+    from diagnose.select import calibrate, significant
+    from diagnose.text import ranking_text
+
+    prob = timing
+    chosen = [fit_effect(prob, "clock_offset")]
+    ranking = chosen + [fit_effect(prob, n) for n in ("readout_time", "principal_point")]
+    for fr in ranking:
+        calibrate(fr, [])  # (p before the noise-only runs: enough here)
+    rows = ranking_identifiability(prob, [], chosen, ranking)
+    assert [set(r["observability"]) for r in rows] == [
+        {"offset_s"},
+        {"readout_error_s"},
+        {"offset_u_px", "offset_v_px"} & set(ranking[2].names),
+    ]
+    ro = rows[1]["correlations"]["readout_error_s"]
+    assert abs(ro["clock_offset.offset_s"]) > 0.9
+    named = with_alternatives({"confounded": []}, ranking, rows, significant)["confounded"]
+    assert [g["alternative"] for g in named] == ["readout_time"]
+    text = ranking_text({"ranking": ranking}, rows)
+    assert "readout_error_s: r = " in text and "with clock_offset.offset_s" in text
+    assert text.count("seen in track") == 3
