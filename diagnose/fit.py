@@ -80,6 +80,8 @@ class FitResult:
     # values the effect fitted beyond its Params (Effect.profiled: e.g. a phase per track);
     # counted in k
     profiled: dict = field(default_factory=dict)
+    # a search's alias set (effects.fitting.Starts.aliases): frequencies that fit nearly alike
+    aliases: list = field(default_factory=list)
 
     @property
     def dchi2(self):
@@ -122,6 +124,7 @@ class FitResult:
             "search_trials": self.trials,
             "held": self.held,
             "profiled": self.profiled,
+            "aliases": self.aliases,
         }
 
 
@@ -274,7 +277,7 @@ def fit_effect(
         profiled=profiled,
     )
     if search:
-        fr.trials = chosen.trials
+        fr.trials, fr.aliases = chosen.trials, list(chosen.aliases)
     return fr.rescored()
 
 

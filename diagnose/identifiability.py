@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from effects.fitting import residual_frames
+
 from .fit import CORRELATED_R, covariance
 from .joint_fit import JointParams
 from .structure import context
@@ -47,14 +49,6 @@ SEPARATING = {
 # |corr(beta_f, condition)| below this along every condition: nothing in these frames
 # separates the pair.
 SEPARATION_MIN_CORR = 0.3
-
-
-def residual_frames(ev: dict, blocks) -> np.ndarray:
-    """The frame index of each entry of the residual vector ev["r"] (blocks concatenated
-    in order, each block's leading axis the frame)."""
-    return np.concatenate(
-        [np.repeat(np.arange(ev[b].shape[0]), int(np.prod(ev[b].shape[1:]))) for b in blocks]
-    )
 
 
 def _scene(prob, effects):

@@ -33,7 +33,11 @@ functions diagnose offers; nothing else of diagnose):
   fittable: bool                          False for effects diagnose cannot score
   null() -> dict                          parameter values at which the model side is the
                                           identity (the fit starts there; default: all 0)
-  fit_params: tuple[str, ...] | None      parameters diagnose fits (None: all)
+  fit_params: tuple[str, ...] | None      parameters diagnose fits (None: all); a Param marked
+                                          searchable=True is fitted too, from a search over its
+                                          range (fit_starts' default: a frequency of an
+                                          amplitude x sin(2 pi f t + phase) effect,
+                                          effects.sinusoid_search.search_frequency)
   fit_from_default: bool                  start the fit at the defaults (a singular null)
   fit_choices: dict | None                name -> allowed values: scored one by one (faults)
   fitted_names() -> tuple                 the parameters fitted now (default: fit_params, or
@@ -87,6 +91,11 @@ class Param:
     lo: float
     hi: float
     doc: str = ""
+    # A parameter the fit cannot reach by following the slope from one start (a frequency: the
+    # chi^2 has a minimum every 1 / span Hz): diagnose fits it, from a search over its range
+    # (Effect.fit_starts: effects.sinusoid_search.search_frequency for a frequency of an
+    # effect of the form amplitude x sin(2 pi f t + phase)), its trials counted in p.
+    searchable: bool = False
 
 
 class Effect:
@@ -166,10 +175,24 @@ class Effect:
         return None
 
     def fit_starts(self, ctx: FitContext, base, names, x0, search: bool) -> Starts:
+        if search and any(p.searchable and p.name in names for p in self.params):
+            from .sinusoid_search import search_frequency  # (numpy: --help stays instant)
+
+            return search_frequency(ctx, self, base, names, x0)
         return Starts((x0,))
 
     def fit_steps(self, ctx: FitContext, names) -> dict:
-        return {}
+        """A searchable frequency's step: its phase at the recording's latest instant t moves by
+        2 pi t per Hz (the least squares' finite differences then move it by 2 pi / 1000)."""
+        if not any(p.searchable and p.unit == "Hz" and p.name in names for p in self.params):
+            return {}
+        from .sinusoid_search import frequency_step
+
+        return {
+            p.name: frequency_step(ctx)
+            for p in self.params
+            if p.searchable and p.unit == "Hz" and p.name in names
+        }
 
     def null(self) -> dict:
         return {p.name: 0.0 for p in self.params}
@@ -184,11 +207,11 @@ class Effect:
         return None
 
     def fitted_names(self) -> tuple:
-        return (
-            tuple(self.fit_params)
-            if self.fit_params is not None
-            else tuple(p.name for p in self.params)
-        )
+        """fit_params (None: every Param), then every searchable Param not among them."""
+        if self.fit_params is None:
+            return tuple(p.name for p in self.params)
+        extra = tuple(p.name for p in self.params if p.searchable and p.name not in self.fit_params)
+        return tuple(self.fit_params) + extra
 
 
 REGISTRY: dict[str, type[Effect]] = {}

@@ -73,8 +73,21 @@ class Starts:
     template  the effect the fit moves from (Effect.with_values), where the search chose
               values beyond its Params (e.g. a phase per track); None: the effect as the fit
               made it (its defaults)
+    aliases   what else the search found that fits nearly as well (dicts: kind, freq_hz,
+              dchi2 above the best, ambiguous), reported with the fit (FitResult.aliases)
     """
 
     vectors: tuple
     trials: int = 1
     template: Any = None
+    aliases: tuple = ()
+
+
+def residual_frames(ev: dict, blocks) -> "np.ndarray":
+    """The frame index of each entry of an evaluation's residual vector ev["r"] (FitContext.
+    evaluate: the blocks concatenated in this order, each block's leading axis the frame)."""
+    import numpy as np  # (here: the CLIs import effects for EffectError, --help stays instant)
+
+    return np.concatenate(
+        [np.repeat(np.arange(ev[b].shape[0]), int(np.prod(ev[b].shape[1:]))) for b in blocks]
+    )

@@ -107,3 +107,37 @@ def test_every_ranking_row_carries_its_correlations_and_observability(timing):
     text = ranking_text({"ranking": ranking}, rows)
     assert "readout_error_s: r = " in text and "with clock_offset.offset_s" in text
     assert text.count("seen in track") == 3
+
+
+VIBRATION = {"amplitude_deg": 0.05, "freq_hz": 22.0, "phase_rad": 0.5}
+
+
+def test_a_vibration_off_its_default_frequency_is_found_by_the_search(tmp_path):
+    from diagnose.data import load
+    from diagnose.fit import fit_effect, full_effect
+    from diagnose.ladder import ladder
+    from diagnose.problem import Problem
+    from effects.base import traverse
+    from effects.loading import load_effect
+
+    vib = load_effect({"name": "camera_vibration"})
+    # the frequency is fitted (searchable), not held at its 12 Hz default
+    assert "freq_hz" in vib.fitted_names()
+    assert {r["parameter"]: r["role"] for r in traverse([vib])}["freq_hz"] == "fitted"
+    prob = Problem(
+        load(
+            render_small(
+                tmp_path / "vib", BASE, [{"name": "camera_vibration", "params": VIBRATION}]
+            )
+        )
+    )
+    fr = fit_effect(prob, "camera_vibration")
+    assert fr.values["freq_hz"] == pytest.approx(22.0, rel=0.05)
+    assert fr.values["amplitude_deg"] == pytest.approx(0.05, rel=0.2)
+    # the grid's cells over the frames' span (1/(4 T) steps from 1/T to 200 Hz), counted
+    t = np.nanmean(prob.evaluate([])["pred"]["t_lamp"], axis=1)
+    T = np.ptp(t)
+    assert fr.trials == pytest.approx((200.0 - 1.0 / T) * T, rel=0.05, abs=2)
+    assert fr.aliases and all(not a["ambiguous"] for a in fr.aliases)
+    steps = ladder(prob, [], [full_effect(fr)])
+    assert steps[1]["chi2_dof"] < 0.1 * steps[0]["chi2_dof"]

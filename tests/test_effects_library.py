@@ -48,9 +48,11 @@ def test_traverse_lists_every_parameter_once_with_its_role():
         (e.name, p.name) for e in effects for p in e.params
     ]
     by = {(r["effect"], r["parameter"]): r for r in rows}
-    # camera_vibration fits amplitude and phase, holds its frequency at the given 22 Hz
-    assert by["camera_vibration", "freq_hz"]["role"] == "held"
+    # camera_vibration fits amplitude and phase, and its frequency from a search (searchable)
+    assert by["camera_vibration", "freq_hz"]["role"] == "fitted"
     assert by["camera_vibration", "freq_hz"]["value"] == 22.0
+    # lens_distortion holds k2 (not in fit_params)
+    assert {r["parameter"]: r["role"] for r in traverse([LIB["lens_distortion"]()])}["k2"] == "held"
     assert by["camera_vibration", "amplitude_deg"]["role"] == "fitted"
     # an effect diagnose cannot score has every parameter held
     unscored = type("Unscored", (LIB["readout_time"],), {"fittable": False})()

@@ -3,6 +3,8 @@
 Physics: pitch(t) = logged + A sin(2 pi f t + phi), t on the vehicle clock. Under a rolling
 shutter each row sees its own pitch, so the lamps move vertically by fy * A sin(...) and a
 rate A 2 pi f shears them during readout; exposure smears them by fy * A 2 pi f * exposure.
+Fitted: amplitude and phase from the fit, the frequency from a search over its range
+(searchable: effects.sinusoid_search, each frame at its lamps' capture instant, rows included).
 Default magnitude: 0.05 deg at 12 Hz (body/seat resonance 1-2 Hz and mount/engine 10-30 Hz;
 a 5 deg/s pitch rate over 10 ms smears 3.1 px at f = 3500 px, shared/PHYSICS.md).
 """
@@ -14,7 +16,6 @@ import math
 import numpy as np
 
 from effects.base import Effect, Param, register
-from effects.fitting import FitContext, Starts
 from scenes.coordinates import R_world_camera, attitude_from_R
 
 
@@ -25,9 +26,10 @@ class CameraVibration(Effect):
     source = "mount vibration 10-30 Hz; 5 deg/s smears 3.1 px in 10 ms (shared/PHYSICS.md)"
     params = (
         Param("amplitude_deg", 0.05, "deg", 0.0, 2.0, "pitch amplitude"),
-        Param("freq_hz", 12.0, "Hz", 0.1, 200.0, "vibration frequency"),
+        Param("freq_hz", 12.0, "Hz", 0.1, 200.0, "vibration frequency", searchable=True),
         Param("phase_rad", 0.0, "rad", -math.pi, math.pi, "phase at t = 0"),
     )
+    # (freq_hz too: searchable, from a search over its range, effects.sinusoid_search)
     fit_params = ("amplitude_deg", "phase_rad")
 
     def null(self) -> dict:
@@ -54,7 +56,3 @@ class CameraVibration(Effect):
 
     def model(self, fm) -> None:
         fm.pitch_offsets_deg.append(self.delta_deg)
-
-    def fit_starts(self, ctx: FitContext, base, names, x0, search: bool) -> Starts:
-        # The phase has a minimum every 2 pi: start at three phases with some amplitude too.
-        return Starts((x0,) + tuple(x0 + np.array([0.05, ph]) for ph in (-2.0, 1.0)))
