@@ -278,7 +278,18 @@ def fit_effect(
     )
     if search:
         fr.trials, fr.aliases = chosen.trials, list(chosen.aliases)
+        fr.flags += alias_flags(fr.aliases)
     return fr.rescored()
+
+
+def alias_flags(aliases) -> list[str]:
+    """ "ambiguous: freq_hz 471.9 Hz (+2 x fps) fits alike (dchi2 1.2)" for each alias of a
+    search (Starts.aliases) within the noise of the best."""
+    return [
+        f"ambiguous: freq_hz {a['freq_hz']:.5g} Hz ({a['kind']}) fits alike (dchi2 {a['dchi2']:.2g})"
+        for a in aliases
+        if a.get("ambiguous")
+    ]
 
 
 def bound_flags(cls, values: dict, null: dict) -> list[str]:

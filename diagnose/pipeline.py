@@ -125,7 +125,7 @@ def run(
         rungs, added_fits = add_ladder(prob, base, adds, progress=bars)
     else:
         added, added_fits = sel["final_effects"][len(base) :], []
-        rungs = [added[: i + 1] for i in range(len(added))]
+        rungs = sel.get("rungs") or [added[: i + 1] for i in range(len(added))]
     additions = rungs[-1] if rungs else []
     ev1 = prob.evaluate(sel["final_effects"] if rank else base + additions)
     v = verdict(prob, sel, ev0, ev1)
@@ -204,6 +204,7 @@ def run(
             "ladder": steps,
             "selection_alternatives": sel.get("alternatives", []),
             "selection_rounds": sel.get("rounds", []),  # (select.selection_round)
+            "selection_combinations": sel.get("combinations", []),  # (select.try_combinations)
             "added": [f.row() for f in added_fits],
             "identifiability": ident,  # (diagnose.identifiability)
             "structure": structure(prob, ev1)[:5],

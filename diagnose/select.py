@@ -187,7 +187,9 @@ def select(
     re-rank the rest jointly with them, until none is significant; from each near-tied first
     choice (FIRST_CHOICE_SHARE), keeping the path whose final model has the lowest BIC
     ("alternatives": the other paths' effects, BIC and rounds; "rounds": the kept path's, each
-    what was ranked with which effects in, and what was chosen: selection_round).
+    what was ranked with which effects in, and what was chosen: selection_round); then the
+    confounded first-ranked effects fitted jointly with the chosen ones (try_combinations,
+    "combinations": what was tried).
     names: the candidates (default: every fittable library effect not in base); progress: as
     for rank."""
     first = rank(prob, base, n_null=n_null, names=names, progress=progress)
@@ -202,12 +204,20 @@ def select(
     )
     paths = [_forward(prob, base, first, start, max_effects, n_null, progress) for start in starts]
     scored = [(path_bic(prob, base, chosen), chosen, rounds) for chosen, rounds in paths]
-    bic, chosen, rounds = min(scored, key=lambda sc: sc[0])
+    bic, kept, rounds = min(scored, key=lambda sc: sc[0])
+    chosen, combinations = try_combinations(
+        prob, base, first, kept, bic, max_effects, n_null, progress
+    )
+    # The ladder's steps: the kept path's effects one by one, then a kept combination at its
+    # joint values (its first effects alone as the path had them: not the joint's share)
+    rungs = [[full_effect(f) for f in kept[: i + 1]] for i in range(len(kept))]
+    if chosen is not kept:
+        rungs.append([full_effect(f) for f in chosen])
     final = list(base) + [full_effect(f) for f in chosen]
     others = [
         {"effects": [f.name for f in c], "bic": b, "rounds": r}
         for b, c, r in scored
-        if c is not chosen
+        if c is not kept
     ]
     return {
         "ranking": first,
@@ -215,6 +225,8 @@ def select(
         "final_effects": final,
         "alternatives": others,
         "rounds": rounds,
+        "combinations": combinations,
+        "rungs": rungs,
     }
 
 
@@ -311,3 +323,62 @@ def _forward(
         if table:  # (the last re-ranking, not followed: max_effects reached)
             rounds.append(selection_round(chosen, table, None, f"{max_effects} effects chosen"))
     return chosen, rounds
+
+
+# Confounded effects of the first ranking fitted jointly with the chosen ones (try_combinations):
+# at most this many.
+MAX_COMBINATIONS = 2
+
+
+def try_combinations(
+    prob: Problem, base, first: list, chosen: list, bic: float, max_effects: int, n_null, progress
+) -> tuple[list, list]:
+    """Forward selection stops once the model is at the declared noise level, and a confounded
+    pair (a clock offset and a readout error both delay a lamp's capture) then ends with one of
+    the two taking the other's share. Each effect of the first ranking that is confounded with a
+    chosen one (flag_confounded's "confounded with"; at most MAX_COMBINATIONS) is re-ranked
+    fitted jointly with the chosen effects (rank's along: the same noise-only calibration) and
+    kept when it is still worth adding (worth_adding) and the combination's BIC (path_bic) is
+    lower. Returns (the chosen effects, the combinations tried: effects, BIC, p, kept)."""
+    names = {f.name for f in chosen}
+    alts = [
+        f
+        for f in first
+        if f.name not in names
+        and any(fl.startswith(f"confounded with {n} ") for n in names for fl in f.flags)
+    ][:MAX_COMBINATIONS]
+    tried = []
+    for alt in alts:
+        if len(chosen) >= max_effects:
+            break
+        table = rank(
+            prob,
+            base,
+            n_null=max(1, n_null // 2),
+            names=[alt.name],
+            progress=progress,
+            label=f"jointly with {', '.join(f.name for f in chosen)}:",
+            along=chosen,
+        )
+        fr = table[0]
+        joint = fr.joint[:-1] + [fr] if fr.joint else [fr]
+        combo = [
+            dataclasses.replace(f, chi2_0=chi2_without(prob, base, joint, j), joint=[]).rescored()
+            for j, f in enumerate(joint)
+        ]
+        combo_bic = path_bic(prob, base, combo)
+        keep = bool(worth_adding(fr) and combo_bic < bic)
+        tried.append(
+            {
+                "effects": [f.name for f in combo],
+                "bic": float(combo_bic),
+                "bic_before": float(bic),
+                "delta_chi2": float(fr.dchi2),
+                "p_calibrated": float(fr.p_cal),
+                "worth_adding": bool(worth_adding(fr)),
+                "kept": keep,
+            }
+        )
+        if keep:
+            chosen, bic = combo, combo_bic
+    return chosen, tried

@@ -142,6 +142,11 @@ def summary_text(
     lines.append(ranking)
     rounds = rounds_text(result.get("selection_rounds", []))
     lines += [rounds] if rounds else []
+    lines += [
+        f"tried jointly: {' + '.join(c['effects'])}: BIC {c['bic']:.1f} (was {c['bic_before']:.1f}), "
+        f"p {c['p_calibrated']:.3g}" + (" -> kept" if c["kept"] else " -> not kept")
+        for c in result.get("selection_combinations", [])
+    ]
     lines += [identifiability] if identifiability else []
     if "observability" in result:
         hidden = v["not_observable_without_reference"]

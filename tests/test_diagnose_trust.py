@@ -141,3 +141,28 @@ def test_a_vibration_off_its_default_frequency_is_found_by_the_search(tmp_path):
     assert fr.aliases and all(not a["ambiguous"] for a in fr.aliases)
     steps = ladder(prob, [], [full_effect(fr)])
     assert steps[1]["chi2_dof"] < 0.1 * steps[0]["chi2_dof"]
+
+
+def test_a_confounded_pair_is_tried_jointly_and_kept_when_it_pays(timing):
+    """Forward selection stops after the clock offset (the model is then at the declared noise
+    level); the readout error, confounded with it in the first ranking, is re-ranked jointly
+    with it and kept: both near the truth (5 ms each), within their joint sigmas."""
+    from diagnose.fit import fit_effect
+    from diagnose.select import calibrate, flag_confounded, path_bic, try_combinations
+
+    prob = timing
+    first = [fit_effect(prob, n) for n in ("clock_offset", "readout_time")]
+    for fr in first:
+        calibrate(fr, [])
+    first.sort(key=lambda f: -f.dbic)
+    flag_confounded(first)
+    kept = first[:1]
+    chosen, tried = try_combinations(
+        prob, [], first, kept, path_bic(prob, [], kept), 3, n_null=2, progress=None
+    )
+    assert [t["kept"] for t in tried] == [True]
+    assert {f.name for f in chosen} == {"clock_offset", "readout_time"}
+    by = {f.name: f for f in chosen}
+    for name, p in (("clock_offset", "offset_s"), ("readout_time", "readout_error_s")):
+        v, s = by[name].values[p], by[name].errors[p]
+        assert abs(v - 0.005) < max(3 * s, 0.2 * 0.005), (name, v, s)

@@ -46,6 +46,7 @@ from effects.periodic_search import (
     SEARCH_BAND_HZ,
     find_flicker,
     find_flicker_tracks,
+    frame_period,
     span,
     spread_in_time,
     stage1_plan,
@@ -332,4 +333,29 @@ class LedPwm(Effect):
             return Starts((x0,))
         form, best, trials = scored[0][1], scored[0][3], scored[0][4]
         vectors = [x for _, fm, x, _, _ in scored if fm == form][: N_STARTS if form == "one" else 1]
-        return Starts(tuple(vectors), trials=trials, template=best)
+        return Starts(tuple(vectors), trials=trials, template=best, aliases=alias_set(scored, rows))
+
+
+def alias_set(scored, rows) -> tuple:
+    """The search's other candidates (fit_starts' scored: chi^2 on every residual block, its
+    frame-rate aliases f + k fps among them) as Starts.aliases: each one's frequency, its kind
+    (k x fps from the best where it is one, else "minimum"), chi^2 above the best and
+    "ambiguous" within AMBIGUOUS_DCHI2 (the data cannot tell it from the best)."""
+    from effects.sinusoid_search import AMBIGUOUS_DCHI2
+
+    fps = 1.0 / frame_period(rows)
+    chi2_best, f_best = scored[0][0], scored[0][3]["freq_hz"]
+    cell = 1.0 / (2.0 * span(rows))  # (half the frequency resolution of the recording's span)
+    out, seen = [], [f_best]
+    for chi2, _, _, e, _ in scored[1:]:
+        f = e["freq_hz"]
+        if any(abs(f - g) < cell for g in seen):  # (the same minimum, polished apart)
+            continue
+        seen.append(f)
+        k = round((f - f_best) / fps) if np.isfinite(fps) else 0
+        kind = f"{k:+d} x fps" if k and abs(f - f_best - k * fps) < 0.01 * fps else "minimum"
+        d = float(chi2 - chi2_best)
+        out.append(
+            {"kind": kind, "freq_hz": float(f), "dchi2": d, "ambiguous": d < AMBIGUOUS_DCHI2}
+        )
+    return tuple(out)
