@@ -32,7 +32,9 @@ def _moments(img, blob, bg, grow=3):
         min(Ww, x0 + w + grow),
         min(Hh, y0 + h + grow),
     )
-    p = np.clip(img[Y0:Y1, X0:X1].astype(np.float64) - bg, 0, None)
+    # (not clipped at 0: zero-mean read noise in the window's tails, clipped, is a positive
+    # second moment, +0.06 px^2 in a 41 px window: a blur on a null recording, issue 27)
+    p = img[Y0:Y1, X0:X1].astype(np.float64) - bg
     s = p.sum()
     cu = np.arange(X0, X1) + 0.5
     cv = np.arange(Y0, Y1) + 0.5
