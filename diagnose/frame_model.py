@@ -42,6 +42,8 @@ class FrameModel:
     camera pose    yaw/pitch/roll_deg (the IMU's), pitch_offsets_deg: callables t -> extra
                    pitch (deg) at vehicle-clock times t; v_ego_mps: the ego's believed speed
     target motion  target_motion(traj, t, t0_s) -> (x m, vx m/s) along the road (scenes.track)
+    target lamps   lamp_offsets_m: the lamps' offsets in the target frame (2, 3) m, where they
+                   are and what the estimator solves with; None: the declared obs.lamp_offsets
     projection     distort(x, y) / undistort(xd, yd) on normalised pinhole coordinates
     flux gain      flux_gain(u, v) -> relative illumination at image points (px)
     PSF variance   psf_var_px2: per-axis variance a blur adds to the lamps' second moments, px^2
@@ -69,6 +71,7 @@ class FrameModel:
     psf_var_px2: float = 0.0
     lit_window: Callable | None = None
     pixel_stats: Callable | None = None
+    lamp_offsets_m: np.ndarray | None = None
 
     def __post_init__(self):
         if self.row_start is None:
@@ -151,7 +154,7 @@ def world_state(obs: Observations, fm: FrameModel, t):
     zero = np.zeros_like(t)
     C = np.stack([ex, ego.lateral_m + zero, zero], -1) + mount
     T = np.stack([tx, tgt.lateral_m + zero, zero], -1)
-    L = T[..., None, :] + obs.lamp_offsets
+    L = T[..., None, :] + (obs.lamp_offsets if fm.lamp_offsets_m is None else fm.lamp_offsets_m)
     return C, L, np.broadcast_to(vt, t.shape), np.broadcast_to(ve, t.shape)
 
 

@@ -300,7 +300,9 @@ def estimate(obs: Observations, fm: FrameModel, uv=None, motion=None) -> dict:
     uvu = np.stack([fx * xu + cx, fy * yu + cy], -1)
     C, L, vt, ve = world_state(obs, fm, fm.t_claim_s)
     v_rel = vt - fm.v_ego_mps
-    d_lr = obs.lamp_offsets[1] - obs.lamp_offsets[0]
+    # (the lamps' offsets the model believes: a fitted lamp geometry's, else the declared)
+    lamps = obs.lamp_offsets if fm.lamp_offsets_m is None else fm.lamp_offsets_m
+    d_lr = lamps[1] - lamps[0]
     shift = np.zeros((obs.n, 2, 3))
     shift[..., 0] = v_rel[:, None] * t_cap
     shift[:, 1] += d_lr

@@ -10,6 +10,9 @@ effects.loading.load_effect.
 Render-side hooks (identity by default), called by render/dataset_renderer.py:
   plan(cfg, track, plan) -> FramePlan     timing and motion of each row (render/plan.py)
   optics() -> dict                        lens distortion k1, k2, p1, p2 for the sensor
+  target_lamps(lamps) -> lamps            the target's true lamps (scenes.config.LampsConfig:
+                                          separation, height) where they are not the declared
+                                          ones; dataset.json and truth.json keep the declared
   emission(track) -> (freq_hz, duty, phase[, drift_hz_per_s])  lamp PWM waveform on the true clock
                                           for a frame of track `track` (index), or None
   image(rgb, meta, rng) -> rgb            what the sensor and optics do to the radiance image
@@ -25,7 +28,8 @@ functions diagnose offers; nothing else of diagnose):
   model(fm) -> None                       change or wrap what the estimator believes for every
                                           frame (diagnose.frame_model.FrameModel): claimed time,
                                           row start, exposure, camera pose (attitude, pitch
-                                          offsets in time), ego speed, target motion(t),
+                                          offsets in time), ego speed, target motion(t), the
+                                          target's true lamp offsets (lamp_offsets_m),
                                           projection (distort / undistort), flux gain, PSF
                                           variance, emission (lit_window) and extra noise
                                           (pixel_stats). The numpy math lives in the effect's
@@ -146,6 +150,9 @@ class Effect:
 
     def optics(self) -> dict:
         return {}
+
+    def target_lamps(self, lamps):
+        return lamps
 
     def emission(self, track: int | None = None):
         return None

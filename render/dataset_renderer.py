@@ -8,6 +8,8 @@ renders a list of frames here, writing each atomically with its checksum compute
 
 from __future__ import annotations
 
+import dataclasses
+
 import signal
 import threading
 import time
@@ -42,23 +44,30 @@ class DatasetRenderer:
 
     def __init__(self, cfg: DatasetConfig, effects):
         self.cfg, self.effects = cfg, effects
+        # The scene as it is: the target's true lamps (Effect.target_lamps); the records
+        # (dataset.json, truth.json) declare cfg's, what the estimator is told.
+        lamps = cfg.lamps
+        for e in effects:
+            lamps = e.target_lamps(lamps)
+        self.scene_cfg = cfg if lamps is cfg.lamps else dataclasses.replace(cfg, lamps=lamps)
         self.tracks = cfg.expanded_tracks()
         frames = frame_schedule(cfg)
         # (width, height) of every lamp window: the largest lamp's box over all frames + margins
-        self.window = window_size(cfg, [b for f in frames for b in lamp_boxes(cfg, self._plan(f))])
+        sc = self.scene_cfg
+        self.window = window_size(sc, [b for f in frames for b in lamp_boxes(sc, self._plan(f))])
         self._renderer = None
 
     def _plan(self, f: FrameRef):
         tr = self.tracks[f.track]
-        plan = plan_frame(self.cfg, tr, f)
+        plan = plan_frame(self.scene_cfg, tr, f)
         for e in self.effects:
-            plan = e.plan(self.cfg, tr, plan)
+            plan = e.plan(self.scene_cfg, tr, plan)
         return plan
 
     @property
     def renderer(self):
         if self._renderer is None:
-            self._renderer = FrameRenderer(self.cfg, self.window)
+            self._renderer = FrameRenderer(self.scene_cfg, self.window)
             optics = {}
             for e in self.effects:
                 optics.update(e.optics())

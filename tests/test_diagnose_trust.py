@@ -4,6 +4,8 @@ searched (a Param marked searchable: camera_vibration's frequency). Data: the sm
 hidden together (both delay each lamp's capture: nearly one effect on lamps that sit on a few
 rows), and with a pitch vibration at 22 Hz (the library default is 12 Hz)."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -166,3 +168,27 @@ def test_a_confounded_pair_is_tried_jointly_and_kept_when_it_pays(timing):
     for name, p in (("clock_offset", "offset_s"), ("readout_time", "readout_error_s")):
         v, s = by[name].values[p], by[name].errors[p]
         assert abs(v - 0.005) < max(3 * s, 0.2 * 0.005), (name, v, s)
+
+
+def test_a_wider_lamp_separation_is_found_and_fixes_the_range(tmp_path):
+    """The target's lamps 1.04 m apart, declared 1.0 m (lamps.json): the estimator's range is 4 %
+    short (about 40 cm here); lamp_geometry is fitted within 2 % of the separation and brings
+    the error to within 1.5 x the clean render's."""
+    from diagnose.data import load
+    from diagnose.fit import fit_effect, full_effect
+    from diagnose.ladder import ladder
+    from diagnose.problem import Problem
+
+    wide = [{"name": "lamp_geometry", "params": {"separation_error_m": 0.04}}]
+    ds = render_small(tmp_path / "wide", BASE, wide)
+    assert json.loads((ds / "dataset.json").read_text())["lamps"]["separation_m"] == 1.0
+    prob = Problem(load(ds))
+    fr = fit_effect(prob, "lamp_geometry")
+    assert 1.0 + fr.values["separation_error_m"] == pytest.approx(1.04, rel=0.02)
+    assert abs(fr.values["height_error_m"]) < 0.02
+    assert fr.errors["separation_error_m"] < 0.01
+    steps = ladder(prob, [], [full_effect(fr)])
+    clean = ladder(Problem(load(render_small(tmp_path / "clean", BASE))), [], [])[0]
+    # the model's error: the range 4 % short
+    assert steps[0]["pos_rms_m"] > 10 * clean["pos_rms_m"]
+    assert steps[1]["pos_rms_m"] <= 1.5 * clean["pos_rms_m"]
