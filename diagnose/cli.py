@@ -92,6 +92,13 @@ def main(argv=None) -> int:
         help="list every effect's parameters (name, value, unit, range, fitted or "
         "held), the model's first, and exit",
     )
+    ap.add_argument(
+        "--cross-validate",
+        action="store_true",
+        help="fit the chosen effects on half of the tracks (alternately; one track: half its "
+        "time) and predict the other half: prediction vs fit chi2/dof, parameter differences "
+        "in sigmas, effects significant in one half only; a periodic fit must reproduce",
+    )
     a = ap.parse_args(argv)
     if not a.params and a.dataset is None:
         ap.error("the following arguments are required: --dataset")
@@ -130,6 +137,7 @@ def main(argv=None) -> int:
             quiet=a.quiet,
             rank=True if a.rank or not a.add else False,
             noise_floors=a.noise_floors,
+            cross_validate=a.cross_validate,
         )
     except (AddError, ModelError, DatasetError, EffectError, ConfigError) as e:
         print(f"v2v diagnose: error: {e}", file=sys.stderr)

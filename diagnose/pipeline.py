@@ -25,6 +25,7 @@ from render.dataset_renderer import DatasetRenderer
 from scenes.track import FrameRef, frame_schedule
 
 from . import data, parallel
+from .cross_validate import cross_validate as cross_validation
 from .frame_model import frame_model
 from .identifiability import (
     identifiability,
@@ -78,13 +79,16 @@ def run(
     candidates=None,
     rank=None,
     noise_floors: str = "measured",
+    cross_validate: bool = False,
 ) -> dict:
     """Diagnose a dataset against a model (see the module docstring); candidates: the effect
     names ranked (default: every fittable library effect the model lacks); add: the --add
     ladder's EFFECT[:param=value,...] strings (checked before any work, AddError); rank: run
     the ranking (default: only when nothing is added); noise_floors: "measured" on the dataset
-    (diagnose.noise.measured_noise) or "constant" (the floors calibrated at 360 x 240).
-    Progress on stderr unless quiet."""
+    (diagnose.noise.measured_noise) or "constant" (the floors calibrated at 360 x 240);
+    cross_validate: fit the chosen (or added) effects on half of the tracks and predict the
+    other half (diagnose.cross_validate; a periodic fit that does not reproduce is not
+    attributed). Progress on stderr unless quiet."""
     if noise_floors not in NOISE_FLOORS:
         raise ValueError(
             f"noise_floors = {noise_floors!r}: expected one of {', '.join(NOISE_FLOORS)}"
@@ -135,6 +139,14 @@ def run(
     ident = identifiability(prob, base, model_fits)
     rank_ident = ranking_identifiability(prob, base, model_fits, sel["ranking"])
     ident = with_alternatives(ident, sel["ranking"], rank_ident, significant)
+    cv = None
+    if cross_validate:
+        stage("cross-validating on two halves of the tracks")
+        cv = cross_validation(prob, base, model_fits)
+        if "counted" in cv and v["attributed"]:
+            # a periodic fit must reproduce across the halves before it counts (issue 27)
+            v["not_reproduced"] = [n for n in v["attributed"] if n not in cv["counted"]]
+            v["attributed"] = [n for n in v["attributed"] if n in cv["counted"]]
     if hidden is not None:
         v["not_observable_without_reference"] = hidden
     stage("scoring the ladder and writing the report")
@@ -207,6 +219,7 @@ def run(
             "selection_combinations": sel.get("combinations", []),  # (select.try_combinations)
             "added": [f.row() for f in added_fits],
             "identifiability": ident,  # (diagnose.identifiability)
+            **({"cross_validation": cv} if cv is not None else {}),
             "structure": structure(prob, ev1)[:5],
             "frames": per_frame,
             "images": images,
@@ -236,7 +249,8 @@ def run(
             out, result, rt, lt, [f for names in plotting.result() for f in names], views=views
         )
     if not quiet:
-        print(summary_text(result, prob.noise.text(), rt, lt, out, it))
+        cv_text = "\n" + cv["text"] if cv is not None else ""
+        print(summary_text(result, prob.noise.text(), rt, lt, out, it + cv_text))
     return result
 
 

@@ -156,6 +156,12 @@ def summary_text(
         lines.append("no verdict without a ranking: the ladder below shows the effects given")
     elif v["attributed"]:
         lines.append("missing effect(s): " + ", ".join(v["attributed"]))
+    if v.get("not_reproduced"):
+        lines.append(
+            "not attributed: "
+            + ", ".join(v["not_reproduced"])
+            + " (a periodic fit that does not reproduce across the cross-validation halves)"
+        )
     if v["unexplained"]:
         head = (
             "NO library effect explains the residual"

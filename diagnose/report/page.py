@@ -17,7 +17,7 @@ from ..select import p_text
 from ..verdict import follows_text
 from .crops import crop_frames, crops
 from .figures import plots, position_figure, residual_figure, residual_grid
-from .trust import identifiability_section, ranking_cells
+from .trust import cross_validation_section, identifiability_section, ranking_cells
 
 
 def static_figures(
@@ -262,6 +262,7 @@ def write_html(
             )
         ]
         body.append(identifiability_section(summary, _table))
+        body.append(cross_validation_section(summary))
     else:
         body += [
             "<h2>Which effect is missing</h2><p>Ranking skipped (--add without --rank): "

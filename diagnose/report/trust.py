@@ -75,3 +75,12 @@ def identifiability_section(result: dict, table) -> str:
         "the rest known; observable from: the tracks holding half of what only that parameter "
         "explains.</p>" + table(rows, list(IDENTIFIABILITY_COLUMNS), "identifiability") + named
     )
+
+
+def cross_validation_section(result: dict) -> str:
+    """diagnosis.json's "cross_validation" (diagnose.cross_validate) as printed; empty without."""
+    cv = result.get("cross_validation")
+    if not cv:
+        return ""
+    text = cv.get("text") or f"cross-validation skipped: {cv.get('skipped', '')}"
+    return f"<h2>Cross-validation</h2><pre id=cross-validation>{html.escape(text)}</pre>"

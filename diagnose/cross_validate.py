@@ -1,0 +1,163 @@
+"""Cross-validation of a diagnosis (``v2v diagnose --cross-validate``): the chosen effects fitted
+on one half of the recording predict the other half.
+
+Halves: the tracks alternately by track id (every other track: both halves then span the
+recording's speeds, distances and time where the tracks vary), or, with a single track, its first
+and second half in time. Each half is its own Problem with the full recording's noise floors.
+The chosen effects are fitted on each half as the --add ladder fits them (diagnose.ladder.
+add_ladder: one by one, then jointly), and the fit of each half scores the other:
+  fit vs prediction     chi^2/dof of a half under its own fit and under the other half's; a
+                        prediction far above the fit is a model that fits noise or the
+                        half's own structure
+  parameter differences (value_A - value_B) / sqrt(sigma_A^2 + sigma_B^2): a parameter beyond
+                        DIFFERENCE_SIGMAS is not the same on both halves
+  significance          each effect's chi^2 reduction in each half (the others at their joint
+                        values), significant as the ranking's tests before the noise-only
+                        calibration (select.significant with p from the chi^2 test); flagged
+                        where significant in one half only
+  periodic              an effect with a searchable or searched frequency (a Param in Hz that
+                        a search chooses: led_pwm, camera_vibration) counts only where its
+                        frequency reproduces across the halves within DIFFERENCE_SIGMAS
+                        (issue 27: a flicker search is no sink for structured leftovers)
+Without a reference (the trajectories fitted per track) the halves would not share a scene:
+not cross-validated (said so).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+
+from .fit import full_effect
+from .joint_fit import chi2_without
+from .ladder import add_ladder
+from .problem import Problem
+from .select import calibrate, significant
+
+# Two halves' values of a parameter differ when they are further apart than this many of their
+# combined sigmas (a 3-sigma test: 0.3 % of equal values fail it by chance).
+DIFFERENCE_SIGMAS = 3.0
+# Effects whose frequency is chosen by a search (the others' Hz parameters are not periodic).
+PERIODIC = {"led_pwm": "freq_hz", "camera_vibration": "freq_hz"}
+
+
+def halves(obs) -> tuple[np.ndarray, np.ndarray, str]:
+    """Two boolean frame masks (N,) and how they were made (module docstring)."""
+    ids = np.unique(obs.track)
+    if len(ids) >= 2:
+        a = np.isin(obs.track, ids[::2])
+        return a, ~a, f"tracks alternately ({len(ids[::2])} and {len(ids[1::2])} tracks)"
+    t = obs.t_log_s
+    a = t <= np.median(t)
+    return a, ~a, "the single track's first and second half in time"
+
+
+def take(obs, sel: np.ndarray):
+    """A copy of obs with the frames sel (N,) bool only (per-frame arrays and lists)."""
+    out = copy.copy(obs)
+    n = obs.n
+    idx = np.flatnonzero(sel)
+    for k, v in vars(obs).items():
+        if isinstance(v, np.ndarray) and v.ndim and v.shape[0] == n:
+            setattr(out, k, v[idx])
+        elif isinstance(v, list) and len(v) == n and k != "tracks":
+            setattr(out, k, [v[i] for i in idx])
+    return out
+
+
+def _half_fit(prob, base, fits):
+    """The chosen effects (FitResults) refitted on prob: the --add ladder's fits."""
+    return add_ladder(prob, base, [(f.name, dict(f.held)) for f in fits])[1]
+
+
+def _significance(prob, base, fits) -> dict:
+    """name -> (delta chi^2, significant) of each fitted effect, the others at their values."""
+    out = {}
+    for j, fr in enumerate(fits):
+        fr.chi2_0 = chi2_without(prob, base, fits, j)
+        fr.rescored()
+        calibrate(fr, [])  # (p from the chi^2 test: before a calibration, a lower bound)
+        out[fr.name] = (float(fr.dchi2), bool(significant(fr)))
+    return out
+
+
+def _chi2_dof(prob, effects) -> float:
+    ev = prob.evaluate(list(effects))
+    return float(ev["chi2"] / len(ev["r"]))
+
+
+def cross_validate(prob, base, chosen: list) -> dict:
+    """The cross-validation of the chosen effects (FitResults) on prob's observations (module
+    docstring): "split", per half "fit" (values, errors) and "chi2_dof_fit" / "chi2_dof_predicted"
+    (this half under its own fit / the other half's), "differences" (parameter -> sigmas),
+    "significant_one_half_only", "periodic_not_reproduced", "counted" (the chosen effects that
+    pass: not periodic, or reproduced) and "text"."""
+    if prob.obs.reference == "none":
+        return {"skipped": "no reference: the halves would not share a scene (trajectories fitted)"}
+    a, b, split = halves(prob.obs)
+    if a.sum() < 2 or b.sum() < 2:
+        return {"skipped": f"too few frames to split ({int(a.sum())} and {int(b.sum())})"}
+    probs = [Problem(take(prob.obs, m), prob.noise, base) for m in (a, b)]
+    fits = [_half_fit(p, base, chosen) if chosen else [] for p in probs]
+    effects = [list(base) + [full_effect(f) for f in fs] for fs in fits]
+    out = {"split": split, "frames": [int(a.sum()), int(b.sum())], "halves": []}
+    for h, p in enumerate(probs):
+        out["halves"].append(
+            {
+                "fit": [
+                    {"effect": f.name, "values": f.values, "errors": f.errors} for f in fits[h]
+                ],
+                "chi2_dof_model": _chi2_dof(p, base),
+                "chi2_dof_fit": _chi2_dof(p, effects[h]),
+                "chi2_dof_predicted": _chi2_dof(p, effects[1 - h]),
+                "significance": _significance(p, base, fits[h]) if fits[h] else {},
+            }
+        )
+    diffs, not_reproduced, one_half = {}, [], []
+    for fa, fb in zip(*fits):
+        for name in fa.values:
+            s = np.hypot(fa.errors.get(name, np.inf), fb.errors.get(name, np.inf))
+            d = (fa.values[name] - fb.values[name]) / s if s > 0 else np.inf
+            diffs[f"{fa.name}.{name}"] = float(d)
+        if PERIODIC.get(fa.name) in fa.values:
+            if not abs(diffs[f"{fa.name}.{PERIODIC[fa.name]}"]) <= DIFFERENCE_SIGMAS:
+                not_reproduced.append(fa.name)
+        sig = [out["halves"][h]["significance"].get(fa.name, (0, False))[1] for h in (0, 1)]
+        if sig[0] != sig[1]:
+            one_half.append(fa.name)
+    out["differences_sigma"] = diffs
+    out["significant_one_half_only"] = one_half
+    out["periodic_not_reproduced"] = not_reproduced
+    out["counted"] = [f.name for f in chosen if f.name not in not_reproduced]
+    out["text"] = cross_validation_text(out)
+    return out
+
+
+def cross_validation_text(cv: dict) -> str:
+    """The printed lines: the split, each half's fit and predicted chi^2/dof, the parameters'
+    differences in sigmas and the flags."""
+    if "skipped" in cv:
+        return f"cross-validation skipped: {cv['skipped']}"
+    lines = [f"cross-validation ({cv['split']}; {cv['frames'][0]} and {cv['frames'][1]} frames):"]
+    for h, half in enumerate(cv["halves"]):
+        lines.append(
+            f"  half {'AB'[h]}: chi2/dof model {half['chi2_dof_model']:.3g}, its own fit "
+            f"{half['chi2_dof_fit']:.3g}, predicted by half {'BA'[h]}'s fit "
+            f"{half['chi2_dof_predicted']:.3g}"
+        )
+    if cv["differences_sigma"]:
+        lines.append(
+            "  A - B in sigmas: "
+            + ", ".join(f"{k} {v:+.2f}" for k, v in cv["differences_sigma"].items())
+        )
+    if cv["significant_one_half_only"]:
+        lines.append(
+            "  significant in one half only: " + ", ".join(cv["significant_one_half_only"])
+        )
+    if cv["periodic_not_reproduced"]:
+        lines.append(
+            "  periodic fit not reproduced across the halves (not counted): "
+            + ", ".join(cv["periodic_not_reproduced"])
+        )
+    return "\n".join(lines)
