@@ -19,6 +19,8 @@ add_ladder: one by one, then jointly), and the fit of each half scores the other
                         a search chooses: led_pwm, camera_vibration) counts only where its
                         frequency reproduces across the halves within DIFFERENCE_SIGMAS
                         (issue 27: a flicker search is no sink for structured leftovers)
+  prediction            the other half's fit must predict each half better than the model
+                        alone (chi^2/dof below the model's): else nothing chosen counts
 Without a reference (the trajectories fitted per track) the halves would not share a scene:
 not cross-validated (said so).
 """
@@ -91,8 +93,9 @@ def cross_validate(prob, base, chosen: list) -> dict:
     """The cross-validation of the chosen effects (FitResults) on prob's observations (module
     docstring): "split", per half "fit" (values, errors) and "chi2_dof_fit" / "chi2_dof_predicted"
     (this half under its own fit / the other half's), "differences" (parameter -> sigmas),
-    "significant_one_half_only", "periodic_not_reproduced", "counted" (the chosen effects that
-    pass: not periodic, or reproduced) and "text"."""
+    "significant_one_half_only", "periodic_not_reproduced", "prediction_worse" (the halves the
+    other's fit predicts worse than the model alone), "counted" (the chosen effects that pass:
+    not periodic or reproduced, and predicting both halves) and "text"."""
     if prob.obs.reference == "none":
         return {"skipped": "no reference: the halves would not share a scene (trajectories fitted)"}
     a, b, split = halves(prob.obs)
@@ -118,7 +121,9 @@ def cross_validate(prob, base, chosen: list) -> dict:
     for fa, fb in zip(*fits):
         for name in fa.values:
             s = np.hypot(fa.errors.get(name, np.inf), fb.errors.get(name, np.inf))
-            d = (fa.values[name] - fb.values[name]) / s if s > 0 else np.inf
+            gap = fa.values[name] - fb.values[name]
+            # (equal values: 0; a gap without a finite sigma: nan, which reproduces nothing)
+            d = 0.0 if gap == 0 else gap / s if 0 < s < np.inf else np.nan
             diffs[f"{fa.name}.{name}"] = float(d)
         if PERIODIC.get(fa.name) in fa.values:
             if not abs(diffs[f"{fa.name}.{PERIODIC[fa.name]}"]) <= DIFFERENCE_SIGMAS:
@@ -129,7 +134,22 @@ def cross_validate(prob, base, chosen: list) -> dict:
     out["differences_sigma"] = diffs
     out["significant_one_half_only"] = one_half
     out["periodic_not_reproduced"] = not_reproduced
-    out["counted"] = [f.name for f in chosen if f.name not in not_reproduced]
+    # The other half's fit must predict this half better than the model alone, in both halves:
+    # else what was fitted is each half's own structure (or noise), and nothing chosen counts.
+    out["prediction_worse"] = (
+        [
+            "AB"[h]
+            for h, half in enumerate(out["halves"])
+            if half["chi2_dof_predicted"] >= half["chi2_dof_model"]
+        ]
+        if chosen
+        else []
+    )
+    out["counted"] = (
+        [f.name for f in chosen if f.name not in not_reproduced]
+        if not out["prediction_worse"]
+        else []
+    )
     out["text"] = cross_validation_text(out)
     return out
 
@@ -154,6 +174,12 @@ def cross_validation_text(cv: dict) -> str:
     if cv["significant_one_half_only"]:
         lines.append(
             "  significant in one half only: " + ", ".join(cv["significant_one_half_only"])
+        )
+    if cv.get("prediction_worse"):
+        lines.append(
+            "  the other half's fit predicts half "
+            + " and ".join(cv["prediction_worse"])
+            + " worse than the model alone: nothing chosen counts"
         )
     if cv["periodic_not_reproduced"]:
         lines.append(

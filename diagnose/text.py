@@ -160,7 +160,8 @@ def summary_text(
         lines.append(
             "not attributed: "
             + ", ".join(v["not_reproduced"])
-            + " (a periodic fit that does not reproduce across the cross-validation halves)"
+            + " (not confirmed by the cross-validation below: a periodic fit that does not "
+            "reproduce, or a fit that predicts the other half worse than the model)"
         )
     if v["unexplained"]:
         head = (

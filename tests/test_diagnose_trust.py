@@ -114,7 +114,18 @@ def test_every_ranking_row_carries_its_correlations_and_observability(timing):
 VIBRATION = {"amplitude_deg": 0.05, "freq_hz": 22.0, "phase_rad": 0.5}
 
 
-def test_a_vibration_off_its_default_frequency_is_found_by_the_search(tmp_path):
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory):
+    return render_small(tmp_path_factory.mktemp("clean") / "clean", BASE)
+
+
+@pytest.fixture(scope="module")
+def vibrating(tmp_path_factory):
+    root = tmp_path_factory.mktemp("vib")
+    return render_small(root / "vib", BASE, [{"name": "camera_vibration", "params": VIBRATION}])
+
+
+def test_a_vibration_off_its_default_frequency_is_found_by_the_search(vibrating):
     from diagnose.data import load
     from diagnose.fit import fit_effect, full_effect
     from diagnose.ladder import ladder
@@ -126,13 +137,7 @@ def test_a_vibration_off_its_default_frequency_is_found_by_the_search(tmp_path):
     # the frequency is fitted (searchable), not held at its 12 Hz default
     assert "freq_hz" in vib.fitted_names()
     assert {r["parameter"]: r["role"] for r in traverse([vib])}["freq_hz"] == "fitted"
-    prob = Problem(
-        load(
-            render_small(
-                tmp_path / "vib", BASE, [{"name": "camera_vibration", "params": VIBRATION}]
-            )
-        )
-    )
+    prob = Problem(load(vibrating))
     fr = fit_effect(prob, "camera_vibration")
     assert fr.values["freq_hz"] == pytest.approx(22.0, rel=0.05)
     assert fr.values["amplitude_deg"] == pytest.approx(0.05, rel=0.2)
@@ -170,7 +175,7 @@ def test_a_confounded_pair_is_tried_jointly_and_kept_when_it_pays(timing):
         assert abs(v - 0.005) < max(3 * s, 0.2 * 0.005), (name, v, s)
 
 
-def test_a_wider_lamp_separation_is_found_and_fixes_the_range(tmp_path):
+def test_a_wider_lamp_separation_is_found_and_fixes_the_range(tmp_path, clean):
     """The target's lamps 1.04 m apart, declared 1.0 m (lamps.json): the estimator's range is 4 %
     short (about 40 cm here); lamp_geometry is fitted within 2 % of the separation and brings
     the error to within 1.5 x the clean render's."""
@@ -188,7 +193,34 @@ def test_a_wider_lamp_separation_is_found_and_fixes_the_range(tmp_path):
     assert abs(fr.values["height_error_m"]) < 0.02
     assert fr.errors["separation_error_m"] < 0.01
     steps = ladder(prob, [], [full_effect(fr)])
-    clean = ladder(Problem(load(render_small(tmp_path / "clean", BASE))), [], [])[0]
+    clean = ladder(Problem(load(clean)), [], [])[0]
     # the model's error: the range 4 % short
     assert steps[0]["pos_rms_m"] > 10 * clean["pos_rms_m"]
     assert steps[1]["pos_rms_m"] <= 1.5 * clean["pos_rms_m"]
+
+
+def test_cross_validation_confirms_a_vibration_and_not_a_fit_to_noise(vibrating, clean):
+    """A real 22 Hz vibration: each half's fit predicts the other half, its frequency within
+    3 sigma across the halves: counted. On the clean render the same search still finds a
+    sliver of 'vibration' (0.002 deg at some frequency): the other half's fit predicts worse
+    than the model alone, and nothing counts. With nothing chosen (a null recording) both
+    halves' predictions are the model's own."""
+    from diagnose.cross_validate import DIFFERENCE_SIGMAS, cross_validate
+    from diagnose.data import load
+    from diagnose.fit import fit_effect
+    from diagnose.problem import Problem
+
+    prob = Problem(load(vibrating))
+    cv = cross_validate(prob, [], [fit_effect(prob, "camera_vibration")])
+    assert cv["frames"] == [16, 16] and cv["counted"] == ["camera_vibration"]
+    assert abs(cv["differences_sigma"]["camera_vibration.freq_hz"]) < DIFFERENCE_SIGMAS
+    for half in cv["halves"]:
+        assert half["chi2_dof_predicted"] < 0.1 * half["chi2_dof_model"]
+        assert half["fit"][0]["values"]["freq_hz"] == pytest.approx(22.0, rel=0.05)
+    null = Problem(load(clean))
+    spurious = cross_validate(null, [], [fit_effect(null, "camera_vibration")])
+    assert spurious["counted"] == [] and spurious["prediction_worse"]
+    nothing = cross_validate(null, [], [])
+    assert nothing["counted"] == [] and not nothing["prediction_worse"]
+    for half in nothing["halves"]:
+        assert half["chi2_dof_predicted"] == half["chi2_dof_fit"] == half["chi2_dof_model"]
