@@ -32,7 +32,6 @@ def chi2_without(prob: Problem, base, fits: list, j: int) -> float:
     ]
 
 
-
 class JointParams:
     """The fitted parameters of several FitResults stacked into one vector: slots (each fit's
     names, discrete choices left out), lo, hi, scale (least-squares steps), x0 (their values),
@@ -88,9 +87,7 @@ def refit_jointly(prob: Problem, base, fits: list, progress=None, chi2_0=True) -
     if not lo.size:
         return list(fits)
     x0 = stack.x0
-    sol = least_squares(
-        lambda x: prob.evaluate(list(base) + effects_at(x))["r"], x0, lo, hi, scale
-    )
+    sol = least_squares(lambda x: prob.evaluate(list(base) + effects_at(x))["r"], x0, lo, hi, scale)
     _step(progress)
     chi2, n, k = 2 * sol.cost, len(sol.fun), len(x0)
     err, corr = covariance(sol.jac, chi2, k)
