@@ -358,10 +358,12 @@ def identifiability_text(ident: dict) -> str:
         )
     ]
     for p in ident["parameters"]:
-        partner = f"max |r| {abs(p['max_r']):.2f} with {p['max_r_with']}" if p["max_r_with"] else ""
+        partner = (
+            f"; max |r| {abs(p['max_r']):.2f} with {p['max_r_with']}" if p["max_r_with"] else ""
+        )
         lines.append(
             f"  {p['parameter']} = {p['value']:.4g} +- {p['sigma']:.2g} "
-            f"(x{p['inflation']:.3g} the sigma were the rest known); {partner}; "
+            f"(x{p['inflation']:.3g} the sigma were the rest known){partner}; "
             f"observable from {observable_text(p['observable_from'])}"
         )
     groups = ident["confounded"]
