@@ -14,6 +14,16 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 # 4 frames per track x 2 tracks of the 'small' preset (360 x 240): renders in about 1 s.
 SMALL_SETS = ("sweep.n_frames=4",)
+# The walk-through's 32 frames (docs/diagnose.md): 8 tracks of 4 frames at ego 10 and 30 m/s
+# toward a parked target, gaps 8 and 14 m, lateral 0 and 1 m, camera 1.2 m up.
+WALKTHROUGH_SETS = (
+    "sweep.ego_speeds_mps=[10,30]",
+    "sweep.target_speeds_mps=[0]",
+    "sweep.gaps_m=[8,14]",
+    "sweep.lateral_offsets_m=[0,1.0]",
+    "sweep.n_frames=4",
+    "camera.mount_height_m=1.2",
+)
 
 
 def v2v(*args: str, timeout: float = 120, check: bool = False) -> subprocess.CompletedProcess:

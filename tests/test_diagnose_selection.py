@@ -8,19 +8,12 @@ preset (360 x 240), 32 frames, 400 Hz at 50 % duty and 3 ms of extra exposure, a
 
 import pytest
 
-from _datasets import render_small
+from _datasets import WALKTHROUGH_SETS, render_small
 from diagnose.select import FIRST_CHOICE_SHARE, MAX_FIRST_CHOICES
 
 pytestmark = pytest.mark.slow
 
-BASE = [
-    "sweep.ego_speeds_mps=[10,30]",
-    "sweep.target_speeds_mps=[0]",
-    "sweep.gaps_m=[8,14]",
-    "sweep.lateral_offsets_m=[0,1.0]",
-    "sweep.n_frames=4",
-    "camera.mount_height_m=1.2",
-]
+BASE = list(WALKTHROUGH_SETS)
 PWM = {"freq_hz": 400.0, "duty": 0.5, "phase_cycles": 0.3}
 EXPOSURE = {"extra_exposure_s": 0.003}
 

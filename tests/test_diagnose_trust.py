@@ -9,18 +9,11 @@ import json
 import numpy as np
 import pytest
 
-from _datasets import render_small
+from _datasets import WALKTHROUGH_SETS, render_small
 
 pytestmark = pytest.mark.slow
 
-BASE = [
-    "sweep.ego_speeds_mps=[10,30]",
-    "sweep.target_speeds_mps=[0]",
-    "sweep.gaps_m=[8,14]",
-    "sweep.lateral_offsets_m=[0,1.0]",
-    "sweep.n_frames=4",
-    "camera.mount_height_m=1.2",
-]
+BASE = list(WALKTHROUGH_SETS)
 TIMING = [
     {"name": "clock_offset", "params": {"offset_s": 0.005}},
     {"name": "readout_time", "params": {"readout_error_s": 0.005}},
