@@ -97,10 +97,10 @@ def cross_validate(prob, base, chosen: list) -> dict:
     other's fit predicts worse than the model alone), "counted" (the chosen effects that pass:
     not periodic or reproduced, and predicting both halves) and "text"."""
     if prob.obs.reference == "none":
-        return {"skipped": "no reference: the halves would not share a scene (trajectories fitted)"}
+        return _skipped("no reference: the halves would not share a scene (trajectories fitted)")
     a, b, split = halves(prob.obs)
     if a.sum() < 2 or b.sum() < 2:
-        return {"skipped": f"too few frames to split ({int(a.sum())} and {int(b.sum())})"}
+        return _skipped(f"too few frames to split ({int(a.sum())} and {int(b.sum())})")
     probs = [Problem(take(prob.obs, m), prob.noise, base) for m in (a, b)]
     fits = [_half_fit(p, base, chosen) if chosen else [] for p in probs]
     effects = [list(base) + [full_effect(f) for f in fs] for fs in fits]
@@ -152,6 +152,11 @@ def cross_validate(prob, base, chosen: list) -> dict:
     )
     out["text"] = cross_validation_text(out)
     return out
+
+
+def _skipped(why: str) -> dict:
+    cv = {"skipped": why, "counted": None}
+    return {**cv, "text": cross_validation_text(cv)}
 
 
 def cross_validation_text(cv: dict) -> str:

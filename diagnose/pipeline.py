@@ -143,7 +143,7 @@ def run(
     if cross_validate:
         stage("cross-validating on two halves of the tracks")
         cv = cross_validation(prob, base, model_fits)
-        if "counted" in cv and v["attributed"]:
+        if cv.get("counted") is not None and v["attributed"]:
             # a periodic fit must reproduce across the halves before it counts (issue 27)
             v["not_reproduced"] = [n for n in v["attributed"] if n not in cv["counted"]]
             v["attributed"] = [n for n in v["attributed"] if n in cv["counted"]]

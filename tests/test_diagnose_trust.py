@@ -217,3 +217,33 @@ def test_cross_validation_confirms_a_vibration_and_not_a_fit_to_noise(vibrating,
     assert nothing["counted"] == [] and not nothing["prediction_worse"]
     for half in nothing["halves"]:
         assert half["chi2_dof_predicted"] == half["chi2_dof_fit"] == half["chi2_dof_model"]
+
+
+def test_without_a_reference_the_scene_unknowns_enter_the_joint_covariance(timing, tmp_path):
+    """The same frames without truth.json: the target's trajectory per track and the camera
+    height are fitted too (diagnose.reference_free), and they are in the joint covariance."""
+    import shutil
+
+    from diagnose.data import load
+    from diagnose.fit import fit_effect
+    from diagnose.identifiability import identifiability
+    from diagnose.reference_free import Problem as ReferenceFree
+
+    ds = shutil.copytree(timing.obs.root, tmp_path / "no_reference")
+    (ds / "truth.json").unlink()
+    (ds / "truth.csv").unlink(missing_ok=True)
+    prob = ReferenceFree(load(ds, without_reference=True))
+    ident = identifiability(prob, [], [fit_effect(prob, "camera_attitude")])
+    n_tracks = len(set(prob.obs.track.tolist()))
+    assert len(ident["scene_unknowns"]) == 1 + 3 * n_tracks
+    assert ident["scene_unknowns"][0] == "scene.camera_height_m"
+    k = len(ident["labels"])
+    corr = np.array(ident["correlation"])
+    assert corr.shape == (k, k) and np.allclose(corr, corr.T, atol=1e-3)
+    assert [p["parameter"] for p in ident["parameters"]] == [
+        "camera_attitude.pitch_error_deg",
+        "camera_attitude.roll_error_deg",
+    ]
+    # the camera height and the pitch both move the lamps' rows: not independent
+    pitch = ident["labels"].index("camera_attitude.pitch_error_deg")
+    assert abs(corr[pitch, ident["labels"].index("scene.camera_height_m")]) > 0.1
