@@ -210,6 +210,10 @@ def test_cross_validation_confirms_a_vibration_and_not_a_fit_to_noise(vibrating,
     for half in cv["halves"]:
         assert half["chi2_dof_predicted"] < 0.1 * half["chi2_dof_model"]
         assert half["fit"][0]["values"]["freq_hz"] == pytest.approx(22.0, rel=0.05)
+    # a flicker fitted to the vibration's structure (issue 27: led_pwm as a sink for leftovers,
+    # here about 1.8 kHz at 6 % duty, significant on its own): its frequency does not reproduce
+    sink = cross_validate(prob, [], [fit_effect(prob, "led_pwm")])
+    assert sink["periodic_not_reproduced"] == ["led_pwm"] and sink["counted"] == []
     null = Problem(load(clean))
     spurious = cross_validate(null, [], [fit_effect(null, "camera_vibration")])
     assert spurious["counted"] == [] and spurious["prediction_worse"]
