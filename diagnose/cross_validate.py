@@ -3,9 +3,10 @@ on one half of the recording predict the other half.
 
 Halves: the tracks alternately by track id (which conditions each half holds follows the
 recording's track order: a sweep's fastest-varying condition splits between the halves, the
-others are in both), or, with a single track, its first and second half in time. Each half is its own Problem with the full recording's noise floors.
-The chosen effects are fitted on each half as the --add ladder fits them (diagnose.ladder.
-add_ladder: one by one, then jointly), and the fit of each half scores the other:
+others are in both), or, with a single track, its first and second half in time. Each half is
+its own Problem with the full recording's noise floors. The chosen effects are fitted on each
+half as the --add ladder fits them (diagnose.ladder.add_ladder: one by one, then jointly), and
+the fit of each half scores the other:
   fit vs prediction     chi^2/dof of a half under its own fit and under the other half's; a
                         prediction far above the fit is a model that fits noise or the
                         half's own structure

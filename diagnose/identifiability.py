@@ -277,6 +277,9 @@ def identifiability(prob, base, fits: list) -> dict:
         "confounded": confounded_groups(labels, corr, J, frames, ctx),
         "parameters": rows,
         "scene_unknowns": [lab for lab in labels if lab.startswith("scene.")],
+        # a searched frequency's alias set (FitResult.aliases: f + k fps, the search's other
+        # minima, each with its chi^2 above the best and whether it fits alike)
+        "aliases": {f"{f.name}.freq_hz": list(f.aliases) for f in fits if f.aliases},
     }
 
 
@@ -365,6 +368,17 @@ def identifiability_text(ident: dict) -> str:
             f"  {p['parameter']} = {p['value']:.4g} +- {p['sigma']:.2g} "
             f"(x{p['inflation']:.3g} the sigma were the rest known){partner}; "
             f"observable from {observable_text(p['observable_from'])}"
+        )
+    for lab, aliases in (ident.get("aliases") or {}).items():
+        amb = [a for a in aliases if a["ambiguous"]]
+        lines.append(
+            f"  aliases of {lab} (chi2 above the best): "
+            + ", ".join(f"{a['freq_hz']:.5g} Hz ({a['kind']}) +{a['dchi2']:.3g}" for a in aliases)
+            + (
+                "; ambiguous between the best and " + ", ".join(f"{a['freq_hz']:.5g}" for a in amb)
+                if amb
+                else "; none within the noise"
+            )
         )
     groups = ident["confounded"]
     lines.append(
