@@ -80,6 +80,8 @@ class FitResult:
     # values the effect fitted beyond its Params (Effect.profiled: e.g. a phase per track);
     # counted in k
     profiled: dict = field(default_factory=dict)
+    # a search's alias set (effects.fitting.Starts.aliases): frequencies that fit nearly alike
+    aliases: list = field(default_factory=list)
 
     @property
     def dchi2(self):
@@ -122,6 +124,7 @@ class FitResult:
             "search_trials": self.trials,
             "held": self.held,
             "profiled": self.profiled,
+            "aliases": self.aliases,
         }
 
 
@@ -274,8 +277,19 @@ def fit_effect(
         profiled=profiled,
     )
     if search:
-        fr.trials = chosen.trials
+        fr.trials, fr.aliases = chosen.trials, list(chosen.aliases)
+        fr.flags += alias_flags(fr.aliases)
     return fr.rescored()
+
+
+def alias_flags(aliases) -> list[str]:
+    """ "ambiguous: freq_hz 471.9 Hz (+2 x fps) fits alike (dchi2 1.2)" for each alias of a
+    search (Starts.aliases) within the noise of the best."""
+    return [
+        f"ambiguous: freq_hz {a['freq_hz']:.5g} Hz ({a['kind']}) fits alike (dchi2 {a['dchi2']:.2g})"
+        for a in aliases
+        if a.get("ambiguous")
+    ]
 
 
 def bound_flags(cls, values: dict, null: dict) -> list[str]:

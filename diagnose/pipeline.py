@@ -25,7 +25,14 @@ from render.dataset_renderer import DatasetRenderer
 from scenes.track import FrameRef, frame_schedule
 
 from . import data, parallel
+from .cross_validate import cross_validate as cross_validation
 from .frame_model import frame_model
+from .identifiability import (
+    identifiability,
+    identifiability_text,
+    ranking_identifiability,
+    with_alternatives,
+)
 from .ladder import add_ladder, ladder
 from .model_spec import load_model, parse_adds
 from .noise import Noise
@@ -36,7 +43,7 @@ from .reference_free import (
     observability as effect_observability,
     unobservable_effects,
 )
-from .select import candidates as library_candidates, select
+from .select import candidates as library_candidates, select, significant
 from .structure import context, structure
 from .tables import write_diagnosis_tables
 from .text import ladder_text, ranking_text, summary_text
@@ -72,13 +79,16 @@ def run(
     candidates=None,
     rank=None,
     noise_floors: str = "measured",
+    cross_validate: bool = False,
 ) -> dict:
     """Diagnose a dataset against a model (see the module docstring); candidates: the effect
     names ranked (default: every fittable library effect the model lacks); add: the --add
     ladder's EFFECT[:param=value,...] strings (checked before any work, AddError); rank: run
     the ranking (default: only when nothing is added); noise_floors: "measured" on the dataset
-    (diagnose.noise.measured_noise) or "constant" (the floors calibrated at 360 x 240).
-    Progress on stderr unless quiet."""
+    (diagnose.noise.measured_noise) or "constant" (the floors calibrated at 360 x 240);
+    cross_validate: fit the chosen (or added) effects on half of the tracks and predict the
+    other half (diagnose.cross_validate; a periodic fit that does not reproduce is not
+    attributed). Progress on stderr unless quiet."""
     if noise_floors not in NOISE_FLOORS:
         raise ValueError(
             f"noise_floors = {noise_floors!r}: expected one of {', '.join(NOISE_FLOORS)}"
@@ -119,10 +129,24 @@ def run(
         rungs, added_fits = add_ladder(prob, base, adds, progress=bars)
     else:
         added, added_fits = sel["final_effects"][len(base) :], []
-        rungs = [added[: i + 1] for i in range(len(added))]
+        rungs = sel.get("rungs") or [added[: i + 1] for i in range(len(added))]
     additions = rungs[-1] if rungs else []
     ev1 = prob.evaluate(sel["final_effects"] if rank else base + additions)
     v = verdict(prob, sel, ev0, ev1)
+    # How sure, and could it be something else: the chosen (or added) model jointly with the
+    # scene unknowns, and each ranking row's correlations and observability against it.
+    model_fits = sel["chosen"] if rank else added_fits
+    ident = identifiability(prob, base, model_fits)
+    rank_ident = ranking_identifiability(prob, base, model_fits, sel["ranking"])
+    ident = with_alternatives(ident, sel["ranking"], rank_ident, significant)
+    cv = None
+    if cross_validate:
+        stage("cross-validating on two halves of the tracks")
+        cv = cross_validation(prob, base, model_fits)
+        if cv.get("counted") is not None and v["attributed"]:
+            # a periodic fit must reproduce across the halves before it counts (issue 27)
+            v["not_reproduced"] = [n for n in v["attributed"] if n not in cv["counted"]]
+            v["attributed"] = [n for n in v["attributed"] if n in cv["counted"]]
     if hidden is not None:
         v["not_observable_without_reference"] = hidden
     stage("scoring the ladder and writing the report")
@@ -148,7 +172,8 @@ def run(
         "reference": obs.reference,
         "noise_floors": prob.noise.describe(),
     }
-    rt, lt = ranking_text(sel), ladder_text(steps)
+    rt, lt = ranking_text(sel, rank_ident), ladder_text(steps)
+    it = identifiability_text(ident)
     pred_imgs = {}
     if images > 0 and not obs.renderable:
         summary["image_prediction"] = (
@@ -186,12 +211,15 @@ def run(
             "model": model["name"],
             "summary": summary,
             "ranking_done": bool(rank),
-            "ranking": [f.row() for f in sel["ranking"]],
+            "ranking": [{**f.row(), **ri} for f, ri in zip(sel["ranking"], rank_ident)],
             "chosen": [f.row() for f in sel["chosen"]],
             "ladder": steps,
             "selection_alternatives": sel.get("alternatives", []),
             "selection_rounds": sel.get("rounds", []),  # (select.selection_round)
+            "selection_combinations": sel.get("combinations", []),  # (select.try_combinations)
             "added": [f.row() for f in added_fits],
+            "identifiability": ident,  # (diagnose.identifiability)
+            **({"cross_validation": cv} if cv is not None else {}),
             "structure": structure(prob, ev1)[:5],
             "frames": per_frame,
             "images": images,
@@ -221,7 +249,8 @@ def run(
             out, result, rt, lt, [f for names in plotting.result() for f in names], views=views
         )
     if not quiet:
-        print(summary_text(result, prob.noise.text(), rt, lt, out))
+        cv_text = "\n" + cv["text"] if cv is not None else ""
+        print(summary_text(result, prob.noise.text(), rt, lt, out, it + cv_text))
     return result
 
 

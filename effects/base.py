@@ -10,6 +10,9 @@ effects.loading.load_effect.
 Render-side hooks (identity by default), called by render/dataset_renderer.py:
   plan(cfg, track, plan) -> FramePlan     timing and motion of each row (render/plan.py)
   optics() -> dict                        lens distortion k1, k2, p1, p2 for the sensor
+  target_lamps(lamps) -> lamps            the target's true lamps (scenes.config.LampsConfig:
+                                          separation, height) where they are not the declared
+                                          ones; dataset.json and truth.json keep the declared
   emission(track) -> (freq_hz, duty, phase[, drift_hz_per_s])  lamp PWM waveform on the true clock
                                           for a frame of track `track` (index), or None
   image(rgb, meta, rng) -> rgb            what the sensor and optics do to the radiance image
@@ -25,7 +28,8 @@ functions diagnose offers; nothing else of diagnose):
   model(fm) -> None                       change or wrap what the estimator believes for every
                                           frame (diagnose.frame_model.FrameModel): claimed time,
                                           row start, exposure, camera pose (attitude, pitch
-                                          offsets in time), ego speed, target motion(t),
+                                          offsets in time), ego speed, target motion(t), the
+                                          target's true lamp offsets (lamp_offsets_m),
                                           projection (distort / undistort), flux gain, PSF
                                           variance, emission (lit_window) and extra noise
                                           (pixel_stats). The numpy math lives in the effect's
@@ -33,7 +37,11 @@ functions diagnose offers; nothing else of diagnose):
   fittable: bool                          False for effects diagnose cannot score
   null() -> dict                          parameter values at which the model side is the
                                           identity (the fit starts there; default: all 0)
-  fit_params: tuple[str, ...] | None      parameters diagnose fits (None: all)
+  fit_params: tuple[str, ...] | None      parameters diagnose fits (None: all); a Param marked
+                                          searchable=True is fitted too, from a search over its
+                                          range (fit_starts' default: a frequency of an
+                                          amplitude x sin(2 pi f t + phase) effect,
+                                          effects.sinusoid_search.search_frequency)
   fit_from_default: bool                  start the fit at the defaults (a singular null)
   fit_choices: dict | None                name -> allowed values: scored one by one (faults)
   fitted_names() -> tuple                 the parameters fitted now (default: fit_params, or
@@ -87,6 +95,11 @@ class Param:
     lo: float
     hi: float
     doc: str = ""
+    # A parameter the fit cannot reach by following the slope from one start (a frequency: the
+    # chi^2 has a minimum every 1 / span Hz): diagnose fits it, from a search over its range
+    # (Effect.fit_starts: effects.sinusoid_search.search_frequency for a frequency of an
+    # effect of the form amplitude x sin(2 pi f t + phase)), its trials counted in p.
+    searchable: bool = False
 
 
 class Effect:
@@ -138,6 +151,9 @@ class Effect:
     def optics(self) -> dict:
         return {}
 
+    def target_lamps(self, lamps):
+        return lamps
+
     def emission(self, track: int | None = None):
         return None
 
@@ -166,10 +182,24 @@ class Effect:
         return None
 
     def fit_starts(self, ctx: FitContext, base, names, x0, search: bool) -> Starts:
+        if search and any(p.searchable and p.name in names for p in self.params):
+            from .sinusoid_search import search_frequency  # (numpy: --help stays instant)
+
+            return search_frequency(ctx, self, base, names, x0)
         return Starts((x0,))
 
     def fit_steps(self, ctx: FitContext, names) -> dict:
-        return {}
+        """A searchable frequency's step: its phase at the recording's latest instant t moves by
+        2 pi t per Hz (the least squares' finite differences then move it by 2 pi / 1000)."""
+        if not any(p.searchable and p.unit == "Hz" and p.name in names for p in self.params):
+            return {}
+        from .sinusoid_search import frequency_step
+
+        return {
+            p.name: frequency_step(ctx)
+            for p in self.params
+            if p.searchable and p.unit == "Hz" and p.name in names
+        }
 
     def null(self) -> dict:
         return {p.name: 0.0 for p in self.params}
@@ -184,11 +214,11 @@ class Effect:
         return None
 
     def fitted_names(self) -> tuple:
-        return (
-            tuple(self.fit_params)
-            if self.fit_params is not None
-            else tuple(p.name for p in self.params)
-        )
+        """fit_params (None: every Param), then every searchable Param not among them."""
+        if self.fit_params is None:
+            return tuple(p.name for p in self.params)
+        extra = tuple(p.name for p in self.params if p.searchable and p.name not in self.fit_params)
+        return tuple(self.fit_params) + extra
 
 
 REGISTRY: dict[str, type[Effect]] = {}

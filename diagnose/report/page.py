@@ -17,6 +17,7 @@ from ..select import p_text
 from ..verdict import follows_text
 from .crops import crop_frames, crops
 from .figures import plots, position_figure, residual_figure, residual_grid
+from .trust import cross_validation_section, identifiability_section, ranking_cells
 
 
 def static_figures(
@@ -207,6 +208,7 @@ def write_html(
                 ),
                 "fitted values ± 1σ": vals,
                 "flags": "; ".join(r["flags"]),
+                **ranking_cells(r),
             }
         )
     lrows = [
@@ -262,10 +264,13 @@ def write_html(
                     "p (calibrated)",
                     "fitted values ± 1σ",
                     "flags",
+                    *ranking_cells({}),
                 ],
                 "ranking",
             )
         ]
+        body.append(identifiability_section(summary, _table))
+        body.append(cross_validation_section(summary))
     else:
         body += [
             "<h2>Which effect is missing</h2><p>Ranking skipped (--add without --rank): "
