@@ -538,20 +538,21 @@ def test_mono16_export_declares_its_scale(tiny, tmp_path):
         np.testing.assert_allclose(f.pixels / K, values[fid], atol=0.5 / K, rtol=0)
 
 
-def test_export_refuses_an_existing_out_and_a_missing_video_writer(tiny, tmp_path, capsys):
+def test_export_refuses_an_existing_out_and_writes_video_through_the_same_command(
+    tiny, tmp_path, capsys
+):
     from frames.export import main
+    from frames.sources.video import open_video
 
     (tmp_path / "taken").mkdir()
     assert main([str(tiny), "--to", "bag", str(tmp_path / "taken"), "--quiet"]) == 2
     assert "exists already" in capsys.readouterr().err
     assert not list(tmp_path.glob(".tmp-*"))
-    try:
-        import frames.sources.video as video
-    except ImportError:
-        video = None
-    if video is None or not hasattr(video, "export_video"):
-        assert main([str(tiny), "--to", "video", str(tmp_path / "v.mp4"), "--quiet"]) == 2
-        assert "--to video" in capsys.readouterr().err
+    video = tmp_path / "v.mkv"
+    assert main([str(tiny), "--to", "video", str(video), "--codec", "ffv1"]) == 0
+    assert "ffv1" in capsys.readouterr().out
+    n = len(list((tiny / "frames").glob("*.exr")))
+    assert sum(1 for _ in open_video(video).frames()) == n
 
 
 @pytest.mark.slow
