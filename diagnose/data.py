@@ -9,6 +9,7 @@ those are what diagnose must find).
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import warnings
@@ -21,7 +22,7 @@ from frames.dataset import open_dataset
 from frames.errors import DatasetError
 from scenes.config import TIMESTAMP_REFS, load_config
 
-from .measure import IMAGE_MEASUREMENTS, MeasurementCache
+from .measure import IMAGE_MEASUREMENTS, MeasurementCache, measure_image, site_gains_of
 from .nuisance import placeholder_truth
 from .sampled_truth import truth_from_samples
 
@@ -249,3 +250,43 @@ def _declared_sensor(sensors: list, notes: list):
             f"takes the one {len(most)} of them declare ({best})"
         )
     return best if best.declared else None
+
+
+def remeasure(obs: Observations, pixels: dict) -> Observations:
+    """obs with every frame's image measurements (IMAGE_MEASUREMENTS) made again from its file
+    with the stored values read under the pixel format `pixels` (frames.response.PixelFormat
+    fields: a tone curve, a mosaic) instead of the declared one (diagnose.measure.measure_image).
+    A frame no longer usable under it keeps its measurements as declared, and a note counts it:
+    every model is scored on the same frames."""
+    ds = open_dataset(obs.root)
+    lamps = obs.cfg.lamps
+    paths = [ds.frame_paths[str(fid)] for fid in obs.frame_id]
+    if pixels.get("cfa_pattern", "none") != "none" and pixels.get("site_gains") is None:
+        pixels = {**pixels, "site_gains": site_gains_of(paths, pixels)}
+    got = {k: [] for k in IMAGE_MEASUREMENTS}
+    kept = 0
+    for i, path in enumerate(paths):
+        m = measure_image(path, lamps, pixels)
+        if "dropped" in m:
+            kept += 1
+            m = {k: _measurement(obs, k, i) for k in IMAGE_MEASUREMENTS}
+        for k in IMAGE_MEASUREMENTS:
+            got[k].append(m[k])
+    out = copy.copy(obs)
+    for k in IMAGE_MEASUREMENTS:
+        setattr(out, _OBS_FIELD.get(k, k), got[k] if k == "rows" else np.asarray(got[k]))
+    out.ptc_n = out.ptc_n.astype(int)
+    if kept:
+        out.notes = obs.notes + [
+            f"{kept} frame(s) not usable read as {pixels}: their measurements as declared"
+        ]
+    return out
+
+
+# Observations' field of a measure_image key, where the names differ.
+_OBS_FIELD = {"var": "var_uv"}
+
+
+def _measurement(obs: Observations, key: str, i: int):
+    """Frame i's measurement `key` as obs holds it."""
+    return getattr(obs, _OBS_FIELD.get(key, key))[i]

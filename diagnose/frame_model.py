@@ -48,6 +48,10 @@ class FrameModel:
     emission       lit_window(t_start, exposure) -> (gain, mean lit instant after t_start) of a
                    row's exposure window (scenes.emission), None for steady lamps
     extra noise    pixel_stats(level, exposure) -> a stored pixel's (mean, sd), None: noise-free
+    pixel format   pixels: the header fields (frames.response.PixelFormat: pixel_response,
+                   cfa_pattern, site_gains) the model believes instead of the declared ones;
+                   {} (default): as declared. Not a prediction: diagnose.problem re-measures
+                   the frame files under it (a tone curve or mosaic acts on every pixel)
     obs gives the context an effect may need (intrinsics K, image size W x H, declared timing).
     """
 
@@ -69,6 +73,7 @@ class FrameModel:
     psf_var_px2: float = 0.0
     lit_window: Callable | None = None
     pixel_stats: Callable | None = None
+    pixels: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if self.row_start is None:

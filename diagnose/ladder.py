@@ -58,7 +58,7 @@ def ladder(prob, base, additions, rungs=None):
         # effect moves the truth it scores against, e.g. a braking target's distance).
         ctx = ctx or context(prob, ev)
         err = ev["est"]["err"]
-        res = prob.obs.uv - ev["pred"]["uv"]
+        res = ev.get("obs", prob.obs).uv - ev["pred"]["uv"]
         chi2_dof = ev["chi2"] / len(ev["r"])
         worse = bool(steps) and chi2_dof > steps[-1]["chi2_dof"] * (1 + WORSE_SHARE)
         steps.append(

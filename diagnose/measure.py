@@ -20,6 +20,7 @@ import numpy as np
 from frames.atomic import atomic_path
 from frames.errors import DatasetError
 from frames.exr import read_signal
+from frames.response import estimate_site_gains, linear_signal, pixel_format
 from frames.sensor import saturation_threshold
 
 
@@ -98,10 +99,13 @@ def photon_transfer(img, det, bg, lamps) -> tuple[list, list, list]:
 IMAGE_MEASUREMENTS = ("uv", "flux", "m2", "var", "noise", "rows", "ptc_level", "ptc_sd", "ptc_n")
 
 
-def measure_image(path: Path, lamps) -> dict:
+def measure_image(path: Path, lamps, pixels: dict | None = None) -> dict:
     """What diagnose measures in one frame file: its header ("meta") and, when both lamps are
     usable, IMAGE_MEASUREMENTS (centroids, flux, second moments, centroid variance factors,
-    background noise, per-row weights, photon-transfer points); else {"dropped": reason}."""
+    background noise, per-row weights, photon-transfer points); else {"dropped": reason}.
+    The stored values are first made linear grey light as the header declares (frames.response:
+    tone curve undone, mosaic divided by its site gains), or as `pixels` (PixelFormat fields:
+    what a model believes instead) says."""
     from estimate.detect import detect_lamps  # (imports cv2: only where frames are measured)
 
     try:
@@ -109,10 +113,14 @@ def measure_image(path: Path, lamps) -> dict:
     except DatasetError as e:
         return {"dropped": f"unreadable: {e}"}
     # Lamps at the declared white level are flagged ("saturated") and dropped, counted.
+    saturation_level = saturation_threshold(meta.white_level)
+    fmt = pixel_format(meta, **(pixels or {}))
+    if not fmt.linear_grey:  # (clipped pixels become +inf: saturated whatever the curve)
+        signal, saturation_level = linear_signal(signal, fmt, saturation_level), None
     det = detect_lamps(
         signal,
         lamp_size_ratio=lamps.diameter_m / lamps.separation_m,
-        saturation_level=saturation_threshold(meta.white_level),
+        saturation_level=saturation_level,
     )
     if not det.usable:
         return {"meta": meta, "dropped": f"{det.status}: {det.reason}"}
@@ -132,6 +140,25 @@ def measure_image(path: Path, lamps) -> dict:
     }
 
 
+def site_gains_of(paths, pixels: dict) -> tuple:
+    """A mosaic's site gains (R, G, B) over a recording's frames: the median of each frame's
+    (frames.response.estimate_site_gains, a frame's own scatter ~15 % at 2-4 px lamps), the
+    stored values read under `pixels` (PixelFormat fields) over the header's; the lamps'
+    spectrum and the filters are the same in every frame. (1, 1, 1) where no frame reads."""
+    per_frame = []
+    for path in paths:
+        try:
+            meta, signal = read_signal(path)
+        except DatasetError:
+            continue
+        fmt = pixel_format(meta, **{**pixels, "cfa_pattern": "none"})
+        linear = linear_signal(signal, fmt)
+        per_frame.append(estimate_site_gains(linear, pixels["cfa_pattern"]))
+    if not per_frame:
+        return (1.0, 1.0, 1.0)
+    return tuple(float(g) for g in np.median(np.array(per_frame), axis=0))
+
+
 # The code measure_image runs: a change to any of these files makes every cached measurement stale.
 _MEASURING_MODULES = (
     "diagnose/measure.py",
@@ -139,6 +166,7 @@ _MEASURING_MODULES = (
     "frames/exr.py",
     "frames/signal_stats.py",
     "frames/sensor.py",
+    "frames/response.py",
 )
 
 

@@ -20,7 +20,7 @@ import copy
 import numpy as np
 
 from . import predict as P
-from .data import Observations
+from .data import Observations, remeasure
 from .frame_model import frame_model
 from .lamp_image import lamp_image
 from .noise import Noise, measured_noise
@@ -39,34 +39,58 @@ class Problem:
     def __init__(self, obs: Observations, noise: Noise | None = None, base_effects=()):
         self.obs = obs
         self.noise = noise if noise is not None else measured_noise(obs, base_effects)
-        nz = np.nan_to_num(obs.noise)[:, None, None]
-        self.sig_uv = np.sqrt(self.noise.floor_px**2 + nz**2 * obs.var_uv)
+        self.sig_uv = self._uv_sigma(obs)
         self.base = list(base_effects)
         self.sig_pos = self._pos_sigma()
         self.pos_offset = 0.0  # noise-only simulations subtract the model's own error here
+        # Measurements re-made under a pixel format a model believes (FrameModel.pixels: a
+        # tone curve, a mosaic), with their sigmas; only for obs measured from frame files.
+        self.remeasured, self.frames_measured = {}, True
 
-    def _pos_sigma(self):
-        fm = frame_model(self.obs, self.base)
-        e0 = P.estimate(self.obs, fm)["mid"]
+    def _uv_sigma(self, obs):
+        nz = np.nan_to_num(obs.noise)[:, None, None]
+        return np.sqrt(self.noise.floor_px**2 + nz**2 * obs.var_uv)
+
+    def _pos_sigma(self, obs=None, sig_uv=None):
+        obs = self.obs if obs is None else obs
+        sig_uv = self.sig_uv if sig_uv is None else sig_uv
+        fm = frame_model(obs, self.base)
+        e0 = P.estimate(obs, fm)["mid"]
         var = np.zeros_like(e0)
         for lamp in range(2):
             for a in range(2):
-                uv = self.obs.uv.copy()
-                uv[:, lamp, a] += self.sig_uv[:, lamp, a]
-                var += (P.estimate(self.obs, fm, uv)["mid"] - e0) ** 2
+                uv = obs.uv.copy()
+                uv[:, lamp, a] += sig_uv[:, lamp, a]
+                var += (P.estimate(obs, fm, uv)["mid"] - e0) ** 2
         return np.sqrt(var + POS_SIGMA_FLOOR_M**2)
 
+    def measured(self, pixels: dict) -> tuple:
+        """(obs, sig_uv, sig_pos): the measurements as the frames declare their pixels ({}), or
+        re-made under `pixels` (diagnose.data.remeasure; kept per pixel format). Observations
+        not measured from frame files (a noise-only simulation) are what they are."""
+        if not pixels or not self.frames_measured:
+            return self.obs, self.sig_uv, self.sig_pos
+        key = tuple(sorted(pixels.items()))
+        if key not in self.remeasured:
+            obs = remeasure(self.obs, pixels)
+            sig_uv = self._uv_sigma(obs)
+            self.remeasured[key] = (obs, sig_uv, self._pos_sigma(obs, sig_uv))
+        return self.remeasured[key]
+
     def evaluate(self, effects) -> dict:
-        obs = self.obs
-        fm = frame_model(obs, effects)
+        fm = frame_model(self.obs, effects)
+        obs, sig_uv, sig_pos = self.measured(fm.pixels)
+        if obs is not self.obs:
+            fm = frame_model(obs, effects)
         pr = P.predict(obs, fm)
         est = P.estimate(obs, fm, motion=pr["motion"])
         out = {
+            "obs": obs,  # (the measurements scored: re-made where fm.pixels says so)
             "pred": pr,
             "est": est,
             "fm": fm,
-            "uv": (obs.uv - pr["uv"]) / self.sig_uv,
-            "pos": (est["err"] - self.pos_offset) / self.sig_pos,
+            "uv": (obs.uv - pr["uv"]) / sig_uv,
+            "pos": (est["err"] - self.pos_offset) / sig_pos,
             "size": (np.sqrt(obs.m2) - pr["size"]) / self.noise.size_floor_px,
             "flux": self.flux_residual(obs.flux, pr["flux"]) / self.noise.flux_floor,
         }
@@ -117,4 +141,5 @@ class Problem:
     def with_obs(self, obs):
         q = copy.copy(self)
         q.obs = obs
+        q.remeasured, q.frames_measured = {}, False
         return q

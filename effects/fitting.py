@@ -41,7 +41,9 @@ class FitContext(Protocol):
         predicted frame (uv (N, 2, 2) px, depth (N, 2) m, size (N, 2, 2) px, flux (N, 2),
         t_lamp (N, 2) s, pixel_sd (N, 3), motion: the lamps' image motion), "est" the
         estimator's result, the whitened residual blocks "uv", "pos", "size", "flux",
-        "pixel_sd", "r" (all blocks, flat) and "chi2" (r @ r)."""
+        "pixel_sd", "r" (all blocks, flat), "chi2" (r @ r) and "obs", the observations scored:
+        obs itself, or the frames measured again under the pixel format fm.pixels names (a
+        tone curve or mosaic an effect's model hook believes: docs/effects.md)."""
         ...
 
     def flux_residual(self, measured: np.ndarray, predicted: np.ndarray) -> np.ndarray:

@@ -13,7 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from frames.errors import DatasetError
-from frames.exr import read_signal_rows
+from frames.exr import read_signal, read_signal_rows
+from frames.response import linearize, pixel_format
 from frames.sensor import saturation_threshold
 from scenes.coordinates import R_world_camera
 
@@ -198,6 +199,12 @@ def measure_frame(
             path, lambda st, meta: rows_to_read(st, saturation_level=level_of(meta))
         )
         saturation_level = level_of(meta)
+        if not pixel_format(meta).linear_grey:
+            # Encoded or mosaic pixels: the whole frame made linear grey light before any
+            # statistic, threshold, moment or fit (frames.response); clipped pixels +inf.
+            meta, signal = read_signal(path)
+            signal, stats = linearize(signal, meta, saturation_level), None
+            saturation_level = None
     except DatasetError as e:
         rec.update(status="unreadable", reason=str(e))
         return rec, None

@@ -1,0 +1,271 @@
+"""Pixels as recorded -> linear light: the tone curve (pixel_response) and the colour mosaic
+(cfa_pattern), in one place for the render side (encode) and every reader (linearize).
+
+Tone curves (the header's pixel_response, frames.header.PIXEL_RESPONSES), on x = light / white,
+white = the declared white level in stored units (1 where none is declared), so that a stored
+value v = white * curve(x):
+    linear   curve(x) = x
+    srgb     IEC 61966-2-1: 12.92 x for x <= 0.0031308, else 1.055 x^(1/2.4) - 0.055
+    gamma:G  x^(1/G)
+    unknown  monotone, not declared: read as linear (diagnose fits a curve, effects.library.
+             pixel_response)
+Quantisation: a camera storing `bits` bits keeps round(curve(x) * (2^bits - 1)) / (2^bits - 1),
+clipped to [0, 1]; decoding a quantised value gives the light to within half a code step's
+image through the inverse curve (the step is widest in light where the curve is flattest).
+
+Colour mosaic (the header's cfa_pattern, frames.header.CFA_PATTERNS): one plane, pixel (row i,
+column j) the site of colour pattern[2 (i % 2) + (j % 2)]. A lamp of one spectrum (a red LED)
+gives each site gain[site colour] times the grey image of the lamp (the site gains: the lamp's
+spectrum through each filter, relative to the strongest); dividing by the site-gain map gives
+that grey image back with no demosaic interpolation, so no interpolation bias (noise at a weak
+site is amplified by 1 / gain). Stage order (ISETCam): the mosaic is the sensor's, the tone
+curve the image processor's, so stored = curve(mosaic) and linear = mosaic(curve^-1(stored)).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+# The sRGB transfer's constants (IEC 61966-2-1): the linear segment below X_CUT.
+SRGB_X_CUT = 0.0031308
+SRGB_V_CUT = 12.92 * SRGB_X_CUT
+# The smallest site gain the mosaic is divided by: a site 100x weaker than the lamp's own
+# colour carries no usable signal, only amplified noise.
+MIN_SITE_GAIN = 0.01
+COLOURS = "RGB"
+
+
+def srgb_encode(x):
+    """IEC 61966-2-1 encoding of normalised linear light x (array, clipped to [0, 1])."""
+    x = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0)
+    return np.where(x <= SRGB_X_CUT, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
+
+
+def srgb_decode(v):
+    """The inverse of srgb_encode, v normalised (clipped to [0, 1])."""
+    v = np.clip(np.asarray(v, dtype=np.float64), 0.0, 1.0)
+    return np.where(v <= SRGB_V_CUT, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
+
+
+def response_gamma(response: str) -> float | None:
+    """G of a "gamma:G" response, None for the others."""
+    return float(response[len("gamma:") :]) if response.startswith("gamma:") else None
+
+
+def is_encoded(response: str) -> bool:
+    """True where stored values are not linear in light (a curve to undo)."""
+    return response == "srgb" or response.startswith("gamma:")
+
+
+def curve(x, response: str):
+    """Normalised linear light x -> normalised stored value (no quantisation)."""
+    if response == "srgb":
+        return srgb_encode(x)
+    g = response_gamma(response)
+    x = np.clip(np.asarray(x, dtype=np.float64), 0.0, None)
+    return np.clip(x, 0.0, 1.0) ** (1.0 / g) if g is not None else x
+
+
+def inverse_curve(v, response: str):
+    """Normalised stored value v -> normalised linear light."""
+    if response == "srgb":
+        return srgb_decode(v)
+    g = response_gamma(response)
+    v = np.asarray(v, dtype=np.float64)
+    return np.clip(v, 0.0, 1.0) ** g if g is not None else v
+
+
+def slope_at_mid_level(response: str) -> float:
+    """d(stored) / d(light), both normalised, where the stored value is half the range: the
+    curve's contrast at mid-level (1 for linear; sRGB 1.08; gamma 2.2: 1.04)."""
+    if not is_encoded(response):
+        return 1.0
+    x = float(inverse_curve(0.5, response))
+    h = 1e-6 * x
+    return float((curve(x + h, response) - curve(x - h, response)) / (2 * h))
+
+
+def white_of(white_level) -> float:
+    """The white level normalising the curve: the declared one, else 1 (stored units)."""
+    w = float(white_level)
+    return w if math.isfinite(w) and w > 0 else 1.0
+
+
+def encode(light, response: str, white_level=math.nan, bits: int = 0) -> np.ndarray:
+    """Linear light (stored units, array) -> the values a camera stores with this response:
+    white * curve(light / white), quantised to `bits` bits (0: not quantised), float32."""
+    w = white_of(white_level)
+    v = curve(np.asarray(light, dtype=np.float64) / w, response)
+    if bits > 0:
+        top = 2.0 ** int(bits) - 1.0
+        v = np.round(np.clip(v, 0.0, 1.0) * top) / top
+    return (v * w).astype(np.float32)
+
+
+def decode(values, response: str, white_level=math.nan) -> np.ndarray:
+    """Stored values -> linear light in stored units (the inverse of encode, up to the
+    quantisation), float32. Linear and unknown responses are returned as float32 unchanged."""
+    if not is_encoded(response):
+        return np.asarray(values, dtype=np.float32)
+    w = white_of(white_level)
+    return (inverse_curve(np.asarray(values, dtype=np.float64) / w, response) * w).astype(
+        np.float32
+    )
+
+
+def site_colours(pattern: str, shape) -> np.ndarray:
+    """(H, W) int: the colour index (0 R, 1 G, 2 B) of every site of a `pattern` mosaic."""
+    H, W = shape
+    idx = np.array([COLOURS.index(c) for c in pattern]).reshape(2, 2)
+    return idx[np.arange(H)[:, None] % 2, np.arange(W)[None, :] % 2]
+
+
+def site_gain_map(pattern: str, gains, shape) -> np.ndarray:
+    """(H, W) float: the site gain (R, G, B relative response to the lamp) of every pixel."""
+    g = np.maximum(np.asarray(gains, dtype=np.float64), MIN_SITE_GAIN)
+    return g[site_colours(pattern, shape)]
+
+
+def mosaic(light, pattern: str, gains) -> np.ndarray:
+    """A grey lamp image (H, W) as a `pattern` sensor sees it: light x the site gain map."""
+    light = np.asarray(light, dtype=np.float64)
+    return (light * site_gain_map(pattern, gains, light.shape)).astype(np.float32)
+
+
+def neighbour_mean(img, use) -> np.ndarray:
+    """At every pixel, the [1 2 1] x [1 2 1] weighted mean of img over the pixels `use` (bool)
+    of its 3 x 3 neighbourhood (nan where none): on a Bayer mosaic, a colour's 2 or 4 sites
+    around any other site, placed symmetrically about it."""
+    k = np.array([1.0, 2.0, 1.0])
+
+    def blur3(a):
+        p = np.pad(a, 1)
+        rows = k[0] * p[:-2] + k[1] * p[1:-1] + k[2] * p[2:]
+        return k[0] * rows[:, :-2] + k[1] * rows[:, 1:-1] + k[2] * rows[:, 2:]
+
+    w = blur3(use.astype(np.float64))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return blur3(np.where(use, img, 0.0)) / np.where(w > 0, w, np.nan)
+
+
+def estimate_site_gains(linear, pattern: str) -> tuple[float, float, float]:
+    """The lamps' site gains (R, G, B, the largest 1) measured on a linear mosaic: over the lamps
+    (where the 2 x 2-summed image, one R, two G and one B in every window, is above a quarter of
+    its peak, grown by one pixel), each colour's background-subtracted sum against the sum, at
+    the same sites, of the brightest colour's neighbour mean (neighbour_mean): both sample the
+    lamp at the same places, so a lamp a few pixels wide gives the ratio to a few per cent.
+    (1, 1, 1) where nothing stands out."""
+    img = np.nan_to_num(np.asarray(linear, dtype=np.float64), nan=0.0, posinf=0.0)
+    col = site_colours(pattern, img.shape)
+    bg = np.array([np.median(img[col == c]) for c in range(3)])
+    p = img - bg[col]
+    s = p[:-1, :-1] + p[1:, :-1] + p[:-1, 1:] + p[1:, 1:]
+    if s.size == 0 or not s.max() > 0:
+        return (1.0, 1.0, 1.0)
+    hot = np.zeros(img.shape, dtype=bool)
+    hot[:-1, :-1] = s > 0.25 * s.max()
+    grown = hot.copy()
+    for dy, dx in ((0, 1), (1, 0), (1, 1), (-1, 0), (0, -1), (-1, -1), (1, -1), (-1, 1)):
+        grown |= np.roll(np.roll(hot, dy, 0), dx, 1)
+    sums = np.array([p[grown & (col == c)].sum() for c in range(3)])
+    strong = int(np.argmax(sums / np.maximum([np.sum(grown & (col == c)) for c in range(3)], 1)))
+    ref = neighbour_mean(p, col == strong)
+    g = np.ones(3)
+    for c in range(3):
+        at = grown & (col == c) & np.isfinite(ref)
+        if c != strong and at.any() and ref[at].sum() > 0:
+            g[c] = p[at].sum() / ref[at].sum()
+    g = np.clip(g, MIN_SITE_GAIN, None)
+    return tuple(float(x) for x in g / g.max())
+
+
+# A weak site's equalised value within this many of its colour's noise sd of the background is
+# noise, not lamp: it is read from the strongest colour's neighbours instead.
+QUIET_SD = 3.0
+
+
+def quiet_weak_sites(equalised, pattern: str, gains) -> np.ndarray:
+    """The equalised mosaic (mosaic / site-gain map) with the weak sites' background noise
+    removed: at a site of a colour weaker than the strongest, a value within QUIET_SD of that
+    colour's noise sd of its background (median) is set to that background. Without it the weak
+    sites' read noise, amplified 1 / gain (33 x for B at 0.03), dominates a small lamp's
+    centroid; over the lamp (values beyond the gate) every site keeps its own value, so the
+    centroid stays that of the grey image. (Filling such sites from the strong colour's
+    neighbours instead lights the dark sites just outside a sharp lamp edge: measured, it
+    doubled the position error.)"""
+    img = np.asarray(equalised, dtype=np.float64)
+    col = site_colours(pattern, img.shape)
+    strong = int(np.argmax(np.asarray(gains, dtype=np.float64)))
+    finite = np.isfinite(img)
+    out = img.copy()
+    for c in range(3):
+        if c == strong:
+            continue
+        at = (col == c) & finite
+        if not at.any():
+            continue
+        vals = img[at]
+        bg = np.median(vals)
+        # (RMS below the 99th percentile, not the MAD: near black most of a weak site's
+        # values are one quantised level, MAD 0, while its noise is the odd DN step)
+        dev = vals - bg
+        dev = dev[dev <= np.percentile(dev, 99)]
+        sd = max(1.4826 * np.median(np.abs(dev)), float(np.sqrt(np.mean(dev * dev))))
+        quiet = at & (np.abs(img - bg) <= QUIET_SD * sd)
+        out[quiet] = bg
+    return out
+
+
+@dataclass(frozen=True)
+class PixelFormat:
+    """How a frame's stored values relate to light: its tone curve, mosaic and site gains
+    (None: measured on the frame, estimate_site_gains), and the white level normalising the
+    curve (stored units, nan: 1)."""
+
+    pixel_response: str = "linear"
+    cfa_pattern: str = "none"
+    site_gains: tuple | None = None
+    white_level: float = math.nan
+
+    @property
+    def linear_grey(self) -> bool:
+        return not is_encoded(self.pixel_response) and self.cfa_pattern == "none"
+
+
+def pixel_format(meta, **override) -> PixelFormat:
+    """A frame header's (frames.header.FrameMeta) pixel format, with `override`'s fields (what a
+    model believes instead: diagnose) in place of the declared ones."""
+    fields = {
+        "pixel_response": meta.pixel_response,
+        "cfa_pattern": meta.cfa_pattern,
+        "white_level": meta.white_level,
+    }
+    return PixelFormat(**{**fields, **override})
+
+
+def linear_signal(values, fmt: PixelFormat, saturation_level: float | None = None):
+    """Stored values (H, W) -> linear grey light (H, W) float32 in stored units: the curve
+    undone, then the mosaic divided by its site-gain map (gains measured here where fmt has
+    none). Pixels at or above saturation_level (a stored value) become +inf: clipped, whatever
+    the curve or the site made of them (estimate.detect counts +inf as saturated)."""
+    stored = np.asarray(values)
+    out = decode(stored, fmt.pixel_response, fmt.white_level)
+    if fmt.cfa_pattern != "none":
+        gains = fmt.site_gains or estimate_site_gains(out, fmt.cfa_pattern)
+        out = out / site_gain_map(fmt.cfa_pattern, gains, out.shape)
+        out = quiet_weak_sites(out, fmt.cfa_pattern, gains).astype(np.float32)
+    if saturation_level is not None:
+        out = np.where(stored >= saturation_level, np.float32(np.inf), out)
+    return out
+
+
+def linearize(values, meta, saturation_level: float | None = None):
+    """linear_signal under what the frame header `meta` declares (values unchanged, no copy, for
+    a linear grey frame: the default)."""
+    fmt = pixel_format(meta)
+    if fmt.linear_grey:
+        return values
+    return linear_signal(values, fmt, saturation_level)
