@@ -130,9 +130,37 @@ def site_gain_map(pattern: str, gains, shape) -> np.ndarray:
 
 
 def mosaic(light, pattern: str, gains) -> np.ndarray:
-    """A grey lamp image (H, W) as a `pattern` sensor sees it: light x the site gain map."""
+    """A grey lamp image (H, W) as a `pattern` sensor sees it: light x the site gains (as
+    given, 0 included), float32."""
     light = np.asarray(light, dtype=np.float64)
-    return (light * site_gain_map(pattern, gains, light.shape)).astype(np.float32)
+    g = np.asarray(gains, dtype=np.float64)
+    return (light * g[site_colours(pattern, light.shape)]).astype(np.float32)
+
+
+def equalise(linear, pattern: str, gains) -> np.ndarray:
+    """A linear mosaic divided by its site-gain map: the grey image of the lamp at every site."""
+    linear = np.asarray(linear, dtype=np.float64)
+    return linear / site_gain_map(pattern, gains, linear.shape)
+
+
+def lamp_neighbourhood(img, pattern: str, fraction: float, grow: int) -> np.ndarray:
+    """(H, W) bool: where the 2 x 2-summed background-subtracted mosaic (one R, two G, one B in
+    every window, whatever the pattern) is above `fraction` of its peak, grown by `grow` px."""
+    col = site_colours(pattern, img.shape)
+    bg = np.array([np.median(img[col == c]) if (col == c).any() else 0.0 for c in range(3)])
+    p = img - bg[col]
+    s = p[:-1, :-1] + p[1:, :-1] + p[:-1, 1:] + p[1:, 1:]
+    hot = np.zeros(img.shape, dtype=bool)
+    if s.size and s.max() > 0:
+        hot[:-1, :-1] = s > fraction * s.max()
+    for _ in range(grow):
+        g = hot.copy()
+        g[1:] |= hot[:-1]
+        g[:-1] |= hot[1:]
+        g[:, 1:] |= g[:, :-1].copy()
+        g[:, :-1] |= g[:, 1:].copy()
+        hot = g
+    return hot
 
 
 def neighbour_mean(img, use) -> np.ndarray:
@@ -156,20 +184,16 @@ def estimate_site_gains(linear, pattern: str) -> tuple[float, float, float]:
     (where the 2 x 2-summed image, one R, two G and one B in every window, is above a quarter of
     its peak, grown by one pixel), each colour's background-subtracted sum against the sum, at
     the same sites, of the brightest colour's neighbour mean (neighbour_mean): both sample the
-    lamp at the same places, so a lamp a few pixels wide gives the ratio to a few per cent.
+    lamp at the same places; on a lamp 1.6 px in sd the neighbour mean under-reads the peak:
+    G +4 %, B +8 % (tests/test_pixel_chain.py).
     (1, 1, 1) where nothing stands out."""
     img = np.nan_to_num(np.asarray(linear, dtype=np.float64), nan=0.0, posinf=0.0)
     col = site_colours(pattern, img.shape)
     bg = np.array([np.median(img[col == c]) for c in range(3)])
     p = img - bg[col]
-    s = p[:-1, :-1] + p[1:, :-1] + p[:-1, 1:] + p[1:, 1:]
-    if s.size == 0 or not s.max() > 0:
+    grown = lamp_neighbourhood(img, pattern, 0.25, 1)
+    if not grown.any():
         return (1.0, 1.0, 1.0)
-    hot = np.zeros(img.shape, dtype=bool)
-    hot[:-1, :-1] = s > 0.25 * s.max()
-    grown = hot.copy()
-    for dy, dx in ((0, 1), (1, 0), (1, 1), (-1, 0), (0, -1), (-1, -1), (1, -1), (-1, 1)):
-        grown |= np.roll(np.roll(hot, dy, 0), dx, 1)
     sums = np.array([p[grown & (col == c)].sum() for c in range(3)])
     strong = int(np.argmax(sums / np.maximum([np.sum(grown & (col == c)) for c in range(3)], 1)))
     ref = neighbour_mean(p, col == strong)
@@ -200,21 +224,18 @@ def quiet_weak_sites(equalised, pattern: str, gains) -> np.ndarray:
     col = site_colours(pattern, img.shape)
     strong = int(np.argmax(np.asarray(gains, dtype=np.float64)))
     finite = np.isfinite(img)
+    # The noise is measured away from the lamps (2 x 2 sums below 2 % of the peak, 2 px out),
+    # as an RMS, not a MAD: near black most of a weak site's values are one quantised level
+    # (MAD 0) while its noise is the odd DN step.
+    away = ~lamp_neighbourhood(np.where(finite, img, 0.0), pattern, 0.02, 2) & finite
     out = img.copy()
     for c in range(3):
-        if c == strong:
+        at = (col == c) & away
+        if c == strong or not at.any():
             continue
-        at = (col == c) & finite
-        if not at.any():
-            continue
-        vals = img[at]
-        bg = np.median(vals)
-        # (RMS below the 99th percentile, not the MAD: near black most of a weak site's
-        # values are one quantised level, MAD 0, while its noise is the odd DN step)
-        dev = vals - bg
-        dev = dev[dev <= np.percentile(dev, 99)]
-        sd = max(1.4826 * np.median(np.abs(dev)), float(np.sqrt(np.mean(dev * dev))))
-        quiet = at & (np.abs(img - bg) <= QUIET_SD * sd)
+        bg = np.median(img[at])
+        sd = float(np.sqrt(np.mean((img[at] - bg) ** 2)))
+        quiet = (col == c) & finite & (np.abs(img - bg) <= QUIET_SD * sd)
         out[quiet] = bg
     return out
 
@@ -255,8 +276,8 @@ def linear_signal(values, fmt: PixelFormat, saturation_level: float | None = Non
     out = decode(stored, fmt.pixel_response, fmt.white_level)
     if fmt.cfa_pattern != "none":
         gains = fmt.site_gains or estimate_site_gains(out, fmt.cfa_pattern)
-        out = out / site_gain_map(fmt.cfa_pattern, gains, out.shape)
-        out = quiet_weak_sites(out, fmt.cfa_pattern, gains).astype(np.float32)
+        out = quiet_weak_sites(equalise(out, fmt.cfa_pattern, gains), fmt.cfa_pattern, gains)
+        out = out.astype(np.float32)
     if saturation_level is not None:
         out = np.where(stored >= saturation_level, np.float32(np.inf), out)
     return out
