@@ -3,9 +3,9 @@ simulations and the effect registry (user effects too) and only results travel b
 Every task is deterministic, so any number of workers gives the same bytes. Where fork is not
 available (not Linux), everything runs in this process.
 
-A task must not read EXR files: OpenEXR's thread pool (frames.exr uses every core) is not
-copied by a fork, and a read in the child waits for its threads forever. Read in the parent
-first (the child inherits the arrays)."""
+A task may read EXR files (a model's pixel format re-measures the frames, diagnose.data.
+remeasure): OpenEXR's thread pool is not copied by a fork, so frames.exr reads on one thread in
+a forked child."""
 
 from __future__ import annotations
 

@@ -148,10 +148,13 @@ _THREADS_SET = False
 
 
 def _use_all_cores(OpenEXR) -> None:
-    """OpenEXR (de)compresses on one thread unless told otherwise: 3-4x slower frames."""
+    """OpenEXR (de)compresses on one thread unless told otherwise: 3-4x slower frames. A fork
+    copies the pool's state but not its threads (a read in the child would wait for them
+    forever): a forked child reads on its own thread."""
     global _THREADS_SET
     if not _THREADS_SET:
         OpenEXR.set_global_thread_count(os.cpu_count() or 1)
+        os.register_at_fork(after_in_child=lambda: OpenEXR.set_global_thread_count(0))
         _THREADS_SET = True
 
 

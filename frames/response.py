@@ -206,36 +206,41 @@ def estimate_site_gains(linear, pattern: str) -> tuple[float, float, float]:
     return tuple(float(x) for x in g / g.max())
 
 
-# A weak site's equalised value within this many of its colour's noise sd of the background is
-# noise, not lamp: it is read from the strongest colour's neighbours instead.
+# Where a lamp is, on the linear mosaic: 2 x 2 sums above this fraction of the peak, grown by
+# LAMP_GROW_PX. (On the mosaic, not on the equalised image: there a weak site's amplified read
+# noise alone would cross it.)
+LAMP_FRACTION = 0.02
+LAMP_GROW_PX = 2
+
+
+# Near the lamps, a weak site's equalised value within this many of its colour's noise sd of
+# the background is noise, not lamp light: set to the background.
 QUIET_SD = 3.0
 
 
-def quiet_weak_sites(equalised, pattern: str, gains) -> np.ndarray:
+def quiet_weak_sites(equalised, pattern: str, gains, near_lamps) -> np.ndarray:
     """The equalised mosaic (mosaic / site-gain map) with the weak sites' background noise
-    removed: at a site of a colour weaker than the strongest, a value within QUIET_SD of that
-    colour's noise sd of its background (median) is set to that background. Without it the weak
-    sites' read noise, amplified 1 / gain (33 x for B at 0.03), dominates a small lamp's
-    centroid; over the lamp (values beyond the gate) every site keeps its own value, so the
-    centroid stays that of the grey image. (Filling such sites from the strong colour's
-    neighbours instead lights the dark sites just outside a sharp lamp edge: measured, it
-    doubled the position error.)"""
+    removed: a site of a colour weaker than the strongest is set to its colour's background
+    (median away from the lamps) where it is away from them (near_lamps False), and, near them,
+    where its value is within QUIET_SD of that colour's noise sd (RMS away from the lamps; not
+    a MAD: near black most of a weak site's values are one quantised level) of it. Their read
+    noise, amplified 1 / gain (33 x for B at 0.03), would otherwise dominate a small lamp's
+    centroid and size (its second moments clip noise at 0: a bias) and the frame's noise; the
+    lamp's own light above the gate keeps every site's value. Measured alternatives: no gate
+    near the lamps gave sizes 3x further off; filling gated sites from the strong colour's
+    neighbours lit the dark sites outside a sharp edge (twice the position error)."""
     img = np.asarray(equalised, dtype=np.float64)
     col = site_colours(pattern, img.shape)
     strong = int(np.argmax(np.asarray(gains, dtype=np.float64)))
     finite = np.isfinite(img)
-    # The noise is measured away from the lamps (2 x 2 sums below 2 % of the peak, 2 px out),
-    # as an RMS, not a MAD: near black most of a weak site's values are one quantised level
-    # (MAD 0) while its noise is the odd DN step.
-    away = ~lamp_neighbourhood(np.where(finite, img, 0.0), pattern, 0.02, 2) & finite
     out = img.copy()
     for c in range(3):
-        at = (col == c) & away
-        if c == strong or not at.any():
+        away = (col == c) & ~near_lamps & finite
+        if c == strong or not away.any():
             continue
-        bg = np.median(img[at])
-        sd = float(np.sqrt(np.mean((img[at] - bg) ** 2)))
-        quiet = (col == c) & finite & (np.abs(img - bg) <= QUIET_SD * sd)
+        bg = np.median(img[away])
+        sd = float(np.sqrt(np.mean((img[away] - bg) ** 2)))
+        quiet = (col == c) & finite & (~near_lamps | (np.abs(img - bg) <= QUIET_SD * sd))
         out[quiet] = bg
     return out
 
@@ -276,7 +281,10 @@ def linear_signal(values, fmt: PixelFormat, saturation_level: float | None = Non
     out = decode(stored, fmt.pixel_response, fmt.white_level)
     if fmt.cfa_pattern != "none":
         gains = fmt.site_gains or estimate_site_gains(out, fmt.cfa_pattern)
-        out = quiet_weak_sites(equalise(out, fmt.cfa_pattern, gains), fmt.cfa_pattern, gains)
+        finite = np.where(np.isfinite(out), out, 0.0)
+        near = lamp_neighbourhood(finite, fmt.cfa_pattern, LAMP_FRACTION, LAMP_GROW_PX)
+        out = equalise(out, fmt.cfa_pattern, gains)
+        out = quiet_weak_sites(out, fmt.cfa_pattern, gains, near)
         out = out.astype(np.float32)
     if saturation_level is not None:
         out = np.where(stored >= saturation_level, np.float32(np.inf), out)
