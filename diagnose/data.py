@@ -148,6 +148,7 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
     W = H = None
     cache = MeasurementCache(root, cfg.lamps)
     sensors = []  # every frame's declared sensor
+    metas = []  # and header
     for fid in ids:
         log = ds.log_row(fid)
         if log is None:
@@ -156,6 +157,7 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
         got = cache.measure(fid, ds.frame_paths[fid])
         if "meta" in got:
             sensors.append(got["meta"].sensor())
+            metas.append(got["meta"])
         if "dropped" in got:  # one bad frame is reported as dropped, the rest go on
             dropped[fid] = got["dropped"]
             continue
@@ -225,6 +227,9 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
         reference=reference,
         sensor=sensor,
     )
+    mosaics = {m.cfa_pattern for m in metas} - {"none"}
+    if len(mosaics) == 1:  # a declared mosaic: its site gains measured over all the frames
+        obs = remeasure(obs, {"cfa_pattern": mosaics.pop()})
     return obs
 
 

@@ -153,7 +153,9 @@ def site_gains_of(paths, pixels: dict) -> tuple:
             continue
         fmt = pixel_format(meta, **{**pixels, "cfa_pattern": "none"})
         linear = linear_signal(signal, fmt)
-        per_frame.append(estimate_site_gains(linear, pixels["cfa_pattern"]))
+        per_frame.append(
+            estimate_site_gains(linear, pixels["cfa_pattern"], pixels.get("lamp_colour", ""))
+        )
     if not per_frame:
         return (1.0, 1.0, 1.0)
     return tuple(float(g) for g in np.median(np.array(per_frame), axis=0))

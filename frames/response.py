@@ -179,12 +179,13 @@ def neighbour_mean(img, use) -> np.ndarray:
         return blur3(np.where(use, img, 0.0)) / np.where(w > 0, w, np.nan)
 
 
-def estimate_site_gains(linear, pattern: str) -> tuple[float, float, float]:
+def estimate_site_gains(linear, pattern: str, lamp_colour: str = "") -> tuple[float, float, float]:
     """The lamps' site gains (R, G, B, the largest 1) measured on a linear mosaic: over the lamps
     (where the 2 x 2-summed image, one R, two G and one B in every window, is above a quarter of
     its peak, grown by one pixel), each colour's background-subtracted sum against the sum, at
     the same sites, of the brightest colour's neighbour mean (neighbour_mean): both sample the
-    lamp at the same places; on a lamp 1.6 px in sd the neighbour mean under-reads the peak:
+    lamp at the same places. lamp_colour ("R", "G", "B"; "": the brightest measured): the
+    colour the lamp lights most, whose gain is 1. On a lamp 1.6 px in sd the neighbour mean under-reads the peak:
     G +4 %, B +8 % (tests/test_pixel_chain.py).
     (1, 1, 1) where nothing stands out."""
     img = np.nan_to_num(np.asarray(linear, dtype=np.float64), nan=0.0, posinf=0.0)
@@ -203,7 +204,10 @@ def estimate_site_gains(linear, pattern: str) -> tuple[float, float, float]:
         if c != strong and at.any() and ref[at].sum() > 0:
             g[c] = p[at].sum() / ref[at].sum()
     g = np.clip(g, MIN_SITE_GAIN, None)
-    return tuple(float(x) for x in g / g.max())
+    # A lamp of a known colour (a red LED: R) lights its own sites most: gains relative to
+    # those, at most 1 (a pattern that puts them elsewhere then equalises nothing: it fails).
+    ref = g[COLOURS.index(lamp_colour)] if lamp_colour else g.max()
+    return tuple(float(x) for x in np.clip(g / ref, MIN_SITE_GAIN, 1.0))
 
 
 # Where a lamp is, on the linear mosaic: 2 x 2 sums above this fraction of the peak, grown by
@@ -254,6 +258,7 @@ class PixelFormat:
     pixel_response: str = "linear"
     cfa_pattern: str = "none"
     site_gains: tuple | None = None
+    lamp_colour: str = ""  # the colour measured gains are relative to ("": the brightest)
     white_level: float = math.nan
 
     @property
@@ -280,7 +285,7 @@ def linear_signal(values, fmt: PixelFormat, saturation_level: float | None = Non
     stored = np.asarray(values)
     out = decode(stored, fmt.pixel_response, fmt.white_level)
     if fmt.cfa_pattern != "none":
-        gains = fmt.site_gains or estimate_site_gains(out, fmt.cfa_pattern)
+        gains = fmt.site_gains or estimate_site_gains(out, fmt.cfa_pattern, fmt.lamp_colour)
         finite = np.where(np.isfinite(out), out, 0.0)
         near = lamp_neighbourhood(finite, fmt.cfa_pattern, LAMP_FRACTION, LAMP_GROW_PX)
         out = equalise(out, fmt.cfa_pattern, gains)

@@ -15,7 +15,9 @@ map (frames.response.mosaic); its inverse, the mosaic divided by that map, is th
 with no demosaic interpolation. The measurements are re-made from the frame files through it
 (FrameModel.pixels: diagnose.problem re-measures): the pattern is chosen among the four
 (fit_choices), the gains are the declared Params or (`gains_from_data` 1) measured on each
-frame (frames.response.estimate_site_gains: each colour's mean over the lamps' sites).
+frame (frames.response.estimate_site_gains: each colour against the strongest colour's
+neighbours over the lamps; relative to the colour the declared gains make strongest, R: with
+gains measured freely, patterns that swap R and B would read alike).
 Default magnitude: RGGB with gains R 1, G 0.1, B 0.03 (shared/PHYSICS.md).
 """
 
@@ -70,7 +72,15 @@ class ColorFilterArray(Effect):
         if self.pattern == "none":
             return
         gains = None if self["gains_from_data"] else self.gains
-        fm.pixels = {**fm.pixels, "cfa_pattern": self.pattern, "site_gains": gains}
+        # (measured gains are relative to the colour the declared ones make strongest: R for
+        # a red LED; without it, patterns that swap R and B would read alike)
+        strongest = "RGB"[int(np.argmax(self.gains))]
+        fm.pixels = {
+            **fm.pixels,
+            "cfa_pattern": self.pattern,
+            "site_gains": gains,
+            "lamp_colour": strongest,
+        }
 
     def describe(self) -> dict:
         out = super().describe()
