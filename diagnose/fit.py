@@ -122,7 +122,15 @@ class FitResult:
             "search_trials": self.trials,
             "held": self.held,
             "profiled": self.profiled,
+            **self.derived(),
         }
+
+    def derived(self) -> dict:
+        """{"derived": ...} where the fitted effect says what its values mean (an effect's
+        derived(): a tone curve's slope at mid-level, a mosaic's pattern), else {}."""
+        e = full_effect(self)
+        d = e.derived() if hasattr(e, "derived") else {}
+        return {"derived": d} if d else {}
 
 
 def lsq_scale(effect, ctx, names, lo, hi) -> np.ndarray:

@@ -222,11 +222,16 @@ LAMP_GROW_PX = 2
 QUIET_SD = 3.0
 
 
+# A colour is weak where its site gain is below this fraction of the strongest: its noise, once
+# equalised, is amplified more than 2 x (on a grey sensor every colour reads alike: none is).
+WEAK_SITE_GAIN = 0.5
+
+
 def quiet_weak_sites(equalised, pattern: str, gains, near_lamps) -> np.ndarray:
     """The equalised mosaic (mosaic / site-gain map) with the weak sites' background noise
-    removed: a site of a colour weaker than the strongest is set to its colour's background
-    (median away from the lamps) where it is away from them (near_lamps False), and, near them,
-    where its value is within QUIET_SD of that colour's noise sd (RMS away from the lamps; not
+    removed: a site of a weak colour (gain below WEAK_SITE_GAIN of the strongest) is set to its
+    colour's background (median away from the lamps) where it is away from them (near_lamps
+    False), and, near them, where its value is within QUIET_SD of that colour's noise sd (RMS away from the lamps; not
     a MAD: near black most of a weak site's values are one quantised level) of it. Their read
     noise, amplified 1 / gain (33 x for B at 0.03), would otherwise dominate a small lamp's
     centroid and size (its second moments clip noise at 0: a bias) and the frame's noise; the
@@ -235,13 +240,13 @@ def quiet_weak_sites(equalised, pattern: str, gains, near_lamps) -> np.ndarray:
     neighbours lit the dark sites outside a sharp edge (twice the position error)."""
     img = np.asarray(equalised, dtype=np.float64)
     col = site_colours(pattern, img.shape)
-    strong = int(np.argmax(np.asarray(gains, dtype=np.float64)))
+    g = np.asarray(gains, dtype=np.float64)
     finite = np.isfinite(img)
     out = img.copy()
     for c in range(3):
         away = (col == c) & ~near_lamps & finite
-        if c == strong or not away.any():
-            continue
+        if g[c] >= WEAK_SITE_GAIN * g.max() or not away.any():
+            continue  # (not weak: its noise is the sensor's, kept as it is)
         bg = np.median(img[away])
         sd = float(np.sqrt(np.mean((img[away] - bg) ** 2)))
         quiet = (col == c) & finite & (~near_lamps | (np.abs(img - bg) <= QUIET_SD * sd))

@@ -251,7 +251,8 @@ def test_hidden_srgb_found_with_its_slope_and_fixed(rendered, clean_rms):
     assert top.name == "pixel_response", [(f.name, f.dbic) for f in ranked]
     x = ((0.5 + 0.055) / 1.055) ** 2.4  # sRGB's slope at mid-level, from the closed form
     true_slope = 1.055 / 2.4 * x ** (1 / 2.4 - 1)
-    assert abs(top.describe()["slope_at_mid_level"] - true_slope) <= 0.2 * true_slope
+    slope = ranked[0].row()["derived"]["slope_at_mid_level"]  # as diagnosis.json lists it
+    assert abs(slope - true_slope) <= 0.2 * true_slope
     assert _pos_rms(prob) > 1.5 * clean_rms  # it matters
     assert _pos_rms(prob, [top]) <= 1.5 * clean_rms  # and the model fixes it
 

@@ -82,7 +82,6 @@ class ColorFilterArray(Effect):
             "lamp_colour": strongest,
         }
 
-    def describe(self) -> dict:
-        out = super().describe()
-        out["cfa_pattern"] = self.pattern
-        return out
+    def derived(self) -> dict:
+        """What the fitted values mean, for the report (a diagnosis ranking row's "derived")."""
+        return {"cfa_pattern": self.pattern}

@@ -15,7 +15,8 @@ Model side: the measurements re-made from the frame files with the curve undone 
 pixels, the measurement's pixel format: diagnose.problem re-measures under it); the fit scores
 sRGB and a gamma grid (fit_choices: the curve changes the measurements, not a prediction, so
 each trial is one re-measurement) and reports the curve's slope at mid-level
-(frames.response.slope_at_mid_level: sRGB 1.08, gamma 2.2: 1.04) in describe().
+(frames.response.slope_at_mid_level: sRGB 1.08, gamma 2.2: 1.04) in its ranking row's
+"derived" (derived()).
 Default magnitude: sRGB at 8 bits, what most dashcams and phones store (shared/PHYSICS.md, 'Real
 cameras and real targets'; IEC 61966-2-1:1999).
 """
@@ -70,8 +71,9 @@ class PixelResponse(Effect):
         if self.response != "linear":
             fm.pixels = {**fm.pixels, "pixel_response": self.response}
 
-    def describe(self) -> dict:
-        out = super().describe()
-        out["response"] = self.response
-        out["slope_at_mid_level"] = slope_at_mid_level(self.response)
-        return out
+    def derived(self) -> dict:
+        """What the fitted values mean, for the report (a diagnosis ranking row's "derived")."""
+        return {
+            "response": self.response,
+            "slope_at_mid_level": slope_at_mid_level(self.response),
+        }
