@@ -149,12 +149,18 @@ _THREADS_SET = False
 
 def _use_all_cores(OpenEXR) -> None:
     """OpenEXR (de)compresses on one thread unless told otherwise: 3-4x slower frames. A fork
-    copies the pool's state but not its threads (a read in the child would wait for them
-    forever): a forked child reads on its own thread."""
+    copies the pool's state but not its threads: a read in the child waits for them forever,
+    and resizing the pool there segfaults (it joins threads the child does not have). So the
+    parent stops its pool just before a fork (the child then reads on its own thread) and
+    starts it again just after (diagnose's workers re-measure frames: diagnose.parallel)."""
     global _THREADS_SET
     if not _THREADS_SET:
-        OpenEXR.set_global_thread_count(os.cpu_count() or 1)
-        os.register_at_fork(after_in_child=lambda: OpenEXR.set_global_thread_count(0))
+        n = os.cpu_count() or 1
+        OpenEXR.set_global_thread_count(n)
+        os.register_at_fork(
+            before=lambda: OpenEXR.set_global_thread_count(0),
+            after_in_parent=lambda: OpenEXR.set_global_thread_count(n),
+        )
         _THREADS_SET = True
 
 

@@ -385,3 +385,28 @@ def test_report_crops_from_the_lamp_rows_equal_those_of_a_full_read(tmp_path):
             np.testing.assert_array_equal(
                 full[b[0] : b[1], b[2] : b[3]], rows[b[0] : b[1], b[2] : b[3]]
             )
+
+
+def _signal_sum(path) -> float:
+    from frames.exr import read_signal
+
+    return float(read_signal(path)[1].sum())
+
+
+def test_forked_workers_read_frames_after_the_parent_has(tmp_path):
+    """diagnose's forked workers re-measure frames (a model's pixel format): a fork after the
+    parent has read with OpenEXR's thread pool must neither hang (the child inherits a pool
+    without its threads) nor crash (resizing that pool in the child joined threads it lacks)."""
+    import multiprocessing
+
+    paths, meta = [], dataclasses.replace(_meta(), width_px=360, height_px=240)
+    for k in range(3):  # (many 16-row blocks: the reads use the pool's threads)
+        p = tmp_path / f"f{k}.exr"
+        rgb = np.random.default_rng(k).uniform(0, 2, (240, 360, 3)).astype(np.float32)
+        write_frame(p, meta, rgb, pixel_type="half")
+        paths.append(p)
+    expected = [_signal_sum(p) for p in paths]  # the parent reads first: the pool is running
+    with multiprocessing.get_context("fork").Pool(2) as pool:
+        got = pool.map_async(_signal_sum, paths).get(timeout=60)
+    assert got == expected
+    assert _signal_sum(paths[0]) == expected[0]  # and the parent's pool works again after
