@@ -2,7 +2,8 @@
 (a dataset frame end to end over the render alone), estimation on one frame, evaluate's rate
 and diagnose's wall times on the 54-frame default dataset, and the paper sweep's scale here and
 on a 2-worker Dask cluster (extrapolated from a few frames); all at 3600 x 2400, written to
-bench/out/bench.json. Ratios are taken within one run, as machines are noisy."""
+bench/out/bench.json; and diagnose's seconds and peak memory against frames (96 to 9 600
+replicated observations at 360 x 240, bench.diagnose_scale). Ratios are taken within one run, as machines are noisy."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from pathlib import Path
 from frames.atomic import write_text_atomic
 
 
-PARTS = ("render", "write", "evaluate", "diagnose", "scale")
+PARTS = ("render", "write", "evaluate", "diagnose", "scale", "diagnose_scale")
 # The top-level keys of bench.json each part writes.
 PART_KEYS = {
     "render": ("render", "estimate"),
@@ -25,6 +26,7 @@ PART_KEYS = {
     "evaluate": ("evaluate",),
     "diagnose": ("diagnose",),
     "scale": ("scale",),
+    "diagnose_scale": ("diagnose_scale",),
 }
 # Frames of the paper sweep the scale part renders (here and on a 2-worker Dask cluster).
 SCALE_FRAMES = 6
@@ -57,6 +59,11 @@ def run_bench(parts=PARTS) -> dict:
         from .scale import scale
 
         out["scale"] = scale("paper-sweep", SCALE_FRAMES)
+    if "diagnose_scale" in parts:
+        # diagnose against frames (96, 960, 9 600: replicated observations), bench.diagnose_scale
+        from .diagnose_scale import diagnose_scale
+
+        out["diagnose_scale"] = diagnose_scale()
     return out
 
 
@@ -143,6 +150,11 @@ def _print(res: dict) -> None:
             f"wall time extrapolated:"
         )
         print("\n".join(summary_lines(res["scale"])))
+    if "diagnose_scale" in res:
+        from .diagnose_scale import summary_lines as diagnose_scale_lines
+
+        print("diagnose against frames (replicated observations):")
+        print("\n".join(diagnose_scale_lines(res["diagnose_scale"])))
 
 
 def _commit() -> str | None:

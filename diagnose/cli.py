@@ -33,6 +33,17 @@ def count_arg(text: str) -> int:
     return n
 
 
+def share_arg(text: str) -> float:
+    """argparse type: a share 0 < s <= 1."""
+    try:
+        s = float(text)
+    except ValueError:
+        s = -1.0
+    if not 0.0 < s <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a share 0 < S <= 1, got {text!r}")
+    return s
+
+
 def main(argv=None) -> int:
     # The module docstring without its reStructuredText markup is the command's description.
     ap = argparse.ArgumentParser(
@@ -87,6 +98,19 @@ def main(argv=None) -> int:
         "diagnose/noise.py) or the constants calibrated on 360 x 240 renders",
     )
     ap.add_argument(
+        "--information-share",
+        type=share_arg,
+        default=0.95,
+        metavar="S",
+        help="from 240 frames on, rank on the frames keeping this share of every candidate "
+        "parameter's Fisher information and confirm the chosen effects on all frames "
+        "(default 0.95; 1: rank on all frames; diagnose/subsample.py)",
+    )
+    ap.add_argument(
+        "--scheduler",
+        help="address of a Dask scheduler the candidate fits and noise-only runs go to",
+    )
+    ap.add_argument(
         "--params",
         action="store_true",
         help="list every effect's parameters (name, value, unit, range, fitted or "
@@ -130,6 +154,8 @@ def main(argv=None) -> int:
             quiet=a.quiet,
             rank=True if a.rank or not a.add else False,
             noise_floors=a.noise_floors,
+            information_share=a.information_share,
+            scheduler=a.scheduler,
         )
     except (AddError, ModelError, DatasetError, EffectError, ConfigError) as e:
         print(f"v2v diagnose: error: {e}", file=sys.stderr)

@@ -9,10 +9,11 @@ those are what diagnose must find).
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import warnings
-from dataclasses import astuple, dataclass, field
+from dataclasses import astuple, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ from frames.errors import DatasetError
 from scenes.config import TIMESTAMP_REFS, load_config
 
 from .measure import IMAGE_MEASUREMENTS, MeasurementCache
+from .parallel import workers
 from .nuisance import placeholder_truth
 from .sampled_truth import truth_from_samples
 
@@ -69,6 +71,8 @@ class Observations:
     sensor: object = None
     notes: list = field(default_factory=list)
     dropped: dict = field(default_factory=dict)
+    # Frame files read and measured by this load (the others came from MeasurementCache).
+    frames_measured: int = 0
 
     @property
     def n(self) -> int:
@@ -146,6 +150,8 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
     dropped = {}
     W = H = None
     cache = MeasurementCache(root, cfg.lamps)
+    # (the frames not cached yet measured in worker processes first; the loop below reads none)
+    cache.prefetch({f: ds.frame_paths[f] for f in ids if ds.log_row(f) is not None}, workers())
     sensors = []  # every frame's declared sensor
     for fid in ids:
         log = ds.log_row(fid)
@@ -223,6 +229,7 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
         dropped=dropped,
         reference=reference,
         sensor=sensor,
+        frames_measured=cache.measured,
     )
     return obs
 
@@ -249,3 +256,20 @@ def _declared_sensor(sensors: list, notes: list):
             f"takes the one {len(most)} of them declare ({best})"
         )
     return best if best.declared else None
+
+
+def subset(obs: Observations, idx) -> Observations:
+    """The observations of frames idx (indices into obs, in that order): every per-frame array
+    and the rows taken, the tracks, config and reference kept whole (track numbers stay valid)."""
+    idx = np.asarray(idx, dtype=int)
+    out = copy.copy(obs)
+    for f in fields(obs):
+        v = getattr(obs, f.name)
+        if isinstance(v, np.ndarray) and f.name not in _WHOLE_ARRAYS:
+            setattr(out, f.name, v[idx])
+    out.rows = [obs.rows[i] for i in idx]
+    return out
+
+
+# Observations' arrays that are not per frame.
+_WHOLE_ARRAYS = ("lamp_offsets", "R_true")

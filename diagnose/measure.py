@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import os
 import pickle
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -142,6 +143,13 @@ _MEASURING_MODULES = (
 )
 
 
+# Fewer frames to measure than this are measured in this process, one by one.
+PARALLEL_MIN = 64
+# Modules whose thread pools a forked child cannot use (they hang in it): once loaded here,
+# frames are measured in this process.
+FORK_UNSAFE = {"OpenEXR", "cv2"}
+
+
 class MeasurementCache:
     """measure_image's results per frame file, kept between diagnose runs on a dataset (the
     loop "add an effect, rerun" then skips reading and measuring every frame). A frame is
@@ -165,6 +173,7 @@ class MeasurementCache:
             code.update((base / m).read_bytes())
         self.stamp = (code.hexdigest(), float(lamps.diameter_m), float(lamps.separation_m))
         self.entries, self.changed = {}, False
+        self.measured = 0  # frames read and measured now (not answered from the cache)
         if self.path is not None and self.path.is_file():
             try:
                 stored = pickle.loads(self.path.read_bytes())
@@ -173,19 +182,45 @@ class MeasurementCache:
             except Exception:  # a damaged cache is only a slower run
                 self.entries = {}
 
-    def measure(self, fid: str, path: Path) -> dict:
+    @staticmethod
+    def _key(path: Path):
         try:
             st = Path(path).stat()
-            key = (st.st_size, st.st_mtime_ns)
+            return (st.st_size, st.st_mtime_ns)
         except OSError:
-            key = None
+            return None
+
+    def _hit(self, fid: str, key):
         hit = self.entries.get(fid)
-        if key is not None and hit is not None and hit[0] == key:
-            return hit[1]
-        got = measure_image(path, self.lamps)
+        return hit[1] if key is not None and hit is not None and hit[0] == key else None
+
+    def _store(self, fid: str, key, got: dict) -> dict:
+        self.measured += 1
         if key is not None:
             self.entries[fid], self.changed = (key, got), True
         return got
+
+    def measure(self, fid: str, path: Path) -> dict:
+        key = self._key(path)
+        hit = self._hit(fid, key)
+        return hit if hit is not None else self._store(fid, key, measure_image(path, self.lamps))
+
+    def prefetch(self, frames: dict, workers: int) -> None:
+        """Measure the frames {fid: path} the cache cannot answer for in `workers` forked
+        processes, when there are at least PARALLEL_MIN of them and this process has not loaded
+        OpenEXR or OpenCV yet (a forked child cannot use the thread pools of a parent that
+        has: diagnose.parallel; otherwise they are measured one by one here, as before). Each
+        child reads one frame at a time and sends back only its measurements, so frames are
+        never all in memory."""
+        todo = [(f, p, self._key(p)) for f, p in frames.items()]
+        todo = [(f, p, k) for f, p, k in todo if self._hit(f, k) is None]
+        if workers <= 1 or len(todo) < PARALLEL_MIN or FORK_UNSAFE & set(sys.modules):
+            return
+        from .parallel import fork_map
+
+        got = fork_map(measure_image, [(p, self.lamps) for _, p, _ in todo], workers)
+        for (f, _, k), g in zip(todo, got):
+            self._store(f, k, g)
 
     def save(self) -> None:
         if self.path is None or not self.changed:

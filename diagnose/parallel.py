@@ -5,10 +5,17 @@ available (not Linux), everything runs in this process.
 
 A task must not read EXR files: OpenEXR's thread pool (frames.exr uses every core) is not
 copied by a fork, and a read in the child waits for its threads forever. Read in the parent
-first (the child inherits the arrays)."""
+first (the child inherits the arrays).
+
+On a Dask cluster (on_cluster(address), `v2v diagnose --scheduler`, the engine the render path
+uses) fork_map's tasks go to its workers instead: each distinct argument object (the problem,
+its noise-only simulations) is sent once (scattered) and shared by the tasks that use it; the
+results come back in order, the same bytes as a local run.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 
@@ -39,12 +46,63 @@ def _run(i: int):
     return fn(*args)
 
 
+# The Dask scheduler fork_map sends its tasks to (on_cluster), None: local processes.
+_SCHEDULER: str | None = None
+
+
+@contextlib.contextmanager
+def on_cluster(scheduler: str | None):
+    """fork_map's tasks on the Dask cluster at `scheduler` (an address, e.g.
+    tcp://host:8786) while the block runs; None: local processes as before."""
+    global _SCHEDULER
+    before, _SCHEDULER = _SCHEDULER, scheduler
+    try:
+        yield
+    finally:
+        _SCHEDULER = before
+
+
+# Arguments sent by value in each task, not scattered once: small and immutable.
+_PLAIN = (str, int, float, bool, type(None))
+
+
+def dask_map(fn, tasks: list, scheduler: str, on_done) -> list:
+    """[fn(*args) for fn, args in tasks] on the Dask cluster at `scheduler`, in order; every
+    distinct non-plain argument (by identity) scattered to the workers once."""
+    from dask.distributed import Client
+
+    with Client(scheduler, set_as_default=False) as client:
+        shared = {}
+        for _, args in tasks:
+            for a in args:
+                if not isinstance(a, _PLAIN) and id(a) not in shared:
+                    shared[id(a)] = a
+        keys = list(shared)
+        futures_of = dict(zip(keys, client.scatter([shared[k] for k in keys], hash=False)))
+        futures = [
+            client.submit(
+                fn,
+                *[a if isinstance(a, _PLAIN) else futures_of[id(a)] for a in args],
+                pure=False,
+            )
+            for fn, args in tasks
+        ]
+        out = []
+        for f in futures:  # (in order: a progress step per result as they arrive in order)
+            out.append(f.result())
+            on_done()
+        return out
+
+
 def fork_map(fn, arg_tuples, n_workers: int, on_done=None) -> list:
-    """[fn(*args) for args in arg_tuples], in order, in up to n_workers forked processes;
-    on_done() after each result (a progress bar's step)."""
+    """[fn(*args) for args in arg_tuples], in order, in up to n_workers forked processes (on
+    the Dask cluster of on_cluster where one is set); on_done() after each result (a progress
+    bar's step)."""
     global _TASKS
     done = on_done or (lambda: None)
     tasks = [(fn, tuple(a)) for a in arg_tuples]
+    if _SCHEDULER is not None and tasks:
+        return dask_map(fn, tasks, _SCHEDULER, done)
     if n_workers <= 1 or len(tasks) < 2 or not _can_fork():
         out = []
         for f, a in tasks:

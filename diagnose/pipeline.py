@@ -36,7 +36,8 @@ from .reference_free import (
     observability as effect_observability,
     unobservable_effects,
 )
-from .select import candidates as library_candidates, select
+from .select import candidates as library_candidates
+from .subsample import DEFAULT_SHARE, select_informed
 from .structure import context, structure
 from .tables import write_diagnosis_tables
 from .text import ladder_text, ranking_text, summary_text
@@ -72,13 +73,18 @@ def run(
     candidates=None,
     rank=None,
     noise_floors: str = "measured",
+    information_share: float | None = DEFAULT_SHARE,
+    scheduler: str | None = None,
 ) -> dict:
     """Diagnose a dataset against a model (see the module docstring); candidates: the effect
     names ranked (default: every fittable library effect the model lacks); add: the --add
     ladder's EFFECT[:param=value,...] strings (checked before any work, AddError); rank: run
     the ranking (default: only when nothing is added); noise_floors: "measured" on the dataset
-    (diagnose.noise.measured_noise) or "constant" (the floors calibrated at 360 x 240).
-    Progress on stderr unless quiet."""
+    (diagnose.noise.measured_noise) or "constant" (the floors calibrated at 360 x 240);
+    information_share: the ranking runs on the frames keeping this share of every candidate
+    parameter's Fisher information, the chosen effects confirmed on all (diagnose.subsample;
+    None or 1: all frames); scheduler: a Dask scheduler's address the candidate fits and
+    noise-only runs go to (diagnose.parallel.on_cluster). Progress on stderr unless quiet."""
     if noise_floors not in NOISE_FLOORS:
         raise ValueError(
             f"noise_floors = {noise_floors!r}: expected one of {', '.join(NOISE_FLOORS)}"
@@ -112,7 +118,12 @@ def run(
     out.mkdir(parents=True, exist_ok=True)
     ev0 = prob.evaluate(base)
     if rank:
-        sel = select(prob, base, n_null=n_null, names=candidates, progress=bars)
+        with parallel.on_cluster(scheduler):
+            sel = select_informed(
+                prob, base, information_share, n_null=n_null, names=candidates, progress=bars
+            )
+        if sel["subsampling"]["applied"]:
+            stage(sel["subsampling"]["what"])
     else:
         sel = {"ranking": [], "chosen": [], "final_effects": list(base), "skipped": True}
     if adds:
@@ -134,6 +145,7 @@ def run(
     res, worst = worst_frames(obs, ev0, images)
     summary = {
         "frames": obs.n,
+        "frames_measured_now": obs.frames_measured,  # (the rest from the measurement cache)
         "dropped": obs.dropped,
         "centroid_rms_px": steps[0]["centroid_rms_px"],
         "centroid_worst_px": float(res.max()),
@@ -148,6 +160,10 @@ def run(
         "reference": obs.reference,
         "noise_floors": prob.noise.describe(),
     }
+    if rank:  # (diagnose.subsample: which frames the ranking ran on, what it cost in sigma)
+        summary["subsampling"] = {
+            k: v for k, v in sel["subsampling"].items() if k != "frame_ids_ranked"
+        }
     rt, lt = ranking_text(sel), ladder_text(steps)
     pred_imgs = {}
     if images > 0 and not obs.renderable:
@@ -191,6 +207,7 @@ def run(
             "ladder": steps,
             "selection_alternatives": sel.get("alternatives", []),
             "selection_rounds": sel.get("rounds", []),  # (select.selection_round)
+            "subsampling": sel.get("subsampling", {"applied": False, "why": "no ranking"}),
             "added": [f.row() for f in added_fits],
             "structure": structure(prob, ev1)[:5],
             "frames": per_frame,

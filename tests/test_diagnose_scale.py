@@ -1,0 +1,116 @@
+"""diagnose at scale: the ranking on the frames that carry the candidates' information gives the
+full ranking's verdict, a rerun with another model reads no frame, and the candidate fits on a
+Dask cluster of two workers give the local run's results."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from _datasets import render_small
+
+pytestmark = pytest.mark.slow
+
+# 2 ego speeds x 2 gaps, 6 frames each (360 x 240), the camera clock 12 ms late (hidden).
+SETS = (
+    "sweep.ego_speeds_mps=[10,30]",
+    "sweep.target_speeds_mps=[0]",
+    "sweep.gaps_m=[10,16]",
+    "sweep.lateral_offsets_m=[0.5]",
+    "sweep.n_frames=6",
+    "camera.mount_height_m=1.2",
+)
+OFFSET = [{"name": "clock_offset", "params": {"offset_s": 0.012}}]
+CANDIDATES = ["clock_offset", "lens_distortion", "readout_time"]
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return render_small(tmp_path_factory.mktemp("scale") / "co", SETS, OFFSET)
+
+
+@pytest.fixture(scope="module")
+def problem(dataset):
+    from diagnose.data import load
+    from diagnose.problem import Problem
+
+    return Problem(load(dataset))
+
+
+def test_choose_frames_keeps_the_share_of_every_column():
+    from diagnose.subsample import choose_frames
+
+    rng = np.random.default_rng(1)
+    info = {("a", "x"): rng.exponential(size=40), ("b", "y"): rng.exponential(size=40) ** 4}
+    idx = choose_frames(info, 0.9)
+    for col in info.values():
+        assert col[idx].sum() >= 0.9 * col.sum()
+        # the fewest frames that reach it, counted independently (largest first) are all in
+        need = np.searchsorted(np.cumsum(np.sort(col)[::-1]), 0.9 * col.sum()) + 1
+        assert set(np.argsort(-col)[:need]) <= set(idx)
+    # a concentrated column needs far fewer frames than a flat one
+    assert len(choose_frames({("b", "y"): info[("b", "y")]}, 0.9)) < len(
+        choose_frames({("a", "x"): info[("a", "x")]}, 0.9)
+    )
+    with pytest.raises(ValueError, match="share"):
+        choose_frames(info, 0.0)
+
+
+def test_subsampled_ranking_gives_the_full_verdict(problem):
+    from diagnose.select import select
+    from diagnose.subsample import select_informed
+
+    full = select(problem, [], n_null=1, names=CANDIDATES)
+    sub = select_informed(problem, [], 0.8, names=CANDIDATES, n_null=1, min_frames=0)
+    s = sub["subsampling"]
+    assert s["applied"] and s["frames_ranked"] < s["frames"] == problem.obs.n
+    assert min(s["information_kept"].values()) >= 0.8
+    assert [f.name for f in sub["chosen"]] == [f.name for f in full["chosen"]] == ["clock_offset"]
+    a, b = sub["chosen"][0], full["chosen"][0]
+    # confirmed on all frames: the full fit's value within a tenth of its sigma, same sigma
+    assert abs(a.values["offset_s"] - b.values["offset_s"]) < 0.1 * b.errors["offset_s"]
+    assert a.errors["offset_s"] == pytest.approx(b.errors["offset_s"], rel=0.05)
+    assert abs(a.values["offset_s"] - 0.012) < 5 * b.errors["offset_s"] + 2e-4
+    row = s["confirmed_on_all_frames"][0]
+    assert row["sigma_ratio"] >= 1.0 - 1e-9  # fewer frames never know it better
+    off = select_informed(problem, [], None, names=CANDIDATES, n_null=1, min_frames=0)
+    assert not off["subsampling"]["applied"] and off["subsampling"]["why"] == "turned off"
+
+
+def test_rerun_with_another_model_reads_no_frame(dataset, tmp_path, monkeypatch):
+    from diagnose.pipeline import run
+
+    monkeypatch.setenv("V2V_CACHE_DIR", str(tmp_path / "cache"))
+    kw = dict(n_null=0, images=0, quiet=True, candidates=["clock_offset"])
+    first = run(dataset, "paper", tmp_path / "a", **kw)
+    assert first["summary"]["frames_measured_now"] == first["summary"]["frames"] == 24
+    model = tmp_path / "late.json"
+    model.write_text(
+        json.dumps(
+            {"name": "late", "effects": [{"name": "clock_offset", "params": OFFSET[0]["params"]}]}
+        )
+    )
+    second = run(dataset, model, tmp_path / "b", **kw)
+    assert second["summary"]["frames_measured_now"] == 0
+    assert second["summary"]["frames"] == 24
+    # the model with the true offset fits: chi^2/dof far below the paper model's
+    assert second["summary"]["chi2_dof"] < 0.1 * first["summary"]["chi2_dof"]
+
+
+def test_ranking_on_a_dask_cluster_equals_the_local_one(problem):
+    from dask.distributed import LocalCluster
+
+    from diagnose import parallel
+    from diagnose.select import rank
+
+    local = rank(problem, [], n_null=1, names=CANDIDATES[:2], workers=1)
+    with (
+        LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        ) as cluster,
+        parallel.on_cluster(cluster.scheduler_address),
+    ):
+        remote = rank(problem, [], n_null=1, names=CANDIDATES[:2])
+    assert [f.row() for f in remote] == [f.row() for f in local]
