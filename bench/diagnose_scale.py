@@ -243,13 +243,24 @@ def diagnose_scale(
         "goal_exponent": GOAL_EXPONENT,
         "goal_ms_per_frame_960": GOAL_MS_PER_FRAME_960,
     }
-    last = runs[-1]
+    last, first = runs[-1], runs[0]
+    # memory: the process's fixed part (imports) plus the growth per frame between the smallest
+    # and the largest run (a straight line through the two)
+    grow = (
+        (last["peak_rss_bytes"] - first["peak_rss_bytes"]) / (last["frames"] - first["frames"])
+        if last["frames"] > first["frames"]
+        else 0.0
+    )
     out["hour"] = {
         "frames": HOUR_FRAMES,
         "extrapolated_s": last["seconds"] / last["frames"] * HOUR_FRAMES,
-        "extrapolated_peak_rss_bytes": last["peak_rss_bytes"] / last["frames"] * HOUR_FRAMES,
+        "extrapolated_cpu_s": last["cpu_s"] / last["frames"] * HOUR_FRAMES,
+        "peak_rss_bytes_per_frame": grow,
+        "extrapolated_peak_rss_bytes": last["peak_rss_bytes"]
+        + max(grow, 0.0) * (HOUR_FRAMES - last["frames"]),
         "how": f"extrapolated: {HOUR_FRAMES} frames x the {last['frames']}-frame run's "
-        "seconds (and memory) per frame",
+        "seconds per frame; memory: its peak plus the growth per frame between the smallest "
+        "and the largest run",
     }
     if dask_frames:
         from dask.distributed import LocalCluster

@@ -196,9 +196,12 @@ def select_informed(
     names = names or candidates([e.name for e in base])
     info = frame_information(prob, base, names)
     idx = choose_frames(info, share, prob.obs.track)
-    sub = subset_problem(prob, idx)
-    sel = select(sub, base, names=names, **kw)
-    chosen, rows = confirm(prob, base, sel["chosen"])
+    if len(idx) == prob.obs.n:  # (the information is in every frame: nothing to confirm)
+        sel = select(prob, base, names=names, **kw)
+        chosen, rows = sel["chosen"], []
+    else:
+        sel = select(subset_problem(prob, idx), base, names=names, **kw)
+        chosen, rows = confirm(prob, base, sel["chosen"])
     sel["chosen"] = chosen
     sel["final_effects"] = list(base) + [full_effect(f) for f in chosen]
     sel["subsampling"] = {
@@ -212,6 +215,9 @@ def select_informed(
         "what": (
             f"ranked on {len(idx)} of {prob.obs.n} frames keeping >= {share:.0%} of every "
             "candidate parameter's Fisher information; the chosen effects refitted on all frames"
+            if len(idx) < prob.obs.n
+            else f"keeping >= {share:.0%} of every candidate parameter's Fisher information "
+            f"takes all {prob.obs.n} frames: all ranked"
         ),
     }
     return sel

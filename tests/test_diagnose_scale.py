@@ -11,8 +11,6 @@ import pytest
 
 from _datasets import render_small
 
-pytestmark = pytest.mark.slow
-
 # 2 ego speeds x 2 gaps, 6 frames each (360 x 240), the camera clock 12 ms late (hidden).
 SETS = (
     "sweep.ego_speeds_mps=[10,30]",
@@ -58,6 +56,7 @@ def test_choose_frames_keeps_the_share_of_every_column():
         choose_frames(info, 0.0)
 
 
+@pytest.mark.slow
 def test_subsampled_ranking_gives_the_full_verdict(problem):
     from diagnose.select import select
     from diagnose.subsample import select_informed
@@ -79,6 +78,7 @@ def test_subsampled_ranking_gives_the_full_verdict(problem):
     assert not off["subsampling"]["applied"] and off["subsampling"]["why"] == "turned off"
 
 
+@pytest.mark.slow
 def test_rerun_with_another_model_reads_no_frame(dataset, tmp_path, monkeypatch):
     from diagnose.pipeline import run
 
@@ -99,6 +99,7 @@ def test_rerun_with_another_model_reads_no_frame(dataset, tmp_path, monkeypatch)
     assert second["summary"]["chi2_dof"] < 0.1 * first["summary"]["chi2_dof"]
 
 
+@pytest.mark.slow
 def test_ranking_on_a_dask_cluster_equals_the_local_one(problem):
     from dask.distributed import LocalCluster
 
