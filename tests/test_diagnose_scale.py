@@ -86,6 +86,9 @@ def test_rerun_with_another_model_reads_no_frame(dataset, tmp_path, monkeypatch)
     kw = dict(n_null=0, images=0, quiet=True, candidates=["clock_offset"])
     first = run(dataset, "paper", tmp_path / "a", **kw)
     assert first["summary"]["frames_measured_now"] == first["summary"]["frames"] == 24
+    # the report and diagnosis.json say which frames the ranking ran on
+    assert first["subsampling"]["why"] == "24 frames (< 240): all frames are ranked"
+    assert "frames ranked" in (tmp_path / "a" / "report.html").read_text()
     model = tmp_path / "late.json"
     model.write_text(
         json.dumps(

@@ -173,6 +173,9 @@ def write_html(
     )
     srows = [{"quantity": k, "value": _fmt(sm[k])} for k in keys if k in sm]
     srows.append({"quantity": "dropped frames", "value": str(len(sm.get("dropped", {})))})
+    sub = sm.get("subsampling")
+    if sub:  # which frames the ranking ran on, what it cost (diagnose.subsample)
+        srows.append({"quantity": "frames ranked", "value": sub.get("what") or sub.get("why", "")})
     nf = sm.get("noise_floors")
     if nf:  # the sigmas every chi^2 above is measured against, and where they came from
         srows.append(
