@@ -94,6 +94,30 @@ def exact_chi2(rows: LampRows, flux_floor: float, freq, duty, phase, drift) -> n
     return ((d / flux_floor) ** 2).sum(-1) + (v**2).sum(-1)
 
 
+# Above this many groups (tracks) sums per group are segmented sums (group_sums), O(samples),
+# instead of a product with the one-hot matrix, O(samples x groups): quadratic in a recording's
+# frames where its tracks grow with it (issue 28: 6x the time for 2x the frames at 160 tracks).
+# At or below it the product stays (BLAS is faster there, and the sums keep their bits).
+GROUP_SUMS_ABOVE = 16
+
+
+def group_sums(x, groups, n_groups: int) -> np.ndarray:
+    """x (..., M) summed over its last axis per group (groups (M,) ints 0..n_groups-1):
+    (..., n_groups), what x @ onehot(groups) gives (a group without members sums to 0)."""
+    x = np.asarray(x)
+    groups = np.asarray(groups)
+    if n_groups <= GROUP_SUMS_ABOVE:
+        onehot = np.zeros((len(groups), n_groups))
+        onehot[np.arange(len(groups)), groups] = 1.0
+        return x @ onehot
+    order = np.argsort(groups, kind="stable")
+    g = groups[order]
+    starts = np.flatnonzero(np.r_[True, g[1:] != g[:-1]])
+    out = np.zeros(x.shape[:-1] + (n_groups,), dtype=np.result_type(x.dtype, float))
+    out[..., g[starts]] = np.add.reduceat(x[..., order], starts, axis=-1)
+    return out
+
+
 def profile_phases(
     rows: LampRows, flux_floor: float, freq, duty, drift, n_grid: int = PHASE_GRID, start=None
 ):
@@ -109,8 +133,6 @@ def profile_phases(
     freq, duty, drift = (np.asarray(x, dtype=float) for x in (freq, duty, drift))
     tid = rows.track
     K = int(tid.max()) + 1
-    onehot = np.zeros((len(tid), K))
-    onehot[np.arange(len(tid)), tid] = 1.0
     C = len(freq)
 
     def rep(x, n):
@@ -125,7 +147,7 @@ def profile_phases(
         )
         if dbar is None:  # (the grid: the scale where the phases average the gains out)
             dbar = np.average(d.mean(1), axis=-1, weights=rows.w)
-        return (((d - dbar[:, None, None]) / flux_floor) ** 2 + v**2) @ onehot
+        return group_sums(((d - dbar[:, None, None]) / flux_floor) ** 2 + v**2, tid, K)
 
     if start is None:
         grid = np.broadcast_to((np.arange(n_grid) / n_grid)[None, :, None], (C, n_grid, K))

@@ -11,7 +11,7 @@ import copy
 
 import numpy as np
 
-from .flicker_waveform import LampRows
+from .flicker_waveform import GROUP_SUMS_ABOVE, LampRows, group_sums
 
 # A lamp's phasor shape is tabulated at 1/TABLE_STEPS of the frequency over which it varies (1 /
 # its rows' time spread): linear interpolation is then good to ~(pi / 32)^2 / 8 = 0.1 %.
@@ -69,19 +69,30 @@ def fundamental_fit(rows: LampRows, z: np.ndarray, groups: np.ndarray, shared_sc
     own would nearly use up), the recording's weighted mean; the B_g then from uncentred sums
     (the fundamental averages out over the groups' independent phases)."""
     G = int(groups.max()) + 1
-    ind = np.zeros((len(groups), G))
-    ind[np.arange(len(groups)), groups] = 1.0
-    w_ind = rows.w[:, None] * ind  # (M, G)
-    sw = w_ind.sum(0)
-    s = np.full(G, np.average(rows.y, weights=rows.w)) if shared_scale else rows.y @ w_ind / sw
+    if G <= GROUP_SUMS_ABOVE:  # (a product with the weighted one-hot matrix, as it always was)
+        ind = np.zeros((len(groups), G))
+        ind[np.arange(len(groups)), groups] = 1.0
+        w_ind = rows.w[:, None] * ind  # (M, G)
+
+        def wsum(x, y=None):  # sum of w x (y) per group
+            return x @ (w_ind if y is None else w_ind * y[:, None])
+
+        sw = w_ind.sum(0)
+    else:  # (many tracks: segmented sums, linear in the lamps; effects.flicker_waveform)
+
+        def wsum(x, y=None):
+            return group_sums(x * (rows.w if y is None else rows.w * y), groups, G)
+
+        sw = wsum(np.ones(len(groups)))
+    s = np.full(G, np.average(rows.y, weights=rows.w)) if shared_scale else wsum(rows.y) / sw
     yc = rows.y - s[groups]  # centred: the scale is fitted first
     c, q = z.real, -z.imag
-    Sc, Sq = c @ w_ind, q @ w_ind  # (F, G)
+    Sc, Sq = wsum(c), wsum(q)  # (F, G)
     k = 0.0 if shared_scale else 1.0
-    Acc = (c * c) @ w_ind - k * Sc * Sc / sw
-    Aqq = (q * q) @ w_ind - k * Sq * Sq / sw
-    Acq = (c * q) @ w_ind - k * Sc * Sq / sw
-    bc, bq = c @ (w_ind * yc[:, None]), q @ (w_ind * yc[:, None])
+    Acc = wsum(c * c) - k * Sc * Sc / sw
+    Aqq = wsum(q * q) - k * Sq * Sq / sw
+    Acq = wsum(c * q) - k * Sc * Sq / sw
+    bc, bq = wsum(c, yc), wsum(q, yc)
     eps = 1e-12 * (Acc + Aqq)
     Acc, Aqq = Acc + eps, Aqq + eps
     det = Acc * Aqq - Acq * Acq

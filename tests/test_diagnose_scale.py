@@ -118,3 +118,14 @@ def test_ranking_on_a_dask_cluster_equals_the_local_one(problem):
     ):
         remote = rank(problem, [], n_null=1, names=CANDIDATES[:2])
     assert [f.row() for f in remote] == [f.row() for f in local]
+
+
+def test_group_sums_are_the_one_hot_products():
+    from effects.flicker_waveform import GROUP_SUMS_ABOVE, group_sums
+
+    rng = np.random.default_rng(2)
+    for n_groups in (3, GROUP_SUMS_ABOVE + 5):
+        groups = rng.integers(0, n_groups - 1, size=300)  # (the last group has no member)
+        x = rng.normal(size=(4, 2, 300))
+        onehot = (groups[:, None] == np.arange(n_groups)[None]).astype(float)
+        np.testing.assert_allclose(group_sums(x, groups, n_groups), x @ onehot, atol=1e-12)
