@@ -2,6 +2,7 @@
 
   v2v diagnose --dataset DIR --model NAME|PATH [--out DIR] [--add EFFECT[:p=v,...]] ...
       [--rank] [--null-runs N] [--images N] [--noise-floors measured|constant] [--quiet]
+      [--information-share S] [--scheduler ADDRESS]
   v2v diagnose --params [--model NAME|PATH]
 
 Without --add it ranks every library effect the model lacks and walks the ladder of those it
