@@ -1,9 +1,11 @@
 """``v2v bench``: render timing (rolling vs global shutter, cold and warm), the write path
 (a dataset frame end to end over the render alone), estimation on one frame, evaluate's rate
 and diagnose's wall times on the 54-frame default dataset, and the paper sweep's scale here and
-on a 2-worker Dask cluster (extrapolated from a few frames); all at 3600 x 2400; and `v2v import`
-frames/s per source kind at 1200 x 800 beside the sensor's 36 fps (bench/importing.py); written
-to bench/out/bench.json. Ratios are taken within one run, as machines are noisy."""
+on a 2-worker Dask cluster (extrapolated from a few frames); all at 3600 x 2400; `v2v import`
+frames/s per source kind at 1200 x 800 beside the sensor's 36 fps (bench/importing.py); and
+diagnose's seconds and peak memory against frames (replicated observations at 360 x 240,
+bench.diagnose_scale); written to bench/out/bench.json. Ratios are taken within one run, as
+machines are noisy."""
 
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ from pathlib import Path
 from frames.atomic import write_text_atomic
 
 
-PARTS = ("render", "write", "evaluate", "diagnose", "scale", "import")
+PARTS = ("render", "write", "evaluate", "diagnose", "scale", "import", "diagnose_scale")
 # The top-level keys of bench.json each part writes.
 PART_KEYS = {
     "render": ("render", "estimate"),
@@ -27,7 +29,10 @@ PART_KEYS = {
     "diagnose": ("diagnose",),
     "scale": ("scale",),
     "import": ("import",),
+    "diagnose_scale": ("diagnose_scale",),
 }
+# Frames the diagnose_scale part diagnoses (replicated observations at 360 x 240).
+DIAGNOSE_SCALE_FRAMES = (96, 480)
 # Frames of the paper sweep the scale part renders (here and on a 2-worker Dask cluster).
 SCALE_FRAMES = 6
 
@@ -63,6 +68,13 @@ def run_bench(parts=PARTS) -> dict:
         from .importing import bench_import
 
         out["import"] = bench_import()
+    if "diagnose_scale" in parts:
+        # diagnose against frames (replicated observations, bench.diagnose_scale): 96 and 480
+        # frames here (~2 min), so that `make bench` stays minutes long; the issue's 96 / 960 /
+        # 9 600 with the Dask comparison at 960 is `python -m bench.diagnose_scale` (~1.5 h).
+        from .diagnose_scale import diagnose_scale
+
+        out["diagnose_scale"] = diagnose_scale(frames=DIAGNOSE_SCALE_FRAMES, dask_frames=96)
     return out
 
 
@@ -154,6 +166,11 @@ def _print(res: dict) -> None:
 
         print("import (v2v import), frames/s per source kind at 1200 x 800:")
         print("\n".join(import_lines(res["import"])))
+    if "diagnose_scale" in res:
+        from .diagnose_scale import summary_lines as diagnose_scale_lines
+
+        print("diagnose against frames (replicated observations):")
+        print("\n".join(diagnose_scale_lines(res["diagnose_scale"])))
 
 
 def _commit() -> str | None:

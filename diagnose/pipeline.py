@@ -43,7 +43,8 @@ from .reference_free import (
     observability as effect_observability,
     unobservable_effects,
 )
-from .select import candidates as library_candidates, select, significant
+from .select import candidates as library_candidates, significant
+from .subsample import DEFAULT_SHARE, select_informed
 from .structure import context, structure
 from .tables import write_diagnosis_tables
 from .text import ladder_text, ranking_text, summary_text
@@ -80,6 +81,8 @@ def run(
     rank=None,
     noise_floors: str = "measured",
     cross_validate: bool = False,
+    information_share: float | None = DEFAULT_SHARE,
+    scheduler: str | None = None,
 ) -> dict:
     """Diagnose a dataset against a model (see the module docstring); candidates: the effect
     names ranked (default: every fittable library effect the model lacks); add: the --add
@@ -88,7 +91,11 @@ def run(
     (diagnose.noise.measured_noise) or "constant" (the floors calibrated at 360 x 240);
     cross_validate: fit the chosen (or added) effects on half of the tracks and predict the
     other half (diagnose.cross_validate; a periodic fit that does not reproduce is not
-    attributed). Progress on stderr unless quiet."""
+    attributed);
+    information_share: the ranking runs on the frames keeping this share of every candidate
+    parameter's Fisher information, the chosen effects confirmed on all (diagnose.subsample;
+    None or 1: all frames); scheduler: a Dask scheduler's address the candidate fits and
+    noise-only runs go to (diagnose.parallel.on_cluster). Progress on stderr unless quiet."""
     if noise_floors not in NOISE_FLOORS:
         raise ValueError(
             f"noise_floors = {noise_floors!r}: expected one of {', '.join(NOISE_FLOORS)}"
@@ -122,7 +129,12 @@ def run(
     out.mkdir(parents=True, exist_ok=True)
     ev0 = prob.evaluate(base)
     if rank:
-        sel = select(prob, base, n_null=n_null, names=candidates, progress=bars)
+        with parallel.on_cluster(scheduler):
+            sel = select_informed(
+                prob, base, information_share, n_null=n_null, names=candidates, progress=bars
+            )
+        if sel["subsampling"]["applied"]:
+            stage(sel["subsampling"]["what"])
     else:
         sel = {"ranking": [], "chosen": [], "final_effects": list(base), "skipped": True}
     if adds:
@@ -158,6 +170,7 @@ def run(
     res, worst = worst_frames(obs, ev0, images)
     summary = {
         "frames": obs.n,
+        "frames_measured_now": obs.frames_measured,  # (the rest from the measurement cache)
         "dropped": obs.dropped,
         "centroid_rms_px": steps[0]["centroid_rms_px"],
         "centroid_worst_px": float(res.max()),
@@ -172,6 +185,10 @@ def run(
         "reference": obs.reference,
         "noise_floors": prob.noise.describe(),
     }
+    if rank:  # (diagnose.subsample: which frames the ranking ran on, what it cost in sigma)
+        summary["subsampling"] = {
+            k: v for k, v in sel["subsampling"].items() if k != "frame_ids_ranked"
+        }
     rt, lt = ranking_text(sel, rank_ident), ladder_text(steps)
     it = identifiability_text(ident)
     pred_imgs = {}
@@ -217,6 +234,7 @@ def run(
             "selection_alternatives": sel.get("alternatives", []),
             "selection_rounds": sel.get("rounds", []),  # (select.selection_round)
             "selection_combinations": sel.get("combinations", []),  # (select.try_combinations)
+            "subsampling": sel.get("subsampling", {"applied": False, "why": "no ranking"}),
             "added": [f.row() for f in added_fits],
             "identifiability": ident,  # (diagnose.identifiability)
             **({"cross_validation": cv} if cv is not None else {}),
