@@ -122,13 +122,18 @@ def measure_image(path: Path, lamps, pixels: dict | None = None) -> dict:
     # part of a cached measurement), an "ambiguous" frame dropped, counted.
     saturation_level = saturation_threshold(meta.white_level)
     fmt = pixel_format(meta, **(pixels or {}))
+    geometry = geometry_of(meta, R_world_camera(0.0, 0.0, 0.0), lamps)
     if not fmt.linear_grey:  # (clipped pixels become +inf: saturated whatever the curve)
         signal, saturation_level = linear_signal(signal, fmt, saturation_level), None
+        # A mosaic divided by its site gains keeps a few amplified weak-site specks beside the
+        # lamps: the brightest level pair, not the geometric choice among other lights, which
+        # found no pair in one frame in four of a Bayer render (measured 2026-12-25).
+        geometry = None
     det = detect_lamps(
         signal,
         lamp_size_ratio=lamps.diameter_m / lamps.separation_m,
         saturation_level=saturation_level,
-        geometry=geometry_of(meta, R_world_camera(0.0, 0.0, 0.0), lamps),
+        geometry=geometry,
     )
     if not det.usable:
         return {"meta": meta, "dropped": f"{det.status}: {det.reason}"}

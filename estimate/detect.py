@@ -261,6 +261,17 @@ def detect_lamps(
             return det
         pair = choice.pair
         notes.append(choice.reason)
+        bright = _pick_pair(blobs)
+        if bright not in (None, pair) and _sliver(blobs, pair, lamp_size_ratio):
+            if not _sliver(blobs, bright, lamp_size_ratio):
+                # A lamp broken into pieces (a colour mosaic read as grey: its sites are
+                # lit unevenly) can hold a pair of pieces at the lamps' geometry: the lamps
+                # are then the brightest level pair, whole.
+                pair = bright
+                notes.append(
+                    "the geometry's pair was a sliver of rows; took the brightest level "
+                    "pair of similar flux instead"
+                )
     else:
         pair = _pick_pair(blobs)
         if pair is None:
@@ -316,6 +327,13 @@ def detect_lamps(
             )
     det.reason = "; ".join(notes)
     return det
+
+
+def _sliver(blobs: list, pair: tuple, lamp_size_ratio) -> bool:
+    """Whether the pair (indices into blobs) lights too few rows for lamps of its spacing."""
+    a, b = blobs[pair[0]], blobs[pair[1]]
+    left, right = (a, b) if a.u < b.u else (b, a)
+    return _partial(left, right, lamp_size_ratio) is not None
 
 
 def rows_to_read(
