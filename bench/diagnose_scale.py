@@ -130,19 +130,27 @@ def _cpu_s() -> float:
     return time.process_time() + ch.ru_utime + ch.ru_stime
 
 
+# Effects whose model face changes how the frames are measured (FrameModel.pixels).
+PIXEL_FORMAT_EFFECTS = ("color_filter_array", "pixel_response")
+
+
 def diagnose_core(obs, share, n_null: int = 2) -> dict:
     """What `v2v diagnose` computes, without the report: the problem (noise floors measured),
     the ranking and forward selection (diagnose.subsample.select_informed: on the informative
     frames, confirmed on all), the final model's evaluation. Seconds of each part, the chosen
     effects' values and sigmas."""
     from diagnose.problem import Problem
+    from diagnose.select import candidates
     from diagnose.subsample import select_informed
 
     c0 = _cpu_s()
     t0 = time.perf_counter()
     prob = Problem(obs)
     t1 = time.perf_counter()
-    sel = select_informed(prob, [], share, n_null=n_null)
+    # The pixel-format effects re-measure the frames from their files under the format they
+    # fit, and the replicated frames (replicate) have no files: they are left out here.
+    names = [n for n in candidates([]) if n not in PIXEL_FORMAT_EFFECTS]
+    sel = select_informed(prob, [], share, n_null=n_null, names=names)
     t2 = time.perf_counter()
     ev = prob.evaluate(sel["final_effects"])
     t3 = time.perf_counter()
