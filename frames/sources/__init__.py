@@ -5,7 +5,7 @@ what the path is:
   a .bag file                               ROS 1       \\
   a folder with metadata.yaml, or a .db3    ROS 2 sqlite3  > rosbag.py (open_bag)
   a .mcap file (or a folder of one)         MCAP        /
-  a .mp4 / .mkv / .mov / .avi file          video.py (open_video, video_start_s=)
+  a video file (video.VIDEO_SUFFIXES)      video.py (open_video, video_start_s=)
 
 The bag and video readers (and rosbags, PyAV) are imported only when such a source is opened.
 """
@@ -17,8 +17,8 @@ from pathlib import Path
 
 from ..errors import DatasetError
 from .base import Source
+from .video import VIDEO_SUFFIXES  # (no PyAV at import: it is imported when a video is opened)
 
-VIDEO_SUFFIXES = (".mp4", ".mkv", ".mov", ".avi")
 BAG_SUFFIXES = (".bag", ".db3", ".mcap")
 EXPECTED = (
     "a folder of PNG/TIFF/EXR/DNG images, a ROS bag (.bag, .db3, .mcap, or a ROS 2 bag folder "
