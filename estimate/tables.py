@@ -20,32 +20,23 @@ from pathlib import Path
 from frames.tables import write_parquet
 from scenes.track import LAMP_SIDES as LAMPS
 
+from .measure import CSV_COLUMNS
+
 METHOD_KEYS = {"uncompensated": "unc", "compensated": "comp", "continuous": "ct"}
-# Frame-level columns of evaluate's records kept in frames.parquet (units in the names).
-FRAME_COLUMNS = (
-    "frame_id",
-    "track",
-    "frame_index",
-    "t_frame_s",
-    "status",
-    "usable",
-    "reason",
-    "n_blobs",
-    "background",
-    "noise",
-    "threshold",
-    "lamp_centres",
-    "n_saturated",
-    "speedometer_mps",
-    "v_target_est_mps",
-    "v_rel_est_mps",
-    "v_rel_ct_mps",
-    "v_target_source",
-    "true_x_m",
-    "true_y_m",
-    "true_z_m",
-    "true_v_rel_mps",
-)
+# Per-method columns (estimates, their bounds and errors) go to estimates.parquet, per-lamp ones
+# (centroid, rows, capture time of each side) to lamps.parquet.
+_ESTIMATE_PREFIXES = tuple(f"{k}_" for k in (*METHOD_KEYS.values(), "crb", "err"))
+
+
+def is_frame_column(column: str) -> bool:
+    """Whether a column of evaluate's records is frame-level (kept in frames.parquet): neither
+    one lamp's nor one method's."""
+    per_lamp = any(f"_{side}" in column for side in LAMPS)
+    return not per_lamp and not column.startswith(_ESTIMATE_PREFIXES)
+
+
+# Frame-level columns of evaluate's records (units in the names), in frames.csv's order.
+FRAME_COLUMNS = tuple(c for c in CSV_COLUMNS if is_frame_column(c))
 
 
 def _rows_span(text) -> tuple[float, float]:
