@@ -26,13 +26,13 @@ from frames.dataset import Dataset, open_dataset
 from frames.tables import write_table
 
 from . import crb
-from .crb import MIN_TRACK_DOF
 from .detect import FIT_MAX_RADIUS_PX
 from .measure import CSV_COLUMNS, blank_record, measure_frame, previous_pair
 from .plots import write_plots
 from .scoring import jsonable, score_records, summarize
 from .tables import write_evaluation_tables
-from .track import continuous_track, group_tracks, paper_track
+from .track import group_tracks
+from .track_fits import continuous_fits_info, estimate_tracks
 
 
 def _measure_on_cluster(jobs, lamps, saturation_level, pixel_noise, scheduler: str):
@@ -69,6 +69,113 @@ def _measure_in_order(jobs, lamps, saturation_level, pixel_noise):
         yield rec, o
 
 
+def _measure_records(ds: Dataset, saturation_level, pixel_noise, scheduler, progress):
+    """Every frame measured (here or on a Dask cluster), in frame id order: (records, obs_of)
+    with obs_of {frame_id: FrameObs} for the usable ones. The only part that reads frames."""
+    ids = list(ds.frame_paths)
+    jobs = [(fid, ds.frame_paths[fid], ds.log_row(fid)) for fid in ids]
+    if scheduler:
+        results = _measure_on_cluster(jobs, ds.lamps, saturation_level, pixel_noise, scheduler)
+    else:
+        results = _measure_in_order(jobs, ds.lamps, saturation_level, pixel_noise)
+    records, obs_of = [], {}
+    for n, (rec, o) in enumerate(results):
+        if progress:
+            progress(n + 1, len(ids))
+        records.append(rec)
+        if o is not None:
+            obs_of[rec["frame_id"]] = o
+    return records, obs_of
+
+
+def missing_frame_records(logged_ids, frame_ids) -> list[dict]:
+    """A record for each logs.csv row without a frame file: reported, not dropped."""
+    have = set(frame_ids)
+    out = []
+    for fid in logged_ids:
+        if fid not in have:
+            rec = blank_record(str(fid))
+            rec.update(
+                status="missing_frame",
+                reason=f"logs.csv names {fid} but frames/{fid}.exr does not exist",
+            )
+            out.append(rec)
+    return out
+
+
+def track_groups(use: list[dict], has_track_col: bool) -> list[list[int]]:
+    """Indices into use (the usable frames' records) per track, each sorted in time: by the
+    logs' (or headers') track and frame_index where every frame has one, else by time gaps."""
+    key = None
+    if use and (has_track_col or all(r["track"] >= 0 for r in use)):
+        key = [r["track"] for r in use]
+    return group_tracks(
+        [r["frame_id"] for r in use],
+        [r["t_frame_s"] for r in use],
+        key,
+        [r["frame_index"] for r in use] if key is not None else None,
+    )
+
+
+def pooled_sigma(fits: list[dict]) -> tuple[float, int]:
+    """(sigma_px, dof) pooled over the tracks' continuous fits' weighted residuals; NaN, 0
+    without any degree of freedom."""
+    dofs = sum(len(ct["residual_px"]) - ct["n_params"] for ct in fits)
+    if dofs <= 0:
+        return math.nan, dofs
+    r_all = np.concatenate([ct["residual_px"] for ct in fits])
+    f_all = np.concatenate([ct["var_factor"] for ct in fits])
+    return float(np.sqrt((r_all**2 / f_all).sum() / dofs)), dofs
+
+
+def bound_columns(o, left, sigma, ct_k, declared) -> dict:
+    """A usable frame's Cramér-Rao bound columns: the per-frame solve's at its compensated left
+    lamp position (m, world) and, where its track has a continuous fit (ct_k = (ct, k)), the
+    track's; sigma: the pooled (or declared) pixel-noise scale, px."""
+    cov = crb.frame_bound(o.uv, o.R_world_cam, o.K, left, o.lamp_offset_m, o.var_u, o.var_v, sigma)
+    cols = {
+        "crb_frame_x_m": math.sqrt(cov[0, 0]),
+        "crb_frame_y_m": math.sqrt(cov[1, 1]),
+        "crb_frame_pos_m": math.sqrt(np.trace(cov)),
+    }
+    if ct_k is not None:
+        ct, k = ct_k
+        s_t = sigma if declared else (ct["sigma_px"] or sigma)
+        cov = crb.bound_cov(ct["J1"] / s_t**2, ct["G"][k])
+        cols.update(
+            crb_ct_x_m=math.sqrt(cov[0, 0]),
+            crb_ct_y_m=math.sqrt(cov[1, 1]),
+            crb_ct_pos_m=math.sqrt(np.trace(cov)),
+        )
+    return cols
+
+
+def lamp_centre_counts(records: list[dict]) -> dict:
+    """{lamp_centres kind: frames} over the frames that have lamp centres."""
+    centres = {}
+    for r in records:
+        if r["lamp_centres"]:
+            centres[r["lamp_centres"]] = centres.get(r["lamp_centres"], 0) + 1
+    return centres
+
+
+def pixel_noise_info(pixel_noise, records: list[dict]) -> dict:
+    """summary.json's pixel_noise entry: the declared noise model (or that it was measured)."""
+    return {
+        "source": pixel_noise.source
+        if pixel_noise is not None
+        else "measured per frame (background spread, lamps' residuals)",
+        "read_var": getattr(pixel_noise, "read_var", None),
+        "shot_per_unit": getattr(pixel_noise, "shot_per_unit", None),
+        "white_level": getattr(pixel_noise, "white_level", None),
+        "frames_by_lamp_centres": lamp_centre_counts(records),
+        "meaning": "lamp_centres: fit = both lamps' maximum-likelihood "
+        "image fits (estimate.lampfit), moments = intensity-"
+        "weighted centroids (lamps above "
+        f"{FIT_MAX_RADIUS_PX} px or a fit that failed)",
+    }
+
+
 def estimate_dataset(
     ds: Dataset,
     *,
@@ -88,130 +195,33 @@ def estimate_dataset(
     Returns (records, info): one dict per frame (CSV_COLUMNS; truth/error columns NaN) in frame
     id order, and info with the measured centroid noise and notes.
     """
-    records, obs_of = [], {}
-    has_track_col = "track" in ds.logs
-    ids = list(ds.frame_paths)
-    jobs = [(fid, ds.frame_paths[fid], ds.log_row(fid)) for fid in ids]
-    if scheduler:
-        results = _measure_on_cluster(jobs, ds.lamps, saturation_level, pixel_noise, scheduler)
-    else:
-        results = _measure_in_order(jobs, ds.lamps, saturation_level, pixel_noise)
-    for n, (rec, o) in enumerate(results):
-        if progress:
-            progress(n + 1, len(ids))
-        records.append(rec)
-        if o is not None:
-            obs_of[rec["frame_id"]] = o
-    # Log rows without a frame file are reported, not dropped.
-    frame_set = set(ids)
-    for fid in ds.logs["frame_id"]:
-        if fid not in frame_set:
-            rec = blank_record(str(fid))
-            rec.update(
-                status="missing_frame",
-                reason=f"logs.csv names {fid} but frames/{fid}.exr does not exist",
-            )
-            records.append(rec)
-    # Tracks of usable frames.
+    records, obs_of = _measure_records(ds, saturation_level, pixel_noise, scheduler, progress)
+    records += missing_frame_records(ds.logs["frame_id"], ds.frame_paths)
     use = [r for r in records if r["frame_id"] in obs_of]
-    key = None
-    if use and (has_track_col or all(r["track"] >= 0 for r in use)):
-        key = [r["track"] for r in use]
-    groups = group_tracks(
-        [r["frame_id"] for r in use],
-        [r["t_frame_s"] for r in use],
-        key,
-        [r["frame_index"] for r in use] if key is not None else None,
-    )
-    resid, facs, dofs, ct_of, track_sigma = [], [], 0, {}, []
+    groups = track_groups(use, "track" in ds.logs)
     notes = list(ds.notes)
-    for g in groups:
-        recs = [use[i] for i in g]
-        obs = [obs_of[r["frame_id"]] for r in recs]
-        for r, p in zip(recs, paper_track(obs, window=window)):
-            r.update(
-                unc_x_m=p["unc"][0],
-                unc_y_m=p["unc"][1],
-                unc_z_m=p["unc"][2],
-                comp_x_m=p["comp"][0],
-                comp_y_m=p["comp"][1],
-                comp_z_m=p["comp"][2],
-                v_target_est_mps=p["v_target_mps"],
-                v_rel_est_mps=p["v_rel_mps"],
-                v_target_source=p["v_target_source"],
-            )
-            sol_left = (
-                np.array([p["comp"][0], p["comp"][1], p["comp"][2]])
-                - 0.5 * obs_of[r["frame_id"]].lamp_offset_m
-            )
-            r["_left"] = sol_left
-        try:
-            ct = continuous_track(obs)
-        except np.linalg.LinAlgError as e:
-            notes.append(f"continuous-time fit failed for track {recs[0]['track']}: {e}")
-            continue
-        for k, r in enumerate(recs):
-            r.update(
-                ct_x_m=ct["mid"][k, 0],
-                ct_y_m=ct["mid"][k, 1],
-                ct_z_m=ct["mid"][k, 2],
-                v_rel_ct_mps=float(ct["theta"][3]),
-            )
-            ct_of[r["frame_id"]] = (ct, k)
-        resid.append(ct["residual_px"])
-        facs.append(ct["var_factor"])
-        dofs += len(ct["residual_px"]) - ct["n_params"]
-        sig_t, dof_t = crb.measured_sigma(ct["residual_px"], ct["var_factor"], ct["n_params"])
-        ct["sigma_px"] = sig_t if dof_t >= MIN_TRACK_DOF else None
-        track_sigma.append(
-            {
-                "track": recs[0]["track"],
-                "first_frame": recs[0]["frame_id"],
-                "sigma_px": sig_t,
-                "dof": dof_t,
-            }
+    est = estimate_tracks(use, obs_of, groups, window, notes)
+    fits_info = continuous_fits_info(len(groups), est["refused"])
+    if fits_info["refused"]:
+        kinds = ", ".join(f"{k} {n}" for k, n in sorted(fits_info["refused"].items()))
+        notes.append(
+            f"continuous-time fit refused for {len(est['refused'])} of {len(groups)} tracks "
+            f"({kinds}; summary.json continuous_fits says which)"
         )
-    sigma = math.nan
-    if dofs > 0:
-        r_all, f_all = np.concatenate(resid), np.concatenate(facs)
-        sigma = float(np.sqrt((r_all**2 / f_all).sum() / dofs))
+    sigma_measured, dofs = pooled_sigma(est["fits"])
     # The bounds' noise: the declared camera's when every usable frame's centres come from the
     # lamp fits (whose variances that noise model sets); else the measured scale, which also
     # takes up what the noise model misses (render sampling noise, model errors).
     declared = (
         pixel_noise is not None and bool(use) and all(r["lamp_centres"] == "fit" for r in use)
     )
-    sigma_measured = sigma
-    if declared:
-        sigma = math.sqrt(pixel_noise.read_var)
-    for r in use:
-        o = obs_of[r["frame_id"]]
-        left = r.pop("_left", None)
-        if not np.isfinite(sigma) or left is None:
-            continue
-        cov = crb.frame_bound(
-            o.uv, o.R_world_cam, o.K, left, o.lamp_offset_m, o.var_u, o.var_v, sigma
-        )
-        r.update(
-            crb_frame_x_m=math.sqrt(cov[0, 0]),
-            crb_frame_y_m=math.sqrt(cov[1, 1]),
-            crb_frame_pos_m=math.sqrt(np.trace(cov)),
-        )
-        if r["frame_id"] in ct_of:
-            ct, k = ct_of[r["frame_id"]]
-            s_t = sigma if declared else (ct["sigma_px"] or sigma)
-            cov = crb.bound_cov(ct["J1"] / s_t**2, ct["G"][k])
+    sigma = math.sqrt(pixel_noise.read_var) if declared else sigma_measured
+    if np.isfinite(sigma):
+        for r in use:
+            fid = r["frame_id"]
             r.update(
-                crb_ct_x_m=math.sqrt(cov[0, 0]),
-                crb_ct_y_m=math.sqrt(cov[1, 1]),
-                crb_ct_pos_m=math.sqrt(np.trace(cov)),
+                bound_columns(obs_of[fid], est["left"][fid], sigma, est["ct_of"].get(fid), declared)
             )
-    for r in records:
-        r.pop("_left", None)
-    centres = {}
-    for r in records:
-        if r["lamp_centres"]:
-            centres[r["lamp_centres"]] = centres.get(r["lamp_centres"], 0) + 1
     info = {
         "sigma_px": sigma_measured,
         "sigma_dof": dofs,
@@ -222,20 +232,9 @@ def estimate_dataset(
         },
         "n_tracks": len(groups),
         "notes": notes,
-        "track_sigma": track_sigma,
-        "pixel_noise": {
-            "source": pixel_noise.source
-            if pixel_noise is not None
-            else "measured per frame (background spread, lamps' residuals)",
-            "read_var": getattr(pixel_noise, "read_var", None),
-            "shot_per_unit": getattr(pixel_noise, "shot_per_unit", None),
-            "white_level": getattr(pixel_noise, "white_level", None),
-            "frames_by_lamp_centres": centres,
-            "meaning": "lamp_centres: fit = both lamps' maximum-likelihood "
-            "image fits (estimate.lampfit), moments = intensity-"
-            "weighted centroids (lamps above "
-            f"{FIT_MAX_RADIUS_PX} px or a fit that failed)",
-        },
+        "track_sigma": est["track_sigma"],
+        "continuous_fits": fits_info,
+        "pixel_noise": pixel_noise_info(pixel_noise, records),
     }
     return records, info
 

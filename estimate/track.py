@@ -7,6 +7,7 @@ Frames and units as in estimate.solver (world axes, metres, seconds). Both vehic
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -17,6 +18,12 @@ from .solver import collinearity_rows, solve_position
 from .velocity import local_velocity
 
 E_X = np.array([1.0, 0.0, 0.0])
+# continuous_track's unknowns theta = (P0 (3), Vx). A frame's lamp pair fixes the lamps'
+# position at one instant (3 numbers); its rows span one readout, too short a baseline for a
+# speed (a track left with one usable frame came out at 3600 km), so Vx needs a second instant:
+# frames at ceil(4 / 3) = 2 distinct times at least.
+CT_N_PARAMS = 4
+CT_MIN_INSTANTS = math.ceil(CT_N_PARAMS / 3)
 
 
 @dataclass
@@ -249,7 +256,9 @@ def continuous_track(obs: list[FrameObs], n_irls: int = 4, looming: bool = True)
     information matrix J1 (4, 4) (information for sigma_px = 1), the per-frame gradient G
     (n, 3, 4) of the midpoint in theta, residuals (px), variance factors and n_params; the
     caller scales J1 by the measured sigma (estimate.crb).
-    Raises numpy.linalg.LinAlgError for a degenerate track.
+    Needs frames at CT_MIN_INSTANTS distinct times (one frame leaves Vx to the readout's rows;
+    estimate.evaluate refuses such tracks). Raises numpy.linalg.LinAlgError for a degenerate
+    track.
     """
     t_c = float(np.mean([o.t_frame_s for o in obs]))
     # Row (u) observations: fixed, but for fitted lamps' (one each), moved by their shift.
@@ -344,5 +353,5 @@ def continuous_track(obs: list[FrameObs], n_irls: int = 4, looming: bool = True)
         "G": G,
         "residual_px": resid_px,
         "var_factor": fac,
-        "n_params": 4,
+        "n_params": CT_N_PARAMS,
     }
