@@ -107,6 +107,10 @@ class Effect:
     summary: str = ""  # one line of physics
     source: str = ""  # where the default magnitude comes from
     params: tuple[Param, ...] = ()
+    # The user's .py file it was imported from (absolute; effects.loading sets it), None for the
+    # library's: describe() names it so diagnosis.json, dataset.json and `v2v report` can load
+    # the effect again without V2V_EFFECTS_PATH.
+    source_file: str | None = None
 
     def __init__(self, **values):
         known = {p.name: p for p in self.params}
@@ -142,7 +146,11 @@ class Effect:
         return np.array([getattr(by_name[n], field) for n in names], dtype=float)
 
     def describe(self) -> dict:
-        return {"name": self.name, "params": dict(self.values)}
+        """The effect as a config/model entry (effects.loading.load_effect takes it back)."""
+        d = {"name": self.name, "params": dict(self.values)}
+        if self.source_file is not None:
+            d["file"] = self.source_file
+        return d
 
     # Render side: identity unless overridden.
     def plan(self, cfg, track, plan):

@@ -14,11 +14,18 @@ from .base import REGISTRY, Effect, EffectError
 
 
 def _import_file(path: Path) -> None:
+    """Import a user's effect file; each effect it registers remembers the file (absolute), so
+    its describe() entry loads it again from anywhere (Effect.source_file)."""
+    path = Path(os.path.abspath(path))
     spec = importlib.util.spec_from_file_location(f"v2v_user_effect_{abs(hash(str(path)))}", path)
     if spec is None or spec.loader is None:
         raise EffectError(f"{path}: cannot be imported as a Python effect file")
     module = importlib.util.module_from_spec(spec)
+    before = dict(REGISTRY)
     spec.loader.exec_module(module)
+    for name, cls in REGISTRY.items():
+        if before.get(name) is not cls:
+            cls.source_file = str(path)
 
 
 # Said wherever an effect name is not found: a newcomer's own effect is found only these ways.
