@@ -37,6 +37,9 @@ Time: bag time = START + track offset + t_frame_s (s; receive time = header stam
 rendered dataset each start at t = 0; track k is placed --track-gap-s after track k-1's last
 frame. Exit status: 0 written, 1 written with frames skipped (no log row, unreadable),
 2 nothing written or bad arguments.
+
+Every kind returns one summary shape (SUMMARY_KEYS): path, kind, written (frames), skipped
+[(frame_id, reason)], format (one line on the pixels) and notes; then the kind's own keys.
 """
 
 from __future__ import annotations
@@ -191,12 +194,18 @@ def _write_sidecars(out: Path, camera: dict, lamps: dict, truth: dict, listing: 
         write_truth(side(".truth.csv"), rows)
 
 
+# What export_bag and export_video both return, whatever the kind: path (what was written), kind
+# (--to), written (frames written), skipped [(frame_id, reason)], format (the pixels: encoding and
+# scale, or codec and response), notes [what to know before using it]; then the kind's own keys.
+SUMMARY_KEYS = ("path", "kind", "written", "skipped", "format", "notes")
+
+
 def export_bag(dataset: Path, kind: str, out: Path, *, encoding="32FC1", dn_per_unit=None,
                start_s=0.0, track_gap_s=1.0, quiet=False) -> dict:  # fmt: skip
-    """Write the dataset as a bag of `kind` (BAG_KINDS) at out; returns a summary dict
-    (frames written, skipped with reasons, clipped pixels, the scale and the camera
-    description). DatasetError for a bad dataset or an out that exists; an unreadable frame
-    is skipped and listed; nothing is left at out unless the whole bag was written."""
+    """Write the dataset as a bag of `kind` (BAG_KINDS) at out; returns its summary
+    (SUMMARY_KEYS, then clipped_px, dn_per_unit and the camera description). DatasetError for
+    a bad dataset or an out that exists; an unreadable frame is skipped and listed; nothing is
+    left at out unless the whole bag was written."""
     from .exr import read_signal
 
     if kind not in BAG_KINDS or encoding not in ENCODINGS:
@@ -220,7 +229,7 @@ def export_bag(dataset: Path, kind: str, out: Path, *, encoding="32FC1", dn_per_
     if encoding == "mono16" and dn_per_unit is None:
         dn_per_unit = mono16_scale(_peak(ds.frame_paths, order))
     scale = 1.0 if encoding == "32FC1" else float(dn_per_unit)
-    skipped = [f"{f}: no row in logs.csv" for f in sorted(set(ds.frame_paths) - set(order))]
+    skipped = [(f, "no row in logs.csv") for f in sorted(set(ds.frame_paths) - set(order))]
     msgs = MessageBuilder(ros1=kind == "ros1")
     staging = Path(tempfile.mkdtemp(prefix=f".tmp-{out.name}.", dir=out.parent))
     bag_path = staging / (out.stem if kind == "mcap" and out.suffix == ".mcap" else out.name)
@@ -242,7 +251,7 @@ def export_bag(dataset: Path, kind: str, out: Path, *, encoding="32FC1", dn_per_
                 try:
                     meta, pixels = read_signal(ds.frame_paths[fid])
                 except DatasetError as e:
-                    skipped.append(str(e))
+                    skipped.append((fid, str(e)))
                     progress.step(failed=True)
                     continue
                 if encoding == "mono16":
@@ -267,8 +276,10 @@ def export_bag(dataset: Path, kind: str, out: Path, *, encoding="32FC1", dn_per_
     finally:
         shutil.rmtree(staging, ignore_errors=True)
         progress.finish()
-    return {"written": len(listing), "skipped": skipped, "clipped_px": clipped_px,
-            "dn_per_unit": scale, "camera": camera}  # fmt: skip
+    notes = [f"{clipped_px} pixel(s) clipped to mono16's 0..65535"] if clipped_px else []
+    return {"path": out, "kind": kind, "written": len(listing), "skipped": skipped,
+            "format": f"{encoding}, {scale!r} DN per unit", "notes": notes,
+            "clipped_px": clipped_px, "dn_per_unit": scale, "camera": camera}  # fmt: skip
 
 
 def export_video(dataset: Path, out: Path, **options) -> dict:
@@ -325,24 +336,14 @@ def main(argv=None) -> int:
     except DatasetError as e:
         print(f"v2v export: {e}", file=sys.stderr)
         return 2
-    skipped = summary.get("skipped", [])
-    for line in skipped:  # bags: "id: reason" lines; video: (id, reason) pairs
-        print(
-            f"v2v export: skipped {line if isinstance(line, str) else ': '.join(line)}",
-            file=sys.stderr,
-        )
-    if summary.get("clipped_px"):
-        print(
-            f"v2v export: {summary['clipped_px']} pixel(s) clipped to mono16's 0..65535",
-            file=sys.stderr,
-        )
+    skipped = summary["skipped"]
+    for fid, reason in skipped:
+        print(f"v2v export: skipped {fid}: {reason}", file=sys.stderr)
+    for note in summary["notes"]:
+        print(f"v2v export: {note}", file=sys.stderr)
     if not args.quiet:
-        if args.to == "video":
-            how, written = f", {summary['codec']}, {summary['response']}", summary["frames"]
-        else:
-            how, written = (
-                f", {args.encoding}, {summary['dn_per_unit']!r} DN per unit",
-                summary["written"],
-            )
-        print(f"{args.out}: {written} frames ({args.to}{how}); {len(skipped)} skipped")
+        print(
+            f"{args.out}: {summary['written']} frames ({summary['kind']}, {summary['format']}); "
+            f"{len(skipped)} skipped"
+        )
     return 1 if skipped else 0

@@ -249,7 +249,7 @@ def test_lossless_export_round_trip(tmp_path, rendered, codec, bits):
     out = tmp_path / ("v.mkv" if codec == "ffv1" else "v.mp4")
     summary = export_video(rendered, out, codec)
     orig = _originals(rendered)
-    assert summary["frames"] == len(orig) and not summary["skipped"]
+    assert summary["written"] == len(orig) and not summary["skipped"]
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([out.name, out.name + ".json"])
     src, good, bad = read_all(out)
     assert not bad and [f.frame_id for f in good] == list(orig)  # ids back from the sidecar

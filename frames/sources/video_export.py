@@ -120,8 +120,9 @@ def export_video(
 ) -> dict:
     """Write DATASET's frames (in frame-id order; only `track` if given) to OUT and OUT.json.
 
-    Returns a summary: path, sidecar, frames, skipped [(frame_id, reason)], codec, response,
-    bits, white_radiance, notes. DatasetError for a bad option or a dataset without frames.
+    Returns its summary in v2v export's one shape (frames.export.SUMMARY_KEYS: path, kind
+    "video", written, skipped [(frame_id, reason)], format, notes), then sidecar, codec,
+    response, bits, white_radiance. DatasetError for a bad option or a dataset without frames.
     """
     import av
 
@@ -195,14 +196,16 @@ def export_video(
         notes.append("pixels are sRGB-encoded: decode (from_codes) before treating them as linear")
     return {
         "path": out,
-        "sidecar": sidecar_path(out),
-        "frames": len(side["frames"]),
+        "kind": "video",
+        "written": len(side["frames"]),
         "skipped": skipped,
+        "format": f"{codec}, {response}",
+        "notes": notes,
+        "sidecar": sidecar_path(out),
         "codec": codec,
         "response": response,
         "bits": bits,
         "white_radiance": white,
-        "notes": notes,
     }
 
 
