@@ -12,20 +12,11 @@ import pytest
 
 from _datasets import ROOT, reference
 
+# A user's effect file: a flux gain nobody else registers, with no hooks (the model's predictions
+# are the plain model's), the one tests/test_effects_library.py loads beside its model file.
+from test_effects_library import USER_EFFECT
+
 pytestmark = pytest.mark.slow
-
-# A user's effect file in their own folder: a flux gain nobody else registers (no hooks, so the
-# model's predictions are the plain model's).
-USER_EFFECT = """
-from effects.base import Effect, Param, register
-
-@register
-class UserGainForReport(Effect):
-    name = "user_gain_for_report"
-    summary = "a flux gain (test)"
-    source = "test"
-    params = (Param("gain", 1.0, "1", 0.5, 2.0, "flux gain"),)
-"""
 
 
 def test_report_rebuilds_a_model_whose_effect_came_from_a_file(tmp_path, monkeypatch):
@@ -35,7 +26,7 @@ def test_report_rebuilds_a_model_whose_effect_came_from_a_file(tmp_path, monkeyp
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "gain.py").write_text(USER_EFFECT)
-    entry = {"name": "user_gain_for_report", "params": {"gain": 1.25}, "file": "gain.py"}
+    entry = {"name": "user_gain_beside_model", "params": {"gain": 1.25}, "file": "gain.py"}
     (mine / "model.json").write_text(json.dumps({"name": "mine", "effects": [entry]}))
     monkeypatch.delenv("V2V_EFFECTS_PATH", raising=False)
     out = tmp_path / "diag"
