@@ -40,6 +40,7 @@ from frames.signal_stats import SignalStats, signal_stats
 from .blob import Blob, measure_blob
 from .frame_fit import FIT_MARGIN_PX, fit_frame_lamps
 from .pairing import choose_pair
+from .site_colour import judge_components
 
 # Moments of lamps above this radius are pixelisation-bias free to ~0.002 px (measured, see
 # docs/estimation.md): the lamp fit is for smaller ones.
@@ -130,6 +131,7 @@ def detect_lamps(
     smear_per_skew: float = 0.0,
     geometry=None,
     previous=None,
+    sites=None,
 ) -> Detection:
     """Find the two tail lamps in one frame's signal channel.
 
@@ -160,6 +162,8 @@ def detect_lamps(
         "ambiguous" when two do equally well); None: the brightest level pair (_pick_pair).
     previous: ((u, v) left, (u, v) right) px of the previous frame's pair in the same track
         (with geometry only), or None.
+    sites: a colour mosaic's frames.response.SiteSampling (signal then its linear_signal): the
+        lamp fits weigh each site by its own gain (estimate.lampfit); None: a grey frame.
     Returns a Detection; never raises for bad pixels (they become a status and a reason).
     """
     img = np.asarray(signal)
@@ -231,8 +235,20 @@ def detect_lamps(
     sat_c = None if sat is None else sat[Y0:Y1, X0:X1]
     mask = (crop > thr).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    blobs = []
-    for c in range(1, n):
+    blobs, notes, components = [], [], range(1, n)
+    if sites is not None:  # a mosaic: weak-site specks and lights of another colour left out
+        colours = judge_components(
+            labels,
+            stats,
+            n,
+            sites.equalised[Y0:Y1, X0:X1],
+            sites.site_gain[Y0:Y1, X0:X1],
+            bg,
+        )
+        components = colours.keep
+        if colours.note():
+            notes.append(colours.note())
+    for c in components:
         b = measure_blob(crop, labels, c, stats[c], bg, grow_px, bad_c, sat_c)
         if b is not None:
             b.u += X0
@@ -244,20 +260,23 @@ def detect_lamps(
     blobs.sort(key=lambda b: -b.flux)
     det.blobs = blobs
     if not blobs:
-        det.reason = f"no component above threshold {thr:.4g} with positive flux"
+        det.reason = "; ".join(
+            [f"no component above threshold {thr:.4g} with positive flux"] + notes
+        )
         return det
     if len(blobs) == 1:
         det.status = "one_lamp"
-        det.reason = f"one blob at (u, v) = ({blobs[0].u:.1f}, {blobs[0].v:.1f}); two expected"
+        det.reason = "; ".join(
+            [f"one blob at (u, v) = ({blobs[0].u:.1f}, {blobs[0].v:.1f}); two expected"] + notes
+        )
         return det
-    notes = []
     if len(blobs) == 2:
         pair = (0, 1)
     elif geometry is not None:
         choice = choose_pair(geometry, blobs, previous)
         if choice.pair is None:
             det.status = "ambiguous" if choice.status == "ambiguous" else "extra_blobs"
-            det.reason = choice.reason
+            det.reason = "; ".join([choice.reason] + notes)
             return det
         pair = choice.pair
         notes.append(choice.reason)
@@ -276,8 +295,11 @@ def detect_lamps(
         pair = _pick_pair(blobs)
         if pair is None:
             det.status = "extra_blobs"
-            det.reason = (
-                f"{len(blobs)} blobs and no pair of them looks like two level, equally bright lamps"
+            det.reason = "; ".join(
+                [
+                    f"{len(blobs)} blobs and no pair of them looks like two level, equally bright lamps"
+                ]
+                + notes
             )
             return det
         notes.append(
@@ -314,7 +336,7 @@ def detect_lamps(
             else 0.5 * lamp_size_ratio * abs(det.right.u - det.left.u)
         )
         note = fit_frame_lamps(
-            work, det, pixel_noise, fit_max_radius_px, sat, radius, smear_per_skew
+            work, det, pixel_noise, fit_max_radius_px, sat, radius, smear_per_skew, sites
         )
         if note:
             notes.append(note)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from .lamp_model import lamp_model
-from .lampfit import fit_lamps
+from .lampfit import fit_lamps, moment_start
 from .lampfit_core import LampFit, lamp_params
 from .pixel_noise import PixelNoise
 
@@ -27,20 +27,24 @@ def measured_noise(
     windows: np.ndarray,
     origins: np.ndarray,
     valid: np.ndarray,
+    gains: np.ndarray | None = None,
 ) -> float:
     """Shot-noise slope (variance per unit signal) from the residuals of fits made with
     variance read_var: least squares of (r^2 - read_var) = slope * s over the lamps' lit pixels
     (s = fitted signal above the background), clipped at 0. The photon-transfer curve measured
-    on the lamps themselves, one frame at a time."""
+    on the lamps themselves, one frame at a time. gains (n, h, w): a mosaic's site gains g
+    (windows equalised): residuals and signal at the stored level, g r and g s."""
     n, h, w = windows.shape
+    gains = np.ones_like(windows) if gains is None else gains
     num = den = 0.0
     for i, f in enumerate(fits):
         p = lamp_params(f)[None]
         u_e = origins[i : i + 1, 0:1] + np.arange(w + 1)[None, :]
         v_e = origins[i : i + 1, 1:2] + np.arange(h + 1)[None, :]
         m = lamp_model(p, u_e, v_e, f.smear_per_skew)[0]
-        s = (m - f.background)[valid[i]]
-        r2 = (windows[i] - m)[valid[i]] ** 2
+        g = gains[i][valid[i]]
+        s = g * (m - f.background)[valid[i]]
+        r2 = (g * (windows[i] - m)[valid[i]]) ** 2
         lit = s > 0
         num += float((s[lit] * (r2[lit] - read_var)).sum())
         den += float((s[lit] ** 2).sum())
@@ -55,6 +59,7 @@ def fit_frame_lamps(
     censor: np.ndarray | None = None,
     radius_px: float | None = None,
     smear_per_skew: float = 0.0,
+    sites=None,
 ) -> str:
     """Fit the detection's two lamps (det.left, det.right: estimate.blob.Blob) in place:
     each gets .fit (a converged LampFit) or keeps None; det.pixel_noise is set.
@@ -63,14 +68,30 @@ def fit_frame_lamps(
     None to measure it (read variance from the frame's background noise, shot slope from the
     lamps' residuals, measured_noise); censor: (H, W) bool of clipped pixels, left out of the
     likelihood; radius_px: the lamps' expected radius (fit_lamps); smear_per_skew: the frame's
-    exposure / line time (fit_lamps). Lamps larger than max_radius_px (half their box's larger side) are left to the
-    moments. Returns a note for the detection's reason ("" when there is nothing to say)."""
+    exposure / line time (fit_lamps); sites: a mosaic's frames.response.SiteSampling (None: a
+    grey frame): the lamps fitted on its equalised sites, each weighed by its own gain, and the
+    read noise measured on the strongest sites (site_read_noise). Lamps larger than
+    max_radius_px (half their box's larger side) are left to the moments. Returns a note for
+    the detection's reason ("" when there is nothing to say)."""
     lamps = [det.left, det.right]
     radius = [0.5 * max(b.bbox[2], b.bbox[3]) for b in lamps]
     if max(radius) > max_radius_px:
         return ""
     boxes = [b.bbox for b in lamps]
     wins, org, valid = cut_windows(img, boxes, FIT_MARGIN_PX)
+    gains = first = None
+    if sites is not None:
+        # The start from the grey image's moments (weak sites quieted: their noise would
+        # inflate the size), the fit on every site's own light.
+        first = moment_start(wins, org, valid & np.isfinite(wins))
+        eq = sites.equalised
+        # (clipped sites +inf: as bright as the brightest finite one, censored below)
+        fin = np.isfinite(eq)
+        top = float(eq[fin].max()) if fin.any() else 0.0
+        eq = np.where(fin, eq, np.where(eq == np.inf, np.float32(top), np.float32(det.background)))
+        wins, _, _ = cut_windows(eq, boxes, FIT_MARGIN_PX)
+        gw, _, _ = cut_windows(sites.site_gain, boxes, FIT_MARGIN_PX)
+        gains = np.where(valid, gw, 1.0)
     cens = level = None
     if censor is not None:
         cw, _, _ = cut_windows(censor.astype(np.float64), boxes, FIT_MARGIN_PX)
@@ -92,19 +113,22 @@ def fit_frame_lamps(
             censor_level=level,
             smear_per_skew=smear_per_skew,
             same_size_as=frame_partners(2),
+            site_gain=gains,
         )
 
     if noise is None:
-        sigma = det.noise
+        sigma = det.noise if sites is None else site_read_noise(sites)
         read_var = sigma**2 if np.isfinite(sigma) and sigma > 0 else 0.0
         if read_var > 0:
             noise = PixelNoise(read_var, source="measured (background spread)")
+        elif sites is not None and det.threshold > det.background:
+            noise = relative_shot_noise(det.threshold - det.background)
         else:
             noise = PixelNoise(1.0, source="unit weights (no background noise measured)")
-        fits = fit(noise)
+        fits = fit(noise, first)
         if read_var > 0 and all(f.converged for f in fits):
             slope = measured_noise(
-                read_var, fits, wins, org, valid if cens is None else valid & ~cens
+                read_var, fits, wins, org, valid if cens is None else valid & ~cens, gains
             )
             if slope > 0:
                 noise = PixelNoise(
@@ -113,7 +137,7 @@ def fit_frame_lamps(
                 start = np.array([lamp_params(f) for f in fits])
                 fits = fit(noise, start)
     else:
-        fits = fit(noise)
+        fits = fit(noise, first)
     det.pixel_noise = noise
     notes = []
     for k, (side, b, f) in enumerate(zip(("left", "right"), lamps, fits)):
@@ -134,6 +158,31 @@ def fit_frame_lamps(
         else:
             b.fit = f
     return "; ".join(notes)
+
+
+def relative_shot_noise(level: float) -> PixelNoise:
+    """A mosaic's noise model where no background noise can be measured (a night frame's dark
+    pixels clipped at the ADC's floor: their MAD is 0): unit variance at zero light, as the
+    grey frames' unit weights, plus shot noise equal to it at `level` above the background
+    (the detection threshold's, 5 % of the peak). Why not unit weights: they weigh a site of
+    gain g by g^2 against the strongest, where shot noise (a lit lamp's) weighs it by g: a
+    10 x weaker G site carries a tenth of an R site's information, not a hundredth, and
+    the fit's covariance (the bound) should say so."""
+    return PixelNoise(
+        1.0, 1.0 / level, source="unit weights + shot noise (no background noise measured)"
+    )
+
+
+def site_read_noise(sites) -> float:
+    """A mosaic's background noise at its strongest sites (1.4826 x MAD of the equalised values
+    where the site gain is the largest: there the equalised value is the stored one), the
+    frame's units: the read noise the per-site noise model scales by 1 / g^2 elsewhere."""
+    g = sites.site_gain
+    strong = sites.equalised[g >= g.max() * (1 - 1e-6)]
+    strong = strong[np.isfinite(strong)][:: max(1, strong.size // 250_000)]
+    if strong.size == 0:
+        return float("nan")
+    return 1.4826 * float(np.median(np.abs(strong - np.median(strong))))
 
 
 def fit_detections(

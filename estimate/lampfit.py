@@ -32,13 +32,18 @@ RADIUS_PRIOR_REL = 0.15  # sd of the size prior / expected radius, when it is kn
 RADIUS_PRIOR_LOOSE = 0.5  # sd / start radius otherwise
 
 
-def _start(win: np.ndarray, use: np.ndarray, u_edges, v_edges, bg0: np.ndarray) -> np.ndarray:
+def _start(
+    win: np.ndarray, use: np.ndarray, u_edges, v_edges, bg0: np.ndarray, gain: np.ndarray
+) -> np.ndarray:
     """Moments of each window as the fit's start (n, N_PARAMS): centroid, size from the second
     moments (a uniform disk of radius r has variance r^2 / 4 + 1/12 per axis, the 1/12 being
-    the pixel box), amplitude from the flux over the ellipse's area."""
+    the pixel box), amplitude from the flux over the ellipse's area. Each pixel weighted by its
+    site gain (gain (n, h, w), 1 on a grey sensor): a weak site's equalised noise, amplified
+    1 / g, would otherwise swamp the moments (they clip it at 0)."""
     uc = 0.5 * (u_edges[:, 1:] + u_edges[:, :-1])  # (n, w)
     vc = 0.5 * (v_edges[:, 1:] + v_edges[:, :-1])  # (n, h)
-    s = np.clip(win - bg0[:, None, None], 0.0, None) * use
+    mean_gain = (gain * use).sum(axis=(1, 2)) / np.maximum(use.sum(axis=(1, 2)), 1)
+    s = np.clip(win - bg0[:, None, None], 0.0, None) * use * gain / mean_gain[:, None, None]
     flux = s.sum(axis=(1, 2))
     flux = np.where(flux > 0, flux, 1.0)
     u = (s.sum(axis=1) * uc).sum(axis=1) / flux
@@ -49,6 +54,20 @@ def _start(win: np.ndarray, use: np.ndarray, u_edges, v_edges, bg0: np.ndarray) 
     av = 2.0 * np.sqrt(np.clip(vv - 1.0 / 12.0, 0.04, None))
     amp = flux / (np.pi * au * av)
     return np.stack([u, v, au, av / au, amp, bg0, np.zeros_like(u)], axis=1)
+
+
+def moment_start(windows, origins, valid, gain=None) -> np.ndarray:
+    """The fit's start from each window's moments (n, N_PARAMS) (_start), the background the
+    median of the window's border pixels (the lamp sits inside); gain: site gains (None: 1).
+    On a mosaic the start is best taken from the weak sites' quieted image
+    (frames.response.quiet_weak_sites: the grey lamp's moments), estimate.frame_fit does."""
+    win = np.where(valid, windows, 0.0)
+    w, h = win.shape[2], win.shape[1]
+    u_edges = origins[:, 0:1] + np.arange(w + 1)[None, :]
+    v_edges = origins[:, 1:2] + np.arange(h + 1)[None, :]
+    border = np.concatenate([win[:, 0, :], win[:, -1, :], win[:, :, 0], win[:, :, -1]], axis=1)
+    gain = np.ones_like(win) if gain is None else gain
+    return _start(win, valid, u_edges, v_edges, np.median(border, axis=1), gain)
 
 
 def fit_lamps(
@@ -64,6 +83,7 @@ def fit_lamps(
     tol_px: float = 1e-4,
     smear_per_skew=0.0,
     same_size_as: np.ndarray | None = None,
+    site_gain: np.ndarray | None = None,
 ) -> list[LampFit]:
     """Maximum-likelihood fit of n lamp windows at once.
 
@@ -91,6 +111,10 @@ def fit_lamps(
     same_size_as: (n,) int, the window of a lamp whose image has this one's size (-1: none),
     e.g. the other tail lamp of the same frame: lamps under
     estimate.lampfit_core.MIN_FREE_ASPECT_PX then borrow its size (_shared_size_prior).
+    site_gain: (n, h, w) each pixel's colour-mosaic site gain (frames.response.SiteSampling),
+    the windows then holding the mosaic divided by it: a pixel's noise is the sensor's at its
+    stored value g m, so its equalised variance is var(g m) / g^2 (a weak site weighs little;
+    none is set to a level or dropped); the white level and floor apply to g m. None: 1.
     Returns one LampFit per window. Never raises for a bad window: a fit that cannot proceed
     (no signal, singular information) comes back with converged=False and NaN covariance.
     """
@@ -101,20 +125,20 @@ def fit_lamps(
     use &= np.isfinite(win)
     cens = np.zeros_like(use) if censored is None else np.asarray(censored, bool) & use
     level = np.full(n, np.inf) if censor_level is None else np.asarray(censor_level, float).copy()
+    gain = np.ones_like(win) if site_gain is None else np.asarray(site_gain, dtype=np.float64)
+    sites = None if site_gain is None else gain  # (for the passes: None keeps the grey path)
     if noise.white_level is not None:
-        clipped = use & (win >= noise.white_level)
+        # (on a mosaic a site of any gain clips at the same stored level; one censor level per
+        # window, in equalised units, is then exact for the strongest sites only)
+        clipped = use & (win * gain >= noise.white_level)
         level = np.where(clipped.any(axis=(1, 2)), np.minimum(level, noise.white_level), level)
         cens |= clipped
     use &= ~cens
     win = np.where(use, win, 0.0)
     cl = np.where(np.isfinite(level), level, 0.0)
-    floor = window_floors(win, use, noise)
+    floor = window_floors(win * gain, use, noise)
     if start is None:
-        u_edges = org[:, 0:1] + np.arange(w + 1)[None, :]
-        v_edges = org[:, 1:2] + np.arange(h + 1)[None, :]
-        # Background: the median of the window's border pixels (the lamp sits inside).
-        border = np.concatenate([win[:, 0, :], win[:, -1, :], win[:, :, 0], win[:, :, -1]], axis=1)
-        start = _start(win, use, u_edges, v_edges, np.median(border, axis=1))
+        start = moment_start(win, org, use, gain)
     start = np.array(start, dtype=np.float64)
     rad = (
         np.full(n, np.nan)
@@ -127,7 +151,7 @@ def fit_lamps(
         np.stack([rad, RADIUS_PRIOR_REL * rad], 1),
         np.stack([start[:, 2], RADIUS_PRIOR_LOOSE * start[:, 2]], 1),
     )
-    fits = _fit_sharp(win, org, use, cens, cl, floor, noise, start, prior, n_iter, tol_px)
+    fits = _fit_sharp(win, org, use, cens, cl, floor, noise, start, prior, n_iter, tol_px, sites)
     # Lamps whose skew implies a smear of SMEAR_MIN_PX or more: fitted again, from the sharp
     # fit, with the smear on throughout (a model switched on and off by the skew inside one fit
     # would be discontinuous there, and the fit could hop across the switch).
@@ -154,6 +178,7 @@ def fit_lamps(
             n_iter,
             tol_px,
             smear[redo],
+            None if sites is None else sites[redo],
         )
         for i, f in zip(redo, again):
             if f.converged:
@@ -172,9 +197,11 @@ def fit_lamps(
             prior,
             n_iter,
             tol_px,
+            sites,
         )
     bloomed = np.flatnonzero(cens.any(axis=(1, 2)) & np.isfinite(level))
-    if bloomed.size:  # saturated lamps: the clipped pixels drained (censored) or bloomed
+    if bloomed.size and sites is None:  # saturated lamps: clipped pixels drained or bloomed
+        # (a mosaic's bloom is not modelled: its clipped sites stay censored)
         fits = _prefer_bloomed(fits, bloomed, win, org, use, cens, cl, noise, prior)
     for f, e in zip(fits, smear):  # the exposure in line times, for row_time_shift
         if f.row_response is not None:
@@ -295,7 +322,7 @@ def _shared_size_prior(fits: list[LampFit], partner: np.ndarray, prior: np.ndarr
 
 
 def _refit_with_shared_size(
-    fits, partner, win, org, use, cens, cl, floor, noise, prior, n_iter, tol_px
+    fits, partner, win, org, use, cens, cl, floor, noise, prior, n_iter, tol_px, sites=None
 ) -> list[LampFit]:
     """fits with each small lamp refitted under its partner's size (_shared_size_prior), from
     its own fit at that size; a refit that does not converge, or that its pixels refuse,
@@ -319,6 +346,7 @@ def _refit_with_shared_size(
         n_iter,
         tol_px,
         np.array([fits[i].smear_per_skew for i in idx]),
+        None if sites is None else sites[idx],
     )
     fits = list(fits)
     for i, f in zip(idx, again):
@@ -328,7 +356,7 @@ def _refit_with_shared_size(
 
 
 def _fit_sharp(
-    win, org, use, cens, cl, floor, noise, start, prior, n_iter, tol_px
+    win, org, use, cens, cl, floor, noise, start, prior, n_iter, tol_px, sites=None
 ) -> list[LampFit]:
     """fit_lamps without the exposure smear: small lamps from several starts, the best kept."""
     n = win.shape[0]
@@ -336,7 +364,7 @@ def _fit_sharp(
     small = np.flatnonzero(start[:, 2] < SMALL_LAMP_PX)
     if small.size == 0:
         return fit_from_starts(
-            win, org, use, cens, cl, floor, noise, start, prior, n_iter, tol_px, smear
+            win, org, use, cens, cl, floor, noise, start, prior, n_iter, tol_px, smear, sites
         )
     # Extra starts for the small lamps: pushed away from the nearest pixel centre (the moments
     # are pulled towards it), and smaller or larger.
@@ -363,6 +391,7 @@ def _fit_sharp(
         n_iter,
         tol_px,
         smear[owner],
+        None if sites is None else sites[owner],
     )
     best = list(fits[:n])
     for f, i in zip(fits[n:], owner[n:]):

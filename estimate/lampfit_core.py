@@ -66,13 +66,14 @@ def lamp_params(f: LampFit) -> np.ndarray:
 
 
 def fit_from_starts(
-    win, org, use, cens, level, floor, noise, start, prior, n_iter, tol_px, smear
+    win, org, use, cens, level, floor, noise, start, prior, n_iter, tol_px, smear, site_gain=None
 ) -> list[LampFit]:
     """The fit of estimate.lampfit.fit_lamps from given starts: win (n, h, w) with unused
     pixels zeroed, use (n, h, w) bool, cens (n, h, w) bool censored pixels at or above level
     (n,), floor (n,) the noise's floor per window (NaN: none; PixelNoise.observed), start
     (n, N_PARAMS), prior (n, 2) the size prior's mean and sd, px; smear (n,) exposure / line
-    time (estimate.lamp_model.exposure_smear)."""
+    time (estimate.lamp_model.exposure_smear); site_gain (n, h, w): each pixel's colour-mosaic
+    site gain g (None: 1, a grey sensor), win then the mosaic / g (frames.response.SiteSampling)."""
     n, h, w = win.shape
     u_edges = org[:, 0:1] + np.arange(w + 1)[None, :]
     v_edges = org[:, 1:2] + np.arange(h + 1)[None, :]
@@ -86,12 +87,20 @@ def fit_from_starts(
     cmask = cens.reshape(n, -1)
     n_cens = cmask.sum(axis=1)
     lam = np.full(n, 1e-3)
+    gain = None if site_gain is None else np.asarray(site_gain, np.float64).reshape(n, -1)
 
     def residual(m, k):
         """Residuals, weights and d(expected stored value)/d(model) (len(k), h*w) of lamps k
         (the noise's floor: PixelNoise.observed): a censored pixel counts only while the
-        model is below its level."""
-        expected, var, slope = noise.observed(m, floor[k, None])
+        model is below its level. On a mosaic a site of gain g stores g m with the sensor's
+        noise (floor included) there: its equalised value's mean is E / g, its variance
+        var / g^2, its slope unchanged."""
+        if gain is None:
+            expected, var, slope = noise.observed(m, floor[k, None])
+        else:
+            g = gain[k]
+            expected, var, slope = noise.observed(g * m, floor[k, None])
+            expected, var = expected / g, var / (g * g)
         below = cmask[k] & (m < level[k, None])
         r = np.where(cmask[k], np.where(below, level[k, None] - m, 0.0), x[k] - expected)
         return r, (wmask[k] + below) / var, np.where(cmask[k], 1.0, slope)

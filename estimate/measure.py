@@ -14,7 +14,7 @@ import numpy as np
 
 from frames.errors import DatasetError
 from frames.exr import read_signal, read_signal_rows
-from frames.response import linearize, pixel_format
+from frames.response import linearize_frame, pixel_format
 from frames.sensor import saturation_threshold
 from scenes.coordinates import R_world_camera
 
@@ -221,11 +221,13 @@ def measure_frame(
             path, lambda st, meta: rows_to_read(st, saturation_level=level_of(meta))
         )
         saturation_level = level_of(meta)
+        sites = None
         if not pixel_format(meta).linear_grey:
             # Encoded or mosaic pixels: the whole frame made linear grey light before any
-            # statistic, threshold, moment or fit (frames.response); clipped pixels +inf.
+            # statistic, threshold, moment or fit (frames.response); clipped pixels +inf; a
+            # mosaic's lamps fitted site by site (frames.response.SiteSampling).
             meta, signal = read_signal(path)
-            signal, stats = linearize(signal, meta, saturation_level), None
+            (signal, sites), stats = linearize_frame(signal, meta, saturation_level), None
             saturation_level = None
     except DatasetError as e:
         rec.update(status="unreadable", reason=str(e))
@@ -243,8 +245,9 @@ def measure_frame(
         smear_per_skew=smear_per_skew_of(meta),
         geometry=geometry_of(meta, _attitude(log), lamps),
         previous=previous,
+        sites=sites,
     )
-    del signal
+    del signal, sites
     rec.update(
         status=det.status,
         reason=det.reason,

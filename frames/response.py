@@ -282,23 +282,51 @@ def pixel_format(meta, **override) -> PixelFormat:
     return PixelFormat(**{**fields, **override})
 
 
-def linear_signal(values, fmt: PixelFormat, saturation_level: float | None = None):
-    """Stored values (H, W) -> linear grey light (H, W) float32 in stored units: the curve
-    undone, then the mosaic divided by its site-gain map (gains measured here where fmt has
-    none). Pixels at or above saturation_level (a stored value) become +inf: clipped, whatever
-    the curve or the site made of them (estimate.detect counts +inf as saturated)."""
+@dataclass(frozen=True)
+class SiteSampling:
+    """A mosaic frame as the lamp fit sees it (estimate.lampfit): every site's own light, the
+    linear mosaic divided by its site gain (equalised: the grey image of the lamp, no weak site
+    quieted), and the site-gain map (H, W). A site of gain g reads g x the grey image with the
+    sensor's noise, so its equalised value has variance var_sensor(g m) / g^2: a weak site
+    carries little of the lamp's information, and is weighted by it, not set to a level."""
+
+    equalised: np.ndarray  # (H, W) float32, +inf where clipped
+    site_gain: np.ndarray  # (H, W) float32, each site's gain (MIN_SITE_GAIN at the least)
+
+
+def linear_frame(values, fmt: PixelFormat, saturation_level: float | None = None):
+    """(linear grey light (H, W) float32, SiteSampling or None): linear_signal's image (for
+    detection and moments: the weak sites' noise quieted) and, for a mosaic, the per-site
+    sampling the lamp fit weighs by (None for a grey frame)."""
     stored = np.asarray(values)
     out = decode(stored, fmt.pixel_response, fmt.white_level)
+    sites = None
     if fmt.cfa_pattern != "none":
         gains = fmt.site_gains or estimate_site_gains(out, fmt.cfa_pattern, fmt.lamp_colour)
         finite = np.where(np.isfinite(out), out, 0.0)
         near = lamp_neighbourhood(finite, fmt.cfa_pattern, LAMP_FRACTION, LAMP_GROW_PX)
-        out = equalise(out, fmt.cfa_pattern, gains)
-        out = quiet_weak_sites(out, fmt.cfa_pattern, gains, near)
-        out = out.astype(np.float32)
+        eq = equalise(out, fmt.cfa_pattern, gains)
+        gain_map = site_gain_map(fmt.cfa_pattern, gains, eq.shape).astype(np.float32)
+        out = quiet_weak_sites(eq, fmt.cfa_pattern, gains, near).astype(np.float32)
+        sites = SiteSampling(eq.astype(np.float32), gain_map)
     if saturation_level is not None:
-        out = np.where(stored >= saturation_level, np.float32(np.inf), out)
-    return out
+        clipped = stored >= saturation_level
+        out = np.where(clipped, np.float32(np.inf), out)
+        if sites is not None:
+            sites = SiteSampling(
+                np.where(clipped, np.float32(np.inf), sites.equalised), sites.site_gain
+            )
+    return out, sites
+
+
+def linear_signal(values, fmt: PixelFormat, saturation_level: float | None = None):
+    """Stored values (H, W) -> linear grey light (H, W) float32 in stored units: the curve
+    undone, then the mosaic divided by its site-gain map (gains measured here where fmt has
+    none) and its weak sites' background noise quieted (quiet_weak_sites). Pixels at or above
+    saturation_level (a stored value) become +inf: clipped, whatever the curve or the site made
+    of them (estimate.detect counts +inf as saturated). The lamp fit's per-site view of the
+    same frame: linear_frame."""
+    return linear_frame(values, fmt, saturation_level)[0]
 
 
 def linearize(values, meta, saturation_level: float | None = None):
@@ -308,3 +336,12 @@ def linearize(values, meta, saturation_level: float | None = None):
     if fmt.linear_grey:
         return values
     return linear_signal(values, fmt, saturation_level)
+
+
+def linearize_frame(values, meta, saturation_level: float | None = None):
+    """linear_frame under what the frame header `meta` declares ((values, None) for a linear
+    grey frame: no copy)."""
+    fmt = pixel_format(meta)
+    if fmt.linear_grey:
+        return values, None
+    return linear_frame(values, fmt, saturation_level)

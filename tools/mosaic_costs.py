@@ -1,0 +1,122 @@
+"""What a colour mosaic costs in position error, declared and hidden, against the same frames
+rendered on a grey sensor (docs/diagnosis-results.md, "What real cameras do to the pixels").
+
+    .venv/bin/python tools/mosaic_costs.py [--root DIR] [--frames 4] [--no-diagnose]
+
+Renders (Mitsuba, in this process; skipped where DIR/NAME already holds a render) the small
+preset's pixel-chain tracks (tests/test_pixel_chain.py's BASE, --frames frames per track) with
+sensor noise on: clean, an RGGB mosaic declared in the header (color_filter_array, gains R 1,
+G 0.1, B 0.03) and the same mosaic hidden (imported as grey). Prints for each `v2v evaluate`'s
+compensated and continuous-time position RMS over usable frames as a multiple of the clean one,
+and each one's mean error over its bound (crb_frame_pos_m, crb_ct_pos_m); then diagnose's
+position RMS (diagnose.ladder) with the mosaic declared, hidden and ignored, and hidden with
+color_filter_array fitted (diagnose.fit.fit_effect).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+BASE = [
+    "sweep.ego_speeds_mps=[10,30]",
+    "sweep.target_speeds_mps=[0]",
+    "sweep.gaps_m=[8,14]",
+    "sweep.lateral_offsets_m=[0,1.0]",
+    "camera.mount_height_m=1.2",
+]
+NOISE = {"name": "sensor_noise", "params": {}}
+RENDERS = {
+    "clean": [NOISE],
+    "bayer_declared": [{"name": "color_filter_array", "params": {}}, NOISE],
+    "bayer": [{"name": "color_filter_array", "params": {"declared": 0}}, NOISE],
+}
+
+
+def render(out: Path, sets, effects) -> Path:
+    from render.dataset import render_dataset
+    from scenes.config import apply_overrides, load_config
+    from scenes.presets import preset
+
+    if (out / "dataset.json").exists():
+        return out
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cfg = load_config(
+            apply_overrides(preset("small"), list(sets) + [f"effects={json.dumps(effects)}"])
+        )
+    if render_dataset(cfg, out, quiet=True).failed:
+        raise SystemExit(f"{out}: frames failed to render")
+    return out
+
+
+def evaluate_errors(root: Path) -> dict:
+    """RMS of the compensated and continuous-time position errors (m) over usable frames, each
+    one's mean error / bound, and the usable count."""
+    from estimate.evaluate import estimate_dataset
+    from estimate.scoring import score_records
+    from frames.dataset import open_dataset
+
+    ds = open_dataset(root)
+    records, _ = estimate_dataset(ds)
+    score_records(records, ds)
+    use = [r for r in records if r["usable"]]
+    out = {"usable": f"{len(use)}/{len(records)}"}
+    for key, crb in (("comp", "crb_frame_pos_m"), ("ct", "crb_ct_pos_m")):
+        e = np.array([r[f"err_{key}_m"] for r in use], dtype=float)
+        b = np.array([r[crb] for r in use], dtype=float)
+        ok = np.isfinite(e)
+        out[key] = float(np.sqrt(np.mean(e[ok] ** 2)))
+        both = ok & np.isfinite(b) & (b > 0)
+        out[f"{key}_over_bound"] = float(np.sqrt(np.mean((e[both] / b[both]) ** 2)))
+        out[f"{key}_bound"] = float(np.sqrt(np.mean(b[both] ** 2)))
+    return out
+
+
+def diagnose_rms(root: Path, fit_cfa: bool = False) -> float:
+    from diagnose.data import load
+    from diagnose.fit import fit_effect, full_effect
+    from diagnose.ladder import ladder
+    from diagnose.problem import Problem
+
+    prob = Problem(load(root))
+    effects = [full_effect(fit_effect(prob, "color_filter_array"))] if fit_cfa else []
+    return ladder(prob, [], effects)[-1]["pos_rms_m"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--root", type=Path, default=Path("/tmp/v2v-mosaic-costs"))
+    ap.add_argument("--frames", type=int, default=4)
+    ap.add_argument("--no-diagnose", action="store_true")
+    args = ap.parse_args()
+    sets = BASE + [f"sweep.n_frames={args.frames}"]
+    roots = {n: render(args.root / f"{n}_{args.frames}", sets, fx) for n, fx in RENDERS.items()}
+    ev = {n: evaluate_errors(r) for n, r in roots.items()}
+    c = ev["clean"]
+    for n, e in ev.items():
+        print(
+            f"evaluate {n:15s} usable {e['usable']}: compensated {e['comp'] * 100:.2f} cm "
+            f"({e['comp'] / c['comp']:.2f}x clean, error/bound {e['comp_over_bound']:.2f}); "
+            f"continuous-time {e['ct'] * 100:.2f} cm ({e['ct'] / c['ct']:.2f}x, "
+            f"error/bound {e['ct_over_bound']:.2f}); bound {e['comp_bound'] / c['comp_bound']:.2f}x"
+            f" / {e['ct_bound'] / c['ct_bound']:.2f}x clean's"
+        )
+    if args.no_diagnose:
+        return
+    clean = diagnose_rms(roots["clean"])
+    for label, root, fit in (
+        ("declared", roots["bayer_declared"], False),
+        ("hidden, ignored", roots["bayer"], False),
+        ("hidden, color_filter_array fitted", roots["bayer"], True),
+    ):
+        rms = diagnose_rms(root, fit)
+        print(f"diagnose {label:34s} {rms * 100:.2f} cm ({rms / clean:.2f}x clean)")
+
+
+if __name__ == "__main__":
+    main()
