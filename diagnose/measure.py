@@ -21,7 +21,7 @@ import numpy as np
 from frames.atomic import atomic_path
 from frames.errors import DatasetError
 from frames.exr import read_signal
-from frames.response import estimate_site_gains, linear_signal, pixel_format
+from frames.response import estimate_site_gains, linear_frame, linear_signal, pixel_format
 from frames.sensor import saturation_threshold
 from scenes.coordinates import R_world_camera
 
@@ -123,8 +123,9 @@ def measure_image(path: Path, lamps, pixels: dict | None = None) -> dict:
     saturation_level = saturation_threshold(meta.white_level)
     fmt = pixel_format(meta, **(pixels or {}))
     geometry = geometry_of(meta, R_world_camera(0.0, 0.0, 0.0), lamps)
+    sites = None
     if not fmt.linear_grey:  # (clipped pixels become +inf: saturated whatever the curve)
-        signal, saturation_level = linear_signal(signal, fmt, saturation_level), None
+        (signal, sites), saturation_level = linear_frame(signal, fmt, saturation_level), None
         # A mosaic divided by its site gains keeps a few amplified weak-site specks beside the
         # lamps: the brightest level pair, not the geometric choice among other lights, which
         # found no pair in one frame in four of a Bayer render (measured 2026-12-25).
@@ -134,6 +135,7 @@ def measure_image(path: Path, lamps, pixels: dict | None = None) -> dict:
         lamp_size_ratio=lamps.diameter_m / lamps.separation_m,
         saturation_level=saturation_level,
         geometry=geometry,
+        sites=sites,  # (a mosaic: weak-site specks and other colours' lights left out)
     )
     if not det.usable:
         return {"meta": meta, "dropped": f"{det.status}: {det.reason}"}
@@ -179,6 +181,7 @@ _MEASURING_MODULES = (
     "diagnose/measure.py",
     "estimate/detect.py",
     "estimate/pairing.py",
+    "estimate/site_colour.py",
     "frames/exr.py",
     "frames/signal_stats.py",
     "frames/sensor.py",

@@ -9,7 +9,9 @@ lamps can stand above the threshold:
 - a weak site's noise, amplified 1 / g (33 x at B 0.03): one site above the threshold with no
   strong site of the target's colour lit beside it. A real lamp, of any size, lights the
   strong sites most (their gain is the largest): a component with no strong site above the
-  threshold is a speck (`weak_only`);
+  threshold is not one (`weak_only`). So is a white lamp where the weakest gain is under the
+  detection threshold's 5 % of the peak: its strongest sites then stay below the threshold
+  its amplified weakest ones set;
 - a light of another colour (a white street lamp, a headlamp): it lights every site about
   alike, so on the stored mosaic its second-strongest colour reads about what its strongest
   does, where the target's reads g_2 of it (0.1). A component whose ratio, over its box grown
@@ -40,7 +42,8 @@ class ColourVerdicts:
         parts = []
         if self.weak_only:
             parts.append(
-                f"{self.weak_only} weak-site speck(s) (no site of the lamps' colour lit) left out"
+                f"{self.weak_only} blob(s) lit at the weaker sites only (a light of another "
+                "colour, or a weak site's noise amplified 1 / gain) left out"
             )
         if self.off_colour:
             parts.append(
