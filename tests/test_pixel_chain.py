@@ -5,7 +5,8 @@ law, a Bayer mosaic made by hand from a linear frame with numpy. Rendered (small
 noise on, slow): a recording stored as 8-bit sRGB or as a raw RGGB mosaic, each declared (the
 estimator linearises it: the error as clean) and hidden (imported as linear grey: diagnose
 ranks the right effect first, the curve's slope at mid-level within 20 %, the pattern right,
-the error after within 1.5 x clean).
+the error after within 1.5 x clean); `v2v evaluate` on the declared mosaic, its lamps fitted
+site by site (tests/test_mosaic_fit.py has that fit's closed-form checks).
 """
 
 import math
@@ -234,6 +235,43 @@ def clean_rms(rendered):
 @pytest.mark.parametrize("name", ["srgb_declared", "bayer_declared"])
 def test_declared_pixels_are_linearised_before_measuring(rendered, clean_rms, name):
     assert _pos_rms(_problem(rendered[name])) <= 1.5 * clean_rms
+
+
+def _evaluate_rms(ds):
+    """`v2v evaluate`'s (estimate.evaluate.estimate_dataset) compensated and continuous-time
+    position RMS over the usable frames, m, each one's RMS of error / bound, and the count."""
+    from estimate.evaluate import estimate_dataset
+    from estimate.scoring import score_records
+    from frames.dataset import open_dataset
+
+    d = open_dataset(ds)
+    records, _ = estimate_dataset(d)
+    score_records(records, d)
+    use = [r for r in records if r["usable"]]
+    out = {"usable": len(use), "frames": len(records)}
+    for key, crb in (("comp", "crb_frame_pos_m"), ("ct", "crb_ct_pos_m")):
+        e = np.array([r[f"err_{key}_m"] for r in use], dtype=float)
+        b = np.array([r[crb] for r in use], dtype=float)
+        out[key] = float(np.sqrt(np.mean(e**2)))
+        out[f"{key}_over_bound"] = float(np.sqrt(np.mean((e / b) ** 2)))
+    return out
+
+
+@pytest.mark.slow
+def test_declared_mosaic_evaluate_fits_every_site_by_its_gain(rendered):
+    """`v2v evaluate` on the declared RGGB mosaic: every frame usable (weak-site specks and
+    other colours left out of the pairing, estimate.site_colour) and the lamp fit weighing
+    each site by its gain (estimate.lampfit): the continuous-time error as clean's within
+    1.5 x, the compensated within 2 x (this 2-frame track's error is mostly its speed's), both
+    within 1.5 x of their bounds. Weighing every site alike gave 7.0 x / 2571 x clean on 32
+    frames, 10 unusable (tools/mosaic_costs.py, 2026-12-25). The bound's floor on a mosaic is
+    higher: R sites alone carry a red lamp's information, 2.5-3.5 x the grey sd in the closed
+    form of tests/test_mosaic_fit.py for 1.3-2.3 px lamps; these errors are not all noise."""
+    clean, bayer = _evaluate_rms(rendered["clean"]), _evaluate_rms(rendered["bayer_declared"])
+    assert bayer["usable"] == bayer["frames"] == clean["usable"]
+    assert bayer["ct"] <= 1.5 * clean["ct"], (bayer, clean)
+    assert bayer["comp"] <= 2.0 * clean["comp"], (bayer, clean)
+    assert bayer["comp_over_bound"] <= 1.5 and bayer["ct_over_bound"] <= 1.5, bayer
 
 
 def _ranked(prob):
