@@ -122,7 +122,8 @@ def fit_frame_lamps(
         if read_var > 0:
             noise = PixelNoise(read_var, source="measured (background spread)")
         elif sites is not None and det.threshold > det.background:
-            noise = relative_shot_noise(det.threshold - det.background)
+            peak = max(det.left.peak, det.right.peak) - det.background
+            noise = relative_shot_noise(det.threshold - det.background, peak)
         else:
             noise = PixelNoise(1.0, source="unit weights (no background noise measured)")
         fits = fit(noise, first)
@@ -160,16 +161,20 @@ def fit_frame_lamps(
     return "; ".join(notes)
 
 
-def relative_shot_noise(level: float) -> PixelNoise:
+def relative_shot_noise(level: float, peak: float) -> PixelNoise:
     """A mosaic's noise model where no background noise can be measured (a night frame's dark
-    pixels clipped at the ADC's floor: their MAD is 0): unit variance at zero light, as the
-    grey frames' unit weights, plus shot noise equal to it at `level` above the background
-    (the detection threshold's, 5 % of the peak). Why not unit weights: they weigh a site of
-    gain g by g^2 against the strongest, where shot noise (a lit lamp's) weighs it by g: a
-    10 x weaker G site carries a tenth of an R site's information, not a hundredth, and
-    the fit's covariance (the bound) should say so."""
+    pixels clipped at the ADC's floor: their MAD is 0): shot noise with a floor, (level + m) /
+    peak, i.e. at zero light the shot noise at `level` (the detection threshold's, 5 % of the
+    peak) and 1 at the lamps' peak (m, peak: above the background). Why not unit weights: they
+    weigh a site of gain g by g^2 against the strongest, where shot noise (a lit lamp's) weighs
+    it by g: a 10 x weaker G site carries a tenth of an R site's information, not a
+    hundredth, and the fit's covariance (the bound) should say so. Why 1 at the peak: the
+    fit's priors (size, skew) are absolute, and this keeps their balance with the pixels what
+    the grey frames' unit weights give it (a model 20 x noisier at the peak held a fast lamp's
+    skew at 0: 0.3 px off in v)."""
+    peak = max(float(peak), float(level))
     return PixelNoise(
-        1.0, 1.0 / level, source="unit weights + shot noise (no background noise measured)"
+        level / peak, 1.0 / peak, source="relative shot noise (no background noise measured)"
     )
 
 

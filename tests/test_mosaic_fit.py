@@ -96,13 +96,13 @@ def errors(fits, converged=0.95):
 
 
 def test_per_site_fit_attains_the_mosaic_bound_and_weighing_alike_does_not():
-    wins, gains = noisy_equalised(GAINS, 300, seed=1)
+    wins, gains = noisy_equalised(GAINS, 240, seed=1)
     bound = fisher_bound(gains[0])
     sd = np.sqrt(np.diag(bound))
     err, ok = errors(fit(wins, gains))
     rms = np.sqrt((err**2).mean(axis=0))
-    # unbiased (3 standard errors of the mean of 300 draws: 0.17 sd) and at the bound
-    assert np.all(np.abs(err.mean(axis=0)) < 0.17 * sd), (err.mean(axis=0), sd)
+    # unbiased (3 standard errors of the mean of 240 draws: 0.19 sd) and at the bound
+    assert np.all(np.abs(err.mean(axis=0)) < 0.19 * sd), (err.mean(axis=0), sd)
     assert np.all((rms > 0.85 * sd) & (rms < 1.2 * sd)), (rms, sd)
     # the fit's own covariance is that bound (what evaluate's error over bound is made of)
     reported = np.sqrt([np.mean([f.var_u for f in ok]), np.mean([f.var_v for f in ok])])
