@@ -126,16 +126,14 @@ def measure_image(path: Path, lamps, pixels: dict | None = None) -> dict:
     sites = None
     if not fmt.linear_grey:  # (clipped pixels become +inf: saturated whatever the curve)
         (signal, sites), saturation_level = linear_frame(signal, fmt, saturation_level), None
-        # A mosaic divided by its site gains keeps a few amplified weak-site specks beside the
-        # lamps: the brightest level pair, not the geometric choice among other lights, which
-        # found no pair in one frame in four of a Bayer render (measured 2026-12-25).
-        geometry = None
     det = detect_lamps(
         signal,
         lamp_size_ratio=lamps.diameter_m / lamps.separation_m,
         saturation_level=saturation_level,
         geometry=geometry,
-        sites=sites,  # (a mosaic: weak-site specks and other colours' lights left out)
+        # (a mosaic: weak-site specks and other colours' lights left out before pairing; with
+        # them in, the geometric choice found no pair in one frame in four of a Bayer render)
+        sites=sites,
     )
     if not det.usable:
         return {"meta": meta, "dropped": f"{det.status}: {det.reason}"}
