@@ -15,6 +15,7 @@ from scenes.presets import preset
 # A reference trajectory is fitted piecewise: constant acceleration holds over half a second of
 # driving, not over a recording's minutes.
 SEGMENT_S = 0.5
+NEGLIGIBLE_M = 1e-6  # an acceleration's displacement over a segment below this is none
 
 
 def _fit_motion(t, x, v):
@@ -32,6 +33,12 @@ def _fit_motion(t, x, v):
     if len(t) < 2:
         A = A[:, :2]
     c = np.linalg.lstsq(A, np.concatenate([x, v]), rcond=None)[0]
+    if len(c) > 2 and abs(c[2]) * float(tau.max()) ** 2 / 2 < NEGLIGIBLE_M:
+        # An acceleration moving the vehicle < 1 um over the segment is rounding (ns stamps,
+        # float64 positions); written from t = 0 at Unix times (1.7e9 s) it would become
+        # start_x ~ a t^2 / 2 ~ 1e11 m and a "stop" instant inside the recording.
+        A = A[:, :2]
+        c = np.linalg.lstsq(A, np.concatenate([x, v]), rcond=None)[0]
     x1, v1, a = c[0], c[1], (c[2] if len(c) > 2 else 0.0)
     rms = float(np.sqrt(((x1 + v1 * tau + a * tau * tau / 2 - x) ** 2).mean()))
     # The same motion written from t = 0 (scenes.track.motion_x): a braking vehicle's stop

@@ -1,11 +1,15 @@
 """``v2v import SOURCE --out DATASET [...]`` and its alias ``v2v import-frames --images DIR``.
 
   v2v import SOURCE --out DATASET [--camera camera.json] [--logs logs.csv [--logs-offset S]]
-      [--max-gap S] [--truth truth.csv | --gnss gnss.csv --vehicle vehicle.json] [--lamps J]
+      [--max-gap S] [--truth truth.csv | [--gnss gnss.csv] --vehicle vehicle.json] [--lamps J]
       [--shutter rolling|global --readout-s S --exposure-s S --readout-direction D]
       [--timestamp-ref REF] [--cfa-pattern P] [--pixel-response R] [--attitude Y,P,R]
       [--frame-metadata F] [--video-start T] [--image-topic T] [--speed-topic T]
-      [--imu-topic T] [--gnss-topic T] [--quiet]
+      [--imu-topic T] [--gnss-topic T] [--gnss-topics EGO,TARGET] [--quiet]
+
+A reference: --truth (one row per frame), --gnss + --vehicle (GNSS/INS samples of both
+vehicles, frames/reference.py), or --vehicle alone with a bag holding both vehicles'
+sensor_msgs/NavSatFix (frames/gnss_fix.py).
 
 SOURCE: a folder of PNG/TIFF/EXR/DNG images (stem = frame id), a ROS bag (.bag; a ROS 2 folder
 with metadata.yaml or a .db3; .mcap) or a video (.mp4/.mkv/.mov/.avi); `v2v inspect SOURCE`
@@ -73,6 +77,13 @@ def _attitude(text: str) -> tuple[float, float, float]:
     return y, p, r
 
 
+def _topic_pair(text: str) -> tuple[str, str]:
+    pair = tuple(x.strip() for x in text.split(","))
+    if len(pair) != 2 or not all(pair):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected EGO_TOPIC,TARGET_TOPIC")
+    return pair
+
+
 def _parser(prog: str, legacy: bool) -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog=prog, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -114,7 +125,17 @@ def _parser(prog: str, legacy: bool) -> argparse.ArgumentParser:
     c.add_argument("--readout-direction", choices=READOUT_DIRECTIONS, default=None)
     c.add_argument("--cfa-pattern", choices=CFA_PATTERNS, default=None)
     c.add_argument("--pixel-response", default=None, help="linear | srgb | gamma:G | unknown")
-    add_topic_options(ap.add_argument_group("streams"))
+    streams = ap.add_argument_group("streams")
+    add_topic_options(streams)
+    if not legacy:
+        streams.add_argument(
+            "--gnss-topics",
+            type=_topic_pair,
+            default=None,
+            metavar="EGO,TARGET",
+            help="the ego's and the target's NavSatFix topics: with --vehicle, the reference "
+            "from the source (default: the two there are, the target's named 'target')",
+        )
     return ap
 
 
@@ -164,7 +185,7 @@ def main(argv=None) -> int:
             vehicle=a.vehicle,
             lamps=a.lamps,
             camera_fields=fields,
-            topics=topics_of(a),
+            topics={**topics_of(a), "gnss_pair": a.gnss_topics},
             attitude_deg=a.attitude,
             source_options={"frame_metadata": a.frame_metadata, "video_start_s": a.video_start},
             quiet=a.quiet,

@@ -39,6 +39,7 @@ from .camera_desc import (
 from .checksums import sha256_file, write_checksums
 from .errors import DatasetError
 from .exr import write_frame
+from .gnss_fix import source_reference
 from .progress import Progress
 from .reference import read_geometry, read_gnss, truth_rows
 from .resample import (
@@ -96,7 +97,8 @@ def import_recording(
 ) -> dict:
     """Import a recording; returns {"imported": [ids], "skipped": {id: reason}, "notes": [...]}.
     camera_fields: command-line camera fields (camera_desc.FIELDS names) over camera.json;
-    topics: role -> stream name (sources.ROLES); source_options: open_source's. Raises
+    topics: role -> stream name (sources.ROLES; "gnss_pair": the ego's and the target's
+    NavSatFix, frames/gnss_fix.py); source_options: open_source's. Raises
     DatasetError for what stops the run (camera, logs, truth or lamps unreadable, no frame)."""
     out = Path(out)
     if not max_gap_s >= 0:
@@ -123,12 +125,9 @@ def import_recording(
     plan, log_table = signal_plan(source, roles, logs, logs_offset_s, attitude_deg)
     for p in {id(p): p for p in plan.values() if hasattr(p, "notes")}.values():
         notes.extend(p.notes)
-    reference = _reference(truth, gnss, vehicle)
-    if roles["reference"] and not reference:
-        notes.append(
-            f"{roles['reference']} (GNSS) not used: a reference needs both vehicles' motion "
-            "(--gnss gnss.csv --vehicle vehicle.json, or --truth)"
-        )
+    reference = _reference(truth, gnss, vehicle) or source_reference(
+        source, streams, roles, topics, vehicle, truth, notes
+    )
     image_stream = next(s for s in streams if s.name == roles["images"])
     (out / layout.FRAMES_DIR).mkdir(parents=True, exist_ok=True)
     log_ids = {str(f): i for i, f in enumerate(log_table["frame_id"])} if log_table else {}
@@ -213,8 +212,8 @@ def _folder_cfa(source_path, declared_cfa) -> dict:
 
 def _reference(truth, gnss, vehicle) -> dict | None:
     """The reference: {"truth": table} or {"gnss", "geometry"}, with its clock; None."""
-    if gnss is not None or vehicle is not None:
-        if truth or gnss is None or vehicle is None:
+    if gnss is not None or (vehicle is not None and truth):  # (--vehicle alone: gnss_fix.py)
+        if truth or vehicle is None:
             raise DatasetError("a GNSS reference needs both --gnss and --vehicle, and no --truth")
         return {
             "gnss": read_gnss(Path(gnss)),
