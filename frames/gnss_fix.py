@@ -181,6 +181,8 @@ def source_reference(source, streams, roles, topics, vehicle, truth, notes) -> d
             "gnss.csv with --vehicle, or --truth"
         )
     ego_topic, target_topic = fix_topics(streams, (topics or {}).get("gnss_pair"))
+    # (both fixes are taken: choose_streams' "took the one with most messages" does not apply)
+    notes[:] = [n for n in notes if not n.startswith("reference: ")]
     ego, target = source.signal(ego_topic), source.signal(target_topic)
     tables, derived = gnss_from_fixes(ego, target)
     notes.extend([*ego.notes, *target.notes, *derived])
