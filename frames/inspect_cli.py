@@ -36,12 +36,21 @@ def inspect_source(path, topics: dict | None = None, logs=None, logs_offset_s: f
     "notes": [...], "logs": coverage or None}. DatasetError for an unreadable source."""
     import dataclasses
 
+    from .gnss_fix import fix_topics
     from .resample import TIME_SERIES, coverage, logs_kind, read_signal_log
     from .sources import choose_streams, open_source
 
     source = open_source(path)
     streams = source.streams()
     takes, notes = choose_streams(streams, topics)
+    if sum(s.kind == "gnss" for s in streams) == 2:  # both vehicles' fixes (frames/gnss_fix.py)
+        try:
+            ego, target = fix_topics(streams, None)
+        except DatasetError:
+            pass
+        else:
+            takes["reference"] = f"{ego} (ego) + {target} (target), with --vehicle vehicle.json"
+            notes = [n for n in notes if not n.startswith("reference: ")]
     rows = [{**dataclasses.asdict(s), "rate_hz": s.rate_hz} for s in streams]
     out = {"source": str(path), "kind": source.kind, "streams": rows, "takes": takes}
     out["notes"], out["logs"] = notes, None

@@ -7,8 +7,10 @@ of stamps and a 50 Hz logs.csv on the vehicle clock (0.3 s from the camera's); a
 and a ROS 1 bag written with rosbags' own writers (mono16 sensor_msgs/Image, CameraInfo in each
 spelling, geometry_msgs/TwistStamped speed at 50 Hz and sensor_msgs/Imu at 100 Hz on their own
 sample instants); an 8-bit H.264 MP4 written with PyAV (sRGB curve with headroom, as a dashcam
-encodes, not the brightest pixel at 255) with the 50 Hz logs.csv; and an MCAP whose stamps mark
-mid-exposure. Frame stamps are absolute (Unix-like) times; tracks lie 1 s apart.
+encodes, not the brightest pixel at 255) with the 50 Hz logs.csv, and the same codes stored
+losslessly; an MCAP whose stamps mark mid-exposure; and an MCAP with both vehicles'
+sensor_msgs/NavSatFix as its reference (frames/gnss_fix.py) beside a gnss.csv of the same
+samples. Frame stamps are absolute (Unix-like) times; tracks lie 1 s apart.
 
 Expected values come from the closed forms written here: the sRGB curve of IEC 61966-2-1, the
 mid-exposure instant (H - 1) x line_time / 2 + exposure / 2 after the first row's start, the
@@ -264,7 +266,8 @@ def srgb_encode(x: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
 
 
-def video(rec: dict, render: Path, path: Path) -> Path:
+def video(rec: dict, render: Path, path: Path, codec="libx264", pix_fmt="yuv420p",
+          options=(("crf", "18"),)) -> Path:  # fmt: skip
     """H.264 (libx264, crf 18, yuv420p) MP4 of the rendered colour frames, code = 255 x
     srgb(L / VIDEO_WHITE), PTS = the stamps after the first on a 1/90000 s time base."""
     import av
@@ -273,8 +276,8 @@ def video(rec: dict, render: Path, path: Path) -> Path:
 
     files = sorted((render / "frames").glob("*.exr"), key=lambda p: _render_order(render, p))
     with av.open(str(path), "w") as out:
-        s = out.add_stream("libx264", rate=36, options={"crf": "18"})
-        s.width, s.height, s.pix_fmt = rec["meta"].width_px, rec["meta"].height_px, "yuv420p"
+        s = out.add_stream(codec, rate=36, options=dict(options))
+        s.width, s.height, s.pix_fmt = rec["meta"].width_px, rec["meta"].height_px, pix_fmt
         s.time_base = Fraction(1, 90000)
         for t, p in zip(rec["t"], files):
             rgb = np.asarray(read_frame(p).rgb, dtype=np.float64)
@@ -451,6 +454,9 @@ def results(tmp_path_factory):
         str(logs), "--logs-offset", str(LOGS_OFFSET_S), "--video-start", repr(float(rec["t"][0])),
         "--truth", str(truth),
     ]  # fmt: skip
+    # the same 8 bits and curve, losslessly (libx264rgb, qp 0): what the 8 bits alone cost
+    lossless = video(rec, render, root / "dash_rgb.mp4", "libx264rgb", "rgb24", (("qp", "0"),))
+    imports["mp4_lossless"] = [str(lossless), *imports["mp4"][1:]]
     samples = gnss_samples(rec)
     vehicle = str(vehicle_json(rec, root / "vehicle.json"))
     imports["folder_gnss"] = [*imports["folder"][:-2], "--gnss",
@@ -477,7 +483,7 @@ def _pos(r: dict) -> list[float]:
 
 
 def test_every_source_imports_every_frame_with_one_command(results):
-    for name in ("folder", "mcap", "ros1", "mid_exposure", "mp4", "folder_gnss", "mcap_gnss"):
+    for name in [k for k, v in results.items() if isinstance(v, dict)]:
         r = results[name]
         assert r["rc"] == 0, (name, r["stderr"])
         info = json.loads((r["ds"] / "dataset.json").read_text())
@@ -539,6 +545,16 @@ def test_an_8bit_dashcam_video_within_its_stated_cost(results):
     from frames.exr import read_frame
 
     assert read_frame(header).meta.pixel_response == "srgb"
+
+
+def test_an_8bit_srgb_video_coded_losslessly_diagnoses_as_the_folder(results):
+    # 8 bits on the sRGB curve with headroom cost nothing the diagnosis sees: H.264's lossy
+    # coding is the video's whole cost (measured; docs/recordings.md).
+    r, f = results["mp4_lossless"], results["folder"]
+    assert r["diag"]["summary"]["verdict"]["attributed"] == ["clock_offset"]
+    effect, offset, sigma = _top(r)
+    assert effect == "clock_offset" and abs(offset - _top(f)[1]) <= sigma
+    np.testing.assert_allclose(_pos(r), _pos(f), rtol=0, atol=1e-4)
 
 
 def test_a_reference_from_the_bags_own_gnss_fixes(results):
