@@ -482,6 +482,15 @@ def _pos(r: dict) -> list[float]:
     return [s["pos_rms_m"] for s in r["diag"]["ladder"]]
 
 
+def same_diagnosis(r: dict, f: dict, atol_m: float) -> None:
+    """r's verdict is f's (the hidden offset attributed), its value within r's sigma of f's,
+    the position errors of the ladder (model, + the offset) equal to atol_m."""
+    assert r["diag"]["summary"]["verdict"]["attributed"] == ["clock_offset"]
+    effect, offset, sigma = _top(r)
+    assert effect == "clock_offset" and abs(offset - _top(f)[1]) <= sigma
+    np.testing.assert_allclose(_pos(r), _pos(f), rtol=0, atol=atol_m)
+
+
 def test_every_source_imports_every_frame_with_one_command(results):
     for name in [k for k, v in results.items() if isinstance(v, dict)]:
         r = results[name]
@@ -517,10 +526,7 @@ def test_stamps_marking_mid_exposure_diagnose_as_the_folder(results):
     # x 30 m/s = 7 um).
     r, f = results["mid_exposure"], results["folder"]
     assert results["dt"] == pytest.approx(239 * 0.1 / 240 / 2 + 0.001 / 2)
-    assert r["diag"]["summary"]["verdict"]["attributed"] == ["clock_offset"]
-    effect, offset, sigma = _top(r)
-    assert effect == "clock_offset" and abs(offset - _top(f)[1]) <= sigma
-    np.testing.assert_allclose(_pos(r), _pos(f), rtol=0, atol=2e-5)
+    same_diagnosis(r, f, atol_m=2e-5)
     header = next((r["ds"] / "frames").glob("*.exr"))
     from frames.exr import read_frame
 
@@ -551,10 +557,7 @@ def test_an_8bit_srgb_video_coded_losslessly_diagnoses_as_the_folder(results):
     # 8 bits on the sRGB curve with headroom cost nothing the diagnosis sees: H.264's lossy
     # coding is the video's whole cost (measured; docs/recordings.md).
     r, f = results["mp4_lossless"], results["folder"]
-    assert r["diag"]["summary"]["verdict"]["attributed"] == ["clock_offset"]
-    effect, offset, sigma = _top(r)
-    assert effect == "clock_offset" and abs(offset - _top(f)[1]) <= sigma
-    np.testing.assert_allclose(_pos(r), _pos(f), rtol=0, atol=1e-4)
+    same_diagnosis(r, f, atol_m=1e-4)
 
 
 def test_a_reference_from_the_bags_own_gnss_fixes(results):
@@ -577,7 +580,4 @@ def test_the_bags_gnss_reference_diagnoses_as_the_gnss_csv(results):
     # Equal to float64's resolution of the trajectories diagnose fits through the rows, written
     # from t = 0 (diagnose/sampled_truth.py): x = start + v t at t = 1.7e9 s rounds to ~4 um.
     r, f = results["mcap_gnss"], results["folder_gnss"]
-    assert r["diag"]["summary"]["verdict"]["attributed"] == ["clock_offset"]
-    effect, offset, sigma = _top(r)
-    assert effect == "clock_offset" and abs(offset - _top(f)[1]) <= sigma
-    np.testing.assert_allclose(_pos(r), _pos(f), rtol=0, atol=2e-5)
+    same_diagnosis(r, f, atol_m=2e-5)
