@@ -42,13 +42,17 @@ def _camera(width: int, height: int) -> dict:
 
 
 def _image(i: int, width: int, height: int, dtype) -> np.ndarray:
-    """A frame with structure (a gradient and two bright disks moving), (H, W) of dtype."""
+    """A frame as a camera gives it: a dim gradient, two bright disks moving and sensor noise
+    (Gaussian, 1 % of full scale, seeded by the frame index), (H, W) of dtype. The noise matters:
+    it is what makes a real frame hard to compress (a noiseless gradient compresses ~10x)."""
     top = np.iinfo(dtype).max
     y, x = np.mgrid[0:height, 0:width]
-    img = (x + y + 7 * i) % 256 * (top // 1024)
+    img = (x + y + 7 * i) % 256 * (top / 1024) + np.random.default_rng(i).normal(
+        0.0, top / 100, (height, width)
+    )
     for cx in (width * 0.4 + i, width * 0.6 + i):
         img = np.where((x - cx) ** 2 + (y - height / 2) ** 2 < 36, top, img)
-    return img.astype(dtype)
+    return np.clip(img, 0, top).astype(dtype)
 
 
 def _folder(root: Path, n: int, width: int, height: int, mosaic: bool) -> Path:

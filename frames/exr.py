@@ -35,6 +35,8 @@ from .header import ROW_STARTS_ATTR, FrameMeta, header_attributes, meta_from_hea
 HALF_MIN_NORMAL = 2.0**-14
 _ROW_STARTS = ROW_STARTS_ATTR  # header attribute (v2v-frame/2)
 _ROW_STARTS_V1 = "row_start_s"  # per-pixel channel (v2v-frame/1)
+# Lossless OpenEXR compressions write_frame takes ("none": OpenEXR's NO_COMPRESSION).
+COMPRESSIONS = ("zip", "zips", "piz", "rle", "none")
 
 
 @dataclass
@@ -74,29 +76,40 @@ def write_frame(
     layers: dict | None = None,
     pixel_type: str = "float",
     rendered_row_start_s: np.ndarray | None = None,
+    compression: str = "zip",
+    stats: "signal_stats.SignalStats | None" = None,
 ) -> None:
     """Write a frame atomically (temporary file, fsync, rename).
 
-    rgb: (H, W, 3) radiance; pixel_type "float" (32-bit) or "half" (16-bit: about half the
-    file, relative precision 2^-11, far below the Monte Carlo noise of a render; float32 input
-    goes through to_half, float16 input is written as given).
+    rgb: (H, W, 3) radiance, or (H, W) one plane (a grey camera, a mosaic) stored as the single
+    channel Y (a third of the file and of the work; every reader gives it back repeated in R,
+    G, B). pixel_type "float" (32-bit) or "half" (16-bit: about half the file, relative
+    precision 2^-11, far below the Monte Carlo noise of a render; float32 input goes through
+    to_half, float16 input is written as given). compression: a lossless OpenEXR scheme,
+    COMPRESSIONS ("zip", the default, is what renders use; "piz" is faster and smaller on a
+    camera's noisy frames, docs/speed.md).
     rendered_row_start_s: (H,) exposure start of each row as rendered, s (header attribute).
+    stats: the signal's statistics if the caller has them (the importer's, from the recorded
+    codes: frames.import_pixels); None: computed here from the stored values.
     """
     import OpenEXR
 
     if pixel_type not in ("float", "half"):
         raise ValueError(f"pixel_type {pixel_type!r}: expected 'float' or 'half'")
+    if compression not in COMPRESSIONS:
+        raise ValueError(f"compression {compression!r}: expected one of {', '.join(COMPRESSIONS)}")
     rgb = (
         np.ascontiguousarray(rgb, dtype=np.float32)
         if pixel_type == "float"
         else np.ascontiguousarray(to_half(rgb))
     )
-    if rgb.shape != (meta.height_px, meta.width_px, 3):
+    size = (meta.height_px, meta.width_px)
+    if rgb.shape not in (size, size + (3,)):
         raise ValueError(
             f"{path}: rgb shape {rgb.shape} does not match meta {meta.height_px} x {meta.width_px}"
         )
     header = {
-        "compression": OpenEXR.ZIP_COMPRESSION,
+        "compression": getattr(OpenEXR, f"{compression.upper()}_COMPRESSION".replace("NONE", "NO")),
         "type": OpenEXR.scanlineimage,
         **header_attributes(meta),
     }
@@ -109,8 +122,10 @@ def write_frame(
         header[_ROW_STARTS] = starts  # a float vector attribute
     # The detection channel's whole-frame statistics, of the values as stored: a reader can
     # then decode only the lamps' rows (read_signal_rows).
-    header.update(signal_stats.to_header(signal_stats.signal_stats(rgb[..., 0])))
-    channels = {"RGB": rgb}
+    if stats is None:
+        stats = signal_stats.signal_stats(rgb if rgb.ndim == 2 else rgb[..., 0])
+    header.update(signal_stats.to_header(stats))
+    channels = {"Y": rgb} if rgb.ndim == 2 else {"RGB": rgb}
     for name, arr in (layers or {}).items():
         channels[name] = np.ascontiguousarray(arr)
     _use_all_cores(OpenEXR)

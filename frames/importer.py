@@ -10,9 +10,9 @@ command line: frames/import_cli.py (`v2v import`) and frames/import_frames.py
 (`v2v import-frames`).
 
 Pixels as recorded: stored value = (value - black_level_dn) x radiance_per_dn, nothing else; a
-mosaic stays one plane (written to R, G and B alike, its pattern in the header's cfa_pattern),
-encoded values stay encoded (the header's pixel_response says how). A linear grey folder imports
-byte for byte as `import-frames` always did.
+mosaic or a grey frame stays one plane (the file's one channel Y, read back in R, G and B alike;
+a mosaic's pattern in the header's cfa_pattern), encoded values stay encoded (the header's
+pixel_response says how). Half floats where they hold the values exactly, PIZ compression.
 
 One bad frame (unreadable, wrong size, no log row, no log coverage, a stamp going backwards, no
 reference) is reported and skipped; the rest are imported. Exit status: 0 all imported, 1 some
@@ -39,6 +39,7 @@ from .camera_desc import (
 from .checksums import sha256_file, write_checksums
 from .errors import DatasetError
 from .exr import write_frame
+from .import_pixels import stored_values
 from .progress import Progress
 from .reference import read_geometry, read_gnss, truth_rows
 from .resample import (
@@ -55,15 +56,8 @@ from .tables import read_truth, write_logs, write_truth
 
 __all__ = ["import_frames", "import_recording"]
 TIMESTAMP_REF_DEFAULT = "first_row_start"
+IMPORT_COMPRESSION = "piz"  # frames.exr.COMPRESSIONS; measured in docs/speed.md
 _LEGACY_CLOCK = "logs.csv t_frame_s (camera clock)"
-
-
-def to_radiance(dn: np.ndarray, black_dn: float, radiance_per_dn: float) -> np.ndarray:
-    """Stored values: (value - black level) x radiance per DN, (H, W, 3) float32; one plane
-    (grey or a mosaic) repeated in R, G, B (after the arithmetic: the same values, a third of
-    the work)."""
-    x = ((np.asarray(dn, dtype=np.float64) - black_dn) * radiance_per_dn).astype(np.float32)
-    return np.repeat(x[..., None], 3, axis=2) if x.ndim == 2 else x
 
 
 def _read_lamps(lamps) -> dict:
@@ -300,8 +294,8 @@ def _import_one(frame, cam, declared, out, logs_in, plan, max_gap_s, ref, lamps,
     if isinstance(meta, str):
         return f"{where}: {meta}"
     dest = layout.frame_path(out, fid)
-    stored = to_radiance(frame.pixels, black, cam["radiance_per_dn"])
-    job = state["writer"].submit(_write, dest, meta, stored)
+    stored, stats = stored_values(frame.pixels, black, cam["radiance_per_dn"])
+    job = state["writer"].submit(_write, dest, meta, stored, stats)
     _settle(state)
     state["pending"] = (fid, job, log_row, truth_row)
     state["seen"].add(fid)
@@ -309,9 +303,11 @@ def _import_one(frame, cam, declared, out, logs_in, plan, max_gap_s, ref, lamps,
     return ""
 
 
-def _write(dest: Path, meta, stored) -> str:
-    """One frame file, written atomically; its sha256."""
-    write_frame(dest, meta, stored)
+def _write(dest: Path, meta, stored, stats) -> str:
+    """One frame file, written atomically; its sha256. PIZ: on a camera's noisy frames about
+    twice as fast as ZIP and smaller (docs/speed.md); half where to_radiance chose it."""
+    kind = "half" if stored.dtype == np.float16 else "float"
+    write_frame(dest, meta, stored, pixel_type=kind, compression=IMPORT_COMPRESSION, stats=stats)
     return sha256_file(dest)
 
 

@@ -179,6 +179,8 @@ def test_mosaic_tiff_with_declared_pattern_and_srgb_png_keep_their_values(tmp_pa
 
 def test_linear_grey_import_is_the_frame_written_from_its_closed_form(tmp_path):
     """Byte for byte: what import-frames always wrote (header without the pixel-format fields)."""
+    import OpenEXR
+
     from frames.exr import write_frame
     from frames.header import FrameMeta
 
@@ -221,10 +223,15 @@ def test_linear_grey_import_is_the_frame_written_from_its_closed_form(tmp_path):
         black_level_dn=10.0,
     )
     grey = ((dn.astype(np.float64) - 10) * 0.25).astype(np.float32)
-    write_frame(tmp_path / "expect.exr", meta, np.repeat(grey[..., None], 3, axis=2))
-    assert (tmp_path / "ds" / "frames" / "g.exr").read_bytes() == (
-        tmp_path / "expect.exr"
-    ).read_bytes()
+    # One plane: the file's single channel Y, float (12-bit codes x 0.25 need 12 significant
+    # bits, more than a half float holds), PIZ compressed.
+    write_frame(tmp_path / "expect.exr", meta, grey, compression="piz")
+    got = tmp_path / "ds" / "frames" / "g.exr"
+    assert got.read_bytes() == (tmp_path / "expect.exr").read_bytes()
+    with OpenEXR.File(str(got)) as f:
+        chans = {k: np.array(c.pixels) for k, c in f.channels().items()}
+    assert list(chans) == ["Y"] and chans["Y"].dtype == np.float32
+    np.testing.assert_array_equal(chans["Y"], grey)
     info = json.loads((tmp_path / "ds" / "dataset.json").read_text())
     assert info["timestamp_ref"] == {"value": "first_row_start", "from": "default"}
 

@@ -19,8 +19,10 @@ Bad input: a bag that does not open is a DatasetError naming the file; a message
 deserialise or decode is a BadFrame (images) or a dropped, counted sample (signals); a bag that
 ends early (truncated, corrupt chunk) gives every message before the damage and one line saying
 where reading stopped (a sqlite3 bag whose database still opens). A ROS 1 bag cut before its
-index, or an MCAP file cut before its footer, cannot be opened by rosbags at all: that is one
-DatasetError naming the file and the tool that repairs it (`rosbag reindex`, `mcap recover`).
+index cannot be opened by rosbags at all: that is one DatasetError naming the file and the tool
+that repairs it (`rosbag reindex`). An MCAP file cut before its footer is read front to back with
+the ``mcap`` library (frames/sources/mcap_stream.py): every message of a complete chunk is kept,
+and the one line saying where reading stopped names the byte.
 """
 
 from __future__ import annotations
@@ -63,6 +65,7 @@ MAD_TO_SIGMA = 1.4826
 # cut short loses them, and these tools (not this reader) rebuild them.
 _REPAIR = {
     "ros1": " (a ROS 1 bag cut short loses its index: `rosbag reindex` repairs it)",
+    # (only where reading it front to back finds no topic either: mcap_stream.py)
     "mcap": " (an MCAP file cut short loses its footer: `mcap recover` repairs it)",
 }
 
@@ -139,11 +142,24 @@ class RosBag:
             reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
             reader.open()
         except Exception as e:  # rosbags, sqlite3, yaml, struct: all mean "not a readable bag"
+            stream = self._mcap_stream(path) if self.kind == "mcap" else None
+            if stream is not None:
+                return _Opened(stream)
             hint = _REPAIR.get(self.kind, "") * any(k in str(e).lower() for k in ("index", "magic"))
             raise DatasetError(
                 f"{self.path}: not a readable {self.kind} bag ({type(e).__name__}: {e}){hint}"
             ) from None
         return _Opened(reader)
+
+    def _mcap_stream(self, path: Path):
+        """An MCAP file rosbags cannot open (cut before its footer) read front to back, or None
+        where that finds no topic either (frames/sources/mcap_stream.py)."""
+        from .mcap_stream import open_footerless
+
+        stream = open_footerless(path)
+        if stream is not None and stream.note not in self.notes:
+            self.notes.append(stream.note)
+        return stream
 
     def _messages(self, reader, topics: list[str]):
         """(connection, receive time ns, message or the exception, index on its topic) for the
