@@ -44,7 +44,7 @@ def _camera(width: int, height: int) -> dict:
 def _image(i: int, width: int, height: int, dtype) -> np.ndarray:
     """A frame as a camera gives it: a dim gradient, two bright disks moving and sensor noise
     (Gaussian, 1 % of full scale, seeded by the frame index), (H, W) of dtype. The noise matters:
-    it is what makes a real frame hard to compress (a noiseless gradient compresses ~10x)."""
+    it is what makes a real frame hard to compress (a noiseless gradient flatters the write)."""
     top = np.iinfo(dtype).max
     y, x = np.mgrid[0:height, 0:width]
     img = (x + y + 7 * i) % 256 * (top / 1024) + np.random.default_rng(i).normal(
@@ -152,7 +152,8 @@ def _speed_log(root: Path, n: int) -> Path:
 
 
 def bench_kind(kind: str, n: int = 24, width: int = 1200, height: int = 800) -> dict:
-    """One kind's import rate: {"frames", "wall_s", "frames_per_s", "realtime_ratio"}, or
+    """One kind's import rate: {"frames", "wall_s", "frames_per_s", "realtime_ratio",
+    "cpu_ms_per_frame"}, or
     {"skipped": why} where its reader or library is missing."""
     from frames.importer import import_recording
 
@@ -172,7 +173,7 @@ def bench_kind(kind: str, n: int = 24, width: int = 1200, height: int = 800) -> 
             src, options = _video(root, n, width, height), {"video_start_s": T0}
         else:
             src, extra = _bag(root, kind, n, width, height), {}
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.process_time()
         rep = import_recording(
             src,
             root / "ds",
@@ -182,7 +183,7 @@ def bench_kind(kind: str, n: int = 24, width: int = 1200, height: int = 800) -> 
             quiet=True,
             **extra,
         )
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.process_time() - cpu
     finally:
         shutil.rmtree(root, ignore_errors=True)
     done = len(rep["imported"])
@@ -192,6 +193,8 @@ def bench_kind(kind: str, n: int = 24, width: int = 1200, height: int = 800) -> 
         "wall_s": wall,
         "frames_per_s": done / wall,
         "realtime_ratio": done / wall / SENSOR_FPS,
+        # CPU time of all the process's threads per frame: what a busy machine cannot hide
+        "cpu_ms_per_frame": cpu / max(done, 1) * 1e3,
         "size": f"{width} x {height}",
     }
 
@@ -215,6 +218,7 @@ def summary_lines(res: dict) -> list[str]:
         else:
             lines.append(
                 f"  {kind:20s} {r['frames_per_s']:7.1f} frames/s ({r['realtime_ratio']:.2f}x the "
-                f"{res['sensor_fps']:.0f} fps sensor; {r['frames']} frames of {r['size']})"
+                f"{res['sensor_fps']:.0f} fps sensor; {r['cpu_ms_per_frame']:.0f} ms CPU a frame; "
+                f"{r['frames']} frames of {r['size']})"
             )
     return lines

@@ -35,10 +35,22 @@ def stored_values(dn: np.ndarray, black_dn: float, radiance_per_dn: float):
     table = code_table(int(dn.max()), black_dn, radiance_per_dn)
     half = to_half(table)
     exact = np.array_equal(half.astype(np.float32), table)
-    stored = (half if exact else table)[dn]
+    stored = _look_up(dn, half if exact else table)
     rising = radiance_per_dn > 0  # the values then sort as the codes do
     stats = code_stats(dn if dn.ndim == 2 else dn[..., 0], table) if rising else None
     return stored, stats
+
+
+def _look_up(dn: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """table[dn]; for 8-bit codes through OpenCV's LUT (about 4x numpy's indexing: a colour
+    video frame's 2.9 M lookups), a half table as its 16-bit patterns (the same bits)."""
+    if dn.dtype != np.uint8:
+        return table[dn]
+    import cv2
+
+    full = np.resize(table, 256)  # codes above the frame's largest never occur
+    bits = full.view(np.uint16) if full.dtype == np.float16 else full
+    return cv2.LUT(np.ascontiguousarray(dn), bits).view(table.dtype)
 
 
 def _order_values(values: np.ndarray, counts: np.ndarray, ks) -> np.ndarray:

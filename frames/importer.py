@@ -56,7 +56,10 @@ from .tables import read_truth, write_logs, write_truth
 
 __all__ = ["import_frames", "import_recording"]
 TIMESTAMP_REF_DEFAULT = "first_row_start"
-IMPORT_COMPRESSION = "piz"  # frames.exr.COMPRESSIONS; measured in docs/speed.md
+# frames.exr.COMPRESSIONS by source kind, measured (docs/speed.md): a camera's raw frames are
+# noisy (PIZ: faster and smaller than ZIP), a lossy video's are smooth (ZIP: as fast, smaller).
+IMPORT_COMPRESSION = {"video": "zip"}
+IMPORT_COMPRESSION_DEFAULT = "piz"
 _LEGACY_CLOCK = "logs.csv t_frame_s (camera clock)"
 
 
@@ -128,6 +131,7 @@ def import_recording(
     log_ids = {str(f): i for i, f in enumerate(log_table["frame_id"])} if log_table else {}
     state = {"done": [], "skipped": {}, "sums": {}, "log_rows": [], "truth_rows": []}
     state.update(last_t=-math.inf, clock=None, seen=set(), pending=None)
+    state["compression"] = IMPORT_COMPRESSION.get(source.kind, IMPORT_COMPRESSION_DEFAULT)
     bar = Progress("import", image_stream.count, quiet=quiet, unit="frames")
     # Frame n is written and checksummed on a writer thread while frame n + 1 is read (OpenEXR
     # compresses outside the GIL): two frames' pixels in memory at most.
@@ -295,7 +299,7 @@ def _import_one(frame, cam, declared, out, logs_in, plan, max_gap_s, ref, lamps,
         return f"{where}: {meta}"
     dest = layout.frame_path(out, fid)
     stored, stats = stored_values(frame.pixels, black, cam["radiance_per_dn"])
-    job = state["writer"].submit(_write, dest, meta, stored, stats)
+    job = state["writer"].submit(_write, dest, meta, stored, stats, state["compression"])
     _settle(state)
     state["pending"] = (fid, job, log_row, truth_row)
     state["seen"].add(fid)
@@ -303,11 +307,11 @@ def _import_one(frame, cam, declared, out, logs_in, plan, max_gap_s, ref, lamps,
     return ""
 
 
-def _write(dest: Path, meta, stored, stats) -> str:
-    """One frame file, written atomically; its sha256. PIZ: on a camera's noisy frames about
-    twice as fast as ZIP and smaller (docs/speed.md); half where to_radiance chose it."""
+def _write(dest: Path, meta, stored, stats, compression: str) -> str:
+    """One frame file, written atomically (half where import_pixels chose it, compression as
+    IMPORT_COMPRESSION); its sha256."""
     kind = "half" if stored.dtype == np.float16 else "float"
-    write_frame(dest, meta, stored, pixel_type=kind, compression=IMPORT_COMPRESSION, stats=stats)
+    write_frame(dest, meta, stored, pixel_type=kind, compression=compression, stats=stats)
     return sha256_file(dest)
 
 
