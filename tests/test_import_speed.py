@@ -14,32 +14,12 @@ import OpenEXR
 import pytest
 
 from frames.exr import read_frame, read_signal, read_signal_rows, write_frame
-from frames.header import FrameMeta
 from frames.import_pixels import stored_values
 from frames.signal_stats import signal_stats
+from test_frame_io import _meta  # a complete header of any size
 
 H, W = 40, 56
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _meta(h=H, w=W) -> FrameMeta:
-    return FrameMeta(
-        frame_id="f",
-        t_frame_s=0.0,
-        width_px=w,
-        height_px=h,
-        fx_px=50.0,
-        fy_px=50.0,
-        cx_px=w / 2,
-        cy_px=h / 2,
-        shutter_mode="rolling",
-        readout_s=0.01,
-        line_time_s=0.01 / h,
-        line_time_convention="T/H",
-        readout_direction="top_to_bottom",
-        timestamp_ref="first_row_start",
-        exposure_s=0.002,
-    )
 
 
 def _channels(path: Path) -> dict:
@@ -52,7 +32,7 @@ def test_one_plane_is_one_y_channel_that_every_reader_gives_back(tmp_path, pixel
     plane = np.random.default_rng(1).integers(0, 255, (H, W)).astype(np.float32)
     plane[7, 9] = 4000.0  # a lamp, so the row-limited read has somewhere to look
     p = tmp_path / "y.exr"
-    write_frame(p, _meta(), plane, pixel_type=pixel_type, compression="piz")
+    write_frame(p, _meta(H, W), plane, pixel_type=pixel_type, compression="piz")
     chans, compression = _channels(p)
     assert list(chans) == ["Y"] and compression == OpenEXR.PIZ_COMPRESSION
     assert chans["Y"].dtype == (np.float16 if pixel_type == "half" else np.float32)
@@ -66,7 +46,7 @@ def test_one_plane_is_one_y_channel_that_every_reader_gives_back(tmp_path, pixel
     assert stats is not None and stats.row_max[7] == 4000.0
     np.testing.assert_array_equal(sig[5:10], plane[5:10])
     with pytest.raises(ValueError, match="compression 'lzma'"):
-        write_frame(tmp_path / "z.exr", _meta(), plane, compression="lzma")
+        write_frame(tmp_path / "z.exr", _meta(H, W), plane, compression="lzma")
 
 
 def _exact_in_half(v: np.ndarray) -> bool:
