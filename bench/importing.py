@@ -3,8 +3,8 @@
 Inputs are made here, not through the project's exporter: 16-bit grey PNGs and 16-bit RGGB
 mosaic TIFFs (OpenCV) in a folder with a frame_metadata.csv of stamps; ROS 2 sqlite3, MCAP and
 ROS 1 bags of sensor_msgs/Image (bayer_rggb8, the raw 8-bit mosaic an industrial camera's driver
-publishes) with a geometry_msgs/TwistStamped speed topic at 50 Hz (rosbags' writers); an
-8-bit H.264 MP4 (PyAV). Each is imported with import_recording, the same call `v2v import`
+publishes; mcap_jpeg: sensor_msgs/CompressedImage, 8-bit grey JPEG) with a
+geometry_msgs/TwistStamped speed topic at 50 Hz (rosbags' writers); an 8-bit H.264 MP4 (PyAV). Each is imported with import_recording, the same call `v2v import`
 makes (pixels, header, EXR write, checksum, logs); the rate is frames over that wall time, input
 making excluded. A kind whose reader module (frames/sources/rosbag.py, video.py) is missing is
 skipped with the reason.
@@ -23,8 +23,18 @@ import numpy as np
 
 SENSOR_FPS = 36.0
 T0 = 1.7e9  # camera-clock time of the first frame, s (absolute, as recordings stamp them)
-KINDS = ("folder_png16", "folder_mosaic_tiff", "ros2_sqlite3", "mcap", "ros1", "video_mp4")
-_READER = {"ros2_sqlite3": "rosbag", "mcap": "rosbag", "ros1": "rosbag", "video_mp4": "video"}
+KINDS = (
+    "folder_png16",
+    "folder_mosaic_tiff",
+    "ros2_sqlite3",
+    "mcap",
+    "mcap_jpeg",
+    "ros1",
+    "video_mp4",
+)
+_READER = {k: "rosbag" for k in ("ros2_sqlite3", "mcap", "mcap_jpeg", "ros1")} | {
+    "video_mp4": "video"
+}
 
 
 def _camera(width: int, height: int) -> dict:
@@ -70,14 +80,22 @@ def _folder(root: Path, n: int, width: int, height: int, mosaic: bool) -> Path:
 
 
 def _bag(root: Path, kind: str, n: int, width: int, height: int) -> Path:
-    """A bag written with rosbags' own writers: bayer_rggb8 images at 36 fps, speed at 50 Hz."""
+    """A bag written with rosbags' own writers: bayer_rggb8 images (mcap_jpeg: 8-bit grey JPEG
+    CompressedImage, quality 95) at 36 fps, speed at 50 Hz."""
+    import cv2
+
     from rosbags.typesys import Stores, get_typestore
 
     ros1 = kind == "ros1"
     store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-    Image, Header, Time = (
+    Image, Jpeg, Header, Time = (
         store.types[t]
-        for t in ("sensor_msgs/msg/Image", "std_msgs/msg/Header", "builtin_interfaces/msg/Time")
+        for t in (
+            "sensor_msgs/msg/Image",
+            "sensor_msgs/msg/CompressedImage",
+            "std_msgs/msg/Header",
+            "builtin_interfaces/msg/Time",
+        )
     )
     Twist, TwistStamped, Vector3 = (
         store.types[t]
@@ -100,7 +118,7 @@ def _bag(root: Path, kind: str, n: int, width: int, height: int) -> Path:
     else:
         from rosbags.rosbag2 import StoragePlugin, Writer
 
-        plugin = StoragePlugin.MCAP if kind == "mcap" else StoragePlugin.SQLITE3
+        plugin = StoragePlugin.MCAP if kind.startswith("mcap") else StoragePlugin.SQLITE3
         path = root / kind
         writer, serialize = Writer(path, version=8, storage_plugin=plugin), store.serialize_cdr
     samples = []
@@ -109,14 +127,21 @@ def _bag(root: Path, kind: str, n: int, width: int, height: int) -> Path:
     for j in range(int(n / SENSOR_FPS * 50) + 3):
         samples.append((T0 - 0.02 + j / 50, "speed", j))
     with writer:
-        image_topic = writer.add_connection("/cam/image_raw", Image.__msgtype__, typestore=store)
+        jpeg = kind == "mcap_jpeg"
+        image_type = (Jpeg if jpeg else Image).__msgtype__
+        image_topic = writer.add_connection("/cam/image_raw", image_type, typestore=store)
         speed_topic = writer.add_connection(
             "/vehicle/twist", TwistStamped.__msgtype__, typestore=store
         )
         for t, what, k in sorted(samples):
             if what == "image":
-                data = np.frombuffer(_image(k, width, height, np.uint8).tobytes(), np.uint8)
-                msg = Image(header(t, k), height, width, "bayer_rggb8", 0, width, data)
+                img = _image(k, width, height, np.uint8)
+                if jpeg:
+                    ok, enc = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+                    msg = Jpeg(header(t, k), "jpeg", np.frombuffer(enc.tobytes(), np.uint8))
+                else:
+                    data = np.frombuffer(img.tobytes(), np.uint8)
+                    msg = Image(header(t, k), height, width, "bayer_rggb8", 0, width, data)
                 conn = image_topic
             else:
                 v = Vector3(x=15.0, y=0.0, z=0.0)
