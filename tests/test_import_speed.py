@@ -180,3 +180,17 @@ def test_import_of_a_truncated_mcap_bag_keeps_its_frames_in_one_clear_line(tmp_p
     assert info["import"]["imported"] >= 5
     chans, _ = _channels(tmp_path / "ds" / "frames" / "f000000.exr")
     assert list(chans) == ["Y"]
+
+
+@pytest.mark.slow
+def test_the_import_bench_measures_every_source_kind():
+    """`v2v bench --only import` at a tiny size: every kind imports every frame, none skipped."""
+    from bench.importing import KINDS, bench_import, summary_lines
+
+    res = bench_import(3, 64, 48)
+    assert set(res["kinds"]) == set(KINDS)
+    for kind, r in res["kinds"].items():
+        assert "skipped" not in r, (kind, r)
+        assert r["frames"] == 3 and r["skipped_frames"] == 0, (kind, r)
+        assert r["frames_per_s"] > 0 and r["cpu_ms_per_frame"] > 0
+    assert len(summary_lines(res)) == len(KINDS)
