@@ -4,10 +4,11 @@ Inputs are made here, not through the project's exporter: 16-bit grey PNGs and 1
 mosaic TIFFs (OpenCV) in a folder with a frame_metadata.csv of stamps; ROS 2 sqlite3, MCAP and
 ROS 1 bags of sensor_msgs/Image (bayer_rggb8, the raw 8-bit mosaic an industrial camera's driver
 publishes; mcap_jpeg: sensor_msgs/CompressedImage, 8-bit grey JPEG) with a
-geometry_msgs/TwistStamped speed topic at 50 Hz (rosbags' writers); an 8-bit H.264 MP4 (PyAV). Each is imported with import_recording, the same call `v2v import`
-makes (pixels, header, EXR write, checksum, logs); the rate is frames over that wall time, input
-making excluded. A kind whose reader module (frames/sources/rosbag.py, video.py) is missing is
-skipped with the reason.
+geometry_msgs/TwistStamped speed topic at 50 Hz (rosbags' writers); an 8-bit H.264 MP4 (PyAV).
+Each is imported with import_recording, the same call `v2v import` makes (pixels, header, EXR
+write, checksum, logs); the rate is frames over that wall time, input making excluded, and the
+CPU time of all threads per frame beside it. A kind whose reader module
+(frames/sources/rosbag.py, video.py) is missing is skipped with the reason.
 """
 
 from __future__ import annotations
