@@ -10,9 +10,9 @@ command line: frames/import_cli.py (`v2v import`) and frames/import_frames.py
 (`v2v import-frames`).
 
 Pixels as recorded: stored value = (value - black_level_dn) x radiance_per_dn, nothing else; a
-mosaic stays one plane (written to R, G and B alike, its pattern in the header's cfa_pattern),
-encoded values stay encoded (the header's pixel_response says how). A linear grey folder imports
-byte for byte as `import-frames` always did.
+mosaic or a grey frame stays one plane (the file's one channel Y, read back in R, G and B alike;
+a mosaic's pattern in the header's cfa_pattern), encoded values stay encoded (the header's
+pixel_response says how). Half floats where they hold the values exactly, PIZ compression.
 
 One bad frame (unreadable, wrong size, no log row, no log coverage, a stamp going backwards, no
 reference) is reported and skipped; the rest are imported. Exit status: 0 all imported, 1 some
@@ -40,6 +40,7 @@ from .checksums import sha256_file, write_checksums
 from .errors import DatasetError
 from .exr import write_frame
 from .gnss_fix import source_reference
+from .import_pixels import stored_values
 from .progress import Progress
 from .reference import read_geometry, read_gnss, truth_rows
 from .resample import (
@@ -56,15 +57,11 @@ from .tables import read_truth, write_logs, write_truth
 
 __all__ = ["import_frames", "import_recording"]
 TIMESTAMP_REF_DEFAULT = "first_row_start"
+# frames.exr.COMPRESSIONS by source kind, measured (docs/speed.md): a camera's raw frames are
+# noisy (PIZ: faster and smaller than ZIP), a lossy video's are smooth (ZIP: as fast, smaller).
+IMPORT_COMPRESSION = {"video": "zip"}
+IMPORT_COMPRESSION_DEFAULT = "piz"
 _LEGACY_CLOCK = "logs.csv t_frame_s (camera clock)"
-
-
-def to_radiance(dn: np.ndarray, black_dn: float, radiance_per_dn: float) -> np.ndarray:
-    """Stored values: (value - black level) x radiance per DN, (H, W, 3) float32; one plane
-    (grey or a mosaic) repeated in R, G, B (after the arithmetic: the same values, a third of
-    the work)."""
-    x = ((np.asarray(dn, dtype=np.float64) - black_dn) * radiance_per_dn).astype(np.float32)
-    return np.repeat(x[..., None], 3, axis=2) if x.ndim == 2 else x
 
 
 def _read_lamps(lamps) -> dict:
@@ -133,6 +130,7 @@ def import_recording(
     log_ids = {str(f): i for i, f in enumerate(log_table["frame_id"])} if log_table else {}
     state = {"done": [], "skipped": {}, "sums": {}, "log_rows": [], "truth_rows": []}
     state.update(last_t=-math.inf, clock=None, seen=set(), pending=None)
+    state["compression"] = IMPORT_COMPRESSION.get(source.kind, IMPORT_COMPRESSION_DEFAULT)
     bar = Progress("import", image_stream.count, quiet=quiet, unit="frames")
     # Frame n is written and checksummed on a writer thread while frame n + 1 is read (OpenEXR
     # compresses outside the GIL): two frames' pixels in memory at most.
@@ -299,8 +297,8 @@ def _import_one(frame, cam, declared, out, logs_in, plan, max_gap_s, ref, lamps,
     if isinstance(meta, str):
         return f"{where}: {meta}"
     dest = layout.frame_path(out, fid)
-    stored = to_radiance(frame.pixels, black, cam["radiance_per_dn"])
-    job = state["writer"].submit(_write, dest, meta, stored)
+    stored, stats = stored_values(frame.pixels, black, cam["radiance_per_dn"])
+    job = state["writer"].submit(_write, dest, meta, stored, stats, state["compression"])
     _settle(state)
     state["pending"] = (fid, job, log_row, truth_row)
     state["seen"].add(fid)
@@ -308,9 +306,11 @@ def _import_one(frame, cam, declared, out, logs_in, plan, max_gap_s, ref, lamps,
     return ""
 
 
-def _write(dest: Path, meta, stored) -> str:
-    """One frame file, written atomically; its sha256."""
-    write_frame(dest, meta, stored)
+def _write(dest: Path, meta, stored, stats, compression: str) -> str:
+    """One frame file, written atomically (half where import_pixels chose it, compression as
+    IMPORT_COMPRESSION); its sha256."""
+    kind = "half" if stored.dtype == np.float16 else "float"
+    write_frame(dest, meta, stored, pixel_type=kind, compression=compression, stats=stats)
     return sha256_file(dest)
 
 
