@@ -73,6 +73,10 @@ class Observations:
     dropped: dict = field(default_factory=dict)
     # Frame files read and measured by this load (the others came from MeasurementCache).
     frames_measured: int = 0
+    # The lossy codec the headers declare (frames.header.CODECS, "": none) and its full scale
+    # (the headers' white level, stored units): its noise is in the floors (diagnose.noise).
+    codec: str = ""
+    codec_full_scale: float = math.nan
 
     @property
     def n(self) -> int:
@@ -233,6 +237,12 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
         sensor=sensor,
         frames_measured=cache.measured,
     )
+    codecs = sorted({m.codec for m in metas} - {""})
+    if codecs:
+        obs.codec = codecs[0]
+        obs.codec_full_scale = float(np.nanmin([m.white_level for m in metas]))
+        if len(codecs) > 1:
+            obs.notes.append(f"the frames declare codecs {codecs}: the floors take {codecs[0]}")
     mosaics = {m.cfa_pattern for m in metas} - {"none"}
     if len(mosaics) == 1:  # a declared mosaic: its site gains measured over all the frames
         obs = remeasure(obs, {"cfa_pattern": mosaics.pop()})

@@ -39,6 +39,7 @@ from frames.signal_stats import SignalStats, signal_stats
 
 from .blob import Blob, measure_blob
 from .frame_fit import FIT_MARGIN_PX, fit_frame_lamps
+from .codec_ringing import ringing, ringing_blobs
 from .pairing import choose_pair
 
 # Moments of lamps above this radius are pixelisation-bias free to ~0.002 px (measured, see
@@ -77,6 +78,7 @@ class Detection:
     n_nonfinite: int = 0
     n_saturated: int = 0
     pixel_noise: object = None  # estimate.pixel_noise.PixelNoise of the lamp fits (None: no fit)
+    n_ringing: int = 0  # blobs left out as a codec's ringing (estimate.codec)
 
 
 def _pick_pair(blobs: list[Blob], max_candidates: int = 24) -> tuple[int, int] | None:
@@ -130,6 +132,7 @@ def detect_lamps(
     smear_per_skew: float = 0.0,
     geometry=None,
     previous=None,
+    codec=None,
 ) -> Detection:
     """Find the two tail lamps in one frame's signal channel.
 
@@ -160,6 +163,8 @@ def detect_lamps(
         "ambiguous" when two do equally well); None: the brightest level pair (_pick_pair).
     previous: ((u, v) left, (u, v) right) px of the previous frame's pair in the same track
         (with geometry only), or None.
+    codec: the compression effect the header declares (estimate.codec.codec_of) or None: blobs
+        that are a brighter blob's codec ringing are left out and counted (n_ringing, reason).
     Returns a Detection; never raises for bad pixels (they become a status and a reason).
     """
     img = np.asarray(signal)
@@ -242,22 +247,34 @@ def detect_lamps(
             b.bbox = (b.bbox[0] + X0, b.bbox[1] + Y0, b.bbox[2], b.bbox[3])
             blobs.append(b)
     blobs.sort(key=lambda b: -b.flux)
+    notes = []
+    if codec is not None and len(blobs) > 1:
+        frac, reach = ringing(codec, blobs)
+        drop = set(ringing_blobs(blobs, frac, reach))
+        if drop:
+            blobs = [b for i, b in enumerate(blobs) if i not in drop]
+            det.n_ringing = len(drop)
+            notes.append(
+                f"{len(drop)} blob(s) left out as the codec's ringing (peak <= {frac:.2f} x a "
+                f"brighter blob's, within {reach:.0f} px)"
+            )
     det.blobs = blobs
     if not blobs:
         det.reason = f"no component above threshold {thr:.4g} with positive flux"
         return det
     if len(blobs) == 1:
         det.status = "one_lamp"
-        det.reason = f"one blob at (u, v) = ({blobs[0].u:.1f}, {blobs[0].v:.1f}); two expected"
+        det.reason = "; ".join(
+            [f"one blob at (u, v) = ({blobs[0].u:.1f}, {blobs[0].v:.1f}); two expected", *notes]
+        )
         return det
-    notes = []
     if len(blobs) == 2:
         pair = (0, 1)
     elif geometry is not None:
         choice = choose_pair(geometry, blobs, previous)
         if choice.pair is None:
             det.status = "ambiguous" if choice.status == "ambiguous" else "extra_blobs"
-            det.reason = choice.reason
+            det.reason = "; ".join([choice.reason, *notes])
             return det
         pair = choice.pair
         notes.append(choice.reason)

@@ -26,6 +26,7 @@ from frames.dataset import Dataset, open_dataset
 from frames.tables import write_table
 
 from . import crb
+from .codec import codec_frame_cov
 from .crb import MIN_TRACK_DOF
 from .detect import FIT_MAX_RADIUS_PX
 from .measure import CSV_COLUMNS, blank_record, measure_frame, previous_pair
@@ -189,8 +190,10 @@ def estimate_dataset(
         left = r.pop("_left", None)
         if not np.isfinite(sigma) or left is None:
             continue
+        # A declared codec's centroid variance adds to the pixel noise's (estimate.codec).
+        cv = o.codec_var_px2 / sigma**2
         cov = crb.frame_bound(
-            o.uv, o.R_world_cam, o.K, left, o.lamp_offset_m, o.var_u, o.var_v, sigma
+            o.uv, o.R_world_cam, o.K, left, o.lamp_offset_m, o.var_u + cv, o.var_v + cv, sigma
         )
         r.update(
             crb_frame_x_m=math.sqrt(cov[0, 0]),
@@ -201,13 +204,17 @@ def estimate_dataset(
             ct, k = ct_of[r["frame_id"]]
             s_t = sigma if declared else (ct["sigma_px"] or sigma)
             cov = crb.bound_cov(ct["J1"] / s_t**2, ct["G"][k])
+            codec = codec_frame_cov(o, left)
+            cov = cov if codec is None else cov + codec
             r.update(
                 crb_ct_x_m=math.sqrt(cov[0, 0]),
                 crb_ct_y_m=math.sqrt(cov[1, 1]),
                 crb_ct_pos_m=math.sqrt(np.trace(cov)),
             )
+    ringing = 0
     for r in records:
         r.pop("_left", None)
+        ringing += int(r.pop("_n_ringing", 0) or 0)
     centres = {}
     for r in records:
         if r["lamp_centres"]:
@@ -221,6 +228,8 @@ def estimate_dataset(
             "measured_over_declared": (sigma_measured / sigma) if declared else None,
         },
         "n_tracks": len(groups),
+        # Blobs detection left out as a codec's ringing (estimate.codec), over all frames.
+        "codec_ringing_blobs": ringing,
         "notes": notes,
         "track_sigma": track_sigma,
         "pixel_noise": {

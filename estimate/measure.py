@@ -18,6 +18,7 @@ from frames.response import linearize, pixel_format
 from frames.sensor import saturation_threshold
 from scenes.coordinates import R_world_camera
 
+from .codec import centroid_var_px2, codec_of
 from .detect import FIT_MAX_RADIUS_PX, Detection, detect_lamps, rows_to_read
 from .lamp_model import smear_per_skew_of
 from .pairing import geometry_of
@@ -107,11 +108,13 @@ def blank_record(fid: str) -> dict:
     return r
 
 
-def observe_frame(det: Detection, meta, log: dict, lamps: dict) -> FrameObs:
+def observe_frame(det: Detection, meta, log: dict, lamps: dict, codec=None) -> FrameObs:
     """A usable frame's detection + header timing + logs -> the estimators' input.
 
     Capture times: the frame timestamp plus the weighted mean over each blob's rows of the
     declared row start (FrameMeta.row_start_s(), header timing) plus half the exposure.
+    codec: the header's compression effect (estimate.codec.codec_of) or None: each lamp's
+    codec centroid variance (px^2) goes with the observation for the bound.
     """
     starts = meta.row_start_s()
     rows, tcap, uv, var_u, var_v, spread_v, v_resp = [], [], [], [], [], [], []
@@ -161,6 +164,9 @@ def observe_frame(det: Detection, meta, log: dict, lamps: dict) -> FrameObs:
         line_dt_s=float(starts[1] - starts[0]) if starts.size > 1 else 0.0,
         spread_v=np.array(spread_v),
         v_response=v_resp,
+        codec_var_px2=np.array(
+            [centroid_var_px2(codec, b) if codec is not None else 0.0 for b in (det.left, det.right)]
+        ),
     )
 
 
@@ -231,6 +237,7 @@ def measure_frame(
         rec.update(status="unreadable", reason=str(e))
         return rec, None
     rec["t_frame_s"] = meta.t_frame_s
+    codec = codec_of(meta)
     if rec["track"] == -1:
         rec["track"], rec["frame_index"] = meta.track, meta.frame_index
     det = detect_lamps(
@@ -243,6 +250,7 @@ def measure_frame(
         smear_per_skew=smear_per_skew_of(meta),
         geometry=geometry_of(meta, _attitude(log), lamps),
         previous=previous,
+        codec=codec,
     )
     del signal
     rec.update(
@@ -254,6 +262,7 @@ def measure_frame(
         noise=det.noise,
         threshold=det.threshold,
         n_saturated=det.n_saturated,
+        _n_ringing=det.n_ringing,  # (estimate_dataset sums it into its info, not frames.csv)
     )
     if det.left is not None:
         for side, b in (("left", det.left), ("right", det.right)):
@@ -273,6 +282,6 @@ def measure_frame(
         return rec, None
     if not det.usable:
         return rec, None
-    o = observe_frame(det, meta, log, lamps)
+    o = observe_frame(det, meta, log, lamps, codec)
     rec["t_cap_left_s"], rec["t_cap_right_s"] = o.t_capture_s - meta.t_frame_s
     return rec, o

@@ -40,6 +40,9 @@ class FrameObs:
     # Per lamp [left, right]: its lamp fit's LampFit.row_response (estimate.row_response), or
     # None for a centroid from moments (looming_v_shift, spread_v).
     v_response: list = field(default_factory=lambda: [None, None])
+    # Per lamp [left, right]: the declared codec's centroid variance, px^2 per axis (estimate.codec;
+    # zeros: not compressed). Not in the weights: the bound adds it (estimate.evaluate).
+    codec_var_px2: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
 
 def group_tracks(

@@ -16,6 +16,8 @@ camera.json (units as in the frame header, docs/dataset-layout.md):
   cfa_pattern ("none" | RGGB | BGGR | GRBG | GBRG: a one-plane mosaic), pixel_response
   ("linear" | "srgb" | "gamma:G" | "unknown")   optional: how the stored values relate to the
   light (frames.header); default: what the source says (a folder: linear, grey)
+  codec ("" | "jpeg:Q" | "h264:CRF")   optional: the lossy codec the pixels went through
+  (frames.header.CODECS; its noise enters the centroid sigmas and the bound)
 Precedence, lowest first: the source's CameraInfo, camera.json, the command line.
 """
 
@@ -29,7 +31,7 @@ from scenes.config import LINE_TIME_CONVENTIONS, READOUT_DIRECTIONS, SHUTTER_MOD
 from scenes.shutter import line_time_from
 
 from .errors import DatasetError
-from .header import CFA_PATTERNS, PIXEL_RESPONSES, FrameMeta, pixel_response_ok
+from .header import CFA_PATTERNS, PIXEL_RESPONSES, FrameMeta, codec_setting, pixel_response_ok
 from .sensor import adc_levels, check_declared
 
 _REQUIRED = {
@@ -58,6 +60,7 @@ _OPTIONAL = {
     "white_level_dn": (float, math.nan),
     "cfa_pattern": (str, ""),  # "": as the source says
     "pixel_response": (str, ""),
+    "codec": (str, ""),
 }
 _CHOICES = {
     "shutter_mode": SHUTTER_MODES,
@@ -94,6 +97,14 @@ def read_camera_json(path: Path) -> dict:
 
 
 def _value(name: str, tp, v, where: str):
+    if tp is str and name == "codec":
+        try:
+            codec_setting(v if isinstance(v, str) else None)
+        except (ValueError, AttributeError):
+            raise DatasetError(
+                f"{where}: codec = {v!r}: expected '', jpeg:Q (Q 1-100) or h264:CRF (0-51)"
+            ) from None
+        return v
     if tp is str:
         ok = pixel_response_ok(v) if name == "pixel_response" else v in _CHOICES[name]
         if not isinstance(v, str) or not ok:

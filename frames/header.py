@@ -35,7 +35,34 @@ CFA_PATTERNS = ("none", "RGGB", "BGGR", "GRBG", "GBRG")
 # G > 0, a number), "unknown" (monotone, not declared). Encoded values are kept as recorded.
 PIXEL_RESPONSES = ("linear", "srgb", "gamma:G", "unknown")
 # Written only when they differ from these (frames before 2026-12-25 lack them; same bytes).
-PIXEL_FORMAT_DEFAULTS = {"cfa_pattern": "none", "pixel_response": "linear", "time_clock": ""}
+PIXEL_FORMAT_DEFAULTS = {
+    "cfa_pattern": "none",
+    "pixel_response": "linear",
+    "time_clock": "",
+    "codec": "",
+}
+# The lossy codec the frames went through (header attribute "codec": EXR has its own
+# "compression") (8 bits, white_level the value stored as 255):
+# "jpeg:Q" (quality 1-100) or "h264:CRF" (constant rate factor 0-51); "": none (or lossless).
+CODECS = {"jpeg": (1.0, 100.0), "h264": (0.0, 51.0)}
+
+
+def codec_setting(value: str) -> tuple[str, float] | None:
+    """(codec, quality) of a header's codec ("jpeg:75" -> ("jpeg", 75.0)), None for ""
+    (not compressed); ValueError for another form."""
+    if value == "":
+        return None
+    codec, _, q = value.partition(":")
+    try:
+        quality = float(q)
+    except ValueError:
+        quality = math.nan
+    lo, hi = CODECS.get(codec, (math.nan, math.nan))
+    if not lo <= quality <= hi:
+        raise ValueError(
+            f"codec {value!r}: expected '' or jpeg:Q (Q 1-100) or h264:CRF (CRF 0-51)"
+        )
+    return codec, quality
 
 
 def pixel_response_ok(value: str) -> bool:
@@ -91,6 +118,7 @@ class FrameMeta:
     cfa_pattern: str = "none"  # CFA_PATTERNS
     pixel_response: str = "linear"  # PIXEL_RESPONSES
     time_clock: str = ""  # which clock t_frame_s is on, e.g. "camera header stamp"; "": unnamed
+    codec: str = ""  # the lossy codec the pixels went through (CODECS), "": none
 
     def sensor(self):
         """The declared sensor (frames.sensor.Sensor; its .declared is False if none is)."""
@@ -234,6 +262,10 @@ def meta_from_header(header: dict, path) -> FrameMeta:
             f"{path}: header attribute 'pixel_response' = {_show(kwargs['pixel_response'])}: "
             f"expected one of {', '.join(PIXEL_RESPONSES)} (G a positive number)"
         )
+    try:
+        codec_setting(kwargs.get("codec", ""))
+    except ValueError as e:
+        raise DatasetError(f"{path}: header attribute {e}") from None
     for name in (
         "t_frame_s",
         "fx_px",

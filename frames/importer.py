@@ -366,6 +366,7 @@ def _header(frame, cam, declared, fid, t, log_row, legacy_time):
         exposure_s=exposure,
         cfa_pattern=pattern,
         pixel_response=response,
+        codec=cam["codec"],
         time_clock="" if legacy_time else frame.clock,
         provenance=json.dumps(provenance),
         **sensor,

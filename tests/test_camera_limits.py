@@ -177,12 +177,19 @@ def test_auto_exposure_segments_and_model():
     assert frame_indices(["t000_f00003", "t012_f00010"]).tolist() == [3, 10]
     with pytest.raises(ValueError, match="frame id 'frame7'"):
         frame_indices(["frame7"])
+    # Undeclared: fitted per segment from the lamps' flux (not from the ids), gain held.
     fm = SimpleNamespace(
         exposure_s=np.full(4, 0.001),
-        obs=SimpleNamespace(frame_id=np.array([f"t000_f{i:05d}" for i in range(4)])),
+        flux_gain=lambda u, v: np.ones(np.shape(u)),
+        obs=SimpleNamespace(
+            track=np.zeros(4, int),
+            t_log_s=np.arange(4) / 36.0,
+            flux=np.array([[1.0, 1.0], [1.0, 1.0], [0.5, 0.5], [0.5, 0.5]]),
+        ),
     )
-    AutoExposure(ev_step=-1.0, segment_frames=2, declared=0.0).model(fm)
+    AutoExposure(segment_frames=2, declared=0.0).model(fm)
     assert fm.exposure_s == pytest.approx([0.001, 0.001, 0.0005, 0.0005])
+    assert fm.flux_gain(np.zeros((4, 2)), np.zeros((4, 2)))[:, 0] == pytest.approx([1, 1, 0.5, 0.5])
 
 
 # --- rendered (Mitsuba, small preset) -----------------------------------------------------

@@ -11,9 +11,16 @@ g_n = (T_n / T_0)^-compensate (compensate 1: the loop's gain holds the stored br
 the stored brightness follows the exposure). With declared = 1 the header carries each frame's
 T_n (a camera's per-frame metadata: the estimator uses it as given); with declared = 0 it
 carries T_0 and the exposure is to be fitted per segment.
-Model side: with declared = 0, the believed exposure of each frame is T_n from ev_step (fitted)
-and the frame's index (from its id, scenes.track.frame_id); with declared = 1 the header
-already says it (nothing to change).
+Model side: with declared = 1 the header already says each frame's exposure (a camera's
+metadata: frames.importer takes a source's per-frame exposure and gain), nothing to change.
+With declared = 0 the exposure is fitted per segment from the data, not from frame ids or a
+pattern (fitted_segments): along each track in time order, a change of the lamps' log flux
+between consecutive frames that departs from the track's median change (the range's own) by
+more than STEP_LOG starts a segment; each step's size is the jump less the median of the
+other changes, and their running sum is each frame's log brightness gain g_n relative
+to the track's first segment (whose exposure the header names). The model then believes the
+exposure T_n = T_0 g_n^(1 / (1 - compensate)) (the blur, the PWM average) and the flux g_n;
+with compensate = 1 the brightness does not move and only the blur could tell (not fitted).
 Default magnitude: a one-EV step every 10 frames (night driving: street lamps passing),
 uncompensated (the gain held, a common dashcam setting); declared, as most cameras' metadata do.
 """
@@ -23,6 +30,11 @@ from __future__ import annotations
 import numpy as np
 
 from effects.base import Effect, Param, register
+
+# ln flux step, beyond the track's typical frame-to-frame change, that starts an exposure
+# segment: a quarter EV (the range's change itself varies by < 0.1 between frames of a track
+# closing at 20 m/s from 15 to 6 m; cameras step by 1/3 EV or more).
+STEP_LOG = 0.25 * np.log(2.0)
 
 
 def exposure_scale(frame_index, ev_step: float, segment_frames: float) -> np.ndarray:
@@ -86,4 +98,28 @@ class AutoExposure(Effect):
     def model(self, fm) -> None:
         if self["declared"] >= 0.5:
             return  # the header's per-frame exposure is already the model's
-        fm.exposure_s = fm.exposure_s * self._scale(frame_indices(fm.obs.frame_id))
+        obs = fm.obs
+        g = fitted_segments(obs.track, obs.t_log_s, np.nansum(obs.flux, axis=1))
+        if self["compensate"] < 1.0:
+            fm.exposure_s = fm.exposure_s * g ** (1.0 / (1.0 - self["compensate"]))
+        inner = fm.flux_gain
+        fm.flux_gain = lambda u, v: inner(u, v) * g.reshape((-1,) + (1,) * (np.ndim(u) - 1))
+
+
+def fitted_segments(track, t_s, flux, step_log: float = STEP_LOG) -> np.ndarray:
+    """Each frame's brightness gain g_n (N,) relative to its track's first exposure segment,
+    from the lamps' flux (N,) per frame (module docstring): track (N,) ids, t_s (N,) frame
+    times. Frames without a finite positive flux keep their segment's gain."""
+    track, t_s = np.asarray(track), np.asarray(t_s, float)
+    logf = np.log(np.where(np.asarray(flux, float) > 0, flux, np.nan))
+    out = np.ones(track.shape[0])
+    for k in np.unique(track):
+        idx = np.flatnonzero(track == k)
+        idx = idx[np.argsort(t_s[idx], kind="stable")]
+        d = np.diff(logf[idx])
+        d = np.where(np.isfinite(d), d, 0.0)
+        step = np.abs(d - np.median(d)) > step_log if d.size else d > 0
+        trend = float(np.median(d[~step])) if np.any(~step) else 0.0
+        step = np.abs(d - trend) > step_log
+        out[idx] = np.exp(np.concatenate([[0.0], np.cumsum(np.where(step, d - trend, 0.0))]))
+    return out

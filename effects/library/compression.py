@@ -30,7 +30,8 @@ from effects.base import Effect, Param, register
 
 LAMP_RGB = (1.0, 0.02, 0.01)  # the tail lamps' colour (scenes.config LampsConfig.radiance_rgb)
 _CAL_LAMPS = 96  # lamps per calibration setting
-_CAL_SIZE = 48  # px, square calibration image
+_CAL_SIZE = 64  # px, square calibration image (ringing reaches ~17 px from a lamp's centre)
+_CAL_LO = 24.0  # px, the lamps' centres lie in [_CAL_LO, _CAL_LO + 16) on both axes
 _GROW_PX = 2  # px measured around the lamp's extent (estimate.detect's grow_px)
 
 
@@ -94,6 +95,14 @@ def _moments(sig: np.ndarray, box: tuple) -> tuple[float, float, float]:
     return u, float((w.sum(axis=1) * (np.arange(i0, i1) + 0.5)).sum() / f), f
 
 
+def _second_moments(sig, box, u, v, f) -> tuple[float, float]:
+    """Per-axis second central moments (px^2) of sig over box about (u, v), flux f."""
+    i0, i1, j0, j1 = box
+    w = sig[i0:i1, j0:j1]
+    cu, cv = np.arange(j0, j1) + 0.5 - u, np.arange(i0, i1) + 0.5 - v
+    return float((w.sum(axis=0) * cu**2).sum() / f), float((w.sum(axis=1) * cv**2).sum() / f)
+
+
 @functools.lru_cache(maxsize=64)
 def codec_noise(codec: str, quality: float, radius_px: float, peak_fraction: float) -> dict:
     """The noise the codec adds to one lamp of radius_px whose core stores at peak_fraction of
@@ -101,31 +110,49 @@ def codec_noise(codec: str, quality: float, radius_px: float, peak_fraction: flo
     (seed 0: the same numbers every run), each encoded alone on a dark frame, its moments
     compared with the same lamp's before the codec, both over the lamp's extent + _GROW_PX.
     {"centroid_sd_px": per-axis sd (u and v
-    pooled), "centroid_bias_px": (u, v) mean shifts, "flux_rel_sd", "pixel_rms": rms error of
-    the lamp's pixels in units of full scale, "n"}."""
+    pooled), "centroid_bias_px": (u, v) mean shifts, "flux_rel_sd", "size_sd_px": sd of the
+    change of sqrt(second moment) per axis, "pixel_rms": rms error of the lamp's pixels in units
+    of full scale, "ringing_fraction": the brightest pixel the codec lights outside the lamp
+    (more than 1.5 px beyond its edge) over the lamp's peak, largest over the lamps (JPEG q 75:
+    0.19), "ringing_reach_px": how far from the lamp's centre (Chebyshev, px) the codec lights
+    pixels above 2 % of its peak (8 x 8 / 16 x 16 blocks: ~17 px), "n"}."""
     rng = np.random.default_rng(0)
-    du, dv, df, dp = [], [], [], []
+    du, dv, df, dp, ds, ring, reach = [], [], [], [], [], [0.0], [0.0]
+    yy, xx = np.mgrid[:_CAL_SIZE, :_CAL_SIZE] + 0.5  # pixel centres, px
     for _ in range(_CAL_LAMPS):
-        u0, v0 = 16.0 + rng.uniform(0, 16), 16.0 + rng.uniform(0, 16)
+        u0, v0 = _CAL_LO + rng.uniform(0, 16), _CAL_LO + rng.uniform(0, 16)
         cover = disk_image(_CAL_SIZE, u0, v0, radius_px)
         rgb = cover[..., None] * np.asarray(LAMP_RGB) * peak_fraction
         out = roundtrip(rgb, codec, quality, 1.0)
         ref = np.clip(np.round(rgb * 255.0), 0, 255) / 255.0  # the 8-bit frame before the codec
         m = int(np.ceil(radius_px)) + _GROW_PX
         box = (int(v0) - m, int(v0) + m + 1, int(u0) - m, int(u0) + m + 1)
+        red = out[..., 0].astype(np.float64)
         u1, v1, f1 = _moments(ref[..., 0], box)
-        u2, v2, f2 = _moments(out[..., 0].astype(np.float64), box)
+        u2, v2, f2 = _moments(red, box)
         du.append(u2 - u1)
         dv.append(v2 - v1)
         df.append(f2 / f1 - 1.0)
+        size_out = np.sqrt(_second_moments(red, box, u2, v2, f2))
+        ds.extend(size_out - np.sqrt(_second_moments(ref[..., 0], box, u1, v1, f1)))
         lit = cover > 0
-        dp.append(np.mean((out[..., 0][lit] - ref[..., 0][lit]) ** 2))
+        dp.append(np.mean((red[lit] - ref[..., 0][lit]) ** 2))
+        top = float(ref[..., 0].max())
+        outside = np.hypot(xx - u0, yy - v0) > radius_px + 1.5
+        if top > 0 and outside.any():
+            ring.append(float(red[outside].max()) / top)
+            lit_far = outside & (red > 0.02 * top)
+            cheb = np.maximum(np.abs(xx - u0), np.abs(yy - v0))
+            reach.append(float(cheb[lit_far].max()) if lit_far.any() else 0.0)
     du, dv = np.array(du), np.array(dv)
     return {
         "centroid_sd_px": float(np.sqrt(0.5 * (du.var() + dv.var()))),
         "centroid_bias_px": (float(du.mean()), float(dv.mean())),
         "flux_rel_sd": float(np.std(df)),
+        "size_sd_px": float(np.std(ds)),
         "pixel_rms": float(np.sqrt(np.mean(dp))),
+        "ringing_fraction": max(ring),
+        "ringing_reach_px": max(reach),
         "n": _CAL_LAMPS,
     }
 
@@ -139,6 +166,7 @@ class Compression(Effect):
         Param("codec", 0.0, "1", 0.0, 1.0, "0: JPEG (OpenCV), 1: H.264 intra (PyAV libx264)"),
         Param("quality", 75.0, "1", 1.0, 100.0, "JPEG quality (1-100) or H.264 crf (0-51)"),
         Param("full_scale", 1.25, "W m^-2 sr^-1", 1e-6, 1e6, "stored value written as 255"),
+        Param("declared", 1.0, "1", 0.0, 1.0, "1: the header says the codec (its codec attribute)"),
     )
     fittable = False  # the codec's setting is the file's, not a residual's: declared, not fitted
 
@@ -146,8 +174,26 @@ class Compression(Effect):
     def codec(self) -> str:
         return "h264" if self["codec"] >= 0.5 else "jpeg"
 
+    @property
+    def header_value(self) -> str:
+        """The frame header's codec (frames.header.CODECS): "jpeg:75", "h264:23"."""
+        return f"{self.codec}:{self['quality']:g}"
+
     def image(self, rgb, meta, rng):
         return roundtrip(rgb, self.codec, self["quality"], self["full_scale"])
+
+    def declared(self, meta_kwargs: dict) -> dict:
+        """The header's codec and white level (the 8-bit file's 255; or a lower one
+        already declared, as saturation does)."""
+        if self["declared"] < 0.5:
+            return meta_kwargs
+        w = float(meta_kwargs.get("white_level", np.nan))
+        fs = self["full_scale"]
+        return {
+            **meta_kwargs,
+            "codec": self.header_value,
+            "white_level": min(w, fs) if w == w else fs,
+        }
 
     def noise(self, radius_px: float, peak: float) -> dict:
         """codec_noise for lamps of radius_px whose core stores `peak` (the frame's units),

@@ -1,0 +1,143 @@
+"""A lossy codec the frames went through (the header's codec, frames.header.CODECS), as
+detection and the bound take it: its ringing left out of the blobs, its centroid noise added to
+each lamp's variance.
+
+Ringing: JPEG and H.264 quantise the DCT coefficients of the 8 x 8 / 16 x 16 blocks a lamp
+touches, which lights pixels around it, up to ~20 % of its peak (JPEG q 75) and up to ~17 px
+from its centre (effects.library.compression.codec_noise measures both). A blob within that
+reach of a brighter blob and under that fraction of its peak (with MARGIN) is the codec's, not
+a lamp: it is left out of the pairing and counted. Two lamps of a pair are equally bright, so
+neither is ever taken for the other's ringing.
+Centroid noise: the codec moves a lamp's centroid by an amount set by where it sits in the
+block grid (noise over frames; sd from codec_noise for the lamp's radius and level), which is
+independent of the sensor's pixel noise: its variance adds to each lamp's centroid variance,
+so the solvers' weights, the bound (estimate.crb) and diagnose's sigmas all carry it.
+Units: px (image frame, scenes.coordinates), stored units for levels.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+
+from frames.header import codec_setting
+
+from .codec_ringing import level_key, radius_key
+
+CAL_PAIRS = 32  # two-lamp frames per calibration setting (detected_noise)
+
+
+def codec_of(meta):
+    """The compression effect (effects.library.compression.Compression) a frame header declares,
+    its full scale the header's white level (1.25 if none), or None when not compressed."""
+    c = codec_setting(getattr(meta, "codec", ""))
+    if c is None:
+        return None
+    from effects.library.compression import Compression
+
+    white = float(meta.white_level)
+    fs = white if math.isfinite(white) and white > 0 else 1.25
+    return Compression(codec=1.0 if c[0] == "h264" else 0.0, quality=c[1], full_scale=fs)
+
+
+def lamp_noise(codec, radius_px: float, peak: float) -> dict:
+    """codec_noise for a lamp of radius_px whose brightest pixel stores `peak` (stored units),
+    its centroid sd ("centroid_sd_px") that of this package's detection (detected_noise), on
+    coarse steps (radius 0.25 px, level 0.1 of full scale) so that a dataset calibrates a few
+    settings, not one per lamp."""
+    pf = level_key(codec, peak)
+    r = radius_key(radius_px)
+    moments = codec.noise(r, pf * codec["full_scale"])
+    return {
+        **moments,
+        "moments_centroid_sd_px": moments["centroid_sd_px"],
+        "centroid_sd_px": detected_noise(codec.codec, codec["quality"], r, pf),
+    }
+
+
+@functools.lru_cache(maxsize=64)
+def detected_noise(codec: str, quality: float, radius_px: float, peak_fraction: float) -> float:
+    """Per-axis sd (px) of the centroid detect_lamps reports (the lamp fit up to
+    FIT_MAX_RADIUS_PX, else the moments) moved by the codec: CAL_PAIRS frames of two noise-free
+    lamps (disks of radius_px at peak_fraction of full scale, the lamp colour, random sub-pixel
+    and block phases, seed 0), each detected before and after the codec's round trip.
+    The effect's own calibration (codec_noise) takes moments over a box around a sharp disk,
+    which counts the ringing inside the box: for JPEG q 75 twice what the fit moves."""
+    from effects.library.compression import LAMP_RGB, disk_image, roundtrip
+
+    from .detect import FIT_MAX_RADIUS_PX, detect_lamps
+
+    rng = np.random.default_rng(0)
+    gap = int(2 * np.ceil(radius_px)) + 40  # px between the lamps' centres (beyond ringing)
+    size_v, size_u = gap + 16, 2 * gap + 16
+    shifts = []
+    for _ in range(CAL_PAIRS):
+        v0 = gap / 2 + rng.uniform(0, 16)
+        u0 = gap / 2 + rng.uniform(0, 16)
+        cover = np.zeros((size_v, size_u))
+        for du, dv in ((0.0, 0.0), (gap + rng.uniform(0, 16), rng.uniform(-0.5, 0.5))):
+            cover = cover + _disk(size_v, size_u, u0 + du, v0 + dv, radius_px, disk_image)
+        rgb = cover[..., None] * np.asarray(LAMP_RGB) * peak_fraction
+        before = np.clip(np.round(rgb * 255.0), 0, 255) / 255.0
+        after = roundtrip(rgb, codec, quality, 1.0)
+        got = []
+        for img in (before, after):
+            det = detect_lamps(img[..., 0], fit_max_radius_px=FIT_MAX_RADIUS_PX)
+            if not det.usable:
+                break
+            got.append(
+                [
+                    (b.fit.u, b.fit.v) if b.fit is not None else (b.u, b.v)
+                    for b in (det.left, det.right)
+                ]
+            )
+        if len(got) == 2:
+            shifts.append(np.subtract(got[1], got[0]).ravel())
+    if len(shifts) < CAL_PAIRS // 2:
+        raise ValueError(
+            f"codec calibration {codec}:{quality:g}, lamps of {radius_px} px at {peak_fraction} "
+            f"of full scale: the lamps were found in only {len(shifts)} of {CAL_PAIRS} frames"
+        )
+    return float(np.sqrt(np.mean(np.var(np.array(shifts), axis=0))))
+
+
+def _disk(size_v, size_u, u0, v0, radius_px, disk_image) -> np.ndarray:
+    """(size_v, size_u) coverage of a disk (effects.library.compression.disk_image on a square
+    around it, placed)."""
+    half = int(np.ceil(radius_px)) + 2
+    j0, i0 = int(u0) - half, int(v0) - half
+    out = np.zeros((size_v, size_u))
+    out[i0 : i0 + 2 * half + 1, j0 : j0 + 2 * half + 1] = disk_image(
+        2 * half + 1, u0 - j0, v0 - i0, radius_px
+    )
+    return out
+
+
+def lamp_radius_px(blob) -> float:
+    """A lamp blob's radius, px: its fit's semi-axes' mean, else from its above-threshold area
+    (which the codec's blur and ringing widen)."""
+    f = blob.fit
+    if f is not None and np.isfinite(f.a_u) and np.isfinite(f.a_v):
+        return 0.5 * (f.a_u + f.a_v)
+    return math.sqrt(blob.area_px / math.pi)
+
+
+def centroid_var_px2(codec, blob) -> float:
+    """The codec's centroid variance (px^2, per axis) for this lamp blob."""
+    return lamp_noise(codec, lamp_radius_px(blob), blob.peak)["centroid_sd_px"] ** 2
+
+
+def codec_frame_cov(o, left_m: np.ndarray) -> np.ndarray | None:
+    """The codec's share (3, 3), m^2, of one frame's lamp-midpoint covariance (estimate.crb's
+    per-frame problem with the codec's centroid variances alone), or None when the frame's
+    observation (estimate.track.FrameObs) carries none. A track does not average it down: a
+    lamp that moves less than a block between frames keeps its block phase, hence its shift,
+    so the continuous-time bound takes it per frame, as a floor."""
+    cv = np.asarray(getattr(o, "codec_var_px2", np.zeros(2)), float)
+    if not np.any(cv > 0):
+        return None
+    from .crb import frame_bound
+
+    return frame_bound(o.uv, o.R_world_cam, o.K, left_m, o.lamp_offset_m, cv, cv, 1.0)
