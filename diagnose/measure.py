@@ -110,6 +110,7 @@ def measure_image(path: Path, lamps, pixels: dict | None = None) -> dict:
     The stored values are first made linear grey light as the header declares (frames.response:
     tone curve undone, mosaic divided by its site gains), or as `pixels` (PixelFormat fields:
     what a model believes instead) says."""
+    from estimate.codec import codec_of
     from estimate.detect import detect_lamps  # (imports cv2: only where frames are measured)
     from estimate.pairing import geometry_of
 
@@ -134,6 +135,7 @@ def measure_image(path: Path, lamps, pixels: dict | None = None) -> dict:
         lamp_size_ratio=lamps.diameter_m / lamps.separation_m,
         saturation_level=saturation_level,
         geometry=geometry,
+        codec=codec_of(meta),  # (a declared codec's ringing left out: estimate.codec)
     )
     if not det.usable:
         return {"meta": meta, "dropped": f"{det.status}: {det.reason}"}

@@ -39,7 +39,8 @@ tested against). A block with fewer than MIN_SAMPLES combinations (tracks of und
 frames) keeps its constant, said in the source.
 A declared lossy codec (the headers' codec, Observations.codec): its centroid, size and flux
 noise for the lamps' median radius and level (effects.library.compression.codec_noise, the
-moments this package's diagnosis measures) is added in quadrature to the floors, above their
+moments this package's diagnosis measures; its mean widening of the lamps, m2_change_px2, is
+predicted as a blur, diagnose.frame_model) is added in quadrature to the floors, above their
 cap: it is the frames' own noise, not an allowance, and a still lamp keeps its block phase, so
 the second differences cancel most of it and the scatter cannot read it.
 The pixel-spread floor (photon transfer) stays a constant: it bounds a noise-free render's
@@ -54,6 +55,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import predict as P
+from .codec import codec_floors
 from .frame_model import frame_model
 
 
@@ -229,29 +231,3 @@ def measured_noise(obs, base_effects=(), default: Noise = CONSTANT) -> Noise:
             f" size {codec['size_px']:.3g} px, flux {100 * codec['flux_log']:.3g} %"
         )
     return replace(default, **floors, measured=measured, source=source)
-
-
-def codec_floors(obs) -> dict | None:
-    """The declared codec's noise (module docstring) for obs's lamps, or None if none is
-    declared: {"centroid_px", "size_px", "flux_log", "radius_px", "peak_fraction"}."""
-    if not getattr(obs, "codec", "") or not obs.n:
-        return None
-    from frames.header import codec_setting
-
-    from effects.library.compression import Compression
-
-    name, quality = codec_setting(obs.codec)
-    fs = obs.codec_full_scale if np.isfinite(obs.codec_full_scale) else 1.25
-    c = Compression(codec=1.0 if name == "h264" else 0.0, quality=quality, full_scale=fs)
-    m2 = float(np.nanmedian(np.asarray(obs.m2, float)))  # px^2, per axis
-    radius = 2.0 * np.sqrt(max(m2 - 1.0 / 12.0, 0.04))  # a uniform disk's var is r^2 / 4
-    level = float(np.nanmedian(np.asarray(obs.flux, float))) / (np.pi * radius**2)
-    pf = min(max(round(level / fs * 10.0) / 10.0, 0.1), 1.0)  # (0.1 steps: cached settings)
-    n = c.noise(round(radius * 4.0) / 4.0, pf * fs)
-    return {
-        "centroid_px": n["centroid_sd_px"],
-        "size_px": n["size_sd_px"],
-        "flux_log": n["flux_rel_sd"],
-        "radius_px": float(radius),
-        "peak_fraction": pf,
-    }

@@ -41,14 +41,17 @@ def ringing(codec, blobs) -> tuple[float, float]:
 def ringing_blobs(blobs, fraction: float, reach_px: float) -> list[int]:
     """Indices of the blobs (brightest first, estimate.blob.Blob) that are a brighter blob's
     ringing: within reach_px (Chebyshev, between the dim blob's centroid and the bright one's
-    bounding box) and with a peak at most fraction x its peak."""
+    bounding box) and with a peak at most fraction x its peak; or inside its bounding box,
+    whatever their peak (a few pixels of the lamp's own edge the codec cut off it: H.264 crf 23
+    on a 6 px lamp, measured 2026-12-25)."""
     out = []
     for i, b in enumerate(blobs):
         for a in blobs[:i]:
             x0, y0, w, h = a.bbox
             du = max(x0 - b.u, b.u - (x0 + w), 0.0)
             dv = max(y0 - b.v, b.v - (y0 + h), 0.0)
-            if max(du, dv) <= reach_px and b.peak <= fraction * a.peak:
+            inside = du == 0.0 and dv == 0.0
+            if inside or (max(du, dv) <= reach_px and b.peak <= fraction * a.peak):
                 out.append(i)
                 break
     return out

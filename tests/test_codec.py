@@ -41,6 +41,18 @@ def test_the_header_codec_is_written_read_and_checked(tmp_path):
         read_frame(coded)
 
 
+def test_camera_json_declares_the_codec_and_names_a_bad_one():
+    from frames.camera_desc import check_camera
+    from frames.errors import DatasetError
+
+    cam = {"width_px": 64, "height_px": 48, "fx_px": 50.0, "fy_px": 50.0, "cx_px": 32.0}
+    cam.update(cy_px=24.0, shutter_mode="rolling", readout_s=0.01, exposure_s=0.001)
+    assert check_camera([("camera.json", {**cam, "codec": "h264:23"})])["codec"] == "h264:23"
+    assert check_camera([("camera.json", cam)])["codec"] == ""
+    with pytest.raises(DatasetError, match=r"camera.json: codec = 'mp4': expected"):
+        check_camera([("camera.json", {**cam, "codec": "mp4"})])
+
+
 def _jpeg_scene(q=75):
     """Two tail lamps (r 2.2 px, 44 px apart) and a dim street lamp 60 px above (0.12 of
     their level, 6 px), JPEG-encoded through OpenCV: the decoded R plane (full scale 1)."""
@@ -123,5 +135,9 @@ def test_a_declared_codec_leaves_out_its_ringing_and_bounds_the_error(tmp_path):
     bound = np.array([r["crb_ct_pos_m"] for r in records])
     ratio = math.sqrt(np.mean(err**2) / np.mean(bound**2))
     assert 0.4 < ratio < 2.0, ratio
+    # Diagnose: the codec's noise in the floors, its widening predicted (a still lamp's block
+    # phase does not change: the scatter alone reads the floors ~5x low, chi^2/dof ~5).
     prob = Problem(load(root))
-    assert "codec" in prob.noise.measured and prob.noise.floor_px > 0.05
+    assert prob.noise.measured["codec"]["centroid_px"] > 0.05
+    ev = prob.evaluate([])
+    assert ev["chi2"] / len(ev["r"]) < 2.0

@@ -2,11 +2,12 @@
 present and modelled, against the same frames rendered without it (issue 25 item 6: the table
 in docs/diagnosis-results.md, "What real cameras do to the pixels", and the README's lines).
 
-    .venv/bin/python tools/pixel_costs.py [--preset paper] [--scale 1] [--tracks 4]
+    .venv/bin/python tools/pixel_costs.py [--preset paper] [--scale 1] [--tracks 2]
         [--frames 4] [--rows srgb,rggb,drained,bloomed,jpeg,h264,auto_exposure] [--json OUT]
+        [--set KEY=VALUE ...]
 
 Renders (Mitsuba, in this process) the preset (default: the default dataset, 3600 x 2400, its
-sweep cut to the first --tracks speed pairs of --frames frames) with sensor noise on (shot and
+sweep cut to its first --tracks speed pairs, --frames frames each) with sensor noise on (shot and
 read noise, a 16-bit ADC that does not clip the lamps itself), once clean and once per row with
 the effect; runs `v2v evaluate`'s estimator (estimate.evaluate.estimate_dataset) and prints the
 compensated and continuous-time position RMS over the usable frames as multiples of the clean
@@ -133,15 +134,15 @@ def ratios(e: dict, clean: dict) -> str:
 
 
 def sweep_sets(preset: str, tracks: int, frames: int, scale: float) -> list[str]:
-    """--set overrides: the preset's first `tracks` (ego, target) speed pairs, `frames` frames
-    each; width and height times scale (the focal length kept: lamps scale with it)."""
+    """--set overrides: the preset's sweep cut to its first speeds (targets first: min(tracks,
+    n) target speeds x as many ego speeds as make at least `tracks` tracks), `frames` frames
+    each; width and height times scale (the focal length kept: the lamps scale with it)."""
     from scenes.presets import preset as get_preset
 
     p = get_preset(preset)
     sw, cam = p["sweep"], p["camera"]
-    pairs = [(e, t) for e in sw["ego_speeds_mps"] for t in sw["target_speeds_mps"]][:tracks]
-    egos = sorted({e for e, _ in pairs})
-    targets = sorted({t for _, t in pairs})
+    targets = sw["target_speeds_mps"][: max(1, min(tracks, len(sw["target_speeds_mps"])))]
+    egos = sw["ego_speeds_mps"][: max(1, -(-tracks // len(targets)))]
     return [
         f"sweep.ego_speeds_mps={json.dumps(egos)}",
         f"sweep.target_speeds_mps={json.dumps(targets)}",
@@ -155,16 +156,19 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="paper", help="scene preset (paper: the default dataset)")
     ap.add_argument("--scale", type=float, default=1.0, help="image width and height factor")
-    ap.add_argument("--tracks", type=int, default=4, help="speed pairs of the preset's sweep")
+    ap.add_argument("--tracks", type=int, default=2, help="tracks of the preset's sweep")
     ap.add_argument("--frames", type=int, default=4, help="frames per track")
     ap.add_argument("--rows", default=",".join(ROWS), help=f"some of {','.join(ROWS)}")
     ap.add_argument("--json", type=Path, help="also write the figures here")
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="more config overrides"
+    )
     a = ap.parse_args(argv)
     rows = [r for r in a.rows.split(",") if r]
     bad = [r for r in rows if r not in ROWS]
     if bad:
         ap.error(f"--rows {','.join(bad)}: expected some of {','.join(ROWS)}")
-    sets = sweep_sets(a.preset, a.tracks, a.frames, a.scale)
+    sets = sweep_sets(a.preset, a.tracks, a.frames, a.scale) + list(a.set)
     t0 = time.time()
     out = {"preset": a.preset, "sets": sets, "rows": {}}
     with tempfile.TemporaryDirectory() as tmp:

@@ -11,10 +11,13 @@ grid: noise over many frames, deterministic in one.
 Model side: the noise the codec adds, measured once per setting by encoding lamps rendered
 here (disks of the lamp's radius at random sub-pixel and block positions, the lamp colour
 (1, 0.02, 0.01)) through the same codec (codec_noise, cached per process): the centroid's
-sd (px, per axis), the flux's relative sd and the pixels' rms error (stored units). pixel_stats
-gets the pixels' error added to the noise it predicts; codec_noise is what an error budget
-takes for the centroids (tests/test_camera_limits.py checks it against an independent Monte
-Carlo through the codec).
+sd (px, per axis), the flux's relative sd, the size's sd and mean widening, the pixels' rms
+error (stored units) and the ringing's reach. pixel_stats gets the pixels' error added to the
+noise it predicts (tests/test_camera_limits.py checks codec_noise against an independent Monte
+Carlo through the codec). Declared (the header's codec, white_level = full_scale: declared()),
+the codec is taken by every reader: detection leaves its ringing out, the bound adds the
+centroid noise this package's detection measures through it (estimate/codec.py), diagnose's
+floors add its noise and its model the widening (diagnose/codec.py).
 Default magnitude: JPEG quality 75 (libjpeg's and OpenCV's default is 95, phone cameras 80-95,
 dashcams 70-85 to save space); H.264 crf 23 (libx264's default).
 """
@@ -106,18 +109,19 @@ def _second_moments(sig, box, u, v, f) -> tuple[float, float]:
 @functools.lru_cache(maxsize=64)
 def codec_noise(codec: str, quality: float, radius_px: float, peak_fraction: float) -> dict:
     """The noise the codec adds to one lamp of radius_px whose core stores at peak_fraction of
-    full scale: _CAL_LAMPS lamps at random sub-pixel positions over a 16 px block period
-    (seed 0: the same numbers every run), each encoded alone on a dark frame, its moments
-    compared with the same lamp's before the codec, both over the lamp's extent + _GROW_PX.
-    {"centroid_sd_px": per-axis sd (u and v
-    pooled), "centroid_bias_px": (u, v) mean shifts, "flux_rel_sd", "size_sd_px": sd of the
-    change of sqrt(second moment) per axis, "pixel_rms": rms error of the lamp's pixels in units
-    of full scale, "ringing_fraction": the brightest pixel the codec lights outside the lamp
-    (more than 1.5 px beyond its edge) over the lamp's peak, largest over the lamps (JPEG q 75:
-    0.19), "ringing_reach_px": how far from the lamp's centre (Chebyshev, px) the codec lights
-    pixels above 2 % of its peak (8 x 8 / 16 x 16 blocks: ~17 px), "n"}."""
+    full scale: _CAL_LAMPS lamps at random sub-pixel positions over a 16 px block period (seed
+    0: the same numbers every run), each encoded alone on a dark frame, its moments compared
+    with the same lamp's before the codec, both over the lamp's extent + _GROW_PX.
+    {"centroid_sd_px": per-axis sd (u and v pooled), "centroid_bias_px": (u, v) mean shifts,
+    "flux_rel_sd", "size_sd_px": sd of the change of sqrt(second moment) per axis,
+    "m2_change_px2": the second moment's mean change per axis (the codec widens a lamp: chroma
+    at half resolution, ringing in the box), "pixel_rms": rms error of the lamp's pixels in
+    units of full scale, "ringing_fraction": the brightest pixel the codec lights outside the
+    lamp (more than 1.5 px beyond its edge) over the lamp's peak, largest over the lamps (JPEG
+    q 75: 0.21), "ringing_reach_px": how far from the lamp's centre (Chebyshev, px) the codec
+    lights pixels above 2 % of its peak (8 x 8 / 16 x 16 blocks: ~17 px), "n"}."""
     rng = np.random.default_rng(0)
-    du, dv, df, dp, ds, ring, reach = [], [], [], [], [], [0.0], [0.0]
+    du, dv, df, dp, ds, dm2, ring, reach = [], [], [], [], [], [], [0.0], [0.0]
     yy, xx = np.mgrid[:_CAL_SIZE, :_CAL_SIZE] + 0.5  # pixel centres, px
     for _ in range(_CAL_LAMPS):
         u0, v0 = _CAL_LO + rng.uniform(0, 16), _CAL_LO + rng.uniform(0, 16)
@@ -134,7 +138,9 @@ def codec_noise(codec: str, quality: float, radius_px: float, peak_fraction: flo
         dv.append(v2 - v1)
         df.append(f2 / f1 - 1.0)
         size_out = np.sqrt(_second_moments(red, box, u2, v2, f2))
-        ds.extend(size_out - np.sqrt(_second_moments(ref[..., 0], box, u1, v1, f1)))
+        m2_in = np.array(_second_moments(ref[..., 0], box, u1, v1, f1))
+        ds.extend(size_out - np.sqrt(m2_in))
+        dm2.extend(size_out**2 - m2_in)
         lit = cover > 0
         dp.append(np.mean((red[lit] - ref[..., 0][lit]) ** 2))
         top = float(ref[..., 0].max())
@@ -150,6 +156,7 @@ def codec_noise(codec: str, quality: float, radius_px: float, peak_fraction: flo
         "centroid_bias_px": (float(du.mean()), float(dv.mean())),
         "flux_rel_sd": float(np.std(df)),
         "size_sd_px": float(np.std(ds)),
+        "m2_change_px2": float(np.mean(dm2)),
         "pixel_rms": float(np.sqrt(np.mean(dp))),
         "ringing_fraction": max(ring),
         "ringing_reach_px": max(reach),

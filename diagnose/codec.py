@@ -1,0 +1,38 @@
+"""A declared lossy codec's noise and widening of the lamps, for the diagnosis (the headers'
+codec, Observations.codec; effects.library.compression.codec_noise measures them through the real
+codec with the moments diagnose measures). diagnose.noise adds the noise to the floors,
+diagnose.frame_model predicts the widening as a blur. Units: px, natural-log flux.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def codec_floors(obs) -> dict | None:
+    """The declared codec's noise (module docstring) for obs's lamps, or None if none is
+    declared: {"centroid_px", "size_px", "flux_log", "m2_change_px2" (the codec's widening of
+    the lamps' second moments, which diagnose.frame_model predicts as a blur), "radius_px",
+    "peak_fraction"}."""
+    if not getattr(obs, "codec", "") or not obs.n:
+        return None
+    from frames.header import codec_setting
+
+    from effects.library.compression import Compression
+
+    name, quality = codec_setting(obs.codec)
+    fs = obs.codec_full_scale if np.isfinite(obs.codec_full_scale) else 1.25
+    c = Compression(codec=1.0 if name == "h264" else 0.0, quality=quality, full_scale=fs)
+    m2 = float(np.nanmedian(np.asarray(obs.m2, float)))  # px^2, per axis
+    radius = 2.0 * np.sqrt(max(m2 - 1.0 / 12.0, 0.04))  # a uniform disk's var is r^2 / 4
+    level = float(np.nanmedian(np.asarray(obs.flux, float))) / (np.pi * radius**2)
+    pf = min(max(round(level / fs * 10.0) / 10.0, 0.1), 1.0)  # (0.1 steps: cached settings)
+    n = c.noise(round(radius * 4.0) / 4.0, pf * fs)
+    return {
+        "centroid_px": n["centroid_sd_px"],
+        "size_px": n["size_sd_px"],
+        "m2_change_px2": n["m2_change_px2"],
+        "flux_log": n["flux_rel_sd"],
+        "radius_px": float(radius),
+        "peak_fraction": pf,
+    }
