@@ -165,7 +165,10 @@ def observe_frame(det: Detection, meta, log: dict, lamps: dict, codec=None) -> F
         spread_v=np.array(spread_v),
         v_response=v_resp,
         codec_var_px2=np.array(
-            [centroid_var_px2(codec, b) if codec is not None else 0.0 for b in (det.left, det.right)]
+            [
+                centroid_var_px2(codec, b) if codec is not None else 0.0
+                for b in (det.left, det.right)
+            ]
         ),
     )
 

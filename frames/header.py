@@ -59,9 +59,7 @@ def codec_setting(value: str) -> tuple[str, float] | None:
         quality = math.nan
     lo, hi = CODECS.get(codec, (math.nan, math.nan))
     if not lo <= quality <= hi:
-        raise ValueError(
-            f"codec {value!r}: expected '' or jpeg:Q (Q 1-100) or h264:CRF (CRF 0-51)"
-        )
+        raise ValueError(f"codec {value!r}: expected '' or jpeg:Q (Q 1-100) or h264:CRF (CRF 0-51)")
     return codec, quality
 
 
