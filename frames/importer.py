@@ -345,8 +345,11 @@ def _header(frame, cam, declared, fid, t, log_row, legacy_time):
     if "white_level_dn" not in declared and "adc_bits" not in declared:
         if math.isfinite(frame.white_level_dn):
             white = frame.white_level_dn
-        elif response not in ("linear", "unknown") and frame.pixels.dtype.kind == "u":
-            white = float(np.iinfo(frame.pixels.dtype).max)  # an encoded value's top code
+        elif (
+            response not in ("linear", "unknown") or cam["codec"]
+        ) and frame.pixels.dtype.kind == "u":
+            # an encoded value's top code (a codec's 255: its noise is relative to it)
+            white = float(np.iinfo(frame.pixels.dtype).max)
     extra = {}
     exposure = frame.exposure_s if math.isfinite(frame.exposure_s) else cam["exposure_s"]
     sensor = declared_sensor(cam, black, white)

@@ -141,3 +141,45 @@ def test_a_declared_codec_leaves_out_its_ringing_and_bounds_the_error(tmp_path):
     assert prob.noise.measured["codec"]["centroid_px"] > 0.05
     ev = prob.evaluate([])
     assert ev["chi2"] / len(ev["r"]) < 2.0
+
+
+def test_a_dashcam_folder_imports_with_its_codec_and_per_frame_exposure(tmp_path):
+    """Frames made here the way a dashcam stores them (JPEG q 75 through OpenCV, kept as 8-bit
+    PNG), each frame's exposure in frame_metadata.csv (the auto exposure's metadata), the codec
+    declared in camera.json: the headers carry both, the white level is the 8-bit top code,
+    and detection on the imported frame leaves the ringing out and finds the two lamps."""
+    import json
+
+    import cv2
+
+    from estimate.codec import codec_of
+    from estimate.detect import detect_lamps
+    from frames.exr import read_frame
+    from frames.importer import import_recording
+
+    (tmp_path / "img").mkdir()
+    exposures = [0.001, 0.001, 0.002, 0.002, 0.0005]
+    rows = ["frame_id,t_s,exposure_s"]
+    for i, e in enumerate(exposures):
+        red = np.round(_jpeg_scene() * 255.0 * (e / 0.002)).clip(0, 255).astype(np.uint8)
+        cv2.imwrite(str(tmp_path / "img" / f"f{i:05d}.png"), red)
+        rows.append(f"f{i:05d},{1.7e9 + i / 30.0!r},{e!r}")
+    (tmp_path / "img" / "frame_metadata.csv").write_text("\n".join(rows) + "\n")
+    cam = {"width_px": 160, "height_px": 120, "fx_px": 200.0, "fy_px": 200.0, "cx_px": 80.0}
+    cam.update(cy_px=60.0, shutter_mode="rolling", readout_s=0.02, exposure_s=0.001)
+    (tmp_path / "camera.json").write_text(json.dumps({**cam, "codec": "jpeg:75"}))
+    logs = ["t_s,speedometer_mps"] + [f"{1.7e9 + i / 30.0 - 0.1!r},10.0" for i in range(8)]
+    (tmp_path / "logs.csv").write_text("\n".join(logs) + "\n")
+    import_recording(
+        tmp_path / "img",
+        tmp_path / "ds",
+        camera=tmp_path / "camera.json",
+        logs=tmp_path / "logs.csv",
+        attitude_deg=(0.0, 0.0, 0.0),
+        quiet=True,
+    )
+    frames = [read_frame(p) for p in sorted((tmp_path / "ds" / "frames").glob("*.exr"))]
+    assert [f.meta.exposure_s for f in frames] == exposures
+    assert {(f.meta.codec, f.meta.white_level) for f in frames} == {("jpeg:75", 255.0)}
+    det = detect_lamps(frames[2].signal, codec=codec_of(frames[2].meta))
+    assert det.usable and det.n_ringing > 0
