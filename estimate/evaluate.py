@@ -226,6 +226,8 @@ def estimate_dataset(
             "source": "declared" if declared else "measured",
             "sigma_px": sigma,
             "measured_over_declared": (sigma_measured / sigma) if declared else None,
+            # Usable frames whose bounds also carry a declared codec's centroid noise.
+            "codec_frames": sum(bool(np.any(obs_of[r["frame_id"]].codec_var_px2 > 0)) for r in use),
         },
         "n_tracks": len(groups),
         # Blobs detection left out as a codec's ringing (estimate.codec), over all frames.

@@ -250,6 +250,7 @@ def summarize(records: list[dict], info: dict, dataset_name: str, has_truth: boo
             "per_track": info.get("track_sigma", []),
         },
         "bound_noise": info.get("bound_noise"),
+        "codec_ringing_blobs": info.get("codec_ringing_blobs", 0),
         "methods": methods,
         "cramer_rao_bound": bound,
         "goal": goal,
