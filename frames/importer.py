@@ -56,6 +56,7 @@ from .tables import read_truth, write_logs, write_truth
 __all__ = ["import_frames", "import_recording"]
 TIMESTAMP_REF_DEFAULT = "first_row_start"
 _LEGACY_CLOCK = "logs.csv t_frame_s (camera clock)"
+LINEAR = ("linear", "unknown")  # responses whose top code is not the white level
 
 
 def to_radiance(dn: np.ndarray, black_dn: float, radiance_per_dn: float) -> np.ndarray:
@@ -345,11 +346,8 @@ def _header(frame, cam, declared, fid, t, log_row, legacy_time):
     if "white_level_dn" not in declared and "adc_bits" not in declared:
         if math.isfinite(frame.white_level_dn):
             white = frame.white_level_dn
-        elif (
-            response not in ("linear", "unknown") or cam["codec"]
-        ) and frame.pixels.dtype.kind == "u":
-            # an encoded value's top code (a codec's 255: its noise is relative to it)
-            white = float(np.iinfo(frame.pixels.dtype).max)
+        elif frame.pixels.dtype.kind == "u" and (cam["codec"] or response not in LINEAR):
+            white = float(np.iinfo(frame.pixels.dtype).max)  # an encoded value's or codec's top
     extra = {}
     exposure = frame.exposure_s if math.isfinite(frame.exposure_s) else cam["exposure_s"]
     sensor = declared_sensor(cam, black, white)
