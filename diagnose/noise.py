@@ -37,6 +37,12 @@ CONSTANT): a dataset's scatter can only make the test stricter than that calibra
 laxer (a frame-to-frame effect the differences cannot cancel must not widen the floors it is
 tested against). A block with fewer than MIN_SAMPLES combinations (tracks of under three
 frames) keeps its constant, said in the source.
+A declared lossy codec (the headers' codec, Observations.codec): its centroid, size and flux
+noise for the lamps' median radius and level (effects.library.compression.codec_noise, the
+moments this package's diagnosis measures; its mean widening of the lamps, m2_change_px2, is
+predicted as a blur, diagnose.frame_model) is added in quadrature to the floors, above their
+cap: it is the frames' own noise, not an allowance, and a still lamp keeps its block phase, so
+the second differences cancel most of it and the scatter cannot read it.
 The pixel-spread floor (photon transfer) stays a constant: it bounds a noise-free render's
 spread in a "flat" lamp interior (glow gradients), and measuring it from the spread would
 absorb the sensor noise it is there to find.
@@ -49,6 +55,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import predict as P
+from .codec import codec_floors
 from .frame_model import frame_model
 
 
@@ -212,5 +219,15 @@ def measured_noise(obs, base_effects=(), default: Noise = CONSTANT) -> Noise:
         source += (
             f"; {', '.join(kept)}: constant, too few frame triples along the tracks "
             f"(< {MIN_SAMPLES} combinations)"
+        )
+    codec = codec_floors(obs)
+    if codec is not None:
+        floors["floor_px"] = float(np.hypot(floors["floor_px"], codec["centroid_px"]))
+        floors["size_floor_px"] = float(np.hypot(floors["size_floor_px"], codec["size_px"]))
+        floors["flux_floor"] = float(np.hypot(floors["flux_floor"], codec["flux_log"]))
+        measured["codec"] = codec
+        source += (
+            f"; (+) the declared codec {obs.codec}'s noise: centroid {codec['centroid_px']:.3g} px,"
+            f" size {codec['size_px']:.3g} px, flux {100 * codec['flux_log']:.3g} %"
         )
     return replace(default, **floors, measured=measured, source=source)

@@ -39,6 +39,7 @@ from frames.signal_stats import SignalStats, signal_stats
 
 from .blob import Blob, measure_blob
 from .frame_fit import FIT_MARGIN_PX, fit_frame_lamps
+from .codec_ringing import ringing, ringing_blobs
 from .pairing import choose_pair
 from .site_colour import judge_components
 
@@ -78,6 +79,7 @@ class Detection:
     n_nonfinite: int = 0
     n_saturated: int = 0
     pixel_noise: object = None  # estimate.pixel_noise.PixelNoise of the lamp fits (None: no fit)
+    n_ringing: int = 0  # blobs left out as a codec's ringing (estimate.codec)
 
 
 def _pick_pair(blobs: list[Blob], max_candidates: int = 24) -> tuple[int, int] | None:
@@ -132,6 +134,7 @@ def detect_lamps(
     geometry=None,
     previous=None,
     sites=None,
+    codec=None,
 ) -> Detection:
     """Find the two tail lamps in one frame's signal channel.
 
@@ -164,6 +167,8 @@ def detect_lamps(
         (with geometry only), or None.
     sites: a colour mosaic's frames.response.SiteSampling (signal then its linear_signal): the
         lamp fits weigh each site by its own gain (estimate.lampfit); None: a grey frame.
+    codec: the compression effect the header declares (estimate.codec.codec_of) or None: blobs
+        that are a brighter blob's codec ringing are left out and counted (n_ringing, reason).
     Returns a Detection; never raises for bad pixels (they become a status and a reason).
     """
     img = np.asarray(signal)
@@ -258,6 +263,16 @@ def detect_lamps(
             b.bbox = (b.bbox[0] + X0, b.bbox[1] + Y0, b.bbox[2], b.bbox[3])
             blobs.append(b)
     blobs.sort(key=lambda b: -b.flux)
+    if codec is not None and len(blobs) > 1:
+        frac, reach = ringing(codec, blobs)
+        drop = set(ringing_blobs(blobs, frac, reach))
+        if drop:
+            blobs = [b for i, b in enumerate(blobs) if i not in drop]
+            det.n_ringing = len(drop)
+            notes.append(
+                f"{len(drop)} blob(s) left out as the codec's ringing (peak <= {frac:.2f} x a "
+                f"brighter blob's, within {reach:.0f} px)"
+            )
     det.blobs = blobs
     if not blobs:
         det.reason = "; ".join(

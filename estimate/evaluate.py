@@ -26,6 +26,7 @@ from frames.dataset import Dataset, open_dataset
 from frames.tables import write_table
 
 from . import crb
+from .codec import codec_frame_cov
 from .detect import FIT_MAX_RADIUS_PX
 from .measure import CSV_COLUMNS, blank_record, measure_frame, previous_pair
 from .plots import write_plots
@@ -131,8 +132,12 @@ def pooled_sigma(fits: list[dict]) -> tuple[float, int]:
 def bound_columns(o, left, sigma, ct_k, declared) -> dict:
     """A usable frame's Cramér-Rao bound columns: the per-frame solve's at its compensated left
     lamp position (m, world) and, where its track has a continuous fit (ct_k = (ct, k)), the
-    track's; sigma: the pooled (or declared) pixel-noise scale, px."""
-    cov = crb.frame_bound(o.uv, o.R_world_cam, o.K, left, o.lamp_offset_m, o.var_u, o.var_v, sigma)
+    track's; sigma: the pooled (or declared) pixel-noise scale, px. A declared codec's centroid
+    variance (o.codec_var_px2, estimate.codec) adds to the pixel noise's in both."""
+    cv = o.codec_var_px2 / sigma**2
+    cov = crb.frame_bound(
+        o.uv, o.R_world_cam, o.K, left, o.lamp_offset_m, o.var_u + cv, o.var_v + cv, sigma
+    )
     cols = {
         "crb_frame_x_m": math.sqrt(cov[0, 0]),
         "crb_frame_y_m": math.sqrt(cov[1, 1]),
@@ -142,6 +147,8 @@ def bound_columns(o, left, sigma, ct_k, declared) -> dict:
         ct, k = ct_k
         s_t = sigma if declared else (ct["sigma_px"] or sigma)
         cov = crb.bound_cov(ct["J1"] / s_t**2, ct["G"][k])
+        codec = codec_frame_cov(o, left)
+        cov = cov if codec is None else cov + codec
         cols.update(
             crb_ct_x_m=math.sqrt(cov[0, 0]),
             crb_ct_y_m=math.sqrt(cov[1, 1]),
@@ -222,6 +229,8 @@ def estimate_dataset(
             r.update(
                 bound_columns(obs_of[fid], est["left"][fid], sigma, est["ct_of"].get(fid), declared)
             )
+    # Blobs detection left out as a codec's ringing (estimate.codec), over all frames.
+    ringing = sum(int(r.pop("_n_ringing", 0) or 0) for r in records)
     info = {
         "sigma_px": sigma_measured,
         "sigma_dof": dofs,
@@ -229,8 +238,11 @@ def estimate_dataset(
             "source": "declared" if declared else "measured",
             "sigma_px": sigma,
             "measured_over_declared": (sigma_measured / sigma) if declared else None,
+            # Usable frames whose bounds also carry a declared codec's centroid noise.
+            "codec_frames": sum(bool(np.any(obs_of[r["frame_id"]].codec_var_px2 > 0)) for r in use),
         },
         "n_tracks": len(groups),
+        "codec_ringing_blobs": ringing,
         "notes": notes,
         "track_sigma": est["track_sigma"],
         "continuous_fits": fits_info,

@@ -251,6 +251,7 @@ def summarize(records: list[dict], info: dict, dataset_name: str, has_truth: boo
         },
         "bound_noise": info.get("bound_noise"),
         "continuous_fits": info.get("continuous_fits"),
+        "codec_ringing_blobs": info.get("codec_ringing_blobs", 0),
         "methods": methods,
         "cramer_rao_bound": bound,
         "goal": goal,

@@ -62,6 +62,7 @@ TIMESTAMP_REF_DEFAULT = "first_row_start"
 IMPORT_COMPRESSION = {"video": "zip"}
 IMPORT_COMPRESSION_DEFAULT = "piz"
 _LEGACY_CLOCK = "logs.csv t_frame_s (camera clock)"
+LINEAR = ("linear", "unknown")  # responses whose top code is not the white level
 
 
 def _read_lamps(lamps) -> dict:
@@ -344,8 +345,8 @@ def _header(frame, cam, declared, fid, t, log_row, legacy_time):
     if "white_level_dn" not in declared and "adc_bits" not in declared:
         if math.isfinite(frame.white_level_dn):
             white = frame.white_level_dn
-        elif response not in ("linear", "unknown") and frame.pixels.dtype.kind == "u":
-            white = float(np.iinfo(frame.pixels.dtype).max)  # an encoded value's top code
+        elif frame.pixels.dtype.kind == "u" and (cam["codec"] or response not in LINEAR):
+            white = float(np.iinfo(frame.pixels.dtype).max)  # an encoded value's or codec's top
     extra = {}
     exposure = frame.exposure_s if math.isfinite(frame.exposure_s) else cam["exposure_s"]
     sensor = declared_sensor(cam, black, white)
@@ -365,6 +366,7 @@ def _header(frame, cam, declared, fid, t, log_row, legacy_time):
         exposure_s=exposure,
         cfa_pattern=pattern,
         pixel_response=response,
+        codec=cam["codec"],
         time_clock="" if legacy_time else frame.clock,
         provenance=json.dumps(provenance),
         **sensor,
