@@ -55,3 +55,19 @@ def ringing_blobs(blobs, fraction: float, reach_px: float) -> list[int]:
                 out.append(i)
                 break
     return out
+
+
+def without_ringing(codec, blobs) -> tuple[list, int, str]:
+    """(blobs kept, how many were left out as a brighter blob's codec ringing, a note saying so
+    or ""); blobs sorted brightest first."""
+    if len(blobs) < 2:
+        return blobs, 0, ""
+    frac, reach = ringing(codec, blobs)
+    drop = set(ringing_blobs(blobs, frac, reach))
+    if not drop:
+        return blobs, 0, ""
+    note = (
+        f"{len(drop)} blob(s) left out as the codec's ringing (peak <= {frac:.2f} x a "
+        f"brighter blob's, within {reach:.0f} px)"
+    )
+    return [b for i, b in enumerate(blobs) if i not in drop], len(drop), note

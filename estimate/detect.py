@@ -39,7 +39,7 @@ from frames.signal_stats import SignalStats, signal_stats
 
 from .blob import Blob, measure_blob
 from .frame_fit import FIT_MARGIN_PX, fit_frame_lamps
-from .codec_ringing import ringing, ringing_blobs
+from .codec_ringing import without_ringing
 from .pairing import choose_pair
 from .site_colour import judge_components
 
@@ -263,16 +263,9 @@ def detect_lamps(
             b.bbox = (b.bbox[0] + X0, b.bbox[1] + Y0, b.bbox[2], b.bbox[3])
             blobs.append(b)
     blobs.sort(key=lambda b: -b.flux)
-    if codec is not None and len(blobs) > 1:
-        frac, reach = ringing(codec, blobs)
-        drop = set(ringing_blobs(blobs, frac, reach))
-        if drop:
-            blobs = [b for i, b in enumerate(blobs) if i not in drop]
-            det.n_ringing = len(drop)
-            notes.append(
-                f"{len(drop)} blob(s) left out as the codec's ringing (peak <= {frac:.2f} x a "
-                f"brighter blob's, within {reach:.0f} px)"
-            )
+    if codec is not None:
+        blobs, det.n_ringing, note = without_ringing(codec, blobs)
+        notes += [note] if note else []
     det.blobs = blobs
     if not blobs:
         det.reason = "; ".join(
