@@ -130,10 +130,6 @@ def _cpu_s() -> float:
     return time.process_time() + ch.ru_utime + ch.ru_stime
 
 
-# Effects whose model face changes how the frames are measured (FrameModel.pixels).
-PIXEL_FORMAT_EFFECTS = ("color_filter_array", "pixel_response")
-
-
 def diagnose_core(obs, share, n_null: int = 2) -> dict:
     """What `v2v diagnose` computes, without the report: the problem (noise floors measured),
     the ranking and forward selection (diagnose.subsample.select_informed: on the informative
@@ -142,14 +138,17 @@ def diagnose_core(obs, share, n_null: int = 2) -> dict:
     from diagnose.problem import Problem
     from diagnose.select import candidates
     from diagnose.subsample import select_informed
+    from effects.loading import load_library
 
     c0 = _cpu_s()
     t0 = time.perf_counter()
     prob = Problem(obs)
     t1 = time.perf_counter()
-    # The pixel-format effects re-measure the frames from their files under the format they
-    # fit, and the replicated frames (replicate) have no files: they are left out here.
-    names = [n for n in candidates([]) if n not in PIXEL_FORMAT_EFFECTS]
+    # Effects that re-measure the frames from their files under the pixel format they fit
+    # (Effect.remeasures_frames) cannot be scored on replicated frames (replicate), which have
+    # no files: they are left out here.
+    reg = load_library()
+    names = [n for n in candidates([]) if not reg[n].remeasures_frames]
     sel = select_informed(prob, [], share, n_null=n_null, names=names)
     t2 = time.perf_counter()
     ev = prob.evaluate(sel["final_effects"])

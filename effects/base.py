@@ -35,6 +35,10 @@ functions diagnose offers; nothing else of diagnose):
                                           (pixel_stats). The numpy math lives in the effect's
                                           file (or in scenes/, where the renderer shares it).
   fittable: bool                          False for effects diagnose cannot score
+  remeasures_frames: bool                 True for an effect whose model face re-measures the
+                                          frame files under the pixel format it fits
+                                          (FrameModel.pixels); observations without frame
+                                          files (replicated, simulated) cannot score it
   null() -> dict                          parameter values at which the model side is the
                                           identity (the fit starts there; default: all 0)
   fit_params: tuple[str, ...] | None      parameters diagnose fits (None: all); a Param marked
@@ -174,6 +178,8 @@ class Effect:
 
     # Model side (diagnose/): identity unless overridden.
     fittable: bool = True
+    # (the model face sets FrameModel.pixels: scoring it reads the frame files again)
+    remeasures_frames: bool = False
     fit_params: tuple | None = None
     fit_from_default: bool = False  # start fits at the defaults, not at the null
     fit_choices: dict | None = None  # name -> allowed values, for discrete faults

@@ -507,3 +507,25 @@ def test_a_model_files_effect_file_is_read_from_the_model_files_folder(tmp_path,
     assert f"looked for {(folder / 'nothere.py').absolute()}" in str(e.value)
     # The built-in models are found as before.
     assert load_model("paper")["effects"] == []
+
+
+def test_remeasures_frames_marks_exactly_the_effects_that_set_a_pixel_format():
+    """Effect.remeasures_frames (what bench.diagnose_scale's replicated frames leave out) is set
+    on exactly the effects whose model face sets FrameModel.pixels at their defaults; effects
+    whose model needs observations are read from their source instead."""
+    import inspect
+
+    from diagnose.frame_model import FrameModel
+
+    for name, cls in sorted(LIB.items()):
+        fm = FrameModel(None, *(np.zeros(1) for _ in range(8)))
+        try:
+            cls().model(fm)
+            sets_pixels = bool(fm.pixels)
+        except AttributeError:  # (needs obs: K, tracks, lamp offsets)
+            sets_pixels = "fm.pixels" in inspect.getsource(cls)
+        assert cls.remeasures_frames == sets_pixels, name
+    assert {n for n, c in LIB.items() if c.remeasures_frames} == {
+        "color_filter_array",
+        "pixel_response",
+    }

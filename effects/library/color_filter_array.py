@@ -44,6 +44,7 @@ class ColorFilterArray(Effect):
         Param("gains_from_data", 1.0, "1", 0.0, 1.0, "model: 1 gains measured per frame"),
     )
     fit_params = ("pattern",)
+    remeasures_frames = True  # (FrameModel.pixels: the frames are measured again)
     fit_choices = {"pattern": (1.0, 2.0, 3.0, 4.0)}
 
     @property

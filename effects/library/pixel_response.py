@@ -47,6 +47,7 @@ class PixelResponse(Effect):
         Param("declared", 1.0, "1", 0.0, 1.0, "1: the header declares the curve; 0: 'linear'"),
     )
     fit_params = ("curve", "gamma")
+    remeasures_frames = True  # (FrameModel.pixels: the frames are measured again)
     # sRGB (gamma moot) and power laws around 2.2: slopes at mid-level 0.97-1.26, steps < 6 %.
     fit_choices = {"curve": (1.0, 2.0), "gamma": (1.8, 2.0, 2.2, 2.4, 2.6, 2.8)}
 
