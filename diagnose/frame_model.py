@@ -133,15 +133,40 @@ class FrameTrajectories(NamedTuple):
     accel_mps2: np.ndarray
 
 
+# Each tracks list's fields as arrays (per_track), by the list's identity: world_state runs about
+# ten times an evaluation, and reading the fields off every track in Python each time cost a
+# per-frame constant (issue 28). The lists are held (so an id stays its own) and never edited in
+# place (diagnose.nuisance sets a new list).
+_PER_TRACK: dict = {}
+_PER_TRACK_SIZE = 16
+
+
+def per_track(tracks: list) -> dict:
+    """{(kind, field): (n_tracks,) array} of the trajectories' fields (kind "ego" / "target",
+    field of FrameTrajectories) and {"t0_s": (n_tracks,)}, s; cached by the list's identity."""
+    hit = _PER_TRACK.get(id(tracks))
+    if hit is not None and hit[0] is tracks:
+        return hit[1]
+    out = {
+        (kind, k): np.array([tr[kind][k] for tr in tracks], dtype=float)
+        for kind in ("ego", "target")
+        for k in FrameTrajectories._fields
+    }
+    out["t0_s"] = np.array([tr["t0_s"] for tr in tracks], dtype=float)
+    if len(_PER_TRACK) >= _PER_TRACK_SIZE:
+        _PER_TRACK.pop(next(iter(_PER_TRACK)))
+    _PER_TRACK[id(tracks)] = (tracks, out)
+    return out
+
+
 def frame_trajectories(obs: Observations, kind: str, ndim: int) -> FrameTrajectories:
     """The `kind` ("ego" or "target") trajectory of each frame's track, shaped (N,) + (1,) *
     (ndim - 1) to broadcast against times of ndim dimensions."""
     ex = (slice(None),) + (None,) * (ndim - 1)
-    per_track = {
-        k: np.array([tr[kind][k] for tr in obs.tracks], dtype=float)
-        for k in FrameTrajectories._fields
-    }
-    return FrameTrajectories(**{k: v[obs.track][ex] for k, v in per_track.items()})
+    arrays = per_track(obs.tracks)
+    return FrameTrajectories(
+        **{k: arrays[kind, k][obs.track][ex] for k in FrameTrajectories._fields}
+    )
 
 
 def world_state(obs: Observations, fm: FrameModel, t):
@@ -149,9 +174,7 @@ def world_state(obs: Observations, fm: FrameModel, t):
     lamp centres (.., 2, 3), target speed (..) and ego speed (..)."""
     t = np.asarray(t, dtype=float)
     ego, tgt = frame_trajectories(obs, "ego", t.ndim), frame_trajectories(obs, "target", t.ndim)
-    t0 = np.array([tr["t0_s"] for tr in obs.tracks], dtype=float)[obs.track][
-        (slice(None),) + (None,) * (t.ndim - 1)
-    ]
+    t0 = per_track(obs.tracks)["t0_s"][obs.track][(slice(None),) + (None,) * (t.ndim - 1)]
     cam = obs.cfg.camera
     mount = np.array([cam.mount_forward_m, cam.mount_left_m, cam.mount_height_m])
     ex, ve = motion_x(ego, t)
@@ -166,6 +189,13 @@ def world_state(obs: Observations, fm: FrameModel, t):
 def attitudes(fm: FrameModel, t_lamp=None) -> np.ndarray:
     """R_world_cam per frame (N, 3, 3), or per frame and lamp (N, 2, 3, 3) when pitch varies."""
     if t_lamp is None or not fm.pitch_offsets_deg:
-        return R_world_camera(fm.yaw_deg, fm.pitch_deg, fm.roll_deg)
+        # (the same matrices for every instant of a prediction: made once per set of angles;
+        # callers do not write into them)
+        angles = (fm.yaw_deg, fm.pitch_deg, fm.roll_deg)
+        hit = getattr(fm, "_fixed_attitudes", None)
+        if hit is None or not all(np.array_equal(a, b) for a, b in zip(hit[0], angles)):
+            hit = (tuple(np.array(a, copy=True) for a in angles), R_world_camera(*angles))
+            fm._fixed_attitudes = hit
+        return hit[1]
     extra = sum(f(t_lamp) for f in fm.pitch_offsets_deg)
     return R_world_camera(fm.yaw_deg[:, None], fm.pitch_deg[:, None] + extra, fm.roll_deg[:, None])

@@ -65,12 +65,29 @@ class Candidate:
     track_phases: np.ndarray | None = None  # one phase per track (by track id), cycles at t = 0
 
 
+# lamp_misfit's trials are scored this many (trial, lamp, row) gains at a time: the gains' chain
+# of elementwise steps then runs in the processor's cache instead of through memory (2000
+# trials x 1920 lamps x 7 rows at once took 2.9 times as long, measured 2026-12-25; issue 28).
+MISFIT_CHUNK = 1 << 18
+
+
 def lamp_misfit(rows: LampRows, freq, duty, phase, drift):
     """For trial waveforms (arrays (C,); phase (C,) or one per lamp (C, M)): each lamp's
     log flux misfit log(y / G) (C, M) and v-centroid misfit in sigmas (C, M), with the rows'
-    exact lit_window gains."""
+    exact lit_window gains (MISFIT_CHUNK gains at a time; each trial's numbers are its own)."""
+    freq, duty, phase, drift = (np.asarray(x, dtype=float) for x in (freq, duty, phase, drift))
+    step = max(1, MISFIT_CHUNK // max(rows.W.size, 1))
+    if freq.ndim == 0 or len(freq) <= step:
+        return _lamp_misfit(rows, freq, duty, phase, drift)
+    parts = [
+        _lamp_misfit(rows, *(x[i : i + step] for x in (freq, duty, phase, drift)))
+        for i in range(0, len(freq), step)
+    ]
+    return tuple(np.concatenate(p, axis=0) for p in zip(*parts))
+
+
+def _lamp_misfit(rows: LampRows, freq, duty, phase, drift):
     ex = (slice(None), None, None)
-    phase = np.asarray(phase, dtype=float)
     e = rows.exposure[:, None]
     g = lit_gain(
         rows.t - e / 2,

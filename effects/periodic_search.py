@@ -85,6 +85,20 @@ def span(rows) -> float:
     return float(np.ptp(rows.t)) + float(rows.exposure.max())
 
 
+def track_members(track) -> list[np.ndarray]:
+    """Each track's entries (indices into `track`, in their order), by sorted track id: one
+    sort, linear in the entries, where a mask per track costs entries x tracks (quadratic in a
+    recording whose tracks grow with it: issue 28)."""
+    track = np.asarray(track)
+    order = np.argsort(track, kind="stable")
+    return np.split(order, np.flatnonzero(track[order][1:] != track[order][:-1]) + 1)
+
+
+def track_spans(rows) -> np.ndarray:
+    """span of each track's lamps (s), by sorted track id."""
+    return np.array([span(rows.take(m)) for m in track_members(rows.track)])
+
+
 def stage1_plan(rows: LampRows, band):
     """find_flicker's first stage: (per track?, the tracks long enough for it (indices into
     the sorted track ids), its span T1 (s), whether its grid resolves the comb). A coherent
@@ -92,14 +106,12 @@ def stage1_plan(rows: LampRows, band):
     cannot resolve the comb: it is kept to a fifth of the cost, its trials counted."""
     tracks = np.unique(rows.track, return_inverse=True)[1]
     T = span(rows)
-    long_tracks = [
-        k for k in range(tracks.max() + 1) if (tracks == k).sum() >= 2 * MIN_TRACK_FRAMES
-    ]
+    long_tracks = [int(k) for k in np.flatnonzero(np.bincount(tracks) >= 2 * MIN_TRACK_FRAMES)]
     per_track = bool(
         (band[1] - band[0]) * OVERSAMPLE * T * len(rows.y) > MAX_POINTS * COHERENT_LAMPS
         and long_tracks
     )
-    T1 = max(span(rows.take(tracks == k)) for k in long_tracks) if per_track else T
+    T1 = float(track_spans(rows)[long_tracks].max()) if per_track else T
     return per_track, long_tracks, T1, (band[1] - band[0]) * OVERSAMPLE * T1 <= MAX_POINTS
 
 
@@ -152,11 +164,12 @@ def find_flicker(
             rows, flux_floor, f1[top], np.zeros(len(top)), amp1[top, 0] / s1[0], t_ref, step1
         ), trials1
     trials2, trial_f, trial_a, trial_b = 1, [], [], []
+    members = track_members(tracks)
     for i in _peaks(red1, N_CANDIDATES):
         f_c, a_c, s_f, s_a = float(f1[i]), 0.0, step1, 0.0
         loc = []
         for k in long_tracks:
-            sel = tracks == k
+            sel = members[k]
             r = _local_frequency(ph.take(sel), rows.take(sel), f_c, 2 * step1, t_ref)
             if r is not None:
                 loc.append((float(np.average(t[sel], weights=rows.w[sel])), *r))
@@ -253,7 +266,7 @@ def spread_in_time(rows: LampRows) -> bool:
     ids = np.unique(rows.track)
     if len(ids) < 2:
         return False
-    return span(rows) > TRACKS_SPREAD * max(span(rows.take(rows.track == k)) for k in ids)
+    return span(rows) > TRACKS_SPREAD * float(track_spans(rows).max())
 
 
 def find_flicker_tracks(
@@ -278,7 +291,7 @@ def find_flicker_tracks(
     ph = Phasors(rows, band)
     t_ref = float(np.average(rows.t_mean, weights=rows.w))
     T = span(rows)
-    T1 = max(span(rows.take(rows.track == k)) for k in ids)
+    T1 = float(track_spans(rows).max())
     f1 = _grid(band[0], band[1], 1.0 / (OVERSAMPLE * T1), MAX_POINTS)
     a1 = _grid(
         -drift_max, drift_max, 2.0 / (OVERSAMPLE * T1 * T), max(1, MAX_POINTS_TRACKS // len(f1))
