@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from .flicker_waveform import Candidate, LampRows, exact_chi2, polish, polish_tracks
-from .periodogram import Phasors, scan
+from .periodogram import Phasors, drift_sums, scan, track_members
 
 # The band searched: LED drivers down to mains-rate lamps, up to 5 kHz (above,
 # a 1 ms exposure averages the flicker to < 6 % of its fundamental).
@@ -83,15 +83,6 @@ def _local_frequency(ph, rows, f_c, half, t_ref):
 
 def span(rows) -> float:
     return float(np.ptp(rows.t)) + float(rows.exposure.max())
-
-
-def track_members(track) -> list[np.ndarray]:
-    """Each track's entries (indices into `track`, in their order), by sorted track id: one
-    sort, linear in the entries, where a mask per track costs entries x tracks (quadratic in a
-    recording whose tracks grow with it: issue 28)."""
-    track = np.asarray(track)
-    order = np.argsort(track, kind="stable")
-    return np.split(order, np.flatnonzero(track[order][1:] != track[order][:-1]) + 1)
 
 
 def track_spans(rows) -> np.ndarray:
@@ -275,7 +266,8 @@ def find_flicker_tracks(
     """find_flicker for a driver whose phase is each track's own (its frequency, drift and duty
     shared): (the N_POLISHED best trials, each with a phase per track; independent trials).
     1. The fundamental's periodogram with a complex amplitude per track and one flux scale,
-       summed over the tracks, on a grid of frequency at the recording's mean time (steps
+       summed over the tracks (drift_sums: each track's tabulated over its own frequency and
+       interpolated), on a grid of frequency at the recording's mean time (steps
        1/(4 T1), T1 the longest track's span: no phase links the tracks) x drift (steps that
        move the frequency at the recording's ends, +-T/2, by 1/(4 T1) too; |drift| <= drift_max Hz/s), at
        most MAX_POINTS_TRACKS trials (the drift grid coarsened first); the N_EXACT best frequencies
@@ -296,14 +288,14 @@ def find_flicker_tracks(
     a1 = _grid(
         -drift_max, drift_max, 2.0 / (OVERSAMPLE * T1 * T), max(1, MAX_POINTS_TRACKS // len(f1))
     )
-    ff, aa = (x.ravel() for x in np.meshgrid(f1, a1, indexing="ij"))
-    red, amp, s = scan(ph, rows, ff, aa, t_ref, groups, shared_scale=True)
-    red, amp = red.reshape(len(f1), len(a1)), amp.reshape(len(f1), len(a1), -1)
+    red = drift_sums(ph, rows, groups, f1, a1, t_ref, float(np.average(rows.y, weights=rows.w)))
     best_a = red.argmax(1)
     top = _peaks(red[np.arange(len(f1)), best_a], N_EXACT)
     trials = max(1, int(round(len(f1) / OVERSAMPLE * max(1.0, 2 * drift_max * T1 * T))))
     f_ref, drift = f1[top], a1[best_a[top]]
-    B = amp[top, best_a[top]] / s[0]  # (C, G)
+    # (each track's amplitude at the chosen trials, from their own phasors)
+    _, amp, s = scan(ph, rows, f_ref, drift, t_ref, groups, shared_scale=True)
+    B = amp / s[0]  # (C, G)
     duty = np.repeat(np.asarray(EXACT_DUTIES)[None], len(top), 0).ravel()
     n_d = len(EXACT_DUTIES)
     f_ref, drift, B = np.repeat(f_ref, n_d), np.repeat(drift, n_d), np.repeat(B, n_d, 0)

@@ -1,7 +1,8 @@
 """The periodogram of a periodic signal's fundamental on samples that each average it over their
 rows' exposures: each lamp's phasor for trial waveforms (Phasors), the closed-form least squares
 of a scale and a complex amplitude per group of lamps (fundamental_fit), and its chi^2 reduction
-over many trials in chunks (scan). The grids, stages and trial counting that call it:
+over many trials in chunks (scan), and its sum over tracks of free phases across a grid of
+drifts (drift_sums). The grids, stages and trial counting that call it:
 effects.periodic_search.
 """
 
@@ -12,6 +13,14 @@ import copy
 import numpy as np
 
 from .flicker_waveform import GROUP_SUMS_ABOVE, LampRows, group_sums
+
+# find_flicker_tracks' first stage: each track's reduction is tabulated over its own frequency at
+# this many points per first-stage step and interpolated (drift_sums), instead of scanning every
+# (frequency, drift) pair over every lamp.
+TRACK_TABLE_REFINE = 2
+# Tracks per block of drift_sums' tables (memory: table points x this many numbers).
+TRACK_BLOCK = 256
+
 
 # A lamp's phasor shape is tabulated at 1/TABLE_STEPS of the frequency over which it varies (1 /
 # its rows' time spread): linear interpolation is then good to ~(pi / 32)^2 / 8 = 0.1 %.
@@ -59,7 +68,14 @@ class Phasors:
         return H * np.exp(2j * np.pi * (tau * (f + 0.5 * a * tau)))
 
 
-def fundamental_fit(rows: LampRows, z: np.ndarray, groups: np.ndarray, shared_scale: bool = False):
+def fundamental_fit(
+    rows: LampRows,
+    z: np.ndarray,
+    groups: np.ndarray,
+    shared_scale: bool = False,
+    per_group: bool = False,
+    scale: float | None = None,
+):
     """Weighted least squares of the flux ratio y = s_g + Re(B_g z) for each trial (rows of z)
     and each group g of lamps (groups (M,) ints 0..G-1: one scale s and complex amplitude B per
     group). Returns (chi^2 reduction over fitting s alone (F,), B (F, G), s (G,)).
@@ -67,7 +83,9 @@ def fundamental_fit(rows: LampRows, z: np.ndarray, groups: np.ndarray, shared_sc
     sums per group, centred by sum w x x' - (sum w x)(sum w x') / sum w.
     shared_scale: one s for every group (tracks of a few frames, whose flux a scale of their
     own would nearly use up), the recording's weighted mean; the B_g then from uncentred sums
-    (the fundamental averages out over the groups' independent phases)."""
+    (the fundamental averages out over the groups' independent phases); scale: that s given
+    (the whole recording's, for a part of its groups). per_group: the reduction of each group
+    (F, G), not their sum."""
     G = int(groups.max()) + 1
     if G <= GROUP_SUMS_ABOVE:  # (a product with the weighted one-hot matrix, as it always was)
         ind = np.zeros((len(groups), G))
@@ -84,7 +102,10 @@ def fundamental_fit(rows: LampRows, z: np.ndarray, groups: np.ndarray, shared_sc
             return group_sums(x * (rows.w if y is None else rows.w * y), groups, G)
 
         sw = wsum(np.ones(len(groups)))
-    s = np.full(G, np.average(rows.y, weights=rows.w)) if shared_scale else wsum(rows.y) / sw
+    if shared_scale:
+        s = np.full(G, np.average(rows.y, weights=rows.w) if scale is None else scale)
+    else:
+        s = wsum(rows.y) / sw
     yc = rows.y - s[groups]  # centred: the scale is fitted first
     c, q = z.real, -z.imag
     Sc, Sq = wsum(c), wsum(q)  # (F, G)
@@ -100,16 +121,82 @@ def fundamental_fit(rows: LampRows, z: np.ndarray, groups: np.ndarray, shared_sc
         xc = np.where(det > 0, (Aqq * bc - Acq * bq) / det, 0.0)
         xq = np.where(det > 0, (Acc * bq - Acq * bc) / det, 0.0)
     red = xc * bc + xq * bq  # (F, G)
-    return red.sum(-1), xc + 1j * xq, s
+    return red if per_group else red.sum(-1), xc + 1j * xq, s
 
 
-def scan(ph: Phasors, rows, freqs, drifts, t_ref, groups, chunk: int = 200_000, shared_scale=False):
+def scan(
+    ph: Phasors,
+    rows,
+    freqs,
+    drifts,
+    t_ref,
+    groups,
+    chunk: int = 200_000,
+    shared_scale=False,
+    per_group=False,
+    scale=None,
+):
     """fundamental_fit's reduction (and amplitude) over trial (f_ref, drift) pairs, in chunks
-    of about `chunk` lamp phasors."""
-    red = np.empty(len(freqs))
-    amp = np.empty((len(freqs), int(groups.max()) + 1), dtype=complex)
+    of about `chunk` lamp phasors (per_group, scale: as fundamental_fit's)."""
+    G = int(groups.max()) + 1
+    red = np.empty((len(freqs), G) if per_group else len(freqs))
+    amp = np.empty((len(freqs), G), dtype=complex)
     step = max(1, chunk // max(len(rows.y), 1))
     for i in range(0, len(freqs), step):
         z = ph(freqs[i : i + step], drifts[i : i + step], t_ref)
-        red[i : i + step], amp[i : i + step], s = fundamental_fit(rows, z, groups, shared_scale)
+        red[i : i + step], amp[i : i + step], s = fundamental_fit(
+            rows, z, groups, shared_scale, per_group, scale
+        )
     return red, amp, s
+
+
+def track_members(track) -> list[np.ndarray]:
+    """Each track's entries (indices into `track`, in their order), by sorted track id: one
+    sort, linear in the entries, where a mask per track costs entries x tracks (quadratic in a
+    recording whose tracks grow with it: issue 28)."""
+    track = np.asarray(track)
+    order = np.argsort(track, kind="stable")
+    return np.split(order, np.flatnonzero(track[order][1:] != track[order][:-1]) + 1)
+
+
+def drift_sums(ph: Phasors, rows, groups, f1, a1, t_ref: float, scale: float) -> np.ndarray:
+    """The periodogram with a complex amplitude per track (groups (M,) 0..G-1) and one flux
+    scale `scale`, summed over the tracks, on the grid f1 (frequency at t_ref, Hz) x a1 (drift,
+    Hz/s): (len(f1), len(a1)). With its phase free a track's reduction depends on the waveform
+    only through its local frequency f + a (t_k - t_ref) (t_k its lamps' weighted mean time; the
+    common phase over the track is its amplitude's): the drift within a track, a x its
+    half-span, moves that frequency by < 0.1 Hz and its phase by a dt^2 / 2 < 0.003 cycles for
+    0.15 s tracks at 1 Hz/s. So each track's reduction is scanned once over frequency at drift 0
+    (steps 1 / TRACK_TABLE_REFINE of f1's) and interpolated at every trial's local frequency:
+    table points x lamps + trials x tracks, where every (frequency, drift) pair over every lamp
+    costs trials x lamps, the drift grid growing with the recording's span (quadratic in its
+    frames: issue 28)."""
+    members = track_members(groups)
+    t_m = rows.t_mean
+    tau = np.array([np.average(t_m[m], weights=rows.w[m]) for m in members]) - t_ref
+    reach = float(np.max(np.abs(a1))) * float(np.max(np.abs(tau)))
+    df = (f1[1] - f1[0]) / TRACK_TABLE_REFINE if len(f1) > 1 else 1.0
+    ff = np.arange(f1[0] - reach - df, f1[-1] + reach + 2 * df, df)
+    total = np.zeros((len(f1), len(a1)))
+    for b in range(0, len(members), TRACK_BLOCK):
+        blk = members[b : b + TRACK_BLOCK]
+        idx = np.concatenate(blk)
+        sub = np.repeat(np.arange(len(blk)), [len(m) for m in blk])
+        red = scan(
+            ph.take(idx),
+            rows.take(idx),
+            ff,
+            np.zeros_like(ff),
+            t_ref,
+            sub,
+            shared_scale=True,
+            per_group=True,
+            scale=scale,
+        )[0]  # (len(ff), tracks of the block)
+        cols = np.arange(len(blk))
+        for j, a in enumerate(a1):
+            x = (f1[:, None] + a * tau[b : b + len(blk)][None] - ff[0]) / df
+            i = np.clip(x.astype(np.intp), 0, len(ff) - 2)
+            u = x - i
+            total[:, j] += (red[i, cols] * (1 - u) + red[i + 1, cols] * u).sum(-1)
+    return total
