@@ -170,7 +170,10 @@ def drift_sums(ph: Phasors, rows, groups, f1, a1, t_ref: float, scale: float) ->
     (steps 1 / TRACK_TABLE_REFINE of f1's) and interpolated at every trial's local frequency:
     table points x lamps + trials x tracks, where every (frequency, drift) pair over every lamp
     costs trials x lamps, the drift grid growing with the recording's span (quadratic in its
-    frames: issue 28)."""
+    frames: issue 28). Within 1 % of that direct scan's peak (tests/test_diagnose_scale.py),
+    except where a track's frames are evenly spaced and its local frequency is near a half
+    multiple of their rate: its two amplitude components are then nearly degenerate and its
+    reduction (a fit of noise) hangs on sub-cycle phases either way."""
     members = track_members(groups)
     t_m = rows.t_mean
     tau = np.array([np.average(t_m[m], weights=rows.w[m]) for m in members]) - t_ref

@@ -129,3 +129,55 @@ def test_group_sums_are_the_one_hot_products():
         x = rng.normal(size=(4, 2, 300))
         onehot = (groups[:, None] == np.arange(n_groups)[None]).astype(float)
         np.testing.assert_allclose(group_sums(x, groups, n_groups), x @ onehot, atol=1e-12)
+
+
+def test_drift_sums_are_the_per_track_periodogram_at_each_drift():
+    """drift_sums (each track's periodogram tabulated over its own frequency, interpolated)
+    against the direct scan of every (frequency, drift) pair over every lamp (scan): the same
+    at zero drift, within 1 % of the peak at drifts of 1 Hz/s over 0.15 s tracks 10 s
+    apart; and track_members against a mask per track."""
+    from effects.flicker_waveform import LampRows
+    from effects.periodogram import Phasors, drift_sums, scan, track_members
+
+    rng = np.random.default_rng(3)
+    n_tracks, frames, n_rows = 30, 6, 5
+    track = np.repeat(rng.permutation(n_tracks), 2 * frames)  # (ids out of order)
+    # each track's frames about 1/36 s apart (+-3 ms: evenly spaced frames leave a track's two
+    # amplitude components degenerate near half multiples of the frame rate, where its reduction
+    # hangs on sub-cycle phases), the tracks 10 s apart; rows 30 us apart, 1 ms exposed
+    jitter = np.repeat(rng.uniform(-3e-3, 3e-3, n_tracks * frames), 2)
+    t_lamp = track * 10.0 + np.tile(np.repeat(np.arange(frames) / 36.0, 2), n_tracks) + jitter
+    t = t_lamp[:, None] + 3e-5 * np.arange(n_rows)[None]
+    f_true = 731.0
+    y = (
+        1.0
+        + 0.05 * np.cos(2 * np.pi * (f_true * t_lamp + track * 0.37))
+        + 0.01 * rng.normal(size=len(track))
+    )
+    rows = LampRows(
+        W=np.full((len(track), n_rows), 1.0 / n_rows),
+        t=t,
+        exposure=np.full(len(track), 1e-3),
+        y=y,
+        w=np.full(len(track), 1e4),
+        track=track,
+        vv=np.zeros((len(track), n_rows)),
+        rv=np.zeros(len(track)),
+        sv=np.ones(len(track)),
+    )
+    members = track_members(track)
+    assert [list(m) for m in members] == [list(np.flatnonzero(track == k)) for k in range(30)]
+    band = (600.0, 900.0)
+    ph = Phasors(rows, band)
+    groups = np.unique(track, return_inverse=True)[1]
+    t_ref = float(np.average(rows.t_mean, weights=rows.w))
+    f1 = np.linspace(650.0, 850.0, 400)
+    scale = float(np.average(y, weights=rows.w))
+    for a1 in (np.array([0.0]), np.array([-1.0, 0.0, 1.0])):
+        ff, aa = (x.ravel() for x in np.meshgrid(f1, a1, indexing="ij"))
+        direct = scan(ph, rows, ff, aa, t_ref, groups, shared_scale=True)[0]
+        direct = direct.reshape(len(f1), len(a1))
+        fast = drift_sums(ph, rows, groups, f1, a1, t_ref, scale)
+        tol = 1e-9 if len(a1) == 1 else 0.01
+        np.testing.assert_allclose(fast, direct, atol=tol * direct.max())
+        assert abs(f1[direct[:, a1 == 0].argmax()] - f_true) < 1.0  # (the scan finds it)
