@@ -141,7 +141,9 @@ def predict(obs: Observations, fm: FrameModel) -> dict:
     # (a trial model that puts a lamp behind the camera or moves it absurdly fast gives inf or
     # NaN here, which the fits reject: no warning for it)
     with np.errstate(over="ignore", invalid="ignore"):
-        full, first_order = track_moments(both(r_px, r_px), first, higher, both(lt, lt), exp)
+        full, first_order = _track_moments_in_blocks(
+            both(r_px, r_px), first, higher, both(lt, lt), exp
+        )
         extra = full - first_order
         uv = uv + extra[..., :2]
         m2 = m2 + extra[..., 2:]
@@ -165,6 +167,31 @@ TRACK_STEP_S = 5e-4
 # Gauss-Legendre nodes (on [-1/2, 1/2] of the exposure, equal weights) for the exposure's
 # instants: the centroid's first moments are smooth in the instant, 2 nodes integrate a cubic.
 _EXPOSURE_NODES = np.array([-0.5, 0.5]) / np.sqrt(3.0)
+
+
+# track_moments runs on this many frames at a time: its sub-line arrays (24 numbers per lamp and
+# term) then stay in the processor's cache; over all frames at once its time per frame grew with
+# the frames (2.6x the time for 2x the frames at 960, measured 2026-12-25; issue 28).
+TRACK_MOMENTS_FRAMES = 64
+
+
+def _track_moments_in_blocks(r_px, first, higher, line_time, exposure_s):
+    """track_moments of predict's stacked arrays ((2, N, 2) each; first (3, 2, N, 2), higher
+    (3, 2, N, 2, k)), TRACK_MOMENTS_FRAMES frames at a time: the same numbers, (2, N, 2, 4)."""
+    n = r_px.shape[-2]
+    parts = []
+    for i in range(0, n, TRACK_MOMENTS_FRAMES):
+        f = slice(i, i + TRACK_MOMENTS_FRAMES)
+        parts.append(
+            track_moments(
+                r_px[..., f, :],
+                first[..., f, :],
+                higher[..., f, :, :],
+                line_time[..., f, :],
+                exposure_s[..., f, :],
+            )
+        )
+    return np.concatenate(parts, axis=-3)
 
 
 def track_moments(r_px, first, higher, line_time, exposure_s, n_sub: int = 12, n_newton: int = 3):
