@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from .flicker_waveform import Candidate, LampRows, exact_chi2, polish, polish_tracks
-from .periodogram import Phasors, scan
+from .periodogram import Phasors, drift_sums, scan, track_members
 
 # The band searched: LED drivers down to mains-rate lamps, up to 5 kHz (above,
 # a 1 ms exposure averages the flicker to < 6 % of its fundamental).
@@ -85,6 +85,11 @@ def span(rows) -> float:
     return float(np.ptp(rows.t)) + float(rows.exposure.max())
 
 
+def track_spans(rows) -> np.ndarray:
+    """span of each track's lamps (s), by sorted track id."""
+    return np.array([span(rows.take(m)) for m in track_members(rows.track)])
+
+
 def stage1_plan(rows: LampRows, band):
     """find_flicker's first stage: (per track?, the tracks long enough for it (indices into
     the sorted track ids), its span T1 (s), whether its grid resolves the comb). A coherent
@@ -92,14 +97,12 @@ def stage1_plan(rows: LampRows, band):
     cannot resolve the comb: it is kept to a fifth of the cost, its trials counted."""
     tracks = np.unique(rows.track, return_inverse=True)[1]
     T = span(rows)
-    long_tracks = [
-        k for k in range(tracks.max() + 1) if (tracks == k).sum() >= 2 * MIN_TRACK_FRAMES
-    ]
+    long_tracks = [int(k) for k in np.flatnonzero(np.bincount(tracks) >= 2 * MIN_TRACK_FRAMES)]
     per_track = bool(
         (band[1] - band[0]) * OVERSAMPLE * T * len(rows.y) > MAX_POINTS * COHERENT_LAMPS
         and long_tracks
     )
-    T1 = max(span(rows.take(tracks == k)) for k in long_tracks) if per_track else T
+    T1 = float(track_spans(rows)[long_tracks].max()) if per_track else T
     return per_track, long_tracks, T1, (band[1] - band[0]) * OVERSAMPLE * T1 <= MAX_POINTS
 
 
@@ -152,11 +155,12 @@ def find_flicker(
             rows, flux_floor, f1[top], np.zeros(len(top)), amp1[top, 0] / s1[0], t_ref, step1
         ), trials1
     trials2, trial_f, trial_a, trial_b = 1, [], [], []
+    members = track_members(tracks)
     for i in _peaks(red1, N_CANDIDATES):
         f_c, a_c, s_f, s_a = float(f1[i]), 0.0, step1, 0.0
         loc = []
         for k in long_tracks:
-            sel = tracks == k
+            sel = members[k]
             r = _local_frequency(ph.take(sel), rows.take(sel), f_c, 2 * step1, t_ref)
             if r is not None:
                 loc.append((float(np.average(t[sel], weights=rows.w[sel])), *r))
@@ -253,7 +257,7 @@ def spread_in_time(rows: LampRows) -> bool:
     ids = np.unique(rows.track)
     if len(ids) < 2:
         return False
-    return span(rows) > TRACKS_SPREAD * max(span(rows.take(rows.track == k)) for k in ids)
+    return span(rows) > TRACKS_SPREAD * float(track_spans(rows).max())
 
 
 def find_flicker_tracks(
@@ -262,7 +266,8 @@ def find_flicker_tracks(
     """find_flicker for a driver whose phase is each track's own (its frequency, drift and duty
     shared): (the N_POLISHED best trials, each with a phase per track; independent trials).
     1. The fundamental's periodogram with a complex amplitude per track and one flux scale,
-       summed over the tracks, on a grid of frequency at the recording's mean time (steps
+       summed over the tracks (drift_sums: each track's tabulated over its own frequency and
+       interpolated), on a grid of frequency at the recording's mean time (steps
        1/(4 T1), T1 the longest track's span: no phase links the tracks) x drift (steps that
        move the frequency at the recording's ends, +-T/2, by 1/(4 T1) too; |drift| <= drift_max Hz/s), at
        most MAX_POINTS_TRACKS trials (the drift grid coarsened first); the N_EXACT best frequencies
@@ -278,19 +283,19 @@ def find_flicker_tracks(
     ph = Phasors(rows, band)
     t_ref = float(np.average(rows.t_mean, weights=rows.w))
     T = span(rows)
-    T1 = max(span(rows.take(rows.track == k)) for k in ids)
+    T1 = float(track_spans(rows).max())
     f1 = _grid(band[0], band[1], 1.0 / (OVERSAMPLE * T1), MAX_POINTS)
     a1 = _grid(
         -drift_max, drift_max, 2.0 / (OVERSAMPLE * T1 * T), max(1, MAX_POINTS_TRACKS // len(f1))
     )
-    ff, aa = (x.ravel() for x in np.meshgrid(f1, a1, indexing="ij"))
-    red, amp, s = scan(ph, rows, ff, aa, t_ref, groups, shared_scale=True)
-    red, amp = red.reshape(len(f1), len(a1)), amp.reshape(len(f1), len(a1), -1)
+    red = drift_sums(ph, rows, groups, f1, a1, t_ref, float(np.average(rows.y, weights=rows.w)))
     best_a = red.argmax(1)
     top = _peaks(red[np.arange(len(f1)), best_a], N_EXACT)
     trials = max(1, int(round(len(f1) / OVERSAMPLE * max(1.0, 2 * drift_max * T1 * T))))
     f_ref, drift = f1[top], a1[best_a[top]]
-    B = amp[top, best_a[top]] / s[0]  # (C, G)
+    # (each track's amplitude at the chosen trials, from their own phasors)
+    _, amp, s = scan(ph, rows, f_ref, drift, t_ref, groups, shared_scale=True)
+    B = amp / s[0]  # (C, G)
     duty = np.repeat(np.asarray(EXACT_DUTIES)[None], len(top), 0).ravel()
     n_d = len(EXACT_DUTIES)
     f_ref, drift, B = np.repeat(f_ref, n_d), np.repeat(drift, n_d), np.repeat(B, n_d, 0)
