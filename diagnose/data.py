@@ -77,10 +77,32 @@ class Observations:
     # (the headers' white level, stored units): its noise is in the floors (diagnose.noise).
     codec: str = ""
     codec_full_scale: float = math.nan
+    # Every time here (t_log_s, the tracks' t0_s and motions) is camera-clock seconds since
+    # time_origin_s (recording_time_origin): 0 for a render, a whole second near the start for
+    # Unix-like stamps, so that trajectories written from t = 0 keep float64's precision.
+    time_origin_s: float = 0.0
 
     @property
     def n(self) -> int:
         return len(self.frame_id)
+
+
+# Stamps above this (s) are absolute (Unix-like, ~1.7e9 s): a trajectory x0 + v t + a t^2 / 2
+# written from t = 0 there loses float64's precision (a t^2 / 2 ~ 1e18 m for a = 1 m/s^2).
+ABSOLUTE_TIME_ABOVE_S = 1e6
+
+
+def recording_time_origin(ds, ids) -> float:
+    """The camera-clock instant (s) diagnose measures time from: the whole second at or before
+    the earliest frame time of ids (logs and reference samples alike) where the stamps are
+    absolute (above ABSOLUTE_TIME_ABOVE_S), else 0 (renders start at 0: nothing changes)."""
+    times = [float(r["t_frame_s"]) for r in map(ds.log_row, ids) if r is not None]
+    if ds.truth is not None and "t_true_s" in ds.truth:
+        times += [float(t) for t in ds.truth["t_true_s"]]
+    finite = [t for t in times if math.isfinite(t)]
+    if not finite or min(finite) <= ABSOLUTE_TIME_ABOVE_S:
+        return 0.0
+    return float(math.floor(min(finite)))
 
 
 def load(root, frames: list | None = None, without_reference: bool = False) -> Observations:
@@ -92,6 +114,12 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
     ds = open_dataset(root)
     notes = list(ds.notes)
     ids = [f for f in ds.frame_paths if frames is None or f in frames]
+    origin = recording_time_origin(ds, ids)
+    if origin:
+        notes.append(
+            f"times are seconds since {origin:.0f} s on the camera clock (the stamps are "
+            "Unix-like: trajectories are fitted about it, not about 0, for float64 precision)"
+        )
     cfgd = ds.info.get("config")
     tj_path = root / "truth.json"
     if tj_path.is_file():
@@ -108,7 +136,7 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
         renderable, segment_of, reference = True, None, "truth.json"
     elif ds.truth is not None:
         # A measured reference (e.g. RTK GNSS on both vehicles) sampled once per frame.
-        tj, cfgd, segment_of, note = truth_from_samples(ds, ids, cfgd)
+        tj, cfgd, segment_of, note = truth_from_samples(ds, ids, cfgd, origin)
         notes.append(note)
         renderable, reference = False, "truth.csv"
     elif without_reference:
@@ -180,7 +208,7 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
         rec["track"].append(
             segment_of[fid] if segment_of is not None else int(log.get("track", m.track))
         )
-        rec["t"].append(float(log["t_frame_s"]))
+        rec["t"].append(float(log["t_frame_s"]) - origin)
         rec["v"].append(float(log["speedometer_mps"]))
         rec["att"].append([log["imu_yaw_deg"], log["imu_pitch_deg"], log["imu_roll_deg"]])
         rec["K"].append([m.fx_px, m.fy_px, m.cx_px, m.cy_px])
@@ -236,6 +264,7 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
         reference=reference,
         sensor=sensor,
         frames_measured=cache.measured,
+        time_origin_s=origin,
     )
     codecs = sorted({m.codec for m in metas} - {""})
     if codecs:

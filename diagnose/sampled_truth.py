@@ -19,8 +19,8 @@ NEGLIGIBLE_M = 1e-6  # an acceleration's displacement over a segment below this 
 
 
 def _fit_motion(t, x, v):
-    """x(t) = x0 + v0 t + a t^2 / 2 (t absolute, s) by least squares on positions (m) and speeds
-    (m/s) together, solved about the samples' first instant for conditioning; a constant speed
+    """x(t) = x0 + v0 t + a t^2 / 2 (t: s since the recording's time origin) by least squares on
+    positions (m) and speeds (m/s) together, solved about the samples' first instant for conditioning; a constant speed
     from a single sample. Returns (scenes TrajectoryConfig fields, position RMS residual m)."""
     ts = float(t.min())
     tau = t - ts
@@ -35,14 +35,14 @@ def _fit_motion(t, x, v):
     c = np.linalg.lstsq(A, np.concatenate([x, v]), rcond=None)[0]
     if len(c) > 2 and abs(c[2]) * float(tau.max()) ** 2 / 2 < NEGLIGIBLE_M:
         # An acceleration moving the vehicle < 1 um over the segment is rounding (ns stamps,
-        # float64 positions); written from t = 0 at Unix times (1.7e9 s) it would become
-        # start_x ~ a t^2 / 2 ~ 1e11 m and a "stop" instant inside the recording.
+        # float64 positions); written from t = 0 an hour into a recording it would still move
+        # start_x by a t^2 / 2 and put a "stop" instant inside the recording.
         A = A[:, :2]
         c = np.linalg.lstsq(A, np.concatenate([x, v]), rcond=None)[0]
     x1, v1, a = c[0], c[1], (c[2] if len(c) > 2 else 0.0)
     rms = float(np.sqrt(((x1 + v1 * tau + a * tau * tau / 2 - x) ** 2).mean()))
     # The same motion written from t = 0 (scenes.track.motion_x): a braking vehicle's stop
-    # instant v(0) / -a is then the absolute one.
+    # instant v(0) / -a is then on the same time axis as the frames'.
     return {
         "start_x_m": float(x1 - v1 * ts + a * ts * ts / 2),
         "speed_mps": float(v1 - a * ts),
@@ -50,13 +50,15 @@ def _fit_motion(t, x, v):
     }, rms
 
 
-def truth_from_samples(ds, ids, cfgd) -> tuple[dict, dict, dict, str]:
+def truth_from_samples(ds, ids, cfgd, origin_s: float = 0.0) -> tuple[dict, dict, dict, str]:
     """Continuous truth from truth.csv's per-frame samples (what a reference system on real
     vehicles gives): each track cut into segments of at most SEGMENT_S, ego and target x(t)
     fitted per segment as constant-acceleration motions, lateral positions, the camera mount and
     the lamp offsets averaged. The nominal config is dataset.json's, or the paper preset with
     the dataset's lamps. Returns (truth.json-like dict whose "tracks" are the segments, config
-    dict, frame_id -> segment index, a note saying what was done)."""
+    dict, frame_id -> segment index, a note saying what was done). Times are seconds since
+    origin_s (diagnose.data.recording_time_origin: 0, or a whole second near the start of
+    Unix-like stamps), so that motions written from t = 0 keep float64's precision."""
     T = ds.truth
     wanted = set(ids)
     rows = [i for i, f in enumerate(T["frame_id"]) if f in wanted]
@@ -67,7 +69,7 @@ def truth_from_samples(ds, ids, cfgd) -> tuple[dict, dict, dict, str]:
         return np.asarray(T[k], dtype=float)[rows]
 
     fids = np.asarray(T["frame_id"])[rows]
-    t, track = col("t_true_s"), np.asarray(T["track"], dtype=int)[rows]
+    t, track = col("t_true_s") - origin_s, np.asarray(T["track"], dtype=int)[rows]
     ego_p = np.stack([col("ego_x_m"), col("ego_y_m"), np.zeros(len(rows))], 1)
     tgt_p = np.stack([col("target_x_m"), col("target_y_m"), np.zeros(len(rows))], 1)
     cam = np.stack([col("cam_x_m"), col("cam_y_m"), col("cam_z_m")], 1)

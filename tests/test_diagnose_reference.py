@@ -91,3 +91,41 @@ def test_unknown_track_is_one_track_and_braking_is_exact():
         t,
     )
     assert np.allclose(x, tgt_x, atol=1e-9) and np.allclose(v, tgt_v, atol=1e-9)
+
+
+def test_braking_at_unix_times_keeps_its_precision_about_the_recording_origin():
+    # The same braking at Unix-like stamps (a real reference's clock, 1.7e9 s): written from
+    # t = 0 the motion's start_x would be ~a t^2 / 2 ~ 4e18 m, a position float64 holds only to
+    # ~500 m. About the recording's time origin (diagnose.data.recording_time_origin) it is as
+    # exact as at t = 50 s.
+    from diagnose.data import recording_time_origin
+
+    t = 1.7e9 + 0.37 + np.arange(15) / 36.0
+    tau = t - t[0]
+    tgt_v = 8.0 - 3.0 * tau
+    tgt_x = 10 + 8.0 * tau - 1.5 * tau**2
+    ds = _reference(t, np.zeros_like(t), np.zeros_like(t), tgt_x, tgt_v, np.zeros(len(t), int))
+    ds.log_row = lambda fid: {"t_frame_s": float(t[int(fid[1:])])}
+    origin = recording_time_origin(ds, list(ds.truth["frame_id"]))
+    assert origin == 1.7e9  # the whole second at or before the first stamp
+    tj, _, _, _ = truth_from_samples(ds, list(ds.truth["frame_id"]), None, origin)
+    seg = tj["tracks"][0]["target"]
+    traj = TrajectoryConfig(
+        **{k: seg[k] for k in ("start_x_m", "lateral_m", "speed_mps", "accel_mps2")}
+    )
+    x, v = motion_x(traj, t - origin)
+    assert np.allclose(x, tgt_x, atol=1e-6) and np.allclose(v, tgt_v, atol=1e-6)
+    # (from t = 0 the same fit is hundreds of metres off: what the origin is for)
+    tj0, _, _, _ = truth_from_samples(ds, list(ds.truth["frame_id"]), None)
+    seg0 = tj0["tracks"][0]["target"]
+    x0, _ = motion_x(
+        TrajectoryConfig(
+            **{k: seg0[k] for k in ("start_x_m", "lateral_m", "speed_mps", "accel_mps2")}
+        ),
+        t,
+    )
+    assert np.max(np.abs(x0 - tgt_x)) > 1.0
+    # renders start at 0: no origin, nothing changes
+    ds.log_row = lambda fid: {"t_frame_s": float(tau[int(fid[1:])])}
+    ds.truth["t_true_s"] = tau
+    assert recording_time_origin(ds, list(ds.truth["frame_id"])) == 0.0
