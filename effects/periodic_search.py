@@ -324,8 +324,8 @@ def find_flicker_tracks(
     # a lamp (a few rows, ms) tell these aliases apart, which the flux ranks poorly; each is
     # polished and left to the full residual (fit_starts).
     best = min(out, key=lambda c: c.chi2)
-    fps = 1.0 / frame_period(rows)
-    for k in FRAME_ALIASES:
+    fps = frame_rate_hz(rows.t_mean, rows.track)
+    for k in FRAME_ALIASES if fps is not None else ():
         f_alias = best.freq_hz + best.drift_hz_per_s * t_ref + k * fps
         if band[0] < f_alias < band[1] and all(
             abs(f_alias - c.freq_hz - c.drift_hz_per_s * t_ref) > 2 * df for c in out
@@ -338,11 +338,17 @@ def find_flicker_tracks(
     return sorted(out, key=lambda c: c.chi2), trials
 
 
-def frame_period(rows: LampRows) -> float:
-    """The median time between a track's consecutive frames, s."""
-    gaps = [
-        np.diff(np.unique(np.round(rows.t_mean[rows.track == k], 6))) for k in np.unique(rows.track)
-    ]
+# Two samples of a track closer than this (s) are one frame (its two lamps a few rows apart).
+SAME_FRAME_S = 1e-5
+
+
+def frame_rate_hz(t_s, track) -> float | None:
+    """Frames per second of a recording: 1 / the median gap between a track's consecutive
+    frames (t_s: sample instants, s, any order; track: each sample's track). None where no
+    track has two frames: there are then no frame-rate aliases f + k fps (the one place this is
+    decided; a 0 or an inf for "none" each broke a caller once)."""
+    t_s, track = np.asarray(t_s, dtype=float), np.asarray(track)
+    gaps = [np.diff(np.unique(np.round(t_s[track == k], 6))) for k in np.unique(track)]
     gaps = np.concatenate(gaps) if gaps else np.array([])
-    gaps = gaps[gaps > 1e-5]
-    return float(np.median(gaps)) if gaps.size else np.inf
+    gaps = gaps[gaps > SAME_FRAME_S]
+    return 1.0 / float(np.median(gaps)) if gaps.size else None

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from .fitting import FitContext, Starts, residual_frames
-from .periodic_search import OVERSAMPLE, _grid, _peaks
+from .periodic_search import OVERSAMPLE, _grid, _peaks, frame_rate_hz
 
 # Search minima the full fit starts from (with the given frequency's own start).
 N_STARTS = 3
@@ -91,15 +91,6 @@ def periodogram(t, y, q, freqs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return red, aa, bb
 
 
-def frame_rate(t, track) -> float:
-    """Frames per second: 1 / the median gap between a track's consecutive frames (inf: none)."""
-    gaps = np.concatenate(
-        [np.diff(np.sort(t[np.asarray(track) == k])) for k in np.unique(track)] or [np.array([])]
-    )
-    gaps = gaps[gaps > 1e-5]
-    return 1.0 / float(np.median(gaps)) if gaps.size else np.inf
-
-
 def search_frequency(ctx: FitContext, effect, base, names, x0) -> Starts:
     """The starts (over `names`, x0 elsewhere) and trials of the search (module docstring), the
     alias set in Starts.aliases."""
@@ -128,12 +119,12 @@ def search_frequency(ctx: FitContext, effect, base, names, x0) -> Starts:
                 x[names.index(k)] = v
         vectors.append(x)
     best = top[0] if top else None
-    fps = frame_rate(t, ctx.obs.track)
+    fps = frame_rate_hz(t, ctx.obs.track)
     aliases = []
     if best is not None:
         f_best = float(grid[best])
         others = [(f"minimum {j + 1}", float(grid[i])) for j, i in enumerate(top[1:])]
-        folds = [(f"{k:+d} x fps", f_best + k * fps) for k in ALIAS_ORDERS if np.isfinite(fps)]
+        folds = [(f"{k:+d} x fps", f_best + k * fps) for k in ALIAS_ORDERS if fps is not None]
         folds = [(lab, f) for lab, f in folds if p_f.lo <= f <= p_f.hi]
         fs = np.array([f for _, f in others + folds])
         r_al = periodogram(t, y, q, fs)[0] if fs.size else np.array([])

@@ -46,7 +46,7 @@ from effects.periodic_search import (
     SEARCH_BAND_HZ,
     find_flicker,
     find_flicker_tracks,
-    frame_period,
+    frame_rate_hz,
     span,
     spread_in_time,
     stage1_plan,
@@ -343,7 +343,7 @@ def alias_set(scored, rows) -> tuple:
     "ambiguous" within AMBIGUOUS_DCHI2 (the data cannot tell it from the best)."""
     from effects.sinusoid_search import AMBIGUOUS_DCHI2
 
-    fps = 1.0 / frame_period(rows)  # 0 where no track has two frames: no frame-rate aliases
+    fps = frame_rate_hz(rows.t_mean, rows.track)  # None: no frame-rate aliases
     chi2_best, f_best = scored[0][0], scored[0][3]["freq_hz"]
     cell = 1.0 / (2.0 * span(rows))  # (half the frequency resolution of the recording's span)
     out, seen = [], [f_best]
@@ -352,7 +352,7 @@ def alias_set(scored, rows) -> tuple:
         if any(abs(f - g) < cell for g in seen):  # (the same minimum, polished apart)
             continue
         seen.append(f)
-        k = round((f - f_best) / fps) if fps > 0 else 0
+        k = round((f - f_best) / fps) if fps is not None else 0
         kind = f"{k:+d} x fps" if k and abs(f - f_best - k * fps) < 0.01 * fps else "minimum"
         d = float(chi2 - chi2_best)
         out.append(
