@@ -339,7 +339,9 @@ def try_combinations(
     chosen one (flag_confounded's "confounded with"; at most MAX_COMBINATIONS) is re-ranked
     fitted jointly with the chosen effects (rank's along: the same noise-only calibration) and
     kept when it is still worth adding (worth_adding) and the combination's BIC (path_bic) is
-    lower. Returns (the chosen effects, the combinations tried: effects, BIC, p, kept)."""
+    lower. Then a periodic effect chosen is searched again beside the candidates it may stand
+    in for (diagnose.combinations: a flicker at a frame-rate alias of its frequency mimicking an
+    exposure). Returns (the chosen effects, the combinations tried: effects, BIC, p, kept)."""
     names = {f.name for f in chosen}
     alts = [
         f
@@ -381,4 +383,9 @@ def try_combinations(
         )
         if keep:
             chosen, bic = combo, combo_bic
-    return chosen, tried
+    from .combinations import try_alias_partners  # (it ranks with this module's rank)
+
+    chosen, bic, aliased = try_alias_partners(
+        prob, base, first, chosen, bic, max_effects, n_null, progress
+    )
+    return chosen, tried + aliased

@@ -144,7 +144,9 @@ def summary_text(
     lines += [rounds] if rounds else []
     lines += [
         f"tried jointly: {' + '.join(c['effects'])}: BIC {c['bic']:.1f} (was {c['bic_before']:.1f}), "
-        f"p {c['p_calibrated']:.3g}" + (" -> kept" if c["kept"] else " -> not kept")
+        f"p {c['p_calibrated']:.3g}"
+        + (" -> kept" if c["kept"] else " -> not kept")
+        + (f" ({c['note']})" if c.get("note") else "")
         for c in result.get("selection_combinations", [])
     ]
     lines += [identifiability] if identifiability else []
