@@ -36,7 +36,7 @@ from .fit import full_effect
 from .joint_fit import chi2_without
 from .ladder import add_ladder
 from .problem import Problem
-from .select import calibrate, significant
+from .select import NOT_REPRODUCED, calibrate, significant, worth_adding
 
 # Two halves' values of a parameter differ when they are further apart than this many of their
 # combined sigmas (a 3-sigma test: 0.3 % of equal values fail it by chance).
@@ -153,6 +153,66 @@ def cross_validate(prob, base, chosen: list) -> dict:
     )
     out["text"] = cross_validation_text(out)
     return out
+
+
+def periodic_reproduces(prob, base, along, fr) -> dict:
+    """Whether a searched periodic candidate `fr` (a FitResult of PERIODIC, fitted on prob
+    beside the chosen effects `along`) reproduces on the halves (halves): searched again on
+    each half with the chosen effects held at their values, its frequency must agree within
+    DIFFERENCE_SIGMAS and it must be significant in both halves (the ranking's tests, p from
+    the chi^2 test). The automatic selection asks this before it counts a periodic effect
+    (diagnose.select): a flicker search is no sink for structured leftovers (issue 27).
+    Returns {"reproduced", "tested", "freq_hz" per half, "sigmas", "significant" per half}; not
+    tested (reproduced True, said why) without a reference or with a half under 2 frames."""
+    from .fit import fit_effect
+
+    key = PERIODIC.get(fr.name)
+    if key is None or key not in fr.values:
+        return {"reproduced": True, "tested": False, "why": "not a searched frequency"}
+    if prob.obs.reference == "none":
+        return {"reproduced": True, "tested": False, "why": "no reference"}
+    a, b, _ = halves(prob.obs)
+    if a.sum() < 2 or b.sum() < 2:
+        return {"reproduced": True, "tested": False, "why": "too few frames to split"}
+    fixed = list(base) + [full_effect(f) for f in along]
+    fits = []
+    for m in (a, b):
+        half = fit_effect(Problem(take(prob.obs, m), prob.noise, base), fr.name, fixed)
+        calibrate(half, [])
+        fits.append(half)
+    f, s = [h.values[key] for h in fits], [h.errors.get(key, np.inf) for h in fits]
+    sd = float(np.hypot(*s))
+    gap = f[0] - f[1]
+    d = 0.0 if gap == 0 else gap / sd if 0 < sd < np.inf else np.nan
+    sig = [bool(significant(h)) for h in fits]
+    return {
+        "reproduced": bool(abs(d) <= DIFFERENCE_SIGMAS and all(sig)),
+        "tested": True,
+        "freq_hz": [float(x) for x in f],
+        "sigmas": float(d),
+        "significant": sig,
+    }
+
+
+def reproduced_first(prob, base, chosen, table: list) -> list:
+    """The ranking `table` (FitResults, best first) with a searched periodic effect at its head
+    that does not reproduce on the halves (periodic_reproduces) flagged NOT_REPRODUCED (which
+    makes select.worth_adding False) and moved to the end: structure one half's search finds
+    at one frequency and the other's elsewhere is no periodic effect. Only a head worth adding
+    is asked (each costs two searches)."""
+    table = list(table)
+    while table and worth_adding(table[0]) and table[0].aliases:
+        check = periodic_reproduces(prob, base, chosen, table[0])
+        if check["reproduced"]:
+            break
+        head = table.pop(0)
+        head.flags.append(
+            f"{NOT_REPRODUCED}: {head.name} at "
+            + " and ".join(f"{f:.5g}" for f in check["freq_hz"])
+            + f" Hz ({check['sigmas']:+.3g} sigma), significant {check['significant']}"
+        )
+        table.append(head)
+    return table
 
 
 def _skipped(why: str) -> dict:

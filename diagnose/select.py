@@ -168,7 +168,12 @@ def practically_significant(fr: FitResult) -> bool:
 def worth_adding(fr: FitResult) -> bool:
     """Significant, and where the model was already consistent with the noise, large enough."""
     consistent = fr.chi2_0 / max(fr.n, 1) < CONSISTENT_CHI2_DOF
+    if any(fl.startswith(NOT_REPRODUCED) for fl in fr.flags):
+        return False  # (a periodic fit the halves do not reproduce: cross_validate)
     return significant(fr) and (not consistent or practically_significant(fr))
+
+
+NOT_REPRODUCED = "not reproduced on the halves"
 
 
 # Forward selection cannot undo its first step: first choices whose dBIC is within this share
@@ -279,8 +284,11 @@ def _forward(
         [],
         ([start] if start is not None else []) + [f for f in first if f is not start],
     )
+    from .cross_validate import reproduced_first  # (it calibrates with this module)
+
     rounds = []
     for _ in range(max_effects):
+        table = reproduced_first(prob, base, chosen, table)
         if not table or not worth_adding(table[0]):
             stop = "no candidate left" if not table else "none worth adding"
             rounds.append(selection_round(chosen, table, None, stop))

@@ -70,6 +70,13 @@ def verdict(prob, sel, ev0, ev1) -> dict:
             "after_unattributed": [
                 f.name for f in sel["chosen"] if f.name not in out["attributed"]
             ],
+            # a parameter pressed against its range: the data want a value the effect cannot be
+            "pinned_at_bound": [
+                f"{f.name}: {fl[len('at bound: ') :]}"
+                for f in sel["chosen"]
+                for fl in f.flags
+                if fl.startswith("at bound: ")
+            ],
         }
     return out
 
@@ -81,7 +88,12 @@ def follows_text(unexplained: dict) -> str:
     s = (unexplained.get("follows") or [{}])[0]
     text = f"follows {s.get('condition')} ({s.get('residual')}, r = {s.get('r', 0):+.2f})"
     after = unexplained.get("after_unattributed") or []
-    return text + (f", after fitting {', '.join(after)} (not attributed)" if after else "")
+    pinned = unexplained.get("pinned_at_bound") or []
+    return (
+        text
+        + (f", after fitting {', '.join(after)} (not attributed)" if after else "")
+        + (f"; pinned at a range limit: {'; '.join(pinned)}" if pinned else "")
+    )
 
 
 # A fitted clock offset is read as a timestamp convention when it lies within this many of its

@@ -1,0 +1,68 @@
+"""An unexplained residual stays honest (issue 27, items 6 and 7): the flicker search is no sink
+for structured leftovers, and the verdict names parameters pinned at a range limit.
+
+Data: the small preset (360 x 240), 16 frames (8 tracks of 2 at ego 10 and 30 m/s, 8 and 14 m,
+lateral 0 and 1 m), sensor noise on, an undeclared sRGB tone curve hidden (pixel_response,
+declared linear) and left out of the candidates: nothing in the library explains it. On that
+leftover, after a blur and the sensor noise take what they can, led_pwm's search finds a
+"significant" flicker at some kHz frequency; searched again on each half of the tracks it lands
+elsewhere, so the automatic selection does not count it (diagnose.cross_validate).
+"""
+
+import pytest
+
+from _datasets import render_small
+from diagnose.verdict import follows_text
+
+BASE = [
+    "sweep.ego_speeds_mps=[10,30]",
+    "sweep.target_speeds_mps=[0]",
+    "sweep.gaps_m=[8,14]",
+    "sweep.lateral_offsets_m=[0,1.0]",
+    "sweep.n_frames=2",
+    "camera.mount_height_m=1.2",
+]
+SRGB = [
+    {"name": "sensor_noise", "params": {}},
+    {"name": "pixel_response", "params": {"declared": 0}},
+]
+# What the selection had on such frames (2026-12-25, the library less the two pixel effects):
+# a blur, the sensor noise, then the flicker at 2485 Hz and 73 % duty.
+CANDIDATES = ["optical_blur", "sensor_noise", "led_pwm"]
+
+
+def test_the_follows_line_names_parameters_pinned_at_a_range_limit():
+    unexplained = {
+        "follows": [{"condition": "distance_m", "residual": "size", "r": 0.7}],
+        "after_unattributed": ["led_pwm"],
+        "pinned_at_bound": ["led_pwm: drift_hz_per_s = -1 (its lower limit)"],
+    }
+    assert follows_text(unexplained) == (
+        "follows distance_m (size, r = +0.70), after fitting led_pwm (not attributed); "
+        "pinned at a range limit: led_pwm: drift_hz_per_s = -1 (its lower limit)"
+    )
+
+
+@pytest.mark.slow
+def test_a_flicker_fitted_to_a_tone_curves_leftover_does_not_count(tmp_path):
+    from diagnose.cross_validate import DIFFERENCE_SIGMAS, periodic_reproduces
+    from diagnose.data import load
+    from diagnose.joint_fit import fit_candidate
+    from diagnose.problem import Problem
+    from diagnose.select import calibrate, select, significant
+
+    prob = Problem(load(render_small(tmp_path / "srgb", BASE, SRGB)))
+    sel = select(prob, [], n_null=1, names=CANDIDATES)
+    names = [f.name for f in sel["chosen"]]
+    assert "led_pwm" not in names, [(f.name, f.values) for f in sel["chosen"]]
+    last = sel["rounds"][-1]
+    assert last["chosen"] is None
+    # the sink is there: on the leftover of what was chosen the flicker alone passes the tests
+    sink = fit_candidate(prob, "led_pwm", [], along=sel["chosen"])
+    calibrate(sink, [])
+    assert significant(sink), (sink.values, sink.p_cal, sink.dbic)
+    check = periodic_reproduces(prob, [], sel["chosen"], sink)
+    assert check["tested"] and not check["reproduced"], check
+    assert abs(check["sigmas"]) > DIFFERENCE_SIGMAS or not all(check["significant"]), check
+    flagged = [c for r in sel["rounds"] for c in r["candidates"] if c["effect"] == "led_pwm"]
+    assert flagged and all(not c["worth_adding"] for c in flagged)
