@@ -3,10 +3,11 @@ for structured leftovers, and the verdict names parameters pinned at a range lim
 
 Data: the small preset (360 x 240), 16 frames (8 tracks of 2 at ego 10 and 30 m/s, 8 and 14 m,
 lateral 0 and 1 m), sensor noise on, an undeclared sRGB tone curve hidden (pixel_response,
-declared linear) and left out of the candidates: nothing in the library explains it. On that
-leftover, after a blur and the sensor noise take what they can, led_pwm's search finds a
-"significant" flicker at some kHz frequency; searched again on each half of the tracks it lands
-elsewhere, so the automatic selection does not count it (diagnose.cross_validate).
+declared linear), or an undeclared RGGB mosaic (color_filter_array, declared grey), hidden and
+left out of the candidates: nothing in the library explains it. On those leftovers (after a
+blur and the sensor noise take what they can) led_pwm's search finds a "significant" flicker at
+some kHz frequency; searched again on each half of the tracks it lands elsewhere, so the
+automatic selection does not count it (diagnose.cross_validate).
 """
 
 import pytest
@@ -22,12 +23,15 @@ BASE = [
     "sweep.n_frames=2",
     "camera.mount_height_m=1.2",
 ]
-SRGB = [
-    {"name": "sensor_noise", "params": {}},
-    {"name": "pixel_response", "params": {"declared": 0}},
-]
+NOISE = {"name": "sensor_noise", "params": {}}
+# (stage order, ISETCam: the mosaic before the sensor's noise and ADC, the tone curve after)
+LEFTOVERS = {
+    "srgb": [NOISE, {"name": "pixel_response", "params": {"declared": 0}}],
+    "mosaic": [{"name": "color_filter_array", "params": {"declared": 0}}, NOISE],
+}
 # What the selection had on such frames (2026-12-25, the library less the two pixel effects):
-# a blur, the sensor noise, then the flicker at 2485 Hz and 73 % duty.
+# sRGB: a blur, the sensor noise, then the flicker at 2485 Hz and 73 % duty; the mosaic: the
+# flicker first, at 1361 Hz and 11 % duty (halves: 1612 and 1546 Hz, 385 sigma apart).
 CANDIDATES = ["optical_blur", "sensor_noise", "led_pwm"]
 
 
@@ -44,14 +48,15 @@ def test_the_follows_line_names_parameters_pinned_at_a_range_limit():
 
 
 @pytest.mark.slow
-def test_a_flicker_fitted_to_a_tone_curves_leftover_does_not_count(tmp_path):
+@pytest.mark.parametrize("hidden", sorted(LEFTOVERS))
+def test_a_flicker_fitted_to_a_pixel_effects_leftover_does_not_count(tmp_path, hidden):
     from diagnose.cross_validate import DIFFERENCE_SIGMAS, periodic_reproduces
     from diagnose.data import load
     from diagnose.joint_fit import fit_candidate
     from diagnose.problem import Problem
     from diagnose.select import calibrate, select, significant
 
-    prob = Problem(load(render_small(tmp_path / "srgb", BASE, SRGB)))
+    prob = Problem(load(render_small(tmp_path / hidden, BASE, LEFTOVERS[hidden])))
     sel = select(prob, [], n_null=1, names=CANDIDATES)
     names = [f.name for f in sel["chosen"]]
     assert "led_pwm" not in names, [(f.name, f.values) for f in sel["chosen"]]
