@@ -10,16 +10,19 @@ then adds a lens instead of the exposure. Fitted with the exposure in, the same 
 the first ranking's ALIAS_PARTNERS best other candidates worth adding is fitted first, then the
 periodic effect searched again over its whole band with that partner in (its alias set
 recomputed there), both refitted jointly (diagnose.joint_fit.fit_candidate) and calibrated by
-the same noise-only runs as the ranking (diagnose.select.rank); the combination is kept where
-both are still worth adding and its BIC (path_bic, the search's trials counted) is lower.
+the same noise-only runs as the ranking (diagnose.select.rank, passed in); the combination is kept where
+both are still worth adding, the periodic one reproduces on the halves of the recording
+(diagnose.cross_validate.periodic_reproduces) and its BIC (path_bic, the search's trials
+counted) is lower.
 """
 
 from __future__ import annotations
 
 import dataclasses
 
+from .cross_validate import periodic_reproduces
 from .joint_fit import chi2_without
-from .select import path_bic, rank, worth_adding
+from .significance import path_bic, worth_adding
 
 # The first ranking's best candidates worth adding (not periodic themselves, not chosen) that
 # a periodic effect is refitted beside: each costs one more search of its frequency.
@@ -43,18 +46,26 @@ def fold_of(f_new: float, f_old: float, aliases) -> str:
     return "the same frequency" if abs(f_new - f_old) < 0.01 * rate else "another minimum"
 
 
-def _rescored(prob, base, joint):
-    return [
+def _joint_with(rank, prob, base, names, along, n_null, progress, label):
+    """The best of `names` ranked beside the effects `along` (rank: fitted jointly with them,
+    half the noise-only runs, at least one) and the joint set it makes (along's effects at
+    their joint values, it last), each effect's chi2_0 that of the set without it."""
+    fr = rank(
+        prob, base, max(1, n_null // 2), names=names, progress=progress, label=label, along=along
+    )[0]
+    joint = fr.joint[:-1] + [fr] if fr.joint else [fr]
+    return fr, [
         dataclasses.replace(f, chi2_0=chi2_without(prob, base, joint, j), joint=[]).rescored()
         for j, f in enumerate(joint)
     ]
 
 
-def try_alias_partners(prob, base, first, chosen, bic, max_effects, n_null, progress):
+def try_alias_partners(prob, base, first, chosen, bic, max_effects, n_null, progress, rank):
     """The module docstring's combinations for the first periodic effect in `chosen` (FitResults;
-    first: the first ranking). Returns (the chosen effects, their BIC, the combinations tried:
-    effects, BIC, BIC before, p, worth adding, kept, and a note of the periodic frequency before
-    and after and which alias it moved to)."""
+    first: the first ranking; rank: diagnose.select.rank, which calls this). Returns (the
+    chosen effects, their BIC, the combinations tried: effects, BIC, BIC before, p, worth
+    adding, kept, and a note of the periodic frequency before and after and which alias it
+    moved to)."""
     tried = []
     for periodic in [f for f in chosen if f.aliases and "freq_hz" in f.values][:1]:
         names = {f.name for f in chosen}
@@ -68,28 +79,30 @@ def try_alias_partners(prob, base, first, chosen, bic, max_effects, n_null, prog
             if len(others) + 2 > max_effects:
                 break
             label = ", ".join(f.name for f in others) or "the model"
-            with_partner = rank(
+            with_partner, before = _joint_with(
+                rank,
                 prob,
                 base,
-                max(1, n_null // 2),
-                names=[partner.name],
-                progress=progress,
-                label=f"{partner.name} first (beside {label}):",
-                along=others,
-            )[0]
-            before = _rescored(prob, base, with_partner.joint or [with_partner])
-            again = rank(
+                [partner.name],
+                others,
+                n_null,
+                progress,
+                f"{partner.name} first (beside {label}):",
+            )
+            again, combo = _joint_with(
+                rank,
                 prob,
                 base,
-                max(1, n_null // 2),
-                names=[periodic.name],
-                progress=progress,
-                label=f"{periodic.name} searched again beside {partner.name}:",
-                along=before,
-            )[0]
-            combo = _rescored(prob, base, again.joint[:-1] + [again])
+                [periodic.name],
+                before,
+                n_null,
+                progress,
+                f"{periodic.name} searched again beside {partner.name}:",
+            )
             combo_bic = path_bic(prob, base, combo)
             ok = worth_adding(with_partner) and worth_adding(again)
+            if ok and combo_bic < bic:  # (and it must reproduce on the halves, as in the path)
+                ok = periodic_reproduces(prob, base, before, again)["reproduced"]
             keep = bool(ok and combo_bic < bic)
             f0, f1 = periodic.values["freq_hz"], again.values["freq_hz"]
             tried.append(
@@ -108,29 +121,31 @@ def try_alias_partners(prob, base, first, chosen, bic, max_effects, n_null, prog
                 }
             )
             if keep:
-                chosen, bic = _offer_again(prob, base, combo, combo_bic, later, n_null, progress)
+                chosen, bic = _offer_again(
+                    rank, prob, base, combo, combo_bic, later, n_null, progress
+                )
                 tried[-1]["effects_after"] = [f.name for f in chosen]
                 break
     return chosen, bic, tried
 
 
-def _offer_again(prob, base, combo, bic, later, n_null, progress):
+def _offer_again(rank, prob, base, combo, bic, later, n_null, progress):
     """The effects forward selection had chosen after the periodic one (`later`), offered again
     beside the new combination one at a time (best first, rank), each kept where it is still
     worth adding and lowers the BIC: a real effect stays, one that only fitted around the
     alias goes."""
     rest = [f.name for f in later]
     while rest:
-        fr = rank(
+        fr, grown = _joint_with(
+            rank,
             prob,
             base,
-            max(1, n_null // 2),
-            names=rest,
-            progress=progress,
-            label=f"again beside {', '.join(f.name for f in combo)}:",
-            along=combo,
-        )[0]
-        grown = _rescored(prob, base, fr.joint[:-1] + [fr])
+            rest,
+            combo,
+            n_null,
+            progress,
+            f"again beside {', '.join(f.name for f in combo)}:",
+        )
         grown_bic = path_bic(prob, base, grown)
         if not (worth_adding(fr) and grown_bic < bic):
             break

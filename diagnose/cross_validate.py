@@ -36,11 +36,15 @@ from .fit import full_effect
 from .joint_fit import chi2_without
 from .ladder import add_ladder
 from .problem import Problem
-from .select import NOT_REPRODUCED, calibrate, significant, worth_adding
+from .significance import NOT_REPRODUCED, calibrate, significant, worth_adding
 
 # Two halves' values of a parameter differ when they are further apart than this many of their
 # combined sigmas (a 3-sigma test: 0.3 % of equal values fail it by chance).
 DIFFERENCE_SIGMAS = 3.0
+# The selection's periodic test (periodic_reproduces) needs this many tracks in each half: one
+# track's few frames leave the comb of frame-rate aliases open (measured 2026-12-25: a 400 Hz
+# flicker's 10-frame track alone searched to 2705 Hz), so such a half tests nothing.
+MIN_HALF_TRACKS = 2
 # Effects whose frequency is chosen by a search (the others' Hz parameters are not periodic).
 PERIODIC = {"led_pwm": "freq_hz", "camera_vibration": "freq_hz"}
 
@@ -163,7 +167,8 @@ def periodic_reproduces(prob, base, along, fr) -> dict:
     the chi^2 test). The automatic selection asks this before it counts a periodic effect
     (diagnose.select): a flicker search is no sink for structured leftovers (issue 27).
     Returns {"reproduced", "tested", "freq_hz" per half, "sigmas", "significant" per half}; not
-    tested (reproduced True, said why) without a reference or with a half under 2 frames."""
+    tested (reproduced True, said why) without a reference, with a half under 2 frames or, of a
+    recording of several tracks, under MIN_HALF_TRACKS tracks."""
     from .fit import fit_effect
 
     key = PERIODIC.get(fr.name)
@@ -174,6 +179,13 @@ def periodic_reproduces(prob, base, along, fr) -> dict:
     a, b, _ = halves(prob.obs)
     if a.sum() < 2 or b.sum() < 2:
         return {"reproduced": True, "tested": False, "why": "too few frames to split"}
+    per_half = [len(np.unique(prob.obs.track[m])) for m in (a, b)]
+    if min(per_half) < MIN_HALF_TRACKS and len(np.unique(prob.obs.track)) > 1:
+        return {
+            "reproduced": True,
+            "tested": False,
+            "why": f"a half of {min(per_half)} track cannot fix a frequency over the recording",
+        }
     fixed = list(base) + [full_effect(f) for f in along]
     fits = []
     for m in (a, b):

@@ -16,10 +16,25 @@ import numpy as np
 from effects.loading import load_library
 
 from . import parallel, predict as P
-from ._numeric import chi2_sf
-from .fit import FitResult, full_effect, n_values, open_bar
+from .combinations import try_alias_partners
+from .cross_validate import reproduced_first
+from .fit import FitResult, full_effect, open_bar
 from .joint_fit import chi2_without, fit_candidate
 from .problem import Problem
+from .significance import (  # noqa: F401 (the ranking's tests, imported from here by callers)
+    CONSISTENT_CHI2_DOF,
+    MIN_DBIC,
+    MIN_REDUCTION_SHARE,
+    NOT_REPRODUCED,
+    PRACTICAL_SHARE,
+    SIGNIFICANT_P,
+    calibrate,
+    p_text,
+    path_bic,
+    practically_significant,
+    significant,
+    worth_adding,
+)
 
 
 def simulate_null(prob: Problem, base, rng) -> Problem:
@@ -96,21 +111,6 @@ def rank(
     return res
 
 
-def p_text(p: float, calibrated: bool) -> str:
-    """A ranking's p for the tables: ">= p" where it is a lower bound (no noise-only runs)."""
-    return f"{p:.3g}" if calibrated else f">= {p:.3g}"
-
-
-def calibrate(fr: FitResult, null_dchi2: list) -> None:
-    """fr.p_cal from its chi^2 reduction against what pure-noise refits of the same effect
-    reduce chi^2 by (null_dchi2; none: factor 1, and p_cal is a lower bound)."""
-    fr.null_dchi2, fr.calibrated = list(null_dchi2), bool(null_dchi2)
-    # Calibration factor: how much a pure-noise refit reduces chi^2 compared with chi^2_k.
-    c = max(1.0, float(np.mean(null_dchi2)) / fr.k) if null_dchi2 else 1.0
-    s2 = max(fr.chi2_1 / max(fr.n - fr.k, 1), 1.0)
-    fr.p_cal = min(1.0, fr.trials * chi2_sf(max(fr.dchi2, 0.0) / (c * s2), fr.k))
-
-
 # Another effect that removes at least this share of the best one's chi^2 reduction explains
 # the data about as well: the data cannot tell them apart (e.g. a clock offset and a readout
 # error both shift every lamp's capture time when the lamps sit on the same rows).
@@ -128,52 +128,6 @@ def flag_confounded(ranked: list) -> None:
         if share >= CONFOUND_FRACTION:
             fr.flags.append(f"confounded with {best.name} ({share:.1%} of its chi^2 reduction)")
             best.flags.append(f"confounded with {fr.name} ({share:.1%} as much)")
-
-
-SIGNIFICANT_P = 1e-6
-# Below this chi^2/dof the model matches the data within the declared noise (the verdict's
-# "consistent" level); forward selection stops there instead of fitting noise.
-CONSISTENT_CHI2_DOF = 2.0
-MIN_DBIC = 10.0
-
-
-# ... and it must remove at least this share of the model's chi^2: on many frames p and dBIC pass
-# for a sliver of a large misfit, which no model change is worth (the tables' "> 5 % of chi^2").
-MIN_REDUCTION_SHARE = 0.05
-
-
-def significant(fr: FitResult) -> bool:
-    return (
-        fr.p_cal < SIGNIFICANT_P
-        and fr.dbic > MIN_DBIC
-        and fr.dchi2 > MIN_REDUCTION_SHARE * fr.chi2_0
-    )
-
-
-# On data the model already fits within the declared noise, an effect must also matter: at least
-# one fitted parameter at this share of its realistic default magnitude (a lens k1 of -0.0006
-# against -0.05 is statistics, not a lens).
-PRACTICAL_SHARE = 0.1
-
-
-def practically_significant(fr: FitResult) -> bool:
-    defaults = {p.name: p.default for p in load_library()[fr.name].params}
-    return any(
-        abs(v) >= PRACTICAL_SHARE * abs(defaults[k])
-        for k, v in fr.values.items()
-        if defaults.get(k, 0.0) != 0.0
-    )
-
-
-def worth_adding(fr: FitResult) -> bool:
-    """Significant, and where the model was already consistent with the noise, large enough."""
-    consistent = fr.chi2_0 / max(fr.n, 1) < CONSISTENT_CHI2_DOF
-    if any(fl.startswith(NOT_REPRODUCED) for fl in fr.flags):
-        return False  # (a periodic fit the halves do not reproduce: cross_validate)
-    return significant(fr) and (not consistent or practically_significant(fr))
-
-
-NOT_REPRODUCED = "not reproduced on the halves"
 
 
 # Forward selection cannot undo its first step: first choices whose dBIC is within this share
@@ -235,19 +189,6 @@ def select(
     }
 
 
-def path_bic(prob: Problem, base, chosen) -> float:
-    """BIC of base + chosen (scale-free, as FitResult.dbic): n ln(chi2 / n) + k ln n, k the
-    fitted values, plus each searched effect's look-elsewhere 2 ln(trials)."""
-    ev = prob.evaluate(list(base) + [full_effect(f) for f in chosen])
-    n = len(ev["r"])
-    k = sum(len(f.names) + n_values(f.profiled) for f in chosen)
-    return float(
-        n * np.log(max(ev["chi2"], 1e-12) / n)
-        + k * np.log(n)
-        + sum(2.0 * np.log(f.trials) for f in chosen)
-    )
-
-
 # Candidates a selection round reports (selection_round): the leaders, what it chose among.
 ROUND_TOP = 3
 
@@ -284,8 +225,6 @@ def _forward(
         [],
         ([start] if start is not None else []) + [f for f in first if f is not start],
     )
-    from .cross_validate import reproduced_first  # (it calibrates with this module)
-
     rounds = []
     for _ in range(max_effects):
         table = reproduced_first(prob, base, chosen, table)
@@ -391,9 +330,7 @@ def try_combinations(
         )
         if keep:
             chosen, bic = combo, combo_bic
-    from .combinations import try_alias_partners  # (it ranks with this module's rank)
-
     chosen, bic, aliased = try_alias_partners(
-        prob, base, first, chosen, bic, max_effects, n_null, progress
+        prob, base, first, chosen, bic, max_effects, n_null, progress, rank
     )
     return chosen, tried + aliased

@@ -7,26 +7,15 @@ kept by its BIC, never a wrong third effect. Data: the small preset (360 x 240),
 10 frames at t0 = 0, 29.3 and 60 s, and its clean twin.
 """
 
-import json
-
 import pytest
 
 from _datasets import render_small
 
 pytestmark = pytest.mark.slow
 
-T0 = [0.0, 29.3, 60.0]
-GEOMETRY = [(10.0, 12.0, 0.0), (20.0, 14.0, 1.0), (10.0, 10.0, 1.0)]  # ego m/s, gap m, lateral m
-TRACKS = [
-    {
-        "ego": {"speed_mps": v},
-        "target": {"start_x_m": g + v * t0, "lateral_m": y, "speed_mps": 0.0},
-        "n_frames": 10,
-        "t0_s": t0,
-    }
-    for t0, (v, g, y) in zip(T0, GEOMETRY)
-]
-SETS = ["camera.mount_height_m=1.2", f"tracks={json.dumps(TRACKS)}"]
+# (the drifting-flicker test's 60 s recording: three tracks of 10 frames)
+from test_led_pwm_long_recording import SETS  # noqa: E402
+
 PWM = {"freq_hz": 400.0, "duty": 0.5, "phase_cycles": 0.3}
 EXTRA_EXPOSURE_S = 0.003
 # (the effects a wrong path takes: the lens a flicker alias leaves room for, and the other

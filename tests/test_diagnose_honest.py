@@ -12,17 +12,10 @@ automatic selection does not count it (diagnose.cross_validate).
 
 import pytest
 
-from _datasets import render_small
+from _datasets import WALKTHROUGH_SETS, render_small
 from diagnose.verdict import follows_text
 
-BASE = [
-    "sweep.ego_speeds_mps=[10,30]",
-    "sweep.target_speeds_mps=[0]",
-    "sweep.gaps_m=[8,14]",
-    "sweep.lateral_offsets_m=[0,1.0]",
-    "sweep.n_frames=2",
-    "camera.mount_height_m=1.2",
-]
+BASE = [s for s in WALKTHROUGH_SETS if not s.startswith("sweep.n_frames")] + ["sweep.n_frames=2"]
 NOISE = {"name": "sensor_noise", "params": {}}
 # (stage order, ISETCam: the mosaic before the sensor's noise and ADC, the tone curve after)
 LEFTOVERS = {
