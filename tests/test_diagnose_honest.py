@@ -64,3 +64,20 @@ def test_a_flicker_fitted_to_a_pixel_effects_leftover_does_not_count(tmp_path, h
     assert abs(check["sigmas"]) > DIFFERENCE_SIGMAS or not all(check["significant"]), check
     flagged = [c for r in sel["rounds"] for c in r["candidates"] if c["effect"] == "led_pwm"]
     assert flagged and all(not c["worth_adding"] for c in flagged)
+
+
+@pytest.mark.slow
+def test_a_truck_declared_as_a_car_is_diagnosed_as_lamp_geometry(tmp_path):
+    """A 1.6 m truck's lamps (lamp_geometry's render face: the scene's lamps 0.6 m wider than
+    lamps.json's 1.0 m) rank lamp_geometry first, ahead of a lens and the timing effects, its
+    separation within 2 %: one target's geometry (per target where tracks differ: not yet)."""
+    from diagnose.data import load
+    from diagnose.problem import Problem
+    from diagnose.select import rank
+
+    truck = [{"name": "lamp_geometry", "params": {"separation_error_m": 0.6}}]
+    prob = Problem(load(render_small(tmp_path / "truck", BASE, truck)))
+    names = ["lamp_geometry", "lens_distortion", "clock_offset", "camera_attitude"]
+    ranked = rank(prob, [], n_null=0, names=names, workers=1)
+    assert ranked[0].name == "lamp_geometry", [(f.name, f.dbic) for f in ranked]
+    assert 1.0 + ranked[0].values["separation_error_m"] == pytest.approx(1.6, rel=0.02)
