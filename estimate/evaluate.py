@@ -35,6 +35,20 @@ from .tables import write_evaluation_tables
 from .track import continuous_track, group_tracks, paper_track
 
 
+def lamps_of_track(lamps: dict, log: dict | None) -> dict:
+    """The lamp geometry (m) a frame is solved with: lamps.json's, with the "per_track" entry of
+    the frame's track (its logs.csv track id as a string, e.g. {"per_track": {"3":
+    {"separation_m": 1.6}}}: a truck among cars) over it; a frame of a track without an entry
+    (or a frame without a track) takes lamps.json's own."""
+    per_track = lamps.get("per_track") or {}
+    own = {k: v for k, v in lamps.items() if k != "per_track"}
+    track = (log or {}).get("track")
+    if track is None or not per_track:
+        return own
+    key = str(int(track)) if float(track).is_integer() else str(track)
+    return {**own, **per_track.get(key, {})}
+
+
 def _measure_on_cluster(jobs, lamps, saturation_level, pixel_noise, scheduler: str):
     """measure_frame on a Dask cluster, results in job order. The workers read the frames
     themselves: the dataset must be on a filesystem they share (docs/cluster.md)."""
@@ -47,7 +61,7 @@ def _measure_on_cluster(jobs, lamps, saturation_level, pixel_noise, scheduler: s
                 fid,
                 str(path),
                 log,
-                lamps,
+                lamps_of_track(lamps, log),
                 saturation_level,
                 pixel_noise,
                 key=f"measure-{fid}",
@@ -65,7 +79,9 @@ def _measure_in_order(jobs, lamps, saturation_level, pixel_noise):
     rec = None
     for fid, path, log in jobs:
         prev = previous_pair(rec, log)
-        rec, o = measure_frame(fid, path, log, lamps, saturation_level, pixel_noise, prev)
+        rec, o = measure_frame(
+            fid, path, log, lamps_of_track(lamps, log), saturation_level, pixel_noise, prev
+        )
         yield rec, o
 
 

@@ -81,3 +81,37 @@ def test_a_truck_declared_as_a_car_is_diagnosed_as_lamp_geometry(tmp_path):
     ranked = rank(prob, [], n_null=0, names=names, workers=1)
     assert ranked[0].name == "lamp_geometry", [(f.name, f.dbic) for f in ranked]
     assert 1.0 + ranked[0].values["separation_error_m"] == pytest.approx(1.6, rel=0.02)
+
+
+@pytest.mark.slow
+def test_evaluate_takes_a_per_track_lamp_geometry(tmp_path):
+    """lamps.json's "per_track" (a truck's 1.6 m among the declared 1.0 m): the tracks it names
+    are solved with their own separation, the range then right to the clean error's order; the
+    others keep the declared 1.0 m and stay 37.5 % short (range x 1.0 / 1.6, the closed form of
+    solving a 1.6 m pair as a 1.0 m one)."""
+    import json
+
+    import numpy as np
+
+    from estimate.evaluate import estimate_dataset
+    from estimate.scoring import score_records
+    from frames.dataset import open_dataset
+
+    truck = [{"name": "lamp_geometry", "params": {"separation_error_m": 0.6}}]
+    ds_dir = render_small(tmp_path / "truck", BASE, truck)
+    meta = json.loads((ds_dir / "dataset.json").read_text())
+    tracks = sorted({int(t) for t in open_dataset(ds_dir).logs["track"]})
+    named = tracks[::2]
+    meta["lamps"]["per_track"] = {str(t): {"separation_m": 1.6} for t in named}
+    (ds_dir / "dataset.json").write_text(json.dumps(meta))
+    ds = open_dataset(ds_dir)
+    records, _ = estimate_dataset(ds)
+    assert score_records(records, ds)
+    ok = [r for r in records if np.isfinite(r.get("err_comp_m", np.nan))]
+    assert ok
+    for r in ok:
+        truth = r["true_x_m"]
+        if r["track"] in named:
+            assert r["err_comp_m"] < 0.02 * truth, r
+        else:
+            assert r["err_comp_x_m"] == pytest.approx(-0.375 * truth, rel=0.1), r

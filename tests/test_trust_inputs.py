@@ -1,4 +1,7 @@
-"""One frame rate for every periodic search (effects.periodic_search.frame_rate_hz): led_pwm's
+"""Small pure checks of issue 27's inputs: the frame rate the periodic searches share, and a
+per-track lamp geometry (lamps.json "per_track", estimate.evaluate.lamps_of_track).
+
+One frame rate for every periodic search (effects.periodic_search.frame_rate_hz): led_pwm's
 alias set and the sinusoid search's frame-rate folds both take it. "No frame rate" (no track
 with two frames) is None, not 0 or inf: last session a 0 from 1 / inf divided led_pwm's alias
 kinds by zero on recordings of one frame per track. Expected values from the frames' own
@@ -50,3 +53,20 @@ def test_led_pwms_alias_set_names_frame_rate_folds_and_survives_one_frame_tracks
     assert [a["ambiguous"] for a in folds] == [True, False]  # dchi2 1 and 20 (limit 4)
     alone = alias_set(scored, _rows([0.0, 7.0, 13.0], [0, 1, 2]))  # no frame rate
     assert [a["kind"] for a in alone] == ["minimum", "minimum"]
+
+
+def test_a_bad_per_track_lamp_geometry_is_refused_naming_the_track(tmp_path):
+    import json
+
+    from estimate.evaluate import lamps_of_track
+    from frames.dataset import open_dataset
+    from frames.errors import DatasetError
+
+    lamps = {"separation_m": 1.0, "height_m": 0.8, "per_track": {"3": {"separation_m": 1.6}}}
+    assert lamps_of_track(lamps, {"track": 3.0}) == {"separation_m": 1.6, "height_m": 0.8}
+    assert lamps_of_track(lamps, {"track": 2}) == {"separation_m": 1.0, "height_m": 0.8}
+    assert lamps_of_track(lamps, None)["separation_m"] == 1.0
+    bad = {"lamps": {"separation_m": 1.0, "per_track": {"3": {"separation_m": -1.6}}}}
+    (tmp_path / "dataset.json").write_text(json.dumps(bad))
+    with pytest.raises(DatasetError, match=r"lamps\.per_track.*\['3'\]"):
+        open_dataset(tmp_path)
