@@ -32,6 +32,8 @@ import copy
 
 import numpy as np
 
+from effects.sinusoid_search import AMBIGUOUS_DCHI2
+
 from .fit import full_effect
 from .joint_fit import chi2_without
 from .ladder import add_ladder
@@ -161,11 +163,14 @@ def cross_validate(prob, base, chosen: list) -> dict:
 
 def periodic_reproduces(prob, base, along, fr) -> dict:
     """Whether a searched periodic candidate `fr` (a FitResult of PERIODIC, fitted on prob
-    beside the chosen effects `along`) reproduces on the halves (halves): searched again on
-    each half with the chosen effects held at their values, its frequency must agree within
-    DIFFERENCE_SIGMAS and it must be significant in both halves (the ranking's tests, p from
-    the chi^2 test). The automatic selection asks this before it counts a periodic effect
-    (diagnose.select): a flicker search is no sink for structured leftovers (issue 27).
+    beside the chosen effects `along`) reproduces on the halves (halves): fitted on each half
+    with the chosen effects held at their values, at the whole recording's frequency it must be
+    significant in both halves (the ranking's tests, p from the chi^2 test), and each half's
+    own search must find the same frequency (within DIFFERENCE_SIGMAS) or fit that frequency
+    alike (within AMBIGUOUS_DCHI2 of its own best: a half may take a frame-rate alias it cannot
+    tell apart; a sink's halves each prefer their own frequency by the look-elsewhere gain). The
+    automatic selection asks this before it counts a periodic effect (diagnose.select): a
+    flicker search is no sink for structured leftovers (issue 27).
     Returns {"reproduced", "tested", "freq_hz" per half, "sigmas", "significant" per half}; not
     tested (reproduced True, said why) without a reference, with a half under 2 frames or, of a
     recording of several tracks, under MIN_HALF_TRACKS tracks."""
@@ -187,23 +192,36 @@ def periodic_reproduces(prob, base, along, fr) -> dict:
             "why": f"a half of {min(per_half)} track cannot fix a frequency over the recording",
         }
     fixed = list(base) + [full_effect(f) for f in along]
-    fits = []
+    own, held = [], []
     for m in (a, b):
-        half = fit_effect(Problem(take(prob.obs, m), prob.noise, base), fr.name, fixed)
-        calibrate(half, [])
-        fits.append(half)
-    f, s = [h.values[key] for h in fits], [h.errors.get(key, np.inf) for h in fits]
+        half = Problem(take(prob.obs, m), prob.noise, base)
+        own.append(fit_effect(half, fr.name, fixed))
+        held.append(calibrate_now(fit_effect(half, fr.name, fixed, hold={key: fr.values[key]})))
+    f, s = [h.values[key] for h in own], [h.errors.get(key, np.inf) for h in own]
     sd = float(np.hypot(*s))
     gap = f[0] - f[1]
     d = 0.0 if gap == 0 else gap / sd if 0 < sd < np.inf else np.nan
-    sig = [bool(significant(h)) for h in fits]
+    # chi^2 of the whole recording's frequency above the half's own best (in units of the
+    # half's chi^2/dof where above 1): within AMBIGUOUS_DCHI2 the half cannot tell them apart
+    worse = [
+        (h.chi2_1 - o.chi2_1) / max(o.chi2_1 / max(o.n - o.k, 1), 1.0) for h, o in zip(held, own)
+    ]
+    sig = [bool(significant(h)) for h in held]
+    agree = bool(abs(d) <= DIFFERENCE_SIGMAS or all(w <= AMBIGUOUS_DCHI2 for w in worse))
     return {
-        "reproduced": bool(abs(d) <= DIFFERENCE_SIGMAS and all(sig)),
+        "reproduced": bool(agree and all(sig)),
         "tested": True,
         "freq_hz": [float(x) for x in f],
         "sigmas": float(d),
+        "dchi2_at_the_whole_frequency": [float(w) for w in worse],
         "significant": sig,
     }
+
+
+def calibrate_now(fr):
+    """fr with its p from the chi^2 test (calibrate without noise-only runs: a lower bound)."""
+    calibrate(fr, [])
+    return fr
 
 
 def reproduced_first(prob, base, chosen, table: list) -> list:
