@@ -32,15 +32,21 @@ import copy
 
 import numpy as np
 
+from effects.sinusoid_search import AMBIGUOUS_DCHI2
+
 from .fit import full_effect
 from .joint_fit import chi2_without
 from .ladder import add_ladder
 from .problem import Problem
-from .select import calibrate, significant
+from .significance import NOT_REPRODUCED, calibrate, significant, worth_adding
 
 # Two halves' values of a parameter differ when they are further apart than this many of their
 # combined sigmas (a 3-sigma test: 0.3 % of equal values fail it by chance).
 DIFFERENCE_SIGMAS = 3.0
+# The selection's periodic test (periodic_reproduces) needs this many tracks in each half: one
+# track's few frames leave the comb of frame-rate aliases open (measured 2026-12-25: a 400 Hz
+# flicker's 10-frame track alone searched to 2705 Hz), so such a half tests nothing.
+MIN_HALF_TRACKS = 2
 # Effects whose frequency is chosen by a search (the others' Hz parameters are not periodic).
 PERIODIC = {"led_pwm": "freq_hz", "camera_vibration": "freq_hz"}
 
@@ -153,6 +159,90 @@ def cross_validate(prob, base, chosen: list) -> dict:
     )
     out["text"] = cross_validation_text(out)
     return out
+
+
+def periodic_reproduces(prob, base, along, fr) -> dict:
+    """Whether a searched periodic candidate `fr` (a FitResult of PERIODIC, fitted on prob
+    beside the chosen effects `along`) reproduces on the halves (halves): fitted on each half
+    with the chosen effects held at their values, at the whole recording's frequency it must be
+    significant in both halves (the ranking's tests, p from the chi^2 test), and each half's
+    own search must find the same frequency (within DIFFERENCE_SIGMAS) or fit that frequency
+    alike (within AMBIGUOUS_DCHI2 of its own best: a half may take a frame-rate alias it cannot
+    tell apart; a sink's halves each prefer their own frequency by the look-elsewhere gain). The
+    automatic selection asks this before it counts a periodic effect (diagnose.select): a
+    flicker search is no sink for structured leftovers (issue 27).
+    Returns {"reproduced", "tested", "freq_hz" per half, "sigmas", "significant" per half}; not
+    tested (reproduced True, said why) without a reference, with a half under 2 frames or, of a
+    recording of several tracks, under MIN_HALF_TRACKS tracks."""
+    from .fit import fit_effect
+
+    key = PERIODIC.get(fr.name)
+    if key is None or key not in fr.values:
+        return {"reproduced": True, "tested": False, "why": "not a searched frequency"}
+    if prob.obs.reference == "none":
+        return {"reproduced": True, "tested": False, "why": "no reference"}
+    a, b, _ = halves(prob.obs)
+    if a.sum() < 2 or b.sum() < 2:
+        return {"reproduced": True, "tested": False, "why": "too few frames to split"}
+    per_half = [len(np.unique(prob.obs.track[m])) for m in (a, b)]
+    if min(per_half) < MIN_HALF_TRACKS and len(np.unique(prob.obs.track)) > 1:
+        return {
+            "reproduced": True,
+            "tested": False,
+            "why": f"a half of {min(per_half)} track cannot fix a frequency over the recording",
+        }
+    fixed = list(base) + [full_effect(f) for f in along]
+    own, held = [], []
+    for m in (a, b):
+        half = Problem(take(prob.obs, m), prob.noise, base)
+        own.append(fit_effect(half, fr.name, fixed))
+        held.append(calibrate_now(fit_effect(half, fr.name, fixed, hold={key: fr.values[key]})))
+    f, s = [h.values[key] for h in own], [h.errors.get(key, np.inf) for h in own]
+    sd = float(np.hypot(*s))
+    gap = f[0] - f[1]
+    d = 0.0 if gap == 0 else gap / sd if 0 < sd < np.inf else np.nan
+    # chi^2 of the whole recording's frequency above the half's own best (in units of the
+    # half's chi^2/dof where above 1): within AMBIGUOUS_DCHI2 the half cannot tell them apart
+    worse = [
+        (h.chi2_1 - o.chi2_1) / max(o.chi2_1 / max(o.n - o.k, 1), 1.0) for h, o in zip(held, own)
+    ]
+    sig = [bool(significant(h)) for h in held]
+    agree = bool(abs(d) <= DIFFERENCE_SIGMAS or all(w <= AMBIGUOUS_DCHI2 for w in worse))
+    return {
+        "reproduced": bool(agree and all(sig)),
+        "tested": True,
+        "freq_hz": [float(x) for x in f],
+        "sigmas": float(d),
+        "dchi2_at_the_whole_frequency": [float(w) for w in worse],
+        "significant": sig,
+    }
+
+
+def calibrate_now(fr):
+    """fr with its p from the chi^2 test (calibrate without noise-only runs: a lower bound)."""
+    calibrate(fr, [])
+    return fr
+
+
+def reproduced_first(prob, base, chosen, table: list) -> list:
+    """The ranking `table` (FitResults, best first) with a searched periodic effect at its head
+    that does not reproduce on the halves (periodic_reproduces) flagged NOT_REPRODUCED (which
+    makes select.worth_adding False) and moved to the end: structure one half's search finds
+    at one frequency and the other's elsewhere is no periodic effect. Only a head worth adding
+    is asked (each costs two searches)."""
+    table = list(table)
+    while table and worth_adding(table[0]) and table[0].aliases:
+        check = periodic_reproduces(prob, base, chosen, table[0])
+        if check["reproduced"]:
+            break
+        head = table.pop(0)
+        head.flags.append(
+            f"{NOT_REPRODUCED}: {head.name} at "
+            + " and ".join(f"{f:.5g}" for f in check["freq_hz"])
+            + f" Hz ({check['sigmas']:+.3g} sigma), significant {check['significant']}"
+        )
+        table.append(head)
+    return table
 
 
 def _skipped(why: str) -> dict:
