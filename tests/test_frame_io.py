@@ -410,3 +410,23 @@ def test_forked_workers_read_frames_after_the_parent_has(tmp_path):
         got = pool.map_async(_signal_sum, paths).get(timeout=60)
     assert got == expected
     assert _signal_sum(paths[0]) == expected[0]  # and the parent's pool works again after
+
+
+def _h264_roundtrip_sum(seed: int) -> int:
+    from effects.library.compression import encode_decode
+
+    img = (np.random.default_rng(seed).random((96, 128, 3)) * 255).astype(np.uint8)
+    return int(encode_decode(img, "h264", 23).astype(np.int64).sum())
+
+
+def test_forked_workers_encode_video_after_the_parent_has():
+    """A declared H.264 codec's noise is measured through PyAV in diagnose's forked workers:
+    after the parent has converted pixels with PyAV (written or read a video) a child inherits
+    its swscale converter without the converter's slice threads and waited for them forever
+    (frames/av_fork.py); the round trip must run in a child as in the parent."""
+    import multiprocessing
+
+    expected = [_h264_roundtrip_sum(k) for k in range(2)]  # the parent converts first
+    with multiprocessing.get_context("fork").Pool(2) as pool:
+        got = pool.map_async(_h264_roundtrip_sum, range(2)).get(timeout=60)
+    assert got == expected

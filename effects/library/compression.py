@@ -29,6 +29,7 @@ import io
 
 import numpy as np
 
+import frames.av_fork  # noqa: F401 (forked workers must not reuse PyAV's converter)
 from effects.base import Effect, Param, register
 
 LAMP_RGB = (1.0, 0.02, 0.01)  # the tail lamps' colour (scenes.config LampsConfig.radiance_rgb)

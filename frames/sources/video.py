@@ -34,6 +34,7 @@ from typing import Iterator
 
 import numpy as np
 
+from .. import av_fork  # noqa: F401 (forked workers must not reuse PyAV's converter)
 from ..errors import DatasetError
 from .base import (
     CLOCK_PTS,
