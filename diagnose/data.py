@@ -96,13 +96,15 @@ def recording_time_origin(ds, ids) -> float:
     """The camera-clock instant (s) diagnose measures time from: the whole second at or before
     the earliest frame time of ids (logs and reference samples alike) where the stamps are
     absolute (above ABSOLUTE_TIME_ABOVE_S), else 0 (renders start at 0: nothing changes)."""
-    times = [float(r["t_frame_s"]) for r in map(ds.log_row, ids) if r is not None]
+    logs = ds.logs
+    times = [np.asarray(logs["t_frame_s"], float)[np.isin(logs["frame_id"], list(ids))]]
     if ds.truth is not None and "t_true_s" in ds.truth:
-        times += [float(t) for t in ds.truth["t_true_s"]]
-    finite = [t for t in times if math.isfinite(t)]
-    if not finite or min(finite) <= ABSOLUTE_TIME_ABOVE_S:
+        times.append(np.asarray(ds.truth["t_true_s"], float))
+    t = np.concatenate(times)
+    t = t[np.isfinite(t)]
+    if not t.size or t.min() <= ABSOLUTE_TIME_ABOVE_S:
         return 0.0
-    return float(math.floor(min(finite)))
+    return float(math.floor(t.min()))
 
 
 def load(root, frames: list | None = None, without_reference: bool = False) -> Observations:

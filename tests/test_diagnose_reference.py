@@ -105,7 +105,7 @@ def test_braking_at_unix_times_keeps_its_precision_about_the_recording_origin():
     tgt_v = 8.0 - 3.0 * tau
     tgt_x = 10 + 8.0 * tau - 1.5 * tau**2
     ds = _reference(t, np.zeros_like(t), np.zeros_like(t), tgt_x, tgt_v, np.zeros(len(t), int))
-    ds.log_row = lambda fid: {"t_frame_s": float(t[int(fid[1:])])}
+    ds.logs = {"frame_id": ds.truth["frame_id"], "t_frame_s": t}
     origin = recording_time_origin(ds, list(ds.truth["frame_id"]))
     assert origin == 1.7e9  # the whole second at or before the first stamp
     tj, _, _, _ = truth_from_samples(ds, list(ds.truth["frame_id"]), None, origin)
@@ -126,6 +126,6 @@ def test_braking_at_unix_times_keeps_its_precision_about_the_recording_origin():
     )
     assert np.max(np.abs(x0 - tgt_x)) > 1.0
     # renders start at 0: no origin, nothing changes
-    ds.log_row = lambda fid: {"t_frame_s": float(tau[int(fid[1:])])}
+    ds.logs = {"frame_id": ds.truth["frame_id"], "t_frame_s": tau}
     ds.truth["t_true_s"] = tau
     assert recording_time_origin(ds, list(ds.truth["frame_id"])) == 0.0

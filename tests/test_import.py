@@ -9,7 +9,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from _datasets import DN_PER_RADIANCE, export_as_camera as _export_as_camera
+from _datasets import DN_PER_RADIANCE, WALKTHROUGH_SETS, export_as_camera as _export_as_camera
 
 
 pytestmark = pytest.mark.slow
@@ -26,12 +26,7 @@ def recording(tmp_path_factory):
         apply_overrides(
             preset("small"),
             [
-                "sweep.ego_speeds_mps=[10,30]",
-                "sweep.target_speeds_mps=[0]",
-                "sweep.gaps_m=[8,14]",
-                "sweep.lateral_offsets_m=[0,1.0]",
-                "sweep.n_frames=4",
-                "camera.mount_height_m=1.2",
+                *WALKTHROUGH_SETS,
                 'effects=[{"name": "speedometer", "params": {"bias_mps": 1.0, "scale": 0.05}}]',
             ],
         )
