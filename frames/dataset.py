@@ -14,8 +14,6 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from .errors import DatasetError
 from .tables import read_logs, read_truth
 
@@ -43,6 +41,9 @@ class Dataset:
     logs: dict  # column -> array (tables.LOG_COLUMNS)
     truth: dict | None = None  # column -> array, or None without ground truth
     notes: list = field(default_factory=list)  # what was assumed while opening
+    # frame_id -> first row, per table, built at the first lookup (a search per lookup made
+    # every per-frame loop quadratic in the frames): {table name: (its frame_id array, index)}
+    _rows: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def name(self) -> str:
@@ -54,19 +55,24 @@ class Dataset:
 
     def log_row(self, frame_id: str) -> dict | None:
         """The sensor-log row of a frame as a dict, or None if the log has no such row."""
-        return _row(self.logs, frame_id)
+        return self._row("logs", self.logs, frame_id)
 
     def truth_row(self, frame_id: str) -> dict | None:
-        return None if self.truth is None else _row(self.truth, frame_id)
+        return None if self.truth is None else self._row("truth", self.truth, frame_id)
 
-
-def _row(table: dict, frame_id: str):
-    ids = table["frame_id"]
-    hit = np.nonzero(ids == frame_id)[0]
-    if hit.size == 0:
-        return None
-    i = hit[0]
-    return {k: (v[i].item() if hasattr(v[i], "item") else v[i]) for k, v in table.items()}
+    def _row(self, name: str, table: dict, frame_id: str) -> dict | None:
+        """The table's first row of frame_id as a dict, or None."""
+        ids = table["frame_id"]
+        built = self._rows.get(name)
+        if built is None or built[0] is not ids:  # (a table replaced since: index it again)
+            index = {}
+            for i, f in enumerate(ids.tolist() if hasattr(ids, "tolist") else ids):
+                index.setdefault(f, i)
+            built = self._rows[name] = (ids, index)
+        i = built[1].get(frame_id)
+        if i is None:
+            return None
+        return {k: (v[i].item() if hasattr(v[i], "item") else v[i]) for k, v in table.items()}
 
 
 def open_dataset(root: Path) -> Dataset:
