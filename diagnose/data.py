@@ -81,6 +81,11 @@ class Observations:
     # time_origin_s (recording_time_origin): 0 for a render, a whole second near the start for
     # Unix-like stamps, so that trajectories written from t = 0 keep float64's precision.
     time_origin_s: float = 0.0
+    # Where tracks follow different targets (dataset.json / lamps.json "lamps": "per_track",
+    # frame_targets): each frame's target name (N,) str ("": the declared lamps' own target)
+    # and its declared lamp offsets (N, 2, 3), m, target frame; None where one target is all.
+    target: np.ndarray | None = None
+    frame_lamp_offsets: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -105,6 +110,26 @@ def recording_time_origin(ds, ids) -> float:
     if not t.size or t.min() <= ABSOLUTE_TIME_ABOVE_S:
         return 0.0
     return float(math.floor(t.min()))
+
+
+def frame_targets(lamps: dict, log_tracks) -> tuple:
+    """Each frame's target and declared lamp offsets from a dataset's "lamps" (frames.dataset:
+    separation_m, height_m and "per_track": logs.csv track id -> its own separation_m /
+    height_m and "target" name): (names (N,) str, offsets (N, 2, 3) m in the target frame, row
+    0 left (+y)), or (None, None) without "per_track". A track with an entry but no "target" is
+    its own target ("track 3"); tracks naming the same target share it (lamp_geometry fits one
+    error per target); tracks without an entry are the declared lamps' target ("")."""
+    per_track = lamps.get("per_track") or {}
+    if not per_track:
+        return None, None
+    names, offsets = [], []
+    for t in log_tracks:
+        own = per_track.get(str(int(t)))
+        got = {**lamps, **(own or {})}
+        s, h = float(got["separation_m"]) / 2.0, float(got["height_m"])
+        names.append("" if own is None else str(own.get("target") or f"track {int(t)}"))
+        offsets.append([[0.0, s, h], [0.0, -s, h]])
+    return np.asarray(names, dtype=str), np.asarray(offsets, dtype=float)
 
 
 def load(root, frames: list | None = None, without_reference: bool = False) -> Observations:
@@ -179,6 +204,7 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
             "ptc_level",
             "ptc_sd",
             "ptc_n",
+            "log_track",
         )
     }
     dropped = {}
@@ -210,6 +236,7 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
         rec["track"].append(
             segment_of[fid] if segment_of is not None else int(log.get("track", m.track))
         )
+        rec["log_track"].append(int(log.get("track", m.track)))
         rec["t"].append(float(log["t_frame_s"]) - origin)
         rec["v"].append(float(log["speedometer_mps"]))
         rec["att"].append([log["imu_yaw_deg"], log["imu_pitch_deg"], log["imu_roll_deg"]])
@@ -268,6 +295,12 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
         frames_measured=cache.measured,
         time_origin_s=origin,
     )
+    obs.target, obs.frame_lamp_offsets = frame_targets(ds.lamps, rec["log_track"])
+    if obs.target is not None:
+        obs.notes.append(
+            f"lamps per track (dataset.json per_track): targets {sorted(set(obs.target))} "
+            '("": the declared lamps\' own)'
+        )
     codecs = sorted({m.codec for m in metas} - {""})
     if codecs:
         obs.codec = codecs[0]

@@ -245,9 +245,8 @@ def fit_effect(
         best = LSQ(x=xn, fun=r0["r"], jac=np.zeros((r0["r"].size, len(names))), cost=0.5 * chi2_0)
     x = best.x
     chi2_1 = 2 * best.cost
-    profiled = (
-        effect_at(template, names, x, fixed, prob).profiled() if 2 * best.cost < chi2_0 else {}
-    )
+    final = effect_at(template, names, x, fixed, prob)
+    profiled = final.profiled() if 2 * best.cost < chi2_0 else {}
     n, k = len(best.fun), len(names) + n_values(profiled)
     J = best.jac
     flags = []
@@ -275,7 +274,11 @@ def fit_effect(
         names=names,
         values={n_: float(v) for n_, v in zip(names, x)},
         held=hold,
-        errors={n_: float(e) for n_, e in zip(names, err)},
+        # (and the profiled values' where the effect's profile estimated them)
+        errors={
+            **{n_: float(e) for n_, e in zip(names, err)},
+            **(final.profiled_errors() if profiled else {}),
+        },
         corr=np.round(corr, 3).tolist(),
         chi2_0=chi2_0,
         chi2_1=chi2_1,
@@ -318,7 +321,8 @@ def bound_flags(cls, values: dict, null: dict) -> list[str]:
 
 
 def n_values(profiled: dict) -> int:
-    return int(sum(np.size(v) for v in profiled.values()))
+    """The number of values in an effect's profiled dict (a dict's values counted inside)."""
+    return int(sum(n_values(v) if isinstance(v, dict) else np.size(v) for v in profiled.values()))
 
 
 def _held_result(prob: Problem, name: str, base, hold: dict) -> FitResult:

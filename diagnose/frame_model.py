@@ -42,8 +42,9 @@ class FrameModel:
     camera pose    yaw/pitch/roll_deg (the IMU's), pitch_offsets_deg: callables t -> extra
                    pitch (deg) at vehicle-clock times t; v_ego_mps: the ego's believed speed
     target motion  target_motion(traj, t, t0_s) -> (x m, vx m/s) along the road (scenes.track)
-    target lamps   lamp_offsets_m: the lamps' offsets in the target frame (2, 3) m, where they
-                   are and what the estimator solves with; None: the declared obs.lamp_offsets
+    target lamps   lamp_offsets_m: the lamps' offsets in the target frame (2, 3) m, or per
+                   frame (N, 2, 3) where tracks follow different targets, where they are and
+                   what the estimator solves with; None: the declared (lamp_offsets)
     projection     distort(x, y) / undistort(xd, yd) on normalised pinhole coordinates
     flux gain      flux_gain(u, v) -> relative illumination at image points (px)
     PSF variance   psf_var_px2: per-axis variance a blur adds to the lamps' second moments, px^2
@@ -178,6 +179,16 @@ def frame_trajectories(obs: Observations, kind: str, ndim: int) -> FrameTrajecto
     )
 
 
+def lamp_offsets(obs: Observations, fm: FrameModel) -> np.ndarray:
+    """The lamp offsets the model believes, (2, 3) or per frame (N, 2, 3) m in the target frame:
+    fm.lamp_offsets_m (a fitted lamp geometry), else the declared ones (per frame where tracks
+    follow different targets: obs.frame_lamp_offsets)."""
+    if fm.lamp_offsets_m is not None:
+        return np.asarray(fm.lamp_offsets_m)
+    per_frame = getattr(obs, "frame_lamp_offsets", None)
+    return obs.lamp_offsets if per_frame is None else per_frame
+
+
 def world_state(obs: Observations, fm: FrameModel, t):
     """Truth seen through the model at vehicle-clock times t (N, ...): camera centre (.., 3),
     lamp centres (.., 2, 3), target speed (..) and ego speed (..)."""
@@ -191,7 +202,10 @@ def world_state(obs: Observations, fm: FrameModel, t):
     zero = np.zeros_like(t)
     C = np.stack([ex, ego.lateral_m + zero, zero], -1) + mount
     T = np.stack([tx, tgt.lateral_m + zero, zero], -1)
-    L = T[..., None, :] + (obs.lamp_offsets if fm.lamp_offsets_m is None else fm.lamp_offsets_m)
+    lamps = lamp_offsets(obs, fm)
+    if lamps.ndim == 3:  # (N, 2, 3): a frame's own, against times (N, ...)
+        lamps = lamps[(slice(None),) + (None,) * (t.ndim - 1)]
+    L = T[..., None, :] + lamps
     return C, L, np.broadcast_to(vt, t.shape), np.broadcast_to(ve, t.shape)
 
 

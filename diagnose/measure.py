@@ -71,14 +71,22 @@ PTC_MIN_PAIRS = 4
 def photon_transfer(img, det, bg, lamps) -> tuple[list, list, list]:
     """Photon-transfer points of one frame, [left lamp, right lamp, background]: each lamp's
     flat interior (pixels wholly inside the disk after blur: radius from the measured lamp
-    separation, blur from the measured second moments beyond a sharp disk's r^2/4 + 1/12) and
-    the dark background (outside grown lamp boxes, below 5 % of the dimmer lamp's peak)."""
+    separation, at most the lamp's own along u, blur from the measured second moments beyond a
+    sharp disk's r^2/4 + 1/12) and the dark background (outside grown lamp boxes, below 5 % of
+    the dimmer lamp's peak)."""
     H, W = img.shape
-    r = abs(det.right.u - det.left.u) * lamps.diameter_m / 2 / lamps.separation_m
+    r_sep = abs(det.right.u - det.left.u) * lamps.diameter_m / 2 / lamps.separation_m
     pts = []
     bgmask = np.ones((H, W), dtype=bool)
     for b in (det.left, det.right):
         mu, mv = _moments(img, b, bg)
+        # The separation gives the radius only for the declared lamps: a truck's 1.6 m pair
+        # declared 1.0 m made it 1.6x the disk's, its "interior" took the edge pixels and
+        # the photon transfer read a spread of 0.2 x the radiance (chi2/dof 9.7 after
+        # lamp_geometry). Along u (blur, motion and the rolling shutter's shear only widen
+        # it; flicker's lit rows narrow it: a smaller interior) the lamp's own moment bounds
+        # the disk's radius: r^2/4 + 1/12 <= mu.
+        r = min(r_sep, 2.0 * np.sqrt(max(mu - 1 / 12, 0.0)))
         blur = np.sqrt(max(mu - r * r / 4 - 1 / 12, mv - r * r / 4 - 1 / 12, 0.0))
         ri = max(r - 0.75 - 2 * blur, 0.0)
         x0, y0, w, h = b.bbox

@@ -29,7 +29,14 @@ from estimate.solver import solve_left_lamp
 from scenes.camera import intrinsics_matrix
 
 from .data import Observations
-from .frame_model import FrameModel, attitudes, no_distortion, row_start, world_state
+from .frame_model import (
+    FrameModel,
+    attitudes,
+    lamp_offsets,
+    no_distortion,
+    row_start,
+    world_state,
+)
 from .lamp_image import LampImager, lamp_image, rolling_shape
 
 # The estimator's bisection for a flickering lamp's centre row (estimate): its bracket,
@@ -301,8 +308,10 @@ def estimate(obs: Observations, fm: FrameModel, uv=None, motion=None) -> dict:
     if fm.lit_window is not None:
         # ... but under PWM it is not the lamp's centre: undo the shift toward the lit rows.
         # Radius from the measured separation (lamp diameter / separation of it), not the truth.
-        lp = obs.cfg.lamps
-        r_meas = np.abs(uv[:, 1, 0] - uv[:, 0, 0])[:, None] * lp.diameter_m / 2 / lp.separation_m
+        # (the separation the model believes, per frame where tracks follow other targets)
+        d_lr = np.diff(lamp_offsets(obs, fm), axis=-2)[..., 0, :]
+        sep = np.reshape(np.linalg.norm(d_lr, axis=-1), (-1, 1))
+        r_meas = np.abs(uv[:, 1, 0] - uv[:, 0, 0])[:, None] * obs.cfg.lamps.diameter_m / 2 / sep
         r_meas = np.broadcast_to(r_meas, uv.shape[:2])
         # Solve v0 + dv(v0) = measured v for the lamp's centre row v0. The lit rows stay where
         # the readout put them as the lamp moves (d dv / d v0 down to -1): a fixed-point
@@ -328,8 +337,8 @@ def estimate(obs: Observations, fm: FrameModel, uv=None, motion=None) -> dict:
     C, L, vt, ve = world_state(obs, fm, fm.t_claim_s)
     v_rel = vt - fm.v_ego_mps
     # (the lamps' offsets the model believes: a fitted lamp geometry's, else the declared)
-    lamps = obs.lamp_offsets if fm.lamp_offsets_m is None else fm.lamp_offsets_m
-    d_lr = lamps[1] - lamps[0]
+    lamps = lamp_offsets(obs, fm)  # (2, 3) or per frame (N, 2, 3)
+    d_lr = lamps[..., 1, :] - lamps[..., 0, :]
     shift = np.zeros((obs.n, 2, 3))
     shift[..., 0] = v_rel[:, None] * t_cap
     shift[:, 1] += d_lr

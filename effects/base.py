@@ -13,6 +13,9 @@ Render-side hooks (identity by default), called by render/dataset_renderer.py:
   target_lamps(lamps) -> lamps            the target's true lamps (scenes.config.LampsConfig:
                                           separation, height) where they are not the declared
                                           ones; dataset.json and truth.json keep the declared
+  target_lamps_of(lamps, target_name) -> lamps  the same for the tracks of one target vehicle
+                                          (scenes.config.TargetConfig; "": cfg.lamps'); default:
+                                          target_lamps(lamps) for every target
   emission(track) -> (freq_hz, duty, phase[, drift_hz_per_s])  lamp PWM waveform on the true clock
                                           for a frame of track `track` (index), or None
   image(rgb, meta, rng) -> rgb            what the sensor and optics do to the radiance image
@@ -73,6 +76,9 @@ functions diagnose offers; nothing else of diagnose):
   profile(ctx, base) -> Effect | None     a copy with the profiled values re-fitted at these
                                           Param values (the fit alternates it with the least
                                           squares); None (default): nothing profiled
+  profiled_errors() -> dict               standard errors of the profiled values where profile
+                                          estimated them ("target_errors_m.truck.
+                                          separation_error_m": m); default none
   describe() -> dict                      name and values as diagnosis.json lists them
                                           (default: the Params; add profiled values)
 Model-side parameters are the same Param entries as the render side: what is rendered with
@@ -166,6 +172,9 @@ class Effect:
     def target_lamps(self, lamps):
         return lamps
 
+    def target_lamps_of(self, lamps, target_name: str = ""):
+        return self.target_lamps(lamps)
+
     def emission(self, track: int | None = None):
         return None
 
@@ -226,6 +235,9 @@ class Effect:
 
     def profile(self, ctx: FitContext, base) -> "Effect | None":
         return None
+
+    def profiled_errors(self) -> dict:
+        return {}
 
     def fitted_names(self) -> tuple:
         """fit_params (None: every Param), then every searchable Param not among them."""

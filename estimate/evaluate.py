@@ -39,7 +39,7 @@ from .track_fits import continuous_fits_info, estimate_tracks
 def lamps_of_track(lamps: dict, log: dict | None) -> dict:
     """The lamp geometry (m) a frame is solved with: lamps.json's, with the "per_track" entry of
     the frame's track (its logs.csv track id as a string, e.g. {"per_track": {"3":
-    {"separation_m": 1.6}}}: a truck among cars) over it; a frame of a track without an entry
+    {"separation_m": 1.6, "target": "truck"}}}: a truck among cars) over it; a frame of a track without an entry
     (or a frame without a track) takes lamps.json's own."""
     per_track = lamps.get("per_track") or {}
     own = {k: v for k, v in lamps.items() if k != "per_track"}
@@ -47,7 +47,8 @@ def lamps_of_track(lamps: dict, log: dict | None) -> dict:
     if track is None or not per_track:
         return own
     key = str(int(track)) if float(track).is_integer() else str(track)
-    return {**own, **per_track.get(key, {})}
+    # (its "target" names the vehicle for diagnose's lamp_geometry: no geometry)
+    return {**own, **{k: v for k, v in per_track.get(key, {}).items() if k != "target"}}
 
 
 def _measure_on_cluster(jobs, lamps, saturation_level, pixel_noise, scheduler: str):

@@ -109,13 +109,16 @@ def open_dataset(root: Path) -> Dataset:
             for k, v in (per_track.items() if isinstance(per_track, dict) else [("", None)])
             if not isinstance(v, dict)
             or not all(
-                k2 in DEFAULT_LAMPS and isinstance(x, (int, float)) and x > 0 for k2, x in v.items()
+                (k2 in DEFAULT_LAMPS and isinstance(x, (int, float)) and x > 0)
+                or (k2 == "target" and isinstance(x, str) and x)
+                for k2, x in v.items()
             )
         ]
         if bad:
             raise DatasetError(
                 f"{jpath}: 'lamps.per_track' must map track ids to separation_m, diameter_m, "
-                f"height_m as positive numbers; track(s) {bad} are not: {per_track!r}"
+                f'height_m as positive numbers (and optionally a "target" name); track(s) '
+                f"{bad} are not: {per_track!r}"
             )
     else:
         notes.append(f"{jpath} not found: assuming the paper's lamps {DEFAULT_LAMPS}")

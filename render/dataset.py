@@ -88,11 +88,7 @@ def prepare(cfg: DatasetConfig, out: Path) -> tuple[list[FrameRef], list]:
     info = {
         "schema": layout.DATASET_SCHEMA,
         "name": cfg.name,
-        "lamps": {
-            "separation_m": cfg.lamps.separation_m,
-            "diameter_m": cfg.lamps.diameter_m,
-            "height_m": cfg.lamps.height_m,
-        },
+        "lamps": records.declared_lamps(cfg),
         # Render-side effects stay out of dataset.json (they are the truth, in truth.json),
         # so that data made with a hidden effect does not announce it.
         "config": {k: v for k, v in cfg.to_dict().items() if k != "effects"},

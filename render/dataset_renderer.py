@@ -25,6 +25,7 @@ from frames.checksums import sha256_file
 from frames.exr import write_frame
 from scenes.config import DatasetConfig
 from scenes.emission import phase_at
+from scenes.targets_config import lamps_of
 from scenes.track import FrameRef, frame_schedule
 
 from . import records
@@ -44,24 +45,35 @@ class DatasetRenderer:
 
     def __init__(self, cfg: DatasetConfig, effects):
         self.cfg, self.effects = cfg, effects
-        # The scene as it is: the target's true lamps (Effect.target_lamps); the records
-        # (dataset.json, truth.json) declare cfg's, what the estimator is told.
-        lamps = cfg.lamps
-        for e in effects:
-            lamps = e.target_lamps(lamps)
-        self.scene_cfg = cfg if lamps is cfg.lamps else dataclasses.replace(cfg, lamps=lamps)
         self.tracks = cfg.expanded_tracks()
+        # The scene as it is, per target vehicle (a track's target_name; "": cfg.lamps'): its
+        # true lamps (Effect.target_lamps_of); the records (dataset.json, truth.json) declare
+        # cfg's, what the estimator is told. Only the lamps differ between the scenes.
+        names = sorted({tr.target_name for tr in self.tracks} | {""})
+        self.scene_cfgs = {name: self._scene_cfg(name) for name in names}
+        self.scene_cfg = self.scene_cfgs[""]
         frames = frame_schedule(cfg)
         # (width, height) of every lamp window: the largest lamp's box over all frames + margins
-        sc = self.scene_cfg
-        self.window = window_size(sc, [b for f in frames for b in lamp_boxes(sc, self._plan(f))])
+        boxes = [b for f in frames for b in lamp_boxes(self._scene_of(f), self._plan(f))]
+        self.window = window_size(self.scene_cfg, boxes)
         self._renderer = None
 
-    def _plan(self, f: FrameRef):
-        tr = self.tracks[f.track]
-        plan = plan_frame(self.scene_cfg, tr, f)
+    def _scene_cfg(self, target_name: str) -> DatasetConfig:
+        """cfg with the true lamps of target `target_name` as its lamps (cfg itself when they
+        are cfg.lamps)."""
+        lamps = lamps_of(self.cfg, target_name)
         for e in self.effects:
-            plan = e.plan(self.scene_cfg, tr, plan)
+            lamps = e.target_lamps_of(lamps, target_name)
+        return self.cfg if lamps is self.cfg.lamps else dataclasses.replace(self.cfg, lamps=lamps)
+
+    def _scene_of(self, f: FrameRef) -> DatasetConfig:
+        return self.scene_cfgs[self.tracks[f.track].target_name]
+
+    def _plan(self, f: FrameRef):
+        tr, sc = self.tracks[f.track], self._scene_of(f)
+        plan = plan_frame(sc, tr, f)
+        for e in self.effects:
+            plan = e.plan(sc, tr, plan)
         return plan
 
     @property
@@ -97,6 +109,7 @@ class DatasetRenderer:
         f.t_frame_s may be any instant (diagnose renders what a model believes)."""
         plan = self._plan(f)
         self._set_emission(plan.t_true_s, f.track)
+        self.renderer.set_lamps(self._scene_of(f).lamps)
         rgb, mask, info = self.renderer.render(plan)
         return plan, rgb, mask, info
 

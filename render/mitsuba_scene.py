@@ -273,12 +273,10 @@ def scene_dict(cfg: DatasetConfig, window: tuple[int, int]) -> dict:
 
     T = mi.ScalarTransform4f
     d = _scene_base(cfg, window)
-    r = cfg.lamps.diameter_m / 2.0
-    for name, c in zip(("lamp_left", "lamp_right"), lamp_offsets_target(cfg)):
-        # Disk normal +z_local turned to -x: the lamps face backwards, towards the camera.
+    for name, to_world in lamp_transforms(cfg).items():
         d[name] = {
             "type": "disk",
-            "to_world": T().translate(c.tolist()).rotate([0, 1, 0], -90).scale(r),
+            "to_world": to_world,
             "emitter": {
                 "type": "area",
                 "radiance": {"type": "rgb", "value": list(cfg.lamps.radiance_rgb)},
@@ -299,6 +297,23 @@ def scene_dict(cfg: DatasetConfig, window: tuple[int, int]) -> dict:
             "radiance": {"type": "rgb", "value": cfg.render.ambient_radiance},
         }
     return d
+
+
+# The target lamps' shape ids in the scene, in scenes.track.LAMP_SIDES order.
+LAMP_SHAPES = ("lamp_left", "lamp_right")
+
+
+def lamp_transforms(cfg: DatasetConfig) -> dict:
+    """Each lamp disk's to_world (mi.ScalarTransform4f) by shape id, for cfg.lamps: the unit
+    disk scaled to the lamp's radius, its normal +z_local turned to -x (the lamps face
+    backwards, towards the camera), moved to its centre in the target frame."""
+    import mitsuba as mi
+
+    T, r = mi.ScalarTransform4f, cfg.lamps.diameter_m / 2.0
+    return {
+        name: T().translate(c.tolist()).rotate([0, 1, 0], -90).scale(r)
+        for name, c in zip(LAMP_SHAPES, lamp_offsets_target(cfg))
+    }
 
 
 def _body_shape(cfg: DatasetConfig) -> dict:

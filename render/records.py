@@ -13,6 +13,7 @@ from scenes.config import DatasetConfig
 from scenes.coordinates import attitude_from_R
 from scenes.other_lights import other_lights, vehicle_trajectory
 from scenes.shutter import line_time_s
+from scenes.targets_config import lamps_of
 from scenes.track import (
     LAMP_SIDES,
     FrameRef,
@@ -108,6 +109,23 @@ def other_lights_truth(cfg: DatasetConfig) -> dict:
         "frames": "centre_m is in the light's frame: world (W), target (the target's frame) or "
         "vehicle_<k> (origin: vehicle_tracks[track][k] at time t, axes of W)",
     }
+
+
+def declared_lamps(cfg: DatasetConfig) -> dict:
+    """dataset.json's "lamps": what the estimator is told (m), cfg.lamps' geometry and, for the
+    tracks of a named target (TrackConfig.target_name), "per_track": track id -> that target's
+    separation_m, height_m and its "target" name (frames.dataset checks it on opening)."""
+    out = {
+        "separation_m": cfg.lamps.separation_m,
+        "diameter_m": cfg.lamps.diameter_m,
+        "height_m": cfg.lamps.height_m,
+    }
+    per_track = {
+        str(k): {"separation_m": lp.separation_m, "height_m": lp.height_m, "target": tr.target_name}
+        for k, tr in enumerate(cfg.expanded_tracks())
+        if tr.target_name and (lp := lamps_of(cfg, tr.target_name))
+    }
+    return {**out, "per_track": per_track} if per_track else out
 
 
 def truth_json(cfg: DatasetConfig, effects=()) -> dict:

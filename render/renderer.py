@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -11,7 +12,7 @@ from scenes.config import DatasetConfig
 from scenes.emission import lit_window
 from scenes.track import LAMP_SIDES
 
-from .mitsuba_scene import register_plugins, scene_dict
+from .mitsuba_scene import lamp_transforms, register_plugins, scene_dict
 from .other_lights import OtherLightsRenderer
 from .plan import FramePlan, lamp_boxes, pass_seed, place_windows
 from .variant import choose_variant
@@ -39,6 +40,24 @@ class FrameRenderer:
         self.pwm = (0.0, 1.0, 0.0, 0.0)
         # Street lamps, reflections, other vehicles: their own scenes (render.other_lights).
         self.others = OtherLightsRenderer(cfg, window) if cfg.other_lights.any else None
+
+    def set_lamps(self, lamps) -> None:
+        """The target's lamps (scenes.config.LampsConfig) for the next frames: a track's own
+        target vehicle (scenes.config.TargetConfig) moves the two disks in place (mi.traverse
+        of their to_world), the rest of the scene and its kernels kept. Radiance is shared by
+        every target (the lit-fraction scaling uses it): a different one is refused."""
+        if lamps == self.cfg.lamps:
+            return
+        if tuple(lamps.radiance_rgb) != tuple(self.cfg.lamps.radiance_rgb):
+            raise ValueError(
+                f"lamps.radiance_rgb {lamps.radiance_rgb}: every target's lamps share the "
+                f"scene's {self.cfg.lamps.radiance_rgb}"
+            )
+        self.cfg = dataclasses.replace(self.cfg, lamps=lamps)
+        params = self._mi.traverse(self.scene)
+        for name, to_world in lamp_transforms(self.cfg).items():
+            params[f"{name}.to_world"] = to_world
+        params.update()
 
     def set_optics(self, k1=0.0, k2=0.0, p1=0.0, p2=0.0) -> None:
         for s in (self.full, self.win):

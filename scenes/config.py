@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import itertools
 import json
 import math
 import typing
@@ -17,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .lights_config import OtherLightsConfig, consistency_errors
+from .targets_config import TargetConfig, target_errors
 
 
 class ConfigError(ValueError):
@@ -149,6 +151,8 @@ class TrackConfig:
     target: TrajectoryConfig = TrajectoryConfig(start_x_m=15.0)
     n_frames: int = field(default=6, metadata=_num(1, 1_000_000))
     t0_s: float = field(default=0.0, metadata=_num(-1e6, 1e6))
+    # The target vehicle's name among DatasetConfig.targets; "": the one ``lamps`` describes.
+    target_name: str = ""
 
 
 @dataclass(frozen=True)
@@ -164,6 +168,8 @@ class SweepConfig:
     gaps_m: tuple[float, ...] = (15.0,)
     lateral_offsets_m: tuple[float, ...] = (0.0,)
     n_frames: int = field(default=6, metadata=_num(1, 1_000_000))
+    # Target vehicles (TrackConfig.target_name) in the product too; empty: ("",), lamps' only.
+    target_names: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -179,6 +185,8 @@ class DatasetConfig:
     effects: tuple[dict, ...] = ()
     # Street lamps, reflections, other vehicles (scenes.lights_config): off by default.
     other_lights: OtherLightsConfig = OtherLightsConfig()
+    # Named target vehicles with lamps of their own, for tracks whose target_name names one.
+    targets: tuple[TargetConfig, ...] = ()
 
     def expanded_tracks(self) -> tuple[TrackConfig, ...]:
         """The explicit tracks, or the sweep's product when none are given."""
@@ -186,24 +194,28 @@ class DatasetConfig:
             return self.tracks
         s = self.sweep
         t_mid = (s.n_frames - 1) / 2.0 * self.shutter.frame_period_s
-        out = []
-        for gap in s.gaps_m:
-            for lat in s.lateral_offsets_m:
-                for ve in s.ego_speeds_mps:
-                    for vt in s.target_speeds_mps:
-                        out.append(
-                            TrackConfig(
-                                ego=TrajectoryConfig(0.0, 0.0, ve, 0.0),
-                                target=TrajectoryConfig(gap - (vt - ve) * t_mid, lat, vt, 0.0),
-                                n_frames=s.n_frames,
-                            )
-                        )
-        return tuple(out)
+        grid = (s.target_names or ("",), s.gaps_m, s.lateral_offsets_m, s.ego_speeds_mps)
+        return tuple(
+            TrackConfig(
+                ego=TrajectoryConfig(0.0, 0.0, ve, 0.0),
+                target=TrajectoryConfig(gap - (vt - ve) * t_mid, lat, vt, 0.0),
+                n_frames=s.n_frames,
+                target_name=name,
+            )
+            for name, gap, lat, ve, vt in itertools.product(*grid, s.target_speeds_mps)
+        )
 
     def to_dict(self) -> dict:
         d = _to_jsonable(dataclasses.asdict(self))
-        if not self.other_lights.any:  # absent when off: a dataset keeps its config_sha256
+        # (absent when off or unnamed: a dataset keeps its config_sha256)
+        if not self.other_lights.any:
             d.pop("other_lights")
+        if not self.targets:
+            d.pop("targets")
+        if not self.sweep.target_names:
+            d["sweep"].pop("target_names")
+        for tr in (tr for tr in d["tracks"] if not tr["target_name"]):
+            tr.pop("target_name")
         return d
 
 
@@ -353,6 +365,8 @@ def _check_consistency(cfg: DatasetConfig) -> None:
             f"lamps.diameter_m = {cfg.lamps.diameter_m}: expected less than "
             f"lamps.separation_m = {cfg.lamps.separation_m} (the disks would overlap)"
         )
+    if errs := target_errors(cfg):
+        raise ConfigError("; ".join(errs))
     if any(v < 0 for v in cfg.lamps.radiance_rgb):
         raise ConfigError(f"lamps.radiance_rgb = {cfg.lamps.radiance_rgb}: expected values >= 0")
     if errs := consistency_errors(cfg.other_lights):

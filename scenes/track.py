@@ -13,6 +13,7 @@ from . import camera as camera_model
 from .config import ConfigError, DatasetConfig, TrackConfig, TrajectoryConfig
 from .coordinates import R_world_camera
 from .shutter import exact_row_start_s
+from .targets_config import lamps_of
 
 
 def kinematics_x(x0_m, v0_mps, accel_mps2, tau_s) -> tuple[np.ndarray, np.ndarray]:
@@ -71,16 +72,18 @@ def R_world_cam(cfg: DatasetConfig) -> np.ndarray:
 LAMP_SIDES = ("left", "right")
 
 
-def lamp_offsets_target(cfg: DatasetConfig) -> np.ndarray:
-    """Lamp centres in the target frame, (2, 3): row 0 left (+y), row 1 right (LAMP_SIDES)."""
-    s, h = cfg.lamps.separation_m / 2.0, cfg.lamps.height_m
+def lamp_offsets_target(cfg: DatasetConfig, track: TrackConfig | None = None) -> np.ndarray:
+    """Lamp centres in the target frame, (2, 3) m: row 0 left (+y), row 1 right (LAMP_SIDES);
+    of the track's target vehicle (its target_name among cfg.targets), cfg.lamps' without one."""
+    lamps = cfg.lamps if track is None else lamps_of(cfg, track.target_name)
+    s, h = lamps.separation_m / 2.0, lamps.height_m
     return np.array([[0.0, s, h], [0.0, -s, h]])
 
 
 def lamp_centres(cfg: DatasetConfig, track: TrackConfig, t) -> np.ndarray:
-    """Lamp centres in W at times t, (..., 2, 3)."""
+    """Lamp centres in W at times t, (..., 2, 3), of the track's target vehicle."""
     pos, _ = vehicle_origin(track.target, t)
-    return pos[..., None, :] + lamp_offsets_target(cfg)
+    return pos[..., None, :] + lamp_offsets_target(cfg, track)
 
 
 @dataclass(frozen=True)
