@@ -297,9 +297,10 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
     )
     obs.target, obs.frame_lamp_offsets = frame_targets(ds.lamps, rec["log_track"])
     if obs.target is not None:
+        named = ", ".join(repr(str(n)) for n in sorted(set(obs.target)))
         obs.notes.append(
-            f"lamps per track (dataset.json per_track): targets {sorted(set(obs.target))} "
-            '("": the declared lamps\' own)'
+            f"lamps declared per track (dataset.json / lamps.json per_track): targets {named} "
+            "('': the declared lamps' own)"
         )
     codecs = sorted({m.codec for m in metas} - {""})
     if codecs:

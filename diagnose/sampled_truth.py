@@ -54,7 +54,8 @@ def truth_from_samples(ds, ids, cfgd, origin_s: float = 0.0) -> tuple[dict, dict
     """Continuous truth from truth.csv's per-frame samples (what a reference system on real
     vehicles gives): each track cut into segments of at most SEGMENT_S, ego and target x(t)
     fitted per segment as constant-acceleration motions, lateral positions, the camera mount and
-    the lamp offsets averaged. The nominal config is dataset.json's, or the paper preset with
+    the lamp offsets averaged (over the tracks of the declared lamps' own target where
+    lamps.json declares others per track). The nominal config is dataset.json's, or the paper preset with
     the dataset's lamps. Returns (truth.json-like dict whose "tracks" are the segments, config
     dict, frame_id -> segment index, a note saying what was done). Times are seconds since
     origin_s (diagnose.data.recording_time_origin: 0, or a whole second near the start of
@@ -81,7 +82,10 @@ def truth_from_samples(ds, ids, cfgd, origin_s: float = 0.0) -> tuple[dict, dict
         1,
     )
     mount = (cam - ego_p).mean(0)
-    offsets = (lamps - tgt_p[:, None]).mean(0)
+    # (the declared lamps' own target: tracks with a lamps "per_track" entry follow another,
+    # diagnose.data.frame_targets gives theirs)
+    own = ~np.isin(track.astype(str), list(ds.lamps.get("per_track") or {}))
+    offsets = (lamps - tgt_p[:, None])[own if own.any() else slice(None)].mean(0)
     segments, segment_of, worst = [], {}, 0.0
     for k in sorted(set(track.tolist())):  # -1 (unknown) is one track like any other
         idx = np.flatnonzero(track == k)

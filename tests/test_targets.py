@@ -151,11 +151,16 @@ def test_two_targets_one_mis_declared_are_each_found(tmp_path):
     """32 frames, sensor noise on: 8 tracks behind a car (lamps 1.0 m, right) and 8 behind a
     truck declared 1.6 m whose lamps are really 1.7 m apart. lamp_geometry fits the truck's
     separation within 2 % and the car's error near zero, both with standard errors; the fitted
-    model's position error within 1.5 x the clean twin's (no wrong lamps), chi2/dof too."""
+    model's position error within 1.5 x the clean twin's (no wrong lamps), chi2/dof too. It ranks
+    ahead of a lens and the timing effects, and a sampled reference (truth.csv only) finds the
+    same."""
+    import shutil
+
     from diagnose.data import load
     from diagnose.fit import fit_effect, full_effect
     from diagnose.ladder import ladder
     from diagnose.problem import Problem
+    from diagnose.select import rank
 
     wrong = {"separation_error_m": 0.0, "target_errors_m": {"truck": [0.1, 0.0]}}
     ds = render_small(tmp_path / "two", TWO, [{"name": "lamp_geometry", "params": wrong}, NOISE])
@@ -175,3 +180,13 @@ def test_two_targets_one_mis_declared_are_each_found(tmp_path):
     assert steps[0]["pos_rms_m"] > 10 * clean["pos_rms_m"]  # the truck's 6 % short range
     assert steps[1]["pos_rms_m"] <= 1.5 * clean["pos_rms_m"]
     assert steps[1]["chi2_dof"] <= 1.5 * clean["chi2_dof"]
+    names = ["lamp_geometry", "lens_distortion", "clock_offset", "camera_attitude"]
+    ranked = rank(prob, [], n_null=0, names=names, workers=1)
+    assert ranked[0].name == "lamp_geometry", [(f.name, f.dbic) for f in ranked]
+    sampled = shutil.copytree(ds, tmp_path / "sampled")
+    (sampled / "truth.json").unlink()
+    obs = load(sampled)
+    assert obs.reference == "truth.csv"
+    assert np.allclose(obs.lamp_offsets, [[0, 0.5, 0.8], [0, -0.5, 0.8]])  # the car's, declared
+    again = fit_effect(Problem(obs), "lamp_geometry")
+    assert again.profiled["target_errors_m"]["truck"][0] == pytest.approx(truck[0], abs=1e-3)
