@@ -62,6 +62,19 @@ def test_frame_targets_reads_the_per_track_declaration():
     assert frame_targets({"separation_m": 1.0, "height_m": 0.8}, [0, 1]) == (None, None)
 
 
+def test_a_per_track_target_name_is_checked_and_left_out_of_the_solve(tmp_path):
+    from estimate.evaluate import lamps_of_track
+    from frames.dataset import open_dataset
+    from frames.errors import DatasetError
+
+    lamps = {"separation_m": 1.0, "per_track": {"3": {"separation_m": 1.6, "target": "truck"}}}
+    assert lamps_of_track(lamps, {"track": 3}) == {"separation_m": 1.6}
+    bad = {"lamps": {"separation_m": 1.0, "per_track": {"3": {"target": 7}}}}
+    (tmp_path / "dataset.json").write_text(json.dumps(bad))
+    with pytest.raises(DatasetError, match=r"lamps\.per_track.*\['3'\]"):
+        open_dataset(tmp_path)
+
+
 def _pinhole_uv(cfg, centre_world_m):
     """(u, v) px of a world point for a level camera at the ego origin + mount (x forward, y
     left, z up; image u right, v down; pixel i covers [i, i + 1))."""
