@@ -103,6 +103,12 @@ class FitResult:
         self.p_F = min(1.0, self.trials * chi2_sf(max(self.dchi2, 0.0) / s2, max(self.k, 1)))
         return self
 
+    def reported_values(self) -> dict:
+        """The fitted values that have a standard error: the Params', and the profiled ones an
+        effect estimated with one ("target_errors_m.truck.separation_error_m")."""
+        flat = flat_values(self.profiled)
+        return {**self.values, **{k: flat[k] for k in self.errors if k in flat}}
+
     def row(self) -> dict:
         return {
             "effect": self.name,
@@ -318,6 +324,17 @@ def bound_flags(cls, values: dict, null: dict) -> list[str]:
             if abs(v - limit) <= AT_BOUND_SHARE * span and limit != null.get(p.name):
                 flags.append(f"at bound: {p.name} = {v:.4g} (its {side} limit)")
     return flags
+
+
+def flat_values(d: dict, prefix: str = "") -> dict:
+    """A nested dict's numbers by dotted key ({"a": {"b": 1}} -> {"a.b": 1})."""
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(flat_values(v, f"{prefix}{k}."))
+        elif np.ndim(v) == 0:
+            out[f"{prefix}{k}"] = v
+    return out
 
 
 def n_values(profiled: dict) -> int:

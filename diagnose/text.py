@@ -68,7 +68,8 @@ def ranking_text(sel, rank_ident=None) -> str:
         "  fitted values +- 1 sigma   flags"
     ]
     for i, f in enumerate(sel["ranking"], 1):
-        vals = ", ".join(f"{k}={v:.4g}+-{f.errors[k]:.2g}" for k, v in f.values.items())
+        shown = f.reported_values()
+        vals = ", ".join(f"{k}={v:.4g}+-{f.errors[k]:.2g}" for k, v in shown.items())
         mark = " *" if significant(f) else "  "
         flags = list(f.flags) + (cross_flags(f.name, rank_ident[i - 1]) if rank_ident else [])
         lines.append(

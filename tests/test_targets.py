@@ -75,6 +75,25 @@ def test_a_per_track_target_name_is_checked_and_left_out_of_the_solve(tmp_path):
         open_dataset(tmp_path)
 
 
+def test_lamp_geometry_per_target_round_trips_and_refuses_a_bad_pair():
+    from effects.base import EffectError
+    from effects.loading import load_effect
+    from scenes.config import LampsConfig
+
+    errs = {"truck": {"separation_error_m": 0.1, "height_error_m": 0.05}}
+    spec = {"name": "lamp_geometry", "params": {"target_errors_m": errs}}
+    e = load_effect(spec)
+    assert load_effect(e.describe()).describe() == e.describe()
+    car, truck = e.target_lamps_of(LampsConfig(), ""), e.target_lamps_of(LampsConfig(), "truck")
+    assert car.separation_m == pytest.approx(1.1)  # the Params' default 0.1 m: every other target
+    assert (truck.separation_m, truck.height_m) == pytest.approx((1.1, 0.85))
+    bad = {"truck": {"separation_error_m": 2.0}}
+    with pytest.raises(
+        EffectError, match=r"target_errors_m\['truck'\] = \{'separation_error_m': 2\.0\}"
+    ):
+        load_effect({"name": "lamp_geometry", "params": {"target_errors_m": bad}})
+
+
 def _pinhole_uv(cfg, centre_world_m):
     """(u, v) px of a world point for a level camera at the ego origin + mount (x forward, y
     left, z up; image u right, v down; pixel i covers [i, i + 1))."""
@@ -105,7 +124,10 @@ def test_each_track_renders_its_own_targets_lamps(tmp_path):
         {"target": {"start_x_m": 10.0, "lateral_m": 0.5}, "n_frames": 1, "target_name": "truck"},
     ]
     sets = [f"targets=[{json.dumps(TRUCK)}]", f"tracks={json.dumps(tracks)}"]
-    wider = {"separation_error_m": 0.0, "target_errors_m": {"truck": [0.1, 0.05]}}
+    wider = {
+        "separation_error_m": 0.0,
+        "target_errors_m": {"truck": {"separation_error_m": 0.1, "height_error_m": 0.05}},
+    }
     ds_dir = render_small(tmp_path / "two", sets, [{"name": "lamp_geometry", "params": wider}])
     cfg = _cfg(sets)
     info = json.loads((ds_dir / "dataset.json").read_text())
@@ -175,19 +197,21 @@ def test_two_targets_one_mis_declared_are_each_found(tmp_path):
     from diagnose.problem import Problem
     from diagnose.select import rank
 
-    wrong = {"separation_error_m": 0.0, "target_errors_m": {"truck": [0.1, 0.0]}}
+    wrong = {"separation_error_m": 0.0, "target_errors_m": {"truck": {"separation_error_m": 0.1}}}
     ds = render_small(tmp_path / "two", TWO, [{"name": "lamp_geometry", "params": wrong}, NOISE])
     clean_ds = render_small(tmp_path / "clean", TWO, [NOISE])
     prob = Problem(load(ds))
     assert sorted(set(prob.obs.target)) == ["", "truck"]
     fr = fit_effect(prob, "lamp_geometry")
     truck = fr.profiled["target_errors_m"]["truck"]
-    assert 1.6 + truck[0] == pytest.approx(1.7, rel=0.02)
-    assert abs(truck[1]) < 0.01
+    assert 1.6 + truck["separation_error_m"] == pytest.approx(1.7, rel=0.02)
+    assert abs(truck["height_error_m"]) < 0.01
     assert abs(fr.values["separation_error_m"]) < 0.01 and abs(fr.values["height_error_m"]) < 0.01
     for key in ("separation_error_m", "target_errors_m.truck.separation_error_m"):
         assert 0 < fr.errors[key] < 0.005, fr.errors
     assert fr.k == 4
+    shown = fr.reported_values()  # (the ranking's "fitted values +- 1 sigma", diagnose.text)
+    assert shown["target_errors_m.truck.separation_error_m"] == truck["separation_error_m"]
     steps = ladder(prob, [], [full_effect(fr)])
     clean = ladder(Problem(load(clean_ds)), [], [])[0]
     assert steps[0]["pos_rms_m"] > 10 * clean["pos_rms_m"]  # the truck's 6 % short range
@@ -202,4 +226,5 @@ def test_two_targets_one_mis_declared_are_each_found(tmp_path):
     assert obs.reference == "truth.csv"
     assert np.allclose(obs.lamp_offsets, [[0, 0.5, 0.8], [0, -0.5, 0.8]])  # the car's, declared
     again = fit_effect(Problem(obs), "lamp_geometry")
-    assert again.profiled["target_errors_m"]["truck"][0] == pytest.approx(truck[0], abs=1e-3)
+    again_truck = again.profiled["target_errors_m"]["truck"]
+    assert again_truck == pytest.approx(truck, abs=1e-3)

@@ -11,8 +11,8 @@ with the camera's pitch, a range) error. Both as true minus declared, in the tar
 Per target: where tracks follow different target vehicles (a render's scenes.config
 TargetConfig and TrackConfig.target_name; a recording's lamps.json "per_track" entries with a
 "target" name, diagnose.data.frame_targets) each target has its own error: target_errors_m
-{name: [separation_error_m, height_error_m]} for the tracks of that target, the Params for every
-other ("" is the declared lamps' own target). Diagnose fits the Params on the target with the
+{name: {"separation_error_m": m, "height_error_m": m}} for the tracks of that target, the Params
+for every other ("" is the declared lamps' own target). Diagnose fits the Params on the target with the
 most frames and every other target's pair beside them (fit_starts gives the form, profile fits
 each target's pair by Gauss-Newton with its standard errors, reported as the fit's errors
 "target_errors_m.NAME.separation_error_m").
@@ -76,23 +76,25 @@ class LampGeometry(Effect):
     )
 
     def __init__(self, target_errors_m=None, **values):
-        """target_errors_m: {target name: [separation_error_m, height_error_m]} (m), in place of
-        the Params for the tracks of that target; None: the Params for every track."""
+        """target_errors_m: {target name: {"separation_error_m": m, "height_error_m": m}} (either
+        left out: 0), in place of the Params for the tracks of that target; None: the Params
+        for every track."""
         super().__init__(**values)
         self.target_errors = {}
         self.target_sigmas = {}  # the profile's standard errors, m (reported, no physics)
-        lims = [(p.lo, p.hi) for p in self.params]
-        for name, pair in (target_errors_m or {}).items():
-            ok = isinstance(pair, (list, tuple)) and len(pair) == 2
+        lims = {p.name: (p.lo, p.hi) for p in self.params}
+        for name, errs in (target_errors_m or {}).items():
+            ok = isinstance(name, str) and isinstance(errs, dict) and set(errs) <= set(lims)
             ok = ok and all(
-                isinstance(v, (int, float)) and lo <= v <= hi for v, (lo, hi) in zip(pair, lims)
+                isinstance(v, (int, float)) and lims[k][0] <= v <= lims[k][1]
+                for k, v in errs.items()
             )
-            if not (isinstance(name, str) and ok):
+            if not ok:
                 raise EffectError(
-                    f"effect 'lamp_geometry': target_errors_m[{name!r}] = {pair!r}: expected "
-                    f"[separation_error_m, height_error_m] in m within {lims}"
+                    f"effect 'lamp_geometry': target_errors_m[{name!r}] = {errs!r}: expected "
+                    f"some of {lims} (name: (lo, hi) m)"
                 )
-            self.target_errors[name] = (float(pair[0]), float(pair[1]))
+            self.target_errors[name] = tuple(float(errs.get(k, 0.0)) for k in lims)
 
     def errors_of(self, target_name: str) -> tuple[float, float]:
         """(separation_error_m, height_error_m) of target `target_name`'s lamps, m."""
@@ -131,7 +133,12 @@ class LampGeometry(Effect):
     def profiled(self) -> dict:
         if not self.target_errors:
             return {}
-        return {"target_errors_m": {k: list(v) for k, v in sorted(self.target_errors.items())}}
+        names = [p.name for p in self.params]
+        return {
+            "target_errors_m": {
+                k: dict(zip(names, v)) for k, v in sorted(self.target_errors.items())
+            }
+        }
 
     def describe(self) -> dict:
         return {"name": self.name, "params": {**self.values, **self.profiled()}}
@@ -156,7 +163,7 @@ class LampGeometry(Effect):
         others = sorted(set(map(str, frame_targets(ctx.obs))) - {main_target(ctx.obs)})
         if not others or self.target_errors:
             return Starts((x0,))
-        template = type(self)(**self.values, target_errors_m={n: [0.0, 0.0] for n in others})
+        template = type(self)(**self.values, target_errors_m={n: {} for n in others})
         return Starts((x0,), template=template)
 
     def profile(self, ctx, base):
