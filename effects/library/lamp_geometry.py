@@ -12,10 +12,10 @@ Per target: where tracks follow different target vehicles (a render's scenes.con
 TargetConfig and TrackConfig.target_name; a recording's lamps.json "per_track" entries with a
 "target" name, diagnose.data.frame_targets) each target has its own error: target_errors_m
 {name: {"separation_error_m": m, "height_error_m": m}} for the tracks of that target, the Params
-for every other ("" is the declared lamps' own target). Diagnose fits the Params on the target with the
-most frames and every other target's pair beside them (fit_starts gives the form, profile fits
-each target's pair by Gauss-Newton with its standard errors, reported as the fit's errors
-"target_errors_m.NAME.separation_error_m").
+for every other ("" is the declared lamps' own target). Diagnose fits the Params on the declared
+lamps' own target ("", else the one with the most frames: main_target) and every other target's
+pair beside them (fit_starts gives the form, profile fits each target's pair by Gauss-Newton with
+its standard errors, reported as the fit's errors "target_errors_m.NAME.separation_error_m").
 
 Rendered through the render hook target_lamps_of (render.dataset_renderer: each target's scene
 lamps are the true ones, dataset.json and truth.json keep the declared ones, what the estimator
@@ -58,9 +58,10 @@ def frame_targets(obs) -> np.ndarray:
 
 
 def main_target(obs) -> str:
-    """The target with the most frames (ties: the first name): the one the Params fit."""
+    """The target the Params fit: the declared lamps' own ("") where it has frames (so that the
+    Params mean the same in any part of the recording), else the one with the most frames."""
     names, counts = np.unique(frame_targets(obs), return_counts=True)
-    return str(names[np.argmax(counts)])
+    return "" if "" in names else str(names[np.argmax(counts)])
 
 
 @register
@@ -171,16 +172,20 @@ class LampGeometry(Effect):
         residuals with a forward-difference Jacobian, kept within the Params' ranges; the
         standard errors from its last Jacobian, (J^T J)^-1 scaled by chi^2/dof (at least 1).
         None without named targets."""
-        if not self.target_errors:
+        # (a target without frames here, e.g. in one half of a cross-validation, keeps its value)
+        keys = sorted(set(self.target_errors) & set(map(str, frame_targets(ctx.obs))))
+        if not keys:
             return None
-        keys = sorted(self.target_errors)
         lo = np.tile([p.lo for p in self.params], len(keys))
         hi = np.tile([p.hi for p in self.params], len(keys))
         x = np.array([v for k in keys for v in self.target_errors[k]])
 
         def residual(xs):
             e = self.with_values(self.values)
-            e.target_errors = {k: (xs[2 * i], xs[2 * i + 1]) for i, k in enumerate(keys)}
+            e.target_errors = {
+                **self.target_errors,
+                **{k: (xs[2 * i], xs[2 * i + 1]) for i, k in enumerate(keys)},
+            }
             return ctx.evaluate(list(base) + [e])["r"]
 
         for _ in range(PROFILE_ITERATIONS):
@@ -197,7 +202,10 @@ class LampGeometry(Effect):
         cov = np.linalg.pinv(J.T @ J) * max(float(r @ r) / dof, 1.0)
         sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
         out = type(self)(**self.values)
-        out.target_errors = {k: (float(x[2 * i]), float(x[2 * i + 1])) for i, k in enumerate(keys)}
+        out.target_errors = dict(self.target_errors)
+        out.target_errors.update(
+            {k: (float(x[2 * i]), float(x[2 * i + 1])) for i, k in enumerate(keys)}
+        )
         out.target_sigmas = {
             k: (float(sig[2 * i]), float(sig[2 * i + 1])) for i, k in enumerate(keys)
         }
