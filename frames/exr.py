@@ -29,14 +29,17 @@ import numpy as np
 from . import signal_stats
 from .atomic import atomic_path
 from .errors import DatasetError
+from .exr_settings import use_all_cores as _use_all_cores
+from .exr_settings import zip_level as _zip_level
 from .header import ROW_STARTS_ATTR, FrameMeta, header_attributes, meta_from_header
 
 # The half float's smallest normal, 2^-14: the half conversion stores smaller magnitudes as 0.
 HALF_MIN_NORMAL = 2.0**-14
 _ROW_STARTS = ROW_STARTS_ATTR  # header attribute (v2v-frame/2)
 _ROW_STARTS_V1 = "row_start_s"  # per-pixel channel (v2v-frame/1)
-# Lossless OpenEXR compressions write_frame takes ("none": OpenEXR's NO_COMPRESSION).
-COMPRESSIONS = ("zip", "zips", "piz", "rle", "none")
+# Lossless OpenEXR compressions write_frame takes ("none": OpenEXR's NO_COMPRESSION; "pxr24" is
+# lossless on half channels only, so it is refused for float ones).
+COMPRESSIONS = ("zip", "zips", "piz", "rle", "pxr24", "none")
 
 
 @dataclass
@@ -78,6 +81,7 @@ def write_frame(
     rendered_row_start_s: np.ndarray | None = None,
     compression: str = "zip",
     stats: "signal_stats.SignalStats | None" = None,
+    zip_level: int | None = None,
 ) -> None:
     """Write a frame atomically (temporary file, fsync, rename).
 
@@ -87,7 +91,9 @@ def write_frame(
     precision 2^-11, far below the Monte Carlo noise of a render; float32 input goes through
     to_half, float16 input is written as given). compression: a lossless OpenEXR scheme,
     COMPRESSIONS ("zip", the default, is what renders use; "piz" is faster and smaller on a
-    camera's noisy frames, docs/speed.md).
+    camera's noisy frames, docs/speed.md; "pxr24" only with pixel_type "half").
+    zip_level: zlib level 0-9 of zip, zips and pxr24 (None: OpenEXR's default, 4; the
+    importer's video frames: 1, frames.exr_settings), the same pixels either way.
     rendered_row_start_s: (H,) exposure start of each row as rendered, s (header attribute).
     stats: the signal's statistics if the caller has them (the importer's, from the recorded
     codes: frames.import_pixels); None: computed here from the stored values.
@@ -98,6 +104,8 @@ def write_frame(
         raise ValueError(f"pixel_type {pixel_type!r}: expected 'float' or 'half'")
     if compression not in COMPRESSIONS:
         raise ValueError(f"compression {compression!r}: expected one of {', '.join(COMPRESSIONS)}")
+    if compression == "pxr24" and pixel_type != "half":
+        raise ValueError("compression 'pxr24' rounds float channels to 24 bits: half only")
     rgb = (
         np.ascontiguousarray(rgb, dtype=np.float32)
         if pixel_type == "float"
@@ -131,7 +139,7 @@ def write_frame(
     _use_all_cores(OpenEXR)
     with atomic_path(Path(path)) as tmp:
         try:
-            with OpenEXR.File(header, channels) as f:
+            with _zip_level(OpenEXR, zip_level), OpenEXR.File(header, channels) as f:
                 f.write(str(tmp))
         except RuntimeError as e:
             # OpenEXR reports a full disk as a RuntimeError naming the temporary file; make it
@@ -157,26 +165,6 @@ def _copy_header(h) -> dict:
         )
         for k, v in h.items()
     }
-
-
-_THREADS_SET = False
-
-
-def _use_all_cores(OpenEXR) -> None:
-    """OpenEXR (de)compresses on one thread unless told otherwise: 3-4x slower frames. A fork
-    copies the pool's state but not its threads: a read in the child waits for them forever,
-    and resizing the pool there segfaults (it joins threads the child does not have). So the
-    parent stops its pool just before a fork (the child then reads on its own thread) and
-    starts it again just after (diagnose's workers re-measure frames: diagnose.parallel)."""
-    global _THREADS_SET
-    if not _THREADS_SET:
-        n = os.cpu_count() or 1
-        OpenEXR.set_global_thread_count(n)
-        os.register_at_fork(
-            before=lambda: OpenEXR.set_global_thread_count(0),
-            after_in_parent=lambda: OpenEXR.set_global_thread_count(n),
-        )
-        _THREADS_SET = True
 
 
 def read_header(path: Path) -> FrameMeta:

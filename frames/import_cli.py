@@ -1,7 +1,8 @@
 """``v2v import SOURCE --out DATASET [...]`` and its alias ``v2v import-frames --images DIR``.
 
   v2v import SOURCE --out DATASET [--camera camera.json] [--logs logs.csv [--logs-offset S]]
-      [--max-gap S] [--truth truth.csv | [--gnss gnss.csv] --vehicle vehicle.json] [--lamps J]
+      [--speed-offset S] [--imu-offset S] [--max-gap S]
+      [--truth truth.csv | [--gnss gnss.csv] --vehicle vehicle.json] [--lamps J]
       [--shutter rolling|global --readout-s S --exposure-s S --readout-direction D]
       [--timestamp-ref REF] [--cfa-pattern P] [--pixel-response R] [--attitude Y,P,R]
       [--frame-metadata F] [--video-start T] [--image-topic T] [--speed-topic T]
@@ -23,8 +24,9 @@ each source kind.
 Times: a frame's stamp is on its source's clock (named in dataset.json "clocks" and the frame
 header's time_clock); which instant it marks is camera.json timestamp_ref or --timestamp-ref
 (default first_row_start, said in the output). --logs-offset S: the logs' t_s + S is camera
-clock time. A frame whose signals are not covered (outside the log, or a gap > --max-gap) is
-skipped with the reason, never extrapolated.
+clock time; --speed-offset S / --imu-offset S the same for the source's own speed / IMU stream
+(its stamps + S are camera-clock times). A frame whose signals are not covered (outside the
+log, or a gap > --max-gap) is skipped with the reason, never extrapolated.
 
 One bad frame is reported and skipped; the rest are imported. Exit status: 0 all imported,
 1 some skipped, 2 nothing imported or bad arguments.
@@ -41,7 +43,7 @@ from scenes.config import READOUT_DIRECTIONS, SHUTTER_MODES, TIMESTAMP_REFS
 
 from .errors import DatasetError
 from .header import CFA_PATTERNS
-from .resample import DEFAULT_MAX_GAP_S
+from .resample import DEFAULT_MAX_GAP_S, OFFSET_OPTIONS
 
 MAX_SKIPPED_SHOWN = 20  # skipped frames named on stderr; import.log names all
 TOPIC_OPTIONS = {
@@ -108,6 +110,13 @@ def _parser(prog: str, legacy: bool) -> argparse.ArgumentParser:
     g.add_argument(
         "--logs-offset", type=_finite, default=0.0, help="s added to the logs' t_s (default 0)"
     )
+    for role, flag in OFFSET_OPTIONS.items():
+        g.add_argument(
+            flag,
+            type=_finite,
+            default=0.0,
+            help=f"s added to the source's {'IMU' if role == 'attitude' else role} stream's stamps",
+        )
     g.add_argument(
         "--max-gap",
         type=_finite,
@@ -179,6 +188,9 @@ def main(argv=None) -> int:
             camera=a.camera,
             logs=a.logs,
             logs_offset_s=a.logs_offset,
+            stream_offsets_s={
+                r: getattr(a, f[2:].replace("-", "_")) for r, f in OFFSET_OPTIONS.items()
+            },
             max_gap_s=a.max_gap,
             truth=a.truth,
             gnss=a.gnss,

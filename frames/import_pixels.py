@@ -53,6 +53,18 @@ def _look_up(dn: np.ndarray, table: np.ndarray) -> np.ndarray:
     return cv2.LUT(np.ascontiguousarray(dn), bits).view(table.dtype)
 
 
+def _histogram(codes: np.ndarray, size: int) -> np.ndarray:
+    """(size,) int64 count of each code 0..size-1; 8-bit codes through OpenCV's calcHist (float32
+    counts, exact below 2^24 pixels; about 5x numpy's bincount, which first casts each code to
+    int64), others through bincount."""
+    if codes.dtype != np.uint8 or codes.size >= 1 << 24:
+        return np.bincount(codes.ravel(), minlength=size)
+    import cv2
+
+    hist = cv2.calcHist([np.ascontiguousarray(codes)], [0], None, [256], [0, 256])
+    return hist.ravel().astype(np.int64)[:size]
+
+
 def _order_values(values: np.ndarray, counts: np.ndarray, ks) -> np.ndarray:
     """The k-th smallest (0-based) of a sample given as distinct values and their counts."""
     order = np.argsort(values, kind="stable")
@@ -74,7 +86,7 @@ def code_stats(plane: np.ndarray, table: np.ndarray) -> SignalStats:
     and MAD from the codes."""
     H, W = plane.shape
     step = subsample_step(H, W)
-    counts = np.bincount(plane[::step, ::step].ravel(), minlength=table.size)
+    counts = _histogram(plane[::step, ::step], table.size)
     present = np.flatnonzero(counts)
     values, weights = table[present], counts[present]
     bg = _median(values, weights)

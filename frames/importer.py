@@ -12,7 +12,8 @@ command line: frames/import_cli.py (`v2v import`) and frames/import_frames.py
 Pixels as recorded: stored value = (value - black_level_dn) x radiance_per_dn, nothing else; a
 mosaic or a grey frame stays one plane (the file's one channel Y, read back in R, G and B alike;
 a mosaic's pattern in the header's cfa_pattern), encoded values stay encoded (the header's
-pixel_response says how). Half floats where they hold the values exactly, PIZ compression.
+pixel_response says how). Half floats where they hold the values exactly; PIZ compression
+(a video's frames: PXR24 at zlib level 1, frames/import_writer.py).
 
 One bad frame (unreadable, wrong size, no log row, no log coverage, a stamp going backwards, no
 reference) is reported and skipped; the rest are imported. Exit status: 0 all imported, 1 some
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -36,11 +38,11 @@ from .camera_desc import (
     frame_meta,
     read_camera_json,
 )
-from .checksums import sha256_file, write_checksums
+from .checksums import write_checksums
 from .errors import DatasetError
-from .exr import write_frame
 from .gnss_fix import source_reference
 from .import_pixels import stored_values
+from .import_writer import WRITES_IN_FLIGHT, compressions, settle, write_one
 from .progress import Progress
 from .reference import read_geometry, read_gnss, truth_rows
 from .resample import (
@@ -57,10 +59,6 @@ from .tables import read_truth, write_logs, write_truth
 
 __all__ = ["import_frames", "import_recording"]
 TIMESTAMP_REF_DEFAULT = "first_row_start"
-# frames.exr.COMPRESSIONS by source kind, measured (docs/speed.md): a camera's raw frames are
-# noisy (PIZ: faster and smaller than ZIP), a lossy video's are smooth (ZIP: as fast, smaller).
-IMPORT_COMPRESSION = {"video": "zip"}
-IMPORT_COMPRESSION_DEFAULT = "piz"
 _LEGACY_CLOCK = "logs.csv t_frame_s (camera clock)"
 LINEAR = ("linear", "unknown")  # responses whose top code is not the white level
 
@@ -82,6 +80,7 @@ def import_recording(
     camera=None,
     logs=None,
     logs_offset_s: float = 0.0,
+    stream_offsets_s: dict | None = None,
     max_gap_s: float = DEFAULT_MAX_GAP_S,
     truth=None,
     gnss=None,
@@ -96,7 +95,9 @@ def import_recording(
     """Import a recording; returns {"imported": [ids], "skipped": {id: reason}, "notes": [...]}.
     camera_fields: command-line camera fields (camera_desc.FIELDS names) over camera.json;
     topics: role -> stream name (sources.ROLES; "gnss_pair": the ego's and the target's
-    NavSatFix, frames/gnss_fix.py); source_options: open_source's. Raises
+    NavSatFix, frames/gnss_fix.py); stream_offsets_s: role ("speed", "attitude") -> s added to
+    that source stream's stamps (`--speed-offset`, `--imu-offset`); source_options: open_source's.
+    Raises
     DatasetError for what stops the run (camera, logs, truth or lamps unreadable, no frame)."""
     out = Path(out)
     if not max_gap_s >= 0:
@@ -120,7 +121,9 @@ def import_recording(
     ts_ref_from = origin.get("timestamp_ref", "default")
     notes.append(f"timestamps mark {cam['timestamp_ref']} ({ts_ref_from})")
     lamp_info = _read_lamps(lamps)
-    plan, log_table = signal_plan(source, roles, logs, logs_offset_s, attitude_deg)
+    plan, log_table = signal_plan(
+        source, roles, logs, logs_offset_s, attitude_deg, stream_offsets_s
+    )
     for p in {id(p): p for p in plan.values() if hasattr(p, "notes")}.values():
         notes.extend(p.notes)
     reference = _reference(truth, gnss, vehicle) or source_reference(
@@ -130,16 +133,16 @@ def import_recording(
     (out / layout.FRAMES_DIR).mkdir(parents=True, exist_ok=True)
     log_ids = {str(f): i for i, f in enumerate(log_table["frame_id"])} if log_table else {}
     state = {"done": [], "skipped": {}, "sums": {}, "log_rows": [], "truth_rows": []}
-    state.update(last_t=-math.inf, clock=None, seen=set(), pending=None)
-    state["compression"] = IMPORT_COMPRESSION.get(source.kind, IMPORT_COMPRESSION_DEFAULT)
+    state.update(last_t=-math.inf, clock=None, seen=set(), pending=deque())
+    state["compression"] = compressions(source.kind)
     bar = Progress("import", image_stream.count, quiet=quiet, unit="frames")
-    # Frame n is written and checksummed on a writer thread while frame n + 1 is read (OpenEXR
-    # compresses outside the GIL): two frames' pixels in memory at most.
-    with ThreadPoolExecutor(1, thread_name_prefix="frame-writer") as writer:
+    # Frames n - 1 and n are written and checksummed on writer threads while frame n + 1 is
+    # read (OpenEXR compresses outside the GIL): WRITES_IN_FLIGHT + 1 frames' pixels at most.
+    with ThreadPoolExecutor(WRITES_IN_FLIGHT, thread_name_prefix="frame-writer") as writer:
         state["writer"] = writer
         args = (cam, declared, out, (log_table, log_ids, logs), plan, max_gap_s, reference)
         _import_all(source.frames(roles["images"]), state, bar, args + (lamp_info,))
-        _settle(state)
+        settle(state, keep=0)
     bar.finish()
     done, skipped = state["done"], state["skipped"]
     if not done:
@@ -168,6 +171,7 @@ def import_recording(
             "method": "linear interpolation between the bracketing samples (numpy.interp)",
             "max_gap_s": max_gap_s,
             "logs_offset_s": logs_offset_s,
+            "stream_offsets_s": {r: v for r, v in (stream_offsets_s or {}).items() if v},
             "signals": {
                 p.name: coverage(p)
                 for p in {id(p): p for p in plan.values() if hasattr(p, "t_s")}.values()
@@ -299,34 +303,13 @@ def _import_one(frame, cam, declared, out, logs_in, plan, max_gap_s, ref, lamps,
         return f"{where}: {meta}"
     dest = layout.frame_path(out, fid)
     stored, stats = stored_values(frame.pixels, black, cam["radiance_per_dn"])
-    job = state["writer"].submit(_write, dest, meta, stored, stats, state["compression"])
-    _settle(state)
-    state["pending"] = (fid, job, log_row, truth_row)
+    compression = state["compression"][stored.dtype != np.float16]
+    job = state["writer"].submit(write_one, dest, meta, stored, stats, compression)
+    state["pending"].append((fid, job, log_row, truth_row))
+    settle(state, keep=WRITES_IN_FLIGHT - 1)
     state["seen"].add(fid)
     state["last_t"], state["clock"] = t, state["clock"] or frame.clock
     return ""
-
-
-def _write(dest: Path, meta, stored, stats, compression: str) -> str:
-    """One frame file, written atomically (half where import_pixels chose it, compression as
-    IMPORT_COMPRESSION); its sha256."""
-    kind = "half" if stored.dtype == np.float16 else "float"
-    write_frame(dest, meta, stored, pixel_type=kind, compression=compression, stats=stats)
-    return sha256_file(dest)
-
-
-def _settle(state) -> None:
-    """The pending frame's write done (an OSError, e.g. a full disk, stops the run): its
-    checksum and rows recorded."""
-    if state["pending"] is None:
-        return
-    fid, job, log_row, truth_row = state.pop("pending")
-    state["pending"] = None
-    state["sums"][fid] = job.result()
-    state["done"].append(fid)
-    state["log_rows"].append(log_row)
-    if truth_row is not None:
-        state["truth_rows"].append(truth_row)
 
 
 def _header(frame, cam, declared, fid, t, log_row, legacy_time):

@@ -15,6 +15,9 @@ sample, any rate; other columns are ignored and named. Rows must go forward in t
 before the previous one is dropped and counted. A known clock offset: offset_s is added to every
 t_s (camera-clock time of a log sample = t_s + offset_s). Today's one-row-per-frame logs.csv
 (frame_id, t_frame_s, ...: frames.tables.LOG_COLUMNS) is read as before; logs_kind tells them apart.
+A source's own speed / IMU stream on a clock a known amount off the camera's: its offset
+(`--speed-offset S`, `--imu-offset S`: camera-clock time = the stream's stamp + S) is added the
+same way (shifted), and the stream's clock in dataset.json says so.
 """
 
 from __future__ import annotations
@@ -179,21 +182,44 @@ def coverage(signal: Signal) -> dict:
     }
 
 
-def signal_plan(source, roles, logs, logs_offset_s, attitude_deg):
+# The options that shift a source's signal stream onto the camera clock, by role.
+OFFSET_OPTIONS = {"speed": "--speed-offset", "attitude": "--imu-offset"}
+
+
+def shifted(signal: Signal, offset_s: float, option: str) -> Signal:
+    """The signal with offset_s (s) added to every sample time (camera-clock time of a sample =
+    its stamp + offset_s); its clock's name says so."""
+    if not offset_s:
+        return signal
+    clock = f"{signal.clock} + {offset_s:g} s ({option})"
+    return Signal(signal.name, signal.t_s + offset_s, clock, signal.columns, signal.notes)
+
+
+def signal_plan(source, roles, logs, logs_offset_s, attitude_deg, stream_offsets_s=None):
     """column -> provider for SIGNAL_COLUMNS: a prepared Signal, or a constant; and the per-frame
-    log table when logs is one row per frame. One DatasetError lists the columns nobody gives."""
+    log table when logs is one row per frame. stream_offsets_s: role ("speed", "attitude") ->
+    s added to that source stream's times (OFFSET_OPTIONS). One DatasetError lists the columns
+    nobody gives; another an offset for a stream that is not imported."""
+    offsets = {r: float(v) for r, v in (stream_offsets_s or {}).items() if v}
+    if unknown := sorted(set(offsets) - set(OFFSET_OPTIONS)):
+        raise DatasetError(f"stream offset for {', '.join(unknown)}: expected speed or attitude")
     if logs is not None and logs_kind(logs) == PER_FRAME:
+        _unused_offsets(offsets, f"{logs} is one row per frame")
         return {}, read_logs(Path(logs))
     plan = {}
     if logs is not None:
         sig = prepared(read_signal_log(Path(logs), logs_offset_s))
         plan.update({c: sig for c in sig.columns})
+    used = set()
     for role in ("speed", "attitude"):
         if roles.get(role) and not all(
             c in plan for c in SIGNAL_COLUMNS if (c == "speedometer_mps") == (role == "speed")
         ):
-            sig = prepared(source.signal(roles[role]))
+            raw = source.signal(roles[role])
+            sig = prepared(shifted(raw, offsets.get(role, 0.0), OFFSET_OPTIONS[role]))
             plan.update({c: sig for c in sig.columns if c in SIGNAL_COLUMNS and c not in plan})
+            used.add(role)
+    _unused_offsets({r: v for r, v in offsets.items() if r not in used}, "", roles, logs)
     if attitude_deg is not None:
         for c, v in zip(SIGNAL_COLUMNS[1:], attitude_deg):
             plan.setdefault(c, float(v))
@@ -212,6 +238,20 @@ def signal_plan(source, roles, logs, logs_offset_s, attitude_deg):
             )
         )
     return plan, None
+
+
+def _unused_offsets(offsets: dict, why: str, roles=None, logs=None) -> None:
+    """DatasetError for offsets of streams that are not imported (they would do nothing)."""
+    if not offsets:
+        return
+    said = []
+    for role, v in offsets.items():
+        reason = why or (
+            f"the {role} comes from {logs}" if logs is not None and roles.get(role) else ""
+        )
+        reason = reason or f"the source has no {role} stream taken"
+        said.append(f"{OFFSET_OPTIONS[role]} {v:g}: no {role} stream is imported ({reason})")
+    raise DatasetError("; ".join(said))
 
 
 def signals_at(plan: dict, t: float, max_gap_s: float) -> tuple[dict | None, str]:
