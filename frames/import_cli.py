@@ -6,11 +6,13 @@
       [--shutter rolling|global --readout-s S --exposure-s S --readout-direction D]
       [--timestamp-ref REF] [--cfa-pattern P] [--pixel-response R] [--attitude Y,P,R]
       [--frame-metadata F] [--video-start T] [--image-topic T] [--speed-topic T]
-      [--imu-topic T] [--gnss-topic T] [--gnss-topics EGO,TARGET] [--quiet]
+      [--imu-topic T] [--gnss-topic T] [--gnss-topics EGO,TARGET]
+      [--odometry-topics EGO,TARGET] [--quiet]
 
 A reference: --truth (one row per frame), --gnss + --vehicle (GNSS/INS samples of both
 vehicles, frames/reference.py), or --vehicle alone with a bag holding both vehicles'
-sensor_msgs/NavSatFix (frames/gnss_fix.py).
+sensor_msgs/NavSatFix (frames/gnss_fix.py) or both vehicles' nav_msgs/Odometry in one world
+frame (frames/odometry_ref.py).
 
 SOURCE: a folder of PNG/TIFF/EXR/DNG images (stem = frame id), a ROS bag (.bag; a ROS 2 folder
 with metadata.yaml or a .db3; .mcap) or a video (.mp4/.mkv/.mov/.avi); `v2v inspect SOURCE`
@@ -145,6 +147,14 @@ def _parser(prog: str, legacy: bool) -> argparse.ArgumentParser:
             help="the ego's and the target's NavSatFix topics: with --vehicle, the reference "
             "from the source (default: the two there are, the target's named 'target')",
         )
+        streams.add_argument(
+            "--odometry-topics",
+            type=_topic_pair,
+            default=None,
+            metavar="EGO,TARGET",
+            help="the ego's and the target's nav_msgs/Odometry topics in one world frame: with "
+            "--vehicle, the reference from them (frames/odometry_ref.py)",
+        )
     return ap
 
 
@@ -197,7 +207,7 @@ def main(argv=None) -> int:
             vehicle=a.vehicle,
             lamps=a.lamps,
             camera_fields=fields,
-            topics={**topics_of(a), "gnss_pair": a.gnss_topics},
+            topics={**topics_of(a), "gnss_pair": a.gnss_topics, "odometry_pair": a.odometry_topics},
             attitude_deg=a.attitude,
             source_options={"frame_metadata": a.frame_metadata, "video_start_s": a.video_start},
             quiet=a.quiet,

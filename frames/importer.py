@@ -43,6 +43,7 @@ from .errors import DatasetError
 from .gnss_fix import source_reference
 from .import_pixels import stored_values
 from .import_writer import WRITES_IN_FLIGHT, compressions, settle, write_one
+from .odometry_ref import odometry_reference
 from .progress import Progress
 from .reference import read_geometry, read_gnss, truth_rows
 from .resample import (
@@ -95,9 +96,9 @@ def import_recording(
     """Import a recording; returns {"imported": [ids], "skipped": {id: reason}, "notes": [...]}.
     camera_fields: command-line camera fields (camera_desc.FIELDS names) over camera.json;
     topics: role -> stream name (sources.ROLES; "gnss_pair": the ego's and the target's
-    NavSatFix, frames/gnss_fix.py); stream_offsets_s: role ("speed", "attitude") -> s added to
-    that source stream's stamps (`--speed-offset`, `--imu-offset`); source_options: open_source's.
-    Raises
+    NavSatFix, frames/gnss_fix.py; "odometry_pair": their nav_msgs/Odometry, odometry_ref.py);
+    stream_offsets_s: role ("speed", "attitude") -> s added to that source stream's stamps
+    (`--speed-offset`, `--imu-offset`); source_options: open_source's. Raises
     DatasetError for what stops the run (camera, logs, truth or lamps unreadable, no frame)."""
     out = Path(out)
     if not max_gap_s >= 0:
@@ -126,8 +127,10 @@ def import_recording(
     )
     for p in {id(p): p for p in plan.values() if hasattr(p, "notes")}.values():
         notes.extend(p.notes)
-    reference = _reference(truth, gnss, vehicle) or source_reference(
-        source, streams, roles, topics, vehicle, truth, notes
+    reference = (
+        _reference(truth, gnss, vehicle)
+        or (not truth and odometry_reference(source, streams, roles, topics, vehicle, notes))
+        or source_reference(source, streams, roles, topics, vehicle, truth, notes)
     )
     image_stream = next(s for s in streams if s.name == roles["images"])
     (out / layout.FRAMES_DIR).mkdir(parents=True, exist_ok=True)

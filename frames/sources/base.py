@@ -113,6 +113,8 @@ class Signal:
     clock: str
     columns: dict[str, np.ndarray] = field(default_factory=dict)  # name -> (N,)
     notes: tuple[str, ...] = ()
+    # the header.frame_id values of a bag topic's messages, in order of first appearance
+    frame_ids: tuple[str, ...] = ()
 
 
 class Source(Protocol):

@@ -27,6 +27,8 @@ and the one line saying where reading stopped names the byte.
 
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import math
 from pathlib import Path
@@ -307,7 +309,7 @@ class RosBag:
                     f"{self.path}: topic {topic} is a {msgtype}: not a speed, imu or gnss signal"
                 )
             start = len(self.notes)
-            rows, skipped = [], {"undecodable": 0, "no fix": 0}
+            rows, skipped, frames = [], {"undecodable": 0, "no fix": 0}, {}
             for _conn, t_ns, msg, _i in self._messages(reader, [topic]):
                 row = None if isinstance(msg, Exception) else rm.signal_row(msg, msgtype, kind)
                 if row is None:
@@ -317,8 +319,10 @@ class RosBag:
                 rows.append(
                     (rm.stamp_s(header) if header is not None else t_ns * 1e-9, t_ns * 1e-9, row)
                 )
+                frames.setdefault(str(getattr(header, "frame_id", "")), None)
             notes = self.notes[start:]
-        return rm.make_signal(topic, msgtype, rows, skipped, notes)
+        sig = rm.make_signal(topic, msgtype, rows, skipped, notes)
+        return dataclasses.replace(sig, frame_ids=tuple(f for f in frames if f))
 
 
 class _Opened:

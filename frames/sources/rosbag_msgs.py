@@ -236,7 +236,13 @@ def signal_row(msg, msgtype: str, kind: str) -> dict | None:
                 "target_speed_mps": msg.twist.twist.linear.x}  # fmt: skip
     if kind == KIND_SPEED:
         fwd, norm = speed_values(msg, msgtype)
-        return {"speedometer_mps": fwd, "speed_norm_mps": norm}
+        if short_type(msgtype) != "nav_msgs/Odometry":
+            return {"speedometer_mps": fwd, "speed_norm_mps": norm}
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        # the pose too, in header.frame_id (frames/odometry_ref.py: a reference from two of them)
+        return {"speedometer_mps": fwd, "speed_norm_mps": norm, "pos_x_m": p.x, "pos_y_m": p.y,
+                "pose_yaw_deg": math.degrees(math.atan2(2 * (q.w * q.z + q.x * q.y),
+                                                        1 - 2 * (q.y**2 + q.z**2)))}  # fmt: skip
     if kind == KIND_IMU:
         q = msg.orientation
         if msg.orientation_covariance[0] == -1:  # sensor_msgs/Imu: no orientation estimate
