@@ -37,6 +37,7 @@ def inspect_source(path, topics: dict | None = None, logs=None, logs_offset_s: f
     import dataclasses
 
     from .gnss_fix import fix_topics
+    from .odometry_ref import odometry_pair
     from .resample import TIME_SERIES, coverage, logs_kind, read_signal_log
     from .sources import choose_streams, open_source
 
@@ -51,6 +52,16 @@ def inspect_source(path, topics: dict | None = None, logs=None, logs_offset_s: f
         else:
             takes["reference"] = f"{ego} (ego) + {target} (target), with --vehicle vehicle.json"
             notes = [n for n in notes if not n.startswith("reference: ")]
+    elif not takes.get("reference"):  # both cars' odometry (frames/odometry_ref.py)
+        try:
+            ego, target = odometry_pair(streams, None)
+        except DatasetError:
+            pass
+        else:
+            takes["reference"] = (
+                f"{ego} (ego) + {target} (target) if both are in one world frame, with "
+                "--vehicle vehicle.json"
+            )
     rows = [{**dataclasses.asdict(s), "rate_hz": s.rate_hz} for s in streams]
     out = {"source": str(path), "kind": source.kind, "streams": rows, "takes": takes}
     out["notes"], out["logs"] = notes, None

@@ -29,9 +29,9 @@ import numpy as np
 
 from .errors import DatasetError
 from .gnss_fix import TARGET_WORD
+from .sources.rosbag import REFERENCE_TOPIC
 
 ODOMETRY_TYPE = "nav_msgs/Odometry"
-EXPORT_REFERENCE_TOPIC = "/v2v/reference"  # frames.sources.rosbag.REFERENCE_TOPIC
 
 
 def odometry_topics(streams) -> list[str]:
@@ -40,7 +40,7 @@ def odometry_topics(streams) -> list[str]:
     return [
         s.name
         for s in streams
-        if s.type.replace("/msg/", "/") == ODOMETRY_TYPE and s.name != EXPORT_REFERENCE_TOPIC
+        if s.type.replace("/msg/", "/") == ODOMETRY_TYPE and s.name != REFERENCE_TOPIC
     ]
 
 

@@ -97,6 +97,10 @@ def test_two_odometries_in_one_frame_give_the_gnss_csv_reference(tmp_path):
     gnss.write_text("\n".join(rows) + "\n")
     common = dict(camera=tmp_path / "camera.json", vehicle=tmp_path / "vehicle.json",
                   attitude_deg=(0.0, 0.0, 0.0), quiet=True)  # fmt: skip
+    from frames.inspect_cli import inspect_source
+
+    said = inspect_source(bag)["takes"]["reference"]
+    assert said.startswith("/ego/odom (ego) + /target/odom (target)")
     rep = import_recording(bag, tmp_path / "odo", **common)
     assert not rep["skipped"] and any("both in frame 'map'" in n for n in rep["notes"])
     import_recording(bag, tmp_path / "gnss", gnss=gnss, **common)

@@ -28,7 +28,6 @@ and the one line saying where reading stopped names the byte.
 from __future__ import annotations
 
 import dataclasses
-
 import json
 import math
 from pathlib import Path
