@@ -71,6 +71,17 @@ _GATE = threading.Condition()
 _IN_USE = {"level": DEFAULT, "writers": 0}
 
 
+def _fresh_gate_in_child() -> None:
+    """A forked child has none of the parent's writer threads: a fresh gate, nobody writing
+    (the next write sets the level it needs, whatever a parent's write had left)."""
+    global _GATE
+    _GATE = threading.Condition()
+    _IN_USE.update(level=DEFAULT, writers=0)
+
+
+os.register_at_fork(after_in_child=_fresh_gate_in_child)
+
+
 def _library(OpenEXR) -> _Library:
     global _LIB
     with _GATE:
@@ -95,7 +106,7 @@ def zip_level(OpenEXR, level: int | None):
     want = level if lib.setter is not None else DEFAULT
     with _GATE:
         _GATE.wait_for(lambda: _IN_USE["writers"] == 0 or _IN_USE["level"] == want)
-        if _IN_USE["writers"] == 0 and lib.setter is not None:
+        if _IN_USE["writers"] == 0 and lib.setter is not None:  # (also after a fork)
             lib.setter(lib.initial if want is None else want)
         _IN_USE["level"] = want
         _IN_USE["writers"] += 1

@@ -15,7 +15,7 @@ import numpy as np
 from .checksums import sha256_file
 from .exr import write_frame
 
-__all__ = ["WRITES_IN_FLIGHT", "compressions", "settle", "write_one"]
+__all__ = ["WRITES_IN_FLIGHT", "compressions", "level_note", "settle", "write_one"]
 
 # (frames.exr.COMPRESSIONS, zlib level) by source kind, measured (docs/speed.md): a camera's
 # raw frames are noisy (PIZ: faster and smaller than ZIP), a lossy video's are smooth (deflate
@@ -34,6 +34,23 @@ def compressions(kind: str) -> tuple[tuple, tuple]:
     kind (frames/sources: "folder", "rosbag", "video")."""
     half = IMPORT_COMPRESSION.get(kind, IMPORT_COMPRESSION_DEFAULT)
     return half, IMPORT_COMPRESSION_FLOAT.get(kind, IMPORT_COMPRESSION_DEFAULT)
+
+
+def level_note(kind: str) -> str | None:
+    """A note where this OpenEXR build cannot set the zlib level the kind asks for (its frames
+    are then written at the default level: the same pixels, more CPU)."""
+    import OpenEXR
+
+    from .exr_settings import zip_level_settable
+
+    if IMPORT_COMPRESSION.get(kind, IMPORT_COMPRESSION_DEFAULT)[1] is None:
+        return None
+    if zip_level_settable(OpenEXR):
+        return None
+    return (
+        f"OpenEXR {OpenEXR.OPENEXR_VERSION} does not export setDefaultZipCompressionLevel: "
+        "frames written at its default zlib level (the same pixels, slower)"
+    )
 
 
 def write_one(dest: Path, meta, stored, stats, compression: tuple) -> str:

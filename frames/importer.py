@@ -42,7 +42,7 @@ from .checksums import write_checksums
 from .errors import DatasetError
 from .gnss_fix import source_reference
 from .import_pixels import stored_values
-from .import_writer import WRITES_IN_FLIGHT, compressions, settle, write_one
+from .import_writer import WRITES_IN_FLIGHT, compressions, level_note, settle, write_one
 from .odometry_ref import odometry_reference
 from .progress import Progress
 from .reference import read_geometry, read_gnss, truth_rows
@@ -138,6 +138,7 @@ def import_recording(
     state = {"done": [], "skipped": {}, "sums": {}, "log_rows": [], "truth_rows": []}
     state.update(last_t=-math.inf, clock=None, seen=set(), pending=deque())
     state["compression"] = compressions(source.kind)
+    notes.extend(filter(None, [level_note(source.kind)]))
     bar = Progress("import", image_stream.count, quiet=quiet, unit="frames")
     # Frames n - 1 and n are written and checksummed on writer threads while frame n + 1 is
     # read (OpenEXR compresses outside the GIL): WRITES_IN_FLIGHT + 1 frames' pixels at most.

@@ -135,3 +135,25 @@ def _speed_log(root: Path) -> Path:
     p = root / "speed.csv"
     p.write_text("t_s,speedometer_mps\n" + "".join(f"{99 + k / 10!r},5.0\n" for k in range(40)))
     return p
+
+
+def _child_writes(path: str, level) -> str:
+    write_frame(Path(path), _meta(H, W), _smooth_rgb(), pixel_type="half", zip_level=level)
+    return hashlib.sha256(_bytes(Path(path))).hexdigest()
+
+
+def test_a_forked_child_writes_the_bytes_of_the_level_it_asks_for(tmp_path):
+    import multiprocessing
+
+    rgb = _smooth_rgb()
+    want = {}
+    for level in (None, 1):
+        write_frame(
+            tmp_path / f"p{level}.exr", _meta(H, W), rgb, pixel_type="half", zip_level=level
+        )
+        want[level] = hashlib.sha256(_bytes(tmp_path / f"p{level}.exr")).hexdigest()
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        got = {
+            lv: pool.apply(_child_writes, (str(tmp_path / f"c{lv}.exr"), lv)) for lv in (1, None)
+        }
+    assert got == want
