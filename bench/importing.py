@@ -7,7 +7,9 @@ publishes; mcap_jpeg: sensor_msgs/CompressedImage, 8-bit grey JPEG) with a
 geometry_msgs/TwistStamped speed topic at 50 Hz (rosbags' writers); an 8-bit H.264 MP4 (PyAV).
 Each is imported with import_recording, the same call `v2v import` makes (pixels, header, EXR
 write, checksum, logs); the rate is frames over that wall time, input making excluded, and the
-CPU time of all threads per frame beside it. A kind whose reader module
+CPU time of all threads per frame beside it. The libraries' one-time import (OpenCV, OpenEXR,
+PyAV or rosbags: ~0.1 s CPU each, a third of a 24-frame run) is done before the clock starts
+and reported apart ("libraries_s"): the rate is the sustained one an hour's recording sees. A kind whose reader module
 (frames/sources/rosbag.py, video.py) is missing is skipped with the reason.
 """
 
@@ -177,6 +179,18 @@ def _speed_log(root: Path, n: int) -> Path:
     return path
 
 
+_LIBRARIES = {"video_mp4": ("av",)} | {k: ("rosbags.highlevel", "rosbags.typesys") for k in
+                                        ("ros2_sqlite3", "mcap", "mcap_jpeg", "ros1")}  # fmt: skip
+
+
+def _import_libraries(kind: str) -> float:
+    """Import what the kind's import uses (OpenCV, OpenEXR, its reader's library); wall s."""
+    t = time.perf_counter()
+    for name in ("cv2", "OpenEXR", *_LIBRARIES.get(kind, ())):
+        importlib.import_module(name)
+    return time.perf_counter() - t
+
+
 def bench_kind(kind: str, n: int = 24, width: int = 1200, height: int = 800) -> dict:
     """One kind's import rate: {"frames", "wall_s", "frames_per_s", "realtime_ratio",
     "cpu_ms_per_frame"}, or
@@ -199,6 +213,7 @@ def bench_kind(kind: str, n: int = 24, width: int = 1200, height: int = 800) -> 
             src, options = _video(root, n, width, height), {"video_start_s": T0}
         else:
             src, extra = _bag(root, kind, n, width, height), {}
+        libraries_s = _import_libraries(kind)
         t, cpu = time.perf_counter(), time.process_time()
         rep = import_recording(
             src,
@@ -222,6 +237,7 @@ def bench_kind(kind: str, n: int = 24, width: int = 1200, height: int = 800) -> 
         # CPU time of all the process's threads per frame: what a busy machine cannot hide
         "cpu_ms_per_frame": cpu / max(done, 1) * 1e3,
         "size": f"{width} x {height}",
+        "libraries_s": libraries_s,
     }
 
 
