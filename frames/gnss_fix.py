@@ -95,23 +95,29 @@ def road_bearing_deg(ego_enu_velocity: np.ndarray) -> float:
 
 
 def fix_topics(streams, given: tuple[str, str] | None) -> tuple[str, str]:
-    """(ego topic, target topic) among the source's gnss streams: given, or the two there are,
-    the target's the one whose name contains "target". DatasetError says what there is."""
+    """(ego topic, target topic) among the source's gnss streams (topic_pair)."""
     names = [s.name for s in streams if s.kind == "gnss"]
+    return topic_pair(names, given, "NavSatFix", "--gnss-topics", "the source's GNSS")
+
+
+def topic_pair(names, given, what: str, option: str, source: str) -> tuple[str, str]:
+    """(ego topic, target topic) among names (topics of type `what`): given (`option`), or the
+    two there are, the target's the one whose name contains "target". DatasetError says what
+    there is."""
     if given:
         missing = [g for g in given if g not in names]
         if missing:
             raise DatasetError(
-                f"--gnss-topics: no NavSatFix topic {', '.join(missing)} (the source has "
+                f"{option}: no {what} topic {', '.join(missing)} (the source has "
                 f"{', '.join(names) or 'none'})"
             )
         return given[0], given[1]
     target = [n for n in names if TARGET_WORD in n.lower()]
     if len(names) != 2 or len(target) != 1:
         raise DatasetError(
-            f"a reference from the source's GNSS needs two NavSatFix topics, the target's named "
+            f"a reference from {source} needs two {what} topics, the target's named "
             f"'{TARGET_WORD}' (found: {', '.join(names) or 'none'}); choose them with "
-            "--gnss-topics EGO,TARGET, or give --gnss gnss.csv or --truth"
+            f"{option} EGO,TARGET, or give --gnss gnss.csv or --truth"
         )
     return next(n for n in names if n != target[0]), target[0]
 

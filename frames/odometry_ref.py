@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import DatasetError
-from .gnss_fix import TARGET_WORD
+from .gnss_fix import topic_pair
 from .sources.rosbag import REFERENCE_TOPIC
 
 ODOMETRY_TYPE = "nav_msgs/Odometry"
@@ -45,25 +45,10 @@ def odometry_topics(streams) -> list[str]:
 
 
 def odometry_pair(streams, given: tuple[str, str] | None) -> tuple[str, str]:
-    """(ego topic, target topic): given (--odometry-topics), or the two Odometry topics there
-    are, the target's the one whose name contains "target". DatasetError says what there is."""
+    """(ego topic, target topic) among the source's Odometry topics (gnss_fix.topic_pair)."""
     names = odometry_topics(streams)
-    if given:
-        missing = [g for g in given if g not in names]
-        if missing:
-            raise DatasetError(
-                f"--odometry-topics: no nav_msgs/Odometry topic {', '.join(missing)} (the source "
-                f"has {', '.join(names) or 'none'})"
-            )
-        return given[0], given[1]
-    target = [n for n in names if TARGET_WORD in n.lower()]
-    if len(names) != 2 or len(target) != 1:
-        raise DatasetError(
-            f"a reference from the source's odometry needs two nav_msgs/Odometry topics in one "
-            f"world frame, the target's named '{TARGET_WORD}' (found: {', '.join(names) or 'none'}"
-            "); choose them with --odometry-topics EGO,TARGET, or give --gnss gnss.csv or --truth"
-        )
-    return next(n for n in names if n != target[0]), target[0]
+    what = "nav_msgs/Odometry"
+    return topic_pair(names, given, what, "--odometry-topics", "the source's odometry (one frame)")
 
 
 def shared_frame(ego, target) -> str:

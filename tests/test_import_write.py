@@ -57,14 +57,13 @@ def test_zip_level_changes_the_bytes_never_the_pixels_and_is_put_back(tmp_path):
     assert not (tmp_path / "e.exr").exists()
 
 
+def _sums_by_level(root: Path) -> dict:
+    """zip level (None: the default, 1) -> sha256 of the smooth frame written at it."""
+    return {level: _child_writes(str(root / f"ref{level}.exr"), level) for level in (None, 1)}
+
+
 def test_writers_at_different_levels_at_once_each_get_their_own_bytes(tmp_path):
-    rgb = _smooth_rgb()
-    want = {}
-    for level in (None, 1):
-        write_frame(
-            tmp_path / f"ref{level}.exr", _meta(H, W), rgb, pixel_type="half", zip_level=level
-        )
-        want[level] = hashlib.sha256(_bytes(tmp_path / f"ref{level}.exr")).hexdigest()
+    rgb, want = _smooth_rgb(), _sums_by_level(tmp_path)
     assert want[None] != want[1]
     errors = []
 
@@ -145,13 +144,7 @@ def _child_writes(path: str, level) -> str:
 def test_a_forked_child_writes_the_bytes_of_the_level_it_asks_for(tmp_path):
     import multiprocessing
 
-    rgb = _smooth_rgb()
-    want = {}
-    for level in (None, 1):
-        write_frame(
-            tmp_path / f"p{level}.exr", _meta(H, W), rgb, pixel_type="half", zip_level=level
-        )
-        want[level] = hashlib.sha256(_bytes(tmp_path / f"p{level}.exr")).hexdigest()
+    want = _sums_by_level(tmp_path)
     with multiprocessing.get_context("fork").Pool(1) as pool:
         got = {
             lv: pool.apply(_child_writes, (str(tmp_path / f"c{lv}.exr"), lv)) for lv in (1, None)
