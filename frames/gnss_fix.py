@@ -186,15 +186,22 @@ def source_reference(source, streams, roles, topics, vehicle, truth, notes) -> d
             f"--vehicle {vehicle}: the source has no NavSatFix topic; a reference needs --gnss "
             "gnss.csv with --vehicle, or --truth"
         )
-    ego_topic, target_topic = fix_topics(streams, (topics or {}).get("gnss_pair"))
+    pair = fix_topics(streams, (topics or {}).get("gnss_pair"))
     # (both fixes are taken: choose_streams' "took the one with most messages" does not apply)
+    return pair_reference(source, pair, gnss_from_fixes, read_geometry(Path(vehicle)), notes)
+
+
+def pair_reference(source, pair: tuple[str, str], tables_of, geometry: dict, notes) -> dict:
+    """The importer's reference from the ego's and the target's topics (pair): tables_of(ego,
+    target Signals) -> (read_gnss's tables, notes on what was derived); notes gets those and
+    the signals' own, in place of choose_streams' "reference: " ones."""
+    ego, target = source.signal(pair[0]), source.signal(pair[1])
+    tables, derived = tables_of(ego, target)
     notes[:] = [n for n in notes if not n.startswith("reference: ")]
-    ego, target = source.signal(ego_topic), source.signal(target_topic)
-    tables, derived = gnss_from_fixes(ego, target)
     notes.extend([*ego.notes, *target.notes, *derived])
     return {
         "gnss": tables,
-        "geometry": read_geometry(Path(vehicle)),
-        "path": f"{ego_topic} + {target_topic}",
-        "clock": f"{ego.clock} ({ego_topic}, {target_topic})",
+        "geometry": geometry,
+        "path": f"{pair[0]} + {pair[1]}",
+        "clock": f"{ego.clock} ({pair[0]}, {pair[1]})",
     }

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import DatasetError
-from .gnss_fix import topic_pair
+from .gnss_fix import pair_reference, topic_pair
 from .sources.rosbag import REFERENCE_TOPIC
 
 ODOMETRY_TYPE = "nav_msgs/Odometry"
@@ -119,13 +119,5 @@ def odometry_reference(source, streams, roles, topics, vehicle, notes) -> dict |
             f"the ego's speed would come from the target's odometry {target_topic}: give "
             f"--speed-topic {ego_topic} (or the ego's speed topic)"
         )
-    ego, target = source.signal(ego_topic), source.signal(target_topic)
-    tables, derived = gnss_from_odometry(ego, target)
-    notes[:] = [n for n in notes if not n.startswith("reference: ")]
-    notes.extend([*ego.notes, *target.notes, *derived])
-    return {
-        "gnss": tables,
-        "geometry": read_geometry(Path(vehicle)),
-        "path": f"{ego_topic} + {target_topic}",
-        "clock": f"{ego.clock} ({ego_topic}, {target_topic})",
-    }
+    geometry = read_geometry(Path(vehicle))
+    return pair_reference(source, (ego_topic, target_topic), gnss_from_odometry, geometry, notes)
