@@ -8,7 +8,7 @@ geometry_msgs/TwistStamped speed topic at 50 Hz (rosbags' writers); an 8-bit H.2
 Each is imported with import_recording, the same call `v2v import` makes (pixels, header, EXR
 write, checksum, logs); the rate is frames over that wall time, input making excluded, and the
 CPU time of all threads per frame beside it. The libraries' one-time import (OpenCV, OpenEXR,
-PyAV or rosbags: ~0.1 s CPU each, a third of a 24-frame run) is done before the clock starts
+PyAV or rosbags: ~0.1 s CPU each, ~10 % of a 24-frame MP4 run's) is done before the clock starts
 and reported apart ("libraries_s"): the rate is the sustained one an hour's recording sees. A kind whose reader module
 (frames/sources/rosbag.py, video.py) is missing is skipped with the reason.
 """
