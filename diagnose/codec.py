@@ -16,13 +16,10 @@ def codec_floors(obs) -> dict | None:
     "peak_fraction"}."""
     if not getattr(obs, "codec", "") or not obs.n:
         return None
-    from frames.header import codec_setting
+    from effects.loading import codec_effect
 
-    from effects.library.compression import Compression
-
-    name, quality = codec_setting(obs.codec)
     fs = obs.codec_full_scale if np.isfinite(obs.codec_full_scale) else 1.25
-    c = Compression(codec=1.0 if name == "h264" else 0.0, quality=quality, full_scale=fs)
+    c = codec_effect(obs.codec, fs, getattr(obs, "codec_response", "linear"))
     m2 = float(np.nanmedian(np.asarray(obs.m2, float)))  # px^2, per axis
     radius = 2.0 * np.sqrt(max(m2 - 1.0 / 12.0, 0.04))  # a uniform disk's var is r^2 / 4
     level = float(np.nanmedian(np.asarray(obs.flux, float))) / (np.pi * radius**2)
@@ -33,6 +30,31 @@ def codec_floors(obs) -> dict | None:
         "size_px": n["size_sd_px"],
         "m2_change_px2": n["m2_change_px2"],
         "flux_log": n["flux_rel_sd"],
+        "interior_sd_rel": n["interior_sd_rel"],
         "radius_px": float(radius),
         "peak_fraction": pf,
     }
+
+
+def codec_model(obs, fm) -> None:
+    """What a declared codec does to the frame model (diagnose.frame_model.FrameModel): the
+    lamps widened (psf_var_px2 + the codec's m2 change) and a lamp interior's pixel spread
+    raised by the codec's (interior_sd_rel x the level, radiance, in quadrature with the
+    sensor's; a noise-free sensor gets the codec's alone)."""
+    c = codec_floors(obs)
+    if c is None:
+        return
+    fm.psf_var_px2 = fm.psf_var_px2 + max(c["m2_change_px2"], 0.0)
+    rel = c["interior_sd_rel"]
+    if not np.isfinite(rel) or rel <= 0:
+        return
+    inner = fm.pixel_stats
+
+    def stats(level, exposure_s):
+        level = np.asarray(level, float)
+        if inner is None:
+            return level, rel * level
+        m, s = inner(level, exposure_s)
+        return m, np.hypot(s, rel * np.asarray(m, float))
+
+    fm.pixel_stats = stats

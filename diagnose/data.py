@@ -77,6 +77,7 @@ class Observations:
     # (the headers' white level, stored units): its noise is in the floors (diagnose.noise).
     codec: str = ""
     codec_full_scale: float = math.nan
+    codec_response: str = "linear"  # the pixel response the frames were stored with before it
     # Every time here (t_log_s, the tracks' t0_s and motions) is camera-clock seconds since
     # time_origin_s (recording_time_origin): 0 for a render, a whole second near the start for
     # Unix-like stamps, so that trajectories written from t = 0 keep float64's precision.
@@ -272,6 +273,7 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
     if codecs:
         obs.codec = codecs[0]
         obs.codec_full_scale = float(np.nanmin([m.white_level for m in metas]))
+        obs.codec_response = next(m.pixel_response for m in metas if m.codec == codecs[0])
         if len(codecs) > 1:
             obs.notes.append(f"the frames declare codecs {codecs}: the floors take {codecs[0]}")
     mosaics = {m.cfa_pattern for m in metas} - {"none"}

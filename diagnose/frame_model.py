@@ -111,18 +111,13 @@ def frame_model(obs: Observations, effects=()) -> FrameModel:
         roll_deg=obs.att_deg[:, 2].copy(),
         v_ego_mps=obs.v_meas_mps.copy(),
     )
-    if getattr(obs, "codec", ""):  # a declared codec widens the lamps (diagnose.noise)
-        fm.psf_var_px2 = fm.psf_var_px2 + codec_blur_px2(obs)
+    if getattr(obs, "codec", ""):  # a declared codec widens the lamps, adds pixel spread
+        from .codec import codec_model
+
+        codec_model(obs, fm)
     for e in effects:
         e.model(fm)
     return fm
-
-
-def codec_blur_px2(obs) -> float:
-    """The declared codec's mean widening of the lamps' second moments, px^2 per axis."""
-    from .codec import codec_floors
-
-    return max(codec_floors(obs)["m2_change_px2"], 0.0)
 
 
 def row_start(obs: Observations, fm: FrameModel, v_px) -> np.ndarray:

@@ -79,3 +79,21 @@ def load_effect(spec: dict) -> Effect:
             f"effect {name!r}: unknown key(s) {', '.join(unknown)}; expected name, params, file"
         )
     return reg[name](**spec.get("params", {}))
+
+
+def codec_effect(codec: str, full_scale: float, response: str = "linear") -> Effect | None:
+    """The effect that models a frame header's lossy codec ("jpeg:75", "h264:18";
+    frames.header.codec_setting), so that a reader of the header names no effect: the
+    registered effect whose `header_codecs` lists the codec's kind, made by its
+    for_header(codec, full_scale, response) (full_scale: the white level, stored units;
+    response: the header's pixel_response). None for "" (not compressed); EffectError when no
+    registered effect models that kind."""
+    from frames.header import codec_setting
+
+    setting = codec_setting(codec)
+    if setting is None:
+        return None
+    for cls in load_library().values():
+        if setting[0] in getattr(cls, "header_codecs", ()):
+            return cls.for_header(codec, full_scale, response)
+    raise EffectError(f"codec {codec!r}: no registered effect models {setting[0]!r} frames")

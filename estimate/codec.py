@@ -30,16 +30,17 @@ CAL_PAIRS = 32  # two-lamp frames per calibration setting (detected_noise)
 
 
 def codec_of(meta):
-    """The compression effect (effects.library.compression.Compression) a frame header declares,
-    its full scale the header's white level (1.25 if none), or None when not compressed."""
-    c = codec_setting(getattr(meta, "codec", ""))
-    if c is None:
+    """The compression effect a frame header declares (found by the codec's kind in the effects
+    registry: effects.loading.codec_effect), its full scale the header's white level (1.25 if
+    none), its pixel response the header's, or None when not compressed."""
+    value = getattr(meta, "codec", "")
+    if codec_setting(value) is None:
         return None
-    from effects.library.compression import Compression
+    from effects.loading import codec_effect
 
     white = float(meta.white_level)
     fs = white if math.isfinite(white) and white > 0 else 1.25
-    return Compression(codec=1.0 if c[0] == "h264" else 0.0, quality=c[1], full_scale=fs)
+    return codec_effect(value, fs, getattr(meta, "pixel_response", "linear"))
 
 
 def lamp_noise(codec, radius_px: float, peak: float) -> dict:
@@ -53,38 +54,49 @@ def lamp_noise(codec, radius_px: float, peak: float) -> dict:
     return {
         **moments,
         "moments_centroid_sd_px": moments["centroid_sd_px"],
-        "centroid_sd_px": detected_noise(codec.codec, codec["quality"], r, pf),
+        "centroid_sd_px": detected_noise(codec.header_value, r, pf, codec.response),
     }
 
 
 @functools.lru_cache(maxsize=64)
-def detected_noise(codec: str, quality: float, radius_px: float, peak_fraction: float) -> float:
+def detected_noise(
+    codec: str, radius_px: float, peak_fraction: float, response: str = "linear"
+) -> float:
     """Per-axis sd (px) of the centroid detect_lamps reports (the lamp fit up to
-    FIT_MAX_RADIUS_PX, else the moments) moved by the codec: CAL_PAIRS frames of two noise-free
-    lamps (disks of radius_px at peak_fraction of full scale, the lamp colour, random sub-pixel
-    and block phases, seed 0), each detected before and after the codec's round trip.
+    FIT_MAX_RADIUS_PX, else the moments) moved by the header's codec ("h264:18"): CAL_PAIRS
+    frames of two noise-free lamps (disks of radius_px, the codec effect's lamp colour, linear
+    light at peak_fraction of the white level, random sub-pixel and block phases, seed 0)
+    stored as the effect stores them (its store: the pixel response, 8 bits, the codec; a video
+    codec's frames coded as one recording, the pair moving a random step between frames),
+    each detected in linear light before and after the codec.
     The effect's own calibration (codec_noise) takes moments over a box around a sharp disk,
     which counts the ringing inside the box: for JPEG q 75 twice what the fit moves."""
-    from effects.library.compression import LAMP_RGB, disk_image, roundtrip
+    from effects.loading import codec_effect
 
     from .detect import FIT_MAX_RADIUS_PX, detect_lamps
 
+    effect = codec_effect(codec, 1.0, response)
     rng = np.random.default_rng(0)
     gap = int(2 * np.ceil(radius_px)) + 40  # px between the lamps' centres (beyond ringing)
     size_v, size_u = gap + 16, 2 * gap + 16
-    shifts = []
+    phase = rng.uniform(0, 16, 2)
+    lights = []
     for _ in range(CAL_PAIRS):
-        v0 = gap / 2 + rng.uniform(0, 16)
-        u0 = gap / 2 + rng.uniform(0, 16)
+        if effect.clip:  # a random walk over the block period, reflected at its ends
+            phase = np.abs(phase + rng.normal(0.0, 2.0, 2))
+            phase = np.where(phase > 16.0, 32.0 - phase, phase)
+        else:
+            phase = rng.uniform(0, 16, 2)
+        u0, v0 = gap / 2 + phase
         cover = np.zeros((size_v, size_u))
         for du, dv in ((0.0, 0.0), (gap + rng.uniform(0, 16), rng.uniform(-0.5, 0.5))):
-            cover = cover + _disk(size_v, size_u, u0 + du, v0 + dv, radius_px, disk_image)
-        rgb = cover[..., None] * np.asarray(LAMP_RGB) * peak_fraction
-        before = np.clip(np.round(rgb * 255.0), 0, 255) / 255.0
-        after = roundtrip(rgb, codec, quality, 1.0)
+            cover = cover + _disk(size_v, size_u, u0 + du, v0 + dv, radius_px)
+        lights.append(cover[..., None] * np.asarray(effect.lamp_rgb) * peak_fraction)
+    shifts = []
+    for before, after in effect.store(lights):
         got = []
         for img in (before, after):
-            det = detect_lamps(img[..., 0], fit_max_radius_px=FIT_MAX_RADIUS_PX)
+            det = detect_lamps(img.astype(np.float32), fit_max_radius_px=FIT_MAX_RADIUS_PX)
             if not det.usable:
                 break
             got.append(
@@ -97,22 +109,19 @@ def detected_noise(codec: str, quality: float, radius_px: float, peak_fraction: 
             shifts.append(np.subtract(got[1], got[0]).ravel())
     if len(shifts) < CAL_PAIRS // 2:
         raise ValueError(
-            f"codec calibration {codec}:{quality:g}, lamps of {radius_px} px at {peak_fraction} "
+            f"codec calibration {codec}, lamps of {radius_px} px at {peak_fraction} "
             f"of full scale: the lamps were found in only {len(shifts)} of {CAL_PAIRS} frames"
         )
     return float(np.sqrt(np.mean(np.var(np.array(shifts), axis=0))))
 
 
-def _disk(size_v, size_u, u0, v0, radius_px, disk_image) -> np.ndarray:
-    """(size_v, size_u) coverage of a disk (effects.library.compression.disk_image on a square
-    around it, placed)."""
-    half = int(np.ceil(radius_px)) + 2
-    j0, i0 = int(u0) - half, int(v0) - half
-    out = np.zeros((size_v, size_u))
-    out[i0 : i0 + 2 * half + 1, j0 : j0 + 2 * half + 1] = disk_image(
-        2 * half + 1, u0 - j0, v0 - i0, radius_px
-    )
-    return out
+def _disk(size_v, size_u, u0, v0, radius_px) -> np.ndarray:
+    """(size_v, size_u) exact pixel areas of a disk (centre u0, v0 px; estimate.lamp_model)."""
+    from .lamp_model import ellipse_box_area
+
+    eu, ev = np.arange(size_u + 1.0)[None], np.arange(size_v + 1.0)[None]
+    r = np.array([radius_px])
+    return ellipse_box_area(np.array([u0]), np.array([v0]), r, r, eu, ev)[0]
 
 
 def lamp_radius_px(blob) -> float:

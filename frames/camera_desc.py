@@ -16,7 +16,7 @@ camera.json (units as in the frame header, docs/dataset-layout.md):
   cfa_pattern ("none" | RGGB | BGGR | GRBG | GBRG: a one-plane mosaic), pixel_response
   ("linear" | "srgb" | "gamma:G" | "unknown")   optional: how the stored values relate to the
   light (frames.header); default: what the source says (a folder: linear, grey)
-  codec ("" | "jpeg:Q" | "h264:CRF")   optional: the lossy codec the pixels went through
+  codec ("" | "jpeg:Q" | "h264:CRF" | "h264i:CRF")   optional: the lossy codec the pixels went through
   (frames.header.CODECS; its noise enters the centroid sigmas and the bound)
 Precedence, lowest first: the source's CameraInfo, camera.json, the command line.
 """
@@ -102,7 +102,7 @@ def _value(name: str, tp, v, where: str):
             codec_setting(v if isinstance(v, str) else None)
         except (ValueError, AttributeError):
             raise DatasetError(
-                f"{where}: codec = {v!r}: expected '', jpeg:Q (Q 1-100) or h264:CRF (0-51)"
+                f"{where}: codec = {v!r}: expected '', jpeg:Q (Q 1-100), h264:CRF or h264i:CRF (0-51)"
             ) from None
         return v
     if tp is str:

@@ -43,8 +43,10 @@ PIXEL_FORMAT_DEFAULTS = {
 }
 # The lossy codec the frames went through (header attribute "codec": EXR has its own
 # "compression") (8 bits, white_level the value stored as 255):
-# "jpeg:Q" (quality 1-100) or "h264:CRF" (constant rate factor 0-51); "": none (or lossless).
-CODECS = {"jpeg": (1.0, 100.0), "h264": (0.0, 51.0)}
+# "jpeg:Q" (quality 1-100), "h264:CRF" (constant rate factor 0-51: a video file's H.264, I, P
+# and B frames) or "h264i:CRF" (every frame an intra frame, coded alone: the compression
+# effect's render face); "": none (or lossless).
+CODECS = {"jpeg": (1.0, 100.0), "h264": (0.0, 51.0), "h264i": (0.0, 51.0)}
 
 
 def codec_setting(value: str) -> tuple[str, float] | None:
@@ -59,7 +61,9 @@ def codec_setting(value: str) -> tuple[str, float] | None:
         quality = math.nan
     lo, hi = CODECS.get(codec, (math.nan, math.nan))
     if not lo <= quality <= hi:
-        raise ValueError(f"codec {value!r}: expected '' or jpeg:Q (Q 1-100) or h264:CRF (CRF 0-51)")
+        raise ValueError(
+            f"codec {value!r}: expected '' or jpeg:Q (Q 1-100) or h264:CRF / h264i:CRF (0-51)"
+        )
     return codec, quality
 
 

@@ -454,6 +454,10 @@ def results(tmp_path_factory):
         str(logs), "--logs-offset", str(LOGS_OFFSET_S), "--video-start", repr(float(rec["t"][0])),
         "--truth", str(truth),
     ]  # fmt: skip
+    # the same MP4 with its codec declared (camera.json "codec": the codec's noise modelled)
+    codec_cam = camera_json(rec, root / "video_codec.json", intrinsics=True,
+                            radiance_per_dn=VIDEO_WHITE / 255, codec="h264:18")  # fmt: skip
+    imports["mp4_codec"] = [imports["mp4"][0], "--camera", str(codec_cam), *imports["mp4"][3:]]
     # the same 8 bits and curve, losslessly (libx264rgb, qp 0): what the 8 bits alone cost
     lossless = video(rec, render, root / "dash_rgb.mp4", "libx264rgb", "rgb24", (("qp", "0"),))
     imports["mp4_lossless"] = [str(lossless), *imports["mp4"][1:]]
@@ -551,6 +555,23 @@ def test_an_8bit_dashcam_video_within_its_stated_cost(results):
     from frames.exr import read_frame
 
     assert read_frame(header).meta.pixel_response == "srgb"
+
+
+def test_an_8bit_dashcam_video_with_its_codec_declared_diagnoses_as_the_folder(results):
+    # camera.json "codec": "h264:18": the codec's noise on this red sRGB lamp (its chroma at
+    # half resolution, the curve before the codec, P and B frames) in the floors and the pixel
+    # spread, so the offset is attributed as from the folder (measured: chi^2/dof after 0.82,
+    # offset 4.95 +- 0.05 ms against 4.99 +- 0.01). The stated cost is the codec's centroid
+    # noise (0.057 px rms, MP4 against folder, the same frames): 1.56 cm after, folder 0.18.
+    r, f = results["mp4_codec"], results["folder"]
+    verdict = r["diag"]["summary"]["verdict"]
+    assert verdict["attributed"] == ["clock_offset"], verdict
+    assert verdict["chi2_dof_after"] < 1.5
+    effect, offset, sigma = _top(r)
+    assert effect == "clock_offset" and abs(offset - _top(f)[1]) <= 2 * sigma
+    model, fixed = _pos(r)
+    assert abs(model - _pos(f)[0]) <= 0.001
+    assert fixed <= VIDEO_POS_TOL_M + _pos(f)[1]
 
 
 def test_an_8bit_srgb_video_coded_losslessly_diagnoses_as_the_folder(results):
