@@ -104,3 +104,19 @@ def test_the_video_model_matches_a_red_lamp_coded_with_pyav_here(response):
         assert mc["m2_change_px2"] < 0.15 and mc["flux_bias"] < -0.1
     else:
         assert mc["m2_change_px2"] > 0.3 and abs(mc["flux_bias"]) < 0.08
+
+
+def test_a_header_codec_finds_its_effect_by_kind():
+    # estimate/ and diagnose/ name no effect: the registry's effect whose header_codecs lists
+    # the kind, as the header says it (a video's I/P/B frames, intra frames, JPEG).
+    from effects.loading import codec_effect
+
+    assert codec_effect("", 1.0) is None
+    video, intra = codec_effect("h264:18", 1.6, "srgb"), codec_effect("h264i:23", 1.25)
+    assert (video.name, video.header_value, video.clip, video.response) == (
+        "compression", "h264:18", True, "srgb",
+    )  # fmt: skip
+    assert (intra.header_value, intra.clip, intra["full_scale"]) == ("h264i:23", False, 1.25)
+    assert codec_effect("jpeg:75", 1.0).header_value == "jpeg:75"
+    with pytest.raises(ValueError, match="expected '' or jpeg:Q"):
+        codec_effect("h265:20", 1.0)
