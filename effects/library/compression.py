@@ -62,24 +62,9 @@ def encode_decode(rgb8: np.ndarray, codec: str, quality: float) -> np.ndarray:
         if not ok:
             raise ValueError(f"compression: OpenCV could not encode a JPEG at quality {quality}")
         return cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1]
-    if codec == "h264":
-        import av
-
-        h, w = rgb8.shape[:2]
-        out = io.BytesIO()
-        with av.open(out, "w", format="h264") as c:
-            s = c.add_stream("libx264", rate=30)
-            s.width, s.height, s.pix_fmt = w, h, "yuv420p"
-            s.options = {"crf": str(int(quality)), "preset": "ultrafast", "tune": "zerolatency"}
-            for p in s.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb8), "rgb24")):
-                c.mux(p)
-            for p in s.encode():
-                c.mux(p)
-        with av.open(io.BytesIO(out.getvalue()), "r", format="h264") as d:
-            frames = [f.to_ndarray(format="rgb24") for f in d.decode(video=0)]
-        if len(frames) != 1:
-            raise ValueError(f"compression: H.264 round trip gave {len(frames)} frames, not 1")
-        return frames[0]
+    if codec == "h264":  # one intra frame
+        options = {"crf": str(int(quality)), "preset": "ultrafast", "tune": "zerolatency"}
+        return _h264_roundtrip([rgb8], options)[0]
     raise ValueError(f"compression: codec {codec!r}: expected 'jpeg' or 'h264'")
 
 
@@ -103,6 +88,12 @@ def encode_decode_clip(clip8: list, codec: str, quality: float) -> list:
     frames in order."""
     if codec != "h264":
         return [encode_decode(f, codec, quality) for f in clip8]
+    return _h264_roundtrip(clip8, {"crf": str(int(quality))})
+
+
+def _h264_roundtrip(clip8: list, options: dict) -> list:
+    """(H, W, 3) uint8 RGB frames -> one libx264 stream (yuv420p: even width and height; the
+    encoder's options) -> the decoded frames. ValueError when not every frame comes back."""
     import av
 
     h, w = clip8[0].shape[:2]
@@ -110,7 +101,7 @@ def encode_decode_clip(clip8: list, codec: str, quality: float) -> list:
     with av.open(out, "w", format="h264") as c:
         s = c.add_stream("libx264", rate=30)
         s.width, s.height, s.pix_fmt = w, h, "yuv420p"
-        s.options = {"crf": str(int(quality))}
+        s.options = options
         for f in clip8:
             for p in s.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(f), "rgb24")):
                 c.mux(p)
@@ -119,7 +110,7 @@ def encode_decode_clip(clip8: list, codec: str, quality: float) -> list:
     with av.open(io.BytesIO(out.getvalue()), "r", format="h264") as d:
         frames = [f.to_ndarray(format="rgb24") for f in d.decode(video=0)]
     if len(frames) != len(clip8):
-        raise ValueError(f"compression: H.264 clip of {len(clip8)} frames decoded to {len(frames)}")
+        raise ValueError(f"compression: H.264 round trip of {len(clip8)} frames gave {len(frames)}")
     return frames
 
 
