@@ -1,7 +1,12 @@
 """A declared lossy codec's noise and widening of the lamps, for the diagnosis (the headers'
-codec, Observations.codec; effects.library.compression.codec_noise measures them through the real
-codec with the moments diagnose measures). diagnose.noise adds the noise to the floors,
-diagnose.frame_model predicts the widening as a blur. Units: px, natural-log flux.
+codec, Observations.codec, and the pixel response the frames were stored with before it,
+Observations.codec_response). The effect that models the codec is found by its kind
+(effects.loading.codec_effect); it measures them through the real codec with the moments
+diagnose measures, the lamps stored as the header says (a dashcam's sRGB before the codec; a
+video's H.264 as one recording of I, P and B frames). diagnose.noise adds the noise to the
+floors; codec_model (called by diagnose.frame_model) predicts the widening as a blur and adds a
+lamp interior's codec spread to the pixel spread (the photon-transfer block).
+Units: px, natural-log flux, radiance.
 """
 
 from __future__ import annotations

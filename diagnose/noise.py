@@ -38,9 +38,10 @@ laxer (a frame-to-frame effect the differences cannot cancel must not widen the 
 tested against). A block with fewer than MIN_SAMPLES combinations (tracks of under three
 frames) keeps its constant, said in the source.
 A declared lossy codec (the headers' codec, Observations.codec): its centroid, size and flux
-noise for the lamps' median radius and level (effects.library.compression.codec_noise, the
-moments this package's diagnosis measures; its mean widening of the lamps, m2_change_px2, is
-predicted as a blur, diagnose.frame_model) is added in quadrature to the floors, above their
+noise for the lamps' median radius and level, stored through the headers' pixel response
+(diagnose.codec; the moments this package's diagnosis measures; its mean widening of the lamps
+and a lamp interior's pixel spread go into the model, diagnose.codec.codec_model) is added in
+quadrature to the floors, above their
 cap: it is the frames' own noise, not an allowance, and a still lamp keeps its block phase, so
 the second differences cancel most of it and the scatter cannot read it.
 The pixel-spread floor (photon transfer) stays a constant: it bounds a noise-free render's
