@@ -36,6 +36,8 @@ def least_squares(
     max_iter: int = 25,
     chi2_tol: float = 1e-3,
     must_beat: float | None = None,
+    jac=None,
+    damped_step=None,
 ) -> LSQ:
     """Minimise 0.5 |fun(x)|^2 for lo <= x <= hi; `scale` is a typical parameter size (steps).
     fun returns whitened residuals (each divided by its sigma), so |fun|^2 is a chi^2: a step
@@ -43,21 +45,25 @@ def least_squares(
     most, and a wandering fit on noise stops instead of creeping on for tens of evaluations).
     must_beat: a chi^2 the caller discards any result above (e.g. leaving the effect out): a
     fit still above it by more than twice what its last step gained times the steps left
-    stops there (a search start far from any minimum below it crawls for tens of steps)."""
+    stops there (a search start far from any minimum below it crawls for tens of steps).
+    A structured Jacobian (diagnose.nuisance_jacobian): jac(x, f, step, hi) returns it, and
+    damped_step(J, f, lam, prepared) the step dx minimising |f + J dx|^2 + lam sum_j w_j dx_j^2,
+    w_j = |J e_j|^2 (1 for a zero column); damped_step(J, f, None) what the trials at one J
+    share (passed back as prepared). Default: the dense forward difference, normal equations."""
     x = np.clip(np.asarray(x0, float), lo, hi)
     f = fun(x)
     step = np.maximum(np.abs(scale) * 1e-3, 1e-12)
     lam = 1e-3
-    J = jacobian(fun, x, f, step, hi)
+    if jac is None:
+        jac = lambda x, f, step, hi: jacobian(fun, x, f, step, hi)  # noqa: E731
+        damped_step = _dense_damped_step
+    J = jac(x, f, step, hi)
     for it in range(max_iter):
-        g = J.T @ f
-        A = J.T @ J
-        d = np.diag(A).copy()
-        d[d == 0] = 1.0
+        prepared = damped_step(J, f, None)
         improved = False
         for _ in range(8):
             try:
-                dx = -np.linalg.solve(A + lam * np.diag(d), g)
+                dx = damped_step(J, f, lam, prepared)
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
@@ -82,8 +88,20 @@ def least_squares(
             # (after a step that gained < chi2_tol the parameters moved by ~0.03 sigma at most:
             # the Jacobian from before it serves the covariance, and saves one per fit)
             break
-        J = jacobian(fun, x, f, step, hi)
+        J = jac(x, f, step, hi)
     return LSQ(x=x, fun=f, jac=J, cost=0.5 * float(f @ f))
+
+
+def _dense_damped_step(J, f, lam, prepared=None):
+    """damped_step on a dense J (least_squares): lam None prepares (J^T f, J^T J, its
+    diagonal with zeros as 1) for the trials at one Jacobian."""
+    if lam is None:
+        A = J.T @ J
+        d = np.diag(A).copy()
+        d[d == 0] = 1.0
+        return J.T @ f, A, d
+    g, A, d = prepared
+    return -np.linalg.solve(A + lam * np.diag(d), g)
 
 
 def _gammainc_upper_reg(a: float, x: float) -> float:

@@ -93,6 +93,8 @@ class Problem:
             "pos": (est["err"] - self.pos_offset) / sig_pos,
             "size": (np.sqrt(obs.m2) - pr["size"]) / self.noise.size_floor_px,
             "flux": self.flux_residual(obs.flux, pr["flux"]) / self.noise.flux_floor,
+            # (before the common scale is profiled out: diagnose.nuisance_jacobian's blocks)
+            "flux_uncentred": self.log_flux_ratio(obs.flux, pr["flux"]) / self.noise.flux_floor,
         }
         out["pixel_sd"] = self._pixel_sd_residual(obs, pr["pixel_sd"])
         out["r"] = np.concatenate([out[b].ravel() for b in self.noise.blocks])
@@ -105,8 +107,13 @@ class Problem:
         """log(measured / predicted flux) with the dataset's common log scale profiled out: no
         model knows a lamp's brightness in a camera's units (radiance x exposure x gain, DN for a
         real camera) to a percent, only how it changes from lamp to lamp and frame to frame."""
-        lf = np.log(np.maximum(measured, 1e-30) / predicted)
+        lf = Problem.log_flux_ratio(measured, predicted)
         return lf - lf.mean()
+
+    @staticmethod
+    def log_flux_ratio(measured, predicted):
+        """log(measured / predicted flux), the scale not profiled out."""
+        return np.log(np.maximum(measured, 1e-30) / predicted)
 
     def lamp_image(self, fm, v_px, r_px, motion=None, n_sub=None, moments: bool = False):
         """diagnose.lamp_image.lamp_image on these observations (FitContext.lamp_image)."""

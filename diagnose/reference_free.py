@@ -12,7 +12,9 @@ motion reaches the image. Starts: the model's own estimator on the measured cent
 Every residual of the model (diagnose.problem.Problem's blocks) is profiled over the nuisance: Problem.evaluate
 refits them by PROFILE_STEPS Gauss-Newton steps with the Jacobian of the base model's best fit,
 so an effect is scored on what the trajectory cannot absorb - what the frames themselves
-contradict - and its fitted errors are the marginal ones.
+contradict - and its fitted errors are the marginal ones. That Jacobian, its solves and the
+start's Levenberg-Marquardt fit work in per-track blocks (diagnose.nuisance_jacobian: 4 model
+evaluations per Jacobian whatever the tracks, time and memory linear in the frames).
 
 Observability (observability()): for each library effect, the Jacobian of the whitened
 residuals in its parameters at its realistic default magnitude, J_e, and in the nuisance, J_n.
@@ -53,6 +55,7 @@ from effects.loading import load_library
 
 from . import predict as P
 from ._numeric import jacobian, least_squares
+from .nuisance_jacobian import TrackJacobian, track_jacobian
 from .fit import effect_at, make_effect
 from .frame_model import frame_model
 from .nuisance import NOT_OBSERVABLE, Nuisance
@@ -123,14 +126,27 @@ class Problem(ReferenceProblem):
         nu, eta = obs.nuisance
         super().__init__(obs, noise, base_effects)
         self.nu = nu
-        raw = lambda x: self.raw(list(base_effects), x)["r"]  # noqa: E731
+        base = list(base_effects)
         lo, hi = np.full(eta.size, -np.inf), np.full(eta.size, np.inf)
         lo[0], hi[0] = 0.05, 10.0  # the camera above the road
-        sol = least_squares(raw, eta, lo, hi, nu.scale(), max_iter=40)
+        sol = least_squares(
+            lambda x: self.raw(base, x)["r"],
+            eta,
+            lo,
+            hi,
+            nu.scale(),
+            max_iter=40,
+            jac=lambda x, f, step, hi: self.nuisance_jacobian(base, x, step, hi),
+            damped_step=_damped_step,
+        )
         self.eta0 = sol.x
-        self.J_n = jacobian(raw, sol.x, sol.fun, nu.scale() * 1e-3)
-        self.J_n_pinv = np.linalg.pinv(self.J_n, rcond=1e-10)
-        self.raw(list(base_effects), self.eta0)
+        self.J_n = self.nuisance_jacobian(base, sol.x, nu.scale() * 1e-3)
+        self.raw(base, self.eta0)
+
+    def nuisance_jacobian(self, effects, eta, step, hi=None) -> TrackJacobian:
+        """The whitened residuals' Jacobian in the nuisance at eta, in per-track blocks."""
+        raw = lambda x: self.raw(effects, x)  # noqa: E731
+        return track_jacobian(raw, eta, raw(eta), self.noise.blocks, step, hi)
 
     def raw(self, effects, eta) -> dict:
         """The residuals with the nuisance at eta (not profiled)."""
@@ -143,13 +159,21 @@ class Problem(ReferenceProblem):
         eta = self.eta0
         ev = self.raw(effects, eta)
         for _ in range(PROFILE_STEPS):
-            eta_n = eta - self.J_n_pinv @ ev["r"]
+            eta_n = eta - self.J_n.lstsq(ev["r"])
             ev_n = self.raw(effects, eta_n)
             if ev_n["chi2"] > ev["chi2"]:
                 self.raw(effects, eta)
                 break
             eta, ev = eta_n, ev_n
         return ev
+
+
+def _damped_step(J: TrackJacobian, f, lam, prepared=None):
+    """diagnose._numeric.least_squares's damped step on the per-track blocks."""
+    if lam is None:
+        w = J.column_norms2()
+        return np.where(w == 0, 1.0, w)
+    return J.lstsq(-f, damping=lam * prepared)
 
 
 def _signature(
@@ -174,8 +198,7 @@ def _signature(
 
     def nuisance_jacobian(x):
         present = list(base) + [effect_at(proto, names, x, vals, prob)]
-        r_n = lambda eta: prob.raw(present, eta)["r"]  # noqa: E731
-        return jacobian(r_n, prob.eta0, r_n(prob.eta0), prob.nu.scale() * 1e-3)
+        return prob.nuisance_jacobian(present, prob.eta0, prob.nu.scale() * 1e-3)
 
     if proto.fit_choices:
         r0 = prob.raw(list(base) + [make_effect(name, null)], prob.eta0)["r"]
@@ -210,12 +233,11 @@ def observability(prob: Problem, names, base=()) -> list[dict]:
     rows = []
     for name in names:
         pnames, J, J_n, mag, reach = _signature(prob, name, base)
-        J_n = np.nan_to_num(J_n, nan=0.0, posinf=0.0, neginf=0.0)
-        Q = J_n @ np.linalg.pinv(J_n, rcond=1e-10)
+        J_n = J_n.finite()
         # (a residual the effect's default drives out of the model's domain, e.g. a blob
         # narrower than a pixel, carries no information here)
         J = np.nan_to_num(J, nan=0.0, posinf=0.0, neginf=0.0)
-        Jr = J - Q @ J
+        Jr = J - J_n.matvec(J_n.lstsq(J))  # (1 - P_n) J, P_n = J_n pinv(J_n)
         F_free, F_ref = Jr.T @ Jr, J.T @ J
         s_free = np.sqrt(np.maximum(np.diag(np.linalg.pinv(F_free, rcond=1e-12)), 0))
         s_ref_all = np.sqrt(np.maximum(np.diag(np.linalg.pinv(F_ref, rcond=1e-12)), 0))
