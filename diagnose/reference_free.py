@@ -87,8 +87,10 @@ def initial_tracks(obs, base=()) -> tuple[object, Nuisance, np.ndarray]:
     per track a straight line through its positions over the claimed instants, the camera
     height from the lamps' median height below or above it. Returns (obs, Nuisance, eta)."""
     ids, obs.track = np.unique(obs.track, return_inverse=True)
-    t0 = np.array([obs.t_log_s[obs.track == k].min() for k in range(len(ids))])
-    ve = np.array([obs.v_meas_mps[obs.track == k].mean() for k in range(len(ids))])
+    k, n = obs.track, np.bincount(obs.track)
+    t0 = np.full(len(ids), np.inf)
+    np.minimum.at(t0, k, obs.t_log_s)
+    ve = np.bincount(k, obs.v_meas_mps) / n
     nu = Nuisance(t0_s=t0, ego_speed_mps=ve)
     eta = np.zeros(len(nu.names))
     eta[0] = obs.cfg.camera.mount_height_m
@@ -98,21 +100,28 @@ def initial_tracks(obs, base=()) -> tuple[object, Nuisance, np.ndarray]:
         fm = frame_model(obs, list(base))
         mid = P.estimate(obs, fm)["mid"]
         eta[0] = obs.cfg.lamps.height_m - float(np.median(mid[:, 2]))
-        for k in range(len(ids)):
-            sel = obs.track == k
-            tau = fm.t_claim_s[sel] - t0[k]
-            A = (
-                np.stack([np.ones_like(tau), tau], 1)
-                if np.ptp(tau) > 0
-                else np.ones((sel.sum(), 1))
-            )
-            c = np.linalg.lstsq(A, mid[sel, 0], rcond=None)[0]
-            eta[1 + 3 * k] = c[0]
-            eta[2 + 3 * k] = float(np.mean(mid[sel, 1]))
-            eta[3 + 3 * k] = c[1] if len(c) > 1 else 0.0
+        # per track the least-squares line x = c0 + c1 tau (tau from the track's t0; c1 = 0
+        # where all its frames share one instant), and the mean lateral position
+        tau = fm.t_claim_s - t0[k]
+        c0, c1 = _track_lines(k, n, tau, mid[:, 0])
+        eta[1::3], eta[2::3], eta[3::3] = c0, np.bincount(k, mid[:, 1]) / n, c1
     nu.apply(obs, eta)
     obs.nuisance = (nu, eta)
     return obs, nu, eta
+
+
+def _track_lines(track, n, tau, x) -> tuple[np.ndarray, np.ndarray]:
+    """Per track the least-squares (c0, c1) of x = c0 + c1 tau, c1 = 0 where its tau do not
+    vary (as numpy.linalg.lstsq on [1, tau]); linear in the frames."""
+    tau_m = np.bincount(track, tau) / n
+    x_m = np.bincount(track, x) / n
+    dt = tau - tau_m[track]
+    stt = np.bincount(track, dt * dt)
+    stx = np.bincount(track, dt * (x - x_m[track]))
+    spread = np.zeros(len(n))
+    np.maximum.at(spread, track, np.abs(dt))
+    c1 = np.where(spread > 0, stx / np.where(stt > 0, stt, 1.0), 0.0)
+    return x_m - c1 * tau_m, c1
 
 
 class Problem(ReferenceProblem):

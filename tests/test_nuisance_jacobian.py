@@ -135,3 +135,23 @@ def test_a_rendered_recording_without_reference_gets_the_dense_jacobian_and_fit(
     dense = least_squares(lambda x: prob.raw([], x)["r"], eta, lo, hi, nu.scale(), max_iter=40)
     sigma = np.sqrt(np.diag(np.linalg.pinv(D.T @ D)))
     assert np.abs(dense.x - prob.eta0).max() < 0.05 * sigma.min()
+
+
+def test_the_start_lines_per_track_are_each_tracks_least_squares_line():
+    from diagnose.reference_free import _track_lines
+
+    rng = np.random.default_rng(2)
+    track = np.array([0, 1, 0, 2, 1, 0, 2, 1, 3])
+    tau = rng.uniform(0, 2, size=track.size)
+    tau[track == 2] = 0.7  # one instant: no slope (c1 = 0, c0 the mean)
+    x = rng.normal(size=track.size)
+    c0, c1 = _track_lines(track, np.bincount(track), tau, x)
+    for k in range(4):
+        sel = track == k
+        if np.ptp(tau[sel]) > 0:
+            ref = np.linalg.lstsq(np.stack([np.ones(sel.sum()), tau[sel]], 1), x[sel], rcond=None)[
+                0
+            ]
+        else:
+            ref = [x[sel].mean(), 0.0]
+        np.testing.assert_allclose([c0[k], c1[k]], ref, atol=1e-12)
