@@ -9,7 +9,10 @@ all frames (Problem.flux_residual: lf - mean lf). So the whitened Jacobian is J 
       non-zero only on the rows of track k's frames (the flux rows uncentred);
   C   the centring of the flux rows (identity elsewhere).
 One model evaluation per parameter kind perturbs that parameter of every track at once and is
-split by each row's frame's track: 1 + 3 evaluations instead of 1 + 3 K.
+split by each row's frame's track: 1 + 3 evaluations beside the base point's instead of 1 + 3 K.
+(An effect whose prediction for one frame read another track's trajectory would break this;
+none of the library's does: the observability table of all 15 candidates on 96 frames, 16
+tracks, matched the dense Jacobian's to 6e-9, 2026-12-25.)
 
 Solves. min |R - J d| is min over d and a scalar c of |R - S d - c f| (f: 1 on the flux rows;
 c the offset the centring removes). Per track, the local columns L_k are projected out (SVD of

@@ -13,7 +13,7 @@ Every residual of the model (diagnose.problem.Problem's blocks) is profiled over
 refits them by PROFILE_STEPS Gauss-Newton steps with the Jacobian of the base model's best fit,
 so an effect is scored on what the trajectory cannot absorb - what the frames themselves
 contradict - and its fitted errors are the marginal ones. That Jacobian, its solves and the
-start's Levenberg-Marquardt fit work in per-track blocks (diagnose.nuisance_jacobian: 4 model
+start's Levenberg-Marquardt fit work in per-track blocks (diagnose.nuisance_jacobian: 5 model
 evaluations per Jacobian whatever the tracks, time and memory linear in the frames).
 
 Observability (observability()): for each library effect, the Jacobian of the whitened
