@@ -12,7 +12,9 @@ motion reaches the image. Starts: the model's own estimator on the measured cent
 Every residual of the model (diagnose.problem.Problem's blocks) is profiled over the nuisance: Problem.evaluate
 refits them by PROFILE_STEPS Gauss-Newton steps with the Jacobian of the base model's best fit,
 so an effect is scored on what the trajectory cannot absorb - what the frames themselves
-contradict - and its fitted errors are the marginal ones.
+contradict - and its fitted errors are the marginal ones. That Jacobian, its solves and the
+start's Levenberg-Marquardt fit work in per-track blocks (diagnose.nuisance_jacobian: 5 model
+evaluations per Jacobian whatever the tracks, time and memory linear in the frames).
 
 Observability (observability()): for each library effect, the Jacobian of the whitened
 residuals in its parameters at its realistic default magnitude, J_e, and in the nuisance, J_n.
@@ -53,6 +55,7 @@ from effects.loading import load_library
 
 from . import predict as P
 from ._numeric import jacobian, least_squares
+from .nuisance_jacobian import TrackJacobian, track_jacobian
 from .fit import effect_at, make_effect
 from .frame_model import frame_model
 from .nuisance import NOT_OBSERVABLE, Nuisance
@@ -84,8 +87,10 @@ def initial_tracks(obs, base=()) -> tuple[object, Nuisance, np.ndarray]:
     per track a straight line through its positions over the claimed instants, the camera
     height from the lamps' median height below or above it. Returns (obs, Nuisance, eta)."""
     ids, obs.track = np.unique(obs.track, return_inverse=True)
-    t0 = np.array([obs.t_log_s[obs.track == k].min() for k in range(len(ids))])
-    ve = np.array([obs.v_meas_mps[obs.track == k].mean() for k in range(len(ids))])
+    k, n = obs.track, np.bincount(obs.track)
+    t0 = np.full(len(ids), np.inf)
+    np.minimum.at(t0, k, obs.t_log_s)
+    ve = np.bincount(k, obs.v_meas_mps) / n
     nu = Nuisance(t0_s=t0, ego_speed_mps=ve)
     eta = np.zeros(len(nu.names))
     eta[0] = obs.cfg.camera.mount_height_m
@@ -95,21 +100,28 @@ def initial_tracks(obs, base=()) -> tuple[object, Nuisance, np.ndarray]:
         fm = frame_model(obs, list(base))
         mid = P.estimate(obs, fm)["mid"]
         eta[0] = obs.cfg.lamps.height_m - float(np.median(mid[:, 2]))
-        for k in range(len(ids)):
-            sel = obs.track == k
-            tau = fm.t_claim_s[sel] - t0[k]
-            A = (
-                np.stack([np.ones_like(tau), tau], 1)
-                if np.ptp(tau) > 0
-                else np.ones((sel.sum(), 1))
-            )
-            c = np.linalg.lstsq(A, mid[sel, 0], rcond=None)[0]
-            eta[1 + 3 * k] = c[0]
-            eta[2 + 3 * k] = float(np.mean(mid[sel, 1]))
-            eta[3 + 3 * k] = c[1] if len(c) > 1 else 0.0
+        # per track the least-squares line x = c0 + c1 tau (tau from the track's t0; c1 = 0
+        # where all its frames share one instant), and the mean lateral position
+        tau = fm.t_claim_s - t0[k]
+        c0, c1 = _track_lines(k, n, tau, mid[:, 0])
+        eta[1::3], eta[2::3], eta[3::3] = c0, np.bincount(k, mid[:, 1]) / n, c1
     nu.apply(obs, eta)
     obs.nuisance = (nu, eta)
     return obs, nu, eta
+
+
+def _track_lines(track, n, tau, x) -> tuple[np.ndarray, np.ndarray]:
+    """Per track the least-squares (c0, c1) of x = c0 + c1 tau, c1 = 0 where its tau do not
+    vary (as numpy.linalg.lstsq on [1, tau]); linear in the frames."""
+    tau_m = np.bincount(track, tau) / n
+    x_m = np.bincount(track, x) / n
+    dt = tau - tau_m[track]
+    stt = np.bincount(track, dt * dt)
+    stx = np.bincount(track, dt * (x - x_m[track]))
+    spread = np.zeros(len(n))
+    np.maximum.at(spread, track, np.abs(dt))
+    c1 = np.where(spread > 0, stx / np.where(stt > 0, stt, 1.0), 0.0)
+    return x_m - c1 * tau_m, c1
 
 
 class Problem(ReferenceProblem):
@@ -123,14 +135,27 @@ class Problem(ReferenceProblem):
         nu, eta = obs.nuisance
         super().__init__(obs, noise, base_effects)
         self.nu = nu
-        raw = lambda x: self.raw(list(base_effects), x)["r"]  # noqa: E731
+        base = list(base_effects)
         lo, hi = np.full(eta.size, -np.inf), np.full(eta.size, np.inf)
         lo[0], hi[0] = 0.05, 10.0  # the camera above the road
-        sol = least_squares(raw, eta, lo, hi, nu.scale(), max_iter=40)
+        sol = least_squares(
+            lambda x: self.raw(base, x)["r"],
+            eta,
+            lo,
+            hi,
+            nu.scale(),
+            max_iter=40,
+            jac=lambda x, f, step, hi: self.nuisance_jacobian(base, x, step, hi),
+            damped_step=_damped_step,
+        )
         self.eta0 = sol.x
-        self.J_n = jacobian(raw, sol.x, sol.fun, nu.scale() * 1e-3)
-        self.J_n_pinv = np.linalg.pinv(self.J_n, rcond=1e-10)
-        self.raw(list(base_effects), self.eta0)
+        self.J_n = self.nuisance_jacobian(base, sol.x, nu.scale() * 1e-3)
+        self.raw(base, self.eta0)
+
+    def nuisance_jacobian(self, effects, eta, step, hi=None) -> TrackJacobian:
+        """The whitened residuals' Jacobian in the nuisance at eta, in per-track blocks."""
+        raw = lambda x: self.raw(effects, x)  # noqa: E731
+        return track_jacobian(raw, eta, raw(eta), self.noise.blocks, step, hi)
 
     def raw(self, effects, eta) -> dict:
         """The residuals with the nuisance at eta (not profiled)."""
@@ -143,13 +168,21 @@ class Problem(ReferenceProblem):
         eta = self.eta0
         ev = self.raw(effects, eta)
         for _ in range(PROFILE_STEPS):
-            eta_n = eta - self.J_n_pinv @ ev["r"]
+            eta_n = eta - self.J_n.lstsq(ev["r"])
             ev_n = self.raw(effects, eta_n)
             if ev_n["chi2"] > ev["chi2"]:
                 self.raw(effects, eta)
                 break
             eta, ev = eta_n, ev_n
         return ev
+
+
+def _damped_step(J: TrackJacobian, f, lam, prepared=None):
+    """diagnose._numeric.least_squares's damped step on the per-track blocks."""
+    if lam is None:
+        w = J.column_norms2()
+        return np.where(w == 0, 1.0, w)
+    return J.lstsq(-f, damping=lam * prepared)
 
 
 def _signature(
@@ -174,8 +207,7 @@ def _signature(
 
     def nuisance_jacobian(x):
         present = list(base) + [effect_at(proto, names, x, vals, prob)]
-        r_n = lambda eta: prob.raw(present, eta)["r"]  # noqa: E731
-        return jacobian(r_n, prob.eta0, r_n(prob.eta0), prob.nu.scale() * 1e-3)
+        return prob.nuisance_jacobian(present, prob.eta0, prob.nu.scale() * 1e-3)
 
     if proto.fit_choices:
         r0 = prob.raw(list(base) + [make_effect(name, null)], prob.eta0)["r"]
@@ -210,12 +242,11 @@ def observability(prob: Problem, names, base=()) -> list[dict]:
     rows = []
     for name in names:
         pnames, J, J_n, mag, reach = _signature(prob, name, base)
-        J_n = np.nan_to_num(J_n, nan=0.0, posinf=0.0, neginf=0.0)
-        Q = J_n @ np.linalg.pinv(J_n, rcond=1e-10)
+        J_n = J_n.finite()
         # (a residual the effect's default drives out of the model's domain, e.g. a blob
         # narrower than a pixel, carries no information here)
         J = np.nan_to_num(J, nan=0.0, posinf=0.0, neginf=0.0)
-        Jr = J - Q @ J
+        Jr = J - J_n.matvec(J_n.lstsq(J))  # (1 - P_n) J, P_n = J_n pinv(J_n)
         F_free, F_ref = Jr.T @ Jr, J.T @ J
         s_free = np.sqrt(np.maximum(np.diag(np.linalg.pinv(F_free, rcond=1e-12)), 0))
         s_ref_all = np.sqrt(np.maximum(np.diag(np.linalg.pinv(F_ref, rcond=1e-12)), 0))
