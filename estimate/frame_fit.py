@@ -8,6 +8,7 @@ import numpy as np
 
 from .lamp_model import lamp_model
 from .lampfit import fit_lamps, moment_start
+from .lampfit_clipped import refusal
 from .lampfit_core import LampFit, lamp_params
 from .pixel_noise import PixelNoise
 
@@ -41,10 +42,11 @@ def measured_noise(
         p = lamp_params(f)[None]
         u_e = origins[i : i + 1, 0:1] + np.arange(w + 1)[None, :]
         v_e = origins[i : i + 1, 1:2] + np.arange(h + 1)[None, :]
-        m = lamp_model(p, u_e, v_e, f.smear_per_skew)[0]
-        g = gains[i][valid[i]]
-        s = g * (m - f.background)[valid[i]]
-        r2 = (g * (windows[i] - m)[valid[i]]) ** 2
+        m = lamp_model(p, u_e, v_e, f.smear_per_skew)[0] if f.expected is None else f.expected
+        used = valid[i] if f.fitted_pixels is None else f.fitted_pixels
+        g = gains[i][used]
+        s = g * (m - f.background)[used]
+        r2 = (g * (windows[i] - m)[used]) ** 2
         lit = s > 0
         num += float((s[lit] * (r2[lit] - read_var)).sum())
         den += float((s[lit] ** 2).sum())
@@ -75,8 +77,8 @@ def fit_frame_lamps(
     the detection's reason ("" when there is nothing to say)."""
     lamps = [det.left, det.right]
     radius = [0.5 * max(b.bbox[2], b.bbox[3]) for b in lamps]
-    if max(radius) > max_radius_px:
-        return ""
+    if max(radius) > max_radius_px and not any(b.n_saturated for b in lamps):
+        return ""  # (a clipped lamp's moments are biased at any size: fitted on its edge)
     boxes = [b.bbox for b in lamps]
     wins, org, valid = cut_windows(img, boxes, FIT_MARGIN_PX)
     gains = first = None
@@ -152,12 +154,16 @@ def fit_frame_lamps(
             notes.append(
                 f"{side} lamp fit did not converge in {f.iterations} iterations: moments used"
             )
+        elif why := refusal(f):
+            notes.append(f"{side} lamp: {why}: left out")
         elif b.n_saturated and lit < MIN_UNCLIPPED_PX:
             notes.append(
                 f"{side} lamp: {lit} unclipped lit pixel(s) (< {MIN_UNCLIPPED_PX}): too few to fit"
             )
         else:
             b.fit = f
+            if f.centre != "fit":
+                notes.append(f"{side} lamp bloomed: {f.centre}, checked by its bloom-free edge fit")
     return "; ".join(notes)
 
 

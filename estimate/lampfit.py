@@ -22,8 +22,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from .lamp_model import N_PARAMS, SMEAR_MIN_PX
-from .lampfit_bloom import fit_bloomed
+from .lamp_model import SMEAR_MIN_PX
+from .lampfit_bloom import prefer_bloomed
 from .lampfit_core import LampFit, fit_from_starts, lamp_params
 from .pixel_noise import PixelNoise, window_floors
 
@@ -202,61 +202,10 @@ def fit_lamps(
     bloomed = np.flatnonzero(cens.any(axis=(1, 2)) & np.isfinite(level))
     if bloomed.size and sites is None:  # saturated lamps: clipped pixels drained or bloomed
         # (a mosaic's bloom is not modelled: its clipped sites stay censored)
-        fits = _prefer_bloomed(fits, bloomed, win, org, use, cens, cl, noise, prior)
+        fits = prefer_bloomed(fits, bloomed, win, org, use, cens, cl, noise, prior, smear)
     for f, e in zip(fits, smear):  # the exposure in line times, for row_time_shift
         if f.row_response is not None:
             f.row_response = replace(f.row_response, exposure_rows=float(e))
-    return fits
-
-
-# A bloomed fit replaces the censored one where its chi^2 over the same pixels is lower by this
-# much: it has one parameter more than a drained lamp needs (the sideways share).
-BLOOM_PREFERRED_CHI2 = 10.0
-
-
-def _prefer_bloomed(fits, idx, win, org, use, cens, level, noise, prior) -> list[LampFit]:
-    """fits with each clipped window's lamp (idx) refitted as bloomed (estimate.lampfit_bloom:
-    the clipped pixels at the well, the spill modelled), kept where it explains the pixels
-    better than the censored fit by BLOOM_PREFERRED_CHI2."""
-    fits = list(fits)
-    lamp_index = [0, 1, 2, 4, 5]  # q's u0, v0, a, L, B in lamp_model's parameter order
-    for i in idx:
-        f = fits[i]
-        seen = use[i] | cens[i]
-        raw = np.where(cens[i], level[i], win[i])
-        # From the censored fit, and at the expected size with its flux (the censored fit
-        # stretches the lamp along the bloomed column).
-        first = lamp_params(f)[lamp_index]
-        sized = first.copy()
-        sized[2] = prior[i, 0]
-        sized[3] = first[3] * f.a_u * f.a_v / prior[i, 0] ** 2
-        tries = [
-            fit_bloomed(raw, org[i], seen, noise, q0, prior[i], level[i]) for q0 in (first, sized)
-        ]
-        b = min(tries, key=lambda t: (not t["converged"], t["chi2"]))
-        # The margin in units of the better fit's chi^2 per pixel (1 under the right noise
-        # model; the pixels' variance under unit weights, where no noise was measured).
-        scale = max(min(b["chi2"], f.chi2) / max(int(seen.sum()), 1), 1e-300)
-        if not b["converged"] or b["chi2"] > f.chi2 - BLOOM_PREFERRED_CHI2 * scale:
-            continue
-        cov = np.full((N_PARAMS, N_PARAMS), np.nan)
-        cov[np.ix_(lamp_index, lamp_index)] = b["cov"][:5, :5]
-        q = b["q"]
-        fits[i] = LampFit(
-            u=float(q[0]),
-            v=float(q[1]),
-            a_u=float(q[2]),
-            a_v=float(q[2]),
-            amplitude=float(q[3]),
-            background=float(q[4]),
-            skew=0.0,
-            cov=cov,
-            chi2=b["chi2"],
-            n_pixels=int(seen.sum()),
-            n_censored=0,
-            converged=True,
-            iterations=b["iterations"],
-        )
     return fits
 
 

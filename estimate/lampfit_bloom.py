@@ -17,6 +17,8 @@ fit_lamps keeps whichever of this and the censored fit explains the window's pix
 censored fit. Rendered (small preset, 8 m, shot and read noise, lamps at 2x the well):
 position RMS 1.49 x the unsaturated frames' with this fit, 6.8 x with the bloomed lamps
 censored; drained lamps 1.23 x censored, 5.0 x fitted as linear (tools/camera_limits_costs.py).
+Lamps of expected radius EDGE_FIT_MIN_RADIUS_PX and more are not fitted whole: their edge is,
+the clipped core and the bloom column left out (estimate.lampfit_clipped).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import numpy as np
 from frames.sensor import bloom
 
 from .lamp_model import ellipse_box_area
+from .lampfit_clipped import EDGE_FIT_MIN_RADIUS_PX, as_fit, large_clipped_lamp
 
 N_BLOOM_PARAMS = 6
 SETTLED_PX = 1e-3
@@ -117,3 +120,51 @@ def fit_bloomed(
         np.isfinite(cov[0, 0]) and cov[0, 0] > 0 and cov[1, 1] > 0
     )
     return {"q": q, "cov": cov, "chi2": chi, "converged": ok, "iterations": it}
+
+
+# A bloomed fit replaces the censored one where its chi^2 over the same pixels is lower by this
+# much: it has one parameter more than a drained lamp needs (the sideways share).
+BLOOM_PREFERRED_CHI2 = 10.0
+
+
+def prefer_bloomed(fits, idx, win, org, use, cens, level, noise, prior, smear) -> list:
+    """fits with each clipped window's lamp (idx) refitted: below EDGE_FIT_MIN_RADIUS_PX
+    (expected radius) as bloomed (fit_bloomed: the clipped pixels at the well, the spill
+    modelled), kept where it explains the pixels better than the censored fit by
+    BLOOM_PREFERRED_CHI2; from it, on its edge (estimate.lampfit_clipped.large_clipped_lamp).
+    smear: (n,) exposure / line time."""
+    from .lampfit_core import lamp_params
+
+    fits = list(fits)
+    lamp_index = [0, 1, 2, 4, 5]  # q's u0, v0, a, L, B in lamp_model's parameter order
+    for i in idx:
+        f = fits[i]
+        seen = use[i] | cens[i]
+        raw = np.where(cens[i], level[i], win[i])
+        if prior[i, 0] >= EDGE_FIT_MIN_RADIUS_PX:
+            fits[i] = large_clipped_lamp(
+                f, raw, org[i], seen, cens[i], level[i], noise, prior[i], smear[i]
+            )
+            continue
+        # From the censored fit, and at the expected size with its flux (the censored fit
+        # stretches the lamp along the bloomed column).
+        first = lamp_params(f)[lamp_index]
+        sized = first.copy()
+        sized[2] = prior[i, 0]
+        sized[3] = first[3] * f.a_u * f.a_v / prior[i, 0] ** 2
+        tries = [
+            fit_bloomed(raw, org[i], seen, noise, q0, prior[i], level[i]) for q0 in (first, sized)
+        ]
+        b = min(tries, key=lambda t: (not t["converged"], t["chi2"]))
+        # The margin in units of the better fit's chi^2 per pixel (1 under the right noise
+        # model; the pixels' variance under unit weights, where no noise was measured).
+        scale = max(min(b["chi2"], f.chi2) / max(int(seen.sum()), 1), 1e-300)
+        if not b["converged"] or b["chi2"] > f.chi2 - BLOOM_PREFERRED_CHI2 * scale:
+            continue
+        cov = np.full((7, 7), np.nan)
+        cov[np.ix_(lamp_index, lamp_index)] = b["cov"][:5, :5]
+        q = b["q"]
+        fits[i] = as_fit(
+            np.array([q[0], q[1], q[2], 1.0, q[3], q[4], 0.0]), cov, b, int(seen.sum()), 0.0
+        )
+    return fits

@@ -50,6 +50,13 @@ class LampFit:
     # showing the lamp where and as large as it was when that row was read); None without an
     # information matrix.
     row_response: "RowResponse | None" = None
+    # A clipped lamp fitted by estimate.lampfit_bloom: its model's pixels (h, w) and the pixels
+    # in its likelihood (h, w) bool, for the noise measured on its residuals
+    # (estimate.frame_fit.measured_noise); None: lamp_model over the unclipped pixels.
+    expected: "np.ndarray | None" = None
+    fitted_pixels: "np.ndarray | None" = None
+    centre: str = "fit"  # "charge centroid": a bloomed lamp's (estimate.lampfit_bloom)
+    checks: "dict | None" = None  # what estimate.lampfit_bloom.refusal judges (None: nothing)
 
     @property
     def var_u(self) -> float:

@@ -16,7 +16,8 @@ one, and the continuous-time error over its bound (error RMS / bound RMS). One r
 is rewritten: linear, grey, no codec, the configured exposure; for saturation the white level
 overridden, fitted as linear); "modelled" is the header as the effect declares it (the curve,
 the mosaic, the codec: its ringing left out and its centroid noise in the bound, each frame's
-exposure; saturation: the clipped pixels censored, the bloom fitted).
+exposure; saturation: the clipped core censored and the edge fitted, a bloomed lamp's column
+left out and its centre the charge centroid the edge fit checks: estimate.lampfit_clipped).
 """
 
 from __future__ import annotations
