@@ -217,15 +217,21 @@ def large_clipped_lamp(f, win, org, use, clipped, well, noise, prior, smear):
     bloom-free edge fit. A fit that did not converge, whose chi^2 per pixel exceeds
     EDGE_MAX_CHI2_DOF, or a centroid the edge fit refuses, comes back unconverged (the frame
     says why: estimate.frame_fit)."""
-    from .lampfit import moment_start
-
-    # From the window's charge moments (a clipped or bloomed lamp keeps its centroid where it
-    # is symmetric; the censored fit f may have stopped anywhere), the expected size, round,
+    # From the window's charge centroid above its border's median (a clipped or bloomed lamp
+    # keeps its centroid where it is symmetric; the censored fit f may have stopped anywhere),
+    # the expected size, round, the flux spread over that size (the spill conserves charge),
     # at least at the well.
-    start = moment_start(win[None], org[None], use[None])[0]
-    flux = float(np.where(use, win - start[5], 0.0).sum())  # (the spill conserves charge)
-    start[2], start[3], start[6] = prior[0], 1.0, 0.0
-    start[4] = max(flux / (np.pi * prior[0] ** 2), well)
+    h, w = win.shape
+    x = np.where(use, win, np.nan)
+    bg = float(np.nanmedian(np.concatenate([x[0], x[-1], x[:, 0], x[:, -1]])))
+    bg = bg if np.isfinite(bg) else 0.0
+    s = np.where(use, np.clip(win - bg, 0.0, None), 0.0)
+    q = max(float(s.sum()), 1e-300)
+    u0 = org[0] + float((s.sum(axis=0) * (np.arange(w) + 0.5)).sum()) / q
+    v0 = org[1] + float((s.sum(axis=1) * (np.arange(h) + 0.5)).sum()) / q
+    flux = float(np.where(use, win - bg, 0.0).sum())
+    L0 = max(flux / (np.pi * prior[0] ** 2), well)
+    start = np.array([u0, v0, prior[0], 1.0, L0, bg, 0.0])
     bloomed = is_bloomed(clipped & use)
     e = fit_clipped_edge(win, org, use, clipped, well, noise, start, prior, bloomed, smear)
     checks = {"chi2_pixels": e["chi2_pixels"], "dof": max(e["n_pixels"] - 8, 1)}
