@@ -109,7 +109,8 @@ def fit_clipped_edge(
     free = np.ones(k, bool)
     free[k - 1] = bloomed
     # Bloomed, the lamp's top and bottom arcs are the column's: its height is not seen, and
-    # the lamp is held round (a disk facing the camera; the rolling rows' stretch is ~1e-3).
+    # the lamp is held round (a disk facing the camera; the rolling rows' stretch is ~1e-3, a
+    # 6 degree view 0.5 %).
     free[3] = not bloomed
     q[3] = q[3] if not bloomed else 1.0
     pm = np.zeros(k)
@@ -169,8 +170,9 @@ def fit_clipped_edge(
     A = (J.T * W) @ J + np.diag(pp)
     cov = np.full((N_PARAMS, N_PARAMS), np.nan)
     try:
-        inv = np.linalg.inv(A[np.ix_(free, free)])
-        cov[:, :] = inv[:N_PARAMS, :N_PARAMS]
+        full = np.full((k, k), np.nan)  # (a held parameter's row and column NaN)
+        full[np.ix_(free, free)] = np.linalg.inv(A[np.ix_(free, free)])
+        cov[:, :] = full[:N_PARAMS, :N_PARAMS]
     except np.linalg.LinAlgError:
         ok = False
     ok = ok and bool(np.isfinite(cov[0, 0]) and cov[0, 0] > 0 and cov[1, 1] > 0)
@@ -193,10 +195,15 @@ def fit_clipped_edge(
 # its charge bloomed along the columns (a drained lamp's clipped core is as tall as wide; a
 # lamp at twice the well blooms to about twice its height).
 BLOOMED_TALL = 1.25
+BLOOMED_TALLER_PX = 2  # or this many rows more than columns (a mild bloom of a large lamp)
 # The charge centroid of a bloomed lamp is kept where it agrees with the bloom-free edge fit
 # within this many of the edge fit's sd (+ CENTROID_AGREE_PX) per axis.
 CENTROID_AGREE_SIGMA = 4.0
 CENTROID_AGREE_PX = 0.02
+# A round clipped core bloomed all the same where charge sits where its columns' lands:
+TALLER_ASPECT = 0.05  # the drained fit this much taller than wide (a disk: 1 to 0.5 %)
+LANDING_EXCESS = 0.01  # mean residual there, of the well
+LANDING_T = 6.0  # and standard errors
 EDGE_MAX_CHI2_DOF = 3.0  # a large lamp's edge fit with a worse chi^2 / pixel is refused
 
 
@@ -207,7 +214,8 @@ def is_bloomed(clipped: np.ndarray) -> bool:
     cols = np.flatnonzero(clipped.any(axis=0))
     if rows.size == 0:
         return False
-    return rows[-1] - rows[0] + 1 > BLOOMED_TALL * (cols[-1] - cols[0] + 1) + 1
+    height, width = rows[-1] - rows[0] + 1, cols[-1] - cols[0] + 1
+    return height > min(BLOOMED_TALL * width + 1, width + BLOOMED_TALLER_PX)
 
 
 def large_clipped_lamp(f, win, org, use, clipped, well, noise, prior, smear):
@@ -234,6 +242,13 @@ def large_clipped_lamp(f, win, org, use, clipped, well, noise, prior, smear):
     start = np.array([u0, v0, prior[0], 1.0, L0, bg, 0.0])
     bloomed = is_bloomed(clipped & use)
     e = fit_clipped_edge(win, org, use, clipped, well, noise, start, prior, bloomed, smear)
+    if not bloomed and (
+        e["p"][3] > 1 + TALLER_ASPECT or spilled(win, e["expected"], clipped & use, well)
+    ):
+        # A mild bloom: the core about round, but the drained fit stretched along the
+        # columns, or charge where the column's lands.
+        bloomed = True
+        e = fit_clipped_edge(win, org, use, clipped, well, noise, start, prior, True, smear)
     checks = {"chi2_pixels": e["chi2_pixels"], "dof": max(e["n_pixels"] - 8, 1)}
     extra = dict(expected=e["expected"], fitted_pixels=e["fitted"], checks=checks)
     if not bloomed:
@@ -249,6 +264,19 @@ def large_clipped_lamp(f, win, org, use, clipped, well, noise, prior, smear):
     p[0], p[1] = uc, vc
     e["converged"] = e["converged"] and bool(np.isfinite(uc) and np.isfinite(vc))
     return as_fit(p, cov, e, e["n_pixels"], smear, centre="charge centroid", **extra)
+
+
+def spilled(win, expected, clipped, well: float) -> bool:
+    """Whether a drained fit's pixels where a column's charge would land (spill_landing) hold
+    charge it does not explain: their mean residual above LANDING_EXCESS of the well and
+    LANDING_T standard errors (the residuals' own spread: no noise model needed). A drained
+    lamp's landing pixels are its top and bottom edge, as well fitted as the rest."""
+    land = spill_landing(clipped)
+    r = (win - expected)[land]
+    if r.size < 3:
+        return False
+    se = float(r.std(ddof=1)) / np.sqrt(r.size)
+    return bool(r.mean() > LANDING_EXCESS * well and r.mean() > LANDING_T * se)
 
 
 def refusal(f) -> str:

@@ -2,8 +2,8 @@
 columns, is measured on its unclipped edge (estimate.lampfit_bloom through
 estimate.lampfit.fit_lamps), and a bloom that is not what the model says is refused.
 
-The lamps are drawn here, independently of the code under test: a disk supersampled 8 x 8 per
-pixel (its centre known), shot and read noise, then the well: clipped (drained) or its excess
+The lamps are drawn here, independently of the code under test: a disk supersampled 32 x 32 per
+pixel (its centre known; 8 x 8 leaves coverage steps that move an 8 px disk by ~0.005 px), shot and read noise, then the well: clipped (drained) or its excess
 spilled (a share to the row neighbours, the rest along the column, filling pixels up to the
 well beyond the clipped run, split between up and down by a given fraction).
 """
@@ -22,7 +22,7 @@ RADIUS_PX = 8.0
 NOISE = PixelNoise((5 / 4800) ** 2, 1 / 4800)  # 4800 e- per unit, 5 e- read noise
 
 
-def supersampled_disk(u0: float, v0: float, r: float, h: int, w: int, ss: int = 8):
+def supersampled_disk(u0: float, v0: float, r: float, h: int, w: int, ss: int = 32):
     """Pixel coverage (h, w) of a disk of radius r px centred at (u0, v0), pixel (0, 0) spanning
     [0, 1] x [0, 1]: the mean of ss x ss point samples per pixel."""
     x = (np.arange(w * ss) + 0.5) / ss
@@ -90,13 +90,13 @@ def test_a_lamp_at_twice_the_well_is_measured_on_its_edge(bloom):
         sd.append([np.sqrt(f.var_u), np.sqrt(f.var_v)])
     err, sd = np.array(err), np.array(sd)
     # A clean 8 px disk's centroid under this noise: sd ~0.004 px per axis (the sum over its
-    # pixels of (x - x0)^2 var / flux^2). Drained, the edge fit keeps near that; bloomed, u
-    # is the charge centroid's (the spill conserves it), v loses what the columns' spill
-    # ends quantise (their scatter, in the sd).
+    # pixels of (x - x0)^2 var / flux^2). Drained, the edge fit does better (the position is
+    # in the edge: ~0.002 px); bloomed, u is the charge centroid's (the spill conserves it),
+    # v loses what the columns' spill ends quantise (their scatter, in the sd).
     rms = np.sqrt((err**2).mean(axis=0))
-    assert rms[0] < 0.012
-    assert rms[1] < (0.012 if not bloom else 0.05)
-    assert (np.abs(err) < 5 * sd + 0.003).all()
+    assert rms[0] < (0.005 if not bloom else 0.012)
+    assert rms[1] < (0.005 if not bloom else 0.05)
+    assert (np.abs(err) < 4 * sd + 0.002).all()
 
 
 def test_a_bloom_running_mostly_one_way_is_refused():
