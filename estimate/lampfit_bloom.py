@@ -143,7 +143,7 @@ def prefer_bloomed(fits, idx, win, org, use, cens, level, noise, prior, smear) -
         raw = np.where(cens[i], level[i], win[i])
         if prior[i, 0] >= EDGE_FIT_MIN_RADIUS_PX:
             fits[i] = large_clipped_lamp(
-                f, raw, org[i], seen, cens[i], level[i], noise, prior[i], smear[i]
+                raw, org[i], seen, cens[i], level[i], noise, prior[i], smear[i]
             )
             continue
         # From the censored fit, and at the expected size with its flux (the censored fit

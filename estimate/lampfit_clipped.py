@@ -218,13 +218,15 @@ def is_bloomed(clipped: np.ndarray) -> bool:
     return height > min(BLOOMED_TALL * width + 1, width + BLOOMED_TALLER_PX)
 
 
-def large_clipped_lamp(f, win, org, use, clipped, well, noise, prior, smear):
-    """A clipped lamp of expected radius >= EDGE_FIT_MIN_RADIUS_PX, from its censored fit f:
-    drained (its clipped core round: is_bloomed) the edge fit with the core censored
-    (fit_clipped_edge); bloomed, the charge centroid (charge_centroid) checked against the
-    bloom-free edge fit. A fit that did not converge, whose chi^2 per pixel exceeds
-    EDGE_MAX_CHI2_DOF, or a centroid the edge fit refuses, comes back unconverged (the frame
-    says why: estimate.frame_fit)."""
+def large_clipped_lamp(win, org, use, clipped, well, noise, prior, smear):
+    """A clipped lamp of expected radius >= EDGE_FIT_MIN_RADIUS_PX (window (h, w), clipped
+    (h, w) bool at or above `well`, prior (mean, sd) px of its radius, smear exposure / line
+    time), as a LampFit: drained (its clipped core round: is_bloomed; the drained fit not
+    stretched along the columns, no charge where a column's would land: spilled), the edge fit
+    with the core censored (fit_clipped_edge); bloomed, the charge centroid (charge_centroid)
+    with the bloom-free edge fit's size and flux. Its `checks` say what refusal judges once
+    the frame's noise is final (estimate.frame_fit); converged False where the edge fit did
+    not converge or the centroid could not be taken."""
     # From the window's charge centroid above its border's median (a clipped or bloomed lamp
     # keeps its centroid where it is symmetric; the censored fit f may have stopped anywhere),
     # the expected size, round, the flux spread over that size (the spill conserves charge),
