@@ -1,11 +1,12 @@
 """Large saturated lamps (issue 25): a disk far past the well, drained or bloomed along its
-columns, is measured on its unclipped edge (estimate.lampfit_bloom through
+columns, is measured on its unclipped edge (estimate.lampfit_clipped through
 estimate.lampfit.fit_lamps), and a bloom that is not what the model says is refused.
 
-The lamps are drawn here, independently of the code under test: a disk supersampled 32 x 32 per
-pixel (its centre known; 8 x 8 leaves coverage steps that move an 8 px disk by ~0.005 px), shot and read noise, then the well: clipped (drained) or its excess
-spilled (a share to the row neighbours, the rest along the column, filling pixels up to the
-well beyond the clipped run, split between up and down by a given fraction).
+The lamps are drawn here, independently of the code under test: a disk supersampled 32 x 32
+per pixel (its centre known; 8 x 8 leaves coverage steps that move an 8 px disk by ~0.005 px),
+shot and read noise, then the well: clipped (drained) or its excess spilled (a share to the row
+neighbours, the rest along the column, filling pixels up to the well beyond the clipped run,
+split between up and down by a given fraction).
 """
 
 from __future__ import annotations

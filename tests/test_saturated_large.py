@@ -11,13 +11,10 @@ import numpy as np
 import pytest
 
 from _datasets import render_preset
+from test_camera_limits import NOISE  # shot and read noise, a 16-bit ADC that does not clip
 
 pytestmark = pytest.mark.slow
 
-NOISE = {
-    "name": "sensor_noise",
-    "params": {"full_well_e": 1e6, "adc_bits": 16.0, "gain_e_per_dn": 1.0, "black_level_dn": 100.0},
-}
 SETS = [
     "camera.width_px=240",
     "camera.height_px=160",
