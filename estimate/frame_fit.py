@@ -73,12 +73,14 @@ def fit_frame_lamps(
     exposure / line time (fit_lamps); sites: a mosaic's frames.response.SiteSampling (None: a
     grey frame): the lamps fitted on its equalised sites, each weighed by its own gain, and the
     read noise measured on the strongest sites (site_read_noise). Lamps larger than
-    max_radius_px (half their box's larger side) are left to the moments. Returns a note for
-    the detection's reason ("" when there is nothing to say)."""
+    max_radius_px (half their box's larger side) are left to the moments, unless clipped on a
+    grey frame. Returns a note for the detection's reason ("" when there is nothing to say)."""
     lamps = [det.left, det.right]
     radius = [0.5 * max(b.bbox[2], b.bbox[3]) for b in lamps]
-    if max(radius) > max_radius_px and not any(b.n_saturated for b in lamps):
-        return ""  # (a clipped lamp's moments are biased at any size: fitted on its edge)
+    # A clipped grey lamp is fitted at any size (its moments are biased: its edge is fitted,
+    # estimate.lampfit_clipped); a mosaic's clipped sites are not modelled above the size.
+    if max(radius) > max_radius_px and not (sites is None and any(b.n_saturated for b in lamps)):
+        return ""
     boxes = [b.bbox for b in lamps]
     wins, org, valid = cut_windows(img, boxes, FIT_MARGIN_PX)
     gains = first = None
