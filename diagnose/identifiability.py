@@ -26,6 +26,7 @@ from effects.fitting import residual_frames
 
 from .fit import CORRELATED_R, covariance
 from .joint_fit import JointParams
+from .ambiguity import ambiguity
 from .structure import context
 
 # Parameters with |r| above this are a confounded group: the data trade one for the other
@@ -268,13 +269,18 @@ def identifiability(prob, base, fits: list) -> dict:
                 "observable_from": _track_shares(marginal[:, i], frames, prob.obs, ctx),
             }
         )
+    groups = confounded_groups(labels, corr, J, frames, ctx)
+    cov = corr * np.outer(err, err)
+    for g in groups:
+        g["ambiguity"] = ambiguity(g["parameters"], labels, values, cov)
+        g["text"] += f"; {g['ambiguity']['text']}"
     return {
         "labels": labels,
         "values": [float(v) for v in values],
         "sigma": [float(e) for e in err],
         "sigma_if_rest_known": [float(a) for a in alone],
         "correlation": np.round(corr, 3).tolist(),
-        "confounded": confounded_groups(labels, corr, J, frames, ctx),
+        "confounded": groups,
         "parameters": rows,
         "scene_unknowns": [lab for lab in labels if lab.startswith("scene.")],
         # a searched frequency's alias set (FitResult.aliases: f + k fps, the search's other

@@ -25,6 +25,7 @@ from render.dataset_renderer import DatasetRenderer
 from scenes.track import FrameRef, frame_schedule
 
 from . import data, parallel
+from .ambiguity import ambiguous_groups
 from .cross_validate import cross_validate as cross_validation
 from .frame_model import frame_model
 from .identifiability import (
@@ -151,6 +152,7 @@ def run(
     ident = identifiability(prob, base, model_fits)
     rank_ident = ranking_identifiability(prob, base, model_fits, sel["ranking"])
     ident = with_alternatives(ident, sel["ranking"], rank_ident, significant)
+    v["ambiguous"] = ambiguous_groups(ident)  # (a confounded pair the data cannot split)
     cv = None
     if cross_validate:
         stage("cross-validating on two halves of the tracks")

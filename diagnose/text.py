@@ -158,6 +158,7 @@ def summary_text(
         lines.append("no verdict without a ranking: the ladder below shows the effects given")
     elif v["attributed"]:
         lines.append("missing effect(s): " + ", ".join(v["attributed"]))
+    lines += [f"confounded, {text}" for text in v.get("ambiguous") or []]
     if v.get("timestamp_convention"):
         lines.append("clock offset in the camera's terms: " + v["timestamp_convention"]["message"])
     if v.get("not_reproduced"):

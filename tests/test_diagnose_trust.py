@@ -29,9 +29,10 @@ def timing(tmp_path_factory):
     return Problem(load(render_small(root / "timing", BASE, TIMING)))
 
 
-def _independent_correlation(prob, values: dict) -> float:
-    """r between the clock offset and the readout error from this test's own forward-difference
-    Jacobian of the whitened residuals and (J^T J)^-1 (no code of diagnose.identifiability)."""
+def _independent_covariance(prob, values: dict) -> np.ndarray:
+    """The covariance of the clock offset and the readout error from this test's own
+    forward-difference Jacobian of the whitened residuals: (J^T J)^-1 x chi^2/dof (at least 1; no
+    code of diagnose.identifiability)."""
     from diagnose.fit import make_effect
 
     def r_at(off, ro):
@@ -45,7 +46,11 @@ def _independent_correlation(prob, values: dict) -> float:
     h = np.array([2e-6, 2e-6])
     r0 = r_at(*x)
     J = np.stack([(r_at(*(x + h * e)) - r0) / h[i] for i, e in enumerate(np.eye(2))], 1)
-    cov = np.linalg.inv(J.T @ J)
+    return np.linalg.inv(J.T @ J) * max(float(r0 @ r0) / (r0.size - 2), 1.0)
+
+
+def _independent_correlation(prob, values: dict) -> float:
+    cov = _independent_covariance(prob, values)
     return float(cov[0, 1] / np.sqrt(cov[0, 0] * cov[1, 1]))
 
 
@@ -76,6 +81,21 @@ def test_a_confounded_pair_is_named_with_what_would_separate_it(timing):
         assert p["observable_from"] and p["observable_from"][0]["share"] > 0
     text = identifiability_text(ident)
     assert "clock_offset.offset_s and readout_time.readout_error_s: r = " in text
+    # Issue 27's done-when: each within 20 %, or an honest "ambiguous between" holding the truth
+    # (5 ms each). The 2-sigma intervals from this test's own covariance: value +- 2 sigma.
+    amb = group["ambiguity"]
+    sigma = np.sqrt(np.diag(_independent_covariance(prob, values)))
+    for lab, s in zip(labels, sigma):
+        lo, hi = amb["intervals"][lab]
+        assert (lo, hi) == pytest.approx((values[lab] - 2 * s, values[lab] + 2 * s), rel=0.02)
+    if amb["ambiguous"]:
+        assert all(lo <= 0.005 <= hi for lo, hi in amb["intervals"].values()), amb
+        assert "ambiguous between" in group["text"] and "ambiguous between" in text
+        # r = +1: the ends of the line move both up together
+        lo_end, hi_end = amb["ends"]
+        assert all(lo_end[lab] < hi_end[lab] for lab in labels)
+    else:
+        assert all(abs(values[lab] - 0.005) <= 0.2 * 0.005 for lab in labels), values
 
 
 def test_every_ranking_row_carries_its_correlations_and_observability(timing):
