@@ -218,6 +218,45 @@ def periodic_reproduces(prob, base, along, fr) -> dict:
     }
 
 
+def reproduces_on_halves(prob, base, along, fr) -> dict:
+    """Whether any candidate `fr` (a FitResult fitted on prob beside the chosen effects `along`)
+    is there in both halves (halves): fitted on each half with the chosen effects held at their
+    values, it must be significant in each (the ranking's tests, p from the chi^2 test) and its
+    parameters the same within DIFFERENCE_SIGMAS. The honest-leftover gate (issue 27, item 7;
+    diagnose.select.honest_leftover) asks it of every effect chosen where no library effect
+    explains the residual; a periodic one goes through periodic_reproduces as in the selection.
+    Returns {"reproduced", "tested", "significant" per half, "sigmas" per parameter}; not tested
+    (reproduced True, said why) as periodic_reproduces."""
+    from .fit import fit_effect
+
+    if fr.name in PERIODIC:
+        return periodic_reproduces(prob, base, along, fr)
+    if prob.obs.reference == "none":
+        return {"reproduced": True, "tested": False, "why": "no reference"}
+    a, b, _ = halves(prob.obs)
+    if a.sum() < 2 or b.sum() < 2:
+        return {"reproduced": True, "tested": False, "why": "too few frames to split"}
+    fixed = list(base) + [full_effect(f) for f in along]
+    own = [
+        calibrate_now(fit_effect(Problem(take(prob.obs, m), prob.noise, base), fr.name, fixed))
+        for m in (a, b)
+    ]
+    sigmas = {}
+    for name in own[0].values:
+        sd = float(np.hypot(own[0].errors.get(name, np.inf), own[1].errors.get(name, np.inf)))
+        gap = own[0].values[name] - own[1].values[name]
+        sigmas[name] = float(0.0 if gap == 0 else gap / sd if 0 < sd < np.inf else np.nan)
+    sig = [bool(significant(h)) for h in own]
+    same = all(abs(d) <= DIFFERENCE_SIGMAS for d in sigmas.values())
+    return {
+        "reproduced": bool(all(sig) and same),
+        "tested": True,
+        "significant": sig,
+        "sigmas": sigmas,
+        "values": [dict(h.values) for h in own],
+    }
+
+
 def calibrate_now(fr):
     """fr with its p from the chi^2 test (calibrate without noise-only runs: a lower bound)."""
     calibrate(fr, [])

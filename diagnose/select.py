@@ -17,9 +17,9 @@ from effects.loading import load_library
 
 from . import parallel, predict as P
 from .combinations import try_alias_partners
-from .cross_validate import reproduced_first
+from .cross_validate import reproduced_first, reproduces_on_halves
 from .fit import FitResult, full_effect, open_bar
-from .joint_fit import chi2_without, fit_candidate
+from .joint_fit import chi2_without, fit_candidate, refit_jointly
 from .problem import Problem
 from .significance import (  # noqa: F401 (the ranking's tests, imported from here by callers)
     CONSISTENT_CHI2_DOF,
@@ -28,6 +28,7 @@ from .significance import (  # noqa: F401 (the ranking's tests, imported from he
     NOT_REPRODUCED,
     PRACTICAL_SHARE,
     SIGNIFICANT_P,
+    attributable,
     calibrate,
     p_text,
     path_bic,
@@ -167,11 +168,13 @@ def select(
     chosen, combinations = try_combinations(
         prob, base, first, kept, bic, max_effects, n_null, progress
     )
-    # The ladder's steps: the kept path's effects one by one, then a kept combination at its
-    # joint values (its first effects alone as the path had them: not the joint's share)
+    chosen, leftover_halves = honest_leftover(prob, base, chosen)
+    # The ladder's steps: the kept path's effects one by one, then a kept combination (or what
+    # honest_leftover keeps) at its joint values (its first effects alone as the path had them:
+    # not the joint's share); nothing kept: the model alone
     rungs = [[full_effect(f) for f in kept[: i + 1]] for i in range(len(kept))]
     if chosen is not kept:
-        rungs.append([full_effect(f) for f in chosen])
+        rungs = rungs + [[full_effect(f) for f in chosen]] if chosen else []
     final = list(base) + [full_effect(f) for f in chosen]
     others = [
         {"effects": [f.name for f in c], "bic": b, "rounds": r}
@@ -186,7 +189,37 @@ def select(
         "rounds": rounds,
         "combinations": combinations,
         "rungs": rungs,
+        "leftover_halves": leftover_halves,
     }
+
+
+def honest_leftover(prob: Problem, base, chosen: list) -> tuple[list, list]:
+    """An unexplained residual stays honest (issue 27, item 7): where the chosen effects do not
+    explain the data (significance.attributable, the verdict's test), each one not periodic (a
+    periodic one passed the halves in the selection: reproduced_first) is fitted on both halves
+    of the recording beside the others (cross_validate.reproduces_on_halves) and kept only
+    where it is significant in each and the same there; the rest are refitted jointly without
+    the ones left out. Returns (the effects kept, one check per chosen effect: "effect",
+    "reproduced", "tested", per-half significance and values, the halves' differences in sigma;
+    [] where the data are explained)."""
+    if not chosen:
+        return chosen, []
+    ev1 = prob.evaluate(list(base) + [full_effect(f) for f in chosen])
+    if attributable(prob.evaluate(list(base))["chi2"], ev1["chi2"], len(ev1["r"])):
+        return chosen, []
+    checks = []
+    for j, fr in enumerate(chosen):
+        along = [f for i, f in enumerate(chosen) if i != j]
+        check = (
+            {"reproduced": True, "tested": False, "why": "periodic: tested in the selection"}
+            if fr.aliases
+            else reproduces_on_halves(prob, base, along, fr)
+        )
+        checks.append({"effect": fr.name, **check})
+    kept = [fr for fr, c in zip(chosen, checks) if c["reproduced"]]
+    if len(kept) < len(chosen) and kept:
+        kept = refit_jointly(prob, base, kept)
+    return kept, checks
 
 
 # Candidates a selection round reports (selection_round): the leaders, what it chose among.

@@ -79,6 +79,22 @@ def worth_adding(fr: FitResult) -> bool:
 NOT_REPRODUCED = "not reproduced on the halves"
 
 
+# A failing model's chosen effects are attributed when they explain more than this share of its
+# excess chi^2 (chi^2 - dof): most of what was wrong, not a part of it.
+MOSTLY_EXPLAINED = 0.8
+
+
+def attributable(chi2_0: float, chi2_1: float, n: int) -> bool:
+    """The verdict's test that the chosen effects explain the data (diagnose.verdict): the final
+    model (chi2_1 over n residuals) within the declared noise (CONSISTENT_CHI2_DOF) and, where
+    the model (chi2_0) failed, MOSTLY_EXPLAINED of its excess explained. (An effect chosen on
+    data the model already fits passed the significance tests: that is enough.)"""
+    excess0 = chi2_0 - n
+    explained = (chi2_0 - chi2_1) / excess0 if excess0 > 0 else 0.0
+    fails = chi2_0 / n > CONSISTENT_CHI2_DOF
+    return chi2_1 / n < CONSISTENT_CHI2_DOF and (explained > MOSTLY_EXPLAINED or not fails)
+
+
 def path_bic(prob: Problem, base, chosen) -> float:
     """BIC of base + chosen (scale-free, as FitResult.dbic): n ln(chi2 / n) + k ln n, k the
     fitted values, plus each searched effect's look-elsewhere 2 ln(trials)."""

@@ -11,12 +11,8 @@ import numpy as np
 from scenes.config import TIMESTAMP_REFS
 
 from .select import CONSISTENT_CHI2_DOF
+from .significance import MOSTLY_EXPLAINED, attributable  # noqa: F401 (its threshold, here before)
 from .structure import EXCESS_RATIO, noise_level, structure
-
-
-# A failing model's chosen effects are attributed when they explain more than this share of its
-# excess chi^2 (chi^2 - dof): most of what was wrong, not a part of it.
-MOSTLY_EXPLAINED = 0.8
 
 
 def verdict(prob, sel, ev0, ev1) -> dict:
@@ -43,11 +39,7 @@ def verdict(prob, sel, ev0, ev1) -> dict:
     # An effect chosen by the selection passed the significance tests (select.worth_adding); on data
     # the model already fits within the declared noise overall (a subtle effect, e.g. a flux falloff
     # against a 3 % flux floor) that is enough, otherwise it must explain most of the excess.
-    if (
-        sel["chosen"]
-        and ev1["chi2"] / dof < CONSISTENT_CHI2_DOF
-        and (explained > MOSTLY_EXPLAINED or not fails)
-    ):
+    if sel["chosen"] and attributable(ev0["chi2"], ev1["chi2"], dof):
         out["attributed"] = [f.name for f in sel["chosen"]]
     # What is left after the chosen effects, against the data's own frame-to-frame noise
     # level (diagnose.structure.noise_level), not a fixed chi2/dof.
@@ -71,6 +63,9 @@ def verdict(prob, sel, ev0, ev1) -> dict:
                 f.name for f in sel["chosen"] if f.name not in out["attributed"]
             ],
             # a parameter pressed against its range: the data want a value the effect cannot be
+            # item 7: each effect kept here fitted on both halves of the recording
+            # (select.honest_leftover); those dropped for not being there in both
+            "halves": sel.get("leftover_halves", []),
             "pinned_at_bound": [
                 f"{f.name}: {fl[len('at bound: ') :]}"
                 for f in sel["chosen"]
@@ -89,11 +84,35 @@ def follows_text(unexplained: dict) -> str:
     text = f"follows {s.get('condition')} ({s.get('residual')}, r = {s.get('r', 0):+.2f})"
     after = unexplained.get("after_unattributed") or []
     pinned = unexplained.get("pinned_at_bound") or []
+    halves = {h["effect"]: h for h in unexplained.get("halves") or []}
+    kept = [h for n, h in halves.items() if n in after and h.get("tested")]
+    dropped = [n for n, h in halves.items() if not h["reproduced"]]
     return (
         text
         + (f", after fitting {', '.join(after)} (not attributed)" if after else "")
+        + (
+            "; each fitted on both halves of the recording, significant and the same there: "
+            + ", ".join(f"{h['effect']} {halves_text(h)}" for h in kept)
+            if kept
+            else ""
+        )
+        + (
+            f"; left out, not significant and the same on both halves: {', '.join(dropped)}"
+            if dropped
+            else ""
+        )
         + (f"; pinned at a range limit: {'; '.join(pinned)}" if pinned else "")
     )
+
+
+def halves_text(check: dict) -> str:
+    """ "(sigma_px 0.665 and 0.739, -2.9 sigma)": a halves check's values (cross_validate.
+    reproduces_on_halves) of its first parameter."""
+    if not check.get("values"):
+        return ""
+    name = next(iter(check["values"][0]))
+    a, b = (v[name] for v in check["values"])
+    return f"({name} {a:.4g} and {b:.4g}, {check['sigmas'][name]:+.2g} sigma)"
 
 
 # A fitted clock offset is read as a timestamp convention when it lies within this many of its

@@ -11,8 +11,6 @@ import pytest
 
 from _datasets import render_small
 
-pytestmark = pytest.mark.slow
-
 # (the drifting-flicker test's 60 s recording: three tracks of 10 frames)
 from test_led_pwm_long_recording import SETS  # noqa: E402
 
@@ -23,6 +21,28 @@ EXTRA_EXPOSURE_S = 0.003
 CANDIDATES = ["led_pwm", "motion_blur", "clock_offset", "lens_distortion"]
 
 
+def test_the_folds_of_a_frequency_on_both_sides_of_it_negative_ones_folded():
+    """f + k fps for k = +-1..+-4 (closed form), f + k fps < 0 folded to its magnitude: a real
+    waveform's -f is f; and fold_kind reads each back."""
+    from effects.frame_aliases import fold_frequencies, fold_kind
+
+    folds = dict(fold_frequencies(50.0, 36.0, (1.0, 5000.0)))
+    assert folds == {
+        "+1 x fps": 86.0,
+        "-1 x fps": 14.0,
+        "+2 x fps": 122.0,
+        "-2 x fps, folded": 22.0,
+        "+3 x fps": 158.0,
+        "-3 x fps, folded": 58.0,
+        "+4 x fps": 194.0,
+        "-4 x fps, folded": 94.0,
+    }
+    assert all(fold_kind(f, 50.0, 36.0) == kind for kind, f in folds.items())
+    assert fold_kind(50.0 + 36.0 * 2.5, 50.0, 36.0) == "minimum"
+    assert "-1 x fps" not in dict(fold_frequencies(50.0, 36.0, (20.0, 5000.0)))
+
+
+@pytest.mark.slow
 def test_a_flicker_alias_is_refitted_beside_the_exposure_and_both_are_found(tmp_path):
     from diagnose.data import load
     from diagnose.fit import full_effect
@@ -37,6 +57,16 @@ def test_a_flicker_alias_is_refitted_beside_the_exposure_and_both_are_found(tmp_
     prob = Problem(load(render_small(tmp_path / "both", SETS, hidden)))
     clean = ladder(Problem(load(render_small(tmp_path / "clean", SETS))), [], [])[0]
     sel = select(prob, [], n_null=1, names=CANDIDATES)
+    # The flicker searched alone (the first ranking): its alias set on both sides of its best,
+    # f + k x 36 fps for k = +-1..+-4 within the per-track search's frequency step (1 / (4 T1),
+    # T1 = 9 / 36 s: 1 Hz), each with its chi^2 above the best; the truth (400 Hz) among them.
+    alone = next(f for f in sel["ranking"] if f.name == "led_pwm")
+    f_best = alone.values["freq_hz"]
+    for k in (-4, -3, -2, -1, 1, 2, 3, 4):
+        near = [a for a in alone.aliases if abs(a["freq_hz"] - (f_best + 36.0 * k)) < 1.0]
+        assert near and near[0]["kind"] == f"{k:+d} x fps", (k, alone.aliases)
+        assert near[0]["dchi2"] >= -1e-6  # (the best is the best)
+    assert any(abs(a["freq_hz"] - PWM["freq_hz"]) < 1.0 for a in alone.aliases), alone.aliases
     chosen = {f.name: f for f in sel["chosen"]}
     tried = [c for c in sel["combinations"] if c.get("note", "").startswith("led_pwm searched")]
     assert any(c["kept"] for c in tried), sel["combinations"]

@@ -24,7 +24,9 @@ LEFTOVERS = {
 }
 # What the selection had on such frames (2026-12-25, the library less the two pixel effects):
 # sRGB: a blur, the sensor noise, then the flicker at 2485 Hz and 73 % duty; the mosaic: the
-# flicker first, at 1361 Hz and 11 % duty (halves: 1612 and 1546 Hz, 385 sigma apart).
+# flicker first, at 1361 Hz and 11 % duty (halves: 1612 and 1546 Hz, 385 sigma apart). Now the
+# sRGB leftover keeps the blur (0.665 and 0.739 px on the halves, -2.9 sigma) and the sensor
+# noise (the same on both), both significant on each half: structure, not noise; not attributed.
 CANDIDATES = ["optical_blur", "sensor_noise", "led_pwm"]
 
 
@@ -64,6 +66,20 @@ def test_a_flicker_fitted_to_a_pixel_effects_leftover_does_not_count(tmp_path, h
     assert abs(check["sigmas"]) > DIFFERENCE_SIGMAS or not all(check["significant"]), check
     flagged = [c for r in sel["rounds"] for c in r["candidates"] if c["effect"] == "led_pwm"]
     assert flagged and all(not c["worth_adding"] for c in flagged)
+    # Item 7: nothing explains the residual, so each effect kept was fitted on both halves of
+    # the tracks and is significant and the same (within DIFFERENCE_SIGMAS) on each; the verdict
+    # says so beside "not attributed".
+    checks = {c["effect"]: c for c in sel["leftover_halves"]}
+    assert set(checks) == set(names) or not names
+    for c in checks.values():
+        assert c["tested"] and c["reproduced"] and c["significant"] == [True, True], c
+        assert all(abs(d) <= DIFFERENCE_SIGMAS for d in c["sigmas"].values()), c
+    if names:
+        from diagnose.verdict import verdict
+
+        v = verdict(prob, sel, prob.evaluate([]), prob.evaluate(sel["final_effects"]))
+        assert not v["attributed"] and v["unexplained"]["halves"] == sel["leftover_halves"]
+        assert "significant and the same there" in follows_text(v["unexplained"])
 
 
 @pytest.mark.slow

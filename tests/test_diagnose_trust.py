@@ -218,7 +218,7 @@ def test_cross_validation_confirms_a_vibration_and_not_a_fit_to_noise(vibrating,
     sliver of 'vibration' (0.002 deg at some frequency): the other half's fit predicts worse
     than the model alone, and nothing counts. With nothing chosen (a null recording) both
     halves' predictions are the model's own."""
-    from diagnose.cross_validate import DIFFERENCE_SIGMAS, cross_validate
+    from diagnose.cross_validate import DIFFERENCE_SIGMAS, cross_validate, reproduces_on_halves
     from diagnose.data import load
     from diagnose.fit import fit_effect
     from diagnose.problem import Problem
@@ -237,6 +237,10 @@ def test_cross_validation_confirms_a_vibration_and_not_a_fit_to_noise(vibrating,
     null = Problem(load(clean))
     spurious = cross_validate(null, [], [fit_effect(null, "camera_vibration")])
     assert spurious["counted"] == [] and spurious["prediction_worse"]
+    # the honest-leftover gate (item 7) on a blur fitted to clean frames: not significant on
+    # either half, not reproduced
+    blur = reproduces_on_halves(null, [], [], fit_effect(null, "optical_blur"))
+    assert blur["tested"] and not blur["reproduced"] and blur["significant"] == [False, False]
     nothing = cross_validate(null, [], [])
     assert nothing["counted"] == [] and not nothing["prediction_worse"]
     for half in nothing["halves"]:

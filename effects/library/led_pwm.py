@@ -42,6 +42,7 @@ import numpy as np
 from effects.base import Effect, EffectError, Param, register
 from effects.fitting import FitContext, Starts
 from effects.flicker_waveform import LampRows, profile_phases
+from effects.frame_aliases import fold_kind, fold_tolerance_hz, missing_folds
 from effects.periodic_search import (
     SEARCH_BAND_HZ,
     find_flicker,
@@ -316,21 +317,28 @@ class LedPwm(Effect):
         )
         if spread:
             forms.append(("tracks", *find_flicker_tracks(rows, floor, band)))
-        scored = []
-        for form, cands, trials in forms:
-            for c in cands:
-                x = np.array(x0, dtype=float)
-                vals = {p.name: float(np.clip(getattr(c, p.name), p.lo, p.hi)) for p in self.params}
-                for k, v in vals.items():
-                    if k in names:
-                        x[names.index(k)] = v
-                e = type(self)(**{**self.values, **vals}, track_phase_cycles=c.track_phases)
-                ev = prob.evaluate(list(base) + [e])
-                extra = 0 if c.track_phases is None else len(np.unique(rows.track)) - 1
-                scored.append((ev["chi2"] + extra * np.log(len(ev["r"])), form, x, e, trials))
+
+        def score(c, form, trials):
+            x = np.array(x0, dtype=float)
+            vals = {p.name: float(np.clip(getattr(c, p.name), p.lo, p.hi)) for p in self.params}
+            for k, v in vals.items():
+                if k in names:
+                    x[names.index(k)] = v
+            e = type(self)(**{**self.values, **vals}, track_phase_cycles=c.track_phases)
+            ev = prob.evaluate(list(base) + [e])
+            extra = 0 if c.track_phases is None else len(np.unique(rows.track)) - 1
+            return (ev["chi2"] + extra * np.log(len(ev["r"])), form, x, e, trials)
+
+        scored = [score(c, form, trials) for form, cands, trials in forms for c in cands]
         scored.sort(key=lambda c: c[0])
         if not scored:
             return Starts((x0,))
+        # the best's frame-rate aliases on both sides, scored too (effects.frame_aliases)
+        _, form, _, top, trials = scored[0]
+        fps = frame_rate_hz(rows.t_mean, rows.track)
+        seen = [s[3]["freq_hz"] for s in scored]
+        folds = missing_folds(rows, floor, band, top, fps, seen, form == "tracks")
+        scored = sorted(scored + [score(c, form, trials) for c in folds], key=lambda c: c[0])
         form, best, trials = scored[0][1], scored[0][3], scored[0][4]
         vectors = [x for _, fm, x, _, _ in scored if fm == form][: N_STARTS if form == "one" else 1]
         return Starts(tuple(vectors), trials=trials, template=best, aliases=alias_set(scored, rows))
@@ -346,14 +354,15 @@ def alias_set(scored, rows) -> tuple:
     fps = frame_rate_hz(rows.t_mean, rows.track)  # None: no frame-rate aliases
     chi2_best, f_best = scored[0][0], scored[0][3]["freq_hz"]
     cell = 1.0 / (2.0 * span(rows))  # (half the frequency resolution of the recording's span)
-    out, seen = [], [f_best]
+    tol = fold_tolerance_hz(rows, scored[0][1] == "tracks")
+    out, seen, kinds = [], [f_best], set()
     for chi2, _, _, e, _ in scored[1:]:
         f = e["freq_hz"]
-        if any(abs(f - g) < cell for g in seen):  # (the same minimum, polished apart)
+        kind = fold_kind(f, f_best, fps, tol)
+        if any(abs(f - g) < cell for g in seen) or kind in kinds:  # (one minimum, polished apart)
             continue
         seen.append(f)
-        k = round((f - f_best) / fps) if fps is not None else 0
-        kind = f"{k:+d} x fps" if k and abs(f - f_best - k * fps) < 0.01 * fps else "minimum"
+        kinds |= {kind} - {"minimum"}
         d = float(chi2 - chi2_best)
         out.append(
             {"kind": kind, "freq_hz": float(f), "dchi2": d, "ambiguous": d < AMBIGUOUS_DCHI2}
