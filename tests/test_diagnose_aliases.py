@@ -7,6 +7,7 @@ kept by its BIC, never a wrong third effect. Data: the small preset (360 x 240),
 10 frames at t0 = 0, 29.3 and 60 s, and its clean twin.
 """
 
+import numpy as np
 import pytest
 
 from _datasets import render_small
@@ -58,12 +59,20 @@ def test_a_flicker_alias_is_refitted_beside_the_exposure_and_both_are_found(tmp_
     clean = ladder(Problem(load(render_small(tmp_path / "clean", SETS))), [], [])[0]
     sel = select(prob, [], n_null=1, names=CANDIDATES)
     # The flicker searched alone (the first ranking): its alias set on both sides of its best,
-    # f + k x 36 fps for k = +-1..+-4 within the per-track search's frequency step (1 / (4 T1),
+    # f + k fps for k = +-1..+-4 within the per-track search's frequency step (1 / (4 T1),
     # T1 = 9 / 36 s: 1 Hz), each with its chi^2 above the best; the truth (400 Hz) among them.
+    # fps: the lamps' own sampling rate (their capture instants, which the rolling shutter's
+    # rows move: not quite the 36 fps of the stamps), 1 / the median gap along each track.
+    t_lamp = np.nanmean(prob.evaluate([])["pred"]["t_lamp"], axis=1)
+    gaps = np.concatenate(
+        [np.diff(np.sort(t_lamp[prob.obs.track == k])) for k in set(prob.obs.track)]
+    )
+    fps = 1.0 / np.median(gaps)
+    assert fps == pytest.approx(36.0, rel=0.03)
     alone = next(f for f in sel["ranking"] if f.name == "led_pwm")
     f_best = alone.values["freq_hz"]
     for k in (-4, -3, -2, -1, 1, 2, 3, 4):
-        near = [a for a in alone.aliases if abs(a["freq_hz"] - (f_best + 36.0 * k)) < 1.0]
+        near = [a for a in alone.aliases if abs(a["freq_hz"] - (f_best + fps * k)) < 1.0]
         assert near and near[0]["kind"] == f"{k:+d} x fps", (k, alone.aliases)
         assert near[0]["dchi2"] >= -1e-6  # (the best is the best)
     assert any(abs(a["freq_hz"] - PWM["freq_hz"]) < 1.0 for a in alone.aliases), alone.aliases

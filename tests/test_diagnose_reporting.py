@@ -89,6 +89,7 @@ def test_the_selections_later_rounds_are_reported(monkeypatch):
     monkeypatch.setattr(S, "rank", rank)
     monkeypatch.setattr(S, "chi2_without", lambda prob, base, joint, j: 1000.0)
     monkeypatch.setattr(S, "path_bic", lambda prob, base, chosen: 0.0)
+    monkeypatch.setattr(S, "honest_leftover", lambda prob, base, chosen: (chosen, []))
     sel = S.select(None, [], names=["speedometer", "lens_distortion", "clock_offset"])
     assert [f.name for f in sel["chosen"]] == ["speedometer", "lens_distortion"]
     rounds = sel["rounds"]
