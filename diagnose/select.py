@@ -149,7 +149,8 @@ def select(
     ("alternatives": the other paths' effects, BIC and rounds; "rounds": the kept path's, each
     what was ranked with which effects in, and what was chosen: selection_round); then the
     confounded first-ranked effects fitted jointly with the chosen ones (try_combinations,
-    "combinations": what was tried).
+    "combinations": what was tried); where they do not explain the data, each kept only if it
+    is there on both halves of the recording (honest_leftover, "leftover_halves").
     names: the candidates (default: every fittable library effect not in base); progress: as
     for rank."""
     first = rank(prob, base, n_null=n_null, names=names, progress=progress)
