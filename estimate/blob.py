@@ -113,3 +113,53 @@ def measure_blob(
         n_saturated=n_sat,
         n_nonfinite=n_bad,
     )
+
+
+def sliver_reason(left: Blob, right: Blob, lamp_size_ratio: float | None) -> str | None:
+    """Why the lamp pair is cut short (a reason), or None when both show their full height."""
+    if lamp_size_ratio is None:
+        return None
+    d_px = abs(right.u - left.u) * lamp_size_ratio  # expected lamp diameter, px
+    shown = min(left.bbox[3], right.bbox[3])  # rows above the threshold
+    if d_px < 2.0 or shown >= 0.5 * d_px:
+        return None
+    return (
+        f"the lamps light {shown} row(s) of the ~{d_px:.1f} their separation implies "
+        "(flicker's dark phase or an occlusion): centroids of a sliver, not of the lamps"
+    )
+
+
+def _cut_by_image_edge(left: Blob, right: Blob, shape: tuple) -> str | None:
+    """Why a lamp of the pair is cut by the image's edge (a reason), or None. A lamp whose
+    above-threshold pixels reach the first or last row or column goes on past it, and its
+    centroid is that of the part inside, pulled inwards (a lamp of the small preset's 8 m tracks
+    whose lowest rows fall below the frame: ~1 px). Conservative: a lamp whose faint rim alone
+    touches the edge (>= the detection threshold, 5 % of the peak) is called cut too."""
+    H, W = shape
+    for side, b in (("left", left), ("right", right)):
+        x0, y0, w, h = b.bbox
+        reached = [
+            name
+            for name, hit in (
+                ("first row", y0 <= 0),
+                ("last row", y0 + h >= H),
+                ("first column", x0 <= 0),
+                ("last column", x0 + w >= W),
+            )
+            if hit
+        ]
+        if reached:
+            return (
+                f"the {side} lamp reaches the image's {' and '.join(reached)}: cut by the "
+                "edge, its centroid that of the part inside"
+            )
+    return None
+
+
+def partial_pair(
+    left: Blob, right: Blob, lamp_size_ratio: float | None, shape: tuple
+) -> str | None:
+    """Why the pair's centroids are not the whole lamps' (a reason), or None: a sliver of them
+    lit (lamp_size_ratio: lamp diameter / separation; None: not judged) or a lamp cut by the
+    image's edge (shape: the image's (H, W))."""
+    return sliver_reason(left, right, lamp_size_ratio) or _cut_by_image_edge(left, right, shape)

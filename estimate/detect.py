@@ -37,7 +37,7 @@ import numpy as np
 
 from frames.signal_stats import SignalStats, signal_stats
 
-from .blob import Blob, measure_blob
+from .blob import Blob, measure_blob, partial_pair, sliver_reason
 from .frame_fit import FIT_MARGIN_PX, fit_frame_lamps
 from .codec_ringing import without_ringing
 from .pairing import choose_pair
@@ -105,20 +105,6 @@ def _pick_pair(blobs: list[Blob], max_candidates: int = 24) -> tuple[int, int] |
     return best
 
 
-def _partial(left: Blob, right: Blob, lamp_size_ratio: float | None) -> str | None:
-    """Why the lamp pair is cut short (a reason), or None when both show their full height."""
-    if lamp_size_ratio is None:
-        return None
-    d_px = abs(right.u - left.u) * lamp_size_ratio  # expected lamp diameter, px
-    shown = min(left.bbox[3], right.bbox[3])  # rows above the threshold
-    if d_px < 2.0 or shown >= 0.5 * d_px:
-        return None
-    return (
-        f"the lamps light {shown} row(s) of the ~{d_px:.1f} their separation implies "
-        "(flicker's dark phase or an occlusion): centroids of a sliver, not of the lamps"
-    )
-
-
 def detect_lamps(
     signal: np.ndarray,
     *,
@@ -147,7 +133,9 @@ def detect_lamps(
     lamp_size_ratio: lamp diameter / lamp separation (the lamps' geometry, e.g. 0.1 m / 1 m).
         With it, a lamp that lights fewer than half the rows its size implies (diameter from the
         measured separation, judged from 2 px up) is "partial_lamps": the dark phase of LED
-        flicker or an occlusion cut it, and a sliver's centroid is not the lamp's.
+        flicker or an occlusion cut it, and a sliver's centroid is not the lamp's. A lamp
+        reaching the image's first or last row or column is "partial_lamps" too (cut by the
+        edge: estimate.blob.cut_by_image_edge).
     pixel_noise: estimate.pixel_noise.PixelNoise, the camera's declared photon-transfer curve, or
         None to measure it from the frame (estimate.frame_fit.measured_noise).
     fit_max_radius_px: lamps up to this radius (from the blob's size) also get the
@@ -328,7 +316,7 @@ def detect_lamps(
         notes.insert(
             0, f"{lamp_sat} saturated pixel(s) in the lamp blobs: clipped centroid weights"
         )
-    elif (cut := _partial(det.left, det.right, lamp_size_ratio)) is not None:
+    elif (cut := partial_pair(det.left, det.right, lamp_size_ratio, work.shape)) is not None:
         det.status, det.usable = "partial_lamps", False
         notes.insert(0, cut)
     elif n_nonfinite_all:
@@ -363,7 +351,7 @@ def _sliver(blobs: list, pair: tuple, lamp_size_ratio) -> bool:
     """Whether the pair (indices into blobs) lights too few rows for lamps of its spacing."""
     a, b = blobs[pair[0]], blobs[pair[1]]
     left, right = (a, b) if a.u < b.u else (b, a)
-    return _partial(left, right, lamp_size_ratio) is not None
+    return sliver_reason(left, right, lamp_size_ratio) is not None
 
 
 def rows_to_read(

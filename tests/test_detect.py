@@ -118,6 +118,46 @@ def test_lamps_cut_to_a_sliver_of_rows_are_partial():
     assert detect_lamps(cut).status == "ok"
 
 
+def _disk_pair(shape, centres, radius, n_sub=8):
+    """Two uniform disks (value 1) drawn here, box-filtered over n_sub x n_sub points per
+    pixel; centres (u, v) in pixels, pixel (i, j) centred at (j + 0.5, i + 0.5)."""
+    H, W = shape
+    s = (np.arange(n_sub) + 0.5) / n_sub
+    v = (np.arange(H)[:, None] + s[None, :]).ravel()
+    u = (np.arange(W)[:, None] + s[None, :]).ravel()
+    img = np.zeros((H * n_sub, W * n_sub))
+    for cu, cv in centres:
+        img += ((u[None, :] - cu) ** 2 + (v[:, None] - cv) ** 2 <= radius**2).astype(float)
+    return img.reshape(H, n_sub, W, n_sub).mean(axis=(1, 3))
+
+
+@pytest.mark.parametrize(
+    "centres, edge",
+    [
+        ([(15.0, 38.5), (45.0, 38.5)], "last row"),
+        ([(15.0, 2.0), (45.0, 2.0)], "first row"),
+        ([(28.5, 20.0), (58.5, 20.0)], "last column"),
+    ],
+)
+def test_a_lamp_cut_by_the_image_edge_is_partial(centres, edge):
+    # A lamp going on past the frame's edge: the centroid of the part inside is pulled inwards
+    # (0.3-0.5 px here, checked on the drawn image), so the pair is not usable; the same lamps
+    # inside the frame are, and measured to 0.02 px.
+    shape, r = (40, 60), 3.0
+    inside = detect_lamps(_disk_pair(shape, [(15.0, 20.0), (45.0, 20.0)], r))
+    assert inside.status == "ok" and abs(inside.left.v - 20.0) < 0.02, inside.reason
+    img = _disk_pair(shape, centres, r)
+    left = img[:, : shape[1] // 2] if edge != "last column" else img[:, shape[1] // 2 :]
+    ii, jj = np.indices(left.shape)
+    moment = np.array([(jj + 0.5) * left, (ii + 0.5) * left]).sum(axis=(1, 2)) / left.sum()
+    true = np.array(centres[0] if edge != "last column" else centres[1])
+    true[0] -= 0 if edge != "last column" else shape[1] // 2
+    assert np.abs(moment - true).max() > 0.25  # the cut lamp's own centroid is off
+    cut = detect_lamps(img)
+    assert cut.status == "partial_lamps" and not cut.usable, cut.reason
+    assert edge in cut.reason and "cut by the edge" in cut.reason, cut.reason
+
+
 def test_saturation_level_and_inf():
     img = _frame()
     fit = {"fit_max_radius_px": FIT_MAX_RADIUS_PX}
