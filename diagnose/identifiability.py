@@ -100,11 +100,15 @@ def _jacobian(prob, base, stack: JointParams, extra=None):
     )
     r0 = ev["r"]
     J = np.empty((r0.size, z.size))
-    for i in range(z.size):
+    # The effects' columns one evaluation each; the scene unknowns' (1 + 3 per track) in 5,
+    # in per-track blocks (diagnose.nuisance_jacobian): 3K evaluations were quadratic in tracks.
+    for i in range(x.size):
         zi = z.copy()
         h = zstep[i] if z[i] + zstep[i] <= zhi[i] else -zstep[i]
         zi[i] += h
         J[:, i] = (fun(zi) - r0) / h
+    if eta is not None:
+        J[:, x.size :] = prob.nuisance_jacobian(list(base) + effects_at(x), eta, eta_step).dense()
     J = np.nan_to_num(J, nan=0.0, posinf=0.0, neginf=0.0)
     return labels + scene_labels, J, r0, ev
 

@@ -155,3 +155,30 @@ def test_the_start_lines_per_track_are_each_tracks_least_squares_line():
         else:
             ref = [x[sel].mean(), 0.0]
         np.testing.assert_allclose([c0[k], c1[k]], ref, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_the_joint_covariance_takes_the_scene_columns_a_dense_difference_gives(problem):
+    # diagnose.identifiability's Jacobian: the effects' columns one difference each, the scene
+    # unknowns' in per-track blocks - the same columns as one difference per scene unknown.
+    from diagnose.fit import fit_effect
+    from diagnose.identifiability import _jacobian
+    from diagnose.joint_fit import JointParams
+
+    prob, _ = problem
+    fits = [fit_effect(prob, "camera_attitude")]
+    labels, J, _, ev = _jacobian(prob, [], JointParams(prob, fits))
+    eta = np.asarray(ev["nuisance"], dtype=float)
+    scene = [i for i, lab in enumerate(labels) if lab.startswith("scene.")]
+    assert len(scene) == eta.size
+    effects = JointParams(prob, fits)
+    J_ref = np.empty((J.shape[0], eta.size))
+    r0 = prob.raw(effects.at(effects.x0), eta)["r"]
+    step = prob.nu.scale() * 1e-3
+    for i in range(eta.size):
+        x = eta.copy()
+        x[i] += step[i]
+        J_ref[:, i] = (prob.raw(effects.at(effects.x0), x)["r"] - r0) / step[i]
+    J_ref = np.nan_to_num(J_ref, nan=0.0, posinf=0.0, neginf=0.0)
+    scale = np.abs(J_ref).max()
+    assert np.abs(J[:, scene] - J_ref).max() < 1e-6 * scale
