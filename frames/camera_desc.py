@@ -188,6 +188,26 @@ def declared_sensor(cam: dict, black_dn: float | None = None, white_dn: float | 
     }
 
 
+# Image stream types / encodings whose coding is lossy (unless the encoder ran lossless, qp 0):
+# a video's codec (StreamInfo.type), a bag's CompressedImage format (StreamInfo.encoding).
+LOSSY_CODECS = ("h264", "hevc", "mpeg4", "mpeg2video", "vp8", "vp9", "av1", "mjpeg", "jpeg")
+
+
+def undeclared_codec_note(stream_type: str, encoding: str, codec: str) -> str | None:
+    """A note where the images come out of a lossy codec and camera.json declares none: its
+    noise is then on no reader's floors (diagnose ranks the right effect but, measured on a
+    crf-18 dashcam MP4, attributes nothing); None where declared or not lossy."""
+    t, enc = stream_type.lower(), encoding.lower()  # (a bag's "rgb8; jpeg compressed bgr8")
+    kind = next((c for c in LOSSY_CODECS if c == t or c in enc), None)
+    if codec or kind is None:
+        return None
+    return (
+        f"the images are {kind}-coded (lossy unless encoded losslessly) and no codec is "
+        'declared: declare camera.json\'s "codec" ("h264:CRF" for a video, "jpeg:Q"; the '
+        "encoder's setting) so that detection, the bound and diagnose take its noise"
+    )
+
+
 def line_time(cam: dict) -> float:
     """Declared time between row starts, s (scenes.shutter conventions)."""
     return line_time_from(

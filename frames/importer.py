@@ -37,6 +37,7 @@ from .camera_desc import (
     declared_sensor,
     frame_meta,
     read_camera_json,
+    undeclared_codec_note,
 )
 from .checksums import write_checksums
 from .errors import DatasetError
@@ -138,7 +139,8 @@ def import_recording(
     state = {"done": [], "skipped": {}, "sums": {}, "log_rows": [], "truth_rows": []}
     state.update(last_t=-math.inf, clock=None, seen=set(), pending=deque())
     state["compression"] = compressions(source.kind)
-    notes.extend(filter(None, [level_note(source.kind)]))
+    codec_note = undeclared_codec_note(image_stream.type, image_stream.encoding, cam["codec"])
+    notes.extend(filter(None, [level_note(source.kind), codec_note]))
     bar = Progress("import", image_stream.count, quiet=quiet, unit="frames")
     # Frames n - 1 and n are written and checksummed on writer threads while frame n + 1 is
     # read (OpenEXR compresses outside the GIL): WRITES_IN_FLIGHT + 1 frames' pixels at most.

@@ -163,3 +163,19 @@ def test_bad_camera_description_is_a_clear_error(v2v_cmd, recording, tmp_path, c
     )
     assert p.returncode == 2
     assert "camera.json" in p.stderr and message in p.stderr, p.stderr
+
+
+def test_a_lossy_stream_without_a_declared_codec_gets_a_note():
+    # A video's codec name or a bag's CompressedImage format says the pixels went through a
+    # lossy codec; without camera.json's "codec" its noise is on no floor, so the import says
+    # what to declare. Declared, or lossless (PNG, raw), nothing is said.
+    from frames.camera_desc import undeclared_codec_note
+
+    note = undeclared_codec_note("h264", "yuv420p", "")
+    assert note and "h264-coded" in note and '"codec"' in note
+    bag = "sensor_msgs/msg/CompressedImage"
+    assert "jpeg-coded" in undeclared_codec_note(bag, "jpeg", "")
+    assert "jpeg-coded" in undeclared_codec_note(bag, "rgb8; jpeg compressed bgr8", "")
+    assert undeclared_codec_note("h264", "yuv420p", "h264:18") is None
+    assert undeclared_codec_note(bag, "png", "") is None
+    assert undeclared_codec_note("exr", "", "") is None

@@ -555,6 +555,12 @@ def test_an_8bit_dashcam_video_within_its_stated_cost(results):
     from frames.exr import read_frame
 
     assert read_frame(header).meta.pixel_response == "srgb"
+    # the import says what to declare
+    assert any("h264-coded" in n for n in _import_notes(r)), _import_notes(r)
+
+
+def _import_notes(r) -> list:
+    return json.loads((r["ds"] / "dataset.json").read_text())["import"]["notes"]
 
 
 def test_an_8bit_dashcam_video_with_its_codec_declared_diagnoses_as_the_folder(results):
@@ -564,6 +570,7 @@ def test_an_8bit_dashcam_video_with_its_codec_declared_diagnoses_as_the_folder(r
     # offset 4.95 +- 0.05 ms against 4.99 +- 0.01). The stated cost is the codec's centroid
     # noise (0.057 px rms, MP4 against folder, the same frames): 1.56 cm after, folder 0.18.
     r, f = results["mp4_codec"], results["folder"]
+    assert not any("h264-coded" in n for n in _import_notes(r))
     verdict = r["diag"]["summary"]["verdict"]
     assert verdict["attributed"] == ["clock_offset"], verdict
     assert verdict["chi2_dof_after"] < 1.5
