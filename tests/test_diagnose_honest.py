@@ -86,7 +86,7 @@ def test_a_flicker_fitted_to_a_pixel_effects_leftover_does_not_count(tmp_path, h
 def test_a_truck_declared_as_a_car_is_diagnosed_as_lamp_geometry(tmp_path):
     """A 1.6 m truck's lamps (lamp_geometry's render face: the scene's lamps 0.6 m wider than
     lamps.json's 1.0 m) rank lamp_geometry first, ahead of a lens and the timing effects, its
-    separation within 2 %: one target's geometry (per target where tracks differ: not yet)."""
+    separation within 2 %: one target's geometry (per target: tests/test_targets.py)."""
     from diagnose.data import load
     from diagnose.problem import Problem
     from diagnose.select import rank
