@@ -191,6 +191,11 @@ def _measure_child(base_obs, frames: int, share, workers: str, scheduler, conn) 
             res = diagnose_core(obs, share)
         res["load_and_replicate_s"] = prep
         res["peak_rss_bytes"] = _worker_peak_rss_bytes()
+        # (the largest of its forked diagnose workers, which have all ended: the pages shared
+        # with this process counted in it too, so this + workers x it bounds the sum)
+        res["workers_peak_rss_bytes"] = (
+            resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
+        )
         conn.send(res)
     except Exception as e:  # (reported by the parent, with its type)
         conn.send({"error": f"{type(e).__name__}: {e}"})
@@ -269,6 +274,17 @@ def diagnose_scale(
         "seconds per frame; memory: its peak plus the growth per frame between the smallest "
         "and the largest run",
     }
+    # with the forked workers: this process's peak + workers x the largest worker's (shared
+    # pages counted in each: an upper bound), extrapolated the same way
+    both = [r["peak_rss_bytes"] + int(n_workers) * r["workers_peak_rss_bytes"] for r in runs]
+    grow_all = (
+        (both[-1] - both[0]) / (last["frames"] - first["frames"])
+        if last["frames"] > first["frames"]
+        else 0.0
+    )
+    out["hour"]["extrapolated_peak_rss_with_workers_bytes"] = both[-1] + max(grow_all, 0.0) * (
+        HOUR_FRAMES - last["frames"]
+    )
     if dask_frames:
         from dask.distributed import LocalCluster
 
@@ -288,7 +304,8 @@ def diagnose_scale(
 
 def summary_lines(res: dict) -> list[str]:
     lines = [
-        f"  {'frames':>7s} {'seconds':>8s} {'ms/frame':>9s} {'CPU s':>8s} {'peak GiB':>9s}  chosen"
+        f"  {'frames':>7s} {'seconds':>8s} {'ms/frame':>9s} {'CPU s':>8s} {'peak GiB':>9s} "
+        f"{'worker GiB':>10s}  chosen"
     ]
     for r in res["runs"]:
         ch = ", ".join(
@@ -299,7 +316,8 @@ def summary_lines(res: dict) -> list[str]:
         )
         lines.append(
             f"  {r['frames']:7d} {r['seconds']:8.1f} {r['ms_per_frame']:9.1f} {r['cpu_s']:8.1f} "
-            f"{r['peak_rss_bytes'] / 2**30:9.2f}  {ch or 'none'}"
+            f"{r['peak_rss_bytes'] / 2**30:9.2f} {r.get('workers_peak_rss_bytes', 0) / 2**30:10.2f}  "
+            f"{ch or 'none'}"
         )
     if res.get("exponent") is not None:
         lines.append(
@@ -309,7 +327,8 @@ def summary_lines(res: dict) -> list[str]:
     h = res["hour"]
     lines.append(
         f"  an hour ({h['frames']} frames): {h['extrapolated_s'] / 3600:.2f} h, "
-        f"{h['extrapolated_peak_rss_bytes'] / 2**30:.1f} GiB ({h['how']})"
+        f"{h['extrapolated_peak_rss_bytes'] / 2**30:.1f} GiB, with the workers <= "
+        f"{h['extrapolated_peak_rss_with_workers_bytes'] / 2**30:.1f} GiB ({h['how']})"
     )
     if "side_by_side" in res:
         s = res["side_by_side"]

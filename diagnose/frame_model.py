@@ -195,16 +195,25 @@ def world_state(obs: Observations, fm: FrameModel, t):
     return C, L, np.broadcast_to(vt, t.shape), np.broadcast_to(ve, t.shape)
 
 
+# The last fixed attitudes made (angles, R_world_cam): attitudes' cache across FrameModels.
+_LAST_ATTITUDES = None
+
+
 def attitudes(fm: FrameModel, t_lamp=None) -> np.ndarray:
     """R_world_cam per frame (N, 3, 3), or per frame and lamp (N, 2, 3, 3) when pitch varies."""
+    global _LAST_ATTITUDES
     if t_lamp is None or not fm.pitch_offsets_deg:
         # (the same matrices for every instant of a prediction: made once per set of angles;
         # callers do not write into them)
+        # (and across evaluations: each builds its own FrameModel, most with the logged
+        # attitudes; compared by value, so a model that changes the angles gets its own)
         angles = (fm.yaw_deg, fm.pitch_deg, fm.roll_deg)
-        hit = getattr(fm, "_fixed_attitudes", None)
-        if hit is None or not all(np.array_equal(a, b) for a, b in zip(hit[0], angles)):
+        for hit in (getattr(fm, "_fixed_attitudes", None), _LAST_ATTITUDES):
+            if hit is not None and all(np.array_equal(a, b) for a, b in zip(hit[0], angles)):
+                break
+        else:
             hit = (tuple(np.array(a, copy=True) for a in angles), R_world_camera(*angles))
-            fm._fixed_attitudes = hit
+        fm._fixed_attitudes = _LAST_ATTITUDES = hit
         return hit[1]
     extra = sum(f(t_lamp) for f in fm.pitch_offsets_deg)
     return R_world_camera(fm.yaw_deg[:, None], fm.pitch_deg[:, None] + extra, fm.roll_deg[:, None])

@@ -16,8 +16,35 @@ results come back in order, the same bytes as a local run.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import multiprocessing
 import os
+import platform
+
+# The C allocator's thresholds while diagnose runs (glibc mallopt): arrays below MMAP_BELOW_BYTES
+# come from the heap, and freed heap memory is kept up to TRIM_ABOVE_BYTES. By default glibc maps
+# each array over 128 KiB-32 MiB afresh and unmaps it when freed, so the next evaluation's
+# temporaries (a few hundred KiB to MiB each at 960 frames) fault their pages in again: measured
+# 2026-12-25, _sublines at 960 frames 20 ms with fresh pages, 1.9 ms in reused ones (issue 28).
+# Only where memory goes, not what is computed: the same bytes.
+MMAP_BELOW_BYTES = 64 << 20
+TRIM_ABOVE_BYTES = 256 << 20
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+
+
+def keep_freed_memory() -> bool:
+    """Set the allocator's thresholds (MMAP_BELOW_BYTES, TRIM_ABOVE_BYTES) for this process and
+    the workers it forks; True where set (glibc), False elsewhere (nothing changed)."""
+    if platform.libc_ver()[0] != "glibc":
+        return False
+    try:
+        libc = ctypes.CDLL(None)
+        ok = libc.mallopt(_M_MMAP_THRESHOLD, MMAP_BELOW_BYTES)
+        ok &= libc.mallopt(_M_TRIM_THRESHOLD, TRIM_ABOVE_BYTES)
+    except (OSError, AttributeError):
+        return False
+    return bool(ok)
+
 
 # What the forked workers run: set just before the fork, read by index in the child.
 _TASKS: list = []

@@ -130,20 +130,16 @@ def predict(obs: Observations, fm: FrameModel) -> dict:
 
     # What that first-order, instantaneous picture leaves out (track_moments): the exposure
     # (its smear, and the later instant a lamp growing while exposed is seen at) and the
-    # track's curvature over the rows and the exposure the lamp is seen in.
-    # (both in one call: [the full picture, the first-order one] on a leading axis)
-    def both(a, b):
-        return np.stack(np.broadcast_arrays(a, b))
-
-    first = np.moveaxis(both(d1, d1), -1, 0)  # (3, 2, N, 2)
-    higher = np.moveaxis(both(np.stack([d2, d3], -1), 0.0), -2, 0)  # (3, 2, N, 2, 2)
-    exp = both(fm.exposure_s[:, None] + 0 * r_px, 0.0)
+    # track's curvature over the rows and the exposure the lamp is seen in. The first-order
+    # picture by the same quadrature (so its error cancels in the difference), on one instant
+    # (no exposure: its instants coincide) and without the higher derivatives (all zero).
+    first = np.moveaxis(d1, -1, 0)  # (3, N, 2)
+    higher = np.moveaxis(np.stack([d2, d3], -1), -2, 0)  # (3, N, 2, 2)
     # (a trial model that puts a lamp behind the camera or moves it absurdly fast gives inf or
     # NaN here, which the fits reject: no warning for it)
     with np.errstate(over="ignore", invalid="ignore"):
-        full, first_order = _track_moments_in_blocks(
-            both(r_px, r_px), first, higher, both(lt, lt), exp
-        )
+        full = _track_moments_in_blocks(r_px, first, higher, lt, fm.exposure_s[:, None] + 0 * r_px)
+        first_order = _track_moments_in_blocks(r_px, first, None, lt, None)
         extra = full - first_order
         uv = uv + extra[..., :2]
         m2 = m2 + extra[..., 2:]
@@ -172,23 +168,24 @@ _EXPOSURE_NODES = np.array([-0.5, 0.5]) / np.sqrt(3.0)
 # track_moments runs on this many frames at a time: its sub-line arrays (24 numbers per lamp and
 # term) then stay in the processor's cache; over all frames at once its time per frame grew with
 # the frames (2.6x the time for 2x the frames at 960, measured 2026-12-25; issue 28).
-TRACK_MOMENTS_FRAMES = 64
+TRACK_MOMENTS_FRAMES = 256
 
 
 def _track_moments_in_blocks(r_px, first, higher, line_time, exposure_s):
-    """track_moments of predict's stacked arrays ((2, N, 2) each; first (3, 2, N, 2), higher
-    (3, 2, N, 2, k)), TRACK_MOMENTS_FRAMES frames at a time: the same numbers, (2, N, 2, 4)."""
+    """track_moments of predict's arrays ((N, 2) each; first (3, N, 2), higher (3, N, 2, k) or
+    None, exposure_s (N, 2) or None: no exposure), TRACK_MOMENTS_FRAMES frames at a time: the
+    same numbers, (N, 2, 4)."""
     n = r_px.shape[-2]
     parts = []
     for i in range(0, n, TRACK_MOMENTS_FRAMES):
         f = slice(i, i + TRACK_MOMENTS_FRAMES)
         parts.append(
             track_moments(
-                r_px[..., f, :],
-                first[..., f, :],
-                higher[..., f, :, :],
-                line_time[..., f, :],
-                exposure_s[..., f, :],
+                r_px[f],
+                first[:, f],
+                None if higher is None else higher[:, f],
+                line_time[f],
+                None if exposure_s is None else exposure_s[f],
             )
         )
     return np.concatenate(parts, axis=-3)
@@ -218,20 +215,24 @@ def track_moments(r_px, first, higher, line_time, exposure_s, n_sub: int = 12, n
     third derivative matters for the tallest, closest lamps (0.01 px at 3.9 m, 90 px).
     r_px (...); first: (du/dt, dv/dt, dr/dt) px/s, each (...); higher: the same three, each
     (..., k) with the 2nd to (k+1)-th derivatives (px/s^2, px/s^3, ...), or None (a straight
-    track); line_time s per row (signed); exposure_s s; all broadcast to r_px.
+    track); line_time s per row (signed); exposure_s s, or None (an instant: one node); all
+    broadcast to r_px.
     """
     r = np.asarray(r_px, dtype=float)
     ex = (Ellipsis, None, None)
     a1, b1, g1 = (np.asarray(x, dtype=float)[ex] for x in first)
-    if higher is None:
-        a2 = b2 = g2 = np.zeros((1,) + r.shape + (1, 1))
+    if higher is None:  # (no terms: what zero derivatives add, without their arithmetic)
+        a2 = b2 = g2 = ()
     else:
         a2, b2, g2 = (np.moveaxis(np.asarray(x, dtype=float), -1, 0)[ex] for x in higher)
     lt = np.asarray(line_time, dtype=float)[..., None, None]
     rr = r[..., None, None]
-    tau = (
-        np.asarray(exposure_s, dtype=float)[..., None, None] * _EXPOSURE_NODES[:, None]
-    )  # (..., 2, 1)
+    if exposure_s is None:  # (no exposure: one instant, where the nodes would all coincide)
+        tau = np.zeros(r.shape + (1, 1))
+    else:
+        tau = (
+            np.asarray(exposure_s, dtype=float)[..., None, None] * _EXPOSURE_NODES[:, None]
+        )  # (..., 2, 1)
 
     def path(c1, cn, dt):
         # Taylor series: c1 dt + c2 dt^2 / 2 + c3 dt^3 / 6 (cn: c2, c3, ... on the first axis)

@@ -26,6 +26,7 @@ import numpy as np
 
 from effects.loading import load_library
 
+from . import parallel
 from .data import subset as subset_obs
 from .fit import effect_at, full_effect, lsq_scale
 from .joint_fit import chi2_without, refit_jointly
@@ -182,6 +183,7 @@ def select_informed(
     frames (module docstring); the result's "subsampling" says what was subsampled and what it
     cost in sigma. share None or 1, fewer than MIN_FRAMES frames or no reference: select on
     all frames ("subsampling": {"applied": False, "why": ...}); min_frames: MIN_FRAMES."""
+    parallel.keep_freed_memory()  # (the ranking's thousands of evaluations reuse their pages)
     if not applies(prob, share, min_frames):
         why = (
             "turned off"
