@@ -102,13 +102,35 @@ def _lamp_misfit(rows: LampRows, freq, duty, phase, drift):
     return np.log(rows.y) - np.log(G), (rows.rv - shift) / rows.sv
 
 
+# Where a chi^2 sums trial waveforms' misfits over the lamps (exact_chi2, profile_phases), this
+# many (trial, lamp) misfits at a time: memory bounded whatever the recording's length (an hour
+# at 36 fps: 260 000 lamps, where 2000 trials at once took 4 GB per array; issue 28). Each
+# trial's numbers are its own, so the chunks give the same numbers.
+TRIAL_LAMPS = 1 << 22
+
+
+def trial_chunks(n_trials: int, lamps_per_trial: int) -> list[slice]:
+    """Slices of n_trials trials, each of about TRIAL_LAMPS / lamps_per_trial (at least 1)."""
+    step = max(1, TRIAL_LAMPS // max(int(lamps_per_trial), 1))
+    return [slice(i, i + step) for i in range(0, max(int(n_trials), 1), step)]
+
+
+def _take(x, sl):
+    return x[sl] if np.ndim(x) else x
+
+
 def exact_chi2(rows: LampRows, flux_floor: float, freq, duty, phase, drift) -> np.ndarray:
     """chi^2 of trial waveforms (arrays (C,); phase may be one per lamp, (C, M)) on the lamps'
     flux (common scale free) and v centroid shift toward the lit rows, with the rows' exact
-    lit_window gains (C,)."""
-    d, v = lamp_misfit(rows, freq, duty, phase, drift)
-    d -= np.average(d, axis=-1, weights=rows.w)[:, None]
-    return ((d / flux_floor) ** 2).sum(-1) + (v**2).sum(-1)
+    lit_window gains (C,); trial_chunks at a time."""
+    freq, duty, phase, drift = (np.asarray(x, dtype=float) for x in (freq, duty, phase, drift))
+    n = max(len(x) if x.ndim else 1 for x in (freq, duty, phase, drift))
+    parts = []
+    for sl in trial_chunks(n, len(rows.y)):
+        d, v = lamp_misfit(rows, *(_take(x, sl) for x in (freq, duty, phase, drift)))
+        d -= np.average(d, axis=-1, weights=rows.w)[:, None]
+        parts.append(((d / flux_floor) ** 2).sum(-1) + (v**2).sum(-1))
+    return np.concatenate(parts)
 
 
 # Above this many groups (tracks) sums per group are segmented sums (group_sums), O(samples),
@@ -157,14 +179,18 @@ def profile_phases(
 
     def per_track(trial, dbar=None):  # trial (C, n, K) -> chi^2 terms (C, n, K)
         n = trial.shape[1]
-        ph = trial[..., tid].reshape(C * n, -1)
-        d, v = (
-            x.reshape(C, n, -1)
-            for x in lamp_misfit(rows, rep(freq, n), rep(duty, n), ph, rep(drift, n))
-        )
-        if dbar is None:  # (the grid: the scale where the phases average the gains out)
-            dbar = np.average(d.mean(1), axis=-1, weights=rows.w)
-        return group_sums(((d - dbar[:, None, None]) / flux_floor) ** 2 + v**2, tid, K)
+        parts = []
+        for sl in trial_chunks(C, n * len(tid)):  # (memory bounded: TRIAL_LAMPS)
+            c = len(range(C)[sl])
+            ph = trial[sl][..., tid].reshape(c * n, -1)
+            f, du, a = (rep(x[sl], n) for x in (freq, duty, drift))
+            d, v = (x.reshape(c, n, -1) for x in lamp_misfit(rows, f, du, ph, a))
+            if dbar is None:  # (the grid: the scale where the phases average the gains out)
+                db = np.average(d.mean(1), axis=-1, weights=rows.w)
+            else:
+                db = dbar[sl]
+            parts.append(group_sums(((d - db[:, None, None]) / flux_floor) ** 2 + v**2, tid, K))
+        return np.concatenate(parts)
 
     if start is None:
         grid = np.broadcast_to((np.arange(n_grid) / n_grid)[None, :, None], (C, n_grid, K))

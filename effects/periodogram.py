@@ -25,6 +25,8 @@ TRACK_BLOCK = 256
 # A lamp's phasor shape is tabulated at 1/TABLE_STEPS of the frequency over which it varies (1 /
 # its rows' time spread): linear interpolation is then good to ~(pi / 32)^2 / 8 = 0.1 %.
 TABLE_STEPS = 32
+# The table is made this many (frequency, lamp, row) terms at a time (16 MiB of complex numbers).
+TABLE_CHUNK = 1 << 20
 
 
 class Phasors:
@@ -42,14 +44,13 @@ class Phasors:
         self.f0, self.step = band[0] / 2, step
         f = np.arange(self.f0, 2 * band[1] + step, step)
         dt = rows.t - self.t_m[:, None]
-        self.H = np.stack(
-            [
-                (rows.W * np.sinc(fi * rows.exposure[:, None]) * np.exp(2j * np.pi * fi * dt)).sum(
-                    -1
-                )
-                for fi in f
-            ]
-        )  # (n_table, M)
+        # (TABLE_CHUNK (frequency, lamp, row) terms at a time: one frequency per pass cost a
+        # pass of Python per table point; each point's numbers are its own, the same either way)
+        parts, n, e = [], max(1, TABLE_CHUNK // max(rows.W.size, 1)), rows.exposure[:, None]
+        for i in range(0, len(f), n):
+            fi = f[i : i + n, None, None]
+            parts.append((rows.W * np.sinc(fi * e) * np.exp(2j * np.pi * fi * dt)).sum(-1))
+        self.H = np.concatenate(parts)  # (n_table, M)
 
     def take(self, sel) -> "Phasors":
         out = copy.copy(self)
