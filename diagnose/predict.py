@@ -43,8 +43,15 @@ def _project(obs, fm, t_lamp):
     L = np.stack([L[:, 0, 0], L[:, 1, 1]], axis=1)  # lamp j at its own time j
     R = attitudes(fm, t_lamp)
     if R.ndim == 3:
-        R = np.broadcast_to(R[:, None], (R.shape[0], 2, 3, 3))
-    Pc = np.einsum("nlji,nlj->nli", R, L - C)
+        R = R[:, None]  # (the same for both lamps)
+    # Pc_i = sum_j R_ji d_j (R^T d: world to camera), the terms added in einsum's order (the
+    # same numbers; einsum took 2.6 times as long on these 3-vectors at 960 frames)
+    d = L - C
+    Pc = (
+        R[..., 0, :] * d[..., 0, None]
+        + R[..., 1, :] * d[..., 1, None]
+        + R[..., 2, :] * d[..., 2, None]
+    )
     x, y = Pc[..., 0] / Pc[..., 2], Pc[..., 1] / Pc[..., 2]
     xd, yd = fm.distort(x, y)
     fx, fy, cx, cy = (obs.K[:, k, None] for k in range(4))
