@@ -9,7 +9,9 @@ Each is imported with import_recording, the same call `v2v import` makes (pixels
 write, checksum, logs); the rate is frames over that wall time, input making excluded, and the
 CPU time of all threads per frame beside it. The libraries' one-time import (OpenCV, OpenEXR,
 PyAV or rosbags: ~0.1 s CPU each, ~10 % of a 24-frame MP4 run's) is done before the clock starts
-and reported apart ("libraries_s"): the rate is the sustained one an hour's recording sees. A kind whose reader module
+and reported apart ("libraries_s"), and FRAMES frames are imported a kind: the rate is the
+sustained one an hour's recording sees (24 frames, as before, carried the two writer threads'
+fill and drain: an MP4 measured 34.9-42.8 frames/s in three 24-frame runs, 43.0-47.5 in 96). A kind whose reader module
 (frames/sources/rosbag.py, video.py) is missing is skipped with the reason.
 """
 
@@ -26,6 +28,7 @@ import numpy as np
 
 SENSOR_FPS = 36.0
 T0 = 1.7e9  # camera-clock time of the first frame, s (absolute, as recordings stamp them)
+FRAMES = 96  # frames imported a kind: 2.7 s of the sensor, the writers' fill and drain amortised
 KINDS = (
     "folder_png16",
     "folder_mosaic_tiff",
@@ -191,7 +194,7 @@ def _import_libraries(kind: str) -> float:
     return time.perf_counter() - t
 
 
-def bench_kind(kind: str, n: int = 24, width: int = 1200, height: int = 800) -> dict:
+def bench_kind(kind: str, n: int = FRAMES, width: int = 1200, height: int = 800) -> dict:
     """One kind's import rate: {"frames", "wall_s", "frames_per_s", "realtime_ratio",
     "cpu_ms_per_frame"}, or
     {"skipped": why} where its reader or library is missing."""
@@ -241,7 +244,7 @@ def bench_kind(kind: str, n: int = 24, width: int = 1200, height: int = 800) -> 
     }
 
 
-def bench_import(n: int = 24, width: int = 1200, height: int = 800) -> dict:
+def bench_import(n: int = FRAMES, width: int = 1200, height: int = 800) -> dict:
     """Every kind's import rate (bench_kind), measured in one run."""
     out = {"sensor_fps": SENSOR_FPS, "kinds": {}}
     for kind in KINDS:
