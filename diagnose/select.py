@@ -218,9 +218,9 @@ def honest_leftover(prob: Problem, base, chosen: list) -> tuple[list, list]:
         )
         checks.append({"effect": fr.name, **check})
     kept = [fr for fr, c in zip(chosen, checks) if c["reproduced"]]
-    if len(kept) < len(chosen) and kept:
-        kept = refit_jointly(prob, base, kept)
-    return kept, checks
+    if len(kept) == len(chosen):
+        return chosen, checks  # (the same list: select's ladder adds no rung for it)
+    return (refit_jointly(prob, base, kept) if kept else kept), checks
 
 
 # Candidates a selection round reports (selection_round): the leaders, what it chose among.

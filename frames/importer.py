@@ -113,7 +113,10 @@ def import_recording(
     roles, notes = choose_streams(streams, topics)
     if not roles["images"]:
         raise DatasetError(f"{source_path}: no image stream (streams: {_names(streams)})")
-    info = source.camera_info(roles["camera_info"]) if roles["camera_info"] else {}
+    # A video has no CameraInfo stream: its image stream says what it knows (its size, a
+    # sidecar's intrinsics, the codec setting x264 wrote into it).
+    cam_stream = roles["camera_info"] or (roles["images"] if source.kind == "video" else None)
+    info = source.camera_info(cam_stream) if cam_stream else {}
     layers = [(info.get("source", "the source's CameraInfo"), info)] if info else []
     layers += [(str(camera), cam_json)] if camera else []
     layers += [("the command line", cli)] if cli else []
@@ -122,6 +125,8 @@ def import_recording(
     declared = frozenset(origin)
     ts_ref_from = origin.get("timestamp_ref", "default")
     notes.append(f"timestamps mark {cam['timestamp_ref']} ({ts_ref_from})")
+    if cam["codec"]:
+        notes.append(f"codec {cam['codec']} ({origin['codec']})")
     lamp_info = _read_lamps(lamps)
     plan, log_table = signal_plan(
         source, roles, logs, logs_offset_s, attitude_deg, stream_offsets_s

@@ -71,6 +71,9 @@ def test_a_flicker_fitted_to_a_pixel_effects_leftover_does_not_count(tmp_path, h
     # says so beside "not attributed".
     checks = {c["effect"]: c for c in sel["leftover_halves"]}
     assert set(checks) == set(names) or not names
+    # every effect kept: no rung of the ladder repeated for it
+    rungs = [tuple(e.name for e in rung) for rung in sel["rungs"]]
+    assert len(set(rungs)) == len(rungs), rungs
     for c in checks.values():
         assert c["tested"] and c["reproduced"] and c["significant"] == [True, True], c
         assert all(abs(d) <= DIFFERENCE_SIGMAS for d in c["sigmas"].values()), c

@@ -447,16 +447,18 @@ def results(tmp_path_factory):
         str(bag(rec, root / "mid.mcap", "mcap", stamp_shift_s=dt)), "--camera", str(shutter),
         "--timestamp-ref", "mean_row_mid", "--truth", str(mid_truth),
     ]  # fmt: skip
+    # camera.json "codec": "" says none: as a hardware encoder's file, which names no setting
     video_cam = camera_json(rec, root / "video.json", intrinsics=True,
-                            radiance_per_dn=VIDEO_WHITE / 255)  # fmt: skip
+                            radiance_per_dn=VIDEO_WHITE / 255, codec="")  # fmt: skip
     imports["mp4"] = [
         str(video(rec, render, root / "dash.mp4")), "--camera", str(video_cam), "--logs",
         str(logs), "--logs-offset", str(LOGS_OFFSET_S), "--video-start", repr(float(rec["t"][0])),
         "--truth", str(truth),
     ]  # fmt: skip
-    # the same MP4 with its codec declared (camera.json "codec": the codec's noise modelled)
+    # the same MP4 with its codec declared by the stream itself (x264's settings: crf 18) and
+    # no codec in camera.json: the codec's noise modelled
     codec_cam = camera_json(rec, root / "video_codec.json", intrinsics=True,
-                            radiance_per_dn=VIDEO_WHITE / 255, codec="h264:18")  # fmt: skip
+                            radiance_per_dn=VIDEO_WHITE / 255)  # fmt: skip
     imports["mp4_codec"] = [imports["mp4"][0], "--camera", str(codec_cam), *imports["mp4"][3:]]
     # the same 8 bits and curve, losslessly (libx264rgb, qp 0): what the 8 bits alone cost
     lossless = video(rec, render, root / "dash_rgb.mp4", "libx264rgb", "rgb24", (("qp", "0"),))
@@ -564,13 +566,15 @@ def _import_notes(r) -> list:
 
 
 def test_an_8bit_dashcam_video_with_its_codec_declared_diagnoses_as_the_folder(results):
-    # camera.json "codec": "h264:18": the codec's noise on this red sRGB lamp (its chroma at
+    # The codec declared by the stream (x264 wrote "crf=18.0" into it; camera.json names none):
+    # one `v2v import` as for the folder. The codec's noise on this red sRGB lamp (its chroma at
     # half resolution, the curve before the codec, P and B frames) in the floors and the pixel
     # spread, so the offset is attributed as from the folder (measured: chi^2/dof after 0.82,
     # offset 4.95 +- 0.05 ms against 4.99 +- 0.01). The stated cost is the codec's centroid
     # noise (0.057 px rms, MP4 against folder, the same frames): 1.56 cm after, folder 0.18.
     r, f = results["mp4_codec"], results["folder"]
     assert not any("h264-coded" in n for n in _import_notes(r))
+    assert any("codec h264:18" in n and "x264 settings" in n for n in _import_notes(r))
     verdict = r["diag"]["summary"]["verdict"]
     assert verdict["attributed"] == ["clock_offset"], verdict
     assert verdict["chi2_dof_after"] < 1.5

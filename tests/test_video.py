@@ -90,7 +90,8 @@ def test_constant_rate_mp4_with_b_frames_in_presentation_order(tmp_path):
     assert info.rate_hz == pytest.approx(36, rel=1e-9)
     assert info.max_gap_s == pytest.approx(1 / 36)
     assert any(note.startswith("constant frame rate 36 fps") for note in info.notes)
-    assert src.camera_info() == {"width_px": W, "height_px": H}
+    info = src.camera_info()  # (x264's default crf 23, written into the stream)
+    assert (info["width_px"], info["height_px"], info["codec"]) == (W, H, "h264:23")
     with pytest.raises(DatasetError, match="no signal streams"):
         src.signal("speed")
     # --video-start: the camera-clock time of PTS 0, on its own named clock.
@@ -358,3 +359,26 @@ def test_export_skips_and_lists_an_unreadable_frame(tmp_path, rendered):
     (tmp_path / "v.mkv.json").write_text('{"schema": "v2v-video/1", "frames": 3}')
     with pytest.raises(DatasetError, match=r"v\.mkv\.json: expected a v2v-video/1 sidecar"):
         open_video(out)
+
+
+@pytest.mark.parametrize(
+    "codec, pix_fmt, options, declared",
+    [
+        ("libx264", "yuv420p", {"crf": "18"}, "h264:18"),  # a video: I, P and B frames
+        ("libx264", "yuv420p", {"crf": "23", "g": "1"}, "h264i:23"),  # every frame intra
+        ("libx264", "yuv420p", {"crf": "20.5"}, "h264:20.5"),
+        ("libx264rgb", "rgb24", {"qp": "0"}, None),  # lossless: no codec noise to declare
+        ("libx264", "yuv420p", {"qp": "20"}, None),  # constant QP: not the CRF model's setting
+        ("ffv1", "yuv420p", {}, None),  # another encoder: says nothing
+    ],
+)
+def test_an_x264_stream_names_its_codec_setting(tmp_path, codec, pix_fmt, options, declared):
+    # x264 writes its options into the stream it encodes; the source declares the codec from
+    # them (camera.json overrides), and nothing where they say none.
+    name = "v.mkv" if codec == "ffv1" else "v.mp4"
+    path = write_video(tmp_path / name, [i / 36 for i in range(4)], codec=codec,
+                       pix_fmt=pix_fmt, options=options)  # fmt: skip
+    info = open_video(path).camera_info()
+    assert info.get("codec") == declared, info
+    if declared:
+        assert "x264 settings" in info["source"] and str(path) in info["source"]

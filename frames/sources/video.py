@@ -11,17 +11,17 @@ MKV (Matroska) stores times in 1 ms ticks: 36 fps comes back as 27 / 28 ms steps
 reported, never smoothed away. The rate is measured from the PTS (CFR or VFR, largest gap).
 
 Pixels come out as decoded, converted only from the codec's YUV to RGB (FFmpeg swscale, the
-stream's tagged matrix) or kept grey: 8-bit streams as uint8, 9-16-bit streams as uint16 (a
-10-bit value v arrives as swscale's 16-bit expansion, about v x 64). The response of an 8-bit
-consumer video is declared "srgb" (phones and dashcams encode with a BT.709 / sRGB-like curve;
-camera.json's pixel_response overrides it), HDR transfers (PQ, HLG) "unknown"; no tone mapping.
+stream's tagged matrix) or kept grey: 8-bit streams as uint8, 9-16-bit streams as uint16 (a 10-bit
+value v arrives as swscale's 16-bit expansion, about v x 64). The response of an 8-bit consumer
+video is declared "srgb" (phones and dashcams encode with a BT.709 / sRGB-like curve; camera.json's
+pixel_response overrides it), HDR transfers (PQ, HLG) "unknown"; no tone mapping.
 
-A file written by `v2v export --to video` has a sidecar OUT.json (video_export.py): then frame
-ids, exact frame times, the response and the radiance per code value come from it.
+A file written by `v2v export --to video` has a sidecar OUT.json (video_export.py): frame ids,
+exact times, the response, the radiance per code. An x264-made stream names its codec setting.
 
-Damage: a file FFmpeg cannot open raises DatasetError; a packet that does not decode, or a
-frame the decoder flags corrupt, is a BadFrame; a file that ends early (truncated) yields every
-frame before the cut, then one BadFrame saying how many frames the container promised.
+Damage: a file FFmpeg cannot open raises DatasetError; a packet that does not decode, or a frame
+the decoder flags corrupt, is a BadFrame; a file cut short yields every frame before the cut,
+then one BadFrame saying how many frames the container promised.
 """
 
 from __future__ import annotations
@@ -48,6 +48,7 @@ from .base import (
     StreamInfo,
 )
 from .video_export import read_sidecar, sidecar_path, sidecar_times
+from .x264_settings import codec_info
 
 __all__ = ["open_video", "VideoSource", "VIDEO_SUFFIXES"]
 
@@ -209,14 +210,14 @@ class VideoSource:
         return "srgb" if _bits_of(pix_fmt) <= 8 else "unknown"
 
     def camera_info(self, stream: str | None = None) -> dict:
-        """Width and height from the stream; with a sidecar also fx, fy, cx, cy (a plain video
-        carries no intrinsics: camera.json gives them)."""
+        """Width and height; fx, fy, cx, cy from a sidecar (else camera.json); x264's codec."""
         i = self._stream_index(stream)
         with self._open() as c:
             cc = c.streams.video[i].codec_context or _NO_CODEC
             info = {"width_px": int(cc.width), "height_px": int(cc.height)}
         cam = (self.sidecar or {}).get("camera", {})
         info.update({k: cam[k] for k in ("fx_px", "fy_px", "cx_px", "cy_px") if k in cam})
+        info.update(codec_info(self.path, i))  # (camera.json overrides)
         return info
 
     def signal(self, stream: str) -> Signal:
