@@ -54,6 +54,14 @@ def effect_at(template, names, x, fixed, ctx):
 PROFILE_ROUNDS = 2
 
 
+def reported_values(values: dict, profiled: dict, errors: dict) -> dict:
+    """The fitted values that have a standard error: the Params', and the profiled ones an
+    effect estimated with one ("target_errors_m.truck.separation_error_m"). Also what `v2v
+    report` reprints from diagnosis.json's ranking rows."""
+    flat = flat_values(profiled or {})
+    return {**values, **{k: flat[k] for k in errors if k in flat}}
+
+
 @dataclass
 class FitResult:
     name: str
@@ -104,10 +112,8 @@ class FitResult:
         return self
 
     def reported_values(self) -> dict:
-        """The fitted values that have a standard error: the Params', and the profiled ones an
-        effect estimated with one ("target_errors_m.truck.separation_error_m")."""
-        flat = flat_values(self.profiled)
-        return {**self.values, **{k: flat[k] for k in self.errors if k in flat}}
+        """The fitted values that have a standard error (reported_values)."""
+        return reported_values(self.values, self.profiled, self.errors)
 
     def row(self) -> dict:
         return {

@@ -13,6 +13,7 @@ import dataclasses
 
 import numpy as np
 
+from effects.base import Effect
 from effects.loading import load_library
 
 from . import parallel, predict as P
@@ -85,9 +86,13 @@ def rank(
     names = names or candidates([e.name for e in model])
     n_workers = parallel.workers() if workers is None else workers
     bar = open_bar(progress, f"{label} {len(names)} effects", len(names))
-    res = parallel.fork_map(
-        fit_candidate, [(prob, nm, base, tuple(along)) for nm in names], n_workers, bar.step
+    # The searching candidates first (a periodic search is most of a ranking's time: led_pwm's
+    # ~23 s at 960 frames), so the other workers take the rest meanwhile; results in `names`' order.
+    order = sorted(range(len(names)), key=lambda i: not _searches(names[i]))
+    fits = parallel.fork_map(
+        fit_candidate, [(prob, names[i], base, tuple(along)) for i in order], n_workers, bar.step
     )
+    res = [fr for _, fr in sorted(zip(order, fits), key=lambda pair: pair[0])]
     bar.finish()
     for fr in res:
         calibrate(fr, [])
@@ -110,6 +115,15 @@ def rank(
     res.sort(key=lambda f: -f.dbic)
     flag_confounded(res)
     return res
+
+
+def _searches(name: str) -> bool:
+    """Whether the effect's fit searches (its own fit_starts, or a searchable Param): the slow
+    candidates, started first."""
+    cls = load_library().get(name)
+    return cls is not None and (
+        cls.fit_starts is not Effect.fit_starts or any(p.searchable for p in cls.params)
+    )
 
 
 # Another effect that removes at least this share of the best one's chi^2 reduction explains

@@ -64,11 +64,16 @@ def read_diagnosis(out: Path) -> dict:
 def ranking_rows_as_fits(result: dict) -> dict:
     """The selection diagnose.text.ranking_text prints, from diagnosis.json's ranking rows
     (FitResult.row): the attributes it and select.significant read, under the same names."""
+    from diagnose.fit import reported_values
+
     fits = [
         SimpleNamespace(
             name=r["effect"],
             values=r["values"],
             errors=r["errors"],
+            reported_values=lambda r=r: reported_values(
+                r["values"], r.get("profiled") or {}, r["errors"]
+            ),
             dchi2=r["delta_chi2"],
             chi2_0=r["chi2_before"],
             dbic=r["delta_bic"],
