@@ -55,11 +55,9 @@ PROFILE_ROUNDS = 2
 
 
 def reported_values(values: dict, profiled: dict, errors: dict) -> dict:
-    """The fitted values that have a standard error: the Params', and the profiled ones an
-    effect estimated with one ("target_errors_m.truck.separation_error_m"). Also what `v2v
-    report` reprints from diagnosis.json's ranking rows."""
-    flat = flat_values(profiled or {})
-    return {**values, **{k: flat[k] for k in errors if k in flat}}
+    """The fitted values with a standard error: the Params', the profiled ones an effect
+    estimated with one ("target_errors_m.truck.separation_error_m"); `v2v report` too."""
+    return {**values, **{k: v for k, v in flat_values(profiled or {}).items() if k in errors}}
 
 
 @dataclass
