@@ -215,9 +215,9 @@ class VideoSource:
         with self._open() as c:
             cc = c.streams.video[i].codec_context or _NO_CODEC
             info = {"width_px": int(cc.width), "height_px": int(cc.height)}
+            info.update(codec_info(c, self.path, i))  # (camera.json overrides)
         cam = (self.sidecar or {}).get("camera", {})
         info.update({k: cam[k] for k in ("fx_px", "fy_px", "cx_px", "cy_px") if k in cam})
-        info.update(codec_info(self.path, i))  # (camera.json overrides)
         return info
 
     def signal(self, stream: str) -> Signal:

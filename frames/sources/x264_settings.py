@@ -15,20 +15,17 @@ _SEI = re.compile(rb"x264 - core \d+.*? - options: ([ -~]*)", re.S)
 _PACKETS = 4  # x264 writes its SEI with the first frame; a few packets for a reordered start
 
 
-def x264_options(path: Path, stream_index: int = 0) -> dict[str, str] | None:
-    """x264's options as written into video stream `stream_index` of `path` ({"rc": "crf",
-    "crf": "18.0", "keyint": "250", ...}), or None where the stream carries none."""
-    import av
-
-    with av.open(str(path)) as c:
-        stream = c.streams.video[stream_index]
-        for i, packet in enumerate(c.demux(stream)):
-            found = _SEI.search(bytes(packet))
-            if found:
-                words = found.group(1).decode("ascii").split()
-                return dict(w.split("=", 1) for w in words if "=" in w)
-            if i + 1 >= _PACKETS:
-                break
+def x264_options(container, stream_index: int = 0) -> dict[str, str] | None:
+    """x264's options as written into video stream `stream_index` of an open PyAV container
+    ({"rc": "crf", "crf": "18.0", "keyint": "250", ...}), or None where it carries none."""
+    stream = container.streams.video[stream_index]
+    for i, packet in enumerate(container.demux(stream)):
+        found = _SEI.search(bytes(packet))
+        if found:
+            words = found.group(1).decode("ascii").split()
+            return dict(w.split("=", 1) for w in words if "=" in w)
+        if i + 1 >= _PACKETS:
+            break
     return None
 
 
@@ -47,8 +44,9 @@ def declared_codec(options: dict[str, str] | None) -> str | None:
     return f"{kind}:{crf:g}" if 0 <= crf <= 51 else None
 
 
-def codec_info(path: Path, stream_index: int = 0) -> dict:
-    """The camera fields the stream declares (Source.camera_info): {"codec": "h264:18",
-    "source": naming where it came from}, or {} where x264 wrote no CRF."""
-    codec = declared_codec(x264_options(path, stream_index))
+def codec_info(container, path: Path, stream_index: int = 0) -> dict:
+    """The camera fields stream `stream_index` of the open container (the file at `path`)
+    declares (Source.camera_info): {"codec": "h264:18", "source": where it came from}, or {}
+    where x264 wrote no CRF."""
+    codec = declared_codec(x264_options(container, stream_index))
     return {"codec": codec, "source": f"{path} (its x264 settings)"} if codec else {}
