@@ -217,6 +217,10 @@ def test_mutated_videos_never_raise_anything_else(tmp_path, small_videos, data):
         assert "fuzz" in str(e)  # names the file
         return
     src.streams()
+    try:
+        src.camera_info()  # (x264's settings read from a damaged start: none, no traceback)
+    except DatasetError as e:
+        assert "fuzz" in str(e)
     for item in src.frames():
         assert isinstance(item, (SourceFrame, BadFrame))
         if isinstance(item, SourceFrame):

@@ -18,14 +18,19 @@ _PACKETS = 4  # x264 writes its SEI with the first frame; a few packets for a re
 def x264_options(container, stream_index: int = 0) -> dict[str, str] | None:
     """x264's options as written into video stream `stream_index` of an open PyAV container
     ({"rc": "crf", "crf": "18.0", "keyint": "250", ...}), or None where it carries none."""
+    import av
+
     stream = container.streams.video[stream_index]
-    for i, packet in enumerate(container.demux(stream)):
-        found = _SEI.search(bytes(packet))
-        if found:
-            words = found.group(1).decode("ascii").split()
-            return dict(w.split("=", 1) for w in words if "=" in w)
-        if i + 1 >= _PACKETS:
-            break
+    try:
+        for i, packet in enumerate(container.demux(stream)):
+            found = _SEI.search(bytes(packet))
+            if found:
+                words = found.group(1).decode("ascii", "replace").split()
+                return dict(w.split("=", 1) for w in words if "=" in w)
+            if i + 1 >= _PACKETS:
+                break
+    except av.FFmpegError:  # a damaged start: no settings read (frames() reports the damage)
+        return None
     return None
 
 
