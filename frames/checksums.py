@@ -11,12 +11,11 @@ from .atomic import write_text_atomic
 
 
 def sha256_file(path: Path) -> str:
-    """Hex sha256 of a file, read in 1 MiB chunks (frames can be large)."""
-    h = hashlib.sha256()
+    """Hex sha256 of a file, streamed through one small reused buffer (hashlib.file_digest):
+    frames can be large, and the import's writer threads checksum two at once (a fresh 1 MiB
+    bytes object per read made its peak memory depend on their timing)."""
     with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def read_checksums(root: Path) -> dict[str, str]:

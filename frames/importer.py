@@ -113,10 +113,9 @@ def import_recording(
     roles, notes = choose_streams(streams, topics)
     if not roles["images"]:
         raise DatasetError(f"{source_path}: no image stream (streams: {_names(streams)})")
-    # A video has no CameraInfo stream: its image stream says what it knows (its size, a
-    # sidecar's intrinsics, the codec setting x264 wrote into it).
-    cam_stream = roles["camera_info"] or (roles["images"] if source.kind == "video" else None)
-    info = source.camera_info(cam_stream) if cam_stream else {}
+    # Without a CameraInfo stream the image stream says what it knows (a video: its size, a
+    # sidecar's intrinsics, the codec setting x264 wrote into it; Source.camera_info).
+    info = source.camera_info(roles["camera_info"] or roles["images"])
     layers = [(info.get("source", "the source's CameraInfo"), info)] if info else []
     layers += [(str(camera), cam_json)] if camera else []
     layers += [("the command line", cli)] if cli else []

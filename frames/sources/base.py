@@ -129,7 +129,9 @@ class Source(Protocol):
 
     def camera_info(self, stream: str | None = None) -> dict:
         """Intrinsics the recording carries (camera.json field names: width_px, height_px, fx_px,
-        fy_px, cx_px, cy_px, and "distortion_model" / "distortion" as recorded); {} if none."""
+        fy_px, cx_px, cy_px, and "distortion_model" / "distortion" as recorded); {} if none.
+        `stream` is a CameraInfo stream, or the image stream where the recording has none: then
+        what the image stream itself declares (a video's size, sidecar and codec), often {}."""
         ...
 
     def frames(self, stream: str | None = None) -> Iterator[SourceFrame | BadFrame]:

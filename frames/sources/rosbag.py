@@ -247,11 +247,13 @@ class RosBag:
     def camera_info(self, stream: str | None = None) -> dict:
         """The first CameraInfo message of `stream` (or of the only CameraInfo topic) as
         camera.json intrinsics (rosbag_msgs.camera_info_fields) plus "source"; {} if the bag
-        has no CameraInfo topic."""
+        has no CameraInfo topic or `stream` is an image topic (its messages carry only what
+        each frame does)."""
         with self._reader() as reader:
-            if stream is None and not any(
-                stream_kind(c.topic, c.msgtype) == KIND_CAMERA_INFO for c in reader.connections
-            ):
+            kinds = {c.topic: stream_kind(c.topic, c.msgtype) for c in reader.connections}
+            if stream is None and KIND_CAMERA_INFO not in kinds.values():
+                return {}
+            if kinds.get(stream) == KIND_IMAGE:
                 return {}
             topic = self._topic(reader, (KIND_CAMERA_INFO,), stream, "CameraInfo")
             for _conn, _t, msg, i in self._messages(reader, [topic]):
