@@ -18,8 +18,9 @@ the fit of each half scores the other:
                         where significant in one half only
   periodic              an effect with a searchable or searched frequency (a Param in Hz that
                         a search chooses: led_pwm, camera_vibration) counts only where its
-                        frequency reproduces across the halves within DIFFERENCE_SIGMAS
-                        (issue 27: a flicker search is no sink for structured leftovers)
+                        frequency reproduces across the halves within DIFFERENCE_SIGMAS or
+                        the halves' frequencies are frame-rate aliases of one line (same_line;
+                        issue 27: a flicker search is no sink for structured leftovers)
   prediction            the other half's fit must predict each half better than the model
                         alone (chi^2/dof below the model's): else nothing chosen counts
 Without a reference (the trajectories fitted per track) the halves would not share a scene:
@@ -133,7 +134,9 @@ def cross_validate(prob, base, chosen: list) -> dict:
             d = 0.0 if gap == 0 else gap / s if 0 < s < np.inf else np.nan
             diffs[f"{fa.name}.{name}"] = float(d)
         if PERIODIC.get(fa.name) in fa.values:
-            if not abs(diffs[f"{fa.name}.{PERIODIC[fa.name]}"]) <= DIFFERENCE_SIGMAS:
+            key = PERIODIC[fa.name]
+            alias = same_line(fa.values[key], fb.values[key], fa.aliases or fb.aliases)
+            if not abs(diffs[f"{fa.name}.{key}"]) <= DIFFERENCE_SIGMAS and alias is None:
                 not_reproduced.append(fa.name)
         sig = [out["halves"][h]["significance"].get(fa.name, (0, False))[1] for h in (0, 1)]
         if sig[0] != sig[1]:
@@ -168,7 +171,8 @@ def periodic_reproduces(prob, base, along, fr) -> dict:
     significant in both halves (the ranking's tests, p from the chi^2 test), and each half's
     own search must find the same frequency (within DIFFERENCE_SIGMAS) or fit that frequency
     alike (within AMBIGUOUS_DCHI2 of its own best: a half may take a frame-rate alias it cannot
-    tell apart; a sink's halves each prefer their own frequency by the look-elsewhere gain). The
+    tell apart; a sink's halves each prefer their own frequency by the look-elsewhere gain), or
+    find frame-rate aliases of one line (same_line). The
     automatic selection asks this before it counts a periodic effect (diagnose.select): a
     flicker search is no sink for structured leftovers (issue 27).
     Returns {"reproduced", "tested", "freq_hz" per half, "sigmas", "significant" per half}; not
@@ -207,15 +211,28 @@ def periodic_reproduces(prob, base, along, fr) -> dict:
         (h.chi2_1 - o.chi2_1) / max(o.chi2_1 / max(o.n - o.k, 1), 1.0) for h, o in zip(held, own)
     ]
     sig = [bool(significant(h)) for h in held]
-    agree = bool(abs(d) <= DIFFERENCE_SIGMAS or all(w <= AMBIGUOUS_DCHI2 for w in worse))
+    alias = same_line(f[0], f[1], own[0].aliases or own[1].aliases or fr.aliases)
+    agree = abs(d) <= DIFFERENCE_SIGMAS or all(w <= AMBIGUOUS_DCHI2 for w in worse) or alias
     return {
         "reproduced": bool(agree and all(sig)),
         "tested": True,
         "freq_hz": [float(x) for x in f],
         "sigmas": float(d),
+        "alias": alias,
         "dchi2_at_the_whole_frequency": [float(w) for w in worse],
         "significant": sig,
     }
+
+
+def same_line(f_a: float, f_b: float, aliases) -> str | None:
+    """How half B's frequency f_b is half A's line f_a seen through the frame rate ("+2 x fps":
+    f_b = f_a + k fps within 1 % of fps, k from the alias set's folds, diagnose.combinations.
+    fold_of; "the same frequency"), None where it is another frequency. An alias on one half is
+    the same line: a half's fewer rows per lamp may not tell the folds apart."""
+    from .combinations import fold_of  # (it imports this module)
+
+    kind = fold_of(f_b, f_a, aliases or [])
+    return None if kind == "another minimum" else kind
 
 
 def reproduces_on_halves(prob, base, along, fr) -> dict:

@@ -88,6 +88,8 @@ class FitResult:
     profiled: dict = field(default_factory=dict)
     # a search's alias set (effects.fitting.Starts.aliases): frequencies that fit nearly alike
     aliases: list = field(default_factory=list)
+    # a searched periodic fit's chi^2 reductions on the recording without it (leftover_null)
+    structured_null_dchi2: list = field(default_factory=list)
 
     @property
     def dchi2(self):
@@ -127,6 +129,7 @@ class FitResult:
             "p_F": self.p_F,
             "p_calibrated": self.p_cal,
             "null_delta_chi2": self.null_dchi2,
+            "structured_null_delta_chi2": self.structured_null_dchi2,
             "p_calibrated_is_lower_bound": not self.calibrated,
             "n": self.n,
             "k": self.k,
@@ -268,11 +271,7 @@ def fit_effect(
     for i, nm in enumerate(names):
         if proto.fit_choices:
             break
-        if (
-            not np.isfinite(err[i])
-            or err[i] > UNDETERMINED_SHARE * span[i]
-            or np.linalg.norm(J[:, i]) == 0
-        ):
+        if not np.isfinite(err[i]) or err[i] > UNDETERMINED_SHARE * span[i] or not J[:, i].any():
             flags.append(f"undetermined: {nm}")
         for j in range(i + 1, len(names)):
             if abs(corr[i, j]) > CORRELATED_R:

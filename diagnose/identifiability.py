@@ -4,10 +4,11 @@ which frames make each parameter observable, and every ranking row's correlation
 model (ranking_identifiability).
 
 The joint covariance: the whitened residuals' Jacobian J (n x k, forward differences at the
-fitted values) over every fitted parameter of the chosen effects (diagnose.joint_fit.JointParams)
-and, without a reference, the target's trajectory and the camera height (diagnose.nuisance: the
-scene unknowns, which reference_free.Problem otherwise profiles out); cov = (J^T J)^-1 scaled by
-chi^2/dof (at least 1), as diagnose.fit.covariance. With a reference the scene is known: no scene
+fitted values) over every fitted parameter of the chosen effects, their profiled values with a
+standard error (diagnose.profiled_params: lamp_geometry's per-target pairs) and, without a
+reference, the target's trajectory and the camera height (diagnose.nuisance: the scene unknowns,
+which reference_free.Problem otherwise profiles out); cov = (J^T J)^-1 scaled by chi^2/dof (at
+least 1), as diagnose.fit.covariance. With a reference the scene is known: no scene
 unknowns (the flux's common scale is profiled in closed form, which leaves the marginal errors).
 
 Confounded: |r| > CONFOUNDED_R. What would separate a pair: per frame, how much of one
@@ -25,7 +26,7 @@ import numpy as np
 from effects.fitting import residual_frames
 
 from .fit import CORRELATED_R, covariance
-from .joint_fit import JointParams
+from .profiled_params import ReportedParams
 from .ambiguity import ambiguity
 from .structure import context
 
@@ -62,8 +63,8 @@ def _scene(prob, effects):
     return labels, eta, prob.nu.scale() * 1e-3
 
 
-def _jacobian(prob, base, stack: JointParams, extra=None):
-    """(labels, J, r, ev) at the stack's values (extra: one more JointParams, e.g. a ranking
+def _jacobian(prob, base, stack: ReportedParams, extra=None):
+    """(labels, J, r, ev) at the stack's values (extra: one more ReportedParams, e.g. a ranking
     candidate, at its values) with the scene unknowns where there are any."""
     stacks = [stack] + ([extra] if extra is not None else [])
     x = np.concatenate([s.x0 for s in stacks])
@@ -241,7 +242,7 @@ def identifiability(prob, base, fits: list) -> dict:
     (were the others known; their ratio is the confounding's cost), "correlation" (k x k),
     "confounded" (confounded_groups), "parameters" (one row each: label, value, sigma,
     inflation, the largest |r| partner, observable_from) and "scene_unknowns" (their labels)."""
-    stack = JointParams(prob, fits)
+    stack = ReportedParams(prob, fits)
     labels, J, r, ev = _jacobian(prob, base, stack)
     if not labels:
         return {"labels": [], "parameters": [], "confounded": [], "scene_unknowns": []}
@@ -299,14 +300,14 @@ def ranking_identifiability(prob, base, fits: list, ranking: list) -> list[dict]
     candidate added at its ranking values, and where each is observable from (as identifiability);
     a chosen effect's from the joint model itself. One dict per row: {"correlations": {param:
     {other: r}}, "observability": {param: observable_from rows}}."""
-    model = JointParams(prob, fits)
+    model = ReportedParams(prob, fits)
     chosen = {f.name for f in fits}
     out = []
     for fr in ranking:
         if not fr.names:
             out.append({"correlations": {}, "observability": {}})
             continue
-        extra = None if fr.name in chosen else JointParams(prob, [fr])
+        extra = None if fr.name in chosen else ReportedParams(prob, [fr])
         labels, J, _, ev = _jacobian(prob, base, model, extra)
         chi2 = float(ev["r"] @ ev["r"])
         corr = np.nan_to_num(covariance(J, chi2, J.shape[1])[1])

@@ -21,6 +21,7 @@ from .combinations import try_alias_partners
 from .cross_validate import reproduced_first, reproduces_on_halves
 from .fit import FitResult, full_effect, open_bar
 from .joint_fit import chi2_without, fit_candidate, refit_jointly
+from .leftover_null import needs_leftover_null, null_args, scaled_dchi2
 from .problem import Problem
 from .significance import (  # noqa: F401 (the ranking's tests, imported from here by callers)
     CONSISTENT_CHI2_DOF,
@@ -81,7 +82,9 @@ def rank(
 
     Only candidates significant before calibration get the noise-only runs: calibration can
     only raise p (its factor is >= 1), so for the others p before it is a lower bound that is
-    already not significant (FitResult.calibrated False; the tables print it as ">=")."""
+    already not significant (FitResult.calibrated False; the tables print it as ">=").
+    A searched periodic candidate is also calibrated on the recording without its own fit
+    (diagnose.leftover_null: one more search, the larger factor counts)."""
     model = list(base) + [full_effect(f) for f in along]
     names = names or candidates([e.name for e in model])
     n_workers = parallel.workers() if workers is None else workers
@@ -110,8 +113,17 @@ def rank(
             bar.step,
         )
         bar.finish()
+        periodic = [fr for fr in need if needs_leftover_null(fr)]
+        structured = {}
+        if periodic:
+            bar = open_bar(progress, f"{label} leftover null of {len(periodic)}", len(periodic))
+            args = [null_args(prob, base, tuple(along), fr) for fr in periodic]
+            left = parallel.fork_map(fit_candidate, args, n_workers, bar.step)
+            bar.finish()
+            structured = {id(fr): [scaled_dchi2(lf)] for fr, lf in zip(periodic, left)}
         for i, fr in enumerate(need):
-            calibrate(fr, [float(nulls[s * len(need) + i].dchi2) for s in range(n_null)])
+            white = [float(nulls[s * len(need) + i].dchi2) for s in range(n_null)]
+            calibrate(fr, white, structured.get(id(fr), []))
     res.sort(key=lambda f: -f.dbic)
     flag_confounded(res)
     return res

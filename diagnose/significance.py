@@ -23,12 +23,19 @@ def p_text(p: float, calibrated: bool) -> str:
     return f"{p:.3g}" if calibrated else f">= {p:.3g}"
 
 
-def calibrate(fr: FitResult, null_dchi2: list) -> None:
+def calibrate(fr: FitResult, null_dchi2: list, structured=None) -> None:
     """fr.p_cal from its chi^2 reduction against what pure-noise refits of the same effect
-    reduce chi^2 by (null_dchi2; none: factor 1, and p_cal is a lower bound)."""
+    reduce chi^2 by (null_dchi2; none: factor 1, and p_cal is a lower bound) and, for a searched
+    periodic effect, what its search takes out of the recording without its fit (structured:
+    chi^2 reductions, diagnose.leftover_null; None: kept as it was, [] cleared): the larger
+    factor counts."""
     fr.null_dchi2, fr.calibrated = list(null_dchi2), bool(null_dchi2)
-    # Calibration factor: how much a pure-noise refit reduces chi^2 compared with chi^2_k.
+    if structured is not None:
+        fr.structured_null_dchi2 = list(structured)
+    # Calibration factor: how much a null refit reduces chi^2 compared with chi^2_k.
     c = max(1.0, float(np.mean(null_dchi2)) / fr.k) if null_dchi2 else 1.0
+    if fr.structured_null_dchi2 and null_dchi2:
+        c = max(c, float(np.mean(fr.structured_null_dchi2)) / fr.k)
     s2 = max(fr.chi2_1 / max(fr.n - fr.k, 1), 1.0)
     fr.p_cal = min(1.0, fr.trials * chi2_sf(max(fr.dchi2, 0.0) / (c * s2), fr.k))
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from frames.atomic import write_text_atomic
 
+from ..fit import reported_values
 from ..select import p_text
 from ..verdict import follows_text
 from .crops import crop_frames, crops
@@ -198,7 +199,8 @@ def write_html(
     for i, r in enumerate(summary["ranking"], 1):
         vals = ", ".join(
             f"{k} = {_fmt(v)} \u00b1 {_fmt(r['errors'].get(k, float('nan')), 2)}"
-            for k, v in r["values"].items()
+            # (and the profiled values with an error: lamp_geometry's per target)
+            for k, v in reported_values(r["values"], r.get("profiled"), r["errors"]).items()
         )
         rrows.append(
             {
@@ -272,13 +274,14 @@ def write_html(
                 "ranking",
             )
         ]
-        body.append(identifiability_section(summary, _table))
-        body.append(cross_validation_section(summary))
     else:
         body += [
             "<h2>Which effect is missing</h2><p>Ranking skipped (--add without --rank): "
             "the ladder shows the effects given.</p>"
         ]
+    # (the chosen or the added model's: diagnose computes both with or without the ranking)
+    body.append(identifiability_section(summary, _table))
+    body.append(cross_validation_section(summary))
     body += [
         "<h2>Ladder: the model, then each effect added at its fitted values</h2>"
         + _table(
