@@ -33,6 +33,8 @@ from .problem import Problem
 
 # Effects whose frequency a search chooses (cross_validate.PERIODIC's): the ones calibrated here.
 SEARCHED = ("led_pwm", "camera_vibration")
+# The ranking's flag where the leftover null raised the calibration (diagnose.select.rank).
+LEFTOVER_FLAG = "calibrated on its leftover: its search finds {:.3g} without its fit (x chi2/dof)"
 
 
 def needs_leftover_null(fr: FitResult) -> bool:

@@ -21,7 +21,7 @@ from .combinations import try_alias_partners
 from .cross_validate import reproduced_first, reproduces_on_halves
 from .fit import FitResult, full_effect, open_bar
 from .joint_fit import chi2_without, fit_candidate, refit_jointly
-from .leftover_null import needs_leftover_null, null_args, scaled_dchi2
+from .leftover_null import LEFTOVER_FLAG, needs_leftover_null, null_args, scaled_dchi2
 from .problem import Problem
 from .significance import (  # noqa: F401 (the ranking's tests, imported from here by callers)
     CONSISTENT_CHI2_DOF,
@@ -124,6 +124,8 @@ def rank(
         for i, fr in enumerate(need):
             white = [float(nulls[s * len(need) + i].dchi2) for s in range(n_null)]
             calibrate(fr, white, structured.get(id(fr), []))
+            if fr.structured_null_dchi2 and fr.structured_null_dchi2[0] > max(white + [fr.k]):
+                fr.flags.append(LEFTOVER_FLAG.format(fr.structured_null_dchi2[0]))
     res.sort(key=lambda f: -f.dbic)
     flag_confounded(res)
     return res

@@ -105,6 +105,7 @@ def test_a_sink_for_a_mosaics_leftover_is_calibrated_away_and_a_real_flicker_is_
     assert significant(white_only), white_only.row()
     if hidden == "mosaic":
         assert not significant(fr), (fr.values, fr.p_cal, fr.structured_null_dchi2)
+        assert any(f.startswith("calibrated on its leftover") for f in fr.flags), fr.flags
     else:
         assert significant(fr), (fr.values, fr.p_cal, fr.structured_null_dchi2)
         assert fr.values["freq_hz"] == pytest.approx(400.0, rel=0.01)
