@@ -33,6 +33,7 @@ import copy
 
 import numpy as np
 
+from effects.frame_aliases import FOLD_ORDER, fold_kind
 from effects.sinusoid_search import AMBIGUOUS_DCHI2
 
 from .fit import full_effect
@@ -135,7 +136,8 @@ def cross_validate(prob, base, chosen: list) -> dict:
             diffs[f"{fa.name}.{name}"] = float(d)
         if PERIODIC.get(fa.name) in fa.values:
             key = PERIODIC[fa.name]
-            alias = same_line(fa.values[key], fb.values[key], fa.aliases or fb.aliases)
+            fa_hz, fb_hz = fa.values[key], fb.values[key]
+            alias = same_line(fa_hz, fb_hz, fa.aliases) or same_line(fb_hz, fa_hz, fb.aliases)
             if not abs(diffs[f"{fa.name}.{key}"]) <= DIFFERENCE_SIGMAS and alias is None:
                 not_reproduced.append(fa.name)
         sig = [out["halves"][h]["significance"].get(fa.name, (0, False))[1] for h in (0, 1)]
@@ -211,7 +213,9 @@ def periodic_reproduces(prob, base, along, fr) -> dict:
         (h.chi2_1 - o.chi2_1) / max(o.chi2_1 / max(o.n - o.k, 1), 1.0) for h, o in zip(held, own)
     ]
     sig = [bool(significant(h)) for h in held]
-    alias = same_line(f[0], f[1], own[0].aliases or own[1].aliases or fr.aliases)
+    # (the frame rate from the first alias set there is, about its own best)
+    sets = [(h.aliases, h.values[key]) for h in own] + [(fr.aliases, fr.values[key])]
+    alias = same_line(f[0], f[1], *next(((a, r) for a, r in sets if a), ([], None)))
     agree = abs(d) <= DIFFERENCE_SIGMAS or all(w <= AMBIGUOUS_DCHI2 for w in worse) or alias
     return {
         "reproduced": bool(agree and all(sig)),
@@ -224,15 +228,28 @@ def periodic_reproduces(prob, base, along, fr) -> dict:
     }
 
 
-def same_line(f_a: float, f_b: float, aliases) -> str | None:
-    """How half B's frequency f_b is half A's line f_a seen through the frame rate ("+2 x fps":
-    f_b = f_a + k fps within 1 % of fps, k from the alias set's folds, diagnose.combinations.
-    fold_of; "the same frequency"), None where it is another frequency. An alias on one half is
-    the same line: a half's fewer rows per lamp may not tell the folds apart."""
-    from .combinations import fold_of  # (it imports this module)
-
-    kind = fold_of(f_b, f_a, aliases or [])
-    return None if kind == "another minimum" else kind
+def same_line(f_a: float, f_b: float, aliases, f_ref: float | None = None) -> str | None:
+    """How half B's frequency f_b is half A's line f_a seen through the frame rate ("+2 x fps",
+    "-1 x fps, folded": f_b = |f_a + k fps| within 1 % of fps for |k| <= FOLD_ORDER,
+    effects.frame_aliases.fold_kind; "the same frequency"), None where it is another frequency
+    or the alias set (searched about f_ref, default f_a) gives no frame rate. An alias on one
+    half is the same line: a half's fewer rows per lamp may not tell the folds apart."""
+    ref = f_a if f_ref is None else f_ref
+    rates = [
+        (a["freq_hz"] - ref) / int(a["kind"].split()[0])
+        for a in aliases or []
+        if a["kind"].endswith(" x fps") and a["kind"].split()[0].lstrip("+-").isdigit()
+    ]
+    rates = [r for r in rates if r > 0]
+    if not rates:
+        return None
+    fps = float(np.median(rates))
+    if abs(f_b - f_a) < 0.01 * fps:
+        return "the same frequency"
+    kind = fold_kind(f_b, f_a, fps)
+    if kind == "minimum" or abs(int(kind.split()[0])) > FOLD_ORDER:
+        return None
+    return kind
 
 
 def reproduces_on_halves(prob, base, along, fr) -> dict:

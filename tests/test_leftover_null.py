@@ -71,7 +71,12 @@ def test_an_alias_on_one_half_is_the_same_line():
     assert same_line(400.0, 400.05, aliases) == "the same frequency"
     assert same_line(400.0, 400.0 + 2.5 * fps, aliases) is None  # (between two folds)
     assert same_line(400.0, 1361.0, aliases) is None
+    assert same_line(400.0, 400.0 + 5 * fps, aliases) is None  # (beyond the folds reported)
     assert same_line(400.0, 472.0, []) is None  # (no alias set: no frame rate to fold by)
+    # a fold through zero: 50 - 2 x 36 = -22 Hz is 22 Hz in the mirrored phase
+    assert same_line(50.0, 22.0, [{"freq_hz": 86.0, "kind": "+1 x fps"}]) == "-2 x fps, folded"
+    # the alias set searched about another best (half B's own): its frame rate all the same
+    assert same_line(400.0, 472.0, [{"freq_hz": 508.0, "kind": "+1 x fps"}], 472.0) == "+2 x fps"
 
 
 @pytest.mark.slow
