@@ -133,11 +133,17 @@ def frame_targets(lamps: dict, log_tracks) -> tuple:
     return np.asarray(names, dtype=str), np.asarray(offsets, dtype=float)
 
 
-def load(root, frames: list | None = None, without_reference: bool = False) -> Observations:
+def load(
+    root, frames: list | None = None, without_reference: bool = False, pixels: dict | None = None
+) -> Observations:
     """Detect the lamps in every frame of a dataset (frames: restrict to these ids).
     without_reference: a dataset with neither truth.json nor truth.csv is loaded with the
     trajectories to be fitted (diagnose.reference_free) instead of raising: obs.tracks empty,
-    the nuisance not yet started (diagnose.reference_free.Problem starts it)."""
+    the nuisance not yet started (diagnose.reference_free.Problem starts it).
+    pixels: PixelFormat fields a model believes (FrameModel.pixels, e.g. a color_filter_array
+    found on frames declared grey): every frame measured under them (not from the cache), so
+    that the frames usable only under that model are in (remeasure keeps the declared frame
+    set: a mosaic read as grey loses a lamp broken into a sliver of rows); a note says so."""
     root = Path(root)
     ds = open_dataset(root)
     notes = list(ds.notes)
@@ -182,37 +188,17 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the render already warned about a readout overrun
         cfg = load_config(cfgd)
-    rec = {
-        k: []
-        for k in (
-            "fid",
-            "track",
-            "t",
-            "v",
-            "att",
-            "K",
-            "lt",
-            "ro",
-            "down",
-            "ref",
-            "exp",
-            "uv",
-            "flux",
-            "m2",
-            "var",
-            "noise",
-            "rows",
-            "ptc_level",
-            "ptc_sd",
-            "ptc_n",
-            "log_track",
-        )
-    }
+    per_frame = "fid track t v att K lt ro down ref exp log_track".split()
+    rec = {k: [] for k in per_frame + list(IMAGE_MEASUREMENTS)}
     dropped = {}
     W = H = None
     cache = MeasurementCache(root, cfg.lamps)
-    # (the frames not cached yet measured in worker processes first; the loop below reads none)
-    cache.prefetch({f: ds.frame_paths[f] for f in ids if ds.log_row(f) is not None}, workers())
+    if pixels:
+        pixels = with_site_gains(pixels, [ds.frame_paths[f] for f in ids])
+        notes.append(f"every frame measured with its pixels read as {pixels}")
+    else:
+        # (the frames not cached yet measured in worker processes first; the loop reads none)
+        cache.prefetch({f: ds.frame_paths[f] for f in ids if ds.log_row(f) is not None}, workers())
     sensors = []  # every frame's declared sensor
     metas = []  # and header
     for fid in ids:
@@ -220,7 +206,8 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
         if log is None:
             dropped[fid] = "no log row"
             continue
-        got = cache.measure(fid, ds.frame_paths[fid])
+        path = ds.frame_paths[fid]
+        got = measure_image(path, cfg.lamps, pixels) if pixels else cache.measure(fid, path)
         if "meta" in got:
             sensors.append(got["meta"].sensor())
             metas.append(got["meta"])
@@ -311,7 +298,9 @@ def load(root, frames: list | None = None, without_reference: bool = False) -> O
         if len(codecs) > 1:
             obs.notes.append(f"the frames declare codecs {codecs}: the floors take {codecs[0]}")
     mosaics = {m.cfa_pattern for m in metas} - {"none"}
-    if len(mosaics) == 1:  # a declared mosaic: its site gains measured over all the frames
+    if (
+        len(mosaics) == 1 and not pixels
+    ):  # a declared mosaic: its site gains measured over all the frames
         obs = remeasure(obs, {"cfa_pattern": mosaics.pop()})
     return obs
 
@@ -349,8 +338,7 @@ def remeasure(obs: Observations, pixels: dict) -> Observations:
     ds = open_dataset(obs.root)
     lamps = obs.cfg.lamps
     paths = [ds.frame_paths[str(fid)] for fid in obs.frame_id]
-    if pixels.get("cfa_pattern", "none") != "none" and pixels.get("site_gains") is None:
-        pixels = {**pixels, "site_gains": site_gains_of(paths, pixels)}
+    pixels = with_site_gains(pixels, paths)
     got = {k: [] for k in IMAGE_MEASUREMENTS}
     kept = 0
     for i, path in enumerate(paths):
@@ -369,6 +357,15 @@ def remeasure(obs: Observations, pixels: dict) -> Observations:
             f"{kept} frame(s) not usable read as {pixels}: their measurements as declared"
         ]
     return out
+
+
+def with_site_gains(pixels: dict, paths) -> dict:
+    """pixels with a mosaic's site gains measured over the frames at paths where it has none
+    (diagnose.measure.site_gains_of: the lamps' spectrum and filters are the same in every
+    frame, a frame's own measure scatters ~15 %)."""
+    if pixels.get("cfa_pattern", "none") != "none" and pixels.get("site_gains") is None:
+        return {**pixels, "site_gains": site_gains_of(paths, pixels)}
+    return pixels
 
 
 # Observations' field of a measure_image key, where the names differ.

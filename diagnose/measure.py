@@ -14,6 +14,7 @@ import hashlib
 import os
 import pickle
 import sys
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -119,7 +120,8 @@ def measure_image(path: Path, lamps, pixels: dict | None = None) -> dict:
     tone curve undone, mosaic divided by its site gains), or as `pixels` (PixelFormat fields:
     what a model believes instead) says."""
     from estimate.codec import codec_of
-    from estimate.detect import detect_lamps  # (imports cv2: only where frames are measured)
+    from estimate.detect import FIT_MAX_RADIUS_PX, detect_lamps  # (imports cv2: only here)
+    from estimate.lamp_model import smear_per_skew_of
     from estimate.pairing import geometry_of
 
     try:
@@ -135,7 +137,8 @@ def measure_image(path: Path, lamps, pixels: dict | None = None) -> dict:
     sites = None
     if not fmt.linear_grey:  # (clipped pixels become +inf: saturated whatever the curve)
         (signal, sites), saturation_level = linear_frame(signal, fmt, saturation_level), None
-    det = detect_lamps(
+    detect = partial(
+        detect_lamps,
         signal,
         lamp_size_ratio=lamps.diameter_m / lamps.separation_m,
         saturation_level=saturation_level,
@@ -144,23 +147,89 @@ def measure_image(path: Path, lamps, pixels: dict | None = None) -> dict:
         # them in, the geometric choice found no pair in one frame in four of a Bayer render)
         sites=sites,
         codec=codec_of(meta),  # (a declared codec's ringing left out: estimate.codec)
+        # (a mosaic's centres from the per-site fit: site_centre)
+        fit_max_radius_px=0.0 if sites is None else FIT_MAX_RADIUS_PX,
+        smear_per_skew=smear_per_skew_of(meta),
     )
+    det = settled_detection(detect)
+    if det.status == "saturated_fitted":  # (diagnose's moments and flux are clipped: dropped)
+        return {"meta": meta, "dropped": f"saturated: {det.reason}"}
     if not det.usable:
         return {"meta": meta, "dropped": f"{det.status}: {det.reason}"}
     bl = (det.left, det.right)
     lvl, sd, npair = photon_transfer(signal, det, det.background, lamps)
     return {
         "meta": meta,
-        "uv": [[b.u, b.v] for b in bl],
+        "uv": [site_centre(b)[0] for b in bl],
         "flux": [b.flux for b in bl],
         "m2": [_moments(signal, b, det.background) for b in bl],
-        "var": [[b.var_u, b.var_v] for b in bl],
+        "var": [site_centre(b, det.noise)[1] for b in bl],
         "noise": det.noise,
         "rows": [(b.rows, b.row_w) for b in bl],
         "ptc_level": lvl,
         "ptc_sd": sd,
         "ptc_n": npair,
     }
+
+
+def site_centre(blob, noise: float = 1.0) -> tuple:
+    """A lamp's centre ([u, v] px) and its centroid variance factors ([var_u, var_v] per unit
+    pixel noise: estimate.detect's): the per-site fit's (estimate.lampfit, blob.fit: a mosaic's
+    every site weighed by its own gain) where it converged, else the blob's moments. On a mosaic
+    the moments of the grey image (its weak sites quieted: frames.response.quiet_weak_sites)
+    keep the gate's bias and the weak sites' amplified noise near the lamp: on the small
+    preset's 32 RGGB frames (tools/mosaic_costs.py) diagnose's position error was 1.50x a grey
+    sensor's with them, 1.1x with the fit. The fit's centre carries no pixelisation bias, which
+    diagnose's prediction (diagnose.lamp_image: the lamp's own centroid) does not model either;
+    noise: the frame's background noise, the unit of the variance factors."""
+    f = blob.fit
+    if f is None or not f.converged or not (noise > 0):
+        return [blob.u, blob.v], [blob.var_u, blob.var_v]
+    return [f.u, f.v], [f.var_u / noise**2, f.var_v / noise**2]
+
+
+# Lamp fits after the first on a mosaic whose noise is scaled to the fit's residuals (each
+# pass's residuals are the last fit's: a fit held near skew 0 by too strong priors misfits the
+# pixels, and its residuals overstate the noise), and the change in scale that ends them.
+SITE_NOISE_PASSES = 2
+SITE_NOISE_SETTLED = 0.1
+
+
+def settled_detection(detect):
+    """detect() (estimate.detect.detect_lamps with its frame and settings bound), then again
+    under site_fit_noise's scaled model while that changes (at most SITE_NOISE_PASSES more):
+    a grey frame's or a mosaic's with its noise measured is the first."""
+    det = detect()
+    for _ in range(SITE_NOISE_PASSES):
+        if (noise := site_fit_noise(det)) is None:
+            break
+        det = detect(pixel_noise=noise)
+    return det
+
+
+def site_fit_noise(det):
+    """A mosaic frame's noise model for its next lamp fit (estimate.detect's pixel_noise), or
+    None to keep the last: where no background noise was measured (a sensor without a
+    pedestal: its dark sites read 0, their MAD is 0) the fit weighs its sites by a relative
+    shot-noise model (estimate.frame_fit.relative_shot_noise, 1 at the lamps' peak); its scale
+    from the lamps' residuals (estimate.frame_fit.residual_scale), None once it changes by less
+    than SITE_NOISE_SETTLED. Unscaled, the fit's absolute priors (size, skew) outweighed the
+    pixels: a 30 m/s lamp at 8 m held near skew 0, its v 0.3 px off, diagnose's position error
+    1.12x a grey sensor's on the small preset's 32 RGGB frames; scaled, 0.9x
+    (tools/mosaic_costs.py). (`v2v evaluate`'s fit keeps the relative model: its row timing
+    answers the once-scaled fit worse, 2.1x -> 3.9x the compensated error.)"""
+    from estimate.frame_fit import residual_scale
+    from estimate.pixel_noise import PixelNoise
+
+    n = det.pixel_noise
+    fits = [b.fit for b in (det.left, det.right) if b is not None]
+    if n is None or not n.source.startswith("relative") or len(fits) < 2 or None in fits:
+        return None
+    scale = residual_scale(fits)
+    if scale is None or abs(scale - 1.0) < SITE_NOISE_SETTLED:
+        return None
+    source = n.source.split(", scaled")[0] + ", scaled to the lamp fits' residuals"
+    return PixelNoise(n.read_var * scale, n.shot_per_unit * scale, source=source)
 
 
 def site_gains_of(paths, pixels: dict) -> tuple:
@@ -194,6 +263,11 @@ _MEASURING_MODULES = (
     "frames/signal_stats.py",
     "frames/sensor.py",
     "frames/response.py",
+    "estimate/frame_fit.py",  # (a mosaic's centres: the per-site lamp fit)
+    "estimate/lampfit.py",
+    "estimate/lampfit_core.py",
+    "estimate/lamp_model.py",
+    "estimate/pixel_noise.py",
 )
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .lamp_model import lamp_model
+from .lamp_model import N_PARAMS, lamp_model
 from .lampfit import fit_lamps, moment_start
 from .lampfit_clipped import refusal
 from .lampfit_core import LampFit, lamp_params
@@ -167,6 +167,18 @@ def fit_frame_lamps(
             if f.centre != "fit":
                 notes.append(f"{side} lamp bloomed: {f.centre}, checked by its bloom-free edge fit")
     return "; ".join(notes)
+
+
+def residual_scale(fits: list[LampFit]) -> float | None:
+    """The factor a noise model's variances take to match the fits' residuals: their pixels'
+    chi^2 (the priors' part left out: under a model far too noisy it is most of it) over its
+    degrees of freedom (pixels less the parameters fitted, N_PARAMS a lamp), or None where they
+    leave none (or no residual: a noiseless frame keeps its model). For a relative model
+    (relative_shot_noise: 1 at the peak, thousands of times a real sensor's variance there):
+    its scale (diagnose.measure.site_fit_noise)."""
+    chi2 = sum(f.chi2 - f.prior_chi2 for f in fits)
+    dof = sum(f.n_pixels for f in fits) - N_PARAMS * len(fits)
+    return chi2 / dof if dof > 0 and chi2 > 0 and np.isfinite(chi2) else None
 
 
 def relative_shot_noise(level: float, peak: float) -> PixelNoise:

@@ -57,6 +57,7 @@ class LampFit:
     fitted_pixels: "np.ndarray | None" = None
     centre: str = "fit"  # "charge centroid": a bloomed lamp's (estimate.lampfit_bloom)
     checks: "dict | None" = None  # what estimate.lampfit_bloom.refusal judges (None: nothing)
+    prior_chi2: float = 0.0  # the priors' part of chi2 (size, skew: not the pixels')
 
     @property
     def var_u(self) -> float:
@@ -233,6 +234,7 @@ def fit_from_starts(
                 skew=float(p[i, 6]),
                 cov=cov,
                 chi2=float((r[i] ** 2 * W[i]).sum() + pchi[i]),
+                prior_chi2=float(pchi[i]),
                 n_pixels=int(wmask[i].sum()),
                 n_censored=int(n_cens[i]),
                 converged=ok,

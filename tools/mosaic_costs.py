@@ -10,7 +10,8 @@ G 0.1, B 0.03) and the same mosaic hidden (imported as grey). Prints for each `v
 compensated and continuous-time position RMS over usable frames as a multiple of the clean one,
 and each one's mean error over its bound (crb_frame_pos_m, crb_ct_pos_m); then diagnose's
 position RMS (diagnose.ladder) with the mosaic declared, hidden and ignored, and hidden with
-color_filter_array fitted (diagnose.fit.fit_effect).
+color_filter_array fitted (diagnose.fit.fit_effect), on the frames usable read as grey and on
+every frame read as the fit says (diagnose.data.load(..., pixels=...)).
 """
 
 from __future__ import annotations
@@ -77,15 +78,22 @@ def evaluate_errors(root: Path) -> dict:
     return out
 
 
-def diagnose_rms(root: Path, fit_cfa: bool = False) -> float:
+def diagnose_rms(root: Path, fit_cfa: bool = False, readmit: bool = False) -> tuple:
+    """diagnose's position RMS (m) and its frame count: with color_filter_array fitted if
+    fit_cfa, and with readmit every frame measured as that fit reads the pixels (the frames
+    usable only under it in: diagnose.data.load's pixels)."""
     from diagnose.data import load
     from diagnose.fit import fit_effect, full_effect
+    from diagnose.frame_model import frame_model
     from diagnose.ladder import ladder
     from diagnose.problem import Problem
 
     prob = Problem(load(root))
     effects = [full_effect(fit_effect(prob, "color_filter_array"))] if fit_cfa else []
-    return ladder(prob, [], effects)[-1]["pos_rms_m"]
+    if readmit:
+        pixels = frame_model(prob.obs, effects).pixels
+        prob, effects = Problem(load(root, pixels=pixels)), []
+    return ladder(prob, [], effects)[-1]["pos_rms_m"], prob.obs.n
 
 
 def main() -> None:
@@ -108,14 +116,18 @@ def main() -> None:
         )
     if args.no_diagnose:
         return
-    clean = diagnose_rms(roots["clean"])
-    for label, root, fit in (
-        ("declared", roots["bayer_declared"], False),
-        ("hidden, ignored", roots["bayer"], False),
-        ("hidden, color_filter_array fitted", roots["bayer"], True),
+    clean, n_clean = diagnose_rms(roots["clean"])
+    for label, root, fit, readmit in (
+        ("declared", roots["bayer_declared"], False, False),
+        ("hidden, ignored", roots["bayer"], False, False),
+        ("hidden, color_filter_array fitted", roots["bayer"], True, False),
+        ("hidden, fitted, frames read as it says", roots["bayer"], True, True),
     ):
-        rms = diagnose_rms(root, fit)
-        print(f"diagnose {label:34s} {rms * 100:.2f} cm ({rms / clean:.2f}x clean)")
+        rms, n = diagnose_rms(root, fit, readmit)
+        print(
+            f"diagnose {label:38s} {rms * 100:.2f} cm ({rms / clean:.2f}x clean; {n} frames, "
+            f"clean {n_clean})"
+        )
 
 
 if __name__ == "__main__":
