@@ -72,14 +72,15 @@ def fit_frame_lamps(
     likelihood; radius_px: the lamps' expected radius (fit_lamps); smear_per_skew: the frame's
     exposure / line time (fit_lamps); sites: a mosaic's frames.response.SiteSampling (None: a
     grey frame): the lamps fitted on its equalised sites, each weighed by its own gain, and the
-    read noise measured on the strongest sites (site_read_noise). Lamps larger than
-    max_radius_px (half their box's larger side) are left to the moments, unless clipped on a
-    grey frame. Returns a note for the detection's reason ("" when there is nothing to say)."""
+    read noise measured on the strongest sites (site_read_noise); a clipped lamp there on the
+    colours it does not clip (clipped_colours). Lamps larger than max_radius_px (half their
+    box's larger side) are left to the moments, unless clipped. Returns a note for the
+    detection's reason ("" when there is nothing to say)."""
     lamps = [det.left, det.right]
     radius = [0.5 * max(b.bbox[2], b.bbox[3]) for b in lamps]
-    # A clipped grey lamp is fitted at any size (its moments are biased: its edge is fitted,
-    # estimate.lampfit_clipped); a mosaic's clipped sites are not modelled above the size.
-    if max(radius) > max_radius_px and not (sites is None and any(b.n_saturated for b in lamps)):
+    # A clipped lamp is fitted at any size (its moments are biased: its edge is fitted,
+    # estimate.lampfit_clipped; on a mosaic its clipped sites censored, the rest per site).
+    if max(radius) > max_radius_px and not any(b.n_saturated for b in lamps):
         return ""
     boxes = [b.bbox for b in lamps]
     wins, org, valid = cut_windows(img, boxes, FIT_MARGIN_PX)
@@ -96,6 +97,8 @@ def fit_frame_lamps(
         wins, _, _ = cut_windows(eq, boxes, FIT_MARGIN_PX)
         gw, _, _ = cut_windows(sites.site_gain, boxes, FIT_MARGIN_PX)
         gains = np.where(valid, gw, 1.0)
+        if censor is not None:
+            valid = valid & ~clipped_colours(censor, boxes, gains, valid)
     cens = level = None
     if censor is not None:
         cw, _, _ = cut_windows(censor.astype(np.float64), boxes, FIT_MARGIN_PX)
@@ -167,6 +170,23 @@ def fit_frame_lamps(
             if f.centre != "fit":
                 notes.append(f"{side} lamp bloomed: {f.centre}, checked by its bloom-free edge fit")
     return "; ".join(notes)
+
+
+def clipped_colours(censor, boxes, gains, valid) -> np.ndarray:
+    """(n, h, w) bool: in each lamp window of a mosaic, every site of a colour that clips there
+    (its gain that of a censored pixel), to be left out of the fit: the lamp is fitted on the
+    colours it does not clip (a red lamp at 2 x the white level: its G sites, at 0.1 of it,
+    show the whole disk), whose gains relative to each other a clipped frame still measures
+    (frames.response.estimate_site_gains, each against the clipped R's neighbour mean: G 0.19
+    and B 0.057 for 0.1 and 0.03). Kept, the clipped colour's edge sites, read against those
+    gains, pulled the centre 0.05-0.13 px (tests/test_mosaic_diagnose.py)."""
+    cw, _, _ = cut_windows(censor.astype(np.float64), boxes, FIT_MARGIN_PX)
+    clipped = (cw > 0.5) & valid
+    out = np.zeros_like(clipped)
+    for k in range(len(boxes)):
+        if clipped[k].any():
+            out[k] = np.isin(gains[k], np.unique(gains[k][clipped[k]])) & valid[k]
+    return out
 
 
 def residual_scale(fits: list[LampFit]) -> float | None:

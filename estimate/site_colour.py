@@ -16,7 +16,9 @@ lamps can stand above the threshold:
   alike, so on the stored mosaic its second-strongest colour reads about what its strongest
   does, where the target's reads g_2 of it (0.1). A component whose ratio, over its box grown
   by one pixel, background subtracted, lies above sqrt(g_2) (the geometric midpoint between
-  the target's g_2 and a grey light's 1) is `off_colour`.
+  the target's g_2 and a grey light's 1) is `off_colour`. Where its strongest sites clip
+  (+inf: their mean is only a floor), it is `off_colour` if its second-strongest clip too (the
+  target's read g_2 of its strongest), else kept: a saturated lamp is fitted, not judged.
 Both are left out of the pairing and counted in the detection's reason.
 """
 
@@ -86,6 +88,15 @@ def judge_components(labels, stats, n, equalised, site_gain, background):
             continue
         y0, y1, x0, x1 = max(0, y - 1), min(H, y + h + 1), max(0, x - 1), min(W, x + w + 1)
         r, s, t = raw[y0:y1, x0:x1], strong[y0:y1, x0:x1], second[y0:y1, x0:x1]
+        clipped = equalised[y0:y1, x0:x1] == np.inf
+        if (clipped & s).any():
+            # Strong sites clipped: their mean is a floor, not their light. The target's
+            # second sites read g_2 of it, so a light that clips them too is another colour.
+            if (clipped & t).any():
+                off += 1
+            else:
+                keep.append(c)
+            continue
         lit_strong = r[s].mean() if s.any() else 0.0
         if np.isfinite(limit) and t.any() and lit_strong > 0 and r[t].mean() > limit * lit_strong:
             off += 1

@@ -29,29 +29,30 @@ def site_gains(h, w):
     return GAINS[idx[np.arange(h)[:, None] % 2, np.arange(w)[None, :] % 2]]
 
 
-def covered(n=16):
-    """(H, W) area of each pixel covered by the disks, from n x n sub-samples, row i's disk
-    shifted along u by SKEW (i + 1/2 - v0): each row read at its own instant."""
+def covered(centres=CENTRES, radius=RADIUS, skew=SKEW, shape=(H, W), n=16):
+    """(h, w) area of each pixel covered by the disks, from n x n sub-samples, row i's disk
+    shifted along u by skew (i + 1/2 - v0): each row read at its own instant."""
+    h, w = shape
     s = (np.arange(n) + 0.5) / n
-    vv = (np.arange(H)[:, None] + s[None, :]).reshape(-1)[:, None]
-    uu = (np.arange(W)[:, None] + s[None, :]).reshape(-1)[None, :]
+    vv = (np.arange(h)[:, None] + s[None, :]).reshape(-1)[:, None]
+    uu = (np.arange(w)[:, None] + s[None, :]).reshape(-1)[None, :]
     row = np.floor(vv) + 0.5
     hit = np.zeros((vv.size, uu.size))
-    for u, v in CENTRES:
-        hit += (uu - u - SKEW * (row - v)) ** 2 + (vv - v) ** 2 <= RADIUS**2
-    return hit.reshape(H, n, W, n).mean(axis=(1, 3))
+    for u, v in centres:
+        hit += (uu - u - skew * (row - v)) ** 2 + (vv - v) ** 2 <= radius**2
+    return hit.reshape(h, n, w, n).mean(axis=(1, 3))
 
 
-def meta():
+def meta(shape=(H, W), **kw):
     return FrameMeta(
         frame_id="f",
         t_frame_s=0.0,
-        width_px=W,
-        height_px=H,
+        width_px=shape[1],
+        height_px=shape[0],
         fx_px=100.0,
         fy_px=100.0,
-        cx_px=W / 2,
-        cy_px=H / 2,
+        cx_px=shape[1] / 2,
+        cy_px=shape[0] / 2,
         shutter_mode="rolling",
         readout_s=0.01,
         line_time_s=0.01 / H,
@@ -60,20 +61,24 @@ def meta():
         timestamp_ref="first_row_start",
         exposure_s=0.001,
         cfa_pattern="RGGB",
+        **kw,
     )
 
 
-def draws(tmp_path, n, seed=3):
+def draws(tmp_path, n, light_e=None, seed=3, **header):
+    """n frames of the lamps (light_e: (h, w) e- at each site; default the skewed pair at
+    LAMP_E), DN clipped at 0 and at the ADC's 1023 or the header's white_level (radiance)."""
     from frames.exr import write_frame
 
     rng = np.random.default_rng(seed)
-    light_e = covered() * LAMP_E * site_gains(H, W)
+    light_e = covered() * LAMP_E * site_gains(H, W) if light_e is None else light_e
+    top = min(1023, header.get("white_level", np.inf) * E_PER_RADIANCE / E_PER_DN)
     for k in range(n):
-        e = rng.poisson(light_e) + rng.normal(0.0, READ_E, (H, W))
-        dn = np.clip(np.round(e / E_PER_DN), 0, 1023)
+        e = rng.poisson(light_e) + rng.normal(0.0, READ_E, light_e.shape)
+        dn = np.clip(np.round(e / E_PER_DN), 0, top)
         img = (dn * E_PER_DN / E_PER_RADIANCE).astype(np.float32)
         path = tmp_path / f"f{k}.exr"
-        write_frame(path, meta(), np.repeat(img[..., None], 3, axis=-1))
+        write_frame(path, meta(light_e.shape, **header), np.repeat(img[..., None], 3, axis=-1))
         yield path
 
 
@@ -118,6 +123,41 @@ def test_mosaic_centres_unbiased_with_the_fit_noise_scaled_to_its_residuals(tmp_
     assert np.std(got, axis=0).max() < 0.03
     assert np.abs(np.mean(first, axis=0) - np.array(CENTRES))[:, 1].max() > 0.1  # the case
     assert 0.1 < np.median(ratio) < 10, ratio
+
+
+@pytest.mark.parametrize("radius", [5.0, 9.0])
+def test_clipped_mosaic_lamps_fitted_on_the_colours_they_do_not_clip(tmp_path, radius):
+    """Lamps at 2 x the white level on R (G at 0.2 of it, B 0.06), 5 and 9 px in radius (above
+    estimate.detect.FIT_MAX_RADIUS_PX = 6.5, where moments took over before), the site gains
+    measured on the frame as `v2v evaluate` does: detected as the lamps (not another colour),
+    fitted (`saturated_fitted`) on their unclipped G and B sites, centres within 0.05 px of the
+    drawn ones; diagnose drops the frame as saturated (its moments and flux are clipped)."""
+    from diagnose.measure import measure_image
+    from estimate.detect import FIT_MAX_RADIUS_PX, detect_lamps
+    from estimate.lamp_model import smear_per_skew_of
+    from frames.exr import read_signal
+    from frames.response import linearize_frame
+    from frames.sensor import saturation_threshold
+    from scenes.config import LampsConfig
+
+    shape = (int(4 * radius) + 16, int(22 * radius) + 16)
+    centres = ((2 * radius + 8.3, shape[0] / 2 + 0.4), (22 * radius + 8.3, shape[0] / 2 + 0.3))
+    white = 1.0  # radiance: 4800 e-
+    light_e = covered(centres, radius, 0.0, shape) * 2 * white * E_PER_RADIANCE
+    for path in draws(tmp_path, 2, light_e * site_gains(*shape), white_level=white):
+        fmeta, signal = read_signal(path)
+        signal, sites = linearize_frame(signal, fmeta, saturation_threshold(white))
+        det = detect_lamps(
+            signal,
+            lamp_size_ratio=0.1,
+            sites=sites,
+            fit_max_radius_px=FIT_MAX_RADIUS_PX,
+            smear_per_skew=smear_per_skew_of(fmeta),
+        )
+        assert det.status == "saturated_fitted" and det.usable, det.reason
+        got = np.array([[b.fit.u, b.fit.v] for b in (det.left, det.right)])
+        assert np.abs(got - np.array(centres)).max() < 0.05, got - np.array(centres)
+        assert measure_image(path, LampsConfig())["dropped"].startswith("saturated")
 
 
 @pytest.mark.slow
