@@ -6,7 +6,8 @@ rendered on a grey sensor (docs/diagnosis-results.md, "What real cameras do to t
 Renders (Mitsuba, in this process; skipped where DIR/NAME already holds a render) the small
 preset's pixel-chain tracks (tests/test_pixel_chain.py's BASE, --frames frames per track) with
 sensor noise on: clean, an RGGB mosaic declared in the header (color_filter_array, gains R 1,
-G 0.1, B 0.03) and the same mosaic hidden (imported as grey). Prints for each `v2v evaluate`'s
+G 0.1, B 0.03), the same mosaic hidden (imported as grey) and declared with the lamps at twice
+the well (saturation, drained: R clipped, fitted on G and B). Prints for each `v2v evaluate`'s
 compensated and continuous-time position RMS over usable frames as a multiple of the clean one,
 and each one's mean error over its bound (crb_frame_pos_m, crb_ct_pos_m); then diagnose's
 position RMS (diagnose.ladder) with the mosaic declared, hidden and ignored, and hidden with
@@ -35,6 +36,12 @@ RENDERS = {
     "clean": [NOISE],
     "bayer_declared": [{"name": "color_filter_array", "params": {}}, NOISE],
     "bayer": [{"name": "color_filter_array", "params": {"declared": 0}}, NOISE],
+    # the declared mosaic with the lamps at twice the well (R clipped; G at 0.2 of it is not)
+    "bayer_clipped": [
+        {"name": "color_filter_array", "params": {}},
+        NOISE,
+        {"name": "saturation", "params": {"well_level": 0.5, "bloom": 0}},
+    ],
 }
 
 
@@ -66,7 +73,10 @@ def evaluate_errors(root: Path) -> dict:
     records, _ = estimate_dataset(ds)
     score_records(records, ds)
     use = [r for r in records if r["usable"]]
-    out = {"usable": f"{len(use)}/{len(records)}"}
+    out = {
+        "usable": f"{len(use)}/{len(records)}",
+        "statuses": sorted({r["status"] for r in records}),
+    }
     for key, crb in (("comp", "crb_frame_pos_m"), ("ct", "crb_ct_pos_m")):
         e = np.array([r[f"err_{key}_m"] for r in use], dtype=float)
         b = np.array([r[crb] for r in use], dtype=float)
@@ -112,7 +122,7 @@ def main() -> None:
             f"({e['comp'] / c['comp']:.2f}x clean, error/bound {e['comp_over_bound']:.2f}); "
             f"continuous-time {e['ct'] * 100:.2f} cm ({e['ct'] / c['ct']:.2f}x, "
             f"error/bound {e['ct_over_bound']:.2f}); bound {e['comp_bound'] / c['comp_bound']:.2f}x"
-            f" / {e['ct_bound'] / c['ct_bound']:.2f}x clean's"
+            f" / {e['ct_bound'] / c['ct_bound']:.2f}x clean's; {','.join(e['statuses'])}"
         )
     if args.no_diagnose:
         return
