@@ -178,8 +178,8 @@ def site_centre(blob, noise: float = 1.0) -> tuple:
     every site weighed by its own gain) where it converged, else the blob's moments. On a mosaic
     the moments of the grey image (its weak sites quieted: frames.response.quiet_weak_sites)
     keep the gate's bias and the weak sites' amplified noise near the lamp: on the small
-    preset's 32 RGGB frames (tools/mosaic_costs.py) diagnose's position error was 1.50x a grey
-    sensor's with them, 1.1x with the fit. The fit's centre carries no pixelisation bias, which
+    preset's 32 RGGB frames (tools/mosaic_costs.py) diagnose's position error was 1.49x a grey
+    sensor's with them, 0.93x with the fit (its noise scaled: site_fit_noise). The fit's centre carries no pixelisation bias, which
     diagnose's prediction (diagnose.lamp_image: the lamp's own centroid) does not model either;
     noise: the frame's background noise, the unit of the variance factors."""
     f = blob.fit
@@ -266,6 +266,9 @@ _MEASURING_MODULES = (
     "estimate/frame_fit.py",  # (a mosaic's centres: the per-site lamp fit)
     "estimate/lampfit.py",
     "estimate/lampfit_core.py",
+    "estimate/lampfit_bloom.py",
+    "estimate/lampfit_clipped.py",
+    "estimate/row_response.py",
     "estimate/lamp_model.py",
     "estimate/pixel_noise.py",
 )
