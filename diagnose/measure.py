@@ -179,9 +179,10 @@ def site_centre(blob, noise: float = 1.0) -> tuple:
     the moments of the grey image (its weak sites quieted: frames.response.quiet_weak_sites)
     keep the gate's bias and the weak sites' amplified noise near the lamp: on the small
     preset's 32 RGGB frames (tools/mosaic_costs.py) diagnose's position error was 1.49x a grey
-    sensor's with them, 0.93x with the fit (its noise scaled: site_fit_noise). The fit's centre carries no pixelisation bias, which
-    diagnose's prediction (diagnose.lamp_image: the lamp's own centroid) does not model either;
-    noise: the frame's background noise, the unit of the variance factors."""
+    sensor's with them, 0.93x with the fit (its noise scaled: site_fit_noise). The fit's
+    centre carries no pixelisation bias, which diagnose's prediction (diagnose.lamp_image: the
+    lamp's own centroid) does not model either; noise: the frame's background noise, the unit
+    of the variance factors."""
     f = blob.fit
     if f is None or not f.converged or not (noise > 0):
         return [blob.u, blob.v], [blob.var_u, blob.var_v]
