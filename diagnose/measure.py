@@ -120,7 +120,7 @@ def measure_image(path: Path, lamps, pixels: dict | None = None) -> dict:
     tone curve undone, mosaic divided by its site gains), or as `pixels` (PixelFormat fields:
     what a model believes instead) says."""
     from estimate.codec import codec_of
-    from estimate.detect import FIT_MAX_RADIUS_PX, detect_lamps  # (imports cv2: only here)
+    from estimate.detect import detect_lamps  # (imports cv2: only where frames are measured)
     from estimate.lamp_model import smear_per_skew_of
     from estimate.pairing import geometry_of
 
@@ -148,7 +148,7 @@ def measure_image(path: Path, lamps, pixels: dict | None = None) -> dict:
         sites=sites,
         codec=codec_of(meta),  # (a declared codec's ringing left out: estimate.codec)
         # (a mosaic's centres from the per-site fit: site_centre)
-        fit_max_radius_px=0.0 if sites is None else FIT_MAX_RADIUS_PX,
+        fit_max_radius_px=0.0 if sites is None else SITE_FIT_MAX_RADIUS_PX,
         smear_per_skew=smear_per_skew_of(meta),
     )
     det = settled_detection(detect)
@@ -187,6 +187,11 @@ def site_centre(blob, noise: float = 1.0) -> tuple:
     if f is None or not f.converged or not (noise > 0):
         return [blob.u, blob.v], [blob.var_u, blob.var_v]
     return [f.u, f.v], [f.var_u / noise**2, f.var_v / noise**2]
+
+
+# A mosaic's lamps up to this radius (px) get the per-site fit (site_centre); larger ones keep
+# the moments (a lamp fit's window grows as r^2).
+SITE_FIT_MAX_RADIUS_PX = 64.0
 
 
 # Lamp fits after the first on a mosaic whose noise is scaled to the fit's residuals (each
