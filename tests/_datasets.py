@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import os
@@ -10,6 +11,8 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 # 4 frames per track x 2 tracks of the 'small' preset (360 x 240): renders in about 1 s.
@@ -56,6 +59,38 @@ def reference(sets: tuple = SMALL_SETS) -> Path:
     out = _TMP / hashlib.sha256(repr(sets).encode()).hexdigest()[:12]
     v2v(*render_args(out, sets), check=True)
     return out
+
+
+def _one_diagnose_worker() -> None:
+    os.environ["V2V_DIAGNOSE_WORKERS"] = "1"
+
+
+@contextlib.contextmanager
+def diagnose_in_this_process():
+    """V2V_DIAGNOSE_WORKERS=1 while it lasts (restored after): diagnose fits in this process.
+    For a module whose own diagnosis runs while `make test`'s other workers keep every core
+    busy: forked workers would add their cost, not speed (the same results for any number of
+    workers: tests/test_diagnose_predict.py; dataset_pool says what they cost)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("V2V_DIAGNOSE_WORKERS", "1")
+        yield
+
+
+def dataset_pool(max_workers: int | None = None):
+    """Spawned processes (each its own Dr.Jit and effect registry; the environment inherited)
+    for rendering and diagnosing several datasets at once, one per core by default. Each runs
+    diagnose in itself (V2V_DIAGNOSE_WORKERS=1, the same results for any number of workers,
+    diagnose.parallel): the pool is already the parallelism, and diagnose's own forked workers
+    only add their cost on top (2026-12-25, one 32-frame hidden-effect run: 16.0 s CPU in one
+    process, 23.2 s with two forked workers)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(
+        max_workers=max_workers or os.cpu_count() or 1,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_one_diagnose_worker,
+    )
 
 
 def copy_dataset(src: Path, dst: Path) -> Path:

@@ -9,7 +9,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from _datasets import WALKTHROUGH_SETS, render_small
+from _datasets import WALKTHROUGH_SETS, dataset_pool, diagnose_in_this_process, render_small
 
 pytestmark = pytest.mark.slow
 
@@ -106,12 +106,9 @@ def results(tmp_path_factory):
 
 
 def _hidden_results(root):
-    """Every hidden dataset rendered and diagnosed, in parallel worker processes (one per core;
-    spawned, so that each has its own Dr.Jit and effect registry; V2V_EFFECTS_PATH is
-    inherited). The same seeds give the same results as one after another."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
+    """Every hidden dataset rendered and diagnosed, in parallel worker processes (one per core,
+    each diagnosing in itself: _datasets.dataset_pool; V2V_EFFECTS_PATH is inherited). The same
+    seeds give the same results as one after another."""
     jobs = {"clean": ([], (), False)}
     jobs.update({n: ([{"name": n, "params": p}], (), False) for n, p in HIDDEN.items()})
     jobs.update({n: ([{"name": n, "params": p}], (), False) for n, (p, _) in HIDDEN_MILD.items()})
@@ -135,9 +132,7 @@ def _hidden_results(root):
     # a clean twin to render): none is left running alone at the end.
     longest = ("led_pwm", "two", "sensor_noise", "vignetting")
     order = [n for n in longest if n in jobs] + [n for n in jobs if n not in longest]
-    with ProcessPoolExecutor(
-        max_workers=os.cpu_count() or 1, mp_context=multiprocessing.get_context("spawn")
-    ) as pool:
+    with dataset_pool() as pool:
         futures = {n: pool.submit(_diagnose_hidden, root, n, *jobs[n]) for n in order}
         return {n: f.result() for n, f in futures.items()}
 
@@ -343,7 +338,8 @@ def test_real_camera_layout_with_a_sampled_reference(results, tmp_path):
     (ds / "truth.json").unlink()
     info = json.loads((ds / "dataset.json").read_text())
     (ds / "dataset.json").write_text(json.dumps({"schema": info["schema"], "lamps": info["lamps"]}))
-    r = run(ds, "paper", tmp_path / "report", n_null=2, images=1, quiet=True)
+    with diagnose_in_this_process():
+        r = run(ds, "paper", tmp_path / "report", n_null=2, images=1, quiet=True)
     notes = r["summary"]["notes"]
     assert any("truth.json not found: trajectories fitted to truth.csv" in n for n in notes), notes
     assert "not rendered" in r["summary"]["image_prediction"]

@@ -8,7 +8,7 @@ preset (360 x 240), 32 frames, 400 Hz at 50 % duty and 3 ms of extra exposure, a
 
 import pytest
 
-from _datasets import WALKTHROUGH_SETS, render_small
+from _datasets import WALKTHROUGH_SETS, diagnose_in_this_process, render_small
 from diagnose.select import FIRST_CHOICE_SHARE, MAX_FIRST_CHOICES
 
 pytestmark = pytest.mark.slow
@@ -32,7 +32,8 @@ def diagnosed(tmp_path_factory):
         [{"name": "led_pwm", "params": PWM}, {"name": "motion_blur", "params": EXPOSURE}],
     )
     clean = ladder(Problem(load(render_small(root / "clean", BASE, []))), [], [])[0]["pos_rms_m"]
-    return run(ds, "paper", root / "report", n_null=1, images=0, quiet=True), clean
+    with diagnose_in_this_process():
+        return run(ds, "paper", root / "report", n_null=1, images=0, quiet=True), clean
 
 
 def test_flicker_beside_a_longer_exposure_is_found_from_a_near_tied_first_choice(diagnosed):
