@@ -68,7 +68,7 @@ def _one_diagnose_worker() -> None:
 @contextlib.contextmanager
 def diagnose_in_this_process():
     """V2V_DIAGNOSE_WORKERS=1 while it lasts (restored after): diagnose fits in this process.
-    For a module whose own diagnosis runs while `make test`'s other workers keep every core
+    For a full-library diagnosis run while `make test`'s other worker keeps the second core
     busy: forked workers would add their cost, not speed (the same results for any number of
     workers: tests/test_diagnose_predict.py; dataset_pool says what they cost)."""
     with pytest.MonkeyPatch.context() as mp:
@@ -82,7 +82,8 @@ def dataset_pool(max_workers: int | None = None):
     diagnose in itself (V2V_DIAGNOSE_WORKERS=1, the same results for any number of workers,
     diagnose.parallel): the pool is already the parallelism, and diagnose's own forked workers
     only add their cost on top (2026-12-25, one 32-frame hidden-effect run: 16.0 s CPU in one
-    process, 23.2 s with two forked workers)."""
+    process, 23.2 s with two forked workers; most likely each re-measuring the frames for the
+    pixel-format candidates, which diagnose.problem.Problem.measured keeps per process)."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 

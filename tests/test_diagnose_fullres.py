@@ -11,7 +11,7 @@ time)."""
 import numpy as np
 import pytest
 
-from _datasets import diagnose_in_this_process, render_preset
+from _datasets import render_preset
 
 pytestmark = [pytest.mark.slow, pytest.mark.fullres]
 
@@ -36,12 +36,6 @@ DATASETS = {
         {"name": "clock_offset", "params": CLOCK},
     ],
 }
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _fits_in_this_process():
-    with diagnose_in_this_process():
-        yield
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from _datasets import dataset_pool, export_as_camera, render_small
+from _datasets import export_as_camera, render_small
 
 TRACKS = [
     {
@@ -91,6 +91,9 @@ def _diagnose(ds, out):
 
 @pytest.fixture(scope="module")
 def recordings(tmp_path_factory, v2v_cmd):
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
     root = tmp_path_factory.mktemp("noref")
     rendered = {
         "clean": _render(root, "clean", []),
@@ -117,7 +120,9 @@ def recordings(tmp_path_factory, v2v_cmd):
         "--vehicle",
         str(rec / "vehicle.json"),
     )
-    with dataset_pool(2) as pool:
+    with ProcessPoolExecutor(
+        max_workers=2, mp_context=multiprocessing.get_context("spawn")
+    ) as pool:
         # the flicker recording (its per-track search) is the longest: first, not left alone last
         order = ["flicker"] + [n for n in ds if n != "flicker"]
         futures = {n: pool.submit(_diagnose, ds[n], root / f"report_{n}") for n in order}
