@@ -24,6 +24,7 @@ from .data import Observations, remeasure
 from .frame_model import frame_model
 from .lamp_image import lamp_image
 from .noise import Noise, measured_noise
+from .pixel_formats import format_key
 
 # The position sigma's floor, m (added in quadrature): a frame whose lamps' centroid sigmas do
 # not move the estimate (a degenerate solve) still gets a finite weight; 0.1 mm is far below any
@@ -70,7 +71,7 @@ class Problem:
         not measured from frame files (a noise-only simulation) are what they are."""
         if not pixels or not self.frames_measured:
             return self.obs, self.sig_uv, self.sig_pos
-        key = tuple(sorted(pixels.items()))
+        key = format_key(pixels)
         if key not in self.remeasured:
             obs = remeasure(self.obs, pixels)
             sig_uv = self._uv_sigma(obs)

@@ -22,6 +22,7 @@ from .cross_validate import reproduced_first, reproduces_on_halves
 from .fit import FitResult, full_effect, open_bar
 from .joint_fit import chi2_without, fit_candidate, refit_jointly
 from .leftover_null import LEFTOVER_FLAG, needs_leftover_null, null_args, scaled_dchi2
+from .pixel_formats import choice_formats, prefetch
 from .problem import Problem
 from .significance import (  # noqa: F401 (the ranking's tests, imported from here by callers)
     CONSISTENT_CHI2_DOF,
@@ -92,6 +93,7 @@ def rank(
     # The searching candidates first (a periodic search is most of a ranking's time: led_pwm's
     # ~23 s at 960 frames), so the other workers take the rest meanwhile; results in `names`' order.
     order = sorted(range(len(names)), key=lambda i: not _searches(names[i]))
+    prefetch(prob, choice_formats(prob.obs, model, names), n_workers)  # (diagnose/pixel_formats.py)
     fits = parallel.fork_map(
         fit_candidate, [(prob, names[i], base, tuple(along)) for i in order], n_workers, bar.step
     )

@@ -311,3 +311,19 @@ def test_lamp_on_r_sites_only_gives_the_pattern(rendered):
 
     fr = fit_effect(_problem(rendered["r_only"]), "color_filter_array")
     assert full_effect(fr).pattern == "GBRG"
+
+
+@pytest.mark.slow
+def test_pixel_formats_measured_once_before_the_candidates_fork(rendered):
+    """The pixel-format candidates' grids (four mosaic patterns; sRGB and six gammas: 11 formats,
+    counted from the effects' docstrings) are measured in the ranking's parent process and kept
+    there (diagnose/pixel_formats.py): a forked worker's own re-measurements die with it, so
+    each later ranking would measure them again. Two workers rank as one does, row for row."""
+    from diagnose.select import rank
+
+    names = ["pixel_response", "color_filter_array", "clock_offset"]
+    forked = _problem(rendered["bayer"])
+    two = rank(forked, [], n_null=0, names=names, workers=2)
+    assert len(forked.remeasured) == 4 + 1 + 6
+    one = rank(_problem(rendered["bayer"]), [], n_null=0, names=names, workers=1)
+    assert [(f.name, f.dbic, f.values) for f in two] == [(f.name, f.dbic, f.values) for f in one]
