@@ -16,6 +16,8 @@ Fitting and scoring candidate effects on a Problem: diagnose.fit, diagnose.selec
 from __future__ import annotations
 
 import copy
+import pickle
+from collections import OrderedDict
 
 import numpy as np
 
@@ -24,6 +26,11 @@ from .data import Observations, remeasure
 from .frame_model import frame_model
 from .lamp_image import lamp_image
 from .noise import Noise, measured_noise
+
+# Problem.evaluate keeps its last this many results (the effects' state as the key): a fit asks
+# again for a point it has (a trial step clipped back to a bound, each candidate's base model;
+# 16 % of a ranking's evaluations at 96 frames, issue 28). A few MB each at 960 frames.
+EVALUATIONS_KEPT = 8
 
 # The position sigma's floor, m (added in quadrature): a frame whose lamps' centroid sigmas do
 # not move the estimate (a degenerate solve) still gets a finite weight; 0.1 mm is far below any
@@ -46,6 +53,7 @@ class Problem:
         # Measurements re-made under a pixel format a model believes (FrameModel.pixels: a
         # tone curve, a mosaic), with their sigmas; only for obs measured from frame files.
         self.remeasured, self.frames_measured = {}, True
+        self._kept = OrderedDict()  # (evaluate's last results)
 
     def _uv_sigma(self, obs):
         nz = np.nan_to_num(obs.noise)[:, None, None]
@@ -78,6 +86,30 @@ class Problem:
         return self.remeasured[key]
 
     def evaluate(self, effects) -> dict:
+        """The residuals of base-free `effects` (a list of Effects) against the measurements:
+        each block whitened, "r" all of them, "chi2" its square; "pred", "est", "fm", "obs" what
+        they came from. The same effects (by their pickled state) on the same measurements,
+        sigmas and offsets give the result kept from before (EVALUATIONS_KEPT): the same
+        numbers, the dict a fresh copy of it (its arrays shared: read them, do not write)."""
+        try:
+            key = pickle.dumps(list(effects), protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception:  # (an effect that does not pickle: evaluated every time)
+            return self._evaluate(effects)
+        state = (self.obs, self.noise, self.sig_uv, self.sig_pos, self.pos_offset)
+        kept = self._kept.get(key)
+        if kept is not None and all(a is b for a, b in zip(kept[0], state)):
+            self._kept.move_to_end(key)
+            return dict(kept[1])
+        out = self._evaluate(effects)
+        self._kept[key] = (state, out)
+        if len(self._kept) > EVALUATIONS_KEPT:
+            self._kept.popitem(last=False)
+        return dict(out)
+
+    def __getstate__(self):  # (sent to a Dask worker without the results kept)
+        return {**self.__dict__, "_kept": OrderedDict()}
+
+    def _evaluate(self, effects) -> dict:
         fm = frame_model(self.obs, effects)
         obs, sig_uv, sig_pos = self.measured(fm.pixels)
         if obs is not self.obs:
@@ -149,4 +181,5 @@ class Problem:
         q = copy.copy(self)
         q.obs = obs
         q.remeasured, q.frames_measured = {}, False
+        q._kept = OrderedDict()
         return q

@@ -89,6 +89,7 @@ def rank(
     # The searching candidates first (a periodic search is most of a ranking's time: led_pwm's
     # ~23 s at 960 frames), so the other workers take the rest meanwhile; results in `names`' order.
     order = sorted(range(len(names)), key=lambda i: not _searches(names[i]))
+    prob.evaluate(model)  # (kept by Problem.evaluate: every fit's start, here once for all workers)
     fits = parallel.fork_map(
         fit_candidate, [(prob, names[i], base, tuple(along)) for i in order], n_workers, bar.step
     )

@@ -7,11 +7,12 @@ search's candidates (polish, polish_tracks). The search that proposes them: effe
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 
-from scenes.emission import lit_gain, phase_at
+from scenes.emission import phase_at
 
 # profile_phases' first grid: each track's phase tried at this many evenly spaced values (1/24
 # cycle apart) before the parabola steps refine the best (their first step is that spacing).
@@ -54,6 +55,76 @@ class LampRows:
     def take(self, sel) -> "LampRows":
         return LampRows(*(getattr(self, k)[sel] for k in self.__dataclass_fields__))
 
+    @functools.cached_property
+    def packed(self) -> "PackedRows":
+        """The rows with a weight (PackedRows), worked out once: lamp_misfit's gains on them."""
+        return PackedRows.of(self)
+
+
+@dataclass
+class PackedRows:
+    """A LampRows' (lamp, row) entries of non-zero weight in one flat axis (K,), K ~ 0.6 M R for
+    the lamps' chords (a smaller lamp's padding rows skipped), grouped by the lamps' number of
+    such rows: group g (groups[g] = (first entry, rows n, its lamps' count L)) holds its entries
+    as an (n, L) block, so a sum over each lamp's rows is n - 1 additions of whole rows of the
+    block. Per entry: window start ts and end te (s, believed true clock), W, W vv and its lamp;
+    order (M,): the lamps in the groups' order; wv (M,) = sum W vv and
+    logy (M,) = log y by lamp. A lamp without weight keeps its first row."""
+
+    ts: np.ndarray
+    te: np.ndarray
+    W: np.ndarray
+    WV: np.ndarray
+    lamp: np.ndarray
+    groups: tuple
+    order: np.ndarray
+    wv: np.ndarray
+    logy: np.ndarray
+
+    @classmethod
+    def of(cls, rows: "LampRows") -> "PackedRows":
+        keep = rows.W != 0
+        keep[:, 0] |= ~keep.any(-1)
+        count = keep.sum(-1)
+        ts_all = rows.t - rows.exposure[:, None] / 2  # (as lit_window's t_start)
+        WV_all = rows.W * rows.vv
+        cols, groups, order, first = {k: [] for k in ("ts", "te", "W", "WV", "lamp")}, [], [], 0
+        for n in np.unique(count):
+            lamps = np.flatnonzero(count == n)
+            # (each lamp's weighted rows in row order, as columns of an (n, L) block)
+            pos = np.sort(np.argsort(~keep[lamps], axis=-1, kind="stable")[:, :n], axis=-1).T
+            at = (lamps[None, :], pos)
+            cols["ts"].append(ts_all[at].ravel())
+            cols["te"].append((ts_all[at] + rows.exposure[lamps][None, :]).ravel())
+            cols["W"].append(rows.W[at].ravel())
+            cols["WV"].append(WV_all[at].ravel())
+            cols["lamp"].append(np.broadcast_to(lamps, (n, len(lamps))).ravel())
+            groups.append((first, int(n), len(lamps)))
+            order.append(lamps)
+            first += int(n) * len(lamps)
+        order = np.concatenate(order) if order else np.zeros(0, dtype=int)
+        return cls(
+            **{k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()},
+            groups=tuple(groups),
+            order=order,
+            wv=WV_all.sum(-1),
+            logy=np.log(rows.y),
+        )
+
+    def lamp_sums(self, x) -> np.ndarray:
+        """x (C, K) per entry summed over each lamp's entries, row after row (the same
+        additions in the same order whatever C): (C, M)."""
+        # (C-ordered: the sums over the lamps after this add in the order they always did)
+        out = np.empty((len(x), len(self.order)))
+        at = 0
+        for a, n, L in self.groups:
+            acc = x[:, a : a + L].copy()
+            for r in range(1, n):
+                acc += x[:, a + r * L : a + (r + 1) * L]
+            out[:, self.order[at : at + L]] = acc
+            at += L
+        return out
+
 
 @dataclass
 class Candidate:
@@ -65,9 +136,10 @@ class Candidate:
     track_phases: np.ndarray | None = None  # one phase per track (by track id), cycles at t = 0
 
 
-# lamp_misfit's trials are scored this many (trial, lamp, row) gains at a time: the gains' chain
-# of elementwise steps then runs in the processor's cache instead of through memory (2000
-# trials x 1920 lamps x 7 rows at once took 2.9 times as long, measured 2026-12-25; issue 28).
+# lamp_misfit's trials are scored this many (trial, lamp, row) gains at a time (the rows with a
+# weight, LampRows.packed): the gains' chain of elementwise steps then runs in the processor's
+# cache instead of through memory (2000 trials x 1920 lamps x 7 rows at once took 2.9 times as
+# long, measured 2026-12-25; issue 28).
 MISFIT_CHUNK = 1 << 18
 
 
@@ -76,8 +148,12 @@ def lamp_misfit(rows: LampRows, freq, duty, phase, drift):
     log flux misfit log(y / G) (C, M) and v-centroid misfit in sigmas (C, M), with the rows'
     exact lit_window gains (MISFIT_CHUNK gains at a time; each trial's numbers are its own)."""
     freq, duty, phase, drift = (np.asarray(x, dtype=float) for x in (freq, duty, phase, drift))
-    step = max(1, MISFIT_CHUNK // max(rows.W.size, 1))
-    if freq.ndim == 0 or len(freq) <= step:
+    if freq.ndim == 0:  # (one trial: its misfits (M,))
+        return tuple(m[0] for m in lamp_misfit(rows, freq[None], duty, phase[None], drift))
+    n = len(freq)
+    duty, drift = (np.broadcast_to(x, (n,)) for x in (duty, drift))
+    step = max(1, MISFIT_CHUNK // max(rows.packed.W.size, 1))
+    if n <= step:
         return _lamp_misfit(rows, freq, duty, phase, drift)
     parts = [
         _lamp_misfit(rows, *(x[i : i + step] for x in (freq, duty, phase, drift)))
@@ -87,19 +163,43 @@ def lamp_misfit(rows: LampRows, freq, duty, phase, drift):
 
 
 def _lamp_misfit(rows: LampRows, freq, duty, phase, drift):
-    ex = (slice(None), None, None)
-    e = rows.exposure[:, None]
-    g = lit_gain(
-        rows.t - e / 2,
-        e,
-        np.asarray(freq)[ex],
-        np.asarray(duty)[ex],
-        phase[ex] if phase.ndim == 1 else phase[..., None],
-        np.asarray(drift)[ex],
-    )  # (C, M, R)
-    G = np.maximum((rows.W * g).sum(-1), 1e-3)
-    shift = (rows.W * rows.vv * g).sum(-1) / G - (rows.W * rows.vv).sum(-1)
-    return np.log(rows.y) - np.log(G), (rows.rv - shift) / rows.sv
+    """lamp_misfit for one chunk of trials, on the rows with a weight (LampRows.packed). The
+    gains are scenes.emission.lit_gain's, step by step in place (the same operations on the same
+    numbers, without its temporaries): c = phase + t (f + drift t / 2) at each window's ends,
+    gain = (on_cycles(c1) - on_cycles(c0)) / ((c1 - c0) duty)."""
+    p = rows.packed
+    f, d, a = (np.reshape(x, (-1, 1)) for x in (freq, duty, drift))
+    ph = (
+        np.reshape(np.broadcast_to(phase, f.shape[:1]), (-1, 1))
+        if phase.ndim <= 1
+        else phase[:, p.lamp]
+    )
+    half_a = 0.5 * a
+    c0 = half_a * p.ts  # (C, K)
+    c0 += f
+    c0 *= p.ts
+    c0 += ph
+    c1 = half_a * p.te
+    c1 += f
+    c1 *= p.te
+    c1 += ph
+    den = c1 - c0
+    den *= d
+    on = np.floor(c1)  # on_cycles(c1) = n d + min(c1 - n, d), n = floor(c1)
+    c1 -= on
+    np.minimum(c1, d, out=c1)
+    on *= d
+    on += c1
+    n0 = np.floor(c0)  # minus on_cycles(c0)
+    c0 -= n0
+    np.minimum(c0, d, out=c0)
+    n0 *= d
+    n0 += c0
+    on -= n0
+    on /= den  # the gains (C, K)
+    G = np.maximum(p.lamp_sums(on * p.W), 1e-3)
+    shift = p.lamp_sums(on * p.WV) / G - p.wv
+    return p.logy - np.log(G), (rows.rv - shift) / rows.sv
 
 
 # Where a chi^2 sums trial waveforms' misfits over the lamps (exact_chi2, profile_phases), this

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from .flicker_waveform import Candidate, exact_chi2, polish, polish_tracks
-from .periodic_search import EXACT_DUTIES, OVERSAMPLE, span, track_spans
+from .periodic_search import EXACT_DUTIES, OVERSAMPLE, in_threads, span, track_spans
 
 # Aliases f_best + k fps reported on each side of the best: k = +-1 .. +-FOLD_ORDER.
 FOLD_ORDER = 4
@@ -70,25 +70,32 @@ def missing_folds(rows, flux_floor, band, best, fps, scored_hz, per_track: bool)
     t_ref = float(np.average(rows.t_mean, weights=rows.w))
     T, T1 = span(rows), float(track_spans(rows).max())
     a = float(best["drift_hz_per_s"])
-    out = []
     f_best = float(best["freq_hz"])
     tol = fold_tolerance_hz(rows, per_track)
+    calls = []  # (each fold polished on its own: in_threads)
     for kind, f in fold_frequencies(f_best, fps, band):
         if any(fold_kind(g, f_best, fps, tol) == kind for g in scored_hz):
             continue
         drift = -a if kind.endswith("folded") else a  # (the mirror: -f(t) = -f0 - a t)
         if per_track:
             df, da = 1.0 / (OVERSAMPLE * T1), 2.0 / (OVERSAMPLE * T1 * T)
-            out.append(
-                polish_tracks(
-                    rows, flux_floor, f + drift * t_ref, drift, best["duty"], t_ref, df, da
+            calls.append(
+                (
+                    polish_tracks,
+                    (rows, flux_floor, f + drift * t_ref, drift, best["duty"], t_ref, df, da),
                 )
             )
-            continue
-        ph = np.repeat(np.arange(FOLD_PHASES) / FOLD_PHASES, len(EXACT_DUTIES))
-        duty = np.tile(np.asarray(EXACT_DUTIES, dtype=float), FOLD_PHASES)
-        chi2 = exact_chi2(rows, flux_floor, np.full(ph.size, f), duty, ph, np.full(ph.size, drift))
-        j = int(np.argmin(chi2))
-        start = Candidate(float(chi2[j]), f, drift, float(duty[j]), float(ph[j]))
-        out.append(polish(rows, flux_floor, start, 1.0 / (OVERSAMPLE * T), t_ref))
-    return out
+        else:
+            calls.append((_polish_fold, (rows, flux_floor, f, drift, t_ref, T)))
+    return in_threads(calls)
+
+
+def _polish_fold(rows, flux_floor, f, drift, t_ref, T):
+    """One phase's fold at f (Hz, drift Hz/s) polished from the best of FOLD_PHASES x
+    EXACT_DUTIES."""
+    ph = np.repeat(np.arange(FOLD_PHASES) / FOLD_PHASES, len(EXACT_DUTIES))
+    duty = np.tile(np.asarray(EXACT_DUTIES, dtype=float), FOLD_PHASES)
+    chi2 = exact_chi2(rows, flux_floor, np.full(ph.size, f), duty, ph, np.full(ph.size, drift))
+    j = int(np.argmin(chi2))
+    start = Candidate(float(chi2[j]), f, drift, float(duty[j]), float(ph[j]))
+    return polish(rows, flux_floor, start, 1.0 / (OVERSAMPLE * T), t_ref)

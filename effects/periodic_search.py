@@ -11,6 +11,8 @@ effects.flicker_waveform.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from .flicker_waveform import Candidate, LampRows, exact_chi2, polish, polish_tracks
@@ -50,6 +52,25 @@ STAGE2_SIGMAS = 4
 # Frame-rate aliases f + k fps polished beside the best per-track candidate: the flux alone
 # ranks them poorly (module docstring of find_flicker_tracks).
 FRAME_ALIASES = (-2, -1, 1, 2)
+
+
+# The search's independent stages (its two forms, each fold's polishing) run in this many
+# threads at once: their time is in numpy's array steps, which release the interpreter lock, so a
+# candidate's search uses a second core where its worker process would leave it idle (issue 28:
+# led_pwm's fit set a ranking's wall time while the other worker waited). Each stage's numbers
+# are its own: the same results as one after the other.
+SEARCH_THREADS = 2
+
+
+def in_threads(calls) -> list:
+    """[fn(*args) for fn, args in calls], in order, in up to SEARCH_THREADS threads (what one
+    raises is raised here)."""
+    calls = list(calls)
+    if len(calls) < 2 or SEARCH_THREADS < 2:
+        return [fn(*args) for fn, args in calls]
+    with ThreadPoolExecutor(min(SEARCH_THREADS, len(calls))) as pool:
+        futures = [pool.submit(fn, *args) for fn, args in calls]
+        return [f.result() for f in futures]
 
 
 def _grid(lo, hi, step, max_points):

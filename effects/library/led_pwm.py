@@ -48,6 +48,7 @@ from effects.periodic_search import (
     find_flicker,
     find_flicker_tracks,
     frame_rate_hz,
+    in_threads,
     span,
     spread_in_time,
     stage1_plan,
@@ -310,13 +311,12 @@ class LedPwm(Effect):
         spread = spread_in_time(rows)
         # (one phase is not searched where its scan cannot resolve the comb and a phase per
         # track is tried: tracks of a few frames spread over a long recording)
-        forms = (
-            []
-            if spread and not stage1_plan(rows, band)[3]
-            else [("one", *find_flicker(rows, floor, band))]
-        )
-        if spread:
-            forms.append(("tracks", *find_flicker_tracks(rows, floor, band)))
+        searches = (
+            [] if spread and not stage1_plan(rows, band)[3] else [("one", find_flicker)]
+        ) + ([("tracks", find_flicker_tracks)] if spread else [])
+        rows.packed  # (worked out once, before the searches share it: in_threads)
+        found = in_threads((search, (rows, floor, band)) for _, search in searches)
+        forms = [(form, *res) for (form, _), res in zip(searches, found)]
 
         def score(c, form, trials):
             x = np.array(x0, dtype=float)
