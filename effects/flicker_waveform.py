@@ -204,9 +204,11 @@ def _lamp_misfit(rows: LampRows, freq, duty, phase, drift):
 
 # Where a chi^2 sums trial waveforms' misfits over the lamps (exact_chi2, profile_phases), this
 # many (trial, lamp) misfits at a time: memory bounded whatever the recording's length (an hour
-# at 36 fps: 260 000 lamps, where 2000 trials at once took 4 GB per array; issue 28). Each
-# trial's numbers are its own, so the chunks give the same numbers.
-TRIAL_LAMPS = 1 << 22
+# at 36 fps: 260 000 lamps, where 2000 trials at once took 4 GB per array; issue 28): 8 MB per
+# array, the search's two forms running at once (periodic_search.in_threads; at 1 << 22 a
+# worker's peak at 960 frames rose 0.20 -> 0.33 GiB with them). Each trial's numbers are its
+# own, so the chunks give the same numbers.
+TRIAL_LAMPS = 1 << 20
 
 
 def trial_chunks(n_trials: int, lamps_per_trial: int) -> list[slice]:
