@@ -90,10 +90,10 @@ def rank(
     names = names or candidates([e.name for e in model])
     n_workers = parallel.workers() if workers is None else workers
     bar = open_bar(progress, f"{label} {len(names)} effects", len(names))
-    # The searching candidates first (a periodic search is most of a ranking's time: led_pwm's
-    # ~23 s at 960 frames), so the other workers take the rest meanwhile; results in `names`' order.
+    # The searching candidates first (led_pwm's is most of a ranking), results in `names`' order.
     order = sorted(range(len(names)), key=lambda i: not _searches(names[i]))
     prefetch(prob, choice_formats(prob.obs, model, names), n_workers)  # (diagnose/pixel_formats.py)
+    prob.evaluate(model)  # (kept by Problem.evaluate: every fit's start, here once for all workers)
     fits = parallel.fork_map(
         fit_candidate, [(prob, names[i], base, tuple(along)) for i in order], n_workers, bar.step
     )
