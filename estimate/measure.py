@@ -18,7 +18,7 @@ from frames.response import linearize_frame, pixel_format
 from frames.sensor import saturation_threshold
 from scenes.coordinates import R_world_camera
 
-from .codec import centroid_var_px2, codec_of
+from .codec import centroid_var_px2, codec_of, pair_shift_cov
 from .detect import FIT_MAX_RADIUS_PX, Detection, detect_lamps, rows_to_read
 from .lamp_model import smear_per_skew_of
 from .pairing import geometry_of
@@ -108,13 +108,26 @@ def blank_record(fid: str) -> dict:
     return r
 
 
-def observe_frame(det: Detection, meta, log: dict, lamps: dict, codec=None) -> FrameObs:
+def pair_centres(win, det_kwargs: dict):
+    """The lamp pair's centres ((u_l, v_l), (u_r, v_r)) px detect_lamps finds in a window (its
+    fits', else its moments'), or None where it finds no usable pair."""
+    d = detect_lamps(win, **det_kwargs)
+    if not d.usable:
+        return None
+    return [(b.fit.u, b.fit.v) if b.fit is not None else (b.u, b.v) for b in (d.left, d.right)]
+
+
+def observe_frame(
+    det: Detection, meta, log: dict, lamps: dict, codec=None, codec_cov=None
+) -> FrameObs:
     """A usable frame's detection + header timing + logs -> the estimators' input.
 
     Capture times: the frame timestamp plus the weighted mean over each blob's rows of the
     declared row start (FrameMeta.row_start_s(), header timing) plus half the exposure.
     codec: the header's compression effect (estimate.codec.codec_of) or None: each lamp's
-    codec centroid variance (px^2) goes with the observation for the bound.
+    codec centroid variance (px^2) goes with the observation for the bound; codec_cov: the
+    pair's (4, 4) px^2 measured on the frame (estimate.codec.pair_shift_cov), which replaces
+    it where given (its diagonal per lamp for the per-frame bound).
     """
     starts = meta.row_start_s()
     rows, tcap, uv, var_u, var_v, spread_v, v_resp = [], [], [], [], [], [], []
@@ -164,12 +177,17 @@ def observe_frame(det: Detection, meta, log: dict, lamps: dict, codec=None) -> F
         line_dt_s=float(starts[1] - starts[0]) if starts.size > 1 else 0.0,
         spread_v=np.array(spread_v),
         v_response=v_resp,
-        codec_var_px2=np.array(
-            [
-                centroid_var_px2(codec, b) if codec is not None else 0.0
-                for b in (det.left, det.right)
-            ]
+        codec_var_px2=(
+            np.array(
+                [
+                    centroid_var_px2(codec, b) if codec is not None else 0.0
+                    for b in (det.left, det.right)
+                ]
+            )
+            if codec_cov is None
+            else np.diag(codec_cov).reshape(2, 2).mean(axis=1)
         ),
+        codec_cov_px2=codec_cov,
     )
 
 
@@ -245,19 +263,32 @@ def measure_frame(
     codec = codec_of(meta)
     if rec["track"] == -1:
         rec["track"], rec["frame_index"] = meta.track, meta.frame_index
-    det = detect_lamps(
-        signal,
+    det_kwargs = dict(
         saturation_level=saturation_level,
         lamp_size_ratio=float(lamps["diameter_m"]) / float(lamps["separation_m"]),
         pixel_noise=pixel_noise,
         fit_max_radius_px=FIT_MAX_RADIUS_PX,
-        stats=stats,
         smear_per_skew=smear_per_skew_of(meta),
+        codec=codec,
+    )
+    det = detect_lamps(
+        signal,
+        saturation_level=saturation_level,
+        lamp_size_ratio=det_kwargs["lamp_size_ratio"],
+        pixel_noise=pixel_noise,
+        fit_max_radius_px=FIT_MAX_RADIUS_PX,
+        stats=stats,
+        smear_per_skew=det_kwargs["smear_per_skew"],
         geometry=geometry_of(meta, _attitude(log), lamps),
         previous=previous,
         sites=sites,
         codec=codec,
     )
+    codec_cov = None
+    if codec is not None and det.usable:
+        codec_cov = pair_shift_cov(
+            signal, det, codec, lambda w: pair_centres(w, det_kwargs), seed=meta.frame_index
+        )
     del signal, sites
     rec.update(
         status=det.status,
@@ -288,6 +319,6 @@ def measure_frame(
         return rec, None
     if not det.usable:
         return rec, None
-    o = observe_frame(det, meta, log, lamps, codec)
+    o = observe_frame(det, meta, log, lamps, codec, codec_cov)
     rec["t_cap_left_s"], rec["t_cap_right_s"] = o.t_capture_s - meta.t_frame_s
     return rec, o

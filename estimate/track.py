@@ -50,6 +50,9 @@ class FrameObs:
     # Per lamp [left, right]: the declared codec's centroid variance, px^2 per axis (estimate.codec;
     # zeros: not compressed). Not in the weights: the bound adds it (estimate.evaluate).
     codec_var_px2: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    # (4, 4) px^2 over (u_l, v_l, u_r, v_r): the codec's shifts of the pair measured on the frame
+    # itself (estimate.codec.pair_shift_cov), or None (the calibration's variances above).
+    codec_cov_px2: np.ndarray | None = None
 
 
 def group_tracks(
