@@ -164,7 +164,7 @@ def codec_frame_cov(o, left_m: np.ndarray) -> np.ndarray | None:
     return frame_bound(o.uv, o.R_world_cam, o.K, left_m, o.lamp_offset_m, cv, cv, 1.0)
 
 
-# The codec's noise measured on the frame itself (pair_shift_cov): draws, the margin (px) kept
+# The codec's noise for the frame's own lamp pair (pair_shift_cov): draws, the margin (px) kept
 # around the pair (beyond the ringing's reach), and the block period the shifts span (px: H.264's
 # 16 x 16 macroblocks, JPEG's 8 x 8 blocks twice over, 4:2:0 chroma's 16 px).
 SELF_DRAWS = 12
@@ -172,84 +172,62 @@ SELF_MARGIN_PX = 32
 BLOCK_PERIOD_PX = 16
 
 
-def pair_shift_cov(signal: np.ndarray, det, codec, detect, seed: int = 0) -> np.ndarray | None:
+def pair_shift_cov(det, codec, detect, seed: int = 0) -> np.ndarray | None:
     """(4, 4) px^2: the second moments of the codec's shifts of a frame's lamp centres (u_l,
-    v_l, u_r, v_r; image frame, scenes.coordinates), measured on the frame itself.
+    v_l, u_r, v_r; image frame, scenes.coordinates), for the frame's own lamp pair.
 
-    Why not the calibration alone (lamp_noise): the codec's error on the two lamps of a pair is
-    one encoder's decisions on one frame, which the calibration's independent sharp disks on a
-    small frame do not reproduce: on the rendered default dataset (H.264 crf 23, intra, lamps
-    3.9 px, 1200 x 800, noise on) the lamps' u shifts were anti-correlated (-0.4, -0.9 on the two
-    tracks) and twice as large as v's, the separation's sd 0.03 and 0.15 px against 0.07 from
-    independent lamps (2026-12-25). So: the decoded frame's lamp pair (signal (H, W), linear
-    light, stored units; the window of both blobs + SELF_MARGIN_PX, on the block grid, the
-    rest of the frame dark, as big as the frame: the encoder's rate control sees the frame's
-    size) is shifted by SELF_DRAWS integer offsets over BLOCK_PERIOD_PX on both axes (seed;
-    a video's frames a random walk, coded as one recording), stored again through the codec
-    (codec.store: the response, 8 bits, the codec) and detected (detect(window) -> ((u_l, v_l),
-    (u_r, v_r)) px in the window, or None); each draw's centres minus those of the same window
-    not coded again are the shifts. Their mean square about zero (a bias counts) is the
-    estimate: a second generation, measured 1.13x the first's rms separation error over those
-    two tracks. None where the pair was not found in the window or in fewer than half the
-    draws (the calibration, lamp_noise, is used then)."""
-    h, w = signal.shape
+    Why not the calibration alone (lamp_noise): the codec moves the two lamps of a pair by one
+    encoder's decisions on one picture, set by where they sit in the block grid, their
+    sub-pixel phases and their separation; the calibration's pairs of independent sharp disks
+    at random phases average that away. On the rendered default dataset (H.264 crf 23 intra,
+    lamps 3.9 px, 1200 x 800, noise on; the frames coded at 16 integer block offsets each) the
+    lamps' u shifts were anti-correlated (-0.4, -0.9 on the two tracks) and up to 5x v's, the
+    separation's sd 0.033 and 0.147 px against 0.095 from the calibration's independent lamps;
+    lamps drawn from the frames' own fits (no noise) and coded the same way gave 0.034 and
+    0.137 (-0.47, -0.84), a crop of the frame the same as the whole frame (2026-12-25).
+    So: both lamps drawn from their fits (estimate.lamp_model, the background 0, no noise) in
+    the window of their blobs + SELF_MARGIN_PX, on the block grid, shifted by SELF_DRAWS
+    integer offsets over BLOCK_PERIOD_PX on both axes (seed; a video's frames a random walk,
+    coded as one recording), stored through the codec as the header says (codec.store: the
+    response, 8 bits, the codec) and detected (detect(window) -> ((u_l, v_l), (u_r, v_r)) px
+    in the window, or None); each draw's centres minus those of the same window not coded are
+    the shifts, their mean square about zero (a bias counts) the estimate. None where a lamp
+    has no fit or the pair was found in fewer than half the draws (the calibration then)."""
+    from .lamp_model import lamp_model
+    from .lampfit_core import lamp_params
+
+    fits = [b.fit for b in (det.left, det.right)]
+    if any(f is None for f in fits):
+        return None
     boxes = [b.bbox for b in (det.left, det.right)]
     x0 = max(min(b[0] for b in boxes) - SELF_MARGIN_PX, 0) // BLOCK_PERIOD_PX * BLOCK_PERIOD_PX
     y0 = max(min(b[1] for b in boxes) - SELF_MARGIN_PX, 0) // BLOCK_PERIOD_PX * BLOCK_PERIOD_PX
-    x1 = min(max(b[0] + b[2] for b in boxes) + SELF_MARGIN_PX, w)
-    y1 = min(max(b[1] + b[3] for b in boxes) + SELF_MARGIN_PX, h)
-    if x1 + BLOCK_PERIOD_PX > w or y1 + BLOCK_PERIOD_PX > h:
-        return None  # (the shifted pair would leave the frame)
-    fs = codec["full_scale"]
-    win = np.clip(np.nan_to_num(signal[y0:y1, x0:x1].astype(np.float64)), 0.0, fs)
-    ref = detect(win.astype(np.float32))
-    if ref is None:
-        return None
+    w = max(b[0] + b[2] for b in boxes) + SELF_MARGIN_PX - x0
+    h = max(b[1] + b[3] for b in boxes) + SELF_MARGIN_PX - y0
+    w, h = -(-w // 2) * 2, -(-h // 2) * 2  # (yuv420p: even sizes)
+    P = np.array([lamp_params(f) for f in fits])
+    P[:, 5] = 0.0
+    P[:, 0] -= x0
+    P[:, 1] -= y0
     rng = np.random.default_rng(seed)
     shift = rng.integers(0, BLOCK_PERIOD_PX, 2)
-    shifts = []
+    lights = []
     for _ in range(SELF_DRAWS):
+        ue = (np.arange(w + BLOCK_PERIOD_PX + 1.0) - shift[0])[None].repeat(2, 0)
+        ve = (np.arange(h + BLOCK_PERIOD_PX + 1.0) - shift[1])[None].repeat(2, 0)
+        light = lamp_model(P, ue, ve, np.array([f.smear_per_skew for f in fits])).sum(axis=0)
+        lights.append(np.clip(light, 0.0, None)[..., None] * np.asarray(codec.lamp_rgb))
         if codec.clip:  # a video: the pair moving a few px between frames
             shift = np.abs(shift + rng.integers(-2, 3, 2))
             shift = np.where(shift >= BLOCK_PERIOD_PX, 2 * BLOCK_PERIOD_PX - 2 - shift, shift)
         else:
             shift = rng.integers(0, BLOCK_PERIOD_PX, 2)
-        shifts.append(shift.copy())
     got = []
-    for (dx, dy), after in zip(shifts, _restored(win, (h, w), (x0, y0), shifts, codec)):
-        c = detect(after.astype(np.float32))
-        if c is not None:
-            got.append((np.asarray(c, float) - ref).ravel())
+    for before, after in codec.store(lights):
+        c0, c1 = detect(before.astype(np.float32)), detect(after.astype(np.float32))
+        if c0 is not None and c1 is not None:
+            got.append((np.asarray(c1, float) - np.asarray(c0, float)).ravel())
     if len(got) < SELF_DRAWS // 2:
         return None
     d = np.array(got)  # (n, 4) px
     return d.T @ d / len(d)
-
-
-def _restored(win, shape, origin, shifts, codec) -> list:
-    """The window win (linear light) placed at origin + each shift (px) in a dark frame of
-    `shape` (H, W), stored through the codec as the camera stores it (the response, 8 bits,
-    the codec; a video's frames as one recording) and made linear again: the window's red
-    plane at each shift. 8-bit frames only are held (a 3600 x 2400 frame is 26 MB)."""
-    from effects.library.compression import encode_decode, encode_decode_clip, to_codes
-    from frames.response import decode, encode
-
-    fs, resp = codec["full_scale"], codec.response
-    h, w = shape[0] - shape[0] % 2, shape[1] - shape[1] % 2  # (yuv420p: even sizes)
-    x0, y0 = origin
-    wh, ww = win.shape
-    lit = encode(win[..., None] * np.asarray(codec.lamp_rgb), resp, fs)
-    codes = []
-    for dx, dy in shifts:
-        c = np.zeros((h, w, 3), np.uint8)
-        c[y0 + dy : y0 + dy + wh, x0 + dx : x0 + dx + ww] = to_codes(lit, fs)
-        codes.append(c)
-    q = codec["quality"]
-    if codec.clip:
-        coded = encode_decode_clip(codes, codec.codec, q)
-    else:
-        coded = [encode_decode(c, codec.codec, q) for c in codes]
-    return [
-        decode(g[y0 + dy : y0 + dy + wh, x0 + dx : x0 + dx + ww, 0] * (fs / 255.0), resp, fs)
-        for (dx, dy), g in zip(shifts, coded)
-    ]

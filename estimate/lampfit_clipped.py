@@ -255,7 +255,7 @@ def large_clipped_lamp(win, org, use, clipped, well, noise, prior, smear):
     extra = dict(expected=e["expected"], fitted_pixels=e["fitted"], checks=checks)
     if not bloomed:
         return as_fit(e["p"], e["cov"], e, e["n_pixels"], smear, **extra)
-    uc, vc, var = charge_centroid(win, org, use, clipped, e["p"], noise, smear)
+    uc, vc, var = charge_centroid(win, org, use, clipped, e["p"], noise, smear, well, e["share"])
     cov = e["cov"].copy()
     checks["centroid_minus_edge_px"] = (uc - e["p"][0], vc - e["p"][1])
     checks["edge_sd_px"] = tuple(np.sqrt(np.diag(cov)[:2]))
@@ -305,19 +305,23 @@ def refusal(f) -> str:
     return ""
 
 
-def charge_centroid(win, org, use, clipped, p, noise, smear=0.0):
+def charge_centroid(win, org, use, clipped, p, noise, smear=0.0, well=np.inf, share=0.0):
     """(u, v, (var_u, var_v)) px, px^2: a bloomed lamp's charge centroid above the background
     p[5]. The spill conserves charge: a share to the row neighbours by halves, the rest along
     the column, so u keeps the lamp's centroid (a lamp symmetric in each row). In v each
     column's excess goes by halves to the ends of its clipped run: the column's centroid
     becomes the midpoint of where its charge lands, which the run's whole-pixel ends quantise
     (a disk of 8 px at twice the well: up to 0.2 px in a column, 0.04 px over the lamp). So
-    var_u is a centroid's (the lamp's own pixels' noise, p before the clip, and the window's
-    read noise), var_v that plus the scatter of the clipped columns' centroids about their
-    line (the skew) over their number: the quantisation measured on the lamp itself. NaN
-    where the clipped pixels reach the window's top or bottom row (charge may have run out of
-    it) or the window leaves the frame."""
-    from .lamp_model import lamp_model
+    var_u is a centroid's: sum over columns (u_j - u)^2 Var(column j's charge) / q^2, each
+    column's charge the shot noise of the lamp's light in it (p before the clip, at the
+    charge centroid; its share of the spill to the row neighbours, `share` of the excess above
+    `well`, moved) plus the window's rows' read noise (column_noise: the shot slope measured on
+    the column totals themselves where the frame's noise has none); var_v that pixel noise
+    plus the scatter of the clipped columns' centroids about their line (the skew) over their
+    number: the quantisation measured on the lamp itself. NaN where the clipped pixels reach
+    the window's top or bottom row (charge may have run out of it) or the window leaves the
+    frame."""
+    from .bloom_noise import RADIUS_SEARCH, column_model, column_noise, scaled_rss
 
     h, w = win.shape
     nan = float("nan")
@@ -334,7 +338,17 @@ def charge_centroid(win, org, use, clipped, p, noise, smear=0.0):
     v = float((s.sum(axis=1) * vc).sum() / q)
     ue = org[0] + np.arange(w + 1.0)
     ve = org[1] + np.arange(h + 1.0)
-    var = noise.variance(lamp_model(p[None], ue[None], ve[None], smear)[0])
+    pc = np.array(p, float)
+    pc[0], pc[1] = u, v
+    totals = s.sum(axis=0)
+    # The lamp's light (h, w) above the background at the charge centroid, its radius the one
+    # (within RADIUS_SEARCH of the edge fit's) whose column totals match the charge's best.
+    light, M = min(
+        (column_model(pc, f, ue, ve, smear, well, share) for f in RADIUS_SEARCH),
+        key=lambda lm: scaled_rss(totals, lm[1]),
+    )
+    shot = column_noise(totals, M, noise, h)
+    var = noise.read_var + shot * np.clip(light, 0.0, None)
     var_u = float(((uc[None, :] - u) ** 2 * var).sum() / q**2)
     var_v = float(((vc[:, None] - v) ** 2 * var).sum() / q**2)
     return u, v, (var_u, var_v + column_scatter(s, clipped, uc, vc))

@@ -126,7 +126,7 @@ def observe_frame(
     declared row start (FrameMeta.row_start_s(), header timing) plus half the exposure.
     codec: the header's compression effect (estimate.codec.codec_of) or None: each lamp's
     codec centroid variance (px^2) goes with the observation for the bound; codec_cov: the
-    pair's (4, 4) px^2 measured on the frame (estimate.codec.pair_shift_cov), which replaces
+    pair's (4, 4) px^2 for the frame's own pair (estimate.codec.pair_shift_cov), which replaces
     it where given (its diagonal per lamp for the per-frame bound).
     """
     starts = meta.row_start_s()
@@ -273,22 +273,15 @@ def measure_frame(
     )
     det = detect_lamps(
         signal,
-        saturation_level=saturation_level,
-        lamp_size_ratio=det_kwargs["lamp_size_ratio"],
-        pixel_noise=pixel_noise,
-        fit_max_radius_px=FIT_MAX_RADIUS_PX,
+        **det_kwargs,
         stats=stats,
-        smear_per_skew=det_kwargs["smear_per_skew"],
         geometry=geometry_of(meta, _attitude(log), lamps),
         previous=previous,
         sites=sites,
-        codec=codec,
     )
     codec_cov = None
     if codec is not None and det.usable:
-        codec_cov = pair_shift_cov(
-            signal, det, codec, lambda w: pair_centres(w, det_kwargs), seed=meta.frame_index
-        )
+        codec_cov = pair_shift_cov(det, codec, lambda w: pair_centres(w, det_kwargs))
     del signal, sites
     rec.update(
         status=det.status,

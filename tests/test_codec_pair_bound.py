@@ -10,6 +10,7 @@ import pytest
 from effects.loading import codec_effect
 from estimate.codec import codec_frame_cov, pair_shift_cov
 from estimate.crb import frame_bound
+from estimate.detect import detect_lamps
 from estimate.measure import pair_centres
 from estimate.track import FrameObs
 
@@ -68,30 +69,28 @@ def test_codec_frame_cov_with_a_diagonal_pair_cov_is_the_per_frame_bound():
 
 
 @pytest.mark.slow
-def test_pair_shift_cov_measures_the_first_generation_separation_error():
-    """Lamp pairs at random block phases (seed 3) coded once (here, by PyAV): the rms of the
-    separation's change by the codec against the pair covariance measured on each decoded
-    frame (u_r - u_l: [-1, 0, 1, 0] C [-1, 0, 1, 0]^T), within the Monte Carlo's spread (10
-    frames x 12 draws: the ratio's sd ~0.25; measured 0.75: the second generation errs high)."""
+def test_pair_shift_cov_predicts_the_separation_error_of_pairs_coded_here():
+    """Lamp pairs at random sub-pixel and block phases (seed 3), noisy, coded once here (PyAV): the
+    rms of the separation's change by the codec (u_r - u_l) against the pair covariance
+    stated for each coded frame's fitted pair ([-1, 0, 1, 0] C [-1, 0, 1, 0]^T), within the
+    Monte Carlo's spread (10 frames, each its own phases: the ratio's sd ~0.25)."""
     codec = codec_effect("h264i:23", 1.0, "linear")
     rng = np.random.default_rng(3)
     errs, pred = [], []
     g = np.array([-1.0, 0.0, 1.0, 0.0])
     for _ in range(10):
         u0, v0 = 40 + rng.uniform(0, 16), 40 + rng.uniform(0, 16)
-        clean = 0.8 * disk_pair(u0, v0)
+        # (sensor noise, 0.4 % of full scale, under the codec's 8 bits' step)
+        clean = 0.8 * disk_pair(u0, v0) + rng.normal(0.0, 0.004, (H, W))
         before = pair_centres(clean.astype(np.float32), DET)
-        coded = x264_intra(clean)
-        after = pair_centres(coded.astype(np.float32), DET)
-        assert before is not None and after is not None
+        coded = x264_intra(clean).astype(np.float32)
+        det = detect_lamps(coded, **DET, codec=codec)
+        assert before is not None and det.usable, det.reason
+        after = [(b.fit.u, b.fit.v) for b in (det.left, det.right)]
         errs.append(np.subtract(after, before).ravel() @ g)
-
-        class Det:  # the pair's boxes, as detection gives them
-            left = type("B", (), {"bbox": (int(u0) - 5, int(v0) - 5, 11, 11)})
-            right = type("B", (), {"bbox": (int(u0 + SEP_PX) - 5, int(v0) - 5, 11, 11)})
-
-        C = pair_shift_cov(coded, Det, codec, lambda w: pair_centres(w, DET), seed=0)
+        C = pair_shift_cov(det, codec, lambda w: pair_centres(w, {**DET, "codec": codec}))
         assert C is not None and C.shape == (4, 4)
         pred.append(g @ C @ g)
     ratio = np.sqrt(np.mean(np.square(errs)) / np.mean(pred))
+    print("ratio", ratio)
     assert 0.6 < ratio < 1.6, ratio

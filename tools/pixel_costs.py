@@ -3,7 +3,8 @@ present and modelled, against the same frames rendered without it (issue 25 item
 in docs/diagnosis-results.md, "What real cameras do to the pixels", and the README's lines).
 
     .venv/bin/python tools/pixel_costs.py [--preset paper] [--scale 1] [--tracks 2]
-        [--frames 4] [--rows srgb,rggb,drained,bloomed,jpeg,h264,auto_exposure] [--json OUT]
+        [--frames 4] [--rows srgb,rggb,drained,bloomed,jpeg,h264,h264_video,auto_exposure]
+        [--json OUT]
         [--set KEY=VALUE ...]
 
 Renders (Mitsuba, in this process) the preset (default: the default dataset, 3600 x 2400, its
@@ -55,7 +56,11 @@ ROWS = {
         [NOISE, {"name": "auto_exposure", "params": {"ev_step": 1.0, "segment_frames": 2}}],
         {"exposure_s": "configured"},
     ),
+    # Not rendered: the clean row's frames, each track coded as one H.264 recording (video_copy)
+    "h264_video": (None, {"codec": ""}),
 }
+VIDEO_CRF = 23  # libx264's default
+VIDEO_FULL_SCALE = 1.25  # stored value written as 255 (the compression effect's default)
 LABELS = {
     "srgb": "8-bit sRGB",
     "rggb": "Bayer RGGB",
@@ -63,6 +68,7 @@ LABELS = {
     "bloomed": "saturated, bloomed (lamps at 2x the well)",
     "jpeg": "JPEG q = 75",
     "h264": "H.264 crf 23 (intra)",
+    "h264_video": "H.264 crf 23 video (I/P/B frames, each track one recording)",
     "auto_exposure": "auto exposure (1 EV every 2 frames)",
 }
 
@@ -94,6 +100,32 @@ def hidden_copy(root: Path, out: Path, header: dict, exposure_s: float) -> Path:
         fr = read_frame(path)
         meta = dataclasses.replace(fr.meta, **fields)
         write_frame(path, meta, fr.rgb, fr.layers, "float", fr.rendered_row_start_s)
+    return out
+
+
+def video_copy(root: Path, out: Path, crf: int = VIDEO_CRF) -> Path:
+    """A copy of the dataset at root whose frames went through a video file's H.264: each
+    track's frames, in order, 8 bits (VIDEO_FULL_SCALE -> 255) coded as one libx264 recording
+    at its default preset (I, P and B frames: effects.library.compression.encode_decode_clip)
+    and decoded; the header says so ("h264:CRF", white level VIDEO_FULL_SCALE)."""
+    from effects.library.compression import encode_decode_clip, to_codes
+    from frames.exr import read_frame, write_frame
+
+    shutil.copytree(root, out)
+    paths = sorted((out / "frames").glob("*.exr"))
+    tracks: dict = {}
+    for path in paths:
+        fr = read_frame(path)
+        tracks.setdefault(fr.meta.track, []).append((fr.meta.frame_index, path, fr))
+    for frames in tracks.values():
+        frames.sort(key=lambda x: x[0])
+        coded = encode_decode_clip(
+            [to_codes(fr.rgb, VIDEO_FULL_SCALE) for _, _, fr in frames], "h264", crf
+        )
+        for (_, path, fr), img in zip(frames, coded):
+            meta = dataclasses.replace(fr.meta, codec=f"h264:{crf}", white_level=VIDEO_FULL_SCALE)
+            rgb = (img.astype(np.float32) * np.float32(VIDEO_FULL_SCALE / 255.0)).astype(np.float32)
+            write_frame(path, meta, rgb, fr.layers, "float", fr.rendered_row_start_s)
     return out
 
 
@@ -190,7 +222,10 @@ def main(argv=None) -> int:
         )
         for name in rows:
             effects, header = ROWS[name]
-            root = render(t / name, a.preset, sets, effects)
+            if effects is None:
+                root = video_copy(t / "clean", t / name)
+            else:
+                root = render(t / name, a.preset, sets, effects)
             modelled = errors(root)
             if header is None:  # saturation: the white level overridden
                 ignored = errors(root, saturation_level=1e30)
