@@ -167,9 +167,25 @@ def codec_frame_cov(o, left_m: np.ndarray) -> np.ndarray | None:
 # The codec's noise for the frame's own lamp pair (pair_shift_cov): draws, the margin (px) kept
 # around the pair (beyond the ringing's reach), and the block period the shifts span (px: H.264's
 # 16 x 16 macroblocks, JPEG's 8 x 8 blocks twice over, 4:2:0 chroma's 16 px).
-SELF_DRAWS = 12
 SELF_MARGIN_PX = 32
 BLOCK_PERIOD_PX = 16
+NEAR_PX = 2  # px: the pair drawn at the frame's own block offset and around it (pair_offsets)
+
+
+def pair_offsets(clip: bool, seed: int = 0) -> list:
+    """Integer offsets (du, dv) px at which pair_shift_cov draws the pair: its own position
+    and the 8 around it at 1 px (the codec's shift is set by the position in the block grid,
+    which the frame's lamps give: the shift at the lamps' own offset is the frame's), and, for
+    a video (clip: coded as one recording), 8 more on a random walk from there (seed; steps of
+    up to NEAR_PX) as the recording's neighbouring frames would be."""
+    out = [(0, 0)] + [(du, dv) for du in (-1, 0, 1) for dv in (-1, 0, 1) if du or dv]
+    if clip:
+        rng = np.random.default_rng(seed)
+        at = np.zeros(2, int)
+        for _ in range(8):
+            at = np.clip(at + rng.integers(-1, 2, 2), -NEAR_PX, NEAR_PX)
+            out.append((int(at[0]), int(at[1])))
+    return out
 
 
 def pair_shift_cov(det, codec, detect, seed: int = 0) -> np.ndarray | None:
@@ -185,19 +201,22 @@ def pair_shift_cov(det, codec, detect, seed: int = 0) -> np.ndarray | None:
     separation's sd 0.033 and 0.147 px against 0.095 from the calibration's independent lamps;
     lamps drawn from the frames' own fits (no noise) and coded the same way gave 0.034 and
     0.137 (-0.47, -0.84), a crop of the frame the same as the whole frame (2026-12-25).
-    So: both lamps drawn from their fits (estimate.lamp_model, the background 0, no noise) in
-    the window of their blobs + SELF_MARGIN_PX, on the block grid, shifted by SELF_DRAWS
-    integer offsets over BLOCK_PERIOD_PX on both axes (seed; a video's frames a random walk,
-    coded as one recording), stored through the codec as the header says (codec.store: the
-    response, 8 bits, the codec) and detected (detect(window) -> ((u_l, v_l), (u_r, v_r)) px
-    in the window, or None); each draw's centres minus those of the same window not coded are
-    the shifts, their mean square about zero (a bias counts) the estimate. None where a lamp
-    has no fit or the pair was found in fewer than half the draws (the calibration then)."""
+    The codec's shift is set by the pair's place in the block grid, which the frame gives:
+    at 2400 x 1600 (lamps 7.7 px, moments) the moving track's lamps sat where the codec moved
+    their separation by 0.09 px (the pipeline: 0.086-0.12) against 0.033 over random offsets;
+    the pair drawn at its own offset gave 0.085. So: both lamps drawn as detected (drawn_lamp;
+    estimate.lamp_model, no noise) in the window of their blobs + SELF_MARGIN_PX, on the
+    frame's block grid, at pair_offsets (their own place and around it), stored through the
+    codec as the header says (codec.store: the response, 8 bits, the codec) and detected
+    (detect(window) -> ((u_l, v_l), (u_r, v_r)) px in the window, or None); each draw's
+    centres minus those of the same window not coded are the shifts, their mean square about
+    zero (a bias counts) the estimate. None where the pair was found in fewer than 5 draws
+    (the calibration, lamp_noise, then)."""
     from .lamp_model import lamp_model
-    from .lampfit_core import lamp_params
 
-    fits = [b.fit for b in (det.left, det.right)]
-    if any(f is None for f in fits):
+    blobs = (det.left, det.right)
+    P = np.array([drawn_lamp(b) for b in blobs])  # (2, N_PARAMS), lamp_model's order
+    if not np.all(np.isfinite(P)):
         return None
     boxes = [b.bbox for b in (det.left, det.right)]
     x0 = max(min(b[0] for b in boxes) - SELF_MARGIN_PX, 0) // BLOCK_PERIOD_PX * BLOCK_PERIOD_PX
@@ -205,29 +224,36 @@ def pair_shift_cov(det, codec, detect, seed: int = 0) -> np.ndarray | None:
     w = max(b[0] + b[2] for b in boxes) + SELF_MARGIN_PX - x0
     h = max(b[1] + b[3] for b in boxes) + SELF_MARGIN_PX - y0
     w, h = -(-w // 2) * 2, -(-h // 2) * 2  # (yuv420p: even sizes)
-    P = np.array([lamp_params(f) for f in fits])
-    P[:, 5] = 0.0
     P[:, 0] -= x0
     P[:, 1] -= y0
-    rng = np.random.default_rng(seed)
-    shift = rng.integers(0, BLOCK_PERIOD_PX, 2)
+    smear = np.array([b.fit.smear_per_skew if b.fit is not None else 0.0 for b in blobs])
     lights = []
-    for _ in range(SELF_DRAWS):
-        ue = (np.arange(w + BLOCK_PERIOD_PX + 1.0) - shift[0])[None].repeat(2, 0)
-        ve = (np.arange(h + BLOCK_PERIOD_PX + 1.0) - shift[1])[None].repeat(2, 0)
-        light = lamp_model(P, ue, ve, np.array([f.smear_per_skew for f in fits])).sum(axis=0)
+    for shift in pair_offsets(codec.clip, seed):
+        ue = (np.arange(w + 1.0) - shift[0])[None].repeat(2, 0)  # (the grid stays put)
+        ve = (np.arange(h + 1.0) - shift[1])[None].repeat(2, 0)
+        light = lamp_model(P, ue, ve, smear).sum(axis=0)
         lights.append(np.clip(light, 0.0, None)[..., None] * np.asarray(codec.lamp_rgb))
-        if codec.clip:  # a video: the pair moving a few px between frames
-            shift = np.abs(shift + rng.integers(-2, 3, 2))
-            shift = np.where(shift >= BLOCK_PERIOD_PX, 2 * BLOCK_PERIOD_PX - 2 - shift, shift)
-        else:
-            shift = rng.integers(0, BLOCK_PERIOD_PX, 2)
     got = []
     for before, after in codec.store(lights):
         c0, c1 = detect(before.astype(np.float32)), detect(after.astype(np.float32))
         if c0 is not None and c1 is not None:
             got.append((np.asarray(c1, float) - np.asarray(c0, float)).ravel())
-    if len(got) < SELF_DRAWS // 2:
+    if len(got) < 5:
         return None
     d = np.array(got)  # (n, 4) px
     return d.T @ d / len(d)
+
+
+def drawn_lamp(blob) -> np.ndarray:
+    """(N_PARAMS,) lamp_model parameters of a detected lamp with the background 0: its fit's,
+    else a disk at its moments' centre with the radius its v spread says (a uniform disk's
+    variance r^2 / 4, + 1/12 for the pixel) and its flux (NaN where there is none)."""
+    from .lampfit_core import lamp_params
+
+    if blob.fit is not None:
+        p = lamp_params(blob.fit)
+        p[5] = 0.0
+        return p
+    r = 2.0 * math.sqrt(max(blob.spread_v - 1.0 / 12.0, 0.04))
+    amp = blob.flux / (math.pi * r * r) if blob.flux > 0 else float("nan")
+    return np.array([blob.u, blob.v, r, 1.0, amp, 0.0, 0.0])

@@ -1,6 +1,6 @@
-"""The codec's share of the bound from the lamp pair measured on the frame itself
-(estimate.codec.pair_shift_cov, codec_frame_cov): against the first generation's errors of
-lamp pairs drawn here (closed-form disks) and coded through libx264 by PyAV directly."""
+"""The codec's share of the bound from the frame's own lamp pair (estimate.codec.pair_shift_cov,
+codec_frame_cov): against the errors of lamp pairs drawn here (closed-form disks) and coded
+through libx264 by PyAV directly."""
 
 import io
 
@@ -73,7 +73,8 @@ def test_pair_shift_cov_predicts_the_separation_error_of_pairs_coded_here():
     """Lamp pairs at random sub-pixel and block phases (seed 3), noisy, coded once here (PyAV): the
     rms of the separation's change by the codec (u_r - u_l) against the pair covariance
     stated for each coded frame's fitted pair ([-1, 0, 1, 0] C [-1, 0, 1, 0]^T), within the
-    Monte Carlo's spread (10 frames, each its own phases: the ratio's sd ~0.25)."""
+    Monte Carlo's spread (10 frames, each its own phases: the ratio's sd ~0.25; measured
+    1.11)."""
     codec = codec_effect("h264i:23", 1.0, "linear")
     rng = np.random.default_rng(3)
     errs, pred = [], []
@@ -92,5 +93,4 @@ def test_pair_shift_cov_predicts_the_separation_error_of_pairs_coded_here():
         assert C is not None and C.shape == (4, 4)
         pred.append(g @ C @ g)
     ratio = np.sqrt(np.mean(np.square(errs)) / np.mean(pred))
-    print("ratio", ratio)
     assert 0.6 < ratio < 1.6, ratio

@@ -4,8 +4,7 @@ in docs/diagnosis-results.md, "What real cameras do to the pixels", and the READ
 
     .venv/bin/python tools/pixel_costs.py [--preset paper] [--scale 1] [--tracks 2]
         [--frames 4] [--rows srgb,rggb,drained,bloomed,jpeg,h264,h264_video,auto_exposure]
-        [--json OUT]
-        [--set KEY=VALUE ...]
+        [--json OUT] [--set KEY=VALUE ...]
 
 Renders (Mitsuba, in this process) the preset (default: the default dataset, 3600 x 2400, its
 sweep cut to its first --tracks speed pairs, --frames frames each) with sensor noise on (shot and
@@ -16,9 +15,12 @@ one, and the continuous-time error over its bound (error RMS / bound RMS). One r
 "ignored" is the same frames with the header saying nothing of the effect (a copy whose header
 is rewritten: linear, grey, no codec, the configured exposure; for saturation the white level
 overridden, fitted as linear); "modelled" is the header as the effect declares it (the curve,
-the mosaic, the codec: its ringing left out and its centroid noise in the bound, each frame's
+the mosaic, the codec: its ringing left out and its centroid noise in the bound, the frame's
+own lamp pair coded at its place in the block grid (estimate.codec.pair_shift_cov), each frame's
 exposure; saturation: the clipped core censored and the edge fitted, a bloomed lamp's column
 left out and its centre the charge centroid the edge fit checks: estimate.lampfit_clipped).
+The h264_video row is not rendered: the clean row's frames, each track coded as one H.264
+recording (I, P and B frames, as a dashcam's file: video_copy), header "h264:23".
 """
 
 from __future__ import annotations
