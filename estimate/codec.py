@@ -11,7 +11,10 @@ neither is ever taken for the other's ringing.
 Centroid noise: the codec moves a lamp's centroid by an amount set by where it sits in the
 block grid (noise over frames; sd from codec_noise for the lamp's radius and level), which is
 independent of the sensor's pixel noise: its variance adds to each lamp's centroid variance,
-so the solvers' weights, the bound (estimate.crb) and diagnose's sigmas all carry it.
+so the solvers' weights, the bound (estimate.crb) and diagnose's sigmas all carry it. The
+bound takes it for the frame's own pair where it can (pair_shift_cov: the pair drawn as
+detected, coded at its place in the block grid; the two lamps' shifts correlated, a (4, 4)
+covariance) and from the calibration (lamp_noise, independent lamps) otherwise.
 Units: px (image frame, scenes.coordinates), stored units for levels.
 """
 
@@ -211,7 +214,9 @@ def pair_shift_cov(det, codec, detect, seed: int = 0) -> np.ndarray | None:
     (detect(window) -> ((u_l, v_l), (u_r, v_r)) px in the window, or None); each draw's
     centres minus those of the same window not coded are the shifts, their mean square about
     zero (a bias counts) the estimate. None where the pair was found in fewer than 5 draws
-    (the calibration, lamp_noise, then)."""
+    (the calibration, lamp_noise, then). Measured (tools/pixel_costs.py, continuous-time
+    error over bound, 2026-12-25): 1200 x 800, 9 tracks x 4 frames, 0.82 (the calibration
+    alone 1.01); 2400 x 1600, 9 x 2, intra 1.75 (1.92), a video's I/P/B frames 1.14."""
     from .lamp_model import lamp_model
 
     blobs = (det.left, det.right)
