@@ -14,7 +14,9 @@ only where the bloom-free edge fit agrees with it (refusal). A fit whose chi^2 p
 the model does not explain the pixels is refused too: never a wrong centre called measured.
 Measured (tools/pixel_costs.py --scale 0.6667, 2400 x 1600, lamps 7.8 px at twice the well,
 8 frames): drained 1.28x / 1.15x the clean error (compensated / continuous-time), 8 of 8
-usable; bloomed 1.13x / 1.08x, 7 of 8 (one refused: chi^2 per pixel 3.2).
+usable; bloomed 1.13x / 1.08x, 7 of 8 (one refused: chi^2 per pixel 3.2); 9 tracks x 2 frames,
+bloomed 1.02x / 0.92x, 18 of 18, error over bound 1.16 (u variance from the column totals,
+estimate.bloom_noise; 0.80 before).
 """
 
 from __future__ import annotations
@@ -348,8 +350,12 @@ def charge_centroid(win, org, use, clipped, p, noise, smear=0.0, well=np.inf, sh
         key=lambda lm: scaled_rss(totals, lm[1]),
     )
     shot = column_noise(totals, M, noise, h)
-    var = noise.read_var + shot * np.clip(light, 0.0, None)
-    var_u = float(((uc[None, :] - u) ** 2 * var).sum() / q**2)
+    # u: each column's charge as it is (the bloom keeps it in the column), its shot noise and
+    # its rows' read noise; v: each pixel's light before the spill, scaled to the charge.
+    var_col = shot * np.clip(totals, 0.0, None) + h * noise.read_var
+    var_u = float(((uc - u) ** 2 * var_col).sum() / q**2)
+    scale = float((totals * M).sum() / max(float((M * M).sum()), 1e-300))
+    var = noise.read_var + shot * np.clip(scale * light, 0.0, None)
     var_v = float(((vc[:, None] - v) ** 2 * var).sum() / q**2)
     return u, v, (var_u, var_v + column_scatter(s, clipped, uc, vc))
 

@@ -47,8 +47,8 @@ def spill(charge: np.ndarray, well: float, row_share: float = 0.1) -> np.ndarray
 def test_bloomed_lamps_u_sd_matches_its_spread_over_noise_draws():
     """30 draws (seed 5) of the pair: the charge centroids' u spread over the draws against
     the rms of the sd each frame's fit states, both lamps pooled (60 centres: the ratio's sd
-    ~0.1); was 2.9 (the frame's shot slope 0: read noise alone). The lamps must be bloomed,
-    fitted by their charge centroid, in every draw."""
+    ~0.1; measured 0.92); was 2.9 (the frame's shot slope 0: read noise alone). The lamps
+    must be bloomed, fitted by their charge centroid, in every draw."""
     rng = np.random.default_rng(5)
     u0, v0 = 30.3, 31.6
     light = 2.0 * WELL * disk_pair(u0, v0)
