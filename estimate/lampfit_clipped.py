@@ -14,9 +14,8 @@ only where the bloom-free edge fit agrees with it (refusal). A fit whose chi^2 p
 the model does not explain the pixels is refused too: never a wrong centre called measured.
 Measured (tools/pixel_costs.py --scale 0.6667, 2400 x 1600, lamps 7.8 px at twice the well,
 8 frames): drained 1.28x / 1.15x the clean error (compensated / continuous-time), 8 of 8
-usable; bloomed 1.13x / 1.08x, 7 of 8 (one refused: chi^2 per pixel 3.2); 9 tracks x 2 frames,
-bloomed 1.02x / 0.92x, 18 of 18, error over bound 1.16 (u variance from the column totals,
-estimate.bloom_noise; 0.80 before).
+usable; bloomed 1.13x / 1.08x, 7 of 8 (one refused: chi^2 per pixel 3.2); 9 x 2 frames: bloomed
+error over bound 1.16 (its u variance from the column totals: estimate.bloom_noise).
 """
 
 from __future__ import annotations
