@@ -11,7 +11,10 @@ neither is ever taken for the other's ringing.
 Centroid noise: the codec moves a lamp's centroid by an amount set by where it sits in the
 block grid (noise over frames; sd from codec_noise for the lamp's radius and level), which is
 independent of the sensor's pixel noise: its variance adds to each lamp's centroid variance,
-so the solvers' weights, the bound (estimate.crb) and diagnose's sigmas all carry it.
+so the solvers' weights, the bound (estimate.crb) and diagnose's sigmas all carry it. The
+bound takes it for the frame's own pair where it can (pair_shift_cov: the pair drawn as
+detected, coded at its place in the block grid; the two lamps' shifts correlated, a (4, 4)
+covariance) and from the calibration (lamp_noise, independent lamps) otherwise.
 Units: px (image frame, scenes.coordinates), stored units for levels.
 """
 
@@ -139,14 +142,123 @@ def centroid_var_px2(codec, blob) -> float:
 
 
 def codec_frame_cov(o, left_m: np.ndarray) -> np.ndarray | None:
-    """The codec's share (3, 3), m^2, of one frame's lamp-midpoint covariance (estimate.crb's
-    per-frame problem with the codec's centroid variances alone), or None when the frame's
-    observation (estimate.track.FrameObs) carries none. A track does not average it down: a
-    lamp that moves less than a block between frames keeps its block phase, hence its shift,
-    so the continuous-time bound takes it per frame, as a floor."""
+    """The codec's share (3, 3), m^2, of one frame's lamp-midpoint covariance, or None when the
+    frame's observation (estimate.track.FrameObs) carries none. With the pair's covariance
+    measured on the frame (o.codec_cov_px2, (4, 4) px^2: pair_shift_cov) the per-frame solve's
+    linearised error, M e with M = (A^T A)^-1 A^T (A: the four centre coordinates' d/d position,
+    estimate.crb's rows over depth), gives M C M^T: the lamps' correlation counts (anti-
+    correlated u shifts widen the separation, the range). Else estimate.crb's per-frame
+    problem with the calibration's variances (o.codec_var_px2, independent lamps). A track
+    does not average it down: a lamp that moves less than a block between frames keeps its
+    block phase, hence its shift, so the continuous-time bound takes it per frame, as a floor."""
+    from .crb import frame_bound
+    from .solver import collinearity_rows
+
+    C = getattr(o, "codec_cov_px2", None)
+    if C is not None:
+        H = collinearity_rows(o.uv, o.R_world_cam, o.K).reshape(4, 3)
+        pts = np.stack([left_m, left_m + o.lamp_offset_m])
+        A = H / np.repeat(pts @ o.R_world_cam[:, 2], 2)[:, None]  # (4, 3) px / m
+        M = np.linalg.pinv(A)  # (3, 4) m / px
+        return M @ np.asarray(C, float) @ M.T
     cv = np.asarray(getattr(o, "codec_var_px2", np.zeros(2)), float)
     if not np.any(cv > 0):
         return None
-    from .crb import frame_bound
-
     return frame_bound(o.uv, o.R_world_cam, o.K, left_m, o.lamp_offset_m, cv, cv, 1.0)
+
+
+# The codec's noise for the frame's own lamp pair (pair_shift_cov): draws, the margin (px) kept
+# around the pair (beyond the ringing's reach), and the block period the shifts span (px: H.264's
+# 16 x 16 macroblocks, JPEG's 8 x 8 blocks twice over, 4:2:0 chroma's 16 px).
+SELF_MARGIN_PX = 32
+BLOCK_PERIOD_PX = 16
+NEAR_PX = 2  # px: the pair drawn at the frame's own block offset and around it (pair_offsets)
+
+
+def pair_offsets(clip: bool, seed: int = 0) -> list:
+    """Integer offsets (du, dv) px at which pair_shift_cov draws the pair: its own position
+    and the 8 around it at 1 px (the codec's shift is set by the position in the block grid,
+    which the frame's lamps give: the shift at the lamps' own offset is the frame's), and, for
+    a video (clip: coded as one recording), 8 more on a random walk from there (seed; steps of
+    up to NEAR_PX) as the recording's neighbouring frames would be."""
+    out = [(0, 0)] + [(du, dv) for du in (-1, 0, 1) for dv in (-1, 0, 1) if du or dv]
+    if clip:
+        rng = np.random.default_rng(seed)
+        at = np.zeros(2, int)
+        for _ in range(8):
+            at = np.clip(at + rng.integers(-1, 2, 2), -NEAR_PX, NEAR_PX)
+            out.append((int(at[0]), int(at[1])))
+    return out
+
+
+def pair_shift_cov(det, codec, detect, seed: int = 0) -> np.ndarray | None:
+    """(4, 4) px^2: the second moments of the codec's shifts of a frame's lamp centres (u_l,
+    v_l, u_r, v_r; image frame, scenes.coordinates), for the frame's own lamp pair.
+
+    Why not the calibration alone (lamp_noise): the codec moves the two lamps of a pair by one
+    encoder's decisions on one picture, set by where they sit in the block grid, their
+    sub-pixel phases and their separation; the calibration's pairs of independent sharp disks
+    at random phases average that away. On the rendered default dataset (H.264 crf 23 intra,
+    lamps 3.9 px, 1200 x 800, noise on; the frames coded at 16 integer block offsets each) the
+    lamps' u shifts were anti-correlated (-0.4, -0.9 on the two tracks) and up to 5x v's, the
+    separation's sd 0.033 and 0.147 px against 0.095 from the calibration's independent lamps;
+    lamps drawn from the frames' own fits (no noise) and coded the same way gave 0.034 and
+    0.137 (-0.47, -0.84), a crop of the frame the same as the whole frame (2026-12-25).
+    The codec's shift is set by the pair's place in the block grid, which the frame gives:
+    at 2400 x 1600 (lamps 7.7 px, moments) the moving track's lamps sat where the codec moved
+    their separation by 0.09 px (the pipeline: 0.086-0.12) against 0.033 over random offsets;
+    the pair drawn at its own offset gave 0.085. So: both lamps drawn as detected (drawn_lamp;
+    estimate.lamp_model, no noise) in the window of their blobs + SELF_MARGIN_PX, on the
+    frame's block grid, at pair_offsets (their own place and around it), stored through the
+    codec as the header says (codec.store: the response, 8 bits, the codec) and detected
+    (detect(window) -> ((u_l, v_l), (u_r, v_r)) px in the window, or None); each draw's
+    centres minus those of the same window not coded are the shifts, their mean square about
+    zero (a bias counts) the estimate. None where the pair was found in fewer than 5 draws
+    (the calibration, lamp_noise, then). Measured (tools/pixel_costs.py, continuous-time
+    error over bound, 2026-12-25): 1200 x 800, 9 tracks x 4 frames, 0.82 (the calibration
+    alone 1.01); 2400 x 1600, 9 x 2, intra 1.75 (1.92), a video's I/P/B frames 1.14."""
+    from .lamp_model import lamp_model
+
+    blobs = (det.left, det.right)
+    P = np.array([drawn_lamp(b) for b in blobs])  # (2, N_PARAMS), lamp_model's order
+    if not np.all(np.isfinite(P)):
+        return None
+    boxes = [b.bbox for b in (det.left, det.right)]
+    x0 = max(min(b[0] for b in boxes) - SELF_MARGIN_PX, 0) // BLOCK_PERIOD_PX * BLOCK_PERIOD_PX
+    y0 = max(min(b[1] for b in boxes) - SELF_MARGIN_PX, 0) // BLOCK_PERIOD_PX * BLOCK_PERIOD_PX
+    w = max(b[0] + b[2] for b in boxes) + SELF_MARGIN_PX - x0
+    h = max(b[1] + b[3] for b in boxes) + SELF_MARGIN_PX - y0
+    w, h = -(-w // 2) * 2, -(-h // 2) * 2  # (yuv420p: even sizes)
+    P[:, 0] -= x0
+    P[:, 1] -= y0
+    smear = np.array([b.fit.smear_per_skew if b.fit is not None else 0.0 for b in blobs])
+    lights = []
+    for shift in pair_offsets(codec.clip, seed):
+        ue = (np.arange(w + 1.0) - shift[0])[None].repeat(2, 0)  # (the grid stays put)
+        ve = (np.arange(h + 1.0) - shift[1])[None].repeat(2, 0)
+        light = lamp_model(P, ue, ve, smear).sum(axis=0)
+        lights.append(np.clip(light, 0.0, None)[..., None] * np.asarray(codec.lamp_rgb))
+    got = []
+    for before, after in codec.store(lights):
+        c0, c1 = detect(before.astype(np.float32)), detect(after.astype(np.float32))
+        if c0 is not None and c1 is not None:
+            got.append((np.asarray(c1, float) - np.asarray(c0, float)).ravel())
+    if len(got) < 5:
+        return None
+    d = np.array(got)  # (n, 4) px
+    return d.T @ d / len(d)
+
+
+def drawn_lamp(blob) -> np.ndarray:
+    """(N_PARAMS,) lamp_model parameters of a detected lamp with the background 0: its fit's,
+    else a disk at its moments' centre with the radius its v spread says (a uniform disk's
+    variance r^2 / 4, + 1/12 for the pixel) and its flux (NaN where there is none)."""
+    from .lampfit_core import lamp_params
+
+    if blob.fit is not None:
+        p = lamp_params(blob.fit)
+        p[5] = 0.0
+        return p
+    r = 2.0 * math.sqrt(max(blob.spread_v - 1.0 / 12.0, 0.04))
+    amp = blob.flux / (math.pi * r * r) if blob.flux > 0 else float("nan")
+    return np.array([blob.u, blob.v, r, 1.0, amp, 0.0, 0.0])
