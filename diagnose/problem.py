@@ -91,7 +91,9 @@ class Problem:
         each block whitened, "r" all of them, "chi2" its square; "pred", "est", "fm", "obs" what
         they came from. The same effects (by their pickled state) on the same measurements,
         sigmas and offsets give the result kept from before (EVALUATIONS_KEPT): the same
-        numbers, the dict a fresh copy of it (its arrays shared: read them, do not write)."""
+        numbers, the dict a fresh copy of it (its arrays shared: read them, do not write).
+        Whatever changes self.obs in place evaluates through _evaluate (diagnose.reference_free:
+        the trajectories applied to obs)."""
         try:
             key = pickle.dumps(list(effects), protocol=pickle.HIGHEST_PROTOCOL)
         except Exception:  # (an effect that does not pickle: evaluated every time)

@@ -160,7 +160,8 @@ class Problem(ReferenceProblem):
     def raw(self, effects, eta) -> dict:
         """The residuals with the nuisance at eta (not profiled)."""
         self.nu.apply(self.obs, eta)
-        ev = super().evaluate(effects)
+        # (not through the kept results of Problem.evaluate: apply changed self.obs in place)
+        ev = super()._evaluate(effects)
         ev["nuisance"] = np.asarray(eta, dtype=float)
         return ev
 
