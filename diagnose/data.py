@@ -22,7 +22,8 @@ from frames.dataset import open_dataset
 from frames.errors import DatasetError
 from scenes.config import TIMESTAMP_REFS, load_config
 
-from .measure import IMAGE_MEASUREMENTS, MeasurementCache, measure_image, site_gains_of
+from .measure import IMAGE_MEASUREMENTS, MeasurementCache, measure_image
+from .site_gains import MOSAIC_FIELDS, invisible_mosaic, with_site_gains
 from .parallel import workers
 from .nuisance import placeholder_truth
 from .sampled_truth import truth_from_samples
@@ -334,11 +335,17 @@ def remeasure(obs: Observations, pixels: dict) -> Observations:
     with the stored values read under the pixel format `pixels` (frames.response.PixelFormat
     fields: a tone curve, a mosaic) instead of the declared one (diagnose.measure.measure_image).
     A frame no longer usable under it keeps its measurements as declared, and a note counts it:
-    every model is scored on the same frames."""
+    every model is scored on the same frames. A mosaic whose sites the frames show reading
+    alike (invisible_mosaic) is read as the declared pixels: obs itself where nothing else
+    changes."""
     ds = open_dataset(obs.root)
     lamps = obs.cfg.lamps
     paths = [ds.frame_paths[str(fid)] for fid in obs.frame_id]
     pixels = with_site_gains(pixels, paths)
+    if invisible_mosaic(pixels):
+        pixels = {k: v for k, v in pixels.items() if k not in MOSAIC_FIELDS}
+        if not pixels:
+            return obs
     got = {k: [] for k in IMAGE_MEASUREMENTS}
     kept = 0
     for i, path in enumerate(paths):
@@ -357,15 +364,6 @@ def remeasure(obs: Observations, pixels: dict) -> Observations:
             f"{kept} frame(s) not usable read as {pixels}: their measurements as declared"
         ]
     return out
-
-
-def with_site_gains(pixels: dict, paths) -> dict:
-    """pixels with a mosaic's site gains measured over the frames at paths where it has none
-    (diagnose.measure.site_gains_of: the lamps' spectrum and filters are the same in every
-    frame, a frame's own measure scatters ~15 %)."""
-    if pixels.get("cfa_pattern", "none") != "none" and pixels.get("site_gains") is None:
-        return {**pixels, "site_gains": site_gains_of(paths, pixels)}
-    return pixels
 
 
 # Observations' field of a measure_image key, where the names differ.

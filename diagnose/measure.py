@@ -22,7 +22,7 @@ import numpy as np
 from frames.atomic import atomic_path
 from frames.errors import DatasetError
 from frames.exr import read_signal
-from frames.response import estimate_site_gains, linear_frame, linear_signal, pixel_format
+from frames.response import linear_frame, pixel_format
 from frames.sensor import saturation_threshold
 from scenes.coordinates import R_world_camera
 
@@ -236,27 +236,6 @@ def site_fit_noise(det):
         return None
     source = n.source.split(", scaled")[0] + ", scaled to the lamp fits' residuals"
     return PixelNoise(n.read_var * scale, n.shot_per_unit * scale, source=source)
-
-
-def site_gains_of(paths, pixels: dict) -> tuple:
-    """A mosaic's site gains (R, G, B) over a recording's frames: the median of each frame's
-    (frames.response.estimate_site_gains, a frame's own scatter ~15 % at 2-4 px lamps), the
-    stored values read under `pixels` (PixelFormat fields) over the header's; the lamps'
-    spectrum and the filters are the same in every frame. (1, 1, 1) where no frame reads."""
-    per_frame = []
-    for path in paths:
-        try:
-            meta, signal = read_signal(path)
-        except DatasetError:
-            continue
-        fmt = pixel_format(meta, **{**pixels, "cfa_pattern": "none"})
-        linear = linear_signal(signal, fmt)
-        per_frame.append(
-            estimate_site_gains(linear, pixels["cfa_pattern"], pixels.get("lamp_colour", ""))
-        )
-    if not per_frame:
-        return (1.0, 1.0, 1.0)
-    return tuple(float(g) for g in np.median(np.array(per_frame), axis=0))
 
 
 # The code measure_image runs: a change to any of these files makes every cached measurement stale.

@@ -327,3 +327,26 @@ def test_pixel_formats_measured_once_before_the_candidates_fork(rendered):
     assert len(forked.remeasured) == 4 + 1 + 6
     one = rank(_problem(rendered["bayer"]), [], n_null=0, names=names, workers=1)
     assert [(f.name, f.dbic, f.values) for f in two] == [(f.name, f.dbic, f.values) for f in one]
+
+
+@pytest.mark.slow
+def test_a_grey_sensor_read_as_a_mosaic_changes_no_measurement(rendered):
+    """A grey sensor's sites all respond alike: read as an RGGB mosaic, the lamps' light at its
+    G sites is twice that at its R sites (two G per R; computed here from the pixels), so
+    color_filter_array must change no measurement (diagnose.site_gains.invisible_mosaic).
+    Measured per site, the grey lamps were fitted where the declared pixels took moments: the
+    candidate reduced chi^2 by 66 on the walk-through's grey frames, dBIC 178 after its clock
+    offset, an attribution of a mosaic to a grey sensor."""
+    from diagnose.fit import fit_effect
+    from frames.dataset import open_dataset
+    from frames.exr import read_frame
+
+    frame = read_frame(next(iter(open_dataset(rendered["clean"]).frame_paths.values())))
+    img = np.asarray(frame.signal, dtype=float)
+    img = (img if img.ndim == 2 else img[..., 0]) - np.median(img)
+    rows, cols = np.indices(img.shape)
+    near = np.abs(img) > 0.05 * img.max()  # (the lamps and their edges, not the background)
+    r_site, g_site = (rows % 2 == 0) & (cols % 2 == 0), (rows % 2) != (cols % 2)
+    ratio = img[near & g_site].sum() / (2 * img[near & r_site].sum())
+    assert ratio == pytest.approx(1.0, abs=0.2)  # a grey frame: no mosaic to see
+    assert fit_effect(_problem(rendered["clean"]), "color_filter_array").dchi2 == 0.0
