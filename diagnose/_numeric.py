@@ -4,6 +4,8 @@ with a forward-difference Jacobian, and the chi-square survival function."""
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,13 +19,53 @@ class LSQ:
     cost: float  # 0.5 * sum(fun^2), as scipy
 
 
-def jacobian(fun, x, f0, step, hi=None):
+# The forward-difference Jacobian's columns are evaluated in this many threads (environment
+# variable V2V_JACOBIAN_THREADS; 1: one after the other): an evaluation's time is in numpy's
+# array steps, which release the interpreter lock, so a fit uses the core its worker would leave
+# idle (issue 28: the flicker candidate's least squares). Each column is its own evaluation at
+# its own point: the same bytes as one after the other (tests/test_jacobian_threads.py). Only
+# for a fun that is safe to call from two threads at once (diagnose.fit: Problem.THREAD_SAFE).
+JACOBIAN_THREADS_ENV = "V2V_JACOBIAN_THREADS"
+JACOBIAN_THREADS_DEFAULT = 2
+
+
+def jacobian_threads() -> int:
+    """The Jacobian's thread count from V2V_JACOBIAN_THREADS (default 2); a value that is not a
+    whole number >= 1 raises ValueError naming the variable."""
+    raw = os.environ.get(JACOBIAN_THREADS_ENV, "").strip()
+    if not raw:
+        return JACOBIAN_THREADS_DEFAULT
+    try:
+        n = int(raw)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise ValueError(
+            f"{JACOBIAN_THREADS_ENV} = {raw!r}: expected a whole number >= 1 (threads for the "
+            f"least squares' Jacobian columns; 1 = one after the other)"
+        )
+    return n
+
+
+def jacobian(fun, x, f0, step, hi=None, threads: int = 1):
+    """(f0.size, x.size) forward differences of fun at x (f0 = fun(x)); a step that would pass
+    hi is taken backwards. threads > 1: the columns' evaluations in that many threads, the
+    columns in order (what one raises is raised here)."""
     J = np.empty((f0.size, x.size))
+    points, steps = [], []
     for i in range(x.size):
         xi = x.copy()
         h = step[i] if hi is None or x[i] + step[i] <= hi[i] else -step[i]
         xi[i] += h
-        J[:, i] = (fun(xi) - f0) / h
+        points.append(xi)
+        steps.append(h)
+    if threads > 1 and x.size > 1:
+        with ThreadPoolExecutor(min(threads, x.size)) as pool:
+            values = list(pool.map(fun, points))
+    else:
+        values = map(fun, points)
+    for i, (fi, h) in enumerate(zip(values, steps)):
+        J[:, i] = (fi - f0) / h
     return J
 
 
@@ -38,6 +80,7 @@ def least_squares(
     must_beat: float | None = None,
     jac=None,
     damped_step=None,
+    threads: int = 1,
 ) -> LSQ:
     """Minimise 0.5 |fun(x)|^2 for lo <= x <= hi; `scale` is a typical parameter size (steps).
     fun returns whitened residuals (each divided by its sigma), so |fun|^2 is a chi^2: a step
@@ -49,13 +92,14 @@ def least_squares(
     A structured Jacobian (diagnose.nuisance_jacobian): jac(x, f, step, hi) returns it, and
     damped_step(J, f, lam, prepared) the step dx minimising |f + J dx|^2 + lam sum_j w_j dx_j^2,
     w_j = |J e_j|^2 (1 for a zero column); damped_step(J, f, None) what the trials at one J
-    share (passed back as prepared). Default: the dense forward difference, normal equations."""
+    share (passed back as prepared). Default: the dense forward difference (its columns in
+    `threads` threads, jacobian), normal equations."""
     x = np.clip(np.asarray(x0, float), lo, hi)
     f = fun(x)
     step = np.maximum(np.abs(scale) * 1e-3, 1e-12)
     lam = 1e-3
     if jac is None:
-        jac = lambda x, f, step, hi: jacobian(fun, x, f, step, hi)  # noqa: E731
+        jac = lambda x, f, step, hi: jacobian(fun, x, f, step, hi, threads)  # noqa: E731
         damped_step = _dense_damped_step
     J = jac(x, f, step, hi)
     for it in range(max_iter):

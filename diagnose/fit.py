@@ -15,7 +15,7 @@ import numpy as np
 
 from effects.loading import load_effect, load_library
 
-from ._numeric import LSQ, chi2_sf, least_squares
+from ._numeric import LSQ, chi2_sf, jacobian_threads, least_squares
 from .problem import Problem
 
 # A fitted parameter is "undetermined" when its standard error exceeds this share of its range
@@ -184,6 +184,9 @@ def fit_effect(
     def fun(x):
         return prob.evaluate(list(base) + [effect_at(template, names, x, fixed, prob)])["r"]
 
+    # (the Jacobian's columns in threads where prob says its evaluations may run at once)
+    threads = jacobian_threads() if getattr(prob, "THREAD_SAFE", False) else 1
+
     best = None
     # Where the fit starts: the effect may add starts or search a grid (fit_starts).
     search = start is None
@@ -226,14 +229,14 @@ def fit_effect(
     best_template = proto
     for xs in starts:
         template = proto
-        sol = least_squares(fun, xs, lo, hi, scale, must_beat=must_beat())
+        sol = least_squares(fun, xs, lo, hi, scale, must_beat=must_beat(), threads=threads)
         for _ in range(PROFILE_ROUNDS):
             # the values held in this least squares re-fitted where it ended, then again
             moved = effect_at(template, names, sol.x, fixed, prob).profile(prob, base)
             if moved is None:
                 break
             held_by, template = template, moved
-            again = least_squares(fun, sol.x, lo, hi, scale, must_beat=must_beat())
+            again = least_squares(fun, sol.x, lo, hi, scale, must_beat=must_beat(), threads=threads)
             if again.cost >= sol.cost:
                 template = held_by
                 break
@@ -248,7 +251,7 @@ def fit_effect(
         # null): try again from the effect's realistic default magnitude.
         default = np.clip(cls.param_column("default", names), lo, hi)
         if not np.allclose(default, x0):
-            sol = least_squares(fun, default, lo, hi, scale, must_beat=must_beat())
+            sol = least_squares(fun, default, lo, hi, scale, must_beat=must_beat(), threads=threads)
             if sol.cost < best.cost:
                 best = sol
     if start is None and 2 * best.cost > chi2_0:

@@ -12,6 +12,7 @@ the origin at the top-left pixel corner). Times: seconds on the vehicle clock un
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 from typing import Callable, NamedTuple
 
@@ -144,12 +145,14 @@ class FrameTrajectories(NamedTuple):
 # place (diagnose.nuisance sets a new list).
 _PER_TRACK: dict = {}
 _PER_TRACK_SIZE = 16
+_PER_TRACK_LOCK = threading.Lock()  # (evaluations may run in threads: diagnose._numeric.jacobian)
 
 
 def per_track(tracks: list) -> dict:
     """{(kind, field): (n_tracks,) array} of the trajectories' fields (kind "ego" / "target",
     field of FrameTrajectories) and {"t0_s": (n_tracks,)}, s; cached by the list's identity."""
-    hit = _PER_TRACK.get(id(tracks))
+    with _PER_TRACK_LOCK:
+        hit = _PER_TRACK.get(id(tracks))
     if hit is not None and hit[0] is tracks:
         return hit[1]
     out = {
@@ -158,9 +161,10 @@ def per_track(tracks: list) -> dict:
         for k in FrameTrajectories._fields
     }
     out["t0_s"] = np.array([tr["t0_s"] for tr in tracks], dtype=float)
-    if len(_PER_TRACK) >= _PER_TRACK_SIZE:
-        _PER_TRACK.pop(next(iter(_PER_TRACK)))
-    _PER_TRACK[id(tracks)] = (tracks, out)
+    with _PER_TRACK_LOCK:
+        if len(_PER_TRACK) >= _PER_TRACK_SIZE:
+            _PER_TRACK.pop(next(iter(_PER_TRACK)))
+        _PER_TRACK[id(tracks)] = (tracks, out)
     return out
 
 

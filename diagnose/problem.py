@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import copy
 import pickle
+import threading
 from collections import OrderedDict
 
 import numpy as np
@@ -38,11 +39,20 @@ EVALUATIONS_KEPT = 8
 # position error a model misses.
 POS_SIGMA_FLOOR_M = 1e-4
 
+# Problem.evaluate may run in threads at once (diagnose._numeric.jacobian's columns): the kept
+# results and the re-made measurements are read and changed under these (one for all Problems,
+# so a Problem still pickles and copies); an evaluation itself writes nothing shared.
+_KEPT_LOCK = threading.Lock()
+_REMEASURE_LOCK = threading.Lock()
+
 
 class Problem:
     """Observations + noise model; residuals of any list of effects (effects.fitting.FitContext:
     what an effect's fit hooks may use). noise: the floors, by default measured on obs about the
-    base model (diagnose.noise.measured_noise); Noise() for the constants calibrated at 360 x 240."""
+    base model (diagnose.noise.measured_noise); Noise() for the constants calibrated at 360 x 240.
+    THREAD_SAFE: evaluate may be called from several threads at once (diagnose.fit)."""
+
+    THREAD_SAFE = True
 
     def __init__(self, obs: Observations, noise: Noise | None = None, base_effects=()):
         self.obs = obs
@@ -80,11 +90,12 @@ class Problem:
         if not pixels or not self.frames_measured:
             return self.obs, self.sig_uv, self.sig_pos
         key = format_key(pixels)
-        if key not in self.remeasured:
-            obs = remeasure(self.obs, pixels)
-            sig_uv = self._uv_sigma(obs)
-            self.remeasured[key] = (obs, sig_uv, self._pos_sigma(obs, sig_uv))
-        return self.remeasured[key]
+        with _REMEASURE_LOCK:  # (made once: two threads asking for one format get the same)
+            if key not in self.remeasured:
+                obs = remeasure(self.obs, pixels)
+                sig_uv = self._uv_sigma(obs)
+                self.remeasured[key] = (obs, sig_uv, self._pos_sigma(obs, sig_uv))
+            return self.remeasured[key]
 
     def evaluate(self, effects) -> dict:
         """The residuals of base-free `effects` (a list of Effects) against the measurements:
@@ -99,14 +110,16 @@ class Problem:
         except Exception:  # (an effect that does not pickle: evaluated every time)
             return self._evaluate(effects)
         state = (self.obs, self.noise, self.sig_uv, self.sig_pos, self.pos_offset)
-        kept = self._kept.get(key)
-        if kept is not None and all(a is b for a, b in zip(kept[0], state)):
-            self._kept.move_to_end(key)
-            return dict(kept[1])
-        out = self._evaluate(effects)
-        self._kept[key] = (state, out)
-        if len(self._kept) > EVALUATIONS_KEPT:
-            self._kept.popitem(last=False)
+        with _KEPT_LOCK:
+            kept = self._kept.get(key)
+            if kept is not None and all(a is b for a, b in zip(kept[0], state)):
+                self._kept.move_to_end(key)
+                return dict(kept[1])
+        out = self._evaluate(effects)  # (outside the lock: evaluations run at once)
+        with _KEPT_LOCK:
+            self._kept[key] = (state, out)
+            if len(self._kept) > EVALUATIONS_KEPT:
+                self._kept.popitem(last=False)
         return dict(out)
 
     def __getstate__(self):  # (sent to a Dask worker without the results kept)

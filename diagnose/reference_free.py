@@ -129,6 +129,9 @@ class Problem(ReferenceProblem):
     (module docstring). obs: loaded without a reference (data.load(..., without_reference=True));
     its tracks are renumbered and started here (initial_tracks) unless they were already."""
 
+    # (evaluate applies the nuisance to self.obs in place: one evaluation at a time)
+    THREAD_SAFE = False
+
     def __init__(self, obs, noise=None, base_effects=()):
         if obs.nuisance is None:
             initial_tracks(obs)

@@ -1,0 +1,78 @@
+"""The least squares' Jacobian columns in threads (diagnose._numeric.jacobian, issue 28): on a
+real small render, the columns and a whole candidate fit are the same bytes with 1 and 2
+threads; the columns are the forward differences written here; a Problem that changes its
+measurements in place (diagnose.reference_free) is fitted one evaluation at a time."""
+
+import numpy as np
+import pytest
+
+from _datasets import reference
+
+pytestmark = pytest.mark.slow
+
+
+def _problem():
+    from diagnose.data import load
+    from diagnose.problem import Problem
+
+    return Problem(load(reference()))  # (a new one: no kept results shared between runs)
+
+
+def test_columns_in_threads_are_the_forward_differences_bit_for_bit():
+    from diagnose._numeric import jacobian
+    from diagnose.fit import make_effect
+
+    prob = _problem()
+
+    def fun(x):  # (a clock offset, s, and the principal point's offsets, px)
+        eff = [
+            make_effect("clock_offset", {"offset_s": x[0]}),
+            make_effect("principal_point", {"offset_u_px": x[1], "offset_v_px": x[2]}),
+        ]
+        return prob.evaluate(eff)["r"]
+
+    x = np.array([0.004, 0.5, 0.0])
+    step = np.array([1e-5, 1e-2, 1e-2])
+    hi = np.array([np.inf, 0.505, np.inf])  # (the 2nd column's step taken backwards)
+    f0 = fun(x)
+    # written here: J[:, i] = (fun(x + h_i e_i) - f0) / h_i, h_i = -step where x + step > hi
+    expected = np.empty((f0.size, 3))
+    for i, h in enumerate([1e-5, -1e-2, 1e-2]):
+        xi = x.copy()
+        xi[i] += h
+        expected[:, i] = (fun(xi) - f0) / h
+    one = jacobian(fun, x, f0, step, hi, threads=1)
+    two = jacobian(fun, x, f0, step, hi, threads=2)
+    assert one.tobytes() == expected.tobytes() and two.tobytes() == expected.tobytes()
+    assert (np.abs(expected).max(axis=0) > 0).all()  # (each parameter moves the residuals)
+
+
+def test_a_fit_is_the_same_bytes_with_one_and_two_threads(monkeypatch):
+    from diagnose.fit import fit_effect
+
+    got = {}
+    for threads in ("1", "2"):
+        monkeypatch.setenv("V2V_JACOBIAN_THREADS", threads)
+        for name in ("principal_point", "led_pwm"):  # (led_pwm: searched, 4 columns)
+            fr = fit_effect(_problem(), name)
+            got[threads, name] = (fr.values, fr.errors, fr.chi2_0, fr.chi2_1, fr.corr)
+    for name in ("principal_point", "led_pwm"):
+        assert repr(got["1", name]) == repr(got["2", name])
+    assert got["1", "principal_point"][3] < got["1", "principal_point"][2]  # (a fit that moved)
+
+
+def test_thread_count_from_the_environment(monkeypatch):
+    from diagnose._numeric import jacobian_threads
+    from diagnose.problem import Problem
+    from diagnose.reference_free import Problem as ReferenceFreeProblem
+
+    monkeypatch.delenv("V2V_JACOBIAN_THREADS", raising=False)
+    assert jacobian_threads() == 2
+    monkeypatch.setenv("V2V_JACOBIAN_THREADS", "1")
+    assert jacobian_threads() == 1
+    for bad in ("0", "two", "-3"):
+        monkeypatch.setenv("V2V_JACOBIAN_THREADS", bad)
+        with pytest.raises(ValueError, match="V2V_JACOBIAN_THREADS"):
+            jacobian_threads()
+    # (the trajectories are applied to obs in place: never evaluated in two threads at once)
+    assert Problem.THREAD_SAFE and not ReferenceFreeProblem.THREAD_SAFE
