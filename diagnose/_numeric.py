@@ -29,9 +29,10 @@ JACOBIAN_THREADS_ENV = "V2V_JACOBIAN_THREADS"
 JACOBIAN_THREADS_DEFAULT = 2
 
 
-def jacobian_threads() -> int:
-    """The Jacobian's thread count from V2V_JACOBIAN_THREADS (default 2); a value that is not a
-    whole number >= 1 raises ValueError naming the variable."""
+def jacobian_threads(ctx=None) -> int:
+    """The Jacobian's thread count from V2V_JACOBIAN_THREADS (default 2); 1 for a ctx (a Problem)
+    whose evaluations may not run at once (its THREAD_SAFE not true). A value that is not a whole
+    number >= 1 raises ValueError naming the variable."""
     raw = os.environ.get(JACOBIAN_THREADS_ENV, "").strip()
     if not raw:
         return JACOBIAN_THREADS_DEFAULT
@@ -44,7 +45,7 @@ def jacobian_threads() -> int:
             f"{JACOBIAN_THREADS_ENV} = {raw!r}: expected a whole number >= 1 (threads for the "
             f"least squares' Jacobian columns; 1 = one after the other)"
         )
-    return n
+    return n if ctx is None or getattr(ctx, "THREAD_SAFE", False) else 1
 
 
 def jacobian(fun, x, f0, step, hi=None, threads: int = 1):

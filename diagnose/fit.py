@@ -178,14 +178,12 @@ def fit_effect(
     fixed = {n: null[n] for n in null}
     r0 = prob.evaluate(list(base))
     chi2_0 = r0["chi2"]
+    threads = jacobian_threads(prob)  # (1 where prob's evaluations may not run at once)
 
     template = proto
 
     def fun(x):
         return prob.evaluate(list(base) + [effect_at(template, names, x, fixed, prob)])["r"]
-
-    # (the Jacobian's columns in threads where prob says its evaluations may run at once)
-    threads = jacobian_threads() if getattr(prob, "THREAD_SAFE", False) else 1
 
     best = None
     # Where the fit starts: the effect may add starts or search a grid (fit_starts).

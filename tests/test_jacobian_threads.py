@@ -74,5 +74,8 @@ def test_thread_count_from_the_environment(monkeypatch):
         monkeypatch.setenv("V2V_JACOBIAN_THREADS", bad)
         with pytest.raises(ValueError, match="V2V_JACOBIAN_THREADS"):
             jacobian_threads()
-    # (the trajectories are applied to obs in place: never evaluated in two threads at once)
+    monkeypatch.setenv("V2V_JACOBIAN_THREADS", "2")
     assert Problem.THREAD_SAFE and not ReferenceFreeProblem.THREAD_SAFE
+    assert jacobian_threads(_problem()) == 2
+    # (reference_free's evaluate applies the trajectories to obs in place: one at a time)
+    assert jacobian_threads(ReferenceFreeProblem.__new__(ReferenceFreeProblem)) == 1
