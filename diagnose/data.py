@@ -22,6 +22,7 @@ from frames.dataset import open_dataset
 from frames.errors import DatasetError
 from scenes.config import TIMESTAMP_REFS, load_config
 
+from .clipped_lamps import saturation_note
 from .measure import IMAGE_MEASUREMENTS, MeasurementCache, measure_image
 from .site_gains import MOSAIC_FIELDS, invisible_mosaic, with_site_gains
 from .parallel import workers
@@ -88,6 +89,9 @@ class Observations:
     # and its declared lamp offsets (N, 2, 3), m, target frame; None where one target is all.
     target: np.ndarray | None = None
     frame_lamp_offsets: np.ndarray | None = None
+    # (N,) bool: the frame's lamps clipped ("saturated_fitted": a mosaic's, measured by their
+    # per-site fit with the clipped sites censored, diagnose.measure.fitted_flux_and_moments).
+    saturated: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -239,6 +243,8 @@ def load(
             rec[k].append(got[k])
     cache.save()
     sensor = _declared_sensor(sensors, notes)
+    if note := saturation_note(rec["saturated"], dropped):
+        notes.append(note)
     if not rec["fid"]:
         raise DatasetError(
             f"{root}: no usable frame ({len(dropped)} dropped: {next(iter(dropped.values()), '')})"
@@ -271,6 +277,7 @@ def load(
         ptc_level=a("ptc_level"),
         ptc_sd=a("ptc_sd"),
         ptc_n=a("ptc_n", int),
+        saturated=a("saturated", bool),
         cfg=cfg,
         tracks=tj["tracks"],
         lamp_offsets=np.asarray(tj["lamp_offsets_target_m"]),

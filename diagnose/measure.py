@@ -26,25 +26,14 @@ from frames.response import linear_frame, pixel_format
 from frames.sensor import saturation_threshold
 from scenes.coordinates import R_world_camera
 
+from .clipped_lamps import fitted_flux_and_moments, moment_window, window_moments
+
 
 def _moments(img, blob, bg, grow=3):
-    x0, y0, w, h = blob.bbox
-    Hh, Ww = img.shape
-    X0, Y0, X1, Y1 = (
-        max(0, x0 - grow),
-        max(0, y0 - grow),
-        min(Ww, x0 + w + grow),
-        min(Hh, y0 + h + grow),
-    )
+    X0, Y0, X1, Y1 = moment_window(blob, img.shape, grow)
     # (not clipped at 0: zero-mean read noise in the window's tails, clipped, is a positive
     # second moment, +0.06 px^2 in a 41 px window: a blur on a null recording, issue 27)
-    p = img[Y0:Y1, X0:X1].astype(np.float64) - bg
-    s = p.sum()
-    cu = np.arange(X0, X1) + 0.5
-    cv = np.arange(Y0, Y1) + 0.5
-    mu = (p.sum(0) * cu).sum() / s
-    mv = (p.sum(1) * cv).sum() / s
-    return ((p.sum(0) * (cu - mu) ** 2).sum() / s, (p.sum(1) * (cv - mv) ** 2).sum() / s)
+    return window_moments(img[Y0:Y1, X0:X1].astype(np.float64) - bg, X0, Y0)
 
 
 def _pair_spread(img, mask, robust=False):
@@ -109,16 +98,29 @@ def photon_transfer(img, det, bg, lamps) -> tuple[list, list, list]:
     return [p[0] for p in pts], [p[1] for p in pts], [p[2] for p in pts]
 
 
-IMAGE_MEASUREMENTS = ("uv", "flux", "m2", "var", "noise", "rows", "ptc_level", "ptc_sd", "ptc_n")
+IMAGE_MEASUREMENTS = (
+    "uv",
+    "flux",
+    "m2",
+    "var",
+    "noise",
+    "rows",
+    "ptc_level",
+    "ptc_sd",
+    "ptc_n",
+    "saturated",  # (bool: the lamps clipped, measured by their fit: "saturated_fitted")
+)
 
 
 def measure_image(path: Path, lamps, pixels: dict | None = None) -> dict:
     """What diagnose measures in one frame file: its header ("meta") and, when both lamps are
     usable, IMAGE_MEASUREMENTS (centroids, flux, second moments, centroid variance factors,
-    background noise, per-row weights, photon-transfer points); else {"dropped": reason}.
-    The stored values are first made linear grey light as the header declares (frames.response:
-    tone curve undone, mosaic divided by its site gains), or as `pixels` (PixelFormat fields:
-    what a model believes instead) says."""
+    background noise, per-row weights, photon-transfer points, whether the lamps clipped);
+    else {"dropped": reason}. A mosaic's saturated lamps are measured by their per-site fit,
+    the clipped sites censored (fitted_flux_and_moments), where estimate.detect accepts it
+    ("saturated_fitted"); a grey frame's are dropped. The stored values are first made linear
+    grey light as the header declares (frames.response: tone curve undone, mosaic divided by
+    its site gains), or as `pixels` (PixelFormat fields: what a model believes instead) says."""
     from estimate.codec import codec_of
     from estimate.detect import detect_lamps  # (imports cv2: only where frames are measured)
     from estimate.lamp_model import smear_per_skew_of
@@ -128,9 +130,11 @@ def measure_image(path: Path, lamps, pixels: dict | None = None) -> dict:
         meta, signal = read_signal(path)
     except DatasetError as e:
         return {"dropped": f"unreadable: {e}"}
-    # Lamps at the declared white level are flagged ("saturated") and dropped, counted. Among
-    # other lights the pair is chosen by its geometry for a level camera (the attitude is not
-    # part of a cached measurement), an "ambiguous" frame dropped, counted.
+    # Lamps at the declared white level are flagged ("saturated"): on a mosaic fitted site by
+    # site, the clipped sites censored, and kept where the fit is sound ("saturated_fitted");
+    # else (a grey frame: no fit here) dropped, counted. Among other lights the pair is chosen
+    # by its geometry for a level camera (the attitude is not part of a cached measurement),
+    # an "ambiguous" frame dropped, counted.
     saturation_level = saturation_threshold(meta.white_level)
     fmt = pixel_format(meta, **(pixels or {}))
     geometry = geometry_of(meta, R_world_camera(0.0, 0.0, 0.0), lamps)
@@ -152,23 +156,37 @@ def measure_image(path: Path, lamps, pixels: dict | None = None) -> dict:
         smear_per_skew=smear_per_skew_of(meta),
     )
     det = settled_detection(detect)
-    if det.status == "saturated_fitted":  # (diagnose's moments and flux are clipped: dropped)
-        return {"meta": meta, "dropped": f"saturated: {det.reason}"}
-    if not det.usable:
+    if det.status == "saturated_fitted" and sites is None:
+        return {"meta": meta, "dropped": f"saturated: {det.reason}"}  # (grey: not fitted here)
+    if not det.usable:  # (a clipped lamp the fit refused: "saturated", its reason)
         return {"meta": meta, "dropped": f"{det.status}: {det.reason}"}
     bl = (det.left, det.right)
-    lvl, sd, npair = photon_transfer(signal, det, det.background, lamps)
+    saturated = det.status == "saturated_fitted"
+    if saturated:
+        # A mosaic's clipped lamps, kept under estimate.detect's acceptance (`v2v evaluate`'s:
+        # both fits converged, none refused, >= 8 unclipped lit pixels each): centres and
+        # variances from the per-site fit (site_centre), flux and size from the fitted lamp
+        # drawn unclipped, no photon-transfer point inside a clipped core (+inf there).
+        flux, m2 = zip(*(fitted_flux_and_moments(b, signal.shape) for b in bl))
+        with np.errstate(invalid="ignore"):
+            lvl, sd, npair = photon_transfer(signal, det, det.background, lamps)
+        lvl, sd, npair = [np.nan, np.nan, lvl[2]], [np.nan, np.nan, sd[2]], [0, 0, npair[2]]
+    else:
+        lvl, sd, npair = photon_transfer(signal, det, det.background, lamps)
+        flux = [b.flux for b in bl]
+        m2 = [_moments(signal, b, det.background) for b in bl]
     return {
         "meta": meta,
         "uv": [site_centre(b)[0] for b in bl],
-        "flux": [b.flux for b in bl],
-        "m2": [_moments(signal, b, det.background) for b in bl],
+        "flux": list(flux),
+        "m2": list(m2),
         "var": [site_centre(b, det.noise)[1] for b in bl],
         "noise": det.noise,
         "rows": [(b.rows, b.row_w) for b in bl],
         "ptc_level": lvl,
         "ptc_sd": sd,
         "ptc_n": npair,
+        "saturated": saturated,
     }
 
 
@@ -241,6 +259,7 @@ def site_fit_noise(det):
 # The code measure_image runs: a change to any of these files makes every cached measurement stale.
 _MEASURING_MODULES = (
     "diagnose/measure.py",
+    "diagnose/clipped_lamps.py",
     "estimate/detect.py",
     "estimate/pairing.py",
     "estimate/site_colour.py",

@@ -13,14 +13,19 @@ import numpy as np
 from frames.errors import DatasetError
 from frames.exr import read_signal
 from frames.response import estimate_site_gains, linear_signal, pixel_format
+from frames.sensor import saturation_threshold
 
 
 def site_gains_of(paths, pixels: dict) -> tuple:
     """A mosaic's site gains (R, G, B) over a recording's frames: the median of each frame's
     (frames.response.estimate_site_gains, a frame's own scatter ~15 % at 2-4 px lamps), the
     stored values read under `pixels` (PixelFormat fields) over the header's; the lamps'
-    spectrum and the filters are the same in every frame. (1, 1, 1) where no frame reads."""
-    per_frame = []
+    spectrum and the filters are the same in every frame. (1, 1, 1) where no frame reads.
+    Frames whose stored values reach the declared white level count only where every frame
+    does: their gains are measured against a clipped colour (a red lamp at 2 x the well reads
+    G 0.19, B 0.057 for 0.1, 0.03: right against each other, not against R), and a recording
+    of both would read its unclipped lamps' flux 1.9 x off the clipped ones' per-site fit."""
+    per_frame, clipped = [], []
     for path in paths:
         try:
             meta, signal = read_signal(path)
@@ -31,9 +36,14 @@ def site_gains_of(paths, pixels: dict) -> tuple:
         per_frame.append(
             estimate_site_gains(linear, pixels["cfa_pattern"], pixels.get("lamp_colour", ""))
         )
+        level = saturation_threshold(meta.white_level)
+        clipped.append(level is not None and bool(np.nanmax(signal) >= level))
     if not per_frame:
         return (1.0, 1.0, 1.0)
-    return tuple(float(g) for g in np.median(np.array(per_frame), axis=0))
+    gains, clipped = np.array(per_frame), np.array(clipped)
+    if clipped.any() and not clipped.all():
+        gains = gains[~clipped]
+    return tuple(float(g) for g in np.median(gains, axis=0))
 
 
 # A mosaic's pixel-format fields (FrameModel.pixels, effects/library/color_filter_array.py).

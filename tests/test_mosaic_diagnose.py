@@ -131,7 +131,9 @@ def test_clipped_mosaic_lamps_fitted_on_the_colours_they_do_not_clip(tmp_path, r
     estimate.detect.FIT_MAX_RADIUS_PX = 6.5, where moments took over before), the site gains
     measured on the frame as `v2v evaluate` does: detected as the lamps (not another colour),
     fitted (`saturated_fitted`) on their unclipped G and B sites, centres within 0.05 px of the
-    drawn ones; diagnose drops the frame as saturated (its moments and flux are clipped)."""
+    drawn ones; diagnose keeps the frame, flagged, its centres and size from that fit (the
+    sharp disk's second moment r^2 / 4 + 1/12 px^2 per axis, where the frame's edge does not
+    cut the lamp)."""
     from diagnose.measure import measure_image
     from estimate.detect import FIT_MAX_RADIUS_PX, detect_lamps
     from estimate.lamp_model import smear_per_skew_of
@@ -157,7 +159,11 @@ def test_clipped_mosaic_lamps_fitted_on_the_colours_they_do_not_clip(tmp_path, r
         assert det.status == "saturated_fitted" and det.usable, det.reason
         got = np.array([[b.fit.u, b.fit.v] for b in (det.left, det.right)])
         assert np.abs(got - np.array(centres)).max() < 0.05, got - np.array(centres)
-        assert measure_image(path, LampsConfig())["dropped"].startswith("saturated")
+        m = measure_image(path, LampsConfig())
+        assert m["saturated"] and "dropped" not in m, m.get("dropped")
+        assert np.abs(np.array(m["uv"]) - np.array(centres)).max() < 0.05
+        inside = np.sqrt(m["m2"][0])  # (the right lamp reaches past the frame's edge at 9 px)
+        assert np.abs(inside - np.sqrt(radius**2 / 4 + 1 / 12)).max() < 0.03, inside
 
 
 @pytest.mark.slow

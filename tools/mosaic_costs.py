@@ -2,6 +2,7 @@
 rendered on a grey sensor (docs/diagnosis-results.md, "What real cameras do to the pixels").
 
     .venv/bin/python tools/mosaic_costs.py [--root DIR] [--frames 4] [--no-diagnose]
+        [--offset-only]
 
 Renders (Mitsuba, in this process; skipped where DIR/NAME already holds a render) the small
 preset's pixel-chain tracks (tests/test_pixel_chain.py's BASE, --frames frames per track) with
@@ -12,7 +13,11 @@ compensated and continuous-time position RMS over usable frames as a multiple of
 and each one's mean error over its bound (crb_frame_pos_m, crb_ct_pos_m); then diagnose's
 position RMS (diagnose.ladder) with the mosaic declared, hidden and ignored, and hidden with
 color_filter_array fitted (diagnose.fit.fit_effect), on the frames usable read as grey and on
-every frame read as the fit says (diagnose.data.load(..., pixels=...)).
+every frame read as the fit says (diagnose.data.load(..., pixels=...)). Last, a clock offset
+of 5 ms hidden in the clipped declared mosaic and in a clean twin: diagnose's ranking's
+verdict (the effects attributed, the fitted offset) and its position RMS before and after, the
+clipped frames kept (saturated_fitted: the per-site fit, the clipped sites censored) against
+dropped (as diagnose did before; --offset-only: this part alone).
 """
 
 from __future__ import annotations
@@ -42,6 +47,13 @@ RENDERS = {
         NOISE,
         {"name": "saturation", "params": {"well_level": 0.5, "bloom": 0}},
     ],
+}
+# A clock offset hidden in the declared clipped mosaic and in a clean twin: what diagnose's
+# ranking finds with the clipped frames kept (saturated_fitted) against dropped.
+OFFSET = {"name": "clock_offset", "params": {"offset_s": 0.005}}
+OFFSET_RENDERS = {
+    "clean_offset": [NOISE, OFFSET],
+    "bayer_clipped_offset": RENDERS["bayer_clipped"] + [OFFSET],
 }
 
 
@@ -106,13 +118,84 @@ def diagnose_rms(root: Path, fit_cfa: bool = False, readmit: bool = False) -> tu
     return ladder(prob, [], effects)[-1]["pos_rms_m"], prob.obs.n
 
 
+def diagnose_verdict(root: Path, keep_saturated: bool = True) -> dict:
+    """What `v2v diagnose --model paper` decides on the dataset (diagnose.subsample's ranking,
+    diagnose.verdict; no report): the effects attributed, the fitted clock offset (s), the
+    position RMS (m) of the model and after the chosen effects (diagnose.ladder), the frames
+    used and those with clipped lamps fitted. keep_saturated False: the saturated_fitted
+    frames left out (diagnose before issue 25's clipped-mosaic fit); None where no frame is
+    left."""
+    from diagnose.data import load
+    from diagnose.ladder import ladder
+    from diagnose.problem import Problem
+    from diagnose.subsample import DEFAULT_SHARE, select_informed
+    from diagnose.verdict import verdict
+
+    obs = load(root)
+    if not keep_saturated:
+        unclipped = list(obs.frame_id[~obs.saturated])
+        if not unclipped:
+            refused = sum(why.startswith("saturated") for why in obs.dropped.values())
+            return {
+                "frames": 0,
+                "why": f"every frame's lamps clip ({obs.n} fitted, {refused} refused): none left",
+            }
+        obs = load(root, frames=unclipped)
+    prob = Problem(obs)
+    sel = select_informed(prob, [], DEFAULT_SHARE, n_null=4)
+    v = verdict(prob, sel, prob.evaluate([]), prob.evaluate(sel["final_effects"]))
+    offset = [f.values.get("offset_s") for f in sel["chosen"] if f.name == "clock_offset"]
+    steps = ladder(prob, [], sel["final_effects"])
+    return {
+        "frames": obs.n,
+        "saturated_fitted": int(obs.saturated.sum()),
+        "attributed": v["attributed"],
+        "offset_s": offset[0] if offset else None,
+        "model_m": steps[0]["pos_rms_m"],
+        "after_m": steps[-1]["pos_rms_m"],
+    }
+
+
+def verdict_line(label: str, got: dict, clean_m: float) -> str:
+    if not got["frames"]:
+        return f"diagnose {label:38s} no diagnosis: {got['why']}"
+    off = "no offset" if got["offset_s"] is None else f"offset {got['offset_s'] * 1e3:.3f} ms"
+    return (
+        f"diagnose {label:38s} {got['frames']} frames ({got['saturated_fitted']} "
+        f"saturated_fitted): attributed {got['attributed']}, {off}; position "
+        f"{got['model_m'] * 100:.2f} -> {got['after_m'] * 100:.2f} cm "
+        f"({got['after_m'] / clean_m:.2f}x clean)"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--root", type=Path, default=Path("/tmp/v2v-mosaic-costs"))
     ap.add_argument("--frames", type=int, default=4)
     ap.add_argument("--no-diagnose", action="store_true")
+    ap.add_argument(
+        "--offset-only",
+        action="store_true",
+        help="only the hidden clock offset on the clipped mosaic (diagnose kept / dropped)",
+    )
     args = ap.parse_args()
     sets = BASE + [f"sweep.n_frames={args.frames}"]
+    if not args.offset_only:
+        rows(args, sets)
+    if args.no_diagnose:
+        return
+    off = {
+        n: render(args.root / f"{n}_{args.frames}", sets, fx) for n, fx in OFFSET_RENDERS.items()
+    }
+    clean = diagnose_verdict(off["clean_offset"])
+    print(verdict_line("clean, clock offset 5 ms hidden", clean, clean["after_m"]))
+    for label, keep in (("clipped RGGB, offset hidden, kept", True), ("the same, dropped", False)):
+        got = diagnose_verdict(off["bayer_clipped_offset"], keep)
+        print(verdict_line(label, got, clean["after_m"]))
+
+
+def rows(args, sets) -> None:
+    """The cost rows: evaluate on every render, diagnose's position RMS on the Bayer ones."""
     roots = {n: render(args.root / f"{n}_{args.frames}", sets, fx) for n, fx in RENDERS.items()}
     ev = {n: evaluate_errors(r) for n, r in roots.items()}
     c = ev["clean"]
