@@ -8,10 +8,11 @@ Renders (Mitsuba, in this process; skipped where DIR/NAME already holds a render
 preset's pixel-chain tracks (tests/test_pixel_chain.py's BASE, --frames frames per track) with
 sensor noise on: clean, an RGGB mosaic declared in the header (color_filter_array, gains R 1,
 G 0.1, B 0.03), the same mosaic hidden (imported as grey) and declared with the lamps at twice
-the well (saturation, drained: R clipped, fitted on G and B). Prints for each `v2v evaluate`'s
-compensated and continuous-time position RMS over usable frames as a multiple of the clean one,
-and each one's mean error over its bound (crb_frame_pos_m, crb_ct_pos_m); then diagnose's
-position RMS (diagnose.ladder) with the mosaic declared, hidden and ignored, and hidden with
+the well (saturation, drained: R clipped, fitted on G and B; and bloomed along the columns).
+Prints for each `v2v evaluate`'s compensated and continuous-time position RMS over usable
+frames as a multiple of the clean one, and each one's mean error over its bound
+(crb_frame_pos_m, crb_ct_pos_m); then diagnose's position RMS (diagnose.ladder) with the
+mosaic declared (unclipped, drained, bloomed), hidden and ignored, and hidden with
 color_filter_array fitted (diagnose.fit.fit_effect), on the frames usable read as grey and on
 every frame read as the fit says (diagnose.data.load(..., pixels=...)). Last, a clock offset
 of 5 ms hidden in the clipped declared mosaic and in a clean twin: diagnose's ranking's
@@ -46,6 +47,12 @@ RENDERS = {
         {"name": "color_filter_array", "params": {}},
         NOISE,
         {"name": "saturation", "params": {"well_level": 0.5, "bloom": 0}},
+    ],
+    # the same with the charge above the well bloomed along the column (row_share 0.1)
+    "bayer_bloomed": [
+        {"name": "color_filter_array", "params": {}},
+        NOISE,
+        {"name": "saturation", "params": {"well_level": 0.5, "bloom": 1}},
     ],
 }
 # A clock offset hidden in the declared clipped mosaic and in a clean twin: what diagnose's
@@ -215,6 +222,8 @@ def rows(args, sets) -> None:
         ("hidden, ignored", roots["bayer"], False, False),
         ("hidden, color_filter_array fitted", roots["bayer"], True, False),
         ("hidden, fitted, frames read as it says", roots["bayer"], True, True),
+        ("declared, 2x the well, drained", roots["bayer_clipped"], False, False),
+        ("declared, 2x the well, bloomed", roots["bayer_bloomed"], False, False),
     ):
         rms, n = diagnose_rms(root, fit, readmit)
         print(

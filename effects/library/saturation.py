@@ -13,8 +13,10 @@ header declares the white level = well_level (frames.sensor): detection then fla
 "saturated" and the lamp fit leaves the clipped core and its column out (estimate.lampfit).
 Model side: a stored pixel's mean is min(level, well) and its spread vanishes at the well
 (pixel_stats); frames.sensor.bloom() is the prediction of a clipped, bloomed lamp's pixels (the tests
-compare rendered lamps with it). Diagnose drops saturated lamps (flagged, counted), so the
-well is not fitted from the remaining frames (fittable = False): it has no say in them.
+compare rendered lamps with it). Diagnose drops a grey frame's saturated lamps (flagged,
+counted) and measures a colour mosaic's by their per-site fit, the clipped sites censored
+(diagnose/clipped_lamps.py: its flux and size from the fitted lamp drawn unclipped), so the
+well is not fitted from the frames (fittable = False): it has no say in what they measure.
 Default magnitude: the small preset's lamps (radiance 1.0 in R) at twice the well (0.5):
 lamps saturate at 8 m as a dashcam's do at short range; row_share 0.1 (a CCD's blooming runs
 along the column, ~10 % sideways: Janesick, Scientific Charge-Coupled Devices, 2001, ch. 6).
