@@ -168,6 +168,9 @@ def measure_image(path: Path, lamps, pixels: dict | None = None) -> dict:
         # variances from the per-site fit (site_centre), flux and size from the fitted lamp
         # drawn unclipped, no photon-transfer point inside a clipped core (+inf there).
         flux, m2 = zip(*(fitted_flux_and_moments(b, signal.shape) for b in bl))
+        if not (np.isfinite(m2).all() and min(flux) > 0):  # (one bad frame, not the batch)
+            why = f"flux {flux}, second moments {m2}: no fitted light in the moments' window"
+            return {"meta": meta, "dropped": f"saturated: {det.reason}; {why}"}
         with np.errstate(invalid="ignore"):
             lvl, sd, npair = photon_transfer(signal, det, det.background, lamps)
         lvl, sd, npair = [np.nan, np.nan, lvl[2]], [np.nan, np.nan, sd[2]], [0, 0, npair[2]]
