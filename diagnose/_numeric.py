@@ -99,16 +99,19 @@ def least_squares(
     f = fun(x)
     step = np.maximum(np.abs(scale) * 1e-3, 1e-12)
     lam = 1e-3
-    if jac is None:
+    dense = jac is None
+    if dense:
         jac = lambda x, f, step, hi: jacobian(fun, x, f, step, hi, threads)  # noqa: E731
         damped_step = _dense_damped_step
     J = jac(x, f, step, hi)
     for it in range(max_iter):
         prepared = damped_step(J, f, None)
-        improved = False
+        improved = tried = False
         for _ in range(8):
             try:
                 dx = damped_step(J, f, lam, prepared)
+                if dense:
+                    dx = _held_at_bounds(dx, x, lo, hi, lam, prepared)
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
@@ -118,10 +121,19 @@ def least_squares(
                 lam *= 10
                 continue
             xn = np.clip(x + dx, lo, hi)
+            tol = max(chi2_tol, 1e-9 * (f @ f))
+            inside = bool(np.all((x + dx >= lo) & (x + dx <= hi)))
+            if dense and tried and inside and _predicted_gain(dx, prepared) < tol:
+                # a step from this Jacobian failed and the linear model gives this smaller one
+                # (not clipped) less than chi2_tol: after it the fit would stop (small, below),
+                # and a larger lam only shrinks it (issue 28: a fit at its optimum tried all 8
+                # of its ever smaller steps, each an evaluation)
+                break
+            tried = True
             fn = fun(xn)
             if fn @ fn < f @ f:
                 gain = f @ f - fn @ fn
-                small = gain < max(chi2_tol, 1e-9 * (f @ f))
+                small = gain < tol
                 x, f = xn, fn
                 lam = max(lam / 5, 1e-9)
                 improved = True
@@ -147,6 +159,31 @@ def _dense_damped_step(J, f, lam, prepared=None):
         return J.T @ f, A, d
     g, A, d = prepared
     return -np.linalg.solve(A + lam * np.diag(d), g)
+
+
+def _predicted_gain(dx, prepared) -> float:
+    """The chi^2 a step dx removes on the dense Jacobian's linear model, |f|^2 - |f + J dx|^2
+    (prepared: _dense_damped_step's J^T f, J^T J)."""
+    g, A, _ = prepared
+    return float(-(2.0 * g @ dx + dx @ A @ dx))
+
+
+def _held_at_bounds(dx, x, lo, hi, lam, prepared):
+    """The dense damped step with the parameters at a bound that the descent direction (-J^T f)
+    pushes outward held there (dx = 0 for them, the others solved without them): clipped
+    afterwards, the full step would keep only the part of the others' moves that went with
+    theirs, and a fit along a bound (a speedometer's scale at +0.2, its bias free) crept on for
+    every iteration it had (issue 28: 100 evaluations at 960 frames). Unchanged where no
+    parameter is at a bound it is pushed against."""
+    g, A, d = prepared
+    out = ((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0))
+    if not out.any():
+        return dx
+    free = np.flatnonzero(~out)
+    held = np.zeros_like(dx)
+    if free.size:
+        held[free] = -np.linalg.solve(A[np.ix_(free, free)] + lam * np.diag(d[free]), g[free])
+    return held
 
 
 def _gammainc_upper_reg(a: float, x: float) -> float:

@@ -11,7 +11,7 @@ import numpy as np
 
 from effects.loading import load_library
 
-from ._numeric import least_squares
+from ._numeric import jacobian_threads, least_squares
 from .fit import (
     CORRELATED_R,
     UNDETERMINED_SHARE,
@@ -87,7 +87,14 @@ def refit_jointly(prob: Problem, base, fits: list, progress=None, chi2_0=True) -
     if not lo.size:
         return list(fits)
     x0 = stack.x0
-    sol = least_squares(lambda x: prob.evaluate(list(base) + effects_at(x))["r"], x0, lo, hi, scale)
+    sol = least_squares(
+        lambda x: prob.evaluate(list(base) + effects_at(x))["r"],
+        x0,
+        lo,
+        hi,
+        scale,
+        threads=jacobian_threads(prob),  # (its columns at once, as diagnose.fit's)
+    )
     _step(progress)
     chi2, n, k = 2 * sol.cost, len(sol.fun), len(x0)
     err, corr = covariance(sol.jac, chi2, k)

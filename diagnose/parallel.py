@@ -46,6 +46,54 @@ def keep_freed_memory() -> bool:
     return bool(ok)
 
 
+# The BLAS library's threads while diagnose runs (one_blas_thread): diagnose already spreads its
+# work over processes (workers()) and the Jacobian's columns over threads; OpenBLAS's own threads
+# on top (one per core by default) split products as small as one chi^2 (r @ r, ~28 000 numbers
+# at 960 frames) and spin for each other: measured 2026-12-25 at 960 frames on the shared 2-core
+# machine, r @ r 14 ms with its threads against 0.01 ms with one, one evaluation 92 -> 33 ms
+# (issue 28). One thread also makes a sum's order, hence its last bits, the same on any machine.
+BLAS_THREADS = 1
+# The thread-count setters of the OpenBLAS builds numpy ships or links (numpy's own wheel:
+# scipy_openblas64_), tried in order.
+_BLAS_SETTERS = (
+    "scipy_openblas_set_num_threads64_",
+    "scipy_openblas_set_num_threads",
+    "openblas_set_num_threads64_",
+    "openblas_set_num_threads",
+)
+
+
+def _loaded_blas_libraries() -> list[str]:
+    """Paths of the OpenBLAS libraries loaded in this process (Linux: /proc/self/maps)."""
+    try:
+        with open("/proc/self/maps") as maps:
+            paths = {line.split()[-1] for line in maps if "openblas" in line.lower()}
+    except OSError:
+        return []
+    return sorted(p for p in paths if p.startswith("/"))
+
+
+def one_blas_thread() -> bool:
+    """Set the loaded OpenBLAS to BLAS_THREADS threads for this process and the workers it forks
+    (they inherit it); True where a library was set, False where none was found (nothing
+    changed: e.g. another BLAS, or not Linux)."""
+    import numpy  # noqa: F401 (loads the BLAS library numpy links)
+
+    done = False
+    for path in _loaded_blas_libraries():
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in _BLAS_SETTERS:
+            setter = getattr(lib, name, None)
+            if setter is not None:
+                setter(ctypes.c_int(BLAS_THREADS))
+                done = True
+                break
+    return done
+
+
 # What the forked workers run: set just before the fork, read by index in the child.
 _TASKS: list = []
 

@@ -184,6 +184,7 @@ def select_informed(
     cost in sigma. share None or 1, fewer than MIN_FRAMES frames or no reference: select on
     all frames ("subsampling": {"applied": False, "why": ...}); min_frames: MIN_FRAMES."""
     parallel.keep_freed_memory()  # (the ranking's thousands of evaluations reuse their pages)
+    parallel.one_blas_thread()  # (its processes and threads, not BLAS's, use the cores)
     if not applies(prob, share, min_frames):
         why = (
             "turned off"
