@@ -134,6 +134,7 @@ class LampImager:
         self.gain_r, self.t_in_r = fm.lit_window(t0, self.exp)  # exact, smooth to fit
         lead = self.first.shape[:-1]
         self.row_base = (np.arange(int(np.prod(lead))) * self.n_rows).reshape(lead + (1,))
+        self._flat = self._flat_rows(lead)
 
     def _rows(self, v_px):
         """Under PWM, for lamps centred at rows v_px: the row each sub-line is in and its index
@@ -148,9 +149,36 @@ class LampImager:
             )
         return row, idx.astype(np.intp)
 
+    def _flat_rows(self, lead):
+        """(each row's gain flattened over the lamps, each lamp's flat offset minus its first
+        row) for dv_at's direct path, where every sub-line offset and first row is finite and
+        the gains are one per lamp (not trial waveforms); else None."""
+        gain = np.asarray(self.gain_r)
+        extra = gain.ndim - 1 - len(lead)
+        finite = np.isfinite(self.sub.y).all() and np.isfinite(self.first).all()
+        if extra != 0 or gain.shape[:-1] != lead or not finite:
+            return None
+        # (integers in floats, far below 2^53: row + (base - first) is (row - first) + base)
+        return gain.reshape(-1), self.row_base - self.first
+
     def dv_at(self, v_px):
         """Under PWM, only at(v_px)'s v centroid shift (px), the same numbers: what the
-        estimator's bisection needs, at a third of at()'s cost."""
+        estimator's bisection needs, at a third of at()'s cost. Where every number is finite
+        (_flat_rows), the rows are looked up directly: a sub-line's offset y rises across the
+        lamp, so its first and last sub-lines bound the rows it reaches (the same check as
+        _rows', on two sub-lines instead of all; issue 28: 24 calls per evaluation)."""
+        v_px = np.asarray(v_px, dtype=float)
+        if self._flat is not None and np.isfinite(v_px).all():
+            gain, offset = self._flat
+            vv = v_px[..., None]
+            row = np.floor(vv + self.sub.y)
+            ends = row[..., [0, -1]] - self.first  # (the first and last sub-lines)
+            if ends.min() < 0 or ends.max() >= self.n_rows:
+                raise ValueError(
+                    "LampImager: a centre row outside the [v_lo, v_hi] it was prepared for"
+                )
+            wg = self.sub.w * np.take(gain, (row + offset).astype(np.intp))
+            return (wg * (row + 0.5 - vv)).sum(-1) / np.maximum(wg.sum(-1), 1e-12)
         row, idx = self._rows(v_px)
         wg = self.sub.w * _by_row(self.gain_r, idx, self.row_base)
         return (wg * (row + 0.5 - v_px[..., None])).sum(-1) / np.maximum(wg.sum(-1), 1e-12)

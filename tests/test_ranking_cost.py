@@ -63,3 +63,45 @@ def test_one_blas_thread_sets_the_loaded_openblas():
         if hasattr(lib, n.replace("set", "get"))
     )
     assert getter() == parallel.BLAS_THREADS
+
+
+def _flickering_imager(n=40, seed=5):
+    """A LampImager under a 200 Hz, 30 % PWM for n frames of two moving lamps (radii 1.5-6 px),
+    rows read 20 us apart (frames without obs: the row timing given directly)."""
+    from diagnose.frame_model import FrameModel
+    from diagnose.lamp_image import LampImager
+    from scenes.emission import lit_window
+
+    rng = np.random.default_rng(seed)
+    fm = FrameModel(None, *(np.zeros(n) for _ in range(8)))
+    fm.t_claim_s = np.arange(n) * 0.03
+    fm.exposure_s = np.full(n, 1e-3)
+    fm.row_start = lambda v: 2e-5 * np.asarray(v)
+    fm.lit_window = lambda t, e: lit_window(t, e, 200.0, 0.3, 0.1)
+    r = rng.uniform(1.5, 6.0, (n, 2))
+    motion = tuple(rng.normal(0, s, (n, 2)) for s in (300.0, 300.0, 20.0)) + (
+        np.full((n, 2), 2e-5),
+    )
+    v = rng.uniform(30, 200, (n, 2))
+    lo, hi = v - 1.5 * r - 1.0, v + 1.5 * r + 1.0
+    return LampImager(None, fm, r, motion, v_lo=lo, v_hi=hi), lo, hi
+
+
+def test_dv_at_direct_rows_are_the_general_lookup_bit_for_bit():
+    import pytest
+
+    imager, lo, hi = _flickering_imager()
+    assert imager._flat is not None
+    general = _flickering_imager()[0]
+    general._flat = None  # (the general path: _rows' checks and lookup)
+    for f in np.linspace(0.0, 1.0, 9):
+        v = lo + f * (hi - lo)
+        assert np.array_equal(imager.dv_at(v), general.dv_at(v))
+    with pytest.raises(ValueError, match="outside the"):
+        imager.dv_at(hi + 3.0)
+    # a NaN lamp takes the general path: NaN there, the others as before
+    v = (lo + hi) / 2
+    v[3, 1] = np.nan
+    out, ref = imager.dv_at(v), general.dv_at(v)
+    assert np.isnan(out[3, 1]) and np.array_equal(np.isnan(ref), np.isnan(out))
+    assert np.array_equal(out[~np.isnan(out)], ref[~np.isnan(ref)])
