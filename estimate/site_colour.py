@@ -18,7 +18,11 @@ lamps can stand above the threshold:
   by one pixel, background subtracted, lies above sqrt(g_2) (the geometric midpoint between
   the target's g_2 and a grey light's 1) is `off_colour`. Where its strongest sites clip
   (+inf: their mean is only a floor), it is `off_colour` if its second-strongest clip too (the
-  target's read g_2 of its strongest), else kept: a saturated lamp is fitted, not judged.
+  target's read g_2 of its strongest) outside the clipped strongest sites' columns, else kept:
+  a saturated lamp is fitted, not judged. (A bloomed lamp fills its column's sites of every
+  colour to the well, the G sites between a red lamp's clipped R ones included: 13 of 32 bloomed
+  mosaic frames were judged another colour before, tools/mosaic_costs.py; a white light clips
+  its G sites in the columns with no R site too.)
 Both are left out of the pairing and counted in the detection's reason.
 """
 
@@ -91,8 +95,11 @@ def judge_components(labels, stats, n, equalised, site_gain, background):
         clipped = equalised[y0:y1, x0:x1] == np.inf
         if (clipped & s).any():
             # Strong sites clipped: their mean is a floor, not their light. The target's
-            # second sites read g_2 of it, so a light that clips them too is another colour.
-            if (clipped & t).any():
+            # second sites read g_2 of it, so a light that clips them too is another colour,
+            # unless they clip only in the clipped strong sites' columns: there the charge
+            # above the well runs (frames.sensor.bloom), whatever the site's own gain.
+            bloom_path = (clipped & s).any(axis=0)[None, :]
+            if (clipped & t & ~bloom_path).any():
                 off += 1
             else:
                 keep.append(c)
