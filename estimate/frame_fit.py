@@ -4,6 +4,8 @@ declared or measured on the frame, estimate.lampfit.fit_lamps on the pair."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from .lamp_model import N_PARAMS, lamp_model
@@ -97,6 +99,7 @@ def fit_frame_lamps(
         wins, _, _ = cut_windows(eq, boxes, FIT_MARGIN_PX)
         gw, _, _ = cut_windows(sites.site_gain, boxes, FIT_MARGIN_PX)
         gains = np.where(valid, gw, 1.0)
+        valid_sites = valid
         if censor is not None:
             valid = valid & ~clipped_colours(censor, boxes, gains, valid)
     cens = level = None
@@ -147,9 +150,27 @@ def fit_frame_lamps(
     else:
         fits = fit(noise, first)
     det.pixel_noise = noise
+    bloomed = set()
+    if sites is not None and censor is not None and np.isfinite(sites.white_level):
+        fits, bloomed = bloomed_mosaic_fits(
+            fits,
+            wins,
+            gains,
+            org,
+            valid_sites,
+            censor,
+            boxes,
+            sites.white_level,
+            noise,
+            radius_px,
+            first,
+        )
+        valid = np.array([valid_sites[k] if k in bloomed else valid[k] for k in range(2)])
     notes = []
     for k, (side, b, f) in enumerate(zip(("left", "right"), lamps, fits)):
-        unclipped = valid[k] if cens is None else valid[k] & ~cens[k]
+        unclipped = valid[k] if cens is None or k in bloomed else valid[k] & ~cens[k]
+        if k in bloomed:  # (its clipped sites are those at the well)
+            unclipped = unclipped & ~(wins[k] * gains[k] >= sites.white_level)
         lit = (
             int(((wins[k] > det.threshold) & unclipped).sum())
             if np.isfinite(det.threshold)
@@ -167,9 +188,39 @@ def fit_frame_lamps(
             )
         else:
             b.fit = f
-            if f.centre != "fit":
+            if k in bloomed:
+                notes.append(
+                    f"{side} lamp bloomed on the mosaic: every site fitted, spill modelled"
+                )
+            elif f.centre != "fit":
                 notes.append(f"{side} lamp bloomed: {f.centre}, checked by its bloom-free edge fit")
     return "; ".join(notes)
+
+
+def bloomed_mosaic_fits(fits, wins, gains, org, valid, censor, boxes, well, noise, radius, first):
+    """(fits, the bloomed lamps' indices): on a mosaic, each clipped lamp refitted on every
+    site with the spill modelled (estimate.lampfit_bloom.mosaic_bloomed: the stored mosaic,
+    clipped sites at the well `well`, the weaker colours' gains fitted with it); kept where it
+    converges and explains the pixels better than the lamp clipped with no spill (a drained
+    lamp keeps its fit on the colours it does not clip: clipped_colours). wins, gains (n, h, w):
+    the equalised windows and their site gains; first: the grey start (n, N_PARAMS)."""
+    from .lampfit_bloom import mosaic_bloomed
+
+    cw, _, _ = cut_windows(censor.astype(np.float64), boxes, FIT_MARGIN_PX)
+    fits, bloomed = list(fits), set()
+    for k in range(len(fits)):
+        clipped = (cw[k] > 0.5) & valid[k]
+        if not clipped.any():
+            continue
+        stored = np.where(clipped, well, wins[k] * gains[k])
+        start = first[k] if first is not None else lamp_params(fits[k])
+        f, _ = mosaic_bloomed(
+            stored, org[k], valid[k], clipped, gains[k], well, noise, radius, start[[0, 1, 2, 4, 5]]
+        )
+        if f is not None:
+            fits[k] = replace(f, centre="bloom model (mosaic)")
+            bloomed.add(k)
+    return fits, bloomed
 
 
 def clipped_colours(censor, boxes, gains, valid) -> np.ndarray:

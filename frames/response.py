@@ -292,6 +292,9 @@ class SiteSampling:
 
     equalised: np.ndarray  # (H, W) float32, +inf where clipped
     site_gain: np.ndarray  # (H, W) float32, each site's gain (MIN_SITE_GAIN at the least)
+    # The stored linear value a clipped site holds (the declared white level; nan: none): a
+    # bloomed lamp's fit predicts its sites up to it (estimate.lampfit_bloom.mosaic_bloomed).
+    white_level: float = math.nan
 
 
 def linear_frame(values, fmt: PixelFormat, saturation_level: float | None = None):
@@ -314,7 +317,9 @@ def linear_frame(values, fmt: PixelFormat, saturation_level: float | None = None
         out = np.where(clipped, np.float32(np.inf), out)
         if sites is not None:
             sites = SiteSampling(
-                np.where(clipped, np.float32(np.inf), sites.equalised), sites.site_gain
+                np.where(clipped, np.float32(np.inf), sites.equalised),
+                sites.site_gain,
+                float(decode(np.array([fmt.white_level]), fmt.pixel_response, fmt.white_level)[0]),
             )
     return out, sites
 
