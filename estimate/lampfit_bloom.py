@@ -95,8 +95,9 @@ def fit_bloomed(
     fit, prior (mean, sd) px of a. sites, gains: a mosaic's site classes (bloomed_lamp) and
     the weaker colours' gains to start from (fitted with the lamp: the site gains a bloomed
     frame shows are the spill's, frames.response.estimate_site_gains), win then the stored
-    mosaic; drained: the lamp clipped with no spill (its share held). Returns {"q", "cov" (q.size square, inverse Fisher), "chi2" (pixels and prior),
-    "converged", "iterations"}; never raises."""
+    mosaic; drained: the lamp clipped with no spill (its share held). Returns {"q", "cov"
+    (q.size square, inverse Fisher), "chi2" (pixels and prior), "converged", "iterations"};
+    never raises."""
     h, w = win.shape
     ue = org[0] + np.arange(w + 1.0)
     ve = org[1] + np.arange(h + 1.0)
