@@ -201,7 +201,7 @@ def fit_lamps(
         )
     bloomed = np.flatnonzero(cens.any(axis=(1, 2)) & np.isfinite(level))
     if bloomed.size and sites is None:  # saturated lamps: clipped pixels drained or bloomed
-        # (a mosaic's bloom is not modelled: its clipped sites stay censored)
+        # (a mosaic's bloom: estimate.frame_fit.bloomed_mosaic_fits, on the stored sites)
         fits = prefer_bloomed(fits, bloomed, win, org, use, cens, cl, noise, prior, smear)
     for f, e in zip(fits, smear):  # the exposure in line times, for row_time_shift
         if f.row_response is not None:

@@ -19,6 +19,12 @@ position RMS 1.49 x the unsaturated frames' with this fit, 6.8 x with the bloome
 censored; drained lamps 1.23 x censored, 5.0 x fitted as linear (tools/camera_limits_costs.py).
 Lamps of expected radius EDGE_FIT_MIN_RADIUS_PX and more are not fitted whole: their edge is,
 the clipped core and the bloom column left out (estimate.lampfit_clipped).
+On a colour mosaic (mosaic_bloomed) the stored sites are fitted, each site's light g L area
+bloomed at the white level, the weaker colours' gains g fitted with the lamp (a bloomed
+frame's measured gains read the spill: G 0.43 for 0.1); kept where the spill explains the
+sites better than a clip alone (MOSAIC_BLOOM_PREFERRED_CHI2). Measured (tools/mosaic_costs.py,
+small preset, 32 frames, RGGB at twice the well, bloomed): 31 usable, 2.39x / 2.02x the clean
+error, error over bound 0.41 / 0.92 (before: 10 usable, 18.7x / 35.5x, 1.34 / 1.76).
 """
 
 from __future__ import annotations
