@@ -1,5 +1,6 @@
 """A bloomed lamp on a colour mosaic (issue 25, item 2): detection keeps it, the lamp fit models
-its spill on every site, and evaluate's error stays near its bound.
+its spill on every site, and evaluate's error stays near its bound; diagnose measures the frames
+by that fit.
 
 Closed forms: a red lamp on RGGB whose charge ran along its R columns (the G sites between its
 clipped R ones at the well) is the target's colour, a white light clipping its G sites in the
@@ -114,3 +115,15 @@ def test_bloomed_mosaic_frames_are_fitted_near_their_bound(tmp_path):
     assert np.sqrt(np.mean(err**2)) < 0.03, err  # (before: 9 cm over the frames kept)
     ratio = np.sqrt(np.mean((err / bound) ** 2))
     assert 0.2 < ratio < 2.0, (err, bound)
+    # diagnose measures the same frames by the same fit, flagged saturated, counted.
+    from diagnose.data import load
+    from diagnose.problem import Problem
+
+    obs = load(root)
+    assert obs.n == len(use) and obs.saturated.all(), (obs.n, obs.dropped)
+    assert len(obs.dropped) == len(records) - obs.n
+    truth = Problem(obs).evaluate([])["pred"]  # (nothing hidden: the true model)
+    miss = np.sqrt(np.mean((obs.uv - truth["uv"]) ** 2))
+    assert miss < 0.06, miss  # px (0.029 measured)
+    # The size the truth's scene predicts, from the fitted lamp drawn unclipped.
+    assert np.abs(np.sqrt(obs.m2) / truth["size"] - 1).max() < 0.05
