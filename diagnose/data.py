@@ -24,7 +24,7 @@ from scenes.config import TIMESTAMP_REFS, load_config
 
 from .clipped_lamps import saturation_note
 from .measure import IMAGE_MEASUREMENTS, MeasurementCache, measure_image
-from .site_gains import MOSAIC_FIELDS, invisible_mosaic, with_site_gains
+from .site_gains import pixels_to_read
 from .parallel import workers
 from .nuisance import placeholder_truth
 from .sampled_truth import truth_from_samples
@@ -198,8 +198,9 @@ def load(
     dropped = {}
     W = H = None
     cache = MeasurementCache(root, cfg.lamps)
+    if pixels:  # (a mosaic the frames do not show read as declared: remeasure's rule)
+        pixels = pixels_to_read(pixels, [ds.frame_paths[f] for f in ids])
     if pixels:
-        pixels = with_site_gains(pixels, [ds.frame_paths[f] for f in ids])
         notes.append(f"every frame measured with its pixels read as {pixels}")
     else:
         # (the frames not cached yet measured in worker processes first; the loop reads none)
@@ -348,11 +349,9 @@ def remeasure(obs: Observations, pixels: dict) -> Observations:
     ds = open_dataset(obs.root)
     lamps = obs.cfg.lamps
     paths = [ds.frame_paths[str(fid)] for fid in obs.frame_id]
-    pixels = with_site_gains(pixels, paths)
-    if invisible_mosaic(pixels):
-        pixels = {k: v for k, v in pixels.items() if k not in MOSAIC_FIELDS}
-        if not pixels:
-            return obs
+    pixels = pixels_to_read(pixels, paths)
+    if not pixels:
+        return obs
     got = {k: [] for k in IMAGE_MEASUREMENTS}
     kept = 0
     for i, path in enumerate(paths):

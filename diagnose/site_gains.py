@@ -66,6 +66,16 @@ def invisible_mosaic(pixels: dict) -> bool:
     return min(gains) >= INVISIBLE_MOSAIC_RATIO * max(gains)
 
 
+def pixels_to_read(pixels: dict, paths) -> dict:
+    """The pixel format frames at `paths` are read under when a model believes `pixels`: a
+    mosaic's site gains measured where it has none (with_site_gains), and a mosaic the frames
+    show no sign of (invisible_mosaic) left out; {} where that leaves the declared pixels."""
+    pixels = with_site_gains(pixels, paths)
+    if invisible_mosaic(pixels):
+        pixels = {k: v for k, v in pixels.items() if k not in MOSAIC_FIELDS}
+    return pixels
+
+
 def with_site_gains(pixels: dict, paths) -> dict:
     """pixels with a mosaic's site gains measured over the frames at paths where it has none
     (site_gains_of: the lamps' spectrum and filters are the same in every

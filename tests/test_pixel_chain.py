@@ -350,3 +350,10 @@ def test_a_grey_sensor_read_as_a_mosaic_changes_no_measurement(rendered):
     ratio = img[near & g_site].sum() / (2 * img[near & r_site].sum())
     assert ratio == pytest.approx(1.0, abs=0.2)  # a grey frame: no mosaic to see
     assert fit_effect(_problem(rendered["clean"]), "color_filter_array").dchi2 == 0.0
+    # ... and so must load(..., pixels=...), the other way a mosaic model re-reads the frames
+    from diagnose.data import load
+
+    declared = load(rendered["clean"])
+    as_mosaic = load(rendered["clean"], pixels={"cfa_pattern": "RGGB", "lamp_colour": "R"})
+    assert np.array_equal(as_mosaic.uv, declared.uv)
+    assert not any("pixels read as" in n for n in as_mosaic.notes)
