@@ -16,7 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from .flicker_waveform import Candidate, LampRows, exact_chi2, polish, polish_tracks
-from .periodogram import Phasors, drift_sums, scan, track_members
+from .periodogram import Phasors, drift_sums, grid_scan, scan, track_members
 
 # The band searched: LED drivers down to mains-rate lamps, up to 5 kHz (above,
 # a 1 ms exposure averages the flicker to < 6 % of its fundamental).
@@ -45,7 +45,7 @@ TRACKS_SPREAD = (
 # The coherent first stage's cost bound, MAX_POINTS trials x this many lamps (the scale of the
 # 870 000 trials x 28 lamps measured above): beyond, the first stage runs per track.
 COHERENT_LAMPS = 32
-# One track's own frequency (_local_frequency): this many trials over +-2 first-stage steps.
+# One track's own frequency (_local_frequencies): this many trials over +-2 first-stage steps.
 LOCAL_POINTS = 65
 # The coherent second stage scans +-STAGE2_SIGMAS of the per-track line's frequency and drift.
 STAGE2_SIGMAS = 4
@@ -86,20 +86,25 @@ def _peaks(values, n):
     return idx[np.argsort(values[idx])[::-1][:n]]
 
 
-def _local_frequency(ph, rows, f_c, half, t_ref):
-    """One track's best frequency near f_c (its own phase and scale free) and its 1-sigma from
-    the curvature of its chi^2 reduction (Delta chi^2 = 1), or None where it has no peak."""
+def _local_frequencies(ph, rows, groups, f_c, half, t_ref):
+    """Each group's (track's) best frequency near f_c (its own phase and scale free) and its
+    1-sigma from the curvature of its chi^2 reduction (Delta chi^2 = 1): (group indices with a
+    peak, their frequencies, sigmas). One scan of every group at once (per_group), where one scan
+    per track cost a pass of Python per track and candidate (issue 28)."""
     f = np.linspace(f_c - half, f_c + half, LOCAL_POINTS)
-    red = scan(ph, rows, f, np.zeros_like(f), t_ref, np.zeros(len(rows.y), dtype=int))[0]
-    i = int(np.argmax(red))
-    if i in (0, len(f) - 1):
-        return None
+    red = scan(ph, rows, f, np.zeros_like(f), t_ref, groups, per_group=True)[0]  # (F, G)
+    i = np.argmax(red, axis=0)
+    g = np.arange(red.shape[1])
+    inner = (i > 0) & (i < len(f) - 1)
+    ic = np.clip(i, 1, len(f) - 2)
+    r_lo, r_0, r_hi = red[ic - 1, g], red[ic, g], red[ic + 1, g]
     h = f[1] - f[0]
-    curv = red[i + 1] - 2 * red[i] + red[i - 1]
-    if not curv < 0:
-        return None
-    f_best = f[i] - 0.5 * (red[i + 1] - red[i - 1]) / curv * h  # the parabola's vertex
-    return f_best, float(np.sqrt(2.0 / -(curv / h**2)))
+    curv = r_hi - 2 * r_0 + r_lo
+    ok = inner & (curv < 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f_best = f[ic] - 0.5 * (r_hi - r_lo) / curv * h  # the parabola's vertex
+        sigma = np.sqrt(2.0 / -(curv / h**2))
+    return g[ok], f_best[ok], sigma[ok]
 
 
 def span(rows) -> float:
@@ -177,16 +182,18 @@ def find_flicker(
         ), trials1
     trials2, trial_f, trial_a, trial_b = 1, [], [], []
     members = track_members(tracks)
+    # (the long tracks' lamps, grouped by track, scanned together: _local_frequencies)
+    idx = np.concatenate([members[k] for k in long_tracks])
+    sub = np.repeat(np.arange(len(long_tracks)), [len(members[k]) for k in long_tracks])
+    ph_long, rows_long = ph.take(idx), rows.take(idx)
+    t_long = np.array(
+        [float(np.average(t[members[k]], weights=rows.w[members[k]])) for k in long_tracks]
+    )
     for i in _peaks(red1, N_CANDIDATES):
         f_c, a_c, s_f, s_a = float(f1[i]), 0.0, step1, 0.0
-        loc = []
-        for k in long_tracks:
-            sel = members[k]
-            r = _local_frequency(ph.take(sel), rows.take(sel), f_c, 2 * step1, t_ref)
-            if r is not None:
-                loc.append((float(np.average(t[sel], weights=rows.w[sel])), *r))
-        if len(loc) >= 2:  # a line through the tracks' frequencies: f(t_ref) and drift
-            tk, fk, sk = map(np.array, zip(*loc))
+        found, fk, sk = _local_frequencies(ph_long, rows_long, sub, f_c, 2 * step1, t_ref)
+        if len(found) >= 2:  # a line through the tracks' frequencies: f(t_ref) and drift
+            tk = t_long[found]
             A = np.stack([np.ones_like(tk), tk - t_ref], 1) / sk[:, None]
             cov = np.linalg.pinv(A.T @ A)
             f_c, a_c = cov @ A.T @ (fk / sk)
@@ -208,7 +215,13 @@ def find_flicker(
             else np.array([a_c])
         )
         ff, aa = (x.ravel() for x in np.meshgrid(fg, ag, indexing="ij"))
-        red2, amp, s = scan(ph, rows, ff, aa, t_ref, one)
+        # (over a grid of drifts the phasors factor into frequency x drift: grid_scan, linear
+        # in the lamps where the trials grow with the tracks; one drift: as every trial)
+        red2, amp, s = (
+            grid_scan(ph, rows, fg, ag, t_ref)
+            if len(ag) > 1
+            else scan(ph, rows, ff, aa, t_ref, one)
+        )
         trials2 = max(
             trials2,
             int(np.ceil(2 * STAGE2_SIGMAS * s_f * T))

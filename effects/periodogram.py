@@ -115,14 +115,20 @@ def fundamental_fit(
     Aqq = wsum(q * q) - k * Sq * Sq / sw
     Acq = wsum(c * q) - k * Sc * Sq / sw
     bc, bq = wsum(c, yc), wsum(q, yc)
+    red, B = _normal_solution(Acc, Aqq, Acq, bc, bq)  # (F, G)
+    return red if per_group else red.sum(-1), B, s
+
+
+def _normal_solution(Acc, Aqq, Acq, bc, bq):
+    """The 2 x 2 normal equations of (Re B, Im B) from their centred sums: (chi^2 reduction,
+    B)."""
     eps = 1e-12 * (Acc + Aqq)
     Acc, Aqq = Acc + eps, Aqq + eps
     det = Acc * Aqq - Acq * Acq
     with np.errstate(invalid="ignore", divide="ignore"):
         xc = np.where(det > 0, (Aqq * bc - Acq * bq) / det, 0.0)
         xq = np.where(det > 0, (Acc * bq - Acq * bc) / det, 0.0)
-    red = xc * bc + xq * bq  # (F, G)
-    return red if per_group else red.sum(-1), xc + 1j * xq, s
+    return xc * bc + xq * bq, xc + 1j * xq
 
 
 def scan(
@@ -197,10 +203,83 @@ def drift_sums(ph: Phasors, rows, groups, f1, a1, t_ref: float, scale: float) ->
             per_group=True,
             scale=scale,
         )[0]  # (len(ff), tracks of the block)
-        cols = np.arange(len(blk))
+        # f1 steps by TRACK_TABLE_REFINE table points, so a track's trials at one drift sit at
+        # x = x0 + TRACK_TABLE_REFINE j on its table, one fraction u for all of them: rows of
+        # a strided view of the tables (row p: entries p, p + REFINE, ...), weighted by a
+        # product, where indices and weights per (trial, track) cost several passes each
+        flat = np.ascontiguousarray(red.T).ravel()  # (track, table point)
+        view = np.lib.stride_tricks.as_strided(
+            flat,
+            (len(flat) - TRACK_TABLE_REFINE * (len(f1) - 1), len(f1)),
+            (flat.strides[0], TRACK_TABLE_REFINE * flat.strides[0]),
+            writeable=False,
+        )
+        row0 = np.arange(len(blk)) * len(ff)
         for j, a in enumerate(a1):
-            x = (f1[:, None] + a * tau[b : b + len(blk)][None] - ff[0]) / df
-            i = np.clip(x.astype(np.intp), 0, len(ff) - 2)
+            x = (f1[0] + a * tau[b : b + len(blk)] - ff[0]) / df
+            i = np.clip(x.astype(np.intp), 0, len(ff) - 2 - TRACK_TABLE_REFINE * (len(f1) - 1))
             u = x - i
-            total[:, j] += (red[i, cols] * (1 - u) + red[i + 1, cols] * u).sum(-1)
+            total[:, j] += (1 - u) @ view[row0 + i] + u @ view[row0 + i + 1]
     return total
+
+
+# grid_scan's lamps per block: its (trials, lamps) phasor factors stay a few MiB.
+GRID_SCAN_ENTRIES = 1 << 18
+
+
+def grid_scan(ph: Phasors, rows, fg, ag, t_ref: float):
+    """scan with one group (one scale and complex amplitude over every lamp) on the grid
+    fg (frequency at t_ref, Hz) x ag (drift, Hz/s), meshgrid order "ij": (reduction (J L,),
+    amplitude (J L, 1), scale (1,)) as scan's. Where scan makes every trial's phasor for every
+    lamp (trials x lamps complex exponentials), the phasor factors: exp(2 pi i tau (f + a tau /
+    2)) = exp(2 pi i f tau) exp(pi i a tau^2), and the lamp's shape H at its local frequency
+    f + a tau is linear in f over the grid (H is the table's linear interpolation: exact between
+    two table points, within the table's own 0.1 % where fg's span crosses one), so the weighted
+    sums of z, y z and z^2 the normal equations need are products of a (J, lamps) and a
+    (lamps, L) matrix: the complex exponentials cost (J + L) x lamps, the sums a matrix product
+    (issue 28: find_flicker's second stage, whose grid grows with the tracks, cost trials x
+    lamps in exponentials, quadratic in the frames)."""
+    fg, ag = np.asarray(fg, dtype=float), np.asarray(ag, dtype=float)
+    w, y = rows.w, rows.y
+    sw = float(w.sum())
+    s = float(w @ y) / sw
+    wy = w * (y - s)
+    f_mid = 0.5 * (fg[0] + fg[-1])
+    d = (fg - f_mid)[:, None]  # (J, 1)
+    tau = ph.t_m - t_ref
+    J, L = len(fg), len(ag)
+    Z, Zy, Z2 = (np.zeros((J, L), dtype=complex) for _ in range(3))
+    n0, n1, n2 = (np.zeros(L) for _ in range(3))
+    step = max(1, GRID_SCAN_ENTRIES // max(J, L))
+    for b in range(0, len(tau), step):
+        tb, m = tau[b : b + step], np.arange(b, min(b + step, len(tau)))
+        x = np.clip((f_mid + ag[:, None] * tb[None] - ph.f0) / ph.step, 0, len(ph.H) - 1.000001)
+        i = x.astype(np.intp)
+        u = x - i
+        h_lo, h_hi = ph.H[i, m], ph.H[i + 1, m]
+        H0 = h_lo * (1 - u) + h_hi * u  # (L, lamps): H at f_mid + a tau
+        H1 = (h_hi - h_lo) / ph.step  # its slope in f, per Hz
+        P = np.exp(1j * np.pi * ag[:, None] * tb[None] ** 2)
+        E = np.exp(2j * np.pi * fg[:, None] * tb[None])  # (J, lamps)
+        wb, wyb = w[m], wy[m]
+        A0, A1 = H0 * P, H1 * P
+        Z += E @ (wb * A0).T + d * (E @ (wb * A1).T)
+        Zy += E @ (wyb * A0).T + d * (E @ (wyb * A1).T)
+        E2, P2 = E * E, P * P
+        Z2 += (
+            E2 @ (wb * H0 * H0 * P2).T
+            + 2 * d * (E2 @ (wb * H0 * H1 * P2).T)
+            + d**2 * (E2 @ (wb * H1 * H1 * P2).T)
+        )
+        n0 += (wb * np.abs(H0) ** 2).sum(-1)
+        n1 += (wb * (H0 * H1.conj()).real).sum(-1)
+        n2 += (wb * np.abs(H1) ** 2).sum(-1)
+    N = n0[None] + 2 * d * n1[None] + d**2 * n2[None]  # sum w |z|^2
+    # z = c - i q: sum w c^2 = (|z|^2 + Re z^2) / 2, sum w q^2 = (|z|^2 - Re z^2) / 2,
+    # sum w c q = -Im z^2 / 2; then centred as fundamental_fit's
+    Sc, Sq = Z.real, -Z.imag
+    Acc = 0.5 * (N + Z2.real) - Sc * Sc / sw
+    Aqq = 0.5 * (N - Z2.real) - Sq * Sq / sw
+    Acq = -0.5 * Z2.imag - Sc * Sq / sw
+    red, B = _normal_solution(Acc, Aqq, Acq, Zy.real, -Zy.imag)
+    return red.ravel(), B.reshape(-1, 1), np.array([s])
