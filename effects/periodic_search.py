@@ -133,7 +133,7 @@ def stage1_plan(rows: LampRows, band):
 
 
 def find_flicker(
-    rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ
+    rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ, phasors: Phasors | None = None
 ) -> tuple[list[Candidate], int]:
     """Where the flicker may be: (the N_POLISHED best trials by exact_chi2, best first;
     independent trials of the search).
@@ -154,10 +154,11 @@ def find_flicker(
        one flux): the best trials are ranked on the rows' exact gains, flux and v-centroid
        shift (_exact_rank; the phase from the fundamental amplitude's argument at each of
        EXACT_DUTIES).
+    phasors: Phasors(rows, band) made by the caller (both forms share one table: fit_starts).
     """
     if len(rows.y) < 4:  # a scale and a complex amplitude: nothing left to search with
         return [], 1
-    ph = Phasors(rows, band)
+    ph = Phasors(rows, band) if phasors is None else phasors
     tracks = np.unique(rows.track, return_inverse=True)[1]
     t = rows.t_mean
     t_ref = float(np.average(t, weights=rows.w))
@@ -295,7 +296,11 @@ def spread_in_time(rows: LampRows) -> bool:
 
 
 def find_flicker_tracks(
-    rows: LampRows, flux_floor: float, band=SEARCH_BAND_HZ, drift_max: float = 1.0
+    rows: LampRows,
+    flux_floor: float,
+    band=SEARCH_BAND_HZ,
+    drift_max: float = 1.0,
+    phasors: Phasors | None = None,
 ) -> tuple[list[Candidate], int]:
     """find_flicker for a driver whose phase is each track's own (its frequency, drift and duty
     shared): (the N_POLISHED best trials, each with a phase per track; independent trials).
@@ -314,7 +319,7 @@ def find_flicker_tracks(
     groups = np.unique(rows.track, return_inverse=True)[1]
     if len(rows.y) < 2 * len(ids) + 2:  # a complex amplitude per track and a scale
         return [], 1
-    ph = Phasors(rows, band)
+    ph = Phasors(rows, band) if phasors is None else phasors
     t_ref = float(np.average(rows.t_mean, weights=rows.w))
     T = span(rows)
     T1 = float(track_spans(rows).max())

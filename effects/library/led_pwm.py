@@ -36,6 +36,7 @@ Default magnitude: automotive LED drivers run 150 Hz-20 kHz (TI LP8866-Q1); a bi
 from __future__ import annotations
 
 import copy
+import functools
 
 import numpy as np
 
@@ -43,6 +44,7 @@ from effects.base import Effect, EffectError, Param, register
 from effects.fitting import FitContext, Starts
 from effects.flicker_waveform import LampRows, profile_phases
 from effects.frame_aliases import fold_kind, fold_tolerance_hz, missing_folds
+from effects.periodogram import Phasors
 from effects.periodic_search import (
     SEARCH_BAND_HZ,
     find_flicker,
@@ -315,7 +317,11 @@ class LedPwm(Effect):
             [] if spread and not stage1_plan(rows, band)[3] else [("one", find_flicker)]
         ) + ([("tracks", find_flicker_tracks)] if spread else [])
         rows.packed  # (worked out once, before the searches share it: in_threads)
-        found = in_threads((search, (rows, floor, band)) for _, search in searches)
+        # (the lamps' phasor table, the same for both forms: made once, shared)
+        ph = Phasors(rows, band) if searches and len(rows.y) >= 4 else None
+        found = in_threads(
+            (functools.partial(search, phasors=ph), (rows, floor, band)) for _, search in searches
+        )
         forms = [(form, *res) for (form, _), res in zip(searches, found)]
 
         def score(c, form, trials):
