@@ -22,17 +22,9 @@ def _rows(seed=4, n_tracks=12, frames=6, n_rows=5, f_true=731.0, drift=0.2):
         + 0.05 * np.cos(2 * np.pi * (f_true * t_lamp + 0.5 * drift * t_lamp**2))
         + 0.01 * rng.normal(size=len(track))
     )
-    return LampRows(
-        W=np.full((len(track), n_rows), 1.0 / n_rows),
-        t=t,
-        exposure=np.full(len(track), 1e-3),
-        y=y,
-        w=np.full(len(track), 1e4),
-        track=track,
-        vv=np.zeros((len(track), n_rows)),
-        rv=np.zeros(len(track)),
-        sv=np.ones(len(track)),
-    )
+    n = len(track)  # (W, t, exposure, y, w, track, vv, rv, sv)
+    flat, zeros = np.full((n, n_rows), 1.0 / n_rows), np.zeros((n, n_rows))
+    return LampRows(flat, t, np.full(n, 1e-3), y, np.full(n, 1e4), track, zeros, 0 * y, 1 + 0 * y)
 
 
 def test_grid_scan_is_the_scan_of_every_trial():
