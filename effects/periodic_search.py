@@ -216,8 +216,8 @@ def find_flicker(
             else np.array([a_c])
         )
         ff, aa = (x.ravel() for x in np.meshgrid(fg, ag, indexing="ij"))
-        # (over a grid of drifts the phasors factor into frequency x drift: grid_scan, linear
-        # in the lamps where the trials grow with the tracks; one drift: as every trial)
+        # (over a grid of drifts the phasors factor into frequency x drift: grid_scan, the
+        # exponentials (J + L) x lamps, the trials x lamps a matrix product; one drift: scan)
         red2, amp, s = (
             grid_scan(ph, rows, fg, ag, t_ref)
             if len(ag) > 1
