@@ -4,11 +4,12 @@ with a forward-difference Jacobian, and the chi-square survival function."""
 from __future__ import annotations
 
 import math
-import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
+
+from effects.threads import worker_threads
 
 
 @dataclass
@@ -19,32 +20,12 @@ class LSQ:
     cost: float  # 0.5 * sum(fun^2), as scipy
 
 
-# The forward-difference Jacobian's columns are evaluated in this many threads (environment
-# variable V2V_JACOBIAN_THREADS; 1: one after the other): an evaluation's time is in numpy's
-# array steps, which release the interpreter lock, so a fit uses the core its worker would leave
-# idle (issue 28: the flicker candidate's least squares). Each column is its own evaluation at
-# its own point: the same bytes as one after the other (tests/test_jacobian_threads.py). Only
-# for a fun that is safe to call from two threads at once (diagnose.fit: Problem.THREAD_SAFE).
-JACOBIAN_THREADS_ENV = "V2V_JACOBIAN_THREADS"
-JACOBIAN_THREADS_DEFAULT = 2
-
-
 def jacobian_threads(ctx=None) -> int:
-    """The Jacobian's thread count from V2V_JACOBIAN_THREADS (default 2); 1 for a ctx (a Problem)
-    whose evaluations may not run at once (its THREAD_SAFE not true). A value that is not a whole
-    number >= 1 raises ValueError naming the variable."""
-    raw = os.environ.get(JACOBIAN_THREADS_ENV, "").strip()
-    if not raw:
-        return JACOBIAN_THREADS_DEFAULT
-    try:
-        n = int(raw)
-    except ValueError:
-        n = 0
-    if n < 1:
-        raise ValueError(
-            f"{JACOBIAN_THREADS_ENV} = {raw!r}: expected a whole number >= 1 (threads for the "
-            f"least squares' Jacobian columns; 1 = one after the other)"
-        )
+    """Threads for the forward-difference Jacobian's columns (effects.threads.worker_threads:
+    $V2V_THREADS, default 2); 1 for a ctx (a Problem) whose evaluations may not run at once (its
+    THREAD_SAFE not true). Each column is its own evaluation at its own point: the same bytes as
+    one after the other (tests/test_jacobian_threads.py)."""
+    n = worker_threads()
     return n if ctx is None or getattr(ctx, "THREAD_SAFE", False) else 1
 
 

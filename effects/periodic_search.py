@@ -16,6 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from .flicker_waveform import Candidate, LampRows, exact_chi2, polish, polish_tracks
+from .threads import worker_threads
 from .periodogram import Phasors, drift_sums, grid_scan, scan, track_members
 
 # The band searched: LED drivers down to mains-rate lamps, up to 5 kHz (above,
@@ -54,21 +55,16 @@ STAGE2_SIGMAS = 4
 FRAME_ALIASES = (-2, -1, 1, 2)
 
 
-# The search's independent stages (its two forms, each fold's polishing) run in this many
-# threads at once: their time is in numpy's array steps, which release the interpreter lock, so a
-# candidate's search uses a second core where its worker process would leave it idle (issue 28:
-# led_pwm's fit set a ranking's wall time while the other worker waited). Each stage's numbers
-# are its own: the same results as one after the other.
-SEARCH_THREADS = 2
-
-
 def in_threads(calls) -> list:
-    """[fn(*args) for fn, args in calls], in order, in up to SEARCH_THREADS threads (what one
-    raises is raised here)."""
+    """[fn(*args) for fn, args in calls], in order, in up to worker_threads() threads (what one
+    raises is raised here): the search's independent stages (its two forms, each fold's
+    polishing), each its own numbers, so the same results as one after the other (issue 28:
+    led_pwm's fit set a ranking's wall time while the other worker waited)."""
     calls = list(calls)
-    if len(calls) < 2 or SEARCH_THREADS < 2:
+    threads = worker_threads()
+    if len(calls) < 2 or threads < 2:
         return [fn(*args) for fn, args in calls]
-    with ThreadPoolExecutor(min(SEARCH_THREADS, len(calls))) as pool:
+    with ThreadPoolExecutor(min(threads, len(calls))) as pool:
         futures = [pool.submit(fn, *args) for fn, args in calls]
         return [f.result() for f in futures]
 

@@ -99,8 +99,9 @@ def test_search_stages_in_threads_are_the_sequential_ones(monkeypatch):
         folds = missing_folds(rows, floor, band, best, fps, [best["freq_hz"]], False)
         return pair, folds
 
+    monkeypatch.setenv("V2V_THREADS", "2")
     threaded = run()
-    monkeypatch.setattr(ps, "SEARCH_THREADS", 1)
+    monkeypatch.setenv("V2V_THREADS", "1")
     sequential = run()
     assert repr(threaded) == repr(sequential)
     assert len(threaded[1]) >= 2  # (folds polished side by side)

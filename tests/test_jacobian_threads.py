@@ -52,7 +52,7 @@ def test_a_fit_is_the_same_bytes_with_one_and_two_threads(monkeypatch):
 
     got = {}
     for threads in ("1", "2"):
-        monkeypatch.setenv("V2V_JACOBIAN_THREADS", threads)
+        monkeypatch.setenv("V2V_THREADS", threads)
         for name in ("principal_point", "led_pwm"):  # (led_pwm: searched, 4 columns)
             fr = fit_effect(_problem(), name)
             got[threads, name] = (fr.values, fr.errors, fr.chi2_0, fr.chi2_1, fr.corr)
@@ -66,16 +66,30 @@ def test_thread_count_from_the_environment(monkeypatch):
     from diagnose.problem import Problem
     from diagnose.reference_free import Problem as ReferenceFreeProblem
 
-    monkeypatch.delenv("V2V_JACOBIAN_THREADS", raising=False)
+    monkeypatch.delenv("V2V_THREADS", raising=False)
     assert jacobian_threads() == 2
-    monkeypatch.setenv("V2V_JACOBIAN_THREADS", "1")
+    monkeypatch.setenv("V2V_THREADS", "1")
     assert jacobian_threads() == 1
     for bad in ("0", "two", "-3"):
-        monkeypatch.setenv("V2V_JACOBIAN_THREADS", bad)
-        with pytest.raises(ValueError, match="V2V_JACOBIAN_THREADS"):
+        monkeypatch.setenv("V2V_THREADS", bad)
+        with pytest.raises(ValueError, match="V2V_THREADS"):
             jacobian_threads()
-    monkeypatch.setenv("V2V_JACOBIAN_THREADS", "2")
+    monkeypatch.setenv("V2V_THREADS", "2")
     assert Problem.THREAD_SAFE and not ReferenceFreeProblem.THREAD_SAFE
     assert jacobian_threads(_problem()) == 2
     # (reference_free's evaluate applies the trajectories to obs in place: one at a time)
     assert jacobian_threads(ReferenceFreeProblem.__new__(ReferenceFreeProblem)) == 1
+
+
+def test_the_flicker_search_reads_the_same_setting(monkeypatch):
+    """One setting for the threads inside a worker (effects.threads): the search's stages run
+    in the caller's thread with V2V_THREADS=1, beside it with 2."""
+    import threading
+
+    from effects.periodic_search import in_threads
+
+    calls = [(threading.get_ident, ()), (threading.get_ident, ())]
+    monkeypatch.setenv("V2V_THREADS", "1")
+    assert in_threads(calls) == [threading.get_ident()] * 2
+    monkeypatch.setenv("V2V_THREADS", "2")
+    assert threading.get_ident() not in in_threads(calls)

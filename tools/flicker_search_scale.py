@@ -68,14 +68,12 @@ def main(argv=None) -> int:
     bad = [b for b in base_names if b not in BASES]
     if bad or any(f < 1 for f in frames):
         ap.error(f"--base {bad} / --frames {frames}: expected {sorted(BASES)} and frames >= 1")
-    os.environ.setdefault("V2V_JACOBIAN_THREADS", "1")
+    os.environ.setdefault("V2V_THREADS", "1")  # (one thread: as cProfile sees)
     os.chdir(ROOT)
     sys.path.insert(0, str(ROOT))
-    import effects.periodic_search as ps
     from bench.diagnose_scale import bench_dataset
     from diagnose.data import load
 
-    ps.SEARCH_THREADS = 1  # (process_time counts every thread: one, as cProfile sees)
     base_obs = load(bench_dataset())
     for n in frames:
         r = search_once(base_obs, n, base_names)
