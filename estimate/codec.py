@@ -14,7 +14,8 @@ independent of the sensor's pixel noise: its variance adds to each lamp's centro
 so the solvers' weights, the bound (estimate.crb) and diagnose's sigmas all carry it. The
 bound takes it for the frame's own pair where it can (pair_shift_cov: the pair drawn as
 detected, coded at its place in the block grid; the two lamps' shifts correlated, a (4, 4)
-covariance) and from the calibration (lamp_noise, independent lamps) otherwise.
+covariance) and from the calibration (lamp_noise, independent lamps) otherwise. Predicting
+that shift and subtracting it: estimate.codec_shift (measured, off by default).
 Units: px (image frame, scenes.coordinates), stored units for levels.
 """
 
@@ -217,13 +218,29 @@ def pair_shift_cov(det, codec, detect, seed: int = 0) -> np.ndarray | None:
     (the calibration, lamp_noise, then). Measured (tools/pixel_costs.py, continuous-time
     error over bound, 2026-12-25): 1200 x 800, 9 tracks x 4 frames, 0.82 (the calibration
     alone 1.01); 2400 x 1600, 9 x 2, intra 1.75 (1.92), a video's I/P/B frames 1.14."""
-    from .lamp_model import lamp_model
+    window = pair_window(det)
+    if window is None:
+        return None
+    P, smear, w, h = window
+    offsets = np.array(pair_offsets(codec.clip, seed), float)  # (n, 2) px, both lamps
+    lights = draw_pairs(P, smear, w, h, offsets[:, None, :], codec.lamp_rgb)
+    got = [d for d in coded_shifts(lights, codec, detect) if d is not None]
+    if len(got) < 5:
+        return None
+    d = np.array(got)  # (n, 4) px
+    return d.T @ d / len(d)
 
+
+def pair_window(det):
+    """The frame's lamp pair as pair_shift_cov draws it: (P, smear, w, h) with P (2,
+    N_PARAMS) both lamps' lamp_model parameters (drawn_lamp) in a window of w x h px (the
+    blobs' boxes + SELF_MARGIN_PX, its corner on the block grid, so that the window's blocks are
+    the frame's), smear (2,) their smear_per_skew; None where a lamp has no finite model."""
     blobs = (det.left, det.right)
     P = np.array([drawn_lamp(b) for b in blobs])  # (2, N_PARAMS), lamp_model's order
     if not np.all(np.isfinite(P)):
         return None
-    boxes = [b.bbox for b in (det.left, det.right)]
+    boxes = [b.bbox for b in blobs]
     x0 = max(min(b[0] for b in boxes) - SELF_MARGIN_PX, 0) // BLOCK_PERIOD_PX * BLOCK_PERIOD_PX
     y0 = max(min(b[1] for b in boxes) - SELF_MARGIN_PX, 0) // BLOCK_PERIOD_PX * BLOCK_PERIOD_PX
     w = max(b[0] + b[2] for b in boxes) + SELF_MARGIN_PX - x0
@@ -232,21 +249,36 @@ def pair_shift_cov(det, codec, detect, seed: int = 0) -> np.ndarray | None:
     P[:, 0] -= x0
     P[:, 1] -= y0
     smear = np.array([b.fit.smear_per_skew if b.fit is not None else 0.0 for b in blobs])
-    lights = []
-    for shift in pair_offsets(codec.clip, seed):
-        ue = (np.arange(w + 1.0) - shift[0])[None].repeat(2, 0)  # (the grid stays put)
-        ve = (np.arange(h + 1.0) - shift[1])[None].repeat(2, 0)
-        light = lamp_model(P, ue, ve, smear).sum(axis=0)
-        lights.append(np.clip(light, 0.0, None)[..., None] * np.asarray(codec.lamp_rgb))
-    got = []
+    return P, smear, w, h
+
+
+def draw_pairs(P, smear, w: int, h: int, moves, lamp_rgb) -> list:
+    """Linear-light RGB windows (h, w, 3), one per draw: both lamps (P, pair_window) drawn
+    noise-free with lamp_model, each moved by moves[k] (n, 2 lamps, (du, dv)) px on the fixed
+    pixel grid, in the lamps' colour lamp_rgb (3,)."""
+    from .lamp_model import lamp_model
+
+    ue, ve = np.arange(w + 1.0)[None].repeat(2, 0), np.arange(h + 1.0)[None].repeat(2, 0)
+    out = []
+    for move in np.asarray(moves, float):
+        Q = P.copy()
+        Q[:, :2] += move
+        light = lamp_model(Q, ue, ve, smear).sum(axis=0)
+        out.append(np.clip(light, 0.0, None)[..., None] * np.asarray(lamp_rgb))
+    return out
+
+
+def coded_shifts(lights: list, codec, detect) -> list:
+    """Each window stored through the codec (codec.store) and detected before and after
+    (detect(window) -> ((u_l, v_l), (u_r, v_r)) px or None): the codec's shifts, (4,) px each
+    (u_l, v_l, u_r, v_r), in the windows' order; None for a window whose pair was not found
+    before or after."""
+    out = []
     for before, after in codec.store(lights):
         c0, c1 = detect(before.astype(np.float32)), detect(after.astype(np.float32))
-        if c0 is not None and c1 is not None:
-            got.append((np.asarray(c1, float) - np.asarray(c0, float)).ravel())
-    if len(got) < 5:
-        return None
-    d = np.array(got)  # (n, 4) px
-    return d.T @ d / len(d)
+        ok = c0 is not None and c1 is not None
+        out.append((np.asarray(c1, float) - np.asarray(c0, float)).ravel() if ok else None)
+    return out
 
 
 def drawn_lamp(blob) -> np.ndarray:

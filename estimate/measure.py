@@ -18,7 +18,8 @@ from frames.response import linearize_frame, pixel_format
 from frames.sensor import saturation_threshold
 from scenes.coordinates import R_world_camera
 
-from .codec import centroid_var_px2, codec_of, pair_shift_cov
+from .codec import centroid_var_px2, codec_of
+from .codec_shift import pair_codec_shift, subtract_shift
 from .detect import FIT_MAX_RADIUS_PX, Detection, detect_lamps, rows_to_read
 from .lamp_model import smear_per_skew_of
 from .pairing import geometry_of
@@ -279,9 +280,9 @@ def measure_frame(
         previous=previous,
         sites=sites,
     )
-    codec_cov = None
+    codec_pair = None  # the codec's shift of this pair, predicted (estimate.codec_shift)
     if codec is not None and det.usable:
-        codec_cov = pair_shift_cov(det, codec, lambda w: pair_centres(w, det_kwargs))
+        codec_pair = pair_codec_shift(det, codec, lambda w: pair_centres(w, det_kwargs))
     del signal, sites
     rec.update(
         status=det.status,
@@ -312,6 +313,7 @@ def measure_frame(
         return rec, None
     if not det.usable:
         return rec, None
-    o = observe_frame(det, meta, log, lamps, codec, codec_cov)
+    o = observe_frame(det, meta, log, lamps, codec, codec_pair and codec_pair.cov_px2)
+    o = subtract_shift(o, codec_pair)
     rec["t_cap_left_s"], rec["t_cap_right_s"] = o.t_capture_s - meta.t_frame_s
     return rec, o

@@ -18,13 +18,13 @@ H, W, SEP_PX, RADIUS_PX = 128, 224, 77.5, 3.8
 DET = dict(lamp_size_ratio=0.1, fit_max_radius_px=6.5)
 
 
-def disk_pair(u0: float, v0: float, sub: int = 8) -> np.ndarray:
-    """(H, W) coverage of two disks (RADIUS_PX, SEP_PX apart in u) at (u0, v0) px, sub x sub
+def disk_pair(u0: float, v0: float, sub: int = 8, radius_px: float = RADIUS_PX) -> np.ndarray:
+    """(H, W) coverage of two disks (radius_px, SEP_PX apart in u) at (u0, v0) px, sub x sub
     samples per pixel (pixel (i, j) spans [j, j + 1] x [i, i + 1])."""
     s = (np.arange(sub) + 0.5) / sub
     x = (np.arange(W)[:, None] + s).ravel()
     y = (np.arange(H)[:, None] + s).ravel()
-    d = lambda c: (x[None, :] - c) ** 2 + (y[:, None] - v0) ** 2 <= RADIUS_PX**2  # noqa: E731
+    d = lambda c: (x[None, :] - c) ** 2 + (y[:, None] - v0) ** 2 <= radius_px**2  # noqa: E731
     inside = d(u0) | d(u0 + SEP_PX)
     return inside.reshape(H, sub, W, sub).mean(axis=(1, 3))
 

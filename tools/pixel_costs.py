@@ -19,6 +19,9 @@ the mosaic, the codec: its ringing left out and its centroid noise in the bound,
 own lamp pair coded at its place in the block grid (estimate.codec.pair_shift_cov), each frame's
 exposure; saturation: the clipped core censored and the edge fitted, a bloomed lamp's column
 left out and its centre the charge centroid the edge fit checks: estimate.lampfit_clipped).
+The rows of frames coded alone (jpeg, h264) are also scored with the codec's predicted shift
+subtracted and only its remainder in the bound (estimate.codec_shift, off by default), on the
+same frames.
 The h264_video row is not rendered: the clean row's frames, each track coded as one H.264
 recording (I, P and B frames, as a dashcam's file: video_copy), header "h264:23".
 """
@@ -139,7 +142,9 @@ def errors(root: Path, saturation_level=None) -> dict:
     from frames.dataset import open_dataset
 
     ds = open_dataset(root)
+    t0 = time.process_time()
     records, info = estimate_dataset(ds, saturation_level=saturation_level)
+    cpu_s = time.process_time() - t0
     score_records(records, ds)
     ok = [r for r in records if r["usable"]]
     return {
@@ -150,6 +155,7 @@ def errors(root: Path, saturation_level=None) -> dict:
         "frames": len(records),
         "statuses": sorted({r["status"] for r in records}),
         "ringing_blobs": info.get("codec_ringing_blobs", 0),
+        "cpu_s_per_frame": cpu_s / max(len(records), 1),  # estimate_dataset's CPU time
     }
 
 
@@ -164,7 +170,7 @@ def ratios(e: dict, clean: dict) -> str:
         f"{e['comp_m'] / clean['comp_m']:.2f}x / {e['ct_m'] / clean['ct_m']:.2f}x "
         f"(error/bound {e['ct_m'] / e['bound_ct_m']:.2f}; {e['usable']}/{e['frames']} usable"
         + (f", {e['ringing_blobs']} ringing blobs left out" if e["ringing_blobs"] else "")
-        + f"; {','.join(e['statuses'])})"
+        + f"; {','.join(e['statuses'])}; {e['cpu_s_per_frame']:.2f} s CPU per frame)"
     )
 
 
@@ -229,14 +235,21 @@ def main(argv=None) -> int:
             else:
                 root = render(t / name, a.preset, sets, effects)
             modelled = errors(root)
+            shifted = None
+            if name in ("jpeg", "h264"):  # frames coded alone: also with the shift subtracted
+                from estimate.codec_shift import CODED_ALONE, subtracting
+
+                with subtracting(CODED_ALONE):
+                    shifted = errors(root)
             if header is None:  # saturation: the white level overridden
                 ignored = errors(root, saturation_level=1e30)
             else:
                 ignored = errors(hidden_copy(root, t / f"{name}-hidden", header, exposure))
-            out["rows"][name] = {"ignored": ignored, "modelled": modelled}
+            out["rows"][name] = {"ignored": ignored, "modelled": modelled, "subtracted": shifted}
             print(
                 f"{LABELS[name]}: ignored {ratios(ignored, clean)}; modelled "
-                f"{ratios(modelled, clean)}",
+                f"{ratios(modelled, clean)}"
+                + (f"; its shift subtracted {ratios(shifted, clean)}" if shifted else ""),
                 flush=True,
             )
     out["wall_s"] = time.time() - t0

@@ -1,0 +1,150 @@
+"""The codec's centroid shift for the frame's own lamp pair, predicted to be taken out of the
+measured centres, the bound keeping only what the prediction cannot know. Built and measured;
+off by default (SUBTRACT_KINDS), because on rendered frames it did not pay (below).
+
+Why try: an intra codec (JPEG, H.264 intra frames) moves a lamp's centroid by an amount set by
+where the pair sits in the block grid and by its shape, which the frame gives: at 2400 x 1600
+(lamps 7.7 px, moments) the pair drawn at its own place and coded moved the separation by
+0.085 px where the pipeline's frames moved it by 0.09 (estimate.codec.pair_shift_cov).
+
+How (pair_codec_shift): both lamps drawn as detected (estimate.codec.pair_window: their fits,
+else disks at their moments; no noise) on the frame's block grid, coded through the header's
+codec and detected, minus the same window not coded: the shift at the pair's own place, (4,)
+px (u_l, v_l, u_r, v_r; image frame, scenes.coordinates); then REMAINDER_DRAWS more windows,
+each lamp moved by a normal draw of its position sd per axis (sqrt(pixel variance + that
+shift^2), at least SD_FLOOR_PX), with the frame's background noise (none where the codec left
+none). The prediction is the draws' mean shift (on the synthetic pairs below it beat the shift
+at the own place alone: 0.032 against 0.051 px rms left, 5.8 px lamps with shot noise), the
+remainder's (4, 4) px^2 covariance their spread about it (times 1 + 1/n for the mean's own
+error), which replaces the pair's covariance in the bound (estimate.codec.codec_frame_cov);
+subtract_shift moves the frame's observation (estimate.track.FrameObs) by -prediction.
+
+Measured (2026-12-25). On disk pairs coded here (tests/test_codec_shift.py; H.264 crf 23
+intra, noise 0.004 of full scale, 8 moving frames): fitted lamps of 3.8 px, the codec's error
+0.060 -> 0.019 px rms per coordinate (a still pair's bias 0.047 -> 0.013), the stated remainder
+0.020; moments lamps of 7.7 px 0.026 -> 0.024, stated 0.016 (optimistic); JPEG q 75 on 3.8 px
+0.099 -> 0.094, stated 0.042. Drawn at the true radius and level instead of the coded
+frame's (7.88 px, 0.757 where the truth was 7.7, 0.8), the 7.7 px prediction matched the error
+to ~0.01 px: the shape the coded frame shows is not the lamp's, and the codec's shift follows
+the shape (the next step: the lamp's shape before the codec, fitted through it). On rendered
+frames (tools/pixel_costs.py, 9 tracks x 2 frames, continuous-time error as x clean and
+error/bound, the same frames without / with subtraction): 2400 x 1600, H.264 intra 4.78x (1.75)
+-> 4.54x (2.03); JPEG q 75 10.1x (1.95) -> 17.0x (3.79); 1800 x 1200 (the own-place shift
+alone) H.264 intra 9.62x (3.26) -> 9.92x (3.65), JPEG 8.03x (1.49) -> 8.84x (1.68). So it stays
+off: the error fell 5 % at best and the bound's remainder was optimistic.
+A video file's P and B frames (header "h264") are predicted from neighbouring frames the
+window cannot redraw: never subtracted (CODED_ALONE), the pair covariance as before.
+Units: px, image frame; the windows in the frame's linear light (stored units).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .codec import coded_shifts, draw_pairs, pair_shift_cov, pair_window
+
+REMAINDER_DRAWS = 8  # coded windows around the pair's own place (the remainder's spread)
+MIN_REMAINDER_DRAWS = 4  # fewer found: the prediction is not trusted (pair_shift_cov instead)
+SD_FLOOR_PX = 0.02  # px: the least position sd a draw moves a lamp by (a noise-free frame)
+# Header codec kinds (frames.header.CODECS) whose shift is subtracted: none by default, as
+# measured (module docstring); subtracting({"jpeg", "h264i"}) turns it on for frames coded alone.
+SUBTRACT_KINDS: set = set()
+CODED_ALONE = frozenset({"jpeg", "h264i"})  # (a video's P and B frames are not: "h264")
+
+
+@dataclass(frozen=True)
+class PairShift:
+    """The codec's part of a frame's lamp centres (u_l, v_l, u_r, v_r), px: shift_px (4,) the
+    predicted shift, subtracted from the measured centres (zeros: not subtracted), cov_px2
+    (4, 4) the second moments of what is left (the bound's codec share), n_draws the coded
+    windows behind it."""
+
+    shift_px: np.ndarray
+    cov_px2: np.ndarray
+    n_draws: int
+    subtracted: bool
+
+
+def header_kind(codec) -> str:
+    """The header's codec kind of a compression effect ("h264i:23" -> "h264i")."""
+    return codec.header_value.partition(":")[0]
+
+
+@contextlib.contextmanager
+def subtracting(kinds):
+    """Within the block, subtract the shift for these header codec kinds (some of CODED_ALONE;
+    set(): none): tools/pixel_costs.py measures the same frames both ways in one process.
+    ValueError for another kind."""
+    global SUBTRACT_KINDS
+    bad = set(kinds) - CODED_ALONE
+    if bad:
+        raise ValueError(f"subtracting {sorted(bad)}: expected some of {sorted(CODED_ALONE)}")
+    old, SUBTRACT_KINDS = SUBTRACT_KINDS, set(kinds)
+    try:
+        yield
+    finally:
+        SUBTRACT_KINDS = old
+
+
+def position_sd_px(det) -> np.ndarray:
+    """(2 lamps, 2 axes) px: each detected lamp centre's sd from the frame's pixel noise (its
+    moments' variance factors times the frame's background noise, estimate.blob.Blob; 0 for a
+    frame whose codec left no background noise: H.264 crf 23 under 8 bits' step). Not the
+    lamp fit's covariance: on such a frame the fit falls back to unit weights, no noise scale."""
+    var = [(b.var_u * det.noise**2, b.var_v * det.noise**2) for b in (det.left, det.right)]
+    return np.sqrt(np.nan_to_num(np.maximum(np.array(var, float), 0.0)))
+
+
+def noisy(lights: list, noise_sd: float, rng) -> list:
+    """The windows with i.i.d. normal pixel noise of noise_sd (the frame's background noise,
+    every channel), or unchanged where it is 0 or not finite."""
+    if not (np.isfinite(noise_sd) and noise_sd > 0):
+        return lights
+    return [x + rng.normal(0.0, noise_sd, x.shape) for x in lights]
+
+
+def pair_codec_shift(det, codec, detect, seed: int = 0) -> PairShift | None:
+    """The codec's shift of the frame's detected pair (det: estimate.detect.Detection, usable)
+    predicted, and its remainder's covariance; codec the header's compression effect
+    (estimate.codec.codec_of); detect(window) -> ((u_l, v_l), (u_r, v_r)) px or None, the
+    pipeline's detection on a window. For a codec kind not in SUBTRACT_KINDS (a video's P and B
+    frames), or where the prediction or fewer than MIN_REMAINDER_DRAWS draws were found: the
+    pair covariance about zero (pair_shift_cov), nothing subtracted. None where neither works
+    (the calibration's variances then, estimate.codec.lamp_noise). Same seed, same draws."""
+    kind = header_kind(codec)
+    window = pair_window(det) if kind in SUBTRACT_KINDS and kind in CODED_ALONE else None
+    if window is not None:
+        P, smear, w, h = window
+        rng = np.random.default_rng(seed)
+        own = coded_shifts(
+            draw_pairs(P, smear, w, h, np.zeros((1, 2, 2)), codec.lamp_rgb), codec, detect
+        )[0]
+        if own is not None:
+            sd = np.sqrt(position_sd_px(det) ** 2 + own.reshape(2, 2) ** 2)
+            sd = np.maximum(sd, SD_FLOOR_PX)
+            moves = rng.normal(0.0, 1.0, (REMAINDER_DRAWS, 2, 2)) * sd
+            lights = noisy(draw_pairs(P, smear, w, h, moves, codec.lamp_rgb), det.noise, rng)
+            rest = [d for d in coded_shifts(lights, codec, detect) if d is not None]
+            if len(rest) >= MIN_REMAINDER_DRAWS:
+                d = np.array([own, *rest])  # (n, 4) px
+                m = d.mean(axis=0)
+                r = d - m  # (the mean's own error: a factor 1 + 1/n)
+                return PairShift(m, r.T @ r / (len(d) - 1) * (1 + 1 / len(d)), len(d), True)
+    cov = pair_shift_cov(det, codec, detect, seed)
+    if cov is None:
+        return None
+    return PairShift(np.zeros(4), cov, 0, False)
+
+
+def subtract_shift(o, pair: PairShift | None):
+    """The frame's observation (estimate.track.FrameObs) with the predicted shift taken out of
+    both lamps' centres (uv) and row observations (rows: (t, u, v, var) per lamp), and the
+    pair's covariance as its codec share; o itself where pair is None or subtracts nothing."""
+    if pair is None or not pair.subtracted:
+        return o
+    s = pair.shift_px.reshape(2, 2)  # (lamp, (du, dv)) px
+    rows = [(t, u - s[i, 0], v - s[i, 1], var) for i, (t, u, v, var) in enumerate(o.rows)]
+    return replace(o, uv=o.uv - s, rows=rows)
