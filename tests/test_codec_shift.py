@@ -58,12 +58,27 @@ def test_subtracting_the_predicted_shift_takes_out_a_moving_pairs_codec_error():
     seed 4) through libx264 intra: the error's rms over the four centre coordinates after
     subtraction under 0.5x before (measured 0.060 -> 0.019 px, 0.32x), and the remainder's
     stated sd within 0.6-1.6x of the rms left (measured 1.04). (Moments lamps of 7.7 px
-    measured 0.92x, stated 0.67x; JPEG q 75 0.95x, 0.44x: the module's docstring.)"""
+    drawn as detected 0.92x, stated 0.67x; JPEG q 75 0.95x, 0.44x: the module's docstring.)"""
     rng = np.random.default_rng(4)
     errs, shifts = coded_errors("h264i:23", x264_intra, 3.8, 40 + rng.uniform(0, 16, (8, 2)))
     assert all(s is not None and s.subtracted and s.n_draws >= 5 for s in shifts)
     left = errs - np.array([s.shift_px for s in shifts])
     assert rms(left) < 0.5 * rms(errs), (rms(left), rms(errs))
+    stated = np.sqrt(np.mean([np.trace(s.cov_px2) / 4 for s in shifts]))
+    assert 0.6 < stated / rms(left) < 1.6, (stated, rms(left))
+
+
+@pytest.mark.slow
+def test_a_moments_lamps_shape_is_taken_back_through_the_codec():
+    """Lamps of 7.7 px (above the fit's 6.5 px: moments, drawn as disks from their spread)
+    show the codec's widening, and drawn so the prediction missed (0.92x left); drawn at the
+    size and level one step back through the codec (precodec_lamps), 8 moving frames (seed
+    4): under 0.85x left (measured 0.026 -> 0.018 px, 0.67x), the stated remainder within
+    0.6-1.6x (measured 0.90)."""
+    rng = np.random.default_rng(4)
+    errs, shifts = coded_errors("h264i:23", x264_intra, 7.7, 40 + rng.uniform(0, 16, (8, 2)))
+    left = errs - np.array([s.shift_px for s in shifts])
+    assert rms(left) < 0.85 * rms(errs), (rms(left), rms(errs))
     stated = np.sqrt(np.mean([np.trace(s.cov_px2) / 4 for s in shifts]))
     assert 0.6 < stated / rms(left) < 1.6, (stated, rms(left))
 
@@ -80,10 +95,10 @@ def test_a_still_pairs_codec_bias_is_taken_out():
 
 
 @pytest.mark.slow
-def test_nothing_is_subtracted_by_default_nor_ever_on_a_video():
-    """Off by default (SUBTRACT_KINDS), and a video's P and B frames ("h264:23") depend on
-    frames the window cannot redraw: nothing subtracted, the covariance pair_shift_cov's
-    (about zero); asking to subtract on a video is an error naming the kind."""
+def test_nothing_is_subtracted_when_off_nor_ever_on_a_video():
+    """Off (subtracting(set())), and a video's P and B frames ("h264:23") depend on frames the
+    window cannot redraw: nothing subtracted, the covariance pair_shift_cov's (about zero);
+    asking to subtract on a video is an error naming the kind."""
     clean = 0.8 * disk_pair(44.2, 47.6) + np.random.default_rng(2).normal(0.0, 0.004, (128, 224))
     for header, kinds in (("h264i:23", set()), ("h264:23", CODED_ALONE)):
         codec = codec_effect(header, 1.0, "linear")
@@ -124,4 +139,4 @@ def test_subtracting_restores_the_codecs_it_found():
     before = set(codec_shift.SUBTRACT_KINDS)
     with subtracting(set()):
         assert codec_shift.SUBTRACT_KINDS == set()
-    assert codec_shift.SUBTRACT_KINDS == before == set()
+    assert codec_shift.SUBTRACT_KINDS == before == {"h264i"}

@@ -20,8 +20,7 @@ own lamp pair coded at its place in the block grid (estimate.codec.pair_shift_co
 exposure; saturation: the clipped core censored and the edge fitted, a bloomed lamp's column
 left out and its centre the charge centroid the edge fit checks: estimate.lampfit_clipped).
 The rows of frames coded alone (jpeg, h264) are also scored with the codec's predicted shift
-subtracted and only its remainder in the bound (estimate.codec_shift, off by default), on the
-same frames.
+subtraction flipped (estimate.codec_shift: on for H.264 intra, off for JPEG), on the same frames.
 The h264_video row is not rendered: the clean row's frames, each track coded as one H.264
 recording (I, P and B frames, as a dashcam's file: video_copy), header "h264:23".
 """
@@ -235,21 +234,28 @@ def main(argv=None) -> int:
             else:
                 root = render(t / name, a.preset, sets, effects)
             modelled = errors(root)
-            shifted = None
-            if name in ("jpeg", "h264"):  # frames coded alone: also with the shift subtracted
-                from estimate.codec_shift import CODED_ALONE, subtracting
+            flipped = None  # frames coded alone: also with the codec's shift subtraction flipped
+            if name in ("jpeg", "h264"):
+                from estimate import codec_shift
 
-                with subtracting(CODED_ALONE):
-                    shifted = errors(root)
+                kind = "jpeg" if name == "jpeg" else "h264i"
+                with codec_shift.subtracting(codec_shift.SUBTRACT_KINDS ^ {kind}):
+                    flipped = errors(root)
+                flipped["subtracted"] = kind not in codec_shift.SUBTRACT_KINDS
             if header is None:  # saturation: the white level overridden
                 ignored = errors(root, saturation_level=1e30)
             else:
                 ignored = errors(hidden_copy(root, t / f"{name}-hidden", header, exposure))
-            out["rows"][name] = {"ignored": ignored, "modelled": modelled, "subtracted": shifted}
+            out["rows"][name] = {"ignored": ignored, "modelled": modelled, "flipped": flipped}
             print(
                 f"{LABELS[name]}: ignored {ratios(ignored, clean)}; modelled "
                 f"{ratios(modelled, clean)}"
-                + (f"; its shift subtracted {ratios(shifted, clean)}" if shifted else ""),
+                + (
+                    f"; {'with' if flipped['subtracted'] else 'without'} its shift subtracted "
+                    f"{ratios(flipped, clean)}"
+                    if flipped
+                    else ""
+                ),
                 flush=True,
             )
     out["wall_s"] = time.time() - t0
