@@ -53,32 +53,28 @@ def rms(x) -> float:
 
 
 @pytest.mark.slow
-def test_subtracting_the_predicted_shift_takes_out_a_moving_pairs_codec_error():
-    """8 frames of fitted lamps (3.8 px) at random sub-pixel and block phases (a moving pair;
-    seed 4) through libx264 intra: the error's rms over the four centre coordinates after
-    subtraction under 0.5x before (measured 0.060 -> 0.019 px, 0.32x), and the remainder's
-    stated sd within 0.6-1.6x of the rms left (measured 1.04). (Moments lamps of 7.7 px
-    drawn as detected 0.92x, stated 0.67x; JPEG q 75 0.95x, 0.44x: the module's docstring.)"""
+@pytest.mark.parametrize(
+    "radius_px, most_left",
+    [
+        # fitted lamps: measured 0.060 -> 0.019 px (0.32x), stated 1.04x the rms left
+        (3.8, 0.5),
+        # above the fit's 6.5 px, moments: drawn as disks from their spread, the codec's
+        # widening in them (0.92x left); one step back through the codec (precodec_lamps)
+        # measured 0.026 -> 0.018 px (0.67x), stated 0.90x
+        (7.7, 0.85),
+    ],
+)
+def test_subtracting_the_predicted_shift_takes_out_a_moving_pairs_codec_error(radius_px, most_left):
+    """8 frames at random sub-pixel and block phases (a moving pair; seed 4) through libx264
+    intra: the error's rms over the four centre coordinates after subtraction under most_left
+    x before, and the remainder's stated sd within 0.6-1.6x of the rms left. (JPEG q 75 on
+    3.8 px: 0.95x, stated 0.44x: off for JPEG, the module's docstring.)"""
     rng = np.random.default_rng(4)
-    errs, shifts = coded_errors("h264i:23", x264_intra, 3.8, 40 + rng.uniform(0, 16, (8, 2)))
+    phases = 40 + rng.uniform(0, 16, (8, 2))
+    errs, shifts = coded_errors("h264i:23", x264_intra, radius_px, phases)
     assert all(s is not None and s.subtracted and s.n_draws >= 5 for s in shifts)
     left = errs - np.array([s.shift_px for s in shifts])
-    assert rms(left) < 0.5 * rms(errs), (rms(left), rms(errs))
-    stated = np.sqrt(np.mean([np.trace(s.cov_px2) / 4 for s in shifts]))
-    assert 0.6 < stated / rms(left) < 1.6, (stated, rms(left))
-
-
-@pytest.mark.slow
-def test_a_moments_lamps_shape_is_taken_back_through_the_codec():
-    """Lamps of 7.7 px (above the fit's 6.5 px: moments, drawn as disks from their spread)
-    show the codec's widening, and drawn so the prediction missed (0.92x left); drawn at the
-    size and level one step back through the codec (precodec_lamps), 8 moving frames (seed
-    4): under 0.85x left (measured 0.026 -> 0.018 px, 0.67x), the stated remainder within
-    0.6-1.6x (measured 0.90)."""
-    rng = np.random.default_rng(4)
-    errs, shifts = coded_errors("h264i:23", x264_intra, 7.7, 40 + rng.uniform(0, 16, (8, 2)))
-    left = errs - np.array([s.shift_px for s in shifts])
-    assert rms(left) < 0.85 * rms(errs), (rms(left), rms(errs))
+    assert rms(left) < most_left * rms(errs), (rms(left), rms(errs))
     stated = np.sqrt(np.mean([np.trace(s.cov_px2) / 4 for s in shifts]))
     assert 0.6 < stated / rms(left) < 1.6, (stated, rms(left))
 
