@@ -152,10 +152,12 @@ def pair_codec_shift(det, codec, detect, seed: int = 0) -> PairShift | None:
     """The codec's shift of the frame's detected pair (det: estimate.detect.Detection, usable)
     predicted, and its remainder's covariance; codec the header's compression effect
     (estimate.codec.codec_of); detect(window) -> ((u_l, v_l), (u_r, v_r)) px or None, the
-    pipeline's detection on a window. For a codec kind not in SUBTRACT_KINDS (a video's P and B
-    frames), or where the prediction or fewer than MIN_REMAINDER_DRAWS draws were found: the
-    pair covariance about zero (pair_shift_cov), nothing subtracted. None where neither works
-    (the calibration's variances then, estimate.codec.lamp_noise). Same seed, same draws."""
+    pipeline's detection on a window. A lamp without a fit (moments) is first taken one step
+    back through the codec (precodec_lamps). For a codec kind not in SUBTRACT_KINDS (a video's
+    P and B frames), or where the prediction or fewer than MIN_REMAINDER_DRAWS draws were
+    found: the pair covariance about zero (pair_shift_cov), nothing subtracted. None where
+    neither works (the calibration's variances then, estimate.codec.lamp_noise). Same seed,
+    same draws."""
     kind = header_kind(codec)
     window = pair_window(det) if kind in SUBTRACT_KINDS and kind in CODED_ALONE else None
     if window is not None:
@@ -189,8 +191,9 @@ def pair_codec_shift(det, codec, detect, seed: int = 0) -> PairShift | None:
 
 def subtract_shift(o, pair: PairShift | None):
     """The frame's observation (estimate.track.FrameObs) with the predicted shift taken out of
-    both lamps' centres (uv) and row observations (rows: (t, u, v, var) per lamp), and the
-    pair's covariance as its codec share; o itself where pair is None or subtracts nothing."""
+    both lamps' centres (uv) and row observations (rows: (t, u, v, var) per lamp; the bound's
+    codec share, pair.cov_px2, is observe_frame's codec_cov); o itself where pair is None or
+    subtracts nothing."""
     if pair is None or not pair.subtracted:
         return o
     s = pair.shift_px.reshape(2, 2)  # (lamp, (du, dv)) px
