@@ -29,10 +29,10 @@ intra, noise 0.004 of full scale, 8 moving frames): fitted lamps of 3.8 px, the 
 step back: 0.024); JPEG q 75 on 3.8 px 0.099 -> 0.094, stated 0.042. On rendered frames
 (tools/pixel_costs.py, 2400 x 1600, 9 tracks x 2 frames; continuous-time error as x clean,
 error/bound; the same frames without / with subtraction): H.264 intra 4.78x (1.75) -> 3.77x
-(1.71) (drawn as detected: 4.54x, 2.03); JPEG q 75 10.1x (1.95) -> 11.9x (2.78). At 1800 x
-1200 (lamps 5.8 px, fitted; the own place's shift alone) H.264 intra 9.62x (3.26) -> 9.92x
-(3.65): the prediction pays where the lamps take moments, and JPEG's ringing (up to 20 % of
-the peak) leaves the drawn shape too far from the lamp's.
+(1.71) (drawn as detected: 4.54x, 2.03); 1800 x 1200 (lamps 5.8 px, fitted) 9.62x (3.26) ->
+7.17x (2.32) (the own place's shift alone: 9.92x, 3.65); JPEG q 75 at 2400 x 1600 10.1x (1.95)
+-> 11.9x (2.78): off, its ringing (up to 20 % of the peak) leaves the drawn shape too far from
+the lamp's.
 A video file's P and B frames (header "h264") are predicted from neighbouring frames the
 window cannot redraw: never subtracted (CODED_ALONE), the pair covariance as before.
 Units: px, image frame; the windows in the frame's linear light (stored units).
