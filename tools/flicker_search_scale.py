@@ -6,8 +6,9 @@ seconds and what it found (the table in docs/speed.md, "the flicker search's cos
     .venv/bin/python tools/flicker_search_scale.py [--frames 960,2880,9600] [--base clock_offset]
 
 --base: the effects already in the model (the re-rankings' problem: clock_offset at the bench's
-fitted 11.9863 ms); none by default (the first ranking's). Renders the bench's 96-frame dataset
-first where bench/out/diagnose_scale_ds is missing (bench.diagnose_scale.bench_dataset).
+fitted 11.9863 ms; readout_time at its -20.8458 ms, the other forward path's); none by
+default (the first ranking's). Renders the bench's 96-frame dataset first where
+bench/out/diagnose_scale_ds is missing (bench.diagnose_scale.bench_dataset).
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-BASES = {"clock_offset": {"offset_s": 0.0119863}}
+# (the bench's two near-tied first choices, at their 960-frame fits: the forward paths' bases)
+BASES = {"clock_offset": {"offset_s": 0.0119863}, "readout_time": {"readout_error_s": -0.0208458}}
 
 
 def search_once(base_obs, frames: int, base_names) -> dict:

@@ -298,7 +298,14 @@ class LedPwm(Effect):
         ln n each); the full fit starts from the N_STARTS best of the better form (the null, f =
         0, is flat: no slope to follow from there), with the best as its template (its phases
         per track held where its own frequency puts them, with_values) and the search's
-        trials. With freq_hz held, the search keeps to it."""
+        trials. With freq_hz held, the search keeps to it.
+        Every ranking searches in full on its own base model's residual: a re-ranking does not
+        reuse an earlier ranking's search. Only the same search inputs (rows, floor, band) would
+        give the same starts, and a chosen effect changes them all (the rows' times, weights
+        and flux ratios); measured on the 960-frame bench (docs/speed.md, "reusing the flicker
+        search"), the first ranking's best (4648 Hz, duty 0.02, a phase per track: a time
+        shift mimicked) raises chi^2 by 3e4 once clock_offset is in, where the re-ranking
+        finds 3505 Hz (one phase), and after readout_time 4440 Hz."""
         if not search:
             return Starts((x0,))
         rows = cached_lamp_rows(prob, base)
