@@ -2,7 +2,7 @@
 
   v2v diagnose --dataset DIR --model NAME|PATH [--out DIR] [--add EFFECT[:p=v,...]] ...
       [--rank] [--null-runs N] [--images N] [--noise-floors measured|constant] [--quiet]
-      [--information-share S] [--scheduler ADDRESS]
+      [--information-share S] [--scheduler ADDRESS] [--rank-leftover]
   v2v diagnose --params [--model NAME|PATH]
 
 Without --add it ranks every library effect the model lacks and walks the ladder of those it
@@ -108,6 +108,13 @@ def main(argv=None) -> int:
         "(default 0.95; 1: rank on all frames; diagnose/subsample.py)",
     )
     ap.add_argument(
+        "--rank-leftover",
+        action="store_true",
+        help="rank the rest once more where the chosen effects already bring the model to the "
+        "declared noise level (a table of what comes next; nothing is chosen there, so by "
+        "default that round is skipped)",
+    )
+    ap.add_argument(
         "--scheduler",
         help="address of a Dask scheduler the candidate fits and noise-only runs go to",
     )
@@ -165,6 +172,7 @@ def main(argv=None) -> int:
             cross_validate=a.cross_validate,
             information_share=a.information_share,
             scheduler=a.scheduler,
+            rank_leftover=a.rank_leftover,
         )
     except (AddError, ModelError, DatasetError, EffectError, ConfigError) as e:
         print(f"v2v diagnose: error: {e}", file=sys.stderr)

@@ -1,5 +1,6 @@
-"""A searched periodic effect fitted jointly with the candidates it may be standing in for
-(try_alias_partners, called by diagnose.select.try_combinations).
+"""After forward selection (diagnose.select.select): the confounded effects of the first ranking
+fitted jointly with the chosen ones (try_combinations), and a searched periodic effect fitted
+jointly with the candidates it may be standing in for (try_alias_partners).
 
 Why: a flicker searched alone over a long recording can take a frame-rate alias of its true
 frequency (f + k fps: frames 1/fps apart see the same phase, only the few rows across a lamp tell
@@ -18,10 +19,9 @@ counted) is lower.
 
 from __future__ import annotations
 
-import dataclasses
 
 from .cross_validate import periodic_reproduces
-from .joint_fit import chi2_without
+from .joint_fit import rescored_joint
 from .significance import path_bic, worth_adding
 
 # The first ranking's best candidates worth adding (not periodic themselves, not chosen) that
@@ -53,11 +53,7 @@ def _joint_with(rank, prob, base, names, along, n_null, progress, label):
     fr = rank(
         prob, base, max(1, n_null // 2), names=names, progress=progress, label=label, along=along
     )[0]
-    joint = fr.joint[:-1] + [fr] if fr.joint else [fr]
-    return fr, [
-        dataclasses.replace(f, chi2_0=chi2_without(prob, base, joint, j), joint=[]).rescored()
-        for j, f in enumerate(joint)
-    ]
+    return fr, rescored_joint(prob, base, fr.joint[:-1] + [fr] if fr.joint else [fr])
 
 
 def try_alias_partners(prob, base, first, chosen, bic, max_effects, n_null, progress, rank):
@@ -152,3 +148,55 @@ def _offer_again(rank, prob, base, combo, bic, later, n_null, progress):
         combo, bic = grown, grown_bic
         rest.remove(fr.name)
     return combo, bic
+
+
+# Confounded effects of the first ranking fitted jointly with the chosen ones (try_combinations): at
+# most this many.
+MAX_COMBINATIONS = 2
+
+
+def try_combinations(
+    prob, base, first: list, chosen: list, bic: float, max_effects: int, n_null, progress, rank
+) -> tuple[list, list]:
+    """Forward selection stops once the model is at the declared noise level, and a confounded
+    pair (a clock offset and a readout error both delay a lamp's capture) then ends with one of
+    the two taking the other's share. Each effect of the first ranking that is confounded with a
+    chosen one (flag_confounded's "confounded with"; at most MAX_COMBINATIONS) is re-ranked
+    fitted jointly with the chosen effects (rank's along: the same noise-only calibration) and
+    kept when it is still worth adding (worth_adding) and the combination's BIC (path_bic) is
+    lower. Then a periodic effect chosen is searched again beside the candidates it may stand
+    in for (try_alias_partners: a flicker at a frame-rate alias of its frequency mimicking an
+    exposure). rank: diagnose.select.rank (passed in: select imports this module). Returns (the
+    chosen effects, the combinations tried: effects, BIC, p, kept)."""
+    names = {f.name for f in chosen}
+    alts = [
+        f
+        for f in first
+        if f.name not in names
+        and any(fl.startswith(f"confounded with {n} ") for n in names for fl in f.flags)
+    ][:MAX_COMBINATIONS]
+    tried = []
+    for alt in alts:
+        if len(chosen) >= max_effects:
+            break
+        label = f"jointly with {', '.join(f.name for f in chosen)}:"
+        fr, combo = _joint_with(rank, prob, base, [alt.name], chosen, n_null, progress, label)
+        combo_bic = path_bic(prob, base, combo)
+        keep = bool(worth_adding(fr) and combo_bic < bic)
+        tried.append(
+            {
+                "effects": [f.name for f in combo],
+                "bic": float(combo_bic),
+                "bic_before": float(bic),
+                "delta_chi2": float(fr.dchi2),
+                "p_calibrated": float(fr.p_cal),
+                "worth_adding": bool(worth_adding(fr)),
+                "kept": keep,
+            }
+        )
+        if keep:
+            chosen, bic = combo, combo_bic
+    chosen, bic, aliased = try_alias_partners(
+        prob, base, first, chosen, bic, max_effects, n_null, progress, rank
+    )
+    return chosen, tried + aliased

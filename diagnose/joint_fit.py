@@ -32,6 +32,15 @@ def chi2_without(prob: Problem, base, fits: list, j: int) -> float:
     ]
 
 
+def rescored_joint(prob: Problem, base, joint: list) -> list:
+    """The FitResults of one joint fit, each rescored with its chi2_0 that of the set without it
+    (the others at their joint values)."""
+    return [
+        dataclasses.replace(f, chi2_0=chi2_without(prob, base, joint, j), joint=[]).rescored()
+        for j, f in enumerate(joint)
+    ]
+
+
 class JointParams:
     """The fitted parameters of several FitResults stacked into one vector: slots (each fit's
     names, discrete choices left out), lo, hi, scale (least-squares steps), x0 (their values),

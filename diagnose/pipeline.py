@@ -84,6 +84,7 @@ def run(
     cross_validate: bool = False,
     information_share: float | None = DEFAULT_SHARE,
     scheduler: str | None = None,
+    rank_leftover: bool = False,
 ) -> dict:
     """Diagnose a dataset against a model (see the module docstring); candidates: the effect
     names ranked (default: every fittable library effect the model lacks); add: the --add
@@ -96,7 +97,9 @@ def run(
     information_share: the ranking runs on the frames keeping this share of every candidate
     parameter's Fisher information, the chosen effects confirmed on all (diagnose.subsample;
     None or 1: all frames); scheduler: a Dask scheduler's address the candidate fits and
-    noise-only runs go to (diagnose.parallel.on_cluster). Progress on stderr unless quiet."""
+    noise-only runs go to (diagnose.parallel.on_cluster); rank_leftover: the last round ranked
+    even where the chosen effects reach the declared noise level (diagnose.select._forward).
+    Progress on stderr unless quiet."""
     if noise_floors not in NOISE_FLOORS:
         raise ValueError(
             f"noise_floors = {noise_floors!r}: expected one of {', '.join(NOISE_FLOORS)}"
@@ -132,7 +135,13 @@ def run(
     if rank:
         with parallel.on_cluster(scheduler):
             sel = select_informed(
-                prob, base, information_share, n_null=n_null, names=candidates, progress=bars
+                prob,
+                base,
+                information_share,
+                n_null=n_null,
+                names=candidates,
+                progress=bars,
+                rank_leftover=rank_leftover,
             )
         if sel["subsampling"]["applied"]:
             stage(sel["subsampling"]["what"])

@@ -9,18 +9,16 @@ over-fitting. Fitting one effect: diagnose.fit; along the chosen ones: diagnose.
 from __future__ import annotations
 
 import copy
-import dataclasses
 
 import numpy as np
 
 from effects.base import Effect
 from effects.loading import load_library
 
-from . import parallel, predict as P
-from .combinations import try_alias_partners
+from . import combinations, parallel, predict as P
 from .cross_validate import reproduced_first, reproduces_on_halves
 from .fit import FitResult, full_effect, open_bar
-from .joint_fit import chi2_without, fit_candidate, refit_jointly
+from .joint_fit import fit_candidate, refit_jointly, rescored_joint
 from .leftover_null import LEFTOVER_FLAG, needs_leftover_null, null_args, scaled_dchi2
 from .pixel_formats import choice_formats, prefetch
 from .problem import Problem
@@ -171,7 +169,13 @@ MAX_FIRST_CHOICES = 3
 
 
 def select(
-    prob: Problem, base, max_effects: int = 3, n_null: int = 4, names=None, progress=None
+    prob: Problem,
+    base,
+    max_effects: int = 3,
+    n_null: int = 4,
+    names=None,
+    progress=None,
+    rank_leftover: bool = False,
 ) -> dict:
     """Forward selection: add the best significant effect, refit the chosen ones jointly,
     re-rank the rest jointly with them, until none is significant; from each near-tied first
@@ -182,7 +186,8 @@ def select(
     "combinations": what was tried); where they do not explain the data, each kept only if it
     is there on both halves of the recording (honest_leftover, "leftover_halves").
     names: the candidates (default: every fittable library effect not in base); progress: as
-    for rank."""
+    for rank; rank_leftover: as for _forward (the last round's table where the model is already
+    at the declared noise level)."""
     first = rank(prob, base, n_null=n_null, names=names, progress=progress)
     starts = (
         [
@@ -193,7 +198,10 @@ def select(
         or first[:1]
         or [None]
     )
-    paths = [_forward(prob, base, first, start, max_effects, n_null, progress) for start in starts]
+    paths = [
+        _forward(prob, base, first, start, max_effects, n_null, progress, rank_leftover)
+        for start in starts
+    ]
     scored = [(path_bic(prob, base, chosen), chosen, rounds) for chosen, rounds in paths]
     bic, kept, rounds = min(scored, key=lambda sc: sc[0])
     chosen, combinations = try_combinations(
@@ -257,12 +265,16 @@ def honest_leftover(prob: Problem, base, chosen: list) -> tuple[list, list]:
 ROUND_TOP = 3
 
 
-def selection_round(chosen: list, table: list, pick, stop: str | None = None) -> dict:
+def selection_round(
+    chosen: list, table: list, pick, stop: str | None = None, ranked: bool = True
+) -> dict:
     """One round of forward selection as diagnosis.json lists it: the effects in the model
     (chosen so far), the ranking's top ROUND_TOP candidates (their chi^2 reduction, dBIC,
-    calibrated p, whether worth adding) and the one chosen (None: stop, why)."""
+    calibrated p, whether worth adding) and the one chosen (None: stop, why); ranked False: the
+    rest was not ranked in this round (the model already at the declared noise level)."""
     return {
         "model_effects": [f.name for f in chosen],
+        "ranked": ranked,
         "candidates": [
             {
                 "effect": f.name,
@@ -279,12 +291,28 @@ def selection_round(chosen: list, table: list, pick, stop: str | None = None) ->
     }
 
 
+def _chi2_dof(prob: Problem, base, chosen: list) -> float:
+    """chi^2 per residual of base + the chosen effects (FitResults) at their values: what every
+    candidate of a ranking along them starts from (fit_candidate's chi2_0 over its n)."""
+    ev = prob.evaluate(list(base) + [full_effect(f) for f in chosen])
+    return float(ev["chi2"]) / max(len(ev["r"]), 1)
+
+
 def _forward(
-    prob: Problem, base, first: list, start, max_effects: int, n_null: int, progress
+    prob: Problem,
+    base,
+    first: list,
+    start,
+    max_effects: int,
+    n_null: int,
+    progress,
+    rank_leftover: bool = False,
 ) -> tuple[list, list]:
     """The effects forward selection chooses when its first step is `start` (a FitResult of
     the first ranking `first`, or None: nothing worth adding), and its rounds
-    (selection_round)."""
+    (selection_round). rank_leftover: the rest is ranked once more where the chosen effects
+    already bring the model to the declared noise level (a table only: nothing is chosen
+    there)."""
     chosen, table = (
         [],
         ([start] if start is not None else []) + [f for f in first if f is not start],
@@ -301,16 +329,20 @@ def _forward(
         # The chosen effects at the joint fit with this one that scored it (fit_candidate's),
         # each effect's chi2_0 there (the others at their joint values).
         if chosen:  # (best itself, not its joint[-1]: it carries the ranking's calibration)
-            joint = best.joint[:-1] + [best]
-            chosen = [
-                dataclasses.replace(
-                    fr, chi2_0=chi2_without(prob, base, joint, j), joint=[]
-                ).rescored()
-                for j, fr in enumerate(joint)
-            ]
+            chosen = rescored_joint(prob, base, best.joint[:-1] + [best])
         else:
             chosen = [best]
         rest = [f.name for f in table[1:]]
+        chi2_dof = _chi2_dof(prob, base, chosen)
+        if chi2_dof < CONSISTENT_CHI2_DOF:
+            # What is left is at the declared noise level: nothing more to explain, and the rest
+            # is not ranked again. The stop reads the model's own chi^2, never a re-ranking's
+            # results, so ranking them chose nothing (issue 28: those re-rankings were half of
+            # a 960-frame diagnosis' CPU). `v2v diagnose --rank-leftover` ranks them anyway.
+            stop = f"at the declared noise level (chi2/dof {chi2_dof:.3g})"
+            if not rank_leftover or not rest:
+                rounds.append(selection_round(chosen, [], None, stop, ranked=False))
+                break
         # (each re-ranking calibrates on half the noise-only runs, at least one: it repeats for
         # every step, and only orders the rest)
         table = (
@@ -326,9 +358,8 @@ def _forward(
             if rest
             else []
         )
-        if table and table[0].chi2_0 / max(table[0].n, 1) < CONSISTENT_CHI2_DOF:
-            # what is left is at the declared noise level: nothing more to explain
-            rounds.append(selection_round(chosen, table, None, "at the declared noise level"))
+        if chi2_dof < CONSISTENT_CHI2_DOF:  # (ranked on request: --rank-leftover)
+            rounds.append(selection_round(chosen, table, None, stop))
             break
     else:
         if table:  # (the last re-ranking, not followed: max_effects reached)
@@ -336,65 +367,11 @@ def _forward(
     return chosen, rounds
 
 
-# Confounded effects of the first ranking fitted jointly with the chosen ones (try_combinations):
-# at most this many.
-MAX_COMBINATIONS = 2
-
-
 def try_combinations(
     prob: Problem, base, first: list, chosen: list, bic: float, max_effects: int, n_null, progress
 ) -> tuple[list, list]:
-    """Forward selection stops once the model is at the declared noise level, and a confounded
-    pair (a clock offset and a readout error both delay a lamp's capture) then ends with one of
-    the two taking the other's share. Each effect of the first ranking that is confounded with a
-    chosen one (flag_confounded's "confounded with"; at most MAX_COMBINATIONS) is re-ranked
-    fitted jointly with the chosen effects (rank's along: the same noise-only calibration) and
-    kept when it is still worth adding (worth_adding) and the combination's BIC (path_bic) is
-    lower. Then a periodic effect chosen is searched again beside the candidates it may stand
-    in for (diagnose.combinations: a flicker at a frame-rate alias of its frequency mimicking an
-    exposure). Returns (the chosen effects, the combinations tried: effects, BIC, p, kept)."""
-    names = {f.name for f in chosen}
-    alts = [
-        f
-        for f in first
-        if f.name not in names
-        and any(fl.startswith(f"confounded with {n} ") for n in names for fl in f.flags)
-    ][:MAX_COMBINATIONS]
-    tried = []
-    for alt in alts:
-        if len(chosen) >= max_effects:
-            break
-        table = rank(
-            prob,
-            base,
-            n_null=max(1, n_null // 2),
-            names=[alt.name],
-            progress=progress,
-            label=f"jointly with {', '.join(f.name for f in chosen)}:",
-            along=chosen,
-        )
-        fr = table[0]
-        joint = fr.joint[:-1] + [fr] if fr.joint else [fr]
-        combo = [
-            dataclasses.replace(f, chi2_0=chi2_without(prob, base, joint, j), joint=[]).rescored()
-            for j, f in enumerate(joint)
-        ]
-        combo_bic = path_bic(prob, base, combo)
-        keep = bool(worth_adding(fr) and combo_bic < bic)
-        tried.append(
-            {
-                "effects": [f.name for f in combo],
-                "bic": float(combo_bic),
-                "bic_before": float(bic),
-                "delta_chi2": float(fr.dchi2),
-                "p_calibrated": float(fr.p_cal),
-                "worth_adding": bool(worth_adding(fr)),
-                "kept": keep,
-            }
-        )
-        if keep:
-            chosen, bic = combo, combo_bic
-    chosen, bic, aliased = try_alias_partners(
+    """diagnose.combinations.try_combinations with this module's rank: the confounded and the
+    aliased combinations tried after forward selection."""
+    return combinations.try_combinations(
         prob, base, first, chosen, bic, max_effects, n_null, progress, rank
     )
-    return chosen, tried + aliased

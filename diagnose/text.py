@@ -115,7 +115,8 @@ def rounds_text(rounds: list) -> str:
         )
         inside = ", ".join(r["model_effects"]) or "the model alone"
         choice = f"chose {r['chosen']}" if r["chosen"] else f"stop: {r['stop']}"
-        lines.append(f"  round {i} (with {inside}): {top or 'no candidates'} -> {choice}")
+        top = top or ("the rest not ranked" if not r.get("ranked", True) else "no candidates")
+        lines.append(f"  round {i} (with {inside}): {top} -> {choice}")
     return "\n".join(lines)
 
 

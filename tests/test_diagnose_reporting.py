@@ -6,6 +6,8 @@ fitted but not attributed (diagnose.verdict), and the tidy tables' final-model r
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -87,9 +89,7 @@ def test_the_selections_later_rounds_are_reported(monkeypatch):
         return [_fit("clock_offset", 250.0, 1.0)]
 
     monkeypatch.setattr(S, "rank", rank)
-    monkeypatch.setattr(S, "chi2_without", lambda prob, base, joint, j: 1000.0)
-    monkeypatch.setattr(S, "path_bic", lambda prob, base, chosen: 0.0)
-    monkeypatch.setattr(S, "honest_leftover", lambda prob, base, chosen: (chosen, []))
+    _stub_joint_scores(monkeypatch, chi2_dof=10.0)  # (above the declared noise: ranked on)
     sel = S.select(None, [], names=["speedometer", "lens_distortion", "clock_offset"])
     assert [f.name for f in sel["chosen"]] == ["speedometer", "lens_distortion"]
     rounds = sel["rounds"]
@@ -107,6 +107,52 @@ def test_the_selections_later_rounds_are_reported(monkeypatch):
     assert "round 2 (with speedometer): lens_distortion dBIC" in text, text
     assert "-> chose lens_distortion" in text and "-> stop: none worth adding" in text, text
     assert rounds_text(rounds[:1]) == ""  # one round: the ranking says it all
+
+
+def _stub_joint_scores(monkeypatch, chi2_dof: float):
+    """select's scores of the model so far stubbed: each joint fit's effects at chi2_0 1000,
+    the model with the chosen effects at chi2_dof, every path's BIC 0."""
+    monkeypatch.setattr(
+        S,
+        "rescored_joint",
+        lambda prob, base, joint: [
+            dataclasses.replace(f, chi2_0=1000.0, joint=[]).rescored() for f in joint
+        ],
+    )
+    monkeypatch.setattr(S, "_chi2_dof", lambda prob, base, chosen: chi2_dof)
+    monkeypatch.setattr(S, "path_bic", lambda prob, base, chosen: 0.0)
+    monkeypatch.setattr(S, "honest_leftover", lambda prob, base, chosen: (chosen, []))
+
+
+def test_the_rest_is_not_ranked_again_at_the_declared_noise_level(monkeypatch):
+    """Once the chosen effects bring the model to the declared noise level the selection stops
+    whatever a re-ranking would find (it reads the model's chi^2), so the rest is not ranked
+    again (issue 28: half of a long recording's diagnosis) unless rank_leftover asks for the
+    table; the effects chosen are the same either way."""
+    calls = []
+
+    def rank(prob, base, n_null=4, seed=0, names=None, progress=None, label="", along=()):
+        calls.append(tuple(f.name for f in along))
+        if not along:
+            return [_fit("clock_offset", 1000.0, 900.0), _fit("led_pwm", 1000.0, 5.0)]
+        return [_fit("led_pwm", 100.0, 40.0)]  # (would be worth adding: the stop wins)
+
+    monkeypatch.setattr(S, "rank", rank)
+    _stub_joint_scores(monkeypatch, chi2_dof=0.6)
+    names = ["clock_offset", "led_pwm"]
+    sel = S.select(None, [], names=names)
+    assert calls == [()]
+    last = sel["rounds"][-1]
+    assert last["chosen"] is None and not last["ranked"] and last["candidates"] == []
+    assert last["stop"] == "at the declared noise level (chi2/dof 0.6)"
+    assert "the rest not ranked -> stop: at the declared noise level" in rounds_text(sel["rounds"])
+    calls.clear()
+    full = S.select(None, [], names=names, rank_leftover=True)
+    assert calls == [(), ("clock_offset",)]
+    assert (
+        full["rounds"][-1]["ranked"] and full["rounds"][-1]["candidates"][0]["effect"] == "led_pwm"
+    )
+    assert [f.name for f in full["chosen"]] == [f.name for f in sel["chosen"]] == ["clock_offset"]
 
 
 def test_the_follows_line_says_it_is_after_effects_fitted_but_not_attributed(monkeypatch):
