@@ -387,11 +387,7 @@ def covariance(J, chi2: float, k: int):
 
 
 class _NoBar:
-    def step(self, failed: bool = False) -> None:
-        pass
-
-    def finish(self) -> None:
-        pass
+    step = grow = finish = staticmethod(lambda *_: None)  # (a bar that draws nothing)
 
 
 def open_bar(progress, label: str, total: int):

@@ -20,6 +20,7 @@ import ctypes
 import multiprocessing
 import os
 import platform
+import queue
 
 # The C allocator's thresholds while diagnose runs (glibc mallopt): arrays below MMAP_BELOW_BYTES
 # come from the heap, and freed heap memory is kept up to TRIM_ABOVE_BYTES. By default glibc maps
@@ -194,6 +195,75 @@ def fork_map(fn, arg_tuples, n_workers: int, on_done=None) -> list:
             return out
     finally:
         _TASKS = []
+
+
+def fork_map_then(tasks, later, follow, n_workers: int, on_done=None) -> tuple[list, dict]:
+    """([fn(*args) for fn, args in tasks], {j: result}) where each first result, as it arrives,
+    names the later tasks it needs: follow(i, result) -> [(j, extra)], later[j] = (fn, args)
+    run as fn(*args, *extra) (extra: small picklable values, e.g. a FitResult). The later tasks
+    go to the same forked processes as soon as what they follow is in, so a worker that has
+    finished its share of the first tasks takes them up instead of idling beside a long one
+    (issue 28: the flicker candidate's fit, 15 s at 960 frames, beside 14 others' 4 s and
+    their noise-only runs). follow runs in this process, in the order the results arrive;
+    every value is the one fork_map would give (each task's own numbers). On one worker or a
+    Dask cluster: the first tasks, then the later ones in the first tasks' order."""
+    global _TASKS
+    done = on_done or (lambda: None)
+    tasks, later = [(f, tuple(a)) for f, a in tasks], [(f, tuple(a)) for f, a in later]
+    if _SCHEDULER is not None or n_workers <= 1 or len(tasks) < 2 or not _can_fork():
+        first = _in_turn(tasks, done)
+        asked = [jx for i, r in enumerate(first) for jx in follow(i, r)]
+        got = _in_turn([(later[j][0], later[j][1] + tuple(extra)) for j, extra in asked], done)
+        return first, {j: r for (j, _), r in zip(asked, got)}
+    _TASKS = tasks + later
+    arrived: queue.Queue = queue.Queue()
+    try:
+        with multiprocessing.get_context("fork").Pool(min(n_workers, len(_TASKS))) as pool:
+
+            def submit(key, index, extra=()):
+                pool.apply_async(
+                    _run_with,
+                    (index, tuple(extra)),
+                    callback=lambda r: arrived.put((key, r, None)),
+                    error_callback=lambda e: arrived.put((key, None, e)),
+                )
+
+            for i in range(len(tasks)):
+                submit(("first", i), i)
+            first, then, waiting = [None] * len(tasks), {}, len(tasks)
+            while waiting:
+                (kind, i), r, err = arrived.get()
+                waiting -= 1
+                if err is not None:
+                    raise err
+                done()
+                if kind == "later":
+                    then[i] = r
+                    continue
+                first[i] = r
+                for j, extra in follow(i, r):
+                    submit(("later", j), len(tasks) + j, extra)
+                    waiting += 1
+            return first, then
+    finally:
+        _TASKS = []
+
+
+def _in_turn(tasks: list, done) -> list:
+    """[fn(*args) for fn, args in tasks]: on the Dask cluster of on_cluster where one is set,
+    else one after the other here."""
+    if _SCHEDULER is not None and tasks:
+        return dask_map(None, tasks, _SCHEDULER, done)
+    out = []
+    for f, a in tasks:
+        out.append(f(*a))
+        done()
+    return out
+
+
+def _run_with(i: int, extra: tuple):
+    fn, args = _TASKS[i]
+    return fn(*args, *extra)
 
 
 class Background:

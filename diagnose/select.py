@@ -87,48 +87,51 @@ def rank(
     model = list(base) + [full_effect(f) for f in along]
     names = names or candidates([e.name for e in model])
     n_workers = parallel.workers() if workers is None else workers
-    bar = open_bar(progress, f"{label} {len(names)} effects", len(names))
+    bar = open_bar(progress, f"{label} {len(names)} effects, then their calibration", len(names))
     # The searching candidates first (led_pwm's is most of a ranking), results in `names`' order.
     order = sorted(range(len(names)), key=lambda i: not _searches(names[i]))
     prefetch(prob, choice_formats(prob.obs, model, names), n_workers)  # (diagnose/pixel_formats.py)
     prob.evaluate(model)  # (kept by Problem.evaluate: every fit's start, here once for all workers)
-    fits = parallel.fork_map(
-        fit_candidate, [(prob, names[i], base, tuple(along)) for i in order], n_workers, bar.step
-    )
-    res = [fr for _, fr in sorted(zip(order, fits), key=lambda pair: pair[0])]
-    bar.finish()
-    for fr in res:
+    # Each candidate's noise-only runs (and a searched periodic one's leftover null) start as
+    # soon as its own fit is in and significant (parallel.fork_map_then): calibration can only
+    # raise p (its factor is >= 1), so the others need none
+    rng = np.random.default_rng(seed)
+    sims = [simulate_null(prob, model, rng) for _ in range(n_null)]
+    along = tuple(along)
+    tasks = [(fit_candidate, (prob, names[i], base, along)) for i in order]
+    later = [(fit_candidate, (q, names[i], base, along)) for q in sims for i in order]
+    leftover_at = len(later)  # (candidate k's leftover null: later[leftover_at + k], fr added)
+    later += [(leftover_fit, (prob, base, along))] * len(order)
+
+    def follow(k, fr):
         calibrate(fr, [])
-    need = [fr for fr in res if significant(fr)] if n_null > 0 else []
-    if need:
-        rng = np.random.default_rng(seed)
-        sims = [simulate_null(prob, model, rng) for _ in range(n_null)]
-        bar = open_bar(
-            progress, f"{label} noise-only calibration of {len(need)}", len(need) * n_null
-        )
-        nulls = parallel.fork_map(
-            fit_candidate,
-            [(q, fr.name, base, tuple(along)) for q in sims for fr in need],
-            n_workers,
-            bar.step,
-        )
-        bar.finish()
-        periodic = [fr for fr in need if needs_leftover_null(fr)]
-        structured = {}
-        if periodic:
-            bar = open_bar(progress, f"{label} leftover null of {len(periodic)}", len(periodic))
-            args = [null_args(prob, base, tuple(along), fr) for fr in periodic]
-            left = parallel.fork_map(fit_candidate, args, n_workers, bar.step)
-            bar.finish()
-            structured = {id(fr): [scaled_dchi2(lf)] for fr, lf in zip(periodic, left)}
-        for i, fr in enumerate(need):
-            white = [float(nulls[s * len(need) + i].dchi2) for s in range(n_null)]
-            calibrate(fr, white, structured.get(id(fr), []))
-            if fr.structured_null_dchi2 and fr.structured_null_dchi2[0] > max(white + [fr.k]):
-                fr.flags.append(LEFTOVER_FLAG.format(fr.structured_null_dchi2[0]))
+        if not (n_null > 0 and significant(fr)):
+            return []
+        runs = [(s * len(order) + k, ()) for s in range(n_null)]
+        runs += [(leftover_at + k, (fr,))] if needs_leftover_null(fr) else []
+        bar.grow(len(runs))
+        return runs
+
+    fits, calibrations = parallel.fork_map_then(tasks, later, follow, n_workers, bar.step)
+    bar.finish()
+    for k, fr in enumerate(fits):
+        if not (n_null > 0 and significant(fr)):
+            continue
+        white = [float(calibrations[s * len(order) + k].dchi2) for s in range(n_null)]
+        left = calibrations.get(leftover_at + k)
+        calibrate(fr, white, [scaled_dchi2(left)] if left is not None else [])
+        if fr.structured_null_dchi2 and fr.structured_null_dchi2[0] > max(white + [fr.k]):
+            fr.flags.append(LEFTOVER_FLAG.format(fr.structured_null_dchi2[0]))
+    res = [fr for _, fr in sorted(zip(order, fits), key=lambda pair: pair[0])]
     res.sort(key=lambda f: -f.dbic)
     flag_confounded(res)
     return res
+
+
+def leftover_fit(prob: Problem, base, along: tuple, fr: FitResult) -> FitResult:
+    """fr's candidate searched and fitted again on the recording without fr's periodic part
+    (diagnose.leftover_null: its structured null)."""
+    return fit_candidate(*null_args(prob, base, along, fr))
 
 
 def _searches(name: str) -> bool:

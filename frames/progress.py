@@ -72,6 +72,10 @@ class Progress:
             s.write(self.line() + "\n")
         s.flush()
 
+    def grow(self, steps: int) -> None:
+        """More steps than the bar began with (work that the first steps asked for)."""
+        self.total += int(steps)
+
     def finish(self) -> None:
         """End an in-place line so that later messages start on their own line."""
         if self._drawn:

@@ -5,6 +5,7 @@ and diagnose runs its BLAS products in one thread. Expected values in closed for
 import ctypes
 
 import numpy as np
+import pytest
 
 from diagnose import parallel
 from diagnose._numeric import least_squares
@@ -105,3 +106,31 @@ def test_dv_at_direct_rows_are_the_general_lookup_bit_for_bit():
     out, ref = imager.dv_at(v), general.dv_at(v)
     assert np.isnan(out[3, 1]) and np.array_equal(np.isnan(ref), np.isnan(out))
     assert np.array_equal(out[~np.isnan(out)], ref[~np.isnan(ref)])
+
+
+def _square(x, extra=0):
+    return x * x + extra
+
+
+def test_later_tasks_start_from_what_the_first_ones_return():
+    """parallel.fork_map_then: each first result names the later tasks it needs (their extra
+    arguments too); forked workers and one process give the same values, every later task
+    asked for exactly once (written out here: squares, then x^2 + 10 x for the odd ones)."""
+    tasks = [(_square, (x,)) for x in range(7)]
+    later = [(_square, (x,)) for x in range(7)]
+
+    def follow(i, r):
+        assert r == i * i
+        return [(i, (10 * i,))] if i % 2 else []
+
+    for workers in (1, 2):
+        first, then = parallel.fork_map_then(tasks, later, follow, workers)
+        assert first == [x * x for x in range(7)]
+        assert then == {i: i * i + 10 * i for i in (1, 3, 5)}
+
+
+def test_a_failing_later_task_raises():
+    tasks = [(_square, (2,)), (_square, (3,))]
+    later = [(_square, ("not a number",))]
+    with pytest.raises(TypeError):
+        parallel.fork_map_then(tasks, later, lambda i, r: [(0, ())] if i == 1 else [], 2)
