@@ -163,15 +163,16 @@ def pair_codec_shift(det, codec, detect, seed: int = 0) -> PairShift | None:
     if window is not None:
         P, smear, w, h = window
         rng = np.random.default_rng(seed)
-        own = coded_shifts(
-            draw_pairs(P, smear, w, h, np.zeros((1, 2, 2)), codec.lamp_rgb), codec, detect
-        )[0]
+
+        def own_shift(P):  # (4,) px: the pair P coded at its own place, or None
+            lights = draw_pairs(P, smear, w, h, np.zeros((1, 2, 2)), codec.lamp_rgb)
+            return coded_shifts(lights, codec, detect)[0]
+
+        own = own_shift(P)
         moments = np.array([b.fit is None for b in (det.left, det.right)])
         if own is not None and moments.any():
             P = np.where(moments[:, None], precodec_lamps(P, smear, w, h, codec, own), P)
-            own = coded_shifts(
-                draw_pairs(P, smear, w, h, np.zeros((1, 2, 2)), codec.lamp_rgb), codec, detect
-            )[0]
+            own = own_shift(P)
         if own is not None:
             sd = np.sqrt(position_sd_px(det) ** 2 + own.reshape(2, 2) ** 2)
             sd = np.maximum(sd, SD_FLOOR_PX)

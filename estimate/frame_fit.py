@@ -86,6 +86,12 @@ def fit_frame_lamps(
         return ""
     boxes = [b.bbox for b in lamps]
     wins, org, valid = cut_windows(img, boxes, FIT_MARGIN_PX)
+    # (n, h, w) bool: the clipped pixels in each lamp's window (None: nothing clips)
+    clip_win = (
+        None
+        if censor is None
+        else cut_windows(censor.astype(np.float64), boxes, FIT_MARGIN_PX)[0] > 0.5
+    )
     gains = first = None
     if sites is not None:
         # The start from the grey image's moments (weak sites quieted: their noise would
@@ -100,12 +106,11 @@ def fit_frame_lamps(
         gw, _, _ = cut_windows(sites.site_gain, boxes, FIT_MARGIN_PX)
         gains = np.where(valid, gw, 1.0)
         valid_sites = valid
-        if censor is not None:
-            valid = valid & ~clipped_colours(censor, boxes, gains, valid)
+        if clip_win is not None:
+            valid = valid & ~clipped_colours(clip_win & valid, gains, valid)
     cens = level = None
-    if censor is not None:
-        cw, _, _ = cut_windows(censor.astype(np.float64), boxes, FIT_MARGIN_PX)
-        cens = (cw > 0.5) & valid
+    if clip_win is not None:
+        cens = clip_win & valid
         # A clipped pixel lies at or above the lowest clipped value in its window.
         level = np.array(
             [wins[k][cens[k]].min() if cens[k].any() else np.inf for k in range(len(boxes))]
@@ -151,15 +156,14 @@ def fit_frame_lamps(
         fits = fit(noise, first)
     det.pixel_noise = noise
     bloomed = set()
-    if sites is not None and censor is not None and np.isfinite(sites.white_level):
+    if sites is not None and clip_win is not None and np.isfinite(sites.white_level):
         fits, bloomed = bloomed_mosaic_fits(
             fits,
             wins,
             gains,
             org,
             valid_sites,
-            censor,
-            boxes,
+            clip_win & valid_sites,
             sites.white_level,
             noise,
             radius_px,
@@ -197,25 +201,32 @@ def fit_frame_lamps(
     return "; ".join(notes)
 
 
-def bloomed_mosaic_fits(fits, wins, gains, org, valid, censor, boxes, well, noise, radius, first):
+def bloomed_mosaic_fits(fits, wins, gains, org, valid, clipped, well, noise, radius, first):
     """(fits, the bloomed lamps' indices): on a mosaic, each clipped lamp refitted on every
     site with the spill modelled (estimate.lampfit_bloom.mosaic_bloomed: the stored mosaic,
     clipped sites at the well `well`, the weaker colours' gains fitted with it); kept where it
     converges and explains the pixels better than the lamp clipped with no spill (a drained
-    lamp keeps its fit on the colours it does not clip: clipped_colours). wins, gains (n, h, w):
-    the equalised windows and their site gains; first: the grey start (n, N_PARAMS)."""
+    lamp keeps its fit on the colours it does not clip: clipped_colours). wins, gains, valid,
+    clipped (n, h, w): the equalised windows, their site gains, their sites and the clipped
+    ones among them; first: the grey start (n, N_PARAMS)."""
     from .lampfit_bloom import mosaic_bloomed
 
-    cw, _, _ = cut_windows(censor.astype(np.float64), boxes, FIT_MARGIN_PX)
     fits, bloomed = list(fits), set()
     for k in range(len(fits)):
-        clipped = (cw[k] > 0.5) & valid[k]
-        if not clipped.any():
+        if not clipped[k].any():
             continue
-        stored = np.where(clipped, well, wins[k] * gains[k])
+        stored = np.where(clipped[k], well, wins[k] * gains[k])
         start = first[k] if first is not None else lamp_params(fits[k])
         f, _ = mosaic_bloomed(
-            stored, org[k], valid[k], clipped, gains[k], well, noise, radius, start[[0, 1, 2, 4, 5]]
+            stored,
+            org[k],
+            valid[k],
+            clipped[k],
+            gains[k],
+            well,
+            noise,
+            radius,
+            start[[0, 1, 2, 4, 5]],
         )
         if f is not None:
             fits[k] = replace(f, centre="bloom model (mosaic)")
@@ -223,18 +234,17 @@ def bloomed_mosaic_fits(fits, wins, gains, org, valid, censor, boxes, well, nois
     return fits, bloomed
 
 
-def clipped_colours(censor, boxes, gains, valid) -> np.ndarray:
-    """(n, h, w) bool: in each lamp window of a mosaic, every site of a colour that clips there
+def clipped_colours(clipped, gains, valid) -> np.ndarray:
+    """(n, h, w) bool: in each lamp window of a mosaic (clipped: its clipped sites; gains,
+    valid: its site gains and sites), every site of a colour that clips there
     (its gain that of a censored pixel), to be left out of the fit: the lamp is fitted on the
     colours it does not clip (a red lamp at 2 x the white level: its G sites, at 0.1 of it,
     show the whole disk), whose gains relative to each other a clipped frame still measures
     (frames.response.estimate_site_gains, each against the clipped R's neighbour mean: G 0.19
     and B 0.057 for 0.1 and 0.03). Kept, the clipped colour's edge sites, read against those
     gains, pulled the centre 0.05-0.13 px (tests/test_mosaic_diagnose.py)."""
-    cw, _, _ = cut_windows(censor.astype(np.float64), boxes, FIT_MARGIN_PX)
-    clipped = (cw > 0.5) & valid
     out = np.zeros_like(clipped)
-    for k in range(len(boxes)):
+    for k in range(len(clipped)):
         if clipped[k].any():
             out[k] = np.isin(gains[k], np.unique(gains[k][clipped[k]])) & valid[k]
     return out
