@@ -307,9 +307,8 @@ def load(
         if len(codecs) > 1:
             obs.notes.append(f"the frames declare codecs {codecs}: the floors take {codecs[0]}")
     mosaics = {m.cfa_pattern for m in metas} - {"none"}
-    if (
-        len(mosaics) == 1 and not pixels
-    ):  # a declared mosaic: its site gains measured over all the frames
+    # a declared mosaic (none read otherwise): its site gains measured over all the frames
+    if len(mosaics) == 1 and not pixels:
         obs = remeasure(obs, {"cfa_pattern": mosaics.pop()})
     return obs
 

@@ -77,6 +77,7 @@ def scaled_dchi2(null_fit: FitResult) -> float:
     return float(max(null_fit.dchi2, 0.0) / s2)
 
 
-def structured_null_dchi2(prob: Problem, base, fr: FitResult, along=()) -> float:
-    """What fr's own search finds on the recording without fr's fit (one run; scaled_dchi2)."""
-    return scaled_dchi2(fit_candidate(*null_args(prob, base, tuple(along), fr)))
+def leftover_fit(prob: Problem, base, along: tuple, fr: FitResult) -> FitResult:
+    """fr's candidate searched and fitted again on the recording without fr's periodic part
+    (null_args): its structured null, scaled_dchi2 of it the calibration's input."""
+    return fit_candidate(*null_args(prob, base, tuple(along), fr))

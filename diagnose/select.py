@@ -19,7 +19,7 @@ from . import combinations, parallel, predict as P
 from .cross_validate import reproduced_first, reproduces_on_halves
 from .fit import FitResult, full_effect, open_bar
 from .joint_fit import fit_candidate, refit_jointly, rescored_joint
-from .leftover_null import LEFTOVER_FLAG, needs_leftover_null, null_args, scaled_dchi2
+from .leftover_null import LEFTOVER_FLAG, leftover_fit, needs_leftover_null, scaled_dchi2
 from .pixel_formats import choice_formats, prefetch
 from .problem import Problem
 from .significance import (  # noqa: F401 (the ranking's tests, imported from here by callers)
@@ -126,12 +126,6 @@ def rank(
     res.sort(key=lambda f: -f.dbic)
     flag_confounded(res)
     return res
-
-
-def leftover_fit(prob: Problem, base, along: tuple, fr: FitResult) -> FitResult:
-    """fr's candidate searched and fitted again on the recording without fr's periodic part
-    (diagnose.leftover_null: its structured null)."""
-    return fit_candidate(*null_args(prob, base, along, fr))
 
 
 def _searches(name: str) -> bool:

@@ -16,8 +16,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from .flicker_waveform import Candidate, LampRows, exact_chi2, polish, polish_tracks
-from .threads import worker_threads
 from .periodogram import Phasors, drift_sums, grid_scan, scan, track_members
+from .threads import worker_threads
 
 # The band searched: LED drivers down to mains-rate lamps, up to 5 kHz (above,
 # a 1 ms exposure averages the flicker to < 6 % of its fundamental).
