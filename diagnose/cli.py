@@ -137,6 +137,8 @@ def main(argv=None) -> int:
     # (after the arguments: `v2v diagnose --help` and a usage error stay instant)
     from effects.base import EffectError
     from .model_spec import AddError, ModelError, load_model, parse_adds
+    from effects.threads import worker_threads
+
     from .parallel import WorkersError, workers
     from .text import parameters_text
 
@@ -150,7 +152,8 @@ def main(argv=None) -> int:
     try:  # bad --add values, models and worker counts fail before any heavy import or work
         parse_adds(a.add, [e.get("name") for e in load_model(a.model)["effects"]])
         workers()
-    except (AddError, ModelError, EffectError, WorkersError) as e:
+        worker_threads()  # (a bad $V2V_THREADS: one line here, not a worker's traceback)
+    except (AddError, ModelError, EffectError, WorkersError, ValueError) as e:
         print(f"v2v diagnose: error: {e}", file=sys.stderr)
         return 2
     from frames.errors import DatasetError

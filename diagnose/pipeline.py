@@ -19,6 +19,7 @@ import numpy as np
 
 from effects.base import traverse
 from effects.loading import load_effect
+from effects.threads import worker_threads
 from frames.atomic import write_text_atomic
 from frames.progress import Progress
 from render.dataset_renderer import DatasetRenderer
@@ -107,6 +108,7 @@ def run(
     model = load_model(model_spec)  # bad input fails here, before any heavy import
     adds = parse_adds(add, [e.get("name") for e in model["effects"]])
     parallel.workers()  # a bad $V2V_DIAGNOSE_WORKERS fails here too (WorkersError)
+    worker_threads()  # and a bad $V2V_THREADS (ValueError naming it), before any work
     rank = not adds if rank is None else rank
     # One progress line per stage of fits (diagnose.fit.open_bar), on stderr.
     bars = lambda label, total: Progress(f"diagnose: {label}", total, quiet=quiet, unit="fits")  # noqa: E731

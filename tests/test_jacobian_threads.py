@@ -93,3 +93,23 @@ def test_the_flicker_search_reads_the_same_setting(monkeypatch):
     assert in_threads(calls) == [threading.get_ident()] * 2
     monkeypatch.setenv("V2V_THREADS", "2")
     assert threading.get_ident() not in in_threads(calls)
+
+
+def test_a_bad_thread_count_is_one_line_before_any_work(tmp_path):
+    """`v2v diagnose` with $V2V_THREADS not a whole number: one line naming the variable, exit 2,
+    before reading anything (the dataset does not exist), not a forked worker's traceback."""
+    import os
+    import subprocess
+    import sys
+
+    p = subprocess.run(
+        [sys.executable, "-m", "v2vcli", "diagnose", "--dataset", str(tmp_path / "none")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "V2V_THREADS": "two"},
+    )
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.strip().startswith(
+        "v2v diagnose: error: V2V_THREADS = 'two': expected a whole number >= 1"
+    ), p.stderr
